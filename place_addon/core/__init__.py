@@ -1,0 +1,1 @@
+"""Planning and synthesis core of PLACE: numpy and scipy only, never bpy or mathutils."""

@@ -1,0 +1,84 @@
+"""Forward kinematics and its inverse (local rotations from world rotations).
+
+Contract
+--------
+``fk(skeleton, root_translation (T,3), rotations (T,J,4))`` returns world
+positions ``(T,J,3)`` and world rotations ``(T,J,4)``:
+
+    world_rot[j] = world_rot[parent] * rotations[j]
+    world_pos[j] = world_pos[parent] + world_rot[parent] ⊗ offsets[j]
+    world_pos[root] = root_translation,  world_rot[root] = rotations[root]
+
+The loop runs over tree depths (about ten) and every step is vectorised over
+frames and the joints of that depth, which keeps a 1247-frame CMU take in a few
+milliseconds.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from . import quat
+
+__all__ = ["fk", "local_from_world"]
+
+
+@lru_cache(maxsize=64)
+def _levels_cached(parents: tuple) -> tuple:
+    return tuple(_levels(np.array(parents)))
+
+
+def _levels(parents: np.ndarray) -> list:
+    """Joint indices grouped by depth: every joint's parent is in an earlier group."""
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    return [np.flatnonzero(depth == d) for d in range(1, int(depth.max()) + 1)]
+
+
+def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
+    root_translation = np.asarray(root_translation, dtype=float)
+    rotations = np.asarray(rotations, dtype=float)
+    T, J = rotations.shape[:2]
+    if J != skeleton.n_joints:
+        raise ValueError(f"rotations have {J} joints, skeleton has {skeleton.n_joints}")
+    parents = skeleton.parents
+    offsets = skeleton.offsets
+    # Structure-of-arrays, joint-major: each quaternion component and each
+    # coordinate is a contiguous (J, T) block, so the arithmetic streams through
+    # memory and the parent gathers are row copies.
+    qw, qx, qy, qz = np.ascontiguousarray(rotations.transpose(2, 1, 0))
+    px, py, pz = (np.empty((J, T)) for _ in range(3))
+    px[0], py[0], pz[0] = root_translation.T
+    ox, oy, oz = offsets.T[:, :, None]
+    for idx in _levels_cached(tuple(parents.tolist())):
+        par = parents[idx]
+        aw, ax, ay, az = qw[par], qx[par], qy[par], qz[par]
+        bw, bx, by, bz = qw[idx], qx[idx], qy[idx], qz[idx]
+        vx, vy, vz = ox[idx], oy[idx], oz[idx]
+        # Offset rotated by the parent's world rotation: v + w t + u × t, t = 2 u × v.
+        tx = 2.0 * (ay * vz - az * vy)
+        ty = 2.0 * (az * vx - ax * vz)
+        tz = 2.0 * (ax * vy - ay * vx)
+        px[idx] = px[par] + vx + aw * tx + (ay * tz - az * ty)
+        py[idx] = py[par] + vy + aw * ty + (az * tx - ax * tz)
+        pz[idx] = pz[par] + vz + aw * tz + (ax * ty - ay * tx)
+        qw[idx] = aw * bw - ax * bx - ay * by - az * bz
+        qx[idx] = aw * bx + ax * bw + ay * bz - az * by
+        qy[idx] = aw * by - ax * bz + ay * bw + az * bx
+        qz[idx] = aw * bz + ax * by - ay * bx + az * bw
+    pos = np.stack([px.T, py.T, pz.T], axis=-1)
+    rot = np.stack([qw.T, qx.T, qy.T, qz.T], axis=-1)
+    return pos, rot
+
+
+def local_from_world(skeleton, world_rotations: np.ndarray) -> np.ndarray:
+    """Local rotations ``(T,J,4)`` whose FK gives ``world_rotations``."""
+    world_rotations = np.asarray(world_rotations, dtype=float)
+    local = np.empty_like(world_rotations)
+    local[:, 0] = world_rotations[:, 0]
+    par = skeleton.parents[1:]
+    local[:, 1:] = quat.mul(quat.inv(world_rotations[:, par]), world_rotations[:, 1:])
+    return quat.normalize(local)

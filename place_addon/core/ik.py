@@ -1,0 +1,86 @@
+"""Analytical two-bone IK for legs (and arms), vectorised over frames.
+
+Contract
+--------
+``solve_two_bone(clip, chain, targets, ...) -> Clip`` moves the end joint of a
+three-joint chain (hip → knee → ankle) onto per-frame world targets by
+rotating the upper and lower bone only:
+
+* the knee stays in the plane spanned by the hip→target line and the knee's
+  original position, so the knee points where it pointed before (no flips);
+* bone lengths are the skeleton's, so targets out of reach are approached as
+  closely as a nearly straight leg allows (``max_extension`` of full length);
+* the end joint's world rotation is preserved (or set to ``end_rotations``)
+  so a planted foot keeps its orientation on the floor;
+* ``weights`` (T,) in [0, 1] blend between the input (0) and the solution (1)
+  in target space, so contacts can be faded in and out without pops.
+
+Nothing else in the clip changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import quat
+from .clip import Clip
+from .kinematics import fk
+
+__all__ = ["solve_two_bone"]
+
+
+def _unit(v, eps=1e-12):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), eps)
+
+
+def solve_two_bone(clip: Clip, chain, targets: np.ndarray, weights=None, end_rotations=None,
+                   max_extension: float = 0.999) -> Clip:
+    """Return a copy of ``clip`` whose chain end reaches ``targets`` (T, 3) in world space."""
+    skel = clip.skeleton
+    a, b, c = (skel.index(j) if isinstance(j, str) else int(j) for j in chain)
+    if not (skel.parents[b] == a and skel.parents[c] == b):
+        raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
+    T = clip.n_frames
+    pos, rot = fk(skel, clip.root_translation, clip.rotations)
+    H, K, A = pos[:, a], pos[:, b], pos[:, c]
+    targets = np.asarray(targets, dtype=float)
+    w = np.ones(T) if weights is None else np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)
+    goal = A + w[:, None] * (targets - A)
+
+    l1 = np.linalg.norm(skel.offsets[b])
+    l2 = np.linalg.norm(skel.offsets[c])
+    to_goal = goal - H
+    dist = np.linalg.norm(to_goal, axis=-1)
+    dist = np.clip(dist, abs(l1 - l2) + 1e-6, (l1 + l2) * max_extension)
+    u = _unit(to_goal)
+    # Knee direction: the current knee's offset from the hip→goal line.
+    pole = (K - H) - u * np.sum((K - H) * u, axis=-1, keepdims=True)
+    # A straight leg has no pole; fall back on the character's forward direction
+    # carried by the upper bone (knees bend forward), so the solution stays continuous.
+    _, rest_rot = skel.rest_world()
+    fwd_world_rest = quat.rotate(rest_rot[0], skel.forward)
+    fwd_in_upper = quat.rotate(quat.inv(rest_rot[a]), fwd_world_rest)
+    rest_pole = quat.rotate(rot[:, a], fwd_in_upper)
+    rest_pole = rest_pole - u * np.sum(rest_pole * u, axis=-1, keepdims=True)
+    weak = np.linalg.norm(pole, axis=-1) < 1e-4
+    pole = np.where(weak[:, None], rest_pole, pole)
+    p = _unit(pole)
+    cos_h = np.clip((l1 * l1 + dist * dist - l2 * l2) / (2.0 * l1 * dist), -1.0, 1.0)
+    sin_h = np.sqrt(1.0 - cos_h * cos_h)
+    K_new = H + l1 * (cos_h[:, None] * u + sin_h[:, None] * p)
+    A_new = H + u * dist[:, None]
+
+    d_upper = quat.between(K - H, K_new - H)
+    W_upper = quat.mul(d_upper, rot[:, a])
+    lower_dir = quat.rotate(d_upper, A - K)
+    d_lower = quat.between(lower_dir, A_new - K_new)
+    W_lower = quat.mul(d_lower, quat.mul(d_upper, rot[:, b]))
+    W_end = rot[:, c] if end_rotations is None else quat.normalize(end_rotations)
+
+    parent_a = skel.parents[a]
+    W_parent = rot[:, parent_a] if parent_a >= 0 else quat.identity(T)
+    rots = clip.rotations.copy()
+    rots[:, a] = quat.mul(quat.inv(W_parent), W_upper)
+    rots[:, b] = quat.mul(quat.inv(W_upper), W_lower)
+    rots[:, c] = quat.mul(quat.inv(W_lower), W_end)
+    return clip.replace(rotations=quat.make_continuous(rots))

@@ -123,13 +123,16 @@ class Clip:
         heading = quat.yaw_of(self.rotations[:, 0], self.skeleton.forward)
         return self.root_translation[:, :2].copy(), np.unwrap(heading)
 
-    def mirrored(self) -> "Clip":
+    def mirrored(self, mirror_map=None) -> "Clip":
         """Mirror across the character's sagittal plane through the world origin.
 
         Works in world space relative to the rest pose, so it is correct for
         skeletons whose joints carry rest rotations too: each joint's world
         rotation away from rest is reflected and handed to its left/right
         counterpart.  Assumes a left/right symmetric rest pose.
+
+        ``mirror_map`` (optional, ``(J,)`` ints) pairs joints explicitly where
+        names do not (``lhand``/``rhand``); default :meth:`Skeleton.mirror_map`.
         """
         skel = self.skeleton
         n = skel.lateral_axis()
@@ -139,7 +142,9 @@ class Clip:
         delta = quat.mul(world, quat.inv(rest_world)[None])
         # A reflected rotation keeps its angle; its axis (a pseudo-vector) maps to -M·axis.
         reflected = np.concatenate([delta[..., :1], -(delta[..., 1:] @ M.T)], axis=-1)
-        mirror = skel.mirror_map()
+        mirror = skel.mirror_map() if mirror_map is None else np.asarray(mirror_map, dtype=np.int64)
+        if mirror.shape != (skel.n_joints,):
+            raise ClipError(f"mirror_map has shape {mirror.shape}, expected ({skel.n_joints},)")
         new_world = quat.mul(reflected[:, mirror], rest_world[None])
         root = self.root_translation @ M.T
         return self.replace(root_translation=root,

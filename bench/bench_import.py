@@ -1,0 +1,82 @@
+"""Benchmark: import the two CMU takes into a library; print timings, size and quality figures.
+
+Run: ``python bench/bench_import.py [--repeat 5]`` from the repository.  Reads
+``../shared/mocap/cmu`` (never copied into the project).  Timings are medians
+of repeated runs in this process; skate and mismatch are recomputed from the
+clips' FK with ``place_addon.core.analysis``.
+"""
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+from place_addon.core import analysis  # noqa: E402
+from place_addon.core.importer import import_bvh_folder  # noqa: E402
+from place_addon.core.library import load_library  # noqa: E402
+
+CMU = os.path.join(os.path.dirname(REPO), "shared", "mocap", "cmu")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--folder", default=CMU)
+    args = ap.parse_args(argv)
+    if not os.path.isfile(os.path.join(args.folder, "131_01.bvh")):
+        print(f"bench_import: motion capture not found at {args.folder}", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "cmu.npz")
+        times, load_times = [], []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            result = import_bvh_folder(args.folder, out_path=out)
+            times.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            lib = load_library(out)
+            load_times.append(time.perf_counter() - t0)
+        size = os.path.getsize(out)
+    print(f"import 2 CMU takes (read + segment + annotate + mirror + write): "
+          f"median {np.median(times) * 1000:.0f} ms over {args.repeat} runs")
+    print(f"load library: median {np.median(load_times) * 1000:.1f} ms; file size {size / 1024:.0f} KiB; "
+          f"{len(lib.clips)} clips: " + ", ".join(f"{v} {k}" for k, v in sorted(lib.categories().items())))
+    print()
+    for t in result.takes:
+        print("\n".join(t.lines()))
+    print()
+    r = lib.provenance["roles"]
+    feet = lib.skeleton.indices([r["left_ankle"], r["left_toe"], r["right_ankle"], r["right_toe"]])
+    body = np.flatnonzero(~lib.skeleton.end_sites)
+    per_cat: dict = {}
+    print(f"{'clip':28s} {'category':11s} {'frames':>6s} {'contacts':>8s} {'skate med':>9s} "
+          f"{'max':>6s} {'mismatch':>8s}")
+    for c in lib.clips:
+        pos, _ = c.clip.fk()
+        p = pos[:, feet]
+        con = analysis.foot_contacts(p, c.clip.fps, analysis.standing_heights(p, c.clip.fps))
+        sk = analysis.foot_skate(p, con) * 100
+        per_cat.setdefault(c.category, []).extend(sk.tolist())
+        xy, h = c.clip.floor_trajectory()
+        mm = (f"{analysis.cyclic_mismatch(pos[:, body], xy, h) * 100:6.1f}cm"
+              if c.category == "walk_cycle" else "")
+        print(f"{c.name:28s} {c.category:11s} {c.clip.n_frames:6d} {len(sk):8d} "
+              f"{np.median(sk):7.2f}cm {sk.max():5.2f}  {mm}")
+    allsk = np.concatenate([np.array(v) for v in per_cat.values()])
+    print()
+    for k, v in sorted(per_cat.items()):
+        v = np.array(v)
+        print(f"skate per contact {k:12s}: n={v.size:3d} median {np.median(v):.2f} cm, max {v.max():.2f} cm")
+    print(f"skate per contact, all clips : n={allsk.size} median {np.median(allsk):.2f} cm, "
+          f"p90 {np.percentile(allsk, 90):.2f} cm, max {allsk.max():.2f} cm")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

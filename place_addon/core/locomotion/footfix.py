@@ -1,0 +1,77 @@
+"""Restore foot contacts after deformation and blending (paper §5: analytical leg IK).
+
+Contract
+--------
+``plant_feet(clip, legs, contacts)`` returns a clip in which every contact
+run of every foot keeps its ankle at one fixed world point — the ankle's
+position at the middle of the run in the input, so errors are split
+evenly rather than accumulated at one end — while the foot keeps its world
+orientation (a planted foot does not twist).  Around each run the IK weight
+ramps over ``blend_s`` seconds so swing phases join without pops.
+
+``legs`` lists ``(hip, knee, ankle)`` joint names per foot in the same order
+as the columns of ``contacts`` (T, F).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import quat
+from ..analysis import contact_runs
+from ..clip import Clip
+from ..ik import solve_two_bone_fk
+from ..kinematics import fk
+
+__all__ = ["plant_feet", "contact_targets"]
+
+
+def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarray, fps: float,
+                    blend_s: float = 0.1):
+    """Per-frame ankle targets, foot rotations and IK weights for one foot.
+
+    ``positions`` (T,3) and ``rotations`` (T,4) are the ankle's world values;
+    ``mask`` (T,) its contacts.  Between runs the target follows the motion,
+    pulled towards the neighbouring plant so the swing starts and ends where
+    the foot is planted.
+    """
+    T = len(mask)
+    targets = positions.copy()
+    foot_rot = rotations.copy()
+    weights = np.zeros(T)
+    ramp = max(1, int(round(blend_s * fps)))
+    for a, b in contact_runs(mask):
+        mid = (a + b - 1) // 2
+        anchor = positions[mid]
+        targets[a:b] = anchor
+        # Keep the foot's yaw and tilt of mid-contact: planted feet do not rotate.
+        foot_rot[a:b] = rotations[mid]
+        weights[a:b] = 1.0
+        for k in range(1, ramp + 1):
+            fade = 1.0 - k / (ramp + 1)
+            fade = fade * fade * (3.0 - 2.0 * fade)   # smoothstep
+            for i, edge in ((a - k, a), (b - 1 + k, b - 1)):
+                if 0 <= i < T and not mask[i] and fade > weights[i]:
+                    # Carry the plant's correction into the swing, fading out.
+                    weights[i] = fade
+                    targets[i] = positions[i] + (anchor - positions[edge])
+                    foot_rot[i] = rotations[i]
+    return targets, foot_rot, weights
+
+
+def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1) -> Clip:
+    contacts = np.asarray(contacts, bool)
+    if contacts.shape != (clip.n_frames, len(legs)):
+        raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
+    # Legs are disjoint subtrees: one FK pass serves them all.
+    pos, rot = fk(clip.skeleton, clip.root_translation, clip.rotations)
+    rots = clip.rotations
+    for f, chain in enumerate(legs):
+        ankle = clip.skeleton.index(chain[2])
+        targets, foot_rot, weights = contact_targets(pos[:, ankle], rot[:, ankle], contacts[:, f],
+                                                     clip.fps, blend_s)
+        # Foot orientation blends with the same weights as the position.
+        end_rot = quat.slerp(rot[:, ankle], foot_rot, weights)
+        rots = solve_two_bone_fk(clip.skeleton, rots, pos, rot, chain, targets, weights=weights,
+                                 end_rotations=end_rot)
+    return clip.replace(rotations=rots)

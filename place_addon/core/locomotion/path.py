@@ -1,0 +1,70 @@
+"""A floor path as a curve: arc length, projection, smoothed tangents.
+
+Any-angle paths from the navigation module have corners; the walker follows
+a tangent averaged over a window (about a step) so it rounds them like a
+person instead of pivoting on the spot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["PathCurve"]
+
+
+class PathCurve:
+    def __init__(self, points, smoothing: float = 0.35):
+        pts = np.asarray(points, dtype=float)[:, :2]
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])
+        pts = pts[keep]
+        if len(pts) < 2:
+            raise ValueError("a path needs two distinct points")
+        self.points = pts
+        seg = np.diff(pts, axis=0)
+        self._seg = seg
+        self._seg_len = np.linalg.norm(seg, axis=1)
+        self.s = np.concatenate([[0.0], np.cumsum(self._seg_len)])
+        self.length = float(self.s[-1])
+        self.smoothing = float(smoothing)
+
+    def point_at(self, s):
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self._seg) - 1)
+        t = (s - self.s[i]) / self._seg_len[i]
+        return self.points[i] + t[..., None] * self._seg[i]
+
+    def tangent_at(self, s):
+        """Heading (rad) of the path direction averaged over ±``smoothing`` metres."""
+        s = np.asarray(s, dtype=float)
+        a = self.point_at(np.maximum(s - self.smoothing, 0.0))
+        b = self.point_at(np.minimum(s + self.smoothing, self.length))
+        v = b - a
+        return np.arctan2(v[..., 1], v[..., 0])
+
+    def project(self, points):
+        """Arc length of the closest path point and the distance to it, for points (..., 2)."""
+        pts = np.asarray(points, dtype=float)[..., :2]
+        shape = pts.shape[:-1]
+        p = pts.reshape(-1, 1, 2)
+        a = self.points[:-1]
+        t = np.clip(np.sum((p - a) * self._seg, -1) / (self._seg_len ** 2), 0.0, 1.0)
+        d = np.linalg.norm(p - (a + t[..., None] * self._seg), axis=-1)
+        k = np.argmin(d, axis=-1)
+        rows = np.arange(len(k))
+        s = self.s[k] + t[rows, k] * self._seg_len[k]
+        return s.reshape(shape), d[rows, k].reshape(shape)
+
+    def signed_offset(self, points):
+        """Distance to the path, positive on its left."""
+        s, dist = self.project(points)
+        tangent = self.tangent_at(s)
+        q = self.point_at(s)
+        v = np.asarray(points, dtype=float)[..., :2] - q
+        side = np.sign(np.cos(tangent) * v[..., 1] - np.sin(tangent) * v[..., 0])
+        return side * dist
+
+    @staticmethod
+    def heading_error(a, b):
+        return (np.asarray(a) - np.asarray(b) + math.pi) % (2.0 * math.pi) - math.pi

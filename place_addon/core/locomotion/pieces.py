@@ -1,0 +1,289 @@
+"""Locomotion clips prepared for synthesis: canonical frames, feet, closed-form end poses.
+
+Contract
+--------
+A :class:`Piece` is one library clip (departure, arrival, walk step or
+short-range clip) moved so that its first frame's root stands at the floor
+origin with heading 0 (facing +X).  It knows:
+
+* ``lead_in`` / ``lead_out``: the foot (0 left, 1 right) that has just landed
+  at the first / last frame.  Pieces join when the foot matches.
+* ``end_pose(r, sigma)``: the root's floor pose at the last frame after
+  :func:`~.deform.deform` with bend ``r`` and heading offset ``h = r``
+  (the body keeps facing where it walks) and stride scale ``sigma``, in
+  closed form, vectorised over arrays of parameters — the searches evaluate
+  thousands of candidates without building a clip.
+* ``realize(r, h, sigma)``: that clip.
+
+Walk cycles are split at the other foot's touchdown into two *steps*, the
+unit of path following and of the transition (paper §5: the transition is
+one specific stepping motion).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..analysis import contact_runs
+from ..clip import Clip
+from ..library import LibraryError, MotionLibrary
+from .deform import MAX_BEND, deform, progress
+
+__all__ = ["Piece", "LocomotionSet", "canonical", "pose_compose", "wrap"]
+
+LEFT, RIGHT = 0, 1
+#: Bend values at which every piece tabulates its end pose (paths search on this grid).
+BEND_TABLE = np.linspace(-MAX_BEND, MAX_BEND, 101)
+
+
+def wrap(a):
+    """Angles wrapped to (−π, π]."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def pose_compose(base, rel):
+    """World pose of ``rel`` (x, y, heading) expressed in the frame of ``base``; broadcasts."""
+    bx, by, bh = np.asarray(base[0]), np.asarray(base[1]), np.asarray(base[2])
+    rx, ry, rh = np.asarray(rel[0]), np.asarray(rel[1]), np.asarray(rel[2])
+    c, s = np.cos(bh), np.sin(bh)
+    return bx + c * rx - s * ry, by + s * rx + c * ry, bh + rh
+
+
+def canonical(clip: Clip, frame: int = 0) -> Clip:
+    """The clip moved rigidly so the root at ``frame`` is at the floor origin, heading 0."""
+    xy, heading = clip.floor_trajectory()
+    moved = clip.transformed(0.0, -xy[frame])
+    return moved.transformed(-float(heading[frame]), (0.0, 0.0))
+
+
+def _landing_foot(contacts: np.ndarray, at_end: bool) -> int:
+    """The foot that has just landed at the first (or last) frame: its contact run is the newest."""
+    T = contacts.shape[0]
+    best, best_len = LEFT, None
+    for f in (LEFT, RIGHT):
+        runs = contact_runs(contacts[:, f])
+        if at_end:
+            run = next((r for r in runs if r[1] == T), None)
+            length = (run[1] - run[0]) if run else None
+            # Just landed at the end: the shortest run reaching the last frame.
+            if length is not None and (best_len is None or length < best_len):
+                best, best_len = f, length
+        else:
+            run = next((r for r in runs if r[0] == 0), None)
+            length = (run[1] - run[0]) if run else None
+            # Just landed at the start: the longest run from frame 0 (the other foot is about to lift).
+            if length is not None and (best_len is None or length > best_len):
+                best, best_len = f, length
+    return best
+
+
+@dataclass(frozen=True, eq=False)
+class Piece:
+    name: str
+    category: str
+    clip: Clip                 # canonical
+    contacts: np.ndarray       # (T, 2) bool, left/right
+    lead_in: int
+    lead_out: int
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        xy, heading = self.clip.floor_trajectory()
+        d = np.diff(xy, axis=0)
+        s = progress(self.clip)
+        object.__setattr__(self, "_d", d[:, 0] + 1j * d[:, 1])
+        object.__setattr__(self, "_s_mid", 0.5 * (s[1:] + s[:-1]))
+        object.__setattr__(self, "_end_heading", float(heading[-1] - heading[0]))
+        object.__setattr__(self, "length", float(np.abs(self._d).sum()))
+        # End poses on a fine bend grid, for searches that evaluate thousands of candidates.
+        ex, ey, eh = self.end_pose(BEND_TABLE)
+        object.__setattr__(self, "table_x", ex)
+        object.__setattr__(self, "table_y", ey)
+        object.__setattr__(self, "table_heading", eh)
+        object.__setattr__(self, "table_travel", self.travel_direction(True, BEND_TABLE))
+
+    def trajectory(self, r, every: int = 3):
+        """Root floor positions (complex x + iy) of every ``every``-th frame after bend ``r``: (len(r), n)."""
+        r = np.asarray(r, dtype=float)
+        z = np.cumsum(np.exp(1j * r[..., None] * self._s_mid) * self._d, axis=-1)
+        z = np.concatenate([np.zeros(r.shape + (1,), complex), z], axis=-1)
+        return z[..., ::every]
+
+    def end_pose_fast(self, r: float, sigma: float = 1.0):
+        """:meth:`end_pose` for one bend, interpolated in the precomputed table (error < 0.1 mm)."""
+        x = float(np.interp(r, BEND_TABLE, self.table_x)) * sigma
+        y = float(np.interp(r, BEND_TABLE, self.table_y)) * sigma
+        return x, y, self._end_heading + r
+
+    @property
+    def n_frames(self) -> int:
+        return self.clip.n_frames
+
+    @property
+    def duration(self) -> float:
+        return self.clip.duration
+
+    def end_pose(self, r=0.0, sigma=1.0):
+        """``(x, y, heading)`` of the last frame for bend ``r`` (= heading offset) and stride ``sigma``."""
+        r = np.asarray(r, dtype=float)
+        sigma = np.asarray(sigma, dtype=float)
+        z = np.exp(1j * r[..., None] * self._s_mid) @ self._d if self._d.size else np.zeros(r.shape)
+        z = z * sigma
+        return z.real, z.imag, self._end_heading + r
+
+    def travel_direction(self, at_end: bool, r=0.0, window_s: float = 0.5):
+        """Direction of the root's floor travel over ``window_s`` at the start or end (canonical frame)."""
+        xy, _ = self.clip.floor_trajectory()
+        k = max(1, min(len(xy) - 1, int(round(window_s * self.clip.fps))))
+        v = xy[-1] - xy[-1 - k] if at_end else xy[k] - xy[0]
+        base = math.atan2(v[1], v[0]) if np.linalg.norm(v) > 1e-6 else 0.0
+        return base + (np.asarray(r, dtype=float) if at_end else 0.0)
+
+    def realize(self, r: float = 0.0, h: float = None, sigma: float = 1.0) -> Clip:
+        h = r if h is None else h
+        clip = self.clip
+        if sigma != 1.0:
+            root = clip.root_translation.copy()
+            root[:, :2] *= sigma
+            clip = clip.replace(root_translation=root)
+        return deform(clip, r, h)
+
+
+def _touchdowns(contacts: np.ndarray) -> list:
+    """Frames (> 0) where a foot lands, in time order."""
+    return sorted(a for f in (LEFT, RIGHT) for a, _ in contact_runs(contacts[:, f]) if a > 0)
+
+
+def _travel_dirs(clip: Clip, window_s: float = 0.33) -> np.ndarray:
+    """Direction of floor travel over the ``window_s`` before each frame (after, for early frames)."""
+    xy, _ = clip.floor_trajectory()
+    k = max(1, int(round(window_s * clip.fps)))
+    v = np.empty_like(xy)
+    v[k:] = xy[k:] - xy[:-k]
+    v[:k] = xy[k] - xy[0] if len(xy) > k else xy[-1] - xy[0]
+    return np.arctan2(v[:, 1], v[:, 0])
+
+
+def _trim(clip: Clip, contacts: np.ndarray, departure: bool, tolerance=math.radians(6.0),
+          min_steps: int = 2):
+    """Cut a departure after its turn is done, or an arrival just before its turn starts.
+
+    Library departures end, and arrivals begin, with several steady steps so
+    they can be joined anywhere; synthesis needs them short (paper §5: two to
+    three steps of sharp turning) so the path in between is followed by walk
+    steps.  The cut is at a touchdown, keeping ``min_steps`` steps.
+    """
+    downs = _touchdowns(contacts)
+    if len(downs) <= min_steps:
+        return clip, contacts
+    travel = _travel_dirs(clip)
+    if departure:
+        final = travel[-1]
+        for t in downs[min_steps - 1:]:
+            if abs(wrap(travel[t] - final)) < tolerance:
+                return clip[: t + 1], contacts[: t + 1]
+        return clip, contacts
+    first = travel[downs[0]]
+    for t in reversed(downs[: len(downs) - min_steps]):
+        if abs(wrap(travel[t] - first)) < tolerance:
+            return clip[t:], contacts[t:]
+    return clip, contacts
+
+
+def _split_cycle(name, clip, contacts, meta):
+    """A cycle from a touchdown to the same foot's next touchdown → two steps."""
+    lead = _landing_foot(contacts, at_end=False)
+    other = 1 - lead
+    starts = [a for a, _ in contact_runs(contacts[:, other]) if a > 0]
+    if not starts:
+        return []
+    mid = starts[0]
+    _, heading = clip.floor_trajectory()
+    meta = dict(meta, cycle_turn=float(heading[-1] - heading[0]))
+    pieces = []
+    for k, (a, b) in enumerate(((0, mid + 1), (mid, clip.n_frames))):
+        part = clip[a:b]
+        c = contacts[a:b]
+        pieces.append(Piece(f"{name}/step{k}", "walk_step", canonical(part), c,
+                            lead if k == 0 else other, other if k == 0 else lead, dict(meta)))
+    return pieces
+
+
+@dataclass(frozen=True, eq=False)
+class LocomotionSet:
+    """The pieces of a motion library, by role in synthesis."""
+    departures: tuple
+    arrivals: tuple
+    steps: tuple
+    short_range: tuple
+    fps: float
+    skeleton: object
+    legs: tuple                 # ((hip, knee, ankle) names for left, right)
+
+    def gait_offsets(self):
+        """``(yaw, lateral)`` per foot: the root's pose at that foot's touchdown in steady walking.
+
+        The pelvis yaws and sways through the gait cycle, so at a left
+        touchdown it does not face exactly along the walking direction.  For a
+        straight step ending on foot ``f``, half its heading change is
+        ``yaw[f]`` (the two feet are symmetric), and half its sideways
+        displacement, measured across the walking direction, is ``lateral[f]``.
+        Path following aims each touchdown at ``path + these offsets``.
+        """
+        cache = self.__dict__.setdefault("_offsets_cache", {})
+        if not cache:
+            yaw, lat = np.zeros(2), np.zeros(2)
+            for f in (LEFT, RIGHT):
+                ends = [p for p in self.steps if p.lead_out == f]
+                straight = min(ends, key=lambda p: abs(p.meta["cycle_turn"]))
+                x, y, h = straight.end_pose()
+                yaw[f] = 0.5 * h
+                # Displacement seen from the walking direction (start heading minus its own offset).
+                c, s_ = math.cos(-0.5 * h), math.sin(-0.5 * h)
+                lat[f] = 0.5 * (s_ * x + c * y)
+            cache["v"] = (yaw, lat)
+        return cache["v"]
+
+    def steps_for(self, foot: int):
+        """Walk steps starting on ``foot``, with their end-pose tables stacked ``(P, len(BEND_TABLE))``."""
+        cache = self.__dict__.setdefault("_steps_cache", {})
+        if foot not in cache:
+            pieces = [p for p in self.steps if p.lead_in == foot]
+            cache[foot] = (pieces,
+                           np.array([p.table_x for p in pieces]).reshape(len(pieces), -1),
+                           np.array([p.table_y for p in pieces]).reshape(len(pieces), -1),
+                           np.array([p.table_heading for p in pieces]).reshape(len(pieces), -1))
+        return cache[foot]
+
+    @classmethod
+    def from_library(cls, library: MotionLibrary, legs) -> "LocomotionSet":
+        library.require("departure", "arrival", "walk_cycle")
+        fps = {c.clip.fps for c in library.clips if c.category in
+               ("departure", "arrival", "walk_cycle", "short_range")}
+        if len(fps) != 1:
+            raise LibraryError(f"locomotion clips must share one frame rate, found {sorted(fps)}")
+        deps, arrs, steps, short = [], [], [], []
+        for entry in library.clips:
+            if entry.category not in ("departure", "arrival", "walk_cycle", "short_range"):
+                continue
+            contacts = entry.annotations.get("contacts")
+            if contacts is None:
+                raise LibraryError(f"clip {entry.name!r} has no foot-contact annotation")
+            contacts = np.asarray(contacts, bool)
+            if entry.category == "walk_cycle":
+                steps.extend(_split_cycle(entry.name, entry.clip, contacts, entry.meta))
+                continue
+            clip = entry.clip
+            if entry.category in ("departure", "arrival"):
+                clip, contacts = _trim(clip, contacts, departure=entry.category == "departure")
+            piece = Piece(entry.name, entry.category, canonical(clip), contacts,
+                          _landing_foot(contacts, False), _landing_foot(contacts, True), dict(entry.meta))
+            {"departure": deps, "arrival": arrs, "short_range": short}[entry.category].append(piece)
+        if not steps:
+            raise LibraryError("motion library has walk cycles but none could be split into steps "
+                               "(no touchdown of the other foot inside a cycle)")
+        return cls(tuple(deps), tuple(arrs), tuple(steps), tuple(short), fps.pop(),
+                   library.skeleton, tuple(tuple(l) for l in legs))

@@ -1,0 +1,526 @@
+"""Locomotion synthesis along a planned path (paper §5).
+
+Contract
+--------
+``synthesize(locoset, path, start, goal) -> LocomotionResult``
+
+Inputs: a :class:`~.pieces.LocomotionSet` (prepared library), the path as a
+floor polyline from the start position to the goal position (navigation's
+any-angle path), the start pose and the goal pose as ``(x, y, heading)``
+(heading in radians, counter-clockwise from +X, the root's facing).
+
+Stages, each written below as one function:
+
+1. **Departure and arrival** — every departure clip, bent by a grid of
+   deformations, is placed at the exact start pose; every arrival clip is
+   placed so its last frame is the exact goal pose and its deformation moves
+   its first frame.  The pairs whose exit and entry lie on the path, facing
+   along it, with room between them, are ranked.
+2. **Walk steps** — from the departure's exit, walk-cycle steps (each cycle
+   split at the other foot's touchdown) are chosen one at a time, each bent
+   within bounds towards a look-ahead point on the path, until the arrival's
+   entry is near.
+3. **Transition** — one to three steps whose shape is found by inverse
+   blending: for each step, a blend of the two walk steps bracketing the
+   needed turn, a stride scale and a bend, solved by least squares so the
+   last step lands exactly on the arrival's entry pose with the right foot.
+4. **Short range** — when the path is too short for departure + arrival, a
+   short-range stepping clip is deformed to the goal; when no clip reaches it
+   within the deformation bounds, the nearest reachable stance is used and
+   the error reported.
+5. **Assembly** — pieces are joined at touchdowns: the next piece's root is
+   placed on the previous one's, the pose difference at the junction decays
+   smoothly over ``JOIN_BLEND_S`` (offset blending: continuous pose and
+   velocity), then :func:`~.footfix.plant_feet` restores every contact.
+
+Errors: :class:`LocomotionError` with one message saying what is missing
+(no path, a library without a category, a goal out of reach).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import quat
+from ..clip import Clip
+from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, deform, within_bounds
+from .footfix import plant_feet
+from .path import PathCurve
+from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
+
+__all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", "SIGMA_RANGE"]
+
+JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
+SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
+_BEND_GRID = np.linspace(-MAX_BEND, MAX_BEND, 41)
+
+
+class LocomotionError(ValueError):
+    """Locomotion cannot be synthesised; the message says which input is at fault."""
+
+
+@dataclass
+class _Placed:
+    piece: Piece
+    start: tuple                 # world root pose of the first frame
+    r: float = 0.0
+    h: float = None
+    sigma: float = 1.0
+    kind: str = ""
+
+    def end(self):
+        x, y, hd = self.piece.end_pose(self.r, self.sigma)
+        h = self.r if self.h is None else self.h
+        hd = hd - self.r + h
+        return tuple(float(v) for v in pose_compose(self.start, (x, y, hd)))
+
+    def world_clip(self) -> Clip:
+        clip = self.piece.realize(self.r, self.h, self.sigma)
+        return clip.transformed(self.start[2], self.start[:2])
+
+
+@dataclass
+class LocomotionResult:
+    clip: Clip
+    contacts: np.ndarray             # (T, 2)
+    segments: list                   # [(kind, clip name, first frame, last frame)]
+    mode: str                        # "regular", "short_range" or "none"
+    arrival_error_m: float
+    arrival_heading_error_deg: float
+    max_path_deviation_m: float
+    goal_reached: tuple              # (x, y, heading) actually reached
+    events: dict = field(default_factory=dict)      # name -> time (s)
+    warnings: list = field(default_factory=list)
+
+
+# -- 1. departure and arrival -------------------------------------------------
+def _departure_candidates(locoset, curve, start, top):
+    out = []
+    yaw_off, lat_off = locoset.gait_offsets()
+    for p in locoset.departures:
+        x, y, h = pose_compose(start, p.end_pose(_BEND_GRID))
+        s_e, _ = curve.project(np.stack([x, y], -1))
+        dist = _aim_error(curve, s_e, x, y, lat_off[p.lead_out])
+        err = wrap(h - yaw_off[p.lead_out] - curve.tangent_at(s_e))
+        # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
+        # direction matters more than a few centimetres sideways.
+        z = p.trajectory(_BEND_GRID) * np.exp(1j * start[2]) + complex(start[0], start[1])
+        dev = np.max(curve.project(np.stack([z.real, z.imag], -1))[1], axis=-1)
+        cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+        cost = np.where(s_e < curve.length - 0.05, cost, np.inf)
+        k = int(np.argmin(cost))
+        if np.isfinite(cost[k]):
+            out.append((float(cost[k]), _Placed(p, tuple(start), float(_BEND_GRID[k]), kind="departure"),
+                        float(s_e[k])))
+    out.sort(key=lambda t: t[0])
+    return out[:top]
+
+
+def _arrival_candidates(locoset, curve, goal, top):
+    out = []
+    yaw_off, lat_off = locoset.gait_offsets()
+    gx, gy, gh = goal
+    for p in locoset.arrivals:
+        ex, ey, eh = p.end_pose(_BEND_GRID)
+        h0 = gh - eh
+        c, s = np.cos(h0), np.sin(h0)
+        x0, y0 = gx - (c * ex - s * ey), gy - (s * ex + c * ey)
+        s_a, _ = curve.project(np.stack([x0, y0], -1))
+        dist = _aim_error(curve, s_a, x0, y0, lat_off[p.lead_in])
+        err = wrap(h0 - yaw_off[p.lead_in] - curve.tangent_at(s_a))
+        z = p.trajectory(_BEND_GRID) * np.exp(1j * h0)[:, None] + (x0 + 1j * y0)[:, None]
+        dev = np.max(curve.project(np.stack([z.real, z.imag], -1))[1], axis=-1)
+        cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+        cost = np.where(s_a > 0.05, cost, np.inf)
+        k = int(np.argmin(cost))
+        if np.isfinite(cost[k]):
+            start = (float(x0[k]), float(y0[k]), float(h0[k]))
+            out.append((float(cost[k]), _Placed(p, start, float(_BEND_GRID[k]), kind="arrival"),
+                        float(s_a[k])))
+    out.sort(key=lambda t: t[0])
+    return out[:top]
+
+
+# -- 2. walk steps --------------------------------------------------------------
+def _aim_error(curve, s, x, y, lateral):
+    """Distance from (x, y) to the path point at ``s`` shifted sideways by the gait's sway."""
+    q = curve.point_at(s)
+    t = curve.tangent_at(s)
+    qx = q[..., 0] - np.sin(t) * lateral
+    qy = q[..., 1] + np.cos(t) * lateral
+    return np.hypot(x - qx, y - qy)
+
+
+def _follow(locoset, curve, placed, foot, s_stop, mean_step):
+    """Greedy path following, one step at a time, each step bent towards the path ahead.
+
+    A step is scored at its touchdown: the root should be on the path (plus
+    the gait's sideways sway) and face along it (plus the gait's yaw at that
+    foot), so straight walking is chosen on straight paths.
+    """
+    steps = []
+    pose = placed.end()
+    grid = BEND_TABLE[::5]
+    penalty = 0.3 * (grid / MAX_BEND) ** 2
+    yaw_off, lat_off = locoset.gait_offsets()
+    for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
+        s_cur, _ = curve.project(np.array(pose[:2]))
+        if s_stop - s_cur < 2.2 * mean_step:
+            break
+        pieces, tx, ty, th = locoset.steps_for(foot)
+        if not pieces:
+            break
+        x, y, h = pose_compose(pose, (tx[:, ::5], ty[:, ::5], th[:, ::5]))
+        s_e, _ = curve.project(np.stack([x, y], -1))
+        f_out = 1 - foot
+        dist = _aim_error(curve, s_e, x, y, lat_off[f_out])
+        err = wrap(h - yaw_off[f_out] - curve.tangent_at(s_e))
+        cost = (dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
+        cost = np.where(s_e > s_cur + 0.02, cost, np.inf)
+        k = np.unravel_index(int(np.argmin(cost)), cost.shape)
+        if not np.isfinite(cost[k]):
+            break
+        step = _Placed(pieces[k[0]], pose, float(grid[k[1]]), kind="walk")
+        steps.append(step)
+        pose = step.end()
+        foot = step.piece.lead_out
+    return steps, pose, foot
+
+
+def _route(curve, dep, s_dep, arr, s_arr, locoset):
+    """The curve the walk steps follow: from the departure's exit, along the path, into the
+    arrival's entry along its own direction (both may sit beside the path)."""
+    yaw_off, _ = locoset.gait_offsets()
+    exit_pose = dep.end()
+    entry = arr.start
+    entry_dir = entry[2] - yaw_off[arr.piece.lead_in]
+    lead = min(0.6, 0.4 * max(s_arr - s_dep, 0.0))
+    inner = [curve.points[i] for i in range(len(curve.points))
+             if s_dep + 0.4 < curve.s[i] < s_arr - lead - 0.2]
+    approach = np.array(entry[:2]) - lead * np.array([math.cos(entry_dir), math.sin(entry_dir)])
+    pts = [np.array(exit_pose[:2])] + inner + [approach, np.array(entry[:2])]
+    return PathCurve(np.array(pts), smoothing=curve.smoothing)
+
+
+# -- 3. transition by inverse blending -----------------------------------------
+def _step_family(locoset, foot):
+    fam = sorted((p for p in locoset.steps if p.lead_in == foot), key=lambda p: p.end_pose()[2])
+    return fam, np.array([p.end_pose()[2] for p in fam])
+
+
+def _blend_pieces(a: Piece, b: Piece, alpha: float) -> Piece:
+    """A walk step between two steps of the same foot: time-normalised, root and joints blended."""
+    if alpha <= 1e-6 or a is b:
+        return a
+    if alpha >= 1.0 - 1e-6:
+        return b
+    n = a.n_frames
+    tb = np.linspace(0.0, b.clip.duration, n)
+    bc = b.clip.sample(tb)
+    root = (1.0 - alpha) * a.clip.root_translation + alpha * bc.root_translation
+    rots = quat.slerp(a.clip.rotations, bc.rotations, alpha)
+    clip = a.clip.replace(root_translation=root, rotations=rots)
+    return Piece(f"{a.name}~{b.name}@{alpha:.2f}", "walk_step", clip, a.contacts, a.lead_in,
+                 a.lead_out, dict(a.meta))
+
+
+class _StepFamily:
+    """The walk steps of one foot, sorted by turn, with their end-pose tables stacked.
+
+    ``end(turn, r, sigma)`` evaluates the blend of the two steps bracketing
+    ``turn`` (linear in the blend weight, linear in the table over ``r``),
+    vectorised over arrays of parameters.
+    """
+
+    def __init__(self, pieces):
+        self.pieces = sorted(pieces, key=lambda p: p.end_pose()[2])
+        self.turns = np.array([p.end_pose()[2] for p in self.pieces])
+        self.tx = np.array([p.table_x for p in self.pieces])
+        self.ty = np.array([p.table_y for p in self.pieces])
+        self.r0 = BEND_TABLE[0]
+        self.dr = BEND_TABLE[1] - BEND_TABLE[0]
+
+    def bracket(self, turn):
+        turn = np.asarray(turn, dtype=float)
+        if len(self.pieces) == 1:
+            return np.zeros(turn.shape, int), np.zeros(turn.shape)
+        k = np.clip(np.searchsorted(self.turns, turn) - 1, 0, len(self.pieces) - 2)
+        span = np.maximum(self.turns[k + 1] - self.turns[k], 1e-9)
+        return k, np.clip((turn - self.turns[k]) / span, 0.0, 1.0)
+
+    def end(self, turn, r, sigma):
+        k, alpha = self.bracket(turn)
+        k1 = np.minimum(k + 1, len(self.pieces) - 1)
+        u = np.clip((np.asarray(r, dtype=float) - self.r0) / self.dr, 0.0, len(BEND_TABLE) - 1.001)
+        i = u.astype(int)
+        f = u - i
+
+        def look(table, row):
+            return table[row, i] * (1.0 - f) + table[row, i + 1] * f
+
+        x = (1.0 - alpha) * look(self.tx, k) + alpha * look(self.tx, k1)
+        y = (1.0 - alpha) * look(self.ty, k) + alpha * look(self.ty, k1)
+        h = (1.0 - alpha) * self.turns[k] + alpha * self.turns[k1] + r
+        return x * sigma, y * sigma, h
+
+    def piece(self, turn):
+        k, alpha = self.bracket(turn)
+        k = int(k)
+        return _blend_pieces(self.pieces[k], self.pieces[min(k + 1, len(self.pieces) - 1)], float(alpha))
+
+
+def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step):
+    """Inverse blending of the last steps onto the arrival's entry pose (paper §5, [15]).
+
+    Every transition step blends the two walk steps of its foot that bracket a
+    turn value; the turn is set per leg (one value for each foot's steps),
+    with a stride scale and a bend shared by the steps.  A damped
+    Gauss-Newton solve (vectorised residuals, bounds by projection) puts the
+    last touchdown on the arrival's entry pose; light regularisation keeps
+    the blend close to unscaled, unbent steps.
+    """
+    gap = math.hypot(entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1])
+    most = max(4, int(math.ceil(gap / max(mean_step, 1e-3))) + 2)
+    options = [m for m in range(1, most + 1) if (foot if m % 2 == 0 else 1 - foot) == entry_foot]
+    m = min(options, key=lambda k: abs(k * mean_step - gap))
+    fams = {}
+    for f in (foot, 1 - foot):
+        pieces = [p for p in locoset.steps if p.lead_in == f]
+        if not pieces:
+            raise LocomotionError(f"motion library has no walk step starting on the "
+                                  f"{'left' if f == 0 else 'right'} foot")
+        fams[f] = _StepFamily(pieces)
+    feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
+    scale = np.array([0.01, 0.01, math.radians(1.0)])
+
+    def residuals(P):
+        """Residual rows for parameter rows P (N, 4): turn(foot), turn(other), sigma, bend."""
+        x = np.full(len(P), start_pose[0])
+        y = np.full(len(P), start_pose[1])
+        h = np.full(len(P), start_pose[2])
+        for f in feet:
+            rx, ry, rh = fams[f].end(P[:, 0] if f == foot else P[:, 1], P[:, 3], P[:, 2])
+            c, s_ = np.cos(h), np.sin(h)
+            x, y, h = x + c * rx - s_ * ry, y + s_ * rx + c * ry, h + rh
+        return np.stack([(x - entry_pose[0]) / scale[0], (y - entry_pose[1]) / scale[1],
+                         wrap(h - entry_pose[2]) / scale[2],
+                         0.3 * (P[:, 2] - 1.0) / 0.1, 0.3 * P[:, 3] / math.radians(10.0)], -1)
+
+    lo = np.array([fams[foot].turns[0], fams[1 - foot].turns[0], SIGMA_RANGE[0], -MAX_BEND])
+    hi = np.array([fams[foot].turns[-1], fams[1 - foot].turns[-1], SIGMA_RANGE[1], MAX_BEND])
+    # Coarse start: the best of a small grid, then damped Gauss-Newton.
+    g = [np.linspace(lo[i], hi[i], 5) for i in range(4)]
+    grid = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 4)
+    x = grid[int(np.argmin(np.sum(residuals(grid) ** 2, -1)))]
+    eps = np.array([1e-4, 1e-4, 1e-4, 1e-4])
+    lam = 1e-2
+    cost = float(np.sum(residuals(x[None]) ** 2))
+    for _ in range(30):
+        batch = np.vstack([x, x + np.diag(eps)])
+        R = residuals(batch)
+        J = (R[1:] - R[0]).T / eps
+        A = J.T @ J
+        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-9), -J.T @ R[0])
+        cand = np.clip(x + step, lo, hi)
+        c_new = float(np.sum(residuals(cand[None]) ** 2))
+        if c_new < cost:
+            x, cost, lam = cand, c_new, lam * 0.3
+            if np.max(np.abs(step)) < 1e-7:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    turns = {foot: x[0], 1 - foot: x[1]}
+    sigma, r = float(x[2]), float(x[3])
+    placed = []
+    pose = start_pose
+    for f in feet:
+        step = _Placed(fams[f].piece(turns[f]), tuple(float(v) for v in pose), r, sigma=sigma,
+                       kind="transition")
+        placed.append(step)
+        pose = step.end()
+    return placed, pose
+
+
+# -- 4. short range -------------------------------------------------------------
+def _short_range(locoset, start, goal):
+    if not locoset.short_range:
+        raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
+                              "library has no short_range clips")
+    c, s = math.cos(-start[2]), math.sin(-start[2])
+    dx, dy = goal[0] - start[0], goal[1] - start[1]
+    rel = np.array([c * dx - s * dy, s * dx + c * dy])
+    rel_h = float(wrap(goal[2] - start[2]))
+    best = None
+    for p in locoset.short_range:
+        ex, ey, eh = p.end_pose(0.0)
+        e = math.hypot(ex, ey)
+        if e > 0.05 and np.linalg.norm(rel) > 0.02:
+            r = float(wrap(math.atan2(rel[1], rel[0]) - math.atan2(ey, ex)))
+            x, y, _ = p.end_pose(r)
+            sigma = float(np.linalg.norm(rel) / max(math.hypot(x, y), 1e-9))
+        else:
+            r, sigma = 0.0, 1.0
+        h = float(wrap(rel_h - eh))
+        # Clamp into the bounds; what is left over is the stance error.
+        r_c = float(np.clip(r, -MAX_BEND, MAX_BEND))
+        h_c = float(np.clip(h, max(-MAX_TURN, r_c - MAX_SLIP), min(MAX_TURN, r_c + MAX_SLIP)))
+        sigma_c = float(np.clip(sigma, *SIGMA_RANGE))
+        placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
+        end = placed.end()
+        pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
+        head_err = abs(float(wrap(end[2] - goal[2])))
+        cost = pos_err / 0.02 + head_err / math.radians(3.0) + 0.1 * abs(r_c) + 0.1 * abs(sigma_c - 1.0)
+        if best is None or cost < best[0]:
+            best = (cost, placed, pos_err, head_err)
+    return best[1], best[2], best[3]
+
+
+# -- 5. assembly -----------------------------------------------------------------
+def _smooth_decay(n):
+    t = np.arange(1, n + 1) / (n + 1)
+    return 1.0 - t * t * (3.0 - 2.0 * t)
+
+
+def _join(placed_list, fps):
+    clips, contacts, segments = [], [], []
+    frame = 0
+    n_blend = max(1, int(round(JOIN_BLEND_S * fps)))
+    for k, pl in enumerate(placed_list):
+        clip = pl.world_clip()
+        c = pl.piece.contacts
+        if k > 0:
+            prev = clips[-1]
+            # Offset blending: the next piece starts in the previous pose and the
+            # difference decays smoothly, so pose and velocity stay continuous.
+            offset = quat.mul(prev.rotations[-1], quat.inv(clip.rotations[0]))
+            dz = prev.root_translation[-1, 2] - clip.root_translation[0, 2]
+            clip, c = clip[1:], c[1:]
+            n = min(n_blend, clip.n_frames)
+            w = np.zeros(clip.n_frames)
+            w[:n] = _smooth_decay(n)
+            rots = clip.rotations.copy()
+            rots = quat.mul(quat.slerp(quat.identity(rots.shape[:2]), np.broadcast_to(offset, rots.shape),
+                                       np.broadcast_to(w[:, None], rots.shape[:2])), rots)
+            # The root's yaw is placed exactly; keep only its tilt from the offset.
+            root = clip.root_translation.copy()
+            root[:, 2] += dz * w
+            clip = clip.replace(root_translation=root, rotations=rots)
+        segments.append((pl.kind, pl.piece.name, frame, frame + clip.n_frames - 1))
+        frame += clip.n_frames
+        clips.append(clip)
+        contacts.append(c)
+    return Clip.concatenate(clips), np.concatenate(contacts), segments
+
+
+def _result(locoset, placed_list, goal, mode, curve, warnings):
+    clip, contacts, segments = _join(placed_list, locoset.fps)
+    if mode == "regular":
+        clip = _land_on_goal(clip, segments, goal)
+    clip = plant_feet(clip, locoset.legs, contacts)
+    xy, heading = clip.floor_trajectory()
+    reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
+    dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0
+    events = {"departure_start": 0.0, "locomotion_end": clip.duration}
+    for kind, _, a, b in segments:
+        if kind == "departure":
+            events["departure_end"] = b / clip.fps
+        if kind == "arrival":
+            events["arrival_start"] = a / clip.fps
+    return LocomotionResult(
+        clip=clip, contacts=contacts, segments=segments, mode=mode,
+        arrival_error_m=math.hypot(reached[0] - goal[0], reached[1] - goal[1]),
+        arrival_heading_error_deg=abs(math.degrees(float(wrap(reached[2] - goal[2])))),
+        max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
+
+
+def synthesize(locoset: LocomotionSet, path, start, goal) -> LocomotionResult:
+    path = np.asarray(path, dtype=float)
+    if path.ndim != 2 or path.shape[0] < 1 or path.shape[1] < 2 or not np.all(np.isfinite(path)):
+        raise LocomotionError("path must be a list of at least one finite (x, y) point")
+    start = tuple(float(v) for v in start)
+    goal = tuple(float(v) for v in goal)
+    if len(start) != 3 or len(goal) != 3 or not all(map(math.isfinite, start + goal)):
+        raise LocomotionError("start and goal must be finite (x, y, heading) poses")
+    warnings = []
+    if math.hypot(path[0, 0] - start[0], path[0, 1] - start[1]) > 0.05 or \
+            math.hypot(path[-1, 0] - goal[0], path[-1, 1] - goal[1]) > 0.05:
+        raise LocomotionError("path must start at the start position and end at the goal position")
+    length = float(np.sum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1))) if len(path) > 1 else 0.0
+    mean_step = float(np.median([p.length for p in locoset.steps]))
+
+    if length > 0.5 * mean_step:
+        curve = PathCurve(path)
+        deps = _departure_candidates(locoset, curve, start, top=6)
+        arrs = _arrival_candidates(locoset, curve, goal, top=6)
+        pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
+                        if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
+        best = None
+        for _, dep, s_dep, arr, s_arr in pairs[:6]:
+            route = _route(curve, dep, s_dep, arr, s_arr, locoset)
+            steps, pose, foot = _follow(locoset, route, dep, dep.piece.lead_out, route.length, mean_step)
+            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step)
+            miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
+            miss_h = abs(float(wrap(end[2] - arr.start[2])))
+            score = miss / 0.01 + math.degrees(miss_h)
+            if best is None or score < best[0]:
+                best = (score, dep, steps, trans, end, arr, miss, miss_h)
+            if miss <= 0.02 and miss_h <= math.radians(3.0):
+                break
+        if best is not None:
+            _, dep, steps, trans, end, arr, miss, miss_h = best
+            if miss > 0.05 or miss_h > math.radians(8.0):
+                warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
+                                f"{math.degrees(miss_h):.1f}°; the arrival is bent to absorb it")
+            # The arrival is anchored at the goal; the transition's small miss is absorbed by
+            # placing the arrival where the transition landed and bending it onto the goal.
+            arr = _Placed(arr.piece, end, arr.r, kind="arrival")
+            return _result(locoset, [dep] + steps + trans + [arr], goal, "regular", curve, warnings)
+        if not locoset.short_range:
+            raise LocomotionError(f"no departure/arrival pair fits a {length:.2f} m path and the "
+                                  f"library has no short_range clips")
+    curve = PathCurve(path) if length > 1e-6 else None
+    if length < 0.02 and abs(float(wrap(goal[2] - start[2]))) < math.radians(2.0):
+        idle = locoset.short_range[0] if locoset.short_range else locoset.departures[0]
+        clip = canonical(idle.clip)[0:1].transformed(start[2], start[:2])
+        return LocomotionResult(clip, idle.contacts[:1], [], "none", 0.0, 0.0, 0.0, start,
+                                {"departure_start": 0.0, "locomotion_end": 0.0}, warnings)
+    placed, pos_err, head_err = _short_range(locoset, start, goal)
+    if pos_err > 0.02 or head_err > math.radians(3.0):
+        warnings.append(f"no short-range clip reaches the exact placement: nearest reachable stance "
+                        f"is {pos_err * 100:.1f} cm / {math.degrees(head_err):.1f}° away")
+    return _result(locoset, [placed], goal, "short_range", curve, warnings)
+
+
+def _land_on_goal(clip: Clip, segments, goal) -> Clip:
+    """Spread the arrival's small floor-pose error over its frames (a bounded deformation).
+
+    The arrival was placed on where the transition landed; this rotates and
+    shifts its frames progressively so the last frame is the exact goal pose.
+    """
+    a = next(seg for seg in segments if seg[0] == "arrival")[2]
+    xy, heading = clip.floor_trajectory()
+    dh = float(wrap(goal[2] - heading[-1]))
+    if math.hypot(goal[0] - xy[-1, 0], goal[1] - xy[-1, 1]) < 1e-5 and abs(dh) < 1e-5:
+        return clip
+    n = clip.n_frames - a
+    t = np.linspace(0.0, 1.0, n)
+    ramp = t * t * (3.0 - 2.0 * t)
+    root = clip.root_translation.copy()
+    rots = clip.rotations.copy()
+    # Rotate the tail about the arrival's first root position, then translate.
+    pivot = root[a, :2].copy()
+    yaw = dh * ramp
+    c, s = np.cos(yaw), np.sin(yaw)
+    rel = root[a:, :2] - pivot
+    root[a:, 0] = pivot[0] + c * rel[:, 0] - s * rel[:, 1]
+    root[a:, 1] = pivot[1] + s * rel[:, 0] + c * rel[:, 1]
+    root[a:, :2] += ramp[:, None] * (np.array(goal[:2]) - root[-1, :2])
+    rots[a:, 0] = quat.mul(quat.from_yaw(yaw), rots[a:, 0])
+    return clip.replace(root_translation=root, rotations=rots)

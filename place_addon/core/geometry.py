@@ -1,0 +1,520 @@
+"""Triangle-mesh queries in numpy: ray casts, closest points, sphere/capsule overlap.
+
+Contract
+--------
+Inputs are plain arrays in world units (metres). Nothing here knows about scenes,
+objects or Blender; ``scene.py`` and ``navigation.py`` map triangle indices back to
+objects.
+
+``TriangleBVH(vertices (n,3), triangles (m,3) int, leaf_size=8)``
+    Built once per mesh. A linear BVH: triangles are sorted along a Morton curve of
+    their centroids, cut into leaves of ``leaf_size`` consecutive triangles, and the
+    node boxes of a complete binary tree are reduced level by level. Build cost is
+    one sort plus O(m) array work. Every query below walks the tree breadth first
+    for the whole batch at once (one numpy pass per tree level), so a batch of k
+    queries costs O(depth) numpy calls, not O(k) Python calls. Triangle indices in
+    all results refer to the caller's ``triangles`` array (original order).
+
+    ``segment_hits(p0, p1)`` -> ``SegmentHits(segment, triangle, t)``
+        Every intersection of segment i (p0[i] -> p1[i]) with a triangle, ``t`` in
+        [0, 1] along the segment. Used for visibility through partial occluders.
+    ``ray_first_hit(origins, directions, max_distance=inf)`` -> ``RayHit``
+        Nearest hit per ray. ``directions`` need not be unit length: they are
+        normalised, so ``distance`` is in metres from the origin.
+    ``closest_points(points, max_distance=inf)`` -> ``Closest``
+        Nearest point on the mesh per query point; ``distance`` is inf and
+        ``triangle`` is -1 where nothing lies within ``max_distance``.
+    ``segments_distance(p0, p1, max_distance)`` -> (k,) array
+        Smallest distance from each segment to the mesh, inf where it exceeds the
+        (finite) ``max_distance``. A capsule of radius r overlaps the mesh iff this
+        is <= r.
+    ``spheres_overlap(centers, radii)`` / ``capsules_overlap(p0, p1, radii)`` -> bool (k,)
+
+Elementwise building blocks (broadcast over leading axes, brute-force reference
+for the tests and usable on their own):
+    ``closest_point_on_segment``, ``closest_point_on_triangle``,
+    ``segment_segment_distance``, ``segment_triangle_intersect``,
+    ``segment_triangle_distance``, ``triangle_areas``.
+
+Degenerate (zero-area) triangles are accepted everywhere: their distance is the
+distance to their edges and rays never hit them. The navigation module relies on
+this, because vertical walls project to zero-area triangles on the floor.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "TriangleBVH",
+    "SegmentHits",
+    "RayHit",
+    "Closest",
+    "closest_point_on_segment",
+    "closest_point_on_triangle",
+    "segment_segment_distance",
+    "segment_triangle_intersect",
+    "segment_triangle_distance",
+    "triangle_areas",
+]
+
+_TINY = 1e-300
+
+
+def _dot(a, b):
+    return (a * b).sum(axis=-1)
+
+
+def _cross(a, b):
+    # np.cross pays a large per-call overhead; the triangle kernels call it often
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def triangle_areas(a, b, c):
+    """Area of triangles (a, b, c), elementwise."""
+    return 0.5 * np.linalg.norm(_cross(b - a, c - a), axis=-1)
+
+
+def closest_point_on_segment(p, a, b):
+    """Closest point to p on segment ab and its parameter t in [0, 1]."""
+    ab = b - a
+    den = _dot(ab, ab)
+    t = np.where(den > 0.0, _dot(p - a, ab) / np.where(den > 0.0, den, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return a + ab * t[..., None], t
+
+
+def closest_point_on_triangle(p, a, b, c):
+    """Closest point to p on triangle abc (filled), and the distance.
+
+    Robust for degenerate triangles: the interior projection is used only when
+    the triangle has area; otherwise the answer comes from the three edges.
+    """
+    p, a, b, c = np.broadcast_arrays(p, a, b, c)
+    best, _ = closest_point_on_segment(p, a, b)
+    best_d2 = _dot(p - best, p - best)
+    for u, v in ((b, c), (c, a)):
+        q, _ = closest_point_on_segment(p, u, v)
+        d2 = _dot(p - q, p - q)
+        closer = d2 < best_d2
+        best = np.where(closer[..., None], q, best)
+        best_d2 = np.where(closer, d2, best_d2)
+    n = _cross(b - a, c - a)
+    nn = _dot(n, n)
+    scale = _dot(b - a, b - a) * _dot(c - a, c - a)
+    nondeg = nn > 1e-14 * scale
+    proj = p - n * (_dot(p - a, n) / np.where(nondeg, nn, 1.0))[..., None]
+    inside = (
+        nondeg
+        & (_dot(_cross(b - a, proj - a), n) >= 0.0)
+        & (_dot(_cross(c - b, proj - b), n) >= 0.0)
+        & (_dot(_cross(a - c, proj - c), n) >= 0.0)
+    )
+    best = np.where(inside[..., None], proj, best)
+    return best, np.linalg.norm(p - best, axis=-1)
+
+
+def segment_segment_distance(p0, p1, q0, q1):
+    """Smallest distance between segments p0p1 and q0q1 (Ericson 5.1.9), elementwise."""
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = _dot(d1, d1)
+    e = _dot(d2, d2)
+    f = _dot(d2, r)
+    c = _dot(d1, r)
+    b = _dot(d1, d2)
+    eps = 1e-18
+    a_ok = a > eps
+    e_ok = e > eps
+    a_s = np.where(a_ok, a, 1.0)
+    e_s = np.where(e_ok, e, 1.0)
+    denom = a * e - b * b
+    par_ok = denom > 1e-12 * a * e
+    s = np.where(par_ok, np.clip((b * f - c * e) / np.where(par_ok, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / e_s
+    s = np.where(t < 0.0, np.clip(-c / a_s, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a_s, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # degenerate segments collapse to points
+    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / a_s, 0.0, 1.0), s))
+    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / e_s, 0.0, 1.0), t))
+    diff = (p0 + d1 * s[..., None]) - (q0 + d2 * t[..., None])
+    return np.linalg.norm(diff, axis=-1)
+
+
+def segment_triangle_intersect(p0, p1, a, b, c):
+    """Möller–Trumbore for segments: (hit, t) with t in [0, 1] along p0 -> p1.
+
+    Segments parallel to the triangle's plane (including coplanar ones) and
+    degenerate triangles never hit.
+    """
+    d = p1 - p0
+    e1 = b - a
+    e2 = c - a
+    h = _cross(d, e2)
+    det = _dot(e1, h)
+    scale = np.linalg.norm(e1, axis=-1) * np.linalg.norm(e2, axis=-1) * np.linalg.norm(d, axis=-1)
+    ok = np.abs(det) > 1e-12 * scale
+    inv = 1.0 / np.where(ok, det, 1.0)
+    s = p0 - a
+    u = _dot(s, h) * inv
+    q = _cross(s, e1)
+    v = _dot(d, q) * inv
+    t = _dot(e2, q) * inv
+    hit = ok & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t >= 0.0) & (t <= 1.0)
+    return hit, np.where(hit, t, np.inf)
+
+
+def segment_triangle_distance(p0, p1, a, b, c):
+    """Smallest distance between segment p0p1 and the filled triangle abc."""
+    p0, p1, a, b, c = np.broadcast_arrays(p0, p1, a, b, c)
+    _, d = closest_point_on_triangle(p0, a, b, c)
+    d = np.minimum(d, closest_point_on_triangle(p1, a, b, c)[1])
+    for u, v in ((a, b), (b, c), (c, a)):
+        d = np.minimum(d, segment_segment_distance(p0, p1, u, v))
+    hit, _ = segment_triangle_intersect(p0, p1, a, b, c)
+    return np.where(hit, 0.0, d)
+
+
+@dataclass(frozen=True)
+class SegmentHits:
+    """All segment/triangle intersections: parallel arrays, one row per hit."""
+
+    segment: np.ndarray  # (h,) int, index of the query segment
+    triangle: np.ndarray  # (h,) int, index into the caller's triangles
+    t: np.ndarray  # (h,) float in [0, 1] along the segment
+
+
+@dataclass(frozen=True)
+class RayHit:
+    hit: np.ndarray  # (k,) bool
+    distance: np.ndarray  # (k,) metres along the normalised ray, inf where no hit
+    triangle: np.ndarray  # (k,) int, -1 where no hit
+    point: np.ndarray  # (k, 3), nan where no hit
+
+
+@dataclass(frozen=True)
+class Closest:
+    distance: np.ndarray  # (k,) inf where nothing within max_distance
+    point: np.ndarray  # (k, 3), nan where nothing within max_distance
+    triangle: np.ndarray  # (k,) int, -1 where nothing within max_distance
+
+
+def _split_long(a, b, c, src, fraction):
+    """Bisect triangles longer than ``fraction`` of the mesh diagonal and 4x the median.
+
+    Big triangles (walls, floors) would otherwise inflate the boxes of every leaf
+    they share with small ones. ``src`` maps each piece to its original triangle.
+    """
+    lo = np.minimum(np.minimum(a, b), c).min(axis=0)
+    hi = np.maximum(np.maximum(a, b), c).max(axis=0)
+    e0 = np.sqrt(np.max([np.sum((b - a) ** 2, 1), np.sum((c - b) ** 2, 1), np.sum((a - c) ** 2, 1)], axis=0))
+    # only outliers are split: many pieces of a wall cost more than they save
+    limit = max(fraction * float(np.linalg.norm(hi - lo)), 4.0 * float(np.median(e0)))
+    if not limit > 0.0:
+        return a, b, c, src
+    done = []
+    for _ in range(24):
+        e = np.stack([np.sum((b - a) ** 2, 1), np.sum((c - b) ** 2, 1), np.sum((a - c) ** 2, 1)], axis=1)
+        longest = e.argmax(axis=1)
+        big = e.max(axis=1) > limit * limit
+        done.append((a[~big], b[~big], c[~big], src[~big]))
+        if not big.any():
+            break
+        a, b, c, src, longest = a[big], b[big], c[big], src[big], longest[big]
+        # rotate so that the longest edge is (a, b), then split it at its midpoint
+        r1 = longest == 1
+        r2 = longest == 2
+        a, b, c = (np.where(r1[:, None], b, np.where(r2[:, None], c, a)),
+                   np.where(r1[:, None], c, np.where(r2[:, None], a, b)),
+                   np.where(r1[:, None], a, np.where(r2[:, None], b, c)))
+        mid = (a + b) * 0.5
+        a, b, c, src = np.concatenate([a, mid]), np.concatenate([mid, b]), np.concatenate([c, c]), np.concatenate([src, src])
+    else:
+        done.append((a, b, c, src))
+    return tuple(np.concatenate([d[i] for d in done]) for i in range(4))
+
+
+def _morton3(q):
+    """Interleave the low 10 bits of three integer arrays into a 30-bit code."""
+
+    def spread(x):
+        x = x.astype(np.uint32) & 0x3FF
+        x = (x | (x << 16)) & 0x030000FF
+        x = (x | (x << 8)) & 0x0300F00F
+        x = (x | (x << 4)) & 0x030C30C3
+        x = (x | (x << 2)) & 0x09249249
+        return x
+
+    return spread(q[:, 0]) | (spread(q[:, 1]) << 1) | (spread(q[:, 2]) << 2)
+
+
+def _as_points(x, name):
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (k, 3), got {np.shape(x)}")
+    return arr
+
+
+def _per_query(values, k):
+    arr = np.asarray(values, dtype=np.float64)
+    return np.broadcast_to(arr, (k,)).copy() if arr.ndim == 0 else arr.reshape(k)
+
+
+def _slab(o, inv, lo, hi):
+    """Segment o + t*d, t in [0, 1], against boxes; all arrays axis-major (3, n)."""
+    t1 = (lo - o) * inv
+    t2 = (hi - o) * inv
+    a = np.minimum(t1, t2)
+    b = np.maximum(t1, t2)
+    tmin = np.maximum(np.maximum(a[0], a[1]), a[2])
+    tmax = np.minimum(np.minimum(b[0], b[1]), b[2])
+    return (tmax >= np.maximum(tmin, 0.0)) & (tmin <= 1.0)
+
+
+class TriangleBVH:
+    """Bounding-volume hierarchy over a triangle soup. See the module contract."""
+
+    def __init__(self, vertices, triangles, leaf_size: int = 8, split_fraction: float = 0.0):
+        v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        f = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        if leaf_size < 1:
+            raise ValueError("leaf_size must be >= 1")
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError("triangle index out of range")
+        self.leaf_size = int(leaf_size)
+        m = len(f)
+        self.n_triangles = m
+        if m == 0:
+            self.order = np.zeros(0, dtype=np.int64)
+            self.a = self.b = self.c = np.zeros((0, 3))
+            self._tlo = self._thi = np.zeros((0, 3))
+            self.depth = 0
+            self._lo = [np.full((3, 1), np.nan)]
+            self._hi = [np.full((3, 1), np.nan)]
+            self.bounds = (np.full(3, np.nan), np.full(3, np.nan))
+            return
+        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        src = np.arange(m)
+        if split_fraction:
+            a, b, c, src = _split_long(a, b, c, src, split_fraction)
+        m = len(a)
+        tlo = np.minimum(np.minimum(a, b), c)
+        thi = np.maximum(np.maximum(a, b), c)
+        cen = (tlo + thi) * 0.5
+        lo, hi = cen.min(axis=0), cen.max(axis=0)
+        span = np.where(hi - lo > 0.0, hi - lo, 1.0)
+        q = np.floor((cen - lo) / span * 1023.0).astype(np.int64)
+        # size classes first, Morton order within: large triangles (walls, floors)
+        # get leaves of their own instead of inflating the boxes of small ones
+        ext = np.sqrt(((thi - tlo) ** 2).sum(axis=1))
+        ref = max(float(np.median(ext)), 1e-12)
+        size_class = np.clip(np.floor(np.log2(np.maximum(ext / ref, 1.0)) / 2.0), 0, 3).astype(np.int64)
+        order = np.argsort((size_class << 30) | _morton3(q).astype(np.int64), kind="stable")
+        # order maps sorted (possibly split) triangles to the caller's indices
+        self.order = src[order]
+        self._n_pieces = m
+        self.a, self.b, self.c = a[order], b[order], c[order]
+        tlo, thi = tlo[order], thi[order]
+        # boxes are stored axis-major (3, n): per-axis rows keep the kernels 1-D
+        self._tlo, self._thi = np.ascontiguousarray(tlo.T), np.ascontiguousarray(thi.T)
+        n_leaf = -(-m // self.leaf_size)
+        depth = int(np.ceil(np.log2(n_leaf))) if n_leaf > 1 else 0
+        starts = np.arange(n_leaf) * self.leaf_size
+        leaf_lo = np.full((1 << depth, 3), np.nan)
+        leaf_hi = np.full((1 << depth, 3), np.nan)
+        leaf_lo[:n_leaf] = np.minimum.reduceat(tlo, starts, axis=0)
+        leaf_hi[:n_leaf] = np.maximum.reduceat(thi, starts, axis=0)
+        los, his = [leaf_lo], [leaf_hi]
+        for _ in range(depth):
+            # fmin/fmax ignore the NaN boxes of empty padding nodes
+            los.append(np.fmin(los[-1][0::2], los[-1][1::2]))
+            his.append(np.fmax(his[-1][0::2], his[-1][1::2]))
+        self._lo = [np.ascontiguousarray(x.T) for x in los[::-1]]
+        self._hi = [np.ascontiguousarray(x.T) for x in his[::-1]]
+        self.depth = depth
+        self.bounds = (self._lo[0][:, 0].copy(), self._hi[0][:, 0].copy())
+        # nearest centroids give a tight starting bound for closest-point queries
+        self._centroids = cKDTree((self.a + self.b + self.c) / 3.0)
+
+    # -- traversal -------------------------------------------------------------
+    def _candidates(self, k, box_test, prune=None):
+        """(query, sorted-triangle) pairs whose leaf boxes pass ``box_test``.
+
+        ``box_test(q, lo, hi) -> bool mask`` gets boxes as (3, n) arrays and must be
+        False for NaN boxes.
+        ``prune(q, lo, hi, keep)`` may tighten per-query bounds and return a new mask.
+        """
+        if self.n_triangles == 0 or k == 0:
+            e = np.zeros(0, dtype=np.int64)
+            return e, e
+        q = np.arange(k, dtype=np.int64)
+        node = np.zeros(k, dtype=np.int64)
+        for level in range(self.depth + 1):
+            lo = self._lo[level][:, node]
+            hi = self._hi[level][:, node]
+            keep = box_test(q, lo, hi)
+            if prune is not None:
+                keep = prune(q, lo, hi, keep)
+            q, node = q[keep], node[keep]
+            if level < self.depth:
+                q = np.repeat(q, 2)
+                node = np.repeat(node * 2, 2)
+                node[1::2] += 1
+        first = node * self.leaf_size
+        count = np.minimum(first + self.leaf_size, self._n_pieces) - first
+        qq = np.repeat(q, count)
+        offs = np.arange(qq.size) - np.repeat(np.cumsum(count) - count, count)
+        tri = np.repeat(first, count) + offs
+        # the same test on each triangle's own box is cheap and culls most pairs
+        keep = box_test(qq, self._tlo[:, tri], self._thi[:, tri])
+        return qq[keep], tri[keep]
+
+    # -- queries ---------------------------------------------------------------
+    def segment_hits(self, p0, p1) -> SegmentHits:
+        p0 = _as_points(p0, "p0")
+        p1 = _as_points(p1, "p1")
+        k = len(p0)
+        d = p1 - p0
+        inv = (1.0 / np.where(np.abs(d) < _TINY, _TINY, d)).T.copy()
+        o = p0.T.copy()
+
+        def box_test(q, lo, hi):
+            return _slab(o[:, q], inv[:, q], lo, hi)
+
+        with np.errstate(over="ignore", invalid="ignore"):
+            qq, tri = self._candidates(k, box_test)
+        hit, t = segment_triangle_intersect(p0[qq], p1[qq], self.a[tri], self.b[tri], self.c[tri])
+        seg, orig, t = qq[hit], self.order[tri[hit]], t[hit]
+        if seg.size and self._n_pieces != self.n_triangles:
+            # a hit on an edge shared by split pieces is one hit of the original triangle
+            _, first = np.unique(seg * self.n_triangles + orig, return_index=True)
+            seg, orig, t = seg[first], orig[first], t[first]
+        return SegmentHits(segment=seg, triangle=orig, t=t)
+
+    def ray_first_hit(self, origins, directions, max_distance=np.inf) -> RayHit:
+        o = _as_points(origins, "origins")
+        d = _as_points(directions, "directions")
+        k = len(o)
+        norm = np.linalg.norm(d, axis=1)
+        if np.any(norm <= 0.0):
+            raise ValueError("directions: zero-length direction")
+        d = d / norm[:, None]
+        reach = _per_query(max_distance, k)
+        if self.n_triangles:
+            lo, hi = self.bounds
+            far = np.linalg.norm(o - (lo + hi) * 0.5, axis=1) + np.linalg.norm(hi - lo) + 1.0
+            reach = np.minimum(reach, far)
+        else:
+            reach = np.minimum(reach, 1.0)
+        hits = self.segment_hits(o, o + d * reach[:, None])
+        dist = np.full(k, np.inf)
+        tri = np.full(k, -1, dtype=np.int64)
+        if hits.segment.size:
+            order = np.lexsort((hits.t, hits.segment))
+            seg = hits.segment[order]
+            first = np.r_[True, seg[1:] != seg[:-1]]
+            s = seg[first]
+            dist[s] = hits.t[order][first] * reach[s]
+            tri[s] = hits.triangle[order][first]
+        hit = tri >= 0
+        point = np.where(hit[:, None], o + d * np.where(hit, dist, 0.0)[:, None], np.nan)
+        return RayHit(hit=hit, distance=dist, triangle=tri, point=point)
+
+    def closest_points(self, points, max_distance=np.inf) -> Closest:
+        p = _as_points(points, "points")
+        k = len(p)
+        ub2 = _per_query(max_distance, k) ** 2
+        if self.n_triangles and k:
+            nk = min(4, self.n_triangles)
+            _, near = self._centroids.query(p, k=nk)
+            near = near.reshape(k, nk)
+            _, dn = closest_point_on_triangle(p[:, None, :], self.a[near], self.b[near], self.c[near])
+            ub2 = np.minimum(ub2, dn.min(axis=1) ** 2 * (1.0 + 1e-9) + 1e-18)
+
+        pt = p.T.copy()
+
+        def gap2(q, lo, hi):
+            x = pt[:, q]
+            g = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+            return g[0] * g[0] + g[1] * g[1] + g[2] * g[2]
+
+        def box_test(q, lo, hi):
+            return gap2(q, lo, hi) <= ub2[q]
+
+        def prune(q, lo, hi, keep):
+            # every non-empty box holds a triangle no farther than its farthest corner
+            x = pt[:, q]
+            far = np.maximum(np.abs(x - lo), np.abs(x - hi))
+            far2 = far[0] * far[0] + far[1] * far[1] + far[2] * far[2]
+            ok = keep & np.isfinite(far2)
+            np.minimum.at(ub2, q[ok], far2[ok])
+            return keep & (gap2(q, lo, hi) <= ub2[q])
+
+        with np.errstate(invalid="ignore"):
+            qq, tri = self._candidates(k, box_test, prune)
+        cp, dd = closest_point_on_triangle(p[qq], self.a[tri], self.b[tri], self.c[tri])
+        dist = np.full(k, np.inf)
+        best_tri = np.full(k, -1, dtype=np.int64)
+        point = np.full((k, 3), np.nan)
+        lim = _per_query(max_distance, k)
+        if qq.size:
+            order = np.lexsort((dd, qq))
+            qs = qq[order]
+            first = np.r_[True, qs[1:] != qs[:-1]]
+            sel = order[first]
+            within = dd[sel] <= lim[qq[sel]]
+            sel = sel[within]
+            dist[qq[sel]] = dd[sel]
+            best_tri[qq[sel]] = self.order[tri[sel]]
+            point[qq[sel]] = cp[sel]
+        return Closest(distance=dist, point=point, triangle=best_tri)
+
+    def segments_distance(self, p0, p1, max_distance) -> np.ndarray:
+        p0 = _as_points(p0, "p0")
+        p1 = _as_points(p1, "p1")
+        k = len(p0)
+        lim = _per_query(max_distance, k)
+        if not np.all(np.isfinite(lim)):
+            raise ValueError("segments_distance needs a finite max_distance")
+        slo = (np.minimum(p0, p1) - lim[:, None]).T.copy()
+        shi = (np.maximum(p0, p1) + lim[:, None]).T.copy()
+        d = p1 - p0
+        inv = (1.0 / np.where(np.abs(d) < _TINY, _TINY, d)).T.copy()
+        o = p0.T.copy()
+
+        def box_test(q, lo, hi):
+            # cheap AABB overlap first, then the segment against the box grown by lim
+            a, b = slo[:, q], shi[:, q]
+            ok = (lo <= b) & (hi >= a)
+            ok = ok[0] & ok[1] & ok[2]
+            g = lim[q]
+            return ok & _slab(o[:, q], inv[:, q], lo - g, hi + g)
+
+        with np.errstate(over="ignore", invalid="ignore"):
+            qq, tri = self._candidates(k, box_test)
+        out = np.full(k, np.inf)
+        if qq.size:
+            dd = segment_triangle_distance(p0[qq], p1[qq], self.a[tri], self.b[tri], self.c[tri])
+            np.minimum.at(out, qq, dd)
+        out[out > lim] = np.inf
+        return out
+
+    def spheres_overlap(self, centers, radii) -> np.ndarray:
+        c = _as_points(centers, "centers")
+        r = _per_query(radii, len(c))
+        return self.closest_points(c, max_distance=r).distance <= r
+
+    def capsules_overlap(self, p0, p1, radii) -> np.ndarray:
+        p0 = _as_points(p0, "p0")
+        r = _per_query(radii, len(p0))
+        return self.segments_distance(p0, p1, r) <= r

@@ -1,0 +1,613 @@
+"""Clearance-aware floor navigation: one field from the start, exact-clearance paths.
+
+Contract
+--------
+The character is a vertical cylinder of radius ``body_radius`` (default 0.25 m) that
+must keep at least that distance from the floor footprint of the walking obstacles
+(``SceneModel.walk_obstacles_2d``: the blocking geometry between step height and body
+height, projected to the floor). Distances to the footprint are exact (point/segment
+to triangle, ``geometry.TriangleBVH`` on the z = 0 plane).
+
+``build_nav_grid(obstacles_2d, lo, hi, body_radius, cell) -> NavGrid`` (one-time, per
+scene and radius), or ``nav_grid_for_scene(scene, ...)``.
+    A grid of cell centres over [lo, hi]. A cell is free when the exact clearance of
+    its centre is at least ``body_radius + cell**2 / (4 * body_radius)``. The extra
+    margin is the sagitta of a chord of length cell*sqrt(2) on a circle of radius
+    ``body_radius``: it guarantees that the straight step between two adjacent free
+    centres keeps the full clearance, so every grid path is collision-free as drawn.
+    Free cells are joined 8-connected into a graph for Dijkstra.
+
+``reach_from(grid, start_xy) -> ReachField`` (one query per start).
+    One Dijkstra from the start over 2x2 blocks of free cells (a quarter of the
+    nodes; every pair of cells in a block is adjacent, so block connectivity is
+    exactly cell connectivity): reachability and geodesic length to every free
+    cell. Never raises for a bad start: ``ok`` is False and ``reason`` says why.
+``ReachField.query(points) -> Reachability``
+    For all goals at once: reachable, path length estimate (8-connected block
+    metric: a few percent plus about one block above the true shortest length)
+    and a reason for every unreachable goal.
+``ReachField.path_to(goal) -> PathResult`` and ``plan_path(grid, start, goal)``
+    A fine-cell Dijkstra tree (once per field, bounded by the block estimate),
+    then the grid path string-pulled into an any-angle polyline: every shortcut is
+    accepted only after an exact segment-clearance check, so
+    ``PathResult.min_clearance >= body_radius`` whenever ``ok``.
+
+Unreachable goals are results (``ok = False`` with a reason), not exceptions.
+Points are floor (x, y) in metres, world frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from .geometry import TriangleBVH
+
+__all__ = [
+    "NavGrid",
+    "ReachField",
+    "Reachability",
+    "PathResult",
+    "build_nav_grid",
+    "nav_grid_for_scene",
+    "reach_from",
+    "plan_path",
+]
+
+_NEIGHBOURS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, np.sqrt(2.0)), (1, -1, np.sqrt(2.0)))
+
+
+def _xyz(p):
+    p = np.atleast_2d(np.asarray(p, dtype=np.float64))
+    return np.c_[p[:, :2], np.zeros(len(p))]
+
+
+@dataclass(frozen=True)
+class PathResult:
+    ok: bool
+    reason: str  # empty when ok
+    points: np.ndarray  # (n, 2) polyline from start to goal; empty when not ok
+    length: float  # metres, inf when not ok
+    min_clearance: float  # exact smallest distance to the footprint along the polyline,
+    # computed up to body_radius + 2 cells (inf when the whole path is farther)
+
+
+@dataclass(frozen=True)
+class Reachability:
+    reachable: np.ndarray  # (k,) bool
+    length: np.ndarray  # (k,) metres (grid-metric estimate), inf when unreachable
+    reason: tuple  # (k,) str, "" when reachable
+    node: np.ndarray  # (k,) grid node the goal connects to, -1 when unreachable
+
+
+@dataclass(frozen=True, eq=False)
+class NavGrid:
+    origin: np.ndarray  # (2,) world xy of the centre of cell [0, 0]
+    cell: float
+    shape: tuple  # (ny, nx); cell [iy, ix] is centred at origin + (ix, iy) * cell
+    body_radius: float
+    clearance: np.ndarray  # (ny, nx) exact centre clearance, inf beyond clearance_cap
+    clearance_cap: float
+    free: np.ndarray  # (ny, nx) bool
+    labels: np.ndarray  # (ny, nx) int connected component of free cells, 0 where blocked
+    obstacles: TriangleBVH  # footprint triangles on z = 0
+    node_of: np.ndarray  # (ny, nx) int graph node, -1 where blocked
+    node_cells: np.ndarray  # (N, 2) int (iy, ix) of each node
+    graph: csr_matrix  # (N, N) symmetric step lengths in metres
+    coarse_of_node: np.ndarray  # (N,) 2x2-block node of each fine node
+    coarse_centers: np.ndarray  # (Nc, 2) world xy of each block's centre
+    coarse_graph: csr_matrix  # (Nc, Nc) block adjacency, centre-to-centre lengths
+    coarse_offset: np.ndarray  # (N,) distance from each cell centre to its block centre
+
+    @property
+    def free_margin(self) -> float:
+        return self.cell**2 / (4.0 * self.body_radius)
+
+    def centers(self, iy, ix) -> np.ndarray:
+        return self.origin + np.stack([np.asarray(ix), np.asarray(iy)], axis=-1) * self.cell
+
+    def cell_of(self, points) -> np.ndarray:
+        """(k, 2) int (iy, ix) of the cell containing each point (may lie outside)."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        ij = np.floor((p - self.origin) / self.cell + 0.5).astype(np.int64)
+        return ij[:, ::-1]
+
+    def inside(self, cells) -> np.ndarray:
+        return (cells[:, 0] >= 0) & (cells[:, 0] < self.shape[0]) & (cells[:, 1] >= 0) & (cells[:, 1] < self.shape[1])
+
+    def point_clearance(self, points, cap: float | None = None) -> np.ndarray:
+        """Exact distance from floor points to the footprint (inf beyond ``cap``)."""
+        cap = self.clearance_cap if cap is None else cap
+        return self.obstacles.closest_points(_xyz(points), max_distance=cap).distance
+
+    def segments_clearance(self, p0, p1, cap: float | None = None) -> np.ndarray:
+        """Exact smallest distance from floor segments to the footprint (inf beyond cap)."""
+        cap = self.clearance_cap if cap is None else cap
+        return self.obstacles.segments_distance(_xyz(p0), _xyz(p1), cap)
+
+    def _bounds(self, points):
+        """Lower and upper bounds on the exact clearance of points, from the grid.
+
+        Clearance is 1-Lipschitz, so the exact value c at a cell centre brackets it
+        within the distance to that centre; the best of the four surrounding centres
+        is used. Points with no surrounding centre in the grid get (-inf, inf).
+        """
+        rel = (points[:, :2] - self.origin) / self.cell
+        base = np.floor(rel).astype(np.int64)
+        lb = np.full(len(points), -np.inf)
+        ub = np.full(len(points), np.inf)
+        ny, nx = self.shape
+        for dy in (0, 1):
+            for dx in (0, 1):
+                ix = base[:, 0] + dx
+                iy = base[:, 1] + dy
+                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+                c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
+                off = np.hypot(rel[:, 0] - ix, rel[:, 1] - iy) * self.cell
+                lb = np.where(ok, np.maximum(lb, np.minimum(c, self.clearance_cap) - off), lb)
+                ub = np.where(ok, np.minimum(ub, c + off), ub)
+        return lb, ub
+
+    def points_clear(self, points) -> np.ndarray:
+        """True where a point keeps at least ``body_radius`` clearance (exact)."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        r = self.body_radius
+        lb, ub = self._bounds(p)
+        ok = lb >= r
+        unsure = ~ok & (ub >= r)
+        if unsure.any():
+            ok[unsure] = self.point_clearance(p[unsure], r) >= r * (1.0 - 1e-9)
+        return ok
+
+    def _segment_samples(self, p0, p1):
+        """Samples every half cell along each segment with their clearance bounds."""
+        k = len(p0)
+        step = 0.5 * self.cell
+        length = np.linalg.norm(p1 - p0, axis=1)
+        n = np.ceil(length / step).astype(np.int64) + 1
+        seg = np.repeat(np.arange(k), n)
+        start = np.cumsum(n) - n
+        t = (np.arange(seg.size) - start[seg]) / np.maximum(n[seg] - 1, 1)
+        pts = p0[seg] + (p1 - p0)[seg] * t[:, None]
+        lb, ub = self._bounds(pts)
+        # every point of a segment is within half a step of one of its samples
+        return seg, start, n, t, lb - 0.25 * self.cell, ub
+
+    def polyline_clearance(self, points) -> float:
+        """Exact smallest clearance along a polyline, up to body_radius + 2 cells
+        (inf beyond). Exact distances are taken only where the grid bounds say the
+        minimum can be."""
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        cap = self.body_radius + 2.0 * self.cell
+        if len(pts) == 1:
+            return float(self.point_clearance(pts, cap)[0])
+        p0, p1 = pts[:-1], pts[1:]
+        seg, start, n, t, lb, ub = self._segment_samples(p0, p1)
+        cand = np.nonzero(lb <= min(float(ub.min()), cap))[0]
+        if cand.size == 0:
+            return np.inf
+        s_id = seg[cand]
+        lo_i = np.maximum(cand - 1, start[s_id])
+        hi_i = np.minimum(cand + 1, start[s_id] + n[s_id] - 1)
+        a = p0[s_id] + (p1 - p0)[s_id] * t[lo_i][:, None]
+        b = p0[s_id] + (p1 - p0)[s_id] * t[hi_i][:, None]
+        return float(np.min(self.obstacles.segments_distance(_xyz(a), _xyz(b), cap)))
+
+    def segments_bounds(self, p0, p1):
+        """(certainly clear, certainly blocked) per segment, from grid bounds only."""
+        p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
+        p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
+        if len(p0) == 0:
+            return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
+        r = self.body_radius
+        _, start, _, _, lb, ub = self._segment_samples(p0, p1)
+        clear = np.minimum.reduceat(lb, start) >= r
+        blocked = np.minimum.reduceat(ub, start) < r
+        return clear, blocked & ~clear
+
+    def segments_clear(self, p0, p1) -> np.ndarray:
+        """True where the whole segment keeps at least ``body_radius`` clearance (exact).
+
+        Grid bounds decide most of each segment; only the short pieces around
+        undecided samples get the exact BVH distance.
+        """
+        p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
+        p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
+        k = len(p0)
+        if k == 0:
+            return np.zeros(0, dtype=bool)
+        r = self.body_radius
+        seg, start, n, t, lb, ub = self._segment_samples(p0, p1)
+        ok = np.minimum.reduceat(lb, start) >= r
+        blocked = np.minimum.reduceat(ub, start) < r
+        ok &= ~blocked
+        unsure = ~ok & ~blocked
+        if unsure.any():
+            # pieces from the previous to the next sample around each undecided sample
+            bad = (lb < r) & unsure[seg]
+            # merge runs of undecided samples into one piece each
+            edge = np.diff(np.r_[False, bad, False].astype(np.int8))
+            run0 = np.nonzero(edge == 1)[0]
+            run1 = np.nonzero(edge == -1)[0] - 1
+            s_id = seg[run0]
+            lo_i = np.maximum(run0 - 1, start[s_id])
+            hi_i = np.minimum(run1 + 1, start[s_id] + n[s_id] - 1)
+            a = p0[s_id] + (p1 - p0)[s_id] * t[lo_i][:, None]
+            b = p0[s_id] + (p1 - p0)[s_id] * t[hi_i][:, None]
+            d = self.obstacles.segments_distance(_xyz(a), _xyz(b), r)
+            piece_ok = d >= r * (1.0 - 1e-9)
+            fail = np.zeros(k, dtype=bool)
+            fail[s_id[~piece_ok]] = True
+            ok[unsure] = ~fail[unsure]
+        return ok
+
+
+def _footprint_pieces(tris: np.ndarray, max_len: float) -> np.ndarray:
+    """Footprint as BVH-friendly pieces: filled triangles kept, zero-area ones turned
+    into their unique segments, split to at most ``max_len`` so leaf boxes stay small."""
+    if len(tris) == 0:
+        return np.zeros((0, 3, 2))
+    e1 = tris[:, 1] - tris[:, 0]
+    e2 = tris[:, 2] - tris[:, 0]
+    area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    scale = np.maximum((e1**2).sum(1), (e2**2).sum(1))
+    filled = area2 > 1e-9 * np.maximum(scale, 1e-300)
+    thin = tris[~filled]
+    # a zero-area triangle is covered by its longest edge
+    edges = np.stack([thin[:, [0, 1]], thin[:, [1, 2]], thin[:, [2, 0]]], axis=1)  # (t, 3, 2, 2)
+    lens = np.linalg.norm(edges[:, :, 1] - edges[:, :, 0], axis=2)
+    seg = edges[np.arange(len(thin)), np.argmax(lens, axis=1)] if len(thin) else np.zeros((0, 2, 2))
+    flip = (seg[:, 0, 0] > seg[:, 1, 0]) | ((seg[:, 0, 0] == seg[:, 1, 0]) & (seg[:, 0, 1] > seg[:, 1, 1]))
+    seg[flip] = seg[flip][:, ::-1]
+    if len(seg):
+        seg = np.unique(np.round(seg.reshape(-1, 4), 9), axis=0).reshape(-1, 2, 2)
+    ln = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    parts = np.maximum(np.ceil(ln / max_len).astype(np.int64), 1)
+    sid = np.repeat(np.arange(len(seg)), parts)
+    j = np.arange(sid.size) - np.repeat(np.cumsum(parts) - parts, parts)
+    a = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * (j / parts[sid])[:, None]
+    b = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * ((j + 1) / parts[sid])[:, None]
+    pieces = np.stack([a, b, b], axis=1)
+    return np.concatenate([tris[filled], pieces])
+
+
+def _point_segment_distance_2d(p, a, b):
+    ab = b - a
+    den = (ab * ab).sum(-1)
+    t = np.clip(((p - a) * ab).sum(-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    d = p - (a + ab * t[..., None])
+    return np.sqrt((d * d).sum(-1))
+
+
+def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
+    """Yield (box index, flat cell index, iy, ix) for cell centres inside each box."""
+    ny, nx = shape
+    i0 = np.clip(np.ceil((bmin - lo) / h).astype(np.int64), 0, [nx, ny])
+    i1 = np.clip(np.floor((bmax - lo) / h).astype(np.int64), -1, [nx - 1, ny - 1])
+    wx = np.maximum(i1[:, 0] - i0[:, 0] + 1, 0)
+    wy = np.maximum(i1[:, 1] - i0[:, 1] + 1, 0)
+    count = wx * wy
+    ends = np.cumsum(count)
+    b0 = 0
+    while b0 < len(count):
+        base = ends[b0 - 1] if b0 else 0
+        b1 = int(np.searchsorted(ends, base + chunk_limit, side="right"))
+        b1 = max(b1, b0 + 1)
+        idx = np.arange(b0, b1)
+        c = count[idx]
+        box = np.repeat(idx, c)
+        local = np.arange(box.size) - np.repeat(np.cumsum(c) - c, c)
+        ix = i0[box, 0] + local % np.maximum(wx[box], 1)
+        iy = i0[box, 1] + local // np.maximum(wx[box], 1)
+        yield box, iy * nx + ix, iy, ix
+        b0 = b1
+
+
+def _distance_field(pieces, lo, shape, h, cap):
+    """Exact distance from every cell centre to the footprint, inf beyond ``cap``.
+
+    Splats each piece's edges over the cells within ``cap`` of them, then zeroes the
+    centres inside filled triangles.
+    """
+    ny, nx = shape
+    field = np.full(ny * nx, np.inf)
+    if len(pieces) == 0:
+        return field.reshape(shape)
+    edges = np.concatenate([pieces[:, [0, 1]], pieces[:, [1, 2]], pieces[:, [2, 0]]])
+    ln = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
+    edges = edges[ln > 0] if np.any(ln > 0) else edges[:1]
+    bmin = edges.min(axis=1) - cap
+    bmax = edges.max(axis=1) + cap
+    for box, flat, iy, ix in _cells_in_boxes(bmin, bmax, lo, h, shape):
+        c = lo + np.stack([ix, iy], axis=1) * h
+        d = _point_segment_distance_2d(c, edges[box, 0], edges[box, 1])
+        near = d <= cap
+        np.minimum.at(field, flat[near], d[near])
+    a, b, cc = pieces[:, 0], pieces[:, 1], pieces[:, 2]
+    area2 = (b - a)[:, 0] * (cc - a)[:, 1] - (b - a)[:, 1] * (cc - a)[:, 0]
+    filled = np.nonzero(np.abs(area2) > 1e-12)[0]
+    if filled.size:
+        tmin = pieces[filled].min(axis=1)
+        tmax = pieces[filled].max(axis=1)
+        for box, flat, iy, ix in _cells_in_boxes(tmin, tmax, lo, h, shape):
+            t = filled[box]
+            p = lo + np.stack([ix, iy], axis=1) * h
+            sgn = np.sign(area2[t])
+
+            def side(u, v):
+                return sgn * ((v - u)[:, 0] * (p - u)[:, 1] - (v - u)[:, 1] * (p - u)[:, 0]) >= 0.0
+
+            inside = side(a[t], b[t]) & side(b[t], cc[t]) & side(cc[t], a[t])
+            field[flat[inside]] = 0.0
+    return field.reshape(shape)
+
+
+def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float = 0.05) -> NavGrid:
+    """Clearance grid over the rectangle [lo, hi] for footprint triangles (k, 3, 2)."""
+    if not body_radius > 0.0 or not cell > 0.0:
+        raise ValueError("body_radius and cell must be positive")
+    tris = np.asarray(obstacles_2d, dtype=np.float64).reshape(-1, 3, 2)
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    nx = max(int(np.ceil((hi[0] - lo[0]) / cell)) + 1, 1)
+    ny = max(int(np.ceil((hi[1] - lo[1]) / cell)) + 1, 1)
+    pieces = _footprint_pieces(tris, max_len=0.5)
+    verts = np.c_[pieces.reshape(-1, 2), np.zeros(3 * len(pieces))]
+    bvh = TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
+    need = body_radius + cell**2 / (4.0 * body_radius)
+    cap = need + 2.0 * cell
+    clearance = _distance_field(pieces, lo, (ny, nx), cell, cap)
+    free = clearance >= need
+    labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=int))
+    node_of = np.full((ny, nx), -1, dtype=np.int64)
+    node_cells = np.argwhere(free)
+    node_of[free] = np.arange(len(node_cells))
+    rows, cols, w = [], [], []
+    for dy, dx, step in _NEIGHBOURS:
+        y2 = node_cells[:, 0] + dy
+        x2 = node_cells[:, 1] + dx
+        ok = (y2 >= 0) & (y2 < ny) & (x2 >= 0) & (x2 < nx)
+        src = np.nonzero(ok)[0]
+        dst = node_of[y2[ok], x2[ok]]
+        good = dst >= 0
+        src, dst = src[good], dst[good]
+        rows += [src, dst]
+        cols += [dst, src]
+        w += [np.full(2 * len(src), step * cell)]
+    n = len(node_cells)
+    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    graph = csr_matrix((np.concatenate(w) if w else np.zeros(0), (rows, cols)), shape=(n, n))
+    # 2x2 blocks for the distance field: all cells of a block are 8-adjacent, so
+    # block connectivity equals cell connectivity, with a quarter of the nodes
+    ncx = (nx + 1) // 2
+    block = (node_cells[:, 0] // 2) * ncx + node_cells[:, 1] // 2
+    ublock, coarse_of_node = np.unique(block, return_inverse=True)
+    coarse_of_node = coarse_of_node.reshape(-1)
+    coarse_centers = lo + np.stack([(ublock % ncx) * 2 + 0.5, (ublock // ncx) * 2 + 0.5], axis=1) * cell
+    cu, cv = coarse_of_node[rows], coarse_of_node[cols]
+    diff = cu != cv
+    pair = np.unique(cu[diff] * max(len(ublock), 1) + cv[diff])
+    cu, cv = pair // max(len(ublock), 1), pair % max(len(ublock), 1)
+    cw = np.linalg.norm(coarse_centers[cu] - coarse_centers[cv], axis=1)
+    coarse_graph = csr_matrix((cw, (cu, cv)), shape=(len(ublock), len(ublock)))
+    node_xy = lo + node_cells[:, ::-1] * cell
+    coarse_offset = np.linalg.norm(node_xy - coarse_centers[coarse_of_node], axis=1)
+    return NavGrid(
+        origin=lo.copy(),
+        cell=float(cell),
+        shape=(ny, nx),
+        body_radius=float(body_radius),
+        clearance=clearance,
+        clearance_cap=float(cap),
+        free=free,
+        labels=labels,
+        obstacles=bvh,
+        node_of=node_of,
+        node_cells=node_cells,
+        graph=graph,
+        coarse_of_node=coarse_of_node,
+        coarse_centers=coarse_centers,
+        coarse_graph=coarse_graph,
+        coarse_offset=coarse_offset,
+    )
+
+
+def nav_grid_for_scene(
+    scene,
+    body_radius: float = 0.25,
+    cell: float = 0.05,
+    step_height: float = 0.05,
+    height: float = 1.8,
+    margin: float = 0.6,
+) -> NavGrid:
+    """NavGrid over the scene's floor bounding box grown by ``margin`` metres."""
+    lo, hi = scene.bounds_xy()
+    return build_nav_grid(
+        scene.walk_obstacles_2d(step_height, height), lo - margin, hi + margin, body_radius, cell
+    )
+
+
+def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndarray | None):
+    """For each point, the best grid node within ``radius_cells`` joined by a clear segment.
+
+    Cost is |point - centre| plus ``dist[node]`` when given. Returns (node, cost,
+    had_free_cell): node -1 where no clear connection exists.
+    """
+    k = len(points)
+    base = grid.cell_of(points)
+    off = np.arange(-radius_cells, radius_cells + 1)
+    oy, ox = np.meshgrid(off, off, indexing="ij")
+    cells = base[:, None, :] + np.stack([oy.ravel(), ox.ravel()], axis=1)[None]  # (k, m, 2)
+    m = cells.shape[1]
+    flat = cells.reshape(-1, 2)
+    inside = grid.inside(flat)
+    node = np.full(len(flat), -1, dtype=np.int64)
+    node[inside] = grid.node_of[flat[inside, 0], flat[inside, 1]]
+    owner = np.repeat(np.arange(k), m)
+    cen = grid.centers(flat[:, 0], flat[:, 1])
+    cost = np.linalg.norm(cen - points[owner], axis=1)
+    usable = node >= 0
+    had_free = np.zeros(k, dtype=bool)
+    had_free[owner[usable]] = True
+    if dist is not None:
+        usable &= np.isfinite(dist[np.maximum(node, 0)])
+        cost = cost + np.where(usable, dist[np.maximum(node, 0)], 0.0)
+    idx = np.nonzero(usable)[0]
+    best_node = np.full(k, -1, dtype=np.int64)
+    best_cost = np.full(k, np.inf)
+    if idx.size == 0:
+        return best_node, best_cost, had_free
+    clear = grid.segments_clear(points[owner[idx]], cen[idx])
+    idx = idx[clear]
+    order = idx[np.lexsort((cost[idx], owner[idx]))]
+    first = np.r_[True, owner[order][1:] != owner[order][:-1]] if order.size else np.zeros(0, bool)
+    sel = order[first]
+    best_node[owner[sel]] = node[sel]
+    best_cost[owner[sel]] = cost[sel]
+    return best_node, best_cost, had_free
+
+
+@dataclass(frozen=True, eq=False)
+class ReachField:
+    grid: NavGrid
+    start: np.ndarray  # (2,)
+    ok: bool
+    reason: str
+    start_node: int
+    dist: np.ndarray  # (N,) metres from the start (block-graph estimate), inf where unreachable
+
+    def _predecessors(self, limit: float) -> np.ndarray:
+        """Fine-grid Dijkstra tree from the start node (for path extraction only)."""
+        cache = self.__dict__.setdefault("_pred_cache", {})
+        for lim, pred in cache.items():
+            if lim >= limit:
+                return pred
+        _, pred = dijkstra(self.grid.graph, directed=True, indices=self.start_node, return_predecessors=True, limit=limit)
+        cache[limit] = pred.astype(np.int64)
+        return cache[limit]
+
+    def query(self, points) -> Reachability:
+        """Reachability and path length (grid-metric estimate) of every goal at once."""
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        k = len(pts)
+        grid = self.grid
+        if not self.ok:
+            return Reachability(np.zeros(k, bool), np.full(k, np.inf), (self.reason,) * k, np.full(k, -1))
+        reasons = [""] * k
+        clear = grid.points_clear(pts)
+        inside = grid.inside(grid.cell_of(pts))
+        node, cost, had_free = _connect(grid, pts, 1, self.dist)
+        retry = np.nonzero(node < 0)[0]
+        if retry.size:
+            n2, c2, f2 = _connect(grid, pts[retry], 2, self.dist)
+            node[retry], cost[retry], had_free[retry] = n2, c2, f2 | had_free[retry]
+        bad = inside & ~clear
+        exact = np.full(k, np.inf)
+        if bad.any():
+            exact[bad] = grid.point_clearance(pts[bad], grid.body_radius)
+        for i in range(k):
+            if not inside[i]:
+                reasons[i] = "outside the navigation area"
+            elif not clear[i]:
+                c = exact[i]
+                reasons[i] = f"too close to a walking obstacle (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)"
+            elif node[i] < 0:
+                reasons[i] = "not connected to the start with enough clearance" if had_free[i] else "no free space with enough clearance around it"
+        reachable = np.array([r == "" for r in reasons], dtype=bool)
+        length = np.where(reachable, cost, np.inf)
+        node = np.where(reachable, node, -1)
+        return Reachability(reachable, length, tuple(reasons), node)
+
+    def path_to(self, goal) -> PathResult:
+        """Any-angle polyline from the start to ``goal`` with exact clearance checks."""
+        g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
+        reach = self.query(g[None])
+        if not reach.reachable[0]:
+            return PathResult(False, reach.reason[0], np.zeros((0, 2)), np.inf, 0.0)
+        chain = []
+        n = int(reach.node[0])
+        # the block estimate is within a few cells of the cell metric, pad generously
+        pred = self._predecessors(float(self.dist[n]) * 1.2 + 1.0)
+        if n != self.start_node and pred[n] < 0:
+            pred = self._predecessors(np.inf)
+        while n >= 0:
+            chain.append(n)
+            n = int(pred[n])
+        chain.reverse()
+        cells = self.grid.node_cells[np.array(chain)]
+        pts = np.concatenate([self.start[None], self.grid.centers(cells[:, 0], cells[:, 1]), g[None]])
+        smooth = _string_pull(self.grid, pts)
+        seg = np.diff(smooth, axis=0)
+        length = float(np.linalg.norm(seg, axis=1).sum())
+        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth))
+
+
+def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
+    """Greedy farthest-visible shortcutting; every accepted segment is checked exactly.
+
+    Shortcut targets are the grid path's turning points, every ``stride``-th point
+    and the goal; the next raw point is always a valid fallback because adjacent
+    free cell centres are joined by clear steps.
+    """
+    n = len(pts)
+    if n <= 2:
+        return pts.copy()
+    d = np.diff(pts, axis=0)
+    turn = np.nonzero(np.abs(d[1:, 0] * d[:-1, 1] - d[1:, 1] * d[:-1, 0]) > 1e-12)[0] + 1
+    cand = np.unique(np.concatenate([turn, np.arange(0, n, stride), [1, n - 1]]))
+    keep = [0]
+    a = 0
+    while a < n - 1:
+        js = cand[cand > a]
+        src = np.repeat(pts[a][None], len(js), axis=0)
+        ok, blocked = grid.segments_bounds(src, pts[js])
+        best = int(np.nonzero(ok)[0][-1]) if ok.any() else -1
+        # undecided shortcuts beyond the best certain one: settle the farthest few exactly
+        unsure = np.nonzero(~ok & ~blocked)[0]
+        unsure = unsure[unsure > best][-2:]
+        if unsure.size:
+            exact = grid.segments_clear(src[unsure], pts[js[unsure]])
+            if exact.any():
+                best = int(unsure[np.nonzero(exact)[0][-1]])
+        a = int(js[best]) if best >= 0 else a + 1
+        keep.append(a)
+    return pts[np.array(keep)]
+
+
+def reach_from(grid: NavGrid, start) -> ReachField:
+    """One Dijkstra from ``start``: the field answering all reachability queries."""
+    s = np.asarray(start, dtype=np.float64).reshape(-1)[:2]
+    n = grid.graph.shape[0]
+    empty = dict(start_node=-1, dist=np.full(n, np.inf))
+    cells = grid.cell_of(s[None])
+    if not grid.inside(cells)[0]:
+        return ReachField(grid, s, False, "start position is outside the navigation area", **empty)
+    if not grid.points_clear(s[None])[0]:
+        c = float(grid.point_clearance(s[None], grid.body_radius)[0])
+        return ReachField(
+            grid, s, False,
+            f"start position is in collision (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)",
+            **empty,
+        )
+    node, cost, _ = _connect(grid, s[None], 3, None)
+    if node[0] < 0:
+        return ReachField(grid, s, False, "start position has no free space with enough clearance around it", **empty)
+    sn = int(node[0])
+    cs = int(grid.coarse_of_node[sn])
+    cdist = dijkstra(grid.coarse_graph, directed=True, indices=cs)
+    # cell -> its block centre -> blocks -> start block centre -> start cell -> start
+    dist = cdist[grid.coarse_of_node] + grid.coarse_offset + float(grid.coarse_offset[sn]) + cost[0]
+    dist[sn] = cost[0]
+    return ReachField(grid, s, True, "", sn, dist)
+
+
+def plan_path(grid: NavGrid, start, goal) -> PathResult:
+    """Shortest clearance-keeping any-angle path; a result with a reason if none."""
+    field = reach_from(grid, start)
+    if not field.ok:
+        return PathResult(False, field.reason, np.zeros((0, 2)), np.inf, 0.0)
+    return field.path_to(goal)

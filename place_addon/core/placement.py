@@ -1,0 +1,611 @@
+"""Body placement (paper §4, Appendix A): where to stand and which way to face.
+
+Contract
+--------
+``find_placements(scene, action, grid=None, field=None, options=PlacementOptions())
+-> PlacementResult``
+
+Inputs: a ``SceneModel`` with target, observer and demonstrator; an ``action``
+implementing ``ActionModel`` (the action module's ``preferred_distance`` and
+``feasible``); optionally a prebuilt ``navigation.NavGrid`` (one per scene and body
+radius) and ``ReachField`` (one per start), otherwise both are built here.
+
+Steps: placement frame (below) -> first candidate from the Appendix A model at
+``d_pref`` -> re-orientation towards the observer when the target lies between the
+observer and that candidate -> the frame rotated in ``step_deg`` increments both
+ways (72 orientations at 5 degrees, nearest first) -> for each: body collision
+(with small perturbations of frame angle and distance when it collides), action
+feasibility, reachability with clearance from ONE navigation field, visibility ->
+ranking ``f_c = w_v*e_vis + w_n*e_neck + w_a*e_action + w_p*path_length``.
+
+Output: ``PlacementResult`` with the valid candidates sorted by cost (every cost
+term kept, so later stages can fall back to the next one) and every rejected
+orientation with its reason (``collision``, ``action``, ``unreachable``,
+``visibility``). No valid candidate is a result (``ok`` False, ``failure_summary``
+counts the failed constraints); ``require_best()`` turns that into a
+``PlacementError``. Bad input (no target/observer/start, target or observer inside
+an obstacle, start in collision, target below the floor, no walkable floor) raises
+``PlacementError`` (a ValueError) with one clear line.
+
+Placement frame convention (DESIGN §3, paper Fig. 5) -- the only place it is coded
+---------------------------------------------------------------------------------
+Origin: the target's floor projection p_t. Forward axis "+Z": the inward normal of
+the supporting table's edge closest to the target (from the edge into the table);
+with no support, the direction from the demonstrator's start towards the target.
+The frame is stored as ``z_heading``: the world heading (radians CCW from +X) of +Z.
+All angles are signed CCW seen from above, in degrees:
+
+- alpha: direction of the observer measured from +Z;
+- beta:  direction of the demonstrator's position measured from -Z, so
+         p_d = p_t + d * u(z_heading + 180 deg + beta), u(h) = (cos h, sin h);
+- theta: body orientation measured from +Z: heading = z_heading + theta;
+- phi:   maximum head rotation towards the observer, measured from +Z:
+         the head may turn up to world heading z_heading + phi.
+
+beta, theta and phi are the Appendix A polynomials of alpha (degrees).
+
+Cost terms: e_vis = 1 - v_o * v_t, with v_o the visible fraction of the observer's
+head from the demonstrator's eyes and v_t that of the target from the observer's
+eye with the demonstrator's body proxy in the way; e_neck = |neck| / 180 with neck
+the signed angle from the body heading to the observer's eye; e_action =
+|d - d_pref| in metres (the paper's term); path_length in metres (grid estimate).
+Candidates with v_o or v_t below ``min_visibility`` are discarded.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from dataclasses import field as dc_field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from .navigation import NavGrid, ReachField, nav_grid_for_scene, reach_from
+from .scene import Occluders, SceneModel
+
+__all__ = [
+    "Stance",
+    "Feasibility",
+    "ActionModel",
+    "PlacementError",
+    "PlacementFrame",
+    "BodyProxy",
+    "PlacementWeights",
+    "PlacementOptions",
+    "Candidate",
+    "Rejection",
+    "PlacementResult",
+    "model_beta",
+    "model_theta",
+    "model_phi",
+    "placement_frame",
+    "apply_model",
+    "find_placements",
+]
+
+# Appendix A, coefficients highest power first, degrees in and out.
+BETA_COEFFS = (2.392e-6, 0.0003056, 0.1145, -6.062)
+THETA_COEFFS = (0.0006228, 0.3267, 11.29)
+PHI_COEFFS = (0.0006673, 0.6736, 2.073)
+
+
+def model_beta(alpha_deg):
+    """Demonstrator position angle from -Z (degrees) for observer angle alpha."""
+    return np.polyval(BETA_COEFFS, alpha_deg)
+
+
+def model_theta(alpha_deg):
+    """Body orientation from +Z (degrees)."""
+    return np.polyval(THETA_COEFFS, alpha_deg)
+
+
+def model_phi(alpha_deg):
+    """Maximum head rotation towards the observer from +Z (degrees)."""
+    return np.polyval(PHI_COEFFS, alpha_deg)
+
+
+def _wrap_deg(a):
+    return (np.asarray(a, dtype=np.float64) + 180.0) % 360.0 - 180.0
+
+
+def _heading(v) -> float:
+    return float(math.atan2(v[1], v[0]))
+
+
+def _unit(h):
+    h = np.asarray(h, dtype=np.float64)
+    return np.stack([np.cos(h), np.sin(h)], axis=-1)
+
+
+# --------------------------------------------------------------------------- action API
+
+
+@dataclass(frozen=True)
+class Stance:
+    """Where the demonstrator stands: floor position and heading (radians CCW from +X)."""
+
+    position: np.ndarray  # (2,)
+    heading: float
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """Answer of ``ActionModel.feasible``."""
+
+    ok: bool
+    residual_deg: float = 0.0  # remaining error of the synthesized action (degrees)
+    collides: bool = False  # the action itself would hit the scene
+    reason: str = ""
+
+
+@runtime_checkable
+class ActionModel(Protocol):
+    """What placement needs from the action module (paper §6)."""
+
+    def preferred_distance(self, target_xyz: np.ndarray) -> float:
+        """d_pref: preferred floor distance from the demonstrator to the target (m)."""
+
+    def feasible(self, stance: Stance, target_xyz: np.ndarray, scene: SceneModel) -> Feasibility:
+        """Can the action address ``target_xyz`` from ``stance`` in ``scene``?"""
+
+
+class PlacementError(ValueError):
+    """Placement cannot run on this input, or found no valid placement."""
+
+
+# --------------------------------------------------------------------------- frame
+
+
+@dataclass(frozen=True)
+class PlacementFrame:
+    """Local placement frame: origin p_t (floor xy) and the world heading of +Z."""
+
+    origin: np.ndarray  # (2,)
+    z_heading: float  # radians
+    source: str  # "support", "start" (no support) or "observer" (re-oriented)
+    support_object: str = ""
+
+    @property
+    def z_axis(self) -> np.ndarray:
+        return _unit(self.z_heading)
+
+    def angle_of(self, point_xy) -> float:
+        """Signed angle (degrees, CCW) of ``point_xy`` seen from the origin, from +Z."""
+        d = np.asarray(point_xy, dtype=np.float64)[:2] - self.origin
+        return float(_wrap_deg(math.degrees(math.atan2(d[1], d[0]) - self.z_heading)))
+
+    def rotated(self, deg: float, source: str | None = None) -> "PlacementFrame":
+        return replace(self, z_heading=self.z_heading + math.radians(deg), source=source or self.source)
+
+
+def placement_frame(scene: SceneModel) -> PlacementFrame:
+    """Frame from the supporting surface under the target, else from the start (§3)."""
+    t = scene.target.position
+    edge = scene.support_edge(t)
+    if edge is not None:
+        return PlacementFrame(t[:2].copy(), _heading(edge.inward_normal), "support", edge.object_name)
+    d = t[:2] - scene.demonstrator.position
+    if np.linalg.norm(d) < 1e-9:
+        return PlacementFrame(t[:2].copy(), float(scene.demonstrator.heading), "start")
+    return PlacementFrame(t[:2].copy(), _heading(d), "start")
+
+
+@dataclass(frozen=True)
+class ModelPlacement:
+    """The Appendix A model evaluated for one or more frame headings (arrays)."""
+
+    z_heading: np.ndarray
+    alpha_deg: np.ndarray
+    beta_deg: np.ndarray
+    theta_deg: np.ndarray
+    phi_deg: np.ndarray
+    position: np.ndarray  # (..., 2)
+    heading: np.ndarray  # body heading, radians CCW from +X
+    head_limit_heading: np.ndarray  # z_heading + phi
+
+
+def apply_model(origin, z_heading, observer_xy, distance) -> ModelPlacement:
+    """Evaluate the placement model for frame(s) ``z_heading`` at ``distance`` (m)."""
+    origin = np.asarray(origin, dtype=np.float64)[:2]
+    z = np.asarray(z_heading, dtype=np.float64)
+    dist = np.asarray(distance, dtype=np.float64)
+    do = np.asarray(observer_xy, dtype=np.float64)[:2] - origin
+    alpha = _wrap_deg(np.degrees(math.atan2(do[1], do[0]) - z))
+    beta = model_beta(alpha)
+    theta = model_theta(alpha)
+    phi = model_phi(alpha)
+    pos = origin + dist[..., None] * _unit(z + math.pi + np.radians(beta))
+    return ModelPlacement(
+        z_heading=z,
+        alpha_deg=alpha,
+        beta_deg=beta,
+        theta_deg=theta,
+        phi_deg=phi,
+        position=pos,
+        heading=z + np.radians(theta),
+        head_limit_heading=z + np.radians(phi),
+    )
+
+
+# --------------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class BodyProxy:
+    """Simple demonstrator body: a collision cylinder and sight-blocking capsules."""
+
+    radius: float = 0.25  # walking/collision cylinder radius
+    eye_height: float = 1.6
+    eye_forward: float = 0.08  # eyes sit in front of the body axis
+    torso_radius: float = 0.2
+    torso_bottom: float = 0.25
+    torso_top: float = 1.4
+    head_radius: float = 0.12
+    head_height: float = 1.62
+
+    def eyes(self, positions, headings, floor_z: float) -> np.ndarray:
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        f = _unit(np.asarray(headings, dtype=np.float64).reshape(-1))
+        xy = p + self.eye_forward * f
+        return np.c_[xy, np.full(len(p), floor_z + self.eye_height)]
+
+    def occluders(self, positions, floor_z: float) -> Occluders:
+        """Torso capsule and head sphere per position; capsule owner = row index."""
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        k = len(p)
+        z = np.full(k, floor_z)
+        torso0 = np.c_[p, z + self.torso_bottom]
+        torso1 = np.c_[p, z + self.torso_top]
+        head = np.c_[p, z + self.head_height]
+        return Occluders(
+            p0=np.concatenate([torso0, head]),
+            p1=np.concatenate([torso1, head]),
+            radius=np.r_[np.full(k, self.torso_radius), np.full(k, self.head_radius)],
+            owner=np.r_[np.arange(k), np.arange(k)],
+            opacity=np.ones(2 * k),
+        )
+
+
+@dataclass(frozen=True)
+class PlacementWeights:
+    visibility: float = 4.0  # dominant: bad visibility is worse than discomfort
+    neck: float = 1.0
+    action: float = 1.0
+    path: float = 0.0  # per metre of walking; the paper's optional extension
+
+
+@dataclass(frozen=True)
+class PlacementOptions:
+    step_deg: float = 5.0
+    stop_after: int | None = None  # None: exhaustive; K: stop once K valid are found
+    min_visibility: float = 0.6
+    between_tolerance_deg: float = 30.0  # re-orientation when p_t is this close to on-line
+    # (frame angle offset in degrees, distance offset in metres), tried in order on collision
+    perturbations: tuple = ((0.0, 0.1), (0.0, -0.1), (2.5, 0.0), (-2.5, 0.0), (0.0, 0.2), (0.0, 0.3), (2.5, 0.2), (-2.5, 0.2))
+    observer_head_radius: float = 0.1
+    target_radius: float = 0.03
+    n_rays: int = 5
+    body: BodyProxy = BodyProxy()
+    weights: PlacementWeights = PlacementWeights()
+    nav_cell: float = 0.05
+    walk_step_height: float = 0.05
+    walk_height: float = 1.8
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class Candidate:
+    rotation_deg: float  # frame rotation from the initial frame
+    alpha_deg: float
+    beta_deg: float
+    theta_deg: float
+    phi_deg: float
+    position: np.ndarray  # (2,)
+    heading: float  # radians CCW from +X
+    distance: float  # from p_t, metres
+    perturbation: tuple  # (frame angle deg, distance m) applied after a collision
+    visibility_observer: float
+    visibility_target: float
+    neck_deg: float  # signed rotation from the body heading to the observer's eye
+    head_limit_heading: float  # radians: z_heading + phi
+    e_vis: float
+    e_neck: float
+    e_action: float
+    path_length: float
+    cost: float
+    feasibility: Feasibility
+
+    @property
+    def stance(self) -> Stance:
+        return Stance(self.position, self.heading)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    rotation_deg: float
+    position: np.ndarray
+    heading: float
+    reason: str  # "collision", "action", "unreachable" or "visibility"
+    detail: str
+
+
+@dataclass(frozen=True)
+class PlacementResult:
+    candidates: tuple  # valid Candidates, best first
+    rejected: tuple  # Rejections
+    frame: PlacementFrame  # initial frame (after re-orientation)
+    preferred_distance: float
+    reoriented: bool
+    timings_ms: dict = dc_field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return len(self.candidates) > 0
+
+    @property
+    def best(self) -> Candidate | None:
+        return self.candidates[0] if self.candidates else None
+
+    def rejection_counts(self) -> dict:
+        out: dict = {}
+        for r in self.rejected:
+            out[r.reason] = out.get(r.reason, 0) + 1
+        return out
+
+    def failure_summary(self) -> str:
+        n = len(self.candidates) + len(self.rejected)
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(self.rejection_counts().items(), key=lambda kv: -kv[1]))
+        return f"no valid placement among {n} orientations: {counts or 'none tested'}"
+
+    def require_best(self) -> Candidate:
+        if not self.candidates:
+            raise PlacementError(self.failure_summary())
+        return self.candidates[0]
+
+
+# --------------------------------------------------------------------------- search
+
+
+def _rotation_order(step_deg: float) -> np.ndarray:
+    n = int(round(360.0 / step_deg))
+    k = np.arange(n)
+    # 0, +s, -s, +2s, -2s, ... , 180
+    offs = np.where(k % 2 == 1, (k + 1) // 2, -(k // 2)) * step_deg
+    offs = _wrap_deg(offs)
+    offs[np.isclose(offs, -180.0)] = 180.0
+    return offs
+
+
+def _check_inputs(scene: SceneModel, grid: NavGrid, field_: ReachField):
+    t, o = scene.target, scene.observer
+    if t.position[2] < scene.floor_z:
+        raise PlacementError(f"target '{t.name}': below the floor (z {t.position[2]:.2f} < floor_z {scene.floor_z:.2f})")
+    if o.eye[2] <= scene.floor_z:
+        raise PlacementError(f"observer '{o.name}': eye at or below the floor (z {o.eye[2]:.2f})")
+    if not grid.free.any():
+        raise PlacementError("no floor: no walkable floor area with enough clearance for the body")
+    inside = scene.objects_containing(np.stack([t.position, o.eye]), exclude=(t.name, o.name))
+    if inside[0]:
+        raise PlacementError(f"target '{t.name}': inside obstacle {', '.join(inside[0])}")
+    if inside[1]:
+        raise PlacementError(f"observer '{o.name}': eye inside obstacle {', '.join(inside[1])}")
+    if not field_.ok:
+        raise PlacementError(f"demonstrator start: {field_.reason}")
+
+
+def find_placements(
+    scene: SceneModel,
+    action: ActionModel,
+    grid: NavGrid | None = None,
+    field: ReachField | None = None,
+    options: PlacementOptions | None = None,
+) -> PlacementResult:
+    """Search, validate and rank placements. See the module contract."""
+    opt = options if options is not None else PlacementOptions()
+    timings: dict = {}
+    clock = time.perf_counter()
+
+    def lap(name):
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = timings.get(name, 0.0) + (now - clock) * 1e3
+        clock = now
+
+    for what in ("target", "observer", "demonstrator"):
+        if getattr(scene, what) is None:
+            raise PlacementError(f"{what}: missing from the scene")
+    if grid is None:
+        grid = nav_grid_for_scene(scene, opt.body.radius, opt.nav_cell, opt.walk_step_height, opt.walk_height)
+        lap("grid")
+    elif not math.isclose(grid.body_radius, opt.body.radius):
+        raise PlacementError(f"navigation grid body radius {grid.body_radius} differs from the body radius {opt.body.radius}")
+    if field is None:
+        field = reach_from(grid, scene.demonstrator.position)
+        lap("field")
+    _check_inputs(scene, grid, field)
+    lap("checks")
+
+    target = scene.target.position
+    obs_eye = scene.observer.eye
+    d_pref = float(action.preferred_distance(target))
+    if not (math.isfinite(d_pref) and d_pref > 0.0):
+        raise PlacementError(f"action: preferred distance must be a positive number, got {d_pref}")
+
+    frame = placement_frame(scene)
+    first = apply_model(frame.origin, frame.z_heading, obs_eye[:2], d_pref)
+    to_obs = obs_eye[:2] - frame.origin
+    to_dem = first.position - frame.origin
+    reoriented = False
+    if np.linalg.norm(to_obs) > 1e-9:
+        between = abs(_wrap_deg(math.degrees(_heading(to_obs) - _heading(to_dem)))) >= 180.0 - opt.between_tolerance_deg
+        if between:
+            frame = PlacementFrame(frame.origin, _heading(to_obs), "observer", frame.support_object)
+            reoriented = True
+    lap("frame")
+
+    rotations = _rotation_order(opt.step_deg)
+    chunk = len(rotations) if opt.stop_after is None else max(int(opt.stop_after), 8)
+    valid: list = []
+    rejected: list = []
+    for s in range(0, len(rotations), chunk):
+        rot = rotations[s : s + chunk]
+        _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, rejected, lap)
+        if opt.stop_after is not None and len(valid) >= opt.stop_after:
+            break
+    valid.sort(key=lambda c: c.cost)
+    lap("ranking")
+    timings["search"] = sum(v for k, v in timings.items() if k not in ("grid", "field"))
+    return PlacementResult(tuple(valid), tuple(rejected), frame, d_pref, reoriented, timings)
+
+
+def _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, rejected, lap):
+    target = scene.target.position
+    obs_eye = scene.observer.eye
+    k = len(rot)
+    z = frame.z_heading + np.radians(rot)
+    dist = np.full(k, d_pref)
+    pert = [(0.0, 0.0)] * k
+    m = apply_model(frame.origin, z, obs_eye[:2], dist)
+    pos = m.position.copy()
+    lap("candidates")
+
+    # body collision, with local perturbation of frame angle and distance
+    clear = grid.points_clear(pos)
+    for da, dd in opt.perturbations:
+        todo = np.nonzero(~clear)[0]
+        if todo.size == 0:
+            break
+        if d_pref + dd <= opt.body.radius:
+            continue
+        zz = z[todo] + math.radians(da)
+        pm = apply_model(frame.origin, zz, obs_eye[:2], np.full(todo.size, d_pref + dd))
+        ok = grid.points_clear(pm.position)
+        sel = todo[ok]
+        z[sel] = zz[ok]
+        dist[sel] = d_pref + dd
+        pos[sel] = pm.position[ok]
+        for i in sel:
+            pert[i] = (da, dd)
+        clear[sel] = True
+    m = apply_model(frame.origin, z, obs_eye[:2], dist)
+    alive = []
+    for i in range(k):
+        if clear[i]:
+            alive.append(i)
+        else:
+            rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "collision",
+                                      f"body within {opt.body.radius:.2f} m of a walking obstacle, also after {len(opt.perturbations)} perturbations"))
+    lap("collision")
+
+    # action feasibility (the action module's query), perturbing when the action collides
+    feas = {}
+    still = []
+    for i in alive:
+        f = action.feasible(Stance(pos[i].copy(), float(m.heading[i])), target, scene)
+        if not f.ok and f.collides:
+            for da, dd in opt.perturbations:
+                if d_pref + dd <= opt.body.radius:
+                    continue
+                pm = apply_model(frame.origin, z[i] + math.radians(da), obs_eye[:2], d_pref + dd)
+                if not grid.points_clear(pm.position[None])[0]:
+                    continue
+                f2 = action.feasible(Stance(pm.position.copy(), float(pm.heading)), target, scene)
+                if f2.ok:
+                    z[i] = z[i] + math.radians(da)
+                    dist[i] = d_pref + dd
+                    pos[i] = pm.position
+                    pert[i] = (da, dd)
+                    f = f2
+                    break
+        if f.ok:
+            feas[i] = f
+            still.append(i)
+        else:
+            rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "action",
+                                      f.reason or ("action collides" if f.collides else "action not feasible")))
+    m = apply_model(frame.origin, z, obs_eye[:2], dist)
+    lap("action")
+    if not still:
+        return
+
+    idx = np.array(still)
+    reach = field.query(pos[idx])
+    keep = []
+    for j, i in enumerate(idx):
+        if reach.reachable[j]:
+            keep.append(j)
+        else:
+            rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "unreachable", reach.reason[j]))
+    lap("reachability")
+    if not keep:
+        return
+    keep = np.array(keep)
+    idx_k = idx[keep]
+    path_len = reach.length[keep]
+
+    eyes = opt.body.eyes(pos[idx_k], m.heading[idx_k], scene.floor_z)
+    names = (scene.target.name, scene.observer.name)
+    vis_o = scene.visibility(
+        eyes, np.repeat(obs_eye[None], len(idx_k), axis=0),
+        target_radius=opt.observer_head_radius, n_rays=opt.n_rays, exclude=names,
+    )
+    vis_t = _target_visibility(scene, opt, pos[idx_k], names)
+    lap("visibility")
+
+    w = opt.weights
+    for j, i in enumerate(idx_k):
+        h = float(m.heading[i])
+        if vis_o[j] < opt.min_visibility or vis_t[j] < opt.min_visibility:
+            rejected.append(Rejection(float(rot[i]), pos[i].copy(), h, "visibility",
+                                      f"observer {vis_o[j]:.0%} visible, target {vis_t[j]:.0%} visible to the observer (minimum {opt.min_visibility:.0%})"))
+            continue
+        to_obs = obs_eye[:2] - eyes[j, :2]
+        neck = float(_wrap_deg(math.degrees(_heading(to_obs) - h)))
+        e_vis = 1.0 - float(vis_o[j] * vis_t[j])
+        e_neck = abs(neck) / 180.0
+        e_action = abs(float(np.linalg.norm(pos[i] - frame.origin)) - d_pref)
+        cost = w.visibility * e_vis + w.neck * e_neck + w.action * e_action + w.path * float(path_len[j])
+        valid.append(Candidate(
+            rotation_deg=float(rot[i]),
+            alpha_deg=float(m.alpha_deg[i]),
+            beta_deg=float(m.beta_deg[i]),
+            theta_deg=float(m.theta_deg[i]),
+            phi_deg=float(m.phi_deg[i]),
+            position=pos[i].copy(),
+            heading=h,
+            distance=float(np.linalg.norm(pos[i] - frame.origin)),
+            perturbation=pert[i],
+            visibility_observer=float(vis_o[j]),
+            visibility_target=float(vis_t[j]),
+            neck_deg=neck,
+            head_limit_heading=float(m.head_limit_heading[i]),
+            e_vis=e_vis,
+            e_neck=e_neck,
+            e_action=e_action,
+            path_length=float(path_len[j]),
+            cost=cost,
+            feasibility=feas[i],
+        ))
+    lap("ranking")
+
+
+def _target_visibility(scene, opt, positions, names):
+    """Target seen from the observer's eye, each candidate's body in the way.
+
+    The scene's share is the same bundle for every candidate, so it is cast once;
+    only the body capsules differ per candidate.
+    """
+    k = len(positions)
+    eye = scene.observer.eye[None]
+    tgt = scene.target.position[None]
+    n = max(int(opt.n_rays), 1)
+    static = scene.visibility(eye, tgt, target_radius=opt.target_radius, n_rays=n, exclude=names, per_ray=True)[0]
+    occ = opt.body.occluders(positions, scene.floor_z)
+    blocked = scene.visibility(
+        np.repeat(eye, k, axis=0), np.repeat(tgt, k, axis=0), target_radius=opt.target_radius,
+        n_rays=n, occluders=occ, scene_rays=False, per_ray=True,
+    )
+    return (blocked * static[None, :]).mean(axis=1)

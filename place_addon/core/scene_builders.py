@@ -1,0 +1,245 @@
+"""Programmatic SCENE.json builders: boxes, tables, plants, rooms.
+
+Contract
+--------
+Every builder returns plain SCENE.json structures (DESIGN §4) made of lists, so the
+result can be written with ``json.dump`` or fed to ``scene.scene_from_dict``:
+object builders return one object dict (closed, outward-wound triangle meshes),
+scene builders return a whole scene dict. Used by the tests, the benchmarks and
+``sample_scenes/build_json_scenes.py``. Metres, Z up, floor at z = 0.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "box_mesh",
+    "cylinder_mesh",
+    "merge_meshes",
+    "mesh_object",
+    "box_object",
+    "table_object",
+    "plant_object",
+    "walls_objects",
+    "scene_dict",
+    "living_room_scene",
+    "narrow_passage_scene",
+    "random_room_scene",
+    "open_table_scene",
+]
+
+_BOX_FACES = np.array(
+    [
+        [0, 2, 1], [0, 3, 2],  # bottom (z-)
+        [4, 5, 6], [4, 6, 7],  # top (z+)
+        [0, 1, 5], [0, 5, 4],  # y-
+        [1, 2, 6], [1, 6, 5],  # x+
+        [2, 3, 7], [2, 7, 6],  # y+
+        [3, 0, 4], [3, 4, 7],  # x-
+    ]
+)
+
+
+def box_mesh(lo, hi, yaw: float = 0.0):
+    """Axis-aligned box [lo, hi] (optionally rotated by ``yaw`` radians about its centre)."""
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    v = np.array(
+        [[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0], [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]]
+    )
+    if yaw:
+        c = (lo + hi) / 2
+        r = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+        v[:, :2] = (v[:, :2] - c[:2]) @ r.T + c[:2]
+    return v, _BOX_FACES.copy()
+
+
+def cylinder_mesh(center_xy, radius: float, z0: float, z1: float, segments: int = 12):
+    """Closed prism approximating a vertical cylinder."""
+    ang = 2 * np.pi * np.arange(segments) / segments
+    ring = np.stack([center_xy[0] + radius * np.cos(ang), center_xy[1] + radius * np.sin(ang)], axis=1)
+    v = np.concatenate(
+        [np.c_[ring, np.full(segments, z0)], np.c_[ring, np.full(segments, z1)], [[*center_xy, z0], [*center_xy, z1]]]
+    )
+    n = segments
+    f = []
+    for i in range(n):
+        j = (i + 1) % n
+        f += [[i, j, n + j], [i, n + j, n + i], [2 * n, j, i], [2 * n + 1, n + i, n + j]]
+    return v, np.array(f)
+
+
+def merge_meshes(*meshes):
+    verts, tris, off = [], [], 0
+    for v, f in meshes:
+        verts.append(np.asarray(v, float))
+        tris.append(np.asarray(f) + off)
+        off += len(v)
+    return np.concatenate(verts), np.concatenate(tris)
+
+
+def mesh_object(name, mesh, walk="block", sight=1.0, support=False):
+    v, f = mesh
+    return {
+        "name": name,
+        "vertices": np.round(np.asarray(v, float), 6).tolist(),
+        "triangles": np.asarray(f, int).tolist(),
+        "walk": walk,
+        "sight": float(sight),
+        "support": bool(support),
+    }
+
+
+def box_object(name, lo, hi, yaw=0.0, walk="block", sight=1.0, support=False):
+    return mesh_object(name, box_mesh(lo, hi, yaw), walk, sight, support)
+
+
+def table_object(name, center_xy, size_xy, height=0.75, top=0.04, leg=0.06, sight=1.0):
+    """A table: a top slab on four legs, flagged as a support."""
+    cx, cy = center_xy
+    sx, sy = size_xy[0] / 2, size_xy[1] / 2
+    parts = [box_mesh([cx - sx, cy - sy, height - top], [cx + sx, cy + sy, height])]
+    for dx in (-1, 1):
+        for dy in (-1, 1):
+            px, py = cx + dx * (sx - leg), cy + dy * (sy - leg)
+            parts.append(box_mesh([px - leg / 2, py - leg / 2, 0.0], [px + leg / 2, py + leg / 2, height - top]))
+    return mesh_object(name, merge_meshes(*parts), "block", sight, True)
+
+
+def plant_object(name, center_xy, pot_radius=0.18, pot_height=0.4, leaf_radius=0.35, height=1.7, opacity=0.5):
+    """A house plant: pot plus foliage as prisms, partially see-through."""
+    pot = cylinder_mesh(center_xy, pot_radius, 0.0, pot_height, 10)
+    leaves = cylinder_mesh(center_xy, leaf_radius, pot_height, height, 12)
+    return mesh_object(name, merge_meshes(pot, leaves), "block", opacity, False)
+
+
+def walls_objects(lo_xy, hi_xy, thickness=0.15, height=2.5, prefix="wall"):
+    """Four walls enclosing the rectangle [lo_xy, hi_xy] (inner faces on it)."""
+    (x0, y0), (x1, y1) = lo_xy, hi_xy
+    t = thickness
+    boxes = [
+        ([x0 - t, y0 - t, 0], [x1 + t, y0, height]),
+        ([x0 - t, y1, 0], [x1 + t, y1 + t, height]),
+        ([x0 - t, y0, 0], [x0, y1, height]),
+        ([x1, y0, 0], [x1 + t, y1, height]),
+    ]
+    return [box_object(f"{prefix}_{i}", lo, hi) for i, (lo, hi) in enumerate(boxes)]
+
+
+def scene_dict(objects, target=None, observer=None, demonstrator=None, action=None, floor_z=0.0):
+    d = {"floor_z": float(floor_z), "objects": list(objects)}
+    if target is not None:
+        d["target"] = {"name": target[0], "position": [float(x) for x in target[1]]}
+    if observer is not None:
+        d["observer"] = {"name": observer[0], "eye": [float(x) for x in observer[1]]}
+    if demonstrator is not None:
+        d["demonstrator"] = {"position": [float(x) for x in demonstrator[0]], "heading_deg": float(demonstrator[1])}
+    if action is not None:
+        d["action"] = dict(action)
+    return d
+
+
+def open_table_scene(observer_xy=(0.0, 3.0), plant_xy=None, start=((0.0, -3.0), 90.0), walls=True):
+    """A 1.2 x 0.8 m table at the origin (near edge y = -0.4), target on it.
+
+    The observer's eye is at 1.6 m above ``observer_xy``. With ``plant_xy`` a house
+    plant (opacity 0.5) stands there.
+    """
+    objs = [table_object("table", (0.0, 0.0), (1.2, 0.8))]
+    objs.append(box_object("fax", [-0.1, -0.15, 0.75], [0.1, 0.05, 0.85], sight=1.0, walk="free"))
+    if plant_xy is not None:
+        objs.append(plant_object("plant", plant_xy))
+    if walls:
+        objs += walls_objects((-5.0, -5.0), (5.0, 5.0))
+    return scene_dict(
+        objs,
+        target=("fax", (0.0, -0.05, 0.8)),
+        observer=("viewer", (observer_xy[0], observer_xy[1], 1.6)),
+        demonstrator=start,
+        action={"type": "point", "preferred_distance": 1.0},
+    )
+
+
+def living_room_scene():
+    """A 7 x 6 m living room: a coffee table with a fax on it, a sofa with a seated
+    observer, a house plant partly between them, a rug, a shelf and walls."""
+    objs = walls_objects((0.0, 0.0), (7.0, 6.0))
+    objs.append(table_object("table", (3.5, 3.0), (1.4, 0.8), height=0.75))
+    objs.append(box_object("fax", [3.3, 2.75, 0.75], [3.55, 2.95, 0.87], walk="free"))
+    sofa = merge_meshes(
+        box_mesh([5.6, 1.9, 0.0], [6.5, 4.1, 0.45]),
+        box_mesh([6.3, 1.9, 0.45], [6.5, 4.1, 0.9]),
+    )
+    objs.append(mesh_object("sofa", sofa, "block", 1.0, False))
+    objs.append(plant_object("plant", (4.75, 2.35)))
+    objs.append(box_object("rug", [2.0, 1.5, 0.0], [5.0, 4.5, 0.01], walk="free", sight=0.0))
+    objs.append(box_object("shelf", [0.0, 5.55, 0.0], [2.5, 6.0, 1.9]))
+    objs.append(box_object("armchair", [1.0, 0.6, 0.0], [1.8, 1.4, 0.8]))
+    return scene_dict(
+        objs,
+        target=("fax", (3.42, 2.85, 0.81)),
+        observer=("viewer", (6.0, 3.0, 1.15)),
+        demonstrator=((0.8, 3.0), 0.0),
+        action={"type": "point", "preferred_distance": 1.0},
+    )
+
+
+def narrow_passage_scene(gap=0.6, wall_thickness=0.2):
+    """A 10 x 6 m room split by a wall at y = 3 with a single gap of ``gap`` metres."""
+    objs = walls_objects((0.0, 0.0), (10.0, 6.0))
+    y0, y1 = 3.0 - wall_thickness / 2, 3.0 + wall_thickness / 2
+    gx = 6.3
+    objs.append(box_object("divider_left", [0.0, y0, 0.0], [gx - gap / 2, y1, 2.5]))
+    objs.append(box_object("divider_right", [gx + gap / 2, y0, 0.0], [10.0, y1, 2.5]))
+    objs.append(table_object("table", (2.0, 4.8), (1.2, 0.7)))
+    objs.append(box_object("vase", [1.9, 4.65, 0.75], [2.05, 4.8, 0.95], walk="free"))
+    return scene_dict(
+        objs,
+        target=("vase", (1.97, 4.72, 0.85)),
+        observer=("viewer", (3.5, 5.4, 1.6)),
+        demonstrator=((2.0, 1.0), 90.0),
+        action={"type": "point", "preferred_distance": 1.0},
+    )
+
+
+def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0):
+    """A size x size room with ``n_obstacles`` seeded boxes/cylinders, start at a corner.
+
+    A table with a target sits in the middle; obstacles keep 1.2 m away from it and
+    from the start so the task stays solvable.
+    """
+    rng = np.random.default_rng(seed)
+    objs = walls_objects((0.0, 0.0), (size, size))
+    centre = np.array([size / 2, size / 2])
+    start = np.array([0.7, 0.7])
+    viewer = np.array([size - 1.5, size / 2 + 1.0])
+    objs.append(table_object("table", tuple(centre), (1.0, 0.7)))
+    placed = 0
+    while placed < n_obstacles:
+        c = rng.uniform(0.4, size - 0.4, 2)
+        if np.linalg.norm(c - centre) < 1.8 or np.linalg.norm(c - start) < 1.2 or np.linalg.norm(c - viewer) < 0.9:
+            continue
+        # keep the observer's line of sight to the target open
+        u = viewer - centre
+        t = np.clip(np.dot(c - centre, u) / np.dot(u, u), 0.0, 1.0)
+        if np.linalg.norm(c - (centre + t * u)) < 0.9:
+            continue
+        if rng.random() < 0.7:
+            sx, sy = rng.uniform(0.2, 0.9, 2)
+            h = rng.uniform(0.4, 2.0)
+            objs.append(box_object(f"obstacle_{placed}", [c[0] - sx / 2, c[1] - sy / 2, 0], [c[0] + sx / 2, c[1] + sy / 2, h], yaw=rng.uniform(0, np.pi)))
+        else:
+            objs.append(mesh_object(f"obstacle_{placed}", cylinder_mesh(c, rng.uniform(0.1, 0.35), 0.0, rng.uniform(0.5, 1.9), 10)))
+        placed += 1
+    objs.append(box_object("cup", [centre[0] - 0.04, centre[1] - 0.04, 0.75], [centre[0] + 0.04, centre[1] + 0.04, 0.85], walk="free"))
+    return scene_dict(
+        objs,
+        target=("cup", (centre[0], centre[1], 0.8)),
+        observer=("viewer", (viewer[0], viewer[1], 1.6)),
+        demonstrator=(tuple(start), 45.0),
+        action={"type": "point", "preferred_distance": 1.0},
+    )

@@ -1,0 +1,38 @@
+"""Write the JSON sample scenes of this folder from the programmatic builders.
+
+    python sample_scenes/build_json_scenes.py
+
+living_room.json: a coffee table with a fax on it, a seated observer on a sofa, a
+house plant (opacity 0.5) that blocks part of the candidate placements, a rug
+(walkable, transparent), a shelf, an armchair and walls.
+narrow_passage.json: a room split by a wall with a single 0.6 m gap that the
+demonstrator (body radius 0.25 m) must pass to reach a table.
+"""
+import json
+import os
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+from place_addon.core import scene_builders  # noqa: E402
+from place_addon.core.scene import scene_from_dict  # noqa: E402
+
+SCENES = {
+    "living_room.json": scene_builders.living_room_scene,
+    "narrow_passage.json": scene_builders.narrow_passage_scene,
+}
+
+
+def main():
+    for name, build in SCENES.items():
+        data = build()
+        scene_from_dict(data)  # refuse to write a scene our own validator rejects
+        path = os.path.join(HERE, name)
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=1)
+        print(f"wrote {path}: {len(data['objects'])} objects")
+
+
+if __name__ == "__main__":
+    main()

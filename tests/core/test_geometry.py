@@ -1,0 +1,179 @@
+"""TriangleBVH against brute force on seeded random meshes."""
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from place_addon.core.geometry import (
+    TriangleBVH,
+    closest_point_on_triangle,
+    segment_segment_distance,
+    segment_triangle_distance,
+    segment_triangle_intersect,
+)
+
+TOL = 1e-9  # metres: kernels are exact up to round-off
+
+
+def soup(seed, n=300, spread=4.0, size=0.6):
+    """Random triangles of mixed sizes, plus a few big ones (walls) and degenerate ones."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, spread, (n, 3))
+    tri = a[:, None, :] + rng.normal(scale=size, size=(n, 3, 3)) * rng.uniform(0.05, 1.0, (n, 1, 1))
+    big = rng.uniform(-1, spread + 1, (6, 3, 3))
+    line = np.repeat(rng.uniform(0, spread, (3, 1, 3)), 3, axis=1)
+    line[:, 2] += 1.0  # collinear: a zero-area sliver
+    line[:, 1] = (line[:, 0] + line[:, 2]) / 2
+    tris = np.concatenate([tri, big, line])
+    return tris.reshape(-1, 3), np.arange(3 * len(tris)).reshape(-1, 3)
+
+
+def brute_closest(p, v, f):
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    _, d = closest_point_on_triangle(p[:, None], a[None], b[None], c[None])
+    return d.min(axis=1), d.argmin(axis=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_closest_points_match_brute_force(seed):
+    v, f = soup(seed)
+    bvh = TriangleBVH(v, f)
+    p = np.random.default_rng(seed + 10).uniform(-1, 5, (400, 3))
+    got = bvh.closest_points(p)
+    want, _ = brute_closest(p, v, f)
+    assert_allclose(got.distance, want, atol=TOL)
+    # the reported point lies on the reported triangle at the reported distance
+    a, b, c = v[f[got.triangle, 0]], v[f[got.triangle, 1]], v[f[got.triangle, 2]]
+    _, d_on = closest_point_on_triangle(got.point, a, b, c)
+    assert_allclose(d_on, 0.0, atol=1e-7)
+    assert_allclose(np.linalg.norm(got.point - p, axis=1), want, atol=TOL)
+
+
+def test_closest_points_respect_max_distance():
+    v, f = soup(3)
+    bvh = TriangleBVH(v, f)
+    p = np.random.default_rng(4).uniform(-3, 7, (300, 3))
+    want, _ = brute_closest(p, v, f)
+    got = bvh.closest_points(p, max_distance=0.3)
+    near = want <= 0.3
+    assert near.any() and (~near).any()
+    assert_allclose(got.distance[near], want[near], atol=TOL)
+    assert np.all(np.isinf(got.distance[~near])) and np.all(got.triangle[~near] == -1)
+
+
+@pytest.mark.parametrize("seed,split", [(0, 0.0), (5, 0.0), (6, 1.0 / 24.0)])
+def test_segment_hits_are_exactly_the_brute_force_hits(seed, split):
+    v, f = soup(seed)
+    bvh = TriangleBVH(v, f, split_fraction=split)
+    rng = np.random.default_rng(seed + 20)
+    p0 = rng.uniform(-1, 5, (300, 3))
+    p1 = rng.uniform(-1, 5, (300, 3))
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    hit, t = segment_triangle_intersect(p0[:, None], p1[:, None], a[None], b[None], c[None])
+    seg, tri = np.nonzero(hit)
+    got = bvh.segment_hits(p0, p1)
+    assert hit.sum() > 100
+    assert sorted(zip(got.segment.tolist(), got.triangle.tolist())) == sorted(zip(seg.tolist(), tri.tolist()))
+    order_got = np.lexsort((got.triangle, got.segment))
+    order_want = np.lexsort((tri, seg))
+    assert_allclose(got.t[order_got], t[seg, tri][order_want], atol=TOL)
+
+
+def test_ray_first_hit_is_nearest_hit():
+    v, f = soup(7)
+    bvh = TriangleBVH(v, f)
+    rng = np.random.default_rng(8)
+    o = rng.uniform(0, 4, (200, 3))
+    d = rng.normal(size=(200, 3))
+    got = bvh.ray_first_hit(o, d)
+    far = o + d / np.linalg.norm(d, axis=1, keepdims=True) * 100.0
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    hit, t = segment_triangle_intersect(o[:, None], far[:, None], a[None], b[None], c[None])
+    any_hit = hit.any(axis=1)
+    assert_allclose(got.hit, any_hit)
+    assert_allclose(got.distance[any_hit], t.min(axis=1)[any_hit] * 100.0, atol=1e-7)
+    assert_allclose(np.linalg.norm(got.point[any_hit] - o[any_hit], axis=1), got.distance[any_hit], atol=1e-9)
+
+
+def test_segments_distance_and_overlaps_match_brute_force():
+    v, f = soup(9)
+    bvh = TriangleBVH(v, f)
+    rng = np.random.default_rng(10)
+    p0 = rng.uniform(-1, 5, (250, 3))
+    p1 = p0 + rng.normal(scale=0.5, size=(250, 3))
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    want = segment_triangle_distance(p0[:, None], p1[:, None], a[None], b[None], c[None]).min(axis=1)
+    got = bvh.segments_distance(p0, p1, 0.4)
+    near = want <= 0.4
+    assert near.any() and (~near).any()
+    assert_allclose(got[near], want[near], atol=TOL)
+    assert np.all(np.isinf(got[~near]))
+    r = rng.uniform(0.05, 0.5, 250)
+    assert_allclose(bvh.capsules_overlap(p0, p1, r), want <= r)
+    dp, _ = brute_closest(p0, v, f)
+    assert_allclose(bvh.spheres_overlap(p0, r), dp <= r)
+
+
+def test_segment_triangle_distance_matches_dense_sampling():
+    """Independent check of the kernel: sample both shapes densely."""
+    rng = np.random.default_rng(11)
+    u = np.linspace(0, 1, 41)
+    bu, bv = np.meshgrid(u, u)
+    inside = bu + bv <= 1
+    bu, bv = bu[inside], bv[inside]
+    for _ in range(20):
+        a, b, c = rng.normal(size=(3, 3))
+        p0, p1 = rng.normal(size=(2, 3)) * 1.5
+        tri_pts = a + bu[:, None] * (b - a) + bv[:, None] * (c - a)
+        seg_pts = p0 + u[:, None] * (p1 - p0)
+        sampled = np.linalg.norm(tri_pts[:, None] - seg_pts[None], axis=2).min()
+        exact = segment_triangle_distance(p0, p1, a, b, c)
+        # sampling can only overestimate, by at most the sample spacing
+        step = max(np.linalg.norm(b - a), np.linalg.norm(c - a), np.linalg.norm(p1 - p0)) / 40
+        assert exact <= sampled + 1e-12
+        assert sampled - exact <= 1.5 * step
+
+
+def test_segment_segment_distance_matches_sampling():
+    rng = np.random.default_rng(12)
+    u = np.linspace(0, 1, 401)
+    for _ in range(30):
+        p0, p1, q0, q1 = rng.normal(size=(4, 3))
+        s = p0 + u[:, None] * (p1 - p0)
+        t = q0 + u[:, None] * (q1 - q0)
+        sampled = np.linalg.norm(s[:, None] - t[None], axis=2).min()
+        exact = segment_segment_distance(p0, p1, q0, q1)
+        assert exact <= sampled + 1e-12 and sampled - exact < 0.02
+    # degenerate segments are points
+    assert_allclose(segment_segment_distance(np.zeros(3), np.zeros(3), np.array([1.0, -1, 0]), np.array([1.0, 1, 0])), 1.0)
+
+
+def test_flat_and_degenerate_triangles_on_a_plane():
+    """Floor-plane use (navigation): zero-area triangles act as their segment."""
+    v = np.array([[0, 0, 0], [2, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 2, 0.0]])
+    f = np.array([[0, 1, 2], [3, 4, 5]])  # a segment y=0, x in [0,2], and a filled triangle
+    bvh = TriangleBVH(v, f)
+    p = np.array([[1.0, -0.5, 0], [3.0, 0, 0], [0.2, 1.2, 0], [1.0, 2.0, 0]])
+    d = bvh.closest_points(p).distance
+    assert_allclose(d, [0.5, 1.0, 0.0, np.sqrt(0.5)], atol=1e-12)
+    # rays never hit a zero-area triangle
+    assert not bvh.segment_hits(np.array([[1.0, 0, 1]]), np.array([[1.0, 0, -1]])).segment.size
+
+
+def test_empty_mesh_answers_nothing():
+    bvh = TriangleBVH(np.zeros((0, 3)), np.zeros((0, 3), int))
+    p = np.ones((3, 3))
+    assert np.all(np.isinf(bvh.closest_points(p).distance))
+    assert not bvh.ray_first_hit(p, p).hit.any()
+    assert not bvh.capsules_overlap(p, p + 1, 0.5).any()
+
+
+def test_big_mesh_builds_and_answers_like_brute_force_on_a_sample():
+    rng = np.random.default_rng(13)
+    n = 50_000
+    base = rng.uniform(0, 20, (n, 1, 3))
+    tris = base + rng.normal(scale=0.05, size=(n, 3, 3))
+    v, f = tris.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3)
+    bvh = TriangleBVH(v, f)
+    p = rng.uniform(0, 20, (20, 3))
+    want, _ = brute_closest(p, v, f)
+    assert_allclose(bvh.closest_points(p).distance, want, atol=TOL)

@@ -1,0 +1,166 @@
+"""Navigation: clearance paths verified independently against the 3D obstacle triangles."""
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from place_addon.core import scene_builders as sb
+from place_addon.core.geometry import closest_point_on_triangle, segment_triangle_distance
+from place_addon.core.navigation import build_nav_grid, nav_grid_for_scene, plan_path, reach_from
+from place_addon.core.scene import scene_from_dict
+
+R = 0.25
+STEP, HEIGHT = 0.05, 1.8
+
+
+@pytest.fixture(scope="module")
+def passage():
+    scene = scene_from_dict(sb.narrow_passage_scene(gap=0.6))
+    return scene, nav_grid_for_scene(scene, body_radius=R)
+
+
+def blocking_triangles(scene):
+    tris = [o.vertices[o.triangles] for o in scene.objects if o.walk == "block"]
+    return np.concatenate(tris)
+
+
+def body_clearance_along(scene, points, spacing=0.01):
+    """Smallest distance from the body axis (a vertical segment over the walking slab)
+    to the scene's blocking triangles, sampled along a polyline. Brute force."""
+    tris = blocking_triangles(scene)
+    samples = []
+    for a, b in zip(points[:-1], points[1:]):
+        n = max(int(np.ceil(np.linalg.norm(b - a) / spacing)), 1)
+        samples.append(a + np.linspace(0, 1, n + 1)[:, None] * (b - a))
+    s = np.concatenate(samples)
+    lo = np.c_[s, np.full(len(s), STEP)]
+    hi = np.c_[s, np.full(len(s), HEIGHT)]
+    best = np.inf
+    for chunk in range(0, len(s), 200):
+        d = segment_triangle_distance(lo[chunk:chunk + 200, None], hi[chunk:chunk + 200, None],
+                                      tris[None, :, 0], tris[None, :, 1], tris[None, :, 2])
+        best = min(best, float(d.min()))
+    return best
+
+
+def test_narrow_passage_is_found_with_clearance(passage):
+    scene, grid = passage
+    start, goal = np.array([2.0, 1.0]), np.array([2.0, 3.9])
+    path = plan_path(grid, start, goal)
+    assert path.ok, path.reason
+    assert_allclose(path.points[0], start)
+    assert_allclose(path.points[-1], goal)
+    # it must go through the gap at x = 6.3 (the wall spans y 2.9 .. 3.1)
+    cross = [p for p in path.points if 2.85 <= p[1] <= 3.15]
+    assert cross and all(abs(p[0] - 6.3) < 0.06 for p in cross)
+    independent = body_clearance_along(scene, path.points)
+    assert independent >= R - 1e-6
+    assert path.min_clearance >= R - 1e-9
+    seg = np.linalg.norm(np.diff(path.points, axis=0), axis=1)
+    assert_allclose(path.length, seg.sum())
+    # near-shortest: detour via the gap is about 2 * hypot(4.3, 1.95)
+    assert path.length < 2 * np.hypot(4.3, 2.0) * 1.05
+
+
+def test_passage_narrower_than_the_body_is_unreachable():
+    scene = scene_from_dict(sb.narrow_passage_scene(gap=0.45))
+    grid = nav_grid_for_scene(scene, body_radius=R)
+    path = plan_path(grid, [2.0, 1.0], [2.0, 3.9])
+    assert not path.ok
+    assert path.reason == "not connected to the start with enough clearance"
+    assert path.points.shape == (0, 2) and np.isinf(path.length)
+    # a thinner body fits
+    thin = nav_grid_for_scene(scene, body_radius=0.2)
+    ok = plan_path(thin, [2.0, 1.0], [2.0, 3.9])
+    assert ok.ok and body_clearance_along(scene, ok.points) >= 0.2 - 1e-6
+
+
+def test_one_field_answers_all_goals_consistently_with_single_paths(passage):
+    scene, grid = passage
+    field = reach_from(grid, [2.0, 1.0])
+    rng = np.random.default_rng(0)
+    goals = rng.uniform([0.2, 0.2], [9.8, 5.8], (40, 2))
+    reach = field.query(goals)
+    assert reach.reachable.any() and (~reach.reachable).any()
+    for g, ok, est, why in zip(goals, reach.reachable, reach.length, reach.reason):
+        p = plan_path(grid, [2.0, 1.0], g)
+        assert p.ok == ok and (why == "") == ok
+        if ok:
+            # estimate: 8-connected block metric, a little above the smoothed length
+            assert p.length <= est + 0.15
+            assert est <= 1.12 * p.length + 0.3
+            assert p.min_clearance >= R - 1e-9
+        else:
+            assert p.reason == why
+
+
+def test_bad_start_and_goals_are_reported_not_raised(passage):
+    scene, grid = passage
+    inside_wall = [6.0, 3.0]
+    f = reach_from(grid, inside_wall)
+    assert not f.ok and f.reason.startswith("start position is in collision (clearance 0.00 m")
+    p = plan_path(grid, [2.1, 2.8], [2.0, 1.0])  # 0.1 m from the divider
+    assert not p.ok and "start position is in collision" in p.reason
+    f = reach_from(grid, [2.0, 1.0])
+    r = f.query(np.array([[6.0, 3.0], [50.0, 50.0], [2.0, 2.8]]))
+    assert not r.reachable.any()
+    assert r.reason[0].startswith("too close to a walking obstacle")
+    assert r.reason[1] == "outside the navigation area"
+    assert r.reason[2].startswith("too close to a walking obstacle (clearance 0.10 m")
+
+
+def test_enclosed_goal_is_unreachable():
+    objs = sb.walls_objects((0, 0), (6, 4)) + sb.walls_objects((3.5, 1.0), (5.0, 3.0), prefix="closet")
+    scene = scene_from_dict(sb.scene_dict(objs))
+    grid = nav_grid_for_scene(scene)
+    r = reach_from(grid, [1.0, 2.0]).query(np.array([[4.25, 2.0], [2.5, 2.0]]))
+    assert r.reachable.tolist() == [False, True]
+    assert r.reason[0] == "not connected to the start with enough clearance"
+
+
+def test_open_floor_gives_straight_paths():
+    scene = scene_from_dict(sb.scene_dict(sb.walls_objects((0, 0), (8, 8))))
+    grid = nav_grid_for_scene(scene)
+    p = plan_path(grid, [1.0, 1.3], [6.7, 5.1])
+    assert p.ok and len(p.points) == 2
+    assert_allclose(p.length, np.hypot(5.7, 3.8), rtol=1e-12)
+
+
+def test_clearance_grid_is_exact_at_cell_centres(passage):
+    scene, grid = passage
+    fp = scene.walk_obstacles_2d(STEP, HEIGHT)
+    t3 = np.concatenate([fp, np.zeros(fp.shape[:2] + (1,))], axis=2)
+    rng = np.random.default_rng(1)
+    iy = rng.integers(0, grid.shape[0], 400)
+    ix = rng.integers(0, grid.shape[1], 400)
+    c = grid.centers(iy, ix)
+    _, d = closest_point_on_triangle(np.c_[c, np.zeros(len(c))][:, None], t3[None, :, 0], t3[None, :, 1], t3[None, :, 2])
+    want = d.min(axis=1)
+    got = grid.clearance[iy, ix]
+    near = want <= grid.clearance_cap
+    assert near.sum() > 50
+    assert_allclose(got[near], want[near], atol=1e-9)
+    assert np.all(np.isinf(got[~near]) | (got[~near] >= grid.clearance_cap))
+    assert np.all(grid.free == (grid.clearance >= R + grid.free_margin))
+
+
+def test_segment_and_point_checks_agree_with_exact_distances(passage):
+    scene, grid = passage
+    fp = scene.walk_obstacles_2d(STEP, HEIGHT)
+    t3 = np.concatenate([fp, np.zeros(fp.shape[:2] + (1,))], axis=2)
+    rng = np.random.default_rng(2)
+    p0 = rng.uniform([0, 0], [10, 6], (300, 2))
+    p1 = p0 + rng.normal(scale=1.0, size=(300, 2))
+    z = np.zeros((300, 1))
+    d = segment_triangle_distance(np.c_[p0, z][:, None], np.c_[p1, z][:, None], t3[None, :, 0], t3[None, :, 1], t3[None, :, 2]).min(axis=1)
+    # points outside the grid are judged exactly too; skip only razor-thin ties
+    decided = np.abs(d - R) > 1e-7
+    assert_allclose(grid.segments_clear(p0, p1)[decided], (d >= R)[decided])
+    _, dp = closest_point_on_triangle(np.c_[p0, z][:, None], t3[None, :, 0], t3[None, :, 1], t3[None, :, 2])
+    assert_allclose(grid.points_clear(p0), dp.min(axis=1) >= R)
+
+
+def test_build_nav_grid_without_obstacles():
+    grid = build_nav_grid(np.zeros((0, 3, 2)), [0, 0], [2, 2])
+    assert grid.free.all()
+    p = plan_path(grid, [0.1, 0.1], [1.9, 1.7])
+    assert p.ok and np.isinf(p.min_clearance)

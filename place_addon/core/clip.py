@@ -52,6 +52,16 @@ class Clip:
         object.__setattr__(self, "root_translation", root)
         object.__setattr__(self, "rotations", quat.normalize(rots))
 
+    @classmethod
+    def trusted(cls, skeleton: Skeleton, fps: float, root_translation: np.ndarray,
+                rotations: np.ndarray) -> "Clip":
+        """A clip from arrays already validated and normalised in bulk (library loading)."""
+        clip = object.__new__(cls)
+        for name, value in (("skeleton", skeleton), ("fps", float(fps)),
+                            ("root_translation", root_translation), ("rotations", rotations)):
+            object.__setattr__(clip, name, value)
+        return clip
+
     # -- basic properties ----------------------------------------------------
     @property
     def n_frames(self) -> int:

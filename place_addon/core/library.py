@@ -3,16 +3,21 @@
 File format (version ``FORMAT_VERSION``)
 ----------------------------------------
 A single ``.npz`` archive read with ``allow_pickle=False``.  It holds plain
-arrays only:
+arrays only, few and large so that loading is a handful of reads:
 
 * ``meta.json`` — a UTF-8 JSON document stored as a ``uint8`` array:
   ``{"format": "place-motion-library", "version": 1, "provenance": {...},
   "clips": [{"name", "category", "fps", "frames", "meta": {...},
-  "annotations": [names of array annotations]}, ...]}``
+  "annotations": {name: [group, first row]}}, ...], "groups": {...}}``
 * ``skeleton/<field>`` — the arrays of :meth:`Skeleton.to_arrays`.
-* ``clip<i>/root``, ``clip<i>/rot`` — root translation ``(T,3)`` and local
-  rotations ``(T,J,4)`` of clip ``i`` in the order of ``meta.json``.
-* ``clip<i>/ann/<name>`` — per-clip annotation arrays (foot contacts, phase, ...).
+* ``root`` ``(ΣT, 3)`` float32 and ``rot`` ``(ΣT, J, 4)`` int16 — every clip's
+  root translation and local rotations, concatenated in the order of
+  ``meta.json``.  Quaternion components are stored as ``round(q · 32767)``:
+  an error below 0.004° per joint, invisible, for half the bytes of float32 —
+  which lets the file stay uncompressed (no inflate on load) and small.
+* ``ann/<group>`` — annotation arrays of one name, dtype and trailing shape,
+  concatenated over the clips that have them (``[group, first row]`` says
+  where a clip's rows start).
 
 Scalar annotations (stroke frame, arm-swing direction, ...) live in the clip's
 JSON ``meta``.  Writes go to a temporary file in the destination folder and
@@ -25,6 +30,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -45,6 +51,7 @@ FORMAT_VERSION = 1
 
 #: Locomotion categories of paper §5 plus idle; actions are ``action:<cluster>``.
 CATEGORIES = ("departure", "arrival", "walk_cycle", "short_range", "idle")
+ROTATION_SCALE = 32767.0
 _SKELETON_FIELDS = ("names", "parents", "offsets", "rest_rotations", "end_sites", "forward")
 
 
@@ -85,7 +92,7 @@ class MotionLibrary:
         if len(set(names)) != len(names):
             raise LibraryError("library has duplicate clip names")
         for c in self.clips:
-            if not c.clip.skeleton.same_as(self.skeleton):
+            if c.clip.skeleton is not self.skeleton and not c.clip.skeleton.same_as(self.skeleton):
                 raise LibraryError(f"clip {c.name!r} uses a different skeleton from the library's")
 
     def category(self, category: str) -> list:
@@ -120,6 +127,10 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        # mkstemp makes the file private; give it the permissions a plain open() would.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -129,19 +140,33 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
         raise
 
 
-def save_library(library: MotionLibrary, path: str, compress: bool = True) -> None:
+def save_library(library: MotionLibrary, path: str, compress: bool = False) -> None:
     arrays = {f"skeleton/{k}": v for k, v in library.skeleton.to_arrays().items()}
     entries = []
-    for i, c in enumerate(library.clips):
-        arrays[f"clip{i}/root"] = c.clip.root_translation.astype(np.float32)
-        arrays[f"clip{i}/rot"] = c.clip.rotations.astype(np.float32)
-        for key, arr in c.annotations.items():
-            arrays[f"clip{i}/ann/{key}"] = np.asarray(arr)
+    groups: dict = {}          # group key -> list of arrays
+    group_names: dict = {}     # (name, dtype, trailing shape) -> group key
+    for c in library.clips:
+        ann_index = {}
+        for key, arr in sorted(c.annotations.items()):
+            arr = np.asarray(arr)
+            sig = (key, arr.dtype.str, arr.shape[1:])
+            if sig not in group_names:
+                group_names[sig] = f"{key}#{len(group_names)}"
+                groups[group_names[sig]] = []
+            g = group_names[sig]
+            ann_index[key] = [g, int(sum(len(a) for a in groups[g]))]
+            groups[g].append(arr)
         entries.append({"name": c.name, "category": c.category, "fps": c.clip.fps,
-                        "frames": c.clip.n_frames, "meta": c.meta,
-                        "annotations": sorted(c.annotations)})
-    meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION,
-            "provenance": library.provenance, "clips": entries}
+                        "frames": c.clip.n_frames, "meta": c.meta, "annotations": ann_index})
+    arrays["root"] = np.concatenate([c.clip.root_translation for c in library.clips]).astype(np.float32) \
+        if library.clips else np.zeros((0, 3), np.float32)
+    rot = (np.concatenate([c.clip.rotations for c in library.clips]) if library.clips
+           else np.zeros((0, library.skeleton.n_joints, 4)))
+    arrays["rot"] = np.round(np.clip(rot, -1.0, 1.0) * ROTATION_SCALE).astype(np.int16)
+    for g, parts in groups.items():
+        arrays[f"ann/{g}"] = np.concatenate(parts)
+    meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "provenance": library.provenance,
+            "clips": entries, "groups": sorted(groups)}
     arrays["meta.json"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), np.uint8)
     buf = io.BytesIO()
     (np.savez_compressed if compress else np.savez)(buf, **arrays)
@@ -163,8 +188,10 @@ def load_library(path: str) -> MotionLibrary:
     with archive:
         try:
             return _read_archive(archive, fail)
-        except LibraryError:
-            raise
+        except LibraryError as exc:
+            if str(exc).startswith(f"{path}:"):
+                raise
+            raise LibraryError(f"{path}: {exc}") from None
         except (KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError, OSError,
                 SkeletonError) as exc:
             fail(f"corrupt motion library ({exc.__class__.__name__}: {exc})")
@@ -189,19 +216,47 @@ def _read_archive(archive, fail) -> MotionLibrary:
     entries = meta.get("clips")
     if not isinstance(entries, list):
         fail("meta.json has no clip list")
-    clips = []
+    total = 0
     for i, e in enumerate(entries):
-        where = f"clip {i} ({e.get('name', '?') if isinstance(e, dict) else '?'})"
         if not isinstance(e, dict) or not {"name", "category", "fps", "frames"} <= set(e):
-            fail(f"{where}: entry lacks name, category, fps or frames")
+            fail(f"clip {i}: entry lacks name, category, fps or frames")
+        if not isinstance(e["frames"], int) or e["frames"] <= 0:
+            fail(f"clip {i} ({e['name']}): frame count {e['frames']!r} is not a positive integer")
+        total += e["frames"]
+    root = archive["root"]
+    rot = archive["rot"]
+    if root.shape != (total, 3) or rot.shape != (total, skeleton.n_joints, 4):
+        fail(f"motion arrays have shapes {root.shape} and {rot.shape}, expected ({total}, 3) and "
+             f"({total}, {skeleton.n_joints}, 4) for {len(entries)} clips")
+    # NaN fails both comparisons, so one pass checks finiteness and non-zero length.
+    if rot.dtype != np.int16:
+        fail(f"rotations are stored as {rot.dtype}, expected int16")
+    rot = rot.astype(np.float64)
+    norms = np.sqrt(np.einsum("...i,...i->...", rot, rot))
+    if not (np.all(norms > 1e-6) and np.all(np.abs(root) < 1e6)):
+        fail("motion arrays contain NaN, infinite or zero-length values")
+    rot = rot / norms[..., None]
+    root = root.astype(np.float64)
+    fps_ok = all(isinstance(e["fps"], (int, float)) and math.isfinite(e["fps"]) and e["fps"] > 0
+                 for e in entries)
+    if not fps_ok:
+        fail("a clip has a frame rate that is not a positive number")
+    groups = {g: archive[f"ann/{g}"] for g in meta.get("groups", [])}
+    clips = []
+    start = 0
+    for i, e in enumerate(entries):
+        where = f"clip {i} ({e['name']})"
         if not _valid_category(str(e["category"])):
             fail(f"{where}: unknown category {e['category']!r}")
-        root = archive[f"clip{i}/root"].astype(float)
-        rot = archive[f"clip{i}/rot"].astype(float)
-        if root.shape != (e["frames"], 3) or rot.shape != (e["frames"], skeleton.n_joints, 4):
-            fail(f"{where}: arrays have shapes {root.shape} and {rot.shape}, "
-                 f"expected ({e['frames']}, 3) and ({e['frames']}, {skeleton.n_joints}, 4)")
-        ann = {k: archive[f"clip{i}/ann/{k}"] for k in e.get("annotations", [])}
-        clip = Clip(skeleton, float(e["fps"]), root, rot)
+        n = e["frames"]
+        ann = {}
+        for key, ref in dict(e.get("annotations", {})).items():
+            if not (isinstance(ref, list) and len(ref) == 2 and ref[0] in groups):
+                fail(f"{where}: annotation {key!r} points at no stored array")
+            g, first = ref
+            ann[key] = groups[g][first:first + n]
+        # Validated and normalised in bulk above; per-clip checks would dominate loading.
+        clip = Clip.trusted(skeleton, e["fps"], root[start:start + n], rot[start:start + n])
         clips.append(LibraryClip(str(e["name"]), str(e["category"]), clip, ann, dict(e.get("meta", {}))))
+        start += n
     return MotionLibrary(skeleton, clips, dict(meta.get("provenance", {})))

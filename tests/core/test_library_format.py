@@ -35,9 +35,10 @@ def test_round_trip_keeps_everything(real_library, tmp_path):
     assert back.categories() == {"idle": 1, "walk_cycle": 2, "action:point": 1}
     for a, b in zip(real_library.clips, back.clips):
         assert (a.name, a.category, a.meta) == (b.name, b.category, b.meta)
-        # float32 storage: 1e-6 relative is ample for motion data.
+        # Root positions as float32 (1e-5 m), rotations as int16 components: the
+        # same rotation within 0.01° (dot product of unit quaternions).
         assert_allclose(b.clip.root_translation, a.clip.root_translation, atol=1e-5)
-        assert_allclose(b.clip.rotations, a.clip.rotations, atol=1e-6)
+        assert np.all(np.abs(np.sum(b.clip.rotations * a.clip.rotations, -1)) > np.cos(np.radians(0.01) / 2))
         assert sorted(a.annotations) == sorted(b.annotations)
         for k in a.annotations:
             assert_allclose(b.annotations[k], a.annotations[k], atol=1e-6)
@@ -69,11 +70,14 @@ def _set_meta(arrays, meta):
     (lambda a: _set_meta(a, {**_meta(a), "version": 99}), "version 99 is not supported"),
     (lambda a: _set_meta(a, {**_meta(a), "format": "other"}), "wrong format tag"),
     (lambda a: a.pop("skeleton/parents"), "skeleton arrays missing: parents"),
-    (lambda a: a.__setitem__("clip1/rot", a["clip1/rot"][:, :5]), "clip 1 (walk): arrays have shapes"),
-    (lambda a: _set_meta(a, {**_meta(a), "clips": [{**_meta(a)["clips"][0], "category": "dance"}]}),
+    (lambda a: a.__setitem__("rot", a["rot"][:, :5]), "motion arrays have shapes"),
+    (lambda a: a.__setitem__("root", a["root"][:-3]), "motion arrays have shapes"),
+    (lambda a: _set_meta(a, {**_meta(a), "clips": [{**_meta(a)["clips"][0], "category": "dance"}]
+                                                   + _meta(a)["clips"][1:]}),
      "unknown category 'dance'"),
     (lambda a: a.__setitem__("meta.json", np.frombuffer(b"{nope", np.uint8)), "not valid JSON"),
-    (lambda a: a.pop("clip2/root"), "corrupt motion library"),
+    (lambda a: a.pop("rot"), "corrupt motion library"),
+    (lambda a: _set_meta(a, {**_meta(a), "groups": []}), "clip 0 (rest): annotation 'contacts' points at no stored array"),
 ])
 def test_corrupt_files_fail_with_one_clear_message(real_library, tmp_path, edit, words):
     path = str(tmp_path / "lib.npz")

@@ -36,12 +36,23 @@ def _unit(v, eps=1e-12):
 def solve_two_bone(clip: Clip, chain, targets: np.ndarray, weights=None, end_rotations=None,
                    max_extension: float = 0.999) -> Clip:
     """Return a copy of ``clip`` whose chain end reaches ``targets`` (T, 3) in world space."""
-    skel = clip.skeleton
+    pos, rot = fk(clip.skeleton, clip.root_translation, clip.rotations)
+    rots = solve_two_bone_fk(clip.skeleton, clip.rotations, pos, rot, chain, targets, weights,
+                             end_rotations, max_extension)
+    return clip.replace(rotations=rots)
+
+
+def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, end_rotations=None,
+                      max_extension: float = 0.999) -> np.ndarray:
+    """:func:`solve_two_bone` on precomputed FK ``pos``/``rot``; returns new local rotations.
+
+    Only the chain's three joints change, so several disjoint chains (two
+    legs) can be solved from one FK pass.
+    """
     a, b, c = (skel.index(j) if isinstance(j, str) else int(j) for j in chain)
     if not (skel.parents[b] == a and skel.parents[c] == b):
         raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
-    T = clip.n_frames
-    pos, rot = fk(skel, clip.root_translation, clip.rotations)
+    T = rotations.shape[0]
     H, K, A = pos[:, a], pos[:, b], pos[:, c]
     targets = np.asarray(targets, dtype=float)
     w = np.ones(T) if weights is None else np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)
@@ -79,8 +90,10 @@ def solve_two_bone(clip: Clip, chain, targets: np.ndarray, weights=None, end_rot
 
     parent_a = skel.parents[a]
     W_parent = rot[:, parent_a] if parent_a >= 0 else quat.identity(T)
-    rots = clip.rotations.copy()
+    rots = np.array(rotations, dtype=float, copy=True)
     rots[:, a] = quat.mul(quat.inv(W_parent), W_upper)
     rots[:, b] = quat.mul(quat.inv(W_upper), W_lower)
     rots[:, c] = quat.mul(quat.inv(W_lower), W_end)
-    return clip.replace(rotations=quat.make_continuous(rots))
+    for j in (a, b, c):
+        rots[:, j] = quat.make_continuous(rots[:, j])
+    return rots

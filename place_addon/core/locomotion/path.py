@@ -68,3 +68,34 @@ class PathCurve:
     @staticmethod
     def heading_error(a, b):
         return (np.asarray(a) - np.asarray(b) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class GridClearance:
+    """Distance to the nearest walking obstacle, bilinear in a navigation grid's clearance raster.
+
+    ``grid`` needs ``origin`` (world xy of cell [0, 0]'s centre), ``cell`` and
+    ``clearance`` (ny, nx) with exact centre clearances (inf beyond a cap) —
+    :class:`~place_addon.core.navigation.NavGrid` has them.  Clearance is
+    1-Lipschitz, so the interpolation is within ``cell / √2`` of the truth:
+    good for scoring candidates; exact checks are the caller's job.
+    """
+
+    def __init__(self, grid, cap: float = 2.0):
+        self.origin = np.asarray(grid.origin, dtype=float)
+        self.cell = float(grid.cell)
+        c = np.asarray(grid.clearance, dtype=float)
+        self.field = np.where(np.isfinite(c), np.minimum(c, cap), cap)
+
+    def __call__(self, points) -> np.ndarray:
+        p = (np.asarray(points, dtype=float)[..., :2] - self.origin) / self.cell
+        ny, nx = self.field.shape
+        x = np.clip(p[..., 0], 0.0, nx - 1.001)
+        y = np.clip(p[..., 1], 0.0, ny - 1.001)
+        ix, iy = x.astype(int), y.astype(int)
+        fx, fy = x - ix, y - iy
+        f = self.field
+        top = f[iy, ix] * (1 - fx) + f[iy, ix + 1] * fx
+        bottom = f[iy + 1, ix] * (1 - fx) + f[iy + 1, ix + 1] * fx
+        out = top * (1 - fy) + bottom * fy
+        outside = (p[..., 0] < 0) | (p[..., 1] < 0) | (p[..., 0] > nx - 1) | (p[..., 1] > ny - 1)
+        return np.where(outside, 0.0, out)

@@ -98,12 +98,44 @@ class Piece:
         object.__setattr__(self, "_s_mid", 0.5 * (s[1:] + s[:-1]))
         object.__setattr__(self, "_end_heading", float(heading[-1] - heading[0]))
         object.__setattr__(self, "length", float(np.abs(self._d).sum()))
+        object.__setattr__(self, "mean_speed", self.length / max(self.clip.duration, 1e-9))
+        # Speed over the last third of a second: what the next piece should continue.
+        k = max(1, min(len(self._d), int(round(0.33 * self.clip.fps))))
+        object.__setattr__(self, "exit_speed", float(np.abs(self._d[-k:]).sum()) * self.clip.fps / k)
         # End poses on a fine bend grid, for searches that evaluate thousands of candidates.
         ex, ey, eh = self.end_pose(BEND_TABLE)
         object.__setattr__(self, "table_x", ex)
         object.__setattr__(self, "table_y", ey)
         object.__setattr__(self, "table_heading", eh)
         object.__setattr__(self, "table_travel", self.travel_direction(True, BEND_TABLE))
+        object.__setattr__(self, "body_frames", None)
+        object.__setattr__(self, "body_offsets", None)
+
+    def set_body_points(self, joints, every: int = 3):
+        """Sample the floor projections of ``joints`` every ``every`` frames, relative to the
+        root and its heading, so searches can check the swinging hands and feet (not only
+        the root) against obstacles without running forward kinematics."""
+        pos, _ = self.clip.fk()
+        xy, heading = self.clip.floor_trajectory()
+        frames = np.arange(0, self.n_frames, every)
+        rel = pos[frames][:, joints, :2] - xy[frames, None]
+        z = (rel[..., 0] + 1j * rel[..., 1]) * np.exp(-1j * heading[frames])[:, None]
+        object.__setattr__(self, "body_frames", frames)
+        object.__setattr__(self, "body_offsets", z)          # (F, K) complex
+        object.__setattr__(self, "_heading0", heading - heading[0])
+
+    def body_points_world(self, start, r):
+        """World floor points (len(r), F·K, 2) of the sampled joints for placements at
+        ``start`` (x, y, heading) with bends ``r`` (array); needs :meth:`set_body_points`."""
+        r = np.atleast_1d(np.asarray(r, dtype=float))
+        s = progress(self.clip)
+        traj = self.trajectory(r, every=1)[:, self.body_frames]             # (R, F) canonical root
+        head = self._heading0[self.body_frames][None] + r[:, None] * s[self.body_frames][None]
+        rot0 = np.exp(1j * start[2])
+        root_w = traj * rot0 + complex(start[0], start[1])
+        pts = root_w[..., None] + self.body_offsets[None] * np.exp(1j * (head + start[2]))[..., None]
+        pts = pts.reshape(len(r), -1)
+        return np.stack([pts.real, pts.imag], -1)
 
     def trajectory(self, r, every: int = 3):
         """Root floor positions (complex x + iy) of every ``every``-th frame after bend ``r``: (len(r), n)."""
@@ -212,6 +244,25 @@ def _split_cycle(name, clip, contacts, meta):
     return pieces
 
 
+def _extremity_joints(skeleton, legs):
+    """Joints that reach furthest from the body while walking: knees and ankles, and each
+    arm from the shoulder to the hand's tip (the two most lateral chains at rest)."""
+    pos, _ = skeleton.rest_world()
+    leg_joints = [skeleton.index(n) for l in legs for n in l[1:]]
+    leg_set = set()
+    for l in legs:
+        leg_set.update(skeleton.chain(skeleton.index(l[2])))
+    lateral = (pos - pos[0]) @ skeleton.lateral_axis()
+    rotating = [j for j in range(skeleton.n_joints) if not skeleton.end_sites[j] and j not in leg_set]
+    arms = []
+    for side in (1.0, -1.0):
+        tip = max(rotating, key=lambda j: side * lateral[j])
+        # Up the chain while the joint is still out beside the body (shoulder and outwards).
+        chain = [j for j in skeleton.chain(tip) if side * lateral[j] > 0.12]
+        arms.extend(chain or skeleton.chain(tip)[-4:])   # arms down at rest: the last joints
+    return np.array(sorted(set(leg_joints + arms)))
+
+
 @dataclass(frozen=True, eq=False)
 class LocomotionSet:
     """The pieces of a motion library, by role in synthesis."""
@@ -285,5 +336,8 @@ class LocomotionSet:
         if not steps:
             raise LibraryError("motion library has walk cycles but none could be split into steps "
                                "(no touchdown of the other foot inside a cycle)")
+        joints = _extremity_joints(library.skeleton, legs)
+        for p in deps + arrs + steps + short:
+            p.set_body_points(joints)
         return cls(tuple(deps), tuple(arrs), tuple(steps), tuple(short), fps.pop(),
                    library.skeleton, tuple(tuple(l) for l in legs))

@@ -43,8 +43,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import nnls
 
 from .. import quat
+from ..analysis import contact_runs
 from ..clip import Clip
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, deform, within_bounds
 from .footfix import plant_feet
@@ -55,7 +57,13 @@ __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", 
 
 JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
-_BEND_GRID = np.linspace(-MAX_BEND, MAX_BEND, 41)
+BODY_POINT_CLEARANCE = 0.07     # hands, elbows, knees and feet keep this from obstacles (m)
+SR_BLEND_TURN = 100
+SR_ROUNDS = 3
+
+
+
+_BEND_GRID = np.linspace(-MAX_BEND, MAX_BEND, 21)
 
 
 class LocomotionError(ValueError):
@@ -97,7 +105,15 @@ class LocomotionResult:
 
 
 # -- 1. departure and arrival -------------------------------------------------
-def _departure_candidates(locoset, curve, start, top):
+def _clearance_penalty(clearance, points_xy, need):
+    """Large cost for trajectory points closer than ``need`` to an obstacle (…, n, 2) → (…)."""
+    if clearance is None:
+        return 0.0
+    short = np.maximum(need - clearance(points_xy), 0.0)
+    return 1e3 * np.max(short, axis=-1) / 0.02
+
+
+def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
     out = []
     yaw_off, lat_off = locoset.gait_offsets()
     for p in locoset.departures:
@@ -108,11 +124,15 @@ def _departure_candidates(locoset, curve, start, top):
         # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
         # direction matters more than a few centimetres sideways.
         z = p.trajectory(_BEND_GRID) * np.exp(1j * start[2]) + complex(start[0], start[1])
-        dev = np.max(curve.project(np.stack([z.real, z.imag], -1))[1], axis=-1)
+        zxy = np.stack([z.real, z.imag], -1)
+        dev = np.max(curve.project(zxy)[1], axis=-1)
         cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
         cost = np.where(s_e < curve.length - 0.05, cost, np.inf)
         k = int(np.argmin(cost))
+        if clearance is not None and np.isfinite(cost[k]):
+            cost[k] += float(_clearance_penalty(clearance, p.body_points_world(start, _BEND_GRID[k:k + 1]),
+                                                BODY_POINT_CLEARANCE)[0])
         if np.isfinite(cost[k]):
             out.append((float(cost[k]), _Placed(p, tuple(start), float(_BEND_GRID[k]), kind="departure"),
                         float(s_e[k])))
@@ -120,7 +140,7 @@ def _departure_candidates(locoset, curve, start, top):
     return out[:top]
 
 
-def _arrival_candidates(locoset, curve, goal, top):
+def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
     out = []
     yaw_off, lat_off = locoset.gait_offsets()
     gx, gy, gh = goal
@@ -133,11 +153,16 @@ def _arrival_candidates(locoset, curve, goal, top):
         dist = _aim_error(curve, s_a, x0, y0, lat_off[p.lead_in])
         err = wrap(h0 - yaw_off[p.lead_in] - curve.tangent_at(s_a))
         z = p.trajectory(_BEND_GRID) * np.exp(1j * h0)[:, None] + (x0 + 1j * y0)[:, None]
-        dev = np.max(curve.project(np.stack([z.real, z.imag], -1))[1], axis=-1)
+        zxy = np.stack([z.real, z.imag], -1)
+        dev = np.max(curve.project(zxy)[1], axis=-1)
         cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
         cost = np.where(s_a > 0.05, cost, np.inf)
         k = int(np.argmin(cost))
+        if clearance is not None and np.isfinite(cost[k]):
+            here = (float(x0[k]), float(y0[k]), float(h0[k]))
+            cost[k] += float(_clearance_penalty(clearance, p.body_points_world(here, _BEND_GRID[k:k + 1]),
+                                                BODY_POINT_CLEARANCE)[0])
         if np.isfinite(cost[k]):
             start = (float(x0[k]), float(y0[k]), float(h0[k]))
             out.append((float(cost[k]), _Placed(p, start, float(_BEND_GRID[k]), kind="arrival"),
@@ -156,7 +181,7 @@ def _aim_error(curve, s, x, y, lateral):
     return np.hypot(x - qx, y - qy)
 
 
-def _follow(locoset, curve, placed, foot, s_stop, mean_step):
+def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0):
     """Greedy path following, one step at a time, each step bent towards the path ahead.
 
     A step is scored at its touchdown: the root should be on the path (plus
@@ -168,6 +193,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step):
     grid = BEND_TABLE[::5]
     penalty = 0.3 * (grid / MAX_BEND) ** 2
     yaw_off, lat_off = locoset.gait_offsets()
+    speed = placed.piece.exit_speed
     for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
         s_cur, _ = curve.project(np.array(pose[:2]))
         if s_stop - s_cur < 2.2 * mean_step:
@@ -180,8 +206,26 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step):
         f_out = 1 - foot
         dist = _aim_error(curve, s_e, x, y, lat_off[f_out])
         err = wrap(h - yaw_off[f_out] - curve.tangent_at(s_e))
-        cost = (dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
+        # Keep the walking speed steady from step to step: speed jumps read as stumbles.
+        speeds = np.array([p.mean_speed for p in pieces])[:, None]
+        cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
+                + ((speeds - speed) / 0.08) ** 2)
+        if clearance is not None:
+            mid = np.stack([0.5 * (x + pose[0]), 0.5 * (y + pose[1])], -1)
+            ends = np.stack([x, y], -1)
+            cost = cost + _clearance_penalty(clearance, np.stack([mid, ends], -2), need)
         cost = np.where(s_e > s_cur + 0.02, cost, np.inf)
+        if clearance is not None:
+            # Re-score the best few with the swinging hands and the feet, not only the root.
+            order = np.argsort(cost, axis=None)[:8]
+            for flat in order:
+                i, j = np.unravel_index(int(flat), cost.shape)
+                if np.isfinite(cost[i, j]):
+                    pts = pieces[i].body_points_world(pose, grid[j:j + 1])
+                    cost[i, j] += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
+            masked = np.full(cost.shape, np.inf)
+            masked.flat[order] = cost.flat[order]
+            cost = masked
         k = np.unravel_index(int(np.argmin(cost)), cost.shape)
         if not np.isfinite(cost[k]):
             break
@@ -189,6 +233,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step):
         steps.append(step)
         pose = step.end()
         foot = step.piece.lead_out
+        speed = step.piece.mean_speed
     return steps, pose, foot
 
 
@@ -200,8 +245,10 @@ def _route(curve, dep, s_dep, arr, s_arr, locoset):
     entry = arr.start
     entry_dir = entry[2] - yaw_off[arr.piece.lead_in]
     lead = min(0.6, 0.4 * max(s_arr - s_dep, 0.0))
-    inner = [curve.points[i] for i in range(len(curve.points))
-             if s_dep + 0.4 < curve.s[i] < s_arr - lead - 0.2]
+    # Follow the planned path itself (sampled, not only its corners) and leave it only
+    # over the last metre or so, where the arrival's entry may sit beside it.
+    a, b = s_dep + 0.4, s_arr - lead - 0.9
+    inner = list(curve.point_at(np.arange(a, b, 0.25))) if b > a else []
     approach = np.array(entry[:2]) - lead * np.array([math.cos(entry_dir), math.sin(entry_dir)])
     pts = [np.array(exit_pose[:2])] + inner + [approach, np.array(entry[:2])]
     return PathCurve(np.array(pts), smoothing=curve.smoothing)
@@ -214,17 +261,12 @@ def _step_family(locoset, foot):
 
 
 def _blend_pieces(a: Piece, b: Piece, alpha: float) -> Piece:
-    """A walk step between two steps of the same foot: time-normalised, root and joints blended."""
+    """A walk step between two steps of the same foot (see :func:`blend_clips`)."""
     if alpha <= 1e-6 or a is b:
         return a
     if alpha >= 1.0 - 1e-6:
         return b
-    n = a.n_frames
-    tb = np.linspace(0.0, b.clip.duration, n)
-    bc = b.clip.sample(tb)
-    root = (1.0 - alpha) * a.clip.root_translation + alpha * bc.root_translation
-    rots = quat.slerp(a.clip.rotations, bc.rotations, alpha)
-    clip = a.clip.replace(root_translation=root, rotations=rots)
+    clip = blend_clips([a.clip, b.clip], [1.0 - alpha, alpha], a.n_frames)
     return Piece(f"{a.name}~{b.name}@{alpha:.2f}", "walk_step", clip, a.contacts, a.lead_in,
                  a.lead_out, dict(a.meta))
 
@@ -274,7 +316,19 @@ class _StepFamily:
         return _blend_pieces(self.pieces[k], self.pieces[min(k + 1, len(self.pieces) - 1)], float(alpha))
 
 
-def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step):
+def _family(locoset, foot) -> _StepFamily:
+    cache = locoset.__dict__.setdefault("_families", {})
+    if foot not in cache:
+        pieces = [p for p in locoset.steps if p.lead_in == foot]
+        if not pieces:
+            raise LocomotionError(f"motion library has no walk step starting on the "
+                                  f"{'left' if foot == 0 else 'right'} foot")
+        cache[foot] = _StepFamily(pieces)
+    return cache[foot]
+
+
+def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, clearance=None,
+                need=0.0):
     """Inverse blending of the last steps onto the arrival's entry pose (paper §5, [15]).
 
     Every transition step blends the two walk steps of its foot that bracket a
@@ -288,13 +342,7 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step):
     most = max(4, int(math.ceil(gap / max(mean_step, 1e-3))) + 2)
     options = [m for m in range(1, most + 1) if (foot if m % 2 == 0 else 1 - foot) == entry_foot]
     m = min(options, key=lambda k: abs(k * mean_step - gap))
-    fams = {}
-    for f in (foot, 1 - foot):
-        pieces = [p for p in locoset.steps if p.lead_in == f]
-        if not pieces:
-            raise LocomotionError(f"motion library has no walk step starting on the "
-                                  f"{'left' if f == 0 else 'right'} foot")
-        fams[f] = _StepFamily(pieces)
+    fams = {f: _family(locoset, f) for f in (foot, 1 - foot)}
     feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
     scale = np.array([0.01, 0.01, math.radians(1.0)])
 
@@ -303,24 +351,31 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step):
         x = np.full(len(P), start_pose[0])
         y = np.full(len(P), start_pose[1])
         h = np.full(len(P), start_pose[2])
+        touchdowns = []
         for f in feet:
             rx, ry, rh = fams[f].end(P[:, 0] if f == foot else P[:, 1], P[:, 3], P[:, 2])
             c, s_ = np.cos(h), np.sin(h)
             x, y, h = x + c * rx - s_ * ry, y + s_ * rx + c * ry, h + rh
-        return np.stack([(x - entry_pose[0]) / scale[0], (y - entry_pose[1]) / scale[1],
-                         wrap(h - entry_pose[2]) / scale[2],
-                         0.3 * (P[:, 2] - 1.0) / 0.1, 0.3 * P[:, 3] / math.radians(10.0)], -1)
+            touchdowns.append(np.stack([x, y], -1))
+        rows = [(x - entry_pose[0]) / scale[0], (y - entry_pose[1]) / scale[1],
+                wrap(h - entry_pose[2]) / scale[2],
+                0.3 * (P[:, 2] - 1.0) / 0.1, 0.3 * P[:, 3] / math.radians(10.0)]
+        if clearance is not None:
+            # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
+            short = np.maximum(need - clearance(np.stack(touchdowns, 1)), 0.0) / 0.005
+            rows += list(short.T)
+        return np.stack(rows, -1)
 
     lo = np.array([fams[foot].turns[0], fams[1 - foot].turns[0], SIGMA_RANGE[0], -MAX_BEND])
     hi = np.array([fams[foot].turns[-1], fams[1 - foot].turns[-1], SIGMA_RANGE[1], MAX_BEND])
     # Coarse start: the best of a small grid, then damped Gauss-Newton.
-    g = [np.linspace(lo[i], hi[i], 5) for i in range(4)]
+    g = [np.linspace(lo[i], hi[i], 4) for i in range(4)]
     grid = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 4)
     x = grid[int(np.argmin(np.sum(residuals(grid) ** 2, -1)))]
     eps = np.array([1e-4, 1e-4, 1e-4, 1e-4])
     lam = 1e-2
     cost = float(np.sum(residuals(x[None]) ** 2))
-    for _ in range(30):
+    for _ in range(15):
         batch = np.vstack([x, x + np.diag(eps)])
         R = residuals(batch)
         J = (R[1:] - R[0]).T / eps
@@ -349,36 +404,131 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step):
 
 
 # -- 4. short range -------------------------------------------------------------
+def _blend_many(pieces, weights) -> Piece:
+    """Blend of stepping clips with the same step pattern (see :func:`blend_clips`); the
+    contacts are the dominant clip's, time-normalised."""
+    order = np.argsort(weights)[::-1]
+    weights = np.asarray(weights, dtype=float)[order]
+    pieces = [pieces[i] for i in order if weights[list(order).index(i)] > 1e-4]
+    weights = weights[weights > 1e-4]
+    weights = weights / weights.sum()
+    if len(pieces) == 1:
+        return pieces[0]
+    main = pieces[0]
+    n = max(p.n_frames for p in pieces)
+    clip = blend_clips([p.clip for p in pieces], weights, n)
+    idx = np.round(np.linspace(0, main.n_frames - 1, n)).astype(int)
+    name = "+".join(f"{p.name}*{w:.2f}" for p, w in zip(pieces, weights))
+    return Piece(name, main.category, clip, main.contacts[idx], main.lead_in, main.lead_out, dict(main.meta))
+
+
+def blend_clips(clips, weights, n_frames: int) -> Clip:
+    """Weighted blend of canonical clips, each time-normalised to ``n_frames``.
+
+    The root's floor trajectory blends as (x, y, unwrapped heading) so clips
+    that turn differently blend into an in-between turn; the root's tilt and
+    every joint's local rotation blend as sign-aligned normalised averages.
+    """
+    skel = clips[0].skeleton
+    xy = np.zeros((n_frames, 2))
+    z = np.zeros(n_frames)
+    heading = np.zeros(n_frames)
+    rots = np.zeros((n_frames, skel.n_joints, 4))
+    ref = None
+    for c, w in zip(clips, weights):
+        c = c.sample(np.linspace(0.0, c.duration, n_frames))
+        cxy, ch = c.floor_trajectory()
+        q = c.rotations.copy()
+        q[:, 0] = quat.mul(quat.from_yaw(-ch), q[:, 0])   # root without its heading
+        if ref is None:
+            ref = q
+        q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
+        xy += w * cxy
+        z += w * c.root_translation[:, 2]
+        heading += w * (ch - ch[0])
+        rots += w * q
+    rots = quat.normalize(rots)
+    base = clips[0].floor_trajectory()[1][0]
+    rots[:, 0] = quat.mul(quat.from_yaw(heading + base), rots[:, 0])
+    root = np.column_stack([xy, z])
+    return clips[0].replace(root_translation=root, rotations=rots)
+
+
+def _pattern(p: Piece):
+    downs = sum(1 for f in (0, 1) for a, _ in contact_runs(p.contacts[:, f]) if a > 0)
+    return (p.lead_in, p.lead_out, downs)
+
+
+def _fit_single(p: Piece, start, goal):
+    """Deform one stepping clip onto ``goal``: bend, heading offset and stride, clamped to bounds."""
+    c, s = math.cos(-start[2]), math.sin(-start[2])
+    dx, dy = goal[0] - start[0], goal[1] - start[1]
+    rel = np.array([c * dx - s * dy, s * dx + c * dy])
+    rel_h = float(wrap(goal[2] - start[2]))
+    ex, ey, eh = p.end_pose(0.0)
+    if math.hypot(ex, ey) > 0.05 and np.linalg.norm(rel) > 0.02:
+        r = float(wrap(math.atan2(rel[1], rel[0]) - math.atan2(ey, ex)))
+        x, y, _ = p.end_pose(r)
+        sigma = float(np.linalg.norm(rel) / max(math.hypot(x, y), 1e-9))
+    else:
+        r, sigma = 0.0, 1.0
+    h = float(wrap(rel_h - eh))
+    r_c = float(np.clip(r, -MAX_BEND, MAX_BEND))
+    h_c = float(np.clip(h, max(-MAX_TURN, r_c - MAX_SLIP), min(MAX_TURN, r_c + MAX_SLIP)))
+    sigma_c = float(np.clip(sigma, *SIGMA_RANGE))
+    placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
+    end = placed.end()
+    pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
+    head_err = abs(float(wrap(end[2] - goal[2])))
+    return placed, pos_err, head_err
+
+
 def _short_range(locoset, start, goal):
+    """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
+    share a step pattern and surround the wanted displacement and turn, then a bounded
+    deformation onto the exact goal.  Returns the nearest reachable stance if none fits."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
-    rel = np.array([c * dx - s * dy, s * dx + c * dy])
-    rel_h = float(wrap(goal[2] - start[2]))
+    target = np.array([c * dx - s * dy, s * dx + c * dy, float(wrap(goal[2] - start[2]))])
+    ends = np.array([p.end_pose(0.0) for p in locoset.short_range])
+    # A radian of turn weighs like half a metre of displacement.
+    metric = np.array([1.0, 1.0, 0.5])
     best = None
     for p in locoset.short_range:
-        ex, ey, eh = p.end_pose(0.0)
-        e = math.hypot(ex, ey)
-        if e > 0.05 and np.linalg.norm(rel) > 0.02:
-            r = float(wrap(math.atan2(rel[1], rel[0]) - math.atan2(ey, ex)))
-            x, y, _ = p.end_pose(r)
-            sigma = float(np.linalg.norm(rel) / max(math.hypot(x, y), 1e-9))
-        else:
-            r, sigma = 0.0, 1.0
-        h = float(wrap(rel_h - eh))
-        # Clamp into the bounds; what is left over is the stance error.
-        r_c = float(np.clip(r, -MAX_BEND, MAX_BEND))
-        h_c = float(np.clip(h, max(-MAX_TURN, r_c - MAX_SLIP), min(MAX_TURN, r_c + MAX_SLIP)))
-        sigma_c = float(np.clip(sigma, *SIGMA_RANGE))
-        placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
-        end = placed.end()
-        pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
-        head_err = abs(float(wrap(end[2] - goal[2])))
-        cost = pos_err / 0.02 + head_err / math.radians(3.0) + 0.1 * abs(r_c) + 0.1 * abs(sigma_c - 1.0)
-        if best is None or cost < best[0]:
-            best = (cost, placed, pos_err, head_err)
+        placed, pos_err, head_err = _fit_single(p, start, goal)
+        score = pos_err / 0.02 + head_err / math.radians(3.0)
+        if best is None or score < best[0]:
+            best = (score, placed, pos_err, head_err)
+    groups: dict = {}
+    for i, p in enumerate(locoset.short_range):
+        groups.setdefault(_pattern(p), []).append(i)
+    for members in groups.values():
+        E = ends[members]
+        d = np.linalg.norm((E - target) * metric, axis=1)
+        # Blend only clips that turn alike: poses half a turn apart have no natural mean.
+        close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
+        if not close.any():
+            continue
+        near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
+        En = ends[near] * metric
+        aim = target.copy()
+        # Blending is not linear in the end pose; later rounds correct the aim by the miss.
+        for _ in range(SR_ROUNDS):
+            # Convex weights: non-negative least squares with a heavy sum-to-one row.
+            A = np.vstack([En.T, 10.0 * np.ones(len(near))])
+            w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
+            if w.sum() <= 1e-9:
+                break
+            w = w / w.sum()
+            piece = _blend_many([locoset.short_range[k] for k in near], w)
+            placed, pos_err, head_err = _fit_single(piece, start, goal)
+            score = pos_err / 0.02 + head_err / math.radians(3.0)
+            if best is None or score < best[0]:
+                best = (score, placed, pos_err, head_err)
+            aim = aim + (target - np.array(piece.end_pose(0.0)))
     return best[1], best[2], best[3]
 
 
@@ -440,7 +590,11 @@ def _result(locoset, placed_list, goal, mode, curve, warnings):
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
-def synthesize(locoset: LocomotionSet, path, start, goal) -> LocomotionResult:
+def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
+               body_radius: float = 0.0) -> LocomotionResult:
+    """See the module contract.  ``clearance`` (optional) maps floor points (…, 2) to their
+    distance from walking obstacles (e.g. :class:`~.path.GridClearance`); candidates whose
+    root passes closer than ``body_radius`` are avoided."""
     path = np.asarray(path, dtype=float)
     if path.ndim != 2 or path.shape[0] < 1 or path.shape[1] < 2 or not np.all(np.isfinite(path)):
         raise LocomotionError("path must be a list of at least one finite (x, y) point")
@@ -457,25 +611,32 @@ def synthesize(locoset: LocomotionSet, path, start, goal) -> LocomotionResult:
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
-        deps = _departure_candidates(locoset, curve, start, top=6)
-        arrs = _arrival_candidates(locoset, curve, goal, top=6)
+        deps = _departure_candidates(locoset, curve, start, 6, clearance, body_radius)
+        arrs = _arrival_candidates(locoset, curve, goal, 6, clearance, body_radius)
         pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                         if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
         best = None
         for _, dep, s_dep, arr, s_arr in pairs[:6]:
             route = _route(curve, dep, s_dep, arr, s_arr, locoset)
-            steps, pose, foot = _follow(locoset, route, dep, dep.piece.lead_out, route.length, mean_step)
-            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step)
+            steps, pose, foot = _follow(locoset, route, dep, dep.piece.lead_out, route.length, mean_step,
+                                        clearance, body_radius)
+            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
+                                     clearance, body_radius)
             miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
             miss_h = abs(float(wrap(end[2] - arr.start[2])))
             score = miss / 0.01 + math.degrees(miss_h)
             if best is None or score < best[0]:
                 best = (score, dep, steps, trans, end, arr, miss, miss_h)
-            if miss <= 0.02 and miss_h <= math.radians(3.0):
+            if miss <= 0.03 and miss_h <= math.radians(4.0):
                 break
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best
-            if miss > 0.05 or miss_h > math.radians(8.0):
+            good = miss <= 0.05 and miss_h <= math.radians(8.0)
+            if not good and locoset.short_range and length < 2.0:
+                sr, sr_pos, sr_head = _short_range(locoset, start, goal)
+                if sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
+                    return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings)
+            if not good:
                 warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
                                 f"{math.degrees(miss_h):.1f}°; the arrival is bent to absorb it")
             # The arrival is anchored at the goal; the transition's small miss is absorbed by
@@ -492,9 +653,14 @@ def synthesize(locoset: LocomotionSet, path, start, goal) -> LocomotionResult:
         return LocomotionResult(clip, idle.contacts[:1], [], "none", 0.0, 0.0, 0.0, start,
                                 {"departure_start": 0.0, "locomotion_end": 0.0}, warnings)
     placed, pos_err, head_err = _short_range(locoset, start, goal)
+    return _short_result(locoset, placed, pos_err, head_err, goal, path, warnings)
+
+
+def _short_result(locoset, placed, pos_err, head_err, goal, path, warnings):
     if pos_err > 0.02 or head_err > math.radians(3.0):
         warnings.append(f"no short-range clip reaches the exact placement: nearest reachable stance "
                         f"is {pos_err * 100:.1f} cm / {math.degrees(head_err):.1f}° away")
+    curve = PathCurve(path) if len(path) > 1 and np.ptp(path[:, :2], axis=0).max() > 1e-6 else None
     return _result(locoset, [placed], goal, "short_range", curve, warnings)
 
 

@@ -1,0 +1,168 @@
+"""Locomotion quality and speed (issue 6): seeded start/placement pairs in open and cluttered rooms.
+
+Prints distributions (median, 95th percentile, max) of arrival error, foot skate,
+body clearance, join continuity and path deviation, the synthesis time for 6–8 m
+paths, and how the cost grows with path length.  Run from the repository root:
+
+    python bench/bench_locomotion.py [--pairs 120] [--library FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from place_addon.core import humanoid  # noqa: E402
+from place_addon.core.geometry import TriangleBVH  # noqa: E402
+from place_addon.core.library import load_library  # noqa: E402
+from place_addon.core.locomotion.path import GridClearance  # noqa: E402
+from place_addon.core.locomotion.pieces import LocomotionSet  # noqa: E402
+from place_addon.core.locomotion.quality import measure  # noqa: E402
+from place_addon.core.locomotion.synthesis import synthesize  # noqa: E402
+from place_addon.core.navigation import nav_grid_for_scene, plan_path  # noqa: E402
+from place_addon.core.scene import scene_from_dict  # noqa: E402
+from place_addon.core.scene_builders import random_room_scene, scene_dict, walls_objects  # noqa: E402
+
+DEFAULT_LIBRARY = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                               "place_addon", "data", "builtin_library.npz")
+TRACKING_MARGIN = 0.03
+
+
+def legs_for(skeleton):
+    from place_addon.core.importer import find_roles
+    roles = find_roles(skeleton)
+    legs = []
+    for ankle in (roles.left_ankle, roles.right_ankle):
+        knee = skeleton.parents[ankle]
+        legs.append((skeleton.names[skeleton.parents[knee]], skeleton.names[knee], skeleton.names[ankle]))
+    return tuple(legs)
+
+
+def open_room(size=10.0):
+    return scene_from_dict(scene_dict(walls_objects((0.0, 0.0), (size, size)),
+                                      target=("t", (size / 2, size / 2, 1.0)),
+                                      observer=("o", (1.0, 1.0, 1.6)),
+                                      demonstrator=((1.0, 2.0), 0.0)))
+
+
+def rooms():
+    yield "open", open_room()
+    for seed in range(4):
+        yield f"cluttered{seed}", scene_from_dict(random_room_scene(seed=seed, n_obstacles=30))
+
+
+def sample_pairs(scene, grid, rng, n, min_dist=1.0):
+    lo, hi = scene.bounds_xy()
+    pairs = []
+    tries = 0
+    while len(pairs) < n and tries < 50 * n:
+        tries += 1
+        a = rng.uniform(lo + 0.5, hi - 0.5)
+        b = rng.uniform(lo + 0.5, hi - 0.5)
+        if np.linalg.norm(a - b) < min_dist or not grid.points_clear(np.array([a, b])).all():
+            continue
+        path = plan_path(grid, a, b)
+        if not path.ok:
+            continue
+        pairs.append(((float(a[0]), float(a[1]), float(rng.uniform(-math.pi, math.pi))),
+                      (float(b[0]), float(b[1]), float(rng.uniform(-math.pi, math.pi))), path))
+    return pairs
+
+
+def stats(values):
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)])
+    if not len(v):
+        return "n/a"
+    return f"median {np.median(v):7.2f}  p95 {np.percentile(v, 95):7.2f}  max {v.max():7.2f}"
+
+
+def quality(locoset, n_pairs, seed=0):
+    rng = np.random.default_rng(seed)
+    radius = humanoid.body_radius(locoset.skeleton) if locoset.skeleton.has("LeftArm") else 0.25
+    rows = []
+    room_list = list(rooms())
+    per_room = int(math.ceil(n_pairs / len(room_list)))
+    for name, scene in room_list:
+        grid = nav_grid_for_scene(scene, body_radius=radius + TRACKING_MARGIN)
+        tris = [o.vertices[o.triangles] for o in scene.objects if o.walk == "block" and len(o.triangles)]
+        tri = np.concatenate(tris)
+        bvh = TriangleBVH(tri.reshape(-1, 3), np.arange(len(tri) * 3).reshape(-1, 3))
+        clearance = GridClearance(grid)
+        for start, goal, path in sample_pairs(scene, grid, rng, per_room):
+            t = time.perf_counter()
+            res = synthesize(locoset, path.points, start, goal, clearance, radius + TRACKING_MARGIN)
+            dt = (time.perf_counter() - t) * 1e3
+            m = measure(res, locoset, goal, obstacles_bvh=bvh, path=path.points)
+            m.update(room=name, ms=dt, length=path.length, warnings=len(res.warnings))
+            rows.append(m)
+    return rows
+
+
+def report(rows, label):
+    print(f"\n== {label}: {len(rows)} start/placement pairs "
+          f"({sum(r['mode'] == 'regular' for r in rows)} regular, "
+          f"{sum(r['mode'] == 'short_range' for r in rows)} short range)")
+    for key, unit in (("arrival_cm", "cm"), ("arrival_deg", "deg"), ("skate_cm", "cm / contact"),
+                      ("skate_max_cm", "cm worst contact"), ("lowest_foot_cm", "cm (feet vs floor)"),
+                      ("clearance_m", "m (min body clearance)"), ("path_deviation_cm", "cm (walk steps)"),
+                      ("root_speed_jump", "m/s at joins"), ("root_speed_jump_inside", "m/s inside clips"),
+                      ("angular_velocity_jump", "rad/s at joins"),
+                      ("angular_velocity_jump_inside", "rad/s inside clips"), ("ms", "ms")):
+        print(f"  {key:30s} {stats([r.get(key) for r in rows])}  {unit}")
+    low = [r["clearance_m"] for r in rows if "clearance_m" in r]
+    print(f"  penetrating pairs: {sum(c < 0 for c in low)} of {len(low)}")
+    print(f"  pairs with warnings: {sum(r['warnings'] > 0 for r in rows)}")
+
+
+def timing(locoset, repeats=7):
+    print("\n== synthesis time against path length (straight corridor, median of "
+          f"{repeats}, one warm-up)")
+    base = None
+    for length in (2.0, 5.0, 7.0, 10.0, 20.0):
+        path = np.array([[0.0, 0.0], [length, 0.0]])
+        start, goal = (0.0, 0.0, 0.0), (length, 0.0, math.pi / 2)
+        synthesize(locoset, path, start, goal)
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            synthesize(locoset, path, start, goal)
+            ts.append(time.perf_counter() - t)
+        ms = float(np.median(ts) * 1e3)
+        base = base or ms / length
+        print(f"  {length:5.1f} m: {ms:7.2f} ms   ({ms / length:5.2f} ms/m, "
+              f"{ms / length / base:4.2f}x the 2 m rate)")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", type=int, default=120)
+    ap.add_argument("--library", default=DEFAULT_LIBRARY)
+    ap.add_argument("--cmu", action="store_true", help="also build a library from ../shared/mocap/cmu")
+    args = ap.parse_args(argv)
+    t = time.perf_counter()
+    lib = load_library(args.library)
+    locoset = LocomotionSet.from_library(lib, legs_for(lib.skeleton))
+    print(f"library {os.path.basename(args.library)}: prepared in {(time.perf_counter() - t) * 1e3:.0f} ms "
+          f"({len(locoset.departures)} departures, {len(locoset.arrivals)} arrivals, "
+          f"{len(locoset.steps)} walk steps, {len(locoset.short_range)} short-range clips)")
+    report(quality(locoset, args.pairs), "built-in library" if args.library == DEFAULT_LIBRARY
+           else args.library)
+    timing(locoset)
+    if args.cmu:
+        from place_addon.core.importer import import_bvh_folder
+        folder = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                              "shared", "mocap", "cmu")
+        cmu = import_bvh_folder(folder).library
+        cset = LocomotionSet.from_library(cmu, legs_for(cmu.skeleton))
+        report(quality(cset, max(20, args.pairs // 4), seed=1), "library imported from CMU 131_01/131_02")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""Locomotion quality measurements (DESIGN §5), shared by tests and benchmarks.
+
+Contract
+--------
+``measure(result, locoset, goal, obstacles_bvh=None, path=None) -> dict`` of plain
+floats for one synthesised locomotion:
+
+* ``arrival_cm`` / ``arrival_deg`` — root floor projection and heading at the
+  last frame against the goal pose.
+* ``skate_cm`` — foot skate per contact (median over contacts), contacts found
+  by :func:`analysis.foot_contacts` on the ankles and toes with the rest-pose
+  floor offsets, not by the synthesis' own annotation.
+* ``clearance_m`` — smallest distance between the body's capsules and the
+  walking obstacles over the motion (negative: penetration), when a BVH of the
+  obstacles is given.  Capsules join each joint to its parent with
+  ``CAPSULE_RADIUS`` (limbs) or ``TORSO_RADIUS`` (spine and hips).
+* ``root_speed_jump`` / ``angular_velocity_jump`` — the largest change between
+  consecutive frames at clip boundaries of the root's speed (m/s) and of any
+  joint's angular velocity (rad/s), beside the same figure inside clips
+  (``*_inside``) so a reader can see whether joins stand out.
+* ``path_deviation_cm`` — largest distance of the root's floor projection from
+  the path during walk and transition steps (departure and arrival clips have
+  shapes of their own).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import quat
+from ..analysis import foot_contacts, foot_skate
+from .path import PathCurve
+
+__all__ = ["CAPSULE_RADIUS", "TORSO_RADIUS", "measure", "body_capsules"]
+
+CAPSULE_RADIUS = 0.05
+TORSO_RADIUS = 0.10
+
+
+def body_capsules(skeleton, positions):
+    """Segments (T, K, 2, 3) and radii (K,) of the body proxy from joint positions (T, J, 3)."""
+    joints = [j for j in range(1, skeleton.n_joints)]
+    p0 = positions[:, [skeleton.parents[j] for j in joints]]
+    p1 = positions[:, joints]
+    torso = ("Spine", "Hips", "Neck", "lowerback", "Chest")
+    radii = np.array([TORSO_RADIUS if any(t.lower() in skeleton.names[skeleton.parents[j]].lower()
+                                          for t in torso) else CAPSULE_RADIUS for j in joints])
+    return p0, p1, radii
+
+
+def _boundary_jumps(clip, boundaries):
+    xy = clip.root_translation[:, :2]
+    speed = np.linalg.norm(np.diff(xy, axis=0), axis=1) * clip.fps          # (T-1,)
+    q = quat.make_continuous(clip.rotations, axis=0)
+    omega = quat.log(quat.mul(quat.inv(q[:-1]), q[1:])) * clip.fps           # (T-1, J, 3)
+    d_speed = np.abs(np.diff(speed))                                        # change at frame i+1
+    d_omega = np.max(np.linalg.norm(np.diff(omega, axis=0), axis=-1), axis=-1)
+    at = np.zeros(len(d_speed), bool)
+    for b in boundaries:
+        for i in (b - 2, b - 1, b):
+            if 0 <= i < len(at):
+                at[i] = True
+    inside = ~at
+    pick = lambda a, m: float(a[m].max()) if np.any(m) else 0.0
+    return pick(d_speed, at), pick(d_speed, inside), pick(d_omega, at), pick(d_omega, inside)
+
+
+def measure(result, locoset, goal, obstacles_bvh=None, path=None, foot_joints=None,
+            floor_offsets=None) -> dict:
+    clip = result.clip
+    skel = clip.skeleton
+    pos, _ = clip.fk()
+    out = {"frames": clip.n_frames, "duration_s": clip.duration, "mode": result.mode}
+    xy, heading = clip.floor_trajectory()
+    out["arrival_cm"] = 100.0 * math.hypot(xy[-1, 0] - goal[0], xy[-1, 1] - goal[1])
+    out["arrival_deg"] = abs(math.degrees((heading[-1] - goal[2] + math.pi) % (2 * math.pi) - math.pi))
+
+    if foot_joints is None:
+        foot_joints = [leg[2] for leg in locoset.legs]
+    fi = skel.indices(foot_joints)
+    if floor_offsets is None:
+        rest, _ = skel.rest_world()
+        floor_offsets = rest[fi, 2]
+    contacts = foot_contacts(pos[:, fi], clip.fps, floor_offsets)
+    skate = foot_skate(pos[:, fi], contacts)
+    out["skate_cm"] = float(np.median(skate) * 100.0) if len(skate) else 0.0
+    out["skate_max_cm"] = float(np.max(skate) * 100.0) if len(skate) else 0.0
+    out["contacts"] = int(len(skate))
+    out["lowest_foot_cm"] = float(np.min(pos[:, fi, 2] - np.asarray(floor_offsets)[None]) * 100.0)
+
+    if obstacles_bvh is not None:
+        p0, p1, radii = body_capsules(skel, pos[::2])
+        d = obstacles_bvh.segments_distance(p0.reshape(-1, 3), p1.reshape(-1, 3), max_distance=1.0)
+        out["clearance_m"] = float(np.min(d.reshape(p0.shape[0], -1) - radii[None]))
+
+    boundaries = [seg[2] for seg in result.segments[1:]]
+    js, jsi, jw, jwi = _boundary_jumps(clip, boundaries)
+    out.update(root_speed_jump=js, root_speed_jump_inside=jsi,
+               angular_velocity_jump=jw, angular_velocity_jump_inside=jwi)
+
+    if path is not None and len(path) > 1:
+        curve = PathCurve(path)
+        walking = np.zeros(clip.n_frames, bool)
+        for kind, _, a, b in result.segments:
+            if kind in ("walk", "transition"):
+                walking[a:b + 1] = True
+        out["path_deviation_cm"] = (float(np.max(curve.project(xy[walking])[1])) * 100.0
+                                    if walking.any() else 0.0)
+    return out

@@ -57,6 +57,7 @@ __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", 
 
 JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
+_FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 BODY_POINT_CLEARANCE = 0.07     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
@@ -181,55 +182,73 @@ def _aim_error(curve, s, x, y, lateral):
     return np.hypot(x - qx, y - qy)
 
 
-def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0):
-    """Greedy path following, one step at a time, each step bent towards the path ahead.
+def _step_costs(locoset, curve, pose, foot, speed, s_cur, clearance, need, grid, penalty):
+    """Cost of every walk step (starting on ``foot``) × bend from ``pose``: touchdown on the
+    path plus the gait's sway, facing along it plus the gait's yaw, steady speed, clear of
+    obstacles.  Returns the pieces, the cost (P, G) and the touchdown poses."""
+    yaw_off, lat_off = locoset.gait_offsets()
+    pieces, tx, ty, th = locoset.steps_for(foot)
+    if not pieces:
+        return pieces, None, None
+    cols = slice(None, None, _FOLLOW_STRIDE)
+    x, y, h = pose_compose(pose, (tx[:, cols], ty[:, cols], th[:, cols]))
+    s_e, _ = curve.project(np.stack([x, y], -1))
+    f_out = 1 - foot
+    dist = _aim_error(curve, s_e, x, y, lat_off[f_out])
+    err = wrap(h - yaw_off[f_out] - curve.tangent_at(s_e))
+    # Keep the walking speed steady from step to step: speed jumps read as stumbles.
+    speeds = np.array([p.mean_speed for p in pieces])[:, None]
+    cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
+            + ((speeds - speed) / 0.08) ** 2)
+    if clearance is not None:
+        mid = np.stack([0.5 * (x + pose[0]), 0.5 * (y + pose[1])], -1)
+        cost = cost + _clearance_penalty(clearance, np.stack([mid, np.stack([x, y], -1)], -2), need)
+    cost = np.where(s_e > s_cur + 0.02, cost, np.inf)
+    return pieces, cost, (x, y, h)
 
-    A step is scored at its touchdown: the root should be on the path (plus
-    the gait's sideways sway) and face along it (plus the gait's yaw at that
-    foot), so straight walking is chosen on straight paths.
+
+def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0):
+    """Path following one step at a time, looking one step further ahead.
+
+    Each step is scored at its touchdown (:func:`_step_costs`); the best few
+    are scored again with the best step that could follow them, so corners are
+    anticipated a step early, and with the swinging hands and feet against
+    obstacles.  Straight walking is chosen on straight paths.
     """
     steps = []
     pose = placed.end()
-    grid = BEND_TABLE[::5]
+    grid = BEND_TABLE[::_FOLLOW_STRIDE]
     penalty = 0.3 * (grid / MAX_BEND) ** 2
-    yaw_off, lat_off = locoset.gait_offsets()
     speed = placed.piece.exit_speed
     for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
         s_cur, _ = curve.project(np.array(pose[:2]))
         if s_stop - s_cur < 2.2 * mean_step:
             break
-        pieces, tx, ty, th = locoset.steps_for(foot)
-        if not pieces:
+        pieces, cost, (x, y, h) = _step_costs(locoset, curve, pose, foot, speed, s_cur, clearance, need,
+                                              grid, penalty)
+        if cost is None:
             break
-        x, y, h = pose_compose(pose, (tx[:, ::5], ty[:, ::5], th[:, ::5]))
-        s_e, _ = curve.project(np.stack([x, y], -1))
-        f_out = 1 - foot
-        dist = _aim_error(curve, s_e, x, y, lat_off[f_out])
-        err = wrap(h - yaw_off[f_out] - curve.tangent_at(s_e))
-        # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-        speeds = np.array([p.mean_speed for p in pieces])[:, None]
-        cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
-                + ((speeds - speed) / 0.08) ** 2)
-        if clearance is not None:
-            mid = np.stack([0.5 * (x + pose[0]), 0.5 * (y + pose[1])], -1)
-            ends = np.stack([x, y], -1)
-            cost = cost + _clearance_penalty(clearance, np.stack([mid, ends], -2), need)
-        cost = np.where(s_e > s_cur + 0.02, cost, np.inf)
-        if clearance is not None:
-            # Re-score the best few with the swinging hands and the feet, not only the root.
-            order = np.argsort(cost, axis=None)[:8]
-            for flat in order:
-                i, j = np.unravel_index(int(flat), cost.shape)
-                if np.isfinite(cost[i, j]):
-                    pts = pieces[i].body_points_world(pose, grid[j:j + 1])
-                    cost[i, j] += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
-            masked = np.full(cost.shape, np.inf)
-            masked.flat[order] = cost.flat[order]
-            cost = masked
-        k = np.unravel_index(int(np.argmin(cost)), cost.shape)
-        if not np.isfinite(cost[k]):
+        best = None
+        for flat in np.argsort(cost, axis=None)[:6]:
+            i, j = np.unravel_index(int(flat), cost.shape)
+            c = float(cost[i, j])
+            if not np.isfinite(c):
+                continue
+            if clearance is not None:
+                pts = pieces[i].body_points_world(pose, grid[j:j + 1])
+                c += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
+            nxt = (float(x[i, j]), float(y[i, j]), float(h[i, j]))
+            s_next, _ = curve.project(np.array(nxt[:2]))
+            if s_stop - s_next >= 2.2 * mean_step:
+                _, cost2, _ = _step_costs(locoset, curve, nxt, pieces[i].lead_out, pieces[i].mean_speed,
+                                          s_next, clearance, need, grid, penalty)
+                if cost2 is not None:
+                    c += 0.7 * float(np.min(cost2))
+            if best is None or c < best[0]:
+                best = (c, i, j)
+        if best is None:
             break
-        step = _Placed(pieces[k[0]], pose, float(grid[k[1]]), kind="walk")
+        step = _Placed(pieces[best[1]], pose, float(grid[best[2]]), kind="walk")
         steps.append(step)
         pose = step.end()
         foot = step.piece.lead_out

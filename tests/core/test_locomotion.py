@@ -1,0 +1,205 @@
+"""Locomotion synthesis (paper §5): deformation, foot planting, departures to arrivals, short range.
+
+Quality is measured by :mod:`place_addon.core.locomotion.quality` from the motion itself
+(contacts found by the shared analysis thresholds, not by the synthesis' annotations).
+Tolerances are the issue's: arrival ≤ 2 cm / 3° (median), ≤ 5 cm / 8° (95th percentile),
+foot skate ≤ 1 cm per contact (median).
+"""
+
+import math
+import os
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from place_addon.core import humanoid
+from place_addon.core.analysis import foot_contacts, foot_skate
+from place_addon.core.library import LibraryError, MotionLibrary, load_library
+from place_addon.core.locomotion.deform import DeformationError, MAX_BEND, deform
+from place_addon.core.locomotion.footfix import plant_feet
+from place_addon.core.locomotion.path import GridClearance
+from place_addon.core.locomotion.pieces import LocomotionSet
+from place_addon.core.locomotion.quality import measure
+from place_addon.core.locomotion.synthesis import LocomotionError, synthesize
+from place_addon.core.navigation import nav_grid_for_scene, plan_path
+from place_addon.core.scene import scene_from_dict
+from place_addon.core.scene_builders import narrow_passage_scene
+
+LIB_PATH = os.path.join(os.path.dirname(__file__), "..", "..", "place_addon", "data", "builtin_library.npz")
+LEGS = (("LeftUpLeg", "LeftLeg", "LeftFoot"), ("RightUpLeg", "RightLeg", "RightFoot"))
+
+
+@pytest.fixture(scope="module")
+def library():
+    return load_library(LIB_PATH)
+
+
+@pytest.fixture(scope="module")
+def locoset(library):
+    return LocomotionSet.from_library(library, LEGS)
+
+
+def skate_cm(clip):
+    sk = clip.skeleton
+    fi = sk.indices(["LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase"])
+    pos, _ = clip.fk()
+    contacts = foot_contacts(pos[:, fi], clip.fps, humanoid.foot_floor_offsets(sk))
+    return foot_skate(pos[:, fi], contacts) * 100.0
+
+
+def test_zero_deformation_is_identity_and_bounds_are_enforced(library):
+    clip = library.category("walk_cycle")[0].clip
+    assert deform(clip, 0.0, 0.0) is clip
+    with pytest.raises(DeformationError, match="exceeds the bounds"):
+        deform(clip, MAX_BEND * 1.5, MAX_BEND * 1.5)
+    with pytest.raises(DeformationError, match="r−h"):
+        deform(clip, math.radians(20), math.radians(-5))
+
+
+def test_deformation_bends_travel_and_turns_heading(library):
+    clip = library.category("walk_cycle")[0].clip
+    r, h = math.radians(15.0), math.radians(10.0)
+    bent = deform(clip, r, h)
+    xy0, h0 = clip.floor_trajectory()
+    xy1, h1 = bent.floor_trajectory()
+    assert_allclose(xy1[0], xy0[0], atol=1e-12)
+    assert_allclose(h1[-1] - h0[-1], h, atol=1e-9)            # final heading offset
+    # The last displacement is rotated by the full bend.
+    d0, d1 = xy0[-1] - xy0[-2], xy1[-1] - xy1[-2]
+    angle = math.atan2(d1[1], d1[0]) - math.atan2(d0[1], d0[0])
+    assert abs(angle - r) < math.radians(1.5)
+    # Root height and the joints below the root are untouched.
+    assert_allclose(bent.root_translation[:, 2], clip.root_translation[:, 2])
+    assert_allclose(bent.rotations[:, 1:], clip.rotations[:, 1:])
+
+
+def test_leg_ik_restores_contacts_after_deformation(library):
+    entry = library.category("walk_cycle")[0]
+    clip = entry.clip
+    bent = deform(clip, math.radians(20.0), math.radians(18.0))
+    before = skate_cm(bent)
+    fixed = plant_feet(bent, LEGS, entry.annotations["contacts"])
+    after = skate_cm(fixed)
+    assert before.max() > 1.0                      # deformation slides the planted feet...
+    assert np.median(after) <= 0.5 and after.max() <= 1.0   # ...and the IK plants them again
+
+
+def test_straight_walk_arrives_exactly(locoset):
+    path = np.array([[0.0, 0.0], [7.0, 0.0]])
+    start, goal = (0.0, 0.0, 0.0), (7.0, 0.0, math.radians(70.0))
+    res = synthesize(locoset, path, start, goal)
+    m = measure(res, locoset, goal, path=path)
+    assert res.mode == "regular"
+    kinds = [s[0] for s in res.segments]
+    assert kinds[0] == "departure" and kinds[-1] == "arrival" and "walk" in kinds
+    assert m["arrival_cm"] <= 2.0 and m["arrival_deg"] <= 3.0
+    assert m["skate_cm"] <= 1.0
+    # Walk steps stay on the path; only the last metre leaves it for the arrival's entry,
+    # which sits beside the path when the final heading differs from the walking direction.
+    from place_addon.core.locomotion.path import PathCurve
+    xy, _ = res.clip.floor_trajectory()
+    curve = PathCurve(path)
+    walk = [s for s in res.segments if s[0] == "walk"]
+    mid = np.concatenate([xy[a:b + 1] for _, _, a, b in walk[:-2]])
+    assert curve.project(mid)[1].max() <= 0.05
+    ev = res.events
+    assert 0.0 < ev["departure_end"] < ev["arrival_start"] < ev["locomotion_end"] == res.clip.duration
+    # It starts exactly at the start pose.
+    xy, heading = res.clip.floor_trajectory()
+    assert_allclose(xy[0], start[:2], atol=1e-9)
+    assert abs(heading[0] - start[2]) < 1e-9
+
+
+def test_seeded_pairs_in_an_open_room(locoset):
+    rng = np.random.default_rng(7)
+    arrival, heading, skate = [], [], []
+    for _ in range(12):
+        a = rng.uniform(1.0, 9.0, 2)
+        b = rng.uniform(1.0, 9.0, 2)
+        if np.linalg.norm(a - b) < 2.5:
+            b = a + (b - a) / max(np.linalg.norm(b - a), 1e-9) * 3.0
+        start = (a[0], a[1], rng.uniform(-math.pi, math.pi))
+        goal = (b[0], b[1], rng.uniform(-math.pi, math.pi))
+        res = synthesize(locoset, np.array([a, b]), start, goal)
+        m = measure(res, locoset, goal)
+        arrival.append(m["arrival_cm"])
+        heading.append(m["arrival_deg"])
+        skate.append(m["skate_cm"])
+    assert np.median(arrival) <= 2.0 and np.percentile(arrival, 95) <= 5.0, arrival
+    assert np.median(heading) <= 3.0 and np.percentile(heading, 95) <= 8.0, heading
+    assert np.median(skate) <= 1.0, skate
+
+
+def _walk_through_gap(locoset, start, goal_xy):
+    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
+    radius = humanoid.body_radius(locoset.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=radius)
+    path = plan_path(grid, start[:2], goal_xy)
+    assert path.ok, path.reason
+    goal = (float(goal_xy[0]), float(goal_xy[1]), math.pi / 2)
+    res = synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
+    from place_addon.core.geometry import TriangleBVH
+    tris = np.concatenate([o.vertices[o.triangles] for o in scene.objects if o.walk == "block"])
+    bvh = TriangleBVH(tris.reshape(-1, 3), np.arange(len(tris) * 3).reshape(-1, 3))
+    m = measure(res, locoset, goal, obstacles_bvh=bvh, path=path.points)
+    xy, _ = res.clip.floor_trajectory()
+    k = int(np.argmin(np.abs(xy[:, 1] - 3.0)))
+    return m, xy[k]
+
+
+def test_narrow_passage_is_walked_through_without_penetration(locoset):
+    # A 0.6 m gap for a 0.5 m wide body, approached head-on.
+    m, crossing = _walk_through_gap(locoset, (6.3, 1.0, math.pi / 2), np.array([4.8, 4.6]))
+    assert m["clearance_m"] >= 0.0, m
+    assert m["arrival_cm"] <= 2.0
+    assert abs(crossing[0] - 6.3) < 0.3          # it really went through the gap
+
+
+@pytest.mark.xfail(strict=True, reason="known gap (issue 6): a path that crosses a narrow gap "
+                   "obliquely turns sharper than walk steps can, and the body clips the wall")
+def test_narrow_passage_approached_obliquely(locoset):
+    m, crossing = _walk_through_gap(locoset, (2.0, 1.0, math.pi / 2), np.array([4.5, 4.6]))
+    assert m["clearance_m"] >= 0.0 and abs(crossing[0] - 6.3) < 0.3, m
+
+
+def test_short_path_uses_short_range_stepping(locoset):
+    start, goal = (0.0, 0.0, 0.0), (0.8, 0.3, math.radians(90.0))
+    res = synthesize(locoset, np.array([start[:2], goal[:2]]), start, goal)
+    assert res.mode == "short_range"
+    m = measure(res, locoset, goal)
+    # Either the exact stance or the nearest reachable one, with the error reported.
+    if m["arrival_cm"] > 2.0 or m["arrival_deg"] > 3.0:
+        assert any("nearest reachable stance" in w for w in res.warnings)
+    assert m["arrival_cm"] <= 25.0
+
+
+def test_bad_input_names_the_problem(locoset, library):
+    with pytest.raises(LocomotionError, match="path must"):
+        synthesize(locoset, np.zeros((0, 2)), (0, 0, 0), (1, 0, 0))
+    with pytest.raises(LocomotionError, match="start at the start"):
+        synthesize(locoset, np.array([[5.0, 5.0], [6.0, 5.0]]), (0, 0, 0), (6, 5, 0))
+    with pytest.raises(LocomotionError, match="finite"):
+        synthesize(locoset, np.array([[0.0, 0.0], [1.0, 0.0]]), (0, 0, float("nan")), (1, 0, 0))
+    no_arrivals = MotionLibrary(library.skeleton, [c for c in library.clips if c.category != "arrival"])
+    with pytest.raises(LibraryError, match="arrival"):
+        LocomotionSet.from_library(no_arrivals, LEGS)
+
+
+def test_library_imported_from_real_capture_reaches_the_goal(cmu_dir):
+    from place_addon.core.importer import find_roles, import_bvh_folder
+    lib = import_bvh_folder(cmu_dir).library
+    roles = find_roles(lib.skeleton)
+    sk = lib.skeleton
+    legs = []
+    for ankle in (roles.left_ankle, roles.right_ankle):
+        knee = sk.parents[ankle]
+        legs.append((sk.names[sk.parents[knee]], sk.names[knee], sk.names[ankle]))
+    cmu = LocomotionSet.from_library(lib, legs)
+    # The takes walk slowly and turn little: ask for what they cover.
+    path = np.array([[0.0, 0.0], [3.0, 0.0]])
+    start, goal = (0.0, 0.0, 0.0), (3.0, 0.0, 0.0)
+    res = synthesize(cmu, path, start, goal)
+    m = measure(res, cmu, goal, path=path)
+    assert m["arrival_cm"] <= 5.0 and m["arrival_deg"] <= 8.0, m
+    assert m["skate_cm"] <= 2.0, m

@@ -1,0 +1,1280 @@
+"""Action synthesis (paper §6): pointing and touching by inverse blending of an example
+cluster, with collision avoidance in blending space.
+
+Contract
+--------
+Inputs
+    * A cluster of example clips (``LibraryClip``, category ``action:point`` by default)
+      on one skeleton.  ``meta["stroke_frame"]`` (int) is required; the gesture's first
+      and last frames are read from ``meta["gesture_start_frame"]`` /
+      ``meta["gesture_end_frame"]`` (``start_frame`` / ``end_frame`` are accepted too)
+      and default to the clip's ends; ``meta["hand"]`` is ``"left"`` or ``"right"``
+      (default ``"right"``).  A hand with no examples borrows the other hand's,
+      mirrored (DESIGN §6: mirroring doubles coverage).
+    * A ``placement.Stance`` (floor position xy, heading radians CCW from +X) and a
+      target point in world coordinates (metres, Z up).
+    * Optionally a ``scene.SceneModel``: every object's triangles are obstacles for
+      the arm.
+
+Outputs
+    ``BlendedAction.synthesize(stance, target, scene=None) -> ActionResult``: the
+    action clip in world space over the gesture timeline (start → stroke → end),
+    the per-frame blend weights, stroke time, residual, clearance and the work
+    done (see :class:`ActionResult`).  ``preferred_distance`` and ``feasible``
+    implement ``placement.ActionModel``.
+
+Method
+    1. **Time alignment.**  Each example is mapped onto a common timeline by a
+       piecewise-linear warp through its keys — gesture start, stroke, end of the
+       stroke hold (``meta["stroke_end_frame"]`` when annotated) and gesture end —
+       whose common times are the examples' median phase durations.  Each example is
+       first moved so that its root's floor projection at gesture start is at the
+       origin facing −Y (the canonical *body frame*); blending happens there and the
+       result is placed at the stance (root from the stance, not from the examples).
+    2. **Blending** ``A(w)``: per frame and joint, the normalised weighted sum of the
+       examples' local quaternions, signs aligned beforehand to the per-(frame, joint)
+       principal quaternion (Markley mean), so the blend is a smooth map of ``w``.
+       Root translations blend linearly with ``w / Σw``.  Weights may vary per frame.
+    3. **Inverse blending** at the stroke frame: ``scipy.optimize.least_squares``
+       (Levenberg–Marquardt, ``method="lm"``) on the weights of the ``n_active``
+       examples whose own stroke addresses the target best (the whole cluster when
+       that is not enough), started from a non-negative least-squares guess.  It
+       minimises the pointing-ray error ``û_ray − û_target`` (wrist → index tip
+       against wrist → target; its norm is 2 sin(angle/2)) or, touching, the
+       fingertip → target vector.  Bounds enter through ``w = lo + (hi − lo) σ(z)``:
+       each weight in ``[-weight_margin, 1 + weight_margin]`` (0.25), ``Σw = 1``, and
+       at most ``negative_budget`` (0.5) of negative weight in total — a slightly
+       affine range.  Most solutions are nearly convex (median negative mass 0.02 over
+       the test grid); the margin serves the corners of the built-in cluster (targets
+       near the feet), and no joint turns further than the examples do (tested).  A
+       small pull towards the initial guess picks, among exact solutions, the blend
+       nearest to the closest examples.  Only the root → index-tip chain is evaluated
+       (forward kinematics of 12 joints with rotation matrices, vectorised over
+       candidate weight vectors so a finite-difference Jacobian costs one call).
+       When no blend in that range addresses the target (outside coverage), the best
+       *convex* blend is returned instead and its residual reported: the pose stays
+       among the examples rather than being extrapolated into a broken one.
+    4. **Collision avoidance in blending space** (with a scene).  Obstacle surfaces
+       are sampled with small spheres ``S_i`` (``sphere_spacing`` apart, radius half
+       that).  The collision potential of an arm point ``E`` is
+       ``P_c = exp(-Σ_i min(d(E, S_i), ρ))``, ρ = ``clearance_goal + influence``: the
+       paper's potential with distances saturated at ρ so that only nearby spheres
+       push; ``collision_potential`` reports ``ln(P_c / P_c,free) = Σ_i (ρ − d_i)⁺``.
+       Adjustments minimise the smooth surrogate ``Σ_i ((ρ − d_i)⁺)²`` (same zero
+       set, same push direction) over seven points of the upper arm, forearm, hand
+       and index finger.  The motion is first checked exactly against the mesh
+       (``geometry.TriangleBVH.segments_distance`` on the arm capsules below, all
+       frames in one query).  One pass then visits the
+       frames at a resolution of ``resolution`` metres of fingertip travel; a frame
+       that collides or is too close gets a weight change ``Δ`` found by inverse
+       blending: one batched forward-kinematics call gives the Jacobian of the arm
+       points with respect to the weights at that frame and at the next
+       ``field_frames − 1`` frames, and ``least_squares`` minimises the potential
+       on that linearised kinematics with its analytic gradient (same bounds and
+       negative budget).  ``Δ`` is spread to the neighbouring frames with a Hann
+       window of half-width ``smooth_window_s``, faded out before the stroke hold
+       (``hold_ramp_s``) so that the stroke keeps its weights; a frame inside the hold
+       is adjusted with its pointing error in the objective, weighted to dominate.
+       After each adjustment the frame is re-judged by the spheres and, when they
+       cannot vouch for it, by the mesh (exact checks at intervals); the strength
+       triples up to ``max_adjust`` times.  Finally every frame an adjustment touched
+       is checked against the mesh in one batch; frames still too close get up to
+       ``max_passes`` more visits.
+    5. **Deformation bound.**  The largest fingertip displacement from the
+       un-avoided motion must stay within ``max_deformation`` metres, the final
+       clearance at least ``clearance_goal`` and the stroke error within
+       ``max_stroke_error_deg``.  A frame that cannot be cleared, or a deformation past
+       the bound, ends the pass at once: the result says ``feasible=False`` with the
+       reason and carries the un-avoided motion, so the placement search moves on.
+
+Arm capsules (radii in metres, slightly thicker than the rendered body so a
+clearance of 2 cm is visible): upper arm 0.05, forearm 0.045, hand (wrist →
+index knuckle) 0.035, index finger 0.012.  Clearance is the smallest
+``distance(segment, mesh) - radius`` over these capsules and all frames;
+negative values are penetration depths (a capsule crossing a surface counts as
+its full radius deep).
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares, nnls
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.special import expit
+
+from . import quat
+from .clip import Clip
+from .humanoid import ROLES
+from .placement import Feasibility, Stance
+
+__all__ = [
+    "ActionError", "ActionSettings", "ActionCluster", "BlendedAction", "ActionResult",
+    "BlendSolution", "clusters_from_library", "arm_clearance", "pointing_error_deg",
+]
+
+_BODY_HEADING = -0.5 * math.pi        # canonical body frame faces −Y
+_HANDS = ("right", "left")
+
+
+class ActionError(ValueError):
+    """The action cannot be built from this input (no cluster, missing annotations)."""
+
+
+@dataclass(frozen=True)
+class ActionSettings:
+    """Tunable constants of inverse blending and avoidance (metres, seconds, degrees)."""
+
+    # inverse blending
+    n_active: int = 6                  # examples optimised (nearest by their own stroke error)
+    weight_margin: float = 0.25        # each weight in [-m, 1 + m], Σw = 1 ...
+    negative_budget: float = 0.5       # ... and at most this much negative weight in total
+    weight_pull: float = 0.02          # pull towards the initial guess (residual units per weight)
+    max_nfev: int = 40                 # optimiser evaluations per inverse blending
+    point_tolerance_deg: float = 2.0   # a stroke error below this addresses the target
+    touch_tolerance: float = 0.02      # m, same for touching
+    # collision avoidance
+    clearance_goal: float = 0.025      # m, wanted distance between arm capsules and the mesh
+    influence: float = 0.035           # m beyond the goal where spheres still push (ρ = goal + influence)
+    sphere_spacing: float = 0.04       # m between sphere centres on obstacle surfaces
+    field_margin: float = 0.03         # m: spheres this far beyond ρ join one adjustment's field
+    n_avoid: int = 8                   # examples whose weights avoidance may change
+    field_frames: int = 2              # frames of the window whose field one adjustment sees
+    field_stride: int = 2              # frames between them
+    clearance_cap: float = 0.04        # m: clearances are exact up to this, larger ones reported as it
+    resolution: float = 0.03           # m of fingertip travel between visited frames
+    smooth_window_s: float = 0.3       # half-width of the Hann window spreading a weight change
+    hold_ramp_s: float = 0.15          # changes outside the stroke hold fade to 0 over this
+    max_deformation: float = 0.30      # m, largest allowed fingertip displacement
+    max_stroke_error_deg: float = 3.0  # after avoidance
+    max_adjust: int = 4                # adjustments per visited frame before moving on
+    adjust_nfev: int = 8               # optimiser evaluations per adjustment
+    max_passes: int = 2                # visits of frames still too close after the first pass
+    touch_ignore: float = 0.08         # m around a touch target where contact is intended
+
+
+# -- arm geometry ---------------------------------------------------------------------
+# Capsules as (from, to, radius) over the arm points (ActionCluster.arm_index); the
+# potential's sample points as (point index a, point index b, fraction, radius).
+_CAPSULES = ((0, 1, 0.05), (1, 2, 0.045), (2, 3, 0.035), (3, 4, 0.012))
+_POTENTIAL_POINTS = ((0, 1, 0.5, 0.05), (1, 2, 0.0, 0.045), (1, 2, 0.5, 0.045), (2, 3, 0.0, 0.04),
+                     (2, 3, 0.6, 0.035), (3, 4, 0.5, 0.015), (3, 4, 1.0, 0.012))
+
+
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+# M(q) is a quadratic form of q: with the outer product qq = q qᵀ, every entry of the
+# rotation matrix of q / |q| is a fixed linear combination of qq's 16 entries over |q|².
+# One matmul instead of eighteen strided assignments (this is the inner loop of inverse
+# blending).
+_QQ_TO_MAT = np.zeros((16, 9))
+for _e, _terms in enumerate((
+        ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)),        # 00: w² + x² − y² − z²
+        ((1, 2, 2), (0, 3, -2)),                                # 01: 2(xy − wz)
+        ((1, 3, 2), (0, 2, 2)),                                 # 02: 2(xz + wy)
+        ((1, 2, 2), (0, 3, 2)),                                 # 10: 2(xy + wz)
+        ((0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)),        # 11: w² − x² + y² − z²
+        ((2, 3, 2), (0, 1, -2)),                                # 12: 2(yz − wx)
+        ((1, 3, 2), (0, 2, -2)),                                # 20: 2(xz − wy)
+        ((2, 3, 2), (0, 1, 2)),                                 # 21: 2(yz + wx)
+        ((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)))):      # 22: w² − x² − y² + z²
+    for _a, _b, _c in _terms:
+        _QQ_TO_MAT[4 * _a + _b, _e] += _c
+del _e, _terms, _a, _b, _c
+
+
+def _quat_to_mat(q):
+    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (w, x, y, z), any length."""
+    qq = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
+    n2 = qq[..., 0] + qq[..., 5] + qq[..., 10] + qq[..., 15]
+    return ((qq @ _QQ_TO_MAT) / n2[..., None]).reshape(q.shape[:-1] + (3, 3))
+
+
+def _azel(d):
+    """Azimuth (CCW from the body's forward −Y, degrees) and elevation of body-frame directions."""
+    d = np.asarray(d, float)
+    return np.degrees(np.stack([np.arctan2(d[..., 0], -d[..., 1]),
+                                np.arcsin(np.clip(d[..., 2], -1.0, 1.0))], axis=-1))
+
+
+def pointing_error_deg(wrist, tip, target) -> np.ndarray:
+    """Angle (degrees) between the ray wrist → tip and the direction wrist → target (DESIGN §5)."""
+    a = _unit(np.asarray(tip, float) - np.asarray(wrist, float))
+    b = _unit(np.asarray(target, float) - np.asarray(wrist, float))
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def _stance_xyh(stance):
+    if isinstance(stance, Stance) or hasattr(stance, "heading"):
+        xy = np.asarray(stance.position, float).reshape(2)
+        return xy, float(stance.heading)
+    x, y, h = (float(v) for v in stance)
+    return np.array([x, y]), h
+
+
+def _fd_model(rows, h=1e-6):
+    """``x -> (r, J)`` from ``rows(X (N, m)) -> (N, r)``: forward differences in one batch call."""
+    def model(x):
+        R = rows(np.vstack([x, x + h * np.eye(len(x))]))
+        return R[0], (R[1:] - R[0]).T / h
+    return model
+
+
+def _weights_lsq(model, x0, lo, hi, pull, anchor, total, max_nfev, gauge=10.0, budget=None,
+                 base=0.0):
+    """Bounded nonlinear least squares over blend weights (or weight changes).
+
+    Minimises ``|r(x)|² + pull²|x − anchor|² + gauge²(Σx − total)²`` over
+    ``lo < x < hi``, where ``model(x) -> (r, ∂r/∂x)``.  With ``budget`` the weights
+    ``base + x`` may hold at most that much negative weight in total (a stiff penalty
+    on the excess): the per-weight box alone would let many small negative weights add
+    up to a large extrapolation.  The bounds are built into the
+    parameterisation ``x = lo + (hi − lo) σ(z)`` so that MINPACK's Levenberg–Marquardt
+    (``least_squares(method="lm")``, far less per-iteration overhead than the bounded
+    solvers) runs unconstrained.  Returns ``(x, model evaluations)``.
+    """
+    span = hi - lo
+    u0 = np.clip((np.asarray(x0, float) - lo) / span, 1e-3, 1.0 - 1e-3)
+    z0 = np.log(u0 / (1.0 - u0))
+    cache = {}
+    calls = [0]
+
+    def at(z):
+        key = z.tobytes()
+        if key not in cache:
+            sig = expit(z)
+            x = lo + span * sig
+            r, J = model(x)
+            calls[0] += 1
+            cache.clear()
+            cache[key] = (x, span * sig * (1.0 - sig), r, J)
+        return cache[key]
+
+    stiff = 100.0
+
+    def excess(x):
+        neg = np.minimum(base + x, 0.0)
+        return max(0.0, -neg.sum() - budget), -(neg < 0.0).astype(float)
+
+    def fun(z):
+        x, _, r, _ = at(z)
+        extra = [] if budget is None else [stiff * excess(x)[0]]
+        return np.concatenate([r, pull * (x - anchor), [gauge * (x.sum() - total)], extra])
+
+    def jac(z):
+        x, dx, _, J = at(z)
+        rows = [J * dx, pull * np.diag(dx), gauge * dx[None]]
+        if budget is not None:
+            e, g = excess(x)
+            rows.append((stiff * g * dx if e > 0.0 else np.zeros_like(dx))[None])
+        return np.vstack(rows)
+
+    sol = least_squares(fun, z0, jac=jac, method="lm", xtol=1e-10, ftol=1e-10, gtol=1e-10,
+                        max_nfev=max_nfev)
+    return lo + span * expit(sol.x), calls[0]
+
+
+# -- the aligned cluster ----------------------------------------------------------------
+
+def _meta_frame(meta, keys, default):
+    for k in keys:
+        if k in meta and meta[k] is not None:
+            return int(meta[k])
+    return int(default)
+
+
+def _markley_align(q):
+    """Flip the signs of ``q`` (K, ..., 4) into the hemisphere of their principal quaternion."""
+    M = np.einsum("k...i,k...j->...ij", q, q)
+    _, vecs = np.linalg.eigh(M)
+    ref = vecs[..., :, -1]
+    s = np.sign(np.einsum("k...i,...i->k...", q, ref))
+    s[s == 0] = 1.0
+    return q * s[..., None]
+
+
+class ActionCluster:
+    """Time-aligned examples of one hand, in the canonical body frame.
+
+    Attributes: ``skeleton``, ``fps``, ``hand``, ``names`` (K,), ``n_frames`` (T),
+    ``stroke_frame`` (index on the common timeline), ``rotations`` (K, T, J, 4),
+    ``root`` (K, T, 3), ``metas`` (K dicts), ``chain`` (joint indices root → index tip),
+    ``stroke_wrist`` / ``stroke_tip`` / ``stroke_shoulder`` (K, 3) at the stroke.
+    """
+
+    def __init__(self, clips, hand: str, roles=None, mirrored: bool = False):
+        clips = list(clips)
+        if not clips:
+            raise ActionError(f"no examples for the {hand} hand")
+        skel = clips[0].clip.skeleton
+        self.skeleton = skel
+        self.hand = hand
+        self.mirrored_from_other_hand = bool(mirrored)
+        self.names = tuple(c.name for c in clips)
+        self.metas = tuple(dict(c.meta) for c in clips)
+        self.fps = float(clips[0].clip.fps)
+        keys = []
+        for c in clips:
+            n = c.clip.n_frames
+            if "stroke_frame" not in c.meta:
+                raise ActionError(f"example {c.name!r} has no stroke_frame annotation")
+            st = int(c.meta["stroke_frame"])
+            s0 = _meta_frame(c.meta, ("gesture_start_frame", "start_frame"), 0)
+            s1 = _meta_frame(c.meta, ("gesture_end_frame", "end_frame"), n - 1)
+            # The end of the stroke hold is a fourth key when annotated (built-in library).
+            se = _meta_frame(c.meta, ("stroke_end_frame",), st)
+            if not 0 <= s0 <= st <= se <= s1 <= n - 1:
+                raise ActionError(f"example {c.name!r}: gesture frames {s0} ≤ stroke {st} ≤ "
+                                  f"{se} ≤ {s1} must lie inside its {n} frames")
+            keys.append(np.array((s0, st, se, s1)) / c.clip.fps)
+        keys = np.array(keys)
+        # Common key frames: the examples' median phase durations, in frames of the cluster.
+        spans = np.round(np.median(np.diff(keys, axis=1), axis=0) * self.fps).astype(int)
+        common = np.concatenate([[0], np.cumsum(spans)])
+        self.key_frames = common
+        self.stroke_frame = int(common[1])
+        self.stroke_end_frame = int(common[2])
+        self.n_frames = int(common[-1]) + 1
+        i = np.arange(self.n_frames, dtype=float)
+        rots, roots = [], []
+        for c, k in zip(clips, keys):
+            # Piecewise-linear time warp through the keys: common frame → example time.
+            if len(np.unique(common)) == len(common):
+                t = np.interp(i, common, k)
+            else:                      # a zero-length phase (no hold annotated): merge its keys
+                u, first = np.unique(common, return_index=True)
+                t = np.interp(i, u, k[first])
+            aligned = c.clip.sample(t)
+            xy, h = aligned.floor_trajectory()
+            yaw = _BODY_HEADING - h[0]
+            shift = -quat.rotate(quat.from_yaw(yaw), np.array([xy[0, 0], xy[0, 1], 0.0]))[:2]
+            canon = aligned.transformed(yaw, shift)
+            rots.append(canon.rotations)
+            roots.append(canon.root_translation)
+        self.rotations = _markley_align(np.stack(rots))
+        self.root = np.stack(roots)
+        self._setup_chain(roles)
+
+    def _setup_chain(self, roles):
+        skel = self.skeleton
+        side = self.hand
+        names = roles or {}
+        wrist_name = names.get(f"{side}_wrist", ROLES[f"{side}_wrist"])
+        tip_name = names.get(f"{side}_index_tip", names.get(f"{side}_hand_tip", ROLES[f"{side}_index_tip"]))
+        if not (skel.has(wrist_name) and skel.has(tip_name)):
+            raise ActionError(f"skeleton has no {side} wrist/index tip ({wrist_name!r}, {tip_name!r}); "
+                              "pass roles={'<side>_wrist': ..., '<side>_index_tip': ...}")
+        chain = skel.chain(skel.index(tip_name))
+        wrist = skel.index(wrist_name)
+        if wrist not in chain or chain.index(wrist) < 3 or chain.index(wrist) == len(chain) - 1:
+            raise ActionError(f"{wrist_name!r} is not an ancestor of {tip_name!r} below an elbow "
+                              "and a shoulder")
+        w = chain.index(wrist)
+        self.chain = np.array(chain)
+        # Arm points on the chain: shoulder, elbow, wrist, knuckle (first joint past the wrist), tip.
+        self.arm_index = np.array([w - 2, w - 1, w, w + 1, len(chain) - 1])
+        self.offsets = skel.offsets[self.chain]
+        self.chain_rotations = np.ascontiguousarray(self.rotations[:, :, self.chain])
+        eye = np.eye(len(self.names))
+        P = self.chain_positions(eye, np.full(len(eye), self.stroke_frame))
+        self.stroke_shoulder = P[:, self.arm_index[0]]
+        self.stroke_wrist = P[:, self.arm_index[2]]
+        self.stroke_tip = P[:, self.arm_index[4]]
+        ext = np.linalg.norm(self.stroke_tip - self.stroke_shoulder, axis=-1)
+        self.reach = float(np.median(ext))
+        self.reach_range = (float(ext.min()), float(ext.max()))
+        self.stroke_dirs = _unit(self.stroke_tip - self.stroke_shoulder)
+        self.shoulder = np.median(self.stroke_shoulder, axis=0)
+        # The examples' stroke directions as (azimuth, elevation) in degrees, and their
+        # convex hull: the part of the sky the cluster can interpolate.
+        self.stroke_azel = _azel(self.stroke_dirs)
+        try:
+            self._hull = ConvexHull(self.stroke_azel)
+        except (QhullError, ValueError):      # fewer than three examples, or all in a line
+            self._hull = None
+        # Joints the action drives: everything above the root's child on the arm chain.
+        inside = np.zeros(skel.n_joints, bool)
+        inside[self.chain[1]] = True
+        for j in range(self.chain[1] + 1, skel.n_joints):
+            inside[j] = inside[skel.parents[j]]
+        self.upper_body = inside
+
+    @property
+    def n_examples(self) -> int:
+        return len(self.names)
+
+    def covers(self, target_b, mode: str = "point", margin_deg: float = 5.0):
+        """A-priori coverage of a body-frame target: ``(covered, why_not)``.
+
+        The direction from the shoulder to the target, as azimuth (CCW from the facing)
+        and elevation, must lie inside the convex hull of the examples' stroke
+        directions (shoulder → index tip), or at most ``margin_deg`` outside it (the
+        affine margin of the weights reaches about that far).  Pointing: the target
+        must also lie beyond the extended arm (``reach`` + 5 cm from the shoulder;
+        nearer targets need a bent-arm gesture the examples do not show).  Touching:
+        its distance from the shoulder must be within the examples' stroke extensions
+        ± 3 cm.
+        """
+        v = np.asarray(target_b, float) - self.shoulder
+        dist = float(np.linalg.norm(v))
+        az, el = _azel(v / max(dist, 1e-9))
+        if self._hull is not None:
+            eq = self._hull.equations                     # unit normals: n·p + b ≤ 0 inside
+            outside = float(np.max(eq[:, :2] @ np.array([az, el]) + eq[:, 2]))
+            if outside > margin_deg:
+                lo, hi = self.stroke_azel.min(axis=0), self.stroke_azel.max(axis=0)
+                return False, (f"its direction (azimuth {az:.0f}°, elevation {el:.0f}°) is "
+                               f"{outside:.0f}° outside the examples' strokes (azimuth "
+                               f"{lo[0]:.0f}…{hi[0]:.0f}°, elevation {lo[1]:.0f}…{hi[1]:.0f}°)")
+        if mode == "touch":
+            lo, hi = self.reach_range
+            if not lo - 0.03 <= dist <= hi + 0.03:
+                return False, (f"it is {dist:.2f} m from the shoulder; the examples reach "
+                               f"{lo:.2f}–{hi:.2f} m")
+        elif dist < self.reach + 0.05:
+            return False, (f"it is {dist:.2f} m from the shoulder, within the extended arm "
+                           f"({self.reach:.2f} m)")
+        return True, ""
+
+    # -- blending ------------------------------------------------------------------
+    def chain_positions(self, W, frames) -> np.ndarray:
+        """Body-frame positions ``(N, C, 3)`` of the chain for weight rows ``W`` (N, K) at ``frames`` (N,)."""
+        W = np.asarray(W, float)
+        frames = np.asarray(frames, dtype=np.int64)
+        if np.all(frames == frames[0]):
+            # One frame for all rows (the stroke, or one visited frame): a plain matmul.
+            q = (W @ self.chain_rotations[:, frames[0]].reshape(len(self.names), -1)).reshape(
+                len(W), -1, 4)
+            root = W @ self.root[:, frames[0]]
+        else:
+            q = np.einsum("nk,kncd->ncd", W, self.chain_rotations[:, frames])
+            root = np.einsum("nk,knd->nd", W, self.root[:, frames])
+        M = _quat_to_mat(q)                      # normalises: blending is q = Σ w q_k / |·|
+        root /= W.sum(axis=1, keepdims=True)
+        C = len(self.chain)
+        pos = np.empty((len(W), C, 3))
+        pos[:, 0] = root
+        Rw = M[:, 0]
+        off = self.offsets
+        for c in range(1, C):
+            np.add(pos[:, c - 1], Rw @ off[c], out=pos[:, c])
+            if c < C - 1:
+                Rw = Rw @ M[:, c]
+        return pos
+
+    def arm_points(self, W, frames) -> np.ndarray:
+        """Shoulder, elbow, wrist, knuckle, tip ``(N, 5, 3)`` in the body frame."""
+        return self.chain_positions(W, frames)[:, self.arm_index]
+
+    def blend(self, W) -> Clip:
+        """The blended motion ``A(W)`` in the body frame; ``W`` is (K,) or per frame (T, K)."""
+        W = np.asarray(W, float)
+        if W.ndim == 1:
+            W = np.broadcast_to(W, (self.n_frames, W.size))
+        q = np.einsum("tk,ktjd->tjd", W, self.rotations)
+        root = np.einsum("tk,ktd->td", W, self.root) / W.sum(axis=1, keepdims=True)
+        return Clip(self.skeleton, self.fps, root, quat.make_continuous(quat.normalize(q)))
+
+
+def _mirror_library_clip(c):
+    from .library import LibraryClip
+    meta = dict(c.meta)
+    meta["hand"] = "left" if meta.get("hand", "right") == "right" else "right"
+    return LibraryClip(c.name + "_mirror", c.category, c.clip.mirrored(), {}, meta)
+
+
+def clusters_from_library(library, category: str = "action:point", roles=None) -> dict:
+    """``{"right": ActionCluster, "left": ActionCluster}`` from a library's action clips.
+
+    A hand without examples gets the other hand's mirrored.  Raises
+    :class:`ActionError` when the library has no clip of ``category``.
+    """
+    clips = library.category(category)
+    if not clips:
+        raise ActionError(f"the motion library has no {category!r} examples")
+    if roles is None:
+        roles = dict((library.provenance or {}).get("roles", {})) or None
+    by_hand = {h: [c for c in clips if c.meta.get("hand", "right") == h] for h in _HANDS}
+    out = {}
+    for h in _HANDS:
+        other = "left" if h == "right" else "right"
+        if by_hand[h]:
+            out[h] = ActionCluster(by_hand[h], h, roles)
+        else:
+            out[h] = ActionCluster([_mirror_library_clip(c) for c in by_hand[other]], h, roles,
+                                   mirrored=True)
+    return out
+
+
+# -- results ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BlendSolution:
+    """Inverse blending at the stroke: weights over the cluster's examples and the residual."""
+
+    hand: str
+    weights: np.ndarray        # (K,), Σ = 1
+    residual_deg: float        # pointing error at the stroke (degrees)
+    fingertip_distance: float  # m, fingertip → target at the stroke
+    residual: float            # the mode's residual: degrees (point) or metres (touch)
+    within_tolerance: bool     # residual within the settings' tolerance
+    covered: bool              # a-priori coverage of the target (ActionCluster.covers)
+    coverage_note: str         # why not covered ("" when covered)
+    nfev: int                  # model evaluations of the optimiser
+
+
+@dataclass(frozen=True)
+class ActionResult:
+    """The synthesized action.
+
+    ``clip``: world-space motion over the gesture timeline (frame 0 = gesture start);
+    every joint is blended, ``upper_body`` (J,) marks the joints the action drives
+    (the coordination stage takes those and keeps its own legs).
+    ``weights`` (T, K): per-frame blend weights over ``example_names``.
+    ``stroke_frame`` / ``stroke_time`` (s): the stroke on that timeline.
+    ``residual_deg``: pointing error at the stroke; ``fingertip_distance`` (m);
+    ``residual``: the mode's residual (degrees for pointing, metres for touching);
+    ``hold_error_deg``: the largest pointing error over the stroke hold;
+    ``within_tolerance``: residual within the settings' tolerance; ``covered``: the
+    target is inside the cluster's a-priori coverage (``ActionCluster.covers``).
+    ``min_clearance`` (m): arm capsules to the scene over all frames after avoidance
+    (inf without a scene; exact up to ``ActionSettings.clearance_cap``, larger values
+    reported as the cap); ``clearance_before``: the same for the motion before
+    avoidance.  ``collision_potential``: ln(P_c / P_c,free) at the pose nearest to the
+    obstacles after avoidance.  ``deformation`` (m): largest fingertip displacement caused by the
+    avoidance.  ``adjusted_frames``: visited frames whose weights were changed;
+    ``mesh_checks``: arm poses checked exactly against the mesh; ``mesh_queries``:
+    calls into the BVH.  ``feasible`` with ``reason`` (empty when feasible).
+    ``meta``: the dominant example's annotations useful downstream (arm swing).
+    """
+
+    clip: Clip
+    hand: str
+    example_names: tuple
+    weights: np.ndarray
+    stroke_frame: int
+    stroke_time: float
+    mode: str
+    residual_deg: float
+    fingertip_distance: float
+    residual: float
+    hold_error_deg: float
+    within_tolerance: bool
+    covered: bool
+    min_clearance: float
+    clearance_before: float
+    deformation: float
+    collision_potential: float
+    adjusted_frames: int
+    mesh_checks: int
+    mesh_queries: int
+    feasible: bool
+    reason: str
+    upper_body: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+
+# -- obstacle model ----------------------------------------------------------------------
+
+def _sample_triangle(a, b, c, h):
+    """Barycentric grid on triangle abc with at most ``h`` between neighbours along the edges."""
+    L = max(np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c))
+    n = max(1, int(math.ceil(L / h)))
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    keep = i + j <= n
+    u, v = i[keep] / n, j[keep] / n
+    return a + u[:, None] * (b - a) + v[:, None] * (c - a)
+
+
+class _Obstacles:
+    """One scene's obstacles: its BVH for exact checks and small spheres on its surfaces.
+
+    The sphere centres sample every triangle at ``spacing``; each sphere has radius
+    ``spacing / 2``.  Built once per (scene, spacing) and cached: a scene model is
+    immutable, and placement asks the same scene for many stances.
+    """
+
+    def __init__(self, scene, spacing):
+        self.scene = scene
+        self.bvh, self.owner = scene.all_bvh
+        self.spacing = float(spacing)
+        self.radius = 0.5 * self.spacing
+        self._tree = None
+
+    def _build(self):
+        # Built on first use: a scene the arm never comes close to needs no spheres.
+        pts = [_sample_triangle(t[0], t[1], t[2], self.spacing)
+               for o in self.scene.objects for t in o.vertices[o.triangles]]
+        if pts:
+            p = np.concatenate(pts)
+            # Shared edges are sampled twice; snapping to a fine grid drops the duplicates.
+            _, keep = np.unique(np.round(p / (0.25 * self.spacing)).astype(np.int64), axis=0,
+                                return_index=True)
+            self._centres = p[np.sort(keep)]
+            self._tree = cKDTree(self._centres)
+        else:
+            self._centres = np.zeros((0, 3))
+            self._tree = False
+
+    @property
+    def tree(self):
+        if self._tree is None:
+            self._build()
+        return self._tree or None
+
+    @property
+    def centres(self):
+        if self._tree is None:
+            self._build()
+        return self._centres
+
+    def nearest_object(self, point) -> str:
+        cl = self.bvh.closest_points(np.asarray(point, float)[None])
+        if cl.triangle[0] < 0:
+            return "?"
+        return self.scene.objects[int(self.owner[cl.triangle[0]])].name
+
+
+_OBSTACLE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _obstacles_for(scene, spacing):
+    per_scene = _OBSTACLE_CACHE.setdefault(scene, {})
+    obs = per_scene.get(spacing)
+    if obs is None:
+        obs = per_scene[spacing] = _Obstacles(scene, spacing)
+    return obs
+
+
+def _capsule_segments(P):
+    """Arm capsules of poses P (F, 5, 3) as segment arrays (4F, 3) ×2 and radii (4F,), capsule-major."""
+    F = len(P)
+    p0 = np.concatenate([P[:, a] for a, _, _ in _CAPSULES])
+    p1 = np.concatenate([P[:, b] for _, b, _ in _CAPSULES])
+    radii = np.repeat([r for _, _, r in _CAPSULES], F)
+    return p0, p1, radii
+
+
+def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:
+    """Exact clearance (m) per pose of the arm capsules against ``bvh``: ``(F,)`` for (F, 5, 3).
+
+    ``points_world`` are shoulder, elbow, wrist, index knuckle and index tip per pose.
+    Values above ``cap`` are reported as ``cap``; a capsule crossing a surface gives
+    minus its radius.  ``skip_finger`` (F,) bool leaves the index-finger capsule out
+    for those poses (touching: the finger is meant to reach the surface).
+    """
+    P = np.asarray(points_world, float)
+    p0, p1, radii = _capsule_segments(P)
+    d = bvh.segments_distance(p0, p1, radii + cap)
+    clear = np.minimum(d - radii, cap).reshape(len(_CAPSULES), len(P))
+    if skip_finger is not None:
+        clear[-1, np.asarray(skip_finger, bool)] = cap
+    return clear.min(axis=0)
+
+
+# -- the action model ---------------------------------------------------------------------
+
+class BlendedAction:
+    """Pointing (``mode="point"``) or touching (``mode="touch"``) by inverse blending.
+
+    ``preferred_distance`` — pointing: a comfortable fixed floor distance
+    (``pointing_distance``, default 1.0 m, user-overridable; the paper leaves it to the
+    user or the target's size).  Touching: from arm reach — the floor distance at
+    which the cluster's typical stroke fingertip (``reach_comfort`` times the median
+    shoulder → index-tip length at the stroke, measured from the examples) lands on a
+    target at that height straight ahead of the shoulder, never below 0.2 m.  The
+    default comfort 1.0 suits clusters whose examples all point with a nearly straight
+    arm (the built-in one); use less for clusters with bent-arm examples.  An explicit
+    ``preferred_distance`` wins for both.
+
+    ``hand``: ``"right"``, ``"left"`` or ``"auto"`` (the hand on the target's side,
+    the other one tried when the first is infeasible).
+    """
+
+    def __init__(self, clusters, mode: str = "point", hand: str = "auto",
+                 preferred_distance: float = None, pointing_distance: float = 1.0,
+                 reach_comfort: float = 1.0, settings: ActionSettings = None):
+        if mode not in ("point", "touch"):
+            raise ActionError(f"mode must be 'point' or 'touch', not {mode!r}")
+        if hand not in ("auto",) + _HANDS:
+            raise ActionError(f"hand must be 'auto', 'right' or 'left', not {hand!r}")
+        if isinstance(clusters, ActionCluster):
+            clusters = {clusters.hand: clusters}
+        self.clusters = dict(clusters)
+        if not self.clusters:
+            raise ActionError("no action clusters")
+        self.mode = mode
+        self.hand = hand
+        self._preferred = preferred_distance
+        self.pointing_distance = float(pointing_distance)
+        self.reach_comfort = float(reach_comfort)
+        self.settings = settings if settings is not None else ActionSettings()
+
+    @classmethod
+    def from_library(cls, library, category: str = "action:point", roles=None, **kwargs):
+        return cls(clusters_from_library(library, category, roles), **kwargs)
+
+    # -- frames ----------------------------------------------------------------------
+    @staticmethod
+    def _frame(stance, floor_z=0.0):
+        xy, heading = _stance_xyh(stance)
+        yaw = heading - _BODY_HEADING
+        return xy, yaw, float(floor_z)
+
+    @staticmethod
+    def _to_body(p, xy, yaw, floor_z):
+        p = np.asarray(p, float) - np.array([xy[0], xy[1], floor_z])
+        return quat.rotate(quat.from_yaw(-yaw), p)
+
+    def _hand_order(self, target_b):
+        if self.hand != "auto":
+            return [self.hand] if self.hand in self.clusters else list(self.clusters)
+        first = "right" if target_b[0] <= 0.0 else "left"   # body frame: +X is the left side
+        order = [first] + [h for h in _HANDS if h != first]
+        return [h for h in order if h in self.clusters]
+
+    # -- placement API -----------------------------------------------------------------
+    def preferred_distance(self, target_xyz) -> float:
+        """d_pref (m): the floor distance to stand from the target (see the class doc)."""
+        if self._preferred is not None:
+            return float(self._preferred)
+        if self.mode == "point":
+            return self.pointing_distance
+        cl = self.clusters.get("right") or next(iter(self.clusters.values()))
+        target_z = float(np.asarray(target_xyz, float)[2])
+        sh = np.median(cl.stroke_shoulder, axis=0)        # body frame: +X left, −Y forward
+        r = self.reach_comfort * cl.reach
+        dz = target_z - sh[2]
+        # Target straight ahead of the shoulder at a comfortable reach: forward distance from
+        # the root is the shoulder's own forward offset plus the horizontal part of the reach.
+        ahead = -sh[1] + math.sqrt(max(r * r - dz * dz, 0.0))
+        return max(0.2, math.hypot(ahead, sh[0]))
+
+    def feasible(self, stance, target_xyz, scene) -> Feasibility:
+        """Can the action address ``target_xyz`` from ``stance`` in ``scene`` (placement API)?
+
+        Runs :meth:`synthesize` (with avoidance).  ``residual_deg``: the stroke's pointing
+        error (touching: the fingertip miss as the angle it subtends at arm's length);
+        ``collides``: the motion returned still comes closer to the scene than
+        ``clearance_goal``; ``reason`` says why not when ``ok`` is false.
+        """
+        r = self.synthesize(stance, target_xyz, scene)
+        resid = r.residual_deg
+        if self.mode == "touch":
+            # Fingertip miss expressed as the angle it subtends at arm's length.
+            resid = math.degrees(math.atan2(r.fingertip_distance, self.clusters[r.hand].reach))
+        return Feasibility(ok=r.feasible, residual_deg=float(resid),
+                           collides=bool(r.min_clearance < self.settings.clearance_goal),
+                           reason=r.reason)
+
+    # -- inverse blending ----------------------------------------------------------------
+    def _residual_rows(self, cl, P, target_b):
+        """Stroke residual (N, 3) for chain positions P (N, C, 3)."""
+        wrist = P[:, cl.arm_index[2]]
+        tip = P[:, cl.arm_index[4]]
+        if self.mode == "touch":
+            return tip - target_b
+        return _unit(tip - wrist) - _unit(target_b - wrist)
+
+    def _example_errors(self, cl, target_b):
+        if self.mode == "touch":
+            return np.linalg.norm(cl.stroke_tip - target_b, axis=-1)
+        return pointing_error_deg(cl.stroke_wrist, cl.stroke_tip, target_b)
+
+    def _initial_guess(self, cl, target_b, active):
+        if self.mode == "touch":
+            cols = cl.stroke_tip[active].T
+            rhs = target_b
+        else:
+            cols = (_unit(cl.stroke_tip - cl.stroke_wrist) - _unit(target_b - cl.stroke_wrist))[active].T
+            rhs = np.zeros(3)
+        A = np.vstack([cols, 10.0 * np.ones(len(active))])
+        b = np.concatenate([rhs, [10.0]])
+        w, _ = nnls(A, b)
+        s = w.sum()
+        if s <= 1e-9:
+            w = np.zeros(len(active))
+            w[0] = 1.0
+        else:
+            w = w / s
+        return w
+
+    def _solve_active(self, cl, target_b, active, x0, margin=None, budget=None):
+        st = self.settings
+        margin = st.weight_margin if margin is None else margin
+        budget = st.negative_budget if budget is None else budget
+        K = cl.n_examples
+        frame = cl.stroke_frame
+
+        def rows(X):
+            W = np.zeros((len(X), K))
+            W[:, active] = X
+            return self._residual_rows(cl, cl.chain_positions(W, np.full(len(X), frame)), target_b)
+
+        m = len(active)
+        x, nfev = _weights_lsq(_fd_model(rows), x0, np.full(m, -margin), np.full(m, 1.0 + margin),
+                               st.weight_pull, x0, 1.0, st.max_nfev, budget=budget)
+        w = np.zeros(K)
+        w[active] = x / x.sum()
+        return w, nfev
+
+    def _evaluate(self, cl, w, target_b):
+        P = cl.chain_positions(w[None], [cl.stroke_frame])[0]
+        wrist, tip = P[cl.arm_index[2]], P[cl.arm_index[4]]
+        err = float(pointing_error_deg(wrist, tip, target_b))
+        dist = float(np.linalg.norm(tip - target_b))
+        return err, dist
+
+    def solve(self, stance, target_xyz, hand: str = None, floor_z: float = 0.0) -> BlendSolution:
+        """Inverse blending at the stroke only (no scene): the weights and the residual."""
+        xy, yaw, fz = self._frame(stance, floor_z)
+        target_b = self._to_body(target_xyz, xy, yaw, fz)
+        hands = [hand] if hand is not None else self._hand_order(target_b)
+        best = None
+        for h in hands:
+            sol = self._solve_body(self.clusters[h], target_b)
+            if sol.within_tolerance:
+                return sol
+            best = sol if best is None or sol.residual < best.residual else best
+        return best
+
+    def _solve_body(self, cl, target_b) -> BlendSolution:
+        st = self.settings
+        tol = st.point_tolerance_deg if self.mode == "point" else st.touch_tolerance
+        errs = self._example_errors(cl, target_b)
+        order = np.argsort(errs)
+        best = None
+        total = 0
+        for n in (min(st.n_active, cl.n_examples), cl.n_examples):
+            active = order[:n]
+            x0 = self._initial_guess(cl, target_b, active)
+            if best is not None:
+                # Continue from the smaller problem's answer: it is inside this one's space.
+                x0 = best[0][active]
+            w, nf = self._solve_active(cl, target_b, active, x0)
+            total += nf
+            err, dist = self._evaluate(cl, w, target_b)
+            res = err if self.mode == "point" else dist
+            if best is None or res < best[1]:
+                best = (w, res, err, dist)
+            # A residual well inside the tolerance ends the search; a marginal one tries
+            # the whole cluster too and keeps the better answer.
+            if best[1] <= 0.5 * tol or n == cl.n_examples:
+                break
+        if best[1] > tol:
+            # Out of reach of the examples: the affine margin would only push the joints
+            # past anything the examples show.  The best convex blend keeps the pose among
+            # them; its residual is what gets reported.
+            active = order[:min(st.n_active, cl.n_examples)]
+            w, nf = self._solve_active(cl, target_b, active, self._initial_guess(cl, target_b, active),
+                                       margin=1e-3, budget=1e-3)
+            total += nf
+            err, dist = self._evaluate(cl, w, target_b)
+            best = (w, err if self.mode == "point" else dist, err, dist)
+        w, res, err, dist = best
+        covered, note = cl.covers(target_b, self.mode)
+        return BlendSolution(cl.hand, w, err, dist, res, bool(res <= tol), covered, note, total)
+
+    # -- synthesis -----------------------------------------------------------------------
+    def synthesize(self, stance, target_xyz, scene=None, avoid: bool = True) -> ActionResult:
+        """Inverse blending plus (with a scene and ``avoid``) collision avoidance; see the module."""
+        fz = float(scene.floor_z) if scene is not None else 0.0
+        xy, yaw, fz = self._frame(stance, fz)
+        target_b = self._to_body(target_xyz, xy, yaw, fz)
+        results = []
+        for h in self._hand_order(target_b):
+            r = self._synthesize_hand(self.clusters[h], target_b, xy, yaw, fz, scene, avoid)
+            results.append(r)
+            if r.feasible:
+                return r
+        # None feasible: the one that came closest (tolerance first, then clearance).
+        return min(results, key=lambda r: (not r.within_tolerance, -min(r.min_clearance, 0.0), r.residual))
+
+    def _synthesize_hand(self, cl, target_b, xy, yaw, fz, scene, avoid) -> ActionResult:
+        st = self.settings
+        sol = self._solve_body(cl, target_b)
+        T = cl.n_frames
+        W = np.tile(sol.weights, (T, 1))
+        stats = dict(adjusted=0, checks=0, queries=0)
+        av = _AvoidOutcome(W, math.inf, math.inf, 0.0, 0.0, "")
+        if scene is not None and len(scene.objects):
+            # An action that misses its target is infeasible anyway: measure, do not avoid.
+            av = _Avoider(self, cl, W, target_b, xy, yaw, fz, _obstacles_for(scene, st.sphere_spacing),
+                          stats).run(avoid and sol.within_tolerance)
+        W = av.weights
+        err, dist = self._evaluate(cl, W[cl.stroke_frame], target_b)
+        res = err if self.mode == "point" else dist
+        reason = av.reason if sol.within_tolerance else ""
+        if not sol.within_tolerance:
+            what = (f"pointing error {err:.1f}°" if self.mode == "point"
+                    else f"fingertip {dist * 100:.1f} cm")
+            why = f": {sol.coverage_note}" if sol.coverage_note else ""
+            reason = (f"target outside the {cl.hand} hand's coverage{why} ({what} with the best "
+                      f"blend of {cl.n_examples} examples)") + (f"; {reason}" if reason else "")
+        elif not reason:
+            limit = (st.max_stroke_error_deg if self.mode == "point" else 1.5 * st.touch_tolerance)
+            if res > limit:
+                unit = "°" if self.mode == "point" else " m"
+                reason = f"avoidance left the stroke {res:.3g}{unit} off target (limit {limit:.3g}{unit})"
+        hold = np.arange(cl.stroke_frame, cl.stroke_end_frame + 1)
+        Ph = cl.arm_points(W[hold], hold)
+        hold_err = float(np.max(pointing_error_deg(Ph[:, 2], Ph[:, 4], target_b)))
+        clip = cl.blend(W).transformed(yaw, xy)
+        if fz:
+            clip = clip.replace(root_translation=clip.root_translation + np.array([0.0, 0.0, fz]))
+        dom = int(np.argmax(sol.weights))
+        meta = {k: v for k, v in cl.metas[dom].items() if "swing" in k}
+        meta["dominant_example"] = cl.names[dom]
+        return ActionResult(
+            clip=clip, hand=cl.hand, example_names=cl.names, weights=W,
+            stroke_frame=cl.stroke_frame, stroke_time=cl.stroke_frame / cl.fps, mode=self.mode,
+            residual_deg=err, fingertip_distance=dist, residual=res, hold_error_deg=hold_err,
+            within_tolerance=sol.within_tolerance, covered=sol.covered,
+            min_clearance=av.clearance, clearance_before=av.clearance_before,
+            deformation=av.deformation, collision_potential=av.potential,
+            adjusted_frames=stats["adjusted"], mesh_checks=stats["checks"],
+            mesh_queries=stats["queries"], feasible=not reason, reason=reason,
+            upper_body=cl.upper_body.copy(), meta=meta)
+
+
+@dataclass
+class _AvoidOutcome:
+    weights: np.ndarray
+    clearance_before: float
+    clearance: float
+    deformation: float
+    potential: float
+    reason: str
+
+
+class _Avoider:
+    """Collision avoidance in blending space for one synthesized action (module step 4)."""
+
+    def __init__(self, action, cl, W, target_b, xy, yaw, fz, obs, stats):
+        self.a, self.cl, self.st, self.obs, self.stats = action, cl, action.settings, obs, stats
+        self.W = W.copy()
+        self.target_b = target_b
+        self.R = quat.to_matrix(quat.from_yaw(yaw))
+        self.offset = np.array([xy[0], xy[1], fz])
+        self.touch = action.mode == "touch"
+        self.frames = np.arange(cl.n_frames)
+        self.rho = self.st.clearance_goal + self.st.influence
+        self.cap = max(self.st.clearance_cap, self.st.clearance_goal)
+        self.skip_finger = np.zeros(cl.n_frames, bool)
+        self.touched = np.zeros(cl.n_frames, bool)     # frames some adjustment has changed
+        self.sphere_after = np.full(cl.n_frames, np.inf)  # their sphere distance since
+        self.deformed = 0.0                            # largest fingertip displacement so far
+        self.failure = ""
+        self.target_w = self.world(target_b)
+        if self.touch:
+            # Around the stroke the finger is meant to touch: its capsule and the spheres
+            # near the target are left out there.
+            tip = cl.arm_points(self.W, self.frames)[:, 4]
+            self.skip_finger = np.linalg.norm(tip - target_b, axis=-1) < self.st.touch_ignore
+        pa = np.array([p[0] for p in _POTENTIAL_POINTS])
+        pb = np.array([p[1] for p in _POTENTIAL_POINTS])
+        self._pa, self._pb = pa, pb
+        self._pf = np.array([p[2] for p in _POTENTIAL_POINTS])[:, None]
+        self._pr = np.array([p[3] for p in _POTENTIAL_POINTS])
+        # Avoidance works on the examples of the solution plus the next nearest ones (by their
+        # own stroke error): neighbours in the blend space, so the deformed motion stays a
+        # blend of similar gestures.
+        near = [int(k) for k in np.argsort(action._example_errors(cl, target_b))]
+        used = [int(k) for k in np.flatnonzero(np.abs(W[cl.stroke_frame]) > 1e-6)]
+        self.avoid_active = np.array((used + [k for k in near if k not in used])[
+            :max(len(used), self.st.n_avoid)])
+        H = max(1, int(round(self.st.smooth_window_s * cl.fps)))
+        self.H = H
+        self.kernel = 0.5 * (1.0 + np.cos(np.pi * np.arange(-H + 1, H) / H))   # Hann, k(0) = 1
+        # 0 over the stroke hold, rising to 1 over hold_ramp_s on either side (half Hann).
+        t = np.arange(cl.n_frames)
+        gap = np.maximum(cl.stroke_frame - t, t - cl.stroke_end_frame).clip(min=0)
+        ramp = max(1.0, self.st.hold_ramp_s * cl.fps)
+        self.hold_mask = 0.5 * (1.0 - np.cos(np.pi * np.clip(gap / ramp, 0.0, 1.0)))
+
+    def world(self, P):
+        return P @ self.R.T + self.offset
+
+    # -- measurements ----------------------------------------------------------------------
+    def exact(self, Wrows, fr):
+        """Exact clearance per pose: the arm capsules against the scene's BVH (one query)."""
+        fr = np.asarray(fr)
+        P = self.world(self.cl.arm_points(Wrows, fr))
+        F = len(fr)
+        self.stats["queries"] += 1
+        self.stats["checks"] += F
+        return arm_clearance(P, self.obs.bvh, cap=self.cap, skip_finger=self.skip_finger[fr])
+
+    def potential_points(self, A):
+        """World positions (N, P, 3) of the arm points the potential acts on, for arm points A."""
+        return self.world(A[:, self._pa] + self._pf * (A[:, self._pb] - A[:, self._pa]))
+
+    def usable(self, idx):
+        """Mask of sphere indices that count (touching: not the ones at the target)."""
+        ok = idx < len(self.obs.centres)
+        if self.touch:
+            c = self.obs.centres[np.where(ok, idx, 0)]
+            ok &= np.linalg.norm(c - self.target_w, axis=-1) >= self.st.touch_ignore
+        return ok
+
+    def sphere_distance(self, A):
+        """Smallest distance (N,) between the arm's potential points and the spheres, minus radii."""
+        obs = self.obs
+        if obs.tree is None:
+            return np.full(len(A), np.inf)
+        pts = self.potential_points(A).reshape(-1, 3)
+        k = 4 if self.touch else 1
+        d, idx = obs.tree.query(pts, k=k)
+        d = np.where(self.usable(idx), d, np.inf).reshape(len(A), len(self._pr), k).min(axis=2)
+        return (d - obs.radius - self._pr[None]).min(axis=1)
+
+    def potential(self, A):
+        """ln(P_c / P_c,free) = Σ_i (ρ − d_i)⁺ per pose (N,): the module's collision potential."""
+        obs = self.obs
+        if obs.tree is None:
+            return np.zeros(len(A))
+        pts = self.potential_points(A).reshape(-1, 3)
+        lists = obs.tree.query_ball_point(pts, self.rho + obs.radius + float(self._pr.max()))
+        counts = np.array([len(l) for l in lists])
+        if not counts.sum():
+            return np.zeros(len(A))
+        idx = np.concatenate([np.asarray(l, dtype=np.int64) for l in lists])
+        owner = np.repeat(np.arange(len(pts)), counts)
+        keep = self.usable(idx)
+        idx, owner = idx[keep], owner[keep]
+        rad = np.tile(self._pr, len(A))[owner]
+        d = np.linalg.norm(obs.centres[idx] - pts[owner], axis=-1) - obs.radius - rad
+        per_point = np.bincount(owner, np.maximum(self.rho - d, 0.0), minlength=len(pts))
+        return per_point.reshape(len(A), -1).sum(axis=1)
+
+    def field_pairs(self, pts, reach):
+        """(point index, sphere index) pairs within ``reach`` of world points (n, 3)."""
+        obs = self.obs
+        if obs.tree is None or not len(pts):
+            e = np.zeros(0, np.int64)
+            return e, e
+        lists = obs.tree.query_ball_point(pts, reach)
+        counts = np.array([len(l) for l in lists])
+        if not counts.sum():
+            e = np.zeros(0, np.int64)
+            return e, e
+        idx = np.concatenate([np.asarray(l, dtype=np.int64) for l in lists])
+        owner = np.repeat(np.arange(len(pts)), counts)
+        keep = self.usable(idx)
+        return owner[keep], idx[keep]
+
+    # -- one adjustment ----------------------------------------------------------------------
+    def adjust(self, j, strength):
+        """Inverse blending at frame j: the weight change Δ, spread by the window, lowering P_c.
+
+        One batched forward-difference evaluation gives the Jacobian of the arm's
+        potential points (and of the stroke residual) with respect to the weights;
+        the collision field is then minimised on that linearised kinematics with its
+        analytic gradient, so the optimiser's iterations need no forward kinematics.
+        The visit loop re-evaluates the true pose and adjusts again when needed.
+
+        The stroke hold must keep addressing the target, so when the window reaches the
+        hold, the stroke residual at the hold frame nearest to j (where the spread change
+        is largest) joins the objective with a weight that dominates the collision term.
+        """
+        a, cl, st, W = self.a, self.cl, self.st, self.W
+        T, K, H = cl.n_frames, cl.n_examples, self.H
+        active = self.avoid_active
+        m = len(active)
+        lo_i, hi_i = max(0, j - H + 1), min(T, j + H)
+        idx = np.arange(lo_i, hi_i)
+        kw = self.kernel[lo_i - j + H - 1: hi_i - j + H - 1]
+        in_hold = cl.stroke_frame <= j <= cl.stroke_end_frame
+        if not in_hold:
+            # Outside the hold the change fades out before it (hold_mask), so the stroke
+            # keeps the weights inverse blending gave it.
+            kw = kw * self.hold_mask[idx]
+        hold = j
+        kh = 1.0 if in_hold else 0.0
+        point_w = 100.0 * strength * (1.0 if not self.touch else 10.0)   # per rad / per m
+
+        # Frames whose field enters the objective: j and the next few of the window, each
+        # moved by its share k(i − j) of Δ, so one adjustment clears a whole contact episode.
+        ahead = np.arange(j, min(T, j + H), st.field_stride)
+        ahead = ahead[kw[ahead - lo_i] > 1e-6][:st.field_frames]
+        if not len(ahead):
+            return                      # next to the hold: nothing here may change
+        ka = kw[ahead - lo_i]
+        h = 1e-5
+        D = np.vstack([np.zeros(K), np.zeros((m, K))])
+        D[1 + np.arange(m), active] = h
+        Ws = [W[i] + k_i * D for i, k_i in zip(ahead, ka)]
+        Fs = [np.full(m + 1, i) for i in ahead]
+        if kh > 0.0:
+            Ws.append(W[hold] + kh * D)
+            Fs.append(np.full(m + 1, hold))
+        P = cl.chain_positions(np.vstack(Ws), np.concatenate(Fs))
+        nA = len(ahead) * (m + 1)
+        pts = self.potential_points(P[:nA][:, cl.arm_index]).reshape(len(ahead), m + 1, -1, 3)
+        p0 = pts[:, 0].reshape(-1, 3)                                        # (F·Pn, 3)
+        Jp = (pts[:, 1:] - pts[:, :1]).transpose(1, 0, 2, 3).reshape(m, -1, 3) / h
+        if kh > 0.0:
+            rs = a._residual_rows(cl, P[nA:], self.target_b)
+            rs0, Js = rs[0], (rs[1:] - rs[0]).T / h                         # (3,), (3, m)
+        # (point, sphere) pairs that can matter: within reach now or after a change of a few
+        # cm (field_margin); the optimisation runs on this sparse field.
+        pair_p, pair_c = self.field_pairs(p0, self.rho + self.obs.radius + float(self._pr.max())
+                                          + st.field_margin)
+        rad = np.tile(self.obs.radius + self._pr, len(ahead))[pair_p]
+        C = self.obs.centres[pair_c]
+        n_pts = len(p0)
+
+        def model(x):
+            if len(pair_p):
+                p = p0 + np.einsum("m,mpc->pc", x, Jp)
+                diff = p[pair_p] - C                                          # (pairs, 3)
+                dist = np.sqrt(np.einsum("ic,ic->i", diff, diff))
+                hsph = np.maximum(self.rho - (dist - rad), 0.0)
+                r = np.sqrt(np.bincount(pair_p, hsph * hsph, minlength=n_pts))
+                # ∂r_p/∂p = −Σ_i h_i u_i / r_p (u_i: unit vector from sphere i to the point)
+                gi = -(hsph / np.maximum(dist, 1e-9))[:, None] * diff
+                g = np.stack([np.bincount(pair_p, gi[:, c], minlength=n_pts) for c in range(3)], 1)
+                g /= np.maximum(r, 1e-12)[:, None]
+                J = np.einsum("pc,mpc->pm", g, Jp)
+            else:
+                r, J = np.zeros(n_pts), np.zeros((n_pts, m))
+            r, J = strength * r, strength * J
+            if kh > 0.0:
+                r = np.concatenate([r, point_w * (rs0 + Js @ x)])
+                J = np.vstack([J, point_w * Js])
+            return r, J
+
+        # Bounds on Δ keep every frame of the window inside the weight range.
+        live = kw > 1e-9
+        Wa = W[idx[live]][:, active]
+        k = kw[live][:, None]
+        lo = np.max((-st.weight_margin - Wa) / k, axis=0)
+        hi = np.min((1.0 + st.weight_margin - Wa) / k, axis=0)
+        lo, hi = np.minimum(lo, -1e-6), np.maximum(hi, 1e-6)
+        # Σ Δ = 0 keeps Σw = 1; its weight grows with the collision term so it stays a constraint.
+        x, _ = _weights_lsq(model, np.zeros(m), lo, hi, 0.05, np.zeros(m), 0.0, st.adjust_nfev,
+                            gauge=10.0 * strength, budget=st.negative_budget, base=W[j, active])
+        delta = np.zeros(K)
+        delta[active] = np.clip(x - x.mean(), lo, hi)
+        W[idx] += kw[:, None] * delta[None]
+        self.touched[idx] = True
+        # The window's frames changed: refresh their sphere distances and the fingertip
+        # displacement (deformation) in one batch.
+        Aw = cl.arm_points(W[idx], idx)
+        self.sphere_after[idx] = self.sphere_distance(Aw)
+        self.deformed = max(self.deformed, float(np.max(np.linalg.norm(Aw[:, 4] - self.tips0[idx], axis=-1))))
+        self.stats["adjusted"] += 1
+
+    def visit(self, frames, flagged):
+        """Visit ``frames`` in order and adjust each that collides or is too close (step 4).
+
+        A frame no adjustment has touched yet is judged by the last exact check
+        (``flagged``).  A frame an earlier adjustment's window changed is judged by the
+        spheres: when they find it clearly too close it is adjusted now, otherwise the
+        exact re-check after the pass decides.  After an adjustment the mesh is checked
+        only when the spheres cannot vouch for the frame.
+        """
+        st, cl = self.st, self.cl
+        sure = st.clearance_goal + 0.5 * self.obs.spacing
+        doubt = st.clearance_goal - 0.5 * self.obs.spacing
+        for j in frames:
+            if self.touched[j]:
+                if self.sphere_after[j] >= doubt:
+                    continue
+            elif not flagged[j]:
+                continue
+            strength = 20.0
+            cleared = False
+            for _ in range(st.max_adjust):
+                self.adjust(j, strength)
+                if self.deformed > st.max_deformation:
+                    self.failure = (f"avoiding {self.object_near(j)!r} needs more than "
+                                    f"{st.max_deformation * 100:.0f} cm of hand deformation "
+                                    f"(frame {j})")
+                    return False
+                if self.sphere_after[j] >= sure or (
+                        self.exact(self.W[j][None], [j])[0] >= st.clearance_goal):
+                    cleared = True
+                    break
+                strength *= 3.0
+            if not cleared:
+                # The blend space offers no way past the obstacle here: the placement search
+                # should move on rather than wait for the rest of the pass.
+                c = self.exact(self.W[j][None], [j])[0]
+                self.failure = (f"the {cl.hand} arm cannot avoid {self.object_near(j)!r}: clearance "
+                                f"{c * 100:.1f} cm < {st.clearance_goal * 100:.1f} cm at frame {j} "
+                                f"after {st.max_adjust} adjustments")
+                return False
+        return True
+
+    def recheck(self, clearance):
+        """Exact clearance of all frames: frames no adjustment touched keep their last value."""
+        out = clearance.copy()
+        fr = np.flatnonzero(self.touched)
+        if len(fr):
+            out[fr] = self.exact(self.W[fr], fr)
+        self.touched[:] = False
+        return out
+
+    # -- the pass ------------------------------------------------------------------------------
+    def run(self, avoid) -> _AvoidOutcome:
+        st, cl = self.st, self.cl
+        frames = self.frames
+        W0 = self.W.copy()
+        clear0 = self.exact(self.W, frames)
+        before = float(clear0.min())
+        if before >= st.clearance_goal:
+            return _AvoidOutcome(self.W, before, before, 0.0, 0.0, "")
+        if not avoid:
+            return _AvoidOutcome(self.W, before, before, 0.0, 0.0,
+                                 f"the {cl.hand} arm comes within {before * 100:.1f} cm of the scene "
+                                 f"(avoidance off)")
+        # Visit frames at a resolution of fingertip travel along the un-avoided motion.
+        tips0 = cl.arm_points(W0, frames)[:, 4]
+        travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips0, axis=0), axis=-1))])
+        order, last = [], -np.inf
+        for t in range(cl.n_frames):
+            if travel[t] - last >= st.resolution or t == cl.stroke_frame:
+                order.append(t)
+                last = travel[t]
+        self.tips0 = tips0
+        ok = self.visit(order, clear0 < st.clearance_goal)
+        final = self.recheck(clear0) if ok else None
+        for _ in range(st.max_passes):
+            if not ok:
+                break
+            bad = np.flatnonzero(final < st.clearance_goal)
+            if not len(bad):
+                break
+            ok = self.visit(bad, final < st.clearance_goal)
+            final = self.recheck(final) if ok else None
+        if not ok:
+            # Infeasible: hand back the motion as it was (the placement search moves on).
+            return _AvoidOutcome(W0, before, before, self.deformed, 0.0, self.failure)
+        after = float(final.min())
+        self.W /= self.W.sum(axis=1, keepdims=True)    # Σw = 1 exactly (blending is scale-free)
+        A = cl.arm_points(self.W, frames)
+        deformation = float(np.max(np.linalg.norm(A[:, 4] - tips0, axis=-1)))
+        # Reported at the pose nearest to the spheres (the largest potential in practice).
+        sd = self.sphere_distance(A)
+        potential = float(self.potential(A[[int(np.argmin(sd))]])[0]) if sd.min() < self.rho else 0.0
+        reason = ""
+        if after < st.clearance_goal:
+            bad = int(np.argmin(final))
+            reason = (f"the {cl.hand} arm cannot avoid {self.object_near(bad)!r}: clearance "
+                      f"{after * 100:.1f} cm < {st.clearance_goal * 100:.1f} cm at frame {bad}")
+        elif deformation > st.max_deformation:
+            reason = (f"avoiding {self.object_near(int(np.argmin(clear0)), W0)!r} needs "
+                      f"{deformation * 100:.0f} cm of hand deformation (bound "
+                      f"{st.max_deformation * 100:.0f} cm)")
+        return _AvoidOutcome(self.W, before, after, deformation, potential, reason)
+
+    def object_near(self, frame, W=None):
+        """Name of the scene object nearest to the arm's hand at ``frame``."""
+        W = self.W if W is None else W
+        return self.obs.nearest_object(self.world(self.cl.arm_points(W[frame][None], [frame])[0, 2]))

@@ -99,3 +99,12 @@ class GridClearance:
         out = top * (1 - fy) + bottom * fy
         outside = (p[..., 0] < 0) | (p[..., 1] < 0) | (p[..., 0] > nx - 1) | (p[..., 1] > ny - 1)
         return np.where(outside, 0.0, out)
+
+    def gradient(self, points) -> np.ndarray:
+        """Unit direction (…, 2) in which clearance grows fastest (central differences)."""
+        p = np.asarray(points, dtype=float)[..., :2]
+        h = self.cell
+        ex, ey = np.array([h, 0.0]), np.array([0.0, h])
+        g = np.stack([self(p + ex) - self(p - ex), self(p + ey) - self(p - ey)], -1)
+        n = np.linalg.norm(g, axis=-1, keepdims=True)
+        return np.where(n > 1e-9, g / np.maximum(n, 1e-9), 0.0)

@@ -273,6 +273,7 @@ class LocomotionSet:
     fps: float
     skeleton: object
     legs: tuple                 # ((hip, knee, ankle) names for left, right)
+    body_joints: np.ndarray     # limb joints checked against obstacles (hands, elbows, knees, feet)
 
     def gait_offsets(self):
         """``(yaw, lateral)`` per foot: the root's pose at that foot's touchdown in steady walking.
@@ -340,4 +341,4 @@ class LocomotionSet:
         for p in deps + arrs + steps + short:
             p.set_body_points(joints)
         return cls(tuple(deps), tuple(arrs), tuple(steps), tuple(short), fps.pop(),
-                   library.skeleton, tuple(tuple(l) for l in legs))
+                   library.skeleton, tuple(tuple(l) for l in legs), joints)

@@ -588,10 +588,48 @@ def _join(placed_list, fps):
     return Clip.concatenate(clips), np.concatenate(contacts), segments
 
 
-def _result(locoset, placed_list, goal, mode, curve, warnings):
+def _repair_clearance(clip: Clip, locoset, clearance, need_root: float, need_body: float,
+                      rounds: int = 3, smooth_s: float = 0.25) -> Clip:
+    """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
+    obstacle than allowed.
+
+    Per frame, the largest push (depth along the clearance gradient) over the root and
+    the sampled limb joints; pushes are smoothed over ``smooth_s`` (Gaussian) and fade
+    to zero at the first and last frames, which stay at the exact start and goal.
+    Feet are planted again afterwards by the caller.
+    """
+    from scipy.ndimage import gaussian_filter1d
+    joints = locoset.body_joints
+    T = clip.n_frames
+    window = np.sin(np.linspace(0.0, np.pi, T)) ** 0.5 if T > 2 else np.zeros(T)
+    for _ in range(rounds):
+        pos, _ = clip.fk()
+        pts = np.concatenate([clip.root_translation[:, None, :2], pos[:, joints, :2]], 1)   # (T, K, 2)
+        need = np.concatenate([[need_root], np.full(len(joints), need_body)])
+        depth = np.maximum(need[None] - clearance(pts), 0.0)                              # (T, K)
+        if depth.max() < 1e-3:
+            break
+        push = depth[..., None] * clearance.gradient(pts)                                 # (T, K, 2)
+        k = np.argmax(depth, axis=1)
+        per_frame = push[np.arange(T), k]                                                 # (T, 2)
+        sigma = max(1.0, smooth_s * clip.fps)
+        smoothed = gaussian_filter1d(per_frame, sigma, axis=0, mode="nearest")
+        # Smoothing lowers peaks; scale back so the deepest frame is pushed fully.
+        peak = np.linalg.norm(per_frame, axis=1).max()
+        got = np.linalg.norm(smoothed, axis=1).max()
+        smoothed *= min(3.0, peak / max(got, 1e-9))
+        root = clip.root_translation.copy()
+        root[:, :2] += smoothed * window[:, None] * 1.1
+        clip = clip.replace(root_translation=root)
+    return clip
+
+
+def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, need=0.0):
     clip, contacts, segments = _join(placed_list, locoset.fps)
     if mode == "regular":
         clip = _land_on_goal(clip, segments, goal)
+    if clearance is not None:
+        clip = _repair_clearance(clip, locoset, clearance, need, BODY_POINT_CLEARANCE)
     clip = plant_feet(clip, locoset.legs, contacts)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
@@ -661,7 +699,8 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
             # The arrival is anchored at the goal; the transition's small miss is absorbed by
             # placing the arrival where the transition landed and bending it onto the goal.
             arr = _Placed(arr.piece, end, arr.r, kind="arrival")
-            return _result(locoset, [dep] + steps + trans + [arr], goal, "regular", curve, warnings)
+            return _result(locoset, [dep] + steps + trans + [arr], goal, "regular", curve, warnings,
+                           clearance, body_radius)
         if not locoset.short_range:
             raise LocomotionError(f"no departure/arrival pair fits a {length:.2f} m path and the "
                                   f"library has no short_range clips")

@@ -57,6 +57,7 @@ __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", 
 
 JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
+MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 BODY_POINT_CLEARANCE = 0.07     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
@@ -681,21 +682,26 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
                                      clearance, body_radius)
             miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
             miss_h = abs(float(wrap(end[2] - arr.start[2])))
-            score = miss / 0.01 + math.degrees(miss_h)
+            # Touchdowns that wander from the planned corridor disqualify the attempt.
+            downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
+            wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
+            score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
             if best is None or score < best[0]:
-                best = (score, dep, steps, trans, end, arr, miss, miss_h)
-            if miss <= 0.03 and miss_h <= math.radians(4.0):
+                best = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
+            if miss <= 0.03 and miss_h <= math.radians(4.0) and wander <= MAX_WANDER:
                 break
         if best is not None:
-            _, dep, steps, trans, end, arr, miss, miss_h = best
-            good = miss <= 0.05 and miss_h <= math.radians(8.0)
+            _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
+            good = miss <= 0.05 and miss_h <= math.radians(8.0) and best[8] <= MAX_WANDER
             if not good and locoset.short_range and length < 2.0:
                 sr, sr_pos, sr_head = _short_range(locoset, start, goal)
-                if sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
+                if best[8] > MAX_WANDER or \
+                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
                     return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings)
             if not good:
                 warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
-                                f"{math.degrees(miss_h):.1f}°; the arrival is bent to absorb it")
+                                f"{math.degrees(miss_h):.1f}° and wander up to {best[8] * 100:.0f} cm "
+                                f"from the path; the arrival is bent to absorb the miss")
             # The arrival is anchored at the goal; the transition's small miss is absorbed by
             # placing the arrival where the transition landed and bending it onto the goal.
             arr = _Placed(arr.piece, end, arr.r, kind="arrival")

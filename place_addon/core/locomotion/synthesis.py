@@ -57,6 +57,8 @@ __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", 
 
 JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
+MAX_ATTEMPTS = 4                # departure/arrival pairs tried before settling for the best
+LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 BODY_POINT_CLEARANCE = 0.07     # hands, elbows, knees and feet keep this from obstacles (m)
@@ -230,7 +232,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         if cost is None:
             break
         best = None
-        for flat in np.argsort(cost, axis=None)[:6]:
+        for flat in np.argsort(cost, axis=None)[:LOOKAHEAD]:
             i, j = np.unravel_index(int(flat), cost.shape)
             c = float(cost[i, j])
             if not np.isfinite(c):
@@ -674,7 +676,7 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                         if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
         best = None
-        for _, dep, s_dep, arr, s_arr in pairs[:6]:
+        for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
             route = _route(curve, dep, s_dep, arr, s_arr, locoset)
             steps, pose, foot = _follow(locoset, route, dep, dep.piece.lead_out, route.length, mean_step,
                                         clearance, body_radius)
@@ -688,7 +690,7 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
             score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
             if best is None or score < best[0]:
                 best = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
-            if miss <= 0.03 and miss_h <= math.radians(4.0) and wander <= MAX_WANDER:
+            if miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER:
                 break
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]

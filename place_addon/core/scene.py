@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from numbers import Integral, Real
 
@@ -150,6 +150,21 @@ class SceneModel:
     demonstrator: Demonstrator | None = None
     action: dict = field(default_factory=dict)
     warnings: tuple = ()
+
+    # -- derived models ------------------------------------------------------
+    def with_task(self, **changes) -> "SceneModel":
+        """The same geometry with other task fields (``target``, ``observer``,
+        ``demonstrator``, ``action``), sharing this model's geometry caches: a tour plans
+        every leg on one scene without rebuilding BVHs or footprints."""
+        allowed = {"target", "observer", "demonstrator", "action"}
+        bad = set(changes) - allowed
+        if bad:
+            raise TypeError(f"with_task: only {sorted(allowed)} may change, not {sorted(bad)}")
+        new = replace(self, **changes)
+        for key in ("_soup", "sight_bvh", "all_bvh", "_opacity", "_walk_cache"):
+            if key in self.__dict__:
+                new.__dict__[key] = self.__dict__[key]
+        return new
 
     # -- lookup --------------------------------------------------------------
     def object_index(self, name: str) -> int:

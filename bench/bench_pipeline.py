@@ -1,0 +1,146 @@
+"""Whole-pipeline benchmark and quality run.
+
+    python bench/bench_pipeline.py [--repeats 5] [--rooms 50] [--skip-quality]
+
+1. Timing: each sample scene is planned once cold (scene structures — navigation grid,
+   the action's obstacle spheres, BVHs — are built then and cached on the scene) and then
+   ``--repeats`` times warm; the median per stage of the warm runs is printed together
+   with the cold total.  Target: ≤ 60 ms per demonstration (placement, path, locomotion,
+   action, coordination, gaze).  Metrics (measuring the result) are listed apart.
+2. One ``python -m place_addon plan`` command per sample scene in a subprocess: its peak
+   resident memory (target ≤ 250 MB) and its start-up cost (imports, library load,
+   preparation) as reported in RESULT.json, apart from planning.
+3. Quality: ``--rooms`` seeded random rooms (``scene_builders.random_room_scene``);
+   distributions of every metric and the share meeting every bound.
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from place_addon.core import scene_builders  # noqa: E402
+from place_addon.core.pipeline import plan, planner_for  # noqa: E402
+from place_addon.core.scene import load_scene, scene_from_dict  # noqa: E402
+
+STAGES = ("navigation_grid", "navigation_field", "placement", "path", "locomotion", "action",
+          "coordination", "gaze", "join")
+SAMPLES = ("living_room.json", "narrow_passage.json")
+
+
+def timing(repeats):
+    print("== timing (ms): cold = first plan of the scene, warm = median of", repeats, "runs")
+    for name in SAMPLES:
+        sc = load_scene(os.path.join(ROOT, "sample_scenes", name))
+        t = time.perf_counter()
+        d = plan(sc)
+        cold = (time.perf_counter() - t) * 1e3
+        runs = []
+        for _ in range(repeats):
+            d = plan(sc)
+            runs.append(d.timings_ms)
+        med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in STAGES + ("metrics", "total")}
+        synth = sum(med[k] for k in STAGES)
+        s = d.steps[0] if d.steps else None
+        tried = len(s.attempts) if s else 0
+        print(f"{name:22s} ok={d.ok} cold {cold:7.0f}  warm: pipeline {synth:7.1f}  metrics "
+              f"{med['metrics']:6.1f}  total {med['total']:7.1f}   candidates tried {tried}"
+              + ("" if synth <= 60 else "   (above the 60 ms target)"))
+        print("    " + "  ".join(f"{k} {med[k]:.1f}" for k in STAGES))
+        if not d.ok:
+            print("    reason:", d.reason)
+
+
+_LAUNCH = ("import resource, runpy, sys\n"
+           "sys.argv = ['place_addon'] + sys.argv[1:]\n"
+           "code = 0\n"
+           "try:\n    runpy.run_module('place_addon', run_name='__main__')\n"
+           "except SystemExit as e:\n    code = e.code\n"
+           "print('MAXRSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+           "sys.exit(code)\n")
+
+
+def command(name):
+    """One fresh `plan` process; it reports its own peak RSS (a forked child would inherit ours)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "r.json")
+        t = time.perf_counter()
+        p = subprocess.run([sys.executable, "-c", _LAUNCH, "plan", os.path.join(ROOT, "sample_scenes", name),
+                            "--out", out], cwd=ROOT, env={**os.environ, "PYTHONPATH": ROOT},
+                           capture_output=True, text=True)
+        wall = (time.perf_counter() - t) * 1e3
+        peak = next((int(ln.split()[1]) for ln in p.stderr.splitlines() if ln.startswith("MAXRSS_KB")), -1)
+        r = json.load(open(out)) if os.path.exists(out) else {}
+    st = r.get("timings_ms", {}).get("startup", {})
+    pl = r.get("timings_ms", {}).get("planning", {})
+    print(f"{name:22s} exit {p.returncode}  wall {wall:6.0f} ms  peak RSS {peak / 1024:6.1f} MB"
+          f"{'' if peak / 1024 <= 250 else ' (above the 250 MB target)'}  start-up: imports "
+          f"{st.get('imports', float('nan')):.0f} ms, library load {st.get('library_load', float('nan')):.0f} ms, "
+          f"preparation {st.get('preparation', float('nan')):.0f} ms  | planning "
+          f"{pl.get('total', float('nan')):.0f} ms (cold scene)")
+
+
+def quality(n_rooms):
+    print(f"== quality over {n_rooms} seeded random rooms (10 x 10 m, 30 obstacles)")
+    keys = ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg",
+            "head_yaw_from_z_deg", "clearance_m", "foot_skate_cm_mean", "foot_skate_cm_max", "visibility")
+    vals = {k: [] for k in keys}
+    ok, failed, attempts, totals = 0, [], [], []
+    for seed in range(n_rooms):
+        sc = scene_from_dict(scene_builders.random_room_scene(seed=seed))
+        t = time.perf_counter()
+        d = plan(sc)
+        totals.append((time.perf_counter() - t) * 1e3)
+        if not d.steps:
+            failed.append((seed, d.reason))
+            continue
+        m = dict(d.steps[0].metrics)
+        m["clearance_m"] = d.metrics["clearance_m"]
+        for k in keys:
+            vals[k].append(abs(m[k]) if k == "head_yaw_from_z_deg" else m[k])
+        attempts.append(len(d.steps[0].attempts))
+        if d.ok:
+            ok += 1
+        else:
+            failed.append((seed, d.reason))
+    print(f"demonstrations produced {n_rooms - sum(1 for f in failed if 'placement' in f[1] or 'no candidate' in f[1])}"
+          f"/{n_rooms}, meeting every bound {ok}/{n_rooms}; candidates tried per room: "
+          f"median {statistics.median(attempts) if attempts else 0}, max {max(attempts) if attempts else 0}")
+    print(f"{'metric':28s} {'min':>8s} {'p50':>8s} {'p90':>8s} {'p99':>8s} {'max':>8s}")
+    for k in keys:
+        a = np.array(vals[k], float)
+        if a.size:
+            print(f"{k:28s} " + " ".join(f"{v:8.3f}" for v in
+                  (a.min(), *np.percentile(a, [50, 90, 99]), a.max())))
+    print(f"plan time per room (cold scene, ms): median {statistics.median(totals):.0f}, max {max(totals):.0f}")
+    for seed, why in failed:
+        print(f"  seed {seed}: {why}")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--rooms", type=int, default=50)
+    ap.add_argument("--skip-quality", action="store_true")
+    args = ap.parse_args()
+    print("== one `plan` command per sample scene (fresh process)")
+    for name in SAMPLES:
+        command(name)
+    t = time.perf_counter()
+    planner_for(None)
+    print(f"library load + preparation in this process: {(time.perf_counter() - t) * 1e3:.0f} ms")
+    timing(args.repeats)
+    if not args.skip_quality:
+        quality(args.rooms)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,342 @@
+"""Engagement: the gaze model (paper §8, Fig. 17) and its head/neck/eye animation.
+
+Contract
+--------
+``plan_gaze(timeline, repetition=0, options=None) -> GazePlan`` (events only, no motion)
+    ``timeline`` is a :class:`GazeTimeline`: the demonstration's clock (s) —
+    ``start``, ``action_start``, ``stroke``, ``end`` — and ``head_rotation_deg`` φ,
+    the head rotation the shift from the target to the observer needs (already
+    limited by the placement model).  Events, in order, non-overlapping, covering
+    [start, end]:
+
+    ``floor``    while walking: a point on the floor ahead on the coming path;
+    ``target``   from the action start (the hand starts moving);
+    ``observer`` from ``stroke + Δt(φ)``: eye contact is reached at the stroke;
+    ``target``   a re-glance after ``observer_s(k)``;
+    ``observer`` after ``target_s(k)`` until the end.
+
+    Durations decline over repeated demonstrations ``k`` of a sequence (paper §8:
+    "gaze durations decline over time"): ``d(k) = max(d_min, d_0 · decline^k)``.
+
+``delta_t(phi_deg, options)`` — the delay between the stroke and the onset of the
+gaze shift towards the observer::
+
+    Δt(φ) = −τ_s − max(0, φ − φ_fov) / ω
+
+    τ_s    = ``saccade_s`` (0.10 s): an eye saccade's duration; the eyes lead and land
+             on the observer exactly at the stroke, so eye contact coincides with it.
+    φ_fov  = ``fov_deg`` (30°): the eyes' comfortable range around the head
+             direction — an observer farther than that from the target direction is
+             outside the (central) field of view and cannot be reached by the eyes
+             alone.
+    ω      = ``head_speed_deg_s`` (150°/s): a typical mean head velocity in gaze
+             shifts.  The head must turn by the excess angle before the eyes can land,
+             so the shift starts earlier by excess/ω.
+
+    Why this function: the paper reports Δt correlated with φ and negative when the
+    observer is outside the field of view, explained by the time needed to rotate
+    the head so that eye contact is synchronised with the stroke.  The linear
+    excess term is exactly that explanation with constant head speed; inside the
+    field of view only the saccade lead remains (−0.1 s, effectively synchronous).
+    It is never positive because eye contact *at* the stroke is required.
+
+``apply_gaze(clip, plan, scene_points, limits, roles, options) -> GazeResult``
+    Rewrites only the neck, head and eye joints' local rotations of ``clip``:
+
+    * gaze point per frame: eyes shift between event points in ``saccade_s``
+      (smoothstep), the head in ``max(2 τ_s, angle/ω)`` so the head lags the eyes;
+    * head aim: yaw/pitch of the head towards its (lagging) point; the pitch share is
+      ``head_pitch_share`` capped at ``head_pitch_limit_deg``; during the action the
+      yaw measured from the placement frame's +Z axis is limited to |φ|
+      (``HeadLimit``: the Appendix A maximum head rotation), the limit easing in over
+      the first head shift so it never jumps;
+    * the rotation from the current head direction to the aim is split between the
+      neck (``neck_share``) and the head;
+    * the eyes then rotate in their head so that each eye's forward axis points at the
+      gaze point exactly (vergence included), clamped at ``eye_limit_deg`` in the head.
+
+    ``GazeResult`` gives the new clip, per-frame head yaw from +Z and eye-in-head
+    angle, and the events.  The forward axes of head and eyes come from ``roles``
+    (``forward`` map, local axes; −Y for the built-in humanoid).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quat
+from .clip import Clip
+from .kinematics import fk
+
+__all__ = [
+    "GazeOptions", "GazeTimeline", "GazeEvent", "GazePlan", "HeadLimit", "GazeResult",
+    "GazeError", "delta_t", "gaze_durations", "plan_gaze", "apply_gaze",
+]
+
+
+class GazeError(ValueError):
+    """The gaze cannot be animated on this skeleton (missing head or eye joints)."""
+
+
+@dataclass(frozen=True)
+class GazeOptions:
+    saccade_s: float = 0.10
+    fov_deg: float = 30.0
+    head_speed_deg_s: float = 150.0
+    observer_s: float = 1.6        # first observer gaze of a sequence
+    target_s: float = 0.8          # first target re-glance
+    decline: float = 0.75          # per repeated demonstration
+    min_observer_s: float = 0.5
+    min_target_s: float = 0.3
+    floor_lookahead_s: float = 1.5
+    floor_min_distance: float = 1.5
+    neck_share: float = 0.4
+    head_pitch_share: float = 0.6
+    head_pitch_limit_deg: float = 30.0
+    eye_limit_deg: float = 60.0
+
+
+@dataclass(frozen=True)
+class GazeTimeline:
+    start: float
+    action_start: float
+    stroke: float
+    end: float
+    head_rotation_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class GazeEvent:
+    kind: str       # "floor", "target" or "observer"
+    start: float
+    end: float
+
+
+@dataclass(frozen=True)
+class GazePlan:
+    events: tuple
+    delta_t: float
+    head_rotation_deg: float
+    repetition: int
+    observer_s: float
+    target_s: float
+
+
+@dataclass(frozen=True)
+class HeadLimit:
+    """Head yaw limit of the placement model: |yaw − z_heading| ≤ |phi| (radians)."""
+
+    z_heading: float
+    phi: float
+
+
+@dataclass(frozen=True)
+class GazeResult:
+    clip: Clip
+    plan: GazePlan
+    head_yaw_from_z_deg: np.ndarray   # (T,) signed
+    eye_in_head_deg: np.ndarray       # (T,) largest of the two eyes
+    gaze_points: np.ndarray           # (T, 3) where the eyes look
+
+
+def delta_t(phi_deg: float, options: GazeOptions | None = None) -> float:
+    """Δt (s) between the stroke and the gaze shift towards the observer (see the contract)."""
+    o = options if options is not None else GazeOptions()
+    excess = max(0.0, abs(float(phi_deg)) - o.fov_deg)
+    return -o.saccade_s - excess / o.head_speed_deg_s
+
+
+def gaze_durations(repetition: int, options: GazeOptions | None = None):
+    """``(observer_s, target_s)`` for the ``repetition``-th demonstration of a sequence (0 first)."""
+    o = options if options is not None else GazeOptions()
+    f = o.decline ** max(0, int(repetition))
+    return max(o.min_observer_s, o.observer_s * f), max(o.min_target_s, o.target_s * f)
+
+
+def plan_gaze(timeline: GazeTimeline, repetition: int = 0, options: GazeOptions | None = None) -> GazePlan:
+    o = options if options is not None else GazeOptions()
+    tl = timeline
+    dt = delta_t(tl.head_rotation_deg, o)
+    obs_s, tgt_s = gaze_durations(repetition, o)
+    t_obs = max(tl.start, tl.stroke + dt)
+    t_tgt = min(max(tl.start, tl.action_start), t_obs)
+    cuts = [("floor", tl.start), ("target", t_tgt), ("observer", t_obs),
+            ("target", t_obs + obs_s), ("observer", t_obs + obs_s + tgt_s)]
+    events = []
+    for i, (kind, t0) in enumerate(cuts):
+        t1 = cuts[i + 1][1] if i + 1 < len(cuts) else tl.end
+        t0, t1 = min(t0, tl.end), min(t1, tl.end)
+        if t1 - t0 > 1e-9 or (i == len(cuts) - 1 and not events):
+            if events and events[-1].kind == kind:
+                events[-1] = GazeEvent(kind, events[-1].start, t1)
+            else:
+                events.append(GazeEvent(kind, t0, t1))
+    return GazePlan(tuple(events), dt, float(tl.head_rotation_deg), int(repetition), obs_s, tgt_s)
+
+
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _smooth01(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _sweep(origin, p0, p1, s):
+    """Points from ``p0`` to ``p1`` seen from ``origin``: the direction turns at a uniform
+    angular rate (slerp) and the distance changes linearly, so a gaze shift sweeps evenly."""
+    d0 = np.broadcast_to(p0, origin.shape) - origin
+    d1 = np.broadcast_to(p1, origin.shape) - origin
+    r0, r1 = np.linalg.norm(d0, axis=-1), np.linalg.norm(d1, axis=-1)
+    u0, u1 = d0 / np.maximum(r0, 1e-9)[:, None], d1 / np.maximum(r1, 1e-9)[:, None]
+    om = np.arccos(np.clip(np.sum(u0 * u1, -1), -1.0, 1.0))
+    so = np.sin(om)
+    small = so < 1e-6
+    a = np.where(small, 1.0 - s, np.sin((1.0 - s) * om) / np.where(small, 1.0, so))
+    b = np.where(small, s, np.sin(s * om) / np.where(small, 1.0, so))
+    u = _unit(a[:, None] * u0 + b[:, None] * u1)
+    return origin + u * ((1.0 - s) * r0 + s * r1)[:, None]
+
+
+def _floor_points(root_xy, heading, times, t_walk_end, floor_z, o):
+    """Floor point ahead for every frame: the root's position ``lookahead`` later, at least
+    ``floor_min_distance`` ahead along the heading."""
+    fps_t = times
+    ahead_t = np.minimum(fps_t + o.floor_lookahead_s, t_walk_end)
+    xa = np.interp(ahead_t, times, root_xy[:, 0])
+    ya = np.interp(ahead_t, times, root_xy[:, 1])
+    d = np.stack([xa, ya], -1) - root_xy
+    dist = np.linalg.norm(d, axis=-1)
+    f = np.stack([np.cos(heading), np.sin(heading)], -1)
+    short = dist < o.floor_min_distance
+    d[short] = f[short] * o.floor_min_distance
+    p = root_xy + d
+    return np.c_[p, np.full(len(p), floor_z)]
+
+
+def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict, forward: dict,
+               limit: HeadLimit | None = None, walk_end: float | None = None,
+               floor_z: float = 0.0, time_offset: float = 0.0,
+               options: GazeOptions | None = None, frames=None) -> GazeResult:
+    """Animate neck, head and eyes of ``clip`` for ``plan`` (see the module contract).
+
+    ``time_offset``: the clip time of the plan's clock zero (sequences put several
+    demonstrations on one clip).  ``frames``: optional slice of frames to rewrite
+    (default all); other frames are returned unchanged.
+    """
+    o = options if options is not None else GazeOptions()
+    skel = clip.skeleton
+    need = ("head", "left_eye", "right_eye")
+    for r in need[:1]:
+        if r not in roles or not skel.has(roles[r]):
+            raise GazeError(f"skeleton has no {r} joint (roles map: {roles.get(r)!r})")
+    head = skel.index(roles["head"])
+    neck = int(skel.parents[head])
+    if neck < 0:
+        raise GazeError("the head joint has no parent (neck)")
+    eyes = [skel.index(roles[r]) for r in need[1:] if r in roles and skel.has(roles[r])]
+    f_head = np.asarray(forward.get("head", (0.0, -1.0, 0.0)), float)
+    f_eye = [np.asarray(forward.get(r, f_head), float) for r in need[1:] if r in roles and skel.has(roles[r])]
+
+    T = clip.n_frames
+    sel = np.arange(T) if frames is None else np.arange(T)[frames]
+    times = sel / clip.fps - time_offset
+    pos, wrot = fk(skel, clip.root_translation[sel], clip.rotations[sel])
+    root_xy, heading = pos[:, 0, :2], np.unwrap(quat.yaw_of(wrot[:, 0], skel.forward))
+    t_walk = plan.events[0].end if walk_end is None else walk_end
+    floor_pts = _floor_points(root_xy, heading, times, t_walk, floor_z, o)
+    target = np.asarray(target_xyz, float)
+    observer = np.asarray(observer_eye, float)
+
+    def points_of(kind, idx):
+        if kind == "floor":
+            return floor_pts[idx]
+        p = target if kind == "target" else observer
+        return np.broadcast_to(p, (len(idx), 3))
+
+    # Gaze points for the eyes and (lagging) for the head, event by event.
+    eye_pt = np.empty((len(sel), 3))
+    head_pt = np.empty((len(sel), 3))
+    head_origin = pos[:, head]
+    prev_eye = prev_head = None
+    for ev in plan.events:
+        m = (times >= ev.start - 1e-9) & (times < ev.end - 1e-9)
+        if ev is plan.events[-1]:
+            m |= times >= ev.end - 1e-9
+        idx = np.flatnonzero(m)
+        if idx.size == 0:
+            continue
+        to = points_of(ev.kind, idx)
+        if prev_eye is None:
+            eye_pt[idx] = to
+            head_pt[idx] = to
+        else:
+            u = times[idx] - ev.start
+            d0 = _unit(prev_head - head_origin[idx[0]])
+            d1 = _unit(to[0] - head_origin[idx[0]])
+            ang = math.degrees(math.acos(float(np.clip(np.dot(d0, d1), -1.0, 1.0))))
+            th = max(2.0 * o.saccade_s, ang / o.head_speed_deg_s)
+            se = _smooth01(u / o.saccade_s)[:, None]
+            sh = _smooth01(u / th)[:, None]
+            eye_pt[idx] = _sweep(head_origin[idx], prev_eye, to, se[:, 0])
+            head_pt[idx] = _sweep(head_origin[idx], prev_head, to, sh[:, 0])
+        prev_eye, prev_head = eye_pt[idx[-1]].copy(), head_pt[idx[-1]].copy()
+
+    # Head aim: yaw and (shared, capped) pitch towards the head's gaze point.
+    d = head_pt - head_origin
+    yaw = np.arctan2(d[:, 1], d[:, 0])
+    pitch = np.arctan2(d[:, 2], np.linalg.norm(d[:, :2], axis=-1))
+    pitch = np.clip(pitch * o.head_pitch_share, -math.radians(o.head_pitch_limit_deg),
+                    math.radians(o.head_pitch_limit_deg))
+    action_t = next((ev.start for ev in plan.events if ev.kind != "floor"), None)
+    if limit is not None and action_t is not None:
+        rel = np.angle(np.exp(1j * (yaw - limit.z_heading)))
+        lim = abs(float(limit.phi))
+        # Ease the limit in over the first head shift so the head never jumps.
+        ease = _smooth01((times - action_t) / max(2.0 * o.saccade_s, 0.4))
+        L = np.where(times < action_t, math.pi, lim + (math.pi - lim) * (1.0 - ease))
+        yaw = limit.z_heading + np.clip(rel, -L, L)
+    aim = np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], -1)
+
+    # Rotation from the current head direction onto the aim, shared by neck and head.
+    cur = quat.rotate(wrot[:, head], f_head)
+    R = quat.between(cur, aim)
+    Rn = quat.slerp(quat.identity(len(sel)), R, np.full(len(sel), o.neck_share))
+    W_neck = quat.mul(Rn, wrot[:, neck])
+    W_head = quat.mul(R, wrot[:, head])
+    rots = clip.rotations.copy()
+    par_neck = int(skel.parents[neck])
+    W_par = wrot[:, par_neck] if par_neck >= 0 else quat.identity(len(sel))
+    sub = rots[sel]
+    sub[:, neck] = quat.mul(quat.inv(W_par), W_neck)
+    sub[:, head] = quat.mul(quat.inv(W_neck), W_head)
+
+    # Eyes: exact aim at the eye gaze point from each eye's new position.
+    pos2, wrot2 = fk(skel, clip.root_translation[sel], sub)
+    eye_err = np.zeros(len(sel))
+    lim_e = math.radians(o.eye_limit_deg)
+    for j, fe in zip(eyes, f_eye):
+        # Neutral eye: its rest rotation under the (new) head; then the shortest turn onto
+        # the gaze point, clamped at the anatomical limit.
+        W_neutral = quat.mul(wrot2[:, int(skel.parents[j])], skel.rest_rotations[j])
+        f0 = quat.rotate(W_neutral, fe)
+        want = _unit(eye_pt - pos2[:, j])
+        ang = np.arccos(np.clip(np.sum(f0 * want, -1), -1.0, 1.0))
+        k = np.where(ang > lim_e, lim_e / np.maximum(ang, 1e-12), 1.0)
+        Re = quat.slerp(quat.identity(len(sel)), quat.between(f0, want), k)
+        sub[:, j] = quat.mul(skel.rest_rotations[j][None], quat.mul(
+            quat.inv(W_neutral), quat.mul(Re, W_neutral)))
+        eye_err = np.maximum(eye_err, np.degrees(np.minimum(ang, lim_e)))
+    rots[sel] = sub
+    rots = quat.make_continuous(rots, axis=0)
+    out = clip.replace(rotations=rots)
+    _, wrot3 = fk(skel, out.root_translation[sel], out.rotations[sel])
+    hf = quat.rotate(wrot3[:, head], f_head)
+    head_yaw = np.arctan2(hf[:, 1], hf[:, 0])
+    ref = limit.z_heading if limit is not None else 0.0
+    head_rel = np.degrees(np.angle(np.exp(1j * (head_yaw - ref))))
+    return GazeResult(out, plan, head_rel, eye_err, eye_pt)

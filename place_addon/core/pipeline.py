@@ -1,0 +1,683 @@
+"""The complete PLACE pipeline (paper §3): scene + task → whole-body demonstration.
+
+Contract
+--------
+``plan(scene, task=None, library=None, options=None) -> Demonstration``
+``Planner(library).plan(scene, task, options)`` (the prepared form; ``plan`` caches one
+Planner per library, the built-in library by default).
+
+Stages — pure functions of explicit inputs, run per target of the task:
+
+1. **navigation**  ``SceneModel`` → ``NavGrid`` (per scene and body radius, cached) and a
+   ``ReachField`` from the current start.  Body radius = ``humanoid.body_radius`` +
+   a tracking margin (``nav_margins[0]``, 5 cm); when no placement is reachable with
+   it (a narrow passage), the next smaller margin is used and recorded.
+2. **placement**  → ranked valid ``Candidate`` list (``placement.find_placements``).
+   The action test used while ranking is the paper's "simplified validity test"
+   (§4, last paragraph): every stance passes; the exact action synthesis below is the
+   full test and a failure moves on to the next candidate.
+3. **per candidate, best first** (at most ``max_attempts``): inverse blending at the
+   stroke (cheap) → ``path_to`` → locomotion (``locomotion.synthesis``) checked
+   against the arrival bounds → action synthesis with collision avoidance at the
+   stance the locomotion actually reached → coordination (§7) → gaze (§8) →
+   metrics checked against the bounds.  Every failed candidate is recorded in
+   ``Step.attempts`` (rank, stage, reason); the first candidate meeting every bound
+   is used; when none does, the first complete one is kept and ``ok`` is False.
+4. **sequence**  with several targets (a tour), the next leg starts where the
+   previous demonstration ended; clips are joined with offset blending and foot
+   planting, gaze durations decline with the leg index.
+
+Outputs: :class:`Demonstration` — ``clip`` (whole motion, time 0 = departure),
+``steps`` (per target: placement, ranked candidates, path, timeline in seconds on the
+whole clip's clock, metrics, attempts), ``metrics`` (worst case over steps plus
+whole-motion foot skate and clearance), ``timings_ms`` (per stage, summed over legs
+and attempts).  Failures that are the input's fault raise :class:`PlanInputError`
+(a ValueError naming the field); a task with no possible demonstration returns
+``ok`` False with a one-line ``reason``.
+
+Metrics (DESIGN §5) are measured from the final motion (``metrics.py``):
+arrival (cm, deg), foot skate (cm, mean and max per contact), clearance of joint
+capsules vs walking obstacles over the whole motion (m), pointing error at the stroke
+(deg), gaze error at the stroke (deg, worst eye), head yaw from +Z at the stroke
+against the model's |φ|, visibility of the observer from the demonstrator's eyes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import humanoid, metrics as M, quat
+from .action import BlendedAction
+from .clip import Clip
+from .coordination import CoordinationOptions, coordinate
+from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
+from .kinematics import fk
+from .locomotion.footfix import plant_feet
+from .locomotion.pieces import LocomotionSet
+from .locomotion.synthesis import LocomotionError, synthesize
+from .navigation import nav_grid_for_scene, reach_from
+from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
+from .scene import Demonstrator, SceneModel, Target
+
+__all__ = [
+    "Task", "Bounds", "PipelineOptions", "Attempt", "Step", "Demonstration", "Planner",
+    "PlanInputError", "task_from_dict", "plan", "planner_for", "BUILTIN_LIBRARY",
+]
+
+import os as _os
+
+BUILTIN_LIBRARY = _os.path.join(_os.path.dirname(_os.path.dirname(_os.path.abspath(__file__))),
+                                "data", "builtin_library.npz")
+
+
+class PlanInputError(ValueError):
+    """The scene or task cannot be planned as given; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Task:
+    targets: tuple                      # scene.Target, visited in order
+    action: str = "point"               # "point" or "touch"
+    preferred_distance: float | None = None
+    hand: str = "auto"
+
+
+@dataclass(frozen=True)
+class Bounds:
+    arrival_m: float = 0.02
+    arrival_deg: float = 3.0
+    pointing_deg: float = 2.0
+    gaze_deg: float = 2.0
+    min_clearance: float = 0.0
+    head_tolerance_deg: float = 0.5
+
+
+@dataclass(frozen=True)
+class PipelineOptions:
+    # Tracking margins added to the body radius, tried in order: a passage too narrow for the
+    # full margin is walked with the largest margin that still fits, which centres the path.
+    nav_margins: tuple = (0.05, 0.04, 0.03, 0.02, 0.01, 0.0)
+    nav_cell: float = 0.05
+    max_attempts: int = 8
+    bounds: Bounds = Bounds()
+    coordination: CoordinationOptions = CoordinationOptions()
+    gaze: GazeOptions = GazeOptions()
+    placement: PlacementOptions | None = None   # body radius is set from the skeleton
+    clearance_stride: int = 2          # frames between clearance checks (15 Hz at 30 fps)
+    join_blend_s: float = 0.3
+    coincident_m: float = 0.10
+
+
+@dataclass(frozen=True)
+class Attempt:
+    rank: int
+    stage: str      # "action", "path", "locomotion", "synthesis", "bounds" or "ok"
+    ok: bool
+    reason: str
+
+
+@dataclass(frozen=True)
+class Step:
+    target: Target
+    placement: object          # placement.Candidate used
+    rank: int                  # its rank among the valid candidates
+    candidates: tuple
+    rejected_counts: dict
+    nav_margin: float
+    path: object               # navigation.PathResult
+    locomotion: object         # LocomotionResult
+    action: object             # ActionResult
+    coordinated: object        # Coordinated
+    gaze_plan: object          # GazePlan
+    timeline: dict             # seconds on the whole clip's clock
+    metrics: dict
+    attempts: tuple
+    ok: bool
+    first_frame: int
+    last_frame: int
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    ok: bool
+    reason: str
+    clip: Clip | None
+    steps: tuple
+    metrics: dict
+    timings_ms: dict
+    roles: dict
+    forward: dict
+    warnings: tuple = ()
+
+
+# --------------------------------------------------------------------------- task input
+
+
+def _finite_point(v, where, n=3):
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise PlanInputError(f"{where}: expected a list of {n} numbers")
+    out = []
+    for i, x in enumerate(v):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise PlanInputError(f"{where}[{i}]: expected a number, got {type(x).__name__}")
+        if not math.isfinite(float(x)):
+            raise PlanInputError(f"{where}[{i}]: not finite ({x})")
+        out.append(float(x))
+    return np.array(out)
+
+
+def task_from_dict(data: dict, scene: SceneModel) -> Task:
+    """The task of a SCENE.json document: ``targets`` (a tour) or ``target``, and ``action``."""
+    if not isinstance(data, dict):
+        raise PlanInputError("scene: expected a JSON object")
+    targets = []
+    if data.get("targets") is not None:
+        tl = data["targets"]
+        if not isinstance(tl, list) or not tl:
+            raise PlanInputError("targets: expected a non-empty list of {name, position}")
+        for i, t in enumerate(tl):
+            if not isinstance(t, dict):
+                raise PlanInputError(f"targets[{i}]: expected an object, got {type(t).__name__}")
+            if "position" not in t:
+                raise PlanInputError(f"targets[{i}].position: missing")
+            name = t.get("name", f"target{i}")
+            if not isinstance(name, str):
+                raise PlanInputError(f"targets[{i}].name: expected a string")
+            targets.append(Target(name, _finite_point(t["position"], f"targets[{i}].position")))
+    elif scene.target is not None:
+        targets.append(scene.target)
+    else:
+        raise PlanInputError("target: missing")
+    act = scene.action or {}
+    kind = act.get("type", "point")
+    if kind not in ("point", "touch"):
+        raise PlanInputError(f"action.type: expected 'point' or 'touch', got {kind!r}")
+    hand = act.get("hand", "auto")
+    if hand not in ("auto", "left", "right"):
+        raise PlanInputError(f"action.hand: expected 'auto', 'left' or 'right', got {hand!r}")
+    pd = act.get("preferred_distance")
+    return Task(tuple(targets), kind, None if pd is None else float(pd), hand)
+
+
+def _check_task(scene: SceneModel, task: Task, coincident: float):
+    if scene.observer is None:
+        raise PlanInputError("observer: missing")
+    if scene.demonstrator is None:
+        raise PlanInputError("demonstrator: missing")
+    start = scene.demonstrator.position
+    d = float(np.linalg.norm(scene.observer.eye[:2] - start))
+    if d < coincident:
+        raise PlanInputError(f"observer.eye: coincident with the demonstrator "
+                             f"({d:.3f} m from its start position)")
+    many = len(task.targets) > 1
+    for i, t in enumerate(task.targets):
+        where = f"targets[{i}].position" if many else "target.position"
+        d = float(np.linalg.norm(t.position[:2] - start))
+        if i == 0 and d < coincident:
+            raise PlanInputError(f"{where}: coincident with the demonstrator ({d:.3f} m from its start position)")
+        d = float(np.linalg.norm(t.position[:2] - scene.observer.eye[:2]))
+        if d < coincident:
+            raise PlanInputError(f"{where}: coincident with the observer ({d:.3f} m)")
+
+
+# --------------------------------------------------------------------------- planner
+
+
+class _Screen:
+    """The simplified action test used while ranking (see stage 2)."""
+
+    def __init__(self, action):
+        self.action = action
+
+    def preferred_distance(self, target_xyz):
+        return self.action.preferred_distance(target_xyz)
+
+    def feasible(self, stance, target_xyz, scene):
+        return Feasibility(True)
+
+
+def _legs(skel, roles):
+    out = []
+    for side in ("left", "right"):
+        ankle = skel.index(roles[f"{side}_ankle"])
+        knee = int(skel.parents[ankle])
+        hip = int(skel.parents[knee])
+        out.append((skel.names[hip], skel.names[knee], skel.names[ankle]))
+    return tuple(out)
+
+
+def _arms(skel, roles):
+    out = {}
+    for side in ("left", "right"):
+        wrist = skel.index(roles[f"{side}_wrist"])
+        j = wrist
+        for _ in range(3):            # wrist → elbow → shoulder joint → clavicle
+            j = int(skel.parents[j])
+        out[side] = (skel.names[j], skel.names[wrist])
+    return out
+
+
+class Planner:
+    """A motion library prepared for planning (locomotion pieces, action clusters, roles)."""
+
+    def __init__(self, library):
+        t = time.perf_counter()
+        self.library = library
+        self.skeleton = library.skeleton
+        prov = library.provenance or {}
+        roles = dict(prov.get("roles") or {})
+        if not roles:
+            from .importer import find_roles
+            roles = find_roles(self.skeleton).names(self.skeleton)
+            for side in ("left", "right"):       # the importer's names for the metric roles
+                if f"{side}_hand_tip" in roles:
+                    roles.setdefault(f"{side}_index_tip", roles[f"{side}_hand_tip"])
+        self.roles = roles
+        self.forward = {k: list(v) for k, v in (prov.get("role_forward") or humanoid.ROLE_FORWARD).items()}
+        self.legs = _legs(self.skeleton, roles)
+        self.arms = _arms(self.skeleton, roles)
+        self.locoset = LocomotionSet.from_library(library, self.legs)
+        t1 = time.perf_counter()
+        self._actions = {}
+        # Shoulder joints (two parents above the wrists) set the walking radius.
+        shoulders = tuple(self.skeleton.names[int(self.skeleton.parents[self.skeleton.parents[
+            self.skeleton.index(roles[f"{s}_wrist"])]])] for s in ("left", "right"))
+        self.body_radius = humanoid.body_radius(self.skeleton, shoulders=shoulders)
+        self.capsules = M.body_capsules(self.skeleton)
+        ank = [roles["left_ankle"], roles["right_ankle"]]
+        toes = [roles[k] for k in ("left_toe", "right_toe") if k in roles]
+        self.foot_joints = self.skeleton.indices(ank + toes)
+        self.foot_offsets = humanoid.foot_floor_offsets(self.skeleton, ank + toes)
+        self.prepare_ms = {"locomotion_set": (t1 - t) * 1e3}
+        self._grids: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+    def action_model(self, task: Task) -> BlendedAction:
+        key = (task.action, task.hand, task.preferred_distance)
+        if key not in self._actions:
+            t = time.perf_counter()
+            cat = "action:point" if task.action == "point" or not self.library.category("action:touch") \
+                else "action:touch"
+            self._actions[key] = BlendedAction.from_library(
+                self.library, cat, self.roles, mode=task.action, hand=task.hand,
+                preferred_distance=task.preferred_distance)
+            self.prepare_ms["action_model"] = self.prepare_ms.get("action_model", 0.0) + \
+                (time.perf_counter() - t) * 1e3
+        return self._actions[key]
+
+    def _grid(self, scene, radius, cell):
+        per = self._grids.setdefault(scene, {})
+        key = (round(radius, 6), cell)
+        if key not in per:
+            per[key] = nav_grid_for_scene(scene, radius, cell)
+        return per[key]
+
+    # ------------------------------------------------------------------- plan
+    def plan(self, scene: SceneModel, task: Task | None = None,
+             options: PipelineOptions | None = None) -> Demonstration:
+        opt = options if options is not None else PipelineOptions()
+        timings: dict = {}
+
+        def add(name, t0):
+            timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+
+        t_all = time.perf_counter()
+        if task is None:
+            if scene.target is None:
+                raise PlanInputError("target: missing")
+            act = scene.action or {}
+            task = Task((scene.target,), act.get("type", "point"), act.get("preferred_distance"),
+                        act.get("hand", "auto"))
+        _check_task(scene, task, opt.coincident_m)
+        t0 = time.perf_counter()
+        action = self.action_model(task)
+        add("action_prepare", t0)
+        start = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
+                 float(scene.demonstrator.heading))
+        steps, clips = [], []
+        clip = None
+        reason = ""
+        for k, target in enumerate(task.targets):
+            leg_scene = scene if (k == 0 and scene.target is target) else scene.with_task(
+                target=target, demonstrator=Demonstrator(np.array(start[:2]), start[2]))
+            step, leg_clip, why = self._plan_leg(scene, leg_scene, action, target, start, k, opt, timings)
+            if step is None:
+                reason = f"target {k} ({target.name}): {why}" if len(task.targets) > 1 else why
+                break
+            t0 = time.perf_counter()
+            if clip is None:
+                offset = 0
+                clip = leg_clip
+            else:
+                offset = clip.n_frames - 1
+                clip = self._join(clip, leg_clip, opt)
+            add("join", t0)
+            step = _shift_step(step, offset, clip.fps)
+            steps.append(step)
+            last = clip[-1]
+            xy, h = last.floor_trajectory()
+            start = (float(xy[0, 0]), float(xy[0, 1]), float(h[0]))
+        if not steps:
+            timings["total"] = (time.perf_counter() - t_all) * 1e3
+            return Demonstration(False, reason, None, (), {}, timings, self.roles, self.forward,
+                                 tuple(scene.warnings))
+        t0 = time.perf_counter()
+        overall = self._overall_metrics(scene, clip, steps, opt)
+        add("metrics", t0)
+        timings["total"] = (time.perf_counter() - t_all) * 1e3
+        ok = all(s.ok for s in steps) and not reason
+        if not reason and not ok:
+            reason = "; ".join(f"target {i}: {s.attempts[-1].reason}" for i, s in enumerate(steps) if not s.ok)
+        return Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
+                             self.forward, tuple(scene.warnings))
+
+    # ------------------------------------------------------------------- one leg
+    def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings):
+        def add(name, t0):
+            timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+
+        base_opt = opt.placement if opt.placement is not None else PlacementOptions()
+        pr = field = None
+        margin = opt.nav_margins[0]
+        for margin in opt.nav_margins:
+            radius = self.body_radius + margin
+            popt = replace(base_opt, body=replace(base_opt.body, radius=radius), nav_cell=opt.nav_cell)
+            t0 = time.perf_counter()
+            grid = self._grid(geo_scene, radius, opt.nav_cell)
+            add("navigation_grid", t0)
+            t0 = time.perf_counter()
+            field = reach_from(grid, start[:2])
+            add("navigation_field", t0)
+            t0 = time.perf_counter()
+            try:
+                pr = find_placements(scene, _Screen(action), grid, field, popt)
+            except PlacementError as exc:
+                add("placement", t0)
+                if "demonstrator start" in str(exc) and margin != opt.nav_margins[-1]:
+                    continue
+                return None, None, f"placement: {exc}"
+            add("placement", t0)
+            if pr.ok:
+                break
+        if pr is None or not pr.ok:
+            return None, None, f"placement: {pr.failure_summary() if pr else 'not run'}"
+
+        attempts = []
+        fallback = None
+        b = opt.bounds
+        tpos = target.position
+        for rank, c in enumerate(pr.candidates[: max(1, opt.max_attempts)]):
+            t0 = time.perf_counter()
+            sol = action.solve(c.stance, tpos, floor_z=scene.floor_z)
+            add("action", t0)
+            limit = action.settings.max_stroke_error_deg if action.mode == "point" else \
+                1.5 * action.settings.touch_tolerance
+            if sol.residual > limit:
+                attempts.append(Attempt(rank, "action", False, f"inverse blending leaves "
+                                        f"{sol.residual:.3g} at the stroke (limit {limit:.3g})"))
+                continue
+            t0 = time.perf_counter()
+            path = field.path_to(c.position)
+            add("path", t0)
+            if not path.ok:
+                attempts.append(Attempt(rank, "path", False, path.reason))
+                continue
+            t0 = time.perf_counter()
+            try:
+                loco = synthesize(self.locoset, path.points, start, (c.position[0], c.position[1], c.heading))
+            except LocomotionError as exc:
+                add("locomotion", t0)
+                attempts.append(Attempt(rank, "locomotion", False, str(exc)))
+                continue
+            add("locomotion", t0)
+            if loco.arrival_error_m > b.arrival_m or loco.arrival_heading_error_deg > b.arrival_deg:
+                attempts.append(Attempt(rank, "locomotion", False,
+                                        f"arrival {loco.arrival_error_m * 100:.1f} cm / "
+                                        f"{loco.arrival_heading_error_deg:.1f}° off the placement "
+                                        f"(bounds {b.arrival_m * 100:.0f} cm / {b.arrival_deg:.0f}°)"))
+                continue
+            g = loco.goal_reached
+            t0 = time.perf_counter()
+            # The action addresses the target from where the character actually stands.
+            ar = action.synthesize(Stance(np.array(g[:2]), float(g[2])), tpos, geo_scene)
+            add("action", t0)
+            if not ar.feasible:
+                attempts.append(Attempt(rank, "action", False, ar.reason))
+                continue
+            t0 = time.perf_counter()
+            co = coordinate(loco, _WithHold(ar, action), self.legs, opt.coordination, self.arms)
+            add("coordination", t0)
+            t0 = time.perf_counter()
+            gz, plan_g, head_rot = self._gaze(co, c, scene, tpos, k, opt)
+            add("gaze", t0)
+            t0 = time.perf_counter()
+            mets, timeline = self._leg_metrics(scene, gz, co, loco, ar, c, tpos, plan_g, head_rot, opt)
+            add("metrics", t0)
+            bad = _violations(mets, b)
+            step = Step(target, c, rank, pr.candidates, pr.rejection_counts(), margin, path, loco, ar,
+                        co, plan_g, timeline, mets, (), not bad, 0, gz.n_frames - 1)
+            if bad:
+                attempts.append(Attempt(rank, "bounds", False, "; ".join(bad)))
+                if fallback is None:
+                    fallback = (step, gz)
+                continue
+            attempts.append(Attempt(rank, "ok", True, ""))
+            return replace(step, attempts=tuple(attempts)), gz, ""
+        if fallback is not None:
+            step, gz = fallback
+            return replace(step, attempts=tuple(attempts), ok=False), gz, ""
+        why = attempts[-1].reason if attempts else "no candidate"
+        return None, None, f"no candidate among {len(attempts)} tried could be synthesised " \
+                           f"(last: {attempts[-1].stage if attempts else '-'}: {why})"
+
+    def _gaze(self, co, cand, scene, tpos, k, opt):
+        clip = co.clip
+        fps = clip.fps
+        fs = int(round(co.stroke * fps))
+        pos, _ = fk(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1])
+        head = pos[0, self.skeleton.index(self.roles["head"])]
+        obs = scene.observer.eye
+        z_heading = cand.head_limit_heading - math.radians(cand.phi_deg)
+        lim = abs(math.radians(cand.phi_deg))
+
+        def rel(p):
+            return math.atan2(p[1] - head[1], p[0] - head[0]) - z_heading
+
+        wrap = lambda a: math.atan2(math.sin(a), math.cos(a))  # noqa: E731
+        yo = float(np.clip(wrap(rel(obs)), -lim, lim))
+        yt = float(np.clip(wrap(rel(tpos)), -lim, lim))
+        head_rot = abs(math.degrees(wrap(yo - yt)))
+        tl = GazeTimeline(0.0, co.action_start, co.stroke, clip.duration, head_rot)
+        plan_g = plan_gaze(tl, k, opt.gaze)
+        res = apply_gaze(clip, plan_g, tpos, obs, self.roles, self.forward,
+                         HeadLimit(z_heading, math.radians(cand.phi_deg)), walk_end=co.locomotion_end,
+                         floor_z=scene.floor_z, options=opt.gaze)
+        return res.clip, plan_g, head_rot
+
+    def _leg_metrics(self, scene, clip, co, loco, ar, cand, tpos, plan_g, head_rot, opt):
+        skel = self.skeleton
+        fps = clip.fps
+        pos, rot = clip.fk()
+        e = co.locomotion_end_frame
+        xy, heading = clip[e].floor_trajectory()
+        arr_m, arr_deg = M.arrival_error(xy[0], float(heading[0]), cand.position, cand.heading)
+        fs = int(round(co.stroke * fps))
+        hand = ar.hand
+        w = skel.index(self.roles[f"{hand}_wrist"])
+        tip = skel.index(self.roles.get(f"{hand}_index_tip", self.roles[f"{hand}_wrist"]))
+        point = M.pointing_error_deg(pos[fs, w], pos[fs, tip], tpos)
+        obs = scene.observer.eye
+        gerr, eyes = 0.0, []
+        for r in ("left_eye", "right_eye"):
+            if r in self.roles and skel.has(self.roles[r]):
+                j = skel.index(self.roles[r])
+                eyes.append(pos[fs, j])
+                gerr = max(gerr, M.gaze_error_deg(pos[fs, j], rot[fs, j], self.forward.get(r, self.forward["head"]), obs))
+        h = skel.index(self.roles["head"])
+        if not eyes:
+            gerr = M.gaze_error_deg(pos[fs, h], rot[fs, h], self.forward["head"], obs)
+            eyes = [pos[fs, h]]
+        hf = quat.rotate(rot[fs, h], np.asarray(self.forward["head"], float))
+        z_heading = cand.head_limit_heading - math.radians(cand.phi_deg)
+        head_yaw = math.degrees(math.atan2(math.sin(math.atan2(hf[1], hf[0]) - z_heading),
+                                           math.cos(math.atan2(hf[1], hf[0]) - z_heading)))
+        eye_mid = np.mean(eyes, axis=0)
+        vis = float(scene.visibility(eye_mid[None], obs[None], target_radius=0.1, n_rays=7,
+                                     exclude=(scene.target.name if scene.target else "", scene.observer.name))[0])
+        clr, clr_f, clr_j = M.clearance(pos, scene, self.capsules, stride=opt.clearance_stride)
+        sk = M.foot_skate(pos, fps, self.foot_joints, self.foot_offsets, scene.floor_z)
+        mets = {
+            "arrival_error_cm": arr_m * 100.0, "arrival_heading_error_deg": arr_deg,
+            "pointing_error_deg": point, "gaze_error_deg": gerr,
+            "head_yaw_from_z_deg": head_yaw, "head_limit_deg": abs(cand.phi_deg),
+            "head_within_limit": bool(abs(head_yaw) <= abs(cand.phi_deg) + opt.bounds.head_tolerance_deg),
+            "gaze_head_rotation_deg": head_rot,
+            "visibility": vis, "clearance_m": clr, "clearance_frame": clr_f,
+            "clearance_joint": skel.names[clr_j] if clr_j >= 0 else "",
+            "foot_skate_cm_mean": float(np.mean(sk) * 100.0) if len(sk) else 0.0,
+            "foot_skate_cm_max": float(np.max(sk) * 100.0) if len(sk) else 0.0,
+            "action_clearance_m": float(ar.min_clearance), "foot_ik_error_cm": co.foot_ik_error_m * 100.0,
+            "stroke_frame": fs, "hand": hand,
+        }
+        ev = loco.events
+        timeline = {
+            "departure": 0.0,
+            "departure_end": float(ev.get("departure_end", 0.0)),
+            "arrival": float(ev.get("arrival_start", ev.get("locomotion_end", co.locomotion_end))),
+            "locomotion_end": co.locomotion_end, "action_start": co.action_start,
+            "stroke": co.stroke, "stroke_end": co.stroke_end, "action_end": co.action_end,
+            "end": clip.duration, "blend_window_s": co.blend_window_s,
+            "adjusted_window_s": co.adjusted_window_s, "arm_swing": co.swing.case,
+            "gaze_delta_t": plan_g.delta_t,
+            "gaze": [{"kind": g.kind, "start": g.start, "end": g.end} for g in plan_g.events],
+        }
+        return mets, timeline
+
+    def _overall_metrics(self, scene, clip, steps, opt):
+        if len(steps) == 1:
+            # One leg: its clip is the whole motion, already measured.
+            m = steps[0].metrics
+            clr, f = m["clearance_m"], m["clearance_frame"]
+            j = self.skeleton.index(m["clearance_joint"]) if m["clearance_joint"] else -1
+            sk = np.array([m["foot_skate_cm_mean"] / 100.0])
+            sk_max = m["foot_skate_cm_max"] / 100.0
+        else:
+            pos, _ = clip.fk()
+            clr, f, j = M.clearance(pos, scene, self.capsules, stride=opt.clearance_stride)
+            sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z)
+            sk_max = float(np.max(sk)) if len(sk) else 0.0
+        worst = {}
+        for key in ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg"):
+            worst[key] = max(s.metrics[key] for s in steps)
+        worst["visibility"] = min(s.metrics["visibility"] for s in steps)
+        worst["head_within_limit"] = all(s.metrics["head_within_limit"] for s in steps)
+        worst.update({"clearance_m": clr, "clearance_frame": f,
+                      "clearance_joint": self.skeleton.names[j] if j >= 0 else "",
+                      "foot_skate_cm_mean": float(np.mean(sk) * 100.0) if len(sk) else 0.0,
+                      "foot_skate_cm_max": sk_max * 100.0,
+                      "duration_s": clip.duration, "frames": clip.n_frames})
+        return worst
+
+    def _join(self, prev: Clip, nxt: Clip, opt) -> Clip:
+        """Offset blending at the junction (pose and height decay smoothly), feet replanted."""
+        fps = prev.fps
+        n = max(1, int(round(opt.join_blend_s * fps)))
+        off = quat.mul(prev.rotations[-1], quat.inv(nxt.rotations[0]))
+        off[0] = quat.identity()          # the root's yaw and position are placed exactly
+        dz = prev.root_translation[-1, 2] - nxt.root_translation[0, 2]
+        body = nxt[1:]
+        m = min(n, body.n_frames)
+        w = np.zeros(body.n_frames)
+        t = np.arange(1, m + 1) / (m + 1)
+        w[:m] = 1.0 - t * t * (3.0 - 2.0 * t)
+        rots = quat.mul(quat.slerp(quat.identity(body.rotations.shape[:2]),
+                                   np.broadcast_to(off, body.rotations.shape),
+                                   np.broadcast_to(w[:, None], body.rotations.shape[:2])), body.rotations)
+        root = body.root_translation.copy()
+        root[:, 2] += dz * w
+        joined = Clip.concatenate([prev, body.replace(root_translation=root, rotations=rots)])
+        # Feet: contacts around the junction are re-planted so the blend does not slide them.
+        j = prev.n_frames - 1
+        lo, hi = max(0, j - int(fps)), min(joined.n_frames, j + int(2 * fps))
+        seg = joined[lo:hi]
+        pos, _ = seg.fk()
+        ank = self.skeleton.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
+        from .analysis import foot_contacts
+        cont = foot_contacts(pos[:, ank], fps, self.foot_offsets[:2])
+        fixed = plant_feet(seg, self.legs, cont)
+        rots = joined.rotations.copy()
+        rots[lo:hi] = fixed.rotations
+        return joined.replace(rotations=rots)
+
+
+class _WithHold:
+    """An ActionResult seen with the end of its stroke hold (the cluster knows it)."""
+
+    def __init__(self, result, action):
+        self._r = result
+        cl = action.clusters.get(result.hand)
+        self.stroke_end_frame = getattr(cl, "stroke_end_frame", result.stroke_frame)
+
+    def __getattr__(self, name):
+        return getattr(self._r, name)
+
+
+def _violations(m, b: Bounds):
+    out = []
+    if m["arrival_error_cm"] > b.arrival_m * 100 + 1e-9 or m["arrival_heading_error_deg"] > b.arrival_deg:
+        out.append(f"arrival {m['arrival_error_cm']:.1f} cm / {m['arrival_heading_error_deg']:.1f}°")
+    if m["pointing_error_deg"] > b.pointing_deg:
+        out.append(f"pointing error {m['pointing_error_deg']:.2f}° > {b.pointing_deg}°")
+    if m["gaze_error_deg"] > b.gaze_deg:
+        out.append(f"gaze error {m['gaze_error_deg']:.2f}° > {b.gaze_deg}°")
+    if not m["head_within_limit"]:
+        out.append(f"head {m['head_yaw_from_z_deg']:.1f}° beyond its limit {m['head_limit_deg']:.1f}°")
+    if m["clearance_m"] < b.min_clearance:
+        out.append(f"clearance {m['clearance_m'] * 100:.1f} cm ({m['clearance_joint']})")
+    return out
+
+
+def _shift_step(step: Step, offset: int, fps: float) -> Step:
+    if offset == 0:
+        return step
+    dt = offset / fps
+    tl = dict(step.timeline)
+    for key in ("departure", "departure_end", "arrival", "locomotion_end", "action_start", "stroke",
+                "stroke_end", "action_end", "end"):
+        tl[key] = tl[key] + dt
+    tl["gaze"] = [{"kind": g["kind"], "start": g["start"] + dt, "end": g["end"] + dt} for g in tl["gaze"]]
+    m = dict(step.metrics)
+    m["stroke_frame"] = m["stroke_frame"] + offset
+    return replace(step, timeline=tl, metrics=m, first_frame=offset, last_frame=offset + step.last_frame)
+
+
+# --------------------------------------------------------------------------- entry points
+
+_PLANNERS: dict = {}
+
+
+def planner_for(library=None) -> Planner:
+    """The Planner of ``library`` (a MotionLibrary, a path, or None for the built-in one), cached."""
+    from .library import MotionLibrary, load_library
+    if library is None or isinstance(library, str):
+        path = _os.path.abspath(library or BUILTIN_LIBRARY)
+        if path not in _PLANNERS:
+            _PLANNERS[path] = Planner(load_library(path))
+        return _PLANNERS[path]
+    if not isinstance(library, MotionLibrary):
+        raise TypeError(f"library: expected a MotionLibrary or a path, got {type(library).__name__}")
+    key = id(library)
+    p = _PLANNERS.get(key)
+    if p is None or p.library is not library:
+        p = _PLANNERS[key] = Planner(library)
+    return p
+
+
+def plan(scene: SceneModel, task: Task | None = None, library=None,
+         options: PipelineOptions | None = None) -> Demonstration:
+    """Plan a whole demonstration (see the module contract)."""
+    return planner_for(library).plan(scene, task, options)

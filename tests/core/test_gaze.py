@@ -1,0 +1,92 @@
+"""Gaze model (paper §8): Δt(φ), event timeline, declining durations, head limit, eye contact."""
+import math
+
+import numpy as np
+import pytest
+
+from place_addon.core import humanoid, quat
+from place_addon.core.gaze import (GazeOptions, GazeTimeline, HeadLimit, apply_gaze, delta_t,
+                                   gaze_durations, plan_gaze)
+from place_addon.core.library import load_library
+from place_addon.core.pipeline import BUILTIN_LIBRARY
+
+
+def test_delta_t_is_the_saccade_lead_inside_the_field_of_view_and_grows_outside():
+    o = GazeOptions()
+    phis = np.linspace(0.0, 180.0, 91)
+    d = np.array([delta_t(p, o) for p in phis])
+    assert np.all(np.diff(d) <= 1e-12)                      # larger head rotation, earlier shift
+    assert np.all(d[phis <= o.fov_deg] == pytest.approx(-o.saccade_s))
+    out = phis > o.fov_deg
+    assert np.all(d[out] < -o.saccade_s)
+    assert delta_t(90.0, o) == pytest.approx(-o.saccade_s - (90.0 - o.fov_deg) / o.head_speed_deg_s)
+    assert delta_t(-90.0, o) == delta_t(90.0, o)            # symmetric in the turn direction
+
+
+def test_events_are_ordered_and_durations_decline_over_repetitions():
+    tl = GazeTimeline(start=0.0, action_start=4.0, stroke=4.7, end=9.0, head_rotation_deg=70.0)
+    prev = None
+    for k in range(5):
+        p = plan_gaze(tl, k)
+        ev = p.events
+        assert [e.kind for e in ev[:3]] == ["floor", "target", "observer"]
+        assert ev[0].start == 0.0 and ev[-1].end == pytest.approx(9.0)
+        for a, b in zip(ev, ev[1:]):
+            assert a.end == pytest.approx(b.start) and a.kind != b.kind
+        assert ev[1].start == pytest.approx(4.0)
+        assert ev[2].start == pytest.approx(4.7 + p.delta_t) and ev[2].start < 4.7
+        if prev is not None:
+            assert p.observer_s <= prev.observer_s and p.target_s <= prev.target_s
+            assert (p.observer_s < prev.observer_s) or p.observer_s == GazeOptions().min_observer_s
+        prev = p
+    o0, _ = gaze_durations(0)
+    o3, _ = gaze_durations(3)
+    assert o3 < o0
+
+
+@pytest.fixture(scope="module")
+def standing():
+    lib = load_library(BUILTIN_LIBRARY)
+    c = lib.category("idle")[0].clip[:120]
+    return c
+
+
+@pytest.mark.parametrize("observer_deg", [-100.0, -40.0, 10.0, 75.0, 130.0])
+def test_eye_contact_at_the_stroke_with_the_head_within_its_limit(standing, observer_deg):
+    rng = np.random.default_rng(int(observer_deg) + 500)
+    clip = standing
+    skel = clip.skeleton
+    xy, h = clip.floor_trajectory()
+    body = float(h[60])
+    # Placement frame +Z: the body heading rotated by a little; the observer 2.5 m away.
+    z_heading = body + rng.uniform(-0.2, 0.2)
+    obs_h = body + math.radians(observer_deg)
+    observer = np.r_[xy[60] + 2.5 * np.array([math.cos(obs_h), math.sin(obs_h)]), rng.uniform(1.1, 1.7)]
+    target = np.r_[xy[60] + 0.9 * np.array([math.cos(body), math.sin(body)]), 0.8]
+    phi = math.radians(0.6 * observer_deg)                  # model limit smaller than needed
+    fps = clip.fps
+    tl = GazeTimeline(0.0, 1.0, 60 / fps, clip.duration, abs(0.6 * observer_deg))
+    plan = plan_gaze(tl, 0)
+    res = apply_gaze(clip, plan, target, observer, humanoid.roles(), humanoid.role_forward_axes(),
+                     HeadLimit(z_heading, phi), walk_end=1.0)
+    out = res.clip
+    pos, rot = out.fk()
+    f = 60
+    for eye in ("LeftEye", "RightEye"):
+        j = skel.index(eye)
+        g = quat.rotate(rot[f, j], np.array([0.0, -1.0, 0.0]))
+        want = observer - pos[f, j]
+        err = math.degrees(math.acos(np.clip(np.dot(g, want) / np.linalg.norm(want), -1, 1)))
+        assert err < 2.0, (eye, err)
+    head = skel.index("Head")
+    hf = quat.rotate(rot[f, head], np.array([0.0, -1.0, 0.0]))
+    yaw = math.degrees(math.atan2(math.sin(math.atan2(hf[1], hf[0]) - z_heading),
+                                  math.cos(math.atan2(hf[1], hf[0]) - z_heading)))
+    assert abs(yaw) <= abs(math.degrees(phi)) + 0.5
+    assert res.head_yaw_from_z_deg[f] == pytest.approx(yaw, abs=1e-6)
+    # Only the neck, head and eyes changed.
+    changed = np.flatnonzero(quat.angle(out.rotations, clip.rotations).max(axis=0) > 1e-9)
+    assert set(skel.names[j] for j in changed) <= {"Neck", "Head", "LeftEye", "RightEye"}
+    # Smooth: no jump in head orientation between frames beyond a fast head turn.
+    step = np.degrees(quat.angle(rot[1:, head], rot[:-1, head]))
+    assert step.max() < 400.0 / fps

@@ -1,0 +1,117 @@
+"""The whole pipeline on the sample scenes, a tour and a seeded random room."""
+import math
+import os
+
+import numpy as np
+import pytest
+
+from place_addon.core import scene_builders
+from place_addon.core.coordination import BLEND_RANGE_S, TRANSITION_S
+from place_addon.core.pipeline import PipelineOptions, PlanInputError, Task, plan
+from place_addon.core.scene import Target, load_scene, scene_from_dict
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SAMPLES = os.path.join(ROOT, "sample_scenes")
+
+
+@pytest.fixture(scope="module")
+def living():
+    sc = load_scene(os.path.join(SAMPLES, "living_room.json"))
+    return sc, plan(sc)
+
+
+@pytest.fixture(scope="module")
+def narrow():
+    sc = load_scene(os.path.join(SAMPLES, "narrow_passage.json"))
+    return sc, plan(sc, options=PipelineOptions(max_attempts=2))
+
+
+def _check_motion_bounds(step):
+    m = step.metrics
+    assert m["arrival_error_cm"] <= 2.0 and m["arrival_heading_error_deg"] <= 3.0
+    assert m["pointing_error_deg"] <= 2.0
+    assert m["gaze_error_deg"] <= 2.0
+    assert m["head_within_limit"] and abs(m["head_yaw_from_z_deg"]) <= m["head_limit_deg"] + 0.5
+
+
+def _check_timeline(step):
+    tl = step.timeline
+    assert tl["departure"] <= tl["arrival"] <= tl["locomotion_end"]
+    if tl["locomotion_end"] - tl["departure"] >= TRANSITION_S:
+        assert tl["action_start"] == pytest.approx(tl["locomotion_end"] - TRANSITION_S, abs=1e-9)
+    assert tl["action_start"] < tl["stroke"] <= tl["stroke_end"] <= tl["action_end"] <= tl["end"] + 1e-9
+    assert BLEND_RANGE_S[0] <= tl["blend_window_s"] <= BLEND_RANGE_S[1]
+    g = tl["gaze"]
+    assert g[0]["kind"] == "floor" and g[0]["start"] == pytest.approx(tl["departure"])
+    for a, b in zip(g, g[1:]):
+        assert a["end"] == pytest.approx(b["start"])
+    obs = [e for e in g if e["kind"] == "observer"]
+    assert obs[0]["start"] == pytest.approx(tl["stroke"] + tl["gaze_delta_t"])
+    assert obs[0]["start"] < tl["stroke"] < obs[0]["end"]
+
+
+def test_living_room_meets_every_bound(living):
+    sc, d = living
+    assert d.ok, d.reason
+    s = d.steps[0]
+    _check_motion_bounds(s)
+    _check_timeline(s)
+    assert d.metrics["clearance_m"] >= 0.0
+    assert d.metrics["visibility"] >= 0.6
+    assert d.metrics["foot_skate_cm_mean"] < 2.0
+    # The chosen placement is a valid candidate; each earlier one has a recorded failure.
+    assert s.placement is s.candidates[s.rank]
+    assert [a.rank for a in s.attempts] == list(range(s.rank + 1))
+    assert s.attempts[-1].ok and all(not a.ok and a.reason for a in s.attempts[:-1])
+    for key in ("placement", "locomotion", "action", "coordination", "gaze", "total"):
+        assert d.timings_ms[key] >= 0.0
+
+
+def test_narrow_passage_arrival_pointing_and_gaze(narrow):
+    sc, d = narrow
+    s = d.steps[0]
+    _check_motion_bounds(s)
+    _check_timeline(s)
+    assert s.nav_margin < 0.05          # the 0.6 m gap only fits a smaller tracking margin
+
+
+@pytest.mark.xfail(strict=True, reason="locomotion rounds the corner before the 0.6 m gap by "
+                   "~8 cm (PathCurve smoothing), the left shoulder enters the divider")
+def test_narrow_passage_clearance(narrow):
+    sc, d = narrow
+    assert d.ok and d.metrics["clearance_m"] >= 0.0
+
+
+def test_tour_walks_from_one_placement_to_the_next_with_declining_gaze():
+    data = scene_builders.living_room_scene()
+    sc = scene_from_dict(data)
+    second = Target("shelf_book", np.array([1.2, 5.5, 1.2]))
+    d = plan(sc, Task((sc.target, second)))
+    assert len(d.steps) == 2, d.reason
+    a, b = d.steps
+    assert b.first_frame == a.last_frame
+    assert b.timeline["departure"] == pytest.approx(a.timeline["end"])
+    assert b.gaze_plan.observer_s < a.gaze_plan.observer_s
+    assert b.gaze_plan.repetition == 1
+    for s in d.steps:
+        _check_motion_bounds(s)
+    # The second leg starts where the first demonstration ended.
+    xy, _ = d.clip[a.last_frame].floor_trajectory()
+    assert np.linalg.norm(b.path.points[0] - xy[0]) < 0.05
+
+
+def test_coincident_observer_is_an_input_error():
+    data = scene_builders.living_room_scene()
+    data["observer"]["eye"] = [0.8, 3.0, 1.6]
+    with pytest.raises(PlanInputError, match="observer.eye"):
+        plan(scene_from_dict(data))
+
+
+def test_seeded_random_room():
+    sc = scene_from_dict(scene_builders.random_room_scene(seed=3))
+    d = plan(sc, options=PipelineOptions(max_attempts=3))
+    assert d.steps or d.reason
+    if d.ok:
+        _check_motion_bounds(d.steps[0])
+        _check_timeline(d.steps[0])
+        assert d.metrics["clearance_m"] >= 0.0

@@ -38,7 +38,7 @@ def bench_write(repeat: int):
     lib = builtin_library.build_builtin_library()
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "lib.npz")
-        return "write (save_library, compressed)", _median_time(lambda: library.save_library(lib, path), repeat)
+        return "write (save_library)", _median_time(lambda: library.save_library(lib, path), repeat)
 
 
 def bench_load(repeat: int):

@@ -20,7 +20,6 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from place_addon.core import humanoid  # noqa: E402
-from place_addon.core.geometry import TriangleBVH  # noqa: E402
 from place_addon.core.library import load_library  # noqa: E402
 from place_addon.core.locomotion.path import GridClearance  # noqa: E402
 from place_addon.core.locomotion.pieces import LocomotionSet  # noqa: E402
@@ -91,15 +90,12 @@ def quality(locoset, n_pairs, seed=0):
     per_room = int(math.ceil(n_pairs / len(room_list)))
     for name, scene in room_list:
         grid = nav_grid_for_scene(scene, body_radius=radius + TRACKING_MARGIN)
-        tris = [o.vertices[o.triangles] for o in scene.objects if o.walk == "block" and len(o.triangles)]
-        tri = np.concatenate(tris)
-        bvh = TriangleBVH(tri.reshape(-1, 3), np.arange(len(tri) * 3).reshape(-1, 3))
         clearance = GridClearance(grid)
         for start, goal, path in sample_pairs(scene, grid, rng, per_room):
             t = time.perf_counter()
             res = synthesize(locoset, path.points, start, goal, clearance, radius + TRACKING_MARGIN)
             dt = (time.perf_counter() - t) * 1e3
-            m = measure(res, locoset, goal, obstacles_bvh=bvh, path=path.points)
+            m = measure(res, locoset, goal, scene=scene, path=path.points)
             m.update(room=name, ms=dt, length=path.length, warnings=len(res.warnings))
             rows.append(m)
     return rows

@@ -139,10 +139,7 @@ def _walk_through_gap(locoset, start, goal_xy):
     assert path.ok, path.reason
     goal = (float(goal_xy[0]), float(goal_xy[1]), math.pi / 2)
     res = synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
-    from place_addon.core.geometry import TriangleBVH
-    tris = np.concatenate([o.vertices[o.triangles] for o in scene.objects if o.walk == "block"])
-    bvh = TriangleBVH(tris.reshape(-1, 3), np.arange(len(tris) * 3).reshape(-1, 3))
-    m = measure(res, locoset, goal, obstacles_bvh=bvh, path=path.points)
+    m = measure(res, locoset, goal, scene=scene, path=path.points)
     xy, _ = res.clip.floor_trajectory()
     k = int(np.argmin(np.abs(xy[:, 1] - 3.0)))
     return m, xy[k]

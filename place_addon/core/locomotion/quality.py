@@ -2,7 +2,7 @@
 
 Contract
 --------
-``measure(result, locoset, goal, obstacles_bvh=None, path=None) -> dict`` of plain
+``measure(result, locoset, goal, scene=None, path=None) -> dict`` of plain
 floats for one synthesised locomotion:
 
 * ``arrival_cm`` / ``arrival_deg`` — root floor projection and heading at the
@@ -11,9 +11,9 @@ floats for one synthesised locomotion:
   by :func:`analysis.foot_contacts` on the ankles and toes with the rest-pose
   floor offsets, not by the synthesis' own annotation.
 * ``clearance_m`` — smallest distance between the body's capsules and the
-  walking obstacles over the motion (negative: penetration), when a BVH of the
-  obstacles is given.  Capsules join each joint to its parent with
-  ``CAPSULE_RADIUS`` (limbs) or ``TORSO_RADIUS`` (spine and hips).
+  walking obstacles over the motion (negative: penetration), when the scene is
+  given; the capsules and the measure are :mod:`place_addon.core.metrics`'
+  (one definition for every report).
 * ``root_speed_jump`` / ``angular_velocity_jump`` — the largest change between
   consecutive frames at clip boundaries of the root's speed (m/s) and of any
   joint's angular velocity (rad/s), beside the same figure inside clips
@@ -29,25 +29,11 @@ import math
 
 import numpy as np
 
-from .. import quat
+from .. import metrics, quat
 from ..analysis import foot_contacts, foot_skate
 from .path import PathCurve
 
-__all__ = ["CAPSULE_RADIUS", "TORSO_RADIUS", "measure", "body_capsules"]
-
-CAPSULE_RADIUS = 0.05
-TORSO_RADIUS = 0.10
-
-
-def body_capsules(skeleton, positions):
-    """Segments (T, K, 2, 3) and radii (K,) of the body proxy from joint positions (T, J, 3)."""
-    joints = [j for j in range(1, skeleton.n_joints)]
-    p0 = positions[:, [skeleton.parents[j] for j in joints]]
-    p1 = positions[:, joints]
-    torso = ("Spine", "Hips", "Neck", "lowerback", "Chest")
-    radii = np.array([TORSO_RADIUS if any(t.lower() in skeleton.names[skeleton.parents[j]].lower()
-                                          for t in torso) else CAPSULE_RADIUS for j in joints])
-    return p0, p1, radii
+__all__ = ["measure"]
 
 
 def _boundary_jumps(clip, boundaries):
@@ -67,7 +53,7 @@ def _boundary_jumps(clip, boundaries):
     return pick(d_speed, at), pick(d_speed, inside), pick(d_omega, at), pick(d_omega, inside)
 
 
-def measure(result, locoset, goal, obstacles_bvh=None, path=None, foot_joints=None,
+def measure(result, locoset, goal, scene=None, path=None, foot_joints=None,
             floor_offsets=None) -> dict:
     clip = result.clip
     skel = clip.skeleton
@@ -90,10 +76,10 @@ def measure(result, locoset, goal, obstacles_bvh=None, path=None, foot_joints=No
     out["contacts"] = int(len(skate))
     out["lowest_foot_cm"] = float(np.min(pos[:, fi, 2] - np.asarray(floor_offsets)[None]) * 100.0)
 
-    if obstacles_bvh is not None:
-        p0, p1, radii = body_capsules(skel, pos[::2])
-        d = obstacles_bvh.segments_distance(p0.reshape(-1, 3), p1.reshape(-1, 3), max_distance=1.0)
-        out["clearance_m"] = float(np.min(d.reshape(p0.shape[0], -1) - radii[None]))
+    if scene is not None:
+        value, frame, joint = metrics.clearance(pos, scene, metrics.body_capsules(skel), stride=2)
+        out["clearance_m"] = value
+        out["clearance_joint"] = skel.names[joint] if joint >= 0 else ""
 
     boundaries = [seg[2] for seg in result.segments[1:]]
     js, jsi, jw, jwi = _boundary_jumps(clip, boundaries)

@@ -7,6 +7,10 @@ house plant (opacity 0.5) that blocks part of the candidate placements, a rug
 (walkable, transparent), a shelf, an armchair and walls.
 narrow_passage.json: a room split by a wall with a single 0.6 m gap that the
 demonstrator (body radius 0.25 m) must pass to reach a table.
+table_objects.json: the living room with a cup and a book beside the fax; a tour
+``targets`` list visits all three (Fig. 18-19).
+arm_obstacle.json: a cup behind a lamp on a table; the arm avoids the lamp (Fig. 20).
+short_range.json: the start is 0.6 m from the placement; short-range stepping (Fig. 13).
 """
 import json
 import os
@@ -21,6 +25,9 @@ from place_addon.core.scene import scene_from_dict  # noqa: E402
 SCENES = {
     "living_room.json": scene_builders.living_room_scene,
     "narrow_passage.json": scene_builders.narrow_passage_scene,
+    "table_objects.json": scene_builders.table_objects_scene,
+    "arm_obstacle.json": scene_builders.arm_obstacle_scene,
+    "short_range.json": scene_builders.short_range_scene,
 }
 
 

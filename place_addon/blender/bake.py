@@ -33,7 +33,7 @@ import numpy as np
 from ..core import quat
 from .armature import rig_info
 
-__all__ = ["bake_clip", "pose_bone_world_heads", "bone_local_rotations", "BAKED_PROPERTY"]
+__all__ = ["bake_clip", "check_rig", "pose_bone_world_heads", "bone_local_rotations", "BAKED_PROPERTY"]
 
 BAKED_PROPERTY = "place_baked"     # custom property marking Actions written by bake_clip
 _LINEAR = 1                        # index of 'LINEAR' in the keyframe interpolation enum
@@ -80,6 +80,11 @@ def _joint_mapping(armature_obj, skeleton):
     parent_col = {j: c for c, j in enumerate(joints)}
     parents = np.array([parent_col.get(int(skeleton.parents[j]), -1) for j in joints])
     return np.array(joints), names, rest_rot, parents
+
+
+def check_rig(armature_obj, skeleton) -> None:
+    """Raise ValueError unless clips on ``skeleton`` can be baked onto ``armature_obj``."""
+    _joint_mapping(armature_obj, skeleton)
 
 
 def bone_local_rotations(world_rotations, joint_rest_world, bone_rest, parents):

@@ -1,27 +1,60 @@
-"""Operators of the glue layer (the sidebar panel comes with the UI issue).
+"""Operators: F3-searchable (``PLACE:`` labels), undoable, reporting their result.
+
+Each ``execute`` is synchronous and usable from scripts; the work itself is in
+:mod:`.planning`.  A :class:`.planning.PlaceError` becomes one ERROR report and
+``{'CANCELLED'}`` — raised before anything in the file changed, so no undo step
+is pushed and the file is as it was.
 
 No ``from __future__ import annotations`` here: Blender reads property
 annotations as objects, and postponed (string) annotations register nothing.
 """
 
+import json
+import math
 import os
 
 import bpy
-from bpy.props import BoolProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ..core.bvh import BVHError, read_bvh
+from . import planning
 from .armature import create_armature
 from .bake import bake_clip
+from .properties import ROLE_ITEMS
 
-__all__ = ["PLACE_OT_import_bvh_demonstrator", "register", "unregister"]
+__all__ = ["PLACE_OT_import_bvh_demonstrator", "PLACE_OT_add_demonstrator",
+           "PLACE_OT_find_placement", "PLACE_OT_plan_and_bake", "PLACE_OT_clear",
+           "PLACE_OT_set_role", "PLACE_OT_import_scene_json", "classes", "register", "unregister"]
+
+
+class _Progress:
+    """``wm.progress_begin/update/end`` around a block; a callable that takes the step."""
+
+    def __init__(self, context, total):
+        self.wm = context.window_manager
+        self.total = total
+
+    def __enter__(self):
+        if self.wm is not None:
+            self.wm.progress_begin(0, self.total)
+        return self
+
+    def __call__(self, i):
+        if self.wm is not None:
+            self.wm.progress_update(i)
+
+    def __exit__(self, *exc):
+        if self.wm is not None:
+            self.wm.progress_end()
+        return False
 
 
 class PLACE_OT_import_bvh_demonstrator(bpy.types.Operator, ImportHelper):
     """Import a BVH file as a PLACE demonstrator: an armature with a simple body and the motion baked on an NLA track"""
 
     bl_idname = "place.import_bvh_demonstrator"
-    bl_label = "Import BVH as Demonstrator"
+    bl_label = "PLACE: Import BVH as Demonstrator"
     bl_options = {'REGISTER', 'UNDO'}
 
     filename_ext = ".bvh"
@@ -55,15 +88,178 @@ class PLACE_OT_import_bvh_demonstrator(bpy.types.Operator, ImportHelper):
         return {'FINISHED'}
 
 
+class PLACE_OT_add_demonstrator(bpy.types.Operator):
+    """Add the character of the chosen motion library, with a visible body, at the 3D cursor"""
+
+    bl_idname = "place.add_demonstrator"
+    bl_label = "PLACE: Add Demonstrator"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    name: StringProperty(name="Name", default="Demonstrator")
+
+    def execute(self, context):
+        try:
+            obj = planning.add_demonstrator(context, self.name)
+        except planning.PlaceError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        for o in context.view_layer.objects:
+            o.select_set(False)
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+        self.report({'INFO'}, f"added demonstrator {obj.name!r} ({len(obj.data.bones)} bones)")
+        return {'FINISHED'}
+
+
+class PLACE_OT_find_placement(bpy.types.Operator):
+    """Find where the demonstrator should stand and show the ranked candidates in the viewport (animation is not touched)"""
+
+    bl_idname = "place.find_placement"
+    bl_label = "PLACE: Find Placement"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        try:
+            with _Progress(context, 5) as progress:
+                run = planning.find_placement(context, progress)
+                planning.show_preview(context, run, context.scene.place.preview_rejected)
+        except planning.PlaceError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        res = run.result
+        for m in run.messages:
+            self.report({'WARNING'}, m)
+        if not res.ok:
+            msg = res.failure_summary()
+            context.scene.place.last_report = msg
+            self.report({'WARNING'}, msg + " (shown in red in the viewport)")
+            return {'FINISHED'}
+        b = res.best
+        msg = (f"best placement ({b.position[0]:.2f}, {b.position[1]:.2f}) m facing "
+               f"{math.degrees(b.heading):.0f}°, cost {b.cost:.3f}; {len(res.candidates)} valid, "
+               f"{len(res.rejected)} rejected ({run.seconds * 1000:.0f} ms)")
+        context.scene.place.last_report = msg
+        self.report({'INFO'}, msg)
+        return {'FINISHED'}
+
+
+class PLACE_OT_plan_and_bake(bpy.types.Operator):
+    """Plan the walk, the pointing gesture and the gaze, and bake them onto the demonstrator's own NLA track (replacing an earlier PLACE bake only)"""
+
+    bl_idname = "place.plan_and_bake"
+    bl_label = "PLACE: Plan and Bake"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        try:
+            with _Progress(context, 5) as progress:
+                out = planning.plan_and_bake(context, progress)
+        except planning.PlaceError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        if out.warning:
+            self.report({'WARNING'}, out.warning)
+        self.report({'INFO'}, out.summary())
+        return {'FINISHED'}
+
+
+class PLACE_OT_clear(bpy.types.Operator):
+    """Remove what PLACE created in this scene: the placement preview, the planned NLA tracks and actions, the event markers"""
+
+    bl_idname = "place.clear"
+    bl_label = "PLACE: Clear"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        counts = planning.clear(context)
+        context.scene.place.last_report = ""
+        self.report({'INFO'}, f"removed {counts['preview']} preview objects, {counts['tracks']} "
+                              f"tracks, {counts['actions']} actions, {counts['markers']} markers")
+        return {'FINISHED'}
+
+
+class PLACE_OT_set_role(bpy.types.Operator):
+    """Set the PLACE scene role of the selected objects, or of the active collection (its objects inherit it)"""
+
+    bl_idname = "place.set_role"
+    bl_label = "PLACE: Set Scene Role"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    role: EnumProperty(name="Role", items=ROLE_ITEMS, default='OBSTACLE')
+    opacity: FloatProperty(name="Opacity", default=1.0, min=0.0, max=1.0, subtype='FACTOR')
+    target: EnumProperty(name="Apply To", default='SELECTED',
+                         items=(('SELECTED', "Selected Objects", "The selected objects"),
+                                ('COLLECTION', "Active Collection",
+                                 "The active collection: its objects with an Automatic role inherit it")))
+
+    def execute(self, context):
+        if self.target == 'COLLECTION':
+            coll = context.collection
+            if coll is None or coll == context.scene.collection:
+                self.report({'ERROR'}, "no active collection (the scene collection has no role)")
+                return {'CANCELLED'}
+            owners = [coll]
+        else:
+            owners = list(context.selected_objects)
+            if not owners:
+                self.report({'ERROR'}, "no objects selected")
+                return {'CANCELLED'}
+        for idb in owners:
+            idb.place.role = self.role
+            idb.place.opacity = self.opacity
+        label = dict((k, n) for k, n, _ in ROLE_ITEMS)[self.role]
+        what = f"collection {owners[0].name!r}" if self.target == 'COLLECTION' else f"{len(owners)} objects"
+        self.report({'INFO'}, f"{what}: {label}" + (f", opacity {self.opacity:.2f}"
+                                                    if self.role not in ('AUTO', 'IGNORE') else ""))
+        return {'FINISHED'}
+
+
+class PLACE_OT_import_scene_json(bpy.types.Operator, ImportHelper):
+    """Import a PLACE SCENE.json file: meshes with their roles, target, observer and demonstrator"""
+
+    bl_idname = "place.import_scene_json"
+    bl_label = "PLACE: Import Scene JSON"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
+    demonstrator: BoolProperty(name="Demonstrator", default=True,
+                               description="Add the built-in character at the scene's start pose")
+
+    def execute(self, context):
+        from ..core.scene import scene_from_dict
+        from .scene_build import build_scene
+        try:
+            with open(self.filepath, encoding="utf-8") as fh:
+                data = json.load(fh)
+            scene_from_dict(data)              # refuse what the planner would refuse
+        except (OSError, ValueError) as exc:   # JSONDecodeError and SceneError are ValueErrors
+            self.report({'ERROR'}, f"{os.path.basename(self.filepath)}: {exc}")
+            return {'CANCELLED'}
+        if context.mode != 'OBJECT':
+            bpy.ops.object.mode_set(mode='OBJECT')
+        name = os.path.splitext(os.path.basename(self.filepath))[0]
+        built = build_scene(data, context, collection_name=name, demonstrator=self.demonstrator)
+        self.report({'INFO'}, f"{name}: {len(built['objects'])} objects")
+        return {'FINISHED'}
+
+
 def _menu_import(self, context):
     self.layout.operator(PLACE_OT_import_bvh_demonstrator.bl_idname, text="PLACE Demonstrator (.bvh)")
+    self.layout.operator(PLACE_OT_import_scene_json.bl_idname, text="PLACE Scene (.json)")
+
+
+classes = (PLACE_OT_import_bvh_demonstrator, PLACE_OT_add_demonstrator, PLACE_OT_find_placement,
+           PLACE_OT_plan_and_bake, PLACE_OT_clear, PLACE_OT_set_role, PLACE_OT_import_scene_json)
 
 
 def register():
-    bpy.utils.register_class(PLACE_OT_import_bvh_demonstrator)
+    for c in classes:
+        bpy.utils.register_class(c)
     bpy.types.TOPBAR_MT_file_import.append(_menu_import)
 
 
 def unregister():
     bpy.types.TOPBAR_MT_file_import.remove(_menu_import)
-    bpy.utils.unregister_class(PLACE_OT_import_bvh_demonstrator)
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

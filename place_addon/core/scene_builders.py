@@ -28,6 +28,9 @@ __all__ = [
     "narrow_passage_scene",
     "random_room_scene",
     "open_table_scene",
+    "table_objects_scene",
+    "arm_obstacle_scene",
+    "short_range_scene",
 ]
 
 _BOX_FACES = np.array(
@@ -184,6 +187,48 @@ def living_room_scene():
         target=("fax", (3.42, 2.85, 0.81)),
         observer=("viewer", (6.0, 3.0, 1.15)),
         demonstrator=((0.8, 3.0), 0.0),
+        action={"type": "point", "preferred_distance": 1.0},
+    )
+
+
+def table_objects_scene():
+    """The living room with a cup and a book beside the fax (paper Fig. 18-19): a tour
+    ``targets`` list visits all three; ``target`` is the fax."""
+    d = living_room_scene()
+    d["objects"].append(box_object("cup", [3.7, 2.95, 0.75], [3.78, 3.03, 0.85], walk="free"))
+    d["objects"].append(box_object("book", [3.05, 3.05, 0.75], [3.3, 3.25, 0.79], walk="free"))
+    d["targets"] = [d["target"], {"name": "cup", "position": [3.74, 2.99, 0.8]},
+                    {"name": "book", "position": [3.17, 3.15, 0.77]}]
+    return d
+
+
+def arm_obstacle_scene():
+    """A cup behind a lamp on a table (paper Fig. 20): from the front the pointing arm
+    must pass the lamp, so action synthesis has to avoid it."""
+    objs = [table_object("table", (0.0, 0.0), (1.2, 0.8))]
+    objs.append(box_object("cup", [0.1, -0.17, 0.75], [0.18, -0.09, 0.85], walk="free"))
+    objs.append(box_object("lamp", [-0.1, -0.32, 0.75], [0.02, -0.2, 1.35]))
+    objs += walls_objects((-4.0, -4.0), (4.0, 4.0))
+    return scene_dict(
+        objs,
+        target=("cup", (0.14, -0.13, 0.8)),
+        observer=("viewer", (1.8, 1.8, 1.6)),
+        demonstrator=((-2.5, -2.5), 45.0),
+        action={"type": "point", "preferred_distance": 0.7},
+    )
+
+
+def short_range_scene():
+    """The demonstrator starts 0.6 m from where it should stand (paper Fig. 13): too
+    close for departure + arrival, so a short-range stepping clip is used."""
+    objs = [table_object("table", (0.0, 0.0), (1.2, 0.8))]
+    objs.append(box_object("book", [-0.15, -0.25, 0.75], [0.05, -0.1, 0.79], walk="free"))
+    objs += walls_objects((-3.0, -3.0), (3.0, 3.0))
+    return scene_dict(
+        objs,
+        target=("book", (-0.05, -0.17, 0.77)),
+        observer=("viewer", (1.6, -1.2, 1.6)),
+        demonstrator=((-0.9, 0.5), 30.0),
         action={"type": "point", "preferred_distance": 1.0},
     )
 

@@ -48,3 +48,76 @@ def _small_skeleton(rest_rotations=None):
 @pytest.fixture
 def small_skeleton():
     return _small_skeleton
+
+
+@pytest.fixture
+def registered():
+    """The whole extension registered from the source tree (properties, operators, panels, CLI)."""
+    from place_addon import blender
+    blender.register()
+    yield
+    blender.unregister()
+
+
+def _keys(fc):
+    n = len(fc.keyframe_points)
+    out = {}
+    for attr in ("co", "handle_left", "handle_right"):
+        buf = [0.0] * (2 * n)
+        fc.keyframe_points.foreach_get(attr, buf)
+        out[attr] = buf
+    for attr in ("interpolation", "easing"):
+        buf = [0] * n
+        fc.keyframe_points.foreach_get(attr, buf)
+        out[attr] = buf
+    return {"path": fc.data_path, "index": fc.array_index, "group": fc.group.name if fc.group else "",
+            "mute": fc.mute, "keys": out}
+
+
+def animation_state() -> bytes:
+    """Every action (slots, layers, strips, channelbags, F-curves, keys), every object's
+    animation data and NLA, every scene's markers and frame range, and the ID names,
+    serialised so that two states compare byte for byte."""
+    import json
+    bpy.context.view_layer.update()     # evaluated pose and matrices flushed first, as after any operator
+    actions = []
+    for act in sorted(bpy.data.actions, key=lambda a: a.name):
+        layers = []
+        for layer in act.layers:
+            strips = []
+            for st in layer.strips:
+                bags = [{"slot": cb.slot_handle, "fcurves": [_keys(fc) for fc in cb.fcurves]}
+                        for cb in st.channelbags]
+                strips.append({"type": st.type, "channelbags": bags})
+            layers.append({"name": layer.name, "strips": strips})
+        actions.append({"name": act.name, "props": sorted(act.keys()),
+                        "slots": [s.identifier for s in act.slots], "layers": layers,
+                        "users": act.users, "fake_user": act.use_fake_user})
+    objects = []
+    for obj in sorted(bpy.data.objects, key=lambda o: o.name):
+        adt = obj.animation_data
+        entry = {"name": obj.name, "matrix": [list(r) for r in obj.matrix_world]}
+        if adt is not None:
+            entry["action"] = adt.action.name if adt.action else None
+            entry["slot"] = adt.action_slot.identifier if adt.action_slot else None
+            entry["tracks"] = [{"name": t.name, "mute": t.mute, "solo": t.is_solo, "strips": [
+                {"name": s.name, "action": s.action.name if s.action else None,
+                 "slot": s.action_slot.identifier if s.action_slot else None,
+                 "start": s.frame_start, "end": s.frame_end, "blend": s.blend_type,
+                 "extrapolation": s.extrapolation, "influence": s.influence, "mute": s.mute}
+                for s in t.strips]} for t in adt.nla_tracks]
+        if obj.pose is not None:
+            entry["pose"] = [(pb.name, list(pb.rotation_quaternion), list(pb.location),
+                              pb.rotation_mode) for pb in obj.pose.bones]
+        objects.append(entry)
+    scenes = [{"name": sc.name, "markers": sorted((m.name, m.frame) for m in sc.timeline_markers),
+               "range": [sc.frame_start, sc.frame_end, sc.frame_current]} for sc in bpy.data.scenes]
+    ids = {kind: sorted(getattr(bpy.data, kind).keys()) for kind in
+           ("objects", "meshes", "materials", "collections", "actions", "armatures")}
+    return json.dumps({"actions": actions, "objects": objects, "scenes": scenes, "ids": ids},
+                      sort_keys=True).encode()
+
+
+@pytest.fixture
+def anim_state():
+    return animation_state

@@ -1,0 +1,155 @@
+"""Settings stored in the .blend file: the task (scene level) and scene roles (per object).
+
+Contract
+--------
+* ``Scene.place`` (:class:`PLACE_SceneSettings`): demonstrator armature, target
+  (object, optionally a point on it), observer (object, optionally an eye point
+  on it), motion library (built-in, a library file or a BVH folder), action type
+  and preferred distance, ranking weights and the body's clearance radius.
+  Objects are held by ``PointerProperty`` to the ID, which survives undo, renames
+  and save/reload; nothing holds Python references to bpy structs.
+* ``Object.place`` and ``Collection.place`` (:class:`PLACE_RoleSettings`): the
+  object's role in the scene.  ``AUTO`` inherits from the innermost collection
+  with a role that is not ``AUTO`` (the bulk shortcut: put the furniture in a
+  collection, set its role once), else the defaults below.
+* :func:`role_values` turns a role into the SCENE.json fields (DESIGN §4):
+
+  =========  =====  ============  =======
+  role       walk   sight         support
+  =========  =====  ============  =======
+  OBSTACLE   block  opacity       false
+  SUPPORT    block  opacity       true
+  OCCLUDER   free   opacity       false
+  IGNORE     (not part of the scene)
+  =========  =====  ============  =======
+
+  Defaults for ``AUTO`` everywhere: a visible mesh is an ``OBSTACLE`` at
+  opacity 1; the floor (a flat object at floor height) and the demonstrator
+  with everything parented to it are ignored; the support is found by
+  :mod:`.scene_reader` (the object right under the target).
+
+No ``from __future__ import annotations``: Blender reads the annotations as objects.
+"""
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       PointerProperty, StringProperty)
+
+__all__ = ["PLACE_RoleSettings", "PLACE_SceneSettings", "ROLE_ITEMS", "role_values",
+           "register", "unregister"]
+
+ROLE_ITEMS = (
+    ('AUTO', "Automatic", "Inherit from the collection; otherwise a visible mesh blocks walking "
+                          "and sight, the floor and the demonstrator are ignored"),
+    ('OBSTACLE', "Obstacle", "Blocks walking and sight (with the given opacity)"),
+    ('SUPPORT', "Supporting Surface", "A table or counter: blocks walking and sight, and its edge "
+                                      "closest to the target defines the placement frame"),
+    ('OCCLUDER', "Visual Occluder", "Blocks sight with the given opacity; can be walked through"),
+    ('IGNORE', "Ignored", "Not part of the planning scene"),
+)
+
+
+def role_values(role: str, opacity: float):
+    """SCENE.json ``(walk, sight, support)`` for an explicit role; None for ``IGNORE``."""
+    if role == 'IGNORE':
+        return None
+    if role == 'OCCLUDER':
+        return "free", float(opacity), False
+    if role in ('OBSTACLE', 'SUPPORT'):
+        return "block", float(opacity), role == 'SUPPORT'
+    raise ValueError(f"role {role!r} has no fixed values")
+
+
+class PLACE_RoleSettings(bpy.types.PropertyGroup):
+    role: EnumProperty(name="Role", items=ROLE_ITEMS, default='AUTO',
+                       description="What this object is to the planner")
+    opacity: FloatProperty(name="Opacity", default=1.0, min=0.0, max=1.0, subtype='FACTOR',
+                           description="How much of the view this object blocks: 0 transparent, "
+                                       "1 opaque (a house plant is about 0.5)")
+
+
+def _is_armature(self, obj):
+    return obj.type == 'ARMATURE'
+
+
+class PLACE_SceneSettings(bpy.types.PropertyGroup):
+    armature: PointerProperty(name="Demonstrator", type=bpy.types.Object, poll=_is_armature,
+                              description="The armature that walks and points; it starts where "
+                                          "the object is, facing its −Y axis")
+    target: PointerProperty(name="Target", type=bpy.types.Object,
+                            description="The object to point at")
+    use_target_point: BoolProperty(name="Point on Target", default=False,
+                                   description="Address a point given in the target's local "
+                                               "space instead of the centre of its bounding box")
+    target_point: FloatVectorProperty(name="Target Point", size=3, subtype='TRANSLATION',
+                                      unit='LENGTH', description="Point on the target, target's "
+                                                                 "local space")
+    observer: PointerProperty(name="Observer", type=bpy.types.Object,
+                              description="Who watches: a person, a camera or an empty")
+    use_eye_offset: BoolProperty(name="Eye Point", default=False,
+                                 description="Give the observer's eye in its local space; "
+                                             "otherwise a mesh's eye is 10 cm below its top and "
+                                             "other objects' eye is their origin")
+    eye_offset: FloatVectorProperty(name="Eye Offset", size=3, subtype='TRANSLATION',
+                                    unit='LENGTH', default=(0.0, 0.0, 1.6),
+                                    description="Observer's eye in the observer's local space")
+    library_source: EnumProperty(
+        name="Library", default='BUILTIN',
+        items=(('BUILTIN', "Built-in", "The motion library that ships with the extension"),
+               ('FILE', "Library File", "A motion library file (.npz) written by the importer"),
+               ('BVH', "BVH Folder", "Import a folder of BVH takes into a library (cached)")))
+    library_path: StringProperty(name="Library File", subtype='FILE_PATH',
+                                 options={'PATH_SUPPORTS_BLEND_RELATIVE'},
+                                 description="Motion library (.npz)")
+    bvh_folder: StringProperty(name="BVH Folder", subtype='DIR_PATH',
+                               options={'PATH_SUPPORTS_BLEND_RELATIVE'},
+                               description="Folder of BVH takes to import as a motion library")
+    action_type: EnumProperty(
+        name="Action", default='POINT',
+        items=(('POINT', "Point", "Point at the target"),
+               ('TOUCH', "Touch", "Touch the target with the index finger")))
+    preferred_distance: FloatProperty(
+        name="Preferred Distance", default=0.0, min=0.0, soft_max=3.0, unit='LENGTH',
+        description="Floor distance from the target to stand at; 0 lets the action decide "
+                    "(1 m for pointing, arm's reach for touching)")
+    weight_visibility: FloatProperty(name="Visibility", default=4.0, min=0.0, soft_max=10.0,
+                                     description="Ranking weight of mutual visibility")
+    weight_neck: FloatProperty(name="Neck", default=1.0, min=0.0, soft_max=10.0,
+                               description="Ranking weight of the head rotation for eye contact")
+    weight_action: FloatProperty(name="Distance", default=1.0, min=0.0, soft_max=10.0,
+                                 description="Ranking weight of the deviation from the preferred "
+                                             "distance (per metre)")
+    weight_path: FloatProperty(name="Path", default=0.0, min=0.0, soft_max=2.0,
+                               description="Ranking weight of the walking distance (per metre)")
+    clearance: FloatProperty(name="Clearance Radius", default=0.25, min=0.1, soft_max=0.6,
+                             unit='LENGTH', description="Radius of the body's footprint kept "
+                                                        "clear of walking obstacles")
+    floor_z: FloatProperty(name="Floor Height", default=0.0, unit='LENGTH',
+                           description="Height of the floor the demonstrator walks on")
+    preview_rejected: BoolProperty(name="Show Rejected", default=True,
+                                   description="Also show the rejected placements in the preview")
+    exhaustive: BoolProperty(name="Exhaustive Search", default=True,
+                             description="Test every orientation; off: stop after the first few "
+                                         "valid placements (faster)")
+    # Bookkeeping of what Plan and Bake made, so Clear and re-planning remove only that.
+    baked_markers: StringProperty(options={'HIDDEN'}, default="[]")
+    last_report: StringProperty(name="Last Result", options={'HIDDEN'})
+
+
+_classes = (PLACE_RoleSettings, PLACE_SceneSettings)
+
+
+def register():
+    for c in _classes:
+        bpy.utils.register_class(c)
+    bpy.types.Scene.place = PointerProperty(type=PLACE_SceneSettings)
+    bpy.types.Object.place = PointerProperty(type=PLACE_RoleSettings)
+    bpy.types.Collection.place = PointerProperty(type=PLACE_RoleSettings)
+
+
+def unregister():
+    del bpy.types.Collection.place
+    del bpy.types.Object.place
+    del bpy.types.Scene.place
+    for c in reversed(_classes):
+        bpy.utils.unregister_class(c)

@@ -57,6 +57,7 @@ __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", 
 
 JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
+SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
 MAX_ATTEMPTS = 4                # departure/arrival pairs tried before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
@@ -627,9 +628,10 @@ def _repair_clearance(clip: Clip, locoset, clearance, need_root: float, need_bod
     return clip
 
 
-def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, need=0.0):
+def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, need=0.0,
+            land=None):
     clip, contacts, segments = _join(placed_list, locoset.fps)
-    if mode == "regular":
+    if land if land is not None else mode == "regular":
         clip = _land_on_goal(clip, segments, goal)
     if clearance is not None:
         clip = _repair_clearance(clip, locoset, clearance, need, BODY_POINT_CLEARANCE)
@@ -723,11 +725,14 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
 
 
 def _short_result(locoset, placed, pos_err, head_err, goal, path, warnings):
-    if pos_err > 0.02 or head_err > math.radians(3.0):
+    correct = pos_err <= SHORT_CORRECTION[0] and head_err <= math.radians(SHORT_CORRECTION[1])
+    if not correct:
         warnings.append(f"no short-range clip reaches the exact placement: nearest reachable stance "
                         f"is {pos_err * 100:.1f} cm / {math.degrees(head_err):.1f}° away")
     curve = PathCurve(path) if len(path) > 1 and np.ptp(path[:, :2], axis=0).max() > 1e-6 else None
-    return _result(locoset, [placed], goal, "short_range", curve, warnings)
+    # A small remaining error is spread over the steps (each lands a little elsewhere,
+    # the feet are planted again): invisible, unlike stopping short of the placement.
+    return _result(locoset, [placed], goal, "short_range", curve, warnings, land=correct)
 
 
 def _land_on_goal(clip: Clip, segments, goal) -> Clip:
@@ -735,8 +740,9 @@ def _land_on_goal(clip: Clip, segments, goal) -> Clip:
 
     The arrival was placed on where the transition landed; this rotates and
     shifts its frames progressively so the last frame is the exact goal pose.
+    A short-range clip is corrected over all its frames the same way.
     """
-    a = next(seg for seg in segments if seg[0] == "arrival")[2]
+    a = next((seg[2] for seg in segments if seg[0] == "arrival"), 0)
     xy, heading = clip.floor_trajectory()
     dh = float(wrap(goal[2] - heading[-1]))
     if math.hypot(goal[0] - xy[-1, 0], goal[1] - xy[-1, 1]) < 1e-5 and abs(dh) < 1e-5:

@@ -59,6 +59,7 @@ from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
 from .kinematics import fk
 from .locomotion.footfix import plant_feet
 from .locomotion.pieces import LocomotionSet
+from .locomotion.path import GridClearance
 from .locomotion.synthesis import LocomotionError, synthesize
 from .navigation import nav_grid_for_scene, reach_from
 from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
@@ -409,6 +410,7 @@ class Planner:
         attempts = []
         fallback = None
         b = opt.bounds
+        clearance = GridClearance(grid)
         tpos = target.position
         for rank, c in enumerate(pr.candidates[: max(1, opt.max_attempts)]):
             t0 = time.perf_counter()
@@ -428,7 +430,10 @@ class Planner:
                 continue
             t0 = time.perf_counter()
             try:
-                loco = synthesize(self.locoset, path.points, start, (c.position[0], c.position[1], c.heading))
+                # The grid's radius is the body's plus the tracking margin: keep the root that far
+                # from obstacles, and the swinging limbs clear too (locomotion's own checks).
+                loco = synthesize(self.locoset, path.points, start, (c.position[0], c.position[1], c.heading),
+                                  clearance, grid.body_radius)
             except LocomotionError as exc:
                 add("locomotion", t0)
                 attempts.append(Attempt(rank, "locomotion", False, str(exc)))

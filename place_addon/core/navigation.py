@@ -55,6 +55,7 @@ __all__ = [
     "nav_grid_for_scene",
     "reach_from",
     "plan_path",
+    "straighten_narrow_passages",
 ]
 
 _NEIGHBOURS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, np.sqrt(2.0)), (1, -1, np.sqrt(2.0)))
@@ -611,3 +612,86 @@ def plan_path(grid: NavGrid, start, goal) -> PathResult:
     if not field.ok:
         return PathResult(False, field.reason, np.zeros((0, 2)), np.inf, 0.0)
     return field.path_to(goal)
+
+
+def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 0.12,
+                               runs=(1.4, 1.0, 0.7, 0.4)) -> PathResult:
+    """A walkable version of ``path``: cross every narrow passage straight through.
+
+    Any-angle paths turn on the corners of a gap; a walking body cannot turn
+    that sharply at walking speed and clips the wall.  Where the path's
+    clearance drops below ``body_radius + narrow``, the passage's axis is taken
+    across the direction to the nearest obstacle, and the path is re-planned to
+    run along that axis for ``run`` metres before and after the narrowest point
+    (the longest of ``runs`` that stays clear).  Unchanged where nothing is narrow
+    or no straight crossing fits.
+    """
+    if not path.ok or len(path.points) < 2:
+        return path
+    pts = path.points
+    seg = np.diff(pts, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(lengths)])
+    samples = np.arange(0.0, s[-1], 0.05)
+    idx = np.clip(np.searchsorted(s, samples, side="right") - 1, 0, len(seg) - 1)
+    xy = pts[idx] + ((samples - s[idx]) / np.maximum(lengths[idx], 1e-12))[:, None] * seg[idx]
+    clear = grid.point_clearance(xy, cap=grid.body_radius + 2 * narrow)
+    tight = clear < grid.body_radius + narrow
+    if not tight.any():
+        return path
+    # The narrowest sample of each tight stretch.
+    out_pts = [pts[0]]
+    last_s = 0.0
+    k = 0
+    changed = False
+    while k < len(samples):
+        if not tight[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(samples) and tight[j + 1]:
+            j += 1
+        # The passage's middle is a saddle of the clearance field (obstacles on both sides,
+        # gradient ~ 0), unlike the corners the any-angle path hugs on the way in and out.
+        cand = xy[k:j + 1]
+        h = 0.5 * grid.cell
+        probes = np.concatenate([cand + [h, 0], cand - [h, 0], cand + [0, h], cand - [0, h]])
+        c4 = grid.point_clearance(probes, cap=grid.body_radius + 4 * narrow).reshape(4, -1)
+        grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
+        m = k + int(np.argmin(np.where(np.isfinite(grad), grad, np.inf)))
+        k = j + 1
+        p = xy[m]
+        near = grid.obstacles.closest_points(_xyz(p[None]), max_distance=1.0).point[0, :2]
+        n = p - near
+        if np.linalg.norm(n) < 1e-6:
+            continue
+        axis = np.array([-n[1], n[0]]) / np.linalg.norm(n)
+        travel = xy[min(m + 1, len(xy) - 1)] - xy[max(m - 1, 0)]
+        if np.dot(axis, travel) < 0:
+            axis = -axis
+        for run in runs:
+            a, b = p - run * axis, p + run * axis
+            if (samples[m] - run <= last_s or grid.points_clear(np.array([a, b])).all()
+                    and grid.segments_clear(np.array([a, p]), np.array([p, b])).all()):
+                break
+        else:
+            continue
+        if samples[m] - run <= last_s or samples[m] + run >= s[-1]:
+            continue
+        before = plan_path(grid, out_pts[-1], a)
+        if not before.ok:
+            continue
+        out_pts = out_pts[:-1] + list(before.points) + [p, b]
+        last_s = samples[m] + run
+        changed = True
+    if not changed:
+        return path
+    after = plan_path(grid, out_pts[-1], pts[-1])
+    if not after.ok:
+        return path
+    new = np.array(out_pts[:-1] + list(after.points))
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(new, axis=0), axis=1) > 1e-9])
+    new = new[keep]
+    length = float(np.sum(np.linalg.norm(np.diff(new, axis=0), axis=1)))
+    mc = float(np.min(grid.segments_clearance(new[:-1], new[1:])))
+    return PathResult(True, "", new, length, mc)

@@ -61,7 +61,7 @@ from .locomotion.footfix import plant_feet
 from .locomotion.pieces import LocomotionSet
 from .locomotion.path import GridClearance
 from .locomotion.synthesis import LocomotionError, synthesize
-from .navigation import nav_grid_for_scene, reach_from
+from .navigation import nav_grid_for_scene, reach_from, straighten_narrow_passages
 from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
 from .scene import Demonstrator, SceneModel, Target
 
@@ -423,7 +423,8 @@ class Planner:
                                         f"{sol.residual:.3g} at the stroke (limit {limit:.3g})"))
                 continue
             t0 = time.perf_counter()
-            path = field.path_to(c.position)
+            # Narrow passages are crossed straight through, the way a walking body can.
+            path = straighten_narrow_passages(grid, field.path_to(c.position))
             add("path", t0)
             if not path.ok:
                 attempts.append(Attempt(rank, "path", False, path.reason))

@@ -22,7 +22,7 @@ from place_addon.core.locomotion.path import GridClearance
 from place_addon.core.locomotion.pieces import LocomotionSet
 from place_addon.core.locomotion.quality import measure
 from place_addon.core.locomotion.synthesis import LocomotionError, synthesize
-from place_addon.core.navigation import nav_grid_for_scene, plan_path
+from place_addon.core.navigation import nav_grid_for_scene, plan_path, straighten_narrow_passages
 from place_addon.core.scene import scene_from_dict
 from place_addon.core.scene_builders import narrow_passage_scene
 
@@ -135,7 +135,7 @@ def _walk_through_gap(locoset, start, goal_xy):
     scene = scene_from_dict(narrow_passage_scene(gap=0.6))
     radius = humanoid.body_radius(locoset.skeleton) + 0.03
     grid = nav_grid_for_scene(scene, body_radius=radius)
-    path = plan_path(grid, start[:2], goal_xy)
+    path = straighten_narrow_passages(grid, plan_path(grid, start[:2], goal_xy))
     assert path.ok, path.reason
     goal = (float(goal_xy[0]), float(goal_xy[1]), math.pi / 2)
     res = synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
@@ -153,8 +153,8 @@ def test_narrow_passage_is_walked_through_without_penetration(locoset):
     assert abs(crossing[0] - 6.3) < 0.3          # it really went through the gap
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (issue 6): a path that crosses a narrow gap "
-                   "obliquely turns sharper than walk steps can, and the body clips the wall")
+@pytest.mark.xfail(strict=True, reason="known gap (issue 6): approached obliquely, the walk into a "
+                   "0.6 m gap is straightened but still sways a hand about 1 cm into the wall")
 def test_narrow_passage_approached_obliquely(locoset):
     m, crossing = _walk_through_gap(locoset, (2.0, 1.0, math.pi / 2), np.array([4.5, 4.6]))
     assert m["clearance_m"] >= 0.0 and abs(crossing[0] - 6.3) < 0.3, m

@@ -164,3 +164,27 @@ def test_build_nav_grid_without_obstacles():
     assert grid.free.all()
     p = plan_path(grid, [0.1, 0.1], [1.9, 1.7])
     assert p.ok and np.isinf(p.min_clearance)
+
+
+def test_narrow_passage_is_crossed_straight_through():
+    """An oblique any-angle path through a gap turns on its corners; the walkable version
+    runs along the passage's axis before and after the gap, still keeping the clearance."""
+    from place_addon.core.navigation import straighten_narrow_passages
+    from place_addon.core.scene import scene_from_dict
+    from place_addon.core.scene_builders import narrow_passage_scene
+    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
+    grid = nav_grid_for_scene(scene, body_radius=0.28)
+    raw = plan_path(grid, (2.0, 1.0), (4.5, 4.6))
+    assert raw.ok
+    walkable = straighten_narrow_passages(grid, raw)
+    assert walkable.ok and walkable.min_clearance >= 0.28 - 1e-9
+    pts = walkable.points
+    # Crossing the wall (y from 2.9 to 3.1) happens on a straight run along the gap's axis
+    # (x = 6.3), starting and ending well clear of the wall.
+    on_axis = np.flatnonzero(np.abs(pts[:, 0] - 6.3) < 0.02)
+    assert len(on_axis) >= 2 and np.all(np.diff(on_axis) == 1)
+    ys = pts[on_axis, 1]
+    assert ys.min() < 2.9 - 0.35 and ys.max() > 3.1 + 0.35
+    # Nothing narrow: the path is returned unchanged.
+    open_path = plan_path(grid, (1.0, 1.0), (3.0, 1.5))
+    assert straighten_narrow_passages(grid, open_path) is open_path

@@ -75,8 +75,6 @@ def test_narrow_passage_arrival_pointing_and_gaze(narrow):
     assert s.nav_margin < 0.05          # the 0.6 m gap only fits a smaller tracking margin
 
 
-@pytest.mark.xfail(strict=True, reason="locomotion rounds the corner before the 0.6 m gap by "
-                   "~8 cm (PathCurve smoothing), the left shoulder enters the divider")
 def test_narrow_passage_clearance(narrow):
     sc, d = narrow
     assert d.ok and d.metrics["clearance_m"] >= 0.0

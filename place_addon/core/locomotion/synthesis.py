@@ -62,7 +62,7 @@ MAX_ATTEMPTS = 4                # departure/arrival pairs tried before settling 
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
-BODY_POINT_CLEARANCE = 0.07     # hands, elbows, knees and feet keep this from obstacles (m)
+BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
 

@@ -57,6 +57,7 @@ __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", 
 
 JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
+SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range stepping first
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
 MAX_ATTEMPTS = 4                # departure/arrival pairs tried before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
@@ -670,6 +671,12 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         raise LocomotionError("path must start at the start position and end at the goal position")
     length = float(np.sum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1))) if len(path) > 1 else 0.0
     mean_step = float(np.median([p.length for p in locoset.steps]))
+
+    if locoset.short_range and 0.02 <= length < SHORT_PATH:
+        # Short paths: stepping clips first; they usually land within the correction bound.
+        sr, sr_pos, sr_head = _short_range(locoset, start, goal)
+        if sr_pos <= SHORT_CORRECTION[0] and sr_head <= math.radians(SHORT_CORRECTION[1]):
+            return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings)
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)

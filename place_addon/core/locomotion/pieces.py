@@ -107,7 +107,6 @@ class Piece:
         object.__setattr__(self, "table_x", ex)
         object.__setattr__(self, "table_y", ey)
         object.__setattr__(self, "table_heading", eh)
-        object.__setattr__(self, "table_travel", self.travel_direction(True, BEND_TABLE))
         object.__setattr__(self, "body_frames", None)
         object.__setattr__(self, "body_offsets", None)
 
@@ -144,12 +143,6 @@ class Piece:
         z = np.concatenate([np.zeros(r.shape + (1,), complex), z], axis=-1)
         return z[..., ::every]
 
-    def end_pose_fast(self, r: float, sigma: float = 1.0):
-        """:meth:`end_pose` for one bend, interpolated in the precomputed table (error < 0.1 mm)."""
-        x = float(np.interp(r, BEND_TABLE, self.table_x)) * sigma
-        y = float(np.interp(r, BEND_TABLE, self.table_y)) * sigma
-        return x, y, self._end_heading + r
-
     @property
     def n_frames(self) -> int:
         return self.clip.n_frames
@@ -165,14 +158,6 @@ class Piece:
         z = np.exp(1j * r[..., None] * self._s_mid) @ self._d if self._d.size else np.zeros(r.shape)
         z = z * sigma
         return z.real, z.imag, self._end_heading + r
-
-    def travel_direction(self, at_end: bool, r=0.0, window_s: float = 0.5):
-        """Direction of the root's floor travel over ``window_s`` at the start or end (canonical frame)."""
-        xy, _ = self.clip.floor_trajectory()
-        k = max(1, min(len(xy) - 1, int(round(window_s * self.clip.fps))))
-        v = xy[-1] - xy[-1 - k] if at_end else xy[k] - xy[0]
-        base = math.atan2(v[1], v[0]) if np.linalg.norm(v) > 1e-6 else 0.0
-        return base + (np.asarray(r, dtype=float) if at_end else 0.0)
 
     def realize(self, r: float = 0.0, h: float = None, sigma: float = 1.0) -> Clip:
         h = r if h is None else h

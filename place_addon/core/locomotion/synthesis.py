@@ -279,11 +279,6 @@ def _route(curve, dep, s_dep, arr, s_arr, locoset):
 
 
 # -- 3. transition by inverse blending -----------------------------------------
-def _step_family(locoset, foot):
-    fam = sorted((p for p in locoset.steps if p.lead_in == foot), key=lambda p: p.end_pose()[2])
-    return fam, np.array([p.end_pose()[2] for p in fam])
-
-
 def _blend_pieces(a: Piece, b: Piece, alpha: float) -> Piece:
     """A walk step between two steps of the same foot (see :func:`blend_clips`)."""
     if alpha <= 1e-6 or a is b:

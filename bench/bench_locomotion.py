@@ -36,12 +36,9 @@ TRACKING_MARGIN = 0.03
 
 def legs_for(skeleton):
     from place_addon.core.importer import find_roles
+    from place_addon.core.locomotion.pieces import leg_chains
     roles = find_roles(skeleton)
-    legs = []
-    for ankle in (roles.left_ankle, roles.right_ankle):
-        knee = skeleton.parents[ankle]
-        legs.append((skeleton.names[skeleton.parents[knee]], skeleton.names[knee], skeleton.names[ankle]))
-    return tuple(legs)
+    return leg_chains(skeleton, (roles.left_ankle, roles.right_ankle))
 
 
 def open_room(size=10.0):

@@ -58,8 +58,8 @@ from .coordination import CoordinationOptions, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
 from .kinematics import fk
 from .locomotion.footfix import plant_feet
-from .locomotion.pieces import LocomotionSet
 from .locomotion.path import GridClearance
+from .locomotion.pieces import LocomotionSet, leg_chains
 from .locomotion.synthesis import LocomotionError, synthesize
 from .navigation import nav_grid_for_scene, reach_from, straighten_narrow_passages
 from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
@@ -243,13 +243,7 @@ class _Screen:
 
 
 def _legs(skel, roles):
-    out = []
-    for side in ("left", "right"):
-        ankle = skel.index(roles[f"{side}_ankle"])
-        knee = int(skel.parents[ankle])
-        hip = int(skel.parents[knee])
-        out.append((skel.names[hip], skel.names[knee], skel.names[ankle]))
-    return tuple(out)
+    return leg_chains(skel, (roles["left_ankle"], roles["right_ankle"]))
 
 
 def _arms(skel, roles):

@@ -19,7 +19,7 @@ from place_addon.core.library import LibraryError, MotionLibrary, load_library
 from place_addon.core.locomotion.deform import DeformationError, MAX_BEND, deform
 from place_addon.core.locomotion.footfix import plant_feet
 from place_addon.core.locomotion.path import GridClearance
-from place_addon.core.locomotion.pieces import LocomotionSet
+from place_addon.core.locomotion.pieces import LocomotionSet, leg_chains
 from place_addon.core.locomotion.quality import measure
 from place_addon.core.locomotion.synthesis import LocomotionError, synthesize
 from place_addon.core.navigation import nav_grid_for_scene, plan_path, straighten_narrow_passages
@@ -187,11 +187,7 @@ def test_library_imported_from_real_capture_reaches_the_goal(cmu_dir):
     from place_addon.core.importer import find_roles, import_bvh_folder
     lib = import_bvh_folder(cmu_dir).library
     roles = find_roles(lib.skeleton)
-    sk = lib.skeleton
-    legs = []
-    for ankle in (roles.left_ankle, roles.right_ankle):
-        knee = sk.parents[ankle]
-        legs.append((sk.names[sk.parents[knee]], sk.names[knee], sk.names[ankle]))
+    legs = leg_chains(lib.skeleton, (roles.left_ankle, roles.right_ankle))
     cmu = LocomotionSet.from_library(lib, legs)
     # The takes walk slowly and turn little: ask for what they cover.
     path = np.array([[0.0, 0.0], [3.0, 0.0]])

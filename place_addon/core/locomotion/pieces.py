@@ -32,7 +32,7 @@ from ..clip import Clip
 from ..library import LibraryError, MotionLibrary
 from .deform import MAX_BEND, deform, progress
 
-__all__ = ["Piece", "LocomotionSet", "canonical", "pose_compose", "wrap"]
+__all__ = ["Piece", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
 
 LEFT, RIGHT = 0, 1
 #: Bend values at which every piece tabulates its end pose (paths search on this grid).
@@ -167,6 +167,20 @@ class Piece:
             root[:, :2] *= sigma
             clip = clip.replace(root_translation=root)
         return deform(clip, r, h)
+
+
+def leg_chains(skeleton, ankles) -> tuple:
+    """``((hip, knee, ankle), ...)`` joint names for the given ankle joints (left first):
+    the two-bone chains that leg IK and foot planting work on."""
+    out = []
+    for ankle in ankles:
+        a = skeleton.index(ankle) if isinstance(ankle, str) else int(ankle)
+        knee = int(skeleton.parents[a])
+        hip = int(skeleton.parents[knee])
+        if knee < 0 or hip < 0:
+            raise LibraryError(f"ankle joint {skeleton.names[a]!r} has no knee and hip above it")
+        out.append((skeleton.names[hip], skeleton.names[knee], skeleton.names[a]))
+    return tuple(out)
 
 
 def _touchdowns(contacts: np.ndarray) -> list:

@@ -2,39 +2,48 @@
 
 Contract
 --------
-``synthesize(locoset, path, start, goal) -> LocomotionResult``
+``synthesize(locoset, path, start, goal, clearance=None, body_radius=0) -> LocomotionResult``
 
 Inputs: a :class:`~.pieces.LocomotionSet` (prepared library), the path as a
 floor polyline from the start position to the goal position (navigation's
 any-angle path), the start pose and the goal pose as ``(x, y, heading)``
-(heading in radians, counter-clockwise from +X, the root's facing).
+(heading in radians, counter-clockwise from +X, the root's facing), and
+optionally a clearance field (floor points → distance to walking obstacles,
+e.g. :class:`~.path.GridClearance`) with the root's required clearance.
 
 Stages, each written below as one function:
 
-1. **Departure and arrival** — every departure clip, bent by a grid of
+1. **Short range first on short paths** — below ``SHORT_PATH`` metres the
+   short-range stepping clips sharing a step pattern are blended by inverse
+   blending and deformed onto the goal (stage 4); used when they land within
+   ``SHORT_CORRECTION``.
+2. **Departure and arrival** — every departure clip, bent by a grid of
    deformations, is placed at the exact start pose; every arrival clip is
    placed so its last frame is the exact goal pose and its deformation moves
-   its first frame.  The pairs whose exit and entry lie on the path, facing
-   along it, with room between them, are ranked.
-2. **Walk steps** — from the departure's exit, walk-cycle steps (each cycle
-   split at the other foot's touchdown) are chosen one at a time, each bent
-   within bounds towards a look-ahead point on the path, until the arrival's
-   entry is near.
-3. **Transition** — one to three steps whose shape is found by inverse
-   blending: for each step, a blend of the two walk steps bracketing the
-   needed turn, a stride scale and a bend, solved by least squares so the
-   last step lands exactly on the arrival's entry pose with the right foot.
-4. **Short range** — when the path is too short for departure + arrival, a
-   short-range stepping clip is deformed to the goal; when no clip reaches it
-   within the deformation bounds, the nearest reachable stance is used and
-   the error reported.
-5. **Assembly** — pieces are joined at touchdowns: the next piece's root is
-   placed on the previous one's, the pose difference at the junction decays
-   smoothly over ``JOIN_BLEND_S`` (offset blending: continuous pose and
-   velocity), then :func:`~.footfix.plant_feet` restores every contact.
+   its first frame.  Pairs whose exit and entry lie near the path, facing
+   along it, clear of obstacles, with room between them, are ranked.
+3. **Walk steps** — from the departure's exit, walk-cycle steps (each cycle
+   split at the other foot's touchdown) are chosen one at a time along a route
+   that follows the path and turns into the arrival's entry: each touchdown
+   aims at the path plus the gait's sway and yaw at that foot, keeps the
+   speed steady, keeps the root and the swinging limbs clear, and the best
+   few are scored again with the step that could follow.
+4. **Transition** — one or more steps whose shape is found by inverse
+   blending: per leg, a blend of the two walk steps bracketing a turn value,
+   with a shared stride scale and bend, solved by damped Gauss-Newton so the
+   last step lands on the arrival's entry pose with the right foot.
+5. **Assembly** — pieces are joined at touchdowns (the next piece's root on
+   the previous one's; the pose difference decays over ``JOIN_BLEND_S``); a
+   small remaining arrival error is spread over the arrival; the body is
+   pushed sideways, smoothly, where it comes too close to an obstacle; then
+   :func:`~.footfix.plant_feet` restores every contact by leg IK.
 
-Errors: :class:`LocomotionError` with one message saying what is missing
-(no path, a library without a category, a goal out of reach).
+Attempts (departure/arrival pairs) whose touchdowns wander more than
+``MAX_WANDER`` from the path are voided; at most ``MAX_ATTEMPTS`` are tried.
+
+Errors: :class:`LocomotionError` with one message saying what is wrong
+(no path, a path not joining start and goal, non-finite poses); a library
+without a category fails when the :class:`~.pieces.LocomotionSet` is built.
 """
 
 from __future__ import annotations

@@ -73,13 +73,21 @@ def test_committed_file_agrees_with_the_generator(lib):
 
 
 def test_two_builds_are_identical(lib):
+    # Same names, metadata and contacts exactly; floats to 1e-12.  Bit-for-bit equality
+    # is not a property numpy offers: the rounding of small reductions can depend on
+    # where an array lands in memory, and CI saw last-bit differences in root_xyh.
     again = builtin_library.build_builtin_library()
+    assert [c.name for c in again.clips] == [c.name for c in lib.clips]
     for a, b in zip(again.clips, lib.clips):
-        assert a.name == b.name and a.meta == b.meta
-        assert np.array_equal(a.clip.rotations, b.clip.rotations)
-        assert np.array_equal(a.clip.root_translation, b.clip.root_translation)
+        assert a.name == b.name
+        assert_same_meta(a.meta, b.meta, rtol=1e-12)
+        assert_allclose(a.clip.rotations, b.clip.rotations, rtol=0, atol=1e-12)
+        assert_allclose(a.clip.root_translation, b.clip.root_translation, rtol=0, atol=1e-12)
         for key in b.annotations:
-            assert np.array_equal(a.annotations[key], b.annotations[key])
+            if b.annotations[key].dtype == bool:
+                assert np.array_equal(a.annotations[key], b.annotations[key])
+            else:
+                assert_allclose(a.annotations[key], b.annotations[key], rtol=0, atol=1e-12)
 
 
 def test_round_trip(lib, tmp_path):

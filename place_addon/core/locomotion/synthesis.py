@@ -435,11 +435,10 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
 def _blend_many(pieces, weights) -> Piece:
     """Blend of stepping clips with the same step pattern (see :func:`blend_clips`); the
     contacts are the dominant clip's, time-normalised."""
-    order = np.argsort(weights)[::-1]
-    weights = np.asarray(weights, dtype=float)[order]
-    pieces = [pieces[i] for i in order if weights[list(order).index(i)] > 1e-4]
-    weights = weights[weights > 1e-4]
-    weights = weights / weights.sum()
+    weights = np.asarray(weights, dtype=float)
+    order = [i for i in np.argsort(weights)[::-1] if weights[i] > 1e-4]   # dominant first
+    pieces = [pieces[i] for i in order]
+    weights = weights[order] / weights[order].sum()
     if len(pieces) == 1:
         return pieces[0]
     main = pieces[0]

@@ -616,6 +616,18 @@ def _object(d, i: int, warnings: list) -> SceneObject:
     return SceneObject(name=name, vertices=v, triangles=f, walk=walk, sight=sight, support=bool(support))
 
 
+def _named_point(t, key: str, point: str):
+    """``(name, point)`` of a ``{"name": ..., <point>: [x, y, z]}`` entry, validated."""
+    if not isinstance(t, dict):
+        raise SceneError(f"{key}: expected an object, got {_type_name(t)}")
+    if point not in t:
+        raise SceneError(f"{key}.{point}: missing")
+    name = t.get("name", key)
+    if not isinstance(name, str):
+        raise SceneError(f"{key}.name: expected a string, got {_type_name(name)}")
+    return name, _point(t[point], f"{key}.{point}")
+
+
 def scene_from_dict(data) -> SceneModel:
     """Validate a SCENE.json structure and build the SceneModel (see module contract)."""
     if not isinstance(data, dict):
@@ -638,25 +650,11 @@ def scene_from_dict(data) -> SceneModel:
 
     target = observer = demo = None
     if data.get("target") is not None:
-        t = data["target"]
-        if not isinstance(t, dict):
-            raise SceneError(f"target: expected an object, got {_type_name(t)}")
-        if "position" not in t:
-            raise SceneError("target.position: missing")
-        name = t.get("name", "target")
-        if not isinstance(name, str):
-            raise SceneError(f"target.name: expected a string, got {_type_name(name)}")
-        target = Target(name=name, position=_point(t["position"], "target.position"))
+        name, position = _named_point(data["target"], "target", "position")
+        target = Target(name=name, position=position)
     if data.get("observer") is not None:
-        t = data["observer"]
-        if not isinstance(t, dict):
-            raise SceneError(f"observer: expected an object, got {_type_name(t)}")
-        if "eye" not in t:
-            raise SceneError("observer.eye: missing")
-        name = t.get("name", "observer")
-        if not isinstance(name, str):
-            raise SceneError(f"observer.name: expected a string, got {_type_name(name)}")
-        observer = Observer(name=name, eye=_point(t["eye"], "observer.eye"))
+        name, eye = _named_point(data["observer"], "observer", "eye")
+        observer = Observer(name=name, eye=eye)
     if data.get("demonstrator") is not None:
         t = data["demonstrator"]
         if not isinstance(t, dict):

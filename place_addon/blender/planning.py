@@ -41,8 +41,7 @@ import numpy as np
 
 from ..core import quat
 from ..core.library import LibraryError, MotionLibrary
-from ..core.placement import (Feasibility, PlacementError, PlacementOptions, PlacementWeights,
-                              find_placements)
+from ..core.placement import PlacementError, PlacementOptions, PlacementWeights, find_placements
 from ..core.scene import SceneError
 from .armature import create_armature
 from .bake import BAKED_PROPERTY, bake_clip, check_rig
@@ -189,20 +188,6 @@ def _pipeline_options(settings, planner):
 # --------------------------------------------------------------------------- placement
 
 
-class _RankingTest:
-    """The action test the pipeline uses while ranking (paper §4: every stance passes;
-    exact synthesis happens per candidate when planning)."""
-
-    def __init__(self, action):
-        self.action = action
-
-    def preferred_distance(self, target_xyz):
-        return self.action.preferred_distance(target_xyz)
-
-    def feasible(self, stance, target_xyz, scene):
-        return Feasibility(True)
-
-
 @dataclass
 class PlacementRun:
     result: object                 # core PlacementResult
@@ -229,6 +214,7 @@ def find_placement(context, progress=None) -> PlacementRun:
         action = planner.action_model(task)
     except ValueError as exc:
         raise PlaceError(f"task: {exc}") from None
+    from ..core.pipeline import RankingScreen
     popt = _pipeline_options(settings, planner)
     result, radius = None, planner.body_radius
     for margin in popt.nav_margins:
@@ -237,7 +223,7 @@ def find_placement(context, progress=None) -> PlacementRun:
                           nav_cell=popt.nav_cell, stop_after=None if settings.exhaustive else 8)
         grid = nav_grid_for_scene(model, radius, popt.nav_cell)
         try:
-            result = find_placements(model, _RankingTest(action), grid,
+            result = find_placements(model, RankingScreen(action), grid,
                                      reach_from(grid, model.demonstrator.position), options)
         except PlacementError as exc:
             if "demonstrator start" in str(exc) and margin != popt.nav_margins[-1]:

@@ -229,8 +229,9 @@ def _check_task(scene: SceneModel, task: Task, coincident: float):
 # --------------------------------------------------------------------------- planner
 
 
-class _Screen:
-    """The simplified action test used while ranking (see stage 2)."""
+class RankingScreen:
+    """The simplified action test used while ranking (see stage 2; paper §4: every stance
+    passes, exact synthesis happens per candidate when planning)."""
 
     def __init__(self, action):
         self.action = action
@@ -389,7 +390,7 @@ class Planner:
             add("navigation_field", t0)
             t0 = time.perf_counter()
             try:
-                pr = find_placements(scene, _Screen(action), grid, field, popt)
+                pr = find_placements(scene, RankingScreen(action), grid, field, popt)
             except PlacementError as exc:
                 add("placement", t0)
                 if "demonstrator start" in str(exc) and margin != opt.nav_margins[-1]:

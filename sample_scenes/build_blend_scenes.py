@@ -28,13 +28,7 @@ from place_addon import blender as place_blender  # noqa: E402
 from place_addon.core import scene_builders  # noqa: E402
 from place_addon.blender.scene_build import build_scene  # noqa: E402
 
-SCENES = {
-    "living_room": scene_builders.living_room_scene,
-    "table_objects": scene_builders.table_objects_scene,
-    "arm_obstacle": scene_builders.arm_obstacle_scene,
-    "narrow_passage": scene_builders.narrow_passage_scene,
-    "short_range": scene_builders.short_range_scene,
-}
+SCENES = scene_builders.SAMPLE_SCENES
 
 
 def _camera_and_light(data, scene):

@@ -22,20 +22,13 @@ sys.path.insert(0, os.path.dirname(HERE))
 from place_addon.core import scene_builders  # noqa: E402
 from place_addon.core.scene import scene_from_dict  # noqa: E402
 
-SCENES = {
-    "living_room.json": scene_builders.living_room_scene,
-    "narrow_passage.json": scene_builders.narrow_passage_scene,
-    "table_objects.json": scene_builders.table_objects_scene,
-    "arm_obstacle.json": scene_builders.arm_obstacle_scene,
-    "short_range.json": scene_builders.short_range_scene,
-}
 
 
 def main():
-    for name, build in SCENES.items():
+    for stem, build in scene_builders.SAMPLE_SCENES.items():
         data = build()
         scene_from_dict(data)  # refuse to write a scene our own validator rejects
-        path = os.path.join(HERE, name)
+        path = os.path.join(HERE, f"{stem}.json")
         with open(path, "w", encoding="utf-8") as fh:
             json.dump(data, fh, indent=1)
         print(f"wrote {path}: {len(data['objects'])} objects")

@@ -31,6 +31,7 @@ __all__ = [
     "table_objects_scene",
     "arm_obstacle_scene",
     "short_range_scene",
+    "SAMPLE_SCENES",
 ]
 
 _BOX_FACES = np.array(
@@ -288,3 +289,14 @@ def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0):
         demonstrator=(tuple(start), 45.0),
         action={"type": "point", "preferred_distance": 1.0},
     )
+
+
+#: The sample scenes in the spirit of the paper's figures, by file stem; the JSON and the
+#: .blend build scripts in ``sample_scenes/`` both write these.
+SAMPLE_SCENES = {
+    "living_room": living_room_scene,
+    "table_objects": table_objects_scene,
+    "arm_obstacle": arm_obstacle_scene,
+    "narrow_passage": narrow_passage_scene,
+    "short_range": short_range_scene,
+}

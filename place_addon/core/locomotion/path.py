@@ -43,17 +43,25 @@ class PathCurve:
         v = b - a
         return np.arctan2(v[..., 1], v[..., 0])
 
-    def project(self, points):
-        """Arc length of the closest path point and the distance to it, for points (..., 2)."""
+    def project(self, points, window=None):
+        """Arc length of the closest path point and the distance to it, for points (..., 2).
+
+        ``window`` ``(s_lo, s_hi)`` restricts the search to the path between those arc
+        lengths, so a walker's per-step projection costs the same on any path length.
+        """
         pts = np.asarray(points, dtype=float)[..., :2]
         shape = pts.shape[:-1]
         p = pts.reshape(-1, 1, 2)
-        a = self.points[:-1]
-        t = np.clip(np.sum((p - a) * self._seg, -1) / (self._seg_len ** 2), 0.0, 1.0)
-        d = np.linalg.norm(p - (a + t[..., None] * self._seg), axis=-1)
+        lo, hi = 0, len(self._seg)
+        if window is not None:
+            lo = int(np.clip(np.searchsorted(self.s, window[0], side="right") - 1, 0, len(self._seg) - 1))
+            hi = int(np.clip(np.searchsorted(self.s, window[1], side="left"), lo + 1, len(self._seg)))
+        a, seg, seg_len = self.points[lo:hi], self._seg[lo:hi], self._seg_len[lo:hi]
+        t = np.clip(np.sum((p - a) * seg, -1) / (seg_len ** 2), 0.0, 1.0)
+        d = np.linalg.norm(p - (a + t[..., None] * seg), axis=-1)
         k = np.argmin(d, axis=-1)
         rows = np.arange(len(k))
-        s = self.s[k] + t[rows, k] * self._seg_len[k]
+        s = self.s[lo + k] + t[rows, k] * seg_len[k]
         return s.reshape(shape), d[rows, k].reshape(shape)
 
     def signed_offset(self, points):

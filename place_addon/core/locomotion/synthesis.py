@@ -72,6 +72,7 @@ MAX_ATTEMPTS = 4                # departure/arrival pairs tried before settling 
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
+_STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
@@ -133,14 +134,15 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
     yaw_off, lat_off = locoset.gait_offsets()
     for p in locoset.departures:
         x, y, h = pose_compose(start, p.end_pose(_BEND_GRID))
-        s_e, _ = curve.project(np.stack([x, y], -1))
-        dist = _aim_error(curve, s_e, x, y, lat_off[p.lead_out])
-        err = wrap(h - yaw_off[p.lead_out] - curve.tangent_at(s_e))
+        near = (0.0, p.length + 0.5)        # a departure ends within its own length of the start
+        s_e, _ = curve.project(np.stack([x, y], -1), near)
+        dist, tangent = _aim_error(curve, s_e, x, y, lat_off[p.lead_out])
+        err = wrap(h - yaw_off[p.lead_out] - tangent)
         # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
         # direction matters more than a few centimetres sideways.
         z = p.trajectory(_BEND_GRID) * np.exp(1j * start[2]) + complex(start[0], start[1])
         zxy = np.stack([z.real, z.imag], -1)
-        dev = np.max(curve.project(zxy)[1], axis=-1)
+        dev = np.max(curve.project(zxy, near)[1], axis=-1)
         cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
                 + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
         cost = np.where(s_e < curve.length - 0.05, cost, np.inf)
@@ -164,12 +166,13 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
         h0 = gh - eh
         c, s = np.cos(h0), np.sin(h0)
         x0, y0 = gx - (c * ex - s * ey), gy - (s * ex + c * ey)
-        s_a, _ = curve.project(np.stack([x0, y0], -1))
-        dist = _aim_error(curve, s_a, x0, y0, lat_off[p.lead_in])
-        err = wrap(h0 - yaw_off[p.lead_in] - curve.tangent_at(s_a))
+        near = (curve.length - p.length - 0.5, curve.length)
+        s_a, _ = curve.project(np.stack([x0, y0], -1), near)
+        dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[p.lead_in])
+        err = wrap(h0 - yaw_off[p.lead_in] - tangent)
         z = p.trajectory(_BEND_GRID) * np.exp(1j * h0)[:, None] + (x0 + 1j * y0)[:, None]
         zxy = np.stack([z.real, z.imag], -1)
-        dev = np.max(curve.project(zxy)[1], axis=-1)
+        dev = np.max(curve.project(zxy, near)[1], axis=-1)
         cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
                 + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
         cost = np.where(s_a > 0.05, cost, np.inf)
@@ -188,37 +191,43 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
 
 # -- 2. walk steps --------------------------------------------------------------
 def _aim_error(curve, s, x, y, lateral):
-    """Distance from (x, y) to the path point at ``s`` shifted sideways by the gait's sway."""
+    """Distance from (x, y) to the path point at ``s`` shifted sideways by the gait's sway,
+    and the path's smoothed tangent there."""
     q = curve.point_at(s)
     t = curve.tangent_at(s)
     qx = q[..., 0] - np.sin(t) * lateral
     qy = q[..., 1] + np.cos(t) * lateral
-    return np.hypot(x - qx, y - qy)
+    return np.hypot(x - qx, y - qy), t
 
 
-def _step_costs(locoset, curve, pose, foot, speed, s_cur, clearance, need, grid, penalty):
-    """Cost of every walk step (starting on ``foot``) × bend from ``pose``: touchdown on the
-    path plus the gait's sway, facing along it plus the gait's yaw, steady speed, clear of
-    obstacles.  Returns the pieces, the cost (P, G) and the touchdown poses."""
+def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty):
+    """Cost of every walk step (starting on ``foot``) × bend from each of the ``poses``
+    ``(x, y, heading)`` arrays (B,): touchdown on the path plus the gait's sway, facing
+    along it plus the gait's yaw, steady speed (``speeds`` (B,) the walker's current),
+    clear of obstacles.  Returns the pieces, the cost (B, P, G), the touchdown poses and
+    their arc lengths along the path."""
     yaw_off, lat_off = locoset.gait_offsets()
     pieces, tx, ty, th = locoset.steps_for(foot)
     if not pieces:
-        return pieces, None, None
+        return pieces, None, None, None
     cols = slice(None, None, _FOLLOW_STRIDE)
-    x, y, h = pose_compose(pose, (tx[:, cols], ty[:, cols], th[:, cols]))
-    s_e, _ = curve.project(np.stack([x, y], -1))
+    px, py, ph = (np.asarray(v, dtype=float)[:, None, None] for v in poses)
+    x, y, h = pose_compose((px, py, ph), (tx[None, :, cols], ty[None, :, cols], th[None, :, cols]))
+    s_cur = np.asarray(s_cur, dtype=float)
+    # A step travels less than a metre: search only the path ahead of the walker.
+    s_e, _ = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
     f_out = 1 - foot
-    dist = _aim_error(curve, s_e, x, y, lat_off[f_out])
-    err = wrap(h - yaw_off[f_out] - curve.tangent_at(s_e))
+    dist, tangent = _aim_error(curve, s_e, x, y, lat_off[f_out])
+    err = wrap(h - yaw_off[f_out] - tangent)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-    speeds = np.array([p.mean_speed for p in pieces])[:, None]
+    step_speed = np.array([p.mean_speed for p in pieces])[None, :, None]
     cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
-            + ((speeds - speed) / 0.08) ** 2)
+            + ((step_speed - np.asarray(speeds, dtype=float)[:, None, None]) / 0.08) ** 2)
     if clearance is not None:
-        mid = np.stack([0.5 * (x + pose[0]), 0.5 * (y + pose[1])], -1)
+        mid = np.stack([0.5 * (x + px), 0.5 * (y + py)], -1)
         cost = cost + _clearance_penalty(clearance, np.stack([mid, np.stack([x, y], -1)], -2), need)
-    cost = np.where(s_e > s_cur + 0.02, cost, np.inf)
-    return pieces, cost, (x, y, h)
+    cost = np.where(s_e > s_cur[:, None, None] + 0.02, cost, np.inf)
+    return pieces, cost, (x, y, h), s_e
 
 
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0):
@@ -227,44 +236,48 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     Each step is scored at its touchdown (:func:`_step_costs`); the best few
     are scored again with the best step that could follow them, so corners are
     anticipated a step early, and with the swinging hands and feet against
-    obstacles.  Straight walking is chosen on straight paths.
+    obstacles.  Straight walking is chosen on straight paths.  Every step costs
+    the same on any path length (the path is searched only ahead of the walker).
     """
     steps = []
     pose = placed.end()
     grid = BEND_TABLE[::_FOLLOW_STRIDE]
     penalty = 0.3 * (grid / MAX_BEND) ** 2
     speed = placed.piece.exit_speed
+    s_cur = float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0])
     for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
-        s_cur, _ = curve.project(np.array(pose[:2]))
         if s_stop - s_cur < 2.2 * mean_step:
             break
-        pieces, cost, (x, y, h) = _step_costs(locoset, curve, pose, foot, speed, s_cur, clearance, need,
-                                              grid, penalty)
+        pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot,
+                                                   [speed], [s_cur], clearance, need, penalty)
         if cost is None:
             break
-        best = None
-        for flat in np.argsort(cost, axis=None)[:LOOKAHEAD]:
-            i, j = np.unravel_index(int(flat), cost.shape)
-            c = float(cost[i, j])
-            if not np.isfinite(c):
-                continue
-            if clearance is not None:
-                pts = pieces[i].body_points_world(pose, grid[j:j + 1])
-                c += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
-            nxt = (float(x[i, j]), float(y[i, j]), float(h[i, j]))
-            s_next, _ = curve.project(np.array(nxt[:2]))
-            if s_stop - s_next >= 2.2 * mean_step:
-                _, cost2, _ = _step_costs(locoset, curve, nxt, pieces[i].lead_out, pieces[i].mean_speed,
-                                          s_next, clearance, need, grid, penalty)
-                if cost2 is not None:
-                    c += 0.7 * float(np.min(cost2))
-            if best is None or c < best[0]:
-                best = (c, i, j)
-        if best is None:
+        cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
+        top = [tuple(int(v) for v in np.unravel_index(int(f), cost.shape))
+               for f in np.argsort(cost, axis=None)[:LOOKAHEAD]]
+        top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
+        if not top:
             break
-        step = _Placed(pieces[best[1]], pose, float(grid[best[2]]), kind="walk")
+        total = np.array([cost[i, j] for i, j in top])
+        if clearance is not None:
+            for k, (i, j) in enumerate(top):
+                pts = pieces[i].body_points_world(pose, grid[j:j + 1])
+                total[k] += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
+        # The best step that could follow each candidate, all candidates in one batch.
+        ahead = [k for k, (i, j) in enumerate(top) if s_stop - s_e[i, j] >= 2.2 * mean_step]
+        if ahead:
+            sel = [top[k] for k in ahead]
+            nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
+            _, cost2, _, _ = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
+                                         [pieces[i].mean_speed for i, _ in sel],
+                                         [s_e[i, j] for i, j in sel], clearance, need, penalty)
+            if cost2 is not None:
+                total[ahead] += 0.7 * cost2.reshape(len(sel), -1).min(axis=1)
+        i, j = top[int(np.argmin(total))]
+        step = _Placed(pieces[i], pose, float(grid[j]), kind="walk")
         steps.append(step)
         pose = step.end()
+        s_cur = float(s_e[i, j])
         foot = step.piece.lead_out
         speed = step.piece.mean_speed
     return steps, pose, foot

@@ -13,7 +13,7 @@ origin with heading 0 (facing +X).  It knows:
   (the body keeps facing where it walks) and stride scale ``sigma``, in
   closed form, vectorised over arrays of parameters — the searches evaluate
   thousands of candidates without building a clip.
-* ``realize(r, h, sigma)``: that clip.
+* ``placed_root(start, r, h, sigma)``: the deformed clip's world root placed at ``start``.
 
 Walk cycles are split at the other foot's touchdown into two *steps*, the
 unit of path following and of the transition (paper §5: the transition is
@@ -27,10 +27,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..library import LibraryError, MotionLibrary
-from .deform import MAX_BEND, deform, progress
+from .deform import MAX_BEND, DeformationError, progress, within_bounds
 
 __all__ = ["Piece", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
 
@@ -94,6 +95,7 @@ class Piece:
         xy, heading = self.clip.floor_trajectory()
         d = np.diff(xy, axis=0)
         s = progress(self.clip)
+        object.__setattr__(self, "_progress", s)
         object.__setattr__(self, "_d", d[:, 0] + 1j * d[:, 1])
         object.__setattr__(self, "_s_mid", 0.5 * (s[1:] + s[:-1]))
         object.__setattr__(self, "_end_heading", float(heading[-1] - heading[0]))
@@ -159,14 +161,23 @@ class Piece:
         z = z * sigma
         return z.real, z.imag, self._end_heading + r
 
-    def realize(self, r: float = 0.0, h: float = None, sigma: float = 1.0) -> Clip:
+    def placed_root(self, start, r: float = 0.0, h: float = None, sigma: float = 1.0):
+        """World root translation (T, 3) and root rotation (T, 4) of this piece deformed by
+        bend ``r``, heading offset ``h`` (default ``r``) and stride ``sigma``
+        (:func:`~.deform.deform`), with its first frame at the floor pose ``start``.
+        The other joints' rotations are the piece's own, unchanged."""
         h = r if h is None else h
-        clip = self.clip
-        if sigma != 1.0:
-            root = clip.root_translation.copy()
-            root[:, :2] *= sigma
-            clip = clip.replace(root_translation=root)
-        return deform(clip, r, h)
+        if not within_bounds(r, h):
+            raise DeformationError(f"piece {self.name!r}: deformation r={math.degrees(r):.1f}°, "
+                                   f"h={math.degrees(h):.1f}° exceeds the bounds")
+        s = self._progress
+        z = np.cumsum(np.exp(1j * (start[2] + r * self._s_mid)) * self._d) * sigma
+        root = np.empty((self.n_frames, 3))
+        root[0, :2] = start[:2]
+        root[1:, 0] = start[0] + z.real
+        root[1:, 1] = start[1] + z.imag
+        root[:, 2] = self.clip.root_translation[:, 2]
+        return root, quat.mul(quat.from_yaw(start[2] + h * s), self.clip.rotations[:, 0])
 
 
 def leg_chains(skeleton, ankles) -> tuple:

@@ -57,7 +57,7 @@ from scipy.optimize import nnls
 from .. import quat
 from ..analysis import contact_runs
 from ..clip import Clip
-from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, deform, within_bounds
+from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
 from .footfix import plant_feet
 from .path import PathCurve
 from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
@@ -65,6 +65,7 @@ from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, w
 __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", "SIGMA_RANGE"]
 
 JOIN_BLEND_S = 0.2              # pose differences at a junction decay over this time
+JOIN_SPEED_S = 0.2              # the root's floor velocity is blended this long either side of a join
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
 SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range stepping first
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
@@ -101,9 +102,9 @@ class _Placed:
         hd = hd - self.r + h
         return tuple(float(v) for v in pose_compose(self.start, (x, y, hd)))
 
-    def world_clip(self) -> Clip:
-        clip = self.piece.realize(self.r, self.h, self.sigma)
-        return clip.transformed(self.start[2], self.start[:2])
+    def world_root(self):
+        """World root translation (T, 3) and root rotation (T, 4); see :meth:`Piece.placed_root`."""
+        return self.piece.placed_root(self.start, self.r, self.h, self.sigma)
 
 
 @dataclass
@@ -129,62 +130,101 @@ def _clearance_penalty(clearance, points_xy, need):
     return 1e3 * np.max(short, axis=-1) / 0.02
 
 
+class _EndTable:
+    """Departure or arrival pieces evaluated once on the bend grid ``_BEND_GRID``, stacked
+    ``(P, G, …)`` (padded with each piece's last value) so a search over every piece and
+    bend is a few array operations: end poses, root trajectories (every 3rd frame) and
+    the sampled limb points, all canonical (first frame at the origin, heading 0)."""
+
+    def __init__(self, pieces):
+        self.pieces = list(pieces)
+        ends = [p.end_pose(_BEND_GRID) for p in self.pieces]
+        self.ex, self.ey, self.eh = (np.array([e[i] for e in ends]) for i in range(3))
+        self.reach = max(p.length for p in self.pieces)
+        self.lead_in = np.array([p.lead_in for p in self.pieces])
+        self.lead_out = np.array([p.lead_out for p in self.pieces])
+        self.traj = self._stack([p.trajectory(_BEND_GRID) for p in self.pieces])
+        bodies = []
+        for p in self.pieces:
+            xy = p.body_points_world((0.0, 0.0, 0.0), _BEND_GRID)
+            bodies.append(xy[..., 0] + 1j * xy[..., 1])
+        self.body = self._stack(bodies)
+
+    @staticmethod
+    def _stack(rows):
+        n = max(r.shape[-1] for r in rows)
+        return np.stack([np.concatenate([r, np.repeat(r[..., -1:], n - r.shape[-1], -1)], -1)
+                         for r in rows])
+
+
+def _end_table(locoset, kind) -> _EndTable:
+    cache = locoset.__dict__.setdefault("_end_tables", {})
+    if kind not in cache:
+        cache[kind] = _EndTable(getattr(locoset, kind))
+    return cache[kind]
+
+
+def _as_xy(z):
+    return np.stack([z.real, z.imag], -1)
+
+
+def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place):
+    """Each piece's cheapest bend, with its swinging limbs checked against obstacles."""
+    cost = np.where(ok, cost, np.inf)
+    rows = np.arange(len(tab.pieces))
+    k = np.argmin(cost, axis=1)
+    best = cost[rows, k]
+    if clearance is not None:
+        best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
+    return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i]))
+            for i in rows if np.isfinite(best[i])]
+
+
 def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
-    out = []
+    tab = _end_table(locoset, "departures")
     yaw_off, lat_off = locoset.gait_offsets()
-    for p in locoset.departures:
-        x, y, h = pose_compose(start, p.end_pose(_BEND_GRID))
-        near = (0.0, p.length + 0.5)        # a departure ends within its own length of the start
-        s_e, _ = curve.project(np.stack([x, y], -1), near)
-        dist, tangent = _aim_error(curve, s_e, x, y, lat_off[p.lead_out])
-        err = wrap(h - yaw_off[p.lead_out] - tangent)
-        # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
-        # direction matters more than a few centimetres sideways.
-        z = p.trajectory(_BEND_GRID) * np.exp(1j * start[2]) + complex(start[0], start[1])
-        zxy = np.stack([z.real, z.imag], -1)
-        dev = np.max(curve.project(zxy, near)[1], axis=-1)
-        cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
-        cost = np.where(s_e < curve.length - 0.05, cost, np.inf)
-        k = int(np.argmin(cost))
-        if clearance is not None and np.isfinite(cost[k]):
-            cost[k] += float(_clearance_penalty(clearance, p.body_points_world(start, _BEND_GRID[k:k + 1]),
-                                                BODY_POINT_CLEARANCE)[0])
-        if np.isfinite(cost[k]):
-            out.append((float(cost[k]), _Placed(p, tuple(start), float(_BEND_GRID[k]), kind="departure"),
-                        float(s_e[k])))
+    x, y, h = pose_compose(start, (tab.ex, tab.ey, tab.eh))                     # (P, G)
+    near = (0.0, tab.reach + 0.5)        # a departure ends within its own length of the start
+    s_e, _ = curve.project(np.stack([x, y], -1), near)
+    dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
+    err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
+    rot, origin = np.exp(1j * start[2]), complex(start[0], start[1])
+    zxy = _as_xy(tab.traj * rot + origin)                                       # (P, G, F, 2)
+    dev = np.max(curve.project(zxy, near)[1], axis=-1)
+    # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
+    # direction matters more than a few centimetres sideways.
+    cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+    found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
+                            lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
+                            lambda i, k: (tuple(start), float(_BEND_GRID[k])))
+    out = [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
     out.sort(key=lambda t: t[0])
     return out[:top]
 
 
 def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
-    out = []
+    tab = _end_table(locoset, "arrivals")
     yaw_off, lat_off = locoset.gait_offsets()
     gx, gy, gh = goal
-    for p in locoset.arrivals:
-        ex, ey, eh = p.end_pose(_BEND_GRID)
-        h0 = gh - eh
-        c, s = np.cos(h0), np.sin(h0)
-        x0, y0 = gx - (c * ex - s * ey), gy - (s * ex + c * ey)
-        near = (curve.length - p.length - 0.5, curve.length)
-        s_a, _ = curve.project(np.stack([x0, y0], -1), near)
-        dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[p.lead_in])
-        err = wrap(h0 - yaw_off[p.lead_in] - tangent)
-        z = p.trajectory(_BEND_GRID) * np.exp(1j * h0)[:, None] + (x0 + 1j * y0)[:, None]
-        zxy = np.stack([z.real, z.imag], -1)
-        dev = np.max(curve.project(zxy, near)[1], axis=-1)
-        cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-                + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
-        cost = np.where(s_a > 0.05, cost, np.inf)
-        k = int(np.argmin(cost))
-        if clearance is not None and np.isfinite(cost[k]):
-            here = (float(x0[k]), float(y0[k]), float(h0[k]))
-            cost[k] += float(_clearance_penalty(clearance, p.body_points_world(here, _BEND_GRID[k:k + 1]),
-                                                BODY_POINT_CLEARANCE)[0])
-        if np.isfinite(cost[k]):
-            start = (float(x0[k]), float(y0[k]), float(h0[k]))
-            out.append((float(cost[k]), _Placed(p, start, float(_BEND_GRID[k]), kind="arrival"),
-                        float(s_a[k])))
+    h0 = gh - tab.eh                                                            # (P, G)
+    c, s = np.cos(h0), np.sin(h0)
+    x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
+    near = (curve.length - tab.reach - 0.5, curve.length)
+    s_a, _ = curve.project(np.stack([x0, y0], -1), near)
+    dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
+    err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
+    rot, origin = np.exp(1j * h0), x0 + 1j * y0
+    zxy = _as_xy(tab.traj * rot[..., None] + origin[..., None])
+    dev = np.max(curve.project(zxy, near)[1], axis=-1)
+    cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+    found = _best_per_piece(tab, cost, s_a > 0.05,
+                            lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
+                            clearance, "arrival",
+                            lambda i, k: ((float(x0[i, k]), float(y0[i, k]), float(h0[i, k])),
+                                          float(_BEND_GRID[k])))
+    out = [(c, placed, float(s_a[i, k])) for c, placed, i, k in found]
     out.sort(key=lambda t: t[0])
     return out[:top]
 
@@ -393,8 +433,10 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
         y = np.full(len(P), start_pose[1])
         h = np.full(len(P), start_pose[2])
         touchdowns = []
+        # One step shape per foot (the steps of a foot share their parameters).
+        rel = {f: fams[f].end(P[:, 0] if f == foot else P[:, 1], P[:, 3], P[:, 2]) for f in set(feet)}
         for f in feet:
-            rx, ry, rh = fams[f].end(P[:, 0] if f == foot else P[:, 1], P[:, 3], P[:, 2])
+            rx, ry, rh = rel[f]
             c, s_ = np.cos(h), np.sin(h)
             x, y, h = x + c * rx - s_ * ry, y + s_ * rx + c * ry, h + rh
             touchdowns.append(np.stack([x, y], -1))
@@ -579,34 +621,73 @@ def _smooth_decay(n):
 
 
 def _join(placed_list, fps):
-    clips, contacts, segments = [], [], []
-    frame = 0
+    """Pieces end to end: each starts on the previous one's last frame (dropped from it).
+
+    Offset blending: the next piece starts in the previous pose and the joint
+    rotation and root height differences decay smoothly over ``JOIN_BLEND_S``,
+    so pose and velocity stay continuous.  The root's floor path is placed
+    exactly by the searches; its velocity is blended by :func:`_smooth_joins`.
+    """
+    J = placed_list[0].piece.clip.skeleton.n_joints
+    sizes = [pl.piece.n_frames - (k > 0) for k, pl in enumerate(placed_list)]
+    T = sum(sizes)
+    root, rots = np.empty((T, 3)), np.empty((T, J, 4))
+    contacts = np.empty((T, 2), bool)
+    segments = []
     n_blend = max(1, int(round(JOIN_BLEND_S * fps)))
+    frame = 0
     for k, pl in enumerate(placed_list):
-        clip = pl.world_clip()
-        c = pl.piece.contacts
+        r, q0 = pl.world_root()
+        q = pl.piece.clip.rotations
+        skip = int(k > 0)
+        n = sizes[k]
+        out = slice(frame, frame + n)
+        root[out] = r[skip:]
+        rots[out, 1:] = q[skip:, 1:]
+        rots[out, 0] = q0[skip:]
+        contacts[out] = pl.piece.contacts[skip:]
         if k > 0:
-            prev = clips[-1]
-            # Offset blending: the next piece starts in the previous pose and the
-            # difference decays smoothly, so pose and velocity stay continuous.
-            offset = quat.mul(prev.rotations[-1], quat.inv(clip.rotations[0]))
-            dz = prev.root_translation[-1, 2] - clip.root_translation[0, 2]
-            clip, c = clip[1:], c[1:]
-            n = min(n_blend, clip.n_frames)
-            w = np.zeros(clip.n_frames)
-            w[:n] = _smooth_decay(n)
-            rots = clip.rotations.copy()
-            rots = quat.mul(quat.slerp(quat.identity(rots.shape[:2]), np.broadcast_to(offset, rots.shape),
-                                       np.broadcast_to(w[:, None], rots.shape[:2])), rots)
-            # The root's yaw is placed exactly; keep only its tilt from the offset.
-            root = clip.root_translation.copy()
-            root[:, 2] += dz * w
-            clip = clip.replace(root_translation=root, rotations=rots)
-        segments.append((pl.kind, pl.piece.name, frame, frame + clip.n_frames - 1))
-        frame += clip.n_frames
-        clips.append(clip)
-        contacts.append(c)
-    return Clip.concatenate(clips), np.concatenate(contacts), segments
+            first = np.concatenate([q0[:1], q[0, 1:]])
+            offset = quat.mul(rots[frame - 1], quat.inv(first))                     # (J, 4)
+            dz = root[frame - 1, 2] - r[0, 2]
+            m = min(n_blend, n)
+            w = _smooth_decay(m)
+            head = slice(frame, frame + m)
+            rots[head] = quat.mul(quat.slerp(quat.identity((m, J)), np.broadcast_to(offset, (m, J, 4)),
+                                             np.broadcast_to(w[:, None], (m, J))), rots[head])
+            root[head, 2] += dz * w
+        segments.append((pl.kind, pl.piece.name, frame, frame + n - 1))
+        frame += n
+    _smooth_joins(root, [seg[2] for seg in segments[1:]], [seg[3] - seg[2] + 1 for seg in segments],
+                  fps)
+    clip = Clip.trusted(placed_list[0].piece.clip.skeleton, fps, root, quat.normalize(rots))
+    return clip, contacts, segments
+
+
+def _smooth_joins(root, joins, lengths, fps):
+    """Blend the root's floor velocity across every join, in place.
+
+    Pieces are cut at touchdowns but walk at slightly different speeds (a
+    departure leaves slower than a walk step), so the root's speed would jump
+    at the join.  Over ``JOIN_SPEED_S`` either side of the join the floor
+    path is replaced by the cubic Hermite curve that meets the path and its
+    velocity at both window ends: positions outside the windows are exact,
+    speed changes gradually inside.  Windows never reach past the middle of a
+    neighbouring piece.
+    """
+    half = max(1, int(round(JOIN_SPEED_S * fps)))
+    xy = root[:, :2]
+    vel = np.gradient(xy, axis=0)                     # per frame, before any change
+    for k, b in enumerate(joins):
+        w = min(half, (lengths[k] - 1) // 2, (lengths[k + 1] - 1) // 2)
+        i0, i1 = b - 1 - w, b - 1 + w
+        if w < 1 or i0 < 1 or i1 >= len(xy) - 1:
+            continue
+        D = i1 - i0
+        t = (np.arange(i0, i1 + 1) - i0)[:, None] / D
+        h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t
+        h01, h11 = -2 * t ** 3 + 3 * t ** 2, t ** 3 - t ** 2
+        xy[i0:i1 + 1] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
 
 
 def _repair_clearance(clip: Clip, locoset, clearance, need_root: float, need_body: float,

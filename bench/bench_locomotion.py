@@ -92,7 +92,8 @@ def quality(locoset, n_pairs, seed=0):
             t = time.perf_counter()
             res = synthesize(locoset, path.points, start, goal, clearance, radius + TRACKING_MARGIN)
             dt = (time.perf_counter() - t) * 1e3
-            m = measure(res, locoset, goal, scene=scene, path=path.points)
+            m = measure(res, locoset, goal, scene=scene, path=path.points, clearance=clearance,
+                        body_radius=radius)
             m.update(room=name, ms=dt, length=path.length, warnings=len(res.warnings))
             rows.append(m)
     return rows
@@ -105,12 +106,15 @@ def report(rows, label):
     for key, unit in (("arrival_cm", "cm"), ("arrival_deg", "deg"), ("skate_cm", "cm / contact"),
                       ("skate_max_cm", "cm worst contact"), ("lowest_foot_cm", "cm (feet vs floor)"),
                       ("clearance_m", "m (min body clearance)"), ("path_deviation_cm", "cm (walk steps)"),
+                      ("corridor_excess_cm", "cm (walk-step deviation minus the path's free margin; ≤ 0 ok)"),
                       ("root_speed_jump", "m/s at joins"), ("root_speed_jump_inside", "m/s inside clips"),
                       ("angular_velocity_jump", "rad/s at joins"),
                       ("angular_velocity_jump_inside", "rad/s inside clips"), ("ms", "ms")):
         print(f"  {key:30s} {stats([r.get(key) for r in rows])}  {unit}")
     low = [r["clearance_m"] for r in rows if "clearance_m" in r]
     print(f"  penetrating pairs: {sum(c < 0 for c in low)} of {len(low)}")
+    out = [r["corridor_excess_cm"] for r in rows if "corridor_excess_cm" in r]
+    print(f"  pairs leaving the corridor: {sum(e > 0 for e in out)} of {len(out)}")
     print(f"  pairs with warnings: {sum(r['warnings'] > 0 for r in rows)}")
 
 

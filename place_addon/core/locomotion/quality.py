@@ -21,6 +21,11 @@ floats for one synthesised locomotion:
 * ``path_deviation_cm`` — largest distance of the root's floor projection from
   the path during walk and transition steps (departure and arrival clips have
   shapes of their own).
+* ``corridor_excess_cm`` — with a clearance field and the body radius the path was
+  planned for: per walk/transition frame, the root's distance from the path minus
+  the free margin at the nearest path point (its clearance minus the body radius),
+  the largest over the frames.  ≤ 0 means the body never left the corridor the
+  planner verified; ``corridor_margin_cm`` is the margin at that frame.
 """
 
 from __future__ import annotations
@@ -54,7 +59,7 @@ def _boundary_jumps(clip, boundaries):
 
 
 def measure(result, locoset, goal, scene=None, path=None, foot_joints=None,
-            floor_offsets=None) -> dict:
+            floor_offsets=None, clearance=None, body_radius=None) -> dict:
     clip = result.clip
     skel = clip.skeleton
     pos, _ = clip.fk()
@@ -92,6 +97,11 @@ def measure(result, locoset, goal, scene=None, path=None, foot_joints=None,
         for kind, _, a, b in result.segments:
             if kind in ("walk", "transition"):
                 walking[a:b + 1] = True
-        out["path_deviation_cm"] = (float(np.max(curve.project(xy[walking])[1])) * 100.0
-                                    if walking.any() else 0.0)
+        s, dev = curve.project(xy[walking]) if walking.any() else (np.zeros(0), np.zeros(0))
+        out["path_deviation_cm"] = float(np.max(dev)) * 100.0 if len(dev) else 0.0
+        if clearance is not None and body_radius is not None and len(dev):
+            margin = clearance(curve.point_at(s)) - body_radius
+            k = int(np.argmax(dev - margin))
+            out["corridor_excess_cm"] = float(dev[k] - margin[k]) * 100.0
+            out["corridor_margin_cm"] = float(margin[k]) * 100.0
     return out

@@ -74,6 +74,7 @@ LOOKAHEAD = 3                   # best steps re-scored with the step that could 
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
+CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
@@ -211,7 +212,7 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
     c, s = np.cos(h0), np.sin(h0)
     x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
     near = (curve.length - tab.reach - 0.5, curve.length)
-    s_a, _ = curve.project(np.stack([x0, y0], -1), near)
+    s_a, off = curve.project(np.stack([x0, y0], -1), near)
     dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
     err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
     rot, origin = np.exp(1j * h0), x0 + 1j * y0
@@ -219,6 +220,11 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
     dev = np.max(curve.project(zxy, near)[1], axis=-1)
     cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
             + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+    if clearance is not None:
+        # The walk and transition steps lead into the entry: it must lie in the corridor the
+        # planner verified (no farther from the path than the path's free margin there).
+        beyond = np.maximum(off - (clearance(curve.point_at(s_a)) - need), 0.0)
+        cost = cost + (beyond / CORRIDOR_SCALE) ** 2
     found = _best_per_piece(tab, cost, s_a > 0.05,
                             lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
                             clearance, "arrival",
@@ -255,7 +261,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     x, y, h = pose_compose((px, py, ph), (tx[None, :, cols], ty[None, :, cols], th[None, :, cols]))
     s_cur = np.asarray(s_cur, dtype=float)
     # A step travels less than a metre: search only the path ahead of the walker.
-    s_e, _ = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
+    s_e, off = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
     f_out = 1 - foot
     dist, tangent = _aim_error(curve, s_e, x, y, lat_off[f_out])
     err = wrap(h - yaw_off[f_out] - tangent)
@@ -264,6 +270,8 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
             + ((step_speed - np.asarray(speeds, dtype=float)[:, None, None]) / 0.08) ** 2)
     if clearance is not None:
+        beyond = np.maximum(off - (clearance(curve.point_at(s_e)) - need), 0.0)
+        cost = cost + (beyond / CORRIDOR_SCALE) ** 2
         mid = np.stack([0.5 * (x + px), 0.5 * (y + py)], -1)
         cost = cost + _clearance_penalty(clearance, np.stack([mid, np.stack([x, y], -1)], -2), need)
     cost = np.where(s_e > s_cur[:, None, None] + 0.02, cost, np.inf)
@@ -750,6 +758,39 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
+def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank_clearance):
+    """Try the best departure/arrival pairs (ranked with ``rank_clearance``, or by fit alone
+    when None): walk steps between them, then the transition.  Returns the best attempt
+    ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander)`` or None."""
+    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
+    arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
+    pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
+                    if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
+    best = None
+    for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
+        route = _route(curve, dep, s_dep, arr, s_arr, locoset)
+        steps, pose, foot = _follow(locoset, route, dep, dep.piece.lead_out, route.length, mean_step,
+                                    clearance, need)
+        trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
+                                 clearance, need)
+        miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
+        miss_h = abs(float(wrap(end[2] - arr.start[2])))
+        # Touchdowns that wander from the planned corridor disqualify the attempt.
+        downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
+        wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
+        score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
+        if best is None or score < best[0]:
+            best = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
+        if _attempt_good(best):
+            break
+    return best
+
+
+def _attempt_good(attempt) -> bool:
+    _, _, _, _, _, _, miss, miss_h, wander = attempt
+    return miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER
+
+
 def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
                body_radius: float = 0.0) -> LocomotionResult:
     """See the module contract.  ``clearance`` (optional) maps floor points (…, 2) to their
@@ -777,30 +818,17 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
-        deps = _departure_candidates(locoset, curve, start, 6, clearance, body_radius)
-        arrs = _arrival_candidates(locoset, curve, goal, 6, clearance, body_radius)
-        pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
-                        if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
-        best = None
-        for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
-            route = _route(curve, dep, s_dep, arr, s_arr, locoset)
-            steps, pose, foot = _follow(locoset, route, dep, dep.piece.lead_out, route.length, mean_step,
-                                        clearance, body_radius)
-            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                     clearance, body_radius)
-            miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
-            miss_h = abs(float(wrap(end[2] - arr.start[2])))
-            # Touchdowns that wander from the planned corridor disqualify the attempt.
-            downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
-            wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
-            score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
-            if best is None or score < best[0]:
-                best = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
-            if miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER:
-                break
+        best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance)
+        if clearance is not None and (best is None or not _attempt_good(best)):
+            # Near obstacles every departure or arrival may brush one; ranked by that alone the
+            # best may face away from the path and never recover.  Rank them by how they fit
+            # the path instead (walk steps still keep clear; the body is repaired afterwards).
+            fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None)
+            if fit is not None and (best is None or fit[0] < best[0]):
+                best = fit
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
-            good = miss <= 0.05 and miss_h <= math.radians(8.0) and best[8] <= MAX_WANDER
+            good = _attempt_good(best)
             if not good and locoset.short_range and length < 2.0:
                 sr, sr_pos, sr_head = _short_range(locoset, start, goal)
                 if best[8] > MAX_WANDER or \

@@ -133,13 +133,16 @@ def test_seeded_pairs_in_an_open_room(locoset):
 
 def _walk_through_gap(locoset, start, goal_xy):
     scene = scene_from_dict(narrow_passage_scene(gap=0.6))
-    radius = humanoid.body_radius(locoset.skeleton) + 0.03
+    body = humanoid.body_radius(locoset.skeleton)
+    radius = body + 0.03          # the planner's radius: the body's plus a 3 cm tracking margin
     grid = nav_grid_for_scene(scene, body_radius=radius)
     path = straighten_narrow_passages(grid, plan_path(grid, start[:2], goal_xy))
     assert path.ok, path.reason
     goal = (float(goal_xy[0]), float(goal_xy[1]), math.pi / 2)
     res = synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
-    m = measure(res, locoset, goal, scene=scene, path=path.points)
+    # The corridor: the root may leave the path by the path's clearance minus the body radius.
+    m = measure(res, locoset, goal, scene=scene, path=path.points, clearance=GridClearance(grid),
+                body_radius=body)
     xy, _ = res.clip.floor_trajectory()
     k = int(np.argmin(np.abs(xy[:, 1] - 3.0)))
     return m, xy[k]
@@ -153,11 +156,34 @@ def test_narrow_passage_is_walked_through_without_penetration(locoset):
     assert abs(crossing[0] - 6.3) < 0.3          # it really went through the gap
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (issue 6): approached obliquely, the walk into a "
-                   "0.6 m gap is straightened but still sways a hand about 1 cm into the wall")
 def test_narrow_passage_approached_obliquely(locoset):
     m, crossing = _walk_through_gap(locoset, (2.0, 1.0, math.pi / 2), np.array([4.5, 4.6]))
     assert m["clearance_m"] >= 0.0 and abs(crossing[0] - 6.3) < 0.3, m
+
+
+@pytest.mark.parametrize("start, goal_xy", [((6.3, 1.0, math.pi / 2), (4.8, 4.6)),
+                                            ((2.0, 1.0, math.pi / 2), (4.5, 4.6))])
+def test_walk_steps_stay_in_the_planned_corridor(locoset, start, goal_xy):
+    # Every walk and transition frame: root-to-path distance ≤ the path's free margin there
+    # (its clearance minus the 0.25 m body radius; about 3 cm in the 0.6 m gap).
+    m, _ = _walk_through_gap(locoset, start, np.array(goal_xy))
+    assert m["corridor_excess_cm"] <= 0.0, m
+
+
+def test_joins_are_no_rougher_than_the_inside_of_clips(locoset):
+    # At every clip boundary the change of root speed between frames and of any joint's
+    # angular velocity stays within the largest change inside the clips of the same motion.
+    rng = np.random.default_rng(11)
+    for _ in range(8):
+        a, b = rng.uniform(1.0, 9.0, 2), rng.uniform(1.0, 9.0, 2)
+        if np.linalg.norm(a - b) < 2.5:
+            b = a + (b - a) / max(np.linalg.norm(b - a), 1e-9) * 3.0
+        goal = (b[0], b[1], rng.uniform(-math.pi, math.pi))
+        res = synthesize(locoset, np.array([a, b]), (a[0], a[1], rng.uniform(-math.pi, math.pi)), goal)
+        m = measure(res, locoset, goal)
+        assert len(res.segments) >= 3
+        assert m["root_speed_jump"] <= m["root_speed_jump_inside"], m
+        assert m["angular_velocity_jump"] <= m["angular_velocity_jump_inside"], m
 
 
 def test_short_path_uses_short_range_stepping(locoset):

@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import nnls
 
-from .. import quat
+from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
@@ -75,6 +75,8 @@ MAX_WANDER = 0.6                # touchdowns farther than this from the path voi
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
 CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
+CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
+REPAIR_ROUNDS = 3               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
@@ -475,8 +477,10 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
         cand = np.clip(x + step, lo, hi)
         c_new = float(np.sum(residuals(cand[None]) ** 2))
         if c_new < cost:
+            # Converged when a step gains less than 0.1 % (the residuals are in mm and 0.1°).
+            done = np.max(np.abs(step)) < 1e-7 or cost - c_new < 1e-3 * cost
             x, cost, lam = cand, c_new, lam * 0.3
-            if np.max(np.abs(step)) < 1e-7:
+            if done:
                 break
         else:
             lam *= 10.0
@@ -698,26 +702,41 @@ def _smooth_joins(root, joins, lengths, fps):
         xy[i0:i1 + 1] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
 
 
-def _repair_clearance(clip: Clip, locoset, clearance, need_root: float, need_body: float,
-                      rounds: int = 3, smooth_s: float = 0.25) -> Clip:
-    """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
-    obstacle than allowed.
+def _limb_capsule_samples(locoset):
+    """Capsules of the swinging limbs (arms to the finger tips, knees to the toes):
+    ``(parent, child, radius)`` arrays, from the shared metrics' body capsules."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if not cache:
+        par, chi, rad = metrics.body_capsules(locoset.skeleton)
+        limb = np.isin(par, locoset.body_joints) | np.isin(chi, locoset.body_joints)
+        cache["v"] = (par[limb], chi[limb], rad[limb])
+    return cache["v"]
 
-    Per frame, the largest push (depth along the clearance gradient) over the root and
-    the sampled limb joints; pushes are smoothed over ``smooth_s`` (Gaussian) and fade
-    to zero at the first and last frames, which stay at the exact start and goal.
-    Feet are planted again afterwards by the caller.
+
+def _repair_clearance(clip: Clip, locoset, clearance, need_root: float, rounds: int = 3,
+                      smooth_s: float = 0.25) -> Clip:
+    """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
+    obstacle than allowed; returns ``clip`` itself when nothing does.
+
+    Checked: the root against ``need_root``, and the limb capsules (ends and middle)
+    against their radius plus ``CAPSULE_SLACK`` (the clearance grid's interpolation
+    error).  Per frame, the largest push (depth along the clearance gradient) is
+    smoothed over ``smooth_s`` (Gaussian) and fades to zero at the first and last
+    frames, which stay at the exact start and goal.  Feet are planted again
+    afterwards by the caller.
     """
     from scipy.ndimage import gaussian_filter1d
-    joints = locoset.body_joints
+    par, chi, rad = _limb_capsule_samples(locoset)
+    need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
     T = clip.n_frames
     window = np.sin(np.linspace(0.0, np.pi, T)) ** 0.5 if T > 2 else np.zeros(T)
     for _ in range(rounds):
         pos, _ = clip.fk()
-        pts = np.concatenate([clip.root_translation[:, None, :2], pos[:, joints, :2]], 1)   # (T, K, 2)
-        need = np.concatenate([[need_root], np.full(len(joints), need_body)])
+        ends = pos[:, :, :2]
+        pts = np.concatenate([clip.root_translation[:, None, :2], ends[:, par], ends[:, chi],
+                              0.5 * (ends[:, par] + ends[:, chi])], 1)                 # (T, K, 2)
         depth = np.maximum(need[None] - clearance(pts), 0.0)                              # (T, K)
-        if depth.max() < 1e-3:
+        if depth.max() < 2e-3:
             break
         push = depth[..., None] * clearance.gradient(pts)                                 # (T, K, 2)
         k = np.argmax(depth, axis=1)
@@ -739,9 +758,13 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
     clip, contacts, segments = _join(placed_list, locoset.fps)
     if land if land is not None else mode == "regular":
         clip = _land_on_goal(clip, segments, goal)
-    if clearance is not None:
-        clip = _repair_clearance(clip, locoset, clearance, need, BODY_POINT_CLEARANCE)
     clip = plant_feet(clip, locoset.legs, contacts)
+    # Planting moves the legs: check again after it, and plant again after a push.
+    for _ in range(REPAIR_ROUNDS if clearance is not None else 0):
+        pushed = _repair_clearance(clip, locoset, clearance, need)
+        if pushed is clip:
+            break
+        clip = plant_feet(pushed, locoset.legs, contacts)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
     dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0

@@ -87,7 +87,8 @@ class Canvas:
             for p in a + np.linspace(0, 1, n)[:, None] * (b - a):
                 x0, x1 = int(max(p[0] - r, 0)), int(min(p[0] + r, w - 1))
                 y0, y1 = int(max(p[1] - r, 0)), int(min(p[1] + r, h - 1))
-                self.img[y0:y1 + 1, x0:x1 + 1] = colour
+                if x0 <= x1 and y0 <= y1:          # off-canvas points draw nothing
+                    self.img[y0:y1 + 1, x0:x1 + 1] = colour
 
     def write_png(self, path):
         h, w = self.img.shape[:2]
@@ -131,6 +132,8 @@ def main(argv=None):
     ap.add_argument("--pairs", type=int, default=100, help="the bench's --pairs (with --bench-pair)")
     ap.add_argument("--every", type=int, default=6, help="draw the skeleton every N frames")
     ap.add_argument("--px-per-m", type=float, default=120.0)
+    ap.add_argument("--window", type=float, nargs=4, metavar=("X0", "Y0", "X1", "Y1"),
+                    help="draw only this floor rectangle (default: the whole scene)")
     ap.add_argument("-o", "--output", default="trail.png")
     args = ap.parse_args(argv)
 
@@ -157,9 +160,14 @@ def main(argv=None):
     par, chi, rad = metrics.body_capsules(skel)
 
     lo, hi = scene.bounds_xy()
+    if args.window:
+        lo, hi = np.array(args.window[:2]), np.array(args.window[2:])
     canvas = Canvas(np.asarray(lo) - 0.3, np.asarray(hi) + 0.3, args.px_per_m)
     canvas.mask(lambda p: clearance(p) < RADIUS, (225, 225, 225))
-    canvas.triangles(scene.walk_obstacles_2d(), (90, 90, 90))
+    footprint = scene.walk_obstacles_2d()
+    canvas.triangles(footprint, (90, 90, 90))
+    for tri in footprint:                       # walls project to zero-area triangles: draw edges
+        canvas.polyline(np.vstack([tri, tri[:1]]), (90, 90, 90), 2)
     canvas.polyline(np.asarray(path)[:, :2], (40, 90, 230), 3)
     canvas.polyline(pos[:, 0, :2], (0, 0, 0), 1)
     frame_kind = {}

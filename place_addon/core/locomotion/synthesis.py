@@ -26,20 +26,29 @@ Stages, each written below as one function:
    split at the other foot's touchdown) are chosen one at a time along a route
    that follows the path and turns into the arrival's entry: each touchdown
    aims at the path plus the gait's sway and yaw at that foot, keeps the
-   speed steady, keeps the root and the swinging limbs clear, and the best
-   few are scored again with the step that could follow.
+   speed steady, keeps the root and the swinging limbs clear and inside the
+   corridor (no farther from the path than the path's clearance minus the
+   body radius), and the best few are scored again with the step that could
+   follow.  Only the path just ahead is searched, so a step costs the same on
+   any path length.
 4. **Transition** — one or more steps whose shape is found by inverse
    blending: per leg, a blend of the two walk steps bracketing a turn value,
    with a shared stride scale and bend, solved by damped Gauss-Newton so the
    last step lands on the arrival's entry pose with the right foot.
 5. **Assembly** — pieces are joined at touchdowns (the next piece's root on
-   the previous one's; the pose difference decays over ``JOIN_BLEND_S``); a
-   small remaining arrival error is spread over the arrival; the body is
-   pushed sideways, smoothly, where it comes too close to an obstacle; then
-   :func:`~.footfix.plant_feet` restores every contact by leg IK.
+   the previous one's; the pose difference decays over ``JOIN_BLEND_S``, the
+   root's floor velocity is blended over ``JOIN_SPEED_S`` either side so the
+   speed does not jump); a small remaining arrival error is spread over the
+   arrival; :func:`~.footfix.plant_feet` restores every contact by leg IK;
+   then, up to ``REPAIR_ROUNDS`` times, where the root or a limb capsule comes
+   closer to an obstacle than allowed the body is pushed sideways, smoothly,
+   and the feet are planted again.
 
 Attempts (departure/arrival pairs) whose touchdowns wander more than
 ``MAX_WANDER`` from the path are voided; at most ``MAX_ATTEMPTS`` are tried.
+When none succeeds with departures and arrivals ranked with their clearance,
+pairs ranked by their fit to the path alone are tried too (near obstacles the
+clearance-ranked ones may face away from the path).
 
 Errors: :class:`LocomotionError` with one message saying what is wrong
 (no path, a path not joining start and goal, non-finite poses); a library

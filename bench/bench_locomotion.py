@@ -94,7 +94,8 @@ def quality(locoset, n_pairs, seed=0):
             dt = (time.perf_counter() - t) * 1e3
             m = measure(res, locoset, goal, scene=scene, path=path.points, clearance=clearance,
                         body_radius=radius)
-            m.update(room=name, ms=dt, length=path.length, warnings=len(res.warnings))
+            m.update(room=name, ms=dt, length=path.length, warnings=len(res.warnings),
+                     warning_text="; ".join(res.warnings), pair=len(rows))
             rows.append(m)
     return rows
 
@@ -116,6 +117,10 @@ def report(rows, label):
     out = [r["corridor_excess_cm"] for r in rows if "corridor_excess_cm" in r]
     print(f"  pairs leaving the corridor: {sum(e > 0 for e in out)} of {len(out)}")
     print(f"  pairs with warnings: {sum(r['warnings'] > 0 for r in rows)}")
+    worst = max(rows, key=lambda r: r["arrival_cm"])
+    print(f"  largest arrival error: pair {worst['pair']} ({worst['room']}, {worst['mode']}, "
+          f"{worst['length']:.2f} m path): {worst['arrival_cm']:.1f} cm; {worst['warning_text'] or 'no warning'}"
+          f"  (tools/render_trail.py --bench-pair {worst['pair']} --pairs N draws it)")
 
 
 def timing(locoset, repeats=7):

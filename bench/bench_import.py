@@ -2,8 +2,9 @@
 
 Run: ``python bench/bench_import.py [--repeat 5]`` from the repository.  Reads
 ``../shared/mocap/cmu`` (never copied into the project).  Timings are medians
-of repeated runs in this process; skate and mismatch are recomputed from the
-clips' FK with ``place_addon.core.analysis``.
+of repeated runs in this process; contacts, skate and lowest foot are measured from the
+clips' FK with ``library_quality.measure_clip`` as for the built-in library, the cyclic
+mismatch with ``analysis.cyclic_mismatch``.
 """
 
 import argparse
@@ -17,7 +18,7 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from place_addon.core import analysis  # noqa: E402
+from place_addon.core import analysis, library_quality  # noqa: E402
 from place_addon.core.importer import import_bvh_folder  # noqa: E402
 from place_addon.core.library import load_library  # noqa: E402
 
@@ -51,30 +52,40 @@ def main(argv=None) -> int:
     for t in result.takes:
         print("\n".join(t.lines()))
     print()
+    # The built-in library's measurement (library_quality.measure_clip, as bench/library_quality.py
+    # prints it), with this library's roles and standing heights as the feet and floor offsets.
     r = lib.provenance["roles"]
-    feet = lib.skeleton.indices([r["left_ankle"], r["left_toe"], r["right_ankle"], r["right_toe"]])
+    feet = (r["left_ankle"], r["right_ankle"], r["left_toe"], r["right_toe"])
+    offsets = [lib.provenance["foot_floor_offsets"][n] for n in feet]
     body = np.flatnonzero(~lib.skeleton.end_sites)
     per_cat: dict = {}
     print(f"{'clip':28s} {'category':11s} {'frames':>6s} {'contacts':>8s} {'skate med':>9s} "
-          f"{'max':>6s} {'mismatch':>8s}")
+          f"{'max':>6s} {'lowest':>7s} {'mismatch raw → looped':>22s}")
     for c in lib.clips:
-        pos, _ = c.clip.fk()
-        p = pos[:, feet]
-        con = analysis.foot_contacts(p, c.clip.fps, analysis.standing_heights(p, c.clip.fps))
-        sk = analysis.foot_skate(p, con) * 100
-        per_cat.setdefault(c.category, []).extend(sk.tolist())
-        xy, h = c.clip.floor_trajectory()
-        mm = (f"{analysis.cyclic_mismatch(pos[:, body], xy, h) * 100:6.1f}cm"
-              if c.category == "walk_cycle" else "")
+        m = library_quality.measure_clip(c.clip, feet=feet, floor_offsets=offsets,
+                                         wrists=(r["left_wrist"], r["right_wrist"]))
+        sk = m["skate"] * 100
+        cat = per_cat.setdefault(c.category, {"skate": [], "lowest": [], "aa": []})
+        cat["skate"].extend(sk.tolist())
+        cat["lowest"].append(m["lowest"] * 100)
+        cat["aa"].append(float(m["max_angular_acceleration"].max()))
+        mm = ""
+        if c.category == "walk_cycle":
+            pos, _ = c.clip.fk()
+            xy, h = c.clip.floor_trajectory()
+            mm = (f"{c.meta['cyclic_mismatch_m'] * 100:8.1f} → "
+                  f"{analysis.cyclic_mismatch(pos[:, body], xy, h) * 100:.1f} cm")
         print(f"{c.name:28s} {c.category:11s} {c.clip.n_frames:6d} {len(sk):8d} "
-              f"{np.median(sk):7.2f}cm {sk.max():5.2f}  {mm}")
-    allsk = np.concatenate([np.array(v) for v in per_cat.values()])
+              f"{np.median(sk):7.2f}cm {sk.max():5.2f} {m['lowest'] * 100:6.2f}  {mm}")
     print()
+    allsk = np.concatenate([np.array(v["skate"]) for v in per_cat.values()])
     for k, v in sorted(per_cat.items()):
-        v = np.array(v)
-        print(f"skate per contact {k:12s}: n={v.size:3d} median {np.median(v):.2f} cm, max {v.max():.2f} cm")
-    print(f"skate per contact, all clips : n={allsk.size} median {np.median(allsk):.2f} cm, "
-          f"p90 {np.percentile(allsk, 90):.2f} cm, max {allsk.max():.2f} cm")
+        sk = np.array(v["skate"])
+        print(f"{k:12s}: {sk.size:3d} contacts, skate median {np.median(sk):.2f} cm, max {sk.max():.2f} cm; "
+              f"lowest foot {min(v['lowest']):+.2f} cm; max angular acceleration {max(v['aa']):.0f} rad/s2")
+    print(f"all clips   : {allsk.size} contacts, skate median {np.median(allsk):.2f} cm, "
+          f"p90 {np.percentile(allsk, 90):.2f} cm, max {allsk.max():.2f} cm "
+          f"(built-in bound: 0.5 cm per contact; feet ≥ -1 cm)")
     return 0
 
 

@@ -15,7 +15,7 @@ import os
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
-from bpy_extras.io_utils import ImportHelper
+from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..core.bvh import BVHError, read_bvh
 from . import planning
@@ -25,7 +25,7 @@ from .properties import ROLE_ITEMS
 
 __all__ = ["PLACE_OT_import_bvh_demonstrator", "PLACE_OT_add_demonstrator",
            "PLACE_OT_find_placement", "PLACE_OT_plan_and_bake", "PLACE_OT_clear",
-           "PLACE_OT_set_role", "PLACE_OT_import_scene_json", "classes", "register", "unregister"]
+           "PLACE_OT_set_role", "PLACE_OT_import_scene_json", "PLACE_OT_import_library_from_actions", "classes", "register", "unregister"]
 
 
 class _Progress:
@@ -244,13 +244,60 @@ class PLACE_OT_import_scene_json(bpy.types.Operator, ImportHelper):
         return {'FINISHED'}
 
 
+class PLACE_OT_import_library_from_actions(bpy.types.Operator, ExportHelper):
+    """Turn the active armature's Actions into a PLACE motion library file (departures, arrivals, walk cycles, idle, short-range stepping)"""
+
+    bl_idname = "place.import_library_from_actions"
+    bl_label = "PLACE: Import Motion Library from Actions"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filename_ext = ".npz"
+    filter_glob: StringProperty(default="*.npz", options={'HIDDEN'})
+    source: EnumProperty(
+        name="Actions", default='ALL',
+        items=[('ALL', "All", "Every Action in the file that animates the armature's bones"),
+               ('ACTIVE', "Active", "The armature's active Action only")])
+
+    @classmethod
+    def poll(cls, context):
+        return context.active_object is not None and context.active_object.type == 'ARMATURE'
+
+    def execute(self, context):
+        from ..core.importer import MotionImportError
+        from ..core.library import LibraryError
+        from .library_import import armature_actions, import_actions
+        obj = context.active_object
+        if self.source == 'ACTIVE':
+            active = obj.animation_data.action if obj.animation_data else None
+            actions = [active] if active is not None else []
+        else:
+            actions = armature_actions(obj)
+        lines = []
+        try:
+            result = import_actions(obj, actions, out_path=self.filepath, report=lines.append,
+                                    scene=context.scene)
+        except (MotionImportError, LibraryError, OSError) as exc:
+            for line in lines:
+                print(line)
+            self.report({'ERROR'}, f"{obj.name}: {exc}; no library written")
+            return {'CANCELLED'}
+        for line in lines:              # the per-take report, in the console / Info editor
+            print(line)
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(result.counts().items()))
+        self.report({'INFO'}, f"{os.path.basename(result.written)}: {counts} from "
+                              f"{len(actions)} action(s)" + (f"; {len(result.errors)} problem(s), see "
+                                                             "the console" if result.errors else ""))
+        return {'FINISHED'}
+
+
 def _menu_import(self, context):
     self.layout.operator(PLACE_OT_import_bvh_demonstrator.bl_idname, text="PLACE Demonstrator (.bvh)")
     self.layout.operator(PLACE_OT_import_scene_json.bl_idname, text="PLACE Scene (.json)")
 
 
 classes = (PLACE_OT_import_bvh_demonstrator, PLACE_OT_add_demonstrator, PLACE_OT_find_placement,
-           PLACE_OT_plan_and_bake, PLACE_OT_clear, PLACE_OT_set_role, PLACE_OT_import_scene_json)
+           PLACE_OT_plan_and_bake, PLACE_OT_clear, PLACE_OT_set_role, PLACE_OT_import_scene_json,
+           PLACE_OT_import_library_from_actions)
 
 
 def register():

@@ -38,15 +38,29 @@ Pipeline per take (every threshold is a module constant below):
    consecutive bones of the leg chain; the hands are the most lateral leaves,
    the wrist the joint where the fingers branch; the head the highest other
    leaf.  Left is the skeleton's ``lateral_axis()`` side.
-2. **Resample** to ``fps`` (default :data:`DEFAULT_FPS`), then **floor**: the
-   take's lowest foot point (the ``FLOOR_PERCENTILE`` percentile of the
-   per-frame minimum over ankles, toes and toe tips, so a glitch frame does
-   not decide it) is moved to z = 0 by shifting the root; the shift is
-   recorded (``floor_offset_m``).
+2. **Resample** to ``fps`` (default :data:`DEFAULT_FPS`), then **floor**:
+   where each foot point (ankles, toes, toe tips) stands is
+   ``analysis.standing_heights``; when the lowest of these is 0 to
+   ``FLOOR_TRUST_MAX`` above the file's z = 0, the recording's floor is kept
+   (takes of one session then share it), otherwise that lowest standing point
+   is moved to z = 0 by shifting the root.  The shift is recorded
+   (``floor_offset_m``).  Not the lowest point ever: toe tips dip through the
+   floor in some frames, and that made two takes of one session disagree by
+   3.5 cm.
 3. **Contacts**: ``analysis.foot_contacts`` on ankles and toes with floor
    offsets from ``analysis.standing_heights`` (CONTACT_HEIGHT = 6 cm above
    the joint's standing height, CONTACT_SPEED = 0.25 m/s); a foot is in
-   contact when its ankle or its toe is.
+   contact when its ankle or its toe is.  Segmentation (steps 4–6) reads the
+   recorded motion with these contacts.
+3b. **Foot clean-up** (the clips are cut from its result): every contact of
+   a foot is planted where it is in the middle of the contact, with
+   :func:`locomotion.footfix.plant_feet` (analytical two-bone leg IK, foot
+   orientation held, corrections faded over ``FOOT_BLEND_S``); where a planted
+   leg cannot reach its footprint the root is lowered just enough (smoothly);
+   a foot point that dips more than ``FOOT_BELOW_TOL`` below where it stands
+   is lifted.  Contacts are then detected on the cleaned motion and planted
+   again until no new ones appear (at most ``FOOT_CLEAN_PASSES``).  The take
+   report prints skate before and after.
 4. **Plants and steps**: a foot's contact runs whose toe positions differ by
    less than ``PLANT_MERGE_DIST`` (and yaw by less than ``PLANT_MERGE_YAW``)
    are one plant (the foot was lifted and put back).  A step is a move from
@@ -65,8 +79,13 @@ Pipeline per take (every threshold is a module constant below):
    * arrival: from a steady strike ``ARRIVAL_STEPS`` steps before the walk
      ends to ``REST_TAIL_S`` into the rest;
    * walk cycles: a strike to the same foot's next strike over two steady
-     steps, kept when the cyclic mismatch (``analysis.cyclic_mismatch``) is
-     at most ``CYCLE_MISMATCH_MAX``;
+     steps, kept when the cyclic mismatch (``analysis.cyclic_mismatch`` of
+     the recorded motion) is at most ``CYCLE_MISMATCH_MAX``; a kept cycle is
+     then looped: its last pose's difference from the first (local
+     rotations, root tilt and height) is spread linearly over the cycle and
+     the feet are put back on their footprints; the looped version is kept
+     when it loops better (``looped``, ``unlooped_mismatch_m`` and
+     ``loop_residual_m`` in its meta);
    * short-range: a bout between two rests with 2–4 steps and no steady walk;
    * idle: a rest of at least ``IDLE_MIN_S``.
 
@@ -98,10 +117,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import analysis
+from . import analysis, quat
 from .bvh import BVHError, load_bvh
 from .clip import Clip, ClipError
+from .ik import solve_two_bone_fk
 from .library import LibraryClip, LibraryError, MotionLibrary, save_library
+from .locomotion.footfix import contact_targets, plant_feet
 from .skeleton import Skeleton
 
 __all__ = [
@@ -112,7 +133,11 @@ __all__ = [
 
 #: The built-in library is authored at 30 fps; imported clips match it by default.
 DEFAULT_FPS = 30.0
-FLOOR_PERCENTILE = 0.5        # % of frames allowed below the floor estimate (mocap glitches)
+FLOOR_TRUST_MAX = 0.05        # m: a recording whose feet stand this close above z = 0 keeps its floor
+FOOT_BLEND_S = 0.2            # s over which foot corrections fade in and out (0.1 s doubles leg accelerations)
+FOOT_REACH = 0.995            # fraction of the leg's length the clean-up lets it stretch to
+FOOT_CLEAN_PASSES = 3         # plant → re-detect contacts → plant again, at most this often
+FOOT_BELOW_TOL = 0.005        # m a foot point may dip below where it stands before it is lifted
 PLANT_MERGE_DIST = 0.08       # m: a foot put back within this distance did not step
 PLANT_MERGE_YAW = np.radians(25.0)
 PLANT_GAP_S = 0.25            # s: a shorter lapse of contact with the ankle kept low is a slide
@@ -392,7 +417,10 @@ class Segment:
         if "turn_rad" in m:
             extra.append(f"turn {np.degrees(m['turn_rad']):+.0f}°")
         if "cyclic_mismatch_m" in m:
-            extra.append(f"mismatch {m['cyclic_mismatch_m'] * 100:.1f} cm")
+            extra.append(f"mismatch {m['cyclic_mismatch_m'] * 100:.1f} cm"
+                         + (f" → {m['loop_residual_m'] * 100:.1f} cm "
+                            + ("looped" if m.get("looped") else "after the foot clean-up (looping did not help)")
+                            if "loop_residual_m" in m else ""))
         if "stroke_source_frame" in m:
             extra.append(f"stroke at source frame {m['stroke_source_frame']} ({m['stroke_method']}, "
                          f"{m['hand']} hand)")
@@ -413,6 +441,7 @@ class TakeReport:
     label: str = ""                 # action cluster, "" for locomotion
     roles: dict = field(default_factory=dict)
     floor_offset_m: float = 0.0
+    foot_heights_m: list = field(default_factory=list)   # standing heights [l ankle, l toe, r ankle, r toe]
     segments: list = field(default_factory=list)
     rejected: list = field(default_factory=list)
     notes: list = field(default_factory=list)
@@ -436,8 +465,9 @@ class TakeReport:
             r = self.roles
             out.append("  roles: " + ", ".join(f"{k}={v}" for k, v in r.items()))
         if self.status == "ok" or self.segments:
-            out.append(f"  floor: lowest foot point moved to z = 0 (root shifted by "
-                       f"{-self.floor_offset_m * 100:+.1f} cm)")
+            out.append("  floor: the recording's own z = 0 (the feet stand on it)" if self.floor_offset_m == 0
+                       else f"  floor: moved to where the lowest foot point stands (root shifted by "
+                            f"{-self.floor_offset_m * 100:+.1f} cm)")
         out += [f"  note: {n}" for n in self.notes]
         counts = self.counts()
         if counts:
@@ -453,7 +483,8 @@ class TakeReport:
         return {"name": self.name, "source": self.source, "status": self.status,
                 "source_frames": self.source_frames, "source_fps": self.source_fps,
                 "frames": self.frames, "fps": self.fps, "label": self.label, "roles": self.roles,
-                "floor_offset_m": self.floor_offset_m, "error": self.error,
+                "floor_offset_m": self.floor_offset_m, "foot_heights_m": self.foot_heights_m,
+                "error": self.error,
                 "segments": [{"category": s.category, "name": s.name,
                               "source_frames": list(s.source_frames)} for s in self.segments],
                 "rejected": list(self.rejected), "notes": list(self.notes)}
@@ -520,6 +551,13 @@ class _Take:
     heading: np.ndarray
     speed: np.ndarray
     phase: np.ndarray
+    floor_heights: np.ndarray = None  # (6,) heights below which the clean-up lifts a foot point
+    # Segmentation reads the recorded motion above; clips are cut from the cleaned one.
+    clean_clip: Clip = None
+    clean_contacts: np.ndarray = None        # (T, 2) per foot, of the cleaned motion
+    clean_joint_contacts: np.ndarray = None  # (T, 4)
+    raw_skate: np.ndarray = None    # foot skate per contact (m) before the clean-up
+    clean_skate: np.ndarray = None  # and after it
     steps: list = field(default_factory=list)
     rests: list = field(default_factory=list)   # [(a, b)] half-open
 
@@ -532,28 +570,133 @@ def _foot_index(roles: BodyRoles):
     return [roles.left_ankle, roles.left_toe, roles.right_ankle, roles.right_toe]
 
 
+def _legs(skeleton: Skeleton, roles: BodyRoles) -> list:
+    """(hip, knee, ankle) joint names per foot [left, right]: the ankle's two parents, which
+    are the ends of the leg's two longest bones (see :func:`find_roles`)."""
+    out = []
+    for ankle in (roles.left_ankle, roles.right_ankle):
+        knee = int(skeleton.parents[ankle])
+        out.append((skeleton.names[int(skeleton.parents[knee])], skeleton.names[knee],
+                    skeleton.names[ankle]))
+    return out
+
+
+def _smooth_bump(x: np.ndarray, frames: int) -> np.ndarray:
+    """A smooth curve at or above ``x`` (T,) ≥ 0: a moving maximum, then a moving average of
+    the same width, so a correction ramps in and out over ``frames`` instead of popping."""
+    from scipy.ndimage import maximum_filter1d, uniform_filter1d
+    size = 2 * int(frames) + 1
+    return uniform_filter1d(maximum_filter1d(x, size, mode="nearest"), size, mode="nearest")
+
+
+def _lower_root_for_reach(clip: Clip, legs: list, pos: np.ndarray, rot: np.ndarray,
+                          mask: np.ndarray, anchors=None) -> Clip:
+    """Lower the root where a planted ankle's anchor is out of the leg's reach (mocap legs
+    stretch a little; the skeleton's cannot), smoothly over ``FOOT_BLEND_S``."""
+    sk, fps = clip.skeleton, clip.fps
+    need = np.zeros(clip.n_frames)
+    for f, (hip, knee, ankle) in enumerate(legs):
+        h, k, a = sk.index(hip), sk.index(knee), sk.index(ankle)
+        reach = FOOT_REACH * (np.linalg.norm(sk.offsets[k]) + np.linalg.norm(sk.offsets[a]))
+        targets, _, w = contact_targets(pos[:, a], rot[:, a], mask[:, f], fps, FOOT_BLEND_S,
+                                        None if anchors is None else (anchors[0][:, a], anchors[1][:, a]))
+        goal = pos[:, a] + w[:, None] * (targets - pos[:, a])
+        v = pos[:, h] - goal
+        flat = np.minimum(np.linalg.norm(v[:, :2], axis=1), reach)
+        # Hip height above the goal at which the leg just reaches it.
+        need = np.maximum(need, v[:, 2] - np.sqrt(reach * reach - flat * flat))
+    drop = _smooth_bump(np.maximum(need, 0.0), int(round(FOOT_BLEND_S * fps)))
+    if not np.any(drop > 0):
+        return clip
+    root = clip.root_translation.copy()
+    root[:, 2] -= drop
+    return clip.replace(root_translation=root)
+
+
+def _lift_above_floor(clip: Clip, roles: BodyRoles, legs: list, floor_heights: np.ndarray) -> Clip:
+    """Raise a foot (by leg IK, foot orientation kept) on frames where one of its points
+    (ankle, toe, toe tip) is lower than its standing height ``floor_heights`` (6,)."""
+    pos, rot = clip.fk()
+    rots = clip.rotations
+    frames = int(round(FOOT_BLEND_S * clip.fps))
+    for f, points in enumerate(((roles.left_ankle, roles.left_toe, roles.left_toe_tip),
+                                (roles.right_ankle, roles.right_toe, roles.right_toe_tip))):
+        depth = np.max(floor_heights[3 * f:3 * f + 3][None] - pos[:, list(points), 2], axis=1)
+        lift = _smooth_bump(np.maximum(depth, 0.0), frames)
+        if not np.any(lift > 0):
+            continue
+        ankle = points[0]
+        targets = pos[:, ankle] + lift[:, None] * np.array([0.0, 0.0, 1.0])
+        rots = solve_two_bone_fk(clip.skeleton, rots, pos, rot, legs[f], targets)
+    return clip.replace(rotations=rots)
+
+
+def _clean_feet(clip: Clip, roles: BodyRoles, stand: np.ndarray, floor_heights: np.ndarray,
+                joint_contacts: np.ndarray = None, anchors=None):
+    """Foot-contact clean-up (contract step 3b): ``(clean clip, joint contacts (T, 4))``.
+
+    ``joint_contacts`` (T, 4), when given, are the contacts to plant, and ``anchors`` the
+    world FK whose planted feet to keep (a piece of a take already cleaned, then edited);
+    otherwise contacts are detected on ``clip`` and its own feet planted where they are.
+    """
+    fps = clip.fps
+    legs = _legs(clip.skeleton, roles)
+    fj = _foot_index(roles)
+    pos, rot = clip.fk()
+    jc = (analysis.foot_contacts(pos[:, fj], fps, stand) if joint_contacts is None
+          else np.asarray(joint_contacts, bool))
+    mask = np.stack([jc[:, 0] | jc[:, 1], jc[:, 2] | jc[:, 3]], axis=1)
+    for _ in range(FOOT_CLEAN_PASSES):
+        lowered = _lower_root_for_reach(clip, legs, pos, rot, mask, anchors)
+        clean = _lift_above_floor(plant_feet(lowered, legs, mask, FOOT_BLEND_S, anchors), roles,
+                                  legs, floor_heights)
+        cpos, _ = clean.fk()
+        jc = analysis.foot_contacts(cpos[:, fj], fps, stand)
+        found = np.stack([jc[:, 0] | jc[:, 1], jc[:, 2] | jc[:, 3]], axis=1)
+        if not np.any(found & ~mask):
+            break
+        # The clean motion shows contact on frames the plant ramped into: plant those too.
+        mask |= found
+    return clean, jc
+
+
 def _prepare(name: str, clip: Clip, roles: BodyRoles, fps: float) -> _Take:
     source_fps, source_frames = clip.fps, clip.n_frames
     if abs(clip.fps - fps) > 1e-9:
         clip = clip.resample(fps)
     pos, _ = clip.fk()
-    feet = sorted({roles.left_ankle, roles.left_toe, roles.left_toe_tip,
-                   roles.right_ankle, roles.right_toe, roles.right_toe_tip})
-    floor = float(np.percentile(pos[:, feet, 2].min(axis=1), FLOOR_PERCENTILE))
+    points = [roles.left_ankle, roles.left_toe, roles.left_toe_tip,
+              roles.right_ankle, roles.right_toe, roles.right_toe_tip]
+    # The floor: the recording's own when the feet stand on it, else where the lowest foot
+    # point stands (toe tips dip through the floor in some frames, so not the lowest ever).
+    floor = float(np.min(analysis.standing_heights(pos[:, points], fps)))
+    if 0.0 <= floor <= FLOOR_TRUST_MAX:
+        floor = 0.0
     root = clip.root_translation.copy()
     root[:, 2] -= floor
     clip = clip.replace(root_translation=root)
     pos = pos.copy()
     pos[..., 2] -= floor
+    # Where each foot point stands, the same on both sides (mirrored clips swap them), never
+    # below the floor: the clean-up lifts a foot that dips lower.
+    heights = analysis.standing_heights(pos[:, points], fps).reshape(2, 3).max(axis=0)
+    floor_heights = np.tile(np.maximum(heights - FOOT_BELOW_TOL, 0.0), 2)
     fj = _foot_index(roles)
     stand = analysis.standing_heights(pos[:, fj], fps)
     jc = analysis.foot_contacts(pos[:, fj], fps, stand)
     contacts = np.stack([jc[:, 0] | jc[:, 1], jc[:, 2] | jc[:, 3]], axis=1)
+    clean, clean_jc = _clean_feet(clip, roles, stand, floor_heights)
+    clean_pos, _ = clean.fk()
     xy, heading = clip.floor_trajectory()
     speed = analysis.root_speed(xy, fps, REST_SMOOTH_S)
     # Phase is filled in from the walks found by segmentation; NaN elsewhere.
     return _Take(name, clip, roles, source_fps, source_frames, floor, pos, contacts, jc, stand,
-                 xy, heading, speed, np.full(clip.n_frames, np.nan))
+                 xy, heading, speed, np.full(clip.n_frames, np.nan), floor_heights=floor_heights,
+                 clean_clip=clean, clean_joint_contacts=clean_jc,
+                 clean_contacts=np.stack([clean_jc[:, 0] | clean_jc[:, 1],
+                                          clean_jc[:, 2] | clean_jc[:, 3]], axis=1),
+                 raw_skate=analysis.foot_skate(pos[:, fj], jc),
+                 clean_skate=analysis.foot_skate(clean_pos[:, fj], clean_jc))
 
 
 def _plants_and_steps(t: _Take) -> list:
@@ -752,8 +895,15 @@ def _segment_locomotion(t: _Take, report: TakeReport) -> list:
                                                 "steady_speed_m_s": round(speed_steady, 4),
                                                 "cadence_steps_min": _cadence(steps[:n_dep], fps)}))
             else:
-                report.rejected.append(f"departure {t.src(a)}–{t.src(b)}: {n_dep} steps before "
-                                       f"steady walking (allowed {DEPARTURE_STEPS[0]}–{DEPARTURE_STEPS[1]})")
+                # Say what lies between the rest and the steady walk, so a user can judge the take.
+                between = steps[:n_dep]
+                hips = t.clip.root_translation[:, 2]
+                standing = float(np.median(hips[r0[0]:r0[1]]))
+                report.rejected.append(
+                    f"departure {t.src(a)}–{t.src(b)}: {n_dep} steps over {(b - lo) / fps:.1f} s before "
+                    f"steady walking (allowed {DEPARTURE_STEPS[0]}–{DEPARTURE_STEPS[1]}); on the way the "
+                    f"steps turn by up to {np.degrees(max(abs(x.turn) for x in between)):.0f}° and the "
+                    f"hips drop to {100 * hips[lo:b + 1].min() / standing:.0f}% of their standing height")
         # Arrival: steady strike ARRIVAL_STEPS before the walk ends → into the rest.
         after = steps[steps.index(walk[last]) + 1:]    # steps after the last steady one
         # Start at the strike that ends a steady step, early enough for ARRIVAL_STEPS[0] steps.
@@ -897,15 +1047,55 @@ def _unique(name: str, used: set) -> str:
     return name
 
 
+def _clip_mismatch(clip: Clip) -> float:
+    """:func:`analysis.cyclic_mismatch` of a clip over its rotating joints (m)."""
+    pos, _ = clip.fk()
+    xy, heading = clip.floor_trajectory()
+    return analysis.cyclic_mismatch(pos[:, ~clip.skeleton.end_sites], xy, heading)
+
+
+def _loop_fixed(t: _Take, a: int, b: int) -> Clip:
+    """Take frames a..b made to loop: the last pose's difference from the first (every local
+    rotation, the root's tilt and height — not its floor position or heading, which a cycle
+    changes) is spread linearly over the cycle, then the feet are planted again."""
+    piece = t.clean_clip[a:b + 1]
+    s = np.linspace(0.0, 1.0, piece.n_frames)[:, None]
+    rots = piece.rotations.copy()
+    delta = quat.mul(rots[0, 1:], quat.inv(rots[-1, 1:]))
+    rots[:, 1:] = quat.mul(quat.slerp(quat.identity(delta.shape[0])[None], delta[None], s), rots[:, 1:])
+    fwd = piece.skeleton.forward
+    yaw = quat.from_yaw(quat.yaw_of(rots[:, 0], fwd) - np.arctan2(fwd[1], fwd[0]))
+    tilt = quat.mul(quat.inv(yaw), rots[:, 0])
+    tilt = quat.mul(quat.slerp(quat.identity(), quat.mul(tilt[0], quat.inv(tilt[-1])), s[:, 0]), tilt)
+    rots[:, 0] = quat.mul(yaw, tilt)
+    root = piece.root_translation.copy()
+    root[:, 2] += s[:, 0] * (root[0, 2] - root[-1, 2])
+    fixed = piece.replace(root_translation=root, rotations=quat.make_continuous(rots, axis=0))
+    # Plant the take's contacts: the spread correction may move a planted foot fast enough
+    # that detecting contacts afresh would miss it.
+    return _clean_feet(fixed, t.roles, t.stand, t.floor_heights, t.clean_joint_contacts[a:b + 1],
+                       anchors=piece.fk())[0]
+
+
 def _emit(report: TakeReport, t: _Take, category: str, a: int, b: int, extra: dict,
           lib_clips: list, used: set, mirror_map, mirror_ok: bool, name_hint: str) -> None:
-    piece = _normalise(t.clip[a:b + 1])
+    piece = _normalise(t.clean_clip[a:b + 1])
+    if category == "walk_cycle":
+        # Keep the looped version where it loops better (a cycle already close to looping can
+        # lose more to its feet being put back than the spreading gains).
+        looped = _normalise(_loop_fixed(t, a, b))
+        unlooped = _clip_mismatch(piece)
+        extra = dict(extra, looped=bool(_clip_mismatch(looped) < unlooped),
+                     unlooped_mismatch_m=round(unlooped, 5))
+        piece = looped if extra["looped"] else piece
     name = _unique(f"{t.name}_{name_hint}", used)
     meta = {"source": t.name, "source_frames": [t.src(a), t.src(b)], "source_fps": t.source_fps,
             "take_frames": [a, b], "floor_offset_m": round(t.floor_offset, 5), "mirrored": False}
     meta.update(_clip_stats(t, a, b))
     meta.update(extra)
-    ann, arm_meta = _annotate(piece, t.roles, t.contacts[a:b + 1], t.phase[a:b + 1])
+    if category == "walk_cycle":
+        meta["loop_residual_m"] = round(_clip_mismatch(piece), 5)
+    ann, arm_meta = _annotate(piece, t.roles, t.clean_contacts[a:b + 1], t.phase[a:b + 1])
     meta.update(arm_meta)
     lib_clips.append(LibraryClip(name, category, piece, ann, meta))
     report.segments.append(Segment(category, name, (a, b), (t.src(a), t.src(b)),
@@ -915,7 +1105,7 @@ def _emit(report: TakeReport, t: _Take, category: str, a: int, b: int, extra: di
     mirror = _normalise(piece.mirrored(mirror_map))
     # Joint names keep their side: the mirrored left foot moves as the right one
     # did, so contacts swap columns and the phase moves by half a cycle.
-    mann, marm = _annotate(mirror, t.roles, t.contacts[a:b + 1, ::-1],
+    mann, marm = _annotate(mirror, t.roles, t.clean_contacts[a:b + 1, ::-1],
                            np.mod(t.phase[a:b + 1] + 0.5, 1.0))
     mmeta = dict(meta, mirrored=True, mirror_of=name, **marm)
     for key in ("turn_rad", "relative_heading_rad", "travel_direction_rad"):
@@ -938,6 +1128,11 @@ def _process_take(name: str, clip: Clip, label: str, fps: float, lib_skeleton: S
         return rep
     t = _prepare(name, clip, roles, fps)
     rep.frames, rep.fps, rep.floor_offset_m = t.clip.n_frames, t.clip.fps, round(t.floor_offset, 5)
+    rep.foot_heights_m = [round(float(h), 5) for h in t.stand]
+    if t.raw_skate.size and t.clean_skate.size:
+        rep.notes.append(f"foot clean-up: skate per contact median {np.median(t.raw_skate) * 100:.2f} → "
+                         f"{np.median(t.clean_skate) * 100:.2f} cm, max {t.raw_skate.max() * 100:.2f} → "
+                         f"{t.clean_skate.max() * 100:.2f} cm ({t.clean_skate.size} contacts)")
     motion = float(np.max(np.ptp(t.positions, axis=0)))
     if motion < STATIC_MOTION:
         rep.status, rep.error = "rejected", (f"no usable motion: a static pose (no joint moves more "
@@ -1077,7 +1272,7 @@ def build_library_from_clips(named_clips, action_labels=None, fps=None, report=N
         result.seconds = time.perf_counter() - started
         raise MotionImportError("strict import: " + "; ".join(f"{t.name}: {t.error}" for t in bad), result)
     floor_offsets = {skeleton.names[j]: round(float(h), 5)
-                     for j, h in zip(_foot_index(roles), _stand_of(lib_clips, roles))}
+                     for j, h in zip(_foot_index(roles), _stand_of(result.takes))}
     prov = {"importer": "place_addon.core.importer", "fps": fps, "roles": roles.names(skeleton),
             "role_methods": roles.methods, "foot_floor_offsets": floor_offsets,
             "takes": [t.to_json() for t in result.takes],
@@ -1091,14 +1286,10 @@ def build_library_from_clips(named_clips, action_labels=None, fps=None, report=N
     return result
 
 
-def _stand_of(lib_clips, roles) -> np.ndarray:
-    """Median standing heights of the foot joints over the locomotion clips (provenance)."""
-    vals = []
-    for c in lib_clips:
-        if c.category.startswith("action:") or c.meta.get("mirrored"):
-            continue
-        pos, _ = c.clip.fk()
-        vals.append(analysis.standing_heights(pos[:, _foot_index(roles)], c.clip.fps))
+def _stand_of(takes) -> np.ndarray:
+    """Median standing heights of the foot joints over the locomotion takes used (provenance;
+    contacts and the foot clean-up of each take use that take's own)."""
+    vals = [t.foot_heights_m for t in takes if t.status == "ok" and not t.label and t.foot_heights_m]
     return np.median(vals, axis=0) if vals else np.full(4, np.nan)
 
 

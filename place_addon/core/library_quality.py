@@ -62,7 +62,8 @@ def measure_clip(clip, feet=FEET, floor_offsets=None, wrists=WRISTS, floor_z: fl
     skate = analysis.foot_skate(pos[:, fj], contacts)
     lowest = float(np.min(pos[:, fj, 2] - floor_z - floor_offsets[None]))
     touchdowns = sorted((a, k) for k in (0, 1) for a, _ in analysis.contact_runs(contacts[:, k]) if a > 0)
-    alternate = [b[0] - a[0] for a, b in zip(touchdowns, touchdowns[1:]) if a[1] != b[1]]
+    # Both feet touching down on one frame is not a step (a real shuffle can do that).
+    alternate = [b[0] - a[0] for a, b in zip(touchdowns, touchdowns[1:]) if a[1] != b[1] and b[0] > a[0]]
     cadence = 60.0 * clip.fps / float(np.median(alternate)) if alternate else float("nan")
     xy, _ = clip.floor_trajectory()
     speed = float(np.linalg.norm(xy[-1] - xy[0]) / clip.duration) if clip.n_frames > 1 else 0.0

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from place_addon.core import analysis, quat
+from place_addon.core import analysis, library_quality, quat
 from place_addon.core.bvh import load_bvh, write_bvh
 from place_addon.core.clip import Clip
 from place_addon.core.importer import (CYCLE_MISMATCH_MAX, MotionImportError, build_library_from_clips,
@@ -25,10 +25,13 @@ from place_addon.core.skeleton import Skeleton
 RNG = np.random.default_rng(131)
 LOCOMOTION = ("departure", "arrival", "walk_cycle", "short_range", "idle")
 
-# Bounds for imported (uncleaned) motion capture; the built-in library's are tighter.
-SKATE_MEDIAN_MAX = 0.02     # m per contact, median over all contacts of all clips
-SKATE_MAX = 0.06            # m, any single contact
-BELOW_FLOOR_MAX = 0.01      # m a foot point may go below z = 0
+# The built-in library's bounds (tests/core/test_builtin_library.py), measured the same way.
+SKATE_MAX = 0.005           # m, any single contact of any clip
+BELOW_FLOOR_MAX = 0.01      # m a foot joint may go below where it stands, or a toe tip below z = 0
+# m mean joint distance between a looped cycle's first and last pose: what is left after the
+# feet are put back on their recorded footprints (two strides of a take are never exactly equal).
+LOOP_RESIDUAL_MAX = 0.02
+RAW_SKATE_MEDIAN_MIN = 0.005  # m: the takes do skate before the clean-up (so it had work to do)
 
 
 @pytest.fixture(scope="module")
@@ -41,11 +44,6 @@ def cmu(cmu_dir, tmp_path_factory):
 
 def _by_take(result):
     return {t.name: t for t in result.takes}
-
-
-def _feet(lib):
-    r = lib.provenance["roles"]
-    return lib.skeleton.indices([r["left_ankle"], r["left_toe"], r["right_ankle"], r["right_toe"]])
 
 
 def test_roles_found_by_names_and_by_topology_alone(cmu_dir):
@@ -89,18 +87,25 @@ def test_each_take_segments_into_library_categories(cmu):
     # The per-take report was streamed and names frame ranges.
     text = "\n".join(lines)
     assert "131_01" in text and "131_02" in text and "source frames" in text and "rejected" in text
-    # Floor: 131_02's lowest foot point is about 6 cm below the file's zero.
-    assert takes["131_02"].floor_offset_m == pytest.approx(-0.057, abs=0.01)
+    # Floor: both takes (one subject, one session) keep the recording's floor, so their feet
+    # stand at the same heights and clips from both can be joined: ankles within 1 cm, toes
+    # (which bend, and which the markers follow less well) within 2 cm.  The old estimate (the
+    # lowest toe-tip dip) put the two takes' feet 3.5 cm apart.
+    assert takes["131_01"].floor_offset_m == takes["131_02"].floor_offset_m == 0.0
+    h1, h2 = (np.array(takes[n].foot_heights_m) for n in ("131_01", "131_02"))   # [la, lt, ra, rt]
+    assert np.all(np.abs(h1 - h2)[[0, 2]] <= 0.01) and np.all(np.abs(h1 - h2)[[1, 3]] <= 0.02), (h1, h2)
 
 
 def test_library_file_loads_and_clips_pass_contact_and_skate_measurements(cmu):
     result, out, _ = cmu
     lib = load_library(out)
     assert lib.categories() == result.library.categories()
-    feet = _feet(lib)
     r = lib.provenance["roles"]
+    names = (r["left_ankle"], r["right_ankle"], r["left_toe"], r["right_toe"])     # measure_clip's order
+    offsets = [lib.provenance["foot_floor_offsets"][n] for n in names]
     tips = lib.skeleton.indices([r["left_toe_tip"], r["right_toe_tip"]])
     skates = []
+    looped = 0
     for c in lib.clips:
         T = c.clip.n_frames
         assert c.clip.fps == 30.0
@@ -111,24 +116,37 @@ def test_library_file_loads_and_clips_pass_contact_and_skate_measurements(cmu):
         assert_allclose(ann["root_xyh"][:, :2], xy, atol=1e-4)
         assert_allclose(xy[0], [0.0, 0.0], atol=1e-4)              # normalised start
         pos, _ = c.clip.fk()
-        p = pos[:, feet]
-        con = analysis.foot_contacts(p, c.clip.fps, analysis.standing_heights(p, c.clip.fps))
-        left, right = con[:, 0] | con[:, 1], con[:, 2] | con[:, 3]
+        # The built-in library's measurement, with this library's standing heights as floor offsets.
+        m = library_quality.measure_clip(c.clip, feet=names, floor_offsets=offsets,
+                                         wrists=(r["left_wrist"], r["right_wrist"]))
+        con = m["contacts"]
+        left, right = con[:, 0] | con[:, 2], con[:, 1] | con[:, 3]
         if c.category != "action:point":
             assert left.any() and right.any(), f"{c.name}: a foot never touches the floor"
-        skates += list(analysis.foot_skate(p, con))
-        assert pos[:, list(feet) + list(tips), 2].min() >= -BELOW_FLOOR_MAX, c.name
+        skates += list(m["skate"])
+        assert m["lowest"] >= -BELOW_FLOOR_MAX, (c.name, m["lowest"])
+        assert pos[:, tips, 2].min() >= -BELOW_FLOOR_MAX, c.name
         if c.category == "walk_cycle":
             # Each foot strikes: contact to the same foot's next contact.
             assert len(analysis.contact_runs(left)) >= 1 and len(analysis.contact_runs(right)) >= 1
             body = np.flatnonzero(~lib.skeleton.end_sites)
             m = analysis.cyclic_mismatch(pos[:, body], xy, h)
-            assert m <= CYCLE_MISMATCH_MAX + 1e-3, f"{c.name}: mismatch {m:.3f} m"
-            assert m == pytest.approx(c.meta["cyclic_mismatch_m"], abs=1e-3)
+            # Accepted on the raw take's mismatch, then looped: the residual is what is left.
+            assert c.meta["cyclic_mismatch_m"] <= CYCLE_MISMATCH_MAX, c.name
+            assert m <= LOOP_RESIDUAL_MAX, f"{c.name}: mismatch {m:.3f} m after looping"
+            if c.meta["looped"]:
+                looped += 1
+                assert m < c.meta["unlooped_mismatch_m"], c.name      # looping helped
+            assert m == pytest.approx(c.meta["loop_residual_m"], abs=1e-3)
+    assert looped >= lib.categories()["walk_cycle"] // 2        # looping is the rule, not the exception
     skates = np.array(skates)
     assert skates.size > 50
-    assert np.median(skates) <= SKATE_MEDIAN_MAX and skates.max() <= SKATE_MAX, (
-        np.median(skates), skates.max())
+    assert skates.max() <= SKATE_MAX, (np.median(skates), skates.max())
+    # The clean-up did the work: before it, the same takes skated (figures from the report).
+    for t in result.takes:
+        note = next(n for n in t.notes if n.startswith("foot clean-up"))
+        before = float(note.split("median ")[1].split(" ")[0]) / 100
+        assert before >= RAW_SKATE_MEDIAN_MIN, note
 
 
 def test_locomotion_clips_are_mirrored(cmu):

@@ -10,7 +10,10 @@ orientation (a planted foot does not twist).  Around each run the IK weight
 ramps over ``blend_s`` seconds so swing phases join without pops.
 
 ``legs`` lists ``(hip, knee, ankle)`` joint names per foot in the same order
-as the columns of ``contacts`` (T, F).
+as the columns of ``contacts`` (T, F).  ``anchors`` (optional) is the world
+FK ``(positions, rotations)`` of another version of the same motion whose
+planted feet are to be kept (the importer loops a cycle, then puts its feet
+back where they were); by default the clip's own.
 """
 
 from __future__ import annotations
@@ -27,14 +30,16 @@ __all__ = ["plant_feet", "contact_targets"]
 
 
 def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarray, fps: float,
-                    blend_s: float = 0.1):
+                    blend_s: float = 0.1, anchors=None):
     """Per-frame ankle targets, foot rotations and IK weights for one foot.
 
     ``positions`` (T,3) and ``rotations`` (T,4) are the ankle's world values;
     ``mask`` (T,) its contacts.  Between runs the target follows the motion,
     pulled towards the neighbouring plant so the swing starts and ends where
-    the foot is planted.
+    the foot is planted.  ``anchors`` ``(positions, rotations)``, when given,
+    supply the planted position and rotation instead of the inputs.
     """
+    anchor_pos, anchor_rot = (positions, rotations) if anchors is None else anchors
     T = len(mask)
     targets = positions.copy()
     foot_rot = rotations.copy()
@@ -42,10 +47,10 @@ def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarr
     ramp = max(1, int(round(blend_s * fps)))
     for a, b in contact_runs(mask):
         mid = (a + b - 1) // 2
-        anchor = positions[mid]
+        anchor = anchor_pos[mid]
         targets[a:b] = anchor
         # Keep the foot's yaw and tilt of mid-contact: planted feet do not rotate.
-        foot_rot[a:b] = rotations[mid]
+        foot_rot[a:b] = anchor_rot[mid]
         weights[a:b] = 1.0
         for k in range(1, ramp + 1):
             fade = 1.0 - k / (ramp + 1)
@@ -59,7 +64,7 @@ def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarr
     return targets, foot_rot, weights
 
 
-def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1) -> Clip:
+def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anchors=None) -> Clip:
     contacts = np.asarray(contacts, bool)
     if contacts.shape != (clip.n_frames, len(legs)):
         raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
@@ -68,8 +73,9 @@ def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1) -> 
     rots = clip.rotations
     for f, chain in enumerate(legs):
         ankle = clip.skeleton.index(chain[2])
-        targets, foot_rot, weights = contact_targets(pos[:, ankle], rot[:, ankle], contacts[:, f],
-                                                     clip.fps, blend_s)
+        targets, foot_rot, weights = contact_targets(
+            pos[:, ankle], rot[:, ankle], contacts[:, f], clip.fps, blend_s,
+            None if anchors is None else (anchors[0][:, ankle], anchors[1][:, ankle]))
         # Foot orientation blends with the same weights as the position.
         end_rot = quat.slerp(rot[:, ankle], foot_rot, weights)
         rots = solve_two_bone_fk(clip.skeleton, rots, pos, rot, chain, targets, weights=weights,

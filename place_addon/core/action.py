@@ -591,6 +591,17 @@ def _sample_triangle(a, b, c, h):
     return a + u[:, None] * (b - a) + v[:, None] * (c - a)
 
 
+def _packed_cells(q):
+    """Integer cells (n, 3) as one int64 each, so duplicates are found by a 1-D sort
+    (``np.unique(axis=0)`` sorts rows as opaque records, ~50× slower); rows as-is when a
+    coordinate does not fit in 21 bits."""
+    lo = q.min(axis=0) if len(q) else np.zeros(3, np.int64)
+    q = q - lo
+    if len(q) and q.max() >= (1 << 21):
+        return np.ascontiguousarray(q).view([("", q.dtype)] * 3).ravel()
+    return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
+
+
 class _Obstacles:
     """One scene's obstacles: its BVH for exact checks and small spheres on its surfaces.
 
@@ -613,7 +624,7 @@ class _Obstacles:
         if pts:
             p = np.concatenate(pts)
             # Shared edges are sampled twice; snapping to a fine grid drops the duplicates.
-            _, keep = np.unique(np.round(p / (0.25 * self.spacing)).astype(np.int64), axis=0,
+            _, keep = np.unique(_packed_cells(np.round(p / (0.25 * self.spacing)).astype(np.int64)),
                                 return_index=True)
             self._centres = p[np.sort(keep)]
             self._tree = cKDTree(self._centres)

@@ -176,13 +176,14 @@ def _pipeline_options(settings, planner):
     weights = PlacementWeights(visibility=settings.weight_visibility, neck=settings.weight_neck,
                                action=settings.weight_action, path=settings.weight_path)
     opt = PipelineOptions(placement=PlacementOptions(weights=weights))
-    if settings.clearance > 0.0:
-        margin = settings.clearance - planner.body_radius
-        if margin < -1e-9:
-            raise PlaceError(f"clearance radius {settings.clearance:.2f} m is smaller than the "
-                             f"body's own radius {planner.body_radius:.2f} m")
-        opt = replace(opt, nav_margins=(max(margin, 0.0),))
-    return opt
+    extra = settings.clearance - planner.body_radius
+    if extra < -1e-9:
+        raise PlaceError(f"clearance radius {settings.clearance:.2f} m is smaller than the "
+                         f"body's own radius {planner.body_radius:.2f} m")
+    # The clearance radius is the body's footprint; the pipeline's tracking margins come on top
+    # of it, exactly as on the JSON route (without them the path hugs walls and the swinging
+    # arms touch them in a narrow passage).
+    return replace(opt, nav_margins=tuple(max(extra, 0.0) + m for m in opt.nav_margins))
 
 
 # --------------------------------------------------------------------------- placement

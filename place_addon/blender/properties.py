@@ -123,7 +123,10 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
                                description="Ranking weight of the walking distance (per metre)")
     clearance: FloatProperty(name="Clearance Radius", default=0.25, min=0.1, soft_max=0.6,
                              unit='LENGTH', description="Radius of the body's footprint kept "
-                                                        "clear of walking obstacles")
+                                                        "clear of walking obstacles (at least the "
+                                                        "character's own); the planner adds a few "
+                                                        "centimetres of tracking margin where the "
+                                                        "room allows")
     floor_z: FloatProperty(name="Floor Height", default=0.0, unit='LENGTH',
                            description="Height of the floor the demonstrator walks on")
     preview_rejected: BoolProperty(name="Show Rejected", default=True,

@@ -23,6 +23,9 @@ frame_start=None) -> (action, nla_track, nla_strip)``
   to carry the name is kept and ours gets a unique name.
 * Positions are in armature space: the armature object's transform moves the
   whole baked motion.
+
+``bake_locations(obj, locations, action_name, ...)`` keys an object's location the
+same way (the gaze-target empty).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import numpy as np
 from ..core import quat
 from .armature import rig_info
 
-__all__ = ["bake_clip", "check_rig", "pose_bone_world_heads", "bone_local_rotations", "BAKED_PROPERTY"]
+__all__ = ["bake_clip", "bake_locations", "check_rig", "pose_bone_world_heads", "bone_local_rotations", "BAKED_PROPERTY"]
 
 BAKED_PROPERTY = "place_baked"     # custom property marking Actions written by bake_clip
 _LINEAR = 1                        # index of 'LINEAR' in the keyframe interpolation enum
@@ -185,6 +188,32 @@ def bake_clip(armature_obj, clip, action_name: str, track_name: str = "PLACE", s
         strip.action_slot = slot
     strip.extrapolation = 'HOLD_FORWARD'
     strip.blend_type = 'REPLACE'
+    return action, track, strip
+
+
+def bake_locations(obj, locations, action_name: str, track_name: str = "PLACE", scene=None,
+                   frame_start=None):
+    """Key ``obj.location`` to ``locations`` ``(F, 3)`` on consecutive scene frames from
+    ``frame_start``, in bulk with linear interpolation, as a slotted Action on its own NLA
+    track (replacing our earlier bake there, as :func:`bake_clip` does).  Returns
+    ``(action, nla_track, nla_strip)``."""
+    scene = scene if scene is not None else bpy.context.scene
+    start = int(scene.frame_start if frame_start is None else frame_start)
+    locations = np.asarray(locations, dtype=float)
+    frames = start + np.arange(len(locations), dtype=float)
+    action = bpy.data.actions.new(action_name)
+    action[BAKED_PROPERTY] = True
+    slot = action.slots.new('OBJECT', obj.name)
+    channelbag = action.layers.new("PLACE").strips.new(type='KEYFRAME').channelbag(slot, ensure=True)
+    group = channelbag.groups.new("Object Transforms")
+    for i in range(3):
+        _write_curve(channelbag, group, "location", i, frames, locations[:, i])
+    adt = obj.animation_data or obj.animation_data_create()
+    track = _find_or_make_track(adt, track_name)
+    strip = track.strips.new(action.name, start, action)
+    if strip.action_slot != slot:
+        strip.action_slot = slot
+    strip.extrapolation = 'HOLD_FORWARD'
     return action, track, strip
 
 

@@ -3,7 +3,9 @@
 Each ``execute`` is synchronous and usable from scripts; the work itself is in
 :mod:`.planning`.  A :class:`.planning.PlaceError` becomes one ERROR report and
 ``{'CANCELLED'}`` — raised before anything in the file changed, so no undo step
-is pushed and the file is as it was.
+is pushed and the file is as it was.  Find Placement and Plan and Bake, invoked
+from the interface, run their stages from a timer and can be cancelled with Esc
+(:class:`_StagedOperator`).
 
 No ``from __future__ import annotations`` here: Blender reads property
 annotations as objects, and postponed (string) annotations register nothing.
@@ -111,21 +113,87 @@ class PLACE_OT_add_demonstrator(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PLACE_OT_find_placement(bpy.types.Operator):
+class _StagedOperator:
+    """Runs a :class:`.planning.PlanJob`: ``execute`` at once (scripts, the CLI);
+    ``invoke`` (a click, F3) from a timer — stage names in the status bar, the progress
+    cursor, the interface live, Esc cancels and leaves the file unchanged."""
+
+    bake = True
+
+    def execute(self, context):
+        job = planning.PlanJob(bake=self.bake)
+        try:
+            with _Progress(context, len(job.stages)) as progress:
+                result = job.run(context, progress)
+        except planning.PlaceError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        return self._finish(context, job, result)
+
+    def invoke(self, context, event):
+        if context.window is None:           # no event loop to run a modal operator in
+            return self.execute(context)
+        self._runner = planning.JobRunner(planning.PlanJob(bake=self.bake, verify_unchanged=True))
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.02, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, len(self._runner.job.stages))
+        self._show(context)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        job = self._runner.job
+        if event.type == 'ESC' and event.value == 'PRESS':
+            self._runner.cancel()
+            self._end(context)
+            self.report({'INFO'}, f"{self.bl_label[7:]} cancelled at {job.label.lower()}; "
+                                  f"nothing was changed")
+            return {'CANCELLED'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        try:
+            more = self._runner.tick(context)
+        except planning.PlanCancelled:
+            self._end(context)
+            return {'CANCELLED'}
+        except planning.PlaceError as exc:
+            self._end(context)
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        except Exception:
+            self._end(context)
+            raise
+        if more:
+            self._show(context)
+            return {'RUNNING_MODAL'}
+        self._end(context)
+        return self._finish(context, job, job.result)
+
+    def _show(self, context):
+        job = self._runner.job
+        context.window_manager.progress_update(job.index)
+        if context.workspace is not None:
+            context.workspace.status_text_set(
+                f"{self.bl_label}: {job.label}… ({job.index + 1}/{len(job.stages)}, Esc to cancel)")
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+
+
+class PLACE_OT_find_placement(_StagedOperator, bpy.types.Operator):
     """Find where the demonstrator should stand and show the ranked candidates in the viewport (animation is not touched)"""
 
     bl_idname = "place.find_placement"
     bl_label = "PLACE: Find Placement"
     bl_options = {'REGISTER', 'UNDO'}
+    bake = False
 
-    def execute(self, context):
-        try:
-            with _Progress(context, 5) as progress:
-                run = planning.find_placement(context, progress)
-                planning.show_preview(context, run, context.scene.place.preview_rejected)
-        except planning.PlaceError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+    def _finish(self, context, job, run):
+        planning.show_preview(context, run, context.scene.place.preview_rejected)
         res = run.result
         for m in run.messages:
             self.report({'WARNING'}, m)
@@ -143,20 +211,14 @@ class PLACE_OT_find_placement(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class PLACE_OT_plan_and_bake(bpy.types.Operator):
+class PLACE_OT_plan_and_bake(_StagedOperator, bpy.types.Operator):
     """Plan the walk, the pointing gesture and the gaze, and bake them onto the demonstrator's own NLA track (replacing an earlier PLACE bake only)"""
 
     bl_idname = "place.plan_and_bake"
     bl_label = "PLACE: Plan and Bake"
     bl_options = {'REGISTER', 'UNDO'}
 
-    def execute(self, context):
-        try:
-            with _Progress(context, 5) as progress:
-                out = planning.plan_and_bake(context, progress)
-        except planning.PlaceError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+    def _finish(self, context, job, out):
         if out.warning:
             self.report({'WARNING'}, out.warning)
         self.report({'INFO'}, out.summary())
@@ -164,7 +226,7 @@ class PLACE_OT_plan_and_bake(bpy.types.Operator):
 
 
 class PLACE_OT_clear(bpy.types.Operator):
-    """Remove what PLACE created in this scene: the placement preview, the planned NLA tracks and actions, the event markers"""
+    """Remove what PLACE created in this scene: the placement preview, the planned NLA tracks and actions, the gaze empties, the event markers"""
 
     bl_idname = "place.clear"
     bl_label = "PLACE: Clear"
@@ -174,7 +236,8 @@ class PLACE_OT_clear(bpy.types.Operator):
         counts = planning.clear(context)
         context.scene.place.last_report = ""
         self.report({'INFO'}, f"removed {counts['preview']} preview objects, {counts['tracks']} "
-                              f"tracks, {counts['actions']} actions, {counts['markers']} markers")
+                              f"tracks, {counts['actions']} actions, {counts['empties']} gaze empties, "
+                              f"{counts['markers']} markers")
         return {'FINISHED'}
 
 

@@ -2,58 +2,78 @@
 
 Contract
 --------
-* :func:`find_placement(context)` — reads the scene (:mod:`.scene_reader`), runs
-  ``core.placement.find_placements`` with the ranking the pipeline uses (the
-  paper's simplified action test, the pipeline's body radius and margin, the
-  panel's weights) and returns a :class:`PlacementRun`.  Touches nothing in the file.
+* :func:`find_placement(context, progress=None, cancel=None)` — reads the scene
+  (:mod:`.scene_reader`), runs ``core.placement.find_placements`` with the ranking the
+  pipeline uses (the paper's simplified action test, the pipeline's body radius and
+  margins, the panel's weights) and returns a :class:`PlacementRun`.  Touches nothing
+  in the file.
 * :func:`show_preview(context, run)` — puts the ranked candidates (best
   highlighted, the others numbered) and, optionally, the rejected ones (reason and
   detail stored as custom properties ``place_reason`` / ``place_detail``) into the
   collection ``PREVIEW_COLLECTION``, replacing an earlier preview.  No animation
   data is touched.
-* :func:`plan_and_bake(context, progress)` — validates the task, plans with
-  ``core.pipeline.plan``, moves the result into the armature's space and bakes it
-  with :func:`.bake.bake_clip` onto the NLA track ``TRACK_NAME`` (the action is
+* :func:`plan_and_bake(context, progress=None, cancel=None)` — validates the task,
+  plans with ``core.pipeline``, moves the result into the armature's space and bakes
+  it with :func:`.bake.bake_clip` onto the NLA track ``TRACK_NAME`` (the action is
   named ``PLACE <armature>``; head and eye bones carry the gaze), then sets timeline
-  markers ``PLACE <event>`` for the events.  Everything that can fail runs
-  before the first change to the file, so an error (:class:`PlaceError`, one line)
-  leaves it as it was.  Re-planning replaces only what an earlier plan baked: the
-  track's strips whose actions carry ``PLAN_PROPERTY`` and the markers recorded in
-  ``Scene.place.baked_markers``.
-* :func:`clear(context)` — removes the preview, the planned tracks and actions on
-  the scene's objects and the recorded markers; nothing else.
+  markers ``PLACE <event>`` for the events.  With ``Scene.place.gaze_empty`` an Empty
+  ``PLACE Gaze <armature>`` is keyed on every frame at the point the eyes fixate (its
+  own ``TRACK_NAME`` track, same frames and events).  Re-planning replaces only what
+  an earlier plan baked: the tracks whose strips' actions carry ``PLAN_PROPERTY``,
+  the gaze empty and the markers recorded in ``Scene.place.baked_markers``.
+* Both run as a :class:`PlanJob`: named stages, the last one the only one that
+  changes the file.  ``progress(i)`` is called after stage ``i``; ``cancel()``
+  (returning True) is asked before every stage and stops the job with
+  :class:`PlanCancelled`.  An error (:class:`PlaceError`, one line) or a cancel
+  leaves the file as it was.  :class:`JobRunner` drives a job from a timer: the
+  stages that touch ``bpy`` in the caller's thread, the others (library loading,
+  scene model, planning) in a worker thread, so the interface stays live.
+* :func:`clear(context)` — removes the preview, the planned tracks and actions and
+  the gaze empties on the scene's objects, and the recorded markers; nothing else.
+
+Scene models are cached by content (:class:`SceneModelCache`): the same geometry,
+roles and task read again give the same ``SceneModel`` object, so the navigation
+grids and the action's obstacle spheres the core caches per model are reused by the
+next bake; any change to what the reader produces gives a new key.
 
 Library choice (``Scene.place.library_source``): the built-in file, a library file,
-or a BVH folder imported once per folder state (file names, sizes, times) and kept
-in memory.  Planners are cached by ``core.pipeline.planner_for``.
+or a BVH folder, imported once per folder content (a hash of the files' names and
+bytes) and saved as ``bvh-<hash>.npz`` under :func:`library_cache_dir`, which later
+sessions reuse.  Planners are cached by ``core.pipeline.planner_for``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import bpy
 import numpy as np
 
 from ..core import quat
-from ..core.library import LibraryError, MotionLibrary
+from ..core.library import LibraryError
 from ..core.placement import PlacementError, PlacementOptions, PlacementWeights, find_placements
-from ..core.scene import SceneError
+from ..core.scene import SceneError, scene_from_dict
 from .armature import create_armature
-from .bake import BAKED_PROPERTY, bake_clip, check_rig
+from .bake import BAKED_PROPERTY, bake_clip, bake_locations, check_rig
 from .scene_reader import PREVIEW_PROPERTY, SceneReadError, demonstrator_pose, read_scene
 
-__all__ = ["PlaceError", "PlacementRun", "BakeOutcome", "PREVIEW_COLLECTION", "TRACK_NAME",
-           "PLAN_PROPERTY", "MARKER_PREFIX", "find_placement", "show_preview", "clear_preview",
-           "plan_and_bake", "clear", "planner_for_settings", "add_demonstrator", "validate_task"]
+__all__ = ["PlaceError", "PlanCancelled", "PlacementRun", "BakeOutcome", "PlanJob", "JobRunner",
+           "SceneModelCache", "PREVIEW_COLLECTION", "TRACK_NAME", "PLAN_PROPERTY", "MARKER_PREFIX",
+           "GAZE_EMPTY_PROPERTY", "find_placement", "show_preview", "clear_preview",
+           "plan_and_bake", "clear", "planner_for_settings", "library_source", "library_cache_dir",
+           "add_demonstrator", "validate_task"]
 
 PREVIEW_COLLECTION = "PLACE Preview"
 TRACK_NAME = "PLACE Demonstration"
 PLAN_PROPERTY = "place_plan"          # on Actions baked by plan_and_bake: the plan summary (JSON)
+GAZE_EMPTY_PROPERTY = "place_gaze_of"  # on gaze empties: the armature's name
 MARKER_PREFIX = "PLACE "
 _MATERIALS = {"best": (0.10, 0.85, 0.20, 1.0), "valid": (0.20, 0.45, 0.95, 1.0),
               "rejected": (0.85, 0.15, 0.12, 1.0)}
@@ -63,10 +83,25 @@ class PlaceError(Exception):
     """A task that cannot be planned or baked as set up; the message is one line for the user."""
 
 
+class PlanCancelled(Exception):
+    """The user cancelled the job; nothing in the file was changed."""
+
+
 # --------------------------------------------------------------------------- library
 
 
-_BVH_CACHE: dict = {}
+def library_cache_dir() -> str:
+    """Where imported BVH libraries are kept: the extension's user folder ``libraries``."""
+    parts = __package__.split(".")
+    if parts[0] == "bl_ext" and len(parts) >= 3:
+        path = bpy.utils.extension_path_user(".".join(parts[:3]), path="libraries", create=True)
+    else:                  # run from a source tree: the same place an installed copy would use
+        path = os.path.join(bpy.utils.user_resource('EXTENSIONS'), ".user", "source",
+                            "place_demonstrator", "libraries")
+        os.makedirs(path, exist_ok=True)
+    if not path:
+        raise PlaceError("library: cannot create the extension's user folder for imported libraries")
+    return path
 
 
 def _folder_state(folder):
@@ -79,48 +114,130 @@ def _folder_state(folder):
     return tuple(sorted(state))
 
 
-def library_source(settings):
-    """What ``core.pipeline.planner_for`` takes: a library path or a MotionLibrary."""
+_CONTENT_KEYS: dict = {}          # (folder, file states) -> content hash; files are read once
+
+
+def _folder_content_key(folder):
+    state = _folder_state(folder)
+    key = _CONTENT_KEYS.get((folder, state))
+    if key is None:
+        h = hashlib.blake2b(digest_size=16)
+        for rel, _, _ in state:          # names (with their sub-folder labels) and bytes
+            h.update(rel.replace(os.sep, "/").encode() + b"\0")
+            with open(os.path.join(folder, rel), "rb") as fh:
+                h.update(hashlib.blake2b(fh.read(), digest_size=16).digest())
+        key = _CONTENT_KEYS[(folder, state)] = h.hexdigest()
+    return key
+
+
+def _library_spec(settings):
+    """What to load, checked in the main thread: ``("file", path)`` or ``("bvh", folder, path)``."""
     from ..core.pipeline import BUILTIN_LIBRARY
     src = settings.library_source if settings is not None else 'BUILTIN'
     if src == 'BUILTIN':
         if not os.path.isfile(BUILTIN_LIBRARY):
             raise PlaceError(f"library missing: the built-in library is not at {BUILTIN_LIBRARY}")
-        return BUILTIN_LIBRARY
+        return ("file", BUILTIN_LIBRARY)
     if src == 'FILE':
         if not settings.library_path:
             raise PlaceError("library missing: choose a library file in the PLACE panel")
         path = os.path.abspath(bpy.path.abspath(settings.library_path))
         if not os.path.isfile(path):
             raise PlaceError(f"library missing: {path} does not exist")
-        return path
+        return ("file", path)
     folder = os.path.abspath(bpy.path.abspath(settings.bvh_folder)) if settings.bvh_folder else ""
     if not folder or not os.path.isdir(folder):
         raise PlaceError(f"library missing: BVH folder {folder or '(none)'} does not exist")
-    key = (folder, _folder_state(folder))
-    lib = _BVH_CACHE.get(key)
-    if lib is None:
-        from ..core.importer import MotionImportError, import_bvh_folder
-        try:
-            lib = import_bvh_folder(folder).library
-        except MotionImportError as exc:
-            raise PlaceError(f"library: {exc}") from None
-        for k in [k for k in _BVH_CACHE if k[0] == folder]:
-            del _BVH_CACHE[k]
-        _BVH_CACHE[key] = lib
-    return lib
-
-
-def planner_for_settings(settings):
-    from ..core.pipeline import planner_for
-    src = library_source(settings)
     try:
-        return planner_for(src)
+        key = _folder_content_key(folder)
+    except OSError as exc:
+        raise PlaceError(f"library: BVH folder {folder}: {exc.strerror or exc}") from None
+    return ("bvh", folder, os.path.join(library_cache_dir(), f"bvh-{key}.npz"))
+
+
+def _library_path(spec) -> str:
+    """The library file of ``spec``; a BVH folder is imported and saved on first use (no bpy)."""
+    if spec[0] == "file":
+        return spec[1]
+    _, folder, path = spec
+    if os.path.isfile(path):
+        return path
+    from ..core.importer import MotionImportError, import_bvh_folder
+    from ..core.library import save_library
+    try:
+        lib = import_bvh_folder(folder).library
+    except MotionImportError as exc:
+        raise PlaceError(f"library: {exc}") from None
+    try:
+        save_library(lib, path)            # atomic: an interrupted save leaves no file
+    except OSError as exc:
+        raise PlaceError(f"library: cannot save the imported library to {path}: "
+                         f"{exc.strerror or exc}") from None
+    return path
+
+
+def library_source(settings) -> str:
+    """The library file ``core.pipeline.planner_for`` takes for the panel's choice."""
+    return _library_path(_library_spec(settings))
+
+
+def _planner(path):
+    from ..core.pipeline import planner_for
+    try:
+        return planner_for(path)
     except (LibraryError, OSError) as exc:
         raise PlaceError(f"library: {exc}") from None
     except (ValueError, KeyError) as exc:     # a library without the categories the planner needs
-        name = src if isinstance(src, str) else "imported BVH library"
-        raise PlaceError(f"library {name}: not usable for planning ({exc})") from None
+        raise PlaceError(f"library {path}: not usable for planning ({exc})") from None
+
+
+def planner_for_settings(settings):
+    return _planner(library_source(settings))
+
+
+# --------------------------------------------------------------------------- scene models
+
+
+class SceneModelCache:
+    """SceneModels by the content of the read (see the module contract).
+
+    A model is immutable, so handing the same object out again is safe; the core keeps
+    its navigation grids and obstacle spheres per model object.  With the same geometry
+    and another task (the observer moved) the new model shares the old one's BVHs.
+    """
+
+    def __init__(self, size=3):
+        self.size = size
+        self._models = OrderedDict()      # (geometry key, task key) -> SceneModel
+        self.hits = self.misses = 0
+
+    def model(self, read):
+        geometry, task = read.fingerprint()
+        key = (geometry, task)
+        model = self._models.get(key)
+        if model is not None:
+            self._models.move_to_end(key)
+            self.hits += 1
+            return model
+        self.misses += 1
+        base = next((m for (g, _), m in reversed(self._models.items()) if g == geometry), None)
+        if base is None:
+            model = read.model()
+        else:                              # validate the task fields alone, keep the geometry
+            fields = {k: v for k, v in read.data.items() if k != "objects"}
+            t = scene_from_dict({**fields, "objects": []})
+            model = base.with_task(target=t.target, observer=t.observer,
+                                   demonstrator=t.demonstrator, action=t.action)
+        self._models[key] = model
+        while len(self._models) > self.size:
+            self._models.popitem(last=False)
+        return model
+
+    def clear(self):
+        self._models.clear()
+
+
+SCENE_MODELS = SceneModelCache()
 
 
 # --------------------------------------------------------------------------- task
@@ -150,21 +267,27 @@ def validate_task(context, settings):
 
 def _read(context, settings):
     try:
-        read = read_scene(context, settings)
-        return read, read.model()
+        return read_scene(context, settings)
     except (SceneReadError, SceneError) as exc:
         raise PlaceError(f"scene: {exc}") from None
 
 
-def _armature_space(clip, armature_obj):
-    """The world-space clip expressed in the armature object's space (upright, unscaled only)."""
-    _, yaw, m = demonstrator_pose(armature_obj)
+def _upright_matrix(armature_obj):
+    """The armature's world matrix, refused unless upright and unscaled (the clip is rigid)."""
+    try:
+        _, _, m = demonstrator_pose(armature_obj)
+    except SceneReadError as exc:
+        raise PlaceError(f"scene: {exc}") from None
     R = m[:3, :3]
     if not (np.allclose(R.T @ R, np.eye(3), atol=1e-4) and abs(R[2, 2] - 1.0) < 1e-4):
         raise PlaceError(f"demonstrator {armature_obj.name!r} is tilted or scaled: keep it upright "
                          f"at scale 1 (Object > Apply > Rotation & Scale)")
-    obj_yaw = math.atan2(R[1, 0], R[0, 0])
-    q = quat.from_yaw(-obj_yaw)
+    return m
+
+
+def _armature_space(clip, m):
+    """The world-space clip expressed in the space of an armature with world matrix ``m``."""
+    q = quat.from_yaw(-math.atan2(m[1, 0], m[0, 0]))
     root = quat.rotate(q[None], clip.root_translation - m[:3, 3][None])
     rots = clip.rotations.copy()
     rots[:, 0] = quat.mul(q[None], rots[:, 0])
@@ -186,6 +309,239 @@ def _pipeline_options(settings, planner):
     return replace(opt, nav_margins=tuple(max(extra, 0.0) + m for m in opt.nav_margins))
 
 
+# --------------------------------------------------------------------------- jobs
+
+_WORKER_LOCK = threading.Lock()      # one job's planning stage at a time (shared core caches)
+
+
+class PlanJob:
+    """Find Placement (``bake=False``) or Plan and Bake as stages (see the module contract).
+
+    Between stages the job holds names and plain data, never ``bpy`` references: while a
+    :class:`JobRunner` waits for the worker, the user may undo or delete objects.  With
+    ``verify_unchanged`` the bake stage reads the scene again and refuses to write when
+    anything the plan depends on changed meanwhile.
+    """
+
+    def __init__(self, bake=True, verify_unchanged=False):
+        self.bake = bake
+        self.verify_unchanged = verify_unchanged
+        self.cancel_requested = False
+        self.index = 0
+        self.result = None
+        self.seconds = {}
+        self.stages = [("Checking the task", self._check, True),
+                       ("Loading the motion library", self._load_library, False),
+                       ("Reading the scene", self._read_scene, True),
+                       ("Preparing the scene model", self._prepare_model, False)]
+        if bake:
+            self.stages += [("Planning the demonstration", self._plan, False),
+                            ("Baking", self._bake, True)]
+        else:
+            self.stages += [("Searching placements", self._search, False)]
+
+    # ------------------------------------------------------------------ driving
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.stages)
+
+    @property
+    def label(self) -> str:
+        return self.stages[min(self.index, len(self.stages) - 1)][0]
+
+    @property
+    def touches_bpy(self) -> bool:
+        return self.stages[self.index][2]
+
+    def cancel(self):
+        self.cancel_requested = True
+
+    def run_stage(self, context):
+        """Run the next stage (``context`` for the stages that touch bpy, else unused)."""
+        if self.cancel_requested:
+            raise PlanCancelled(f"cancelled before: {self.label}")
+        label, fn, main = self.stages[self.index]
+        t0 = time.perf_counter()
+        if main:
+            fn(context)
+        else:
+            with _WORKER_LOCK:
+                fn()
+        self.seconds[label] = time.perf_counter() - t0
+        self.index += 1
+
+    def run(self, context, progress=None, cancel=None):
+        """All remaining stages in this thread; ``cancel()`` is asked before each."""
+        while not self.done:
+            if cancel is not None and cancel():
+                self.cancel()
+            self.run_stage(context)
+            _step(progress, self.index)
+        return self.result
+
+    # ------------------------------------------------------------------ stages
+    def _armature(self, context):
+        arm = context.scene.place.armature
+        if context.scene.name != self.scene_name or arm is None or arm.name != self.arm_name:
+            raise PlaceError("the scene or its demonstrator changed while planning; plan again")
+        return arm
+
+    def _check(self, context):
+        settings = context.scene.place
+        validate_task(context, settings)
+        self.scene_name, self.arm_name = context.scene.name, settings.armature.name
+        self.library = _library_spec(settings)
+
+    def _load_library(self):
+        self.planner = _planner(_library_path(self.library))
+
+    def _read_scene(self, context):
+        settings = context.scene.place
+        arm = self._armature(context)
+        if self.bake:
+            try:
+                check_rig(arm, self.planner.skeleton)
+            except ValueError as exc:
+                raise PlaceError(f"demonstrator: {exc}; use Add Demonstrator for the chosen "
+                                 f"library") from None
+            self.arm_matrix = _upright_matrix(arm)
+            self.fps = context.scene.render.fps / context.scene.render.fps_base
+            self.frame_start = int(context.scene.frame_start)
+            self.gaze_empty = bool(settings.gaze_empty)
+        self.exhaustive = bool(settings.exhaustive)
+        self.options = _pipeline_options(settings, self.planner)
+        self.read = _read(context, settings)
+
+    def _prepare_model(self):
+        from ..core.pipeline import task_from_dict
+        try:
+            self.model = SCENE_MODELS.model(self.read)
+            self.task = task_from_dict(self.read.data, self.model)
+            self.action = self.planner.action_model(self.task)
+        except ValueError as exc:          # SceneError and PlanInputError are ValueErrors
+            raise PlaceError(f"task: {exc}") from None
+
+    def _search(self):
+        from ..core.navigation import nav_grid_for_scene, reach_from
+        from ..core.pipeline import RankingScreen
+        t0 = time.perf_counter()
+        popt, planner, model = self.options, self.planner, self.model
+        result, radius = None, planner.body_radius
+        for margin in popt.nav_margins:
+            radius = planner.body_radius + margin
+            options = replace(popt.placement, body=replace(popt.placement.body, radius=radius),
+                              nav_cell=popt.nav_cell, stop_after=None if self.exhaustive else 8)
+            grid = nav_grid_for_scene(model, radius, popt.nav_cell)
+            try:
+                result = find_placements(model, RankingScreen(self.action), grid,
+                                         reach_from(grid, model.demonstrator.position), options)
+            except PlacementError as exc:
+                if "demonstrator start" in str(exc) and margin != popt.nav_margins[-1]:
+                    continue              # as the pipeline does: a smaller margin may fit
+                raise PlaceError(f"placement: {exc}") from None
+            if result.ok:
+                break
+        msgs = [f"{name}: {why}" for name, why in self.read.skipped
+                if not why.startswith(("role", "floor"))]
+        self.result = PlacementRun(result, model, self.read, radius, time.perf_counter() - t0, msgs)
+
+    def _plan(self):
+        from ..core.pipeline import PlanInputError
+        try:
+            demo = self.planner.plan(self.model, self.task, self.options)
+        except (PlanInputError, PlacementError) as exc:
+            raise PlaceError(f"plan: {exc}") from None
+        if demo.clip is None:
+            raise PlaceError(f"no valid placement or motion: {demo.reason}")
+        clip = demo.clip if abs(demo.clip.fps - self.fps) < 1e-9 else demo.clip.resample(self.fps)
+        self.demo = demo
+        self.clip = _armature_space(clip, self.arm_matrix)
+        self.markers = _events(demo, self.fps, self.frame_start)
+        self.gaze_points = _gaze_points(self.planner, demo, self.model, self.options,
+                                        clip.n_frames, self.fps) if self.gaze_empty else None
+
+    def _bake(self, context):
+        scene = context.scene
+        settings = scene.place
+        arm = self._armature(context)
+        if self.verify_unchanged:
+            validate_task(context, settings)
+            if _read(context, settings).fingerprint() != self.read.fingerprint():
+                raise PlaceError("the scene changed while planning; plan again")
+        demo, name = self.demo, f"PLACE {arm.name}"
+        # Nothing before this stage changed the file; from here on it changes.
+        action, track, strip = bake_clip(arm, self.clip, name, track_name=TRACK_NAME, scene=scene,
+                                         frame_start=self.frame_start)
+        _remove_recorded_markers(scene)
+        action[PLAN_PROPERTY] = _plan_summary(demo)
+        if action.name != name and bpy.data.actions.get(name) is None:
+            action.name = name            # the previous bake held the name until bake_clip removed it
+        if strip.name != action.name:
+            strip.name = action.name
+        empty = _bake_gaze_empty(scene, arm, self.gaze_points, self.frame_start, demo)
+        for mname, frame in self.markers:
+            scene.timeline_markers.new(mname, frame=frame)
+        settings.baked_markers = json.dumps(self.markers)
+        warning = "" if demo.ok else f"bounds not met: {demo.reason}"
+        settings.last_report = (warning + "; " if warning else "") + \
+            f"{self.clip.n_frames} frames at {self.fps:g} fps"
+        st = self.seconds
+        seconds = {"library": st["Checking the task"] + st["Loading the motion library"],
+                   "read": st["Reading the scene"] + st["Preparing the scene model"],
+                   "plan": st["Planning the demonstration"]}
+        self.result = BakeOutcome(demo, action, track, strip, self.markers, seconds, warning, empty)
+
+
+class JobRunner:
+    """Drives a :class:`PlanJob` from a timer, one stage per :meth:`tick`.
+
+    Stages that touch ``bpy`` run in the calling (main) thread; the others in a worker
+    thread, so the caller returns at once and sees Esc.  A cancel takes effect at the
+    next tick: the planning call already in flight finishes in the background (the core
+    has no cancellation point inside it) and its result is dropped; nothing is written.
+    """
+
+    def __init__(self, job: PlanJob):
+        self.job = job
+        self._thread = None
+        self._error = None
+
+    def tick(self, context) -> bool:
+        """Advance the job; True while work remains.  Raises what the job raises."""
+        job = self.job
+        if self._thread is not None:
+            if self._thread.is_alive():
+                return True
+            self._thread = None
+            if self._error is not None:
+                err, self._error = self._error, None
+                raise err
+        if job.cancel_requested:
+            raise PlanCancelled(f"cancelled before: {job.label}")
+        if job.done:
+            return False
+        if job.touches_bpy:
+            job.run_stage(context)
+            return not job.done
+        self._thread = threading.Thread(target=self._work, name="PLACE planning", daemon=True)
+        self._thread.start()
+        return True
+
+    def _work(self):
+        try:
+            self.job.run_stage(None)
+        except BaseException as exc:       # handed to the main thread by the next tick
+            self._error = exc
+
+    def cancel(self):
+        self.job.cancel()
+
+    def wait(self, timeout=None):
+        """Join the worker thread (tests and shutdown)."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+
 # --------------------------------------------------------------------------- placement
 
 
@@ -199,42 +555,8 @@ class PlacementRun:
     messages: list = field(default_factory=list)
 
 
-def find_placement(context, progress=None) -> PlacementRun:
-    settings = context.scene.place
-    t0 = time.perf_counter()
-    validate_task(context, settings)
-    _step(progress, 1)
-    planner = planner_for_settings(settings)
-    _step(progress, 2)
-    read, model = _read(context, settings)
-    _step(progress, 3)
-    from ..core.pipeline import task_from_dict
-    from ..core.navigation import nav_grid_for_scene, reach_from
-    try:
-        task = task_from_dict(read.data, model)
-        action = planner.action_model(task)
-    except ValueError as exc:
-        raise PlaceError(f"task: {exc}") from None
-    from ..core.pipeline import RankingScreen
-    popt = _pipeline_options(settings, planner)
-    result, radius = None, planner.body_radius
-    for margin in popt.nav_margins:
-        radius = planner.body_radius + margin
-        options = replace(popt.placement, body=replace(popt.placement.body, radius=radius),
-                          nav_cell=popt.nav_cell, stop_after=None if settings.exhaustive else 8)
-        grid = nav_grid_for_scene(model, radius, popt.nav_cell)
-        try:
-            result = find_placements(model, RankingScreen(action), grid,
-                                     reach_from(grid, model.demonstrator.position), options)
-        except PlacementError as exc:
-            if "demonstrator start" in str(exc) and margin != popt.nav_margins[-1]:
-                continue              # as the pipeline does: a smaller margin may fit
-            raise PlaceError(f"placement: {exc}") from None
-        if result.ok:
-            break
-    _step(progress, 4)
-    msgs = [f"{name}: {why}" for name, why in read.skipped if not why.startswith(("role", "floor"))]
-    return PlacementRun(result, model, read, radius, time.perf_counter() - t0, msgs)
+def find_placement(context, progress=None, cancel=None) -> PlacementRun:
+    return PlanJob(bake=False).run(context, progress, cancel)
 
 
 def _step(progress, i):
@@ -349,6 +671,7 @@ class BakeOutcome:
     markers: list                   # (name, frame)
     seconds: dict                   # stage -> seconds
     warning: str = ""
+    gaze_empty: object = None       # bpy Object, when baked
 
     def summary(self) -> str:
         step = self.demonstration.steps[0]
@@ -410,61 +733,74 @@ def _plan_summary(demo):
     })
 
 
-def plan_and_bake(context, progress=None) -> BakeOutcome:
-    scene = context.scene
-    settings = scene.place
-    t = {"start": time.perf_counter()}
-    validate_task(context, settings)
-    arm = settings.armature
-    _step(progress, 1)
-    planner = planner_for_settings(settings)
-    try:
-        check_rig(arm, planner.skeleton)
-    except ValueError as exc:
-        raise PlaceError(f"demonstrator: {exc}; use Add Demonstrator for the chosen library") from None
-    _step(progress, 2)
-    t["library"] = time.perf_counter()
-    read, model = _read(context, settings)
-    t["read"] = time.perf_counter()
-    _step(progress, 3)
-    from ..core.pipeline import PlanInputError, task_from_dict
-    opt = _pipeline_options(settings, planner)
-    try:
-        task = task_from_dict(read.data, model)
-        demo = planner.plan(model, task, opt)
-    except (PlanInputError, PlacementError) as exc:
-        raise PlaceError(f"plan: {exc}") from None
-    t["plan"] = time.perf_counter()
-    if demo.clip is None:
-        raise PlaceError(f"no valid placement or motion: {demo.reason}")
-    _step(progress, 4)
-    clip = _armature_space(demo.clip, arm)
-    fps = scene.render.fps / scene.render.fps_base
-    start = int(scene.frame_start)
-    markers = _events(demo, fps, start)
-    name = f"PLACE {arm.name}"
+def plan_and_bake(context, progress=None, cancel=None) -> BakeOutcome:
+    job = PlanJob(bake=True)
+    out = job.run(context, progress, cancel)
+    out.seconds["bake"] = job.seconds["Baking"]
+    out.seconds["total"] = sum(job.seconds.values())
+    return out
 
-    # Nothing above changed the file; from here on it changes.
-    action, track, strip = bake_clip(arm, clip, name, track_name=TRACK_NAME, scene=scene,
-                                     frame_start=start)
-    _remove_recorded_markers(scene)
-    action[PLAN_PROPERTY] = _plan_summary(demo)
-    if action.name != name and bpy.data.actions.get(name) is None:
-        action.name = name            # the previous bake held the name until bake_clip removed it
-    if strip.name != action.name:
-        strip.name = action.name
-    for mname, frame in markers:
-        scene.timeline_markers.new(mname, frame=frame)
-    settings.baked_markers = json.dumps(markers)
-    t["bake"] = time.perf_counter()
-    _step(progress, 5)
-    warning = "" if demo.ok else f"bounds not met: {demo.reason}"
-    settings.last_report = (warning + "; " if warning else "") + \
-        f"{len(demo.clip)} frames at {demo.clip.fps:g} fps"
-    seconds = {"library": t["library"] - t["start"], "read": t["read"] - t["library"],
-               "plan": t["plan"] - t["read"], "bake": t["bake"] - t["plan"],
-               "total": t["bake"] - t["start"]}
-    return BakeOutcome(demo, action, track, strip, markers, seconds, warning)
+
+def _gaze_points(planner, demo, model, options, n_frames, fps):
+    """World point the eyes fixate, per frame at ``fps``: the gaze stage's own eye points,
+    recomputed from each leg's motion before gaze (the eye points do not depend on the head
+    limit the pipeline also passes)."""
+    from ..core.gaze import apply_gaze
+    pts = np.empty((demo.clip.n_frames, 3))
+    for step in demo.steps:
+        co = step.coordinated
+        got = apply_gaze(co.clip, step.gaze_plan, step.target.position, model.observer.eye,
+                         planner.roles, planner.forward, walk_end=co.locomotion_end,
+                         floor_z=model.floor_z, options=options.gaze).gaze_points
+        n = min(len(got), len(pts) - step.first_frame)
+        pts[step.first_frame:step.first_frame + n] = got[:n]
+    src = np.arange(len(pts)) / demo.clip.fps
+    dst = np.arange(n_frames) / fps
+    return np.stack([np.interp(dst, src, pts[:, i]) for i in range(3)], axis=-1)
+
+
+def _gaze_empties(scene, arm_name=None):
+    return [o for o in scene.objects if o.get(GAZE_EMPTY_PROPERTY) is not None
+            and (arm_name is None or o[GAZE_EMPTY_PROPERTY] == arm_name)]
+
+
+def _remove_gaze_empty(obj) -> list:
+    """Delete one of our gaze empties; returns the actions its tracks held."""
+    actions = []
+    if obj.animation_data is not None:
+        actions = [s.action for t in obj.animation_data.nla_tracks for s in t.strips if s.action]
+    bpy.data.objects.remove(obj)
+    return actions
+
+
+def _remove_unused_baked(actions):
+    n = 0
+    for act in set(actions):
+        if act.users == 0 and act.get(BAKED_PROPERTY):
+            bpy.data.actions.remove(act)
+            n += 1
+    return n
+
+
+def _bake_gaze_empty(scene, arm, points, frame_start, demo):
+    """The gaze empty of ``arm`` keyed at ``points`` (world), or none when ``points`` is None.
+    An earlier plan's empty is reused (constraints aimed at it keep working) or removed."""
+    old = _gaze_empties(scene, arm.name)
+    if points is None:
+        _remove_unused_baked([a for o in old for a in _remove_gaze_empty(o)])
+        return None
+    if old:
+        empty = old[0]
+    else:
+        empty = bpy.data.objects.new(f"PLACE Gaze {arm.name}", None)
+        empty.empty_display_type = 'SPHERE'
+        empty.empty_display_size = 0.04
+        empty[GAZE_EMPTY_PROPERTY] = arm.name
+        (arm.users_collection[0] if arm.users_collection else scene.collection).objects.link(empty)
+    action, _, _ = bake_locations(empty, points, f"PLACE Gaze {arm.name}", track_name=TRACK_NAME,
+                                  frame_start=frame_start)
+    action[PLAN_PROPERTY] = json.dumps({"gaze_of": arm.name, "ok": demo.ok})
+    return empty
 
 
 def _is_plan_track(track):
@@ -477,20 +813,20 @@ def clear(context) -> dict:
     """Remove what this extension made in the scene (see the module contract); returns counts."""
     scene = context.scene
     counts = {"preview": clear_preview(scene), "tracks": 0, "actions": 0,
-              "markers": _remove_recorded_markers(scene)}
-    actions = set()
+              "markers": _remove_recorded_markers(scene), "empties": 0}
+    actions = []
+    for obj in _gaze_empties(scene):
+        actions += _remove_gaze_empty(obj)
+        counts["empties"] += 1
     for obj in scene.objects:
         adt = obj.animation_data
         if adt is None:
             continue
         for track in [t for t in adt.nla_tracks if _is_plan_track(t)]:
-            actions.update(s.action for s in track.strips)
+            actions += [s.action for s in track.strips]
             adt.nla_tracks.remove(track)
             counts["tracks"] += 1
-    for act in actions:
-        if act.users == 0 and act.get(BAKED_PROPERTY):
-            bpy.data.actions.remove(act)
-            counts["actions"] += 1
+    counts["actions"] = _remove_unused_baked(actions)
     return counts
 
 
@@ -504,11 +840,7 @@ def add_demonstrator(context, name="Demonstrator"):
         from ..core.humanoid import humanoid_skeleton
         skeleton = humanoid_skeleton()
     else:
-        src = library_source(settings)
-        if isinstance(src, MotionLibrary):
-            skeleton = src.skeleton
-        else:
-            skeleton = planner_for_settings(settings).skeleton
+        skeleton = planner_for_settings(settings).skeleton
     if context.mode != 'OBJECT':
         bpy.ops.object.mode_set(mode='OBJECT')
     obj = create_armature(context, skeleton, name, body=True)

@@ -5,7 +5,8 @@ Contract
 * ``Scene.place`` (:class:`PLACE_SceneSettings`): demonstrator armature, target
   (object, optionally a point on it), observer (object, optionally an eye point
   on it), motion library (built-in, a library file or a BVH folder), action type
-  and preferred distance, ranking weights and the body's clearance radius.
+  and preferred distance, ranking weights and the body's clearance radius, and
+  whether to bake a gaze-target empty.
   Objects are held by ``PointerProperty`` to the ID, which survives undo, renames
   and save/reload; nothing holds Python references to bpy structs.
 * ``Object.place`` and ``Collection.place`` (:class:`PLACE_RoleSettings`): the
@@ -129,6 +130,9 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
                                                         "room allows")
     floor_z: FloatProperty(name="Floor Height", default=0.0, unit='LENGTH',
                            description="Height of the floor the demonstrator walks on")
+    gaze_empty: BoolProperty(name="Gaze Target Empty", default=False,
+                             description="Also bake an Empty that follows the point the eyes "
+                                         "fixate (for constraints, or to see the gaze)")
     preview_rejected: BoolProperty(name="Show Rejected", default=True,
                                    description="Also show the rejected placements in the preview")
     exhaustive: BoolProperty(name="Exhaustive Search", default=True,

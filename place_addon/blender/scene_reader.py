@@ -27,11 +27,14 @@ Contract
   axis), action type and preferred distance.
 
 ``SceneRead.data`` is exactly what ``core.scene.scene_from_dict`` takes (numpy
-arrays for vertices and triangles); ``SceneRead.model()`` validates it.
+arrays for vertices and triangles); ``SceneRead.model()`` validates it and
+``SceneRead.fingerprint()`` hashes it (geometry and task apart) for caching.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -64,6 +67,20 @@ class SceneRead:
 
     def model(self) -> SceneModel:
         return scene_from_dict(self.data)
+
+    def fingerprint(self) -> tuple:
+        """``(geometry, task)`` hashes of ``data``: equal exactly when a new read would give
+        the same planning scene (vertices bit for bit, triangles, names, roles, floor;
+        target, observer, demonstrator start and action)."""
+        g = hashlib.blake2b(repr(float(self.data["floor_z"])).encode(), digest_size=16)
+        for o in self.data["objects"]:
+            g.update(repr((o["name"], o["walk"], float(o["sight"]), bool(o["support"]),
+                           o["vertices"].shape, o["triangles"].shape)).encode())
+            g.update(np.ascontiguousarray(o["vertices"], np.float64).tobytes())
+            g.update(np.ascontiguousarray(o["triangles"], np.int64).tobytes())
+        task = {k: v for k, v in self.data.items() if k not in ("objects", "floor_z")}
+        t = hashlib.blake2b(json.dumps(task, sort_keys=True).encode(), digest_size=16)
+        return g.hexdigest(), t.hexdigest()
 
 
 def _bad_transform(m: np.ndarray) -> str:

@@ -44,6 +44,7 @@ class PLACE_PT_task(_PlacePanel, bpy.types.Panel):
         layout.separator()
         layout.prop(s, "action_type")
         layout.prop(s, "preferred_distance")
+        layout.prop(s, "gaze_empty")
 
 
 class PLACE_PT_library(_PlacePanel, bpy.types.Panel):

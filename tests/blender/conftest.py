@@ -27,6 +27,21 @@ def factory_scene():
 
 
 @pytest.fixture(scope="session")
+def library_cache_session(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("place_libraries"))
+
+
+@pytest.fixture(autouse=True)
+def library_cache(library_cache_session, monkeypatch):
+    """Imported BVH libraries go to a folder of this test session, not the user's own."""
+    if bpy is None:
+        return None
+    from place_addon.blender import planning
+    monkeypatch.setattr(planning, "library_cache_dir", lambda: library_cache_session)
+    return library_cache_session
+
+
+@pytest.fixture(scope="session")
 def cmu_131_01(cmu_dir):
     from place_addon.core.bvh import read_bvh
     return read_bvh(os.path.join(cmu_dir, "131_01.bvh"))

@@ -95,7 +95,7 @@ def test_find_placement_previews_candidates_without_touching_animation(living_ro
     assert len([c for c in bpy.data.collections if c.get("place_preview")]) == 1
     steps = []                                   # the stages report progress in order
     planning.find_placement(bpy.context, steps.append)
-    assert steps == [1, 2, 3, 4]
+    assert steps == [1, 2, 3, 4, 5] == list(range(1, len(planning.PlanJob(bake=False).stages) + 1))
 
 
 def test_progress_wraps_the_work_in_begin_update_end():
@@ -244,3 +244,164 @@ def test_add_demonstrator_and_set_roles(registered):
     bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["props"]
     assert bpy.ops.place.set_role(role='IGNORE', target='COLLECTION') == {'FINISHED'}
     assert coll.place.role == 'IGNORE'
+
+
+def _sample_blend(name):
+    import os
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    bpy.ops.wm.open_mainfile(filepath=os.path.join(repo, "sample_scenes", name + ".blend"))
+    return os.path.join(repo, "sample_scenes", name + ".json")
+
+
+def test_narrow_passage_blend_plans_as_its_json(registered):
+    """The panel's options are the JSON route's: same placement, margin and verdict."""
+    from place_addon.core.pipeline import plan
+    from place_addon.core.scene import load_scene
+    json_path = _sample_blend("narrow_passage")
+    out = planning.plan_and_bake(bpy.context)
+    want = plan(load_scene(json_path))
+    got = out.demonstration
+    assert want.ok and got.ok, (want.reason, got.reason)
+    np.testing.assert_allclose(got.steps[0].placement.position, want.steps[0].placement.position,
+                               atol=1e-3)                # the .blend stores float32 vertices
+    assert got.steps[0].nav_margin == want.steps[0].nav_margin
+    assert got.metrics["clearance_m"] == pytest.approx(want.metrics["clearance_m"], abs=1e-3)
+
+
+def test_rebake_reuses_the_scene_model_until_the_scene_changes(living_room):
+    cache = planning.SCENE_MODELS
+    cache.clear()
+
+    def model():
+        job = planning.PlanJob(bake=False)
+        job.run(bpy.context)
+        return job.model
+
+    first = model()
+    assert model() is first                                   # nothing changed: the same model
+    assert planning.plan_and_bake(bpy.context).demonstration.ok
+    assert model() is first                                   # baking changes no planning input
+    sofa = bpy.data.objects["sofa"]
+    sofa.location.x += 0.3
+    moved = model()
+    assert moved is not first                                 # geometry changed: a new model
+    assert not any(np.array_equal(a.vertices, b.vertices) for a, b in zip(first.objects, moved.objects)
+                   if a.name == b.name == "sofa")
+    bpy.context.scene.place.observer.location.y += 0.2
+    watched = model()                                         # only the task changed
+    assert watched is not moved and watched.objects is moved.objects
+    assert watched.observer.eye[1] == pytest.approx(moved.observer.eye[1] + 0.2, abs=1e-6)
+    bpy.context.scene.place.weight_neck = 2.0                 # ranking weights are not in the model
+    assert model() is watched
+
+
+def test_cancel_before_any_stage_leaves_the_file_unchanged(living_room, anim_state):
+    arm = living_room["armature"]
+    assert bpy.ops.place.plan_and_bake() == {'FINISHED'}
+    _user_tweak(arm)
+    before = anim_state()
+    n = len(planning.PlanJob(bake=True).stages)
+    for k in range(n):
+        job = planning.PlanJob(bake=True)
+        for _ in range(k):
+            job.run_stage(bpy.context)
+        job.cancel()
+        with pytest.raises(planning.PlanCancelled):
+            job.run_stage(bpy.context)
+        assert anim_state() == before, f"cancelled after {k} stages"
+        asked = []                                             # the same through plan_and_bake
+        with pytest.raises(planning.PlanCancelled):
+            planning.plan_and_bake(bpy.context, cancel=lambda: asked.append(1) or len(asked) > k)
+        assert anim_state() == before, f"plan_and_bake cancelled after {k} stages"
+
+
+def test_runner_plans_in_a_worker_thread_and_can_be_cancelled(living_room, anim_state):
+    import threading
+    import time
+    before = anim_state()
+    runner = planning.JobRunner(planning.PlanJob(bake=True, verify_unchanged=True))
+    seen_worker = False
+    while runner.job.label != "Planning the demonstration":
+        assert runner.tick(bpy.context)
+        seen_worker |= runner._thread is not None and runner._thread is not threading.current_thread()
+        time.sleep(0.005)
+    assert seen_worker
+    assert runner.tick(bpy.context)                          # the planning stage starts ...
+    runner.cancel()                                          # ... and Esc comes in
+    with pytest.raises(planning.PlanCancelled):
+        while runner.tick(bpy.context):
+            time.sleep(0.005)
+    runner.wait()
+    assert anim_state() == before
+    # Uncancelled, the runner bakes what the synchronous call bakes.
+    runner = planning.JobRunner(planning.PlanJob(bake=True, verify_unchanged=True))
+    while runner.tick(bpy.context):
+        time.sleep(0.005)
+    out = runner.job.result
+    assert out.demonstration.ok and out.strip.frame_end > out.strip.frame_start
+    frames = (out.strip.frame_start, out.strip.frame_end)
+    again = planning.plan_and_bake(bpy.context)
+    assert (again.strip.frame_start, again.strip.frame_end) == frames
+
+
+def test_a_scene_edited_while_planning_is_not_baked(living_room, anim_state):
+    import time
+    before = anim_state()
+    runner = planning.JobRunner(planning.PlanJob(bake=True, verify_unchanged=True))
+    while runner.job.label != "Planning the demonstration":
+        runner.tick(bpy.context)
+        time.sleep(0.005)
+    bpy.data.objects["sofa"].location.x += 0.5               # the user keeps working
+    with pytest.raises(planning.PlaceError, match="changed while planning"):
+        while runner.tick(bpy.context):
+            time.sleep(0.005)
+    bpy.data.objects["sofa"].location.x -= 0.5
+    assert anim_state() == before
+
+
+def test_gaze_empty_follows_the_eyes_fixation(living_room):
+    scene = bpy.context.scene
+    s = scene.place
+    arm = living_room["armature"]
+    s.gaze_empty = True
+    out = planning.plan_and_bake(bpy.context)
+    empty = out.gaze_empty
+    assert empty is not None and empty.type == 'EMPTY' and empty[planning.GAZE_EMPTY_PROPERTY] == arm.name
+    strip = empty.animation_data.nla_tracks[planning.TRACK_NAME].strips[0]
+    assert (strip.frame_start, strip.frame_end) == (out.strip.frame_start, out.strip.frame_end)
+    demo = out.demonstration
+    tl = demo.steps[0].timeline
+    start = int(out.strip.frame_start)
+    assert demo.steps[0].locomotion.clip.fps == scene.render.fps == 30      # clip frame = scene frame
+    stroke = start + demo.steps[0].metrics["stroke_frame"]
+    eye = np.array(read_scene(bpy.context, s).data["observer"]["eye"])
+    target = demo.steps[0].target.position
+    gaze = {g["kind"]: g for g in tl["gaze"]}
+
+    def empty_at(frame):
+        scene.frame_set(frame)
+        return np.array(empty.evaluated_get(bpy.context.evaluated_depsgraph_get()).matrix_world.translation)
+
+    np.testing.assert_allclose(empty_at(stroke), eye, atol=1e-3)       # eye contact at the stroke
+    t_target = gaze["target"]["start"] + 0.15                          # a saccade (0.1 s) later
+    np.testing.assert_allclose(empty_at(start + round(t_target * 30)), target, atol=1e-3)
+    # The baked eyes look at the empty (within the planner's 2 degree gaze bound).
+    heads = pose_bone_world_heads(arm, [stroke], ["LeftEye", "RightEye"])[0]
+    tails = pose_bone_world_heads(arm, [stroke], ["LeftEye", "RightEye"], tails=True)[0]
+    p = empty_at(stroke)
+    for h, t in zip(heads, tails):
+        cos = np.dot(t - h, p - h) / np.linalg.norm(t - h) / np.linalg.norm(p - h)
+        assert math.degrees(math.acos(min(1.0, cos))) < 2.0
+    # Re-planning keeps the same empty (constraints aimed at it survive); off removes it; so does Clear.
+    pointer = empty.as_pointer()
+    assert planning.plan_and_bake(bpy.context).gaze_empty.as_pointer() == pointer
+    assert len([a for a in bpy.data.actions if a.name.startswith("PLACE Gaze")]) == 1
+    s.gaze_empty = False
+    assert planning.plan_and_bake(bpy.context).gaze_empty is None
+    assert not [o for o in bpy.data.objects if o.get(planning.GAZE_EMPTY_PROPERTY)]
+    assert not [a for a in bpy.data.actions if a.name.startswith("PLACE Gaze")]
+    s.gaze_empty = True
+    planning.plan_and_bake(bpy.context)
+    counts = planning.clear(bpy.context)
+    assert counts["empties"] == 1 and not [o for o in bpy.data.objects if o.get(planning.GAZE_EMPTY_PROPERTY)]
+    assert not bpy.data.actions

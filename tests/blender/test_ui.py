@@ -180,11 +180,39 @@ def test_bvh_folder_library_is_imported_once_and_gives_its_character(registered,
     from place_addon.blender import planning
     s = bpy.context.scene.place
     s.library_source, s.bvh_folder = 'BVH', cmu_dir
-    lib = planning.library_source(s)
-    assert lib.clips and planning.library_source(s) is lib          # cached for the folder's state
+    path = planning.library_source(s)
+    lib = planning.planner_for_settings(s).library
+    assert lib.clips and os.path.dirname(path) == planning.library_cache_dir()
     assert bpy.ops.place.add_demonstrator() == {'FINISHED'}
     assert set(lib.skeleton.names) - {b.name for b in s.armature.data.bones} <= \
         {n for n, e in zip(lib.skeleton.names, lib.skeleton.end_sites) if e}
     s.bvh_folder = cmu_dir + "/missing"
     with pytest.raises(planning.PlaceError, match="library missing: BVH folder"):
         planning.library_source(s)
+
+
+def test_bvh_folder_library_is_saved_once_and_reused_by_the_next_session(registered, cmu_dir,
+                                                                          tmp_path, monkeypatch):
+    from place_addon.blender import planning
+    from place_addon.core import importer
+    folder = tmp_path / "takes"
+    folder.mkdir()
+    for name in ("131_01.bvh", "131_02.bvh"):
+        shutil.copy(os.path.join(cmu_dir, name), folder / name)
+    with open(folder / "131_01.bvh", "ab") as fh:   # content no other test imported
+        fh.write(b"\n")
+    s = bpy.context.scene.place
+    s.library_source, s.bvh_folder = 'BVH', str(folder)
+    imports = []
+    real = importer.import_bvh_folder
+    monkeypatch.setattr(importer, "import_bvh_folder", lambda *a, **k: imports.append(a) or real(*a, **k))
+    path = planning.library_source(s)
+    assert len(imports) == 1 and os.path.isfile(path)
+    assert os.path.basename(path).startswith("bvh-") and path.endswith(".npz")
+    planning._CONTENT_KEYS.clear()               # a new session: only the saved file is left
+    os.utime(folder / "131_01.bvh")              # touched, same bytes: the same library
+    assert planning.library_source(s) == path and len(imports) == 1
+    with open(folder / "131_02.bvh", "ab") as fh:  # other bytes: another library
+        fh.write(b"\n")
+    other = planning.library_source(s)
+    assert other != path and len(imports) == 2 and os.path.isfile(other)

@@ -7,8 +7,11 @@
    the bulk writer, against writing the same keys with one ``keyframe_insert`` each
    (``bench_bake.one_at_a_time``) in the same run.
 3. Plan and bake end to end (``planning.plan_and_bake``) on every sample .blend, with
-   the split into scene reading, planning (core pipeline) and baking.  The planner is
-   prepared (library loaded) once before timing; its start-up cost is printed apart.
+   the split into scene reading, planning (core pipeline) and baking, cold (the scene
+   model cache emptied before each run: what the first bake of a scene costs) and warm
+   (baking again with nothing changed: the cached scene model, its navigation grid and
+   obstacle spheres are reused).  The planner is prepared (library loaded) once before
+   timing; its start-up cost is printed apart.
 
 Medians over ``--repeats`` runs; targets from issue 8: read <= 20 ms, bake <= 100 ms,
 plan and bake <= 200 ms.
@@ -34,6 +37,8 @@ from place_addon.blender.armature import create_armature  # noqa: E402
 from place_addon.blender.bake import bake_clip  # noqa: E402
 from place_addon.blender.scene_reader import read_scene  # noqa: E402
 from place_addon.core.clip import Clip  # noqa: E402
+from place_addon.core.pipeline import plan  # noqa: E402
+from place_addon.core.scene import load_scene  # noqa: E402
 
 SAMPLES = os.path.join(REPO, "sample_scenes")
 SCENES = ("living_room", "table_objects", "arm_obstacle", "narrow_passage", "short_range")
@@ -99,18 +104,33 @@ def bench_plan_and_bake(repeats):
     rows = []
     for name in SCENES:
         _open(name)
-        splits = []
-        for _ in range(repeats):
-            out = planning.plan_and_bake(bpy.context)
-            splits.append(out.seconds)
-        med = {k: statistics.median(s[k] for s in splits) * 1e3 for k in splits[0]}
+        runs = {}
+        for kind in ("cold", "warm"):
+            splits = []
+            for _ in range(repeats):
+                if kind == "cold":          # a scene not planned before: new SceneModel, grids, spheres
+                    planning.SCENE_MODELS.clear()
+                out = planning.plan_and_bake(bpy.context)
+                splits.append(out.seconds)
+            runs[kind] = {k: statistics.median(s[k] for s in splits) * 1e3 for k in splits[0]}
         ok = "ok" if out.demonstration.ok else f"bounds not met ({out.demonstration.reason})"
-        rows.append((name, med, ok))
-    print(f"plan and bake (median of {repeats}; target <= 200 ms):")
-    print(f"  {'scene':16s} {'total':>8s} {'read':>7s} {'plan':>8s} {'bake':>7s}")
-    for name, med, ok in rows:
-        print(f"  {name:16s} {med['total']:8.1f} {med['read']:7.2f} {med['plan']:8.1f} "
-              f"{med['bake']:7.2f}  {ok}")
+        # Baseline in the same run: the core alone planning the scene's JSON, warm.
+        model = load_scene(os.path.join(SAMPLES, name + ".json"))
+        plan(model)
+        runs["core"] = {"total": _median_ms(lambda: plan(model), repeats)}
+        rows.append((name, runs, ok))
+    print(f"plan and bake (median of {repeats}; target <= 200 ms); cold: first bake of the scene "
+          f"(model cache emptied), warm: bake again with nothing changed:")
+    print(f"  {'scene':16s} {'':5s} {'total':>8s} {'read':>7s} {'plan':>8s} {'bake':>7s}")
+    for name, runs, ok in rows:
+        for kind in ("cold", "warm"):
+            med = runs[kind]
+            print(f"  {name if kind == 'cold' else '':16s} {kind:5s} {med['total']:8.1f} "
+                  f"{med['read']:7.2f} {med['plan']:8.1f} {med['bake']:7.2f}  "
+                  f"{ok if kind == 'cold' else ''}")
+        core = runs["core"]["total"]
+        print(f"  {'':16s} core  {core:8.1f}  core plan() of the JSON, warm; Blender warm / core = "
+              f"x{runs['warm']['total'] / core:.2f}")
     return rows
 
 

@@ -147,8 +147,9 @@ def _preview(context, outcome, path):
     frames = sorted({int(round(f)) for f in np.linspace(strip.frame_start, strip.frame_end, 8)})
     path = os.path.abspath(path)
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    # From the front and 60 degrees up, so that walls of a room do not hide the character.
-    view = (0.0, -math.cos(math.radians(60.0)), math.sin(math.radians(60.0)))
+    # From the front and 75 degrees up: at 60 degrees the dividing wall of the narrow passage
+    # hid the character walking behind it; this steep, walls (2.5 m) hide at most ~0.7 m behind them.
+    view = (0.0, -math.cos(math.radians(75.0)), math.sin(math.radians(75.0)))
     return render_contact_sheet(context.scene.place.armature, frames, path, scene=context.scene,
                                 view=view, floor_z=context.scene.place.floor_z, columns=4)
 

@@ -405,3 +405,10 @@ def test_gaze_empty_follows_the_eyes_fixation(living_room):
     counts = planning.clear(bpy.context)
     assert counts["empties"] == 1 and not [o for o in bpy.data.objects if o.get(planning.GAZE_EMPTY_PROPERTY)]
     assert not bpy.data.actions
+
+
+def test_invoked_without_a_window_the_operators_run_at_once(living_room):
+    assert bpy.context.window is None                         # bpy module: no event loop
+    assert bpy.ops.place.find_placement('INVOKE_DEFAULT') == {'FINISHED'}
+    assert bpy.ops.place.plan_and_bake('INVOKE_DEFAULT') == {'FINISHED'}
+    assert living_room["armature"].animation_data.nla_tracks[planning.TRACK_NAME].strips

@@ -131,7 +131,7 @@ class _StagedOperator:
         return self._finish(context, job, result)
 
     def invoke(self, context, event):
-        if context.window is None:           # no event loop to run a modal operator in
+        if bpy.app.background or context.window is None:    # no event loop for a modal operator
             return self.execute(context)
         self._runner = planning.JobRunner(planning.PlanJob(bake=self.bake, verify_unchanged=True))
         wm = context.window_manager

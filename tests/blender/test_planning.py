@@ -408,7 +408,7 @@ def test_gaze_empty_follows_the_eyes_fixation(living_room):
 
 
 def test_invoked_without_a_window_the_operators_run_at_once(living_room):
-    assert bpy.context.window is None                         # bpy module: no event loop
+    assert bpy.app.background                                 # bpy module: no event loop
     assert bpy.ops.place.find_placement('INVOKE_DEFAULT') == {'FINISHED'}
     assert bpy.ops.place.plan_and_bake('INVOKE_DEFAULT') == {'FINISHED'}
     assert living_room["armature"].animation_data.nla_tracks[planning.TRACK_NAME].strips

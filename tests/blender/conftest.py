@@ -121,3 +121,34 @@ def animation_state() -> bytes:
 @pytest.fixture
 def anim_state():
     return animation_state
+
+
+def this_blender_platform() -> str:
+    """The Blender platform name (``linux-x64`` ...) of the machine running the tests."""
+    import platform
+    import sys
+    machine = platform.machine().lower()
+    arch = {"x86_64": "x64", "amd64": "x64", "arm64": "arm64", "aarch64": "arm64"}.get(machine, machine)
+    system = {"linux": "linux", "win32": "windows", "darwin": "macos"}.get(sys.platform, sys.platform)
+    return f"{system}-{arch}"
+
+
+@pytest.fixture(scope="session")
+def built_package(tmp_path_factory):
+    """This machine's extension package, built by tools/build_package.py as a release is.
+
+    The pinned scipy wheels are downloaded into build/wheels/ on first use and reused after;
+    a failed download fails the test with the build's message (nothing is skipped)."""
+    import sys
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    sys.path.insert(0, os.path.join(repo, "tools"))
+    try:
+        import build_package
+    finally:
+        sys.path.pop(0)
+    out = tmp_path_factory.mktemp("dist")
+    try:
+        ((path, _),) = build_package.build([this_blender_platform()], output_dir=str(out))
+    except build_package.BuildError as exc:
+        pytest.fail(f"building the extension package failed: {exc}", pytrace=False)
+    return path

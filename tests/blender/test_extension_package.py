@@ -1,8 +1,8 @@
-"""Build the extension with Blender's own tooling, install it into a throw-away user
-directory, enable it, use it, disable it.  Catches absolute imports, files missing
+"""Build the extension as a release is built (tools/build_package.py: Blender's own tooling,
+scipy wheels bundled), install it into a throw-away user directory, enable it, use it,
+disable it.  Catches absolute imports, files missing
 from the package and manifest mistakes before users do."""
 
-import glob
 import json
 import os
 import subprocess
@@ -14,7 +14,6 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MODULE = "bl_ext.user_default.place_demonstrator"
 
 INSTALL_SCRIPT = textwrap.dedent("""
@@ -48,21 +47,9 @@ INSTALL_SCRIPT = textwrap.dedent("""
 """) % {"module": MODULE}
 
 
-def _blender_ext():
-    path = os.path.join(bpy.utils.system_resource('SCRIPTS'), "addons_core", "bl_pkg", "cli",
-                        "blender_ext.py")
-    assert os.path.isfile(path), f"Blender's extension build tool is not at {path}"
-    return path
-
-
 @pytest.fixture(scope="module")
-def package(tmp_path_factory):
-    out = tmp_path_factory.mktemp("dist")
-    proc = subprocess.run([sys.executable, _blender_ext(), "build", "--source-dir", REPO,
-                           "--output-dir", str(out)], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    (zip_path,) = glob.glob(str(out / "*.zip"))
-    return zip_path
+def package(built_package):
+    return built_package
 
 
 def test_package_holds_the_extension_and_no_dev_files(package):
@@ -74,6 +61,11 @@ def test_package_holds_the_extension_and_no_dev_files(package):
     for name in names:
         assert not name.startswith(("tests/", "bench/", "tools/", ".git", ".ci/")), name
         assert "__pycache__" not in name, name
+    wheels = sorted(n for n in names if n.startswith("wheels/"))
+    # scipy for Python 3.11 and 3.13 of this platform; numpy comes with Blender
+    assert [n.split("-")[:3] for n in wheels] == [["wheels/scipy", "1.17.1", "cp311"],
+                                                  ["wheels/scipy", "1.17.1", "cp313"]], wheels
+    assert not any("numpy" in n for n in names), names
 
 
 def test_install_enable_use_disable(package, tmp_path, cmu_dir):

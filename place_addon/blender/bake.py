@@ -23,6 +23,8 @@ frame_start=None) -> (action, nla_track, nla_strip)``
   to carry the name is kept and ours gets a unique name.
 * Positions are in armature space: the armature object's transform moves the
   whole baked motion.
+* All keys are written into the new Action before anything else changes; if that
+  fails, the Action is removed again, so the file keeps its previous animation.
 """
 
 from __future__ import annotations
@@ -160,18 +162,24 @@ def bake_clip(armature_obj, clip, action_name: str, track_name: str = "PLACE", s
     frames = start + np.arange(clip.n_frames, dtype=float)
 
     action = bpy.data.actions.new(action_name)
-    action[BAKED_PROPERTY] = True
-    slot = action.slots.new('OBJECT', armature_obj.name)
-    layer = action.layers.new("PLACE")
-    channelbag = layer.strips.new(type='KEYFRAME').channelbag(slot, ensure=True)
-    for col, bname in enumerate(bone_names):
-        group = channelbag.groups.new(bname)
-        base = f'pose.bones["{bpy.utils.escape_identifier(bname)}"]'
-        if col == root_col:
-            for i in range(3):
-                _write_curve(channelbag, group, base + ".location", i, frames, root_loc[:, i])
-        for i in range(4):
-            _write_curve(channelbag, group, base + ".rotation_quaternion", i, frames, local[:, col, i])
+    try:
+        action[BAKED_PROPERTY] = True
+        slot = action.slots.new('OBJECT', armature_obj.name)
+        layer = action.layers.new("PLACE")
+        channelbag = layer.strips.new(type='KEYFRAME').channelbag(slot, ensure=True)
+        for col, bname in enumerate(bone_names):
+            group = channelbag.groups.new(bname)
+            base = f'pose.bones["{bpy.utils.escape_identifier(bname)}"]'
+            if col == root_col:
+                for i in range(3):
+                    _write_curve(channelbag, group, base + ".location", i, frames, root_loc[:, i])
+            for i in range(4):
+                _write_curve(channelbag, group, base + ".rotation_quaternion", i, frames,
+                             local[:, col, i])
+    except BaseException:
+        # A half-written action must not stay in the file; nothing else was touched yet.
+        bpy.data.actions.remove(action)
+        raise
 
     pose_bones = armature_obj.pose.bones
     for bname in bone_names:

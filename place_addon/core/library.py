@@ -181,7 +181,7 @@ def load_library(path: str) -> MotionLibrary:
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         fail("no such file")
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
         fail(f"not a motion library ({exc.__class__.__name__}: {exc})")
     if not hasattr(archive, "files"):
         fail("not a motion library (a single array, not an archive)")
@@ -193,7 +193,7 @@ def load_library(path: str) -> MotionLibrary:
                 raise
             raise LibraryError(f"{path}: {exc}") from None
         except (KeyError, ValueError, TypeError, zipfile.BadZipFile, EOFError, OSError,
-                SkeletonError) as exc:
+                NotImplementedError, SkeletonError) as exc:     # zipfile: unsupported version/method
             fail(f"corrupt motion library ({exc.__class__.__name__}: {exc})")
 
 
@@ -242,6 +242,15 @@ def _read_archive(archive, fail) -> MotionLibrary:
     if not fps_ok:
         fail("a clip has a frame rate that is not a positive number")
     groups = {g: archive[f"ann/{g}"] for g in meta.get("groups", [])}
+    rows = dict.fromkeys(groups, 0)         # rows each annotation array must have
+    for e in entries:
+        for ref in dict(e.get("annotations", {})).values():
+            if isinstance(ref, list) and len(ref) == 2 and ref[0] in rows:
+                rows[ref[0]] += e["frames"]
+    for g, arr in groups.items():
+        if len(arr) != rows[g] or (arr.dtype.kind == "f" and not np.all(np.isfinite(arr))):
+            fail(f"annotation array {g!r} has {len(arr)} rows for {rows[g]} annotated frames "
+                 f"or values that are not finite")
     clips = []
     start = 0
     for i, e in enumerate(entries):

@@ -67,6 +67,9 @@ __all__ = [
 ]
 
 WALK_VALUES = ("block", "free")
+# Largest floor extent (m) of a scene: the navigation grid (5 cm cells) of a 100 m square
+# already takes ~2.5 GB, so larger spans are refused with a message, not a MemoryError.
+MAX_FLOOR_EXTENT = 100.0
 
 
 class SceneError(ValueError):
@@ -671,7 +674,7 @@ def scene_from_dict(data) -> SceneModel:
         raise SceneError(f"action: expected an object, got {_type_name(action)}")
     if "preferred_distance" in action:
         _number(action["preferred_distance"], "action.preferred_distance", 1e-6, None)
-    return SceneModel(
+    model = SceneModel(
         floor_z=floor_z,
         objects=tuple(objects),
         target=target,
@@ -680,6 +683,28 @@ def scene_from_dict(data) -> SceneModel:
         action=dict(action),
         warnings=tuple(warnings),
     )
+    _check_extent(model)
+    return model
+
+
+def _check_extent(model: SceneModel) -> None:
+    lo, hi = model.bounds_xy()
+    span = hi - lo
+    if not np.max(span) > MAX_FLOOR_EXTENT:
+        return
+    # Name what lies farthest from the middle of everything: the likely stray object or point.
+    items = [(f"object {o.name!r} reaches", o.vertices[:, :2]) for o in model.objects if len(o.vertices)]
+    for label, point in (("target", model.target and model.target.position),
+                         ("observer", model.observer and model.observer.eye),
+                         ("demonstrator", model.demonstrator and model.demonstrator.position)):
+        if point is not None:
+            items.append((f"the {label} is at", np.asarray(point, dtype=float)[None, :2]))
+    centre = np.median([pts.mean(axis=0) for _, pts in items], axis=0)
+    label, pts = max(items, key=lambda it: np.max(np.abs(it[1] - centre)))
+    x, y = pts[np.argmax(np.max(np.abs(pts - centre), axis=1))]
+    raise SceneError(f"spans {span[0]:.4g} x {span[1]:.4g} m on the floor, more than the "
+                     f"{MAX_FLOOR_EXTENT:g} m supported; {label} ({x:.4g}, {y:.4g}) "
+                     f"(move it, or ignore it for planning)")
 
 
 def load_scene(path) -> SceneModel:

@@ -87,8 +87,12 @@ class Skeleton:
         ends = np.zeros(n, bool) if self.end_sites is None else np.asarray(self.end_sites, bool)
         if ends.shape != (n,):
             raise SkeletonError(f"end_sites has shape {ends.shape}, expected ({n},)")
+        if not np.all(np.isfinite(rest)):
+            raise SkeletonError("rest_rotations contain NaN, infinite or zero-length quaternions")
         fwd = np.asarray(self.forward, dtype=float)
-        fwd = fwd / max(np.linalg.norm(fwd), 1e-12)
+        if fwd.shape != (3,) or not np.all(np.isfinite(fwd)) or np.linalg.norm(fwd) < 1e-9:
+            raise SkeletonError(f"forward must be a finite non-zero 3-vector, not {fwd.tolist()}")
+        fwd = fwd / np.linalg.norm(fwd)
         for attr, value in (("names", names), ("parents", parents), ("offsets", offsets),
                             ("rest_rotations", rest), ("end_sites", ends), ("forward", fwd)):
             if isinstance(value, np.ndarray):

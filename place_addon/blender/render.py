@@ -232,10 +232,22 @@ def _write_sheet(tiles, columns, filepath):
         x0 = col * (tw + gap)
         sheet[y0:y0 + th, x0:x0 + tw] = tile
     img = bpy.data.images.new("PLACE_contact_sheet", W, H, alpha=False)
+    # Saved beside the target and renamed over it: a failed save never leaves half a PNG.
+    path = os.path.abspath(filepath)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=os.path.dirname(path))
+    os.close(fd)
     try:
         img.pixels.foreach_set(sheet.ravel())
-        img.filepath_raw = os.path.abspath(filepath)
+        img.filepath_raw = tmp
         img.file_format = 'PNG'
         img.save()
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
     finally:
         bpy.data.images.remove(img)

@@ -95,3 +95,22 @@ def test_install_enable_use_disable(package, tmp_path, cmu_dir):
     assert res["run"] == ["FINISHED"] and res["tracks"] == ["PLACE"]
     assert res["disabled"] and not res["operator_after_disable"]
     assert res["re_enabled"] and res["re_disabled"]
+
+
+def test_package_asks_for_files_only_and_its_code_reads_no_network(package):
+    import ast
+    import tomllib
+    with zipfile.ZipFile(package) as z:
+        manifest = tomllib.loads(z.read("blender_manifest.toml").decode("utf-8"))
+        sources = {n: z.read(n).decode("utf-8") for n in z.namelist() if n.endswith(".py")}
+    assert set(manifest["permissions"]) == {"files"}, manifest["permissions"]
+    network = {"socket", "ssl", "http", "urllib", "requests", "ftplib", "smtplib", "asyncio"}
+    for name, text in sources.items():
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                mods = [node.module or ""]
+            else:
+                continue
+            assert not {m.split(".")[0] for m in mods} & network, (name, mods)

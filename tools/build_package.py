@@ -12,7 +12,8 @@ The scipy wheels listed in ``blender_manifest.toml`` are pinned by name and sha2
 ``build/wheels/`` when absent (a wheel already there is used only if its hash matches), then
 the source tree is staged into ``build/stage/`` with the wheels under ``wheels/``, every file
 stamped with one fixed time (``SOURCE_DATE_EPOCH``, else the last commit's time), so the same
-commit and pins give byte-identical packages.  numpy is not bundled: Blender ships it.
+commit and pins give packages with the same files and file times (only the manifest entry that
+Blender's tool rewrites carries the build time).  numpy is not bundled: Blender ships it.
 
 Prints one line per package (name, size, sha256) and writes ``SHA256SUMS`` beside them.
 Exit status 0 on success, 1 with one line on stderr saying what failed.

@@ -247,10 +247,9 @@ def _read_archive(archive, fail) -> MotionLibrary:
         for ref in dict(e.get("annotations", {})).values():
             if isinstance(ref, list) and len(ref) == 2 and ref[0] in rows:
                 rows[ref[0]] += e["frames"]
-    for g, arr in groups.items():
-        if len(arr) != rows[g] or (arr.dtype.kind == "f" and not np.all(np.isfinite(arr))):
-            fail(f"annotation array {g!r} has {len(arr)} rows for {rows[g]} annotated frames "
-                 f"or values that are not finite")
+    for g, arr in groups.items():          # (NaN is allowed: importers mark undefined frames so)
+        if len(arr) != rows[g]:
+            fail(f"annotation array {g!r} has {len(arr)} rows for {rows[g]} annotated frames")
     clips = []
     start = 0
     for i, e in enumerate(entries):

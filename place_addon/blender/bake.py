@@ -23,6 +23,8 @@ frame_start=None) -> (action, nla_track, nla_strip)``
   to carry the name is kept and ours gets a unique name.
 * Positions are in armature space: the armature object's transform moves the
   whole baked motion.
+* All keys are written into the new Action before anything else changes; if that
+  fails, the Action is removed again, so the file keeps its previous animation.
 
 ``bake_locations(obj, locations, action_name, ...)`` keys an object's location the
 same way (the gaze-target empty).
@@ -163,32 +165,44 @@ def bake_clip(armature_obj, clip, action_name: str, track_name: str = "PLACE", s
     frames = start + np.arange(clip.n_frames, dtype=float)
 
     action = bpy.data.actions.new(action_name)
-    action[BAKED_PROPERTY] = True
-    slot = action.slots.new('OBJECT', armature_obj.name)
-    layer = action.layers.new("PLACE")
-    channelbag = layer.strips.new(type='KEYFRAME').channelbag(slot, ensure=True)
-    for col, bname in enumerate(bone_names):
-        group = channelbag.groups.new(bname)
-        base = f'pose.bones["{bpy.utils.escape_identifier(bname)}"]'
-        if col == root_col:
-            for i in range(3):
-                _write_curve(channelbag, group, base + ".location", i, frames, root_loc[:, i])
-        for i in range(4):
-            _write_curve(channelbag, group, base + ".rotation_quaternion", i, frames, local[:, col, i])
+    try:
+        action[BAKED_PROPERTY] = True
+        slot = action.slots.new('OBJECT', armature_obj.name)
+        layer = action.layers.new("PLACE")
+        channelbag = layer.strips.new(type='KEYFRAME').channelbag(slot, ensure=True)
+        for col, bname in enumerate(bone_names):
+            group = channelbag.groups.new(bname)
+            base = f'pose.bones["{bpy.utils.escape_identifier(bname)}"]'
+            if col == root_col:
+                for i in range(3):
+                    _write_curve(channelbag, group, base + ".location", i, frames, root_loc[:, i])
+            for i in range(4):
+                _write_curve(channelbag, group, base + ".rotation_quaternion", i, frames,
+                             local[:, col, i])
+    except BaseException:
+        # A half-written action must not stay in the file; nothing else was touched yet.
+        bpy.data.actions.remove(action)
+        raise
 
     pose_bones = armature_obj.pose.bones
     for bname in bone_names:
         if pose_bones[bname].rotation_mode != 'QUATERNION':
             pose_bones[bname].rotation_mode = 'QUATERNION'
 
-    adt = armature_obj.animation_data or armature_obj.animation_data_create()
+    track, strip = _put_on_track(armature_obj, action, slot, track_name, start)
+    strip.blend_type = 'REPLACE'
+    return action, track, strip
+
+
+def _put_on_track(obj, action, slot, track_name, start):
+    """Put ``action`` on our NLA track of ``obj`` as a strip from frame ``start``."""
+    adt = obj.animation_data or obj.animation_data_create()
     track = _find_or_make_track(adt, track_name)
     strip = track.strips.new(action.name, start, action)
     if strip.action_slot != slot:       # assigning the same slot again crashed bpy 4.5.15
         strip.action_slot = slot
     strip.extrapolation = 'HOLD_FORWARD'
-    strip.blend_type = 'REPLACE'
-    return action, track, strip
+    return track, strip
 
 
 def bake_locations(obj, locations, action_name: str, track_name: str = "PLACE", scene=None,
@@ -202,18 +216,17 @@ def bake_locations(obj, locations, action_name: str, track_name: str = "PLACE", 
     locations = np.asarray(locations, dtype=float)
     frames = start + np.arange(len(locations), dtype=float)
     action = bpy.data.actions.new(action_name)
-    action[BAKED_PROPERTY] = True
-    slot = action.slots.new('OBJECT', obj.name)
-    channelbag = action.layers.new("PLACE").strips.new(type='KEYFRAME').channelbag(slot, ensure=True)
-    group = channelbag.groups.new("Object Transforms")
-    for i in range(3):
-        _write_curve(channelbag, group, "location", i, frames, locations[:, i])
-    adt = obj.animation_data or obj.animation_data_create()
-    track = _find_or_make_track(adt, track_name)
-    strip = track.strips.new(action.name, start, action)
-    if strip.action_slot != slot:
-        strip.action_slot = slot
-    strip.extrapolation = 'HOLD_FORWARD'
+    try:
+        action[BAKED_PROPERTY] = True
+        slot = action.slots.new('OBJECT', obj.name)
+        channelbag = action.layers.new("PLACE").strips.new(type='KEYFRAME').channelbag(slot, ensure=True)
+        group = channelbag.groups.new("Object Transforms")
+        for i in range(3):
+            _write_curve(channelbag, group, "location", i, frames, locations[:, i])
+    except BaseException:
+        bpy.data.actions.remove(action)     # as in bake_clip: no half-written action stays
+        raise
+    track, strip = _put_on_track(obj, action, slot, track_name, start)
     return action, track, strip
 
 

@@ -7,7 +7,7 @@ Candidates: the 72 placement-model positions around the target (5 degree steps,
 d_pref = 1 m). Printed, per seed, as medians over repeats in milliseconds:
 one-time structures (footprint, clearance grid), the accessibility of all 72
 candidates (one Dijkstra field from the start + one batched query), one full path
-(field + extraction + string pulling) and, in the same run, planning one separate
+(field + extraction + string pulling; also from the field already built) and, in the same run, planning one separate
 path per candidate, with the ratio.
 """
 import argparse
@@ -63,6 +63,7 @@ def run(seed, repeats):
     ok = np.nonzero(reach.reachable)[0]
     goal = cands[ok[np.argmax(reach.length[ok])]] if ok.size else cands[0]
     path, t_path = timed(lambda: plan_path(grid, start, goal), repeats, 'path')
+    _, t_path_field = timed(lambda: field.path_to(goal), repeats, 'path_to')
     per_cand_reps = max(3, repeats // 10)
     _, t_each = timed(lambda: [plan_path(grid, start, c) for c in cands], per_cand_reps, 'each')
 
@@ -72,12 +73,13 @@ def run(seed, repeats):
     print(f"  accessibility of {len(cands)} candidates: {t_access:.2f} ms "
           f"(Dijkstra field {t_field:.2f} ms + batched query {t_query:.2f} ms); {ok.size} reachable")
     print(f"  one full path (field + extraction + smoothing): {t_path:.2f} ms, "
-          f"{path.length:.2f} m, {len(path.points)} vertices, min clearance {path.min_clearance:.3f} m")
+          f"{path.length:.2f} m, {len(path.points)} vertices, min clearance {path.min_clearance:.3f} m; "
+          f"from the accessibility field already built: {t_path_field:.2f} ms")
     print(f"  one path per candidate ({len(cands)} paths): {t_each:.1f} ms "
           f"-> {t_each / t_access:.0f}x slower than the single-field accessibility query")
     print(f"  CPU time (median ms): accessibility {CPU['access']:.2f} (field {CPU['field']:.2f}, query {CPU['query']:.2f}), "
-          f"one path {CPU['path']:.2f}, one path per candidate {CPU['each']:.1f}")
-    return t_access, t_path, t_each
+          f"one path {CPU['path']:.2f} (from the field {CPU['path_to']:.2f}), one path per candidate {CPU['each']:.1f}")
+    return t_access, t_path, t_each, CPU['access'], CPU['path'], CPU['each']
 
 
 def main():
@@ -86,9 +88,12 @@ def main():
     ap.add_argument("--repeats", type=int, default=30)
     args = ap.parse_args()
     rows = [run(s, args.repeats) for s in args.seeds]
-    acc, path, each = (statistics.median(c) for c in zip(*rows))
-    print(f"median over seeds: accessibility {acc:.2f} ms (target <= 5), one path {path:.2f} ms (target <= 10), "
+    acc, path, each, c_acc, c_path, c_each = (statistics.median(c) for c in zip(*rows))
+    print(f"median over seeds, wall clock: accessibility {acc:.2f} ms (target <= 5), one path {path:.2f} ms (target <= 10), "
           f"per-candidate planning {each:.1f} ms (ratio {each / acc:.0f}x)")
+    print(f"median over seeds, CPU time:   accessibility {c_acc:.2f} ms, one path {c_path:.2f} ms, "
+          f"per-candidate planning {c_each:.1f} ms (ratio {c_each / c_acc:.0f}x)")
+    print(f"load average (1, 5, 15 min): {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -15,22 +15,31 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     margin is the sagitta of a chord of length cell*sqrt(2) on a circle of radius
     ``body_radius``: it guarantees that the straight step between two adjacent free
     centres keeps the full clearance, so every grid path is collision-free as drawn.
-    Free cells are joined 8-connected into a graph for Dijkstra.
+    Free cells are grouped into 2x2 blocks joined 8-connected into a graph for
+    Dijkstra. The footprint's outline edges near the "band" (cells whose centre
+    clearance is within about a cell of ``body_radius``) are listed per cell.
 
 ``reach_from(grid, start_xy) -> ReachField`` (one query per start).
     One Dijkstra from the start over 2x2 blocks of free cells (a quarter of the
     nodes; every pair of cells in a block is adjacent, so block connectivity is
-    exactly cell connectivity): reachability and geodesic length to every free
-    cell. Never raises for a bad start: ``ok`` is False and ``reason`` says why.
+    exactly cell connectivity): reachability, geodesic length and the shortest
+    block path to every free cell. Never raises for a bad start: ``ok`` is False
+    and ``reason`` says why.
 ``ReachField.query(points) -> Reachability``
     For all goals at once: reachable, path length estimate (8-connected block
     metric: a few percent plus about one block above the true shortest length)
     and a reason for every unreachable goal.
 ``ReachField.path_to(goal) -> PathResult`` and ``plan_path(grid, start, goal)``
-    A fine-cell Dijkstra tree (once per field, bounded by the block estimate),
-    then the grid path string-pulled into an any-angle polyline: every shortcut is
-    accepted only after an exact segment-clearance check, so
-    ``PathResult.min_clearance >= body_radius`` whenever ``ok``.
+    The field's block path read back as a chain of adjacent free cells, then
+    string-pulled into an any-angle polyline: every shortcut is accepted only
+    after an exact segment-clearance check, so ``PathResult.min_clearance >=
+    body_radius`` whenever ``ok``.
+
+Exact segment checks (``NavGrid.segments_clear``): a segment is cut into pieces of
+half a cell; the cell under each piece bounds its clearance (clearance is
+1-Lipschitz), which decides every piece outside the band; pieces in the band are
+measured exactly against that cell's outline edges. No BVH walk, no sampling
+tolerance.
 
 Unreachable goals are results (``ok = False`` with a reason), not exceptions.
 Points are floor (x, y) in metres, world frame.
@@ -58,7 +67,7 @@ __all__ = [
     "straighten_narrow_passages",
 ]
 
-_NEIGHBOURS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, np.sqrt(2.0)), (1, -1, np.sqrt(2.0)))
+_NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))  # each undirected 8-neighbour step once
 
 
 def _xyz(p):
@@ -97,11 +106,15 @@ class NavGrid:
     obstacles: TriangleBVH  # footprint triangles on z = 0
     node_of: np.ndarray  # (ny, nx) int graph node, -1 where blocked
     node_cells: np.ndarray  # (N, 2) int (iy, ix) of each node
-    graph: csr_matrix  # (N, N) symmetric step lengths in metres
     coarse_of_node: np.ndarray  # (N,) 2x2-block node of each fine node
     coarse_centers: np.ndarray  # (Nc, 2) world xy of each block's centre
     coarse_graph: csr_matrix  # (Nc, Nc) block adjacency, centre-to-centre lengths
     coarse_offset: np.ndarray  # (N,) distance from each cell centre to its block centre
+    coarse_pair_key: np.ndarray  # (M,) sorted u * Nc + v of every adjacent block pair
+    coarse_pair_cells: np.ndarray  # (M, 2) fine nodes (in u, in v) joining that pair by one step
+    edges: np.ndarray  # (E, 2, 2) footprint outline segments
+    band_ptr: np.ndarray  # (ny * nx + 1,) CSR rows over flat cells into band_edges
+    band_edges: np.ndarray  # edges within body_radius + 0.96 cell of a band cell's centre
 
     @property
     def free_margin(self) -> float:
@@ -163,57 +176,99 @@ class NavGrid:
             ok[unsure] = self.point_clearance(p[unsure], r) >= r * (1.0 - 1e-9)
         return ok
 
-    def _segment_samples(self, p0, p1):
-        """Samples every half cell along each segment with their clearance bounds."""
-        k = len(p0)
-        step = 0.5 * self.cell
-        length = np.linalg.norm(p1 - p0, axis=1)
-        n = np.ceil(length / step).astype(np.int64) + 1
-        seg = np.repeat(np.arange(k), n)
-        start = np.cumsum(n) - n
-        t = (np.arange(seg.size) - start[seg]) / np.maximum(n[seg] - 1, 1)
-        pts = p0[seg] + (p1 - p0)[seg] * t[:, None]
-        lb, ub = self._bounds(pts)
-        # every point of a segment is within half a step of one of its samples
-        return seg, start, n, t, lb - 0.25 * self.cell, ub
+    def _pieces(self, p0, p1, length: float | None = None):
+        """Cut segments into pieces at most ``length`` (default half a cell) long and bound the clearance
+        over every piece from the cell holding its midpoint.
+
+        Clearance is 1-Lipschitz: over a piece it is at least the centre's value minus
+        (midpoint-to-centre distance + half the piece), and at the midpoint at most the
+        centre's value plus the midpoint-to-centre distance. Returns a dict of per-piece
+        arrays: ``seg``, ``a``, ``b``, ``flat`` (cell, -1 outside the grid), ``lb``, ``ub``.
+        """
+        h = self.cell
+        ny, nx = self.shape
+        d = p1 - p0
+        length = 0.5 * h if length is None else length
+        n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / length).astype(np.int64), 1)
+        seg = np.repeat(np.arange(len(p0)), n)
+        j = np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n)
+        step = d / n[:, None]
+        a = p0[seg] + step[seg] * j[:, None]
+        b = a + step[seg]
+        mid = a + 0.5 * step[seg]
+        cells = np.floor((mid - self.origin) / h + 0.5).astype(np.int64)
+        inside = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
+        flat = np.where(inside, cells[:, 1] * nx + cells[:, 0], -1)
+        c = self.clearance.reshape(-1)[np.maximum(flat, 0)]
+        off = np.linalg.norm(mid - (self.origin + cells * h), axis=1)
+        half = 0.5 * np.linalg.norm(step, axis=1)[seg]
+        lb = np.where(inside, np.minimum(c, self.clearance_cap) - off - half, -np.inf)
+        ub = np.where(inside, c + off, np.inf)
+        return dict(seg=seg, a=a, b=b, flat=flat, lb=lb, ub=ub)
+
+    def _pieces_blocked(self, a, b, flat) -> np.ndarray:
+        """Exactly: does a piece (inside one band cell) come closer than body_radius to
+        the footprint? Measured against the outline edges listed for its cell."""
+        r = self.body_radius * (1.0 - 1e-9)
+        cnt = self.band_ptr[flat + 1] - self.band_ptr[flat]
+        owner = np.repeat(np.arange(len(flat)), cnt)
+        j = np.arange(owner.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        e = self.edges[self.band_edges[self.band_ptr[flat][owner] + j]]
+        # the piece's midpoint decides most pairs: the piece is within half its length of it
+        mid = 0.5 * (a + b)[owner]
+        half = 0.5 * np.linalg.norm(b - a, axis=1)[owner]
+        dm = _point_segment_distance_2d(mid, e[:, 0], e[:, 1])
+        hit = dm < r
+        close = ~hit & (dm - half < r)
+        if close.any():
+            c = np.nonzero(close)[0]
+            hit[c] = _segment_segment_distance_2d(a[owner[c]], b[owner[c]], e[c, 0], e[c, 1]) < r
+        out = np.zeros(len(flat), dtype=bool)
+        out[owner[hit]] = True
+        return out
 
     def polyline_clearance(self, points) -> float:
         """Exact smallest clearance along a polyline, up to body_radius + 2 cells
         (inf beyond). Exact distances are taken only where the grid bounds say the
-        minimum can be."""
+        minimum can be, against the outline edges near those pieces (a piece can lie
+        inside a filled footprint triangle only where its cell bound is below
+        sqrt(2) cell; the footprint BVH measures then)."""
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
         cap = self.body_radius + 2.0 * self.cell
         if len(pts) == 1:
             return float(self.point_clearance(pts, cap)[0])
-        p0, p1 = pts[:-1], pts[1:]
-        seg, start, n, t, lb, ub = self._segment_samples(p0, p1)
-        cand = np.nonzero(lb <= min(float(ub.min()), cap))[0]
+        pc = self._pieces(pts[:-1], pts[1:])
+        cand = np.nonzero(pc["lb"] <= min(float(pc["ub"].min()), cap))[0]
         if cand.size == 0:
             return np.inf
-        s_id = seg[cand]
-        lo_i = np.maximum(cand - 1, start[s_id])
-        hi_i = np.minimum(cand + 1, start[s_id] + n[s_id] - 1)
-        a = p0[s_id] + (p1 - p0)[s_id] * t[lo_i][:, None]
-        b = p0[s_id] + (p1 - p0)[s_id] * t[hi_i][:, None]
-        return float(np.min(self.obstacles.segments_distance(_xyz(a), _xyz(b), cap)))
-
-    def segments_bounds(self, p0, p1):
-        """(certainly clear, certainly blocked) per segment, from grid bounds only."""
-        p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
-        p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
-        if len(p0) == 0:
-            return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
-        r = self.body_radius
-        _, start, _, _, lb, ub = self._segment_samples(p0, p1)
-        clear = np.minimum.reduceat(lb, start) >= r
-        blocked = np.minimum.reduceat(ub, start) < r
-        return clear, blocked & ~clear
+        a, b = pc["a"][cand], pc["b"][cand]
+        if pc["ub"].min() <= np.sqrt(2.0) * self.cell or not np.all(pc["flat"][cand] >= 0) or len(self.edges) == 0:
+            return float(np.min(self.obstacles.segments_distance(_xyz(a), _xyz(b), cap)))
+        # the answer is at most the smallest upper bound: only edges that close matter
+        reach = min(float(pc["ub"].min()), cap)
+        pl, ph = np.minimum(a, b) - reach, np.maximum(a, b) + reach
+        el, eh = np.minimum(self.edges[:, 0], self.edges[:, 1]), np.maximum(self.edges[:, 0], self.edges[:, 1])
+        lo, hi = pl.min(axis=0), ph.max(axis=0)
+        keep = np.nonzero((eh[:, 0] >= lo[0]) & (el[:, 0] <= hi[0]) & (eh[:, 1] >= lo[1]) & (el[:, 1] <= hi[1]))[0]
+        e, el, eh = self.edges[keep], el[keep], eh[keep]
+        # piece x edge pairs whose boxes come within reach of each other
+        near = ((el[None, :, 0] <= ph[:, None, 0]) & (eh[None, :, 0] >= pl[:, None, 0])
+                & (el[None, :, 1] <= ph[:, None, 1]) & (eh[None, :, 1] >= pl[:, None, 1]))
+        pi, ei = np.nonzero(near)
+        if pi.size == 0:
+            return np.inf
+        d = float(np.min(_segment_segment_distance_2d(a[pi], b[pi], e[ei, 0], e[ei, 1])))
+        return d if d <= cap else np.inf
 
     def segments_clear(self, p0, p1) -> np.ndarray:
         """True where the whole segment keeps at least ``body_radius`` clearance (exact).
 
-        Grid bounds decide most of each segment; only the short pieces around
-        undecided samples get the exact BVH distance.
+        The cell bounds of the segment's pieces decide most of it; pieces they leave
+        open lie in cells whose centre clearance is within ``band_reach`` of the
+        radius (the band) and are measured exactly against the outline edges listed
+        for that cell. A piece inside a filled footprint triangle has clearance 0 and
+        is decided by the bounds when body_radius > sqrt(2) cell, so edges suffice;
+        otherwise, and for segments leaving the grid, the footprint BVH measures.
         """
         p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
         p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
@@ -221,28 +276,37 @@ class NavGrid:
         if k == 0:
             return np.zeros(0, dtype=bool)
         r = self.body_radius
-        seg, start, n, t, lb, ub = self._segment_samples(p0, p1)
-        ok = np.minimum.reduceat(lb, start) >= r
-        blocked = np.minimum.reduceat(ub, start) < r
-        ok &= ~blocked
-        unsure = ~ok & ~blocked
-        if unsure.any():
-            # pieces from the previous to the next sample around each undecided sample
-            bad = (lb < r) & unsure[seg]
-            # merge runs of undecided samples into one piece each
-            edge = np.diff(np.r_[False, bad, False].astype(np.int8))
-            run0 = np.nonzero(edge == 1)[0]
-            run1 = np.nonzero(edge == -1)[0] - 1
-            s_id = seg[run0]
-            lo_i = np.maximum(run0 - 1, start[s_id])
-            hi_i = np.minimum(run1 + 1, start[s_id] + n[s_id] - 1)
-            a = p0[s_id] + (p1 - p0)[s_id] * t[lo_i][:, None]
-            b = p0[s_id] + (p1 - p0)[s_id] * t[hi_i][:, None]
-            d = self.obstacles.segments_distance(_xyz(a), _xyz(b), r)
-            piece_ok = d >= r * (1.0 - 1e-9)
-            fail = np.zeros(k, dtype=bool)
-            fail[s_id[~piece_ok]] = True
-            ok[unsure] = ~fail[unsure]
+        # a quick pass with pieces of 4 cells finds most crossing segments by their upper
+        # bounds alone (a midpoint near an obstacle); the fine pass handles the rest
+        coarse = self._pieces(p0, p1, 4.0 * self.cell)
+        blocked = np.zeros(k, dtype=bool)
+        blocked[coarse["seg"][coarse["ub"] < r]] = True
+        ok = ~blocked
+        if not ok.any():
+            return ok
+        live = np.nonzero(ok)[0]
+        ok[live] = self._segments_clear_fine(p0[live], p1[live])
+        return ok
+
+    def _segments_clear_fine(self, p0, p1) -> np.ndarray:
+        k = len(p0)
+        r = self.body_radius
+        pc = self._pieces(p0, p1)
+        seg, lb, ub, flat = pc["seg"], pc["lb"], pc["ub"], pc["flat"]
+        blocked = np.zeros(k, dtype=bool)
+        blocked[seg[ub < r]] = True
+        outside = np.zeros(k, dtype=bool)
+        outside[seg[flat < 0]] = True
+        if r <= np.sqrt(2.0) * self.cell:
+            outside[:] = True
+        open_ = (lb < r) & ~blocked[seg] & ~outside[seg]
+        if open_.any():
+            i = np.nonzero(open_)[0]
+            blocked[seg[i[self._pieces_blocked(pc["a"][i], pc["b"][i], flat[i])]]] = True
+        ok = ~blocked
+        out = np.nonzero(outside & ~blocked)[0]
+        if out.size:
+            ok[out] = self.obstacles.segments_distance(_xyz(p0[out]), _xyz(p1[out]), r) >= r * (1.0 - 1e-9)
         return ok
 
 
@@ -283,6 +347,22 @@ def _point_segment_distance_2d(p, a, b):
     return np.sqrt((d * d).sum(-1))
 
 
+def _segment_segment_distance_2d(a, b, c, d):
+    """Distance between floor segments a-b and c-d (0 where they cross)."""
+    def cross(o, p, q):
+        return (p - o)[:, 0] * (q - o)[:, 1] - (p - o)[:, 1] * (q - o)[:, 0]
+
+    o1, o2 = cross(a, b, c), cross(a, b, d)
+    o3, o4 = cross(c, d, a), cross(c, d, b)
+    # collinear pairs (all four zero) are left to the endpoint distances
+    crossing = (o1 * o2 <= 0) & (o3 * o4 <= 0) & ~((o1 == 0) & (o2 == 0) & (o3 == 0) & (o4 == 0))
+    ends = np.minimum(
+        np.minimum(_point_segment_distance_2d(a, c, d), _point_segment_distance_2d(b, c, d)),
+        np.minimum(_point_segment_distance_2d(c, a, b), _point_segment_distance_2d(d, a, b)),
+    )
+    return np.where(crossing, 0.0, ends)
+
+
 def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
     """Yield (box index, flat cell index, iy, ix) for cell centres inside each box."""
     ny, nx = shape
@@ -307,26 +387,32 @@ def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
         b0 = b1
 
 
-def _distance_field(pieces, lo, shape, h, cap):
+def _distance_field(pieces, lo, shape, h, cap, pair_reach):
     """Exact distance from every cell centre to the footprint, inf beyond ``cap``.
 
     Splats each piece's edges over the cells within ``cap`` of them, then zeroes the
-    centres inside filled triangles.
+    centres inside filled triangles. Also returns the outline edges (E, 2, 2) and
+    every (flat cell, edge) pair closer than ``pair_reach`` (<= cap).
     """
     ny, nx = shape
     field = np.full(ny * nx, np.inf)
+    no_pairs = np.zeros(0, np.int64)
     if len(pieces) == 0:
-        return field.reshape(shape)
+        return field.reshape(shape), np.zeros((0, 2, 2)), no_pairs, no_pairs
     edges = np.concatenate([pieces[:, [0, 1]], pieces[:, [1, 2]], pieces[:, [2, 0]]])
     ln = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
     edges = edges[ln > 0] if np.any(ln > 0) else edges[:1]
     bmin = edges.min(axis=1) - cap
     bmax = edges.max(axis=1) + cap
+    pair_flat, pair_edge = [], []
     for box, flat, iy, ix in _cells_in_boxes(bmin, bmax, lo, h, shape):
         c = lo + np.stack([ix, iy], axis=1) * h
         d = _point_segment_distance_2d(c, edges[box, 0], edges[box, 1])
         near = d <= cap
         np.minimum.at(field, flat[near], d[near])
+        close = d <= pair_reach
+        pair_flat.append(flat[close])
+        pair_edge.append(box[close])
     a, b, cc = pieces[:, 0], pieces[:, 1], pieces[:, 2]
     area2 = (b - a)[:, 0] * (cc - a)[:, 1] - (b - a)[:, 1] * (cc - a)[:, 0]
     filled = np.nonzero(np.abs(area2) > 1e-12)[0]
@@ -343,7 +429,7 @@ def _distance_field(pieces, lo, shape, h, cap):
 
             inside = side(a[t], b[t]) & side(b[t], cc[t]) & side(cc[t], a[t])
             field[flat[inside]] = 0.0
-    return field.reshape(shape)
+    return field.reshape(shape), edges, np.concatenate(pair_flat), np.concatenate(pair_edge)
 
 
 def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float = 0.05) -> NavGrid:
@@ -360,39 +446,53 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     bvh = TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
     need = body_radius + cell**2 / (4.0 * body_radius)
     cap = need + 2.0 * cell
-    clearance = _distance_field(pieces, lo, (ny, nx), cell, cap)
+    # Segment checks measure exactly only in the band of cells whose centre clearance
+    # is within band_reach of the radius (NavGrid._pieces: a piece's farthest point is
+    # at most half a cell diagonal plus a quarter cell from its cell centre); they
+    # need the outline edges that close to the centre.
+    band = cell * (np.sqrt(0.5) + 0.25) + 1e-9
+    reach = body_radius + band
+    clearance, edges, pair_flat, pair_edge = _distance_field(pieces, lo, (ny, nx), cell, cap, reach)
+    c_pair = clearance.reshape(-1)[pair_flat]
+    in_band = (c_pair >= body_radius - band) & (c_pair < reach)
+    pair_flat, pair_edge = pair_flat[in_band], pair_edge[in_band]
+    order = np.argsort(pair_flat, kind="stable")
+    band_edges = pair_edge[order]
+    band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
+    np.cumsum(np.bincount(pair_flat, minlength=ny * nx), out=band_ptr[1:])
     free = clearance >= need
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=int))
     node_of = np.full((ny, nx), -1, dtype=np.int64)
     node_cells = np.argwhere(free)
     node_of[free] = np.arange(len(node_cells))
-    rows, cols, w = [], [], []
-    for dy, dx, step in _NEIGHBOURS:
+    # 8-connected steps between free cells (each pair once)
+    rows, cols = [], []
+    for dy, dx in _NEIGHBOURS:
         y2 = node_cells[:, 0] + dy
         x2 = node_cells[:, 1] + dx
         ok = (y2 >= 0) & (y2 < ny) & (x2 >= 0) & (x2 < nx)
         src = np.nonzero(ok)[0]
         dst = node_of[y2[ok], x2[ok]]
         good = dst >= 0
-        src, dst = src[good], dst[good]
-        rows += [src, dst]
-        cols += [dst, src]
-        w += [np.full(2 * len(src), step * cell)]
-    n = len(node_cells)
+        rows.append(src[good])
+        cols.append(dst[good])
     rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-    graph = csr_matrix((np.concatenate(w) if w else np.zeros(0), (rows, cols)), shape=(n, n))
+    rows, cols = np.r_[rows, cols], np.r_[cols, rows]
     # 2x2 blocks for the distance field: all cells of a block are 8-adjacent, so
     # block connectivity equals cell connectivity, with a quarter of the nodes
     ncx = (nx + 1) // 2
     block = (node_cells[:, 0] // 2) * ncx + node_cells[:, 1] // 2
     ublock, coarse_of_node = np.unique(block, return_inverse=True)
     coarse_of_node = coarse_of_node.reshape(-1)
+    nb = max(len(ublock), 1)
     coarse_centers = lo + np.stack([(ublock % ncx) * 2 + 0.5, (ublock // ncx) * 2 + 0.5], axis=1) * cell
     cu, cv = coarse_of_node[rows], coarse_of_node[cols]
-    diff = cu != cv
-    pair = np.unique(cu[diff] * max(len(ublock), 1) + cv[diff])
-    cu, cv = pair // max(len(ublock), 1), pair % max(len(ublock), 1)
+    diff = np.nonzero(cu != cv)[0]
+    # one fine step per adjacent block pair: paths are read back on the fine cells
+    pair, first = np.unique(cu[diff] * nb + cv[diff], return_index=True)
+    pair_cells = np.stack([rows[diff[first]], cols[diff[first]]], axis=1)
+    cu, cv = pair // nb, pair % nb
     cw = np.linalg.norm(coarse_centers[cu] - coarse_centers[cv], axis=1)
     coarse_graph = csr_matrix((cw, (cu, cv)), shape=(len(ublock), len(ublock)))
     node_xy = lo + node_cells[:, ::-1] * cell
@@ -409,11 +509,15 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
         obstacles=bvh,
         node_of=node_of,
         node_cells=node_cells,
-        graph=graph,
         coarse_of_node=coarse_of_node,
         coarse_centers=coarse_centers,
         coarse_graph=coarse_graph,
         coarse_offset=coarse_offset,
+        coarse_pair_key=pair,
+        coarse_pair_cells=pair_cells,
+        edges=edges,
+        band_ptr=band_ptr,
+        band_edges=band_edges,
     )
 
 
@@ -480,16 +584,7 @@ class ReachField:
     reason: str
     start_node: int
     dist: np.ndarray  # (N,) metres from the start (block-graph estimate), inf where unreachable
-
-    def _predecessors(self, limit: float) -> np.ndarray:
-        """Fine-grid Dijkstra tree from the start node (for path extraction only)."""
-        cache = self.__dict__.setdefault("_pred_cache", {})
-        for lim, pred in cache.items():
-            if lim >= limit:
-                return pred
-        _, pred = dijkstra(self.grid.graph, directed=True, indices=self.start_node, return_predecessors=True, limit=limit)
-        cache[limit] = pred.astype(np.int64)
-        return cache[limit]
+    block_pred: np.ndarray  # (Nc,) previous block on the shortest block path, < 0 at the start
 
     def query(self, points) -> Reachability:
         """Reachability and path length (grid-metric estimate) of every goal at once."""
@@ -529,18 +624,20 @@ class ReachField:
         reach = self.query(g[None])
         if not reach.reachable[0]:
             return PathResult(False, reach.reason[0], np.zeros((0, 2)), np.inf, 0.0)
-        chain = []
-        n = int(reach.node[0])
-        # the block estimate is within a few cells of the cell metric, pad generously
-        pred = self._predecessors(float(self.dist[n]) * 1.2 + 1.0)
-        if n != self.start_node and pred[n] < 0:
-            pred = self._predecessors(np.inf)
-        while n >= 0:
-            chain.append(n)
-            n = int(pred[n])
-        chain.reverse()
-        cells = self.grid.node_cells[np.array(chain)]
-        pts = np.concatenate([self.start[None], self.grid.centers(cells[:, 0], cells[:, 1]), g[None]])
+        grid = self.grid
+        goal_node = int(reach.node[0])
+        blocks = [int(grid.coarse_of_node[goal_node])]
+        while self.block_pred[blocks[-1]] >= 0:
+            blocks.append(int(self.block_pred[blocks[-1]]))
+        blocks = np.array(blocks[::-1])
+        # start cell, then per block step the fine step joining the two blocks, then
+        # the goal cell: consecutive cells share a block or a step, so they are adjacent
+        nb = max(len(grid.coarse_centers), 1)
+        steps = grid.coarse_pair_cells[np.searchsorted(grid.coarse_pair_key, blocks[:-1] * nb + blocks[1:])]
+        chain = np.r_[self.start_node, steps.reshape(-1), goal_node]
+        chain = chain[np.r_[True, chain[1:] != chain[:-1]]]
+        cells = grid.node_cells[chain]
+        pts = np.concatenate([self.start[None], grid.centers(cells[:, 0], cells[:, 1]), g[None]])
         smooth = _string_pull(self.grid, pts)
         seg = np.diff(smooth, axis=0)
         length = float(np.linalg.norm(seg, axis=1).sum())
@@ -551,8 +648,9 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     """Greedy farthest-visible shortcutting; every accepted segment is checked exactly.
 
     Shortcut targets are the grid path's turning points, every ``stride``-th point
-    and the goal; the next raw point is always a valid fallback because adjacent
-    free cell centres are joined by clear steps.
+    and the goal, all tested from the current point in one exact batch; the next
+    raw point is always a valid fallback because adjacent free cell centres are
+    joined by clear steps.
     """
     n = len(pts)
     if n <= 2:
@@ -564,17 +662,8 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     a = 0
     while a < n - 1:
         js = cand[cand > a]
-        src = np.repeat(pts[a][None], len(js), axis=0)
-        ok, blocked = grid.segments_bounds(src, pts[js])
-        best = int(np.nonzero(ok)[0][-1]) if ok.any() else -1
-        # undecided shortcuts beyond the best certain one: settle the farthest few exactly
-        unsure = np.nonzero(~ok & ~blocked)[0]
-        unsure = unsure[unsure > best][-2:]
-        if unsure.size:
-            exact = grid.segments_clear(src[unsure], pts[js[unsure]])
-            if exact.any():
-                best = int(unsure[np.nonzero(exact)[0][-1]])
-        a = int(js[best]) if best >= 0 else a + 1
+        ok = grid.segments_clear(np.repeat(pts[a][None], len(js), axis=0), pts[js])
+        a = int(js[np.nonzero(ok)[0][-1]]) if ok.any() else a + 1
         keep.append(a)
     return pts[np.array(keep)]
 
@@ -582,8 +671,8 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
 def reach_from(grid: NavGrid, start) -> ReachField:
     """One Dijkstra from ``start``: the field answering all reachability queries."""
     s = np.asarray(start, dtype=np.float64).reshape(-1)[:2]
-    n = grid.graph.shape[0]
-    empty = dict(start_node=-1, dist=np.full(n, np.inf))
+    n = len(grid.node_cells)
+    empty = dict(start_node=-1, dist=np.full(n, np.inf), block_pred=np.full(len(grid.coarse_centers), -9999))
     cells = grid.cell_of(s[None])
     if not grid.inside(cells)[0]:
         return ReachField(grid, s, False, "start position is outside the navigation area", **empty)
@@ -599,11 +688,11 @@ def reach_from(grid: NavGrid, start) -> ReachField:
         return ReachField(grid, s, False, "start position has no free space with enough clearance around it", **empty)
     sn = int(node[0])
     cs = int(grid.coarse_of_node[sn])
-    cdist = dijkstra(grid.coarse_graph, directed=True, indices=cs)
+    cdist, block_pred = dijkstra(grid.coarse_graph, directed=True, indices=cs, return_predecessors=True)
     # cell -> its block centre -> blocks -> start block centre -> start cell -> start
     dist = cdist[grid.coarse_of_node] + grid.coarse_offset + float(grid.coarse_offset[sn]) + cost[0]
     dist[sn] = cost[0]
-    return ReachField(grid, s, True, "", sn, dist)
+    return ReachField(grid, s, True, "", sn, dist, block_pred)
 
 
 def plan_path(grid: NavGrid, start, goal) -> PathResult:

@@ -49,9 +49,12 @@ def test_narrow_passage_is_found_with_clearance(passage):
     assert path.ok, path.reason
     assert_allclose(path.points[0], start)
     assert_allclose(path.points[-1], goal)
-    # it must go through the gap at x = 6.3 (the wall spans y 2.9 .. 3.1)
-    cross = [p for p in path.points if 2.85 <= p[1] <= 3.15]
-    assert cross and all(abs(p[0] - 6.3) < 0.06 for p in cross)
+    # it must go through the gap at x = 6.3 (the wall spans y 2.9 .. 3.1): every point
+    # of the polyline inside the wall's band lies in the gap
+    dense = np.concatenate([a + np.linspace(0, 1, 200)[:, None] * (b - a)
+                            for a, b in zip(path.points[:-1], path.points[1:])])
+    cross = dense[(dense[:, 1] >= 2.9) & (dense[:, 1] <= 3.1)]
+    assert len(cross) and np.all(np.abs(cross[:, 0] - 6.3) < 0.06)
     independent = body_clearance_along(scene, path.points)
     assert independent >= R - 1e-6
     assert path.min_clearance >= R - 1e-9
@@ -188,3 +191,36 @@ def test_narrow_passage_is_crossed_straight_through():
     # Nothing narrow: the path is returned unchanged.
     open_path = plan_path(grid, (1.0, 1.0), (3.0, 1.5))
     assert straighten_narrow_passages(grid, open_path) is open_path
+
+
+def test_exact_checks_agree_with_brute_force_in_a_cluttered_room():
+    """Segment checks and polyline clearance (grid bounds + exact edge distances in the
+    band) against brute-force distances to every footprint triangle; segments are drawn
+    near obstacles so that most of them graze the radius."""
+    scene = scene_from_dict(sb.random_room_scene(seed=3, n_obstacles=30))
+    grid = nav_grid_for_scene(scene)
+    fp = scene.walk_obstacles_2d(STEP, HEIGHT)
+    t3 = np.concatenate([fp, np.zeros(fp.shape[:2] + (1,))], axis=2)
+    rng = np.random.default_rng(4)
+    free = np.argwhere(grid.free & (grid.clearance < R + 0.08))
+    pick = free[rng.integers(0, len(free), 400)]
+    p0 = grid.centers(pick[:, 0], pick[:, 1])
+    p1 = p0 + rng.normal(scale=0.6, size=(400, 2))
+    z = np.zeros((400, 1))
+    d = np.concatenate([
+        segment_triangle_distance(np.c_[p0, z][i:i + 50, None], np.c_[p1, z][i:i + 50, None],
+                                  t3[None, :, 0], t3[None, :, 1], t3[None, :, 2]).min(axis=1)
+        for i in range(0, 400, 50)])
+    decided = np.abs(d - R) > 1e-7
+    want = d >= R
+    assert 0.2 < want.mean() < 0.8  # both outcomes well represented
+    assert np.array_equal(grid.segments_clear(p0, p1)[decided], want[decided])
+    cap = R + 2 * grid.cell
+    for i in range(0, 40, 2):  # two-segment polylines
+        got = grid.polyline_clearance(np.array([p0[i], p1[i], p1[i + 1]]))
+        ref = min(d[i], float(segment_triangle_distance(
+            np.r_[p1[i], 0.0][None], np.r_[p1[i + 1], 0.0][None], t3[:, 0], t3[:, 1], t3[:, 2]).min()))
+        if ref <= cap:
+            assert abs(got - ref) < 1e-9
+        else:
+            assert got > cap - 1e-9

@@ -108,8 +108,9 @@ from scipy.special import expit
 
 from . import quat
 from .clip import Clip
+from .geometry import segment_triangle_distance
 from .humanoid import ROLES
-from .placement import Feasibility, Stance
+from .placement import ActionScreen, Feasibility, Stance
 
 __all__ = [
     "ActionError", "ActionSettings", "ActionCluster", "BlendedAction", "ActionResult",
@@ -154,6 +155,11 @@ class ActionSettings:
     adjust_nfev: int = 8               # optimiser evaluations per adjustment
     max_passes: int = 2                # visits of frames still too close after the first pass
     touch_ignore: float = 0.08         # m around a touch target where contact is intended
+    # cheap screen for the placement search (``BlendedAction.screen``)
+    screen_margin_deg: float = 30.0    # direction this far outside the examples' strokes: out of reach
+    screen_near_fraction: float = 0.8  # pointing target nearer the shoulder than this × arm length: too near
+    screen_touch_margin: float = 0.10  # m a touch target may lie beyond the longest example extension
+    screen_arm_axis: float = 0.02      # m the straight stroke arm's axis must keep from surfaces
 
 
 # -- arm geometry ---------------------------------------------------------------------
@@ -660,6 +666,53 @@ def _capsule_segments(P):
     return p0, p1, radii
 
 
+_SCREEN_TRIANGLES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+_SMALL_SCENE = 4000  # triangles: above this, segment distances walk the scene's BVH
+
+
+def _scene_triangles(scene):
+    """Every object's triangles (T, 3, 3) with their boxes, cached per scene; the BVH for
+    large scenes; None when the scene is empty."""
+    if not len(scene.objects):
+        return None
+    if scene not in _SCREEN_TRIANGLES:
+        n = sum(len(o.triangles) for o in scene.objects)
+        if n > _SMALL_SCENE:
+            _SCREEN_TRIANGLES[scene] = scene.all_bvh[0]
+        else:
+            t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
+            _SCREEN_TRIANGLES[scene] = (t, t.min(axis=1), t.max(axis=1))
+    return _SCREEN_TRIANGLES[scene]
+
+
+def _segments_distance_small(p0, p1, cap, tris):
+    """Exact segment → scene distance, inf beyond ``cap`` (per segment).
+
+    For the few hundred triangles of a room a box test over all (segment, triangle)
+    pairs is cheaper than a tree walk; exact distances only for pairs whose boxes
+    come within ``cap``.  ``tris`` is ``_scene_triangles``'s answer.
+    """
+    if not isinstance(tris, tuple):
+        return tris.segments_distance(p0, p1, cap)
+    t, tlo, thi = tris
+    slo = np.minimum(p0, p1) - cap[:, None]
+    shi = np.maximum(p0, p1) + cap[:, None]
+    inside = np.flatnonzero(np.all((tlo <= shi.max(axis=0)) & (thi >= slo.min(axis=0)), axis=1))
+    t, tlo, thi = t[inside], tlo[inside], thi[inside]
+    near = ((tlo[None, :, 0] <= shi[:, None, 0]) & (thi[None, :, 0] >= slo[:, None, 0])
+            & (tlo[None, :, 1] <= shi[:, None, 1]) & (thi[None, :, 1] >= slo[:, None, 1])
+            & (tlo[None, :, 2] <= shi[:, None, 2]) & (thi[None, :, 2] >= slo[:, None, 2]))
+    si, ti = np.nonzero(near)
+    out = np.full(len(p0), np.inf)
+    if si.size:
+        dd = segment_triangle_distance(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
+        np.minimum.at(out, si, dd)
+    out[out > cap] = np.inf
+    return out
+
+
 def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:
     """Exact clearance (m) per pose of the arm capsules against ``bvh``: ``(F,)`` for (F, 5, 3).
 
@@ -771,6 +824,135 @@ class BlendedAction:
         return Feasibility(ok=r.feasible, residual_deg=float(resid),
                            collides=bool(r.min_clearance < self.settings.clearance_goal),
                            reason=r.reason)
+
+    def screen(self, positions, headings, target_xyz, scene=None) -> ActionScreen:
+        """Cheap batched necessary conditions of :meth:`feasible` for many stances (placement API).
+
+        Per stance, with the hands in :meth:`synthesize`'s order, a hand passes when
+
+        * **reach**: the shoulder → target direction is at most ``screen_margin_deg``
+          outside the examples' stroke directions (:meth:`ActionCluster.covers` measures
+          the same hull with a 5° margin and is conservative: inverse blending reaches
+          further) and the target is not nearer than ``screen_near_fraction`` × the arm
+          length (touching: not beyond the longest extension + ``screen_touch_margin``);
+        * **rest pose**: the arm capsules at the gesture's first frame keep
+          ``clearance_goal`` from the scene (exact distances).  Every example starts from
+          the same rest pose (within millimetres), so no blend and no avoidance can move
+          the arm there;
+        * **stroke arm**: the straight arm from the shoulder towards the target (arm
+          length; touching: up to ``touch_ignore`` before the target) keeps its axis
+          ``screen_arm_axis`` from the scene.  The stroke is held on target, so
+          avoidance cannot bend it away.
+
+        All hands and stances share one distance query.  Collisions the avoidance
+        fails on mid-gesture (sweeping past a table edge) are left to :meth:`feasible`.
+        """
+        st = self.settings
+        xy = np.asarray(positions, float).reshape(-1, 2)
+        yaw = np.asarray(headings, float).reshape(-1) - _BODY_HEADING
+        k = len(xy)
+        fz = float(scene.floor_z) if scene is not None else 0.0
+        c, s = np.cos(yaw), np.sin(yaw)
+        d = np.asarray(target_xyz, float)[None, :3] - np.c_[xy, np.full(k, fz)]
+        tb = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+        orders = [self._hand_order(t) for t in tb]
+        hands = [h for h in self.clusters if any(h in o for o in orders)]
+        reach = {h: self._screen_reach(self.clusters[h], tb) for h in hands}
+        why = {h: reach[h][1] for h in hands}
+        hit = {h: np.zeros(k, bool) for h in hands}
+        tris = _scene_triangles(scene) if scene is not None else None
+        if tris is not None:
+            # one exact distance query for the arms of every (hand, stance) still in reach
+            segs, owners = [], []
+            for h in hands:
+                live = np.flatnonzero(reach[h][0])
+                if live.size:
+                    segs.append(self._screen_segments(self.clusters[h], reach[h][2][live], reach[h][3][live],
+                                                      xy[live], c[live], s[live], fz))
+                    owners.append((h, live))
+            if segs:
+                dd = _segments_distance_small(np.concatenate([g[0] for g in segs]),
+                                              np.concatenate([g[1] for g in segs]),
+                                              np.concatenate([g[2] for g in segs]), tris)
+                at = 0
+                for (h, live), g in zip(owners, segs):
+                    n = live.size
+                    part = dd[at:at + len(g[0])]
+                    at += len(g[0])
+                    rest_clear = (part[:-n] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
+                    axis = part[-n:]
+                    for j, i in enumerate(live):
+                        if rest_clear[j] < st.clearance_goal:
+                            why[h][i] = (f"arm rest pose too close to the scene: the {h} arm starts "
+                                         f"{max(rest_clear[j], -0.05) * 100:.1f} cm from it (< "
+                                         f"{st.clearance_goal * 100:.1f} cm; every example starts there)")
+                            hit[h][i] = True
+                        elif axis[j] < st.screen_arm_axis:
+                            why[h][i] = (f"pointing arm passes through the scene: the straight {h} arm "
+                                         f"towards the target comes {axis[j] * 100:.1f} cm from a surface")
+                            hit[h][i] = True
+        ok = np.zeros(k, bool)
+        collides = np.zeros(k, bool)
+        reasons = [""] * k
+        for i, order in enumerate(orders):
+            if any(reach[h][0][i] and not hit[h][i] for h in order):
+                ok[i] = True
+            else:
+                collides[i] = bool(hit[order[0]][i])
+                reasons[i] = why[order[0]][i]
+        return ActionScreen(ok, collides, tuple(reasons))
+
+    def _screen_reach(self, cl, tb):
+        """Reach part of ``screen`` for one hand: (passes, reason, distance from the
+        shoulder, unit direction) per body-frame target."""
+        st = self.settings
+        k = len(tb)
+        v = tb - cl.shoulder
+        dist = np.linalg.norm(v, axis=1)
+        u = v / np.maximum(dist, 1e-9)[:, None]
+        why = [""] * k
+        reach = np.ones(k, bool)
+        if cl._hull is not None:
+            eq = cl._hull.equations
+            outside = np.max(_azel(u) @ eq[:, :2].T + eq[:, 2], axis=1)
+            for i in np.flatnonzero(outside > st.screen_margin_deg):
+                why[i] = (f"target out of reach: its direction is {outside[i]:.0f}° outside the "
+                          f"{cl.hand} hand's example strokes")
+            reach &= outside <= st.screen_margin_deg
+        lo, hi = cl.reach_range
+        if self.mode == "touch":
+            bad = (dist < st.screen_near_fraction * lo) | (dist > hi + st.screen_touch_margin)
+        else:
+            bad = dist < st.screen_near_fraction * cl.reach
+        for i in np.flatnonzero(reach & bad):
+            why[i] = (f"target out of reach: {dist[i]:.2f} m from the {cl.hand} shoulder "
+                      f"(examples extend {lo:.2f}–{hi:.2f} m)")
+        return reach & ~bad, why, dist, u
+
+    def _screen_segments(self, cl, dist, u, xy, c, s, fz):
+        """World segments for ``screen``: the rest-pose arm capsules (capsule-major) then the
+        straight stroke arm's axis per stance, their distance caps and the capsule radii."""
+        st = self.settings
+        n = len(dist)
+        cc, ss = c[:, None], s[:, None]
+
+        def world(P):  # body-frame points (n, m, 3) of each stance to world
+            return np.stack([cc * P[..., 0] - ss * P[..., 1] + xy[:, 0, None],
+                             ss * P[..., 0] + cc * P[..., 1] + xy[:, 1, None], P[..., 2] + fz], axis=-1)
+
+        p0, p1, radii = _capsule_segments(world(np.broadcast_to(self._rest_arm(cl), (n, 5, 3))))
+        length = np.full(n, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
+        arm = world(np.stack([np.broadcast_to(cl.shoulder, (n, 3)), cl.shoulder + u * length[:, None]], axis=1))
+        caps = np.r_[radii + st.clearance_goal, np.full(n, st.screen_arm_axis)]
+        return np.r_[p0, arm[:, 0]], np.r_[p1, arm[:, 1]], caps, radii
+
+    def _rest_arm(self, cl):
+        """Body-frame arm points (5, 3) at the gesture's first frame (the examples' median)."""
+        cache = self.__dict__.setdefault("_rest_arms", {})
+        if cl.hand not in cache:
+            K = cl.n_examples
+            cache[cl.hand] = np.median(cl.arm_points(np.eye(K), np.zeros(K, np.int64)), axis=0)
+        return cache[cl.hand]
 
     # -- inverse blending ----------------------------------------------------------------
     def _residual_rows(self, cl, P, target_b):

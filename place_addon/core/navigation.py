@@ -166,14 +166,27 @@ class NavGrid:
         return lb, ub
 
     def points_clear(self, points) -> np.ndarray:
-        """True where a point keeps at least ``body_radius`` clearance (exact)."""
+        """True where a point keeps at least ``body_radius`` clearance (exact).
+
+        The grid bounds decide most points; an undecided point's own cell is then in
+        the band (its bounds from that cell alone are undecided too), so the outline
+        edges listed there measure it exactly (as in ``segments_clear``)."""
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
         r = self.body_radius
         lb, ub = self._bounds(p)
         ok = lb >= r
-        unsure = ~ok & (ub >= r)
-        if unsure.any():
-            ok[unsure] = self.point_clearance(p[unsure], r) >= r * (1.0 - 1e-9)
+        unsure = np.nonzero(~ok & (ub >= r))[0]
+        if unsure.size:
+            q = p[unsure]
+            cells = self.cell_of(q)
+            inside = self.inside(cells) & (r > np.sqrt(2.0) * self.cell)
+            flat = cells[:, 0] * self.shape[1] + cells[:, 1]
+            res = np.zeros(unsure.size, dtype=bool)
+            if inside.any():
+                res[inside] = ~self._pieces_blocked(q[inside], q[inside], flat[inside])
+            if (~inside).any():
+                res[~inside] = self.point_clearance(q[~inside], r) >= r * (1.0 - 1e-9)
+            ok[unsure] = res
         return ok
 
     def _pieces(self, p0, p1, length: float | None = None):

@@ -13,9 +13,9 @@ Stages — pure functions of explicit inputs, run per target of the task:
    a tracking margin (``nav_margins[0]``, 5 cm); when no placement is reachable with
    it (a narrow passage), the next smaller margin is used and recorded.
 2. **placement**  → ranked valid ``Candidate`` list (``placement.find_placements``).
-   The action test used while ranking is the paper's "simplified validity test"
-   (§4, last paragraph): every stance passes; the exact action synthesis below is the
-   full test and a failure moves on to the next candidate.
+   The action test used while ranking is the action's cheap screen (reach, rest-pose
+   and stroke-arm collisions; ``BlendedAction.screen``); the exact action synthesis below
+   is the full test and a failure moves on to the next candidate.
 3. **per candidate, best first** (at most ``max_attempts``): inverse blending at the
    stroke (cheap) → ``path_to`` → locomotion (``locomotion.synthesis``) checked
    against the arrival bounds → action synthesis with collision avoidance at the
@@ -230,14 +230,17 @@ def _check_task(scene: SceneModel, task: Task, coincident: float):
 
 
 class RankingScreen:
-    """The simplified action test used while ranking (see stage 2; paper §4: every stance
-    passes, exact synthesis happens per candidate when planning)."""
+    """The action test used while ranking (see stage 2): the action's cheap batched
+    ``screen`` for every candidate; exact synthesis happens per candidate when planning."""
 
     def __init__(self, action):
         self.action = action
 
     def preferred_distance(self, target_xyz):
         return self.action.preferred_distance(target_xyz)
+
+    def screen(self, positions, headings, target_xyz, scene):
+        return self.action.screen(positions, headings, target_xyz, scene)
 
     def feasible(self, stance, target_xyz, scene):
         return Feasibility(True)

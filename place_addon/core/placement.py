@@ -7,7 +7,9 @@ Contract
 
 Inputs: a ``SceneModel`` with target, observer and demonstrator; an ``action``
 implementing ``ActionModel`` (the action module's ``preferred_distance`` and
-``feasible``); optionally a prebuilt ``navigation.NavGrid`` (one per scene and body
+``feasible``, and optionally the batched cheap ``screen(positions, headings,
+target, scene) -> ActionScreen``: when present it judges every candidate first,
+and ``feasible`` is asked only for those it passes); optionally a prebuilt ``navigation.NavGrid`` (one per scene and body
 radius) and ``ReachField`` (one per start), otherwise both are built here.
 
 Steps: placement frame (below) -> first candidate from the Appendix A model at
@@ -15,7 +17,7 @@ Steps: placement frame (below) -> first candidate from the Appendix A model at
 observer and that candidate -> the frame rotated in ``step_deg`` increments both
 ways (72 orientations at 5 degrees, nearest first) -> for each: body collision
 (with small perturbations of frame angle and distance when it collides), action
-feasibility, reachability with clearance from ONE navigation field, visibility ->
+screen and feasibility (perturbed likewise when the arm collides), reachability with clearance from ONE navigation field, visibility ->
 ranking ``f_c = w_v*e_vis + w_n*e_neck + w_a*e_action + w_p*path_length``.
 
 Output: ``PlacementResult`` with the valid candidates sorted by cost (every cost
@@ -67,6 +69,7 @@ from .scene import Occluders, SceneModel
 __all__ = [
     "Stance",
     "Feasibility",
+    "ActionScreen",
     "ActionModel",
     "PlacementError",
     "PlacementFrame",
@@ -137,6 +140,15 @@ class Feasibility:
     residual_deg: float = 0.0  # remaining error of the synthesized action (degrees)
     collides: bool = False  # the action itself would hit the scene
     reason: str = ""
+
+
+@dataclass(frozen=True)
+class ActionScreen:
+    """Answer of the optional batched ``ActionModel.screen`` (cheap necessary conditions)."""
+
+    ok: np.ndarray  # (k,) bool
+    collides: np.ndarray  # (k,) bool: rejected because the arm would hit the scene
+    reason: tuple  # (k,) str, "" where ok
 
 
 @runtime_checkable
@@ -356,9 +368,21 @@ class PlacementResult:
         return out
 
     def failure_summary(self) -> str:
+        """One line: how many orientations failed which constraint; action failures also
+        by their cause (the detail's lead phrase, e.g. "target out of reach")."""
         n = len(self.candidates) + len(self.rejected)
-        counts = ", ".join(f"{v} {k}" for k, v in sorted(self.rejection_counts().items(), key=lambda kv: -kv[1]))
-        return f"no valid placement among {n} orientations: {counts or 'none tested'}"
+        parts = []
+        for reason, count in sorted(self.rejection_counts().items(), key=lambda kv: -kv[1]):
+            part = f"{count} {reason}"
+            if reason == "action":
+                causes: dict = {}
+                for r in self.rejected:
+                    if r.reason == "action":
+                        key = r.detail.split(":")[0] or "not feasible"
+                        causes[key] = causes.get(key, 0) + 1
+                part += " (" + ", ".join(f"{k} for {v}" for k, v in sorted(causes.items(), key=lambda kv: -kv[1])) + ")"
+            parts.append(part)
+        return f"no valid placement among {n} orientations: {', '.join(parts) or 'none tested'}"
 
     def require_best(self) -> Candidate:
         if not self.candidates:
@@ -472,24 +496,22 @@ def _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, reject
     pos = m.position.copy()
     lap("candidates")
 
-    # body collision, with local perturbation of frame angle and distance
+    # body collision, with local perturbation of frame angle and distance (the first
+    # clear one in the options' order; all tried in one batch)
     clear = grid.points_clear(pos)
-    for da, dd in opt.perturbations:
-        todo = np.nonzero(~clear)[0]
-        if todo.size == 0:
-            break
-        if d_pref + dd <= opt.body.radius:
-            continue
-        zz = z[todo] + math.radians(da)
-        pm = apply_model(frame.origin, zz, obs_eye[:2], np.full(todo.size, d_pref + dd))
-        ok = grid.points_clear(pm.position)
-        sel = todo[ok]
-        z[sel] = zz[ok]
-        dist[sel] = d_pref + dd
-        pos[sel] = pm.position[ok]
-        for i in sel:
-            pert[i] = (da, dd)
-        clear[sel] = True
+    todo = np.nonzero(~clear)[0]
+    tries = _perturbations(opt, d_pref)
+    if todo.size and tries:
+        pm = _perturbed(frame, obs_eye, z[todo], d_pref, tries)
+        ok = grid.points_clear(pm.position.reshape(-1, 2)).reshape(len(tries), todo.size)
+        for j in np.nonzero(ok.any(axis=0))[0]:
+            t = int(np.argmax(ok[:, j]))
+            i = todo[j]
+            z[i] = pm.z_heading[t, j]
+            dist[i] = d_pref + tries[t][1]
+            pos[i] = pm.position[t, j]
+            pert[i] = tries[t]
+            clear[i] = True
     m = apply_model(frame.origin, z, obs_eye[:2], dist)
     alive = []
     for i in range(k):
@@ -499,6 +521,11 @@ def _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, reject
             rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "collision",
                                       f"body within {opt.body.radius:.2f} m of a walking obstacle, also after {len(opt.perturbations)} perturbations"))
     lap("collision")
+
+    # the action's cheap batched screen, when it has one: every candidate, perturbing
+    # those whose arm would hit the scene
+    if getattr(action, "screen", None) is not None and alive:
+        alive = _screen_action(action, scene, grid, opt, frame, rot, z, dist, pos, pert, m, d_pref, alive, rejected)
 
     # action feasibility (the action module's query), perturbing when the action collides
     feas = {}
@@ -590,6 +617,51 @@ def _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, reject
             feasibility=feas[i],
         ))
     lap("ranking")
+
+
+def _perturbations(opt, d_pref):
+    """The options' (frame angle, distance) perturbations that keep the body off p_t."""
+    return [(da, dd) for da, dd in opt.perturbations if d_pref + dd > opt.body.radius]
+
+
+def _perturbed(frame, obs_eye, z, d_pref, tries) -> ModelPlacement:
+    """The model at every perturbation (rows, in order) of frame headings ``z`` (columns)."""
+    za = z[None, :] + np.radians([da for da, _ in tries])[:, None]
+    dd = np.broadcast_to(np.array([dd for _, dd in tries])[:, None], za.shape)
+    return apply_model(frame.origin, za, obs_eye[:2], d_pref + dd)
+
+
+def _screen_action(action, scene, grid, opt, frame, rot, z, dist, pos, pert, m, d_pref, alive, rejected):
+    """Apply ``action.screen`` to the ``alive`` candidates (arrays updated in place on a
+    successful perturbation); returns the candidates that pass."""
+    target = scene.target.position
+    obs_eye = scene.observer.eye
+    idx = np.array(alive)
+    scr = action.screen(pos[idx], m.heading[idx], target, scene)
+    ok, reason = scr.ok.copy(), list(scr.reason)
+    todo = np.nonzero(~ok & scr.collides)[0]
+    tries = _perturbations(opt, d_pref)
+    if todo.size and tries:
+        # every perturbation of every colliding candidate in one body check and one screen
+        pm = _perturbed(frame, obs_eye, z[idx[todo]], d_pref, tries)
+        flat_pos, flat_h = pm.position.reshape(-1, 2), pm.heading.reshape(-1)
+        good = grid.points_clear(flat_pos)
+        cand = np.nonzero(good)[0]
+        if cand.size:
+            good[cand] = action.screen(flat_pos[cand], flat_h[cand], target, scene).ok
+        good = good.reshape(len(tries), todo.size)
+        for j in np.nonzero(good.any(axis=0))[0]:
+            t = int(np.argmax(good[:, j]))
+            i = idx[todo[j]]
+            z[i] = pm.z_heading[t, j]
+            dist[i] = d_pref + tries[t][1]
+            pos[i] = pm.position[t, j]
+            pert[i] = tries[t]
+            ok[todo[j]] = True
+    for j, i in enumerate(idx):
+        if not ok[j]:
+            rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "action", reason[j]))
+    return [int(i) for i in idx[ok]]
 
 
 def _target_visibility(scene, opt, positions, names):

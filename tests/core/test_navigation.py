@@ -215,6 +215,10 @@ def test_exact_checks_agree_with_brute_force_in_a_cluttered_room():
     want = d >= R
     assert 0.2 < want.mean() < 0.8  # both outcomes well represented
     assert np.array_equal(grid.segments_clear(p0, p1)[decided], want[decided])
+    _, dp = closest_point_on_triangle(np.c_[p1, z][:, None], t3[None, :, 0], t3[None, :, 1], t3[None, :, 2])
+    dp = dp.min(axis=1)
+    near = np.abs(dp - R) > 1e-7
+    assert np.array_equal(grid.points_clear(p1)[near], (dp >= R)[near])
     cap = R + 2 * grid.cell
     for i in range(0, 40, 2):  # two-segment polylines
         got = grid.polyline_clearance(np.array([p0[i], p1[i], p1[i + 1]]))

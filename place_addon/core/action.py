@@ -159,7 +159,8 @@ class ActionSettings:
     screen_margin_deg: float = 30.0    # direction this far outside the examples' strokes: out of reach
     screen_near_fraction: float = 0.8  # pointing target nearer the shoulder than this × arm length: too near
     screen_touch_margin: float = 0.10  # m a touch target may lie beyond the longest example extension
-    screen_arm_axis: float = 0.02      # m the straight stroke arm's axis must keep from surfaces
+    screen_arm_axis: float = 0.05      # m from surfaces for the straight stroke arm's axis (upper-arm
+    #                                    radius + clearance goal, less 2.5 cm for the straight-arm approximation)
 
 
 # -- arm geometry ---------------------------------------------------------------------

@@ -1,0 +1,129 @@
+"""The action's cheap batched screen (``BlendedAction.screen``) against the full check.
+
+The placement search judges every candidate with the screen and leaves the exact
+synthesis (inverse blending + avoidance, ~0.15 s per stance) to the pipeline in rank
+order, so the screen must never reject what the full check accepts, and should agree
+with it on most stances.
+"""
+import math
+import os
+import re
+
+import numpy as np
+import pytest
+
+from place_addon.core import scene_builders as sb
+from place_addon.core.action import BlendedAction, _scene_triangles, _segments_distance_small
+from place_addon.core.builtin_library import load_builtin_library
+from place_addon.core.placement import Feasibility, Stance, find_placements
+from place_addon.core.scene import load_scene, scene_from_dict
+
+SAMPLES = os.path.join(os.path.dirname(__file__), "..", "..", "sample_scenes")
+
+
+@pytest.fixture(scope="module")
+def pointing():
+    return BlendedAction.from_library(load_builtin_library())
+
+
+def _compare(pointing, seed, n, spread):
+    """Screen and full check on n seeded stances per sample scene, 0.4-1.6 m from the
+    target, body heading within ``spread`` radians of facing it."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for name in ("living_room", "narrow_passage", "arm_obstacle", "short_range"):
+        scene = load_scene(os.path.join(SAMPLES, f"{name}.json"))
+        tgt = scene.target.position
+        d = rng.uniform(0.4, 1.6, n)
+        ang = rng.uniform(-np.pi, np.pi, n)
+        pos = tgt[:2] + d[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+        head = ang + math.pi + rng.uniform(-spread, spread, n)
+        scr = pointing.screen(pos, head, tgt, scene)
+        assert len(scr.reason) == n and all((r == "") == ok for r, ok in zip(scr.reason, scr.ok))
+        for i in range(n):
+            full = pointing.feasible(Stance(pos[i], head[i]), tgt, scene)
+            out.append((bool(scr.ok[i]), full.ok, scr.reason[i], full.reason))
+    return out
+
+
+def _outside_deg(reason):
+    m = re.search(r"is (\d+)° outside the examples' strokes", reason)
+    return int(m.group(1)) if m else None
+
+
+def test_screen_agrees_with_the_full_feasibility_check(pointing):
+    """Placement-like stances (the target within 70° of the body heading) and, for reach,
+    stances facing anywhere. Measured: 38 of 40 and 23 of 24 agree; the screen never
+    rejects what the full check accepts. What it passes and the full check rejects:
+    collisions during the gesture that avoidance could not clear, and targets at most
+    30° (``screen_margin_deg``) outside the examples' strokes, where inverse blending
+    sometimes reaches (up to 26° measured) and sometimes not."""
+    front = _compare(pointing, 11, 10, 1.2)
+    anywhere = _compare(pointing, 12, 6, math.pi)
+    for sample, rate in ((front, 0.9), (anywhere, 0.7)):
+        ok_screen = np.array([o[0] for o in sample])
+        ok_full = np.array([o[1] for o in sample])
+        assert 4 <= (~ok_full).sum() <= len(sample) - 4  # both verdicts occur
+        assert not np.any(~ok_screen & ok_full), [o for o in sample if not o[0] and o[1]]
+        assert (ok_screen == ok_full).mean() >= rate
+        for s, f, _, why in sample:
+            if s and not f:
+                out = _outside_deg(why)
+                assert "cannot avoid" in why or "deformation" in why or (out is not None and out <= 30), why
+    reasons = {o[2].split(":")[0] for o in front + anywhere if not o[0]}
+    assert reasons <= {"target out of reach", "arm rest pose too close to the scene",
+                       "pointing arm passes through the scene"}
+    assert "target out of reach" in reasons and "arm rest pose too close to the scene" in reasons
+
+
+def test_screen_distances_are_the_exact_mesh_distances():
+    """The box-filtered brute force used by the screen equals the scene BVH's exact
+    segment distance (within the cap, inf beyond)."""
+    scene = load_scene(os.path.join(SAMPLES, "living_room.json"))
+    bvh = scene.all_bvh[0]
+    rng = np.random.default_rng(3)
+    p0 = rng.uniform([0, 0, 0], [6, 5, 2], (300, 3))
+    p1 = p0 + rng.normal(scale=0.4, size=(300, 3))
+    cap = rng.uniform(0.01, 0.3, 300)
+    got = _segments_distance_small(p0, p1, cap, _scene_triangles(scene))
+    want = bvh.segments_distance(p0, p1, cap)
+    assert np.isfinite(got).sum() > 50
+    assert np.array_equal(np.isfinite(got), np.isfinite(want))
+    fin = np.isfinite(want)
+    assert np.allclose(got[fin], want[fin], atol=1e-12)
+
+
+class _ScreenedPointing:
+    """The pipeline's ranking use of the action: its screen, no exact synthesis."""
+
+    def __init__(self, action):
+        self.action = action
+
+    def preferred_distance(self, target_xyz):
+        return 1.0
+
+    def screen(self, positions, headings, target_xyz, scene):
+        return self.action.screen(positions, headings, target_xyz, scene)
+
+    def feasible(self, stance, target_xyz, scene):
+        return Feasibility(True)
+
+
+def test_search_rejects_what_the_screen_rejects_and_counts_why(pointing):
+    """A target 3.2 m up, over an open floor: out of the pointing examples' reach from
+    every orientation (the full check agrees on the model's first stance); the search
+    says so, with the count. At table height the same search finds placements."""
+    data = sb.open_table_scene()
+    data["objects"] = [o for o in data["objects"] if o["name"] != "table"]
+    data["target"]["position"] = [0.0, 0.0, 3.2]
+    scene = scene_from_dict(data)
+    r = find_placements(scene, _ScreenedPointing(pointing))
+    assert not r.ok
+    assert r.rejection_counts() == {"action": 72}
+    assert r.failure_summary() == ("no valid placement among 72 orientations: "
+                                   "72 action (target out of reach for 72)")
+    first = r.rejected[0]
+    assert not pointing.feasible(Stance(first.position, first.heading), scene.target.position, scene).ok
+    data["target"]["position"] = [0.0, 0.0, 0.8]
+    r2 = find_placements(scene_from_dict(data), _ScreenedPointing(pointing))
+    assert r2.ok and r2.rejection_counts().get("action", 0) == 0

@@ -27,7 +27,8 @@ orientation with its reason (``collision``, ``action``, ``unreachable``,
 counts the failed constraints); ``require_best()`` turns that into a
 ``PlacementError``. Bad input (no target/observer/start, target or observer inside
 an obstacle, start in collision, target below the floor, no walkable floor) raises
-``PlacementError`` (a ValueError) with one clear line.
+``PlacementError`` (a ValueError) with one clear line; so does an observer eye
+coincident with the target.
 
 Placement frame convention (DESIGN §3, paper Fig. 5) -- the only place it is coded
 ---------------------------------------------------------------------------------
@@ -409,6 +410,9 @@ def _check_inputs(scene: SceneModel, grid: NavGrid, field_: ReachField):
         raise PlacementError(f"target '{t.name}': below the floor (z {t.position[2]:.2f} < floor_z {scene.floor_z:.2f})")
     if o.eye[2] <= scene.floor_z:
         raise PlacementError(f"observer '{o.name}': eye at or below the floor (z {o.eye[2]:.2f})")
+    gap = float(np.linalg.norm(o.eye - t.position))
+    if gap < 0.05:
+        raise PlacementError(f"observer '{o.name}': eye coincident with target '{t.name}' ({gap:.3f} m apart)")
     if not grid.free.any():
         raise PlacementError("no floor: no walkable floor area with enough clearance for the body")
     inside = scene.objects_containing(np.stack([t.position, o.eye]), exclude=(t.name, o.name))

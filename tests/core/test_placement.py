@@ -301,6 +301,8 @@ def test_bad_input_gives_clear_errors():
     assert err(lambda d: d["demonstrator"].__setitem__("position", [0.0, -0.3])).startswith("demonstrator start: start position is in collision")
     assert err(lambda d: d["target"].__setitem__("position", [0.0, 0.0, -0.5])).startswith("target 'fax': below the floor")
     assert err(lambda d: d.pop("observer")) == "observer: missing from the scene"
+    assert err(lambda d: d["observer"].__setitem__("eye", [0.0, -0.05, 0.82])) == \
+        "observer 'viewer': eye coincident with target 'fax' (0.020 m apart)"
     assert err(lambda d: d.__setitem__("floor_z", 1.0)) == "target 'fax': below the floor (z 0.80 < floor_z 1.00)"
     # a floor entirely covered by a low platform: nowhere to stand
     d = sb.scene_dict([sb.box_object("platform", [-3, -3, 0], [3, 3, 0.3])], target=("t", (0, 0, 1.0)),

@@ -277,9 +277,9 @@ class NavGrid:
         """True where the whole segment keeps at least ``body_radius`` clearance (exact).
 
         The cell bounds of the segment's pieces decide most of it; pieces they leave
-        open lie in cells whose centre clearance is within ``band_reach`` of the
-        radius (the band) and are measured exactly against the outline edges listed
-        for that cell. A piece inside a filled footprint triangle has clearance 0 and
+        open lie in cells whose centre clearance is within 0.96 cell of the radius
+        (the band) and are measured exactly against the outline edges listed for
+        that cell. A piece inside a filled footprint triangle has clearance 0 and
         is decided by the bounds when body_radius > sqrt(2) cell, so edges suffice;
         otherwise, and for segments leaving the grid, the footprint BVH measures.
         """
@@ -302,6 +302,7 @@ class NavGrid:
         return ok
 
     def _segments_clear_fine(self, p0, p1) -> np.ndarray:
+        """``segments_clear`` on half-cell pieces: bounds, then band edges or the BVH."""
         k = len(p0)
         r = self.body_radius
         pc = self._pieces(p0, p1)
@@ -460,7 +461,7 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     need = body_radius + cell**2 / (4.0 * body_radius)
     cap = need + 2.0 * cell
     # Segment checks measure exactly only in the band of cells whose centre clearance
-    # is within band_reach of the radius (NavGrid._pieces: a piece's farthest point is
+    # is within `band` of the radius (NavGrid._pieces: a piece's farthest point is
     # at most half a cell diagonal plus a quarter cell from its cell centre); they
     # need the outline edges that close to the centre.
     band = cell * (np.sqrt(0.5) + 0.25) + 1e-9

@@ -9,16 +9,18 @@ Inputs: a ``SceneModel`` with target, observer and demonstrator; an ``action``
 implementing ``ActionModel`` (the action module's ``preferred_distance`` and
 ``feasible``, and optionally the batched cheap ``screen(positions, headings,
 target, scene) -> ActionScreen``: when present it judges every candidate first,
-and ``feasible`` is asked only for those it passes); optionally a prebuilt ``navigation.NavGrid`` (one per scene and body
-radius) and ``ReachField`` (one per start), otherwise both are built here.
+and ``feasible`` is asked only for those it passes); optionally a prebuilt
+``navigation.NavGrid`` (one per scene and body radius) and ``ReachField`` (one per
+start), otherwise both are built here.
 
 Steps: placement frame (below) -> first candidate from the Appendix A model at
 ``d_pref`` -> re-orientation towards the observer when the target lies between the
 observer and that candidate -> the frame rotated in ``step_deg`` increments both
 ways (72 orientations at 5 degrees, nearest first) -> for each: body collision
 (with small perturbations of frame angle and distance when it collides), action
-screen and feasibility (perturbed likewise when the arm collides), reachability with clearance from ONE navigation field, visibility ->
-ranking ``f_c = w_v*e_vis + w_n*e_neck + w_a*e_action + w_p*path_length``.
+screen and feasibility (perturbed likewise when the arm collides), reachability
+with clearance from ONE navigation field, visibility -> ranking
+``f_c = w_v*e_vis + w_n*e_neck + w_a*e_action + w_p*path_length``.
 
 Output: ``PlacementResult`` with the valid candidates sorted by cost (every cost
 term kept, so later stages can fall back to the next one) and every rejected

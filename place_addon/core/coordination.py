@@ -78,7 +78,7 @@ from .kinematics import fk
 
 __all__ = [
     "TRANSITION_S", "BLEND_RANGE_S", "CoordinationOptions", "SwingAnalysis", "Coordinated",
-    "CoordinationError", "coordinate", "smoothstep",
+    "CoordinationError", "coordinate", "smoothstep", "action_stance",
 ]
 
 #: The paper's mean transition window: the action starts this long before the locomotion ends.
@@ -145,6 +145,37 @@ class Coordinated:
 def smoothstep(x):
     x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
+
+
+def action_stance(goal, cluster, weights, window_s: float, skip_s: float = 0.0):
+    """``(x, y, heading)`` at which to synthesise the action so that ``coordinate``'s rigid
+    alignment leaves it where it was synthesised.
+
+    The alignment puts the action's root at ``window_s + skip_s`` into the gesture (the
+    locomotion's end) onto the locomotion's final root ``goal`` (x, y, heading).  Example
+    roots drift a little (a few mm) between the gesture's start, where the action's stance
+    frame sits, and that moment; an action synthesised at ``goal`` itself would be moved by
+    that drift and its stroke would miss by a fraction of a degree.  Synthesised at the
+    returned stance (``goal`` minus the drift of the blend ``weights`` (K,) of ``cluster``),
+    the alignment is the identity up to the drift's dependence on the weights.
+    """
+    w = np.asarray(weights, float)
+    w = w / w.sum()
+    u = float(np.clip(window_s + skip_s, 0.0, (cluster.n_frames - 1) / cluster.fps)) * cluster.fps
+    i0 = int(math.floor(u))
+    i1 = min(i0 + 1, cluster.n_frames - 1)
+    fr = u - i0
+    root = w @ ((1.0 - fr) * cluster.root[:, i0] + fr * cluster.root[:, i1])      # body frame
+    fwd = cluster.skeleton.forward
+    q0, qe = (quat.normalize(w @ cluster.rotations[:, i, 0]) for i in (0, int(round(u))))
+    h0, he = float(_heading_of(q0, fwd)), float(_heading_of(qe, fwd))
+    drift_h = math.atan2(math.sin(he - h0), math.cos(he - h0))
+    heading = float(goal[2]) - drift_h
+    # Body frame → world: the stance's rotation maps the frame-0 heading h0 onto ``heading``.
+    start_xy = root[:2] - cluster.root[:, 0, :2].T @ w        # drift from the gesture's start
+    c, s = math.cos(heading - h0), math.sin(heading - h0)
+    return (float(goal[0]) - (c * start_xy[0] - s * start_xy[1]),
+            float(goal[1]) - (s * start_xy[0] + c * start_xy[1]), heading)
 
 
 def _heading_of(q, forward):

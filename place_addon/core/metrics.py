@@ -7,8 +7,8 @@ geometry, never the planner's internal numbers, so the same definitions serve th
 pipeline, the tests and the benchmarks.
 
 ``body_capsules(skeleton)``      bones as (parent, child, radius) capsules
-``clearance(pos, scene, caps)``  smallest capsule distance to walking obstacles (m),
-                                 negative = penetration; exact up to ``cap``
+``clearance(pos, scene, caps)``  smallest capsule distance to walking obstacles (m) over
+                                 every frame, negative = penetration; exact up to ``cap``
 ``foot_skate(pos, fps, idx, floor_offsets, floor_z)``  per-contact skate (m), see
                                  ``analysis.foot_contacts`` for the thresholds
 ``pointing_error_deg(wrist, tip, target)`` wrist → tip ray vs wrist → target
@@ -26,9 +26,9 @@ import numpy as np
 from . import quat
 from .analysis import foot_contacts
 from .analysis import foot_skate as _skate_runs
-from .geometry import TriangleBVH
+from .geometry import segment_triangle_distance
 
-__all__ = ["body_capsules", "walk_obstacle_bvh", "clearance", "foot_skate", "pointing_error_deg",
+__all__ = ["body_capsules", "clearance", "foot_skate", "pointing_error_deg",
            "gaze_error_deg", "arrival_error", "CLEARANCE_CAP"]
 
 CLEARANCE_CAP = 0.1   # m: clearances are exact up to this; larger ones are reported as it
@@ -44,7 +44,7 @@ _RADII = {
 _SKIP = ("Eye",)
 _DEFAULT_RADIUS = 0.04
 
-_BVH_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_TRIANGLE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def _base(name: str) -> str:
@@ -67,41 +67,92 @@ def body_capsules(skeleton):
     return np.array(par), np.array(chi), np.array(rad)
 
 
-def walk_obstacle_bvh(scene):
-    """BVH over the triangles of ``walk == "block"`` objects (cached per scene), or None."""
-    if scene in _BVH_CACHE:
-        return _BVH_CACHE[scene]
+def _walk_triangles(scene):
+    """``(a, b, c, lo, hi)`` (n, 3) corners and boxes of the walking obstacles' triangles
+    (cached per scene), or None when there are none."""
+    if scene in _TRIANGLE_CACHE:
+        return _TRIANGLE_CACHE[scene]
     objs = [o for o in scene.objects if o.walk == "block" and len(o.triangles)]
-    bvh = None
+    out = None
     if objs:
-        verts, tris, off = [], [], 0
-        for o in objs:
-            verts.append(o.vertices)
-            tris.append(o.triangles + off)
-            off += len(o.vertices)
-        bvh = TriangleBVH(np.concatenate(verts), np.concatenate(tris))
-    _BVH_CACHE[scene] = bvh
-    return bvh
+        corners = np.concatenate([o.vertices[o.triangles] for o in objs]).astype(float)   # (n, 3, 3)
+        a, b, c = (np.ascontiguousarray(corners[:, k]) for k in range(3))
+        out = (a, b, c, corners.min(axis=1), corners.max(axis=1))
+    _TRIANGLE_CACHE[scene] = out
+    return out
 
 
-def clearance(positions, scene, capsules, cap: float = CLEARANCE_CAP, stride: int = 1):
+def _boxes_meet(lo_a, hi_a, lo_b, hi_b):
+    """Overlap of boxes given by (..., 3) corners, broadcast elementwise over the leading
+    axes.  Axis by axis: far cheaper than comparing along a trailing axis of 3."""
+    out = (lo_a[..., 0] <= hi_b[..., 0]) & (hi_a[..., 0] >= lo_b[..., 0])
+    for ax in (1, 2):
+        out &= (lo_a[..., ax] <= hi_b[..., ax]) & (hi_a[..., ax] >= lo_b[..., ax])
+    return out
+
+
+def clearance(positions, scene, capsules, cap: float = CLEARANCE_CAP, stride: int = 1,
+              block: int = 8):
     """``(min clearance, frame, bone child index)`` of body capsules vs walking obstacles.
 
-    ``positions`` (T, J, 3) world joints; every ``stride``-th frame plus the last is checked.
+    ``positions`` (T, J, 3) world joints; every ``stride``-th frame plus the last is checked
+    (``stride`` 1: every frame).  When nothing comes within ``cap`` the answer is
+    ``(cap, -1, -1)``; with no walking obstacles ``(inf, -1, -1)``.
+
+    Exact, and cheap because bodies are mostly far from obstacles: a capsule within
+    ``cap`` of a triangle has its box, grown by radius + ``cap``, overlapping the
+    triangle's box, and so has the box it sweeps over ``block`` consecutive frames.
+    Swept boxes are tested against every triangle box at once; only the frames of the
+    overlapping (block, capsule, triangle) triples get the per-frame box test and the
+    exact segment–triangle distance.
     """
-    bvh = walk_obstacle_bvh(scene)
-    if bvh is None:
+    tris = _walk_triangles(scene)
+    if tris is None:
         return math.inf, -1, -1
+    ta, tb, tc, tlo, thi = tris
     par, chi, rad = capsules
     T = positions.shape[0]
     frames = np.unique(np.r_[np.arange(0, T, max(1, int(stride))), T - 1])
-    p0 = positions[frames][:, par].reshape(-1, 3)
-    p1 = positions[frames][:, chi].reshape(-1, 3)
-    r = np.tile(rad, len(frames))
-    d = bvh.segments_distance(p0, p1, cap + float(rad.max())) - r
-    d = np.where(np.isfinite(d), d, cap)
+    p0 = positions[frames][:, par]                     # (F, B, 3)
+    p1 = positions[frames][:, chi]
+    grow = (np.asarray(rad, float) + cap)[None, :, None]
+    seg_lo = np.minimum(p0, p1) - grow
+    seg_hi = np.maximum(p0, p1) + grow
+    # Only triangles near the whole motion matter.
+    near = _boxes_meet(seg_lo.min(axis=(0, 1)), seg_hi.max(axis=(0, 1)), tlo, thi)
+    if not near.any():
+        return cap, -1, -1
+    tri_idx = np.flatnonzero(near)
+    tlo, thi = tlo[tri_idx], thi[tri_idx]
+    F, B = p0.shape[:2]
+    nb = -(-F // block)
+    pad = nb * block - F
+    blo = np.concatenate([seg_lo, np.repeat(seg_lo[-1:], pad, 0)]).reshape(nb, block, B, 3).min(axis=1)
+    bhi = np.concatenate([seg_hi, np.repeat(seg_hi[-1:], pad, 0)]).reshape(nb, block, B, 3).max(axis=1)
+    # Blocks whose whole-body box meets a triangle box, then the capsules of those pairs.
+    kb, kt = np.nonzero(_boxes_meet(blo.min(axis=1)[:, None], bhi.max(axis=1)[:, None], tlo, thi))
+    if kb.size == 0:
+        return cap, -1, -1
+    kp, kc = np.nonzero(_boxes_meet(blo[kb], bhi[kb], tlo[kt, None], thi[kt, None]))
+    if kp.size == 0:
+        return cap, -1, -1
+    kb, kt = kb[kp], kt[kp]
+    # Expand each triple to the frames of its block, then the per-frame box test.
+    f = (kb[:, None] * block + np.arange(block)).ravel()
+    c = np.repeat(kc, block)
+    t = np.repeat(kt, block)
+    ok = f < F
+    f, c, t = f[ok], c[ok], t[ok]
+    ok = _boxes_meet(seg_lo[f, c], seg_hi[f, c], tlo[t], thi[t])
+    f, c, t = f[ok], c[ok], t[ok]
+    if f.size == 0:
+        return cap, -1, -1
+    g = tri_idx[t]
+    d = segment_triangle_distance(p0[f, c], p1[f, c], ta[g], tb[g], tc[g]) - rad[c]
     k = int(np.argmin(d))
-    return float(min(d[k], cap)), int(frames[k // len(rad)]), int(chi[k % len(rad)])
+    if d[k] >= cap:
+        return cap, -1, -1
+    return float(d[k]), int(frames[f[k]]), int(chi[c[k]])
 
 
 def foot_skate(positions, fps, joint_idx, floor_offsets, floor_z: float = 0.0):

@@ -54,7 +54,7 @@ import numpy as np
 from . import humanoid, metrics as M, quat
 from .action import BlendedAction
 from .clip import Clip
-from .coordination import CoordinationOptions, coordinate
+from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
 from .kinematics import fk
 from .locomotion.footfix import plant_feet
@@ -109,8 +109,10 @@ class PipelineOptions:
     coordination: CoordinationOptions = CoordinationOptions()
     gaze: GazeOptions = GazeOptions()
     placement: PlacementOptions | None = None   # body radius is set from the skeleton
-    clearance_stride: int = 2          # frames between clearance checks (15 Hz at 30 fps)
     join_blend_s: float = 0.3
+    # A candidate whose path passes this close to where an earlier candidate's walk touched an
+    # obstacle is skipped: the walk there would be the same.
+    same_walk_m: float = 0.10
     coincident_m: float = 0.10
 
 
@@ -367,7 +369,9 @@ class Planner:
         timings["total"] = (time.perf_counter() - t_all) * 1e3
         ok = all(s.ok for s in steps) and not reason
         if not reason and not ok:
-            reason = "; ".join(f"target {i}: {s.attempts[-1].reason}" for i, s in enumerate(steps) if not s.ok)
+            # The kept demonstration's own failure (its candidate's attempt), per target.
+            reason = "; ".join(f"target {i}: " + next(a.reason for a in s.attempts if a.rank == s.rank)
+                               for i, s in enumerate(steps) if not s.ok)
         return Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
                              self.forward, tuple(scene.warnings))
 
@@ -404,6 +408,7 @@ class Planner:
 
         attempts = []
         fallback = None
+        walk_contacts = []       # (rank, root xy, joint) where a candidate's walk touched an obstacle
         b = opt.bounds
         clearance = GridClearance(grid)
         tpos = target.position
@@ -424,6 +429,13 @@ class Planner:
             if not path.ok:
                 attempts.append(Attempt(rank, "path", False, path.reason))
                 continue
+            touched = next((w for w in walk_contacts if _polyline_distance(path.points, w[1]) < opt.same_walk_m),
+                           None)
+            if touched is not None:
+                # Walks are synthesised from the path: along the same stretch they are the same.
+                attempts.append(Attempt(rank, "locomotion", False, f"its path crosses the spot where the walk "
+                                        f"of rank {touched[0]} touched an obstacle ({touched[2]})"))
+                continue
             t0 = time.perf_counter()
             try:
                 # The grid's radius is the body's plus the tracking margin: keep the root that far
@@ -441,10 +453,12 @@ class Planner:
                                         f"{loco.arrival_heading_error_deg:.1f}° off the placement "
                                         f"(bounds {b.arrival_m * 100:.0f} cm / {b.arrival_deg:.0f}°)"))
                 continue
-            g = loco.goal_reached
             t0 = time.perf_counter()
-            # The action addresses the target from where the character actually stands.
-            ar = action.synthesize(Stance(np.array(g[:2]), float(g[2])), tpos, geo_scene)
+            # The action addresses the target from where the character actually stands once
+            # coordination has aligned it on the locomotion's end (see ``action_stance``).
+            window = min(opt.coordination.transition_s, loco.clip.duration)
+            sx, sy, sh = action_stance(loco.goal_reached, action.clusters[sol.hand], sol.weights, window)
+            ar = action.synthesize(Stance(np.array([sx, sy]), sh), tpos, geo_scene)
             add("action", t0)
             if not ar.feasible:
                 attempts.append(Attempt(rank, "action", False, ar.reason))
@@ -463,6 +477,9 @@ class Planner:
                         co, plan_g, timeline, mets, (), not bad, 0, gz.n_frames - 1)
             if bad:
                 attempts.append(Attempt(rank, "bounds", False, "; ".join(bad)))
+                f = mets["clearance_frame"]
+                if mets["clearance_m"] < b.min_clearance and f < int(co.action_start * gz.fps):
+                    walk_contacts.append((rank, gz.root_translation[f, :2].copy(), mets["clearance_joint"]))
                 if fallback is None:
                     fallback = (step, gz)
                 continue
@@ -529,7 +546,7 @@ class Planner:
         eye_mid = np.mean(eyes, axis=0)
         vis = float(scene.visibility(eye_mid[None], obs[None], target_radius=0.1, n_rays=7,
                                      exclude=(scene.target.name if scene.target else "", scene.observer.name))[0])
-        clr, clr_f, clr_j = M.clearance(pos, scene, self.capsules, stride=opt.clearance_stride)
+        clr, clr_f, clr_j = M.clearance(pos, scene, self.capsules)
         sk = M.foot_skate(pos, fps, self.foot_joints, self.foot_offsets, scene.floor_z)
         mets = {
             "arrival_error_cm": arr_m * 100.0, "arrival_heading_error_deg": arr_deg,
@@ -568,7 +585,7 @@ class Planner:
             sk_max = m["foot_skate_cm_max"] / 100.0
         else:
             pos, _ = clip.fk()
-            clr, f, j = M.clearance(pos, scene, self.capsules, stride=opt.clearance_stride)
+            clr, f, j = M.clearance(pos, scene, self.capsules)
             sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z)
             sk_max = float(np.max(sk)) if len(sk) else 0.0
         worst = {}
@@ -640,6 +657,16 @@ def _violations(m, b: Bounds):
     if m["clearance_m"] < b.min_clearance:
         out.append(f"clearance {m['clearance_m'] * 100:.1f} cm ({m['clearance_joint']})")
     return out
+
+
+def _polyline_distance(points, p) -> float:
+    """Distance from the point ``p`` (2,) to the polyline ``points`` (n, 2)."""
+    a = np.asarray(points, float)[:, :2]
+    if len(a) == 1:
+        return float(np.linalg.norm(a[0] - p))
+    d = a[1:] - a[:-1]
+    t = np.clip(np.einsum("ij,ij->i", p - a[:-1], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a[:-1] + t[:, None] * d - p, axis=1)))
 
 
 def _shift_step(step: Step, offset: int, fps: float) -> Step:

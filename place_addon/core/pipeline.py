@@ -57,6 +57,7 @@ from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
 from .kinematics import fk
+from .analysis import foot_contacts
 from .locomotion.footfix import plant_feet
 from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains
@@ -576,6 +577,7 @@ class Planner:
         return mets, timeline
 
     def _overall_metrics(self, scene, clip, steps, opt):
+        junctions = []
         if len(steps) == 1:
             # One leg: its clip is the whole motion, already measured.
             m = steps[0].metrics
@@ -588,6 +590,10 @@ class Planner:
             clr, f, j = M.clearance(pos, scene, self.capsules)
             sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z)
             sk_max = float(np.max(sk)) if len(sk) else 0.0
+            # Where one leg's clip joins the next the feet must stay planted.
+            w = max(1, int(round(opt.join_blend_s * clip.fps)))
+            junctions = [M.junction_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, s.first_frame, w,
+                                          scene.floor_z) for s in steps[1:]]
         worst = {}
         for key in ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg"):
             worst[key] = max(s.metrics[key] for s in steps)
@@ -598,6 +604,9 @@ class Planner:
                       "foot_skate_cm_mean": float(np.mean(sk) * 100.0) if len(sk) else 0.0,
                       "foot_skate_cm_max": sk_max * 100.0,
                       "duration_s": clip.duration, "frames": clip.n_frames})
+        if junctions:
+            worst["junction_skate_cm"] = [sk * 100.0 for sk, _ in junctions]
+            worst["junction_contacts"] = [n for _, n in junctions]
         return worst
 
     def _join(self, prev: Clip, nxt: Clip, opt) -> Clip:
@@ -618,18 +627,31 @@ class Planner:
         root = body.root_translation.copy()
         root[:, 2] += dz * w
         joined = Clip.concatenate([prev, body.replace(root_translation=root, rotations=rots)])
-        # Feet: contacts around the junction are re-planted so the blend does not slide them.
+        # Feet: contacts around the junction are re-planted so neither the blend nor the jump
+        # of the root's height/hips between the two legs slides them.  Contacts are found on
+        # each leg's own (continuous) motion: a jump found on the joined motion would split
+        # the contact in two and each half would be planted on its own spot.
         j = prev.n_frames - 1
-        lo, hi = max(0, j - int(fps)), min(joined.n_frames, j + int(2 * fps))
-        seg = joined[lo:hi]
-        pos, _ = seg.fk()
+        fps_i = int(round(fps))
+        lo, hi = max(0, j - 3 * fps_i), min(joined.n_frames, j + 2 * fps_i)
         ank = self.skeleton.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
-        from .analysis import foot_contacts
-        cont = foot_contacts(pos[:, ank], fps, self.foot_offsets[:2])
-        fixed = plant_feet(seg, self.legs, cont)
+        cont = np.concatenate([self._contacts(joined[lo:j + 1], ank), self._contacts(joined[j + 1:hi], ank)])
+        # Start at the first contact still on at the junction (and its IK ramp), so that the
+        # point a foot is planted on is one the previous leg also had it on.
+        first = j - lo
+        for f in range(cont.shape[1]):
+            while first > 0 and cont[j - lo, f] and cont[first - 1, f]:
+                first -= 1
+        first = max(0, first - int(round(0.1 * fps)) - 2)      # plant_feet's ramp before a run
+        lo += first
+        fixed = plant_feet(joined[lo:hi], self.legs, cont[first:])
         rots = joined.rotations.copy()
         rots[lo:hi] = fixed.rotations
         return joined.replace(rotations=rots)
+
+    def _contacts(self, clip, ankles):
+        pos, _ = clip.fk()
+        return foot_contacts(pos[:, ankles], clip.fps, self.foot_offsets[:2])
 
 
 class _WithHold:

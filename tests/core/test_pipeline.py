@@ -152,6 +152,17 @@ def test_tour_walks_from_one_placement_to_the_next_with_declining_gaze():
     # The second leg starts where the first demonstration ended.
     xy, _ = d.clip[a.last_frame].floor_trajectory()
     assert np.linalg.norm(b.path.points[0] - xy[0]) < 0.05
+    # Feet stay planted across the junction: no foot on the floor there slides more than the
+    # 1 cm per contact allowed to locomotion, and none jumps between the two legs' frames.
+    assert d.metrics["junction_contacts"][0] >= 2
+    assert max(d.metrics["junction_skate_cm"]) <= 1.0
+    from place_addon.core.pipeline import planner_for
+    P = planner_for(None)
+    pos, _ = d.clip[a.last_frame - 1:a.last_frame + 3].fk()
+    feet = pos[:, P.foot_joints, :2]
+    on_floor = pos[0, P.foot_joints, 2] < np.asarray(P.foot_offsets) + 0.02
+    step = np.linalg.norm(np.diff(feet, axis=0), axis=-1)[:, on_floor]
+    assert on_floor.any() and step.max() < 0.002, step
 
 
 def test_coincident_observer_is_an_input_error():

@@ -3,10 +3,11 @@
     python bench/bench_pipeline.py [--repeats 5] [--rooms 50] [--skip-quality]
 
 1. Timing: each sample scene is planned once cold (scene structures — navigation grid,
-   the action's obstacle spheres, BVHs — are built then and cached on the scene) and then
-   ``--repeats`` times warm; the median per stage of the warm runs is printed together
-   with the cold total.  Target: ≤ 60 ms per demonstration (placement, path, locomotion,
-   action, coordination, gaze).  Metrics (measuring the result) are listed apart.
+   the action's obstacle spheres, triangle boxes — are built then and cached on the scene)
+   and then ``--repeats`` times warm; a table of the median per stage of the warm runs,
+   one column per scene, with the cold total.  Target: ≤ 60 ms per demonstration
+   (placement, path, locomotion, action, coordination, gaze).  Metrics (measuring the
+   result) are listed apart.  A two-target tour prints the foot skate at its junction.
 2. One ``python -m place_addon plan`` command per sample scene in a subprocess: its peak
    resident memory (target ≤ 250 MB) and its start-up cost (imports, library load,
    preparation) as reported in RESULT.json, apart from planning.
@@ -33,30 +34,54 @@ from place_addon.core.scene import load_scene, scene_from_dict  # noqa: E402
 
 STAGES = ("navigation_grid", "navigation_field", "placement", "path", "locomotion", "action",
           "coordination", "gaze", "join")
-SAMPLES = ("living_room.json", "narrow_passage.json")
+SAMPLES = ("living_room.json", "table_objects.json", "arm_obstacle.json", "narrow_passage.json",
+           "short_range.json")
 
 
 def timing(repeats):
-    print("== timing (ms): cold = first plan of the scene, warm = median of", repeats, "runs")
+    """Per-stage table (warm medians, ms) of every sample scene, metrics apart."""
+    print(f"== timing (ms): warm = median of {repeats} runs after a cold one (scene structures built "
+          f"and cached); load: {os.getloadavg()[0]:.2f}")
+    cols = []
     for name in SAMPLES:
         sc = load_scene(os.path.join(ROOT, "sample_scenes", name))
         t = time.perf_counter()
         d = plan(sc)
         cold = (time.perf_counter() - t) * 1e3
-        runs = []
-        for _ in range(repeats):
-            d = plan(sc)
-            runs.append(d.timings_ms)
+        runs = [plan(sc).timings_ms for _ in range(repeats)]
         med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in STAGES + ("metrics", "total")}
+        tried = len(d.steps[0].attempts) if d.steps else 0
+        cols.append((name.replace(".json", ""), med, cold, d, tried))
+    w = max(16, max(len(c[0]) for c in cols) + 2)
+    print(f"{'stage':24s}" + "".join(f"{c[0]:>{w}s}" for c in cols))
+    for k in STAGES:
+        print(f"{k:24s}" + "".join(f"{c[1][k]:{w}.1f}" for c in cols))
+    rows = (("pipeline (sum of stages)", lambda c: sum(c[1][k] for k in STAGES)),
+            ("metrics (measuring)", lambda c: c[1]["metrics"]),
+            ("total of plan()", lambda c: c[1]["total"]),
+            ("cold plan() (first run)", lambda c: c[2]))
+    for label, f in rows:
+        print(f"{label:24s}" + "".join(f"{f(c):{w}.1f}" for c in cols))
+    print(f"{'candidates tried':24s}" + "".join(f"{c[4]:{w}d}" for c in cols))
+    print(f"{'ok':24s}" + "".join(f"{str(c[3].ok):>{w}s}" for c in cols))
+    for name, med, _, d, _ in cols:
         synth = sum(med[k] for k in STAGES)
-        s = d.steps[0] if d.steps else None
-        tried = len(s.attempts) if s else 0
-        print(f"{name:22s} ok={d.ok} cold {cold:7.0f}  warm: pipeline {synth:7.1f}  metrics "
-              f"{med['metrics']:6.1f}  total {med['total']:7.1f}   candidates tried {tried}"
-              + ("" if synth <= 60 else "   (above the 60 ms target)"))
-        print("    " + "  ".join(f"{k} {med[k]:.1f}" for k in STAGES))
-        if not d.ok:
-            print("    reason:", d.reason)
+        print(f"  {name}: pipeline {synth:.1f} ms {'within' if synth <= 60 else 'above'} the 60 ms target"
+              + ("" if d.ok else f"; not ok: {d.reason}"))
+
+
+def tour():
+    """A two-target tour of the living room: feet across the junction."""
+    import numpy as np
+    from place_addon.core.pipeline import Task
+    from place_addon.core.scene import Target
+    sc = load_scene(os.path.join(ROOT, "sample_scenes", "living_room.json"))
+    d = plan(sc, Task((sc.target, Target("shelf_book", np.array([1.2, 5.5, 1.2])))))
+    m = d.metrics
+    print(f"== tour (living room, fax then shelf book): ok={d.ok}, junction skate "
+          f"{', '.join(f'{v:.2f}' for v in m.get('junction_skate_cm', []))} cm over "
+          f"{m.get('junction_contacts')} contacts (bound 1 cm); whole-motion skate per contact mean "
+          f"{m['foot_skate_cm_mean']:.2f} cm, max {m['foot_skate_cm_max']:.2f} cm")
 
 
 _LAUNCH = ("import resource, runpy, sys\n"
@@ -138,6 +163,7 @@ def main():
     planner_for(None)
     print(f"library load + preparation in this process: {(time.perf_counter() - t) * 1e3:.0f} ms")
     timing(args.repeats)
+    tour()
     if not args.skip_quality:
         quality(args.rooms)
 

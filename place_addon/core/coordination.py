@@ -74,7 +74,7 @@ from . import quat
 from .analysis import ARM_SWING_SPEED, arm_swing, contact_runs
 from .clip import Clip
 from .ik import solve_two_bone_fk
-from .kinematics import fk
+from .kinematics import fk_joints
 
 __all__ = [
     "TRANSITION_S", "BLEND_RANGE_S", "CoordinationOptions", "SwingAnalysis", "Coordinated",
@@ -193,7 +193,7 @@ def _swing_runs(v, thr):
 
 
 def _hand_velocity(skel, root, rots, hand_idx, fps):
-    pos, wrot = fk(skel, root, rots)
+    pos, wrot = fk_joints(skel, root, rots, [hand_idx])
     heading = np.unwrap(_heading_of(wrot[:, 0], skel.forward))
     return arm_swing(pos[:, [hand_idx]], pos[:, 0], heading, fps)[:, 0]
 
@@ -306,8 +306,10 @@ def _finish(built, swing, action, fps, e, t_start, window, skip, adj_from, strok
     clip, weight, alignment, targets, ik_err = built
     skip_s = skip / fps
     t_end_loco = e / fps
+    # Reported as built (not clamped): the previous-cycle repair starts at most 4/3 s before
+    # the stop and the transition window is 0.58 s, so both stay in BLEND_RANGE_S unless the
+    # locomotion itself is shorter than 1/3 s.
     adjusted = window if adj_from < 0 else max(window, t_end_loco - adj_from / fps)
-    adjusted = float(np.clip(adjusted, *BLEND_RANGE_S)) if window > 0 else 0.0
     return Coordinated(
         clip=clip, locomotion_end=t_end_loco, action_start=t_start,
         stroke=t_start + stroke_t_a - skip_s, stroke_end=t_start + stroke_end_t_a - skip_s,
@@ -376,20 +378,20 @@ def _compose(L, A, action, skel, fps, e, t_start, window, skip_s, loco_map, arm_
     rots = quat.make_continuous(rots, axis=0)
 
     # Feet fixed after the stop; the hips move with the action.
-    posL, rotL = fk(skel, L.root_translation[e:e + 1], L.rotations[e:e + 1])
     ankles = [skel.index(leg[2]) for leg in legs]
+    posL, rotL = fk_joints(skel, L.root_translation[e:e + 1], L.rotations[e:e + 1], ankles)
     targets = posL[0, ankles].copy()
     ik_err = 0.0
     if opt.foot_ik and after.any():
         idx = np.flatnonzero(after)
-        pos, wrot = fk(skel, root[idx], rots[idx])
+        pos, wrot = fk_joints(skel, root[idx], rots[idx], ankles)      # the legs are all IK needs
         sub = rots[idx]
         for leg, ank in zip(legs, ankles):
             tgt = np.broadcast_to(posL[0, ank], (len(idx), 3))
             end_rot = np.broadcast_to(rotL[0, ank], (len(idx), 4))
             sub = solve_two_bone_fk(skel, sub, pos, wrot, leg, tgt, end_rotations=end_rot)
         rots[idx] = sub
-        pos2, _ = fk(skel, root[idx], rots[idx])
+        pos2, _ = fk_joints(skel, root[idx], rots[idx], ankles)
         ik_err = float(np.max(np.linalg.norm(pos2[:, ankles] - targets[None], axis=-1)))
     clip = Clip(skel, fps, root, rots)
     return clip, w, alignment, targets, ik_err

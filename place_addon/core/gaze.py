@@ -69,7 +69,7 @@ import numpy as np
 
 from . import quat
 from .clip import Clip
-from .kinematics import fk
+from .kinematics import fk_joints
 
 __all__ = [
     "GazeOptions", "GazeTimeline", "GazeEvent", "GazePlan", "HeadLimit", "GazeResult",
@@ -245,7 +245,8 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
     T = clip.n_frames
     sel = np.arange(T) if frames is None else np.arange(T)[frames]
     times = sel / clip.fps - time_offset
-    pos, wrot = fk(skel, clip.root_translation[sel], clip.rotations[sel])
+    # Only the chain from the root to the head is read (root, neck's parent, neck, head).
+    pos, wrot = fk_joints(skel, clip.root_translation[sel], clip.rotations[sel], [head])
     root_xy, heading = pos[:, 0, :2], np.unwrap(quat.yaw_of(wrot[:, 0], skel.forward))
     t_walk = plan.events[0].end if walk_end is None else walk_end
     floor_pts = _floor_points(root_xy, heading, times, t_walk, floor_z, o)
@@ -316,7 +317,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
     sub[:, head] = quat.mul(quat.inv(W_neck), W_head)
 
     # Eyes: exact aim at the eye gaze point from each eye's new position.
-    pos2, wrot2 = fk(skel, clip.root_translation[sel], sub)
+    pos2, wrot2 = fk_joints(skel, clip.root_translation[sel], sub, eyes)
     eye_err = np.zeros(len(sel))
     lim_e = math.radians(o.eye_limit_deg)
     for j, fe in zip(eyes, f_eye):
@@ -334,7 +335,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
     rots[sel] = sub
     rots = quat.make_continuous(rots, axis=0)
     out = clip.replace(rotations=rots)
-    _, wrot3 = fk(skel, out.root_translation[sel], out.rotations[sel])
+    _, wrot3 = fk_joints(skel, out.root_translation[sel], out.rotations[sel], [head])
     hf = quat.rotate(wrot3[:, head], f_head)
     head_yaw = np.arctan2(hf[:, 1], hf[:, 0])
     ref = limit.z_heading if limit is not None else 0.0

@@ -9,6 +9,10 @@ positions ``(T,J,3)`` and world rotations ``(T,J,4)``:
     world_pos[j] = world_pos[parent] + world_rot[parent] ⊗ offsets[j]
     world_pos[root] = root_translation,  world_rot[root] = rotations[root]
 
+``fk_joints(skeleton, root_translation, rotations, joints)`` is the same for the given
+joints and their ancestors only (other entries NaN): a hand or a head is a chain of
+about eight joints, far cheaper than the whole body when only it is needed.
+
 The loop runs over tree depths (about ten) and every step is vectorised over
 frames and the joints of that depth, which keeps a 1247-frame CMU take in a few
 milliseconds.
@@ -22,7 +26,7 @@ import numpy as np
 
 from . import quat
 
-__all__ = ["fk", "local_from_world"]
+__all__ = ["fk", "fk_joints", "local_from_world"]
 
 
 @lru_cache(maxsize=64)
@@ -71,6 +75,47 @@ def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
         qz[idx] = aw * bz + ax * by - ay * bx + az * bw
     pos = np.stack([px.T, py.T, pz.T], axis=-1)
     rot = np.stack([qw.T, qx.T, qy.T, qz.T], axis=-1)
+    return pos, rot
+
+
+def fk_joints(skeleton, root_translation: np.ndarray, rotations: np.ndarray, joints):
+    """:func:`fk` for ``joints`` (indices) and their ancestors; every other entry is NaN."""
+    root_translation = np.asarray(root_translation, dtype=float)
+    rotations = np.asarray(rotations, dtype=float)
+    T, J = rotations.shape[:2]
+    parents = skeleton.parents
+    need = set()
+    for j in joints:
+        j = int(j)
+        while j >= 0 and j not in need:
+            need.add(j)
+            j = int(parents[j])
+    idx = np.array(sorted(need))          # parents come first in a sorted skeleton
+    slot = {int(j): k for k, j in enumerate(idx)}
+    # The same structure-of-arrays arithmetic as fk, one joint at a time.
+    qw, qx, qy, qz = np.ascontiguousarray(rotations[:, idx].transpose(2, 1, 0))
+    px, py, pz = (np.empty((len(idx), T)) for _ in range(3))
+    px[0], py[0], pz[0] = root_translation.T
+    for k in range(1, len(idx)):
+        j = int(idx[k])
+        a = slot[int(parents[j])]
+        aw, ax, ay, az = qw[a], qx[a], qy[a], qz[a]
+        bw, bx, by, bz = qw[k].copy(), qx[k].copy(), qy[k].copy(), qz[k].copy()
+        vx, vy, vz = skeleton.offsets[j]
+        tx = 2.0 * (ay * vz - az * vy)
+        ty = 2.0 * (az * vx - ax * vz)
+        tz = 2.0 * (ax * vy - ay * vx)
+        px[k] = px[a] + vx + aw * tx + (ay * tz - az * ty)
+        py[k] = py[a] + vy + aw * ty + (az * tx - ax * tz)
+        pz[k] = pz[a] + vz + aw * tz + (ax * ty - ay * tx)
+        qw[k] = aw * bw - ax * bx - ay * by - az * bz
+        qx[k] = aw * bx + ax * bw + ay * bz - az * by
+        qy[k] = aw * by - ax * bz + ay * bw + az * bx
+        qz[k] = aw * bz + ax * by - ay * bx + az * bw
+    pos = np.full((T, J, 3), np.nan)
+    rot = np.full((T, J, 4), np.nan)
+    pos[:, idx] = np.stack([px.T, py.T, pz.T], axis=-1)
+    rot[:, idx] = np.stack([qw.T, qx.T, qy.T, qz.T], axis=-1)
     return pos, rot
 
 

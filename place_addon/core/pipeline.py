@@ -424,15 +424,17 @@ class Planner:
                                         f"{sol.residual:.3g} at the stroke (limit {limit:.3g})"))
                 continue
             t0 = time.perf_counter()
-            # Narrow passages are crossed straight through, the way a walking body can.
-            path = straighten_narrow_passages(grid, field.path_to(c.position))
+            path = field.path_to(c.position)
+            touched = path.ok and next((w for w in walk_contacts if _polyline_distance(
+                path.points, w[1]) < opt.same_walk_m), None)
+            if not touched and path.ok:
+                # Narrow passages are crossed straight through, the way a walking body can.
+                path = straighten_narrow_passages(grid, path)
             add("path", t0)
             if not path.ok:
                 attempts.append(Attempt(rank, "path", False, path.reason))
                 continue
-            touched = next((w for w in walk_contacts if _polyline_distance(path.points, w[1]) < opt.same_walk_m),
-                           None)
-            if touched is not None:
+            if touched:
                 # Walks are synthesised from the path: along the same stretch they are the same.
                 attempts.append(Attempt(rank, "locomotion", False, f"its path crosses the spot where the walk "
                                         f"of rank {touched[0]} touched an obstacle ({touched[2]})"))

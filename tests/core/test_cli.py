@@ -84,7 +84,8 @@ def test_seeded_random_corruptions_never_trace_back(tmp_path, capsys):
     garbage = [None, "x", -1, 1e308, [], {}, [1, "a"], float("nan"), True]
     for i in range(12):
         d = copy.deepcopy(BASE)
-        obj = d["objects"][int(rng.integers(len(d["objects"])))]
+        idx = int(rng.integers(len(d["objects"])))
+        obj = d["objects"][idx]
         key = ["vertices", "triangles", "walk", "sight", "name"][int(rng.integers(5))]
         obj[key] = garbage[int(rng.integers(len(garbage)))]
         if key in ("sight",) and isinstance(obj[key], (int, float)) and 0 <= obj[key] <= 1:
@@ -92,6 +93,7 @@ def test_seeded_random_corruptions_never_trace_back(tmp_path, capsys):
         rc = main(["plan", _write(tmp_path, d), "--out", str(tmp_path / "r.json")])
         err = capsys.readouterr().err
         assert rc == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (key, obj[key], err)
+        assert f"objects[{idx}]" in err, (key, obj[key], err)        # the line names the object
 
 
 def test_subprocess_bad_input_exit_code(tmp_path):

@@ -129,3 +129,36 @@ def test_codirectional_swing_blends_directly(lib, act):
     ar, _ = _action_at_end(act, loco)
     co = coordinate(loco, ar, LEGS)
     assert co.swing.case == "codirectional" and co.skip_s == 0.0
+
+
+def test_action_synthesised_at_action_stance_is_not_moved_by_the_alignment(lib, act):
+    # Coordination aligns the action's root at the locomotion's end onto the locomotion's
+    # final root; synthesised at action_stance the alignment is (almost) the identity, so
+    # the stroke addresses the target exactly where the inverse blending put it.
+    from place_addon.core.coordination import action_stance
+    loco = _walk(lib, "departure_000", 82)
+    ar0, tgt = _action_at_end(act, loco)
+    xy, h = loco.clip.floor_trajectory()
+    goal = (float(xy[-1, 0]), float(xy[-1, 1]), float(h[-1]))
+    drifted = coordinate(loco, ar0, LEGS).alignment
+    assert math.hypot(drifted[0], drifted[1]) > 1e-3          # the examples do drift (mm)
+    sol = act.solve(Stance(xy[-1].copy(), float(h[-1])), tgt)
+    sx, sy, sh = action_stance(goal, act.clusters[sol.hand], sol.weights,
+                               min(TRANSITION_S, loco.clip.duration))
+    ar = act.synthesize(Stance(np.array([sx, sy]), sh), tgt)
+    dx, dy, _, dyaw = coordinate(loco, ar, LEGS).alignment
+    assert math.hypot(dx, dy) < 0.1 * math.hypot(drifted[0], drifted[1]) + 1e-4   # ≤ 0.1 mm left
+    assert abs(dyaw) < 1e-4
+
+
+def test_partial_fk_matches_full_fk_on_its_joints(lib):
+    from place_addon.core.kinematics import fk, fk_joints
+    clip = lib.get("departure_000").clip
+    sk = clip.skeleton
+    joints = [sk.index("RightHand"), sk.index("LeftFoot"), sk.index("Head")]
+    pos, rot = fk(sk, clip.root_translation, clip.rotations)
+    ppos, prot = fk_joints(sk, clip.root_translation, clip.rotations, joints)
+    done = ~np.isnan(ppos[0, :, 0])
+    assert done[joints].all() and done[0] and not done.all()
+    np.testing.assert_allclose(ppos[:, done], pos[:, done], atol=1e-12)
+    np.testing.assert_allclose(prot[:, done], rot[:, done], atol=1e-12)

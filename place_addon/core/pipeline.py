@@ -20,12 +20,18 @@ Stages — pure functions of explicit inputs, run per target of the task:
    stroke (cheap) → ``path_to`` → locomotion (``locomotion.synthesis``) checked
    against the arrival bounds → action synthesis with collision avoidance at the
    stance the locomotion actually reached → coordination (§7) → gaze (§8) →
-   metrics checked against the bounds.  Every failed candidate is recorded in
+   metrics checked against the bounds.  The action is synthesised at the stance that
+   coordination's alignment leaves it on (``coordination.action_stance``), so the stroke
+   is as exact as the inverse blending.  Every failed candidate is recorded in
    ``Step.attempts`` (rank, stage, reason); the first candidate meeting every bound
-   is used; when none does, the first complete one is kept and ``ok`` is False.
+   is used; when none does, the first complete one is kept and ``ok`` is False.  A
+   candidate whose path passes within ``same_walk_m`` of where an earlier candidate's
+   walk touched an obstacle is not synthesised (recorded as a locomotion failure).
 4. **sequence**  with several targets (a tour), the next leg starts where the
-   previous demonstration ended; clips are joined with offset blending and foot
-   planting, gaze durations decline with the leg index.
+   previous demonstration ended; clips are joined with offset blending and the feet on
+   the floor at the junction stay planted where the previous leg left them
+   (``metrics["junction_skate_cm"]`` measures it); gaze durations decline with the leg
+   index.
 
 Outputs: :class:`Demonstration` — ``clip`` (whole motion, time 0 = departure),
 ``steps`` (per target: placement, ranked candidates, path, timeline in seconds on the
@@ -37,7 +43,7 @@ and attempts).  Failures that are the input's fault raise :class:`PlanInputError
 
 Metrics (DESIGN §5) are measured from the final motion (``metrics.py``):
 arrival (cm, deg), foot skate (cm, mean and max per contact), clearance of joint
-capsules vs walking obstacles over the whole motion (m), pointing error at the stroke
+capsules vs walking obstacles on every frame of the whole motion (m), pointing error at the stroke
 (deg), gaze error at the stroke (deg, worst eye), head yaw from +Z at the stroke
 against the model's |φ|, visibility of the observer from the demonstrator's eyes.
 """
@@ -53,11 +59,11 @@ import numpy as np
 
 from . import humanoid, metrics as M, quat
 from .action import BlendedAction
+from .analysis import foot_contacts
 from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
 from .kinematics import fk
-from .analysis import foot_contacts
 from .locomotion.footfix import plant_feet
 from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains

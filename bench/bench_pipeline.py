@@ -29,7 +29,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from place_addon.core import scene_builders  # noqa: E402
-from place_addon.core.pipeline import plan, planner_for  # noqa: E402
+from place_addon.core.pipeline import plan, planner_for, task_from_dict  # noqa: E402
 from place_addon.core.scene import load_scene, scene_from_dict  # noqa: E402
 
 STAGES = ("navigation_grid", "navigation_field", "placement", "path", "locomotion", "action",
@@ -44,14 +44,18 @@ def timing(repeats):
           f"and cached); load: {os.getloadavg()[0]:.2f}")
     cols = []
     for name in SAMPLES:
-        sc = load_scene(os.path.join(ROOT, "sample_scenes", name))
+        # The scene's own task, as the `plan` command reads it (a `targets` list is a tour).
+        path = os.path.join(ROOT, "sample_scenes", name)
+        sc = load_scene(path)
+        with open(path, encoding="utf-8") as fh:
+            task = task_from_dict(json.load(fh), sc)
         t = time.perf_counter()
-        d = plan(sc)
+        d = plan(sc, task)
         cold = (time.perf_counter() - t) * 1e3
-        runs = [plan(sc).timings_ms for _ in range(repeats)]
+        runs = [plan(sc, task).timings_ms for _ in range(repeats)]
         med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in STAGES + ("metrics", "total")}
-        tried = len(d.steps[0].attempts) if d.steps else 0
-        cols.append((name.replace(".json", ""), med, cold, d, tried))
+        tried = sum(len(st.attempts) for st in d.steps)
+        cols.append((name.replace(".json", ""), med, cold, d, tried, len(task.targets)))
     w = max(16, max(len(c[0]) for c in cols) + 2)
     print(f"{'stage':24s}" + "".join(f"{c[0]:>{w}s}" for c in cols))
     for k in STAGES:
@@ -62,11 +66,13 @@ def timing(repeats):
             ("cold plan() (first run)", lambda c: c[2]))
     for label, f in rows:
         print(f"{label:24s}" + "".join(f"{f(c):{w}.1f}" for c in cols))
+    print(f"{'demonstrations (targets)':24s}" + "".join(f"{c[5]:{w}d}" for c in cols))
     print(f"{'candidates tried':24s}" + "".join(f"{c[4]:{w}d}" for c in cols))
     print(f"{'ok':24s}" + "".join(f"{str(c[3].ok):>{w}s}" for c in cols))
-    for name, med, _, d, _ in cols:
-        synth = sum(med[k] for k in STAGES)
-        print(f"  {name}: pipeline {synth:.1f} ms {'within' if synth <= 60 else 'above'} the 60 ms target"
+    for name, med, _, d, _, n in cols:
+        synth = sum(med[k] for k in STAGES) / n
+        print(f"  {name}: pipeline {synth:.1f} ms per demonstration, {'within' if synth <= 60 else 'above'} "
+              f"the 60 ms target"
               + ("" if d.ok else f"; not ok: {d.reason}"))
 
 

@@ -74,11 +74,11 @@ from . import quat
 from .analysis import ARM_SWING_SPEED, arm_swing, contact_runs
 from .clip import Clip
 from .ik import solve_two_bone_fk
-from .kinematics import fk
+from .kinematics import fk_joints
 
 __all__ = [
     "TRANSITION_S", "BLEND_RANGE_S", "CoordinationOptions", "SwingAnalysis", "Coordinated",
-    "CoordinationError", "coordinate", "smoothstep",
+    "CoordinationError", "coordinate", "smoothstep", "action_stance",
 ]
 
 #: The paper's mean transition window: the action starts this long before the locomotion ends.
@@ -147,6 +147,37 @@ def smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
+def action_stance(goal, cluster, weights, window_s: float, skip_s: float = 0.0):
+    """``(x, y, heading)`` at which to synthesise the action so that ``coordinate``'s rigid
+    alignment leaves it where it was synthesised.
+
+    The alignment puts the action's root at ``window_s + skip_s`` into the gesture (the
+    locomotion's end) onto the locomotion's final root ``goal`` (x, y, heading).  Example
+    roots drift a little (a few mm) between the gesture's start, where the action's stance
+    frame sits, and that moment; an action synthesised at ``goal`` itself would be moved by
+    that drift and its stroke would miss by a fraction of a degree.  Synthesised at the
+    returned stance (``goal`` minus the drift of the blend ``weights`` (K,) of ``cluster``),
+    the alignment is the identity up to the drift's dependence on the weights.
+    """
+    w = np.asarray(weights, float)
+    w = w / w.sum()
+    u = float(np.clip(window_s + skip_s, 0.0, (cluster.n_frames - 1) / cluster.fps)) * cluster.fps
+    i0 = int(math.floor(u))
+    i1 = min(i0 + 1, cluster.n_frames - 1)
+    fr = u - i0
+    root = w @ ((1.0 - fr) * cluster.root[:, i0] + fr * cluster.root[:, i1])      # body frame
+    fwd = cluster.skeleton.forward
+    q0, qe = (quat.normalize(w @ cluster.rotations[:, i, 0]) for i in (0, int(round(u))))
+    h0, he = float(_heading_of(q0, fwd)), float(_heading_of(qe, fwd))
+    drift_h = math.atan2(math.sin(he - h0), math.cos(he - h0))
+    heading = float(goal[2]) - drift_h
+    # Body frame → world: the stance's rotation maps the frame-0 heading h0 onto ``heading``.
+    start_xy = root[:2] - cluster.root[:, 0, :2].T @ w        # drift from the gesture's start
+    c, s = math.cos(heading - h0), math.sin(heading - h0)
+    return (float(goal[0]) - (c * start_xy[0] - s * start_xy[1]),
+            float(goal[1]) - (s * start_xy[0] + c * start_xy[1]), heading)
+
+
 def _heading_of(q, forward):
     return quat.yaw_of(q, forward)
 
@@ -162,7 +193,7 @@ def _swing_runs(v, thr):
 
 
 def _hand_velocity(skel, root, rots, hand_idx, fps):
-    pos, wrot = fk(skel, root, rots)
+    pos, wrot = fk_joints(skel, root, rots, [hand_idx])
     heading = np.unwrap(_heading_of(wrot[:, 0], skel.forward))
     return arm_swing(pos[:, [hand_idx]], pos[:, 0], heading, fps)[:, 0]
 
@@ -275,8 +306,10 @@ def _finish(built, swing, action, fps, e, t_start, window, skip, adj_from, strok
     clip, weight, alignment, targets, ik_err = built
     skip_s = skip / fps
     t_end_loco = e / fps
+    # Reported as built (not clamped): the previous-cycle repair starts at most 4/3 s before
+    # the stop and the transition window is 0.58 s, so both stay in BLEND_RANGE_S unless the
+    # locomotion itself is shorter than 1/3 s.
     adjusted = window if adj_from < 0 else max(window, t_end_loco - adj_from / fps)
-    adjusted = float(np.clip(adjusted, *BLEND_RANGE_S)) if window > 0 else 0.0
     return Coordinated(
         clip=clip, locomotion_end=t_end_loco, action_start=t_start,
         stroke=t_start + stroke_t_a - skip_s, stroke_end=t_start + stroke_end_t_a - skip_s,
@@ -345,20 +378,20 @@ def _compose(L, A, action, skel, fps, e, t_start, window, skip_s, loco_map, arm_
     rots = quat.make_continuous(rots, axis=0)
 
     # Feet fixed after the stop; the hips move with the action.
-    posL, rotL = fk(skel, L.root_translation[e:e + 1], L.rotations[e:e + 1])
     ankles = [skel.index(leg[2]) for leg in legs]
+    posL, rotL = fk_joints(skel, L.root_translation[e:e + 1], L.rotations[e:e + 1], ankles)
     targets = posL[0, ankles].copy()
     ik_err = 0.0
     if opt.foot_ik and after.any():
         idx = np.flatnonzero(after)
-        pos, wrot = fk(skel, root[idx], rots[idx])
+        pos, wrot = fk_joints(skel, root[idx], rots[idx], ankles)      # the legs are all IK needs
         sub = rots[idx]
         for leg, ank in zip(legs, ankles):
             tgt = np.broadcast_to(posL[0, ank], (len(idx), 3))
             end_rot = np.broadcast_to(rotL[0, ank], (len(idx), 4))
             sub = solve_two_bone_fk(skel, sub, pos, wrot, leg, tgt, end_rotations=end_rot)
         rots[idx] = sub
-        pos2, _ = fk(skel, root[idx], rots[idx])
+        pos2, _ = fk_joints(skel, root[idx], rots[idx], ankles)
         ik_err = float(np.max(np.linalg.norm(pos2[:, ankles] - targets[None], axis=-1)))
     clip = Clip(skel, fps, root, rots)
     return clip, w, alignment, targets, ik_err

@@ -20,12 +20,18 @@ Stages — pure functions of explicit inputs, run per target of the task:
    stroke (cheap) → ``path_to`` → locomotion (``locomotion.synthesis``) checked
    against the arrival bounds → action synthesis with collision avoidance at the
    stance the locomotion actually reached → coordination (§7) → gaze (§8) →
-   metrics checked against the bounds.  Every failed candidate is recorded in
+   metrics checked against the bounds.  The action is synthesised at the stance that
+   coordination's alignment leaves it on (``coordination.action_stance``), so the stroke
+   is as exact as the inverse blending.  Every failed candidate is recorded in
    ``Step.attempts`` (rank, stage, reason); the first candidate meeting every bound
-   is used; when none does, the first complete one is kept and ``ok`` is False.
+   is used; when none does, the first complete one is kept and ``ok`` is False.  A
+   candidate whose path passes within ``same_walk_m`` of where an earlier candidate's
+   walk touched an obstacle is not synthesised (recorded as a locomotion failure).
 4. **sequence**  with several targets (a tour), the next leg starts where the
-   previous demonstration ended; clips are joined with offset blending and foot
-   planting, gaze durations decline with the leg index.
+   previous demonstration ended; clips are joined with offset blending and the feet on
+   the floor at the junction stay planted where the previous leg left them
+   (``metrics["junction_skate_cm"]`` measures it); gaze durations decline with the leg
+   index.
 
 Outputs: :class:`Demonstration` — ``clip`` (whole motion, time 0 = departure),
 ``steps`` (per target: placement, ranked candidates, path, timeline in seconds on the
@@ -37,7 +43,7 @@ and attempts).  Failures that are the input's fault raise :class:`PlanInputError
 
 Metrics (DESIGN §5) are measured from the final motion (``metrics.py``):
 arrival (cm, deg), foot skate (cm, mean and max per contact), clearance of joint
-capsules vs walking obstacles over the whole motion (m), pointing error at the stroke
+capsules vs walking obstacles on every frame of the whole motion (m), pointing error at the stroke
 (deg), gaze error at the stroke (deg, worst eye), head yaw from +Z at the stroke
 against the model's |φ|, visibility of the observer from the demonstrator's eyes.
 """
@@ -53,8 +59,9 @@ import numpy as np
 
 from . import humanoid, metrics as M, quat
 from .action import BlendedAction
+from .analysis import foot_contacts
 from .clip import Clip
-from .coordination import CoordinationOptions, coordinate
+from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
 from .kinematics import fk
 from .locomotion.footfix import plant_feet
@@ -109,8 +116,10 @@ class PipelineOptions:
     coordination: CoordinationOptions = CoordinationOptions()
     gaze: GazeOptions = GazeOptions()
     placement: PlacementOptions | None = None   # body radius is set from the skeleton
-    clearance_stride: int = 2          # frames between clearance checks (15 Hz at 30 fps)
     join_blend_s: float = 0.3
+    # A candidate whose path passes this close to where an earlier candidate's walk touched an
+    # obstacle is skipped: the walk there would be the same.
+    same_walk_m: float = 0.10
     coincident_m: float = 0.10
 
 
@@ -370,7 +379,9 @@ class Planner:
         timings["total"] = (time.perf_counter() - t_all) * 1e3
         ok = all(s.ok for s in steps) and not reason
         if not reason and not ok:
-            reason = "; ".join(f"target {i}: {s.attempts[-1].reason}" for i, s in enumerate(steps) if not s.ok)
+            # The kept demonstration's own failure (its candidate's attempt), per target.
+            reason = "; ".join(f"target {i}: " + next(a.reason for a in s.attempts if a.rank == s.rank)
+                               for i, s in enumerate(steps) if not s.ok)
         return Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
                              self.forward, tuple(scene.warnings))
 
@@ -407,6 +418,7 @@ class Planner:
 
         attempts = []
         fallback = None
+        walk_contacts = []       # (rank, root xy, joint) where a candidate's walk touched an obstacle
         b = opt.bounds
         clearance = GridClearance(grid)
         tpos = target.position
@@ -421,11 +433,20 @@ class Planner:
                                         f"{sol.residual:.3g} at the stroke (limit {limit:.3g})"))
                 continue
             t0 = time.perf_counter()
-            # Narrow passages are crossed straight through, the way a walking body can.
-            path = straighten_narrow_passages(grid, field.path_to(c.position))
+            path = field.path_to(c.position)
+            touched = path.ok and next((w for w in walk_contacts if _polyline_distance(
+                path.points, w[1]) < opt.same_walk_m), None)
+            if not touched and path.ok:
+                # Narrow passages are crossed straight through, the way a walking body can.
+                path = straighten_narrow_passages(grid, path)
             add("path", t0)
             if not path.ok:
                 attempts.append(Attempt(rank, "path", False, path.reason))
+                continue
+            if touched:
+                # Walks are synthesised from the path: along the same stretch they are the same.
+                attempts.append(Attempt(rank, "locomotion", False, f"its path crosses the spot where the walk "
+                                        f"of rank {touched[0]} touched an obstacle ({touched[2]})"))
                 continue
             t0 = time.perf_counter()
             try:
@@ -444,10 +465,12 @@ class Planner:
                                         f"{loco.arrival_heading_error_deg:.1f}° off the placement "
                                         f"(bounds {b.arrival_m * 100:.0f} cm / {b.arrival_deg:.0f}°)"))
                 continue
-            g = loco.goal_reached
             t0 = time.perf_counter()
-            # The action addresses the target from where the character actually stands.
-            ar = action.synthesize(Stance(np.array(g[:2]), float(g[2])), tpos, geo_scene)
+            # The action addresses the target from where the character actually stands once
+            # coordination has aligned it on the locomotion's end (see ``action_stance``).
+            window = min(opt.coordination.transition_s, loco.clip.duration)
+            sx, sy, sh = action_stance(loco.goal_reached, action.clusters[sol.hand], sol.weights, window)
+            ar = action.synthesize(Stance(np.array([sx, sy]), sh), tpos, geo_scene)
             add("action", t0)
             if not ar.feasible:
                 attempts.append(Attempt(rank, "action", False, ar.reason))
@@ -466,6 +489,9 @@ class Planner:
                         co, plan_g, timeline, mets, (), not bad, 0, gz.n_frames - 1)
             if bad:
                 attempts.append(Attempt(rank, "bounds", False, "; ".join(bad)))
+                f = mets["clearance_frame"]
+                if mets["clearance_m"] < b.min_clearance and f < int(co.action_start * gz.fps):
+                    walk_contacts.append((rank, gz.root_translation[f, :2].copy(), mets["clearance_joint"]))
                 if fallback is None:
                     fallback = (step, gz)
                 continue
@@ -532,7 +558,7 @@ class Planner:
         eye_mid = np.mean(eyes, axis=0)
         vis = float(scene.visibility(eye_mid[None], obs[None], target_radius=0.1, n_rays=7,
                                      exclude=(scene.target.name if scene.target else "", scene.observer.name))[0])
-        clr, clr_f, clr_j = M.clearance(pos, scene, self.capsules, stride=opt.clearance_stride)
+        clr, clr_f, clr_j = M.clearance(pos, scene, self.capsules)
         sk = M.foot_skate(pos, fps, self.foot_joints, self.foot_offsets, scene.floor_z)
         mets = {
             "arrival_error_cm": arr_m * 100.0, "arrival_heading_error_deg": arr_deg,
@@ -562,6 +588,7 @@ class Planner:
         return mets, timeline
 
     def _overall_metrics(self, scene, clip, steps, opt):
+        junctions = []
         if len(steps) == 1:
             # One leg: its clip is the whole motion, already measured.
             m = steps[0].metrics
@@ -571,9 +598,13 @@ class Planner:
             sk_max = m["foot_skate_cm_max"] / 100.0
         else:
             pos, _ = clip.fk()
-            clr, f, j = M.clearance(pos, scene, self.capsules, stride=opt.clearance_stride)
+            clr, f, j = M.clearance(pos, scene, self.capsules)
             sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z)
             sk_max = float(np.max(sk)) if len(sk) else 0.0
+            # Where one leg's clip joins the next the feet must stay planted.
+            w = max(1, int(round(opt.join_blend_s * clip.fps)))
+            junctions = [M.junction_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, s.first_frame, w,
+                                          scene.floor_z) for s in steps[1:]]
         worst = {}
         for key in ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg"):
             worst[key] = max(s.metrics[key] for s in steps)
@@ -584,6 +615,9 @@ class Planner:
                       "foot_skate_cm_mean": float(np.mean(sk) * 100.0) if len(sk) else 0.0,
                       "foot_skate_cm_max": sk_max * 100.0,
                       "duration_s": clip.duration, "frames": clip.n_frames})
+        if junctions:
+            worst["junction_skate_cm"] = [sk * 100.0 for sk, _ in junctions]
+            worst["junction_contacts"] = [n for _, n in junctions]
         return worst
 
     def _join(self, prev: Clip, nxt: Clip, opt) -> Clip:
@@ -604,18 +638,31 @@ class Planner:
         root = body.root_translation.copy()
         root[:, 2] += dz * w
         joined = Clip.concatenate([prev, body.replace(root_translation=root, rotations=rots)])
-        # Feet: contacts around the junction are re-planted so the blend does not slide them.
+        # Feet: contacts around the junction are re-planted so neither the blend nor the jump
+        # of the root's height/hips between the two legs slides them.  Contacts are found on
+        # each leg's own (continuous) motion: a jump found on the joined motion would split
+        # the contact in two and each half would be planted on its own spot.
         j = prev.n_frames - 1
-        lo, hi = max(0, j - int(fps)), min(joined.n_frames, j + int(2 * fps))
-        seg = joined[lo:hi]
-        pos, _ = seg.fk()
+        fps_i = int(round(fps))
+        lo, hi = max(0, j - 3 * fps_i), min(joined.n_frames, j + 2 * fps_i)
         ank = self.skeleton.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
-        from .analysis import foot_contacts
-        cont = foot_contacts(pos[:, ank], fps, self.foot_offsets[:2])
-        fixed = plant_feet(seg, self.legs, cont)
+        cont = np.concatenate([self._contacts(joined[lo:j + 1], ank), self._contacts(joined[j + 1:hi], ank)])
+        # Start at the first contact still on at the junction (and its IK ramp), so that the
+        # point a foot is planted on is one the previous leg also had it on.
+        first = j - lo
+        for f in range(cont.shape[1]):
+            while first > 0 and cont[j - lo, f] and cont[first - 1, f]:
+                first -= 1
+        first = max(0, first - int(round(0.1 * fps)) - 2)      # plant_feet's ramp before a run
+        lo += first
+        fixed = plant_feet(joined[lo:hi], self.legs, cont[first:])
         rots = joined.rotations.copy()
         rots[lo:hi] = fixed.rotations
         return joined.replace(rotations=rots)
+
+    def _contacts(self, clip, ankles):
+        pos, _ = clip.fk()
+        return foot_contacts(pos[:, ankles], clip.fps, self.foot_offsets[:2])
 
 
 class _WithHold:
@@ -643,6 +690,16 @@ def _violations(m, b: Bounds):
     if m["clearance_m"] < b.min_clearance:
         out.append(f"clearance {m['clearance_m'] * 100:.1f} cm ({m['clearance_joint']})")
     return out
+
+
+def _polyline_distance(points, p) -> float:
+    """Distance from the point ``p`` (2,) to the polyline ``points`` (n, 2)."""
+    a = np.asarray(points, float)[:, :2]
+    if len(a) == 1:
+        return float(np.linalg.norm(a[0] - p))
+    d = a[1:] - a[:-1]
+    t = np.clip(np.einsum("ij,ij->i", p - a[:-1], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a[:-1] + t[:, None] * d - p, axis=1)))
 
 
 def _shift_step(step: Step, offset: int, fps: float) -> Step:

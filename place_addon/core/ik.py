@@ -15,6 +15,10 @@ rotating the upper and lower bone only:
 * ``weights`` (T,) in [0, 1] blend between the input (0) and the solution (1)
   in target space, so contacts can be faded in and out without pops.
 
+The chain's joints may have joints between them (a rig's twist segments:
+thigh → thigh.001 → shin); those keep their local rotations and are carried
+rigidly, so "upper bone" means everything from the first joint to the second.
+
 Nothing else in the clip changes.
 """
 
@@ -50,7 +54,7 @@ def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, e
     legs) can be solved from one FK pass.
     """
     a, b, c = (skel.index(j) if isinstance(j, str) else int(j) for j in chain)
-    if not (skel.parents[b] == a and skel.parents[c] == b):
+    if not (a in skel.chain(b)[:-1] and b in skel.chain(c)[:-1]):
         raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
     T = rotations.shape[0]
     H, K, A = pos[:, a], pos[:, b], pos[:, c]
@@ -58,8 +62,9 @@ def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, e
     w = np.ones(T) if weights is None else np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)
     goal = A + w[:, None] * (targets - A)
 
-    l1 = np.linalg.norm(skel.offsets[b])
-    l2 = np.linalg.norm(skel.offsets[c])
+    rest_pos, _ = skel.rest_world()
+    l1 = np.linalg.norm(rest_pos[b] - rest_pos[a])      # constant: joints between are rigid
+    l2 = np.linalg.norm(rest_pos[c] - rest_pos[b])
     to_goal = goal - H
     dist = np.linalg.norm(to_goal, axis=-1)
     dist = np.clip(dist, abs(l1 - l2) + 1e-6, (l1 + l2) * max_extension)
@@ -91,9 +96,12 @@ def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, e
     parent_a = skel.parents[a]
     W_parent = rot[:, parent_a] if parent_a >= 0 else quat.identity(T)
     rots = np.array(rotations, dtype=float, copy=True)
+    # New world rotations of the direct parents of b and c (a and b themselves in a plain chain).
+    W_parent_b = quat.mul(d_upper, rot[:, skel.parents[b]])
+    W_parent_c = quat.mul(d_lower, quat.mul(d_upper, rot[:, skel.parents[c]]))
     rots[:, a] = quat.mul(quat.inv(W_parent), W_upper)
-    rots[:, b] = quat.mul(quat.inv(W_upper), W_lower)
-    rots[:, c] = quat.mul(quat.inv(W_lower), W_end)
+    rots[:, b] = quat.mul(quat.inv(W_parent_b), W_lower)
+    rots[:, c] = quat.mul(quat.inv(W_parent_c), W_end)
     for j in (a, b, c):
         rots[:, j] = quat.make_continuous(rots[:, j])
     return rots

@@ -238,3 +238,53 @@ def _order(bones):
 
 NO_FINGERS_EYES_NECK = ("Neck", "LeftEye", "RightEye") + tuple(
     f"{S}HandIndex{k}" for S in ("Left", "Right") for k in ("1", "2", "3", "Tip"))
+
+
+# -- Blender armatures from these lists (bpy imported only here) ------------------------
+
+CMU_UNIT = 0.056444          # metres per CMU BVH unit (CMU FAQ)
+
+
+def build_armature(name, bones, start, import_transform=None):
+    """An armature object with ``bones`` (a character at the origin facing −Y) standing at
+    ``start``; ``import_transform`` is the object's own transform as an importer leaves it
+    (the bones are written in the object's space, as the importer would)."""
+    import bpy
+    from mathutils import Matrix, Vector
+    arm = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, arm)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.matrix_world = start @ (import_transform or Matrix.Identity(4))
+    place = obj.matrix_world.inverted() @ start
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    eb = arm.edit_bones
+    for b in bones:
+        e = eb.new(b.name)
+        e.head = place @ Vector(b.head)
+        e.tail = place @ Vector(b.tail)
+        e.roll = b.roll
+        if b.parent:
+            e.parent = eb[b.parent]
+            e.use_connect = (e.head - e.parent.tail).length < 1e-6
+    bpy.ops.object.mode_set(mode='OBJECT')
+    return obj
+
+
+def mixamo_armature(start, **kw):
+    """Mixamo's rig as Blender's FBX importer leaves it: a Y-up armature in centimetres under
+    a 90° X rotation and 0.01 scale."""
+    from mathutils import Matrix
+    return build_armature("mixamo", mixamo_bones(**kw), start,
+                          Matrix.Rotation(np.pi / 2, 4, 'X') @ Matrix.Scale(0.01, 4))
+
+
+def cmu_armature(path, start):
+    """A CMU take imported with Blender's own BVH importer (File > Import > BVH), its own
+    action unassigned (PLACE bakes on an NLA track under it)."""
+    import bpy
+    bpy.ops.import_anim.bvh(filepath=path, global_scale=CMU_UNIT)
+    obj = bpy.context.object
+    obj.animation_data.action = None
+    obj.matrix_world = start
+    return obj

@@ -24,7 +24,8 @@ from .bake import bake_clip
 from .properties import ROLE_ITEMS
 
 __all__ = ["PLACE_OT_import_bvh_demonstrator", "PLACE_OT_add_demonstrator",
-           "PLACE_OT_find_placement", "PLACE_OT_plan_and_bake", "PLACE_OT_clear",
+           "PLACE_OT_find_placement", "PLACE_OT_plan_and_bake", "PLACE_OT_save_bone_mapping",
+           "PLACE_OT_clear",
            "PLACE_OT_set_role", "PLACE_OT_import_scene_json", "classes", "register", "unregister"]
 
 
@@ -163,6 +164,32 @@ class PLACE_OT_plan_and_bake(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class PLACE_OT_save_bone_mapping(bpy.types.Operator):
+    """Write the demonstrator's bone mapping (the chosen preset or the automatic guess) into a Text data-block to edit; the panel then uses that text"""
+
+    bl_idname = "place.save_bone_mapping"
+    bl_label = "PLACE: Save Bone Mapping"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        from ..core.retarget import RetargetError
+        from .retarget import mapping_from_settings, store_mapping
+        s = context.scene.place
+        if s.armature is None or s.armature.type != 'ARMATURE':
+            self.report({'ERROR'}, "no demonstrator: choose an armature in the PLACE panel")
+            return {'CANCELLED'}
+        try:
+            mapping = mapping_from_settings(s.armature, s)
+        except RetargetError as exc:
+            self.report({'ERROR'}, f"bone mapping: {exc}")
+            return {'CANCELLED'}
+        text = store_mapping(mapping, f"PLACE mapping {s.armature.name}")
+        s.bone_mapping, s.bone_mapping_text = 'TEXT', text
+        self.report({'INFO'}, f"bone mapping ({mapping.name}, {len(mapping.pairs)} bones) written to "
+                              f"text {text.name!r}; edit it there")
+        return {'FINISHED'}
+
+
 class PLACE_OT_clear(bpy.types.Operator):
     """Remove what PLACE created in this scene: the placement preview, the planned NLA tracks and actions, the event markers"""
 
@@ -250,7 +277,8 @@ def _menu_import(self, context):
 
 
 classes = (PLACE_OT_import_bvh_demonstrator, PLACE_OT_add_demonstrator, PLACE_OT_find_placement,
-           PLACE_OT_plan_and_bake, PLACE_OT_clear, PLACE_OT_set_role, PLACE_OT_import_scene_json)
+           PLACE_OT_plan_and_bake, PLACE_OT_save_bone_mapping, PLACE_OT_clear, PLACE_OT_set_role,
+           PLACE_OT_import_scene_json)
 
 
 def register():

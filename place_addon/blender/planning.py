@@ -15,7 +15,10 @@ Contract
   ``core.pipeline.plan``, moves the result into the armature's space and bakes it
   with :func:`.bake.bake_clip` onto the NLA track ``TRACK_NAME`` (the action is
   named ``PLACE <armature>``; head and eye bones carry the gaze), then sets timeline
-  markers ``PLACE <event>`` for the events.  Everything that can fail runs
+  markers ``PLACE <event>`` for the events.  An armature PLACE did not make (a
+  user's Mixamo, Rigify, MPFB or BVH rig) gets the demonstration retargeted with the
+  panel's bone mapping (:mod:`.retarget`); its report is kept on the action
+  (``RETARGET_PROPERTY``).  Everything that can fail runs
   before the first change to the file, so an error (:class:`PlaceError`, one line)
   leaves it as it was.  Re-planning replaces only what an earlier plan baked: the
   track's strips whose actions carry ``PLAN_PROPERTY`` and the markers recorded in
@@ -54,6 +57,7 @@ __all__ = ["PlaceError", "PlacementRun", "BakeOutcome", "PREVIEW_COLLECTION", "T
 PREVIEW_COLLECTION = "PLACE Preview"
 TRACK_NAME = "PLACE Demonstration"
 PLAN_PROPERTY = "place_plan"          # on Actions baked by plan_and_bake: the plan summary (JSON)
+RETARGET_PROPERTY = "place_retarget"  # on Actions baked onto a user's rig: the retarget report (JSON)
 MARKER_PREFIX = "PLACE "
 _MATERIALS = {"best": (0.10, 0.85, 0.20, 1.0), "valid": (0.20, 0.45, 0.95, 1.0),
               "rejected": (0.85, 0.15, 0.12, 1.0)}
@@ -348,6 +352,7 @@ class BakeOutcome:
     markers: list                   # (name, frame)
     seconds: dict                   # stage -> seconds
     warning: str = ""
+    retarget: object = None         # core RetargetResult when baked onto a user's rig
 
     def summary(self) -> str:
         step = self.demonstration.steps[0]
@@ -417,10 +422,12 @@ def plan_and_bake(context, progress=None) -> BakeOutcome:
     arm = settings.armature
     _step(progress, 1)
     planner = planner_for_settings(settings)
-    try:
-        check_rig(arm, planner.skeleton)
-    except ValueError as exc:
-        raise PlaceError(f"demonstrator: {exc}; use Add Demonstrator for the chosen library") from None
+    mapping = _retarget_mapping(arm, settings)
+    if mapping is None:
+        try:
+            check_rig(arm, planner.skeleton)
+        except ValueError as exc:
+            raise PlaceError(f"demonstrator: {exc}; use Add Demonstrator for the chosen library") from None
     _step(progress, 2)
     t["library"] = time.perf_counter()
     read, model = _read(context, settings)
@@ -437,15 +444,28 @@ def plan_and_bake(context, progress=None) -> BakeOutcome:
     if demo.clip is None:
         raise PlaceError(f"no valid placement or motion: {demo.reason}")
     _step(progress, 4)
-    clip = _armature_space(demo.clip, arm)
     fps = scene.render.fps / scene.render.fps_base
     start = int(scene.frame_start)
     markers = _events(demo, fps, start)
     name = f"PLACE {arm.name}"
 
-    # Nothing above changed the file; from here on it changes.
-    action, track, strip = bake_clip(arm, clip, name, track_name=TRACK_NAME, scene=scene,
-                                     frame_start=start)
+    res = None
+    if mapping is None:
+        clip = _armature_space(demo.clip, arm)
+        # Nothing above changed the file; from here on it changes.
+        action, track, strip = bake_clip(arm, clip, name, track_name=TRACK_NAME, scene=scene,
+                                         frame_start=start)
+    else:
+        # The user's own rig: retargeted (checks run before its bake writes anything).
+        from ..core.retarget import RetargetError
+        from .retarget import bake_retargeted
+        try:
+            action, track, strip, res = bake_retargeted(
+                arm, demo, planner, model.observer.eye, mapping, name, TRACK_NAME, scene=scene,
+                frame_start=start, floor_z=model.floor_z)
+        except RetargetError as exc:
+            raise PlaceError(f"retarget: {exc}") from None
+        action[RETARGET_PROPERTY] = json.dumps(res.report.lines())
     _remove_recorded_markers(scene)
     action[PLAN_PROPERTY] = _plan_summary(demo)
     if action.name != name and bpy.data.actions.get(name) is None:
@@ -459,11 +479,24 @@ def plan_and_bake(context, progress=None) -> BakeOutcome:
     _step(progress, 5)
     warning = "" if demo.ok else f"bounds not met: {demo.reason}"
     settings.last_report = (warning + "; " if warning else "") + \
-        f"{len(demo.clip)} frames at {demo.clip.fps:g} fps"
+        f"{len(demo.clip)} frames at {demo.clip.fps:g} fps" + \
+        (f"; retargeted with mapping {mapping.name}" if mapping is not None else "")
     seconds = {"library": t["library"] - t["start"], "read": t["read"] - t["library"],
                "plan": t["plan"] - t["read"], "bake": t["bake"] - t["plan"],
                "total": t["bake"] - t["start"]}
-    return BakeOutcome(demo, action, track, strip, markers, seconds, warning)
+    return BakeOutcome(demo, action, track, strip, markers, seconds, warning, res)
+
+
+def _retarget_mapping(arm, settings):
+    """None for PLACE's own armature (baked directly), else the bone mapping for the user's rig."""
+    from ..core.retarget import RetargetError
+    from .retarget import is_own_armature, mapping_from_settings
+    if is_own_armature(arm):
+        return None
+    try:
+        return mapping_from_settings(arm, settings)
+    except RetargetError as exc:
+        raise PlaceError(f"retarget: {exc}") from None
 
 
 def _is_plan_track(track):

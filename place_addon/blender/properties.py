@@ -5,7 +5,8 @@ Contract
 * ``Scene.place`` (:class:`PLACE_SceneSettings`): demonstrator armature, target
   (object, optionally a point on it), observer (object, optionally an eye point
   on it), motion library (built-in, a library file or a BVH folder), action type
-  and preferred distance, ranking weights and the body's clearance radius.
+  and preferred distance, ranking weights and the body's clearance radius; the
+  bone mapping used when the demonstrator is the user's own rig (retargeting).
   Objects are held by ``PointerProperty`` to the ID, which survives undo, renames
   and save/reload; nothing holds Python references to bpy structs.
 * ``Object.place`` and ``Collection.place`` (:class:`PLACE_RoleSettings`): the
@@ -72,6 +73,18 @@ def _is_armature(self, obj):
     return obj.type == 'ARMATURE'
 
 
+#: How a demonstration finds the bones of an armature that is not PLACE's own (retargeting).
+MAPPING_ITEMS = [
+    ('AUTO', "Automatic", "Recognise a preset, else find the body from bone names and topology"),
+    ('mixamo', "Mixamo", "mixamorig: bone names"),
+    ('rigify_def', "Rigify Deform", "Rigify's DEF- deform bones"),
+    ('rigify_fk', "Rigify FK Controls", "Rigify control rig: FK controls (set the limbs to FK)"),
+    ('mpfb', "MakeHuman / MPFB", "MakeHuman / MPFB default skeleton"),
+    ('cmu_bvh', "CMU BVH Import", "A CMU take imported with File > Import > BVH"),
+    ('TEXT', "Text (JSON)", "The mapping in a Text data-block: {\"bones\": {library joint: bone}}"),
+]
+
+
 class PLACE_SceneSettings(bpy.types.PropertyGroup):
     armature: PointerProperty(name="Demonstrator", type=bpy.types.Object, poll=_is_armature,
                               description="The armature that walks and points; it starts where "
@@ -132,6 +145,11 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
                              description="Test every orientation; off: stop after the first few "
                                          "valid placements (faster)")
     # Bookkeeping of what Plan and Bake made, so Clear and re-planning remove only that.
+    bone_mapping: EnumProperty(name="Bone Mapping", items=MAPPING_ITEMS, default='AUTO',
+                               description="How the library's joints find the bones of an armature "
+                                           "that is not PLACE's own (the bake is retargeted)")
+    bone_mapping_text: PointerProperty(name="Mapping Text", type=bpy.types.Text,
+                                       description="Text data-block holding the bone mapping as JSON")
     baked_markers: StringProperty(options={'HIDDEN'}, default="[]")
     last_report: StringProperty(name="Last Result", options={'HIDDEN'})
 

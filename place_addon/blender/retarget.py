@@ -34,7 +34,7 @@ from ..core.retarget import BoneMap, RetargetError, TargetRig, guess_mapping, pr
 from .bake import bake_clip
 
 __all__ = ["rig_from_armature", "mapping_for", "store_mapping", "bake_retargeted",
-           "evaluated_bones", "rig_floor"]
+           "evaluated_bones", "rig_floor", "is_own_armature", "mapping_from_settings"]
 
 
 def _rotation(m: np.ndarray) -> np.ndarray:
@@ -65,7 +65,7 @@ def rig_from_armature(obj) -> TargetRig:
     return _rig(obj, world=True)
 
 
-def rig_floor(obj) -> float:
+def rig_floor(obj):
     """Height of the rig's soles at rest (world): its object origin when the rest feet stand
     on it (rigs modelled on the floor), else ``None`` to estimate it from the feet (a BVH
     import whose rest pose hangs from the hips at the origin)."""
@@ -83,6 +83,17 @@ def mapping_for(obj, preset_name: str = 'AUTO', text=None) -> BoneMap:
     if preset_name == 'AUTO':
         return guess_mapping(rig_from_armature(obj))
     return preset(preset_name)
+
+
+def is_own_armature(obj) -> bool:
+    """Made by PLACE for the library's skeleton (baked directly), rather than a user's rig."""
+    from .armature import RIG_PROPERTY
+    return bool(obj.data.get(RIG_PROPERTY))
+
+
+def mapping_from_settings(obj, settings) -> BoneMap:
+    """The mapping ``Scene.place`` chooses for ``obj`` (``bone_mapping`` / ``bone_mapping_text``)."""
+    return mapping_for(obj, settings.bone_mapping, settings.bone_mapping_text)
 
 
 def store_mapping(mapping: BoneMap, name: str):
@@ -107,6 +118,9 @@ def bake_retargeted(obj, demo, planner, observer_eye, mapping: BoneMap, action_n
     arm_clip = _armature_space(obj, res.clip, res.skeleton.names)
     action, track, strip = bake_clip(obj, arm_clip, action_name, track_name=track_name, scene=scene,
                                      frame_start=frame_start)
+    if obj.animation_data.action is not None:
+        res.report.notes.append(f"the armature's active action {obj.animation_data.action.name!r} "
+                                f"plays over the NLA bake: unassign it to see the demonstration")
     return action, track, strip, res
 
 

@@ -158,12 +158,16 @@ def object_bounds(obj, depsgraph=None):
 
 
 def demonstrator_pose(armature_obj, depsgraph=None):
-    """``(xy, heading_rad, matrix_world)`` of a demonstrator armature: its origin and its −Y axis."""
+    """``(xy, heading_rad, matrix_world)`` of a demonstrator armature: its origin and its −Y axis
+    (its +Z axis when −Y is vertical: a Y-up import)."""
     m = _world(armature_obj, depsgraph)
     why = _bad_transform(m)
     if why:
         raise SceneReadError(f"demonstrator {armature_obj.name!r}: {why}")
     fwd = -m[:3, 1]
+    if math.hypot(fwd[0], fwd[1]) < 1e-6:
+        # A Y-up import (FBX, e.g. Mixamo: rotated 90° about X) faces along its local +Z.
+        fwd = m[:3, 2]
     if math.hypot(fwd[0], fwd[1]) < 1e-6:
         raise SceneReadError(f"demonstrator {armature_obj.name!r}: its −Y axis points straight up "
                              f"or down, so it has no heading on the floor")

@@ -9,6 +9,7 @@ No ``from __future__ import annotations`` here (Blender reads class annotations)
 import bpy
 
 from .planning import PREVIEW_COLLECTION
+from .retarget import is_own_armature
 
 __all__ = ["classes", "register", "unregister"]
 
@@ -31,6 +32,13 @@ class PLACE_PT_task(_PlacePanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(s, "armature")
         row.operator("place.add_demonstrator", text="", icon='ADD')
+        if s.armature is not None and not is_own_armature(s.armature):
+            # The user's own rig: the bake is retargeted through a bone mapping.
+            row = layout.row(align=True)
+            row.prop(s, "bone_mapping")
+            row.operator("place.save_bone_mapping", text="", icon='TEXT')
+            if s.bone_mapping == 'TEXT':
+                layout.prop(s, "bone_mapping_text")
         layout.prop(s, "target")
         if s.target is not None:
             layout.prop(s, "use_target_point")

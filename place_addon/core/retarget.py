@@ -489,7 +489,7 @@ def _rig_facing(rig: TargetRig, pairs):
     if np.linalg.norm(left) < 1e-6:
         raise RetargetError(f"rig {rig.name!r}: left and right hips are not apart on the floor; "
                             f"cannot tell which way it faces")
-    f = np.cross(UP, left)
+    f = np.cross(left, UP)
     return f / np.linalg.norm(f)
 
 
@@ -543,14 +543,18 @@ def retarget_clip(clip: Clip, rig: TargetRig, mapping: BoneMap, roles: dict, for
     align = {}
     for j, b in rot_pairs.items():
         sj = src.index(j)
-        k = primary.get(sj)
-        while k is not None and src.names[k] not in pairs:
+        k, d_s, d_t = primary.get(sj), None, None
+        while k is not None:
+            # The next mapped joint down the bone's primary path that is apart on both rigs
+            # (a BVH import puts a joint on its parent's head: Hips and lowerback).
+            kb = pairs.get(src.names[k])
+            if kb is not None:
+                d_s = s_pos[k] - s_pos[sj]
+                d_t = (t_pos[ti[kb]] if kb in ti else rig.heads[rig.index(kb)]) - t_pos[ti[b]]
+                if min(np.linalg.norm(d_s), np.linalg.norm(d_t)) > 1e-4:
+                    break
             k = primary.get(k)
-        if k is not None:
-            kb = pairs[src.names[k]]
-            d_s = s_pos[k] - s_pos[sj]
-            d_t = (t_pos[ti[kb]] if kb in ti else rig.heads[rig.index(kb)]) - t_pos[ti[b]]
-        else:
+        if k is None:
             child = primary.get(sj)
             d_s = (s_pos[child] - s_pos[sj]) if child is not None else quat.rotate(s_rot[sj], src.forward)
             d_t = rig.tails[rig.index(b)] - rig.heads[rig.index(b)]

@@ -87,7 +87,10 @@ def test_world_directions_follow_the_library_whatever_the_rest_pose(demo, arm_do
     t_pos, _ = res.clip.fk()
     worst = 0.0
     for a, b in (("LeftArm", "LeftForeArm"), ("RightForeArm", "RightHand"), ("Spine", "Spine1"),
-                 ("LeftLeg", "LeftFoot"), ("Neck", "Head"), ("LeftFoot", "LeftToeBase")):
+                 ("LeftLeg", "LeftFoot"), ("Neck", "Head"), ("LeftFoot", "LeftToeBase"),
+                 # Off the bones' axes: wrong twist about a bone would turn these.
+                 ("Head", "LeftEye"), ("Spine2", "RightShoulder"), ("Hips", "LeftUpLeg"),
+                 ("LeftHand", "LeftHandIndex1")):
         ia, ib = src.skeleton.indices([a, b])
         ja, jb = res.skeleton.indices(["mixamorig:" + a, "mixamorig:" + b])
         u = s_pos[:, ib] - s_pos[:, ia]

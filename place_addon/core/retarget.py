@@ -74,7 +74,7 @@ __all__ = ["TargetRig", "BoneMap", "RetargetError", "RetargetReport", "RetargetR
 UP = np.array([0.0, 0.0, 1.0])
 POINT_FULL_DEG = 3.0     # source ray this close to a goal: the rig's ray is put exactly on it
 POINT_NONE_DEG = 10.0    # farther: no correction (the hand or eye is on its way elsewhere)
-_SIDES = (("Left", "L", "l"), ("Right", "R", "r"))
+_SIDES = (("Left", "L"), ("Right", "R"))
 
 
 class RetargetError(ValueError):
@@ -212,8 +212,8 @@ def _sided(table):
         if "{S}" not in j:
             out[j] = b
             continue
-        for full, short, lower in _SIDES:
-            out[j.replace("{S}", full)] = b.replace("{S}", full).replace("{s}", short).replace("{l}", lower)
+        for full, short in _SIDES:
+            out[j.replace("{S}", full)] = b.replace("{S}", full).replace("{s}", short)
     return out
 
 
@@ -286,7 +286,9 @@ def guess_mapping(rig: TargetRig) -> BoneMap:
     # Mixamo-like names under another namespace ("Armature|mixamorig1:Hips", "Character1_Hips").
     stripped = {}
     for b in rig.names:
-        stripped.setdefault(re.sub(r"^.*?(?=(Left|Right)?[A-Z][a-z]+\d?$)", "", _strip_namespace(b)), b)
+        short = _strip_namespace(b)
+        stripped.setdefault(short, b)
+        stripped.setdefault(short.split("_", 1)[-1], b)      # "Character1_LeftForeArm"
     pairs = {j: stripped[j] for j in PRESETS["mixamo"] if j in stripped and not j.endswith("Tip")}
     if all(j in pairs for j in REQUIRED):
         return BoneMap(pairs, "guessed")
@@ -626,13 +628,9 @@ def retarget_clip(clip: Clip, rig: TargetRig, mapping: BoneMap, roles: dict, for
         u_s = s_pos[tj] - s_pos[wj]
         u_t = quat.rotate(quat.inv(align[src.names[wj]]), u_s)
         fwd_local[wb] = quat.rotate(quat.inv(t_rot[ti[wb]]), u_t / max(np.linalg.norm(u_t), 1e-12))
-        tip_joint = src.names[tj]
+        # The finger's last bone's tail is the tip (tips are not bones that carry rotation).
         parent_joint = src.names[src.parents[tj]]
-        if tip_joint in pairs and pairs[tip_joint] in ti:
-            tb = pairs[tip_joint]
-            tips[side] = (tb, np.zeros(3))
-            pointing_axis[side] = "index finger"
-        elif parent_joint in rot_pairs:
+        if tj != wj and parent_joint in rot_pairs and parent_joint != src.names[wj]:
             pb = rot_pairs[parent_joint]
             r = rig.index(pb)
             tips[side] = (pb, quat.rotate(quat.inv(rig.rest_rotations[r]), rig.tails[r] - rig.heads[r]))

@@ -184,3 +184,45 @@ def test_rig_is_read_in_world_space_with_rolls(living_room):
     assert abs(abs(np.dot(tr.rest_rotations[tr.index(b.name)], tuple(frame))) - 1.0) < 1e-6   # float32 bone matrices
     # Hips about 1 m above the floor: metres, whatever the object's 0.01 scale.
     assert 0.9 < tr.heads[tr.index("mixamorig:Hips"), 2] < 1.2
+
+
+def test_panel_offers_the_mapping_only_for_a_users_rig(living_room):
+    from place_addon.blender import ui
+    from place_addon.blender.scene_build import add_demonstrator
+
+    drawn = []
+
+    class Layout:
+        use_property_split = use_property_decorate = False
+
+        def row(self, **kw):
+            return self
+        column = box = row
+
+        def prop(self, data, name, **kw):
+            assert name in data.bl_rna.properties, name
+            drawn.append(name)
+
+        def operator(self, idname, **kw):
+            mod, op = idname.split(".")
+            getattr(getattr(bpy.ops, mod), op).get_rna_type()     # registered
+            drawn.append(idname)
+
+        def label(self, **kw):
+            pass
+
+        def separator(self, **kw):
+            pass
+
+    class Panel:
+        layout = Layout()
+
+    s = bpy.context.scene.place
+    s.armature = add_demonstrator(bpy.context)
+    ui.PLACE_PT_task.draw(Panel(), bpy.context)
+    assert "bone_mapping" not in drawn
+    drawn.clear()
+    s.armature = RB.mixamo_armature(living_room["start"])
+    s.bone_mapping = 'TEXT'
+    ui.PLACE_PT_task.draw(Panel(), bpy.context)
+    assert {"bone_mapping", "bone_mapping_text", "place.save_bone_mapping"} <= set(drawn)

@@ -165,6 +165,13 @@ def test_namespaced_mixamo_names_are_guessed():
     mapping = guess_mapping(RB.target_rig(bones))
     assert mapping.pairs["LeftForeArm"] == "Armature|mixamorig1:LeftForeArm"
     assert mapping.pairs["Hips"] == "Armature|mixamorig1:Hips"
+    for b in bones:
+        b.name = b.name.replace("Armature|mixamorig1:", "Character1_")
+        if b.parent:
+            b.parent = b.parent.replace("Armature|mixamorig1:", "Character1_")
+    mapping = guess_mapping(RB.target_rig(bones))
+    assert mapping.pairs["RightHandIndex2"] == "Character1_RightHandIndex2"
+    assert mapping.pairs["Spine1"] == "Character1_Spine1"
 
 
 def test_mapping_json_round_trip_and_errors(demo):

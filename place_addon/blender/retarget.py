@@ -5,8 +5,9 @@ Contract
 * :func:`rig_from_armature(obj)` — the armature's rest pose as a core
   :class:`~place_addon.core.retarget.TargetRig` in world space (metres): bone heads,
   tails and rest frames (``matrix_world @ bone.matrix_local`` without its scale, so
-  rolls are included), parents first.  The object may be rotated and scaled (a
-  Mixamo FBX import is Y-up in centimetres under a 90° X rotation and 0.01 scale).
+  rolls are included), parents first.  The object may be rotated and scaled
+  uniformly (a Mixamo FBX import is Y-up in centimetres under a 90° X rotation and
+  0.01 scale); uneven scale is an error.
 * :func:`mapping_for(obj, preset, text)` — the bone mapping: ``'AUTO'`` guesses it
   (``core.retarget.guess_mapping``), a preset name picks that preset, ``'TEXT'``
   reads the JSON of a Text data-block (``{"bones": {library joint: bone}}``), which
@@ -62,6 +63,10 @@ def rig_from_armature(obj) -> TargetRig:
         raise RetargetError(f"{getattr(obj, 'name', obj)!r} is not an armature")
     if not len(obj.data.bones):
         raise RetargetError(f"armature {obj.name!r} has no bones")
+    scale = np.linalg.norm(np.array(obj.matrix_world)[:3, :3], axis=0)
+    if np.ptp(scale) > 1e-4 * scale.max():
+        raise RetargetError(f"armature {obj.name!r} is scaled unevenly ({scale[0]:.3g}, "
+                            f"{scale[1]:.3g}, {scale[2]:.3g}): apply its scale first")
     return _rig(obj, world=True)
 
 

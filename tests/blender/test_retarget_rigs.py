@@ -157,6 +157,12 @@ def test_unusable_rig_is_one_error_and_nothing_written(living_room):
     msg = str(exc.value)
     assert msg.startswith("retarget: ") and "\n" not in msg
     assert len(bpy.data.actions) == actions and rig.animation_data is None
+    squashed = RB.build_armature("squashed", RB.mixamo_bones(), living_room["start"],
+                                 Matrix.Scale(0.5, 4, (0.0, 0.0, 1.0)))
+    s.armature = squashed
+    with pytest.raises(planning.PlaceError, match="scaled unevenly"):
+        planning.plan_and_bake(bpy.context)
+    s.armature = rig
     s.bone_mapping = 'TEXT'
     s.bone_mapping_text = bpy.data.texts.new("broken")
     s.bone_mapping_text.write("{not json")

@@ -16,7 +16,10 @@ Contract
   plans with ``core.pipeline``, moves the result into the armature's space and bakes
   it with :func:`.bake.bake_clip` onto the NLA track ``TRACK_NAME`` (the action is
   named ``PLACE <armature>``; head and eye bones carry the gaze), then sets timeline
-  markers ``PLACE <event>`` for the events.  With ``Scene.place.gaze_empty`` an Empty
+  markers ``PLACE <event>`` for the events.  An armature PLACE did not make (a
+  user's Mixamo, Rigify, MPFB or BVH rig) gets the demonstration retargeted with the
+  panel's bone mapping (:mod:`.retarget`); its report is kept on the action
+  (``RETARGET_PROPERTY``).  With ``Scene.place.gaze_empty`` an Empty
   ``PLACE Gaze <armature>`` is keyed on every frame at the point the eyes fixate (its
   own ``TRACK_NAME`` track, same frames and events).  Re-planning replaces only what
   an earlier plan baked: the tracks whose strips' actions carry ``PLAN_PROPERTY``,
@@ -74,6 +77,7 @@ PREVIEW_COLLECTION = "PLACE Preview"
 TRACK_NAME = "PLACE Demonstration"
 PLAN_PROPERTY = "place_plan"          # on Actions baked by plan_and_bake: the plan summary (JSON)
 GAZE_EMPTY_PROPERTY = "place_gaze_of"  # on gaze empties: the armature's name
+RETARGET_PROPERTY = "place_retarget"  # on Actions baked onto a user's rig: the retarget report (JSON)
 MARKER_PREFIX = "PLACE "
 _MATERIALS = {"best": (0.10, 0.85, 0.20, 1.0), "valid": (0.20, 0.45, 0.95, 1.0),
               "rejected": (0.85, 0.15, 0.12, 1.0)}
@@ -399,12 +403,15 @@ class PlanJob:
         settings = context.scene.place
         arm = self._armature(context)
         if self.bake:
-            try:
-                check_rig(arm, self.planner.skeleton)
-            except ValueError as exc:
-                raise PlaceError(f"demonstrator: {exc}; use Add Demonstrator for the chosen "
-                                 f"library") from None
-            self.arm_matrix = _upright_matrix(arm)
+            self.mapping = _retarget_mapping(arm, settings)
+            if self.mapping is None:
+                try:
+                    check_rig(arm, self.planner.skeleton)
+                except ValueError as exc:
+                    raise PlaceError(f"demonstrator: {exc}; use Add Demonstrator for the chosen "
+                                     f"library") from None
+            # Our own rig takes the clip rigidly; a user's rig is retargeted in its own frame.
+            self.arm_matrix = _upright_matrix(arm) if self.mapping is None else None
             self.fps = context.scene.render.fps / context.scene.render.fps_base
             self.frame_start = int(context.scene.frame_start)
             self.gaze_empty = bool(settings.gaze_empty)
@@ -455,7 +462,8 @@ class PlanJob:
             raise PlaceError(f"no valid placement or motion: {demo.reason}")
         clip = demo.clip if abs(demo.clip.fps - self.fps) < 1e-9 else demo.clip.resample(self.fps)
         self.demo = demo
-        self.clip = _armature_space(clip, self.arm_matrix)
+        # A user's rig is retargeted in the bake stage: that reads the rig's bones.
+        self.clip = _armature_space(clip, self.arm_matrix) if self.mapping is None else clip
         self.markers = _events(demo, self.fps, self.frame_start)
         self.gaze_points = _gaze_points(self.planner, demo, self.model, self.options,
                                         clip.n_frames, self.fps) if self.gaze_empty else None
@@ -469,9 +477,23 @@ class PlanJob:
             if _read(context, settings).fingerprint() != self.read.fingerprint():
                 raise PlaceError("the scene changed while planning; plan again")
         demo, name = self.demo, f"PLACE {arm.name}"
-        # Nothing before this stage changed the file; from here on it changes.
-        action, track, strip = bake_clip(arm, self.clip, name, track_name=TRACK_NAME, scene=scene,
-                                         frame_start=self.frame_start)
+        retargeted = None
+        if self.mapping is None:
+            # Nothing before this stage changed the file; from here on it changes.
+            action, track, strip = bake_clip(arm, self.clip, name, track_name=TRACK_NAME,
+                                             scene=scene, frame_start=self.frame_start)
+        else:
+            # The user's own rig: retargeted (its checks run before its bake writes anything).
+            from ..core.retarget import RetargetError
+            from .retarget import bake_retargeted
+            try:
+                action, track, strip, retargeted = bake_retargeted(
+                    arm, demo, self.planner, self.model.observer.eye, self.mapping, name,
+                    TRACK_NAME, scene=scene, frame_start=self.frame_start,
+                    floor_z=self.model.floor_z)
+            except RetargetError as exc:
+                raise PlaceError(f"retarget: {exc}") from None
+            action[RETARGET_PROPERTY] = json.dumps(retargeted.report.lines())
         _remove_recorded_markers(scene)
         action[PLAN_PROPERTY] = _plan_summary(demo)
         if action.name != name and bpy.data.actions.get(name) is None:
@@ -484,12 +506,14 @@ class PlanJob:
         settings.baked_markers = json.dumps(self.markers)
         warning = "" if demo.ok else f"bounds not met: {demo.reason}"
         settings.last_report = (warning + "; " if warning else "") + \
-            f"{self.clip.n_frames} frames at {self.fps:g} fps"
+            f"{self.clip.n_frames} frames at {self.fps:g} fps" + \
+            (f"; retargeted with mapping {self.mapping.name}" if self.mapping is not None else "")
         st = self.seconds
         seconds = {"library": st["Checking the task"] + st["Loading the motion library"],
                    "read": st["Reading the scene"] + st["Preparing the scene model"],
                    "plan": st["Planning the demonstration"]}
-        self.result = BakeOutcome(demo, action, track, strip, self.markers, seconds, warning, empty)
+        self.result = BakeOutcome(demo, action, track, strip, self.markers, seconds, warning, empty,
+                                  retargeted)
 
 
 class JobRunner:
@@ -672,6 +696,7 @@ class BakeOutcome:
     seconds: dict                   # stage -> seconds
     warning: str = ""
     gaze_empty: object = None       # bpy Object, when baked
+    retarget: object = None         # core RetargetResult when baked onto a user's rig
 
     def summary(self) -> str:
         step = self.demonstration.steps[0]
@@ -739,6 +764,18 @@ def plan_and_bake(context, progress=None, cancel=None) -> BakeOutcome:
     out.seconds["bake"] = job.seconds["Baking"]
     out.seconds["total"] = sum(job.seconds.values())
     return out
+
+
+def _retarget_mapping(arm, settings):
+    """None for PLACE's own armature (baked directly), else the bone mapping for the user's rig."""
+    from ..core.retarget import RetargetError
+    from .retarget import is_own_armature, mapping_from_settings
+    if is_own_armature(arm):
+        return None
+    try:
+        return mapping_from_settings(arm, settings)
+    except RetargetError as exc:
+        raise PlaceError(f"retarget: {exc}") from None
 
 
 def _gaze_points(planner, demo, model, options, n_frames, fps):

@@ -261,7 +261,8 @@ def test_narrow_passage_blend_plans_as_its_json(registered):
     out = planning.plan_and_bake(bpy.context)
     want = plan(load_scene(json_path))
     got = out.demonstration
-    assert want.ok and got.ok, (want.reason, got.reason)
+    # The verdict is the JSON route's (whether it meets the bounds is the core's test).
+    assert (got.ok, got.reason) == (want.ok, want.reason)
     np.testing.assert_allclose(got.steps[0].placement.position, want.steps[0].placement.position,
                                atol=1e-3)                # the .blend stores float32 vertices
     assert got.steps[0].nav_margin == want.steps[0].nav_margin

@@ -58,6 +58,7 @@ import numpy as np
 
 from ..core import quat
 from ..core.library import LibraryError
+from ..core.pipeline import PlanCancelled  # the user cancelled the job; the file is unchanged
 from ..core.placement import PlacementError, PlacementOptions, PlacementWeights, find_placements
 from ..core.scene import SceneError, scene_from_dict
 from .armature import create_armature
@@ -81,10 +82,6 @@ _MATERIALS = {"best": (0.10, 0.85, 0.20, 1.0), "valid": (0.20, 0.45, 0.95, 1.0),
 
 class PlaceError(Exception):
     """A task that cannot be planned or baked as set up; the message is one line for the user."""
-
-
-class PlanCancelled(Exception):
-    """The user cancelled the job; nothing in the file was changed."""
 
 
 # --------------------------------------------------------------------------- library
@@ -448,7 +445,7 @@ class PlanJob:
     def _plan(self):
         from ..core.pipeline import PlanInputError
         try:
-            demo = self.planner.plan(self.model, self.task, self.options)
+            demo = self.planner.plan(self.model, self.task, self.options, checkpoint=self._checkpoint)
         except (PlanInputError, PlacementError) as exc:
             raise PlaceError(f"plan: {exc}") from None
         if demo.clip is None:
@@ -459,6 +456,11 @@ class PlanJob:
         self.markers = _events(demo, self.fps, self.frame_start)
         self.gaze_points = _gaze_points(self.planner, demo, self.model, self.options,
                                         clip.n_frames, self.fps) if self.gaze_empty else None
+
+    def _checkpoint(self, stage):
+        """Asked by the planner between its stages: a cancel stops the worker there."""
+        if self.cancel_requested:
+            raise PlanCancelled(f"cancelled while planning ({stage})")
 
     def _bake(self, context):
         scene = context.scene
@@ -497,8 +499,8 @@ class JobRunner:
 
     Stages that touch ``bpy`` run in the calling (main) thread; the others in a worker
     thread, so the caller returns at once and sees Esc.  A cancel takes effect at the
-    next tick: the planning call already in flight finishes in the background (the core
-    has no cancellation point inside it) and its result is dropped; nothing is written.
+    next tick; a planning call already in flight stops at the planner's next checkpoint
+    (between its stages) and its partial work is dropped; nothing is written.
     """
 
     def __init__(self, job: PlanJob):

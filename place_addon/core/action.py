@@ -1075,21 +1075,26 @@ class BlendedAction:
         return BlendSolution(cl.hand, w, err, dist, res, bool(res <= tol), covered, note, total)
 
     # -- synthesis -----------------------------------------------------------------------
-    def synthesize(self, stance, target_xyz, scene=None, avoid: bool = True) -> ActionResult:
-        """Inverse blending plus (with a scene and ``avoid``) collision avoidance; see the module."""
+    def synthesize(self, stance, target_xyz, scene=None, avoid: bool = True, checkpoint=None) -> ActionResult:
+        """Inverse blending plus (with a scene and ``avoid``) collision avoidance; see the module.
+
+        ``checkpoint("action")``, when given, is called before each hand and each frame the
+        avoidance adjusts: a caller cancels the synthesis by raising from it."""
         fz = float(scene.floor_z) if scene is not None else 0.0
         xy, yaw, fz = self._frame(stance, fz)
         target_b = self._to_body(target_xyz, xy, yaw, fz)
         results = []
         for h in self._hand_order(target_b):
-            r = self._synthesize_hand(self.clusters[h], target_b, xy, yaw, fz, scene, avoid)
+            if checkpoint is not None:
+                checkpoint("action")
+            r = self._synthesize_hand(self.clusters[h], target_b, xy, yaw, fz, scene, avoid, checkpoint)
             results.append(r)
             if r.feasible:
                 return r
         # None feasible: the one that came closest (tolerance first, then clearance).
         return min(results, key=lambda r: (not r.within_tolerance, -min(r.min_clearance, 0.0), r.residual))
 
-    def _synthesize_hand(self, cl, target_b, xy, yaw, fz, scene, avoid) -> ActionResult:
+    def _synthesize_hand(self, cl, target_b, xy, yaw, fz, scene, avoid, checkpoint=None) -> ActionResult:
         st = self.settings
         sol = self._solve_body(cl, target_b)
         T = cl.n_frames
@@ -1099,7 +1104,7 @@ class BlendedAction:
         if scene is not None and len(scene.objects):
             # An action that misses its target is infeasible anyway: measure, do not avoid.
             av = _Avoider(self, cl, W, target_b, xy, yaw, fz, _obstacles_for(scene, st.sphere_spacing),
-                          stats).run(avoid and sol.within_tolerance)
+                          stats, checkpoint).run(avoid and sol.within_tolerance)
         W = av.weights
         err, dist = self._evaluate(cl, W[cl.stroke_frame], target_b)
         res = err if self.mode == "point" else dist
@@ -1149,8 +1154,9 @@ class _AvoidOutcome:
 class _Avoider:
     """Collision avoidance in blending space for one synthesized action (module step 4)."""
 
-    def __init__(self, action, cl, W, target_b, xy, yaw, fz, obs, stats):
+    def __init__(self, action, cl, W, target_b, xy, yaw, fz, obs, stats, checkpoint=None):
         self.a, self.cl, self.st, self.obs, self.stats = action, cl, action.settings, obs, stats
+        self.checkpoint = checkpoint
         self.W = W.copy()
         self.target_b = target_b
         self.R = quat.to_matrix(quat.from_yaw(yaw))
@@ -1382,6 +1388,8 @@ class _Avoider:
                     continue
             elif not flagged[j]:
                 continue
+            if self.checkpoint is not None:
+                self.checkpoint("action")
             strength = 20.0
             cleared = False
             for _ in range(st.max_adjust):

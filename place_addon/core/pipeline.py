@@ -41,6 +41,12 @@ and attempts).  Failures that are the input's fault raise :class:`PlanInputError
 (a ValueError naming the field); a task with no possible demonstration returns
 ``ok`` False with a one-line ``reason``.
 
+Cancellation: ``plan(..., checkpoint=f)`` calls ``f(stage)`` before every stage of every
+candidate (``"navigation"``, ``"placement"``, ``"action"``, ``"path"``, ``"locomotion"``,
+``"coordination"``, ``"gaze"``, ``"metrics"``, ``"join"``) and inside the action's
+avoidance loop; ``f`` cancels by raising (:class:`PlanCancelled`), and ``plan`` returns
+nothing.  The planner's caches hold only finished structures, so a later plan is unaffected.
+
 Metrics (DESIGN §5) are measured from the final motion (``metrics.py``):
 arrival (cm, deg), foot skate (cm, mean and max per contact), clearance of joint
 capsules vs walking obstacles on every frame of the whole motion (m), pointing error at the stroke
@@ -74,7 +80,7 @@ from .scene import Demonstrator, SceneModel, Target
 
 __all__ = [
     "Task", "Bounds", "PipelineOptions", "Attempt", "Step", "Demonstration", "Planner",
-    "PlanInputError", "task_from_dict", "plan", "planner_for", "BUILTIN_LIBRARY",
+    "PlanInputError", "PlanCancelled", "task_from_dict", "plan", "planner_for", "BUILTIN_LIBRARY",
 ]
 
 import os as _os
@@ -85,6 +91,14 @@ BUILTIN_LIBRARY = _os.path.join(_os.path.dirname(_os.path.dirname(_os.path.abspa
 
 class PlanInputError(ValueError):
     """The scene or task cannot be planned as given; the message names the field."""
+
+
+class PlanCancelled(Exception):
+    """Raised by a plan's ``checkpoint`` when its caller cancelled: ``plan`` returns nothing."""
+
+
+def _no_checkpoint(stage: str) -> None:
+    return None
 
 
 @dataclass(frozen=True)
@@ -326,8 +340,13 @@ class Planner:
 
     # ------------------------------------------------------------------- plan
     def plan(self, scene: SceneModel, task: Task | None = None,
-             options: PipelineOptions | None = None) -> Demonstration:
+             options: PipelineOptions | None = None, checkpoint=None) -> Demonstration:
+        """Plan a demonstration (see the module contract).  ``checkpoint(stage)`` is called
+        before every stage of every candidate (and inside the action's avoidance loop) with
+        the stage's name; it cancels the plan by raising (:class:`PlanCancelled`), which
+        ``plan`` lets through without returning anything."""
         opt = options if options is not None else PipelineOptions()
+        cp = checkpoint if checkpoint is not None else _no_checkpoint
         timings: dict = {}
 
         def add(name, t0):
@@ -352,10 +371,11 @@ class Planner:
         for k, target in enumerate(task.targets):
             leg_scene = scene if (k == 0 and scene.target is target) else scene.with_task(
                 target=target, demonstrator=Demonstrator(np.array(start[:2]), start[2]))
-            step, leg_clip, why = self._plan_leg(scene, leg_scene, action, target, start, k, opt, timings)
+            step, leg_clip, why = self._plan_leg(scene, leg_scene, action, target, start, k, opt, timings, cp)
             if step is None:
                 reason = f"target {k} ({target.name}): {why}" if len(task.targets) > 1 else why
                 break
+            cp("join")
             t0 = time.perf_counter()
             if clip is None:
                 offset = 0
@@ -373,6 +393,7 @@ class Planner:
             timings["total"] = (time.perf_counter() - t_all) * 1e3
             return Demonstration(False, reason, None, (), {}, timings, self.roles, self.forward,
                                  tuple(scene.warnings))
+        cp("metrics")
         t0 = time.perf_counter()
         overall = self._overall_metrics(scene, clip, steps, opt)
         add("metrics", t0)
@@ -386,7 +407,7 @@ class Planner:
                              self.forward, tuple(scene.warnings))
 
     # ------------------------------------------------------------------- one leg
-    def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings):
+    def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp):
         def add(name, t0):
             timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
@@ -396,12 +417,14 @@ class Planner:
         for margin in opt.nav_margins:
             radius = self.body_radius + margin
             popt = replace(base_opt, body=replace(base_opt.body, radius=radius), nav_cell=opt.nav_cell)
+            cp("navigation")
             t0 = time.perf_counter()
             grid = self._grid(geo_scene, radius, opt.nav_cell)
             add("navigation_grid", t0)
             t0 = time.perf_counter()
             field = reach_from(grid, start[:2])
             add("navigation_field", t0)
+            cp("placement")
             t0 = time.perf_counter()
             try:
                 pr = find_placements(scene, RankingScreen(action), grid, field, popt)
@@ -423,6 +446,7 @@ class Planner:
         clearance = GridClearance(grid)
         tpos = target.position
         for rank, c in enumerate(pr.candidates[: max(1, opt.max_attempts)]):
+            cp("action")
             t0 = time.perf_counter()
             sol = action.solve(c.stance, tpos, floor_z=scene.floor_z)
             add("action", t0)
@@ -432,6 +456,7 @@ class Planner:
                 attempts.append(Attempt(rank, "action", False, f"inverse blending leaves "
                                         f"{sol.residual:.3g} at the stroke (limit {limit:.3g})"))
                 continue
+            cp("path")
             t0 = time.perf_counter()
             path = field.path_to(c.position)
             touched = path.ok and next((w for w in walk_contacts if _polyline_distance(
@@ -448,6 +473,7 @@ class Planner:
                 attempts.append(Attempt(rank, "locomotion", False, f"its path crosses the spot where the walk "
                                         f"of rank {touched[0]} touched an obstacle ({touched[2]})"))
                 continue
+            cp("locomotion")
             t0 = time.perf_counter()
             try:
                 # The grid's radius is the body's plus the tracking margin: keep the root that far
@@ -465,22 +491,26 @@ class Planner:
                                         f"{loco.arrival_heading_error_deg:.1f}° off the placement "
                                         f"(bounds {b.arrival_m * 100:.0f} cm / {b.arrival_deg:.0f}°)"))
                 continue
+            cp("action")
             t0 = time.perf_counter()
             # The action addresses the target from where the character actually stands once
             # coordination has aligned it on the locomotion's end (see ``action_stance``).
             window = min(opt.coordination.transition_s, loco.clip.duration)
             sx, sy, sh = action_stance(loco.goal_reached, action.clusters[sol.hand], sol.weights, window)
-            ar = action.synthesize(Stance(np.array([sx, sy]), sh), tpos, geo_scene)
+            ar = action.synthesize(Stance(np.array([sx, sy]), sh), tpos, geo_scene, checkpoint=cp)
             add("action", t0)
             if not ar.feasible:
                 attempts.append(Attempt(rank, "action", False, ar.reason))
                 continue
+            cp("coordination")
             t0 = time.perf_counter()
             co = coordinate(loco, _WithHold(ar, action), self.legs, opt.coordination, self.arms)
             add("coordination", t0)
+            cp("gaze")
             t0 = time.perf_counter()
             gz, plan_g, head_rot = self._gaze(co, c, scene, tpos, k, opt)
             add("gaze", t0)
+            cp("metrics")
             t0 = time.perf_counter()
             mets, timeline = self._leg_metrics(scene, gz, co, loco, ar, c, tpos, plan_g, head_rot, opt)
             add("metrics", t0)
@@ -739,6 +769,6 @@ def planner_for(library=None) -> Planner:
 
 
 def plan(scene: SceneModel, task: Task | None = None, library=None,
-         options: PipelineOptions | None = None) -> Demonstration:
-    """Plan a whole demonstration (see the module contract)."""
-    return planner_for(library).plan(scene, task, options)
+         options: PipelineOptions | None = None, checkpoint=None) -> Demonstration:
+    """Plan a whole demonstration (see the module contract and :meth:`Planner.plan`)."""
+    return planner_for(library).plan(scene, task, options, checkpoint)

@@ -344,6 +344,44 @@ def test_runner_plans_in_a_worker_thread_and_can_be_cancelled(living_room, anim_
     assert (again.strip.frame_start, again.strip.frame_end) == frames
 
 
+def test_a_cancel_during_planning_stops_the_worker_at_the_next_stage(living_room, anim_state, monkeypatch):
+    import threading
+    import time
+    from place_addon.core import action as core_action
+    from place_addon.core import pipeline as core_pipeline
+    before = anim_state()
+    walking, resume = threading.Event(), threading.Event()
+    later = []
+    synthesize_walk = core_pipeline.synthesize
+
+    def slow_walk(*args, **kwargs):          # the worker is inside locomotion when Esc comes
+        walking.set()
+        assert resume.wait(60.0)
+        return synthesize_walk(*args, **kwargs)
+
+    def action_synthesis(*args, **kwargs):   # the stage after locomotion
+        later.append("action")
+        raise AssertionError("the action stage ran after the cancel")
+
+    monkeypatch.setattr(core_pipeline, "synthesize", slow_walk)
+    monkeypatch.setattr(core_action.BlendedAction, "synthesize", action_synthesis)
+    runner = planning.JobRunner(planning.PlanJob(bake=True))
+    while runner.job.label != "Planning the demonstration":
+        assert runner.tick(bpy.context)
+        time.sleep(0.005)
+    assert runner.tick(bpy.context)           # the planning stage starts in the worker
+    assert walking.wait(60.0)
+    runner.cancel()
+    resume.set()
+    runner.wait(60.0)
+    assert not runner._thread.is_alive()      # the worker stopped at the planner's next checkpoint ...
+    assert later == []                        # ... before the next stage
+    with pytest.raises(planning.PlanCancelled, match="cancelled while planning"):
+        while runner.tick(bpy.context):
+            time.sleep(0.005)
+    assert anim_state() == before
+
+
 def test_a_scene_edited_while_planning_is_not_baked(living_room, anim_state):
     import time
     before = anim_state()

@@ -7,7 +7,7 @@ import pytest
 
 from place_addon.core import scene_builders
 from place_addon.core.coordination import BLEND_RANGE_S, TRANSITION_S
-from place_addon.core.pipeline import PipelineOptions, PlanInputError, Task, plan
+from place_addon.core.pipeline import PipelineOptions, PlanCancelled, PlanInputError, Task, plan
 from place_addon.core.scene import Target, load_scene, scene_from_dict
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -65,6 +65,33 @@ def test_living_room_meets_every_bound(living):
     assert s.attempts[-1].ok and all(not a.ok and a.reason for a in s.attempts[:-1])
     for key in ("placement", "locomotion", "action", "coordination", "gaze", "total"):
         assert d.timings_ms[key] >= 0.0
+
+
+def test_a_checkpoint_that_raises_stops_the_plan_at_that_stage(living):
+    sc, reference = living
+    seen = []
+    d = plan(sc, checkpoint=seen.append)
+    # Every stage of the chosen candidate is announced, in the order the pipeline runs them.
+    assert seen[:2] == ["navigation", "placement"]
+    assert seen[-1] == "metrics" and seen.count("locomotion") == len(reference.steps[0].attempts)
+    for stage in ("path", "coordination", "gaze", "join"):
+        assert stage in seen
+    assert d.ok == reference.ok and d.clip.n_frames == reference.clip.n_frames      # no effect otherwise
+    np.testing.assert_array_equal(d.clip.rotations, reference.clip.rotations)
+    for k in range(len(seen)):
+        calls = []
+
+        def cancel_at_k(stage):
+            calls.append(stage)
+            if len(calls) > k:
+                raise PlanCancelled(f"cancelled at {stage}")
+
+        with pytest.raises(PlanCancelled, match=f"cancelled at {seen[k]}"):
+            plan(sc, checkpoint=cancel_at_k)
+        assert len(calls) == k + 1          # nothing ran past the cancelling checkpoint
+    # The planner's caches are intact after cancelled plans: the next plan is the same.
+    again = plan(sc)
+    np.testing.assert_array_equal(again.clip.rotations, reference.clip.rotations)
 
 
 def test_narrow_passage_arrival_pointing_and_gaze(narrow):

@@ -1,6 +1,12 @@
 """Whole-pipeline benchmark and quality run.
 
     python bench/bench_pipeline.py [--repeats 5] [--rooms 50] [--skip-quality]
+    python bench/bench_pipeline.py --baseline DIR [--rounds 3] [--repeats 5]
+
+``--baseline DIR`` (another checkout, e.g. ``git worktree add /tmp/base main``) only
+compares per-stage CPU time (``time.process_time``: the machine is shared) of the
+baseline and this tree on every sample scene: fresh processes for each, alternating
+``--rounds`` times so load changes hit both alike; medians, and the ratio new / old.
 
 1. Timing: each sample scene is planned once cold (scene structures — navigation grid,
    the action's obstacle spheres, triangle boxes — are built then and cached on the scene)
@@ -156,12 +162,82 @@ def quality(n_rooms):
         print(f"  seed {seed}: {why}")
 
 
+# One process: every sample scene planned once cold, then ``repeats`` times; per-stage CPU ms
+# (the pipeline's stage clock switched to process time) and wall ms of plan(), as JSON.
+_STAGE_WORKER = """
+import json, os, statistics, sys, time
+root, names, repeats = sys.argv[1], sys.argv[2].split(","), int(sys.argv[3])
+sys.path.insert(0, root)
+from place_addon.core import pipeline
+from place_addon.core.scene import load_scene
+pipeline.planner_for(None)
+out = {}
+for name in names:
+    path = os.path.join(root, "sample_scenes", name)
+    sc = load_scene(path)
+    with open(path, encoding="utf-8") as fh:
+        task = pipeline.task_from_dict(json.load(fh), sc)
+    pipeline.plan(sc, task)
+    runs = []
+    for _ in range(repeats):
+        pipeline.time.perf_counter = time.process_time
+        r = dict(pipeline.plan(sc, task).timings_ms)
+        pipeline.time.perf_counter = time.perf_counter
+        t = time.perf_counter()
+        d = pipeline.plan(sc, task)
+        r["wall_total"] = (time.perf_counter() - t) * 1e3
+        r["targets"] = len(task.targets)
+        r["tried"] = sum(len(st.attempts) for st in d.steps)
+        runs.append(r)
+    out[name] = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in set().union(*runs)}
+print(json.dumps(out))
+"""
+
+
+def compare(baseline, rounds, repeats):
+    """Per-stage CPU ms, baseline vs this tree, same run (see the module doc)."""
+    trees = {"old": os.path.abspath(baseline), "new": ROOT}
+    got = {k: [] for k in trees}
+    loads = []
+    for _ in range(rounds):
+        for label, root in trees.items():
+            loads.append(os.getloadavg()[0])
+            p = subprocess.run([sys.executable, "-c", _STAGE_WORKER, root, ",".join(SAMPLES), str(repeats)],
+                               cwd=root, capture_output=True, text=True,
+                               env={**os.environ, "PYTHONPATH": root})
+            if p.returncode:
+                raise SystemExit(f"{label} ({root}): {p.stderr.strip().splitlines()[-1]}")
+            got[label].append(json.loads(p.stdout))
+    med = {label: {n: {k: statistics.median(r[n].get(k, 0.0) for r in runs) for k in runs[0][n]}
+                   for n in SAMPLES} for label, runs in got.items()}
+    print(f"== per-stage CPU ms (median of {rounds} rounds x {repeats} warm plans), old = {trees['old']}, "
+          f"new = {trees['new']}; load average during the runs {min(loads):.1f}..{max(loads):.1f}")
+    rows = STAGES + ("pipeline", "metrics", "total", "wall_total")
+    for n in SAMPLES:
+        o, w = med["old"][n], med["new"][n]
+        for m in (o, w):
+            m["pipeline"] = sum(m.get(k, 0.0) for k in STAGES)
+        print(f"-- {n.replace('.json', '')}: {int(w['targets'])} target(s), candidates tried old "
+              f"{o['tried']:.0f} / new {w['tried']:.0f}")
+        print(f"{'stage':26s}{'old':>9s}{'new':>9s}{'new/old':>9s}")
+        for k in rows:
+            label = {"pipeline": "pipeline (sum of stages)", "metrics": "metrics (measuring)",
+                     "total": "total of plan() CPU", "wall_total": "total of plan() wall"}.get(k, k)
+            a, b = o.get(k, 0.0), w.get(k, 0.0)
+            print(f"{label:26s}{a:9.1f}{b:9.1f}{(b / a if a > 0.05 else float('nan')):9.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--rooms", type=int, default=50)
     ap.add_argument("--skip-quality", action="store_true")
+    ap.add_argument("--baseline", help="another checkout to compare per-stage CPU time with")
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
+    if args.baseline:
+        compare(args.baseline, args.rounds, args.repeats)
+        return
     print("== one `plan` command per sample scene (fresh process)")
     for name in SAMPLES:
         command(name)

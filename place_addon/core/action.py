@@ -620,6 +620,8 @@ class _Obstacles:
     def __init__(self, scene, spacing):
         self.scene = scene
         self.bvh, self.owner = scene.all_bvh
+        # Exact distance checks: the scene's triangles (brute force) or, for large scenes, the BVH.
+        self.triangles = _scene_triangles(scene)
         self.spacing = float(spacing)
         self.radius = 0.5 * self.spacing
         self._tree = None
@@ -728,6 +730,9 @@ def _segments_distance_small(p0, p1, cap, tris):
 def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:
     """Exact clearance (m) per pose of the arm capsules against ``bvh``: ``(F,)`` for (F, 5, 3).
 
+    ``bvh``: a ``geometry.TriangleBVH``, or a scene's triangles as ``_scene_triangles``
+    gives them (a brute-force box filter, faster for small scenes; the same distances).
+
     ``points_world`` are shoulder, elbow, wrist, index knuckle and index tip per pose.
     Values above ``cap`` are reported as ``cap``; a capsule crossing a surface gives
     minus its radius.  ``skip_finger`` (F,) bool leaves the index-finger capsule out
@@ -735,7 +740,7 @@ def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.
     """
     P = np.asarray(points_world, float)
     p0, p1, radii = _capsule_segments(P)
-    d = bvh.segments_distance(p0, p1, radii + cap)
+    d = _segments_distance_small(p0, p1, radii + cap, bvh)
     clear = np.minimum(d - radii, cap).reshape(len(_CAPSULES), len(P))
     if skip_finger is not None:
         clear[-1, np.asarray(skip_finger, bool)] = cap
@@ -1208,7 +1213,7 @@ class _Avoider:
         F = len(fr)
         self.stats["queries"] += 1
         self.stats["checks"] += F
-        return arm_clearance(P, self.obs.bvh, cap=self.cap, skip_finger=self.skip_finger[fr])
+        return arm_clearance(P, self.obs.triangles, cap=self.cap, skip_finger=self.skip_finger[fr])
 
     def potential_points(self, A):
         """World positions (N, P, 3) of the arm points the potential acts on, for arm points A."""

@@ -15,7 +15,8 @@ about eight joints, far cheaper than the whole body when only it is needed.
 
 The loop runs over tree depths (about ten) and every step is vectorised over
 frames and the joints of that depth, which keeps a 1247-frame CMU take in a few
-milliseconds.
+milliseconds.  Up to ``_SMALL_T`` frames each depth is two matrix products instead
+(numpy's per-call cost dominates there); both agree to rounding (~1e-15).
 """
 
 from __future__ import annotations
@@ -34,12 +35,62 @@ def _levels_cached(parents: tuple) -> tuple:
     return tuple(_levels(np.array(parents)))
 
 
+@lru_cache(maxsize=256)
+def _levels_of_cached(parents: tuple, joints: tuple) -> tuple:
+    """``_levels`` restricted to ``joints`` (which hold all their ancestors)."""
+    keep = np.array(joints)
+    groups = (g[np.isin(g, keep)] for g in _levels_cached(parents))
+    return tuple(g for g in groups if len(g))
+
+
 def _levels(parents: np.ndarray) -> list:
     """Joint indices grouped by depth: every joint's parent is in an earlier group."""
     depth = np.zeros(len(parents), dtype=np.int64)
     for j in range(1, len(parents)):
         depth[j] = depth[parents[j]] + 1
     return [np.flatnonzero(depth == d) for d in range(1, int(depth.max()) + 1)]
+
+
+# Few frames: numpy's per-call overhead dominates, so each depth is two matrix products on
+# quaternion outer products (12 calls) instead of ~80 component-wise operations.
+# Hamilton product a * b = (a_i b_j, 16 terms) @ _MUL; rotation of an offset v by unit a =
+# (a_i a_j) @ _QQ_TO_MAT · v (the rotation matrix as a quadratic form of a).
+_SMALL_T = 48
+_MUL = np.zeros((16, 4))
+for _i, _j, _k, _s in ((0, 0, 0, 1), (1, 1, 0, -1), (2, 2, 0, -1), (3, 3, 0, -1),
+                       (0, 1, 1, 1), (1, 0, 1, 1), (2, 3, 1, 1), (3, 2, 1, -1),
+                       (0, 2, 2, 1), (1, 3, 2, -1), (2, 0, 2, 1), (3, 1, 2, 1),
+                       (0, 3, 3, 1), (1, 2, 3, 1), (2, 1, 3, -1), (3, 0, 3, 1)):
+    _MUL[4 * _i + _j, _k] = _s
+_QQ_TO_MAT = np.zeros((16, 9))
+for _e, _terms in enumerate((
+        ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)), ((1, 2, 2), (0, 3, -2)), ((1, 3, 2), (0, 2, 2)),
+        ((1, 2, 2), (0, 3, 2)), ((0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)), ((2, 3, 2), (0, 1, -2)),
+        ((1, 3, 2), (0, 2, -2)), ((2, 3, 2), (0, 1, 2)), ((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)))):
+    for _a, _b, _c in _terms:
+        _QQ_TO_MAT[4 * _a + _b, _e] += _c
+del _i, _j, _k, _s, _e, _terms, _a, _b, _c
+
+
+def _fk_few_frames(skeleton, root_translation, rotations, groups):
+    """FK over ``groups`` (joint index arrays, parents in earlier groups) for a few frames:
+    world positions (J, T, 3) and rotations (J, T, 4), joint-major; other joints unset."""
+    T, J = rotations.shape[:2]
+    parents = skeleton.parents
+    # G[j] maps the outer product a_i a_j of a parent rotation to its child's rotated offset.
+    G = np.einsum("src,jc->jsr", _QQ_TO_MAT.reshape(16, 3, 3), skeleton.offsets)
+    B = rotations.transpose(1, 0, 2)
+    Q = np.empty((J, T, 4))
+    P = np.empty((J, T, 3))
+    Q[0] = B[0]
+    P[0] = root_translation
+    for idx in groups:
+        par = parents[idx]
+        a = Q[par]
+        n = len(idx)
+        P[idx] = P[par] + (a[..., :, None] * a[..., None, :]).reshape(n, T, 16) @ G[idx]
+        Q[idx] = (a[..., :, None] * B[idx][..., None, :]).reshape(n, T, 16) @ _MUL
+    return P, Q
 
 
 def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
@@ -49,6 +100,9 @@ def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
     if J != skeleton.n_joints:
         raise ValueError(f"rotations have {J} joints, skeleton has {skeleton.n_joints}")
     parents = skeleton.parents
+    if T <= _SMALL_T:
+        P, Q = _fk_few_frames(skeleton, root_translation, rotations, _levels_cached(tuple(parents.tolist())))
+        return np.ascontiguousarray(P.transpose(1, 0, 2)), np.ascontiguousarray(Q.transpose(1, 0, 2))
     offsets = skeleton.offsets
     # Structure-of-arrays, joint-major: each quaternion component and each
     # coordinate is a contiguous (J, T) block, so the arithmetic streams through
@@ -91,6 +145,14 @@ def fk_joints(skeleton, root_translation: np.ndarray, rotations: np.ndarray, joi
             need.add(j)
             j = int(parents[j])
     idx = np.array(sorted(need))          # parents come first in a sorted skeleton
+    if T <= _SMALL_T:
+        P, Q = _fk_few_frames(skeleton, root_translation, rotations,
+                              _levels_of_cached(tuple(parents.tolist()), tuple(idx.tolist())))
+        pos = np.full((T, J, 3), np.nan)
+        rot = np.full((T, J, 4), np.nan)
+        pos[:, idx] = P[idx].transpose(1, 0, 2)
+        rot[:, idx] = Q[idx].transpose(1, 0, 2)
+        return pos, rot
     slot = {int(j): k for k, j in enumerate(idx)}
     # The same structure-of-arrays arithmetic as fk, one joint at a time.
     qw, qx, qy, qz = np.ascontiguousarray(rotations[:, idx].transpose(2, 1, 0))

@@ -28,7 +28,11 @@ Stages — pure functions of explicit inputs, run per target of the task:
    candidate whose path passes within ``same_walk_m`` of where an earlier candidate's
    walk touched an obstacle is not synthesised (recorded as a locomotion failure).
 4. **sequence**  with several targets (a tour), the next leg starts where the
-   previous demonstration ended; clips are joined with offset blending and the feet on
+   previous demonstration ended.  When no candidate of a leg meets its bounds, the previous
+   target is planned again from its next candidate standing ``replan_apart_m`` away (at
+   most ``max_replans`` times; its ``attempts`` record the skipped ranks as ``next_leg``)
+   and the leg is planned from there; when that does not give every leg its bounds, the
+   plan as first found is kept.  Clips are joined with offset blending and the feet on
    the floor at the junction stay planted where the previous leg left them
    (``metrics["junction_skate_cm"]`` measures it); gaze durations decline with the leg
    index.
@@ -135,12 +139,17 @@ class PipelineOptions:
     # obstacle is skipped: the walk there would be the same.
     same_walk_m: float = 0.10
     coincident_m: float = 0.10
+    # A tour's leg that fails from the placement the previous leg chose re-plans that previous
+    # target from its next placement standing at least ``replan_apart_m`` away (a start a few
+    # cm off gives the same walk), at most ``max_replans`` times per plan.
+    max_replans: int = 2
+    replan_apart_m: float = 0.25
 
 
 @dataclass(frozen=True)
 class Attempt:
     rank: int
-    stage: str      # "action", "path", "locomotion", "synthesis", "bounds" or "ok"
+    stage: str      # "action", "path", "locomotion", "synthesis", "bounds", "next_leg" or "ok"
     ok: bool
     reason: str
 
@@ -363,20 +372,57 @@ class Planner:
         t0 = time.perf_counter()
         action = self.action_model(task)
         add("action_prepare", t0)
-        start = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
-                 float(scene.demonstrator.heading))
-        steps, clips = [], []
-        clip = None
+        start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
+                  float(scene.demonstrator.heading))
+        # legs[i]: (step shifted onto the whole clip, the whole clip up to it, where the next
+        # leg starts).  When a later leg fails from the placement an earlier leg chose, that
+        # earlier target is planned again from its next placement (at most ``max_replans``
+        # times); if that does not give every leg its bounds, the plan as first found is kept.
+        legs = []
+        first_rank = [0] * len(task.targets)
+        earlier = {}              # target index -> attempts of its previous plans
+        saved = None              # (legs, k, outcome of leg k) before the first re-plan
+        replans = 0
         reason = ""
-        for k, target in enumerate(task.targets):
+        k = 0
+        while k < len(task.targets):
+            target = task.targets[k]
+            start = legs[-1][2] if legs else start0
             leg_scene = scene if (k == 0 and scene.target is target) else scene.with_task(
                 target=target, demonstrator=Demonstrator(np.array(start[:2]), start[2]))
-            step, leg_clip, why = self._plan_leg(scene, leg_scene, action, target, start, k, opt, timings, cp)
+            outcome = self._plan_leg(scene, leg_scene, action, target, start, k, opt, timings, cp,
+                                     first_rank[k], earlier.get(k, ()))
+            step, leg_clip, why = outcome
+            if step is None or not step.ok:
+                prev = legs[-1][0] if legs else None
+                nxt = None if prev is None or replans >= opt.max_replans else _next_apart(prev, opt)
+                if nxt is not None:
+                    if saved is None:
+                        saved = (list(legs), k, outcome)
+                    failure = why if step is None else "; ".join(
+                        a.reason for a in step.attempts if a.rank == step.rank and not a.ok)
+                    earlier[k - 1] = prev.attempts[:-1] + (Attempt(
+                        prev.rank, "next_leg", False,
+                        f"target {k} ({target.name}) failed from this placement: {failure}"),) + tuple(
+                        Attempt(r, "next_leg", False, f"stands within {opt.replan_apart_m:.2f} m of rank "
+                                f"{prev.rank}, from where target {k} failed") for r in range(prev.rank + 1, nxt))
+                    first_rank[k - 1], first_rank[k] = nxt, 0
+                    earlier.pop(k, None)
+                    legs.pop()
+                    replans += 1
+                    k -= 1
+                    continue
+                if saved is not None:
+                    # Re-planning did not help: back to the plan as first found.
+                    legs, k, (step, leg_clip, why) = saved
+                    target = task.targets[k]
+                    saved, replans = None, opt.max_replans
             if step is None:
                 reason = f"target {k} ({target.name}): {why}" if len(task.targets) > 1 else why
                 break
             cp("join")
             t0 = time.perf_counter()
+            clip = legs[-1][1] if legs else None
             if clip is None:
                 offset = 0
                 clip = leg_clip
@@ -385,10 +431,11 @@ class Planner:
                 clip = self._join(clip, leg_clip, opt)
             add("join", t0)
             step = _shift_step(step, offset, clip.fps)
-            steps.append(step)
-            last = clip[-1]
-            xy, h = last.floor_trajectory()
-            start = (float(xy[0, 0]), float(xy[0, 1]), float(h[0]))
+            xy, h = clip[-1].floor_trajectory()
+            legs.append((step, clip, (float(xy[0, 0]), float(xy[0, 1]), float(h[0]))))
+            k += 1
+        steps = tuple(leg[0] for leg in legs)
+        clip = legs[-1][1] if legs else None
         if not steps:
             timings["total"] = (time.perf_counter() - t_all) * 1e3
             return Demonstration(False, reason, None, (), {}, timings, self.roles, self.forward,
@@ -407,7 +454,10 @@ class Planner:
                              self.forward, tuple(scene.warnings))
 
     # ------------------------------------------------------------------- one leg
-    def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp):
+    def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp, first_rank=0,
+                  earlier=()):
+        """One target from ``start``: candidates from ``first_rank`` on (``earlier``: the
+        attempts of a previous plan of this target, kept in the record)."""
         def add(name, t0):
             timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
@@ -439,13 +489,14 @@ class Planner:
         if pr is None or not pr.ok:
             return None, None, f"placement: {pr.failure_summary() if pr else 'not run'}"
 
-        attempts = []
+        attempts = list(earlier)
         fallback = None
         walk_contacts = []       # (rank, root xy, joint) where a candidate's walk touched an obstacle
         b = opt.bounds
         clearance = GridClearance(grid)
         tpos = target.position
-        for rank, c in enumerate(pr.candidates[: max(1, opt.max_attempts)]):
+        for rank in range(first_rank, min(len(pr.candidates), max(1, opt.max_attempts))):
+            c = pr.candidates[rank]
             cp("action")
             t0 = time.perf_counter()
             sol = action.solve(c.stance, tpos, floor_z=scene.floor_z)
@@ -720,6 +771,16 @@ def _violations(m, b: Bounds):
     if m["clearance_m"] < b.min_clearance:
         out.append(f"clearance {m['clearance_m'] * 100:.1f} cm ({m['clearance_joint']})")
     return out
+
+
+def _next_apart(step: Step, opt: PipelineOptions):
+    """Rank of the first candidate after ``step``'s that stands ``replan_apart_m`` from it
+    (within ``max_attempts``), or None."""
+    here = step.placement.position
+    for r in range(step.rank + 1, min(len(step.candidates), max(1, opt.max_attempts))):
+        if np.linalg.norm(step.candidates[r].position - here) >= opt.replan_apart_m:
+            return r
+    return None
 
 
 def _polyline_distance(points, p) -> float:

@@ -138,10 +138,15 @@ class Skeleton:
 
     # -- rest pose -----------------------------------------------------------
     def rest_world(self):
-        """World positions ``(J, 3)`` and rotations ``(J, 4)`` of the rest pose."""
-        from .kinematics import fk
-        pos, rot = fk(self, self.offsets[0][None], self.rest_rotations[None])
-        return pos[0], rot[0]
+        """World positions ``(J, 3)`` and rotations ``(J, 4)`` of the rest pose (fresh copies)."""
+        rest = self.__dict__.get("_rest_world")
+        if rest is None:
+            # Computed once: the skeleton's arrays are read-only, and IK asks for every solve.
+            from .kinematics import fk
+            pos, rot = fk(self, self.offsets[0][None], self.rest_rotations[None])
+            rest = (pos[0], rot[0])
+            object.__setattr__(self, "_rest_world", rest)
+        return rest[0].copy(), rest[1].copy()
 
     def lateral_axis(self) -> np.ndarray:
         """World axis pointing to the character's left at rest (normal of the sagittal plane)."""

@@ -77,7 +77,7 @@ def test_a_checkpoint_that_raises_stops_the_plan_at_that_stage(living):
     for stage in ("path", "coordination", "gaze", "join"):
         assert stage in seen
     assert d.ok == reference.ok and d.clip.n_frames == reference.clip.n_frames      # no effect otherwise
-    np.testing.assert_array_equal(d.clip.rotations, reference.clip.rotations)
+    np.testing.assert_allclose(d.clip.rotations, reference.clip.rotations, atol=1e-12)
     for k in range(len(seen)):
         calls = []
 
@@ -91,7 +91,7 @@ def test_a_checkpoint_that_raises_stops_the_plan_at_that_stage(living):
         assert len(calls) == k + 1          # nothing ran past the cancelling checkpoint
     # The planner's caches are intact after cancelled plans: the next plan is the same.
     again = plan(sc)
-    np.testing.assert_array_equal(again.clip.rotations, reference.clip.rotations)
+    np.testing.assert_allclose(again.clip.rotations, reference.clip.rotations, atol=1e-12)
 
 
 def test_narrow_passage_arrival_pointing_and_gaze(narrow):
@@ -190,6 +190,78 @@ def test_tour_walks_from_one_placement_to_the_next_with_declining_gaze():
     on_floor = pos[0, P.foot_joints, 2] < np.asarray(P.foot_offsets) + 0.02
     step = np.linalg.norm(np.diff(feet, axis=0), axis=-1)[:, on_floor]
     assert on_floor.any() and step.max() < 0.002, step
+
+
+def _tour_failing_from(placements):
+    """The living-room tour (fax, then the shelf book) with the second leg made to fail
+    whenever it starts within 5 cm of one of ``placements`` (None: the fax's best one)."""
+    from dataclasses import replace
+
+    from place_addon.core.pipeline import Attempt, Planner
+    plan_leg = Planner._plan_leg
+    starts = []
+
+    def leg(self, geo, scene, action, target, start, k, *args):
+        step, clip, why = plan_leg(self, geo, scene, action, target, start, k, *args)
+        if k == 0 and placements is not None and not placements:
+            placements.append(step.placement.position.copy())        # the first plan's best
+        if k == 1:
+            starts.append(np.array(start[:2]))
+            stances = placements if placements is not None else []
+            if any(np.linalg.norm(np.array(start[:2]) - p) < 0.05 for p in stances):
+                step = replace(step, ok=False, attempts=step.attempts[:-1] + (
+                    Attempt(step.rank, "bounds", False, "clearance -1.0 cm (test)"),))
+        return step, clip, why
+
+    return leg, starts
+
+
+def test_a_tour_leg_failing_from_a_placement_replans_the_previous_target(monkeypatch):
+    from place_addon.core.pipeline import Planner
+    sc = scene_from_dict(scene_builders.living_room_scene())
+    task = Task((sc.target, Target("shelf_book", np.array([1.2, 5.5, 1.2]))))
+    first = []
+    leg, starts = _tour_failing_from(first)
+    monkeypatch.setattr(Planner, "_plan_leg", leg)
+    d = plan(sc, task)
+    assert d.ok, d.reason
+    a, b = d.steps
+    # The fax is demonstrated from a later candidate standing apart from the failed one,
+    # and the record says why the earlier ranks were left.
+    assert a.rank > 0 and np.linalg.norm(a.placement.position - first[0]) >= 0.25
+    assert [x.rank for x in a.attempts] == list(range(a.rank + 1))
+    assert a.attempts[0].stage == "next_leg" and "target 1 (shelf_book) failed" in a.attempts[0].reason
+    assert all(x.stage == "next_leg" for x in a.attempts[:-1]) and a.attempts[-1].ok
+    # The book's leg was planned from the new stance and starts where the fax ended.
+    assert np.linalg.norm(starts[-1] - first[0]) >= 0.25
+    xy, _ = d.clip[a.last_frame].floor_trajectory()
+    assert np.linalg.norm(b.path.points[0] - xy[0]) < 0.05
+    for s in d.steps:
+        _check_motion_bounds(s)
+
+
+def test_a_tour_replan_that_does_not_help_keeps_the_plan_as_first_found(monkeypatch):
+    from place_addon.core.pipeline import Planner
+    sc = scene_from_dict(scene_builders.living_room_scene())
+    task = Task((sc.target, Target("shelf_book", np.array([1.2, 5.5, 1.2]))))
+    leg, starts = _tour_failing_from(None)
+
+    def always_fail(self, geo, scene, action, target, start, k, *args):
+        step, clip, why = leg(self, geo, scene, action, target, start, k, *args)
+        if k == 1:
+            from dataclasses import replace
+            step = replace(step, ok=False)
+        return step, clip, why
+
+    monkeypatch.setattr(Planner, "_plan_leg", always_fail)
+    plain = plan(sc, task, options=PipelineOptions(max_replans=0))
+    starts.clear()
+    d = plan(sc, task, options=PipelineOptions(max_replans=2))
+    assert len(starts) == 3                       # the first plan and two re-plans
+    assert not d.ok and [s.rank for s in d.steps] == [s.rank for s in plain.steps] == [0, 0]
+    # The same motion (successive plans agree to rounding: BLAS reduction order).
+    np.testing.assert_allclose(d.clip.rotations, plain.clip.rotations, atol=1e-12)
+    assert d.steps[0].attempts == plain.steps[0].attempts
 
 
 def test_coincident_observer_is_an_input_error():

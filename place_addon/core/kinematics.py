@@ -15,8 +15,9 @@ about eight joints, far cheaper than the whole body when only it is needed.
 
 The loop runs over tree depths (about ten) and every step is vectorised over
 frames and the joints of that depth, which keeps a 1247-frame CMU take in a few
-milliseconds.  Up to ``_SMALL_T`` frames each depth is two matrix products instead
-(numpy's per-call cost dominates there); both agree to rounding (~1e-15).
+milliseconds.  ``fk_joints`` of up to ``_SMALL_T`` frames does each depth as two matrix
+products instead (numpy's per-call cost dominates there); it agrees with ``fk`` to
+rounding (~1e-15).
 """
 
 from __future__ import annotations
@@ -100,9 +101,6 @@ def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
     if J != skeleton.n_joints:
         raise ValueError(f"rotations have {J} joints, skeleton has {skeleton.n_joints}")
     parents = skeleton.parents
-    if T <= _SMALL_T:
-        P, Q = _fk_few_frames(skeleton, root_translation, rotations, _levels_cached(tuple(parents.tolist())))
-        return np.ascontiguousarray(P.transpose(1, 0, 2)), np.ascontiguousarray(Q.transpose(1, 0, 2))
     offsets = skeleton.offsets
     # Structure-of-arrays, joint-major: each quaternion component and each
     # coordinate is a contiguous (J, T) block, so the arithmetic streams through

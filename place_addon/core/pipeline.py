@@ -73,7 +73,7 @@ from .analysis import foot_contacts
 from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
-from .kinematics import fk
+from .kinematics import fk_joints
 from .locomotion.footfix import plant_feet
 from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains
@@ -589,8 +589,9 @@ class Planner:
         clip = co.clip
         fps = clip.fps
         fs = int(round(co.stroke * fps))
-        pos, _ = fk(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1])
-        head = pos[0, self.skeleton.index(self.roles["head"])]
+        h = self.skeleton.index(self.roles["head"])
+        pos, _ = fk_joints(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1], [h])
+        head = pos[0, h]
         obs = scene.observer.eye
         z_heading = cand.head_limit_heading - math.radians(cand.phi_deg)
         lim = abs(math.radians(cand.phi_deg))

@@ -28,7 +28,11 @@ Stages — pure functions of explicit inputs, run per target of the task:
    candidate whose path passes within ``same_walk_m`` of where an earlier candidate's
    walk touched an obstacle is not synthesised (recorded as a locomotion failure).
 4. **sequence**  with several targets (a tour), the next leg starts where the
-   previous demonstration ended; clips are joined with offset blending and the feet on
+   previous demonstration ended.  When no candidate of a leg meets its bounds, the previous
+   target is planned again from its next candidate standing ``replan_apart_m`` away (at
+   most ``max_replans`` times; its ``attempts`` record the skipped ranks as ``next_leg``)
+   and the leg is planned from there; when that does not give every leg its bounds, the
+   plan as first found is kept.  Clips are joined with offset blending and the feet on
    the floor at the junction stay planted where the previous leg left them
    (``metrics["junction_skate_cm"]`` measures it); gaze durations decline with the leg
    index.
@@ -40,6 +44,12 @@ whole-motion foot skate and clearance), ``timings_ms`` (per stage, summed over l
 and attempts).  Failures that are the input's fault raise :class:`PlanInputError`
 (a ValueError naming the field); a task with no possible demonstration returns
 ``ok`` False with a one-line ``reason``.
+
+Cancellation: ``plan(..., checkpoint=f)`` calls ``f(stage)`` before every stage of every
+candidate (``"navigation"``, ``"placement"``, ``"action"``, ``"path"``, ``"locomotion"``,
+``"coordination"``, ``"gaze"``, ``"metrics"``, ``"join"``) and inside the action's
+avoidance loop; ``f`` cancels by raising (:class:`PlanCancelled`), and ``plan`` returns
+nothing.  The planner's caches hold only finished structures, so a later plan is unaffected.
 
 Metrics (DESIGN §5) are measured from the final motion (``metrics.py``):
 arrival (cm, deg), foot skate (cm, mean and max per contact), clearance of joint
@@ -63,7 +73,7 @@ from .analysis import foot_contacts
 from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
-from .kinematics import fk
+from .kinematics import fk_joints
 from .locomotion.footfix import plant_feet
 from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains
@@ -74,7 +84,7 @@ from .scene import Demonstrator, SceneModel, Target
 
 __all__ = [
     "Task", "Bounds", "PipelineOptions", "Attempt", "Step", "Demonstration", "Planner",
-    "PlanInputError", "task_from_dict", "plan", "planner_for", "BUILTIN_LIBRARY",
+    "PlanInputError", "PlanCancelled", "task_from_dict", "plan", "planner_for", "BUILTIN_LIBRARY",
 ]
 
 import os as _os
@@ -85,6 +95,14 @@ BUILTIN_LIBRARY = _os.path.join(_os.path.dirname(_os.path.dirname(_os.path.abspa
 
 class PlanInputError(ValueError):
     """The scene or task cannot be planned as given; the message names the field."""
+
+
+class PlanCancelled(Exception):
+    """Raised by a plan's ``checkpoint`` when its caller cancelled: ``plan`` returns nothing."""
+
+
+def _no_checkpoint(stage: str) -> None:
+    return None
 
 
 @dataclass(frozen=True)
@@ -121,12 +139,17 @@ class PipelineOptions:
     # obstacle is skipped: the walk there would be the same.
     same_walk_m: float = 0.10
     coincident_m: float = 0.10
+    # A tour's leg that fails from the placement the previous leg chose re-plans that previous
+    # target from its next placement standing at least ``replan_apart_m`` away (a start a few
+    # cm off gives the same walk), at most ``max_replans`` times per plan.
+    max_replans: int = 2
+    replan_apart_m: float = 0.25
 
 
 @dataclass(frozen=True)
 class Attempt:
     rank: int
-    stage: str      # "action", "path", "locomotion", "synthesis", "bounds" or "ok"
+    stage: str      # "action", "path", "locomotion", "synthesis", "bounds", "next_leg" or "ok"
     ok: bool
     reason: str
 
@@ -326,8 +349,13 @@ class Planner:
 
     # ------------------------------------------------------------------- plan
     def plan(self, scene: SceneModel, task: Task | None = None,
-             options: PipelineOptions | None = None) -> Demonstration:
+             options: PipelineOptions | None = None, checkpoint=None) -> Demonstration:
+        """Plan a demonstration (see the module contract).  ``checkpoint(stage)`` is called
+        before every stage of every candidate (and inside the action's avoidance loop) with
+        the stage's name; it cancels the plan by raising (:class:`PlanCancelled`), which
+        ``plan`` lets through without returning anything."""
         opt = options if options is not None else PipelineOptions()
+        cp = checkpoint if checkpoint is not None else _no_checkpoint
         timings: dict = {}
 
         def add(name, t0):
@@ -344,19 +372,57 @@ class Planner:
         t0 = time.perf_counter()
         action = self.action_model(task)
         add("action_prepare", t0)
-        start = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
-                 float(scene.demonstrator.heading))
-        steps, clips = [], []
-        clip = None
+        start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
+                  float(scene.demonstrator.heading))
+        # legs[i]: (step shifted onto the whole clip, the whole clip up to it, where the next
+        # leg starts).  When a later leg fails from the placement an earlier leg chose, that
+        # earlier target is planned again from its next placement (at most ``max_replans``
+        # times); if that does not give every leg its bounds, the plan as first found is kept.
+        legs = []
+        first_rank = [0] * len(task.targets)
+        earlier = {}              # target index -> attempts of its previous plans
+        saved = None              # (legs, k, outcome of leg k) before the first re-plan
+        replans = 0
         reason = ""
-        for k, target in enumerate(task.targets):
+        k = 0
+        while k < len(task.targets):
+            target = task.targets[k]
+            start = legs[-1][2] if legs else start0
             leg_scene = scene if (k == 0 and scene.target is target) else scene.with_task(
                 target=target, demonstrator=Demonstrator(np.array(start[:2]), start[2]))
-            step, leg_clip, why = self._plan_leg(scene, leg_scene, action, target, start, k, opt, timings)
+            outcome = self._plan_leg(scene, leg_scene, action, target, start, k, opt, timings, cp,
+                                     first_rank[k], earlier.get(k, ()))
+            step, leg_clip, why = outcome
+            if step is None or not step.ok:
+                prev = legs[-1][0] if legs else None
+                nxt = None if prev is None or replans >= opt.max_replans else _next_apart(prev, opt)
+                if nxt is not None:
+                    if saved is None:
+                        saved = (list(legs), k, outcome)
+                    failure = why if step is None else "; ".join(
+                        a.reason for a in step.attempts if a.rank == step.rank and not a.ok)
+                    earlier[k - 1] = prev.attempts[:-1] + (Attempt(
+                        prev.rank, "next_leg", False,
+                        f"target {k} ({target.name}) failed from this placement: {failure}"),) + tuple(
+                        Attempt(r, "next_leg", False, f"stands within {opt.replan_apart_m:.2f} m of rank "
+                                f"{prev.rank}, from where target {k} failed") for r in range(prev.rank + 1, nxt))
+                    first_rank[k - 1], first_rank[k] = nxt, 0
+                    earlier.pop(k, None)
+                    legs.pop()
+                    replans += 1
+                    k -= 1
+                    continue
+                if saved is not None:
+                    # Re-planning did not help: back to the plan as first found.
+                    legs, k, (step, leg_clip, why) = saved
+                    target = task.targets[k]
+                    saved, replans = None, opt.max_replans
             if step is None:
                 reason = f"target {k} ({target.name}): {why}" if len(task.targets) > 1 else why
                 break
+            cp("join")
             t0 = time.perf_counter()
+            clip = legs[-1][1] if legs else None
             if clip is None:
                 offset = 0
                 clip = leg_clip
@@ -365,14 +431,16 @@ class Planner:
                 clip = self._join(clip, leg_clip, opt)
             add("join", t0)
             step = _shift_step(step, offset, clip.fps)
-            steps.append(step)
-            last = clip[-1]
-            xy, h = last.floor_trajectory()
-            start = (float(xy[0, 0]), float(xy[0, 1]), float(h[0]))
+            xy, h = clip[-1].floor_trajectory()
+            legs.append((step, clip, (float(xy[0, 0]), float(xy[0, 1]), float(h[0]))))
+            k += 1
+        steps = tuple(leg[0] for leg in legs)
+        clip = legs[-1][1] if legs else None
         if not steps:
             timings["total"] = (time.perf_counter() - t_all) * 1e3
             return Demonstration(False, reason, None, (), {}, timings, self.roles, self.forward,
                                  tuple(scene.warnings))
+        cp("metrics")
         t0 = time.perf_counter()
         overall = self._overall_metrics(scene, clip, steps, opt)
         add("metrics", t0)
@@ -386,7 +454,10 @@ class Planner:
                              self.forward, tuple(scene.warnings))
 
     # ------------------------------------------------------------------- one leg
-    def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings):
+    def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp, first_rank=0,
+                  earlier=()):
+        """One target from ``start``: candidates from ``first_rank`` on (``earlier``: the
+        attempts of a previous plan of this target, kept in the record)."""
         def add(name, t0):
             timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
@@ -396,12 +467,14 @@ class Planner:
         for margin in opt.nav_margins:
             radius = self.body_radius + margin
             popt = replace(base_opt, body=replace(base_opt.body, radius=radius), nav_cell=opt.nav_cell)
+            cp("navigation")
             t0 = time.perf_counter()
             grid = self._grid(geo_scene, radius, opt.nav_cell)
             add("navigation_grid", t0)
             t0 = time.perf_counter()
             field = reach_from(grid, start[:2])
             add("navigation_field", t0)
+            cp("placement")
             t0 = time.perf_counter()
             try:
                 pr = find_placements(scene, RankingScreen(action), grid, field, popt)
@@ -416,13 +489,15 @@ class Planner:
         if pr is None or not pr.ok:
             return None, None, f"placement: {pr.failure_summary() if pr else 'not run'}"
 
-        attempts = []
+        attempts = list(earlier)
         fallback = None
         walk_contacts = []       # (rank, root xy, joint) where a candidate's walk touched an obstacle
         b = opt.bounds
         clearance = GridClearance(grid)
         tpos = target.position
-        for rank, c in enumerate(pr.candidates[: max(1, opt.max_attempts)]):
+        for rank in range(first_rank, min(len(pr.candidates), max(1, opt.max_attempts))):
+            c = pr.candidates[rank]
+            cp("action")
             t0 = time.perf_counter()
             sol = action.solve(c.stance, tpos, floor_z=scene.floor_z)
             add("action", t0)
@@ -432,6 +507,7 @@ class Planner:
                 attempts.append(Attempt(rank, "action", False, f"inverse blending leaves "
                                         f"{sol.residual:.3g} at the stroke (limit {limit:.3g})"))
                 continue
+            cp("path")
             t0 = time.perf_counter()
             path = field.path_to(c.position)
             touched = path.ok and next((w for w in walk_contacts if _polyline_distance(
@@ -448,6 +524,7 @@ class Planner:
                 attempts.append(Attempt(rank, "locomotion", False, f"its path crosses the spot where the walk "
                                         f"of rank {touched[0]} touched an obstacle ({touched[2]})"))
                 continue
+            cp("locomotion")
             t0 = time.perf_counter()
             try:
                 # The grid's radius is the body's plus the tracking margin: keep the root that far
@@ -465,22 +542,26 @@ class Planner:
                                         f"{loco.arrival_heading_error_deg:.1f}° off the placement "
                                         f"(bounds {b.arrival_m * 100:.0f} cm / {b.arrival_deg:.0f}°)"))
                 continue
+            cp("action")
             t0 = time.perf_counter()
             # The action addresses the target from where the character actually stands once
             # coordination has aligned it on the locomotion's end (see ``action_stance``).
             window = min(opt.coordination.transition_s, loco.clip.duration)
             sx, sy, sh = action_stance(loco.goal_reached, action.clusters[sol.hand], sol.weights, window)
-            ar = action.synthesize(Stance(np.array([sx, sy]), sh), tpos, geo_scene)
+            ar = action.synthesize(Stance(np.array([sx, sy]), sh), tpos, geo_scene, checkpoint=cp)
             add("action", t0)
             if not ar.feasible:
                 attempts.append(Attempt(rank, "action", False, ar.reason))
                 continue
+            cp("coordination")
             t0 = time.perf_counter()
             co = coordinate(loco, _WithHold(ar, action), self.legs, opt.coordination, self.arms)
             add("coordination", t0)
+            cp("gaze")
             t0 = time.perf_counter()
             gz, plan_g, head_rot = self._gaze(co, c, scene, tpos, k, opt)
             add("gaze", t0)
+            cp("metrics")
             t0 = time.perf_counter()
             mets, timeline = self._leg_metrics(scene, gz, co, loco, ar, c, tpos, plan_g, head_rot, opt)
             add("metrics", t0)
@@ -508,8 +589,9 @@ class Planner:
         clip = co.clip
         fps = clip.fps
         fs = int(round(co.stroke * fps))
-        pos, _ = fk(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1])
-        head = pos[0, self.skeleton.index(self.roles["head"])]
+        h = self.skeleton.index(self.roles["head"])
+        pos, _ = fk_joints(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1], [h])
+        head = pos[0, h]
         obs = scene.observer.eye
         z_heading = cand.head_limit_heading - math.radians(cand.phi_deg)
         lim = abs(math.radians(cand.phi_deg))
@@ -692,6 +774,16 @@ def _violations(m, b: Bounds):
     return out
 
 
+def _next_apart(step: Step, opt: PipelineOptions):
+    """Rank of the first candidate after ``step``'s that stands ``replan_apart_m`` from it
+    (within ``max_attempts``), or None."""
+    here = step.placement.position
+    for r in range(step.rank + 1, min(len(step.candidates), max(1, opt.max_attempts))):
+        if np.linalg.norm(step.candidates[r].position - here) >= opt.replan_apart_m:
+            return r
+    return None
+
+
 def _polyline_distance(points, p) -> float:
     """Distance from the point ``p`` (2,) to the polyline ``points`` (n, 2)."""
     a = np.asarray(points, float)[:, :2]
@@ -739,6 +831,6 @@ def planner_for(library=None) -> Planner:
 
 
 def plan(scene: SceneModel, task: Task | None = None, library=None,
-         options: PipelineOptions | None = None) -> Demonstration:
-    """Plan a whole demonstration (see the module contract)."""
-    return planner_for(library).plan(scene, task, options)
+         options: PipelineOptions | None = None, checkpoint=None) -> Demonstration:
+    """Plan a whole demonstration (see the module contract and :meth:`Planner.plan`)."""
+    return planner_for(library).plan(scene, task, options, checkpoint)

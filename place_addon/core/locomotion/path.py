@@ -82,16 +82,27 @@ class GridClearance:
     """Distance to the nearest walking obstacle, bilinear in a navigation grid's clearance raster.
 
     ``grid`` needs ``origin`` (world xy of cell [0, 0]'s centre), ``cell`` and
-    ``clearance`` (ny, nx) with exact centre clearances (inf beyond a cap) —
-    :class:`~place_addon.core.navigation.NavGrid` has them.  Clearance is
-    1-Lipschitz, so the interpolation is within ``cell / √2`` of the truth:
-    good for scoring candidates; exact checks are the caller's job.
+    ``clearance`` (ny, nx) with exact centre clearances, inf beyond a cap (the
+    navigation grid computes them only up to ``clearance_cap``, a little over the
+    body radius) — :class:`~place_addon.core.navigation.NavGrid` has them.  Beyond
+    the grid's cap the clearance is continued as the cap plus the distance to the
+    cells within it (exact for a distance field, less one cell for the grid: never
+    more than the truth), so the field stays a distance — 1-Lipschitz — up to
+    ``cap``.  Interpolation is within ``cell / √2`` of the truth: good for scoring
+    candidates and for corridor margins; exact checks are the caller's job.
     """
 
     def __init__(self, grid, cap: float = 2.0):
+        from scipy.ndimage import distance_transform_edt
         self.origin = np.asarray(grid.origin, dtype=float)
         self.cell = float(grid.cell)
         c = np.asarray(grid.clearance, dtype=float)
+        beyond = ~np.isfinite(c)
+        if beyond.any() and not beyond.all():
+            known = float(np.max(c[~beyond]))
+            grid_cap = float(getattr(grid, "clearance_cap", known))
+            extra = distance_transform_edt(beyond, sampling=self.cell) - self.cell
+            c = np.where(beyond, max(grid_cap, known) + np.maximum(extra, 0.0), c)
         self.field = np.where(np.isfinite(c), np.minimum(c, cap), cap)
 
     def __call__(self, points) -> np.ndarray:

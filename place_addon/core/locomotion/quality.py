@@ -26,6 +26,13 @@ floats for one synthesised locomotion:
   the free margin at the nearest path point (its clearance minus the body radius),
   the largest over the frames.  ≤ 0 means the body never left the corridor the
   planner verified; ``corridor_margin_cm`` is the margin at that frame.
+* ``corridor_disk_excess_cm`` — the same corridor read as the planner's verification
+  covers it: every path point ``q`` certifies the disk of radius ``clearance(q) −
+  body_radius`` around it as room for the root (clearance is 1-Lipschitz), and a frame
+  is inside when some such disk holds it.  This is the nearest-point figure relaxed
+  only where the nearest point is not the one with room, on the open side of a corner
+  that hugs an obstacle; it never admits a point closer than the body radius to an
+  obstacle.  Largest over the walk/transition frames; ≤ 0 ok.
 """
 
 from __future__ import annotations
@@ -38,7 +45,23 @@ from .. import metrics, quat
 from ..analysis import foot_contacts, foot_skate
 from .path import PathCurve
 
-__all__ = ["measure"]
+__all__ = ["measure", "corridor_disk_excess"]
+
+DISK_SPACING = 0.02         # m between the path points whose certified disks are tested
+
+
+def corridor_disk_excess(curve, clearance, body_radius, points) -> np.ndarray:
+    """Per point (N, 2): distance to the nearest certified disk's rim, negative inside
+    (min over path samples q of |p − q| − (clearance(q) − body_radius))."""
+    s = np.append(np.arange(0.0, curve.length, DISK_SPACING), curve.length)
+    q = curve.point_at(s)
+    room = clearance(q) - body_radius
+    p = np.asarray(points, dtype=float)[:, :2]
+    out = np.empty(len(p))
+    for a in range(0, len(p), 256):           # bounded memory on long paths
+        d = np.linalg.norm(p[a:a + 256, None] - q[None], axis=-1)
+        out[a:a + 256] = np.min(d - room[None], axis=1)
+    return out
 
 
 def _boundary_jumps(clip, boundaries):
@@ -104,4 +127,6 @@ def measure(result, locoset, goal, scene=None, path=None, foot_joints=None,
             k = int(np.argmax(dev - margin))
             out["corridor_excess_cm"] = float(dev[k] - margin[k]) * 100.0
             out["corridor_margin_cm"] = float(margin[k]) * 100.0
+            out["corridor_disk_excess_cm"] = 100.0 * float(np.max(
+                corridor_disk_excess(curve, clearance, body_radius, xy[walking])))
     return out

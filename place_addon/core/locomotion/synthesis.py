@@ -85,6 +85,8 @@ _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of t
 _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
 CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
+CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
+CORRIDOR_INSET = 0.005          # m: a pushed root lands this far inside the corridor
 REPAIR_ROUNDS = 3               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
@@ -257,12 +259,24 @@ def _aim_error(curve, s, x, y, lateral):
     return np.hypot(x - qx, y - qy), t
 
 
-def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty):
+def _corridor_excess(corridor, points, s_lo, s_hi):
+    """How far points (…, 2) lie beyond the planner's corridor (0 inside): their distance
+    from the path minus the free margin at the nearest path point (clearance minus the
+    root's required clearance), the path searched between arc lengths ``s_lo``…``s_hi``."""
+    path, clearance, need = corridor
+    s, off = path.project(points, (s_lo, s_hi))
+    return np.maximum(off - np.maximum(clearance(path.point_at(s)) - need, 0.0), 0.0), s
+
+
+def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty,
+                corridor=None, s_path=None):
     """Cost of every walk step (starting on ``foot``) × bend from each of the ``poses``
     ``(x, y, heading)`` arrays (B,): touchdown on the path plus the gait's sway, facing
     along it plus the gait's yaw, steady speed (``speeds`` (B,) the walker's current),
-    clear of obstacles.  Returns the pieces, the cost (B, P, G), the touchdown poses and
-    their arc lengths along the path."""
+    clear of obstacles and, with ``corridor`` (planned path, clearance, need), the
+    touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
+    walkers' arc lengths on the planned path).  Returns the pieces, the cost (B, P, G),
+    the touchdown poses and their arc lengths along ``curve``."""
     yaw_off, lat_off = locoset.gait_offsets()
     pieces, tx, ty, th = locoset.steps_for(foot)
     if not pieces:
@@ -272,7 +286,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     x, y, h = pose_compose((px, py, ph), (tx[None, :, cols], ty[None, :, cols], th[None, :, cols]))
     s_cur = np.asarray(s_cur, dtype=float)
     # A step travels less than a metre: search only the path ahead of the walker.
-    s_e, off = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
+    s_e, _ = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
     f_out = 1 - foot
     dist, tangent = _aim_error(curve, s_e, x, y, lat_off[f_out])
     err = wrap(h - yaw_off[f_out] - tangent)
@@ -281,15 +295,19 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
             + ((step_speed - np.asarray(speeds, dtype=float)[:, None, None]) / 0.08) ** 2)
     if clearance is not None:
-        beyond = np.maximum(off - (clearance(curve.point_at(s_e)) - need), 0.0)
-        cost = cost + (beyond / CORRIDOR_SCALE) ** 2
         mid = np.stack([0.5 * (x + px), 0.5 * (y + py)], -1)
-        cost = cost + _clearance_penalty(clearance, np.stack([mid, np.stack([x, y], -1)], -2), need)
+        ends = np.stack([mid, np.stack([x, y], -1)], -2)                       # (B, P, G, 2, 2)
+        cost = cost + _clearance_penalty(clearance, ends, need)
+        if corridor is not None:
+            s_path = np.asarray(s_path, dtype=float)
+            beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2, s_path.max() + _STEP_REACH)
+            cost = cost + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
     cost = np.where(s_e > s_cur[:, None, None] + 0.02, cost, np.inf)
     return pieces, cost, (x, y, h), s_e
 
 
-def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0):
+def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
+            corridor=None, s_path=0.0):
     """Path following one step at a time, looking one step further ahead.
 
     Each step is scored at its touchdown (:func:`_step_costs`); the best few
@@ -297,6 +315,8 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     anticipated a step early, and with the swinging hands and feet against
     obstacles.  Straight walking is chosen on straight paths.  Every step costs
     the same on any path length (the path is searched only ahead of the walker).
+    ``curve`` is the route to follow; ``corridor`` (planned path, clearance, need) the
+    corridor to stay in, ``s_path`` the departure exit's arc length on the planned path.
     """
     steps = []
     pose = placed.end()
@@ -308,7 +328,8 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         if s_stop - s_cur < 2.2 * mean_step:
             break
         pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot,
-                                                   [speed], [s_cur], clearance, need, penalty)
+                                                   [speed], [s_cur], clearance, need, penalty,
+                                                   corridor, [s_path])
         if cost is None:
             break
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
@@ -327,9 +348,11 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         if ahead:
             sel = [top[k] for k in ahead]
             nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
+            s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
             _, cost2, _, _ = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
                                          [pieces[i].mean_speed for i, _ in sel],
-                                         [s_e[i, j] for i, j in sel], clearance, need, penalty)
+                                         [s_e[i, j] for i, j in sel], clearance, need, penalty,
+                                         corridor, s_nxt)
             if cost2 is not None:
                 total[ahead] += 0.7 * cost2.reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
@@ -337,9 +360,17 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         steps.append(step)
         pose = step.end()
         s_cur = float(s_e[i, j])
+        s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
         foot = step.piece.lead_out
         speed = step.piece.mean_speed
-    return steps, pose, foot
+    return steps, pose, foot, s_path
+
+
+def _path_s(corridor, points, s_from):
+    """Arc lengths on the planned path of points (N, 2) a step or so ahead of ``s_from``."""
+    if corridor is None:
+        return np.full(len(points), s_from)
+    return corridor[0].project(points, (s_from - 0.2, s_from + _STEP_REACH))[0]
 
 
 def _route(curve, dep, s_dep, arr, s_arr, locoset):
@@ -350,10 +381,12 @@ def _route(curve, dep, s_dep, arr, s_arr, locoset):
     entry = arr.start
     entry_dir = entry[2] - yaw_off[arr.piece.lead_in]
     lead = min(0.6, 0.4 * max(s_arr - s_dep, 0.0))
-    # Follow the planned path itself (sampled, not only its corners) and leave it only
-    # over the last metre or so, where the arrival's entry may sit beside it.
+    # Follow the planned path itself (sampled, and through its corners: a chord across a
+    # corner cuts towards the obstacle the corner wraps) and leave it only over the last
+    # metre or so, where the arrival's entry may sit beside it.
     a, b = s_dep + 0.4, s_arr - lead - 0.9
-    inner = list(curve.point_at(np.arange(a, b, 0.25))) if b > a else []
+    corners = curve.s[(curve.s > a) & (curve.s < b)]
+    inner = list(curve.point_at(np.union1d(np.arange(a, b, 0.25), corners))) if b > a else []
     approach = np.array(entry[:2]) - lead * np.array([math.cos(entry_dir), math.sin(entry_dir)])
     pts = [np.array(exit_pose[:2])] + inner + [approach, np.array(entry[:2])]
     return PathCurve(np.array(pts), smoothing=curve.smoothing)
@@ -428,7 +461,7 @@ def _family(locoset, foot) -> _StepFamily:
 
 
 def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, clearance=None,
-                need=0.0):
+                need=0.0, corridor=None, s_path=0.0):
     """Inverse blending of the last steps onto the arrival's entry pose (paper §5, [15]).
 
     Every transition step blends the two walk steps of its foot that bracket a
@@ -436,7 +469,9 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     with a stride scale and a bend shared by the steps.  A damped
     Gauss-Newton solve (vectorised residuals, bounds by projection) puts the
     last touchdown on the arrival's entry pose; light regularisation keeps
-    the blend close to unscaled, unbent steps.
+    the blend close to unscaled, unbent steps.  Touchdowns keep the root clear of
+    obstacles and, with ``corridor`` (planned path, clearance, need; ``s_path`` the
+    start's arc length on it), touchdowns and step middles stay inside the corridor.
     """
     gap = math.hypot(entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1])
     most = max(4, int(math.ceil(gap / max(mean_step, 1e-3))) + 2)
@@ -464,8 +499,15 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
                 0.3 * (P[:, 2] - 1.0) / 0.1, 0.3 * P[:, 3] / math.radians(10.0)]
         if clearance is not None:
             # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
-            short = np.maximum(need - clearance(np.stack(touchdowns, 1)), 0.0) / 0.005
+            downs = np.stack(touchdowns, 1)                                     # (N, m, 2)
+            short = np.maximum(need - clearance(downs), 0.0) / 0.005
             rows += list(short.T)
+            if corridor is not None:
+                prev = np.concatenate([np.broadcast_to(np.array(start_pose[:2]), (len(P), 1, 2)),
+                                       downs[:, :-1]], 1)
+                pts = np.concatenate([downs, 0.5 * (downs + prev)], 1)
+                beyond, _ = _corridor_excess(corridor, pts, s_path - 0.2, s_path + gap + 1.0)
+                rows += list((beyond / 0.005).T)
         return np.stack(rows, -1)
 
     lo = np.array([fams[foot].turns[0], fams[1 - foot].turns[0], SIGMA_RANGE[0], -MAX_BEND])
@@ -722,44 +764,80 @@ def _limb_capsule_samples(locoset):
     return cache["v"]
 
 
-def _repair_clearance(clip: Clip, locoset, clearance, need_root: float, rounds: int = 3,
-                      smooth_s: float = 0.25) -> Clip:
-    """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
-    obstacle than allowed; returns ``clip`` itself when nothing does.
+def _dilate(push, half):
+    """Each frame's push replaced by the largest (by length) within ``half`` frames."""
+    if half < 1 or len(push) < 2:
+        return push
+    norm = np.linalg.norm(push, axis=1)
+    padded = np.pad(norm, half, mode="constant", constant_values=-1.0)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    pick = np.arange(len(push)) - half + np.argmax(windows, axis=1)
+    return push[pick]
 
-    Checked: the root against ``need_root``, and the limb capsules (ends and middle)
+
+def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, walking=None,
+            rounds: int = 8, smooth_s: float = 0.2) -> Clip:
+    """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
+    obstacle than allowed, or a walking frame's root has left the planner's corridor;
+    returns ``clip`` itself when nothing does.
+
+    Checked: the root against ``need_root``, the limb capsules (ends and middle)
     against their radius plus ``CAPSULE_SLACK`` (the clearance grid's interpolation
-    error).  Per frame, the largest push (depth along the clearance gradient) is
-    smoothed over ``smooth_s`` (Gaussian) and fades to zero at the first and last
-    frames, which stay at the exact start and goal.  Feet are planted again
-    afterwards by the caller.
+    error), and, with ``corridor`` (planned path, clearance, need) and the
+    ``walking`` frame mask, the root's excess over the corridor (pushed towards the
+    nearest path point, at most ``CORRIDOR_PUSH`` per round).  Per frame the pushes
+    add; each is spread to the frames around it (the largest within 1.5 σ wins) and
+    smoothed (Gaussian σ = ``smooth_s``) so the deepest frames get nearly all of
+    theirs, and the push fades to zero at the first and last frames, which stay at
+    the exact start and goal.  Feet are planted again afterwards by the caller.
     """
     from scipy.ndimage import gaussian_filter1d
     par, chi, rad = _limb_capsule_samples(locoset)
     need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
+    corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
     T = clip.n_frames
     window = np.sin(np.linspace(0.0, np.pi, T)) ** 0.5 if T > 2 else np.zeros(T)
+    sigma = max(1.0, smooth_s * clip.fps)
+    walk_idx = np.flatnonzero(walking) if corridor is not None and walking is not None else np.zeros(0, int)
+    pos, _ = clip.fk()
+    ends = pos[:, :, :2]
+    pts = np.concatenate([clip.root_translation[:, None, :2], ends[:, par], ends[:, chi],
+                          0.5 * (ends[:, par] + ends[:, chi])], 1)                     # (T, K, 2)
+    root = clip.root_translation.copy()
+    moved = False
     for _ in range(rounds):
-        pos, _ = clip.fk()
-        ends = pos[:, :, :2]
-        pts = np.concatenate([clip.root_translation[:, None, :2], ends[:, par], ends[:, chi],
-                              0.5 * (ends[:, par] + ends[:, chi])], 1)                 # (T, K, 2)
-        depth = np.maximum(need[None] - clearance(pts), 0.0)                              # (T, K)
-        if depth.max() < 2e-3:
+        slack = clearance(pts) - need[None]                                               # (T, K)
+        k = np.argmin(slack, axis=1)
+        rows = np.arange(T)
+        deepest = -slack[rows, k]
+        per_frame = np.where((deepest > 2e-3)[:, None],
+                             deepest[:, None] * clearance.gradient(pts[rows, k]), 0.0)     # (T, 2)
+        if len(walk_idx):
+            walker = root[walk_idx, :2]
+            path = corridor[0]
+            beyond, s = _corridor_excess(corridor, walker, 0.0, path.length)
+            out = np.flatnonzero(beyond > 2e-3)
+            if len(out):
+                toward = path.point_at(s[out]) - walker[out]
+                toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
+                push = toward * np.minimum(beyond[out] + CORRIDOR_INSET, CORRIDOR_PUSH)[:, None]
+                frames = walk_idx[out]
+                # Never into an obstacle: shorten the push so no body point loses more
+                # than its slack (to first order: a shift by p changes clearance by p·∇);
+                # a limb may spend half its grid allowance for the corridor.
+                closing = -np.einsum("fkc,fc->fk", clearance.gradient(pts[frames]), push)
+                room = np.maximum(slack[frames] + corridor_share[None], 0.0)
+                allowed = np.where(closing > 1e-9, room / np.maximum(closing, 1e-9), np.inf)
+                per_frame[frames] += push * np.clip(allowed.min(axis=1), 0.0, 1.0)[:, None]
+        if not np.any(per_frame):
             break
-        push = depth[..., None] * clearance.gradient(pts)                                 # (T, K, 2)
-        k = np.argmax(depth, axis=1)
-        per_frame = push[np.arange(T), k]                                                 # (T, 2)
-        sigma = max(1.0, smooth_s * clip.fps)
-        smoothed = gaussian_filter1d(per_frame, sigma, axis=0, mode="nearest")
-        # Smoothing lowers peaks; scale back so the deepest frame is pushed fully.
-        peak = np.linalg.norm(per_frame, axis=1).max()
-        got = np.linalg.norm(smoothed, axis=1).max()
-        smoothed *= min(3.0, peak / max(got, 1e-9))
-        root = clip.root_translation.copy()
-        root[:, :2] += smoothed * window[:, None] * 1.1
-        clip = clip.replace(root_translation=root)
-    return clip
+        smoothed = gaussian_filter1d(_dilate(per_frame, int(round(1.5 * sigma))), sigma, axis=0,
+                                     mode="nearest") * (1.1 * window[:, None])
+        # The body moves rigidly with its root: shift the sampled points instead of new FK.
+        root[:, :2] += smoothed
+        pts += smoothed[:, None]
+        moved = True
+    return clip.replace(root_translation=root) if moved else clip
 
 
 def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, need=0.0,
@@ -768,9 +846,16 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
     if land if land is not None else mode == "regular":
         clip = _land_on_goal(clip, segments, goal)
     clip = plant_feet(clip, locoset.legs, contacts)
+    corridor, walking = None, None
+    if clearance is not None and curve is not None and mode == "regular":
+        corridor = (curve, clearance, need)
+        walking = np.zeros(clip.n_frames, bool)
+        for kind, _, a, b in segments:
+            if kind in ("walk", "transition"):
+                walking[a:b + 1] = True
     # Planting moves the legs: check again after it, and plant again after a push.
     for _ in range(REPAIR_ROUNDS if clearance is not None else 0):
-        pushed = _repair_clearance(clip, locoset, clearance, need)
+        pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
             break
         clip = plant_feet(pushed, locoset.legs, contacts)
@@ -801,10 +886,11 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
     best = None
     for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
         route = _route(curve, dep, s_dep, arr, s_arr, locoset)
-        steps, pose, foot = _follow(locoset, route, dep, dep.piece.lead_out, route.length, mean_step,
-                                    clearance, need)
+        corridor = (curve, clearance, need) if clearance is not None else None
+        steps, pose, foot, s_walked = _follow(locoset, route, dep, dep.piece.lead_out, route.length,
+                                              mean_step, clearance, need, corridor, s_dep)
         trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                 clearance, need)
+                                 clearance, need, corridor, s_walked)
         miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
         miss_h = abs(float(wrap(end[2] - arr.start[2])))
         # Touchdowns that wander from the planned corridor disqualify the attempt.
@@ -845,8 +931,9 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
     if locoset.short_range and 0.02 <= length < SHORT_PATH:
         # Short paths: stepping clips first; they usually land within the correction bound.
         sr, sr_pos, sr_head = _short_range(locoset, start, goal)
-        if sr_pos <= SHORT_CORRECTION[0] and sr_head <= math.radians(SHORT_CORRECTION[1]):
-            return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings)
+        if sr_pos <= SHORT_CORRECTION[0] and sr_head <= math.radians(SHORT_CORRECTION[1]) and \
+                _stepping_clear(sr, clearance, body_radius):
+            return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings, clearance, body_radius)
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
@@ -863,9 +950,9 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
             good = _attempt_good(best)
             if not good and locoset.short_range and length < 2.0:
                 sr, sr_pos, sr_head = _short_range(locoset, start, goal)
-                if best[8] > MAX_WANDER or \
-                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
-                    return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings)
+                if _stepping_clear(sr, clearance, body_radius) and (best[8] > MAX_WANDER or \
+                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h)):
+                    return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings, clearance, body_radius)
             if not good:
                 warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
                                 f"{math.degrees(miss_h):.1f}° and wander up to {best[8] * 100:.0f} cm "
@@ -885,10 +972,22 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         return LocomotionResult(clip, idle.contacts[:1], [], "none", 0.0, 0.0, 0.0, start,
                                 {"departure_start": 0.0, "locomotion_end": 0.0}, warnings)
     placed, pos_err, head_err = _short_range(locoset, start, goal)
-    return _short_result(locoset, placed, pos_err, head_err, goal, path, warnings)
+    return _short_result(locoset, placed, pos_err, head_err, goal, path, warnings, clearance,
+                         body_radius)
 
 
-def _short_result(locoset, placed, pos_err, head_err, goal, path, warnings):
+def _stepping_clear(placed, clearance, need) -> bool:
+    """Whether a short-range clip's root keeps clear of obstacles: it steps straight to the
+    goal, ignoring the path, so around an obstacle the path's walk is taken instead.  The
+    final repair may push the body by a few centimetres, so that much is allowed."""
+    if clearance is None:
+        return True
+    root, _ = placed.world_root()
+    return bool(np.min(clearance(root[:, :2])) >= need - CAPSULE_SLACK)
+
+
+def _short_result(locoset, placed, pos_err, head_err, goal, path, warnings, clearance=None,
+                  need=0.0):
     correct = pos_err <= SHORT_CORRECTION[0] and head_err <= math.radians(SHORT_CORRECTION[1])
     if not correct:
         warnings.append(f"no short-range clip reaches the exact placement: nearest reachable stance "
@@ -896,7 +995,8 @@ def _short_result(locoset, placed, pos_err, head_err, goal, path, warnings):
     curve = PathCurve(path) if len(path) > 1 and np.ptp(path[:, :2], axis=0).max() > 1e-6 else None
     # A small remaining error is spread over the steps (each lands a little elsewhere,
     # the feet are planted again): invisible, unlike stopping short of the placement.
-    return _result(locoset, [placed], goal, "short_range", curve, warnings, land=correct)
+    return _result(locoset, [placed], goal, "short_range", curve, warnings, clearance, need,
+                   land=correct)
 
 
 def _land_on_goal(clip: Clip, segments, goal) -> Clip:

@@ -134,10 +134,15 @@ class Skeleton:
 
     # -- rest pose -----------------------------------------------------------
     def rest_world(self):
-        """World positions ``(J, 3)`` and rotations ``(J, 4)`` of the rest pose."""
-        from .kinematics import fk
-        pos, rot = fk(self, self.offsets[0][None], self.rest_rotations[None])
-        return pos[0], rot[0]
+        """World positions ``(J, 3)`` and rotations ``(J, 4)`` of the rest pose (fresh copies)."""
+        cached = self.__dict__.get("_rest_world")
+        if cached is None:
+            # The skeleton is immutable: one FK serves every call (IK asks on every solve).
+            from .kinematics import fk
+            pos, rot = fk(self, self.offsets[0][None], self.rest_rotations[None])
+            cached = (pos[0], rot[0])
+            object.__setattr__(self, "_rest_world", cached)
+        return cached[0].copy(), cached[1].copy()
 
     def lateral_axis(self) -> np.ndarray:
         """World axis pointing to the character's left at rest (normal of the sagittal plane)."""

@@ -21,7 +21,6 @@ from .. import quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..ik import solve_two_bone_fk
-from ..kinematics import fk
 
 __all__ = ["plant_feet", "contact_targets"]
 
@@ -59,12 +58,28 @@ def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarr
     return targets, foot_rot, weights
 
 
+def _chains_fk(skel, root_translation, rotations, ends):
+    """World positions (T, J, 3) and rotations (T, J, 4) of the joints from the root down to
+    each of ``ends`` (other joints left zero): all that two-bone IK on those chains reads."""
+    T, J = rotations.shape[:2]
+    pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 4))
+    for j in sorted({j for e in ends for j in skel.chain(int(e))}):   # parents come first
+        p = int(skel.parents[j])
+        if p < 0:
+            pos[:, j], rot[:, j] = root_translation, rotations[:, j]
+        else:
+            rot[:, j] = quat.mul(rot[:, p], rotations[:, j])
+            pos[:, j] = pos[:, p] + quat.rotate(rot[:, p], skel.offsets[j])
+    return pos, rot
+
+
 def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1) -> Clip:
     contacts = np.asarray(contacts, bool)
     if contacts.shape != (clip.n_frames, len(legs)):
         raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
-    # Legs are disjoint subtrees: one FK pass serves them all.
-    pos, rot = fk(clip.skeleton, clip.root_translation, clip.rotations)
+    # Legs are disjoint subtrees: one FK pass, of their chains only, serves them all.
+    pos, rot = _chains_fk(clip.skeleton, clip.root_translation, clip.rotations,
+                          [clip.skeleton.index(chain[2]) for chain in legs])
     rots = clip.rotations
     for f, chain in enumerate(legs):
         ankle = clip.skeleton.index(chain[2])

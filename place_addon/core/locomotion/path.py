@@ -25,6 +25,7 @@ class PathCurve:
         seg = np.diff(pts, axis=0)
         self._seg = seg
         self._seg_len = np.linalg.norm(seg, axis=1)
+        self._inv_len2 = 1.0 / self._seg_len ** 2
         self.s = np.concatenate([[0.0], np.cumsum(self._seg_len)])
         self.length = float(self.s[-1])
         self.smoothing = float(smoothing)
@@ -51,18 +52,22 @@ class PathCurve:
         """
         pts = np.asarray(points, dtype=float)[..., :2]
         shape = pts.shape[:-1]
-        p = pts.reshape(-1, 1, 2)
+        px, py = pts[..., 0].reshape(-1, 1), pts[..., 1].reshape(-1, 1)
         lo, hi = 0, len(self._seg)
         if window is not None:
             lo = int(np.clip(np.searchsorted(self.s, window[0], side="right") - 1, 0, len(self._seg) - 1))
             hi = int(np.clip(np.searchsorted(self.s, window[1], side="left"), lo + 1, len(self._seg)))
-        a, seg, seg_len = self.points[lo:hi], self._seg[lo:hi], self._seg_len[lo:hi]
-        t = np.clip(np.sum((p - a) * seg, -1) / (seg_len ** 2), 0.0, 1.0)
-        d = np.linalg.norm(p - (a + t[..., None] * seg), axis=-1)
-        k = np.argmin(d, axis=-1)
+        # Component arithmetic on (N, segments) arrays: this runs thousands of times per path.
+        ax, ay = self.points[lo:hi, 0], self.points[lo:hi, 1]
+        sx, sy = self._seg[lo:hi, 0], self._seg[lo:hi, 1]
+        rx, ry = px - ax, py - ay
+        t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo:hi], 0.0), 1.0)
+        dx, dy = rx - t * sx, ry - t * sy
+        d2 = dx * dx + dy * dy
+        k = np.argmin(d2, axis=-1)
         rows = np.arange(len(k))
-        s = self.s[lo + k] + t[rows, k] * seg_len[k]
-        return s.reshape(shape), d[rows, k].reshape(shape)
+        s = self.s[lo + k] + t[rows, k] * self._seg_len[lo + k]
+        return s.reshape(shape), np.sqrt(d2[rows, k]).reshape(shape)
 
     def signed_offset(self, points):
         """Distance to the path, positive on its left."""

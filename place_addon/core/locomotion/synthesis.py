@@ -86,7 +86,7 @@ _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdow
 CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
-CORRIDOR_INSET = 0.005          # m: a pushed root lands this far inside the corridor
+CORRIDOR_INSET = 0.01           # m: a pushed root lands this far inside the corridor
 REPAIR_ROUNDS = 3               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
@@ -381,12 +381,12 @@ def _route(curve, dep, s_dep, arr, s_arr, locoset):
     entry = arr.start
     entry_dir = entry[2] - yaw_off[arr.piece.lead_in]
     lead = min(0.6, 0.4 * max(s_arr - s_dep, 0.0))
-    # Follow the planned path itself (sampled, and through its corners: a chord across a
-    # corner cuts towards the obstacle the corner wraps) and leave it only over the last
-    # metre or so, where the arrival's entry may sit beside it.
+    # Follow the planned path itself, through its corners (a chord across a corner cuts
+    # towards the obstacle the corner wraps), and leave it only over the last metre or
+    # so, where the arrival's entry may sit beside it.
     a, b = s_dep + 0.4, s_arr - lead - 0.9
     corners = curve.s[(curve.s > a) & (curve.s < b)]
-    inner = list(curve.point_at(np.union1d(np.arange(a, b, 0.25), corners))) if b > a else []
+    inner = list(curve.point_at(np.concatenate([[a], corners, [b]]))) if b > a else []
     approach = np.array(entry[:2]) - lead * np.array([math.cos(entry_dir), math.sin(entry_dir)])
     pts = [np.array(exit_pose[:2])] + inner + [approach, np.array(entry[:2])]
     return PathCurve(np.array(pts), smoothing=curve.smoothing)

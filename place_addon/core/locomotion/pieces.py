@@ -125,12 +125,13 @@ class Piece:
         object.__setattr__(self, "body_offsets", z)          # (F, K) complex
         object.__setattr__(self, "_heading0", heading - heading[0])
 
-    def body_points_world(self, start, r):
+    def body_points_world(self, start, r, sigma: float = 1.0):
         """World floor points (len(r), F·K, 2) of the sampled joints for placements at
-        ``start`` (x, y, heading) with bends ``r`` (array); needs :meth:`set_body_points`."""
+        ``start`` (x, y, heading) with bends ``r`` (array) and stride ``sigma``; needs
+        :meth:`set_body_points`."""
         r = np.atleast_1d(np.asarray(r, dtype=float))
         s = progress(self.clip)
-        traj = self.trajectory(r, every=1)[:, self.body_frames]             # (R, F) canonical root
+        traj = sigma * self.trajectory(r, every=1)[:, self.body_frames]     # (R, F) canonical root
         head = self._heading0[self.body_frames][None] + r[:, None] * s[self.body_frames][None]
         rot0 = np.exp(1j * start[2])
         root_w = traj * rot0 + complex(start[0], start[1])
@@ -255,10 +256,12 @@ def _split_cycle(name, clip, contacts, meta):
 
 
 def _extremity_joints(skeleton, legs):
-    """Joints that reach furthest from the body while walking: knees and ankles, and each
-    arm from the shoulder to the hand's tip (the two most lateral chains at rest)."""
+    """Joints that reach furthest from the body while walking: knees, ankles and toes, and
+    each arm from the shoulder to the hand's tip (the two most lateral chains at rest)."""
     pos, _ = skeleton.rest_world()
     leg_joints = [skeleton.index(n) for l in legs for n in l[1:]]
+    # The toes reach beyond the ankle: a turning step's foot can swing into an obstacle.
+    leg_joints += [int(j) for l in legs for j in skeleton.children(skeleton.index(l[2]))]
     leg_set = set()
     for l in legs:
         leg_set.update(skeleton.chain(skeleton.index(l[2])))

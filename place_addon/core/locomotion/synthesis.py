@@ -82,12 +82,13 @@ MAX_ATTEMPTS = 4                # departure/arrival pairs tried before settling 
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
+WALK_STRIDES = (0.85, 1.0)      # stride scales of walk steps: shorter steps round tight corners
 _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
 CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
 CORRIDOR_INSET = 0.01           # m: a pushed root lands this far inside the corridor
-REPAIR_ROUNDS = 3               # final clearance repair / foot planting rounds
+REPAIR_ROUNDS = 5               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
@@ -282,8 +283,11 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     if not pieces:
         return pieces, None, None, None
     cols = slice(None, None, _FOLLOW_STRIDE)
+    # Columns: every stride of WALK_STRIDES × every followed bend (stride-major).
+    scale = np.repeat(WALK_STRIDES, len(BEND_TABLE[cols]))[None, None]
+    tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
     px, py, ph = (np.asarray(v, dtype=float)[:, None, None] for v in poses)
-    x, y, h = pose_compose((px, py, ph), (tx[None, :, cols], ty[None, :, cols], th[None, :, cols]))
+    x, y, h = pose_compose((px, py, ph), (scale * tx[None], scale * ty[None], th[None]))
     s_cur = np.asarray(s_cur, dtype=float)
     # A step travels less than a metre: search only the path ahead of the walker.
     s_e, _ = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
@@ -291,7 +295,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     dist, tangent = _aim_error(curve, s_e, x, y, lat_off[f_out])
     err = wrap(h - yaw_off[f_out] - tangent)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-    step_speed = np.array([p.mean_speed for p in pieces])[None, :, None]
+    step_speed = np.array([p.mean_speed for p in pieces])[None, :, None] * scale
     cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
             + ((step_speed - np.asarray(speeds, dtype=float)[:, None, None]) / 0.08) ** 2)
     if clearance is not None:
@@ -320,8 +324,11 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     """
     steps = []
     pose = placed.end()
-    grid = BEND_TABLE[::_FOLLOW_STRIDE]
-    penalty = 0.3 * (grid / MAX_BEND) ** 2
+    bends = BEND_TABLE[::_FOLLOW_STRIDE]
+    grid = np.tile(bends, len(WALK_STRIDES))                       # the columns of _step_costs
+    strides = np.repeat(WALK_STRIDES, len(bends))
+    # Straight, full-length steps unless the path asks otherwise.
+    penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
     speed = placed.piece.exit_speed
     s_cur = float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0])
     for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
@@ -333,16 +340,20 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         if cost is None:
             break
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
+        # Near obstacles more candidates are screened for their swinging limbs.
+        screened = LOOKAHEAD if clearance is None else 2 * LOOKAHEAD
         top = [tuple(int(v) for v in np.unravel_index(int(f), cost.shape))
-               for f in np.argsort(cost, axis=None)[:LOOKAHEAD]]
+               for f in np.argsort(cost, axis=None)[:screened]]
         top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
         if not top:
             break
         total = np.array([cost[i, j] for i, j in top])
         if clearance is not None:
             for k, (i, j) in enumerate(top):
-                pts = pieces[i].body_points_world(pose, grid[j:j + 1])
+                pts = pieces[i].body_points_world(pose, grid[j:j + 1], strides[j])
                 total[k] += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
+            keep = np.argsort(total)[:LOOKAHEAD]
+            top, total = [top[k] for k in keep], total[keep]
         # The best step that could follow each candidate, all candidates in one batch.
         ahead = [k for k, (i, j) in enumerate(top) if s_stop - s_e[i, j] >= 2.2 * mean_step]
         if ahead:
@@ -350,19 +361,19 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
             s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
             _, cost2, _, _ = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
-                                         [pieces[i].mean_speed for i, _ in sel],
+                                         [pieces[i].mean_speed * strides[j] for i, j in sel],
                                          [s_e[i, j] for i, j in sel], clearance, need, penalty,
                                          corridor, s_nxt)
             if cost2 is not None:
                 total[ahead] += 0.7 * cost2.reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
-        step = _Placed(pieces[i], pose, float(grid[j]), kind="walk")
+        step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()
         s_cur = float(s_e[i, j])
         s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
         foot = step.piece.lead_out
-        speed = step.piece.mean_speed
+        speed = step.piece.mean_speed * step.sigma
     return steps, pose, foot, s_path
 
 

@@ -252,9 +252,11 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
 # -- 2. walk steps --------------------------------------------------------------
 def _aim_error(curve, s, x, y, lateral):
     """Distance from (x, y) to the path point at ``s`` shifted sideways by the gait's sway,
-    and the path's smoothed tangent there."""
-    q = curve.point_at(s)
-    t = curve.tangent_at(s)
+    and the path's smoothed tangent there (:meth:`PathCurve.tangent_at`, in the same call)."""
+    s = np.asarray(s, dtype=float)
+    w = curve.smoothing
+    q, a, b = curve.point_at(np.stack([s, np.maximum(s - w, 0.0), np.minimum(s + w, curve.length)]))
+    t = np.arctan2(b[..., 1] - a[..., 1], b[..., 0] - a[..., 0])
     qx = q[..., 0] - np.sin(t) * lateral
     qy = q[..., 1] + np.cos(t) * lateral
     return np.hypot(x - qx, y - qy), t
@@ -539,8 +541,9 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
         cand = np.clip(x + step, lo, hi)
         c_new = float(np.sum(residuals(cand[None]) ** 2))
         if c_new < cost:
-            # Converged when a step gains less than 0.1 % (the residuals are in mm and 0.1°).
-            done = np.max(np.abs(step)) < 1e-7 or cost - c_new < 1e-3 * cost
+            # Converged when a step gains under 1 % or under 0.01 (residual units are 1 cm
+            # and 1°): the blended steps are piecewise linear, so the solve creeps at kinks.
+            done = np.max(np.abs(step)) < 1e-7 or cost - c_new < max(1e-2 * cost, 1e-2)
             x, cost, lam = cand, c_new, lam * 0.3
             if done:
                 break

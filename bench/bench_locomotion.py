@@ -79,9 +79,23 @@ def stats(values):
     return f"median {np.median(v):7.2f}  p95 {np.percentile(v, 95):7.2f}  max {v.max():7.2f}"
 
 
-def quality(locoset, n_pairs, seed=0):
+def feet_on_floor(library, locoset):
+    """Foot joints and their standing heights for contact detection: the importer's
+    measured standing heights when the library records them (a capture's rest pose need
+    not stand on the floor), else the ankles at their rest-pose heights."""
+    recorded = library.provenance.get("foot_floor_offsets") if library.provenance else None
+    if recorded:
+        names = [n for n in recorded if locoset.skeleton.has(n)]
+        return names, np.array([recorded[n] for n in names], dtype=float)
+    names = [leg[2] for leg in locoset.legs]
+    rest, _ = locoset.skeleton.rest_world()
+    return names, rest[locoset.skeleton.indices(names), 2]
+
+
+def quality(locoset, n_pairs, seed=0, feet=None):
     rng = np.random.default_rng(seed)
     radius = humanoid.body_radius(locoset.skeleton) if locoset.skeleton.has("LeftArm") else 0.25
+    foot_joints, floor_offsets = feet if feet is not None else (None, None)
     rows = []
     room_list = list(rooms())
     per_room = int(math.ceil(n_pairs / len(room_list)))
@@ -93,7 +107,7 @@ def quality(locoset, n_pairs, seed=0):
             res = synthesize(locoset, path.points, start, goal, clearance, radius + TRACKING_MARGIN)
             dt = (time.perf_counter() - t) * 1e3
             m = measure(res, locoset, goal, scene=scene, path=path.points, clearance=clearance,
-                        body_radius=radius)
+                        body_radius=radius, foot_joints=foot_joints, floor_offsets=floor_offsets)
             m.update(room=name, ms=dt, length=path.length, warnings=len(res.warnings),
                      warning_text="; ".join(res.warnings), pair=len(rows))
             rows.append(m)
@@ -108,6 +122,7 @@ def report(rows, label):
                       ("skate_max_cm", "cm worst contact"), ("lowest_foot_cm", "cm (feet vs floor)"),
                       ("clearance_m", "m (min body clearance)"), ("path_deviation_cm", "cm (walk steps)"),
                       ("corridor_excess_cm", "cm (walk-step deviation minus the path's free margin; ≤ 0 ok)"),
+                      ("corridor_disk_excess_cm", "cm (outside every path point's certified disk; ≤ 0 ok)"),
                       ("root_speed_jump", "m/s at joins"), ("root_speed_jump_inside", "m/s inside clips"),
                       ("angular_velocity_jump", "rad/s at joins"),
                       ("angular_velocity_jump_inside", "rad/s inside clips"), ("ms", "ms")):
@@ -115,7 +130,12 @@ def report(rows, label):
     low = [r["clearance_m"] for r in rows if "clearance_m" in r]
     print(f"  penetrating pairs: {sum(c < 0 for c in low)} of {len(low)}")
     out = [r["corridor_excess_cm"] for r in rows if "corridor_excess_cm" in r]
-    print(f"  pairs leaving the corridor: {sum(e > 0 for e in out)} of {len(out)}")
+    print(f"  pairs leaving the corridor: {sum(e > 0 for e in out)} of {len(out)}"
+          + "".join(f"\n    pair {r['pair']} ({r['room']}): {r['corridor_excess_cm']:.1f} cm beyond a "
+                    f"{r['corridor_margin_cm']:.1f} cm margin"
+                    for r in rows if r.get("corridor_excess_cm", 0.0) > 0))
+    disk = [r["corridor_disk_excess_cm"] for r in rows if "corridor_disk_excess_cm" in r]
+    print(f"  pairs outside the certified disks: {sum(e > 0 for e in disk)} of {len(disk)}")
     print(f"  pairs with warnings: {sum(r['warnings'] > 0 for r in rows)}")
     worst = max(rows, key=lambda r: r["arrival_cm"])
     print(f"  largest arrival error: pair {worst['pair']} ({worst['room']}, {worst['mode']}, "
@@ -154,8 +174,8 @@ def main(argv=None):
     print(f"library {os.path.basename(args.library)}: prepared in {(time.perf_counter() - t) * 1e3:.0f} ms "
           f"({len(locoset.departures)} departures, {len(locoset.arrivals)} arrivals, "
           f"{len(locoset.steps)} walk steps, {len(locoset.short_range)} short-range clips)")
-    report(quality(locoset, args.pairs), "built-in library" if args.library == DEFAULT_LIBRARY
-           else args.library)
+    report(quality(locoset, args.pairs, feet=feet_on_floor(lib, locoset)),
+           "built-in library" if args.library == DEFAULT_LIBRARY else args.library)
     timing(locoset)
     if args.cmu:
         from place_addon.core.importer import import_bvh_folder
@@ -163,7 +183,11 @@ def main(argv=None):
                               "shared", "mocap", "cmu")
         cmu = import_bvh_folder(folder).library
         cset = LocomotionSet.from_library(cmu, legs_for(cmu.skeleton))
-        report(quality(cset, max(20, args.pairs // 4), seed=1), "library imported from CMU 131_01/131_02")
+        feet = feet_on_floor(cmu, cset)
+        print(f"CMU contacts: {', '.join(feet[0])} standing at "
+              f"{', '.join(f'{h * 100:.1f}' for h in feet[1])} cm (the importer's measurement)")
+        report(quality(cset, max(20, args.pairs // 4), seed=1, feet=feet),
+               "library imported from CMU 131_01/131_02")
 
 
 if __name__ == "__main__":

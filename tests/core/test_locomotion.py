@@ -186,6 +186,76 @@ def test_joins_are_no_rougher_than_the_inside_of_clips(locoset):
         assert m["angular_velocity_jump"] <= m["angular_velocity_jump_inside"], m
 
 
+def _room(objects):
+    from place_addon.core.scene_builders import scene_dict, walls_objects
+    return scene_from_dict(scene_dict(walls_objects((0.0, 0.0), (6.0, 6.0)) + objects,
+                                      target=("t", (3.0, 3.0, 1.0)), observer=("o", (1.0, 1.0, 1.6)),
+                                      demonstrator=((1.0, 2.0), 0.0)))
+
+
+def test_clearance_field_is_a_distance_beyond_the_grid_cap():
+    # The navigation grid knows clearances only up to a little over the body radius; the
+    # corridor margins need them further out.  The field must stay within its stated
+    # interpolation error (cell / √2 above, one cell more below) of the exact distance.
+    from place_addon.core.scene_builders import random_room_scene
+    scene = scene_from_dict(random_room_scene(seed=1, n_obstacles=30))
+    grid = nav_grid_for_scene(scene, body_radius=0.28)
+    field = GridClearance(grid)
+    lo, hi = scene.bounds_xy()
+    pts = np.random.default_rng(0).uniform(lo, hi, (2000, 2))
+    exact = grid.point_clearance(pts, cap=1.5)
+    near = exact < 1.4
+    err = field(pts)[near] - exact[near]
+    assert grid.clearance_cap < 0.5 and (exact[near] > 0.6).sum() > 200   # really beyond the cap
+    assert err.max() <= grid.cell / math.sqrt(2.0) and err.min() >= -(grid.cell / math.sqrt(2.0) + grid.cell)
+
+
+def test_short_path_around_an_obstacle_is_walked_not_stepped_through(locoset):
+    # Start and goal 1.3 m apart with a pillar between them: the planned path goes round it
+    # (under the short-range length), and stepping straight to the goal would cross it.
+    from place_addon.core.scene_builders import box_object
+    scene = _room([box_object("pillar", (2.8, 2.8, 0.0), (3.2, 3.2, 1.0))])
+    body = humanoid.body_radius(locoset.skeleton)
+    grid = nav_grid_for_scene(scene, body_radius=body + 0.03)
+    path = plan_path(grid, (2.35, 3.0), (3.65, 3.0))
+    assert path.ok and 1.5 < path.length < 2.0, path.length
+    goal = (3.65, 3.0, 0.0)
+    res = synthesize(locoset, path.points, (2.35, 3.0, 0.0), goal, GridClearance(grid), body + 0.03)
+    m = measure(res, locoset, goal, scene=scene)
+    assert m["clearance_m"] >= 0.0, (res.mode, m)
+    assert m["arrival_cm"] <= 2.0 and m["arrival_deg"] <= 3.0, m
+
+
+def test_cluttered_pairs_stay_clear_and_in_the_corridor(locoset):
+    # Seeded start/placement pairs in a cluttered room: no penetration anywhere, and the
+    # walk and transition steps stay in the planner's corridor on at least 7 of 8 pairs
+    # (the bench's figure on 100 pairs is ≥ 95 %; see the report).
+    from place_addon.core.scene_builders import random_room_scene
+    scene = scene_from_dict(random_room_scene(seed=5, n_obstacles=30))
+    body = humanoid.body_radius(locoset.skeleton)
+    grid = nav_grid_for_scene(scene, body_radius=body + 0.03)
+    field = GridClearance(grid)
+    rng = np.random.default_rng(3)
+    lo, hi = scene.bounds_xy()
+    inside, tried = 0, 0
+    while tried < 8:
+        a, b = rng.uniform(lo + 0.5, hi - 0.5), rng.uniform(lo + 0.5, hi - 0.5)
+        if np.linalg.norm(a - b) < 3.0 or not grid.points_clear(np.array([a, b])).all():
+            continue
+        path = plan_path(grid, a, b)
+        if not path.ok:
+            continue
+        tried += 1
+        goal = (b[0], b[1], rng.uniform(-math.pi, math.pi))
+        res = synthesize(locoset, path.points, (a[0], a[1], rng.uniform(-math.pi, math.pi)), goal,
+                         field, body + 0.03)
+        m = measure(res, locoset, goal, scene=scene, path=path.points, clearance=field, body_radius=body)
+        assert m["clearance_m"] >= 0.0, m
+        assert m["arrival_cm"] <= 5.0 and m["arrival_deg"] <= 8.0, m
+        inside += m.get("corridor_excess_cm", 0.0) <= 0.0
+    assert inside >= 7, inside
+
+
 def test_short_path_uses_short_range_stepping(locoset):
     start, goal = (0.0, 0.0, 0.0), (0.8, 0.3, math.radians(90.0))
     res = synthesize(locoset, np.array([start[:2], goal[:2]]), start, goal)

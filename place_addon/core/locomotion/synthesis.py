@@ -23,28 +23,43 @@ Stages, each written below as one function:
    its first frame.  Pairs whose exit and entry lie near the path, facing
    along it, clear of obstacles, with room between them, are ranked.
 3. **Walk steps** — from the departure's exit, walk-cycle steps (each cycle
-   split at the other foot's touchdown) are chosen one at a time along a route
-   that follows the path and turns into the arrival's entry: each touchdown
-   aims at the path plus the gait's sway and yaw at that foot, keeps the
-   speed steady, keeps the root and the swinging limbs clear and inside the
-   corridor (no farther from the path than the path's clearance minus the
-   body radius), and the best few are scored again with the step that could
-   follow.  Only the path just ahead is searched, so a step costs the same on
-   any path length.
+   split at the other foot's touchdown), at full or slightly shortened stride
+   (``WALK_STRIDES``, for tight corners), are chosen one at a time along a
+   route that follows the path through its corners and turns into the
+   arrival's entry: each touchdown aims at the path plus the gait's sway and
+   yaw at that foot, keeps the speed steady, keeps the root clear and the
+   touchdown and the step's middle inside the corridor (no farther from the
+   planned path than its clearance minus ``body_radius``); the best few are
+   screened for the swinging limbs (hands, knees, feet, toes) against
+   obstacles and scored again with the step that could follow.  Only the path
+   just ahead is searched, so a step costs the same on any path length.
 4. **Transition** — one or more steps whose shape is found by inverse
    blending: per leg, a blend of the two walk steps bracketing a turn value,
    with a shared stride scale and bend, solved by damped Gauss-Newton so the
-   last step lands on the arrival's entry pose with the right foot.
+   last step lands on the arrival's entry pose with the right foot; its
+   touchdowns and step middles are kept clear and inside the corridor by
+   one-sided residuals in the same solve.
 5. **Assembly** — pieces are joined at touchdowns (the next piece's root on
    the previous one's; the pose difference decays over ``JOIN_BLEND_S``, the
    root's floor velocity is blended over ``JOIN_SPEED_S`` either side so the
    speed does not jump); a small remaining arrival error is spread over the
    arrival; :func:`~.footfix.plant_feet` restores every contact by leg IK;
-   then, up to ``REPAIR_ROUNDS`` times, where the root or a limb capsule comes
-   closer to an obstacle than allowed the body is pushed sideways, smoothly,
-   and the feet are planted again.
+   then, up to ``REPAIR_ROUNDS`` times, the body is pushed sideways, smoothly,
+   where the root or a limb capsule comes closer to an obstacle than allowed
+   or a walk/transition frame's root lies outside the corridor (pushed toward
+   the path, but never so far that a limb loses its clearance: obstacles win
+   over the corridor), and the feet are planted again.
 
-Attempts (departure/arrival pairs) whose touchdowns wander more than
+The corridor is the planner's: the path was verified with clearance, so a
+root within ``clearance(q) − body_radius`` of the nearest path point ``q``
+keeps ``body_radius`` from every obstacle (clearance is 1-Lipschitz).  Given
+the radius the path was planned with (the body's plus a tracking margin), the
+corridor is nearly zero wide where the path hugs an obstacle; the body's own
+corridor there is the tracking margin.
+
+Short range is used only when its stepping (straight to the goal, ignoring
+the path) keeps the root clear; short-range motions get the same clearance
+repair.  Attempts (departure/arrival pairs) whose touchdowns wander more than
 ``MAX_WANDER`` from the path are voided; at most ``MAX_ATTEMPTS`` are tried.
 When none succeeds with departures and arrivals ranked with their clearance,
 pairs ranked by their fit to the path alone are tried too (near obstacles the

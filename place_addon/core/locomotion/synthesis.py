@@ -287,14 +287,15 @@ def _corridor_excess(corridor, points, s_lo, s_hi):
 
 
 def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty,
-                corridor=None, s_path=None):
+                corridor=None, s_path=None, min_progress=0.02):
     """Cost of every walk step (starting on ``foot``) × bend from each of the ``poses``
     ``(x, y, heading)`` arrays (B,): touchdown on the path plus the gait's sway, facing
     along it plus the gait's yaw, steady speed (``speeds`` (B,) the walker's current),
     clear of obstacles and, with ``corridor`` (planned path, clearance, need), the
     touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
-    walkers' arc lengths on the planned path).  Returns the pieces, the cost (B, P, G),
-    the touchdown poses and their arc lengths along ``curve``."""
+    walkers' arc lengths on the planned path).  Steps must advance ``min_progress`` along
+    the route.  Returns the pieces, the cost (B, P, G), the touchdown poses and their arc
+    lengths along ``curve``."""
     yaw_off, lat_off = locoset.gait_offsets()
     pieces, tx, ty, th = locoset.steps_for(foot)
     if not pieces:
@@ -323,7 +324,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
             s_path = np.asarray(s_path, dtype=float)
             beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2, s_path.max() + _STEP_REACH)
             cost = cost + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
-    cost = np.where(s_e > s_cur[:, None, None] + 0.02, cost, np.inf)
+    cost = np.where(s_e > s_cur[:, None, None] + min_progress, cost, np.inf)
     return pieces, cost, (x, y, h), s_e
 
 
@@ -356,6 +357,12 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                                                    corridor, [s_path])
         if cost is None:
             break
+        if not np.isfinite(cost).any():
+            # Facing away from the path (a library whose departures barely turn): a step that
+            # turns towards it without advancing yet.
+            pieces, cost, (x, y, h), s_e = _step_costs(
+                locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance,
+                need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # Near obstacles more candidates are screened for their swinging limbs.
         screened = LOOKAHEAD if clearance is None else 2 * LOOKAHEAD

@@ -147,6 +147,7 @@ def timing(locoset, repeats=7):
     print("\n== synthesis time against path length (straight corridor, median of "
           f"{repeats}, one warm-up)")
     base = None
+    previous = None
     for length in (2.0, 5.0, 7.0, 10.0, 20.0):
         path = np.array([[0.0, 0.0], [length, 0.0]])
         start, goal = (0.0, 0.0, 0.0), (length, 0.0, math.pi / 2)
@@ -158,8 +159,12 @@ def timing(locoset, repeats=7):
             ts.append(time.perf_counter() - t)
         ms = float(np.median(ts) * 1e3)
         base = base or ms / length
+        # Linear growth: the cost of each further metre (from the previous length) stays flat.
+        extra = "" if previous is None else \
+            f", {(ms - previous[1]) / (length - previous[0]):5.2f} ms per further metre"
         print(f"  {length:5.1f} m: {ms:7.2f} ms   ({ms / length:5.2f} ms/m, "
-              f"{ms / length / base:4.2f}x the 2 m rate)")
+              f"{ms / length / base:4.2f}x the 2 m rate{extra})")
+        previous = (length, ms)
 
 
 def main(argv=None):

@@ -811,6 +811,14 @@ def _dilate(push, half):
     return push[pick]
 
 
+def _end_fade(n_frames: int, fps: float, fade_s: float = 0.5) -> np.ndarray:
+    """Weights (T,) that are 0 at the first and last frames (the exact start and goal) and
+    rise to 1 over ``fade_s`` by smoothstep, so a push fades in without a speed jump."""
+    t = np.arange(n_frames) / fps
+    u = np.clip(np.minimum(t, t[-1] - t) / fade_s, 0.0, 1.0) if n_frames > 1 else np.zeros(n_frames)
+    return u * u * (3.0 - 2.0 * u)
+
+
 def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, walking=None,
             rounds: int = 8, smooth_s: float = 0.2) -> Clip:
     """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
@@ -824,15 +832,15 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     nearest path point, at most ``CORRIDOR_PUSH`` per round).  Per frame the pushes
     add; each is spread to the frames around it (the largest within 1.5 σ wins) and
     smoothed (Gaussian σ = ``smooth_s``) so the deepest frames get nearly all of
-    theirs, and the push fades to zero at the first and last frames, which stay at
-    the exact start and goal.  Feet are planted again afterwards by the caller.
+    theirs, and the push fades to zero at the first and last frames (:func:`_end_fade`),
+    which stay at the exact start and goal.  Feet are planted again afterwards by the caller.
     """
     from scipy.ndimage import gaussian_filter1d
     par, chi, rad = _limb_capsule_samples(locoset)
     need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
     corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
     T = clip.n_frames
-    window = np.sin(np.linspace(0.0, np.pi, T)) ** 0.5 if T > 2 else np.zeros(T)
+    window = _end_fade(T, clip.fps)
     sigma = max(1.0, smooth_s * clip.fps)
     walk_idx = np.flatnonzero(walking) if corridor is not None and walking is not None else np.zeros(0, int)
     pos, _ = clip.fk()
@@ -865,6 +873,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                 room = np.maximum(slack[frames] + corridor_share[None], 0.0)
                 allowed = np.where(closing > 1e-9, room / np.maximum(closing, 1e-9), np.inf)
                 per_frame[frames] += push * np.clip(allowed.min(axis=1), 0.0, 1.0)[:, None]
+        # Frames held near the fixed start and goal cannot take their push: leave them out,
+        # or their unmet push would be spread onto their neighbours round after round.
+        per_frame[window < 0.5] = 0.0
         if not np.any(per_frame):
             break
         smoothed = gaussian_filter1d(_dilate(per_frame, int(round(1.5 * sigma))), sigma, axis=0,

@@ -878,7 +878,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         per_frame[window < 0.5] = 0.0
         if not np.any(per_frame):
             break
-        smoothed = gaussian_filter1d(_dilate(per_frame, int(round(0.5 * sigma))), sigma, axis=0,
+        smoothed = gaussian_filter1d(_dilate(per_frame, int(round(1.0 * sigma))), sigma, axis=0,
                                      mode="nearest") * (1.1 * window[:, None])
         # The body moves rigidly with its root: shift the sampled points instead of new FK.
         root[:, :2] += smoothed

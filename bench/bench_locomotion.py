@@ -128,7 +128,10 @@ def report(rows, label):
                       ("angular_velocity_jump_inside", "rad/s inside clips"), ("ms", "ms")):
         print(f"  {key:30s} {stats([r.get(key) for r in rows])}  {unit}")
     low = [r["clearance_m"] for r in rows if "clearance_m" in r]
-    print(f"  penetrating pairs: {sum(c < 0 for c in low)} of {len(low)}")
+    print(f"  penetrating pairs: {sum(c < 0 for c in low)} of {len(low)}"
+          + "".join(f"\n    pair {r['pair']} ({r['room']}, {r['mode']}, {r['length']:.2f} m): "
+                    f"{r['clearance_m'] * 100:.1f} cm ({r['clearance_joint']})"
+                    for r in rows if r.get("clearance_m", 0.0) < 0))
     out = [r["corridor_excess_cm"] for r in rows if "corridor_excess_cm" in r]
     print(f"  pairs leaving the corridor: {sum(e > 0 for e in out)} of {len(out)}"
           + "".join(f"\n    pair {r['pair']} ({r['room']}): {r['corridor_excess_cm']:.1f} cm beyond a "

@@ -25,6 +25,7 @@ class PathCurve:
         seg = np.diff(pts, axis=0)
         self._seg = seg
         self._seg_len = np.linalg.norm(seg, axis=1)
+        self._inv_len2 = 1.0 / self._seg_len ** 2
         self.s = np.concatenate([[0.0], np.cumsum(self._seg_len)])
         self.length = float(self.s[-1])
         self.smoothing = float(smoothing)
@@ -51,18 +52,22 @@ class PathCurve:
         """
         pts = np.asarray(points, dtype=float)[..., :2]
         shape = pts.shape[:-1]
-        p = pts.reshape(-1, 1, 2)
+        px, py = pts[..., 0].reshape(-1, 1), pts[..., 1].reshape(-1, 1)
         lo, hi = 0, len(self._seg)
         if window is not None:
             lo = int(np.clip(np.searchsorted(self.s, window[0], side="right") - 1, 0, len(self._seg) - 1))
             hi = int(np.clip(np.searchsorted(self.s, window[1], side="left"), lo + 1, len(self._seg)))
-        a, seg, seg_len = self.points[lo:hi], self._seg[lo:hi], self._seg_len[lo:hi]
-        t = np.clip(np.sum((p - a) * seg, -1) / (seg_len ** 2), 0.0, 1.0)
-        d = np.linalg.norm(p - (a + t[..., None] * seg), axis=-1)
-        k = np.argmin(d, axis=-1)
+        # Component arithmetic on (N, segments) arrays: this runs thousands of times per path.
+        ax, ay = self.points[lo:hi, 0], self.points[lo:hi, 1]
+        sx, sy = self._seg[lo:hi, 0], self._seg[lo:hi, 1]
+        rx, ry = px - ax, py - ay
+        t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo:hi], 0.0), 1.0)
+        dx, dy = rx - t * sx, ry - t * sy
+        d2 = dx * dx + dy * dy
+        k = np.argmin(d2, axis=-1)
         rows = np.arange(len(k))
-        s = self.s[lo + k] + t[rows, k] * seg_len[k]
-        return s.reshape(shape), d[rows, k].reshape(shape)
+        s = self.s[lo + k] + t[rows, k] * self._seg_len[lo + k]
+        return s.reshape(shape), np.sqrt(d2[rows, k]).reshape(shape)
 
     def signed_offset(self, points):
         """Distance to the path, positive on its left."""
@@ -82,16 +87,27 @@ class GridClearance:
     """Distance to the nearest walking obstacle, bilinear in a navigation grid's clearance raster.
 
     ``grid`` needs ``origin`` (world xy of cell [0, 0]'s centre), ``cell`` and
-    ``clearance`` (ny, nx) with exact centre clearances (inf beyond a cap) —
-    :class:`~place_addon.core.navigation.NavGrid` has them.  Clearance is
-    1-Lipschitz, so the interpolation is within ``cell / √2`` of the truth:
-    good for scoring candidates; exact checks are the caller's job.
+    ``clearance`` (ny, nx) with exact centre clearances, inf beyond a cap (the
+    navigation grid computes them only up to ``clearance_cap``, a little over the
+    body radius) — :class:`~place_addon.core.navigation.NavGrid` has them.  Beyond
+    the grid's cap the clearance is continued as the cap plus the distance to the
+    cells within it (exact for a distance field, less one cell for the grid: never
+    more than the truth), so the field stays a distance — 1-Lipschitz — up to
+    ``cap``.  Interpolation is within ``cell / √2`` of the truth: good for scoring
+    candidates and for corridor margins; exact checks are the caller's job.
     """
 
     def __init__(self, grid, cap: float = 2.0):
+        from scipy.ndimage import distance_transform_edt
         self.origin = np.asarray(grid.origin, dtype=float)
         self.cell = float(grid.cell)
         c = np.asarray(grid.clearance, dtype=float)
+        beyond = ~np.isfinite(c)
+        if beyond.any() and not beyond.all():
+            known = float(np.max(c[~beyond]))
+            grid_cap = float(getattr(grid, "clearance_cap", known))
+            extra = distance_transform_edt(beyond, sampling=self.cell) - self.cell
+            c = np.where(beyond, max(grid_cap, known) + np.maximum(extra, 0.0), c)
         self.field = np.where(np.isfinite(c), np.minimum(c, cap), cap)
 
     def __call__(self, points) -> np.ndarray:

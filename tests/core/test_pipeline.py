@@ -102,9 +102,6 @@ def test_narrow_passage_arrival_pointing_and_gaze(narrow):
     assert s.nav_margin < 0.05          # the 0.6 m gap only fits a smaller tracking margin
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (issue 6): walking through the 0.6 m gap the "
-                   "swinging left hand touches the wall by ~0.7 cm (seen since clearance is checked "
-                   "on every frame)")
 def test_narrow_passage_clearance(narrow):
     sc, d = narrow
     assert d.ok and d.metrics["clearance_m"] >= 0.0

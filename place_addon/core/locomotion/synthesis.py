@@ -829,13 +829,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     against their radius plus ``CAPSULE_SLACK`` (the clearance grid's interpolation
     error), and, with ``corridor`` (planned path, clearance, need) and the
     ``walking`` frame mask, the root's excess over the corridor (pushed towards the
-    nearest path point, at most ``CORRIDOR_PUSH`` per round).  Per frame the pushes
-    add; each is spread to the frames around it (the largest within 1.5 σ wins) and
+    nearest path point, at most ``CORRIDOR_PUSH`` per round, and shortened, once spread
+    and smoothed, on every frame where it would take a body point past its slack).
+    Per frame the obstacle pushes add; each is spread to the frames around it (the largest within 1.5 σ wins) and
     smoothed (Gaussian σ = ``smooth_s``) so the deepest frames get nearly all of
     theirs, and the push fades to zero at the first and last frames (:func:`_end_fade`),
     which stay at the exact start and goal.  Feet are planted again afterwards by the caller.
     """
-    from scipy.ndimage import gaussian_filter1d
+    from scipy.ndimage import gaussian_filter1d, minimum_filter1d
     par, chi, rad = _limb_capsule_samples(locoset)
     need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
     corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
@@ -856,6 +857,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         deepest = -slack[rows, k]
         per_frame = np.where((deepest > 2e-3)[:, None],
                              deepest[:, None] * clearance.gradient(pts[rows, k]), 0.0)     # (T, 2)
+        toward_path = np.zeros_like(per_frame)
         if len(walk_idx):
             walker = root[walk_idx, :2]
             path = corridor[0]
@@ -864,22 +866,36 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             if len(out):
                 toward = path.point_at(s[out]) - walker[out]
                 toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
-                push = toward * np.minimum(beyond[out] + CORRIDOR_INSET, CORRIDOR_PUSH)[:, None]
-                frames = walk_idx[out]
-                # Never into an obstacle: shorten the push so no body point loses more
-                # than its slack (to first order: a shift by p changes clearance by p·∇);
-                # a limb may spend half its grid allowance for the corridor.
-                closing = -np.einsum("fkc,fc->fk", clearance.gradient(pts[frames]), push)
-                room = np.maximum(slack[frames] + corridor_share[None], 0.0)
-                allowed = np.where(closing > 1e-9, room / np.maximum(closing, 1e-9), np.inf)
-                per_frame[frames] += push * np.clip(allowed.min(axis=1), 0.0, 1.0)[:, None]
+                toward_path[walk_idx[out]] = toward * np.minimum(beyond[out] + CORRIDOR_INSET,
+                                                                 CORRIDOR_PUSH)[:, None]
         # Frames held near the fixed start and goal cannot take their push: leave them out,
         # or their unmet push would be spread onto their neighbours round after round.
         per_frame[window < 0.5] = 0.0
-        if not np.any(per_frame):
+        toward_path[window < 0.5] = 0.0
+        if not np.any(per_frame) and not np.any(toward_path):
             break
-        smoothed = gaussian_filter1d(_dilate(per_frame, int(round(1.0 * sigma))), sigma, axis=0,
+        half = int(round(1.0 * sigma))
+        smoothed = gaussian_filter1d(_dilate(per_frame, half), sigma, axis=0,
                                      mode="nearest") * (1.1 * window[:, None])
+        if np.any(toward_path):
+            # Never into an obstacle: the corridor push, as spread and smoothed, is shortened
+            # on every frame so no body point loses more than its slack there (to first
+            # order: a shift by p changes clearance by p·∇); a limb may spend half its grid
+            # allowance for the corridor.  Checked after spreading, since spreading carries
+            # a push onto frames whose limbs have no room for it.
+            spread = gaussian_filter1d(_dilate(toward_path, half), sigma, axis=0,
+                                       mode="nearest") * window[:, None]
+            closing = -np.einsum("fkc,fc->fk", clearance.gradient(pts), spread)
+            room = np.maximum(slack + corridor_share[None], 0.0)
+            allowed = np.where(closing > 1e-9, room / np.maximum(closing, 1e-9), np.inf)
+            share = np.clip(allowed.min(axis=1), 0.0, 1.0)
+            # The shortening must itself be smooth: the least share within 1 σ, smoothed with
+            # σ (a wider reach holds the root out of narrow gaps it must be pulled into, and
+            # out of the corridor; what the tails let through is pushed back next round).
+            reach = int(math.ceil(1.0 * sigma))
+            share = gaussian_filter1d(minimum_filter1d(share, 2 * reach + 1, mode="nearest"), sigma,
+                                      mode="nearest")
+            smoothed = smoothed + spread * share[:, None]
         # The body moves rigidly with its root: shift the sampled points instead of new FK.
         root[:, :2] += smoothed
         pts += smoothed[:, None]

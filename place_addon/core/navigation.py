@@ -117,6 +117,12 @@ class NavGrid:
     band_edges: np.ndarray  # edges within body_radius + 0.96 cell of a band cell's centre
 
     @property
+    def _outline_decides(self) -> bool:
+        """True when no piece in a band cell can touch the footprint: its centre clearance
+        is at least body_radius - band and the piece is within band of the centre."""
+        return self.body_radius > 2.0 * _band(self.cell)
+
+    @property
     def free_margin(self) -> float:
         return self.cell**2 / (4.0 * self.body_radius)
 
@@ -179,7 +185,7 @@ class NavGrid:
         if unsure.size:
             q = p[unsure]
             cells = self.cell_of(q)
-            inside = self.inside(cells) & (r > np.sqrt(2.0) * self.cell)
+            inside = self.inside(cells) & self._outline_decides
             flat = cells[:, 0] * self.shape[1] + cells[:, 1]
             res = np.zeros(unsure.size, dtype=bool)
             if inside.any():
@@ -243,9 +249,9 @@ class NavGrid:
     def polyline_clearance(self, points) -> float:
         """Exact smallest clearance along a polyline, up to body_radius + 2 cells
         (inf beyond). Exact distances are taken only where the grid bounds say the
-        minimum can be, against the outline edges near those pieces (a piece can lie
-        inside a filled footprint triangle only where its cell bound is below
-        sqrt(2) cell; the footprint BVH measures then)."""
+        minimum can be, against the outline edges near those pieces (a piece touches
+        the footprint only where its lower bound is <= 0; the footprint BVH measures
+        then)."""
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
         cap = self.body_radius + 2.0 * self.cell
         if len(pts) == 1:
@@ -255,7 +261,7 @@ class NavGrid:
         if cand.size == 0:
             return np.inf
         a, b = pc["a"][cand], pc["b"][cand]
-        if pc["ub"].min() <= np.sqrt(2.0) * self.cell or not np.all(pc["flat"][cand] >= 0) or len(self.edges) == 0:
+        if pc["lb"][cand].min() <= 0.0 or not np.all(pc["flat"][cand] >= 0) or len(self.edges) == 0:
             return float(np.min(self.obstacles.segments_distance(_xyz(a), _xyz(b), cap)))
         # the answer is at most the smallest upper bound: only edges that close matter
         reach = min(float(pc["ub"].min()), cap)
@@ -279,9 +285,10 @@ class NavGrid:
         The cell bounds of the segment's pieces decide most of it; pieces they leave
         open lie in cells whose centre clearance is within 0.96 cell of the radius
         (the band) and are measured exactly against the outline edges listed for
-        that cell. A piece inside a filled footprint triangle has clearance 0 and
-        is decided by the bounds when body_radius > sqrt(2) cell, so edges suffice;
-        otherwise, and for segments leaving the grid, the footprint BVH measures.
+        that cell. Outline distances are footprint distances for pieces outside the
+        footprint, and no piece in a band cell touches the footprint when
+        body_radius > 2 band (``_outline_decides``); otherwise, and for segments
+        leaving the grid, the footprint BVH measures.
         """
         p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
         p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
@@ -311,7 +318,7 @@ class NavGrid:
         blocked[seg[ub < r]] = True
         outside = np.zeros(k, dtype=bool)
         outside[seg[flat < 0]] = True
-        if r <= np.sqrt(2.0) * self.cell:
+        if not self._outline_decides:
             outside[:] = True
         open_ = (lb < r) & ~blocked[seg] & ~outside[seg]
         if open_.any():
@@ -324,11 +331,14 @@ class NavGrid:
         return ok
 
 
-def _footprint_pieces(tris: np.ndarray, max_len: float) -> np.ndarray:
+def _footprint_pieces(tris: np.ndarray, max_len: float) -> tuple[np.ndarray, int]:
     """Footprint as BVH-friendly pieces: filled triangles kept, zero-area ones turned
-    into their unique segments, split to at most ``max_len`` so leaf boxes stay small."""
+    into their unique segments, split to at most ``max_len`` so leaf boxes stay small.
+
+    Returns (pieces (k, 3, 2), n_filled): the filled triangles come first; a segment
+    piece is (a, b, b)."""
     if len(tris) == 0:
-        return np.zeros((0, 3, 2))
+        return np.zeros((0, 3, 2)), 0
     e1 = tris[:, 1] - tris[:, 0]
     e2 = tris[:, 2] - tris[:, 0]
     area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
@@ -350,7 +360,49 @@ def _footprint_pieces(tris: np.ndarray, max_len: float) -> np.ndarray:
     a = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * (j / parts[sid])[:, None]
     b = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * ((j + 1) / parts[sid])[:, None]
     pieces = np.stack([a, b, b], axis=1)
-    return np.concatenate([tris[filled], pieces])
+    return np.concatenate([tris[filled], pieces]), int(filled.sum())
+
+
+def _outline_edges(pieces: np.ndarray, n_filled: int) -> np.ndarray:
+    """(E, 2, 2) outline of the footprint: the edges of the filled pieces except those
+    shared by two filled pieces lying on opposite sides of them, plus the segment pieces.
+
+    Such a shared edge is covered around each of its points, and so is a vertex all of
+    whose edges are shared so: no point of it lies on the footprint's boundary, where
+    the nearest footprint point of any point outside the footprint is. Distances to the
+    outline are therefore exact distances to the footprint for points outside it.
+    Vertices match by exact coordinates; a shared edge whose two copies differ by
+    round-off (clipping computes crossings from both sides) is merely kept twice.
+    """
+    segs = pieces[n_filled:, :2]
+    if n_filled == 0:
+        return segs.copy()
+    filled = pieces[:n_filled]
+    pts = np.ascontiguousarray(filled.reshape(-1, 2)).view(np.complex128).ravel()
+    upts, vid = np.unique(pts, return_inverse=True)
+    vid = vid.reshape(-1, 3)
+    e1, e2 = filled[:, 1] - filled[:, 0], filled[:, 2] - filled[:, 0]
+    ccw = (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > 0.0
+    u = vid.reshape(-1)                      # edge k of a piece runs from vertex k to k + 1
+    v = vid[:, [1, 2, 0]].reshape(-1)
+    lo_id, hi_id = np.minimum(u, v), np.maximum(u, v)
+    # the piece lies left of its edges when counter-clockwise; say which side of the
+    # edge drawn from its lower to its higher vertex id
+    left = np.repeat(ccw, 3) == (u < v)
+    _, first, group = np.unique(lo_id * len(upts) + hi_id, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    n_left = np.bincount(group, weights=left, minlength=len(first))
+    n_right = np.bincount(group, weights=~left, minlength=len(first))
+    keep = first[(n_left == 0) | (n_right == 0)]
+    xy = np.stack([upts.real, upts.imag], axis=1)
+    outline = np.stack([xy[lo_id[keep]], xy[hi_id[keep]]], axis=1)
+    return np.concatenate([outline, segs])
+
+
+def _band(cell: float) -> float:
+    """Half-width of the band: a piece of at most half a cell whose midpoint lies in a
+    cell stays within half the cell's diagonal plus a quarter cell of its centre."""
+    return cell * (np.sqrt(0.5) + 0.25) + 1e-9
 
 
 def _point_segment_distance_2d(p, a, b):
@@ -385,65 +437,186 @@ def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
     wx = np.maximum(i1[:, 0] - i0[:, 0] + 1, 0)
     wy = np.maximum(i1[:, 1] - i0[:, 1] + 1, 0)
     count = wx * wy
+    hit = np.nonzero(count)[0]
+    count = count[hit]
     ends = np.cumsum(count)
     b0 = 0
     while b0 < len(count):
         base = ends[b0 - 1] if b0 else 0
         b1 = int(np.searchsorted(ends, base + chunk_limit, side="right"))
         b1 = max(b1, b0 + 1)
-        idx = np.arange(b0, b1)
-        c = count[idx]
-        box = np.repeat(idx, c)
+        c = count[b0:b1]
+        box = np.repeat(hit[b0:b1], c)
         local = np.arange(box.size) - np.repeat(np.cumsum(c) - c, c)
-        ix = i0[box, 0] + local % np.maximum(wx[box], 1)
-        iy = i0[box, 1] + local // np.maximum(wx[box], 1)
+        ix = i0[box, 0] + local % wx[box]
+        iy = i0[box, 1] + local // wx[box]
         yield box, iy * nx + ix, iy, ix
         b0 = b1
 
 
-def _distance_field(pieces, lo, shape, h, cap, pair_reach):
-    """Exact distance from every cell centre to the footprint, inf beyond ``cap``.
+def _centres_inside(filled, lo, h, shape) -> np.ndarray:
+    """Flat indices of the cell centres inside (or on) some filled piece.
 
-    Splats each piece's edges over the cells within ``cap`` of them, then zeroes the
-    centres inside filled triangles. Also returns the outline edges (E, 2, 2) and
-    every (flat cell, edge) pair closer than ``pair_reach`` (<= cap).
+    Candidates are the centres within each piece's bounding box, in bulk; an exact
+    side test against the three edges decides each."""
+    if len(filled) == 0:
+        return np.zeros(0, np.int64)
+    a, b, c = filled[:, 0], filled[:, 1], filled[:, 2]
+    sgn = np.sign((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
+    found = []
+    for t, flat, iy, ix in _cells_in_boxes(filled.min(axis=1), filled.max(axis=1), lo, h, shape):
+        p = lo + np.stack([ix, iy], axis=1) * h
+
+        def side(u, v):
+            return sgn[t] * ((v - u)[:, 0] * (p - u)[:, 1] - (v - u)[:, 1] * (p - u)[:, 0]) >= 0.0
+
+        found.append(flat[side(a[t], b[t]) & side(b[t], c[t]) & side(c[t], a[t])])
+    return np.unique(np.concatenate(found)) if found else np.zeros(0, np.int64)
+
+
+def _segment_distance_xy(px, py, ax, ay, bx, by):
+    """Distance from points to segments, on separate coordinate arrays (elementwise)."""
+    dx, dy = bx - ax, by - ay
+    den = dx * dx + dy * dy
+    t = np.clip(((px - ax) * dx + (py - ay) * dy) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
+    ex, ey = px - ax - t * dx, py - ay - t * dy
+    return np.sqrt(ex * ex + ey * ey)
+
+
+def _expand(counts):
+    """(owner, rank) of every item when row i has counts[i] items, rows in order."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    return owner, np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+class _OutlineIndex:
+    """The outline edges bucketed in the cells of a raster padded by ``pad`` cells, and the
+    exact Euclidean distance transform of those buckets.
+
+    Edges are cut into pieces of at most a quarter cell; an edge is listed in the cell
+    holding each piece's midpoint, so every point of it lies within ``eps`` (half a cell
+    diagonal plus an eighth of a cell) of the centre of a cell listing it. For a cell
+    centre p whose nearest listing cell is at distance D (the transform), every outline
+    point is at least D - eps away; a point at distance d is listed by a cell within
+    d + eps. So the edges of the cells in the ring D <= |offset| <= d_max + eps hold
+    every edge within d_max of p, and that ring is a contiguous run of the offsets
+    sorted by length.
+    """
+
+    def __init__(self, edges, lo, shape, h, pad):
+        self.edges, self.h, self.pad = edges, h, pad
+        ny, nx = shape
+        self.wide = nx + 2 * pad
+        self.eps = h * (np.sqrt(0.5) + 0.125)
+        d = edges[:, 1] - edges[:, 0]
+        n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / (0.25 * h)).astype(np.int64), 1)
+        edge, j = _expand(n)
+        mid = edges[edge, 0] + d[edge] * ((j + 0.5) / n[edge])[:, None]
+        ij = np.floor((mid - lo) / h + 0.5).astype(np.int64) + pad
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx + 2 * pad) & (ij[:, 1] >= 0) & (ij[:, 1] < ny + 2 * pad)
+        # pieces beyond the padding are farther than the caller's cap from every grid cell
+        key = np.unique((ij[ok, 1] * self.wide + ij[ok, 0]) * len(edges) + edge[ok])
+        bucket, self.bucket_edge = np.divmod(key, len(edges))
+        size = (ny + 2 * pad) * self.wide
+        self.ptr = np.zeros(size + 1, dtype=np.int64)
+        np.cumsum(np.bincount(bucket, minlength=size), out=self.ptr[1:])
+        self.listed = (self.ptr[1:] > self.ptr[:-1])
+        empty = ~self.listed.reshape(ny + 2 * pad, self.wide)
+        if empty.all():
+            self.dist2 = np.full((ny, nx), np.iinfo(np.int64).max // 4)
+            self.nearest = np.zeros((ny, nx), dtype=np.int64)
+        else:
+            ty, tx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+            gy, gx = np.mgrid[pad:pad + ny, pad:pad + nx]
+            ty, tx = ty[pad:pad + ny, pad:pad + nx], tx[pad:pad + ny, pad:pad + nx]
+            self.dist2 = (ty - gy) ** 2 + (tx - gx) ** 2  # squared, in cells: exact
+            self.nearest = ty * self.wide + tx
+        r = pad
+        oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+        r2 = (oy * oy + ox * ox).ravel()
+        order = np.argsort(r2, kind="stable")
+        self.off_r2 = r2[order]
+        self.off_flat = (oy.ravel() * self.wide + ox.ravel())[order]
+
+    def _measure(self, px, py, buckets):
+        """Exact distances from points (px, py) to the edges listed in their cells
+        ``buckets``: (point index, edge, distance), point-major."""
+        cnt = self.ptr[buckets + 1] - self.ptr[buckets]
+        row, j = _expand(cnt)
+        edge = self.bucket_edge[self.ptr[buckets][row] + j]
+        e = self.edges[edge]
+        return row, edge, _segment_distance_xy(px[row], py[row], e[:, 0, 0], e[:, 0, 1], e[:, 1, 0], e[:, 1, 1])
+
+    def near_edges(self, cells, centres, within):
+        """(row, edge, distance) for the listed edges that may lie within ``within[row]``
+        of the centre of grid cell ``cells[row]`` (all that do are among them), row-major."""
+        iy, ix = np.divmod(cells, self.dist2.shape[1])
+        start = np.searchsorted(self.off_r2, self.dist2.reshape(-1)[cells], side="left")
+        stop = np.searchsorted(self.off_r2, ((within + self.eps) / self.h) ** 2 + 1e-9, side="right")
+        row, j = _expand(np.maximum(stop - start, 0))
+        at = (iy[row] + self.pad) * self.wide + ix[row] + self.pad + self.off_flat[start[row] + j]
+        hit = self.listed[at]
+        row, at = row[hit], at[hit]
+        sub, edge, d = self._measure(centres[row, 0], centres[row, 1], at)
+        return row[sub], edge, d
+
+
+def _row_min(row, values, n):
+    """Per-row minimum of values grouped by ``row`` (sorted), inf for empty rows."""
+    out = np.full(n, np.inf)
+    if row.size:
+        first = np.r_[0, np.nonzero(row[1:] != row[:-1])[0] + 1]
+        out[row[first]] = np.minimum.reduceat(values, first)
+    return out
+
+
+def _distance_field(pieces, n_filled, lo, shape, h, cap, body_radius, band):
+    """Exact distance from every cell centre to the footprint, inf beyond ``cap``, and
+    the outline edges near the band.
+
+    Centres inside a filled piece get 0; every other centre's distance is its distance
+    to the outline (``_outline_edges``), found among the edges ``_OutlineIndex`` lists
+    in a thin ring around it: the ring starts at the nearest listing cell and ends at
+    the distance to that cell's own edges (plus the listing slack). Returns the field
+    (ny, nx), the outline edges (E, 2, 2), and as CSR over flat cells (ptr, edge
+    indices) the edges within ``body_radius + band`` of each band cell's centre (band
+    cells: centre clearance in [body_radius - band, body_radius + band)).
     """
     ny, nx = shape
     field = np.full(ny * nx, np.inf)
-    no_pairs = np.zeros(0, np.int64)
-    if len(pieces) == 0:
-        return field.reshape(shape), np.zeros((0, 2, 2)), no_pairs, no_pairs
-    edges = np.concatenate([pieces[:, [0, 1]], pieces[:, [1, 2]], pieces[:, [2, 0]]])
-    ln = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
-    edges = edges[ln > 0] if np.any(ln > 0) else edges[:1]
-    bmin = edges.min(axis=1) - cap
-    bmax = edges.max(axis=1) + cap
-    pair_flat, pair_edge = [], []
-    for box, flat, iy, ix in _cells_in_boxes(bmin, bmax, lo, h, shape):
-        c = lo + np.stack([ix, iy], axis=1) * h
-        d = _point_segment_distance_2d(c, edges[box, 0], edges[box, 1])
-        near = d <= cap
-        np.minimum.at(field, flat[near], d[near])
-        close = d <= pair_reach
-        pair_flat.append(flat[close])
-        pair_edge.append(box[close])
-    a, b, cc = pieces[:, 0], pieces[:, 1], pieces[:, 2]
-    area2 = (b - a)[:, 0] * (cc - a)[:, 1] - (b - a)[:, 1] * (cc - a)[:, 0]
-    filled = np.nonzero(np.abs(area2) > 1e-12)[0]
-    if filled.size:
-        tmin = pieces[filled].min(axis=1)
-        tmax = pieces[filled].max(axis=1)
-        for box, flat, iy, ix in _cells_in_boxes(tmin, tmax, lo, h, shape):
-            t = filled[box]
-            p = lo + np.stack([ix, iy], axis=1) * h
-            sgn = np.sign(area2[t])
-
-            def side(u, v):
-                return sgn * ((v - u)[:, 0] * (p - u)[:, 1] - (v - u)[:, 1] * (p - u)[:, 0]) >= 0.0
-
-            inside = side(a[t], b[t]) & side(b[t], cc[t]) & side(cc[t], a[t])
-            field[flat[inside]] = 0.0
-    return field.reshape(shape), edges, np.concatenate(pair_flat), np.concatenate(pair_edge)
+    edges = _outline_edges(pieces, n_filled)
+    band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
+    inside = _centres_inside(pieces[:n_filled], lo, h, shape)
+    if len(edges) == 0:
+        field[inside] = 0.0
+        return field.reshape(shape), np.zeros((0, 2, 2)), band_ptr, np.zeros(0, np.int64)
+    reach = body_radius + band
+    # rings reach at most max(cap, reach) + eps from a grid cell: the padding holds them
+    index = _OutlineIndex(edges, lo, shape, h, pad=int(np.ceil(max(cap, reach) / h)) + 2)
+    flat = np.arange(ny * nx)
+    open_ = np.ones(ny * nx, dtype=bool)
+    open_[inside] = False
+    open_ &= np.sqrt(index.dist2.reshape(-1)) * h - index.eps <= cap
+    cells = flat[open_]
+    iy, ix = np.divmod(cells, nx)
+    centres = lo + np.stack([ix, iy], axis=1) * h
+    # an upper bound from the edges of the nearest listing cell closes the ring
+    row, _, d = index._measure(centres[:, 0], centres[:, 1], index.nearest.reshape(-1)[cells])
+    upper = _row_min(row, d, len(cells))
+    row, _, d = index.near_edges(cells, centres, np.minimum(upper, cap))
+    field[cells] = _row_min(row, d, len(cells))
+    field[field > cap] = np.inf
+    field[inside] = 0.0
+    in_band = flat[(field >= body_radius - band) & (field < reach)]
+    if in_band.size:
+        biy, bix = np.divmod(in_band, nx)
+        bc = lo + np.stack([bix, biy], axis=1) * h
+        row, edge, d = index.near_edges(in_band, bc, np.full(len(in_band), reach))
+        key = np.unique((in_band[row] * len(edges) + edge)[d <= reach])
+        cell, edge = np.divmod(key, len(edges))
+        np.cumsum(np.bincount(cell, minlength=ny * nx), out=band_ptr[1:])
+        return field.reshape(shape), edges, band_ptr, edge
+    return field.reshape(shape), edges, band_ptr, np.zeros(0, np.int64)
 
 
 def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float = 0.05) -> NavGrid:
@@ -455,7 +628,7 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     hi = np.asarray(hi, dtype=np.float64)
     nx = max(int(np.ceil((hi[0] - lo[0]) / cell)) + 1, 1)
     ny = max(int(np.ceil((hi[1] - lo[1]) / cell)) + 1, 1)
-    pieces = _footprint_pieces(tris, max_len=0.5)
+    pieces, n_filled = _footprint_pieces(tris, max_len=0.5)
     verts = np.c_[pieces.reshape(-1, 2), np.zeros(3 * len(pieces))]
     bvh = TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
     need = body_radius + cell**2 / (4.0 * body_radius)
@@ -464,16 +637,8 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     # is within `band` of the radius (NavGrid._pieces: a piece's farthest point is
     # at most half a cell diagonal plus a quarter cell from its cell centre); they
     # need the outline edges that close to the centre.
-    band = cell * (np.sqrt(0.5) + 0.25) + 1e-9
-    reach = body_radius + band
-    clearance, edges, pair_flat, pair_edge = _distance_field(pieces, lo, (ny, nx), cell, cap, reach)
-    c_pair = clearance.reshape(-1)[pair_flat]
-    in_band = (c_pair >= body_radius - band) & (c_pair < reach)
-    pair_flat, pair_edge = pair_flat[in_band], pair_edge[in_band]
-    order = np.argsort(pair_flat, kind="stable")
-    band_edges = pair_edge[order]
-    band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
-    np.cumsum(np.bincount(pair_flat, minlength=ny * nx), out=band_ptr[1:])
+    clearance, edges, band_ptr, band_edges = _distance_field(
+        pieces, n_filled, lo, (ny, nx), cell, cap, body_radius, _band(cell))
     free = clearance >= need
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=int))
     node_of = np.full((ny, nx), -1, dtype=np.int64)

@@ -1,18 +1,22 @@
 """Scale benchmark: scene size (obstacle triangles) and path length.
 
     PYTHONPATH=. .venv/py311-bpy45/bin/python bench/bench_scale.py [--sizes 1000,10000,...]
-        [--lengths 2,5,10,20,50] [--repeats 3] [--skip-blender] [--skip-paths]
+        [--lengths 2,5,10,20,50] [--repeats 3] [--skip-blender] [--skip-paths] [--skip-core]
+        [--baseline REV [--baseline-max 50000]]
 
 1. Triangles: the living room plus clutter — eight UV spheres (0.12 m) in the corners, on the
    shelf and on the armchair, subdivided until the scene has N obstacle triangles, 1k to
-   500k.  For each N: ``core.scene.scene_from_dict`` (arrays as the Blender reader gives
-   them), the whole pipeline on a fresh scene model (cold: builds the acceleration
-   structures — BVHs, navigation grid — once) and again on the same model (warm), with the
-   placement stage apart; then in Blender (``bpy``): the scene reader on the built scene
-   and Plan and Bake end to end (it reads the scene anew, so it always pays the one-time
-   structures).  Ratios are cost(N) / cost(smallest N) next to N / smallest N: growth no
-   worse than linear means the first ratio stays at or below the second.
-   Target: Plan and Bake of the 200k-triangle scene < 1 s.
+   500k.  For each N, in its own process (so that its peak resident memory is its own):
+   ``core.scene.scene_from_dict`` (arrays as the Blender reader gives them); the one-time
+   structures apart on fresh scene models — the walking footprint (slab clip), the
+   navigation grid on it, the scene's triangle BVHs; the whole pipeline on a fresh model
+   (cold: builds all of them once) and again on the same model (warm), with the placement
+   stage apart.  ``--baseline REV`` also builds the navigation grid with
+   ``core/navigation.py`` of git revision REV on the same footprint (old/new ratio).  Then
+   in Blender (``bpy``): the scene reader on the built scene and Plan and Bake end to end
+   (it reads the scene anew, so it always pays the one-time structures).  Ratios are cost
+   per triangle relative to the smallest scene: growth no worse than linear keeps them at
+   or below 1.  Target: Plan and Bake of the 200k-triangle scene < 1 s.
 2. Paths: a corridor room, start to table L m apart (2 → 50 m).  Each length runs in its
    own process (``--one-path L``) so its peak resident memory is its own: the pipeline's
    locomotion stage time, total time and peak RSS, with ratios against the shortest.
@@ -85,47 +89,105 @@ def _ms(fn, repeats):
     return statistics.median(times), out
 
 
-def core_sizes(sizes, repeats):
+def one_size(n, repeats, baseline=None):
+    """One scene size in this process (its peak RSS is its own): the one-time structures
+    apart, then the pipeline on fresh scene models (cold) and again (warm)."""
+    from place_addon.core.navigation import nav_grid_for_scene
     planner = planner_for()
+    data, tris = cluttered_living_room(n)
+    t_read, _ = _ms(lambda: scene_from_dict(data), repeats)
+    parts = {"footprint": [], "grid": [], "scene_bvh": [], "baseline_grid": []}
+    for _ in range(repeats):
+        model = scene_from_dict(data)
+        t = time.perf_counter()
+        model.walk_obstacles_2d()
+        parts["footprint"].append((time.perf_counter() - t) * 1e3)
+        t = time.perf_counter()
+        nav_grid_for_scene(model, planner.body_radius + 0.05)
+        parts["grid"].append((time.perf_counter() - t) * 1e3)
+        t = time.perf_counter()
+        model.sight_bvh, model.all_bvh
+        parts["scene_bvh"].append((time.perf_counter() - t) * 1e3)
+        if baseline is not None:
+            t = time.perf_counter()
+            baseline.nav_grid_for_scene(model, planner.body_radius + 0.05)
+            parts["baseline_grid"].append((time.perf_counter() - t) * 1e3)
+    colds, warms, place, nav, stages = [], [], [], [], []
+    for _ in range(repeats):
+        model = scene_from_dict(data)
+        task = task_from_dict(data, model)
+        t = time.perf_counter()
+        d = planner.plan(model, task)
+        colds.append((time.perf_counter() - t) * 1e3)
+        stages.append(d.timings_ms)
+        nav.append(d.timings_ms.get("navigation_grid", 0.0))
+        t = time.perf_counter()
+        d = planner.plan(model, task)
+        warms.append((time.perf_counter() - t) * 1e3)
+        place.append(d.timings_ms.get("placement", 0.0))
+        if not d.ok:
+            raise SystemExit(f"{tris} triangles: {d.reason}")
+    row = {"triangles": tris, "read": t_read, "cold": statistics.median(colds),
+           "warm": statistics.median(warms), "placement": statistics.median(place),
+           "nav": statistics.median(nav),
+           "cold_stages": {k: statistics.median(s[k] for s in stages) for k in stages[0]},
+           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    row.update({k: statistics.median(v) for k, v in parts.items() if v})
+    print(json.dumps(row))
+
+
+def load_baseline(rev):
+    """``core.navigation`` as of git revision ``rev``, for same-run comparisons of the grid."""
+    import types
+    src = subprocess.run(["git", "show", f"{rev}:place_addon/core/navigation.py"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout
+    mod = types.ModuleType("place_addon.core._baseline_navigation")
+    mod.__package__ = "place_addon.core"
+    sys.modules[mod.__name__] = mod  # dataclasses look their module up
+    exec(compile(src, f"{rev}:navigation.py", "exec"), mod.__dict__)
+    return mod
+
+
+def core_sizes(sizes, repeats, baseline=None, baseline_max=0):
+    print("== scene size, core (ms; median of", repeats, "; each size in its own process)")
+    print("   footprint: slab clip of the blocking triangles; grid: navigation grid on it;"
+          " scene BVH: sight + all triangles;")
+    print("   pipeline cold: fresh scene model (builds all of them); warm: same model again")
+    head = (f"{'triangles':>10} {'read':>7} {'footprint':>10} {'grid':>7} {'scene BVH':>10} "
+            f"{'placement':>10} {'cold':>7} {'warm':>6} {'peak RSS MB':>12}")
+    if baseline:
+        head += f"  {'grid at ' + baseline:>16} {'old/new':>8}"
+    print(head)
     rows = []
-    print("== scene size, core (ms; median of", repeats, ")")
-    print(f"{'triangles':>10} {'scene_from_dict':>16} {'pipeline cold':>14} {'pipeline warm':>14} "
-          f"{'placement warm':>15} {'nav grid cold':>14}")
     for n in sizes:
-        data, tris = cluttered_living_room(n)
-        t_read, _ = _ms(lambda: scene_from_dict(data), repeats)
-        colds, warms, place, nav = [], [], [], []
-        for _ in range(repeats):
-            model = scene_from_dict(data)
-            task = task_from_dict(data, model)
-            t = time.perf_counter()
-            d = planner.plan(model, task)
-            colds.append((time.perf_counter() - t) * 1e3)
-            cold_stages = d.timings_ms
-            nav.append(d.timings_ms.get("navigation_grid", 0.0))
-            t = time.perf_counter()
-            d = planner.plan(model, task)
-            warms.append((time.perf_counter() - t) * 1e3)
-            place.append(d.timings_ms.get("placement", 0.0))
-            assert d.ok, d.reason
-        row = {"triangles": tris, "read": t_read, "cold": statistics.median(colds),
-               "warm": statistics.median(warms), "placement": statistics.median(place),
-               "nav": statistics.median(nav)}
-        rows.append(row)
-        print(f"{tris:>10} {row['read']:>16.1f} {row['cold']:>14.0f} {row['warm']:>14.0f} "
-              f"{row['placement']:>15.1f} {row['nav']:>14.0f}")
-        top = sorted(((v, k) for k, v in cold_stages.items() if k != "total"), reverse=True)[:4]
+        cmd = [sys.executable, __file__, "--one-size", str(n), "--repeats", str(repeats)]
+        if baseline and n <= baseline_max:
+            cmd += ["--baseline", baseline]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+        if proc.returncode != 0:
+            print(f"{n:>10}  failed: {(proc.stderr or proc.stdout).strip().splitlines()[-1:]}")
+            continue
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        rows.append(r)
+        line = (f"{r['triangles']:>10} {r['read']:>7.1f} {r['footprint']:>10.1f} {r['grid']:>7.1f} "
+                f"{r['scene_bvh']:>10.1f} {r['placement']:>10.1f} {r['cold']:>7.0f} {r['warm']:>6.0f} "
+                f"{r['peak_rss_mb']:>12.0f}")
+        if "baseline_grid" in r:
+            line += f"  {r['baseline_grid']:>16.0f} {r['baseline_grid'] / r['grid']:>8.1f}"
+        print(line)
+        top = sorted(((v, k) for k, v in r["cold_stages"].items() if k != "total"), reverse=True)[:4]
         print("           cold, where the time goes: " + ", ".join(f"{k} {v:.0f}" for v, k in top))
-    _ratios(rows, ("read", "cold", "warm", "placement"))
+    if rows:
+        _ratios(rows, ("read", "footprint", "grid", "scene_bvh", "placement", "cold", "warm"))
     return rows
 
 
 def _ratios(rows, keys):
     base = rows[0]
-    print("   ratios to the smallest scene (cost ratio vs triangle ratio):")
+    print("   cost per triangle relative to the smallest scene (<= 1: no worse than linear):")
     for r in rows[1:]:
         k = r["triangles"] / base["triangles"]
-        parts = "  ".join(f"{key} {r[key] / max(base[key], 1e-9):6.2f}" for key in keys)
+        parts = "  ".join(f"{key} {r[key] / max(base[key], 1e-9) / k:6.3f}" for key in keys)
         print(f"   {r['triangles']:>8}: triangles x{k:7.1f}   {parts}")
 
 
@@ -229,15 +291,23 @@ def main():
     ap.add_argument("--skip-blender", action="store_true")
     ap.add_argument("--skip-paths", action="store_true")
     ap.add_argument("--skip-core", action="store_true")
+    ap.add_argument("--baseline", metavar="REV",
+                    help="also time the navigation grid of git revision REV (same scenes, same run)")
+    ap.add_argument("--baseline-max", type=int, default=50000,
+                    help="largest scene for the baseline grid (the old one may be slow)")
     ap.add_argument("--one-path", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--one-size", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one_path is not None:
         one_path(args.one_path, args.repeats)
         return
+    if args.one_size is not None:
+        one_size(args.one_size, args.repeats, load_baseline(args.baseline) if args.baseline else None)
+        return
     print("load:", os.getloadavg())
     sizes = [int(s) for s in args.sizes.split(",")]
     if not args.skip_core:
-        core_sizes(sizes, args.repeats)
+        core_sizes(sizes, args.repeats, args.baseline, args.baseline_max)
     if not args.skip_blender:
         blender_sizes(sizes, args.repeats)
     if not args.skip_paths:

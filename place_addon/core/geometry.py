@@ -30,6 +30,10 @@ objects.
         is <= r.
     ``spheres_overlap(centers, radii)`` / ``capsules_overlap(p0, p1, radii)`` -> bool (k,)
 
+``clip_to_slab_2d(triangles (k,3,3), zlo, zhi)`` -> (j,3,2)
+    The parts of triangles between two horizontal planes, projected to the floor, as
+    fan triangles (a part reduced to a point or segment stays as a degenerate one).
+
 Elementwise building blocks (broadcast over leading axes, brute-force reference
 for the tests and usable on their own):
     ``closest_point_on_segment``, ``closest_point_on_triangle``,
@@ -58,6 +62,7 @@ __all__ = [
     "segment_triangle_intersect",
     "segment_triangle_distance",
     "triangle_areas",
+    "clip_to_slab_2d",
 ]
 
 _TINY = 1e-300
@@ -181,6 +186,59 @@ def segment_triangle_distance(p0, p1, a, b, c):
         d = np.minimum(d, segment_segment_distance(p0, p1, u, v))
     hit, _ = segment_triangle_intersect(p0, p1, a, b, c)
     return np.where(hit, 0.0, d)
+
+
+def clip_to_slab_2d(tris: np.ndarray, zlo: float, zhi: float) -> np.ndarray:
+    """Clip triangles (k,3,3) to zlo <= z <= zhi and project: fan triangles (j,3,2).
+
+    Triangles wholly inside the slab are projected as they are. Each of the others is
+    walked in order around the triangle: a vertex when it is inside the slab, then the
+    edge's crossings of the two planes sorted along the edge. That gives at most 9
+    ordered slots per triangle, compacted and fanned.
+    """
+    tris = np.asarray(tris, dtype=np.float64).reshape(-1, 3, 3)
+    z = tris[:, :, 2]
+    zmin, zmax = z.min(axis=1), z.max(axis=1)
+    whole = (zmin >= zlo) & (zmax <= zhi)
+    cut = ~whole & (zmax >= zlo) & (zmin <= zhi)
+    out = [tris[whole, :, :2]]
+    tris = tris[cut]
+    k = len(tris)
+    slots = np.zeros((k, 9, 2))
+    valid = np.zeros((k, 9), dtype=bool)
+    for e in range(3):
+        p = tris[:, e]
+        q = tris[:, (e + 1) % 3]
+        zp, zq = p[:, 2], q[:, 2]
+        slots[:, 3 * e] = p[:, :2]
+        valid[:, 3 * e] = (zp >= zlo) & (zp <= zhi)
+        dz = zq - zp
+        safe = np.where(np.abs(dz) > 0.0, dz, 1.0)
+        ts = np.stack([(zlo - zp) / safe, (zhi - zp) / safe], axis=1)
+        ok = (np.abs(dz) > 0.0)[:, None] & (ts > 0.0) & (ts < 1.0)
+        ts_sorted = np.where(ok, ts, np.inf)
+        order = np.argsort(ts_sorted, axis=1)
+        ts_o = np.take_along_axis(ts_sorted, order, axis=1)
+        ok_o = np.take_along_axis(ok, order, axis=1)
+        for j in range(2):
+            t = np.where(ok_o[:, j], ts_o[:, j], 0.0)
+            slots[:, 3 * e + 1 + j] = p[:, :2] + (q[:, :2] - p[:, :2]) * t[:, None]
+            valid[:, 3 * e + 1 + j] = ok_o[:, j]
+    order = np.argsort(~valid, axis=1, kind="stable")
+    slots = np.take_along_axis(slots, order[:, :, None], axis=1)
+    count = valid.sum(axis=1)
+    for i in range(1, 8):
+        m = count >= i + 2
+        if not m.any():
+            break
+        out.append(np.stack([slots[m, 0], slots[m, i], slots[m, i + 1]], axis=1))
+    # a polygon reduced to a point or segment still blocks: keep it as a degenerate triangle
+    thin = (count >= 1) & (count <= 2)
+    if thin.any():
+        t = slots[thin]
+        last = np.where(count[thin] == 2, 1, 0)
+        out.append(np.stack([t[:, 0], t[np.arange(len(t)), last], t[np.arange(len(t)), last]], axis=1))
+    return np.concatenate(out)
 
 
 @dataclass(frozen=True)

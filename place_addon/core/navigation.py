@@ -47,6 +47,7 @@ Points are floor (x, y) in metres, world frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -103,7 +104,11 @@ class NavGrid:
     clearance_cap: float
     free: np.ndarray  # (ny, nx) bool
     labels: np.ndarray  # (ny, nx) int connected component of free cells, 0 where blocked
-    obstacles: TriangleBVH  # footprint triangles on z = 0
+    pieces: np.ndarray  # (k, 3, 2) footprint: n_filled filled triangles, then segments (a, b, b)
+    n_filled: int
+    cover_ptr: np.ndarray  # (ny * nx + 1,) CSR rows over flat cells into cover_pieces
+    cover_pieces: np.ndarray  # the filled pieces overlapping each cell's (closed) square
+    outline: "_OutlineIndex | None"  # outline edges bucketed by cell; None without footprint
     node_of: np.ndarray  # (ny, nx) int graph node, -1 where blocked
     node_cells: np.ndarray  # (N, 2) int (iy, ix) of each node
     coarse_of_node: np.ndarray  # (N,) 2x2-block node of each fine node
@@ -115,6 +120,13 @@ class NavGrid:
     edges: np.ndarray  # (E, 2, 2) footprint outline segments
     band_ptr: np.ndarray  # (ny * nx + 1,) CSR rows over flat cells into band_edges
     band_edges: np.ndarray  # edges within body_radius + 0.96 cell of a band cell's centre
+
+    @cached_property
+    def obstacles(self) -> TriangleBVH:
+        """The footprint pieces on z = 0 as a BVH, built on first use: the fallback for
+        queries off the grid or farther than the outline index reaches."""
+        verts = np.c_[self.pieces.reshape(-1, 2), np.zeros(3 * len(self.pieces))]
+        return TriangleBVH(verts, np.arange(3 * len(self.pieces)).reshape(-1, 3))
 
     @property
     def _outline_decides(self) -> bool:
@@ -140,13 +152,44 @@ class NavGrid:
 
     def point_clearance(self, points, cap: float | None = None) -> np.ndarray:
         """Exact distance from floor points to the footprint (inf beyond ``cap``)."""
-        cap = self.clearance_cap if cap is None else cap
-        return self.obstacles.closest_points(_xyz(points), max_distance=cap).distance
+        return self.closest(points, cap)[0]
 
-    def segments_clearance(self, p0, p1, cap: float | None = None) -> np.ndarray:
-        """Exact smallest distance from floor segments to the footprint (inf beyond cap)."""
-        cap = self.clearance_cap if cap is None else cap
-        return self.obstacles.segments_distance(_xyz(p0), _xyz(p1), cap)
+    def closest(self, points, cap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Exact distance from floor points to the footprint and the nearest footprint
+        point ((k,), (k, 2); inf and nan beyond ``cap``).
+
+        On the grid: 0 inside a filled piece listed for the point's cell, else the nearest
+        outline edge from the outline index. Off the grid, or beyond the index's reach,
+        the footprint BVH answers."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        cap = self.clearance_cap if cap is None else float(cap)
+        dist = np.full(len(p), np.inf)
+        near = np.full((len(p), 2), np.nan)
+        cells = self.cell_of(p)
+        on = self.inside(cells) & (self.outline is None or cap <= self.outline.reach)
+        off = np.nonzero(~on)[0]
+        if off.size:
+            c = self.obstacles.closest_points(_xyz(p[off]), max_distance=cap)
+            dist[off], near[off] = c.distance, c.point[:, :2]
+        on = np.nonzero(on)[0]
+        flat = cells[on, 0] * self.shape[1] + cells[on, 1]
+        inside = self._inside_footprint(p[on], flat)
+        dist[on[inside]] = 0.0
+        near[on[inside]] = p[on[inside]]
+        rest = ~inside
+        if rest.any() and self.outline is not None:
+            dist[on[rest]], near[on[rest]] = self.outline.closest(p[on[rest]], flat[rest], cap)
+        return dist, near
+
+    def _inside_footprint(self, points, flat) -> np.ndarray:
+        """Points inside (or on) a filled footprint piece, from the pieces listed for
+        their cells (flat indices)."""
+        cnt = self.cover_ptr[flat + 1] - self.cover_ptr[flat]
+        row, j = _expand(cnt)
+        t = self.cover_pieces[self.cover_ptr[flat][row] + j]
+        out = np.zeros(len(points), dtype=bool)
+        out[row[_in_triangles(points[row, 0], points[row, 1], self.pieces[t])]] = True
+        return out
 
     def _bounds(self, points):
         """Lower and upper bounds on the exact clearance of points, from the grid.
@@ -371,32 +414,48 @@ def _outline_edges(pieces: np.ndarray, n_filled: int) -> np.ndarray:
     whose edges are shared so: no point of it lies on the footprint's boundary, where
     the nearest footprint point of any point outside the footprint is. Distances to the
     outline are therefore exact distances to the footprint for points outside it.
-    Vertices match by exact coordinates; a shared edge whose two copies differ by
-    round-off (clipping computes crossings from both sides) is merely kept twice.
+    Edges are grouped by a hash of their end points' bits and a group is culled only
+    after checking that its members have identical end points; a shared edge whose two
+    copies differ by round-off (clipping computes crossings from both sides) is kept.
     """
     segs = pieces[n_filled:, :2]
     if n_filled == 0:
         return segs.copy()
     filled = pieces[:n_filled]
-    pts = np.ascontiguousarray(filled.reshape(-1, 2)).view(np.complex128).ravel()
-    upts, vid = np.unique(pts, return_inverse=True)
-    vid = vid.reshape(-1, 3)
+    bits = np.ascontiguousarray(filled).view(np.uint64).reshape(-1, 3, 2)
+    with np.errstate(over="ignore"):
+        vhash = bits[:, :, 0] * np.uint64(0x9E3779B97F4A7C15) ^ bits[:, :, 1]
     e1, e2 = filled[:, 1] - filled[:, 0], filled[:, 2] - filled[:, 0]
-    ccw = (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > 0.0
-    u = vid.reshape(-1)                      # edge k of a piece runs from vertex k to k + 1
-    v = vid[:, [1, 2, 0]].reshape(-1)
-    lo_id, hi_id = np.minimum(u, v), np.maximum(u, v)
-    # the piece lies left of its edges when counter-clockwise; say which side of the
-    # edge drawn from its lower to its higher vertex id
-    left = np.repeat(ccw, 3) == (u < v)
-    _, first, group = np.unique(lo_id * len(upts) + hi_id, return_index=True, return_inverse=True)
-    group = group.reshape(-1)
-    n_left = np.bincount(group, weights=left, minlength=len(first))
-    n_right = np.bincount(group, weights=~left, minlength=len(first))
-    keep = first[(n_left == 0) | (n_right == 0)]
-    xy = np.stack([upts.real, upts.imag], axis=1)
-    outline = np.stack([xy[lo_id[keep]], xy[hi_id[keep]]], axis=1)
-    return np.concatenate([outline, segs])
+    ccw = np.repeat((e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > 0.0, 3)
+    nxt = [1, 2, 0]
+    hu, hv = vhash.reshape(-1), vhash[:, nxt].reshape(-1)
+    ux, uy = filled[:, :, 0].reshape(-1), filled[:, :, 1].reshape(-1)
+    vx, vy = filled[:, nxt, 0].reshape(-1), filled[:, nxt, 1].reshape(-1)
+    # each edge from its lower-hash end a to its higher b; the piece lies left of its
+    # edges when counter-clockwise
+    fwd = hu < hv
+    with np.errstate(over="ignore"):
+        key = np.minimum(hu, hv) * np.uint64(0xC2B2AE3D27D4EB4F) + np.maximum(hu, hv)
+    order = np.argsort(key)
+    key, fwd, proper = key[order], fwd[order], (hu != hv)[order]
+    ux, uy, vx, vy = ux[order], uy[order], vx[order], vy[order]
+    ax, ay = np.where(fwd, ux, vx), np.where(fwd, uy, vy)
+    bx, by = np.where(fwd, vx, ux), np.where(fwd, vy, uy)
+    left = ccw[order] == fwd
+    start = np.r_[True, key[1:] != key[:-1]]
+    group = np.cumsum(start) - 1
+    head = np.nonzero(start)[0][group]
+    same = proper & (ax == ax[head]) & (ay == ay[head]) & (bx == bx[head]) & (by == by[head])
+    n = len(start) and int(group[-1]) + 1
+    trusted = np.bincount(group, weights=~same, minlength=n) == 0
+    n_left = np.bincount(group, weights=left, minlength=n)
+    n_right = np.bincount(group, weights=~left, minlength=n)
+    interior = trusted & (n_left > 0) & (n_right > 0)
+    # a trusted group is kept once; an untrusted one keeps every member
+    keep = (start & ~interior[group]) | ~trusted[group]
+    a = np.stack([ax[keep], ay[keep]], axis=1)
+    b = np.stack([bx[keep], by[keep]], axis=1)
+    return np.concatenate([np.stack([a, b], axis=1), segs])
 
 
 def _band(cell: float) -> float:
@@ -454,26 +513,6 @@ def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
         b0 = b1
 
 
-def _centres_inside(filled, lo, h, shape) -> np.ndarray:
-    """Flat indices of the cell centres inside (or on) some filled piece.
-
-    Candidates are the centres within each piece's bounding box, in bulk; an exact
-    side test against the three edges decides each."""
-    if len(filled) == 0:
-        return np.zeros(0, np.int64)
-    a, b, c = filled[:, 0], filled[:, 1], filled[:, 2]
-    sgn = np.sign((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
-    found = []
-    for t, flat, iy, ix in _cells_in_boxes(filled.min(axis=1), filled.max(axis=1), lo, h, shape):
-        p = lo + np.stack([ix, iy], axis=1) * h
-
-        def side(u, v):
-            return sgn[t] * ((v - u)[:, 0] * (p - u)[:, 1] - (v - u)[:, 1] * (p - u)[:, 0]) >= 0.0
-
-        found.append(flat[side(a[t], b[t]) & side(b[t], c[t]) & side(c[t], a[t])])
-    return np.unique(np.concatenate(found)) if found else np.zeros(0, np.int64)
-
-
 def _segment_distance_xy(px, py, ax, ay, bx, by):
     """Distance from points to segments, on separate coordinate arrays (elementwise)."""
     dx, dy = bx - ax, by - ay
@@ -486,7 +525,9 @@ def _segment_distance_xy(px, py, ax, ay, bx, by):
 def _expand(counts):
     """(owner, rank) of every item when row i has counts[i] items, rows in order."""
     owner = np.repeat(np.arange(len(counts)), counts)
-    return owner, np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    rank = np.arange(owner.size)
+    rank -= (np.cumsum(counts) - counts)[owner]
+    return owner, rank
 
 
 class _OutlineIndex:
@@ -503,8 +544,13 @@ class _OutlineIndex:
     sorted by length.
     """
 
-    def __init__(self, edges, lo, shape, h, pad):
-        self.edges, self.h, self.pad = edges, h, pad
+    def __init__(self, edges, lo, shape, h, reach):
+        pad = int(np.ceil(reach / h)) + 2
+        self.edges, self.lo, self.h, self.pad = edges, lo, h, pad
+        self._ends = [np.ascontiguousarray(edges[:, i, j]) for i in (0, 1) for j in (0, 1)]
+        # farthest distance answered: a ring runs to it plus eps plus a point's offset
+        # from its cell centre (under 2 cells), and the padding must hold the ring
+        self.reach = (pad - 2) * h
         ny, nx = shape
         self.wide = nx + 2 * pad
         self.eps = h * (np.sqrt(0.5) + 0.125)
@@ -541,24 +587,52 @@ class _OutlineIndex:
     def _measure(self, px, py, buckets):
         """Exact distances from points (px, py) to the edges listed in their cells
         ``buckets``: (point index, edge, distance), point-major."""
-        cnt = self.ptr[buckets + 1] - self.ptr[buckets]
-        row, j = _expand(cnt)
-        edge = self.bucket_edge[self.ptr[buckets][row] + j]
-        e = self.edges[edge]
-        return row, edge, _segment_distance_xy(px[row], py[row], e[:, 0, 0], e[:, 0, 1], e[:, 1, 0], e[:, 1, 1])
+        first = self.ptr[buckets]
+        row, j = _expand(self.ptr[buckets + 1] - first)
+        edge = self.bucket_edge[first[row] + j]
+        ax, ay, bx, by = (c[edge] for c in self._ends)
+        return row, edge, _segment_distance_xy(px[row], py[row], ax, ay, bx, by)
 
-    def near_edges(self, cells, centres, within):
+    def near_edges(self, cells, points, within):
         """(row, edge, distance) for the listed edges that may lie within ``within[row]``
-        of the centre of grid cell ``cells[row]`` (all that do are among them), row-major."""
+        of ``points[row]`` in grid cell ``cells[row]`` (all that do are among them),
+        row-major. No listing cell is nearer the cell's centre than the transform says;
+        the point's offset from that centre widens the ring's far end."""
         iy, ix = np.divmod(cells, self.dist2.shape[1])
+        off = np.hypot(points[:, 0] - self.lo[0] - ix * self.h, points[:, 1] - self.lo[1] - iy * self.h)
         start = np.searchsorted(self.off_r2, self.dist2.reshape(-1)[cells], side="left")
-        stop = np.searchsorted(self.off_r2, ((within + self.eps) / self.h) ** 2 + 1e-9, side="right")
+        stop = np.searchsorted(self.off_r2, ((within + self.eps + off) / self.h) ** 2 + 1e-9, side="right")
         row, j = _expand(np.maximum(stop - start, 0))
-        at = (iy[row] + self.pad) * self.wide + ix[row] + self.pad + self.off_flat[start[row] + j]
-        hit = self.listed[at]
+        at = self.off_flat[start[row] + j]
+        at += ((iy + self.pad) * self.wide + ix + self.pad)[row]
+        hit = np.nonzero(self.listed[at])[0]
         row, at = row[hit], at[hit]
-        sub, edge, d = self._measure(centres[row, 0], centres[row, 1], at)
+        sub, edge, d = self._measure(points[row, 0], points[row, 1], at)
         return row[sub], edge, d
+
+    def distances(self, points, cells, cap):
+        """(row, edge, distance) of candidate edges holding each point's exact nearest
+        outline distance when that is <= cap (the edges of the nearest listing cell
+        bound it and close the ring)."""
+        row, _, d = self._measure(points[:, 0], points[:, 1], self.nearest.reshape(-1)[cells])
+        return self.near_edges(cells, points, np.minimum(_row_min(row, d, len(points)), cap))
+
+    def closest(self, points, cells, cap):
+        """Exact distance to the outline and the nearest outline point, inf and nan
+        beyond ``cap`` (<= reach)."""
+        row, edge, d = self.distances(points, cells, cap)
+        dist = np.full(len(points), np.inf)
+        near = np.full((len(points), 2), np.nan)
+        order = np.lexsort((d, row))
+        first = order[np.r_[True, row[order][1:] != row[order][:-1]]] if order.size else order
+        first = first[d[first] <= cap]
+        r, e = row[first], self.edges[edge[first]]
+        dist[r] = d[first]
+        ab = e[:, 1] - e[:, 0]
+        den = (ab * ab).sum(axis=1)
+        t = np.clip(((points[r] - e[:, 0]) * ab).sum(axis=1) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
+        near[r] = e[:, 0] + ab * t[:, None]
+        return dist, near
 
 
 def _row_min(row, values, n):
@@ -570,53 +644,106 @@ def _row_min(row, values, n):
     return out
 
 
+def _in_triangles(px, py, tris):
+    """Points (px, py) inside or on triangles tris (n, 3, 2) of either orientation."""
+    ax, ay, bx, by, cx, cy = (tris[:, i, j] for i in range(3) for j in range(2))
+    sgn = np.sign((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
+
+    def side(ux, uy, vx, vy):
+        return sgn * ((vx - ux) * (py - uy) - (vy - uy) * (px - ux)) >= 0.0
+
+    return side(ax, ay, bx, by) & side(bx, by, cx, cy) & side(cx, cy, ax, ay)
+
+
+def _cover(filled, lo, h, shape):
+    """Conservative coverage raster: (ptr, pieces) CSR over flat cells listing every filled
+    piece that overlaps the cell's closed square, and the flat cells whose centres lie
+    inside (or on) a filled piece.
+
+    Candidates are the cells under each piece's bounding box, in bulk. A piece whose box
+    meets one cell only lies in it; otherwise the separating axis test on the three edge
+    normals (the box axes are the candidates' own) decides each pair exactly. Centres
+    are tested against the pieces whose boxes hold them."""
+    ny, nx = shape
+    ptr = np.zeros(ny * nx + 1, dtype=np.int64)
+    if len(filled) == 0:
+        return ptr, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    half = 0.5 * h
+    bmin = np.minimum(np.minimum(filled[:, 0], filled[:, 1]), filled[:, 2])
+    bmax = np.maximum(np.maximum(filled[:, 0], filled[:, 1]), filled[:, 2])
+    i0 = np.ceil((bmin - half - lo) / h).astype(np.int64)
+    i1 = np.floor((bmax + half - lo) / h).astype(np.int64)
+    single = ((i0[:, 0] == i1[:, 0]) & (i0[:, 1] == i1[:, 1]) & (i0[:, 0] >= 0) & (i0[:, 1] >= 0)
+              & (i0[:, 0] < nx) & (i0[:, 1] < ny))
+    one = np.nonzero(single)[0]
+    cells, pieces = [i0[one, 1] * nx + i0[one, 0]], [one]
+    many = np.nonzero(~single)[0]
+    for t, flat, iy, ix in _cells_in_boxes(bmin[many] - half, bmax[many] + half, lo, h, shape):
+        t = many[t]
+        cx, cy = lo[0] + ix * h, lo[1] + iy * h
+        tri = filled[t]
+        overlap = np.ones(len(t), dtype=bool)
+        for k in range(3):
+            u, v, w = tri[:, k], tri[:, (k + 1) % 3], tri[:, (k + 2) % 3]
+            nxk, nyk = u[:, 1] - v[:, 1], v[:, 0] - u[:, 0]
+            eu = nxk * u[:, 0] + nyk * u[:, 1]
+            ew = nxk * w[:, 0] + nyk * w[:, 1]
+            sc = nxk * cx + nyk * cy
+            rad = (np.abs(nxk) + np.abs(nyk)) * half
+            overlap &= (sc + rad >= np.minimum(eu, ew)) & (sc - rad <= np.maximum(eu, ew))
+        cells.append(flat[overlap])
+        pieces.append(t[overlap])
+    cells, pieces = np.concatenate(cells), np.concatenate(pieces)
+    order = np.argsort(cells, kind="stable")
+    cells, pieces = cells[order], pieces[order]
+    np.cumsum(np.bincount(cells, minlength=ny * nx), out=ptr[1:])
+    iy, ix = np.divmod(cells, nx)
+    px, py = lo[0] + ix * h, lo[1] + iy * h
+    held = np.nonzero((bmin[pieces, 0] <= px) & (px <= bmax[pieces, 0])
+                      & (bmin[pieces, 1] <= py) & (py <= bmax[pieces, 1]))[0]
+    inside = cells[held[_in_triangles(px[held], py[held], filled[pieces[held]])]]
+    return ptr, pieces, np.unique(inside)
+
+
 def _distance_field(pieces, n_filled, lo, shape, h, cap, body_radius, band):
     """Exact distance from every cell centre to the footprint, inf beyond ``cap``, and
-    the outline edges near the band.
+    the structures that answer exact queries later.
 
-    Centres inside a filled piece get 0; every other centre's distance is its distance
-    to the outline (``_outline_edges``), found among the edges ``_OutlineIndex`` lists
-    in a thin ring around it: the ring starts at the nearest listing cell and ends at
-    the distance to that cell's own edges (plus the listing slack). Returns the field
-    (ny, nx), the outline edges (E, 2, 2), and as CSR over flat cells (ptr, edge
-    indices) the edges within ``body_radius + band`` of each band cell's centre (band
-    cells: centre clearance in [body_radius - band, body_radius + band)).
+    Centres inside a filled piece (among those the coverage raster lists for the cell)
+    get 0; every other centre's distance is its distance to the outline
+    (``_outline_edges``), found among the edges ``_OutlineIndex`` lists in a thin ring
+    around it. Returns the field (ny, nx), the coverage CSR (ptr, pieces), the outline
+    edges (E, 2, 2), the index (None without outline), and as CSR over flat cells
+    (ptr, edge indices) the edges within ``body_radius + band`` of each band cell's
+    centre (band cells: centre clearance in [body_radius - band, body_radius + band)).
     """
     ny, nx = shape
+    flat = np.arange(ny * nx)
+    iy, ix = np.divmod(flat, nx)
+    centres = lo + np.stack([ix, iy], axis=1) * h
+    cover_ptr, cover_pieces, covered = _cover(pieces[:n_filled], lo, h, shape)
+    inside = np.zeros(ny * nx, dtype=bool)
+    inside[covered] = True
     field = np.full(ny * nx, np.inf)
     edges = _outline_edges(pieces, n_filled)
     band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
-    inside = _centres_inside(pieces[:n_filled], lo, h, shape)
-    if len(edges) == 0:
-        field[inside] = 0.0
-        return field.reshape(shape), np.zeros((0, 2, 2)), band_ptr, np.zeros(0, np.int64)
     reach = body_radius + band
-    # rings reach at most max(cap, reach) + eps from a grid cell: the padding holds them
-    index = _OutlineIndex(edges, lo, shape, h, pad=int(np.ceil(max(cap, reach) / h)) + 2)
-    flat = np.arange(ny * nx)
-    open_ = np.ones(ny * nx, dtype=bool)
-    open_[inside] = False
-    open_ &= np.sqrt(index.dist2.reshape(-1)) * h - index.eps <= cap
-    cells = flat[open_]
-    iy, ix = np.divmod(cells, nx)
-    centres = lo + np.stack([ix, iy], axis=1) * h
-    # an upper bound from the edges of the nearest listing cell closes the ring
-    row, _, d = index._measure(centres[:, 0], centres[:, 1], index.nearest.reshape(-1)[cells])
-    upper = _row_min(row, d, len(cells))
-    row, _, d = index.near_edges(cells, centres, np.minimum(upper, cap))
-    field[cells] = _row_min(row, d, len(cells))
-    field[field > cap] = np.inf
+    index = _OutlineIndex(edges, lo, shape, h, max(cap, reach, 1.0)) if len(edges) else None
+    if index is not None:
+        open_ = ~inside & (np.sqrt(index.dist2.reshape(-1)) * h - index.eps <= cap)
+        cells = flat[open_]
+        row, _, d = index.distances(centres[cells], cells, cap)
+        field[cells] = _row_min(row, d, len(cells))
+        field[field > cap] = np.inf
     field[inside] = 0.0
+    band_edges = np.zeros(0, np.int64)
     in_band = flat[(field >= body_radius - band) & (field < reach)]
-    if in_band.size:
-        biy, bix = np.divmod(in_band, nx)
-        bc = lo + np.stack([bix, biy], axis=1) * h
-        row, edge, d = index.near_edges(in_band, bc, np.full(len(in_band), reach))
+    if in_band.size and index is not None:
+        row, edge, d = index.near_edges(in_band, centres[in_band], np.full(len(in_band), reach))
         key = np.unique((in_band[row] * len(edges) + edge)[d <= reach])
-        cell, edge = np.divmod(key, len(edges))
+        cell, band_edges = np.divmod(key, len(edges))
         np.cumsum(np.bincount(cell, minlength=ny * nx), out=band_ptr[1:])
-        return field.reshape(shape), edges, band_ptr, edge
-    return field.reshape(shape), edges, band_ptr, np.zeros(0, np.int64)
+    return field.reshape(shape), (cover_ptr, cover_pieces), edges, index, band_ptr, band_edges
 
 
 def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float = 0.05) -> NavGrid:
@@ -629,15 +756,13 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     nx = max(int(np.ceil((hi[0] - lo[0]) / cell)) + 1, 1)
     ny = max(int(np.ceil((hi[1] - lo[1]) / cell)) + 1, 1)
     pieces, n_filled = _footprint_pieces(tris, max_len=0.5)
-    verts = np.c_[pieces.reshape(-1, 2), np.zeros(3 * len(pieces))]
-    bvh = TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
     need = body_radius + cell**2 / (4.0 * body_radius)
     cap = need + 2.0 * cell
     # Segment checks measure exactly only in the band of cells whose centre clearance
     # is within `band` of the radius (NavGrid._pieces: a piece's farthest point is
     # at most half a cell diagonal plus a quarter cell from its cell centre); they
     # need the outline edges that close to the centre.
-    clearance, edges, band_ptr, band_edges = _distance_field(
+    clearance, (cover_ptr, cover_pieces), edges, outline, band_ptr, band_edges = _distance_field(
         pieces, n_filled, lo, (ny, nx), cell, cap, body_radius, _band(cell))
     free = clearance >= need
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=int))
@@ -685,7 +810,11 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
         clearance_cap=float(cap),
         free=free,
         labels=labels,
-        obstacles=bvh,
+        pieces=pieces,
+        n_filled=n_filled,
+        cover_ptr=cover_ptr,
+        cover_pieces=cover_pieces,
+        outline=outline,
         node_of=node_of,
         node_cells=node_cells,
         coarse_of_node=coarse_of_node,
@@ -929,7 +1058,7 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
         m = k + int(np.argmin(np.where(np.isfinite(grad), grad, np.inf)))
         k = j + 1
         p = xy[m]
-        near = grid.obstacles.closest_points(_xyz(p[None]), max_distance=1.0).point[0, :2]
+        near = grid.closest(p[None], cap=1.0)[1][0]
         n = p - near
         if np.linalg.norm(n) < 1e-6:
             continue
@@ -961,5 +1090,4 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     keep = np.concatenate([[True], np.linalg.norm(np.diff(new, axis=0), axis=1) > 1e-9])
     new = new[keep]
     length = float(np.sum(np.linalg.norm(np.diff(new, axis=0), axis=1)))
-    mc = float(np.min(grid.segments_clearance(new[:-1], new[1:])))
-    return PathResult(True, "", new, length, mc)
+    return PathResult(True, "", new, length, grid.polyline_clearance(new))

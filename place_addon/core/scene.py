@@ -51,7 +51,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .geometry import TriangleBVH, closest_point_on_segment, segment_segment_distance
+from .geometry import TriangleBVH, clip_to_slab_2d, closest_point_on_segment, segment_segment_distance
 
 __all__ = [
     "SceneError",
@@ -229,7 +229,7 @@ class SceneModel:
         if key not in cache:
             tris = [o.vertices[o.triangles] for o in self.objects if o.walk == "block" and len(o.triangles)]
             soup = np.concatenate(tris) if tris else np.zeros((0, 3, 3))
-            cache[key] = _clip_to_slab_2d(soup, self.floor_z + step_height, self.floor_z + height)
+            cache[key] = clip_to_slab_2d(soup, self.floor_z + step_height, self.floor_z + height)
         return cache[key]
 
     # -- sight ---------------------------------------------------------------
@@ -379,59 +379,6 @@ def _ray_bundle(eyes, targets, eye_radius, target_radius, n_rays):
     p0 = (eyes[:, None, :] + eye_radius * off).reshape(k * n_rays, 3)
     p1 = (targets[:, None, :] + target_radius * off).reshape(k * n_rays, 3)
     return p0, p1
-
-
-def _clip_to_slab_2d(tris: np.ndarray, zlo: float, zhi: float) -> np.ndarray:
-    """Clip triangles (k,3,3) to zlo <= z <= zhi and project: fan triangles (j,3,2).
-
-    Each clipped polygon is walked in order around the triangle: a vertex when it is
-    inside the slab, then the edge's crossings of the two planes sorted along the edge.
-    That gives at most 9 ordered slots per triangle, compacted and fanned.
-    """
-    if len(tris) == 0:
-        return np.zeros((0, 3, 2))
-    z = tris[:, :, 2]
-    keep = (z.max(axis=1) >= zlo) & (z.min(axis=1) <= zhi)
-    tris = tris[keep]
-    if len(tris) == 0:
-        return np.zeros((0, 3, 2))
-    k = len(tris)
-    slots = np.zeros((k, 9, 2))
-    valid = np.zeros((k, 9), dtype=bool)
-    for e in range(3):
-        p = tris[:, e]
-        q = tris[:, (e + 1) % 3]
-        zp, zq = p[:, 2], q[:, 2]
-        slots[:, 3 * e] = p[:, :2]
-        valid[:, 3 * e] = (zp >= zlo) & (zp <= zhi)
-        dz = zq - zp
-        safe = np.where(np.abs(dz) > 0.0, dz, 1.0)
-        ts = np.stack([(zlo - zp) / safe, (zhi - zp) / safe], axis=1)
-        ok = (np.abs(dz) > 0.0)[:, None] & (ts > 0.0) & (ts < 1.0)
-        ts_sorted = np.where(ok, ts, np.inf)
-        order = np.argsort(ts_sorted, axis=1)
-        ts_o = np.take_along_axis(ts_sorted, order, axis=1)
-        ok_o = np.take_along_axis(ok, order, axis=1)
-        for j in range(2):
-            t = np.where(ok_o[:, j], ts_o[:, j], 0.0)
-            slots[:, 3 * e + 1 + j] = p[:, :2] + (q[:, :2] - p[:, :2]) * t[:, None]
-            valid[:, 3 * e + 1 + j] = ok_o[:, j]
-    order = np.argsort(~valid, axis=1, kind="stable")
-    slots = np.take_along_axis(slots, order[:, :, None], axis=1)
-    count = valid.sum(axis=1)
-    out = []
-    for i in range(1, 8):
-        m = count >= i + 2
-        if not m.any():
-            break
-        out.append(np.stack([slots[m, 0], slots[m, i], slots[m, i + 1]], axis=1))
-    # a polygon reduced to a point or segment still blocks: keep it as a degenerate triangle
-    thin = (count >= 1) & (count <= 2)
-    if thin.any():
-        t = slots[thin]
-        last = np.where(count[thin] == 2, 1, 0)
-        out.append(np.stack([t[:, 0], t[np.arange(len(t)), last], t[np.arange(len(t)), last]], axis=1))
-    return np.concatenate(out) if out else np.zeros((0, 3, 2))
 
 
 def _support_edge_of(o: SceneObject, p: np.ndarray, max_drop: float):

@@ -177,3 +177,54 @@ def test_big_mesh_builds_and_answers_like_brute_force_on_a_sample():
     p = rng.uniform(0, 20, (20, 3))
     want, _ = brute_closest(p, v, f)
     assert_allclose(bvh.closest_points(p).distance, want, atol=TOL)
+
+
+def _clip_reference(tri, zlo, zhi):
+    """Sutherland-Hodgman against the two planes, one triangle at a time (plain Python)."""
+    poly = [np.asarray(p, dtype=float) for p in tri]
+    for inside, z0 in ((lambda p: p[2] >= zlo, zlo), (lambda p: p[2] <= zhi, zhi)):
+        out = []
+        for i, p in enumerate(poly):
+            q = poly[(i + 1) % len(poly)]
+            if inside(p):
+                out.append(p)
+            if inside(p) != inside(q):
+                out.append(p + (q - p) * (z0 - p[2]) / (q[2] - p[2]))
+        poly = out
+        if not poly:
+            break
+    return np.array([p[:2] for p in poly]).reshape(-1, 2)
+
+
+def _shoelace(poly):
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def test_clip_to_slab_matches_polygon_clipping():
+    """Every triangle's part in the slab, projected: same area and same corner points as
+    Sutherland-Hodgman clipping; parts touching the slab in a point or a segment stay."""
+    from place_addon.core.geometry import clip_to_slab_2d
+    rng = np.random.default_rng(7)
+    zlo, zhi = 0.05, 1.8
+    tris = rng.uniform([0, 0, -0.5], [3, 3, 2.5], (400, 3, 3))
+    tris[:40, :, 2] = rng.uniform(0.2, 1.5, (40, 3))           # wholly inside
+    tris[40:60, :, 2] = rng.uniform(1.9, 2.5, (20, 3))         # wholly above: dropped
+    tris[60:70, 1:, :2] = tris[60:70, :1, :2]                  # vertical: projects to a segment
+    tris[70:75, :, 2] = [zhi, 2.0, 2.4]                        # touches the slab in one vertex
+    tris[75:80, :, 2] = [-0.3, -0.2, zlo]
+    out = clip_to_slab_2d(tris, zlo, zhi)
+    # the fan triangles of a convex part do not overlap: their areas add up to the part's
+    want_area = sum(_shoelace(ref) for ref in (_clip_reference(t, zlo, zhi) for t in tris) if len(ref) >= 3)
+    e1, e2 = out[:, 1] - out[:, 0], out[:, 2] - out[:, 0]
+    assert_allclose(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum(), want_area, rtol=1e-12)
+    # the corner points: every reference corner appears in the output and vice versa
+    ref_pts = np.concatenate([_clip_reference(t, zlo, zhi) for t in tris])
+    key = lambda p: {tuple(np.round(q, 9)) for q in p}  # noqa: E731
+    assert key(ref_pts) == key(out.reshape(-1, 2))
+    # one triangle at a time: the touching and vertical ones are kept, the ones above are not
+    for i in (0, 45, 62, 72, 77):
+        one = clip_to_slab_2d(tris[i:i + 1], zlo, zhi)
+        ref = _clip_reference(tris[i], zlo, zhi)
+        assert key(one.reshape(-1, 2)) == key(ref)
+    assert len(clip_to_slab_2d(np.zeros((0, 3, 3)), zlo, zhi)) == 0

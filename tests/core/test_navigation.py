@@ -228,3 +228,165 @@ def test_exact_checks_agree_with_brute_force_in_a_cluttered_room():
             assert abs(got - ref) < 1e-9
         else:
             assert got > cap - 1e-9
+
+
+def uv_sphere(center, radius, n_lat=9, n_lon=14):
+    """Closed UV sphere as a triangle soup with shared vertices (v[f])."""
+    lat = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]
+    lon = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
+    la, lo = np.meshgrid(lat, lon, indexing="ij")
+    v = np.c_[np.sin(la.ravel()) * np.cos(lo.ravel()), np.sin(la.ravel()) * np.sin(lo.ravel()), np.cos(la.ravel())]
+    v = np.vstack([[0, 0, 1], v, [0, 0, -1]]) * radius + center
+    ring = lambda i, j: 1 + i * n_lon + j % n_lon  # noqa: E731
+    f = [(0, ring(0, j), ring(0, j + 1)) for j in range(n_lon)]
+    for i in range(n_lat - 2):
+        for j in range(n_lon):
+            f += [(ring(i, j), ring(i + 1, j), ring(i, j + 1)), (ring(i, j + 1), ring(i + 1, j), ring(i + 1, j + 1))]
+    f += [(len(v) - 1, ring(n_lat - 2, j + 1), ring(n_lat - 2, j)) for j in range(n_lon)]
+    return v[np.array(f)]
+
+
+def cluttered_footprint(seed):
+    """The walking footprint of a random cluttered 3 m x 3 m patch: closed spheres cut by
+    the step plane (shared edges to cull), tilted triangles from 1 mm to 4 m, partly in the
+    slab, some crossing both planes, vertical ones (segments), some above the slab."""
+    from place_addon.core.geometry import clip_to_slab_2d
+    rng = np.random.default_rng(seed)
+    parts = [uv_sphere(np.r_[rng.uniform(0.5, 2.5, 2), z], r)
+             for z, r in ((0.15, 0.3), (0.9, 0.2), (0.02, 0.12))]
+    size = np.exp(rng.uniform(np.log(1e-3), np.log(0.6), (100, 1, 1)))
+    tilted = rng.uniform([0, 0, -0.3], [3, 3, 2.2], (100, 1, 3)) + rng.normal(size=(100, 3, 3)) * size
+    # huge and steep: only a strip of each lies in the slab
+    huge = np.array([[[-1.0, 0.2, -2.0], [4.0, 0.6, -2.0], [1.5, 1.0, 4.0]],
+                     [[0.3, -1.0, 3.5], [0.9, 4.0, 3.5], [1.1, 1.5, -3.0]],
+                     [[-0.5, 3.5, 6.0], [3.5, 3.5, 6.0], [1.5, 1.0, -2.0]]])
+    vertical = rng.uniform([0, 0, 0], [3, 3, 1.0], (20, 1, 3)) + np.zeros((20, 3, 3))
+    vertical[:, 1, :2] += rng.normal(scale=0.4, size=(20, 2))
+    vertical[:, 2] = (vertical[:, 0] + vertical[:, 1]) / 2
+    vertical[:, 2, 2] += 0.5
+    parts += [tilted, huge, vertical]
+    return clip_to_slab_2d(np.concatenate(parts), STEP, HEIGHT)
+
+
+def _square_overlaps_triangle(cx, cy, half, tri):
+    """Brute force, a formulation apart from the separating axis test: a closed square and
+    a triangle meet iff a corner of one lies in the other or two of their edges cross."""
+    corners = np.stack([cx - half, cy - half, cx + half, cy - half, cx + half, cy + half, cx - half, cy + half],
+                       axis=-1).reshape(cx.shape + (4, 2))
+    a, b, c = (tri[..., i, :] for i in range(3))
+
+    def cross(o, p, q):
+        return (p[..., 0] - o[..., 0]) * (q[..., 1] - o[..., 1]) - (p[..., 1] - o[..., 1]) * (q[..., 0] - o[..., 0])
+
+    def in_tri(p):
+        d1, d2, d3 = cross(a[..., None, :], b[..., None, :], p), cross(b[..., None, :], c[..., None, :], p), \
+            cross(c[..., None, :], a[..., None, :], p)
+        return (((d1 >= 0) & (d2 >= 0) & (d3 >= 0)) | ((d1 <= 0) & (d2 <= 0) & (d3 <= 0))).any(axis=-1)
+
+    vx, vy = tri[..., 0], tri[..., 1]
+    in_sq = ((np.abs(vx - cx[..., None]) <= half) & (np.abs(vy - cy[..., None]) <= half)).any(axis=-1)
+    hit = in_tri(corners) | in_sq
+    for i in range(3):
+        p, q = tri[..., i, :], tri[..., (i + 1) % 3, :]
+        for k in range(4):
+            s0, s1 = corners[..., k, :], corners[..., (k + 1) % 4, :]
+            hit |= ((cross(p, q, s0) * cross(p, q, s1) <= 0) & (cross(s0, s1, p) * cross(s0, s1, q) <= 0))
+    return hit
+
+
+@pytest.fixture(scope="module")
+def cluttered():
+    fp = cluttered_footprint(11)
+    return fp, build_nav_grid(fp, [0.0, 0.0], [4.5, 3.5], body_radius=R, cell=0.05)
+
+
+def test_coverage_raster_marks_exactly_the_cells_brute_force_finds(cluttered):
+    """Every filled footprint piece is listed in exactly the cells whose closed squares
+    it meets (a brute-force overlap test of every piece against every cell)."""
+    fp, grid = cluttered
+    filled = grid.pieces[:grid.n_filled]
+    assert grid.n_filled > 300
+    ny, nx = grid.shape
+    iy, ix = np.divmod(np.arange(ny * nx), nx)
+    c = grid.centers(iy, ix)
+    want = set()
+    for i in range(0, len(filled), 40):
+        chunk = filled[i:i + 40]
+        hit = _square_overlaps_triangle(c[None, :, 0], c[None, :, 1], grid.cell / 2,
+                                        np.broadcast_to(chunk[:, None], (len(chunk), len(c), 3, 2)))
+        want |= {(int(cell), i + int(t)) for t, cell in zip(*np.nonzero(hit))}
+    cells = np.repeat(np.arange(ny * nx), np.diff(grid.cover_ptr))
+    got = set(zip(cells.tolist(), grid.cover_pieces.tolist()))
+    assert got == want
+    blocked = np.zeros(ny * nx, bool)
+    blocked[[cell for cell, _ in want]] = True
+    assert 0.05 < blocked.mean() < 0.7
+
+
+def test_clearance_field_and_point_queries_are_exact_in_clutter(cluttered):
+    """Every cell centre's clearance, and exact distances and nearest points of random
+    floor points, against brute force over all footprint triangles: 0 inside one with
+    area, else the distance to the nearest edge of any."""
+    from place_addon.core.navigation import _point_segment_distance_2d
+    fp, grid = cluttered
+    ny, nx = grid.shape
+    iy, ix = np.divmod(np.arange(ny * nx), nx)
+    c = grid.centers(iy, ix)
+
+    def brute(p):
+        """0 inside any footprint triangle, else the distance to the nearest of all their edges."""
+        a, b, c3 = (fp[None, :, i] for i in range(3))
+        area2 = (b - a)[..., 0] * (c3 - a)[..., 1] - (b - a)[..., 1] * (c3 - a)[..., 0]
+        out = []
+        for q in np.array_split(p, max(len(p) // 100, 1)):
+            q = q[:, None]
+            d = np.min([_point_segment_distance_2d(q, u, v) for u, v in ((a, b), (b, c3), (c3, a))], axis=0)
+
+            def cross(o, t):
+                return (t - o)[..., 0] * (q - o)[..., 1] - (t - o)[..., 1] * (q - o)[..., 0]
+
+            s1, s2, s3 = cross(a, b), cross(b, c3), cross(c3, a)
+            inside = ((s1 >= 0) & (s2 >= 0) & (s3 >= 0)) | ((s1 <= 0) & (s2 <= 0) & (s3 <= 0))
+            inside &= area2 != 0.0
+            out.append(np.where(inside, 0.0, d).min(axis=1))
+        return np.concatenate(out)
+
+    want = brute(c)
+    got = grid.clearance.reshape(-1)
+    near = want <= grid.clearance_cap
+    assert near.mean() > 0.3 and (want == 0).mean() > 0.05 and (~near).sum() > 50
+    assert_allclose(got[near], want[near], atol=1e-9)
+    assert np.all(np.isinf(got[~near]))
+    # the outline index stands in for the footprint for points outside it
+    assert len(grid.edges) < 0.5 * 3 * grid.n_filled
+    rng = np.random.default_rng(5)
+    p = np.concatenate([rng.uniform(0, 3, (600, 2)), fp[rng.integers(0, len(fp), 200), 0] + rng.normal(scale=1e-3, size=(200, 2))])
+    ref = brute(p)
+    for cap in (grid.clearance_cap, 0.9):
+        d, q = grid.closest(p, cap)
+        inside = ref <= cap
+        assert_allclose(d[inside], ref[inside], atol=1e-9)
+        assert np.all(np.isinf(d[~inside]))
+        assert_allclose(np.linalg.norm(q[inside] - p[inside], axis=1), d[inside], atol=1e-9)
+        assert_allclose(brute(q[inside]), 0.0, atol=1e-9)  # the nearest point is on the footprint
+    assert (ref == 0).sum() > 50
+
+
+def test_band_lists_hold_every_outline_edge_within_reach(cluttered):
+    """For every band cell, the listed edges are exactly the outline edges within
+    body_radius + band of its centre (brute force over all outline edges)."""
+    from place_addon.core.navigation import _band, _point_segment_distance_2d
+    fp, grid = cluttered
+    reach = R + _band(grid.cell)
+    nx = grid.shape[1]
+    cells = np.nonzero(np.diff(grid.band_ptr))[0]
+    assert len(cells) > 200
+    flat = grid.clearance.reshape(-1)
+    band = np.nonzero((flat >= R - _band(grid.cell)) & (flat < reach))[0]
+    assert np.array_equal(cells, band)
+    e = grid.edges
+    for f in cells:
+        c = grid.centers(*divmod(f, nx))
+        d = _point_segment_distance_2d(np.broadcast_to(c, (len(e), 2)), e[:, 0], e[:, 1])
+        listed = grid.band_edges[grid.band_ptr[f]:grid.band_ptr[f + 1]]
+        assert set(listed.tolist()) == set(np.nonzero(d <= reach)[0].tolist())

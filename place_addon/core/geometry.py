@@ -197,8 +197,8 @@ def clip_to_slab_2d(tris: np.ndarray, zlo: float, zhi: float) -> np.ndarray:
     ordered slots per triangle, compacted and fanned.
     """
     tris = np.asarray(tris, dtype=np.float64).reshape(-1, 3, 3)
-    z = tris[:, :, 2]
-    zmin, zmax = z.min(axis=1), z.max(axis=1)
+    z0, z1, z2 = tris[:, 0, 2], tris[:, 1, 2], tris[:, 2, 2]
+    zmin, zmax = np.minimum(np.minimum(z0, z1), z2), np.maximum(np.maximum(z0, z1), z2)
     whole = (zmin >= zlo) & (zmax <= zhi)
     cut = ~whole & (zmax >= zlo) & (zmin <= zhi)
     out = [tris[whole, :, :2]]

@@ -382,10 +382,10 @@ def _footprint_pieces(tris: np.ndarray, max_len: float) -> tuple[np.ndarray, int
     piece is (a, b, b)."""
     if len(tris) == 0:
         return np.zeros((0, 3, 2)), 0
-    e1 = tris[:, 1] - tris[:, 0]
-    e2 = tris[:, 2] - tris[:, 0]
-    area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    scale = np.maximum((e1**2).sum(1), (e2**2).sum(1))
+    e1x, e1y = tris[:, 1, 0] - tris[:, 0, 0], tris[:, 1, 1] - tris[:, 0, 1]
+    e2x, e2y = tris[:, 2, 0] - tris[:, 0, 0], tris[:, 2, 1] - tris[:, 0, 1]
+    area2 = np.abs(e1x * e2y - e1y * e2x)
+    scale = np.maximum(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y)
     filled = area2 > 1e-9 * np.maximum(scale, 1e-300)
     thin = tris[~filled]
     # a zero-area triangle is covered by its longest edge
@@ -425,12 +425,11 @@ def _outline_edges(pieces: np.ndarray, n_filled: int) -> np.ndarray:
     bits = np.ascontiguousarray(filled).view(np.uint64).reshape(-1, 3, 2)
     with np.errstate(over="ignore"):
         vhash = bits[:, :, 0] * np.uint64(0x9E3779B97F4A7C15) ^ bits[:, :, 1]
-    e1, e2 = filled[:, 1] - filled[:, 0], filled[:, 2] - filled[:, 0]
-    ccw = np.repeat((e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > 0.0, 3)
-    nxt = [1, 2, 0]
-    hu, hv = vhash.reshape(-1), vhash[:, nxt].reshape(-1)
-    ux, uy = filled[:, :, 0].reshape(-1), filled[:, :, 1].reshape(-1)
-    vx, vy = filled[:, nxt, 0].reshape(-1), filled[:, nxt, 1].reshape(-1)
+    x, y = filled[:, :, 0], filled[:, :, 1]
+    ccw = np.repeat((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0]) > 0.0, 3)
+    hu, hv = vhash.reshape(-1), np.roll(vhash, -1, axis=1).reshape(-1)
+    ux, uy = x.reshape(-1), y.reshape(-1)
+    vx, vy = np.roll(x, -1, axis=1).reshape(-1), np.roll(y, -1, axis=1).reshape(-1)
     # each edge from its lower-hash end a to its higher b; the piece lies left of its
     # edges when counter-clockwise
     fwd = hu < hv
@@ -447,9 +446,9 @@ def _outline_edges(pieces: np.ndarray, n_filled: int) -> np.ndarray:
     head = np.nonzero(start)[0][group]
     same = proper & (ax == ax[head]) & (ay == ay[head]) & (bx == bx[head]) & (by == by[head])
     n = len(start) and int(group[-1]) + 1
-    trusted = np.bincount(group, weights=~same, minlength=n) == 0
-    n_left = np.bincount(group, weights=left, minlength=n)
-    n_right = np.bincount(group, weights=~left, minlength=n)
+    trusted = np.bincount(group[~same], minlength=n) == 0
+    n_left = np.bincount(group[left], minlength=n)
+    n_right = np.bincount(group[~left], minlength=n)
     interior = trusted & (n_left > 0) & (n_right > 0)
     # a trusted group is kept once; an untrusted one keeps every member
     keep = (start & ~interior[group]) | ~trusted[group]

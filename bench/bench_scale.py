@@ -38,7 +38,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from place_addon.core import scene_builders as sb  # noqa: E402
-from place_addon.core.pipeline import planner_for, task_from_dict  # noqa: E402
+from place_addon.core.pipeline import PipelineOptions, planner_for, task_from_dict  # noqa: E402
 from place_addon.core.scene import scene_from_dict  # noqa: E402
 
 CLUTTER_SPOTS = [(0.25, 0.25, 0.0), (6.75, 0.25, 0.0), (6.75, 5.3, 0.0), (0.25, 5.3, 0.0),
@@ -96,22 +96,20 @@ def one_size(n, repeats, baseline=None):
     planner = planner_for()
     data, tris = cluttered_living_room(n)
     t_read, _ = _ms(lambda: scene_from_dict(data), repeats)
-    parts = {"footprint": [], "grid": [], "scene_bvh": [], "baseline_grid": []}
+    radius = planner.body_radius + PipelineOptions().nav_margins[0]   # the pipeline's first grid
+    parts = {"footprint": [], "grid": [], "grid_cpu": [], "scene_bvh": [], "baseline_grid": []}
     for _ in range(repeats):
         model = scene_from_dict(data)
         t = time.perf_counter()
         model.walk_obstacles_2d()
         parts["footprint"].append((time.perf_counter() - t) * 1e3)
-        t = time.perf_counter()
-        nav_grid_for_scene(model, planner.body_radius + 0.05)
+        t, c = time.perf_counter(), time.process_time()
+        nav_grid_for_scene(model, radius)
         parts["grid"].append((time.perf_counter() - t) * 1e3)
+        parts["grid_cpu"].append((time.process_time() - c) * 1e3)
         t = time.perf_counter()
         model.sight_bvh, model.all_bvh
         parts["scene_bvh"].append((time.perf_counter() - t) * 1e3)
-        if baseline is not None:
-            t = time.perf_counter()
-            baseline.nav_grid_for_scene(model, planner.body_radius + 0.05)
-            parts["baseline_grid"].append((time.perf_counter() - t) * 1e3)
     colds, warms, place, nav, stages = [], [], [], [], []
     for _ in range(repeats):
         model = scene_from_dict(data)
@@ -132,6 +130,12 @@ def one_size(n, repeats, baseline=None):
            "nav": statistics.median(nav),
            "cold_stages": {k: statistics.median(s[k] for s in stages) for k in stages[0]},
            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    for _ in range(repeats if baseline is not None else 0):   # after the peak RSS is read
+        model = scene_from_dict(data)
+        model.walk_obstacles_2d()
+        t = time.perf_counter()
+        baseline.nav_grid_for_scene(model, radius)
+        parts["baseline_grid"].append((time.perf_counter() - t) * 1e3)
     row.update({k: statistics.median(v) for k, v in parts.items() if v})
     print(json.dumps(row))
 
@@ -150,10 +154,11 @@ def load_baseline(rev):
 
 def core_sizes(sizes, repeats, baseline=None, baseline_max=0):
     print("== scene size, core (ms; median of", repeats, "; each size in its own process)")
-    print("   footprint: slab clip of the blocking triangles; grid: navigation grid on it;"
-          " scene BVH: sight + all triangles;")
+    print("   footprint: slab clip of the blocking triangles; grid: navigation grid on it"
+          " (wall, and process CPU);")
+    print("   scene BVH: sight + all triangles; placement: warm")
     print("   pipeline cold: fresh scene model (builds all of them); warm: same model again")
-    head = (f"{'triangles':>10} {'read':>7} {'footprint':>10} {'grid':>7} {'scene BVH':>10} "
+    head = (f"{'triangles':>10} {'read':>7} {'footprint':>10} {'grid':>7} {'(CPU)':>6} {'scene BVH':>10} "
             f"{'placement':>10} {'cold':>7} {'warm':>6} {'peak RSS MB':>12}")
     if baseline:
         head += f"  {'grid at ' + baseline:>16} {'old/new':>8}"
@@ -170,6 +175,7 @@ def core_sizes(sizes, repeats, baseline=None, baseline_max=0):
         r = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append(r)
         line = (f"{r['triangles']:>10} {r['read']:>7.1f} {r['footprint']:>10.1f} {r['grid']:>7.1f} "
+                f"{r['grid_cpu']:>6.1f} "
                 f"{r['scene_bvh']:>10.1f} {r['placement']:>10.1f} {r['cold']:>7.0f} {r['warm']:>6.0f} "
                 f"{r['peak_rss_mb']:>12.0f}")
         if "baseline_grid" in r:
@@ -178,7 +184,7 @@ def core_sizes(sizes, repeats, baseline=None, baseline_max=0):
         top = sorted(((v, k) for k, v in r["cold_stages"].items() if k != "total"), reverse=True)[:4]
         print("           cold, where the time goes: " + ", ".join(f"{k} {v:.0f}" for v, k in top))
     if rows:
-        _ratios(rows, ("read", "footprint", "grid", "scene_bvh", "placement", "cold", "warm"))
+        _ratios(rows, ("read", "footprint", "grid", "grid_cpu", "scene_bvh", "placement", "cold", "warm"))
     return rows
 
 

@@ -5,8 +5,7 @@ Contract
 The character is a vertical cylinder of radius ``body_radius`` (default 0.25 m) that
 must keep at least that distance from the floor footprint of the walking obstacles
 (``SceneModel.walk_obstacles_2d``: the blocking geometry between step height and body
-height, projected to the floor). Distances to the footprint are exact (point/segment
-to triangle, ``geometry.TriangleBVH`` on the z = 0 plane).
+height, projected to the floor). Distances to the footprint are exact.
 
 ``build_nav_grid(obstacles_2d, lo, hi, body_radius, cell) -> NavGrid`` (one-time, per
 scene and radius), or ``nav_grid_for_scene(scene, ...)``.
@@ -18,6 +17,16 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     Free cells are grouped into 2x2 blocks joined 8-connected into a graph for
     Dijkstra. The footprint's outline edges near the "band" (cells whose centre
     clearance is within about a cell of ``body_radius``) are listed per cell.
+
+    How the one-time build stays linear in the footprint (cost per triangle, then
+    per cell): the outline is the pieces' edges minus those shared by two pieces on
+    opposite sides (a closed mesh keeps little more than its silhouette); a coverage
+    raster lists the filled pieces meeting each cell (inside tests); the outline
+    edges are bucketed by cell and an exact Euclidean distance transform of the
+    buckets bounds every centre's distance, so each centre measures only the edges
+    in a thin ring of buckets (``_OutlineIndex``). ``NavGrid.closest`` answers exact
+    point queries from the same structures; the footprint BVH (``obstacles``) is
+    built only when a query leaves the grid or its reach.
 
 ``reach_from(grid, start_xy) -> ReachField`` (one query per start).
     One Dijkstra from the start over 2x2 blocks of free cells (a quarter of the
@@ -125,8 +134,9 @@ class NavGrid:
     def obstacles(self) -> TriangleBVH:
         """The footprint pieces on z = 0 as a BVH, built on first use: the fallback for
         queries off the grid or farther than the outline index reaches."""
-        verts = np.c_[self.pieces.reshape(-1, 2), np.zeros(3 * len(self.pieces))]
-        return TriangleBVH(verts, np.arange(3 * len(self.pieces)).reshape(-1, 3))
+        pieces = _split_segments(self.pieces, self.n_filled, max_len=0.5)
+        verts = np.c_[pieces.reshape(-1, 2), np.zeros(3 * len(pieces))]
+        return TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
 
     @property
     def _outline_decides(self) -> bool:
@@ -374,9 +384,9 @@ class NavGrid:
         return ok
 
 
-def _footprint_pieces(tris: np.ndarray, max_len: float) -> tuple[np.ndarray, int]:
-    """Footprint as BVH-friendly pieces: filled triangles kept, zero-area ones turned
-    into their unique segments, split to at most ``max_len`` so leaf boxes stay small.
+def _footprint_pieces(tris: np.ndarray) -> tuple[np.ndarray, int]:
+    """Footprint as pieces: filled triangles kept, zero-area ones turned into the
+    distinct segments covering them (each one's longest edge).
 
     Returns (pieces (k, 3, 2), n_filled): the filled triangles come first; a segment
     piece is (a, b, b)."""
@@ -388,73 +398,80 @@ def _footprint_pieces(tris: np.ndarray, max_len: float) -> tuple[np.ndarray, int
     scale = np.maximum(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y)
     filled = area2 > 1e-9 * np.maximum(scale, 1e-300)
     thin = tris[~filled]
-    # a zero-area triangle is covered by its longest edge
     edges = np.stack([thin[:, [0, 1]], thin[:, [1, 2]], thin[:, [2, 0]]], axis=1)  # (t, 3, 2, 2)
     lens = np.linalg.norm(edges[:, :, 1] - edges[:, :, 0], axis=2)
     seg = edges[np.arange(len(thin)), np.argmax(lens, axis=1)] if len(thin) else np.zeros((0, 2, 2))
     flip = (seg[:, 0, 0] > seg[:, 1, 0]) | ((seg[:, 0, 0] == seg[:, 1, 0]) & (seg[:, 0, 1] > seg[:, 1, 1]))
     seg[flip] = seg[flip][:, ::-1]
     if len(seg):
-        seg = np.unique(np.round(seg.reshape(-1, 4), 9), axis=0).reshape(-1, 2, 2)
-    ln = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
-    parts = np.maximum(np.ceil(ln / max_len).astype(np.int64), 1)
-    sid = np.repeat(np.arange(len(seg)), parts)
-    j = np.arange(sid.size) - np.repeat(np.cumsum(parts) - parts, parts)
-    a = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * (j / parts[sid])[:, None]
-    b = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * ((j + 1) / parts[sid])[:, None]
-    pieces = np.stack([a, b, b], axis=1)
-    return np.concatenate([tris[filled], pieces]), int(filled.sum())
+        seg = np.unique(seg.reshape(-1, 4), axis=0).reshape(-1, 2, 2)
+    return np.concatenate([tris[filled], seg[:, [0, 1, 1]]]), int(filled.sum())
+
+
+def _split_segments(pieces: np.ndarray, n_filled: int, max_len: float) -> np.ndarray:
+    """The pieces with segment pieces cut to at most ``max_len`` (small BVH leaf boxes)."""
+    seg = pieces[n_filled:, :2]
+    d = seg[:, 1] - seg[:, 0]
+    n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / max_len).astype(np.int64), 1)
+    sid, j = _expand(n)
+    a = seg[sid, 0] + d[sid] * (j / n[sid])[:, None]
+    b = seg[sid, 0] + d[sid] * ((j + 1) / n[sid])[:, None]
+    return np.concatenate([pieces[:n_filled], np.stack([a, b, b], axis=1)])
 
 
 def _outline_edges(pieces: np.ndarray, n_filled: int) -> np.ndarray:
-    """(E, 2, 2) outline of the footprint: the edges of the filled pieces except those
-    shared by two filled pieces lying on opposite sides of them, plus the segment pieces.
+    """(E, 2, 2) outline of the footprint: the edges of the filled pieces and the segment
+    pieces, each distinct one once, except the edges shared by two filled pieces lying on
+    opposite sides of them (and segments equal to such an edge).
 
     Such a shared edge is covered around each of its points, and so is a vertex all of
     whose edges are shared so: no point of it lies on the footprint's boundary, where
     the nearest footprint point of any point outside the footprint is. Distances to the
     outline are therefore exact distances to the footprint for points outside it.
-    Edges are grouped by a hash of their end points' bits and a group is culled only
-    after checking that its members have identical end points; a shared edge whose two
-    copies differ by round-off (clipping computes crossings from both sides) is kept.
+    Edges are grouped by a hash of their end points' bits and a group is merged or
+    culled only after checking that its members have identical end points; a shared
+    edge whose two copies differ by round-off (clipping computes crossings from both
+    sides) is merely kept twice.
     """
-    segs = pieces[n_filled:, :2]
-    if n_filled == 0:
-        return segs.copy()
     filled = pieces[:n_filled]
-    bits = np.ascontiguousarray(filled).view(np.uint64).reshape(-1, 3, 2)
-    with np.errstate(over="ignore"):
-        vhash = bits[:, :, 0] * np.uint64(0x9E3779B97F4A7C15) ^ bits[:, :, 1]
-    x, y = filled[:, :, 0], filled[:, :, 1]
-    ccw = np.repeat((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (y[:, 1] - y[:, 0]) * (x[:, 2] - x[:, 0]) > 0.0, 3)
-    hu, hv = vhash.reshape(-1), np.roll(vhash, -1, axis=1).reshape(-1)
-    ux, uy = x.reshape(-1), y.reshape(-1)
-    vx, vy = np.roll(x, -1, axis=1).reshape(-1), np.roll(y, -1, axis=1).reshape(-1)
-    # each edge from its lower-hash end a to its higher b; the piece lies left of its
-    # edges when counter-clockwise
+    x = np.concatenate([filled[:, :, 0].reshape(-1), pieces[n_filled:, 0, 0]])
+    y = np.concatenate([filled[:, :, 1].reshape(-1), pieces[n_filled:, 0, 1]])
+    x2 = np.concatenate([np.roll(filled[:, :, 0], -1, axis=1).reshape(-1), pieces[n_filled:, 1, 0]])
+    y2 = np.concatenate([np.roll(filled[:, :, 1], -1, axis=1).reshape(-1), pieces[n_filled:, 1, 1]])
+    if len(x) == 0:
+        return np.zeros((0, 2, 2))
+    fx, fy = filled[:, :, 0], filled[:, :, 1]
+    ccw = (fx[:, 1] - fx[:, 0]) * (fy[:, 2] - fy[:, 0]) - (fy[:, 1] - fy[:, 0]) * (fx[:, 2] - fx[:, 0]) > 0.0
+    sided = np.r_[np.ones(3 * n_filled, bool), np.zeros(len(pieces) - n_filled, bool)]
+    ccw = np.r_[np.repeat(ccw, 3), np.zeros(len(pieces) - n_filled, bool)]
+
+    def vertex_hash(px, py):
+        with np.errstate(over="ignore"):
+            return px.view(np.uint64) * np.uint64(0x9E3779B97F4A7C15) ^ py.view(np.uint64)
+
+    hu, hv = vertex_hash(x, y), vertex_hash(x2, y2)
+    # each edge from its lower-hash end a to its higher b; a filled piece lies left of
+    # its edges when counter-clockwise
     fwd = hu < hv
     with np.errstate(over="ignore"):
         key = np.minimum(hu, hv) * np.uint64(0xC2B2AE3D27D4EB4F) + np.maximum(hu, hv)
     order = np.argsort(key)
-    key, fwd, proper = key[order], fwd[order], (hu != hv)[order]
-    ux, uy, vx, vy = ux[order], uy[order], vx[order], vy[order]
-    ax, ay = np.where(fwd, ux, vx), np.where(fwd, uy, vy)
-    bx, by = np.where(fwd, vx, ux), np.where(fwd, vy, uy)
-    left = ccw[order] == fwd
+    key, fwd, proper, sided = key[order], fwd[order], (hu != hv)[order], sided[order]
+    x, y, x2, y2 = x[order], y[order], x2[order], y2[order]
+    ax, ay = np.where(fwd, x, x2), np.where(fwd, y, y2)
+    bx, by = np.where(fwd, x2, x), np.where(fwd, y2, y)
+    left = sided & (ccw[order] == fwd)
+    right = sided & ~left
     start = np.r_[True, key[1:] != key[:-1]]
     group = np.cumsum(start) - 1
     head = np.nonzero(start)[0][group]
     same = proper & (ax == ax[head]) & (ay == ay[head]) & (bx == bx[head]) & (by == by[head])
-    n = len(start) and int(group[-1]) + 1
+    n = int(group[-1]) + 1
     trusted = np.bincount(group[~same], minlength=n) == 0
-    n_left = np.bincount(group[left], minlength=n)
-    n_right = np.bincount(group[~left], minlength=n)
-    interior = trusted & (n_left > 0) & (n_right > 0)
+    interior = trusted & (np.bincount(group[left], minlength=n) > 0) & (np.bincount(group[right], minlength=n) > 0)
     # a trusted group is kept once; an untrusted one keeps every member
     keep = (start & ~interior[group]) | ~trusted[group]
-    a = np.stack([ax[keep], ay[keep]], axis=1)
-    b = np.stack([bx[keep], by[keep]], axis=1)
-    return np.concatenate([np.stack([a, b], axis=1), segs])
+    return np.stack([np.stack([ax[keep], ay[keep]], axis=1), np.stack([bx[keep], by[keep]], axis=1)], axis=1)
 
 
 def _band(cell: float) -> float:
@@ -754,7 +771,7 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     hi = np.asarray(hi, dtype=np.float64)
     nx = max(int(np.ceil((hi[0] - lo[0]) / cell)) + 1, 1)
     ny = max(int(np.ceil((hi[1] - lo[1]) / cell)) + 1, 1)
-    pieces, n_filled = _footprint_pieces(tris, max_len=0.5)
+    pieces, n_filled = _footprint_pieces(tris)
     need = body_radius + cell**2 / (4.0 * body_radius)
     cap = need + 2.0 * cell
     # Segment checks measure exactly only in the band of cells whose centre clearance

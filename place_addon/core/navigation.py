@@ -745,20 +745,27 @@ def _distance_field(pieces, n_filled, lo, shape, h, cap, body_radius, band):
     band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
     reach = body_radius + band
     index = _OutlineIndex(edges, lo, shape, h, max(cap, reach, 1.0)) if len(edges) else None
+    band_edges = np.zeros(0, np.int64)
     if index is not None:
-        open_ = ~inside & (np.sqrt(index.dist2.reshape(-1)) * h - index.eps <= cap)
-        cells = flat[open_]
-        row, _, d = index.distances(centres[cells], cells, cap)
+        low = np.sqrt(index.dist2.reshape(-1)) * h - index.eps  # lower bound on the clearance
+        cells = flat[(~inside | (body_radius - band <= 0.0)) & (low <= cap)]
+        row, _, d = index._measure(centres[cells, 0], centres[cells, 1], index.nearest.reshape(-1)[cells])
+        upper = _row_min(row, d, len(cells))
+        # one ring pass: to the upper bound for the field, and out to `reach` for centres
+        # that may fall in the band, whose lists need every edge that close
+        maybe_band = (upper >= body_radius - band) & (low[cells] < reach)
+        within = np.minimum(upper, cap)
+        within[maybe_band] = np.maximum(within[maybe_band], reach)
+        row, edge, d = index.near_edges(cells, centres[cells], within)
         field[cells] = _row_min(row, d, len(cells))
         field[field > cap] = np.inf
-    field[inside] = 0.0
-    band_edges = np.zeros(0, np.int64)
-    in_band = flat[(field >= body_radius - band) & (field < reach)]
-    if in_band.size and index is not None:
-        row, edge, d = index.near_edges(in_band, centres[in_band], np.full(len(in_band), reach))
-        key = np.unique((in_band[row] * len(edges) + edge)[d <= reach])
+        field[inside] = 0.0
+        value = field[cells]
+        listed = ((value >= body_radius - band) & (value < reach))[row] & (d <= reach)
+        key = np.unique(cells[row[listed]] * len(edges) + edge[listed])
         cell, band_edges = np.divmod(key, len(edges))
         np.cumsum(np.bincount(cell, minlength=ny * nx), out=band_ptr[1:])
+    field[inside] = 0.0
     return field.reshape(shape), (cover_ptr, cover_pieces), edges, index, band_ptr, band_edges
 
 

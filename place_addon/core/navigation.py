@@ -138,6 +138,14 @@ class NavGrid:
         verts = np.c_[pieces.reshape(-1, 2), np.zeros(3 * len(pieces))]
         return TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
 
+    @cached_property
+    def _box(self) -> np.ndarray:
+        """(2, 2) lower and upper corner of the footprint's bounding box (empty: inverted)."""
+        if len(self.pieces) == 0:
+            return np.array([[np.inf, np.inf], [-np.inf, -np.inf]])
+        pts = self.pieces.reshape(-1, 2)
+        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
     @property
     def _outline_decides(self) -> bool:
         """True when no piece in a band cell can touch the footprint: its centre clearance
@@ -177,7 +185,9 @@ class NavGrid:
         near = np.full((len(p), 2), np.nan)
         cells = self.cell_of(p)
         on = self.inside(cells) & (self.outline is None or cap <= self.outline.reach)
-        off = np.nonzero(~on)[0]
+        # off the grid, a point farther than cap from the footprint's box needs no BVH
+        gap = np.maximum(np.maximum(self._box[0] - p, p - self._box[1]), 0.0)
+        off = np.nonzero(~on & (np.hypot(gap[:, 0], gap[:, 1]) <= cap))[0]
         if off.size:
             c = self.obstacles.closest_points(_xyz(p[off]), max_distance=cap)
             dist[off], near[off] = c.distance, c.point[:, :2]
@@ -600,7 +610,7 @@ class _OutlineIndex:
         self.off_r2 = r2[order]
         self.off_flat = (oy.ravel() * self.wide + ox.ravel())[order]
 
-    def _measure(self, px, py, buckets):
+    def measure(self, px, py, buckets):
         """Exact distances from points (px, py) to the edges listed in their cells
         ``buckets``: (point index, edge, distance), point-major."""
         first = self.ptr[buckets]
@@ -623,14 +633,14 @@ class _OutlineIndex:
         at += ((iy + self.pad) * self.wide + ix + self.pad)[row]
         hit = np.nonzero(self.listed[at])[0]
         row, at = row[hit], at[hit]
-        sub, edge, d = self._measure(points[row, 0], points[row, 1], at)
+        sub, edge, d = self.measure(points[row, 0], points[row, 1], at)
         return row[sub], edge, d
 
     def distances(self, points, cells, cap):
         """(row, edge, distance) of candidate edges holding each point's exact nearest
         outline distance when that is <= cap (the edges of the nearest listing cell
         bound it and close the ring)."""
-        row, _, d = self._measure(points[:, 0], points[:, 1], self.nearest.reshape(-1)[cells])
+        row, _, d = self.measure(points[:, 0], points[:, 1], self.nearest.reshape(-1)[cells])
         return self.near_edges(cells, points, np.minimum(_row_min(row, d, len(points)), cap))
 
     def closest(self, points, cells, cap):
@@ -749,7 +759,7 @@ def _distance_field(pieces, n_filled, lo, shape, h, cap, body_radius, band):
     if index is not None:
         low = np.sqrt(index.dist2.reshape(-1)) * h - index.eps  # lower bound on the clearance
         cells = flat[(~inside | (body_radius - band <= 0.0)) & (low <= cap)]
-        row, _, d = index._measure(centres[cells, 0], centres[cells, 1], index.nearest.reshape(-1)[cells])
+        row, _, d = index.measure(centres[cells, 0], centres[cells, 1], index.nearest.reshape(-1)[cells])
         upper = _row_min(row, d, len(cells))
         # one ring pass: to the upper bound for the field, and out to `reach` for centres
         # that may fall in the band, whose lists need every edge that close

@@ -360,7 +360,9 @@ def test_clearance_field_and_point_queries_are_exact_in_clutter(cluttered):
     # the outline index stands in for the footprint for points outside it
     assert len(grid.edges) < 0.5 * 3 * grid.n_filled
     rng = np.random.default_rng(5)
-    p = np.concatenate([rng.uniform(0, 3, (600, 2)), fp[rng.integers(0, len(fp), 200), 0] + rng.normal(scale=1e-3, size=(200, 2))])
+    # on the grid, next to footprint vertices, and off the grid (near and far)
+    p = np.concatenate([rng.uniform(0, 3, (600, 2)), fp[rng.integers(0, len(fp), 200), 0]
+                        + rng.normal(scale=1e-3, size=(200, 2)), rng.uniform(-1.5, 6.0, (200, 2))])
     ref = brute(p)
     for cap in (grid.clearance_cap, 0.9):
         d, q = grid.closest(p, cap)
@@ -370,6 +372,8 @@ def test_clearance_field_and_point_queries_are_exact_in_clutter(cluttered):
         assert_allclose(np.linalg.norm(q[inside] - p[inside], axis=1), d[inside], atol=1e-9)
         assert_allclose(brute(q[inside]), 0.0, atol=1e-9)  # the nearest point is on the footprint
     assert (ref == 0).sum() > 50
+    off = ~grid.inside(grid.cell_of(p))
+    assert (off & (ref <= 0.9)).sum() > 5 and (off & (ref > 0.9)).sum() > 20
 
 
 def test_band_lists_hold_every_outline_edge_within_reach(cluttered):

@@ -47,6 +47,7 @@ this, because vertical walls project to zero-area triangles on the floor.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -374,7 +375,7 @@ class TriangleBVH:
         q = np.floor((cen - lo) / span * 1023.0).astype(np.int64)
         # size classes first, Morton order within: large triangles (walls, floors)
         # get leaves of their own instead of inflating the boxes of small ones
-        ext = np.sqrt(((thi - tlo) ** 2).sum(axis=1))
+        ext = np.linalg.norm(thi - tlo, axis=1)
         ref = max(float(np.median(ext)), 1e-12)
         size_class = np.clip(np.floor(np.log2(np.maximum(ext / ref, 1.0)) / 2.0), 0, 3).astype(np.int64)
         order = np.argsort((size_class << 30) | _morton3(q).astype(np.int64), kind="stable")
@@ -401,8 +402,12 @@ class TriangleBVH:
         self._hi = [np.ascontiguousarray(x.T) for x in his[::-1]]
         self.depth = depth
         self.bounds = (self._lo[0][:, 0].copy(), self._hi[0][:, 0].copy())
-        # nearest centroids give a tight starting bound for closest-point queries
-        self._centroids = cKDTree((self.a + self.b + self.c) / 3.0)
+
+    @cached_property
+    def _centroids(self) -> cKDTree:
+        """Nearest centroids give a tight starting bound for closest-point queries; built
+        on the first such query (ray casts and segment checks never need it)."""
+        return cKDTree((self.a + self.b + self.c) / 3.0)
 
     # -- traversal -------------------------------------------------------------
     def _candidates(self, k, box_test, prune=None):

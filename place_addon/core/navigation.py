@@ -5,8 +5,7 @@ Contract
 The character is a vertical cylinder of radius ``body_radius`` (default 0.25 m) that
 must keep at least that distance from the floor footprint of the walking obstacles
 (``SceneModel.walk_obstacles_2d``: the blocking geometry between step height and body
-height, projected to the floor). Distances to the footprint are exact (point/segment
-to triangle, ``geometry.TriangleBVH`` on the z = 0 plane).
+height, projected to the floor). Distances to the footprint are exact.
 
 ``build_nav_grid(obstacles_2d, lo, hi, body_radius, cell) -> NavGrid`` (one-time, per
 scene and radius), or ``nav_grid_for_scene(scene, ...)``.
@@ -18,6 +17,16 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     Free cells are grouped into 2x2 blocks joined 8-connected into a graph for
     Dijkstra. The footprint's outline edges near the "band" (cells whose centre
     clearance is within about a cell of ``body_radius``) are listed per cell.
+
+    How the one-time build stays linear in the footprint (cost per triangle, then
+    per cell): the outline is the pieces' edges minus those shared by two pieces on
+    opposite sides (a closed mesh keeps little more than its silhouette); a coverage
+    raster lists the filled pieces meeting each cell (inside tests); the outline
+    edges are bucketed by cell and an exact Euclidean distance transform of the
+    buckets bounds every centre's distance, so each centre measures only the edges
+    in a thin ring of buckets (``_OutlineIndex``). ``NavGrid.closest`` answers exact
+    point queries from the same structures; the footprint BVH (``obstacles``) is
+    built only when a query leaves the grid or its reach.
 
 ``reach_from(grid, start_xy) -> ReachField`` (one query per start).
     One Dijkstra from the start over 2x2 blocks of free cells (a quarter of the
@@ -47,6 +56,7 @@ Points are floor (x, y) in metres, world frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -103,7 +113,11 @@ class NavGrid:
     clearance_cap: float
     free: np.ndarray  # (ny, nx) bool
     labels: np.ndarray  # (ny, nx) int connected component of free cells, 0 where blocked
-    obstacles: TriangleBVH  # footprint triangles on z = 0
+    pieces: np.ndarray  # (k, 3, 2) footprint: n_filled filled triangles, then segments (a, b, b)
+    n_filled: int
+    cover_ptr: np.ndarray  # (ny * nx + 1,) CSR rows over flat cells into cover_pieces
+    cover_pieces: np.ndarray  # the filled pieces overlapping each cell's (closed) square
+    outline: "_OutlineIndex | None"  # outline edges bucketed by cell; None without footprint
     node_of: np.ndarray  # (ny, nx) int graph node, -1 where blocked
     node_cells: np.ndarray  # (N, 2) int (iy, ix) of each node
     coarse_of_node: np.ndarray  # (N,) 2x2-block node of each fine node
@@ -115,6 +129,28 @@ class NavGrid:
     edges: np.ndarray  # (E, 2, 2) footprint outline segments
     band_ptr: np.ndarray  # (ny * nx + 1,) CSR rows over flat cells into band_edges
     band_edges: np.ndarray  # edges within body_radius + 0.96 cell of a band cell's centre
+
+    @cached_property
+    def obstacles(self) -> TriangleBVH:
+        """The footprint pieces on z = 0 as a BVH, built on first use: the fallback for
+        queries off the grid or farther than the outline index reaches."""
+        pieces = _split_segments(self.pieces, self.n_filled, max_len=0.5)
+        verts = np.c_[pieces.reshape(-1, 2), np.zeros(3 * len(pieces))]
+        return TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
+
+    @cached_property
+    def _box(self) -> np.ndarray:
+        """(2, 2) lower and upper corner of the footprint's bounding box (empty: inverted)."""
+        if len(self.pieces) == 0:
+            return np.array([[np.inf, np.inf], [-np.inf, -np.inf]])
+        pts = self.pieces.reshape(-1, 2)
+        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+    @property
+    def _outline_decides(self) -> bool:
+        """True when no piece in a band cell can touch the footprint: its centre clearance
+        is at least body_radius - band and the piece is within band of the centre."""
+        return self.body_radius > 2.0 * _band(self.cell)
 
     @property
     def free_margin(self) -> float:
@@ -134,13 +170,46 @@ class NavGrid:
 
     def point_clearance(self, points, cap: float | None = None) -> np.ndarray:
         """Exact distance from floor points to the footprint (inf beyond ``cap``)."""
-        cap = self.clearance_cap if cap is None else cap
-        return self.obstacles.closest_points(_xyz(points), max_distance=cap).distance
+        return self.closest(points, cap)[0]
 
-    def segments_clearance(self, p0, p1, cap: float | None = None) -> np.ndarray:
-        """Exact smallest distance from floor segments to the footprint (inf beyond cap)."""
-        cap = self.clearance_cap if cap is None else cap
-        return self.obstacles.segments_distance(_xyz(p0), _xyz(p1), cap)
+    def closest(self, points, cap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Exact distance from floor points to the footprint and the nearest footprint
+        point ((k,), (k, 2); inf and nan beyond ``cap``).
+
+        On the grid: 0 inside a filled piece listed for the point's cell, else the nearest
+        outline edge from the outline index. Off the grid, or beyond the index's reach,
+        the footprint BVH answers."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        cap = self.clearance_cap if cap is None else float(cap)
+        dist = np.full(len(p), np.inf)
+        near = np.full((len(p), 2), np.nan)
+        cells = self.cell_of(p)
+        on = self.inside(cells) & (self.outline is None or cap <= self.outline.reach)
+        # off the grid, a point farther than cap from the footprint's box needs no BVH
+        gap = np.maximum(np.maximum(self._box[0] - p, p - self._box[1]), 0.0)
+        off = np.nonzero(~on & (np.hypot(gap[:, 0], gap[:, 1]) <= cap))[0]
+        if off.size:
+            c = self.obstacles.closest_points(_xyz(p[off]), max_distance=cap)
+            dist[off], near[off] = c.distance, c.point[:, :2]
+        on = np.nonzero(on)[0]
+        flat = cells[on, 0] * self.shape[1] + cells[on, 1]
+        inside = self._inside_footprint(p[on], flat)
+        dist[on[inside]] = 0.0
+        near[on[inside]] = p[on[inside]]
+        rest = ~inside
+        if rest.any() and self.outline is not None:
+            dist[on[rest]], near[on[rest]] = self.outline.closest(p[on[rest]], flat[rest], cap)
+        return dist, near
+
+    def _inside_footprint(self, points, flat) -> np.ndarray:
+        """Points inside (or on) a filled footprint piece, from the pieces listed for
+        their cells (flat indices)."""
+        cnt = self.cover_ptr[flat + 1] - self.cover_ptr[flat]
+        row, j = _expand(cnt)
+        t = self.cover_pieces[self.cover_ptr[flat][row] + j]
+        out = np.zeros(len(points), dtype=bool)
+        out[row[_in_triangles(points[row, 0], points[row, 1], self.pieces[t])]] = True
+        return out
 
     def _bounds(self, points):
         """Lower and upper bounds on the exact clearance of points, from the grid.
@@ -179,7 +248,7 @@ class NavGrid:
         if unsure.size:
             q = p[unsure]
             cells = self.cell_of(q)
-            inside = self.inside(cells) & (r > np.sqrt(2.0) * self.cell)
+            inside = self.inside(cells) & self._outline_decides
             flat = cells[:, 0] * self.shape[1] + cells[:, 1]
             res = np.zeros(unsure.size, dtype=bool)
             if inside.any():
@@ -243,9 +312,9 @@ class NavGrid:
     def polyline_clearance(self, points) -> float:
         """Exact smallest clearance along a polyline, up to body_radius + 2 cells
         (inf beyond). Exact distances are taken only where the grid bounds say the
-        minimum can be, against the outline edges near those pieces (a piece can lie
-        inside a filled footprint triangle only where its cell bound is below
-        sqrt(2) cell; the footprint BVH measures then)."""
+        minimum can be, against the outline edges near those pieces (a piece touches
+        the footprint only where its lower bound is <= 0; the footprint BVH measures
+        then)."""
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
         cap = self.body_radius + 2.0 * self.cell
         if len(pts) == 1:
@@ -255,7 +324,7 @@ class NavGrid:
         if cand.size == 0:
             return np.inf
         a, b = pc["a"][cand], pc["b"][cand]
-        if pc["ub"].min() <= np.sqrt(2.0) * self.cell or not np.all(pc["flat"][cand] >= 0) or len(self.edges) == 0:
+        if pc["lb"][cand].min() <= 0.0 or not np.all(pc["flat"][cand] >= 0) or len(self.edges) == 0:
             return float(np.min(self.obstacles.segments_distance(_xyz(a), _xyz(b), cap)))
         # the answer is at most the smallest upper bound: only edges that close matter
         reach = min(float(pc["ub"].min()), cap)
@@ -279,9 +348,10 @@ class NavGrid:
         The cell bounds of the segment's pieces decide most of it; pieces they leave
         open lie in cells whose centre clearance is within 0.96 cell of the radius
         (the band) and are measured exactly against the outline edges listed for
-        that cell. A piece inside a filled footprint triangle has clearance 0 and
-        is decided by the bounds when body_radius > sqrt(2) cell, so edges suffice;
-        otherwise, and for segments leaving the grid, the footprint BVH measures.
+        that cell. Outline distances are footprint distances for pieces outside the
+        footprint, and no piece in a band cell touches the footprint when
+        body_radius > 2 band (``_outline_decides``); otherwise, and for segments
+        leaving the grid, the footprint BVH measures.
         """
         p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
         p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
@@ -311,7 +381,7 @@ class NavGrid:
         blocked[seg[ub < r]] = True
         outside = np.zeros(k, dtype=bool)
         outside[seg[flat < 0]] = True
-        if r <= np.sqrt(2.0) * self.cell:
+        if not self._outline_decides:
             outside[:] = True
         open_ = (lb < r) & ~blocked[seg] & ~outside[seg]
         if open_.any():
@@ -324,33 +394,100 @@ class NavGrid:
         return ok
 
 
-def _footprint_pieces(tris: np.ndarray, max_len: float) -> np.ndarray:
-    """Footprint as BVH-friendly pieces: filled triangles kept, zero-area ones turned
-    into their unique segments, split to at most ``max_len`` so leaf boxes stay small."""
+def _footprint_pieces(tris: np.ndarray) -> tuple[np.ndarray, int]:
+    """Footprint as pieces: filled triangles kept, zero-area ones turned into the
+    distinct segments covering them (each one's longest edge).
+
+    Returns (pieces (k, 3, 2), n_filled): the filled triangles come first; a segment
+    piece is (a, b, b)."""
     if len(tris) == 0:
-        return np.zeros((0, 3, 2))
-    e1 = tris[:, 1] - tris[:, 0]
-    e2 = tris[:, 2] - tris[:, 0]
-    area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    scale = np.maximum((e1**2).sum(1), (e2**2).sum(1))
+        return np.zeros((0, 3, 2)), 0
+    e1x, e1y = tris[:, 1, 0] - tris[:, 0, 0], tris[:, 1, 1] - tris[:, 0, 1]
+    e2x, e2y = tris[:, 2, 0] - tris[:, 0, 0], tris[:, 2, 1] - tris[:, 0, 1]
+    area2 = np.abs(e1x * e2y - e1y * e2x)
+    scale = np.maximum(e1x * e1x + e1y * e1y, e2x * e2x + e2y * e2y)
     filled = area2 > 1e-9 * np.maximum(scale, 1e-300)
     thin = tris[~filled]
-    # a zero-area triangle is covered by its longest edge
     edges = np.stack([thin[:, [0, 1]], thin[:, [1, 2]], thin[:, [2, 0]]], axis=1)  # (t, 3, 2, 2)
     lens = np.linalg.norm(edges[:, :, 1] - edges[:, :, 0], axis=2)
     seg = edges[np.arange(len(thin)), np.argmax(lens, axis=1)] if len(thin) else np.zeros((0, 2, 2))
     flip = (seg[:, 0, 0] > seg[:, 1, 0]) | ((seg[:, 0, 0] == seg[:, 1, 0]) & (seg[:, 0, 1] > seg[:, 1, 1]))
     seg[flip] = seg[flip][:, ::-1]
     if len(seg):
-        seg = np.unique(np.round(seg.reshape(-1, 4), 9), axis=0).reshape(-1, 2, 2)
-    ln = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
-    parts = np.maximum(np.ceil(ln / max_len).astype(np.int64), 1)
-    sid = np.repeat(np.arange(len(seg)), parts)
-    j = np.arange(sid.size) - np.repeat(np.cumsum(parts) - parts, parts)
-    a = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * (j / parts[sid])[:, None]
-    b = seg[sid, 0] + (seg[sid, 1] - seg[sid, 0]) * ((j + 1) / parts[sid])[:, None]
-    pieces = np.stack([a, b, b], axis=1)
-    return np.concatenate([tris[filled], pieces])
+        seg = np.unique(seg.reshape(-1, 4), axis=0).reshape(-1, 2, 2)
+    return np.concatenate([tris[filled], seg[:, [0, 1, 1]]]), int(filled.sum())
+
+
+def _split_segments(pieces: np.ndarray, n_filled: int, max_len: float) -> np.ndarray:
+    """The pieces with segment pieces cut to at most ``max_len`` (small BVH leaf boxes)."""
+    seg = pieces[n_filled:, :2]
+    d = seg[:, 1] - seg[:, 0]
+    n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / max_len).astype(np.int64), 1)
+    sid, j = _expand(n)
+    a = seg[sid, 0] + d[sid] * (j / n[sid])[:, None]
+    b = seg[sid, 0] + d[sid] * ((j + 1) / n[sid])[:, None]
+    return np.concatenate([pieces[:n_filled], np.stack([a, b, b], axis=1)])
+
+
+def _outline_edges(pieces: np.ndarray, n_filled: int) -> np.ndarray:
+    """(E, 2, 2) outline of the footprint: the edges of the filled pieces and the segment
+    pieces, each distinct one once, except the edges shared by two filled pieces lying on
+    opposite sides of them (and segments equal to such an edge).
+
+    Such a shared edge is covered around each of its points, and so is a vertex all of
+    whose edges are shared so: no point of it lies on the footprint's boundary, where
+    the nearest footprint point of any point outside the footprint is. Distances to the
+    outline are therefore exact distances to the footprint for points outside it.
+    Edges are grouped by a hash of their end points' bits and a group is merged or
+    culled only after checking that its members have identical end points; a shared
+    edge whose two copies differ by round-off (clipping computes crossings from both
+    sides) is merely kept twice.
+    """
+    filled = pieces[:n_filled]
+    x = np.concatenate([filled[:, :, 0].reshape(-1), pieces[n_filled:, 0, 0]])
+    y = np.concatenate([filled[:, :, 1].reshape(-1), pieces[n_filled:, 0, 1]])
+    x2 = np.concatenate([np.roll(filled[:, :, 0], -1, axis=1).reshape(-1), pieces[n_filled:, 1, 0]])
+    y2 = np.concatenate([np.roll(filled[:, :, 1], -1, axis=1).reshape(-1), pieces[n_filled:, 1, 1]])
+    if len(x) == 0:
+        return np.zeros((0, 2, 2))
+    fx, fy = filled[:, :, 0], filled[:, :, 1]
+    ccw = (fx[:, 1] - fx[:, 0]) * (fy[:, 2] - fy[:, 0]) - (fy[:, 1] - fy[:, 0]) * (fx[:, 2] - fx[:, 0]) > 0.0
+    sided = np.r_[np.ones(3 * n_filled, bool), np.zeros(len(pieces) - n_filled, bool)]
+    ccw = np.r_[np.repeat(ccw, 3), np.zeros(len(pieces) - n_filled, bool)]
+
+    def vertex_hash(px, py):
+        with np.errstate(over="ignore"):
+            return px.view(np.uint64) * np.uint64(0x9E3779B97F4A7C15) ^ py.view(np.uint64)
+
+    hu, hv = vertex_hash(x, y), vertex_hash(x2, y2)
+    # each edge from its lower-hash end a to its higher b; a filled piece lies left of
+    # its edges when counter-clockwise
+    fwd = hu < hv
+    with np.errstate(over="ignore"):
+        key = np.minimum(hu, hv) * np.uint64(0xC2B2AE3D27D4EB4F) + np.maximum(hu, hv)
+    order = np.argsort(key)
+    key, fwd, proper, sided = key[order], fwd[order], (hu != hv)[order], sided[order]
+    x, y, x2, y2 = x[order], y[order], x2[order], y2[order]
+    ax, ay = np.where(fwd, x, x2), np.where(fwd, y, y2)
+    bx, by = np.where(fwd, x2, x), np.where(fwd, y2, y)
+    left = sided & (ccw[order] == fwd)
+    right = sided & ~left
+    start = np.r_[True, key[1:] != key[:-1]]
+    group = np.cumsum(start) - 1
+    head = np.nonzero(start)[0][group]
+    same = proper & (ax == ax[head]) & (ay == ay[head]) & (bx == bx[head]) & (by == by[head])
+    n = int(group[-1]) + 1
+    trusted = np.bincount(group[~same], minlength=n) == 0
+    interior = trusted & (np.bincount(group[left], minlength=n) > 0) & (np.bincount(group[right], minlength=n) > 0)
+    # a trusted group is kept once; an untrusted one keeps every member
+    keep = (start & ~interior[group]) | ~trusted[group]
+    return np.stack([np.stack([ax[keep], ay[keep]], axis=1), np.stack([bx[keep], by[keep]], axis=1)], axis=1)
+
+
+def _band(cell: float) -> float:
+    """Half-width of the band: a piece of at most half a cell whose midpoint lies in a
+    cell stays within half the cell's diagonal plus a quarter cell of its centre."""
+    return cell * (np.sqrt(0.5) + 0.25) + 1e-9
 
 
 def _point_segment_distance_2d(p, a, b):
@@ -385,65 +522,261 @@ def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
     wx = np.maximum(i1[:, 0] - i0[:, 0] + 1, 0)
     wy = np.maximum(i1[:, 1] - i0[:, 1] + 1, 0)
     count = wx * wy
+    hit = np.nonzero(count)[0]
+    count = count[hit]
     ends = np.cumsum(count)
     b0 = 0
     while b0 < len(count):
         base = ends[b0 - 1] if b0 else 0
         b1 = int(np.searchsorted(ends, base + chunk_limit, side="right"))
         b1 = max(b1, b0 + 1)
-        idx = np.arange(b0, b1)
-        c = count[idx]
-        box = np.repeat(idx, c)
+        c = count[b0:b1]
+        box = np.repeat(hit[b0:b1], c)
         local = np.arange(box.size) - np.repeat(np.cumsum(c) - c, c)
-        ix = i0[box, 0] + local % np.maximum(wx[box], 1)
-        iy = i0[box, 1] + local // np.maximum(wx[box], 1)
+        ix = i0[box, 0] + local % wx[box]
+        iy = i0[box, 1] + local // wx[box]
         yield box, iy * nx + ix, iy, ix
         b0 = b1
 
 
-def _distance_field(pieces, lo, shape, h, cap, pair_reach):
-    """Exact distance from every cell centre to the footprint, inf beyond ``cap``.
+def _segment_distance_xy(px, py, ax, ay, bx, by):
+    """Distance from points to segments, on separate coordinate arrays (elementwise)."""
+    dx, dy = bx - ax, by - ay
+    den = dx * dx + dy * dy
+    t = np.clip(((px - ax) * dx + (py - ay) * dy) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
+    ex, ey = px - ax - t * dx, py - ay - t * dy
+    return np.sqrt(ex * ex + ey * ey)
 
-    Splats each piece's edges over the cells within ``cap`` of them, then zeroes the
-    centres inside filled triangles. Also returns the outline edges (E, 2, 2) and
-    every (flat cell, edge) pair closer than ``pair_reach`` (<= cap).
+
+def _expand(counts):
+    """(owner, rank) of every item when row i has counts[i] items, rows in order."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    rank = np.arange(owner.size)
+    rank -= (np.cumsum(counts) - counts)[owner]
+    return owner, rank
+
+
+class _OutlineIndex:
+    """The outline edges bucketed in the cells of a raster padded by ``pad`` cells, and the
+    exact Euclidean distance transform of those buckets.
+
+    Edges are cut into pieces of at most a quarter cell; an edge is listed in the cell
+    holding each piece's midpoint, so every point of it lies within ``eps`` (half a cell
+    diagonal plus an eighth of a cell) of the centre of a cell listing it. For a cell
+    centre p whose nearest listing cell is at distance D (the transform), every outline
+    point is at least D - eps away; a point at distance d is listed by a cell within
+    d + eps. So the edges of the cells in the ring D <= |offset| <= d_max + eps hold
+    every edge within d_max of p, and that ring is a contiguous run of the offsets
+    sorted by length.
+    """
+
+    def __init__(self, edges, lo, shape, h, reach):
+        pad = int(np.ceil(reach / h)) + 2
+        self.edges, self.lo, self.h, self.pad = edges, lo, h, pad
+        self._ends = [np.ascontiguousarray(edges[:, i, j]) for i in (0, 1) for j in (0, 1)]
+        # farthest distance answered: a ring runs to it plus eps plus a point's offset
+        # from its cell centre (under 2 cells), and the padding must hold the ring
+        self.reach = (pad - 2) * h
+        ny, nx = shape
+        self.wide = nx + 2 * pad
+        self.eps = h * (np.sqrt(0.5) + 0.125)
+        d = edges[:, 1] - edges[:, 0]
+        n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / (0.25 * h)).astype(np.int64), 1)
+        edge, j = _expand(n)
+        mid = edges[edge, 0] + d[edge] * ((j + 0.5) / n[edge])[:, None]
+        ij = np.floor((mid - lo) / h + 0.5).astype(np.int64) + pad
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx + 2 * pad) & (ij[:, 1] >= 0) & (ij[:, 1] < ny + 2 * pad)
+        # pieces beyond the padding are farther than the caller's cap from every grid cell
+        key = np.unique((ij[ok, 1] * self.wide + ij[ok, 0]) * len(edges) + edge[ok])
+        bucket, self.bucket_edge = np.divmod(key, len(edges))
+        size = (ny + 2 * pad) * self.wide
+        self.ptr = np.zeros(size + 1, dtype=np.int64)
+        np.cumsum(np.bincount(bucket, minlength=size), out=self.ptr[1:])
+        self.listed = (self.ptr[1:] > self.ptr[:-1])
+        empty = ~self.listed.reshape(ny + 2 * pad, self.wide)
+        if empty.all():
+            self.dist2 = np.full((ny, nx), np.iinfo(np.int64).max // 4)
+            self.nearest = np.zeros((ny, nx), dtype=np.int64)
+        else:
+            ty, tx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+            gy, gx = np.mgrid[pad:pad + ny, pad:pad + nx]
+            ty, tx = ty[pad:pad + ny, pad:pad + nx], tx[pad:pad + ny, pad:pad + nx]
+            self.dist2 = (ty - gy) ** 2 + (tx - gx) ** 2  # squared, in cells: exact
+            self.nearest = ty * self.wide + tx
+        r = pad
+        oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+        r2 = (oy * oy + ox * ox).ravel()
+        order = np.argsort(r2, kind="stable")
+        self.off_r2 = r2[order]
+        self.off_flat = (oy.ravel() * self.wide + ox.ravel())[order]
+
+    def measure(self, px, py, buckets):
+        """Exact distances from points (px, py) to the edges listed in their cells
+        ``buckets``: (point index, edge, distance), point-major."""
+        first = self.ptr[buckets]
+        row, j = _expand(self.ptr[buckets + 1] - first)
+        edge = self.bucket_edge[first[row] + j]
+        ax, ay, bx, by = (c[edge] for c in self._ends)
+        return row, edge, _segment_distance_xy(px[row], py[row], ax, ay, bx, by)
+
+    def near_edges(self, cells, points, within):
+        """(row, edge, distance) for the listed edges that may lie within ``within[row]``
+        of ``points[row]`` in grid cell ``cells[row]`` (all that do are among them),
+        row-major. No listing cell is nearer the cell's centre than the transform says;
+        the point's offset from that centre widens the ring's far end."""
+        iy, ix = np.divmod(cells, self.dist2.shape[1])
+        off = np.hypot(points[:, 0] - self.lo[0] - ix * self.h, points[:, 1] - self.lo[1] - iy * self.h)
+        start = np.searchsorted(self.off_r2, self.dist2.reshape(-1)[cells], side="left")
+        stop = np.searchsorted(self.off_r2, ((within + self.eps + off) / self.h) ** 2 + 1e-9, side="right")
+        row, j = _expand(np.maximum(stop - start, 0))
+        at = self.off_flat[start[row] + j]
+        at += ((iy + self.pad) * self.wide + ix + self.pad)[row]
+        hit = np.nonzero(self.listed[at])[0]
+        row, at = row[hit], at[hit]
+        sub, edge, d = self.measure(points[row, 0], points[row, 1], at)
+        return row[sub], edge, d
+
+    def distances(self, points, cells, cap):
+        """(row, edge, distance) of candidate edges holding each point's exact nearest
+        outline distance when that is <= cap (the edges of the nearest listing cell
+        bound it and close the ring)."""
+        row, _, d = self.measure(points[:, 0], points[:, 1], self.nearest.reshape(-1)[cells])
+        return self.near_edges(cells, points, np.minimum(_row_min(row, d, len(points)), cap))
+
+    def closest(self, points, cells, cap):
+        """Exact distance to the outline and the nearest outline point, inf and nan
+        beyond ``cap`` (<= reach)."""
+        row, edge, d = self.distances(points, cells, cap)
+        dist = np.full(len(points), np.inf)
+        near = np.full((len(points), 2), np.nan)
+        order = np.lexsort((d, row))
+        first = order[np.r_[True, row[order][1:] != row[order][:-1]]] if order.size else order
+        first = first[d[first] <= cap]
+        r, e = row[first], self.edges[edge[first]]
+        dist[r] = d[first]
+        ab = e[:, 1] - e[:, 0]
+        den = (ab * ab).sum(axis=1)
+        t = np.clip(((points[r] - e[:, 0]) * ab).sum(axis=1) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
+        near[r] = e[:, 0] + ab * t[:, None]
+        return dist, near
+
+
+def _row_min(row, values, n):
+    """Per-row minimum of values grouped by ``row`` (sorted), inf for empty rows."""
+    out = np.full(n, np.inf)
+    if row.size:
+        first = np.r_[0, np.nonzero(row[1:] != row[:-1])[0] + 1]
+        out[row[first]] = np.minimum.reduceat(values, first)
+    return out
+
+
+def _in_triangles(px, py, tris):
+    """Points (px, py) inside or on triangles tris (n, 3, 2) of either orientation."""
+    ax, ay, bx, by, cx, cy = (tris[:, i, j] for i in range(3) for j in range(2))
+    sgn = np.sign((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
+
+    def side(ux, uy, vx, vy):
+        return sgn * ((vx - ux) * (py - uy) - (vy - uy) * (px - ux)) >= 0.0
+
+    return side(ax, ay, bx, by) & side(bx, by, cx, cy) & side(cx, cy, ax, ay)
+
+
+def _cover(filled, lo, h, shape):
+    """Conservative coverage raster: (ptr, pieces) CSR over flat cells listing every filled
+    piece that overlaps the cell's closed square, and the flat cells whose centres lie
+    inside (or on) a filled piece.
+
+    Candidates are the cells under each piece's bounding box, in bulk. A piece whose box
+    meets one cell only lies in it; otherwise the separating axis test on the three edge
+    normals (the box axes are the candidates' own) decides each pair exactly. Centres
+    are tested against the pieces whose boxes hold them."""
+    ny, nx = shape
+    ptr = np.zeros(ny * nx + 1, dtype=np.int64)
+    if len(filled) == 0:
+        return ptr, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    half = 0.5 * h
+    bmin = np.minimum(np.minimum(filled[:, 0], filled[:, 1]), filled[:, 2])
+    bmax = np.maximum(np.maximum(filled[:, 0], filled[:, 1]), filled[:, 2])
+    i0 = np.ceil((bmin - half - lo) / h).astype(np.int64)
+    i1 = np.floor((bmax + half - lo) / h).astype(np.int64)
+    single = ((i0[:, 0] == i1[:, 0]) & (i0[:, 1] == i1[:, 1]) & (i0[:, 0] >= 0) & (i0[:, 1] >= 0)
+              & (i0[:, 0] < nx) & (i0[:, 1] < ny))
+    one = np.nonzero(single)[0]
+    cells, pieces = [i0[one, 1] * nx + i0[one, 0]], [one]
+    many = np.nonzero(~single)[0]
+    for t, flat, iy, ix in _cells_in_boxes(bmin[many] - half, bmax[many] + half, lo, h, shape):
+        t = many[t]
+        cx, cy = lo[0] + ix * h, lo[1] + iy * h
+        tri = filled[t]
+        overlap = np.ones(len(t), dtype=bool)
+        for k in range(3):
+            u, v, w = tri[:, k], tri[:, (k + 1) % 3], tri[:, (k + 2) % 3]
+            nxk, nyk = u[:, 1] - v[:, 1], v[:, 0] - u[:, 0]
+            eu = nxk * u[:, 0] + nyk * u[:, 1]
+            ew = nxk * w[:, 0] + nyk * w[:, 1]
+            sc = nxk * cx + nyk * cy
+            rad = (np.abs(nxk) + np.abs(nyk)) * half
+            overlap &= (sc + rad >= np.minimum(eu, ew)) & (sc - rad <= np.maximum(eu, ew))
+        cells.append(flat[overlap])
+        pieces.append(t[overlap])
+    cells, pieces = np.concatenate(cells), np.concatenate(pieces)
+    order = np.argsort(cells, kind="stable")
+    cells, pieces = cells[order], pieces[order]
+    np.cumsum(np.bincount(cells, minlength=ny * nx), out=ptr[1:])
+    iy, ix = np.divmod(cells, nx)
+    px, py = lo[0] + ix * h, lo[1] + iy * h
+    held = np.nonzero((bmin[pieces, 0] <= px) & (px <= bmax[pieces, 0])
+                      & (bmin[pieces, 1] <= py) & (py <= bmax[pieces, 1]))[0]
+    inside = cells[held[_in_triangles(px[held], py[held], filled[pieces[held]])]]
+    return ptr, pieces, np.unique(inside)
+
+
+def _distance_field(pieces, n_filled, lo, shape, h, cap, body_radius, band):
+    """Exact distance from every cell centre to the footprint, inf beyond ``cap``, and
+    the structures that answer exact queries later.
+
+    Centres inside a filled piece (among those the coverage raster lists for the cell)
+    get 0; every other centre's distance is its distance to the outline
+    (``_outline_edges``), found among the edges ``_OutlineIndex`` lists in a thin ring
+    around it. Returns the field (ny, nx), the coverage CSR (ptr, pieces), the outline
+    edges (E, 2, 2), the index (None without outline), and as CSR over flat cells
+    (ptr, edge indices) the edges within ``body_radius + band`` of each band cell's
+    centre (band cells: centre clearance in [body_radius - band, body_radius + band)).
     """
     ny, nx = shape
+    flat = np.arange(ny * nx)
+    iy, ix = np.divmod(flat, nx)
+    centres = lo + np.stack([ix, iy], axis=1) * h
+    cover_ptr, cover_pieces, covered = _cover(pieces[:n_filled], lo, h, shape)
+    inside = np.zeros(ny * nx, dtype=bool)
+    inside[covered] = True
     field = np.full(ny * nx, np.inf)
-    no_pairs = np.zeros(0, np.int64)
-    if len(pieces) == 0:
-        return field.reshape(shape), np.zeros((0, 2, 2)), no_pairs, no_pairs
-    edges = np.concatenate([pieces[:, [0, 1]], pieces[:, [1, 2]], pieces[:, [2, 0]]])
-    ln = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
-    edges = edges[ln > 0] if np.any(ln > 0) else edges[:1]
-    bmin = edges.min(axis=1) - cap
-    bmax = edges.max(axis=1) + cap
-    pair_flat, pair_edge = [], []
-    for box, flat, iy, ix in _cells_in_boxes(bmin, bmax, lo, h, shape):
-        c = lo + np.stack([ix, iy], axis=1) * h
-        d = _point_segment_distance_2d(c, edges[box, 0], edges[box, 1])
-        near = d <= cap
-        np.minimum.at(field, flat[near], d[near])
-        close = d <= pair_reach
-        pair_flat.append(flat[close])
-        pair_edge.append(box[close])
-    a, b, cc = pieces[:, 0], pieces[:, 1], pieces[:, 2]
-    area2 = (b - a)[:, 0] * (cc - a)[:, 1] - (b - a)[:, 1] * (cc - a)[:, 0]
-    filled = np.nonzero(np.abs(area2) > 1e-12)[0]
-    if filled.size:
-        tmin = pieces[filled].min(axis=1)
-        tmax = pieces[filled].max(axis=1)
-        for box, flat, iy, ix in _cells_in_boxes(tmin, tmax, lo, h, shape):
-            t = filled[box]
-            p = lo + np.stack([ix, iy], axis=1) * h
-            sgn = np.sign(area2[t])
-
-            def side(u, v):
-                return sgn * ((v - u)[:, 0] * (p - u)[:, 1] - (v - u)[:, 1] * (p - u)[:, 0]) >= 0.0
-
-            inside = side(a[t], b[t]) & side(b[t], cc[t]) & side(cc[t], a[t])
-            field[flat[inside]] = 0.0
-    return field.reshape(shape), edges, np.concatenate(pair_flat), np.concatenate(pair_edge)
+    edges = _outline_edges(pieces, n_filled)
+    band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
+    reach = body_radius + band
+    index = _OutlineIndex(edges, lo, shape, h, max(cap, reach, 1.0)) if len(edges) else None
+    band_edges = np.zeros(0, np.int64)
+    if index is not None:
+        low = np.sqrt(index.dist2.reshape(-1)) * h - index.eps  # lower bound on the clearance
+        cells = flat[(~inside | (body_radius - band <= 0.0)) & (low <= cap)]
+        row, _, d = index.measure(centres[cells, 0], centres[cells, 1], index.nearest.reshape(-1)[cells])
+        upper = _row_min(row, d, len(cells))
+        # one ring pass: to the upper bound for the field, and out to `reach` for centres
+        # that may fall in the band, whose lists need every edge that close
+        maybe_band = (upper >= body_radius - band) & (low[cells] < reach)
+        within = np.minimum(upper, cap)
+        within[maybe_band] = np.maximum(within[maybe_band], reach)
+        row, edge, d = index.near_edges(cells, centres[cells], within)
+        field[cells] = _row_min(row, d, len(cells))
+        field[field > cap] = np.inf
+        field[inside] = 0.0
+        value = field[cells]
+        listed = ((value >= body_radius - band) & (value < reach))[row] & (d <= reach)
+        key = np.unique(cells[row[listed]] * len(edges) + edge[listed])
+        cell, band_edges = np.divmod(key, len(edges))
+        np.cumsum(np.bincount(cell, minlength=ny * nx), out=band_ptr[1:])
+    field[inside] = 0.0
+    return field.reshape(shape), (cover_ptr, cover_pieces), edges, index, band_ptr, band_edges
 
 
 def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float = 0.05) -> NavGrid:
@@ -455,25 +788,15 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     hi = np.asarray(hi, dtype=np.float64)
     nx = max(int(np.ceil((hi[0] - lo[0]) / cell)) + 1, 1)
     ny = max(int(np.ceil((hi[1] - lo[1]) / cell)) + 1, 1)
-    pieces = _footprint_pieces(tris, max_len=0.5)
-    verts = np.c_[pieces.reshape(-1, 2), np.zeros(3 * len(pieces))]
-    bvh = TriangleBVH(verts, np.arange(3 * len(pieces)).reshape(-1, 3))
+    pieces, n_filled = _footprint_pieces(tris)
     need = body_radius + cell**2 / (4.0 * body_radius)
     cap = need + 2.0 * cell
     # Segment checks measure exactly only in the band of cells whose centre clearance
     # is within `band` of the radius (NavGrid._pieces: a piece's farthest point is
     # at most half a cell diagonal plus a quarter cell from its cell centre); they
     # need the outline edges that close to the centre.
-    band = cell * (np.sqrt(0.5) + 0.25) + 1e-9
-    reach = body_radius + band
-    clearance, edges, pair_flat, pair_edge = _distance_field(pieces, lo, (ny, nx), cell, cap, reach)
-    c_pair = clearance.reshape(-1)[pair_flat]
-    in_band = (c_pair >= body_radius - band) & (c_pair < reach)
-    pair_flat, pair_edge = pair_flat[in_band], pair_edge[in_band]
-    order = np.argsort(pair_flat, kind="stable")
-    band_edges = pair_edge[order]
-    band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
-    np.cumsum(np.bincount(pair_flat, minlength=ny * nx), out=band_ptr[1:])
+    clearance, (cover_ptr, cover_pieces), edges, outline, band_ptr, band_edges = _distance_field(
+        pieces, n_filled, lo, (ny, nx), cell, cap, body_radius, _band(cell))
     free = clearance >= need
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=int))
     node_of = np.full((ny, nx), -1, dtype=np.int64)
@@ -520,7 +843,11 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
         clearance_cap=float(cap),
         free=free,
         labels=labels,
-        obstacles=bvh,
+        pieces=pieces,
+        n_filled=n_filled,
+        cover_ptr=cover_ptr,
+        cover_pieces=cover_pieces,
+        outline=outline,
         node_of=node_of,
         node_cells=node_cells,
         coarse_of_node=coarse_of_node,
@@ -764,7 +1091,7 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
         m = k + int(np.argmin(np.where(np.isfinite(grad), grad, np.inf)))
         k = j + 1
         p = xy[m]
-        near = grid.obstacles.closest_points(_xyz(p[None]), max_distance=1.0).point[0, :2]
+        near = grid.closest(p[None], cap=1.0)[1][0]
         n = p - near
         if np.linalg.norm(n) < 1e-6:
             continue
@@ -796,5 +1123,4 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     keep = np.concatenate([[True], np.linalg.norm(np.diff(new, axis=0), axis=1) > 1e-9])
     new = new[keep]
     length = float(np.sum(np.linalg.norm(np.diff(new, axis=0), axis=1)))
-    mc = float(np.min(grid.segments_clearance(new[:-1], new[1:])))
-    return PathResult(True, "", new, length, mc)
+    return PathResult(True, "", new, length, grid.polyline_clearance(new))

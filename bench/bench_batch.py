@@ -8,7 +8,9 @@ Opens the living-room sample scene, registers the extension and runs
 job saves the file.  The resident memory after every job is sampled (``/proc/self/status``
 VmRSS, read from a wrapper around the command's plan-and-bake call — the jobs themselves run
 unchanged).  Prints throughput (jobs/s), peak RSS, and RSS after jobs 10 and 100: no leak
-means the latter is within 10 % of the former.
+means the latter is within 10 % of the former.  Also how many jobs reused a cached scene
+model (``planning.SCENE_MODELS``): the four target/observer pairs repeat, so all but the
+first four should.
 """
 import argparse
 import json
@@ -78,6 +80,9 @@ def main():
           f"job {n} {samples[-1]:.0f} MB: job {n} / job 10 = {samples[-1] / samples[9]:.3f} "
           f"(no leak: <= 1.10); peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     print("RSS every 10 jobs:", " ".join(f"{samples[i]:.0f}" for i in range(9, n, 10)))
+    cache = planning.SCENE_MODELS
+    print(f"scene models: {cache.hits} jobs reused one, {cache.misses} built "
+          f"(cache of {cache.size}, {len(cache._models)} held at the end)")
     print("load:", os.getloadavg())
     place_blender.unregister()
 

@@ -204,9 +204,13 @@ class SceneModelCache:
     A model is immutable, so handing the same object out again is safe; the core keeps
     its navigation grids and obstacle spheres per model object.  With the same geometry
     and another task (the observer moved) the new model shares the old one's BVHs.
+
+    Eight models: a batch (or a user) alternating between a few targets and observers of
+    one scene finds them all again instead of rebuilding grids and spheres per job; the
+    living room costs ~10 MB per model.
     """
 
-    def __init__(self, size=3):
+    def __init__(self, size=8):
         self.size = size
         self._models = OrderedDict()      # (geometry key, task key) -> SceneModel
         self.hits = self.misses = 0
@@ -330,15 +334,19 @@ class PlanJob:
         self.index = 0
         self.result = None
         self.seconds = {}
-        self.stages = [("Checking the task", self._check, True),
-                       ("Loading the motion library", self._load_library, False),
-                       ("Reading the scene", self._read_scene, True),
-                       ("Preparing the scene model", self._prepare_model, False)]
+        # Plain functions, not bound methods: a bound method refers back to the job, and that
+        # cycle kept every finished job (its scene read, model, grids and clips) alive until a
+        # full garbage collection, which Blender's many long-lived objects make rare.
+        cls = PlanJob
+        self.stages = [("Checking the task", cls._check, True),
+                       ("Loading the motion library", cls._load_library, False),
+                       ("Reading the scene", cls._read_scene, True),
+                       ("Preparing the scene model", cls._prepare_model, False)]
         if bake:
-            self.stages += [("Planning the demonstration", self._plan, False),
-                            ("Baking", self._bake, True)]
+            self.stages += [("Planning the demonstration", cls._plan, False),
+                            ("Baking", cls._bake, True)]
         else:
-            self.stages += [("Searching placements", self._search, False)]
+            self.stages += [("Searching placements", cls._search, False)]
 
     # ------------------------------------------------------------------ driving
     @property
@@ -363,10 +371,10 @@ class PlanJob:
         label, fn, main = self.stages[self.index]
         t0 = time.perf_counter()
         if main:
-            fn(context)
+            fn(self, context)
         else:
             with _WORKER_LOCK:
-                fn()
+                fn(self)
         self.seconds[label] = time.perf_counter() - t0
         self.index += 1
 

@@ -611,7 +611,9 @@ class _Obstacles:
     """
 
     def __init__(self, scene, spacing):
-        self.scene = scene
+        # The scene's objects, not the scene: this is the value of a cache weakly keyed by the
+        # scene, and a reference back to the key would keep every scene (and its grids) alive.
+        self.objects = scene.objects
         self.bvh, self.owner = scene.all_bvh
         self.spacing = float(spacing)
         self.radius = 0.5 * self.spacing
@@ -620,7 +622,7 @@ class _Obstacles:
     def _build(self):
         # Built on first use: a scene the arm never comes close to needs no spheres.
         pts = [_sample_triangle(t[0], t[1], t[2], self.spacing)
-               for o in self.scene.objects for t in o.vertices[o.triangles]]
+               for o in self.objects for t in o.vertices[o.triangles]]
         if pts:
             p = np.concatenate(pts)
             # Shared edges are sampled twice; snapping to a fine grid drops the duplicates.
@@ -648,7 +650,7 @@ class _Obstacles:
         cl = self.bvh.closest_points(np.asarray(point, float)[None])
         if cl.triangle[0] < 0:
             return "?"
-        return self.scene.objects[int(self.owner[cl.triangle[0]])].name
+        return self.objects[int(self.owner[cl.triangle[0]])].name
 
 
 _OBSTACLE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()

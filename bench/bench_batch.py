@@ -1,6 +1,7 @@
 """Batch benchmark: 100 jobs through the headless command in one session.
 
     PYTHONPATH=. .venv/py311-bpy45/bin/python bench/bench_batch.py [--jobs 100] [--scene FILE.blend]
+        [--many-pairs]
 
 Opens the living-room sample scene, registers the extension and runs
 ``place --jobs JOBS.json`` (``place_addon/blender/cli.py``, what ``blender -b FILE -c place
@@ -10,7 +11,7 @@ VmRSS, read from a wrapper around the command's plan-and-bake call — the jobs 
 unchanged).  Prints throughput (jobs/s), peak RSS, and RSS after jobs 10 and 100: no leak
 means the latter is within 10 % of the former.  Also how many jobs reused a cached scene
 model (``planning.SCENE_MODELS``): the four target/observer pairs repeat, so all but the
-first four should.
+first four should; with ``--many-pairs`` twelve pairs cycle and none does.
 """
 import argparse
 import json
@@ -41,12 +42,18 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--jobs", type=int, default=100)
     ap.add_argument("--scene", default=os.path.join(ROOT, "sample_scenes", "living_room.blend"))
+    ap.add_argument("--many-pairs", action="store_true",
+                    help="cycle through 12 target/observer pairs, more than the scene-model cache "
+                         "holds: every job builds its model (the worst case for memory)")
     args = ap.parse_args()
     print("load:", os.getloadavg())
     bpy.ops.wm.open_mainfile(filepath=args.scene)
     place_blender.register()
     # Targets and observers that exist in the living room; the fax/viewer pair is the scene's own.
     pairs = [("fax", "viewer"), ("fax", "Camera"), ("table", "viewer"), ("shelf", "viewer")]
+    if args.many_pairs:
+        pairs = [(t, o) for t in ("fax", "table", "shelf", "plant", "armchair", "sofa")
+                 for o in ("viewer", "Camera")]
     tmp = tempfile.mkdtemp(prefix="place_batch_")
     jobs = [{"target": pairs[i % len(pairs)][0], "observer": pairs[i % len(pairs)][1]}
             for i in range(args.jobs)]
@@ -82,7 +89,7 @@ def main():
     print("RSS every 10 jobs:", " ".join(f"{samples[i]:.0f}" for i in range(9, n, 10)))
     cache = planning.SCENE_MODELS
     print(f"scene models: {cache.hits} jobs reused one, {cache.misses} built "
-          f"(cache of {cache.size}, {len(cache._models)} held at the end)")
+          f"(cache of {cache.size}, {len(cache)} held at the end)")
     print("load:", os.getloadavg())
     place_blender.unregister()
 

@@ -206,8 +206,8 @@ class SceneModelCache:
     and another task (the observer moved) the new model shares the old one's BVHs.
 
     Eight models: a batch (or a user) alternating between a few targets and observers of
-    one scene finds them all again instead of rebuilding grids and spheres per job; the
-    living room costs ~10 MB per model.
+    one scene finds them all again instead of rebuilding grids and spheres per job (the
+    living room's cost ~3 MB a model).
     """
 
     def __init__(self, size=8):
@@ -236,6 +236,9 @@ class SceneModelCache:
         while len(self._models) > self.size:
             self._models.popitem(last=False)
         return model
+
+    def __len__(self):
+        return len(self._models)
 
     def clear(self):
         self._models.clear()

@@ -97,11 +97,15 @@ def _fk_few_frames(skeleton, root_translation, rotations, groups):
 def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
     root_translation = np.asarray(root_translation, dtype=float)
     rotations = np.asarray(rotations, dtype=float)
-    T, J = rotations.shape[:2]
+    J = rotations.shape[1]
     if J != skeleton.n_joints:
         raise ValueError(f"rotations have {J} joints, skeleton has {skeleton.n_joints}")
-    parents = skeleton.parents
-    offsets = skeleton.offsets
+    return _fk_tree(skeleton.parents, skeleton.offsets, root_translation, rotations)
+
+
+def _fk_tree(parents, offsets, root_translation, rotations):
+    """FK of a tree whose joint 0 is the root and whose parents come first."""
+    T, J = rotations.shape[:2]
     # Structure-of-arrays, joint-major: each quaternion component and each
     # coordinate is a contiguous (J, T) block, so the arithmetic streams through
     # memory and the parent gathers are row copies.
@@ -151,31 +155,13 @@ def fk_joints(skeleton, root_translation: np.ndarray, rotations: np.ndarray, joi
         pos[:, idx] = P[idx].transpose(1, 0, 2)
         rot[:, idx] = Q[idx].transpose(1, 0, 2)
         return pos, rot
+    # The chains alone form a tree (the root first, parents before children): FK it as one.
     slot = {int(j): k for k, j in enumerate(idx)}
-    # The same structure-of-arrays arithmetic as fk, one joint at a time.
-    qw, qx, qy, qz = np.ascontiguousarray(rotations[:, idx].transpose(2, 1, 0))
-    px, py, pz = (np.empty((len(idx), T)) for _ in range(3))
-    px[0], py[0], pz[0] = root_translation.T
-    for k in range(1, len(idx)):
-        j = int(idx[k])
-        a = slot[int(parents[j])]
-        aw, ax, ay, az = qw[a], qx[a], qy[a], qz[a]
-        bw, bx, by, bz = qw[k].copy(), qx[k].copy(), qy[k].copy(), qz[k].copy()
-        vx, vy, vz = skeleton.offsets[j]
-        tx = 2.0 * (ay * vz - az * vy)
-        ty = 2.0 * (az * vx - ax * vz)
-        tz = 2.0 * (ax * vy - ay * vx)
-        px[k] = px[a] + vx + aw * tx + (ay * tz - az * ty)
-        py[k] = py[a] + vy + aw * ty + (az * tx - ax * tz)
-        pz[k] = pz[a] + vz + aw * tz + (ax * ty - ay * tx)
-        qw[k] = aw * bw - ax * bx - ay * by - az * bz
-        qx[k] = aw * bx + ax * bw + ay * bz - az * by
-        qy[k] = aw * by - ax * bz + ay * bw + az * bx
-        qz[k] = aw * bz + ax * by - ay * bx + az * bw
+    sub_parents = np.array([-1] + [slot[int(parents[j])] for j in idx[1:]])
+    P, Q = _fk_tree(sub_parents, skeleton.offsets[idx], root_translation, rotations[:, idx])
     pos = np.full((T, J, 3), np.nan)
     rot = np.full((T, J, 4), np.nan)
-    pos[:, idx] = np.stack([px.T, py.T, pz.T], axis=-1)
-    rot[:, idx] = np.stack([qw.T, qx.T, qy.T, qz.T], axis=-1)
+    pos[:, idx], rot[:, idx] = P, Q
     return pos, rot
 
 

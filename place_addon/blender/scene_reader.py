@@ -101,6 +101,15 @@ def _world(obj, depsgraph=None) -> np.ndarray:
     return _matrix(obj.evaluated_get(depsgraph).matrix_world)
 
 
+def _checked_world(obj, role: str, depsgraph=None) -> np.ndarray:
+    """:func:`_world` of a task object, refused (naming its role) when not a usable transform."""
+    m = _world(obj, depsgraph)
+    why = _bad_transform(m)
+    if why:
+        raise SceneReadError(f"{role} {obj.name!r}: {why}")
+    return m
+
+
 def _collection_parents(scene) -> dict:
     """Collection name -> parent collection (None for the scene collection's children)."""
     parents = {}
@@ -177,10 +186,7 @@ def object_bounds(obj, depsgraph=None):
 def demonstrator_pose(armature_obj, depsgraph=None):
     """``(xy, heading_rad, matrix_world)`` of a demonstrator armature: its origin and its −Y axis
     (its +Z axis when −Y is vertical: a Y-up import)."""
-    m = _world(armature_obj, depsgraph)
-    why = _bad_transform(m)
-    if why:
-        raise SceneReadError(f"demonstrator {armature_obj.name!r}: {why}")
+    m = _checked_world(armature_obj, "demonstrator", depsgraph)
     fwd = -m[:3, 1]
     if math.hypot(fwd[0], fwd[1]) < 1e-6:
         # A Y-up import (FBX, e.g. Mixamo: rotated 90° about X) faces along its local +Z.
@@ -295,10 +301,7 @@ def _auto_support(data, auto, target_obj):
 def _add_task(data, settings, depsgraph, target_arrays):
     target = settings.target
     if target is not None:
-        m = _world(target, depsgraph)
-        why = _bad_transform(m)
-        if why:
-            raise SceneReadError(f"target {target.name!r}: {why}")
+        m = _checked_world(target, "target", depsgraph)
         if settings.use_target_point:
             p = m[:3, :3] @ np.asarray(settings.target_point) + m[:3, 3]
         elif target_arrays is not None:
@@ -309,10 +312,7 @@ def _add_task(data, settings, depsgraph, target_arrays):
         data["target"] = {"name": _task_name(target, data), "position": [float(x) for x in p]}
     observer = settings.observer
     if observer is not None:
-        m = _world(observer, depsgraph)
-        why = _bad_transform(m)
-        if why:
-            raise SceneReadError(f"observer {observer.name!r}: {why}")
+        m = _checked_world(observer, "observer", depsgraph)
         if settings.use_eye_offset:
             eye = m[:3, :3] @ np.asarray(settings.eye_offset) + m[:3, 3]
         elif observer.type in _GEOMETRY_TYPES:

@@ -52,7 +52,7 @@ def cpu_parts(scene, action, grid, field, repeats):
 def bench(name, scene, data, planner, repeats):
     action = RankingScreen(planner.action_model(task_from_dict(data, scene)))
     t = time.perf_counter()
-    scene.sight_bvh, scene.all_bvh  # noqa: B018 - build the cached structures now
+    scene.all_bvh  # noqa: B018 - build the cached structure now
     t_bvh = (time.perf_counter() - t) * 1e3
     t = time.perf_counter()
     grid = nav_grid_for_scene(scene)

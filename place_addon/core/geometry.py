@@ -69,8 +69,24 @@ __all__ = [
 _TINY = 1e-300
 
 
+# numpy reduces a trailing axis of length 3 several times slower than it adds three
+# strided components, and gathers rows with ``np.take`` several times faster than with
+# fancy indexing: the kernels below do both by hand.
 def _dot(a, b):
-    return (a * b).sum(axis=-1)
+    """Dot product over the last axis (points in 2-D or 3-D)."""
+    out = a[..., 0] * b[..., 0]
+    for i in range(1, np.shape(a)[-1]):
+        out += a[..., i] * b[..., i]
+    return out
+
+
+def _norm(a):
+    return np.sqrt(_dot(a, a))
+
+
+def _rows(a, idx):
+    """``a[idx]`` for an index array, gathered along the first axis."""
+    return np.take(a, idx, axis=0)
 
 
 def _cross(a, b):
@@ -85,7 +101,7 @@ def _cross(a, b):
 
 def triangle_areas(a, b, c):
     """Area of triangles (a, b, c), elementwise."""
-    return 0.5 * np.linalg.norm(_cross(b - a, c - a), axis=-1)
+    return 0.5 * _norm(_cross(b - a, c - a))
 
 
 def closest_point_on_segment(p, a, b):
@@ -124,7 +140,7 @@ def closest_point_on_triangle(p, a, b, c):
         & (_dot(_cross(a - c, proj - c), n) >= 0.0)
     )
     best = np.where(inside[..., None], proj, best)
-    return best, np.linalg.norm(p - best, axis=-1)
+    return best, _norm(p - best)
 
 
 def segment_segment_distance(p0, p1, q0, q1):
@@ -152,7 +168,7 @@ def segment_segment_distance(p0, p1, q0, q1):
     s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / a_s, 0.0, 1.0), s))
     t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / e_s, 0.0, 1.0), t))
     diff = (p0 + d1 * s[..., None]) - (q0 + d2 * t[..., None])
-    return np.linalg.norm(diff, axis=-1)
+    return _norm(diff)
 
 
 def segment_triangle_intersect(p0, p1, a, b, c):
@@ -166,7 +182,7 @@ def segment_triangle_intersect(p0, p1, a, b, c):
     e2 = c - a
     h = _cross(d, e2)
     det = _dot(e1, h)
-    scale = np.linalg.norm(e1, axis=-1) * np.linalg.norm(e2, axis=-1) * np.linalg.norm(d, axis=-1)
+    scale = _norm(e1) * _norm(e2) * _norm(d)
     ok = np.abs(det) > 1e-12 * scale
     inv = 1.0 / np.where(ok, det, 1.0)
     s = p0 - a
@@ -301,18 +317,43 @@ def _split_long(a, b, c, src, fraction):
     return tuple(np.concatenate([d[i] for d in done]) for i in range(4))
 
 
-def _morton3(q):
-    """Interleave the low 10 bits of three integer arrays into a 30-bit code."""
+def _build_order(v, f):
+    """Triangle order of the BVH's leaves: size classes first, Morton order within.
 
-    def spread(x):
-        x = x.astype(np.uint32) & 0x3FF
-        x = (x | (x << 16)) & 0x030000FF
-        x = (x | (x << 8)) & 0x0300F00F
-        x = (x | (x << 4)) & 0x030C30C3
-        x = (x | (x << 2)) & 0x09249249
-        return x
+    Large triangles (walls, floors) get leaves of their own instead of inflating the
+    boxes of small ones. The order only decides the tree's quality, never a result, so
+    it is computed in float32.
+    """
+    v32 = v.astype(np.float32)
+    a, b, c = (_rows(v32, f[:, k]) for k in range(3))
+    lo = np.minimum(a, b)
+    np.minimum(lo, c, out=lo)
+    hi = np.maximum(a, b)
+    np.maximum(hi, c, out=hi)
+    cen = lo + hi                                   # twice the box centre
+    hi -= lo                                        # the box's extent
+    ext2 = _dot(hi, hi)
+    ref2 = max(float(np.median(ext2)), 1e-24)
+    # classes of 4x extent (16x squared): 1, 4, 16, 64+ times the median
+    size_class = np.clip(np.log2(np.maximum(ext2 / ref2, 1.0)) * 0.25, 0, 3).astype(np.int64)
+    code = np.zeros(len(f), dtype=np.int64)
+    for axis in range(3):
+        x = cen[:, axis]
+        x0, x1 = float(x.min()), float(x.max())
+        scale = 1023.0 / (x1 - x0) if x1 > x0 else 0.0
+        q = np.minimum(((x - x0) * np.float32(scale)).astype(np.int64), 1023)
+        code |= _spread10(q) << axis
+    return np.argsort((size_class << 30) | code, kind="stable")
 
-    return spread(q[:, 0]) | (spread(q[:, 1]) << 1) | (spread(q[:, 2]) << 2)
+
+def _spread10(x):
+    """The low 10 bits of x moved to every third bit (one axis of a 30-bit Morton code)."""
+    x = x & 0x3FF
+    x = (x | (x << 16)) & 0x030000FF
+    x = (x | (x << 8)) & 0x0300F00F
+    x = (x | (x << 4)) & 0x030C30C3
+    x = (x | (x << 2)) & 0x09249249
+    return x
 
 
 def _as_points(x, name):
@@ -362,44 +403,38 @@ class TriangleBVH:
             self._hi = [np.full((3, 1), np.nan)]
             self.bounds = (np.full(3, np.nan), np.full(3, np.nan))
             return
-        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-        src = np.arange(m)
         if split_fraction:
-            a, b, c, src = _split_long(a, b, c, src, split_fraction)
-        m = len(a)
-        tlo = np.minimum(np.minimum(a, b), c)
-        thi = np.maximum(np.maximum(a, b), c)
-        cen = (tlo + thi) * 0.5
-        lo, hi = cen.min(axis=0), cen.max(axis=0)
-        span = np.where(hi - lo > 0.0, hi - lo, 1.0)
-        q = np.floor((cen - lo) / span * 1023.0).astype(np.int64)
-        # size classes first, Morton order within: large triangles (walls, floors)
-        # get leaves of their own instead of inflating the boxes of small ones
-        ext = np.linalg.norm(thi - tlo, axis=1)
-        ref = max(float(np.median(ext)), 1e-12)
-        size_class = np.clip(np.floor(np.log2(np.maximum(ext / ref, 1.0)) / 2.0), 0, 3).astype(np.int64)
-        order = np.argsort((size_class << 30) | _morton3(q).astype(np.int64), kind="stable")
+            a, b, c, src = _split_long(_rows(v, f[:, 0]), _rows(v, f[:, 1]), _rows(v, f[:, 2]),
+                                       np.arange(m), split_fraction)
+            v, f = np.concatenate([a, b, c]), np.arange(3 * len(a)).reshape(3, -1).T
+        else:
+            src = None
+        m = len(f)
+        order = _build_order(v, f)
         # order maps sorted (possibly split) triangles to the caller's indices
-        self.order = src[order]
+        self.order = order if src is None else src[order]
         self._n_pieces = m
-        self.a, self.b, self.c = a[order], b[order], c[order]
-        tlo, thi = tlo[order], thi[order]
+        fs = _rows(f, order)
+        self.a, self.b, self.c = (_rows(v, fs[:, k]) for k in range(3))
+        tlo = np.minimum(self.a, self.b)
+        np.minimum(tlo, self.c, out=tlo)
+        thi = np.maximum(self.a, self.b)
+        np.maximum(thi, self.c, out=thi)
         # boxes are stored axis-major (3, n): per-axis rows keep the kernels 1-D
         self._tlo, self._thi = np.ascontiguousarray(tlo.T), np.ascontiguousarray(thi.T)
         n_leaf = -(-m // self.leaf_size)
         depth = int(np.ceil(np.log2(n_leaf))) if n_leaf > 1 else 0
         starts = np.arange(n_leaf) * self.leaf_size
-        leaf_lo = np.full((1 << depth, 3), np.nan)
-        leaf_hi = np.full((1 << depth, 3), np.nan)
-        leaf_lo[:n_leaf] = np.minimum.reduceat(tlo, starts, axis=0)
-        leaf_hi[:n_leaf] = np.maximum.reduceat(thi, starts, axis=0)
+        leaf_lo = np.full((3, 1 << depth), np.nan)
+        leaf_hi = np.full((3, 1 << depth), np.nan)
+        leaf_lo[:, :n_leaf] = np.minimum.reduceat(self._tlo, starts, axis=1)
+        leaf_hi[:, :n_leaf] = np.maximum.reduceat(self._thi, starts, axis=1)
         los, his = [leaf_lo], [leaf_hi]
         for _ in range(depth):
             # fmin/fmax ignore the NaN boxes of empty padding nodes
-            los.append(np.fmin(los[-1][0::2], los[-1][1::2]))
-            his.append(np.fmax(his[-1][0::2], his[-1][1::2]))
-        self._lo = [np.ascontiguousarray(x.T) for x in los[::-1]]
-        self._hi = [np.ascontiguousarray(x.T) for x in his[::-1]]
+            los.append(np.fmin(los[-1][:, 0::2], los[-1][:, 1::2]))
+            his.append(np.fmax(his[-1][:, 0::2], his[-1][:, 1::2]))
+        self._lo, self._hi = los[::-1], his[::-1]
         self.depth = depth
         self.bounds = (self._lo[0][:, 0].copy(), self._hi[0][:, 0].copy())
 
@@ -408,6 +443,10 @@ class TriangleBVH:
         """Nearest centroids give a tight starting bound for closest-point queries; built
         on the first such query (ray casts and segment checks never need it)."""
         return cKDTree((self.a + self.b + self.c) / 3.0)
+
+    def _corners(self, tri):
+        """Corners (a, b, c) of sorted triangles ``tri`` (any index shape)."""
+        return _rows(self.a, tri), _rows(self.b, tri), _rows(self.c, tri)
 
     # -- traversal -------------------------------------------------------------
     def _candidates(self, k, box_test, prune=None):
@@ -423,8 +462,8 @@ class TriangleBVH:
         q = np.arange(k, dtype=np.int64)
         node = np.zeros(k, dtype=np.int64)
         for level in range(self.depth + 1):
-            lo = self._lo[level][:, node]
-            hi = self._hi[level][:, node]
+            lo = np.take(self._lo[level], node, axis=1)
+            hi = np.take(self._hi[level], node, axis=1)
             keep = box_test(q, lo, hi)
             if prune is not None:
                 keep = prune(q, lo, hi, keep)
@@ -439,7 +478,7 @@ class TriangleBVH:
         offs = np.arange(qq.size) - np.repeat(np.cumsum(count) - count, count)
         tri = np.repeat(first, count) + offs
         # the same test on each triangle's own box is cheap and culls most pairs
-        keep = box_test(qq, self._tlo[:, tri], self._thi[:, tri])
+        keep = box_test(qq, np.take(self._tlo, tri, axis=1), np.take(self._thi, tri, axis=1))
         return qq[keep], tri[keep]
 
     # -- queries ---------------------------------------------------------------
@@ -452,11 +491,11 @@ class TriangleBVH:
         o = p0.T.copy()
 
         def box_test(q, lo, hi):
-            return _slab(o[:, q], inv[:, q], lo, hi)
+            return _slab(np.take(o, q, axis=1), np.take(inv, q, axis=1), lo, hi)
 
         with np.errstate(over="ignore", invalid="ignore"):
             qq, tri = self._candidates(k, box_test)
-        hit, t = segment_triangle_intersect(p0[qq], p1[qq], self.a[tri], self.b[tri], self.c[tri])
+        hit, t = segment_triangle_intersect(_rows(p0, qq), _rows(p1, qq), *self._corners(tri))
         seg, orig, t = qq[hit], self.order[tri[hit]], t[hit]
         if seg.size and self._n_pieces != self.n_triangles:
             # a hit on an edge shared by split pieces is one hit of the original triangle
@@ -468,14 +507,14 @@ class TriangleBVH:
         o = _as_points(origins, "origins")
         d = _as_points(directions, "directions")
         k = len(o)
-        norm = np.linalg.norm(d, axis=1)
+        norm = _norm(d)
         if np.any(norm <= 0.0):
             raise ValueError("directions: zero-length direction")
         d = d / norm[:, None]
         reach = _per_query(max_distance, k)
         if self.n_triangles:
             lo, hi = self.bounds
-            far = np.linalg.norm(o - (lo + hi) * 0.5, axis=1) + np.linalg.norm(hi - lo) + 1.0
+            far = _norm(o - (lo + hi) * 0.5) + float(_norm(hi - lo)) + 1.0
             reach = np.minimum(reach, far)
         else:
             reach = np.minimum(reach, 1.0)
@@ -501,13 +540,13 @@ class TriangleBVH:
             nk = min(4, self.n_triangles)
             _, near = self._centroids.query(p, k=nk)
             near = near.reshape(k, nk)
-            _, dn = closest_point_on_triangle(p[:, None, :], self.a[near], self.b[near], self.c[near])
+            _, dn = closest_point_on_triangle(p[:, None, :], *self._corners(near))
             ub2 = np.minimum(ub2, dn.min(axis=1) ** 2 * (1.0 + 1e-9) + 1e-18)
 
         pt = p.T.copy()
 
         def gap2(q, lo, hi):
-            x = pt[:, q]
+            x = np.take(pt, q, axis=1)
             g = np.maximum(np.maximum(lo - x, x - hi), 0.0)
             return g[0] * g[0] + g[1] * g[1] + g[2] * g[2]
 
@@ -516,7 +555,7 @@ class TriangleBVH:
 
         def prune(q, lo, hi, keep):
             # every non-empty box holds a triangle no farther than its farthest corner
-            x = pt[:, q]
+            x = np.take(pt, q, axis=1)
             far = np.maximum(np.abs(x - lo), np.abs(x - hi))
             far2 = far[0] * far[0] + far[1] * far[1] + far[2] * far[2]
             ok = keep & np.isfinite(far2)
@@ -525,7 +564,7 @@ class TriangleBVH:
 
         with np.errstate(invalid="ignore"):
             qq, tri = self._candidates(k, box_test, prune)
-        cp, dd = closest_point_on_triangle(p[qq], self.a[tri], self.b[tri], self.c[tri])
+        cp, dd = closest_point_on_triangle(_rows(p, qq), *self._corners(tri))
         dist = np.full(k, np.inf)
         best_tri = np.full(k, -1, dtype=np.int64)
         point = np.full((k, 3), np.nan)
@@ -557,17 +596,16 @@ class TriangleBVH:
 
         def box_test(q, lo, hi):
             # cheap AABB overlap first, then the segment against the box grown by lim
-            a, b = slo[:, q], shi[:, q]
-            ok = (lo <= b) & (hi >= a)
+            ok = (lo <= np.take(shi, q, axis=1)) & (hi >= np.take(slo, q, axis=1))
             ok = ok[0] & ok[1] & ok[2]
-            g = lim[q]
-            return ok & _slab(o[:, q], inv[:, q], lo - g, hi + g)
+            g = np.take(lim, q)
+            return ok & _slab(np.take(o, q, axis=1), np.take(inv, q, axis=1), lo - g, hi + g)
 
         with np.errstate(over="ignore", invalid="ignore"):
             qq, tri = self._candidates(k, box_test)
         out = np.full(k, np.inf)
         if qq.size:
-            dd = segment_triangle_distance(p0[qq], p1[qq], self.a[tri], self.b[tri], self.c[tri])
+            dd = segment_triangle_distance(_rows(p0, qq), _rows(p1, qq), *self._corners(tri))
             np.minimum.at(out, qq, dd)
         out[out > lim] = np.inf
         return out

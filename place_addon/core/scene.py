@@ -23,6 +23,8 @@ each drop is listed in ``SceneModel.warnings``; they cannot block walking or sig
 Output: ``SceneModel`` (frozen). Derived acceleration structures are built lazily,
 once per model, and cached on it:
 
+- ``all_bvh``: ``(TriangleBVH, owner)``, one BVH over every object's triangles and
+  the owning object of each; the sight, containment and clearance queries share it.
 - ``walk_obstacles_2d(step_height, height)``: floor footprint (k,3,2) of the parts of
   ``walk == "block"`` meshes between ``floor_z + step_height`` and ``floor_z + height``:
   every triangle is clipped to that slab and projected to the floor. A table top at
@@ -93,11 +95,12 @@ class SceneObject:
         """True when every edge (after welding equal vertices) has an even count."""
         if len(self.triangles) == 0:
             return False
-        _, weld = np.unique(np.round(self.vertices, 6), axis=0, return_inverse=True)
-        f = weld.reshape(-1)[self.triangles]
-        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        _, counts = np.unique(e, axis=0, return_counts=True)
-        return bool(np.all(counts % 2 == 0))
+        f = _welded(self.vertices)[self.triangles]
+        lo = np.minimum(f, np.roll(f, -1, axis=1)).reshape(-1)
+        hi = np.maximum(f, np.roll(f, -1, axis=1)).reshape(-1)
+        edges = np.sort(lo * (int(f.max()) + 1) + hi)
+        # every edge has an even count exactly when the sorted edges come in equal pairs
+        return bool(len(edges) % 2 == 0 and np.array_equal(edges[0::2], edges[1::2]))
 
 
 @dataclass(frozen=True)
@@ -164,7 +167,7 @@ class SceneModel:
         if bad:
             raise TypeError(f"with_task: only {sorted(allowed)} may change, not {sorted(bad)}")
         new = replace(self, **changes)
-        for key in ("_soup", "sight_bvh", "all_bvh", "_opacity", "_walk_cache"):
+        for key in ("_soup", "all_bvh", "_object_boxes", "_opacity", "_walk_cache"):
             if key in self.__dict__:
                 new.__dict__[key] = self.__dict__[key]
         return new
@@ -189,19 +192,26 @@ class SceneModel:
             return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
         return np.concatenate(verts), np.concatenate(tris), np.concatenate(owner)
 
-    def _bvh_for(self, keep):
-        v, f, owner = self._soup
-        sel = keep[owner] if len(owner) else np.zeros(0, bool)
-        return TriangleBVH(v, f[sel]), owner[sel]
-
-    @cached_property
-    def sight_bvh(self):
-        """(TriangleBVH, owner object index per triangle) over objects with sight > 0."""
-        return self._bvh_for(np.array([o.sight > 0.0 for o in self.objects], dtype=bool))
-
     @cached_property
     def all_bvh(self):
-        return self._bvh_for(np.ones(len(self.objects), dtype=bool))
+        """(TriangleBVH, owner object index per triangle) over every object's triangles.
+
+        The one acceleration structure of the scene: sight (which drops the hits on
+        objects with ``sight == 0`` by their owner), containment and the action's
+        clearance checks all ask it.
+        """
+        v, f, owner = self._soup
+        return TriangleBVH(v, f), owner
+
+    @cached_property
+    def _object_boxes(self):
+        """(lo, hi) (n_objects, 3) bounding boxes of the objects' vertices (NaN when empty)."""
+        lo = np.full((len(self.objects), 3), np.nan)
+        hi = np.full((len(self.objects), 3), np.nan)
+        for i, o in enumerate(self.objects):
+            if len(o.vertices):
+                lo[i], hi[i] = o.vertices.min(axis=0), o.vertices.max(axis=0)
+        return lo, hi
 
     @cached_property
     def _opacity(self):
@@ -251,7 +261,7 @@ class SceneModel:
         p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))
         p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))
         k = len(p0)
-        bvh, owner = self.sight_bvh
+        bvh, owner = self.all_bvh
         hits = bvh.segment_hits(p0, p1)
         out = np.ones(k)
         if hits.segment.size == 0:
@@ -260,7 +270,8 @@ class SceneModel:
         margin = end_margin / np.maximum(length, 1e-12)
         seg = hits.segment
         obj = owner[hits.triangle]
-        ok = (hits.t > margin[seg]) & (hits.t < 1.0 - margin[seg]) & ~self._excluded_mask(exclude)[obj]
+        blocks = (self._opacity > 0.0) & ~self._excluded_mask(exclude)
+        ok = (hits.t > margin[seg]) & (hits.t < 1.0 - margin[seg]) & blocks[obj]
         seg, obj = seg[ok], obj[ok]
         if seg.size == 0:
             return out
@@ -340,7 +351,12 @@ class SceneModel:
     def objects_containing(self, points, exclude=()) -> list[list[str]]:
         """Names of closed meshes enclosing each point (ray parity, 2 of 3 votes)."""
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        closed = np.array([o.closed for o in self.objects], dtype=bool) & ~self._excluded_mask(exclude)
+        # only an object whose box holds a point can enclose it: the (costly) closedness
+        # test runs on those alone
+        lo, hi = self._object_boxes
+        holds = np.all((lo[:, None, :] <= pts[None]) & (pts[None] <= hi[:, None, :]), axis=2).any(axis=1)
+        closed = holds & ~self._excluded_mask(exclude)
+        closed[closed] = [self.objects[i].closed for i in np.flatnonzero(closed)]
         result = [[] for _ in range(len(pts))]
         if not closed.any():
             return result
@@ -363,6 +379,23 @@ class SceneModel:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _welded(vertices: np.ndarray) -> np.ndarray:
+    """Per vertex, the index of its group of equal vertices (rounded to a micrometre).
+
+    ``np.unique(axis=0)`` compares rows as opaque records and takes ~1 s for 100k
+    vertices; ranking each coordinate apart and combining the three ranks into one
+    integer key (rows of equal ranks are equal rows) keeps it to 1-D sorts.
+    """
+    q = np.round(vertices, 6)
+    if len(q) > (1 << 21):            # the key below would overflow int64
+        return np.unique(q, axis=0, return_inverse=True)[1].reshape(-1)
+    key = np.zeros(len(q), dtype=np.int64)
+    for axis in range(3):
+        values, rank = np.unique(q[:, axis], return_inverse=True)
+        key = key * len(values) + rank.reshape(-1)      # < n**3 <= 2**63
+    return np.unique(key, return_inverse=True)[1].reshape(-1)
 
 
 def _ray_bundle(eyes, targets, eye_radius, target_radius, n_rays):
@@ -398,8 +431,8 @@ def _support_edge_of(o: SceneObject, p: np.ndarray, max_drop: float):
     drop = float(hits.t.min() * (max_drop + 1e-6))
     z_top = float(p[2] - drop + 1e-6)
     # the surface: flat faces at the same height connected to the hit face
-    _, weld = np.unique(np.round(o.vertices, 6), axis=0, return_inverse=True)
-    f = weld.reshape(-1)[o.triangles]
+    weld = _welded(o.vertices)
+    f = weld[o.triangles]
     level = flat & np.all(np.abs(o.vertices[o.triangles][:, :, 2] - z_top) < 0.02, axis=1)
     level[hit_tri] = True
     idx = np.nonzero(level)[0]

@@ -193,6 +193,28 @@ def test_objects_containing_uses_closed_meshes_only():
     assert s.objects_containing(np.array([[0.5, 0.5, 0.5]]), exclude=("box",)) == [[]]
 
 
+def test_closed_welds_equal_vertices_and_finds_a_missing_face():
+    # every triangle with its own three corners, off by < 1e-8 m (an exporter splitting normals)
+    box = sb.box_object("box", [0, 0, 0], [1, 1, 1])
+    corners = np.asarray(box["vertices"], float)[np.asarray(box["triangles"])].reshape(-1, 3)
+    corners += np.random.default_rng(3).uniform(-1e-8, 1e-8, corners.shape)
+    split = np.arange(len(corners)).reshape(-1, 3)
+    s = scene_from_dict(sb.scene_dict([{"name": "split", "vertices": corners, "triangles": split},
+                                       {"name": "open", "vertices": corners, "triangles": split[1:]}]))
+    assert s.objects[0].closed
+    assert not s.objects[1].closed
+    assert s.objects_containing(np.array([[0.5, 0.5, 0.5]])) == [["split"]]
+
+
+def test_welded_groups_equal_rows_like_unique_rows():
+    from place_addon.core.scene import _welded
+
+    rng = np.random.default_rng(4)
+    v = np.round(rng.uniform(-50, 50, (300, 3)), 3)[rng.integers(0, 300, 2000)]
+    want = np.unique(np.round(v, 6), axis=0, return_inverse=True)[1].reshape(-1)
+    assert np.array_equal(_welded(v), want)
+
+
 def test_sample_scene_files_match_their_builders():
     import os
 

@@ -13,8 +13,10 @@
    (cold: builds all of them once) and again on the same model (warm), with the placement
    stage apart.  ``--baseline REV`` also builds the navigation grid with
    ``core/navigation.py`` of git revision REV on the same footprint (old/new ratio).  Then
-   in Blender (``bpy``): the scene reader on the built scene and Plan and Bake end to end
-   (it reads the scene anew, so it always pays the one-time structures).  Ratios are cost
+   in Blender (``bpy``): the scene reader on the built scene and Plan and Bake end to end,
+   cold (the scene model cache emptied first: it reads the scene and pays every one-time
+   structure, as the first bake of a scene does) and warm (bake again, nothing changed);
+   the motion library is loaded before timing.  Ratios are cost
    per triangle relative to the smallest scene: growth no worse than linear keeps them at
    or below 1.  Target: Plan and Bake of the 200k-triangle scene < 1 s.
 2. Paths: a corridor room, start to table L m apart (2 → 50 m).  Each length runs in its
@@ -206,8 +208,10 @@ def blender_sizes(sizes, repeats):
     place_blender.register()
     rows = []
     print("== scene size, Blender (ms; median of", repeats, ")")
-    print(f"{'triangles':>10} {'read_scene':>11} {'plan+bake':>10} {'(read':>7} {'plan':>6} "
-          f"{'bake)':>6}")
+    print("   plan+bake cold: scene model cache emptied first (the first bake of a scene);"
+          " warm: baked again, nothing changed")
+    print(f"{'triangles':>10} {'read_scene':>11} {'cold':>7} {'(read':>7} {'plan':>6} "
+          f"{'bake)':>6} {'warm':>6}")
     try:
         for n in sizes:
             bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -217,20 +221,24 @@ def blender_sizes(sizes, repeats):
                                              for o in data["objects"]]})
             bpy.context.scene.render.fps = 30
             bpy.context.view_layer.update()
+            planning.planner_for_settings(bpy.context.scene.place)      # library loaded once
             t_read, read = _ms(lambda: read_scene(bpy.context, bpy.context.scene.place), repeats)
             got = sum(len(o["triangles"]) for o in read.data["objects"])
-            outs = []
+            colds, warms = [], []
             for _ in range(repeats):
-                outs.append(planning.plan_and_bake(bpy.context).seconds)
-            sec = {k: statistics.median(o[k] for o in outs) * 1e3 for k in outs[0]}
-            row = {"triangles": got, "read": t_read, "total": sec["total"]}
+                planning.SCENE_MODELS.clear()
+                colds.append(planning.plan_and_bake(bpy.context).seconds)
+                warms.append(planning.plan_and_bake(bpy.context).seconds["total"])
+            sec = {k: statistics.median(o[k] for o in colds) * 1e3 for k in colds[0]}
+            row = {"triangles": got, "read": t_read, "cold": sec["total"],
+                   "warm": statistics.median(warms) * 1e3}
             rows.append(row)
-            print(f"{got:>10} {t_read:>11.1f} {sec['total']:>10.0f} {sec['read']:>7.0f} "
-                  f"{sec['plan']:>6.0f} {sec['bake']:>6.0f}"
-                  + ("   (target < 1000 ms at 200k)" if 150_000 <= got <= 250_000 else ""))
+            print(f"{got:>10} {t_read:>11.1f} {sec['total']:>7.0f} {sec['read']:>7.0f} "
+                  f"{sec['plan']:>6.0f} {sec['bake']:>6.0f} {row['warm']:>6.0f}"
+                  + ("   (target: cold < 1000 ms at 200k)" if 150_000 <= got <= 250_000 else ""))
     finally:
         place_blender.unregister()
-    _ratios(rows, ("read", "total"))
+    _ratios(rows, ("read", "cold", "warm"))
     return rows
 
 

@@ -159,14 +159,66 @@ def _mesh_arrays(ob_eval, depsgraph):
     mesh = ob_eval.to_mesh(preserve_all_data_layers=False, depsgraph=depsgraph)
     try:
         mesh.calc_loop_triangles()
-        nv, nt = len(mesh.vertices), len(mesh.loop_triangles)
+        nv = len(mesh.vertices)
         v = np.empty(3 * nv, dtype=np.float32)
-        mesh.vertices.foreach_get("co", v)
-        t = np.empty(3 * nt, dtype=np.int32)
-        mesh.loop_triangles.foreach_get("vertices", t)
+        _read_attribute(mesh, "position", "vector", 3, v, mesh.vertices, "co")
+        v = v.reshape(nv, 3)
+        t = loop_triangles(mesh, v)
     finally:
         ob_eval.to_mesh_clear()
-    return v.reshape(nv, 3).astype(np.float64), t.reshape(nt, 3).astype(np.int64)
+    return v.astype(np.float64), t.astype(np.int64)
+
+
+def _read_attribute(mesh, name, prop, width, out, items, item_prop):
+    """Fill ``out`` from a mesh attribute (one flat copy), or item by item from ``items``
+    where a Blender version stores it otherwise."""
+    attr = mesh.attributes.get(name)
+    if attr is not None and len(attr.data) * width == out.size:
+        attr.data.foreach_get(prop, out)
+    else:
+        items.foreach_get(item_prop, out)
+
+
+def loop_triangles(mesh, positions) -> np.ndarray:
+    """(m, 3) vertex indices of ``mesh``'s loop triangles, exactly as Blender lists them
+    (``calc_loop_triangles`` must have run).
+
+    Reading ``loop_triangles`` item by item costs ~0.3 µs a triangle; the face of each
+    triangle and the face corners are flat arrays Blender hands over at once. A triangle
+    face is its three corners; a quad is cut as Blender cuts it (corners 0-2, unless
+    that diagonal lies outside the quad: ``is_quad_flip_v3_first_third_fast``, in single
+    precision, then 1-3). A mesh with a larger face is read item by item.
+    """
+    nt = len(mesh.loop_triangles)
+    face = np.empty(nt, dtype=np.int32)
+    mesh.loop_triangle_polygons.foreach_get("value", face)
+    corner_vert = np.empty(len(mesh.loops), dtype=np.int32)
+    _read_attribute(mesh, ".corner_vert", "value", 1, corner_vert, mesh.loops, "vertex_index")
+    per_face = np.bincount(face, minlength=len(mesh.polygons))
+    size = per_face + 2
+    if nt and (size.max() > 4 or size.sum() != len(corner_vert)):
+        t = np.empty(3 * nt, dtype=np.int32)
+        mesh.loop_triangles.foreach_get("vertices", t)
+        return t.reshape(nt, 3)
+    start = (np.cumsum(size) - size)[face]                   # each triangle's first face corner
+    second = np.arange(nt) - (np.cumsum(per_face) - per_face)[face] == 1   # a quad's 2nd triangle
+    pick = np.where(second[:, None], [0, 2, 3], [0, 1, 2])
+    quad = np.flatnonzero(size[face] == 4)
+    if quad.size:
+        v = [positions[corner_vert[start[quad] + k]].astype(np.float32) for k in range(4)]
+        d12, d13, d14 = v[1] - v[0], v[2] - v[0], v[3] - v[0]
+        a, b = _cross32(d12, d13), _cross32(d14, d13)
+        flip = a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2] > 0.0
+        pick[quad[flip]] = np.where(second[quad[flip], None], [1, 2, 3], [0, 1, 3])
+    return corner_vert[start[:, None] + pick]
+
+
+def _cross32(a, b):
+    """Row-wise cross product, term by term as Blender's ``cross_v3_v3v3`` (float32 in,
+    float32 out)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
 def object_bounds(obj, depsgraph=None):

@@ -218,8 +218,8 @@ def clip_to_slab_2d(tris: np.ndarray, zlo: float, zhi: float) -> np.ndarray:
     zmin, zmax = np.minimum(np.minimum(z0, z1), z2), np.maximum(np.maximum(z0, z1), z2)
     whole = (zmin >= zlo) & (zmax <= zhi)
     cut = ~whole & (zmax >= zlo) & (zmin <= zhi)
-    out = [tris[whole, :, :2]]
-    tris = tris[cut]
+    out = [_rows(tris, np.flatnonzero(whole))[:, :, :2]]
+    tris = _rows(tris, np.flatnonzero(cut))
     k = len(tris)
     slots = np.zeros((k, 9, 2))
     valid = np.zeros((k, 9), dtype=bool)

@@ -77,9 +77,10 @@ def _walk_triangles(scene):
     objs = [o for o in scene.objects if o.walk == "block" and len(o.triangles)]
     out = None
     if objs:
-        corners = np.concatenate([o.vertices[o.triangles] for o in objs]).astype(float)   # (n, 3, 3)
-        a, b, c = (np.ascontiguousarray(corners[:, k]) for k in range(3))
-        out = (a, b, c, corners.min(axis=1), corners.max(axis=1))
+        # corner by corner: numpy reduces a middle axis of length 3 ~10x slower
+        a, b, c = (np.concatenate([np.take(o.vertices, o.triangles[:, k], axis=0) for o in objs])
+                   for k in range(3))
+        out = (a, b, c, np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c))
     _TRIANGLE_CACHE[scene] = out
     return out
 

@@ -143,8 +143,8 @@ class NavGrid:
         """(2, 2) lower and upper corner of the footprint's bounding box (empty: inverted)."""
         if len(self.pieces) == 0:
             return np.array([[np.inf, np.inf], [-np.inf, -np.inf]])
-        pts = self.pieces.reshape(-1, 2)
-        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+        x, y = self.pieces[:, :, 0], self.pieces[:, :, 1]     # per axis: far faster than axis=0
+        return np.array([[x.min(), y.min()], [x.max(), y.max()]])
 
     @property
     def _outline_decides(self) -> bool:

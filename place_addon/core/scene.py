@@ -210,7 +210,9 @@ class SceneModel:
         hi = np.full((len(self.objects), 3), np.nan)
         for i, o in enumerate(self.objects):
             if len(o.vertices):
-                lo[i], hi[i] = o.vertices.min(axis=0), o.vertices.max(axis=0)
+                for axis in range(3):      # one axis at a time: far faster than axis=0
+                    x = o.vertices[:, axis]
+                    lo[i, axis], hi[i, axis] = x.min(), x.max()
         return lo, hi
 
     @cached_property
@@ -219,16 +221,18 @@ class SceneModel:
 
     def bounds_xy(self) -> tuple[np.ndarray, np.ndarray]:
         """Floor-plane bounding box of all geometry and task points."""
-        pts = [o.vertices[:, :2] for o in self.objects if len(o.vertices)]
+        lo, hi = self._object_boxes
+        has = ~np.isnan(lo[:, 0])
+        pts = [lo[has, :2], hi[has, :2]]
         if self.target is not None:
             pts.append(self.target.position[None, :2])
         if self.observer is not None:
             pts.append(self.observer.eye[None, :2])
         if self.demonstrator is not None:
             pts.append(self.demonstrator.position[None, :])
-        if not pts:
-            return np.zeros(2), np.zeros(2)
         allp = np.concatenate(pts)
+        if not len(allp):
+            return np.zeros(2), np.zeros(2)
         return allp.min(axis=0), allp.max(axis=0)
 
     # -- walking -------------------------------------------------------------
@@ -237,7 +241,8 @@ class SceneModel:
         key = (float(step_height), float(height))
         cache = self.__dict__.setdefault("_walk_cache", {})
         if key not in cache:
-            tris = [o.vertices[o.triangles] for o in self.objects if o.walk == "block" and len(o.triangles)]
+            tris = [np.take(o.vertices, o.triangles, axis=0) for o in self.objects
+                    if o.walk == "block" and len(o.triangles)]
             soup = np.concatenate(tris) if tris else np.zeros((0, 3, 3))
             cache[key] = clip_to_slab_2d(soup, self.floor_z + step_height, self.floor_z + height)
         return cache[key]
@@ -586,10 +591,7 @@ def _object(d, i: int, warnings: list) -> SceneObject:
     if not isinstance(support, (bool, np.bool_)):
         raise SceneError(f"{where}.support: expected true or false, got {_type_name(support)}")
     if f.size:
-        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-        area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        scale = np.maximum.reduce([np.sum((b - a) ** 2, 1), np.sum((c - b) ** 2, 1), np.sum((a - c) ** 2, 1)])
-        degenerate = area2 <= 1e-10 * np.maximum(scale, 1e-300)
+        degenerate = _zero_area(v, f)
         for r in np.nonzero(degenerate)[0][:20]:
             warnings.append(f"{where}.triangles[{r}]: zero-area triangle dropped")
         extra = int(degenerate.sum()) - 20
@@ -597,6 +599,24 @@ def _object(d, i: int, warnings: list) -> SceneObject:
             warnings.append(f"{where}.triangles: {extra} more zero-area triangles dropped")
         f = f[~degenerate]
     return SceneObject(name=name, vertices=v, triangles=f, walk=walk, sight=sight, support=bool(support))
+
+
+def _zero_area(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Triangles whose area is zero relative to their longest edge (repeated or collinear
+    corners). Coordinate by coordinate: numpy's cross products and reductions over a
+    trailing axis of length 3 cost several times more."""
+    x, y, z = np.ascontiguousarray(v.T)
+    i, j, k = np.ascontiguousarray(f.T)
+    ax, bx, cx = x[i], x[j], x[k]
+    ay, by, cy = y[i], y[j], y[k]
+    az, bz, cz = z[i], z[j], z[k]
+    ux, uy, uz = bx - ax, by - ay, bz - az
+    wx, wy, wz = cx - ax, cy - ay, cz - az
+    nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+    area2 = np.sqrt(nx * nx + ny * ny + nz * nz)
+    scale = np.maximum(np.maximum(ux * ux + uy * uy + uz * uz, wx * wx + wy * wy + wz * wz),
+                       (cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2)
+    return area2 <= 1e-10 * np.maximum(scale, 1e-300)
 
 
 def _named_point(t, key: str, point: str):

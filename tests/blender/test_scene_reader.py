@@ -132,6 +132,45 @@ def test_living_room_matches_the_json_route(registered):
     np.testing.assert_allclose(ea.inward_normal, eb.inward_normal, atol=1e-6)
 
 
+def _blender_loop_triangles(mesh):
+    mesh.calc_loop_triangles()
+    t = np.empty(3 * len(mesh.loop_triangles), np.int32)
+    mesh.loop_triangles.foreach_get("vertices", t)
+    return t.reshape(-1, 3)
+
+
+def test_loop_triangles_are_blenders_own_for_triangles_quads_and_ngons():
+    from place_addon.blender.scene_reader import loop_triangles
+    rng = np.random.default_rng(0)
+    verts, faces = [], []
+    for i in range(300):      # quads: convex, concave at one corner, non-planar
+        ang = np.sort(rng.uniform(0.0, 2.0 * np.pi, 4))
+        r = rng.uniform(0.3, 1.0, 4)
+        if i % 3 == 1:
+            r[rng.integers(4)] *= 0.1
+        z = rng.normal(scale=0.3, size=4) if i % 3 == 2 else np.zeros(4)
+        faces.append(tuple(range(len(verts), len(verts) + 4)))
+        verts += (np.c_[r * np.cos(ang), r * np.sin(ang), z] + [3.0 * (i % 20), 3.0 * (i // 20), 0.0]).tolist()
+    for _ in range(30):
+        faces.append(tuple(range(len(verts), len(verts) + 3)))
+        verts += rng.normal(size=(3, 3)).tolist()
+    mesh = bpy.data.meshes.new("quads")
+    mesh.from_pydata(verts, [], faces)
+    want = _blender_loop_triangles(mesh)
+    pos = np.array(verts, np.float32)
+    got = loop_triangles(mesh, pos)
+    np.testing.assert_array_equal(got, want)
+    quad = want[:600].reshape(-1, 2, 3)
+    assert 20 < np.sum(quad[:, 0, 2] == quad[:, 1, 2]) < 280     # both cuts occur (1-3: shared corner 3)
+    # a mesh with an n-gon: Blender's own triangles, read item by item
+    ngon = bpy.data.meshes.new("ngon")
+    ang = np.linspace(0.0, 2.0 * np.pi, 7, endpoint=False)
+    ring = np.c_[np.cos(ang), np.sin(ang) * (1.0 + 0.5 * (np.arange(7) % 2)), np.zeros(7)]
+    ring = np.vstack([ring, [0.0, 0.0, 2.0]])
+    ngon.from_pydata(ring.tolist(), [], [tuple(range(7)), (0, 1, 7)])
+    np.testing.assert_array_equal(loop_triangles(ngon, ring.astype(np.float32)), _blender_loop_triangles(ngon))
+
+
 def test_automatic_support_target_centre_and_observer_eye(registered):
     s = bpy.context.scene.place
     table = _box("table", (1.2, 0.8, 0.75), (0.0, 0.0, 0.0))

@@ -2,14 +2,14 @@
 
     PYTHONPATH=. .venv/py311-bpy45/bin/python bench/bench_scale.py [--sizes 1000,10000,...]
         [--lengths 2,5,10,20,50] [--repeats 3] [--skip-blender] [--skip-paths] [--skip-core]
-        [--baseline REV [--baseline-max 50000]]
+        [--baseline REV [--baseline-max 50000]] [--baseline-tree DIR]
 
 1. Triangles: the living room plus clutter — eight UV spheres (0.12 m) in the corners, on the
    shelf and on the armchair, subdivided until the scene has N obstacle triangles, 1k to
    500k.  For each N, in its own process (so that its peak resident memory is its own):
    ``core.scene.scene_from_dict`` (arrays as the Blender reader gives them); the one-time
    structures apart on fresh scene models — the walking footprint (slab clip), the
-   navigation grid on it, the scene's triangle BVHs; the whole pipeline on a fresh model
+   navigation grid on it, the scene's triangle BVH; the whole pipeline on a fresh model
    (cold: builds all of them once) and again on the same model (warm), with the placement
    stage apart.  ``--baseline REV`` also builds the navigation grid with
    ``core/navigation.py`` of git revision REV on the same footprint (old/new ratio).  Then
@@ -110,15 +110,16 @@ def one_size(n, repeats, baseline=None):
         parts["grid"].append((time.perf_counter() - t) * 1e3)
         parts["grid_cpu"].append((time.process_time() - c) * 1e3)
         t = time.perf_counter()
-        model.sight_bvh, model.all_bvh
+        model.all_bvh                                      # noqa: B018 - the one scene BVH
         parts["scene_bvh"].append((time.perf_counter() - t) * 1e3)
-    colds, warms, place, nav, stages = [], [], [], [], []
+    colds, cold_cpu, warms, place, nav, stages = [], [], [], [], [], []
     for _ in range(repeats):
         model = scene_from_dict(data)
         task = task_from_dict(data, model)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         d = planner.plan(model, task)
         colds.append((time.perf_counter() - t) * 1e3)
+        cold_cpu.append((time.process_time() - c) * 1e3)
         stages.append(d.timings_ms)
         nav.append(d.timings_ms.get("navigation_grid", 0.0))
         t = time.perf_counter()
@@ -128,6 +129,7 @@ def one_size(n, repeats, baseline=None):
         if not d.ok:
             raise SystemExit(f"{tris} triangles: {d.reason}")
     row = {"triangles": tris, "read": t_read, "cold": statistics.median(colds),
+           "cold_cpu": statistics.median(cold_cpu),
            "warm": statistics.median(warms), "placement": statistics.median(place),
            "nav": statistics.median(nav),
            "cold_stages": {k: statistics.median(s[k] for s in stages) for k in stages[0]},
@@ -154,31 +156,44 @@ def load_baseline(rev):
     return mod
 
 
-def core_sizes(sizes, repeats, baseline=None, baseline_max=0):
+def _one_size_run(root, n, repeats, extra=()):
+    """The ``--one-size`` row of the bench script under ``root`` (this tree or a baseline)."""
+    cmd = [sys.executable, os.path.join(root, "bench", "bench_scale.py"), "--one-size", str(n),
+           "--repeats", str(repeats), *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=root,
+                          env={**os.environ, "PYTHONPATH": root})
+    if proc.returncode != 0:
+        raise RuntimeError((proc.stderr or proc.stdout).strip().splitlines()[-1:])
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def core_sizes(sizes, repeats, baseline=None, baseline_max=0, baseline_tree=None):
     print("== scene size, core (ms; median of", repeats, "; each size in its own process)")
     print("   footprint: slab clip of the blocking triangles; grid: navigation grid on it"
           " (wall, and process CPU);")
-    print("   scene BVH: sight + all triangles; placement: warm")
-    print("   pipeline cold: fresh scene model (builds all of them); warm: same model again")
+    print("   scene BVH: the one BVH over all triangles (sight, containment, clearance); placement: warm")
+    print("   pipeline cold: fresh scene model (builds all of them; wall, and process CPU);"
+          " warm: same model again")
     head = (f"{'triangles':>10} {'read':>7} {'footprint':>10} {'grid':>7} {'(CPU)':>6} {'scene BVH':>10} "
-            f"{'placement':>10} {'cold':>7} {'warm':>6} {'peak RSS MB':>12}")
+            f"{'placement':>10} {'cold':>7} {'(CPU)':>6} {'warm':>6} {'peak RSS MB':>12}")
     if baseline:
         head += f"  {'grid at ' + baseline:>16} {'old/new':>8}"
     print(head)
     rows = []
+    old_rows = []
     for n in sizes:
-        cmd = [sys.executable, __file__, "--one-size", str(n), "--repeats", str(repeats)]
-        if baseline and n <= baseline_max:
-            cmd += ["--baseline", baseline]
-        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-        if proc.returncode != 0:
-            print(f"{n:>10}  failed: {(proc.stderr or proc.stdout).strip().splitlines()[-1:]}")
+        try:
+            if baseline_tree:              # the baseline first, then this tree, per size
+                old_rows.append(_one_size_run(baseline_tree, n, repeats))
+            r = _one_size_run(ROOT, n, repeats, ("--baseline", baseline) if baseline and n <= baseline_max else ())
+        except RuntimeError as exc:
+            print(f"{n:>10}  failed: {exc}")
             continue
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append(r)
         line = (f"{r['triangles']:>10} {r['read']:>7.1f} {r['footprint']:>10.1f} {r['grid']:>7.1f} "
                 f"{r['grid_cpu']:>6.1f} "
-                f"{r['scene_bvh']:>10.1f} {r['placement']:>10.1f} {r['cold']:>7.0f} {r['warm']:>6.0f} "
+                f"{r['scene_bvh']:>10.1f} {r['placement']:>10.1f} {r['cold']:>7.0f} {r['cold_cpu']:>6.0f} "
+                f"{r['warm']:>6.0f} "
                 f"{r['peak_rss_mb']:>12.0f}")
         if "baseline_grid" in r:
             line += f"  {r['baseline_grid']:>16.0f} {r['baseline_grid'] / r['grid']:>8.1f}"
@@ -186,7 +201,14 @@ def core_sizes(sizes, repeats, baseline=None, baseline_max=0):
         top = sorted(((v, k) for k, v in r["cold_stages"].items() if k != "total"), reverse=True)[:4]
         print("           cold, where the time goes: " + ", ".join(f"{k} {v:.0f}" for v, k in top))
     if rows:
-        _ratios(rows, ("read", "footprint", "grid", "grid_cpu", "scene_bvh", "placement", "cold", "warm"))
+        _ratios(rows, ("read", "footprint", "grid", "grid_cpu", "scene_bvh", "placement", "cold",
+                       "cold_cpu", "warm"))
+    if old_rows:
+        keys = ("read", "footprint", "grid_cpu", "scene_bvh", "placement", "cold", "warm")
+        print(f"   baseline {baseline_tree} (same sizes, run just before each row): old ms, old/new")
+        for o, r in zip(old_rows, rows):
+            print(f"   {r['triangles']:>8}: " + "  ".join(
+                f"{k} {o[k]:.0f} x{o[k] / max(r[k], 1e-9):.2f}" for k in keys if k in o))
     return rows
 
 
@@ -307,6 +329,9 @@ def main():
     ap.add_argument("--skip-core", action="store_true")
     ap.add_argument("--baseline", metavar="REV",
                     help="also time the navigation grid of git revision REV (same scenes, same run)")
+    ap.add_argument("--baseline-tree", metavar="DIR",
+                    help="also run the core sizes with the bench of an exported earlier tree "
+                         "(git archive REV | tar -x -C DIR; a .venv link in it), old/new ratios")
     ap.add_argument("--baseline-max", type=int, default=50000,
                     help="largest scene for the baseline grid (the old one may be slow)")
     ap.add_argument("--one-path", type=float, help=argparse.SUPPRESS)
@@ -321,7 +346,7 @@ def main():
     print("load:", os.getloadavg())
     sizes = [int(s) for s in args.sizes.split(",")]
     if not args.skip_core:
-        core_sizes(sizes, args.repeats, args.baseline, args.baseline_max)
+        core_sizes(sizes, args.repeats, args.baseline, args.baseline_max, args.baseline_tree)
     if not args.skip_blender:
         blender_sizes(sizes, args.repeats)
     if not args.skip_paths:

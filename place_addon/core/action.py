@@ -35,8 +35,8 @@ Method
        examples' local quaternions, signs aligned beforehand to the per-(frame, joint)
        principal quaternion (Markley mean), so the blend is a smooth map of ``w``.
        Root translations blend linearly with ``w / Σw``.  Weights may vary per frame.
-    3. **Inverse blending** at the stroke frame: ``scipy.optimize.least_squares``
-       (Levenberg–Marquardt, ``method="lm"``) on the weights of the ``n_active``
+    3. **Inverse blending** at the stroke frame: Levenberg–Marquardt
+       (``_levenberg_marquardt``) on the weights of the ``n_active``
        examples whose own stroke addresses the target best (the whole cluster when
        that is not enough), started from a non-negative least-squares guess.  It
        minimises the pointing-ray error ``û_ray − û_target`` (wrist → index tip
@@ -69,7 +69,7 @@ Method
        that collides or is too close gets a weight change ``Δ`` found by inverse
        blending: one batched forward-kinematics call gives the Jacobian of the arm
        points with respect to the weights at that frame and at the next
-       ``field_frames − 1`` frames, and ``least_squares`` minimises the potential
+       ``field_frames − 1`` frames, and Levenberg–Marquardt minimises the potential
        on that linearised kinematics with its analytic gradient (same bounds and
        negative budget).  ``Δ`` is spread to the neighbouring frames with a Hann
        window of half-width ``smooth_window_s``, faded out before the stroke hold
@@ -102,7 +102,7 @@ import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares, nnls
+from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.special import expit
 
@@ -232,6 +232,55 @@ def _fd_model(rows, h=1e-6):
     return model
 
 
+def _levenberg_marquardt(fun_jac, z0, max_nfev, ftol=1e-4, xtol=1e-10):
+    """Unconstrained nonlinear least squares ``min |f(z)|²`` for ``fun_jac(z) -> (f, ∂f/∂z)``.
+
+    Levenberg–Marquardt with Marquardt's diagonal scaling (as MINPACK) and Nielsen's damping
+    update.  The problems here have at most a dozen unknowns and a few dozen residuals, so
+    the iteration itself costs microseconds: written out rather than through
+    ``scipy.optimize.least_squares``, whose per-evaluation bookkeeping cost several times
+    the model.  One evaluation per iteration (residual and Jacobian together).  It stops
+    when a step would change ``|f|²`` by less than ``ftol`` of itself (the remaining
+    progress is along flat directions of the pull terms and moves no pose measurably) or
+    ``z`` by less than ``xtol``.  Returns ``(z, evaluations)``.
+    """
+    z = np.asarray(z0, float)
+    f, J = fun_jac(z)
+    nfev = 1
+    cost = float(f @ f)
+    A, g = J.T @ J, J.T @ f
+    scale = np.maximum(np.diag(A), 1e-12)
+    mu, nu = 1e-3, 2.0
+    eye = np.eye(len(z))
+    while nfev < max_nfev and cost > 1e-30:
+        try:
+            h = np.linalg.solve(A + mu * (scale * eye), -g)
+        except np.linalg.LinAlgError:
+            break
+        # MINPACK's tests: the step or the reduction the linear model promises is negligible.
+        predicted = float(h @ (mu * scale * h - g))     # |f|² reduction of the damped linear model
+        if predicted <= ftol * cost or float(np.linalg.norm(h)) <= xtol * (float(np.linalg.norm(z)) + xtol):
+            break
+        zn = z + h
+        fn, Jn = fun_jac(zn)
+        nfev += 1
+        cost_n = float(fn @ fn)
+        rho = (cost - cost_n) / predicted
+        if rho > 0.0:
+            converged = cost - cost_n <= ftol * cost
+            z, f, J, cost = zn, fn, Jn, cost_n
+            A, g = J.T @ J, J.T @ f
+            scale = np.maximum(scale, np.diag(A))
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            if converged:
+                break
+        else:
+            mu *= nu
+            nu *= 2.0
+    return z, nfev
+
+
 def _weights_lsq(model, x0, lo, hi, pull, anchor, total, max_nfev, gauge=10.0, budget=None,
                  base=0.0):
     """Bounded nonlinear least squares over blend weights (or weight changes).
@@ -241,49 +290,31 @@ def _weights_lsq(model, x0, lo, hi, pull, anchor, total, max_nfev, gauge=10.0, b
     ``base + x`` may hold at most that much negative weight in total (a stiff penalty
     on the excess): the per-weight box alone would let many small negative weights add
     up to a large extrapolation.  The bounds are built into the
-    parameterisation ``x = lo + (hi − lo) σ(z)`` so that MINPACK's Levenberg–Marquardt
-    (``least_squares(method="lm")``, far less per-iteration overhead than the bounded
-    solvers) runs unconstrained.  Returns ``(x, model evaluations)``.
+    parameterisation ``x = lo + (hi − lo) σ(z)`` so that Levenberg–Marquardt
+    (:func:`_levenberg_marquardt`) runs unconstrained.  Returns ``(x, model evaluations)``.
     """
     span = hi - lo
     u0 = np.clip((np.asarray(x0, float) - lo) / span, 1e-3, 1.0 - 1e-3)
     z0 = np.log(u0 / (1.0 - u0))
-    cache = {}
-    calls = [0]
-
-    def at(z):
-        key = z.tobytes()
-        if key not in cache:
-            sig = expit(z)
-            x = lo + span * sig
-            r, J = model(x)
-            calls[0] += 1
-            cache.clear()
-            cache[key] = (x, span * sig * (1.0 - sig), r, J)
-        return cache[key]
-
     stiff = 100.0
+    pull_rows = pull * np.eye(len(span))
 
-    def excess(x):
-        neg = np.minimum(base + x, 0.0)
-        return max(0.0, -neg.sum() - budget), -(neg < 0.0).astype(float)
-
-    def fun(z):
-        x, _, r, _ = at(z)
-        extra = [] if budget is None else [stiff * excess(x)[0]]
-        return np.concatenate([r, pull * (x - anchor), [gauge * (x.sum() - total)], extra])
-
-    def jac(z):
-        x, dx, _, J = at(z)
-        rows = [J * dx, pull * np.diag(dx), gauge * dx[None]]
+    def fun_jac(z):
+        sig = expit(z)
+        x = lo + span * sig
+        dx = span * sig * (1.0 - sig)                  # ∂x/∂z
+        r, J = model(x)
+        f = [r, pull * (x - anchor), [gauge * (x.sum() - total)]]
+        rows = [J * dx, pull_rows * dx, gauge * dx[None]]
         if budget is not None:
-            e, g = excess(x)
-            rows.append((stiff * g * dx if e > 0.0 else np.zeros_like(dx))[None])
-        return np.vstack(rows)
+            neg = np.minimum(base + x, 0.0)
+            e = max(0.0, -neg.sum() - budget)
+            f.append([stiff * e])
+            rows.append((-stiff * (neg < 0.0) * dx if e > 0.0 else np.zeros_like(dx))[None])
+        return np.concatenate(f), np.vstack(rows)
 
-    sol = least_squares(fun, z0, jac=jac, method="lm", xtol=1e-10, ftol=1e-10, gtol=1e-10,
-                        max_nfev=max_nfev)
-    return lo + span * expit(sol.x), calls[0]
+    z, nfev = _levenberg_marquardt(fun_jac, z0, max_nfev)
+    return lo + span * expit(z), nfev
 
 
 # -- the aligned cluster ----------------------------------------------------------------
@@ -1230,13 +1261,16 @@ class _Avoider:
         return ok
 
     def sphere_distance(self, A):
-        """Smallest distance (N,) between the arm's potential points and the spheres, minus radii."""
+        """Smallest distance (N,) between the arm's potential points and the spheres, minus radii;
+        inf from ρ on (only nearer spheres decide anything)."""
         obs = self.obs
         if obs.tree is None:
             return np.full(len(A), np.inf)
         pts = self.potential_points(A).reshape(-1, 3)
         k = 4 if self.touch else 1
-        d, idx = obs.tree.query(pts, k=k)
+        # Bounded search: a point far from every sphere would otherwise walk much of a large
+        # room's tree (hundreds of thousands of spheres on walls and floor).
+        d, idx = obs.tree.query(pts, k=k, distance_upper_bound=self.rho + obs.radius + float(self._pr.max()))
         d = np.where(self.usable(idx), d, np.inf).reshape(len(A), len(self._pr), k).min(axis=2)
         return (d - obs.radius - self._pr[None]).min(axis=1)
 

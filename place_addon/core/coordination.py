@@ -319,27 +319,45 @@ def _finish(built, swing, action, fps, e, t_start, window, skip, adj_from, strok
         foot_ik_error_m=ik_err, locomotion_end_frame=e)
 
 
+def _sample_joints(clip, times, joints):
+    """``clip.sample(times)`` for the root translation and the rotations of ``joints`` only:
+    ``(root (n, 3), rotations (n, len(joints), 4))``."""
+    t = np.clip(np.asarray(times, dtype=float) * clip.fps, 0.0, clip.n_frames - 1)
+    i0 = np.floor(t).astype(np.int64)
+    i1 = np.minimum(i0 + 1, clip.n_frames - 1)
+    a = t - i0
+    root = (1.0 - a)[:, None] * clip.root_translation[i0] + a[:, None] * clip.root_translation[i1]
+    rq = clip.rotations[:, joints]
+    return root, quat.slerp(rq[i0], rq[i1], a[:, None])
+
+
 def _compose(L, A, action, skel, fps, e, t_start, window, skip_s, loco_map, arm_mask, upper, legs,
              opt):
     """Whole-body clip for one choice of action skip and locomotion arm time map."""
     t_action_end = t_start + A.duration - skip_s
     T = max(e + 1, int(math.ceil(t_action_end * fps - 1e-9)) + 1)
     times = np.arange(T) / fps
-    # The action on the global clock (clamped at its ends).
-    As = A.sample(np.clip(times - t_start + skip_s, 0.0, A.duration))
     fwd = skel.forward
+    # The action on the global clock (clamped at its ends), from its first frame k0 on: before
+    # it the upper-body weight is 0.  Only the joints the action drives (and the root) are
+    # sampled; its legs are never used.
+    k0 = min(e, max(0, int(math.ceil(t_start * fps - 1e-9))))
+    ub = upper
+    sel = np.flatnonzero(ub | (np.arange(skel.n_joints) == 0))
+    A_root, A_sel = _sample_joints(A, np.clip(times[k0:] - t_start + skip_s, 0.0, A.duration), sel)
+    sel_ub = ub[sel]                                      # upper-body columns of A_sel
+    ek = e - k0                                           # the stop on the sampled rows
 
     # Rigid floor alignment: the action's root at the stop lands on the locomotion's root.
     hL = float(_heading_of(L.rotations[e, 0], fwd))
-    hA = float(_heading_of(As.rotations[e, 0], fwd))
+    hA = float(_heading_of(A_sel[ek, 0], fwd))
     dyaw = math.atan2(math.sin(hL - hA), math.cos(hL - hA))
-    pA = As.root_translation[e].copy()
+    pA = A_root[ek].copy()
     pL = L.root_translation[e]
     R = quat.from_yaw(dyaw)
     shift = pL - quat.rotate(R, pA)
-    A_root = quat.rotate(R, As.root_translation) + shift
-    A_rots = As.rotations.copy()
-    A_rots[:, 0] = quat.mul(R, A_rots[:, 0])
+    A_root = quat.rotate(R, A_root) + shift
+    A_root_rot = quat.mul(R, A_sel[:, 0])
     alignment = (float(pL[0] - pA[0]), float(pL[1] - pA[1]), float(pL[2] - pA[2]), float(dyaw))
 
     rots = np.empty((T, skel.n_joints, 4))
@@ -363,18 +381,18 @@ def _compose(L, A, action, skel, fps, e, t_start, window, skip_s, loco_map, arm_
     else:
         w = np.ones(T)
     w[times < t_start - 1e-9] = 0.0
-    ub = upper
-    rots[:, ub] = quat.slerp(rots[:, ub], A_rots[:, ub], np.broadcast_to(w[:, None], (T, ub.sum())))
+    n_ub = int(ub.sum())
+    rots[k0:, ub] = quat.slerp(rots[k0:, ub], A_sel[:, sel_ub], np.broadcast_to(w[k0:, None], (T - k0, n_ub)))
     # After the stop: root from the aligned action, tilt difference decaying.
     after = np.arange(T) > e
     if after.any():
-        off = quat.mul(L.rotations[e, 0], quat.inv(A_rots[e, 0]))
+        off = quat.mul(L.rotations[e, 0], quat.inv(A_root_rot[ek]))
         n = int(after.sum())
         k = np.arange(1, n + 1) / fps
         decay = 1.0 - smoothstep(k / max(opt.root_blend_s, 1e-6))
         offs = quat.slerp(quat.identity(n), np.broadcast_to(off, (n, 4)), decay)
-        rots[after, 0] = quat.mul(offs, A_rots[after, 0])
-        root[after] = A_root[after]
+        rots[after, 0] = quat.mul(offs, A_root_rot[ek + 1:])
+        root[after] = A_root[ek + 1:]
     rots = quat.make_continuous(rots, axis=0)
 
     # Feet fixed after the stop; the hips move with the action.

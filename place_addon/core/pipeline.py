@@ -704,31 +704,35 @@ class Planner:
 
     def _join(self, prev: Clip, nxt: Clip, opt) -> Clip:
         """Offset blending at the junction (pose and height decay smoothly), feet replanted."""
+        skel = self.skeleton
         fps = prev.fps
         n = max(1, int(round(opt.join_blend_s * fps)))
         off = quat.mul(prev.rotations[-1], quat.inv(nxt.rotations[0]))
         off[0] = quat.identity()          # the root's yaw and position are placed exactly
         dz = prev.root_translation[-1, 2] - nxt.root_translation[0, 2]
-        body = nxt[1:]
-        m = min(n, body.n_frames)
-        w = np.zeros(body.n_frames)
+        body_rots, body_root = nxt.rotations[1:], nxt.root_translation[1:]
+        # The offset fades out over the first m frames of the next leg; later frames are as
+        # they were.  Arrays are joined directly: both clips are valid and normalised already.
+        m = min(n, len(body_rots))
         t = np.arange(1, m + 1) / (m + 1)
-        w[:m] = 1.0 - t * t * (3.0 - 2.0 * t)
-        rots = quat.mul(quat.slerp(quat.identity(body.rotations.shape[:2]),
-                                   np.broadcast_to(off, body.rotations.shape),
-                                   np.broadcast_to(w[:, None], body.rotations.shape[:2])), body.rotations)
-        root = body.root_translation.copy()
-        root[:, 2] += dz * w
-        joined = Clip.concatenate([prev, body.replace(root_translation=root, rotations=rots)])
+        w = 1.0 - t * t * (3.0 - 2.0 * t)
+        J = body_rots.shape[1]
+        blended = quat.mul(quat.slerp(quat.identity((m, J)), np.broadcast_to(off, (m, J, 4)),
+                                      np.broadcast_to(w[:, None], (m, J))), body_rots[:m])
+        rots = np.concatenate([prev.rotations, blended, body_rots[m:]])
+        lifted = body_root[:m].copy()
+        lifted[:, 2] += dz * w
+        root = np.concatenate([prev.root_translation, lifted, body_root[m:]])
         # Feet: contacts around the junction are re-planted so neither the blend nor the jump
         # of the root's height/hips between the two legs slides them.  Contacts are found on
         # each leg's own (continuous) motion: a jump found on the joined motion would split
         # the contact in two and each half would be planted on its own spot.
         j = prev.n_frames - 1
         fps_i = int(round(fps))
-        lo, hi = max(0, j - 3 * fps_i), min(joined.n_frames, j + 2 * fps_i)
-        ank = self.skeleton.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
-        cont = np.concatenate([self._contacts(joined[lo:j + 1], ank), self._contacts(joined[j + 1:hi], ank)])
+        lo, hi = max(0, j - 3 * fps_i), min(len(rots), j + 2 * fps_i)
+        ank = skel.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
+        cont = np.concatenate([self._contacts(root[lo:j + 1], rots[lo:j + 1], fps, ank),
+                               self._contacts(root[j + 1:hi], rots[j + 1:hi], fps, ank)])
         # Start at the first contact still on at the junction (and its IK ramp), so that the
         # point a foot is planted on is one the previous leg also had it on.
         first = j - lo
@@ -737,14 +741,14 @@ class Planner:
                 first -= 1
         first = max(0, first - int(round(0.1 * fps)) - 2)      # plant_feet's ramp before a run
         lo += first
-        fixed = plant_feet(joined[lo:hi], self.legs, cont[first:])
-        rots = joined.rotations.copy()
+        fixed = plant_feet(Clip.trusted(skel, fps, root[lo:hi], rots[lo:hi]), self.legs, cont[first:])
         rots[lo:hi] = fixed.rotations
-        return joined.replace(rotations=rots)
+        return Clip.trusted(skel, fps, root, rots)
 
-    def _contacts(self, clip, ankles):
-        pos, _ = clip.fk()
-        return foot_contacts(pos[:, ankles], clip.fps, self.foot_offsets[:2])
+    def _contacts(self, root, rots, fps, ankles):
+        """Foot contacts of the ankles over frames given as arrays (FK of the leg chains only)."""
+        pos, _ = fk_joints(self.skeleton, root, rots, ankles)
+        return foot_contacts(pos[:, ankles], fps, self.foot_offsets[:2])
 
 
 class _WithHold:

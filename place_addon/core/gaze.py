@@ -18,6 +18,19 @@ Contract
     Durations decline over repeated demonstrations ``k`` of a sequence (paper §8:
     "gaze durations decline over time"): ``d(k) = max(d_min, d_0 · decline^k)``.
 
+    Several observers (``timeline.observers``: the order in which to address them,
+    indices into the observers given to ``apply_gaze``; see ``observer_order``): the
+    first gets the eye contact at the stroke as above, then each of the others in turn
+    (``GazeEvent.observer`` says which), each for ``max(min_observer_s, observer_s(k)/n)``
+    but at most an equal share of the time left until ``end``, so every observer is
+    addressed once before the demonstration ends; then the re-glance and the first
+    observer again, as with one.
+
+``observer_order(head, target, eyes, importance)`` — the order that minimises the
+head travel target → o_1 → … → o_n (sum of the angles between successive gaze
+directions seen from the head), found by brute force over the permutations; on a tie
+the more important observer comes first.
+
 ``delta_t(phi_deg, options)`` — the delay between the stroke and the onset of the
 gaze shift towards the observer::
 
@@ -40,7 +53,7 @@ gaze shift towards the observer::
     field of view only the saccade lead remains (−0.1 s, effectively synchronous).
     It is never positive because eye contact *at* the stroke is required.
 
-``apply_gaze(clip, plan, scene_points, limits, roles, options) -> GazeResult``
+``apply_gaze(clip, plan, target, observer_eye(s), roles, forward, ...) -> GazeResult``
     Rewrites only the neck, head and eye joints' local rotations of ``clip``:
 
     * gaze point per frame: eyes shift between event points in ``saccade_s``
@@ -56,12 +69,16 @@ gaze shift towards the observer::
       gaze point exactly (vergence included), clamped at ``eye_limit_deg`` in the head.
 
     ``GazeResult`` gives the new clip, per-frame head yaw from +Z and eye-in-head
-    angle, and the events.  The forward axes of head and eyes come from ``roles``
+    angle, the events, and ``contacts``: per observer event, the time (plan clock) the
+    gaze is on that observer — the stroke for the first, else the first frame after the
+    saccade at which every eye reaches its point within its limit (the event's last
+    frame when none does).  The forward axes of head and eyes come from ``roles``
     (``forward`` map, local axes; −Y for the built-in humanoid).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -73,7 +90,7 @@ from .kinematics import fk_joints
 
 __all__ = [
     "GazeOptions", "GazeTimeline", "GazeEvent", "GazePlan", "HeadLimit", "GazeResult",
-    "GazeError", "delta_t", "gaze_durations", "plan_gaze", "apply_gaze",
+    "GazeError", "GazeContact", "delta_t", "gaze_durations", "plan_gaze", "observer_order", "apply_gaze",
 ]
 
 
@@ -105,7 +122,8 @@ class GazeTimeline:
     action_start: float
     stroke: float
     end: float
-    head_rotation_deg: float = 0.0
+    head_rotation_deg: float = 0.0   # from the target to the first observer addressed
+    observers: tuple = (0,)          # order in which the observers are addressed
 
 
 @dataclass(frozen=True)
@@ -113,6 +131,15 @@ class GazeEvent:
     kind: str       # "floor", "target" or "observer"
     start: float
     end: float
+    observer: int = 0   # which observer (index into apply_gaze's observers) an "observer" event addresses
+
+
+@dataclass(frozen=True)
+class GazeContact:
+    """When the gaze is on the observer of an observer event (plan clock, seconds)."""
+
+    observer: int
+    time: float
 
 
 @dataclass(frozen=True)
@@ -140,6 +167,7 @@ class GazeResult:
     head_yaw_from_z_deg: np.ndarray   # (T,) signed
     eye_in_head_deg: np.ndarray       # (T,) largest of the two eyes
     gaze_points: np.ndarray           # (T, 3) where the eyes look
+    contacts: tuple = ()              # GazeContact per observer event, in order
 
 
 def delta_t(phi_deg: float, options: GazeOptions | None = None) -> float:
@@ -163,18 +191,44 @@ def plan_gaze(timeline: GazeTimeline, repetition: int = 0, options: GazeOptions 
     obs_s, tgt_s = gaze_durations(repetition, o)
     t_obs = max(tl.start, tl.stroke + dt)
     t_tgt = min(max(tl.start, tl.action_start), t_obs)
-    cuts = [("floor", tl.start), ("target", t_tgt), ("observer", t_obs),
-            ("target", t_obs + obs_s), ("observer", t_obs + obs_s + tgt_s)]
+    order = tuple(int(i) for i in tl.observers) or (0,)
+    n = len(order)
+    each = obs_s if n == 1 else min(max(o.min_observer_s, obs_s / n), max(tl.end - t_obs, 0.0) / n)
+    cuts = [("floor", tl.start, 0), ("target", t_tgt, 0)]
+    cuts += [("observer", t_obs + r * each, who) for r, who in enumerate(order)]
+    cuts += [("target", t_obs + n * each, 0), ("observer", t_obs + n * each + tgt_s, order[0])]
     events = []
-    for i, (kind, t0) in enumerate(cuts):
+    for i, (kind, t0, who) in enumerate(cuts):
         t1 = cuts[i + 1][1] if i + 1 < len(cuts) else tl.end
         t0, t1 = min(t0, tl.end), min(t1, tl.end)
         if t1 - t0 > 1e-9 or (i == len(cuts) - 1 and not events):
-            if events and events[-1].kind == kind:
-                events[-1] = GazeEvent(kind, events[-1].start, t1)
+            if events and events[-1].kind == kind and events[-1].observer == who:
+                events[-1] = GazeEvent(kind, events[-1].start, t1, who)
             else:
-                events.append(GazeEvent(kind, t0, t1))
+                events.append(GazeEvent(kind, t0, t1, who))
     return GazePlan(tuple(events), dt, float(tl.head_rotation_deg), int(repetition), obs_s, tgt_s)
+
+
+def observer_order(head, target, eyes, importance=None) -> tuple:
+    """Indices of ``eyes`` (n, 3) in the order of least head travel from ``target``,
+    seen from ``head`` (see the contract); ties go to the more important first."""
+    eyes = np.asarray(eyes, float).reshape(-1, 3)
+    n = len(eyes)
+    if n <= 1:
+        return tuple(range(n))
+    head = np.asarray(head, float)
+    dirs = _unit(np.vstack([np.asarray(target, float)[None], eyes]) - head)
+    ang = np.degrees(np.arccos(np.clip(dirs @ dirs.T, -1.0, 1.0)))   # 0 is the target
+    w = np.ones(n) if importance is None else np.asarray(importance, float)
+    best = None
+    for perm in itertools.permutations(range(n)):
+        stops = (0,) + tuple(p + 1 for p in perm)
+        travel = float(sum(ang[a, b] for a, b in zip(stops, stops[1:])))
+        # round the travel so permutations equal up to float noise tie on importance
+        key = (round(travel, 6), tuple(-w[p] for p in perm), perm)
+        if best is None or key < best:
+            best = key
+    return best[2]
 
 
 def _unit(v):
@@ -218,14 +272,15 @@ def _floor_points(root_xy, heading, times, t_walk_end, floor_z, o):
     return np.c_[p, np.full(len(p), floor_z)]
 
 
-def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict, forward: dict,
+def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dict, forward: dict,
                limit: HeadLimit | None = None, walk_end: float | None = None,
                floor_z: float = 0.0, time_offset: float = 0.0,
                options: GazeOptions | None = None, frames=None) -> GazeResult:
     """Animate neck, head and eyes of ``clip`` for ``plan`` (see the module contract).
 
-    ``time_offset``: the clip time of the plan's clock zero (sequences put several
-    demonstrations on one clip).  ``frames``: optional slice of frames to rewrite
+    ``observer_eyes``: one eye point (3,) or one per observer (n, 3), indexed by the
+    events' ``observer``.  ``time_offset``: the clip time of the plan's clock zero
+    (sequences put several demonstrations on one clip).  ``frames``: optional slice of frames to rewrite
     (default all); other frames are returned unchanged.
     """
     o = options if options is not None else GazeOptions()
@@ -251,12 +306,12 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
     t_walk = plan.events[0].end if walk_end is None else walk_end
     floor_pts = _floor_points(root_xy, heading, times, t_walk, floor_z, o)
     target = np.asarray(target_xyz, float)
-    observer = np.asarray(observer_eye, float)
+    observers = np.asarray(observer_eyes, float).reshape(-1, 3)
 
-    def points_of(kind, idx):
-        if kind == "floor":
+    def points_of(ev, idx):
+        if ev.kind == "floor":
             return floor_pts[idx]
-        p = target if kind == "target" else observer
+        p = target if ev.kind == "target" else observers[ev.observer if len(observers) > 1 else 0]
         return np.broadcast_to(p, (len(idx), 3))
 
     # Gaze points for the eyes and (lagging) for the head, event by event.
@@ -264,6 +319,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
     head_pt = np.empty((len(sel), 3))
     head_origin = pos[:, head]
     prev_eye = prev_head = None
+    event_frames = []      # (event, its frames) for the contacts
     for ev in plan.events:
         m = (times >= ev.start - 1e-9) & (times < ev.end - 1e-9)
         if ev is plan.events[-1]:
@@ -271,7 +327,8 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
         idx = np.flatnonzero(m)
         if idx.size == 0:
             continue
-        to = points_of(ev.kind, idx)
+        event_frames.append((ev, idx))
+        to = points_of(ev, idx)
         if prev_eye is None:
             eye_pt[idx] = to
             head_pt[idx] = to
@@ -319,6 +376,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
     # Eyes: exact aim at the eye gaze point from each eye's new position.
     pos2, wrot2 = fk_joints(skel, clip.root_translation[sel], sub, eyes)
     eye_err = np.zeros(len(sel))
+    eyes_reach = np.ones(len(sel), bool)   # every eye reaches its gaze point within its limit
     lim_e = math.radians(o.eye_limit_deg)
     for j, fe in zip(eyes, f_eye):
         # Neutral eye: its rest rotation under the (new) head; then the shortest turn onto
@@ -332,6 +390,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
         sub[:, j] = quat.mul(skel.rest_rotations[j][None], quat.mul(
             quat.inv(W_neutral), quat.mul(Re, W_neutral)))
         eye_err = np.maximum(eye_err, np.degrees(np.minimum(ang, lim_e)))
+        eyes_reach &= ang <= lim_e
     rots[sel] = sub
     rots = quat.make_continuous(rots, axis=0)
     out = clip.replace(rotations=rots)
@@ -340,4 +399,18 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eye, roles: dict
     head_yaw = np.arctan2(hf[:, 1], hf[:, 0])
     ref = limit.z_heading if limit is not None else 0.0
     head_rel = np.degrees(np.angle(np.exp(1j * (head_yaw - ref))))
-    return GazeResult(out, plan, head_rel, eye_err, eye_pt)
+    contacts = []
+    first_observer = True
+    for ev, idx in event_frames:
+        if ev.kind != "observer":
+            continue
+        if first_observer:
+            # the first observer event is the eye contact at the stroke (Δt leads it there)
+            stroke = ev.start - plan.delta_t
+            t = stroke if ev.start <= stroke <= ev.end else float(times[idx[-1]])
+        else:
+            ok = idx[(times[idx] >= ev.start + o.saccade_s - 1e-9) & eyes_reach[idx]]
+            t = float(times[ok[0]] if ok.size else times[idx[-1]])
+        first_observer = False
+        contacts.append(GazeContact(ev.observer, t))
+    return GazeResult(out, plan, head_rel, eye_err, eye_pt, tuple(contacts))

@@ -72,7 +72,7 @@ from .action import BlendedAction
 from .analysis import foot_contacts
 from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
-from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, plan_gaze
+from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, observer_order, plan_gaze
 from .kinematics import fk_joints
 from .locomotion.footfix import plant_feet
 from .locomotion.path import GridClearance
@@ -111,6 +111,7 @@ class Task:
     action: str = "point"               # "point" or "touch"
     preferred_distance: float | None = None
     hand: str = "auto"
+    urgency: float | None = None        # 0 comfort … 1 emergency; None: the placement options' own
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,7 @@ class Bounds:
     arrival_deg: float = 3.0
     pointing_deg: float = 2.0
     gaze_deg: float = 2.0
+    observer_gaze_deg: float = 3.0      # several observers: each one's eye contact at its gaze event
     min_clearance: float = 0.0
     head_tolerance_deg: float = 0.5
 
@@ -234,7 +236,13 @@ def task_from_dict(data: dict, scene: SceneModel) -> Task:
     if hand not in ("auto", "left", "right"):
         raise PlanInputError(f"action.hand: expected 'auto', 'left' or 'right', got {hand!r}")
     pd = act.get("preferred_distance")
-    return Task(tuple(targets), kind, None if pd is None else float(pd), hand)
+    urgency = data.get("urgency")
+    if urgency is not None:
+        if isinstance(urgency, bool) or not isinstance(urgency, (int, float)) or not math.isfinite(urgency) \
+                or not 0.0 <= urgency <= 1.0:
+            raise PlanInputError(f"urgency: expected a number from 0 (comfort) to 1 (emergency), got {urgency!r}")
+        urgency = float(urgency)
+    return Task(tuple(targets), kind, None if pd is None else float(pd), hand, urgency)
 
 
 def _check_task(scene: SceneModel, task: Task, coincident: float):
@@ -243,19 +251,24 @@ def _check_task(scene: SceneModel, task: Task, coincident: float):
     if scene.demonstrator is None:
         raise PlanInputError("demonstrator: missing")
     start = scene.demonstrator.position
-    d = float(np.linalg.norm(scene.observer.eye[:2] - start))
-    if d < coincident:
-        raise PlanInputError(f"observer.eye: coincident with the demonstrator "
-                             f"({d:.3f} m from its start position)")
+    group = scene.observer_group
+    eye_field = [f"observers[{i}].eye" for i in range(len(group))] if scene.observers else ["observer.eye"]
+    for o, where in zip(group, eye_field):
+        d = float(np.linalg.norm(o.eye[:2] - start))
+        if d < coincident:
+            raise PlanInputError(f"{where}: coincident with the demonstrator "
+                                 f"({d:.3f} m from its start position)")
     many = len(task.targets) > 1
     for i, t in enumerate(task.targets):
         where = f"targets[{i}].position" if many else "target.position"
         d = float(np.linalg.norm(t.position[:2] - start))
         if i == 0 and d < coincident:
             raise PlanInputError(f"{where}: coincident with the demonstrator ({d:.3f} m from its start position)")
-        d = float(np.linalg.norm(t.position[:2] - scene.observer.eye[:2]))
-        if d < coincident:
-            raise PlanInputError(f"{where}: coincident with the observer ({d:.3f} m)")
+        for o in group:
+            d = float(np.linalg.norm(t.position[:2] - o.eye[:2]))
+            if d < coincident:
+                who = f"observer {o.name!r}" if scene.observers else "the observer"
+                raise PlanInputError(f"{where}: coincident with {who} ({d:.3f} m)")
 
 
 # --------------------------------------------------------------------------- planner
@@ -369,6 +382,8 @@ class Planner:
             task = Task((scene.target,), act.get("type", "point"), act.get("preferred_distance"),
                         act.get("hand", "auto"))
         _check_task(scene, task, opt.coincident_m)
+        if task.urgency is not None:
+            opt = replace(opt, placement=replace(opt.placement or PlacementOptions(), urgency=task.urgency))
         t0 = time.perf_counter()
         action = self.action_model(task)
         add("action_prepare", t0)
@@ -559,11 +574,11 @@ class Planner:
             add("coordination", t0)
             cp("gaze")
             t0 = time.perf_counter()
-            gz, plan_g, head_rot = self._gaze(co, c, scene, tpos, k, opt)
+            gz, plan_g, head_rot, contacts = self._gaze(co, c, scene, tpos, k, opt)
             add("gaze", t0)
             cp("metrics")
             t0 = time.perf_counter()
-            mets, timeline = self._leg_metrics(scene, gz, co, loco, ar, c, tpos, plan_g, head_rot, opt)
+            mets, timeline = self._leg_metrics(scene, gz, co, loco, ar, c, tpos, plan_g, head_rot, opt, contacts)
             add("metrics", t0)
             bad = _violations(mets, b)
             step = Step(target, c, rank, pr.candidates, pr.rejection_counts(), margin, path, loco, ar,
@@ -592,7 +607,11 @@ class Planner:
         h = self.skeleton.index(self.roles["head"])
         pos, _ = fk_joints(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1], [h])
         head = pos[0, h]
-        obs = scene.observer.eye
+        group = scene.observer_group
+        eyes = np.array([o.eye for o in group])
+        # Several observers: addressed in the order of least head travel from the target.
+        order = observer_order(head, tpos, eyes, [o.importance for o in group])
+        obs = eyes[order[0]]
         z_heading = cand.head_limit_heading - math.radians(cand.phi_deg)
         lim = abs(math.radians(cand.phi_deg))
 
@@ -603,14 +622,14 @@ class Planner:
         yo = float(np.clip(wrap(rel(obs)), -lim, lim))
         yt = float(np.clip(wrap(rel(tpos)), -lim, lim))
         head_rot = abs(math.degrees(wrap(yo - yt)))
-        tl = GazeTimeline(0.0, co.action_start, co.stroke, clip.duration, head_rot)
+        tl = GazeTimeline(0.0, co.action_start, co.stroke, clip.duration, head_rot, order)
         plan_g = plan_gaze(tl, k, opt.gaze)
-        res = apply_gaze(clip, plan_g, tpos, obs, self.roles, self.forward,
+        res = apply_gaze(clip, plan_g, tpos, eyes, self.roles, self.forward,
                          HeadLimit(z_heading, math.radians(cand.phi_deg)), walk_end=co.locomotion_end,
                          floor_z=scene.floor_z, options=opt.gaze)
-        return res.clip, plan_g, head_rot
+        return res.clip, plan_g, head_rot, res.contacts
 
-    def _leg_metrics(self, scene, clip, co, loco, ar, cand, tpos, plan_g, head_rot, opt):
+    def _leg_metrics(self, scene, clip, co, loco, ar, cand, tpos, plan_g, head_rot, opt, contacts=()):
         skel = self.skeleton
         fps = clip.fps
         pos, rot = clip.fk()
@@ -622,24 +641,35 @@ class Planner:
         w = skel.index(self.roles[f"{hand}_wrist"])
         tip = skel.index(self.roles.get(f"{hand}_index_tip", self.roles[f"{hand}_wrist"]))
         point = M.pointing_error_deg(pos[fs, w], pos[fs, tip], tpos)
-        obs = scene.observer.eye
-        gerr, eyes = 0.0, []
-        for r in ("left_eye", "right_eye"):
-            if r in self.roles and skel.has(self.roles[r]):
-                j = skel.index(self.roles[r])
-                eyes.append(pos[fs, j])
-                gerr = max(gerr, M.gaze_error_deg(pos[fs, j], rot[fs, j], self.forward.get(r, self.forward["head"]), obs))
+        group = scene.observer_group
+        # The observer of the stroke's eye contact: the first addressed (the only one, with one).
+        first = next((ev.observer for ev in plan_g.events if ev.kind == "observer"), 0)
+        obs = group[first].eye
         h = skel.index(self.roles["head"])
-        if not eyes:
-            gerr = M.gaze_error_deg(pos[fs, h], rot[fs, h], self.forward["head"], obs)
-            eyes = [pos[fs, h]]
+        eye_joints = [(skel.index(self.roles[r]), self.forward.get(r, self.forward["head"]))
+                      for r in ("left_eye", "right_eye") if r in self.roles and skel.has(self.roles[r])]
+        sight = eye_joints or [(h, self.forward["head"])]   # no eye bones: the head looks
+
+        def gaze_error(f, eye_point):
+            return max(M.gaze_error_deg(pos[f, j], rot[f, j], fwd, eye_point) for j, fwd in sight)
+
+        gerr = gaze_error(fs, obs)
+        eyes = [pos[fs, j] for j, _ in sight]
         hf = quat.rotate(rot[fs, h], np.asarray(self.forward["head"], float))
         z_heading = cand.head_limit_heading - math.radians(cand.phi_deg)
         head_yaw = math.degrees(math.atan2(math.sin(math.atan2(hf[1], hf[0]) - z_heading),
                                            math.cos(math.atan2(hf[1], hf[0]) - z_heading)))
         eye_mid = np.mean(eyes, axis=0)
-        vis = float(scene.visibility(eye_mid[None], obs[None], target_radius=0.1, n_rays=7,
-                                     exclude=(scene.target.name if scene.target else "", scene.observer.name))[0])
+        exclude = (scene.target.name if scene.target else "",) + tuple(o.name for o in group)
+        vis_each = scene.visibility(np.repeat(eye_mid[None], len(group), axis=0), np.array([o.eye for o in group]),
+                                    target_radius=0.1, n_rays=7, exclude=exclude)
+        vis = float(np.min(vis_each))
+        # Each observer event's eye contact, measured on the final motion at the contact frame.
+        observer_gaze = []
+        for c in contacts:
+            f = min(int(round(c.time * fps)), clip.n_frames - 1)
+            observer_gaze.append({"observer": group[c.observer].name, "time": c.time, "frame": f,
+                                  "error_deg": gaze_error(f, group[c.observer].eye)})
         clr, clr_f, clr_j = M.clearance(pos, scene, self.capsules)
         sk = M.foot_skate(pos, fps, self.foot_joints, self.foot_offsets, scene.floor_z)
         mets = {
@@ -655,6 +685,15 @@ class Planner:
             "action_clearance_m": float(ar.min_clearance), "foot_ik_error_cm": co.foot_ik_error_m * 100.0,
             "stroke_frame": fs, "hand": hand,
         }
+        if len(group) > 1:
+            mets["observers"] = [{"name": o.name, "visibility": float(v)} for o, v in zip(group, vis_each)]
+            mets["observer_gaze"] = observer_gaze
+            # each observer's first gaze event; one never addressed counts as 180°
+            first_contact = {}
+            for g in observer_gaze:
+                first_contact.setdefault(g["observer"], g["error_deg"])
+            mets["observers_addressed"] = len(first_contact)
+            mets["observer_gaze_error_deg"] = max(first_contact.get(o.name, 180.0) for o in group)
         ev = loco.events
         timeline = {
             "departure": 0.0,
@@ -665,7 +704,9 @@ class Planner:
             "end": clip.duration, "blend_window_s": co.blend_window_s,
             "adjusted_window_s": co.adjusted_window_s, "arm_swing": co.swing.case,
             "gaze_delta_t": plan_g.delta_t,
-            "gaze": [{"kind": g.kind, "start": g.start, "end": g.end} for g in plan_g.events],
+            "gaze": [{"kind": g.kind, "start": g.start, "end": g.end,
+                      **({"observer": group[g.observer].name} if g.kind == "observer" else {})}
+                     for g in plan_g.events],
         }
         return mets, timeline
 
@@ -691,6 +732,8 @@ class Planner:
         for key in ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg"):
             worst[key] = max(s.metrics[key] for s in steps)
         worst["visibility"] = min(s.metrics["visibility"] for s in steps)
+        if any("observer_gaze_error_deg" in s.metrics for s in steps):
+            worst["observer_gaze_error_deg"] = max(s.metrics.get("observer_gaze_error_deg", 0.0) for s in steps)
         worst["head_within_limit"] = all(s.metrics["head_within_limit"] for s in steps)
         worst.update({"clearance_m": clr, "clearance_frame": f,
                       "clearance_joint": self.skeleton.names[j] if j >= 0 else "",
@@ -769,6 +812,9 @@ def _violations(m, b: Bounds):
         out.append(f"gaze error {m['gaze_error_deg']:.2f}° > {b.gaze_deg}°")
     if not m["head_within_limit"]:
         out.append(f"head {m['head_yaw_from_z_deg']:.1f}° beyond its limit {m['head_limit_deg']:.1f}°")
+    if m.get("observer_gaze_error_deg", 0.0) > b.observer_gaze_deg:
+        out.append(f"eye contact {m['observer_gaze_error_deg']:.2f}° off an observer "
+                   f"({m['observers_addressed']} of {len(m['observers'])} addressed) > {b.observer_gaze_deg}°")
     if m["clearance_m"] < b.min_clearance:
         out.append(f"clearance {m['clearance_m'] * 100:.1f} cm ({m['clearance_joint']})")
     return out
@@ -802,9 +848,11 @@ def _shift_step(step: Step, offset: int, fps: float) -> Step:
     for key in ("departure", "departure_end", "arrival", "locomotion_end", "action_start", "stroke",
                 "stroke_end", "action_end", "end"):
         tl[key] = tl[key] + dt
-    tl["gaze"] = [{"kind": g["kind"], "start": g["start"] + dt, "end": g["end"] + dt} for g in tl["gaze"]]
+    tl["gaze"] = [{**g, "start": g["start"] + dt, "end": g["end"] + dt} for g in tl["gaze"]]
     m = dict(step.metrics)
     m["stroke_frame"] = m["stroke_frame"] + offset
+    if "observer_gaze" in m:
+        m["observer_gaze"] = [{**g, "time": g["time"] + dt, "frame": g["frame"] + offset} for g in m["observer_gaze"]]
     return replace(step, timeline=tl, metrics=m, first_frame=offset, last_frame=offset + step.last_frame)
 
 

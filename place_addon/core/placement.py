@@ -55,6 +55,38 @@ eye with the demonstrator's body proxy in the way; e_neck = |neck| / 180 with ne
 the signed angle from the body heading to the observer's eye; e_action =
 |d - d_pref| in metres (the paper's term); path_length in metres (grid estimate).
 Candidates with v_o or v_t below ``min_visibility`` are discarded.
+
+Several observers (beyond the paper, which models one)
+------------------------------------------------------
+``scene.observer_group`` may hold several observers with importances w_i (normalised
+to sum 1). The Appendix A model is evaluated for one *model observer*: the direction
+from p_t of the importance-weighted mean of the unit directions from p_t to the
+observers (alpha, beta, theta follow from it; with one observer it is that observer;
+when the directions cancel out, the most important observer's). Then per candidate:
+every observer must see the demonstrator and the target (v_o,i and v_t,i at least
+``min_visibility``, else ``visibility`` rejection naming the observer), and
+
+    e_vis  = sum_i w_i (1 - v_o,i v_t,i),    e_neck = sum_i w_i |neck_i| / 180.
+
+The head limit is the widest of the observers' own limits: phi_i = model_phi(alpha_i)
+with alpha_i observer i's angle from the candidate's +Z, and ``phi_deg`` the phi_i of
+largest magnitude, so the head may turn as far as the model allows for the observer it
+addresses. ``visibility_observer``/``visibility_target`` are the smallest over the
+observers, ``neck_deg`` the largest turn; ``observers`` has each observer's terms.
+
+Urgency (the paper's §9 context example: in an emergency a shorter path is preferred
+even if the demonstration is uncomfortable)
+--------------------------------------------------------------------------
+``options.urgency`` u in [0, 1] ranks by
+
+    cost = (1 - u) f_c + u * w_u * path_length       (w_u = ``weights.urgent_path``)
+
+a convex combination of the comfort ranking above (``comfort_cost``) and the walking
+effort: u = 0 is the comfort ranking exactly, u = 1 the shortest valid path. Validity
+(collision, action, reachability, every observer's visibility) does not change with u.
+Because the cost is linear in u, the chosen path length never increases with u: were a
+longer path chosen at a higher urgency, its comfort cost would have to be lower by more
+than the extra path costs, and then it would have been chosen at every lower urgency too.
 """
 from __future__ import annotations
 
@@ -80,6 +112,7 @@ __all__ = [
     "PlacementWeights",
     "PlacementOptions",
     "Candidate",
+    "ObserverTerms",
     "Rejection",
     "PlacementResult",
     "model_beta",
@@ -87,6 +120,7 @@ __all__ = [
     "model_phi",
     "placement_frame",
     "apply_model",
+    "model_observer_xy",
     "find_placements",
 ]
 
@@ -288,6 +322,7 @@ class PlacementWeights:
     neck: float = 1.0
     action: float = 1.0
     path: float = 0.0  # per metre of walking; the paper's optional extension
+    urgent_path: float = 0.5  # w_u: per metre of walking at urgency 1 (see "Urgency")
 
 
 @dataclass(frozen=True)
@@ -306,9 +341,23 @@ class PlacementOptions:
     nav_cell: float = 0.05
     walk_step_height: float = 0.05
     walk_height: float = 1.8
+    urgency: float = 0.0  # 0 = comfort (the paper's ranking), 1 = emergency (shortest path)
 
 
 # --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class ObserverTerms:
+    """One observer's share of a candidate's cost (see "Several observers")."""
+
+    name: str
+    importance: float  # normalised: the observers' importances sum to 1
+    visibility_observer: float
+    visibility_target: float
+    neck_deg: float  # signed rotation from the body heading to this observer's eye
+    alpha_deg: float  # this observer's angle from the candidate's +Z
+    phi_deg: float  # the model's head limit for this observer alone
 
 
 @dataclass(frozen=True)
@@ -330,8 +379,10 @@ class Candidate:
     e_neck: float
     e_action: float
     path_length: float
-    cost: float
+    cost: float  # the ranking cost at the options' urgency
     feasibility: Feasibility
+    comfort_cost: float  # f_c: the cost at urgency 0
+    observers: tuple  # ObserverTerms per observer, in the scene's order
 
     @property
     def stance(self) -> Stance:
@@ -407,21 +458,24 @@ def _rotation_order(step_deg: float) -> np.ndarray:
 
 
 def _check_inputs(scene: SceneModel, grid: NavGrid, field_: ReachField):
-    t, o = scene.target, scene.observer
+    t, group = scene.target, scene.observer_group
     if t.position[2] < scene.floor_z:
         raise PlacementError(f"target '{t.name}': below the floor (z {t.position[2]:.2f} < floor_z {scene.floor_z:.2f})")
-    if o.eye[2] <= scene.floor_z:
-        raise PlacementError(f"observer '{o.name}': eye at or below the floor (z {o.eye[2]:.2f})")
-    gap = float(np.linalg.norm(o.eye - t.position))
-    if gap < 0.05:
-        raise PlacementError(f"observer '{o.name}': eye coincident with target '{t.name}' ({gap:.3f} m apart)")
+    for o in group:
+        if o.eye[2] <= scene.floor_z:
+            raise PlacementError(f"observer '{o.name}': eye at or below the floor (z {o.eye[2]:.2f})")
+        gap = float(np.linalg.norm(o.eye - t.position))
+        if gap < 0.05:
+            raise PlacementError(f"observer '{o.name}': eye coincident with target '{t.name}' ({gap:.3f} m apart)")
     if not grid.free.any():
         raise PlacementError("no floor: no walkable floor area with enough clearance for the body")
-    inside = scene.objects_containing(np.stack([t.position, o.eye]), exclude=(t.name, o.name))
+    names = (t.name,) + tuple(o.name for o in group)
+    inside = scene.objects_containing(np.stack([t.position] + [o.eye for o in group]), exclude=names)
     if inside[0]:
         raise PlacementError(f"target '{t.name}': inside obstacle {', '.join(inside[0])}")
-    if inside[1]:
-        raise PlacementError(f"observer '{o.name}': eye inside obstacle {', '.join(inside[1])}")
+    for o, hit in zip(group, inside[1:]):
+        if hit:
+            raise PlacementError(f"observer '{o.name}': eye inside obstacle {', '.join(hit)}")
     if not field_.ok:
         raise PlacementError(f"demonstrator start: {field_.reason}")
 
@@ -456,17 +510,19 @@ def find_placements(
         field = reach_from(grid, scene.demonstrator.position)
         lap("field")
     _check_inputs(scene, grid, field)
+    if not 0.0 <= opt.urgency <= 1.0:
+        raise PlacementError(f"urgency: expected a number from 0 (comfort) to 1 (emergency), got {opt.urgency}")
     lap("checks")
 
     target = scene.target.position
-    obs_eye = scene.observer.eye
     d_pref = float(action.preferred_distance(target))
     if not (math.isfinite(d_pref) and d_pref > 0.0):
         raise PlacementError(f"action: preferred distance must be a positive number, got {d_pref}")
 
     frame = placement_frame(scene)
-    first = apply_model(frame.origin, frame.z_heading, obs_eye[:2], d_pref)
-    to_obs = obs_eye[:2] - frame.origin
+    obs_xy = model_observer_xy(scene.observer_group, frame.origin)
+    first = apply_model(frame.origin, frame.z_heading, obs_xy, d_pref)
+    to_obs = obs_xy - frame.origin
     to_dem = first.position - frame.origin
     reoriented = False
     if np.linalg.norm(to_obs) > 1e-9:
@@ -482,7 +538,7 @@ def find_placements(
     rejected: list = []
     for s in range(0, len(rotations), chunk):
         rot = rotations[s : s + chunk]
-        _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, rejected, lap)
+        _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid, rejected, lap)
         if opt.stop_after is not None and len(valid) >= opt.stop_after:
             break
     valid.sort(key=lambda c: c.cost)
@@ -491,9 +547,25 @@ def find_placements(
     return PlacementResult(tuple(valid), tuple(rejected), frame, d_pref, reoriented, timings)
 
 
-def _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, rejected, lap):
+def model_observer_xy(observers, origin) -> np.ndarray:
+    """The model observer's floor point for ``observers`` seen from ``origin`` (see
+    "Several observers"): p_t plus the importance-weighted mean of the unit directions
+    to them; the most important observer's eye when those directions cancel out."""
+    origin = np.asarray(origin, dtype=np.float64)[:2]
+    if len(observers) == 1:
+        return observers[0].eye[:2].copy()
+    d = np.array([o.eye[:2] for o in observers]) - origin
+    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    w = np.array([o.importance for o in observers])
+    mean = (w[:, None] * u).sum(axis=0) / w.sum()
+    if np.linalg.norm(mean) < 1e-3:
+        return max(observers, key=lambda o: o.importance).eye[:2].copy()
+    return origin + mean / np.linalg.norm(mean)
+
+
+def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid, rejected, lap):
     target = scene.target.position
-    obs_eye = scene.observer.eye
+    obs_eye = obs_xy  # the model observer: only its floor point is used by the model
     k = len(rot)
     z = frame.z_heading + np.radians(rot)
     dist = np.full(k, d_pref)
@@ -531,7 +603,8 @@ def _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, reject
     # the action's cheap batched screen, when it has one: every candidate, perturbing
     # those whose arm would hit the scene
     if getattr(action, "screen", None) is not None and alive:
-        alive = _screen_action(action, scene, grid, opt, frame, rot, z, dist, pos, pert, m, d_pref, alive, rejected)
+        alive = _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref, alive,
+                               rejected)
 
     # action feasibility (the action module's query), perturbing when the action collides
     feas = {}
@@ -580,47 +653,66 @@ def _evaluate(scene, action, grid, field, opt, frame, rot, d_pref, valid, reject
     path_len = reach.length[keep]
 
     eyes = opt.body.eyes(pos[idx_k], m.heading[idx_k], scene.floor_z)
-    names = (scene.target.name, scene.observer.name)
-    vis_o = scene.visibility(
-        eyes, np.repeat(obs_eye[None], len(idx_k), axis=0),
+    group = scene.observer_group
+    names = (scene.target.name,) + tuple(o.name for o in group)
+    vis_o = np.stack([scene.visibility(
+        eyes, np.repeat(o.eye[None], len(idx_k), axis=0),
         target_radius=opt.observer_head_radius, n_rays=opt.n_rays, exclude=names,
-    )
-    vis_t = _target_visibility(scene, opt, pos[idx_k], names)
+    ) for o in group])  # (observers, candidates)
+    vis_t = np.stack([_target_visibility(scene, opt, pos[idx_k], o.eye, names) for o in group])
     lap("visibility")
 
     w = opt.weights
+    share = np.array([o.importance for o in group])
+    share = share / share.sum()
+    u = float(opt.urgency)
     for j, i in enumerate(idx_k):
         h = float(m.heading[i])
-        if vis_o[j] < opt.min_visibility or vis_t[j] < opt.min_visibility:
+        seen = np.minimum(vis_o[:, j], vis_t[:, j])
+        if seen.min() < opt.min_visibility:
+            b = int(np.argmin(seen))
+            who = f"observer '{group[b].name}': " if len(group) > 1 else "observer "
             rejected.append(Rejection(float(rot[i]), pos[i].copy(), h, "visibility",
-                                      f"observer {vis_o[j]:.0%} visible, target {vis_t[j]:.0%} visible to the observer (minimum {opt.min_visibility:.0%})"))
+                                      f"{who}{vis_o[b, j]:.0%} visible, target {vis_t[b, j]:.0%} visible to "
+                                      f"the observer (minimum {opt.min_visibility:.0%})"))
             continue
-        to_obs = obs_eye[:2] - eyes[j, :2]
-        neck = float(_wrap_deg(math.degrees(_heading(to_obs) - h)))
-        e_vis = 1.0 - float(vis_o[j] * vis_t[j])
-        e_neck = abs(neck) / 180.0
+        terms = []
+        for b, o in enumerate(group):
+            neck = float(_wrap_deg(math.degrees(_heading(o.eye[:2] - eyes[j, :2]) - h)))
+            alpha = frame.rotated(math.degrees(z[i] - frame.z_heading)).angle_of(o.eye)
+            terms.append(ObserverTerms(o.name, float(share[b]), float(vis_o[b, j]), float(vis_t[b, j]), neck,
+                                       alpha, float(model_phi(alpha))))
+        e_vis = float(np.dot(share, 1.0 - vis_o[:, j] * vis_t[:, j]))
+        e_neck = float(np.dot(share, [abs(t.neck_deg) for t in terms])) / 180.0
         e_action = abs(float(np.linalg.norm(pos[i] - frame.origin)) - d_pref)
-        cost = w.visibility * e_vis + w.neck * e_neck + w.action * e_action + w.path * float(path_len[j])
+        comfort = w.visibility * e_vis + w.neck * e_neck + w.action * e_action + w.path * float(path_len[j])
+        cost = (1.0 - u) * comfort + u * w.urgent_path * float(path_len[j])
+        if len(group) == 1:
+            phi = float(m.phi_deg[i])
+        else:
+            phi = max((t.phi_deg for t in terms), key=abs)
         valid.append(Candidate(
             rotation_deg=float(rot[i]),
             alpha_deg=float(m.alpha_deg[i]),
             beta_deg=float(m.beta_deg[i]),
             theta_deg=float(m.theta_deg[i]),
-            phi_deg=float(m.phi_deg[i]),
+            phi_deg=phi,
             position=pos[i].copy(),
             heading=h,
             distance=float(np.linalg.norm(pos[i] - frame.origin)),
             perturbation=pert[i],
-            visibility_observer=float(vis_o[j]),
-            visibility_target=float(vis_t[j]),
-            neck_deg=neck,
-            head_limit_heading=float(m.head_limit_heading[i]),
+            visibility_observer=float(vis_o[:, j].min()),
+            visibility_target=float(vis_t[:, j].min()),
+            neck_deg=max((t.neck_deg for t in terms), key=abs),
+            head_limit_heading=float(z[i]) + math.radians(phi),
             e_vis=e_vis,
             e_neck=e_neck,
             e_action=e_action,
             path_length=float(path_len[j]),
             cost=cost,
             feasibility=feas[i],
+            comfort_cost=comfort,
+            observers=tuple(terms),
         ))
     lap("ranking")
 
@@ -637,11 +729,11 @@ def _perturbed(frame, obs_eye, z, d_pref, tries) -> ModelPlacement:
     return apply_model(frame.origin, za, obs_eye[:2], d_pref + dd)
 
 
-def _screen_action(action, scene, grid, opt, frame, rot, z, dist, pos, pert, m, d_pref, alive, rejected):
+def _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref, alive, rejected):
     """Apply ``action.screen`` to the ``alive`` candidates (arrays updated in place on a
     successful perturbation); returns the candidates that pass."""
     target = scene.target.position
-    obs_eye = scene.observer.eye
+    obs_eye = obs_xy
     idx = np.array(alive)
     scr = action.screen(pos[idx], m.heading[idx], target, scene)
     ok, reason = scr.ok.copy(), list(scr.reason)
@@ -670,14 +762,14 @@ def _screen_action(action, scene, grid, opt, frame, rot, z, dist, pos, pert, m, 
     return [int(i) for i in idx[ok]]
 
 
-def _target_visibility(scene, opt, positions, names):
-    """Target seen from the observer's eye, each candidate's body in the way.
+def _target_visibility(scene, opt, positions, observer_eye, names):
+    """Target seen from ``observer_eye``, each candidate's body in the way.
 
     The scene's share is the same bundle for every candidate, so it is cast once;
     only the body capsules differ per candidate.
     """
     k = len(positions)
-    eye = scene.observer.eye[None]
+    eye = np.asarray(observer_eye, dtype=np.float64)[None]
     tgt = scene.target.position[None]
     n = max(int(opt.n_rays), 1)
     static = scene.visibility(eye, tgt, target_radius=opt.target_radius, n_rays=n, exclude=names, per_ray=True)[0]

@@ -10,6 +10,7 @@ glue (vertex/triangle lists or numpy arrays are both accepted)::
                   "walk": "block"|"free", "sight": 0..1, "support": bool}, ...],
      "target":   {"name", "position": [x, y, z]},          # optional
      "observer": {"name", "eye": [x, y, z]},               # optional
+     "observers": [{"name", "eye": [x, y, z], "importance": w}, ...],  # or several
      "demonstrator": {"position": [x, y], "heading_deg"},  # optional
      "action": {"type", "preferred_distance", ...}}        # optional, kept as given
 
@@ -17,6 +18,11 @@ glue (vertex/triangle lists or numpy arrays are both accepted)::
 ``SceneError`` (a ValueError) whose message starts with the offending field, e.g.
 ``objects[3].triangles[7]: index 12 out of range (object has 9 vertices)``.
 Defaults: floor_z 0, walk "block", sight 1, support false, heading_deg 0.
+``observers`` (beyond DESIGN §4, instead of ``observer``): 1 to ``MAX_OBSERVERS``
+people watching, each with an ``importance`` > 0 (default 1; relative weights) and a
+unique name; ``SceneModel.observers`` holds them in file order and
+``SceneModel.observer`` is the most important (the first on a tie), so code that
+knows one observer sees the main one. ``observer_group`` is every observer either way.
 Zero-area triangles (repeated indices or collinear vertices) are **dropped**, and
 each drop is listed in ``SceneModel.warnings``; they cannot block walking or sight.
 
@@ -58,6 +64,7 @@ __all__ = [
     "SceneObject",
     "Target",
     "Observer",
+    "MAX_OBSERVERS",
     "Demonstrator",
     "SupportEdge",
     "Occluders",
@@ -110,6 +117,12 @@ class Target:
 class Observer:
     name: str
     eye: np.ndarray  # (3,)
+    importance: float = 1.0  # relative weight among several observers
+
+
+#: Most observers a scene may have: the gaze order is a brute-force search over their
+#: permutations (8! = 40320).
+MAX_OBSERVERS = 8
 
 
 @dataclass(frozen=True)
@@ -153,16 +166,26 @@ class SceneModel:
     demonstrator: Demonstrator | None = None
     action: dict = field(default_factory=dict)
     warnings: tuple = ()
+    observers: tuple = ()  # every Observer when the scene has several (``observer`` is the main one)
+
+    @property
+    def observer_group(self) -> tuple:
+        """Every observer: ``observers`` when given, else ``(observer,)`` (or ``()``)."""
+        if self.observers:
+            return self.observers
+        return (self.observer,) if self.observer is not None else ()
 
     # -- derived models ------------------------------------------------------
     def with_task(self, **changes) -> "SceneModel":
         """The same geometry with other task fields (``target``, ``observer``,
         ``demonstrator``, ``action``), sharing this model's geometry caches: a tour plans
         every leg on one scene without rebuilding BVHs or footprints."""
-        allowed = {"target", "observer", "demonstrator", "action"}
+        allowed = {"target", "observer", "observers", "demonstrator", "action"}
         bad = set(changes) - allowed
         if bad:
             raise TypeError(f"with_task: only {sorted(allowed)} may change, not {sorted(bad)}")
+        if "observer" in changes and "observers" not in changes:
+            changes["observers"] = ()  # one observer given: it replaces the group
         new = replace(self, **changes)
         for key in ("_soup", "sight_bvh", "all_bvh", "_opacity", "_walk_cache"):
             if key in self.__dict__:
@@ -212,8 +235,8 @@ class SceneModel:
         pts = [o.vertices[:, :2] for o in self.objects if len(o.vertices)]
         if self.target is not None:
             pts.append(self.target.position[None, :2])
-        if self.observer is not None:
-            pts.append(self.observer.eye[None, :2])
+        for o in self.observer_group:
+            pts.append(o.eye[None, :2])
         if self.demonstrator is not None:
             pts.append(self.demonstrator.position[None, :])
         if not pts:
@@ -578,6 +601,32 @@ def _named_point(t, key: str, point: str):
     return name, _point(t[point], f"{key}.{point}")
 
 
+def _observers(group) -> tuple:
+    """The ``observers`` list, validated (``()`` when absent)."""
+    if group is None:
+        return ()
+    if not isinstance(group, (list, tuple)) or not group:
+        raise SceneError(f"observers: expected a non-empty list of {{name, eye, importance}}, got {_type_name(group)}")
+    if len(group) > MAX_OBSERVERS:
+        raise SceneError(f"observers: {len(group)} observers, at most {MAX_OBSERVERS} are supported")
+    out, seen = [], {}
+    for i, o in enumerate(group):
+        where = f"observers[{i}]"
+        if not isinstance(o, dict):
+            raise SceneError(f"{where}: expected an object, got {_type_name(o)}")
+        if "name" not in o:
+            o = {**o, "name": f"observer{i}"}
+        name, eye = _named_point(o, where, "eye")
+        if name in seen:
+            raise SceneError(f"{where}.name: duplicate name {name!r} (also observers[{seen[name]}])")
+        seen[name] = i
+        importance = _number(o.get("importance", 1.0), f"{where}.importance", 0.0, None)
+        if importance <= 0.0:
+            raise SceneError(f"{where}.importance: must be greater than 0, got {importance:g}")
+        out.append(Observer(name=name, eye=eye, importance=importance))
+    return tuple(out)
+
+
 def scene_from_dict(data) -> SceneModel:
     """Validate a SCENE.json structure and build the SceneModel (see module contract)."""
     if not isinstance(data, dict):
@@ -603,8 +652,13 @@ def scene_from_dict(data) -> SceneModel:
         name, position = _named_point(data["target"], "target", "position")
         target = Target(name=name, position=position)
     if data.get("observer") is not None:
+        if data.get("observers") is not None:
+            raise SceneError("observers: give either 'observer' or 'observers', not both")
         name, eye = _named_point(data["observer"], "observer", "eye")
         observer = Observer(name=name, eye=eye)
+    observers = _observers(data.get("observers"))
+    if observers:
+        observer = max(observers, key=lambda o: o.importance)  # max keeps the first on a tie
     if data.get("demonstrator") is not None:
         t = data["demonstrator"]
         if not isinstance(t, dict):
@@ -629,6 +683,7 @@ def scene_from_dict(data) -> SceneModel:
         demonstrator=demo,
         action=dict(action),
         warnings=tuple(warnings),
+        observers=observers,
     )
     _check_extent(model)
     return model
@@ -641,9 +696,10 @@ def _check_extent(model: SceneModel) -> None:
         return
     # Name what lies farthest from the middle of everything: the likely stray object or point.
     items = [(f"object {o.name!r} reaches", o.vertices[:, :2]) for o in model.objects if len(o.vertices)]
-    for label, point in (("target", model.target and model.target.position),
-                         ("observer", model.observer and model.observer.eye),
-                         ("demonstrator", model.demonstrator and model.demonstrator.position)):
+    points = [("target", model.target and model.target.position)]
+    points += [(f"observer {o.name!r}" if model.observers else "observer", o.eye) for o in model.observer_group]
+    points.append(("demonstrator", model.demonstrator and model.demonstrator.position))
+    for label, point in points:
         if point is not None:
             items.append((f"the {label} is at", np.asarray(point, dtype=float)[None, :2]))
     centre = np.median([pts.mean(axis=0) for _, pts in items], axis=0)

@@ -31,6 +31,8 @@ __all__ = [
     "table_objects_scene",
     "arm_obstacle_scene",
     "short_range_scene",
+    "observers_scene",
+    "urgency_scene",
     "SAMPLE_SCENES",
 ]
 
@@ -232,6 +234,34 @@ def short_range_scene():
         demonstrator=((-0.9, 0.5), 30.0),
         action={"type": "point", "preferred_distance": 1.0},
     )
+
+
+#: Observers around the open table of ``observers_scene``: west, east and across (north).
+OBSERVER_SEATS = (("west", (-2.6, 0.6, 1.6)), ("east", (2.6, 0.6, 1.6)), ("north", (0.4, 3.2, 1.6)))
+
+
+def observers_scene(n_observers=2, importance=None, start=((0.0, -3.5), 90.0), cabinet=True):
+    """The open table with ``n_observers`` (2 or 3) of ``OBSERVER_SEATS`` around it, on
+    different sides, each with its ``importance`` (default 1 each), as an ``observers``
+    list. With ``cabinet`` a tall cabinet stands east of the table, hiding the east
+    observer from the placements south-east of the target, where the west observer alone
+    would put the demonstrator (it faces west from there)."""
+    d = open_table_scene(start=start)
+    del d["observer"]
+    w = importance if importance is not None else (1.0,) * n_observers
+    d["observers"] = [{"name": name, "eye": list(eye), "importance": float(wi)}
+                      for (name, eye), wi in zip(OBSERVER_SEATS[:n_observers], w)]
+    if cabinet:
+        d["objects"].append(box_object("cabinet", [1.35, -0.7, 0.0], [1.75, 0.1, 2.0]))
+    return d
+
+
+def urgency_scene():
+    """The open table with the observer across it (north) and the demonstrator starting
+    north-east: the comfortable placement (facing the observer over the table) is behind
+    the table, a 5 m walk; standing on the near side is half that, with the head turned
+    back to the observer -- the paper's emergency trade-off (§9)."""
+    return open_table_scene(observer_xy=(0.0, 3.0), start=((2.5, 2.5), 180.0))
 
 
 def narrow_passage_scene(gap=0.6, wall_thickness=0.2):

@@ -1,4 +1,4 @@
-"""``python -m place_addon plan SCENE.json --out RESULT.json [--frames] [--library FILE]``.
+"""``python -m place_addon plan SCENE.json --out RESULT.json [--frames] [--library FILE] [--urgency U]``.
 
 Contract (DESIGN §4)
 --------------------
@@ -15,7 +15,13 @@ RESULT.json (``"format": "place-result", "version": 1``):
   ``attempts``: candidates tried and why they failed); ``metrics`` (DESIGN §5, worst
   case over targets; whole-motion clearance and foot skate); ``timings_ms``:
   ``startup`` (imports, library load, preparation — paid once per process) apart from
-  ``planning`` (per stage and total) and ``scene_load``; ``warnings``.
+  ``planning`` (per stage and total) and ``scene_load``; ``warnings``; ``urgency`` (the
+  value ranked with: ``--urgency``, else SCENE.json's ``urgency``, else 0).
+  Each candidate's ``terms`` also hold ``comfort_cost`` (its cost at urgency 0) and, with
+  several observers (SCENE.json ``observers``), ``observers``: each one's visibility,
+  neck turn and share; ``metrics`` then add ``observers`` (visibility of each),
+  ``observer_gaze`` (each gaze event's eye-contact time, frame and error) and
+  ``observer_gaze_error_deg``, and each observer gaze event names its ``observer``.
   With ``--frames``: ``frames = {fps, count, joints, parents, roles, forward_axes,
   position (T, J, 3), rotation (T, J, 4) w x y z}`` — world values of every joint.
 
@@ -35,6 +41,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import replace
 
 __all__ = ["add_subparser", "main", "run", "result_dict"]
 
@@ -46,6 +53,9 @@ def _configure(parser):
     parser.add_argument("--out", required=True, help="RESULT.json to write")
     parser.add_argument("--frames", action="store_true", help="include every joint's world pose per frame")
     parser.add_argument("--library", default=None, help="motion library (.npz); default: the built-in one")
+    parser.add_argument("--urgency", type=float, default=None, metavar="U",
+                        help="0 = comfort (default) … 1 = emergency: trade comfort for a shorter walk; "
+                             "overrides SCENE.json's urgency")
     parser.add_argument("--lenient", action="store_true",
                         help="drop zero-area triangles (with a warning) instead of rejecting the scene")
     parser.set_defaults(func=run)
@@ -70,7 +80,13 @@ def _candidate(c, rank):
                       "visibility_target": _r(c.visibility_target), "neck_deg": _r(c.neck_deg),
                       "alpha_deg": _r(c.alpha_deg), "beta_deg": _r(c.beta_deg), "theta_deg": _r(c.theta_deg),
                       "phi_deg": _r(c.phi_deg), "distance": _r(c.distance),
-                      "rotation_deg": _r(c.rotation_deg), "perturbation": list(c.perturbation)}}
+                      "rotation_deg": _r(c.rotation_deg), "perturbation": list(c.perturbation),
+                      "comfort_cost": _r(c.comfort_cost),
+                      **({"observers": [{"name": t.name, "importance": _r(t.importance),
+                                         "visibility_observer": _r(t.visibility_observer),
+                                         "visibility_target": _r(t.visibility_target), "neck_deg": _r(t.neck_deg),
+                                         "alpha_deg": _r(t.alpha_deg), "phi_deg": _r(t.phi_deg)}
+                                        for t in c.observers]} if len(c.observers) > 1 else {})}}
 
 
 def _clean(d):
@@ -95,10 +111,10 @@ def _step_dict(s):
             "frames": [s.first_frame, s.last_frame]}
 
 
-def result_dict(demo, frames: bool = False) -> dict:
+def result_dict(demo, frames: bool = False, urgency: float = 0.0) -> dict:
     """RESULT.json content of a :class:`pipeline.Demonstration` (see the module contract)."""
     out = {"format": "place-result", "version": 1, "ok": bool(demo.ok), "reason": demo.reason,
-           "warnings": list(demo.warnings)}
+           "warnings": list(demo.warnings), "urgency": float(urgency)}
     steps = [_step_dict(s) for s in demo.steps]
     out["demonstrations"] = steps
     if steps:
@@ -156,6 +172,11 @@ def run(args, startup_ms=None) -> int:
             if getattr(scene, what) is None and not (what == "target" and data.get("targets")):
                 raise SceneError(f"{where.split('.')[0]}: missing")
         task = task_from_dict(data, scene)
+        if args.urgency is not None:
+            if not (math.isfinite(args.urgency) and 0.0 <= args.urgency <= 1.0):
+                raise PlanInputError(f"--urgency: expected a number from 0 (comfort) to 1 (emergency), "
+                                     f"got {args.urgency:g}")
+            task = replace(task, urgency=float(args.urgency))
     except (SceneError, PlanInputError) as exc:
         return _fail(str(exc))
     t_scene = time.perf_counter()
@@ -176,7 +197,7 @@ def run(args, startup_ms=None) -> int:
     except (PlanInputError, PlacementError) as exc:
         return _fail(str(exc))
     t_plan = time.perf_counter()
-    result = result_dict(demo, frames=args.frames)
+    result = result_dict(demo, frames=args.frames, urgency=task.urgency or 0.0)
     startup = {"imports": (t_imp - t0) * 1e3 + float((startup_ms or {}).get("imports", 0.0)),
                "library_load": (t_lib - t_scene) * 1e3, "preparation": (t_prep - t_lib) * 1e3,
                "preparation_parts": dict(planner.prepare_ms)}

@@ -655,11 +655,14 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     eyes = opt.body.eyes(pos[idx_k], m.heading[idx_k], scene.floor_z)
     group = scene.observer_group
     names = (scene.target.name,) + tuple(o.name for o in group)
-    vis_o = np.stack([scene.visibility(
-        eyes, np.repeat(o.eye[None], len(idx_k), axis=0),
+    obs_eyes = np.array([o.eye for o in group])
+    kk = len(idx_k)
+    # every (observer, candidate) pair in one ray cast, observer-major
+    vis_o = scene.visibility(
+        np.tile(eyes, (len(group), 1)), np.repeat(obs_eyes, kk, axis=0),
         target_radius=opt.observer_head_radius, n_rays=opt.n_rays, exclude=names,
-    ) for o in group])  # (observers, candidates)
-    vis_t = np.stack([_target_visibility(scene, opt, pos[idx_k], o.eye, names) for o in group])
+    ).reshape(len(group), kk)
+    vis_t = _target_visibility(scene, opt, pos[idx_k], obs_eyes, names)
     lap("visibility")
 
     w = opt.weights
@@ -762,20 +765,22 @@ def _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, p
     return [int(i) for i in idx[ok]]
 
 
-def _target_visibility(scene, opt, positions, observer_eye, names):
-    """Target seen from ``observer_eye``, each candidate's body in the way.
+def _target_visibility(scene, opt, positions, observer_eyes, names):
+    """Target seen from each of ``observer_eyes`` (m, 3), each candidate's body in the
+    way: (m, candidates).
 
-    The scene's share is the same bundle for every candidate, so it is cast once;
-    only the body capsules differ per candidate.
+    The scene's share is the same bundle for every candidate, so it is cast once per
+    observer; only the body capsules differ per candidate.
     """
     k = len(positions)
-    eye = np.asarray(observer_eye, dtype=np.float64)[None]
-    tgt = scene.target.position[None]
+    eyes = np.asarray(observer_eyes, dtype=np.float64).reshape(-1, 3)
+    m = len(eyes)
+    tgt = np.repeat(scene.target.position[None], m, axis=0)
     n = max(int(opt.n_rays), 1)
-    static = scene.visibility(eye, tgt, target_radius=opt.target_radius, n_rays=n, exclude=names, per_ray=True)[0]
-    occ = opt.body.occluders(positions, scene.floor_z)
+    static = scene.visibility(eyes, tgt, target_radius=opt.target_radius, n_rays=n, exclude=names, per_ray=True)
+    occ = opt.body.occluders(np.tile(positions, (m, 1)), scene.floor_z)   # owner: observer-major pair
     blocked = scene.visibility(
-        np.repeat(eye, k, axis=0), np.repeat(tgt, k, axis=0), target_radius=opt.target_radius,
+        np.repeat(eyes, k, axis=0), np.repeat(tgt, k, axis=0), target_radius=opt.target_radius,
         n_rays=n, occluders=occ, scene_rays=False, per_ray=True,
-    )
-    return (blocked * static[None, :]).mean(axis=1)
+    ).reshape(m, k, n)
+    return (blocked * static[:, None, :]).mean(axis=2)

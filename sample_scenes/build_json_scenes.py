@@ -11,6 +11,10 @@ table_objects.json: the living room with a cup and a book beside the fax; a tour
 ``targets`` list visits all three (Fig. 18-19).
 arm_obstacle.json: a cup behind a lamp on a table; the arm avoids the lamp (Fig. 20).
 short_range.json: the start is 0.6 m from the placement; short-range stepping (Fig. 13).
+observers.json (JSON only): three observers around an open table, a cabinet hiding one
+of them from part of the placements (README "Several observers").
+urgency.json (JSON only): the observer across the table, the start on its far side: the
+comfortable placement is a long walk around it (README "Urgency").
 """
 import json
 import os
@@ -25,7 +29,7 @@ from place_addon.core.scene import scene_from_dict  # noqa: E402
 
 
 def main():
-    for stem, build in scene_builders.SAMPLE_SCENES.items():
+    for stem, build in {**scene_builders.SAMPLE_SCENES, **scene_builders.JSON_SAMPLE_SCENES}.items():
         data = build()
         scene_from_dict(data)  # refuse to write a scene our own validator rejects
         path = os.path.join(HERE, f"{stem}.json")

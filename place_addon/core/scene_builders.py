@@ -34,6 +34,7 @@ __all__ = [
     "observers_scene",
     "urgency_scene",
     "SAMPLE_SCENES",
+    "JSON_SAMPLE_SCENES",
 ]
 
 _BOX_FACES = np.array(
@@ -329,4 +330,11 @@ SAMPLE_SCENES = {
     "arm_obstacle": arm_obstacle_scene,
     "narrow_passage": narrow_passage_scene,
     "short_range": short_range_scene,
+}
+
+#: Sample scenes written only as JSON (``sample_scenes/build_json_scenes.py``): their several
+#: observers have no .blend form yet (the panel has one observer).
+JSON_SAMPLE_SCENES = {
+    "observers": lambda: observers_scene(3),
+    "urgency": urgency_scene,
 }

@@ -8,9 +8,12 @@ Contract
 in the scene), ``--library FILE`` or ``--bvh-folder DIR`` (default: the panel's
 choice), ``--output OUT.blend`` (default: ``<file>_place.blend`` beside the opened
 file) and ``--preview SHEET.png`` (a Workbench contact sheet of the baked motion).
+``--more-observers "NAME[:IMPORTANCE],..."`` sets the panel's More Observers (the
+main ``--observer`` keeps the panel's importance) and ``--urgency U`` (0 comfort … 1
+emergency) the ranking's urgency; without them a job uses the file's own.
 Batch: ``--jobs JOBS.json``, a JSON list of objects with the same keys
 (``target``, ``observer``, ``armature``, ``library``, ``bvh_folder``, ``output``,
-``preview``), run in order in the same session, each starting from the file's own panel
+``preview``, ``more_observers``, ``urgency``), run in order in the same session, each starting from the file's own panel
 settings; a job without ``output`` is saved by the next job that has one, or at
 the end to ``--output``.
 
@@ -58,18 +61,52 @@ def _parser():
     g.add_argument("--bvh-folder", dest="bvh_folder", help="folder of BVH takes to import as library")
     p.add_argument("--output", help="where to save the .blend (default: <file>_place.blend)")
     p.add_argument("--preview", help="write a contact sheet (.png) of the baked motion")
+    p.add_argument("--more-observers", dest="more_observers", metavar="NAME[:IMPORTANCE],...",
+                   help="further observers (object names, optionally with an importance, default 1)")
+    p.add_argument("--urgency", type=float, metavar="U",
+                   help="0 = comfort … 1 = emergency: trade comfort for a shorter walk")
     p.add_argument("--jobs", help="JSON list of jobs with the keys above")
     return p
 
 
-_JOB_KEYS = {"target", "observer", "armature", "library", "bvh_folder", "output", "preview"}
+_JOB_KEYS = {"target", "observer", "armature", "library", "bvh_folder", "output", "preview",
+             "more_observers", "urgency"}
+
+
+def _observer_list(text, where):
+    """``[(name, importance)]`` of a ``NAME[:IMPORTANCE],...`` value."""
+    if not isinstance(text, str) or not text.strip():
+        raise _ArgError(f"{where}: expected \"NAME[:IMPORTANCE],...\"")
+    out = []
+    for part in text.split(","):
+        name, sep, weight = part.strip().rpartition(":") if ":" in part else (part.strip(), "", "")
+        try:
+            importance = float(weight) if sep else 1.0
+        except ValueError:
+            raise _ArgError(f"{where}: {part.strip()!r}: importance {weight!r} is not a number") from None
+        if not name or not (math.isfinite(importance) and importance > 0.0):
+            raise _ArgError(f"{where}: {part.strip()!r}: expected NAME or NAME:IMPORTANCE (> 0)")
+        out.append((name, importance))
+    return out
+
+
+def _check_context_keys(job, name_of):
+    """Check a job's ``more_observers`` and ``urgency``; ``name_of(key)`` names them in errors."""
+    if job.get("more_observers") is not None:
+        _observer_list(job["more_observers"], name_of("more_observers"))
+    u = job.get("urgency")
+    if u is not None and (isinstance(u, bool) or not isinstance(u, (int, float)) or not math.isfinite(u)
+                          or not 0.0 <= u <= 1.0):
+        raise _ArgError(f"{name_of('urgency')}: expected a number from 0 (comfort) to 1 (emergency), got {u!r}")
 
 
 def _jobs(args):
     if args.jobs is None:
         if not args.target or not args.observer:
             raise _ArgError("--target and --observer are required (or --jobs FILE)")
-        return [{k: getattr(args, k) for k in _JOB_KEYS - {"output"} if getattr(args, k) is not None}]
+        job = {k: getattr(args, k) for k in _JOB_KEYS - {"output"} if getattr(args, k) is not None}
+        _check_context_keys(job, lambda key: "--" + key.replace("_", "-"))
+        return [job]
     try:
         with open(args.jobs, encoding="utf-8") as fh:
             jobs = json.load(fh)
@@ -90,6 +127,7 @@ def _jobs(args):
                 raise _ArgError(f"--jobs {args.jobs}: job {i + 1}: {key!r} must be an object name")
         if job.get("library") and job.get("bvh_folder"):
             raise _ArgError(f"--jobs {args.jobs}: job {i + 1}: give 'library' or 'bvh_folder', not both")
+        _check_context_keys(job, lambda key: f"--jobs {args.jobs}: job {i + 1}: {key!r}")
     return jobs
 
 
@@ -100,7 +138,13 @@ def _object(scene, name, what):
     return obj
 
 
-_BASE_KEYS = ("armature", "library_source", "library_path", "bvh_folder")
+_BASE_KEYS = ("armature", "library_source", "library_path", "bvh_folder", "urgency")
+
+
+def _base_settings(s):
+    base = {k: getattr(s, k) for k in _BASE_KEYS}
+    base["observers"] = [(i.object, i.importance, i.use_eye_offset, tuple(i.eye_offset)) for i in s.observers]
+    return base
 
 
 def _configure(context, job, base):
@@ -110,6 +154,17 @@ def _configure(context, job, base):
         setattr(s, key, base[key])
     s.target = _object(scene, job["target"], "--target")
     s.observer = _object(scene, job["observer"], "--observer")
+    if job.get("urgency") is not None:
+        s.urgency = float(job["urgency"])
+    if job.get("more_observers") is not None:
+        more = [(_object(scene, name, "--more-observers"), w, False, (0.0, 0.0, 1.6))
+                for name, w in _observer_list(job["more_observers"], "--more-observers")]
+    else:
+        more = base["observers"]
+    s.observers.clear()
+    for obj, importance, use_eye, offset in more:
+        item = s.observers.add()
+        item.object, item.importance, item.use_eye_offset, item.eye_offset = obj, importance, use_eye, offset
     if job.get("armature"):
         arm = _object(scene, job["armature"], "--armature")
         if arm.type != 'ARMATURE':
@@ -170,7 +225,7 @@ def run(argv) -> int:
         return int(exc.code or 0)
     status = 0
     context = bpy.context
-    base = {k: getattr(context.scene.place, k) for k in _BASE_KEYS}
+    base = _base_settings(context.scene.place)
     pending = False
     for i, job in enumerate(jobs):
         label = f"job {i + 1}" if len(jobs) > 1 else "place"

@@ -268,6 +268,45 @@ class PLACE_OT_clear(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class PLACE_OT_add_observer(bpy.types.Operator):
+    """Add another observer: the placement keeps every observer in view and the gaze addresses each one (the active object, if it is not yet an observer)"""
+
+    bl_idname = "place.add_observer"
+    bl_label = "PLACE: Add Observer"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        s = context.scene.place
+        item = s.observers.add()
+        obj = context.active_object
+        used = {s.observer, s.target, s.armature} | {i.object for i in s.observers}
+        if obj is not None and obj not in used:
+            item.object = obj
+        s.observers_index = len(s.observers) - 1
+        self.report({'INFO'}, f"observer {len(s.observers) + 1}: "
+                              f"{item.object.name if item.object else 'choose who watches'}")
+        return {'FINISHED'}
+
+
+class PLACE_OT_remove_observer(bpy.types.Operator):
+    """Remove the active entry of More Observers"""
+
+    bl_idname = "place.remove_observer"
+    bl_label = "PLACE: Remove Observer"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return len(context.scene.place.observers) > 0
+
+    def execute(self, context):
+        s = context.scene.place
+        i = min(s.observers_index, len(s.observers) - 1)
+        s.observers.remove(i)
+        s.observers_index = max(0, min(i, len(s.observers) - 1))
+        return {'FINISHED'}
+
+
 class PLACE_OT_set_role(bpy.types.Operator):
     """Set the PLACE scene role of the selected objects, or of the active collection (its objects inherit it)"""
 
@@ -386,7 +425,8 @@ def _menu_import(self, context):
 
 
 classes = (PLACE_OT_import_bvh_demonstrator, PLACE_OT_add_demonstrator, PLACE_OT_find_placement,
-           PLACE_OT_plan_and_bake, PLACE_OT_save_bone_mapping, PLACE_OT_clear, PLACE_OT_set_role,
+           PLACE_OT_plan_and_bake, PLACE_OT_save_bone_mapping, PLACE_OT_clear, PLACE_OT_add_observer,
+           PLACE_OT_remove_observer, PLACE_OT_set_role,
            PLACE_OT_import_scene_json, PLACE_OT_import_library_from_actions)
 
 

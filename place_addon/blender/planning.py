@@ -231,7 +231,7 @@ class SceneModelCache:
         else:                              # validate the task fields alone, keep the geometry
             fields = {k: v for k, v in read.data.items() if k != "objects"}
             t = scene_from_dict({**fields, "objects": []})
-            model = base.with_task(target=t.target, observer=t.observer,
+            model = base.with_task(target=t.target, observer=t.observer, observers=t.observers,
                                    demonstrator=t.demonstrator, action=t.action)
         self._models[key] = model
         while len(self._models) > self.size:
@@ -271,6 +271,18 @@ def validate_task(context, settings):
             raise PlaceError(f"the {role} cannot be the demonstrator itself")
     if settings.target == settings.observer:
         raise PlaceError("the target and the observer are the same object")
+    seen = {settings.observer.name}
+    for i, item in enumerate(settings.observers, start=2):
+        obj = item.object
+        if obj is None:
+            raise PlaceError(f"observer {i} is empty: choose who watches or remove it from More Observers")
+        if context.scene.objects.get(obj.name) is None:
+            raise PlaceError(f"observer {obj.name!r} is not in scene {context.scene.name!r}")
+        if obj == arm or obj == settings.target:
+            raise PlaceError(f"observer {obj.name!r} cannot be the {'demonstrator' if obj == arm else 'target'}")
+        if obj.name in seen:
+            raise PlaceError(f"observer {obj.name!r} is listed twice")
+        seen.add(obj.name)
 
 
 def _read(context, settings):
@@ -306,7 +318,7 @@ def _pipeline_options(settings, planner):
     from ..core.pipeline import PipelineOptions
     weights = PlacementWeights(visibility=settings.weight_visibility, neck=settings.weight_neck,
                                action=settings.weight_action, path=settings.weight_path)
-    opt = PipelineOptions(placement=PlacementOptions(weights=weights))
+    opt = PipelineOptions(placement=PlacementOptions(weights=weights, urgency=settings.urgency))
     extra = settings.clearance - planner.body_radius
     if extra < -1e-9:
         raise PlaceError(f"clearance radius {settings.clearance:.2f} m is smaller than the "
@@ -501,7 +513,7 @@ class PlanJob:
             from .retarget import bake_retargeted
             try:
                 action, track, strip, retargeted = bake_retargeted(
-                    arm, demo, self.planner, self.model.observer.eye, self.mapping, name,
+                    arm, demo, self.planner, [o.eye for o in self.model.observer_group], self.mapping, name,
                     TRACK_NAME, scene=scene, frame_start=self.frame_start,
                     floor_z=self.model.floor_z)
             except RetargetError as exc:
@@ -799,7 +811,8 @@ def _gaze_points(planner, demo, model, options, n_frames, fps):
     pts = np.empty((demo.clip.n_frames, 3))
     for step in demo.steps:
         co = step.coordinated
-        got = apply_gaze(co.clip, step.gaze_plan, step.target.position, model.observer.eye,
+        got = apply_gaze(co.clip, step.gaze_plan, step.target.position,
+                         np.array([o.eye for o in model.observer_group]),
                          planner.roles, planner.forward, walk_end=co.locomotion_end,
                          floor_z=model.floor_z, options=options.gaze).gaze_points
         n = min(len(got), len(pts) - step.first_frame)

@@ -7,7 +7,10 @@ Contract
   on it), motion library (built-in, a library file or a BVH folder), action type
   and preferred distance, ranking weights and the body's clearance radius, whether to
   bake a gaze-target empty, and the bone mapping used when the demonstrator is the
-  user's own rig (retargeting).
+  user's own rig (retargeting).  Several observers: ``observers`` holds the others
+  (:class:`PLACE_ObserverItem`: object, importance, optional eye point) beside the main
+  ``observer`` and its ``observer_importance``; ``urgency`` trades comfort for a
+  shorter walk (0 comfort … 1 emergency; README "Beyond the paper").
   Objects are held by ``PointerProperty`` to the ID, which survives undo, renames
   and save/reload; nothing holds Python references to bpy structs.
 * ``Object.place`` and ``Collection.place`` (:class:`PLACE_RoleSettings`): the
@@ -34,11 +37,11 @@ No ``from __future__ import annotations``: Blender reads the annotations as obje
 """
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
-                       PointerProperty, StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
-__all__ = ["PLACE_RoleSettings", "PLACE_SceneSettings", "ROLE_ITEMS", "role_values",
-           "register", "unregister"]
+__all__ = ["PLACE_RoleSettings", "PLACE_ObserverItem", "PLACE_SceneSettings", "ROLE_ITEMS",
+           "role_values", "register", "unregister"]
 
 ROLE_ITEMS = (
     ('AUTO', "Automatic", "Inherit from the collection; otherwise a visible mesh blocks walking "
@@ -74,6 +77,26 @@ def _is_armature(self, obj):
     return obj.type == 'ARMATURE'
 
 
+_IMPORTANCE_HELP = ("Relative weight of this observer when the placement is ranked over several "
+                    "observers (visibility and neck comfort)")
+
+
+class PLACE_ObserverItem(bpy.types.PropertyGroup):
+    """One more observer besides the main one (SCENE.json ``observers``)."""
+
+    object: PointerProperty(name="Observer", type=bpy.types.Object,
+                            description="Another person, camera or empty watching")
+    importance: FloatProperty(name="Importance", default=1.0, min=0.01, soft_max=10.0,
+                              description=_IMPORTANCE_HELP)
+    use_eye_offset: BoolProperty(name="Eye Point", default=False,
+                                 description="Give this observer's eye in its local space; "
+                                             "otherwise a mesh's eye is 10 cm below its top and "
+                                             "other objects' eye is their origin")
+    eye_offset: FloatVectorProperty(name="Eye Offset", size=3, subtype='TRANSLATION',
+                                    unit='LENGTH', default=(0.0, 0.0, 1.6),
+                                    description="The eye in this observer's local space")
+
+
 #: How a demonstration finds the bones of an armature that is not PLACE's own (retargeting).
 MAPPING_ITEMS = [
     ('AUTO', "Automatic", "Recognise a preset, else find the body from bone names and topology"),
@@ -107,6 +130,12 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
     eye_offset: FloatVectorProperty(name="Eye Offset", size=3, subtype='TRANSLATION',
                                     unit='LENGTH', default=(0.0, 0.0, 1.6),
                                     description="Observer's eye in the observer's local space")
+    observer_importance: FloatProperty(name="Importance", default=1.0, min=0.01, soft_max=10.0,
+                                       description=_IMPORTANCE_HELP)
+    observers: CollectionProperty(name="More Observers", type=PLACE_ObserverItem,
+                                  description="Further observers: the placement keeps every one "
+                                              "in view and the gaze addresses each one")
+    observers_index: IntProperty(name="Active Observer", default=0, min=0)
     library_source: EnumProperty(
         name="Library", default='BUILTIN',
         items=(('BUILTIN', "Built-in", "The motion library that ships with the extension"),
@@ -135,6 +164,10 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
                                              "distance (per metre)")
     weight_path: FloatProperty(name="Path", default=0.0, min=0.0, soft_max=2.0,
                                description="Ranking weight of the walking distance (per metre)")
+    urgency: FloatProperty(name="Urgency", default=0.0, min=0.0, max=1.0, subtype='FACTOR',
+                           description="0: the most comfortable demonstration; 1: an emergency, "
+                                       "the shortest walk to a valid placement even with the "
+                                       "head turned far to the observer")
     clearance: FloatProperty(name="Clearance Radius", default=0.25, min=0.1, soft_max=0.6,
                              unit='LENGTH', description="Radius of the body's footprint kept "
                                                         "clear of walking obstacles (at least the "
@@ -161,7 +194,7 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
     last_report: StringProperty(name="Last Result", options={'HIDDEN'})
 
 
-_classes = (PLACE_RoleSettings, PLACE_SceneSettings)
+_classes = (PLACE_RoleSettings, PLACE_ObserverItem, PLACE_SceneSettings)
 
 
 def register():

@@ -8,10 +8,13 @@
   object's role (:func:`.properties.role_values` inverted).
 * The target is the object of that name (else an empty at the point) with the
   exact point stored as the target point; the observer is an empty at the eye.
+  ``observers``: the first is the panel's observer, the others its More Observers, each an
+  empty at its eye with its importance.
 * With ``demonstrator`` the built-in character is created at the start pose.
 * ``Scene.place`` is filled in so that ``read_scene`` gives back the same scene.
 
-Returns ``{"collection", "objects" (name -> object), "target", "observer", "armature"}``.
+Returns ``{"collection", "objects" (name -> object), "target", "observer", "observers",
+"armature"}`` (``observers``: every observer's empty, the main one first).
 Needs the extension's properties registered.
 """
 
@@ -100,7 +103,7 @@ def build_scene(data, context=None, collection_name="PLACE Scene", demonstrator=
     settings = scene.place
     settings.floor_z = float(data.get("floor_z", 0.0))
     result = {"collection": coll, "objects": objects, "target": None, "observer": None,
-              "armature": None}
+              "observers": [], "armature": None}
     t = data.get("target")
     if t is not None:
         p = Vector(t["position"])
@@ -116,16 +119,25 @@ def build_scene(data, context=None, collection_name="PLACE Scene", demonstrator=
         settings.use_target_point = True
         settings.target_point = obj.matrix_world.inverted() @ p
         result["target"] = obj
-    o = data.get("observer")
-    if o is not None:
-        obj = bpy.data.objects.new(o.get("name", "observer"), None)
+    group = data.get("observers") or ([data["observer"]] if data.get("observer") is not None else [])
+    settings.observers.clear()
+    for i, o in enumerate(group):
+        obj = bpy.data.objects.new(o.get("name", f"observer{i}" if i else "observer"), None)
         obj.empty_display_type = 'SPHERE'
         obj.empty_display_size = 0.1
         obj.location = Vector(o["eye"])
         coll.objects.link(obj)
-        settings.observer = obj
-        settings.use_eye_offset = False
-        result["observer"] = obj
+        if i == 0:
+            settings.observer = obj
+            settings.use_eye_offset = False
+            settings.observer_importance = float(o.get("importance", 1.0))
+            result["observer"] = obj
+        else:
+            item = settings.observers.add()
+            item.object = obj
+            item.importance = float(o.get("importance", 1.0))
+            item.use_eye_offset = False
+        result["observers"].append(obj)
     a = data.get("action") or {}
     settings.action_type = 'TOUCH' if a.get("type") == "touch" else 'POINT'
     settings.preferred_distance = float(a.get("preferred_distance", 0.0))

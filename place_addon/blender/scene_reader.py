@@ -24,7 +24,9 @@ Contract
   (the point on it, else the centre of its evaluated bounding box), observer eye
   (the eye point, else 10 cm below the top of a mesh's bounding box, else the
   origin), demonstrator start (armature origin on the floor, heading of its −Y
-  axis), action type and preferred distance.
+  axis), action type and preferred distance.  With more observers in the panel
+  (``settings.observers``) the task has ``observers`` instead of ``observer``: the
+  main one first, then the others, each with its importance and eye found the same way.
 
 ``SceneRead.data`` is exactly what ``core.scene.scene_from_dict`` takes (numpy
 arrays for vertices and triangles); ``SceneRead.model()`` validates it and
@@ -312,15 +314,16 @@ def _add_task(data, settings, depsgraph, target_arrays):
         data["target"] = {"name": _task_name(target, data), "position": [float(x) for x in p]}
     observer = settings.observer
     if observer is not None:
-        m = _checked_world(observer, "observer", depsgraph)
-        if settings.use_eye_offset:
-            eye = m[:3, :3] @ np.asarray(settings.eye_offset) + m[:3, 3]
-        elif observer.type in _GEOMETRY_TYPES:
-            lo, hi = object_bounds(observer, depsgraph)
-            eye = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] - EYE_BELOW_TOP])
-        else:
-            eye = m[:3, 3]
+        eye = _observer_eye(observer, settings.use_eye_offset, settings.eye_offset, "observer", depsgraph)
         data["observer"] = {"name": _task_name(observer, data), "eye": [float(x) for x in eye]}
+        more = [item for item in settings.observers if item.object is not None]
+        if more:
+            main = dict(data.pop("observer"), importance=float(settings.observer_importance))
+            data["observers"] = [main] + [
+                {"name": _task_name(item.object, data), "importance": float(item.importance),
+                 "eye": [float(x) for x in _observer_eye(item.object, item.use_eye_offset, item.eye_offset,
+                                                         "observer", depsgraph)]}
+                for item in more]
     if settings.armature is not None:
         xy, heading, _ = demonstrator_pose(settings.armature, depsgraph)
         data["demonstrator"] = {"position": [float(xy[0]), float(xy[1])],
@@ -329,6 +332,18 @@ def _add_task(data, settings, depsgraph, target_arrays):
     if settings.preferred_distance > 0.0:
         action["preferred_distance"] = float(settings.preferred_distance)
     data["action"] = action
+
+
+def _observer_eye(obj, use_offset, offset, role, depsgraph):
+    """The eye point: ``offset`` in the object's space, else 10 cm below a mesh's top, else
+    the object's origin."""
+    m = _checked_world(obj, role, depsgraph)
+    if use_offset:
+        return m[:3, :3] @ np.asarray(offset) + m[:3, 3]
+    if obj.type in _GEOMETRY_TYPES:
+        lo, hi = object_bounds(obj, depsgraph)
+        return np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] - EYE_BELOW_TOP])
+    return m[:3, 3]
 
 
 def _task_name(obj, data):

@@ -49,10 +49,39 @@ class PLACE_PT_task(_PlacePanel, bpy.types.Panel):
             layout.prop(s, "use_eye_offset")
             if s.use_eye_offset:
                 layout.prop(s, "eye_offset")
+            if len(s.observers):
+                layout.prop(s, "observer_importance")
+            _draw_more_observers(layout, s)
         layout.separator()
         layout.prop(s, "action_type")
         layout.prop(s, "preferred_distance")
         layout.prop(s, "gaze_empty")
+
+
+class PLACE_UL_observers(bpy.types.UIList):
+    """More Observers: each entry's object and importance."""
+
+    bl_idname = "PLACE_UL_observers"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_property, index=0):
+        row = layout.row(align=True)
+        row.prop(item, "object", text="", emboss=True)
+        row.prop(item, "importance", text="")
+
+
+def _draw_more_observers(layout, s):
+    col = layout.column()
+    col.label(text="More Observers")
+    row = col.row()
+    row.template_list("PLACE_UL_observers", "", s, "observers", s, "observers_index", rows=2)
+    buttons = row.column(align=True)
+    buttons.operator("place.add_observer", text="", icon='ADD')
+    buttons.operator("place.remove_observer", text="", icon='REMOVE')
+    if 0 <= s.observers_index < len(s.observers):
+        item = s.observers[s.observers_index]
+        col.prop(item, "use_eye_offset")
+        if item.use_eye_offset:
+            col.prop(item, "eye_offset")
 
 
 class PLACE_PT_library(_PlacePanel, bpy.types.Panel):
@@ -87,6 +116,7 @@ class PLACE_PT_ranking(_PlacePanel, bpy.types.Panel):
         col = layout.column(align=True, heading="Weights")
         for name in ("weight_visibility", "weight_neck", "weight_action", "weight_path"):
             col.prop(s, name)
+        layout.prop(s, "urgency")
         layout.prop(s, "clearance")
         layout.prop(s, "floor_z")
         layout.prop(s, "exhaustive")
@@ -150,13 +180,14 @@ class PLACE_PT_run(_PlacePanel, bpy.types.Panel):
 
 
 classes = (PLACE_PT_task, PLACE_PT_library, PLACE_PT_ranking, PLACE_PT_roles, PLACE_PT_run)
+lists = (PLACE_UL_observers,)      # registered before the panels that draw them
 
 
 def register():
-    for c in classes:
+    for c in lists + classes:
         bpy.utils.register_class(c)
 
 
 def unregister():
-    for c in reversed(classes):
+    for c in reversed(lists + classes):
         bpy.utils.unregister_class(c)

@@ -150,6 +150,7 @@ class GazePlan:
     repetition: int
     observer_s: float
     target_s: float
+    stroke: float | None = None   # the timeline's stroke (plan clock)
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,7 @@ def plan_gaze(timeline: GazeTimeline, repetition: int = 0, options: GazeOptions 
                 events[-1] = GazeEvent(kind, events[-1].start, t1, who)
             else:
                 events.append(GazeEvent(kind, t0, t1, who))
-    return GazePlan(tuple(events), dt, float(tl.head_rotation_deg), int(repetition), obs_s, tgt_s)
+    return GazePlan(tuple(events), dt, float(tl.head_rotation_deg), int(repetition), obs_s, tgt_s, float(tl.stroke))
 
 
 def observer_order(head, target, eyes, importance=None) -> tuple:
@@ -406,7 +407,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
             continue
         if first_observer:
             # the first observer event is the eye contact at the stroke (Δt leads it there)
-            stroke = ev.start - plan.delta_t
+            stroke = plan.stroke if plan.stroke is not None else ev.start - plan.delta_t
             t = stroke if ev.start <= stroke <= ev.end else float(times[idx[-1]])
         else:
             ok = idx[(times[idx] >= ev.start + o.saccade_s - 1e-9) & eyes_reach[idx]]

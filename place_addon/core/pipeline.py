@@ -664,12 +664,6 @@ class Planner:
         vis_each = scene.visibility(np.repeat(eye_mid[None], len(group), axis=0), np.array([o.eye for o in group]),
                                     target_radius=0.1, n_rays=7, exclude=exclude)
         vis = float(np.min(vis_each))
-        # Each observer event's eye contact, measured on the final motion at the contact frame.
-        observer_gaze = []
-        for c in contacts:
-            f = min(int(round(c.time * fps)), clip.n_frames - 1)
-            observer_gaze.append({"observer": group[c.observer].name, "time": c.time, "frame": f,
-                                  "error_deg": gaze_error(f, group[c.observer].eye)})
         clr, clr_f, clr_j = M.clearance(pos, scene, self.capsules)
         sk = M.foot_skate(pos, fps, self.foot_joints, self.foot_offsets, scene.floor_z)
         mets = {
@@ -686,6 +680,12 @@ class Planner:
             "stroke_frame": fs, "hand": hand,
         }
         if len(group) > 1:
+            # Each observer event's eye contact, measured on the final motion at the contact frame.
+            observer_gaze = []
+            for c in contacts:
+                f = min(int(round(c.time * fps)), clip.n_frames - 1)
+                observer_gaze.append({"observer": group[c.observer].name, "time": c.time, "frame": f,
+                                      "error_deg": gaze_error(f, group[c.observer].eye)})
             mets["observers"] = [{"name": o.name, "visibility": float(v)} for o, v in zip(group, vis_each)]
             mets["observer_gaze"] = observer_gaze
             # each observer's first gaze event; one never addressed counts as 180°

@@ -565,12 +565,11 @@ def model_observer_xy(observers, origin) -> np.ndarray:
 
 def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid, rejected, lap):
     target = scene.target.position
-    obs_eye = obs_xy  # the model observer: only its floor point is used by the model
     k = len(rot)
     z = frame.z_heading + np.radians(rot)
     dist = np.full(k, d_pref)
     pert = [(0.0, 0.0)] * k
-    m = apply_model(frame.origin, z, obs_eye[:2], dist)
+    m = apply_model(frame.origin, z, obs_xy, dist)
     pos = m.position.copy()
     lap("candidates")
 
@@ -580,7 +579,7 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     todo = np.nonzero(~clear)[0]
     tries = _perturbations(opt, d_pref)
     if todo.size and tries:
-        pm = _perturbed(frame, obs_eye, z[todo], d_pref, tries)
+        pm = _perturbed(frame, obs_xy, z[todo], d_pref, tries)
         ok = grid.points_clear(pm.position.reshape(-1, 2)).reshape(len(tries), todo.size)
         for j in np.nonzero(ok.any(axis=0))[0]:
             t = int(np.argmax(ok[:, j]))
@@ -590,7 +589,7 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
             pos[i] = pm.position[t, j]
             pert[i] = tries[t]
             clear[i] = True
-    m = apply_model(frame.origin, z, obs_eye[:2], dist)
+    m = apply_model(frame.origin, z, obs_xy, dist)
     alive = []
     for i in range(k):
         if clear[i]:
@@ -615,7 +614,7 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
             for da, dd in opt.perturbations:
                 if d_pref + dd <= opt.body.radius:
                     continue
-                pm = apply_model(frame.origin, z[i] + math.radians(da), obs_eye[:2], d_pref + dd)
+                pm = apply_model(frame.origin, z[i] + math.radians(da), obs_xy, d_pref + dd)
                 if not grid.points_clear(pm.position[None])[0]:
                     continue
                 f2 = action.feasible(Stance(pm.position.copy(), float(pm.heading)), target, scene)
@@ -632,7 +631,7 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
         else:
             rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "action",
                                       f.reason or ("action collides" if f.collides else "action not feasible")))
-    m = apply_model(frame.origin, z, obs_eye[:2], dist)
+    m = apply_model(frame.origin, z, obs_xy, dist)
     lap("action")
     if not still:
         return
@@ -725,18 +724,17 @@ def _perturbations(opt, d_pref):
     return [(da, dd) for da, dd in opt.perturbations if d_pref + dd > opt.body.radius]
 
 
-def _perturbed(frame, obs_eye, z, d_pref, tries) -> ModelPlacement:
+def _perturbed(frame, obs_xy, z, d_pref, tries) -> ModelPlacement:
     """The model at every perturbation (rows, in order) of frame headings ``z`` (columns)."""
     za = z[None, :] + np.radians([da for da, _ in tries])[:, None]
     dd = np.broadcast_to(np.array([dd for _, dd in tries])[:, None], za.shape)
-    return apply_model(frame.origin, za, obs_eye[:2], d_pref + dd)
+    return apply_model(frame.origin, za, obs_xy, d_pref + dd)
 
 
 def _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref, alive, rejected):
     """Apply ``action.screen`` to the ``alive`` candidates (arrays updated in place on a
     successful perturbation); returns the candidates that pass."""
     target = scene.target.position
-    obs_eye = obs_xy
     idx = np.array(alive)
     scr = action.screen(pos[idx], m.heading[idx], target, scene)
     ok, reason = scr.ok.copy(), list(scr.reason)
@@ -744,7 +742,7 @@ def _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, p
     tries = _perturbations(opt, d_pref)
     if todo.size and tries:
         # every perturbation of every colliding candidate in one body check and one screen
-        pm = _perturbed(frame, obs_eye, z[idx[todo]], d_pref, tries)
+        pm = _perturbed(frame, obs_xy, z[idx[todo]], d_pref, tries)
         flat_pos, flat_h = pm.position.reshape(-1, 2), pm.heading.reshape(-1)
         good = grid.points_clear(flat_pos)
         cand = np.nonzero(good)[0]

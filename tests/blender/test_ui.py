@@ -44,6 +44,11 @@ class FakeLayout:
     def label(self, **kwargs):
         self.log.append(("label", kwargs.get("text", "")))
 
+    def template_list(self, list_type, list_id, data, prop, active_data, active_prop, **kwargs):
+        assert getattr(bpy.types, list_type, None) is not None, f"UI list {list_type} is not registered"
+        assert prop in data.bl_rna.properties and active_prop in active_data.bl_rna.properties
+        self.log.append(("list", prop))
+
     def separator(self, **kwargs):
         pass
 
@@ -73,10 +78,15 @@ def test_panels_are_registered_in_the_place_tab_and_draw(registered):
     scene.place.use_target_point = scene.place.use_eye_offset = True
     log = _draw(ui.PLACE_PT_task, bpy.context)
     assert ("prop", "target_point") in log and ("prop", "eye_offset") in log
+    assert ("list", "observers") in log and ("operator", "place.add_observer") in log
+    assert ("prop", "observer_importance") not in log          # one observer: no weights to give
+    scene.place.observers.add().use_eye_offset = True
+    log = _draw(ui.PLACE_PT_task, bpy.context)
+    assert ("prop", "observer_importance") in log and log.count(("prop", "eye_offset")) == 2
     for source, field in (('FILE', "library_path"), ('BVH', "bvh_folder")):
         scene.place.library_source = source
         assert ("prop", field) in _draw(ui.PLACE_PT_library, bpy.context)
-    assert ("prop", "clearance") in _draw(ui.PLACE_PT_ranking, bpy.context)
+    assert {("prop", "clearance"), ("prop", "urgency")} <= set(_draw(ui.PLACE_PT_ranking, bpy.context))
     bpy.context.view_layer.objects.active = cube
     cube.place.role = 'OCCLUDER'
     assert ("prop", "opacity") in _draw(ui.PLACE_PT_roles, bpy.context)

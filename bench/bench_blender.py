@@ -1,6 +1,6 @@
 """Benchmark of the Blender glue on the sample scenes (bpy module, no GUI).
 
-    .venv/py311-bpy45/bin/python bench/bench_blender.py [--repeats 7]
+    .venv/py311-bpy45/bin/python bench/bench_blender.py [--repeats 7] [--scenes living_room,...]
 
 1. Reading the living room from Blender (evaluated meshes -> SCENE dict -> SceneModel).
 2. Baking a 10 s demonstration (a planned one, time-stretched to 10 s at 30 fps) with
@@ -100,9 +100,9 @@ def bench_startup():
           f"{(time.perf_counter() - t) * 1e3:.0f} ms")
 
 
-def bench_plan_and_bake(repeats):
+def bench_plan_and_bake(repeats, scenes=SCENES):
     rows = []
-    for name in SCENES:
+    for name in scenes:
         _open(name)
         runs = {}
         for kind in ("cold", "warm"):
@@ -110,33 +110,39 @@ def bench_plan_and_bake(repeats):
             for _ in range(repeats):
                 if kind == "cold":          # a scene not planned before: new SceneModel, grids, spheres
                     planning.SCENE_MODELS.clear()
+                cpu = time.process_time()
                 out = planning.plan_and_bake(bpy.context)
-                splits.append(out.seconds)
+                splits.append({**out.seconds, "cpu": time.process_time() - cpu})
             runs[kind] = {k: statistics.median(s[k] for s in splits) * 1e3 for k in splits[0]}
         ok = "ok" if out.demonstration.ok else f"bounds not met ({out.demonstration.reason})"
         # Baseline in the same run: the core alone planning the scene's JSON, warm.
         model = load_scene(os.path.join(SAMPLES, name + ".json"))
         plan(model)
-        runs["core"] = {"total": _median_ms(lambda: plan(model), repeats)}
+        cpu = time.process_time()
+        runs["core"] = {"total": _median_ms(lambda: plan(model), repeats),
+                        "cpu": (time.process_time() - cpu) / repeats * 1e3}
         rows.append((name, runs, ok))
     print(f"plan and bake (median of {repeats}; target <= 200 ms); cold: first bake of the scene "
           f"(model cache emptied), warm: bake again with nothing changed:")
-    print(f"  {'scene':16s} {'':5s} {'total':>8s} {'read':>7s} {'plan':>8s} {'bake':>7s}")
+    print("  (CPU: process time of the whole call, steadier than wall time on a shared machine)")
+    print(f"  {'scene':16s} {'':5s} {'total':>8s} {'read':>7s} {'plan':>8s} {'bake':>7s} {'CPU':>7s}")
     for name, runs, ok in rows:
         for kind in ("cold", "warm"):
             med = runs[kind]
             print(f"  {name if kind == 'cold' else '':16s} {kind:5s} {med['total']:8.1f} "
-                  f"{med['read']:7.2f} {med['plan']:8.1f} {med['bake']:7.2f}  "
+                  f"{med['read']:7.2f} {med['plan']:8.1f} {med['bake']:7.2f} {med['cpu']:7.1f}  "
                   f"{ok if kind == 'cold' else ''}")
         core = runs["core"]["total"]
-        print(f"  {'':16s} core  {core:8.1f}  core plan() of the JSON, warm; Blender warm / core = "
-              f"x{runs['warm']['total'] / core:.2f}")
+        print(f"  {'':16s} core  {core:8.1f} {'':34s} {runs['core']['cpu']:7.1f}  core plan() of the "
+              f"JSON, warm (mean CPU); Blender warm / core = x{runs['warm']['total'] / core:.2f} "
+              f"(CPU x{runs['warm']['cpu'] / runs['core']['cpu']:.2f})")
     return rows
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--scenes", default=",".join(SCENES), help="sample scenes for plan and bake")
     args = ap.parse_args()
     place_blender.register()
     try:
@@ -144,7 +150,7 @@ def main():
         bench_startup()
         bench_read(args.repeats)
         bench_bake(args.repeats)
-        bench_plan_and_bake(max(1, args.repeats // 2))
+        bench_plan_and_bake(max(1, args.repeats // 2), args.scenes.split(","))
     finally:
         place_blender.unregister()
 

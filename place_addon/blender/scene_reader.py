@@ -52,6 +52,7 @@ PREVIEW_PROPERTY = "place_preview"    # custom property on everything the previe
 FLOOR_TOLERANCE = 0.01                # metres
 EYE_BELOW_TOP = 0.10                  # metres: eye of an observer mesh below its top
 _GEOMETRY_TYPES = {'MESH', 'CURVE', 'SURFACE', 'FONT', 'META'}
+_ITEMWISE_TRIANGLES = 2000            # below this, loop triangles are read item by item (faster)
 
 
 class SceneReadError(ValueError):
@@ -187,19 +188,20 @@ def loop_triangles(mesh, positions) -> np.ndarray:
     triangle and the face corners are flat arrays Blender hands over at once. A triangle
     face is its three corners; a quad is cut as Blender cuts it (corners 0-2, unless
     that diagonal lies outside the quad: ``is_quad_flip_v3_first_third_fast``, in single
-    precision, then 1-3). A mesh with a larger face is read item by item.
+    precision, then 1-3). A mesh with a larger face, or too small for the array work to
+    pay off, is read item by item.
     """
     nt = len(mesh.loop_triangles)
+    if nt < _ITEMWISE_TRIANGLES:
+        return _itemwise_loop_triangles(mesh, nt)
     face = np.empty(nt, dtype=np.int32)
     mesh.loop_triangle_polygons.foreach_get("value", face)
     corner_vert = np.empty(len(mesh.loops), dtype=np.int32)
     _read_attribute(mesh, ".corner_vert", "value", 1, corner_vert, mesh.loops, "vertex_index")
     per_face = np.bincount(face, minlength=len(mesh.polygons))
     size = per_face + 2
-    if nt and (size.max() > 4 or size.sum() != len(corner_vert)):
-        t = np.empty(3 * nt, dtype=np.int32)
-        mesh.loop_triangles.foreach_get("vertices", t)
-        return t.reshape(nt, 3)
+    if size.max() > 4 or size.sum() != len(corner_vert):
+        return _itemwise_loop_triangles(mesh, nt)
     start = (np.cumsum(size) - size)[face]                   # each triangle's first face corner
     second = np.arange(nt) - (np.cumsum(per_face) - per_face)[face] == 1   # a quad's 2nd triangle
     pick = np.where(second[:, None], [0, 2, 3], [0, 1, 2])
@@ -211,6 +213,12 @@ def loop_triangles(mesh, positions) -> np.ndarray:
         flip = a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2] > 0.0
         pick[quad[flip]] = np.where(second[quad[flip], None], [1, 2, 3], [0, 1, 3])
     return corner_vert[start[:, None] + pick]
+
+
+def _itemwise_loop_triangles(mesh, nt):
+    t = np.empty(3 * nt, dtype=np.int32)
+    mesh.loop_triangles.foreach_get("vertices", t)
+    return t.reshape(nt, 3)
 
 
 def _cross32(a, b):

@@ -139,36 +139,41 @@ def _blender_loop_triangles(mesh):
     return t.reshape(-1, 3)
 
 
-def test_loop_triangles_are_blenders_own_for_triangles_quads_and_ngons():
+def test_loop_triangles_are_blenders_own_for_triangles_quads_and_ngons(monkeypatch):
+    from place_addon.blender import scene_reader
     from place_addon.blender.scene_reader import loop_triangles
     rng = np.random.default_rng(0)
     verts, faces = [], []
-    for i in range(300):      # quads: convex, concave at one corner, non-planar
+    for i in range(1200):     # quads: convex, concave at one corner, non-planar
         ang = np.sort(rng.uniform(0.0, 2.0 * np.pi, 4))
         r = rng.uniform(0.3, 1.0, 4)
         if i % 3 == 1:
             r[rng.integers(4)] *= 0.1
         z = rng.normal(scale=0.3, size=4) if i % 3 == 2 else np.zeros(4)
         faces.append(tuple(range(len(verts), len(verts) + 4)))
-        verts += (np.c_[r * np.cos(ang), r * np.sin(ang), z] + [3.0 * (i % 20), 3.0 * (i // 20), 0.0]).tolist()
+        verts += (np.c_[r * np.cos(ang), r * np.sin(ang), z] + [3.0 * (i % 40), 3.0 * (i // 40), 0.0]).tolist()
     for _ in range(30):
         faces.append(tuple(range(len(verts), len(verts) + 3)))
         verts += rng.normal(size=(3, 3)).tolist()
     mesh = bpy.data.meshes.new("quads")
     mesh.from_pydata(verts, [], faces)
     want = _blender_loop_triangles(mesh)
+    assert len(want) >= scene_reader._ITEMWISE_TRIANGLES          # the computed path
     pos = np.array(verts, np.float32)
     got = loop_triangles(mesh, pos)
     np.testing.assert_array_equal(got, want)
-    quad = want[:600].reshape(-1, 2, 3)
-    assert 20 < np.sum(quad[:, 0, 2] == quad[:, 1, 2]) < 280     # both cuts occur (1-3: shared corner 3)
+    quad = want[:2400].reshape(-1, 2, 3)
+    assert 100 < np.sum(quad[:, 0, 2] == quad[:, 1, 2]) < 1100    # both cuts occur (1-3: shared corner 3)
     # a mesh with an n-gon: Blender's own triangles, read item by item
     ngon = bpy.data.meshes.new("ngon")
     ang = np.linspace(0.0, 2.0 * np.pi, 7, endpoint=False)
     ring = np.c_[np.cos(ang), np.sin(ang) * (1.0 + 0.5 * (np.arange(7) % 2)), np.zeros(7)]
     ring = np.vstack([ring, [0.0, 0.0, 2.0]])
     ngon.from_pydata(ring.tolist(), [], [tuple(range(7)), (0, 1, 7)])
-    np.testing.assert_array_equal(loop_triangles(ngon, ring.astype(np.float32)), _blender_loop_triangles(ngon))
+    want = _blender_loop_triangles(ngon)
+    for limit in (0, scene_reader._ITEMWISE_TRIANGLES):       # an n-gon mesh of any size, small meshes
+        monkeypatch.setattr(scene_reader, "_ITEMWISE_TRIANGLES", limit)
+        np.testing.assert_array_equal(loop_triangles(ngon, ring.astype(np.float32)), want)
 
 
 def test_automatic_support_target_centre_and_observer_eye(registered):

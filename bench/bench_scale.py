@@ -232,8 +232,9 @@ def blender_sizes(sizes, repeats):
     print("== scene size, Blender (ms; median of", repeats, ")")
     print("   plan+bake cold: scene model cache emptied first (the first bake of a scene);"
           " warm: baked again, nothing changed")
+    print("   CPU: process time of the cold call (steadier than wall time on a shared machine)")
     print(f"{'triangles':>10} {'read_scene':>11} {'cold':>7} {'(read':>7} {'plan':>6} "
-          f"{'bake)':>6} {'warm':>6}")
+          f"{'bake)':>6} {'CPU':>6} {'warm':>6}")
     try:
         for n in sizes:
             bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -249,18 +250,20 @@ def blender_sizes(sizes, repeats):
             colds, warms = [], []
             for _ in range(repeats):
                 planning.SCENE_MODELS.clear()
-                colds.append(planning.plan_and_bake(bpy.context).seconds)
+                cpu = time.process_time()
+                out = planning.plan_and_bake(bpy.context)
+                colds.append({**out.seconds, "cpu": time.process_time() - cpu})
                 warms.append(planning.plan_and_bake(bpy.context).seconds["total"])
             sec = {k: statistics.median(o[k] for o in colds) * 1e3 for k in colds[0]}
-            row = {"triangles": got, "read": t_read, "cold": sec["total"],
+            row = {"triangles": got, "read": t_read, "cold": sec["total"], "cold_cpu": sec["cpu"],
                    "warm": statistics.median(warms) * 1e3}
             rows.append(row)
             print(f"{got:>10} {t_read:>11.1f} {sec['total']:>7.0f} {sec['read']:>7.0f} "
-                  f"{sec['plan']:>6.0f} {sec['bake']:>6.0f} {row['warm']:>6.0f}"
+                  f"{sec['plan']:>6.0f} {sec['bake']:>6.0f} {sec['cpu']:>6.0f} {row['warm']:>6.0f}"
                   + ("   (target: cold < 1000 ms at 200k)" if 150_000 <= got <= 250_000 else ""))
     finally:
         place_blender.unregister()
-    _ratios(rows, ("read", "cold", "warm"))
+    _ratios(rows, ("read", "cold", "cold_cpu", "warm"))
     return rows
 
 

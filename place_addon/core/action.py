@@ -98,6 +98,7 @@ its full radius deep).
 from __future__ import annotations
 
 import math
+import sys
 import weakref
 from dataclasses import dataclass, field
 
@@ -108,7 +109,7 @@ from scipy.special import expit
 
 from . import quat
 from .clip import Clip
-from .geometry import segment_triangle_distance
+from .geometry import closest_point_on_triangle, segment_triangle_distance
 from .humanoid import ROLES
 from .placement import ActionScreen, Feasibility, Stance
 
@@ -345,7 +346,10 @@ class ActionCluster:
     ``stroke_wrist`` / ``stroke_tip`` / ``stroke_shoulder`` (K, 3) at the stroke.
     """
 
-    def __init__(self, clips, hand: str, roles=None, mirrored: bool = False):
+    def __init__(self, clips, hand: str, roles=None, mirrored: bool = False, aligned=None):
+        """``aligned``: ``(rotations, root)`` of an earlier alignment of these very clips
+        (``clusters_from_library``'s disk cache); when their shapes fit, the time warp is not
+        run again (``reused_alignment``)."""
         clips = list(clips)
         if not clips:
             raise ActionError(f"no examples for the {hand} hand")
@@ -378,6 +382,14 @@ class ActionCluster:
         self.stroke_frame = int(common[1])
         self.stroke_end_frame = int(common[2])
         self.n_frames = int(common[-1]) + 1
+        K, J = len(clips), skel.n_joints
+        if (aligned is not None and np.shape(aligned[0]) == (K, self.n_frames, J, 4)
+                and np.shape(aligned[1]) == (K, self.n_frames, 3)):
+            self.rotations, self.root = (np.asarray(a, float) for a in aligned)
+            self.reused_alignment = True
+            self._setup_chain(roles)
+            return
+        self.reused_alignment = False
         i = np.arange(self.n_frames, dtype=float)
         rots, roots = [], []
         for c, k in zip(clips, keys):
@@ -526,26 +538,53 @@ def _mirror_library_clip(c):
     return LibraryClip(c.name + "_mirror", c.category, c.clip.mirrored(), {}, meta)
 
 
+def _clusters_key(library, clips, category, roles):
+    """Content key of the clusters of ``clips``: their motion and annotations, the skeleton,
+    the roles and the code that aligns them."""
+    import json
+    from . import clip as clip_module, kinematics, prepcache, skeleton as skeleton_module
+    sk = library.skeleton
+    rest = sk.rest_rotations if sk.rest_rotations is not None else np.zeros(0)
+    parts = [category, json.dumps(roles, sort_keys=True, default=str), tuple(sk.names), sk.parents,
+             sk.offsets, rest, np.asarray(sk.forward, float),
+             prepcache.source_digest(sys.modules[__name__], clip_module, quat, kinematics, skeleton_module)]
+    for c in clips:
+        parts += [c.name, json.dumps(c.meta, sort_keys=True, default=str), float(c.clip.fps),
+                  c.clip.root_translation, c.clip.rotations]
+    return prepcache.digest(*parts)
+
+
 def clusters_from_library(library, category: str = "action:point", roles=None) -> dict:
     """``{"right": ActionCluster, "left": ActionCluster}`` from a library's action clips.
 
     A hand without examples gets the other hand's mirrored.  Raises
-    :class:`ActionError` when the library has no clip of ``category``.
+    :class:`ActionError` when the library has no clip of ``category``.  The time-aligned
+    examples are cached on disk (``prepcache``), keyed by the clips' content and this
+    module's code: aligning them is most of the action's start-up cost.
     """
+    from . import prepcache
     clips = library.category(category)
     if not clips:
         raise ActionError(f"the motion library has no {category!r} examples")
     if roles is None:
         roles = dict((library.provenance or {}).get("roles", {})) or None
     by_hand = {h: [c for c in clips if c.meta.get("hand", "right") == h] for h in _HANDS}
+    key = _clusters_key(library, clips, category, roles)
+    cached = prepcache.load("action-clusters", key)
     out = {}
     for h in _HANDS:
         other = "left" if h == "right" else "right"
-        if by_hand[h]:
-            out[h] = ActionCluster(by_hand[h], h, roles)
-        else:
-            out[h] = ActionCluster([_mirror_library_clip(c) for c in by_hand[other]], h, roles,
-                                   mirrored=True)
+        mirrored = not by_hand[h]
+        aligned = None
+        if cached is not None and f"{h}_rotations" in cached and f"{h}_root" in cached:
+            aligned = (cached[f"{h}_rotations"], cached[f"{h}_root"])
+        src = by_hand[h] if not mirrored else [_mirror_library_clip(c) for c in by_hand[other]]
+        out[h] = ActionCluster(src, h, roles, mirrored=mirrored, aligned=aligned)
+    if not all(cl.reused_alignment for cl in out.values()):
+        arrays = {}
+        for h, cl in out.items():
+            arrays[f"{h}_rotations"], arrays[f"{h}_root"] = cl.rotations, cl.root
+        prepcache.save("action-clusters", key, arrays)
     return out
 
 
@@ -687,7 +726,14 @@ class _Obstacles:
         return self._centres
 
     def nearest_object(self, point) -> str:
-        cl = self.bvh.closest_points(np.asarray(point, float)[None])
+        p = np.asarray(point, float)
+        if isinstance(self.triangles, tuple):
+            # A room's few hundred triangles at once: cheaper than a walk of the BVH.
+            t = self.triangles[0]
+            _, d = closest_point_on_triangle(np.broadcast_to(p, (len(t), 3)), t[:, 0], t[:, 1], t[:, 2])
+            owner = np.repeat(np.arange(len(self.objects)), [len(o.triangles) for o in self.objects])
+            return self.objects[int(owner[int(np.argmin(d))])].name
+        cl = self.bvh.closest_points(p[None])
         if cl.triangle[0] < 0:
             return "?"
         return self.objects[int(self.owner[cl.triangle[0]])].name

@@ -1,0 +1,81 @@
+"""Disk cache of library-derived preparation (prepcache) and the action clusters it serves."""
+import os
+
+import numpy as np
+import pytest
+
+from place_addon.core import action, prepcache
+from place_addon.core.builtin_library import load_builtin_library
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    d = tmp_path / "cache"
+    monkeypatch.setenv("PLACE_CACHE_DIR", str(d))
+    return d
+
+
+def test_save_load_round_trip_and_keys(cache):
+    a = {"x": np.arange(6.0).reshape(2, 3), "y": np.array([1, 2], np.int64)}
+    key = prepcache.digest("kind", a["x"], 3)
+    assert prepcache.load("thing", key) is None
+    prepcache.save("thing", key, a)
+    got = prepcache.load("thing", key)
+    assert set(got) == {"x", "y"} and np.array_equal(got["x"], a["x"]) and np.array_equal(got["y"], a["y"])
+    # Nothing but the file itself is left behind (the temporary file was renamed).
+    assert [p.name for p in cache.iterdir()] == [f"thing-{key}.npz"]
+    # The key changes with any part: data, shape, dtype, order.
+    assert len({prepcache.digest(a["x"]), prepcache.digest(a["x"].reshape(3, 2)),
+                prepcache.digest(a["x"].astype(np.float32)), prepcache.digest(1, 2),
+                prepcache.digest(2, 1), prepcache.digest(a["x"] + 1e-12)}) == 6
+
+
+def test_unreadable_file_is_a_miss_and_off_switch(cache, monkeypatch):
+    key = prepcache.digest("k")
+    cache.mkdir()
+    (cache / f"thing-{key}.npz").write_bytes(b"not an npz file")
+    assert prepcache.load("thing", key) is None
+    monkeypatch.setenv("PLACE_CACHE_DIR", "off")
+    prepcache.save("thing", "other", {"x": np.zeros(1)})
+    assert prepcache.load("thing", "other") is None
+    assert sorted(p.name for p in cache.iterdir()) == [f"thing-{key}.npz"]
+
+
+def test_unwritable_cache_folder_does_not_fail(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where the folder should be")
+    monkeypatch.setenv("PLACE_CACHE_DIR", str(blocker / "sub"))
+    prepcache.save("thing", "k", {"x": np.zeros(1)})          # no exception
+    assert prepcache.load("thing", "k") is None
+
+
+def test_cached_action_clusters_equal_built_ones(cache, monkeypatch):
+    lib = load_builtin_library()
+    built = action.clusters_from_library(lib)                      # builds and writes the cache
+    files = list(cache.iterdir())
+    assert len(files) == 1 and files[0].name.startswith("action-clusters-")
+    calls = []
+    original = action.Clip.sample
+    monkeypatch.setattr(action.Clip, "sample", lambda self, t: calls.append(1) or original(self, t))
+    cached = action.clusters_from_library(lib)
+    assert not calls, "a cache hit must not run the time alignment again"
+    for h in ("right", "left"):
+        a, b = built[h], cached[h]
+        assert a.names == b.names and a.metas == b.metas and a.n_frames == b.n_frames
+        assert np.array_equal(a.rotations, b.rotations) and np.array_equal(a.root, b.root)
+        assert np.array_equal(a.stroke_tip, b.stroke_tip) and a.reach == b.reach
+    # Another category or other roles are other keys: the touch clusters are built, not read.
+    if lib.category("action:touch"):
+        action.clusters_from_library(lib, "action:touch")
+        assert len(list(cache.iterdir())) == 2
+
+
+def test_cache_with_wrong_shapes_is_rebuilt(cache):
+    lib = load_builtin_library()
+    built = action.clusters_from_library(lib)
+    (path,) = list(cache.iterdir())
+    np.savez(path, right_rotations=np.zeros((1, 2, 3, 4)), right_root=np.zeros((1, 2, 3)),
+             left_rotations=np.zeros((1, 2, 3, 4)), left_root=np.zeros((1, 2, 3)))
+    again = action.clusters_from_library(lib)
+    assert np.array_equal(again["right"].rotations, built["right"].rotations)
+    assert os.path.getsize(path) > 10_000        # rewritten with the real alignment

@@ -680,7 +680,7 @@ class Planner:
             sk_max = m["foot_skate_cm_max"] / 100.0
         else:
             pos, _ = clip.fk()
-            clr, f, j = M.clearance(pos, scene, self.capsules)
+            clr, f, j = self._tour_clearance(pos, scene, clip.fps, steps, opt)
             sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z)
             sk_max = float(np.max(sk)) if len(sk) else 0.0
             # Where one leg's clip joins the next the feet must stay planted.
@@ -701,6 +701,51 @@ class Planner:
             worst["junction_skate_cm"] = [sk * 100.0 for sk, _ in junctions]
             worst["junction_contacts"] = [n for _, n in junctions]
         return worst
+
+    def _tour_clearance(self, pos, scene, fps, steps, opt):
+        """``M.clearance`` of a tour's whole motion, from its legs' own measurements.
+
+        Frames no join changed are the legs' own frames, already measured.  A join changes
+        every joint over its offset blend (``_join_span``'s ``blend``) and only the legs below
+        the hips where it re-plants the feet (``feet``).  A leg whose closest capsule and frame
+        no join changed keeps its value; the changed frames (the leg capsules only, where only
+        the feet were re-planted) and the legs whose closest frame a join changed are
+        measured again."""
+        T = len(pos)
+        par, chi, rad = self.capsules
+        hips = {self.skeleton.index(leg[0]) for leg in self.legs}
+        below_hips = np.zeros(self.skeleton.n_joints, bool)
+        for j in range(1, self.skeleton.n_joints):                 # parents come before children
+            p = int(self.skeleton.parents[j])
+            below_hips[j] = p in hips or below_hips[p]
+        leg_capsule = below_hips[chi]
+        everything, feet = np.zeros(T, bool), np.zeros(T, bool)
+        for s in steps[1:]:
+            (blo, bhi), (flo, fhi) = _join_span(s.first_frame, T, fps, opt)
+            everything[blo:bhi] = True
+            feet[flo:fhi] = True
+        best = (M.CLEARANCE_CAP, -1, -1)
+        for s in steps:
+            f = s.metrics["clearance_frame"]
+            if f < 0:
+                continue                                   # nothing within the cap on this leg
+            g = s.first_frame + f
+            j = self.skeleton.index(s.metrics["clearance_joint"])
+            if everything[g] or (feet[g] and below_hips[j]):
+                everything[s.first_frame + (s is not steps[0]):s.last_frame + 1] = True
+            elif s.metrics["clearance_m"] < best[0]:
+                best = (s.metrics["clearance_m"], g, j)
+        feet &= ~everything
+        for frames, caps in ((everything, slice(None)), (feet, leg_capsule)):
+            idx = np.flatnonzero(frames)
+            if not len(idx):
+                continue
+            c, f, j = M.clearance(pos[idx], scene, (par[caps], chi[caps], rad[caps]))
+            if math.isinf(c):
+                return c, f, j                             # no walking obstacles at all
+            if f >= 0 and c < best[0]:
+                best = (c, int(idx[f]), j)
+        return best
 
     def _join(self, prev: Clip, nxt: Clip, opt) -> Clip:
         """Offset blending at the junction (pose and height decay smoothly), feet replanted."""
@@ -728,8 +773,7 @@ class Planner:
         # each leg's own (continuous) motion: a jump found on the joined motion would split
         # the contact in two and each half would be planted on its own spot.
         j = prev.n_frames - 1
-        fps_i = int(round(fps))
-        lo, hi = max(0, j - 3 * fps_i), min(len(rots), j + 2 * fps_i)
+        _, (lo, hi) = _join_span(j, len(rots), fps, opt)
         ank = skel.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
         cont = np.concatenate([self._contacts(root[lo:j + 1], rots[lo:j + 1], fps, ank),
                                self._contacts(root[j + 1:hi], rots[j + 1:hi], fps, ank)])
@@ -749,6 +793,16 @@ class Planner:
         """Foot contacts of the ankles over frames given as arrays (FK of the leg chains only)."""
         pos, _ = fk_joints(self.skeleton, root, rots, ankles)
         return foot_contacts(pos[:, ankles], fps, self.foot_offsets[:2])
+
+
+def _join_span(j: int, n_frames: int, fps: float, opt) -> tuple:
+    """Frames of a joined clip that the join at frame ``j`` may change, as ``[lo, hi)`` pairs:
+    ``blend`` (every joint: the offset blend after ``j``, with ``j`` itself, where the next
+    leg's own first frame was dropped) and ``feet`` (the legs below the hips, re-planted
+    3 s before to 2 s after)."""
+    fps_i = int(round(fps))
+    n = max(1, int(round(opt.join_blend_s * fps)))
+    return (j, min(n_frames, j + n + 1)), (max(0, j - 3 * fps_i), min(n_frames, j + 2 * fps_i))
 
 
 class _WithHold:

@@ -276,3 +276,51 @@ def test_seeded_random_room():
         _check_motion_bounds(d.steps[0])
         _check_timeline(d.steps[0])
         assert d.metrics["clearance_m"] >= 0.0
+
+
+@pytest.mark.parametrize("scene_name", ["living_room_tour", "table_objects"])
+def test_tour_clearance_is_the_whole_motions(scene_name):
+    # A tour's clearance reuses its legs' measurements outside the junctions; it must be
+    # exactly the measurement of the whole joined motion (value, frame and joint), and the
+    # span every join may change must hold every frame that differs from the legs' own.
+    import json
+    from dataclasses import replace
+
+    from place_addon.core import metrics as M
+    from place_addon.core.pipeline import _join_span, planner_for, task_from_dict
+    if scene_name == "living_room_tour":
+        sc = scene_from_dict(scene_builders.living_room_scene())
+        task = Task((sc.target, Target("shelf_book", np.array([1.2, 5.5, 1.2]))))
+    else:
+        path = os.path.join(os.path.dirname(__file__), "..", "..", "sample_scenes", "table_objects.json")
+        sc = load_scene(path)
+        with open(path, encoding="utf-8") as fh:
+            task = task_from_dict(json.load(fh), sc)
+    d = plan(sc, task)
+    assert len(d.steps) == len(task.targets) >= 2, d.reason
+    P = planner_for(None)
+    pos, _ = d.clip.fk()
+    ref = M.clearance(pos, sc, P.capsules)
+    got = (d.metrics["clearance_m"], d.metrics["clearance_frame"],
+           P.skeleton.index(d.metrics["clearance_joint"]) if d.metrics["clearance_joint"] else -1)
+    assert got[0] == pytest.approx(ref[0], abs=1e-12) and got[1:] == ref[1:]
+    # The same when every leg's closest frame is claimed at a junction (a frame its join may
+    # change): those legs are measured again as a whole.
+    last = len(d.steps) - 1
+    steps = tuple(replace(s, metrics={**s.metrics, "clearance_frame": 0 if i == last else s.last_frame - s.first_frame})
+                  for i, s in enumerate(d.steps))
+    for s in d.steps[1:]:
+        (blo, bhi), _ = _join_span(s.first_frame, len(pos), d.clip.fps, PipelineOptions())
+        assert blo <= s.first_frame < bhi
+    again = P._tour_clearance(pos, sc, d.clip.fps, steps, PipelineOptions())
+    assert again[0] == pytest.approx(ref[0], abs=1e-12) and again[1:] == ref[1:]
+    # Where a join only re-planted the feet, a leg's closest foot capsule is measured again
+    # (a wrong leg value is not believed) while an arm capsule's value is kept as measured.
+    s0 = d.steps[0]
+    (_, _), (flo, _) = _join_span(d.steps[1].first_frame, len(pos), d.clip.fps, PipelineOptions())
+    for joint, kept in (("LeftFoot", False), ("RightHand", True)):
+        fake = {**s0.metrics, "clearance_m": -1.0, "clearance_frame": flo + 1 - s0.first_frame,
+                "clearance_joint": joint}
+        got = P._tour_clearance(pos, sc, d.clip.fps, (replace(s0, metrics=fake),) + d.steps[1:],
+                                PipelineOptions())
+        assert (got[0] == -1.0) == kept, (joint, got)

@@ -16,7 +16,9 @@ baseline and this tree on every sample scene: fresh processes for each, alternat
    result) are listed apart.  A two-target tour prints the foot skate at its junction.
 2. One ``python -m place_addon plan`` command per sample scene in a subprocess: its peak
    resident memory (target ≤ 250 MB) and its start-up cost (imports, library load,
-   preparation) as reported in RESULT.json, apart from planning.
+   preparation and its parts) as reported in RESULT.json, apart from planning.  The
+   action clusters come from the disk cache (``core.prepcache``) once a first run wrote it;
+   ``PLACE_CACHE_DIR=off`` measures them built.
 3. Quality: ``--rooms`` seeded random rooms (``scene_builders.random_room_scene``);
    distributions of every metric and the share meeting every bound.
 """
@@ -121,7 +123,8 @@ def command(name):
     print(f"{name:22s} exit {p.returncode}  wall {wall:6.0f} ms  peak RSS {peak / 1024:6.1f} MB"
           f"{'' if peak / 1024 <= 250 else ' (above the 250 MB target)'}  start-up: imports "
           f"{st.get('imports', float('nan')):.0f} ms, library load {st.get('library_load', float('nan')):.0f} ms, "
-          f"preparation {st.get('preparation', float('nan')):.0f} ms  | planning "
+          f"preparation {st.get('preparation', float('nan')):.0f} ms ("
+          + ", ".join(f"{k} {v:.0f}" for k, v in st.get("preparation_parts", {}).items()) + ")  | planning "
           f"{pl.get('total', float('nan')):.0f} ms (cold scene)")
 
 

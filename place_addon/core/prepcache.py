@@ -10,8 +10,8 @@ Contract
     cached, caching off, or an unreadable file — a cache never fails its caller).
 ``save(kind, key, arrays)``  writes ``{name: array}`` atomically (a temporary file in the
     same folder, then ``os.replace``), so a concurrent reader sees the old file or the new
-    one, never half of one.  Errors (read-only home, full disk) are ignored: the caller
-    has its value either way.
+    one, never half of one; only the ``KEEP_PER_KIND`` newest files of a kind are kept.
+    Errors (read-only home, full disk) are ignored: the caller has its value either way.
 
 Location: ``$PLACE_CACHE_DIR`` when set (empty or ``off`` turns caching off), else
 ``$XDG_CACHE_HOME/place_addon`` or ``~/.cache/place_addon``.  Files are plain ``.npz``
@@ -78,6 +78,21 @@ def load(kind: str, key: str) -> dict | None:
         return None
 
 
+KEEP_PER_KIND = 8   # newest files kept per kind: a few libraries and code versions, not all ever
+
+
+def _prune(folder: str, kind: str) -> None:
+    """Drop all but the ``KEEP_PER_KIND`` newest files of ``kind`` (old code versions' keys)."""
+    files = [os.path.join(folder, f) for f in os.listdir(folder)
+             if f.startswith(f"{kind}-") and f.endswith(".npz")]
+    files.sort(key=lambda f: os.path.getmtime(f), reverse=True)
+    for f in files[KEEP_PER_KIND:]:
+        try:
+            os.unlink(f)
+        except OSError:
+            pass
+
+
 def save(kind: str, key: str, arrays: dict) -> None:
     path = _path(kind, key)
     if path is None:
@@ -90,6 +105,7 @@ def save(kind: str, key: str, arrays: dict) -> None:
             np.savez(fh, **arrays)
         os.replace(tmp, path)
         tmp = None
+        _prune(os.path.dirname(path), kind)
     except OSError:
         pass
     finally:

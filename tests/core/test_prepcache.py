@@ -79,3 +79,14 @@ def test_cache_with_wrong_shapes_is_rebuilt(cache):
     again = action.clusters_from_library(lib)
     assert np.array_equal(again["right"].rotations, built["right"].rotations)
     assert os.path.getsize(path) > 10_000        # rewritten with the real alignment
+
+
+def test_only_the_newest_files_of_a_kind_are_kept(cache):
+    for i in range(prepcache.KEEP_PER_KIND + 3):
+        prepcache.save("thing", f"k{i}", {"x": np.full(1, i)})
+        os.utime(cache / f"thing-k{i}.npz", (1000 + i, 1000 + i))   # distinct, increasing ages
+    prepcache.save("other", "k", {"x": np.zeros(1)})
+    names = sorted(p.name for p in cache.iterdir())
+    kept = [f"thing-k{i}.npz" for i in range(3, prepcache.KEEP_PER_KIND + 3)]
+    assert names == sorted(kept + ["other-k.npz"])
+    assert prepcache.load("thing", f"k{prepcache.KEEP_PER_KIND + 2}")["x"][0] == prepcache.KEEP_PER_KIND + 2

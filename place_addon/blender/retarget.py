@@ -120,7 +120,8 @@ def bake_retargeted(obj, demo, planner, observer_eye, mapping: BoneMap, action_n
     res = retarget_clip(
         clip, rig_from_armature(obj), mapping, planner.roles, planner.forward, floor_z=floor_z,
         rig_floor_z=rig_floor(obj), anchor_frame=int(round(step.timeline["locomotion_end"] * fps)),
-        target=target, look_points=[*np.asarray(observer_eye, float).reshape(-1, 3), target], hand=step.metrics.get("hand"))
+        target=target, look_points=[*np.asarray(observer_eye, float).reshape(-1, 3), target],
+        hand=step.metrics.get("hand"))
     arm_clip = _armature_space(obj, res.clip, res.skeleton.names)
     action, track, strip = bake_clip(obj, arm_clip, action_name, track_name=track_name, scene=scene,
                                      frame_start=frame_start)

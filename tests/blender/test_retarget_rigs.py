@@ -220,6 +220,9 @@ def test_panel_offers_the_mapping_only_for_a_users_rig(living_room):
         def separator(self, **kw):
             pass
 
+        def template_list(self, *args, **kw):
+            pass
+
     class Panel:
         layout = Layout()
 

@@ -51,6 +51,14 @@ candidate (``"navigation"``, ``"placement"``, ``"action"``, ``"path"``, ``"locom
 avoidance loop; ``f`` cancels by raising (:class:`PlanCancelled`), and ``plan`` returns
 nothing.  The planner's caches hold only finished structures, so a later plan is unaffected.
 
+Several observers (``scene.observer_group``, beyond the paper): placement ranks over all
+of them (``placement``, "Several observers"); the gaze addresses each in the order of least
+head travel (``gaze.observer_order``), the first at the stroke; each leg's metrics add
+``observers`` (visibility of each), ``observer_gaze`` (per observer gaze event: contact time,
+frame, error) and ``observer_gaze_error_deg`` (each observer's first contact, 180 for one
+never addressed), bounded by ``Bounds.observer_gaze_deg``.  ``Task.urgency`` (when not
+None) is the placement options' ``urgency`` (``placement``, "Urgency").
+
 Metrics (DESIGN §5) are measured from the final motion (``metrics.py``):
 arrival (cm, deg), foot skate (cm, mean and max per contact), clearance of joint
 capsules vs walking obstacles on every frame of the whole motion (m), pointing error at the stroke

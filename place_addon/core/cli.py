@@ -30,6 +30,7 @@ ONE line on stderr naming the field and the problem, and no traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -48,6 +49,8 @@ def _configure(parser):
     parser.add_argument("--library", default=None, help="motion library (.npz); default: the built-in one")
     parser.add_argument("--lenient", action="store_true",
                         help="drop zero-area triangles (with a warning) instead of rejecting the scene")
+    parser.add_argument("--stroke-time", type=float, default=None, metavar="SECONDS",
+                        help="land the stroke at this time (overrides the scene's stroke_time)")
     parser.set_defaults(func=run)
     return parser
 
@@ -156,6 +159,11 @@ def run(args, startup_ms=None) -> int:
             if getattr(scene, what) is None and not (what == "target" and data.get("targets")):
                 raise SceneError(f"{where.split('.')[0]}: missing")
         task = task_from_dict(data, scene)
+        if getattr(args, "stroke_time", None) is not None:
+            if not math.isfinite(args.stroke_time) or args.stroke_time < 0:
+                raise PlanInputError(f"--stroke-time: expected a non-negative number of seconds, "
+                                     f"got {args.stroke_time}")
+            task = dataclasses.replace(task, stroke_time=args.stroke_time)
     except (SceneError, PlanInputError) as exc:
         return _fail(str(exc))
     t_scene = time.perf_counter()

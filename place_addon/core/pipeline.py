@@ -81,6 +81,7 @@ from .locomotion.synthesis import LocomotionError, synthesize
 from .navigation import nav_grid_for_scene, reach_from, straighten_narrow_passages
 from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
 from .scene import Demonstrator, SceneModel, Target
+from .timing import time_demonstration
 
 __all__ = [
     "Task", "Bounds", "PipelineOptions", "Attempt", "Step", "Demonstration", "Planner",
@@ -111,6 +112,7 @@ class Task:
     action: str = "point"               # "point" or "touch"
     preferred_distance: float | None = None
     hand: str = "auto"
+    stroke_time: float | None = None    # s: the first stroke lands then (timing.py)
 
 
 @dataclass(frozen=True)
@@ -234,7 +236,31 @@ def task_from_dict(data: dict, scene: SceneModel) -> Task:
     if hand not in ("auto", "left", "right"):
         raise PlanInputError(f"action.hand: expected 'auto', 'left' or 'right', got {hand!r}")
     pd = act.get("preferred_distance")
-    return Task(tuple(targets), kind, None if pd is None else float(pd), hand)
+    return Task(tuple(targets), kind, None if pd is None else float(pd), hand,
+                stroke_time=_stroke_time(data))
+
+
+def _stroke_time(data: dict):
+    """``stroke_time`` (s), or ``stroke_frame`` with the scene's ``fps``; None when neither."""
+    def number(key):
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            raise PlanInputError(f"{key}: expected a finite number, got {v!r}")
+        if float(v) < 0:
+            raise PlanInputError(f"{key}: must not be negative ({v})")
+        return float(v)
+    if data.get("stroke_time") is not None:
+        if data.get("stroke_frame") is not None:
+            raise PlanInputError("stroke_frame: give stroke_time or stroke_frame, not both")
+        return number("stroke_time")
+    if data.get("stroke_frame") is not None:
+        if data.get("fps") is None:
+            raise PlanInputError("fps: missing (needed to read stroke_frame)")
+        fps = number("fps")
+        if fps <= 0:
+            raise PlanInputError(f"fps: must be positive ({fps})")
+        return number("stroke_frame") / fps
+    return None
 
 
 def _check_task(scene: SceneModel, task: Task, coincident: float):
@@ -450,8 +476,13 @@ class Planner:
             # The kept demonstration's own failure (its candidate's attempt), per target.
             reason = "; ".join(f"target {i}: " + next(a.reason for a in s.attempts if a.rank == s.rank)
                                for i, s in enumerate(steps) if not s.ok)
-        return Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
+        demo = Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
                              self.forward, tuple(scene.warnings))
+        if task.stroke_time is not None:
+            t0 = time.perf_counter()
+            demo = time_demonstration(self, demo, task.stroke_time, scene.floor_z)
+            add("timing", t0)
+        return demo
 
     # ------------------------------------------------------------------- one leg
     def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp, first_rank=0,

@@ -113,6 +113,8 @@ class Task:
     preferred_distance: float | None = None
     hand: str = "auto"
     stroke_time: float | None = None    # s: the first stroke lands then (timing.py)
+    target_motion: object = None         # moving.Track of the target, re-planned while walking
+    observer_motion: object = None       # moving.Track of the observer's eye
 
 
 @dataclass(frozen=True)
@@ -236,8 +238,14 @@ def task_from_dict(data: dict, scene: SceneModel) -> Task:
     if hand not in ("auto", "left", "right"):
         raise PlanInputError(f"action.hand: expected 'auto', 'left' or 'right', got {hand!r}")
     pd = act.get("preferred_distance")
+    from .moving import TrackError, tracks_from_dict
+    try:
+        target_motion, observer_motion = tracks_from_dict(data)
+    except TrackError as exc:
+        raise PlanInputError(str(exc)) from None
     return Task(tuple(targets), kind, None if pd is None else float(pd), hand,
-                stroke_time=_stroke_time(data))
+                stroke_time=_stroke_time(data), target_motion=target_motion,
+                observer_motion=observer_motion)
 
 
 def _stroke_time(data: dict):
@@ -398,6 +406,9 @@ class Planner:
         t0 = time.perf_counter()
         action = self.action_model(task)
         add("action_prepare", t0)
+        if task.target_motion is not None or task.observer_motion is not None:
+            from .moving import plan_moving
+            return self._retime(plan_moving(self, scene, task, action, opt, timings, cp), task, scene, timings)
         start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
                   float(scene.demonstrator.heading))
         # legs[i]: (step shifted onto the whole clip, the whole clip up to it, where the next
@@ -476,19 +487,25 @@ class Planner:
             # The kept demonstration's own failure (its candidate's attempt), per target.
             reason = "; ".join(f"target {i}: " + next(a.reason for a in s.attempts if a.rank == s.rank)
                                for i, s in enumerate(steps) if not s.ok)
-        demo = Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
-                             self.forward, tuple(scene.warnings))
-        if task.stroke_time is not None:
-            t0 = time.perf_counter()
-            demo = time_demonstration(self, demo, task.stroke_time, scene.floor_z)
-            add("timing", t0)
+        return self._retime(Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
+                                          self.forward, tuple(scene.warnings)), task, scene, timings)
+
+    def _retime(self, demo, task, scene, timings):
+        """The demonstration with its stroke at the task's ``stroke_time`` (timing.py), if any."""
+        if task.stroke_time is None:
+            return demo
+        t0 = time.perf_counter()
+        demo = time_demonstration(self, demo, task.stroke_time, scene.floor_z)
+        timings["timing"] = (time.perf_counter() - t0) * 1e3
         return demo
 
     # ------------------------------------------------------------------- one leg
     def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp, first_rank=0,
-                  earlier=()):
+                  earlier=(), walk=None):
         """One target from ``start``: candidates from ``first_rank`` on (``earlier``: the
-        attempts of a previous plan of this target, kept in the record)."""
+        attempts of a previous plan of this target, kept in the record).  ``walk(path, start,
+        goal, clearance, body_radius)`` synthesises the locomotion (default ``synthesize``;
+        moving targets continue a walk already under way)."""
         def add(name, t0):
             timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
@@ -560,8 +577,9 @@ class Planner:
             try:
                 # The grid's radius is the body's plus the tracking margin: keep the root that far
                 # from obstacles, and the swinging limbs clear too (locomotion's own checks).
-                loco = synthesize(self.locoset, path.points, start, (c.position[0], c.position[1], c.heading),
-                                  clearance, grid.body_radius)
+                goal = (c.position[0], c.position[1], c.heading)
+                loco = walk(path.points, start, goal, clearance, grid.body_radius) if walk else \
+                    synthesize(self.locoset, path.points, start, goal, clearance, grid.body_radius)
             except LocomotionError as exc:
                 add("locomotion", t0)
                 attempts.append(Attempt(rank, "locomotion", False, str(exc)))

@@ -1,0 +1,232 @@
+"""Moving targets and observers: placement re-planned during the approach (beyond the paper, §9).
+
+Contract
+--------
+``Track`` — an object's position over time from samples ``(t, position)``: linear between
+samples, held before the first and after the last.  ``Track.predict(now, when)`` is what
+the demonstrator can know at time ``now``: the position then, moving on at the velocity
+seen over the last ``VELOCITY_WINDOW_S`` for at most ``HORIZON_S`` (a constant-velocity
+guess goes wrong further ahead; samples after ``now`` are not looked at).
+
+``tracks_from_dict(data) -> (target Track | None, observer Track | None)`` reads
+``"motion": [{"t": seconds, "position": [x, y, z]}, ...]`` of SCENE.json's ``target`` and
+``observer`` (for the observer the positions are its eye point).  Samples need strictly
+increasing finite times; errors name the sample.
+
+``plan_moving(planner, scene, task, action, options, timings, checkpoint) -> Demonstration``
+1. At time 0 the placement is planned for where the target (and the observer) will be at
+   the expected stroke time (predicted as above); the expected stroke time is the plan's
+   own (or the task's ``stroke_time``), so the first plan is repeated once with the
+   prediction for its own stroke time.
+2. Every ``REPLAN_EVERY_S`` of walk, at the touchdown that ends a walk step
+   (``locomotion.replan.cut_after``, while at least ``MIN_REMAINING_M`` of path remain), the
+   prediction for the expected stroke time is made again from what has been seen; when
+   it moved more than ``MOVE_TOL_M`` from the one planned for, the placement search runs
+   from the walker's pose at that touchdown and the walk continues onto the new path
+   (``locomotion.replan.resume``: no new departure).  A re-plan that finds no demonstration
+   within the bounds is dropped and the walk goes on to the previous placement.
+3. The action, gaze and metrics are those of the last plan (placement, pointing and eye
+   contact for the target and observer predicted at the stroke).
+
+``demo.metrics["moving"]``: ``replans`` (per re-plan check: ``time``, ``frame``,
+``predicted`` target, ``moved_m``, ``replanned``, ``placement`` or ``reason``),
+``target_at_stroke`` (the track's actual position at the stroke), ``prediction_error_m``,
+``pointing_error_deg`` against the actual position at the stroke frame, and the join
+metrics of the final motion at the re-plan cuts (``quality.measure``): ``root_speed_jump``,
+``angular_velocity_jump`` at the cuts and ``*_inside`` elsewhere, ``splices`` (pose
+difference absorbed at each cut), ``skate_cm``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import metrics as M
+from .locomotion import quality, replan
+from .scene import Demonstrator, Observer, Target
+
+__all__ = ["Track", "tracks_from_dict", "plan_moving", "REPLAN_EVERY_S", "MIN_REMAINING_M", "MOVE_TOL_M"]
+
+REPLAN_EVERY_S = 1.0        # s of walk between re-plan checks (at the next step touchdown)
+MIN_REMAINING_M = 2.5       # m of path that must remain for a re-plan (steps, transition, arrival)
+MOVE_TOL_M = 0.05           # a prediction closer than this to the planned one keeps the plan
+VELOCITY_WINDOW_S = 0.5     # s of observed motion the velocity is estimated over
+HORIZON_S = 1.5             # s at most that the observed velocity is carried forward
+
+
+class TrackError(ValueError):
+    """Motion samples that cannot be read; the message names the sample."""
+
+
+@dataclass(frozen=True)
+class Track:
+    times: np.ndarray       # (n,) strictly increasing, s
+    points: np.ndarray      # (n, 3)
+
+    def at(self, t: float) -> np.ndarray:
+        return np.array([np.interp(float(t), self.times, self.points[:, i]) for i in range(3)])
+
+    def velocity(self, now: float) -> np.ndarray:
+        """Mean velocity over the last ``VELOCITY_WINDOW_S`` before ``now`` (zero before the
+        track has two samples)."""
+        a = max(float(self.times[0]), now - VELOCITY_WINDOW_S)
+        if now - a < 1e-6:
+            return np.zeros(3)
+        return (self.at(now) - self.at(a)) / (now - a)
+
+    def predict(self, now: float, when: float) -> np.ndarray:
+        return self.at(now) + self.velocity(now) * min(HORIZON_S, max(0.0, float(when) - now))
+
+
+def _track(samples, where):
+    if not isinstance(samples, list) or len(samples) < 1:
+        raise TrackError(f"{where}: expected a non-empty list of {{t, position}} samples")
+    times, points = [], []
+    for i, s in enumerate(samples):
+        w = f"{where}[{i}]"
+        if not isinstance(s, dict):
+            raise TrackError(f"{w}: expected an object with t and position")
+        for key in ("t", "position"):
+            if key not in s:
+                raise TrackError(f"{w}.{key}: missing")
+        t = s["t"]
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(float(t)):
+            raise TrackError(f"{w}.t: expected a finite number, got {t!r}")
+        p = s["position"]
+        if not isinstance(p, list) or len(p) != 3 or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(float(x)) for x in p):
+            raise TrackError(f"{w}.position: expected three finite numbers")
+        if times and float(t) <= times[-1]:
+            raise TrackError(f"{w}.t: times must increase ({t} after {times[-1]})")
+        times.append(float(t))
+        points.append([float(x) for x in p])
+    return Track(np.array(times), np.array(points))
+
+
+def tracks_from_dict(data: dict):
+    out = []
+    for key in ("target", "observer"):
+        obj = data.get(key)
+        motion = obj.get("motion") if isinstance(obj, dict) else None
+        out.append(None if motion is None else _track(motion, f"{key}.motion"))
+    for i, t in enumerate(data.get("targets") or []):
+        if isinstance(t, dict) and t.get("motion") is not None:
+            raise TrackError(f"targets[{i}].motion: moving targets are planned for a single target only")
+    return tuple(out)
+
+
+def plan_moving(planner, scene, task, action, opt, timings, cp):
+    from .pipeline import Demonstration        # the pipeline imports this module lazily
+    t_all = time.perf_counter()
+    target0 = task.targets[0]
+    t_track, o_track = task.target_motion, task.observer_motion
+    walks = {}
+
+    def remember(walk):
+        walks[id(walk.result)] = walk
+        return walk.result
+
+    def fresh(points, start, goal, clearance, need):
+        return remember(replan.begin(planner.locoset, points, start, goal, clearance, need))
+
+    def predicted(now, when):
+        tgt = t_track.predict(now, when) if t_track is not None else target0.position
+        eye = o_track.predict(now, when) if o_track is not None else scene.observer.eye
+        return tgt, eye
+
+    def leg(now, start, when, walker):
+        tgt, eye = predicted(now, when)
+        target = Target(target0.name, tgt)
+        leg_scene = scene.with_task(target=target, observer=Observer(scene.observer.name, eye),
+                                    demonstrator=Demonstrator(np.array(start[:2]), start[2]))
+        step, clip, why = planner._plan_leg(scene, leg_scene, action, target, start, 0, opt, timings, cp,
+                                            walk=walker)
+        return step, clip, why, leg_scene
+
+    start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
+              float(scene.demonstrator.heading))
+    when = task.stroke_time if task.stroke_time is not None else 0.0
+    step, clip, why, leg_scene = leg(0.0, start0, when, fresh)
+    if step is not None and task.stroke_time is None:
+        # The first plan's own stroke time: plan again for where the target will be then.
+        again = leg(0.0, start0, step.timeline["stroke"], fresh)
+        if again[0] is not None and (again[0].ok or not step.ok):
+            step, clip, why, leg_scene = again
+    if step is None:
+        timings["total"] = (time.perf_counter() - t_all) * 1e3
+        return Demonstration(False, why, None, (), {}, timings, planner.roles, planner.forward,
+                             tuple(scene.warnings))
+    checks = []
+    now = 0.0
+    while True:
+        walk = walks.get(id(step.locomotion))
+        cut = replan.cut_after(walk, now + REPLAN_EVERY_S, MIN_REMAINING_M) if walk else None
+        if cut is None:
+            break
+        fps = walk.result.clip.fps
+        frame = walk.result.segments[cut][3]
+        now = frame / fps
+        when = task.stroke_time if task.stroke_time is not None else step.timeline["stroke"]
+        tgt, eye = predicted(now, when)
+        moved = max(float(np.linalg.norm(tgt - step.target.position)),
+                    float(np.linalg.norm(eye - leg_scene.observer.eye)))
+        check = {"time": now, "frame": int(frame), "predicted": tgt.tolist(), "moved_m": moved,
+                 "replanned": False}
+        checks.append(check)
+        if moved <= MOVE_TOL_M:
+            continue
+        here = walk.pieces[cut].end()
+
+        def resume(points, start, goal, clearance, need, walk=walk, cut=cut):
+            return remember(replan.resume(planner.locoset, walk, cut, points, goal, clearance, need))
+
+        new = leg(now, here, when, resume)
+        if new[0] is None or not new[0].ok:
+            check["reason"] = new[2] if new[0] is None else "; ".join(
+                a.reason for a in new[0].attempts if not a.ok)[:300]
+            continue
+        step, clip, why, leg_scene = new
+        check.update(replanned=True, placement=[float(step.placement.position[0]),
+                                                float(step.placement.position[1]),
+                                                math.degrees(step.placement.heading)])
+    steps = (step,)
+    overall = planner._overall_metrics(leg_scene, clip, steps, opt)
+    overall["moving"] = _moving_metrics(planner, clip, step, walks.get(id(step.locomotion)), checks,
+                                        t_track, leg_scene)
+    timings["total"] = (time.perf_counter() - t_all) * 1e3
+    reason = "" if step.ok else next(a.reason for a in step.attempts if a.rank == step.rank)
+    return Demonstration(step.ok, reason, clip, steps, overall, timings, planner.roles, planner.forward,
+                         tuple(scene.warnings))
+
+
+def _moving_metrics(planner, clip, step, walk, checks, t_track, scene):
+    fps = clip.fps
+    fs = int(step.metrics["stroke_frame"])
+    out = {"replans": checks, "planned_target": step.target.position.tolist()}
+    if t_track is not None:
+        actual = t_track.at(fs / fps)
+        pos, _ = clip[fs].fk()
+        hand = step.metrics["hand"]
+        skel = planner.skeleton
+        w = skel.index(planner.roles[f"{hand}_wrist"])
+        tip = skel.index(planner.roles.get(f"{hand}_index_tip", planner.roles[f"{hand}_wrist"]))
+        out.update(target_at_stroke=actual.tolist(),
+                   prediction_error_m=float(np.linalg.norm(actual - step.target.position)),
+                   pointing_error_deg=M.pointing_error_deg(pos[0, w], pos[0, tip], actual))
+    cuts = [s["frame"] for s in (walk.splices if walk else [])]
+    out["splices"] = list(walk.splices) if walk else []
+    # Join metrics of the final motion (gaze and action included) at the re-plan cuts.
+    bounds = [0] + cuts + [clip.n_frames]
+    segs = [("walk", "", a, b - 1) for a, b in zip(bounds[:-1], bounds[1:])]
+    m = quality.measure(SimpleNamespace(clip=clip, segments=segs, mode="regular"), planner.locoset,
+                        (0.0, 0.0, 0.0), foot_joints=[planner.skeleton.names[j] for j in planner.foot_joints],
+                        floor_offsets=planner.foot_offsets)
+    for key in ("root_speed_jump", "root_speed_jump_inside", "angular_velocity_jump",
+                "angular_velocity_jump_inside", "skate_cm", "skate_max_cm"):
+        out[key] = m[key]
+    return out

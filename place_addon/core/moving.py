@@ -27,6 +27,9 @@ increasing finite times; errors name the sample.
    within the bounds is dropped and the walk goes on to the previous placement.
 3. The action, gaze and metrics are those of the last plan (placement, pointing and eye
    contact for the target and observer predicted at the stroke).
+With a ``stroke_time`` the demonstration is retimed afterwards (``timing``); the
+re-plans then predict for the requested stroke time and see the target at the time the
+retimed demonstration shows each re-plan's touchdown.
 
 ``demo.metrics["moving"]``: ``replans`` (per re-plan check: ``time``, ``frame``,
 ``predicted`` target, ``moved_m``, ``replanned``, ``placement`` or ``reason``),
@@ -49,6 +52,7 @@ import numpy as np
 from . import metrics as M
 from .locomotion import quality, replan
 from .scene import Demonstrator, Observer, Target
+from .timing import solve_warp
 
 __all__ = ["Track", "tracks_from_dict", "plan_moving", "REPLAN_EVERY_S", "MIN_REMAINING_M", "MOVE_TOL_M"]
 
@@ -148,6 +152,13 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
                                             walk=walker)
         return step, clip, why, leg_scene
 
+    def seen_at(step, now, fps):
+        """When the demonstration shows motion time ``now``: later once retimed to a stroke time."""
+        if task.stroke_time is None:
+            return now
+        return solve_warp(step.timeline["action_start"], int(step.metrics["stroke_frame"]), fps,
+                          task.stroke_time).at(now)
+
     start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
               float(scene.demonstrator.heading))
     when = task.stroke_time if task.stroke_time is not None else 0.0
@@ -172,7 +183,7 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
         frame = walk.result.segments[cut][3]
         now = frame / fps
         when = task.stroke_time if task.stroke_time is not None else step.timeline["stroke"]
-        tgt, eye = predicted(now, when)
+        tgt, eye = predicted(seen_at(step, now, fps), when)
         moved = max(float(np.linalg.norm(tgt - step.target.position)),
                     float(np.linalg.norm(eye - leg_scene.observer.eye)))
         check = {"time": now, "frame": int(frame), "predicted": tgt.tolist(), "moved_m": moved,
@@ -185,7 +196,7 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
         def resume(points, start, goal, clearance, need, walk=walk, cut=cut):
             return remember(replan.resume(planner.locoset, walk, cut, points, goal, clearance, need))
 
-        new = leg(now, here, when, resume)
+        new = leg(seen_at(step, now, fps), here, when, resume)
         if new[0] is None or not new[0].ok:
             check["reason"] = new[2] if new[0] is None else "; ".join(
                 a.reason for a in new[0].attempts if not a.ok)[:300]
@@ -196,20 +207,27 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
                                                 math.degrees(step.placement.heading)])
     steps = (step,)
     overall = planner._overall_metrics(leg_scene, clip, steps, opt)
-    overall["moving"] = _moving_metrics(planner, clip, step, walks.get(id(step.locomotion)), checks,
-                                        t_track, leg_scene)
+    overall["moving"] = _moving_metrics(planner, clip, step, walks.get(id(step.locomotion)), checks, t_track)
     timings["total"] = (time.perf_counter() - t_all) * 1e3
     reason = "" if step.ok else next(a.reason for a in step.attempts if a.rank == step.rank)
     return Demonstration(step.ok, reason, clip, steps, overall, timings, planner.roles, planner.forward,
                          tuple(scene.warnings))
 
 
-def _moving_metrics(planner, clip, step, walk, checks, t_track, scene):
+def _moving_metrics(planner, clip, step, walk, checks, t_track):
+    out = {"replans": checks, "planned_target": step.target.position.tolist(),
+           "splices": list(walk.splices) if walk else []}
+    return _measure(planner, clip, step, out, t_track)
+
+
+def _measure(planner, clip, step, out, track):
+    """The moving figures that read the motion: target at the stroke, pointing error
+    against it, join metrics at the re-plan cuts (the final motion, gaze and action in)."""
     fps = clip.fps
     fs = int(step.metrics["stroke_frame"])
-    out = {"replans": checks, "planned_target": step.target.position.tolist()}
-    if t_track is not None:
-        actual = t_track.at(fs / fps)
+    out = dict(out)
+    if track is not None:
+        actual = track.at(fs / fps)
         pos, _ = clip[fs].fk()
         hand = step.metrics["hand"]
         skel = planner.skeleton
@@ -218,9 +236,7 @@ def _moving_metrics(planner, clip, step, walk, checks, t_track, scene):
         out.update(target_at_stroke=actual.tolist(),
                    prediction_error_m=float(np.linalg.norm(actual - step.target.position)),
                    pointing_error_deg=M.pointing_error_deg(pos[0, w], pos[0, tip], actual))
-    cuts = [s["frame"] for s in (walk.splices if walk else [])]
-    out["splices"] = list(walk.splices) if walk else []
-    # Join metrics of the final motion (gaze and action included) at the re-plan cuts.
+    cuts = [s["frame"] for s in out["splices"]]
     bounds = [0] + cuts + [clip.n_frames]
     segs = [("walk", "", a, b - 1) for a, b in zip(bounds[:-1], bounds[1:])]
     m = quality.measure(SimpleNamespace(clip=clip, segments=segs, mode="regular"), planner.locoset,
@@ -230,3 +246,15 @@ def _moving_metrics(planner, clip, step, walk, checks, t_track, scene):
                 "angular_velocity_jump_inside", "skate_cm", "skate_max_cm"):
         out[key] = m[key]
     return out
+
+
+def retimed_metrics(planner, clip, step, moving: dict, at, track=None) -> dict:
+    """``moving`` metrics on a retimed demonstration (``timing``): re-plan times and frames
+    mapped by ``at`` (motion time → output time), the figures measured again."""
+    fps = clip.fps
+    out = dict(moving)
+    out["replans"] = [dict(c, time=at(c["time"]), frame=int(round(at(c["time"]) * fps))) for c in moving["replans"]]
+    out["splices"] = [dict(s, frame=int(round(at(s["frame"] / fps) * fps)),
+                           prefix_changed_from=int(round(at(s["prefix_changed_from"] / fps) * fps)))
+                      for s in moving["splices"]]
+    return _measure(planner, clip, step, out, track)

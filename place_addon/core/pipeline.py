@@ -495,7 +495,7 @@ class Planner:
         if task.stroke_time is None:
             return demo
         t0 = time.perf_counter()
-        demo = time_demonstration(self, demo, task.stroke_time, scene.floor_z)
+        demo = time_demonstration(self, demo, task.stroke_time, scene.floor_z, task.target_motion)
         timings["timing"] = (time.perf_counter() - t0) * 1e3
         return demo
 

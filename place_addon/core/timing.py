@@ -32,14 +32,14 @@ only resamples the motion between its own frames, so contacts stay where they we
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import metrics as M, quat
 from .locomotion.footfix import plant_feet
 
-__all__ = ["SPEED_RANGE", "RAMP_S", "TimeWarp", "time_demonstration"]
+__all__ = ["SPEED_RANGE", "RAMP_S", "TimeWarp", "WarpPlan", "solve_warp", "time_demonstration"]
 
 SPEED_RANGE = (0.8, 1.25)     # playback rate of the walk (1 = as synthesised)
 RAMP_S = 0.5                  # s of motion over which the rate returns to 1 before the action
@@ -121,20 +121,29 @@ def _idle_upper_body(planner, first_pose_clip, n_frames):
     return first_pose_clip.replace(root_translation=root, rotations=quat.normalize(rots))
 
 
-def time_demonstration(planner, demo, stroke_time: float, floor_z: float = 0.0):
-    """See the module contract."""
-    if demo.clip is None or not demo.steps:
-        return demo
-    clip = demo.clip
-    fps = clip.fps
-    first = demo.steps[0]
-    stroke_f = int(first.metrics["stroke_frame"])
-    stroke = stroke_f / fps
-    warp_end = min(float(first.timeline["action_start"]), stroke)
+@dataclass(frozen=True)
+class WarpPlan:
+    warp: TimeWarp
+    shift: int              # frames the stroke (and everything after the warp) moves by
+    status: str             # "on_time", "earliest" or "waits"
+    earliest: float         # s, on a whole frame
+    latest: float           # s, latest stroke without waiting
+    fps: float
+
+    def at(self, t: float) -> float:
+        """Output time of motion time ``t`` (s)."""
+        w = self.warp
+        return float(w.output_time(t)) if t <= w.warp_end + 1e-9 else float(t) + self.shift / self.fps
+
+
+def solve_warp(action_start: float, stroke_frame: int, fps: float, stroke_time: float) -> WarpPlan:
+    """The retiming that puts the stroke (frame ``stroke_frame`` of the motion) at
+    ``stroke_time``: walking speed first, then a wait (see the module contract)."""
+    stroke = stroke_frame / fps
+    warp_end = min(float(action_start), stroke)
     after = stroke - warp_end
-    earliest_raw = _stroke_at(warp_end, after, SPEED_RANGE[1])
+    earliest = math.ceil(_stroke_at(warp_end, after, SPEED_RANGE[1]) * fps - 1e-6) / fps
     latest = _stroke_at(warp_end, after, SPEED_RANGE[0])
-    earliest = math.ceil(earliest_raw * fps - 1e-6) / fps          # on a whole frame
     wanted = round(float(stroke_time) * fps) / fps
     idle = 0.0
     if wanted <= earliest:
@@ -146,9 +155,21 @@ def time_demonstration(planner, demo, stroke_time: float, floor_z: float = 0.0):
     else:
         status, target, speed = "waits", wanted, SPEED_RANGE[0]
         idle = wanted - latest
-    warp = TimeWarp(warp_end, speed, idle)
+    return WarpPlan(TimeWarp(warp_end, speed, idle), int(round((target - stroke) * fps)), status, earliest,
+                    latest, fps)
+
+
+def time_demonstration(planner, demo, stroke_time: float, floor_z: float = 0.0, target_motion=None):
+    """See the module contract (``target_motion``: the moving target's ``moving.Track``)."""
+    if demo.clip is None or not demo.steps:
+        return demo
+    clip = demo.clip
+    fps = clip.fps
+    first = demo.steps[0]
+    plan = solve_warp(first.timeline["action_start"], int(first.metrics["stroke_frame"]), fps, stroke_time)
+    warp, shift, status = plan.warp, plan.shift, plan.status
+    speed, idle, earliest, latest = warp.speed, warp.idle_s, plan.earliest, plan.latest
     # Whole frames after the stroke's shift keep the action's own frames exactly.
-    shift = int(round((target - stroke) * fps))
     n_out = clip.n_frames + shift
     t_out = np.arange(n_out) / fps
     u = warp.motion_time(t_out)
@@ -161,15 +182,12 @@ def time_demonstration(planner, demo, stroke_time: float, floor_z: float = 0.0):
         moving = moving.replace(
             root_translation=np.concatenate([waiting.root_translation[:-1], moving.root_translation[n_idle:]]),
             rotations=np.concatenate([waiting.rotations[:-1], moving.rotations[n_idle:]]))
-
     # A slower walk lingers longer near touchdown and lift-off, where the contact test (a
     # speed threshold) now sees the foot planted: plant the feet again on the retimed motion.
     ankles = planner.skeleton.indices([planner.roles["left_ankle"], planner.roles["right_ankle"]])
     moving = plant_feet(moving, planner.legs, planner._contacts(moving, ankles))
 
-    def at(t):
-        return float(warp.output_time(t)) if t <= warp_end + 1e-9 else float(t) + shift / fps
-
+    at = plan.at
     steps = []
     for s in demo.steps:
         tl = dict(s.timeline)
@@ -192,6 +210,9 @@ def time_demonstration(planner, demo, stroke_time: float, floor_z: float = 0.0):
     metrics.update(foot_skate_cm_mean=float(np.mean(sk) * 100.0) if len(sk) else 0.0,
                    foot_skate_cm_max=float(np.max(sk) * 100.0) if len(sk) else 0.0,
                    duration_s=moving.duration, frames=moving.n_frames, stroke_timing=timing)
+    if "moving" in metrics:
+        from .moving import retimed_metrics
+        metrics["moving"] = retimed_metrics(planner, moving, steps[0], metrics["moving"], at, target_motion)
     warnings = tuple(demo.warnings)
     if status == "earliest":
         warnings += (f"stroke requested at {stroke_time:.3f} s; the earliest the walk allows "

@@ -155,3 +155,26 @@ def test_cli_plans_a_moving_target(tmp_path):
     res = json.loads(out.read_text())
     mv = res["metrics"]["moving"]
     assert any(c["replanned"] for c in mv["replans"]) and mv["pointing_error_deg"] <= 2.0
+
+
+@pytest.mark.parametrize("requested", [9.0, 12.0])
+def test_a_moving_target_with_a_stroke_time(requested):
+    from dataclasses import replace
+    sc, task = _load()
+    d = plan(sc, replace(task, stroke_time=requested))
+    assert d.ok, d.reason
+    fps = d.clip.fps
+    f = d.steps[0].metrics["stroke_frame"]
+    assert f == round(requested * fps) and abs(d.steps[0].timeline["stroke"] - requested) <= 1 / fps
+    mv = d.metrics["moving"]
+    # The target is pointed at where it is at the requested time, on the retimed clock.
+    at_stroke = task.target_motion.at(requested)
+    assert np.allclose(mv["target_at_stroke"], at_stroke)
+    pos, _ = d.clip[f].fk()
+    skel = d.clip.skeleton
+    hand = d.steps[0].metrics["hand"]
+    w, tip = skel.index(d.roles[f"{hand}_wrist"]), skel.index(d.roles[f"{hand}_index_tip"])
+    assert M.pointing_error_deg(pos[0, w], pos[0, tip], at_stroke) <= 2.0
+    assert mv["root_speed_jump"] <= mv["root_speed_jump_inside"]
+    assert mv["angular_velocity_jump"] <= mv["angular_velocity_jump_inside"]
+    assert mv["skate_cm"] <= 1.0 and mv["skate_max_cm"] <= 2.0

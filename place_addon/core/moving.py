@@ -31,8 +31,9 @@ With a ``stroke_time`` the demonstration is retimed afterwards (``timing``); the
 re-plans then predict for the requested stroke time and see the target at the time the
 retimed demonstration shows each re-plan's touchdown.
 
-``demo.metrics["moving"]``: ``replans`` (per re-plan check: ``time``, ``frame``,
-``predicted`` target, ``moved_m``, ``replanned``, ``placement`` or ``reason``),
+``demo.metrics["moving"]``: ``first_plan`` (``placement`` x, y, heading°, ``path``,
+``predicted`` target), ``replans`` (per re-plan check: ``time``, ``frame``, ``predicted``
+target, ``moved_m``, ``replanned``, then ``placement`` and ``path``, or the ``reason`` it was dropped),
 ``target_at_stroke`` (the track's actual position at the stroke), ``prediction_error_m``,
 ``pointing_error_deg`` against the actual position at the stroke frame, and the join
 metrics of the final motion at the re-plan cuts (``quality.measure``): ``root_speed_jump``,
@@ -172,6 +173,14 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
         timings["total"] = (time.perf_counter() - t_all) * 1e3
         return Demonstration(False, why, None, (), {}, timings, planner.roles, planner.forward,
                              tuple(scene.warnings))
+    def pose_of(step):
+        return [float(step.placement.position[0]), float(step.placement.position[1]),
+                math.degrees(step.placement.heading)]
+
+    def path_of(step):
+        return [[float(x), float(y)] for x, y in np.asarray(step.path.points)[:, :2]]
+
+    first_plan = {"placement": pose_of(step), "path": path_of(step), "predicted": step.target.position.tolist()}
     checks = []
     now = 0.0
     while True:
@@ -202,12 +211,11 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
                 a.reason for a in new[0].attempts if not a.ok)[:300]
             continue
         step, clip, why, leg_scene = new
-        check.update(replanned=True, placement=[float(step.placement.position[0]),
-                                                float(step.placement.position[1]),
-                                                math.degrees(step.placement.heading)])
+        check.update(replanned=True, placement=pose_of(step), path=path_of(step))
     steps = (step,)
     overall = planner._overall_metrics(leg_scene, clip, steps, opt)
     overall["moving"] = _moving_metrics(planner, clip, step, walks.get(id(step.locomotion)), checks, t_track)
+    overall["moving"]["first_plan"] = first_plan
     timings["total"] = (time.perf_counter() - t_all) * 1e3
     reason = "" if step.ok else next(a.reason for a in step.attempts if a.rank == step.rank)
     return Demonstration(step.ok, reason, clip, steps, overall, timings, planner.roles, planner.forward,

@@ -164,7 +164,9 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
               float(scene.demonstrator.heading))
     when = task.stroke_time if task.stroke_time is not None else 0.0
     step, clip, why, leg_scene = leg(0.0, start0, when, fresh)
-    if step is not None and task.stroke_time is None:
+    if step is not None and task.stroke_time is None and max(
+            float(np.linalg.norm(p - q)) for p, q in zip(predicted(0.0, step.timeline["stroke"]),
+                                                          predicted(0.0, 0.0))) > MOVE_TOL_M:
         # The first plan's own stroke time: plan again for where the target will be then.
         again = leg(0.0, start0, step.timeline["stroke"], fresh)
         if again[0] is not None and (again[0].ok or not step.ok):

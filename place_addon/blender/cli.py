@@ -7,10 +7,12 @@ Contract
 ``--armature`` (default: the one set in the PLACE panel, else the only armature
 in the scene), ``--library FILE`` or ``--bvh-folder DIR`` (default: the panel's
 choice), ``--output OUT.blend`` (default: ``<file>_place.blend`` beside the opened
-file) and ``--preview SHEET.png`` (a Workbench contact sheet of the baked motion).
+file), ``--preview SHEET.png`` (a Workbench contact sheet of the baked motion),
+``--stroke-marker NAME`` (the stroke lands on that timeline marker) and
+``--follow-animation`` (the animated target/observer is followed, re-planning while walking).
 Batch: ``--jobs JOBS.json``, a JSON list of objects with the same keys
 (``target``, ``observer``, ``armature``, ``library``, ``bvh_folder``, ``output``,
-``preview``), run in order in the same session, each starting from the file's own panel
+``preview``, ``stroke_marker``, ``follow_animation``), run in order in the same session, each starting from the file's own panel
 settings; a job without ``output`` is saved by the next job that has one, or at
 the end to ``--output``.
 
@@ -58,11 +60,16 @@ def _parser():
     g.add_argument("--bvh-folder", dest="bvh_folder", help="folder of BVH takes to import as library")
     p.add_argument("--output", help="where to save the .blend (default: <file>_place.blend)")
     p.add_argument("--preview", help="write a contact sheet (.png) of the baked motion")
+    p.add_argument("--stroke-marker", dest="stroke_marker",
+                   help="timeline marker the stroke lands on (e.g. a word of a speech track)")
+    p.add_argument("--follow-animation", dest="follow_animation", action="store_true", default=None,
+                   help="sample the animated target/observer and re-plan while walking")
     p.add_argument("--jobs", help="JSON list of jobs with the keys above")
     return p
 
 
-_JOB_KEYS = {"target", "observer", "armature", "library", "bvh_folder", "output", "preview"}
+_JOB_KEYS = {"target", "observer", "armature", "library", "bvh_folder", "output", "preview",
+             "stroke_marker", "follow_animation"}
 
 
 def _jobs(args):
@@ -85,6 +92,10 @@ def _jobs(args):
         unknown = set(job) - _JOB_KEYS
         if unknown:
             raise _ArgError(f"--jobs {args.jobs}: job {i + 1}: unknown key {sorted(unknown)[0]!r}")
+        if "follow_animation" in job and not isinstance(job["follow_animation"], bool):
+            raise _ArgError(f"--jobs {args.jobs}: job {i + 1}: 'follow_animation' must be true or false")
+        if "stroke_marker" in job and not isinstance(job["stroke_marker"], str):
+            raise _ArgError(f"--jobs {args.jobs}: job {i + 1}: 'stroke_marker' must be a marker name")
         for key in ("target", "observer"):
             if not isinstance(job.get(key), str):
                 raise _ArgError(f"--jobs {args.jobs}: job {i + 1}: {key!r} must be an object name")
@@ -100,7 +111,7 @@ def _object(scene, name, what):
     return obj
 
 
-_BASE_KEYS = ("armature", "library_source", "library_path", "bvh_folder")
+_BASE_KEYS = ("armature", "library_source", "library_path", "bvh_folder", "stroke_marker", "follow_animation")
 
 
 def _configure(context, job, base):
@@ -120,6 +131,12 @@ def _configure(context, job, base):
         if len(arms) != 1:
             raise _ArgError(f"--armature: required, the scene has {len(arms)} armatures")
         s.armature = arms[0]
+    if job.get("stroke_marker"):
+        if scene.timeline_markers.get(job["stroke_marker"]) is None:
+            raise _ArgError(f"--stroke-marker {job['stroke_marker']!r}: no timeline marker of that name")
+        s.stroke_marker = job["stroke_marker"]
+    if job.get("follow_animation") is not None:
+        s.follow_animation = job["follow_animation"]
     if job.get("library"):
         s.library_source, s.library_path = 'FILE', os.path.abspath(job["library"])
     elif job.get("bvh_folder"):

@@ -759,7 +759,12 @@ def _remove_recorded_markers(scene) -> int:
 def _plan_summary(demo):
     step = demo.steps[0]
     c = step.placement
-    clean = lambda v: v if isinstance(v, (str, bool, int)) else float(v)  # noqa: E731
+    def clean(v):       # nested metrics (per-leg lists, stroke timing, moving-target re-plans)
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v if isinstance(v, (str, bool, int)) else float(v)
     return json.dumps({
         "ok": demo.ok, "reason": demo.reason,
         "placement": {"position": [float(c.position[0]), float(c.position[1])],

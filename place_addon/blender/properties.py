@@ -143,6 +143,16 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
                                                         "room allows")
     floor_z: FloatProperty(name="Floor Height", default=0.0, unit='LENGTH',
                            description="Height of the floor the demonstrator walks on")
+    follow_animation: BoolProperty(
+        name="Follow Animation", default=False,
+        description="Sample the target's and the observer's animation over the scene's frame range: "
+                    "the demonstrator re-plans its placement while it walks, for where they will be "
+                    "at the stroke")
+    stroke_marker: StringProperty(
+        name="Stroke Marker", default="",
+        description="Timeline marker (e.g. a word of a speech track) the stroke lands on: the walk "
+                    "is sped up or slowed (0.8–1.25×) and the departure delayed; empty: as soon as "
+                    "the walk allows")
     gaze_empty: BoolProperty(name="Gaze Target Empty", default=False,
                              description="Also bake an Empty that follows the point the eyes "
                                          "fixate (for constraints, or to see the gaze)")

@@ -274,6 +274,7 @@ def read_scene(context=None, settings=None, depsgraph=None) -> SceneRead:
     data = {"floor_z": floor_z, "objects": objects}
     if settings is not None:
         _add_task(data, settings, depsgraph, target_arrays)
+        _add_timing(data, settings, scene, depsgraph)
     if "target" in data and not any(o["support"] for o in objects):
         _auto_support(data, auto, target_obj)
     for o in objects:
@@ -329,6 +330,28 @@ def _add_task(data, settings, depsgraph, target_arrays):
     if settings.preferred_distance > 0.0:
         action["preferred_distance"] = float(settings.preferred_distance)
     data["action"] = action
+
+
+def _add_timing(data, settings, scene, depsgraph):
+    """Issue 11: the stroke marker's time and, with Follow Animation, the target's and the
+    observer's task points sampled over the frame range (each point moves rigidly with its
+    object), as SCENE.json's ``stroke_time`` and ``motion`` fields."""
+    from .motion_sampling import marker_stroke_time, sample_motion
+    if getattr(settings, "stroke_marker", ""):
+        try:
+            data["stroke_time"] = marker_stroke_time(scene, settings.stroke_marker)
+        except ValueError as exc:
+            raise SceneReadError(str(exc)) from None
+    if not getattr(settings, "follow_animation", False):
+        return
+    for key, obj, point in (("target", settings.target, "position"), ("observer", settings.observer, "eye")):
+        if obj is None or key not in data:
+            continue
+        m = _world(obj, depsgraph)
+        local = np.linalg.solve(m, np.append(np.asarray(data[key][point], float), 1.0))
+        motion = sample_motion(scene, obj, lambda w, local=local: (w @ local)[:3])
+        if motion is not None:
+            data[key]["motion"] = motion
 
 
 def _task_name(obj, data):

@@ -77,3 +77,73 @@ def test_marker_stroke_time(factory_scene):
     scene.timeline_markers.new("early", frame=3)
     with pytest.raises(ValueError, match="before the demonstration's first frame 10"):
         marker_stroke_time(scene, "early")
+
+
+def test_plan_and_bake_lands_the_stroke_on_a_timeline_marker(registered):
+    from place_addon.blender.scene_build import build_scene
+    from place_addon.core import scene_builders
+    build_scene(scene_builders.living_room_scene())
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    scene.frame_start = 1
+    scene.timeline_markers.new("word", frame=1 + 120)           # 4.0 s after the first frame
+    scene.place.stroke_marker = "word"
+    assert bpy.ops.place.plan_and_bake() == {'FINISHED'}
+    markers = {m.name: m.frame for m in scene.timeline_markers}
+    assert markers["PLACE stroke"] == markers["word"]
+    scene.place.stroke_marker = "missing"
+    with pytest.raises(RuntimeError, match="stroke marker 'missing'"):
+        bpy.ops.place.plan_and_bake()
+
+
+def test_plan_and_bake_follows_an_animated_target(registered):
+    from place_addon.blender.scene_build import build_scene
+    with open(os.path.join(ROOT, "sample_scenes", "moving_target.json")) as fh:
+        data = json.load(fh)
+    final = data["target"]["motion"][-1]["position"]
+    del data["target"]["motion"]
+    built = build_scene(data)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    scene.frame_start, scene.frame_end = 1, 300
+    target = built["target"]
+    for f, p in ((1, data["target"]["position"]), (91, final)):
+        target.location = p
+        target.keyframe_insert("location", frame=f)
+    scene.place.follow_animation = True
+    read = __import__("place_addon.blender.scene_reader", fromlist=["read_scene"]).read_scene(
+        bpy.context, scene.place)
+    motion = read.data["target"]["motion"]
+    assert np.allclose(motion[0]["position"], data["target"]["position"], atol=1e-5)
+    assert np.allclose(motion[-1]["position"], final, atol=1e-5)
+    assert bpy.ops.place.plan_and_bake() == {'FINISHED'}
+    arm = built["armature"]
+    strip = arm.animation_data.nla_tracks[0].strips[0]
+    from place_addon.blender import planning
+    summary = json.loads(strip.action[planning.PLAN_PROPERTY])
+    here = np.array(summary["placement"]["position"])
+    # The placement is by the target's resting place, not by where it started.
+    assert np.linalg.norm(here - np.array(final[:2])) < np.linalg.norm(here - np.array(data["target"]["position"][:2]))
+
+
+def test_place_command_stroke_marker(registered, tmp_path, capsys):
+    import shutil
+    from place_addon.blender import cli
+    path = str(tmp_path / "living_room.blend")
+    shutil.copy(os.path.join(ROOT, "sample_scenes", "living_room.blend"), path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    scene.timeline_markers.new("word", frame=scene.frame_start + round(4.0 * scene.render.fps / scene.render.fps_base))
+    bpy.ops.wm.save_mainfile()
+    out = str(tmp_path / "baked.blend")
+    code = cli.run(["--target", "fax", "--observer", "viewer", "--stroke-marker", "word", "--output", out])
+    assert code == 0, capsys.readouterr().err
+    bpy.ops.wm.open_mainfile(filepath=out)
+    markers = {m.name: m.frame for m in bpy.context.scene.timeline_markers}
+    assert markers["PLACE stroke"] == markers["word"]
+    bpy.ops.wm.open_mainfile(filepath=path)
+    code = cli.run(["--target", "fax", "--observer", "viewer", "--stroke-marker", "nope",
+                    "--output", str(tmp_path / "x.blend")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--stroke-marker 'nope': no timeline marker" in err[0]
+    assert not os.path.exists(tmp_path / "x.blend")

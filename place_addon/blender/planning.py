@@ -756,15 +756,20 @@ def _remove_recorded_markers(scene) -> int:
     return n
 
 
+def _summary_value(v):
+    """JSON value of a metric; nested metrics too (per-leg lists, stroke timing, moving-target
+    re-plans).  Module level: a recursive closure would be a reference cycle per bake."""
+    if isinstance(v, dict):
+        return {k: _summary_value(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_summary_value(x) for x in v]
+    return v if isinstance(v, (str, bool, int)) else float(v)
+
+
 def _plan_summary(demo):
     step = demo.steps[0]
     c = step.placement
-    def clean(v):       # nested metrics (per-leg lists, stroke timing, moving-target re-plans)
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        return v if isinstance(v, (str, bool, int)) else float(v)
+    clean = _summary_value
     return json.dumps({
         "ok": demo.ok, "reason": demo.reason,
         "placement": {"position": [float(c.position[0]), float(c.position[1])],

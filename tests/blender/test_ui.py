@@ -31,11 +31,6 @@ class FakeLayout:
         assert name in data.bl_rna.properties, f"{type(data).__name__} has no property {name!r}"
         self.log.append(("prop", name))
 
-    def prop_search(self, data, name, search_data, search_name, **kwargs):
-        assert name in data.bl_rna.properties, f"{type(data).__name__} has no property {name!r}"
-        assert search_name in search_data.bl_rna.properties, f"no collection {search_name!r} to search"
-        self.log.append(("prop", name))
-
     def operator(self, idname, **kwargs):
         mod, op = idname.split(".")
         assert hasattr(getattr(bpy.ops, mod), op) and getattr(getattr(bpy.ops, mod), op).poll is not None

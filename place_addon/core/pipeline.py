@@ -37,6 +37,12 @@ Stages — pure functions of explicit inputs, run per target of the task:
    (``metrics["junction_skate_cm"]`` measures it); gaze durations decline with the leg
    index.
 
+Beyond the paper (issue 11): a task with ``target_motion``/``observer_motion`` (moving
+objects) is planned by ``moving.plan_moving`` — stages 1–3 at the start and again at walk
+touchdowns, the walk continued (``locomotion/replan.py``); a task with ``stroke_time`` is
+retimed last so its first stroke lands then (``timing.time_demonstration``).  SCENE.json:
+``stroke_time`` or ``stroke_frame`` + ``fps``; ``motion`` samples in ``target``/``observer``.
+
 Outputs: :class:`Demonstration` — ``clip`` (whole motion, time 0 = departure),
 ``steps`` (per target: placement, ranked candidates, path, timeline in seconds on the
 whole clip's clock, metrics, attempts), ``metrics`` (worst case over steps plus

@@ -36,6 +36,7 @@ ONE line on stderr naming the field and the problem, and no traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -58,6 +59,8 @@ def _configure(parser):
                              "overrides SCENE.json's urgency")
     parser.add_argument("--lenient", action="store_true",
                         help="drop zero-area triangles (with a warning) instead of rejecting the scene")
+    parser.add_argument("--stroke-time", type=float, default=None, metavar="SECONDS",
+                        help="land the stroke at this time (overrides the scene's stroke_time)")
     parser.set_defaults(func=run)
     return parser
 
@@ -177,6 +180,11 @@ def run(args, startup_ms=None) -> int:
                 raise PlanInputError(f"--urgency: expected a number from 0 (comfort) to 1 (emergency), "
                                      f"got {args.urgency:g}")
             task = replace(task, urgency=float(args.urgency))
+        if getattr(args, "stroke_time", None) is not None:
+            if not math.isfinite(args.stroke_time) or args.stroke_time < 0:
+                raise PlanInputError(f"--stroke-time: expected a non-negative number of seconds, "
+                                     f"got {args.stroke_time}")
+            task = replace(task, stroke_time=args.stroke_time)
     except (SceneError, PlanInputError) as exc:
         return _fail(str(exc))
     t_scene = time.perf_counter()

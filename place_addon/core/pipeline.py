@@ -37,6 +37,12 @@ Stages — pure functions of explicit inputs, run per target of the task:
    (``metrics["junction_skate_cm"]`` measures it); gaze durations decline with the leg
    index.
 
+Beyond the paper (issue 11): a task with ``target_motion``/``observer_motion`` (moving
+objects) is planned by ``moving.plan_moving`` — stages 1–3 at the start and again at walk
+touchdowns, the walk continued (``locomotion/replan.py``); a task with ``stroke_time`` is
+retimed last so its first stroke lands then (``timing.time_demonstration``).  SCENE.json:
+``stroke_time`` or ``stroke_frame`` + ``fps``; ``motion`` samples in ``target``/``observer``.
+
 Outputs: :class:`Demonstration` — ``clip`` (whole motion, time 0 = departure),
 ``steps`` (per target: placement, ranked candidates, path, timeline in seconds on the
 whole clip's clock, metrics, attempts), ``metrics`` (worst case over steps plus
@@ -89,6 +95,7 @@ from .locomotion.synthesis import LocomotionError, synthesize
 from .navigation import nav_grid_for_scene, reach_from, straighten_narrow_passages
 from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
 from .scene import Demonstrator, SceneModel, Target
+from .timing import time_demonstration
 
 __all__ = [
     "Task", "Bounds", "PipelineOptions", "Attempt", "Step", "Demonstration", "Planner",
@@ -120,6 +127,9 @@ class Task:
     preferred_distance: float | None = None
     hand: str = "auto"
     urgency: float | None = None        # 0 comfort … 1 emergency; None: the placement options' own
+    stroke_time: float | None = None    # s: the first stroke lands then (timing.py)
+    target_motion: object = None         # moving.Track of the target, re-planned while walking
+    observer_motion: object = None       # moving.Track of the observer's eye
 
 
 @dataclass(frozen=True)
@@ -250,7 +260,37 @@ def task_from_dict(data: dict, scene: SceneModel) -> Task:
                 or not 0.0 <= urgency <= 1.0:
             raise PlanInputError(f"urgency: expected a number from 0 (comfort) to 1 (emergency), got {urgency!r}")
         urgency = float(urgency)
-    return Task(tuple(targets), kind, None if pd is None else float(pd), hand, urgency)
+    from .moving import TrackError, tracks_from_dict
+    try:
+        target_motion, observer_motion = tracks_from_dict(data)
+    except TrackError as exc:
+        raise PlanInputError(str(exc)) from None
+    return Task(tuple(targets), kind, None if pd is None else float(pd), hand, urgency,
+                stroke_time=_stroke_time(data), target_motion=target_motion,
+                observer_motion=observer_motion)
+
+
+def _stroke_time(data: dict):
+    """``stroke_time`` (s), or ``stroke_frame`` with the scene's ``fps``; None when neither."""
+    def number(key):
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            raise PlanInputError(f"{key}: expected a finite number, got {v!r}")
+        if float(v) < 0:
+            raise PlanInputError(f"{key}: must not be negative ({v})")
+        return float(v)
+    if data.get("stroke_time") is not None:
+        if data.get("stroke_frame") is not None:
+            raise PlanInputError("stroke_frame: give stroke_time or stroke_frame, not both")
+        return number("stroke_time")
+    if data.get("stroke_frame") is not None:
+        if data.get("fps") is None:
+            raise PlanInputError("fps: missing (needed to read stroke_frame)")
+        fps = number("fps")
+        if fps <= 0:
+            raise PlanInputError(f"fps: must be positive ({fps})")
+        return number("stroke_frame") / fps
+    return None
 
 
 def _check_task(scene: SceneModel, task: Task, coincident: float):
@@ -395,6 +435,9 @@ class Planner:
         t0 = time.perf_counter()
         action = self.action_model(task)
         add("action_prepare", t0)
+        if task.target_motion is not None or task.observer_motion is not None:
+            from .moving import plan_moving
+            return self._retime(plan_moving(self, scene, task, action, opt, timings, cp), task, scene, timings)
         start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
                   float(scene.demonstrator.heading))
         # legs[i]: (step shifted onto the whole clip, the whole clip up to it, where the next
@@ -473,14 +516,25 @@ class Planner:
             # The kept demonstration's own failure (its candidate's attempt), per target.
             reason = "; ".join(f"target {i}: " + next(a.reason for a in s.attempts if a.rank == s.rank)
                                for i, s in enumerate(steps) if not s.ok)
-        return Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
-                             self.forward, tuple(scene.warnings))
+        return self._retime(Demonstration(ok, reason, clip, tuple(steps), overall, timings, self.roles,
+                                          self.forward, tuple(scene.warnings)), task, scene, timings)
+
+    def _retime(self, demo, task, scene, timings):
+        """The demonstration with its stroke at the task's ``stroke_time`` (timing.py), if any."""
+        if task.stroke_time is None:
+            return demo
+        t0 = time.perf_counter()
+        demo = time_demonstration(self, demo, task.stroke_time, scene.floor_z, task.target_motion)
+        timings["timing"] = (time.perf_counter() - t0) * 1e3
+        return demo
 
     # ------------------------------------------------------------------- one leg
     def _plan_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp, first_rank=0,
-                  earlier=()):
+                  earlier=(), walk=None):
         """One target from ``start``: candidates from ``first_rank`` on (``earlier``: the
-        attempts of a previous plan of this target, kept in the record)."""
+        attempts of a previous plan of this target, kept in the record).  ``walk(path, start,
+        goal, clearance, body_radius)`` synthesises the locomotion (default ``synthesize``;
+        moving targets continue a walk already under way)."""
         def add(name, t0):
             timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
@@ -552,8 +606,9 @@ class Planner:
             try:
                 # The grid's radius is the body's plus the tracking margin: keep the root that far
                 # from obstacles, and the swinging limbs clear too (locomotion's own checks).
-                loco = synthesize(self.locoset, path.points, start, (c.position[0], c.position[1], c.heading),
-                                  clearance, grid.body_radius)
+                goal = (c.position[0], c.position[1], c.heading)
+                loco = walk(path.points, start, goal, clearance, grid.body_radius) if walk else \
+                    synthesize(self.locoset, path.points, start, goal, clearance, grid.body_radius)
             except LocomotionError as exc:
                 add("locomotion", t0)
                 attempts.append(Attempt(rank, "locomotion", False, str(exc)))

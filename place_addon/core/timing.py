@@ -185,7 +185,8 @@ def time_demonstration(planner, demo, stroke_time: float, floor_z: float = 0.0, 
     # A slower walk lingers longer near touchdown and lift-off, where the contact test (a
     # speed threshold) now sees the foot planted: plant the feet again on the retimed motion.
     ankles = planner.skeleton.indices([planner.roles["left_ankle"], planner.roles["right_ankle"]])
-    moving = plant_feet(moving, planner.legs, planner._contacts(moving, ankles))
+    contacts = planner._contacts(moving.root_translation, moving.rotations, moving.fps, ankles)
+    moving = plant_feet(moving, planner.legs, contacts)
 
     at = plan.at
     steps = []

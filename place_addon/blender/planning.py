@@ -91,18 +91,34 @@ class PlaceError(Exception):
 # --------------------------------------------------------------------------- library
 
 
-def library_cache_dir() -> str:
-    """Where imported BVH libraries are kept: the extension's user folder ``libraries``."""
+def _user_folder(name) -> str:
+    """The extension's user folder ``name`` (created), where Blender wants an extension's files."""
     parts = __package__.split(".")
     if parts[0] == "bl_ext" and len(parts) >= 3:
-        path = bpy.utils.extension_path_user(".".join(parts[:3]), path="libraries", create=True)
-    else:                  # run from a source tree: the same place an installed copy would use
-        path = os.path.join(bpy.utils.user_resource('EXTENSIONS'), ".user", "source",
-                            "place_demonstrator", "libraries")
-        os.makedirs(path, exist_ok=True)
+        return bpy.utils.extension_path_user(".".join(parts[:3]), path=name, create=True)
+    # Run from a source tree: the same place an installed copy would use.
+    path = os.path.join(bpy.utils.user_resource('EXTENSIONS'), ".user", "source",
+                        "place_demonstrator", name)
+    os.makedirs(path, exist_ok=True)
+    return path
+
+
+def library_cache_dir() -> str:
+    """Where imported BVH libraries are kept: the extension's user folder ``libraries``."""
+    path = _user_folder("libraries")
     if not path:
         raise PlaceError("library: cannot create the extension's user folder for imported libraries")
     return path
+
+
+def _use_extension_prep_cache():
+    """Library preparation is cached (core.prepcache) in the extension's user folder ``cache``,
+    not in ``~/.cache``; without a folder it is simply rebuilt each session."""
+    from ..core import prepcache
+    try:
+        prepcache.set_default_dir(_user_folder("cache") or None)
+    except OSError:
+        prepcache.set_default_dir(None)
 
 
 def _folder_state(folder):
@@ -184,6 +200,7 @@ def library_source(settings) -> str:
 
 def _planner(path):
     from ..core.pipeline import planner_for
+    _use_extension_prep_cache()
     try:
         return planner_for(path)
     except (LibraryError, OSError) as exc:

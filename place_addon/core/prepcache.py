@@ -13,7 +13,8 @@ Contract
     one, never half of one; only the ``KEEP_PER_KIND`` newest files of a kind are kept.
     Errors (read-only home, full disk) are ignored: the caller has its value either way.
 
-Location: ``$PLACE_CACHE_DIR`` when set (empty or ``off`` turns caching off), else
+Location: ``$PLACE_CACHE_DIR`` when set (empty or ``off`` turns caching off), else the
+folder a host gave ``set_default_dir`` (Blender: the extension's user folder), else
 ``$XDG_CACHE_HOME/place_addon`` or ``~/.cache/place_addon``.  Files are plain ``.npz``
 read with ``allow_pickle=False``: nothing in the cache can execute code.
 """
@@ -26,7 +27,9 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["digest", "load", "save", "cache_dir", "source_digest"]
+__all__ = ["digest", "load", "save", "cache_dir", "set_default_dir", "source_digest"]
+
+_host_dir: str | None = None
 
 
 def cache_dir() -> str | None:
@@ -34,8 +37,16 @@ def cache_dir() -> str | None:
     env = os.environ.get("PLACE_CACHE_DIR")
     if env is not None:
         return None if env.strip() in ("", "off") else env
+    if _host_dir is not None:
+        return _host_dir
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(base, "place_addon")
+
+
+def set_default_dir(path: str | None) -> None:
+    """Where the cache lives when ``$PLACE_CACHE_DIR`` is not set (None: the XDG default)."""
+    global _host_dir
+    _host_dir = path
 
 
 def digest(*parts) -> str:

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -452,3 +453,13 @@ def test_invoked_without_a_window_the_operators_run_at_once(living_room):
     assert bpy.ops.place.find_placement('INVOKE_DEFAULT') == {'FINISHED'}
     assert bpy.ops.place.plan_and_bake('INVOKE_DEFAULT') == {'FINISHED'}
     assert living_room["armature"].animation_data.nla_tracks[planning.TRACK_NAME].strips
+
+
+def test_preparation_cache_lives_in_the_extensions_user_folder(registered, monkeypatch):
+    from place_addon.core import prepcache
+    monkeypatch.delenv("PLACE_CACHE_DIR", raising=False)
+    monkeypatch.setattr(prepcache, "_host_dir", None)
+    planning.planner_for_settings(bpy.context.scene.place)
+    folder = prepcache.cache_dir()
+    assert os.path.isdir(folder) and os.path.basename(folder) == "cache"
+    assert os.path.realpath(folder).startswith(os.path.realpath(bpy.utils.user_resource('EXTENSIONS')))

@@ -90,3 +90,14 @@ def test_only_the_newest_files_of_a_kind_are_kept(cache):
     kept = [f"thing-k{i}.npz" for i in range(3, prepcache.KEEP_PER_KIND + 3)]
     assert names == sorted(kept + ["other-k.npz"])
     assert prepcache.load("thing", f"k{prepcache.KEEP_PER_KIND + 2}")["x"][0] == prepcache.KEEP_PER_KIND + 2
+
+
+def test_host_folder_is_used_unless_the_environment_says_otherwise(tmp_path, monkeypatch):
+    monkeypatch.delenv("PLACE_CACHE_DIR", raising=False)
+    monkeypatch.setattr(prepcache, "_host_dir", None)
+    prepcache.set_default_dir(str(tmp_path / "host"))
+    assert prepcache.cache_dir() == str(tmp_path / "host")
+    monkeypatch.setenv("PLACE_CACHE_DIR", str(tmp_path / "env"))
+    assert prepcache.cache_dir() == str(tmp_path / "env")
+    monkeypatch.setenv("PLACE_CACHE_DIR", "off")
+    assert prepcache.cache_dir() is None

@@ -109,26 +109,70 @@ class GridClearance:
             extra = distance_transform_edt(beyond, sampling=self.cell) - self.cell
             c = np.where(beyond, max(grid_cap, known) + np.maximum(extra, 0.0), c)
         self.field = np.where(np.isfinite(c), np.minimum(c, cap), cap)
+        self._flat = self.field.ravel()
+        self._diff = None
+
+    def _cells(self, points):
+        """Flat index of each point's cell corner, its fractions, whether it lies outside,
+        and its grid coordinates."""
+        pts = np.asarray(points, dtype=float)
+        inv = 1.0 / self.cell
+        px = (pts[..., 0] - self.origin[0]) * inv
+        py = (pts[..., 1] - self.origin[1]) * inv
+        ny, nx = self.field.shape
+        x = np.minimum(np.maximum(px, 0.0), nx - 1.001)
+        y = np.minimum(np.maximum(py, 0.0), ny - 1.001)
+        ix, iy = x.astype(np.intp), y.astype(np.intp)
+        # Clipped points are the candidates; the last thousandth of a cell is still inside.
+        outside = (x != px) | (y != py)
+        if outside.any():
+            outside &= (px < 0) | (py < 0) | (px > nx - 1) | (py > ny - 1)
+        return iy * nx + ix, x - ix, y - iy, outside, px, py
 
     def __call__(self, points) -> np.ndarray:
-        p = (np.asarray(points, dtype=float)[..., :2] - self.origin) / self.cell
-        ny, nx = self.field.shape
-        x = np.clip(p[..., 0], 0.0, nx - 1.001)
-        y = np.clip(p[..., 1], 0.0, ny - 1.001)
-        ix, iy = x.astype(int), y.astype(int)
-        fx, fy = x - ix, y - iy
-        f = self.field
-        top = f[iy, ix] * (1 - fx) + f[iy, ix + 1] * fx
-        bottom = f[iy + 1, ix] * (1 - fx) + f[iy + 1, ix + 1] * fx
-        out = top * (1 - fy) + bottom * fy
-        outside = (p[..., 0] < 0) | (p[..., 1] < 0) | (p[..., 0] > nx - 1) | (p[..., 1] > ny - 1)
-        return np.where(outside, 0.0, out)
+        idx, fx, fy, outside, _, _ = self._cells(points)
+        f, nx = self._flat, self.field.shape[1]
+        v00 = f.take(idx)
+        top = v00 + fx * (f.take(idx + 1) - v00)
+        v10 = f.take(idx + nx)
+        bottom = v10 + fx * (f.take(idx + (nx + 1)) - v10)
+        out = top + fy * (bottom - top)
+        if out.ndim == 0:
+            return np.where(outside, 0.0, out)
+        if outside.any():
+            out[outside] = 0.0
+        return out
+
+    def _central_differences(self):
+        """Flat tables of the field's differences across two cells in x and in y: the
+        difference ``self(p + cell) − self(p − cell)`` along an axis is the bilinear blend of
+        its table at p's cell (the shifted points share p's fractions), away from the border."""
+        if self._diff is None:
+            f = self.field
+            dx, dy = np.zeros(f.shape), np.zeros(f.shape)
+            dx[:, 1:-1] = f[:, 2:] - f[:, :-2]
+            dy[1:-1] = f[2:] - f[:-2]
+            self._diff = (dx.ravel(), dy.ravel())
+        return self._diff
 
     def gradient(self, points) -> np.ndarray:
-        """Unit direction (…, 2) in which clearance grows fastest (central differences)."""
+        """Unit direction (…, 2) in which clearance grows fastest (central differences over
+        one cell either side)."""
         p = np.asarray(points, dtype=float)[..., :2]
-        h = self.cell
-        ex, ey = np.array([h, 0.0]), np.array([0.0, h])
-        g = np.stack([self(p + ex) - self(p - ex), self(p + ey) - self(p - ey)], -1)
-        n = np.linalg.norm(g, axis=-1, keepdims=True)
+        idx, fx, fy, _, px, py = self._cells(p)
+        ny, nx = self.field.shape
+        g = np.empty(p.shape)
+        for axis, table in enumerate(self._central_differences()):
+            v00 = table.take(idx)
+            top = v00 + fx * (table.take(idx + 1) - v00)
+            v10 = table.take(idx + nx)
+            bottom = v10 + fx * (table.take(idx + (nx + 1)) - v10)
+            g[..., axis] = top + fy * (bottom - top)
+        # Near the border a shifted point is clipped or outside: difference the field itself.
+        edge = (px < 1.0) | (py < 1.0) | (px > nx - 2.001) | (py > ny - 2.001)
+        if np.any(edge):
+            q, h = p[edge], self.cell
+            ex, ey = np.array([h, 0.0]), np.array([0.0, h])
+            g[edge] = np.stack([self(q + ex) - self(q - ex), self(q + ey) - self(q - ey)], -1)
+        n = np.sqrt(g[..., 0] * g[..., 0] + g[..., 1] * g[..., 1])[..., None]
         return np.where(n > 1e-9, g / np.maximum(n, 1e-9), 0.0)

@@ -103,8 +103,12 @@ CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
 CORRIDOR_INSET = 0.01           # m: a pushed root lands this far inside the corridor
+_SLACK_BAND = 0.25              # m: limb slack re-read in a repair round below this (> CORRIDOR_PUSH)
 REPAIR_ROUNDS = 5               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
+TRANSITION_STEPS = 3            # most transition steps the walk's ending plans for
+ENDING_STEPS = 4.6              # mean steps before the arrival's entry where the walk plans its end
+ENDING_WEIGHT = 2.0             # weight of the ending cost in the choice of the last walk steps
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
 
@@ -287,15 +291,21 @@ def _corridor_excess(corridor, points, s_lo, s_hi):
 
 
 def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty,
-                corridor=None, s_path=None, min_progress=0.02):
+                corridor=None, s_path=None, min_progress=0.02, exact_best=None, shape_cost=None):
     """Cost of every walk step (starting on ``foot``) × bend from each of the ``poses``
     ``(x, y, heading)`` arrays (B,): touchdown on the path plus the gait's sway, facing
     along it plus the gait's yaw, steady speed (``speeds`` (B,) the walker's current),
     clear of obstacles and, with ``corridor`` (planned path, clearance, need), the
     touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
     walkers' arc lengths on the planned path).  Steps must advance ``min_progress`` along
-    the route.  Returns the pieces, the cost (B, P, G), the touchdown poses and their arc
-    lengths along ``curve``."""
+    the route; ``shape_cost`` (optional) maps the touchdowns' arc lengths to a cost added.
+    Returns the pieces, the cost (B, P, G), the touchdown poses and their arc
+    lengths along ``curve``.
+
+    With ``exact_best`` n, only each walker's n cheapest candidates are needed: the
+    obstacle and corridor terms (the costly part) are added to the candidates cheapest
+    without them, enough of them that the n cheapest are provably among them (the terms
+    are never negative), and the others are left at infinity."""
     yaw_off, lat_off = locoset.gait_offsets()
     pieces, tx, ty, th = locoset.steps_for(foot)
     if not pieces:
@@ -316,20 +326,70 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     step_speed = np.array([p.mean_speed for p in pieces])[None, :, None] * scale
     cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
             + ((step_speed - np.asarray(speeds, dtype=float)[:, None, None]) / 0.08) ** 2)
-    if clearance is not None:
-        mid = np.stack([0.5 * (x + px), 0.5 * (y + py)], -1)
-        ends = np.stack([mid, np.stack([x, y], -1)], -2)                       # (B, P, G, 2, 2)
-        cost = cost + _clearance_penalty(clearance, ends, need)
-        if corridor is not None:
-            s_path = np.asarray(s_path, dtype=float)
-            beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2, s_path.max() + _STEP_REACH)
-            cost = cost + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
+    if shape_cost is not None:
+        cost = cost + shape_cost(s_e)
     cost = np.where(s_e > s_cur[:, None, None] + min_progress, cost, np.inf)
+    if clearance is not None:
+        shape = cost.shape
+        flat = cost.reshape(shape[0], -1)
+        n_all = flat.shape[1]
+        keep = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
+        while True:
+            pick = np.argpartition(flat, keep - 1, axis=1)[:, :keep] if keep < n_all else \
+                np.broadcast_to(np.arange(n_all), flat.shape)
+            rows = np.arange(shape[0])[:, None]
+            fx, fy = x.reshape(flat.shape)[rows, pick], y.reshape(flat.shape)[rows, pick]
+            bx = np.broadcast_to(px.reshape(-1, 1), fx.shape)
+            by = np.broadcast_to(py.reshape(-1, 1), fy.shape)
+            mid = np.stack([0.5 * (fx + bx), 0.5 * (fy + by)], -1)
+            ends = np.stack([mid, np.stack([fx, fy], -1)], -2)                   # (B, K, 2, 2)
+            extra = _clearance_penalty(clearance, ends, need)
+            if corridor is not None:
+                s_path = np.asarray(s_path, dtype=float)
+                beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2,
+                                             s_path.max() + _STEP_REACH)
+                extra = extra + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
+            full = flat[rows, pick] + extra
+            if keep == n_all:
+                break
+            # Exact when each walker's n-th best full cost is no more than the cheapest
+            # cost without the terms among the candidates left out.
+            nth = np.partition(full, exact_best - 1, axis=1)[:, exact_best - 1]
+            left_out = flat.copy()
+            left_out[rows, pick] = np.inf
+            if np.all(nth <= left_out.min(axis=1)):
+                break
+            keep = n_all
+        cost = np.full(flat.shape, np.inf)
+        cost[rows, pick] = full
+        cost = cost.reshape(shape)
     return pieces, cost, (x, y, h), s_e
 
 
+def _stop_cost(r, even):
+    """Cost of handing ``r`` mean steps to the transition, whose step count must be even
+    (``even``) or odd to land on the arrival's foot: its stride scale's distance from 1
+    (unit 0.1), large beyond ``SIGMA_RANGE``."""
+    counts = np.arange(2 if even else 1, TRANSITION_STEPS + 1, 2)
+    dev = np.abs(np.asarray(r, dtype=float)[..., None] / counts - 1.0)
+    over = np.maximum(dev - (SIGMA_RANGE[1] - 1.0), 0.0)
+    # Two steps are best: more share one bend and cut corners, one cannot shift sideways.
+    return np.min((dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * np.abs(counts - 2), axis=-1)
+
+
+def _ending_cost(r, even, depth=2):
+    """Least cost of stopping now or after up to ``depth`` more walk steps (full or
+    shortened stride, the foot alternating) with ``r`` mean steps to go: walk steps
+    are chosen so the transition gets a distance it can cover with steps near full length."""
+    now = _stop_cost(r, even)
+    if depth == 0:
+        return now
+    later = np.min([_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES], axis=0)
+    return np.minimum(now, later + 0.1)
+
+
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
-            corridor=None, s_path=0.0):
+            corridor=None, s_path=0.0, entry_foot=None):
     """Path following one step at a time, looking one step further ahead.
 
     Each step is scored at its touchdown (:func:`_step_costs`); the best few
@@ -339,6 +399,8 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     the same on any path length (the path is searched only ahead of the walker).
     ``curve`` is the route to follow; ``corridor`` (planned path, clearance, need) the
     corridor to stay in, ``s_path`` the departure exit's arc length on the planned path.
+    Over the last few steps, with ``entry_foot`` (the arrival's), the walk stops where
+    the transition can land on that foot with steps near full length (:func:`_ending_cost`).
     """
     steps = []
     pose = placed.end()
@@ -350,11 +412,23 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     speed = placed.piece.exit_speed
     s_cur = float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0])
     for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
-        if s_stop - s_cur < 2.2 * mean_step:
+        left = (s_stop - s_cur) / mean_step
+        ending = entry_foot is not None and left < ENDING_STEPS
+        if left < (0.8 if ending else 2.2):
             break
+        if ending:
+            even = foot == entry_foot
+            onward = min(_ending_cost(left - stride, not even) for stride in WALK_STRIDES) + 0.1
+            if _stop_cost(left, even) <= onward:
+                break
+        screened = LOOKAHEAD if clearance is None else 2 * LOOKAHEAD
+        # Over the last steps, prefer the strides after which the walk can end well.
+        ending_cost = None if not ending else (lambda s_e, even=foot != entry_foot: ENDING_WEIGHT *
+                                              _ending_cost((s_stop - s_e) / mean_step, even, 1))
         pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot,
                                                    [speed], [s_cur], clearance, need, penalty,
-                                                   corridor, [s_path])
+                                                   corridor, [s_path], exact_best=screened,
+                                                   shape_cost=ending_cost)
         if cost is None:
             break
         if not np.isfinite(cost).any():
@@ -365,7 +439,6 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # Near obstacles more candidates are screened for their swinging limbs.
-        screened = LOOKAHEAD if clearance is None else 2 * LOOKAHEAD
         top = [tuple(int(v) for v in np.unravel_index(int(f), cost.shape))
                for f in np.argsort(cost, axis=None)[:screened]]
         top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
@@ -387,7 +460,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             _, cost2, _, _ = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
                                          [pieces[i].mean_speed * strides[j] for i, j in sel],
                                          [s_e[i, j] for i, j in sel], clearance, need, penalty,
-                                         corridor, s_nxt)
+                                         corridor, s_nxt, exact_best=1)
             if cost2 is not None:
                 total[ahead] += 0.7 * cost2.reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
@@ -849,15 +922,17 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     pts = np.concatenate([clip.root_translation[:, None, :2], ends[:, par], ends[:, chi],
                           0.5 * (ends[:, par] + ends[:, chi])], 1)                     # (T, K, 2)
     root = clip.root_translation.copy()
+    live = window >= 0.5
     moved = False
+    # Slack is re-read only where it may matter: clearance is 1-Lipschitz, so a point whose
+    # frame moved by d since it was read has at least its old slack minus d, and points with
+    # more than _SLACK_BAND (beyond any one round's push) can neither be a frame's deepest
+    # shortfall nor limit the corridor push; their bound stands in for the value.
+    slack = np.full(pts.shape[:2], -np.inf)                                               # (T, K)
     for _ in range(rounds):
-        slack = clearance(pts) - need[None]                                               # (T, K)
-        k = np.argmin(slack, axis=1)
-        rows = np.arange(T)
-        deepest = -slack[rows, k]
-        per_frame = np.where((deepest > 2e-3)[:, None],
-                             deepest[:, None] * clearance.gradient(pts[rows, k]), 0.0)     # (T, 2)
-        toward_path = np.zeros_like(per_frame)
+        stale = slack < _SLACK_BAND
+        slack[stale] = clearance(pts[stale]) - np.broadcast_to(need, slack.shape)[stale]
+        toward_path = np.zeros((T, 2))
         if len(walk_idx):
             walker = root[walk_idx, :2]
             path = corridor[0]
@@ -868,10 +943,18 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                 toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
                 toward_path[walk_idx[out]] = toward * np.minimum(beyond[out] + CORRIDOR_INSET,
                                                                  CORRIDOR_PUSH)[:, None]
+        # Where the root has left the corridor a limb may spend half its grid allowance (as
+        # the corridor push below may): pushing it out of that half pushes the root further out.
+        short = slack + np.where(np.any(toward_path, axis=1)[:, None], corridor_share[None], 0.0)
+        k = np.argmin(short, axis=1)
+        rows = np.arange(T)
+        deepest = -short[rows, k]
+        per_frame = np.where((deepest > 2e-3)[:, None],
+                             deepest[:, None] * clearance.gradient(pts[rows, k]), 0.0)     # (T, 2)
         # Frames held near the fixed start and goal cannot take their push: leave them out,
         # or their unmet push would be spread onto their neighbours round after round.
-        per_frame[window < 0.5] = 0.0
-        toward_path[window < 0.5] = 0.0
+        per_frame[~live] = 0.0
+        toward_path[~live] = 0.0
         if not np.any(per_frame) and not np.any(toward_path):
             break
         half = int(round(1.0 * sigma))
@@ -885,10 +968,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             # a push onto frames whose limbs have no room for it.
             spread = gaussian_filter1d(_dilate(toward_path, half), sigma, axis=0,
                                        mode="nearest") * window[:, None]
-            closing = -np.einsum("fkc,fc->fk", clearance.gradient(pts), spread)
             room = np.maximum(slack + corridor_share[None], 0.0)
-            allowed = np.where(closing > 1e-9, room / np.maximum(closing, 1e-9), np.inf)
-            share = np.clip(allowed.min(axis=1), 0.0, 1.0)
+            # A point loses at most the push's length: only points with less room limit it.
+            tight = room < np.linalg.norm(spread, axis=1)[:, None]
+            fi, ki = np.nonzero(tight)
+            closing = -np.einsum("nc,nc->n", clearance.gradient(pts[fi, ki]), spread[fi])
+            share = np.ones(T)
+            np.minimum.at(share, fi, np.where(closing > 1e-9, room[fi, ki] / np.maximum(closing, 1e-9), 1.0))
+            share = np.clip(share, 0.0, 1.0)
             # The shortening must itself be smooth: the least share within 1 σ, smoothed with
             # σ (a wider reach holds the root out of narrow gaps it must be pulled into, and
             # out of the corridor; what the tails let through is pushed back next round).
@@ -899,6 +986,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # The body moves rigidly with its root: shift the sampled points instead of new FK.
         root[:, :2] += smoothed
         pts += smoothed[:, None]
+        slack -= np.linalg.norm(smoothed, axis=1)[:, None]
         moved = True
     return clip.replace(root_translation=root) if moved else clip
 
@@ -938,20 +1026,30 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
-def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank_clearance):
+def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank_clearance, tried):
     """Try the best departure/arrival pairs (ranked with ``rank_clearance``, or by fit alone
     when None): walk steps between them, then the transition.  Returns the best attempt
-    ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander)`` or None."""
+    ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander)`` or None.  ``tried``
+    maps pairs already walked (by another ranking) to their attempt: a pair is walked once."""
     deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                     if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
     best = None
     for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
+        key = (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
+        if key in tried:
+            attempt = tried[key]
+            if best is None or attempt[0] < best[0]:
+                best = attempt
+            if _attempt_good(best):
+                break
+            continue
         route = _route(curve, dep, s_dep, arr, s_arr, locoset)
         corridor = (curve, clearance, need) if clearance is not None else None
         steps, pose, foot, s_walked = _follow(locoset, route, dep, dep.piece.lead_out, route.length,
-                                              mean_step, clearance, need, corridor, s_dep)
+                                              mean_step, clearance, need, corridor, s_dep,
+                                              arr.piece.lead_in)
         trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
                                  clearance, need, corridor, s_walked)
         miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
@@ -960,8 +1058,9 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
         downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
         wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
         score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
+        tried[key] = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
         if best is None or score < best[0]:
-            best = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
+            best = tried[key]
         if _attempt_good(best):
             break
     return best
@@ -1000,12 +1099,15 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
-        best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance)
+        tried = {}
+        best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance,
+                              tried)
         if clearance is not None and (best is None or not _attempt_good(best)):
             # Near obstacles every departure or arrival may brush one; ranked by that alone the
             # best may face away from the path and never recover.  Rank them by how they fit
             # the path instead (walk steps still keep clear; the body is repaired afterwards).
-            fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None)
+            fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None,
+                                 tried)
             if fit is not None and (best is None or fit[0] < best[0]):
                 best = fit
         if best is not None:

@@ -108,7 +108,7 @@ REPAIR_ROUNDS = 5               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 TRANSITION_STEPS = 3            # most transition steps the walk's ending plans for
 ENDING_STEPS = 4.6              # mean steps before the arrival's entry where the walk plans its end
-ENDING_WEIGHT = 2.0             # weight of the ending cost in the choice of the last walk steps
+ENDING_WEIGHT = 4.0             # weight of the ending cost in the choice of the last walk steps
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
 
@@ -943,12 +943,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                 toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
                 toward_path[walk_idx[out]] = toward * np.minimum(beyond[out] + CORRIDOR_INSET,
                                                                  CORRIDOR_PUSH)[:, None]
-        # Where the root has left the corridor a limb may spend half its grid allowance (as
-        # the corridor push below may): pushing it out of that half pushes the root further out.
-        short = slack + np.where(np.any(toward_path, axis=1)[:, None], corridor_share[None], 0.0)
-        k = np.argmin(short, axis=1)
+        k = np.argmin(slack, axis=1)
         rows = np.arange(T)
-        deepest = -short[rows, k]
+        deepest = -slack[rows, k]
         per_frame = np.where((deepest > 2e-3)[:, None],
                              deepest[:, None] * clearance.gradient(pts[rows, k]), 0.0)     # (T, 2)
         # Frames held near the fixed start and goal cannot take their push: leave them out,

@@ -4,7 +4,7 @@ Prints distributions (median, 95th percentile, max) of arrival error, foot skate
 body clearance, join continuity and path deviation, the synthesis time for 6–8 m
 paths, and how the cost grows with path length.  Run from the repository root:
 
-    python bench/bench_locomotion.py [--pairs 120] [--library FILE]
+    python bench/bench_locomotion.py [--pairs 120] [--library FILE] [--cmu]
 """
 
 from __future__ import annotations
@@ -103,12 +103,12 @@ def quality(locoset, n_pairs, seed=0, feet=None):
         grid = nav_grid_for_scene(scene, body_radius=radius + TRACKING_MARGIN)
         clearance = GridClearance(grid)
         for start, goal, path in sample_pairs(scene, grid, rng, per_room):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             res = synthesize(locoset, path.points, start, goal, clearance, radius + TRACKING_MARGIN)
-            dt = (time.perf_counter() - t) * 1e3
+            dt, dc = (time.perf_counter() - t) * 1e3, (time.process_time() - c) * 1e3
             m = measure(res, locoset, goal, scene=scene, path=path.points, clearance=clearance,
                         body_radius=radius, foot_joints=foot_joints, floor_offsets=floor_offsets)
-            m.update(room=name, ms=dt, length=path.length, warnings=len(res.warnings),
+            m.update(room=name, ms=dt, cpu_ms=dc, length=path.length, warnings=len(res.warnings),
                      warning_text="; ".join(res.warnings), pair=len(rows))
             rows.append(m)
     return rows
@@ -125,7 +125,8 @@ def report(rows, label):
                       ("corridor_disk_excess_cm", "cm (outside every path point's certified disk; ≤ 0 ok)"),
                       ("root_speed_jump", "m/s at joins"), ("root_speed_jump_inside", "m/s inside clips"),
                       ("angular_velocity_jump", "rad/s at joins"),
-                      ("angular_velocity_jump_inside", "rad/s inside clips"), ("ms", "ms")):
+                      ("angular_velocity_jump_inside", "rad/s inside clips"), ("ms", "ms wall"),
+                      ("cpu_ms", "ms CPU")):
         print(f"  {key:30s} {stats([r.get(key) for r in rows])}  {unit}")
     low = [r["clearance_m"] for r in rows if "clearance_m" in r]
     print(f"  penetrating pairs: {sum(c < 0 for c in low)} of {len(low)}"
@@ -146,28 +147,38 @@ def report(rows, label):
           f"  (tools/render_trail.py --bench-pair {worst['pair']} --pairs N draws it)")
 
 
-def timing(locoset, repeats=7):
-    print("\n== synthesis time against path length (straight corridor, median of "
-          f"{repeats}, one warm-up)")
-    base = None
-    previous = None
-    for length in (2.0, 5.0, 7.0, 10.0, 20.0):
+def timing(locoset, repeats=15):
+    """Synthesis time on straight corridors of 2–20 m.  The lengths are timed in turns
+    (round robin, ``repeats`` rounds after a warm-up) so load changes on a shared machine
+    touch every length alike; medians of wall and CPU time, and a least-squares line
+    through the CPU medians to show the growth is linear (a flat cost per metre)."""
+    lengths = (2.0, 5.0, 7.0, 10.0, 20.0)
+    cases = []
+    for length in lengths:
         path = np.array([[0.0, 0.0], [length, 0.0]])
-        start, goal = (0.0, 0.0, 0.0), (length, 0.0, math.pi / 2)
-        synthesize(locoset, path, start, goal)
-        ts = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            synthesize(locoset, path, start, goal)
-            ts.append(time.perf_counter() - t)
-        ms = float(np.median(ts) * 1e3)
-        base = base or ms / length
-        # Linear growth: the cost of each further metre (from the previous length) stays flat.
-        extra = "" if previous is None else \
-            f", {(ms - previous[1]) / (length - previous[0]):5.2f} ms per further metre"
-        print(f"  {length:5.1f} m: {ms:7.2f} ms   ({ms / length:5.2f} ms/m, "
-              f"{ms / length / base:4.2f}x the 2 m rate{extra})")
-        previous = (length, ms)
+        cases.append((path, (0.0, 0.0, 0.0), (length, 0.0, math.pi / 2)))
+        synthesize(locoset, *cases[-1])
+    wall = {L: [] for L in lengths}
+    cpu = {L: [] for L in lengths}
+    for _ in range(repeats):
+        for length, case in zip(lengths, cases):
+            t, c = time.perf_counter(), time.process_time()
+            synthesize(locoset, *case)
+            wall[length].append(time.perf_counter() - t)
+            cpu[length].append(time.process_time() - c)
+    print(f"\n== synthesis time against path length (straight corridor, median of {repeats} "
+          f"round-robin runs, one warm-up)")
+    med = np.array([np.median(cpu[L]) * 1e3 for L in lengths])
+    slope, intercept = np.polyfit(lengths, med, 1)
+    fit = slope * np.array(lengths) + intercept
+    r2 = 1.0 - np.sum((med - fit) ** 2) / max(np.sum((med - med.mean()) ** 2), 1e-12)
+    for k, length in enumerate(lengths):
+        w = np.median(wall[length]) * 1e3
+        extra = "" if k == 0 else \
+            f", {(med[k] - med[k - 1]) / (length - lengths[k - 1]):5.2f} ms per further metre"
+        print(f"  {length:5.1f} m: {w:7.2f} ms wall, {med[k]:7.2f} ms CPU "
+              f"(p95 {np.percentile(cpu[length], 95) * 1e3:6.2f}){extra}")
+    print(f"  linear fit of the CPU medians: {intercept:5.2f} ms + {slope:5.2f} ms/m  (R² {r2:.3f})")
 
 
 def main(argv=None):
@@ -176,6 +187,7 @@ def main(argv=None):
     ap.add_argument("--library", default=DEFAULT_LIBRARY)
     ap.add_argument("--cmu", action="store_true", help="also build a library from ../shared/mocap/cmu")
     args = ap.parse_args(argv)
+    print("load average at start: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
     t = time.perf_counter()
     lib = load_library(args.library)
     locoset = LocomotionSet.from_library(lib, legs_for(lib.skeleton))
@@ -196,6 +208,7 @@ def main(argv=None):
               f"{', '.join(f'{h * 100:.1f}' for h in feet[1])} cm (the importer's measurement)")
         report(quality(cset, max(20, args.pairs // 4), seed=1, feet=feet),
                "library imported from CMU 131_01/131_02")
+    print("\nload average at the end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
 if __name__ == "__main__":

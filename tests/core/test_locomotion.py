@@ -210,6 +210,29 @@ def test_clearance_field_is_a_distance_beyond_the_grid_cap():
     assert err.max() <= grid.cell / math.sqrt(2.0) and err.min() >= -(grid.cell / math.sqrt(2.0) + grid.cell)
 
 
+def test_clearance_gradient_points_away_from_obstacles():
+    # The repair pushes the body along the field's gradient: it must be the unit direction of
+    # the central differences over one cell either side (its stated definition), inside the
+    # grid and at its border, and clearance must grow along it.
+    from place_addon.core.scene_builders import random_room_scene
+    scene = scene_from_dict(random_room_scene(seed=2, n_obstacles=30))
+    grid = nav_grid_for_scene(scene, body_radius=0.28)
+    field = GridClearance(grid)
+    lo, hi = scene.bounds_xy()
+    pts = np.random.default_rng(4).uniform(np.asarray(lo) - 0.2, np.asarray(hi) + 0.2, (3000, 2))
+    h = field.cell
+    ex, ey = np.array([h, 0.0]), np.array([0.0, h])
+    diff = np.stack([field(pts + ex) - field(pts - ex), field(pts + ey) - field(pts - ey)], -1)
+    norm = np.linalg.norm(diff, axis=1, keepdims=True)
+    expected = np.where(norm > 1e-9, diff / np.maximum(norm, 1e-9), 0.0)
+    assert_allclose(field.gradient(pts), expected, atol=1e-9)
+    assert_allclose(field.gradient(pts.reshape(30, 100, 2)), expected.reshape(30, 100, 2), atol=1e-9)
+    # Near obstacles (inside the field's cap), a small step along the gradient gains clearance.
+    near = (field(pts) > 0.05) & (field(pts) < 0.5)
+    step = pts[near] + 0.01 * field.gradient(pts[near])
+    assert np.mean(field(step) > field(pts[near])) > 0.95
+
+
 def test_short_path_around_an_obstacle_is_walked_not_stepped_through(locoset):
     # Start and goal 1.3 m apart with a pillar between them: the planned path goes round it
     # (under the short-range length), and stepping straight to the goal would cross it.

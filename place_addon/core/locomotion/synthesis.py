@@ -690,7 +690,8 @@ def blend_clips(clips, weights, n_frames: int) -> Clip:
     rots = np.zeros((n_frames, skel.n_joints, 4))
     ref = None
     for c, w in zip(clips, weights):
-        c = c.sample(np.linspace(0.0, c.duration, n_frames))
+        if c.n_frames != n_frames:               # a clip of that length is its own sampling
+            c = c.sample(np.linspace(0.0, c.duration, n_frames))
         cxy, ch = c.floor_trajectory()
         q = c.rotations.copy()
         q[:, 0] = quat.mul(quat.from_yaw(-ch), q[:, 0])   # root without its heading

@@ -1045,20 +1045,28 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
             continue
         route = _route(curve, dep, s_dep, arr, s_arr, locoset)
         corridor = (curve, clearance, need) if clearance is not None else None
-        steps, pose, foot, s_walked = _follow(locoset, route, dep, dep.piece.lead_out, route.length,
-                                              mean_step, clearance, need, corridor, s_dep,
-                                              arr.piece.lead_in)
-        trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                 clearance, need, corridor, s_walked)
-        miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
-        miss_h = abs(float(wrap(end[2] - arr.start[2])))
-        # Touchdowns that wander from the planned corridor disqualify the attempt.
-        downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
-        wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
-        score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
-        tried[key] = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
-        if best is None or score < best[0]:
-            best = tried[key]
+        attempt = None
+        # The walk stops about two steps before the entry; when the transition then misses
+        # (the foot to land on may ask for an odd step count), it is walked again with its
+        # last steps planned for the transition (:func:`_ending_cost`), and the better kept.
+        for entry_foot in (None, arr.piece.lead_in):
+            steps, pose, foot, s_walked = _follow(locoset, route, dep, dep.piece.lead_out, route.length,
+                                                  mean_step, clearance, need, corridor, s_dep, entry_foot)
+            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
+                                     clearance, need, corridor, s_walked)
+            miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
+            miss_h = abs(float(wrap(end[2] - arr.start[2])))
+            # Touchdowns that wander from the planned corridor disqualify the attempt.
+            downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
+            wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
+            score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
+            if attempt is None or score < attempt[0]:
+                attempt = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
+            if _attempt_good(attempt):
+                break
+        tried[key] = attempt
+        if best is None or attempt[0] < best[0]:
+            best = attempt
         if _attempt_good(best):
             break
     return best

@@ -147,16 +147,18 @@ def report(rows, label):
           f"  (tools/render_trail.py --bench-pair {worst['pair']} --pairs N draws it)")
 
 
-def timing(locoset, repeats=15):
-    """Synthesis time on straight corridors of 2–20 m.  The lengths are timed in turns
-    (round robin, ``repeats`` rounds after a warm-up) so load changes on a shared machine
-    touch every length alike; medians of wall and CPU time, and a least-squares line
-    through the CPU medians to show the growth is linear (a flat cost per metre)."""
+def timing(locoset, repeats=15, goal_heading=math.pi / 2):
+    """Synthesis time on straight corridors of 2–20 m, arriving turned by ``goal_heading``.
+    The lengths are timed in turns (round robin, ``repeats`` rounds after a warm-up) so
+    load changes on a shared machine touch every length alike; medians of wall and CPU
+    time, and a least-squares line through the CPU medians (linear growth: a flat cost per
+    metre).  A turned arrival may take a second walk (or more departure/arrival pairs)
+    at some lengths, which shows as a bump: the straight arrival isolates the growth."""
     lengths = (2.0, 5.0, 7.0, 10.0, 20.0)
     cases = []
     for length in lengths:
         path = np.array([[0.0, 0.0], [length, 0.0]])
-        cases.append((path, (0.0, 0.0, 0.0), (length, 0.0, math.pi / 2)))
+        cases.append((path, (0.0, 0.0, 0.0), (length, 0.0, goal_heading)))
         synthesize(locoset, *cases[-1])
     wall = {L: [] for L in lengths}
     cpu = {L: [] for L in lengths}
@@ -166,8 +168,8 @@ def timing(locoset, repeats=15):
             synthesize(locoset, *case)
             wall[length].append(time.perf_counter() - t)
             cpu[length].append(time.process_time() - c)
-    print(f"\n== synthesis time against path length (straight corridor, median of {repeats} "
-          f"round-robin runs, one warm-up)")
+    print(f"\n== synthesis time against path length (straight corridor, arriving turned by "
+          f"{math.degrees(goal_heading):.0f}°, median of {repeats} round-robin runs, one warm-up)")
     med = np.array([np.median(cpu[L]) * 1e3 for L in lengths])
     slope, intercept = np.polyfit(lengths, med, 1)
     fit = slope * np.array(lengths) + intercept
@@ -197,6 +199,7 @@ def main(argv=None):
     report(quality(locoset, args.pairs, feet=feet_on_floor(lib, locoset)),
            "built-in library" if args.library == DEFAULT_LIBRARY else args.library)
     timing(locoset)
+    timing(locoset, goal_heading=0.0)
     if args.cmu:
         from place_addon.core.importer import import_bvh_folder
         folder = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),

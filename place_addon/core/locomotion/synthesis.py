@@ -1046,10 +1046,14 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
         route = _route(curve, dep, s_dep, arr, s_arr, locoset)
         corridor = (curve, clearance, need) if clearance is not None else None
         attempt = None
-        # The walk stops about two steps before the entry; when the transition then misses
-        # (the foot to land on may ask for an odd step count), it is walked again with its
-        # last steps planned for the transition (:func:`_ending_cost`), and the better kept.
-        for entry_foot in (None, arr.piece.lead_in):
+        # The walk's last steps are planned for the transition (:func:`_ending_cost`: the foot
+        # to land on may ask for an odd step count); when its transition misses, the pair is
+        # walked again stopping about two steps before the entry, and the better kept.  The
+        # first pair walked tells which way suits this library and path: later pairs walk
+        # only that way.
+        ways = tried.get("way") or (arr.piece.lead_in, None)
+        for way in ways:
+            entry_foot = arr.piece.lead_in if way is not None else None
             steps, pose, foot, s_walked = _follow(locoset, route, dep, dep.piece.lead_out, route.length,
                                                   mean_step, clearance, need, corridor, s_dep, entry_foot)
             trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
@@ -1062,8 +1066,10 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
             score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
             if attempt is None or score < attempt[0]:
                 attempt = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
+                tried["best way"] = way
             if _attempt_good(attempt):
                 break
+        tried.setdefault("way", (tried["best way"],))
         tried[key] = attempt
         if best is None or attempt[0] < best[0]:
             best = attempt

@@ -32,7 +32,10 @@ Stages, each written below as one function:
    planned path than its clearance minus ``body_radius``); the best few are
    screened for the swinging limbs (hands, knees, feet, toes) against
    obstacles and scored again with the step that could follow.  Only the path
-   just ahead is searched, so a step costs the same on any path length.
+   just ahead is searched, so a step costs the same on any path length.  The
+   last few steps may be planned for the transition: stopped where its step
+   count, even or odd to land on the arrival's foot, covers the rest with
+   strides near full length (:func:`_ending_cost`).
 4. **Transition** — one or more steps whose shape is found by inverse
    blending: per leg, a blend of the two walk steps bracketing a turn value,
    with a shared stride scale and bend, solved by damped Gauss-Newton so the
@@ -60,7 +63,9 @@ corridor there is the tracking margin.
 Short range is used only when its stepping (straight to the goal, ignoring
 the path) keeps the root clear; short-range motions get the same clearance
 repair.  Attempts (departure/arrival pairs) whose touchdowns wander more than
-``MAX_WANDER`` from the path are voided; at most ``MAX_ATTEMPTS`` are tried.
+``MAX_WANDER`` from the path are voided; at most ``MAX_ATTEMPTS`` are tried, each
+pair walked once (with the planned ending, and the plain one when that misses; the
+first pair's better way is used for the rest).
 When none succeeds with departures and arrivals ranked with their clearance,
 pairs ranked by their fit to the path alone are tried too (near obstacles the
 clearance-ranked ones may face away from the path).

@@ -265,6 +265,7 @@ def retimed_metrics(planner, clip, step, moving: dict, at, track=None) -> dict:
     out = dict(moving)
     out["replans"] = [dict(c, time=at(c["time"]), frame=int(round(at(c["time"]) * fps))) for c in moving["replans"]]
     out["splices"] = [dict(s, frame=int(round(at(s["frame"] / fps) * fps)),
-                           prefix_changed_from=int(round(at(s["prefix_changed_from"] / fps) * fps)))
+                           prefix_changed_from=int(round(at(s["prefix_changed_from"] / fps) * fps)),
+                           step_first=int(round(at(s["step_first"] / fps) * fps)))
                       for s in moving["splices"]]
     return _measure(planner, clip, step, out, track)

@@ -68,10 +68,12 @@ def test_re_plans_continue_the_walk_without_pops(moving):
     for s in mv["splices"]:
         f = s["frame"]
         assert speed[f - 5:f + 5].min() > 0.6
-        # What was played stays: only the step in progress (its landing foot, re-planted for
-        # the new next step) changes, in the last 0.2 s before the cut.
+        # What was played stays: the frames before the step in progress exactly; the step in
+        # progress (its landing foot re-planted for the new next step, the root eased into the
+        # re-assembled walk's) by at most 1.5 cm at the root, its joints only in the last 0.2 s.
+        assert s["before_step_root_cm"] <= 1e-9, s
         assert s["prefix_changed_from"] >= f - round(0.2 * fps), s
-        assert s["prefix_root_cm"] <= 1.0
+        assert s["prefix_root_cm"] <= 1.5, s
     # The locomotion issue's join metrics at the re-plan cuts, on the final motion: no larger
     # than the same figures inside clips; foot skate per contact median ≤ 1 cm, worst ≤ 2 cm.
     assert len(mv["splices"]) == sum(c["replanned"] for c in mv["replans"])

@@ -24,7 +24,8 @@ Contract
     again for the new next step.  ``Walk.splices`` lists every re-plan's cut frame with
     how much of the played walk changed (``prefix_root_cm``, ``prefix_rotation_deg`` the
     largest joint rotation difference, ``prefix_changed_from`` the first frame changed by
-    more than ``CHANGED_DEG``).
+    more than ``CHANGED_DEG``; ``step_first`` the first frame of the step in progress and
+    ``before_step_root_cm`` the root change before it, 0: those frames are kept as played).
 
 Quality is measured on the result like any locomotion (``quality.measure``); the cut
 frames are piece boundaries of the result's ``segments``, so the join metrics (root
@@ -38,10 +39,11 @@ re-planned walk has the same quality rules as a planned one.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import quat
 from .path import PathCurve
 from .synthesis import (MAX_ATTEMPTS, MAX_WANDER, SHORT_PATH, LocomotionError,
                         LocomotionResult, _arrival_candidates, _attempt_good, _attempt_pairs,
@@ -73,9 +75,12 @@ def begin(locoset, path, start, goal, clearance=None, body_radius: float = 0.0) 
     if length >= SHORT_PATH:
         curve = PathCurve(path)
         start, goal = tuple(map(float, start)), tuple(map(float, goal))
-        best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance)
+        tried = {}          # pairs walked under the first ranking are not walked again
+        best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance,
+                              tried)
         if clearance is not None and (best is None or not _attempt_good(best)):
-            fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None)
+            fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None,
+                                 tried)
             if fit is not None and (best is None or fit[0] < best[0]):
                 best = fit
     if best is None or not _attempt_good(best):
@@ -109,19 +114,22 @@ def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clear
     best = None
     for _, arr, s_arr in [a for a in arrs if a[2] > 0.8 * mean_step][:MAX_ATTEMPTS]:
         route = _route(curve, last, 0.0, arr, s_arr, locoset)
-        steps, pose, foot, s_walked = _follow(locoset, route, last, last.piece.lead_out, route.length,
-                                              mean_step, clearance, need, corridor, 0.0)
-        trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                 clearance, need, corridor, s_walked)
-        miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
-        miss_h = abs(float(wrap(end[2] - arr.start[2])))
-        downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
-        wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
-        score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
-        if best is None or score < best[0]:
-            best = (score, steps, trans, end, arr, miss, miss_h, wander)
-        if miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER:
-            break
+        # As synthesis does: the walk's ending planned for the transition's foot, then the
+        # legacy stop about two steps before the entry when that misses.
+        for entry_foot in (arr.piece.lead_in, None):
+            steps, pose, foot, s_walked = _follow(locoset, route, last, last.piece.lead_out, route.length,
+                                                  mean_step, clearance, need, corridor, 0.0, entry_foot)
+            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
+                                     clearance, need, corridor, s_walked)
+            miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
+            miss_h = abs(float(wrap(end[2] - arr.start[2])))
+            downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
+            wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
+            score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
+            if best is None or score < best[0]:
+                best = (score, steps, trans, end, arr, miss, miss_h, wander)
+            if miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER:
+                return best
     return best
 
 
@@ -160,10 +168,36 @@ def resume(locoset, walk: Walk, cut: int, path, goal, clearance=None, body_radiu
     route = np.concatenate([_walked_path(walk, here[:2]), path[1:]])
     res = _result(locoset, placed, goal, "regular", PathCurve(route), warnings, clearance, body_radius)
     frame = walk.result.segments[cut][3]
+    res = replace(res, clip=_keep_played(walk.result.clip, res.clip, walk.result.segments[cut][2], frame))
+    step_first = walk.result.segments[cut][2]
     root_cm, rot_deg, first = _prefix_change(walk.result.clip, res.clip, frame)
+    before_cm, _, _ = _prefix_change(walk.result.clip, res.clip, step_first - 1)
     splices = walk.splices + [{"frame": int(frame), "prefix_root_cm": root_cm, "prefix_rotation_deg": rot_deg,
-                               "prefix_changed_from": first}]
+                               "prefix_changed_from": first, "step_first": int(step_first),
+                               "before_step_root_cm": before_cm}]
     return Walk(res, placed, route, splices)
+
+
+def _keep_played(played, new, first: int, frame: int):
+    """``new`` with the frames before the step in progress (``first``) as they were played.
+    The body repair runs over the whole re-assembled walk and may shift those frames by a
+    centimetre; across the step in progress (``first`` … ``frame``) the motion eases from the
+    played one into the new one, so no frame jumps."""
+    root = new.root_translation.copy()
+    rots = new.rotations.copy()
+    root[:first] = played.root_translation[:first]
+    rots[:first] = played.rotations[:first]
+    n = frame - first + 1
+    w = _smooth((np.arange(n) + 1.0) / (n + 1.0))
+    root[first:frame + 1] = (1.0 - w)[:, None] * played.root_translation[first:frame + 1] + \
+        w[:, None] * new.root_translation[first:frame + 1]
+    rots[first:frame + 1] = quat.slerp(played.rotations[first:frame + 1], new.rotations[first:frame + 1],
+                                       w[:, None])
+    return new.replace(root_translation=root, rotations=rots)
+
+
+def _smooth(x):
+    return x * x * (3.0 - 2.0 * x)
 
 
 def _prefix_change(played, new, frame: int):

@@ -47,8 +47,7 @@ from .. import quat
 from .path import PathCurve
 from .synthesis import (MAX_ATTEMPTS, MAX_WANDER, SHORT_PATH, LocomotionError,
                         LocomotionResult, _arrival_candidates, _attempt_good, _attempt_pairs,
-                        _follow, _Placed, _result, _route, _transition, synthesize)
-from .pieces import wrap
+                        _Placed, _result, _route, _walk_to_arrival, synthesize)
 
 __all__ = ["Walk", "begin", "cut_after", "resume", "CHANGED_DEG"]
 
@@ -108,7 +107,8 @@ def cut_after(walk: Walk, t: float, min_remaining_m: float):
 
 def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clearance):
     """Like synthesis' departure/arrival attempts with the walk step ``last`` in place of the
-    departure: the best ``(score, steps, trans, end, arr, miss, miss_h, wander)`` or None."""
+    departure: the best attempt ``(score, last, steps, trans, end, arr, miss, miss_h, wander)``
+    or None."""
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     corridor = (curve, clearance, need) if clearance is not None else None
     best = None
@@ -117,18 +117,11 @@ def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clear
         # As synthesis does: the walk's ending planned for the transition's foot, then the
         # legacy stop about two steps before the entry when that misses.
         for entry_foot in (arr.piece.lead_in, None):
-            steps, pose, foot, s_walked = _follow(locoset, route, last, last.piece.lead_out, route.length,
-                                                  mean_step, clearance, need, corridor, 0.0, entry_foot)
-            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                     clearance, need, corridor, s_walked)
-            miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
-            miss_h = abs(float(wrap(end[2] - arr.start[2])))
-            downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
-            wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
-            score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
-            if best is None or score < best[0]:
-                best = (score, steps, trans, end, arr, miss, miss_h, wander)
-            if miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER:
+            attempt = _walk_to_arrival(locoset, curve, route, last, 0.0, arr, mean_step, clearance, need,
+                                      corridor, entry_foot)
+            if best is None or attempt[0] < best[0]:
+                best = attempt
+            if _attempt_good(attempt):
                 return best
     return best
 
@@ -153,13 +146,13 @@ def resume(locoset, walk: Walk, cut: int, path, goal, clearance=None, body_radiu
     curve = PathCurve(path)
     mean_step = _mean_step(locoset)
     best = _continue(locoset, last, curve, goal, mean_step, clearance, body_radius, clearance)
-    if clearance is not None and (best is None or best[5] > 0.05 or best[7] > MAX_WANDER):
+    if clearance is not None and (best is None or not _attempt_good(best)):
         fit = _continue(locoset, last, curve, goal, mean_step, clearance, body_radius, None)
         if fit is not None and (best is None or fit[0] < best[0]):
             best = fit
     if best is None:
         raise LocomotionError(f"no arrival fits the {curve.length:.2f} m left from the re-plan point")
-    _, steps, trans, end, arr, miss, miss_h, wander = best
+    _, _, steps, trans, end, arr, miss, miss_h, wander = best
     warnings = []
     if miss > 0.05 or wander > MAX_WANDER:
         warnings.append(f"re-planned transition misses the arrival by {miss * 100:.1f} cm / "

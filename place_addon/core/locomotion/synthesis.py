@@ -1058,19 +1058,10 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
         # only that way.
         ways = tried.get("way") or (arr.piece.lead_in, None)
         for way in ways:
-            entry_foot = arr.piece.lead_in if way is not None else None
-            steps, pose, foot, s_walked = _follow(locoset, route, dep, dep.piece.lead_out, route.length,
-                                                  mean_step, clearance, need, corridor, s_dep, entry_foot)
-            trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                     clearance, need, corridor, s_walked)
-            miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
-            miss_h = abs(float(wrap(end[2] - arr.start[2])))
-            # Touchdowns that wander from the planned corridor disqualify the attempt.
-            downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
-            wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
-            score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
-            if attempt is None or score < attempt[0]:
-                attempt = (score, dep, steps, trans, end, arr, miss, miss_h, wander)
+            walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance, need,
+                                     corridor, arr.piece.lead_in if way is not None else None)
+            if attempt is None or walked[0] < attempt[0]:
+                attempt = walked
                 tried["best way"] = way
             if _attempt_good(attempt):
                 break
@@ -1081,6 +1072,25 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
         if _attempt_good(best):
             break
     return best
+
+
+def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
+                    entry_foot):
+    """Walk steps from the placed piece ``prev`` (a departure, or a walk step when a walk is
+    re-planned) along ``route`` and the transition onto the arrival ``arr``; ``entry_foot``
+    plans the walk's ending for the transition (None: the legacy stop).  Returns the attempt
+    ``(score, prev, steps, trans, end, arr, miss, miss_heading, wander)``."""
+    steps, pose, foot, s_walked = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
+                                          mean_step, clearance, need, corridor, s_prev, entry_foot)
+    trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
+                             clearance, need, corridor, s_walked)
+    miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
+    miss_h = abs(float(wrap(end[2] - arr.start[2])))
+    # Touchdowns that wander from the planned corridor disqualify the attempt.
+    downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
+    wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
+    score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
+    return (score, prev, steps, trans, end, arr, miss, miss_h, wander)
 
 
 def _attempt_good(attempt) -> bool:

@@ -1,6 +1,7 @@
 """Whole-pipeline benchmark and quality run.
 
     python bench/bench_pipeline.py [--repeats 5] [--rooms 50] [--skip-quality]
+    python bench/bench_pipeline.py --quality-only [--rooms 50] [--fixed-layout]
     python bench/bench_pipeline.py --baseline DIR [--rounds 3] [--repeats 5]
 
 ``--baseline DIR`` (another checkout, e.g. ``git worktree add /tmp/base main``) only
@@ -19,8 +20,11 @@ baseline and this tree on every sample scene: fresh processes for each, alternat
    preparation and its parts) as reported in RESULT.json, apart from planning.  The
    action clusters come from the disk cache (``core.prepcache``) once a first run wrote it;
    ``PLACE_CACHE_DIR=off`` measures them built.
-3. Quality: ``--rooms`` seeded random rooms (``scene_builders.random_room_scene``);
-   distributions of every metric and the share meeting every bound.
+3. Quality: ``--rooms`` seeded random rooms (``scene_builders.random_room_scene`` with
+   ``vary_task``: target holder and height, observer and start seeded as well as the
+   obstacles; ``--fixed-layout`` for the obstacles alone); distributions (min/p50/p90/p99/max)
+   of every metric with its bound, how many rooms give a demonstration and how many of those
+   meet every bound, and for each failure the planner's reason and its candidates' attempts.
 """
 import argparse
 import json
@@ -128,41 +132,97 @@ def command(name):
           f"{pl.get('total', float('nan')):.0f} ms (cold scene)")
 
 
-def quality(n_rooms):
-    print(f"== quality over {n_rooms} seeded random rooms (10 x 10 m, 30 obstacles)")
-    keys = ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg",
-            "head_yaw_from_z_deg", "clearance_m", "foot_skate_cm_mean", "foot_skate_cm_max", "visibility")
-    vals = {k: [] for k in keys}
-    ok, failed, attempts, totals = 0, [], [], []
+# Quality bounds (metric, bound, "max" or "min") of the placement, locomotion and action issues
+# and the gaze bound (issue 7), as the pipeline checks them (``pipeline.Bounds``), plus the
+# locomotion issue's skate bound (per contact), which the pipeline does not check.
+QUALITY_BOUNDS = (("arrival_error_cm", 2.0, "max"), ("arrival_heading_error_deg", 3.0, "max"),
+                  ("pointing_error_deg", 2.0, "max"), ("gaze_error_deg", 2.0, "max"),
+                  ("head_beyond_limit_deg", 0.5, "max"), ("clearance_m", 0.0, "min"),
+                  ("foot_skate_cm_mean", 1.0, "max"))
+QUALITY_MEASURED = ("head_yaw_from_z_deg", "head_limit_deg", "foot_skate_cm_max", "visibility")
+
+
+def _distribution(label, a, bound="", beyond=""):
+    a = np.asarray(a, float)
+    if a.size:
+        print(f"{label:28s} " + " ".join(f"{v:8.3f}" for v in (a.min(), *np.percentile(a, [50, 90, 99]), a.max()))
+              + f" {bound:>8s} {beyond:>7s}")
+
+
+def quality(n_rooms, vary_task=True):
+    """Every room planned cold; a demonstration that is produced is checked against every
+    bound; rooms without one are counted apart with the planner's reason."""
+    layout = "seeded task layout (scene_builders.random_room_layout)" if vary_task else \
+        "fixed task layout (table in the middle, start at a corner)"
+    print(f"== quality over {n_rooms} seeded random rooms (10 x 10 m, 30 obstacles, {layout}); "
+          f"load: {os.getloadavg()[0]:.2f}")
+    vals = {k: [] for k, _, _ in QUALITY_BOUNDS}
+    vals.update({k: [] for k in QUALITY_MEASURED})
+    lay = {"target height (m)": [], "observer distance (m)": [], "observer eye height (m)": [],
+           "start to target (m)": []}
+    holders = {}
+    no_demo, outside, later_rank, attempts, totals = [], [], [], [], []
+    pointing_by_hand = {}
     for seed in range(n_rooms):
-        sc = scene_from_dict(scene_builders.random_room_scene(seed=seed))
-        t = time.perf_counter()
+        data = scene_builders.random_room_scene(seed=seed, vary_task=vary_task)
+        t, o = np.array(data["target"]["position"]), np.array(data["observer"]["eye"])
+        st = np.array(data["demonstrator"]["position"])
+        lay["target height (m)"].append(t[2])
+        lay["observer distance (m)"].append(np.linalg.norm(o[:2] - t[:2]))
+        lay["observer eye height (m)"].append(o[2])
+        lay["start to target (m)"].append(np.linalg.norm(st[:2] - t[:2]))
+        holder = next(o["name"] for o in data["objects"] if o["name"] in ("table", "plinth"))
+        holders[holder] = holders.get(holder, 0) + 1
+        sc = scene_from_dict(data)
+        t0 = time.perf_counter()
         d = plan(sc)
-        totals.append((time.perf_counter() - t) * 1e3)
+        totals.append((time.perf_counter() - t0) * 1e3)
         if not d.steps:
-            failed.append((seed, d.reason))
+            no_demo.append((seed, d.reason))
             continue
-        m = dict(d.steps[0].metrics)
+        step = d.steps[0]
+        m = dict(step.metrics)
         m["clearance_m"] = d.metrics["clearance_m"]
-        for k in keys:
-            vals[k].append(abs(m[k]) if k == "head_yaw_from_z_deg" else m[k])
-        attempts.append(len(d.steps[0].attempts))
-        if d.ok:
-            ok += 1
-        else:
-            failed.append((seed, d.reason))
-    print(f"demonstrations produced {n_rooms - sum(1 for f in failed if 'placement' in f[1] or 'no candidate' in f[1])}"
-          f"/{n_rooms}, meeting every bound {ok}/{n_rooms}; candidates tried per room: "
-          f"median {statistics.median(attempts) if attempts else 0}, max {max(attempts) if attempts else 0}")
-    print(f"{'metric':28s} {'min':>8s} {'p50':>8s} {'p90':>8s} {'p99':>8s} {'max':>8s}")
-    for k in keys:
+        m["head_beyond_limit_deg"] = abs(m["head_yaw_from_z_deg"]) - m["head_limit_deg"]
+        m["head_yaw_from_z_deg"] = abs(m["head_yaw_from_z_deg"])
+        for k in vals:
+            vals[k].append(m[k])
+        attempts.append(len(step.attempts))
+        pointing_by_hand.setdefault(m["hand"], []).append(m["pointing_error_deg"])
+        broken = [f"{k} {m[k]:.3f} (bound {'≤' if side == 'max' else '≥'} {b:g})" for k, b, side in QUALITY_BOUNDS
+                  if (m[k] > b if side == "max" else m[k] < b)]
+        if broken or not d.ok:
+            outside.append((seed, broken, d.reason, step.attempts))
+        elif step.rank > 0:
+            later_rank.append((seed, step.rank, step.attempts))
+    produced = n_rooms - len(no_demo)
+    print("layout: " + ", ".join(f"{k} {min(v):.2f}..{max(v):.2f}" for k, v in lay.items())
+          + "; target on " + ", ".join(f"{n} {c}" for n, c in sorted(holders.items())))
+    print(f"rooms with a demonstration {produced}/{n_rooms}, without one (no placement or no candidate "
+          f"synthesised) {len(no_demo)}; demonstrations meeting every bound {produced - len(outside)}/{produced}; "
+          f"candidates tried per demonstration: median {statistics.median(attempts) if attempts else 0}, "
+          f"max {max(attempts) if attempts else 0}")
+    print(f"{'metric':28s} {'min':>8s} {'p50':>8s} {'p90':>8s} {'p99':>8s} {'max':>8s} {'bound':>8s} {'beyond':>7s}")
+    for k, b, side in QUALITY_BOUNDS:
         a = np.array(vals[k], float)
-        if a.size:
-            print(f"{k:28s} " + " ".join(f"{v:8.3f}" for v in
-                  (a.min(), *np.percentile(a, [50, 90, 99]), a.max())))
+        n_out = int(np.sum(a > b if side == "max" else a < b))
+        _distribution(k, a, f"{'≤' if side == 'max' else '≥'}{b:g}", str(n_out))
+    for k in QUALITY_MEASURED:
+        _distribution(k, vals[k])
+    for hand, a in sorted(pointing_by_hand.items()):
+        _distribution(f"pointing_error_deg, {hand} ({len(a)})", a)
+    print("  (head_beyond_limit_deg = |head yaw from +Z| - |φ| at the stroke; the pipeline allows 0.5°)")
     print(f"plan time per room (cold scene, ms): median {statistics.median(totals):.0f}, max {max(totals):.0f}")
-    for seed, why in failed:
-        print(f"  seed {seed}: {why}")
+    for seed, why in no_demo:
+        print(f"  seed {seed}: no demonstration: {why}")
+    for seed, broken, why, tried in outside:
+        print(f"  seed {seed}: outside the bounds: {', '.join(broken) or why}")
+        for a in tried:
+            print(f"      rank {a.rank} {a.stage}: {a.reason or 'ok'}")
+    for seed, rank, tried in later_rank:
+        print(f"  seed {seed}: within the bounds on candidate rank {rank}, after")
+        for a in tried[:-1]:
+            print(f"      rank {a.rank} {a.stage}: {a.reason}")
 
 
 # One process: every sample scene planned once cold, then ``repeats`` times; per-stage CPU ms
@@ -235,11 +295,17 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--rooms", type=int, default=50)
     ap.add_argument("--skip-quality", action="store_true")
+    ap.add_argument("--quality-only", action="store_true", help="only the random-room quality run")
+    ap.add_argument("--fixed-layout", action="store_true",
+                    help="quality rooms with the fixed task layout (only the obstacles vary)")
     ap.add_argument("--baseline", help="another checkout to compare per-stage CPU time with")
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     if args.baseline:
         compare(args.baseline, args.rounds, args.repeats)
+        return
+    if args.quality_only:
+        quality(args.rooms, not args.fixed_layout)
         return
     print("== one `plan` command per sample scene (fresh process)")
     for name in SAMPLES:
@@ -250,7 +316,7 @@ def main():
     timing(args.repeats)
     tour()
     if not args.skip_quality:
-        quality(args.rooms)
+        quality(args.rooms, not args.fixed_layout)
 
 
 if __name__ == "__main__":

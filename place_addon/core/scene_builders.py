@@ -11,6 +11,7 @@ scene builders return a whole scene dict. Used by the tests, the benchmarks and
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,6 +28,8 @@ __all__ = [
     "living_room_scene",
     "narrow_passage_scene",
     "random_room_scene",
+    "random_room_layout",
+    "TaskLayout",
     "open_table_scene",
     "table_objects_scene",
     "arm_obstacle_scene",
@@ -60,8 +63,7 @@ def box_mesh(lo, hi, yaw: float = 0.0):
     )
     if yaw:
         c = (lo + hi) / 2
-        r = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-        v[:, :2] = (v[:, :2] - c[:2]) @ r.T + c[:2]
+        v[:, :2] = (v[:, :2] - c[:2]) @ _rotation(yaw).T + c[:2]
     return v, _BOX_FACES.copy()
 
 
@@ -105,8 +107,9 @@ def box_object(name, lo, hi, yaw=0.0, walk="block", sight=1.0, support=False):
     return mesh_object(name, box_mesh(lo, hi, yaw), walk, sight, support)
 
 
-def table_object(name, center_xy, size_xy, height=0.75, top=0.04, leg=0.06, sight=1.0):
-    """A table: a top slab on four legs, flagged as a support."""
+def table_object(name, center_xy, size_xy, height=0.75, top=0.04, leg=0.06, sight=1.0, yaw=0.0):
+    """A table: a top slab on four legs, flagged as a support (turned by ``yaw`` radians
+    about its centre)."""
     cx, cy = center_xy
     sx, sy = size_xy[0] / 2, size_xy[1] / 2
     parts = [box_mesh([cx - sx, cy - sy, height - top], [cx + sx, cy + sy, height])]
@@ -114,7 +117,15 @@ def table_object(name, center_xy, size_xy, height=0.75, top=0.04, leg=0.06, sigh
         for dy in (-1, 1):
             px, py = cx + dx * (sx - leg), cy + dy * (sy - leg)
             parts.append(box_mesh([px - leg / 2, py - leg / 2, 0.0], [px + leg / 2, py + leg / 2, height - top]))
-    return mesh_object(name, merge_meshes(*parts), "block", sight, True)
+    v, f = merge_meshes(*parts)
+    if yaw:
+        v = v.copy()
+        v[:, :2] = (v[:, :2] - (cx, cy)) @ _rotation(yaw).T + (cx, cy)
+    return mesh_object(name, (v, f), "block", sight, True)
+
+
+def _rotation(yaw):
+    return np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
 
 
 def plant_object(name, center_xy, pot_radius=0.18, pot_height=0.4, leaf_radius=0.35, height=1.7, opacity=0.5):
@@ -283,27 +294,123 @@ def narrow_passage_scene(gap=0.6, wall_thickness=0.2):
     )
 
 
-def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0):
-    """A size x size room with ``n_obstacles`` seeded boxes/cylinders, start at a corner.
+@dataclass(frozen=True)
+class TaskLayout:
+    """Where the task of a seeded room sits: the target and what holds it, the
+    demonstrator's start and the observer's eye.  ``keep_clear_m``: obstacles keep their
+    centres this far from the target's holder (``holder_xy``)."""
+    target_name: str
+    target: tuple               # (x, y, z)
+    holder: dict                # the table (a support) or the plinth, as an object dict
+    target_object: dict
+    holder_xy: tuple
+    keep_clear_m: float
+    start: tuple                # (x, y)
+    heading_deg: float
+    observer_eye: tuple         # (x, y, z)
 
-    A table with a target sits in the middle; obstacles keep 1.2 m away from it and
-    from the start so the task stays solvable.
+
+def _fixed_room_layout(size):
+    """The original layout: a table in the middle, the start at a corner, the observer east."""
+    c = (size / 2, size / 2)
+    cup = box_object("cup", [c[0] - 0.04, c[1] - 0.04, 0.75], [c[0] + 0.04, c[1] + 0.04, 0.85], walk="free")
+    return TaskLayout("cup", (c[0], c[1], 0.8), table_object("table", c, (1.0, 0.7)), cup, c, 1.8,
+                      (0.7, 0.7), 45.0, (size - 1.5, size / 2 + 1.0, 1.6))
+
+
+#: Ranges of a varied task layout (metres): the target is on a table (2 rooms in 3) or on a
+#: plinth (no support: the placement frame comes from the start) at these heights; the
+#: observer's eye stands this far (horizontally) from the target at these heights.
+VARIED_TARGET_Z = (0.8, 1.5)
+VARIED_OBSERVER_DISTANCE = (2.0, 5.0)
+VARIED_OBSERVER_EYE_Z = (1.5, 1.8)
+
+
+def _varied_room_layout(rng, size):
+    """A seeded task layout inside a ``size`` x ``size`` room.
+
+    Holder: a table (0.8-1.4 x 0.6-0.9 m, top at 0.75-1.1 m, any yaw) with the target
+    anywhere on its top 12 cm in from the edges, or a 0.3 m plinth with the target
+    free-standing on it at 0.8-1.5 m; 1.6 m or more from the walls.  Observer: 2-5 m from
+    the target, eye at 1.5-1.8 m, 0.5 m from walls and the holder.  Start: anywhere 0.7 m
+    from the walls, 1 m from the holder and the observer, any heading.
+    """
+    def inside(p, margin):
+        return margin <= p[0] <= size - margin and margin <= p[1] <= size - margin
+
+    hxy = rng.uniform(1.6, size - 1.6, 2)
+    yaw = float(rng.uniform(0.0, math.pi))
+    if rng.random() < 2.0 / 3.0:
+        sx, sy = rng.uniform(0.8, 1.4), rng.uniform(0.6, 0.9)
+        height = float(rng.uniform(VARIED_TARGET_Z[0] - 0.05, 1.1))
+        local = rng.uniform(-1.0, 1.0, 2) * (sx / 2 - 0.12, sy / 2 - 0.12)
+        txy = hxy + _rotation(yaw) @ local
+        holder = table_object("table", tuple(hxy), (sx, sy), height=height, yaw=yaw)
+        name, tz, half, half_h = "cup", height + 0.05, 0.04, 0.05
+        radius = math.hypot(sx, sy) / 2
+    else:
+        tz = float(rng.uniform(*VARIED_TARGET_Z))
+        txy = hxy
+        holder = box_object("plinth", [hxy[0] - 0.15, hxy[1] - 0.15, 0.0], [hxy[0] + 0.15, hxy[1] + 0.15, tz - 0.1],
+                            yaw=yaw)
+        name, half, half_h = "vase", 0.08, 0.1
+        radius = math.hypot(0.3, 0.3) / 2
+    # the target object stands on its holder, the target point at its centre
+    target_object = box_object(name, [txy[0] - half, txy[1] - half, tz - half_h],
+                               [txy[0] + half, txy[1] + half, tz + half_h], yaw=yaw, walk="free")
+    while True:
+        ang, dist = rng.uniform(0.0, 2 * math.pi), rng.uniform(*VARIED_OBSERVER_DISTANCE)
+        obs = txy + dist * np.array([math.cos(ang), math.sin(ang)])
+        if inside(obs, 0.5) and np.linalg.norm(obs - hxy) >= radius + 0.5:
+            break
+    eye_z = float(rng.uniform(*VARIED_OBSERVER_EYE_Z))
+    while True:
+        start = rng.uniform(0.7, size - 0.7, 2)
+        if np.linalg.norm(start - hxy) >= radius + 1.0 and np.linalg.norm(start - obs) >= 1.0:
+            break
+    heading = float(rng.uniform(-180.0, 180.0))
+    return TaskLayout(name, (float(txy[0]), float(txy[1]), float(tz)), holder, target_object,
+                      (float(hxy[0]), float(hxy[1])), radius + 1.2, (float(start[0]), float(start[1])),
+                      heading, (float(obs[0]), float(obs[1]), eye_z))
+
+
+def random_room_layout(seed: int, size: float = 10.0) -> TaskLayout:
+    """The varied task layout ``random_room_scene(seed, vary_task=True)`` uses (rooms of
+    6 m or more: the holder keeps 1.6 m from the walls, the observer 2 m from the target)."""
+    if not size >= 6.0:
+        raise ValueError(f"random_room_layout: size {size} m is too small for a varied task layout (6 m or more)")
+    # Its own stream: the obstacles draw from ``default_rng(seed)`` as in the fixed rooms.
+    return _varied_room_layout(np.random.default_rng([seed, 1]), size)
+
+
+def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0, vary_task: bool = False):
+    """A size x size room with ``n_obstacles`` seeded boxes/cylinders.
+
+    By default the task is always the same: a table with a target in the middle, the
+    start at a corner, the observer east of the table.  With ``vary_task`` the task layout
+    is seeded too (``random_room_layout``: target height and holder, observer, start).
+    Obstacle centres keep about 1.2 m beyond the corners of the target's holder, 1.2 m
+    from the start, 0.9 m from the observer and from its line of sight to the target, so
+    the task stays solvable.
     """
     rng = np.random.default_rng(seed)
+    lay = random_room_layout(seed, size) if vary_task else _fixed_room_layout(size)
     objs = walls_objects((0.0, 0.0), (size, size))
-    centre = np.array([size / 2, size / 2])
-    start = np.array([0.7, 0.7])
-    viewer = np.array([size - 1.5, size / 2 + 1.0])
-    objs.append(table_object("table", tuple(centre), (1.0, 0.7)))
+    holder = np.array(lay.holder_xy)
+    target_xy = np.array(lay.target[:2])
+    start = np.array(lay.start)
+    viewer = np.array(lay.observer_eye[:2])
+    objs.append(lay.holder)
     placed = 0
     while placed < n_obstacles:
         c = rng.uniform(0.4, size - 0.4, 2)
-        if np.linalg.norm(c - centre) < 1.8 or np.linalg.norm(c - start) < 1.2 or np.linalg.norm(c - viewer) < 0.9:
+        if np.linalg.norm(c - holder) < lay.keep_clear_m or np.linalg.norm(c - start) < 1.2 \
+                or np.linalg.norm(c - viewer) < 0.9:
             continue
         # keep the observer's line of sight to the target open
-        u = viewer - centre
-        t = np.clip(np.dot(c - centre, u) / np.dot(u, u), 0.0, 1.0)
-        if np.linalg.norm(c - (centre + t * u)) < 0.9:
+        u = viewer - target_xy
+        t = np.clip(np.dot(c - target_xy, u) / np.dot(u, u), 0.0, 1.0)
+        if np.linalg.norm(c - (target_xy + t * u)) < 0.9:
             continue
         if rng.random() < 0.7:
             sx, sy = rng.uniform(0.2, 0.9, 2)
@@ -312,12 +419,12 @@ def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0):
         else:
             objs.append(mesh_object(f"obstacle_{placed}", cylinder_mesh(c, rng.uniform(0.1, 0.35), 0.0, rng.uniform(0.5, 1.9), 10)))
         placed += 1
-    objs.append(box_object("cup", [centre[0] - 0.04, centre[1] - 0.04, 0.75], [centre[0] + 0.04, centre[1] + 0.04, 0.85], walk="free"))
+    objs.append(lay.target_object)
     return scene_dict(
         objs,
-        target=("cup", (centre[0], centre[1], 0.8)),
-        observer=("viewer", (viewer[0], viewer[1], 1.6)),
-        demonstrator=(tuple(start), 45.0),
+        target=(lay.target_name, lay.target),
+        observer=("viewer", lay.observer_eye),
+        demonstrator=(lay.start, lay.heading_deg),
         action={"type": "point", "preferred_distance": 1.0},
     )
 

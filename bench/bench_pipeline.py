@@ -211,7 +211,8 @@ def quality(n_rooms, vary_task=True):
         _distribution(k, vals[k])
     for hand, a in sorted(pointing_by_hand.items()):
         _distribution(f"pointing_error_deg, {hand} ({len(a)})", a)
-    print("  (head_beyond_limit_deg = |head yaw from +Z| - |φ| at the stroke; the pipeline allows 0.5°)")
+    print("  (head_beyond_limit_deg = |head yaw from +Z| - |φ| at the stroke; the pipeline allows 0.5°; "
+          "clearance_m reads 0.100 when nothing comes within metrics.CLEARANCE_CAP)")
     print(f"plan time per room (cold scene, ms): median {statistics.median(totals):.0f}, max {max(totals):.0f}")
     for seed, why in no_demo:
         print(f"  seed {seed}: no demonstration: {why}")

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import quat
+from .. import prepcache, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..library import LibraryError, MotionLibrary
@@ -111,6 +111,16 @@ class Piece:
         object.__setattr__(self, "table_heading", eh)
         object.__setattr__(self, "body_frames", None)
         object.__setattr__(self, "body_offsets", None)
+
+    @classmethod
+    def restored(cls, name, category, clip, contacts, lead_in, lead_out, meta, derived) -> "Piece":
+        """A piece from its fields and the attributes ``__post_init__`` and
+        :meth:`set_body_points` derive (``derived``, by name), without deriving them again."""
+        piece = object.__new__(cls)
+        for k, v in (("name", name), ("category", category), ("clip", clip), ("contacts", contacts),
+                     ("lead_in", lead_in), ("lead_out", lead_out), ("meta", meta), *derived.items()):
+            object.__setattr__(piece, k, v)
+        return piece
 
     def set_body_points(self, joints, every: int = 3):
         """Sample the floor projections of ``joints`` every ``every`` frames, relative to the
@@ -325,33 +335,146 @@ class LocomotionSet:
 
     @classmethod
     def from_library(cls, library: MotionLibrary, legs) -> "LocomotionSet":
+        """The library's locomotion pieces, read from the preparation cache (``prepcache``) when
+        the same clips, skeleton, legs and code prepared them before, else built (and cached).
+        Preparing (end-pose tables, body points by forward kinematics) is most of the
+        planner's start-up; a cache that cannot be read is a miss, never an error."""
         library.require("departure", "arrival", "walk_cycle")
-        fps = {c.clip.fps for c in library.clips if c.category in
-               ("departure", "arrival", "walk_cycle", "short_range")}
+        fps = {c.clip.fps for c in library.clips if c.category in _LOCOMOTION}
         if len(fps) != 1:
             raise LibraryError(f"locomotion clips must share one frame rate, found {sorted(fps)}")
-        deps, arrs, steps, short = [], [], [], []
-        for entry in library.clips:
-            if entry.category not in ("departure", "arrival", "walk_cycle", "short_range"):
-                continue
-            contacts = entry.annotations.get("contacts")
-            if contacts is None:
+        fps = fps.pop()
+        entries = [e for e in library.clips if e.category in _LOCOMOTION]
+        for entry in entries:
+            if entry.annotations.get("contacts") is None:
                 raise LibraryError(f"clip {entry.name!r} has no foot-contact annotation")
-            contacts = np.asarray(contacts, bool)
+        legs = tuple(tuple(l) for l in legs)
+        key = _prepared_key(library.skeleton, entries, legs)
+        cached = prepcache.load(_CACHE_KIND, key)
+        if cached is not None:
+            try:
+                return cls._from_arrays(cached, library.skeleton, entries, legs, fps)
+            except (KeyError, IndexError, ValueError, TypeError):
+                pass                     # a file of another layout or a damaged one: build instead
+        built, sources = cls._build(library.skeleton, entries, legs, fps)
+        prepcache.save(_CACHE_KIND, key, built._to_arrays(sources))
+        return built
+
+    @classmethod
+    def _build(cls, skeleton, entries, legs, fps):
+        """The set and, per piece in :meth:`_pieces` order, the index of its entry."""
+        deps, arrs, steps, short = [], [], [], []
+        source = {}                      # id(piece) -> index of its entry (meta is not cached)
+        for i, entry in enumerate(entries):
+            contacts = np.asarray(entry.annotations["contacts"], bool)
             if entry.category == "walk_cycle":
-                steps.extend(_split_cycle(entry.name, entry.clip, contacts, entry.meta))
+                split = _split_cycle(entry.name, entry.clip, contacts, entry.meta)
+                source.update((id(p), i) for p in split)
+                steps.extend(split)
                 continue
             clip = entry.clip
             if entry.category in ("departure", "arrival"):
                 clip, contacts = _trim(clip, contacts, departure=entry.category == "departure")
             piece = Piece(entry.name, entry.category, canonical(clip), contacts,
                           _landing_foot(contacts, False), _landing_foot(contacts, True), dict(entry.meta))
+            source[id(piece)] = i
             {"departure": deps, "arrival": arrs, "short_range": short}[entry.category].append(piece)
         if not steps:
             raise LibraryError("motion library has walk cycles but none could be split into steps "
                                "(no touchdown of the other foot inside a cycle)")
-        joints = _extremity_joints(library.skeleton, legs)
+        joints = _extremity_joints(skeleton, legs)
         for p in deps + arrs + steps + short:
             p.set_body_points(joints)
-        return cls(tuple(deps), tuple(arrs), tuple(steps), tuple(short), fps.pop(),
-                   library.skeleton, tuple(tuple(l) for l in legs), joints)
+        built = cls(tuple(deps), tuple(arrs), tuple(steps), tuple(short), fps, skeleton, legs, joints)
+        return built, [source[id(p)] for p in built._pieces()]
+
+    # -- the preparation cache: every piece's arrays concatenated, one array per attribute ---------
+    def _pieces(self):
+        return self.departures + self.arrivals + self.steps + self.short_range
+
+    def _to_arrays(self, sources) -> dict:
+        """Plain arrays (no objects, no pickle) from which :meth:`_from_arrays` rebuilds the set;
+        ``sources``: the library entry of each piece, whose meta the rebuilt piece takes."""
+        pieces = self._pieces()
+        cat = lambda get: np.concatenate([get(p) for p in pieces])
+        return {
+            "names": np.array([p.name for p in pieces], dtype=str),
+            "categories": np.array([p.category for p in pieces], dtype=str),
+            # Meta is not cached: the library's own, plus a step's cycle_turn (NaN otherwise).
+            "entry": np.array(sources, np.int64),
+            "cycle_turn": np.array([p.meta["cycle_turn"] if p.category == "walk_step" else np.nan
+                                    for p in pieces], float),
+            "lead": np.array([(p.lead_in, p.lead_out) for p in pieces], np.int64),
+            "n_frames": np.array([p.n_frames for p in pieces], np.int64),
+            "n_body": np.array([len(p.body_frames) for p in pieces], np.int64),
+            "root": cat(lambda p: p.clip.root_translation),
+            "rotations": cat(lambda p: p.clip.rotations),
+            "contacts": cat(lambda p: p.contacts),
+            "body_frames": cat(lambda p: p.body_frames),
+            "body_offsets": cat(lambda p: p.body_offsets),
+            "body_joints": np.asarray(self.body_joints),
+            **{name: cat(lambda p, n=name: getattr(p, n)) for name in _PER_FRAME + _PER_STEP},
+            **{name: np.array([getattr(p, name) for p in pieces]) for name in _SCALARS + _TABLES},
+        }
+
+    @classmethod
+    def _from_arrays(cls, a, skeleton, entries, legs, fps) -> "LocomotionSet":
+        n = a["n_frames"]
+        P = len(n)
+        if not (len(a["names"]) == len(a["n_body"]) == len(a["entry"]) == P and P > 0):
+            raise ValueError("cached locomotion set: per-piece arrays disagree")
+        frame_at = np.concatenate([[0], np.cumsum(n)])
+        step_at = np.concatenate([[0], np.cumsum(n - 1)])
+        body_at = np.concatenate([[0], np.cumsum(a["n_body"])])
+        if not (len(a["root"]) == len(a["rotations"]) == len(a["contacts"]) == frame_at[-1]
+                and len(a["_d"]) == step_at[-1] and len(a["body_offsets"]) == body_at[-1]):
+            raise ValueError("cached locomotion set: arrays of the wrong length")
+        by_role = {"departure": [], "arrival": [], "walk_step": [], "short_range": []}
+        for i in range(P):
+            f, s, b = slice(frame_at[i], frame_at[i + 1]), slice(step_at[i], step_at[i + 1]), \
+                slice(body_at[i], body_at[i + 1])
+            category = str(a["categories"][i])
+            meta = dict(entries[int(a["entry"][i])].meta)
+            if category == "walk_step":
+                meta["cycle_turn"] = float(a["cycle_turn"][i])
+            derived = {name: a[name][f] for name in _PER_FRAME}
+            derived.update({name: a[name][s] for name in _PER_STEP})
+            derived.update({name: float(a[name][i]) for name in _SCALARS})
+            derived.update({name: a[name][i] for name in _TABLES})
+            derived.update(body_frames=a["body_frames"][b], body_offsets=a["body_offsets"][b])
+            clip = Clip.trusted(skeleton, fps, a["root"][f], a["rotations"][f])
+            by_role[category].append(Piece.restored(
+                str(a["names"][i]), category, clip, a["contacts"][f], int(a["lead"][i, 0]),
+                int(a["lead"][i, 1]), meta, derived))
+        return cls(tuple(by_role["departure"]), tuple(by_role["arrival"]), tuple(by_role["walk_step"]),
+                   tuple(by_role["short_range"]), fps, skeleton, legs, a["body_joints"])
+
+
+_LOCOMOTION = ("departure", "arrival", "walk_cycle", "short_range")
+_CACHE_KIND = "locomotion-set"
+# Piece attributes derived in __post_init__ / set_body_points, by how they are stored.
+_PER_FRAME = ("_progress", "_heading0")                          # (T,)
+_PER_STEP = ("_d", "_s_mid")                                     # (T - 1,)
+_SCALARS = ("_end_heading", "length", "mean_speed", "exit_speed")
+_TABLES = ("table_x", "table_y", "table_heading")                # (len(BEND_TABLE),)
+
+
+def _prepared_key(skeleton, entries, legs) -> str:
+    """Content key of a prepared locomotion set: the clips, their contacts, the skeleton, the
+    legs, and the source of the code that prepares them (an edited algorithm is a new key)."""
+    import json
+    import sys
+    from .. import analysis, clip as clip_module, kinematics, skeleton as skeleton_module
+    from . import deform
+    sk = skeleton
+    absent = np.zeros(0)
+    parts = [tuple(sk.names), sk.parents, sk.offsets,
+             absent if sk.rest_rotations is None else sk.rest_rotations,
+             absent if sk.end_sites is None else np.asarray(sk.end_sites),
+             np.asarray(sk.forward, float), legs,
+             prepcache.source_digest(sys.modules[__name__], deform, clip_module, quat, analysis,
+                                     kinematics, skeleton_module)]
+    for e in entries:
+        parts += [e.name, e.category, json.dumps(e.meta, sort_keys=True, default=str), float(e.clip.fps),
+                  e.clip.root_translation, e.clip.rotations, np.asarray(e.annotations["contacts"], bool)]
+    return prepcache.digest(*parts)

@@ -17,8 +17,9 @@ baseline and this tree on every sample scene: fresh processes for each, alternat
 2. One ``python -m place_addon plan`` command per sample scene in a subprocess: its peak
    resident memory (target ≤ 250 MB) and its start-up cost (imports, library load,
    preparation and its parts) as reported in RESULT.json, apart from planning.  The
-   action clusters come from the disk cache (``core.prepcache``) once a first run wrote it;
-   ``PLACE_CACHE_DIR=off`` measures them built.
+   action clusters and the locomotion pieces come from the disk cache (``core.prepcache``)
+   once a first run wrote it; ``PLACE_CACHE_DIR=off`` measures them built.  In this
+   process, the locomotion pieces built and read from the cache, with the ratio.
 3. Quality: ``--rooms`` seeded random rooms (``scene_builders.random_room_scene``);
    distributions of every metric and the share meeting every bound.
 """
@@ -126,6 +127,33 @@ def command(name):
           f"preparation {st.get('preparation', float('nan')):.0f} ms ("
           + ", ".join(f"{k} {v:.0f}" for k, v in st.get("preparation_parts", {}).items()) + ")  | planning "
           f"{pl.get('total', float('nan')):.0f} ms (cold scene)")
+
+
+def locomotion_preparation(planner, rounds=3):
+    """LocomotionSet.from_library built (cache off) and read from the disk cache, alternating."""
+    from place_addon.core.locomotion.pieces import LocomotionSet
+    times = {"built": [], "cached": []}
+    saved = os.environ.get("PLACE_CACHE_DIR")
+    try:
+        for _ in range(rounds):
+            for kind in times:
+                if kind == "built":
+                    os.environ["PLACE_CACHE_DIR"] = "off"
+                elif saved is None:
+                    os.environ.pop("PLACE_CACHE_DIR", None)
+                else:
+                    os.environ["PLACE_CACHE_DIR"] = saved
+                t = time.perf_counter()
+                LocomotionSet.from_library(planner.library, planner.legs)
+                times[kind].append((time.perf_counter() - t) * 1e3)
+    finally:
+        if saved is None:
+            os.environ.pop("PLACE_CACHE_DIR", None)
+        else:
+            os.environ["PLACE_CACHE_DIR"] = saved
+    built, cached = (statistics.median(v) for v in times.values())
+    print(f"locomotion preparation in this process (median of {rounds}): built {built:.0f} ms, from the "
+          f"disk cache {cached:.0f} ms (cached/built {cached / built:.2f}); load: {os.getloadavg()[0]:.2f}")
 
 
 def quality(n_rooms):
@@ -247,6 +275,7 @@ def main():
     t = time.perf_counter()
     planner_for(None)
     print(f"library load + preparation in this process: {(time.perf_counter() - t) * 1e3:.0f} ms")
+    locomotion_preparation(planner_for(None))
     timing(args.repeats)
     tour()
     if not args.skip_quality:

@@ -18,6 +18,10 @@ origin with heading 0 (facing +X).  It knows:
 Walk cycles are split at the other foot's touchdown into two *steps*, the
 unit of path following and of the transition (paper §5: the transition is
 one specific stepping motion).
+
+:meth:`LocomotionSet.from_library` is most of the planner's start-up; the prepared
+pieces are kept in the disk cache (:mod:`..prepcache`) as plain arrays, keyed by the
+locomotion clips, the skeleton, the legs and the source of the code that prepares them.
 """
 
 from __future__ import annotations

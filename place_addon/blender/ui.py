@@ -55,7 +55,7 @@ class PLACE_PT_task(_PlacePanel, bpy.types.Panel):
         layout.separator()
         layout.prop(s, "action_type")
         layout.prop(s, "preferred_distance")
-        layout.prop(s, "stroke_marker")
+        layout.prop_search(s, "stroke_marker", context.scene, "timeline_markers", icon='MARKER')
         layout.prop(s, "follow_animation")
         layout.prop(s, "gaze_empty")
 

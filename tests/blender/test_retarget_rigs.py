@@ -223,6 +223,10 @@ def test_panel_offers_the_mapping_only_for_a_users_rig(living_room):
         def template_list(self, *args, **kw):
             pass
 
+        def prop_search(self, data, name, *args, **kw):
+            assert name in data.bl_rna.properties, name
+            drawn.append(name)
+
     class Panel:
         layout = Layout()
 

@@ -44,6 +44,11 @@ class FakeLayout:
     def label(self, **kwargs):
         self.log.append(("label", kwargs.get("text", "")))
 
+    def prop_search(self, data, name, search_data, search_prop, **kwargs):
+        assert name in data.bl_rna.properties, f"{type(data).__name__} has no property {name!r}"
+        assert search_prop in search_data.bl_rna.properties, f"no collection {search_prop!r} to search"
+        self.log.append(("prop", name))
+
     def template_list(self, list_type, list_id, data, prop, active_data, active_prop, **kwargs):
         assert getattr(bpy.types, list_type, None) is not None, f"UI list {list_type} is not registered"
         assert prop in data.bl_rna.properties and active_prop in active_data.bl_rna.properties
@@ -71,6 +76,7 @@ def test_panels_are_registered_in_the_place_tab_and_draw(registered):
     scene = bpy.context.scene
     log = _draw(ui.PLACE_PT_task, bpy.context)
     assert ("operator", "place.add_demonstrator") in log and ("prop", "target_point") not in log
+    assert {("prop", "stroke_marker"), ("prop", "follow_animation")} <= set(log)   # searched in the markers
     assert bpy.ops.place.add_demonstrator() == {'FINISHED'}
     cube = bpy.data.objects.new("cube", bpy.data.meshes.new("cube"))
     scene.collection.objects.link(cube)

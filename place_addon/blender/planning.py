@@ -763,7 +763,9 @@ def _events(demo, fps, start):
             if key in tl:
                 out.append((pre + label, start + int(round(tl[key] * fps))))
         for g in tl.get("gaze", ()):
-            out.append((pre + f"gaze {g['kind']}", start + int(round(g["start"] * fps))))
+            # With several observers each observer event names whom the eyes address.
+            who = f" {g['observer']}" if "observer" in g and "observers" in s.metrics else ""
+            out.append((pre + f"gaze {g['kind']}{who}", start + int(round(g["start"] * fps))))
     return out
 
 

@@ -45,7 +45,9 @@ def test_plan_and_bake_addresses_every_observer(three_observers):
     assert summary["ok"], summary["reason"]
     assert summary["metrics"]["observer_gaze_error_deg"] <= 3.0         # each observer's eye contact
     names = [m.name for m in bpy.context.scene.timeline_markers]
-    assert names.count("PLACE gaze observer") >= 3
+    # One marker per observer's gaze event, naming whom the eyes address.
+    for who in ("west", "east", "north"):
+        assert f"PLACE gaze observer {who}" in names, names
 
 
 def test_bad_more_observers_are_one_clear_error(three_observers):

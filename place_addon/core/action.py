@@ -658,14 +658,37 @@ class ActionResult:
 
 # -- obstacle model ----------------------------------------------------------------------
 
-def _sample_triangle(a, b, c, h):
-    """Barycentric grid on triangle abc with at most ``h`` between neighbours along the edges."""
-    L = max(np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c))
-    n = max(1, int(math.ceil(L / h)))
-    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-    keep = i + j <= n
-    u, v = i[keep] / n, j[keep] / n
-    return a + u[:, None] * (b - a) + v[:, None] * (c - a)
+def _sample_triangles_in_box(tris, h, lo, hi):
+    """The points of each triangle's barycentric grid (at most ``h`` between neighbours along
+    the edges) that fall inside the box [lo, hi], in triangle order.
+
+    Only the grid's (i, j) rectangle that can reach the box is generated: the box's corners
+    projected on the triangle's plane bound it (the projection contains box ∩ plane), so a
+    large floor or wall far from the arm costs nothing.  The points are the same floats as
+    the whole grid's, so sampling a scene box by box gives the same spheres.
+    """
+    tris = tris[np.all((tris.max(axis=1) >= lo) & (tris.min(axis=1) <= hi), axis=1)]
+    if not len(tris):
+        return np.zeros((0, 3))
+    a, e1, e2 = tris[:, 0], tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    L = np.max(np.linalg.norm(np.stack([e1, e2, e2 - e1], 1), axis=-1), axis=1)
+    n = np.maximum(1, np.ceil(L / h)).astype(np.int64)
+    corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), -1).reshape(-1, 3)
+    uv = np.einsum("tkc,tmc->tmk", np.linalg.pinv(np.stack([e1, e2], -1)), corners[None] - a[:, None])
+    i0 = np.clip(np.floor(uv.min(axis=1) * n[:, None]).astype(np.int64) - 1, 0, n[:, None])
+    i1 = np.clip(np.ceil(uv.max(axis=1) * n[:, None]).astype(np.int64) + 1, 0, n[:, None])
+    # Degenerate (needle or point) triangles have no plane to project on: their whole grid.
+    flat = np.linalg.norm(np.cross(e1, e2), axis=-1) <= 1e-12 * np.maximum(L * L, 1e-30)
+    i0[flat], i1[flat] = 0, n[flat, None]
+    pts = []
+    for t in range(len(tris)):
+        i, j = np.meshgrid(np.arange(i0[t, 0], i1[t, 0] + 1), np.arange(i0[t, 1], i1[t, 1] + 1),
+                           indexing="ij")
+        keep = i + j <= n[t]
+        u, v = i[keep] / n[t], j[keep] / n[t]
+        q = a[t] + u[:, None] * e1[t] + v[:, None] * e2[t]
+        pts.append(q[np.all((q >= lo) & (q <= hi), axis=1)])
+    return np.concatenate(pts)
 
 
 def _packed_cells(q):
@@ -679,13 +702,26 @@ def _packed_cells(q):
     return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
 
 
+class _Spheres:
+    """The obstacle spheres of one box of blocks: their centres and a KD-tree (None: no spheres)."""
+
+    def __init__(self, box, centres):
+        self.box = box
+        self.centres = centres
+        self.tree = cKDTree(centres) if len(centres) else None
+
+
 class _Obstacles:
     """One scene's obstacles: its BVH for exact checks and small spheres on its surfaces.
 
     The sphere centres sample every triangle at ``spacing``; each sphere has radius
-    ``spacing / 2``.  Built once per (scene, spacing) and cached: a scene model is
-    immutable, and placement asks the same scene for many stances.
+    ``spacing / 2``.  A scene model is immutable and placement asks the same scene for many
+    stances, so this is cached per (scene, spacing).  The spheres are sampled lazily in
+    cubic blocks (``_BLOCK`` snapping cells a side) only where an arm comes: a room's walls
+    and floor hold hundreds of thousands of spheres, the arm's reach a few thousand.
     """
+
+    _BLOCK = 48          # snapping cells (spacing / 4 each) per block side: 0.48 m at 4 cm
 
     def __init__(self, scene, spacing):
         # The scene's objects, not the scene: this is the value of a cache weakly keyed by the
@@ -696,34 +732,71 @@ class _Obstacles:
         self.triangles = _scene_triangles(scene)
         self.spacing = float(spacing)
         self.radius = 0.5 * self.spacing
-        self._tree = None
+        self._snap = 0.25 * self.spacing
+        self._blocks = {}                              # block index (3,) → its sphere centres
+        self._spheres = _Spheres(None, np.zeros((0, 3)))
 
-    def _build(self):
-        # Built on first use: a scene the arm never comes close to needs no spheres.
-        pts = [_sample_triangle(t[0], t[1], t[2], self.spacing)
-               for o in self.objects for t in o.vertices[o.triangles]]
-        if pts:
-            p = np.concatenate(pts)
-            # Shared edges are sampled twice; snapping to a fine grid drops the duplicates.
-            _, keep = np.unique(_packed_cells(np.round(p / (0.25 * self.spacing)).astype(np.int64)),
-                                return_index=True)
-            self._centres = p[np.sort(keep)]
-            self._tree = cKDTree(self._centres)
-        else:
-            self._centres = np.zeros((0, 3))
-            self._tree = False
+    def _sample_blocks(self, b0, b1):
+        """Sphere centres of every block in [b0, b1] not sampled yet (``_blocks``).
 
-    @property
-    def tree(self):
-        if self._tree is None:
-            self._build()
-        return self._tree or None
+        Shared edges are sampled twice; snapping to a grid of ``spacing / 4`` drops the
+        duplicates, the first in triangle order kept, as for the whole scene at once.  A
+        point belongs to the block of its snapping cell, so a duplicate pair never spans
+        two blocks and blocks sampled apart agree with one another.
+        """
+        B = self._BLOCK
+        grid = np.stack(np.meshgrid(*[np.arange(l, h + 1) for l, h in zip(b0, b1)], indexing="ij"),
+                        -1).reshape(-1, 3)
+        todo = [tuple(g) for g in grid if tuple(g) not in self._blocks]
+        if not todo:
+            return
+        for blk in todo:
+            self._blocks[blk] = np.zeros((0, 3))
+        if self.triangles is None:
+            return
+        lo_b, hi_b = np.min(todo, axis=0), np.max(todo, axis=0)
+        # The box of the snapping cells of those blocks (a cell spans its centre ± snap / 2),
+        # a little wider: which block a point on the border belongs to is its cell's to say.
+        lo = (lo_b * B - 0.51) * self._snap
+        hi = ((hi_b + 1) * B - 0.49) * self._snap
+        tris = np.concatenate([o.vertices[o.triangles] for o in self.objects])
+        p = _sample_triangles_in_box(tris, self.spacing, lo, hi)
+        q = np.round(p / self._snap).astype(np.int64)
+        _, keep = np.unique(_packed_cells(q), return_index=True)
+        keep = np.sort(keep)
+        p, blk = p[keep], q[keep] // B
+        packed = _packed_cells(np.vstack([blk, np.array(todo)]))
+        wanted = np.isin(packed[:len(blk)], packed[len(blk):])
+        p, blk = p[wanted], blk[wanted]
+        order = np.lexsort(blk.T[::-1])                # stable: triangle order within a block
+        p, blk = p[order], blk[order]
+        if len(p):
+            cut = np.flatnonzero(np.any(np.diff(blk, axis=0) != 0, axis=1)) + 1
+            for part, b in zip(np.split(p, cut), blk[np.r_[0, cut]]):
+                self._blocks[tuple(b)] = part
 
-    @property
-    def centres(self):
-        if self._tree is None:
-            self._build()
-        return self._centres
+    def spheres_near(self, points, reach) -> _Spheres:
+        """The spheres of a box holding every sphere within ``reach`` of ``points`` (n, 3).
+
+        The box grows (to the union with what earlier queries needed) only when the
+        points leave it; queries within it see exactly the spheres of the whole scene.
+        """
+        pts = np.asarray(points, float).reshape(-1, 3)
+        if not len(pts):
+            return self._spheres
+        # Blocks of the centres within reach (the block of x: that of its cell round(x / snap)).
+        b0 = np.floor(((pts.min(axis=0) - reach) / self._snap + 0.5) / self._BLOCK).astype(np.int64)
+        b1 = np.floor(((pts.max(axis=0) + reach) / self._snap + 0.5) / self._BLOCK).astype(np.int64)
+        box = self._spheres.box
+        if box is not None:
+            if np.all(box[0] <= b0) and np.all(b1 <= box[1]):
+                return self._spheres
+            b0, b1 = np.minimum(b0, box[0]), np.maximum(b1, box[1])
+        self._sample_blocks(b0, b1)
+        grid = np.stack(np.meshgrid(*[np.arange(l, h + 1) for l, h in zip(b0, b1)], indexing="ij"),
+                        -1).reshape(-1, 3)
+        self._spheres = _Spheres((b0, b1), np.concatenate([self._blocks[tuple(g)] for g in grid]))
+        return self._spheres
 
     def nearest_object(self, point) -> str:
         p = np.asarray(point, float)
@@ -1298,11 +1371,11 @@ class _Avoider:
         """World positions (N, P, 3) of the arm points the potential acts on, for arm points A."""
         return self.world(A[:, self._pa] + self._pf * (A[:, self._pb] - A[:, self._pa]))
 
-    def usable(self, idx):
-        """Mask of sphere indices that count (touching: not the ones at the target)."""
-        ok = idx < len(self.obs.centres)
+    def usable(self, idx, sph):
+        """Mask of indices into the spheres ``sph`` that count (touching: not the ones at the target)."""
+        ok = idx < len(sph.centres)
         if self.touch:
-            c = self.obs.centres[np.where(ok, idx, 0)]
+            c = sph.centres[np.where(ok, idx, 0)]
             ok &= np.linalg.norm(c - self.target_w, axis=-1) >= self.st.touch_ignore
         return ok
 
@@ -1310,50 +1383,42 @@ class _Avoider:
         """Smallest distance (N,) between the arm's potential points and the spheres, minus radii;
         inf from ρ on (only nearer spheres decide anything)."""
         obs = self.obs
-        if obs.tree is None:
-            return np.full(len(A), np.inf)
         pts = self.potential_points(A).reshape(-1, 3)
+        reach = self.rho + obs.radius + float(self._pr.max())
+        sph = obs.spheres_near(pts, reach)
+        if sph.tree is None:
+            return np.full(len(A), np.inf)
         k = 4 if self.touch else 1
-        # Bounded search: a point far from every sphere would otherwise walk much of a large
-        # room's tree (hundreds of thousands of spheres on walls and floor).
-        d, idx = obs.tree.query(pts, k=k, distance_upper_bound=self.rho + obs.radius + float(self._pr.max()))
-        d = np.where(self.usable(idx), d, np.inf).reshape(len(A), len(self._pr), k).min(axis=2)
+        # Bounded search: a point far from every sphere would otherwise walk much of the tree.
+        d, idx = sph.tree.query(pts, k=k, distance_upper_bound=reach)
+        d = np.where(self.usable(idx, sph), d, np.inf).reshape(len(A), len(self._pr), k).min(axis=2)
         return (d - obs.radius - self._pr[None]).min(axis=1)
 
     def potential(self, A):
         """ln(P_c / P_c,free) = Σ_i (ρ − d_i)⁺ per pose (N,): the module's collision potential."""
         obs = self.obs
-        if obs.tree is None:
-            return np.zeros(len(A))
         pts = self.potential_points(A).reshape(-1, 3)
-        lists = obs.tree.query_ball_point(pts, self.rho + obs.radius + float(self._pr.max()))
-        counts = np.array([len(l) for l in lists])
-        if not counts.sum():
+        owner, C = self.field_pairs(pts, self.rho + obs.radius + float(self._pr.max()))
+        if not len(owner):
             return np.zeros(len(A))
-        idx = np.concatenate([np.asarray(l, dtype=np.int64) for l in lists])
-        owner = np.repeat(np.arange(len(pts)), counts)
-        keep = self.usable(idx)
-        idx, owner = idx[keep], owner[keep]
         rad = np.tile(self._pr, len(A))[owner]
-        d = np.linalg.norm(obs.centres[idx] - pts[owner], axis=-1) - obs.radius - rad
+        d = np.linalg.norm(C - pts[owner], axis=-1) - obs.radius - rad
         per_point = np.bincount(owner, np.maximum(self.rho - d, 0.0), minlength=len(pts))
         return per_point.reshape(len(A), -1).sum(axis=1)
 
     def field_pairs(self, pts, reach):
-        """(point index, sphere index) pairs within ``reach`` of world points (n, 3)."""
-        obs = self.obs
-        if obs.tree is None or not len(pts):
-            e = np.zeros(0, np.int64)
-            return e, e
-        lists = obs.tree.query_ball_point(pts, reach)
+        """(point index, sphere centre) of the pairs within ``reach`` of world points (n, 3)."""
+        sph = self.obs.spheres_near(pts, reach)
+        if sph.tree is None or not len(pts):
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+        lists = sph.tree.query_ball_point(pts, reach)
         counts = np.array([len(l) for l in lists])
         if not counts.sum():
-            e = np.zeros(0, np.int64)
-            return e, e
+            return np.zeros(0, np.int64), np.zeros((0, 3))
         idx = np.concatenate([np.asarray(l, dtype=np.int64) for l in lists])
         owner = np.repeat(np.arange(len(pts)), counts)
-        keep = self.usable(idx)
-        return owner[keep], idx[keep]
+        keep = self.usable(idx, sph)
+        return owner[keep], sph.centres[idx[keep]]
 
     # -- one adjustment ----------------------------------------------------------------------
     def adjust(self, j, strength):
@@ -1410,10 +1475,9 @@ class _Avoider:
             rs0, Js = rs[0], (rs[1:] - rs[0]).T / h                         # (3,), (3, m)
         # (point, sphere) pairs that can matter: within reach now or after a change of a few
         # cm (field_margin); the optimisation runs on this sparse field.
-        pair_p, pair_c = self.field_pairs(p0, self.rho + self.obs.radius + float(self._pr.max())
-                                          + st.field_margin)
+        pair_p, C = self.field_pairs(p0, self.rho + self.obs.radius + float(self._pr.max())
+                                     + st.field_margin)
         rad = np.tile(self.obs.radius + self._pr, len(ahead))[pair_p]
-        C = self.obs.centres[pair_c]
         n_pts = len(p0)
 
         def model(x):

@@ -28,7 +28,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from place_addon.core.action import BlendedAction, _obstacles_for  # noqa: E402
+from place_addon.core.action import BlendedAction  # noqa: E402
 from place_addon.core.builtin_library import load_builtin_library  # noqa: E402
 from place_addon.core.placement import Stance  # noqa: E402
 from place_addon.core.scene import scene_from_dict  # noqa: E402
@@ -88,8 +88,9 @@ def main():
     scene = scene_from_dict(fig20_lamp.scene_dict())
     st20, tg20 = fig20_lamp.stance(), np.array(fig20_lamp.TARGET)
     t = time.perf_counter()
-    _obstacles_for(scene, right.settings.sphere_spacing).tree     # built on first use otherwise
-    print(f"obstacle model (BVH + surface spheres), once per scene: {1e3 * (time.perf_counter() - t):.1f} ms")
+    right.synthesize(st20, tg20, scene)      # samples the surface spheres where the arm comes
+    print(f"first synthesis (samples the obstacle spheres near the arm, cached per scene): "
+          f"{1e3 * (time.perf_counter() - t):.1f} ms")
     ms_avoid = median_ms(lambda: right.synthesize(st20, tg20, scene), args.repeats)
     r = right.synthesize(st20, tg20, scene)
     print(f"synthesis with collision avoidance (Fig. 20 lamp): median {ms_avoid:.1f} ms "

@@ -10,17 +10,18 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from numpy.testing import assert_allclose
 
 from place_addon.core import geometry, quat
 from place_addon.core import scene_builders as sb
-from place_addon.core.action import (ActionSettings, BlendedAction, clusters_from_library,
-                                     pointing_error_deg)
+from place_addon.core.action import (ActionSettings, BlendedAction, _Obstacles, _obstacles_for,
+                                     clusters_from_library, pointing_error_deg)
 from place_addon.core.builtin_library import load_builtin_library
 from place_addon.core.humanoid import ROLES
 from place_addon.core.library import MotionLibrary
 from place_addon.core.placement import ActionModel, Stance
-from place_addon.core.scene import scene_from_dict
+from place_addon.core.scene import load_scene, scene_from_dict
 from sample_scenes import fig20_lamp
 
 # Capsule radii of the arm (shoulder→elbow, elbow→wrist, wrist→index knuckle, finger),
@@ -283,6 +284,56 @@ def test_fig20_lamp_avoidance(library):
                                        settings=ActionSettings(smooth_window_s=1.0 / 30.0))
     r_rough = rough.synthesize(LAMP_STANCE, LAMP_TARGET, scene)
     assert np.abs(np.diff(r_rough.weights, 2, axis=0)).max() > 2.0 * d2
+
+
+def _whole_scene_spheres(scene, spacing):
+    """Sphere centres of the whole scene, restated: every triangle's barycentric grid (at most
+    ``spacing`` along its longest edge), duplicates within a spacing/4 snapping cell dropped
+    (the first in triangle order kept)."""
+    pts = []
+    for a, b, c in np.concatenate([o.vertices[o.triangles] for o in scene.objects]):
+        n = max(1, math.ceil(max(np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c))
+                             / spacing))
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        pts.append(a + (i[keep] / n)[:, None] * (b - a) + (j[keep] / n)[:, None] * (c - a))
+    p = np.concatenate(pts)
+    _, first = np.unique(np.round(p / (0.25 * spacing)).astype(np.int64), axis=0, return_index=True)
+    return p[np.sort(first)]
+
+
+def _sorted_rows(x):
+    return x[np.lexsort(x.T[::-1])]
+
+
+def test_spheres_sampled_where_the_arm_comes_match_the_whole_scene():
+    # The short-range room: walls and floor of ~250k spheres; blocks are sampled on demand.
+    scene = load_scene("sample_scenes/short_range.json")
+    spacing = ActionSettings().sphere_spacing
+    whole = _whole_scene_spheres(scene, spacing)
+    whole_tree = cKDTree(whole)
+    obs = _obstacles_for(scene, spacing)
+    rng = np.random.default_rng(7)
+    reach = 0.2
+    for _ in range(6):
+        # A cloud of arm-sized extent around some surface point, queried as the avoidance does.
+        pts = whole[rng.integers(len(whole))] + rng.normal(0.0, 0.3, (200, 3))
+        spheres = obs.spheres_near(pts, reach)
+        want = np.unique(np.concatenate([whole[l] for l in whole_tree.query_ball_point(pts, reach)]
+                                        + [np.zeros((0, 3))]), axis=0)
+        got = (np.unique(np.concatenate([spheres.centres[l] for l in spheres.tree.query_ball_point(pts, reach)]
+                                        + [np.zeros((0, 3))]), axis=0)
+               if spheres.tree is not None else np.zeros((0, 3)))
+        assert len(want) and got.shape == want.shape and np.array_equal(got, want)
+        # Every block sampled holds exactly the whole scene's spheres of its snapping cells.
+        b0, b1 = spheres.box
+        block = np.round(whole / (0.25 * spacing)).astype(np.int64) // _Obstacles._BLOCK
+        inside = whole[np.all((block >= b0) & (block <= b1), axis=1)]
+        assert np.array_equal(_sorted_rows(spheres.centres), _sorted_rows(inside))
+    # One arm's reach in a fresh model samples a small part of the room.
+    fresh = _Obstacles(scene, spacing)
+    arm = np.array([0.0, 0.0, 1.2]) + rng.normal(0.0, 0.25, (40, 3))
+    assert 0 < len(fresh.spheres_near(arm, reach).centres) < 0.1 * len(whole)
 
 
 def test_deformation_bound_makes_the_action_infeasible(library):

@@ -765,8 +765,12 @@ class _Obstacles:
         _, keep = np.unique(_packed_cells(q), return_index=True)
         keep = np.sort(keep)
         p, blk = p[keep], q[keep] // B
-        packed = _packed_cells(np.vstack([blk, np.array(todo)]))
-        wanted = np.isin(packed[:len(blk)], packed[len(blk):])
+        # Only blocks not sampled before (the box may span some that were).
+        is_todo = np.zeros(hi_b - lo_b + 1, bool)
+        is_todo[tuple((np.array(todo) - lo_b).T)] = True
+        inside = np.all((blk >= lo_b) & (blk <= hi_b), axis=1)
+        p, blk = p[inside], blk[inside]
+        wanted = is_todo[tuple((blk - lo_b).T)]
         p, blk = p[wanted], blk[wanted]
         order = np.lexsort(blk.T[::-1])                # stable: triangle order within a block
         p, blk = p[order], blk[order]

@@ -46,7 +46,7 @@ import numpy as np
 from .. import quat
 from .path import PathCurve
 from .synthesis import (MAX_ATTEMPTS, MAX_WANDER, SHORT_PATH, LocomotionError,
-                        LocomotionResult, _arrival_candidates, _attempt_good, _attempt_pairs,
+                        LocomotionResult, _arrival_candidates, _attempt_good, _best_attempt,
                         _Placed, _result, _route, _walk_to_arrival, synthesize)
 
 __all__ = ["Walk", "begin", "cut_after", "resume", "CHANGED_DEG"]
@@ -74,14 +74,7 @@ def begin(locoset, path, start, goal, clearance=None, body_radius: float = 0.0) 
     if length >= SHORT_PATH:
         curve = PathCurve(path)
         start, goal = tuple(map(float, start)), tuple(map(float, goal))
-        tried = {}          # pairs walked under the first ranking are not walked again
-        best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance,
-                              tried)
-        if clearance is not None and (best is None or not _attempt_good(best)):
-            fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None,
-                                 tried)
-            if fit is not None and (best is None or fit[0] < best[0]):
-                best = fit
+        best = _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius)
     if best is None or not _attempt_good(best):
         # Short or awkward: synthesis' own choice (short range, bent arrival); not continued.
         return Walk(synthesize(locoset, path, start, goal, clearance, body_radius), None, path)

@@ -1093,6 +1093,20 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     return (score, prev, steps, trans, end, arr, miss, miss_h, wander)
 
 
+def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius):
+    """The best departure/arrival attempt (see :func:`_attempt_pairs`), or None."""
+    tried = {}          # pairs walked under the first ranking are not walked again
+    best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance, tried)
+    if clearance is not None and (best is None or not _attempt_good(best)):
+        # Near obstacles every departure or arrival may brush one; ranked by that alone the
+        # best may face away from the path and never recover.  Rank them by how they fit
+        # the path instead (walk steps still keep clear; the body is repaired afterwards).
+        fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None, tried)
+        if fit is not None and (best is None or fit[0] < best[0]):
+            best = fit
+    return best
+
+
 def _attempt_good(attempt) -> bool:
     _, _, _, _, _, _, miss, miss_h, wander = attempt
     return miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER
@@ -1126,17 +1140,7 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
-        tried = {}
-        best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance,
-                              tried)
-        if clearance is not None and (best is None or not _attempt_good(best)):
-            # Near obstacles every departure or arrival may brush one; ranked by that alone the
-            # best may face away from the path and never recover.  Rank them by how they fit
-            # the path instead (walk steps still keep clear; the body is repaired afterwards).
-            fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None,
-                                 tried)
-            if fit is not None and (best is None or fit[0] < best[0]):
-                best = fit
+        best = _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius)
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
             good = _attempt_good(best)

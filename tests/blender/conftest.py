@@ -26,6 +26,16 @@ def factory_scene():
         bpy.ops.object.mode_set(mode='OBJECT')
 
 
+@pytest.fixture
+def living_room(registered):
+    """The living-room sample scene built in Blender, with PLACE's own demonstrator, at 30 fps."""
+    from place_addon.blender.scene_build import build_scene
+    from place_addon.core import scene_builders
+    built = build_scene(scene_builders.living_room_scene())
+    bpy.context.scene.render.fps = 30
+    return built
+
+
 @pytest.fixture(scope="session")
 def library_cache_session(tmp_path_factory):
     return str(tmp_path_factory.mktemp("place_libraries"))

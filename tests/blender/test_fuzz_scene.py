@@ -15,20 +15,12 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from place_addon.blender import bake, cli, planning  # noqa: E402
-from place_addon.blender.scene_build import build_scene  # noqa: E402
 from place_addon.blender.scene_reader import read_scene  # noqa: E402
 from place_addon.core import scene_builders  # noqa: E402
 
 # Spots in the living room away from the sofa/table/plant: a clutter object here may block
 # some placements but leaves the task plannable.
 FREE_SPOTS = [(1.0, 1.0), (5.2, 1.2), (1.0, 5.0), (5.5, 5.5), (2.0, 1.4), (4.8, 4.8)]
-
-
-@pytest.fixture
-def living_room(registered):
-    built = build_scene(scene_builders.living_room_scene())
-    bpy.context.scene.render.fps = 30
-    return built
 
 
 def _box_mesh(name, size=0.3):

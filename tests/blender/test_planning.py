@@ -12,15 +12,7 @@ bpy = pytest.importorskip("bpy")
 from place_addon.core import scene_builders  # noqa: E402
 from place_addon.blender import planning  # noqa: E402
 from place_addon.blender.bake import pose_bone_world_heads  # noqa: E402
-from place_addon.blender.scene_build import build_scene  # noqa: E402
 from place_addon.blender.scene_reader import read_scene  # noqa: E402
-
-
-@pytest.fixture
-def living_room(registered):
-    built = build_scene(scene_builders.living_room_scene())
-    bpy.context.scene.render.fps = 30
-    return built
 
 
 def _box(name, lo, hi):

@@ -1,7 +1,6 @@
 """``python -m place_addon plan``: bad input → exit 2 + one line; RESULT.json checked independently."""
 import copy
 import json
-import math
 import os
 import subprocess
 import sys
@@ -9,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from frame_checks import angle_deg, rotate
 from place_addon.__main__ import main
 from place_addon.core import scene_builders
 
@@ -104,18 +104,6 @@ def test_subprocess_bad_input_exit_code(tmp_path):
     assert len(p.stderr.strip().splitlines()) == 1 and "objects" in p.stderr
 
 
-def _angle(u, v):
-    c = np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v))
-    return math.degrees(math.acos(np.clip(c, -1.0, 1.0)))
-
-
-def _rotate(q, v):
-    w, x, y, z = q
-    u = np.array([x, y, z])
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
 def test_result_frames_checked_independently(tmp_path, capsys):
     scene_path = os.path.join(ROOT, "sample_scenes", "living_room.json")
     out = tmp_path / "result.json"
@@ -138,13 +126,13 @@ def test_result_frames_checked_independently(tmp_path, capsys):
     errs = []
     for side in ("left", "right"):
         w, t = names.index(roles[f"{side}_wrist"]), names.index(roles[f"{side}_index_tip"])
-        errs.append(_angle(P[k, t] - P[k, w], target - P[k, w]))
+        errs.append(angle_deg(P[k, t] - P[k, w], target - P[k, w]))
     assert min(errs) <= 2.0, errs
     # Gaze: every eye's forward axis against the direction to the observer's eye.
     for side in ("left", "right"):
         j = names.index(roles[f"{side}_eye"])
-        g = _rotate(Q[k, j], np.array(f["forward_axes"][f"{side}_eye"], float))
-        assert _angle(g, eye_obs - P[k, j]) <= 2.0
+        g = rotate(Q[k, j], np.array(f["forward_axes"][f"{side}_eye"], float))
+        assert angle_deg(g, eye_obs - P[k, j]) <= 2.0
     # Arrival: the root's floor projection at the end of the locomotion.
     e = int(round(tl["locomotion_end"] * fps))
     pl = r["placement"]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from frame_checks import angle_deg, rotate
 from place_addon.__main__ import main
 from place_addon.core import scene_builders
 from place_addon.core.gaze import GazeTimeline, observer_order, plan_gaze
@@ -197,18 +198,6 @@ def test_gaze_plan_addresses_every_observer_once_before_the_end():
 # --------------------------------------------------------------------------- the whole pipeline
 
 
-def _angle(u, v):
-    c = np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v))
-    return math.degrees(math.acos(np.clip(c, -1.0, 1.0)))
-
-
-def _rotate(q, v):
-    w, x, y, z = q
-    u = np.array([x, y, z])
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
 @pytest.mark.parametrize("n", [2, 3])
 def test_eye_contact_with_each_observer_at_its_gaze_event_on_raw_frames(tmp_path, capsys, n):
     d = scene_builders.observers_scene(n)
@@ -235,14 +224,14 @@ def test_eye_contact_with_each_observer_at_its_gaze_event_on_raw_frames(tmp_path
         assert k / fps <= ev["start"] + 0.5
         for side in ("left_eye", "right_eye"):
             j = names.index(roles[side])
-            gaze = _rotate(Q[k, j], np.array(f["forward_axes"][side]))
-            err = _angle(gaze, eyes[name] - P[k, j])
+            gaze = rotate(Q[k, j], np.array(f["forward_axes"][side]))
+            err = angle_deg(gaze, eyes[name] - P[k, j])
             assert err <= CONTACT_DEG, (name, side, err)
     # at the stroke the first observer addressed has the eye contact (DESIGN §5 gaze error)
     ks = int(round(r["timeline"]["stroke"] * fps))
     first = events[0]["observer"]
     j = names.index(roles["left_eye"])
-    assert _angle(_rotate(Q[ks, j], np.array(f["forward_axes"]["left_eye"])), eyes[first] - P[ks, j]) <= 2.0
+    assert angle_deg(rotate(Q[ks, j], np.array(f["forward_axes"]["left_eye"])), eyes[first] - P[ks, j]) <= 2.0
     # every observer sees the demonstrator's eyes where it demonstrates (the scene's own rays)
     mid = 0.5 * (P[ks, names.index(roles["left_eye"])] + P[ks, names.index(roles["right_eye"])])
     for o in sc.observers:

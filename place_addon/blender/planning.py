@@ -30,7 +30,9 @@ Contract
   :class:`PlanCancelled`.  An error (:class:`PlaceError`, one line) or a cancel
   leaves the file as it was.  :class:`JobRunner` drives a job from a timer: the
   stages that touch ``bpy`` in the caller's thread, the others (library loading,
-  scene model, planning) in a worker thread, so the interface stays live.
+  scene model, planning) in a worker thread, so the interface stays live.  Those
+  stages run on one BLAS thread (:mod:`.blas_threads`): the planner's matrices are
+  tiny and a second OpenBLAS thread only burned CPU.
 * :func:`clear(context)` — removes the preview, the planned tracks and actions and
   the gaze empties on the scene's objects, and the recorded markers; nothing else.
 
@@ -66,6 +68,7 @@ from ..core.placement import PlacementError, PlacementOptions, PlacementWeights,
 from ..core.scene import SceneError, scene_from_dict
 from .armature import create_armature
 from .bake import BAKED_PROPERTY, bake_clip, bake_locations, check_rig
+from .blas_threads import single_blas_thread
 from .scene_reader import PREVIEW_PROPERTY, SceneReadError, demonstrator_pose, read_scene
 
 __all__ = ["PlaceError", "PlanCancelled", "PlacementRun", "BakeOutcome", "PlanJob", "JobRunner",
@@ -406,7 +409,7 @@ class PlanJob:
         if main:
             fn(self, context)
         else:
-            with _WORKER_LOCK:
+            with _WORKER_LOCK, single_blas_thread():
                 fn(self)
         self.seconds[label] = time.perf_counter() - t0
         self.index += 1

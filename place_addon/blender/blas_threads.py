@@ -1,0 +1,115 @@
+"""One BLAS thread while PLACE plans: the planner's matrices are tiny.
+
+The OpenBLAS that numpy (and scipy) ship starts a worker thread per core.  For the
+planner's small products a second thread only adds hand-over and spinning: it burned
+20–90 ms of CPU per Plan and Bake on top of the ~250 ms the planning thread itself
+used, and on a busy machine the caller waits for a worker that is not scheduled
+(``bench/bench_blender.py --blas`` compares both).  ``single_blas_thread()`` sets
+every OpenBLAS already loaded into the process to one thread for the ``with`` block
+and puts the previous counts back afterwards; Blender's own numpy users outside the
+block keep their threads.  A library without the OpenBLAS thread functions (MKL,
+Accelerate) is left alone.
+
+The setting is per library, not per thread: while a job plans in its worker thread,
+a script's numpy product in Blender's main thread also runs on one BLAS thread.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+import sys
+import threading
+from contextlib import contextmanager
+
+__all__ = ["single_blas_thread", "blas_thread_counts"]
+
+# (get, set) symbol names: numpy's own OpenBLAS (64-bit ints: "64_"), and the
+# scipy-openblas builds that numpy >= 2 and scipy ship ("scipy_" prefix).
+_SYMBOLS = tuple((f"{p}openblas_get_num_threads{s}", f"{p}openblas_set_num_threads{s}")
+                 for p in ("", "scipy_") for s in ("64_", ""))
+_PACKAGES = ("numpy", "scipy")
+_LIBRARY_GLOBS = ("{site}/{pkg}.libs/*openblas*", "{site}/{pkg}/.libs/*openblas*",
+                  "{site}/{pkg}/.dylibs/*openblas*")
+
+_lock = threading.Lock()
+_depth = 0
+_saved: list = []
+_found = (None, [])          # (len(sys.modules) when scanned, [(get, set)])
+
+
+def _loaded(path):
+    """The library at ``path`` if this process has already loaded it (never loads one)."""
+    mode = getattr(os, "RTLD_NOLOAD", None)
+    try:
+        if mode is not None:
+            return ctypes.CDLL(path, mode=mode | getattr(os, "RTLD_LAZY", 1))
+        return ctypes.CDLL(path)          # Windows: the packages' DLLs load with the package
+    except OSError:
+        return None
+
+
+def _find_libraries():
+    import importlib.util
+    found, seen = [], set()
+    for pkg in _PACKAGES:
+        spec = importlib.util.find_spec(pkg)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        site = os.path.dirname(os.path.abspath(list(spec.submodule_search_locations)[0]))
+        for pattern in _LIBRARY_GLOBS:
+            for path in sorted(glob.glob(pattern.format(site=site, pkg=pkg))):
+                real = os.path.realpath(path)
+                if real in seen or not os.path.isfile(real):
+                    continue
+                seen.add(real)
+                lib = _loaded(real)
+                if lib is None:
+                    continue
+                for get_name, set_name in _SYMBOLS:
+                    get, put = getattr(lib, get_name, None), getattr(lib, set_name, None)
+                    if get is not None and put is not None:
+                        get.restype, get.argtypes = ctypes.c_int, []
+                        put.restype, put.argtypes = None, [ctypes.c_int]
+                        found.append((get, put))
+                        break
+    return found
+
+
+def _libs():
+    """The loaded OpenBLAS libraries; scanned again only after modules were imported (scipy
+    loads its own OpenBLAS with its first linear-algebra import)."""
+    global _found
+    if _found[0] != len(sys.modules):
+        _found = (len(sys.modules), _find_libraries())
+    return _found[1]
+
+
+def blas_thread_counts() -> list:
+    """The thread count of every OpenBLAS loaded into this process (tests, benches)."""
+    with _lock:
+        return [get() for get, _ in _libs()]
+
+
+@contextmanager
+def single_blas_thread():
+    """Every loaded OpenBLAS on one thread inside the block (nested blocks share one setting)."""
+    global _depth
+    with _lock:
+        if _depth == 0:
+            _saved[:] = [(put, get()) for get, put in _libs()]
+            for put, n in _saved:
+                if n != 1:
+                    put(1)
+        _depth += 1
+    try:
+        yield
+    finally:
+        with _lock:
+            _depth -= 1
+            if _depth == 0:
+                for put, n in _saved:
+                    if n != 1:
+                        put(n)
+                _saved.clear()

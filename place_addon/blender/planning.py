@@ -69,6 +69,7 @@ from ..core.scene import SceneError, scene_from_dict
 from .armature import create_armature
 from .bake import BAKED_PROPERTY, bake_clip, bake_locations, check_rig
 from .blas_threads import single_blas_thread
+from .grid_cache import GRIDS, remember_geometry
 from .scene_reader import PREVIEW_PROPERTY, SceneReadError, demonstrator_pose, read_scene
 
 __all__ = ["PlaceError", "PlanCancelled", "PlacementRun", "BakeOutcome", "PlanJob", "JobRunner",
@@ -205,11 +206,13 @@ def _planner(path):
     from ..core.pipeline import planner_for
     _use_extension_prep_cache()
     try:
-        return planner_for(path)
+        planner = planner_for(path)
     except (LibraryError, OSError) as exc:
         raise PlaceError(f"library: {exc}") from None
     except (ValueError, KeyError) as exc:     # a library without the categories the planner needs
         raise PlaceError(f"library {path}: not usable for planning ({exc})") from None
+    planner.grid_builder = GRIDS.grid     # grids by content, kept across bakes and sessions
+    return planner
 
 
 def planner_for_settings(settings):
@@ -253,6 +256,7 @@ class SceneModelCache:
             t = scene_from_dict({**fields, "objects": []})
             model = base.with_task(target=t.target, observer=t.observer, observers=t.observers,
                                    demonstrator=t.demonstrator, action=t.action)
+        remember_geometry(model, geometry)
         self._models[key] = model
         while len(self._models) > self.size:
             self._models.popitem(last=False)
@@ -469,7 +473,7 @@ class PlanJob:
             raise PlaceError(f"task: {exc}") from None
 
     def _search(self):
-        from ..core.navigation import nav_grid_for_scene, reach_from
+        from ..core.navigation import reach_from
         from ..core.pipeline import RankingScreen
         t0 = time.perf_counter()
         popt, planner, model = self.options, self.planner, self.model
@@ -478,7 +482,7 @@ class PlanJob:
             radius = planner.body_radius + margin
             options = replace(popt.placement, body=replace(popt.placement.body, radius=radius),
                               nav_cell=popt.nav_cell, stop_after=None if self.exhaustive else 8)
-            grid = nav_grid_for_scene(model, radius, popt.nav_cell)
+            grid = GRIDS.grid(model, radius, popt.nav_cell)
             try:
                 result = find_placements(model, RankingScreen(self.action), grid,
                                          reach_from(grid, model.demonstrator.position), options)

@@ -387,6 +387,9 @@ class Planner:
         self.foot_offsets = humanoid.foot_floor_offsets(self.skeleton, ank + toes)
         self.prepare_ms = {"locomotion_set": (t1 - t) * 1e3}
         self._grids: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+        #: Builds the NavGrid of (scene, body radius, cell) when this planner has none for the
+        #: model yet; a host may put a longer-lived cache in front (the Blender glue does).
+        self.grid_builder = nav_grid_for_scene
 
     def action_model(self, task: Task) -> BlendedAction:
         key = (task.action, task.hand, task.preferred_distance)
@@ -405,7 +408,7 @@ class Planner:
         per = self._grids.setdefault(scene, {})
         key = (round(radius, 6), cell)
         if key not in per:
-            per[key] = nav_grid_for_scene(scene, radius, cell)
+            per[key] = self.grid_builder(scene, radius, cell)
         return per[key]
 
     # ------------------------------------------------------------------- plan

@@ -48,13 +48,15 @@ sys.path.insert(0, BENCH)
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench_bake import one_at_a_time  # noqa: E402
+import place_addon  # noqa: E402  (before bench_bake, which puts this tree first on sys.path)
 from place_addon import blender as place_blender  # noqa: E402
 from place_addon.blender import planning  # noqa: E402
 from place_addon.blender.armature import create_armature  # noqa: E402
 from place_addon.blender.bake import bake_clip  # noqa: E402
 from place_addon.blender.scene_reader import read_scene  # noqa: E402
 from place_addon.core.clip import Clip  # noqa: E402
+
+from bench_bake import one_at_a_time  # noqa: E402
 
 SAMPLES = os.path.join(REPO, "sample_scenes")   # this tree's scenes, for both trees
 SCENES = ("living_room", "table_objects", "arm_obstacle", "narrow_passage", "short_range")
@@ -248,6 +250,9 @@ def _worker(args):
         med, startup = measure_scene(args.scenes, args.repeats, _PhaseClock())
     finally:
         place_blender.unregister()
+    tree = os.path.dirname(os.path.dirname(os.path.abspath(place_addon.__file__)))
+    if tree != os.path.abspath(args.worker):
+        raise SystemExit(f"worker for {args.worker} imported place_addon from {tree}")
     print("RESULT " + json.dumps({"med": med, "startup": startup, "load": os.getloadavg()[0]}))
 
 

@@ -203,6 +203,7 @@ def library_source(settings) -> str:
 
 
 def _planner(path):
+    from ..core.locomotion.synthesis import prepare as prepare_locomotion
     from ..core.pipeline import planner_for
     _use_extension_prep_cache()
     try:
@@ -212,6 +213,9 @@ def _planner(path):
     except (ValueError, KeyError) as exc:     # a library without the categories the planner needs
         raise PlaceError(f"library {path}: not usable for planning ({exc})") from None
     planner.grid_builder = GRIDS.grid     # grids by content, kept across bakes and sessions
+    # The walk's tables, built with the library rather than inside the session's first plan
+    # (kept on the planner's locomotion set: a no-op after the first call).
+    prepare_locomotion(planner.locoset)
     return planner
 
 

@@ -879,6 +879,18 @@ def _limb_capsule_samples(locoset):
     return cache["v"]
 
 
+def prepare(locoset) -> None:
+    """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
+    and arrival end tables, the step families, the limb capsules): a host calls this when it
+    loads a library, so that the first plan of a session costs what the later ones do."""
+    _end_table(locoset, "departures")
+    _end_table(locoset, "arrivals")
+    for foot in (0, 1):
+        if any(p.lead_in == foot for p in locoset.steps):
+            _family(locoset, foot)
+    _limb_capsule_samples(locoset)
+
+
 def _dilate(push, half):
     """Each frame's push replaced by the largest (by length) within ``half`` frames."""
     if half < 1 or len(push) < 2:

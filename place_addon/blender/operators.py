@@ -5,7 +5,9 @@ Each ``execute`` is synchronous and usable from scripts; the work itself is in
 ``{'CANCELLED'}`` — raised before anything in the file changed, so no undo step
 is pushed and the file is as it was.  Find Placement and Plan and Bake, invoked
 from the interface, run their stages from a timer and can be cancelled with Esc
-(:class:`_StagedOperator`).
+(:class:`_StagedOperator`).  In an interactive session, opening a file (and enabling
+the extension) starts loading the scene's motion library in the background
+(:func:`.planning.prepare_in_background`).
 
 No ``from __future__ import annotations`` here: Blender reads property
 annotations as objects, and postponed (string) annotations register nothing.
@@ -430,13 +432,31 @@ classes = (PLACE_OT_import_bvh_demonstrator, PLACE_OT_add_demonstrator, PLACE_OT
            PLACE_OT_import_scene_json, PLACE_OT_import_library_from_actions)
 
 
+@bpy.app.handlers.persistent
+def _prepare_planner(*_):
+    """Load the scene's motion library while the user looks at the file (interactive sessions
+    only: a background run plans at once and gains nothing)."""
+    if bpy.context.scene is not None:
+        planning.prepare_in_background(bpy.context.scene.place)
+
+
 def register():
     for c in classes:
         bpy.utils.register_class(c)
     bpy.types.TOPBAR_MT_file_import.append(_menu_import)
+    if not bpy.app.background:
+        # Not in background runs: there a timer never fires, and one left registered
+        # hung bpy 4.5's exit.
+        bpy.app.handlers.load_post.append(_prepare_planner)
+        # The file open when the extension is enabled: once Blender's start-up has finished.
+        bpy.app.timers.register(_prepare_planner, first_interval=1.0)
 
 
 def unregister():
+    if bpy.app.timers.is_registered(_prepare_planner):
+        bpy.app.timers.unregister(_prepare_planner)
+    if _prepare_planner in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_prepare_planner)
     bpy.types.TOPBAR_MT_file_import.remove(_menu_import)
     for c in reversed(classes):
         bpy.utils.unregister_class(c)

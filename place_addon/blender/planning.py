@@ -44,7 +44,11 @@ next bake; any change to what the reader produces gives a new key.
 Library choice (``Scene.place.library_source``): the built-in file, a library file,
 or a BVH folder, imported once per folder content (a hash of the files' names and
 bytes) and saved as ``bvh-<hash>.npz`` under :func:`library_cache_dir`, which later
-sessions reuse.  Planners are cached by ``core.pipeline.planner_for``.
+sessions reuse.  Planners are cached by ``core.pipeline.planner_for``; loading one also
+builds the walk's lookup tables (``locomotion.synthesis.prepare``) and routes its
+navigation grids through :mod:`.grid_cache`.  In an interactive session the operators
+module starts :func:`prepare_in_background` when a file is opened, so the first job finds
+its planner ready.
 """
 
 from __future__ import annotations
@@ -75,7 +79,8 @@ from .scene_reader import PREVIEW_PROPERTY, SceneReadError, demonstrator_pose, r
 __all__ = ["PlaceError", "PlanCancelled", "PlacementRun", "BakeOutcome", "PlanJob", "JobRunner",
            "SceneModelCache", "PREVIEW_COLLECTION", "TRACK_NAME", "PLAN_PROPERTY", "MARKER_PREFIX",
            "GAZE_EMPTY_PROPERTY", "find_placement", "show_preview", "clear_preview",
-           "plan_and_bake", "clear", "planner_for_settings", "library_source", "library_cache_dir",
+           "plan_and_bake", "clear", "planner_for_settings", "prepare_in_background",
+           "library_source", "library_cache_dir",
            "add_demonstrator", "validate_task"]
 
 PREVIEW_COLLECTION = "PLACE Preview"
@@ -221,6 +226,32 @@ def _planner(path):
 
 def planner_for_settings(settings):
     return _planner(library_source(settings))
+
+
+def prepare_in_background(settings):
+    """Start loading the planner of ``settings``' library (the built-in one or a library file;
+    a BVH folder is imported only when a job asks) in a worker thread, so that an interactive
+    session's first Find Placement or Plan and Bake does not wait for it; returns the thread,
+    or None when there is nothing to load.  A library that cannot be loaded is left for the
+    job to report."""
+    try:
+        spec = _library_spec(settings)
+    except PlaceError:
+        return None
+    if spec[0] != "file":
+        return None
+    thread = threading.Thread(target=_prepare_quietly, args=(spec[1],), name="PLACE preparing",
+                              daemon=True)
+    thread.start()
+    return thread
+
+
+def _prepare_quietly(path):
+    try:
+        with _WORKER_LOCK, single_blas_thread():
+            _planner(path)
+    except PlaceError:
+        pass
 
 
 # --------------------------------------------------------------------------- scene models

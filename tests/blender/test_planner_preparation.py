@@ -23,3 +23,27 @@ def test_loading_the_library_builds_the_walk_tables_once(living_room):
     again = planning.plan_and_bake(bpy.context).demonstration.clip
     np.testing.assert_array_equal(again.root_translation, first.root_translation)
     np.testing.assert_array_equal(again.rotations, first.rotations)
+
+
+def test_preparing_in_the_background_loads_the_planner_a_job_then_finds(registered, monkeypatch):
+    from place_addon.core import pipeline
+    monkeypatch.setattr(pipeline, "_PLANNERS", {})           # as in a new session
+    settings = bpy.context.scene.place
+    thread = planning.prepare_in_background(settings)
+    assert thread is not None
+    thread.join(120)
+    assert not thread.is_alive()
+    assert len(pipeline._PLANNERS) == 1
+    prepared = next(iter(pipeline._PLANNERS.values()))
+    assert "_end_tables" in prepared.locoset.__dict__
+    assert planning.planner_for_settings(settings) is prepared
+
+
+def test_nothing_is_prepared_for_a_missing_library_or_a_bvh_folder(registered, tmp_path):
+    settings = bpy.context.scene.place
+    settings.library_source = 'FILE'
+    settings.library_path = str(tmp_path / "missing.npz")
+    assert planning.prepare_in_background(settings) is None   # the job reports it, not a thread
+    settings.library_source = 'BVH'
+    settings.bvh_folder = str(tmp_path)
+    assert planning.prepare_in_background(settings) is None   # imported only when a job asks

@@ -74,7 +74,7 @@ from . import quat
 from .analysis import ARM_SWING_SPEED, arm_swing, contact_runs
 from .clip import Clip
 from .ik import solve_two_bone_fk
-from .kinematics import fk_joints
+from .kinematics import fk, fk_joints
 
 __all__ = [
     "TRANSITION_S", "BLEND_RANGE_S", "CoordinationOptions", "SwingAnalysis", "Coordinated",
@@ -132,6 +132,8 @@ class Coordinated:
     foot_targets: np.ndarray    # (2, 3) ankle positions held after the stop
     foot_ik_error_m: float      # largest ankle distance from its target after the stop
     locomotion_end_frame: int
+    world: tuple                # (positions (T, J, 3), rotations (T, J, 4)): FK of ``clip``,
+                                # computed once here and shared by gaze and metrics
 
     @property
     def fps(self) -> float:
@@ -193,8 +195,14 @@ def _swing_runs(v, thr):
 
 
 def _hand_velocity(skel, root, rots, hand_idx, fps):
-    pos, wrot = fk_joints(skel, root, rots, [hand_idx])
-    heading = np.unwrap(_heading_of(wrot[:, 0], skel.forward))
+    pos, _ = fk_joints(skel, root, rots, [hand_idx])
+    return _swing_velocity(pos, rots[:, 0], hand_idx, skel.forward, fps)
+
+
+def _swing_velocity(pos, root_rotations, hand_idx, forward, fps):
+    """``analysis.arm_swing`` of one hand from world joint positions (T, J, 3) and the root's
+    rotations (T, 4) (the root's world rotation is its local one)."""
+    heading = np.unwrap(_heading_of(root_rotations, forward))
     return arm_swing(pos[:, [hand_idx]], pos[:, 0], heading, fps)[:, 0]
 
 
@@ -209,7 +217,7 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
     opt = options if options is not None else CoordinationOptions()
     L = locomotion.clip
     skel = L.skeleton
-    if not skel.same_as(action.clip.skeleton):
+    if skel is not action.clip.skeleton and not skel.same_as(action.clip.skeleton):
         raise CoordinationError("locomotion and action use different skeletons")
     fps = L.fps
     A = action.clip
@@ -237,9 +245,16 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
     stroke_end_t_a = float(getattr(action, "stroke_end_frame", action.stroke_frame)) / A.fps
 
     # -- arm swing analysis (Fig. 15) ---------------------------------------------------
-    v_l = _hand_velocity(skel, L.root_translation, L.rotations, hand_idx, fps)
+    # One FK pass over the locomotion's frames and the action's, along the chains to the
+    # acting hand and to the ankles: both arm swings, and where the feet stop.
     A_native = A if abs(A.fps - fps) < 1e-9 else A.resample(fps)
-    v_a_all = _hand_velocity(skel, A_native.root_translation, A_native.rotations, hand_idx, fps)
+    ankles = [skel.index(leg[2]) for leg in legs]
+    nL = L.n_frames
+    pos, wrot = fk_joints(skel, np.concatenate([L.root_translation, A_native.root_translation]),
+                          np.concatenate([L.rotations, A_native.rotations]), [hand_idx] + ankles)
+    v_l = _swing_velocity(pos[:nL], L.rotations[:, 0], hand_idx, skel.forward, fps)
+    v_a_all = _swing_velocity(pos[nL:], A_native.rotations[:, 0], hand_idx, skel.forward, fps)
+    feet = (pos[e, ankles], wrot[e, ankles])        # ankle positions and rotations to hold
     s_a_runs = _swing_runs(v_a_all[: max(1, int(round((window + 0.5) * fps)))], opt.swing_speed)
     S_a = s_a_runs[0][0] if s_a_runs else 0
     runs_l = [r for r in _swing_runs(v_l, opt.swing_speed) if r[2] >= a and r[1] <= e]
@@ -247,8 +262,8 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
 
     def build(skip_frames, loco_time_map):
         """Compose the whole clip for one swing repair (see the module contract)."""
-        return _compose(L, A, action, skel, fps, e, t_start, window, skip_frames / fps,
-                        loco_time_map, arm_mask, upper, legs, opt)
+        return _compose(L, A, skel, fps, e, t_start, window, skip_frames / fps,
+                        loco_time_map, arm_mask, upper, legs, ankles, feet, opt)
 
     identity_map = None
     candidates = {}
@@ -295,15 +310,20 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
         skip, tmap, adj_from = candidates[case][0], candidates[case][1], candidates[case][2]
         swing = SwingAnalysis(action.hand, int(S_a), int(S_l), case, int(skip), int(adj_from), costs)
         return _finish(built[case], swing, action, fps, e, t_start, window, skip, adj_from,
-                       stroke_t_a, stroke_end_t_a, A)
+                       stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik)
     swing = SwingAnalysis(action.hand, int(S_a), int(S_l), case, 0, -1, {})
     return _finish(build(skip, tmap), swing, action, fps, e, t_start, window, skip, adj_from,
-                   stroke_t_a, stroke_end_t_a, A)
+                   stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik)
 
 
 def _finish(built, swing, action, fps, e, t_start, window, skip, adj_from, stroke_t_a,
-            stroke_end_t_a, A):
-    clip, weight, alignment, targets, ik_err = built
+            stroke_end_t_a, A, ankles, feet, foot_ik):
+    clip, weight, alignment = built
+    world = fk(clip.skeleton, clip.root_translation, clip.rotations)
+    targets = feet[0].copy()
+    ik_err = 0.0
+    if foot_ik and clip.n_frames > e + 1:
+        ik_err = float(np.max(np.linalg.norm(world[0][e + 1:, ankles] - targets[None], axis=-1)))
     skip_s = skip / fps
     t_end_loco = e / fps
     # Reported as built (not clamped): the previous-cycle repair starts at most 4/3 s before
@@ -316,7 +336,7 @@ def _finish(built, swing, action, fps, e, t_start, window, skip, adj_from, strok
         action_end=t_start + A.duration - skip_s, skip_s=skip_s, upper_weight=weight,
         upper_body=np.asarray(action.upper_body, bool).copy(), blend_window_s=window,
         adjusted_window_s=adjusted, swing=swing, alignment=alignment, foot_targets=targets,
-        foot_ik_error_m=ik_err, locomotion_end_frame=e)
+        foot_ik_error_m=ik_err, locomotion_end_frame=e, world=world)
 
 
 def _sample_joints(clip, times, joints):
@@ -331,9 +351,10 @@ def _sample_joints(clip, times, joints):
     return root, quat.slerp(rq[i0], rq[i1], a[:, None])
 
 
-def _compose(L, A, action, skel, fps, e, t_start, window, skip_s, loco_map, arm_mask, upper, legs,
-             opt):
-    """Whole-body clip for one choice of action skip and locomotion arm time map."""
+def _compose(L, A, skel, fps, e, t_start, window, skip_s, loco_map, arm_mask, upper, legs, ankles,
+             feet, opt):
+    """Whole-body clip for one choice of action skip and locomotion arm time map:
+    ``(clip, upper-body weight (T,), alignment)``."""
     t_action_end = t_start + A.duration - skip_s
     T = max(e + 1, int(math.ceil(t_action_end * fps - 1e-9)) + 1)
     times = np.arange(T) / fps
@@ -356,16 +377,15 @@ def _compose(L, A, action, skel, fps, e, t_start, window, skip_s, loco_map, arm_
     pL = L.root_translation[e]
     R = quat.from_yaw(dyaw)
     shift = pL - quat.rotate(R, pA)
-    A_root = quat.rotate(R, A_root) + shift
-    A_root_rot = quat.mul(R, A_sel[:, 0])
     alignment = (float(pL[0] - pA[0]), float(pL[1] - pA[1]), float(pL[2] - pA[2]), float(dyaw))
 
+    # Locomotion part (held at its last frame beyond the stop).
     rots = np.empty((T, skel.n_joints, 4))
     root = np.empty((T, 3))
-    # Locomotion part (held at its last frame beyond the stop).
-    li = np.minimum(np.arange(T), e)
-    rots[:] = L.rotations[li]
-    root[:] = L.root_translation[li]
+    rots[:e + 1] = L.rotations[:e + 1]
+    rots[e + 1:] = L.rotations[e]
+    root[:e + 1] = L.root_translation[:e + 1]
+    root[e + 1:] = L.root_translation[e]
     # Arm repair: the acting arm's locomotion source follows the time map.
     if loco_map is not None:
         m = np.clip(np.asarray(loco_map, float), 0.0, e)
@@ -384,32 +404,27 @@ def _compose(L, A, action, skel, fps, e, t_start, window, skip_s, loco_map, arm_
     n_ub = int(ub.sum())
     rots[k0:, ub] = quat.slerp(rots[k0:, ub], A_sel[:, sel_ub], np.broadcast_to(w[k0:, None], (T - k0, n_ub)))
     # After the stop: root from the aligned action, tilt difference decaying.
-    after = np.arange(T) > e
-    if after.any():
-        off = quat.mul(L.rotations[e, 0], quat.inv(A_root_rot[ek]))
-        n = int(after.sum())
+    n = T - e - 1
+    if n > 0:
+        A_root_rot = quat.mul(R, A_sel[ek:, 0])
+        off = quat.mul(L.rotations[e, 0], quat.inv(A_root_rot[0]))
         k = np.arange(1, n + 1) / fps
         decay = 1.0 - smoothstep(k / max(opt.root_blend_s, 1e-6))
         offs = quat.slerp(quat.identity(n), np.broadcast_to(off, (n, 4)), decay)
-        rots[after, 0] = quat.mul(offs, A_root_rot[ek + 1:])
-        root[after] = A_root[ek + 1:]
+        rots[e + 1:, 0] = quat.mul(offs, A_root_rot[1:])
+        root[e + 1:] = quat.rotate(R, A_root[ek + 1:]) + shift
     rots = quat.make_continuous(rots, axis=0)
 
-    # Feet fixed after the stop; the hips move with the action.
-    ankles = [skel.index(leg[2]) for leg in legs]
-    posL, rotL = fk_joints(skel, L.root_translation[e:e + 1], L.rotations[e:e + 1], ankles)
-    targets = posL[0, ankles].copy()
-    ik_err = 0.0
-    if opt.foot_ik and after.any():
-        idx = np.flatnonzero(after)
-        pos, wrot = fk_joints(skel, root[idx], rots[idx], ankles)      # the legs are all IK needs
-        sub = rots[idx]
-        for leg, ank in zip(legs, ankles):
-            tgt = np.broadcast_to(posL[0, ank], (len(idx), 3))
-            end_rot = np.broadcast_to(rotL[0, ank], (len(idx), 4))
-            sub = solve_two_bone_fk(skel, sub, pos, wrot, leg, tgt, end_rotations=end_rot)
-        rots[idx] = sub
-        pos2, _ = fk_joints(skel, root[idx], rots[idx], ankles)
-        ik_err = float(np.max(np.linalg.norm(pos2[:, ankles] - targets[None], axis=-1)))
-    clip = Clip(skel, fps, root, rots)
-    return clip, w, alignment, targets, ik_err
+    # Feet fixed after the stop (two-bone IK onto where the locomotion left the ankles); the
+    # hips move with the action.
+    if opt.foot_ik and n > 0:
+        after = slice(e + 1, T)
+        pos, wrot = fk_joints(skel, root[after], rots[after], ankles)    # the legs are all IK needs
+        sub = rots[after]
+        for leg, ank_pos, ank_rot in zip(legs, *feet):
+            sub = solve_two_bone_fk(skel, sub, pos, wrot, leg, np.broadcast_to(ank_pos, (n, 3)),
+                                    end_rotations=np.broadcast_to(ank_rot, (n, 4)))
+        rots[after] = sub
+    # Every quaternion written above is unit up to rounding; normalised like a new Clip's.
+    rots[k0:] = quat.normalize(rots[k0:])
+    return Clip.trusted(skel, fps, root, rots), w, alignment

@@ -68,8 +68,9 @@ gaze shift towards the observer::
     * the eyes then rotate in their head so that each eye's forward axis points at the
       gaze point exactly (vergence included), clamped at ``eye_limit_deg`` in the head.
 
-    ``GazeResult`` gives the new clip, per-frame head yaw from +Z and eye-in-head
-    angle, the events, and ``contacts``: per observer event, the time (plan clock) the
+    ``GazeResult`` gives the new clip and its FK (``world``: the input clip's FK,
+    given as ``world`` or computed, with the neck's subtree redone), per-frame head yaw
+    from +Z and eye-in-head angle, the events, and ``contacts``: per observer event, the time (plan clock) the
     gaze is on that observer — the stroke for the first, else the first frame after the
     saccade at which every eye reaches its point within its limit (the event's last
     frame when none does).  The forward axes of head and eyes come from ``roles``
@@ -86,7 +87,7 @@ import numpy as np
 
 from . import quat
 from .clip import Clip
-from .kinematics import fk_joints
+from .kinematics import fk
 
 __all__ = [
     "GazeOptions", "GazeTimeline", "GazeEvent", "GazePlan", "HeadLimit", "GazeResult",
@@ -169,6 +170,7 @@ class GazeResult:
     eye_in_head_deg: np.ndarray       # (T,) largest of the two eyes
     gaze_points: np.ndarray           # (T, 3) where the eyes look
     contacts: tuple = ()              # GazeContact per observer event, in order
+    world: tuple = ()                 # (positions (T, J, 3), rotations (T, J, 4)): FK of ``clip``
 
 
 def delta_t(phi_deg: float, options: GazeOptions | None = None) -> float:
@@ -273,16 +275,44 @@ def _floor_points(root_xy, heading, times, t_walk_end, floor_z, o):
     return np.c_[p, np.full(len(p), floor_z)]
 
 
+def _fk_levels(skel, joints, pos, wrot, local):
+    """FK of ``joints`` (each one's parent among them or already in ``pos``/``wrot``) from
+    their ``local`` rotations, written into ``pos`` (n, J, 3) and ``wrot`` (n, J, 4): one
+    step per depth of the tree."""
+    depth = {int(j): len(skel.chain(int(j))) for j in joints}
+    for d in sorted(set(depth.values())):
+        group = np.array([j for j in depth if depth[j] == d])
+        par = skel.parents[group]
+        pos[:, group] = pos[:, par] + quat.rotate(wrot[:, par], skel.offsets[group])
+        wrot[:, group] = quat.mul(wrot[:, par], local[:, group])
+
+
+def _sweep_point(origin, p0, p1, s):
+    """:func:`_sweep` for one point: where a shift that started at ``p0`` has got to."""
+    d0, d1 = p0 - origin, p1 - origin
+    r0, r1 = math.sqrt(float(d0 @ d0)), math.sqrt(float(d1 @ d1))
+    u0, u1 = d0 / max(r0, 1e-9), d1 / max(r1, 1e-9)
+    om = math.acos(min(1.0, max(-1.0, float(u0 @ u1))))
+    so = math.sin(om)
+    if so < 1e-6:
+        a, b = 1.0 - s, s
+    else:
+        a, b = math.sin((1.0 - s) * om) / so, math.sin(s * om) / so
+    u = a * u0 + b * u1
+    return origin + u / max(math.sqrt(float(u @ u)), 1e-12) * ((1.0 - s) * r0 + s * r1)
+
+
 def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dict, forward: dict,
                limit: HeadLimit | None = None, walk_end: float | None = None,
                floor_z: float = 0.0, time_offset: float = 0.0,
-               options: GazeOptions | None = None, frames=None) -> GazeResult:
+               options: GazeOptions | None = None, frames=None, world=None) -> GazeResult:
     """Animate neck, head and eyes of ``clip`` for ``plan`` (see the module contract).
 
     ``observer_eyes``: one eye point (3,) or one per observer (n, 3), indexed by the
     events' ``observer``.  ``time_offset``: the clip time of the plan's clock zero
     (sequences put several demonstrations on one clip).  ``frames``: optional slice of frames to rewrite
-    (default all); other frames are returned unchanged.
+    (default all); other frames are returned unchanged.  ``world``: the FK of ``clip``
+    (positions, rotations) when the caller has it (``coordination.Coordinated.world``).
     """
     o = options if options is not None else GazeOptions()
     skel = clip.skeleton
@@ -297,12 +327,23 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     eyes = [skel.index(roles[r]) for r in need[1:] if r in roles and skel.has(roles[r])]
     f_head = np.asarray(forward.get("head", (0.0, -1.0, 0.0)), float)
     f_eye = [np.asarray(forward.get(r, f_head), float) for r in need[1:] if r in roles and skel.has(roles[r])]
+    # The joints whose world pose the new neck, head and eye rotations move: the neck's
+    # subtree and (wherever they hang) the eyes and what hangs below them.
+    moved = np.zeros(skel.n_joints, bool)
+    at_eye = np.zeros(skel.n_joints, bool)
+    moved[neck] = True
+    at_eye[eyes] = True
+    for j in range(1, skel.n_joints):                    # parents come before children
+        moved[j] |= moved[skel.parents[j]]
+        at_eye[j] |= at_eye[skel.parents[j]]
+    changed = np.flatnonzero(moved | at_eye)
 
     T = clip.n_frames
     sel = np.arange(T) if frames is None else np.arange(T)[frames]
+    n = len(sel)
     times = sel / clip.fps - time_offset
-    # Only the chain from the root to the head is read (root, neck's parent, neck, head).
-    pos, wrot = fk_joints(skel, clip.root_translation[sel], clip.rotations[sel], [head])
+    world_pos, world_rot = fk(skel, clip.root_translation, clip.rotations) if world is None else world
+    pos, wrot = world_pos[sel], world_rot[sel]
     root_xy, heading = pos[:, 0, :2], np.unwrap(quat.yaw_of(wrot[:, 0], skel.forward))
     t_walk = plan.events[0].end if walk_end is None else walk_end
     floor_pts = _floor_points(root_xy, heading, times, t_walk, floor_z, o)
@@ -315,10 +356,17 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
         p = target if ev.kind == "target" else observers[ev.observer if len(observers) > 1 else 0]
         return np.broadcast_to(p, (len(idx), 3))
 
-    # Gaze points for the eyes and (lagging) for the head, event by event.
-    eye_pt = np.empty((len(sel), 3))
-    head_pt = np.empty((len(sel), 3))
+    # Gaze points for the eyes and (lagging) for the head.  Each event shifts them from where
+    # the previous event left them (``_sweep_point`` at its last frame) onto its own point:
+    # the per-event start points, durations and goals are gathered, then swept in one go.
     head_origin = pos[:, head]
+    goal = np.empty((n, 3))
+    from_eye = np.empty((n, 3))
+    from_head = np.empty((n, 3))
+    shifting = np.zeros(n, bool)           # frames of the events after the first
+    since = np.zeros(n)                    # time into the event
+    head_shift = np.ones(n)                # the head's shift duration
+    first = None                           # frames of the first event: no shift
     prev_eye = prev_head = None
     event_frames = []      # (event, its frames) for the contacts
     for ev in plan.events:
@@ -330,20 +378,31 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
             continue
         event_frames.append((ev, idx))
         to = points_of(ev, idx)
+        goal[idx] = to
         if prev_eye is None:
-            eye_pt[idx] = to
-            head_pt[idx] = to
-        else:
-            u = times[idx] - ev.start
-            d0 = _unit(prev_head - head_origin[idx[0]])
-            d1 = _unit(to[0] - head_origin[idx[0]])
-            ang = math.degrees(math.acos(float(np.clip(np.dot(d0, d1), -1.0, 1.0))))
-            th = max(2.0 * o.saccade_s, ang / o.head_speed_deg_s)
-            se = _smooth01(u / o.saccade_s)[:, None]
-            sh = _smooth01(u / th)[:, None]
-            eye_pt[idx] = _sweep(head_origin[idx], prev_eye, to, se[:, 0])
-            head_pt[idx] = _sweep(head_origin[idx], prev_head, to, sh[:, 0])
-        prev_eye, prev_head = eye_pt[idx[-1]].copy(), head_pt[idx[-1]].copy()
+            first = idx
+            prev_eye = prev_head = to[-1]
+            continue
+        o0 = head_origin[idx[0]]
+        d0, d1 = prev_head - o0, to[0] - o0
+        cos = float(d0 @ d1) / max(math.sqrt(float(d0 @ d0)), 1e-12) / max(math.sqrt(float(d1 @ d1)), 1e-12)
+        th = max(2.0 * o.saccade_s, math.degrees(math.acos(min(1.0, max(-1.0, cos)))) / o.head_speed_deg_s)
+        shifting[idx] = True
+        from_eye[idx] = prev_eye
+        from_head[idx] = prev_head
+        since[idx] = times[idx] - ev.start
+        head_shift[idx] = th
+        u = float(since[idx[-1]])
+        prev_eye = _sweep_point(head_origin[idx[-1]], prev_eye, to[-1], float(_smooth01(u / o.saccade_s)))
+        prev_head = _sweep_point(head_origin[idx[-1]], prev_head, to[-1], float(_smooth01(u / th)))
+    eye_pt = np.empty((n, 3))
+    head_pt = np.empty((n, 3))
+    if first is not None:
+        eye_pt[first] = head_pt[first] = goal[first]
+    if shifting.any():
+        og, g = head_origin[shifting], goal[shifting]
+        eye_pt[shifting] = _sweep(og, from_eye[shifting], g, _smooth01(since[shifting] / o.saccade_s))
+        head_pt[shifting] = _sweep(og, from_head[shifting], g, _smooth01(since[shifting] / head_shift[shifting]))
 
     # Head aim: yaw and (shared, capped) pitch towards the head's gaze point.
     d = head_pt - head_origin
@@ -364,39 +423,44 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     # Rotation from the current head direction onto the aim, shared by neck and head.
     cur = quat.rotate(wrot[:, head], f_head)
     R = quat.between(cur, aim)
-    Rn = quat.slerp(quat.identity(len(sel)), R, np.full(len(sel), o.neck_share))
+    Rn = quat.slerp(quat.identity(n), R, np.full(n, o.neck_share))
     W_neck = quat.mul(Rn, wrot[:, neck])
     W_head = quat.mul(R, wrot[:, head])
     rots = clip.rotations.copy()
     par_neck = int(skel.parents[neck])
-    W_par = wrot[:, par_neck] if par_neck >= 0 else quat.identity(len(sel))
+    W_par = wrot[:, par_neck] if par_neck >= 0 else quat.identity(n)
     sub = rots[sel]
     sub[:, neck] = quat.mul(quat.inv(W_par), W_neck)
     sub[:, head] = quat.mul(quat.inv(W_neck), W_head)
 
-    # Eyes: exact aim at the eye gaze point from each eye's new position.
-    pos2, wrot2 = fk_joints(skel, clip.root_translation[sel], sub, eyes)
-    eye_err = np.zeros(len(sel))
-    eyes_reach = np.ones(len(sel), bool)   # every eye reaches its gaze point within its limit
+    # Eyes: exact aim at the eye gaze point from each eye's new position (under the new head).
+    pos2, wrot2 = pos.copy(), wrot.copy()
+    _fk_levels(skel, np.flatnonzero(moved & (~at_eye | np.isin(np.arange(skel.n_joints), eyes))),
+               pos2, wrot2, sub)
+    eye_err = np.zeros(n)
+    eyes_reach = np.ones(n, bool)   # every eye reaches its gaze point within its limit
     lim_e = math.radians(o.eye_limit_deg)
-    for j, fe in zip(eyes, f_eye):
+    if eyes:
         # Neutral eye: its rest rotation under the (new) head; then the shortest turn onto
-        # the gaze point, clamped at the anatomical limit.
-        W_neutral = quat.mul(wrot2[:, int(skel.parents[j])], skel.rest_rotations[j])
-        f0 = quat.rotate(W_neutral, fe)
-        want = _unit(eye_pt - pos2[:, j])
+        # the gaze point, clamped at the anatomical limit.  Both eyes at once: (n, eyes, ·).
+        rest = skel.rest_rotations[eyes]
+        W_neutral = quat.mul(wrot2[:, skel.parents[eyes]], rest)
+        f0 = quat.rotate(W_neutral, np.array(f_eye))
+        want = _unit(eye_pt[:, None] - pos2[:, eyes])
         ang = np.arccos(np.clip(np.sum(f0 * want, -1), -1.0, 1.0))
         k = np.where(ang > lim_e, lim_e / np.maximum(ang, 1e-12), 1.0)
-        Re = quat.slerp(quat.identity(len(sel)), quat.between(f0, want), k)
-        sub[:, j] = quat.mul(skel.rest_rotations[j][None], quat.mul(
-            quat.inv(W_neutral), quat.mul(Re, W_neutral)))
-        eye_err = np.maximum(eye_err, np.degrees(np.minimum(ang, lim_e)))
-        eyes_reach &= ang <= lim_e
+        Re = quat.slerp(quat.identity(ang.shape), quat.between(f0, want), k)
+        sub[:, eyes] = quat.mul(rest, quat.mul(quat.inv(W_neutral), quat.mul(Re, W_neutral)))
+        eye_err = np.degrees(np.minimum(ang, lim_e)).max(axis=1)
+        eyes_reach = np.all(ang <= lim_e, axis=1)
     rots[sel] = sub
-    rots = quat.make_continuous(rots, axis=0)
-    out = clip.replace(rotations=rots)
-    _, wrot3 = fk_joints(skel, out.root_translation[sel], out.rotations[sel], [head])
-    hf = quat.rotate(wrot3[:, head], f_head)
+    # Only these joints changed (so only their FK is redone); normalised as a new Clip would be.
+    rots[:, changed] = quat.make_continuous(rots[:, changed], axis=0)
+    out = Clip.trusted(skel, clip.fps, clip.root_translation, quat.normalize(rots))
+    _fk_levels(skel, np.flatnonzero(at_eye), pos2, wrot2, out.rotations[sel])
+    pos3, wrot3 = world_pos.copy(), world_rot.copy()
+    pos3[sel], wrot3[sel] = pos2, wrot2
+    hf = quat.rotate(wrot2[:, head], f_head)
     head_yaw = np.arctan2(hf[:, 1], hf[:, 0])
     ref = limit.z_heading if limit is not None else 0.0
     head_rel = np.degrees(np.angle(np.exp(1j * (head_yaw - ref))))
@@ -414,4 +478,4 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
             t = float(times[ok[0]] if ok.size else times[idx[-1]])
         first_observer = False
         contacts.append(GazeContact(ev.observer, t))
-    return GazeResult(out, plan, head_rel, eye_err, eye_pt, tuple(contacts))
+    return GazeResult(out, plan, head_rel, eye_err, eye_pt, tuple(contacts), (pos3, wrot3))

@@ -637,11 +637,12 @@ class Planner:
             add("coordination", t0)
             cp("gaze")
             t0 = time.perf_counter()
-            gz, plan_g, head_rot, contacts = self._gaze(co, c, scene, tpos, k, opt)
+            gz, world, plan_g, head_rot, contacts = self._gaze(co, c, scene, tpos, k, opt)
             add("gaze", t0)
             cp("metrics")
             t0 = time.perf_counter()
-            mets, timeline = self._leg_metrics(scene, gz, co, loco, ar, c, tpos, plan_g, head_rot, opt, contacts)
+            mets, timeline = self._leg_metrics(scene, gz, world, co, loco, ar, c, tpos, plan_g, head_rot, opt,
+                                               contacts)
             add("metrics", t0)
             bad = _violations(mets, b)
             step = Step(target, c, rank, pr.candidates, pr.rejection_counts(), margin, path, loco, ar,
@@ -667,9 +668,7 @@ class Planner:
         clip = co.clip
         fps = clip.fps
         fs = int(round(co.stroke * fps))
-        h = self.skeleton.index(self.roles["head"])
-        pos, _ = fk_joints(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1], [h])
-        head = pos[0, h]
+        head = co.world[0][fs, self.skeleton.index(self.roles["head"])]
         group = scene.observer_group
         eyes = np.array([o.eye for o in group])
         # Several observers: addressed in the order of least head travel from the target.
@@ -689,16 +688,17 @@ class Planner:
         plan_g = plan_gaze(tl, k, opt.gaze)
         res = apply_gaze(clip, plan_g, tpos, eyes, self.roles, self.forward,
                          HeadLimit(z_heading, math.radians(cand.phi_deg)), walk_end=co.locomotion_end,
-                         floor_z=scene.floor_z, options=opt.gaze)
-        return res.clip, plan_g, head_rot, res.contacts
+                         floor_z=scene.floor_z, options=opt.gaze, world=co.world)
+        return res.clip, res.world, plan_g, head_rot, res.contacts
 
-    def _leg_metrics(self, scene, clip, co, loco, ar, cand, tpos, plan_g, head_rot, opt, contacts=()):
+    def _leg_metrics(self, scene, clip, world, co, loco, ar, cand, tpos, plan_g, head_rot, opt, contacts=()):
+        """Metrics of one leg's final ``clip`` from its FK ``world`` (positions, rotations)."""
         skel = self.skeleton
         fps = clip.fps
-        pos, rot = clip.fk()
+        pos, rot = world
         e = co.locomotion_end_frame
-        xy, heading = clip[e].floor_trajectory()
-        arr_m, arr_deg = M.arrival_error(xy[0], float(heading[0]), cand.position, cand.heading)
+        heading = float(quat.yaw_of(clip.rotations[e, 0], skel.forward))
+        arr_m, arr_deg = M.arrival_error(clip.root_translation[e, :2], heading, cand.position, cand.heading)
         fs = int(round(co.stroke * fps))
         hand = ar.hand
         w = skel.index(self.roles[f"{hand}_wrist"])

@@ -69,6 +69,25 @@ def contact_runs(mask: np.ndarray):
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
 
 
+def _column_runs(mask: np.ndarray):
+    """The runs of every column of a ``(T, K)`` boolean mask at once: ``(column, start,
+    stop)`` arrays, column by column and in time order within a column (as
+    :func:`contact_runs` of each column in turn)."""
+    K = mask.shape[1]
+    m = np.zeros((K, mask.shape[0] + 2), bool)
+    m[:, 1:-1] = mask.T
+    k, edges = np.nonzero(m[:, 1:] != m[:, :-1])
+    return k[0::2], edges[0::2], edges[1::2]
+
+
+def _run_frames(starts, stops):
+    """Frame of every element of the runs ``[start, stop)``, run after run, and the offset
+    of each run's first element."""
+    lengths = stops - starts
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return np.arange(int(lengths.sum())) - np.repeat(offsets - starts, lengths), offsets
+
+
 def foot_contacts(positions: np.ndarray, fps: float, floor_offsets, floor_z: float = 0.0,
                   height: float = CONTACT_HEIGHT, speed: float = CONTACT_SPEED) -> np.ndarray:
     """Contact mask ``(T, K)`` for foot joint positions ``(T, K, 3)``.
@@ -80,24 +99,27 @@ def foot_contacts(positions: np.ndarray, fps: float, floor_offsets, floor_z: flo
     rel = positions[..., 2] - floor_z - np.asarray(floor_offsets, dtype=float)[None]
     mask = (rel <= height) & (joint_speeds(positions, fps) <= speed)
     min_len = max(1, int(round(MIN_CONTACT_FRAMES_S * fps)))
-    for k in range(mask.shape[1]):
-        for a, b in contact_runs(mask[:, k]):
-            if b - a < min_len:
-                mask[a:b, k] = False
+    k, a, b = _column_runs(mask)
+    short = b - a < min_len
+    if short.any():
+        frames, _ = _run_frames(a[short], b[short])
+        mask[frames, np.repeat(k[short], (b - a)[short])] = False
     return mask
 
 
 def foot_skate(positions: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     """Skate per contact run (m): max horizontal drift from the run's first frame.
 
-    Returns a flat array with one value per contact run over all feet.
+    Returns a flat array with one value per contact run over all feet (foot by foot, runs
+    in time order).
     """
-    out = []
-    for k in range(contacts.shape[1]):
-        for a, b in contact_runs(contacts[:, k]):
-            xy = positions[a:b, k, :2]
-            out.append(float(np.max(np.linalg.norm(xy - xy[0], axis=-1))))
-    return np.array(out)
+    k, a, b = _column_runs(np.asarray(contacts, bool))
+    if not len(k):
+        return np.zeros(0)
+    frames, offsets = _run_frames(a, b)
+    foot = np.repeat(k, b - a)
+    xy = positions[frames, foot, :2] - positions[np.repeat(a, b - a), foot, :2]
+    return np.maximum.reduceat(np.linalg.norm(xy, axis=-1), offsets)
 
 
 def angular_acceleration(local_rotations: np.ndarray, fps: float) -> np.ndarray:

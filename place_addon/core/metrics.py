@@ -34,6 +34,7 @@ __all__ = ["body_capsules", "clearance", "foot_skate", "junction_skate", "pointi
            "gaze_error_deg", "arrival_error", "CLEARANCE_CAP"]
 
 CLEARANCE_CAP = 0.1   # m: clearances are exact up to this; larger ones are reported as it
+_FIRST_EXACT = 64     # candidates whose exact clearance is computed before the rest are bounded
 
 # Radii (m) by the child joint's name (without the Left/Right prefix).  The arm values are
 # the action module's capsules; torso and legs are those of a slim adult.
@@ -70,28 +71,39 @@ def body_capsules(skeleton):
 
 
 def _walk_triangles(scene):
-    """``(a, b, c, lo, hi)`` (n, 3) corners and boxes of the walking obstacles' triangles
-    (cached per scene), or None when there are none."""
+    """``(a, b, c, lo, hi)`` of the walking obstacles' triangles (cached per scene): corners
+    (n, 3) and boxes as coordinate planes (3, n), or None when there are none."""
     if scene in _TRIANGLE_CACHE:
         return _TRIANGLE_CACHE[scene]
     objs = [o for o in scene.objects if o.walk == "block" and len(o.triangles)]
     out = None
     if objs:
-        # corner by corner: numpy reduces a middle axis of length 3 ~10x slower
         a, b, c = (np.concatenate([np.take(o.vertices, o.triangles[:, k], axis=0) for o in objs])
                    for k in range(3))
-        out = (a, b, c, np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c))
+        lo = np.ascontiguousarray(np.minimum(np.minimum(a, b), c).T)
+        hi = np.ascontiguousarray(np.maximum(np.maximum(a, b), c).T)
+        out = (a, b, c, lo, hi)
     _TRIANGLE_CACHE[scene] = out
     return out
 
 
+# Boxes are kept as coordinate planes (3, ...): numpy compares and reduces whole planes far
+# faster than a trailing axis of length 3.
 def _boxes_meet(lo_a, hi_a, lo_b, hi_b):
-    """Overlap of boxes given by (..., 3) corners, broadcast elementwise over the leading
-    axes.  Axis by axis: far cheaper than comparing along a trailing axis of 3."""
-    out = (lo_a[..., 0] <= hi_b[..., 0]) & (hi_a[..., 0] >= lo_b[..., 0])
+    """Overlap of boxes given by (3, ...) corner planes, broadcast over the trailing axes."""
+    out = (lo_a[0] <= hi_b[0]) & (hi_a[0] >= lo_b[0])
     for ax in (1, 2):
-        out &= (lo_a[..., ax] <= hi_b[..., ax]) & (hi_a[..., ax] >= lo_b[..., ax])
+        out &= (lo_a[ax] <= hi_b[ax]) & (hi_a[ax] >= lo_b[ax])
     return out
+
+
+def _box_gap(lo_a, hi_a, lo_b, hi_b):
+    """Euclidean distance between boxes given by (3, n) corner planes (0 where they meet)."""
+    out = np.zeros(lo_a.shape[1])
+    for ax in range(3):
+        g = np.maximum(np.maximum(lo_b[ax] - hi_a[ax], lo_a[ax] - hi_b[ax]), 0.0)
+        out += g * g
+    return np.sqrt(out)
 
 
 def clearance(positions, scene, capsules, cap: float = CLEARANCE_CAP, stride: int = 1,
@@ -106,8 +118,10 @@ def clearance(positions, scene, capsules, cap: float = CLEARANCE_CAP, stride: in
     ``cap`` of a triangle has its box, grown by radius + ``cap``, overlapping the
     triangle's box, and so has the box it sweeps over ``block`` consecutive frames.
     Swept boxes are tested against every triangle box at once; only the frames of the
-    overlapping (block, capsule, triangle) triples get the per-frame box test and the
-    exact segment–triangle distance.
+    overlapping (block, capsule, triangle) triples get the per-frame box test; the
+    distance between the capsule's and the triangle's boxes bounds the clearance from
+    below, and the exact segment–triangle distance is computed for the lowest bounds first,
+    then only where the bound is not above the smallest distance found.
     """
     tris = _walk_triangles(scene)
     if tris is None:
@@ -116,43 +130,71 @@ def clearance(positions, scene, capsules, cap: float = CLEARANCE_CAP, stride: in
     par, chi, rad = capsules
     T = positions.shape[0]
     frames = np.unique(np.r_[np.arange(0, T, max(1, int(stride))), T - 1])
-    p0 = positions[frames][:, par]                     # (F, B, 3)
-    p1 = positions[frames][:, chi]
-    grow = (np.asarray(rad, float) + cap)[None, :, None]
-    seg_lo = np.minimum(p0, p1) - grow
-    seg_hi = np.maximum(p0, p1) + grow
-    # Only triangles near the whole motion matter.
-    near = _boxes_meet(seg_lo.min(axis=(0, 1)), seg_hi.max(axis=(0, 1)), tlo, thi)
-    if not near.any():
-        return cap, -1, -1
-    tri_idx = np.flatnonzero(near)
-    tlo, thi = tlo[tri_idx], thi[tri_idx]
-    F, B = p0.shape[:2]
+    F, B = len(frames), len(par)
+    # Capsule boxes as planes (3, F, B), the frames padded to whole blocks with the last one.
     nb = -(-F // block)
-    pad = nb * block - F
-    blo = np.concatenate([seg_lo, np.repeat(seg_lo[-1:], pad, 0)]).reshape(nb, block, B, 3).min(axis=1)
-    bhi = np.concatenate([seg_hi, np.repeat(seg_hi[-1:], pad, 0)]).reshape(nb, block, B, 3).max(axis=1)
-    # Blocks whose whole-body box meets a triangle box, then the capsules of those pairs.
-    kb, kt = np.nonzero(_boxes_meet(blo.min(axis=1)[:, None], bhi.max(axis=1)[:, None], tlo, thi))
+    p = positions if F == T else positions[frames]
+    pad = np.repeat(p[-1:], nb * block - F, axis=0)
+    q0, q1 = (np.ascontiguousarray(np.take(np.concatenate([p, pad]), j, axis=1).transpose(2, 0, 1))
+              for j in (par, chi))
+    box_lo, box_hi = np.minimum(q0, q1), np.maximum(q0, q1)
+    grow = np.asarray(rad, float) + cap
+    seg_lo, seg_hi = box_lo - grow, box_hi + grow
+    # Only triangles near the whole motion matter.
+    lo_all, hi_all = seg_lo.reshape(3, -1).min(axis=1), seg_hi.reshape(3, -1).max(axis=1)
+    near = np.flatnonzero(_boxes_meet(lo_all[:, None], hi_all[:, None], tlo, thi))
+    if not near.size:
+        return cap, -1, -1
+    tlo, thi = tlo[:, near], thi[:, near]
+    # Boxes each capsule sweeps over a block of frames (3, nb, B), and the whole body's.
+    blo = seg_lo.reshape(3, nb, block, B).min(axis=2)
+    bhi = seg_hi.reshape(3, nb, block, B).max(axis=2)
+    kb, kt = np.nonzero(_boxes_meet(blo.min(axis=2)[:, :, None], bhi.max(axis=2)[:, :, None],
+                                    tlo[:, None], thi[:, None]))
     if kb.size == 0:
         return cap, -1, -1
-    kp, kc = np.nonzero(_boxes_meet(blo[kb], bhi[kb], tlo[kt, None], thi[kt, None]))
+    # The capsules of those (block, triangle) pairs, then each triple's frames.
+    kp, kc = np.nonzero(_boxes_meet(np.take(blo, kb, axis=1), np.take(bhi, kb, axis=1),
+                                    np.take(tlo, kt, axis=1)[:, :, None], np.take(thi, kt, axis=1)[:, :, None]))
     if kp.size == 0:
         return cap, -1, -1
     kb, kt = kb[kp], kt[kp]
-    # Expand each triple to the frames of its block, then the per-frame box test.
     f = (kb[:, None] * block + np.arange(block)).ravel()
     c = np.repeat(kc, block)
     t = np.repeat(kt, block)
     ok = f < F
     f, c, t = f[ok], c[ok], t[ok]
-    ok = _boxes_meet(seg_lo[f, c], seg_hi[f, c], tlo[t], thi[t])
-    f, c, t = f[ok], c[ok], t[ok]
+    fc = f * B + c                                     # (frame, capsule) on the flat planes
+    ok = _boxes_meet(np.take(seg_lo.reshape(3, -1), fc, axis=1), np.take(seg_hi.reshape(3, -1), fc, axis=1),
+                     np.take(tlo, t, axis=1), np.take(thi, t, axis=1))
+    f, c, t, fc = f[ok], c[ok], t[ok], fc[ok]
+    # A lower bound of each candidate's clearance: the distance between the capsule's box and
+    # the triangle's box, less the radius.  Only candidates it puts below the cap can matter.
+    lb = _box_gap(np.take(box_lo.reshape(3, -1), fc, axis=1), np.take(box_hi.reshape(3, -1), fc, axis=1),
+                  np.take(tlo, t, axis=1), np.take(thi, t, axis=1)) - rad[c]
+    ok = lb < cap + 1e-9
+    f, c, t, lb = f[ok], c[ok], t[ok], lb[ok]
     if f.size == 0:
         return cap, -1, -1
-    g = tri_idx[t]
-    d = segment_triangle_distance(p0[f, c], p1[f, c], ta[g], tb[g], tc[g]) - rad[c]
-    k = int(np.argmin(d))
+    d = np.full(f.size, np.inf)
+
+    def exact(k):
+        g = near[t[k]]
+        at = frames[f[k]]
+        d[k] = segment_triangle_distance(positions[at, par[c[k]]], positions[at, chi[c[k]]],
+                                         ta[g], tb[g], tc[g]) - rad[c[k]]
+
+    if f.size <= 2 * _FIRST_EXACT:
+        exact(np.arange(f.size))
+    else:
+        # The exact distance costs far more than the bound: first the candidates with the
+        # lowest bounds, then only those whose bound does not rule them out.
+        first = np.argpartition(lb, _FIRST_EXACT)[:_FIRST_EXACT]
+        exact(first)
+        rest = np.flatnonzero((lb <= d[first].min() + 1e-9) & np.isinf(d))
+        if rest.size:
+            exact(rest)
+    k = int(np.argmin(d))       # ties: the first candidate, as with every distance computed
     if d[k] >= cap:
         return cap, -1, -1
     return float(d[k]), int(frames[f[k]]), int(chi[c[k]])

@@ -8,8 +8,8 @@ Planner per library, the built-in library by default).
 
 Stages — pure functions of explicit inputs, run per target of the task:
 
-1. **navigation**  ``SceneModel`` → ``NavGrid`` (per scene and body radius, cached) and a
-   ``ReachField`` from the current start.  Body radius = ``humanoid.body_radius`` +
+1. **navigation**  ``SceneModel`` → ``NavGrid`` and the locomotion's clearance field on it
+   (per scene and body radius, cached) and a ``ReachField`` from the current start.  Body radius = ``humanoid.body_radius`` +
    a tracking margin (``nav_margins[0]``, 5 cm); when no placement is reachable with
    it (a narrow passage), the next smaller margin is used and recorded.
 2. **placement**  → ranked valid ``Candidate`` list (``placement.find_placements``).
@@ -402,10 +402,19 @@ class Planner:
         return self._actions[key]
 
     def _grid(self, scene, radius, cell):
+        """The navigation grid of ``scene`` for a body ``radius`` (cached per scene)."""
         per = self._grids.setdefault(scene, {})
         key = (round(radius, 6), cell)
         if key not in per:
             per[key] = nav_grid_for_scene(scene, radius, cell)
+        return per[key]
+
+    def _clearance(self, scene, radius, cell):
+        """The locomotion's clearance field of :meth:`_grid` (a distance transform: cached too)."""
+        per = self._grids.setdefault(scene, {})
+        key = ("clearance", round(radius, 6), cell)
+        if key not in per:
+            per[key] = GridClearance(self._grid(scene, radius, cell))
         return per[key]
 
     # ------------------------------------------------------------------- plan
@@ -570,7 +579,9 @@ class Planner:
         fallback = None
         walk_contacts = []       # (rank, root xy, joint) where a candidate's walk touched an obstacle
         b = opt.bounds
-        clearance = GridClearance(grid)
+        t0 = time.perf_counter()
+        clearance = self._clearance(geo_scene, radius, opt.nav_cell)
+        add("navigation_grid", t0)
         tpos = target.position
         for rank in range(first_rank, min(len(pr.candidates), max(1, opt.max_attempts))):
             c = pr.candidates[rank]
@@ -881,8 +892,7 @@ class Planner:
         j = prev.n_frames - 1
         _, (lo, hi) = _join_span(j, len(rots), fps, opt)
         ank = skel.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
-        cont = np.concatenate([self._contacts(root[lo:j + 1], rots[lo:j + 1], fps, ank),
-                               self._contacts(root[j + 1:hi], rots[j + 1:hi], fps, ank)])
+        cont = self._contacts(root[lo:hi], rots[lo:hi], fps, ank, split=j + 1 - lo)
         # Start at the first contact still on at the junction (and its IK ramp), so that the
         # point a foot is planted on is one the previous leg also had it on.
         first = j - lo
@@ -895,10 +905,15 @@ class Planner:
         rots[lo:hi] = fixed.rotations
         return Clip.trusted(skel, fps, root, rots)
 
-    def _contacts(self, root, rots, fps, ankles):
-        """Foot contacts of the ankles over frames given as arrays (FK of the leg chains only)."""
+    def _contacts(self, root, rots, fps, ankles, split=None):
+        """Foot contacts of the ankles over frames given as arrays (FK of the leg chains only);
+        with ``split``, found apart on the frames before it and on those from it on."""
         pos, _ = fk_joints(self.skeleton, root, rots, ankles)
-        return foot_contacts(pos[:, ankles], fps, self.foot_offsets[:2])
+        feet = pos[:, ankles]
+        if split is None:
+            return foot_contacts(feet, fps, self.foot_offsets[:2])
+        return np.concatenate([foot_contacts(feet[:split], fps, self.foot_offsets[:2]),
+                               foot_contacts(feet[split:], fps, self.foot_offsets[:2])])
 
 
 def _join_span(j: int, n_frames: int, fps: float, opt) -> tuple:

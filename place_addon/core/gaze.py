@@ -343,7 +343,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     n = len(sel)
     times = sel / clip.fps - time_offset
     world_pos, world_rot = fk(skel, clip.root_translation, clip.rotations) if world is None else world
-    pos, wrot = world_pos[sel], world_rot[sel]
+    pos, wrot = (world_pos, world_rot) if frames is None else (world_pos[sel], world_rot[sel])
     root_xy, heading = pos[:, 0, :2], np.unwrap(quat.yaw_of(wrot[:, 0], skel.forward))
     t_walk = plan.events[0].end if walk_end is None else walk_end
     floor_pts = _floor_points(root_xy, heading, times, t_walk, floor_z, o)
@@ -433,10 +433,18 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     sub[:, neck] = quat.mul(quat.inv(W_par), W_neck)
     sub[:, head] = quat.mul(quat.inv(W_neck), W_head)
 
-    # Eyes: exact aim at the eye gaze point from each eye's new position (under the new head).
+    # The new FK of these frames: neck and head as just aimed, then what hangs below them (the
+    # eyes' positions; their rotations follow below).
     pos2, wrot2 = pos.copy(), wrot.copy()
-    _fk_levels(skel, np.flatnonzero(moved & (~at_eye | np.isin(np.arange(skel.n_joints), eyes))),
-               pos2, wrot2, sub)
+    wrot2[:, neck], wrot2[:, head] = W_neck, W_head
+    pos2[:, head] = pos[:, neck] + quat.rotate(W_neck, skel.offsets[head])
+    is_eye = np.zeros(skel.n_joints, bool)
+    is_eye[eyes] = True
+    hanging = moved & (~at_eye | is_eye)
+    hanging[[neck, head]] = False
+    _fk_levels(skel, np.flatnonzero(hanging), pos2, wrot2, sub)
+
+    # Eyes: exact aim at the eye gaze point from each eye's new position.
     eye_err = np.zeros(n)
     eyes_reach = np.ones(n, bool)   # every eye reaches its gaze point within its limit
     lim_e = math.radians(o.eye_limit_deg)
@@ -458,8 +466,11 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     rots[:, changed] = quat.make_continuous(rots[:, changed], axis=0)
     out = Clip.trusted(skel, clip.fps, clip.root_translation, quat.normalize(rots))
     _fk_levels(skel, np.flatnonzero(at_eye), pos2, wrot2, out.rotations[sel])
-    pos3, wrot3 = world_pos.copy(), world_rot.copy()
-    pos3[sel], wrot3[sel] = pos2, wrot2
+    if frames is None:
+        pos3, wrot3 = pos2, wrot2
+    else:
+        pos3, wrot3 = world_pos.copy(), world_rot.copy()
+        pos3[sel], wrot3[sel] = pos2, wrot2
     hf = quat.rotate(wrot2[:, head], f_head)
     head_yaw = np.arctan2(hf[:, 1], hf[:, 0])
     ref = limit.z_heading if limit is not None else 0.0

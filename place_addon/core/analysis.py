@@ -40,7 +40,7 @@ import numpy as np
 
 __all__ = [
     "CONTACT_HEIGHT", "CONTACT_SPEED", "MIN_CONTACT_FRAMES_S",
-    "joint_speeds", "foot_contacts", "contact_runs", "foot_skate", "angular_acceleration",
+    "joint_speeds", "foot_contacts", "contact_runs", "column_runs", "foot_skate", "angular_acceleration",
     "STAND_PERCENTILE", "ARM_SWING_SPEED", "standing_heights", "contact_onsets", "gait_phase",
     "phase_from_strikes", "root_speed", "arm_swing", "last_swing_sign", "first_swing_sign", "heading_frame",
     "cyclic_mismatch",
@@ -69,7 +69,7 @@ def contact_runs(mask: np.ndarray):
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
 
 
-def _column_runs(mask: np.ndarray):
+def column_runs(mask: np.ndarray):
     """The runs of every column of a ``(T, K)`` boolean mask at once: ``(column, start,
     stop)`` arrays, column by column and in time order within a column (as
     :func:`contact_runs` of each column in turn)."""
@@ -99,7 +99,7 @@ def foot_contacts(positions: np.ndarray, fps: float, floor_offsets, floor_z: flo
     rel = positions[..., 2] - floor_z - np.asarray(floor_offsets, dtype=float)[None]
     mask = (rel <= height) & (joint_speeds(positions, fps) <= speed)
     min_len = max(1, int(round(MIN_CONTACT_FRAMES_S * fps)))
-    k, a, b = _column_runs(mask)
+    k, a, b = column_runs(mask)
     short = b - a < min_len
     if short.any():
         frames, _ = _run_frames(a[short], b[short])
@@ -113,7 +113,7 @@ def foot_skate(positions: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     Returns a flat array with one value per contact run over all feet (foot by foot, runs
     in time order).
     """
-    k, a, b = _column_runs(np.asarray(contacts, bool))
+    k, a, b = column_runs(np.asarray(contacts, bool))
     if not len(k):
         return np.zeros(0)
     frames, offsets = _run_frames(a, b)

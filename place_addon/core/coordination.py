@@ -24,6 +24,9 @@ whose time 0 is the locomotion's first frame, plus the coordination timeline (s)
                       final arm swing was shortened, below)
     action_end      = the end of the action clip on the same clock (clip end)
 
+and ``world``, the clip's FK (world positions and rotations of every joint), computed
+once here so that the gaze and the metrics downstream share it.
+
 Fig. 16 timeline, per frame ``t``:
     * ``t < action_start``: the locomotion, untouched.
     * ``action_start ≤ t ≤ locomotion_end``: root and legs from the locomotion; the
@@ -195,6 +198,7 @@ def _swing_runs(v, thr):
 
 
 def _hand_velocity(skel, root, rots, hand_idx, fps):
+    """Arm swing (``analysis.arm_swing``) of one hand over frames given as arrays."""
     pos, _ = fk_joints(skel, root, rots, [hand_idx])
     return _swing_velocity(pos, rots[:, 0], hand_idx, skel.forward, fps)
 

@@ -11,8 +11,9 @@ pipeline, the tests and the benchmarks.
                                  every frame, negative = penetration; exact up to ``cap``
 ``foot_skate(pos, fps, idx, floor_offsets, floor_z)``  per-contact skate (m), see
                                  ``analysis.foot_contacts`` for the thresholds
-``junction_skate(pos, fps, idx, floor_offsets, frame, window, floor_z)``  largest skate (m)
-                                 of the contacts overlapping ``frame ± window`` (tour joins)
+``junction_skates(pos, fps, idx, floor_offsets, frames, window, floor_z)``  per frame, the
+                                 largest skate (m) of the contacts overlapping ``frame ± window``
+                                 (tour joins)
 ``pointing_error_deg(wrist, tip, target)`` wrist → tip ray vs wrist → target
 ``gaze_error_deg(eye_pos, eye_rot, forward, observer)`` eye forward vs eye → observer
 ``arrival_error(root_xy, heading, goal_xy, goal_heading)`` (m, deg)
@@ -26,11 +27,11 @@ import weakref
 import numpy as np
 
 from . import quat
-from .analysis import contact_runs, foot_contacts
+from .analysis import column_runs, foot_contacts
 from .analysis import foot_skate as _skate_runs
 from .geometry import segment_triangle_distance
 
-__all__ = ["body_capsules", "clearance", "foot_skate", "junction_skate", "pointing_error_deg",
+__all__ = ["body_capsules", "clearance", "foot_skate", "junction_skates", "pointing_error_deg",
            "gaze_error_deg", "arrival_error", "CLEARANCE_CAP"]
 
 CLEARANCE_CAP = 0.1   # m: clearances are exact up to this; larger ones are reported as it
@@ -207,22 +208,25 @@ def foot_skate(positions, fps, joint_idx, floor_offsets, floor_z: float = 0.0):
     return _skate_runs(p, contacts)
 
 
-def junction_skate(positions, fps, joint_idx, floor_offsets, frame: int, window: int,
-                   floor_z: float = 0.0):
-    """``(largest skate m, contacts)`` over the foot contacts that overlap frames
-    ``frame - window .. frame + window``: where two clips are joined the feet must stay
-    planted.  ``contacts`` counts the runs measured (0: no foot on the floor there)."""
+def junction_skates(positions, fps, joint_idx, floor_offsets, frames, window: int,
+                    floor_z: float = 0.0):
+    """``[(largest skate m, contacts), ...]``, one per frame of ``frames``, over the foot
+    contacts that overlap ``frame - window .. frame + window``: where two clips are joined
+    the feet must stay planted.  ``contacts`` counts the runs measured (0: no foot on the
+    floor there).  The contacts are found once for all the frames."""
     p = positions[:, joint_idx]
-    contacts = foot_contacts(p, fps, floor_offsets, floor_z)
-    lo, hi = frame - window, frame + window + 1
-    worst, n = 0.0, 0
-    for k in range(contacts.shape[1]):
-        for a, b in contact_runs(contacts[:, k]):
+    runs = [(k, a, b) for k, a, b in zip(*column_runs(foot_contacts(p, fps, floor_offsets, floor_z)))]
+    out = []
+    for frame in frames:
+        lo, hi = frame - window, frame + window + 1
+        worst, n = 0.0, 0
+        for k, a, b in runs:
             if a < hi and b > lo:
                 xy = p[a:b, k, :2]
                 worst = max(worst, float(np.max(np.linalg.norm(xy - xy[0], axis=-1))))
                 n += 1
-    return worst, n
+        out.append((worst, n))
+    return out
 
 
 def pointing_error_deg(wrist, tip, target) -> float:

@@ -800,8 +800,8 @@ class Planner:
             sk_max = float(np.max(sk)) if len(sk) else 0.0
             # Where one leg's clip joins the next the feet must stay planted.
             w = max(1, int(round(opt.join_blend_s * clip.fps)))
-            junctions = [M.junction_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, s.first_frame, w,
-                                          scene.floor_z) for s in steps[1:]]
+            junctions = M.junction_skates(pos, clip.fps, self.foot_joints, self.foot_offsets,
+                                          [s.first_frame for s in steps[1:]], w, scene.floor_z)
         worst = {}
         for key in ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg"):
             worst[key] = max(s.metrics[key] for s in steps)

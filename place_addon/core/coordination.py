@@ -417,7 +417,10 @@ def _compose(L, A, skel, fps, e, t_start, window, skip_s, loco_map, arm_mask, up
         offs = quat.slerp(quat.identity(n), np.broadcast_to(off, (n, 4)), decay)
         rots[e + 1:, 0] = quat.mul(offs, A_root_rot[1:])
         root[e + 1:] = quat.rotate(R, A_root[ek + 1:]) + shift
-    rots = quat.make_continuous(rots, axis=0)
+    # Continuous from the last locomotion frame before the action on (the locomotion's own
+    # frames stay as they are).
+    s0 = max(k0 - 1, 0)
+    rots[s0:] = quat.make_continuous(rots[s0:], axis=0)
 
     # Feet fixed after the stop (two-bone IK onto where the locomotion left the ankles); the
     # hips move with the action.

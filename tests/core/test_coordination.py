@@ -162,3 +162,17 @@ def test_partial_fk_matches_full_fk_on_its_joints(lib):
     assert done[joints].all() and done[0] and not done.all()
     np.testing.assert_allclose(ppos[:, done], pos[:, done], atol=1e-12)
     np.testing.assert_allclose(prot[:, done], rot[:, done], atol=1e-12)
+
+
+def test_shared_fk_is_the_fk_of_the_coordinated_clip(lib, act):
+    # Gaze and metrics read ``world`` instead of running FK again: it must be the clip's FK.
+    loco = _walk(lib, "departure_000", 66)          # a contra-directional swing: a repaired arm
+    ar, _ = _action_at_end(act, loco)
+    co = coordinate(loco, ar, LEGS)
+    pos, rot = co.clip.fk()
+    np.testing.assert_allclose(co.world[0], pos, atol=1e-12)
+    assert np.max(quat.angle(co.world[1], rot)) < 1e-6
+    e = co.locomotion_end_frame
+    ank = co.clip.skeleton.indices(["LeftFoot", "RightFoot"])
+    drift = np.linalg.norm(pos[e + 1:, ank] - co.foot_targets[None], axis=-1).max()
+    assert co.foot_ik_error_m == pytest.approx(drift, abs=1e-12)

@@ -90,3 +90,28 @@ def test_eye_contact_at_the_stroke_with_the_head_within_its_limit(standing, obse
     # Smooth: no jump in head orientation between frames beyond a fast head turn.
     step = np.degrees(quat.angle(rot[1:, head], rot[:-1, head]))
     assert step.max() < 400.0 / fps
+
+
+def test_gaze_with_the_callers_fk_is_the_same_and_returns_the_new_clips_fk(standing):
+    # The pipeline hands apply_gaze the clip's FK and measures the result from GazeResult.world.
+    clip = standing
+    xy, h = clip.floor_trajectory()
+    target = np.r_[xy[60] + [0.9, 0.0], 0.8]
+    observers = np.array([[xy[60, 0] + 2.0, xy[60, 1] + 1.0, 1.6], [xy[60, 0] + 1.0, xy[60, 1] - 2.0, 1.5]])
+    plan = plan_gaze(GazeTimeline(0.0, 1.0, 2.0, clip.duration, 50.0, (1, 0)), 0)
+    kw = dict(limit=HeadLimit(float(h[60]), math.radians(40.0)), walk_end=1.0)
+    own = apply_gaze(clip, plan, target, observers, humanoid.roles(), humanoid.role_forward_axes(), **kw)
+    given = apply_gaze(clip, plan, target, observers, humanoid.roles(), humanoid.role_forward_axes(),
+                       world=clip.fk(), **kw)
+    np.testing.assert_array_equal(own.clip.rotations, given.clip.rotations)
+    for res in (own, given):
+        pos, rot = res.clip.fk()
+        np.testing.assert_allclose(res.world[0], pos, atol=1e-12)
+        assert np.max(quat.angle(res.world[1], rot)) < 1e-6
+    # A slice of frames: the others keep the input's pose and FK.
+    part = apply_gaze(clip, plan, target, observers, humanoid.roles(), humanoid.role_forward_axes(),
+                      frames=slice(20, 100), **kw)
+    pos, _ = clip.fk()
+    np.testing.assert_allclose(part.clip.rotations[:20], clip.rotations[:20], atol=1e-12)
+    np.testing.assert_allclose(part.world[0][100:], pos[100:], atol=1e-12)
+    np.testing.assert_allclose(part.world[0], part.clip.fk()[0], atol=1e-12)

@@ -71,10 +71,11 @@ gaze shift towards the observer::
     ``GazeResult`` gives the new clip and its FK (``world``: the input clip's FK,
     given as ``world`` or computed, with the neck's subtree and the eyes redone),
     per-frame head yaw from +Z and eye-in-head angle, the events, and ``contacts``: per
-    observer event, the time (plan clock) the gaze is on that observer — the stroke for the first, else the first frame after the
-    saccade at which every eye reaches its point within its limit (the event's last
-    frame when none does).  The forward axes of head and eyes come from ``roles``
-    (``forward`` map, local axes; −Y for the built-in humanoid).
+    observer event, the time (plan clock) the gaze is on that observer — the stroke for
+    the first, else the first frame after the saccade at which every eye reaches its
+    point within its limit (the event's last frame when none does).  The forward axes of
+    head and eyes come from ``roles`` (``forward`` map, local axes; −Y for the built-in
+    humanoid).
 """
 
 from __future__ import annotations

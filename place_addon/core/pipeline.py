@@ -8,10 +8,11 @@ Planner per library, the built-in library by default).
 
 Stages — pure functions of explicit inputs, run per target of the task:
 
-1. **navigation**  ``SceneModel`` → ``NavGrid`` (per scene and body radius, cached) and a
-   ``ReachField`` from the current start.  Body radius = ``humanoid.body_radius`` +
-   a tracking margin (``nav_margins[0]``, 5 cm); when no placement is reachable with
-   it (a narrow passage), the next smaller margin is used and recorded.
+1. **navigation**  ``SceneModel`` → ``NavGrid`` and the locomotion's clearance field on it
+   (per scene and body radius, cached) and a ``ReachField`` from the current start.  Body
+   radius = ``humanoid.body_radius`` + a tracking margin (``nav_margins[0]``, 5 cm); when no
+   placement is reachable with it (a narrow passage), the next smaller margin is used and
+   recorded.
 2. **placement**  → ranked valid ``Candidate`` list (``placement.find_placements``).
    The action test used while ranking is the action's cheap screen (reach, rest-pose
    and stroke-arm collisions; ``BlendedAction.screen``); the exact action synthesis below
@@ -405,10 +406,19 @@ class Planner:
         return self._actions[key]
 
     def _grid(self, scene, radius, cell):
+        """The navigation grid of ``scene`` for a body ``radius`` (cached per scene)."""
         per = self._grids.setdefault(scene, {})
         key = (round(radius, 6), cell)
         if key not in per:
             per[key] = self.grid_builder(scene, radius, cell)
+        return per[key]
+
+    def _clearance(self, scene, radius, cell):
+        """The locomotion's clearance field of :meth:`_grid` (a distance transform: cached too)."""
+        per = self._grids.setdefault(scene, {})
+        key = ("clearance", round(radius, 6), cell)
+        if key not in per:
+            per[key] = GridClearance(self._grid(scene, radius, cell))
         return per[key]
 
     # ------------------------------------------------------------------- plan
@@ -573,7 +583,9 @@ class Planner:
         fallback = None
         walk_contacts = []       # (rank, root xy, joint) where a candidate's walk touched an obstacle
         b = opt.bounds
-        clearance = GridClearance(grid)
+        t0 = time.perf_counter()
+        clearance = self._clearance(geo_scene, radius, opt.nav_cell)
+        add("navigation_grid", t0)
         tpos = target.position
         for rank in range(first_rank, min(len(pr.candidates), max(1, opt.max_attempts))):
             c = pr.candidates[rank]
@@ -640,11 +652,12 @@ class Planner:
             add("coordination", t0)
             cp("gaze")
             t0 = time.perf_counter()
-            gz, plan_g, head_rot, contacts = self._gaze(co, c, scene, tpos, k, opt)
+            gz, world, plan_g, head_rot, contacts = self._gaze(co, c, scene, tpos, k, opt)
             add("gaze", t0)
             cp("metrics")
             t0 = time.perf_counter()
-            mets, timeline = self._leg_metrics(scene, gz, co, loco, ar, c, tpos, plan_g, head_rot, opt, contacts)
+            mets, timeline = self._leg_metrics(scene, gz, world, co, loco, ar, c, tpos, plan_g, head_rot, opt,
+                                               contacts)
             add("metrics", t0)
             bad = _violations(mets, b)
             step = Step(target, c, rank, pr.candidates, pr.rejection_counts(), margin, path, loco, ar,
@@ -670,9 +683,7 @@ class Planner:
         clip = co.clip
         fps = clip.fps
         fs = int(round(co.stroke * fps))
-        h = self.skeleton.index(self.roles["head"])
-        pos, _ = fk_joints(self.skeleton, clip.root_translation[fs:fs + 1], clip.rotations[fs:fs + 1], [h])
-        head = pos[0, h]
+        head = co.world[0][fs, self.skeleton.index(self.roles["head"])]
         group = scene.observer_group
         eyes = np.array([o.eye for o in group])
         # Several observers: addressed in the order of least head travel from the target.
@@ -692,16 +703,17 @@ class Planner:
         plan_g = plan_gaze(tl, k, opt.gaze)
         res = apply_gaze(clip, plan_g, tpos, eyes, self.roles, self.forward,
                          HeadLimit(z_heading, math.radians(cand.phi_deg)), walk_end=co.locomotion_end,
-                         floor_z=scene.floor_z, options=opt.gaze)
-        return res.clip, plan_g, head_rot, res.contacts
+                         floor_z=scene.floor_z, options=opt.gaze, world=co.world)
+        return res.clip, res.world, plan_g, head_rot, res.contacts
 
-    def _leg_metrics(self, scene, clip, co, loco, ar, cand, tpos, plan_g, head_rot, opt, contacts=()):
+    def _leg_metrics(self, scene, clip, world, co, loco, ar, cand, tpos, plan_g, head_rot, opt, contacts=()):
+        """Metrics of one leg's final ``clip`` from its FK ``world`` (positions, rotations)."""
         skel = self.skeleton
         fps = clip.fps
-        pos, rot = clip.fk()
+        pos, rot = world
         e = co.locomotion_end_frame
-        xy, heading = clip[e].floor_trajectory()
-        arr_m, arr_deg = M.arrival_error(xy[0], float(heading[0]), cand.position, cand.heading)
+        heading = float(quat.yaw_of(clip.rotations[e, 0], skel.forward))
+        arr_m, arr_deg = M.arrival_error(clip.root_translation[e, :2], heading, cand.position, cand.heading)
         fs = int(round(co.stroke * fps))
         hand = ar.hand
         w = skel.index(self.roles[f"{hand}_wrist"])
@@ -792,8 +804,8 @@ class Planner:
             sk_max = float(np.max(sk)) if len(sk) else 0.0
             # Where one leg's clip joins the next the feet must stay planted.
             w = max(1, int(round(opt.join_blend_s * clip.fps)))
-            junctions = [M.junction_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, s.first_frame, w,
-                                          scene.floor_z) for s in steps[1:]]
+            junctions = M.junction_skates(pos, clip.fps, self.foot_joints, self.foot_offsets,
+                                          [s.first_frame for s in steps[1:]], w, scene.floor_z)
         worst = {}
         for key in ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg"):
             worst[key] = max(s.metrics[key] for s in steps)
@@ -884,8 +896,7 @@ class Planner:
         j = prev.n_frames - 1
         _, (lo, hi) = _join_span(j, len(rots), fps, opt)
         ank = skel.indices([self.roles["left_ankle"], self.roles["right_ankle"]])
-        cont = np.concatenate([self._contacts(root[lo:j + 1], rots[lo:j + 1], fps, ank),
-                               self._contacts(root[j + 1:hi], rots[j + 1:hi], fps, ank)])
+        cont = self._contacts(root[lo:hi], rots[lo:hi], fps, ank, split=j + 1 - lo)
         # Start at the first contact still on at the junction (and its IK ramp), so that the
         # point a foot is planted on is one the previous leg also had it on.
         first = j - lo
@@ -898,10 +909,15 @@ class Planner:
         rots[lo:hi] = fixed.rotations
         return Clip.trusted(skel, fps, root, rots)
 
-    def _contacts(self, root, rots, fps, ankles):
-        """Foot contacts of the ankles over frames given as arrays (FK of the leg chains only)."""
+    def _contacts(self, root, rots, fps, ankles, split=None):
+        """Foot contacts of the ankles over frames given as arrays (FK of the leg chains only);
+        with ``split``, found apart on the frames before it and on those from it on."""
         pos, _ = fk_joints(self.skeleton, root, rots, ankles)
-        return foot_contacts(pos[:, ankles], fps, self.foot_offsets[:2])
+        feet = pos[:, ankles]
+        if split is None:
+            return foot_contacts(feet, fps, self.foot_offsets[:2])
+        return np.concatenate([foot_contacts(feet[:split], fps, self.foot_offsets[:2]),
+                               foot_contacts(feet[split:], fps, self.foot_offsets[:2])])
 
 
 def _join_span(j: int, n_frames: int, fps: float, opt) -> tuple:

@@ -12,15 +12,23 @@
    is built once per scene and timed separately, as the placement search reuses it.
 3. For reference: the same synthesis with the lamp moved away (the common case of a
    feasibility query: one batched mesh check, no avoidance).
+4. The pipeline's action stage on every sample scene: the ``solve`` and ``synthesize``
+   calls one warm ``plan()`` makes (recorded here, in this tree's pipeline), replayed
+   ``--repeats`` times in a fresh process; CPU median per scene (``time.process_time``),
+   with the synthesis's adjustments and mesh checks.  ``--baseline DIR``: the same calls
+   replayed on another checkout too, alternating ``--rounds`` times, and the ratio new / old.
 
-Wall-clock medians (``time.perf_counter``) on this machine in this run; the load
-average is printed because the machine may be shared.
+Wall-clock medians (``time.perf_counter``) on this machine in this run for 1–3, CPU time
+for 4; the load average is printed because the machine may be shared.
 """
 import argparse
+import json
 import math
 import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -44,11 +52,121 @@ def median_ms(fn, repeats):
     return 1e3 * statistics.median(times)
 
 
+SAMPLES = ("living_room", "table_objects", "arm_obstacle", "narrow_passage", "short_range")
+
+
+def record_stage_calls():
+    """``{scene: [call, ...]}``: the action calls of one warm ``plan()`` per sample scene, as
+    ``["solve", x, y, heading, target, floor_z]`` or ``["synthesize", x, y, heading, target]``."""
+    from place_addon.core import pipeline
+    from place_addon.core.scene import load_scene
+    calls = {}
+    solve, synthesize = BlendedAction.solve, BlendedAction.synthesize
+
+    def rec_solve(self, stance, target_xyz, hand=None, floor_z=0.0):
+        calls[current].append(["solve", *map(float, stance.position), float(stance.heading),
+                               list(map(float, target_xyz)), float(floor_z)])
+        return solve(self, stance, target_xyz, hand, floor_z)
+
+    def rec_synthesize(self, stance, target_xyz, scene=None, *args, **kwargs):
+        calls[current].append(["synthesize", *map(float, stance.position), float(stance.heading),
+                               list(map(float, target_xyz))])
+        return synthesize(self, stance, target_xyz, scene, *args, **kwargs)
+
+    for name in SAMPLES:
+        path = os.path.join(ROOT, "sample_scenes", f"{name}.json")
+        sc = load_scene(path)
+        with open(path, encoding="utf-8") as fh:
+            task = pipeline.task_from_dict(json.load(fh), sc)
+        pipeline.plan(sc, task)                       # cold: scene structures cached
+        current = name
+        calls[name] = []
+        BlendedAction.solve, BlendedAction.synthesize = rec_solve, rec_synthesize
+        try:
+            pipeline.plan(sc, task)
+        finally:
+            BlendedAction.solve, BlendedAction.synthesize = solve, synthesize
+    return calls
+
+
+# One process on one tree: the recorded calls replayed (once cold, then ``repeats`` times).
+_REPLAY = """
+import json, os, statistics, sys, time
+import numpy as np
+root, calls_file, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
+sys.path.insert(0, root)
+from place_addon.core.action import BlendedAction
+from place_addon.core.builtin_library import load_builtin_library
+from place_addon.core.placement import Stance
+from place_addon.core.scene import load_scene
+act = BlendedAction.from_library(load_builtin_library())
+calls = json.load(open(calls_file))
+out = {}
+for name, cs in calls.items():
+    sc = load_scene(os.path.join(root, "sample_scenes", name + ".json"))
+    def run():
+        info = []
+        for c in cs:
+            st = Stance(np.array(c[1:3]), c[3])
+            if c[0] == "solve":
+                act.solve(st, np.array(c[4]), floor_z=c[5])
+            else:
+                r = act.synthesize(st, np.array(c[4]), sc)
+                info.append((r.hand, r.feasible, r.adjusted_frames, r.mesh_checks))
+        return info
+    run()
+    times = []
+    for _ in range(repeats):
+        t = time.process_time()
+        info = run()
+        times.append((time.process_time() - t) * 1e3)
+    out[name] = {"ms": statistics.median(times), "synth": info}
+print(json.dumps(out))
+"""
+
+
+def stage_replay(trees, repeats, rounds):
+    calls = record_stage_calls()
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as fh:
+        json.dump(calls, fh)
+    got = {label: [] for label in trees}
+    loads = []
+    try:
+        for _ in range(rounds):
+            for label, root in trees.items():
+                loads.append(os.getloadavg()[0])
+                p = subprocess.run([sys.executable, "-c", _REPLAY, root, fh.name, str(repeats)], cwd=root,
+                                   capture_output=True, text=True, env={**os.environ, "PYTHONPATH": root})
+                if p.returncode:
+                    raise SystemExit(f"{label} ({root}): {p.stderr.strip().splitlines()[-1]}")
+                got[label].append(json.loads(p.stdout))
+    finally:
+        os.unlink(fh.name)
+    print(f"== the pipeline's action stage, replayed: CPU ms per warm plan (median of {rounds} rounds x "
+          f"{repeats}); load average during the runs {min(loads):.1f}..{max(loads):.1f}")
+    labels = list(trees)
+    print(f"{'scene':16s}{'calls':>7s}" + "".join(f"{k:>9s}" for k in labels)
+          + ("     new/old" if len(labels) == 2 else "") + "   synthesis (hand, feasible, adjustments, mesh checks)")
+    for name in SAMPLES:
+        med = {k: statistics.median(r[name]["ms"] for r in got[k]) for k in labels}
+        ratio = f"{med['new'] / med['old']:12.2f}" if len(labels) == 2 else ""
+        synth = "; ".join(f"{k}: " + ", ".join(f"{h[0]} {'ok' if f else 'no'} {a} {m}" for h, f, a, m in got[k][0][name]["synth"])
+                          for k in labels)
+        print(f"{name:16s}{len(calls[name]):7d}" + "".join(f"{med[k]:9.1f}" for k in labels) + ratio + "   " + synth)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--baseline", help="another checkout: replay the pipeline's action calls on it too (4)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating replay rounds with --baseline")
+    ap.add_argument("--stage-only", action="store_true", help="only the action stage replay (4)")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    trees = {"old": os.path.abspath(args.baseline), "new": ROOT} if args.baseline else {"new": ROOT}
+    if args.stage_only:
+        stage_replay(trees, min(args.repeats, 10), args.rounds if args.baseline else 1)
+        return
 
     t = time.perf_counter()
     lib = load_builtin_library()
@@ -111,6 +229,9 @@ def main():
     right.feasible(st20, tg20, far_scene)                          # BVH built once per scene
     ms_far = median_ms(lambda: right.feasible(st20, tg20, far_scene), args.repeats)
     print(f"feasibility query with the lamp out of the way: median {ms_far:.1f} ms")
+
+    # 4. the pipeline's action stage on the sample scenes
+    stage_replay(trees, min(args.repeats, 10), args.rounds if args.baseline else 1)
 
 
 if __name__ == "__main__":

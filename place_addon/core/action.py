@@ -64,7 +64,14 @@ Method
        set, same push direction) over seven points of the upper arm, forearm, hand
        and index finger.  The motion is first checked exactly against the mesh
        (``geometry.TriangleBVH.segments_distance`` on the arm capsules below, all
-       frames in one query).  One pass then visits the
+       frames in one query).  An upper arm, forearm or hand whose axis meets a surface
+       on some frame (a limb going *through* an obstacle, not past it) is not avoided:
+       blending space bends the arm around nearby obstacles but does not carry a limb
+       back out of one within the deformation bound (81 of 84 such gestures over seeded
+       stances in random rooms failed after the whole search, the rest needed 25–30 cm),
+       so the action is infeasible at once.  One pass then visits the stroke hold's
+       frames first (held on target, they can hardly move: when they cannot be cleared
+       the pass ends before any other work), then the other
        frames at a resolution of ``resolution`` metres of fingertip travel; a frame
        that collides or is too close gets a weight change ``Δ`` found by inverse
        blending: one batched forward-kinematics call gives the Jacobian of the arm
@@ -104,12 +111,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import nnls
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 from scipy.special import expit
 
 from . import quat
 from .clip import Clip
-from .geometry import closest_point_on_triangle, segment_triangle_distance
+from .geometry import closest_point_on_triangle, segment_triangle_distance, segment_triangle_intersect
 from .humanoid import ROLES
 from .placement import ActionScreen, Feasibility, Stance
 
@@ -162,12 +169,15 @@ class ActionSettings:
     screen_touch_margin: float = 0.10  # m a touch target may lie beyond the longest example extension
     screen_arm_axis: float = 0.05      # m from surfaces for the straight stroke arm's axis (upper-arm
     #                                    radius + clearance goal, less 2.5 cm for the straight-arm approximation)
+    screen_gesture_stride: int = 2     # frames between the gesture poses checked for an arm passing through
+    screen_stroke_clearance: float = 0.01  # m: the approximate stroke pose nearer the scene than this is rejected
 
 
 # -- arm geometry ---------------------------------------------------------------------
 # Capsules as (from, to, radius) over the arm points (ActionCluster.arm_index); the
 # potential's sample points as (point index a, point index b, fraction, radius).
 _CAPSULES = ((0, 1, 0.05), (1, 2, 0.045), (2, 3, 0.035), (3, 4, 0.012))
+_CAPSULE_NAMES = ("upper arm", "forearm", "hand", "index finger")
 _POTENTIAL_POINTS = ((0, 1, 0.5, 0.05), (1, 2, 0.0, 0.045), (1, 2, 0.5, 0.045), (2, 3, 0.0, 0.04),
                      (2, 3, 0.6, 0.035), (3, 4, 0.5, 0.015), (3, 4, 1.0, 0.012))
 
@@ -883,6 +893,35 @@ def _segments_distance_small(p0, p1, cap, tris):
     return out
 
 
+def _segments_cross(p0, p1, m, tris):
+    """Whether each segment passes through the scene (meets a triangle), for segments in
+    consecutive groups of ``m`` that lie near one another (one arm's poses).
+
+    The boxes are tested group → triangle first, then segment → triangle within the pairs
+    left: most groups meet a few triangles, so the segment pairs stay few.  ``tris`` is
+    ``_scene_triangles``'s answer (a BVH for large scenes: its own hit query)."""
+    n = len(p0)
+    if not isinstance(tris, tuple):
+        out = np.zeros(n, bool)
+        out[tris.segment_hits(p0, p1).segment] = True
+        return out
+    t, tlo, thi = tris
+    slo, shi = np.minimum(p0, p1), np.maximum(p0, p1)
+    G = n // m
+    glo, ghi = slo.reshape(G, m, 3).min(axis=1), shi.reshape(G, m, 3).max(axis=1)
+    near = np.flatnonzero(np.all((tlo <= ghi.max(axis=0)) & (thi >= glo.min(axis=0)), axis=1))
+    gi, ti = np.nonzero(np.all((tlo[near][None] <= ghi[:, None]) & (thi[near][None] >= glo[:, None]), axis=2))
+    ti = near[ti]
+    si = (gi[:, None] * m + np.arange(m)).ravel()
+    ti = np.repeat(ti, m)
+    keep = np.all((tlo[ti] <= shi[si]) & (thi[ti] >= slo[si]), axis=1)
+    si, ti = si[keep], ti[keep]
+    hit, _ = segment_triangle_intersect(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
+    out = np.zeros(n, bool)
+    out[si[hit]] = True
+    return out
+
+
 def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:
     """Exact clearance (m) per pose of the arm capsules against ``bvh``: ``(F,)`` for (F, 5, 3).
 
@@ -894,13 +933,18 @@ def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.
     minus its radius.  ``skip_finger`` (F,) bool leaves the index-finger capsule out
     for those poses (touching: the finger is meant to reach the surface).
     """
+    return _capsule_clearance(points_world, bvh, cap, skip_finger).min(axis=0)
+
+
+def _capsule_clearance(points_world, bvh, cap, skip_finger=None) -> np.ndarray:
+    """:func:`arm_clearance` per capsule: ``(4, F)`` (upper arm, forearm, hand, finger)."""
     P = np.asarray(points_world, float)
     p0, p1, radii = _capsule_segments(P)
     d = _segments_distance_small(p0, p1, radii + cap, bvh)
     clear = np.minimum(d - radii, cap).reshape(len(_CAPSULES), len(P))
     if skip_finger is not None:
         clear[-1, np.asarray(skip_finger, bool)] = cap
-    return clear.min(axis=0)
+    return clear
 
 
 # -- the action model ---------------------------------------------------------------------
@@ -1015,10 +1059,19 @@ class BlendedAction:
         * **stroke arm**: the straight arm from the shoulder towards the target (arm
           length; touching: up to ``touch_ignore`` before the target) keeps its axis
           ``screen_arm_axis`` from the scene.  The stroke is held on target, so
-          avoidance cannot bend it away.
+          avoidance cannot bend it away;
+        * **gesture** (an approximation of the un-avoided motion: the examples' arm points
+          blended linearly with weights interpolating their stroke directions at the
+          target's, ``_screen_weights``): its stroke pose keeps ``screen_stroke_clearance``
+          from the scene, and its upper arm, forearm and hand, every
+          ``screen_gesture_stride`` frames, pass through no surface — the two collisions
+          :meth:`synthesize` does not avoid (the hold stays on target; a limb through an
+          obstacle is infeasible at once).
 
-        All hands and stances share one distance query.  Collisions the avoidance
-        fails on mid-gesture (sweeping past a table edge) are left to :meth:`feasible`.
+        All hands and stances share one distance query and one crossing query.  A
+        rejection by the collision tests sets ``collides`` (the placement search then
+        tries perturbed stances).  Collisions the avoidance fails on otherwise
+        (sweeping close past a table edge) are left to :meth:`feasible`.
         """
         st = self.settings
         xy = np.asarray(positions, float).reshape(-1, 2)
@@ -1035,7 +1088,8 @@ class BlendedAction:
         hit = {h: np.zeros(k, bool) for h in hands}
         tris = _scene_triangles(scene) if scene is not None else None
         if tris is not None:
-            # one exact distance query for the arms of every (hand, stance) still in reach
+            # one exact distance query and one crossing query for the arms of every (hand,
+            # stance) still in reach
             segs, owners = [], []
             for h in hands:
                 live = np.flatnonzero(reach[h][0])
@@ -1047,23 +1101,39 @@ class BlendedAction:
                 dd = _segments_distance_small(np.concatenate([g[0] for g in segs]),
                                               np.concatenate([g[1] for g in segs]),
                                               np.concatenate([g[2] for g in segs]), tris)
-                at = 0
+                m = segs[0][5].shape[1]
+                cross = _segments_cross(np.concatenate([g[4] for g in segs]).reshape(-1, 3),
+                                        np.concatenate([g[5] for g in segs]).reshape(-1, 3), m, tris)
+                at = atg = 0
                 for (h, live), g in zip(owners, segs):
                     n = live.size
                     part = dd[at:at + len(g[0])]
                     at += len(g[0])
-                    rest_clear = (part[:-n] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
-                    axis = part[-n:]
+                    rest_clear = (part[:4 * n] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
+                    axis = part[4 * n:5 * n]
+                    stroke_clear = (part[5 * n:] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
+                    through = cross[atg:atg + n * m].reshape(n, -1, 3)      # (stance, pose, capsule)
+                    atg += n * m
                     for j, i in enumerate(live):
                         if rest_clear[j] < st.clearance_goal:
                             why[h][i] = (f"arm rest pose too close to the scene: the {h} arm starts "
                                          f"{max(rest_clear[j], -0.05) * 100:.1f} cm from it (< "
                                          f"{st.clearance_goal * 100:.1f} cm; every example starts there)")
-                            hit[h][i] = True
                         elif axis[j] < st.screen_arm_axis:
                             why[h][i] = (f"pointing arm passes through the scene: the straight {h} arm "
                                          f"towards the target comes {axis[j] * 100:.1f} cm from a surface")
-                            hit[h][i] = True
+                        elif stroke_clear[j] < st.screen_stroke_clearance:
+                            why[h][i] = (f"stroke pose too close to the scene: the {h} arm points from "
+                                         f"{max(stroke_clear[j], -0.05) * 100:.1f} cm of it (the stroke is "
+                                         f"held on target, avoidance cannot move it away)")
+                        elif through[j].any():
+                            pose, cap = (int(v[0]) for v in np.nonzero(through[j]))
+                            why[h][i] = (f"gesture passes through the scene: the {h} {_CAPSULE_NAMES[cap]} "
+                                         f"goes through it at frame {self._gesture_arms(self.clusters[h])[1][pose]} "
+                                         f"(avoidance bends the arm around obstacles, not out of them)")
+                        else:
+                            continue
+                        hit[h][i] = True
         ok = np.zeros(k, bool)
         collides = np.zeros(k, bool)
         reasons = [""] * k
@@ -1103,8 +1173,11 @@ class BlendedAction:
         return reach & ~bad, why, dist, u
 
     def _screen_segments(self, cl, dist, u, xy, c, s, fz):
-        """World segments for ``screen``: the rest-pose arm capsules (capsule-major) then the
-        straight stroke arm's axis per stance, their distance caps and the capsule radii."""
+        """World segments for ``screen``: the rest-pose arm capsules (capsule-major), the
+        straight stroke arm's axis per stance and the capsules of the approximate stroke pose
+        (capsule-major), their distance caps and the capsule radii; then the upper arm,
+        forearm and hand of the approximate gesture every ``screen_gesture_stride`` frames
+        as segment ends (n, poses · 3, 3) for the crossing query."""
         st = self.settings
         n = len(dist)
         cc, ss = c[:, None], s[:, None]
@@ -1116,8 +1189,53 @@ class BlendedAction:
         p0, p1, radii = _capsule_segments(world(np.broadcast_to(self._rest_arm(cl), (n, 5, 3))))
         length = np.full(n, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
         arm = world(np.stack([np.broadcast_to(cl.shoulder, (n, 3)), cl.shoulder + u * length[:, None]], axis=1))
-        caps = np.r_[radii + st.clearance_goal, np.full(n, st.screen_arm_axis)]
-        return np.r_[p0, arm[:, 0]], np.r_[p1, arm[:, 1]], caps, radii
+        # The gesture as the examples' arm points blended linearly with weights that
+        # interpolate their stroke directions: near the inverse blending's motion, without it.
+        poses, _, at_stroke = self._gesture_arms(cl)
+        K, F = poses.shape[:2]
+        G = world((self._screen_weights(cl, u) @ poses.reshape(K, -1)).reshape(n, -1, 3)).reshape(n, F, 5, 3)
+        q0, q1, _ = _capsule_segments(G[:, at_stroke])
+        caps = np.r_[radii + st.clearance_goal, np.full(n, st.screen_arm_axis), radii + st.clearance_goal]
+        g0 = G[:, :, [a for a, _, _ in _CAPSULES[:3]]].reshape(n, -1, 3)
+        g1 = G[:, :, [b for _, b, _ in _CAPSULES[:3]]].reshape(n, -1, 3)
+        return np.r_[p0, arm[:, 0], q0], np.r_[p1, arm[:, 1], q1], caps, radii, g0, g1
+
+    def _gesture_arms(self, cl):
+        """Body-frame arm points (K, poses, 5, 3) of every example at the frames the screen
+        checks (every ``screen_gesture_stride``-th and the stroke), those frames, and the
+        stroke's index among them."""
+        cache = self.__dict__.setdefault("_gesture_cache", {})
+        if cl.hand not in cache:
+            fr = np.union1d(np.arange(0, cl.n_frames, max(1, self.settings.screen_gesture_stride)),
+                            [cl.stroke_frame])
+            K = cl.n_examples
+            P = cl.arm_points(np.repeat(np.eye(K), len(fr), axis=0), np.tile(fr, K))
+            cache[cl.hand] = (P.reshape(K, len(fr), 5, 3), fr, int(np.searchsorted(fr, cl.stroke_frame)))
+        return cache[cl.hand]
+
+    def _screen_weights(self, cl, u):
+        """Convex weights (n, K) interpolating the examples' stroke directions at the body-frame
+        directions ``u`` (n, 3): barycentric in (azimuth, elevation) over the Delaunay
+        triangulation of the examples' strokes; the nearest example outside it."""
+        cache = self.__dict__.setdefault("_delaunay", {})
+        if cl.hand not in cache:
+            try:
+                cache[cl.hand] = Delaunay(cl.stroke_azel)
+            except (QhullError, ValueError):      # fewer than three examples, or all in a line
+                cache[cl.hand] = None
+        tri = cache[cl.hand]
+        p = _azel(u)
+        W = np.zeros((len(u), cl.n_examples))
+        simplex = tri.find_simplex(p) if tri is not None else np.full(len(u), -1)
+        inside = np.flatnonzero(simplex >= 0)
+        if inside.size:
+            T = tri.transform[simplex[inside]]
+            b = np.einsum("nij,nj->ni", T[:, :2], p[inside] - T[:, 2])
+            W[inside[:, None], tri.simplices[simplex[inside]]] = np.c_[b, 1.0 - b.sum(axis=1)]
+        out = np.flatnonzero(simplex < 0)
+        if out.size:
+            W[out, np.argmin(np.linalg.norm(p[out, None] - cl.stroke_azel[None], axis=-1), axis=1)] = 1.0
+        return W
 
     def _rest_arm(self, cl):
         """Body-frame arm points (5, 3) at the gesture's first frame (the examples' median)."""
@@ -1159,7 +1277,8 @@ class BlendedAction:
             w = w / s
         return w
 
-    def _solve_active(self, cl, target_b, active, x0, margin=None, budget=None):
+    def _solve_active(self, cl, target_b, active, x0, margin=None, budget=None, anchor=None):
+        """Weights over ``active`` from ``x0``, pulled towards ``anchor`` (default ``x0``)."""
         st = self.settings
         margin = st.weight_margin if margin is None else margin
         budget = st.negative_budget if budget is None else budget
@@ -1173,7 +1292,8 @@ class BlendedAction:
 
         m = len(active)
         x, nfev = _weights_lsq(_fd_model(rows), x0, np.full(m, -margin), np.full(m, 1.0 + margin),
-                               st.weight_pull, x0, 1.0, st.max_nfev, budget=budget)
+                               st.weight_pull, x0 if anchor is None else anchor, 1.0, st.max_nfev,
+                               budget=budget)
         w = np.zeros(K)
         w[active] = x / x.sum()
         return w, nfev
@@ -1198,7 +1318,9 @@ class BlendedAction:
             best = sol if best is None or sol.residual < best.residual else best
         return best
 
-    def _solve_body(self, cl, target_b) -> BlendSolution:
+    def _solve_body(self, cl, target_b, start=None) -> BlendSolution:
+        """Inverse blending for a body-frame target.  ``start``: the weights (K,) solved for a
+        target nearby, where the optimiser starts (the objective, pull included, is the same)."""
         st = self.settings
         tol = st.point_tolerance_deg if self.mode == "point" else st.touch_tolerance
         errs = self._example_errors(cl, target_b)
@@ -1207,11 +1329,14 @@ class BlendedAction:
         total = 0
         for n in (min(st.n_active, cl.n_examples), cl.n_examples):
             active = order[:n]
-            x0 = self._initial_guess(cl, target_b, active)
+            guess = self._initial_guess(cl, target_b, active)
+            x0 = guess
             if best is not None:
                 # Continue from the smaller problem's answer: it is inside this one's space.
-                x0 = best[0][active]
-            w, nf = self._solve_active(cl, target_b, active, x0)
+                guess = x0 = best[0][active]
+            elif start is not None and np.sum(start[active]) > 0.9:
+                x0 = start[active] / np.sum(start[active])
+            w, nf = self._solve_active(cl, target_b, active, x0, anchor=guess)
             total += nf
             err, dist = self._evaluate(cl, w, target_b)
             res = err if self.mode == "point" else dist
@@ -1236,36 +1361,69 @@ class BlendedAction:
         return BlendSolution(cl.hand, w, err, dist, res, bool(res <= tol), covered, note, total)
 
     # -- synthesis -----------------------------------------------------------------------
-    def synthesize(self, stance, target_xyz, scene=None, avoid: bool = True, checkpoint=None) -> ActionResult:
+    def synthesize(self, stance, target_xyz, scene=None, avoid: bool = True, checkpoint=None,
+                   align=None) -> ActionResult:
         """Inverse blending plus (with a scene and ``avoid``) collision avoidance; see the module.
+
+        Hands (``hand="auto"``): the one on the target's side first.  When its motion comes
+        too close to the scene, the other hand is tried without avoidance, and used when its
+        motion is clear: an undeformed gesture of the other hand is preferred to a deformed
+        one.  Only when neither is clear does avoidance run, for each hand in that order.
+
+        ``align(cluster, weights) -> (x, y, heading)``, when given, is the stance at which to
+        synthesise a hand whose stroke weights, solved at ``stance``, are ``weights`` (the
+        pipeline passes coordination's ``action_stance``: the alignment onto the walk's end
+        then leaves the stroke where it was solved, for whichever hand is used).
 
         ``checkpoint("action")``, when given, is called before each hand and each frame the
         avoidance adjusts: a caller cancels the synthesis by raising from it."""
         fz = float(scene.floor_z) if scene is not None else 0.0
         xy, yaw, fz = self._frame(stance, fz)
         target_b = self._to_body(target_xyz, xy, yaw, fz)
-        results = []
+        obs = _obstacles_for(scene, self.settings.sphere_spacing) if scene is not None and len(scene.objects) \
+            else None
+        tries = []
         for h in self._hand_order(target_b):
             if checkpoint is not None:
                 checkpoint("action")
-            r = self._synthesize_hand(self.clusters[h], target_b, xy, yaw, fz, scene, avoid, checkpoint)
-            results.append(r)
-            if r.feasible:
+            t = self._try_hand(self.clusters[h], target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint)
+            needs_avoidance = avoid and not t.clear and t.sol.within_tolerance
+            r = None if needs_avoidance else self._result(t, t.avoider.run(False) if t.avoider else None)
+            if r is not None and r.feasible:
                 return r
+            tries.append((t, r))
+        results = []
+        for t, r in tries:
+            if r is None:
+                if checkpoint is not None:
+                    checkpoint("action")
+                r = self._result(t, t.avoider.run(True))
+                if r.feasible:
+                    return r
+            results.append(r)
         # None feasible: the one that came closest (tolerance first, then clearance).
         return min(results, key=lambda r: (not r.within_tolerance, -min(r.min_clearance, 0.0), r.residual))
 
-    def _synthesize_hand(self, cl, target_b, xy, yaw, fz, scene, avoid, checkpoint=None) -> ActionResult:
-        st = self.settings
+    def _try_hand(self, cl, target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint):
+        """One hand's stroke solution (at the aligned stance) and its un-avoided motion measured."""
         sol = self._solve_body(cl, target_b)
-        T = cl.n_frames
-        W = np.tile(sol.weights, (T, 1))
+        if align is not None:
+            xy, yaw, fz = self._frame(tuple(align(cl, sol.weights)), fz)
+            target_b = self._to_body(target_xyz, xy, yaw, fz)
+            sol = self._solve_body(cl, target_b, start=sol.weights)
+        W = np.tile(sol.weights, (cl.n_frames, 1))
         stats = dict(adjusted=0, checks=0, queries=0)
-        av = _AvoidOutcome(W, math.inf, math.inf, 0.0, 0.0, "")
-        if scene is not None and len(scene.objects):
-            # An action that misses its target is infeasible anyway: measure, do not avoid.
-            av = _Avoider(self, cl, W, target_b, xy, yaw, fz, _obstacles_for(scene, st.sphere_spacing),
-                          stats, checkpoint).run(avoid and sol.within_tolerance)
+        avoider = None
+        if obs is not None:
+            avoider = _Avoider(self, cl, W, target_b, xy, yaw, fz, obs, stats, checkpoint)
+        return _HandTry(cl, sol, target_b, xy, yaw, fz, W, stats, avoider)
+
+    def _result(self, t, av) -> ActionResult:
+        """The ActionResult of a hand's try with the avoidance outcome ``av`` (None: no scene)."""
+        st, cl, sol, target_b = self.settings, t.cl, t.sol, t.target_b
+        stats = t.stats
+        if av is None:
+            av = _AvoidOutcome(t.W, math.inf, math.inf, 0.0, 0.0, "")
         W = av.weights
         err, dist = self._evaluate(cl, W[cl.stroke_frame], target_b)
         res = err if self.mode == "point" else dist
@@ -1284,9 +1442,9 @@ class BlendedAction:
         hold = np.arange(cl.stroke_frame, cl.stroke_end_frame + 1)
         Ph = cl.arm_points(W[hold], hold)
         hold_err = float(np.max(pointing_error_deg(Ph[:, 2], Ph[:, 4], target_b)))
-        clip = cl.blend(W).transformed(yaw, xy)
-        if fz:
-            clip = clip.replace(root_translation=clip.root_translation + np.array([0.0, 0.0, fz]))
+        clip = cl.blend(W).transformed(t.yaw, t.xy)
+        if t.fz:
+            clip = clip.replace(root_translation=clip.root_translation + np.array([0.0, 0.0, t.fz]))
         dom = int(np.argmax(sol.weights))
         meta = {k: v for k, v in cl.metas[dom].items() if "swing" in k}
         meta["dominant_example"] = cl.names[dom]
@@ -1300,6 +1458,25 @@ class BlendedAction:
             adjusted_frames=stats["adjusted"], mesh_checks=stats["checks"],
             mesh_queries=stats["queries"], feasible=not reason, reason=reason,
             upper_body=cl.upper_body.copy(), meta=meta)
+
+
+@dataclass
+class _HandTry:
+    """One hand's stroke solution at its stance and the avoider holding its measured motion."""
+    cl: ActionCluster
+    sol: BlendSolution
+    target_b: np.ndarray
+    xy: np.ndarray
+    yaw: float
+    fz: float
+    W: np.ndarray
+    stats: dict
+    avoider: "_Avoider"
+
+    @property
+    def clear(self) -> bool:
+        """The un-avoided motion keeps the clearance goal (True without a scene)."""
+        return self.avoider is None or self.avoider.clear0.min() >= self.avoider.st.clearance_goal
 
 
 @dataclass
@@ -1331,6 +1508,7 @@ class _Avoider:
         self.sphere_after = np.full(cl.n_frames, np.inf)  # their sphere distance since
         self.deformed = 0.0                            # largest fingertip displacement so far
         self.failure = ""
+        self._clear0 = self._capsules0 = None          # the un-avoided motion's exact clearance
         self.target_w = self.world(target_b)
         if self.touch:
             # Around the stroke the finger is meant to touch: its capsule and the spheres
@@ -1362,14 +1540,35 @@ class _Avoider:
         return P @ self.R.T + self.offset
 
     # -- measurements ----------------------------------------------------------------------
-    def exact(self, Wrows, fr):
-        """Exact clearance per pose: the arm capsules against the scene's BVH (one query)."""
+    def exact(self, Wrows, fr, per_capsule=False):
+        """Exact clearance per pose (``per_capsule``: (4, F) per capsule): the arm capsules
+        against the scene's triangles (one query)."""
         fr = np.asarray(fr)
         P = self.world(self.cl.arm_points(Wrows, fr))
         F = len(fr)
         self.stats["queries"] += 1
         self.stats["checks"] += F
-        return arm_clearance(P, self.obs.triangles, cap=self.cap, skip_finger=self.skip_finger[fr])
+        clear = _capsule_clearance(P, self.obs.triangles, self.cap, skip_finger=self.skip_finger[fr])
+        return clear if per_capsule else clear.min(axis=0)
+
+    @property
+    def clear0(self):
+        """Exact clearance (F,) of the un-avoided motion, measured once."""
+        if self._clear0 is None:
+            self._capsules0 = self.exact(self.W, self.frames, per_capsule=True)
+            self._clear0 = self._capsules0.min(axis=0)
+        return self._clear0
+
+    def passes_through(self):
+        """``(capsule, frame)`` where the un-avoided upper arm, forearm or hand first passes
+        through a surface (its axis meets it: clearance −radius), or None."""
+        self.clear0
+        radii = np.array([r for _, _, r in _CAPSULES[:3]])[:, None]
+        cross = self._capsules0[:3] <= -radii + 1e-12
+        if not cross.any():
+            return None
+        f = int(np.flatnonzero(cross.any(axis=0))[0])
+        return int(np.flatnonzero(cross[:, f])[0]), f
 
     def potential_points(self, A):
         """World positions (N, P, 3) of the arm points the potential acts on, for arm points A."""
@@ -1583,7 +1782,7 @@ class _Avoider:
         st, cl = self.st, self.cl
         frames = self.frames
         W0 = self.W.copy()
-        clear0 = self.exact(self.W, frames)
+        clear0 = self.clear0
         before = float(clear0.min())
         if before >= st.clearance_goal:
             return _AvoidOutcome(self.W, before, before, 0.0, 0.0, "")
@@ -1591,6 +1790,16 @@ class _Avoider:
             return _AvoidOutcome(self.W, before, before, 0.0, 0.0,
                                  f"the {cl.hand} arm comes within {before * 100:.1f} cm of the scene "
                                  f"(avoidance off)")
+        through = self.passes_through()
+        if through is not None:
+            # Blending space bends the arm around obstacles near it; a limb that goes through
+            # one is not carried back out within the deformation bound (measured: 81 of 84
+            # such gestures failed after the whole search, the rest needed 25–30 cm).
+            c, f = through
+            return _AvoidOutcome(W0, before, before, 0.0, 0.0,
+                                 f"the {cl.hand} {_CAPSULE_NAMES[c]} passes through "
+                                 f"{self.object_near(f)!r} at frame {f} (avoidance bends the arm "
+                                 f"around obstacles, not out of them)")
         # Visit frames at a resolution of fingertip travel along the un-avoided motion.
         tips0 = cl.arm_points(W0, frames)[:, 4]
         travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips0, axis=0), axis=-1))])
@@ -1599,6 +1808,10 @@ class _Avoider:
             if travel[t] - last >= st.resolution or t == cl.stroke_frame:
                 order.append(t)
                 last = travel[t]
+        # The stroke hold first: it can hardly move (it stays on target), and when it cannot be
+        # cleared the pass ends before any work on the other frames.
+        in_hold = [t for t in order if cl.stroke_frame <= t <= cl.stroke_end_frame]
+        order = in_hold + [t for t in order if t not in in_hold]
         self.tips0 = tips0
         ok = self.visit(order, clear0 < st.clearance_goal)
         final = self.recheck(clear0) if ok else None

@@ -625,8 +625,9 @@ class Planner:
             # The action addresses the target from where the character actually stands once
             # coordination has aligned it on the locomotion's end (see ``action_stance``).
             window = min(opt.coordination.transition_s, loco.clip.duration)
-            sx, sy, sh = action_stance(loco.goal_reached, action.clusters[sol.hand], sol.weights, window)
-            ar = action.synthesize(Stance(np.array([sx, sy]), sh), tpos, geo_scene, checkpoint=cp)
+            gx, gy, gh = loco.goal_reached
+            ar = action.synthesize(Stance(np.array([gx, gy]), gh), tpos, geo_scene, checkpoint=cp,
+                                   align=lambda cl, w: action_stance(loco.goal_reached, cl, w, window))
             add("action", t0)
             if not ar.feasible:
                 attempts.append(Attempt(rank, "action", False, ar.reason))

@@ -54,15 +54,15 @@ def _target_around(stance, distance, height, azimuth_deg):
                      stance.position[1] + distance * math.sin(a), height])
 
 
-def _brute_clearance(clip, scene):
+def _brute_clearance(clip, scene, side="Right"):
     """Per-frame min(distance(capsule axis, triangles) − radius), brute force over all triangles."""
     pos, _ = clip.fk()
     sk = clip.skeleton
     tris = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
     out = np.full(clip.n_frames, np.inf)
     for a, b, r in CAPSULES:
-        p0 = pos[:, sk.index(a)][:, None]
-        p1 = pos[:, sk.index(b)][:, None]
+        p0 = pos[:, sk.index(a.replace("Right", side))][:, None]
+        p1 = pos[:, sk.index(b.replace("Right", side))][:, None]
         d = geometry.segment_triangle_distance(p0, p1, tris[None, :, 0], tris[None, :, 1],
                                                tris[None, :, 2]).min(axis=1)
         out = np.minimum(out, d - r)
@@ -359,3 +359,76 @@ def test_target_behind_a_wall_is_infeasible(pointing):
     far = scene_from_dict(sb.scene_dict([sb.mesh_object("wall", (verts2, tris))]))
     ok = pointing.feasible(stance, target, far)
     assert ok.ok and not ok.collides and ok.residual_deg <= 2.0
+
+
+# -- hands, the stance alignment and limbs through surfaces ---------------------------------------
+
+def test_auto_hand_prefers_the_other_hand_to_avoidance(library, pointing):
+    """Fig. 20's lamp is in the right arm's way (the test above: it penetrates without
+    avoidance). With ``hand="auto"`` the left hand, whose gesture clears the lamp as it is,
+    points instead: no adjustment, no deformation, full clearance, on target."""
+    scene = _lamp_scene()
+    right = BlendedAction.from_library(library, hand="right").synthesize(LAMP_STANCE, LAMP_TARGET, scene,
+                                                                          avoid=False)
+    assert right.clearance_before < pointing.settings.clearance_goal
+    r = pointing.synthesize(LAMP_STANCE, LAMP_TARGET, scene)
+    assert r.hand == "left" and r.feasible, r.reason
+    assert r.adjusted_frames == 0 and r.deformation == 0.0
+    assert _brute_clearance(r.clip, scene, "Left").min() >= pointing.settings.clearance_goal - 1e-9
+    wrist, tip = _stroke_points(r, "Left")
+    assert float(pointing_error_deg(wrist, tip, LAMP_TARGET)) <= 2.0
+
+
+def test_align_moves_each_hand_to_its_own_stance(pointing):
+    """``synthesize(..., align=f)`` asks ``f`` for the stance of the hand it synthesises, with
+    that hand's stroke weights, and synthesises there: the same action as asked for at that
+    stance directly (the pipeline aligns on the walk's end this way, for either hand)."""
+    stance = Stance(np.array([1.0, 2.0]), 0.4)
+    target = _target_around(stance, 1.4, 1.1, 35.0)           # on the left: the left hand
+    asked = []
+
+    def align(cl, w):
+        asked.append((cl.hand, np.asarray(w).copy()))
+        return stance.position[0] + 0.05, stance.position[1] - 0.03, stance.heading + 0.02
+
+    r = pointing.synthesize(stance, target, align=align)
+    assert [h for h, _ in asked] == [r.hand] == ["left"]
+    assert asked[0][1].sum() == pytest.approx(1.0)
+    direct = pointing.synthesize(Stance(np.array([1.05, 1.97]), 0.42), target)
+    assert_allclose(r.clip.root_translation, direct.clip.root_translation, atol=1e-4)
+    assert_allclose(r.weights, direct.weights, atol=1e-3)
+    assert r.residual_deg <= 0.05 and direct.residual_deg <= 0.05
+
+
+def _table_top_scene():
+    """A 4 cm table top at 1.05 m whose near edge is 0.2 m in front of a body at the origin
+    facing −Y, on its right: the right arm rises through it."""
+    top = sb.mesh_object("table", sb.box_mesh([-0.8, -1.0, 1.01], [0.4, -0.2, 1.05]))
+    return scene_from_dict(sb.scene_dict([top]))
+
+
+def test_an_arm_through_a_surface_is_infeasible_without_a_search(library):
+    """Avoidance in blending space bends the arm around obstacles near it; a forearm that
+    rises through a table top is reported at once, and the screen says the same. From 0.6 m
+    further back the same gesture clears the table and both accept it."""
+    scene = _table_top_scene()
+    act = BlendedAction.from_library(library, hand="right")
+    stance, target = Stance(np.array([0.0, 0.0]), -0.5 * math.pi), np.array([-0.3, -1.4, 1.2])
+    raw = act.synthesize(stance, target, scene, avoid=False)
+    # Independently: the forearm's axis meets one of the table's triangles on some frame.
+    pos, _ = raw.clip.fk()
+    sk = raw.clip.skeleton
+    tris = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
+    hits, _ = geometry.segment_triangle_intersect(
+        pos[:, sk.index("RightForeArm")][:, None], pos[:, sk.index("RightHand")][:, None],
+        tris[None, :, 0], tris[None, :, 1], tris[None, :, 2])
+    assert hits.any()
+    r = act.synthesize(stance, target, scene)
+    assert not r.feasible and "right forearm passes through 'table'" in r.reason, r.reason
+    assert r.adjusted_frames == 0 and r.mesh_queries == 1
+    scr = act.screen(stance.position[None], [stance.heading], target, scene)
+    assert not scr.ok[0] and scr.collides[0]
+    assert scr.reason[0].startswith("gesture passes through the scene: the right forearm")
+    back = Stance(np.array([0.0, 0.6]), stance.heading)
+    assert act.synthesize(back, target, scene).feasible
+    assert act.screen(back.position[None], [back.heading], target, scene).ok[0]

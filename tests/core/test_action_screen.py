@@ -72,7 +72,8 @@ def test_screen_agrees_with_the_full_feasibility_check(pointing):
                 assert "cannot avoid" in why or "deformation" in why or (out is not None and out <= 30), why
     reasons = {o[2].split(":")[0] for o in front + anywhere if not o[0]}
     assert reasons <= {"target out of reach", "arm rest pose too close to the scene",
-                       "pointing arm passes through the scene"}
+                       "pointing arm passes through the scene", "stroke pose too close to the scene",
+                       "gesture passes through the scene"}
     assert "target out of reach" in reasons and "arm rest pose too close to the scene" in reasons
 
 

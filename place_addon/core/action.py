@@ -169,7 +169,7 @@ class ActionSettings:
     screen_touch_margin: float = 0.10  # m a touch target may lie beyond the longest example extension
     screen_arm_axis: float = 0.05      # m from surfaces for the straight stroke arm's axis (upper-arm
     #                                    radius + clearance goal, less 2.5 cm for the straight-arm approximation)
-    screen_gesture_stride: int = 2     # frames between the gesture poses checked for an arm passing through
+    screen_gesture_stride: int = 3     # frames between the gesture poses checked for an arm passing through
     screen_stroke_clearance: float = 0.01  # m: the approximate stroke pose nearer the scene than this is rejected
 
 
@@ -895,7 +895,7 @@ def _segments_distance_small(p0, p1, cap, tris):
 
 def _segments_cross(p0, p1, m, tris):
     """Whether each segment passes through the scene (meets a triangle), for segments in
-    consecutive groups of ``m`` that lie near one another (one arm's poses).
+    consecutive groups of ``m`` that lie near one another (a few poses of one arm).
 
     The boxes are tested group → triangle first, then segment → triangle within the pairs
     left: most groups meet a few triangles, so the segment pairs stay few.  ``tris`` is
@@ -906,8 +906,10 @@ def _segments_cross(p0, p1, m, tris):
         out[tris.segment_hits(p0, p1).segment] = True
         return out
     t, tlo, thi = tris
+    pad = -n % m                     # the last group filled up with copies of the last segment
+    p0, p1 = np.concatenate([p0, p0[-1:].repeat(pad, 0)]), np.concatenate([p1, p1[-1:].repeat(pad, 0)])
     slo, shi = np.minimum(p0, p1), np.maximum(p0, p1)
-    G = n // m
+    G = len(p0) // m
     glo, ghi = slo.reshape(G, m, 3).min(axis=1), shi.reshape(G, m, 3).max(axis=1)
     near = np.flatnonzero(np.all((tlo <= ghi.max(axis=0)) & (thi >= glo.min(axis=0)), axis=1))
     gi, ti = np.nonzero(np.all((tlo[near][None] <= ghi[:, None]) & (thi[near][None] >= glo[:, None]), axis=2))
@@ -917,9 +919,9 @@ def _segments_cross(p0, p1, m, tris):
     keep = np.all((tlo[ti] <= shi[si]) & (thi[ti] >= slo[si]), axis=1)
     si, ti = si[keep], ti[keep]
     hit, _ = segment_triangle_intersect(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
-    out = np.zeros(n, bool)
+    out = np.zeros(len(p0), bool)
     out[si[hit]] = True
-    return out
+    return out[:n]
 
 
 def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:
@@ -1088,22 +1090,26 @@ class BlendedAction:
         hit = {h: np.zeros(k, bool) for h in hands}
         tris = _scene_triangles(scene) if scene is not None else None
         if tris is not None:
-            # one exact distance query and one crossing query for the arms of every (hand,
-            # stance) still in reach
-            segs, owners = [], []
-            for h in hands:
-                live = np.flatnonzero(reach[h][0])
-                if live.size:
-                    segs.append(self._screen_segments(self.clusters[h], reach[h][2][live], reach[h][3][live],
-                                                      xy[live], c[live], s[live], fz))
-                    owners.append((h, live))
-            if segs:
+            # Per round, one exact distance query and one crossing query for the arms of the
+            # (hand, stance) pairs still in reach, for each stance's first hand, then its
+            # second where the first failed.
+            settled = np.zeros(k, bool)                  # a hand earlier in the order passed
+            for rank in range(max(len(o) for o in orders)):
+                segs, owners = [], []
+                for h in hands:
+                    turn = np.array([len(o) > rank and o[rank] == h for o in orders])
+                    live = np.flatnonzero(reach[h][0] & turn & ~settled)
+                    if live.size:
+                        segs.append(self._screen_segments(self.clusters[h], reach[h][2][live], reach[h][3][live],
+                                                          xy[live], c[live], s[live], fz))
+                        owners.append((h, live))
+                if not segs:
+                    continue
                 dd = _segments_distance_small(np.concatenate([g[0] for g in segs]),
                                               np.concatenate([g[1] for g in segs]),
                                               np.concatenate([g[2] for g in segs]), tris)
-                m = segs[0][5].shape[1]
                 cross = _segments_cross(np.concatenate([g[4] for g in segs]).reshape(-1, 3),
-                                        np.concatenate([g[5] for g in segs]).reshape(-1, 3), m, tris)
+                                        np.concatenate([g[5] for g in segs]).reshape(-1, 3), 12, tris)
                 at = atg = 0
                 for (h, live), g in zip(owners, segs):
                     n = live.size
@@ -1112,8 +1118,8 @@ class BlendedAction:
                     rest_clear = (part[:4 * n] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
                     axis = part[4 * n:5 * n]
                     stroke_clear = (part[5 * n:] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
-                    through = cross[atg:atg + n * m].reshape(n, -1, 3)      # (stance, pose, capsule)
-                    atg += n * m
+                    through = cross[atg:atg + g[4].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
+                    atg += g[4].size // 3
                     for j, i in enumerate(live):
                         if rest_clear[j] < st.clearance_goal:
                             why[h][i] = (f"arm rest pose too close to the scene: the {h} arm starts "
@@ -1132,6 +1138,7 @@ class BlendedAction:
                                          f"goes through it at frame {self._gesture_arms(self.clusters[h])[1][pose]} "
                                          f"(avoidance bends the arm around obstacles, not out of them)")
                         else:
+                            settled[i] = True
                             continue
                         hit[h][i] = True
         ok = np.zeros(k, bool)
@@ -1202,12 +1209,13 @@ class BlendedAction:
 
     def _gesture_arms(self, cl):
         """Body-frame arm points (K, poses, 5, 3) of every example at the frames the screen
-        checks (every ``screen_gesture_stride``-th and the stroke), those frames, and the
-        stroke's index among them."""
+        checks (every ``screen_gesture_stride``-th outside the stroke hold, and the stroke),
+        those frames, and the stroke's index among them."""
         cache = self.__dict__.setdefault("_gesture_cache", {})
         if cl.hand not in cache:
-            fr = np.union1d(np.arange(0, cl.n_frames, max(1, self.settings.screen_gesture_stride)),
-                            [cl.stroke_frame])
+            # The hold is one pose (it stays on target): the stroke stands for it.
+            fr = np.arange(0, cl.n_frames, max(1, self.settings.screen_gesture_stride))
+            fr = np.union1d(fr[(fr < cl.stroke_frame) | (fr > cl.stroke_end_frame)], [cl.stroke_frame])
             K = cl.n_examples
             P = cl.arm_points(np.repeat(np.eye(K), len(fr), axis=0), np.tile(fr, K))
             cache[cl.hand] = (P.reshape(K, len(fr), 5, 3), fr, int(np.searchsorted(fr, cl.stroke_frame)))
@@ -1226,7 +1234,8 @@ class BlendedAction:
         tri = cache[cl.hand]
         p = _azel(u)
         W = np.zeros((len(u), cl.n_examples))
-        simplex = tri.find_simplex(p) if tri is not None else np.full(len(u), -1)
+        # A walk over the few triangles by brute force: the directed walk costs ~0.15 s here.
+        simplex = tri.find_simplex(p, bruteforce=True) if tri is not None else np.full(len(u), -1)
         inside = np.flatnonzero(simplex >= 0)
         if inside.size:
             T = tri.transform[simplex[inside]]

@@ -1228,20 +1228,27 @@ class BlendedAction:
         cache = self.__dict__.setdefault("_delaunay", {})
         if cl.hand not in cache:
             try:
-                cache[cl.hand] = Delaunay(cl.stroke_azel)
-            except (QhullError, ValueError):      # fewer than three examples, or all in a line
+                simplices = Delaunay(cl.stroke_azel).simplices
+                corners = cl.stroke_azel[simplices]                           # (S, 3, 2)
+                # (S, 2, 2) inverses of the edge matrices: barycentric coordinates by hand, as
+                # Delaunay.find_simplex's first call costs ~0.15 s per triangulation.
+                cache[cl.hand] = (simplices, corners[:, 2], np.linalg.inv(
+                    np.stack([corners[:, 0] - corners[:, 2], corners[:, 1] - corners[:, 2]], axis=2)))
+            except (QhullError, ValueError, np.linalg.LinAlgError):   # too few examples, or in a line
                 cache[cl.hand] = None
-        tri = cache[cl.hand]
         p = _azel(u)
         W = np.zeros((len(u), cl.n_examples))
-        # A walk over the few triangles by brute force: the directed walk costs ~0.15 s here.
-        simplex = tri.find_simplex(p, bruteforce=True) if tri is not None else np.full(len(u), -1)
-        inside = np.flatnonzero(simplex >= 0)
-        if inside.size:
-            T = tri.transform[simplex[inside]]
-            b = np.einsum("nij,nj->ni", T[:, :2], p[inside] - T[:, 2])
-            W[inside[:, None], tri.simplices[simplex[inside]]] = np.c_[b, 1.0 - b.sum(axis=1)]
-        out = np.flatnonzero(simplex < 0)
+        inside = np.zeros(len(u), bool)
+        if cache[cl.hand] is not None:
+            simplices, origin, inv = cache[cl.hand]
+            b = np.einsum("sij,nsj->nsi", inv, p[:, None] - origin[None])    # (n, S, 2)
+            bary = np.concatenate([b, 1.0 - b.sum(axis=2, keepdims=True)], axis=2)
+            fits = np.all(bary >= -1e-9, axis=2)
+            inside = fits.any(axis=1)
+            rows = np.flatnonzero(inside)
+            first = np.argmax(fits[rows], axis=1)
+            W[rows[:, None], simplices[first]] = bary[rows, first]
+        out = np.flatnonzero(~inside)
         if out.size:
             W[out, np.argmin(np.linalg.norm(p[out, None] - cl.stroke_azel[None], axis=-1), axis=1)] = 1.0
         return W
@@ -1286,8 +1293,14 @@ class BlendedAction:
             w = w / s
         return w
 
-    def _solve_active(self, cl, target_b, active, x0, margin=None, budget=None, anchor=None):
-        """Weights over ``active`` from ``x0``, pulled towards ``anchor`` (default ``x0``)."""
+    def _guess_weights(self, cl, target_b):
+        """Inverse blending's initial guess (K,) over the ``n_active`` nearest examples."""
+        active = np.argsort(self._example_errors(cl, target_b))[:min(self.settings.n_active, cl.n_examples)]
+        w = np.zeros(cl.n_examples)
+        w[active] = self._initial_guess(cl, target_b, active)
+        return w
+
+    def _solve_active(self, cl, target_b, active, x0, margin=None, budget=None):
         st = self.settings
         margin = st.weight_margin if margin is None else margin
         budget = st.negative_budget if budget is None else budget
@@ -1301,8 +1314,7 @@ class BlendedAction:
 
         m = len(active)
         x, nfev = _weights_lsq(_fd_model(rows), x0, np.full(m, -margin), np.full(m, 1.0 + margin),
-                               st.weight_pull, x0 if anchor is None else anchor, 1.0, st.max_nfev,
-                               budget=budget)
+                               st.weight_pull, x0, 1.0, st.max_nfev, budget=budget)
         w = np.zeros(K)
         w[active] = x / x.sum()
         return w, nfev
@@ -1327,9 +1339,7 @@ class BlendedAction:
             best = sol if best is None or sol.residual < best.residual else best
         return best
 
-    def _solve_body(self, cl, target_b, start=None) -> BlendSolution:
-        """Inverse blending for a body-frame target.  ``start``: the weights (K,) solved for a
-        target nearby, where the optimiser starts (the objective, pull included, is the same)."""
+    def _solve_body(self, cl, target_b) -> BlendSolution:
         st = self.settings
         tol = st.point_tolerance_deg if self.mode == "point" else st.touch_tolerance
         errs = self._example_errors(cl, target_b)
@@ -1338,14 +1348,11 @@ class BlendedAction:
         total = 0
         for n in (min(st.n_active, cl.n_examples), cl.n_examples):
             active = order[:n]
-            guess = self._initial_guess(cl, target_b, active)
-            x0 = guess
+            x0 = self._initial_guess(cl, target_b, active)
             if best is not None:
                 # Continue from the smaller problem's answer: it is inside this one's space.
-                guess = x0 = best[0][active]
-            elif start is not None and np.sum(start[active]) > 0.9:
-                x0 = start[active] / np.sum(start[active])
-            w, nf = self._solve_active(cl, target_b, active, x0, anchor=guess)
+                x0 = best[0][active]
+            w, nf = self._solve_active(cl, target_b, active, x0)
             total += nf
             err, dist = self._evaluate(cl, w, target_b)
             res = err if self.mode == "point" else dist
@@ -1380,9 +1387,10 @@ class BlendedAction:
         one.  Only when neither is clear does avoidance run, for each hand in that order.
 
         ``align(cluster, weights) -> (x, y, heading)``, when given, is the stance at which to
-        synthesise a hand whose stroke weights, solved at ``stance``, are ``weights`` (the
-        pipeline passes coordination's ``action_stance``: the alignment onto the walk's end
-        then leaves the stroke where it was solved, for whichever hand is used).
+        synthesise a hand whose stroke weights at ``stance`` are about ``weights`` (inverse
+        blending's initial guess; the pipeline passes coordination's ``action_stance``: the
+        alignment onto the walk's end then leaves the stroke where it was solved, for
+        whichever hand is used).
 
         ``checkpoint("action")``, when given, is called before each hand and each frame the
         avoidance adjusts: a caller cancels the synthesis by raising from it."""
@@ -1415,11 +1423,12 @@ class BlendedAction:
 
     def _try_hand(self, cl, target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint):
         """One hand's stroke solution (at the aligned stance) and its un-avoided motion measured."""
-        sol = self._solve_body(cl, target_b)
         if align is not None:
-            xy, yaw, fz = self._frame(tuple(align(cl, sol.weights)), fz)
+            # The stance depends on the weights only through the root's drift over the
+            # alignment window: the initial guess predicts it within 0.1 mm.
+            xy, yaw, fz = self._frame(tuple(align(cl, self._guess_weights(cl, target_b))), fz)
             target_b = self._to_body(target_xyz, xy, yaw, fz)
-            sol = self._solve_body(cl, target_b, start=sol.weights)
+        sol = self._solve_body(cl, target_b)
         W = np.tile(sol.weights, (cl.n_frames, 1))
         stats = dict(adjusted=0, checks=0, queries=0)
         avoider = None

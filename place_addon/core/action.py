@@ -859,12 +859,19 @@ def _scene_triangles(scene):
         return None
     if scene not in _SCREEN_TRIANGLES:
         n = sum(len(o.triangles) for o in scene.objects)
-        if n > _SMALL_SCENE:
-            _SCREEN_TRIANGLES[scene] = scene.all_bvh[0]
-        else:
-            t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
-            _SCREEN_TRIANGLES[scene] = (t, t.min(axis=1), t.max(axis=1))
+        _SCREEN_TRIANGLES[scene] = scene.all_bvh[0] if n > _SMALL_SCENE else _triangle_arrays(scene)
     return _SCREEN_TRIANGLES[scene]
+
+
+_TRIANGLE_ARRAYS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _triangle_arrays(scene):
+    """Every object's triangles (T, 3, 3) with their boxes, for any size of scene (cached)."""
+    if scene not in _TRIANGLE_ARRAYS:
+        t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
+        _TRIANGLE_ARRAYS[scene] = (t, t.min(axis=1), t.max(axis=1))
+    return _TRIANGLE_ARRAYS[scene]
 
 
 def _segments_distance_small(p0, p1, cap, tris):
@@ -898,13 +905,10 @@ def _segments_cross(p0, p1, m, tris):
     consecutive groups of ``m`` that lie near one another (a few poses of one arm).
 
     The boxes are tested group → triangle first, then segment → triangle within the pairs
-    left: most groups meet a few triangles, so the segment pairs stay few.  ``tris`` is
-    ``_scene_triangles``'s answer (a BVH for large scenes: its own hit query)."""
+    left: most groups meet a few triangles, so the segment pairs stay few.  ``tris``:
+    ``_triangle_arrays``.  (For the arms of a whole placement search this is several times
+    cheaper than the scene BVH's walk.)"""
     n = len(p0)
-    if not isinstance(tris, tuple):
-        out = np.zeros(n, bool)
-        out[tris.segment_hits(p0, p1).segment] = True
-        return out
     t, tlo, thi = tris
     pad = -n % m                     # the last group filled up with copies of the last segment
     p0, p1 = np.concatenate([p0, p0[-1:].repeat(pad, 0)]), np.concatenate([p1, p1[-1:].repeat(pad, 0)])
@@ -964,8 +968,9 @@ class BlendedAction:
     arm (the built-in one); use less for clusters with bent-arm examples.  An explicit
     ``preferred_distance`` wins for both.
 
-    ``hand``: ``"right"``, ``"left"`` or ``"auto"`` (the hand on the target's side,
-    the other one tried when the first is infeasible).
+    ``hand``: ``"right"``, ``"left"`` or ``"auto"`` (the hand on the target's side; the
+    other one when the first's gesture needs avoidance and the other's does not, or when
+    the first is infeasible; see :meth:`synthesize`).
     """
 
     def __init__(self, clusters, mode: str = "point", hand: str = "auto",
@@ -1109,7 +1114,8 @@ class BlendedAction:
                                               np.concatenate([g[1] for g in segs]),
                                               np.concatenate([g[2] for g in segs]), tris)
                 cross = _segments_cross(np.concatenate([g[4] for g in segs]).reshape(-1, 3),
-                                        np.concatenate([g[5] for g in segs]).reshape(-1, 3), 12, tris)
+                                        np.concatenate([g[5] for g in segs]).reshape(-1, 3), 12,
+                                        _triangle_arrays(scene))
                 at = atg = 0
                 for (h, live), g in zip(owners, segs):
                     n = live.size
@@ -1443,7 +1449,10 @@ class BlendedAction:
         if av is None:
             av = _AvoidOutcome(t.W, math.inf, math.inf, 0.0, 0.0, "")
         W = av.weights
-        err, dist = self._evaluate(cl, W[cl.stroke_frame], target_b)
+        if stats["adjusted"]:
+            err, dist = self._evaluate(cl, W[cl.stroke_frame], target_b)
+        else:                          # the weights inverse blending gave: measured already
+            err, dist = sol.residual_deg, sol.fingertip_distance
         res = err if self.mode == "point" else dist
         reason = av.reason if sol.within_tolerance else ""
         if not sol.within_tolerance:

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from place_addon.core import scene_builders as sb
-from place_addon.core.action import BlendedAction, _scene_triangles, _segments_distance_small
+from place_addon.core import geometry
+from place_addon.core.action import (BlendedAction, _scene_triangles, _segments_cross, _segments_distance_small,
+                                     _triangle_arrays)
 from place_addon.core.builtin_library import load_builtin_library
 from place_addon.core.placement import Feasibility, Stance, find_placements
 from place_addon.core.scene import load_scene, scene_from_dict
@@ -92,6 +94,23 @@ def test_screen_distances_are_the_exact_mesh_distances():
     assert np.array_equal(np.isfinite(got), np.isfinite(want))
     fin = np.isfinite(want)
     assert np.allclose(got[fin], want[fin], atol=1e-12)
+
+
+def test_screen_crossing_query_is_the_brute_force_one():
+    """The grouped box filter of the gesture's crossing query finds exactly the segments that
+    meet a triangle of the scene (brute force over every pair), for groups of arm-like
+    segments (a random walk) and a last group not full."""
+    scene = load_scene(os.path.join(SAMPLES, "living_room.json"))
+    rng = np.random.default_rng(4)
+    tgt = scene.target.position
+    starts = tgt + rng.uniform(-1.2, 1.2, (41, 3)) * [1.0, 1.0, 0.6]
+    walk = starts[:, None] + np.cumsum(rng.normal(scale=0.12, size=(41, 12, 3)), axis=1)
+    p0, p1 = walk[:, :-1].reshape(-1, 3)[:-5], walk[:, 1:].reshape(-1, 3)[:-5]
+    got = _segments_cross(p0, p1, 12, _triangle_arrays(scene))
+    t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
+    want, _ = geometry.segment_triangle_intersect(p0[:, None], p1[:, None], t[None, :, 0], t[None, :, 1],
+                                                  t[None, :, 2])
+    assert 10 <= got.sum() < len(got) and np.array_equal(got, want.any(axis=1))
 
 
 class _ScreenedPointing:

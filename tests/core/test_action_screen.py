@@ -55,11 +55,13 @@ def _outside_deg(reason):
 
 def test_screen_agrees_with_the_full_feasibility_check(pointing):
     """Placement-like stances (the target within 70° of the body heading) and, for reach,
-    stances facing anywhere. Measured: 38 of 40 and 23 of 24 agree; the screen never
+    stances facing anywhere. Measured: 38 of 40 and 24 of 24 agree; the screen never
     rejects what the full check accepts. What it passes and the full check rejects:
-    collisions during the gesture that avoidance could not clear, and targets at most
-    30° (``screen_margin_deg``) outside the examples' strokes, where inverse blending
-    sometimes reaches (up to 26° measured) and sometimes not."""
+    collisions during the gesture that avoidance could not clear (here a finger at the
+    stroke 1–2 cm from the target's own object) or a limb through a surface that the
+    screen's approximate gesture misses, and targets at most 30° (``screen_margin_deg``)
+    outside the examples' strokes, where inverse blending sometimes reaches (up to 26°
+    measured) and sometimes not."""
     front = _compare(pointing, 11, 10, 1.2)
     anywhere = _compare(pointing, 12, 6, math.pi)
     for sample, rate in ((front, 0.9), (anywhere, 0.7)):
@@ -71,7 +73,8 @@ def test_screen_agrees_with_the_full_feasibility_check(pointing):
         for s, f, _, why in sample:
             if s and not f:
                 out = _outside_deg(why)
-                assert "cannot avoid" in why or "deformation" in why or (out is not None and out <= 30), why
+                assert ("cannot avoid" in why or "deformation" in why or "passes through" in why
+                        or (out is not None and out <= 30)), why
     reasons = {o[2].split(":")[0] for o in front + anywhere if not o[0]}
     assert reasons <= {"target out of reach", "arm rest pose too close to the scene",
                        "pointing arm passes through the scene", "stroke pose too close to the scene",
@@ -147,3 +150,18 @@ def test_search_rejects_what_the_screen_rejects_and_counts_why(pointing):
     data["target"]["position"] = [0.0, 0.0, 0.8]
     r2 = find_placements(scene_from_dict(data), _ScreenedPointing(pointing))
     assert r2.ok and r2.rejection_counts().get("action", 0) == 0
+
+
+def test_search_steps_back_where_the_gesture_would_rise_through_the_table(pointing):
+    """Seeded random room 18 (varied task layout): the target stands 1.15 m high beyond a
+    table edge. Without the gesture check every one of the first eight candidates stood
+    where the rising arm passes through the table top (all infeasible: the room had no
+    demonstration). The screen now flags those stances as colliding, the search moves them
+    back (distance perturbation) or drops them, and the first six are feasible."""
+    scene = scene_from_dict(sb.random_room_scene(seed=18, vary_task=True))
+    r = find_placements(scene, _ScreenedPointing(pointing))
+    first = r.candidates[:6]
+    assert len(first) == 6
+    assert all(pointing.feasible(c.stance, scene.target.position, scene).ok for c in first)
+    assert any(c.perturbation[1] > 0.0 for c in first)
+    assert r.rejection_counts().get("action", 0) >= 1

@@ -1070,7 +1070,7 @@ class BlendedAction:
         * **gesture** (an approximation of the un-avoided motion: the examples' arm points
           blended linearly with weights interpolating their stroke directions at the
           target's, ``_screen_weights``): its stroke pose keeps ``screen_stroke_clearance``
-          from the scene, and its upper arm, forearm and hand, every
+          from the scene (touching: but for the finger), and its upper arm, forearm and hand, every
           ``screen_gesture_stride`` frames, pass through no surface — the two collisions
           :meth:`synthesize` does not avoid (the hold stays on target; a limb through an
           obstacle is infeasible at once).
@@ -1123,7 +1123,9 @@ class BlendedAction:
                     at += len(g[0])
                     rest_clear = (part[:4 * n] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
                     axis = part[4 * n:5 * n]
-                    stroke_clear = (part[5 * n:] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
+                    stroke_clear = (part[5 * n:] - g[3]).reshape(len(_CAPSULES), n)
+                    # Touching: the finger is meant to reach the surface at the stroke.
+                    stroke_clear = stroke_clear[:-1 if self.mode == "touch" else None].min(axis=0)
                     through = cross[atg:atg + g[4].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
                     atg += g[4].size // 3
                     for j, i in enumerate(live):

@@ -165,3 +165,19 @@ def test_search_steps_back_where_the_gesture_would_rise_through_the_table(pointi
     assert all(pointing.feasible(c.stance, scene.target.position, scene).ok for c in first)
     assert any(c.perturbation[1] > 0.0 for c in first)
     assert r.rejection_counts().get("action", 0) >= 1
+
+
+def test_touching_the_screen_leaves_the_finger_on_the_surface():
+    """Touching a point on a cabinet's front: the finger is meant to reach the surface at the
+    stroke, so the screen's stroke-pose test leaves it out (as the synthesis does). Here the
+    approximate stroke pose has the finger through the face (−1.2 cm); the screen passes and
+    the full check's only objection is coverage (the point is nearer the shoulder than the
+    examples reach), not a collision."""
+    touch = BlendedAction.from_library(load_builtin_library(), mode="touch", hand="right")
+    cabinet = sb.mesh_object("cabinet", sb.box_mesh([-0.6, -1.05, 0.0], [0.3, -0.65, 1.8]))
+    scene = scene_from_dict(sb.scene_dict([cabinet]))
+    stance, target = Stance(np.array([0.0, 0.0]), -0.5 * math.pi), np.array([-0.2, -0.65, 1.2])
+    scr = touch.screen(stance.position[None], [stance.heading], target, scene)
+    assert scr.ok[0], scr.reason[0]
+    full = touch.feasible(stance, target, scene)
+    assert not full.ok and "coverage" in full.reason and "cannot avoid" not in full.reason

@@ -1127,6 +1127,7 @@ class BlendedAction:
                     # Touching: the finger is meant to reach the surface at the stroke.
                     stroke_clear = stroke_clear[:-1 if self.mode == "touch" else None].min(axis=0)
                     through = cross[atg:atg + g[4].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
+                    through_any = through.reshape(n, -1).any(axis=1)
                     atg += g[4].size // 3
                     for j, i in enumerate(live):
                         if rest_clear[j] < st.clearance_goal:
@@ -1140,7 +1141,7 @@ class BlendedAction:
                             why[h][i] = (f"stroke pose too close to the scene: the {h} arm points from "
                                          f"{max(stroke_clear[j], -0.05) * 100:.1f} cm of it (the stroke is "
                                          f"held on target, avoidance cannot move it away)")
-                        elif through[j].any():
+                        elif through_any[j]:
                             pose, cap = (int(v[0]) for v in np.nonzero(through[j]))
                             why[h][i] = (f"gesture passes through the scene: the {h} {_CAPSULE_NAMES[cap]} "
                                          f"goes through it at frame {self._gesture_arms(self.clusters[h])[1][pose]} "

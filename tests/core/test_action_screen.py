@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from place_addon.core import scene_builders as sb
-from place_addon.core.action import BlendedAction, _scene_triangles, _segments_distance_small
+from place_addon.core import geometry
+from place_addon.core.action import (BlendedAction, _scene_triangles, _segments_cross, _segments_distance_small,
+                                     _triangle_arrays)
 from place_addon.core.builtin_library import load_builtin_library
 from place_addon.core.placement import Feasibility, Stance, find_placements
 from place_addon.core.scene import load_scene, scene_from_dict
@@ -53,11 +55,13 @@ def _outside_deg(reason):
 
 def test_screen_agrees_with_the_full_feasibility_check(pointing):
     """Placement-like stances (the target within 70° of the body heading) and, for reach,
-    stances facing anywhere. Measured: 38 of 40 and 23 of 24 agree; the screen never
+    stances facing anywhere. Measured: 38 of 40 and 24 of 24 agree; the screen never
     rejects what the full check accepts. What it passes and the full check rejects:
-    collisions during the gesture that avoidance could not clear, and targets at most
-    30° (``screen_margin_deg``) outside the examples' strokes, where inverse blending
-    sometimes reaches (up to 26° measured) and sometimes not."""
+    collisions during the gesture that avoidance could not clear (here a finger at the
+    stroke 1–2 cm from the target's own object) or a limb through a surface that the
+    screen's approximate gesture misses, and targets at most 30° (``screen_margin_deg``)
+    outside the examples' strokes, where inverse blending sometimes reaches (up to 26°
+    measured) and sometimes not."""
     front = _compare(pointing, 11, 10, 1.2)
     anywhere = _compare(pointing, 12, 6, math.pi)
     for sample, rate in ((front, 0.9), (anywhere, 0.7)):
@@ -69,10 +73,12 @@ def test_screen_agrees_with_the_full_feasibility_check(pointing):
         for s, f, _, why in sample:
             if s and not f:
                 out = _outside_deg(why)
-                assert "cannot avoid" in why or "deformation" in why or (out is not None and out <= 30), why
+                assert ("cannot avoid" in why or "deformation" in why or "passes through" in why
+                        or (out is not None and out <= 30)), why
     reasons = {o[2].split(":")[0] for o in front + anywhere if not o[0]}
     assert reasons <= {"target out of reach", "arm rest pose too close to the scene",
-                       "pointing arm passes through the scene"}
+                       "pointing arm passes through the scene", "stroke pose too close to the scene",
+                       "gesture passes through the scene"}
     assert "target out of reach" in reasons and "arm rest pose too close to the scene" in reasons
 
 
@@ -91,6 +97,23 @@ def test_screen_distances_are_the_exact_mesh_distances():
     assert np.array_equal(np.isfinite(got), np.isfinite(want))
     fin = np.isfinite(want)
     assert np.allclose(got[fin], want[fin], atol=1e-12)
+
+
+def test_screen_crossing_query_is_the_brute_force_one():
+    """The grouped box filter of the gesture's crossing query finds exactly the segments that
+    meet a triangle of the scene (brute force over every pair), for groups of arm-like
+    segments (a random walk) and a last group not full."""
+    scene = load_scene(os.path.join(SAMPLES, "living_room.json"))
+    rng = np.random.default_rng(4)
+    tgt = scene.target.position
+    starts = tgt + rng.uniform(-1.2, 1.2, (41, 3)) * [1.0, 1.0, 0.6]
+    walk = starts[:, None] + np.cumsum(rng.normal(scale=0.12, size=(41, 12, 3)), axis=1)
+    p0, p1 = walk[:, :-1].reshape(-1, 3)[:-5], walk[:, 1:].reshape(-1, 3)[:-5]
+    got = _segments_cross(p0, p1, 12, _triangle_arrays(scene))
+    t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
+    want, _ = geometry.segment_triangle_intersect(p0[:, None], p1[:, None], t[None, :, 0], t[None, :, 1],
+                                                  t[None, :, 2])
+    assert 10 <= got.sum() < len(got) and np.array_equal(got, want.any(axis=1))
 
 
 class _ScreenedPointing:
@@ -127,3 +150,34 @@ def test_search_rejects_what_the_screen_rejects_and_counts_why(pointing):
     data["target"]["position"] = [0.0, 0.0, 0.8]
     r2 = find_placements(scene_from_dict(data), _ScreenedPointing(pointing))
     assert r2.ok and r2.rejection_counts().get("action", 0) == 0
+
+
+def test_search_steps_back_where_the_gesture_would_rise_through_the_table(pointing):
+    """Seeded random room 18 (varied task layout): the target stands 1.15 m high beyond a
+    table edge. Without the gesture check every one of the first eight candidates stood
+    where the rising arm passes through the table top (all infeasible: the room had no
+    demonstration). The screen now flags those stances as colliding, the search moves them
+    back (distance perturbation) or drops them, and the first six are feasible."""
+    scene = scene_from_dict(sb.random_room_scene(seed=18, vary_task=True))
+    r = find_placements(scene, _ScreenedPointing(pointing))
+    first = r.candidates[:6]
+    assert len(first) == 6
+    assert all(pointing.feasible(c.stance, scene.target.position, scene).ok for c in first)
+    assert any(c.perturbation[1] > 0.0 for c in first)
+    assert r.rejection_counts().get("action", 0) >= 1
+
+
+def test_touching_the_screen_leaves_the_finger_on_the_surface():
+    """Touching a point on a cabinet's front: the finger is meant to reach the surface at the
+    stroke, so the screen's stroke-pose test leaves it out (as the synthesis does). Here the
+    approximate stroke pose has the finger through the face (−1.2 cm); the screen passes and
+    the full check's only objection is coverage (the point is nearer the shoulder than the
+    examples reach), not a collision."""
+    touch = BlendedAction.from_library(load_builtin_library(), mode="touch", hand="right")
+    cabinet = sb.mesh_object("cabinet", sb.box_mesh([-0.6, -1.05, 0.0], [0.3, -0.65, 1.8]))
+    scene = scene_from_dict(sb.scene_dict([cabinet]))
+    stance, target = Stance(np.array([0.0, 0.0]), -0.5 * math.pi), np.array([-0.2, -0.65, 1.2])
+    scr = touch.screen(stance.position[None], [stance.heading], target, scene)
+    assert scr.ok[0], scr.reason[0]
+    full = touch.feasible(stance, target, scene)
+    assert not full.ok and "coverage" in full.reason and "cannot avoid" not in full.reason

@@ -30,7 +30,7 @@ from . import quat
 from .clip import Clip
 from .kinematics import fk
 
-__all__ = ["solve_two_bone"]
+__all__ = ["solve_two_bone", "solve_two_bone_fk", "solve_chains_fk"]
 
 
 def _unit(v, eps=1e-12):
@@ -51,20 +51,37 @@ def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, e
     """:func:`solve_two_bone` on precomputed FK ``pos``/``rot``; returns new local rotations.
 
     Only the chain's three joints change, so several disjoint chains (two
-    legs) can be solved from one FK pass.
+    legs) can be solved from one FK pass (:func:`solve_chains_fk` does them at once).
     """
-    a, b, c = (skel.index(j) if isinstance(j, str) else int(j) for j in chain)
-    if not (a in skel.chain(b)[:-1] and b in skel.chain(c)[:-1]):
-        raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
-    T = rotations.shape[0]
-    H, K, A = pos[:, a], pos[:, b], pos[:, c]
-    targets = np.asarray(targets, dtype=float)
-    w = np.ones(T) if weights is None else np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)
-    goal = A + w[:, None] * (targets - A)
+    targets = np.asarray(targets, dtype=float)[:, None]
+    weights = None if weights is None else np.asarray(weights, dtype=float)[:, None]
+    end_rotations = None if end_rotations is None else np.asarray(end_rotations, dtype=float)[:, None]
+    return solve_chains_fk(skel, rotations, pos, rot, [chain], targets, weights, end_rotations,
+                           max_extension)
 
-    rest_pos, _ = skel.rest_world()
-    l1 = np.linalg.norm(rest_pos[b] - rest_pos[a])      # constant: joints between are rigid
-    l2 = np.linalg.norm(rest_pos[c] - rest_pos[b])
+
+def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, end_rotations=None,
+                    max_extension: float = 0.999) -> np.ndarray:
+    """:func:`solve_two_bone_fk` of several disjoint chains (C of them) in one vectorised
+    pass, the same result as solving them one after the other: ``targets`` (T, C, 3),
+    ``weights`` (T, C), ``end_rotations`` (T, C, 4)."""
+    idx = np.array([[skel.index(j) if isinstance(j, str) else int(j) for j in chain] for chain in chains])
+    for a, b, c in idx:
+        if not (a in skel.chain(b)[:-1] and b in skel.chain(c)[:-1]):
+            raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
+    if len(set(idx.ravel().tolist())) != idx.size:
+        raise ValueError(f"chains {[[skel.names[j] for j in ch] for ch in idx]} share joints")
+    a, b, c = idx.T
+    T = rotations.shape[0]
+    H, K, A = pos[:, a], pos[:, b], pos[:, c]                                   # (T, C, 3)
+    targets = np.asarray(targets, dtype=float)
+    w = np.ones((T, len(idx))) if weights is None else np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)
+    goal = A + w[..., None] * (targets - A)
+
+    rest_pos, rest_rot = skel.rest_world()
+    # Constant per chain (joints between are rigid); one norm per bone, as for a single chain.
+    l1 = np.array([np.linalg.norm(rest_pos[j] - rest_pos[i]) for i, j in zip(a, b)])
+    l2 = np.array([np.linalg.norm(rest_pos[k] - rest_pos[j]) for j, k in zip(b, c)])
     to_goal = goal - H
     dist = np.linalg.norm(to_goal, axis=-1)
     dist = np.clip(dist, abs(l1 - l2) + 1e-6, (l1 + l2) * max_extension)
@@ -73,18 +90,17 @@ def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, e
     pole = (K - H) - u * np.sum((K - H) * u, axis=-1, keepdims=True)
     # A straight leg has no pole; fall back on the character's forward direction
     # carried by the upper bone (knees bend forward), so the solution stays continuous.
-    _, rest_rot = skel.rest_world()
     fwd_world_rest = quat.rotate(rest_rot[0], skel.forward)
     fwd_in_upper = quat.rotate(quat.inv(rest_rot[a]), fwd_world_rest)
     rest_pole = quat.rotate(rot[:, a], fwd_in_upper)
     rest_pole = rest_pole - u * np.sum(rest_pole * u, axis=-1, keepdims=True)
     weak = np.linalg.norm(pole, axis=-1) < 1e-4
-    pole = np.where(weak[:, None], rest_pole, pole)
+    pole = np.where(weak[..., None], rest_pole, pole)
     p = _unit(pole)
     cos_h = np.clip((l1 * l1 + dist * dist - l2 * l2) / (2.0 * l1 * dist), -1.0, 1.0)
     sin_h = np.sqrt(1.0 - cos_h * cos_h)
-    K_new = H + l1 * (cos_h[:, None] * u + sin_h[:, None] * p)
-    A_new = H + u * dist[:, None]
+    K_new = H + l1[:, None] * (cos_h[..., None] * u + sin_h[..., None] * p)
+    A_new = H + u * dist[..., None]
 
     d_upper = quat.between(K - H, K_new - H)
     W_upper = quat.mul(d_upper, rot[:, a])
@@ -94,14 +110,16 @@ def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, e
     W_end = rot[:, c] if end_rotations is None else quat.normalize(end_rotations)
 
     parent_a = skel.parents[a]
-    W_parent = rot[:, parent_a] if parent_a >= 0 else quat.identity(T)
+    W_parent = np.where((parent_a >= 0)[:, None], rot[:, np.maximum(parent_a, 0)], quat.identity(len(a)))
     rots = np.array(rotations, dtype=float, copy=True)
     # New world rotations of the direct parents of b and c (a and b themselves in a plain chain).
-    W_parent_b = quat.mul(d_upper, rot[:, skel.parents[b]])
-    W_parent_c = quat.mul(d_lower, quat.mul(d_upper, rot[:, skel.parents[c]]))
+    W_parent_b = W_upper if np.array_equal(skel.parents[b], a) else \
+        quat.mul(d_upper, rot[:, skel.parents[b]])
+    W_parent_c = W_lower if np.array_equal(skel.parents[c], b) else \
+        quat.mul(d_lower, quat.mul(d_upper, rot[:, skel.parents[c]]))
     rots[:, a] = quat.mul(quat.inv(W_parent), W_upper)
     rots[:, b] = quat.mul(quat.inv(W_parent_b), W_lower)
     rots[:, c] = quat.mul(quat.inv(W_parent_c), W_end)
-    for j in (a, b, c):
-        rots[:, j] = quat.make_continuous(rots[:, j])
+    changed = idx.T.ravel()
+    rots[:, changed] = quat.make_continuous(rots[:, changed])
     return rots

@@ -28,7 +28,7 @@ import numpy as np
 
 from . import quat
 
-__all__ = ["fk", "fk_joints", "local_from_world"]
+__all__ = ["fk", "fk_joints", "local_from_world", "depth_groups"]
 
 
 @lru_cache(maxsize=64)
@@ -42,6 +42,12 @@ def _levels_of_cached(parents: tuple, joints: tuple) -> tuple:
     keep = np.array(joints)
     groups = (g[np.isin(g, keep)] for g in _levels_cached(parents))
     return tuple(g for g in groups if len(g))
+
+
+def depth_groups(skeleton, joints) -> tuple:
+    """``joints`` (which hold all their ancestors, the root among them) grouped by tree depth
+    below the root: index arrays, every joint's parent in an earlier group or the root."""
+    return _levels_of_cached(tuple(skeleton.parents.tolist()), tuple(int(j) for j in joints))
 
 
 def _levels(parents: np.ndarray) -> list:

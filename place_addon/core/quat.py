@@ -42,6 +42,10 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` (apply ``b`` first, then ``a``)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    shape = a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape)
+    if a.shape == b.shape or a.ndim == 1 or b.ndim == 1:
+        # As (N, 4): each component is one strided run instead of many short inner loops.
+        a, b = a.reshape(-1, 4), b.reshape(-1, 4)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
@@ -49,7 +53,7 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
     out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
     out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
-    return out
+    return out.reshape(shape)
 
 
 def inv(q: np.ndarray) -> np.ndarray:
@@ -62,6 +66,10 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v`` by unit quaternions ``q``."""
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
+    shape = np.broadcast_shapes(q.shape[:-1] + (3,), v.shape)
+    if q.shape[:-1] == v.shape[:-1] or v.ndim == 1:
+        # As (N, ·): each component is one strided run instead of many short inner loops.
+        q, v = q.reshape(-1, 4), v.reshape(-1, 3) if v.ndim > 1 else v
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
     # v + 2w (u × v) + 2 u × (u × v), written out: np.cross is slow on small trailing axes.
@@ -72,7 +80,7 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     out[..., 0] = vx + w * tx + (y * tz - z * ty)
     out[..., 1] = vy + w * ty + (z * tx - x * tz)
     out[..., 2] = vz + w * tz + (x * ty - y * tx)
-    return out
+    return out.reshape(shape)
 
 
 def slerp(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:

@@ -23,7 +23,8 @@ import numpy as np
 from .. import quat
 from ..analysis import contact_runs
 from ..clip import Clip
-from ..ik import solve_two_bone_fk
+from ..ik import solve_chains_fk
+from ..kinematics import depth_groups
 
 __all__ = ["plant_feet", "contact_targets"]
 
@@ -65,16 +66,15 @@ def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarr
 
 def _chains_fk(skel, root_translation, rotations, ends):
     """World positions (T, J, 3) and rotations (T, J, 4) of the joints from the root down to
-    each of ``ends`` (other joints left zero): all that two-bone IK on those chains reads."""
+    each of ``ends`` (other joints left zero): all that two-bone IK on those chains reads.
+    Joints of one depth (the two legs' hips, knees, …) are done together."""
     T, J = rotations.shape[:2]
     pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 4))
-    for j in sorted({j for e in ends for j in skel.chain(int(e))}):   # parents come first
-        p = int(skel.parents[j])
-        if p < 0:
-            pos[:, j], rot[:, j] = root_translation, rotations[:, j]
-        else:
-            rot[:, j] = quat.mul(rot[:, p], rotations[:, j])
-            pos[:, j] = pos[:, p] + quat.rotate(rot[:, p], skel.offsets[j])
+    pos[:, 0], rot[:, 0] = root_translation, rotations[:, 0]
+    for idx in depth_groups(skel, sorted({j for e in ends for j in skel.chain(int(e))})):
+        par = skel.parents[idx]
+        rot[:, idx] = quat.mul(rot[:, par], rotations[:, idx])
+        pos[:, idx] = pos[:, par] + quat.rotate(rot[:, par], skel.offsets[idx])
     return pos, rot
 
 
@@ -82,17 +82,16 @@ def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anc
     contacts = np.asarray(contacts, bool)
     if contacts.shape != (clip.n_frames, len(legs)):
         raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
-    # Legs are disjoint subtrees: one FK pass, of their chains only, serves them all.
-    pos, rot = _chains_fk(clip.skeleton, clip.root_translation, clip.rotations,
-                          [clip.skeleton.index(chain[2]) for chain in legs])
-    rots = clip.rotations
-    for f, chain in enumerate(legs):
-        ankle = clip.skeleton.index(chain[2])
-        targets, foot_rot, weights = contact_targets(
-            pos[:, ankle], rot[:, ankle], contacts[:, f], clip.fps, blend_s,
-            None if anchors is None else (anchors[0][:, ankle], anchors[1][:, ankle]))
-        # Foot orientation blends with the same weights as the position.
-        end_rot = quat.slerp(rot[:, ankle], foot_rot, weights)
-        rots = solve_two_bone_fk(clip.skeleton, rots, pos, rot, chain, targets, weights=weights,
-                                 end_rotations=end_rot)
+    ankles = [clip.skeleton.index(chain[2]) for chain in legs]
+    # Legs are disjoint subtrees: one FK pass, of their chains only, serves them all, and
+    # their IK is solved together.
+    pos, rot = _chains_fk(clip.skeleton, clip.root_translation, clip.rotations, ankles)
+    solved = [contact_targets(pos[:, a], rot[:, a], contacts[:, f], clip.fps, blend_s,
+                              None if anchors is None else (anchors[0][:, a], anchors[1][:, a]))
+              for f, a in enumerate(ankles)]
+    targets, foot_rot, weights = (np.stack(v, 1) for v in zip(*solved))
+    # Foot orientation blends with the same weights as the position.
+    end_rot = quat.slerp(rot[:, ankles], foot_rot, weights)
+    rots = solve_chains_fk(clip.skeleton, clip.rotations, pos, rot, legs, targets, weights=weights,
+                           end_rotations=end_rot)
     return clip.replace(rotations=rots)

@@ -23,18 +23,30 @@ class PathCurve:
             raise ValueError("a path needs two distinct points")
         self.points = pts
         seg = np.diff(pts, axis=0)
-        self._seg = seg
         self._seg_len = np.linalg.norm(seg, axis=1)
         self._inv_len2 = 1.0 / self._seg_len ** 2
         self.s = np.concatenate([[0.0], np.cumsum(self._seg_len)])
         self.length = float(self.s[-1])
         self.smoothing = float(smoothing)
+        # Per segment, as flat component arrays: the searches gather from these thousands of
+        # times per path, and 1-D takes are far cheaper than row gathers of (n, 2) arrays.
+        self._ax, self._ay = np.ascontiguousarray(pts[:-1, 0]), np.ascontiguousarray(pts[:-1, 1])
+        self._sx, self._sy = np.ascontiguousarray(seg[:, 0]), np.ascontiguousarray(seg[:, 1])
+
+    def xy_at(self, s):
+        """:meth:`point_at` as two arrays ``(x, y)`` of the shape of ``s``."""
+        s = np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)
+        if len(self._ax) == 1:
+            t = s / self._seg_len[0]
+            return self._ax[0] + t * self._sx[0], self._ay[0] + t * self._sy[0]
+        # s ≥ 0 = self.s[0], so the segment index is never below 0.
+        i = np.minimum(np.searchsorted(self.s, s, side="right") - 1, len(self._ax) - 1)
+        t = (s - self.s.take(i)) / self._seg_len.take(i)
+        return self._ax.take(i) + t * self._sx.take(i), self._ay.take(i) + t * self._sy.take(i)
 
     def point_at(self, s):
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self._seg) - 1)
-        t = (s - self.s[i]) / self._seg_len[i]
-        return self.points[i] + t[..., None] * self._seg[i]
+        x, y = self.xy_at(s)
+        return np.stack([x, y], -1)
 
     def tangent_at(self, s):
         """Heading (rad) of the path direction averaged over ±``smoothing`` metres."""
@@ -50,16 +62,29 @@ class PathCurve:
         ``window`` ``(s_lo, s_hi)`` restricts the search to the path between those arc
         lengths, so a walker's per-step projection costs the same on any path length.
         """
-        pts = np.asarray(points, dtype=float)[..., :2]
-        shape = pts.shape[:-1]
-        px, py = pts[..., 0].reshape(-1, 1), pts[..., 1].reshape(-1, 1)
-        lo, hi = 0, len(self._seg)
+        pts = np.asarray(points, dtype=float)
+        return self.project_xy(pts[..., 0], pts[..., 1], window)
+
+    def project_xy(self, x, y, window=None):
+        """:meth:`project` of points given as coordinate arrays ``x``, ``y`` (same shape)."""
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        n = len(self._ax)
+        lo, hi = 0, n
         if window is not None:
-            lo = int(np.clip(np.searchsorted(self.s, window[0], side="right") - 1, 0, len(self._seg) - 1))
-            hi = int(np.clip(np.searchsorted(self.s, window[1], side="left"), lo + 1, len(self._seg)))
+            lo = min(max(int(np.searchsorted(self.s, window[0], side="right")) - 1, 0), n - 1)
+            hi = min(max(int(np.searchsorted(self.s, window[1], side="left")), lo + 1), n)
+        if hi - lo == 1:
+            # One segment: no search over segments (most windows a step ahead of a walker).
+            sx, sy = self._sx[lo], self._sy[lo]
+            rx, ry = x - self._ax[lo], y - self._ay[lo]
+            t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo], 0.0), 1.0)
+            dx, dy = rx - t * sx, ry - t * sy
+            return self.s[lo] + t * self._seg_len[lo], np.sqrt(dx * dx + dy * dy)
         # Component arithmetic on (N, segments) arrays: this runs thousands of times per path.
-        ax, ay = self.points[lo:hi, 0], self.points[lo:hi, 1]
-        sx, sy = self._seg[lo:hi, 0], self._seg[lo:hi, 1]
+        shape = x.shape
+        px, py = x.reshape(-1, 1), y.reshape(-1, 1)
+        ax, ay = self._ax[lo:hi], self._ay[lo:hi]
+        sx, sy = self._sx[lo:hi], self._sy[lo:hi]
         rx, ry = px - ax, py - ay
         t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo:hi], 0.0), 1.0)
         dx, dy = rx - t * sx, ry - t * sy

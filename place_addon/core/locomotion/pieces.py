@@ -176,6 +176,12 @@ class Piece:
         z = z * sigma
         return z.real, z.imag, self._end_heading + r
 
+    def end_point(self, r: float = 0.0, sigma: float = 1.0):
+        """:meth:`end_pose` of one deformation, as floats (no array overhead: searches place
+        thousands of single steps)."""
+        z = complex(np.dot(np.exp(1j * r * self._s_mid), self._d)) * sigma if self._d.size else 0j
+        return z.real, z.imag, self._end_heading + r
+
     def placed_root(self, start, r: float = 0.0, h: float = None, sigma: float = 1.0):
         """World root translation (T, 3) and root rotation (T, 4) of this piece deformed by
         bend ``r``, heading offset ``h`` (default ``r``) and stride ``sigma``

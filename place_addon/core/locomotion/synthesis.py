@@ -77,6 +77,7 @@ without a category fails when the :class:`~.pieces.LocomotionSet` is built.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -136,10 +137,13 @@ class _Placed:
     kind: str = ""
 
     def end(self):
-        x, y, hd = self.piece.end_pose(self.r, self.sigma)
+        """World root pose ``(x, y, heading)`` of the last frame (floats)."""
+        x, y, hd = self.piece.end_point(self.r, self.sigma)
         h = self.r if self.h is None else self.h
         hd = hd - self.r + h
-        return tuple(float(v) for v in pose_compose(self.start, (x, y, hd)))
+        bx, by, bh = (float(v) for v in self.start)
+        c, s = math.cos(bh), math.sin(bh)
+        return bx + c * x - s * y, by + s * x + c * y, bh + hd
 
     def world_root(self):
         """World root translation (T, 3) and root rotation (T, 4); see :meth:`Piece.placed_root`."""
@@ -279,10 +283,10 @@ def _aim_error(curve, s, x, y, lateral):
     and the path's smoothed tangent there (:meth:`PathCurve.tangent_at`, in the same call)."""
     s = np.asarray(s, dtype=float)
     w = curve.smoothing
-    q, a, b = curve.point_at(np.stack([s, np.maximum(s - w, 0.0), np.minimum(s + w, curve.length)]))
-    t = np.arctan2(b[..., 1] - a[..., 1], b[..., 0] - a[..., 0])
-    qx = q[..., 0] - np.sin(t) * lateral
-    qy = q[..., 1] + np.cos(t) * lateral
+    (qx, ax, bx), (qy, ay, by) = curve.xy_at(np.stack([s, s - w, s + w]))     # clamped to the path
+    t = np.arctan2(by - ay, bx - ax)
+    qx = qx - np.sin(t) * lateral
+    qy = qy + np.cos(t) * lateral
     return np.hypot(x - qx, y - qy), t
 
 
@@ -312,25 +316,21 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     without them, enough of them that the n cheapest are provably among them (the terms
     are never negative), and the others are left at infinity."""
     yaw_off, lat_off = locoset.gait_offsets()
-    pieces, tx, ty, th = locoset.steps_for(foot)
+    pieces, tx, ty, th, step_speed = _follow_table(locoset, foot)
     if not pieces:
         return pieces, None, None, None
-    cols = slice(None, None, _FOLLOW_STRIDE)
-    # Columns: every stride of WALK_STRIDES × every followed bend (stride-major).
-    scale = np.repeat(WALK_STRIDES, len(BEND_TABLE[cols]))[None, None]
-    tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
-    px, py, ph = (np.asarray(v, dtype=float)[:, None, None] for v in poses)
-    x, y, h = pose_compose((px, py, ph), (scale * tx[None], scale * ty[None], th[None]))
+    px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
+    c, sn = np.cos(ph), np.sin(ph)
+    x, y, h = px + c * tx - sn * ty, py + sn * tx + c * ty, ph + th             # (B, P, C)
     s_cur = np.asarray(s_cur, dtype=float)
     # A step travels less than a metre: search only the path ahead of the walker.
-    s_e, _ = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
+    s_e, _ = curve.project_xy(x, y, (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
     f_out = 1 - foot
     dist, tangent = _aim_error(curve, s_e, x, y, lat_off[f_out])
     err = wrap(h - yaw_off[f_out] - tangent)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-    step_speed = np.array([p.mean_speed for p in pieces])[None, :, None] * scale
     cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
-            + ((step_speed - np.asarray(speeds, dtype=float)[:, None, None]) / 0.08) ** 2)
+            + ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2)
     if shape_cost is not None:
         cost = cost + shape_cost(s_e)
     cost = np.where(s_e > s_cur[:, None, None] + min_progress, cost, np.inf)
@@ -371,15 +371,40 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     return pieces, cost, (x, y, h), s_e
 
 
+def _follow_table(locoset, foot):
+    """The walk steps starting on ``foot`` and their end poses as ``_step_costs`` searches
+    them: columns are every stride of ``WALK_STRIDES`` × every ``_FOLLOW_STRIDE``-th bend
+    of ``BEND_TABLE`` (stride-major), the end positions already scaled by the stride;
+    ``(pieces, x, y, heading, mean speed)``, arrays (P, C).  Derived once per set, in memory."""
+    cache = locoset.__dict__.setdefault("_follow_tables", {})
+    if foot not in cache:
+        pieces, tx, ty, th = locoset.steps_for(foot)
+        cols = slice(None, None, _FOLLOW_STRIDE)
+        scale = np.repeat(WALK_STRIDES, len(BEND_TABLE[cols]))[None]
+        tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
+        speed = np.array([p.mean_speed for p in pieces]).reshape(-1, 1) * scale
+        cache[foot] = (pieces, scale * tx, scale * ty, th, speed)
+    return cache[foot]
+
+
 def _stop_cost(r, even):
     """Cost of handing ``r`` mean steps to the transition, whose step count must be even
     (``even``) or odd to land on the arrival's foot: its stride scale's distance from 1
-    (unit 0.1), large beyond ``SIGMA_RANGE``."""
-    counts = np.arange(2 if even else 1, TRANSITION_STEPS + 1, 2)
-    dev = np.abs(np.asarray(r, dtype=float)[..., None] / counts - 1.0)
-    over = np.maximum(dev - (SIGMA_RANGE[1] - 1.0), 0.0)
+    (unit 0.1), large beyond ``SIGMA_RANGE``.  ``r`` a float or an array."""
+    counts = range(2 if even else 1, TRANSITION_STEPS + 1, 2)
+    if isinstance(r, float):
+        # One walker's distance to go (every step of the walk asks): plain arithmetic.
+        return min(_stop_cost_at(r, k, abs(r / k - 1.0)) for k in counts)
+    r = np.asarray(r, dtype=float)
+    return functools.reduce(np.minimum, (_stop_cost_at(r, k, np.abs(r / k - 1.0)) for k in counts))
+
+
+def _stop_cost_at(r, count, dev):
+    """:func:`_stop_cost` of ``count`` transition steps, ``dev`` the stride scale's distance from 1."""
+    over = dev - (SIGMA_RANGE[1] - 1.0)
+    over = np.maximum(over, 0.0) if isinstance(over, np.ndarray) else max(over, 0.0)
     # Two steps are best: more share one bend and cut corners, one cannot shift sideways.
-    return np.min((dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * np.abs(counts - 2), axis=-1)
+    return (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(count - 2)
 
 
 def _ending_cost(r, even, depth=2):
@@ -389,8 +414,10 @@ def _ending_cost(r, even, depth=2):
     now = _stop_cost(r, even)
     if depth == 0:
         return now
-    later = np.min([_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES], axis=0)
-    return np.minimum(now, later + 0.1)
+    later = [_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES]
+    if isinstance(now, float):
+        return min(now, min(later) + 0.1)
+    return np.minimum(now, functools.reduce(np.minimum, later) + 0.1)
 
 
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
@@ -813,6 +840,7 @@ def _join(placed_list, fps):
     contacts = np.empty((T, 2), bool)
     segments = []
     n_blend = max(1, int(round(JOIN_BLEND_S * fps)))
+    heads = []                   # (first frame, offsets (J, 4), weights) of the blends still to do
     frame = 0
     for k, pl in enumerate(placed_list):
         r, q0 = pl.world_root()
@@ -830,16 +858,32 @@ def _join(placed_list, fps):
             dz = root[frame - 1, 2] - r[0, 2]
             m = min(n_blend, n)
             w = _smooth_decay(m)
-            head = slice(frame, frame + m)
-            rots[head] = quat.mul(quat.slerp(quat.identity((m, J)), np.broadcast_to(offset, (m, J, 4)),
-                                             np.broadcast_to(w[:, None], (m, J))), rots[head])
-            root[head, 2] += dz * w
+            root[frame:frame + m, 2] += dz * w
+            heads.append((frame, offset, w))
+            if m == n:
+                # The blend reaches this piece's last frame, which the next join starts from.
+                _blend_heads(rots, heads)
+                heads = []
         segments.append((pl.kind, pl.piece.name, frame, frame + n - 1))
         frame += n
+    _blend_heads(rots, heads)
     _smooth_joins(root, [seg[2] for seg in segments[1:]], [seg[3] - seg[2] + 1 for seg in segments],
                   fps)
     clip = Clip.trusted(placed_list[0].piece.clip.skeleton, fps, root, quat.normalize(rots))
     return clip, contacts, segments
+
+
+def _blend_heads(rots, heads):
+    """Apply the offset blends ``heads`` ((first frame, offsets (J, 4), decaying weights), at
+    disjoint frames) to ``rots`` (T, J, 4) in place, all in one vectorised pass."""
+    if not heads:
+        return
+    frames = np.concatenate([a + np.arange(len(w)) for a, _, w in heads])
+    offsets = np.concatenate([np.broadcast_to(o, (len(w),) + o.shape) for _, o, w in heads])
+    weights = np.concatenate([w for _, _, w in heads])
+    J = rots.shape[1]
+    rots[frames] = quat.mul(quat.slerp(quat.identity((len(frames), J)), offsets,
+                                       np.broadcast_to(weights[:, None], (len(frames), J))), rots[frames])
 
 
 def _smooth_joins(root, joins, lengths, fps):
@@ -851,21 +895,27 @@ def _smooth_joins(root, joins, lengths, fps):
     path is replaced by the cubic Hermite curve that meets the path and its
     velocity at both window ends: positions outside the windows are exact,
     speed changes gradually inside.  Windows never reach past the middle of a
-    neighbouring piece.
+    neighbouring piece, so they are disjoint and done together.
     """
     half = max(1, int(round(JOIN_SPEED_S * fps)))
     xy = root[:, :2]
     vel = np.gradient(xy, axis=0)                     # per frame, before any change
+    spans = []
     for k, b in enumerate(joins):
         w = min(half, (lengths[k] - 1) // 2, (lengths[k + 1] - 1) // 2)
         i0, i1 = b - 1 - w, b - 1 + w
-        if w < 1 or i0 < 1 or i1 >= len(xy) - 1:
-            continue
-        D = i1 - i0
-        t = (np.arange(i0, i1 + 1) - i0)[:, None] / D
-        h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t
-        h01, h11 = -2 * t ** 3 + 3 * t ** 2, t ** 3 - t ** 2
-        xy[i0:i1 + 1] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
+        if w >= 1 and i0 >= 1 and i1 < len(xy) - 1:
+            spans.append((i0, i1))
+    if not spans:
+        return
+    frames = np.concatenate([np.arange(i0, i1 + 1) for i0, i1 in spans])
+    i0 = np.concatenate([np.full(i1 - i0 + 1, i0) for i0, i1 in spans])
+    i1 = np.concatenate([np.full(i1 - a + 1, i1) for a, i1 in spans])
+    D = (i1 - i0)[:, None]
+    t = (frames - i0)[:, None] / D
+    h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t
+    h01, h11 = -2 * t ** 3 + 3 * t ** 2, t ** 3 - t ** 2
+    xy[frames] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
 
 
 def _limb_capsule_samples(locoset):

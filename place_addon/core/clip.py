@@ -109,13 +109,24 @@ class Clip:
     # -- time ----------------------------------------------------------------
     def sample(self, times) -> "Clip":
         """Clip evaluated at arbitrary times (seconds), clamped to the clip; slerp between frames."""
-        t = np.clip(np.asarray(times, dtype=float) * self.fps, 0.0, self.n_frames - 1)
-        i0 = np.floor(t).astype(np.int64)
-        i1 = np.minimum(i0 + 1, self.n_frames - 1)
-        a = t - i0
+        i0, i1, a = self._bracket(times)
         root = (1.0 - a)[:, None] * self.root_translation[i0] + a[:, None] * self.root_translation[i1]
         rots = quat.slerp(self.rotations[i0], self.rotations[i1], a[:, None])
         return self.replace(root_translation=root, rotations=rots)
+
+    def sample_root(self, times):
+        """Root translation (n, 3) and root rotation (n, 4) of :meth:`sample` at ``times``,
+        without the other joints (the same values)."""
+        i0, i1, a = self._bracket(times)
+        root = (1.0 - a)[:, None] * self.root_translation[i0] + a[:, None] * self.root_translation[i1]
+        return root, quat.normalize(quat.slerp(self.rotations[i0, 0], self.rotations[i1, 0], a))
+
+    def _bracket(self, times):
+        """The frames either side of each of ``times`` (seconds, clamped) and the fraction between."""
+        t = np.clip(np.asarray(times, dtype=float) * self.fps, 0.0, self.n_frames - 1)
+        i0 = np.floor(t).astype(np.int64)
+        i1 = np.minimum(i0 + 1, self.n_frames - 1)
+        return i0, i1, t - i0
 
     def resample(self, fps: float) -> "Clip":
         """Same motion at another frame rate; the last frame lands on or before the original end."""

@@ -35,7 +35,8 @@ def identity(shape=()) -> np.ndarray:
 
 def normalize(q: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     q = np.asarray(q, dtype=float)
-    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), eps)
+    # np.linalg.norm(q, axis=-1) without its argument handling (the same sum, in the same order).
+    return q / np.maximum(np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True)), eps)
 
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -48,7 +49,7 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         a, b = a.reshape(-1, 4), b.reshape(-1, 4)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
     out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
     out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
@@ -66,7 +67,12 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v`` by unit quaternions ``q``."""
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
-    shape = np.broadcast_shapes(q.shape[:-1] + (3,), v.shape)
+    if v.ndim == 1:
+        shape = q.shape[:-1] + (3,)
+    elif q.shape[:-1] == v.shape[:-1]:
+        shape = v.shape
+    else:
+        shape = np.broadcast_shapes(q.shape[:-1] + (3,), v.shape)
     if q.shape[:-1] == v.shape[:-1] or v.ndim == 1:
         # As (N, ·): each component is one strided run instead of many short inner loops.
         q, v = q.reshape(-1, 4), v.reshape(-1, 3) if v.ndim > 1 else v
@@ -218,5 +224,11 @@ def from_yaw(yaw_rad) -> np.ndarray:
 
 def yaw_of(q: np.ndarray, forward: np.ndarray) -> np.ndarray:
     """Heading (CCW from +X, radians) of the local ``forward`` axis rotated by ``q``, projected on the floor."""
-    f = rotate(q, np.broadcast_to(np.asarray(forward, dtype=float), np.shape(q)[:-1] + (3,)))
-    return np.arctan2(f[..., 1], f[..., 0])
+    q = np.asarray(q, dtype=float)
+    vx, vy, vz = (float(c) for c in np.asarray(forward, dtype=float))
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    # The floor components of :func:`rotate` (the same arithmetic), the vertical one unneeded.
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return np.arctan2(vy + w * ty + (z * tx - x * tz), vx + w * tx + (y * tz - z * ty))

@@ -32,7 +32,7 @@ from .. import quat
 from ..clip import Clip
 
 __all__ = ["MAX_BEND", "MAX_TURN", "MAX_SLIP", "DeformationError", "deform", "within_bounds",
-           "progress"]
+           "progress", "progress_xy"]
 
 MAX_BEND = math.radians(25.0)
 MAX_TURN = math.radians(25.0)
@@ -53,13 +53,17 @@ def progress(clip: Clip) -> np.ndarray:
 
     A clip that does not travel (turning on the spot) progresses with time instead.
     """
-    xy = clip.root_translation[:, :2]
+    return progress_xy(clip.root_translation[:, :2])
+
+
+def progress_xy(xy: np.ndarray) -> np.ndarray:
+    """:func:`progress` of a root floor track ``xy`` (T, 2)."""
     step = np.linalg.norm(np.diff(xy, axis=0), axis=-1)
     total = float(step.sum())
-    if clip.n_frames < 2:
-        return np.zeros(clip.n_frames)
+    if len(xy) < 2:
+        return np.zeros(len(xy))
     if total < 1e-3:
-        return np.linspace(0.0, 1.0, clip.n_frames)
+        return np.linspace(0.0, 1.0, len(xy))
     return np.concatenate([[0.0], np.cumsum(step) / total])
 
 

@@ -35,9 +35,9 @@ from .. import prepcache, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..library import LibraryError, MotionLibrary
-from .deform import MAX_BEND, DeformationError, progress, within_bounds
+from .deform import MAX_BEND, DeformationError, progress, progress_xy, within_bounds
 
-__all__ = ["Piece", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
+__all__ = ["Piece", "FloorTrack", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
 
 LEFT, RIGHT = 0, 1
 #: Bend values at which every piece tabulates its end pose (paths search on this grid).
@@ -85,8 +85,44 @@ def _landing_foot(contacts: np.ndarray, at_end: bool) -> int:
     return best
 
 
+def _floor_steps(xy, heading, s):
+    """What closed-form end poses read of a root floor track (positions (T, 2), unwrapped
+    headings (T,), progress (T,)): the steps as complex numbers, the progress at each step's
+    middle, and the heading turned from the first frame to the last."""
+    d = np.diff(xy, axis=0)
+    return d[:, 0] + 1j * d[:, 1], 0.5 * (s[1:] + s[:-1]), float(heading[-1] - heading[0])
+
+
+class _ClosedFormEnds:
+    """End poses of a root floor track after bend ``r`` and stride ``sigma``, in closed form
+    from ``_d``, ``_s_mid`` and ``_end_heading`` (:func:`_floor_steps`)."""
+
+    def end_pose(self, r=0.0, sigma=1.0):
+        """``(x, y, heading)`` of the last frame for bend ``r`` (= heading offset) and stride ``sigma``."""
+        r = np.asarray(r, dtype=float)
+        sigma = np.asarray(sigma, dtype=float)
+        z = np.exp(1j * r[..., None] * self._s_mid) @ self._d if self._d.size else np.zeros(r.shape)
+        z = z * sigma
+        return z.real, z.imag, self._end_heading + r
+
+    def end_point(self, r: float = 0.0, sigma: float = 1.0):
+        """:meth:`end_pose` of one deformation, as floats (no array overhead: searches place
+        thousands of single steps)."""
+        z = complex(np.dot(np.exp(1j * r * self._s_mid), self._d)) * sigma if self._d.size else 0j
+        return z.real, z.imag, self._end_heading + r
+
+
+class FloorTrack(_ClosedFormEnds):
+    """The closed-form end poses of a root floor track without its clip: a search over
+    candidate motions (short-range blends) scores them on their root alone and builds
+    the clip of the one it keeps.  Same values as a :class:`Piece` of that root."""
+
+    def __init__(self, xy, heading):
+        self._d, self._s_mid, self._end_heading = _floor_steps(xy, heading, progress_xy(xy))
+
+
 @dataclass(frozen=True, eq=False)
-class Piece:
+class Piece(_ClosedFormEnds):
     name: str
     category: str
     clip: Clip                 # canonical
@@ -97,12 +133,10 @@ class Piece:
 
     def __post_init__(self):
         xy, heading = self.clip.floor_trajectory()
-        d = np.diff(xy, axis=0)
         s = progress(self.clip)
         object.__setattr__(self, "_progress", s)
-        object.__setattr__(self, "_d", d[:, 0] + 1j * d[:, 1])
-        object.__setattr__(self, "_s_mid", 0.5 * (s[1:] + s[:-1]))
-        object.__setattr__(self, "_end_heading", float(heading[-1] - heading[0]))
+        for name, value in zip(("_d", "_s_mid", "_end_heading"), _floor_steps(xy, heading, s)):
+            object.__setattr__(self, name, value)
         object.__setattr__(self, "length", float(np.abs(self._d).sum()))
         object.__setattr__(self, "mean_speed", self.length / max(self.clip.duration, 1e-9))
         # Speed over the last third of a second: what the next piece should continue.
@@ -167,20 +201,6 @@ class Piece:
     @property
     def duration(self) -> float:
         return self.clip.duration
-
-    def end_pose(self, r=0.0, sigma=1.0):
-        """``(x, y, heading)`` of the last frame for bend ``r`` (= heading offset) and stride ``sigma``."""
-        r = np.asarray(r, dtype=float)
-        sigma = np.asarray(sigma, dtype=float)
-        z = np.exp(1j * r[..., None] * self._s_mid) @ self._d if self._d.size else np.zeros(r.shape)
-        z = z * sigma
-        return z.real, z.imag, self._end_heading + r
-
-    def end_point(self, r: float = 0.0, sigma: float = 1.0):
-        """:meth:`end_pose` of one deformation, as floats (no array overhead: searches place
-        thousands of single steps)."""
-        z = complex(np.dot(np.exp(1j * r * self._s_mid), self._d)) * sigma if self._d.size else 0j
-        return z.real, z.imag, self._end_heading + r
 
     def placed_root(self, start, r: float = 0.0, h: float = None, sigma: float = 1.0):
         """World root translation (T, 3) and root rotation (T, 4) of this piece deformed by

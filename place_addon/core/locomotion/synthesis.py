@@ -90,7 +90,7 @@ from ..clip import Clip
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
 from .footfix import plant_feet
 from .path import PathCurve
-from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
+from .pieces import BEND_TABLE, FloorTrack, LocomotionSet, Piece, canonical, pose_compose, wrap
 
 __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", "SIGMA_RANGE"]
 
@@ -691,13 +691,18 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
 
 
 # -- 4. short range -------------------------------------------------------------
+def _blend_order(pieces, weights):
+    """The pieces of a blend that take part (weight over 1e-4), dominant first, and their
+    weights normalised to sum to one."""
+    weights = np.asarray(weights, dtype=float)
+    order = [i for i in np.argsort(weights)[::-1] if weights[i] > 1e-4]
+    return [pieces[i] for i in order], weights[order] / weights[order].sum()
+
+
 def _blend_many(pieces, weights) -> Piece:
     """Blend of stepping clips with the same step pattern (see :func:`blend_clips`); the
     contacts are the dominant clip's, time-normalised."""
-    weights = np.asarray(weights, dtype=float)
-    order = [i for i in np.argsort(weights)[::-1] if weights[i] > 1e-4]   # dominant first
-    pieces = [pieces[i] for i in order]
-    weights = weights[order] / weights[order].sum()
+    pieces, weights = _blend_order(pieces, weights)
     if len(pieces) == 1:
         return pieces[0]
     main = pieces[0]
@@ -706,6 +711,43 @@ def _blend_many(pieces, weights) -> Piece:
     idx = np.round(np.linspace(0, main.n_frames - 1, n)).astype(int)
     name = "+".join(f"{p.name}*{w:.2f}" for p, w in zip(pieces, weights))
     return Piece(name, main.category, clip, main.contacts[idx], main.lead_in, main.lead_out, dict(main.meta))
+
+
+def _blend_track(locoset, pieces, weights) -> FloorTrack:
+    """The root floor track of :func:`_blend_many` (``pieces`` and ``weights`` as
+    :func:`_blend_order` gives them), with the same end poses, without blending the joints:
+    the root steps of :func:`blend_clips`, on each clip's cached time-normalised root."""
+    n = max(p.n_frames for p in pieces)
+    xy, heading, root_q = np.zeros((n, 2)), np.zeros(n), np.zeros((n, 4))
+    ref = None
+    for p, w in zip(pieces, weights):
+        cxy, ch, q = _root_parts(locoset, p, n)
+        if ref is None:
+            ref = q
+        q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
+        xy += w * cxy
+        heading += w * (ch - ch[0])
+        root_q += w * q
+    base = _root_parts(locoset, pieces[0], pieces[0].n_frames)[1][0]
+    root_q = quat.normalize(quat.mul(quat.from_yaw(heading + base), quat.normalize(root_q)))
+    return FloorTrack(xy, np.unwrap(quat.yaw_of(root_q, pieces[0].clip.skeleton.forward)))
+
+
+def _root_parts(locoset, piece, n):
+    """What :func:`blend_clips` reads of a piece's root, time-normalised to ``n`` frames:
+    floor positions (n, 2), unwrapped headings (n,) and the root rotation without its
+    heading (n, 4); cached per piece and length."""
+    cache = locoset.__dict__.setdefault("_root_parts", {})
+    key = (piece.name, n)
+    if key not in cache:
+        clip = piece.clip
+        if clip.n_frames != n:
+            root, rot = clip.sample_root(np.linspace(0.0, clip.duration, n))
+        else:
+            root, rot = clip.root_translation, clip.rotations[:, 0]
+        heading = np.unwrap(quat.yaw_of(rot, clip.skeleton.forward))
+        cache[key] = (root[:, :2].copy(), heading, quat.mul(quat.from_yaw(-heading), rot))
+    return cache[key]
 
 
 def blend_clips(clips, weights, n_frames: int) -> Clip:
@@ -746,41 +788,63 @@ def _pattern(p: Piece):
     return (p.lead_in, p.lead_out, downs)
 
 
-def _fit_single(p: Piece, start, goal):
-    """Deform one stepping clip onto ``goal``: bend, heading offset and stride, clamped to bounds."""
+def _fit_single(p, start, goal):
+    """Deform one stepping clip (a :class:`Piece`, or the :class:`FloorTrack` of a blend)
+    onto ``goal``: bend, heading offset and stride, clamped to bounds."""
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
-    rel = np.array([c * dx - s * dy, s * dx + c * dy])
-    rel_h = float(wrap(goal[2] - start[2]))
-    ex, ey, eh = p.end_pose(0.0)
-    if math.hypot(ex, ey) > 0.05 and np.linalg.norm(rel) > 0.02:
-        r = float(wrap(math.atan2(rel[1], rel[0]) - math.atan2(ey, ex)))
-        x, y, _ = p.end_pose(r)
-        sigma = float(np.linalg.norm(rel) / max(math.hypot(x, y), 1e-9))
+    rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
+    rel_h = _wrap1(goal[2] - start[2])
+    dist = math.sqrt(rel_x * rel_x + rel_y * rel_y)
+    ex, ey, eh = p.end_point(0.0)
+    if math.hypot(ex, ey) > 0.05 and dist > 0.02:
+        r = _wrap1(math.atan2(rel_y, rel_x) - math.atan2(ey, ex))
+        x, y, _ = p.end_point(r)
+        sigma = dist / max(math.hypot(x, y), 1e-9)
     else:
         r, sigma = 0.0, 1.0
-    h = float(wrap(rel_h - eh))
-    r_c = float(np.clip(r, -MAX_BEND, MAX_BEND))
-    h_c = float(np.clip(h, max(-MAX_TURN, r_c - MAX_SLIP), min(MAX_TURN, r_c + MAX_SLIP)))
-    sigma_c = float(np.clip(sigma, *SIGMA_RANGE))
+    h = _wrap1(rel_h - eh)
+    r_c = min(max(r, -MAX_BEND), MAX_BEND)
+    h_c = min(max(h, max(-MAX_TURN, r_c - MAX_SLIP)), min(MAX_TURN, r_c + MAX_SLIP))
+    sigma_c = min(max(sigma, SIGMA_RANGE[0]), SIGMA_RANGE[1])
     placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
     end = placed.end()
     pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
-    head_err = abs(float(wrap(end[2] - goal[2])))
+    head_err = abs(_wrap1(end[2] - goal[2]))
     return placed, pos_err, head_err
+
+
+def _wrap1(a: float) -> float:
+    """:func:`~.pieces.wrap` of one angle, as a float."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _short_range_table(locoset):
+    """The short-range clips' end poses without deformation (P, 3) and their indices grouped
+    by step pattern (lead foot in and out, touchdowns); derived once per set."""
+    cache = locoset.__dict__.setdefault("_short_range_table", {})
+    if not cache:
+        groups: dict = {}
+        for i, p in enumerate(locoset.short_range):
+            groups.setdefault(_pattern(p), []).append(i)
+        cache["v"] = (np.array([p.end_point(0.0) for p in locoset.short_range]), list(groups.values()))
+    return cache["v"]
 
 
 def _short_range(locoset, start, goal):
     """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
     share a step pattern and surround the wanted displacement and turn, then a bounded
-    deformation onto the exact goal.  Returns the nearest reachable stance if none fits."""
+    deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
+
+    Blends are scored on their root alone (:func:`_blend_track`: the same end poses as
+    the blended clip); the clip of the best is built once, at the end."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
-    target = np.array([c * dx - s * dy, s * dx + c * dy, float(wrap(goal[2] - start[2]))])
-    ends = np.array([p.end_pose(0.0) for p in locoset.short_range])
+    target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
+    ends, groups = _short_range_table(locoset)
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
     best = None
@@ -788,11 +852,8 @@ def _short_range(locoset, start, goal):
         placed, pos_err, head_err = _fit_single(p, start, goal)
         score = pos_err / 0.02 + head_err / math.radians(3.0)
         if best is None or score < best[0]:
-            best = (score, placed, pos_err, head_err)
-    groups: dict = {}
-    for i, p in enumerate(locoset.short_range):
-        groups.setdefault(_pattern(p), []).append(i)
-    for members in groups.values():
+            best = (score, placed, pos_err, head_err, None)
+    for members in groups:
         E = ends[members]
         d = np.linalg.norm((E - target) * metric, axis=1)
         # Blend only clips that turn alike: poses half a turn apart have no natural mean.
@@ -809,14 +870,18 @@ def _short_range(locoset, start, goal):
             w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
             if w.sum() <= 1e-9:
                 break
-            w = w / w.sum()
-            piece = _blend_many([locoset.short_range[k] for k in near], w)
-            placed, pos_err, head_err = _fit_single(piece, start, goal)
+            blend = ([locoset.short_range[k] for k in near], w / w.sum())
+            taking_part = _blend_order(*blend)
+            track = taking_part[0][0] if len(taking_part[0]) == 1 else _blend_track(locoset, *taking_part)
+            placed, pos_err, head_err = _fit_single(track, start, goal)
             score = pos_err / 0.02 + head_err / math.radians(3.0)
             if best is None or score < best[0]:
-                best = (score, placed, pos_err, head_err)
-            aim = aim + (target - np.array(piece.end_pose(0.0)))
-    return best[1], best[2], best[3]
+                best = (score, placed, pos_err, head_err, blend if len(taking_part[0]) > 1 else None)
+            aim = aim + (target - np.array(track.end_point(0.0)))
+    _, placed, pos_err, head_err, blend = best
+    if blend is not None:
+        placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
+    return placed, pos_err, head_err
 
 
 # -- 5. assembly -----------------------------------------------------------------

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -142,13 +143,26 @@ class Piece(_ClosedFormEnds):
         # Speed over the last third of a second: what the next piece should continue.
         k = max(1, min(len(self._d), int(round(0.33 * self.clip.fps))))
         object.__setattr__(self, "exit_speed", float(np.abs(self._d[-k:]).sum()) * self.clip.fps / k)
-        # End poses on a fine bend grid, for searches that evaluate thousands of candidates.
-        ex, ey, eh = self.end_pose(BEND_TABLE)
-        object.__setattr__(self, "table_x", ex)
-        object.__setattr__(self, "table_y", ey)
-        object.__setattr__(self, "table_heading", eh)
         object.__setattr__(self, "body_frames", None)
         object.__setattr__(self, "body_offsets", None)
+
+    # End poses on a fine bend grid, for searches that evaluate thousands of candidates (walk
+    # steps): derived when first read, since most blended pieces are only ever placed.
+    @cached_property
+    def _bend_table(self):
+        return self.end_pose(BEND_TABLE)
+
+    @cached_property
+    def table_x(self):
+        return self._bend_table[0]
+
+    @cached_property
+    def table_y(self):
+        return self._bend_table[1]
+
+    @cached_property
+    def table_heading(self):
+        return self._bend_table[2]
 
     @classmethod
     def restored(cls, name, category, clip, contacts, lead_in, lead_out, meta, derived) -> "Piece":

@@ -136,9 +136,11 @@ class _Placed:
     sigma: float = 1.0
     kind: str = ""
 
-    def end(self):
-        """World root pose ``(x, y, heading)`` of the last frame (floats)."""
-        x, y, hd = self.piece.end_point(self.r, self.sigma)
+    def end(self, unscaled=None):
+        """World root pose ``(x, y, heading)`` of the last frame (floats); ``unscaled``: the
+        piece's ``end_point(r)`` when the caller has it (stride 1)."""
+        x, y, hd = self.piece.end_point(self.r, self.sigma) if unscaled is None else \
+            (unscaled[0] * self.sigma, unscaled[1] * self.sigma, unscaled[2])
         h = self.r if self.h is None else self.h
         hd = hd - self.r + h
         bx, by, bh = (float(v) for v in self.start)
@@ -788,19 +790,21 @@ def _pattern(p: Piece):
     return (p.lead_in, p.lead_out, downs)
 
 
-def _fit_single(p, start, goal):
+def _fit_single(p, start, goal, rest_end=None):
     """Deform one stepping clip (a :class:`Piece`, or the :class:`FloorTrack` of a blend)
-    onto ``goal``: bend, heading offset and stride, clamped to bounds."""
+    onto ``goal``: bend, heading offset and stride, clamped to bounds.  ``rest_end``: the
+    clip's undeformed end pose ``p.end_point(0.0)`` when the caller has it."""
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
     rel_h = _wrap1(goal[2] - start[2])
     dist = math.sqrt(rel_x * rel_x + rel_y * rel_y)
-    ex, ey, eh = p.end_point(0.0)
+    ex, ey, eh = p.end_point(0.0) if rest_end is None else rest_end
+    bent = (ex, ey, eh)                          # p.end_point(r) for the bend r chosen
     if math.hypot(ex, ey) > 0.05 and dist > 0.02:
         r = _wrap1(math.atan2(rel_y, rel_x) - math.atan2(ey, ex))
-        x, y, _ = p.end_point(r)
-        sigma = dist / max(math.hypot(x, y), 1e-9)
+        bent = p.end_point(r)
+        sigma = dist / max(math.hypot(bent[0], bent[1]), 1e-9)
     else:
         r, sigma = 0.0, 1.0
     h = _wrap1(rel_h - eh)
@@ -808,7 +812,7 @@ def _fit_single(p, start, goal):
     h_c = min(max(h, max(-MAX_TURN, r_c - MAX_SLIP)), min(MAX_TURN, r_c + MAX_SLIP))
     sigma_c = min(max(sigma, SIGMA_RANGE[0]), SIGMA_RANGE[1])
     placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
-    end = placed.end()
+    end = placed.end(bent if r_c == r else None)
     pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
     head_err = abs(_wrap1(end[2] - goal[2]))
     return placed, pos_err, head_err
@@ -841,6 +845,10 @@ def _short_range(locoset, start, goal):
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
+    # synthesize asks again for the same stance when the walk it tried instead misses.
+    last = locoset.__dict__.get("_short_range_last")
+    if last is not None and last[0] == (tuple(start), tuple(goal)):
+        return last[1]
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
@@ -848,8 +856,8 @@ def _short_range(locoset, start, goal):
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
     best = None
-    for p in locoset.short_range:
-        placed, pos_err, head_err = _fit_single(p, start, goal)
+    for p, rest_end in zip(locoset.short_range, ends):
+        placed, pos_err, head_err = _fit_single(p, start, goal, tuple(float(v) for v in rest_end))
         score = pos_err / 0.02 + head_err / math.radians(3.0)
         if best is None or score < best[0]:
             best = (score, placed, pos_err, head_err, None)
@@ -881,6 +889,7 @@ def _short_range(locoset, start, goal):
     _, placed, pos_err, head_err, blend = best
     if blend is not None:
         placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
+    locoset.__dict__["_short_range_last"] = ((tuple(start), tuple(goal)), (placed, pos_err, head_err))
     return placed, pos_err, head_err
 
 

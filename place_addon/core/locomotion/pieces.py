@@ -148,21 +148,14 @@ class Piece(_ClosedFormEnds):
 
     # End poses on a fine bend grid, for searches that evaluate thousands of candidates (walk
     # steps): derived when first read, since most blended pieces are only ever placed.
-    @cached_property
-    def _bend_table(self):
-        return self.end_pose(BEND_TABLE)
+    def _derive_tables(self, name):
+        ex, ey, eh = self.end_pose(BEND_TABLE)
+        self.__dict__.update(table_x=ex, table_y=ey, table_heading=eh)
+        return self.__dict__[name]
 
-    @cached_property
-    def table_x(self):
-        return self._bend_table[0]
-
-    @cached_property
-    def table_y(self):
-        return self._bend_table[1]
-
-    @cached_property
-    def table_heading(self):
-        return self._bend_table[2]
+    table_x = cached_property(lambda self: self._derive_tables("table_x"))
+    table_y = cached_property(lambda self: self._derive_tables("table_y"))
+    table_heading = cached_property(lambda self: self._derive_tables("table_heading"))
 
     @classmethod
     def restored(cls, name, category, clip, contacts, lead_in, lead_out, meta, derived) -> "Piece":

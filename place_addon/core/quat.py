@@ -192,11 +192,17 @@ def between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Shortest-arc rotation taking direction ``u`` onto direction ``v``."""
     u = np.asarray(u, dtype=float)
     v = np.asarray(v, dtype=float)
-    u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-12)
-    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-    d = np.sum(u * v, axis=-1, keepdims=True)
-    c = np.cross(u, v)
-    q = np.concatenate([1.0 + d, c], axis=-1)
+    u = u / np.maximum(np.sqrt(np.add.reduce(u * u, axis=-1, keepdims=True)), 1e-12)
+    v = v / np.maximum(np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True)), 1e-12)
+    d = np.add.reduce(u * v, axis=-1, keepdims=True)
+    q = np.empty(d.shape[:-1] + (4,))
+    q[..., :1] = 1.0 + d
+    # u × v written out (np.cross's arithmetic, without its axis handling).
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    q[..., 1] = u1 * v2 - u2 * v1
+    q[..., 2] = u2 * v0 - u0 * v2
+    q[..., 3] = u0 * v1 - u1 * v0
     # Antiparallel: any axis orthogonal to u.
     anti = (d[..., 0] < -1.0 + 1e-9)
     if np.any(anti):

@@ -43,24 +43,31 @@ def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarr
     T = len(mask)
     targets = positions.copy()
     foot_rot = rotations.copy()
-    weights = np.zeros(T)
     ramp = max(1, int(round(blend_s * fps)))
+    fades = []
+    for k in range(1, ramp + 1):
+        fade = 1.0 - k / (ramp + 1)
+        fades.append(fade * fade * (3.0 - 2.0 * fade))   # smoothstep
+    in_contact = np.asarray(mask, bool).tolist()
+    swing_weight = [0.0] * T
+    carried = {}                 # swing frame -> (edge frame, mid-contact frame) of its plant
     for a, b in contact_runs(mask):
         mid = (a + b - 1) // 2
-        anchor = anchor_pos[mid]
-        targets[a:b] = anchor
+        targets[a:b] = anchor_pos[mid]
         # Keep the foot's yaw and tilt of mid-contact: planted feet do not rotate.
         foot_rot[a:b] = anchor_rot[mid]
-        weights[a:b] = 1.0
-        for k in range(1, ramp + 1):
-            fade = 1.0 - k / (ramp + 1)
-            fade = fade * fade * (3.0 - 2.0 * fade)   # smoothstep
+        for k, fade in enumerate(fades, 1):
             for i, edge in ((a - k, a), (b - 1 + k, b - 1)):
-                if 0 <= i < T and not mask[i] and fade > weights[i]:
-                    # Carry the plant's correction into the swing, fading out.
-                    weights[i] = fade
-                    targets[i] = positions[i] + (anchor - positions[edge])
-                    foot_rot[i] = rotations[i]
+                if 0 <= i < T and not in_contact[i] and fade > swing_weight[i]:
+                    swing_weight[i] = fade
+                    carried[i] = (edge, mid)
+    weights = np.array(swing_weight)
+    weights[np.asarray(mask, bool)] = 1.0
+    if carried:
+        # Carry the plant's correction into the swing, fading out (the swing keeps its rotation).
+        frames = np.fromiter(carried, np.int64, len(carried))
+        edge, mid = np.array(list(carried.values())).T
+        targets[frames] = positions[frames] + (anchor_pos[mid] - positions[edge])
     return targets, foot_rot, weights
 
 

@@ -80,19 +80,20 @@ class PathCurve:
             t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo], 0.0), 1.0)
             dx, dy = rx - t * sx, ry - t * sy
             return self.s[lo] + t * self._seg_len[lo], np.sqrt(dx * dx + dy * dy)
-        # Component arithmetic on (N, segments) arrays: this runs thousands of times per path.
+        # Component arithmetic on (segments, N) arrays: this runs thousands of times per path,
+        # and the few segments as rows keep every operation (the argmin too) a long run.
         shape = x.shape
-        px, py = x.reshape(-1, 1), y.reshape(-1, 1)
-        ax, ay = self._ax[lo:hi], self._ay[lo:hi]
-        sx, sy = self._sx[lo:hi], self._sy[lo:hi]
+        px, py = x.reshape(1, -1), y.reshape(1, -1)
+        ax, ay = self._ax[lo:hi, None], self._ay[lo:hi, None]
+        sx, sy = self._sx[lo:hi, None], self._sy[lo:hi, None]
         rx, ry = px - ax, py - ay
-        t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo:hi], 0.0), 1.0)
+        t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo:hi, None], 0.0), 1.0)
         dx, dy = rx - t * sx, ry - t * sy
         d2 = dx * dx + dy * dy
-        k = np.argmin(d2, axis=-1)
-        rows = np.arange(len(k))
-        s = self.s[lo + k] + t[rows, k] * self._seg_len[lo + k]
-        return s.reshape(shape), np.sqrt(d2[rows, k]).reshape(shape)
+        k = np.argmin(d2, axis=0)
+        cols = np.arange(len(k))
+        s = self.s[lo + k] + t[k, cols] * self._seg_len[lo + k]
+        return s.reshape(shape), np.sqrt(d2[k, cols]).reshape(shape)
 
     def signed_offset(self, points):
         """Distance to the path, positive on its left."""

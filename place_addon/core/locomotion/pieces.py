@@ -214,18 +214,24 @@ class Piece(_ClosedFormEnds):
         bend ``r``, heading offset ``h`` (default ``r``) and stride ``sigma``
         (:func:`~.deform.deform`), with its first frame at the floor pose ``start``.
         The other joints' rotations are the piece's own, unchanged."""
+        root, yaw = self.placed_root_yaw(start, r, h, sigma)
+        return root, quat.mul(quat.from_yaw(yaw), self.clip.rotations[:, 0])
+
+    def placed_root_yaw(self, start, r: float = 0.0, h: float = None, sigma: float = 1.0):
+        """:meth:`placed_root` with the root rotation given as the yaw (T,) that turns the
+        piece's own: the rotation is ``quat.mul(quat.from_yaw(yaw), clip.rotations[:, 0])``
+        (callers placing many pieces do that product once for all)."""
         h = r if h is None else h
         if not within_bounds(r, h):
             raise DeformationError(f"piece {self.name!r}: deformation r={math.degrees(r):.1f}°, "
                                    f"h={math.degrees(h):.1f}° exceeds the bounds")
-        s = self._progress
         z = np.cumsum(np.exp(1j * (start[2] + r * self._s_mid)) * self._d) * sigma
         root = np.empty((self.n_frames, 3))
         root[0, :2] = start[:2]
         root[1:, 0] = start[0] + z.real
         root[1:, 1] = start[1] + z.imag
         root[:, 2] = self.clip.root_translation[:, 2]
-        return root, quat.mul(quat.from_yaw(start[2] + h * s), self.clip.rotations[:, 0])
+        return root, start[2] + h * self._progress
 
 
 def leg_chains(skeleton, ankles) -> tuple:

@@ -914,10 +914,16 @@ def _join(placed_list, fps):
     contacts = np.empty((T, 2), bool)
     segments = []
     n_blend = max(1, int(round(JOIN_BLEND_S * fps)))
-    heads = []                   # (first frame, offsets (J, 4), weights) of the blends still to do
-    frame = 0
+    # Every piece's root rotation (all its frames) in one product.
+    placed = [pl.piece.placed_root_yaw(pl.start, pl.r, pl.h, pl.sigma) for pl in placed_list]
+    root_q = quat.mul(quat.from_yaw(np.concatenate([yaw for _, yaw in placed])),
+                      np.concatenate([pl.piece.clip.rotations[:, 0] for pl in placed_list]))
+    heads = []                   # (first frame, piece's own first pose (J, 4), weights) to blend
+    frame, at = 0, 0
     for k, pl in enumerate(placed_list):
-        r, q0 = pl.world_root()
+        r = placed[k][0]
+        q0 = root_q[at:at + pl.piece.n_frames]
+        at += pl.piece.n_frames
         q = pl.piece.clip.rotations
         skip = int(k > 0)
         n = sizes[k]
@@ -927,13 +933,11 @@ def _join(placed_list, fps):
         rots[out, 0] = q0[skip:]
         contacts[out] = pl.piece.contacts[skip:]
         if k > 0:
-            first = np.concatenate([q0[:1], q[0, 1:]])
-            offset = quat.mul(rots[frame - 1], quat.inv(first))                     # (J, 4)
             dz = root[frame - 1, 2] - r[0, 2]
             m = min(n_blend, n)
             w = _smooth_decay(m)
             root[frame:frame + m, 2] += dz * w
-            heads.append((frame, offset, w))
+            heads.append((frame, np.concatenate([q0[:1], q[0, 1:]]), w))
             if m == n:
                 # The blend reaches this piece's last frame, which the next join starts from.
                 _blend_heads(rots, heads)
@@ -948,12 +952,15 @@ def _join(placed_list, fps):
 
 
 def _blend_heads(rots, heads):
-    """Apply the offset blends ``heads`` ((first frame, offsets (J, 4), decaying weights), at
-    disjoint frames) to ``rots`` (T, J, 4) in place, all in one vectorised pass."""
+    """Offset blending of pieces' first frames onto the frames before them, in place, all
+    in one vectorised pass: ``heads`` (first frame, the piece's own first pose (J, 4),
+    decaying weights) at disjoint frames, none covering a frame another's offset reads."""
     if not heads:
         return
+    starts = np.array([a for a, _, _ in heads])
+    offsets = quat.mul(rots[starts - 1], quat.inv(np.stack([first for _, first, _ in heads])))   # (H, J, 4)
     frames = np.concatenate([a + np.arange(len(w)) for a, _, w in heads])
-    offsets = np.concatenate([np.broadcast_to(o, (len(w),) + o.shape) for _, o, w in heads])
+    offsets = np.repeat(offsets, [len(w) for _, _, w in heads], axis=0)
     weights = np.concatenate([w for _, _, w in heads])
     J = rots.shape[1]
     rots[frames] = quat.mul(quat.slerp(quat.identity((len(frames), J)), offsets,

@@ -313,10 +313,12 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     Returns the pieces, the cost (B, P, G), the touchdown poses and their arc
     lengths along ``curve``.
 
-    With ``exact_best`` n, only each walker's n cheapest candidates are needed: the
-    obstacle and corridor terms (the costly part) are added to the candidates cheapest
-    without them, enough of them that the n cheapest are provably among them (the terms
-    are never negative), and the others are left at infinity."""
+    With ``exact_best`` n, only each walker's n cheapest candidates are needed, and the
+    others are left at infinity: the columns of one stride are scored together, in order
+    of their least ``penalty`` and speed cost (a bound from below: the other terms are never
+    negative), until the n cheapest are provably among those scored; the obstacle and
+    corridor terms (the costly part) are added to the candidates cheapest without them,
+    enough of them that the n cheapest are provably among them."""
     yaw_off, lat_off = locoset.gait_offsets()
     pieces, tx, ty, th, step_speed = _follow_table(locoset, foot)
     if not pieces:
@@ -326,25 +328,44 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     x, y, h = px + c * tx - sn * ty, py + sn * tx + c * ty, ph + th             # (B, P, C)
     s_cur = np.asarray(s_cur, dtype=float)
     # A step travels less than a metre: search only the path ahead of the walker.
-    s_e, _ = curve.project_xy(x, y, (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
+    window = (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH)
     f_out = 1 - foot
-    dist, tangent = _aim_error(curve, s_e, x, y, lat_off[f_out])
-    err = wrap(h - yaw_off[f_out] - tangent)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-    cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
-            + ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2)
-    if shape_cost is not None:
-        cost = cost + shape_cost(s_e)
-    cost = np.where(s_e > s_cur[:, None, None] + min_progress, cost, np.inf)
-    if clearance is not None:
-        shape = cost.shape
-        flat = cost.reshape(shape[0], -1)
-        n_all = flat.shape[1]
+    speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
+    cost = np.full(x.shape, np.inf)
+    s_e = np.full(x.shape, np.nan)
+    B, n_all = x.shape[0], x.shape[1] * x.shape[2]
+    need_n = n_all if exact_best is None else min(exact_best, n_all)
+    width = tx.shape[1] // len(WALK_STRIDES)
+    lower = penalty + speed_cost
+    groups = sorted((slice(k * width, (k + 1) * width) for k in range(len(WALK_STRIDES))),
+                    key=lambda cols: float(lower[..., cols].min()))
+    rows = np.arange(B)[:, None]
+    for g, cols in enumerate(groups):
+        xs, ys = x[..., cols], y[..., cols]
+        se, _ = curve.project_xy(xs, ys, window)
+        dist, tangent = _aim_error(curve, se, xs, ys, lat_off[f_out])
+        err = wrap(h[..., cols] - yaw_off[f_out] - tangent)
+        part = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty[cols]
+                + speed_cost[..., cols])
+        if shape_cost is not None:
+            part = part + shape_cost(se)
+        cost[..., cols] = np.where(se > s_cur[:, None, None] + min_progress, part, np.inf)
+        s_e[..., cols] = se
+        last = g == len(groups) - 1
+        # The least cost each walker's columns not scored yet could have.
+        rest = None if last else \
+            np.min([lower[..., later].reshape(B, -1).min(axis=1) for later in groups[g + 1:]], axis=0)
+        flat = cost.reshape(B, -1)
+        if clearance is None:
+            if last or (exact_best is not None and
+                        np.all(np.partition(flat, need_n - 1, axis=1)[:, need_n - 1] < rest)):
+                break
+            continue
         keep = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
         while True:
             pick = np.argpartition(flat, keep - 1, axis=1)[:, :keep] if keep < n_all else \
                 np.broadcast_to(np.arange(n_all), flat.shape)
-            rows = np.arange(shape[0])[:, None]
             fx, fy = x.reshape(flat.shape)[rows, pick], y.reshape(flat.shape)[rows, pick]
             bx = np.broadcast_to(px.reshape(-1, 1), fx.shape)
             by = np.broadcast_to(py.reshape(-1, 1), fy.shape)
@@ -357,19 +378,22 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
                                              s_path.max() + _STEP_REACH)
                 extra = extra + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
             full = flat[rows, pick] + extra
-            if keep == n_all:
-                break
-            # Exact when each walker's n-th best full cost is no more than the cheapest
-            # cost without the terms among the candidates left out.
-            nth = np.partition(full, exact_best - 1, axis=1)[:, exact_best - 1]
-            left_out = flat.copy()
-            left_out[rows, pick] = np.inf
-            if np.all(nth <= left_out.min(axis=1)):
-                break
-            keep = n_all
-        cost = np.full(flat.shape, np.inf)
-        cost[rows, pick] = full
-        cost = cost.reshape(shape)
+            nth = np.partition(full, need_n - 1, axis=1)[:, need_n - 1]
+            if keep < n_all:
+                # Exact when each walker's n-th best full cost is no more than the cheapest
+                # cost without the terms among the candidates left out.
+                left_out = flat.copy()
+                left_out[rows, pick] = np.inf
+                if not np.all(nth <= left_out.min(axis=1)):
+                    keep = n_all
+                    continue
+            break
+        # ... and less than any column not scored yet could cost.
+        if last or np.all(nth < rest):
+            cost = np.full(flat.shape, np.inf)
+            cost[rows, pick] = full
+            cost = cost.reshape(x.shape)
+            break
     return pieces, cost, (x, y, h), s_e
 
 

@@ -341,6 +341,28 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     groups = sorted((slice(k * width, (k + 1) * width) for k in range(len(WALK_STRIDES))),
                     key=lambda cols: float(lower[..., cols].min()))
     rows = np.arange(B)[:, None]
+    terms = np.full((B, n_all), np.nan)           # obstacle and corridor cost, once scored
+    if clearance is not None:
+        fx_all, fy_all = x.reshape(B, -1), y.reshape(B, -1)
+        s_path = None if corridor is None else np.asarray(s_path, dtype=float)
+
+        def _add_terms(terms, flat, b, k):
+            """Score the terms of candidates ``k`` of walkers ``b`` not scored yet (those
+            out at infinity, not advancing or in a stride not scored yet, wait)."""
+            new = np.isnan(terms[b, k]) & np.isfinite(flat[b, k])
+            b, k = b[new], k[new]
+            if not len(b):
+                return
+            fx, fy = fx_all[b, k], fy_all[b, k]
+            bx, by = px.ravel()[b], py.ravel()[b]
+            mid = np.stack([0.5 * (fx + bx), 0.5 * (fy + by)], -1)
+            ends = np.stack([mid, np.stack([fx, fy], -1)], -2)                   # (M, 2, 2)
+            extra = _clearance_penalty(clearance, ends, need)
+            if corridor is not None:
+                beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2,
+                                             s_path.max() + _STEP_REACH)
+                extra = extra + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
+            terms[b, k] = extra
     for g, cols in enumerate(groups):
         xs, ys = x[..., cols], y[..., cols]
         se, _ = curve.project_xy(xs, ys, window)
@@ -362,36 +384,27 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
                         np.all(np.partition(flat, need_n - 1, axis=1)[:, need_n - 1] < rest)):
                 break
             continue
-        keep = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
+        # The obstacle and corridor terms, cheapest candidates (without them) first, in
+        # growing batches until each walker's n-th best full cost is no more than the
+        # cheapest cost without the terms among the candidates left out.
+        order = np.argsort(flat, axis=1)
+        size = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
+        done = 0
         while True:
-            pick = np.argpartition(flat, keep - 1, axis=1)[:, :keep] if keep < n_all else \
-                np.broadcast_to(np.arange(n_all), flat.shape)
-            fx, fy = x.reshape(flat.shape)[rows, pick], y.reshape(flat.shape)[rows, pick]
-            bx = np.broadcast_to(px.reshape(-1, 1), fx.shape)
-            by = np.broadcast_to(py.reshape(-1, 1), fy.shape)
-            mid = np.stack([0.5 * (fx + bx), 0.5 * (fy + by)], -1)
-            ends = np.stack([mid, np.stack([fx, fy], -1)], -2)                   # (B, K, 2, 2)
-            extra = _clearance_penalty(clearance, ends, need)
-            if corridor is not None:
-                s_path = np.asarray(s_path, dtype=float)
-                beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2,
-                                             s_path.max() + _STEP_REACH)
-                extra = extra + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
-            full = flat[rows, pick] + extra
+            chunk = order[:, done:done + size]
+            _add_terms(terms, flat, np.repeat(np.arange(B), chunk.shape[1]), chunk.ravel())
+            done += chunk.shape[1]
+            scored = order[:, :done]
+            base = flat[rows, scored]
+            full = base + np.where(np.isfinite(base), terms[rows, scored], 0.0)
             nth = np.partition(full, need_n - 1, axis=1)[:, need_n - 1]
-            if keep < n_all:
-                # Exact when each walker's n-th best full cost is no more than the cheapest
-                # cost without the terms among the candidates left out.
-                left_out = flat.copy()
-                left_out[rows, pick] = np.inf
-                if not np.all(nth <= left_out.min(axis=1)):
-                    keep = n_all
-                    continue
-            break
+            if done >= n_all or np.all(nth <= flat[rows[:, 0], order[:, done]]):
+                break
+            size *= 2
         # ... and less than any column not scored yet could cost.
         if last or np.all(nth < rest):
             cost = np.full(flat.shape, np.inf)
-            cost[rows, pick] = full
+            cost[rows, scored] = full
             cost = cost.reshape(x.shape)
             break
     return pieces, cost, (x, y, h), s_e

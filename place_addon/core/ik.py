@@ -70,7 +70,14 @@ def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, en
         if not (a in skel.chain(b)[:-1] and b in skel.chain(c)[:-1]):
             raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
     if len(set(idx.ravel().tolist())) != idx.size:
-        raise ValueError(f"chains {[[skel.names[j] for j in ch] for ch in idx]} share joints")
+        # Chains sharing a joint (a rig whose legs start at the hips): one after the other,
+        # the later one's rotation of a shared joint kept, as solving them in turn gives.
+        for k, chain in enumerate(chains):
+            rotations = solve_chains_fk(
+                skel, rotations, pos, rot, [chain], targets[:, k:k + 1],
+                None if weights is None else weights[:, k:k + 1],
+                None if end_rotations is None else end_rotations[:, k:k + 1], max_extension)
+        return rotations
     a, b, c = idx.T
     T = rotations.shape[0]
     H, K, A = pos[:, a], pos[:, b], pos[:, c]                                   # (T, C, 3)

@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose
 
 from place_addon.core import quat
 from place_addon.core.bvh import read_bvh
-from place_addon.core.ik import solve_two_bone
+from place_addon.core.ik import solve_chains_fk, solve_two_bone, solve_two_bone_fk
 
 
 def test_leg_ik_on_real_capture(cmu_dir):
@@ -75,3 +75,25 @@ def test_straight_leg_bends_forward():
     pos, _ = solve_two_bone(clip, (1, 2, 3), target).fk()
     assert_allclose(pos[:, 3], target, atol=1e-6)
     assert pos[0, 2, 1] < -0.05
+
+
+def test_chains_solved_together_match_solving_them_in_turn(cmu_dir):
+    """Both legs in one vectorised pass (foot planting) give exactly the rotations of one
+    solve after the other, for disjoint legs and for chains sharing a joint (a rig whose
+    legs start at the hips: the later chain's rotation of the shared joint is kept)."""
+    clip = read_bvh(os.path.join(cmu_dir, "131_01.bvh"))[200:400:2]
+    skel = clip.skeleton
+    pos, rot = clip.fk()
+    rng = np.random.default_rng(5)
+    for chains in ((("LeftHip", "LeftKnee", "LeftAnkle"), ("RightHip", "RightKnee", "RightAnkle")),
+                   (("Hips", "LeftHip", "LeftKnee"), ("Hips", "RightHip", "RightKnee"))):
+        ends = skel.indices([c[2] for c in chains])
+        targets = pos[:, ends] + rng.normal(scale=0.03, size=(clip.n_frames, 2, 3))
+        weights = rng.uniform(0.0, 1.0, size=(clip.n_frames, 2))
+        end_rot = quat.normalize(rot[:, ends] + rng.normal(scale=0.05, size=(clip.n_frames, 2, 4)))
+        together = solve_chains_fk(skel, clip.rotations, pos, rot, chains, targets, weights, end_rot)
+        in_turn = clip.rotations
+        for k, chain in enumerate(chains):
+            in_turn = solve_two_bone_fk(skel, in_turn, pos, rot, chain, targets[:, k], weights[:, k],
+                                        end_rot[:, k])
+        assert np.array_equal(together, in_turn), chains

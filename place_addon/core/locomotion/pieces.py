@@ -185,7 +185,7 @@ class Piece(_ClosedFormEnds):
         ``start`` (x, y, heading) with bends ``r`` (array) and stride ``sigma``; needs
         :meth:`set_body_points`."""
         r = np.atleast_1d(np.asarray(r, dtype=float))
-        s = progress(self.clip)
+        s = self._progress
         traj = sigma * self.trajectory(r, every=1)[:, self.body_frames]     # (R, F) canonical root
         head = self._heading0[self.body_frames][None] + r[:, None] * s[self.body_frames][None]
         rot0 = np.exp(1j * start[2])

@@ -517,9 +517,12 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             break
         total = np.array([cost[i, j] for i, j in top])
         if clearance is not None:
-            for k, (i, j) in enumerate(top):
-                pts = pieces[i].body_points_world(pose, grid[j:j + 1], strides[j])
-                total[k] += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
+            # Every candidate's limb points against obstacles in one lookup.
+            pts = [pieces[i].body_points_world(pose, grid[j:j + 1], strides[j]).reshape(-1, 2)
+                   for i, j in top]
+            short = np.maximum(BODY_POINT_CLEARANCE - clearance(np.concatenate(pts)), 0.0)
+            for k, part in enumerate(np.split(short, np.cumsum([len(p) for p in pts])[:-1])):
+                total[k] += float(1e3 * np.max(part) / 0.02)
             keep = np.argsort(total)[:LOOKAHEAD]
             top, total = [top[k] for k in keep], total[keep]
         # The best step that could follow each candidate, all candidates in one batch.

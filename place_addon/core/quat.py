@@ -35,21 +35,26 @@ def identity(shape=()) -> np.ndarray:
 
 def normalize(q: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     q = np.asarray(q, dtype=float)
-    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), eps)
+    # np.linalg.norm(q, axis=-1) without its argument handling (the same sum, in the same order).
+    return q / np.maximum(np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True)), eps)
 
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` (apply ``b`` first, then ``a``)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    shape = a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape)
+    if a.shape == b.shape or a.ndim == 1 or b.ndim == 1:
+        # As (N, 4): each component is one strided run instead of many short inner loops.
+        a, b = a.reshape(-1, 4), b.reshape(-1, 4)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
     out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
     out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
     out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
-    return out
+    return out.reshape(shape)
 
 
 def inv(q: np.ndarray) -> np.ndarray:
@@ -62,6 +67,15 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v`` by unit quaternions ``q``."""
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
+    if v.ndim == 1:
+        shape = q.shape[:-1] + (3,)
+    elif q.shape[:-1] == v.shape[:-1]:
+        shape = v.shape
+    else:
+        shape = np.broadcast_shapes(q.shape[:-1] + (3,), v.shape)
+    if q.shape[:-1] == v.shape[:-1] or v.ndim == 1:
+        # As (N, ·): each component is one strided run instead of many short inner loops.
+        q, v = q.reshape(-1, 4), v.reshape(-1, 3) if v.ndim > 1 else v
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
     # v + 2w (u × v) + 2 u × (u × v), written out: np.cross is slow on small trailing axes.
@@ -72,7 +86,7 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     out[..., 0] = vx + w * tx + (y * tz - z * ty)
     out[..., 1] = vy + w * ty + (z * tx - x * tz)
     out[..., 2] = vz + w * tz + (x * ty - y * tx)
-    return out
+    return out.reshape(shape)
 
 
 def slerp(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
@@ -178,11 +192,17 @@ def between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Shortest-arc rotation taking direction ``u`` onto direction ``v``."""
     u = np.asarray(u, dtype=float)
     v = np.asarray(v, dtype=float)
-    u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-12)
-    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-    d = np.sum(u * v, axis=-1, keepdims=True)
-    c = np.cross(u, v)
-    q = np.concatenate([1.0 + d, c], axis=-1)
+    u = u / np.maximum(np.sqrt(np.add.reduce(u * u, axis=-1, keepdims=True)), 1e-12)
+    v = v / np.maximum(np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True)), 1e-12)
+    d = np.add.reduce(u * v, axis=-1, keepdims=True)
+    q = np.empty(d.shape[:-1] + (4,))
+    q[..., :1] = 1.0 + d
+    # u × v written out (np.cross's arithmetic, without its axis handling).
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    q[..., 1] = u1 * v2 - u2 * v1
+    q[..., 2] = u2 * v0 - u0 * v2
+    q[..., 3] = u0 * v1 - u1 * v0
     # Antiparallel: any axis orthogonal to u.
     anti = (d[..., 0] < -1.0 + 1e-9)
     if np.any(anti):
@@ -210,5 +230,11 @@ def from_yaw(yaw_rad) -> np.ndarray:
 
 def yaw_of(q: np.ndarray, forward: np.ndarray) -> np.ndarray:
     """Heading (CCW from +X, radians) of the local ``forward`` axis rotated by ``q``, projected on the floor."""
-    f = rotate(q, np.broadcast_to(np.asarray(forward, dtype=float), np.shape(q)[:-1] + (3,)))
-    return np.arctan2(f[..., 1], f[..., 0])
+    q = np.asarray(q, dtype=float)
+    vx, vy, vz = (float(c) for c in np.asarray(forward, dtype=float))
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    # The floor components of :func:`rotate` (the same arithmetic), the vertical one unneeded.
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return np.arctan2(vy + w * ty + (z * tx - x * tz), vx + w * tx + (y * tz - z * ty))

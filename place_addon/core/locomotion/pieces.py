@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -35,9 +36,9 @@ from .. import prepcache, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..library import LibraryError, MotionLibrary
-from .deform import MAX_BEND, DeformationError, progress, within_bounds
+from .deform import MAX_BEND, DeformationError, progress, progress_xy, within_bounds
 
-__all__ = ["Piece", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
+__all__ = ["Piece", "FloorTrack", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
 
 LEFT, RIGHT = 0, 1
 #: Bend values at which every piece tabulates its end pose (paths search on this grid).
@@ -85,8 +86,44 @@ def _landing_foot(contacts: np.ndarray, at_end: bool) -> int:
     return best
 
 
+def _floor_steps(xy, heading, s):
+    """What closed-form end poses read of a root floor track (positions (T, 2), unwrapped
+    headings (T,), progress (T,)): the steps as complex numbers, the progress at each step's
+    middle, and the heading turned from the first frame to the last."""
+    d = np.diff(xy, axis=0)
+    return d[:, 0] + 1j * d[:, 1], 0.5 * (s[1:] + s[:-1]), float(heading[-1] - heading[0])
+
+
+class _ClosedFormEnds:
+    """End poses of a root floor track after bend ``r`` and stride ``sigma``, in closed form
+    from ``_d``, ``_s_mid`` and ``_end_heading`` (:func:`_floor_steps`)."""
+
+    def end_pose(self, r=0.0, sigma=1.0):
+        """``(x, y, heading)`` of the last frame for bend ``r`` (= heading offset) and stride ``sigma``."""
+        r = np.asarray(r, dtype=float)
+        sigma = np.asarray(sigma, dtype=float)
+        z = np.exp(1j * r[..., None] * self._s_mid) @ self._d if self._d.size else np.zeros(r.shape)
+        z = z * sigma
+        return z.real, z.imag, self._end_heading + r
+
+    def end_point(self, r: float = 0.0, sigma: float = 1.0):
+        """:meth:`end_pose` of one deformation, as floats (no array overhead: searches place
+        thousands of single steps)."""
+        z = complex(np.dot(np.exp(1j * r * self._s_mid), self._d)) * sigma if self._d.size else 0j
+        return z.real, z.imag, self._end_heading + r
+
+
+class FloorTrack(_ClosedFormEnds):
+    """The closed-form end poses of a root floor track without its clip: a search over
+    candidate motions (short-range blends) scores them on their root alone and builds
+    the clip of the one it keeps.  Same values as a :class:`Piece` of that root."""
+
+    def __init__(self, xy, heading):
+        self._d, self._s_mid, self._end_heading = _floor_steps(xy, heading, progress_xy(xy))
+
+
 @dataclass(frozen=True, eq=False)
-class Piece:
+class Piece(_ClosedFormEnds):
     name: str
     category: str
     clip: Clip                 # canonical
@@ -97,24 +134,28 @@ class Piece:
 
     def __post_init__(self):
         xy, heading = self.clip.floor_trajectory()
-        d = np.diff(xy, axis=0)
         s = progress(self.clip)
         object.__setattr__(self, "_progress", s)
-        object.__setattr__(self, "_d", d[:, 0] + 1j * d[:, 1])
-        object.__setattr__(self, "_s_mid", 0.5 * (s[1:] + s[:-1]))
-        object.__setattr__(self, "_end_heading", float(heading[-1] - heading[0]))
+        for name, value in zip(("_d", "_s_mid", "_end_heading"), _floor_steps(xy, heading, s)):
+            object.__setattr__(self, name, value)
         object.__setattr__(self, "length", float(np.abs(self._d).sum()))
         object.__setattr__(self, "mean_speed", self.length / max(self.clip.duration, 1e-9))
         # Speed over the last third of a second: what the next piece should continue.
         k = max(1, min(len(self._d), int(round(0.33 * self.clip.fps))))
         object.__setattr__(self, "exit_speed", float(np.abs(self._d[-k:]).sum()) * self.clip.fps / k)
-        # End poses on a fine bend grid, for searches that evaluate thousands of candidates.
-        ex, ey, eh = self.end_pose(BEND_TABLE)
-        object.__setattr__(self, "table_x", ex)
-        object.__setattr__(self, "table_y", ey)
-        object.__setattr__(self, "table_heading", eh)
         object.__setattr__(self, "body_frames", None)
         object.__setattr__(self, "body_offsets", None)
+
+    # End poses on a fine bend grid, for searches that evaluate thousands of candidates (walk
+    # steps): derived when first read, since most blended pieces are only ever placed.
+    def _derive_tables(self, name):
+        ex, ey, eh = self.end_pose(BEND_TABLE)
+        self.__dict__.update(table_x=ex, table_y=ey, table_heading=eh)
+        return self.__dict__[name]
+
+    table_x = cached_property(lambda self: self._derive_tables("table_x"))
+    table_y = cached_property(lambda self: self._derive_tables("table_y"))
+    table_heading = cached_property(lambda self: self._derive_tables("table_heading"))
 
     @classmethod
     def restored(cls, name, category, clip, contacts, lead_in, lead_out, meta, derived) -> "Piece":
@@ -144,7 +185,7 @@ class Piece:
         ``start`` (x, y, heading) with bends ``r`` (array) and stride ``sigma``; needs
         :meth:`set_body_points`."""
         r = np.atleast_1d(np.asarray(r, dtype=float))
-        s = progress(self.clip)
+        s = self._progress
         traj = sigma * self.trajectory(r, every=1)[:, self.body_frames]     # (R, F) canonical root
         head = self._heading0[self.body_frames][None] + r[:, None] * s[self.body_frames][None]
         rot0 = np.exp(1j * start[2])
@@ -168,31 +209,29 @@ class Piece:
     def duration(self) -> float:
         return self.clip.duration
 
-    def end_pose(self, r=0.0, sigma=1.0):
-        """``(x, y, heading)`` of the last frame for bend ``r`` (= heading offset) and stride ``sigma``."""
-        r = np.asarray(r, dtype=float)
-        sigma = np.asarray(sigma, dtype=float)
-        z = np.exp(1j * r[..., None] * self._s_mid) @ self._d if self._d.size else np.zeros(r.shape)
-        z = z * sigma
-        return z.real, z.imag, self._end_heading + r
-
     def placed_root(self, start, r: float = 0.0, h: float = None, sigma: float = 1.0):
         """World root translation (T, 3) and root rotation (T, 4) of this piece deformed by
         bend ``r``, heading offset ``h`` (default ``r``) and stride ``sigma``
         (:func:`~.deform.deform`), with its first frame at the floor pose ``start``.
         The other joints' rotations are the piece's own, unchanged."""
+        root, yaw = self.placed_root_yaw(start, r, h, sigma)
+        return root, quat.mul(quat.from_yaw(yaw), self.clip.rotations[:, 0])
+
+    def placed_root_yaw(self, start, r: float = 0.0, h: float = None, sigma: float = 1.0):
+        """:meth:`placed_root` with the root rotation given as the yaw (T,) that turns the
+        piece's own: the rotation is ``quat.mul(quat.from_yaw(yaw), clip.rotations[:, 0])``
+        (callers placing many pieces do that product once for all)."""
         h = r if h is None else h
         if not within_bounds(r, h):
             raise DeformationError(f"piece {self.name!r}: deformation r={math.degrees(r):.1f}°, "
                                    f"h={math.degrees(h):.1f}° exceeds the bounds")
-        s = self._progress
         z = np.cumsum(np.exp(1j * (start[2] + r * self._s_mid)) * self._d) * sigma
         root = np.empty((self.n_frames, 3))
         root[0, :2] = start[:2]
         root[1:, 0] = start[0] + z.real
         root[1:, 1] = start[1] + z.imag
         root[:, 2] = self.clip.root_translation[:, 2]
-        return root, quat.mul(quat.from_yaw(start[2] + h * s), self.clip.rotations[:, 0])
+        return root, start[2] + h * self._progress
 
 
 def leg_chains(skeleton, ankles) -> tuple:

@@ -77,6 +77,7 @@ without a category fails when the :class:`~.pieces.LocomotionSet` is built.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -89,7 +90,7 @@ from ..clip import Clip
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
 from .footfix import plant_feet
 from .path import PathCurve
-from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
+from .pieces import BEND_TABLE, FloorTrack, LocomotionSet, Piece, canonical, pose_compose, wrap
 
 __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", "SIGMA_RANGE"]
 
@@ -135,11 +136,16 @@ class _Placed:
     sigma: float = 1.0
     kind: str = ""
 
-    def end(self):
-        x, y, hd = self.piece.end_pose(self.r, self.sigma)
+    def end(self, unscaled=None):
+        """World root pose ``(x, y, heading)`` of the last frame (floats); ``unscaled``: the
+        piece's ``end_point(r)`` when the caller has it (stride 1)."""
+        x, y, hd = self.piece.end_point(self.r, self.sigma) if unscaled is None else \
+            (unscaled[0] * self.sigma, unscaled[1] * self.sigma, unscaled[2])
         h = self.r if self.h is None else self.h
         hd = hd - self.r + h
-        return tuple(float(v) for v in pose_compose(self.start, (x, y, hd)))
+        bx, by, bh = (float(v) for v in self.start)
+        c, s = math.cos(bh), math.sin(bh)
+        return bx + c * x - s * y, by + s * x + c * y, bh + hd
 
     def world_root(self):
         """World root translation (T, 3) and root rotation (T, 4); see :meth:`Piece.placed_root`."""
@@ -279,10 +285,10 @@ def _aim_error(curve, s, x, y, lateral):
     and the path's smoothed tangent there (:meth:`PathCurve.tangent_at`, in the same call)."""
     s = np.asarray(s, dtype=float)
     w = curve.smoothing
-    q, a, b = curve.point_at(np.stack([s, np.maximum(s - w, 0.0), np.minimum(s + w, curve.length)]))
-    t = np.arctan2(b[..., 1] - a[..., 1], b[..., 0] - a[..., 0])
-    qx = q[..., 0] - np.sin(t) * lateral
-    qy = q[..., 1] + np.cos(t) * lateral
+    (qx, ax, bx), (qy, ay, by) = curve.xy_at(np.stack([s, s - w, s + w]))     # clamped to the path
+    t = np.arctan2(by - ay, bx - ax)
+    qx = qx - np.sin(t) * lateral
+    qy = qy + np.cos(t) * lateral
     return np.hypot(x - qx, y - qy), t
 
 
@@ -307,79 +313,137 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     Returns the pieces, the cost (B, P, G), the touchdown poses and their arc
     lengths along ``curve``.
 
-    With ``exact_best`` n, only each walker's n cheapest candidates are needed: the
-    obstacle and corridor terms (the costly part) are added to the candidates cheapest
-    without them, enough of them that the n cheapest are provably among them (the terms
-    are never negative), and the others are left at infinity."""
+    With ``exact_best`` n, only each walker's n cheapest candidates are needed, and the
+    others are left at infinity: the columns of one stride are scored together, in order
+    of their least ``penalty`` and speed cost (a bound from below: the other terms are never
+    negative), until the n cheapest are provably among those scored; the obstacle and
+    corridor terms (the costly part) are added to the candidates cheapest without them,
+    enough of them that the n cheapest are provably among them."""
     yaw_off, lat_off = locoset.gait_offsets()
-    pieces, tx, ty, th = locoset.steps_for(foot)
+    pieces, tx, ty, th, step_speed = _follow_table(locoset, foot)
     if not pieces:
         return pieces, None, None, None
-    cols = slice(None, None, _FOLLOW_STRIDE)
-    # Columns: every stride of WALK_STRIDES × every followed bend (stride-major).
-    scale = np.repeat(WALK_STRIDES, len(BEND_TABLE[cols]))[None, None]
-    tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
-    px, py, ph = (np.asarray(v, dtype=float)[:, None, None] for v in poses)
-    x, y, h = pose_compose((px, py, ph), (scale * tx[None], scale * ty[None], th[None]))
+    px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
+    c, sn = np.cos(ph), np.sin(ph)
+    x, y, h = px + c * tx - sn * ty, py + sn * tx + c * ty, ph + th             # (B, P, C)
     s_cur = np.asarray(s_cur, dtype=float)
     # A step travels less than a metre: search only the path ahead of the walker.
-    s_e, _ = curve.project(np.stack([x, y], -1), (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH))
+    window = (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH)
     f_out = 1 - foot
-    dist, tangent = _aim_error(curve, s_e, x, y, lat_off[f_out])
-    err = wrap(h - yaw_off[f_out] - tangent)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-    step_speed = np.array([p.mean_speed for p in pieces])[None, :, None] * scale
-    cost = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty
-            + ((step_speed - np.asarray(speeds, dtype=float)[:, None, None]) / 0.08) ** 2)
-    if shape_cost is not None:
-        cost = cost + shape_cost(s_e)
-    cost = np.where(s_e > s_cur[:, None, None] + min_progress, cost, np.inf)
+    speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
+    cost = np.full(x.shape, np.inf)
+    s_e = np.full(x.shape, np.nan)
+    B, n_all = x.shape[0], x.shape[1] * x.shape[2]
+    need_n = n_all if exact_best is None else min(exact_best, n_all)
+    width = tx.shape[1] // len(WALK_STRIDES)
+    lower = penalty + speed_cost
+    groups = sorted((slice(k * width, (k + 1) * width) for k in range(len(WALK_STRIDES))),
+                    key=lambda cols: float(lower[..., cols].min()))
+    rows = np.arange(B)[:, None]
+    terms = np.full((B, n_all), np.nan)           # obstacle and corridor cost, once scored
     if clearance is not None:
-        shape = cost.shape
-        flat = cost.reshape(shape[0], -1)
-        n_all = flat.shape[1]
-        keep = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
-        while True:
-            pick = np.argpartition(flat, keep - 1, axis=1)[:, :keep] if keep < n_all else \
-                np.broadcast_to(np.arange(n_all), flat.shape)
-            rows = np.arange(shape[0])[:, None]
-            fx, fy = x.reshape(flat.shape)[rows, pick], y.reshape(flat.shape)[rows, pick]
-            bx = np.broadcast_to(px.reshape(-1, 1), fx.shape)
-            by = np.broadcast_to(py.reshape(-1, 1), fy.shape)
+        fx_all, fy_all = x.reshape(B, -1), y.reshape(B, -1)
+        s_path = None if corridor is None else np.asarray(s_path, dtype=float)
+
+        def _add_terms(terms, flat, b, k):
+            """Score the terms of candidates ``k`` of walkers ``b`` not scored yet (those
+            out at infinity, not advancing or in a stride not scored yet, wait)."""
+            new = np.isnan(terms[b, k]) & np.isfinite(flat[b, k])
+            b, k = b[new], k[new]
+            if not len(b):
+                return
+            fx, fy = fx_all[b, k], fy_all[b, k]
+            bx, by = px.ravel()[b], py.ravel()[b]
             mid = np.stack([0.5 * (fx + bx), 0.5 * (fy + by)], -1)
-            ends = np.stack([mid, np.stack([fx, fy], -1)], -2)                   # (B, K, 2, 2)
+            ends = np.stack([mid, np.stack([fx, fy], -1)], -2)                   # (M, 2, 2)
             extra = _clearance_penalty(clearance, ends, need)
             if corridor is not None:
-                s_path = np.asarray(s_path, dtype=float)
                 beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2,
                                              s_path.max() + _STEP_REACH)
                 extra = extra + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
-            full = flat[rows, pick] + extra
-            if keep == n_all:
+            terms[b, k] = extra
+    for g, cols in enumerate(groups):
+        xs, ys = x[..., cols], y[..., cols]
+        se, _ = curve.project_xy(xs, ys, window)
+        dist, tangent = _aim_error(curve, se, xs, ys, lat_off[f_out])
+        err = wrap(h[..., cols] - yaw_off[f_out] - tangent)
+        part = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty[cols]
+                + speed_cost[..., cols])
+        if shape_cost is not None:
+            part = part + shape_cost(se)
+        cost[..., cols] = np.where(se > s_cur[:, None, None] + min_progress, part, np.inf)
+        s_e[..., cols] = se
+        last = g == len(groups) - 1
+        # The least cost each walker's columns not scored yet could have.
+        rest = None if last else \
+            np.min([lower[..., later].reshape(B, -1).min(axis=1) for later in groups[g + 1:]], axis=0)
+        flat = cost.reshape(B, -1)
+        if clearance is None:
+            if last or (exact_best is not None and
+                        np.all(np.partition(flat, need_n - 1, axis=1)[:, need_n - 1] < rest)):
                 break
-            # Exact when each walker's n-th best full cost is no more than the cheapest
-            # cost without the terms among the candidates left out.
-            nth = np.partition(full, exact_best - 1, axis=1)[:, exact_best - 1]
-            left_out = flat.copy()
-            left_out[rows, pick] = np.inf
-            if np.all(nth <= left_out.min(axis=1)):
+            continue
+        # The obstacle and corridor terms, cheapest candidates (without them) first, in
+        # growing batches until each walker's n-th best full cost is no more than the
+        # cheapest cost without the terms among the candidates left out.
+        order = np.argsort(flat, axis=1)
+        size = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
+        done = 0
+        while True:
+            chunk = order[:, done:done + size]
+            _add_terms(terms, flat, np.repeat(np.arange(B), chunk.shape[1]), chunk.ravel())
+            done += chunk.shape[1]
+            scored = order[:, :done]
+            base = flat[rows, scored]
+            full = base + np.where(np.isfinite(base), terms[rows, scored], 0.0)
+            nth = np.partition(full, need_n - 1, axis=1)[:, need_n - 1]
+            if done >= n_all or np.all(nth <= flat[rows[:, 0], order[:, done]]):
                 break
-            keep = n_all
-        cost = np.full(flat.shape, np.inf)
-        cost[rows, pick] = full
-        cost = cost.reshape(shape)
+            size *= 2
+        # ... and less than any column not scored yet could cost.
+        if last or np.all(nth < rest):
+            cost = np.full(flat.shape, np.inf)
+            cost[rows, scored] = full
+            cost = cost.reshape(x.shape)
+            break
     return pieces, cost, (x, y, h), s_e
+
+
+def _follow_table(locoset, foot):
+    """The walk steps starting on ``foot`` and their end poses as ``_step_costs`` searches
+    them: columns are every stride of ``WALK_STRIDES`` × every ``_FOLLOW_STRIDE``-th bend
+    of ``BEND_TABLE`` (stride-major), the end positions already scaled by the stride;
+    ``(pieces, x, y, heading, mean speed)``, arrays (P, C).  Derived once per set, in memory."""
+    cache = locoset.__dict__.setdefault("_follow_tables", {})
+    if foot not in cache:
+        pieces, tx, ty, th = locoset.steps_for(foot)
+        cols = slice(None, None, _FOLLOW_STRIDE)
+        scale = np.repeat(WALK_STRIDES, len(BEND_TABLE[cols]))[None]
+        tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
+        speed = np.array([p.mean_speed for p in pieces]).reshape(-1, 1) * scale
+        cache[foot] = (pieces, scale * tx, scale * ty, th, speed)
+    return cache[foot]
 
 
 def _stop_cost(r, even):
     """Cost of handing ``r`` mean steps to the transition, whose step count must be even
     (``even``) or odd to land on the arrival's foot: its stride scale's distance from 1
-    (unit 0.1), large beyond ``SIGMA_RANGE``."""
-    counts = np.arange(2 if even else 1, TRANSITION_STEPS + 1, 2)
-    dev = np.abs(np.asarray(r, dtype=float)[..., None] / counts - 1.0)
-    over = np.maximum(dev - (SIGMA_RANGE[1] - 1.0), 0.0)
+    (unit 0.1), large beyond ``SIGMA_RANGE``.  ``r`` a float or an array."""
+    counts = range(2 if even else 1, TRANSITION_STEPS + 1, 2)
+    if isinstance(r, float):
+        # One walker's distance to go (every step of the walk asks): plain arithmetic.
+        return min(_stop_cost_at(r, k, abs(r / k - 1.0)) for k in counts)
+    r = np.asarray(r, dtype=float)
+    return functools.reduce(np.minimum, (_stop_cost_at(r, k, np.abs(r / k - 1.0)) for k in counts))
+
+
+def _stop_cost_at(r, count, dev):
+    """:func:`_stop_cost` of ``count`` transition steps, ``dev`` the stride scale's distance from 1."""
+    over = dev - (SIGMA_RANGE[1] - 1.0)
+    over = np.maximum(over, 0.0) if isinstance(over, np.ndarray) else max(over, 0.0)
     # Two steps are best: more share one bend and cut corners, one cannot shift sideways.
-    return np.min((dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * np.abs(counts - 2), axis=-1)
+    return (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(count - 2)
 
 
 def _ending_cost(r, even, depth=2):
@@ -389,8 +453,10 @@ def _ending_cost(r, even, depth=2):
     now = _stop_cost(r, even)
     if depth == 0:
         return now
-    later = np.min([_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES], axis=0)
-    return np.minimum(now, later + 0.1)
+    later = [_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES]
+    if isinstance(now, float):
+        return min(now, min(later) + 0.1)
+    return np.minimum(now, functools.reduce(np.minimum, later) + 0.1)
 
 
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
@@ -451,9 +517,12 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             break
         total = np.array([cost[i, j] for i, j in top])
         if clearance is not None:
-            for k, (i, j) in enumerate(top):
-                pts = pieces[i].body_points_world(pose, grid[j:j + 1], strides[j])
-                total[k] += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
+            # Every candidate's limb points against obstacles in one lookup.
+            pts = [pieces[i].body_points_world(pose, grid[j:j + 1], strides[j]).reshape(-1, 2)
+                   for i, j in top]
+            short = np.maximum(BODY_POINT_CLEARANCE - clearance(np.concatenate(pts)), 0.0)
+            for k, part in enumerate(np.split(short, np.cumsum([len(p) for p in pts])[:-1])):
+                total[k] += float(1e3 * np.max(part) / 0.02)
             keep = np.argsort(total)[:LOOKAHEAD]
             top, total = [top[k] for k in keep], total[keep]
         # The best step that could follow each candidate, all candidates in one batch.
@@ -664,13 +733,18 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
 
 
 # -- 4. short range -------------------------------------------------------------
+def _blend_order(pieces, weights):
+    """The pieces of a blend that take part (weight over 1e-4), dominant first, and their
+    weights normalised to sum to one."""
+    weights = np.asarray(weights, dtype=float)
+    order = [i for i in np.argsort(weights)[::-1] if weights[i] > 1e-4]
+    return [pieces[i] for i in order], weights[order] / weights[order].sum()
+
+
 def _blend_many(pieces, weights) -> Piece:
     """Blend of stepping clips with the same step pattern (see :func:`blend_clips`); the
     contacts are the dominant clip's, time-normalised."""
-    weights = np.asarray(weights, dtype=float)
-    order = [i for i in np.argsort(weights)[::-1] if weights[i] > 1e-4]   # dominant first
-    pieces = [pieces[i] for i in order]
-    weights = weights[order] / weights[order].sum()
+    pieces, weights = _blend_order(pieces, weights)
     if len(pieces) == 1:
         return pieces[0]
     main = pieces[0]
@@ -679,6 +753,43 @@ def _blend_many(pieces, weights) -> Piece:
     idx = np.round(np.linspace(0, main.n_frames - 1, n)).astype(int)
     name = "+".join(f"{p.name}*{w:.2f}" for p, w in zip(pieces, weights))
     return Piece(name, main.category, clip, main.contacts[idx], main.lead_in, main.lead_out, dict(main.meta))
+
+
+def _blend_track(locoset, pieces, weights) -> FloorTrack:
+    """The root floor track of :func:`_blend_many` (``pieces`` and ``weights`` as
+    :func:`_blend_order` gives them), with the same end poses, without blending the joints:
+    the root steps of :func:`blend_clips`, on each clip's cached time-normalised root."""
+    n = max(p.n_frames for p in pieces)
+    xy, heading, root_q = np.zeros((n, 2)), np.zeros(n), np.zeros((n, 4))
+    ref = None
+    for p, w in zip(pieces, weights):
+        cxy, ch, q = _root_parts(locoset, p, n)
+        if ref is None:
+            ref = q
+        q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
+        xy += w * cxy
+        heading += w * (ch - ch[0])
+        root_q += w * q
+    base = _root_parts(locoset, pieces[0], pieces[0].n_frames)[1][0]
+    root_q = quat.normalize(quat.mul(quat.from_yaw(heading + base), quat.normalize(root_q)))
+    return FloorTrack(xy, np.unwrap(quat.yaw_of(root_q, pieces[0].clip.skeleton.forward)))
+
+
+def _root_parts(locoset, piece, n):
+    """What :func:`blend_clips` reads of a piece's root, time-normalised to ``n`` frames:
+    floor positions (n, 2), unwrapped headings (n,) and the root rotation without its
+    heading (n, 4); cached per piece and length."""
+    cache = locoset.__dict__.setdefault("_root_parts", {})
+    key = (piece.name, n)
+    if key not in cache:
+        clip = piece.clip
+        if clip.n_frames != n:
+            root, rot = clip.sample_root(np.linspace(0.0, clip.duration, n))
+        else:
+            root, rot = clip.root_translation, clip.rotations[:, 0]
+        heading = np.unwrap(quat.yaw_of(rot, clip.skeleton.forward))
+        cache[key] = (root[:, :2].copy(), heading, quat.mul(quat.from_yaw(-heading), rot))
+    return cache[key]
 
 
 def blend_clips(clips, weights, n_frames: int) -> Clip:
@@ -719,53 +830,78 @@ def _pattern(p: Piece):
     return (p.lead_in, p.lead_out, downs)
 
 
-def _fit_single(p: Piece, start, goal):
-    """Deform one stepping clip onto ``goal``: bend, heading offset and stride, clamped to bounds."""
+def _fit_single(p, start, goal, rest_end=None):
+    """Deform one stepping clip (a :class:`Piece`, or the :class:`FloorTrack` of a blend)
+    onto ``goal``: bend, heading offset and stride, clamped to bounds.  ``rest_end``: the
+    clip's undeformed end pose ``p.end_point(0.0)`` when the caller has it."""
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
-    rel = np.array([c * dx - s * dy, s * dx + c * dy])
-    rel_h = float(wrap(goal[2] - start[2]))
-    ex, ey, eh = p.end_pose(0.0)
-    if math.hypot(ex, ey) > 0.05 and np.linalg.norm(rel) > 0.02:
-        r = float(wrap(math.atan2(rel[1], rel[0]) - math.atan2(ey, ex)))
-        x, y, _ = p.end_pose(r)
-        sigma = float(np.linalg.norm(rel) / max(math.hypot(x, y), 1e-9))
+    rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
+    rel_h = _wrap1(goal[2] - start[2])
+    dist = math.sqrt(rel_x * rel_x + rel_y * rel_y)
+    ex, ey, eh = p.end_point(0.0) if rest_end is None else rest_end
+    bent = (ex, ey, eh)                          # p.end_point(r) for the bend r chosen
+    if math.hypot(ex, ey) > 0.05 and dist > 0.02:
+        r = _wrap1(math.atan2(rel_y, rel_x) - math.atan2(ey, ex))
+        bent = p.end_point(r)
+        sigma = dist / max(math.hypot(bent[0], bent[1]), 1e-9)
     else:
         r, sigma = 0.0, 1.0
-    h = float(wrap(rel_h - eh))
-    r_c = float(np.clip(r, -MAX_BEND, MAX_BEND))
-    h_c = float(np.clip(h, max(-MAX_TURN, r_c - MAX_SLIP), min(MAX_TURN, r_c + MAX_SLIP)))
-    sigma_c = float(np.clip(sigma, *SIGMA_RANGE))
+    h = _wrap1(rel_h - eh)
+    r_c = min(max(r, -MAX_BEND), MAX_BEND)
+    h_c = min(max(h, max(-MAX_TURN, r_c - MAX_SLIP)), min(MAX_TURN, r_c + MAX_SLIP))
+    sigma_c = min(max(sigma, SIGMA_RANGE[0]), SIGMA_RANGE[1])
     placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
-    end = placed.end()
+    end = placed.end(bent if r_c == r else None)
     pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
-    head_err = abs(float(wrap(end[2] - goal[2])))
+    head_err = abs(_wrap1(end[2] - goal[2]))
     return placed, pos_err, head_err
+
+
+def _wrap1(a: float) -> float:
+    """:func:`~.pieces.wrap` of one angle, as a float."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _short_range_table(locoset):
+    """The short-range clips' end poses without deformation (P, 3) and their indices grouped
+    by step pattern (lead foot in and out, touchdowns); derived once per set."""
+    cache = locoset.__dict__.setdefault("_short_range_table", {})
+    if not cache:
+        groups: dict = {}
+        for i, p in enumerate(locoset.short_range):
+            groups.setdefault(_pattern(p), []).append(i)
+        cache["v"] = (np.array([p.end_point(0.0) for p in locoset.short_range]), list(groups.values()))
+    return cache["v"]
 
 
 def _short_range(locoset, start, goal):
     """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
     share a step pattern and surround the wanted displacement and turn, then a bounded
-    deformation onto the exact goal.  Returns the nearest reachable stance if none fits."""
+    deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
+
+    Blends are scored on their root alone (:func:`_blend_track`: the same end poses as
+    the blended clip); the clip of the best is built once, at the end."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
+    # synthesize asks again for the same stance when the walk it tried instead misses.
+    last = locoset.__dict__.get("_short_range_last")
+    if last is not None and last[0] == (tuple(start), tuple(goal)):
+        return last[1]
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
-    target = np.array([c * dx - s * dy, s * dx + c * dy, float(wrap(goal[2] - start[2]))])
-    ends = np.array([p.end_pose(0.0) for p in locoset.short_range])
+    target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
+    ends, groups = _short_range_table(locoset)
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
     best = None
-    for p in locoset.short_range:
-        placed, pos_err, head_err = _fit_single(p, start, goal)
+    for p, rest_end in zip(locoset.short_range, ends):
+        placed, pos_err, head_err = _fit_single(p, start, goal, tuple(float(v) for v in rest_end))
         score = pos_err / 0.02 + head_err / math.radians(3.0)
         if best is None or score < best[0]:
-            best = (score, placed, pos_err, head_err)
-    groups: dict = {}
-    for i, p in enumerate(locoset.short_range):
-        groups.setdefault(_pattern(p), []).append(i)
-    for members in groups.values():
+            best = (score, placed, pos_err, head_err, None)
+    for members in groups:
         E = ends[members]
         d = np.linalg.norm((E - target) * metric, axis=1)
         # Blend only clips that turn alike: poses half a turn apart have no natural mean.
@@ -782,14 +918,19 @@ def _short_range(locoset, start, goal):
             w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
             if w.sum() <= 1e-9:
                 break
-            w = w / w.sum()
-            piece = _blend_many([locoset.short_range[k] for k in near], w)
-            placed, pos_err, head_err = _fit_single(piece, start, goal)
+            blend = ([locoset.short_range[k] for k in near], w / w.sum())
+            taking_part = _blend_order(*blend)
+            track = taking_part[0][0] if len(taking_part[0]) == 1 else _blend_track(locoset, *taking_part)
+            placed, pos_err, head_err = _fit_single(track, start, goal)
             score = pos_err / 0.02 + head_err / math.radians(3.0)
             if best is None or score < best[0]:
-                best = (score, placed, pos_err, head_err)
-            aim = aim + (target - np.array(piece.end_pose(0.0)))
-    return best[1], best[2], best[3]
+                best = (score, placed, pos_err, head_err, blend if len(taking_part[0]) > 1 else None)
+            aim = aim + (target - np.array(track.end_point(0.0)))
+    _, placed, pos_err, head_err, blend = best
+    if blend is not None:
+        placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
+    locoset.__dict__["_short_range_last"] = ((tuple(start), tuple(goal)), (placed, pos_err, head_err))
+    return placed, pos_err, head_err
 
 
 # -- 5. assembly -----------------------------------------------------------------
@@ -813,9 +954,16 @@ def _join(placed_list, fps):
     contacts = np.empty((T, 2), bool)
     segments = []
     n_blend = max(1, int(round(JOIN_BLEND_S * fps)))
-    frame = 0
+    # Every piece's root rotation (all its frames) in one product.
+    placed = [pl.piece.placed_root_yaw(pl.start, pl.r, pl.h, pl.sigma) for pl in placed_list]
+    root_q = quat.mul(quat.from_yaw(np.concatenate([yaw for _, yaw in placed])),
+                      np.concatenate([pl.piece.clip.rotations[:, 0] for pl in placed_list]))
+    heads = []                   # (first frame, piece's own first pose (J, 4), weights) to blend
+    frame, at = 0, 0
     for k, pl in enumerate(placed_list):
-        r, q0 = pl.world_root()
+        r = placed[k][0]
+        q0 = root_q[at:at + pl.piece.n_frames]
+        at += pl.piece.n_frames
         q = pl.piece.clip.rotations
         skip = int(k > 0)
         n = sizes[k]
@@ -825,21 +973,38 @@ def _join(placed_list, fps):
         rots[out, 0] = q0[skip:]
         contacts[out] = pl.piece.contacts[skip:]
         if k > 0:
-            first = np.concatenate([q0[:1], q[0, 1:]])
-            offset = quat.mul(rots[frame - 1], quat.inv(first))                     # (J, 4)
             dz = root[frame - 1, 2] - r[0, 2]
             m = min(n_blend, n)
             w = _smooth_decay(m)
-            head = slice(frame, frame + m)
-            rots[head] = quat.mul(quat.slerp(quat.identity((m, J)), np.broadcast_to(offset, (m, J, 4)),
-                                             np.broadcast_to(w[:, None], (m, J))), rots[head])
-            root[head, 2] += dz * w
+            root[frame:frame + m, 2] += dz * w
+            heads.append((frame, np.concatenate([q0[:1], q[0, 1:]]), w))
+            if m == n:
+                # The blend reaches this piece's last frame, which the next join starts from.
+                _blend_heads(rots, heads)
+                heads = []
         segments.append((pl.kind, pl.piece.name, frame, frame + n - 1))
         frame += n
+    _blend_heads(rots, heads)
     _smooth_joins(root, [seg[2] for seg in segments[1:]], [seg[3] - seg[2] + 1 for seg in segments],
                   fps)
     clip = Clip.trusted(placed_list[0].piece.clip.skeleton, fps, root, quat.normalize(rots))
     return clip, contacts, segments
+
+
+def _blend_heads(rots, heads):
+    """Offset blending of pieces' first frames onto the frames before them, in place, all
+    in one vectorised pass: ``heads`` (first frame, the piece's own first pose (J, 4),
+    decaying weights) at disjoint frames, none covering a frame another's offset reads."""
+    if not heads:
+        return
+    starts = np.array([a for a, _, _ in heads])
+    offsets = quat.mul(rots[starts - 1], quat.inv(np.stack([first for _, first, _ in heads])))   # (H, J, 4)
+    frames = np.concatenate([a + np.arange(len(w)) for a, _, w in heads])
+    offsets = np.repeat(offsets, [len(w) for _, _, w in heads], axis=0)
+    weights = np.concatenate([w for _, _, w in heads])
+    J = rots.shape[1]
+    rots[frames] = quat.mul(quat.slerp(quat.identity((len(frames), J)), offsets,
+                                       np.broadcast_to(weights[:, None], (len(frames), J))), rots[frames])
 
 
 def _smooth_joins(root, joins, lengths, fps):
@@ -851,21 +1016,27 @@ def _smooth_joins(root, joins, lengths, fps):
     path is replaced by the cubic Hermite curve that meets the path and its
     velocity at both window ends: positions outside the windows are exact,
     speed changes gradually inside.  Windows never reach past the middle of a
-    neighbouring piece.
+    neighbouring piece, so they are disjoint and done together.
     """
     half = max(1, int(round(JOIN_SPEED_S * fps)))
     xy = root[:, :2]
     vel = np.gradient(xy, axis=0)                     # per frame, before any change
+    spans = []
     for k, b in enumerate(joins):
         w = min(half, (lengths[k] - 1) // 2, (lengths[k + 1] - 1) // 2)
         i0, i1 = b - 1 - w, b - 1 + w
-        if w < 1 or i0 < 1 or i1 >= len(xy) - 1:
-            continue
-        D = i1 - i0
-        t = (np.arange(i0, i1 + 1) - i0)[:, None] / D
-        h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t
-        h01, h11 = -2 * t ** 3 + 3 * t ** 2, t ** 3 - t ** 2
-        xy[i0:i1 + 1] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
+        if w >= 1 and i0 >= 1 and i1 < len(xy) - 1:
+            spans.append((i0, i1))
+    if not spans:
+        return
+    frames = np.concatenate([np.arange(i0, i1 + 1) for i0, i1 in spans])
+    i0 = np.concatenate([np.full(i1 - i0 + 1, i0) for i0, i1 in spans])
+    i1 = np.concatenate([np.full(i1 - a + 1, i1) for a, i1 in spans])
+    D = (i1 - i0)[:, None]
+    t = (frames - i0)[:, None] / D
+    h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t
+    h01, h11 = -2 * t ** 3 + 3 * t ** 2, t ** 3 - t ** 2
+    xy[frames] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
 
 
 def _limb_capsule_samples(locoset):

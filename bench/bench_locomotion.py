@@ -123,6 +123,7 @@ def report(rows, label):
                       ("clearance_m", "m (min body clearance)"), ("path_deviation_cm", "cm (walk steps)"),
                       ("corridor_excess_cm", "cm (walk-step deviation minus the path's free margin; ≤ 0 ok)"),
                       ("corridor_disk_excess_cm", "cm (outside every path point's certified disk; ≤ 0 ok)"),
+                      ("arm_corridor_excess_cm", "cm (arm capsules outside the certified disks; ≤ 0 ok)"),
                       ("root_speed_jump", "m/s at joins"), ("root_speed_jump_inside", "m/s inside clips"),
                       ("angular_velocity_jump", "rad/s at joins"),
                       ("angular_velocity_jump_inside", "rad/s inside clips"), ("ms", "ms wall"),
@@ -140,6 +141,11 @@ def report(rows, label):
                     for r in rows if r.get("corridor_excess_cm", 0.0) > 0))
     disk = [r["corridor_disk_excess_cm"] for r in rows if "corridor_disk_excess_cm" in r]
     print(f"  pairs outside the certified disks: {sum(e > 0 for e in disk)} of {len(disk)}")
+    arms = [r["arm_corridor_excess_cm"] for r in rows if "arm_corridor_excess_cm" in r]
+    print(f"  pairs whose arms leave the certified disks: {sum(e > 0 for e in arms)} of {len(arms)}"
+          + "".join(f"\n    pair {r['pair']} ({r['room']}): {r['arm_corridor_joint']} "
+                    f"{r['arm_corridor_excess_cm']:.1f} cm outside"
+                    for r in rows if r.get("arm_corridor_excess_cm", 0.0) > 0))
     print(f"  pairs with warnings: {sum(r['warnings'] > 0 for r in rows)}")
     worst = max(rows, key=lambda r: r["arrival_cm"])
     print(f"  largest arrival error: pair {worst['pair']} ({worst['room']}, {worst['mode']}, "
@@ -183,6 +189,52 @@ def timing(locoset, repeats=15, goal_heading=math.pi / 2):
     print(f"  linear fit of the CPU medians: {intercept:5.2f} ms + {slope:5.2f} ms/m  (R² {r2:.3f})")
 
 
+def tuck_cost(locoset, repeats=30):
+    """CPU time of one arm-tuck pass (:func:`~place_addon.core.locomotion.armswing.tuck_arms`,
+    run before the clearance repair and after each push) on the synthesised walk of an open
+    room (no arm needs tucking) and of the narrow-passage sample scene (0.6 m gap), beside
+    the whole synthesis' time; median of ``repeats``."""
+    from place_addon.core.locomotion import armswing, synthesis
+    from place_addon.core.navigation import straighten_narrow_passages
+    from place_addon.core.scene_builders import narrow_passage_scene
+    radius = humanoid.body_radius(locoset.skeleton) if locoset.skeleton.has("LeftArm") else 0.25
+    print(f"\n== arm tuck cost (median of {repeats}, CPU)")
+    cases = (("open room, 7 m", open_room(), (1.0, 1.0, 0.0), (8.0, 1.5, 0.0)),
+             ("narrow passage, 0.6 m gap", scene_from_dict(narrow_passage_scene(gap=0.6)),
+              (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)))
+    for label, scene, start, goal in cases:
+        grid = nav_grid_for_scene(scene, body_radius=radius + TRACKING_MARGIN)
+        clearance = GridClearance(grid)
+        path = straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2])).points
+        calls = []
+        real = synthesis.tuck_arms
+
+        def counted(clip, ls, field):
+            t = time.process_time()
+            out = real(clip, ls, field)
+            calls.append((time.process_time() - t, out is not clip))
+            return out
+        synthesis.tuck_arms = counted
+        try:
+            synth = []
+            for _ in range(max(3, repeats // 10)):
+                calls.clear()
+                t = time.process_time()
+                res = synthesize(locoset, path, start, goal, clearance, radius + TRACKING_MARGIN)
+                synth.append(time.process_time() - t)
+            per_synthesis = list(calls)
+        finally:
+            synthesis.tuck_arms = real
+        one = []
+        for _ in range(repeats):
+            t = time.process_time()
+            armswing.tuck_arms(res.clip, locoset, clearance)
+            one.append(time.process_time() - t)
+        print(f"  {label:26s}: {np.median(one) * 1e3:5.2f} ms per pass on the final motion, "
+              f"{len(per_synthesis)} passes ({sum(c for _, c in per_synthesis)} tucking) costing "
+              f"{sum(t for t, _ in per_synthesis) * 1e3:5.2f} ms of a {np.median(synth) * 1e3:6.1f} ms synthesis")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=120)
@@ -200,6 +252,7 @@ def main(argv=None):
            "built-in library" if args.library == DEFAULT_LIBRARY else args.library)
     timing(locoset)
     timing(locoset, goal_heading=0.0)
+    tuck_cost(locoset)
     if args.cmu:
         from place_addon.core.importer import import_bvh_folder
         folder = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),

@@ -33,6 +33,13 @@ floats for one synthesised locomotion:
   only where the nearest point is not the one with room, on the open side of a corner
   that hugs an obstacle; it never admits a point closer than the body radius to an
   obstacle.  Largest over the walk/transition frames; ≤ 0 ok.
+* ``arm_corridor_excess_cm`` — the same disks for the arms, which swing wider than the
+  body radius: the body the planner verified (a disk of ``body_radius`` around a root
+  inside the corridor) stays inside the union of the disks of radius ``clearance(q)``,
+  and an arm capsule (upper arm to the finger tips, sampled at its ends and middle,
+  :func:`~.armswing.arm_chains`) is inside when some such disk holds it with its
+  radius: ``min_q |p − q| − clearance(q) + radius``.  Largest over the walk/transition
+  frames and both arms (≤ 0 ok); ``arm_corridor_joint`` names the capsule's child joint.
 """
 
 from __future__ import annotations
@@ -43,9 +50,10 @@ import numpy as np
 
 from .. import metrics, quat
 from ..analysis import foot_contacts, foot_skate
+from .armswing import arm_chains
 from .path import PathCurve
 
-__all__ = ["measure", "corridor_disk_excess"]
+__all__ = ["measure", "corridor_disk_excess", "arm_corridor_excess"]
 
 DISK_SPACING = 0.02         # m between the path points whose certified disks are tested
 
@@ -62,6 +70,25 @@ def corridor_disk_excess(curve, clearance, body_radius, points) -> np.ndarray:
         d = np.linalg.norm(p[a:a + 256, None] - q[None], axis=-1)
         out[a:a + 256] = np.min(d - room[None], axis=1)
     return out
+
+
+def arm_corridor_excess(curve, clearance, skeleton, positions):
+    """``(excess (T,), child joint index (T,))``: per frame of world joint ``positions``
+    (T, J, 3) the arms' largest distance outside the certified disks (see the module
+    contract); zeros and −1 for a skeleton without arms."""
+    T = len(positions)
+    excess, joints = [np.zeros((T, 1))], [np.array([-1])]
+    for arm in arm_chains(skeleton):
+        a, b = positions[:, arm.parents, :2], positions[:, arm.children, :2]
+        points = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                 # (T, 3B, 2)
+        outside = corridor_disk_excess(curve, clearance, 0.0, points.reshape(-1, 2))
+        excess.append(outside.reshape(T, -1) + np.tile(arm.radii, 3)[None])
+        joints.append(np.tile(arm.children, 3))
+    if len(excess) == 1:
+        return excess[0][:, 0], np.full(T, -1)
+    excess, joints = np.concatenate(excess[1:], axis=1), np.concatenate(joints[1:])
+    k = np.argmax(excess, axis=1)
+    return excess[np.arange(T), k], joints[k]
 
 
 def _boundary_jumps(clip, boundaries):
@@ -129,4 +156,9 @@ def measure(result, locoset, goal, scene=None, path=None, foot_joints=None,
             out["corridor_margin_cm"] = float(margin[k]) * 100.0
             out["corridor_disk_excess_cm"] = 100.0 * float(np.max(
                 corridor_disk_excess(curve, clearance, body_radius, xy[walking])))
+            arm, joint = arm_corridor_excess(curve, clearance, skel, pos[walking])
+            if np.any(joint >= 0):
+                k = int(np.argmax(arm))
+                out["arm_corridor_excess_cm"] = 100.0 * float(arm[k])
+                out["arm_corridor_joint"] = skel.names[joint[k]]
     return out

@@ -86,6 +86,7 @@ from scipy.optimize import nnls
 from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
+from .armswing import tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
 from .footfix import plant_feet
 from .path import PathCurve
@@ -1000,6 +1001,9 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
     if land if land is not None else mode == "regular":
         clip = _land_on_goal(clip, segments, goal)
     clip = plant_feet(clip, locoset.legs, contacts)
+    # Hands swinging towards an obstacle are tucked in (before each push too), so the repair
+    # need not push the body out of the corridor for them.
+    clip = tuck_arms(clip, locoset, clearance)
     corridor, walking = None, None
     if clearance is not None and curve is not None and mode == "regular":
         corridor = (curve, clearance, need)
@@ -1012,7 +1016,7 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
             break
-        clip = plant_feet(pushed, locoset.legs, contacts)
+        clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
     dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0

@@ -1,0 +1,247 @@
+"""Arm-swing reduction in narrow places: the hands are tucked in where they would swing
+into an obstacle (issue 6: the body stays inside the corridor the planner verified).
+
+Contract
+--------
+``tuck_arms(clip, locoset, clearance) -> Clip``
+
+The planner verifies a corridor for a body of ``body_radius`` (the shoulders); a
+walking hand swings wider than that, and where it would come close to an obstacle the
+final clearance repair has to push the whole body sideways, out of the corridor.
+People tuck their arms in such places instead.  Per arm and frame:
+
+1. **Room** — the arm's capsules (upper arm to the finger tips, from
+   :func:`~place_addon.core.metrics.body_capsules`), sampled at their ends and
+   middles, are read in the clearance field; the arm's room is the least clearance
+   minus the capsule's radius and ``CAPSULE_SLACK`` (the margin the repair keeps).
+2. **Tucked pose** — analytical two-bone IK moves the wrist to a point fixed in the
+   body's heading frame below, ahead of and inside the shoulder (``TUCK_TARGET``, in
+   arm lengths), the elbow bending backwards (the elbow's pole is the body's back), the
+   hand keeping its pose relative to the forearm.  Only the shoulder's and the elbow's
+   local rotations change: legs, feet, root and torso are untouched.
+3. **Weight** — where the room is below ``TUCK_ROOM`` and the tucked pose has more,
+   the share of the tuck that brings it to ``TUCK_ROOM`` (room changes nearly
+   linearly along the blend); nothing elsewhere, so open walks are returned unchanged
+   (the same object).  The weight is spread to ``2 σ`` around each frame, smoothed
+   with a Gaussian (σ = ``TUCK_EASE_S / 4``: the tuck eases in and out over about
+   ``TUCK_EASE_S``), and faded to zero over ``TUCK_EASE_S`` at the first and last
+   frames, which join other motion.
+4. **Blend** — the shoulder and elbow rotations are slerped from the input towards the
+   tucked pose by the weight.
+
+Arms are found by :func:`~place_addon.core.importer.find_roles` (wrists and shoulders,
+by names or topology), so the built-in skeleton and imported captures (CMU) both
+work; a skeleton without recognisable arms is returned unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+from .. import metrics, quat
+from ..importer import find_roles
+from ..skeleton import UP
+
+__all__ = ["tuck_arms", "arm_chains", "TUCK_ROOM", "TUCK_EASE_S", "CAPSULE_SLACK"]
+
+CAPSULE_SLACK = 0.03     # m kept beyond a capsule's radius: the final repair's margin (synthesis)
+TUCK_ROOM = 0.08         # m: an arm with less room than this beyond its slack is tucked in
+TUCK_EASE_S = 0.5        # s over which a tuck eases in and out (5 % to 95 %: about 0.4 s)
+#: Wrist target of the tucked arm relative to the shoulder, in arm lengths (upper arm plus
+#: forearm) along the body's forward, inward and downward directions: the hand held in
+#: front of the thigh, the elbow bent about 70°.
+TUCK_TARGET = (0.30, 0.15, 0.70)
+_MIN_GAIN = 0.005        # m: a tuck that wins less room than this is not worth the motion
+_REACH_MARGIN = 0.05     # m added to the arms' sampled reach (samples are 3 frames apart)
+
+
+class ArmChain:
+    """One arm: ``shoulder``, ``elbow``, ``wrist`` joint indices, ``side`` (+1 left, −1
+    right), the capsules hanging from the shoulder (``parents``, ``children``, ``radii``)
+    and the upper arm and forearm lengths."""
+
+    def __init__(self, skeleton, shoulder, elbow, wrist, side, capsules):
+        self.shoulder, self.elbow, self.wrist, self.side = shoulder, elbow, wrist, side
+        rest, _ = skeleton.rest_world()
+        self.upper = float(np.linalg.norm(rest[elbow] - rest[shoulder]))
+        self.lower = float(np.linalg.norm(rest[wrist] - rest[elbow]))
+        self.parents, self.children, self.radii = capsules
+
+
+def _elbow_of(skeleton, wrist, shoulder):
+    """The lowest joint at the elbow: the first ancestor of the wrist away from it (a rig's
+    twist joints share a position with the joint they twist)."""
+    rest, _ = skeleton.rest_world()
+    chain = skeleton.chain(wrist)
+    between = chain[chain.index(shoulder) + 1:-1]
+    for j in reversed(between):
+        if np.linalg.norm(rest[j] - rest[wrist]) > 1e-3:
+            return j
+    return -1
+
+
+def arm_chains(skeleton) -> tuple:
+    """The skeleton's two arms as :class:`ArmChain` (left first), or () when find_roles
+    finds no arms (or an arm without a joint between the shoulder and the wrist)."""
+    cache = skeleton.__dict__.get("_arm_chains")
+    if cache is not None:
+        return cache
+    out = ()
+    try:
+        roles = find_roles(skeleton)
+    except ValueError:
+        roles = None
+    if roles is not None and min(roles.left_wrist, roles.right_wrist,
+                                 roles.left_shoulder, roles.right_shoulder) >= 0:
+        par, chi, rad = metrics.body_capsules(skeleton)
+        arms = []
+        for side, shoulder, wrist in ((1.0, roles.left_shoulder, roles.left_wrist),
+                                      (-1.0, roles.right_shoulder, roles.right_wrist)):
+            elbow = _elbow_of(skeleton, wrist, shoulder)
+            if elbow < 0:
+                return ()
+            below = np.array([shoulder in skeleton.chain(int(p)) for p in par], bool)
+            arms.append(ArmChain(skeleton, shoulder, elbow, wrist, side,
+                                 (par[below], chi[below], rad[below])))
+        out = tuple(arms)
+    object.__setattr__(skeleton, "_arm_chains", out)    # the skeleton's arrays are read-only
+    return out
+
+
+def arm_reach(locoset, arms) -> float:
+    """How far (m, on the floor) any arm joint gets from the root in the library's pieces:
+    the largest of the pieces' sampled body points (:meth:`~.pieces.Piece.set_body_points`)
+    on the arms, plus ``_REACH_MARGIN``.  Blends, bends and tucks of these poses reach no
+    farther, so a frame whose root has more clearance than this plus the arm's need and
+    ``TUCK_ROOM`` has no arm to tuck: open walks are passed without forward kinematics."""
+    cache = locoset.__dict__.setdefault("_arm_reach", {})
+    if "v" not in cache:
+        on_arm = {int(j) for arm in arms for j in np.concatenate([arm.parents, arm.children])}
+        columns = [k for k, j in enumerate(locoset.body_joints) if int(j) in on_arm]
+        reach = max((float(np.max(np.abs(p.body_offsets[:, columns]))) for p in locoset._pieces()
+                     if columns and p.body_offsets.size), default=np.inf)
+        cache["v"] = reach + _REACH_MARGIN
+    return cache["v"]
+
+
+def _arm_fk(skel, root_translation, rotations, arms):
+    """World positions (T, J, 3) and rotations (T, J, 4) of the joints from the root down to
+    the arms' capsule ends (others zero), one level of the hierarchy at a time: both arms'
+    joints at one depth in one product."""
+    levels = skel.__dict__.get("_arm_fk_levels")
+    if levels is None:
+        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
+        depth = {j: len(skel.chain(j)) for j in joints}
+        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
+        object.__setattr__(skel, "_arm_fk_levels", levels)
+    T, J = rotations.shape[:2]
+    pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 4))
+    pos[:, 0], rot[:, 0] = root_translation, rotations[:, 0]
+    for js in levels:
+        parents = skel.parents[js]
+        rot[:, js] = quat.mul(rot[:, parents], rotations[:, js])
+        pos[:, js] = pos[:, parents] + quat.rotate(rot[:, parents], skel.offsets[js])
+    return pos, rot
+
+
+def _room(pos, arm, clearance):
+    """Per frame (T,): the arm's least clearance beyond its capsules' radii and the slack."""
+    a, b = pos[:, arm.parents, :2], pos[:, arm.children, :2]
+    pts = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                            # (T, 3B, 2)
+    need = np.tile(arm.radii + CAPSULE_SLACK, 3)
+    return np.min(clearance(pts) - need[None], axis=1)
+
+
+def _tucked_rotations(skel, rotations, pos, rot, arm, heading):
+    """Local rotations (T, J, 4) with this arm's shoulder and elbow solved so the wrist
+    reaches the tucked target (two-bone IK, elbow bent backwards), the rest unchanged."""
+    S, E, W = pos[:, arm.shoulder], pos[:, arm.elbow], pos[:, arm.wrist]
+    T = len(heading)
+    forward = np.stack([np.cos(heading), np.sin(heading), np.zeros(T)], -1)
+    left = np.stack([-np.sin(heading), np.cos(heading), np.zeros(T)], -1)
+    length = arm.upper + arm.lower
+    f, i, d = TUCK_TARGET
+    goal = S + length * (f * forward - i * arm.side * left - d * UP[None])
+    to_goal = goal - S
+    dist = np.clip(np.linalg.norm(to_goal, axis=-1), abs(arm.upper - arm.lower) + 1e-6,
+                   0.999 * length)
+    u = to_goal / np.linalg.norm(to_goal, axis=-1, keepdims=True)
+    pole = -forward - u * np.sum(-forward * u, axis=-1, keepdims=True)
+    pole /= np.maximum(np.linalg.norm(pole, axis=-1, keepdims=True), 1e-9)
+    cos_h = np.clip((arm.upper ** 2 + dist ** 2 - arm.lower ** 2) / (2.0 * arm.upper * dist), -1.0, 1.0)
+    sin_h = np.sqrt(1.0 - cos_h ** 2)
+    E_new = S + arm.upper * (cos_h[:, None] * u + sin_h[:, None] * pole)
+    W_new = S + dist[:, None] * u
+    d_upper = quat.between(E - S, E_new - S)
+    d_lower = quat.between(quat.rotate(d_upper, W - E), W_new - E_new)
+    out = rotations.copy()
+    a, b = arm.shoulder, arm.elbow
+    parent_a, parent_b = int(skel.parents[a]), int(skel.parents[b])
+    # Joints between shoulder and elbow (twist segments) turn rigidly with the upper arm.
+    out[:, a] = quat.mul(quat.inv(rot[:, parent_a]), quat.mul(d_upper, rot[:, a]))
+    out[:, b] = quat.mul(quat.inv(quat.mul(d_upper, rot[:, parent_b])),
+                         quat.mul(d_lower, quat.mul(d_upper, rot[:, b])))
+    return quat.make_continuous(out, axis=0)
+
+
+def _ease_frames(fps) -> int:
+    """How far (frames) :func:`_ease` carries a raw weight: its spread plus the Gaussian's reach."""
+    sigma = TUCK_EASE_S / 4.0 * fps
+    return int(round(2.0 * sigma)) + int(4.0 * sigma + 0.5)
+
+
+def _ease(raw, fps, n_frames):
+    """Raw per-frame weights spread over 2 σ, Gaussian-smoothed and faded at both ends."""
+    sigma = TUCK_EASE_S / 4.0 * fps
+    spread = maximum_filter1d(raw, 2 * int(round(2.0 * sigma)) + 1, mode="nearest")
+    w = np.minimum(gaussian_filter1d(spread, sigma, mode="nearest", truncate=4.0) / 0.95, 1.0)
+    t = np.arange(n_frames) / fps
+    u = np.clip(np.minimum(t, t[-1] - t) / TUCK_EASE_S, 0.0, 1.0)
+    return w * (u * u * (3.0 - 2.0 * u))
+
+
+def tuck_arms(clip, locoset, clearance):
+    """See the module contract; ``clip`` itself when no arm needs tucking."""
+    skel = clip.skeleton
+    arms = arm_chains(skel)
+    if not arms or clip.n_frames < 3 or clearance is None:
+        return clip
+    T = clip.n_frames
+    need = max(float(np.max(arm.radii)) for arm in arms) + CAPSULE_SLACK
+    near = clearance(clip.root_translation[:, :2]) - arm_reach(locoset, arms) - need < TUCK_ROOM
+    if not near.any():
+        return clip
+    # Every step below is per frame: forward kinematics and IK only where they can matter.
+    frames = np.flatnonzero(near)
+    pos, _ = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
+    tight = np.zeros((len(arms), T), bool)
+    room = np.full((len(arms), T), np.inf)
+    for k, arm in enumerate(arms):
+        room[k, frames] = _room(pos, arm, clearance)
+        tight[k] = room[k] < TUCK_ROOM
+    if not tight.any():
+        return clip
+    # The frames a tight frame's weight reaches once eased, where the tucked pose is solved.
+    support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), 2 * _ease_frames(clip.fps) + 1))
+    pos, rot = _arm_fk(skel, clip.root_translation[support], clip.rotations[support], arms)
+    heading = quat.yaw_of(clip.rotations[support, 0], skel.forward)
+    rots = clip.rotations.copy()
+    changed = False
+    for k, arm in enumerate(arms):
+        if not tight[k].any():
+            continue
+        tucked = _tucked_rotations(skel, clip.rotations[support], pos, rot, arm, heading)
+        at = tight[k, support]
+        tucked_pos, _ = _arm_fk(skel, clip.root_translation[support[at]], tucked[at], arms)
+        gain = np.zeros(T)
+        gain[support[at]] = _room(tucked_pos, arm, clearance) - room[k, support[at]]
+        raw = np.where(tight[k] & (gain > _MIN_GAIN),
+                       np.clip((TUCK_ROOM - room[k]) / np.maximum(gain, _MIN_GAIN), 0.0, 1.0), 0.0)
+        if not raw.any():
+            continue
+        w = _ease(raw, clip.fps, T)[support]
+        for j in (arm.shoulder, arm.elbow):
+            rots[support, j] = quat.slerp(clip.rotations[support, j], tucked[:, j], w)
+        changed = True
+    return clip.replace(rotations=rots) if changed else clip

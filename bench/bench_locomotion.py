@@ -209,9 +209,9 @@ def tuck_cost(locoset, repeats=30):
         calls = []
         real = synthesis.tuck_arms
 
-        def counted(clip, ls, field):
+        def counted(clip, ls, field, slack):
             t = time.process_time()
-            out = real(clip, ls, field)
+            out = real(clip, ls, field, slack)
             calls.append((time.process_time() - t, out is not clip))
             return out
         synthesis.tuck_arms = counted
@@ -228,7 +228,7 @@ def tuck_cost(locoset, repeats=30):
         one = []
         for _ in range(repeats):
             t = time.process_time()
-            armswing.tuck_arms(res.clip, locoset, clearance)
+            armswing.tuck_arms(res.clip, locoset, clearance, synthesis.CAPSULE_SLACK)
             one.append(time.process_time() - t)
         print(f"  {label:26s}: {np.median(one) * 1e3:5.2f} ms per pass on the final motion, "
               f"{len(per_synthesis)} passes ({sum(c for _, c in per_synthesis)} tucking) costing "

@@ -32,7 +32,10 @@ def locoset():
     return LocomotionSet.from_library(lib, leg_chains(lib.skeleton, ("LeftFoot", "RightFoot")))
 
 
-def _no_tuck(clip, locoset, clearance):
+SLACK = synthesis.CAPSULE_SLACK
+
+
+def _no_tuck(clip, locoset, clearance, slack):
     return clip
 
 
@@ -75,7 +78,7 @@ def test_tuck_moves_only_the_arms_and_eases_in_and_out(locoset, monkeypatch):
     scene = scene_from_dict(narrow_passage_scene(gap=0.6))
     res, _, field = _walk(locoset, scene, GAP_START, GAP_GOAL, tuck=False, monkeypatch=monkeypatch)
     clip = res.clip
-    tucked = armswing.tuck_arms(clip, locoset, field)
+    tucked = armswing.tuck_arms(clip, locoset, field, SLACK)
     assert tucked is not clip
     arms = armswing.arm_chains(clip.skeleton)
     moved = sorted(j for arm in arms for j in (arm.shoulder, arm.elbow))
@@ -109,7 +112,7 @@ def test_open_walk_keeps_its_arm_swing(locoset, monkeypatch):
                                        demonstrator=((2.0, 3.0), 0.0)))
     start, goal = (2.0, 3.0, 0.0), (8.0, 6.0, math.pi / 2)
     res, m, field = _walk(locoset, scene, start, goal)
-    assert armswing.tuck_arms(res.clip, locoset, field) is res.clip
+    assert armswing.tuck_arms(res.clip, locoset, field, SLACK) is res.clip
     plain, _, _ = _walk(locoset, scene, start, goal, tuck=False, monkeypatch=monkeypatch)
     np.testing.assert_array_equal(res.clip.rotations, plain.clip.rotations)
     np.testing.assert_array_equal(res.clip.root_translation, plain.clip.root_translation)
@@ -134,13 +137,13 @@ def test_arms_of_a_real_capture_are_found_and_tucked_beside_a_wall(cmu_dir):
     field = GridClearance(grid)
     path = np.array([[1.0, 0.0], [5.0, 0.0]])
     res = synthesis.synthesize(cmu, path, (1.0, 0.0, 0.0), (5.0, 0.0, 0.0))   # no clearance: untucked
-    tucked = armswing.tuck_arms(res.clip, cmu, field)
+    tucked = armswing.tuck_arms(res.clip, cmu, field, SLACK)
     before, _ = armswing._arm_fk(skel, res.clip.root_translation, res.clip.rotations, arms)
     after, _ = armswing._arm_fk(skel, tucked.root_translation, tucked.rotations, arms)
     # Away from the first and last second (the tuck fades out where the motion joins others).
     second = int(res.clip.fps)
     inside = slice(second, res.clip.n_frames - second)
-    left_room = [armswing._room(p, arms[0], field)[inside] for p in (before, after)]
+    left_room = [armswing._room(p, arms[0], field, SLACK)[inside] for p in (before, after)]
     assert left_room[0].min() < armswing.TUCK_ROOM
     assert left_room[1].min() >= left_room[0].min() + 0.01, (left_room[0].min(), left_room[1].min())
     np.testing.assert_allclose(tucked.rotations[:, arms[1].shoulder], res.clip.rotations[:, arms[1].shoulder],

@@ -3,7 +3,7 @@ into an obstacle (issue 6: the body stays inside the corridor the planner verifi
 
 Contract
 --------
-``tuck_arms(clip, locoset, clearance) -> Clip``
+``tuck_arms(clip, locoset, clearance, slack) -> Clip``
 
 The planner verifies a corridor for a body of ``body_radius`` (the shoulders); a
 walking hand swings wider than that, and where it would come close to an obstacle the
@@ -13,7 +13,8 @@ People tuck their arms in such places instead.  Per arm and frame:
 1. **Room** — the arm's capsules (upper arm to the finger tips, from
    :func:`~place_addon.core.metrics.body_capsules`), sampled at their ends and
    middles, are read in the clearance field; the arm's room is the least clearance
-   minus the capsule's radius and ``CAPSULE_SLACK`` (the margin the repair keeps).
+   minus the capsule's radius and ``slack`` (the margin the clearance repair keeps,
+   synthesis' ``CAPSULE_SLACK``).
 2. **Tucked pose** — analytical two-bone IK moves the wrist to a point fixed in the
    body's heading frame below, ahead of and inside the shoulder (``TUCK_TARGET``, in
    arm lengths), the elbow bending backwards (the elbow's pole is the body's back), the
@@ -25,7 +26,9 @@ People tuck their arms in such places instead.  Per arm and frame:
    (the same object).  The weight is spread to ``2 σ`` around each frame, smoothed
    with a Gaussian (σ = ``TUCK_EASE_S / 4``: the tuck eases in and out over about
    ``TUCK_EASE_S``), and faded to zero over ``TUCK_EASE_S`` at the first and last
-   frames, which join other motion.
+   frames, which join other motion.  Where the tucked arm would itself be tight and
+   tighter than the swinging one (an obstacle ahead), the weight is eased out the same
+   way: the tuck never takes an arm towards an obstacle.
 4. **Blend** — the shoulder and elbow rotations are slerped from the input towards the
    tucked pose by the weight.
 
@@ -43,14 +46,13 @@ from .. import metrics, quat
 from ..importer import find_roles
 from ..skeleton import UP
 
-__all__ = ["tuck_arms", "arm_chains", "TUCK_ROOM", "TUCK_EASE_S", "CAPSULE_SLACK"]
+__all__ = ["tuck_arms", "arm_chains", "arm_reach", "TUCK_ROOM", "TUCK_EASE_S"]
 
-CAPSULE_SLACK = 0.03     # m kept beyond a capsule's radius: the final repair's margin (synthesis)
 TUCK_ROOM = 0.08         # m: an arm with less room than this beyond its slack is tucked in
 TUCK_EASE_S = 0.5        # s over which a tuck eases in and out (5 % to 95 %: about 0.4 s)
 #: Wrist target of the tucked arm relative to the shoulder, in arm lengths (upper arm plus
 #: forearm) along the body's forward, inward and downward directions: the hand held in
-#: front of the thigh, the elbow bent about 70°.
+#: front of the thigh, the elbow bent about 80° (for equal upper arm and forearm).
 TUCK_TARGET = (0.30, 0.15, 0.70)
 _MIN_GAIN = 0.005        # m: a tuck that wins less room than this is not worth the motion
 _REACH_MARGIN = 0.05     # m added to the arms' sampled reach (samples are 3 frames apart)
@@ -145,11 +147,11 @@ def _arm_fk(skel, root_translation, rotations, arms):
     return pos, rot
 
 
-def _room(pos, arm, clearance):
-    """Per frame (T,): the arm's least clearance beyond its capsules' radii and the slack."""
+def _room(pos, arm, clearance, slack):
+    """Per frame (T,): the arm's least clearance beyond its capsules' radii and ``slack``."""
     a, b = pos[:, arm.parents, :2], pos[:, arm.children, :2]
     pts = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                            # (T, 3B, 2)
-    need = np.tile(arm.radii + CAPSULE_SLACK, 3)
+    need = np.tile(arm.radii + slack, 3)
     return np.min(clearance(pts) - need[None], axis=1)
 
 
@@ -191,24 +193,36 @@ def _ease_frames(fps) -> int:
     return int(round(2.0 * sigma)) + int(4.0 * sigma + 0.5)
 
 
-def _ease(raw, fps, n_frames):
-    """Raw per-frame weights spread over 2 σ, Gaussian-smoothed and faded at both ends."""
+def _ease(raw, fps):
+    """Raw per-frame weights (T,) spread over 2 σ and Gaussian-smoothed, at most 1."""
     sigma = TUCK_EASE_S / 4.0 * fps
     spread = maximum_filter1d(raw, 2 * int(round(2.0 * sigma)) + 1, mode="nearest")
-    w = np.minimum(gaussian_filter1d(spread, sigma, mode="nearest", truncate=4.0) / 0.95, 1.0)
+    return np.minimum(gaussian_filter1d(spread, sigma, mode="nearest", truncate=4.0) / 0.95, 1.0)
+
+
+def _end_fade(n_frames, fps):
+    """Weights (T,) rising from 0 at the first and last frames to 1 over ``TUCK_EASE_S``."""
     t = np.arange(n_frames) / fps
     u = np.clip(np.minimum(t, t[-1] - t) / TUCK_EASE_S, 0.0, 1.0)
-    return w * (u * u * (3.0 - 2.0 * u))
+    return u * u * (3.0 - 2.0 * u)
 
 
-def tuck_arms(clip, locoset, clearance):
+def _blend(rotations, tucked, w, arm):
+    """``rotations`` with the arm's shoulder and elbow slerped towards ``tucked`` by ``w``."""
+    out = rotations.copy()
+    for j in (arm.shoulder, arm.elbow):
+        out[:, j] = quat.slerp(rotations[:, j], tucked[:, j], w)
+    return out
+
+
+def tuck_arms(clip, locoset, clearance, slack: float):
     """See the module contract; ``clip`` itself when no arm needs tucking."""
     skel = clip.skeleton
     arms = arm_chains(skel)
     if not arms or clip.n_frames < 3 or clearance is None:
         return clip
     T = clip.n_frames
-    need = max(float(np.max(arm.radii)) for arm in arms) + CAPSULE_SLACK
+    need = max(float(np.max(arm.radii)) for arm in arms) + slack
     near = clearance(clip.root_translation[:, :2]) - arm_reach(locoset, arms) - need < TUCK_ROOM
     if not near.any():
         return clip
@@ -218,7 +232,7 @@ def tuck_arms(clip, locoset, clearance):
     tight = np.zeros((len(arms), T), bool)
     room = np.full((len(arms), T), np.inf)
     for k, arm in enumerate(arms):
-        room[k, frames] = _room(pos, arm, clearance)
+        room[k, frames] = _room(pos, arm, clearance, slack)
         tight[k] = room[k] < TUCK_ROOM
     if not tight.any():
         return clip
@@ -234,14 +248,25 @@ def tuck_arms(clip, locoset, clearance):
         tucked = _tucked_rotations(skel, clip.rotations[support], pos, rot, arm, heading)
         at = tight[k, support]
         tucked_pos, _ = _arm_fk(skel, clip.root_translation[support[at]], tucked[at], arms)
-        gain = np.zeros(T)
-        gain[support[at]] = _room(tucked_pos, arm, clearance) - room[k, support[at]]
+        untucked, gain = room[k], np.zeros(T)
+        gain[support[at]] = _room(tucked_pos, arm, clearance, slack) - untucked[support[at]]
         raw = np.where(tight[k] & (gain > _MIN_GAIN),
-                       np.clip((TUCK_ROOM - room[k]) / np.maximum(gain, _MIN_GAIN), 0.0, 1.0), 0.0)
+                       np.clip((TUCK_ROOM - untucked) / np.maximum(gain, _MIN_GAIN), 0.0, 1.0), 0.0)
         if not raw.any():
             continue
-        w = _ease(raw, clip.fps, T)[support]
+        w = _ease(raw, clip.fps) * _end_fade(T, clip.fps)
+        # Never towards an obstacle: where the blend would leave the arm tight and tighter
+        # than its swing (an obstacle ahead, or a blend passing nearer than both poses),
+        # the tuck is eased out again around those frames.
+        blended = _blend(clip.rotations[support], tucked, w[support], arm)
+        blended_pos, _ = _arm_fk(skel, clip.root_translation[support], blended, arms)
+        blended_room = _room(blended_pos, arm, clearance, slack)
+        worse = np.zeros(T)
+        worse[support] = (blended_room < TUCK_ROOM) & (blended_room < untucked[support] - 1e-3)
+        if worse.any():
+            w = w * (1.0 - _ease(worse, clip.fps))
+            blended = _blend(clip.rotations[support], tucked, w[support], arm)
         for j in (arm.shoulder, arm.elbow):
-            rots[support, j] = quat.slerp(clip.rotations[support, j], tucked[:, j], w)
+            rots[support, j] = blended[:, j]
         changed = True
     return clip.replace(rotations=rots) if changed else clip

@@ -55,7 +55,8 @@ TUCK_EASE_S = 0.5        # s over which a tuck eases in and out (5 % to 95 %: ab
 #: front of the thigh, the elbow bent about 80° (for equal upper arm and forearm).
 TUCK_TARGET = (0.30, 0.15, 0.70)
 _MIN_GAIN = 0.005        # m: a tuck that wins less room than this is not worth the motion
-_REACH_MARGIN = 0.05     # m added to the arms' sampled reach (samples are 3 frames apart)
+_REACH_EVERY = 3         # frames between the library poses sampled for the arms' reach
+_REACH_MARGIN = 0.05     # m added to the arms' sampled reach (between samples, blends)
 
 
 class ArmChain:
@@ -112,18 +113,20 @@ def arm_chains(skeleton) -> tuple:
 
 
 def arm_reach(locoset, arms) -> float:
-    """How far (m, on the floor) any arm joint gets from the root in the library's pieces:
-    the largest of the pieces' sampled body points (:meth:`~.pieces.Piece.set_body_points`)
-    on the arms, plus ``_REACH_MARGIN``.  Blends, bends and tucks of these poses reach no
-    farther, so a frame whose root has more clearance than this plus the arm's need and
-    ``TUCK_ROOM`` has no arm to tuck: open walks are passed without forward kinematics."""
+    """How far (m, on the floor) any arm joint gets from the root in the library's pieces
+    (every ``_REACH_EVERY``-th frame), plus ``_REACH_MARGIN``.  Blends, bends and tucks of
+    these poses reach no farther, so a frame whose root has more clearance than this plus
+    the arm's need and ``TUCK_ROOM`` has no arm to tuck: open walks are passed without
+    forward kinematics.  Computed once per locomotion set."""
     cache = locoset.__dict__.setdefault("_arm_reach", {})
     if "v" not in cache:
-        on_arm = {int(j) for arm in arms for j in np.concatenate([arm.parents, arm.children])}
-        columns = [k for k, j in enumerate(locoset.body_joints) if int(j) in on_arm]
-        reach = max((float(np.max(np.abs(p.body_offsets[:, columns]))) for p in locoset._pieces()
-                     if columns and p.body_offsets.size), default=np.inf)
-        cache["v"] = reach + _REACH_MARGIN
+        clips = [p.clip for p in locoset._pieces()]
+        root = np.concatenate([c.root_translation[::_REACH_EVERY] for c in clips])
+        rotations = np.concatenate([c.rotations[::_REACH_EVERY] for c in clips])
+        pos, _ = _arm_fk(locoset.skeleton, root, rotations, arms)
+        joints = np.unique(np.concatenate([np.concatenate([arm.parents, arm.children]) for arm in arms]))
+        cache["v"] = float(np.max(np.linalg.norm(pos[:, joints, :2] - root[:, None, :2], axis=-1))) \
+            + _REACH_MARGIN
     return cache["v"]
 
 

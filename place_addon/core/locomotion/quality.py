@@ -77,16 +77,17 @@ def arm_corridor_excess(curve, clearance, skeleton, positions):
     (T, J, 3) the arms' largest distance outside the certified disks (see the module
     contract); zeros and −1 for a skeleton without arms."""
     T = len(positions)
-    excess, joints = [np.zeros((T, 1))], [np.array([-1])]
-    for arm in arm_chains(skeleton):
+    arms = arm_chains(skeleton)
+    if not arms:
+        return np.zeros(T), np.full(T, -1)
+    excess, joints = [], []
+    for arm in arms:
         a, b = positions[:, arm.parents, :2], positions[:, arm.children, :2]
         points = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                 # (T, 3B, 2)
         outside = corridor_disk_excess(curve, clearance, 0.0, points.reshape(-1, 2))
         excess.append(outside.reshape(T, -1) + np.tile(arm.radii, 3)[None])
         joints.append(np.tile(arm.children, 3))
-    if len(excess) == 1:
-        return excess[0][:, 0], np.full(T, -1)
-    excess, joints = np.concatenate(excess[1:], axis=1), np.concatenate(joints[1:])
+    excess, joints = np.concatenate(excess, axis=1), np.concatenate(joints)
     k = np.argmax(excess, axis=1)
     return excess[np.arange(T), k], joints[k]
 

@@ -1001,8 +1001,8 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
     if land if land is not None else mode == "regular":
         clip = _land_on_goal(clip, segments, goal)
     clip = plant_feet(clip, locoset.legs, contacts)
-    # Hands swinging towards an obstacle are tucked in (before each push too), so the repair
-    # need not push the body out of the corridor for them.
+    # Hands swinging towards an obstacle are tucked in (and again after each push), so the
+    # repair need not push the body out of the corridor for them.
     clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     corridor, walking = None, None
     if clearance is not None and curve is not None and mode == "regular":

@@ -833,7 +833,7 @@ class Planner:
         best = (M.CLEARANCE_CAP, -1, -1)
         for s in steps:
             f = s.metrics["clearance_frame"]
-            if f < 0:
+            if f < 0 or not s.metrics["clearance_joint"]:
                 continue                                   # nothing within the cap on this leg
             g = s.first_frame + f
             j = self.skeleton.index(s.metrics["clearance_joint"])

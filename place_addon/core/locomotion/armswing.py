@@ -70,6 +70,13 @@ class ArmChain:
         self.upper = float(np.linalg.norm(rest[elbow] - rest[shoulder]))
         self.lower = float(np.linalg.norm(rest[wrist] - rest[elbow]))
         self.parents, self.children, self.radii = capsules
+        # The shoulder and the joints below it that lead to a capsule end, one array per
+        # depth: what forward kinematics recomputes when only this arm's rotations change.
+        below = sorted({j for c in self.children for j in skeleton.chain(int(c))
+                        if shoulder in skeleton.chain(j)})
+        depth = {j: len(skeleton.chain(j)) for j in below}
+        self.levels = [np.array([j for j in below if depth[j] == d])
+                       for d in sorted(set(depth.values()))]
 
 
 def _elbow_of(skeleton, wrist, shoulder):
@@ -130,10 +137,19 @@ def arm_reach(locoset, arms) -> float:
     return cache["v"]
 
 
+def _fk_levels(skel, pos, rot, rotations, levels):
+    """Forward kinematics in place over ``levels`` (joint index arrays, parents first):
+    every joint of one level in one product."""
+    for js in levels:
+        parents = skel.parents[js]
+        rot[:, js] = quat.mul(rot[:, parents], rotations[:, js])
+        pos[:, js] = pos[:, parents] + quat.rotate(rot[:, parents], skel.offsets[js])
+    return pos, rot
+
+
 def _arm_fk(skel, root_translation, rotations, arms):
     """World positions (T, J, 3) and rotations (T, J, 4) of the joints from the root down to
-    the arms' capsule ends (others zero), one level of the hierarchy at a time: both arms'
-    joints at one depth in one product."""
+    the arms' capsule ends (others zero)."""
     levels = skel.__dict__.get("_arm_fk_levels")
     if levels is None:
         joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
@@ -143,11 +159,14 @@ def _arm_fk(skel, root_translation, rotations, arms):
     T, J = rotations.shape[:2]
     pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 4))
     pos[:, 0], rot[:, 0] = root_translation, rotations[:, 0]
-    for js in levels:
-        parents = skel.parents[js]
-        rot[:, js] = quat.mul(rot[:, parents], rotations[:, js])
-        pos[:, js] = pos[:, parents] + quat.rotate(rot[:, parents], skel.offsets[js])
-    return pos, rot
+    return _fk_levels(skel, pos, rot, rotations, levels)
+
+
+def _arm_room(skel, pos, rot, rotations, arm, clearance, slack):
+    """The arm's room (see :func:`_room`) with its local ``rotations`` changed, from the FK
+    ``pos``/``rot`` of the same frames: only the arm below the shoulder is recomputed."""
+    moved, _ = _fk_levels(skel, pos.copy(), rot.copy(), rotations, arm.levels)
+    return _room(moved, arm, clearance, slack)
 
 
 def _room(pos, arm, clearance, slack):
@@ -231,17 +250,23 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         return clip
     # Every step below is per frame: forward kinematics and IK only where they can matter.
     frames = np.flatnonzero(near)
-    pos, _ = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
+    pos_near, rot_near = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
     tight = np.zeros((len(arms), T), bool)
     room = np.full((len(arms), T), np.inf)
     for k, arm in enumerate(arms):
-        room[k, frames] = _room(pos, arm, clearance, slack)
+        room[k, frames] = _room(pos_near, arm, clearance, slack)
         tight[k] = room[k] < TUCK_ROOM
     if not tight.any():
         return clip
-    # The frames a tight frame's weight reaches once eased, where the tucked pose is solved.
+    # The frames a tight frame's weight reaches once eased, where the tucked pose is solved;
+    # forward kinematics of those not near an obstacle is still to do.
     support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), 2 * _ease_frames(clip.fps) + 1))
-    pos, rot = _arm_fk(skel, clip.root_translation[support], clip.rotations[support], arms)
+    pos, rot = np.zeros((T,) + pos_near.shape[1:]), np.zeros((T,) + rot_near.shape[1:])
+    pos[frames], rot[frames] = pos_near, rot_near
+    rest = support[~near[support]]
+    if len(rest):
+        pos[rest], rot[rest] = _arm_fk(skel, clip.root_translation[rest], clip.rotations[rest], arms)
+    pos, rot = pos[support], rot[support]
     heading = quat.yaw_of(clip.rotations[support, 0], skel.forward)
     rots = clip.rotations.copy()
     changed = False
@@ -250,9 +275,9 @@ def tuck_arms(clip, locoset, clearance, slack: float):
             continue
         tucked = _tucked_rotations(skel, clip.rotations[support], pos, rot, arm, heading)
         at = tight[k, support]
-        tucked_pos, _ = _arm_fk(skel, clip.root_translation[support[at]], tucked[at], arms)
         untucked, gain = room[k], np.zeros(T)
-        gain[support[at]] = _room(tucked_pos, arm, clearance, slack) - untucked[support[at]]
+        gain[support[at]] = _arm_room(skel, pos[at], rot[at], tucked[at], arm, clearance, slack) \
+            - untucked[support[at]]
         raw = np.where(tight[k] & (gain > _MIN_GAIN),
                        np.clip((TUCK_ROOM - untucked) / np.maximum(gain, _MIN_GAIN), 0.0, 1.0), 0.0)
         if not raw.any():
@@ -262,8 +287,7 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         # than its swing (an obstacle ahead, or a blend passing nearer than both poses),
         # the tuck is eased out again around those frames.
         blended = _blend(clip.rotations[support], tucked, w[support], arm)
-        blended_pos, _ = _arm_fk(skel, clip.root_translation[support], blended, arms)
-        blended_room = _room(blended_pos, arm, clearance, slack)
+        blended_room = _arm_room(skel, pos, rot, blended, arm, clearance, slack)
         worse = np.zeros(T)
         worse[support] = (blended_room < TUCK_ROOM) & (blended_room < untucked[support] - 1e-3)
         if worse.any():

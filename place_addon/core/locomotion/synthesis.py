@@ -1001,9 +1001,6 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
     if land if land is not None else mode == "regular":
         clip = _land_on_goal(clip, segments, goal)
     clip = plant_feet(clip, locoset.legs, contacts)
-    # Hands swinging towards an obstacle are tucked in (and again after each push), so the
-    # repair need not push the body out of the corridor for them.
-    clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     corridor, walking = None, None
     if clearance is not None and curve is not None and mode == "regular":
         corridor = (curve, clearance, need)
@@ -1016,7 +1013,11 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
             break
+        # Hands swinging towards an obstacle are tucked in after a push, so the next round
+        # need not push the body out of the corridor for them (before the first push they
+        # are left to it: its push can be what keeps the legs clear).
         clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance, CAPSULE_SLACK)
+    clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
     dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0

@@ -26,13 +26,16 @@ People tuck their arms in such places instead.  Per arm and frame:
    (the same object).  The weight is spread to ``2 σ`` around each frame, smoothed
    with a Gaussian (σ = ``TUCK_EASE_S / 4``: the tuck eases in and out over about
    ``TUCK_EASE_S``), and faded to zero over ``TUCK_EASE_S`` at the first and last
-   frames, which join other motion.  Where the tucked arm would itself be tight and
-   tighter than the swinging one (an obstacle ahead), the weight is eased out the same
-   way: the tuck never takes an arm towards an obstacle.
+   frames, which join other motion.  Where the blend would leave the arm tight and
+   tighter than its swing (an obstacle ahead, or a blend passing nearer than both
+   poses), the weight is eased out the same way: the tuck never takes an arm towards
+   an obstacle.
 4. **Blend** — the shoulder and elbow rotations are slerped from the input towards the
    tucked pose by the weight.
 
-Arms are found by :func:`~place_addon.core.importer.find_roles` (wrists and shoulders,
+Synthesis calls it after each push of its clearance repair and once at the end (not
+before the first push: that push, made for a swinging hand, can be what keeps the legs
+clear in a gap).  Arms are found by :func:`~place_addon.core.importer.find_roles` (wrists and shoulders,
 by names or topology), so the built-in skeleton and imported captures (CMU) both
 work; a skeleton without recognisable arms is returned unchanged.
 """

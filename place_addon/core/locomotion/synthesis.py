@@ -87,6 +87,7 @@ from scipy.optimize import nnls
 from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
+from .armswing import tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
 from .footfix import plant_feet
 from .path import PathCurve
@@ -1196,7 +1197,11 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
             break
-        clip = plant_feet(pushed, locoset.legs, contacts)
+        # Hands swinging towards an obstacle are tucked in after a push, so the next round
+        # need not push the body out of the corridor for them (before the first push they
+        # are left to it: its push can be what keeps the legs clear).
+        clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance, CAPSULE_SLACK)
+    clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
     dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0

@@ -1,0 +1,302 @@
+"""Arm-swing reduction in narrow places: the hands are tucked in where they would swing
+into an obstacle (issue 6: the body stays inside the corridor the planner verified).
+
+Contract
+--------
+``tuck_arms(clip, locoset, clearance, slack) -> Clip``
+
+The planner verifies a corridor for a body of ``body_radius`` (the shoulders); a
+walking hand swings wider than that, and where it would come close to an obstacle the
+final clearance repair has to push the whole body sideways, out of the corridor.
+People tuck their arms in such places instead.  Per arm and frame:
+
+1. **Room** — the arm's capsules (upper arm to the finger tips, from
+   :func:`~place_addon.core.metrics.body_capsules`), sampled at their ends and
+   middles, are read in the clearance field; the arm's room is the least clearance
+   minus the capsule's radius and ``slack`` (the margin the clearance repair keeps,
+   synthesis' ``CAPSULE_SLACK``).
+2. **Tucked pose** — analytical two-bone IK moves the wrist to a point fixed in the
+   body's heading frame below, ahead of and inside the shoulder (``TUCK_TARGET``, in
+   arm lengths), the elbow bending backwards (the elbow's pole is the body's back), the
+   hand keeping its pose relative to the forearm.  Only the shoulder's and the elbow's
+   local rotations change: legs, feet, root and torso are untouched.
+3. **Weight** — where the room is below ``TUCK_ROOM`` and the tucked pose has more,
+   the share of the tuck that brings it to ``TUCK_ROOM`` (room changes nearly
+   linearly along the blend); nothing elsewhere, so open walks are returned unchanged
+   (the same object).  The weight is spread to ``2 σ`` around each frame, smoothed
+   with a Gaussian (σ = ``TUCK_EASE_S / 4``: the tuck eases in and out over about
+   ``TUCK_EASE_S``), and faded to zero over ``TUCK_EASE_S`` at the first and last
+   frames, which join other motion.  Where the blend would leave the arm tight and
+   tighter than its swing (an obstacle ahead, or a blend passing nearer than both
+   poses), the weight is eased out the same way: the tuck never takes an arm towards
+   an obstacle.
+4. **Blend** — the shoulder and elbow rotations are slerped from the input towards the
+   tucked pose by the weight.
+
+Synthesis calls it after each push of its clearance repair and once at the end (not
+before the first push: that push, made for a swinging hand, can be what keeps the legs
+clear in a gap).  Arms are found by :func:`~place_addon.core.importer.find_roles` (wrists and shoulders,
+by names or topology), so the built-in skeleton and imported captures (CMU) both
+work; a skeleton without recognisable arms is returned unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+from .. import metrics, quat
+from ..importer import find_roles
+from ..skeleton import UP
+
+__all__ = ["tuck_arms", "arm_chains", "arm_reach", "TUCK_ROOM", "TUCK_EASE_S"]
+
+TUCK_ROOM = 0.08         # m: an arm with less room than this beyond its slack is tucked in
+TUCK_EASE_S = 0.5        # s over which a tuck eases in and out (5 % to 95 %: about 0.4 s)
+#: Wrist target of the tucked arm relative to the shoulder, in arm lengths (upper arm plus
+#: forearm) along the body's forward, inward and downward directions: the hand held in
+#: front of the thigh, the elbow bent about 80° (for equal upper arm and forearm).
+TUCK_TARGET = (0.30, 0.15, 0.70)
+_MIN_GAIN = 0.005        # m: a tuck that wins less room than this is not worth the motion
+_REACH_EVERY = 3         # frames between the library poses sampled for the arms' reach
+_REACH_MARGIN = 0.05     # m added to the arms' sampled reach (between samples, blends)
+
+
+class ArmChain:
+    """One arm: ``shoulder``, ``elbow``, ``wrist`` joint indices, ``side`` (+1 left, −1
+    right), the capsules hanging from the shoulder (``parents``, ``children``, ``radii``)
+    and the upper arm and forearm lengths."""
+
+    def __init__(self, skeleton, shoulder, elbow, wrist, side, capsules):
+        self.shoulder, self.elbow, self.wrist, self.side = shoulder, elbow, wrist, side
+        rest, _ = skeleton.rest_world()
+        self.upper = float(np.linalg.norm(rest[elbow] - rest[shoulder]))
+        self.lower = float(np.linalg.norm(rest[wrist] - rest[elbow]))
+        self.parents, self.children, self.radii = capsules
+        # The shoulder and the joints below it that lead to a capsule end, one array per
+        # depth: what forward kinematics recomputes when only this arm's rotations change.
+        below = sorted({j for c in self.children for j in skeleton.chain(int(c))
+                        if shoulder in skeleton.chain(j)})
+        depth = {j: len(skeleton.chain(j)) for j in below}
+        self.levels = [np.array([j for j in below if depth[j] == d])
+                       for d in sorted(set(depth.values()))]
+
+
+def _elbow_of(skeleton, wrist, shoulder):
+    """The lowest joint at the elbow: the first ancestor of the wrist away from it (a rig's
+    twist joints share a position with the joint they twist)."""
+    rest, _ = skeleton.rest_world()
+    chain = skeleton.chain(wrist)
+    between = chain[chain.index(shoulder) + 1:-1]
+    for j in reversed(between):
+        if np.linalg.norm(rest[j] - rest[wrist]) > 1e-3:
+            return j
+    return -1
+
+
+def arm_chains(skeleton) -> tuple:
+    """The skeleton's two arms as :class:`ArmChain` (left first), or () when find_roles
+    finds no arms (or an arm without a joint between the shoulder and the wrist)."""
+    cache = skeleton.__dict__.get("_arm_chains")
+    if cache is not None:
+        return cache
+    out = ()
+    try:
+        roles = find_roles(skeleton)
+    except ValueError:
+        roles = None
+    if roles is not None and min(roles.left_wrist, roles.right_wrist,
+                                 roles.left_shoulder, roles.right_shoulder) >= 0:
+        par, chi, rad = metrics.body_capsules(skeleton)
+        arms = []
+        for side, shoulder, wrist in ((1.0, roles.left_shoulder, roles.left_wrist),
+                                      (-1.0, roles.right_shoulder, roles.right_wrist)):
+            elbow = _elbow_of(skeleton, wrist, shoulder)
+            if elbow < 0:
+                return ()
+            below = np.array([shoulder in skeleton.chain(int(p)) for p in par], bool)
+            arms.append(ArmChain(skeleton, shoulder, elbow, wrist, side,
+                                 (par[below], chi[below], rad[below])))
+        out = tuple(arms)
+    object.__setattr__(skeleton, "_arm_chains", out)    # the skeleton's arrays are read-only
+    return out
+
+
+def arm_reach(locoset, arms) -> float:
+    """How far (m, on the floor) any arm joint gets from the root in the library's pieces
+    (every ``_REACH_EVERY``-th frame), plus ``_REACH_MARGIN``.  Blends, bends and tucks of
+    these poses reach no farther, so a frame whose root has more clearance than this plus
+    the arm's need and ``TUCK_ROOM`` has no arm to tuck: open walks are passed without
+    forward kinematics.  Computed once per locomotion set."""
+    cache = locoset.__dict__.setdefault("_arm_reach", {})
+    if "v" not in cache:
+        clips = [p.clip for p in locoset._pieces()]
+        root = np.concatenate([c.root_translation[::_REACH_EVERY] for c in clips])
+        rotations = np.concatenate([c.rotations[::_REACH_EVERY] for c in clips])
+        pos, _ = _arm_fk(locoset.skeleton, root, rotations, arms)
+        joints = np.unique(np.concatenate([np.concatenate([arm.parents, arm.children]) for arm in arms]))
+        cache["v"] = float(np.max(np.linalg.norm(pos[:, joints, :2] - root[:, None, :2], axis=-1))) \
+            + _REACH_MARGIN
+    return cache["v"]
+
+
+def _fk_levels(skel, pos, rot, rotations, levels):
+    """Forward kinematics in place over ``levels`` (joint index arrays, parents first):
+    every joint of one level in one product."""
+    for js in levels:
+        parents = skel.parents[js]
+        rot[:, js] = quat.mul(rot[:, parents], rotations[:, js])
+        pos[:, js] = pos[:, parents] + quat.rotate(rot[:, parents], skel.offsets[js])
+    return pos, rot
+
+
+def _arm_fk(skel, root_translation, rotations, arms):
+    """World positions (T, J, 3) and rotations (T, J, 4) of the joints from the root down to
+    the arms' capsule ends (others zero)."""
+    levels = skel.__dict__.get("_arm_fk_levels")
+    if levels is None:
+        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
+        depth = {j: len(skel.chain(j)) for j in joints}
+        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
+        object.__setattr__(skel, "_arm_fk_levels", levels)
+    T, J = rotations.shape[:2]
+    pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 4))
+    pos[:, 0], rot[:, 0] = root_translation, rotations[:, 0]
+    return _fk_levels(skel, pos, rot, rotations, levels)
+
+
+def _arm_room(skel, pos, rot, rotations, arm, clearance, slack):
+    """The arm's room (see :func:`_room`) with its local ``rotations`` changed, from the FK
+    ``pos``/``rot`` of the same frames: only the arm below the shoulder is recomputed."""
+    moved, _ = _fk_levels(skel, pos.copy(), rot.copy(), rotations, arm.levels)
+    return _room(moved, arm, clearance, slack)
+
+
+def _room(pos, arm, clearance, slack):
+    """Per frame (T,): the arm's least clearance beyond its capsules' radii and ``slack``."""
+    a, b = pos[:, arm.parents, :2], pos[:, arm.children, :2]
+    pts = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                            # (T, 3B, 2)
+    need = np.tile(arm.radii + slack, 3)
+    return np.min(clearance(pts) - need[None], axis=1)
+
+
+def _tucked_rotations(skel, rotations, pos, rot, arm, heading):
+    """Local rotations (T, J, 4) with this arm's shoulder and elbow solved so the wrist
+    reaches the tucked target (two-bone IK, elbow bent backwards), the rest unchanged."""
+    S, E, W = pos[:, arm.shoulder], pos[:, arm.elbow], pos[:, arm.wrist]
+    T = len(heading)
+    forward = np.stack([np.cos(heading), np.sin(heading), np.zeros(T)], -1)
+    left = np.stack([-np.sin(heading), np.cos(heading), np.zeros(T)], -1)
+    length = arm.upper + arm.lower
+    f, i, d = TUCK_TARGET
+    goal = S + length * (f * forward - i * arm.side * left - d * UP[None])
+    to_goal = goal - S
+    dist = np.clip(np.linalg.norm(to_goal, axis=-1), abs(arm.upper - arm.lower) + 1e-6,
+                   0.999 * length)
+    u = to_goal / np.linalg.norm(to_goal, axis=-1, keepdims=True)
+    pole = -forward - u * np.sum(-forward * u, axis=-1, keepdims=True)
+    pole /= np.maximum(np.linalg.norm(pole, axis=-1, keepdims=True), 1e-9)
+    cos_h = np.clip((arm.upper ** 2 + dist ** 2 - arm.lower ** 2) / (2.0 * arm.upper * dist), -1.0, 1.0)
+    sin_h = np.sqrt(1.0 - cos_h ** 2)
+    E_new = S + arm.upper * (cos_h[:, None] * u + sin_h[:, None] * pole)
+    W_new = S + dist[:, None] * u
+    d_upper = quat.between(E - S, E_new - S)
+    d_lower = quat.between(quat.rotate(d_upper, W - E), W_new - E_new)
+    out = rotations.copy()
+    a, b = arm.shoulder, arm.elbow
+    parent_a, parent_b = int(skel.parents[a]), int(skel.parents[b])
+    # Joints between shoulder and elbow (twist segments) turn rigidly with the upper arm.
+    out[:, a] = quat.mul(quat.inv(rot[:, parent_a]), quat.mul(d_upper, rot[:, a]))
+    out[:, b] = quat.mul(quat.inv(quat.mul(d_upper, rot[:, parent_b])),
+                         quat.mul(d_lower, quat.mul(d_upper, rot[:, b])))
+    return quat.make_continuous(out, axis=0)
+
+
+def _ease_frames(fps) -> int:
+    """How far (frames) :func:`_ease` carries a raw weight: its spread plus the Gaussian's reach."""
+    sigma = TUCK_EASE_S / 4.0 * fps
+    return int(round(2.0 * sigma)) + int(4.0 * sigma + 0.5)
+
+
+def _ease(raw, fps):
+    """Raw per-frame weights (T,) spread over 2 σ and Gaussian-smoothed, at most 1."""
+    sigma = TUCK_EASE_S / 4.0 * fps
+    spread = maximum_filter1d(raw, 2 * int(round(2.0 * sigma)) + 1, mode="nearest")
+    return np.minimum(gaussian_filter1d(spread, sigma, mode="nearest", truncate=4.0) / 0.95, 1.0)
+
+
+def _end_fade(n_frames, fps):
+    """Weights (T,) rising from 0 at the first and last frames to 1 over ``TUCK_EASE_S``."""
+    t = np.arange(n_frames) / fps
+    u = np.clip(np.minimum(t, t[-1] - t) / TUCK_EASE_S, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _blend(rotations, tucked, w, arm):
+    """``rotations`` with the arm's shoulder and elbow slerped towards ``tucked`` by ``w``."""
+    out = rotations.copy()
+    for j in (arm.shoulder, arm.elbow):
+        out[:, j] = quat.slerp(rotations[:, j], tucked[:, j], w)
+    return out
+
+
+def tuck_arms(clip, locoset, clearance, slack: float):
+    """See the module contract; ``clip`` itself when no arm needs tucking."""
+    skel = clip.skeleton
+    arms = arm_chains(skel)
+    if not arms or clip.n_frames < 3 or clearance is None:
+        return clip
+    T = clip.n_frames
+    need = max(float(np.max(arm.radii)) for arm in arms) + slack
+    near = clearance(clip.root_translation[:, :2]) - arm_reach(locoset, arms) - need < TUCK_ROOM
+    if not near.any():
+        return clip
+    # Every step below is per frame: forward kinematics and IK only where they can matter.
+    frames = np.flatnonzero(near)
+    pos_near, rot_near = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
+    tight = np.zeros((len(arms), T), bool)
+    room = np.full((len(arms), T), np.inf)
+    for k, arm in enumerate(arms):
+        room[k, frames] = _room(pos_near, arm, clearance, slack)
+        tight[k] = room[k] < TUCK_ROOM
+    if not tight.any():
+        return clip
+    # The frames a tight frame's weight reaches once eased, where the tucked pose is solved;
+    # forward kinematics of those not near an obstacle is still to do.
+    support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), 2 * _ease_frames(clip.fps) + 1))
+    pos, rot = np.zeros((T,) + pos_near.shape[1:]), np.zeros((T,) + rot_near.shape[1:])
+    pos[frames], rot[frames] = pos_near, rot_near
+    rest = support[~near[support]]
+    if len(rest):
+        pos[rest], rot[rest] = _arm_fk(skel, clip.root_translation[rest], clip.rotations[rest], arms)
+    pos, rot = pos[support], rot[support]
+    heading = quat.yaw_of(clip.rotations[support, 0], skel.forward)
+    rots = clip.rotations.copy()
+    changed = False
+    for k, arm in enumerate(arms):
+        if not tight[k].any():
+            continue
+        tucked = _tucked_rotations(skel, clip.rotations[support], pos, rot, arm, heading)
+        at = tight[k, support]
+        untucked, gain = room[k], np.zeros(T)
+        gain[support[at]] = _arm_room(skel, pos[at], rot[at], tucked[at], arm, clearance, slack) \
+            - untucked[support[at]]
+        raw = np.where(tight[k] & (gain > _MIN_GAIN),
+                       np.clip((TUCK_ROOM - untucked) / np.maximum(gain, _MIN_GAIN), 0.0, 1.0), 0.0)
+        if not raw.any():
+            continue
+        w = _ease(raw, clip.fps) * _end_fade(T, clip.fps)
+        # Never towards an obstacle: where the blend would leave the arm tight and tighter
+        # than its swing (an obstacle ahead, or a blend passing nearer than both poses),
+        # the tuck is eased out again around those frames.
+        blended = _blend(clip.rotations[support], tucked, w[support], arm)
+        blended_room = _arm_room(skel, pos, rot, blended, arm, clearance, slack)
+        worse = np.zeros(T)
+        worse[support] = (blended_room < TUCK_ROOM) & (blended_room < untucked[support] - 1e-3)
+        if worse.any():
+            w = w * (1.0 - _ease(worse, clip.fps))
+            blended = _blend(clip.rotations[support], tucked, w[support], arm)
+        for j in (arm.shoulder, arm.elbow):
+            rots[support, j] = blended[:, j]
+        changed = True
+    return clip.replace(rotations=rots) if changed else clip

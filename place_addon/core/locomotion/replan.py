@@ -9,7 +9,7 @@ Contract
     give a Walk that cannot be continued (``pieces`` None).
 
 ``cut_after(walk, t, min_remaining_m) -> int | None``
-    Index of the first walk step ending at or after time ``t`` (s) — a touchdown, where
+    Index of the first walk or transition step ending at or after time ``t`` (s) — a touchdown, where
     one step hands over to the next — with at least ``min_remaining_m`` of the walk's
     route still ahead of it; None when there is none.
 
@@ -52,6 +52,9 @@ from .synthesis import (MAX_ATTEMPTS, MAX_WANDER, SHORT_PATH, LocomotionError,
 __all__ = ["Walk", "begin", "cut_after", "resume", "CHANGED_DEG"]
 
 CHANGED_DEG = 0.5       # a played frame whose joints turn by more than this counts as changed
+# Pieces a walk can be cut after: walk steps and the transition's (blended walk steps; the
+# transition may take several of the last steps).
+_STEPS = ("walk", "transition")
 
 
 @dataclass
@@ -89,7 +92,7 @@ def cut_after(walk: Walk, t: float, min_remaining_m: float):
     fps = walk.result.clip.fps
     curve = PathCurve(walk.path)
     for k, (kind, _, _, last) in enumerate(walk.result.segments):
-        if kind != "walk" or last / fps < t - 1e-9:
+        if kind not in _STEPS or last / fps < t - 1e-9:
             continue
         s, _ = curve.project(np.array(walk.pieces[k].end()[:2]))
         if curve.length - float(s) >= min_remaining_m:
@@ -100,8 +103,8 @@ def cut_after(walk: Walk, t: float, min_remaining_m: float):
 
 def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clearance):
     """Like synthesis' departure/arrival attempts with the walk step ``last`` in place of the
-    departure: the best attempt ``(score, last, steps, trans, end, arr, miss, miss_h, wander)``
-    or None."""
+    departure: the best attempt ``(score, last, steps, trans, end, arr, miss, miss_h, wander,
+    limbs)`` or None."""
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     corridor = (curve, clearance, need) if clearance is not None else None
     best = None
@@ -128,8 +131,8 @@ def _walked_path(walk: Walk, cut_xy) -> np.ndarray:
 
 
 def resume(locoset, walk: Walk, cut: int, path, goal, clearance=None, body_radius: float = 0.0) -> Walk:
-    if walk.pieces is None or walk.result.segments[cut][0] != "walk":
-        raise LocomotionError("a re-plan continues from a walk step of a regular walk")
+    if walk.pieces is None or walk.result.segments[cut][0] not in _STEPS:
+        raise LocomotionError("a re-plan continues from a walk or transition step of a regular walk")
     path = np.asarray(path, dtype=float)
     last = walk.pieces[cut]
     here = last.end()
@@ -145,7 +148,7 @@ def resume(locoset, walk: Walk, cut: int, path, goal, clearance=None, body_radiu
             best = fit
     if best is None:
         raise LocomotionError(f"no arrival fits the {curve.length:.2f} m left from the re-plan point")
-    _, _, steps, trans, end, arr, miss, miss_h, wander = best
+    _, _, steps, trans, end, arr, miss, miss_h, wander, _ = best
     warnings = []
     if miss > 0.05 or wander > MAX_WANDER:
         warnings.append(f"re-planned transition misses the arrival by {miss * 100:.1f} cm / "

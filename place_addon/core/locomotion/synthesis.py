@@ -98,7 +98,7 @@ JOIN_SPEED_S = 0.2              # the root's floor velocity is blended this long
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
 SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range stepping first
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
-MAX_ATTEMPTS = 4                # departure/arrival pairs tried before settling for the best
+MAX_ATTEMPTS = 2                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
@@ -112,6 +112,10 @@ _SLACK_BAND = 0.25              # m: limb slack re-read in a repair round below 
 REPAIR_ROUNDS = 5               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 TRANSITION_STEPS = 3            # most transition steps the walk's ending plans for
+BEND_WEIGHT = 1.0               # transition residual of a 10° bend (a blend turns more naturally)
+TURN_CHANGE = math.radians(25.0)  # most change of curvature between consecutive transition steps
+TRANSITION_GOOD = (0.02, math.radians(3.0))  # a transition this close is not tried another way
+HANDED_STEPS = 2                # walk steps a missing transition may take over
 ENDING_STEPS = 4.6              # mean steps before the arrival's entry where the walk plans its end
 ENDING_WEIGHT = 4.0             # weight of the ending cost in the choice of the last walk steps
 SR_BLEND_TURN = 100
@@ -520,9 +524,13 @@ def _blend_pieces(a: Piece, b: Piece, alpha: float) -> Piece:
 class _StepFamily:
     """The walk steps of one foot, sorted by turn, with their end-pose tables stacked.
 
-    ``end(turn, r, sigma)`` evaluates the blend of the two steps bracketing
+    ``step(turn, r, sigma)`` evaluates the blend of the two steps bracketing
     ``turn`` (linear in the blend weight, linear in the table over ``r``),
-    vectorised over arrays of parameters.
+    vectorised over arrays of parameters: its end pose and mean speed.
+    ``straight`` is the turn of the foot's straightest step: a straight walk
+    turns by it and back (the pelvis' yaw swing), so a step's *curvature*, how
+    much it turns the walk, is its turn plus its bend minus ``straight``.
+    ``chords``: the shortest and longest unscaled, unbent step (m).
     """
 
     def __init__(self, pieces):
@@ -530,6 +538,11 @@ class _StepFamily:
         self.turns = np.array([p.end_pose()[2] for p in self.pieces])
         self.tx = np.array([p.table_x for p in self.pieces])
         self.ty = np.array([p.table_y for p in self.pieces])
+        self.speeds = np.array([p.mean_speed for p in self.pieces])
+        self.straight = float(self.turns[int(np.argmin([abs(p.meta.get("cycle_turn", 0.0))
+                                                        for p in self.pieces]))])
+        length = np.hypot(*(np.array([p.end_pose()[:2] for p in self.pieces]).T))
+        self.chords = (float(length.min()), float(length.max()))
         self.r0 = BEND_TABLE[0]
         self.dr = BEND_TABLE[1] - BEND_TABLE[0]
 
@@ -541,20 +554,25 @@ class _StepFamily:
         span = np.maximum(self.turns[k + 1] - self.turns[k], 1e-9)
         return k, np.clip((turn - self.turns[k]) / span, 0.0, 1.0)
 
-    def end(self, turn, r, sigma):
+    def step(self, turn, r, sigma):
+        """``(x, y, heading, speed)`` of the blended step's end, for arrays of parameters."""
         k, alpha = self.bracket(turn)
         k1 = np.minimum(k + 1, len(self.pieces) - 1)
         u = np.clip((np.asarray(r, dtype=float) - self.r0) / self.dr, 0.0, len(BEND_TABLE) - 1.001)
         i = u.astype(int)
         f = u - i
-
-        def look(table, row):
-            return table[row, i] * (1.0 - f) + table[row, i + 1] * f
-
-        x = (1.0 - alpha) * look(self.tx, k) + alpha * look(self.tx, k1)
-        y = (1.0 - alpha) * look(self.ty, k) + alpha * look(self.ty, k1)
+        w0, w1 = (1.0 - alpha) * (1.0 - f), (1.0 - alpha) * f
+        w2, w3 = alpha * (1.0 - f), alpha * f
+        x = w0 * self.tx[k, i] + w1 * self.tx[k, i + 1] + w2 * self.tx[k1, i] + w3 * self.tx[k1, i + 1]
+        y = w0 * self.ty[k, i] + w1 * self.ty[k, i + 1] + w2 * self.ty[k1, i] + w3 * self.ty[k1, i + 1]
         h = (1.0 - alpha) * self.turns[k] + alpha * self.turns[k1] + r
-        return x * sigma, y * sigma, h
+        speed = (1.0 - alpha) * self.speeds[k] + alpha * self.speeds[k1]
+        return x * sigma, y * sigma, h, speed * sigma
+
+    def nearest(self, turn) -> Piece:
+        """The step of the two bracketing ``turn`` with the larger blend weight."""
+        k, alpha = self.bracket(turn)
+        return self.pieces[min(int(k) + int(alpha > 0.5), len(self.pieces) - 1)]
 
     def piece(self, turn):
         k, alpha = self.bracket(turn)
@@ -574,93 +592,252 @@ def _family(locoset, foot) -> _StepFamily:
 
 
 def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, clearance=None,
-                need=0.0, corridor=None, s_path=0.0):
+                need=0.0, corridor=None, s_path=0.0, route=None, incoming=None):
     """Inverse blending of the last steps onto the arrival's entry pose (paper §5, [15]).
 
-    Every transition step blends the two walk steps of its foot that bracket a
-    turn value; the turn is set per leg (one value for each foot's steps),
-    with a stride scale and a bend shared by the steps.  A damped
-    Gauss-Newton solve (vectorised residuals, bounds by projection) puts the
-    last touchdown on the arrival's entry pose; light regularisation keeps
-    the blend close to unscaled, unbent steps.  Touchdowns keep the root clear of
-    obstacles and, with ``corridor`` (planned path, clearance, need; ``s_path`` the
-    start's arc length on it), touchdowns and step middles stay inside the corridor.
+    Every transition step has its own shape: a turn (the blend of the two walk
+    steps of its foot bracketing it), a stride scale and a bend, so the steps
+    can curve into the entry, straighten, or swing out and back (an S-curve).
+    A damped Gauss-Newton solve (:func:`_damped_gauss_newton`) puts the last
+    touchdown on the arrival's entry pose (:func:`_solve_transition` has the
+    terms).  The step count has the parity that lands on the arrival's foot and
+    is the one whose strides cover the rest of ``route`` (the curve the walk
+    follows into the entry) nearest to full length; the next nearest is tried
+    when that one misses by more than ``TRANSITION_GOOD``.  Returns the placed
+    steps, the pose they reach and the clearance penalty of their swinging limbs
+    (:func:`_clearance_penalty`, 0 when clear).
     """
-    gap = math.hypot(entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1])
-    most = max(4, int(math.ceil(gap / max(mean_step, 1e-3))) + 2)
-    options = [m for m in range(1, most + 1) if (foot if m % 2 == 0 else 1 - foot) == entry_foot]
-    m = min(options, key=lambda k: abs(k * mean_step - gap))
+    left = float(route.length - route.project(np.array(start_pose[:2]))[0]) if route is not None else \
+        math.hypot(entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1])
     fams = {f: _family(locoset, f) for f in (foot, 1 - foot)}
-    feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
-    scale = np.array([0.01, 0.01, math.radians(1.0)])
-
-    def residuals(P):
-        """Residual rows for parameter rows P (N, 4): turn(foot), turn(other), sigma, bend."""
-        x = np.full(len(P), start_pose[0])
-        y = np.full(len(P), start_pose[1])
-        h = np.full(len(P), start_pose[2])
-        touchdowns = []
-        # One step shape per foot (the steps of a foot share their parameters).
-        rel = {f: fams[f].end(P[:, 0] if f == foot else P[:, 1], P[:, 3], P[:, 2]) for f in set(feet)}
-        for f in feet:
-            rx, ry, rh = rel[f]
-            c, s_ = np.cos(h), np.sin(h)
-            x, y, h = x + c * rx - s_ * ry, y + s_ * rx + c * ry, h + rh
-            touchdowns.append(np.stack([x, y], -1))
-        rows = [(x - entry_pose[0]) / scale[0], (y - entry_pose[1]) / scale[1],
-                wrap(h - entry_pose[2]) / scale[2],
-                0.3 * (P[:, 2] - 1.0) / 0.1, 0.3 * P[:, 3] / math.radians(10.0)]
-        if clearance is not None:
-            # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
-            downs = np.stack(touchdowns, 1)                                     # (N, m, 2)
-            short = np.maximum(need - clearance(downs), 0.0) / 0.005
-            rows += list(short.T)
-            if corridor is not None:
-                prev = np.concatenate([np.broadcast_to(np.array(start_pose[:2]), (len(P), 1, 2)),
-                                       downs[:, :-1]], 1)
-                pts = np.concatenate([downs, 0.5 * (downs + prev)], 1)
-                beyond, _ = _corridor_excess(corridor, pts, s_path - 0.2, s_path + gap + 1.0)
-                rows += list((beyond / 0.005).T)
-        return np.stack(rows, -1)
-
-    lo = np.array([fams[foot].turns[0], fams[1 - foot].turns[0], SIGMA_RANGE[0], -MAX_BEND])
-    hi = np.array([fams[foot].turns[-1], fams[1 - foot].turns[-1], SIGMA_RANGE[1], MAX_BEND])
-    # Coarse start: the best of a small grid, then damped Gauss-Newton.
-    g = [np.linspace(lo[i], hi[i], 4) for i in range(4)]
-    grid = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 4)
-    x = grid[int(np.argmin(np.sum(residuals(grid) ** 2, -1)))]
-    eps = np.array([1e-4, 1e-4, 1e-4, 1e-4])
-    lam = 1e-2
-    cost = float(np.sum(residuals(x[None]) ** 2))
-    for _ in range(15):
-        batch = np.vstack([x, x + np.diag(eps)])
-        R = residuals(batch)
-        J = (R[1:] - R[0]).T / eps
-        A = J.T @ J
-        step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-9), -J.T @ R[0])
-        cand = np.clip(x + step, lo, hi)
-        c_new = float(np.sum(residuals(cand[None]) ** 2))
-        if c_new < cost:
-            # Converged when a step gains under 1 % or under 0.01 (residual units are 1 cm
-            # and 1°): the blended steps are piecewise linear, so the solve creeps at kinks.
-            done = np.max(np.abs(step)) < 1e-7 or cost - c_new < max(1e-2 * cost, 1e-2)
-            x, cost, lam = cand, c_new, lam * 0.3
-            if done:
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e6:
-                break
-    turns = {foot: x[0], 1 - foot: x[1]}
-    sigma, r = float(x[2]), float(x[3])
+    shortest = SIGMA_RANGE[0] * min(fam.chords[0] for fam in fams.values())
+    longest = SIGMA_RANGE[1] * max(fam.chords[1] for fam in fams.values())
+    first = 2 if foot == entry_foot else 1      # an even count lands on the foot standing now
+    counts = range(first, first + 2 * int(left / max(shortest, 1e-3) / 2 + 2), 2)
+    # Strides turning through the route are a little shorter than its arc: allow 10 %.
+    fits = [m for m in counts if 0.9 * shortest <= left / m <= 1.1 * longest] or \
+        [min(counts, key=lambda m: abs(m * mean_step - left))]
+    fits.sort(key=lambda m: abs(m * mean_step - left))
+    best = None
+    for m in fits[:2]:
+        found = _solve_transition(fams, locoset.gait_offsets()[0], start_pose, foot, entry_pose,
+                                  entry_foot, m, left, clearance, need, corridor, s_path, route, incoming)
+        if best is None or found[0] < best[0]:
+            best = found
+        if found[1] <= TRANSITION_GOOD[0] and found[2] <= TRANSITION_GOOD[1]:
+            break
+    _, _, _, feet, params = best
     placed = []
     pose = start_pose
-    for f in feet:
-        step = _Placed(fams[f].piece(turns[f]), tuple(float(v) for v in pose), r, sigma=sigma,
+    limbs = 0.0
+    for f, (turn, sigma, r) in zip(feet, params):
+        step = _Placed(fams[f].piece(turn), tuple(float(v) for v in pose), float(r), sigma=float(sigma),
                        kind="transition")
+        if clearance is not None:
+            # The solve keeps the root clear; the swinging limbs are checked here, as the walk
+            # steps' are, read from the family step nearest the blend (its limbs swing alike).
+            pts = fams[f].nearest(turn).body_points_world(step.start, [step.r], step.sigma)
+            limbs += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
         placed.append(step)
         pose = step.end()
-    return placed, pose
+    return placed, pose, limbs
+
+
+def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m, left, clearance, need,
+                      corridor, s_path, route, incoming):
+    """The transition's ``m`` steps by damped Gauss-Newton.  Residual rows: the last
+    touchdown's pose error (units 1 cm, 1°); stride scales near 1 and bends near 0; the
+    curvature (:class:`_StepFamily`) and speed changing little from step to step, from the
+    walk step ``incoming`` on (a departure gives its exit speed only), and a hinge
+    beyond ``TURN_CHANGE`` of curvature change; each touchdown keeping the root clear of
+    obstacles and, with ``corridor`` (planned path, clearance, need; ``s_path`` the start's
+    arc length on it), touchdowns and step middles inside the corridor.  Solved from every
+    first guess (:func:`_transition_guesses`) at once, the best kept.  Returns ``(cost, miss m, heading
+    miss rad, feet, params (m, 3): turn, stride scale, bend per step)``."""
+    feet = np.array([foot if j % 2 == 0 else 1 - foot for j in range(m)])
+    cols = {f: np.flatnonzero(feet == f) for f in (0, 1) if np.any(feet == f)}
+    straight = np.array([fams[f].straight for f in feet])
+    kappa_in, speed_in = None, None
+    if incoming is not None:
+        if incoming.kind in ("walk", "transition"):
+            speed_in = incoming.piece.mean_speed * incoming.sigma
+            kappa_in = float(incoming.piece.end_pose(incoming.r)[2]) - fams[incoming.piece.lead_in].straight
+        else:
+            speed_in = incoming.piece.exit_speed
+    lo = np.stack([[fams[f].turns[0], SIGMA_RANGE[0], -MAX_BEND] for f in feet]).ravel()
+    hi = np.stack([[fams[f].turns[-1], SIGMA_RANGE[1], MAX_BEND] for f in feet]).ravel()
+    scale = np.array([0.01, 0.01, math.radians(1.0)])
+    reach = (s_path - 0.2, s_path + left + 1.0)
+    z0 = complex(start_pose[0], start_pose[1])
+    # An end already too near an obstacle or beside the corridor (an entry placed off the
+    # path) lets the points within a step of it as near or as far out, fading over the step.
+    at = np.arange(1, m + 1, dtype=float)                   # touchdowns, in steps from the start
+    ends_xy = np.array([start_pose[:2], entry_pose[:2]])
+
+    def fade(excess, at):
+        return np.maximum(excess[0] * np.clip(1.0 - at, 0.0, 1.0), excess[1] * np.clip(1.0 - (m - at), 0.0, 1.0))
+
+    if clearance is not None:
+        near_allowance = fade(np.maximum(need - clearance(ends_xy), 0.0), at)
+    if corridor is not None:
+        # Aimed a little inside the corridor: between touchdowns and middles the root may
+        # bulge out by a centimetre.
+        corridor = (corridor[0], corridor[1], corridor[2] + CORRIDOR_INSET)
+        ends, _ = _corridor_excess(corridor, ends_xy, *reach)
+        allowance = fade(ends, np.concatenate([at, at - 0.5]))      # touchdowns, then step middles
+
+    def residuals(P):
+        """Residual rows (N, R) for parameter rows P (N, 3m): turn, stride scale, bend per step."""
+        N = len(P)
+        P = P.reshape(N, m, 3)
+        turn, sigma, bend = P[..., 0], P[..., 1], P[..., 2]
+        rx, ry, rh, speed = (np.empty((N, m)) for _ in range(4))
+        for f, c in cols.items():
+            rx[:, c], ry[:, c], rh[:, c], speed[:, c] = fams[f].step(turn[:, c], bend[:, c], sigma[:, c])
+        heading = start_pose[2] + np.cumsum(rh, axis=1)                       # after each step
+        before = np.concatenate([np.full((N, 1), start_pose[2]), heading[:, :-1]], 1)
+        z = z0 + np.cumsum(np.exp(1j * before) * (rx + 1j * ry), axis=1)      # touchdowns
+        kappa = rh - straight
+        if kappa_in is not None:
+            kappa = np.concatenate([np.full((N, 1), kappa_in), kappa], 1)
+        if speed_in is not None:
+            speed = np.concatenate([np.full((N, 1), speed_in), speed], 1)
+        d_kappa = np.diff(kappa, axis=1)
+        rows = [((z[:, -1].real - entry_pose[0]) / scale[0])[:, None],
+                ((z[:, -1].imag - entry_pose[1]) / scale[1])[:, None],
+                (wrap(heading[:, -1] - entry_pose[2]) / scale[2])[:, None],
+                0.3 * (sigma - 1.0) / 0.1, BEND_WEIGHT * bend / math.radians(10.0),
+                1.0 * d_kappa / math.radians(10.0),
+                np.maximum(np.abs(d_kappa) - TURN_CHANGE, 0.0) / math.radians(1.0),
+                0.3 * np.diff(speed, axis=1) / 0.08]
+        if clearance is not None:
+            downs = np.stack([z.real, z.imag], -1)                              # (N, m, 2)
+            # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
+            rows.append(np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005)
+            if corridor is not None:
+                prev = np.concatenate([np.full((N, 1), z0), z[:, :-1]], 1)
+                mids = 0.5 * (z + prev)
+                pts = np.stack([np.concatenate([z.real, mids.real], 1),
+                                np.concatenate([z.imag, mids.imag], 1)], -1)
+                beyond, _ = _corridor_excess(corridor, pts, *reach)
+                rows.append(np.maximum(beyond - allowance, 0.0) / 0.005)
+        return np.concatenate(rows, 1)
+
+    guesses = _transition_guesses(fams, feet, straight, start_pose, entry_pose,
+                                  yaw_off[foot], yaw_off[entry_foot], left, route, lo, hi)
+    X, R = _damped_gauss_newton(residuals, guesses, lo, hi)
+    k = int(np.argmin(np.einsum("kr,kr->k", R, R)))
+    x, r0 = X[k], R[k]
+    miss = math.hypot(r0[0] * scale[0], r0[1] * scale[1])
+    return float(r0 @ r0), miss, abs(float(r0[2] * scale[2])), list(feet), x.reshape(m, 3)
+
+
+def _transition_guesses(fams, feet, straight, start_pose, entry_pose, yaw_start, yaw_entry, left,
+                        route, lo, hi):
+    """First guesses (K, 3m) for the transition's parameters: the walking direction's change
+    spread over the steps, read along ``route``, along a cubic from the start to the
+    entry, and evenly; each step's stride scaled to an even share of the distance."""
+    m = len(feet)
+    d0 = start_pose[2] - yaw_start                 # walking directions at the two ends
+    d1 = entry_pose[2] - yaw_entry
+    u = np.arange(1, m + 1) / m
+    dirs = []
+    if route is not None and m > 1:
+        s0 = float(route.project(np.array(start_pose[:2]))[0])
+        tangent = route.tangent_at(s0 + u[:-1] * (route.length - s0))
+        dirs.append((np.concatenate([tangent, [d1]]), left / m))
+    # Hermite cubic from the start to the entry, tangents along the two walking directions.
+    p0, p1 = np.array(start_pose[:2]), np.array(entry_pose[:2])
+    gap = float(np.linalg.norm(p1 - p0))
+    t0, t1 = gap * np.array([math.cos(d0), math.sin(d0)]), gap * np.array([math.cos(d1), math.sin(d1)])
+    w = np.linspace(0.0, 1.0, 8 * m + 1)[:, None]
+    curve = ((2 * w ** 3 - 3 * w ** 2 + 1) * p0 + (w ** 3 - 2 * w ** 2 + w) * t0
+             + (-2 * w ** 3 + 3 * w ** 2) * p1 + (w ** 3 - w ** 2) * t1)
+    vel = (6 * w ** 2 - 6 * w) * p0 + (3 * w ** 2 - 4 * w + 1) * t0 + (6 * w - 6 * w ** 2) * p1 \
+        + (3 * w ** 2 - 2 * w) * t1
+    cubic_dirs = np.arctan2(vel[8 * np.arange(1, m + 1), 1], vel[8 * np.arange(1, m + 1), 0])
+    cubic_dirs[-1] = d1
+    dirs.append((cubic_dirs, float(np.sum(np.linalg.norm(np.diff(curve, axis=0), axis=1))) / m))
+    dirs.append((d0 + u * float(wrap(d1 - d0)), gap / m))
+    rows = []
+    for dir_j, chord in dirs:
+        kappa = wrap(np.diff(np.concatenate([[d0], dir_j])))
+        turn = np.clip(straight + kappa, lo[0::3], hi[0::3])
+        bend = np.clip(kappa - (turn - straight), -MAX_BEND, MAX_BEND)
+        length = np.array([math.hypot(*fams[f].step(t, r, 1.0)[:2]) for f, t, r in zip(feet, turn, bend)])
+        sigma = np.clip(chord / np.maximum(length, 1e-6), SIGMA_RANGE[0], SIGMA_RANGE[1])
+        rows.append(np.stack([turn, sigma, bend], -1).ravel())
+    return np.array(rows)
+
+
+def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
+    """Least squares by damped Gauss-Newton (Levenberg-Marquardt) within the box lo…hi, from
+    every start row of ``X`` (K, n) at once (one batch of residual rows per iteration).
+
+    The Jacobian is by finite differences, evaluated with each candidate in the same
+    batch.  Parameters that the descent direction holds against a bound are left out of
+    the step (a projected full step would keep trying to leave the box and stall).
+    Returns the solutions (K, n) and their residual rows (K, R)."""
+    X = np.array(X, dtype=float)
+    K, n = X.shape
+    base = 1e-5
+    eye = np.eye(n)
+
+    def at(P):
+        eps = np.where(P + base > hi, -base, base)
+        rows = np.concatenate([P[:, None], P[:, None] + eps[:, :, None] * eye], 1)   # (k, n+1, n)
+        R = residuals(rows.reshape(-1, n)).reshape(len(P), n + 1, -1)
+        return R[:, 0], (R[:, 1:] - R[:, :1]) / eps[:, :, None]                  # (k, R), (k, n, R)
+
+    r, Jt = at(X)
+    cost = np.einsum("kr,kr->k", r, r)
+    lam = np.full(K, 1e-2)
+    live = np.ones(K, bool)
+    for _ in range(iterations):
+        idx = np.flatnonzero(live)
+        if not len(idx):
+            break
+        x, J = X[idx], Jt[idx]
+        g = np.einsum("knr,kr->kn", J, r[idx])
+        held = ((x <= lo + 1e-9) & (g > 0.0)) | ((x >= hi - 1e-9) & (g < 0.0))
+        A = J @ J.transpose(0, 2, 1)
+        diag = np.diagonal(A, axis1=1, axis2=2)
+        M = A + (lam[idx, None] * (diag + 1e-9))[:, :, None] * eye
+        # A held parameter's row and column become the identity's, its right side 0: no step.
+        M = np.where(held[:, :, None] | held[:, None, :], eye, M)
+        step = _spd_solve(M, np.where(held, 0.0, -g))
+        cand = np.clip(x + step, lo, hi)
+        r_new, J_new = at(cand)
+        c_new = np.einsum("kr,kr->k", r_new, r_new)
+        better = c_new < cost[idx]
+        acc, rej = idx[better], idx[~better]
+        # The blended steps are piecewise linear in the turn, so the solve creeps at kinks:
+        # a start is done when a step gains under 1 % (residual units are 1 cm and 1°).
+        small = cost[acc] - c_new[better] < np.maximum(1e-2 * cost[acc], 1e-3)
+        X[acc], r[acc], Jt[acc], cost[acc] = cand[better], r_new[better], J_new[better], c_new[better]
+        lam[acc] *= 0.3
+        lam[rej] *= 10.0
+        live[acc[small]] = False
+        live[rej[lam[rej] > 1e6]] = False
+        # Starts far behind the best are not worth their iterations.
+        live &= cost <= 4.0 * cost.min() + 100.0
+    return X, r
+
+
+def _spd_solve(M, b):
+    """Solutions of ``M x = b`` for a stack of small symmetric positive definite systems
+    (K, n, n), (K, n): Cholesky factors and two substitutions.  (``np.linalg.solve`` wakes
+    the BLAS threads for every call; between other work, on a loaded machine, that costs a
+    millisecond of CPU for a 12 × 12 system.)"""
+    L = np.linalg.cholesky(M)
+    n = b.shape[1]
+    y = np.empty_like(b)
+    for i in range(n):
+        y[:, i] = (b[:, i] - np.einsum("kj,kj->k", L[:, i, :i], y[:, :i])) / L[:, i, i]
+    x = np.empty_like(b)
+    for i in range(n - 1, -1, -1):
+        x[:, i] = (y[:, i] - np.einsum("kj,kj->k", L[:, i + 1:, i], x[:, i + 1:])) / L[:, i, i]
+    return x
 
 
 # -- 4. short range -------------------------------------------------------------
@@ -1032,41 +1209,33 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
 def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank_clearance, tried):
     """Try the best departure/arrival pairs (ranked with ``rank_clearance``, or by fit alone
     when None): walk steps between them, then the transition.  Returns the best attempt
-    ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander)`` or None.  ``tried``
-    maps pairs already walked (by another ranking) to their attempt: a pair is walked once."""
+    ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander, limbs)`` or None; the
+    first good one (:func:`_attempt_good`) is taken.  ``tried`` maps pairs already walked (by
+    another ranking) to their attempt: a pair is walked once."""
     deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                     if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
+    corridor = (curve, clearance, need) if clearance is not None else None
     best = None
     for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
         key = (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
-        if key in tried:
-            attempt = tried[key]
-            if best is None or attempt[0] < best[0]:
-                best = attempt
-            if _attempt_good(best):
-                break
-            continue
-        route = _route(curve, dep, s_dep, arr, s_arr, locoset)
-        corridor = (curve, clearance, need) if clearance is not None else None
-        attempt = None
-        # The walk's last steps are planned for the transition (:func:`_ending_cost`: the foot
-        # to land on may ask for an odd step count); when its transition misses, the pair is
-        # walked again stopping about two steps before the entry, and the better kept.  The
-        # first pair walked tells which way suits this library and path: later pairs walk
-        # only that way.
-        ways = tried.get("way") or (arr.piece.lead_in, None)
-        for way in ways:
-            walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance, need,
-                                     corridor, arr.piece.lead_in if way is not None else None)
-            if attempt is None or walked[0] < attempt[0]:
-                attempt = walked
-                tried["best way"] = way
-            if _attempt_good(attempt):
-                break
-        tried.setdefault("way", (tried["best way"],))
-        tried[key] = attempt
+        if key not in tried:
+            route = _route(curve, dep, s_dep, arr, s_arr, locoset)
+            # The walk's last steps are planned for the transition (:func:`_ending_cost`); when
+            # that misses or a limb brushes an obstacle (the walk may have stopped in a
+            # narrow gap), the pair is walked again stopping about two steps before the
+            # entry, and the better kept.
+            attempt = None
+            for entry_foot in (arr.piece.lead_in, None):
+                walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance,
+                                          need, corridor, entry_foot)
+                if attempt is None or walked[0] < attempt[0]:
+                    attempt = walked
+                if _attempt_good(attempt):
+                    break
+            tried[key] = attempt
+        attempt = tried[key]
         if best is None or attempt[0] < best[0]:
             best = attempt
         if _attempt_good(best):
@@ -1079,18 +1248,52 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     """Walk steps from the placed piece ``prev`` (a departure, or a walk step when a walk is
     re-planned) along ``route`` and the transition onto the arrival ``arr``; ``entry_foot``
     plans the walk's ending for the transition (None: the legacy stop).  Returns the attempt
-    ``(score, prev, steps, trans, end, arr, miss, miss_heading, wander)``."""
+    ``(score, prev, steps, trans, end, arr, miss, miss_heading, wander, limbs)`` (``limbs``: the
+    transition's limb clearance penalty, 0 when clear).
+
+    A transition's steps cover only some distances (stride scales within ``SIGMA_RANGE``, the
+    step count's parity fixed by the arrival's foot): when it misses from the walk's last
+    touchdown, the last one or two walk steps are handed to it instead (the other parity,
+    a longer reach), and the attempt that lands best is kept."""
     steps, pose, foot, s_walked = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
                                           mean_step, clearance, need, corridor, s_prev, entry_foot)
-    trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                             clearance, need, corridor, s_walked)
-    miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
-    miss_h = abs(float(wrap(end[2] - arr.start[2])))
-    # Touchdowns that wander from the planned corridor disqualify the attempt.
-    downs = np.array([st.end()[:2] for st in steps + trans]) if steps + trans else np.zeros((0, 2))
-    wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
-    score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0)
-    return (score, prev, steps, trans, end, arr, miss, miss_h, wander)
+    best = None
+    for handed in range(min(len(steps), HANDED_STEPS) + 1):
+        kept = steps[:len(steps) - handed]
+        last = kept[-1] if kept else prev
+        if handed:
+            pose, foot = last.end(), last.piece.lead_out
+            s_walked = float(curve.project(np.array(pose[:2]), (s_walked - _STEP_REACH, s_walked))[0])
+        trans, end, limbs = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
+                                        clearance, need, corridor, s_walked, route, last)
+        miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
+        miss_h = abs(float(wrap(end[2] - arr.start[2])))
+        # Touchdowns that wander from the planned corridor disqualify the attempt.
+        downs = np.array([st.end()[:2] for st in kept + trans]) if kept + trans else np.zeros((0, 2))
+        wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
+        # The solve keeps the root clear; the swinging limbs are checked here, as the walk
+        # steps' are (a limb brushing an obstacle ranks the way below the others).
+        # The root of the last walk steps and the transition outside the corridor costs like
+        # a third of its excess in landing error (the final repair pushes it back, a little).
+        outside = _corridor_outside(corridor, kept[-HANDED_STEPS:] + trans)
+        score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0) + limbs \
+            + outside / 0.003
+        if best is None or score < best[0]:
+            best = (score, prev, kept, trans, end, arr, miss, miss_h, wander, limbs)
+        if miss <= TRANSITION_GOOD[0] and miss_h <= TRANSITION_GOOD[1] and wander <= MAX_WANDER \
+                and limbs == 0.0 and outside == 0.0:
+            break
+    return best
+
+
+def _corridor_outside(corridor, placed) -> float:
+    """How far (m) the root of the placed pieces leaves the corridor at most (0 inside)."""
+    if corridor is None or not placed:
+        return 0.0
+    xy = np.concatenate([pl.world_root()[0][::2, :2] for pl in placed])
+    s, _ = corridor[0].project(xy[:1])
+    beyond, _ = _corridor_excess(corridor, xy, float(s) - 0.5, float(s) + 8.0)
+    return float(beyond.max())
 
 
 def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius):
@@ -1108,8 +1311,8 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
 
 
 def _attempt_good(attempt) -> bool:
-    _, _, _, _, _, _, miss, miss_h, wander = attempt
-    return miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER
+    _, _, _, _, _, _, miss, miss_h, wander, limbs = attempt
+    return miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER and limbs == 0.0
 
 
 def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,

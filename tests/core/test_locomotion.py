@@ -315,3 +315,35 @@ def test_library_imported_from_real_capture_reaches_the_goal(cmu_dir):
     m = measure(res, cmu, goal, path=path)
     assert m["arrival_cm"] <= 5.0 and m["arrival_deg"] <= 8.0, m
     assert m["skate_cm"] <= 2.0, m
+
+
+@pytest.mark.parametrize("turn_deg, side_m", [(80.0, 0.0), (0.0, 0.3), (-60.0, -0.2)])
+def test_transition_lands_turns_and_s_curves(locoset, turn_deg, side_m):
+    # The transition's steps each have their own turn, stride and bend: three steps from a
+    # straight walk land on an entry pose turned by up to 80°, or shifted sideways with the
+    # same heading (an S-curve), within 1 cm / 1°, with strides and bends within their
+    # bounds and no step turning the walk 25° more than the step before (walking, not
+    # pivoting).
+    from place_addon.core.locomotion import synthesis as S
+    yaw, _ = locoset.gait_offsets()
+    foot, entry_foot = 0, 1                      # three steps: left, right, left lead
+    start = (1.0, 2.0, 0.3 + yaw[foot])           # walking along 0.3 rad
+    turn = math.radians(turn_deg)
+    reach = 1.8                                   # three steps of about 0.6 m
+    if abs(turn) > 1e-6:                          # along an arc turning by `turn`
+        radius = reach / turn
+        dx, dy = radius * math.sin(turn), radius * (1.0 - math.cos(turn))
+    else:
+        dx, dy = reach, side_m
+    c, s = math.cos(0.3), math.sin(0.3)
+    entry = (start[0] + c * dx - s * dy, start[1] + s * dx + c * dy, 0.3 + turn + yaw[entry_foot])
+    steps, end, limbs = S._transition(locoset, start, foot, entry, entry_foot, 0.63)
+    assert math.hypot(end[0] - entry[0], end[1] - entry[1]) <= 0.01, (end, entry)
+    assert abs(float(S.wrap(end[2] - entry[2]))) <= math.radians(1.0)
+    assert limbs == 0.0 and len(steps) % 2 == 1
+    curvature = []
+    for st in steps:
+        assert S.SIGMA_RANGE[0] - 1e-9 <= st.sigma <= S.SIGMA_RANGE[1] + 1e-9
+        assert abs(st.r) <= MAX_BEND + 1e-9
+        curvature.append(float(st.piece.end_pose(st.r)[2]) - S._family(locoset, st.piece.lead_in).straight)
+    assert np.all(np.abs(np.diff(curvature)) <= S.TURN_CHANGE + math.radians(1.0)), np.degrees(curvature)

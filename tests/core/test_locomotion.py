@@ -337,10 +337,10 @@ def test_transition_lands_turns_and_s_curves(locoset, turn_deg, side_m):
         dx, dy = reach, side_m
     c, s = math.cos(0.3), math.sin(0.3)
     entry = (start[0] + c * dx - s * dy, start[1] + s * dx + c * dy, 0.3 + turn + yaw[entry_foot])
-    steps, end, limbs = S._transition(locoset, start, foot, entry, entry_foot, 0.63)
+    steps, end = S._transition(locoset, start, foot, entry, entry_foot, 0.63)
     assert math.hypot(end[0] - entry[0], end[1] - entry[1]) <= 0.01, (end, entry)
     assert abs(float(S.wrap(end[2] - entry[2]))) <= math.radians(1.0)
-    assert limbs == 0.0 and len(steps) % 2 == 1
+    assert len(steps) % 2 == 1
     curvature = []
     for st in steps:
         assert S.SIGMA_RANGE[0] - 1e-9 <= st.sigma <= S.SIGMA_RANGE[1] + 1e-9

@@ -116,6 +116,7 @@ BEND_WEIGHT = 1.0               # transition residual of a 10° bend (a blend tu
 TURN_CHANGE = math.radians(25.0)  # most change of curvature between consecutive transition steps
 TRANSITION_GOOD = (0.02, math.radians(3.0))  # a transition this close is not tried another way
 HANDED_STEPS = 2                # walk steps a missing transition may take over
+LIMB_SCALE = 0.002              # m of the last walk step's limb shortfall (_stop_limbs) costing like 1 cm of miss
 ENDING_STEPS = 4.6              # mean steps before the arrival's entry where the walk plans its end
 ENDING_WEIGHT = 4.0             # weight of the ending cost in the choice of the last walk steps
 SR_BLEND_TURN = 100
@@ -569,11 +570,6 @@ class _StepFamily:
         speed = (1.0 - alpha) * self.speeds[k] + alpha * self.speeds[k1]
         return x * sigma, y * sigma, h, speed * sigma
 
-    def nearest(self, turn) -> Piece:
-        """The step of the two bracketing ``turn`` with the larger blend weight."""
-        k, alpha = self.bracket(turn)
-        return self.pieces[min(int(k) + int(alpha > 0.5), len(self.pieces) - 1)]
-
     def piece(self, turn):
         k, alpha = self.bracket(turn)
         k = int(k)
@@ -604,8 +600,7 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     is the one whose strides cover the rest of ``route`` (the curve the walk
     follows into the entry) nearest to full length; the next nearest is tried
     when that one misses by more than ``TRANSITION_GOOD``.  Returns the placed
-    steps, the pose they reach and the clearance penalty of their swinging limbs
-    (:func:`_clearance_penalty`, 0 when clear).
+    steps and the pose they reach.
     """
     left = float(route.length - route.project(np.array(start_pose[:2]))[0]) if route is not None else \
         math.hypot(entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1])
@@ -629,18 +624,12 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     _, _, _, feet, params = best
     placed = []
     pose = start_pose
-    limbs = 0.0
     for f, (turn, sigma, r) in zip(feet, params):
         step = _Placed(fams[f].piece(turn), tuple(float(v) for v in pose), float(r), sigma=float(sigma),
                        kind="transition")
-        if clearance is not None:
-            # The solve keeps the root clear; the swinging limbs are checked here, as the walk
-            # steps' are, read from the family step nearest the blend (its limbs swing alike).
-            pts = fams[f].nearest(turn).body_points_world(step.start, [step.r], step.sigma)
-            limbs += float(_clearance_penalty(clearance, pts, BODY_POINT_CLEARANCE)[0])
         placed.append(step)
         pose = step.end()
-    return placed, pose, limbs
+    return placed, pose
 
 
 def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m, left, clearance, need,
@@ -680,9 +669,6 @@ def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m
     if clearance is not None:
         near_allowance = fade(np.maximum(need - clearance(ends_xy), 0.0), at)
     if corridor is not None:
-        # Aimed a little inside the corridor: between touchdowns and middles the root may
-        # bulge out by a centimetre.
-        corridor = (corridor[0], corridor[1], corridor[2] + CORRIDOR_INSET)
         ends, _ = _corridor_excess(corridor, ends_xy, *reach)
         allowance = fade(ends, np.concatenate([at, at - 0.5]))      # touchdowns, then step middles
 
@@ -707,7 +693,7 @@ def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m
                 ((z[:, -1].imag - entry_pose[1]) / scale[1])[:, None],
                 (wrap(heading[:, -1] - entry_pose[2]) / scale[2])[:, None],
                 0.3 * (sigma - 1.0) / 0.1, BEND_WEIGHT * bend / math.radians(10.0),
-                1.0 * d_kappa / math.radians(10.0),
+                0.5 * d_kappa / math.radians(10.0),
                 np.maximum(np.abs(d_kappa) - TURN_CHANGE, 0.0) / math.radians(1.0),
                 0.3 * np.diff(speed, axis=1) / 0.08]
         if clearance is not None:
@@ -1249,7 +1235,7 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     re-planned) along ``route`` and the transition onto the arrival ``arr``; ``entry_foot``
     plans the walk's ending for the transition (None: the legacy stop).  Returns the attempt
     ``(score, prev, steps, trans, end, arr, miss, miss_heading, wander, limbs)`` (``limbs``: the
-    transition's limb clearance penalty, 0 when clear).
+    last walk step's limb shortfall, m, see :func:`_stop_limbs`).
 
     A transition's steps cover only some distances (stride scales within ``SIGMA_RANGE``, the
     step count's parity fixed by the arrival's foot): when it misses from the walk's last
@@ -1264,26 +1250,37 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
         if handed:
             pose, foot = last.end(), last.piece.lead_out
             s_walked = float(curve.project(np.array(pose[:2]), (s_walked - _STEP_REACH, s_walked))[0])
-        trans, end, limbs = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                        clearance, need, corridor, s_walked, route, last)
+        trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
+                                 clearance, need, corridor, s_walked, route, last)
         miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
         miss_h = abs(float(wrap(end[2] - arr.start[2])))
         # Touchdowns that wander from the planned corridor disqualify the attempt.
         downs = np.array([st.end()[:2] for st in kept + trans]) if kept + trans else np.zeros((0, 2))
         wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
-        # The solve keeps the root clear; the swinging limbs are checked here, as the walk
-        # steps' are (a limb brushing an obstacle ranks the way below the others).
-        # The root of the last walk steps and the transition outside the corridor costs like
-        # a third of its excess in landing error (the final repair pushes it back, a little).
+        # The root of the last walk steps and the transition outside the corridor, and the
+        # last walk step's limbs near obstacles, cost like a few times as much landing
+        # error (the final repair pushes the body back, a little).
         outside = _corridor_outside(corridor, kept[-HANDED_STEPS:] + trans)
-        score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0) + limbs \
-            + outside / 0.003
+        limbs = _stop_limbs(kept, clearance)
+        score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0) \
+            + limbs / LIMB_SCALE + outside / 0.003
         if best is None or score < best[0]:
             best = (score, prev, kept, trans, end, arr, miss, miss_h, wander, limbs)
         if miss <= TRANSITION_GOOD[0] and miss_h <= TRANSITION_GOOD[1] and wander <= MAX_WANDER \
-                and limbs == 0.0 and outside == 0.0:
+                and limbs <= 0.0 and outside == 0.0:
             break
     return best
+
+
+def _stop_limbs(kept, clearance) -> float:
+    """How far (m) the swinging limbs of the walk's last step come closer to an obstacle than
+    ``BODY_POINT_CLEARANCE`` (0 when clear): a walk whose ending is planned for the
+    transition may stop inside a narrow gap, where the final repair has no room to push
+    them clear, and the transition would then start turning there."""
+    if clearance is None or not kept:
+        return 0.0
+    pts = kept[-1].piece.body_points_world(kept[-1].start, [kept[-1].r], kept[-1].sigma)
+    return max(0.0, float(np.max(BODY_POINT_CLEARANCE - clearance(pts))))
 
 
 def _corridor_outside(corridor, placed) -> float:
@@ -1312,7 +1309,7 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
 
 def _attempt_good(attempt) -> bool:
     _, _, _, _, _, _, miss, miss_h, wander, limbs = attempt
-    return miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER and limbs == 0.0
+    return miss <= 0.05 and miss_h <= math.radians(8.0) and wander <= MAX_WANDER and limbs <= 0.0
 
 
 def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,

@@ -1266,8 +1266,8 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
             + limbs / LIMB_SCALE + outside / 0.003
         if best is None or score < best[0]:
             best = (score, prev, kept, trans, end, arr, miss, miss_h, wander, limbs)
-        if miss <= TRANSITION_GOOD[0] and miss_h <= TRANSITION_GOOD[1] and wander <= MAX_WANDER \
-                and limbs <= 0.0 and outside == 0.0:
+        # Handing steps over costs a solve each: only while the landing is not acceptable.
+        if _attempt_good(best):
             break
     return best
 

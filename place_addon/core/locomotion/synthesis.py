@@ -37,11 +37,15 @@ Stages, each written below as one function:
    count, even or odd to land on the arrival's foot, covers the rest with
    strides near full length (:func:`_ending_cost`).
 4. **Transition** — one or more steps whose shape is found by inverse
-   blending: per leg, a blend of the two walk steps bracketing a turn value,
-   with a shared stride scale and bend, solved by damped Gauss-Newton so the
-   last step lands on the arrival's entry pose with the right foot; its
-   touchdowns and step middles are kept clear and inside the corridor by
-   one-sided residuals in the same solve.
+   blending: each step its own turn (a blend of the two walk steps of its foot
+   bracketing it), stride scale and bend, solved by damped Gauss-Newton from
+   a few first guesses at once so the last step lands on the arrival's entry
+   pose with the right foot; curvature and speed change smoothly from step to
+   step (never more than ``TURN_CHANGE`` of curvature), and touchdowns and
+   step middles are kept clear and inside the corridor by one-sided
+   residuals in the same solve.  The step count covers the rest of the route
+   at near full strides; when no count lands, the last one or two walk steps
+   are handed to the transition (``HANDED_STEPS``).
 5. **Assembly** — pieces are joined at touchdowns (the next piece's root on
    the previous one's; the pose difference decays over ``JOIN_BLEND_S``, the
    root's floor velocity is blended over ``JOIN_SPEED_S`` either side so the

@@ -1292,8 +1292,8 @@ def _corridor_outside(corridor, placed) -> float:
     if corridor is None or not placed:
         return 0.0
     xy = np.concatenate([pl.world_root()[0][::2, :2] for pl in placed])
-    s, _ = corridor[0].project(xy[:1])
-    beyond, _ = _corridor_excess(corridor, xy, float(s) - 0.5, float(s) + 8.0)
+    s = float(corridor[0].project(xy[0])[0])
+    beyond, _ = _corridor_excess(corridor, xy, s - 0.5, s + 8.0)
     return float(beyond.max())
 
 

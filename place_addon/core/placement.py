@@ -668,53 +668,71 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     share = np.array([o.importance for o in group])
     share = share / share.sum()
     u = float(opt.urgency)
-    for j, i in enumerate(idx_k):
-        h = float(m.heading[i])
-        seen = np.minimum(vis_o[:, j], vis_t[:, j])
-        if seen.min() < opt.min_visibility:
-            b = int(np.argmin(seen))
+    # every term for every (observer, candidate) at once; the Python loop below only
+    # packs the numbers into results
+    heading = m.heading[idx_k]
+    seen_min = np.minimum(vis_o, vis_t).min(axis=0)
+    obs_xy = obs_eyes[:, :2]
+    neck = _wrap_deg(np.degrees(np.arctan2(obs_xy[:, None, 1] - eyes[None, :, 1], obs_xy[:, None, 0] - eyes[None, :, 0])
+                                - heading[None, :]))
+    # the candidate's frame heading exactly as PlacementFrame.rotated builds it
+    cand_z = frame.z_heading + np.radians(np.degrees(z[idx_k] - frame.z_heading))
+    to_obs = obs_xy - frame.origin
+    alpha = _wrap_deg(np.degrees(np.arctan2(to_obs[:, 1], to_obs[:, 0])[:, None] - cand_z[None, :]))
+    phi_each = model_phi(alpha)
+    e_vis = share @ (1.0 - vis_o * vis_t)
+    e_neck = share @ np.abs(neck) / 180.0
+    off = pos[idx_k] - frame.origin
+    distance = np.sqrt(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1])
+    e_action = np.abs(distance - d_pref)
+    comfort = w.visibility * e_vis + w.neck * e_neck + w.action * e_action + w.path * path_len
+    cost = (1.0 - u) * comfort + u * w.urgent_path * path_len
+    if len(group) == 1:
+        phi = m.phi_deg[idx_k]
+    else:
+        phi = np.take_along_axis(phi_each, np.argmax(np.abs(phi_each), axis=0)[None], axis=0)[0]
+    widest_neck = np.take_along_axis(neck, np.argmax(np.abs(neck), axis=0)[None], axis=0)[0]
+    head_limit = z[idx_k] + np.radians(phi)
+    cols = (heading, seen_min, distance, e_vis, e_neck, e_action, comfort, cost, phi, widest_neck, head_limit,
+            vis_o.min(axis=0), vis_t.min(axis=0), path_len, m.alpha_deg[idx_k], m.beta_deg[idx_k], m.theta_deg[idx_k])
+    rows = zip(*(c.tolist() for c in cols))
+    per_obs = list(zip(vis_o.T.tolist(), vis_t.T.tolist(), neck.T.tolist(), alpha.T.tolist(), phi_each.T.tolist()))
+    names_share = [(o.name, s) for o, s in zip(group, share.tolist())]
+    for j, (i, row) in enumerate(zip(idx_k.tolist(), rows)):
+        (h, seen, dist_j, ev, en, ea, cf, cst, ph, nk, hl, vo_min, vt_min, pl, al, be, th) = row
+        if seen < opt.min_visibility:
+            vo_j, vt_j = vis_o[:, j], vis_t[:, j]
+            b = int(np.argmin(np.minimum(vo_j, vt_j)))
             who = f"observer '{group[b].name}': " if len(group) > 1 else "observer "
             rejected.append(Rejection(float(rot[i]), pos[i].copy(), h, "visibility",
-                                      f"{who}{vis_o[b, j]:.0%} visible, target {vis_t[b, j]:.0%} visible to "
+                                      f"{who}{vo_j[b]:.0%} visible, target {vt_j[b]:.0%} visible to "
                                       f"the observer (minimum {opt.min_visibility:.0%})"))
             continue
-        terms = []
-        for b, o in enumerate(group):
-            neck = float(_wrap_deg(math.degrees(_heading(o.eye[:2] - eyes[j, :2]) - h)))
-            alpha = frame.rotated(math.degrees(z[i] - frame.z_heading)).angle_of(o.eye)
-            terms.append(ObserverTerms(o.name, float(share[b]), float(vis_o[b, j]), float(vis_t[b, j]), neck,
-                                       alpha, float(model_phi(alpha))))
-        e_vis = float(np.dot(share, 1.0 - vis_o[:, j] * vis_t[:, j]))
-        e_neck = float(np.dot(share, [abs(t.neck_deg) for t in terms])) / 180.0
-        e_action = abs(float(np.linalg.norm(pos[i] - frame.origin)) - d_pref)
-        comfort = w.visibility * e_vis + w.neck * e_neck + w.action * e_action + w.path * float(path_len[j])
-        cost = (1.0 - u) * comfort + u * w.urgent_path * float(path_len[j])
-        if len(group) == 1:
-            phi = float(m.phi_deg[i])
-        else:
-            phi = max((t.phi_deg for t in terms), key=abs)
+        vo_j, vt_j, nk_j, al_j, ph_j = per_obs[j]
+        terms = tuple(ObserverTerms(name, s, vo_j[b], vt_j[b], nk_j[b], al_j[b], ph_j[b])
+                      for b, (name, s) in enumerate(names_share))
         valid.append(Candidate(
             rotation_deg=float(rot[i]),
-            alpha_deg=float(m.alpha_deg[i]),
-            beta_deg=float(m.beta_deg[i]),
-            theta_deg=float(m.theta_deg[i]),
-            phi_deg=phi,
+            alpha_deg=al,
+            beta_deg=be,
+            theta_deg=th,
+            phi_deg=ph,
             position=pos[i].copy(),
             heading=h,
-            distance=float(np.linalg.norm(pos[i] - frame.origin)),
+            distance=dist_j,
             perturbation=pert[i],
-            visibility_observer=float(vis_o[:, j].min()),
-            visibility_target=float(vis_t[:, j].min()),
-            neck_deg=max((t.neck_deg for t in terms), key=abs),
-            head_limit_heading=float(z[i]) + math.radians(phi),
-            e_vis=e_vis,
-            e_neck=e_neck,
-            e_action=e_action,
-            path_length=float(path_len[j]),
-            cost=cost,
+            visibility_observer=vo_min,
+            visibility_target=vt_min,
+            neck_deg=nk,
+            head_limit_heading=hl,
+            e_vis=ev,
+            e_neck=en,
+            e_action=ea,
+            path_length=pl,
+            cost=cst,
             feasibility=feas[i],
-            comfort_cost=comfort,
-            observers=tuple(terms),
+            comfort_cost=cf,
+            observers=terms,
         ))
     lap("ranking")
 

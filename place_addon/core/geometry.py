@@ -503,6 +503,47 @@ class TriangleBVH:
             seg, orig, t = seg[first], orig[first], t[first]
         return SegmentHits(segment=seg, triangle=orig, t=t)
 
+    def bundle_hits(self, axis0, axis1, pad, p0, p1, bundle) -> SegmentHits:
+        """``segment_hits(p0, p1)``, traversing the tree once per bundle of segments.
+
+        Segment i belongs to bundle ``bundle[i]`` and must stay within ``pad[bundle[i]]``
+        of that bundle's axis ``axis0 -> axis1`` at equal parameters (true of a bundle of
+        rays from an eye to the points of a disc of radius pad around a target). A
+        segment crossing a box then has its axis crossing the box grown by pad, so the
+        tree is walked with the axes against grown boxes, and only the leaf triangles
+        are tested per segment. Same hits as ``segment_hits``, in another order.
+        """
+        a0 = _as_points(axis0, "axis0")
+        a1 = _as_points(axis1, "axis1")
+        p0 = _as_points(p0, "p0")
+        p1 = _as_points(p1, "p1")
+        owner = np.asarray(bundle, dtype=np.int64).reshape(-1)
+        grow = _per_query(pad, len(a0))
+        d = a1 - a0
+        inv = (1.0 / np.where(np.abs(d) < _TINY, _TINY, d)).T.copy()
+        o = a0.T.copy()
+
+        def box_test(q, lo, hi):
+            g = np.take(grow, q)
+            return _slab(np.take(o, q, axis=1), np.take(inv, q, axis=1), lo - g, hi + g)
+
+        with np.errstate(over="ignore", invalid="ignore"):
+            qb, tri = self._candidates(len(a0), box_test)
+        # every (bundle, triangle) pair to every segment of the bundle
+        by_bundle = np.argsort(owner, kind="stable")
+        count = np.bincount(owner, minlength=len(a0))
+        first = np.cumsum(count) - count
+        n = count[qb]
+        pair = np.repeat(np.arange(qb.size), n)
+        seg = by_bundle[np.repeat(first[qb], n) + np.arange(pair.size) - np.repeat(np.cumsum(n) - n, n)]
+        tri = tri[pair]
+        hit, t = segment_triangle_intersect(_rows(p0, seg), _rows(p1, seg), *self._corners(tri))
+        seg, orig, t = seg[hit], self.order[tri[hit]], t[hit]
+        if seg.size and self._n_pieces != self.n_triangles:
+            _, first_hit = np.unique(seg * self.n_triangles + orig, return_index=True)
+            seg, orig, t = seg[first_hit], orig[first_hit], t[first_hit]
+        return SegmentHits(segment=seg, triangle=orig, t=t)
+
     def ray_first_hit(self, origins, directions, max_distance=np.inf) -> RayHit:
         o = _as_points(origins, "origins")
         d = _as_points(directions, "directions")

@@ -220,18 +220,15 @@ class NavGrid:
         """
         rel = (points[:, :2] - self.origin) / self.cell
         base = np.floor(rel).astype(np.int64)
-        lb = np.full(len(points), -np.inf)
-        ub = np.full(len(points), np.inf)
         ny, nx = self.shape
-        for dy in (0, 1):
-            for dx in (0, 1):
-                ix = base[:, 0] + dx
-                iy = base[:, 1] + dy
-                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-                c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
-                off = np.hypot(rel[:, 0] - ix, rel[:, 1] - iy) * self.cell
-                lb = np.where(ok, np.maximum(lb, np.minimum(c, self.clearance_cap) - off), lb)
-                ub = np.where(ok, np.minimum(ub, c + off), ub)
+        # the four surrounding centres of every point at once, as (k, 4) arrays
+        ix = base[:, :1] + np.array([[0, 1, 0, 1]])
+        iy = base[:, 1:] + np.array([[0, 0, 1, 1]])
+        ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
+        off = np.hypot(rel[:, :1] - ix, rel[:, 1:] - iy) * self.cell
+        lb = np.where(ok, np.minimum(c, self.clearance_cap) - off, -np.inf).max(axis=1)
+        ub = np.where(ok, c + off, np.inf).min(axis=1)
         return lb, ub
 
     def points_clear(self, points) -> np.ndarray:
@@ -895,7 +892,8 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     node[inside] = grid.node_of[flat[inside, 0], flat[inside, 1]]
     owner = np.repeat(np.arange(k), m)
     cen = grid.centers(flat[:, 0], flat[:, 1])
-    cost = np.linalg.norm(cen - points[owner], axis=1)
+    cost_geo = np.linalg.norm(cen - points[owner], axis=1)
+    cost = cost_geo
     usable = node >= 0
     had_free = np.zeros(k, dtype=bool)
     had_free[owner[usable]] = True
@@ -907,13 +905,30 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     best_cost = np.full(k, np.inf)
     if idx.size == 0:
         return best_node, best_cost, had_free
-    clear = grid.segments_clear(points[owner[idx]], cen[idx])
-    idx = idx[clear]
-    order = idx[np.lexsort((cost[idx], owner[idx]))]
-    first = np.r_[True, owner[order][1:] != owner[order][:-1]] if order.size else np.zeros(0, bool)
-    sel = order[first]
-    best_node[owner[sel]] = node[sel]
-    best_cost[owner[sel]] = cost[sel]
+    # Clearance is 1-Lipschitz: along a segment from the point to a centre it is at least
+    # the larger of (the point's lower bound - distance from it) and (the centre's exact
+    # value - distance from that). Where that keeps body_radius the segment is clear;
+    # the others are checked exactly, and only while they are a point's cheapest option.
+    lb_point = grid._bounds(points)[0][owner[idx]]
+    at_centre = np.minimum(grid.clearance[flat[idx, 0], flat[idx, 1]], grid.clearance_cap)
+    length = cost_geo[idx]
+    s = np.clip(0.5 * (lb_point - at_centre + length), 0.0, length)
+    sure = np.zeros(k * m, dtype=bool)
+    sure[idx] = np.maximum(lb_point - s, at_centre - length + s) >= grid.body_radius
+    choice = np.full(k * m, np.inf)
+    choice[idx] = cost[idx]
+    rows = np.arange(k)
+    while True:
+        pick = rows * m + np.argmin(choice.reshape(k, m), axis=1)   # the first on a tie
+        check = pick[np.isfinite(choice[pick]) & ~sure[pick]]
+        if check.size == 0:
+            break
+        clear = grid.segments_clear(points[owner[check]], cen[check])
+        sure[check[clear]] = True
+        choice[check[~clear]] = np.inf
+    best_cost = choice[pick]
+    found = np.isfinite(best_cost)
+    best_node[found] = node[pick[found]]
     return best_node, best_cost, had_free
 
 
@@ -946,15 +961,15 @@ class ReachField:
         exact = np.full(k, np.inf)
         if bad.any():
             exact[bad] = grid.point_clearance(pts[bad], grid.body_radius)
-        for i in range(k):
+        reachable = inside & clear & (node >= 0)
+        for i in np.flatnonzero(~reachable).tolist():
             if not inside[i]:
                 reasons[i] = "outside the navigation area"
             elif not clear[i]:
                 c = exact[i]
                 reasons[i] = f"too close to a walking obstacle (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)"
-            elif node[i] < 0:
+            else:
                 reasons[i] = "not connected to the start with enough clearance" if had_free[i] else "no free space with enough clearance around it"
-        reachable = np.array([r == "" for r in reasons], dtype=bool)
         length = np.where(reachable, cost, np.inf)
         node = np.where(reachable, node, -1)
         return Reachability(reachable, length, tuple(reasons), node)

@@ -655,13 +655,17 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     group = scene.observer_group
     names = (scene.target.name,) + tuple(o.name for o in group)
     obs_eyes = np.array([o.eye for o in group])
-    kk = len(idx_k)
-    # every (observer, candidate) pair in one ray cast, observer-major
-    vis_o = scene.visibility(
-        np.tile(eyes, (len(group), 1)), np.repeat(obs_eyes, kk, axis=0),
-        target_radius=opt.observer_head_radius, n_rays=opt.n_rays, exclude=names,
-    ).reshape(len(group), kk)
-    vis_t = _target_visibility(scene, opt, pos[idx_k], obs_eyes, names)
+    kk, g = len(idx_k), len(group)
+    # one ray cast through the scene: every (observer, candidate) pair, observer-major, then
+    # each observer's view of the target (the same for every candidate)
+    tgt = np.repeat(target[None], g, axis=0)
+    seen = scene.visibility(
+        np.r_[np.tile(eyes, (g, 1)), obs_eyes], np.r_[np.repeat(obs_eyes, kk, axis=0), tgt],
+        target_radius=np.r_[np.full(g * kk, opt.observer_head_radius), np.full(g, opt.target_radius)],
+        n_rays=opt.n_rays, exclude=names, per_ray=True,
+    )
+    vis_o = seen[: g * kk].mean(axis=1).reshape(g, kk)
+    vis_t = _target_visibility(scene, opt, pos[idx_k], obs_eyes, seen[g * kk:])
     lap("visibility")
 
     w = opt.weights
@@ -781,19 +785,18 @@ def _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, p
     return [int(i) for i in idx[ok]]
 
 
-def _target_visibility(scene, opt, positions, observer_eyes, names):
+def _target_visibility(scene, opt, positions, observer_eyes, static):
     """Target seen from each of ``observer_eyes`` (m, 3), each candidate's body in the
     way: (m, candidates).
 
-    The scene's share is the same bundle for every candidate, so it is cast once per
-    observer; only the body capsules differ per candidate.
+    ``static`` (m, n_rays) is the scene's share, the same bundle for every candidate;
+    only the body capsules differ per candidate.
     """
     k = len(positions)
     eyes = np.asarray(observer_eyes, dtype=np.float64).reshape(-1, 3)
     m = len(eyes)
     tgt = np.repeat(scene.target.position[None], m, axis=0)
     n = max(int(opt.n_rays), 1)
-    static = scene.visibility(eyes, tgt, target_radius=opt.target_radius, n_rays=n, exclude=names, per_ray=True)
     occ = opt.body.occluders(np.tile(positions, (m, 1)), scene.floor_z)   # owner: observer-major pair
     blocked = scene.visibility(
         np.repeat(eyes, k, axis=0), np.repeat(tgt, k, axis=0), target_radius=opt.target_radius,

@@ -288,9 +288,12 @@ class SceneModel:
         """
         p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))
         p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))
+        return self._transmission_of(self.all_bvh[0].segment_hits(p0, p1), p0, p1, exclude, end_margin)
+
+    def _transmission_of(self, hits, p0, p1, exclude, end_margin) -> np.ndarray:
+        """``transmission`` of segments p0 -> p1 whose hits with ``all_bvh`` are ``hits``."""
         k = len(p0)
-        bvh, owner = self.all_bvh
-        hits = bvh.segment_hits(p0, p1)
+        owner = self.all_bvh[1]
         out = np.ones(k)
         if hits.segment.size == 0:
             return out
@@ -327,8 +330,8 @@ class SceneModel:
         """Visible fraction from eyes[i] to targets[i] over a bundle of n_rays rays.
 
         The bundle is the centre ray plus ``n_rays - 1`` rays whose ends lie on rings
-        of the given radii around the target and the eye, perpendicular to the line
-        of sight. Each ray contributes its transmission (see ``transmission``), and
+        of the given radii (numbers, or one per query) around the target and the eye,
+        perpendicular to the line of sight. Each ray contributes its transmission (see ``transmission``), and
         capsules in ``occluders`` attenuate the rays of their owner query.
         ``scene_rays=False`` skips the scene geometry (occluders only); ``per_ray``
         returns the (k, n_rays) transmissions instead of their mean.
@@ -339,8 +342,19 @@ class SceneModel:
         if k == 0:
             return np.zeros(0)
         n_rays = max(int(n_rays), 1)
+        eye_radius = _per_query(eye_radius, k)
+        target_radius = _per_query(target_radius, k)
         p0, p1 = _ray_bundle(eyes, targets, eye_radius, target_radius, n_rays)
-        trans = self.transmission(p0, p1, exclude=exclude, end_margin=end_margin) if scene_rays else np.ones(len(p0))
+        if not scene_rays:
+            trans = np.ones(len(p0))
+        elif n_rays == 1:
+            trans = self.transmission(p0, p1, exclude=exclude, end_margin=end_margin)
+        else:
+            # every ray of a bundle stays within the larger radius of the centre ray: the
+            # tree is walked once per bundle
+            hits = self.all_bvh[0].bundle_hits(eyes, targets, np.maximum(eye_radius, target_radius) * (1.0 + 1e-9),
+                                               p0, p1, np.repeat(np.arange(k), n_rays))
+            trans = self._transmission_of(hits, p0, p1, exclude, end_margin)
         if occluders is not None and len(occluders.owner):
             c = len(occluders.owner)
             ray = (occluders.owner[:, None] * n_rays + np.arange(n_rays)[None, :]).reshape(-1)
@@ -426,7 +440,14 @@ def _welded(vertices: np.ndarray) -> np.ndarray:
     return np.unique(key, return_inverse=True)[1].reshape(-1)
 
 
+def _per_query(values, k) -> np.ndarray:
+    """A scalar or (k,) array as a (k,) float array."""
+    arr = np.asarray(values, dtype=np.float64)
+    return np.full(k, float(arr)) if arr.ndim == 0 else arr.reshape(k)
+
+
 def _ray_bundle(eyes, targets, eye_radius, target_radius, n_rays):
+    """Centre ray plus a ring of ``n_rays - 1`` per query; radii are (k,) arrays."""
     k = len(eyes)
     u = targets - eyes
     u = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
@@ -437,8 +458,8 @@ def _ray_bundle(eyes, targets, eye_radius, target_radius, n_rays):
     ang = 2.0 * np.pi * np.arange(n_rays - 1) / max(n_rays - 1, 1)
     ring = np.concatenate([np.zeros((1, 2)), np.stack([np.cos(ang), np.sin(ang)], axis=1)])  # (n, 2)
     off = ring[None, :, 0:1] * e1[:, None, :] + ring[None, :, 1:2] * e2[:, None, :]  # (k, n, 3)
-    p0 = (eyes[:, None, :] + eye_radius * off).reshape(k * n_rays, 3)
-    p1 = (targets[:, None, :] + target_radius * off).reshape(k * n_rays, 3)
+    p0 = (eyes[:, None, :] + eye_radius[:, None, None] * off).reshape(k * n_rays, 3)
+    p1 = (targets[:, None, :] + target_radius[:, None, None] * off).reshape(k * n_rays, 3)
     return p0, p1
 
 

@@ -78,6 +78,38 @@ def test_segment_hits_are_exactly_the_brute_force_hits(seed, split):
     assert_allclose(got.t[order_got], t[seg, tri][order_want], atol=TOL)
 
 
+@pytest.mark.parametrize("seed,split", [(1, 0.0), (6, 1.0 / 24.0)])
+def test_bundle_hits_are_exactly_the_brute_force_hits(seed, split):
+    """Bundles of 7 rays from an eye to a disc of radius 0.05..0.3 around a target: the
+    hits found walking the tree once per bundle are every segment/triangle hit."""
+    v, f = soup(seed)
+    bvh = TriangleBVH(v, f, split_fraction=split)
+    rng = np.random.default_rng(seed + 40)
+    nb, per = 60, 7
+    eye, tgt = rng.uniform(-1, 5, (nb, 3)), rng.uniform(-1, 5, (nb, 3))
+    pad = rng.uniform(0.05, 0.3, nb)
+    u = (tgt - eye) / np.linalg.norm(tgt - eye, axis=1, keepdims=True)
+    e1 = np.cross(u, [0.0, 0.0, 1.0])
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(u, e1)
+    ang = rng.uniform(0, 2 * np.pi, (nb, per))
+    rad = pad[:, None] * rng.uniform(0.0, 1.0, (nb, per))
+    off = rad[..., None] * (np.cos(ang)[..., None] * e1[:, None] + np.sin(ang)[..., None] * e2[:, None])
+    p0 = np.repeat(eye, per, axis=0)
+    p1 = (tgt[:, None] + off).reshape(-1, 3)
+    bundle = np.repeat(np.arange(nb), per)
+    shuffle = rng.permutation(len(p0))             # members need not be contiguous
+    p0, p1, bundle = p0[shuffle], p1[shuffle], bundle[shuffle]
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    hit, t = segment_triangle_intersect(p0[:, None], p1[:, None], a[None], b[None], c[None])
+    seg, tri = np.nonzero(hit)
+    got = bvh.bundle_hits(eye, tgt, pad, p0, p1, bundle)
+    assert hit.sum() > 100
+    assert sorted(zip(got.segment.tolist(), got.triangle.tolist())) == sorted(zip(seg.tolist(), tri.tolist()))
+    order_got = np.lexsort((got.triangle, got.segment))
+    assert_allclose(got.t[order_got], t[seg, tri][np.lexsort((tri, seg))], atol=TOL)
+
+
 def test_ray_first_hit_is_nearest_hit():
     v, f = soup(7)
     bvh = TriangleBVH(v, f)

@@ -285,6 +285,23 @@ class NavGrid:
         ub = np.where(inside, c + off, np.inf)
         return dict(seg=seg, a=a, b=b, flat=flat, lb=lb, ub=ub)
 
+    def _sampled_blocked(self, p0, p1, spacing: float) -> np.ndarray:
+        """Segments with a point closer than body_radius to the footprint among points
+        ``spacing`` apart along them, by the grid's upper bound alone (the cell centre's
+        clearance plus the distance to it): True only where the segment is blocked."""
+        d = p1 - p0
+        n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / spacing).astype(np.int64), 1)
+        seg, j = _expand(n)
+        mid = p0[seg] + d[seg] * ((j + 0.5) / n[seg])[:, None]
+        ny, nx = self.shape
+        ix, iy = (np.floor((mid - self.origin) / self.cell + 0.5).astype(np.int64)).T
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
+        off = np.hypot(mid[:, 0] - self.origin[0] - ix * self.cell, mid[:, 1] - self.origin[1] - iy * self.cell)
+        blocked = np.zeros(len(p0), dtype=bool)
+        blocked[seg[inside & (c + off < self.body_radius)]] = True
+        return blocked
+
     def _pieces_blocked(self, a, b, flat) -> np.ndarray:
         """Exactly: does a piece (inside one band cell) come closer than body_radius to
         the footprint? Measured against the outline edges listed for its cell."""
@@ -356,17 +373,27 @@ class NavGrid:
         if k == 0:
             return np.zeros(0, dtype=bool)
         r = self.body_radius
-        # a quick pass with pieces of 4 cells finds most crossing segments by their upper
-        # bounds alone (a midpoint near an obstacle); the fine pass handles the rest
-        coarse = self._pieces(p0, p1, 4.0 * self.cell)
-        blocked = np.zeros(k, dtype=bool)
-        blocked[coarse["seg"][coarse["ub"] < r]] = True
-        ok = ~blocked
-        if not ok.any():
-            return ok
+        # points 8 cells apart find most crossing segments by their upper bounds alone (a
+        # point near an obstacle); pieces of 2 cells find more and clear every piece
+        # farther from the footprint than the grid's cap by its lower bound; the fine
+        # pass measures the pieces left open. A segment is clear when all its pieces are.
+        ok = ~self._sampled_blocked(p0, p1, 8.0 * self.cell)
         live = np.nonzero(ok)[0]
-        ok[live] = self._segments_clear_fine(p0[live], p1[live])
+        ok[live] = self._unsampled_segments_clear(p0[live], p1[live])
         return ok
+
+    def _unsampled_segments_clear(self, p0, p1) -> np.ndarray:
+        """``segments_clear`` after the sampled pass: pieces of 2 cells, then fine."""
+        r = self.body_radius
+        coarse = self._pieces(p0, p1, 2.0 * self.cell)
+        seg = coarse["seg"]
+        blocked = np.zeros(len(p0), dtype=bool)
+        blocked[seg[coarse["ub"] < r]] = True
+        open_ = np.nonzero((coarse["lb"] < r) & ~blocked[seg])[0]
+        if open_.size:
+            fine_ok = self._segments_clear_fine(coarse["a"][open_], coarse["b"][open_])
+            blocked[seg[open_[~fine_ok]]] = True
+        return ~blocked
 
     def _segments_clear_fine(self, p0, p1) -> np.ndarray:
         """``segments_clear`` on half-cell pieces: bounds, then band edges or the BVH."""
@@ -976,10 +1003,20 @@ class ReachField:
 
     def path_to(self, goal) -> PathResult:
         """Any-angle polyline from the start to ``goal`` with exact clearance checks."""
+        smooth, reason = self._polyline_to(goal)
+        if smooth is None:
+            return PathResult(False, reason, np.zeros((0, 2)), np.inf, 0.0)
+        seg = np.diff(smooth, axis=0)
+        length = float(np.linalg.norm(seg, axis=1).sum())
+        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth))
+
+    def _polyline_to(self, goal):
+        """(points, "") of ``path_to``, without measuring its clearance; (None, reason)
+        when the goal is unreachable."""
         g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
         reach = self.query(g[None])
         if not reach.reachable[0]:
-            return PathResult(False, reach.reason[0], np.zeros((0, 2)), np.inf, 0.0)
+            return None, reach.reason[0]
         grid = self.grid
         goal_node = int(reach.node[0])
         blocks = [int(grid.coarse_of_node[goal_node])]
@@ -994,19 +1031,16 @@ class ReachField:
         chain = chain[np.r_[True, chain[1:] != chain[:-1]]]
         cells = grid.node_cells[chain]
         pts = np.concatenate([self.start[None], grid.centers(cells[:, 0], cells[:, 1]), g[None]])
-        smooth = _string_pull(self.grid, pts)
-        seg = np.diff(smooth, axis=0)
-        length = float(np.linalg.norm(seg, axis=1).sum())
-        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth))
+        return _string_pull(self.grid, pts), ""
 
 
 def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     """Greedy farthest-visible shortcutting; every accepted segment is checked exactly.
 
     Shortcut targets are the grid path's turning points, every ``stride``-th point
-    and the goal, all tested from the current point in one exact batch; the next
-    raw point is always a valid fallback because adjacent free cell centres are
-    joined by clear steps.
+    and the goal, tested from the current point farthest first, in batches that
+    double in size, until one is clear; the next raw point is always a valid fallback
+    because adjacent free cell centres are joined by clear steps.
     """
     n = len(pts)
     if n <= 2:
@@ -1018,8 +1052,17 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     a = 0
     while a < n - 1:
         js = cand[cand > a]
-        ok = grid.segments_clear(np.repeat(pts[a][None], len(js), axis=0), pts[js])
-        a = int(js[np.nonzero(ok)[0][-1]]) if ok.any() else a + 1
+        # the sampled pass of segments_clear rejects most blocked shortcuts at once
+        js = js[~grid._sampled_blocked(np.repeat(pts[a][None], len(js), axis=0), pts[js], 8.0 * grid.cell)]
+        hi, size, reach = len(js), 4, a + 1
+        while hi > 0:
+            lo = max(hi - size, 0)
+            ok = grid._unsampled_segments_clear(np.repeat(pts[a][None], hi - lo, axis=0), pts[js[lo:hi]])
+            if ok.any():
+                reach = int(js[lo + np.nonzero(ok)[0][-1]])
+                break
+            hi, size = lo, 2 * size
+        a = reach
         keep.append(a)
     return pts[np.array(keep)]
 
@@ -1059,8 +1102,16 @@ def plan_path(grid: NavGrid, start, goal) -> PathResult:
     return field.path_to(goal)
 
 
+def _replanned(grid: NavGrid, start, goal, field: ReachField | None = None):
+    """The points of ``plan_path(grid, start, goal)`` (read from ``field`` when given: the
+    field from ``start``), None when there is no path. Re-plans inside a path need no
+    clearance measure of their own."""
+    field = reach_from(grid, start) if field is None else field
+    return field._polyline_to(goal)[0] if field.ok else None
+
+
 def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 0.12,
-                               runs=(1.4, 1.0, 0.7, 0.4)) -> PathResult:
+                               runs=(1.4, 1.0, 0.7, 0.4), field: ReachField | None = None) -> PathResult:
     """A walkable version of ``path``: cross every narrow passage straight through.
 
     Any-angle paths turn on the corners of a gap; a walking body cannot turn
@@ -1070,6 +1121,10 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     run along that axis for ``run`` metres before and after the narrowest point
     (the longest of ``runs`` that stays clear).  Unchanged where nothing is narrow
     or no straight crossing fits.
+
+    ``field``: the ``ReachField`` that ``path`` was read from (optional). The re-plan
+    from the path's start then reuses it instead of building the same field again;
+    the result is the same either way.
     """
     if not path.ok or len(path.points) < 2:
         return path
@@ -1080,8 +1135,8 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     samples = np.arange(0.0, s[-1], 0.05)
     idx = np.clip(np.searchsorted(s, samples, side="right") - 1, 0, len(seg) - 1)
     xy = pts[idx] + ((samples - s[idx]) / np.maximum(lengths[idx], 1e-12))[:, None] * seg[idx]
-    clear = grid.point_clearance(xy, cap=grid.body_radius + 2 * narrow)
-    tight = clear < grid.body_radius + narrow
+    # beyond the cap the clearance reads inf: whether it is below the cap is exact
+    tight = grid.point_clearance(xy, cap=grid.body_radius + narrow) < grid.body_radius + narrow
     if not tight.any():
         return path
     # The narrowest sample of each tight stretch.
@@ -1123,18 +1178,19 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
             continue
         if samples[m] - run <= last_s or samples[m] + run >= s[-1]:
             continue
-        before = plan_path(grid, out_pts[-1], a)
-        if not before.ok:
+        reuse = not changed and field is not None and np.array_equal(field.start, pts[0])
+        before = _replanned(grid, out_pts[-1], a, field if reuse else None)
+        if before is None:
             continue
-        out_pts = out_pts[:-1] + list(before.points) + [p, b]
+        out_pts = out_pts[:-1] + list(before) + [p, b]
         last_s = samples[m] + run
         changed = True
     if not changed:
         return path
-    after = plan_path(grid, out_pts[-1], pts[-1])
-    if not after.ok:
+    after = _replanned(grid, out_pts[-1], pts[-1])
+    if after is None:
         return path
-    new = np.array(out_pts[:-1] + list(after.points))
+    new = np.array(out_pts[:-1] + list(after))
     keep = np.concatenate([[True], np.linalg.norm(np.diff(new, axis=0), axis=1) > 1e-9])
     new = new[keep]
     length = float(np.sum(np.linalg.norm(np.diff(new, axis=0), axis=1)))

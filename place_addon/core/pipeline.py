@@ -591,7 +591,7 @@ class Planner:
                 path.points, w[1]) < opt.same_walk_m), None)
             if not touched and path.ok:
                 # Narrow passages are crossed straight through, the way a walking body can.
-                path = straighten_narrow_passages(grid, path)
+                path = straighten_narrow_passages(grid, path, field=field)
             add("path", t0)
             if not path.ok:
                 attempts.append(Attempt(rank, "path", False, path.reason))

@@ -1,7 +1,7 @@
 """Whole-pipeline benchmark and quality run.
 
     python bench/bench_pipeline.py [--repeats 5] [--rooms 50] [--skip-quality]
-    python bench/bench_pipeline.py --quality-only [--rooms 50] [--fixed-layout]
+    python bench/bench_pipeline.py --quality-only [--rooms 50] [--fixed-layout] [--plant]
     python bench/bench_pipeline.py --baseline DIR [--rounds 3] [--repeats 5]
 
 ``--baseline DIR`` (another checkout, e.g. ``git worktree add /tmp/base main``) only
@@ -26,6 +26,9 @@ baseline and this tree on every sample scene: fresh processes for each, alternat
    obstacles; ``--fixed-layout`` for the obstacles alone); distributions (min/p50/p90/p99/max)
    of every metric with its bound, how many rooms give a demonstration and how many of those
    meet every bound, and for each failure the planner's reason and its candidates' attempts.
+   ``--plant``: each room also has a seeded house plant (sight 0.5) beside the observer's line
+   of sight (``random_room_scene(..., plant=True)``; the rooms are otherwise the same), so
+   visibility matters; the placement's visibility terms are listed with the metrics.
 """
 import argparse
 import json
@@ -177,13 +180,13 @@ def locomotion_preparation(planner, rounds=3):
           f"disk cache {cached:.0f} ms (cached/built {cached / built:.2f}); load: {os.getloadavg()[0]:.2f}")
 
 
-def quality(n_rooms, vary_task=True):
+def quality(n_rooms, vary_task=True, plant=False):
     """Every room planned cold; a demonstration that is produced is checked against every
     bound; rooms without one are counted apart with the planner's reason."""
     layout = "seeded task layout (scene_builders.random_room_layout)" if vary_task else \
         "fixed task layout (table in the middle, start at a corner)"
-    print(f"== quality over {n_rooms} seeded random rooms (10 x 10 m, 30 obstacles, {layout}); "
-          f"load: {os.getloadavg()[0]:.2f}")
+    print(f"== quality over {n_rooms} seeded random rooms (10 x 10 m, 30 obstacles, {layout}"
+          f"{', a seeded house plant beside the line of sight' if plant else ''}); load: {os.getloadavg()[0]:.2f}")
     vals = {k: [] for k, _, _ in QUALITY_BOUNDS}
     vals.update({k: [] for k in QUALITY_MEASURED})
     lay = {"target height (m)": [], "observer distance (m)": [], "observer eye height (m)": [],
@@ -191,8 +194,9 @@ def quality(n_rooms, vary_task=True):
     holders = {}
     no_demo, outside, later_rank, attempts, totals = [], [], [], [], []
     pointing_by_hand = {}
+    placement_vis = {"chosen placement v_o": [], "valid placements 0<v_o<1": [], "rejected for visibility": []}
     for seed in range(n_rooms):
-        data = scene_builders.random_room_scene(seed=seed, vary_task=vary_task)
+        data = scene_builders.random_room_scene(seed=seed, vary_task=vary_task, plant=plant)
         t, o = np.array(data["target"]["position"]), np.array(data["observer"]["eye"])
         st = np.array(data["demonstrator"]["position"])
         lay["target height (m)"].append(t[2])
@@ -209,6 +213,9 @@ def quality(n_rooms, vary_task=True):
             no_demo.append((seed, d.reason))
             continue
         step = d.steps[0]
+        placement_vis["chosen placement v_o"].append(step.placement.visibility_observer)
+        placement_vis["valid placements 0<v_o<1"].append(sum(0.0 < c.visibility_observer < 1.0 for c in step.candidates))
+        placement_vis["rejected for visibility"].append(step.rejected_counts.get("visibility", 0))
         m = dict(step.metrics)
         m["clearance_m"] = d.metrics["clearance_m"]
         m["head_beyond_limit_deg"] = abs(m["head_yaw_from_z_deg"]) - m["head_limit_deg"]
@@ -237,6 +244,8 @@ def quality(n_rooms, vary_task=True):
         _distribution(k, a, f"{'≤' if side == 'max' else '≥'}{b:g}", str(n_out))
     for k in QUALITY_MEASURED:
         _distribution(k, vals[k])
+    for k, a in placement_vis.items():
+        _distribution(k, a)
     for hand, a in sorted(pointing_by_hand.items()):
         _distribution(f"pointing_error_deg, {hand} ({len(a)})", a)
     print("  (head_beyond_limit_deg = |head yaw from +Z| - |φ| at the stroke; the pipeline allows 0.5°; "
@@ -327,6 +336,8 @@ def main():
     ap.add_argument("--quality-only", action="store_true", help="only the random-room quality run")
     ap.add_argument("--fixed-layout", action="store_true",
                     help="quality rooms with the fixed task layout (only the obstacles vary)")
+    ap.add_argument("--plant", action="store_true",
+                    help="quality rooms with a seeded house plant beside the observer's line of sight")
     ap.add_argument("--baseline", help="another checkout to compare per-stage CPU time with")
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
@@ -334,7 +345,7 @@ def main():
         compare(args.baseline, args.rounds, args.repeats)
         return
     if args.quality_only:
-        quality(args.rooms, not args.fixed_layout)
+        quality(args.rooms, not args.fixed_layout, args.plant)
         return
     print("== one `plan` command per sample scene (fresh process)")
     for name in SAMPLES:
@@ -346,7 +357,7 @@ def main():
     timing(args.repeats)
     tour()
     if not args.skip_quality:
-        quality(args.rooms, not args.fixed_layout)
+        quality(args.rooms, not args.fixed_layout, args.plant)
 
 
 if __name__ == "__main__":

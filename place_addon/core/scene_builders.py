@@ -383,7 +383,29 @@ def random_room_layout(seed: int, size: float = 10.0) -> TaskLayout:
     return _varied_room_layout(np.random.default_rng([seed, 1]), size)
 
 
-def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0, vary_task: bool = False):
+#: The seeded house plant of ``random_room_scene(..., plant=True)``: its centre lies this
+#: fraction of the way from the target to the observer, this far (m) to one side of the
+#: observer's line of sight, so its foliage (radius 0.35 m) leaves the target in view.
+PLANT_ALONG = (0.3, 0.7)
+PLANT_ASIDE = (0.5, 1.1)
+
+
+def _room_plant(seed, target_xy, viewer, start):
+    """The seeded plant (opacity 0.5) beside the observer's line of sight, or None when no
+    draw keeps it 0.6 m from the observer and 1.0 m from the start and the target."""
+    rng = np.random.default_rng([seed, 2])      # its own stream: rooms keep their obstacles
+    u = viewer - target_xy
+    side = np.array([-u[1], u[0]]) / np.linalg.norm(u)
+    for _ in range(20):
+        c = target_xy + rng.uniform(*PLANT_ALONG) * u + rng.choice((-1.0, 1.0)) * rng.uniform(*PLANT_ASIDE) * side
+        if (np.linalg.norm(c - viewer) >= 0.6 and np.linalg.norm(c - start) >= 1.0
+                and np.linalg.norm(c - target_xy) >= 1.0):
+            return plant_object("plant", (float(c[0]), float(c[1])))
+    return None
+
+
+def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0, vary_task: bool = False,
+                      plant: bool = False):
     """A size x size room with ``n_obstacles`` seeded boxes/cylinders.
 
     By default the task is always the same: a table with a target in the middle, the
@@ -391,7 +413,10 @@ def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0, 
     is seeded too (``random_room_layout``: target height and holder, observer, start).
     Obstacle centres keep about 1.2 m beyond the corners of the target's holder, 1.2 m
     from the start, 0.9 m from the observer and from its line of sight to the target, so
-    the task stays solvable.
+    the task stays solvable.  With ``plant`` a house plant (sight 0.5, from a stream of
+    its own: the rest of the room is unchanged) stands beside that line of sight
+    (``PLANT_ALONG``, ``PLANT_ASIDE``), so it hides the demonstrator from the observer
+    at some placements: visibility then matters.
     """
     rng = np.random.default_rng(seed)
     lay = random_room_layout(seed, size) if vary_task else _fixed_room_layout(size)
@@ -420,6 +445,10 @@ def random_room_scene(seed: int = 0, n_obstacles: int = 30, size: float = 10.0, 
             objs.append(mesh_object(f"obstacle_{placed}", cylinder_mesh(c, rng.uniform(0.1, 0.35), 0.0, rng.uniform(0.5, 1.9), 10)))
         placed += 1
     objs.append(lay.target_object)
+    if plant:
+        house_plant = _room_plant(seed, target_xy, viewer, start)
+        if house_plant is not None:
+            objs.append(house_plant)
     return scene_dict(
         objs,
         target=(lay.target_name, lay.target),

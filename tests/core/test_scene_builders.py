@@ -95,3 +95,42 @@ def test_varied_layout_refuses_a_room_too_small_for_it():
     with pytest.raises(ValueError, match="size 4.0 m is too small"):
         sb.random_room_scene(0, size=4.0, vary_task=True)
     assert sb.random_room_layout(0, size=6.0).observer_eye[2] >= 1.5
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_a_seeded_plant_adds_only_itself_and_leaves_the_target_in_view(seed):
+    plain = sb.random_room_scene(seed, vary_task=True)
+    d = sb.random_room_scene(seed, vary_task=True, plant=True)
+    # the room is the plain one plus the plant (opacity 0.5): the seeds keep their meaning
+    assert [o for o in d["objects"] if o["name"] != "plant"] == plain["objects"]
+    assert {k: v for k, v in d.items() if k != "objects"} == {k: v for k, v in plain.items() if k != "objects"}
+    plant = next(o for o in d["objects"] if o["name"] == "plant")
+    assert plant["sight"] == 0.5 and plant["walk"] == "block"
+    # the observer still sees the target unhindered (exactly as without the plant)
+    target, eye, start, _ = _task(d)
+    sc = scene_from_dict(d)
+    names = ("viewer", d["target"]["name"])
+    assert sc.visibility(eye[None], target[None], target_radius=0.03, n_rays=5, exclude=names)[0] == \
+        scene_from_dict(plain).visibility(eye[None], target[None], target_radius=0.03, n_rays=5, exclude=names)[0]
+    # and it stands 1 m from the start and the target, 0.6 m from the observer
+    centre = np.mean(np.array(plant["vertices"])[:, :2], axis=0)
+    assert min(np.linalg.norm(centre - start), np.linalg.norm(centre - target[:2])) >= 1.0 - 1e-9
+    assert np.linalg.norm(centre - eye[:2]) >= 0.6 - 1e-9
+
+
+def test_the_seeded_plant_makes_visibility_matter():
+    """Without a plant no room's observer is partly hidden; with it, in most of 8 rooms some
+    placements see the observer only partly (0 < v_o < 1) or are rejected for visibility."""
+    planner = planner_for()
+    touched = 0
+    for seed in range(8):
+        seen = []
+        for plant in (False, True):
+            d = sb.random_room_scene(seed, vary_task=True, plant=plant)
+            sc = scene_from_dict(d)
+            res = find_placements(sc, RankingScreen(planner.action_model(task_from_dict(d, sc))))
+            vo = np.array([c.visibility_observer for c in res.candidates])
+            seen.append(bool(((vo > 0.0) & (vo < 1.0)).any() or res.rejection_counts().get("visibility")))
+        assert not seen[0], seed
+        touched += seen[1]
+    assert touched >= 5, touched

@@ -67,6 +67,8 @@ __all__ = [
 ]
 
 _TINY = 1e-300
+_START_LEVEL = 4      # tree walks of small batches start at the 16 boxes of this level ...
+_START_PAIRS = 4096   # ... or higher, so that the first pass tests at most this many pairs
 
 
 # numpy reduces a trailing axis of length 3 several times slower than it adds three
@@ -459,9 +461,15 @@ class TriangleBVH:
         if self.n_triangles == 0 or k == 0:
             e = np.zeros(0, dtype=np.int64)
             return e, e
-        q = np.arange(k, dtype=np.int64)
-        node = np.zeros(k, dtype=np.int64)
-        for level in range(self.depth + 1):
+        # The top levels prune little (a handful of boxes around most of the mesh) but each
+        # costs a pass, which dominates for small batches: a batch starts as deep as keeps
+        # its first pass within _START_PAIRS pairs (level _START_LEVEL at most). A box
+        # passes only if its parent does, so the pairs found are the same.
+        first = min(self.depth, _START_LEVEL, max(int(np.log2(max(_START_PAIRS / k, 1.0))), 0))
+        n0 = 1 << first
+        q = np.repeat(np.arange(k, dtype=np.int64), n0)
+        node = np.tile(np.arange(n0, dtype=np.int64), k)
+        for level in range(first, self.depth + 1):
             lo = np.take(self._lo[level], node, axis=1)
             hi = np.take(self._hi[level], node, axis=1)
             keep = box_test(q, lo, hi)

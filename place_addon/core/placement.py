@@ -130,19 +130,29 @@ THETA_COEFFS = (0.0006228, 0.3267, 11.29)
 PHI_COEFFS = (0.0006673, 0.6736, 2.073)
 
 
+def _horner(coeffs, x):
+    """``np.polyval(coeffs, x)`` (the same operations in the same order), without its
+    per-call overhead: the search evaluates the model many times."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.zeros_like(x)
+    for c in coeffs:
+        y = y * x + c
+    return y
+
+
 def model_beta(alpha_deg):
     """Demonstrator position angle from -Z (degrees) for observer angle alpha."""
-    return np.polyval(BETA_COEFFS, alpha_deg)
+    return _horner(BETA_COEFFS, alpha_deg)
 
 
 def model_theta(alpha_deg):
     """Body orientation from +Z (degrees)."""
-    return np.polyval(THETA_COEFFS, alpha_deg)
+    return _horner(THETA_COEFFS, alpha_deg)
 
 
 def model_phi(alpha_deg):
     """Maximum head rotation towards the observer from +Z (degrees)."""
-    return np.polyval(PHI_COEFFS, alpha_deg)
+    return _horner(PHI_COEFFS, alpha_deg)
 
 
 def _wrap_deg(a):
@@ -590,13 +600,10 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
             pert[i] = tries[t]
             clear[i] = True
     m = apply_model(frame.origin, z, obs_xy, dist)
-    alive = []
-    for i in range(k):
-        if clear[i]:
-            alive.append(i)
-        else:
-            rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "collision",
-                                      f"body within {opt.body.radius:.2f} m of a walking obstacle, also after {len(opt.perturbations)} perturbations"))
+    alive = np.flatnonzero(clear).tolist()
+    for i in np.flatnonzero(~clear).tolist():
+        rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "collision",
+                                  f"body within {opt.body.radius:.2f} m of a walking obstacle, also after {len(opt.perturbations)} perturbations"))
     lap("collision")
 
     # the action's cheap batched screen, when it has one: every candidate, perturbing
@@ -638,16 +645,13 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
 
     idx = np.array(still)
     reach = field.query(pos[idx])
-    keep = []
-    for j, i in enumerate(idx):
-        if reach.reachable[j]:
-            keep.append(j)
-        else:
-            rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "unreachable", reach.reason[j]))
+    for j in np.flatnonzero(~reach.reachable).tolist():
+        i = idx[j]
+        rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "unreachable", reach.reason[j]))
     lap("reachability")
-    if not keep:
+    keep = np.flatnonzero(reach.reachable)
+    if not keep.size:
         return
-    keep = np.array(keep)
     idx_k = idx[keep]
     path_len = reach.length[keep]
 

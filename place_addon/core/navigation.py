@@ -44,11 +44,13 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     after an exact segment-clearance check, so ``PathResult.min_clearance >=
     body_radius`` whenever ``ok``.
 
-Exact segment checks (``NavGrid.segments_clear``): a segment is cut into pieces of
-half a cell; the cell under each piece bounds its clearance (clearance is
-1-Lipschitz), which decides every piece outside the band; pieces in the band are
-measured exactly against that cell's outline edges. No BVH walk, no sampling
-tolerance.
+Exact segment checks (``NavGrid.segments_clear``): the cell under a point or piece
+bounds its clearance (clearance is 1-Lipschitz). Points 8 cells apart reject most
+blocked segments by their upper bounds; pieces of 2 cells reject more and clear
+every piece far from the footprint by their lower bounds; the pieces left open are
+cut into half-cell pieces, which the bounds decide outside the band, and pieces in
+the band are measured exactly against that cell's outline edges. No BVH walk, no
+sampling tolerance: a segment is clear exactly when all its pieces are.
 
 Unreachable goals are results (``ok = False`` with a reason), not exceptions.
 Points are floor (x, y) in metres, world frame.
@@ -238,8 +240,11 @@ class NavGrid:
         the band (its bounds from that cell alone are undecided too), so the outline
         edges listed there measure it exactly (as in ``segments_clear``)."""
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        return self._points_clear_within(p, *self._bounds(p))
+
+    def _points_clear_within(self, p, lb, ub) -> np.ndarray:
+        """``points_clear`` of floor points ``p`` whose grid bounds are ``lb``, ``ub``."""
         r = self.body_radius
-        lb, ub = self._bounds(p)
         ok = lb >= r
         unsure = np.nonzero(~ok & (ub >= r))[0]
         if unsure.size:
@@ -396,7 +401,8 @@ class NavGrid:
         return ~blocked
 
     def _segments_clear_fine(self, p0, p1) -> np.ndarray:
-        """``segments_clear`` on half-cell pieces: bounds, then band edges or the BVH."""
+        """``segments_clear`` of (short) segments on half-cell pieces: bounds, then band
+        edges or the BVH."""
         k = len(p0)
         r = self.body_radius
         pc = self._pieces(p0, p1)
@@ -901,10 +907,11 @@ def nav_grid_for_scene(
     )
 
 
-def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndarray | None):
+def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndarray | None, lower=None):
     """For each point, the best grid node within ``radius_cells`` joined by a clear segment.
 
-    Cost is |point - centre| plus ``dist[node]`` when given. Returns (node, cost,
+    Cost is |point - centre| plus ``dist[node]`` when given. ``lower``: the points' lower
+    clearance bounds (``NavGrid._bounds``) when the caller has them. Returns (node, cost,
     had_free_cell): node -1 where no clear connection exists.
     """
     k = len(points)
@@ -936,7 +943,7 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     # the larger of (the point's lower bound - distance from it) and (the centre's exact
     # value - distance from that). Where that keeps body_radius the segment is clear;
     # the others are checked exactly, and only while they are a point's cheapest option.
-    lb_point = grid._bounds(points)[0][owner[idx]]
+    lb_point = (grid._bounds(points)[0] if lower is None else lower)[owner[idx]]
     at_centre = np.minimum(grid.clearance[flat[idx, 0], flat[idx, 1]], grid.clearance_cap)
     length = cost_geo[idx]
     s = np.clip(0.5 * (lb_point - at_centre + length), 0.0, length)
@@ -977,12 +984,13 @@ class ReachField:
         if not self.ok:
             return Reachability(np.zeros(k, bool), np.full(k, np.inf), (self.reason,) * k, np.full(k, -1))
         reasons = [""] * k
-        clear = grid.points_clear(pts)
+        lb, ub = grid._bounds(pts)
+        clear = grid._points_clear_within(pts, lb, ub)
         inside = grid.inside(grid.cell_of(pts))
-        node, cost, had_free = _connect(grid, pts, 1, self.dist)
+        node, cost, had_free = _connect(grid, pts, 1, self.dist, lb)
         retry = np.nonzero(node < 0)[0]
         if retry.size:
-            n2, c2, f2 = _connect(grid, pts[retry], 2, self.dist)
+            n2, c2, f2 = _connect(grid, pts[retry], 2, self.dist, lb[retry])
             node[retry], cost[retry], had_free[retry] = n2, c2, f2 | had_free[retry]
         bad = inside & ~clear
         exact = np.full(k, np.inf)
@@ -1054,7 +1062,7 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
         js = cand[cand > a]
         # the sampled pass of segments_clear rejects most blocked shortcuts at once
         js = js[~grid._sampled_blocked(np.repeat(pts[a][None], len(js), axis=0), pts[js], 8.0 * grid.cell)]
-        hi, size, reach = len(js), 4, a + 1
+        hi, size, reach = len(js), 1, a + 1
         while hi > 0:
             lo = max(hi - size, 0)
             ok = grid._unsampled_segments_clear(np.repeat(pts[a][None], hi - lo, axis=0), pts[js[lo:hi]])
@@ -1161,7 +1169,8 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
         m = k + int(np.argmin(np.where(np.isfinite(grad), grad, np.inf)))
         k = j + 1
         p = xy[m]
-        near = grid.closest(p[None], cap=1.0)[1][0]
+        # p is tight: its nearest footprint point lies within body_radius + narrow
+        near = grid.closest(p[None], cap=grid.body_radius + narrow)[1][0]
         n = p - near
         if np.linalg.norm(n) < 1e-6:
             continue

@@ -44,11 +44,13 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     after an exact segment-clearance check, so ``PathResult.min_clearance >=
     body_radius`` whenever ``ok``.
 
-Exact segment checks (``NavGrid.segments_clear``): a segment is cut into pieces of
-half a cell; the cell under each piece bounds its clearance (clearance is
-1-Lipschitz), which decides every piece outside the band; pieces in the band are
-measured exactly against that cell's outline edges. No BVH walk, no sampling
-tolerance.
+Exact segment checks (``NavGrid.segments_clear``): the cell under a point or piece
+bounds its clearance (clearance is 1-Lipschitz). Points 8 cells apart reject most
+blocked segments by their upper bounds; pieces of 2 cells reject more and clear
+every piece far from the footprint by their lower bounds; the pieces left open are
+cut into half-cell pieces, which the bounds decide outside the band, and pieces in
+the band are measured exactly against that cell's outline edges. No BVH walk, no
+sampling tolerance: a segment is clear exactly when all its pieces are.
 
 Unreachable goals are results (``ok = False`` with a reason), not exceptions.
 Points are floor (x, y) in metres, world frame.
@@ -220,18 +222,15 @@ class NavGrid:
         """
         rel = (points[:, :2] - self.origin) / self.cell
         base = np.floor(rel).astype(np.int64)
-        lb = np.full(len(points), -np.inf)
-        ub = np.full(len(points), np.inf)
         ny, nx = self.shape
-        for dy in (0, 1):
-            for dx in (0, 1):
-                ix = base[:, 0] + dx
-                iy = base[:, 1] + dy
-                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-                c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
-                off = np.hypot(rel[:, 0] - ix, rel[:, 1] - iy) * self.cell
-                lb = np.where(ok, np.maximum(lb, np.minimum(c, self.clearance_cap) - off), lb)
-                ub = np.where(ok, np.minimum(ub, c + off), ub)
+        # the four surrounding centres of every point at once, as (k, 4) arrays
+        ix = base[:, :1] + np.array([[0, 1, 0, 1]])
+        iy = base[:, 1:] + np.array([[0, 0, 1, 1]])
+        ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
+        off = np.hypot(rel[:, :1] - ix, rel[:, 1:] - iy) * self.cell
+        lb = np.where(ok, np.minimum(c, self.clearance_cap) - off, -np.inf).max(axis=1)
+        ub = np.where(ok, c + off, np.inf).min(axis=1)
         return lb, ub
 
     def points_clear(self, points) -> np.ndarray:
@@ -241,8 +240,11 @@ class NavGrid:
         the band (its bounds from that cell alone are undecided too), so the outline
         edges listed there measure it exactly (as in ``segments_clear``)."""
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        return self._points_clear_within(p, *self._bounds(p))
+
+    def _points_clear_within(self, p, lb, ub) -> np.ndarray:
+        """``points_clear`` of floor points ``p`` whose grid bounds are ``lb``, ``ub``."""
         r = self.body_radius
-        lb, ub = self._bounds(p)
         ok = lb >= r
         unsure = np.nonzero(~ok & (ub >= r))[0]
         if unsure.size:
@@ -287,6 +289,23 @@ class NavGrid:
         lb = np.where(inside, np.minimum(c, self.clearance_cap) - off - half, -np.inf)
         ub = np.where(inside, c + off, np.inf)
         return dict(seg=seg, a=a, b=b, flat=flat, lb=lb, ub=ub)
+
+    def _sampled_blocked(self, p0, p1, spacing: float) -> np.ndarray:
+        """Segments with a point closer than body_radius to the footprint among points
+        ``spacing`` apart along them, by the grid's upper bound alone (the cell centre's
+        clearance plus the distance to it): True only where the segment is blocked."""
+        d = p1 - p0
+        n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / spacing).astype(np.int64), 1)
+        seg, j = _expand(n)
+        mid = p0[seg] + d[seg] * ((j + 0.5) / n[seg])[:, None]
+        ny, nx = self.shape
+        ix, iy = (np.floor((mid - self.origin) / self.cell + 0.5).astype(np.int64)).T
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
+        off = np.hypot(mid[:, 0] - self.origin[0] - ix * self.cell, mid[:, 1] - self.origin[1] - iy * self.cell)
+        blocked = np.zeros(len(p0), dtype=bool)
+        blocked[seg[inside & (c + off < self.body_radius)]] = True
+        return blocked
 
     def _pieces_blocked(self, a, b, flat) -> np.ndarray:
         """Exactly: does a piece (inside one band cell) come closer than body_radius to
@@ -359,20 +378,31 @@ class NavGrid:
         if k == 0:
             return np.zeros(0, dtype=bool)
         r = self.body_radius
-        # a quick pass with pieces of 4 cells finds most crossing segments by their upper
-        # bounds alone (a midpoint near an obstacle); the fine pass handles the rest
-        coarse = self._pieces(p0, p1, 4.0 * self.cell)
-        blocked = np.zeros(k, dtype=bool)
-        blocked[coarse["seg"][coarse["ub"] < r]] = True
-        ok = ~blocked
-        if not ok.any():
-            return ok
+        # points 8 cells apart find most crossing segments by their upper bounds alone (a
+        # point near an obstacle); pieces of 2 cells find more and clear every piece
+        # farther from the footprint than the grid's cap by its lower bound; the fine
+        # pass measures the pieces left open. A segment is clear when all its pieces are.
+        ok = ~self._sampled_blocked(p0, p1, 8.0 * self.cell)
         live = np.nonzero(ok)[0]
-        ok[live] = self._segments_clear_fine(p0[live], p1[live])
+        ok[live] = self._unsampled_segments_clear(p0[live], p1[live])
         return ok
 
+    def _unsampled_segments_clear(self, p0, p1) -> np.ndarray:
+        """``segments_clear`` after the sampled pass: pieces of 2 cells, then fine."""
+        r = self.body_radius
+        coarse = self._pieces(p0, p1, 2.0 * self.cell)
+        seg = coarse["seg"]
+        blocked = np.zeros(len(p0), dtype=bool)
+        blocked[seg[coarse["ub"] < r]] = True
+        open_ = np.nonzero((coarse["lb"] < r) & ~blocked[seg])[0]
+        if open_.size:
+            fine_ok = self._segments_clear_fine(coarse["a"][open_], coarse["b"][open_])
+            blocked[seg[open_[~fine_ok]]] = True
+        return ~blocked
+
     def _segments_clear_fine(self, p0, p1) -> np.ndarray:
-        """``segments_clear`` on half-cell pieces: bounds, then band edges or the BVH."""
+        """``segments_clear`` of (short) segments on half-cell pieces: bounds, then band
+        edges or the BVH."""
         k = len(p0)
         r = self.body_radius
         pc = self._pieces(p0, p1)
@@ -877,10 +907,11 @@ def nav_grid_for_scene(
     )
 
 
-def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndarray | None):
+def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndarray | None, lower=None):
     """For each point, the best grid node within ``radius_cells`` joined by a clear segment.
 
-    Cost is |point - centre| plus ``dist[node]`` when given. Returns (node, cost,
+    Cost is |point - centre| plus ``dist[node]`` when given. ``lower``: the points' lower
+    clearance bounds (``NavGrid._bounds``) when the caller has them. Returns (node, cost,
     had_free_cell): node -1 where no clear connection exists.
     """
     k = len(points)
@@ -895,7 +926,8 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     node[inside] = grid.node_of[flat[inside, 0], flat[inside, 1]]
     owner = np.repeat(np.arange(k), m)
     cen = grid.centers(flat[:, 0], flat[:, 1])
-    cost = np.linalg.norm(cen - points[owner], axis=1)
+    cost_geo = np.linalg.norm(cen - points[owner], axis=1)
+    cost = cost_geo
     usable = node >= 0
     had_free = np.zeros(k, dtype=bool)
     had_free[owner[usable]] = True
@@ -907,13 +939,30 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     best_cost = np.full(k, np.inf)
     if idx.size == 0:
         return best_node, best_cost, had_free
-    clear = grid.segments_clear(points[owner[idx]], cen[idx])
-    idx = idx[clear]
-    order = idx[np.lexsort((cost[idx], owner[idx]))]
-    first = np.r_[True, owner[order][1:] != owner[order][:-1]] if order.size else np.zeros(0, bool)
-    sel = order[first]
-    best_node[owner[sel]] = node[sel]
-    best_cost[owner[sel]] = cost[sel]
+    # Clearance is 1-Lipschitz: along a segment from the point to a centre it is at least
+    # the larger of (the point's lower bound - distance from it) and (the centre's exact
+    # value - distance from that). Where that keeps body_radius the segment is clear;
+    # the others are checked exactly, and only while they are a point's cheapest option.
+    lb_point = (grid._bounds(points)[0] if lower is None else lower)[owner[idx]]
+    at_centre = np.minimum(grid.clearance[flat[idx, 0], flat[idx, 1]], grid.clearance_cap)
+    length = cost_geo[idx]
+    s = np.clip(0.5 * (lb_point - at_centre + length), 0.0, length)
+    sure = np.zeros(k * m, dtype=bool)
+    sure[idx] = np.maximum(lb_point - s, at_centre - length + s) >= grid.body_radius
+    choice = np.full(k * m, np.inf)
+    choice[idx] = cost[idx]
+    rows = np.arange(k)
+    while True:
+        pick = rows * m + np.argmin(choice.reshape(k, m), axis=1)   # the first on a tie
+        check = pick[np.isfinite(choice[pick]) & ~sure[pick]]
+        if check.size == 0:
+            break
+        clear = grid.segments_clear(points[owner[check]], cen[check])
+        sure[check[clear]] = True
+        choice[check[~clear]] = np.inf
+    best_cost = choice[pick]
+    found = np.isfinite(best_cost)
+    best_node[found] = node[pick[found]]
     return best_node, best_cost, had_free
 
 
@@ -935,36 +984,47 @@ class ReachField:
         if not self.ok:
             return Reachability(np.zeros(k, bool), np.full(k, np.inf), (self.reason,) * k, np.full(k, -1))
         reasons = [""] * k
-        clear = grid.points_clear(pts)
+        lb, ub = grid._bounds(pts)
+        clear = grid._points_clear_within(pts, lb, ub)
         inside = grid.inside(grid.cell_of(pts))
-        node, cost, had_free = _connect(grid, pts, 1, self.dist)
+        node, cost, had_free = _connect(grid, pts, 1, self.dist, lb)
         retry = np.nonzero(node < 0)[0]
         if retry.size:
-            n2, c2, f2 = _connect(grid, pts[retry], 2, self.dist)
+            n2, c2, f2 = _connect(grid, pts[retry], 2, self.dist, lb[retry])
             node[retry], cost[retry], had_free[retry] = n2, c2, f2 | had_free[retry]
         bad = inside & ~clear
         exact = np.full(k, np.inf)
         if bad.any():
             exact[bad] = grid.point_clearance(pts[bad], grid.body_radius)
-        for i in range(k):
+        reachable = inside & clear & (node >= 0)
+        for i in np.flatnonzero(~reachable).tolist():
             if not inside[i]:
                 reasons[i] = "outside the navigation area"
             elif not clear[i]:
                 c = exact[i]
                 reasons[i] = f"too close to a walking obstacle (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)"
-            elif node[i] < 0:
+            else:
                 reasons[i] = "not connected to the start with enough clearance" if had_free[i] else "no free space with enough clearance around it"
-        reachable = np.array([r == "" for r in reasons], dtype=bool)
         length = np.where(reachable, cost, np.inf)
         node = np.where(reachable, node, -1)
         return Reachability(reachable, length, tuple(reasons), node)
 
     def path_to(self, goal) -> PathResult:
         """Any-angle polyline from the start to ``goal`` with exact clearance checks."""
+        smooth, reason = self._polyline_to(goal)
+        if smooth is None:
+            return PathResult(False, reason, np.zeros((0, 2)), np.inf, 0.0)
+        seg = np.diff(smooth, axis=0)
+        length = float(np.linalg.norm(seg, axis=1).sum())
+        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth))
+
+    def _polyline_to(self, goal):
+        """(points, "") of ``path_to``, without measuring its clearance; (None, reason)
+        when the goal is unreachable."""
         g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
         reach = self.query(g[None])
         if not reach.reachable[0]:
-            return PathResult(False, reach.reason[0], np.zeros((0, 2)), np.inf, 0.0)
+            return None, reach.reason[0]
         grid = self.grid
         goal_node = int(reach.node[0])
         blocks = [int(grid.coarse_of_node[goal_node])]
@@ -979,19 +1039,16 @@ class ReachField:
         chain = chain[np.r_[True, chain[1:] != chain[:-1]]]
         cells = grid.node_cells[chain]
         pts = np.concatenate([self.start[None], grid.centers(cells[:, 0], cells[:, 1]), g[None]])
-        smooth = _string_pull(self.grid, pts)
-        seg = np.diff(smooth, axis=0)
-        length = float(np.linalg.norm(seg, axis=1).sum())
-        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth))
+        return _string_pull(self.grid, pts), ""
 
 
 def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     """Greedy farthest-visible shortcutting; every accepted segment is checked exactly.
 
     Shortcut targets are the grid path's turning points, every ``stride``-th point
-    and the goal, all tested from the current point in one exact batch; the next
-    raw point is always a valid fallback because adjacent free cell centres are
-    joined by clear steps.
+    and the goal, tested from the current point farthest first, in batches that
+    double in size, until one is clear; the next raw point is always a valid fallback
+    because adjacent free cell centres are joined by clear steps.
     """
     n = len(pts)
     if n <= 2:
@@ -1003,8 +1060,17 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     a = 0
     while a < n - 1:
         js = cand[cand > a]
-        ok = grid.segments_clear(np.repeat(pts[a][None], len(js), axis=0), pts[js])
-        a = int(js[np.nonzero(ok)[0][-1]]) if ok.any() else a + 1
+        # the sampled pass of segments_clear rejects most blocked shortcuts at once
+        js = js[~grid._sampled_blocked(np.repeat(pts[a][None], len(js), axis=0), pts[js], 8.0 * grid.cell)]
+        hi, size, reach = len(js), 1, a + 1
+        while hi > 0:
+            lo = max(hi - size, 0)
+            ok = grid._unsampled_segments_clear(np.repeat(pts[a][None], hi - lo, axis=0), pts[js[lo:hi]])
+            if ok.any():
+                reach = int(js[lo + np.nonzero(ok)[0][-1]])
+                break
+            hi, size = lo, 2 * size
+        a = reach
         keep.append(a)
     return pts[np.array(keep)]
 
@@ -1044,8 +1110,16 @@ def plan_path(grid: NavGrid, start, goal) -> PathResult:
     return field.path_to(goal)
 
 
+def _replanned(grid: NavGrid, start, goal, field: ReachField | None = None):
+    """The points of ``plan_path(grid, start, goal)`` (read from ``field`` when given: the
+    field from ``start``), None when there is no path. Re-plans inside a path need no
+    clearance measure of their own."""
+    field = reach_from(grid, start) if field is None else field
+    return field._polyline_to(goal)[0] if field.ok else None
+
+
 def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 0.12,
-                               runs=(1.4, 1.0, 0.7, 0.4)) -> PathResult:
+                               runs=(1.4, 1.0, 0.7, 0.4), field: ReachField | None = None) -> PathResult:
     """A walkable version of ``path``: cross every narrow passage straight through.
 
     Any-angle paths turn on the corners of a gap; a walking body cannot turn
@@ -1055,6 +1129,10 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     run along that axis for ``run`` metres before and after the narrowest point
     (the longest of ``runs`` that stays clear).  Unchanged where nothing is narrow
     or no straight crossing fits.
+
+    ``field``: the ``ReachField`` that ``path`` was read from (optional). The re-plan
+    from the path's start then reuses it instead of building the same field again;
+    the result is the same either way.
     """
     if not path.ok or len(path.points) < 2:
         return path
@@ -1065,8 +1143,8 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     samples = np.arange(0.0, s[-1], 0.05)
     idx = np.clip(np.searchsorted(s, samples, side="right") - 1, 0, len(seg) - 1)
     xy = pts[idx] + ((samples - s[idx]) / np.maximum(lengths[idx], 1e-12))[:, None] * seg[idx]
-    clear = grid.point_clearance(xy, cap=grid.body_radius + 2 * narrow)
-    tight = clear < grid.body_radius + narrow
+    # beyond the cap the clearance reads inf: whether it is below the cap is exact
+    tight = grid.point_clearance(xy, cap=grid.body_radius + narrow) < grid.body_radius + narrow
     if not tight.any():
         return path
     # The narrowest sample of each tight stretch.
@@ -1091,7 +1169,8 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
         m = k + int(np.argmin(np.where(np.isfinite(grad), grad, np.inf)))
         k = j + 1
         p = xy[m]
-        near = grid.closest(p[None], cap=1.0)[1][0]
+        # p is tight: its nearest footprint point lies within body_radius + narrow
+        near = grid.closest(p[None], cap=grid.body_radius + narrow)[1][0]
         n = p - near
         if np.linalg.norm(n) < 1e-6:
             continue
@@ -1108,18 +1187,19 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
             continue
         if samples[m] - run <= last_s or samples[m] + run >= s[-1]:
             continue
-        before = plan_path(grid, out_pts[-1], a)
-        if not before.ok:
+        reuse = not changed and field is not None and np.array_equal(field.start, pts[0])
+        before = _replanned(grid, out_pts[-1], a, field if reuse else None)
+        if before is None:
             continue
-        out_pts = out_pts[:-1] + list(before.points) + [p, b]
+        out_pts = out_pts[:-1] + list(before) + [p, b]
         last_s = samples[m] + run
         changed = True
     if not changed:
         return path
-    after = plan_path(grid, out_pts[-1], pts[-1])
-    if not after.ok:
+    after = _replanned(grid, out_pts[-1], pts[-1])
+    if after is None:
         return path
-    new = np.array(out_pts[:-1] + list(after.points))
+    new = np.array(out_pts[:-1] + list(after))
     keep = np.concatenate([[True], np.linalg.norm(np.diff(new, axis=0), axis=1) > 1e-9])
     new = new[keep]
     length = float(np.sum(np.linalg.norm(np.diff(new, axis=0), axis=1)))

@@ -13,11 +13,13 @@ positions ``(T,J,3)`` and world rotations ``(T,J,4)``:
 joints and their ancestors only (other entries NaN): a hand or a head is a chain of
 about eight joints, far cheaper than the whole body when only it is needed.
 
-The loop runs over tree depths (about ten) and every step is vectorised over
-frames and the joints of that depth, which keeps a 1247-frame CMU take in a few
-milliseconds.  ``fk_joints`` of up to ``_SMALL_T`` frames does each depth as two matrix
-products instead (numpy's per-call cost dominates there); it agrees with ``fk`` to
-rounding (~1e-15).
+The loop runs over tree depths (about ten), every step vectorised over frames and the
+joints of that depth.  numpy's per-call cost dominates at the clip lengths planning
+uses (tens to hundreds of frames), so a depth is one quaternion product done as a
+gather of 4 × 4 left-multiplication matrices, a product and a sum (~5 calls), and the
+offsets are rotated and accumulated afterwards for all joints at once; above
+``_LARGE_T`` frames a component-wise loop is faster.  Both agree with the plain
+per-joint definition above to rounding (~1e-15, ``tests/core/test_kinematics.py``).
 """
 
 from __future__ import annotations
@@ -58,46 +60,62 @@ def _levels(parents: np.ndarray) -> list:
     return [np.flatnonzero(depth == d) for d in range(1, int(depth.max()) + 1)]
 
 
-# Few frames: numpy's per-call overhead dominates, so each depth is two matrix products on
-# quaternion outer products (12 calls) instead of ~80 component-wise operations.
-# Hamilton product a * b = (a_i b_j, 16 terms) @ _MUL; rotation of an offset v by unit a =
-# (a_i a_j) @ _QQ_TO_MAT · v (the rotation matrix as a quadratic form of a).
-_SMALL_T = 48
-_MUL = np.zeros((16, 4))
-for _i, _j, _k, _s in ((0, 0, 0, 1), (1, 1, 0, -1), (2, 2, 0, -1), (3, 3, 0, -1),
-                       (0, 1, 1, 1), (1, 0, 1, 1), (2, 3, 1, 1), (3, 2, 1, -1),
-                       (0, 2, 2, 1), (1, 3, 2, -1), (2, 0, 2, 1), (3, 1, 2, 1),
-                       (0, 3, 3, 1), (1, 2, 3, 1), (2, 1, 3, -1), (3, 0, 3, 1)):
-    _MUL[4 * _i + _j, _k] = _s
-_QQ_TO_MAT = np.zeros((16, 9))
-for _e, _terms in enumerate((
-        ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)), ((1, 2, 2), (0, 3, -2)), ((1, 3, 2), (0, 2, 2)),
-        ((1, 2, 2), (0, 3, 2)), ((0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)), ((2, 3, 2), (0, 1, -2)),
-        ((1, 3, 2), (0, 2, -2)), ((2, 3, 2), (0, 1, 2)), ((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)))):
-    for _a, _b, _c in _terms:
-        _QQ_TO_MAT[4 * _a + _b, _e] += _c
-del _i, _j, _k, _s, _e, _terms, _a, _b, _c
+# Hamilton product a * b, component k = Σ_j SIGN[k, j] a[PERM[k, j]] b[j]: the left-multiplication
+# matrix of a gathered from a's components, so one depth level is a gather, two products and a sum.
+_PERM = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_SIGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], float)[:, :, None, None]
+# Above this many frames the component-wise loop (``_fk_tree_soa``) is faster: the gathered
+# 4 × 4 matrices no longer fit the caches.
+_LARGE_T = 600
 
 
-def _fk_few_frames(skeleton, root_translation, rotations, groups):
-    """FK over ``groups`` (joint index arrays, parents in earlier groups) for a few frames:
-    world positions (J, T, 3) and rotations (J, T, 4), joint-major; other joints unset."""
-    T, J = rotations.shape[:2]
-    parents = skeleton.parents
-    # G[j] maps the outer product a_i a_j of a parent rotation to its child's rotated offset.
-    G = np.einsum("src,jc->jsr", _QQ_TO_MAT.reshape(16, 3, 3), skeleton.offsets)
-    B = rotations.transpose(1, 0, 2)
-    Q = np.empty((J, T, 4))
-    P = np.empty((J, T, 3))
-    Q[0] = B[0]
-    P[0] = root_translation
-    for idx in groups:
-        par = parents[idx]
-        a = Q[par]
-        n = len(idx)
-        P[idx] = P[par] + (a[..., :, None] * a[..., None, :]).reshape(n, T, 16) @ G[idx]
-        Q[idx] = (a[..., :, None] * B[idx][..., None, :]).reshape(n, T, 16) @ _MUL
-    return P, Q
+@lru_cache(maxsize=256)
+def _tree_plan(parents: tuple):
+    """Joints in depth order (every level a contiguous slice) for ``_fk_tree``: the order, its
+    inverse, the parents in that order, and per level ``(lo, hi, parent slots, gather index)``."""
+    parents = np.array(parents)
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    order = np.argsort(depth, kind="stable")
+    slot = np.empty_like(order)
+    slot[order] = np.arange(len(order))
+    par = np.concatenate([[-1], slot[parents[order[1:]]]])
+    d = depth[order]
+    levels = []
+    for k in range(1, int(d.max()) + 1):
+        lo, hi = int(np.searchsorted(d, k)), int(np.searchsorted(d, k, "right"))
+        levels.append((lo, hi, par[lo:hi], (_PERM[:, :, None], par[lo:hi][None, None, :])))
+    return order, slot, par, tuple(levels)
+
+
+def _fk_tree(parents, offsets, root_translation, rotations):
+    """FK of a tree whose joint 0 is the root and whose parents come first."""
+    T = rotations.shape[0]
+    if T > _LARGE_T:
+        return _fk_tree_soa(parents, offsets, root_translation, rotations)
+    order, slot, par, levels = _tree_plan(tuple(parents.tolist()))
+    J = len(order)
+    # Component-major (4, J, T) in depth order: every operation streams over whole levels.
+    Q = np.ascontiguousarray(rotations[:, order].transpose(2, 1, 0))
+    for lo, hi, _, gather in levels:
+        Q[:, lo:hi] = (Q[gather] * _SIGN * Q[None, :, lo:hi]).sum(axis=1)
+    # Every offset rotated by its parent's world rotation (v + w t + u × t, t = 2 u × v), then
+    # positions accumulated level by level.
+    aw, ax, ay, az = Q[:, par[1:]]
+    vx, vy, vz = offsets[order[1:]].T[:, :, None]
+    tx = 2.0 * (ay * vz - az * vy)
+    ty = 2.0 * (az * vx - ax * vz)
+    tz = 2.0 * (ax * vy - ay * vx)
+    d = np.empty((3, J, T))
+    d[0, 1:] = vx + aw * tx + (ay * tz - az * ty)
+    d[1, 1:] = vy + aw * ty + (az * tx - ax * tz)
+    d[2, 1:] = vz + aw * tz + (ax * ty - ay * tx)
+    d[:, 0] = root_translation.T
+    for lo, hi, p, _ in levels:
+        d[:, lo:hi] += d[:, p]
+    return (np.ascontiguousarray(d[:, slot].transpose(2, 1, 0)),
+            np.ascontiguousarray(Q[:, slot].transpose(2, 1, 0)))
 
 
 def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
@@ -109,8 +127,8 @@ def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
     return _fk_tree(skeleton.parents, skeleton.offsets, root_translation, rotations)
 
 
-def _fk_tree(parents, offsets, root_translation, rotations):
-    """FK of a tree whose joint 0 is the root and whose parents come first."""
+def _fk_tree_soa(parents, offsets, root_translation, rotations):
+    """:func:`_fk_tree` for many frames: component-wise arithmetic, ~80 calls per depth."""
     T, J = rotations.shape[:2]
     # Structure-of-arrays, joint-major: each quaternion component and each
     # coordinate is a contiguous (J, T) block, so the arithmetic streams through
@@ -140,30 +158,26 @@ def _fk_tree(parents, offsets, root_translation, rotations):
     return pos, rot
 
 
+@lru_cache(maxsize=256)
+def _subtree(parents: tuple, joints: tuple):
+    """``joints`` and their ancestors (sorted: parents first in a sorted skeleton) and their
+    parents as slots in that list: the tree ``fk_joints`` computes."""
+    need = set()
+    for j in joints:
+        while j >= 0 and j not in need:
+            need.add(j)
+            j = parents[j]
+    idx = np.array(sorted(need))
+    slot = {int(j): k for k, j in enumerate(idx)}
+    return idx, np.array([-1] + [slot[parents[j]] for j in idx[1:]])
+
+
 def fk_joints(skeleton, root_translation: np.ndarray, rotations: np.ndarray, joints):
     """:func:`fk` for ``joints`` (indices) and their ancestors; every other entry is NaN."""
     root_translation = np.asarray(root_translation, dtype=float)
     rotations = np.asarray(rotations, dtype=float)
     T, J = rotations.shape[:2]
-    parents = skeleton.parents
-    need = set()
-    for j in joints:
-        j = int(j)
-        while j >= 0 and j not in need:
-            need.add(j)
-            j = int(parents[j])
-    idx = np.array(sorted(need))          # parents come first in a sorted skeleton
-    if T <= _SMALL_T:
-        P, Q = _fk_few_frames(skeleton, root_translation, rotations,
-                              _levels_of_cached(tuple(parents.tolist()), tuple(idx.tolist())))
-        pos = np.full((T, J, 3), np.nan)
-        rot = np.full((T, J, 4), np.nan)
-        pos[:, idx] = P[idx].transpose(1, 0, 2)
-        rot[:, idx] = Q[idx].transpose(1, 0, 2)
-        return pos, rot
-    # The chains alone form a tree (the root first, parents before children): FK it as one.
-    slot = {int(j): k for k, j in enumerate(idx)}
-    sub_parents = np.array([-1] + [slot[int(parents[j])] for j in idx[1:]])
+    idx, sub_parents = _subtree(tuple(skeleton.parents.tolist()), tuple(int(j) for j in joints))
     P, Q = _fk_tree(sub_parents, skeleton.offsets[idx], root_translation, rotations[:, idx])
     pos = np.full((T, J, 3), np.nan)
     rot = np.full((T, J, 4), np.nan)

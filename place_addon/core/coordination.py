@@ -76,7 +76,7 @@ import numpy as np
 from . import quat
 from .analysis import ARM_SWING_SPEED, arm_swing, contact_runs
 from .clip import Clip
-from .ik import solve_two_bone_fk
+from .ik import solve_chains_fk
 from .kinematics import fk, fk_joints
 
 __all__ = [
@@ -427,11 +427,9 @@ def _compose(L, A, skel, fps, e, t_start, window, skip_s, loco_map, arm_mask, up
     if opt.foot_ik and n > 0:
         after = slice(e + 1, T)
         pos, wrot = fk_joints(skel, root[after], rots[after], ankles)    # the legs are all IK needs
-        sub = rots[after]
-        for leg, ank_pos, ank_rot in zip(legs, *feet):
-            sub = solve_two_bone_fk(skel, sub, pos, wrot, leg, np.broadcast_to(ank_pos, (n, 3)),
-                                    end_rotations=np.broadcast_to(ank_rot, (n, 4)))
-        rots[after] = sub
+        rots[after] = solve_chains_fk(skel, rots[after], pos, wrot, legs,
+                                      np.broadcast_to(feet[0], (n,) + feet[0].shape),
+                                      end_rotations=np.broadcast_to(feet[1], (n,) + feet[1].shape))
     # Every quaternion written above is unit up to rounding; normalised like a new Clip's.
     rots[k0:] = quat.normalize(rots[k0:])
     return Clip.trusted(skel, fps, root, rots), w, alignment

@@ -24,6 +24,8 @@ Nothing else in the clip changes.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import quat
@@ -60,16 +62,50 @@ def solve_two_bone_fk(skel, rotations, pos, rot, chain, targets, weights=None, e
                            max_extension)
 
 
+@dataclass(frozen=True)
+class _ChainConstants:
+    """What ``solve_chains_fk`` needs of the skeleton for some chains, checked once."""
+    idx: np.ndarray            # (C, 3) joint indices
+    shared: bool               # some joint belongs to two chains
+    l1: np.ndarray             # (C,) upper and lower bone lengths (joints between are rigid)
+    l2: np.ndarray
+    fwd_in_upper: np.ndarray   # (C, 3) the character's rest forward in each upper bone's frame
+    b_under_a: bool            # every middle joint's parent is its chain's first joint
+    c_under_b: bool
+
+
+def _chain_constants(skel, chains: tuple) -> _ChainConstants:
+    cache = skel.__dict__.setdefault("_two_bone_chains", {})
+    const = cache.get(chains)
+    if const is None:
+        idx = np.array(chains, dtype=np.int64).reshape(-1, 3)
+        for a, b, c in idx:
+            if not (a in skel.chain(b)[:-1] and b in skel.chain(c)[:-1]):
+                raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
+        a, b, c = idx.T
+        rest_pos, rest_rot = skel.rest_world()
+        fwd_world_rest = quat.rotate(rest_rot[0], skel.forward)
+        const = _ChainConstants(
+            idx=idx, shared=len(set(idx.ravel().tolist())) != idx.size,
+            l1=np.array([np.linalg.norm(rest_pos[j] - rest_pos[i]) for i, j in zip(a, b)]),
+            l2=np.array([np.linalg.norm(rest_pos[k] - rest_pos[j]) for j, k in zip(b, c)]),
+            fwd_in_upper=quat.rotate(quat.inv(rest_rot[a]), fwd_world_rest),
+            b_under_a=bool(np.array_equal(skel.parents[b], a)),
+            c_under_b=bool(np.array_equal(skel.parents[c], b)))
+        cache[chains] = const
+    return const
+
+
 def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, end_rotations=None,
                     max_extension: float = 0.999) -> np.ndarray:
     """:func:`solve_two_bone_fk` of several disjoint chains (C of them) in one vectorised
     pass, the same result as solving them one after the other: ``targets`` (T, C, 3),
     ``weights`` (T, C), ``end_rotations`` (T, C, 4)."""
-    idx = np.array([[skel.index(j) if isinstance(j, str) else int(j) for j in chain] for chain in chains])
-    for a, b, c in idx:
-        if not (a in skel.chain(b)[:-1] and b in skel.chain(c)[:-1]):
-            raise ValueError(f"{[skel.names[a], skel.names[b], skel.names[c]]} is not a parent chain")
-    if len(set(idx.ravel().tolist())) != idx.size:
+    chains_key = tuple(tuple(skel.index(j) if isinstance(j, str) else int(j) for j in chain)
+                       for chain in chains)
+    const = _chain_constants(skel, chains_key)
+    idx = const.idx
+    if const.shared:
         # Chains sharing a joint (a rig whose legs start at the hips): one after the other,
         # the later one's rotation of a shared joint kept, as solving them in turn gives.
         for k, chain in enumerate(chains):
@@ -85,10 +121,7 @@ def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, en
     w = np.ones((T, len(idx))) if weights is None else np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)
     goal = A + w[..., None] * (targets - A)
 
-    rest_pos, rest_rot = skel.rest_world()
-    # Constant per chain (joints between are rigid); one norm per bone, as for a single chain.
-    l1 = np.array([np.linalg.norm(rest_pos[j] - rest_pos[i]) for i, j in zip(a, b)])
-    l2 = np.array([np.linalg.norm(rest_pos[k] - rest_pos[j]) for j, k in zip(b, c)])
+    l1, l2 = const.l1, const.l2
     to_goal = goal - H
     dist = np.linalg.norm(to_goal, axis=-1)
     dist = np.clip(dist, abs(l1 - l2) + 1e-6, (l1 + l2) * max_extension)
@@ -97,9 +130,7 @@ def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, en
     pole = (K - H) - u * np.sum((K - H) * u, axis=-1, keepdims=True)
     # A straight leg has no pole; fall back on the character's forward direction
     # carried by the upper bone (knees bend forward), so the solution stays continuous.
-    fwd_world_rest = quat.rotate(rest_rot[0], skel.forward)
-    fwd_in_upper = quat.rotate(quat.inv(rest_rot[a]), fwd_world_rest)
-    rest_pole = quat.rotate(rot[:, a], fwd_in_upper)
+    rest_pole = quat.rotate(rot[:, a], const.fwd_in_upper)
     rest_pole = rest_pole - u * np.sum(rest_pole * u, axis=-1, keepdims=True)
     weak = np.linalg.norm(pole, axis=-1) < 1e-4
     pole = np.where(weak[..., None], rest_pole, pole)
@@ -120,9 +151,8 @@ def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, en
     W_parent = np.where((parent_a >= 0)[:, None], rot[:, np.maximum(parent_a, 0)], quat.identity(len(a)))
     rots = np.array(rotations, dtype=float, copy=True)
     # New world rotations of the direct parents of b and c (a and b themselves in a plain chain).
-    W_parent_b = W_upper if np.array_equal(skel.parents[b], a) else \
-        quat.mul(d_upper, rot[:, skel.parents[b]])
-    W_parent_c = W_lower if np.array_equal(skel.parents[c], b) else \
+    W_parent_b = W_upper if const.b_under_a else quat.mul(d_upper, rot[:, skel.parents[b]])
+    W_parent_c = W_lower if const.c_under_b else \
         quat.mul(d_lower, quat.mul(d_upper, rot[:, skel.parents[c]]))
     rots[:, a] = quat.mul(quat.inv(W_parent), W_upper)
     rots[:, b] = quat.mul(quat.inv(W_parent_b), W_lower)

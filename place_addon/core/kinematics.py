@@ -66,7 +66,7 @@ _PERM = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
 _SIGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], float)[:, :, None, None]
 # Above this many frames the component-wise loop (``_fk_tree_soa``) is faster: the gathered
 # 4 × 4 matrices no longer fit the caches.
-_LARGE_T = 600
+_LARGE_T = 300
 
 
 @lru_cache(maxsize=256)

@@ -64,8 +64,8 @@ def _levels(parents: np.ndarray) -> list:
 # matrix of a gathered from a's components, so one depth level is a gather, two products and a sum.
 _PERM = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
 _SIGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], float)[:, :, None, None]
-# Above this many frames the component-wise loop (``_fk_tree_soa``) is faster: the gathered
-# 4 × 4 matrices no longer fit the caches.
+# From this many frames on the component-wise loop (``_fk_tree_soa``) is as fast: the gathered
+# 4 × 4 matrices are 16 times the data (crossover measured with bench/bench_fk.py).
 _LARGE_T = 300
 
 
@@ -92,7 +92,7 @@ def _tree_plan(parents: tuple):
 def _fk_tree(parents, offsets, root_translation, rotations):
     """FK of a tree whose joint 0 is the root and whose parents come first."""
     T = rotations.shape[0]
-    if T > _LARGE_T:
+    if T >= _LARGE_T:
         return _fk_tree_soa(parents, offsets, root_translation, rotations)
     order, slot, par, levels = _tree_plan(tuple(parents.tolist()))
     J = len(order)
@@ -107,14 +107,14 @@ def _fk_tree(parents, offsets, root_translation, rotations):
     tx = 2.0 * (ay * vz - az * vy)
     ty = 2.0 * (az * vx - ax * vz)
     tz = 2.0 * (ax * vy - ay * vx)
-    d = np.empty((3, J, T))
-    d[0, 1:] = vx + aw * tx + (ay * tz - az * ty)
-    d[1, 1:] = vy + aw * ty + (az * tx - ax * tz)
-    d[2, 1:] = vz + aw * tz + (ax * ty - ay * tx)
-    d[:, 0] = root_translation.T
+    P = np.empty((3, J, T))
+    P[0, 1:] = vx + aw * tx + (ay * tz - az * ty)
+    P[1, 1:] = vy + aw * ty + (az * tx - ax * tz)
+    P[2, 1:] = vz + aw * tz + (ax * ty - ay * tx)
+    P[:, 0] = root_translation.T
     for lo, hi, p, _ in levels:
-        d[:, lo:hi] += d[:, p]
-    return (np.ascontiguousarray(d[:, slot].transpose(2, 1, 0)),
+        P[:, lo:hi] += P[:, p]
+    return (np.ascontiguousarray(P[:, slot].transpose(2, 1, 0)),
             np.ascontiguousarray(Q[:, slot].transpose(2, 1, 0)))
 
 

@@ -41,7 +41,7 @@ def skeleton(request):
     return read_bvh(request.getfixturevalue("cmu_dir") + "/131_01.bvh")[:2].skeleton
 
 
-@pytest.mark.parametrize("frames", [1, 5, 200, kinematics._LARGE_T + 1])
+@pytest.mark.parametrize("frames", [1, 5, 200, kinematics._LARGE_T])
 def test_fk_matches_the_per_joint_definition(skeleton, frames):
     root, rots = random_pose(skeleton, frames, seed=frames)
     pos, rot = fk(skeleton, root, rots)
@@ -51,7 +51,7 @@ def test_fk_matches_the_per_joint_definition(skeleton, frames):
     assert np.max(np.abs(rot - ref_rot)) <= ROT_TOL
 
 
-@pytest.mark.parametrize("frames", [1, 30, kinematics._LARGE_T + 1])
+@pytest.mark.parametrize("frames", [1, 30, kinematics._LARGE_T])
 def test_fk_joints_gives_the_chains_and_nothing_else(skeleton, frames):
     names = [n for n in ("RightHand", "rhand", "LeftFoot", "LeftAnkle", "RightFoot", "RightAnkle")
              if skeleton.has(n)]

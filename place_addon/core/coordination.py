@@ -405,8 +405,12 @@ def _compose(L, A, skel, fps, e, t_start, window, skip_s, loco_map, arm_mask, up
     else:
         w = np.ones(T)
     w[times < t_start - 1e-9] = 0.0
-    n_ub = int(ub.sum())
-    rots[k0:, ub] = quat.slerp(rots[k0:, ub], A_sel[:, sel_ub], np.broadcast_to(w[k0:, None], (T - k0, n_ub)))
+    # The weight is 1 after the stop: only the window up to it is interpolated (slerp at 1 is the
+    # action's rotation up to its sign, which the continuity pass below settles either way).
+    n_ub, nw = int(ub.sum()), ek + 1
+    rots[k0:e + 1, ub] = quat.slerp(rots[k0:e + 1, ub], A_sel[:nw, sel_ub],
+                                    np.broadcast_to(w[k0:e + 1, None], (nw, n_ub)))
+    rots[e + 1:, ub] = A_sel[nw:, sel_ub]
     # After the stop: root from the aligned action, tilt difference decaying.
     n = T - e - 1
     if n > 0:

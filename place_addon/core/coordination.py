@@ -250,16 +250,21 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
 
     # -- arm swing analysis (Fig. 15) ---------------------------------------------------
     # One FK pass over the locomotion's frames and the action's, along the chains to the
-    # acting hand and to the ankles: both arm swings, and where the feet stop.
+    # acting hand and to the ankles: both arm swings, and where the feet stop.  S_a reads the
+    # action's first ``n_a`` frames only; the velocity there depends on positions a few frames on
+    # (a central difference, then arm_swing's 0.1 s moving average), so 0.5 s more are enough.
     A_native = A if abs(A.fps - fps) < 1e-9 else A.resample(fps)
     ankles = [skel.index(leg[2]) for leg in legs]
     nL = L.n_frames
-    pos, wrot = fk_joints(skel, np.concatenate([L.root_translation, A_native.root_translation]),
-                          np.concatenate([L.rotations, A_native.rotations]), [hand_idx] + ankles)
+    n_a = max(1, int(round((window + 0.5) * fps)))
+    head = slice(0, n_a + int(round(0.5 * fps)))
+    A_rots = A_native.rotations[head]
+    pos, wrot = fk_joints(skel, np.concatenate([L.root_translation, A_native.root_translation[head]]),
+                          np.concatenate([L.rotations, A_rots]), [hand_idx] + ankles)
     v_l = _swing_velocity(pos[:nL], L.rotations[:, 0], hand_idx, skel.forward, fps)
-    v_a_all = _swing_velocity(pos[nL:], A_native.rotations[:, 0], hand_idx, skel.forward, fps)
+    v_a = _swing_velocity(pos[nL:], A_rots[:, 0], hand_idx, skel.forward, fps)[:n_a]
     feet = (pos[e, ankles], wrot[e, ankles])        # ankle positions and rotations to hold
-    s_a_runs = _swing_runs(v_a_all[: max(1, int(round((window + 0.5) * fps)))], opt.swing_speed)
+    s_a_runs = _swing_runs(v_a, opt.swing_speed)
     S_a = s_a_runs[0][0] if s_a_runs else 0
     runs_l = [r for r in _swing_runs(v_l, opt.swing_speed) if r[2] >= a and r[1] <= e]
     S_l = runs_l[-1][0] if runs_l else 0

@@ -21,8 +21,10 @@ def test_loading_the_library_builds_the_walk_tables_once(living_room):
     assert all(planner.locoset.__dict__["_end_tables"][k] is v for k, v in kept.items())
     planning.SCENE_MODELS.clear()
     again = planning.plan_and_bake(bpy.context).demonstration.clip
-    np.testing.assert_array_equal(again.root_translation, first.root_translation)
-    np.testing.assert_array_equal(again.rotations, first.rotations)
+    # Same plan to float noise (1e-9 m, 1e-9 in quaternion components): numpy's SIMD
+    # reductions may round differently with the arrays' alignment, so not bit for bit.
+    np.testing.assert_allclose(again.root_translation, first.root_translation, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(again.rotations, first.rotations, rtol=0, atol=1e-9)
 
 
 def test_preparing_in_the_background_loads_the_planner_a_job_then_finds(registered, monkeypatch):

@@ -1411,7 +1411,7 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
                                           need, corridor, entry_foot)
                 if attempt is None or walked[0] < attempt[0]:
                     attempt = walked
-                if _attempt_good(attempt):
+                if _attempt_good(attempt) or not _stop_may_help(attempt):
                     break
             tried[key] = attempt
         attempt = tried[key]
@@ -1463,6 +1463,12 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
         if _attempt_good(best):
             break
     return best
+
+
+def _stop_may_help(attempt) -> bool:
+    """Whether walking a pair again with the legacy stop may fix ``attempt``: when the planned
+    ending stopped with a limb against an obstacle or wandered from the path."""
+    return attempt[9] > 0.0 or attempt[8] > MAX_WANDER
 
 
 def _stop_limbs(kept, clearance) -> float:

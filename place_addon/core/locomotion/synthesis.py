@@ -86,6 +86,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 from scipy.optimize import nnls
 
 from .. import metrics, quat
@@ -886,17 +887,14 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
 
 def _spd_solve(M, b):
     """Solutions of ``M x = b`` for a stack of small symmetric positive definite systems
-    (K, n, n), (K, n): Cholesky factors and two substitutions.  (``np.linalg.solve`` wakes
-    the BLAS threads for every call; between other work, on a loaded machine, that costs a
-    millisecond of CPU for a 12 × 12 system.)"""
-    L = np.linalg.cholesky(M)
-    n = b.shape[1]
-    y = np.empty_like(b)
-    for i in range(n):
-        y[:, i] = (b[:, i] - np.einsum("kj,kj->k", L[:, i, :i], y[:, :i])) / L[:, i, i]
+    (K, n, n), (K, n): LAPACK's Cholesky solve per system.  (``np.linalg.solve`` wakes the
+    BLAS threads for every call, a millisecond of CPU for a 12 × 12 system on a loaded
+    machine; a batched Cholesky with numpy substitutions costs 2n small calls: ~0.3 ms.)"""
     x = np.empty_like(b)
-    for i in range(n - 1, -1, -1):
-        x[:, i] = (y[:, i] - np.einsum("kj,kj->k", L[:, i + 1:, i], x[:, i + 1:])) / L[:, i, i]
+    for k in range(len(b)):
+        _, x[k], info = dposv(M[k], b[k])
+        if info:
+            raise np.linalg.LinAlgError(f"transition step system is not positive definite (info {info})")
     return x
 
 

@@ -621,29 +621,39 @@ class _StepFamily:
         self.chords = (float(length.min()), float(length.max()))
         self.r0 = BEND_TABLE[0]
         self.dr = BEND_TABLE[1] - BEND_TABLE[0]
+        # The end-pose tables as rows (step, bend) of (x, y), and the turns and speeds, with
+        # the last step repeated: ``step`` reads step k + 1 without a bounds check (a lone
+        # step blends with itself at weight 0).
+        self._nb = len(BEND_TABLE)
+        self._xy = np.concatenate([np.stack([self.tx, self.ty], -1), [np.stack([self.tx[-1], self.ty[-1]], -1)]]
+                                  ).reshape(-1, 2)
+        self._turns1 = np.append(self.turns, self.turns[-1])
+        self._speeds1 = np.append(self.speeds, self.speeds[-1])
 
     def bracket(self, turn):
         turn = np.asarray(turn, dtype=float)
         if len(self.pieces) == 1:
             return np.zeros(turn.shape, int), np.zeros(turn.shape)
-        k = np.clip(np.searchsorted(self.turns, turn) - 1, 0, len(self.pieces) - 2)
-        span = np.maximum(self.turns[k + 1] - self.turns[k], 1e-9)
-        return k, np.clip((turn - self.turns[k]) / span, 0.0, 1.0)
+        # minimum/maximum: np.clip costs several times as much on these small arrays.
+        k = np.minimum(np.maximum(np.searchsorted(self.turns, turn) - 1, 0), len(self.pieces) - 2)
+        lo = self.turns.take(k)
+        span = np.maximum(self.turns.take(k + 1) - lo, 1e-9)
+        return k, np.minimum(np.maximum((turn - lo) / span, 0.0), 1.0)
 
     def step(self, turn, r, sigma):
         """``(x, y, heading, speed)`` of the blended step's end, for arrays of parameters."""
         k, alpha = self.bracket(turn)
-        k1 = np.minimum(k + 1, len(self.pieces) - 1)
-        u = np.clip((np.asarray(r, dtype=float) - self.r0) / self.dr, 0.0, len(BEND_TABLE) - 1.001)
+        u = np.minimum(np.maximum((np.asarray(r, dtype=float) - self.r0) / self.dr, 0.0), self._nb - 1.001)
         i = u.astype(int)
-        f = u - i
-        w0, w1 = (1.0 - alpha) * (1.0 - f), (1.0 - alpha) * f
-        w2, w3 = alpha * (1.0 - f), alpha * f
-        x = w0 * self.tx[k, i] + w1 * self.tx[k, i + 1] + w2 * self.tx[k1, i] + w3 * self.tx[k1, i + 1]
-        y = w0 * self.ty[k, i] + w1 * self.ty[k, i + 1] + w2 * self.ty[k1, i] + w3 * self.ty[k1, i + 1]
-        h = (1.0 - alpha) * self.turns[k] + alpha * self.turns[k1] + r
-        speed = (1.0 - alpha) * self.speeds[k] + alpha * self.speeds[k1]
-        return x * sigma, y * sigma, h, speed * sigma
+        f = (u - i)[..., None]
+        row = k * self._nb + i          # (step k, bend i) in the table rows; k + 1 is _nb rows on
+        a, b = self._xy.take(row, 0), self._xy.take(row + 1, 0)
+        c, d = self._xy.take(row + self._nb, 0), self._xy.take(row + (self._nb + 1), 0)
+        w = alpha[..., None]
+        xy = (1.0 - w) * (a + f * (b - a)) + w * (c + f * (d - c))
+        h = (1.0 - alpha) * self._turns1.take(k) + alpha * self._turns1.take(k + 1) + r
+        speed = (1.0 - alpha) * self._speeds1.take(k) + alpha * self._speeds1.take(k + 1)
+        return xy[..., 0] * sigma, xy[..., 1] * sigma, h, speed * sigma
 
     def piece(self, turn):
         k, alpha = self.bracket(turn)
@@ -719,7 +729,9 @@ def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m
     first guess (:func:`_transition_guesses`) at once, the best kept.  Returns ``(cost, miss m, heading
     miss rad, feet, params (m, 3): turn, stride scale, bend per step)``."""
     feet = np.array([foot if j % 2 == 0 else 1 - foot for j in range(m)])
-    cols = {f: np.flatnonzero(feet == f) for f in (0, 1) if np.any(feet == f)}
+    cols = {foot: slice(0, None, 2)}            # the feet alternate: every other step (views)
+    if m > 1:
+        cols[1 - foot] = slice(1, None, 2)
     straight = np.array([fams[f].straight for f in feet])
     kappa_in, speed_in = None, None
     if incoming is not None:
@@ -771,17 +783,23 @@ def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m
                 0.5 * d_kappa / math.radians(10.0),
                 np.maximum(np.abs(d_kappa) - TURN_CHANGE, 0.0) / math.radians(1.0),
                 0.3 * np.diff(speed, axis=1) / 0.08]
-        if clearance is not None:
+        if clearance is not None and corridor is None:
             downs = np.stack([z.real, z.imag], -1)                              # (N, m, 2)
             # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
             rows.append(np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005)
-            if corridor is not None:
-                prev = np.concatenate([np.full((N, 1), z0), z[:, :-1]], 1)
-                mids = 0.5 * (z + prev)
-                pts = np.stack([np.concatenate([z.real, mids.real], 1),
-                                np.concatenate([z.imag, mids.imag], 1)], -1)
-                beyond, _ = _corridor_excess(corridor, pts, *reach)
-                rows.append(np.maximum(beyond - allowance, 0.0) / 0.005)
+        elif clearance is not None:
+            # As above, and touchdowns and step middles inside the corridor
+            # (:func:`_corridor_excess`; its clearance and need are the solve's): the
+            # touchdowns' and the nearest path points' clearances in one lookup.
+            prev = np.concatenate([np.full((N, 1), z0), z[:, :-1]], 1)
+            mids = 0.5 * (z + prev)
+            s_near, off = corridor[0].project_xy(np.concatenate([z.real, mids.real], 1),
+                                                 np.concatenate([z.imag, mids.imag], 1), reach)
+            qx, qy = corridor[0].xy_at(s_near)
+            free = clearance(np.stack([np.concatenate([z.real, qx], 1), np.concatenate([z.imag, qy], 1)], -1))
+            rows.append(np.maximum(need - free[:, :m] - near_allowance, 0.0) / 0.005)
+            beyond = np.maximum(off - np.maximum(free[:, m:] - need, 0.0), 0.0)
+            rows.append(np.maximum(beyond - allowance, 0.0) / 0.005)
         return np.concatenate(rows, 1)
 
     guesses = _transition_guesses(fams, feet, straight, start_pose, entry_pose,

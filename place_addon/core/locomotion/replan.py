@@ -47,7 +47,7 @@ from .. import quat
 from .path import PathCurve
 from .synthesis import (MAX_ATTEMPTS, MAX_WANDER, SHORT_PATH, LocomotionError,
                         LocomotionResult, _arrival_candidates, _attempt_good, _best_attempt,
-                        _Placed, _result, _route, _walk_to_arrival, synthesize)
+                        _Placed, _result, _route, _stop_may_help, _walk_to_arrival, synthesize)
 
 __all__ = ["Walk", "begin", "cut_after", "resume", "CHANGED_DEG"]
 
@@ -111,7 +111,7 @@ def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clear
     for _, arr, s_arr in [a for a in arrs if a[2] > 0.8 * mean_step][:MAX_ATTEMPTS]:
         route = _route(curve, last, 0.0, arr, s_arr, locoset)
         # As synthesis does: the walk's ending planned for the transition's foot, then the
-        # legacy stop about two steps before the entry when that misses.
+        # legacy stop about two steps before the entry when that misses in a way it may fix.
         for entry_foot in (arr.piece.lead_in, None):
             attempt = _walk_to_arrival(locoset, curve, route, last, 0.0, arr, mean_step, clearance, need,
                                       corridor, entry_foot)
@@ -119,6 +119,8 @@ def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clear
                 best = attempt
             if _attempt_good(attempt):
                 return best
+            if not _stop_may_help(curve, attempt):
+                break
     return best
 
 

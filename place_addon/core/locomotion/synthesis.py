@@ -1427,7 +1427,7 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
                                           need, corridor, entry_foot)
                 if attempt is None or walked[0] < attempt[0]:
                     attempt = walked
-                if _attempt_good(attempt) or not _stop_may_help(attempt):
+                if _attempt_good(attempt) or not _stop_may_help(curve, attempt):
                     break
             tried[key] = attempt
         attempt = tried[key]
@@ -1453,6 +1453,7 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     steps, pose, foot, s_walked = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
                                           mean_step, clearance, need, corridor, s_prev, entry_foot)
     best = None
+    settled = _settled_wander(curve, steps)
     for handed in range(min(len(steps), HANDED_STEPS) + 1):
         kept = steps[:len(steps) - handed]
         last = kept[-1] if kept else prev
@@ -1475,16 +1476,28 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
             + limbs / LIMB_SCALE + outside / 0.003
         if best is None or score < best[0]:
             best = (score, prev, kept, trans, end, arr, miss, miss_h, wander, limbs)
-        # Handing steps over costs a solve each: only while the landing is not acceptable.
-        if _attempt_good(best):
+        # Handing steps over costs a solve each: only while the landing is not acceptable,
+        # and not when the walk wandered before the steps it could hand over.
+        if _attempt_good(best) or settled > MAX_WANDER:
             break
     return best
 
 
-def _stop_may_help(attempt) -> bool:
+def _stop_may_help(curve, attempt) -> bool:
     """Whether walking a pair again with the legacy stop may fix ``attempt``: when the planned
-    ending stopped with a limb against an obstacle or wandered from the path."""
-    return attempt[9] > 0.0 or attempt[8] > MAX_WANDER
+    ending stopped with a limb against an obstacle, or wandered from the path over the
+    steps it plans (the steps before them are the same with either stop)."""
+    return attempt[9] > 0.0 or MAX_WANDER < attempt[8] and _settled_wander(curve, attempt[2]) <= MAX_WANDER
+
+
+def _settled_wander(curve, steps) -> float:
+    """How far (m) from the path the touchdowns of the walk steps that no transition takes
+    over (all but the last ``HANDED_STEPS``) come: beyond ``MAX_WANDER`` no ending saves
+    the walk."""
+    early = steps[:len(steps) - HANDED_STEPS]
+    if not early:
+        return 0.0
+    return float(np.max(curve.project(np.array([st.end()[:2] for st in early]))[1]))
 
 
 def _stop_limbs(kept, clearance) -> float:

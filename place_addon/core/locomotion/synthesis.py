@@ -891,8 +891,9 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
         better = c_new < cost[idx]
         acc, rej = idx[better], idx[~better]
         # The blended steps are piecewise linear in the turn, so the solve creeps at kinks:
-        # a start is done when a step gains under 1 % (residual units are 1 cm and 1°).
-        small = cost[acc] - c_new[better] < np.maximum(1e-2 * cost[acc], 1e-3)
+        # a start is done when a step gains under 1 %, or under 0.03 (residual units are 1 cm
+        # and 1°: a near-zero cost creeping by more than 1 % moves the steps by under 2 mm).
+        small = cost[acc] - c_new[better] < np.maximum(1e-2 * cost[acc], 0.03)
         X[acc], r[acc], Jt[acc], cost[acc] = cand[better], r_new[better], J_new[better], c_new[better]
         lam[acc] *= 0.3
         lam[rej] *= 10.0

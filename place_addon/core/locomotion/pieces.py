@@ -310,22 +310,31 @@ def _split_cycle(name, clip, contacts, meta):
 
 def _extremity_joints(skeleton, legs):
     """Joints that reach furthest from the body while walking: knees, ankles and toes, and
-    each arm from the shoulder to the hand's tip (the two most lateral chains at rest)."""
-    pos, _ = skeleton.rest_world()
+    each arm from the shoulder to the finger tips.  The arms are the wrists and shoulders
+    :func:`~place_addon.core.importer.find_roles` finds (as the arm tuck does): picking
+    them as the most lateral chains would pick a skeleton's toes when they stand out
+    wider than its hands at rest (the CMU captures).  A skeleton whose arms are not found
+    is screened by its legs alone."""
+    from ..importer import find_roles
     leg_joints = [skeleton.index(n) for l in legs for n in l[1:]]
     # The toes reach beyond the ankle: a turning step's foot can swing into an obstacle.
     leg_joints += [int(j) for l in legs for j in skeleton.children(skeleton.index(l[2]))]
-    leg_set = set()
-    for l in legs:
-        leg_set.update(skeleton.chain(skeleton.index(l[2])))
-    lateral = (pos - pos[0]) @ skeleton.lateral_axis()
-    rotating = [j for j in range(skeleton.n_joints) if not skeleton.end_sites[j] and j not in leg_set]
+    try:
+        roles = find_roles(skeleton)
+    except ValueError:
+        roles = None
     arms = []
-    for side in (1.0, -1.0):
-        tip = max(rotating, key=lambda j: side * lateral[j])
-        # Up the chain while the joint is still out beside the body (shoulder and outwards).
-        chain = [j for j in skeleton.chain(tip) if side * lateral[j] > 0.12]
-        arms.extend(chain or skeleton.chain(tip)[-4:])   # arms down at rest: the last joints
+    if roles is not None:
+        rotating = ~np.asarray(skeleton.end_sites, bool)
+        for shoulder, wrist in ((roles.left_shoulder, roles.left_wrist),
+                                (roles.right_shoulder, roles.right_wrist)):
+            if min(shoulder, wrist) < 0:
+                continue
+            chain = skeleton.chain(wrist)            # find_roles' shoulder is above its wrist
+            arms += chain[chain.index(shoulder):]
+            # The hand: every joint below the wrist (fingers, thumb).
+            arms += [j for j in range(skeleton.n_joints)
+                     if rotating[j] and j != wrist and wrist in skeleton.chain(j)]
     return np.array(sorted(set(leg_joints + arms)))
 
 
@@ -507,7 +516,7 @@ def _prepared_key(skeleton, entries, legs) -> str:
     legs, and the source of the code that prepares them (an edited algorithm is a new key)."""
     import json
     import sys
-    from .. import analysis, clip as clip_module, kinematics, skeleton as skeleton_module
+    from .. import analysis, clip as clip_module, importer, kinematics, skeleton as skeleton_module
     from . import deform
     sk = skeleton
     absent = np.zeros(0)
@@ -516,7 +525,7 @@ def _prepared_key(skeleton, entries, legs) -> str:
              absent if sk.end_sites is None else np.asarray(sk.end_sites),
              np.asarray(sk.forward, float), legs,
              prepcache.source_digest(sys.modules[__name__], deform, clip_module, quat, analysis,
-                                     kinematics, skeleton_module)]
+                                     kinematics, skeleton_module, importer)]
     for e in entries:
         parts += [e.name, e.category, json.dumps(e.meta, sort_keys=True, default=str), float(e.clip.fps),
                   e.clip.root_translation, e.clip.rotations, np.asarray(e.annotations["contacts"], bool)]

@@ -33,6 +33,7 @@ from functools import cached_property
 import numpy as np
 
 from .. import prepcache, quat
+from ..importer import find_roles
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..library import LibraryError, MotionLibrary
@@ -315,7 +316,6 @@ def _extremity_joints(skeleton, legs):
     them as the most lateral chains would pick a skeleton's toes when they stand out
     wider than its hands at rest (the CMU captures).  A skeleton whose arms are not found
     is screened by its legs alone."""
-    from ..importer import find_roles
     leg_joints = [skeleton.index(n) for l in legs for n in l[1:]]
     # The toes reach beyond the ankle: a turning step's foot can swing into an obstacle.
     leg_joints += [int(j) for l in legs for j in skeleton.children(skeleton.index(l[2]))]

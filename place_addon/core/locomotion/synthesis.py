@@ -1304,12 +1304,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         k = np.argmin(slack, axis=1)
         rows = np.arange(T)
         deepest = -slack[rows, k]
-        at = pts[rows, k]
-        push = deepest[:, None] * clearance.gradient(at)
+        short = np.flatnonzero(deepest > 2e-3)
+        at = pts[short, k[short]]
+        push = deepest[short, None] * clearance.gradient(at)
         # Within a cell of a thin wall the interpolated gradient may point through it: push
         # the way that gains clearance.
         push[clearance(at - push) > clearance(at + push)] *= -1.0
-        per_frame = np.where((deepest > 2e-3)[:, None], push, 0.0)                       # (T, 2)
+        per_frame = np.zeros((T, 2))
+        per_frame[short] = push
         # Frames held near the fixed start and goal cannot take their push: leave them out,
         # or their unmet push would be spread onto their neighbours round after round.
         per_frame[~live] = 0.0

@@ -503,8 +503,12 @@ class TriangleBVH:
 
         with np.errstate(over="ignore", invalid="ignore"):
             qq, tri = self._candidates(k, box_test)
-        hit, t = segment_triangle_intersect(_rows(p0, qq), _rows(p1, qq), *self._corners(tri))
-        seg, orig, t = qq[hit], self.order[tri[hit]], t[hit]
+        return self._exact_hits(p0, p1, qq, tri)
+
+    def _exact_hits(self, p0, p1, seg, tri) -> SegmentHits:
+        """Exact tests of the candidate (segment, piece) pairs, as hits of the original triangles."""
+        hit, t = segment_triangle_intersect(_rows(p0, seg), _rows(p1, seg), *self._corners(tri))
+        seg, orig, t = seg[hit], self.order[tri[hit]], t[hit]
         if seg.size and self._n_pieces != self.n_triangles:
             # a hit on an edge shared by split pieces is one hit of the original triangle
             _, first = np.unique(seg * self.n_triangles + orig, return_index=True)
@@ -544,13 +548,7 @@ class TriangleBVH:
         n = count[qb]
         pair = np.repeat(np.arange(qb.size), n)
         seg = by_bundle[np.repeat(first[qb], n) + np.arange(pair.size) - np.repeat(np.cumsum(n) - n, n)]
-        tri = tri[pair]
-        hit, t = segment_triangle_intersect(_rows(p0, seg), _rows(p1, seg), *self._corners(tri))
-        seg, orig, t = seg[hit], self.order[tri[hit]], t[hit]
-        if seg.size and self._n_pieces != self.n_triangles:
-            _, first_hit = np.unique(seg * self.n_triangles + orig, return_index=True)
-            seg, orig, t = seg[first_hit], orig[first_hit], t[first_hit]
-        return SegmentHits(segment=seg, triangle=orig, t=t)
+        return self._exact_hits(p0, p1, seg, tri[pair])
 
     def ray_first_hit(self, origins, directions, max_distance=np.inf) -> RayHit:
         o = _as_points(origins, "origins")

@@ -79,6 +79,8 @@ def _is_armature(self, obj):
 
 _IMPORTANCE_HELP = ("Relative weight of this observer when the placement is ranked over several "
                     "observers (visibility and neck comfort)")
+_EYE_POINT_HELP = ("Give the observer's eye in its local space; otherwise a mesh's eye is 10 cm "
+                   "below its top and other objects' eye is their origin")
 
 
 class PLACE_ObserverItem(bpy.types.PropertyGroup):
@@ -89,9 +91,7 @@ class PLACE_ObserverItem(bpy.types.PropertyGroup):
     importance: FloatProperty(name="Importance", default=1.0, min=0.01, soft_max=10.0,
                               description=_IMPORTANCE_HELP)
     use_eye_offset: BoolProperty(name="Eye Point", default=False,
-                                 description="Give this observer's eye in its local space; "
-                                             "otherwise a mesh's eye is 10 cm below its top and "
-                                             "other objects' eye is their origin")
+                                 description=_EYE_POINT_HELP)
     eye_offset: FloatVectorProperty(name="Eye Offset", size=3, subtype='TRANSLATION',
                                     unit='LENGTH', default=(0.0, 0.0, 1.6),
                                     description="The eye in this observer's local space")
@@ -124,9 +124,7 @@ class PLACE_SceneSettings(bpy.types.PropertyGroup):
     observer: PointerProperty(name="Observer", type=bpy.types.Object,
                               description="Who watches: a person, a camera or an empty")
     use_eye_offset: BoolProperty(name="Eye Point", default=False,
-                                 description="Give the observer's eye in its local space; "
-                                             "otherwise a mesh's eye is 10 cm below its top and "
-                                             "other objects' eye is their origin")
+                                 description=_EYE_POINT_HELP)
     eye_offset: FloatVectorProperty(name="Eye Offset", size=3, subtype='TRANSLATION',
                                     unit='LENGTH', default=(0.0, 0.0, 1.6),
                                     description="Observer's eye in the observer's local space")

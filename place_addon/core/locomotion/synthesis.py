@@ -598,11 +598,8 @@ def _blend_pieces(a: Piece, b: Piece, alpha: float) -> Piece:
 
 
 class _StepFamily:
-    """The walk steps of one foot, sorted by turn, with their end-pose tables stacked.
-
-    ``step(turn, r, sigma)`` evaluates the blend of the two steps bracketing
-    ``turn`` (linear in the blend weight, linear in the table over ``r``),
-    vectorised over arrays of parameters: its end pose and mean speed.
+    """The walk steps of one foot, sorted by turn, with their end-pose tables stacked
+    (:class:`_StepChain` evaluates them for a sequence of feet).
     ``straight`` is the turn of the foot's straightest step: a straight walk
     turns by it and back (the pelvis' yaw swing), so a step's *curvature*, how
     much it turns the walk, is its turn plus its bend minus ``straight``.
@@ -622,8 +619,8 @@ class _StepFamily:
         self.r0 = BEND_TABLE[0]
         self.dr = BEND_TABLE[1] - BEND_TABLE[0]
         # The end-pose tables as rows (step, bend) of (x, y), and the turns and speeds, with
-        # the last step repeated: ``step`` reads step k + 1 without a bounds check (a lone
-        # step blends with itself at weight 0).
+        # the last step repeated: :class:`_StepChain` reads step k + 1 without a bounds check
+        # (a lone step blends with itself at weight 0).
         self._nb = len(BEND_TABLE)
         self._xy = np.concatenate([np.stack([self.tx, self.ty], -1), [np.stack([self.tx[-1], self.ty[-1]], -1)]]
                                   ).reshape(-1, 2)
@@ -640,25 +637,84 @@ class _StepFamily:
         span = np.maximum(self.turns.take(k + 1) - lo, 1e-9)
         return k, np.minimum(np.maximum((turn - lo) / span, 0.0), 1.0)
 
-    def step(self, turn, r, sigma):
-        """``(x, y, heading, speed)`` of the blended step's end, for arrays of parameters."""
-        k, alpha = self.bracket(turn)
-        u = np.minimum(np.maximum((np.asarray(r, dtype=float) - self.r0) / self.dr, 0.0), self._nb - 1.001)
-        i = u.astype(int)
-        f = (u - i)[..., None]
-        row = k * self._nb + i          # (step k, bend i) in the table rows; k + 1 is _nb rows on
-        a, b = self._xy.take(row, 0), self._xy.take(row + 1, 0)
-        c, d = self._xy.take(row + self._nb, 0), self._xy.take(row + (self._nb + 1), 0)
-        w = alpha[..., None]
-        xy = (1.0 - w) * (a + f * (b - a)) + w * (c + f * (d - c))
-        h = (1.0 - alpha) * self._turns1.take(k) + alpha * self._turns1.take(k + 1) + r
-        speed = (1.0 - alpha) * self._speeds1.take(k) + alpha * self._speeds1.take(k + 1)
-        return xy[..., 0] * sigma, xy[..., 1] * sigma, h, speed * sigma
-
     def piece(self, turn):
         k, alpha = self.bracket(turn)
         k = int(k)
         return _blend_pieces(self.pieces[k], self.pieces[min(k + 1, len(self.pieces) - 1)], float(alpha))
+
+
+class _StepChain:
+    """The blended walk steps of a sequence of feet (a transition's, alternating), evaluated
+    for parameter arrays (N, m) in one pass over both feet's :class:`_StepFamily` tables.
+
+    Step j is the blend of the two steps of its foot bracketing its turn (linear in the
+    blend weight) and the end-pose table read at its bend (linear over the table); the
+    arithmetic is :class:`_StepFamily`'s per element, on the two families' tables laid end
+    to end (the solve evaluates it thousands of times on arrays of a few hundred values,
+    where every numpy call's fixed cost counts, not the arithmetic).
+    """
+
+    def __init__(self, fams, feet):
+        order = sorted(set(feet))
+        first = {}
+        n = 0
+        for f in order:
+            first[f] = n
+            n += len(fams[f]._turns1)
+        nb = fams[order[0]]._nb
+        self._nb, self.r0, self.dr = nb, fams[order[0]].r0, fams[order[0]].dr
+
+        def ahead(values, by):          # values[g + by] at g (the tail is never read)
+            return np.concatenate([values[by:], np.repeat(values[-1:], by)])
+        turns = np.concatenate([fams[f]._turns1 for f in order])
+        speeds = np.concatenate([fams[f]._speeds1 for f in order])
+        self._turn0, self._turn1 = turns, ahead(turns, 1)
+        self._speed0, self._speed1 = speeds, ahead(speeds, 1)
+        # Bilinear corners (step k, bend i), (k, i + 1), (k + 1, i), (k + 1, i + 1) of x and y.
+        self._corners = []
+        for axis in (0, 1):
+            values = np.concatenate([fams[f]._xy[:, axis] for f in order])
+            self._corners.append(tuple(ahead(values, by) for by in (0, 1, nb, nb + 1)))
+        self._first = np.array([first[f] for f in feet])
+        self._last_pair = np.array([max(len(fams[f].pieces) - 2, 0) for f in feet])
+        # Per step, its foot's turns padded with +inf: the count below a turn is searchsorted's.
+        width = max(len(fams[f].pieces) for f in order)
+        self._sorted = np.full((len(feet), width), np.inf)
+        for j, f in enumerate(feet):
+            self._sorted[j, :len(fams[f].pieces)] = fams[f].turns
+        lone = np.array([len(fams[f].pieces) == 1 for f in feet])
+        self._lone = lone if lone.any() else None
+
+    def ends(self, turn, r, sigma):
+        """``(x, y, heading, speed)`` of every blended step's end (arrays of the shape of ``turn``,
+        (…, m)), its stride scaled by ``sigma``, bent by ``r``."""
+        below = (turn[..., None] > self._sorted).sum(-1)
+        k = np.minimum(np.maximum(below - 1, 0), self._last_pair) + self._first
+        lo = self._turn0.take(k)
+        span = np.maximum(self._turn1.take(k) - lo, 1e-9)
+        alpha = np.minimum(np.maximum((turn - lo) / span, 0.0), 1.0)
+        if self._lone is not None:
+            alpha = np.where(self._lone, 0.0, alpha)
+        u = np.minimum(np.maximum((r - self.r0) / self.dr, 0.0), self._nb - 1.001)
+        i = u.astype(int)
+        f = u - i
+        row = k * self._nb + i
+        keep = 1.0 - alpha
+        xy = []
+        for a, b, c, d in self._corners:
+            a, b, c, d = a.take(row), b.take(row), c.take(row), d.take(row)
+            xy.append(keep * (a + f * (b - a)) + alpha * (c + f * (d - c)))
+        h = keep * self._turn0.take(k) + alpha * self._turn1.take(k) + r
+        speed = keep * self._speed0.take(k) + alpha * self._speed1.take(k)
+        return xy[0] * sigma, xy[1] * sigma, h, speed * sigma
+
+
+def _chain(locoset, fams, feet) -> _StepChain:
+    cache = locoset.__dict__.setdefault("_step_chains", {})
+    key = tuple(int(f) for f in feet)
+    if key not in cache:
+        cache[key] = _StepChain(fams, key)
+    return cache[key]
 
 
 def _family(locoset, foot) -> _StepFamily:
@@ -700,8 +756,8 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     fits.sort(key=lambda m: abs(m * mean_step - left))
     best = None
     for m in fits[:2]:
-        found = _solve_transition(fams, locoset.gait_offsets()[0], start_pose, foot, entry_pose,
-                                  entry_foot, m, left, clearance, need, corridor, s_path, route, incoming)
+        found = _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left,
+                                  clearance, need, corridor, s_path, route, incoming)
         if best is None or found[0] < best[0]:
             best = found
         if found[1] <= TRANSITION_GOOD[0] and found[2] <= TRANSITION_GOOD[1]:
@@ -717,7 +773,7 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     return placed, pose
 
 
-def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m, left, clearance, need,
+def _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left, clearance, need,
                       corridor, s_path, route, incoming):
     """The transition's ``m`` steps by damped Gauss-Newton.  Residual rows: the last
     touchdown's pose error (units 1 cm, 1°); stride scales near 1 and bends near 0; the
@@ -729,9 +785,6 @@ def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m
     first guess (:func:`_transition_guesses`) at once, the best kept.  Returns ``(cost, miss m, heading
     miss rad, feet, params (m, 3): turn, stride scale, bend per step)``."""
     feet = np.array([foot if j % 2 == 0 else 1 - foot for j in range(m)])
-    cols = {foot: slice(0, None, 2)}            # the feet alternate: every other step (views)
-    if m > 1:
-        cols[1 - foot] = slice(1, None, 2)
     straight = np.array([fams[f].straight for f in feet])
     kappa_in, speed_in = None, None
     if incoming is not None:
@@ -759,50 +812,74 @@ def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m
         ends, _ = _corridor_excess(corridor, ends_xy, *reach)
         allowance = fade(ends, np.concatenate([at, at - 0.5]))      # touchdowns, then step middles
 
+    chain = _chain(locoset, fams, feet)
+    d_kappa_cols = m - 1 + (kappa_in is not None)
+    d_speed_cols = m - 1 + (speed_in is not None)
+    # Residual columns: pose error (3), stride scales, bends, curvature change and its hinge,
+    # speed change, then the obstacle rows (touchdowns) and the corridor rows (touchdowns and
+    # step middles).
+    width = 3 + 2 * m + 2 * d_kappa_cols + d_speed_cols + (m if clearance is not None else 0) \
+        + (2 * m if clearance is not None and corridor is not None else 0)
+    cut = np.cumsum([3, m, m, d_kappa_cols, d_kappa_cols, d_speed_cols, m])
+
     def residuals(P):
-        """Residual rows (N, R) for parameter rows P (N, 3m): turn, stride scale, bend per step."""
+        """Residual rows (N, R) for parameter rows P (N, 3m): turn, stride scale, bend per step.
+        (Written into one array, numpy calls kept few: the batches are small and many.)"""
         N = len(P)
         P = P.reshape(N, m, 3)
         turn, sigma, bend = P[..., 0], P[..., 1], P[..., 2]
-        rx, ry, rh, speed = (np.empty((N, m)) for _ in range(4))
-        for f, c in cols.items():
-            rx[:, c], ry[:, c], rh[:, c], speed[:, c] = fams[f].step(turn[:, c], bend[:, c], sigma[:, c])
+        rx, ry, rh, speed = chain.ends(turn, bend, sigma)
         heading = start_pose[2] + np.cumsum(rh, axis=1)                       # after each step
-        before = np.concatenate([np.full((N, 1), start_pose[2]), heading[:, :-1]], 1)
+        before = np.empty((N, m))
+        before[:, 0] = start_pose[2]
+        before[:, 1:] = heading[:, :-1]
         z = z0 + np.cumsum(np.exp(1j * before) * (rx + 1j * ry), axis=1)      # touchdowns
         kappa = rh - straight
+        out = np.empty((N, width))
+        last = z[:, -1]
+        out[:, 0] = (last.real - entry_pose[0]) / scale[0]
+        out[:, 1] = (last.imag - entry_pose[1]) / scale[1]
+        out[:, 2] = wrap(heading[:, -1] - entry_pose[2]) / scale[2]
+        out[:, cut[0]:cut[1]] = 0.3 * (sigma - 1.0) / 0.1
+        out[:, cut[1]:cut[2]] = BEND_WEIGHT * bend / math.radians(10.0)
+        d_kappa = out[:, cut[2]:cut[3]]
         if kappa_in is not None:
-            kappa = np.concatenate([np.full((N, 1), kappa_in), kappa], 1)
+            d_kappa[:, 0] = kappa[:, 0] - kappa_in
+        np.subtract(kappa[:, 1:], kappa[:, :-1], out=d_kappa[:, d_kappa_cols - (m - 1):])
+        out[:, cut[3]:cut[4]] = np.maximum(np.abs(d_kappa) - TURN_CHANGE, 0.0) / math.radians(1.0)
+        d_kappa[:] = 0.5 * d_kappa / math.radians(10.0)
+        d_speed = out[:, cut[4]:cut[5]]
         if speed_in is not None:
-            speed = np.concatenate([np.full((N, 1), speed_in), speed], 1)
-        d_kappa = np.diff(kappa, axis=1)
-        rows = [((z[:, -1].real - entry_pose[0]) / scale[0])[:, None],
-                ((z[:, -1].imag - entry_pose[1]) / scale[1])[:, None],
-                (wrap(heading[:, -1] - entry_pose[2]) / scale[2])[:, None],
-                0.3 * (sigma - 1.0) / 0.1, BEND_WEIGHT * bend / math.radians(10.0),
-                0.5 * d_kappa / math.radians(10.0),
-                np.maximum(np.abs(d_kappa) - TURN_CHANGE, 0.0) / math.radians(1.0),
-                0.3 * np.diff(speed, axis=1) / 0.08]
+            d_speed[:, 0] = speed[:, 0] - speed_in
+        np.subtract(speed[:, 1:], speed[:, :-1], out=d_speed[:, d_speed_cols - (m - 1):])
+        d_speed[:] = 0.3 * d_speed / 0.08
         if clearance is not None and corridor is None:
-            downs = np.stack([z.real, z.imag], -1)                              # (N, m, 2)
+            downs = np.empty((N, m, 2))                                         # (N, m, 2)
+            downs[..., 0], downs[..., 1] = z.real, z.imag
             # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
-            rows.append(np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005)
+            out[:, cut[5]:] = np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005
         elif clearance is not None:
             # As above, and touchdowns and step middles inside the corridor
             # (:func:`_corridor_excess`; its clearance and need are the solve's): the
             # touchdowns' and the nearest path points' clearances in one lookup.
-            prev = np.concatenate([np.full((N, 1), z0), z[:, :-1]], 1)
-            mids = 0.5 * (z + prev)
-            s_near, off = corridor[0].project_xy(np.concatenate([z.real, mids.real], 1),
-                                                 np.concatenate([z.imag, mids.imag], 1), reach)
-            qx, qy = corridor[0].xy_at(s_near)
-            free = clearance(np.stack([np.concatenate([z.real, qx], 1), np.concatenate([z.imag, qy], 1)], -1))
-            rows.append(np.maximum(need - free[:, :m] - near_allowance, 0.0) / 0.005)
+            probes = np.empty((N, 2 * m), complex)                            # touchdowns, middles
+            probes[:, :m] = z
+            probes[:, m] = z0
+            probes[:, m + 1:] = z[:, :-1]
+            probes[:, m:] += z
+            probes[:, m:] *= 0.5
+            s_near, off = corridor[0].project_xy(probes.real, probes.imag, reach)
+            pts = np.empty((N, 3 * m, 2))
+            pts[:, :m, 0], pts[:, :m, 1] = z.real, z.imag
+            pts[:, m:, 0], pts[:, m:, 1] = corridor[0].xy_at(s_near)
+            free = clearance(pts)
+            out[:, cut[5]:cut[6]] = np.maximum(need - free[:, :m] - near_allowance, 0.0) / 0.005
             beyond = np.maximum(off - np.maximum(free[:, m:] - need, 0.0), 0.0)
-            rows.append(np.maximum(beyond - allowance, 0.0) / 0.005)
-        return np.concatenate(rows, 1)
+            out[:, cut[6]:] = np.maximum(beyond - allowance, 0.0) / 0.005
+        return out
 
-    guesses = _transition_guesses(fams, feet, straight, start_pose, entry_pose,
+    yaw_off = locoset.gait_offsets()[0]
+    guesses = _transition_guesses(chain, feet, straight, start_pose, entry_pose,
                                   yaw_off[foot], yaw_off[entry_foot], left, route, lo, hi)
     X, R = _damped_gauss_newton(residuals, guesses, lo, hi)
     k = int(np.argmin(np.einsum("kr,kr->k", R, R)))
@@ -811,7 +888,7 @@ def _solve_transition(fams, yaw_off, start_pose, foot, entry_pose, entry_foot, m
     return float(r0 @ r0), miss, abs(float(r0[2] * scale[2])), list(feet), x.reshape(m, 3)
 
 
-def _transition_guesses(fams, feet, straight, start_pose, entry_pose, yaw_start, yaw_entry, left,
+def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start, yaw_entry, left,
                         route, lo, hi):
     """First guesses (K, 3m) for the transition's parameters: the walking direction's change
     spread over the steps, read along ``route``, along a cubic from the start to the
@@ -838,15 +915,15 @@ def _transition_guesses(fams, feet, straight, start_pose, entry_pose, yaw_start,
     cubic_dirs[-1] = d1
     dirs.append((cubic_dirs, float(np.sum(np.linalg.norm(np.diff(curve, axis=0), axis=1))) / m))
     dirs.append((d0 + u * float(wrap(d1 - d0)), gap / m))
-    rows = []
-    for dir_j, chord in dirs:
-        kappa = wrap(np.diff(np.concatenate([[d0], dir_j])))
-        turn = np.clip(straight + kappa, lo[0::3], hi[0::3])
-        bend = np.clip(kappa - (turn - straight), -MAX_BEND, MAX_BEND)
-        length = np.array([math.hypot(*fams[f].step(t, r, 1.0)[:2]) for f, t, r in zip(feet, turn, bend)])
-        sigma = np.clip(chord / np.maximum(length, 1e-6), SIGMA_RANGE[0], SIGMA_RANGE[1])
-        rows.append(np.stack([turn, sigma, bend], -1).ravel())
-    return np.array(rows)
+    heading = np.array([d for d, _ in dirs])                               # (D, m)
+    chord = np.array([c for _, c in dirs])[:, None]
+    kappa = wrap(np.diff(np.concatenate([np.full((len(dirs), 1), d0), heading], 1), axis=1))
+    turn = np.clip(straight + kappa, lo[0::3], hi[0::3])
+    bend = np.clip(kappa - (turn - straight), -MAX_BEND, MAX_BEND)
+    x, y, _, _ = chain.ends(turn, bend, 1.0)
+    length = np.array([math.hypot(a, b) for a, b in zip(x.ravel().tolist(), y.ravel().tolist())]).reshape(x.shape)
+    sigma = np.clip(chord / np.maximum(length, 1e-6), SIGMA_RANGE[0], SIGMA_RANGE[1])
+    return np.stack([turn, sigma, bend], -1).reshape(len(dirs), -1)
 
 
 def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):

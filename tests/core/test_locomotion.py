@@ -347,3 +347,37 @@ def test_transition_lands_turns_and_s_curves(locoset, turn_deg, side_m):
         assert abs(st.r) <= MAX_BEND + 1e-9
         curvature.append(float(st.piece.end_pose(st.r)[2]) - S._family(locoset, st.piece.lead_in).straight)
     assert np.all(np.abs(np.diff(curvature)) <= S.TURN_CHANGE + math.radians(1.0)), np.degrees(curvature)
+
+
+def test_transition_step_model_matches_the_placed_steps(locoset):
+    # The transition's solve predicts each step's end from the end-pose tables
+    # (_StepChain); the steps it then places are the blended clips themselves.  On random
+    # turns, bends and strides over both feet, the prediction is the placed step's end
+    # within 1 mm and 0.01°, and its speed the bracketing steps' speeds blended by the same
+    # weight (within 1e-9 m/s).  A foot with a single walk step predicts that step.
+    from place_addon.core.locomotion import synthesis as S
+    fams = {f: S._family(locoset, f) for f in (0, 1)}
+    feet = (0, 1, 0, 1, 0)
+    chain = S._StepChain(fams, feet)
+    rng = np.random.default_rng(3)
+    turn = np.array([rng.uniform(fams[f].turns[0], fams[f].turns[-1], 12) for f in feet]).T
+    bend = rng.uniform(-MAX_BEND, MAX_BEND, turn.shape)
+    sigma = rng.uniform(*S.SIGMA_RANGE, turn.shape)
+    x, y, h, speed = chain.ends(turn, bend, sigma)
+    for n in range(len(turn)):
+        for j, f in enumerate(feet):
+            fam = fams[f]
+            placed = S._Placed(fam.piece(turn[n, j]), (0.0, 0.0, 0.0), float(bend[n, j]), sigma=float(sigma[n, j]))
+            end = placed.end()
+            assert math.hypot(end[0] - x[n, j], end[1] - y[n, j]) <= 1e-3, (n, j)
+            assert abs(end[2] - h[n, j]) <= math.radians(0.01), (n, j)
+            k, alpha = fam.bracket(turn[n, j])
+            blended = (1 - alpha) * fam.speeds[k] + alpha * fam.speeds[min(k + 1, len(fam.speeds) - 1)]
+            assert abs(blended * sigma[n, j] - speed[n, j]) <= 1e-9, (n, j)
+    lone = {0: S._StepFamily([fams[0].pieces[3]]), 1: fams[1]}
+    x, y, h, _ = S._StepChain(lone, (0, 1, 0)).ends(np.full((1, 3), lone[0].turns[0]) + [[0.0, 0.0, 0.05]],
+                                                     np.full((1, 3), 0.1), np.ones((1, 3)))
+    piece = lone[0].pieces[0]
+    for j in (0, 2):
+        ex, ey, eh = piece.end_pose(0.1)
+        assert math.hypot(ex - x[0, j], ey - y[0, j]) <= 1e-3 and abs(eh - h[0, j]) <= math.radians(0.01)

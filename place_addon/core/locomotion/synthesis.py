@@ -665,16 +665,14 @@ class _StepChain:
         self._nb, self.r0, self.dr = nb, fams[order[0]].r0, fams[order[0]].dr
 
         def ahead(values, by):          # values[g + by] at g (the tail is never read)
-            return np.concatenate([values[by:], np.repeat(values[-1:], by)])
+            return np.concatenate([values[by:], np.repeat(values[-1:], by, 0)])
         turns = np.concatenate([fams[f]._turns1 for f in order])
         speeds = np.concatenate([fams[f]._speeds1 for f in order])
         self._turn0, self._turn1 = turns, ahead(turns, 1)
         self._speed0, self._speed1 = speeds, ahead(speeds, 1)
-        # Bilinear corners (step k, bend i), (k, i + 1), (k + 1, i), (k + 1, i + 1) of x and y.
-        self._corners = []
-        for axis in (0, 1):
-            values = np.concatenate([fams[f]._xy[:, axis] for f in order])
-            self._corners.append(tuple(ahead(values, by) for by in (0, 1, nb, nb + 1)))
+        # Bilinear corners (step k, bend i), (k, i + 1), (k + 1, i), (k + 1, i + 1) as (x, y) rows.
+        xy = np.concatenate([fams[f]._xy for f in order])
+        self._corners = tuple(ahead(xy, by) for by in (0, 1, nb, nb + 1))
         self._first = np.array([first[f] for f in feet])
         self._last_pair = np.array([max(len(fams[f].pieces) - 2, 0) for f in feet])
         # Per step, its foot's turns padded with +inf: the count below a turn is searchsorted's.
@@ -699,14 +697,13 @@ class _StepChain:
         i = u.astype(int)
         f = u - i
         row = k * self._nb + i
+        a, b, c, d = (corner.take(row, 0) for corner in self._corners)
+        f, w = f[..., None], alpha[..., None]
+        xy = (1.0 - w) * (a + f * (b - a)) + w * (c + f * (d - c))
         keep = 1.0 - alpha
-        xy = []
-        for a, b, c, d in self._corners:
-            a, b, c, d = a.take(row), b.take(row), c.take(row), d.take(row)
-            xy.append(keep * (a + f * (b - a)) + alpha * (c + f * (d - c)))
         h = keep * self._turn0.take(k) + alpha * self._turn1.take(k) + r
         speed = keep * self._speed0.take(k) + alpha * self._speed1.take(k)
-        return xy[0] * sigma, xy[1] * sigma, h, speed * sigma
+        return xy[..., 0] * sigma, xy[..., 1] * sigma, h, speed * sigma
 
 
 def _chain(locoset, fams, feet) -> _StepChain:
@@ -949,20 +946,23 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
     cost = np.einsum("kr,kr->k", r, r)
     lam = np.full(K, 1e-2)
     live = np.ones(K, bool)
+    at_lo, at_hi = lo + 1e-9, hi - 1e-9
     for _ in range(iterations):
         idx = np.flatnonzero(live)
         if not len(idx):
             break
-        x, J = X[idx], Jt[idx]
-        g = np.einsum("knr,kr->kn", J, r[idx])
-        held = ((x <= lo + 1e-9) & (g > 0.0)) | ((x >= hi - 1e-9) & (g < 0.0))
+        x, J, r_idx = (X, Jt, r) if len(idx) == K else (X[idx], Jt[idx], r[idx])
+        g = np.einsum("knr,kr->kn", J, r_idx)
+        held = ((x <= at_lo) & (g > 0.0)) | ((x >= at_hi) & (g < 0.0))
         A = J @ J.transpose(0, 2, 1)
-        diag = np.diagonal(A, axis1=1, axis2=2)
-        M = A + (lam[idx, None] * (diag + 1e-9))[:, :, None] * eye
-        # A held parameter's row and column become the identity's, its right side 0: no step.
-        M = np.where(held[:, :, None] | held[:, None, :], eye, M)
-        step = _spd_solve(M, np.where(held, 0.0, -g))
-        cand = np.clip(x + step, lo, hi)
+        M = A + (lam[idx, None] * (A.diagonal(axis1=1, axis2=2) + 1e-9))[:, :, None] * eye
+        if held.any():
+            # A held parameter's row and column become the identity's, its right side 0: no step.
+            M = np.where(held[:, :, None] | held[:, None, :], eye, M)
+            step = _spd_solve(M, np.where(held, 0.0, -g))
+        else:
+            step = _spd_solve(M, -g)
+        cand = np.minimum(np.maximum(x + step, lo), hi)
         r_new, J_new = at(cand)
         c_new = np.einsum("kr,kr->k", r_new, r_new)
         better = c_new < cost[idx]
@@ -970,12 +970,15 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
         # The blended steps are piecewise linear in the turn, so the solve creeps at kinks:
         # a start is done when a step gains under 1 %, or under 0.03 (residual units are 1 cm
         # and 1°: a near-zero cost creeping by more than 1 % moves the steps by under 2 mm).
-        small = cost[acc] - c_new[better] < np.maximum(1e-2 * cost[acc], 0.03)
-        X[acc], r[acc], Jt[acc], cost[acc] = cand[better], r_new[better], J_new[better], c_new[better]
-        lam[acc] *= 0.3
-        lam[rej] *= 10.0
-        live[acc[small]] = False
-        live[rej[lam[rej] > 1e6]] = False
+        if len(acc):
+            c_acc, c_won = cost[acc], c_new[better]
+            small = c_acc - c_won < np.maximum(1e-2 * c_acc, 0.03)
+            X[acc], r[acc], Jt[acc], cost[acc] = cand[better], r_new[better], J_new[better], c_won
+            lam[acc] *= 0.3
+            live[acc[small]] = False
+        if len(rej):
+            lam[rej] *= 10.0
+            live[rej[lam[rej] > 1e6]] = False
         # Starts far behind the best are not worth their iterations.
         live &= cost <= 4.0 * cost.min() + 100.0
     return X, r

@@ -667,43 +667,40 @@ class _StepChain:
         def ahead(values, by):          # values[g + by] at g (the tail is never read)
             return np.concatenate([values[by:], np.repeat(values[-1:], by, 0)])
         turns = np.concatenate([fams[f]._turns1 for f in order])
-        speeds = np.concatenate([fams[f]._speeds1 for f in order])
-        self._turn0, self._turn1 = turns, ahead(turns, 1)
-        self._speed0, self._speed1 = speeds, ahead(speeds, 1)
-        # Bilinear corners (step k, bend i), (k, i + 1), (k + 1, i), (k + 1, i + 1) as (x, y) rows.
-        xy = np.concatenate([fams[f]._xy for f in order])
-        self._corners = tuple(ahead(xy, by) for by in (0, 1, nb, nb + 1))
+        self._turn0 = turns
+        self._span = np.maximum(ahead(turns, 1) - turns, 1e-9)
+        # Rows (step k, bend i) of x, y, turn and speed, and the bilinear corners (k, i),
+        # (k, i + 1), (k + 1, i), (k + 1, i + 1): the turn and speed are the same along a
+        # step's bends, so the bilinear blend of those columns is the blend over k alone.
+        table = np.concatenate([np.column_stack([fams[f]._xy, np.repeat(fams[f]._turns1, nb),
+                                                 np.repeat(fams[f]._speeds1, nb)]) for f in order])
+        self._corners = tuple(ahead(table, by) for by in (0, 1, nb, nb + 1))
         self._first = np.array([first[f] for f in feet])
-        self._last_pair = np.array([max(len(fams[f].pieces) - 2, 0) for f in feet])
-        # Per step, its foot's turns padded with +inf: the count below a turn is searchsorted's.
-        width = max(len(fams[f].pieces) for f in order)
-        self._sorted = np.full((len(feet), width), np.inf)
+        # Per step, its foot's turns but the first and the last, padded with +inf: the count
+        # below a turn is the step bracketing it (searchsorted less one, within 0 … P - 2).
+        width = max(max(len(fams[f].pieces) - 2 for f in order), 1)
+        self._inner = np.full((len(feet), width), np.inf)
         for j, f in enumerate(feet):
-            self._sorted[j, :len(fams[f].pieces)] = fams[f].turns
+            inner = fams[f].turns[1:-1]
+            self._inner[j, :len(inner)] = inner
         lone = np.array([len(fams[f].pieces) == 1 for f in feet])
         self._lone = lone if lone.any() else None
 
     def ends(self, turn, r, sigma):
         """``(x, y, heading, speed)`` of every blended step's end (arrays of the shape of ``turn``,
         (…, m)), its stride scaled by ``sigma``, bent by ``r``."""
-        below = (turn[..., None] > self._sorted).sum(-1)
-        k = np.minimum(np.maximum(below - 1, 0), self._last_pair) + self._first
-        lo = self._turn0.take(k)
-        span = np.maximum(self._turn1.take(k) - lo, 1e-9)
-        alpha = np.minimum(np.maximum((turn - lo) / span, 0.0), 1.0)
+        k = (turn[..., None] > self._inner).sum(-1) + self._first
+        alpha = np.minimum(np.maximum((turn - self._turn0.take(k)) / self._span.take(k), 0.0), 1.0)
         if self._lone is not None:
             alpha = np.where(self._lone, 0.0, alpha)
         u = np.minimum(np.maximum((r - self.r0) / self.dr, 0.0), self._nb - 1.001)
         i = u.astype(int)
-        f = u - i
+        f = (u - i)[..., None]
         row = k * self._nb + i
         a, b, c, d = (corner.take(row, 0) for corner in self._corners)
-        f, w = f[..., None], alpha[..., None]
-        xy = (1.0 - w) * (a + f * (b - a)) + w * (c + f * (d - c))
-        keep = 1.0 - alpha
-        h = keep * self._turn0.take(k) + alpha * self._turn1.take(k) + r
-        speed = keep * self._speed0.take(k) + alpha * self._speed1.take(k)
-        return xy[..., 0] * sigma, xy[..., 1] * sigma, h, speed * sigma
+        w = alpha[..., None]
+        end = (1.0 - w) * (a + f * (b - a)) + w * (c + f * (d - c))
+        return end[..., 0] * sigma, end[..., 1] * sigma, end[..., 2] + r, end[..., 3] * sigma
 
 
 def _chain(locoset, fams, feet) -> _StepChain:

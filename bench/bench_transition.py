@@ -156,7 +156,8 @@ def compare(baseline, n_pairs, rounds, processes):
     if not same:
         a, b = np.array(runs["old"][0]["misses"]), np.array(runs["new"][0]["misses"])
         worse = np.flatnonzero((b[:, 0] > a[:, 0] + 0.005) | (b[:, 1] > a[:, 1] + math.radians(0.5)))
-        print(f"  calls landing worse by over 5 mm / 0.5°: {len(worse)}"
+        better = np.flatnonzero((b[:, 0] < a[:, 0] - 0.005) | (b[:, 1] < a[:, 1] - math.radians(0.5)))
+        print(f"  calls landing better by over 5 mm / 0.5°: {len(better)}; worse: {len(worse)}"
               + "".join(f"\n    call {i}: {a[i, 0] * 100:.2f} cm {math.degrees(a[i, 1]):.2f}° → "
                         f"{b[i, 0] * 100:.2f} cm {math.degrees(b[i, 1]):.2f}°" for i in worse[:20]))
     print("load average at the end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))

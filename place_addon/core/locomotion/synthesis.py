@@ -915,7 +915,7 @@ def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start
     turn = np.clip(straight + kappa, lo[0::3], hi[0::3])
     bend = np.clip(kappa - (turn - straight), -MAX_BEND, MAX_BEND)
     x, y, _, _ = chain.ends(turn, bend, 1.0)
-    length = np.reshape([math.hypot(a, b) for a, b in zip(x.ravel().tolist(), y.ravel().tolist())], x.shape)
+    length = np.array([math.hypot(a, b) for a, b in zip(x.ravel().tolist(), y.ravel().tolist())]).reshape(x.shape)
     sigma = np.clip(chord / np.maximum(length, 1e-6), SIGMA_RANGE[0], SIGMA_RANGE[1])
     return np.stack([turn, sigma, bend], -1).reshape(len(dirs), -1)
 
@@ -929,9 +929,8 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
 
     The Jacobian is by finite differences, evaluated with each candidate in the same
     batch.  Parameters that the descent direction holds against a bound are left out of
-    the step (a projected full step would keep trying to leave the box and stall).  A start
-    is done when a step gains little; the solve, when its best start gained little over
-    ``_GN_PLATEAU`` iterations.  Returns the solutions (K, n) and their residual rows (K, R)."""
+    the step (a projected full step would keep trying to leave the box and stall).
+    Returns the solutions (K, n) and their residual rows (K, R)."""
     X = np.array(X, dtype=float)
     K, n = X.shape
     base = 1e-5
@@ -984,11 +983,10 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
         # Starts far behind the best are not worth their iterations.
         live &= cost <= 4.0 * cost.min() + 100.0
         # The whole solve is done when its best start gained under 1 % (or 0.03) over the last
-        # few iterations: the others are far behind or creeping too (about half of the
-        # iterations went so, mostly raising the damping at a kink until a start gave up).
+        # few iterations: the others are far behind or creeping too (half of the iterations
+        # were spent so, raising the damping at a kink until a start gave up).
         best.append(float(cost.min()))
-        if len(best) > _GN_PLATEAU and best[-1 - _GN_PLATEAU] - best[-1] < max(1e-2 * best[-1 - _GN_PLATEAU],
-                                                                                0.03):
+        if len(best) > _GN_PLATEAU and best[-1 - _GN_PLATEAU] - best[-1] < max(1e-2 * best[-1 - _GN_PLATEAU], 0.03):
             break
     return X, r
 

@@ -920,9 +920,6 @@ def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start
     return np.stack([turn, sigma, bend], -1).reshape(len(dirs), -1)
 
 
-_GN_PLATEAU = 3    # Gauss-Newton iterations over which the best start must still gain (see below)
-
-
 def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
     """Least squares by damped Gauss-Newton (Levenberg-Marquardt) within the box lo…hi, from
     every start row of ``X`` (K, n) at once (one batch of residual rows per iteration).
@@ -947,7 +944,6 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
     lam = np.full(K, 1e-2)
     live = np.ones(K, bool)
     at_lo, at_hi = lo + 1e-9, hi - 1e-9
-    best = [float(cost.min())]
     for _ in range(iterations):
         idx = np.flatnonzero(live)
         if not len(idx):
@@ -982,12 +978,6 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
             live[rej[lam[rej] > 1e6]] = False
         # Starts far behind the best are not worth their iterations.
         live &= cost <= 4.0 * cost.min() + 100.0
-        # The whole solve is done when its best start gained under 1 % (or 0.03) over the last
-        # few iterations: the others are far behind or creeping too (half of the iterations
-        # were spent so, raising the damping at a kink until a start gave up).
-        best.append(float(cost.min()))
-        if len(best) > _GN_PLATEAU and best[-1 - _GN_PLATEAU] - best[-1] < max(1e-2 * best[-1 - _GN_PLATEAU], 0.03):
-            break
     return X, r
 
 

@@ -915,7 +915,7 @@ def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start
     turn = np.clip(straight + kappa, lo[0::3], hi[0::3])
     bend = np.clip(kappa - (turn - straight), -MAX_BEND, MAX_BEND)
     x, y, _, _ = chain.ends(turn, bend, 1.0)
-    length = np.array([math.hypot(a, b) for a, b in zip(x.ravel().tolist(), y.ravel().tolist())]).reshape(x.shape)
+    length = np.reshape([math.hypot(a, b) for a, b in zip(x.ravel().tolist(), y.ravel().tolist())], x.shape)
     sigma = np.clip(chord / np.maximum(length, 1e-6), SIGMA_RANGE[0], SIGMA_RANGE[1])
     return np.stack([turn, sigma, bend], -1).reshape(len(dirs), -1)
 

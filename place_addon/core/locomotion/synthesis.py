@@ -587,12 +587,18 @@ def _route(curve, dep, s_dep, arr, s_arr, locoset):
 
 # -- 3. transition by inverse blending -----------------------------------------
 def _blend_pieces(a: Piece, b: Piece, alpha: float) -> Piece:
-    """A walk step between two steps of the same foot (see :func:`blend_clips`)."""
+    """A walk step between two steps of the same foot (see :func:`blend_clips`; what it
+    reads of the library's steps is kept on them)."""
     if alpha <= 1e-6 or a is b:
         return a
     if alpha >= 1.0 - 1e-6:
         return b
-    clip = blend_clips([a.clip, b.clip], [1.0 - alpha, alpha], a.n_frames)
+    n = a.n_frames
+    parts = [p.__dict__.setdefault("_blend_parts", {}).get(n) for p in (a, b)]
+    for p, k in zip((a, b), (0, 1)):
+        if parts[k] is None:
+            parts[k] = p.__dict__["_blend_parts"][n] = _blend_parts(p.clip, n)
+    clip = blend_clips([a.clip, b.clip], [1.0 - alpha, alpha], n, parts)
     return Piece(f"{a.name}~{b.name}@{alpha:.2f}", "walk_step", clip, a.contacts, a.lead_in,
                  a.lead_out, dict(a.meta))
 
@@ -1054,12 +1060,13 @@ def _root_parts(locoset, piece, n):
     return cache[key]
 
 
-def blend_clips(clips, weights, n_frames: int) -> Clip:
+def blend_clips(clips, weights, n_frames: int, parts=None) -> Clip:
     """Weighted blend of canonical clips, each time-normalised to ``n_frames``.
 
     The root's floor trajectory blends as (x, y, unwrapped heading) so clips
     that turn differently blend into an in-between turn; the root's tilt and
     every joint's local rotation blend as sign-aligned normalised averages.
+    ``parts``: the clips' :func:`_blend_parts`, when the caller keeps them.
     """
     skel = clips[0].skeleton
     xy = np.zeros((n_frames, 2))
@@ -1067,24 +1074,32 @@ def blend_clips(clips, weights, n_frames: int) -> Clip:
     heading = np.zeros(n_frames)
     rots = np.zeros((n_frames, skel.n_joints, 4))
     ref = None
-    for c, w in zip(clips, weights):
-        if c.n_frames != n_frames:               # a clip of that length is its own sampling
-            c = c.sample(np.linspace(0.0, c.duration, n_frames))
-        cxy, ch = c.floor_trajectory()
-        q = c.rotations.copy()
-        q[:, 0] = quat.mul(quat.from_yaw(-ch), q[:, 0])   # root without its heading
+    for (cxy, ch, cz, q, _), w in zip(parts or [_blend_parts(c, n_frames) for c in clips], weights):
         if ref is None:
             ref = q
         q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
         xy += w * cxy
-        z += w * c.root_translation[:, 2]
+        z += w * cz
         heading += w * (ch - ch[0])
         rots += w * q
     rots = quat.normalize(rots)
-    base = clips[0].floor_trajectory()[1][0]
+    base = parts[0][4] if parts else clips[0].floor_trajectory()[1][0]
     rots[:, 0] = quat.mul(quat.from_yaw(heading + base), rots[:, 0])
     root = np.column_stack([xy, z])
     return clips[0].replace(root_translation=root, rotations=rots)
+
+
+def _blend_parts(clip, n_frames):
+    """What :func:`blend_clips` reads of ``clip`` time-normalised to ``n_frames``: floor
+    positions, unwrapped headings, root heights, the rotations with the root's heading taken
+    out, and the unsampled clip's first heading."""
+    first = clip.floor_trajectory()[1][0]
+    if clip.n_frames != n_frames:               # a clip of that length is its own sampling
+        clip = clip.sample(np.linspace(0.0, clip.duration, n_frames))
+    cxy, ch = clip.floor_trajectory()
+    q = clip.rotations.copy()
+    q[:, 0] = quat.mul(quat.from_yaw(-ch), q[:, 0])   # root without its heading
+    return cxy, ch, clip.root_translation[:, 2], q, first
 
 
 def _pattern(p: Piece):

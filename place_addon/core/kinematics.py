@@ -30,7 +30,7 @@ import numpy as np
 
 from . import quat
 
-__all__ = ["fk", "fk_joints", "local_from_world", "depth_groups"]
+__all__ = ["fk", "fk_joints", "local_from_world", "depth_groups", "fk_levels_componentwise"]
 
 
 @lru_cache(maxsize=64)
@@ -183,6 +183,35 @@ def fk_joints(skeleton, root_translation: np.ndarray, rotations: np.ndarray, joi
     rot = np.full((T, J, 4), np.nan)
     pos[:, idx], rot[:, idx] = P, Q
     return pos, rot
+
+
+# quat.mul's order of terms: component c of a * b is Σ_k SIGN[c, k] a_k b_PERM[c, k], summed in
+# turn over k (x − y is x + (−y) exactly, so the signs change no bit).
+_MUL_PERM = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_MUL_SIGN = np.array([[1, -1, -1, -1], [1, 1, 1, -1], [1, -1, 1, 1], [1, 1, -1, 1]], float)[:, :, None, None]
+
+
+def fk_levels_componentwise(skeleton, P: np.ndarray, Q: np.ndarray, R: np.ndarray, levels) -> None:
+    """Forward kinematics in place over ``levels`` (joint index arrays, every parent in an
+    earlier level or already set) on component-major arrays: world positions ``P`` (3, J, T),
+    world rotations ``Q`` (4, J, T), local rotations ``R`` (4, J, T).
+
+    Each level is, to the bit, ``Q[j] = quat.mul(Q[parent], R[j])`` and
+    ``P[j] = P[parent] + quat.rotate(Q[parent], offset[j])`` (the same products summed in
+    the same order), so callers that did those per level get identical numbers with about a
+    third of the numpy calls: the cost of the short arrays planning uses is per call.
+    """
+    for js in levels:
+        par = skeleton.parents[js]
+        A = Q[:, par]                                                # (4, n, T)
+        B = R[:, js][_MUL_PERM] * _MUL_SIGN                          # (4, 4, n, T)
+        Q[:, js] = ((A[0] * B[:, 0] + A[1] * B[:, 1]) + A[2] * B[:, 2]) + A[3] * B[:, 3]
+        # quat.rotate: v + w t + u × t with t = 2 u × v, the cross products by component shifts.
+        v = skeleton.offsets[js].T[:, :, None]                       # (3, n, 1)
+        w, u = A[0], A[1:]
+        u1, u2 = u[[1, 2, 0]], u[[2, 0, 1]]
+        t = 2.0 * (u1 * v[[2, 0, 1]] - u2 * v[[1, 2, 0]])
+        P[:, js] = P[:, par] + ((v + w * t) + (u1 * t[[2, 0, 1]] - u2 * t[[1, 2, 0]]))
 
 
 def local_from_world(skeleton, world_rotations: np.ndarray) -> np.ndarray:

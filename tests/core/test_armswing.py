@@ -138,8 +138,8 @@ def test_arms_of_a_real_capture_are_found_and_tucked_beside_a_wall(cmu_dir):
     path = np.array([[1.0, 0.0], [5.0, 0.0]])
     res = synthesis.synthesize(cmu, path, (1.0, 0.0, 0.0), (5.0, 0.0, 0.0))   # no clearance: untucked
     tucked = armswing.tuck_arms(res.clip, cmu, field, SLACK)
-    before, _ = armswing._arm_fk(skel, res.clip.root_translation, res.clip.rotations, arms)
-    after, _ = armswing._arm_fk(skel, tucked.root_translation, tucked.rotations, arms)
+    before, _, _ = armswing._arm_fk(skel, res.clip.root_translation, res.clip.rotations, arms)
+    after, _, _ = armswing._arm_fk(skel, tucked.root_translation, tucked.rotations, arms)
     # Away from the first and last second (the tuck fades out where the motion joins others).
     second = int(res.clip.fps)
     inside = slice(second, res.clip.n_frames - second)

@@ -47,6 +47,7 @@ from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from .. import metrics, quat
 from ..importer import find_roles
+from ..kinematics import fk_levels_componentwise
 from ..skeleton import UP
 
 __all__ = ["tuck_arms", "arm_chains", "arm_reach", "TUCK_ROOM", "TUCK_EASE_S"]
@@ -133,26 +134,19 @@ def arm_reach(locoset, arms) -> float:
         clips = [p.clip for p in locoset._pieces()]
         root = np.concatenate([c.root_translation[::_REACH_EVERY] for c in clips])
         rotations = np.concatenate([c.rotations[::_REACH_EVERY] for c in clips])
-        pos, _ = _arm_fk(locoset.skeleton, root, rotations, arms)
+        P, _, _ = _arm_fk(locoset.skeleton, root, rotations, arms)
+        pos = P.transpose(2, 1, 0)
         joints = np.unique(np.concatenate([np.concatenate([arm.parents, arm.children]) for arm in arms]))
         cache["v"] = float(np.max(np.linalg.norm(pos[:, joints, :2] - root[:, None, :2], axis=-1))) \
             + _REACH_MARGIN
     return cache["v"]
 
 
-def _fk_levels(skel, pos, rot, rotations, levels):
-    """Forward kinematics in place over ``levels`` (joint index arrays, parents first):
-    every joint of one level in one product."""
-    for js in levels:
-        parents = skel.parents[js]
-        rot[:, js] = quat.mul(rot[:, parents], rotations[:, js])
-        pos[:, js] = pos[:, parents] + quat.rotate(rot[:, parents], skel.offsets[js])
-    return pos, rot
-
-
+# Forward kinematics here is component-major (kinematics.fk_levels_componentwise): world
+# positions P (3, J, T), world rotations Q (4, J, T) and local rotations R (4, J, T).
 def _arm_fk(skel, root_translation, rotations, arms):
-    """World positions (T, J, 3) and rotations (T, J, 4) of the joints from the root down to
-    the arms' capsule ends (others zero)."""
+    """World positions P (3, J, T) and rotations Q (4, J, T) of the joints from the root down
+    to the arms' capsule ends (others zero), and the local ``rotations`` as R (4, J, T)."""
     levels = skel.__dict__.get("_arm_fk_levels")
     if levels is None:
         joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
@@ -160,30 +154,36 @@ def _arm_fk(skel, root_translation, rotations, arms):
         levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
         object.__setattr__(skel, "_arm_fk_levels", levels)
     T, J = rotations.shape[:2]
-    pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 4))
-    pos[:, 0], rot[:, 0] = root_translation, rotations[:, 0]
-    return _fk_levels(skel, pos, rot, rotations, levels)
+    R = np.ascontiguousarray(rotations.transpose(2, 1, 0))
+    P, Q = np.zeros((3, J, T)), np.zeros((4, J, T))
+    P[:, 0], Q[:, 0] = root_translation.T, R[:, 0]
+    fk_levels_componentwise(skel, P, Q, R, levels)
+    return P, Q, R
 
 
-def _arm_room(skel, pos, rot, rotations, arm, clearance, slack):
-    """The arm's room (see :func:`_room`) with its local ``rotations`` changed, from the FK
-    ``pos``/``rot`` of the same frames: only the arm below the shoulder is recomputed."""
-    moved, _ = _fk_levels(skel, pos.copy(), rot.copy(), rotations, arm.levels)
-    return _room(moved, arm, clearance, slack)
+def _arm_room(skel, P, Q, R, arm, clearance, slack, turned):
+    """The arm's room (see :func:`_room`) with its shoulder and elbow local rotations set to
+    ``turned`` (two (T, 4)), from the FK ``P``/``Q`` and local ``R`` of the same frames: only
+    the arm below the shoulder is recomputed."""
+    R = R.copy()
+    R[:, arm.shoulder], R[:, arm.elbow] = turned[0].T, turned[1].T
+    P, Q = P.copy(), Q.copy()
+    fk_levels_componentwise(skel, P, Q, R, arm.levels)
+    return _room(P, arm, clearance, slack)
 
 
-def _room(pos, arm, clearance, slack):
+def _room(P, arm, clearance, slack):
     """Per frame (T,): the arm's least clearance beyond its capsules' radii and ``slack``."""
-    a, b = pos[:, arm.parents, :2], pos[:, arm.children, :2]
-    pts = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                            # (T, 3B, 2)
+    a, b = P[:2, arm.parents], P[:2, arm.children]                                 # (2, B, T)
+    pts = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                            # (2, 3B, T)
     need = np.tile(arm.radii + slack, 3)
-    return np.min(clearance(pts) - need[None], axis=1)
+    return np.min(clearance(np.moveaxis(pts, 0, -1)) - need[:, None], axis=0)
 
 
-def _tucked_rotations(skel, rotations, pos, rot, arm, heading):
-    """Local rotations (T, J, 4) with this arm's shoulder and elbow solved so the wrist
-    reaches the tucked target (two-bone IK, elbow bent backwards), the rest unchanged."""
-    S, E, W = pos[:, arm.shoulder], pos[:, arm.elbow], pos[:, arm.wrist]
+def _tucked_rotations(skel, P, Q, arm, heading):
+    """The local rotations (T, 4) of this arm's shoulder and elbow solved so the wrist
+    reaches the tucked target (two-bone IK, elbow bent backwards)."""
+    S, E, W = P[:, arm.shoulder].T, P[:, arm.elbow].T, P[:, arm.wrist].T
     T = len(heading)
     forward = np.stack([np.cos(heading), np.sin(heading), np.zeros(T)], -1)
     left = np.stack([-np.sin(heading), np.cos(heading), np.zeros(T)], -1)
@@ -202,14 +202,13 @@ def _tucked_rotations(skel, rotations, pos, rot, arm, heading):
     W_new = S + dist[:, None] * u
     d_upper = quat.between(E - S, E_new - S)
     d_lower = quat.between(quat.rotate(d_upper, W - E), W_new - E_new)
-    out = rotations.copy()
     a, b = arm.shoulder, arm.elbow
     parent_a, parent_b = int(skel.parents[a]), int(skel.parents[b])
     # Joints between shoulder and elbow (twist segments) turn rigidly with the upper arm.
-    out[:, a] = quat.mul(quat.inv(rot[:, parent_a]), quat.mul(d_upper, rot[:, a]))
-    out[:, b] = quat.mul(quat.inv(quat.mul(d_upper, rot[:, parent_b])),
-                         quat.mul(d_lower, quat.mul(d_upper, rot[:, b])))
-    return quat.make_continuous(out, axis=0)
+    upper = quat.mul(quat.inv(Q[:, parent_a].T), quat.mul(d_upper, Q[:, a].T))
+    lower = quat.mul(quat.inv(quat.mul(d_upper, Q[:, parent_b].T)),
+                     quat.mul(d_lower, quat.mul(d_upper, Q[:, b].T)))
+    return quat.make_continuous(upper, axis=0), quat.make_continuous(lower, axis=0)
 
 
 def _ease_frames(fps) -> int:
@@ -233,11 +232,9 @@ def _end_fade(n_frames, fps):
 
 
 def _blend(rotations, tucked, w, arm):
-    """``rotations`` with the arm's shoulder and elbow slerped towards ``tucked`` by ``w``."""
-    out = rotations.copy()
-    for j in (arm.shoulder, arm.elbow):
-        out[:, j] = quat.slerp(rotations[:, j], tucked[:, j], w)
-    return out
+    """The arm's shoulder and elbow local rotations (two (T, 4)) slerped from ``rotations``
+    (T, J, 4) towards ``tucked`` (two (T, 4)) by ``w``."""
+    return tuple(quat.slerp(rotations[:, j], to, w) for j, to in zip((arm.shoulder, arm.elbow), tucked))
 
 
 def tuck_arms(clip, locoset, clearance, slack: float):
@@ -253,34 +250,37 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         return clip
     # Every step below is per frame: forward kinematics and IK only where they can matter.
     frames = np.flatnonzero(near)
-    pos_near, rot_near = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
+    P_near, Q_near, _ = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
     tight = np.zeros((len(arms), T), bool)
     room = np.full((len(arms), T), np.inf)
     for k, arm in enumerate(arms):
-        room[k, frames] = _room(pos_near, arm, clearance, slack)
+        room[k, frames] = _room(P_near, arm, clearance, slack)
         tight[k] = room[k] < TUCK_ROOM
     if not tight.any():
         return clip
     # The frames a tight frame's weight reaches once eased, where the tucked pose is solved;
     # forward kinematics of those not near an obstacle is still to do.
     support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), 2 * _ease_frames(clip.fps) + 1))
-    pos, rot = np.zeros((T,) + pos_near.shape[1:]), np.zeros((T,) + rot_near.shape[1:])
-    pos[frames], rot[frames] = pos_near, rot_near
+    P, Q = np.zeros(P_near.shape[:2] + (T,)), np.zeros(Q_near.shape[:2] + (T,))
+    P[..., frames], Q[..., frames] = P_near, Q_near
     rest = support[~near[support]]
     if len(rest):
-        pos[rest], rot[rest] = _arm_fk(skel, clip.root_translation[rest], clip.rotations[rest], arms)
-    pos, rot = pos[support], rot[support]
-    heading = quat.yaw_of(clip.rotations[support, 0], skel.forward)
+        P[..., rest], Q[..., rest], _ = _arm_fk(skel, clip.root_translation[rest], clip.rotations[rest],
+                                                arms)
+    P, Q = P[..., support], Q[..., support]
+    local = clip.rotations[support]
+    R = np.ascontiguousarray(local.transpose(2, 1, 0))
+    heading = quat.yaw_of(local[:, 0], skel.forward)
     rots = clip.rotations.copy()
     changed = False
     for k, arm in enumerate(arms):
         if not tight[k].any():
             continue
-        tucked = _tucked_rotations(skel, clip.rotations[support], pos, rot, arm, heading)
+        tucked = _tucked_rotations(skel, P, Q, arm, heading)
         at = tight[k, support]
         untucked, gain = room[k], np.zeros(T)
-        gain[support[at]] = _arm_room(skel, pos[at], rot[at], tucked[at], arm, clearance, slack) \
-            - untucked[support[at]]
+        gain[support[at]] = _arm_room(skel, P[..., at], Q[..., at], R[..., at], arm, clearance, slack,
+                                      [q[at] for q in tucked]) - untucked[support[at]]
         raw = np.where(tight[k] & (gain > _MIN_GAIN),
                        np.clip((TUCK_ROOM - untucked) / np.maximum(gain, _MIN_GAIN), 0.0, 1.0), 0.0)
         if not raw.any():
@@ -289,14 +289,13 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         # Never towards an obstacle: where the blend would leave the arm tight and tighter
         # than its swing (an obstacle ahead, or a blend passing nearer than both poses),
         # the tuck is eased out again around those frames.
-        blended = _blend(clip.rotations[support], tucked, w[support], arm)
-        blended_room = _arm_room(skel, pos, rot, blended, arm, clearance, slack)
+        blended = _blend(local, tucked, w[support], arm)
+        blended_room = _arm_room(skel, P, Q, R, arm, clearance, slack, blended)
         worse = np.zeros(T)
         worse[support] = (blended_room < TUCK_ROOM) & (blended_room < untucked[support] - 1e-3)
         if worse.any():
             w = w * (1.0 - _ease(worse, clip.fps))
-            blended = _blend(clip.rotations[support], tucked, w[support], arm)
-        for j in (arm.shoulder, arm.elbow):
-            rots[support, j] = blended[:, j]
+            blended = _blend(local, tucked, w[support], arm)
+        rots[support, arm.shoulder], rots[support, arm.elbow] = blended
         changed = True
     return clip.replace(rotations=rots) if changed else clip

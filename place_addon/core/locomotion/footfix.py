@@ -24,7 +24,7 @@ from .. import quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..ik import solve_chains_fk
-from ..kinematics import depth_groups
+from ..kinematics import depth_groups, fk_levels_componentwise
 
 __all__ = ["plant_feet", "contact_targets"]
 
@@ -76,13 +76,12 @@ def _chains_fk(skel, root_translation, rotations, ends):
     each of ``ends`` (other joints left zero): all that two-bone IK on those chains reads.
     Joints of one depth (the two legs' hips, knees, …) are done together."""
     T, J = rotations.shape[:2]
-    pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 4))
-    pos[:, 0], rot[:, 0] = root_translation, rotations[:, 0]
-    for idx in depth_groups(skel, sorted({j for e in ends for j in skel.chain(int(e))})):
-        par = skel.parents[idx]
-        rot[:, idx] = quat.mul(rot[:, par], rotations[:, idx])
-        pos[:, idx] = pos[:, par] + quat.rotate(rot[:, par], skel.offsets[idx])
-    return pos, rot
+    R = np.ascontiguousarray(rotations.transpose(2, 1, 0))
+    P, Q = np.zeros((3, J, T)), np.zeros((4, J, T))
+    P[:, 0], Q[:, 0] = root_translation.T, R[:, 0]
+    joints = sorted({j for e in ends for j in skel.chain(int(e))})
+    fk_levels_componentwise(skel, P, Q, R, depth_groups(skel, joints))
+    return P.transpose(2, 1, 0), Q.transpose(2, 1, 0)
 
 
 def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anchors=None) -> Clip:

@@ -143,7 +143,7 @@ def test_arms_of_a_real_capture_are_found_and_tucked_beside_a_wall(cmu_dir):
     # Away from the first and last second (the tuck fades out where the motion joins others).
     second = int(res.clip.fps)
     inside = slice(second, res.clip.n_frames - second)
-    left_room = [armswing._room(p, arms[0], field, SLACK)[inside] for p in (before, after)]
+    left_room = [armswing._rooms(p, arms, field, SLACK)[0, inside] for p in (before, after)]
     assert left_room[0].min() < armswing.TUCK_ROOM
     assert left_room[1].min() >= left_room[0].min() + 0.01, (left_room[0].min(), left_room[1].min())
     np.testing.assert_allclose(tucked.rotations[:, arms[1].shoulder], res.clip.rotations[:, arms[1].shoulder],

@@ -42,6 +42,8 @@ work; a skeleton without recognisable arms is returned unchanged.
 
 from __future__ import annotations
 
+from itertools import zip_longest
+
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
@@ -161,54 +163,78 @@ def _arm_fk(skel, root_translation, rotations, arms):
     return P, Q, R
 
 
-def _arm_room(skel, P, Q, R, arm, clearance, slack, turned):
-    """The arm's room (see :func:`_room`) with its shoulder and elbow local rotations set to
-    ``turned`` (two (T, 4)), from the FK ``P``/``Q`` and local ``R`` of the same frames: only
-    the arm below the shoulder is recomputed."""
+def _arm_rooms(skel, P, Q, R, arms, clearance, slack, turned):
+    """The ``arms``' rooms (see :func:`_rooms`) with their shoulder and elbow local rotations
+    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` and local ``R`` of the same
+    frames: only the arms below the shoulders are recomputed, all together."""
     R = R.copy()
-    R[:, arm.shoulder], R[:, arm.elbow] = turned[0].T, turned[1].T
+    for arm, (upper, lower) in zip(arms, turned):
+        R[:, arm.shoulder], R[:, arm.elbow] = upper.T, lower.T
     P, Q = P.copy(), Q.copy()
-    fk_levels_componentwise(skel, P, Q, R, arm.levels)
-    return _room(P, arm, clearance, slack)
+    # An arm's level i has its parents in its level i - 1: the arms' levels go together.
+    levels = [np.concatenate(js) for js in zip_longest(*(arm.levels for arm in arms),
+                                                       fillvalue=np.zeros(0, np.int64))]
+    fk_levels_componentwise(skel, P, Q, R, levels)
+    return _rooms(P, arms, clearance, slack)
 
 
-def _room(P, arm, clearance, slack):
-    """Per frame (T,): the arm's least clearance beyond its capsules' radii and ``slack``."""
-    a, b = P[:2, arm.parents], P[:2, arm.children]                                 # (2, B, T)
+def _rooms(P, arms, clearance, slack):
+    """Per arm and frame (A, T): the arm's least clearance beyond its capsules' radii and
+    ``slack``, every arm's capsules read in one call."""
+    parents = np.concatenate([arm.parents for arm in arms])
+    children = np.concatenate([arm.children for arm in arms])
+    a, b = P[:2, parents], P[:2, children]                                         # (2, B, T)
     pts = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                            # (2, 3B, T)
-    need = np.tile(arm.radii + slack, 3)
-    return np.min(clearance(np.moveaxis(pts, 0, -1)) - need[:, None], axis=0)
+    need = np.tile(np.concatenate([arm.radii for arm in arms]) + slack, 3)
+    room = clearance(np.moveaxis(pts, 0, -1)) - need[:, None]                      # (3B, T)
+    room = np.min(room.reshape(3, len(parents), -1), axis=0)                       # (B, T)
+    starts = np.cumsum([0] + [len(arm.parents) for arm in arms[:-1]])
+    return np.minimum.reduceat(room, starts, axis=0)
 
 
-def _tucked_rotations(skel, P, Q, arm, heading):
-    """The local rotations (T, 4) of this arm's shoulder and elbow solved so the wrist
-    reaches the tucked target (two-bone IK, elbow bent backwards)."""
-    S, E, W = P[:, arm.shoulder].T, P[:, arm.elbow].T, P[:, arm.wrist].T
+def _tucked_rotations(skel, P, Q, arms, heading):
+    """Per arm, the local rotations (T, 4) of its shoulder and elbow solved so the wrist
+    reaches the tucked target (two-bone IK, elbow bent backwards); the arms are solved
+    together (arrays (A, T, ·)), each with its own lengths."""
+    def joints(name):
+        return P[:, [getattr(arm, name) for arm in arms]].transpose(1, 2, 0)        # (A, T, 3)
+
+    def per_arm(value):
+        return np.array([value(arm) for arm in arms])[:, None]                      # (A, 1)
+
+    S, E, W = joints("shoulder"), joints("elbow"), joints("wrist")
     T = len(heading)
     forward = np.stack([np.cos(heading), np.sin(heading), np.zeros(T)], -1)
     left = np.stack([-np.sin(heading), np.cos(heading), np.zeros(T)], -1)
-    length = arm.upper + arm.lower
     f, i, d = TUCK_TARGET
-    goal = S + length * (f * forward - i * arm.side * left - d * UP[None])
+    inward = per_arm(lambda arm: i * arm.side)[..., None]
+    length = per_arm(lambda arm: arm.upper + arm.lower)
+    goal = S + length[..., None] * (f * forward - inward * left - d * UP[None])
     to_goal = goal - S
-    dist = np.clip(np.linalg.norm(to_goal, axis=-1), abs(arm.upper - arm.lower) + 1e-6,
-                   0.999 * length)
+    dist = np.clip(np.linalg.norm(to_goal, axis=-1), per_arm(lambda arm: abs(arm.upper - arm.lower) + 1e-6),
+                   per_arm(lambda arm: 0.999 * (arm.upper + arm.lower)))
     u = to_goal / np.linalg.norm(to_goal, axis=-1, keepdims=True)
     pole = -forward - u * np.sum(-forward * u, axis=-1, keepdims=True)
     pole /= np.maximum(np.linalg.norm(pole, axis=-1, keepdims=True), 1e-9)
-    cos_h = np.clip((arm.upper ** 2 + dist ** 2 - arm.lower ** 2) / (2.0 * arm.upper * dist), -1.0, 1.0)
+    cos_h = np.clip((per_arm(lambda arm: arm.upper ** 2) + dist ** 2 - per_arm(lambda arm: arm.lower ** 2))
+                    / (per_arm(lambda arm: 2.0 * arm.upper) * dist), -1.0, 1.0)
     sin_h = np.sqrt(1.0 - cos_h ** 2)
-    E_new = S + arm.upper * (cos_h[:, None] * u + sin_h[:, None] * pole)
-    W_new = S + dist[:, None] * u
+    E_new = S + per_arm(lambda arm: arm.upper)[..., None] * (cos_h[..., None] * u + sin_h[..., None] * pole)
+    W_new = S + dist[..., None] * u
     d_upper = quat.between(E - S, E_new - S)
     d_lower = quat.between(quat.rotate(d_upper, W - E), W_new - E_new)
-    a, b = arm.shoulder, arm.elbow
-    parent_a, parent_b = int(skel.parents[a]), int(skel.parents[b])
+
+    def world(js):
+        return Q[:, list(js)].transpose(1, 2, 0)                                   # (A, T, 4)
+
+    a, b = [arm.shoulder for arm in arms], [arm.elbow for arm in arms]
+    parent_a, parent_b = skel.parents[a], skel.parents[b]
     # Joints between shoulder and elbow (twist segments) turn rigidly with the upper arm.
-    upper = quat.mul(quat.inv(Q[:, parent_a].T), quat.mul(d_upper, Q[:, a].T))
-    lower = quat.mul(quat.inv(quat.mul(d_upper, Q[:, parent_b].T)),
-                     quat.mul(d_lower, quat.mul(d_upper, Q[:, b].T)))
-    return quat.make_continuous(upper, axis=0), quat.make_continuous(lower, axis=0)
+    upper = quat.mul(quat.inv(world(parent_a)), quat.mul(d_upper, world(a)))
+    lower = quat.mul(quat.inv(quat.mul(d_upper, world(parent_b))),
+                     quat.mul(d_lower, quat.mul(d_upper, world(b))))
+    upper, lower = quat.make_continuous(upper, axis=1), quat.make_continuous(lower, axis=1)
+    return [(upper[k], lower[k]) for k in range(len(arms))]
 
 
 def _ease_frames(fps) -> int:
@@ -251,11 +277,9 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     # Every step below is per frame: forward kinematics and IK only where they can matter.
     frames = np.flatnonzero(near)
     P_near, Q_near, _ = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
-    tight = np.zeros((len(arms), T), bool)
     room = np.full((len(arms), T), np.inf)
-    for k, arm in enumerate(arms):
-        room[k, frames] = _room(P_near, arm, clearance, slack)
-        tight[k] = room[k] < TUCK_ROOM
+    room[:, frames] = _rooms(P_near, arms, clearance, slack)
+    tight = room < TUCK_ROOM
     if not tight.any():
         return clip
     # The frames a tight frame's weight reaches once eased, where the tucked pose is solved;
@@ -271,31 +295,36 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     local = clip.rotations[support]
     R = np.ascontiguousarray(local.transpose(2, 1, 0))
     heading = quat.yaw_of(local[:, 0], skel.forward)
-    rots = clip.rotations.copy()
-    changed = False
-    for k, arm in enumerate(arms):
-        if not tight[k].any():
-            continue
-        tucked = _tucked_rotations(skel, P, Q, arm, heading)
+    # Every step below is done for the tight arms together.
+    rows = [k for k in range(len(arms)) if tight[k].any()]
+    tight_arms = [arms[k] for k in rows]
+    tucked = _tucked_rotations(skel, P, Q, tight_arms, heading)
+    tucked_room = _arm_rooms(skel, P, Q, R, tight_arms, clearance, slack, tucked)
+    fade = _end_fade(T, clip.fps)
+    weights = {}
+    for n, k in enumerate(rows):
         at = tight[k, support]
         untucked, gain = room[k], np.zeros(T)
-        gain[support[at]] = _arm_room(skel, P[..., at], Q[..., at], R[..., at], arm, clearance, slack,
-                                      [q[at] for q in tucked]) - untucked[support[at]]
+        gain[support[at]] = tucked_room[n, at] - untucked[support[at]]
         raw = np.where(tight[k] & (gain > _MIN_GAIN),
                        np.clip((TUCK_ROOM - untucked) / np.maximum(gain, _MIN_GAIN), 0.0, 1.0), 0.0)
-        if not raw.any():
-            continue
-        w = _ease(raw, clip.fps) * _end_fade(T, clip.fps)
+        if raw.any():
+            weights[n] = _ease(raw, clip.fps) * fade
+    if not weights:
+        return clip
+    moving = list(weights)
+    blended = [_blend(local, tucked[n], weights[n][support], tight_arms[n]) for n in moving]
+    blended_room = _arm_rooms(skel, P, Q, R, [tight_arms[n] for n in moving], clearance, slack, blended)
+    rots = clip.rotations.copy()
+    for m, n in enumerate(moving):
+        arm, w, untucked = tight_arms[n], weights[n], room[rows[n]]
         # Never towards an obstacle: where the blend would leave the arm tight and tighter
         # than its swing (an obstacle ahead, or a blend passing nearer than both poses),
         # the tuck is eased out again around those frames.
-        blended = _blend(local, tucked, w[support], arm)
-        blended_room = _arm_room(skel, P, Q, R, arm, clearance, slack, blended)
         worse = np.zeros(T)
-        worse[support] = (blended_room < TUCK_ROOM) & (blended_room < untucked[support] - 1e-3)
+        worse[support] = (blended_room[m] < TUCK_ROOM) & (blended_room[m] < untucked[support] - 1e-3)
         if worse.any():
             w = w * (1.0 - _ease(worse, clip.fps))
-            blended = _blend(local, tucked, w[support], arm)
-        rots[support, arm.shoulder], rots[support, arm.elbow] = blended
-        changed = True
-    return clip.replace(rotations=rots) if changed else clip
+            blended[m] = _blend(local, tucked[n], w[support], arm)
+        rots[support, arm.shoulder], rots[support, arm.elbow] = blended[m]
+    return clip.replace(rotations=rots)

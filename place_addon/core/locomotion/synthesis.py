@@ -1252,9 +1252,11 @@ def _dilate(push, half):
     """Each frame's push replaced by the largest (by length) within ``half`` frames."""
     if half < 1 or len(push) < 2:
         return push
-    norm = np.linalg.norm(push, axis=1)
-    padded = np.pad(norm, half, mode="constant", constant_values=-1.0)
-    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    # np.linalg.norm, np.pad and sliding_window_view written out: the same numbers, far
+    # fewer calls (this runs twice per repair round).
+    padded = np.full(len(push) + 2 * half, -1.0)
+    padded[half:-half] = np.sqrt(push[:, 0] * push[:, 0] + push[:, 1] * push[:, 1])
+    windows = np.lib.stride_tricks.as_strided(padded, (len(push), 2 * half + 1), 2 * padded.strides)
     pick = np.arange(len(push)) - half + np.argmax(windows, axis=1)
     return push[pick]
 
@@ -1294,19 +1296,26 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     walk_idx = np.flatnonzero(walking) if corridor is not None and walking is not None else np.zeros(0, int)
     pos, _ = clip.fk()
     ends = pos[:, :, :2]
-    pts = np.concatenate([clip.root_translation[:, None, :2], ends[:, par], ends[:, chi],
-                          0.5 * (ends[:, par] + ends[:, chi])], 1)                     # (T, K, 2)
+    # C order (concatenate keeps its inputs' frame-minor layout), for the flat view below.
+    pts = np.ascontiguousarray(np.concatenate([clip.root_translation[:, None, :2], ends[:, par],
+                                               ends[:, chi], 0.5 * (ends[:, par] + ends[:, chi])], 1))
     root = clip.root_translation.copy()
-    live = window >= 0.5
+    held = window < 0.5
     moved = False
+    rows = np.arange(T)
+    half = int(round(1.0 * sigma))
+    obstacle_weight = 1.1 * window[:, None]
+    # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
+    flat_pts, need_flat = pts.reshape(-1, 2), np.tile(need, T)
     # Slack is re-read only where it may matter: clearance is 1-Lipschitz, so a point whose
     # frame moved by d since it was read has at least its old slack minus d, and points with
     # more than _SLACK_BAND (beyond any one round's push) can neither be a frame's deepest
     # shortfall nor limit the corridor push; their bound stands in for the value.
     slack = np.full(pts.shape[:2], -np.inf)                                               # (T, K)
+    flat_slack = slack.reshape(-1)
     for _ in range(rounds):
-        stale = slack < _SLACK_BAND
-        slack[stale] = clearance(pts[stale]) - np.broadcast_to(need, slack.shape)[stale]
+        stale = np.flatnonzero(flat_slack < _SLACK_BAND)
+        flat_slack[stale] = clearance(flat_pts[stale]) - need_flat[stale]
         toward_path = np.zeros((T, 2))
         if len(walk_idx):
             walker = root[walk_idx, :2]
@@ -1319,7 +1328,6 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                 toward_path[walk_idx[out]] = toward * np.minimum(beyond[out] + CORRIDOR_INSET,
                                                                  CORRIDOR_PUSH)[:, None]
         k = np.argmin(slack, axis=1)
-        rows = np.arange(T)
         deepest = -slack[rows, k]
         short = np.flatnonzero(deepest > 2e-3)
         at = pts[short, k[short]]
@@ -1331,13 +1339,12 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         per_frame[short] = push
         # Frames held near the fixed start and goal cannot take their push: leave them out,
         # or their unmet push would be spread onto their neighbours round after round.
-        per_frame[~live] = 0.0
-        toward_path[~live] = 0.0
+        per_frame[held] = 0.0
+        toward_path[held] = 0.0
         if not np.any(per_frame) and not np.any(toward_path):
             break
-        half = int(round(1.0 * sigma))
         smoothed = gaussian_filter1d(_dilate(per_frame, half), sigma, axis=0,
-                                     mode="nearest") * (1.1 * window[:, None])
+                                     mode="nearest") * obstacle_weight
         if np.any(toward_path):
             # Never into an obstacle: the corridor push, as spread and smoothed, is shortened
             # on every frame so no body point loses more than its slack there (to first

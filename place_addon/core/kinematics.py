@@ -201,17 +201,32 @@ def fk_levels_componentwise(skeleton, P: np.ndarray, Q: np.ndarray, R: np.ndarra
     the same order), so callers that did those per level get identical numbers with about a
     third of the numpy calls: the cost of the short arrays planning uses is per call.
     """
-    for js in levels:
-        par = skeleton.parents[js]
+    for js, par, perm, v, v1, v2 in _componentwise_plan(skeleton, levels):
         A = Q[:, par]                                                # (4, n, T)
-        B = R[:, js][_MUL_PERM] * _MUL_SIGN                          # (4, 4, n, T)
+        B = R[perm] * _MUL_SIGN                                      # (4, 4, n, T)
         Q[:, js] = ((A[0] * B[:, 0] + A[1] * B[:, 1]) + A[2] * B[:, 2]) + A[3] * B[:, 3]
         # quat.rotate: v + w t + u × t with t = 2 u × v, the cross products by component shifts.
-        v = skeleton.offsets[js].T[:, :, None]                       # (3, n, 1)
-        w, u = A[0], A[1:]
-        u1, u2 = u[[1, 2, 0]], u[[2, 0, 1]]
-        t = 2.0 * (u1 * v[[2, 0, 1]] - u2 * v[[1, 2, 0]])
+        w, u1, u2 = A[0], A[[2, 3, 1]], A[[3, 1, 2]]
+        t = 2.0 * (u1 * v2 - u2 * v1)
         P[:, js] = P[:, par] + ((v + w * t) + (u1 * t[[2, 0, 1]] - u2 * t[[1, 2, 0]]))
+
+
+def _componentwise_plan(skeleton, levels):
+    """Per level of :func:`fk_levels_componentwise`: the joints, their parents, the gather
+    index of ``R[perm]`` (the local rotations' components in quat.mul's order) and the
+    offsets (3, n, 1) with their two component shifts; cached on the skeleton."""
+    cache = skeleton.__dict__.setdefault("_componentwise_plans", {})
+    key = tuple(tuple(int(j) for j in js) for js in levels)
+    plan = cache.get(key)
+    if plan is None:
+        plan = []
+        for js in key:
+            js = np.array(js, dtype=np.int64)
+            v = skeleton.offsets[js].T[:, :, None]
+            plan.append((js, skeleton.parents[js], (_MUL_PERM[:, :, None], js[None, None]), v,
+                         v[[1, 2, 0]], v[[2, 0, 1]]))
+        cache[key] = plan
+    return plan
 
 
 def local_from_world(skeleton, world_rotations: np.ndarray) -> np.ndarray:

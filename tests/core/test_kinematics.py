@@ -66,6 +66,27 @@ def test_fk_joints_gives_the_chains_and_nothing_else(skeleton, frames):
     assert len(others) and np.isnan(pos[:, others]).all() and np.isnan(rot[:, others]).all()
 
 
+@pytest.mark.parametrize("frames", [1, 30, kinematics._LARGE_T + 7])
+def test_componentwise_levels_are_the_per_joint_products_to_the_bit(skeleton, frames):
+    """The arm tuck and the foot planting switched to ``fk_levels_componentwise`` on the
+    promise of identical numbers: every world position and quaternion must be bit for bit
+    the per-joint ``quat.mul``/``quat.rotate`` definition (no tolerance), on part of the
+    tree (a chain of the deepest joint) and on all of it."""
+    root, rots = random_pose(skeleton, frames, seed=11)
+    ref_pos, ref_rot = reference_fk(skeleton, root, rots)
+    deepest = max(range(skeleton.n_joints), key=lambda j: len(skeleton.chain(j)))
+    for joints in (skeleton.chain(deepest), range(skeleton.n_joints)):
+        levels = kinematics.depth_groups(skeleton, sorted(joints))
+        J = skeleton.n_joints
+        P, Q = np.zeros((3, J, frames)), np.zeros((4, J, frames))
+        P[:, 0], Q[:, 0] = root.T, rots[:, 0].T
+        kinematics.fk_levels_componentwise(skeleton, P, Q, np.ascontiguousarray(rots.transpose(2, 1, 0)),
+                                           levels)
+        done = np.array(sorted(joints))
+        assert np.array_equal(P.transpose(2, 1, 0)[:, done], ref_pos[:, done])
+        assert np.array_equal(Q.transpose(2, 1, 0)[:, done], ref_rot[:, done])
+
+
 def test_fk_of_a_root_only_skeleton_and_of_no_frames():
     skel = humanoid.humanoid_skeleton()
     root, rots = random_pose(skel, 3, seed=1)

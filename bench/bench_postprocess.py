@@ -1,13 +1,16 @@
 """CPU cost of finishing a locomotion result (``synthesis._result``: join, landing, foot
 planting, clearance repair, arm tuck) on the inputs the sample scenes give it.
 
-    python bench/bench_postprocess.py [--repeats 7]
-    python bench/bench_postprocess.py --baseline DIR [--rounds 3] [--repeats 7]
+    python bench/bench_postprocess.py [--repeats 7] [--pairs N]
+    python bench/bench_postprocess.py --baseline DIR [--rounds 3] [--repeats 7] [--pairs N]
 
 Each sample scene is planned once (warm), every ``_result`` call of that plan recorded with
 its inputs; then those calls alone are timed ``--repeats`` times (``time.process_time``,
-median per plan: the sum of its calls).  A digest of every result's clip (root, rotations),
-contacts and segments is printed, so two trees' results can be compared bit for bit.
+median per plan: the sum of its calls).  ``--pairs N`` adds, as one more row, the first N
+seeded start/placement pairs of ``bench/bench_locomotion.py`` (open and cluttered rooms),
+each synthesised once and its ``_result`` calls timed the same way (sum over the pairs).
+A digest of every row's results (each clip's root and rotations, contacts and segments) is
+printed, so two trees' results can be compared bit for bit.
 ``--baseline DIR`` runs this script in fresh processes of the baseline checkout and of this
 tree, alternating ``--rounds`` times, and prints both medians, the ratio new / old and
 whether the digests agree.  Load average is printed with the figures.
@@ -40,7 +43,21 @@ def _fresh(args):
     return tuple(list(a) if isinstance(a, list) else a for a in args)
 
 
-def measure(root, repeats):
+def _timed(original, recorded, repeats):
+    """The recorded ``_result`` calls replayed: result digests and per-repeat CPU ms."""
+    digests = [_digest(original(*_fresh(a), **k)) for a, k in recorded]
+    times = []
+    for _ in range(repeats):
+        inputs = [(_fresh(a), k) for a, k in recorded]
+        t = time.process_time()
+        for a, k in inputs:
+            original(*a, **k)
+        times.append((time.process_time() - t) * 1e3)
+    return {"ms": times, "calls": len(recorded),
+            "digest": hashlib.sha1(",".join(digests).encode()).hexdigest()[:12]}
+
+
+def measure(root, repeats, pairs=0):
     """{scene: {"ms": [per-repeat CPU ms of the plan's _result calls], "digest": …}}."""
     sys.path.insert(0, root)
     from place_addon.core.locomotion import synthesis
@@ -67,20 +84,49 @@ def measure(root, repeats):
             plan(sc, task)
         finally:
             synthesis._result = original
-        recorded = list(calls)
-        digests = [_digest(original(*_fresh(a), **k)) for a, k in recorded]
-        times = []
-        for _ in range(repeats):
-            inputs = [(_fresh(a), k) for a, k in recorded]
-            t = time.process_time()
-            for a, k in inputs:
-                original(*a, **k)
-            times.append((time.process_time() - t) * 1e3)
-        out[name] = {"ms": times, "calls": len(recorded), "digest": ",".join(digests)}
+        out[name] = _timed(original, list(calls), repeats)
+    if pairs:
+        out["bench_locomotion pairs"] = _pairs(root, pairs, synthesis, recording, calls, original, repeats)
     return out
 
 
-def compare(baseline, rounds, repeats):
+def _pairs(root, n_pairs, synthesis, recording, calls, original, repeats):
+    """bench_locomotion's seeded pairs (its rooms, sampling and seed), the first ``n_pairs``."""
+    sys.path.insert(0, os.path.join(root, "bench"))
+    import math
+
+    import numpy as np
+
+    import bench_locomotion as bl
+    from place_addon.core import humanoid
+    from place_addon.core.library import load_library
+    from place_addon.core.locomotion.path import GridClearance
+    from place_addon.core.locomotion.pieces import LocomotionSet
+    from place_addon.core.navigation import nav_grid_for_scene
+
+    lib = load_library(bl.DEFAULT_LIBRARY)
+    locoset = LocomotionSet.from_library(lib, bl.legs_for(lib.skeleton))
+    rng = np.random.default_rng(0)
+    radius = humanoid.body_radius(locoset.skeleton) + bl.TRACKING_MARGIN
+    room_list = list(bl.rooms())
+    per_room = int(math.ceil(n_pairs / len(room_list)))
+    calls.clear()
+    synthesis._result = recording
+    try:
+        done = 0
+        for _, scene in room_list:
+            grid = nav_grid_for_scene(scene, body_radius=radius)
+            clearance = GridClearance(grid)
+            for start, goal, path in bl.sample_pairs(scene, grid, rng, per_room):
+                if done < n_pairs:
+                    synthesis.synthesize(locoset, path.points, start, goal, clearance, radius)
+                done += 1
+    finally:
+        synthesis._result = original
+    return _timed(original, list(calls), repeats)
+
+
+def compare(baseline, rounds, repeats, pairs):
     trees = {"old": os.path.abspath(baseline), "new": ROOT}
     got = {k: [] for k in trees}
     loads = []
@@ -88,19 +134,20 @@ def compare(baseline, rounds, repeats):
         for label, root in trees.items():
             loads.append(os.getloadavg()[0])
             p = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", root,
-                                "--repeats", str(repeats)], cwd=root, capture_output=True, text=True,
+                                "--repeats", str(repeats), "--pairs", str(pairs)], cwd=root,
+                               capture_output=True, text=True,
                                env={**os.environ, "PYTHONPATH": root})
             if p.returncode:
                 raise SystemExit(f"{label} ({root}): {p.stderr.strip()}")
             got[label].append(json.loads(p.stdout))
     print(f"== _result CPU ms per plan (median of {rounds} rounds x {repeats} repeats), "
           f"old = {trees['old']}, new = {trees['new']}; load average {min(loads):.1f}..{max(loads):.1f}")
-    print(f"{'scene':22s}{'calls':>6s}{'old':>9s}{'new':>9s}{'new/old':>9s}  results")
-    for n in SAMPLES:
+    print(f"{'scene':24s}{'calls':>6s}{'old':>9s}{'new':>9s}{'new/old':>9s}  results")
+    for n in got["new"][0]:
         o = statistics.median(t for r in got["old"] for t in r[n]["ms"])
         w = statistics.median(t for r in got["new"] for t in r[n]["ms"])
         same = got["old"][0][n]["digest"] == got["new"][0][n]["digest"]
-        print(f"{n.replace('.json', ''):22s}{got['new'][0][n]['calls']:6d}{o:9.1f}{w:9.1f}{w / o:9.2f}  "
+        print(f"{n.replace('.json', ''):24s}{got['new'][0][n]['calls']:6d}{o:9.1f}{w:9.1f}{w / o:9.2f}  "
               f"{'bit-identical' if same else 'DIFFERENT'}")
 
 
@@ -108,18 +155,19 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--pairs", type=int, default=0, help="also bench_locomotion's first N seeded pairs")
     ap.add_argument("--baseline", help="another checkout to compare with")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        print(json.dumps(measure(args.worker, args.repeats)))
+        print(json.dumps(measure(args.worker, args.repeats, args.pairs)))
     elif args.baseline:
-        compare(args.baseline, args.rounds, args.repeats)
+        compare(args.baseline, args.rounds, args.repeats, args.pairs)
     else:
-        res = measure(ROOT, args.repeats)
+        res = measure(ROOT, args.repeats, args.pairs)
         print(f"== _result CPU ms per plan (median of {args.repeats}); load {os.getloadavg()[0]:.2f}")
         for n, r in res.items():
-            print(f"{n.replace('.json', ''):22s}{r['calls']:3d} calls {statistics.median(r['ms']):8.1f} ms  "
+            print(f"{n.replace('.json', ''):24s}{r['calls']:4d} calls {statistics.median(r['ms']):8.1f} ms  "
                   f"{r['digest']}")
 
 

@@ -470,8 +470,22 @@ def _ending_cost(r, even, depth=2):
     return np.minimum(now, functools.reduce(np.minimum, later) + 0.1)
 
 
+@dataclass
+class _WalkState:
+    """A walk between two steps (:func:`_follow`): the steps so far, the pose, foot and speed
+    after them, their arc lengths on the route and on the planned path, and how many more
+    steps it may take."""
+    steps: list
+    pose: tuple
+    foot: int
+    speed: float
+    s_cur: float
+    s_path: float
+    rounds: int
+
+
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
-            corridor=None, s_path=0.0, entry_foot=None):
+            corridor=None, s_path=0.0, entry_foot=None, resume=None):
     """Path following one step at a time, looking one step further ahead.
 
     Each step is scored at its touchdown (:func:`_step_costs`); the best few
@@ -483,19 +497,30 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     corridor to stay in, ``s_path`` the departure exit's arc length on the planned path.
     Over the last few steps, with ``entry_foot`` (the arrival's), the walk stops where
     the transition can land on that foot with steps near full length (:func:`_ending_cost`).
+
+    Returns the steps, the pose, foot and planned-path arc length after them, and the
+    :class:`_WalkState` where the planned ending began (None when it never did: the walk
+    is then the one without ``entry_foot``).  Up to there a walk without ``entry_foot`` takes
+    the same steps: ``resume`` (such a state) continues from it instead of walking them again.
     """
-    steps = []
-    pose = placed.end()
+    if resume is None:
+        pose = placed.end()
+        resume = _WalkState([], pose, foot, placed.piece.exit_speed,
+                            float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0]), s_path,
+                            int(curve.length / max(0.05, 0.5 * mean_step)) + 4)
+    steps, pose, foot, speed = list(resume.steps), resume.pose, resume.foot, resume.speed
+    s_cur, s_path = resume.s_cur, resume.s_path
     bends = BEND_TABLE[::_FOLLOW_STRIDE]
     grid = np.tile(bends, len(WALK_STRIDES))                       # the columns of _step_costs
     strides = np.repeat(WALK_STRIDES, len(bends))
     # Straight, full-length steps unless the path asks otherwise.
     penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
-    speed = placed.piece.exit_speed
-    s_cur = float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0])
-    for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
+    ending_began = None
+    for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS
+        if ending and ending_began is None:
+            ending_began = _WalkState(list(steps), pose, foot, speed, s_cur, s_path, rounds)
         if left < (0.8 if ending else 2.2):
             break
         if ending:
@@ -556,7 +581,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
-    return steps, pose, foot, s_path
+    return steps, pose, foot, s_path, ending_began
 
 
 def _path_s(corridor, points, s_from):
@@ -1429,9 +1454,12 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
             # narrow gap), the pair is walked again stopping about two steps before the
             # entry, and the better kept.
             attempt = None
+            ending = {}
             for entry_foot in (arr.piece.lead_in, None):
+                if entry_foot is None and ending["began"] is None:
+                    break           # the walk never planned its ending: the legacy stop is the same walk
                 walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance,
-                                          need, corridor, entry_foot)
+                                          need, corridor, entry_foot, ending)
                 if attempt is None or walked[0] < attempt[0]:
                     attempt = walked
                 if _attempt_good(attempt) or not _stop_may_help(curve, attempt):
@@ -1446,7 +1474,7 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
 
 
 def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
-                    entry_foot):
+                    entry_foot, ending=None):
     """Walk steps from the placed piece ``prev`` (a departure, or a walk step when a walk is
     re-planned) along ``route`` and the transition onto the arrival ``arr``; ``entry_foot``
     plans the walk's ending for the transition (None: the legacy stop).  Returns the attempt
@@ -1456,9 +1484,18 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     A transition's steps cover only some distances (stride scales within ``SIGMA_RANGE``, the
     step count's parity fixed by the arrival's foot): when it misses from the walk's last
     touchdown, the last one or two walk steps are handed to it instead (the other parity,
-    a longer reach), and the attempt that lands best is kept."""
-    steps, pose, foot, s_walked = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
-                                          mean_step, clearance, need, corridor, s_prev, entry_foot)
+    a longer reach), and the attempt that lands best is kept.
+
+    ``ending`` (a dict, optional) is shared by the walks of one pair: a walk with
+    ``entry_foot`` keeps under ``"began"`` where its planned ending began (None: it never
+    did, and the walk without ``entry_foot`` would be the same), and a walk without it
+    continues from there (:func:`_follow`)."""
+    resume = None if ending is None or entry_foot is not None else ending.get("began")
+    steps, pose, foot, s_walked, began = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
+                                                 mean_step, clearance, need, corridor, s_prev, entry_foot,
+                                                 resume)
+    if ending is not None and entry_foot is not None:
+        ending["began"] = began
     best = None
     settled = _settled_wander(curve, steps)
     for handed in range(min(len(steps), HANDED_STEPS) + 1):

@@ -67,12 +67,12 @@ corridor there is the tracking margin.
 Short range is used only when its stepping (straight to the goal, ignoring
 the path) keeps the root clear; short-range motions get the same clearance
 repair.  Attempts (departure/arrival pairs) whose touchdowns wander more than
-``MAX_WANDER`` from the path are voided; at most ``MAX_ATTEMPTS`` are tried, each
-pair walked once (with the planned ending, and the plain one when that misses; the
-first pair's better way is used for the rest).
-When none succeeds with departures and arrivals ranked with their clearance,
-pairs ranked by their fit to the path alone are tried too (near obstacles the
-clearance-ranked ones may face away from the path).
+``MAX_WANDER`` from the path are voided.  Pairs are ranked twice, with the
+departures' and arrivals' clearance and by their fit to the path alone (near
+obstacles the clearance-ranked ones may face away from the path); the two
+rankings take turns, best first, up to ``MAX_ATTEMPTS`` pairs each, until an
+attempt is good.  Each pair is walked once with the planned ending, and again
+with the plain one when that leaves a limb against an obstacle.
 
 Errors: :class:`LocomotionError` with one message saying what is wrong
 (no path, a path not joining start and goal, non-finite poses); a library
@@ -1433,44 +1433,41 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
-def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank_clearance, tried):
-    """Try the best departure/arrival pairs (ranked with ``rank_clearance``, or by fit alone
-    when None): walk steps between them, then the transition.  Returns the best attempt
-    ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander, limbs)`` or None; the
-    first good one (:func:`_attempt_good`) is taken.  ``tried`` maps pairs already walked (by
-    another ranking) to their attempt: a pair is walked once."""
+def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance):
+    """The ``MAX_ATTEMPTS`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
+    with ``rank_clearance`` (or by their fit to the path alone when None)."""
     deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                     if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
-    corridor = (curve, clearance, need) if clearance is not None else None
-    best = None
-    for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
-        key = (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
-        if key not in tried:
-            route = _route(curve, dep, s_dep, arr, s_arr, locoset)
-            # The walk's last steps are planned for the transition (:func:`_ending_cost`); when
-            # that misses or a limb brushes an obstacle (the walk may have stopped in a
-            # narrow gap), the pair is walked again stopping about two steps before the
-            # entry, and the better kept.
-            attempt = None
-            ending = {}
-            for entry_foot in (arr.piece.lead_in, None):
-                if entry_foot is None and ending["began"] is None:
-                    break           # the walk never planned its ending: the legacy stop is the same walk
-                walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance,
-                                          need, corridor, entry_foot, ending)
-                if attempt is None or walked[0] < attempt[0]:
-                    attempt = walked
-                if _attempt_good(attempt) or not _stop_may_help(curve, attempt):
-                    break
-            tried[key] = attempt
-        attempt = tried[key]
-        if best is None or attempt[0] < best[0]:
-            best = attempt
-        if _attempt_good(best):
-            break
-    return best
+    return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
+
+
+def _attempt_pair(locoset, curve, pair, mean_step, clearance, need, tried):
+    """The attempt ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander, limbs)``
+    of one departure/arrival pair: walk steps between them, then the transition.  ``tried``
+    maps pairs walked already (under another ranking) to their attempt: a pair is walked once."""
+    dep, s_dep, arr, s_arr = pair
+    key = (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
+    if key not in tried:
+        route = _route(curve, dep, s_dep, arr, s_arr, locoset)
+        corridor = (curve, clearance, need) if clearance is not None else None
+        # The walk's last steps are planned for the transition (:func:`_ending_cost`); when
+        # a limb brushes an obstacle there (the walk may have stopped in a narrow gap), the
+        # pair is walked again stopping about two steps before the entry, and the better kept.
+        attempt = None
+        ending = {}
+        for entry_foot in (arr.piece.lead_in, None):
+            if entry_foot is None and ending["began"] is None:
+                break           # the walk never planned its ending: the legacy stop is the same walk
+            walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance,
+                                      need, corridor, entry_foot, ending)
+            if attempt is None or walked[0] < attempt[0]:
+                attempt = walked
+            if _attempt_good(attempt) or not _stop_may_help(curve, attempt):
+                break
+        tried[key] = attempt
+    return tried[key]
 
 
 def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
@@ -1566,17 +1563,35 @@ def _corridor_outside(corridor, placed) -> float:
 
 
 def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius):
-    """The best departure/arrival attempt (see :func:`_attempt_pairs`), or None."""
-    tried = {}          # pairs walked under the first ranking are not walked again
-    best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance, tried)
-    if clearance is not None and (best is None or not _attempt_good(best)):
-        # Near obstacles every departure or arrival may brush one; ranked by that alone the
-        # best may face away from the path and never recover.  Rank them by how they fit
-        # the path instead (walk steps still keep clear; the body is repaired afterwards).
-        fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None, tried)
-        if fit is not None and (best is None or fit[0] < best[0]):
-            best = fit
+    """The best departure/arrival attempt (see :func:`_attempt_pair`), or None; the first good
+    one (:func:`_attempt_good`) is taken.
+
+    Pairs are ranked with their clearance and, near obstacles, also by their fit to the path
+    alone: there every departure or arrival may brush an obstacle, and ranked by that the
+    best may face away from the path and never recover (walk steps still keep clear; the
+    body is repaired afterwards).  The two rankings take turns, best first, so a pair that
+    fits the path is walked before the clearance ranking's third choice."""
+    tried = {}          # a pair in both rankings is walked once
+    best = None
+    for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius):
+        attempt = _attempt_pair(locoset, curve, pair, mean_step, clearance, body_radius, tried)
+        if best is None or attempt[0] < best[0]:
+            best = attempt
+        if _attempt_good(best):
+            break
     return best
+
+
+def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need):
+    """The clearance ranking's pairs and (with a clearance field) the fit ranking's, taking
+    turns: clearance first, then fit first, clearance second, …; the fit ranking is made
+    only when the first pair is walked and not taken."""
+    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance)
+    yield from by_clearance[:1]
+    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None) if clearance is not None else []
+    for k in range(MAX_ATTEMPTS):
+        yield from by_fit[k:k + 1]
+        yield from by_clearance[k + 1:k + 2]
 
 
 def _attempt_good(attempt) -> bool:

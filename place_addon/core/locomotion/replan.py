@@ -119,7 +119,7 @@ def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clear
                 best = attempt
             if _attempt_good(attempt):
                 return best
-            if not _stop_may_help(curve, attempt):
+            if not _stop_may_help(attempt):
                 break
     return best
 

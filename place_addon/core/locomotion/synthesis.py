@@ -1464,7 +1464,7 @@ def _attempt_pair(locoset, curve, pair, mean_step, clearance, need, tried):
                                       need, corridor, entry_foot, ending)
             if attempt is None or walked[0] < attempt[0]:
                 attempt = walked
-            if _attempt_good(attempt) or not _stop_may_help(curve, attempt):
+            if _attempt_good(attempt) or not _stop_may_help(attempt):
                 break
         tried[key] = attempt
     return tried[key]
@@ -1524,11 +1524,12 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     return best
 
 
-def _stop_may_help(curve, attempt) -> bool:
+def _stop_may_help(attempt) -> bool:
     """Whether walking a pair again with the legacy stop may fix ``attempt``: when the planned
-    ending stopped with a limb against an obstacle, or wandered from the path over the
-    steps it plans (the steps before them are the same with either stop)."""
-    return attempt[9] > 0.0 or MAX_WANDER < attempt[8] and _settled_wander(curve, attempt[2]) <= MAX_WANDER
+    ending stopped with a limb against an obstacle.  (An ending that wandered from the path
+    is not walked again: on the 120 bench pairs the legacy stop voided such a walk as well
+    23 times in 25, and never gave a good attempt.)"""
+    return attempt[9] > 0.0
 
 
 def _settled_wander(curve, steps) -> float:

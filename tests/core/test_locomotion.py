@@ -347,3 +347,63 @@ def test_transition_lands_turns_and_s_curves(locoset, turn_deg, side_m):
         assert abs(st.r) <= MAX_BEND + 1e-9
         curvature.append(float(st.piece.end_pose(st.r)[2]) - S._family(locoset, st.piece.lead_in).straight)
     assert np.all(np.abs(np.diff(curvature)) <= S.TURN_CHANGE + math.radians(1.0)), np.degrees(curvature)
+
+
+def test_legacy_stop_resumed_where_the_planned_ending_began_is_the_walk_from_scratch(locoset):
+    # A pair walked again with the legacy stop continues from the state where the walk with
+    # the planned ending began planning it (the steps before are the same): exactly the walk
+    # the legacy stop takes from the departure, at a fraction of the steps.
+    from place_addon.core.locomotion import synthesis as syn
+    from place_addon.core.locomotion.path import PathCurve
+    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
+    need = humanoid.body_radius(locoset.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=need)
+    start, goal = (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)
+    path = straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2]))
+    curve, field = PathCurve(path.points), GridClearance(grid)
+    mean_step = float(np.median([p.length for p in locoset.steps]))
+    dep, s_dep, arr, s_arr = syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, field)[0]
+    route = syn._route(curve, dep, s_dep, arr, s_arr, locoset)
+    walk = (locoset, route, dep, dep.piece.lead_out, route.length, mean_step, field, need,
+            (curve, field, need), s_dep)
+    planned = syn._follow(*walk, arr.piece.lead_in)
+    began = planned[4]
+    assert began is not None and 3 <= len(began.steps) < len(planned[0])
+    fresh = syn._follow(*walk, None)
+    resumed = syn._follow(*walk, None, began)
+
+    def placed(steps):
+        return [(st.piece.name, st.start, st.r, st.sigma) for st in steps]
+    assert placed(resumed[0]) == placed(fresh[0]) and len(fresh[0]) > len(began.steps)
+    assert resumed[1:4] == fresh[1:4] and resumed[4] is None and fresh[4] is None
+
+
+def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, monkeypatch):
+    # Near obstacles the pairs ranked by clearance and those ranked by fit to the path take
+    # turns (clearance first, then fit first, ...); walking stops at the first good attempt.
+    from place_addon.core.locomotion import synthesis as syn
+    from place_addon.core.locomotion.path import PathCurve
+    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
+    need = humanoid.body_radius(locoset.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=need)
+    start, goal = (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)
+    curve = PathCurve(straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2])).points)
+    field = GridClearance(grid)
+    mean_step = float(np.median([p.length for p in locoset.steps]))
+    by_clearance = syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, field)
+    by_fit = syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, None)
+    expected = [by_clearance[0], by_fit[0], by_clearance[1], by_fit[1], by_clearance[2], by_fit[2]]
+    walked = []
+
+    def attempt(locoset, curve, pair, mean_step, clearance, need, tried, good_at=None):
+        walked.append(pair)
+        good = len(walked) == good_at
+        return (10 - len(walked), pair[0], [], [], None, pair[2], 0.01 if good else 0.3, 0.0, 0.1, 0.0)
+    monkeypatch.setattr(syn, "_attempt_pair", attempt)
+    best = syn._best_attempt(locoset, curve, start, goal, mean_step, field, need)
+    key = [(d.piece.name, d.r, a.piece.name, a.r) for d, _, a, _ in walked]
+    assert key == [(d.piece.name, d.r, a.piece.name, a.r) for d, _, a, _ in expected] and best[0] == 4
+    walked.clear()
+    monkeypatch.setattr(syn, "_attempt_pair", lambda *a: attempt(*a, good_at=3))
+    assert syn._best_attempt(locoset, curve, start, goal, mean_step, field, need)[0] == 7
+    assert len(walked) == 3

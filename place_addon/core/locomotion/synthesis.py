@@ -67,12 +67,12 @@ corridor there is the tracking margin.
 Short range is used only when its stepping (straight to the goal, ignoring
 the path) keeps the root clear; short-range motions get the same clearance
 repair.  Attempts (departure/arrival pairs) whose touchdowns wander more than
-``MAX_WANDER`` from the path are voided; at most ``MAX_ATTEMPTS`` are tried, each
-pair walked once (with the planned ending, and the plain one when that misses; the
-first pair's better way is used for the rest).
-When none succeeds with departures and arrivals ranked with their clearance,
-pairs ranked by their fit to the path alone are tried too (near obstacles the
-clearance-ranked ones may face away from the path).
+``MAX_WANDER`` from the path are voided.  Pairs are ranked twice, with the
+departures' and arrivals' clearance and by their fit to the path alone (near
+obstacles the clearance-ranked ones may face away from the path); the two
+rankings take turns, best first, up to ``MAX_ATTEMPTS`` pairs each, until an
+attempt is good.  Each pair is walked once with the planned ending, and again
+with the plain one when that leaves a limb against an obstacle.
 
 Errors: :class:`LocomotionError` with one message saying what is wrong
 (no path, a path not joining start and goal, non-finite poses); a library
@@ -470,8 +470,22 @@ def _ending_cost(r, even, depth=2):
     return np.minimum(now, functools.reduce(np.minimum, later) + 0.1)
 
 
+@dataclass
+class _WalkState:
+    """A walk between two steps (:func:`_follow`): the steps so far, the pose, foot and speed
+    after them, their arc lengths on the route and on the planned path, and how many more
+    steps it may take."""
+    steps: list
+    pose: tuple
+    foot: int
+    speed: float
+    s_cur: float
+    s_path: float
+    rounds: int
+
+
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
-            corridor=None, s_path=0.0, entry_foot=None):
+            corridor=None, s_path=0.0, entry_foot=None, resume=None):
     """Path following one step at a time, looking one step further ahead.
 
     Each step is scored at its touchdown (:func:`_step_costs`); the best few
@@ -483,19 +497,30 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     corridor to stay in, ``s_path`` the departure exit's arc length on the planned path.
     Over the last few steps, with ``entry_foot`` (the arrival's), the walk stops where
     the transition can land on that foot with steps near full length (:func:`_ending_cost`).
+
+    Returns the steps, the pose, foot and planned-path arc length after them, and the
+    :class:`_WalkState` where the planned ending began (None when it never did: the walk
+    is then the one without ``entry_foot``).  Up to there a walk without ``entry_foot`` takes
+    the same steps: ``resume`` (such a state) continues from it instead of walking them again.
     """
-    steps = []
-    pose = placed.end()
+    if resume is None:
+        pose = placed.end()
+        resume = _WalkState([], pose, foot, placed.piece.exit_speed,
+                            float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0]), s_path,
+                            int(curve.length / max(0.05, 0.5 * mean_step)) + 4)
+    steps, pose, foot, speed = list(resume.steps), resume.pose, resume.foot, resume.speed
+    s_cur, s_path = resume.s_cur, resume.s_path
     bends = BEND_TABLE[::_FOLLOW_STRIDE]
     grid = np.tile(bends, len(WALK_STRIDES))                       # the columns of _step_costs
     strides = np.repeat(WALK_STRIDES, len(bends))
     # Straight, full-length steps unless the path asks otherwise.
     penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
-    speed = placed.piece.exit_speed
-    s_cur = float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0])
-    for _ in range(int(curve.length / max(0.05, 0.5 * mean_step)) + 4):
+    ending_began = None
+    for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS
+        if ending and ending_began is None:
+            ending_began = _WalkState(list(steps), pose, foot, speed, s_cur, s_path, rounds)
         if left < (0.8 if ending else 2.2):
             break
         if ending:
@@ -556,7 +581,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
-    return steps, pose, foot, s_path
+    return steps, pose, foot, s_path, ending_began
 
 
 def _path_s(corridor, points, s_from):
@@ -1507,45 +1532,45 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
-def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank_clearance, tried):
-    """Try the best departure/arrival pairs (ranked with ``rank_clearance``, or by fit alone
-    when None): walk steps between them, then the transition.  Returns the best attempt
-    ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander, limbs)`` or None; the
-    first good one (:func:`_attempt_good`) is taken.  ``tried`` maps pairs already walked (by
-    another ranking) to their attempt: a pair is walked once."""
+def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance):
+    """The ``MAX_ATTEMPTS`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
+    with ``rank_clearance`` (or by their fit to the path alone when None)."""
     deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                     if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
-    corridor = (curve, clearance, need) if clearance is not None else None
-    best = None
-    for _, dep, s_dep, arr, s_arr in pairs[:MAX_ATTEMPTS]:
-        key = (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
-        if key not in tried:
-            route = _route(curve, dep, s_dep, arr, s_arr, locoset)
-            # The walk's last steps are planned for the transition (:func:`_ending_cost`); when
-            # that misses or a limb brushes an obstacle (the walk may have stopped in a
-            # narrow gap), the pair is walked again stopping about two steps before the
-            # entry, and the better kept.
-            attempt = None
-            for entry_foot in (arr.piece.lead_in, None):
-                walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance,
-                                          need, corridor, entry_foot)
-                if attempt is None or walked[0] < attempt[0]:
-                    attempt = walked
-                if _attempt_good(attempt) or not _stop_may_help(curve, attempt):
-                    break
-            tried[key] = attempt
-        attempt = tried[key]
-        if best is None or attempt[0] < best[0]:
-            best = attempt
-        if _attempt_good(best):
-            break
-    return best
+    return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
+
+
+def _attempt_pair(locoset, curve, pair, mean_step, clearance, need, tried):
+    """The attempt ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander, limbs)``
+    of one departure/arrival pair: walk steps between them, then the transition.  ``tried``
+    maps pairs walked already (under another ranking) to their attempt: a pair is walked once."""
+    dep, s_dep, arr, s_arr = pair
+    key = (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
+    if key not in tried:
+        route = _route(curve, dep, s_dep, arr, s_arr, locoset)
+        corridor = (curve, clearance, need) if clearance is not None else None
+        # The walk's last steps are planned for the transition (:func:`_ending_cost`); when
+        # a limb brushes an obstacle there (the walk may have stopped in a narrow gap), the
+        # pair is walked again stopping about two steps before the entry, and the better kept.
+        attempt = None
+        ending = {}
+        for entry_foot in (arr.piece.lead_in, None):
+            if entry_foot is None and ending["began"] is None:
+                break           # the walk never planned its ending: the legacy stop is the same walk
+            walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance,
+                                      need, corridor, entry_foot, ending)
+            if attempt is None or walked[0] < attempt[0]:
+                attempt = walked
+            if _attempt_good(attempt) or not _stop_may_help(attempt):
+                break
+        tried[key] = attempt
+    return tried[key]
 
 
 def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
-                    entry_foot):
+                    entry_foot, ending=None):
     """Walk steps from the placed piece ``prev`` (a departure, or a walk step when a walk is
     re-planned) along ``route`` and the transition onto the arrival ``arr``; ``entry_foot``
     plans the walk's ending for the transition (None: the legacy stop).  Returns the attempt
@@ -1555,9 +1580,18 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     A transition's steps cover only some distances (stride scales within ``SIGMA_RANGE``, the
     step count's parity fixed by the arrival's foot): when it misses from the walk's last
     touchdown, the last one or two walk steps are handed to it instead (the other parity,
-    a longer reach), and the attempt that lands best is kept."""
-    steps, pose, foot, s_walked = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
-                                          mean_step, clearance, need, corridor, s_prev, entry_foot)
+    a longer reach), and the attempt that lands best is kept.
+
+    ``ending`` (a dict, optional) is shared by the walks of one pair: a walk with
+    ``entry_foot`` keeps under ``"began"`` where its planned ending began (None: it never
+    did, and the walk without ``entry_foot`` would be the same), and a walk without it
+    continues from there (:func:`_follow`)."""
+    resume = None if ending is None or entry_foot is not None else ending.get("began")
+    steps, pose, foot, s_walked, began = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
+                                                 mean_step, clearance, need, corridor, s_prev, entry_foot,
+                                                 resume)
+    if ending is not None and entry_foot is not None:
+        ending["began"] = began
     best = None
     settled = _settled_wander(curve, steps)
     for handed in range(min(len(steps), HANDED_STEPS) + 1):
@@ -1589,11 +1623,12 @@ def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, cleara
     return best
 
 
-def _stop_may_help(curve, attempt) -> bool:
+def _stop_may_help(attempt) -> bool:
     """Whether walking a pair again with the legacy stop may fix ``attempt``: when the planned
-    ending stopped with a limb against an obstacle, or wandered from the path over the
-    steps it plans (the steps before them are the same with either stop)."""
-    return attempt[9] > 0.0 or MAX_WANDER < attempt[8] and _settled_wander(curve, attempt[2]) <= MAX_WANDER
+    ending stopped with a limb against an obstacle.  (An ending that wandered from the path
+    is not walked again: on the 120 bench pairs the legacy stop voided such a walk as well
+    23 times in 25, and never gave a good attempt.)"""
+    return attempt[9] > 0.0
 
 
 def _settled_wander(curve, steps) -> float:
@@ -1628,17 +1663,35 @@ def _corridor_outside(corridor, placed) -> float:
 
 
 def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius):
-    """The best departure/arrival attempt (see :func:`_attempt_pairs`), or None."""
-    tried = {}          # pairs walked under the first ranking are not walked again
-    best = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, clearance, tried)
-    if clearance is not None and (best is None or not _attempt_good(best)):
-        # Near obstacles every departure or arrival may brush one; ranked by that alone the
-        # best may face away from the path and never recover.  Rank them by how they fit
-        # the path instead (walk steps still keep clear; the body is repaired afterwards).
-        fit = _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, None, tried)
-        if fit is not None and (best is None or fit[0] < best[0]):
-            best = fit
+    """The best departure/arrival attempt (see :func:`_attempt_pair`), or None; the first good
+    one (:func:`_attempt_good`) is taken.
+
+    Pairs are ranked with their clearance and, near obstacles, also by their fit to the path
+    alone: there every departure or arrival may brush an obstacle, and ranked by that the
+    best may face away from the path and never recover (walk steps still keep clear; the
+    body is repaired afterwards).  The two rankings take turns, best first, so a pair that
+    fits the path is walked before the clearance ranking's third choice."""
+    tried = {}          # a pair in both rankings is walked once
+    best = None
+    for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius):
+        attempt = _attempt_pair(locoset, curve, pair, mean_step, clearance, body_radius, tried)
+        if best is None or attempt[0] < best[0]:
+            best = attempt
+        if _attempt_good(best):
+            break
     return best
+
+
+def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need):
+    """The clearance ranking's pairs and (with a clearance field) the fit ranking's, taking
+    turns: clearance first, then fit first, clearance second, …; the fit ranking is made
+    only when the first pair is walked and not taken."""
+    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance)
+    yield from by_clearance[:1]
+    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None) if clearance is not None else []
+    for k in range(MAX_ATTEMPTS):
+        yield from by_fit[k:k + 1]
+        yield from by_clearance[k + 1:k + 2]
 
 
 def _attempt_good(attempt) -> bool:

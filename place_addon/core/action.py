@@ -106,7 +106,6 @@ from __future__ import annotations
 
 import math
 import sys
-import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -726,7 +725,7 @@ class _Obstacles:
 
     The sphere centres sample every triangle at ``spacing``; each sphere has radius
     ``spacing / 2``.  A scene model is immutable and placement asks the same scene for many
-    stances, so this is cached per (scene, spacing).  The spheres are sampled lazily in
+    stances, so this is cached per (scene geometry, spacing).  The spheres are sampled lazily in
     cubic blocks (``_BLOCK`` snapping cells a side) only where an arm comes: a room's walls
     and floor hold hundreds of thousands of spheres, the arm's reach a few thousand.
     """
@@ -734,8 +733,8 @@ class _Obstacles:
     _BLOCK = 48          # snapping cells (spacing / 4 each) per block side: 0.48 m at 4 cm
 
     def __init__(self, scene, spacing):
-        # The scene's objects, not the scene: this is the value of a cache weakly keyed by the
-        # scene, and a reference back to the key would keep every scene (and its grids) alive.
+        # The scene's objects, not the scene: this lives in the geometry cache that every
+        # ``with_task`` copy of the scene shares, whatever its task.
         self.objects = scene.objects
         self.bvh, self.owner = scene.all_bvh
         # Exact distance checks: the scene's triangles (brute force) or, for large scenes, the BVH.
@@ -826,11 +825,10 @@ class _Obstacles:
         return self.objects[int(self.owner[cl.triangle[0]])].name
 
 
-_OBSTACLE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 def _obstacles_for(scene, spacing):
-    per_scene = _OBSTACLE_CACHE.setdefault(scene, {})
+    """The scene's ``_Obstacles`` at ``spacing``, cached with its geometry (shared by the
+    scene's ``with_task`` copies: a tour's legs)."""
+    per_scene = scene.geometry_cache.setdefault("action_obstacles", {})
     obs = per_scene.get(spacing)
     if obs is None:
         obs = per_scene[spacing] = _Obstacles(scene, spacing)
@@ -846,9 +844,6 @@ def _capsule_segments(P):
     return p0, p1, radii
 
 
-_SCREEN_TRIANGLES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 _SMALL_SCENE = 4000  # triangles: above this, segment distances walk the scene's BVH
 
 
@@ -857,21 +852,20 @@ def _scene_triangles(scene):
     large scenes; None when the scene is empty."""
     if not len(scene.objects):
         return None
-    if scene not in _SCREEN_TRIANGLES:
+    cache = scene.geometry_cache
+    if "action_screen_triangles" not in cache:
         n = sum(len(o.triangles) for o in scene.objects)
-        _SCREEN_TRIANGLES[scene] = scene.all_bvh[0] if n > _SMALL_SCENE else _triangle_arrays(scene)
-    return _SCREEN_TRIANGLES[scene]
-
-
-_TRIANGLE_ARRAYS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+        cache["action_screen_triangles"] = scene.all_bvh[0] if n > _SMALL_SCENE else _triangle_arrays(scene)
+    return cache["action_screen_triangles"]
 
 
 def _triangle_arrays(scene):
     """Every object's triangles (T, 3, 3) with their boxes, for any size of scene (cached)."""
-    if scene not in _TRIANGLE_ARRAYS:
+    cache = scene.geometry_cache
+    if "action_triangles" not in cache:
         t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
-        _TRIANGLE_ARRAYS[scene] = (t, t.min(axis=1), t.max(axis=1))
-    return _TRIANGLE_ARRAYS[scene]
+        cache["action_triangles"] = (t, t.min(axis=1), t.max(axis=1))
+    return cache["action_triangles"]
 
 
 def _segments_distance_small(p0, p1, cap, tris):

@@ -22,7 +22,6 @@ pipeline, the tests and the benchmarks.
 from __future__ import annotations
 
 import math
-import weakref
 
 import numpy as np
 
@@ -48,9 +47,6 @@ _RADII = {
 _SKIP = ("Eye",)
 _DEFAULT_RADIUS = 0.04
 
-_TRIANGLE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 def _base(name: str) -> str:
     for p in ("Left", "Right"):
         if name.startswith(p):
@@ -72,10 +68,11 @@ def body_capsules(skeleton):
 
 
 def _walk_triangles(scene):
-    """``(a, b, c, lo, hi)`` of the walking obstacles' triangles (cached per scene): corners
-    (n, 3) and boxes as coordinate planes (3, n), or None when there are none."""
-    if scene in _TRIANGLE_CACHE:
-        return _TRIANGLE_CACHE[scene]
+    """``(a, b, c, lo, hi)`` of the walking obstacles' triangles (cached with the scene's
+    geometry): corners (n, 3) and boxes as coordinate planes (3, n), or None when there are none."""
+    cache = scene.geometry_cache
+    if "metrics_walk_triangles" in cache:
+        return cache["metrics_walk_triangles"]
     objs = [o for o in scene.objects if o.walk == "block" and len(o.triangles)]
     out = None
     if objs:
@@ -84,7 +81,7 @@ def _walk_triangles(scene):
         lo = np.ascontiguousarray(np.minimum(np.minimum(a, b), c).T)
         hi = np.ascontiguousarray(np.maximum(np.maximum(a, b), c).T)
         out = (a, b, c, lo, hi)
-    _TRIANGLE_CACHE[scene] = out
+    cache["metrics_walk_triangles"] = out
     return out
 
 

@@ -190,10 +190,17 @@ class SceneModel:
         if "observer" in changes and "observers" not in changes:
             changes["observers"] = ()  # one observer given: it replaces the group
         new = replace(self, **changes)
+        new.__dict__["geometry_cache"] = self.geometry_cache
         for key in ("_soup", "all_bvh", "_object_boxes", "_opacity", "_walk_cache"):
             if key in self.__dict__:
                 new.__dict__[key] = self.__dict__[key]
         return new
+
+    @cached_property
+    def geometry_cache(self) -> dict:
+        """Structures other modules derive from the geometry alone, under their own keys:
+        every ``with_task`` copy shares this one dict, so each leg of a tour reuses them."""
+        return {}
 
     # -- lookup --------------------------------------------------------------
     def object_index(self, name: str) -> int:
@@ -376,7 +383,7 @@ class SceneModel:
         face of an object with ``support`` set. None when there is none.
         """
         p = np.asarray(point, dtype=np.float64).reshape(3)
-        cache = self.__dict__.setdefault("_support_cache", {})
+        cache = self.geometry_cache.setdefault("support_edge", {})
         key = (tuple(p.tolist()), float(max_drop))
         if key in cache:
             return cache[key]

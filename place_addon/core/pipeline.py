@@ -94,7 +94,8 @@ from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains
 from .locomotion.synthesis import LocomotionError, synthesize
 from .navigation import nav_grid_for_scene, reach_from, straighten_narrow_passages
-from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
+from .placement import (BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements,
+                        may_reach_placements)
 from .scene import Demonstrator, SceneModel, Target
 from .timing import time_demonstration
 
@@ -566,6 +567,11 @@ class Planner:
             add("navigation_field", t0)
             cp("placement")
             t0 = time.perf_counter()
+            if margin != opt.nav_margins[-1] and not may_reach_placements(scene, RankingScreen(action), field, popt):
+                # Every orientation would be unreachable with this margin (a passage too
+                # narrow for it): on to the next without the search.
+                add("placement", t0)
+                continue
             try:
                 pr = find_placements(scene, RankingScreen(action), grid, field, popt)
             except PlacementError as exc:

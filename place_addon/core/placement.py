@@ -122,6 +122,7 @@ __all__ = [
     "apply_model",
     "model_observer_xy",
     "find_placements",
+    "may_reach_placements",
 ]
 
 # Appendix A, coefficients highest power first, degrees in and out.
@@ -555,6 +556,33 @@ def find_placements(
     lap("ranking")
     timings["search"] = sum(v for k, v in timings.items() if k not in ("grid", "field"))
     return PlacementResult(tuple(valid), tuple(rejected), frame, d_pref, reoriented, timings)
+
+
+def may_reach_placements(scene: SceneModel, action: ActionModel, field: ReachField,
+                         options: PlacementOptions | None = None) -> bool:
+    """False only when :func:`find_placements` is bound to find every orientation unreachable
+    from ``field``'s start: no grid node the start reaches lies within 4 cells of a distance
+    from p_t at which the search places the body (d_pref, d_pref plus each perturbation's
+    distance offset).  A query point connects to a node at most 2 cells off its own cell
+    (``ReachField.query``), so its centre is within 2.5 * sqrt(2) < 4 cells of the point.
+
+    A necessary condition, cheap beside the search: a caller trying several body radii
+    (the pipeline's tracking margins) skips the searches that cannot succeed.  True when
+    it cannot tell (no target, no valid start, a bad preferred distance): the search
+    itself then reports what is wrong."""
+    opt = options if options is not None else PlacementOptions()
+    if scene.target is None or not field.ok:
+        return True
+    d_pref = float(action.preferred_distance(scene.target.position))
+    if not (math.isfinite(d_pref) and d_pref > 0.0):
+        return True
+    grid = field.grid
+    radii = np.array([d_pref] + [d_pref + dd for _, dd in _perturbations(opt, d_pref)])
+    reached = np.flatnonzero(np.isfinite(field.dist))
+    cells = grid.node_cells[reached]
+    off = grid.centers(cells[:, 0], cells[:, 1]) - scene.target.position[:2]
+    d = np.sqrt(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1])
+    return bool(np.any(np.abs(d[:, None] - radii[None]) <= 4.0 * grid.cell))
 
 
 def model_observer_xy(observers, origin) -> np.ndarray:

@@ -1,5 +1,6 @@
 """Placement: Appendix A model, frame convention, search, validity and ranking."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from place_addon.core.placement import (
     Stance,
     apply_model,
     find_placements,
+    may_reach_placements,
     model_beta,
     model_phi,
     model_theta,
@@ -252,6 +254,33 @@ def test_unreachable_placements_and_the_failure_summary():
     assert msg.startswith("no valid placement among 72 orientations: ") and f"{counts['unreachable']} unreachable" in msg
     with pytest.raises(PlacementError, match="no valid placement among 72"):
         r.require_best()
+
+
+def test_reachability_precheck_says_no_only_when_every_orientation_is_unreachable():
+    """``may_reach_placements`` is the pipeline's cheap test before a search with a wider
+    tracking margin: False must mean the search finds every orientation unreachable (it is
+    skipped), and wherever the search finds a valid placement it must say True."""
+    objs = sb.walls_objects((-5, -5), (5, 5)) + sb.walls_objects((-1.6, -1.6), (1.6, 1.6), prefix="pen")
+    objs += [sb.table_object("table", (0, 0), (1.2, 0.8)), sb.box_object("fax", [-0.1, -0.15, 0.75], [0.1, 0.05, 0.85], walk="free")]
+    pen = sb.scene_dict(objs, target=("fax", (0, -0.05, 0.8)), observer=("viewer", (3.5, 3.5, 1.6)), demonstrator=((-4, -4), 45))
+    rooms = [pen, sb.open_table_scene(observer_xy=(2.0, 2.5))]
+    rooms += [sb.random_room_scene(seed=s, vary_task=True) for s in range(2)]
+    said_no = 0
+    for data in rooms:
+        scene = scene_from_dict(data)
+        for radius in (0.25, 0.35, 0.45):
+            opt = PlacementOptions(body=replace(PlacementOptions().body, radius=radius))
+            grid = nav_grid_for_scene(scene, radius)
+            field = reach_from(grid, scene.demonstrator.position)
+            if not field.ok:
+                continue
+            r = find_placements(scene, ReachLimited(), grid, field, opt)
+            if not may_reach_placements(scene, ReachLimited(), field, opt):
+                said_no += 1
+                assert not r.ok and r.rejection_counts().get("unreachable", 0) > 0
+                assert all(x.reason != "unreachable" or x.detail == "not connected to the start with enough clearance"
+                           for x in r.rejected)
+    assert said_no >= 1          # the pen at least: the start cannot reach the table
 
 
 def test_stop_after_k_valid():

@@ -1143,8 +1143,14 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     samples = np.arange(0.0, s[-1], 0.05)
     idx = np.clip(np.searchsorted(s, samples, side="right") - 1, 0, len(seg) - 1)
     xy = pts[idx] + ((samples - s[idx]) / np.maximum(lengths[idx], 1e-12))[:, None] * seg[idx]
-    # beyond the cap the clearance reads inf: whether it is below the cap is exact
-    tight = grid.point_clearance(xy, cap=grid.body_radius + narrow) < grid.body_radius + narrow
+    # The grid's clearance bounds decide most samples (as in ``points_clear``); the others
+    # are measured (beyond the cap the clearance reads inf: whether it is below is exact).
+    thr = grid.body_radius + narrow
+    lb, ub = grid._bounds(xy)
+    tight = ub < thr
+    unsure = np.flatnonzero(~tight & (lb < thr))
+    if unsure.size:
+        tight[unsure] = grid.point_clearance(xy[unsure], cap=thr) < thr
     if not tight.any():
         return path
     # The narrowest sample of each tight stretch.

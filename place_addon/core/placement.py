@@ -639,6 +639,8 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     if getattr(action, "screen", None) is not None and alive:
         alive = _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref, alive,
                                rejected)
+        # the headings of the stances the screen perturbed (their model at the new frame angle)
+        m = apply_model(frame.origin, z, obs_xy, dist)
 
     # action feasibility (the action module's query), perturbing when the action collides
     feas = {}

@@ -10,6 +10,7 @@ from place_addon.core import scene_builders as sb
 from place_addon.core.navigation import nav_grid_for_scene, reach_from
 from place_addon.core.placement import (
     ActionModel,
+    ActionScreen,
     Feasibility,
     PlacementError,
     PlacementFrame,
@@ -232,6 +233,46 @@ def test_collision_triggers_local_perturbation():
         assert grid.point_clearance(c.position[None])[0] >= 0.25
         assert_allclose(c.e_action, abs(c.distance - 1.0))
     assert all(c.perturbation == (0.0, 0.0) for c in r.candidates if c.rotation_deg in (90.0, -90.0, 180.0))
+
+
+class ScreenedAtOneAngle(ReachLimited):
+    """An action whose batched screen rejects (as a collision) every stance but those whose
+    position lies within ``cone_deg`` of one direction from the target, and whose exact check
+    records the stances it is asked about."""
+
+    def __init__(self, bearing_deg, cone_deg):
+        super().__init__()
+        self.bearing, self.half = math.radians(bearing_deg), math.radians(cone_deg)
+        self.asked = []
+
+    def screen(self, positions, headings, target_xyz, scene):
+        d = np.asarray(positions) - np.asarray(target_xyz)[:2]
+        off = np.abs((np.arctan2(d[:, 1], d[:, 0]) - self.bearing + math.pi) % (2 * math.pi) - math.pi)
+        ok = off <= self.half
+        return ActionScreen(ok, ~ok, tuple("" if o else "arm hits the wall" for o in ok))
+
+    def feasible(self, stance, target_xyz, scene):
+        self.asked.append(stance)
+        return super().feasible(stance, target_xyz, scene)
+
+
+def test_the_exact_action_check_sees_the_stance_the_screen_perturbed_to():
+    """A stance the screen rejected and a perturbation fixed is checked by ``feasible`` at its
+    perturbed position *and* the heading the model gives there (not the unperturbed one's),
+    and becomes the candidate with that same stance."""
+    data = sb.open_table_scene(observer_xy=(2.0, 2.5))
+    scene = scene_from_dict(data)
+    probe = find_placements(scene, ReachLimited())
+    c0 = next(c for c in probe.candidates if c.rotation_deg == 0.0)
+    t = scene.target.position[:2]
+    bearing = math.degrees(math.atan2(*(c0.position - t)[::-1])) + 2.0     # just off rotation 0
+    act = ScreenedAtOneAngle(bearing, 1.0)
+    r = find_placements(scene, act)
+    moved = [c for c in r.candidates if c.perturbation[0] != 0.0]
+    assert moved, "the screen's perturbation by frame angle found no stance"
+    for c in moved:
+        asked = [s for s in act.asked if np.array_equal(s.position, c.position)]
+        assert asked and all(s.heading == c.heading for s in asked)
 
 
 def test_action_feasibility_rejections_carry_the_reason():

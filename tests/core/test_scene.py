@@ -224,3 +224,23 @@ def test_sample_scene_files_match_their_builders():
             assert json.load(fh) == json.loads(json.dumps(build()))
         s = load_scene(os.path.join(root, "sample_scenes", name))
         assert s.warnings == () and s.target is not None
+
+
+def test_task_copies_share_the_geometry_caches():
+    """A tour plans each leg on ``with_task`` copies of one scene: what is derived from the
+    geometry alone (support edges, the action's obstacle spheres and triangles, the metrics'
+    walking triangles) is built once for all of them, even when first asked for on a copy."""
+    from place_addon.core import action, metrics
+    from place_addon.core.scene import Demonstrator, Target
+    scene = scene_from_dict(sb.open_table_scene(observer_xy=(2.0, 2.5)))
+    a = scene.with_task(target=Target("a", np.array([0.1, 0.0, 0.8])))
+    b = a.with_task(demonstrator=Demonstrator(np.array([1.0, -2.0]), 0.5))
+    assert a.geometry_cache is scene.geometry_cache and b.geometry_cache is scene.geometry_cache
+    edge = a.support_edge(np.array([0.1, 0.0, 0.8]))
+    assert edge is not None and b.support_edge(np.array([0.1, 0.0, 0.8])) is edge
+    assert action._obstacles_for(b, 0.04) is action._obstacles_for(scene, 0.04)
+    assert action._scene_triangles(a) is action._scene_triangles(scene)
+    assert metrics._walk_triangles(b) is metrics._walk_triangles(scene)
+    # a scene of other geometry has its own
+    other = scene_from_dict(sb.open_table_scene(observer_xy=(2.0, 2.5)))
+    assert other.geometry_cache is not scene.geometry_cache

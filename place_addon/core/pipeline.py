@@ -12,7 +12,8 @@ Stages — pure functions of explicit inputs, run per target of the task:
    (per scene and body radius, cached) and a ``ReachField`` from the current start.  Body
    radius = ``humanoid.body_radius`` + a tracking margin (``nav_margins[0]``, 5 cm); when no
    placement is reachable with it (a narrow passage), the next smaller margin is used and
-   recorded.
+   recorded.  A margin whose reach field reaches no spot the search would try
+   (``placement.may_reach_placements``) is passed over without the search.
 2. **placement**  → ranked valid ``Candidate`` list (``placement.find_placements``).
    The action test used while ranking is the action's cheap screen (reach, rest-pose
    and stroke-arm collisions; ``BlendedAction.screen``); the exact action synthesis below

@@ -578,11 +578,18 @@ def may_reach_placements(scene: SceneModel, action: ActionModel, field: ReachFie
         return True
     grid = field.grid
     radii = np.array([d_pref] + [d_pref + dd for _, dd in _perturbations(opt, d_pref)])
-    reached = np.flatnonzero(np.isfinite(field.dist))
-    cells = grid.node_cells[reached]
-    off = grid.centers(cells[:, 0], cells[:, 1]) - scene.target.position[:2]
+    near = 4.0 * grid.cell
+    # the nodes of the cells within the outer radius's square around p_t, those reached
+    pt = scene.target.position[:2]
+    far = float(radii.max()) + near
+    (y0, x0), (y1, x1) = np.clip(grid.cell_of(np.stack([pt - far, pt + far])), 0, np.array(grid.shape) - 1)
+    nodes = grid.node_of[y0:y1 + 1, x0:x1 + 1].ravel()
+    nodes = nodes[nodes >= 0]
+    nodes = nodes[np.isfinite(field.dist[nodes])]
+    cells = grid.node_cells[nodes]
+    off = grid.centers(cells[:, 0], cells[:, 1]) - pt
     d = np.sqrt(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1])
-    return bool(np.any(np.abs(d[:, None] - radii[None]) <= 4.0 * grid.cell))
+    return bool(np.any(np.abs(d[:, None] - radii[None]) <= near))
 
 
 def model_observer_xy(observers, origin) -> np.ndarray:

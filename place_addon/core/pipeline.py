@@ -12,7 +12,8 @@ Stages — pure functions of explicit inputs, run per target of the task:
    (per scene and body radius, cached) and a ``ReachField`` from the current start.  Body
    radius = ``humanoid.body_radius`` + a tracking margin (``nav_margins[0]``, 5 cm); when no
    placement is reachable with it (a narrow passage), the next smaller margin is used and
-   recorded.
+   recorded.  A margin whose reach field reaches no spot the search would try
+   (``placement.may_reach_placements``) is passed over without the search.
 2. **placement**  → ranked valid ``Candidate`` list (``placement.find_placements``).
    The action test used while ranking is the action's cheap screen (reach, rest-pose
    and stroke-arm collisions; ``BlendedAction.screen``); the exact action synthesis below
@@ -94,7 +95,8 @@ from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains
 from .locomotion.synthesis import LocomotionError, synthesize
 from .navigation import nav_grid_for_scene, reach_from, straighten_narrow_passages
-from .placement import BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements
+from .placement import (BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements,
+                        may_reach_placements)
 from .scene import Demonstrator, SceneModel, Target
 from .timing import time_demonstration
 
@@ -566,6 +568,11 @@ class Planner:
             add("navigation_field", t0)
             cp("placement")
             t0 = time.perf_counter()
+            if margin != opt.nav_margins[-1] and not may_reach_placements(scene, RankingScreen(action), field, popt):
+                # Every orientation would be unreachable with this margin (a passage too
+                # narrow for it): on to the next without the search.
+                add("placement", t0)
+                continue
             try:
                 pr = find_placements(scene, RankingScreen(action), grid, field, popt)
             except PlacementError as exc:

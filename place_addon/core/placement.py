@@ -122,6 +122,7 @@ __all__ = [
     "apply_model",
     "model_observer_xy",
     "find_placements",
+    "may_reach_placements",
 ]
 
 # Appendix A, coefficients highest power first, degrees in and out.
@@ -557,6 +558,40 @@ def find_placements(
     return PlacementResult(tuple(valid), tuple(rejected), frame, d_pref, reoriented, timings)
 
 
+def may_reach_placements(scene: SceneModel, action: ActionModel, field: ReachField,
+                         options: PlacementOptions | None = None) -> bool:
+    """False only when :func:`find_placements` is bound to find every orientation unreachable
+    from ``field``'s start: no grid node the start reaches lies within 4 cells of a distance
+    from p_t at which the search places the body (d_pref, d_pref plus each perturbation's
+    distance offset).  A query point connects to a node at most 2 cells off its own cell
+    (``ReachField.query``), so its centre is within 2.5 * sqrt(2) < 4 cells of the point.
+
+    A necessary condition, cheap beside the search: a caller trying several body radii
+    (the pipeline's tracking margins) skips the searches that cannot succeed.  True when
+    it cannot tell (no target, no valid start, a bad preferred distance): the search
+    itself then reports what is wrong."""
+    opt = options if options is not None else PlacementOptions()
+    if scene.target is None or not field.ok:
+        return True
+    d_pref = float(action.preferred_distance(scene.target.position))
+    if not (math.isfinite(d_pref) and d_pref > 0.0):
+        return True
+    grid = field.grid
+    radii = np.array([d_pref] + [d_pref + dd for _, dd in _perturbations(opt, d_pref)])
+    near = 4.0 * grid.cell
+    # the nodes of the cells within the outer radius's square around p_t, those reached
+    pt = scene.target.position[:2]
+    far = float(radii.max()) + near
+    (y0, x0), (y1, x1) = np.clip(grid.cell_of(np.stack([pt - far, pt + far])), 0, np.array(grid.shape) - 1)
+    nodes = grid.node_of[y0:y1 + 1, x0:x1 + 1].ravel()
+    nodes = nodes[nodes >= 0]
+    nodes = nodes[np.isfinite(field.dist[nodes])]
+    cells = grid.node_cells[nodes]
+    off = grid.centers(cells[:, 0], cells[:, 1]) - pt
+    d = np.sqrt(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1])
+    return bool(np.any(np.abs(d[:, None] - radii[None]) <= near))
+
+
 def model_observer_xy(observers, origin) -> np.ndarray:
     """The model observer's floor point for ``observers`` seen from ``origin`` (see
     "Several observers"): p_t plus the importance-weighted mean of the unit directions
@@ -611,6 +646,8 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     if getattr(action, "screen", None) is not None and alive:
         alive = _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref, alive,
                                rejected)
+        # the headings of the stances the screen perturbed (their model at the new frame angle)
+        m = apply_model(frame.origin, z, obs_xy, dist)
 
     # action feasibility (the action module's query), perturbing when the action collides
     feas = {}

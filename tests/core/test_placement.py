@@ -1,5 +1,6 @@
 """Placement: Appendix A model, frame convention, search, validity and ranking."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ from place_addon.core import scene_builders as sb
 from place_addon.core.navigation import nav_grid_for_scene, reach_from
 from place_addon.core.placement import (
     ActionModel,
+    ActionScreen,
     Feasibility,
     PlacementError,
     PlacementFrame,
@@ -17,6 +19,7 @@ from place_addon.core.placement import (
     Stance,
     apply_model,
     find_placements,
+    may_reach_placements,
     model_beta,
     model_phi,
     model_theta,
@@ -232,6 +235,46 @@ def test_collision_triggers_local_perturbation():
     assert all(c.perturbation == (0.0, 0.0) for c in r.candidates if c.rotation_deg in (90.0, -90.0, 180.0))
 
 
+class ScreenedAtOneAngle(ReachLimited):
+    """An action whose batched screen rejects (as a collision) every stance but those whose
+    position lies within ``cone_deg`` of one direction from the target, and whose exact check
+    records the stances it is asked about."""
+
+    def __init__(self, bearing_deg, cone_deg):
+        super().__init__()
+        self.bearing, self.half = math.radians(bearing_deg), math.radians(cone_deg)
+        self.asked = []
+
+    def screen(self, positions, headings, target_xyz, scene):
+        d = np.asarray(positions) - np.asarray(target_xyz)[:2]
+        off = np.abs((np.arctan2(d[:, 1], d[:, 0]) - self.bearing + math.pi) % (2 * math.pi) - math.pi)
+        ok = off <= self.half
+        return ActionScreen(ok, ~ok, tuple("" if o else "arm hits the wall" for o in ok))
+
+    def feasible(self, stance, target_xyz, scene):
+        self.asked.append(stance)
+        return super().feasible(stance, target_xyz, scene)
+
+
+def test_the_exact_action_check_sees_the_stance_the_screen_perturbed_to():
+    """A stance the screen rejected and a perturbation fixed is checked by ``feasible`` at its
+    perturbed position *and* the heading the model gives there (not the unperturbed one's),
+    and becomes the candidate with that same stance."""
+    data = sb.open_table_scene(observer_xy=(2.0, 2.5))
+    scene = scene_from_dict(data)
+    probe = find_placements(scene, ReachLimited())
+    c0 = next(c for c in probe.candidates if c.rotation_deg == 0.0)
+    t = scene.target.position[:2]
+    bearing = math.degrees(math.atan2(*(c0.position - t)[::-1])) + 2.0     # just off rotation 0
+    act = ScreenedAtOneAngle(bearing, 1.0)
+    r = find_placements(scene, act)
+    moved = [c for c in r.candidates if c.perturbation[0] != 0.0]
+    assert moved, "the screen's perturbation by frame angle found no stance"
+    for c in moved:
+        asked = [s for s in act.asked if np.array_equal(s.position, c.position)]
+        assert asked and all(s.heading == c.heading for s in asked)
+
+
 def test_action_feasibility_rejections_carry_the_reason():
     _, r = run(sb.open_table_scene(observer_xy=(2.0, 2.5)), ReachLimited(cone_deg=25.0))
     act = [x for x in r.rejected if x.reason == "action"]
@@ -252,6 +295,33 @@ def test_unreachable_placements_and_the_failure_summary():
     assert msg.startswith("no valid placement among 72 orientations: ") and f"{counts['unreachable']} unreachable" in msg
     with pytest.raises(PlacementError, match="no valid placement among 72"):
         r.require_best()
+
+
+def test_reachability_precheck_says_no_only_when_every_orientation_is_unreachable():
+    """``may_reach_placements`` is the pipeline's cheap test before a search with a wider
+    tracking margin: False must mean the search finds every orientation unreachable (it is
+    skipped), and wherever the search finds a valid placement it must say True."""
+    objs = sb.walls_objects((-5, -5), (5, 5)) + sb.walls_objects((-1.6, -1.6), (1.6, 1.6), prefix="pen")
+    objs += [sb.table_object("table", (0, 0), (1.2, 0.8)), sb.box_object("fax", [-0.1, -0.15, 0.75], [0.1, 0.05, 0.85], walk="free")]
+    pen = sb.scene_dict(objs, target=("fax", (0, -0.05, 0.8)), observer=("viewer", (3.5, 3.5, 1.6)), demonstrator=((-4, -4), 45))
+    rooms = [pen, sb.open_table_scene(observer_xy=(2.0, 2.5))]
+    rooms += [sb.random_room_scene(seed=s, vary_task=True) for s in range(2)]
+    said_no = 0
+    for data in rooms:
+        scene = scene_from_dict(data)
+        for radius in (0.25, 0.35, 0.45):
+            opt = PlacementOptions(body=replace(PlacementOptions().body, radius=radius))
+            grid = nav_grid_for_scene(scene, radius)
+            field = reach_from(grid, scene.demonstrator.position)
+            if not field.ok:
+                continue
+            r = find_placements(scene, ReachLimited(), grid, field, opt)
+            if not may_reach_placements(scene, ReachLimited(), field, opt):
+                said_no += 1
+                assert not r.ok and r.rejection_counts().get("unreachable", 0) > 0
+                assert all(x.reason != "unreachable" or x.detail == "not connected to the start with enough clearance"
+                           for x in r.rejected)
+    assert said_no >= 1          # the pen at least: the start cannot reach the table
 
 
 def test_stop_after_k_valid():

@@ -44,7 +44,7 @@ def capture(out, n_pairs):
     from place_addon.core import humanoid
     from place_addon.core.locomotion import synthesis
     from place_addon.core.locomotion.path import GridClearance
-    from place_addon.core.navigation import nav_grid_for_scene, plan_path  # noqa: F401
+    from place_addon.core.navigation import nav_grid_for_scene
     from place_addon.core.pipeline import plan, task_from_dict
     from place_addon.core.scene import load_scene
     sys.path.insert(0, os.path.join(ROOT, "bench"))

@@ -83,6 +83,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -276,14 +277,40 @@ def _floor_points(root_xy, heading, times, t_walk_end, floor_z, o):
     return np.c_[p, np.full(len(p), floor_z)]
 
 
-def _fk_levels(skel, joints, pos, wrot, local):
-    """FK of ``joints`` (each one's parent among them or already in ``pos``/``wrot``) from
-    their ``local`` rotations, written into ``pos`` (n, J, 3) and ``wrot`` (n, J, 4): one
-    step per depth of the tree."""
-    depth = {int(j): len(skel.chain(int(j))) for j in joints}
-    for d in sorted(set(depth.values())):
-        group = np.array([j for j in depth if depth[j] == d])
-        par = skel.parents[group]
+@lru_cache(maxsize=64)
+def _gaze_joints(parents: tuple, neck: int, head: int, eyes: tuple):
+    """The joints the new neck, head and eye rotations move (skeleton structure only, so
+    cached): ``(changed, hanging, at_eye)`` — every joint whose local rotation may change
+    (the neck's subtree, the eyes and what hangs below them), the neck's subtree below the
+    head with the eyes but not what hangs below them, and the eyes with their subtrees; the
+    last two grouped by tree depth (each group's parents in an earlier group or among the
+    joints the caller has already posed)."""
+    par = np.array(parents)
+    moved = np.zeros(len(par), bool)
+    at_eye = np.zeros(len(par), bool)
+    moved[neck] = True
+    at_eye[list(eyes)] = True
+    for j in range(1, len(par)):                    # parents come before children
+        moved[j] |= moved[par[j]]
+        at_eye[j] |= at_eye[par[j]]
+    is_eye = np.zeros(len(par), bool)
+    is_eye[list(eyes)] = True
+    hanging = moved & (~at_eye | is_eye)
+    hanging[[neck, head]] = False
+    depth = np.zeros(len(par), np.int64)
+    for j in range(1, len(par)):
+        depth[j] = depth[par[j]] + 1
+
+    def by_depth(mask):
+        return tuple((g, par[g]) for g in (np.flatnonzero(mask & (depth == d))
+                                           for d in range(int(depth.max()) + 1)) if len(g))
+    return np.flatnonzero(moved | at_eye), by_depth(hanging), by_depth(at_eye)
+
+
+def _fk_levels(skel, levels, pos, wrot, local):
+    """FK of the joints of ``levels`` (``_gaze_joints``: (joints, parents) per depth) from
+    their ``local`` rotations, written into ``pos`` (n, J, 3) and ``wrot`` (n, J, 4)."""
+    for group, par in levels:
         pos[:, group] = pos[:, par] + quat.rotate(wrot[:, par], skel.offsets[group])
         wrot[:, group] = quat.mul(wrot[:, par], local[:, group])
 
@@ -328,16 +355,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     eyes = [skel.index(roles[r]) for r in need[1:] if r in roles and skel.has(roles[r])]
     f_head = np.asarray(forward.get("head", (0.0, -1.0, 0.0)), float)
     f_eye = [np.asarray(forward.get(r, f_head), float) for r in need[1:] if r in roles and skel.has(roles[r])]
-    # The joints whose world pose the new neck, head and eye rotations move: the neck's
-    # subtree and (wherever they hang) the eyes and what hangs below them.
-    moved = np.zeros(skel.n_joints, bool)
-    at_eye = np.zeros(skel.n_joints, bool)
-    moved[neck] = True
-    at_eye[eyes] = True
-    for j in range(1, skel.n_joints):                    # parents come before children
-        moved[j] |= moved[skel.parents[j]]
-        at_eye[j] |= at_eye[skel.parents[j]]
-    changed = np.flatnonzero(moved | at_eye)
+    changed, hanging, at_eye = _gaze_joints(tuple(skel.parents.tolist()), neck, head, tuple(eyes))
 
     T = clip.n_frames
     sel = np.arange(T) if frames is None else np.arange(T)[frames]
@@ -351,59 +369,61 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     target = np.asarray(target_xyz, float)
     observers = np.asarray(observer_eyes, float).reshape(-1, 3)
 
-    def points_of(ev, idx):
+    def points_of(ev, rows):
         if ev.kind == "floor":
-            return floor_pts[idx]
+            return floor_pts[rows]
         p = target if ev.kind == "target" else observers[ev.observer if len(observers) > 1 else 0]
-        return np.broadcast_to(p, (len(idx), 3))
+        return np.broadcast_to(p, (rows.stop - rows.start, 3))
 
     # Gaze points for the eyes and (lagging) for the head.  Each event shifts them from where
     # the previous event left them (``_sweep_point`` at its last frame) onto its own point:
     # the per-event start points, durations and goals are gathered, then swept in one go.
+    # The frames are in time order, so an event's frames are one run of rows.
     head_origin = pos[:, head]
     goal = np.empty((n, 3))
     from_eye = np.empty((n, 3))
     from_head = np.empty((n, 3))
-    shifting = np.zeros(n, bool)           # frames of the events after the first
     since = np.zeros(n)                    # time into the event
     head_shift = np.ones(n)                # the head's shift duration
-    first = None                           # frames of the first event: no shift
+    first = None                           # rows of the first event: no shift
+    shift_rows = []                        # rows of the events after the first
     prev_eye = prev_head = None
-    event_frames = []      # (event, its frames) for the contacts
+    event_frames = []      # (event, its rows) for the contacts
     for ev in plan.events:
-        m = (times >= ev.start - 1e-9) & (times < ev.end - 1e-9)
-        if ev is plan.events[-1]:
-            m |= times >= ev.end - 1e-9
-        idx = np.flatnonzero(m)
-        if idx.size == 0:
+        lo = int(np.searchsorted(times, ev.start - 1e-9, "left"))       # times >= start
+        hi = n if ev is plan.events[-1] else int(np.searchsorted(times, ev.end - 1e-9, "left"))
+        if hi <= lo:
             continue
-        event_frames.append((ev, idx))
-        to = points_of(ev, idx)
-        goal[idx] = to
+        rows = slice(lo, hi)
+        event_frames.append((ev, rows))
+        to = points_of(ev, rows)
+        goal[rows] = to
         if prev_eye is None:
-            first = idx
+            first = rows
             prev_eye = prev_head = to[-1]
             continue
-        o0 = head_origin[idx[0]]
+        o0 = head_origin[lo]
         d0, d1 = prev_head - o0, to[0] - o0
         cos = float(d0 @ d1) / max(math.sqrt(float(d0 @ d0)), 1e-12) / max(math.sqrt(float(d1 @ d1)), 1e-12)
         th = max(2.0 * o.saccade_s, math.degrees(math.acos(min(1.0, max(-1.0, cos)))) / o.head_speed_deg_s)
-        shifting[idx] = True
-        from_eye[idx] = prev_eye
-        from_head[idx] = prev_head
-        since[idx] = times[idx] - ev.start
-        head_shift[idx] = th
-        u = float(since[idx[-1]])
-        prev_eye = _sweep_point(head_origin[idx[-1]], prev_eye, to[-1], float(_smooth01(u / o.saccade_s)))
-        prev_head = _sweep_point(head_origin[idx[-1]], prev_head, to[-1], float(_smooth01(u / th)))
+        shift_rows.append(rows)
+        from_eye[rows] = prev_eye
+        from_head[rows] = prev_head
+        since[rows] = times[rows] - ev.start
+        head_shift[rows] = th
+        u = float(since[hi - 1])
+        prev_eye = _sweep_point(head_origin[hi - 1], prev_eye, to[-1], float(_smooth01(u / o.saccade_s)))
+        prev_head = _sweep_point(head_origin[hi - 1], prev_head, to[-1], float(_smooth01(u / th)))
     eye_pt = np.empty((n, 3))
     head_pt = np.empty((n, 3))
     if first is not None:
         eye_pt[first] = head_pt[first] = goal[first]
-    if shifting.any():
-        og, g = head_origin[shifting], goal[shifting]
-        eye_pt[shifting] = _sweep(og, from_eye[shifting], g, _smooth01(since[shifting] / o.saccade_s))
-        head_pt[shifting] = _sweep(og, from_head[shifting], g, _smooth01(since[shifting] / head_shift[shifting]))
+    if shift_rows:
+        # One run of rows from the second event to the last (events neither overlap nor leave gaps).
+        sh = slice(shift_rows[0].start, shift_rows[-1].stop)
+        og, g = head_origin[sh], goal[sh]
+        eye_pt[sh] = _sweep(og, from_eye[sh], g, _smooth01(since[sh] / o.saccade_s))
+        head_pt[sh] = _sweep(og, from_head[sh], g, _smooth01(since[sh] / head_shift[sh]))
 
     # Head aim: yaw and (shared, capped) pitch towards the head's gaze point.
     d = head_pt - head_origin
@@ -430,7 +450,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     rots = clip.rotations.copy()
     par_neck = int(skel.parents[neck])
     W_par = wrot[:, par_neck] if par_neck >= 0 else quat.identity(n)
-    sub = rots[sel]
+    sub = rots if frames is None else rots[sel]        # the rewritten frames' rotations
     sub[:, neck] = quat.mul(quat.inv(W_par), W_neck)
     sub[:, head] = quat.mul(quat.inv(W_neck), W_head)
 
@@ -439,11 +459,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     pos2, wrot2 = pos.copy(), wrot.copy()
     wrot2[:, neck], wrot2[:, head] = W_neck, W_head
     pos2[:, head] = pos[:, neck] + quat.rotate(W_neck, skel.offsets[head])
-    is_eye = np.zeros(skel.n_joints, bool)
-    is_eye[eyes] = True
-    hanging = moved & (~at_eye | is_eye)
-    hanging[[neck, head]] = False
-    _fk_levels(skel, np.flatnonzero(hanging), pos2, wrot2, sub)
+    _fk_levels(skel, hanging, pos2, wrot2, sub)
 
     # Eyes: exact aim at the eye gaze point from each eye's new position.
     eye_err = np.zeros(n)
@@ -462,11 +478,13 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
         sub[:, eyes] = quat.mul(rest, quat.mul(quat.inv(W_neutral), quat.mul(Re, W_neutral)))
         eye_err = np.degrees(np.minimum(ang, lim_e)).max(axis=1)
         eyes_reach = np.all(ang <= lim_e, axis=1)
-    rots[sel] = sub
-    # Only these joints changed (so only their FK is redone); normalised as a new Clip would be.
-    rots[:, changed] = quat.make_continuous(rots[:, changed], axis=0)
-    out = Clip.trusted(skel, clip.fps, clip.root_translation, quat.normalize(rots))
-    _fk_levels(skel, np.flatnonzero(at_eye), pos2, wrot2, out.rotations[sel])
+    if frames is not None:
+        rots[sel] = sub
+    # Only these joints changed (so only their FK is redone); normalised as a new Clip would be
+    # (the others are the input clip's, normalised already).
+    rots[:, changed] = quat.normalize(quat.make_continuous(rots[:, changed], axis=0))
+    out = Clip.trusted(skel, clip.fps, clip.root_translation, rots)
+    _fk_levels(skel, at_eye, pos2, wrot2, rots if frames is None else rots[sel])
     if frames is None:
         pos3, wrot3 = pos2, wrot2
     else:
@@ -478,16 +496,16 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     head_rel = np.degrees(np.angle(np.exp(1j * (head_yaw - ref))))
     contacts = []
     first_observer = True
-    for ev, idx in event_frames:
+    for ev, rows in event_frames:
         if ev.kind != "observer":
             continue
         if first_observer:
             # the first observer event is the eye contact at the stroke (Δt leads it there)
             stroke = plan.stroke if plan.stroke is not None else ev.start - plan.delta_t
-            t = stroke if ev.start <= stroke <= ev.end else float(times[idx[-1]])
+            t = stroke if ev.start <= stroke <= ev.end else float(times[rows.stop - 1])
         else:
-            ok = idx[(times[idx] >= ev.start + o.saccade_s - 1e-9) & eyes_reach[idx]]
-            t = float(times[ok[0]] if ok.size else times[idx[-1]])
+            ok = np.flatnonzero((times[rows] >= ev.start + o.saccade_s - 1e-9) & eyes_reach[rows])
+            t = float(times[rows.start + ok[0]] if ok.size else times[rows.stop - 1])
         first_observer = False
         contacts.append(GazeContact(ev.observer, t))
     return GazeResult(out, plan, head_rel, eye_err, eye_pt, tuple(contacts), (pos3, wrot3))

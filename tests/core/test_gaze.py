@@ -84,8 +84,10 @@ def test_eye_contact_at_the_stroke_with_the_head_within_its_limit(standing, obse
                                   math.cos(math.atan2(hf[1], hf[0]) - z_heading)))
     assert abs(yaw) <= abs(math.degrees(phi)) + 0.5
     assert res.head_yaw_from_z_deg[f] == pytest.approx(yaw, abs=1e-6)
-    # Only the neck, head and eyes changed.
-    changed = np.flatnonzero(quat.angle(out.rotations, clip.rotations).max(axis=0) > 1e-9)
+    # Only the neck, head and eyes changed (quaternion components compared up to sign: arccos
+    # in quat.angle resolves no better than ~2e-8 rad near 0, so it cannot tell unchanged).
+    step = np.minimum(np.abs(out.rotations - clip.rotations), np.abs(out.rotations + clip.rotations))
+    changed = np.flatnonzero(step.max(axis=(0, 2)) > 1e-12)
     assert set(skel.names[j] for j in changed) <= {"Neck", "Head", "LeftEye", "RightEye"}
     # Smooth: no jump in head orientation between frames beyond a fast head turn.
     step = np.degrees(quat.angle(rot[1:, head], rot[:-1, head]))

@@ -249,21 +249,21 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
     stroke_end_t_a = float(getattr(action, "stroke_end_frame", action.stroke_frame)) / A.fps
 
     # -- arm swing analysis (Fig. 15) ---------------------------------------------------
-    # One FK pass over the locomotion's frames and the action's, along the chains to the
-    # acting hand and to the ankles: both arm swings, and where the feet stop.  S_a reads the
-    # action's first ``n_a`` frames only; the velocity there depends on positions a few frames on
-    # (a central difference, then arm_swing's 0.1 s moving average), so 0.5 s more are enough.
+    # The locomotion's whole-body FK: its arm swing, where the feet stop, and the result's FK
+    # up to the action's first frame (those frames are the locomotion's, see ``_finish``).
+    # The action's along the chain to the acting hand only: S_a reads its first ``n_a`` frames;
+    # the velocity there depends on positions a few frames on (a central difference, then
+    # arm_swing's 0.1 s moving average), so 0.5 s more are enough.
     A_native = A if abs(A.fps - fps) < 1e-9 else A.resample(fps)
     ankles = [skel.index(leg[2]) for leg in legs]
-    nL = L.n_frames
     n_a = max(1, int(round((window + 0.5) * fps)))
     head = slice(0, n_a + int(round(0.5 * fps)))
     A_rots = A_native.rotations[head]
-    pos, wrot = fk_joints(skel, np.concatenate([L.root_translation, A_native.root_translation[head]]),
-                          np.concatenate([L.rotations, A_rots]), [hand_idx] + ankles)
-    v_l = _swing_velocity(pos[:nL], L.rotations[:, 0], hand_idx, skel.forward, fps)
-    v_a = _swing_velocity(pos[nL:], A_rots[:, 0], hand_idx, skel.forward, fps)[:n_a]
-    feet = (pos[e, ankles], wrot[e, ankles])        # ankle positions and rotations to hold
+    loco_world = fk(skel, L.root_translation, L.rotations)
+    pos_a, _ = fk_joints(skel, A_native.root_translation[head], A_rots, [hand_idx])
+    v_l = _swing_velocity(loco_world[0], L.rotations[:, 0], hand_idx, skel.forward, fps)
+    v_a = _swing_velocity(pos_a, A_rots[:, 0], hand_idx, skel.forward, fps)[:n_a]
+    feet = (loco_world[0][e, ankles], loco_world[1][e, ankles])   # ankle positions and rotations to hold
     s_a_runs = _swing_runs(v_a, opt.swing_speed)
     S_a = s_a_runs[0][0] if s_a_runs else 0
     runs_l = [r for r in _swing_runs(v_l, opt.swing_speed) if r[2] >= a and r[1] <= e]
@@ -322,13 +322,21 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
                        stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik)
     swing = SwingAnalysis(action.hand, int(S_a), int(S_l), case, 0, -1, {})
     return _finish(build(skip, tmap), swing, action, fps, e, t_start, window, skip, adj_from,
-                   stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik)
+                   stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik, (a, loco_world))
 
 
 def _finish(built, swing, action, fps, e, t_start, window, skip, adj_from, stroke_t_a,
-            stroke_end_t_a, A, ankles, feet, foot_ik):
+            stroke_end_t_a, A, ankles, feet, foot_ik, loco_head=None):
+    """The :class:`Coordinated` of one ``_compose`` result.  ``loco_head``: ``(k, FK of the
+    locomotion)`` when the clip's frames before ``k`` are the locomotion's bit for bit (no arm
+    repair): only the frames from ``k`` on need their FK."""
     clip, weight, alignment = built
-    world = fk(clip.skeleton, clip.root_translation, clip.rotations)
+    if loco_head is None or loco_head[0] <= 0:
+        world = fk(clip.skeleton, clip.root_translation, clip.rotations)
+    else:
+        k, (lp, lr) = loco_head
+        tail = fk(clip.skeleton, clip.root_translation[k:], clip.rotations[k:])
+        world = (np.concatenate([lp[:k], tail[0]]), np.concatenate([lr[:k], tail[1]]))
     targets = feet[0].copy()
     ik_err = 0.0
     if foot_ik and clip.n_frames > e + 1:

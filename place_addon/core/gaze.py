@@ -261,19 +261,21 @@ def _sweep(origin, p0, p1, s):
     return origin + u * ((1.0 - s) * r0 + s * r1)[:, None]
 
 
-def _floor_points(root_xy, heading, times, t_walk_end, floor_z, o):
-    """Floor point ahead for every frame: the root's position ``lookahead`` later, at least
-    ``floor_min_distance`` ahead along the heading."""
-    fps_t = times
-    ahead_t = np.minimum(fps_t + o.floor_lookahead_s, t_walk_end)
+def _floor_points(root_xy, yaw, times, rows, t_walk_end, floor_z, o):
+    """Floor point ahead for the frames ``rows`` (a slice): the root's position ``lookahead``
+    later, at least ``floor_min_distance`` ahead along the heading (``yaw``: the root's, per
+    frame; unwrapped from the first frame on, as over the whole clip)."""
+    heading = np.unwrap(yaw[:rows.stop])[rows]
+    xy = root_xy[rows]
+    ahead_t = np.minimum(times[rows] + o.floor_lookahead_s, t_walk_end)
     xa = np.interp(ahead_t, times, root_xy[:, 0])
     ya = np.interp(ahead_t, times, root_xy[:, 1])
-    d = np.stack([xa, ya], -1) - root_xy
+    d = np.stack([xa, ya], -1) - xy
     dist = np.linalg.norm(d, axis=-1)
     f = np.stack([np.cos(heading), np.sin(heading)], -1)
     short = dist < o.floor_min_distance
     d[short] = f[short] * o.floor_min_distance
-    p = root_xy + d
+    p = xy + d
     return np.c_[p, np.full(len(p), floor_z)]
 
 
@@ -363,15 +365,14 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     times = sel / clip.fps - time_offset
     world_pos, world_rot = fk(skel, clip.root_translation, clip.rotations) if world is None else world
     pos, wrot = (world_pos, world_rot) if frames is None else (world_pos[sel], world_rot[sel])
-    root_xy, heading = pos[:, 0, :2], np.unwrap(quat.yaw_of(wrot[:, 0], skel.forward))
     t_walk = plan.events[0].end if walk_end is None else walk_end
-    floor_pts = _floor_points(root_xy, heading, times, t_walk, floor_z, o)
     target = np.asarray(target_xyz, float)
     observers = np.asarray(observer_eyes, float).reshape(-1, 3)
 
     def points_of(ev, rows):
-        if ev.kind == "floor":
-            return floor_pts[rows]
+        if ev.kind == "floor":       # only the floor events' frames need the root's heading
+            return _floor_points(pos[:, 0, :2], quat.yaw_of(wrot[:rows.stop, 0], skel.forward), times, rows,
+                                 t_walk, floor_z, o)
         p = target if ev.kind == "target" else observers[ev.observer if len(observers) > 1 else 0]
         return np.broadcast_to(p, (rows.stop - rows.start, 3))
 

@@ -164,11 +164,15 @@ def test_partial_fk_matches_full_fk_on_its_joints(lib):
     np.testing.assert_allclose(prot[:, done], rot[:, done], atol=1e-12)
 
 
-def test_shared_fk_is_the_fk_of_the_coordinated_clip(lib, act):
+@pytest.mark.parametrize("frames, case", [(66, "repaired"), (82, "codirectional")])
+def test_shared_fk_is_the_fk_of_the_coordinated_clip(lib, act, frames, case):
     # Gaze and metrics read ``world`` instead of running FK again: it must be the clip's FK.
-    loco = _walk(lib, "departure_000", 66)          # a contra-directional swing: a repaired arm
+    # 66 frames: a contra-directional swing, a repaired arm; 82: none, the frames before the
+    # action take the locomotion's own FK.
+    loco = _walk(lib, "departure_000", frames)
     ar, _ = _action_at_end(act, loco)
     co = coordinate(loco, ar, LEGS)
+    assert (co.swing.case in ("shortened", "previous_cycle")) == (case == "repaired")
     pos, rot = co.clip.fk()
     np.testing.assert_allclose(co.world[0], pos, atol=1e-12)
     assert np.max(quat.angle(co.world[1], rot)) < 1e-6

@@ -182,8 +182,12 @@ def _clearance_penalty(clearance, points_xy, need):
     """Large cost for trajectory points closer than ``need`` to an obstacle (…, n, 2) → (…)."""
     if clearance is None:
         return 0.0
-    short = np.maximum(need - clearance(points_xy), 0.0)
-    return 1e3 * np.max(short, axis=-1) / 0.02
+    return _shortfall_cost(clearance(points_xy), need)
+
+
+def _shortfall_cost(c, need):
+    """:func:`_clearance_penalty` of points whose clearances are ``c`` (…, n)."""
+    return 1e3 * np.max(np.maximum(need - c, 0.0), axis=-1) / 0.02
 
 
 class _EndTable:
@@ -309,7 +313,13 @@ def _corridor_excess(corridor, points, s_lo, s_hi):
     root's required clearance), the path searched between arc lengths ``s_lo``…``s_hi``."""
     path, clearance, need = corridor
     s, off = path.project(points, (s_lo, s_hi))
-    return np.maximum(off - np.maximum(clearance(path.point_at(s)) - need, 0.0), 0.0), s
+    return _beyond_margin(off, clearance(path.point_at(s)), need), s
+
+
+def _beyond_margin(off, c, need):
+    """How far a distance ``off`` from the path exceeds the free margin there (0 within it):
+    ``c`` the clearance at the nearest path point, less the root's required ``need``."""
+    return np.maximum(off - np.maximum(c - need, 0.0), 0.0)
 
 
 def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty,
@@ -355,7 +365,10 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     terms = np.full((B, n_all), np.nan)           # obstacle and corridor cost, once scored
     if clearance is not None:
         fx_all, fy_all = x.reshape(B, -1), y.reshape(B, -1)
-        s_path = None if corridor is None else np.asarray(s_path, dtype=float)
+        px_flat, py_flat = px.ravel(), py.ravel()
+        if corridor is not None:
+            s_path = np.asarray(s_path, dtype=float)
+            path_window = (s_path.min() - 0.2, s_path.max() + _STEP_REACH)
 
         def _add_terms(terms, flat, b, k):
             """Score the terms of candidates ``k`` of walkers ``b`` not scored yet (those
@@ -364,16 +377,23 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
             b, k = b[new], k[new]
             if not len(b):
                 return
+            ends = np.empty((len(b), 2, 2))                                      # (M, 2, 2)
             fx, fy = fx_all[b, k], fy_all[b, k]
-            bx, by = px.ravel()[b], py.ravel()[b]
-            mid = np.stack([0.5 * (fx + bx), 0.5 * (fy + by)], -1)
-            ends = np.stack([mid, np.stack([fx, fy], -1)], -2)                   # (M, 2, 2)
-            extra = _clearance_penalty(clearance, ends, need)
-            if corridor is not None:
-                beyond, _ = _corridor_excess(corridor, ends, s_path.min() - 0.2,
-                                             s_path.max() + _STEP_REACH)
-                extra = extra + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
-            terms[b, k] = extra
+            ends[:, 0, 0], ends[:, 0, 1] = 0.5 * (fx + px_flat[b]), 0.5 * (fy + py_flat[b])
+            ends[:, 1, 0], ends[:, 1, 1] = fx, fy
+            if corridor is None:
+                terms[b, k] = _clearance_penalty(clearance, ends, need)
+                return
+            # Their corridor excess (:func:`_corridor_excess`), the field read at the step's
+            # points and at their nearest path points in one lookup.
+            path, field, margin_need = corridor
+            s, off = path.project(ends, path_window)
+            pts = np.empty((len(b), 4, 2))
+            pts[:, :2], (pts[:, 2:, 0], pts[:, 2:, 1]) = ends, path.xy_at(s)
+            c = clearance(pts) if field is clearance else \
+                np.concatenate([clearance(ends), field(pts[:, 2:])], -1)
+            beyond = _beyond_margin(off, c[:, 2:], margin_need)
+            terms[b, k] = _shortfall_cost(c[:, :2], need) + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
     for g, cols in enumerate(groups):
         xs, ys = x[..., cols], y[..., cols]
         se, _ = curve.project_xy(xs, ys, window)

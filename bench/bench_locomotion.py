@@ -94,7 +94,7 @@ def feet_on_floor(library, locoset):
 
 def quality(locoset, n_pairs, seed=0, feet=None):
     rng = np.random.default_rng(seed)
-    radius = humanoid.body_radius(locoset.skeleton) if locoset.skeleton.has("LeftArm") else 0.25
+    radius = humanoid.body_radius(locoset.skeleton)
     foot_joints, floor_offsets = feet if feet is not None else (None, None)
     rows = []
     room_list = list(rooms())
@@ -197,7 +197,7 @@ def tuck_cost(locoset, repeats=30):
     from place_addon.core.locomotion import armswing, synthesis
     from place_addon.core.navigation import straighten_narrow_passages
     from place_addon.core.scene_builders import narrow_passage_scene
-    radius = humanoid.body_radius(locoset.skeleton) if locoset.skeleton.has("LeftArm") else 0.25
+    radius = humanoid.body_radius(locoset.skeleton)
     print(f"\n== arm tuck cost (median of {repeats}, CPU)")
     cases = (("open room, 7 m", open_room(), (1.0, 1.0, 0.0), (8.0, 1.5, 0.0)),
              ("narrow passage, 0.6 m gap", scene_from_dict(narrow_passage_scene(gap=0.6)),

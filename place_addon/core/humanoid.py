@@ -133,14 +133,30 @@ def leg_lengths(skeleton: Skeleton, side: str = "Left"):
     return float(np.linalg.norm(skeleton.offsets[knee])), float(np.linalg.norm(skeleton.offsets[ankle]))
 
 
-def body_radius(skeleton: Skeleton, shoulders=("LeftArm", "RightArm"), flesh: float = 0.06) -> float:
+def body_radius(skeleton: Skeleton, shoulders=None, flesh: float = 0.06) -> float:
     """Radius of a vertical cylinder that holds the torso with the arms hanging (metres).
 
     The widest rigid part of a walking body is the shoulders: half the distance
     between the shoulder joints plus the deltoid's thickness (``flesh``).  Gives
     0.25 m for the built-in humanoid, the usual clearance radius for an adult.
+    ``shoulders``: the two shoulder joints' names; by default the shoulders
+    :func:`~place_addon.core.importer.find_roles` finds, so any skeleton the
+    importer understands has a radius (CMU: ``LeftShoulder``/``RightShoulder``, 0.23 m).
+    A skeleton whose shoulders cannot be found raises ``ValueError`` saying so.
     """
+    if shoulders is None:
+        from .importer import find_roles        # the importer builds on this module's skeletons
+        roles = find_roles(skeleton)
+        if min(roles.left_shoulder, roles.right_shoulder) < 0:
+            raise ValueError("body radius: the skeleton's shoulders were not found (no arms "
+                             "reaching out sideways from the chest in its rest pose)")
+        joints = [roles.left_shoulder, roles.right_shoulder]
+    else:
+        missing = [n for n in shoulders if not skeleton.has(n)]
+        if missing:
+            raise ValueError(f"body radius: the skeleton has no joint {', '.join(map(repr, missing))}")
+        joints = skeleton.indices(list(shoulders))
     pos, _ = skeleton.rest_world()
     root = pos[0, :2]
-    half = max(float(np.linalg.norm(pos[skeleton.index(n), :2] - root)) for n in shoulders)
+    half = max(float(np.linalg.norm(pos[j, :2] - root)) for j in joints)
     return half + float(flesh)

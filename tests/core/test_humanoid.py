@@ -79,3 +79,33 @@ def test_body_radius_and_floor_offsets():
     s = skel()
     assert abs(humanoid.body_radius(s) - 0.25) < 0.02
     assert_allclose(humanoid.foot_floor_offsets(s), [0.08, 0.08, 0.025, 0.025], atol=1e-9)
+
+
+def test_body_radius_of_any_skeleton_the_importer_understands(cmu_dir):
+    """The radius comes from the shoulders find_roles finds, so a CMU capture (joints named
+    LeftShoulder/LeftArm differently from the built-in body) has one; named shoulders
+    still work, and a skeleton without them gets one clear error."""
+    import os
+
+    import pytest
+
+    from place_addon.core.bvh import load_bvh
+    from place_addon.core.skeleton import Skeleton
+
+    s = skel()
+    assert humanoid.body_radius(s) == humanoid.body_radius(s, shoulders=("LeftArm", "RightArm"))
+    cmu = load_bvh(os.path.join(cmu_dir, "131_02.bvh")).clip.skeleton
+    radius = humanoid.body_radius(cmu)
+    # Half the CMU shoulder span (0.33 m at rest) plus the flesh: within 2 cm of an adult's 0.25 m.
+    assert 0.21 < radius < 0.27
+    assert radius == humanoid.body_radius(cmu, shoulders=("LeftShoulder", "RightShoulder"))
+    with pytest.raises(ValueError, match="no joint 'LeftArm'"):
+        humanoid.body_radius(cmu, shoulders=("LeftArm", "RightArm"))
+    # The built-in body without its arms: legs, spine and head only.
+    keep = [j for j, n in enumerate(s.names) if not any(w in n for w in ("Shoulder", "Arm", "Hand"))]
+    index = {j: k for k, j in enumerate(keep)}
+    legs_only = Skeleton(names=tuple(s.names[j] for j in keep),
+                         parents=np.array([index.get(int(s.parents[j]), -1) for j in keep]),
+                         offsets=s.offsets[keep], end_sites=s.end_sites[keep], forward=s.forward)
+    with pytest.raises(ValueError, match="shoulders were not found"):
+        humanoid.body_radius(legs_only)

@@ -26,8 +26,11 @@ Stages — pure functions of explicit inputs, run per target of the task:
    is as exact as the inverse blending.  Every failed candidate is recorded in
    ``Step.attempts`` (rank, stage, reason); the first candidate meeting every bound
    is used; when none does, the first complete one is kept and ``ok`` is False.  A
-   candidate whose path passes within ``same_walk_m`` of where an earlier candidate's
-   walk touched an obstacle is not synthesised (recorded as a locomotion failure).
+   candidate whose walk touches an obstacle is first walked again along the same path with
+   the next smaller tracking margins of ``nav_margins`` (the root keeps the body radius
+   plus that margin; ``Step.nav_margin`` is the one its walk kept), and only when the
+   smallest touches too does a later candidate whose path passes within ``same_walk_m`` of
+   that spot go unsynthesised (recorded as a locomotion failure).
 4. **sequence**  with several targets (a tour), the next leg starts where the
    previous demonstration ended.  When no candidate of a leg meets its bounds, the previous
    target is planned again from its next candidate standing ``replan_apart_m`` away (at
@@ -157,7 +160,7 @@ class PipelineOptions:
     placement: PlacementOptions | None = None   # body radius is set from the skeleton
     join_blend_s: float = 0.3
     # A candidate whose path passes this close to where an earlier candidate's walk touched an
-    # obstacle is skipped: the walk there would be the same.
+    # obstacle with every margin is skipped: the walk there would be the same.
     same_walk_m: float = 0.10
     coincident_m: float = 0.10
     # A tour's leg that fails from the placement the previous leg chose re-plans that previous
@@ -587,7 +590,11 @@ class Planner:
         clearance = self._clearance(geo_scene, radius, opt.nav_cell)
         add("navigation_grid", t0)
         tpos = target.position
-        for rank in range(first_rank, min(len(pr.candidates), max(1, opt.max_attempts))):
+        # (rank, tracking margin its walk keeps): a candidate whose walk touches an obstacle is
+        # walked again with the next smaller margin before the next candidate is tried.
+        todo = [(rank, margin) for rank in range(first_rank, min(len(pr.candidates), max(1, opt.max_attempts)))]
+        while todo:
+            rank, walk_margin = todo.pop(0)
             c = pr.candidates[rank]
             cp("action")
             t0 = time.perf_counter()
@@ -602,7 +609,7 @@ class Planner:
             cp("path")
             t0 = time.perf_counter()
             path = field.path_to(c.position)
-            touched = path.ok and next((w for w in walk_contacts if _polyline_distance(
+            touched = path.ok and walk_margin == margin and next((w for w in walk_contacts if _polyline_distance(
                 path.points, w[1]) < opt.same_walk_m), None)
             if not touched and path.ok:
                 # Narrow passages are crossed straight through, the way a walking body can.
@@ -618,12 +625,14 @@ class Planner:
                 continue
             cp("locomotion")
             t0 = time.perf_counter()
+            # The field is a distance (exact beyond the larger radius), so it serves any margin.
+            walk_radius = self.body_radius + walk_margin
             try:
-                # The grid's radius is the body's plus the tracking margin: keep the root that far
-                # from obstacles, and the swinging limbs clear too (locomotion's own checks).
+                # The body radius plus the tracking margin: keep the root that far from obstacles,
+                # and the swinging limbs clear too (locomotion's own checks).
                 goal = (c.position[0], c.position[1], c.heading)
-                loco = walk(path.points, start, goal, clearance, grid.body_radius) if walk else \
-                    synthesize(self.locoset, path.points, start, goal, clearance, grid.body_radius)
+                loco = walk(path.points, start, goal, clearance, walk_radius) if walk else \
+                    synthesize(self.locoset, path.points, start, goal, clearance, walk_radius)
             except LocomotionError as exc:
                 add("locomotion", t0)
                 attempts.append(Attempt(rank, "locomotion", False, str(exc)))
@@ -661,13 +670,21 @@ class Planner:
                                                contacts)
             add("metrics", t0)
             bad = _violations(mets, b)
-            step = Step(target, c, rank, pr.candidates, pr.rejection_counts(), margin, path, loco, ar,
+            step = Step(target, c, rank, pr.candidates, pr.rejection_counts(), walk_margin, path, loco, ar,
                         co, plan_g, timeline, mets, (), not bad, 0, gz.n_frames - 1)
             if bad:
-                attempts.append(Attempt(rank, "bounds", False, "; ".join(bad)))
+                attempts.append(Attempt(rank, "bounds", False, "; ".join(bad) + (
+                    "" if walk_margin == margin else f" (walked with a {walk_margin * 100:.0f} cm margin)")))
                 f = mets["clearance_frame"]
                 if mets["clearance_m"] < b.min_clearance and f < int(co.action_start * gz.fps):
-                    walk_contacts.append((rank, gz.root_translation[f, :2].copy(), mets["clearance_joint"]))
+                    # A limb swinging into an obstacle where the root keeps its full margin on
+                    # the other side (a pinch): the margin is for tracking, the body radius is
+                    # what must stay clear, so the same path is walked with less margin.
+                    smaller = [m for m in opt.nav_margins if m < walk_margin]
+                    if smaller:
+                        todo.insert(0, (rank, smaller[0]))
+                    else:
+                        walk_contacts.append((rank, gz.root_translation[f, :2].copy(), mets["clearance_joint"]))
                 if fallback is None:
                     fallback = (step, gz)
                 continue

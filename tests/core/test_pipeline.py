@@ -324,3 +324,29 @@ def test_tour_clearance_is_the_whole_motions(scene_name):
         got = P._tour_clearance(pos, sc, d.clip.fps, (replace(s0, metrics=fake),) + d.steps[1:],
                                 PipelineOptions())
         assert (got[0] == -1.0) == kept, (joint, got)
+
+
+def test_a_limb_pinched_against_an_obstacle_is_walked_again_with_less_margin():
+    # Seeded room 34: the path turns through a pinch where, with the full 5 cm tracking margin,
+    # the root is held against one obstacle and the outer foot of the turn swings 3.6 cm into
+    # another (the walk's repair cannot push both ways).  The same candidate is walked again
+    # with the next smaller margins until its limbs clear; the root still keeps the body
+    # radius (plus that margin) from every obstacle.
+    from place_addon.core.pipeline import planner_for
+    sc = scene_from_dict(scene_builders.random_room_scene(seed=34, vary_task=True))
+    d = plan(sc)
+    assert d.ok and d.metrics["clearance_m"] >= 0.0
+    s = d.steps[0]
+    _check_motion_bounds(s)
+    assert s.rank == 0 and s.nav_margin < PipelineOptions().nav_margins[0]
+    first = s.attempts[0]
+    assert first.rank == 0 and first.stage == "bounds" and "clearance" in first.reason
+    assert s.attempts[-1].ok and all(a.rank == 0 for a in s.attempts)
+    planner = planner_for()
+    field = planner._clearance(sc, planner.body_radius, 0.05)
+    walking = np.zeros(s.locomotion.clip.n_frames, bool)
+    for kind, _, a, b in s.locomotion.segments:
+        walking[a:b + 1] = kind in ("walk", "transition")
+    root = s.locomotion.clip.root_translation[walking, :2]
+    # Root clearance read from the grid (interpolation error within 1 cm at these points).
+    assert field(root).min() >= planner.body_radius + s.nav_margin - 0.01

@@ -169,12 +169,13 @@ class Piece(_ClosedFormEnds):
         return piece
 
     def set_body_points(self, joints, every: int = 3):
-        """Sample the floor projections of ``joints`` every ``every`` frames, relative to the
-        root and its heading, so searches can check the swinging hands and feet (not only
-        the root) against obstacles without running forward kinematics."""
+        """Sample the floor projections of ``joints`` every ``every`` frames and at the last
+        frame, relative to the root and its heading, so searches can check the swinging hands
+        and feet (not only the root) against obstacles without running forward kinematics.
+        The last row is the piece's final pose (an arrival's goal pose, which no repair moves)."""
         pos, _ = self.clip.fk()
         xy, heading = self.clip.floor_trajectory()
-        frames = np.arange(0, self.n_frames, every)
+        frames = np.unique(np.append(np.arange(0, self.n_frames, every), self.n_frames - 1))
         rel = pos[frames][:, joints, :2] - xy[frames, None]
         z = (rel[..., 0] + 1j * rel[..., 1]) * np.exp(-1j * heading[frames])[:, None]
         object.__setattr__(self, "body_frames", frames)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from place_addon.core import humanoid
+from place_addon.core import humanoid, metrics
 from place_addon.core.analysis import foot_contacts, foot_skate
 from place_addon.core.library import LibraryError, MotionLibrary, load_library
 from place_addon.core.locomotion.deform import DeformationError, MAX_BEND, deform
@@ -347,3 +347,38 @@ def test_transition_lands_turns_and_s_curves(locoset, turn_deg, side_m):
         assert abs(st.r) <= MAX_BEND + 1e-9
         curvature.append(float(st.piece.end_pose(st.r)[2]) - S._family(locoset, st.piece.lead_in).straight)
     assert np.all(np.abs(np.diff(curvature)) <= S.TURN_CHANGE + math.radians(1.0)), np.degrees(curvature)
+
+
+def _goal_pose(piece, goal):
+    """World joints of ``piece``'s last frame standing at ``goal`` (x, y, heading)."""
+    pos, _ = piece.clip.fk()
+    xy, heading = piece.clip.floor_trajectory()
+    a = goal[2] - heading[-1]
+    rot = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return (pos[-1] - [xy[-1, 0], xy[-1, 1], 0.0]) @ rot.T + [goal[0], goal[1], 0.0]
+
+
+def test_an_arrival_holding_an_arm_into_an_obstacle_at_the_goal_is_avoided(cmu_dir):
+    # The CMU arrivals end with one arm held out 0.53-0.57 m (the takes stop to point).  At
+    # the goal nothing moves that pose (the repair keeps the last frame on the goal), so where
+    # one arrival's hand would end inside an obstacle and another arrival stands clear (the
+    # locomotion bench's CMU pair 13: a wrist 4 cm into a box), the synthesis must stand with
+    # a clear one: no penetration on any frame (exact capsule distance), goal still reached.
+    from place_addon.core.importer import find_roles, import_bvh_folder
+    lib = import_bvh_folder(cmu_dir).library
+    roles = find_roles(lib.skeleton)
+    from place_addon.core.scene_builders import random_room_scene
+    cmu = LocomotionSet.from_library(lib, leg_chains(lib.skeleton, (roles.left_ankle, roles.right_ankle)))
+    scene = scene_from_dict(random_room_scene(seed=1, n_obstacles=30))
+    start, goal = (3.90, 5.04, 2.963), (0.506, 4.940, -1.348)
+    caps = metrics.body_capsules(lib.skeleton)
+    clear_at_goal = [metrics.clearance(_goal_pose(p, goal)[None], scene, caps)[0] >= 0.0 for p in cmu.arrivals]
+    assert not all(clear_at_goal) and any(clear_at_goal), clear_at_goal     # the case in point
+    radius = humanoid.body_radius(lib.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=radius)
+    path = plan_path(grid, start[:2], goal[:2])
+    assert path.ok
+    res = synthesize(cmu, path.points, start, goal, GridClearance(grid), radius)
+    pos, _ = res.clip.fk()
+    assert metrics.clearance(pos, scene, caps)[0] >= 0.0
+    assert res.arrival_error_m <= 0.05 and res.arrival_heading_error_deg <= 8.0

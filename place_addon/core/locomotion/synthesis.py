@@ -259,6 +259,13 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
     return out[:top]
 
 
+def _goal_pose_penalty(arrivals, goal, clearance):
+    """(P,) :func:`_clearance_penalty` of each arrival's last frame standing at ``goal``: the
+    goal pose, which no repair moves (an arm held out there stays in the obstacle)."""
+    at_goal = np.array([p.body_offsets[-1] for p in arrivals]) * np.exp(1j * goal[2]) + complex(*goal[:2])
+    return _clearance_penalty(clearance, _as_xy(at_goal), BODY_POINT_CLEARANCE)
+
+
 def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
     tab = _end_table(locoset, "arrivals")
     yaw_off, lat_off = locoset.gait_offsets()
@@ -280,6 +287,7 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
         # planner verified (no farther from the path than the path's free margin there).
         beyond = np.maximum(off - (clearance(curve.point_at(s_a)) - need), 0.0)
         cost = cost + (beyond / CORRIDOR_SCALE) ** 2
+        cost = cost + _goal_pose_penalty(tab.pieces, goal, clearance)[:, None]
     found = _best_per_piece(tab, cost, s_a > 0.05,
                             lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
                             clearance, "arrival",
@@ -1436,6 +1444,9 @@ def _attempt_pairs(locoset, curve, start, goal, mean_step, clearance, need, rank
                     attempt = walked
                 if _attempt_good(attempt) or not _stop_may_help(curve, attempt):
                     break
+            if clearance is not None:
+                # An arrival standing at the goal with a limb in an obstacle loses to any other.
+                attempt = (attempt[0] + float(_goal_pose_penalty([arr.piece], goal, clearance)[0]),) + attempt[1:]
             tried[key] = attempt
         attempt = tried[key]
         if best is None or attempt[0] < best[0]:

@@ -123,6 +123,8 @@ def report(rows, label):
                       ("clearance_m", "m (min body clearance)"), ("path_deviation_cm", "cm (walk steps)"),
                       ("corridor_excess_cm", "cm (walk-step deviation minus the path's free margin; ≤ 0 ok)"),
                       ("corridor_disk_excess_cm", "cm (outside every path point's certified disk; ≤ 0 ok)"),
+                      ("corridor_free_excess_cm", "cm (root closer than the body radius or outside every "
+                                                  "path point's free disk; ≤ 0 ok)"),
                       ("arm_corridor_excess_cm", "cm (arm capsules outside the certified disks; ≤ 0 ok)"),
                       ("root_speed_jump", "m/s at joins"), ("root_speed_jump_inside", "m/s inside clips"),
                       ("angular_velocity_jump", "rad/s at joins"),
@@ -141,6 +143,10 @@ def report(rows, label):
                     for r in rows if r.get("corridor_excess_cm", 0.0) > 0))
     disk = [r["corridor_disk_excess_cm"] for r in rows if "corridor_disk_excess_cm" in r]
     print(f"  pairs outside the certified disks: {sum(e > 0 for e in disk)} of {len(disk)}")
+    free = [r for r in rows if "corridor_free_excess_cm" in r]
+    print(f"  pairs leaving the free corridor: {sum(r['corridor_free_excess_cm'] > 0 for r in free)} of {len(free)}"
+          + "".join(f"\n    pair {r['pair']} ({r['room']}): {r['corridor_free_excess_cm']:.1f} cm"
+                    for r in free if r["corridor_free_excess_cm"] > 0))
     arms = [r["arm_corridor_excess_cm"] for r in rows if "arm_corridor_excess_cm" in r]
     print(f"  pairs whose arms leave the certified disks: {sum(e > 0 for e in arms)} of {len(arms)}"
           + "".join(f"\n    pair {r['pair']} ({r['room']}): {r['arm_corridor_joint']} "

@@ -382,3 +382,25 @@ def test_an_arrival_holding_an_arm_into_an_obstacle_at_the_goal_is_avoided(cmu_d
     pos, _ = res.clip.fk()
     assert metrics.clearance(pos, scene, caps)[0] >= 0.0
     assert res.arrival_error_m <= 0.05 and res.arrival_heading_error_deg <= 8.0
+
+
+def test_free_corridor_holds_the_open_side_of_a_hugged_corner_and_nothing_closer():
+    # A round obstacle (radius 0.5 m at the origin) and a path bending round it with its
+    # vertex at exactly 0.28 m clearance (a 0.25 m body plus a 3 cm tracking margin): the
+    # nearest-point corridor there is 3 cm wide, so a root 4 cm out on the open side leaves
+    # it although it is 7 cm farther from the obstacle than the body radius needs.
+    from place_addon.core.locomotion.path import PathCurve
+    from place_addon.core.locomotion.quality import corridor_disk_excess, corridor_free_excess
+
+    def clearance(p):
+        return np.linalg.norm(np.asarray(p, float), axis=-1) - 0.5
+
+    curve = PathCurve(np.array([[-1.5, 0.9], [0.0, 0.78], [1.5, 0.9]]))
+    body = 0.25
+    open_side, in_band, far_side = (0.0, 0.82), (0.0, 0.74), (0.0, -0.9)
+    pts = np.array([open_side, in_band, far_side])
+    assert corridor_disk_excess(curve, clearance, body, pts[:1])[0] > 0.0     # the strict corridor: out
+    free = corridor_free_excess(curve, clearance, body, pts)
+    assert free[0] == pytest.approx(-0.07, abs=1e-6)    # clear by 7 cm beyond the body radius
+    assert free[1] == pytest.approx(0.01, abs=1e-6)     # 1 cm short of the body radius: out
+    assert free[2] > 0.5                                # clear, but on the far side of the obstacle

@@ -33,6 +33,15 @@ floats for one synthesised locomotion:
   only where the nearest point is not the one with room, on the open side of a corner
   that hugs an obstacle; it never admits a point closer than the body radius to an
   obstacle.  Largest over the walk/transition frames; ≤ 0 ok.
+* ``corridor_free_excess_cm`` — the corridor as the planner's clearance field certifies
+  it for a turning body: a root ``p`` is inside when the body there is clear by itself
+  (``clearance(p) ≥ body_radius``) and ``p`` lies in some path point's obstacle-free disk
+  (``|p − q| < clearance(q)``), so it is joined to the path through free space.  Where the
+  path hugs an obstacle at a sharp corner the disks above shrink to the tracking margin
+  (a few cm), narrower than any walking body rounds a corner; this one holds the open
+  side of the corner, and nothing closer to an obstacle than the body radius.
+  ``max(body_radius − clearance(p), min_q |p − q| − clearance(q))``, largest over the
+  walk/transition frames; ≤ 0 ok.
 * ``arm_corridor_excess_cm`` — the same disks for the arms, which swing wider than the
   body radius: the body the planner verified (a disk of ``body_radius`` around a root
   inside the corridor) stays inside the union of the disks of radius ``clearance(q)``,
@@ -53,7 +62,7 @@ from ..analysis import foot_contacts, foot_skate
 from .armswing import arm_chains
 from .path import PathCurve
 
-__all__ = ["measure", "corridor_disk_excess", "arm_corridor_excess"]
+__all__ = ["measure", "corridor_disk_excess", "corridor_free_excess", "arm_corridor_excess"]
 
 DISK_SPACING = 0.02         # m between the path points whose certified disks are tested
 
@@ -70,6 +79,13 @@ def corridor_disk_excess(curve, clearance, body_radius, points) -> np.ndarray:
         d = np.linalg.norm(p[a:a + 256, None] - q[None], axis=-1)
         out[a:a + 256] = np.min(d - room[None], axis=1)
     return out
+
+
+def corridor_free_excess(curve, clearance, body_radius, points) -> np.ndarray:
+    """Per root point (N, 2): how far outside the free corridor (see the module contract),
+    negative inside: ``max(body_radius − clearance(p), corridor_disk_excess(…, 0, p))``."""
+    p = np.asarray(points, dtype=float)[:, :2]
+    return np.maximum(body_radius - clearance(p), corridor_disk_excess(curve, clearance, 0.0, p))
 
 
 def arm_corridor_excess(curve, clearance, skeleton, positions):
@@ -157,6 +173,8 @@ def measure(result, locoset, goal, scene=None, path=None, foot_joints=None,
             out["corridor_margin_cm"] = float(margin[k]) * 100.0
             out["corridor_disk_excess_cm"] = 100.0 * float(np.max(
                 corridor_disk_excess(curve, clearance, body_radius, xy[walking])))
+            out["corridor_free_excess_cm"] = 100.0 * float(np.max(
+                corridor_free_excess(curve, clearance, body_radius, xy[walking])))
             arm, joint = arm_corridor_excess(curve, clearance, skel, pos[walking])
             if np.any(joint >= 0):
                 k = int(np.argmax(arm))

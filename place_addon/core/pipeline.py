@@ -682,7 +682,7 @@ class Planner:
                     # what must stay clear, so the same path is walked with less margin.
                     smaller = [m for m in opt.nav_margins if m < walk_margin]
                     if smaller:
-                        todo.insert(0, (rank, smaller[0]))
+                        todo.insert(0, (rank, max(smaller)))
                     else:
                         walk_contacts.append((rank, gz.root_translation[f, :2].copy(), mets["clearance_joint"]))
                 if fallback is None:

@@ -94,7 +94,7 @@ def feet_on_floor(library, locoset):
 
 def quality(locoset, n_pairs, seed=0, feet=None):
     rng = np.random.default_rng(seed)
-    radius = humanoid.body_radius(locoset.skeleton) if locoset.skeleton.has("LeftArm") else 0.25
+    radius = humanoid.body_radius(locoset.skeleton)
     foot_joints, floor_offsets = feet if feet is not None else (None, None)
     rows = []
     room_list = list(rooms())
@@ -123,6 +123,8 @@ def report(rows, label):
                       ("clearance_m", "m (min body clearance)"), ("path_deviation_cm", "cm (walk steps)"),
                       ("corridor_excess_cm", "cm (walk-step deviation minus the path's free margin; ≤ 0 ok)"),
                       ("corridor_disk_excess_cm", "cm (outside every path point's certified disk; ≤ 0 ok)"),
+                      ("corridor_free_excess_cm", "cm (root closer than the body radius or outside every "
+                                                  "path point's free disk; ≤ 0 ok)"),
                       ("arm_corridor_excess_cm", "cm (arm capsules outside the certified disks; ≤ 0 ok)"),
                       ("root_speed_jump", "m/s at joins"), ("root_speed_jump_inside", "m/s inside clips"),
                       ("angular_velocity_jump", "rad/s at joins"),
@@ -141,6 +143,10 @@ def report(rows, label):
                     for r in rows if r.get("corridor_excess_cm", 0.0) > 0))
     disk = [r["corridor_disk_excess_cm"] for r in rows if "corridor_disk_excess_cm" in r]
     print(f"  pairs outside the certified disks: {sum(e > 0 for e in disk)} of {len(disk)}")
+    free = [r for r in rows if "corridor_free_excess_cm" in r]
+    print(f"  pairs leaving the free corridor: {sum(r['corridor_free_excess_cm'] > 0 for r in free)} of {len(free)}"
+          + "".join(f"\n    pair {r['pair']} ({r['room']}): {r['corridor_free_excess_cm']:.1f} cm"
+                    for r in free if r["corridor_free_excess_cm"] > 0))
     arms = [r["arm_corridor_excess_cm"] for r in rows if "arm_corridor_excess_cm" in r]
     print(f"  pairs whose arms leave the certified disks: {sum(e > 0 for e in arms)} of {len(arms)}"
           + "".join(f"\n    pair {r['pair']} ({r['room']}): {r['arm_corridor_joint']} "
@@ -197,7 +203,7 @@ def tuck_cost(locoset, repeats=30):
     from place_addon.core.locomotion import armswing, synthesis
     from place_addon.core.navigation import straighten_narrow_passages
     from place_addon.core.scene_builders import narrow_passage_scene
-    radius = humanoid.body_radius(locoset.skeleton) if locoset.skeleton.has("LeftArm") else 0.25
+    radius = humanoid.body_radius(locoset.skeleton)
     print(f"\n== arm tuck cost (median of {repeats}, CPU)")
     cases = (("open room, 7 m", open_room(), (1.0, 1.0, 0.0), (8.0, 1.5, 0.0)),
              ("narrow passage, 0.6 m gap", scene_from_dict(narrow_passage_scene(gap=0.6)),

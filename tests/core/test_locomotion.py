@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from place_addon.core import humanoid
+from place_addon.core import humanoid, metrics
 from place_addon.core.analysis import foot_contacts, foot_skate
 from place_addon.core.library import LibraryError, MotionLibrary, load_library
 from place_addon.core.locomotion.deform import DeformationError, MAX_BEND, deform
@@ -429,7 +429,7 @@ def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, m
     expected = [by_clearance[0], by_fit[0], by_clearance[1], by_fit[1], by_clearance[2], by_fit[2]]
     walked = []
 
-    def attempt(locoset, curve, pair, mean_step, clearance, need, tried, good_at=None):
+    def attempt(locoset, curve, goal, pair, mean_step, clearance, need, tried, good_at=None):
         walked.append(pair)
         good = len(walked) == good_at
         return (10 - len(walked), pair[0], [], [], None, pair[2], 0.01 if good else 0.3, 0.0, 0.1, 0.0)
@@ -441,3 +441,60 @@ def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, m
     monkeypatch.setattr(syn, "_attempt_pair", lambda *a: attempt(*a, good_at=3))
     assert syn._best_attempt(locoset, curve, start, goal, mean_step, field, need)[0] == 7
     assert len(walked) == 3
+
+
+def _goal_pose(piece, goal):
+    """World joints of ``piece``'s last frame standing at ``goal`` (x, y, heading)."""
+    pos, _ = piece.clip.fk()
+    xy, heading = piece.clip.floor_trajectory()
+    a = goal[2] - heading[-1]
+    rot = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return (pos[-1] - [xy[-1, 0], xy[-1, 1], 0.0]) @ rot.T + [goal[0], goal[1], 0.0]
+
+
+def test_an_arrival_holding_an_arm_into_an_obstacle_at_the_goal_is_avoided(cmu_dir):
+    # The CMU arrivals end with one arm held out 0.53-0.57 m (the takes stop to point).  At
+    # the goal nothing moves that pose (the repair keeps the last frame on the goal), so where
+    # one arrival's hand would end inside an obstacle and another arrival stands clear (the
+    # locomotion bench's CMU pair 13: a wrist 4 cm into a box), the synthesis must stand with
+    # a clear one: no penetration on any frame (exact capsule distance), goal still reached.
+    from place_addon.core.importer import find_roles, import_bvh_folder
+    lib = import_bvh_folder(cmu_dir).library
+    roles = find_roles(lib.skeleton)
+    from place_addon.core.scene_builders import random_room_scene
+    cmu = LocomotionSet.from_library(lib, leg_chains(lib.skeleton, (roles.left_ankle, roles.right_ankle)))
+    scene = scene_from_dict(random_room_scene(seed=1, n_obstacles=30))
+    start, goal = (3.90, 5.04, 2.963), (0.506, 4.940, -1.348)
+    caps = metrics.body_capsules(lib.skeleton)
+    clear_at_goal = [metrics.clearance(_goal_pose(p, goal)[None], scene, caps)[0] >= 0.0 for p in cmu.arrivals]
+    assert not all(clear_at_goal) and any(clear_at_goal), clear_at_goal     # the case in point
+    radius = humanoid.body_radius(lib.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=radius)
+    path = plan_path(grid, start[:2], goal[:2])
+    assert path.ok
+    res = synthesize(cmu, path.points, start, goal, GridClearance(grid), radius)
+    pos, _ = res.clip.fk()
+    assert metrics.clearance(pos, scene, caps)[0] >= 0.0
+    assert res.arrival_error_m <= 0.05 and res.arrival_heading_error_deg <= 8.0
+
+
+def test_free_corridor_holds_the_open_side_of_a_hugged_corner_and_nothing_closer():
+    # A round obstacle (radius 0.5 m at the origin) and a path bending round it with its
+    # vertex at exactly 0.28 m clearance (a 0.25 m body plus a 3 cm tracking margin): the
+    # nearest-point corridor there is 3 cm wide, so a root 4 cm out on the open side leaves
+    # it although it is 7 cm farther from the obstacle than the body radius needs.
+    from place_addon.core.locomotion.path import PathCurve
+    from place_addon.core.locomotion.quality import corridor_disk_excess, corridor_free_excess
+
+    def clearance(p):
+        return np.linalg.norm(np.asarray(p, float), axis=-1) - 0.5
+
+    curve = PathCurve(np.array([[-1.5, 0.9], [0.0, 0.78], [1.5, 0.9]]))
+    body = 0.25
+    open_side, in_band, far_side = (0.0, 0.82), (0.0, 0.74), (0.0, -0.9)
+    pts = np.array([open_side, in_band, far_side])
+    assert corridor_disk_excess(curve, clearance, body, pts[:1])[0] > 0.0     # the strict corridor: out
+    free = corridor_free_excess(curve, clearance, body, pts)
+    assert free[0] == pytest.approx(-0.07, abs=1e-6)    # clear by 7 cm beyond the body radius
+    assert free[1] == pytest.approx(0.01, abs=1e-6)     # 1 cm short of the body radius: out
+    assert free[2] > 0.5                                # clear, but on the far side of the obstacle

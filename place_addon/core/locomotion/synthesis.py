@@ -263,6 +263,13 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
     return out[:top]
 
 
+def _goal_pose_penalty(arrivals, goal, clearance):
+    """(P,) :func:`_clearance_penalty` of each arrival's last frame standing at ``goal``: the
+    goal pose, which no repair moves (an arm held out there stays in the obstacle)."""
+    at_goal = np.array([p.body_offsets[-1] for p in arrivals]) * np.exp(1j * goal[2]) + complex(*goal[:2])
+    return _clearance_penalty(clearance, _as_xy(at_goal), BODY_POINT_CLEARANCE)
+
+
 def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
     tab = _end_table(locoset, "arrivals")
     yaw_off, lat_off = locoset.gait_offsets()
@@ -284,6 +291,7 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
         # planner verified (no farther from the path than the path's free margin there).
         beyond = np.maximum(off - (clearance(curve.point_at(s_a)) - need), 0.0)
         cost = cost + (beyond / CORRIDOR_SCALE) ** 2
+        cost = cost + _goal_pose_penalty(tab.pieces, goal, clearance)[:, None]
     found = _best_per_piece(tab, cost, s_a > 0.05,
                             lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
                             clearance, "arrival",
@@ -1562,7 +1570,7 @@ def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance):
     return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
 
 
-def _attempt_pair(locoset, curve, pair, mean_step, clearance, need, tried):
+def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried):
     """The attempt ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander, limbs)``
     of one departure/arrival pair: walk steps between them, then the transition.  ``tried``
     maps pairs walked already (under another ranking) to their attempt: a pair is walked once."""
@@ -1585,6 +1593,9 @@ def _attempt_pair(locoset, curve, pair, mean_step, clearance, need, tried):
                 attempt = walked
             if _attempt_good(attempt) or not _stop_may_help(attempt):
                 break
+        if clearance is not None:
+            # An arrival standing at the goal with a limb in an obstacle loses to any other.
+            attempt = (attempt[0] + float(_goal_pose_penalty([arr.piece], goal, clearance)[0]),) + attempt[1:]
         tried[key] = attempt
     return tried[key]
 
@@ -1694,7 +1705,7 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
     tried = {}          # a pair in both rankings is walked once
     best = None
     for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius):
-        attempt = _attempt_pair(locoset, curve, pair, mean_step, clearance, body_radius, tried)
+        attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
         if best is None or attempt[0] < best[0]:
             best = attempt
         if _attempt_good(best):

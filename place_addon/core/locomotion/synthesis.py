@@ -1270,7 +1270,7 @@ def _end_fade(n_frames: int, fps: float, fade_s: float = 0.5) -> np.ndarray:
 
 
 def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, walking=None,
-            rounds: int = 8, smooth_s: float = 0.2) -> Clip:
+            rounds: int = 8, smooth_s: float = 0.2, stall_m: float = 0.002) -> Clip:
     """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
     obstacle than allowed, or a walking frame's root has left the planner's corridor;
     returns ``clip`` itself when nothing does.
@@ -1285,6 +1285,10 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     smoothed (Gaussian σ = ``smooth_s``) so the deepest frames get nearly all of
     theirs, and the push fades to zero at the first and last frames (:func:`_end_fade`),
     which stay at the exact start and goal.  Feet are planted again afterwards by the caller.
+    Stops early once a round has shrunk neither the largest corridor excess nor the deepest
+    obstacle shortfall by ``stall_m``: the pull and the push then trade a limb's last few
+    millimetres back and forth (or a body too wide for a gap between both hands), and only
+    the caller's foot planting and arm tuck between calls give either of them room again.
     """
     from scipy.ndimage import gaussian_filter1d, minimum_filter1d
     par, chi, rad = _limb_capsule_samples(locoset)
@@ -1313,15 +1317,18 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # shortfall nor limit the corridor push; their bound stands in for the value.
     slack = np.full(pts.shape[:2], -np.inf)                                               # (T, K)
     flat_slack = slack.reshape(-1)
+    last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
         stale = np.flatnonzero(flat_slack < _SLACK_BAND)
         flat_slack[stale] = clearance(flat_pts[stale]) - need_flat[stale]
         toward_path = np.zeros((T, 2))
+        excess = 0.0
         if len(walk_idx):
             walker = root[walk_idx, :2]
             path = corridor[0]
             beyond, s = _corridor_excess(corridor, walker, 0.0, path.length)
             out = np.flatnonzero(beyond > 2e-3)
+            excess = float(beyond.max())
             if len(out):
                 toward = path.point_at(s[out]) - walker[out]
                 toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
@@ -1330,6 +1337,10 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         k = np.argmin(slack, axis=1)
         deepest = -slack[rows, k]
         short = np.flatnonzero(deepest > 2e-3)
+        shortfall = float(deepest[~held].max(initial=0.0))
+        if last_excess - excess < stall_m and last_shortfall - shortfall < stall_m:
+            break
+        last_excess, last_shortfall = excess, shortfall
         at = pts[short, k[short]]
         push = deepest[short, None] * clearance.gradient(at)
         # Within a cell of a thin wall the interpolated gradient may point through it: push
@@ -1389,8 +1400,9 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         for kind, _, a, b in segments:
             if kind in ("walk", "transition"):
                 walking[a:b + 1] = True
-    # Planting moves the legs: check again after it, and plant again after a push.
-    for _ in range(REPAIR_ROUNDS if clearance is not None else 0):
+    # Planting moves the legs: check again after it, and plant again after a push.  A repair
+    # that stalls returns early, so more calls are allowed than it needs when it converges.
+    for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
             break

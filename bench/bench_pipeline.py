@@ -47,6 +47,7 @@ sys.path.insert(0, ROOT)
 from place_addon.core import scene_builders  # noqa: E402
 from place_addon.core.pipeline import plan, planner_for, task_from_dict  # noqa: E402
 from place_addon.core.scene import load_scene, scene_from_dict  # noqa: E402
+from _alternate import alternate  # noqa: E402  (bench/, beside this script)
 
 STAGES = ("navigation_grid", "navigation_field", "placement", "path", "locomotion", "action",
           "coordination", "gaze", "join")
@@ -297,18 +298,8 @@ print(json.dumps(out))
 
 def compare(baseline, rounds, repeats):
     """Per-stage CPU ms, baseline vs this tree, same run (see the module doc)."""
-    trees = {"old": os.path.abspath(baseline), "new": ROOT}
-    got = {k: [] for k in trees}
-    loads = []
-    for _ in range(rounds):
-        for label, root in trees.items():
-            loads.append(os.getloadavg()[0])
-            p = subprocess.run([sys.executable, "-c", _STAGE_WORKER, root, ",".join(SAMPLES), str(repeats)],
-                               cwd=root, capture_output=True, text=True,
-                               env={**os.environ, "PYTHONPATH": root})
-            if p.returncode:
-                raise SystemExit(f"{label} ({root}): {p.stderr.strip().splitlines()[-1]}")
-            got[label].append(json.loads(p.stdout))
+    trees, got, loads = alternate(baseline, ROOT, rounds, lambda root: [
+        sys.executable, "-c", _STAGE_WORKER, root, ",".join(SAMPLES), str(repeats)])
     med = {label: {n: {k: statistics.median(r[n].get(k, 0.0) for r in runs) for k in runs[0][n]}
                    for n in SAMPLES} for label, runs in got.items()}
     print(f"== per-stage CPU ms (median of {rounds} rounds x {repeats} warm plans), old = {trees['old']}, "

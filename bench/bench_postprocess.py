@@ -20,11 +20,12 @@ import hashlib
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+from _alternate import alternate  # noqa: E402  (bench/, beside this script)
 
 SAMPLES = ("living_room.json", "table_objects.json", "arm_obstacle.json", "narrow_passage.json",
            "short_range.json")
@@ -127,19 +128,9 @@ def _pairs(root, n_pairs, synthesis, recording, calls, original, repeats):
 
 
 def compare(baseline, rounds, repeats, pairs):
-    trees = {"old": os.path.abspath(baseline), "new": ROOT}
-    got = {k: [] for k in trees}
-    loads = []
-    for _ in range(rounds):
-        for label, root in trees.items():
-            loads.append(os.getloadavg()[0])
-            p = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", root,
-                                "--repeats", str(repeats), "--pairs", str(pairs)], cwd=root,
-                               capture_output=True, text=True,
-                               env={**os.environ, "PYTHONPATH": root})
-            if p.returncode:
-                raise SystemExit(f"{label} ({root}): {p.stderr.strip()}")
-            got[label].append(json.loads(p.stdout))
+    trees, got, loads = alternate(baseline, ROOT, rounds, lambda root: [
+        sys.executable, os.path.abspath(__file__), "--worker", root, "--repeats", str(repeats),
+        "--pairs", str(pairs)])
     print(f"== _result CPU ms per plan (median of {rounds} rounds x {repeats} repeats), "
           f"old = {trees['old']}, new = {trees['new']}; load average {min(loads):.1f}..{max(loads):.1f}")
     print(f"{'scene':24s}{'calls':>6s}{'old':>9s}{'new':>9s}{'new/old':>9s}  results")

@@ -326,13 +326,21 @@ def test_tour_clearance_is_the_whole_motions(scene_name):
         assert (got[0] == -1.0) == kept, (joint, got)
 
 
-def test_a_limb_pinched_against_an_obstacle_is_walked_again_with_less_margin():
+def test_a_limb_pinched_against_an_obstacle_is_walked_again_with_less_margin(monkeypatch):
     # Seeded room 34: the path turns through a pinch where, with the full 5 cm tracking margin,
-    # the root is held against one obstacle and the outer foot of the turn swings 3.6 cm into
-    # another (the walk's repair cannot push both ways).  The same candidate is walked again
-    # with the next smaller margins until its limbs clear; the root still keeps the body
-    # radius (plus that margin) from every obstacle.
+    # the root is held against one obstacle and the outer foot of the turn swings into another.
+    # The walk's own repair now clears it at the full margin; with that repair cut to two rounds
+    # per pass it cannot (the toe stays ~4 cm inside), and the pipeline must recover by itself:
+    # the same candidate is walked again with the next smaller margins until its limbs clear,
+    # and the root still keeps the body radius (plus that margin) from every obstacle.
+    import functools
+    from place_addon.core.locomotion import synthesis
     from place_addon.core.pipeline import planner_for
+    sc = scene_from_dict(scene_builders.random_room_scene(seed=34, vary_task=True))
+    full = plan(sc)
+    assert full.ok and full.metrics["clearance_m"] >= 0.0
+    assert full.steps[0].nav_margin == PipelineOptions().nav_margins[0]
+    monkeypatch.setattr(synthesis, "_repair", functools.partial(synthesis._repair, rounds=2))
     sc = scene_from_dict(scene_builders.random_room_scene(seed=34, vary_task=True))
     d = plan(sc)
     assert d.ok and d.metrics["clearance_m"] >= 0.0

@@ -16,7 +16,9 @@ Stages, each written below as one function:
 1. **Short range first on short paths** — below ``SHORT_PATH`` metres the
    short-range stepping clips sharing a step pattern are blended by inverse
    blending and deformed onto the goal (stage 4); used when they land within
-   ``SHORT_CORRECTION``.
+   ``SHORT_CORRECTION``.  When stepping straight to the goal would cut an
+   obstacle's corner, moves are chained through the path's corners instead
+   (each clear, each ending standing on a corner facing along the path).
 2. **Departure and arrival** — every departure clip, bent by a grid of
    deformations, is placed at the exact start pose; every arrival clip is
    placed so its last frame is the exact goal pose and its deformation moves
@@ -64,9 +66,10 @@ the radius the path was planned with (the body's plus a tracking margin), the
 corridor is nearly zero wide where the path hugs an obstacle; the body's own
 corridor there is the tracking margin.
 
-Short range is used only when its stepping (straight to the goal, ignoring
-the path) keeps the root clear; short-range motions get the same clearance
-repair.  Attempts (departure/arrival pairs) whose touchdowns wander more than
+Short range is used only when its stepping (straight to the goal, or from
+corner to corner of the path) keeps the root clear; short-range motions get
+the same clearance repair.  A walk that wanders more than ``MAX_WANDER`` from
+the path, or lands worse, loses to clear stepping.  Attempts (departure/arrival pairs) whose touchdowns wander more than
 ``MAX_WANDER`` from the path are voided.  Pairs are ranked twice, with the
 departures' and arrivals' clearance and by their fit to the path alone (near
 obstacles the clearance-ranked ones may face away from the path); the two
@@ -105,6 +108,8 @@ JOIN_SPEED_S = 0.2              # the root's floor velocity is blended this long
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
 SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range stepping first
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
+CHAIN_MOVES = 4                 # most short-range moves chained through a short path's corners
+CHAIN_SLACK = 0.06              # m a chained move's root may sway closer than need (the repair pushes it)
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
@@ -1761,12 +1766,12 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
     length = float(np.sum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1))) if len(path) > 1 else 0.0
     mean_step = float(np.median([p.length for p in locoset.steps]))
 
+    stepping = None
     if locoset.short_range and 0.02 <= length < SHORT_PATH:
         # Short paths: stepping clips first; they usually land within the correction bound.
-        sr, sr_pos, sr_head = _short_range(locoset, start, goal)
-        if sr_pos <= SHORT_CORRECTION[0] and sr_head <= math.radians(SHORT_CORRECTION[1]) and \
-                _stepping_clear(sr, clearance, body_radius):
-            return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings, clearance, body_radius)
+        stepping = _stepping(locoset, path, start, goal, clearance, body_radius)
+        if stepping is not None and _lands(*stepping[-1][1:]):
+            return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
@@ -1774,11 +1779,11 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
             good = _attempt_good(best)
-            if not good and locoset.short_range and length < 2.0:
-                sr, sr_pos, sr_head = _short_range(locoset, start, goal)
-                if _stepping_clear(sr, clearance, body_radius) and (best[8] > MAX_WANDER or \
-                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h)):
-                    return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings, clearance, body_radius)
+            if not good and stepping is not None:
+                _, sr_pos, sr_head = stepping[-1]
+                if best[8] > MAX_WANDER or \
+                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
+                    return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
             if not good:
                 warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
                                 f"{math.degrees(miss_h):.1f}° and wander up to {best[8] * 100:.0f} cm "
@@ -1797,32 +1802,75 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         clip = canonical(idle.clip)[0:1].transformed(start[2], start[:2])
         return LocomotionResult(clip, idle.contacts[:1], [], "none", 0.0, 0.0, 0.0, start,
                                 {"departure_start": 0.0, "locomotion_end": 0.0}, warnings)
-    placed, pos_err, head_err = _short_range(locoset, start, goal)
-    return _short_result(locoset, placed, pos_err, head_err, goal, path, warnings, clearance,
-                         body_radius)
+    if stepping is None:
+        stepping = [_short_range(locoset, start, goal)]
+    return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
 
 
-def _stepping_clear(placed, clearance, need) -> bool:
-    """Whether a short-range clip's root keeps clear of obstacles: it steps straight to the
-    goal, ignoring the path, so around an obstacle the path's walk is taken instead.  The
-    final repair may push the body by a few centimetres, so that much is allowed."""
+def _lands(pos_err, head_err) -> bool:
+    """Whether a short-range move ends within ``SHORT_CORRECTION`` of its stance."""
+    return pos_err <= SHORT_CORRECTION[0] and head_err <= math.radians(SHORT_CORRECTION[1])
+
+
+def _stepping(locoset, path, start, goal, clearance, need):
+    """Short-range stepping for a short path: the moves ``[(placed, pos_err, head_err)]``
+    from ``start`` to ``goal``, or None when no stepping keeps clear.
+
+    Stepping straight to the goal when its root keeps clear (:func:`_stepping_clear`);
+    else, around an obstacle's corner, moves chained along the path (:func:`_chain_moves`)."""
+    move = _short_range(locoset, start, goal)
+    if _stepping_clear(move[0], clearance, need):
+        return [move]
+    return _chain_moves(locoset, path, start, goal, clearance, need)
+
+
+def _chain_moves(locoset, path, start, goal, clearance, need):
+    """Short-range moves chained through the path's corners: from where the last move ended,
+    each steps to the farthest stance ahead it reaches clear (:func:`_stepping_clear`,
+    swaying at most ``CHAIN_SLACK`` into the margin) and within ``SHORT_CORRECTION``: the
+    goal, else a corner of the path, standing facing along the path's next segment.  At most
+    ``CHAIN_MOVES`` moves, the last onto the goal; None when the chain cannot reach it."""
+    corners = [(float(x), float(y), math.atan2(ny - y, nx - x))
+               for (x, y), (nx, ny) in zip(path[1:-1, :2], path[2:, :2])]
+    stances = corners + [goal]
+    here, first, moves = start, 0, []
+    while len(moves) < CHAIN_MOVES:
+        for j in range(len(stances) - 1, first - 1, -1):
+            move = _short_range(locoset, here, stances[j])
+            if _lands(*move[1:]) and _stepping_clear(move[0], clearance, need, CHAIN_SLACK):
+                break
+        else:
+            return None
+        moves.append(move)
+        if j == len(stances) - 1:
+            return moves
+        here, first = move[0].end(), j + 1
+    return None
+
+
+def _stepping_clear(placed, clearance, need, slack=CAPSULE_SLACK) -> bool:
+    """Whether a short-range clip's root keeps clear of obstacles: it steps straight to its
+    stance, ignoring the path, so around an obstacle it may cut a corner.  The final repair
+    may push the body by a few centimetres, so ``slack`` (m) of shortfall is allowed."""
     if clearance is None:
         return True
     root, _ = placed.world_root()
-    return bool(np.min(clearance(root[:, :2])) >= need - CAPSULE_SLACK)
+    return bool(np.min(clearance(root[:, :2])) >= need - slack)
 
 
-def _short_result(locoset, placed, pos_err, head_err, goal, path, warnings, clearance=None,
-                  need=0.0):
-    correct = pos_err <= SHORT_CORRECTION[0] and head_err <= math.radians(SHORT_CORRECTION[1])
+def _short_result(locoset, moves, goal, path, warnings, clearance=None, need=0.0):
+    """Assemble short-range ``moves`` ``[(placed, pos_err, head_err)]``; the last one's
+    residual is spread over its frames when within ``SHORT_CORRECTION``."""
+    _, pos_err, head_err = moves[-1]
+    correct = _lands(pos_err, head_err)
     if not correct:
         warnings.append(f"no short-range clip reaches the exact placement: nearest reachable stance "
                         f"is {pos_err * 100:.1f} cm / {math.degrees(head_err):.1f}° away")
     curve = PathCurve(path) if len(path) > 1 and np.ptp(path[:, :2], axis=0).max() > 1e-6 else None
     # A small remaining error is spread over the steps (each lands a little elsewhere,
     # the feet are planted again): invisible, unlike stopping short of the placement.
-    return _result(locoset, [placed], goal, "short_range", curve, warnings, clearance, need,
-                   land=correct)
+    return _result(locoset, [placed for placed, _, _ in moves], goal, "short_range", curve, warnings,
+                   clearance, need, land=correct)
 
 
 def _land_on_goal(clip: Clip, segments, goal) -> Clip:
@@ -1830,9 +1878,9 @@ def _land_on_goal(clip: Clip, segments, goal) -> Clip:
 
     The arrival was placed on where the transition landed; this rotates and
     shifts its frames progressively so the last frame is the exact goal pose.
-    A short-range clip is corrected over all its frames the same way.
+    Short-range stepping is corrected the same way over its last move's frames.
     """
-    a = next((seg[2] for seg in segments if seg[0] == "arrival"), 0)
+    a = next((seg[2] for seg in segments if seg[0] == "arrival"), segments[-1][2])
     xy, heading = clip.floor_trajectory()
     dh = float(wrap(goal[2] - heading[-1]))
     if math.hypot(goal[0] - xy[-1, 0], goal[1] - xy[-1, 1]) < 1e-5 and abs(dh) < 1e-5:

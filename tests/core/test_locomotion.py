@@ -18,10 +18,10 @@ from place_addon.core.analysis import foot_contacts, foot_skate
 from place_addon.core.library import LibraryError, MotionLibrary, load_library
 from place_addon.core.locomotion.deform import DeformationError, MAX_BEND, deform
 from place_addon.core.locomotion.footfix import plant_feet
-from place_addon.core.locomotion.path import GridClearance
+from place_addon.core.locomotion.path import GridClearance, PathCurve
 from place_addon.core.locomotion.pieces import LocomotionSet, leg_chains
 from place_addon.core.locomotion.quality import measure
-from place_addon.core.locomotion.synthesis import LocomotionError, synthesize
+from place_addon.core.locomotion.synthesis import SHORT_CORRECTION, LocomotionError, synthesize
 from place_addon.core.navigation import nav_grid_for_scene, plan_path, straighten_narrow_passages
 from place_addon.core.scene import scene_from_dict
 from place_addon.core.scene_builders import narrow_passage_scene
@@ -277,6 +277,42 @@ def test_cluttered_pairs_stay_clear_and_in_the_corridor(locoset):
         assert m["arrival_cm"] <= 5.0 and m["arrival_deg"] <= 8.0, m
         inside += m.get("corridor_excess_cm", 0.0) <= 0.0
     assert inside >= 7, inside
+
+
+def test_short_path_round_a_table_corner_steps_along_the_path(locoset):
+    # The second leg of sample_scenes/table_objects.json: 1.08 m hugging the table's corner.
+    # Stepping straight to the goal cuts the corner, and the walk there looped round in a
+    # figure-eight up to 0.9 m off the path.  Stepping moves chained along the path instead
+    # stop on its corners facing along it; the body keeps to the corridor the planner verified.
+    from place_addon.core.scene_builders import box_object
+    scene = _room([box_object("table", (2.8, 2.6, 0.0), (4.2, 3.4, 0.75))])
+    body = humanoid.body_radius(locoset.skeleton)
+    need = body + 0.05                                   # the pipeline's first tracking margin
+    field = GridClearance(nav_grid_for_scene(scene, body_radius=need))
+    path = np.array([[2.474, 3.172], [2.45, 3.55], [2.75, 3.75], [3.087, 3.747]])
+    start, goal = (2.474, 3.172, 0.043), (3.087, 3.747, -0.362)
+    res = synthesize(locoset, path, start, goal, field, need)
+    m = measure(res, locoset, goal, scene=scene)
+    assert m["clearance_m"] >= 0.0, m                    # no penetration (exact capsules)
+    assert m["arrival_cm"] <= 0.5 and m["arrival_deg"] <= 0.5, m
+    skate = skate_cm(res.clip)
+    assert np.median(skate) <= 1.0 and skate.max() <= 2.5, skate
+    assert not res.warnings, res.warnings
+    # The root keeps within the path's clearance margin plus 4 cm (of the 5 cm tracking margin).
+    xy, heading = res.clip.floor_trajectory()
+    curve = PathCurve(path)
+    s, dev = curve.project(xy)
+    margin = field(curve.point_at(s)) - need
+    assert np.max(dev - margin) <= 0.04, float(np.max(dev - margin))
+    # Between moves the body stands (both feet down) on a corner, facing along the next segment.
+    joins = [a for _, _, a, _ in res.segments[1:]]
+    assert joins, res.segments
+    for f in joins:
+        assert res.contacts[f].all(), f
+        corner = int(np.argmin(np.linalg.norm(path[1:-1] - xy[f], axis=1))) + 1
+        assert np.linalg.norm(path[corner] - xy[f]) <= SHORT_CORRECTION[0]
+        along = math.atan2(*(path[corner + 1] - path[corner])[::-1])
+        assert abs(math.degrees(math.remainder(heading[f] - along, 2 * math.pi))) <= SHORT_CORRECTION[1]
 
 
 def test_short_path_uses_short_range_stepping(locoset):

@@ -108,8 +108,9 @@ JOIN_SPEED_S = 0.2              # the root's floor velocity is blended this long
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
 SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range stepping first
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
-CHAIN_MOVES = 4                 # most short-range moves chained through a short path's corners
-CHAIN_SLACK = 0.06              # m a chained move's root may sway closer than need (the repair pushes it)
+CHAIN_MOVES = 4                 # most short-range moves chained along a short path
+CHAIN_SPLIT = 0.8               # m: a chain may also stop halfway along a path segment this long
+STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than need (the repair pushes it)
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
@@ -1816,28 +1817,35 @@ def _stepping(locoset, path, start, goal, clearance, need):
     """Short-range stepping for a short path: the moves ``[(placed, pos_err, head_err)]``
     from ``start`` to ``goal``, or None when no stepping keeps clear.
 
-    Stepping straight to the goal when its root keeps clear (:func:`_stepping_clear`);
-    else, around an obstacle's corner, moves chained along the path (:func:`_chain_moves`)."""
+    Moves chained along the path (:func:`_chain_moves`: one straight to the goal when
+    that lands and keeps clear); else the straight move when clear, landing as near as
+    it can."""
+    moves = _chain_moves(locoset, path, start, goal, clearance, need)
+    if moves is not None:
+        return moves
     move = _short_range(locoset, start, goal)
-    if _stepping_clear(move[0], clearance, need):
-        return [move]
-    return _chain_moves(locoset, path, start, goal, clearance, need)
+    return [move] if _stepping_clear(move[0], clearance, need) else None
 
 
 def _chain_moves(locoset, path, start, goal, clearance, need):
-    """Short-range moves chained through the path's corners: from where the last move ended,
-    each steps to the farthest stance ahead it reaches clear (:func:`_stepping_clear`,
-    swaying at most ``CHAIN_SLACK`` into the margin) and within ``SHORT_CORRECTION``: the
-    goal, else a corner of the path, standing facing along the path's next segment.  At most
+    """Short-range moves chained along the path: from where the last move ended, each steps
+    to the farthest stance ahead that it reaches clear (:func:`_stepping_clear`) and within
+    ``SHORT_CORRECTION``: the goal, else a corner of the path or the middle of a segment
+    longer than ``CHAIN_SPLIT``, standing facing along the path there.  At most
     ``CHAIN_MOVES`` moves, the last onto the goal; None when the chain cannot reach it."""
-    corners = [(float(x), float(y), math.atan2(ny - y, nx - x))
-               for (x, y), (nx, ny) in zip(path[1:-1, :2], path[2:, :2])]
-    stances = corners + [goal]
+    stances = []
+    for k, ((x, y), (nx, ny)) in enumerate(zip(path[:-1, :2], path[1:, :2])):
+        along = math.atan2(ny - y, nx - x)
+        if k:
+            stances.append((float(x), float(y), along))             # a corner
+        if math.hypot(nx - x, ny - y) > CHAIN_SPLIT:
+            stances.append((0.5 * float(x + nx), 0.5 * float(y + ny), along))
+    stances.append(tuple(goal))
     here, first, moves = start, 0, []
     while len(moves) < CHAIN_MOVES:
         for j in range(len(stances) - 1, first - 1, -1):
             move = _short_range(locoset, here, stances[j])
-            if _lands(*move[1:]) and _stepping_clear(move[0], clearance, need, CHAIN_SLACK):
+            if _lands(*move[1:]) and _stepping_clear(move[0], clearance, need):
                 break
         else:
             return None
@@ -1848,14 +1856,15 @@ def _chain_moves(locoset, path, start, goal, clearance, need):
     return None
 
 
-def _stepping_clear(placed, clearance, need, slack=CAPSULE_SLACK) -> bool:
+def _stepping_clear(placed, clearance, need) -> bool:
     """Whether a short-range clip's root keeps clear of obstacles: it steps straight to its
-    stance, ignoring the path, so around an obstacle it may cut a corner.  The final repair
-    may push the body by a few centimetres, so ``slack`` (m) of shortfall is allowed."""
+    stance, ignoring the path, so around an obstacle it may cut a corner.  Its weight shifts
+    sway the root by a few centimetres, which the final repair pushes back: ``STEPPING_SLACK``
+    of shortfall is allowed."""
     if clearance is None:
         return True
     root, _ = placed.world_root()
-    return bool(np.min(clearance(root[:, :2])) >= need - slack)
+    return bool(np.min(clearance(root[:, :2])) >= need - STEPPING_SLACK)
 
 
 def _short_result(locoset, moves, goal, path, warnings, clearance=None, need=0.0):

@@ -1767,10 +1767,12 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
     length = float(np.sum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1))) if len(path) > 1 else 0.0
     mean_step = float(np.median([p.length for p in locoset.steps]))
 
+    short = bool(locoset.short_range) and 0.02 <= length < SHORT_PATH
     stepping = None
-    if locoset.short_range and 0.02 <= length < SHORT_PATH:
-        # Short paths: stepping clips first; they usually land within the correction bound.
-        stepping = _stepping(locoset, path, start, goal, clearance, body_radius)
+    if short:
+        # Short paths: stepping clips first, when they land within the correction bound:
+        # straight to the goal, or round the path's corners when that cuts one.
+        stepping = _stepping(locoset, path, start, goal, clearance, body_radius, split=False)
         if stepping is not None and _lands(*stepping[-1][1:]):
             return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
 
@@ -1780,7 +1782,12 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
             good = _attempt_good(best)
-            if not good and stepping is not None:
+            # A walk that wanders far from the path, or lands worse, loses to clear stepping,
+            # which may now also stop halfway along a long segment (only now: where a walk
+            # is good, it beats stopping to step twice).
+            if short and not good and _splits(path):
+                stepping = _stepping(locoset, path, start, goal, clearance, body_radius)
+            if stepping is not None and not good:
                 _, sr_pos, sr_head = stepping[-1]
                 if best[8] > MAX_WANDER or \
                         sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
@@ -1803,6 +1810,8 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         clip = canonical(idle.clip)[0:1].transformed(start[2], start[:2])
         return LocomotionResult(clip, idle.contacts[:1], [], "none", 0.0, 0.0, 0.0, start,
                                 {"departure_start": 0.0, "locomotion_end": 0.0}, warnings)
+    if short and _splits(path):
+        stepping = _stepping(locoset, path, start, goal, clearance, body_radius)
     if stepping is None:
         stepping = [_short_range(locoset, start, goal)]
     return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
@@ -1813,32 +1822,37 @@ def _lands(pos_err, head_err) -> bool:
     return pos_err <= SHORT_CORRECTION[0] and head_err <= math.radians(SHORT_CORRECTION[1])
 
 
-def _stepping(locoset, path, start, goal, clearance, need):
+def _splits(path) -> bool:
+    """Whether a chain of stepping moves may stop halfway along a segment of ``path``."""
+    return bool(np.any(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1) > CHAIN_SPLIT))
+
+
+def _stepping(locoset, path, start, goal, clearance, need, split=True):
     """Short-range stepping for a short path: the moves ``[(placed, pos_err, head_err)]``
     from ``start`` to ``goal``, or None when no stepping keeps clear.
 
-    Moves chained along the path (:func:`_chain_moves`: one straight to the goal when
-    that lands and keeps clear); else the straight move when clear, landing as near as
-    it can."""
-    moves = _chain_moves(locoset, path, start, goal, clearance, need)
+    Moves chained along the path (:func:`_chain_moves`, ``split``: also halfway along long
+    segments; a single move straight to the goal when that lands and keeps clear); else
+    the straight move when clear, landing as near as it can."""
+    moves = _chain_moves(locoset, path, start, goal, clearance, need, split)
     if moves is not None:
         return moves
     move = _short_range(locoset, start, goal)
     return [move] if _stepping_clear(move[0], clearance, need) else None
 
 
-def _chain_moves(locoset, path, start, goal, clearance, need):
+def _chain_moves(locoset, path, start, goal, clearance, need, split):
     """Short-range moves chained along the path: from where the last move ended, each steps
     to the farthest stance ahead that it reaches clear (:func:`_stepping_clear`) and within
-    ``SHORT_CORRECTION``: the goal, else a corner of the path or the middle of a segment
-    longer than ``CHAIN_SPLIT``, standing facing along the path there.  At most
+    ``SHORT_CORRECTION``: the goal, else a corner of the path or (``split``) the middle of
+    a segment longer than ``CHAIN_SPLIT``, standing facing along the path there.  At most
     ``CHAIN_MOVES`` moves, the last onto the goal; None when the chain cannot reach it."""
     stances = []
     for k, ((x, y), (nx, ny)) in enumerate(zip(path[:-1, :2], path[1:, :2])):
         along = math.atan2(ny - y, nx - x)
         if k:
             stances.append((float(x), float(y), along))             # a corner
-        if math.hypot(nx - x, ny - y) > CHAIN_SPLIT:
+        if split and math.hypot(nx - x, ny - y) > CHAIN_SPLIT:
             stances.append((0.5 * float(x + nx), 0.5 * float(y + ny), along))
     stances.append(tuple(goal))
     here, first, moves = start, 0, []

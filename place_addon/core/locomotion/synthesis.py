@@ -110,6 +110,7 @@ SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range s
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
 CHAIN_MOVES = 4                 # most short-range moves chained along a short path
 CHAIN_SPLIT = 0.8               # m: a chain may also stop halfway along a path segment this long
+_RECENT_MOVES = 16              # short-range moves remembered per set (see _short_range)
 STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than need (the repair pushes it)
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
@@ -1221,10 +1222,12 @@ def _short_range(locoset, start, goal):
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
-    # synthesize asks again for the same stance when the walk it tried instead misses.
-    last = locoset.__dict__.get("_short_range_last")
-    if last is not None and last[0] == (tuple(start), tuple(goal)):
-        return last[1]
+    # synthesize asks again for the same moves (a chain's, the straight one) when the walk
+    # it tried instead misses: the last few are kept.
+    recent = locoset.__dict__.setdefault("_short_range_recent", {})
+    key = (tuple(start), tuple(goal))
+    if key in recent:
+        return recent[key]
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
@@ -1265,7 +1268,9 @@ def _short_range(locoset, start, goal):
     _, placed, pos_err, head_err, blend = best
     if blend is not None:
         placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
-    locoset.__dict__["_short_range_last"] = ((tuple(start), tuple(goal)), (placed, pos_err, head_err))
+    if len(recent) >= _RECENT_MOVES:
+        recent.clear()
+    recent[key] = (placed, pos_err, head_err)
     return placed, pos_err, head_err
 
 

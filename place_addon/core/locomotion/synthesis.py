@@ -110,7 +110,6 @@ SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range s
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
 CHAIN_MOVES = 4                 # most short-range moves chained along a short path
 CHAIN_SPLIT = 0.8               # m: a chain may also stop halfway along a path segment this long
-_RECENT_MOVES = 16              # short-range moves remembered per set (see _short_range)
 STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than need (the repair pushes it)
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
@@ -1212,22 +1211,21 @@ def _short_range_table(locoset):
     return cache["v"]
 
 
-def _short_range(locoset, start, goal):
+def _short_range(locoset, start, goal, memo=None):
     """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
     share a step pattern and surround the wanted displacement and turn, then a bounded
     deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
 
     Blends are scored on their root alone (:func:`_blend_track`: the same end poses as
-    the blended clip); the clip of the best is built once, at the end."""
+    the blended clip); the clip of the best is built once, at the end.  ``memo`` (a dict, kept
+    by the caller) holds the moves found already: synthesize asks again for the same moves
+    (a chain's, the straight one) when the walk it tried instead misses."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
-    # synthesize asks again for the same moves (a chain's, the straight one) when the walk
-    # it tried instead misses: the last few are kept.
-    recent = locoset.__dict__.setdefault("_short_range_recent", {})
     key = (tuple(start), tuple(goal))
-    if key in recent:
-        return recent[key]
+    if memo is not None and key in memo:
+        return memo[key]
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
@@ -1268,9 +1266,8 @@ def _short_range(locoset, start, goal):
     _, placed, pos_err, head_err, blend = best
     if blend is not None:
         placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
-    if len(recent) >= _RECENT_MOVES:
-        recent.clear()
-    recent[key] = (placed, pos_err, head_err)
+    if memo is not None:
+        memo[key] = (placed, pos_err, head_err)
     return placed, pos_err, head_err
 
 
@@ -1774,10 +1771,11 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
 
     short = bool(locoset.short_range) and 0.02 <= length < SHORT_PATH
     stepping = None
+    memo = {}                   # short-range moves found, by (start, goal)
     if short:
         # Short paths: stepping clips first, when they land within the correction bound:
         # straight to the goal, or round the path's corners when that cuts one.
-        stepping = _stepping(locoset, path, start, goal, clearance, body_radius, split=False)
+        stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo, split=False)
         if stepping is not None and _lands(*stepping[-1][1:]):
             return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
 
@@ -1791,7 +1789,7 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
             # which may now also stop halfway along a long segment (only now: where a walk
             # is good, it beats stopping to step twice).
             if short and not good and _splits(path):
-                stepping = _stepping(locoset, path, start, goal, clearance, body_radius)
+                stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
             if stepping is not None and not good:
                 _, sr_pos, sr_head = stepping[-1]
                 if best[8] > MAX_WANDER or \
@@ -1816,9 +1814,9 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         return LocomotionResult(clip, idle.contacts[:1], [], "none", 0.0, 0.0, 0.0, start,
                                 {"departure_start": 0.0, "locomotion_end": 0.0}, warnings)
     if short and _splits(path):
-        stepping = _stepping(locoset, path, start, goal, clearance, body_radius)
+        stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
     if stepping is None:
-        stepping = [_short_range(locoset, start, goal)]
+        stepping = [_short_range(locoset, start, goal, memo)]
     return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
 
 
@@ -1832,21 +1830,21 @@ def _splits(path) -> bool:
     return bool(np.any(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1) > CHAIN_SPLIT))
 
 
-def _stepping(locoset, path, start, goal, clearance, need, split=True):
+def _stepping(locoset, path, start, goal, clearance, need, memo, split=True):
     """Short-range stepping for a short path: the moves ``[(placed, pos_err, head_err)]``
     from ``start`` to ``goal``, or None when no stepping keeps clear.
 
     Moves chained along the path (:func:`_chain_moves`, ``split``: also halfway along long
     segments; a single move straight to the goal when that lands and keeps clear); else
     the straight move when clear, landing as near as it can."""
-    moves = _chain_moves(locoset, path, start, goal, clearance, need, split)
+    moves = _chain_moves(locoset, path, start, goal, clearance, need, memo, split)
     if moves is not None:
         return moves
-    move = _short_range(locoset, start, goal)
+    move = _short_range(locoset, start, goal, memo)
     return [move] if _stepping_clear(move[0], clearance, need) else None
 
 
-def _chain_moves(locoset, path, start, goal, clearance, need, split):
+def _chain_moves(locoset, path, start, goal, clearance, need, memo, split):
     """Short-range moves chained along the path: from where the last move ended, each steps
     to the farthest stance ahead that it reaches clear (:func:`_stepping_clear`) and within
     ``SHORT_CORRECTION``: the goal, else a corner of the path or (``split``) the middle of
@@ -1863,7 +1861,7 @@ def _chain_moves(locoset, path, start, goal, clearance, need, split):
     here, first, moves = start, 0, []
     while len(moves) < CHAIN_MOVES:
         for j in range(len(stances) - 1, first - 1, -1):
-            move = _short_range(locoset, here, stances[j])
+            move = _short_range(locoset, here, stances[j], memo)
             if _lands(*move[1:]) and _stepping_clear(move[0], clearance, need):
                 break
         else:

@@ -68,9 +68,11 @@ corridor there is the tracking margin.
 
 Short range is used only when its stepping (straight to the goal, or from
 corner to corner of the path) keeps the root clear; short-range motions get
-the same clearance repair.  A walk that wanders more than ``MAX_WANDER`` from
-the path, or lands worse, loses to clear stepping.  Attempts (departure/arrival pairs) whose touchdowns wander more than
-``MAX_WANDER`` from the path are voided.  Pairs are ranked twice, with the
+the same clearance repair.  A walk that is not good and wanders more than
+``MAX_WANDER`` from the path, or lands worse, loses to clear stepping (which
+may then also stop halfway along a long segment).  Attempts
+(departure/arrival pairs) whose touchdowns wander more than ``MAX_WANDER``
+from the path are voided.  Pairs are ranked twice, with the
 departures' and arrivals' clearance and by their fit to the path alone (near
 obstacles the clearance-ranked ones may face away from the path); the two
 rankings take turns, best first, up to ``MAX_ATTEMPTS`` pairs each, until an

@@ -16,7 +16,9 @@ Stages, each written below as one function:
 1. **Short range first on short paths** — below ``SHORT_PATH`` metres the
    short-range stepping clips sharing a step pattern are blended by inverse
    blending and deformed onto the goal (stage 4); used when they land within
-   ``SHORT_CORRECTION``.
+   ``SHORT_CORRECTION``.  When stepping straight to the goal would cut an
+   obstacle's corner, moves are chained through the path's corners instead
+   (each clear, each ending standing on a corner facing along the path).
 2. **Departure and arrival** — every departure clip, bent by a grid of
    deformations, is placed at the exact start pose; every arrival clip is
    placed so its last frame is the exact goal pose and its deformation moves
@@ -64,10 +66,13 @@ the radius the path was planned with (the body's plus a tracking margin), the
 corridor is nearly zero wide where the path hugs an obstacle; the body's own
 corridor there is the tracking margin.
 
-Short range is used only when its stepping (straight to the goal, ignoring
-the path) keeps the root clear; short-range motions get the same clearance
-repair.  Attempts (departure/arrival pairs) whose touchdowns wander more than
-``MAX_WANDER`` from the path are voided.  Pairs are ranked twice, with the
+Short range is used only when its stepping (straight to the goal, or from
+corner to corner of the path) keeps the root clear; short-range motions get
+the same clearance repair.  A walk that is not good and wanders more than
+``MAX_WANDER`` from the path, or lands worse, loses to clear stepping (which
+may then also stop halfway along a long segment).  Attempts
+(departure/arrival pairs) whose touchdowns wander more than ``MAX_WANDER``
+from the path are voided.  Pairs are ranked twice, with the
 departures' and arrivals' clearance and by their fit to the path alone (near
 obstacles the clearance-ranked ones may face away from the path); the two
 rankings take turns, best first, up to ``MAX_ATTEMPTS`` pairs each, until an
@@ -105,6 +110,9 @@ JOIN_SPEED_S = 0.2              # the root's floor velocity is blended this long
 SIGMA_RANGE = (0.8, 1.2)        # stride scale allowed in the transition and short range
 SHORT_PATH = 2.0                 # paths shorter than this (m) try short-range stepping first
 SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over the steps
+CHAIN_MOVES = 4                 # most short-range moves chained along a short path
+CHAIN_SPLIT = 0.8               # m: a chain may also stop halfway along a path segment this long
+STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than need (the repair pushes it)
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
@@ -1205,20 +1213,21 @@ def _short_range_table(locoset):
     return cache["v"]
 
 
-def _short_range(locoset, start, goal):
+def _short_range(locoset, start, goal, memo=None):
     """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
     share a step pattern and surround the wanted displacement and turn, then a bounded
     deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
 
     Blends are scored on their root alone (:func:`_blend_track`: the same end poses as
-    the blended clip); the clip of the best is built once, at the end."""
+    the blended clip); the clip of the best is built once, at the end.  ``memo`` (a dict, kept
+    by the caller) holds the moves found already: synthesize asks again for the same moves
+    (a chain's, the straight one) when the walk it tried instead misses."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
-    # synthesize asks again for the same stance when the walk it tried instead misses.
-    last = locoset.__dict__.get("_short_range_last")
-    if last is not None and last[0] == (tuple(start), tuple(goal)):
-        return last[1]
+    key = (tuple(start), tuple(goal))
+    if memo is not None and key in memo:
+        return memo[key]
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
@@ -1259,7 +1268,8 @@ def _short_range(locoset, start, goal):
     _, placed, pos_err, head_err, blend = best
     if blend is not None:
         placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
-    locoset.__dict__["_short_range_last"] = ((tuple(start), tuple(goal)), (placed, pos_err, head_err))
+    if memo is not None:
+        memo[key] = (placed, pos_err, head_err)
     return placed, pos_err, head_err
 
 
@@ -1761,12 +1771,15 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
     length = float(np.sum(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1))) if len(path) > 1 else 0.0
     mean_step = float(np.median([p.length for p in locoset.steps]))
 
-    if locoset.short_range and 0.02 <= length < SHORT_PATH:
-        # Short paths: stepping clips first; they usually land within the correction bound.
-        sr, sr_pos, sr_head = _short_range(locoset, start, goal)
-        if sr_pos <= SHORT_CORRECTION[0] and sr_head <= math.radians(SHORT_CORRECTION[1]) and \
-                _stepping_clear(sr, clearance, body_radius):
-            return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings, clearance, body_radius)
+    short = bool(locoset.short_range) and 0.02 <= length < SHORT_PATH
+    stepping = None
+    memo = {}                   # short-range moves found, by (start, goal)
+    if short:
+        # Short paths: stepping clips first, when they land within the correction bound:
+        # straight to the goal, or round the path's corners when that cuts one.
+        stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo, split=False)
+        if stepping is not None and _lands(*stepping[-1][1:]):
+            return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
@@ -1774,11 +1787,16 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
             good = _attempt_good(best)
-            if not good and locoset.short_range and length < 2.0:
-                sr, sr_pos, sr_head = _short_range(locoset, start, goal)
-                if _stepping_clear(sr, clearance, body_radius) and (best[8] > MAX_WANDER or \
-                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h)):
-                    return _short_result(locoset, sr, sr_pos, sr_head, goal, path, warnings, clearance, body_radius)
+            # A walk that wanders far from the path, or lands worse, loses to clear stepping,
+            # which may now also stop halfway along a long segment (only now: where a walk
+            # is good, it beats stopping to step twice).
+            if short and not good and _splits(path):
+                stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
+            if stepping is not None and not good:
+                _, sr_pos, sr_head = stepping[-1]
+                if best[8] > MAX_WANDER or \
+                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
+                    return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
             if not good:
                 warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
                                 f"{math.degrees(miss_h):.1f}° and wander up to {best[8] * 100:.0f} cm "
@@ -1797,32 +1815,90 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
         clip = canonical(idle.clip)[0:1].transformed(start[2], start[:2])
         return LocomotionResult(clip, idle.contacts[:1], [], "none", 0.0, 0.0, 0.0, start,
                                 {"departure_start": 0.0, "locomotion_end": 0.0}, warnings)
-    placed, pos_err, head_err = _short_range(locoset, start, goal)
-    return _short_result(locoset, placed, pos_err, head_err, goal, path, warnings, clearance,
-                         body_radius)
+    if short and _splits(path):
+        stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
+    if stepping is None:
+        stepping = [_short_range(locoset, start, goal, memo)]
+    return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
+
+
+def _lands(pos_err, head_err) -> bool:
+    """Whether a short-range move ends within ``SHORT_CORRECTION`` of its stance."""
+    return pos_err <= SHORT_CORRECTION[0] and head_err <= math.radians(SHORT_CORRECTION[1])
+
+
+def _splits(path) -> bool:
+    """Whether a chain of stepping moves may stop halfway along a segment of ``path``."""
+    return bool(np.any(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1) > CHAIN_SPLIT))
+
+
+def _stepping(locoset, path, start, goal, clearance, need, memo, split=True):
+    """Short-range stepping for a short path: the moves ``[(placed, pos_err, head_err)]``
+    from ``start`` to ``goal``, or None when no stepping keeps clear.
+
+    Moves chained along the path (:func:`_chain_moves`, ``split``: also halfway along long
+    segments; a single move straight to the goal when that lands and keeps clear); else
+    the straight move when clear, landing as near as it can."""
+    moves = _chain_moves(locoset, path, start, goal, clearance, need, memo, split)
+    if moves is not None:
+        return moves
+    move = _short_range(locoset, start, goal, memo)
+    return [move] if _stepping_clear(move[0], clearance, need) else None
+
+
+def _chain_moves(locoset, path, start, goal, clearance, need, memo, split):
+    """Short-range moves chained along the path: from where the last move ended, each steps
+    to the farthest stance ahead that it reaches clear (:func:`_stepping_clear`) and within
+    ``SHORT_CORRECTION``: the goal, else a corner of the path or (``split``) the middle of
+    a segment longer than ``CHAIN_SPLIT``, standing facing along the path there.  At most
+    ``CHAIN_MOVES`` moves, the last onto the goal; None when the chain cannot reach it."""
+    stances = []
+    for k, ((x, y), (nx, ny)) in enumerate(zip(path[:-1, :2], path[1:, :2])):
+        along = math.atan2(ny - y, nx - x)
+        if k:
+            stances.append((float(x), float(y), along))             # a corner
+        if split and math.hypot(nx - x, ny - y) > CHAIN_SPLIT:
+            stances.append((0.5 * float(x + nx), 0.5 * float(y + ny), along))
+    stances.append(tuple(goal))
+    here, first, moves = start, 0, []
+    while len(moves) < CHAIN_MOVES:
+        for j in range(len(stances) - 1, first - 1, -1):
+            move = _short_range(locoset, here, stances[j], memo)
+            if _lands(*move[1:]) and _stepping_clear(move[0], clearance, need):
+                break
+        else:
+            return None
+        moves.append(move)
+        if j == len(stances) - 1:
+            return moves
+        here, first = move[0].end(), j + 1
+    return None
 
 
 def _stepping_clear(placed, clearance, need) -> bool:
-    """Whether a short-range clip's root keeps clear of obstacles: it steps straight to the
-    goal, ignoring the path, so around an obstacle the path's walk is taken instead.  The
-    final repair may push the body by a few centimetres, so that much is allowed."""
+    """Whether a short-range clip's root keeps clear of obstacles: it steps straight to its
+    stance, ignoring the path, so around an obstacle it may cut a corner.  Its weight shifts
+    sway the root by a few centimetres, which the final repair pushes back: ``STEPPING_SLACK``
+    of shortfall is allowed."""
     if clearance is None:
         return True
     root, _ = placed.world_root()
-    return bool(np.min(clearance(root[:, :2])) >= need - CAPSULE_SLACK)
+    return bool(np.min(clearance(root[:, :2])) >= need - STEPPING_SLACK)
 
 
-def _short_result(locoset, placed, pos_err, head_err, goal, path, warnings, clearance=None,
-                  need=0.0):
-    correct = pos_err <= SHORT_CORRECTION[0] and head_err <= math.radians(SHORT_CORRECTION[1])
+def _short_result(locoset, moves, goal, path, warnings, clearance=None, need=0.0):
+    """Assemble short-range ``moves`` ``[(placed, pos_err, head_err)]``; the last one's
+    residual is spread over its frames when within ``SHORT_CORRECTION``."""
+    _, pos_err, head_err = moves[-1]
+    correct = _lands(pos_err, head_err)
     if not correct:
         warnings.append(f"no short-range clip reaches the exact placement: nearest reachable stance "
                         f"is {pos_err * 100:.1f} cm / {math.degrees(head_err):.1f}° away")
     curve = PathCurve(path) if len(path) > 1 and np.ptp(path[:, :2], axis=0).max() > 1e-6 else None
     # A small remaining error is spread over the steps (each lands a little elsewhere,
     # the feet are planted again): invisible, unlike stopping short of the placement.
-    return _result(locoset, [placed], goal, "short_range", curve, warnings, clearance, need,
-                   land=correct)
+    return _result(locoset, [placed for placed, _, _ in moves], goal, "short_range", curve, warnings,
+                   clearance, need, land=correct)
 
 
 def _land_on_goal(clip: Clip, segments, goal) -> Clip:
@@ -1830,9 +1906,9 @@ def _land_on_goal(clip: Clip, segments, goal) -> Clip:
 
     The arrival was placed on where the transition landed; this rotates and
     shifts its frames progressively so the last frame is the exact goal pose.
-    A short-range clip is corrected over all its frames the same way.
+    Short-range stepping is corrected the same way over its last move's frames.
     """
-    a = next((seg[2] for seg in segments if seg[0] == "arrival"), 0)
+    a = next((seg[2] for seg in segments if seg[0] == "arrival"), segments[-1][2])
     xy, heading = clip.floor_trajectory()
     dh = float(wrap(goal[2] - heading[-1]))
     if math.hypot(goal[0] - xy[-1, 0], goal[1] - xy[-1, 1]) < 1e-5 and abs(dh) < 1e-5:

@@ -115,7 +115,7 @@ from scipy.special import expit
 
 from . import quat
 from .clip import Clip
-from .geometry import (closest_point_on_triangle, segment_segment_distance, segment_triangle_intersect)
+from .geometry import closest_point_on_triangle, segment_triangle_distance, segment_triangle_intersect
 from .humanoid import ROLES
 from .placement import ActionScreen, Feasibility, Stance
 
@@ -868,21 +868,6 @@ def _triangle_arrays(scene):
     return cache["action_triangles"]
 
 
-def _segment_triangle_distance(p0, p1, a, b, c):
-    """``geometry.segment_triangle_distance`` of (k, 3) pairs, the same values, with its six
-    primitive queries in three: both ends against the triangle in one call, the three edges
-    in one.  The screen and the avoidance ask about a few dozen pairs at a time, where
-    numpy's cost per call, not the arithmetic, is what counts."""
-    k = len(p0)
-    _, ends = closest_point_on_triangle(np.concatenate([p0, p1]), np.concatenate([a, a]), np.concatenate([b, b]),
-                                        np.concatenate([c, c]))
-    edges = segment_segment_distance(np.concatenate([p0, p0, p0]), np.concatenate([p1, p1, p1]),
-                                     np.concatenate([a, b, c]), np.concatenate([b, c, a]))
-    d = np.minimum(np.minimum(ends[:k], ends[k:]), np.minimum(np.minimum(edges[:k], edges[k:2 * k]), edges[2 * k:]))
-    hit, _ = segment_triangle_intersect(p0, p1, a, b, c)
-    return np.where(hit, 0.0, d)
-
-
 def _segments_distance_small(p0, p1, cap, tris):
     """Exact segment → scene distance, inf beyond ``cap`` (per segment).
 
@@ -903,7 +888,7 @@ def _segments_distance_small(p0, p1, cap, tris):
     si, ti = np.nonzero(near)
     out = np.full(len(p0), np.inf)
     if si.size:
-        dd = _segment_triangle_distance(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
+        dd = segment_triangle_distance(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
         np.minimum.at(out, si, dd)
     out[out > cap] = np.inf
     return out

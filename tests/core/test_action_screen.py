@@ -181,23 +181,3 @@ def test_touching_the_screen_leaves_the_finger_on_the_surface():
     assert scr.ok[0], scr.reason[0]
     full = touch.feasible(stance, target, scene)
     assert not full.ok and "coverage" in full.reason and "cannot avoid" not in full.reason
-
-
-def test_batched_segment_triangle_distance_is_the_geometry_one():
-    """The action's batched segment → triangle distance gives exactly (bit for bit) the
-    values of ``geometry.segment_triangle_distance``: crossing, touching, parallel and
-    degenerate (needle and point) triangles and zero-length segments among them."""
-    from place_addon.core.action import _segment_triangle_distance
-    rng = np.random.default_rng(5)
-    n = 400
-    p0 = rng.normal(size=(n, 3))
-    p1 = p0 + rng.normal(scale=0.7, size=(n, 3))
-    p1[:20] = p0[:20]                                  # points
-    a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
-    c[20:40] = a[20:40] + 0.5 * (b[20:40] - a[20:40])  # needles
-    b[40:50] = c[40:50] = a[40:50]                     # points
-    p1[50:70, 2] = p0[50:70, 2]                        # segments parallel to ...
-    a[50:70, 2] = b[50:70, 2] = c[50:70, 2] = p0[50:70, 2] + 0.1   # ... a horizontal triangle
-    want = geometry.segment_triangle_distance(p0, p1, a, b, c)
-    got = _segment_triangle_distance(p0, p1, a, b, c)
-    assert (want == 0.0).sum() >= 5 and np.array_equal(got, want)

@@ -260,3 +260,37 @@ def test_clip_to_slab_matches_polygon_clipping():
         ref = _clip_reference(tris[i], zlo, zhi)
         assert key(one.reshape(-1, 2)) == key(ref)
     assert len(clip_to_slab_2d(np.zeros((0, 3, 3)), zlo, zhi)) == 0
+
+
+def test_segment_triangle_distance_batched_is_its_definition():
+    """The batched segment → triangle distance (both ends in one call, the three edges in
+    one) gives exactly, bit for bit, its definition written out one query at a time:
+    crossing, touching, parallel and degenerate (needle and point) triangles and
+    zero-length segments among them, and broadcast shapes."""
+    from place_addon.core import geometry
+    from place_addon.core.geometry import (closest_point_on_triangle, segment_segment_distance,
+                                           segment_triangle_intersect)
+    rng = np.random.default_rng(5)
+    n = 400
+    p0 = rng.normal(size=(n, 3))
+    p1 = p0 + rng.normal(scale=0.7, size=(n, 3))
+    p1[:20] = p0[:20]                                  # points
+    a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
+    c[20:40] = a[20:40] + 0.5 * (b[20:40] - a[20:40])  # needles
+    b[40:50] = c[40:50] = a[40:50]                     # points
+    p1[50:70, 2] = p0[50:70, 2]                        # segments parallel to ...
+    a[50:70, 2] = b[50:70, 2] = c[50:70, 2] = p0[50:70, 2] + 0.1   # ... a horizontal triangle
+    want = np.minimum(closest_point_on_triangle(p0, a, b, c)[1], closest_point_on_triangle(p1, a, b, c)[1])
+    for u, v in ((a, b), (b, c), (c, a)):
+        want = np.minimum(want, segment_segment_distance(p0, p1, u, v))
+    want = np.where(segment_triangle_intersect(p0, p1, a, b, c)[0], 0.0, want)
+    got = segment_triangle_distance(p0, p1, a, b, c)
+    assert (want == 0.0).sum() >= 5 and np.array_equal(got, want)
+    # Beyond the batched size the same definition, one query at a time.
+    many = np.tile(np.stack([p0, p1, a, b, c]), (1, 6, 1))
+    assert many.shape[1] > geometry._BATCHED_PAIRS
+    assert np.array_equal(segment_triangle_distance(*many), np.tile(want, 6))
+    grid = segment_triangle_distance(p0[:30, None], p1[:30, None], a[None, :20], b[None, :20], c[None, :20])
+    assert grid.shape == (30, 20) and np.array_equal(grid[7], segment_triangle_distance(
+        np.broadcast_to(p0[7], (20, 3)), np.broadcast_to(p1[7], (20, 3)), a[:20], b[:20], c[:20]))
+    assert segment_triangle_distance(p0[0], p1[0], a[0], b[0], c[0]).shape == ()

@@ -191,7 +191,7 @@ class SceneModel:
             changes["observers"] = ()  # one observer given: it replaces the group
         new = replace(self, **changes)
         new.__dict__["geometry_cache"] = self.geometry_cache
-        for key in ("_soup", "all_bvh", "_object_boxes", "_opacity", "_walk_cache"):
+        for key in ("_soup", "all_bvh", "_object_boxes", "_opacity"):
             if key in self.__dict__:
                 new.__dict__[key] = self.__dict__[key]
         return new
@@ -269,7 +269,7 @@ class SceneModel:
     def walk_obstacles_2d(self, step_height: float = 0.05, height: float = 1.8) -> np.ndarray:
         """Floor footprint (k, 3, 2) of blocking geometry within the walking slab."""
         key = (float(step_height), float(height))
-        cache = self.__dict__.setdefault("_walk_cache", {})
+        cache = self.geometry_cache.setdefault("walk_obstacles_2d", {})
         if key not in cache:
             tris = [np.take(o.vertices, o.triangles, axis=0) for o in self.objects
                     if o.walk == "block" and len(o.triangles)]

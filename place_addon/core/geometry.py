@@ -206,14 +206,17 @@ def segment_triangle_distance(p0, p1, a, b, c):
     in one call and the edges in one (the same values): the action and the scene tree ask
     about a few dozen pairs at a time, where numpy's cost per call, not the arithmetic,
     counts; beyond that, copying the stacked inputs would cost more than it saves."""
-    p0, p1, a, b, c = np.broadcast_arrays(p0, p1, a, b, c)
+    # Broadcasting (and reshaping) only when needed: at a few dozen pairs they cost a third.
+    if not all(isinstance(v, np.ndarray) and v.shape == p0.shape for v in (p0, p1, a, b, c)):
+        p0, p1, a, b, c = np.broadcast_arrays(p0, p1, a, b, c)
     shape = p0.shape[:-1]
-    if int(np.prod(shape)) > _BATCHED_PAIRS:
+    if p0.size > 3 * _BATCHED_PAIRS:
         d = np.minimum(closest_point_on_triangle(p0, a, b, c)[1], closest_point_on_triangle(p1, a, b, c)[1])
         for u, v in ((a, b), (b, c), (c, a)):
             d = np.minimum(d, segment_segment_distance(p0, p1, u, v))
         return np.where(segment_triangle_intersect(p0, p1, a, b, c)[0], 0.0, d)
-    p0, p1, a, b, c = (np.reshape(v, (-1, 3)) for v in (p0, p1, a, b, c))
+    if p0.ndim != 2:
+        p0, p1, a, b, c = (np.reshape(v, (-1, 3)) for v in (p0, p1, a, b, c))
     k = len(p0)
     _, ends = closest_point_on_triangle(np.concatenate([p0, p1]), np.concatenate([a, a]),
                                         np.concatenate([b, b]), np.concatenate([c, c]))
@@ -222,8 +225,8 @@ def segment_triangle_distance(p0, p1, a, b, c):
     d = np.minimum(np.minimum(ends[:k], ends[k:]),
                    np.minimum(np.minimum(edges[:k], edges[k:2 * k]), edges[2 * k:]))
     hit, _ = segment_triangle_intersect(p0, p1, a, b, c)
-    return np.where(hit, 0.0, d).reshape(shape)
-
+    d = np.where(hit, 0.0, d)
+    return d if d.shape == shape else d.reshape(shape)
 
 
 def clip_to_slab_2d(tris: np.ndarray, zlo: float, zhi: float) -> np.ndarray:

@@ -45,7 +45,7 @@ Library choice (``Scene.place.library_source``): the built-in file, a library fi
 or a BVH folder, imported once per folder content (a hash of the files' names and
 bytes) and saved as ``bvh-<hash>.npz`` under :func:`library_cache_dir`, which later
 sessions reuse.  Planners are cached by ``core.pipeline.planner_for``; loading one also
-builds the walk's lookup tables (``locomotion.synthesis.prepare``) and routes its
+builds what its first plan would build lazily (``Planner.prepare``) and routes its
 navigation grids through :mod:`.grid_cache`.  In an interactive session the operators
 module starts :func:`prepare_in_background` when a file is opened, so the first job finds
 its planner ready.
@@ -208,7 +208,6 @@ def library_source(settings) -> str:
 
 
 def _planner(path):
-    from ..core.locomotion.synthesis import prepare as prepare_locomotion
     from ..core.pipeline import planner_for
     _use_extension_prep_cache()
     try:
@@ -218,9 +217,9 @@ def _planner(path):
     except (ValueError, KeyError) as exc:     # a library without the categories the planner needs
         raise PlaceError(f"library {path}: not usable for planning ({exc})") from None
     planner.grid_builder = GRIDS.grid     # grids by content, kept across bakes and sessions
-    # The walk's tables, built with the library rather than inside the session's first plan
-    # (kept on the planner's locomotion set: a no-op after the first call).
-    prepare_locomotion(planner.locoset)
+    # The walk's tables and the action clusters, built with the library rather than inside
+    # the session's first plan (kept on the planner: a no-op after the first call).
+    planner.prepare()
     return planner
 
 

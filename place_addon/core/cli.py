@@ -196,6 +196,7 @@ def run(args, startup_ms=None) -> int:
     t_lib = time.perf_counter()
     try:
         planner = Planner(library)
+        planner.prepare()
         planner.action_model(task)
     except (ValueError, KeyError) as exc:  # a library the planner cannot use (categories, roles)
         return _fail(f"--library {lib_path}: {exc}")

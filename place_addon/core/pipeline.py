@@ -87,7 +87,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import humanoid, metrics as M, quat
-from .action import BlendedAction
+from .action import BlendedAction, clusters_from_library
 from .analysis import foot_contacts
 from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
@@ -96,7 +96,8 @@ from .kinematics import fk_joints
 from .locomotion.footfix import plant_feet
 from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains
-from .locomotion.synthesis import LocomotionError, synthesize
+from .locomotion.synthesis import LocomotionError, prepare as prepare_locomotion, synthesize
+from .moving import TrackError, plan_moving, tracks_from_dict
 from .navigation import nav_grid_for_scene, reach_from, straighten_narrow_passages
 from .placement import (BodyProxy, Feasibility, PlacementError, PlacementOptions, Stance, find_placements,
                         may_reach_placements)
@@ -266,7 +267,6 @@ def task_from_dict(data: dict, scene: SceneModel) -> Task:
                 or not 0.0 <= urgency <= 1.0:
             raise PlanInputError(f"urgency: expected a number from 0 (comfort) to 1 (emergency), got {urgency!r}")
         urgency = float(urgency)
-    from .moving import TrackError, tracks_from_dict
     try:
         target_motion, observer_motion = tracks_from_dict(data)
     except TrackError as exc:
@@ -382,6 +382,7 @@ class Planner:
         self.locoset = LocomotionSet.from_library(library, self.legs)
         t1 = time.perf_counter()
         self._actions = {}
+        self._clusters = {}             # action category -> clusters_from_library(...)
         # Shoulder joints (two parents above the wrists) set the walking radius.
         shoulders = tuple(self.skeleton.names[int(self.skeleton.parents[self.skeleton.parents[
             self.skeleton.index(roles[f"{s}_wrist"])]])] for s in ("left", "right"))
@@ -397,17 +398,35 @@ class Planner:
         #: model yet; a host may put a longer-lived cache in front (the Blender glue does).
         self.grid_builder = nav_grid_for_scene
 
+    def prepare(self) -> None:
+        """Build now what a session's first plan would build lazily: the walk's tables
+        (``locomotion.synthesis.prepare``) and the action clusters of every action category
+        the library has.  A host calls this when it loads the library (the Blender glue in
+        the background when a file opens), so the first plan costs what later ones do."""
+        t = time.perf_counter()
+        prepare_locomotion(self.locoset)
+        self.prepare_ms["locomotion_tables"] = (time.perf_counter() - t) * 1e3
+        for category in ("action:point", "action:touch"):
+            if self.library.category(category):
+                self._action_clusters(category)
+
+    def _action_clusters(self, category):
+        """The library's clusters of ``category``, aligned once and shared by the action
+        models of every hand and preferred distance."""
+        if category not in self._clusters:
+            t = time.perf_counter()
+            self._clusters[category] = clusters_from_library(self.library, category, self.roles)
+            self.prepare_ms["action_model"] = self.prepare_ms.get("action_model", 0.0) + \
+                (time.perf_counter() - t) * 1e3
+        return self._clusters[category]
+
     def action_model(self, task: Task) -> BlendedAction:
         key = (task.action, task.hand, task.preferred_distance)
         if key not in self._actions:
-            t = time.perf_counter()
             cat = "action:point" if task.action == "point" or not self.library.category("action:touch") \
                 else "action:touch"
-            self._actions[key] = BlendedAction.from_library(
-                self.library, cat, self.roles, mode=task.action, hand=task.hand,
-                preferred_distance=task.preferred_distance)
-            self.prepare_ms["action_model"] = self.prepare_ms.get("action_model", 0.0) + \
-                (time.perf_counter() - t) * 1e3
+            self._actions[key] = BlendedAction(self._action_clusters(cat), mode=task.action, hand=task.hand,
+                                               preferred_distance=task.preferred_distance)
         return self._actions[key]
 
     def _grid(self, scene, radius, cell):
@@ -454,7 +473,6 @@ class Planner:
         action = self.action_model(task)
         add("action_prepare", t0)
         if task.target_motion is not None or task.observer_motion is not None:
-            from .moving import plan_moving
             return self._retime(plan_moving(self, scene, task, action, opt, timings, cp), task, scene, timings)
         start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
                   float(scene.demonstrator.heading))

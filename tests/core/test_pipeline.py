@@ -358,3 +358,23 @@ def test_a_limb_pinched_against_an_obstacle_is_walked_again_with_less_margin(mon
     root = s.locomotion.clip.root_translation[walking, :2]
     # Root clearance read from the grid (interpolation error within 1 cm at these points).
     assert field(root).min() >= planner.body_radius + s.nav_margin - 0.01
+
+
+def test_a_prepared_planner_plans_what_an_unprepared_one_plans_and_shares_its_clusters(living):
+    # Preparing builds the walk's tables, the arms' reach and the action clusters up front
+    # (a host does it when it loads the library); a plan must not depend on whether it ran.
+    from place_addon.core.library import load_library
+    from place_addon.core.pipeline import BUILTIN_LIBRARY, Planner
+    sc, lazy = living
+    planner = Planner(load_library(BUILTIN_LIBRARY))
+    planner.prepare()
+    for built in ("_end_tables", "_families", "_arm_reach"):
+        assert built in planner.locoset.__dict__, built
+    assert "action_model" in planner.prepare_ms
+    near = planner.action_model(Task((sc.target,), "point", 0.8))
+    far = planner.action_model(Task((sc.target,), "point", 1.2))
+    assert near is not far and near.clusters["right"] is far.clusters["right"]
+    prepared = planner.plan(sc)
+    # Float noise only (1e-9 m; numpy's SIMD reductions may round with array alignment).
+    np.testing.assert_allclose(prepared.clip.root_translation, lazy.clip.root_translation, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(prepared.clip.rotations, lazy.clip.rotations, rtol=0, atol=1e-9)

@@ -97,7 +97,7 @@ from scipy.optimize import nnls
 from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
-from .armswing import tuck_arms
+from .armswing import arm_chains, arm_reach, tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
 from .footfix import plant_feet
 from .path import PathCurve
@@ -1392,8 +1392,9 @@ def _limb_capsule_samples(locoset):
 
 def prepare(locoset) -> None:
     """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
-    and arrival end tables, the step families, the limb capsules): a host calls this when it
-    loads a library, so that the first plan of a session costs what the later ones do."""
+    and arrival end tables, the step families, the limb capsules, the arms' reach): a host
+    calls this when it loads a library, so that the first plan of a session costs what the
+    later ones do."""
     for kind in ("departures", "arrivals"):
         if getattr(locoset, kind):          # a library without them fails in synthesize, not here
             _end_table(locoset, kind)
@@ -1401,6 +1402,9 @@ def prepare(locoset) -> None:
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
     _limb_capsule_samples(locoset)
+    arms = arm_chains(locoset.skeleton)
+    if arms:
+        arm_reach(locoset, arms)
 
 
 def _dilate(push, half):

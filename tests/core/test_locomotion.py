@@ -338,12 +338,16 @@ def test_bad_input_names_the_problem(locoset, library):
         LocomotionSet.from_library(no_arrivals, LEGS)
 
 
-def test_library_imported_from_real_capture_reaches_the_goal(cmu_dir):
+@pytest.fixture(scope="module")
+def cmu_locoset(cmu_dir):
     from place_addon.core.importer import find_roles, import_bvh_folder
     lib = import_bvh_folder(cmu_dir).library
     roles = find_roles(lib.skeleton)
-    legs = leg_chains(lib.skeleton, (roles.left_ankle, roles.right_ankle))
-    cmu = LocomotionSet.from_library(lib, legs)
+    return LocomotionSet.from_library(lib, leg_chains(lib.skeleton, (roles.left_ankle, roles.right_ankle)))
+
+
+def test_library_imported_from_real_capture_reaches_the_goal(cmu_locoset):
+    cmu = cmu_locoset
     # The takes walk slowly and turn little: ask for what they cover.
     path = np.array([[0.0, 0.0], [3.0, 0.0]])
     start, goal = (0.0, 0.0, 0.0), (3.0, 0.0, 0.0)
@@ -351,6 +355,29 @@ def test_library_imported_from_real_capture_reaches_the_goal(cmu_dir):
     m = measure(res, cmu, goal, path=path)
     assert m["arrival_cm"] <= 5.0 and m["arrival_deg"] <= 8.0, m
     assert m["skate_cm"] <= 2.0, m
+
+
+def test_blended_captured_steps_move_the_root_no_faster_than_the_steps_they_blend(cmu_locoset):
+    # The captured steps of one foot last from 2 to 27 frames (contacts flicker around
+    # double support); a transition step blending two of them is played in the blended
+    # duration, so the root's floor speed in any frame stays within 25 % of the faster
+    # source step's fastest frame (played in the shorter step's time, a blend jumped the
+    # root ~10 cm in one frame: 2.9 m/s in a 0.3 m/s walk).
+    from place_addon.core.locomotion import synthesis as S
+
+    def top_speed(piece):
+        xy = piece.clip.root_translation[:, :2]
+        return float(np.max(np.linalg.norm(np.diff(xy, axis=0), axis=1))) * piece.clip.fps
+
+    durations = {p.n_frames for p in cmu_locoset.steps}
+    assert min(durations) <= 5 < 15 <= max(durations)        # the case this test is about
+    for foot in (0, 1):
+        pieces = S._family(cmu_locoset, foot).pieces
+        for a, b in zip(pieces[:-1], pieces[1:]):
+            for alpha in (0.3, 0.5, 0.7):
+                blend = S._blend_pieces(a, b, alpha)
+                assert len(blend.contacts) == blend.n_frames
+                assert top_speed(blend) <= 1.25 * max(top_speed(a), top_speed(b)), (a.name, b.name, alpha)
 
 
 @pytest.mark.parametrize("turn_deg, side_m", [(80.0, 0.0), (0.0, 0.3), (-60.0, -0.2)])

@@ -649,18 +649,24 @@ def _route(curve, dep, s_dep, arr, s_arr, locoset):
 # -- 3. transition by inverse blending -----------------------------------------
 def _blend_pieces(a: Piece, b: Piece, alpha: float) -> Piece:
     """A walk step between two steps of the same foot (see :func:`blend_clips`; what it
-    reads of the library's steps is kept on them)."""
+    reads of the library's steps is kept on them).  Its duration blends too: captured steps
+    of one foot may last 2 and 15 frames (CMU 131_02), and their blend played in the
+    shorter one's time would jump the root several centimetres in a frame.  The contacts
+    are the dominant step's, time-normalised."""
     if alpha <= 1e-6 or a is b:
         return a
     if alpha >= 1.0 - 1e-6:
         return b
-    n = a.n_frames
+    n = max(2, int(round((1.0 - alpha) * a.n_frames + alpha * b.n_frames)))
     parts = [p.__dict__.setdefault("_blend_parts", {}).get(n) for p in (a, b)]
     for p, k in zip((a, b), (0, 1)):
         if parts[k] is None:
             parts[k] = p.__dict__["_blend_parts"][n] = _blend_parts(p.clip, n)
     clip = blend_clips([a.clip, b.clip], [1.0 - alpha, alpha], n, parts)
-    return Piece(f"{a.name}~{b.name}@{alpha:.2f}", "walk_step", clip, a.contacts, a.lead_in,
+    main = a if alpha < 0.5 else b
+    contacts = main.contacts if main.n_frames == n else \
+        main.contacts[np.round(np.linspace(0, main.n_frames - 1, n)).astype(int)]
+    return Piece(f"{a.name}~{b.name}@{alpha:.2f}", "walk_step", clip, contacts, a.lead_in,
                  a.lead_out, dict(a.meta))
 
 

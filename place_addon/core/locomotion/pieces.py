@@ -37,9 +37,9 @@ from ..importer import find_roles
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..library import LibraryError, MotionLibrary
-from .deform import MAX_BEND, DeformationError, progress, progress_xy, within_bounds
+from .deform import MAX_BEND, DeformationError, progress, within_bounds
 
-__all__ = ["Piece", "FloorTrack", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
+__all__ = ["Piece", "LocomotionSet", "canonical", "pose_compose", "wrap", "leg_chains"]
 
 LEFT, RIGHT = 0, 1
 #: Bend values at which every piece tabulates its end pose (paths search on this grid).
@@ -112,15 +112,6 @@ class _ClosedFormEnds:
         thousands of single steps)."""
         z = complex(np.dot(np.exp(1j * r * self._s_mid), self._d)) * sigma if self._d.size else 0j
         return z.real, z.imag, self._end_heading + r
-
-
-class FloorTrack(_ClosedFormEnds):
-    """The closed-form end poses of a root floor track without its clip: a search over
-    candidate motions (short-range blends) scores them on their root alone and builds
-    the clip of the one it keeps.  Same values as a :class:`Piece` of that root."""
-
-    def __init__(self, xy, heading):
-        self._d, self._s_mid, self._end_heading = _floor_steps(xy, heading, progress_xy(xy))
 
 
 @dataclass(frozen=True, eq=False)

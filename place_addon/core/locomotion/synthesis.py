@@ -98,10 +98,10 @@ from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from .armswing import tuck_arms
-from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
+from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
 from .footfix import plant_feet
 from .path import PathCurve
-from .pieces import BEND_TABLE, FloorTrack, LocomotionSet, Piece, canonical, pose_compose, wrap
+from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
 
 __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", "SIGMA_RANGE"]
 
@@ -1071,43 +1071,63 @@ def _blend_order(pieces, weights):
 
 
 def _blend_many(pieces, weights) -> Piece:
-    """Blend of stepping clips with the same step pattern (see :func:`blend_clips`); the
-    contacts are the dominant clip's, time-normalised."""
+    """Blend of stepping clips with the same step pattern (see :func:`blend_clips`; what it
+    reads of the library's clips, time-normalised, is kept on them); the contacts are the
+    dominant clip's, time-normalised."""
     pieces, weights = _blend_order(pieces, weights)
     if len(pieces) == 1:
         return pieces[0]
     main = pieces[0]
     n = max(p.n_frames for p in pieces)
-    clip = blend_clips([p.clip for p in pieces], weights, n)
+    parts = []
+    for p in pieces:
+        kept = p.__dict__.setdefault("_blend_parts", {})
+        if n not in kept:
+            kept[n] = _blend_parts(p.clip, n)
+        parts.append(kept[n])
+    clip = blend_clips([p.clip for p in pieces], weights, n, parts)
     idx = np.round(np.linspace(0, main.n_frames - 1, n)).astype(int)
     name = "+".join(f"{p.name}*{w:.2f}" for p, w in zip(pieces, weights))
     return Piece(name, main.category, clip, main.contacts[idx], main.lead_in, main.lead_out, dict(main.meta))
 
 
-def _blend_track(locoset, pieces, weights) -> FloorTrack:
-    """The root floor track of :func:`_blend_many` (``pieces`` and ``weights`` as
-    :func:`_blend_order` gives them), with the same end poses, without blending the joints:
-    the root steps of :func:`blend_clips`, on each clip's cached time-normalised root."""
-    n = max(p.n_frames for p in pieces)
-    xy, heading, root_q = np.zeros((n, 2)), np.zeros(n), np.zeros((n, 4))
-    ref = None
-    for p, w in zip(pieces, weights):
-        cxy, ch, q = _root_parts(locoset, p, n)
-        if ref is None:
-            ref = q
-        q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
-        xy += w * cxy
-        heading += w * (ch - ch[0])
-        root_q += w * q
-    base = _root_parts(locoset, pieces[0], pieces[0].n_frames)[1][0]
-    root_q = quat.normalize(quat.mul(quat.from_yaw(heading + base), quat.normalize(root_q)))
-    return FloorTrack(xy, np.unwrap(quat.yaw_of(root_q, pieces[0].clip.skeleton.forward)))
+def _blend_steps(locoset, blends):
+    """The root floor steps of :func:`_blend_many` for each of ``blends`` (``[(pieces,
+    weights)]`` as :func:`_blend_order` gives them), without blending the joints: ``(steps,
+    s_mid, turn)`` (B, T), (B, T), (B,) as :func:`_stepping_fits` reads them (rows padded
+    with zero steps), the same end poses as the blended clips' roots.
+
+    The root steps of :func:`blend_clips` are the weighted sum of each clip's (on its cached
+    time-normalised root, :func:`_root_parts`); the heading turned is the blend of the clips'
+    turns plus the yaw of the blended root tilt at the last frame less the first (the heading
+    is a yaw about the vertical, so it adds to the tilt's own: two frames instead of all)."""
+    frames = [max(p.n_frames for p in ps) for ps, _ in blends]
+    B, M, T = len(blends), max(len(ps) for ps, _ in blends), max(frames) - 1
+    W, D, turned = np.zeros((B, M)), np.zeros((B, M, T), complex), np.zeros((B, M))
+    tilt = np.zeros((B, M, 2, 4))
+    for b, ((ps, ws), n) in enumerate(zip(blends, frames)):
+        for m, (p, w) in enumerate(zip(ps, ws)):
+            W[b, m] = w
+            D[b, m, :n - 1], turned[b, m], tilt[b, m] = _root_parts(locoset, p, n)
+    steps = np.einsum("bm,bmt->bt", W, D)
+    tilt = np.where(np.sum(tilt * tilt[:, :1], -1, keepdims=True) < 0.0, -tilt, tilt)
+    first, last = np.moveaxis(quat.yaw_of(quat.normalize(np.einsum("bm,bmfk->bfk", W, tilt)),
+                                          blends[0][0][0].clip.skeleton.forward), -1, 0)
+    # The progress of :func:`~.deform.progress_xy` on each blended root, at each step's middle.
+    length = np.abs(steps)
+    total = length.sum(axis=1)
+    s = np.zeros((B, T + 1))
+    s[:, 1:] = np.cumsum(length, axis=1) / np.maximum(total, 1e-9)[:, None]
+    for b in np.flatnonzero(total < 1e-3):
+        s[b, :frames[b]] = np.linspace(0.0, 1.0, frames[b])
+    return steps, 0.5 * (s[:, 1:] + s[:, :-1]), np.sum(W * turned, axis=1) + (last - first)
 
 
 def _root_parts(locoset, piece, n):
-    """What :func:`blend_clips` reads of a piece's root, time-normalised to ``n`` frames:
-    floor positions (n, 2), unwrapped headings (n,) and the root rotation without its
-    heading (n, 4); cached per piece and length."""
+    """What :func:`_blend_steps` reads of a piece's root time-normalised to ``n`` frames (as
+    :func:`blend_clips` samples it): its floor steps (n - 1,) complex, the heading turned from
+    the first frame to the last, and the root rotation without its heading at those two
+    frames (2, 4); cached per piece and length (the library's alone)."""
     cache = locoset.__dict__.setdefault("_root_parts", {})
     key = (piece.name, n)
     if key not in cache:
@@ -1117,7 +1137,10 @@ def _root_parts(locoset, piece, n):
         else:
             root, rot = clip.root_translation, clip.rotations[:, 0]
         heading = np.unwrap(quat.yaw_of(rot, clip.skeleton.forward))
-        cache[key] = (root[:, :2].copy(), heading, quat.mul(quat.from_yaw(-heading), rot))
+        d = np.diff(root[:, :2], axis=0)
+        ends = [0, -1]
+        cache[key] = (d[:, 0] + 1j * d[:, 1], float(heading[-1] - heading[0]),
+                      quat.mul(quat.from_yaw(-heading[ends]), rot[ends]))
     return cache[key]
 
 
@@ -1168,32 +1191,37 @@ def _pattern(p: Piece):
     return (p.lead_in, p.lead_out, downs)
 
 
-def _fit_single(p, start, goal, rest_end=None):
-    """Deform one stepping clip (a :class:`Piece`, or the :class:`FloorTrack` of a blend)
-    onto ``goal``: bend, heading offset and stride, clamped to bounds.  ``rest_end``: the
-    clip's undeformed end pose ``p.end_point(0.0)`` when the caller has it."""
+def _stepping_fits(steps, s_mid, turn, start, goal):
+    """Deform stepping clips onto ``goal``, all at once: each clip's bend aims its end at the
+    goal, its heading offset turns it to the goal's heading and its stride scales it to the
+    distance, clamped to the bounds (``MAX_BEND``, ``MAX_TURN``, ``MAX_SLIP``, ``SIGMA_RANGE``).
+
+    A clip is given by its root floor steps ``steps`` (P, T) complex (rows padded with zero
+    steps), the progress at each step's middle ``s_mid`` (P, T) and the heading it turns
+    ``turn`` (P,): the closed-form end poses of :class:`~.pieces.Piece`.  Returns the bend,
+    heading offset and stride (P,) each, and the distance (m) and heading error (rad) (P,)
+    of the deformed end from the goal."""
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
     rel_h = _wrap1(goal[2] - start[2])
     dist = math.sqrt(rel_x * rel_x + rel_y * rel_y)
-    ex, ey, eh = p.end_point(0.0) if rest_end is None else rest_end
-    bent = (ex, ey, eh)                          # p.end_point(r) for the bend r chosen
-    if math.hypot(ex, ey) > 0.05 and dist > 0.02:
-        r = _wrap1(math.atan2(rel_y, rel_x) - math.atan2(ey, ex))
-        bent = p.end_point(r)
-        sigma = dist / max(math.hypot(bent[0], bent[1]), 1e-9)
-    else:
-        r, sigma = 0.0, 1.0
-    h = _wrap1(rel_h - eh)
-    r_c = min(max(r, -MAX_BEND), MAX_BEND)
-    h_c = min(max(h, max(-MAX_TURN, r_c - MAX_SLIP)), min(MAX_TURN, r_c + MAX_SLIP))
-    sigma_c = min(max(sigma, SIGMA_RANGE[0]), SIGMA_RANGE[1])
-    placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
-    end = placed.end(bent if r_c == r else None)
-    pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
-    head_err = abs(_wrap1(end[2] - goal[2]))
-    return placed, pos_err, head_err
+    rest = steps.sum(axis=1)                              # end positions undeformed
+    bends = (np.abs(rest) > 0.05) & (dist > 0.02)
+    r = np.where(bends, wrap(math.atan2(rel_y, rel_x) - np.angle(rest)), 0.0)
+    bent = np.where(bends, np.sum(np.exp(1j * r[:, None] * s_mid) * steps, axis=1), rest)
+    sigma = np.where(bends, dist / np.maximum(np.abs(bent), 1e-9), 1.0)
+    h = wrap(rel_h - turn)
+    r_c = np.clip(r, -MAX_BEND, MAX_BEND)
+    h_c = np.minimum(np.maximum(h, np.maximum(-MAX_TURN, r_c - MAX_SLIP)), np.minimum(MAX_TURN, r_c + MAX_SLIP))
+    sigma_c = np.clip(sigma, *SIGMA_RANGE)
+    clamped = r_c != r
+    if clamped.any():
+        bent[clamped] = np.sum(np.exp(1j * r_c[clamped, None] * s_mid[clamped]) * steps[clamped], axis=1)
+    end = bent * sigma_c * complex(math.cos(start[2]), math.sin(start[2]))
+    pos_err = np.hypot(end.real + (start[0] - goal[0]), end.imag + (start[1] - goal[1]))
+    head_err = np.abs(wrap(start[2] + (turn + r_c - r_c + h_c) - goal[2]))
+    return r_c, h_c, sigma_c, pos_err, head_err
 
 
 def _wrap1(a: float) -> float:
@@ -1201,15 +1229,36 @@ def _wrap1(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _short_range_table(locoset):
-    """The short-range clips' end poses without deformation (P, 3) and their indices grouped
-    by step pattern (lead foot in and out, touchdowns); derived once per set."""
+@dataclass
+class _ShortRangeTable:
+    """The short-range clips as :func:`_stepping_fits` reads them, stacked (rows padded with
+    zero steps), their end poses undeformed (P, 3) and their indices grouped by step pattern
+    (lead foot in and out, touchdowns)."""
+    steps: np.ndarray
+    s_mid: np.ndarray
+    turn: np.ndarray
+    ends: np.ndarray
+    groups: list
+
+
+def _short_range_table(locoset) -> _ShortRangeTable:
+    """:class:`_ShortRangeTable` of the set's short-range clips, derived once per set."""
     cache = locoset.__dict__.setdefault("_short_range_table", {})
     if not cache:
+        pieces = locoset.short_range
+        n = max(p.n_frames for p in pieces)
+        steps, s_mid = np.zeros((len(pieces), n - 1), complex), np.zeros((len(pieces), n - 1))
         groups: dict = {}
-        for i, p in enumerate(locoset.short_range):
+        for i, p in enumerate(pieces):
+            # The closed-form end poses' own steps (pieces._floor_steps), bit for bit.
+            xy, _ = p.clip.floor_trajectory()
+            d, s = np.diff(xy, axis=0), progress(p.clip)
+            steps[i, :len(d)] = d[:, 0] + 1j * d[:, 1]
+            s_mid[i, :len(d)] = 0.5 * (s[1:] + s[:-1])
             groups.setdefault(_pattern(p), []).append(i)
-        cache["v"] = (np.array([p.end_point(0.0) for p in locoset.short_range]), list(groups.values()))
+        turn = np.array([p.end_point(0.0)[2] for p in pieces])
+        ends = np.column_stack([steps.sum(axis=1).real, steps.sum(axis=1).imag, turn])
+        cache["v"] = _ShortRangeTable(steps, s_mid, turn, ends, list(groups.values()))
     return cache["v"]
 
 
@@ -1218,10 +1267,12 @@ def _short_range(locoset, start, goal, memo=None):
     share a step pattern and surround the wanted displacement and turn, then a bounded
     deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
 
-    Blends are scored on their root alone (:func:`_blend_track`: the same end poses as
-    the blended clip); the clip of the best is built once, at the end.  ``memo`` (a dict, kept
-    by the caller) holds the moves found already: synthesize asks again for the same moves
-    (a chain's, the straight one) when the walk it tried instead misses."""
+    Every clip alone, and each pattern's blend of a round, are deformed onto the goal at once
+    (:func:`_stepping_fits`); blends are scored on their root alone (:func:`_blend_steps`:
+    the same end poses as the blended clip), and the clip of the best is built once, at the
+    end.  ``memo`` (a dict, kept by the caller) holds the moves found already: synthesize
+    asks again for the same moves (a chain's, the straight one) when the walk it tried
+    instead misses."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
@@ -1231,46 +1282,65 @@ def _short_range(locoset, start, goal, memo=None):
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
-    ends, groups = _short_range_table(locoset)
+    table = _short_range_table(locoset)
+    pieces, ends = locoset.short_range, table.ends
+    fits = _stepping_fits(table.steps, table.s_mid, table.turn, start, goal)
+    scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
+    k = int(np.argmin(scores))
+    # (score, (bend, heading offset, stride, distance, heading error), clip index or blend)
+    best = (scores[k], [f[k] for f in fits], k)
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
-    best = None
-    for p, rest_end in zip(locoset.short_range, ends):
-        placed, pos_err, head_err = _fit_single(p, start, goal, tuple(float(v) for v in rest_end))
-        score = pos_err / 0.02 + head_err / math.radians(3.0)
-        if best is None or score < best[0]:
-            best = (score, placed, pos_err, head_err, None)
-    for members in groups:
+    blending = []                   # per pattern: [pattern, its nearest clips, their scaled ends, aim]
+    for g, members in enumerate(table.groups):
         E = ends[members]
         d = np.linalg.norm((E - target) * metric, axis=1)
         # Blend only clips that turn alike: poses half a turn apart have no natural mean.
         close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-        if not close.any():
-            continue
-        near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-        En = ends[near] * metric
-        aim = target.copy()
-        # Blending is not linear in the end pose; later rounds correct the aim by the miss.
-        for _ in range(SR_ROUNDS):
+        if close.any():
+            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
+            blending.append([g, near, ends[near] * metric, target.copy()])
+    candidates = []                 # (pattern, round, score, fit, blend) of blends of several clips
+    # Blending is not linear in the end pose; later rounds correct the aim by the miss.  Each
+    # round blends every pattern's clips, and deforms the blends onto the goal, at once.
+    for rnd in range(SR_ROUNDS):
+        going, tried = [], []       # the patterns blended on; their blends of several clips
+        for state in blending:
+            _, near, En, aim = state
             # Convex weights: non-negative least squares with a heavy sum-to-one row.
             A = np.vstack([En.T, 10.0 * np.ones(len(near))])
             w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
             if w.sum() <= 1e-9:
-                break
-            blend = ([locoset.short_range[k] for k in near], w / w.sum())
+                continue
+            going.append(state)
+            blend = ([pieces[k] for k in near], w / w.sum())
             taking_part = _blend_order(*blend)
-            track = taking_part[0][0] if len(taking_part[0]) == 1 else _blend_track(locoset, *taking_part)
-            placed, pos_err, head_err = _fit_single(track, start, goal)
-            score = pos_err / 0.02 + head_err / math.radians(3.0)
-            if best is None or score < best[0]:
-                best = (score, placed, pos_err, head_err, blend if len(taking_part[0]) > 1 else None)
-            aim = aim + (target - np.array(track.end_point(0.0)))
-    _, placed, pos_err, head_err, blend = best
-    if blend is not None:
-        placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
+            if len(taking_part[0]) == 1:
+                # One clip: fitted alone above already; the aim moves by its miss.
+                state[3] = aim + (target - ends[near[int(np.argmax(w))]])
+            else:
+                tried.append((state, blend, taking_part))
+        blending = going
+        if not tried:
+            continue
+        steps, s_mid, turn = _blend_steps(locoset, [t[2] for t in tried])
+        fits = _stepping_fits(steps, s_mid, turn, start, goal)
+        scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
+        rest = steps.sum(axis=1)
+        for i, (state, blend, _) in enumerate(tried):
+            candidates.append((state[0], rnd, scores[i], [f[i] for f in fits], blend))
+            state[3] = state[3] + (target - np.array([rest[i].real, rest[i].imag, turn[i]]))
+    # The first best in pattern order, then round order (as the blends were once tried).
+    for _, _, score, fit, blend in sorted(candidates, key=lambda c: c[:2]):
+        if score < best[0]:
+            best = (score, fit, blend)
+    _, (r, h, sigma, pos_err, head_err), chosen = best
+    piece = pieces[chosen] if isinstance(chosen, int) else _blend_many(*chosen)
+    placed = _Placed(piece, tuple(start), float(r), float(h), float(sigma), kind="short_range")
+    move = (placed, float(pos_err), float(head_err))
     if memo is not None:
-        memo[key] = (placed, pos_err, head_err)
-    return placed, pos_err, head_err
+        memo[key] = move
+    return move
 
 
 # -- 5. assembly -----------------------------------------------------------------

@@ -1199,8 +1199,8 @@ def _stepping_fits(steps, s_mid, turn, start, goal):
     A clip is given by its root floor steps ``steps`` (P, T) complex (rows padded with zero
     steps), the progress at each step's middle ``s_mid`` (P, T) and the heading it turns
     ``turn`` (P,): the closed-form end poses of :class:`~.pieces.Piece`.  Returns the bend,
-    heading offset and stride (P,) each, and the distance (m) and heading error (rad) (P,)
-    of the deformed end from the goal."""
+    heading offset and stride, the distance (m) and heading error (rad) of the deformed end
+    from the goal, and that end's world pose x, y and heading: (P,) each."""
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
@@ -1219,9 +1219,10 @@ def _stepping_fits(steps, s_mid, turn, start, goal):
     if clamped.any():
         bent[clamped] = np.sum(np.exp(1j * r_c[clamped, None] * s_mid[clamped]) * steps[clamped], axis=1)
     end = bent * sigma_c * complex(math.cos(start[2]), math.sin(start[2]))
-    pos_err = np.hypot(end.real + (start[0] - goal[0]), end.imag + (start[1] - goal[1]))
-    head_err = np.abs(wrap(start[2] + (turn + r_c - r_c + h_c) - goal[2]))
-    return r_c, h_c, sigma_c, pos_err, head_err
+    end_x, end_y, end_h = start[0] + end.real, start[1] + end.imag, start[2] + (turn + r_c - r_c + h_c)
+    pos_err = np.hypot(end_x - goal[0], end_y - goal[1])
+    head_err = np.abs(wrap(end_h - goal[2]))
+    return r_c, h_c, sigma_c, pos_err, head_err, end_x, end_y, end_h
 
 
 def _wrap1(a: float) -> float:
@@ -1262,6 +1263,32 @@ def _short_range_table(locoset) -> _ShortRangeTable:
     return cache["v"]
 
 
+class _Move:
+    """A short-range move (:func:`_short_range`): a stepping clip, one of the library's
+    (``piece``) or a blend of several (``blend``: pieces and weights, as :func:`_blend_many`
+    takes them), placed at ``start`` with bend ``r``, heading offset ``h`` and stride
+    ``sigma``, ending at the world pose ``end``.  ``steps`` and ``s_mid`` are its root
+    floor steps as :func:`_stepping_fits` reads them.  A blend's clip is built when first
+    read (:attr:`placed`): a chain tries moves it does not keep, and checks their root on
+    the root steps alone (:meth:`root_xy`)."""
+
+    def __init__(self, start, r, h, sigma, end, steps, s_mid, piece=None, blend=None):
+        self.start, self.r, self.h, self.sigma, self.end = tuple(start), r, h, sigma, end
+        self._steps, self._s_mid, self._piece, self._blend = steps, s_mid, piece, blend
+
+    @functools.cached_property
+    def placed(self) -> _Placed:
+        piece = self._piece if self._blend is None else _blend_many(*self._blend)
+        return _Placed(piece, self.start, self.r, self.h, self.sigma, kind="short_range")
+
+    def root_xy(self) -> np.ndarray:
+        """World root floor positions (T, 2) of the move's frames (those of :attr:`placed`:
+        :meth:`~.pieces.Piece.placed_root`'s arithmetic on the same steps)."""
+        z = np.cumsum(np.exp(1j * (self.start[2] + self.r * self._s_mid)) * self._steps) * self.sigma
+        z = np.concatenate([[0.0], z]) + complex(self.start[0], self.start[1])
+        return np.column_stack([z.real, z.imag])
+
+
 def _short_range(locoset, start, goal, memo=None):
     """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
     share a step pattern and surround the wanted displacement and turn, then a bounded
@@ -1269,10 +1296,11 @@ def _short_range(locoset, start, goal, memo=None):
 
     Every clip alone, and each pattern's blend of a round, are deformed onto the goal at once
     (:func:`_stepping_fits`); blends are scored on their root alone (:func:`_blend_steps`:
-    the same end poses as the blended clip), and the clip of the best is built once, at the
-    end.  ``memo`` (a dict, kept by the caller) holds the moves found already: synthesize
-    asks again for the same moves (a chain's, the straight one) when the walk it tried
-    instead misses."""
+    the same end poses as the blended clip), and the clip of the best is built when the move
+    is kept (:class:`_Move`).  Returns ``(move, distance, heading error)`` of the move's end
+    from the goal.  ``memo`` (a dict, kept by the caller) holds the moves found already:
+    synthesize asks again for the same moves (a chain's, the straight one) when the walk it
+    tried instead misses."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
@@ -1287,8 +1315,9 @@ def _short_range(locoset, start, goal, memo=None):
     fits = _stepping_fits(table.steps, table.s_mid, table.turn, start, goal)
     scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
     k = int(np.argmin(scores))
-    # (score, (bend, heading offset, stride, distance, heading error), clip index or blend)
-    best = (scores[k], [f[k] for f in fits], k)
+    n = pieces[k].n_frames - 1
+    # (score, fit (as _stepping_fits returns it), root steps and progress, clip or blend)
+    best = (scores[k], [f[k] for f in fits], (table.steps[k, :n], table.s_mid[k, :n]), pieces[k])
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
     blending = []                   # per pattern: [pattern, its nearest clips, their scaled ends, aim]
@@ -1327,17 +1356,18 @@ def _short_range(locoset, start, goal, memo=None):
         fits = _stepping_fits(steps, s_mid, turn, start, goal)
         scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
         rest = steps.sum(axis=1)
-        for i, (state, blend, _) in enumerate(tried):
-            candidates.append((state[0], rnd, scores[i], [f[i] for f in fits], blend))
+        for i, (state, blend, taking_part) in enumerate(tried):
+            n = max(p.n_frames for p in taking_part[0]) - 1
+            candidates.append((state[0], rnd, scores[i], [f[i] for f in fits], (steps[i, :n], s_mid[i, :n]), blend))
             state[3] = state[3] + (target - np.array([rest[i].real, rest[i].imag, turn[i]]))
     # The first best in pattern order, then round order (as the blends were once tried).
-    for _, _, score, fit, blend in sorted(candidates, key=lambda c: c[:2]):
-        if score < best[0]:
-            best = (score, fit, blend)
-    _, (r, h, sigma, pos_err, head_err), chosen = best
-    piece = pieces[chosen] if isinstance(chosen, int) else _blend_many(*chosen)
-    placed = _Placed(piece, tuple(start), float(r), float(h), float(sigma), kind="short_range")
-    move = (placed, float(pos_err), float(head_err))
+    for candidate in sorted(candidates, key=lambda c: c[:2]):
+        if candidate[2] < best[0]:
+            best = candidate[2:]
+    _, (r, h, sigma, pos_err, head_err, *end), root, chosen = best
+    move = (_Move(start, float(r), float(h), float(sigma), tuple(float(v) for v in end), *root,
+                  **({"piece": chosen} if isinstance(chosen, Piece) else {"blend": chosen})),
+            float(pos_err), float(head_err))
     if memo is not None:
         memo[key] = move
     return move
@@ -1903,7 +1933,7 @@ def _splits(path) -> bool:
 
 
 def _stepping(locoset, path, start, goal, clearance, need, memo, split=True):
-    """Short-range stepping for a short path: the moves ``[(placed, pos_err, head_err)]``
+    """Short-range stepping for a short path: the moves ``[(move, pos_err, head_err)]``
     from ``start`` to ``goal``, or None when no stepping keeps clear.
 
     Moves chained along the path (:func:`_chain_moves`, ``split``: also halfway along long
@@ -1941,23 +1971,22 @@ def _chain_moves(locoset, path, start, goal, clearance, need, memo, split):
         moves.append(move)
         if j == len(stances) - 1:
             return moves
-        here, first = move[0].end(), j + 1
+        here, first = move[0].end, j + 1
     return None
 
 
-def _stepping_clear(placed, clearance, need) -> bool:
-    """Whether a short-range clip's root keeps clear of obstacles: it steps straight to its
-    stance, ignoring the path, so around an obstacle it may cut a corner.  Its weight shifts
-    sway the root by a few centimetres, which the final repair pushes back: ``STEPPING_SLACK``
-    of shortfall is allowed."""
+def _stepping_clear(move, clearance, need) -> bool:
+    """Whether a short-range move's root (a :class:`_Move`) keeps clear of obstacles: it steps
+    straight to its stance, ignoring the path, so around an obstacle it may cut a corner.  Its
+    weight shifts sway the root by a few centimetres, which the final repair pushes back:
+    ``STEPPING_SLACK`` of shortfall is allowed."""
     if clearance is None:
         return True
-    root, _ = placed.world_root()
-    return bool(np.min(clearance(root[:, :2])) >= need - STEPPING_SLACK)
+    return bool(np.min(clearance(move.root_xy())) >= need - STEPPING_SLACK)
 
 
 def _short_result(locoset, moves, goal, path, warnings, clearance=None, need=0.0):
-    """Assemble short-range ``moves`` ``[(placed, pos_err, head_err)]``; the last one's
+    """Assemble short-range ``moves`` ``[(move, pos_err, head_err)]`` (:func:`_short_range`); the last one's
     residual is spread over its frames when within ``SHORT_CORRECTION``."""
     _, pos_err, head_err = moves[-1]
     correct = _lands(pos_err, head_err)
@@ -1967,7 +1996,7 @@ def _short_result(locoset, moves, goal, path, warnings, clearance=None, need=0.0
     curve = PathCurve(path) if len(path) > 1 and np.ptp(path[:, :2], axis=0).max() > 1e-6 else None
     # A small remaining error is spread over the steps (each lands a little elsewhere,
     # the feet are planted again): invisible, unlike stopping short of the placement.
-    return _result(locoset, [placed for placed, _, _ in moves], goal, "short_range", curve, warnings,
+    return _result(locoset, [move.placed for move, _, _ in moves], goal, "short_range", curve, warnings,
                    clearance, need, land=correct)
 
 

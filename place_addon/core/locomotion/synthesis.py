@@ -1191,16 +1191,47 @@ def _pattern(p: Piece):
     return (p.lead_in, p.lead_out, downs)
 
 
-def _stepping_fits(steps, s_mid, turn, start, goal):
+_SERIES_TERMS = 24    # |r (s − ½)| ≤ π/2: the tail of the series, (π/2)^24 / 24!, is below 1e-19
+
+
+def _step_moments(steps, s_mid):
+    """The moments (P, ``_SERIES_TERMS``) of root floor steps (P, T) about the middle of the
+    progress, ``M_n = Σ_k d_k (s_k − ½)^n / n!``: then ``Σ_k d_k e^{i r s_k}``, a clip's end
+    after bend ``r``, is ``e^{i r / 2} Σ_n M_n (i r)^n`` (:func:`_series_ends`), a few terms
+    per clip instead of one per frame."""
+    u = s_mid - 0.5
+    moments, term = np.empty((len(steps), _SERIES_TERMS), complex), steps
+    for n in range(_SERIES_TERMS):
+        moments[:, n] = term.sum(axis=1)
+        term = term * u / (n + 1)
+    return moments
+
+
+def _series_ends(moments, r):
+    """End positions (P,) complex at stride 1 of clips with ``moments`` (:func:`_step_moments`)
+    after bends ``r`` (P,), |r| ≤ π."""
+    powers = np.cumprod(np.repeat((1j * r)[:, None], _SERIES_TERMS - 1, axis=1), axis=1)
+    return np.exp(0.5j * r) * (moments[:, 0] + np.sum(moments[:, 1:] * powers, axis=1))
+
+
+def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
     """Deform stepping clips onto ``goal``, all at once: each clip's bend aims its end at the
     goal, its heading offset turns it to the goal's heading and its stride scales it to the
     distance, clamped to the bounds (``MAX_BEND``, ``MAX_TURN``, ``MAX_SLIP``, ``SIGMA_RANGE``).
 
     A clip is given by its root floor steps ``steps`` (P, T) complex (rows padded with zero
     steps), the progress at each step's middle ``s_mid`` (P, T) and the heading it turns
-    ``turn`` (P,): the closed-form end poses of :class:`~.pieces.Piece`.  Returns the bend,
-    heading offset and stride, the distance (m) and heading error (rad) of the deformed end
-    from the goal, and that end's world pose x, y and heading: (P,) each."""
+    ``turn`` (P,): the closed-form end poses of :class:`~.pieces.Piece`; ``moments``: the
+    steps' :func:`_step_moments`, when kept (the ends after bending then cost a few terms a
+    clip).  Returns the bend, heading offset and stride, the distance (m) and heading error
+    (rad) of the deformed end from the goal, and that end's world pose x, y and heading:
+    (P,) each."""
+
+    def bent_ends(r, rows):
+        if moments is not None:
+            return _series_ends(moments[rows], r)
+        return np.sum(np.exp(1j * r[:, None] * s_mid[rows]) * steps[rows], axis=1)
+
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
@@ -1209,7 +1240,7 @@ def _stepping_fits(steps, s_mid, turn, start, goal):
     rest = steps.sum(axis=1)                              # end positions undeformed
     bends = (np.abs(rest) > 0.05) & (dist > 0.02)
     r = np.where(bends, wrap(math.atan2(rel_y, rel_x) - np.angle(rest)), 0.0)
-    bent = np.where(bends, np.sum(np.exp(1j * r[:, None] * s_mid) * steps, axis=1), rest)
+    bent = np.where(bends, bent_ends(r, slice(None)), rest)
     sigma = np.where(bends, dist / np.maximum(np.abs(bent), 1e-9), 1.0)
     h = wrap(rel_h - turn)
     r_c = np.clip(r, -MAX_BEND, MAX_BEND)
@@ -1217,7 +1248,7 @@ def _stepping_fits(steps, s_mid, turn, start, goal):
     sigma_c = np.clip(sigma, *SIGMA_RANGE)
     clamped = r_c != r
     if clamped.any():
-        bent[clamped] = np.sum(np.exp(1j * r_c[clamped, None] * s_mid[clamped]) * steps[clamped], axis=1)
+        bent[clamped] = bent_ends(r_c[clamped], clamped)
     end = bent * sigma_c * complex(math.cos(start[2]), math.sin(start[2]))
     end_x, end_y, end_h = start[0] + end.real, start[1] + end.imag, start[2] + (turn + r_c - r_c + h_c)
     pos_err = np.hypot(end_x - goal[0], end_y - goal[1])
@@ -1238,6 +1269,7 @@ class _ShortRangeTable:
     steps: np.ndarray
     s_mid: np.ndarray
     turn: np.ndarray
+    moments: np.ndarray             # the steps' _step_moments
     ends: np.ndarray
     groups: list
 
@@ -1259,7 +1291,8 @@ def _short_range_table(locoset) -> _ShortRangeTable:
             groups.setdefault(_pattern(p), []).append(i)
         turn = np.array([p.end_point(0.0)[2] for p in pieces])
         ends = np.column_stack([steps.sum(axis=1).real, steps.sum(axis=1).imag, turn])
-        cache["v"] = _ShortRangeTable(steps, s_mid, turn, ends, list(groups.values()))
+        cache["v"] = _ShortRangeTable(steps, s_mid, turn, _step_moments(steps, s_mid), ends,
+                                      list(groups.values()))
     return cache["v"]
 
 
@@ -1312,7 +1345,7 @@ def _short_range(locoset, start, goal, memo=None):
     target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
     table = _short_range_table(locoset)
     pieces, ends = locoset.short_range, table.ends
-    fits = _stepping_fits(table.steps, table.s_mid, table.turn, start, goal)
+    fits = _stepping_fits(table.steps, table.s_mid, table.turn, start, goal, table.moments)
     scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
     k = int(np.argmin(scores))
     n = pieces[k].n_frames - 1
@@ -1329,9 +1362,9 @@ def _short_range(locoset, start, goal, memo=None):
         if close.any():
             near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
             blending.append([g, near, ends[near] * metric, target.copy()])
-    candidates = []                 # (pattern, round, score, fit, blend) of blends of several clips
+    candidates = []                 # (pattern, round, steps, s_mid, turn, blend): blends of several clips
     # Blending is not linear in the end pose; later rounds correct the aim by the miss.  Each
-    # round blends every pattern's clips, and deforms the blends onto the goal, at once.
+    # round blends every pattern's clips at once.
     for rnd in range(SR_ROUNDS):
         going, tried = [], []       # the patterns blended on; their blends of several clips
         for state in blending:
@@ -1353,17 +1386,23 @@ def _short_range(locoset, start, goal, memo=None):
         if not tried:
             continue
         steps, s_mid, turn = _blend_steps(locoset, [t[2] for t in tried])
-        fits = _stepping_fits(steps, s_mid, turn, start, goal)
-        scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
         rest = steps.sum(axis=1)
         for i, (state, blend, taking_part) in enumerate(tried):
             n = max(p.n_frames for p in taking_part[0]) - 1
-            candidates.append((state[0], rnd, scores[i], [f[i] for f in fits], (steps[i, :n], s_mid[i, :n]), blend))
+            candidates.append((state[0], rnd, steps[i, :n], s_mid[i, :n], turn[i], blend))
             state[3] = state[3] + (target - np.array([rest[i].real, rest[i].imag, turn[i]]))
-    # The first best in pattern order, then round order (as the blends were once tried).
-    for candidate in sorted(candidates, key=lambda c: c[:2]):
-        if candidate[2] < best[0]:
-            best = candidate[2:]
+    if candidates:
+        # The blends are scored only now, all at once: their aims moved by their end poses alone.
+        n = max(len(c[2]) for c in candidates)
+        steps, s_mid = np.zeros((len(candidates), n), complex), np.zeros((len(candidates), n))
+        for i, c in enumerate(candidates):
+            steps[i, :len(c[2])], s_mid[i, :len(c[3])] = c[2], c[3]
+        fits = _stepping_fits(steps, s_mid, np.array([c[4] for c in candidates]), start, goal)
+        scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
+        # The first best in pattern order, then round order (as the blends were once tried).
+        for i in sorted(range(len(candidates)), key=lambda i: candidates[i][:2]):
+            if scores[i] < best[0]:
+                best = (scores[i], [f[i] for f in fits], candidates[i][2:4], candidates[i][5])
     _, (r, h, sigma, pos_err, head_err, *end), root, chosen = best
     move = (_Move(start, float(r), float(h), float(sigma), tuple(float(v) for v in end), *root,
                   **({"piece": chosen} if isinstance(chosen, Piece) else {"blend": chosen})),

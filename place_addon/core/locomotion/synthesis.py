@@ -1322,18 +1322,68 @@ class _Move:
         return np.column_stack([z.real, z.imag])
 
 
+def _blends_tried(locoset, table, target):
+    """The blends that inverse blending tries for the end pose ``target`` (x, y, heading
+    relative to the start): for each step pattern, its four clips nearest ``target`` among
+    those turning alike, blended by convex weights aimed at it; then up to ``SR_ROUNDS - 1``
+    times again, aimed anew by the miss of the blend before (blending is not linear in the end
+    pose).  Each round blends every pattern's clips at once.  Returns ``[(blend, steps, s_mid,
+    turn)]`` for the blends of several clips, pattern by pattern and round by round
+    (``blend``: pieces and weights as :func:`_blend_many` takes them; the rest its root as
+    :func:`_stepping_fits` reads it); a blend of one clip is that clip, fitted alone already."""
+    pieces, ends = locoset.short_range, table.ends
+    # A radian of turn weighs like half a metre of displacement.
+    metric = np.array([1.0, 1.0, 0.5])
+    blending = []                   # per pattern: [pattern, its nearest clips, weight system, aim]
+    for g, members in enumerate(table.groups):
+        E = ends[members]
+        d = np.linalg.norm((E - target) * metric, axis=1)
+        # Blend only clips that turn alike: poses half a turn apart have no natural mean.
+        close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
+        if close.any():
+            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
+            # Convex weights: non-negative least squares with a heavy sum-to-one row.
+            A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
+            blending.append([g, near, A, target.copy()])
+    tried = []                      # (pattern, round, blend, steps, s_mid, turn)
+    for rnd in range(SR_ROUNDS):
+        going, several = [], []     # the patterns blended on; their blends of several clips
+        for state in blending:
+            _, near, A, aim = state
+            w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
+            if w.sum() <= 1e-9:
+                continue
+            going.append(state)
+            blend = ([pieces[k] for k in near], w / w.sum())
+            taking_part = _blend_order(*blend)
+            if len(taking_part[0]) == 1:
+                state[3] = aim + (target - ends[near[int(np.argmax(w))]])
+            else:
+                several.append((state, blend, taking_part))
+        blending = going
+        if not several:
+            continue
+        steps, s_mid, turn = _blend_steps(locoset, [t[2] for t in several])
+        rest = steps.sum(axis=1)
+        for i, (state, blend, taking_part) in enumerate(several):
+            n = max(p.n_frames for p in taking_part[0]) - 1
+            tried.append((state[0], rnd, blend, steps[i, :n], s_mid[i, :n], turn[i]))
+            state[3] = state[3] + (target - np.array([rest[i].real, rest[i].imag, turn[i]]))
+    return [t[2:] for t in sorted(tried, key=lambda t: t[:2])]
+
+
 def _short_range(locoset, start, goal, memo=None):
     """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
     share a step pattern and surround the wanted displacement and turn, then a bounded
     deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
 
-    Every clip alone, and each pattern's blend of a round, are deformed onto the goal at once
-    (:func:`_stepping_fits`); blends are scored on their root alone (:func:`_blend_steps`:
-    the same end poses as the blended clip), and the clip of the best is built when the move
-    is kept (:class:`_Move`).  Returns ``(move, distance, heading error)`` of the move's end
-    from the goal.  ``memo`` (a dict, kept by the caller) holds the moves found already:
-    synthesize asks again for the same moves (a chain's, the straight one) when the walk it
-    tried instead misses."""
+    Every clip alone, and then every blend tried (:func:`_blends_tried`), are deformed onto
+    the goal at once (:func:`_stepping_fits`); the first best wins, clips alone first.  Blends
+    are scored on their root alone (:func:`_blend_steps`: the same end poses as the blended
+    clip), and the clip of the best is built when the move is kept (:class:`_Move`).
+    Returns ``(move, distance, heading error)`` of the move's end from the goal.  ``memo``
+    (a dict, kept by the caller) holds the moves found already: synthesize asks again for
+    the same moves (a chain's, the straight one) when the walk it tried instead misses."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
@@ -1343,66 +1393,24 @@ def _short_range(locoset, start, goal, memo=None):
     c, s = math.cos(-start[2]), math.sin(-start[2])
     dx, dy = goal[0] - start[0], goal[1] - start[1]
     target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
-    table = _short_range_table(locoset)
-    pieces, ends = locoset.short_range, table.ends
+    table, pieces = _short_range_table(locoset), locoset.short_range
     fits = _stepping_fits(table.steps, table.s_mid, table.turn, start, goal, table.moments)
     scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
     k = int(np.argmin(scores))
     n = pieces[k].n_frames - 1
     # (score, fit (as _stepping_fits returns it), root steps and progress, clip or blend)
     best = (scores[k], [f[k] for f in fits], (table.steps[k, :n], table.s_mid[k, :n]), pieces[k])
-    # A radian of turn weighs like half a metre of displacement.
-    metric = np.array([1.0, 1.0, 0.5])
-    blending = []                   # per pattern: [pattern, its nearest clips, their scaled ends, aim]
-    for g, members in enumerate(table.groups):
-        E = ends[members]
-        d = np.linalg.norm((E - target) * metric, axis=1)
-        # Blend only clips that turn alike: poses half a turn apart have no natural mean.
-        close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-        if close.any():
-            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-            blending.append([g, near, ends[near] * metric, target.copy()])
-    candidates = []                 # (pattern, round, steps, s_mid, turn, blend): blends of several clips
-    # Blending is not linear in the end pose; later rounds correct the aim by the miss.  Each
-    # round blends every pattern's clips at once.
-    for rnd in range(SR_ROUNDS):
-        going, tried = [], []       # the patterns blended on; their blends of several clips
-        for state in blending:
-            _, near, En, aim = state
-            # Convex weights: non-negative least squares with a heavy sum-to-one row.
-            A = np.vstack([En.T, 10.0 * np.ones(len(near))])
-            w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
-            if w.sum() <= 1e-9:
-                continue
-            going.append(state)
-            blend = ([pieces[k] for k in near], w / w.sum())
-            taking_part = _blend_order(*blend)
-            if len(taking_part[0]) == 1:
-                # One clip: fitted alone above already; the aim moves by its miss.
-                state[3] = aim + (target - ends[near[int(np.argmax(w))]])
-            else:
-                tried.append((state, blend, taking_part))
-        blending = going
-        if not tried:
-            continue
-        steps, s_mid, turn = _blend_steps(locoset, [t[2] for t in tried])
-        rest = steps.sum(axis=1)
-        for i, (state, blend, taking_part) in enumerate(tried):
-            n = max(p.n_frames for p in taking_part[0]) - 1
-            candidates.append((state[0], rnd, steps[i, :n], s_mid[i, :n], turn[i], blend))
-            state[3] = state[3] + (target - np.array([rest[i].real, rest[i].imag, turn[i]]))
-    if candidates:
-        # The blends are scored only now, all at once: their aims moved by their end poses alone.
-        n = max(len(c[2]) for c in candidates)
-        steps, s_mid = np.zeros((len(candidates), n), complex), np.zeros((len(candidates), n))
-        for i, c in enumerate(candidates):
-            steps[i, :len(c[2])], s_mid[i, :len(c[3])] = c[2], c[3]
-        fits = _stepping_fits(steps, s_mid, np.array([c[4] for c in candidates]), start, goal)
+    tried = _blends_tried(locoset, table, target)
+    if tried:
+        n = max(len(t[1]) for t in tried)
+        steps, s_mid = np.zeros((len(tried), n), complex), np.zeros((len(tried), n))
+        for i, (_, d, sm, _) in enumerate(tried):
+            steps[i, :len(d)], s_mid[i, :len(d)] = d, sm
+        fits = _stepping_fits(steps, s_mid, np.array([t[3] for t in tried]), start, goal)
         scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
-        # The first best in pattern order, then round order (as the blends were once tried).
-        for i in sorted(range(len(candidates)), key=lambda i: candidates[i][:2]):
+        for i, (blend, d, sm, _) in enumerate(tried):
             if scores[i] < best[0]:
-                best = (scores[i], [f[i] for f in fits], candidates[i][2:4], candidates[i][5])
+                best = (scores[i], [f[i] for f in fits], (d, sm), blend)
     _, (r, h, sigma, pos_err, head_err, *end), root, chosen = best
     move = (_Move(start, float(r), float(h), float(sigma), tuple(float(v) for v in end), *root,
                   **({"piece": chosen} if isinstance(chosen, Piece) else {"blend": chosen})),

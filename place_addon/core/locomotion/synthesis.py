@@ -1539,11 +1539,14 @@ def _limb_capsule_samples(locoset):
 
 def prepare(locoset) -> None:
     """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
-    and arrival end tables, the step families, the limb capsules): a host calls this when it
-    loads a library, so that the first plan of a session costs what the later ones do."""
+    and arrival end tables, the step families, the limb capsules, the short-range table): a
+    host calls this when it loads a library, so that the first plan of a session costs what
+    the later ones do."""
     for kind in ("departures", "arrivals"):
         if getattr(locoset, kind):          # a library without them fails in synthesize, not here
             _end_table(locoset, kind)
+    if locoset.short_range:
+        _short_range_table(locoset)
     for foot in (0, 1):
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)

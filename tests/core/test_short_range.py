@@ -113,3 +113,15 @@ def test_a_short_range_move_lands_where_its_score_says(locoset):
         assert math.hypot(end[0] - goal[0], end[1] - goal[1]) == pytest.approx(pos_err, abs=TOL)
         assert abs(S._wrap1(end[2] - goal[2])) == pytest.approx(head_err, abs=TOL)
         assert_allclose(move.root_xy(), move.placed.world_root()[0][:, :2], atol=TOL)
+
+
+def test_moves_to_several_stances_found_at_once_are_those_found_one_by_one(locoset):
+    start = (0.2, 0.4, -0.6)
+    goals = [goal for _, goal in _queries(5, seed=13)]
+    together = S._short_ranges(locoset, start, goals)
+    for goal, (move, pos_err, head_err) in zip(goals, together):
+        alone, pos_alone, head_alone = S._short_range(locoset, start, goal)
+        assert move.placed.piece.name == alone.placed.piece.name
+        assert_allclose((move.r, move.h, move.sigma, pos_err, head_err),
+                        (alone.r, alone.h, alone.sigma, pos_alone, head_alone), atol=TOL)
+        assert_allclose(move.end, alone.end, atol=TOL)

@@ -1215,9 +1215,10 @@ def _series_ends(moments, r):
 
 
 def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
-    """Deform stepping clips onto ``goal``, all at once: each clip's bend aims its end at the
-    goal, its heading offset turns it to the goal's heading and its stride scales it to the
-    distance, clamped to the bounds (``MAX_BEND``, ``MAX_TURN``, ``MAX_SLIP``, ``SIGMA_RANGE``).
+    """Deform stepping clips onto ``goal`` (x, y, heading; or (P, 3), one per clip), all at
+    once: each clip's bend aims its end at the goal, its heading offset turns it to the goal's
+    heading and its stride scales it to the distance, clamped to the bounds (``MAX_BEND``,
+    ``MAX_TURN``, ``MAX_SLIP``, ``SIGMA_RANGE``).
 
     A clip is given by its root floor steps ``steps`` (P, T) complex (rows padded with zero
     steps), the progress at each step's middle ``s_mid`` (P, T) and the heading it turns
@@ -1232,14 +1233,15 @@ def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
             return _series_ends(moments[rows], r)
         return np.sum(np.exp(1j * r[:, None] * s_mid[rows]) * steps[rows], axis=1)
 
+    gx, gy, gh = np.asarray(goal, dtype=float).T
     c, s = math.cos(-start[2]), math.sin(-start[2])
-    dx, dy = goal[0] - start[0], goal[1] - start[1]
+    dx, dy = gx - start[0], gy - start[1]
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
-    rel_h = _wrap1(goal[2] - start[2])
-    dist = math.sqrt(rel_x * rel_x + rel_y * rel_y)
+    rel_h = wrap(gh - start[2])
+    dist = np.sqrt(rel_x * rel_x + rel_y * rel_y)
     rest = steps.sum(axis=1)                              # end positions undeformed
     bends = (np.abs(rest) > 0.05) & (dist > 0.02)
-    r = np.where(bends, wrap(math.atan2(rel_y, rel_x) - np.angle(rest)), 0.0)
+    r = np.where(bends, wrap(np.arctan2(rel_y, rel_x) - np.angle(rest)), 0.0)
     bent = np.where(bends, bent_ends(r, slice(None)), rest)
     sigma = np.where(bends, dist / np.maximum(np.abs(bent), 1e-9), 1.0)
     h = wrap(rel_h - turn)
@@ -1251,8 +1253,8 @@ def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
         bent[clamped] = bent_ends(r_c[clamped], clamped)
     end = bent * sigma_c * complex(math.cos(start[2]), math.sin(start[2]))
     end_x, end_y, end_h = start[0] + end.real, start[1] + end.imag, start[2] + (turn + r_c - r_c + h_c)
-    pos_err = np.hypot(end_x - goal[0], end_y - goal[1])
-    head_err = np.abs(wrap(end_h - goal[2]))
+    pos_err = np.hypot(end_x - gx, end_y - gy)
+    head_err = np.abs(wrap(end_h - gh))
     return r_c, h_c, sigma_c, pos_err, head_err, end_x, end_y, end_h
 
 
@@ -1322,34 +1324,36 @@ class _Move:
         return np.column_stack([z.real, z.imag])
 
 
-def _blends_tried(locoset, table, target):
-    """The blends that inverse blending tries for the end pose ``target`` (x, y, heading
-    relative to the start): for each step pattern, its four clips nearest ``target`` among
-    those turning alike, blended by convex weights aimed at it; then up to ``SR_ROUNDS - 1``
-    times again, aimed anew by the miss of the blend before (blending is not linear in the end
-    pose).  Each round blends every pattern's clips at once.  Returns ``[(blend, steps, s_mid,
-    turn)]`` for the blends of several clips, pattern by pattern and round by round
-    (``blend``: pieces and weights as :func:`_blend_many` takes them; the rest its root as
-    :func:`_stepping_fits` reads it); a blend of one clip is that clip, fitted alone already."""
+def _blends_tried(locoset, table, targets):
+    """The blends that inverse blending tries for each of the end poses ``targets`` (x, y,
+    heading relative to the start): for each step pattern, its four clips nearest the target
+    among those turning alike, blended by convex weights aimed at it; then up to
+    ``SR_ROUNDS - 1`` times again, aimed anew by the miss of the blend before (blending is not
+    linear in the end pose).  Each round blends every target's and pattern's clips at once.
+    Returns per target ``[(blend, steps, s_mid, turn)]`` for the blends of several clips,
+    pattern by pattern and round by round (``blend``: pieces and weights as
+    :func:`_blend_many` takes them; the rest its root as :func:`_stepping_fits` reads it); a
+    blend of one clip is that clip, fitted alone already."""
     pieces, ends = locoset.short_range, table.ends
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
-    blending = []                   # per pattern: [pattern, its nearest clips, weight system, aim]
-    for g, members in enumerate(table.groups):
-        E = ends[members]
-        d = np.linalg.norm((E - target) * metric, axis=1)
-        # Blend only clips that turn alike: poses half a turn apart have no natural mean.
-        close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-        if close.any():
-            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-            # Convex weights: non-negative least squares with a heavy sum-to-one row.
-            A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
-            blending.append([g, near, A, target.copy()])
-    tried = []                      # (pattern, round, blend, steps, s_mid, turn)
+    blending = []                   # [target, pattern, its nearest clips, weight system, aim]
+    for t, target in enumerate(targets):
+        for g, members in enumerate(table.groups):
+            E = ends[members]
+            d = np.linalg.norm((E - target) * metric, axis=1)
+            # Blend only clips that turn alike: poses half a turn apart have no natural mean.
+            close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
+            if close.any():
+                near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
+                # Convex weights: non-negative least squares with a heavy sum-to-one row.
+                A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
+                blending.append([t, g, near, A, target.copy()])
+    tried = []                      # (target, pattern, round, blend, steps, s_mid, turn)
     for rnd in range(SR_ROUNDS):
         going, several = [], []     # the patterns blended on; their blends of several clips
         for state in blending:
-            _, near, A, aim = state
+            t, _, near, A, aim = state
             w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
             if w.sum() <= 1e-9:
                 continue
@@ -1357,67 +1361,86 @@ def _blends_tried(locoset, table, target):
             blend = ([pieces[k] for k in near], w / w.sum())
             taking_part = _blend_order(*blend)
             if len(taking_part[0]) == 1:
-                state[3] = aim + (target - ends[near[int(np.argmax(w))]])
+                state[4] = aim + (targets[t] - ends[near[int(np.argmax(w))]])
             else:
                 several.append((state, blend, taking_part))
         blending = going
         if not several:
             continue
-        steps, s_mid, turn = _blend_steps(locoset, [t[2] for t in several])
+        steps, s_mid, turn = _blend_steps(locoset, [s[2] for s in several])
         rest = steps.sum(axis=1)
         for i, (state, blend, taking_part) in enumerate(several):
             n = max(p.n_frames for p in taking_part[0]) - 1
-            tried.append((state[0], rnd, blend, steps[i, :n], s_mid[i, :n], turn[i]))
-            state[3] = state[3] + (target - np.array([rest[i].real, rest[i].imag, turn[i]]))
-    return [t[2:] for t in sorted(tried, key=lambda t: t[:2])]
+            tried.append((state[0], state[1], rnd, blend, steps[i, :n], s_mid[i, :n], turn[i]))
+            state[4] = state[4] + (targets[state[0]] - np.array([rest[i].real, rest[i].imag, turn[i]]))
+    tried.sort(key=lambda c: c[:3])
+    return [[c[3:] for c in tried if c[0] == t] for t in range(len(targets))]
 
 
 def _short_range(locoset, start, goal, memo=None):
-    """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
-    share a step pattern and surround the wanted displacement and turn, then a bounded
-    deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
+    """Short-range stepping from ``start`` to ``goal``: :func:`_short_ranges` of one goal."""
+    return _short_ranges(locoset, start, [goal], memo)[0]
 
-    Every clip alone, and then every blend tried (:func:`_blends_tried`), are deformed onto
-    the goal at once (:func:`_stepping_fits`); the first best wins, clips alone first.  Blends
-    are scored on their root alone (:func:`_blend_steps`: the same end poses as the blended
-    clip), and the clip of the best is built when the move is kept (:class:`_Move`).
-    Returns ``(move, distance, heading error)`` of the move's end from the goal.  ``memo``
-    (a dict, kept by the caller) holds the moves found already: synthesize asks again for
-    the same moves (a chain's, the straight one) when the walk it tried instead misses."""
+
+def _short_ranges(locoset, start, goals, memo=None):
+    """Short-range stepping (paper §5, Fig. 13) from ``start`` to each of ``goals``: inverse
+    blending of the stepping clips that share a step pattern and surround the wanted
+    displacement and turn, then a bounded deformation onto the exact goal.  Returns, per goal,
+    ``(move, distance, heading error)`` of the move's end from the goal: the nearest reachable
+    stance if none fits.
+
+    For all goals at once, every clip alone, and then every blend tried
+    (:func:`_blends_tried`), are deformed onto the goal (:func:`_stepping_fits`); the first
+    best wins, clips alone first.  Blends are scored on their root alone (:func:`_blend_steps`:
+    the same end poses as the blended clip), and the clip of the best is built when the move
+    is kept (:class:`_Move`).  ``memo`` (a dict, kept by the caller) holds the moves found
+    already: synthesize asks again for the same moves (a chain's, the straight one) when the
+    walk it tried instead misses."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
-    key = (tuple(start), tuple(goal))
-    if memo is not None and key in memo:
-        return memo[key]
-    c, s = math.cos(-start[2]), math.sin(-start[2])
-    dx, dy = goal[0] - start[0], goal[1] - start[1]
-    target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
+    start = tuple(start)
+    memo = {} if memo is None else memo
+    todo = [g for g in dict.fromkeys(tuple(g) for g in goals) if (start, g) not in memo]
+    if todo:
+        for goal, move in zip(todo, _moves(locoset, start, todo)):
+            memo[(start, goal)] = move
+    return [memo[(start, tuple(g))] for g in goals]
+
+
+def _moves(locoset, start, goals):
+    """The moves of :func:`_short_ranges` for ``goals``, none of them known yet."""
     table, pieces = _short_range_table(locoset), locoset.short_range
-    fits = _stepping_fits(table.steps, table.s_mid, table.turn, start, goal, table.moments)
-    scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
-    k = int(np.argmin(scores))
-    n = pieces[k].n_frames - 1
-    # (score, fit (as _stepping_fits returns it), root steps and progress, clip or blend)
-    best = (scores[k], [f[k] for f in fits], (table.steps[k, :n], table.s_mid[k, :n]), pieces[k])
-    tried = _blends_tried(locoset, table, target)
+    P, G = len(pieces), len(goals)
+    fits = _stepping_fits(np.tile(table.steps, (G, 1)), np.tile(table.s_mid, (G, 1)), np.tile(table.turn, G),
+                          start, np.repeat(goals, P, axis=0), np.tile(table.moments, (G, 1)))
+    scores = (fits[3] / 0.02 + fits[4] / math.radians(3.0)).reshape(G, P)
+    best = []                       # per goal: (score, fit as _stepping_fits returns it, root, clip or blend)
+    for i, k in enumerate(np.argmin(scores, axis=1)):
+        n = pieces[k].n_frames - 1
+        best.append((scores[i, k], [f[i * P + k] for f in fits], (table.steps[k, :n], table.s_mid[k, :n]),
+                     pieces[k]))
+    c, s = math.cos(-start[2]), math.sin(-start[2])
+    targets = [np.array([c * (gx - start[0]) - s * (gy - start[1]), s * (gx - start[0]) + c * (gy - start[1]),
+                         _wrap1(gh - start[2])]) for gx, gy, gh in goals]
+    tried = [(i, *t) for i, per_goal in enumerate(_blends_tried(locoset, table, targets)) for t in per_goal]
     if tried:
-        n = max(len(t[1]) for t in tried)
+        n = max(len(t[2]) for t in tried)
         steps, s_mid = np.zeros((len(tried), n), complex), np.zeros((len(tried), n))
-        for i, (_, d, sm, _) in enumerate(tried):
-            steps[i, :len(d)], s_mid[i, :len(d)] = d, sm
-        fits = _stepping_fits(steps, s_mid, np.array([t[3] for t in tried]), start, goal)
+        for j, (_, _, d, sm, _) in enumerate(tried):
+            steps[j, :len(d)], s_mid[j, :len(d)] = d, sm
+        fits = _stepping_fits(steps, s_mid, np.array([t[4] for t in tried]), start,
+                              np.array([goals[t[0]] for t in tried]))
         scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
-        for i, (blend, d, sm, _) in enumerate(tried):
-            if scores[i] < best[0]:
-                best = (scores[i], [f[i] for f in fits], (d, sm), blend)
-    _, (r, h, sigma, pos_err, head_err, *end), root, chosen = best
-    move = (_Move(start, float(r), float(h), float(sigma), tuple(float(v) for v in end), *root,
-                  **({"piece": chosen} if isinstance(chosen, Piece) else {"blend": chosen})),
-            float(pos_err), float(head_err))
-    if memo is not None:
-        memo[key] = move
-    return move
+        for j, (i, blend, d, sm, _) in enumerate(tried):
+            if scores[j] < best[i][0]:
+                best[i] = (scores[j], [f[j] for f in fits], (d, sm), blend)
+    moves = []
+    for _, (r, h, sigma, pos_err, head_err, *end), root, chosen in best:
+        move = _Move(start, float(r), float(h), float(sigma), tuple(float(v) for v in end), *root,
+                     **({"piece": chosen} if isinstance(chosen, Piece) else {"blend": chosen}))
+        moves.append((move, float(pos_err), float(head_err)))
+    return moves
 
 
 # -- 5. assembly -----------------------------------------------------------------
@@ -2012,8 +2035,10 @@ def _chain_moves(locoset, path, start, goal, clearance, need, memo, split):
     stances.append(tuple(goal))
     here, first, moves = start, 0, []
     while len(moves) < CHAIN_MOVES:
+        # The moves to every stance ahead are found at once; the farthest that serves is kept.
+        ahead = _short_ranges(locoset, here, stances[first:], memo)
         for j in range(len(stances) - 1, first - 1, -1):
-            move = _short_range(locoset, here, stances[j], memo)
+            move = ahead[j - first]
             if _lands(*move[1:]) and _stepping_clear(move[0], clearance, need):
                 break
         else:

@@ -98,10 +98,10 @@ from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from .armswing import arm_chains, arm_reach, tuck_arms
-from .deform import MAX_BEND, MAX_SLIP, MAX_TURN
+from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
 from .footfix import plant_feet
 from .path import PathCurve
-from .pieces import BEND_TABLE, FloorTrack, LocomotionSet, Piece, canonical, pose_compose, wrap
+from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
 
 __all__ = ["LocomotionError", "LocomotionResult", "synthesize", "JOIN_BLEND_S", "SIGMA_RANGE"]
 
@@ -1077,43 +1077,63 @@ def _blend_order(pieces, weights):
 
 
 def _blend_many(pieces, weights) -> Piece:
-    """Blend of stepping clips with the same step pattern (see :func:`blend_clips`); the
-    contacts are the dominant clip's, time-normalised."""
+    """Blend of stepping clips with the same step pattern (see :func:`blend_clips`; what it
+    reads of the library's clips, time-normalised, is kept on them); the contacts are the
+    dominant clip's, time-normalised."""
     pieces, weights = _blend_order(pieces, weights)
     if len(pieces) == 1:
         return pieces[0]
     main = pieces[0]
     n = max(p.n_frames for p in pieces)
-    clip = blend_clips([p.clip for p in pieces], weights, n)
+    parts = []
+    for p in pieces:
+        kept = p.__dict__.setdefault("_blend_parts", {})
+        if n not in kept:
+            kept[n] = _blend_parts(p.clip, n)
+        parts.append(kept[n])
+    clip = blend_clips([p.clip for p in pieces], weights, n, parts)
     idx = np.round(np.linspace(0, main.n_frames - 1, n)).astype(int)
     name = "+".join(f"{p.name}*{w:.2f}" for p, w in zip(pieces, weights))
     return Piece(name, main.category, clip, main.contacts[idx], main.lead_in, main.lead_out, dict(main.meta))
 
 
-def _blend_track(locoset, pieces, weights) -> FloorTrack:
-    """The root floor track of :func:`_blend_many` (``pieces`` and ``weights`` as
-    :func:`_blend_order` gives them), with the same end poses, without blending the joints:
-    the root steps of :func:`blend_clips`, on each clip's cached time-normalised root."""
-    n = max(p.n_frames for p in pieces)
-    xy, heading, root_q = np.zeros((n, 2)), np.zeros(n), np.zeros((n, 4))
-    ref = None
-    for p, w in zip(pieces, weights):
-        cxy, ch, q = _root_parts(locoset, p, n)
-        if ref is None:
-            ref = q
-        q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
-        xy += w * cxy
-        heading += w * (ch - ch[0])
-        root_q += w * q
-    base = _root_parts(locoset, pieces[0], pieces[0].n_frames)[1][0]
-    root_q = quat.normalize(quat.mul(quat.from_yaw(heading + base), quat.normalize(root_q)))
-    return FloorTrack(xy, np.unwrap(quat.yaw_of(root_q, pieces[0].clip.skeleton.forward)))
+def _blend_steps(locoset, blends):
+    """The root floor steps of :func:`_blend_many` for each of ``blends`` (``[(pieces,
+    weights)]`` as :func:`_blend_order` gives them), without blending the joints: ``(steps,
+    s_mid, turn)`` (B, T), (B, T), (B,) as :func:`_stepping_fits` reads them (rows padded
+    with zero steps), the same end poses as the blended clips' roots.
+
+    The root steps of :func:`blend_clips` are the weighted sum of each clip's (on its cached
+    time-normalised root, :func:`_root_parts`); the heading turned is the blend of the clips'
+    turns plus the yaw of the blended root tilt at the last frame less the first (the heading
+    is a yaw about the vertical, so it adds to the tilt's own: two frames instead of all)."""
+    frames = [max(p.n_frames for p in ps) for ps, _ in blends]
+    B, M, T = len(blends), max(len(ps) for ps, _ in blends), max(frames) - 1
+    W, D, turned = np.zeros((B, M)), np.zeros((B, M, T), complex), np.zeros((B, M))
+    tilt = np.zeros((B, M, 2, 4))
+    for b, ((ps, ws), n) in enumerate(zip(blends, frames)):
+        for m, (p, w) in enumerate(zip(ps, ws)):
+            W[b, m] = w
+            D[b, m, :n - 1], turned[b, m], tilt[b, m] = _root_parts(locoset, p, n)
+    steps = np.einsum("bm,bmt->bt", W, D)
+    tilt = np.where(np.sum(tilt * tilt[:, :1], -1, keepdims=True) < 0.0, -tilt, tilt)
+    first, last = np.moveaxis(quat.yaw_of(quat.normalize(np.einsum("bm,bmfk->bfk", W, tilt)),
+                                          blends[0][0][0].clip.skeleton.forward), -1, 0)
+    # The progress of :func:`~.deform.progress_xy` on each blended root, at each step's middle.
+    length = np.abs(steps)
+    total = length.sum(axis=1)
+    s = np.zeros((B, T + 1))
+    s[:, 1:] = np.cumsum(length, axis=1) / np.maximum(total, 1e-9)[:, None]
+    for b in np.flatnonzero(total < 1e-3):
+        s[b, :frames[b]] = np.linspace(0.0, 1.0, frames[b])
+    return steps, 0.5 * (s[:, 1:] + s[:, :-1]), np.sum(W * turned, axis=1) + (last - first)
 
 
 def _root_parts(locoset, piece, n):
-    """What :func:`blend_clips` reads of a piece's root, time-normalised to ``n`` frames:
-    floor positions (n, 2), unwrapped headings (n,) and the root rotation without its
-    heading (n, 4); cached per piece and length."""
+    """What :func:`_blend_steps` reads of a piece's root time-normalised to ``n`` frames (as
+    :func:`blend_clips` samples it): its floor steps (n - 1,) complex, the heading turned from
+    the first frame to the last, and the root rotation without its heading at those two
+    frames (2, 4); cached per piece and length (the library's alone)."""
     cache = locoset.__dict__.setdefault("_root_parts", {})
     key = (piece.name, n)
     if key not in cache:
@@ -1123,7 +1143,10 @@ def _root_parts(locoset, piece, n):
         else:
             root, rot = clip.root_translation, clip.rotations[:, 0]
         heading = np.unwrap(quat.yaw_of(rot, clip.skeleton.forward))
-        cache[key] = (root[:, :2].copy(), heading, quat.mul(quat.from_yaw(-heading), rot))
+        d = np.diff(root[:, :2], axis=0)
+        ends = [0, -1]
+        cache[key] = (d[:, 0] + 1j * d[:, 1], float(heading[-1] - heading[0]),
+                      quat.mul(quat.from_yaw(-heading[ends]), rot[ends]))
     return cache[key]
 
 
@@ -1174,32 +1197,71 @@ def _pattern(p: Piece):
     return (p.lead_in, p.lead_out, downs)
 
 
-def _fit_single(p, start, goal, rest_end=None):
-    """Deform one stepping clip (a :class:`Piece`, or the :class:`FloorTrack` of a blend)
-    onto ``goal``: bend, heading offset and stride, clamped to bounds.  ``rest_end``: the
-    clip's undeformed end pose ``p.end_point(0.0)`` when the caller has it."""
+_SERIES_TERMS = 24    # |r (s − ½)| ≤ π/2: the tail of the series, (π/2)^24 / 24!, is below 1e-19
+
+
+def _step_moments(steps, s_mid):
+    """The moments (P, ``_SERIES_TERMS``) of root floor steps (P, T) about the middle of the
+    progress, ``M_n = Σ_k d_k (s_k − ½)^n / n!``: then ``Σ_k d_k e^{i r s_k}``, a clip's end
+    after bend ``r``, is ``e^{i r / 2} Σ_n M_n (i r)^n`` (:func:`_series_ends`), a few terms
+    per clip instead of one per frame."""
+    u = s_mid - 0.5
+    moments, term = np.empty((len(steps), _SERIES_TERMS), complex), steps
+    for n in range(_SERIES_TERMS):
+        moments[:, n] = term.sum(axis=1)
+        term = term * u / (n + 1)
+    return moments
+
+
+def _series_ends(moments, r):
+    """End positions (P,) complex at stride 1 of clips with ``moments`` (:func:`_step_moments`)
+    after bends ``r`` (P,), |r| ≤ π."""
+    powers = np.cumprod(np.repeat((1j * r)[:, None], _SERIES_TERMS - 1, axis=1), axis=1)
+    return np.exp(0.5j * r) * (moments[:, 0] + np.sum(moments[:, 1:] * powers, axis=1))
+
+
+def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
+    """Deform stepping clips onto ``goal`` (x, y, heading; or (P, 3), one per clip), all at
+    once: each clip's bend aims its end at the goal, its heading offset turns it to the goal's
+    heading and its stride scales it to the distance, clamped to the bounds (``MAX_BEND``,
+    ``MAX_TURN``, ``MAX_SLIP``, ``SIGMA_RANGE``).
+
+    A clip is given by its root floor steps ``steps`` (P, T) complex (rows padded with zero
+    steps), the progress at each step's middle ``s_mid`` (P, T) and the heading it turns
+    ``turn`` (P,): the closed-form end poses of :class:`~.pieces.Piece`; ``moments``: the
+    steps' :func:`_step_moments`, when kept (the ends after bending then cost a few terms a
+    clip).  Returns the bend, heading offset and stride, the distance (m) and heading error
+    (rad) of the deformed end from the goal, and that end's world pose x, y and heading:
+    (P,) each."""
+
+    def bent_ends(r, rows):
+        if moments is not None:
+            return _series_ends(moments[rows], r)
+        return np.sum(np.exp(1j * r[:, None] * s_mid[rows]) * steps[rows], axis=1)
+
+    gx, gy, gh = np.asarray(goal, dtype=float).T
     c, s = math.cos(-start[2]), math.sin(-start[2])
-    dx, dy = goal[0] - start[0], goal[1] - start[1]
+    dx, dy = gx - start[0], gy - start[1]
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
-    rel_h = _wrap1(goal[2] - start[2])
-    dist = math.sqrt(rel_x * rel_x + rel_y * rel_y)
-    ex, ey, eh = p.end_point(0.0) if rest_end is None else rest_end
-    bent = (ex, ey, eh)                          # p.end_point(r) for the bend r chosen
-    if math.hypot(ex, ey) > 0.05 and dist > 0.02:
-        r = _wrap1(math.atan2(rel_y, rel_x) - math.atan2(ey, ex))
-        bent = p.end_point(r)
-        sigma = dist / max(math.hypot(bent[0], bent[1]), 1e-9)
-    else:
-        r, sigma = 0.0, 1.0
-    h = _wrap1(rel_h - eh)
-    r_c = min(max(r, -MAX_BEND), MAX_BEND)
-    h_c = min(max(h, max(-MAX_TURN, r_c - MAX_SLIP)), min(MAX_TURN, r_c + MAX_SLIP))
-    sigma_c = min(max(sigma, SIGMA_RANGE[0]), SIGMA_RANGE[1])
-    placed = _Placed(p, tuple(start), r_c, h_c, sigma_c, kind="short_range")
-    end = placed.end(bent if r_c == r else None)
-    pos_err = math.hypot(end[0] - goal[0], end[1] - goal[1])
-    head_err = abs(_wrap1(end[2] - goal[2]))
-    return placed, pos_err, head_err
+    rel_h = wrap(gh - start[2])
+    dist = np.sqrt(rel_x * rel_x + rel_y * rel_y)
+    rest = steps.sum(axis=1)                              # end positions undeformed
+    bends = (np.abs(rest) > 0.05) & (dist > 0.02)
+    r = np.where(bends, wrap(np.arctan2(rel_y, rel_x) - np.angle(rest)), 0.0)
+    bent = np.where(bends, bent_ends(r, slice(None)), rest)
+    sigma = np.where(bends, dist / np.maximum(np.abs(bent), 1e-9), 1.0)
+    h = wrap(rel_h - turn)
+    r_c = np.clip(r, -MAX_BEND, MAX_BEND)
+    h_c = np.minimum(np.maximum(h, np.maximum(-MAX_TURN, r_c - MAX_SLIP)), np.minimum(MAX_TURN, r_c + MAX_SLIP))
+    sigma_c = np.clip(sigma, *SIGMA_RANGE)
+    clamped = r_c != r
+    if clamped.any():
+        bent[clamped] = bent_ends(r_c[clamped], clamped)
+    end = bent * sigma_c * complex(math.cos(start[2]), math.sin(start[2]))
+    end_x, end_y, end_h = start[0] + end.real, start[1] + end.imag, start[2] + (turn + r_c - r_c + h_c)
+    pos_err = np.hypot(end_x - gx, end_y - gy)
+    head_err = np.abs(wrap(end_h - gh))
+    return r_c, h_c, sigma_c, pos_err, head_err, end_x, end_y, end_h
 
 
 def _wrap1(a: float) -> float:
@@ -1207,76 +1269,184 @@ def _wrap1(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _short_range_table(locoset):
-    """The short-range clips' end poses without deformation (P, 3) and their indices grouped
-    by step pattern (lead foot in and out, touchdowns); derived once per set."""
+@dataclass
+class _ShortRangeTable:
+    """The short-range clips as :func:`_stepping_fits` reads them, stacked (rows padded with
+    zero steps), their end poses undeformed (P, 3) and their indices grouped by step pattern
+    (lead foot in and out, touchdowns)."""
+    steps: np.ndarray
+    s_mid: np.ndarray
+    turn: np.ndarray
+    moments: np.ndarray             # the steps' _step_moments
+    ends: np.ndarray
+    groups: list
+
+
+def _short_range_table(locoset) -> _ShortRangeTable:
+    """:class:`_ShortRangeTable` of the set's short-range clips, derived once per set."""
     cache = locoset.__dict__.setdefault("_short_range_table", {})
     if not cache:
+        pieces = locoset.short_range
+        n = max(p.n_frames for p in pieces)
+        steps, s_mid = np.zeros((len(pieces), n - 1), complex), np.zeros((len(pieces), n - 1))
         groups: dict = {}
-        for i, p in enumerate(locoset.short_range):
+        for i, p in enumerate(pieces):
+            # The closed-form end poses' own steps (pieces._floor_steps), bit for bit.
+            xy, _ = p.clip.floor_trajectory()
+            d, s = np.diff(xy, axis=0), progress(p.clip)
+            steps[i, :len(d)] = d[:, 0] + 1j * d[:, 1]
+            s_mid[i, :len(d)] = 0.5 * (s[1:] + s[:-1])
             groups.setdefault(_pattern(p), []).append(i)
-        cache["v"] = (np.array([p.end_point(0.0) for p in locoset.short_range]), list(groups.values()))
+        turn = np.array([p.end_point(0.0)[2] for p in pieces])
+        ends = np.column_stack([steps.sum(axis=1).real, steps.sum(axis=1).imag, turn])
+        cache["v"] = _ShortRangeTable(steps, s_mid, turn, _step_moments(steps, s_mid), ends,
+                                      list(groups.values()))
     return cache["v"]
 
 
-def _short_range(locoset, start, goal, memo=None):
-    """Short-range stepping (paper §5, Fig. 13): inverse blending of the stepping clips that
-    share a step pattern and surround the wanted displacement and turn, then a bounded
-    deformation onto the exact goal.  Returns the nearest reachable stance if none fits.
+class _Move:
+    """A short-range move (:func:`_short_range`): a stepping clip, one of the library's
+    (``piece``) or a blend of several (``blend``: pieces and weights, as :func:`_blend_many`
+    takes them), placed at ``start`` with bend ``r``, heading offset ``h`` and stride
+    ``sigma``, ending at the world pose ``end``.  ``steps`` and ``s_mid`` are its root
+    floor steps as :func:`_stepping_fits` reads them.  A blend's clip is built when first
+    read (:attr:`placed`): a chain tries moves it does not keep, and checks their root on
+    the root steps alone (:meth:`root_xy`)."""
 
-    Blends are scored on their root alone (:func:`_blend_track`: the same end poses as
-    the blended clip); the clip of the best is built once, at the end.  ``memo`` (a dict, kept
-    by the caller) holds the moves found already: synthesize asks again for the same moves
-    (a chain's, the straight one) when the walk it tried instead misses."""
+    def __init__(self, start, r, h, sigma, end, steps, s_mid, piece=None, blend=None):
+        self.start, self.r, self.h, self.sigma, self.end = tuple(start), r, h, sigma, end
+        self._steps, self._s_mid, self._piece, self._blend = steps, s_mid, piece, blend
+
+    @functools.cached_property
+    def placed(self) -> _Placed:
+        piece = self._piece if self._blend is None else _blend_many(*self._blend)
+        return _Placed(piece, self.start, self.r, self.h, self.sigma, kind="short_range")
+
+    def root_xy(self) -> np.ndarray:
+        """World root floor positions (T, 2) of the move's frames (those of :attr:`placed`:
+        :meth:`~.pieces.Piece.placed_root`'s arithmetic on the same steps)."""
+        z = np.cumsum(np.exp(1j * (self.start[2] + self.r * self._s_mid)) * self._steps) * self.sigma
+        z = np.concatenate([[0.0], z]) + complex(self.start[0], self.start[1])
+        return np.column_stack([z.real, z.imag])
+
+
+def _blends_tried(locoset, table, targets):
+    """The blends that inverse blending tries for each of the end poses ``targets`` (x, y,
+    heading relative to the start): for each step pattern, its four clips nearest the target
+    among those turning alike, blended by convex weights aimed at it; then up to
+    ``SR_ROUNDS - 1`` times again, aimed anew by the miss of the blend before (blending is not
+    linear in the end pose).  Each round blends every target's and pattern's clips at once.
+    Returns per target ``[(blend, steps, s_mid, turn)]`` for the blends of several clips,
+    pattern by pattern and round by round (``blend``: pieces and weights as
+    :func:`_blend_many` takes them; the rest its root as :func:`_stepping_fits` reads it); a
+    blend of one clip is that clip, fitted alone already."""
+    pieces, ends = locoset.short_range, table.ends
+    # A radian of turn weighs like half a metre of displacement.
+    metric = np.array([1.0, 1.0, 0.5])
+    blending = []                   # [target, pattern, its nearest clips, weight system, aim]
+    for t, target in enumerate(targets):
+        for g, members in enumerate(table.groups):
+            E = ends[members]
+            d = np.linalg.norm((E - target) * metric, axis=1)
+            # Blend only clips that turn alike: poses half a turn apart have no natural mean.
+            close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
+            if close.any():
+                near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
+                # Convex weights: non-negative least squares with a heavy sum-to-one row.
+                A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
+                blending.append([t, g, near, A, target.copy()])
+    tried = []                      # (target, pattern, round, blend, steps, s_mid, turn)
+    for rnd in range(SR_ROUNDS):
+        going, several = [], []     # the patterns blended on; their blends of several clips
+        for state in blending:
+            t, _, near, A, aim = state
+            w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
+            if w.sum() <= 1e-9:
+                continue
+            going.append(state)
+            blend = ([pieces[k] for k in near], w / w.sum())
+            taking_part = _blend_order(*blend)
+            if len(taking_part[0]) == 1:
+                state[4] = aim + (targets[t] - ends[near[int(np.argmax(w))]])
+            else:
+                several.append((state, blend, taking_part))
+        blending = going
+        if not several:
+            continue
+        steps, s_mid, turn = _blend_steps(locoset, [s[2] for s in several])
+        rest = steps.sum(axis=1)
+        for i, (state, blend, taking_part) in enumerate(several):
+            n = max(p.n_frames for p in taking_part[0]) - 1
+            tried.append((state[0], state[1], rnd, blend, steps[i, :n], s_mid[i, :n], turn[i]))
+            state[4] = state[4] + (targets[state[0]] - np.array([rest[i].real, rest[i].imag, turn[i]]))
+    tried.sort(key=lambda c: c[:3])
+    return [[c[3:] for c in tried if c[0] == t] for t in range(len(targets))]
+
+
+def _short_range(locoset, start, goal, memo=None):
+    """Short-range stepping from ``start`` to ``goal``: :func:`_short_ranges` of one goal."""
+    return _short_ranges(locoset, start, [goal], memo)[0]
+
+
+def _short_ranges(locoset, start, goals, memo=None):
+    """Short-range stepping (paper §5, Fig. 13) from ``start`` to each of ``goals``: inverse
+    blending of the stepping clips that share a step pattern and surround the wanted
+    displacement and turn, then a bounded deformation onto the exact goal.  Returns, per goal,
+    ``(move, distance, heading error)`` of the move's end from the goal: the nearest reachable
+    stance if none fits.
+
+    For all goals at once, every clip alone, and then every blend tried
+    (:func:`_blends_tried`), are deformed onto the goal (:func:`_stepping_fits`); the first
+    best wins, clips alone first.  Blends are scored on their root alone (:func:`_blend_steps`:
+    the same end poses as the blended clip), and the clip of the best is built when the move
+    is kept (:class:`_Move`).  ``memo`` (a dict, kept by the caller) holds the moves found
+    already: synthesize asks again for the same moves (a chain's, the straight one) when the
+    walk it tried instead misses."""
     if not locoset.short_range:
         raise LocomotionError("the path is too short for a departure and an arrival, and the motion "
                               "library has no short_range clips")
-    key = (tuple(start), tuple(goal))
-    if memo is not None and key in memo:
-        return memo[key]
+    start = tuple(start)
+    memo = {} if memo is None else memo
+    todo = [g for g in dict.fromkeys(tuple(g) for g in goals) if (start, g) not in memo]
+    if todo:
+        for goal, move in zip(todo, _moves(locoset, start, todo)):
+            memo[(start, goal)] = move
+    return [memo[(start, tuple(g))] for g in goals]
+
+
+def _moves(locoset, start, goals):
+    """The moves of :func:`_short_ranges` for ``goals``, none of them known yet."""
+    table, pieces = _short_range_table(locoset), locoset.short_range
+    P, G = len(pieces), len(goals)
+    fits = _stepping_fits(np.tile(table.steps, (G, 1)), np.tile(table.s_mid, (G, 1)), np.tile(table.turn, G),
+                          start, np.repeat(goals, P, axis=0), np.tile(table.moments, (G, 1)))
+    scores = (fits[3] / 0.02 + fits[4] / math.radians(3.0)).reshape(G, P)
+    best = []                       # per goal: (score, fit as _stepping_fits returns it, root, clip or blend)
+    for i, k in enumerate(np.argmin(scores, axis=1)):
+        n = pieces[k].n_frames - 1
+        best.append((scores[i, k], [f[i * P + k] for f in fits], (table.steps[k, :n], table.s_mid[k, :n]),
+                     pieces[k]))
     c, s = math.cos(-start[2]), math.sin(-start[2])
-    dx, dy = goal[0] - start[0], goal[1] - start[1]
-    target = np.array([c * dx - s * dy, s * dx + c * dy, _wrap1(goal[2] - start[2])])
-    ends, groups = _short_range_table(locoset)
-    # A radian of turn weighs like half a metre of displacement.
-    metric = np.array([1.0, 1.0, 0.5])
-    best = None
-    for p, rest_end in zip(locoset.short_range, ends):
-        placed, pos_err, head_err = _fit_single(p, start, goal, tuple(float(v) for v in rest_end))
-        score = pos_err / 0.02 + head_err / math.radians(3.0)
-        if best is None or score < best[0]:
-            best = (score, placed, pos_err, head_err, None)
-    for members in groups:
-        E = ends[members]
-        d = np.linalg.norm((E - target) * metric, axis=1)
-        # Blend only clips that turn alike: poses half a turn apart have no natural mean.
-        close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-        if not close.any():
-            continue
-        near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-        En = ends[near] * metric
-        aim = target.copy()
-        # Blending is not linear in the end pose; later rounds correct the aim by the miss.
-        for _ in range(SR_ROUNDS):
-            # Convex weights: non-negative least squares with a heavy sum-to-one row.
-            A = np.vstack([En.T, 10.0 * np.ones(len(near))])
-            w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
-            if w.sum() <= 1e-9:
-                break
-            blend = ([locoset.short_range[k] for k in near], w / w.sum())
-            taking_part = _blend_order(*blend)
-            track = taking_part[0][0] if len(taking_part[0]) == 1 else _blend_track(locoset, *taking_part)
-            placed, pos_err, head_err = _fit_single(track, start, goal)
-            score = pos_err / 0.02 + head_err / math.radians(3.0)
-            if best is None or score < best[0]:
-                best = (score, placed, pos_err, head_err, blend if len(taking_part[0]) > 1 else None)
-            aim = aim + (target - np.array(track.end_point(0.0)))
-    _, placed, pos_err, head_err, blend = best
-    if blend is not None:
-        placed = _Placed(_blend_many(*blend), placed.start, placed.r, placed.h, placed.sigma, placed.kind)
-    if memo is not None:
-        memo[key] = (placed, pos_err, head_err)
-    return placed, pos_err, head_err
+    targets = [np.array([c * (gx - start[0]) - s * (gy - start[1]), s * (gx - start[0]) + c * (gy - start[1]),
+                         _wrap1(gh - start[2])]) for gx, gy, gh in goals]
+    tried = [(i, *t) for i, per_goal in enumerate(_blends_tried(locoset, table, targets)) for t in per_goal]
+    if tried:
+        n = max(len(t[2]) for t in tried)
+        steps, s_mid = np.zeros((len(tried), n), complex), np.zeros((len(tried), n))
+        for j, (_, _, d, sm, _) in enumerate(tried):
+            steps[j, :len(d)], s_mid[j, :len(d)] = d, sm
+        fits = _stepping_fits(steps, s_mid, np.array([t[4] for t in tried]), start,
+                              np.array([goals[t[0]] for t in tried]))
+        scores = fits[3] / 0.02 + fits[4] / math.radians(3.0)
+        for j, (i, blend, d, sm, _) in enumerate(tried):
+            if scores[j] < best[i][0]:
+                best[i] = (scores[j], [f[j] for f in fits], (d, sm), blend)
+    moves = []
+    for _, (r, h, sigma, pos_err, head_err, *end), root, chosen in best:
+        move = _Move(start, float(r), float(h), float(sigma), tuple(float(v) for v in end), *root,
+                     **({"piece": chosen} if isinstance(chosen, Piece) else {"blend": chosen}))
+        moves.append((move, float(pos_err), float(head_err)))
+    return moves
 
 
 # -- 5. assembly -----------------------------------------------------------------
@@ -1398,12 +1568,14 @@ def _limb_capsule_samples(locoset):
 
 def prepare(locoset) -> None:
     """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
-    and arrival end tables, the step families, the limb capsules, the arms' reach): a host
-    calls this when it loads a library, so that the first plan of a session costs what the
-    later ones do."""
+    and arrival end tables, the short-range table, the step families, the limb capsules,
+    the arms' reach): a host calls this when it loads a library, so that the first plan of
+    a session costs what the later ones do."""
     for kind in ("departures", "arrivals"):
         if getattr(locoset, kind):          # a library without them fails in synthesize, not here
             _end_table(locoset, kind)
+    if locoset.short_range:
+        _short_range_table(locoset)
     for foot in (0, 1):
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
@@ -1843,7 +2015,7 @@ def _splits(path) -> bool:
 
 
 def _stepping(locoset, path, start, goal, clearance, need, memo, split=True):
-    """Short-range stepping for a short path: the moves ``[(placed, pos_err, head_err)]``
+    """Short-range stepping for a short path: the moves ``[(move, pos_err, head_err)]``
     from ``start`` to ``goal``, or None when no stepping keeps clear.
 
     Moves chained along the path (:func:`_chain_moves`, ``split``: also halfway along long
@@ -1872,8 +2044,10 @@ def _chain_moves(locoset, path, start, goal, clearance, need, memo, split):
     stances.append(tuple(goal))
     here, first, moves = start, 0, []
     while len(moves) < CHAIN_MOVES:
+        # The moves to every stance ahead are found at once; the farthest that serves is kept.
+        ahead = _short_ranges(locoset, here, stances[first:], memo)
         for j in range(len(stances) - 1, first - 1, -1):
-            move = _short_range(locoset, here, stances[j], memo)
+            move = ahead[j - first]
             if _lands(*move[1:]) and _stepping_clear(move[0], clearance, need):
                 break
         else:
@@ -1881,23 +2055,22 @@ def _chain_moves(locoset, path, start, goal, clearance, need, memo, split):
         moves.append(move)
         if j == len(stances) - 1:
             return moves
-        here, first = move[0].end(), j + 1
+        here, first = move[0].end, j + 1
     return None
 
 
-def _stepping_clear(placed, clearance, need) -> bool:
-    """Whether a short-range clip's root keeps clear of obstacles: it steps straight to its
-    stance, ignoring the path, so around an obstacle it may cut a corner.  Its weight shifts
-    sway the root by a few centimetres, which the final repair pushes back: ``STEPPING_SLACK``
-    of shortfall is allowed."""
+def _stepping_clear(move, clearance, need) -> bool:
+    """Whether a short-range move's root (a :class:`_Move`) keeps clear of obstacles: it steps
+    straight to its stance, ignoring the path, so around an obstacle it may cut a corner.  Its
+    weight shifts sway the root by a few centimetres, which the final repair pushes back:
+    ``STEPPING_SLACK`` of shortfall is allowed."""
     if clearance is None:
         return True
-    root, _ = placed.world_root()
-    return bool(np.min(clearance(root[:, :2])) >= need - STEPPING_SLACK)
+    return bool(np.min(clearance(move.root_xy())) >= need - STEPPING_SLACK)
 
 
 def _short_result(locoset, moves, goal, path, warnings, clearance=None, need=0.0):
-    """Assemble short-range ``moves`` ``[(placed, pos_err, head_err)]``; the last one's
+    """Assemble short-range ``moves`` ``[(move, pos_err, head_err)]`` (:func:`_short_range`); the last one's
     residual is spread over its frames when within ``SHORT_CORRECTION``."""
     _, pos_err, head_err = moves[-1]
     correct = _lands(pos_err, head_err)
@@ -1907,7 +2080,7 @@ def _short_result(locoset, moves, goal, path, warnings, clearance=None, need=0.0
     curve = PathCurve(path) if len(path) > 1 and np.ptp(path[:, :2], axis=0).max() > 1e-6 else None
     # A small remaining error is spread over the steps (each lands a little elsewhere,
     # the feet are planted again): invisible, unlike stopping short of the placement.
-    return _result(locoset, [placed for placed, _, _ in moves], goal, "short_range", curve, warnings,
+    return _result(locoset, [move.placed for move, _, _ in moves], goal, "short_range", curve, warnings,
                    clearance, need, land=correct)
 
 

@@ -13,6 +13,8 @@ import numpy as np
 
 __all__ = ["PathCurve"]
 
+_FEW_SEGMENTS = 4       # project_xy compares up to this many segments one by one
+
 
 class PathCurve:
     def __init__(self, points, smoothing: float = 0.35):
@@ -32,6 +34,10 @@ class PathCurve:
         # times per path, and 1-D takes are far cheaper than row gathers of (n, 2) arrays.
         self._ax, self._ay = np.ascontiguousarray(pts[:-1, 0]), np.ascontiguousarray(pts[:-1, 1])
         self._sx, self._sy = np.ascontiguousarray(seg[:, 0]), np.ascontiguousarray(seg[:, 1])
+        # xy_at's per-segment values as rows, gathered in one take; the breakpoints between
+        # segments, whose count below an arc length is its segment.
+        self._at_table = np.stack([self.s[:-1], self._seg_len, self._ax, self._sx, self._ay, self._sy])
+        self._inner = self.s[1:-1].copy()
 
     def xy_at(self, s):
         """:meth:`point_at` as two arrays ``(x, y)`` of the shape of ``s``."""
@@ -39,10 +45,9 @@ class PathCurve:
         if len(self._ax) == 1:
             t = s / self._seg_len[0]
             return self._ax[0] + t * self._sx[0], self._ay[0] + t * self._sy[0]
-        # s ≥ 0 = self.s[0], so the segment index is never below 0.
-        i = np.minimum(np.searchsorted(self.s, s, side="right") - 1, len(self._ax) - 1)
-        t = (s - self.s.take(i)) / self._seg_len.take(i)
-        return self._ax.take(i) + t * self._sx.take(i), self._ay.take(i) + t * self._sy.take(i)
+        s0, seg_len, ax, sx, ay, sy = self._at_table.take(self._inner.searchsorted(s, side="right"), axis=1)
+        t = (s - s0) / seg_len
+        return ax + t * sx, ay + t * sy
 
     def point_at(self, s):
         x, y = self.xy_at(s)
@@ -90,10 +95,19 @@ class PathCurve:
         t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo:hi, None], 0.0), 1.0)
         dx, dy = rx - t * sx, ry - t * sy
         d2 = dx * dx + dy * dy
-        k = np.argmin(d2, axis=0)
-        cols = np.arange(len(k))
-        s = self.s[lo + k] + t[k, cols] * self._seg_len[lo + k]
-        return s.reshape(shape), np.sqrt(d2[k, cols]).reshape(shape)
+        s = self.s[lo:hi, None] + t * self._seg_len[lo:hi, None]
+        if hi - lo > _FEW_SEGMENTS:
+            k = np.argmin(d2, axis=0)
+            cols = np.arange(len(k))
+            return s[k, cols].reshape(shape), np.sqrt(d2[k, cols]).reshape(shape)
+        # A walker's window spans a few segments: the nearest by running comparison (the first
+        # of equals, as argmin), cheaper than argmin along the short axis and two gathers.
+        near, best = d2[0], s[0]
+        for j in range(1, hi - lo):
+            closer = d2[j] < near
+            best = np.where(closer, s[j], best)
+            near = np.minimum(near, d2[j])
+        return best.reshape(shape), np.sqrt(near).reshape(shape)
 
     def signed_offset(self, points):
         """Distance to the path, positive on its left."""

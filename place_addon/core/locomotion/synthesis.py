@@ -316,7 +316,11 @@ def _aim_error(curve, s, x, y, lateral):
     and the path's smoothed tangent there (:meth:`PathCurve.tangent_at`, in the same call)."""
     s = np.asarray(s, dtype=float)
     w = curve.smoothing
-    (qx, ax, bx), (qy, ay, by) = curve.xy_at(np.stack([s, s - w, s + w]))     # clamped to the path
+    at = np.empty((3,) + s.shape)                                              # s, s - w, s + w
+    at[0] = s
+    np.subtract(s, w, out=at[1])
+    np.add(s, w, out=at[2])
+    (qx, ax, bx), (qy, ay, by) = curve.xy_at(at)                               # clamped to the path
     t = np.arctan2(by - ay, bx - ax)
     qx = qx - np.sin(t) * lateral
     qy = qy + np.cos(t) * lateral
@@ -363,9 +367,9 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
     c, sn = np.cos(ph), np.sin(ph)
     x, y, h = px + c * tx - sn * ty, py + sn * tx + c * ty, ph + th             # (B, P, C)
-    s_cur = np.asarray(s_cur, dtype=float)
     # A step travels less than a metre: search only the path ahead of the walker.
-    window = (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH)
+    window = (min(s_cur) - 0.2, max(s_cur) + _STEP_REACH)
+    s_cur = np.asarray(s_cur, dtype=float)
     f_out = 1 - foot
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
     speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
@@ -374,9 +378,15 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     B, n_all = x.shape[0], x.shape[1] * x.shape[2]
     need_n = n_all if exact_best is None else min(exact_best, n_all)
     width = tx.shape[1] // len(WALK_STRIDES)
-    lower = penalty + speed_cost
-    groups = sorted((slice(k * width, (k + 1) * width) for k in range(len(WALK_STRIDES))),
-                    key=lambda cols: float(lower[..., cols].min()))
+    lower = (penalty + speed_cost).reshape(B, len(pieces), len(WALK_STRIDES), width)
+    # Each stride's least cost without the scored terms, per walker (the bound that lets
+    # a stride wait), then the strides cheapest first.
+    group_low = lower.min(axis=(1, 3))                                          # (B, strides)
+    groups = [slice(k * width, (k + 1) * width) for k in np.argsort(group_low.min(axis=0), kind="stable")]
+    if shape_cost is not None:
+        # The ending's shape cost lifts the first stride's costs above the other's bound on
+        # nearly every step: all strides in one pass (one shape cost evaluation).
+        groups = [slice(None)]
     rows = np.arange(B)[:, None]
     terms = np.full((B, n_all), np.nan)           # obstacle and corridor cost, once scored
     if clearance is not None:
@@ -423,8 +433,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
         s_e[..., cols] = se
         last = g == len(groups) - 1
         # The least cost each walker's columns not scored yet could have.
-        rest = None if last else \
-            np.min([lower[..., later].reshape(B, -1).min(axis=1) for later in groups[g + 1:]], axis=0)
+        rest = None if last else group_low[:, [cols.start // width for cols in groups[g + 1:]]].min(axis=1)
         flat = cost.reshape(B, -1)
         if clearance is None:
             if last or (exact_best is not None and

@@ -35,8 +35,22 @@ def identity(shape=()) -> np.ndarray:
 
 def normalize(q: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     q = np.asarray(q, dtype=float)
-    # np.linalg.norm(q, axis=-1) without its argument handling (the same sum, in the same order).
-    return q / np.maximum(np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True)), eps)
+    if q.size < 256 or q.shape[-1] != 4:
+        # np.linalg.norm(q, axis=-1) without its argument handling (the same sum, in the same order).
+        return q / np.maximum(np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True)), eps)
+    # A whole clip: the same sum and quotients per component, as long runs (a reduction over
+    # a trailing axis of 4, and a quotient broadcast over it, run as many 4-element loops).
+    f = q.reshape(-1, 4)
+    w, x, y, z = f[:, 0], f[:, 1], f[:, 2], f[:, 3]
+    n = w * w
+    n += x * x
+    n += y * y
+    n += z * z
+    n = np.maximum(np.sqrt(n, out=n), eps, out=n)
+    out = np.empty(f.shape)
+    for k in range(4):
+        np.divide(f[:, k], n, out=out[:, k])
+    return out.reshape(q.shape)
 
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

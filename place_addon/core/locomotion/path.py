@@ -70,14 +70,19 @@ class PathCurve:
         pts = np.asarray(points, dtype=float)
         return self.project_xy(pts[..., 0], pts[..., 1], window)
 
+    def segments_in(self, window=None):
+        """The segments ``lo … hi - 1`` that :meth:`project` searches for ``window``
+        (at least one; all without a window)."""
+        n = len(self._ax)
+        if window is None:
+            return 0, n
+        lo = min(max(int(np.searchsorted(self.s, window[0], side="right")) - 1, 0), n - 1)
+        return lo, min(max(int(np.searchsorted(self.s, window[1], side="left")), lo + 1), n)
+
     def project_xy(self, x, y, window=None):
         """:meth:`project` of points given as coordinate arrays ``x``, ``y`` (same shape)."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        n = len(self._ax)
-        lo, hi = 0, n
-        if window is not None:
-            lo = min(max(int(np.searchsorted(self.s, window[0], side="right")) - 1, 0), n - 1)
-            hi = min(max(int(np.searchsorted(self.s, window[1], side="left")), lo + 1), n)
+        lo, hi = self.segments_in(window)
         if hi - lo == 1:
             # One segment: no search over segments (most windows a step ahead of a walker).
             sx, sy = self._sx[lo], self._sy[lo]

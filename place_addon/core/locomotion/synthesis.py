@@ -367,8 +367,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
     c, sn = np.cos(ph), np.sin(ph)
     x, y, h = px + c * tx - sn * ty, py + sn * tx + c * ty, ph + th             # (B, P, C)
-    # A step travels less than a metre: search only the path ahead of the walker.
-    window = (min(s_cur) - 0.2, max(s_cur) + _STEP_REACH)
+    window = _search_window(s_cur)
     s_cur = np.asarray(s_cur, dtype=float)
     f_out = 1 - foot
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
@@ -393,8 +392,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
         fx_all, fy_all = x.reshape(B, -1), y.reshape(B, -1)
         px_flat, py_flat = px.ravel(), py.ravel()
         if corridor is not None:
-            s_path = np.asarray(s_path, dtype=float)
-            path_window = (s_path.min() - 0.2, s_path.max() + _STEP_REACH)
+            path_window = _search_window(s_path)
 
         def _add_terms(terms, flat, b, k):
             """Score the terms of candidates ``k`` of walkers ``b`` not scored yet (those
@@ -464,6 +462,12 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
             cost = cost.reshape(x.shape)
             break
     return pieces, cost, (x, y, h), s_e
+
+
+def _search_window(s):
+    """The arc lengths searched for the touchdowns of walkers at arc lengths ``s`` (a sequence):
+    a step travels less than a metre, so only the path just ahead of them."""
+    return min(s) - 0.2, max(s) + _STEP_REACH
 
 
 def _follow_table(locoset, foot):
@@ -561,6 +565,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     # Straight, full-length steps unless the path asks otherwise.
     penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
     ending_began = None
+    carried = None              # this step's search, made by the last step's lookahead
     for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS
@@ -577,10 +582,14 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         # Over the last steps, prefer the strides after which the walk can end well.
         ending_cost = None if not ending else (lambda s_e, even=foot != entry_foot: ENDING_WEIGHT *
                                               _ending_cost((s_stop - s_e) / mean_step, even, 1))
-        pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot,
-                                                   [speed], [s_cur], clearance, need, penalty,
-                                                   corridor, [s_path], exact_best=screened,
-                                                   shape_cost=ending_cost)
+        if carried is not None and ending_cost is None:
+            pieces, cost, (x, y, h), s_e = carried
+        else:
+            pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]),
+                                                       foot, [speed], [s_cur], clearance, need, penalty,
+                                                       corridor, [s_path], exact_best=screened,
+                                                       shape_cost=ending_cost)
+        carried = None
         if cost is None:
             break
         if not np.isfinite(cost).any():
@@ -606,19 +615,30 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 total[k] += float(1e3 * np.max(part) / 0.02)
             keep = np.argsort(total)[:LOOKAHEAD]
             top, total = [top[k] for k in keep], total[keep]
-        # The best step that could follow each candidate, all candidates in one batch.
+        # The best step that could follow each candidate, all candidates in one batch.  Each
+        # candidate's row is the search its own next step would make (as many best candidates
+        # proven, from its touchdown as the table places it), so the chosen one's is kept for
+        # the next step when the batch searched the same stretch of path it would alone.
         ahead = [k for k, (i, j) in enumerate(top) if s_stop - s_e[i, j] >= 2.2 * mean_step]
+        onward = None
         if ahead:
             sel = [top[k] for k in ahead]
             nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
             s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
-            _, cost2, _, _ = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
-                                         [pieces[i].mean_speed * strides[j] for i, j in sel],
-                                         [s_e[i, j] for i, j in sel], clearance, need, penalty,
-                                         corridor, s_nxt, exact_best=1)
-            if cost2 is not None:
-                total[ahead] += 0.7 * cost2.reshape(len(sel), -1).min(axis=1)
+            s_from = [s_e[i, j] for i, j in sel]
+            onward = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
+                                 [pieces[i].mean_speed * strides[j] for i, j in sel], s_from, clearance,
+                                 need, penalty, corridor, s_nxt, exact_best=screened)
+            if onward[1] is not None:
+                total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
+        if onward is not None and onward[1] is not None and (i, j) in sel:
+            k = sel.index((i, j))
+            if curve.segments_in(_search_window(s_from)) == curve.segments_in(_search_window(s_from[k:k + 1])) \
+                    and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
+                         corridor[0].segments_in(_search_window(s_nxt[k:k + 1]))):
+                carried = (onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
+                           onward[3][k:k + 1])
         step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()

@@ -107,7 +107,10 @@ def slerp(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
     """Spherical interpolation from ``a`` (t=0) to ``b`` (t=1), shortest arc."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    t = np.asarray(t, dtype=float)[..., None]
+    t = np.asarray(t, dtype=float)
+    if a.shape == b.shape and a.size >= 256 and np.broadcast_shapes(t.shape, a.shape[:-1]) == a.shape[:-1]:
+        return _slerp_runs(a, b, t)
+    t = t[..., None]
     d = np.sum(a * b, axis=-1, keepdims=True)
     b = np.where(d < 0.0, -b, b)
     d = np.abs(d)
@@ -120,12 +123,45 @@ def slerp(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
     return normalize(wa * a + wb * b)
 
 
+def _dot4(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row dot products of (N, 4) arrays, summed in the order ``np.sum(a * b, axis=-1)`` sums."""
+    d = a[:, 0] * b[:, 0]
+    d += a[:, 1] * b[:, 1]
+    d += a[:, 2] * b[:, 2]
+    d += a[:, 3] * b[:, 3]
+    return d
+
+
+def _slerp_runs(a, b, t):
+    """:func:`slerp` of many quaternions, ``a`` and ``b`` of one shape: the same arithmetic
+    per component, as long runs (reductions and products over a trailing axis of 4 run as
+    many 4-element loops)."""
+    A, B = a.reshape(-1, 4), b.reshape(-1, 4)
+    t = np.broadcast_to(t, a.shape[:-1]).reshape(-1)
+    d = _dot4(A, B)
+    flip = d < 0.0
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    s = np.sin(theta)
+    near = s < 1e-6
+    safe_s = np.where(near, 1.0, s)
+    wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe_s)
+    wb = np.where(near, t, np.sin(t * theta) / safe_s)
+    out = np.empty(A.shape)
+    for k in range(4):
+        out[:, k] = wa * A[:, k] + wb * np.where(flip, -B[:, k], B[:, k])
+    return normalize(out.reshape(a.shape))
+
+
 def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
     """Flip signs along ``axis`` (time) so consecutive quaternions stay in one hemisphere."""
     q = np.array(q, dtype=float, copy=True)
     q = np.moveaxis(q, axis, 0)
     if q.shape[0] > 1:
-        d = np.sum(q[1:] * q[:-1], axis=-1)
+        if q.size >= 256:
+            d = _dot4(q[1:].reshape(-1, 4), q[:-1].reshape(-1, 4)).reshape(q[1:].shape[:-1])
+        else:
+            d = np.sum(q[1:] * q[:-1], axis=-1)
         flips = np.cumprod(np.where(d < 0.0, -1.0, 1.0), axis=0)
         q[1:] *= flips[..., None]
     return np.moveaxis(q, 0, axis)

@@ -1303,9 +1303,13 @@ def _short_range(locoset, start, goal, memo=None):
 
 
 # -- 5. assembly -----------------------------------------------------------------
+@functools.lru_cache(maxsize=64)
 def _smooth_decay(n):
+    """Weights (n,) falling from near 1 to near 0 by smoothstep (read-only: shared)."""
     t = np.arange(1, n + 1) / (n + 1)
-    return 1.0 - t * t * (3.0 - 2.0 * t)
+    w = 1.0 - t * t * (3.0 - 2.0 * t)
+    w.flags.writeable = False
+    return w
 
 
 def _join(placed_list, fps):
@@ -1389,7 +1393,6 @@ def _smooth_joins(root, joins, lengths, fps):
     """
     half = max(1, int(round(JOIN_SPEED_S * fps)))
     xy = root[:, :2]
-    vel = np.gradient(xy, axis=0)                     # per frame, before any change
     spans = []
     for k, b in enumerate(joins):
         w = min(half, (lengths[k] - 1) // 2, (lengths[k + 1] - 1) // 2)
@@ -1405,7 +1408,10 @@ def _smooth_joins(root, joins, lengths, fps):
     t = (frames - i0)[:, None] / D
     h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t
     h01, h11 = -2 * t ** 3 + 3 * t ** 2, t ** 3 - t ** 2
-    xy[frames] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
+    # The velocity (np.gradient's central difference) at the window ends, before any change:
+    # every end lies inside the motion.
+    v0, v1 = (xy[i0 + 1] - xy[i0 - 1]) / 2.0, (xy[i1 + 1] - xy[i1 - 1]) / 2.0
+    xy[frames] = h00 * xy[i0] + h10 * D * v0 + h01 * xy[i1] + h11 * D * v1
 
 
 def _limb_capsule_samples(locoset):

@@ -76,10 +76,12 @@ def _chains_fk(skel, root_translation, rotations, ends):
     each of ``ends`` (other joints left zero): all that two-bone IK on those chains reads.
     Joints of one depth (the two legs' hips, knees, …) are done together."""
     T, J = rotations.shape[:2]
-    R = np.ascontiguousarray(rotations.transpose(2, 1, 0))
+    joints = sorted({j for e in ends for j in skel.chain(int(e))})
+    # Only the chains' local rotations, component-major (the FK reads no other joint's).
+    R = np.zeros((4, J, T))
+    R[:, joints] = rotations[:, joints].transpose(2, 1, 0)
     P, Q = np.zeros((3, J, T)), np.zeros((4, J, T))
     P[:, 0], Q[:, 0] = root_translation.T, R[:, 0]
-    joints = sorted({j for e in ends for j in skel.chain(int(e))})
     fk_levels_componentwise(skel, P, Q, R, depth_groups(skel, joints))
     return P.transpose(2, 1, 0), Q.transpose(2, 1, 0)
 

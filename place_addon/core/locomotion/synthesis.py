@@ -253,16 +253,17 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
     yaw_off, lat_off = locoset.gait_offsets()
     x, y, h = pose_compose(start, (tab.ex, tab.ey, tab.eh))                     # (P, G)
     near = (0.0, tab.reach + 0.5)        # a departure ends within its own length of the start
-    s_e, _ = curve.project(np.stack([x, y], -1), near)
+    s_e, _ = curve.project_xy(x, y, near)
     dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
     err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
     rot, origin = np.exp(1j * start[2]), complex(start[0], start[1])
-    zxy = _as_xy(tab.traj * rot + origin)                                       # (P, G, F, 2)
-    dev = np.max(curve.project(zxy, near)[1], axis=-1)
+    z = tab.traj * rot + origin                                                 # (P, G, F)
+    dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
     # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
     # direction matters more than a few centimetres sideways.
     cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2
+            + (0.0 if clearance is None else _clearance_penalty(clearance, _as_xy(z), need)))
     found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
                             lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
                             lambda i, k: (tuple(start), float(_BEND_GRID[k])))
@@ -286,14 +287,15 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
     c, s = np.cos(h0), np.sin(h0)
     x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
     near = (curve.length - tab.reach - 0.5, curve.length)
-    s_a, off = curve.project(np.stack([x0, y0], -1), near)
+    s_a, off = curve.project_xy(x0, y0, near)
     dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
     err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
     rot, origin = np.exp(1j * h0), x0 + 1j * y0
-    zxy = _as_xy(tab.traj * rot[..., None] + origin[..., None])
-    dev = np.max(curve.project(zxy, near)[1], axis=-1)
+    z = tab.traj * rot[..., None] + origin[..., None]                           # (P, G, F)
+    dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
     cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2
+            + (0.0 if clearance is None else _clearance_penalty(clearance, _as_xy(z), need)))
     if clearance is not None:
         # The walk and transition steps lead into the entry: it must lie in the corridor the
         # planner verified (no farther from the path than the path's free margin there).

@@ -384,9 +384,9 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     # a stride wait), then the strides cheapest first.
     group_low = lower.min(axis=(1, 3))                                          # (B, strides)
     groups = [slice(k * width, (k + 1) * width) for k in np.argsort(group_low.min(axis=0), kind="stable")]
-    if shape_cost is not None:
-        # The ending's shape cost lifts the first stride's costs above the other's bound on
-        # nearly every step: all strides in one pass (one shape cost evaluation).
+    if shape_cost is not None or exact_best is None:
+        # Every stride is scored anyway (the ending's shape cost lifts the first stride's
+        # costs above the other's bound on nearly every step): all in one pass.
         groups = [slice(None)]
     rows = np.arange(B)[:, None]
     terms = np.full((B, n_all), np.nan)           # obstacle and corridor cost, once scored
@@ -584,8 +584,12 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         # Over the last steps, prefer the strides after which the walk can end well.
         ending_cost = None if not ending else (lambda s_e, even=foot != entry_foot: ENDING_WEIGHT *
                                               _ending_cost((s_stop - s_e) / mean_step, even, 1))
-        if carried is not None and ending_cost is None:
-            pieces, cost, (x, y, h), s_e = carried
+        if carried is not None and (ending_cost is None or carried[4]):
+            pieces, cost, (x, y, h), s_e, _ = carried
+            if ending_cost is not None:
+                # Every candidate scored (no clearance field): the ending's cost on top is
+                # the search the ending makes (steps not advancing stay at infinity).
+                cost = cost + ending_cost(s_e)
         else:
             pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]),
                                                        foot, [speed], [s_cur], clearance, need, penalty,
@@ -628,9 +632,13 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
             s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
             s_from = [s_e[i, j] for i, j in sel]
+            # Without a clearance field, when the next step may plan the walk's ending (the
+            # test below), every candidate is scored, so its search can take the ending's cost.
+            complete = clearance is None and entry_foot is not None and \
+                min(s_stop - s for s in s_from) < ENDING_STEPS * mean_step
             onward = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
                                  [pieces[i].mean_speed * strides[j] for i, j in sel], s_from, clearance,
-                                 need, penalty, corridor, s_nxt, exact_best=screened)
+                                 need, penalty, corridor, s_nxt, exact_best=None if complete else screened)
             if onward[1] is not None:
                 total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
@@ -640,7 +648,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                     and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
                          corridor[0].segments_in(_search_window(s_nxt[k:k + 1]))):
                 carried = (onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
-                           onward[3][k:k + 1])
+                           onward[3][k:k + 1], complete)
         step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()

@@ -35,10 +35,6 @@ from .kinematics import fk
 __all__ = ["solve_two_bone", "solve_two_bone_fk", "solve_chains_fk"]
 
 
-def _unit(v, eps=1e-12):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), eps)
-
-
 def solve_two_bone(clip: Clip, chain, targets: np.ndarray, weights=None, end_rotations=None,
                    max_extension: float = 0.999) -> Clip:
     """Return a copy of ``clip`` whose chain end reaches ``targets`` (T, 3) in world space."""
@@ -116,47 +112,118 @@ def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, en
         return rotations
     a, b, c = idx.T
     T = rotations.shape[0]
-    H, K, A = pos[:, a], pos[:, b], pos[:, c]                                   # (T, C, 3)
-    targets = np.asarray(targets, dtype=float)
+    # Component-major throughout ((T, C) arrays per component): the arithmetic of the
+    # quat helpers and np.linalg.norm term by term in their order (the same values bit for
+    # bit), as long runs instead of loops over trailing axes of 3 and 4.
+    H, K, A = _components(pos[:, a]), _components(pos[:, b]), _components(pos[:, c])
+    Ra, Rb, Rc = _components(rot[:, a]), _components(rot[:, b]), _components(rot[:, c])
+    targets = _components(np.asarray(targets, dtype=float))
     w = np.ones((T, len(idx))) if weights is None else np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)
-    goal = A + w[..., None] * (targets - A)
+    goal = [Ak + w * (tk - Ak) for Ak, tk in zip(A, targets)]
 
     l1, l2 = const.l1, const.l2
-    to_goal = goal - H
-    dist = np.linalg.norm(to_goal, axis=-1)
+    to_goal = _sub(goal, H)
+    dist = _norm(to_goal)
     dist = np.clip(dist, abs(l1 - l2) + 1e-6, (l1 + l2) * max_extension)
     u = _unit(to_goal)
     # Knee direction: the current knee's offset from the hip→goal line.
-    pole = (K - H) - u * np.sum((K - H) * u, axis=-1, keepdims=True)
+    kh = _sub(K, H)
+    along = _dot(kh, u)
+    pole = [pk - uk * along for pk, uk in zip(kh, u)]
     # A straight leg has no pole; fall back on the character's forward direction
     # carried by the upper bone (knees bend forward), so the solution stays continuous.
-    rest_pole = quat.rotate(rot[:, a], const.fwd_in_upper)
-    rest_pole = rest_pole - u * np.sum(rest_pole * u, axis=-1, keepdims=True)
-    weak = np.linalg.norm(pole, axis=-1) < 1e-4
-    pole = np.where(weak[..., None], rest_pole, pole)
+    rest_pole = _rotate(Ra, tuple(const.fwd_in_upper.T))
+    along = _dot(rest_pole, u)
+    rest_pole = [pk - uk * along for pk, uk in zip(rest_pole, u)]
+    weak = _norm(pole) < 1e-4
+    pole = [np.where(weak, rk, pk) for rk, pk in zip(rest_pole, pole)]
     p = _unit(pole)
     cos_h = np.clip((l1 * l1 + dist * dist - l2 * l2) / (2.0 * l1 * dist), -1.0, 1.0)
     sin_h = np.sqrt(1.0 - cos_h * cos_h)
-    K_new = H + l1[:, None] * (cos_h[..., None] * u + sin_h[..., None] * p)
-    A_new = H + u * dist[..., None]
+    K_new = [Hk + l1 * (cos_h * uk + sin_h * pk) for Hk, uk, pk in zip(H, u, p)]
+    A_new = [Hk + uk * dist for Hk, uk in zip(H, u)]
 
-    d_upper = quat.between(K - H, K_new - H)
-    W_upper = quat.mul(d_upper, rot[:, a])
-    lower_dir = quat.rotate(d_upper, A - K)
-    d_lower = quat.between(lower_dir, A_new - K_new)
-    W_lower = quat.mul(d_lower, quat.mul(d_upper, rot[:, b]))
-    W_end = rot[:, c] if end_rotations is None else quat.normalize(end_rotations)
+    d_upper = _between(kh, _sub(K_new, H))
+    W_upper = _mul(d_upper, Ra)
+    lower_dir = _rotate(d_upper, _sub(A, K))
+    d_lower = _between(lower_dir, _sub(A_new, K_new))
+    W_lower = _mul(d_lower, _mul(d_upper, Rb))
+    W_end = Rc if end_rotations is None else _components(quat.normalize(end_rotations))
 
     parent_a = skel.parents[a]
-    W_parent = np.where((parent_a >= 0)[:, None], rot[:, np.maximum(parent_a, 0)], quat.identity(len(a)))
+    W_parent = _components(rot[:, parent_a]) if np.all(parent_a >= 0) else \
+        _components(np.where((parent_a >= 0)[:, None], rot[:, np.maximum(parent_a, 0)], quat.identity(len(a))))
     rots = np.array(rotations, dtype=float, copy=True)
     # New world rotations of the direct parents of b and c (a and b themselves in a plain chain).
-    W_parent_b = W_upper if const.b_under_a else quat.mul(d_upper, rot[:, skel.parents[b]])
+    W_parent_b = W_upper if const.b_under_a else _mul(d_upper, _components(rot[:, skel.parents[b]]))
     W_parent_c = W_lower if const.c_under_b else \
-        quat.mul(d_lower, quat.mul(d_upper, rot[:, skel.parents[c]]))
-    rots[:, a] = quat.mul(quat.inv(W_parent), W_upper)
-    rots[:, b] = quat.mul(quat.inv(W_parent_b), W_lower)
-    rots[:, c] = quat.mul(quat.inv(W_parent_c), W_end)
+        _mul(d_lower, _mul(d_upper, _components(rot[:, skel.parents[c]])))
+    for joints, parent, world in ((a, W_parent, W_upper), (b, W_parent_b, W_lower), (c, W_parent_c, W_end)):
+        rots[:, joints] = np.stack(_mul(_inv(parent), world), -1)
     changed = idx.T.ravel()
     rots[:, changed] = quat.make_continuous(rots[:, changed])
     return rots
+
+
+# -- component-major helpers: lists of (T, C) arrays, one per component -----------------------
+def _components(v):
+    return [np.ascontiguousarray(v[..., k]) for k in range(v.shape[-1])]
+
+
+def _sub(p, q):
+    return [pk - qk for pk, qk in zip(p, q)]
+
+
+def _dot(p, q):
+    """``np.sum(p * q, axis=-1)`` (the same order of terms)."""
+    d = p[0] * q[0]
+    for pk, qk in zip(p[1:], q[1:]):
+        d = d + pk * qk
+    return d
+
+
+def _norm(v):
+    """``np.linalg.norm(v, axis=-1)``."""
+    return np.sqrt(_dot(v, v))
+
+
+def _unit(v, eps=1e-12):
+    n = np.maximum(_norm(v), eps)
+    return [vk / n for vk in v]
+
+
+def _inv(q):
+    """:func:`quat.inv` (the sign change is exact)."""
+    return [q[0], -q[1], -q[2], -q[3]]
+
+
+def _mul(a, b):
+    """:func:`quat.mul` (its terms, in its order)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return [aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw]
+
+
+def _rotate(q, v):
+    """:func:`quat.rotate` of vectors ``v`` (components, arrays or per-chain (C,) values)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return [vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)]
+
+
+def _between(u, v):
+    """:func:`quat.between` (the antiparallel case by quat.between itself)."""
+    u0, u1, u2 = un = _unit(u)
+    v0, v1, v2 = vn = _unit(v)
+    d = _dot(un, vn)
+    if np.any(d < -1.0 + 1e-9):
+        return _components(quat.between(np.stack(u, -1), np.stack(v, -1)))
+    q = [1.0 + d, u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0]
+    n = np.maximum(np.sqrt(_dot(q, q)), 1e-12)
+    return [qk / n for qk in q]

@@ -7,6 +7,7 @@ person instead of pivoting on the spot.
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -38,6 +39,7 @@ class PathCurve:
         # segments, whose count below an arc length is its segment.
         self._at_table = np.stack([self.s[:-1], self._seg_len, self._ax, self._sx, self._ay, self._sy])
         self._inner = self.s[1:-1].copy()
+        self._s_list = self.s.tolist()
 
     def xy_at(self, s):
         """:meth:`point_at` as two arrays ``(x, y)`` of the shape of ``s``."""
@@ -76,8 +78,10 @@ class PathCurve:
         n = len(self._ax)
         if window is None:
             return 0, n
-        lo = min(max(int(np.searchsorted(self.s, window[0], side="right")) - 1, 0), n - 1)
-        return lo, min(max(int(np.searchsorted(self.s, window[1], side="left")), lo + 1), n)
+        # bisect on the arc lengths as floats: np.searchsorted's answer for one value, without
+        # its per-call cost (searched thousands of times per path).
+        lo = min(max(bisect.bisect_right(self._s_list, window[0]) - 1, 0), n - 1)
+        return lo, min(max(bisect.bisect_left(self._s_list, window[1]), lo + 1), n)
 
     def project_xy(self, x, y, window=None):
         """:meth:`project` of points given as coordinate arrays ``x``, ``y`` (same shape)."""

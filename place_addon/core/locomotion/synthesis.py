@@ -606,8 +606,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # Near obstacles more candidates are screened for their swinging limbs.
-        top = [tuple(int(v) for v in np.unravel_index(int(f), cost.shape))
-               for f in np.argsort(cost, axis=None)[:screened]]
+        top = [divmod(int(f), cost.shape[1]) for f in np.argsort(cost, axis=None)[:screened]]
         top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
         if not top:
             break

@@ -236,16 +236,17 @@ def _as_xy(z):
     return np.stack([z.real, z.imag], -1)
 
 
-def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place):
-    """Each piece's cheapest bend, with its swinging limbs checked against obstacles."""
+def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
+    """Each piece's cheapest bend, with its swinging limbs checked against obstacles: the
+    ``top`` cheapest pieces ``(cost, placed, piece, bend)``, cheapest first (placed only those)."""
     cost = np.where(ok, cost, np.inf)
     rows = np.arange(len(tab.pieces))
     k = np.argmin(cost, axis=1)
     best = cost[rows, k]
     if clearance is not None:
         best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
-    return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i]))
-            for i in rows if np.isfinite(best[i])]
+    kept = sorted((i for i in range(len(rows)) if np.isfinite(best[i])), key=lambda i: float(best[i]))[:top]
+    return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i])) for i in kept]
 
 
 def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
@@ -266,10 +267,8 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
             + (0.0 if clearance is None else _clearance_penalty(clearance, _as_xy(z), need)))
     found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
                             lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
-                            lambda i, k: (tuple(start), float(_BEND_GRID[k])))
-    out = [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
-    out.sort(key=lambda t: t[0])
-    return out[:top]
+                            lambda i, k: (tuple(start), float(_BEND_GRID[k])), top)
+    return [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
 
 
 def _goal_pose_penalty(arrivals, goal, clearance):
@@ -306,10 +305,8 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
                             lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
                             clearance, "arrival",
                             lambda i, k: ((float(x0[i, k]), float(y0[i, k]), float(h0[i, k])),
-                                          float(_BEND_GRID[k])))
-    out = [(c, placed, float(s_a[i, k])) for c, placed, i, k in found]
-    out.sort(key=lambda t: t[0])
-    return out[:top]
+                                          float(_BEND_GRID[k])), top)
+    return [(c, placed, float(s_a[i, k])) for c, placed, i, k in found]
 
 
 # -- 2. walk steps --------------------------------------------------------------

@@ -159,9 +159,7 @@ def solve_chains_fk(skel, rotations, pos, rot, chains, targets, weights=None, en
     W_parent_c = W_lower if const.c_under_b else \
         _mul(d_lower, _mul(d_upper, _components(rot[:, skel.parents[c]])))
     for joints, parent, world in ((a, W_parent, W_upper), (b, W_parent_b, W_lower), (c, W_parent_c, W_end)):
-        rots[:, joints] = np.stack(_mul(_inv(parent), world), -1)
-    changed = idx.T.ravel()
-    rots[:, changed] = quat.make_continuous(rots[:, changed])
+        rots[:, joints] = np.stack(_continuous(_mul(_inv(parent), world)), -1)
     return rots
 
 
@@ -205,6 +203,16 @@ def _mul(a, b):
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw]
+
+
+def _continuous(q):
+    """:func:`quat.make_continuous` along time (axis 0) of each chain's joint."""
+    if len(q[0]) < 2:
+        return q
+    flips = np.cumprod(np.where(_dot([qk[1:] for qk in q], [qk[:-1] for qk in q]) < 0.0, -1.0, 1.0), axis=0)
+    for qk in q:
+        qk[1:] *= flips
+    return q
 
 
 def _rotate(q, v):

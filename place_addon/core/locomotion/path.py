@@ -41,6 +41,11 @@ class PathCurve:
         self._inner = self.s[1:-1].copy()
         self._s_list = self.s.tolist()
 
+    def __setstate__(self, state):
+        # Unpickled (a bench's recorded calls): rebuilt from the points, so a curve pickled
+        # by another version of this class, with other derived tables, loads too.
+        self.__init__(state["points"], state["smoothing"])
+
     def xy_at(self, s):
         """:meth:`point_at` as two arrays ``(x, y)`` of the shape of ``s``."""
         s = np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)

@@ -564,7 +564,9 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     # Straight, full-length steps unless the path asks otherwise.
     penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
     ending_began = None
-    carried = None              # this step's search, made by the last step's lookahead
+    # This step's search, made by the last step's lookahead: _step_costs' results for the
+    # chosen walker, and whether every candidate was scored (then the ending's cost may be added).
+    carried = None
     for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS

@@ -236,16 +236,17 @@ def _as_xy(z):
     return np.stack([z.real, z.imag], -1)
 
 
-def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place):
-    """Each piece's cheapest bend, with its swinging limbs checked against obstacles."""
+def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
+    """Each piece's cheapest bend, with its swinging limbs checked against obstacles: the
+    ``top`` cheapest pieces ``(cost, placed, piece, bend)``, cheapest first (placed only those)."""
     cost = np.where(ok, cost, np.inf)
     rows = np.arange(len(tab.pieces))
     k = np.argmin(cost, axis=1)
     best = cost[rows, k]
     if clearance is not None:
         best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
-    return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i]))
-            for i in rows if np.isfinite(best[i])]
+    kept = sorted((i for i in range(len(rows)) if np.isfinite(best[i])), key=lambda i: float(best[i]))[:top]
+    return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i])) for i in kept]
 
 
 def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
@@ -253,22 +254,21 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
     yaw_off, lat_off = locoset.gait_offsets()
     x, y, h = pose_compose(start, (tab.ex, tab.ey, tab.eh))                     # (P, G)
     near = (0.0, tab.reach + 0.5)        # a departure ends within its own length of the start
-    s_e, _ = curve.project(np.stack([x, y], -1), near)
+    s_e, _ = curve.project_xy(x, y, near)
     dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
     err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
     rot, origin = np.exp(1j * start[2]), complex(start[0], start[1])
-    zxy = _as_xy(tab.traj * rot + origin)                                       # (P, G, F, 2)
-    dev = np.max(curve.project(zxy, near)[1], axis=-1)
+    z = tab.traj * rot + origin                                                 # (P, G, F)
+    dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
     # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
     # direction matters more than a few centimetres sideways.
     cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2
+            + (0.0 if clearance is None else _clearance_penalty(clearance, _as_xy(z), need)))
     found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
                             lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
-                            lambda i, k: (tuple(start), float(_BEND_GRID[k])))
-    out = [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
-    out.sort(key=lambda t: t[0])
-    return out[:top]
+                            lambda i, k: (tuple(start), float(_BEND_GRID[k])), top)
+    return [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
 
 
 def _goal_pose_penalty(arrivals, goal, clearance):
@@ -286,14 +286,15 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
     c, s = np.cos(h0), np.sin(h0)
     x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
     near = (curve.length - tab.reach - 0.5, curve.length)
-    s_a, off = curve.project(np.stack([x0, y0], -1), near)
+    s_a, off = curve.project_xy(x0, y0, near)
     dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
     err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
     rot, origin = np.exp(1j * h0), x0 + 1j * y0
-    zxy = _as_xy(tab.traj * rot[..., None] + origin[..., None])
-    dev = np.max(curve.project(zxy, near)[1], axis=-1)
+    z = tab.traj * rot[..., None] + origin[..., None]                           # (P, G, F)
+    dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
     cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2
+            + (0.0 if clearance is None else _clearance_penalty(clearance, _as_xy(z), need)))
     if clearance is not None:
         # The walk and transition steps lead into the entry: it must lie in the corridor the
         # planner verified (no farther from the path than the path's free margin there).
@@ -304,10 +305,8 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
                             lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
                             clearance, "arrival",
                             lambda i, k: ((float(x0[i, k]), float(y0[i, k]), float(h0[i, k])),
-                                          float(_BEND_GRID[k])))
-    out = [(c, placed, float(s_a[i, k])) for c, placed, i, k in found]
-    out.sort(key=lambda t: t[0])
-    return out[:top]
+                                          float(_BEND_GRID[k])), top)
+    return [(c, placed, float(s_a[i, k])) for c, placed, i, k in found]
 
 
 # -- 2. walk steps --------------------------------------------------------------
@@ -316,7 +315,11 @@ def _aim_error(curve, s, x, y, lateral):
     and the path's smoothed tangent there (:meth:`PathCurve.tangent_at`, in the same call)."""
     s = np.asarray(s, dtype=float)
     w = curve.smoothing
-    (qx, ax, bx), (qy, ay, by) = curve.xy_at(np.stack([s, s - w, s + w]))     # clamped to the path
+    at = np.empty((3,) + s.shape)                                              # s, s - w, s + w
+    at[0] = s
+    np.subtract(s, w, out=at[1])
+    np.add(s, w, out=at[2])
+    (qx, ax, bx), (qy, ay, by) = curve.xy_at(at)                               # clamped to the path
     t = np.arctan2(by - ay, bx - ax)
     qx = qx - np.sin(t) * lateral
     qy = qy + np.cos(t) * lateral
@@ -363,9 +366,8 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
     c, sn = np.cos(ph), np.sin(ph)
     x, y, h = px + c * tx - sn * ty, py + sn * tx + c * ty, ph + th             # (B, P, C)
+    window = _search_window(s_cur)
     s_cur = np.asarray(s_cur, dtype=float)
-    # A step travels less than a metre: search only the path ahead of the walker.
-    window = (s_cur.min() - 0.2, s_cur.max() + _STEP_REACH)
     f_out = 1 - foot
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
     speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
@@ -374,17 +376,22 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     B, n_all = x.shape[0], x.shape[1] * x.shape[2]
     need_n = n_all if exact_best is None else min(exact_best, n_all)
     width = tx.shape[1] // len(WALK_STRIDES)
-    lower = penalty + speed_cost
-    groups = sorted((slice(k * width, (k + 1) * width) for k in range(len(WALK_STRIDES))),
-                    key=lambda cols: float(lower[..., cols].min()))
+    lower = (penalty + speed_cost).reshape(B, len(pieces), len(WALK_STRIDES), width)
+    # Each stride's least cost without the scored terms, per walker (the bound that lets
+    # a stride wait), then the strides cheapest first.
+    group_low = lower.min(axis=(1, 3))                                          # (B, strides)
+    groups = [slice(k * width, (k + 1) * width) for k in np.argsort(group_low.min(axis=0), kind="stable")]
+    if shape_cost is not None or exact_best is None:
+        # Every stride is scored anyway (the ending's shape cost lifts the first stride's
+        # costs above the other's bound on nearly every step): all in one pass.
+        groups = [slice(None)]
     rows = np.arange(B)[:, None]
     terms = np.full((B, n_all), np.nan)           # obstacle and corridor cost, once scored
     if clearance is not None:
         fx_all, fy_all = x.reshape(B, -1), y.reshape(B, -1)
         px_flat, py_flat = px.ravel(), py.ravel()
         if corridor is not None:
-            s_path = np.asarray(s_path, dtype=float)
-            path_window = (s_path.min() - 0.2, s_path.max() + _STEP_REACH)
+            path_window = _search_window(s_path)
 
         def _add_terms(terms, flat, b, k):
             """Score the terms of candidates ``k`` of walkers ``b`` not scored yet (those
@@ -423,8 +430,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
         s_e[..., cols] = se
         last = g == len(groups) - 1
         # The least cost each walker's columns not scored yet could have.
-        rest = None if last else \
-            np.min([lower[..., later].reshape(B, -1).min(axis=1) for later in groups[g + 1:]], axis=0)
+        rest = None if last else group_low[:, [cols.start // width for cols in groups[g + 1:]]].min(axis=1)
         flat = cost.reshape(B, -1)
         if clearance is None:
             if last or (exact_best is not None and
@@ -455,6 +461,12 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
             cost = cost.reshape(x.shape)
             break
     return pieces, cost, (x, y, h), s_e
+
+
+def _search_window(s):
+    """The arc lengths searched for the touchdowns of walkers at arc lengths ``s`` (a sequence):
+    a step travels less than a metre, so only the path just ahead of them."""
+    return min(s) - 0.2, max(s) + _STEP_REACH
 
 
 def _follow_table(locoset, foot):
@@ -552,6 +564,9 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     # Straight, full-length steps unless the path asks otherwise.
     penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
     ending_began = None
+    # This step's search, made by the last step's lookahead: _step_costs' results for the
+    # chosen walker, and whether every candidate was scored (then the ending's cost may be added).
+    carried = None
     for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS
@@ -568,10 +583,18 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         # Over the last steps, prefer the strides after which the walk can end well.
         ending_cost = None if not ending else (lambda s_e, even=foot != entry_foot: ENDING_WEIGHT *
                                               _ending_cost((s_stop - s_e) / mean_step, even, 1))
-        pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot,
-                                                   [speed], [s_cur], clearance, need, penalty,
-                                                   corridor, [s_path], exact_best=screened,
-                                                   shape_cost=ending_cost)
+        if carried is not None and (ending_cost is None or carried[4]):
+            pieces, cost, (x, y, h), s_e, _ = carried
+            if ending_cost is not None:
+                # Every candidate scored (no clearance field): the ending's cost on top is
+                # the search the ending makes (steps not advancing stay at infinity).
+                cost = cost + ending_cost(s_e)
+        else:
+            pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]),
+                                                       foot, [speed], [s_cur], clearance, need, penalty,
+                                                       corridor, [s_path], exact_best=screened,
+                                                       shape_cost=ending_cost)
+        carried = None
         if cost is None:
             break
         if not np.isfinite(cost).any():
@@ -582,8 +605,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # Near obstacles more candidates are screened for their swinging limbs.
-        top = [tuple(int(v) for v in np.unravel_index(int(f), cost.shape))
-               for f in np.argsort(cost, axis=None)[:screened]]
+        top = [divmod(int(f), cost.shape[1]) for f in np.argsort(cost, axis=None)[:screened]]
         top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
         if not top:
             break
@@ -597,19 +619,34 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 total[k] += float(1e3 * np.max(part) / 0.02)
             keep = np.argsort(total)[:LOOKAHEAD]
             top, total = [top[k] for k in keep], total[keep]
-        # The best step that could follow each candidate, all candidates in one batch.
+        # The best step that could follow each candidate, all candidates in one batch.  Each
+        # candidate's row is the search its own next step would make (as many best candidates
+        # proven, from its touchdown as the table places it), so the chosen one's is kept for
+        # the next step when the batch searched the same stretch of path it would alone.
         ahead = [k for k, (i, j) in enumerate(top) if s_stop - s_e[i, j] >= 2.2 * mean_step]
+        onward = None
         if ahead:
             sel = [top[k] for k in ahead]
             nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
             s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
-            _, cost2, _, _ = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
-                                         [pieces[i].mean_speed * strides[j] for i, j in sel],
-                                         [s_e[i, j] for i, j in sel], clearance, need, penalty,
-                                         corridor, s_nxt, exact_best=1)
-            if cost2 is not None:
-                total[ahead] += 0.7 * cost2.reshape(len(sel), -1).min(axis=1)
+            s_from = [s_e[i, j] for i, j in sel]
+            # Without a clearance field, when the next step may plan the walk's ending (the
+            # test below), every candidate is scored, so its search can take the ending's cost.
+            complete = clearance is None and entry_foot is not None and \
+                min(s_stop - s for s in s_from) < ENDING_STEPS * mean_step
+            onward = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
+                                 [pieces[i].mean_speed * strides[j] for i, j in sel], s_from, clearance,
+                                 need, penalty, corridor, s_nxt, exact_best=None if complete else screened)
+            if onward[1] is not None:
+                total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
+        if onward is not None and onward[1] is not None and (i, j) in sel:
+            k = sel.index((i, j))
+            if curve.segments_in(_search_window(s_from)) == curve.segments_in(_search_window(s_from[k:k + 1])) \
+                    and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
+                         corridor[0].segments_in(_search_window(s_nxt[k:k + 1]))):
+                carried = (onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
+                           onward[3][k:k + 1], complete)
         step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()
@@ -1450,9 +1487,13 @@ def _moves(locoset, start, goals):
 
 
 # -- 5. assembly -----------------------------------------------------------------
+@functools.lru_cache(maxsize=64)
 def _smooth_decay(n):
+    """Weights (n,) falling from near 1 to near 0 by smoothstep (read-only: shared)."""
     t = np.arange(1, n + 1) / (n + 1)
-    return 1.0 - t * t * (3.0 - 2.0 * t)
+    w = 1.0 - t * t * (3.0 - 2.0 * t)
+    w.flags.writeable = False
+    return w
 
 
 def _join(placed_list, fps):
@@ -1536,7 +1577,6 @@ def _smooth_joins(root, joins, lengths, fps):
     """
     half = max(1, int(round(JOIN_SPEED_S * fps)))
     xy = root[:, :2]
-    vel = np.gradient(xy, axis=0)                     # per frame, before any change
     spans = []
     for k, b in enumerate(joins):
         w = min(half, (lengths[k] - 1) // 2, (lengths[k + 1] - 1) // 2)
@@ -1552,7 +1592,10 @@ def _smooth_joins(root, joins, lengths, fps):
     t = (frames - i0)[:, None] / D
     h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t
     h01, h11 = -2 * t ** 3 + 3 * t ** 2, t ** 3 - t ** 2
-    xy[frames] = h00 * xy[i0] + h10 * D * vel[i0] + h01 * xy[i1] + h11 * D * vel[i1]
+    # The velocity (np.gradient's central difference) at the window ends, before any change:
+    # every end lies inside the motion.
+    v0, v1 = (xy[i0 + 1] - xy[i0 - 1]) / 2.0, (xy[i1 + 1] - xy[i1 - 1]) / 2.0
+    xy[frames] = h00 * xy[i0] + h10 * D * v0 + h01 * xy[i1] + h11 * D * v1
 
 
 def _limb_capsule_samples(locoset):

@@ -5,6 +5,12 @@ body clearance, join continuity and path deviation, the synthesis time for 6–8
 paths, and how the cost grows with path length.  Run from the repository root:
 
     python bench/bench_locomotion.py [--pairs 120] [--library FILE] [--cmu]
+    python bench/bench_locomotion.py --baseline DIR [--rounds 30] [--repeats 3]
+
+``--baseline DIR``: only the path-length timing, for DIR's ``place_addon`` and this tree's,
+in one persistent worker per tree taking turns every round (``--repeats`` runs of every
+case per turn), so the machine's speed changes hit both alike: CPU medians and the ratio
+new / old.  (The same code measures 1.6x apart minutes apart on the shared machine.)
 """
 
 from __future__ import annotations
@@ -17,7 +23,10 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# --timing-worker TREE: time TREE's place_addon (the bench's own code drives both trees alike).
+_TREE = sys.argv[sys.argv.index("--timing-worker") + 1] if "--timing-worker" in sys.argv else \
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, _TREE)
 
 from place_addon.core import humanoid  # noqa: E402
 from place_addon.core.library import load_library  # noqa: E402
@@ -159,6 +168,10 @@ def report(rows, label):
           f"  (tools/render_trail.py --bench-pair {worst['pair']} --pairs N draws it)")
 
 
+LENGTHS = (2.0, 5.0, 7.0, 10.0, 20.0)
+ARRIVALS = (("turned 90°", math.pi / 2), ("straight", 0.0))
+
+
 def timing(locoset, repeats=15, goal_heading=math.pi / 2):
     """Synthesis time on straight corridors of 2–20 m, arriving turned by ``goal_heading``.
     The lengths are timed in turns (round robin, ``repeats`` rounds after a warm-up) so
@@ -166,7 +179,7 @@ def timing(locoset, repeats=15, goal_heading=math.pi / 2):
     time, and a least-squares line through the CPU medians (linear growth: a flat cost per
     metre).  A turned arrival may take a second walk (or more departure/arrival pairs)
     at some lengths, which shows as a bump: the straight arrival isolates the growth."""
-    lengths = (2.0, 5.0, 7.0, 10.0, 20.0)
+    lengths = LENGTHS
     cases = []
     for length in lengths:
         path = np.array([[0.0, 0.0], [length, 0.0]])
@@ -193,6 +206,67 @@ def timing(locoset, repeats=15, goal_heading=math.pi / 2):
         print(f"  {length:5.1f} m: {w:7.2f} ms wall, {med[k]:7.2f} ms CPU "
               f"(p95 {np.percentile(cpu[length], 95) * 1e3:6.2f}){extra}")
     print(f"  linear fit of the CPU medians: {intercept:5.2f} ms + {slope:5.2f} ms/m  (R² {r2:.3f})")
+
+
+def _timing_cases():
+    return {(length, label): (np.array([[0.0, 0.0], [length, 0.0]]), (0.0, 0.0, 0.0), (length, 0.0, heading))
+            for length in LENGTHS for label, heading in ARRIVALS}
+
+
+def timing_worker():
+    """Serve ``--baseline`` (see the module doc): after one warm-up of every case, each stdin
+    line N runs every case N times and prints their CPU ms as one JSON line."""
+    import json
+    lib = load_library(DEFAULT_LIBRARY)
+    locoset = LocomotionSet.from_library(lib, legs_for(lib.skeleton))
+    cases = _timing_cases()
+    for case in cases.values():
+        synthesize(locoset, *case)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        out = {f"{length:g}|{label}": [] for length, label in cases}
+        for _ in range(int(line)):
+            for (length, label), case in cases.items():
+                c = time.process_time()
+                synthesize(locoset, *case)
+                out[f"{length:g}|{label}"].append((time.process_time() - c) * 1e3)
+        print(json.dumps(out), flush=True)
+
+
+def timing_against(baseline, rounds, repeats):
+    """The path-length timing of ``baseline``'s tree and this one, alternating (module doc)."""
+    import json
+    import statistics
+    import subprocess
+    trees = {"old": os.path.abspath(baseline), "new": _TREE}
+    workers = {}
+    for label, root in trees.items():
+        workers[label] = subprocess.Popen(
+            [sys.executable, os.path.abspath(__file__), "--timing-worker", root], cwd=root, text=True,
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": root})
+        if workers[label].stdout.readline().strip() != "ready":
+            raise SystemExit(f"{label} ({root}): the timing worker did not start")
+    times = {label: {} for label in trees}
+    loads = []
+    for r in range(rounds):
+        for label in ("old", "new") if r % 2 == 0 else ("new", "old"):
+            loads.append(os.getloadavg()[0])
+            w = workers[label]
+            w.stdin.write(f"{repeats}\n")
+            w.stdin.flush()
+            for key, values in json.loads(w.stdout.readline()).items():
+                times[label].setdefault(key, []).extend(values)
+    for w in workers.values():
+        w.stdin.close()
+        w.wait()
+    print(f"== synthesis CPU ms against {trees['old']}: {rounds} alternating rounds x {repeats} runs "
+          f"per case and tree, medians (load {min(loads):.2f}-{max(loads):.2f})")
+    for label, _ in ARRIVALS:
+        print(f"  arriving {label}:")
+        for length in LENGTHS:
+            key = f"{length:g}|{label}"
+            old, new = statistics.median(times["old"][key]), statistics.median(times["new"][key])
+            print(f"    {length:5.1f} m: base {old:7.2f}  new {new:7.2f}  ratio {new / old:.3f}")
 
 
 def tuck_cost(locoset, repeats=30):
@@ -246,7 +320,15 @@ def main(argv=None):
     ap.add_argument("--pairs", type=int, default=120)
     ap.add_argument("--library", default=DEFAULT_LIBRARY)
     ap.add_argument("--cmu", action="store_true", help="also build a library from ../shared/mocap/cmu")
+    ap.add_argument("--baseline", help="another checkout: time both trees' paths in turns (only that)")
+    ap.add_argument("--rounds", type=int, default=30)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--timing-worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.timing_worker:
+        return timing_worker()
+    if args.baseline:
+        return timing_against(args.baseline, args.rounds, args.repeats)
     print("load average at start: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
     t = time.perf_counter()
     lib = load_library(args.library)

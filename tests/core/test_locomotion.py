@@ -534,3 +534,40 @@ def test_free_corridor_holds_the_open_side_of_a_hugged_corner_and_nothing_closer
     assert free[0] == pytest.approx(-0.07, abs=1e-6)    # clear by 7 cm beyond the body radius
     assert free[1] == pytest.approx(0.01, abs=1e-6)     # 1 cm short of the body radius: out
     assert free[2] > 0.5                                # clear, but on the far side of the obstacle
+
+
+def test_walk_stops_where_its_transition_lands_in_the_narrow_passage(monkeypatch):
+    # sample_scenes/narrow_passage.json: the walk comes through the gap and turns towards the
+    # goal.  Its planned ending must stop where the transition's strides can cover the rest:
+    # the transition from the walk's own last step lands (≤ 5 cm / 8°, an attempt taken), so
+    # no walk step is handed back to it.  (Planning for strides of at most 1.2 mean steps,
+    # it stopped with 1.44 m left for three turning strides, 12.8 cm short, and two steps
+    # were handed back.)
+    import json
+    from place_addon.core.locomotion import synthesis
+    from place_addon.core.pipeline import plan, task_from_dict
+    from place_addon.core.scene import load_scene
+    walked, walks = [], []          # the steps of each _follow, (entry foot, steps, attempt) of each walk
+    follow, walk = synthesis._follow, synthesis._walk_to_arrival
+
+    def recorded_follow(*args, **kwargs):
+        walked.append(follow(*args, **kwargs))
+        return walked[-1]
+
+    def recorded_walk(*args, **kwargs):
+        attempt = walk(*args, **kwargs)
+        walks.append((args[10], len(walked[-1][0]), attempt))
+        return attempt
+
+    monkeypatch.setattr(synthesis, "_follow", recorded_follow)
+    monkeypatch.setattr(synthesis, "_walk_to_arrival", recorded_walk)
+    path = os.path.join(os.path.dirname(__file__), "..", "..", "sample_scenes", "narrow_passage.json")
+    scene = load_scene(path)
+    with open(path, encoding="utf-8") as fh:
+        d = plan(scene, task_from_dict(json.load(fh), scene))
+    assert d.ok
+    entry_foot, walked, attempt = walks[0]
+    assert entry_foot is not None and walked >= 10, (entry_foot, walked)     # a planned ending, a long walk
+    _, _, kept, _, _, _, miss, miss_h, _, _ = attempt
+    assert len(kept) == walked, (len(kept), walked)
+    assert miss <= 0.05 and miss_h <= math.radians(8.0), (miss, math.degrees(miss_h))

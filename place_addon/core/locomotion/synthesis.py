@@ -134,10 +134,6 @@ HANDED_STEPS = 2                # walk steps a missing transition may take over
 LIMB_SCALE = 0.002              # m of the last walk step's limb shortfall (_stop_limbs) costing like 1 cm of miss
 ENDING_STEPS = 4.6              # mean steps before the arrival's entry where the walk plans its end
 ENDING_WEIGHT = 4.0             # weight of the ending cost in the choice of the last walk steps
-# Transition strides (in mean steps) the ending plans for: blends of the longest steps reach
-# 1.3 mean steps at the largest stride scale (1.2 × 0.70 m / 0.63 m on the built-in library),
-# but rarely land there; short turning strides below 0.8 miss (bench_locomotion's solves).
-ENDING_STRIDES = (0.8, 1.25)
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
 
@@ -480,22 +476,19 @@ def _follow_table(locoset, foot):
 def _stop_cost(r, even):
     """Cost of handing ``r`` mean steps to the transition, whose step count must be even
     (``even``) or odd to land on the arrival's foot: its stride scale's distance from 1
-    (unit 0.1), large beyond ``ENDING_STRIDES``.  ``r`` a float or an array."""
+    (unit 0.1), large beyond ``SIGMA_RANGE``.  ``r`` a float or an array."""
     counts = range(2 if even else 1, TRANSITION_STEPS + 1, 2)
     if isinstance(r, float):
         # One walker's distance to go (every step of the walk asks): plain arithmetic.
-        return min(_stop_cost_at(r / k, k) for k in counts)
+        return min(_stop_cost_at(r, k, abs(r / k - 1.0)) for k in counts)
     r = np.asarray(r, dtype=float)
-    return functools.reduce(np.minimum, (_stop_cost_at(r / k, k) for k in counts))
+    return functools.reduce(np.minimum, (_stop_cost_at(r, k, np.abs(r / k - 1.0)) for k in counts))
 
 
-def _stop_cost_at(scale, count):
-    """:func:`_stop_cost` of ``count`` transition steps of ``scale`` mean steps each."""
-    lo, hi = ENDING_STRIDES
-    if isinstance(scale, np.ndarray):
-        dev, over = np.abs(scale - 1.0), np.maximum(np.maximum(scale - hi, lo - scale), 0.0)
-    else:
-        dev, over = abs(scale - 1.0), max(scale - hi, lo - scale, 0.0)
+def _stop_cost_at(r, count, dev):
+    """:func:`_stop_cost` of ``count`` transition steps, ``dev`` the stride scale's distance from 1."""
+    over = dev - (SIGMA_RANGE[1] - 1.0)
+    over = np.maximum(over, 0.0) if isinstance(over, np.ndarray) else max(over, 0.0)
     # Two steps are best: more share one bend and cut corners, one cannot shift sideways.
     return (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(count - 2)
 

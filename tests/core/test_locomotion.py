@@ -514,6 +514,31 @@ def test_an_arrival_holding_an_arm_into_an_obstacle_at_the_goal_is_avoided(cmu_d
     assert res.arrival_error_m <= 0.05 and res.arrival_heading_error_deg <= 8.0
 
 
+def test_a_knee_reaching_towards_an_obstacle_does_not_hold_the_walk_out_of_the_corridor(cmu_dir):
+    # The locomotion bench's CMU pair 8: the CMU departures turn at most 37°, so the first
+    # walk steps turn the rest (~135°) near the start, facing a box 27 cm from the path with
+    # the knees 25-28 cm ahead of the root.  The corridor pull may spend half a limb's grid
+    # slack, but the obstacle push took it back every round, so the root ended 0.14 cm
+    # beyond the path's 4.2 cm margin.  It must stay in the corridor, clear of the box.
+    from place_addon.core.importer import find_roles, import_bvh_folder
+    from place_addon.core.scene_builders import random_room_scene
+    lib = import_bvh_folder(cmu_dir).library
+    roles = find_roles(lib.skeleton)
+    cmu = LocomotionSet.from_library(lib, leg_chains(lib.skeleton, (roles.left_ankle, roles.right_ankle)))
+    scene = scene_from_dict(random_room_scene(seed=0, n_obstacles=30))
+    start, goal = (8.6709, 4.2813, 1.0899), (5.8324, 0.5778, 2.6332)
+    body = humanoid.body_radius(lib.skeleton)
+    grid = nav_grid_for_scene(scene, body_radius=body + 0.03)
+    field = GridClearance(grid)
+    path = plan_path(grid, start[:2], goal[:2])
+    assert path.ok
+    res = synthesize(cmu, path.points, start, goal, field, body + 0.03)
+    m = measure(res, cmu, goal, scene=scene, path=path.points, clearance=field, body_radius=body)
+    assert m["clearance_m"] >= 0.0, m                    # no penetration (exact capsules)
+    assert m["corridor_excess_cm"] <= 0.0, m
+    assert m["arrival_cm"] <= 5.0 and m["arrival_deg"] <= 8.0, m
+
+
 def test_free_corridor_holds_the_open_side_of_a_hugged_corner_and_nothing_closer():
     # A round obstacle (radius 0.5 m at the origin) and a path bending round it with its
     # vertex at exactly 0.28 m clearance (a 0.25 m body plus a 3 cm tracking margin): the

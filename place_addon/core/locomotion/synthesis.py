@@ -1489,8 +1489,13 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                 toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
                 toward_path[walk_idx[out]] = toward * np.minimum(beyond[out] + CORRIDOR_INSET,
                                                                  CORRIDOR_PUSH)[:, None]
-        k = np.argmin(slack, axis=1)
-        deepest = -slack[rows, k]
+        # Where the corridor pulls the root, a limb's shortfall is counted with the share of
+        # its slack the pull may spend, or the obstacle push would undo the pull every round.
+        counted = slack.copy()
+        if len(walk_idx):
+            counted[walk_idx[out]] += corridor_share
+        k = np.argmin(counted, axis=1)
+        deepest = -counted[rows, k]
         short = np.flatnonzero(deepest > 2e-3)
         shortfall = float(deepest[~held].max(initial=0.0))
         if last_excess - excess < stall_m and last_shortfall - shortfall < stall_m:

@@ -1435,7 +1435,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     error), and, with ``corridor`` (planned path, clearance, need) and the
     ``walking`` frame mask, the root's excess over the corridor (pushed towards the
     nearest path point, at most ``CORRIDOR_PUSH`` per round, and shortened, once spread
-    and smoothed, on every frame where it would take a body point past its slack).
+    and smoothed, on every frame where it would take a body point past its slack; a limb
+    there may spend half its ``CAPSULE_SLACK`` on the pull, and its shortfall on such a frame
+    is counted net of that share, so the obstacle push does not take the pull back).
     Per frame the obstacle pushes add; each is spread to the frames around it (the largest within 1.5 σ wins) and
     smoothed (Gaussian σ = ``smooth_s``) so the deepest frames get nearly all of
     theirs, and the push fades to zero at the first and last frames (:func:`_end_fade`),

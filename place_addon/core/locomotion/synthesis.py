@@ -1390,6 +1390,20 @@ def _limb_capsule_samples(locoset):
     return cache["v"]
 
 
+def _leg_capsules(locoset):
+    """(C,) bool: which of :func:`_limb_capsule_samples`' capsules are legs (end at or below
+    a knee), which foot planting holds and no arm tuck can move."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "legs" not in cache:
+        skel = locoset.skeleton
+        below_knee = np.zeros(skel.n_joints, bool)
+        below_knee[skel.indices([leg[1] for leg in locoset.legs])] = True
+        for j in range(1, skel.n_joints):          # parents come before their children
+            below_knee[j] |= below_knee[skel.parents[j]]
+        cache["legs"] = below_knee[_limb_capsule_samples(locoset)[1]]
+    return cache["legs"]
+
+
 def prepare(locoset) -> None:
     """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
     and arrival end tables, the step families, the limb capsules): a host calls this when it
@@ -1436,8 +1450,8 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     ``walking`` frame mask, the root's excess over the corridor (pushed towards the
     nearest path point, at most ``CORRIDOR_PUSH`` per round, and shortened, once spread
     and smoothed, on every frame where it would take a body point past its slack; a limb
-    there may spend half its ``CAPSULE_SLACK`` on the pull, and its shortfall on such a frame
-    is counted net of that share, so the obstacle push does not take the pull back).
+    there may spend half its ``CAPSULE_SLACK`` on the pull, and a leg's shortfall on such a
+    frame is counted net of that share, so the obstacle push does not take the pull back).
     Per frame the obstacle pushes add; each is spread to the frames around it (the largest within 1.5 σ wins) and
     smoothed (Gaussian σ = ``smooth_s``) so the deepest frames get nearly all of
     theirs, and the push fades to zero at the first and last frames (:func:`_end_fade`),
@@ -1451,6 +1465,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     par, chi, rad = _limb_capsule_samples(locoset)
     need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
     corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
+    leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]), corridor_share, 0.0)
     T = clip.n_frames
     window = _end_fade(T, clip.fps)
     sigma = max(1.0, smooth_s * clip.fps)
@@ -1491,11 +1506,12 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                 toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
                 toward_path[walk_idx[out]] = toward * np.minimum(beyond[out] + CORRIDOR_INSET,
                                                                  CORRIDOR_PUSH)[:, None]
-        # Where the corridor pulls the root, a limb's shortfall is counted with the share of
-        # its slack the pull may spend, or the obstacle push would undo the pull every round.
+        # Where the corridor pulls the root, a leg's shortfall is counted with the share of
+        # its slack the pull may spend, or the obstacle push would undo the pull every round
+        # (an arm is left to the caller's tuck, which makes it room instead).
         counted = slack.copy()
         if len(walk_idx):
-            counted[walk_idx[out]] += corridor_share
+            counted[walk_idx[out]] += leg_share
         k = np.argmin(counted, axis=1)
         deepest = -counted[rows, k]
         short = np.flatnonzero(deepest > 2e-3)

@@ -1609,6 +1609,20 @@ def _limb_capsule_samples(locoset):
     return cache["v"]
 
 
+def _leg_capsules(locoset):
+    """(C,) bool: which of :func:`_limb_capsule_samples`' capsules are legs (end at or below
+    a knee), which foot planting holds and no arm tuck can move."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "legs" not in cache:
+        skel = locoset.skeleton
+        below_knee = np.zeros(skel.n_joints, bool)
+        below_knee[skel.indices([leg[1] for leg in locoset.legs])] = True
+        for j in range(1, skel.n_joints):          # parents come before their children
+            below_knee[j] |= below_knee[skel.parents[j]]
+        cache["legs"] = below_knee[_limb_capsule_samples(locoset)[1]]
+    return cache["legs"]
+
+
 def prepare(locoset) -> None:
     """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
     and arrival end tables, the short-range table, the step families, the limb capsules,
@@ -1660,7 +1674,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     error), and, with ``corridor`` (planned path, clearance, need) and the
     ``walking`` frame mask, the root's excess over the corridor (pushed towards the
     nearest path point, at most ``CORRIDOR_PUSH`` per round, and shortened, once spread
-    and smoothed, on every frame where it would take a body point past its slack).
+    and smoothed, on every frame where it would take a body point past its slack; a limb
+    there may spend half its ``CAPSULE_SLACK`` on the pull, and a leg's shortfall on such a
+    frame is counted net of that share, so the obstacle push does not take the pull back).
     Per frame the obstacle pushes add; each is spread to the frames around it (the largest within 1.5 σ wins) and
     smoothed (Gaussian σ = ``smooth_s``) so the deepest frames get nearly all of
     theirs, and the push fades to zero at the first and last frames (:func:`_end_fade`),
@@ -1674,6 +1690,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     par, chi, rad = _limb_capsule_samples(locoset)
     need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
     corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
+    leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]), corridor_share, 0.0)
     T = clip.n_frames
     window = _end_fade(T, clip.fps)
     sigma = max(1.0, smooth_s * clip.fps)
@@ -1714,8 +1731,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                 toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
                 toward_path[walk_idx[out]] = toward * np.minimum(beyond[out] + CORRIDOR_INSET,
                                                                  CORRIDOR_PUSH)[:, None]
-        k = np.argmin(slack, axis=1)
-        deepest = -slack[rows, k]
+        # Where the corridor pulls the root, a leg's shortfall is counted with the share of
+        # its slack the pull may spend, or the obstacle push would undo the pull every round
+        # (an arm is left to the caller's tuck, which makes it room instead).
+        counted = slack.copy()
+        if len(walk_idx):
+            counted[walk_idx[out]] += leg_share
+        k = np.argmin(counted, axis=1)
+        deepest = -counted[rows, k]
         short = np.flatnonzero(deepest > 2e-3)
         shortfall = float(deepest[~held].max(initial=0.0))
         if last_excess - excess < stall_m and last_shortfall - shortfall < stall_m:
@@ -1782,6 +1805,7 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
                 walking[a:b + 1] = True
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
+    untucked = None             # a clip tuck_arms returned as it was: tucking it again is a no-op
     for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
@@ -1789,8 +1813,11 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         # Hands swinging towards an obstacle are tucked in after a push, so the next round
         # need not push the body out of the corridor for them (before the first push they
         # are left to it: its push can be what keeps the legs clear).
-        clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance, CAPSULE_SLACK)
-    clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+        planted = plant_feet(pushed, locoset.legs, contacts)
+        clip = tuck_arms(planted, locoset, clearance, CAPSULE_SLACK)
+        untucked = clip if clip is planted else None
+    if clip is not untucked:
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
     dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0

@@ -76,7 +76,8 @@ from the path are voided.  Pairs are ranked twice, with the
 departures' and arrivals' clearance and by their fit to the path alone (near
 obstacles the clearance-ranked ones may face away from the path); the two
 rankings take turns, best first, up to ``MAX_ATTEMPTS`` pairs each, until an
-attempt is good.  Each pair is walked once with the planned ending, and again
+attempt is good (on a short path, or until clear stepping that lands beats the
+walks so far).  Each pair is walked once with the planned ending, and again
 with the plain one when that leaves a limb against an obstacle.
 
 Errors: :class:`LocomotionError` with one message saying what is wrong
@@ -1888,9 +1889,10 @@ def _corridor_outside(corridor, placed) -> float:
     return float(beyond.max())
 
 
-def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius):
+def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius, beaten=None):
     """The best departure/arrival attempt (see :func:`_attempt_pair`), or None; the first good
-    one (:func:`_attempt_good`) is taken.
+    one (:func:`_attempt_good`) is taken, and no more pairs are walked once ``beaten`` (optional,
+    called with the best attempt that is not good) says another motion already wins.
 
     Pairs are ranked with their clearance and, near obstacles, also by their fit to the path
     alone: there every departure or arrival may brush an obstacle, and ranked by that the
@@ -1903,7 +1905,7 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
         attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
         if best is None or attempt[0] < best[0]:
             best = attempt
-        if _attempt_good(best):
+        if _attempt_good(best) or (beaten is not None and beaten(best)):
             break
     return best
 
@@ -1956,20 +1958,31 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
-        best = _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius)
+        # A walk that wanders far from the path, or lands worse, loses to clear stepping,
+        # which may now also stop halfway along a long segment (only now: where a walk is
+        # good, it beats stopping to step twice).  That stepping is found after the first
+        # walk that is not good: once it lands and beats the walks so far, no more pairs are
+        # walked (on a short path a later pair is seldom good: on the 120 bench pairs, never).
+        split = {}
+
+        def split_stepping():
+            if "moves" not in split:
+                split["moves"] = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
+            return split["moves"]
+
+        def stepping_lands_and_wins(attempt):
+            moves = split_stepping()
+            return moves is not None and _lands(*moves[-1][1:]) and _stepping_wins(moves, attempt)
+
+        best = _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius,
+                             stepping_lands_and_wins if short and _splits(path) else None)
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
             good = _attempt_good(best)
-            # A walk that wanders far from the path, or lands worse, loses to clear stepping,
-            # which may now also stop halfway along a long segment (only now: where a walk
-            # is good, it beats stopping to step twice).
             if short and not good and _splits(path):
-                stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
-            if stepping is not None and not good:
-                _, sr_pos, sr_head = stepping[-1]
-                if best[8] > MAX_WANDER or \
-                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
-                    return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
+                stepping = split_stepping()
+            if stepping is not None and not good and _stepping_wins(stepping, best):
+                return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
             if not good:
                 warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
                                 f"{math.degrees(miss_h):.1f}° and wander up to {best[8] * 100:.0f} cm "
@@ -1993,6 +2006,15 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
     if stepping is None:
         stepping = [_short_range(locoset, start, goal, memo)]
     return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
+
+
+def _stepping_wins(moves, attempt) -> bool:
+    """Whether short-range ``moves`` (:func:`_stepping`) beat a walk ``attempt`` that is not
+    good: it wanders farther than ``MAX_WANDER`` from the path, or lands worse."""
+    _, pos_err, head_err = moves[-1]
+    miss, miss_h, wander = attempt[6:9]
+    return wander > MAX_WANDER or \
+        pos_err / 0.01 + math.degrees(head_err) < miss / 0.01 + math.degrees(miss_h)
 
 
 def _lands(pos_err, head_err) -> bool:

@@ -479,6 +479,41 @@ def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, m
     assert len(walked) == 3
 
 
+def test_a_short_path_stops_walking_pairs_once_clear_stepping_wins(locoset, monkeypatch):
+    # A 1.8 m path across an open room (bench pair 13), turning 92° to the goal: stepping
+    # straight to the goal misses it, a chain stopping halfway lands; the best pair's walk
+    # misses its arrival by decimetres.  No other pair is walked then, and none would win.
+    from place_addon.core.locomotion import synthesis as syn
+    from place_addon.core.locomotion.path import PathCurve
+    from place_addon.core.scene_builders import scene_dict, walls_objects
+    scene = scene_from_dict(scene_dict(walls_objects((0.0, 0.0), (10.0, 10.0)), target=("t", (5.0, 5.0, 1.0)),
+                                       observer=("o", (1.0, 1.0, 1.6)), demonstrator=((1.0, 2.0), 0.0)))
+    need = humanoid.body_radius(locoset.skeleton) + 0.03
+    field = GridClearance(nav_grid_for_scene(scene, body_radius=need))
+    start, goal = (9.175, 4.628, 0.184), (7.397, 4.976, 1.796)
+    path = np.array([start[:2], goal[:2]])
+    walked = []
+    real = syn._attempt_pair
+
+    def attempt(*args):
+        walked.append(args[3])
+        return real(*args)
+    monkeypatch.setattr(syn, "_attempt_pair", attempt)
+    res = synthesize(locoset, path, start, goal, field, need)
+    assert res.mode == "short_range" and not res.warnings and len(walked) == 1
+    assert res.arrival_error_m <= 1e-3 and res.arrival_heading_error_deg <= 0.1
+    memo = {}
+    moves = syn._stepping(locoset, path, start, goal, field, need, memo)
+    assert syn._lands(*moves[-1][1:]) and len(moves) == len(res.segments) >= 2
+    curve = PathCurve(path)
+    mean_step = float(np.median([p.length for p in locoset.steps]))
+    others = list(syn._pairs_in_turn(locoset, curve, start, goal, mean_step, field, need))[1:]
+    assert others
+    for pair in others:
+        walk = real(locoset, curve, goal, pair, mean_step, field, need, {})
+        assert not syn._attempt_good(walk) and syn._stepping_wins(moves, walk)
+
+
 def _goal_pose(piece, goal):
     """World joints of ``piece``'s last frame standing at ``goal`` (x, y, heading)."""
     pos, _ = piece.clip.fk()

@@ -114,6 +114,7 @@ SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over th
 CHAIN_MOVES = 4                 # most short-range moves chained along a short path
 CHAIN_SPLIT = 0.8               # m: a chain may also stop halfway along a path segment this long
 STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than need (the repair pushes it)
+PAIR_GAP = 0.8                  # a departure/arrival pair needs more than this many mean steps of path between them
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
@@ -1762,7 +1763,7 @@ def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance):
     deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
-                    if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
+                    if sa - sd > PAIR_GAP * mean_step), key=lambda t: t[0])
     return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
 
 
@@ -1974,8 +1975,10 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
             moves = split_stepping()
             return moves is not None and _lands(*moves[-1][1:]) and _stepping_wins(moves, attempt)
 
+        # A path no longer than a pair's gap between exit and entry fits no pair.
         best = _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius,
-                             stepping_lands_and_wins if short and _splits(path) else None)
+                             stepping_lands_and_wins if short and _splits(path) else None) \
+            if length > PAIR_GAP * mean_step else None
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
             good = _attempt_good(best)

@@ -479,6 +479,34 @@ def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, m
     assert len(walked) == 3
 
 
+def test_both_pair_rankings_sharing_the_fit_to_the_path_rank_as_alone(locoset):
+    # The fit ranking reuses the candidates' fit to the path that the clearance ranking
+    # computed; both rank the same pairs, at the same costs, as when each is made alone.
+    from place_addon.core.locomotion import synthesis as syn
+    from place_addon.core.locomotion.path import PathCurve
+    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
+    need = humanoid.body_radius(locoset.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=need)
+    start, goal = (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)
+    curve = PathCurve(straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2])).points)
+    field = GridClearance(grid)
+    mean_step = float(np.median([p.length for p in locoset.steps]))
+
+    def key(pairs):
+        return [(d.piece.name, d.r, sd, a.piece.name, a.r, a.start, sa) for d, sd, a, sa in pairs]
+    shared = {}
+    for ranking in (field, None):
+        alone = syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, ranking)
+        assert key(syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, ranking, shared)) == key(alone)
+        assert len(alone) == syn.MAX_ATTEMPTS and set(shared) == {"departures", "arrivals"}
+    for ranking in (field, None):
+        deps = syn._departure_candidates(locoset, curve, start, 6, ranking, need)
+        assert [c for c, _, _ in syn._departure_candidates(locoset, curve, start, 6, ranking, need, shared)] == \
+            [c for c, _, _ in deps]
+        arrs = syn._arrival_candidates(locoset, curve, goal, 6, ranking, need)
+        assert [c for c, _, _ in syn._arrival_candidates(locoset, curve, goal, 6, ranking, need, shared)] == \
+            [c for c, _, _ in arrs]
+
 def test_a_short_path_stops_walking_pairs_once_clear_stepping_wins(locoset, monkeypatch):
     # A 1.8 m path across an open room (bench pair 13), turning 92° to the goal: stepping
     # straight to the goal misses it, a chain stopping halfway lands; the best pair's walk

@@ -250,21 +250,30 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place):
             for i in rows if np.isfinite(best[i])]
 
 
-def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
+def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, shared=None):
+    """The ``top`` departures ``(cost, placed, s_exit)`` at ``start``, best first.  ``shared``
+    (a dict, optional) keeps their fit to the path for another ranking of the same path."""
     tab = _end_table(locoset, "departures")
-    yaw_off, lat_off = locoset.gait_offsets()
-    x, y, h = pose_compose(start, (tab.ex, tab.ey, tab.eh))                     # (P, G)
-    near = (0.0, tab.reach + 0.5)        # a departure ends within its own length of the start
-    s_e, _ = curve.project(np.stack([x, y], -1), near)
-    dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
-    err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
     rot, origin = np.exp(1j * start[2]), complex(start[0], start[1])
-    zxy = _as_xy(tab.traj * rot + origin)                                       # (P, G, F, 2)
-    dev = np.max(curve.project(zxy, near)[1], axis=-1)
-    # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
-    # direction matters more than a few centimetres sideways.
-    cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+    fitted = shared.get("departures") if shared is not None else None
+    if fitted is None:
+        yaw_off, lat_off = locoset.gait_offsets()
+        x, y, h = pose_compose(start, (tab.ex, tab.ey, tab.eh))                 # (P, G)
+        near = (0.0, tab.reach + 0.5)    # a departure ends within its own length of the start
+        s_e, _ = curve.project(np.stack([x, y], -1), near)
+        dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
+        err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
+        zxy = _as_xy(tab.traj * rot + origin)                                   # (P, G, F, 2)
+        dev = np.max(curve.project(zxy, near)[1], axis=-1)
+        # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
+        # direction matters more than a few centimetres sideways.
+        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+        fitted = (s_e, zxy, fit)
+        if shared is not None:
+            shared["departures"] = fitted
+    s_e, zxy, fit = fitted
+    cost = fit + _clearance_penalty(clearance, zxy, need)
     found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
                             lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
                             lambda i, k: (tuple(start), float(_BEND_GRID[k])))
@@ -280,22 +289,31 @@ def _goal_pose_penalty(arrivals, goal, clearance):
     return _clearance_penalty(clearance, _as_xy(at_goal), BODY_POINT_CLEARANCE)
 
 
-def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
+def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, shared=None):
+    """The ``top`` arrivals ``(cost, placed, s_entry)`` ending at ``goal``, best first; ``shared``
+    as for :func:`_departure_candidates`."""
     tab = _end_table(locoset, "arrivals")
-    yaw_off, lat_off = locoset.gait_offsets()
-    gx, gy, gh = goal
-    h0 = gh - tab.eh                                                            # (P, G)
-    c, s = np.cos(h0), np.sin(h0)
-    x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
-    near = (curve.length - tab.reach - 0.5, curve.length)
-    s_a, off = curve.project(np.stack([x0, y0], -1), near)
-    dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
-    err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
-    rot, origin = np.exp(1j * h0), x0 + 1j * y0
-    zxy = _as_xy(tab.traj * rot[..., None] + origin[..., None])
-    dev = np.max(curve.project(zxy, near)[1], axis=-1)
-    cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2 + _clearance_penalty(clearance, zxy, need))
+    fitted = shared.get("arrivals") if shared is not None else None
+    if fitted is None:
+        yaw_off, lat_off = locoset.gait_offsets()
+        gx, gy, gh = goal
+        h0 = gh - tab.eh                                                        # (P, G)
+        c, s = np.cos(h0), np.sin(h0)
+        x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
+        near = (curve.length - tab.reach - 0.5, curve.length)
+        s_a, off = curve.project(np.stack([x0, y0], -1), near)
+        dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
+        err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
+        rot, origin = np.exp(1j * h0), x0 + 1j * y0
+        zxy = _as_xy(tab.traj * rot[..., None] + origin[..., None])
+        dev = np.max(curve.project(zxy, near)[1], axis=-1)
+        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+        fitted = (x0, y0, h0, s_a, off, rot, origin, zxy, fit)
+        if shared is not None:
+            shared["arrivals"] = fitted
+    x0, y0, h0, s_a, off, rot, origin, zxy, fit = fitted
+    cost = fit + _clearance_penalty(clearance, zxy, need)
     if clearance is not None:
         # The walk and transition steps lead into the entry: it must lie in the corridor the
         # planner verified (no farther from the path than the path's free margin there).
@@ -1757,11 +1775,12 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
-def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance):
+def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, shared=None):
     """The ``MAX_ATTEMPTS`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
-    with ``rank_clearance`` (or by their fit to the path alone when None)."""
-    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
-    arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
+    with ``rank_clearance`` (or by their fit to the path alone when None); ``shared`` (a dict,
+    optional) keeps the candidates' fit to the path for the other ranking."""
+    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need, shared)
+    arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need, shared)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                     if sa - sd > PAIR_GAP * mean_step), key=lambda t: t[0])
     return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
@@ -1915,9 +1934,11 @@ def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need):
     """The clearance ranking's pairs and (with a clearance field) the fit ranking's, taking
     turns: clearance first, then fit first, clearance second, …; the fit ranking is made
     only when the first pair is walked and not taken."""
-    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance)
+    shared = {}         # the candidates' fit to the path, the same in both rankings
+    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance, shared)
     yield from by_clearance[:1]
-    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None) if clearance is not None else []
+    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None, shared) \
+        if clearance is not None else []
     for k in range(MAX_ATTEMPTS):
         yield from by_fit[k:k + 1]
         yield from by_clearance[k + 1:k + 2]

@@ -76,7 +76,8 @@ from the path are voided.  Pairs are ranked twice, with the
 departures' and arrivals' clearance and by their fit to the path alone (near
 obstacles the clearance-ranked ones may face away from the path); the two
 rankings take turns, best first, up to ``MAX_ATTEMPTS`` pairs each, until an
-attempt is good.  Each pair is walked once with the planned ending, and again
+attempt is good (on a short path, or until clear stepping that lands beats the
+walks so far).  Each pair is walked once with the planned ending, and again
 with the plain one when that leaves a limb against an obstacle.
 
 Errors: :class:`LocomotionError` with one message saying what is wrong
@@ -113,6 +114,7 @@ SHORT_CORRECTION = (0.12, 15.0)  # short-range residuals (m, deg) spread over th
 CHAIN_MOVES = 4                 # most short-range moves chained along a short path
 CHAIN_SPLIT = 0.8               # m: a chain may also stop halfway along a path segment this long
 STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than need (the repair pushes it)
+PAIR_GAP = 0.8                  # a departure/arrival pair needs more than this many mean steps of path between them
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
@@ -249,22 +251,30 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
     return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i])) for i in kept]
 
 
-def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0):
+def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, shared=None):
+    """The ``top`` departures ``(cost, placed, s_exit)`` at ``start``, best first.  ``shared``
+    (a dict, optional) keeps their fit to the path for another ranking of the same path."""
     tab = _end_table(locoset, "departures")
-    yaw_off, lat_off = locoset.gait_offsets()
-    x, y, h = pose_compose(start, (tab.ex, tab.ey, tab.eh))                     # (P, G)
-    near = (0.0, tab.reach + 0.5)        # a departure ends within its own length of the start
-    s_e, _ = curve.project_xy(x, y, near)
-    dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
-    err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
     rot, origin = np.exp(1j * start[2]), complex(start[0], start[1])
-    z = tab.traj * rot + origin                                                 # (P, G, F)
-    dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
-    # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
-    # direction matters more than a few centimetres sideways.
-    cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2
-            + (0.0 if clearance is None else _clearance_penalty(clearance, _as_xy(z), need)))
+    fitted = shared.get("departures") if shared is not None else None
+    if fitted is None:
+        yaw_off, lat_off = locoset.gait_offsets()
+        x, y, h = pose_compose(start, (tab.ex, tab.ey, tab.eh))                 # (P, G)
+        near = (0.0, tab.reach + 0.5)    # a departure ends within its own length of the start
+        s_e, _ = curve.project_xy(x, y, near)
+        dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
+        err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
+        z = tab.traj * rot + origin                                             # (P, G, F)
+        dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
+        # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
+        # direction matters more than a few centimetres sideways.
+        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+        fitted = (s_e, z, fit)
+        if shared is not None:
+            shared["departures"] = fitted
+    s_e, z, fit = fitted
+    cost = fit if clearance is None else fit + _clearance_penalty(clearance, _as_xy(z), need)
     found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
                             lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
                             lambda i, k: (tuple(start), float(_BEND_GRID[k])), top)
@@ -278,23 +288,31 @@ def _goal_pose_penalty(arrivals, goal, clearance):
     return _clearance_penalty(clearance, _as_xy(at_goal), BODY_POINT_CLEARANCE)
 
 
-def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0):
+def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, shared=None):
+    """The ``top`` arrivals ``(cost, placed, s_entry)`` ending at ``goal``, best first; ``shared``
+    as for :func:`_departure_candidates`."""
     tab = _end_table(locoset, "arrivals")
-    yaw_off, lat_off = locoset.gait_offsets()
-    gx, gy, gh = goal
-    h0 = gh - tab.eh                                                            # (P, G)
-    c, s = np.cos(h0), np.sin(h0)
-    x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
-    near = (curve.length - tab.reach - 0.5, curve.length)
-    s_a, off = curve.project_xy(x0, y0, near)
-    dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
-    err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
-    rot, origin = np.exp(1j * h0), x0 + 1j * y0
-    z = tab.traj * rot[..., None] + origin[..., None]                           # (P, G, F)
-    dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
-    cost = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-            + 0.5 * (_BEND_GRID / MAX_BEND) ** 2
-            + (0.0 if clearance is None else _clearance_penalty(clearance, _as_xy(z), need)))
+    fitted = shared.get("arrivals") if shared is not None else None
+    if fitted is None:
+        yaw_off, lat_off = locoset.gait_offsets()
+        gx, gy, gh = goal
+        h0 = gh - tab.eh                                                        # (P, G)
+        c, s = np.cos(h0), np.sin(h0)
+        x0, y0 = gx - (c * tab.ex - s * tab.ey), gy - (s * tab.ex + c * tab.ey)
+        near = (curve.length - tab.reach - 0.5, curve.length)
+        s_a, off = curve.project_xy(x0, y0, near)
+        dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
+        err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
+        rot, origin = np.exp(1j * h0), x0 + 1j * y0
+        z = tab.traj * rot[..., None] + origin[..., None]                       # (P, G, F)
+        dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
+        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
+               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
+        fitted = (x0, y0, h0, s_a, off, rot, origin, z, fit)
+        if shared is not None:
+            shared["arrivals"] = fitted
+    x0, y0, h0, s_a, off, rot, origin, z, fit = fitted
+    cost = fit if clearance is None else fit + _clearance_penalty(clearance, _as_xy(z), need)
     if clearance is not None:
         # The walk and transition steps lead into the entry: it must lie in the corridor the
         # planner verified (no farther from the path than the path's free margin there).
@@ -1834,13 +1852,14 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
-def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance):
+def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, shared=None):
     """The ``MAX_ATTEMPTS`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
-    with ``rank_clearance`` (or by their fit to the path alone when None)."""
-    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need)
-    arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
+    with ``rank_clearance`` (or by their fit to the path alone when None); ``shared`` (a dict,
+    optional) keeps the candidates' fit to the path for the other ranking."""
+    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need, shared)
+    arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need, shared)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
-                    if sa - sd > 0.8 * mean_step), key=lambda t: t[0])
+                    if sa - sd > PAIR_GAP * mean_step), key=lambda t: t[0])
     return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
 
 
@@ -1967,9 +1986,10 @@ def _corridor_outside(corridor, placed) -> float:
     return float(beyond.max())
 
 
-def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius):
+def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius, beaten=None):
     """The best departure/arrival attempt (see :func:`_attempt_pair`), or None; the first good
-    one (:func:`_attempt_good`) is taken.
+    one (:func:`_attempt_good`) is taken, and no more pairs are walked once ``beaten`` (optional,
+    called with the best attempt that is not good) says another motion already wins.
 
     Pairs are ranked with their clearance and, near obstacles, also by their fit to the path
     alone: there every departure or arrival may brush an obstacle, and ranked by that the
@@ -1982,7 +2002,7 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
         attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
         if best is None or attempt[0] < best[0]:
             best = attempt
-        if _attempt_good(best):
+        if _attempt_good(best) or (beaten is not None and beaten(best)):
             break
     return best
 
@@ -1991,9 +2011,11 @@ def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need):
     """The clearance ranking's pairs and (with a clearance field) the fit ranking's, taking
     turns: clearance first, then fit first, clearance second, …; the fit ranking is made
     only when the first pair is walked and not taken."""
-    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance)
+    shared = {}         # the candidates' fit to the path, the same in both rankings
+    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance, shared)
     yield from by_clearance[:1]
-    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None) if clearance is not None else []
+    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None, shared) \
+        if clearance is not None else []
     for k in range(MAX_ATTEMPTS):
         yield from by_fit[k:k + 1]
         yield from by_clearance[k + 1:k + 2]
@@ -2035,20 +2057,33 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
 
     if length > 0.5 * mean_step:
         curve = PathCurve(path)
-        best = _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius)
+        # A walk that wanders far from the path, or lands worse, loses to clear stepping,
+        # which may now also stop halfway along a long segment (only now: where a walk is
+        # good, it beats stopping to step twice).  That stepping is found after the first
+        # walk that is not good: once it lands and beats the walks so far, no more pairs are
+        # walked (on a short path a later pair is seldom good: on the 120 bench pairs, never).
+        split = {}
+
+        def split_stepping():
+            if "moves" not in split:
+                split["moves"] = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
+            return split["moves"]
+
+        def stepping_lands_and_wins(attempt):
+            moves = split_stepping()
+            return moves is not None and _lands(*moves[-1][1:]) and _stepping_wins(moves, attempt)
+
+        # A path no longer than a pair's gap between exit and entry fits no pair.
+        best = _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius,
+                             stepping_lands_and_wins if short and _splits(path) else None) \
+            if length > PAIR_GAP * mean_step else None
         if best is not None:
             _, dep, steps, trans, end, arr, miss, miss_h = best[:8]
             good = _attempt_good(best)
-            # A walk that wanders far from the path, or lands worse, loses to clear stepping,
-            # which may now also stop halfway along a long segment (only now: where a walk
-            # is good, it beats stopping to step twice).
             if short and not good and _splits(path):
-                stepping = _stepping(locoset, path, start, goal, clearance, body_radius, memo)
-            if stepping is not None and not good:
-                _, sr_pos, sr_head = stepping[-1]
-                if best[8] > MAX_WANDER or \
-                        sr_pos / 0.01 + math.degrees(sr_head) < miss / 0.01 + math.degrees(miss_h):
-                    return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
+                stepping = split_stepping()
+            if stepping is not None and not good and _stepping_wins(stepping, best):
+                return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
             if not good:
                 warnings.append(f"the transition steps miss the arrival clip by {miss * 100:.1f} cm / "
                                 f"{math.degrees(miss_h):.1f}° and wander up to {best[8] * 100:.0f} cm "
@@ -2072,6 +2107,15 @@ def synthesize(locoset: LocomotionSet, path, start, goal, clearance=None,
     if stepping is None:
         stepping = [_short_range(locoset, start, goal, memo)]
     return _short_result(locoset, stepping, goal, path, warnings, clearance, body_radius)
+
+
+def _stepping_wins(moves, attempt) -> bool:
+    """Whether short-range ``moves`` (:func:`_stepping`) beat a walk ``attempt`` that is not
+    good: it wanders farther than ``MAX_WANDER`` from the path, or lands worse."""
+    _, pos_err, head_err = moves[-1]
+    miss, miss_h, wander = attempt[6:9]
+    return wander > MAX_WANDER or \
+        pos_err / 0.01 + math.degrees(head_err) < miss / 0.01 + math.degrees(miss_h)
 
 
 def _lands(pos_err, head_err) -> bool:

@@ -485,6 +485,31 @@ def _follow_table(locoset, foot):
     return cache[foot]
 
 
+def _follow_limbs(locoset, foot):
+    """The sampled limb points of :func:`_follow_table`'s steps, for
+    :meth:`Piece.body_points_world` on many candidates in one pass: per piece and column the
+    stride-scaled root positions ``(P, C, F)`` (complex, canonical) and headings ``(P, C, F)``
+    at the sampled frames, and the limb offsets ``(P, F, K)`` (pieces with fewer sampled
+    frames padded with their last one, which leaves every point set's nearest obstacle as it
+    is).  The same arithmetic as ``body_points_world``, so the same points bit for bit."""
+    cache = locoset.__dict__.setdefault("_follow_limbs", {})
+    if foot not in cache:
+        pieces = _follow_table(locoset, foot)[0]
+        bends = BEND_TABLE[::_FOLLOW_STRIDE]
+        grid, strides = np.tile(bends, len(WALK_STRIDES)), np.repeat(WALK_STRIDES, len(bends))
+        n = max(len(p.body_frames) for p in pieces)
+
+        def pad(a):                                               # (…, F) → (…, n)
+            return np.concatenate([a, np.repeat(a[..., -1:], n - a.shape[-1], -1)], -1)
+        root = np.stack([pad(strides[:, None] * p.trajectory(grid, every=1)[:, p.body_frames])
+                         for p in pieces])
+        head = np.stack([pad(p._heading0[p.body_frames][None] + grid[:, None] * p._progress[p.body_frames][None])
+                         for p in pieces])
+        offsets = np.stack([pad(p.body_offsets.T).T for p in pieces])
+        cache[foot] = (root, head, offsets)
+    return cache[foot]
+
+
 def _stop_cost(r, even):
     """Cost of handing ``r`` mean steps to the transition, whose step count must be even
     (``even``) or odd to land on the arrival's foot: its stride scale's distance from 1
@@ -612,11 +637,12 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         total = np.array([cost[i, j] for i, j in top])
         if clearance is not None:
             # Every candidate's limb points against obstacles in one lookup.
-            pts = [pieces[i].body_points_world(pose, grid[j:j + 1], strides[j]).reshape(-1, 2)
-                   for i, j in top]
-            short = np.maximum(BODY_POINT_CLEARANCE - clearance(np.concatenate(pts)), 0.0)
-            for k, part in enumerate(np.split(short, np.cumsum([len(p) for p in pts])[:-1])):
-                total[k] += float(1e3 * np.max(part) / 0.02)
+            root, head, offsets = _follow_limbs(locoset, foot)
+            ti, tj = np.array(top).T
+            z = (root[ti, tj] * np.exp(1j * pose[2]) + complex(pose[0], pose[1]))[..., None] + \
+                offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
+            short = np.maximum(BODY_POINT_CLEARANCE - clearance(_as_xy(z)), 0.0)
+            total = total + 1e3 * np.max(short, axis=(1, 2)) / 0.02
             keep = np.argsort(total)[:LOOKAHEAD]
             top, total = [top[k] for k in keep], total[keep]
         # The best step that could follow each candidate, all candidates in one batch.  Each

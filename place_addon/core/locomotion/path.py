@@ -197,6 +197,19 @@ class GridClearance:
             out[outside] = 0.0
         return out
 
+    def lowest_in(self, x_lo, y_lo, x_hi, y_hi) -> float:
+        """A lower bound of the field over the box ``[x_lo, x_hi] × [y_lo, y_hi]``: the least
+        raster value among the cells its points interpolate from (a bilinear value is a
+        convex blend of its cell's corners), 0 when the box reaches the grid's border (points
+        there may read as outside)."""
+        inv = 1.0 / self.cell
+        ny, nx = self.field.shape
+        x0, x1 = (x_lo - self.origin[0]) * inv, (x_hi - self.origin[0]) * inv
+        y0, y1 = (y_lo - self.origin[1]) * inv, (y_hi - self.origin[1]) * inv
+        if not (x0 >= 0.0 and y0 >= 0.0 and x1 <= nx - 1.001 and y1 <= ny - 1.001):
+            return 0.0
+        return float(self.field[int(y0):int(y1) + 2, int(x0):int(x1) + 2].min())
+
     def _central_differences(self):
         """Flat tables of the field's differences across two cells in x and in y: the
         difference ``self(p + cell) − self(p − cell)`` along an axis is the bilinear blend of

@@ -506,8 +506,28 @@ def _follow_limbs(locoset, foot):
         head = np.stack([pad(p._heading0[p.body_frames][None] + grid[:, None] * p._progress[p.body_frames][None])
                          for p in pieces])
         offsets = np.stack([pad(p.body_offsets.T).T for p in pieces])
-        cache[foot] = (root, head, offsets)
+        z = root[..., None] + offsets[:, None] * np.exp(1j * head)[..., None]
+        # The box every step's limb points lie in (canonical; a micrometre added for the
+        # rounding of the points placed in the world).
+        box = (z.real.min() - 1e-6, z.imag.min() - 1e-6, z.real.max() + 1e-6, z.imag.max() + 1e-6)
+        cache[foot] = (root, head, offsets, box)
     return cache[foot]
+
+
+def _limbs_clear(locoset, foot, pose, clearance) -> bool:
+    """Whether every limb point of every walk step starting on ``foot`` at ``pose`` keeps
+    ``BODY_POINT_CLEARANCE`` (so the limb screening's shortfalls are all 0): the field's
+    lower bound over the world box around the steps' canonical box (``clearance.lowest_in``;
+    False for a field without one)."""
+    lowest_in = getattr(clearance, "lowest_in", None)
+    if lowest_in is None:
+        return False
+    x0, y0, x1, y1 = _follow_limbs(locoset, foot)[3]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    xs = [pose[0] + c * x - s * y for x in (x0, x1) for y in (y0, y1)]
+    ys = [pose[1] + s * x + c * y for x in (x0, x1) for y in (y0, y1)]
+    # A millimetre of margin for the box's rotation's rounding and the bilinear blend's.
+    return lowest_in(min(xs) - 1e-3, min(ys) - 1e-3, max(xs) + 1e-3, max(ys) + 1e-3) >= BODY_POINT_CLEARANCE + 1e-9
 
 
 def _stop_cost(r, even):
@@ -590,7 +610,8 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
     ending_began = None
     # This step's search, made by the last step's lookahead: _step_costs' results for the
-    # chosen walker, and whether every candidate was scored (then the ending's cost may be added).
+    # chosen walker, whether every candidate was scored (then the ending's cost may be added)
+    # and how many best candidates it proves.
     carried = None
     for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
@@ -604,12 +625,15 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             onward = min(_ending_cost(left - stride, not even) for stride in WALK_STRIDES) + 0.1
             if _stop_cost(left, even) <= onward:
                 break
-        screened = LOOKAHEAD if clearance is None else 2 * LOOKAHEAD
+        # Near obstacles more candidates are screened for their swinging limbs; where no limb
+        # can come near one, every limb's shortfall is 0 and the best LOOKAHEAD stay the best.
+        limbs_clear = clearance is not None and _limbs_clear(locoset, foot, pose, clearance)
+        screened = LOOKAHEAD if clearance is None or limbs_clear else 2 * LOOKAHEAD
         # Over the last steps, prefer the strides after which the walk can end well.
         ending_cost = None if not ending else (lambda s_e, even=foot != entry_foot: ENDING_WEIGHT *
                                               _ending_cost((s_stop - s_e) / mean_step, even, 1))
-        if carried is not None and (ending_cost is None or carried[4]):
-            pieces, cost, (x, y, h), s_e, _ = carried
+        if carried is not None and carried[5] >= screened and (ending_cost is None or carried[4]):
+            pieces, cost, (x, y, h), s_e, _, _ = carried
             if ending_cost is not None:
                 # Every candidate scored (no clearance field): the ending's cost on top is
                 # the search the ending makes (steps not advancing stay at infinity).
@@ -629,15 +653,14 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance,
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
-        # Near obstacles more candidates are screened for their swinging limbs.
         top = [divmod(int(f), cost.shape[1]) for f in np.argsort(cost, axis=None)[:screened]]
         top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
         if not top:
             break
         total = np.array([cost[i, j] for i, j in top])
-        if clearance is not None:
+        if clearance is not None and not limbs_clear:
             # Every candidate's limb points against obstacles in one lookup.
-            root, head, offsets = _follow_limbs(locoset, foot)
+            root, head, offsets, _ = _follow_limbs(locoset, foot)
             ti, tj = np.array(top).T
             z = (root[ti, tj] * np.exp(1j * pose[2]) + complex(pose[0], pose[1]))[..., None] + \
                 offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
@@ -660,9 +683,14 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             # test below), every candidate is scored, so its search can take the ending's cost.
             complete = clearance is None and entry_foot is not None and \
                 min(s_stop - s for s in s_from) < ENDING_STEPS * mean_step
-            onward = _step_costs(locoset, curve, nxt, pieces[sel[0][0]].lead_out,
+            # As many as the next step screens (the test it makes, from the touchdowns).
+            foot_nxt = pieces[sel[0][0]].lead_out
+            proven = LOOKAHEAD if clearance is None or all(
+                _limbs_clear(locoset, foot_nxt, (x[i, j], y[i, j], h[i, j]), clearance) for i, j in sel) \
+                else 2 * LOOKAHEAD
+            onward = _step_costs(locoset, curve, nxt, foot_nxt,
                                  [pieces[i].mean_speed * strides[j] for i, j in sel], s_from, clearance,
-                                 need, penalty, corridor, s_nxt, exact_best=None if complete else screened)
+                                 need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
                 total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
@@ -672,7 +700,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                     and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
                          corridor[0].segments_in(_search_window(s_nxt[k:k + 1]))):
                 carried = (onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
-                           onward[3][k:k + 1], complete)
+                           onward[3][k:k + 1], complete, proven)
         step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()

@@ -233,6 +233,40 @@ def test_clearance_gradient_points_away_from_obstacles():
     assert np.mean(field(step) > field(pts[near])) > 0.95
 
 
+def test_walk_steps_skip_the_limb_screening_only_where_no_limb_can_reach_an_obstacle(locoset):
+    # A walk step skips screening its candidates' swinging hands and feet where
+    # _limbs_clear says none can come within BODY_POINT_CLEARANCE of an obstacle: that must
+    # hold for every limb point of every walk step (either foot, every bend and stride), the
+    # field read at the points themselves; and lowest_in must bound the field from below
+    # over its box (0 where the box reaches the grid's border).
+    from place_addon.core.locomotion import synthesis as S
+    from place_addon.core.scene_builders import random_room_scene
+    scene = scene_from_dict(random_room_scene(seed=3, n_obstacles=8))
+    field = GridClearance(nav_grid_for_scene(scene, body_radius=0.28))
+    lo, hi = (np.asarray(v, dtype=float) for v in scene.bounds_xy())
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        a, b = np.sort(rng.uniform(lo - 0.5, hi + 0.5, (2, 2)), axis=0)
+        pts = rng.uniform(a, b, (50, 2))
+        assert field.lowest_in(a[0], a[1], b[0], b[1]) <= field(pts).min()
+    assert field.lowest_in(lo[0] - 1.0, lo[1], lo[0] + 1.0, lo[1] + 1.0) == 0.0
+    bends = S.BEND_TABLE[::S._FOLLOW_STRIDE]
+    grid, strides = np.tile(bends, len(S.WALK_STRIDES)), np.repeat(S.WALK_STRIDES, len(bends))
+    clear = 0
+    for _ in range(300):
+        foot = int(rng.integers(2))
+        pose = (*rng.uniform(lo, hi), rng.uniform(-math.pi, math.pi))
+        if not S._limbs_clear(locoset, foot, pose, field):
+            continue
+        clear += 1
+        for piece in S._follow_table(locoset, foot)[0]:
+            for j in range(len(grid)):
+                limbs = piece.body_points_world(pose, grid[j:j + 1], strides[j])
+                assert field(limbs).min() >= S.BODY_POINT_CLEARANCE
+    assert clear > 20                                   # the room has open floor: many poses are clear
+    assert not S._limbs_clear(locoset, 0, (lo[0] + 0.1, lo[1] + 0.1, 0.0), field)    # at a wall
+
+
 def test_short_path_around_an_obstacle_is_walked_not_stepped_through(locoset):
     # Start and goal 1.3 m apart with a pillar between them: the planned path goes round it
     # (under the short-range length), and stepping straight to the goal would cross it.

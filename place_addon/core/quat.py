@@ -113,14 +113,19 @@ def slerp(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
     t = t[..., None]
     d = np.sum(a * b, axis=-1, keepdims=True)
     b = np.where(d < 0.0, -b, b)
-    d = np.abs(d)
+    wa, wb = _slerp_weights(np.abs(d), t)
+    return normalize(wa * a + wb * b)
+
+
+def _slerp_weights(d, t):
+    """The two ends' weights at ``t`` for the ends' absolute dot products ``d``; linear where
+    the ends (nearly) coincide."""
     theta = np.arccos(np.clip(d, -1.0, 1.0))
     s = np.sin(theta)
     near = s < 1e-6
     safe_s = np.where(near, 1.0, s)
-    wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe_s)
-    wb = np.where(near, t, np.sin(t * theta) / safe_s)
-    return normalize(wa * a + wb * b)
+    return (np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe_s),
+            np.where(near, t, np.sin(t * theta) / safe_s))
 
 
 def _dot4(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -140,13 +145,7 @@ def _slerp_runs(a, b, t):
     t = np.broadcast_to(t, a.shape[:-1]).reshape(-1)
     d = _dot4(A, B)
     flip = d < 0.0
-    d = np.abs(d)
-    theta = np.arccos(np.clip(d, -1.0, 1.0))
-    s = np.sin(theta)
-    near = s < 1e-6
-    safe_s = np.where(near, 1.0, s)
-    wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe_s)
-    wb = np.where(near, t, np.sin(t * theta) / safe_s)
+    wa, wb = _slerp_weights(np.abs(d), t)
     out = np.empty(A.shape)
     for k in range(4):
         out[:, k] = wa * A[:, k] + wb * np.where(flip, -B[:, k], B[:, k])

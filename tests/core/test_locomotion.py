@@ -509,18 +509,24 @@ def test_legacy_stop_resumed_where_the_planned_ending_began_is_the_walk_from_scr
     assert resumed[1:4] == fresh[1:4] and resumed[4] is None and fresh[4] is None
 
 
-def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, monkeypatch):
-    # Near obstacles the pairs ranked by clearance and those ranked by fit to the path take
-    # turns (clearance first, then fit first, ...); walking stops at the first good attempt.
-    from place_addon.core.locomotion import synthesis as syn
+def _narrow_pair_case(locoset):
+    """The 0.6 m narrow passage's path as the walk ranks pairs on it: ``(curve, start, goal,
+    mean step, need, clearance field)``."""
     from place_addon.core.locomotion.path import PathCurve
     scene = scene_from_dict(narrow_passage_scene(gap=0.6))
     need = humanoid.body_radius(locoset.skeleton) + 0.03
     grid = nav_grid_for_scene(scene, body_radius=need)
     start, goal = (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)
     curve = PathCurve(straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2])).points)
-    field = GridClearance(grid)
     mean_step = float(np.median([p.length for p in locoset.steps]))
+    return curve, start, goal, mean_step, need, GridClearance(grid)
+
+
+def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, monkeypatch):
+    # Near obstacles the pairs ranked by clearance and those ranked by fit to the path take
+    # turns (clearance first, then fit first, ...); walking stops at the first good attempt.
+    from place_addon.core.locomotion import synthesis as syn
+    curve, start, goal, mean_step, need, field = _narrow_pair_case(locoset)
     by_clearance = syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, field)
     by_fit = syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, None)
     expected = [by_clearance[0], by_fit[0], by_clearance[1], by_fit[1], by_clearance[2], by_fit[2]]
@@ -544,14 +550,7 @@ def test_both_pair_rankings_sharing_the_fit_to_the_path_rank_as_alone(locoset):
     # The fit ranking reuses the candidates' fit to the path that the clearance ranking
     # computed; both rank the same pairs, at the same costs, as when each is made alone.
     from place_addon.core.locomotion import synthesis as syn
-    from place_addon.core.locomotion.path import PathCurve
-    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
-    need = humanoid.body_radius(locoset.skeleton) + 0.03
-    grid = nav_grid_for_scene(scene, body_radius=need)
-    start, goal = (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)
-    curve = PathCurve(straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2])).points)
-    field = GridClearance(grid)
-    mean_step = float(np.median([p.length for p in locoset.steps]))
+    curve, start, goal, mean_step, need, field = _narrow_pair_case(locoset)
 
     def key(pairs):
         return [(d.piece.name, d.r, sd, a.piece.name, a.r, a.start, sa) for d, sd, a, sa in pairs]

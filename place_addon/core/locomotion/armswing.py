@@ -42,6 +42,7 @@ work; a skeleton without recognisable arms is returned unchanged.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from itertools import zip_longest
 
 import numpy as np
@@ -171,24 +172,37 @@ def _arm_rooms(skel, P, Q, R, arms, clearance, slack, turned):
     for arm, (upper, lower) in zip(arms, turned):
         R[:, arm.shoulder], R[:, arm.elbow] = upper.T, lower.T
     P, Q = P.copy(), Q.copy()
-    # An arm's level i has its parents in its level i - 1: the arms' levels go together.
-    levels = [np.concatenate(js) for js in zip_longest(*(arm.levels for arm in arms),
-                                                       fillvalue=np.zeros(0, np.int64))]
-    fk_levels_componentwise(skel, P, Q, R, levels)
+    fk_levels_componentwise(skel, P, Q, R, _arms_levels(tuple(arms)))
     return _rooms(P, arms, clearance, slack)
+
+
+@lru_cache(maxsize=64)
+def _arms_levels(arms):
+    """The ``arms``' joints below their shoulders, one array per depth (an arm's level i has
+    its parents in its level i - 1: the arms' levels go together)."""
+    return [np.concatenate(js) for js in zip_longest(*(arm.levels for arm in arms),
+                                                     fillvalue=np.zeros(0, np.int64))]
+
+
+@lru_cache(maxsize=64)
+def _arms_capsules(arms, slack):
+    """The ``arms``' capsule parents and children, each sample's need (heads, tails, middles:
+    radius plus ``slack``) and where each arm's capsules start."""
+    parents = np.concatenate([arm.parents for arm in arms])
+    children = np.concatenate([arm.children for arm in arms])
+    need = np.tile(np.concatenate([arm.radii for arm in arms]) + slack, 3)
+    starts = np.cumsum([0] + [len(arm.parents) for arm in arms[:-1]])
+    return parents, children, need, starts
 
 
 def _rooms(P, arms, clearance, slack):
     """Per arm and frame (A, T): the arm's least clearance beyond its capsules' radii and
     ``slack``, every arm's capsules read in one call."""
-    parents = np.concatenate([arm.parents for arm in arms])
-    children = np.concatenate([arm.children for arm in arms])
+    parents, children, need, starts = _arms_capsules(tuple(arms), float(slack))
     a, b = P[:2, parents], P[:2, children]                                         # (2, B, T)
     pts = np.concatenate([a, b, 0.5 * (a + b)], axis=1)                            # (2, 3B, T)
-    need = np.tile(np.concatenate([arm.radii for arm in arms]) + slack, 3)
     room = clearance(np.moveaxis(pts, 0, -1)) - need[:, None]                      # (3B, T)
     room = np.min(room.reshape(3, len(parents), -1), axis=0)                       # (B, T)
-    starts = np.cumsum([0] + [len(arm.parents) for arm in arms[:-1]])
     return np.minimum.reduceat(room, starts, axis=0)
 
 

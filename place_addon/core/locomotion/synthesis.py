@@ -1414,7 +1414,21 @@ def prepare(locoset) -> None:
     for foot in (0, 1):
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
-    _limb_capsule_samples(locoset)
+    _repair_shares(locoset)
+
+
+def _repair_shares(locoset):
+    """Per sampled limb point of :func:`_repair` (capsule heads, tails, middles; the root is
+    prepended): its need (radius plus ``CAPSULE_SLACK``), the share of slack the corridor
+    pull may spend and, on legs only, that share again (root entries 0); built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "repair" not in cache:
+        _, _, rad = _limb_capsule_samples(locoset)
+        corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
+        leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]),
+                             corridor_share, 0.0)
+        cache["repair"] = (np.tile(rad + CAPSULE_SLACK, 3), corridor_share, leg_share)
+    return cache["repair"]
 
 
 def _dilate(push, half):
@@ -1462,10 +1476,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     the caller's foot planting and arm tuck between calls give either of them room again.
     """
     from scipy.ndimage import gaussian_filter1d, minimum_filter1d
-    par, chi, rad = _limb_capsule_samples(locoset)
-    need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
-    corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
-    leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]), corridor_share, 0.0)
+    par, chi, _ = _limb_capsule_samples(locoset)
+    limb_need, corridor_share, leg_share = _repair_shares(locoset)
+    need = np.concatenate([[need_root], limb_need])
     T = clip.n_frames
     window = _end_fade(T, clip.fps)
     sigma = max(1.0, smooth_s * clip.fps)
@@ -1473,8 +1486,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     pos, _ = clip.fk()
     ends = pos[:, :, :2]
     # C order (concatenate keeps its inputs' frame-minor layout), for the flat view below.
-    pts = np.ascontiguousarray(np.concatenate([clip.root_translation[:, None, :2], ends[:, par],
-                                               ends[:, chi], 0.5 * (ends[:, par] + ends[:, chi])], 1))
+    heads, tails = ends[:, par], ends[:, chi]
+    pts = np.ascontiguousarray(np.concatenate([clip.root_translation[:, None, :2], heads, tails,
+                                               0.5 * (heads + tails)], 1))
     root = clip.root_translation.copy()
     held = window < 0.5
     moved = False

@@ -1594,7 +1594,7 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
                 walking[a:b + 1] = True
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
-    untucked = None             # a clip tuck_arms returned as it was: tucking it again is a no-op
+    tucked = False
     for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
@@ -1602,10 +1602,13 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         # Hands swinging towards an obstacle are tucked in after a push, so the next round
         # need not push the body out of the corridor for them (before the first push they
         # are left to it: its push can be what keeps the legs clear).
-        planted = plant_feet(pushed, locoset.legs, contacts)
-        clip = tuck_arms(planted, locoset, clearance, CAPSULE_SLACK)
-        untucked = clip if clip is planted else None
-    if clip is not untucked:
+        clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance, CAPSULE_SLACK)
+        tucked = True
+    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear.
+    # A second tuck would bend the arms further on frames still under TUCK_ROOM (the wrist
+    # up to 7 cm in the table_objects sample scene) without raising their least room, and
+    # would cost a quarter of this function on short stepping moves.
+    if not tucked:
         clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))

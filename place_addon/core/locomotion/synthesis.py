@@ -1708,10 +1708,24 @@ def prepare(locoset) -> None:
     for foot in (0, 1):
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
-    _limb_capsule_samples(locoset)
+    _repair_shares(locoset)             # and the limb capsules
     arms = arm_chains(locoset.skeleton)
     if arms:
         arm_reach(locoset, arms)
+
+
+def _repair_shares(locoset):
+    """Per sampled limb point of :func:`_repair` (capsule heads, tails, middles; the root is
+    prepended): its need (radius plus ``CAPSULE_SLACK``), the share of slack the corridor
+    pull may spend and, on legs only, that share again (root entries 0); built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "repair" not in cache:
+        _, _, rad = _limb_capsule_samples(locoset)
+        corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
+        leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]),
+                             corridor_share, 0.0)
+        cache["repair"] = (np.tile(rad + CAPSULE_SLACK, 3), corridor_share, leg_share)
+    return cache["repair"]
 
 
 def _dilate(push, half):
@@ -1759,10 +1773,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     the caller's foot planting and arm tuck between calls give either of them room again.
     """
     from scipy.ndimage import gaussian_filter1d, minimum_filter1d
-    par, chi, rad = _limb_capsule_samples(locoset)
-    need = np.concatenate([[need_root], np.tile(rad + CAPSULE_SLACK, 3)])
-    corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
-    leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]), corridor_share, 0.0)
+    par, chi, _ = _limb_capsule_samples(locoset)
+    limb_need, corridor_share, leg_share = _repair_shares(locoset)
+    need = np.concatenate([[need_root], limb_need])
     T = clip.n_frames
     window = _end_fade(T, clip.fps)
     sigma = max(1.0, smooth_s * clip.fps)
@@ -1770,8 +1783,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     pos, _ = clip.fk()
     ends = pos[:, :, :2]
     # C order (concatenate keeps its inputs' frame-minor layout), for the flat view below.
-    pts = np.ascontiguousarray(np.concatenate([clip.root_translation[:, None, :2], ends[:, par],
-                                               ends[:, chi], 0.5 * (ends[:, par] + ends[:, chi])], 1))
+    heads, tails = ends[:, par], ends[:, chi]
+    pts = np.ascontiguousarray(np.concatenate([clip.root_translation[:, None, :2], heads, tails,
+                                               0.5 * (heads + tails)], 1))
     root = clip.root_translation.copy()
     held = window < 0.5
     moved = False
@@ -1877,7 +1891,7 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
                 walking[a:b + 1] = True
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
-    untucked = None             # a clip tuck_arms returned as it was: tucking it again is a no-op
+    tucked = False
     for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
@@ -1885,10 +1899,13 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         # Hands swinging towards an obstacle are tucked in after a push, so the next round
         # need not push the body out of the corridor for them (before the first push they
         # are left to it: its push can be what keeps the legs clear).
-        planted = plant_feet(pushed, locoset.legs, contacts)
-        clip = tuck_arms(planted, locoset, clearance, CAPSULE_SLACK)
-        untucked = clip if clip is planted else None
-    if clip is not untucked:
+        clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance, CAPSULE_SLACK)
+        tucked = True
+    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear.
+    # A second tuck would bend the arms further on frames still under TUCK_ROOM (the wrist
+    # up to 7 cm in the table_objects sample scene) without raising their least room, and
+    # would cost a quarter of this function on short stepping moves.
+    if not tucked:
         clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))

@@ -196,8 +196,7 @@ def run(args, startup_ms=None) -> int:
     t_lib = time.perf_counter()
     try:
         planner = Planner(library)
-        planner.prepare()
-        planner.action_model(task)
+        planner.action_model(task)        # one plan: only what it needs, not Planner.prepare's all
     except (ValueError, KeyError) as exc:  # a library the planner cannot use (categories, roles)
         return _fail(f"--library {lib_path}: {exc}")
     t_prep = time.perf_counter()

@@ -402,7 +402,10 @@ class Planner:
         """Build now what a session's first plan would build lazily: the walk's tables
         (``locomotion.synthesis.prepare``) and the action clusters of every action category
         the library has.  A host calls this when it loads the library (the Blender glue in
-        the background when a file opens), so the first plan costs what later ones do."""
+        the background when a file opens), so the first plan costs what later ones do.
+        Once per planner: hosts call it before every job."""
+        if "locomotion_tables" in self.prepare_ms:
+            return
         t = time.perf_counter()
         prepare_locomotion(self.locoset)
         self.prepare_ms["locomotion_tables"] = (time.perf_counter() - t) * 1e3

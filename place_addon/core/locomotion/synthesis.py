@@ -1367,6 +1367,8 @@ def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
     if clamped.any():
         bent[clamped] = bent_ends(r_c[clamped], clamped)
     end = bent * sigma_c * complex(math.cos(start[2]), math.sin(start[2]))
+    # The heading as _Placed.end rounds it: the bent end's heading (turn + r), less the bend,
+    # plus the heading offset.
     end_x, end_y, end_h = start[0] + end.real, start[1] + end.imag, start[2] + (turn + r_c - r_c + h_c)
     pos_err = np.hypot(end_x - gx, end_y - gy)
     head_err = np.abs(wrap(end_h - gh))
@@ -1673,8 +1675,8 @@ def _smooth_joins(root, joins, lengths, fps):
 def _limb_capsule_samples(locoset):
     """Capsules of the swinging limbs (arms to the finger tips, knees to the toes):
     ``(parent, child, radius)`` arrays, from the shared metrics' body capsules."""
-    cache = locoset.__dict__.setdefault("_limb_capsules", {})
-    if not cache:
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})     # also holds "legs", "repair"
+    if "v" not in cache:
         par, chi, rad = metrics.body_capsules(locoset.skeleton)
         limb = np.isin(par, locoset.body_joints) | np.isin(chi, locoset.body_joints)
         cache["v"] = (par[limb], chi[limb], rad[limb])

@@ -1009,14 +1009,17 @@ class ReachField:
         node = np.where(reachable, node, -1)
         return Reachability(reachable, length, tuple(reasons), node)
 
-    def path_to(self, goal) -> PathResult:
-        """Any-angle polyline from the start to ``goal`` with exact clearance checks."""
+    def path_to(self, goal, measure: bool = True) -> PathResult:
+        """Any-angle polyline from the start to ``goal`` with exact clearance checks.
+
+        ``measure=False`` leaves ``min_clearance`` NaN (not measured) for a caller that
+        replaces the polyline anyway (``straighten_narrow_passages`` measures it then)."""
         smooth, reason = self._polyline_to(goal)
         if smooth is None:
             return PathResult(False, reason, np.zeros((0, 2)), np.inf, 0.0)
         seg = np.diff(smooth, axis=0)
         length = float(np.linalg.norm(seg, axis=1).sum())
-        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth))
+        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth) if measure else np.nan)
 
     def _polyline_to(self, goal):
         """(points, "") of ``path_to``, without measuring its clearance; (None, reason)
@@ -1114,6 +1117,12 @@ def _replanned(grid: NavGrid, start, goal, field: ReachField | None = None):
     """The points of ``plan_path(grid, start, goal)`` (read from ``field`` when given: the
     field from ``start``), None when there is no path. Re-plans inside a path need no
     clearance measure of their own."""
+    start = np.asarray(start, dtype=np.float64).reshape(-1)[:2]
+    goal = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
+    # The string pull tries the goal first: when the straight segment is clear, that
+    # segment is the plan, and no field is needed for it.
+    if grid.segments_clear(start[None], goal[None])[0]:
+        return np.array([start, goal])
     field = reach_from(grid, start) if field is None else field
     return field._polyline_to(goal)[0] if field.ok else None
 
@@ -1132,10 +1141,11 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
 
     ``field``: the ``ReachField`` that ``path`` was read from (optional). The re-plan
     from the path's start then reuses it instead of building the same field again;
-    the result is the same either way.
+    the result is the same either way.  A ``path`` from ``path_to(measure=False)`` has
+    its clearance measured on the polyline returned only.
     """
     if not path.ok or len(path.points) < 2:
-        return path
+        return _measured(grid, path)
     pts = path.points
     seg = np.diff(pts, axis=0)
     lengths = np.linalg.norm(seg, axis=1)
@@ -1152,7 +1162,7 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     if unsure.size:
         tight[unsure] = grid.point_clearance(xy[unsure], cap=thr) < thr
     if not tight.any():
-        return path
+        return _measured(grid, path)
     # The narrowest sample of each tight stretch.
     out_pts = [pts[0]]
     last_s = 0.0
@@ -1165,6 +1175,11 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
         j = k
         while j + 1 < len(samples) and tight[j + 1]:
             j += 1
+        if not runs or samples[j] - runs[0] <= last_s or samples[k] + min(runs) >= s[-1]:
+            # every saddle of this stretch would be passed over below (its longest run
+            # reaches back into the last crossing, or its shortest beyond the goal)
+            k = j + 1
+            continue
         # The passage's middle is a saddle of the clearance field (obstacles on both sides,
         # gradient ~ 0), unlike the corners the any-angle path hugs on the way in and out.
         cand = xy[k:j + 1]
@@ -1201,12 +1216,19 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
         last_s = samples[m] + run
         changed = True
     if not changed:
-        return path
+        return _measured(grid, path)
     after = _replanned(grid, out_pts[-1], pts[-1])
     if after is None:
-        return path
+        return _measured(grid, path)
     new = np.array(out_pts[:-1] + list(after))
     keep = np.concatenate([[True], np.linalg.norm(np.diff(new, axis=0), axis=1) > 1e-9])
     new = new[keep]
     length = float(np.sum(np.linalg.norm(np.diff(new, axis=0), axis=1)))
     return PathResult(True, "", new, length, grid.polyline_clearance(new))
+
+
+def _measured(grid: NavGrid, path: PathResult) -> PathResult:
+    """``path`` with its clearance measured when ``path_to(measure=False)`` left it out."""
+    if path.ok and np.isnan(path.min_clearance):
+        return PathResult(True, "", path.points, path.length, grid.polyline_clearance(path.points))
+    return path

@@ -82,6 +82,7 @@ from __future__ import annotations
 import math
 import time
 import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -121,6 +122,10 @@ class PlanInputError(ValueError):
 
 class PlanCancelled(Exception):
     """Raised by a plan's ``checkpoint`` when its caller cancelled: ``plan`` returns nothing."""
+
+
+#: Reach fields kept per navigation grid (one per start: a tour's legs start at each placement).
+_FIELDS_PER_GRID = 8
 
 
 def _no_checkpoint(stage: str) -> None:
@@ -440,6 +445,21 @@ class Planner:
             per[key] = self.grid_builder(scene, radius, cell)
         return per[key]
 
+    def _field(self, scene, radius, cell, start_xy):
+        """``reach_from`` the :meth:`_grid` from ``start_xy``, cached per scene for the last
+        few starts (a re-plan from the same start, for another target or observer, reads
+        the same field; it depends on the grid and the start alone)."""
+        per = self._grids.setdefault(scene, {})
+        fields = per.setdefault(("fields", round(radius, 6), cell), OrderedDict())
+        key = tuple(float(v) for v in start_xy[:2])
+        if key in fields:
+            fields.move_to_end(key)
+        else:
+            fields[key] = reach_from(self._grid(scene, radius, cell), start_xy[:2])
+            while len(fields) > _FIELDS_PER_GRID:
+                fields.popitem(last=False)
+        return fields[key]
+
     def _clearance(self, scene, radius, cell):
         """The locomotion's clearance field of :meth:`_grid` (a distance transform: cached too)."""
         per = self._grids.setdefault(scene, {})
@@ -588,7 +608,7 @@ class Planner:
             grid = self._grid(geo_scene, radius, opt.nav_cell)
             add("navigation_grid", t0)
             t0 = time.perf_counter()
-            field = reach_from(grid, start[:2])
+            field = self._field(geo_scene, radius, opt.nav_cell, start)
             add("navigation_field", t0)
             cp("placement")
             t0 = time.perf_counter()
@@ -636,7 +656,8 @@ class Planner:
                 continue
             cp("path")
             t0 = time.perf_counter()
-            path = field.path_to(c.position)
+            # (its clearance is measured on the walkable version only: a touched path is not walked)
+            path = field.path_to(c.position, measure=False)
             touched = path.ok and walk_margin == margin and next((w for w in walk_contacts if _polyline_distance(
                 path.points, w[1]) < opt.same_walk_m), None)
             if not touched and path.ok:

@@ -193,6 +193,42 @@ def test_narrow_passage_is_crossed_straight_through():
     assert straighten_narrow_passages(grid, open_path) is open_path
 
 
+def test_a_replan_inside_a_path_is_the_plan_between_its_ends(passage):
+    """The straightening's re-plans take a clear straight segment without a field: that is
+    what the string pull returns then too (the goal is its first shortcut); otherwise
+    the plan itself, point for point (tolerance: none)."""
+    from place_addon.core.navigation import _replanned
+    scene, grid = passage
+    rng = np.random.default_rng(5)
+    pts = rng.uniform([0.2, 0.2], [9.8, 5.8], (60, 2))
+    pts = pts[grid.points_clear(pts)]
+    straight = 0
+    for a, b in zip(pts[::2], pts[1::2]):
+        planned = plan_path(grid, a, b)
+        got = _replanned(grid, a, b)
+        if not planned.ok:
+            assert got is None
+            continue
+        np.testing.assert_array_equal(got, planned.points)
+        straight += len(got) == 2
+    assert 0 < straight < len(pts) // 2             # both kinds occur
+
+
+def test_an_unmeasured_path_is_measured_on_what_the_straightening_returns(passage):
+    from place_addon.core.navigation import straighten_narrow_passages
+    scene, _ = passage
+    grid = nav_grid_for_scene(scene, body_radius=0.28)        # the gap is narrow for it
+    field = reach_from(grid, [2.0, 1.0])
+    for goal, narrow in (([4.5, 4.6], True), ([3.0, 1.5], False)):     # through the gap, then not
+        raw = field.path_to(goal)
+        full = straighten_narrow_passages(grid, raw, field=field)
+        assert (full is not raw) == narrow
+        lean = straighten_narrow_passages(grid, field.path_to(goal, measure=False), field=field)
+        assert lean.ok and not np.isnan(lean.min_clearance)
+        np.testing.assert_array_equal(lean.points, full.points)
+        assert lean.min_clearance == full.min_clearance and lean.length == full.length
+
+
 def test_exact_checks_agree_with_brute_force_in_a_cluttered_room():
     """Segment checks and polyline clearance (grid bounds + exact edge distances in the
     band) against brute-force distances to every footprint triangle; segments are drawn

@@ -378,3 +378,28 @@ def test_a_prepared_planner_plans_what_an_unprepared_one_plans_and_shares_its_cl
     # Float noise only (1e-9 m; numpy's SIMD reductions may round with array alignment).
     np.testing.assert_allclose(prepared.clip.root_translation, lazy.clip.root_translation, rtol=0, atol=1e-9)
     np.testing.assert_allclose(prepared.clip.rotations, lazy.clip.rotations, rtol=0, atol=1e-9)
+
+
+def test_a_replan_from_the_same_start_reads_the_field_kept_for_it(living, monkeypatch):
+    # The reach field depends on the grid and the start alone: a second target planned
+    # from the same start builds none, and plans what a fresh planner plans; another
+    # start (a tour's second leg) gets its own.
+    from place_addon.core import pipeline as P
+    from place_addon.core.library import load_library
+    sc, _ = living
+    built = []
+    reach_from = P.reach_from
+    monkeypatch.setattr(P, "reach_from", lambda grid, start: built.append(tuple(start)) or reach_from(grid, start))
+    planner = P.Planner(load_library(P.BUILTIN_LIBRARY))
+    book = Target("shelf_book", np.array([1.2, 5.5, 1.2]))
+    planner.plan(sc)
+    n = len(built)
+    assert n >= 1
+    again = planner.plan(sc, Task((book,)))
+    assert len(built) == n
+    fresh = P.Planner(load_library(P.BUILTIN_LIBRARY)).plan(sc, Task((book,)))
+    assert again.ok == fresh.ok
+    np.testing.assert_array_equal(again.steps[0].path.points, fresh.steps[0].path.points)
+    tour = planner.plan(sc, Task((sc.target, book)))
+    assert len(tour.steps) == 2
+    assert tuple(tour.steps[1].path.points[0]) in {b[:2] for b in built[n:]}

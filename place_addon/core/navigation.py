@@ -57,7 +57,7 @@ Points are floor (x, y) in metres, world frame.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 from functools import cached_property
 
 import numpy as np
@@ -93,8 +93,17 @@ class PathResult:
     reason: str  # empty when ok
     points: np.ndarray  # (n, 2) polyline from start to goal; empty when not ok
     length: float  # metres, inf when not ok
-    min_clearance: float  # exact smallest distance to the footprint along the polyline,
-    # computed up to body_radius + 2 cells (inf when the whole path is farther)
+    grid: "NavGrid | None" = dc_field(default=None, repr=False, compare=False)  # the grid it was planned on
+
+    @cached_property
+    def min_clearance(self) -> float:
+        """Exact smallest distance to the footprint along the polyline, computed up to
+        body_radius + 2 cells (inf when the whole path is farther; 0 when not ok).
+        Measured on first read: a path the planner replaces (a narrow passage
+        straightened) or never reads costs no measurement."""
+        if not self.ok or self.grid is None:
+            return 0.0
+        return self.grid.polyline_clearance(self.points)
 
 
 @dataclass(frozen=True)
@@ -1009,17 +1018,14 @@ class ReachField:
         node = np.where(reachable, node, -1)
         return Reachability(reachable, length, tuple(reasons), node)
 
-    def path_to(self, goal, measure: bool = True) -> PathResult:
-        """Any-angle polyline from the start to ``goal`` with exact clearance checks.
-
-        ``measure=False`` leaves ``min_clearance`` NaN (not measured) for a caller that
-        replaces the polyline anyway (``straighten_narrow_passages`` measures it then)."""
+    def path_to(self, goal) -> PathResult:
+        """Any-angle polyline from the start to ``goal`` with exact clearance checks."""
         smooth, reason = self._polyline_to(goal)
         if smooth is None:
-            return PathResult(False, reason, np.zeros((0, 2)), np.inf, 0.0)
+            return PathResult(False, reason, np.zeros((0, 2)), np.inf)
         seg = np.diff(smooth, axis=0)
         length = float(np.linalg.norm(seg, axis=1).sum())
-        return PathResult(True, "", smooth, length, self.grid.polyline_clearance(smooth) if measure else np.nan)
+        return PathResult(True, "", smooth, length, self.grid)
 
     def _polyline_to(self, goal):
         """(points, "") of ``path_to``, without measuring its clearance; (None, reason)
@@ -1109,7 +1115,7 @@ def plan_path(grid: NavGrid, start, goal) -> PathResult:
     """Shortest clearance-keeping any-angle path; a result with a reason if none."""
     field = reach_from(grid, start)
     if not field.ok:
-        return PathResult(False, field.reason, np.zeros((0, 2)), np.inf, 0.0)
+        return PathResult(False, field.reason, np.zeros((0, 2)), np.inf)
     return field.path_to(goal)
 
 
@@ -1141,11 +1147,10 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
 
     ``field``: the ``ReachField`` that ``path`` was read from (optional). The re-plan
     from the path's start then reuses it instead of building the same field again;
-    the result is the same either way.  A ``path`` from ``path_to(measure=False)`` has
-    its clearance measured on the polyline returned only.
+    the result is the same either way.
     """
     if not path.ok or len(path.points) < 2:
-        return _measured(grid, path)
+        return path
     pts = path.points
     seg = np.diff(pts, axis=0)
     lengths = np.linalg.norm(seg, axis=1)
@@ -1162,7 +1167,7 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     if unsure.size:
         tight[unsure] = grid.point_clearance(xy[unsure], cap=thr) < thr
     if not tight.any():
-        return _measured(grid, path)
+        return path
     # The narrowest sample of each tight stretch.
     out_pts = [pts[0]]
     last_s = 0.0
@@ -1216,19 +1221,13 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
         last_s = samples[m] + run
         changed = True
     if not changed:
-        return _measured(grid, path)
+        return path
     after = _replanned(grid, out_pts[-1], pts[-1])
     if after is None:
-        return _measured(grid, path)
+        return path
     new = np.array(out_pts[:-1] + list(after))
     keep = np.concatenate([[True], np.linalg.norm(np.diff(new, axis=0), axis=1) > 1e-9])
     new = new[keep]
     length = float(np.sum(np.linalg.norm(np.diff(new, axis=0), axis=1)))
-    return PathResult(True, "", new, length, grid.polyline_clearance(new))
+    return PathResult(True, "", new, length, grid)
 
-
-def _measured(grid: NavGrid, path: PathResult) -> PathResult:
-    """``path`` with its clearance measured when ``path_to(measure=False)`` left it out."""
-    if path.ok and np.isnan(path.min_clearance):
-        return PathResult(True, "", path.points, path.length, grid.polyline_clearance(path.points))
-    return path

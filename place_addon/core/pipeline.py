@@ -656,8 +656,7 @@ class Planner:
                 continue
             cp("path")
             t0 = time.perf_counter()
-            # (its clearance is measured on the walkable version only: a touched path is not walked)
-            path = field.path_to(c.position, measure=False)
+            path = field.path_to(c.position)
             touched = path.ok and walk_margin == margin and next((w for w in walk_contacts if _polyline_distance(
                 path.points, w[1]) < opt.same_walk_m), None)
             if not touched and path.ok:

@@ -214,19 +214,23 @@ def test_a_replan_inside_a_path_is_the_plan_between_its_ends(passage):
     assert 0 < straight < len(pts) // 2             # both kinds occur
 
 
-def test_an_unmeasured_path_is_measured_on_what_the_straightening_returns(passage):
+def test_a_path_measures_its_clearance_when_read(passage):
+    """``min_clearance`` is measured on first read (the planner never reads the raw path a
+    straightening replaces): the exact polyline clearance, raw or straightened."""
     from place_addon.core.navigation import straighten_narrow_passages
     scene, _ = passage
     grid = nav_grid_for_scene(scene, body_radius=0.28)        # the gap is narrow for it
     field = reach_from(grid, [2.0, 1.0])
     for goal, narrow in (([4.5, 4.6], True), ([3.0, 1.5], False)):     # through the gap, then not
         raw = field.path_to(goal)
-        full = straighten_narrow_passages(grid, raw, field=field)
-        assert (full is not raw) == narrow
-        lean = straighten_narrow_passages(grid, field.path_to(goal, measure=False), field=field)
-        assert lean.ok and not np.isnan(lean.min_clearance)
-        np.testing.assert_array_equal(lean.points, full.points)
-        assert lean.min_clearance == full.min_clearance and lean.length == full.length
+        walkable = straighten_narrow_passages(grid, raw, field=field)
+        assert (walkable is not raw) == narrow
+        assert "min_clearance" not in raw.__dict__ and "min_clearance" not in walkable.__dict__  # not yet
+        for p in (raw, walkable):
+            assert p.min_clearance == grid.polyline_clearance(p.points)
+            assert p.min_clearance >= 0.28 - 1e-9
+    failed = field.path_to([6.0, 3.0])                         # inside the wall
+    assert not failed.ok and failed.min_clearance == 0.0
 
 
 def test_exact_checks_agree_with_brute_force_in_a_cluttered_room():

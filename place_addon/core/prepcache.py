@@ -7,24 +7,33 @@ Contract
     depends on — the library's data *and* the source of the code that derives it, so an
     edited algorithm never reads an old answer.
 ``load(kind, key) -> dict | None``  the arrays saved under ``kind``/``key``, or None (not
-    cached, caching off, or an unreadable file — a cache never fails its caller).
+    cached, caching off, or an unreadable file — a cache never fails its caller).  The
+    arrays are writable views into one buffer read with a single call.
 ``save(kind, key, arrays)``  writes ``{name: array}`` atomically (a temporary file in the
     same folder, then ``os.replace``), so a concurrent reader sees the old file or the new
-    one, never half of one; only the ``KEEP_PER_KIND`` newest files of a kind are kept.
-    Errors (read-only home, full disk) are ignored: the caller has its value either way.
+    one, never half of one; only the ``KEEP_PER_KIND`` most recently used files of a kind
+    are kept (a load counts as a use).  Errors (read-only home, full disk) are ignored: the
+    caller has its value either way; an array of objects or fields is not saved.
 
 Location: ``$PLACE_CACHE_DIR`` when set (empty or ``off`` turns caching off), else the
 folder a host gave ``set_default_dir`` (Blender: the extension's user folder), else
-``$XDG_CACHE_HOME/place_addon`` or ``~/.cache/place_addon``.  Files are plain ``.npz``
-read with ``allow_pickle=False``: nothing in the cache can execute code.
+``$XDG_CACHE_HOME/place_addon`` or ``~/.cache/place_addon``.
+
+File format (``<kind>-<key>.arrays``): a magic line, the length of a JSON header, the
+header (per array: name, dtype string, shape, offset, size) and the arrays' raw bytes,
+each at a multiple of 64 bytes.  Not ``.npz``: a zip member costs ~0.2 ms to open and
+check, and a navigation grid is ~45 arrays, so reading one took ~10 ms against ~1 ms for
+one plain read of the same bytes.  A file is used only when its size is exactly what its
+header says (a truncated or padded file is a miss); dtypes holding objects are refused,
+so nothing in the cache can execute code.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
-import zipfile
 
 import numpy as np
 
@@ -74,29 +83,70 @@ def source_digest(*modules) -> str:
     return digest(*parts)
 
 
+_SUFFIX = ".arrays"
+_MAGIC = b"PLACE arrays 1\n"
+_ALIGN = 64            # every array starts at a multiple of this: aligned views, no copies
+
+
 def _path(kind: str, key: str) -> str | None:
     d = cache_dir()
-    return None if d is None else os.path.join(d, f"{kind}-{key}.npz")
+    return None if d is None else os.path.join(d, f"{kind}-{key}{_SUFFIX}")
+
+
+def _padded(n: int) -> int:
+    return -(-n // _ALIGN) * _ALIGN
+
+
+def _decode(buf: bytearray) -> dict:
+    """The arrays of one file's bytes (views into ``buf``); ValueError when it is not one."""
+    if buf[:len(_MAGIC)] != _MAGIC:
+        raise ValueError("not a cache file")
+    at = len(_MAGIC)
+    n_header = int.from_bytes(buf[at:at + 8], "little")
+    header = json.loads(bytes(buf[at + 8:at + 8 + n_header]))
+    data = _padded(at + 8 + n_header)
+    out, end = {}, data
+    for name, dtype, shape, offset, nbytes in header:
+        dt = np.dtype(dtype)
+        shape = tuple(int(s) for s in shape)
+        count = int(np.prod(shape, dtype=np.int64))
+        if dt.hasobject or dt.fields is not None or nbytes != count * dt.itemsize or offset < 0 \
+                or data + offset + nbytes > len(buf):
+            raise ValueError(f"array {name!r} does not fit the file")
+        out[name] = np.frombuffer(buf, dtype=dt, count=count, offset=data + offset).reshape(shape)
+        end = max(end, data + _padded(offset + nbytes))
+    if end != len(buf):
+        raise ValueError("file size does not match its header")
+    return out
 
 
 def load(kind: str, key: str) -> dict | None:
     path = _path(kind, key)
-    if path is None or not os.path.exists(path):
+    if path is None:
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):   # truncated, bad CRC
+        with open(path, "rb") as fh:
+            buf = bytearray(os.fstat(fh.fileno()).st_size)
+            if fh.readinto(buf) != len(buf):
+                return None
+        arrays = _decode(buf)
+    except (OSError, ValueError, TypeError, KeyError, OverflowError):   # missing, truncated, not ours
         return None
+    try:
+        os.utime(path)          # last used: pruning keeps what is read, not only what was written
+    except OSError:
+        pass
+    return arrays
 
 
-KEEP_PER_KIND = 8   # newest files kept per kind: a few libraries and code versions, not all ever
+KEEP_PER_KIND = 8   # files kept per kind: a few libraries and code versions, not all ever
 
 
 def _prune(folder: str, kind: str) -> None:
-    """Drop all but the ``KEEP_PER_KIND`` newest files of ``kind`` (old code versions' keys)."""
+    """Drop all but the ``KEEP_PER_KIND`` most recently used files of ``kind`` (old code
+    versions' keys)."""
     files = [os.path.join(folder, f) for f in os.listdir(folder)
-             if f.startswith(f"{kind}-") and f.endswith(".npz")]
+             if f.startswith(f"{kind}-") and f.endswith(_SUFFIX)]
     files.sort(key=lambda f: os.path.getmtime(f), reverse=True)
     for f in files[KEEP_PER_KIND:]:
         try:
@@ -105,16 +155,39 @@ def _prune(folder: str, kind: str) -> None:
             pass
 
 
+def _encode(arrays: dict) -> tuple[bytes, list] | None:
+    """The header and the contiguous arrays of a file, or None when one cannot be stored."""
+    entries, parts, offset = [], [], 0
+    for name, value in arrays.items():
+        a = np.asarray(value)         # tobytes() writes C order whatever the layout
+        if a.dtype.hasobject or a.dtype.fields is not None:
+            return None
+        entries.append([str(name), a.dtype.str, list(a.shape), offset, a.nbytes])
+        parts.append((offset, a))
+        offset = _padded(offset + a.nbytes)
+    header = json.dumps(entries).encode()
+    head = _MAGIC + len(header).to_bytes(8, "little") + header
+    return head + bytes(_padded(len(head)) - len(head)), parts
+
+
 def save(kind: str, key: str, arrays: dict) -> None:
     path = _path(kind, key)
-    if path is None:
+    encoded = _encode(arrays) if path is not None else None
+    if encoded is None:
         return
+    head, parts = encoded
     tmp = None
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{kind}-", suffix=".npz", dir=os.path.dirname(path))
+        fd, tmp = tempfile.mkstemp(prefix=f".{kind}-", suffix=_SUFFIX, dir=os.path.dirname(path))
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
+            fh.write(head)
+            written = 0
+            for offset, a in parts:
+                fh.write(bytes(offset - written))
+                fh.write(a.tobytes())
+                written = offset + a.nbytes
+            fh.write(bytes(_padded(written) - written))
         os.replace(tmp, path)
         tmp = None
         _prune(os.path.dirname(path), kind)

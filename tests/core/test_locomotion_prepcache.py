@@ -1,7 +1,6 @@
 """The locomotion preparation (``LocomotionSet.from_library``) read from the disk cache
 (``core.prepcache``): identical to a fresh build, keyed by the library's content, and a
 cache that cannot be used is rebuilt, never an error."""
-import io
 import os
 
 import numpy as np
@@ -172,17 +171,20 @@ def test_key_follows_the_locomotion_clips_legs_and_code(builtin, cache, monkeypa
 def test_an_unusable_cache_file_is_rebuilt(damage, builtin, cache, monkeypatch):
     built = LocomotionSet.from_library(builtin, BUILTIN_LEGS)
     (path,) = list(cache.iterdir())
+    kind = "locomotion-set"
+    key = path.name[len(kind) + 1:].split(".")[0]
     good = path.read_bytes()
+    good_names = set(prepcache.load(kind, key))
     if damage == "garbage":
-        path.write_bytes(b"not an npz file")
+        path.write_bytes(b"not a cache file")
     elif damage == "truncated":
         path.write_bytes(good[: len(good) // 2])
     elif damage == "wrong layout":
-        np.savez(path, something_else=np.zeros(3))
+        prepcache.save(kind, key, {"something_else": np.zeros(3)})
     else:
-        arrays = dict(np.load(path, allow_pickle=False))
+        arrays = dict(prepcache.load(kind, key))
         arrays["root"] = arrays["root"][:-5]
-        np.savez(path, **arrays)
+        prepcache.save(kind, key, arrays)
     with monkeypatch.context() as m:                 # the file is not used: the set is built
         calls = []
         real_build = LocomotionSet._build.__func__
@@ -190,8 +192,7 @@ def test_an_unusable_cache_file_is_rebuilt(damage, builtin, cache, monkeypatch):
         again = LocomotionSet.from_library(builtin, BUILTIN_LEGS)
     assert calls == [1]
     assert_identical(built, again, INDEPENDENT_BUILD_ATOL)
-    rewritten = dict(np.load(path, allow_pickle=False))  # rewritten with the real preparation
-    assert rewritten.keys() == dict(np.load(io.BytesIO(good), allow_pickle=False)).keys()
+    assert set(prepcache.load(kind, key)) == good_names    # rewritten with the real preparation
     assert_identical(built, LocomotionSet.from_library(builtin, BUILTIN_LEGS), INDEPENDENT_BUILD_ATOL)
 
 

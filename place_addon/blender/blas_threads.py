@@ -36,7 +36,9 @@ _LIBRARY_GLOBS = ("{site}/{pkg}.libs/*openblas*", "{site}/{pkg}/.libs/*openblas*
 _lock = threading.Lock()
 _depth = 0
 _saved: list = []
-_found = (None, [])          # (len(sys.modules) when scanned, [(get, set)])
+_candidates: list | None = None     # the OpenBLAS files numpy and scipy ship (listed once)
+_found: dict = {}                   # file -> (get, set) of the loaded ones
+_scanned_at = None                  # len(sys.modules) at the last scan
 
 
 def _loaded(path):
@@ -50,40 +52,51 @@ def _loaded(path):
         return None
 
 
-def _find_libraries():
-    import importlib.util
-    found, seen = [], set()
-    for pkg in _PACKAGES:
-        spec = importlib.util.find_spec(pkg)
-        if spec is None or not spec.submodule_search_locations:
-            continue
-        site = os.path.dirname(os.path.abspath(list(spec.submodule_search_locations)[0]))
-        for pattern in _LIBRARY_GLOBS:
-            for path in sorted(glob.glob(pattern.format(site=site, pkg=pkg))):
-                real = os.path.realpath(path)
-                if real in seen or not os.path.isfile(real):
-                    continue
-                seen.add(real)
-                lib = _loaded(real)
-                if lib is None:
-                    continue
-                for get_name, set_name in _SYMBOLS:
-                    get, put = getattr(lib, get_name, None), getattr(lib, set_name, None)
-                    if get is not None and put is not None:
-                        get.restype, get.argtypes = ctypes.c_int, []
-                        put.restype, put.argtypes = None, [ctypes.c_int]
-                        found.append((get, put))
-                        break
-    return found
+def _candidate_files():
+    """The OpenBLAS files of the installed packages; the folders do not change in a session,
+    so they are listed once (the glob was most of a scan's cost)."""
+    global _candidates
+    if _candidates is None:
+        import importlib.util
+        found = []
+        for pkg in _PACKAGES:
+            spec = importlib.util.find_spec(pkg)
+            if spec is None or not spec.submodule_search_locations:
+                continue
+            site = os.path.dirname(os.path.abspath(list(spec.submodule_search_locations)[0]))
+            for pattern in _LIBRARY_GLOBS:
+                for path in sorted(glob.glob(pattern.format(site=site, pkg=pkg))):
+                    real = os.path.realpath(path)
+                    if real not in found and os.path.isfile(real):
+                        found.append(real)
+        _candidates = found
+    return _candidates
+
+
+def _bind(lib):
+    """(get, set) of ``lib``'s OpenBLAS thread functions, or None."""
+    for get_name, set_name in _SYMBOLS:
+        get, put = getattr(lib, get_name, None), getattr(lib, set_name, None)
+        if get is not None and put is not None:
+            get.restype, get.argtypes = ctypes.c_int, []
+            put.restype, put.argtypes = None, [ctypes.c_int]
+            return get, put
+    return None
 
 
 def _libs():
-    """The loaded OpenBLAS libraries; scanned again only after modules were imported (scipy
-    loads its own OpenBLAS with its first linear-algebra import)."""
-    global _found
-    if _found[0] != len(sys.modules):
-        _found = (len(sys.modules), _find_libraries())
-    return _found[1]
+    """The loaded OpenBLAS libraries; the files not loaded yet are tried again only after
+    modules were imported (scipy loads its own OpenBLAS with its first linear-algebra import)."""
+    global _scanned_at
+    if _scanned_at != len(sys.modules):
+        _scanned_at = len(sys.modules)
+        for path in _candidate_files():
+            if path not in _found:
+                lib = _loaded(path)
+                funcs = _bind(lib) if lib is not None else None
+                if funcs is not None:
+                    _found[path] = funcs
+    return list(_found.values())
 
 
 def blas_thread_counts() -> list:

@@ -11,9 +11,9 @@ code that builds it, and under that key it is
 * kept in memory for the session (``size`` grids, newest kept): a model of the same
   geometry with a moved observer or target inside the room gets the grid again, where
   the planner's own per-model cache would build it anew;
-* saved with ``core.prepcache`` (kind ``nav-grid``) and read back by the next Blender
-  session that plans the same scene, so the first Plan and Bake after opening a file
-  does not rebuild it.
+* saved with ``core.prepcache`` (kind ``nav-grid``, the ``SAVED_GRIDS`` most recently
+  used kept) and read back by the next Blender session that plans the same scene, so
+  the first Plan and Bake after opening a file does not rebuild it.
 
 Any edit of the geometry, a role or the floor gives another fingerprint, so a changed
 scene never gets an old grid.  A model the glue did not read (the JSON route) is passed
@@ -37,10 +37,14 @@ from scipy.sparse import csr_matrix
 from ..core import prepcache
 from ..core.navigation import NavGrid, nav_grid_for_scene
 
-__all__ = ["GRIDS", "GridCache", "remember_geometry", "MAX_SAVED_BYTES"]
+__all__ = ["GRIDS", "GridCache", "remember_geometry", "MAX_SAVED_BYTES", "SAVED_GRIDS"]
 
 _KIND = "nav-grid"
 MAX_SAVED_BYTES = 32 * 2**20     # a 10 m room at 5 cm cells is ~5 MB; far larger ones are rebuilt
+# Grids kept on disk: a scene needs one or two (a narrow passage: one per tracking margin
+# tried) and another for each floor rectangle its task points span, so the preparation
+# cache's default of 8 files per kind held the grids of only a few scenes (~4 MB each).
+SAVED_GRIDS = 24
 
 _GEOMETRY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # SceneModel -> geometry key
 
@@ -197,7 +201,7 @@ class GridCache:
             self.builds += 1
             arrays = grid_to_arrays(grid) if self.use_disk else None
             if arrays is not None and sum(a.nbytes for a in arrays.values()) <= MAX_SAVED_BYTES:
-                prepcache.save(_KIND, key, arrays)
+                prepcache.save(_KIND, key, arrays, keep=SAVED_GRIDS)
         with self._lock:
             self._grids[key] = grid
             while len(self._grids) > self.size:

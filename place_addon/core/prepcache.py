@@ -9,10 +9,10 @@ Contract
 ``load(kind, key) -> dict | None``  the arrays saved under ``kind``/``key``, or None (not
     cached, caching off, or an unreadable file — a cache never fails its caller).  The
     arrays are writable views into one buffer read with a single call.
-``save(kind, key, arrays)``  writes ``{name: array}`` atomically (a temporary file in the
-    same folder, then ``os.replace``), so a concurrent reader sees the old file or the new
-    one, never half of one; only the ``KEEP_PER_KIND`` most recently used files of a kind
-    are kept (a load counts as a use).  Errors (read-only home, full disk) are ignored: the
+``save(kind, key, arrays, keep=KEEP_PER_KIND)``  writes ``{name: array}`` atomically (a
+    temporary file in the same folder, then ``os.replace``), so a concurrent reader sees
+    the old file or the new one, never half of one; only the ``keep`` most recently used
+    files of a kind are kept (a load counts as a use).  Errors (read-only home, full disk) are ignored: the
     caller has its value either way; an array of objects or fields is not saved.
 
 Location: ``$PLACE_CACHE_DIR`` when set (empty or ``off`` turns caching off), else the
@@ -142,13 +142,13 @@ def load(kind: str, key: str) -> dict | None:
 KEEP_PER_KIND = 8   # files kept per kind: a few libraries and code versions, not all ever
 
 
-def _prune(folder: str, kind: str) -> None:
-    """Drop all but the ``KEEP_PER_KIND`` most recently used files of ``kind`` (old code
-    versions' keys)."""
+def _prune(folder: str, kind: str, keep: int) -> None:
+    """Drop all but the ``keep`` most recently used files of ``kind`` (old code versions'
+    keys, scenes not planned for a while)."""
     files = [os.path.join(folder, f) for f in os.listdir(folder)
              if f.startswith(f"{kind}-") and f.endswith(_SUFFIX)]
     files.sort(key=lambda f: os.path.getmtime(f), reverse=True)
-    for f in files[KEEP_PER_KIND:]:
+    for f in files[keep:]:
         try:
             os.unlink(f)
         except OSError:
@@ -170,7 +170,7 @@ def _encode(arrays: dict) -> tuple[bytes, list] | None:
     return head + bytes(_padded(len(head)) - len(head)), parts
 
 
-def save(kind: str, key: str, arrays: dict) -> None:
+def save(kind: str, key: str, arrays: dict, keep: int = KEEP_PER_KIND) -> None:
     path = _path(kind, key)
     encoded = _encode(arrays) if path is not None else None
     if encoded is None:
@@ -190,7 +190,7 @@ def save(kind: str, key: str, arrays: dict) -> None:
             fh.write(bytes(_padded(written) - written))
         os.replace(tmp, path)
         tmp = None
-        _prune(os.path.dirname(path), kind)
+        _prune(os.path.dirname(path), kind, keep)
     except OSError:
         pass
     finally:

@@ -159,3 +159,5 @@ def test_reading_a_file_keeps_it_when_newer_ones_are_written(cache):
     names = {p.name for p in cache.iterdir()}
     assert "thing-k0.arrays" in names and "thing-k1.arrays" not in names
     assert len(names) == prepcache.KEEP_PER_KIND
+    prepcache.save("thing", "newest", {"x": np.zeros(1)}, keep=2)   # a kind that keeps fewer
+    assert {p.name for p in cache.iterdir()} == {"thing-new.arrays", "thing-newest.arrays"}

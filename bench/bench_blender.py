@@ -20,7 +20,10 @@
    ``cold``   the in-memory caches emptied, the grid read from disk (a reopened file);
    ``warm``   baking again with nothing changed.
    The planner's start-up (library load, preparation) is printed apart.
-4. ``--baseline DIR``: section 3 only, for DIR's ``place_addon`` and this tree's, in
+4. The navigation grid read from disk, as the ``cold`` run reads it (``prepcache`` and
+   ``grid_cache.grid_from_arrays``), against ``np.load`` of the same arrays saved as one
+   ``.npz``, in the same run: the narrow passage's grid for the pipeline's first margin.
+5. ``--baseline DIR``: section 3 only, for DIR's ``place_addon`` and this tree's, in
    fresh processes (one per tree and scene, alternating ``--rounds`` times after an
    unmeasured round that fills the disk caches), medians and the ratio new / old.
 
@@ -108,6 +111,47 @@ def bench_bake(repeats):
     print(f"bake 10 s ({long.n_frames} frames, {n_keys} keys): bulk {bulk_ms:.1f} ms, one "
           f"keyframe_insert per key {naive_ms:.0f} ms (x{naive_ms / bulk_ms:.0f}; target <= 100 ms)")
     return bulk_ms
+
+
+def bench_grid_read(repeats):
+    """Section 4: ms to read one saved grid back, this tree's format against one .npz."""
+    import tempfile
+    from place_addon.blender import grid_cache
+    from place_addon.core import prepcache
+    from place_addon.core.navigation import nav_grid_for_scene
+    from place_addon.core.pipeline import PipelineOptions
+    scene = _open("narrow_passage")
+    planner = planning.planner_for_settings(scene.place)
+    opt = PipelineOptions()
+    grid = nav_grid_for_scene(read_scene(bpy.context, scene.place).model(),
+                              planner.body_radius + opt.nav_margins[0], opt.nav_cell)
+    arrays = grid_cache.grid_to_arrays(grid)
+    with tempfile.TemporaryDirectory(prefix="place-bench-") as folder:
+        saved_env = os.environ.get("PLACE_CACHE_DIR")
+        os.environ["PLACE_CACHE_DIR"] = folder
+        try:
+            prepcache.save("nav-grid", "bench", arrays)
+            npz = os.path.join(folder, "grid.npz")
+            np.savez(npz, **arrays)
+
+            def from_npz():
+                with np.load(npz, allow_pickle=False) as z:
+                    return grid_cache.grid_from_arrays({k: z[k] for k in z.files})
+
+            def from_cache():
+                return grid_cache.grid_from_arrays(prepcache.load("nav-grid", "bench"))
+
+            assert from_cache() is not None and from_npz() is not None
+            ours, zipped = _median_ms(from_cache, repeats), _median_ms(from_npz, repeats)
+        finally:
+            if saved_env is None:
+                del os.environ["PLACE_CACHE_DIR"]
+            else:
+                os.environ["PLACE_CACHE_DIR"] = saved_env
+    mb = sum(a.nbytes for a in arrays.values()) / 2**20
+    print(f"navigation grid from disk ({len(arrays)} arrays, {mb:.1f} MB): {ours:.2f} ms, "
+          f"as one .npz {zipped:.2f} ms (x{ours / zipped:.2f}; load {os.getloadavg()[0]:.2f})")
+    return ours
 
 
 def bench_startup():
@@ -311,6 +355,7 @@ def main():
         bench_read(args.repeats)
         bench_bake(args.repeats)
         bench_plan_and_bake(max(1, args.repeats // 2), args.scenes.split(","))
+        bench_grid_read(args.repeats)
     finally:
         place_blender.unregister()
 

@@ -8,12 +8,14 @@ Contract
     edited algorithm never reads an old answer.
 ``load(kind, key) -> dict | None``  the arrays saved under ``kind``/``key``, or None (not
     cached, caching off, or an unreadable file — a cache never fails its caller).  The
-    arrays are writable views into one buffer read with a single call.
+    arrays are writable views into one buffer read with a single call (any one of them
+    keeps the whole file's buffer alive: callers keep them all).
 ``save(kind, key, arrays, keep=KEEP_PER_KIND)``  writes ``{name: array}`` atomically (a
     temporary file in the same folder, then ``os.replace``), so a concurrent reader sees
     the old file or the new one, never half of one; only the ``keep`` most recently used
-    files of a kind are kept (a load counts as a use).  Errors (read-only home, full disk) are ignored: the
-    caller has its value either way; an array of objects or fields is not saved.
+    files of a kind are kept (a load counts as a use).  Errors (read-only home, full
+    disk) are ignored: the caller has its value either way; arrays of objects or of
+    structured dtypes are not saved.
 
 Location: ``$PLACE_CACHE_DIR`` when set (empty or ``off`` turns caching off), else the
 folder a host gave ``set_default_dir`` (Blender: the extension's user folder), else

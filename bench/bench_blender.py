@@ -65,12 +65,12 @@ SAMPLES = os.path.join(REPO, "sample_scenes")   # this tree's scenes, for both t
 SCENES = ("living_room", "table_objects", "arm_obstacle", "narrow_passage", "short_range")
 
 
-def _median_ms(fn, repeats):
+def _median_ms(fn, repeats, clock=time.perf_counter):
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        times.append((time.perf_counter() - t) * 1e3)
+        times.append((clock() - t) * 1e3)
     return statistics.median(times)
 
 
@@ -142,14 +142,15 @@ def bench_grid_read(repeats):
                 return grid_cache.grid_from_arrays(prepcache.load("nav-grid", "bench"))
 
             assert from_cache() is not None and from_npz() is not None
-            ours, zipped = _median_ms(from_cache, repeats), _median_ms(from_npz, repeats)
+            ours = _median_ms(from_cache, repeats, time.process_time)
+            zipped = _median_ms(from_npz, repeats, time.process_time)
         finally:
             if saved_env is None:
                 del os.environ["PLACE_CACHE_DIR"]
             else:
                 os.environ["PLACE_CACHE_DIR"] = saved_env
     mb = sum(a.nbytes for a in arrays.values()) / 2**20
-    print(f"navigation grid from disk ({len(arrays)} arrays, {mb:.1f} MB): {ours:.2f} ms, "
+    print(f"navigation grid from disk ({len(arrays)} arrays, {mb:.1f} MB), CPU: {ours:.2f} ms, "
           f"as one .npz {zipped:.2f} ms (x{ours / zipped:.2f}; load {os.getloadavg()[0]:.2f})")
     return ours
 

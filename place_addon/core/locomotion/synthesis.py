@@ -136,6 +136,12 @@ HANDED_STEPS = 2                # walk steps a missing transition may take over
 LIMB_SCALE = 0.002              # m of the last walk step's limb shortfall (_stop_limbs) costing like 1 cm of miss
 ENDING_STEPS = 4.6              # mean steps before the arrival's entry where the walk plans its end
 ENDING_WEIGHT = 4.0             # weight of the ending cost in the choice of the last walk steps
+REACH_MAX_STEPS = 6             # transitions of up to this many steps have a reach table (_ReachTable)
+_REACH_SAMPLES = 10000          # step shapes sampled per reach table
+_REACH_SPLIT = math.radians(2.0)  # curvature spread of the unit steps a sampled step picks from
+REACH_SLACK = 0.03              # m: a step count the reach table misses by no more than this may land
+REACH_DEFER = 0.08              # m: a pair whose walk every transition is predicted to miss by more waits
+REACH_BOUND = 0.05              # m: a transition predicted to miss by this more than one found is not solved
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
 
@@ -904,6 +910,117 @@ def _family(locoset, foot) -> _StepFamily:
     return cache[foot]
 
 
+class _ReachTable:
+    """Where a transition of ``m`` steps starting on a foot can put its last touchdown, without
+    solving: for each bin of the touchdown's bearing seen from the start pose and of the
+    heading change, the least and greatest distance from the start that sampled step
+    shapes reach (each step's turn, bend and stride scale within the solve's bounds, the
+    curvature changing by at most ``TURN_CHANGE`` from step to step).  A shape's strides
+    all scaled alike keep its bearing and heading change, so each sample stands for the
+    distances of every common scale its strides allow.  The bins are widened by one on
+    every side: the table errs towards calling a landing possible (the solve decides)."""
+
+    def __init__(self, units, feet, rng):
+        m = len(feet)
+        n = _REACH_SAMPLES
+        # Each step's curvature a random walk within its foot's range; the step is one of the
+        # unit steps (turn × bend, unscaled) nearest that curvature, picked at random among
+        # the turn/bend splits near it (a turning blend bent back is a shape of its own).
+        lo = np.array([units[f][0][0] for f in feet])
+        hi = np.array([units[f][0][-1] for f in feet])
+        kappa = np.empty((n, m))
+        kappa[:, 0] = rng.uniform(lo[0], hi[0], n)
+        for j in range(1, m):
+            kappa[:, j] = kappa[:, j - 1] + rng.uniform(-TURN_CHANGE, TURN_CHANGE, n)
+        # Half the shapes bend smoothly (the curvature a quadratic along the steps, the
+        # strides all alike): those reach farthest for a bearing and heading change.
+        smooth = n // 2
+        ramp = np.arange(m) - 0.5 * (m - 1)
+        kappa[:smooth] = rng.uniform(lo.min(), hi.max(), (smooth, 1)) + \
+            rng.uniform(-TURN_CHANGE, TURN_CHANGE, (smooth, 1)) * ramp + \
+            rng.uniform(-0.5 * TURN_CHANGE, 0.5 * TURN_CHANGE, (smooth, 1)) * (ramp ** 2 - np.mean(ramp ** 2)) + \
+            rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, (smooth, m))
+        kappa = np.clip(kappa, lo, hi)
+        x = np.empty((n, m))
+        y = np.empty((n, m))
+        h = np.empty((n, m))
+        for j, f in enumerate(feet):
+            k_sorted, ux, uy, uh = units[f]
+            pick = np.searchsorted(k_sorted, kappa[:, j] + rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, n))
+            pick = np.minimum(pick, len(k_sorted) - 1)
+            x[:, j], y[:, j], h[:, j] = ux[pick], uy[pick], uh[pick]
+        sigma = rng.uniform(SIGMA_RANGE[0], SIGMA_RANGE[1], (n, m))
+        sigma[:smooth] = 1.0
+        heading = np.cumsum(h, axis=1)
+        before = np.concatenate([np.zeros((n, 1)), heading[:, :-1]], axis=1)
+        z = np.sum(np.exp(1j * before) * (x + 1j * y) * sigma, axis=1)
+        rho = np.abs(z)
+        cell = self._cells(np.angle(z), heading[:, -1])
+        nb = self._bins
+        near = np.full(nb * nb, np.inf)
+        far = np.full(nb * nb, -np.inf)
+        # (The smooth shapes shortened to the least stride come nearer than solves land: bends
+        # and curvature changes at their limits.  The near bound is the random walks'.)
+        np.minimum.at(near, cell[smooth:], (rho * SIGMA_RANGE[0] / sigma.min(axis=1))[smooth:])
+        np.maximum.at(far, cell, rho * SIGMA_RANGE[1] / sigma.max(axis=1))
+        near, far = near.reshape(nb, nb), far.reshape(nb, nb)
+        self.lo, self.hi = near.copy(), far.copy()
+        for a in (-1, 0, 1):
+            for b in (-1, 0, 1):
+                np.minimum(self.lo, np.roll(near, (a, b), (0, 1)), out=self.lo)
+                np.maximum(self.hi, np.roll(far, (a, b), (0, 1)), out=self.hi)
+        self.lo, self.hi = self.lo.ravel(), self.hi.ravel()
+
+    _bins = int(round(2 * math.pi / math.radians(3.0)))
+
+    @classmethod
+    def _cells(cls, bearing, turn):
+        width = 2 * math.pi / cls._bins
+        i = np.floor((np.asarray(bearing) + math.pi) / width).astype(int) % cls._bins
+        j = np.floor((np.asarray(wrap(turn)) + math.pi) / width).astype(int) % cls._bins
+        return i * cls._bins + j
+
+    def miss(self, start_pose, entry_pose) -> float:
+        """How far (m) the entry lies beyond the distances the table reaches in its bin
+        (0 inside them, inf when no sampled shape comes near its bearing and heading)."""
+        dx, dy = entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1]
+        c, s = math.cos(start_pose[2]), math.sin(start_pose[2])
+        x, y = c * dx + s * dy, -s * dx + c * dy
+        cell = int(self._cells(math.atan2(y, x), entry_pose[2] - start_pose[2]))
+        lo, hi = self.lo[cell], self.hi[cell]
+        if lo > hi:
+            return math.inf
+        rho = math.hypot(x, y)
+        return max(lo - rho, rho - hi, 0.0)
+
+
+def _reach(locoset, fams, foot, m) -> _ReachTable | None:
+    """The :class:`_ReachTable` of ``m`` steps starting on ``foot`` (None beyond ``REACH_MAX_STEPS``)."""
+    if m > REACH_MAX_STEPS:
+        return None
+    cache = locoset.__dict__.setdefault("_reach_tables", {})
+    if (foot, m) not in cache:
+        if "units" not in cache:
+            cache["units"] = {f: _unit_steps(locoset, fams, f) for f in fams}
+        feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
+        # Seeded per table: the same library always predicts the same.
+        cache[foot, m] = _ReachTable(cache["units"], feet, np.random.default_rng(1000 * foot + m))
+    return cache[foot, m]
+
+
+def _unit_steps(locoset, fams, foot):
+    """The blended steps of ``foot`` on a grid of turn × bend, unscaled, sorted by curvature
+    (:class:`_StepFamily`): ``(curvature, x, y, heading change)`` arrays."""
+    fam = fams[foot]
+    # The steps' own turns as well: a blend between two steps is shorter than the longer one.
+    turns = np.union1d(np.linspace(fam.turns[0], fam.turns[-1], 31), fam.turns)
+    turn, bend = np.meshgrid(turns, _BEND_GRID)
+    x, y, h, _ = _chain(locoset, fams, [foot]).ends(turn.reshape(-1, 1), bend.reshape(-1, 1), 1.0)
+    kappa = h[:, 0] - fam.straight
+    order = np.argsort(kappa)
+    return kappa[order], x[order, 0], y[order, 0], h[order, 0]
+
+
 def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, clearance=None,
                 need=0.0, corridor=None, s_path=0.0, route=None, incoming=None):
     """Inverse blending of the last steps onto the arrival's entry pose (paper §5, [15]).
@@ -915,30 +1032,60 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     touchdown on the arrival's entry pose (:func:`_solve_transition` has the
     terms).  The step count has the parity that lands on the arrival's foot and
     is the one whose strides cover the rest of ``route`` (the curve the walk
-    follows into the entry) nearest to full length; the next nearest is tried
-    when that one misses by more than ``TRANSITION_GOOD``.  Returns the placed
-    steps and the pose they reach.
+    follows into the entry) nearest to full length, or the next nearest
+    (:func:`_transition_counts`); the count the reach table predicts to land
+    nearer (:func:`_predicted_miss`) is solved first, and the other when the
+    first misses by more than ``TRANSITION_GOOD``.  Returns the placed steps and the pose they reach.
     """
-    left = float(route.length - route.project(np.array(start_pose[:2]))[0]) if route is not None else \
-        math.hypot(entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1])
     fams = {f: _family(locoset, f) for f in (foot, 1 - foot)}
-    shortest = SIGMA_RANGE[0] * min(fam.chords[0] for fam in fams.values())
-    longest = SIGMA_RANGE[1] * max(fam.chords[1] for fam in fams.values())
-    first = 2 if foot == entry_foot else 1      # an even count lands on the foot standing now
-    counts = range(first, first + 2 * int(left / max(shortest, 1e-3) / 2 + 2), 2)
-    # Strides turning through the route are a little shorter than its arc: allow 10 %.
-    fits = [m for m in counts if 0.9 * shortest <= left / m <= 1.1 * longest] or \
-        [min(counts, key=lambda m: abs(m * mean_step - left))]
-    fits.sort(key=lambda m: abs(m * mean_step - left))
+    left, counts = _transition_counts(fams, start_pose, foot, entry_pose, entry_foot, mean_step, route)
+    counts.sort(key=lambda m: _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m))
     best = None
-    for m in fits[:2]:
+    for m in counts:
         found = _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left,
                                   clearance, need, corridor, s_path, route, incoming)
         if best is None or found[0] < best[0]:
             best = found
-        if found[1] <= TRANSITION_GOOD[0] and found[2] <= TRANSITION_GOOD[1]:
+        if _transition_good(found):
             break
-    _, _, _, feet, params = best
+    return _placed_transition(fams, start_pose, best)
+
+
+def _transition_counts(fams, start_pose, foot, entry_pose, entry_foot, mean_step, route):
+    """The distance ``left`` along ``route`` (or straight) from ``start_pose`` to the entry, and
+    the (at most two) step counts a transition from there tries: the parity that lands on
+    ``entry_foot``, strides within ``SIGMA_RANGE`` of the steps' chords (10 % more either way:
+    strides turning through the route are a little shorter than its arc), nearest to full
+    strides first."""
+    left = float(route.length - route.project(np.array(start_pose[:2]))[0]) if route is not None else \
+        math.hypot(entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1])
+    shortest = SIGMA_RANGE[0] * min(fam.chords[0] for fam in fams.values())
+    longest = SIGMA_RANGE[1] * max(fam.chords[1] for fam in fams.values())
+    first = 2 if foot == entry_foot else 1      # an even count lands on the foot standing now
+    counts = range(first, first + 2 * int(left / max(shortest, 1e-3) / 2 + 2), 2)
+    fits = [m for m in counts if 0.9 * shortest <= left / m <= 1.1 * longest] or \
+        [min(counts, key=lambda m: abs(m * mean_step - left))]
+    fits.sort(key=lambda m: abs(m * mean_step - left))
+    return left, fits[:2]
+
+
+def _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m) -> float:
+    """How far (m) ``m`` steps from ``start_pose`` are predicted to miss ``entry_pose`` by the
+    reach table (:class:`_ReachTable`), no less than ``REACH_SLACK`` (nearer is as good as
+    landing: the table's error); ``REACH_SLACK`` for a count without a table."""
+    table = _reach(locoset, fams, foot, m)
+    return REACH_SLACK if table is None else max(table.miss(start_pose, entry_pose), REACH_SLACK)
+
+
+def _transition_good(found) -> bool:
+    """Whether a solve (:func:`_solve_transition`) lands within ``TRANSITION_GOOD``."""
+    return found[1] <= TRANSITION_GOOD[0] and found[2] <= TRANSITION_GOOD[1]
+
+
+def _placed_transition(fams, start_pose, found):
+    """The placed steps of a solve (:func:`_solve_transition`) from ``start_pose``, and the pose
+    they reach."""
+    _, _, _, feet, params = found
     placed = []
     pose = start_pose
     for f, (turn, sigma, r) in zip(feet, params):
@@ -1936,88 +2083,164 @@ def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, 
     return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
 
 
+def _pair_key(pair):
+    dep, _, arr, _ = pair
+    return (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
+
+
+class _PairMemo(dict):
+    """The pairs of one plan walked so far (see :func:`_attempt_pair`), by key: their attempt, or
+    the planned-ending walk (an :class:`_Ending`) of a pair put off.  With ``defer``, a pair
+    whose planned-ending walk no transition is predicted to end (:meth:`_Ending.may_land`) is
+    put off (its attempt None) until no other pair is good, and so is one whose arrival stands
+    at the goal with a limb in an obstacle."""
+    defer = False
+    bound = math.inf        # the least miss (m) of an attempt so far: a walk predicted to miss more waits
+
+
 def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried):
     """The attempt ``(score, dep, steps, trans, end, arr, miss, miss_heading, wander, limbs)``
     of one departure/arrival pair: walk steps between them, then the transition.  ``tried``
-    maps pairs walked already (under another ranking) to their attempt: a pair is walked once."""
+    maps pairs walked already (under another ranking) to their attempt: a pair is walked once
+    (a :class:`_PairMemo` may put the pair off: None)."""
     dep, s_dep, arr, s_arr = pair
-    key = (dep.piece.name, dep.r, arr.piece.name, arr.r, arr.start)
-    if key not in tried:
-        route = _route(curve, dep, s_dep, arr, s_arr, locoset)
-        corridor = (curve, clearance, need) if clearance is not None else None
-        # The walk's last steps are planned for the transition (:func:`_ending_cost`); when
-        # a limb brushes an obstacle there (the walk may have stopped in a narrow gap), the
-        # pair is walked again stopping about two steps before the entry, and the better kept.
-        attempt = None
-        ending = {}
-        for entry_foot in (arr.piece.lead_in, None):
-            if entry_foot is None and ending["began"] is None:
-                break           # the walk never planned its ending: the legacy stop is the same walk
-            walked = _walk_to_arrival(locoset, curve, route, dep, s_dep, arr, mean_step, clearance,
-                                      need, corridor, entry_foot, ending)
-            if attempt is None or walked[0] < attempt[0]:
-                attempt = walked
-            if _attempt_good(attempt) or not _stop_may_help(attempt):
-                break
-        if clearance is not None:
-            # An arrival standing at the goal with a limb in an obstacle loses to any other.
-            attempt = (attempt[0] + float(_goal_pose_penalty([arr.piece], goal, clearance)[0]),) + attempt[1:]
-        tried[key] = attempt
-    return tried[key]
+    key = _pair_key(pair)
+    if isinstance(tried.get(key), tuple):
+        return tried[key]
+    corridor = (curve, clearance, need) if clearance is not None else None
+    # The walk's last steps are planned for the transition (:func:`_ending_cost`); when a
+    # limb brushes an obstacle there (the walk may have stopped in a narrow gap), the pair
+    # is walked again stopping about two steps before the entry, and the better kept.
+    walk = tried.get(key)
+    if walk is None:
+        walk = _Ending(locoset, curve, _route(curve, dep, s_dep, arr, s_arr, locoset), dep, s_dep, arr,
+                       mean_step, clearance, need, corridor, arr.piece.lead_in, ending := {})
+        walk.began = ending["began"]
+    # An arrival standing at the goal with a limb in an obstacle loses to any other.
+    at_goal = float(_goal_pose_penalty([arr.piece], goal, clearance)[0]) if clearance is not None else 0.0
+    if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
+        tried[key] = walk
+        return None
+    attempt = walk.attempt(tried.bound if isinstance(tried, _PairMemo) else math.inf)
+    if attempt is None:
+        return None
+    # (A walk that never planned its ending is the legacy stop's walk already.)
+    if not _attempt_good(attempt) and _stop_may_help(attempt) and walk.began is not None:
+        walked = _walk_to_arrival(locoset, curve, walk.route, dep, s_dep, arr, mean_step, clearance, need,
+                                  corridor, None, {"began": walk.began})
+        if walked[0] < attempt[0]:
+            attempt = walked
+    attempt = (attempt[0] + at_goal,) + attempt[1:]
+    tried[key] = attempt
+    return attempt
 
 
 def _walk_to_arrival(locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
-                    entry_foot, ending=None):
+                     entry_foot, ending=None):
     """Walk steps from the placed piece ``prev`` (a departure, or a walk step when a walk is
     re-planned) along ``route`` and the transition onto the arrival ``arr``; ``entry_foot``
     plans the walk's ending for the transition (None: the legacy stop).  Returns the attempt
     ``(score, prev, steps, trans, end, arr, miss, miss_heading, wander, limbs)`` (``limbs``: the
-    last walk step's limb shortfall, m, see :func:`_stop_limbs`).
-
-    A transition's steps cover only some distances (stride scales within ``SIGMA_RANGE``, the
-    step count's parity fixed by the arrival's foot): when it misses from the walk's last
-    touchdown, the last one or two walk steps are handed to it instead (the other parity,
-    a longer reach), and the attempt that lands best is kept.
+    last walk step's limb shortfall, m, see :func:`_stop_limbs`); :class:`_Ending` has how the
+    transition is chosen.
 
     ``ending`` (a dict, optional) is shared by the walks of one pair: a walk with
     ``entry_foot`` keeps under ``"began"`` where its planned ending began (None: it never
     did, and the walk without ``entry_foot`` would be the same), and a walk without it
     continues from there (:func:`_follow`)."""
-    resume = None if ending is None or entry_foot is not None else ending.get("began")
-    steps, pose, foot, s_walked, began = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
-                                                 mean_step, clearance, need, corridor, s_prev, entry_foot,
-                                                 resume)
-    if ending is not None and entry_foot is not None:
-        ending["began"] = began
-    best = None
-    settled = _settled_wander(curve, steps)
-    for handed in range(min(len(steps), HANDED_STEPS) + 1):
-        kept = steps[:len(steps) - handed]
-        last = kept[-1] if kept else prev
-        if handed:
-            pose, foot = last.end(), last.piece.lead_out
-            s_walked = float(curve.project(np.array(pose[:2]), (s_walked - _STEP_REACH, s_walked))[0])
-        trans, end = _transition(locoset, pose, foot, arr.start, arr.piece.lead_in, mean_step,
-                                 clearance, need, corridor, s_walked, route, last)
+    return _Ending(locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
+                   entry_foot, ending).attempt()
+
+
+class _Ending:
+    """A walk to an arrival (:func:`_follow`, arguments as :func:`_walk_to_arrival`'s) and the
+    transitions that may end it, solved only when :meth:`attempt` asks.
+
+    A transition's steps cover only some distances (stride scales within ``SIGMA_RANGE``, the
+    step count's parity fixed by the arrival's foot): from the walk's last touchdown, or with
+    the last one or two walk steps handed to it (``HANDED_STEPS``: the other parity, a longer
+    reach), each with the counts :func:`_transition_counts` gives.  Those the reach table
+    predicts to land nearest (:func:`_predicted_miss`) are solved first (no steps handed over
+    first among those predicted to land), until the attempt is good (:func:`_attempt_good`); the attempt
+    that lands best is kept.  Steps are not handed over when the walk wandered before the
+    steps it could hand over (no ending saves it then)."""
+
+    def __init__(self, locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
+                 entry_foot, ending=None):
+        resume = None if ending is None or entry_foot is not None else ending.get("began")
+        steps, pose, foot, s_walked, began = _follow(locoset, route, prev, prev.piece.lead_out, route.length,
+                                                     mean_step, clearance, need, corridor, s_prev, entry_foot,
+                                                     resume)
+        if ending is not None and entry_foot is not None:
+            ending["began"] = began
+        self.locoset, self.curve, self.route, self.prev, self.arr = locoset, curve, route, prev, arr
+        self.clearance, self.need, self.corridor = clearance, need, corridor
+        self.steps = steps
+        self.best = None
+        self._best_handed, self._best_landed = None, False     # the best's handing-over, its solve good
+        self._fams = {f: _family(locoset, f) for f in (0, 1)}
+        # Options (predicted miss, handed, count, start pose, foot, arc length on the path,
+        # distance left).
+        options = []
+        handed_most = min(len(steps), HANDED_STEPS) if _settled_wander(curve, steps) <= MAX_WANDER else 0
+        for handed in range(handed_most + 1):
+            if handed:
+                last = steps[len(steps) - handed - 1] if len(steps) > handed else prev
+                pose, foot = last.end(), last.piece.lead_out
+                s_walked = float(curve.project(np.array(pose[:2]), (s_walked - _STEP_REACH, s_walked))[0])
+            fams = {f: self._fams[f] for f in (foot, 1 - foot)}
+            left, counts = _transition_counts(fams, pose, foot, arr.start, arr.piece.lead_in, mean_step, route)
+            options += [(_predicted_miss(locoset, fams, pose, foot, arr.start, m), handed, m, pose, foot,
+                         s_walked, left) for m in counts]
+        self._pending = sorted(options, key=lambda o: o[0])
+
+    def may_land(self) -> bool:
+        """Whether the reach table predicts some transition to end this walk within
+        ``REACH_DEFER`` of the arrival."""
+        return any(o[0] <= REACH_DEFER for o in self._pending) or \
+            (self.best is not None and _attempt_good(self.best))
+
+    def attempt(self, bound=math.inf):
+        """The best attempt, solving the options still pending until one is good; an option
+        predicted to miss by more than ``REACH_BOUND`` beyond ``bound`` (m, a miss found
+        already) or than the best attempt's is not solved (the table errs low).  None when
+        no option is solved."""
+        while self._pending:
+            if self._pending[0][0] > REACH_BOUND + min(bound, self.best[6] if self.best else math.inf):
+                break
+            if self.best is not None and _attempt_good(self.best):
+                # A good attempt whose solve missed ``TRANSITION_GOOD`` tries the other count
+                # of its handing-over, when the table predicts it to land.
+                predicted, handed = self._pending[0][:2]
+                if self._best_landed or predicted > REACH_SLACK or handed != self._best_handed:
+                    break
+            _, handed, m, pose, foot, s_walked, left = self._pending.pop(0)
+            kept = self.steps[:len(self.steps) - handed]
+            last = kept[-1] if kept else self.prev
+            fams = {f: self._fams[f] for f in (foot, 1 - foot)}
+            found = _solve_transition(self.locoset, fams, pose, foot, self.arr.start, self.arr.piece.lead_in, m,
+                                      left, self.clearance, self.need, self.corridor, s_walked, self.route, last)
+            trans, end = _placed_transition(fams, pose, found)
+            attempt = self._scored(kept, trans, end)
+            if self.best is None or attempt[0] < self.best[0]:
+                self.best, self._best_handed, self._best_landed = attempt, handed, _transition_good(found)
+        return self.best
+
+    def _scored(self, kept, trans, end):
+        arr = self.arr
         miss = math.hypot(end[0] - arr.start[0], end[1] - arr.start[1])
         miss_h = abs(float(wrap(end[2] - arr.start[2])))
         # Touchdowns that wander from the planned corridor disqualify the attempt.
         downs = np.array([st.end()[:2] for st in kept + trans]) if kept + trans else np.zeros((0, 2))
-        wander = float(np.max(curve.project(downs)[1])) if len(downs) else 0.0
+        wander = float(np.max(self.curve.project(downs)[1])) if len(downs) else 0.0
         # The root of the last walk steps and the transition outside the corridor, and the
         # last walk step's limbs near obstacles, cost like a few times as much landing
         # error (the final repair pushes the body back, a little).
-        outside = _corridor_outside(corridor, kept[-HANDED_STEPS:] + trans)
-        limbs = _stop_limbs(kept, clearance)
+        outside = _corridor_outside(self.corridor, kept[-HANDED_STEPS:] + trans)
+        limbs = _stop_limbs(kept, self.clearance)
         score = miss / 0.01 + math.degrees(miss_h) + (1e4 if wander > MAX_WANDER else 0.0) \
             + limbs / LIMB_SCALE + outside / 0.003
-        if best is None or score < best[0]:
-            best = (score, prev, kept, trans, end, arr, miss, miss_h, wander, limbs)
-        # Handing steps over costs a solve each: only while the landing is not acceptable,
-        # and not when the walk wandered before the steps it could hand over.
-        if _attempt_good(best) or settled > MAX_WANDER:
-            break
-    return best
+        return (score, self.prev, kept, trans, end, arr, miss, miss_h, wander, limbs)
 
 
 def _stop_may_help(attempt) -> bool:
@@ -2068,15 +2291,37 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
     alone: there every departure or arrival may brush an obstacle, and ranked by that the
     best may face away from the path and never recover (walk steps still keep clear; the
     body is repaired afterwards).  The two rankings take turns, best first, so a pair that
-    fits the path is walked before the clearance ranking's third choice."""
-    tried = {}          # a pair in both rankings is walked once
+    fits the path is walked before the clearance ranking's third choice.  A pair whose walk
+    no transition is predicted to end (:class:`_PairMemo`) waits until the others are
+    walked."""
+    tried = _PairMemo()     # a pair in both rankings is walked once
+    # Pairs whose walk no transition is predicted to end wait for the others, but not on a
+    # short path, where clear stepping beating a walk ends the search (:func:`synthesize`).
+    tried.defer = beaten is None
     best = None
+    walked = []
     for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius):
+        walked.append(pair)
         attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
+        if attempt is None:
+            continue
         if best is None or attempt[0] < best[0]:
             best = attempt
         if _attempt_good(best) or (beaten is not None and beaten(best)):
-            break
+            return best
+    # No pair was good: the pairs put off (no transition predicted to end their walk), in order;
+    # only transitions predicted to miss little more than the best attempt's are solved.
+    tried.defer = False
+    for pair in walked:
+        if isinstance(tried.get(_pair_key(pair)), _Ending):
+            tried.bound = best[6] if best is not None else math.inf
+            attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
+            if attempt is None:
+                continue
+            if best is None or attempt[0] < best[0]:
+                best = attempt
+            if _attempt_good(best) or (beaten is not None and beaten(best)):
+                break
     return best
 
 

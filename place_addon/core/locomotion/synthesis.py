@@ -141,7 +141,6 @@ _REACH_SAMPLES = 10000          # step shapes sampled per reach table
 _REACH_SPLIT = math.radians(2.0)  # curvature spread of the unit steps a sampled step picks from
 REACH_SLACK = 0.03              # m: a step count the reach table misses by no more than this may land
 REACH_DEFER = 0.08              # m: a pair whose walk every transition is predicted to miss by more waits
-REACH_BOUND = 0.05              # m: a transition predicted to miss by this more than one found is not solved
 SR_BLEND_TURN = 100
 SR_ROUNDS = 3
 
@@ -960,16 +959,19 @@ class _ReachTable:
         near = np.full(nb * nb, np.inf)
         far = np.full(nb * nb, -np.inf)
         # (The smooth shapes shortened to the least stride come nearer than solves land: bends
-        # and curvature changes at their limits.  The near bound is the random walks'.)
+        # and curvature changes at their limits.  The near distance is the random walks'.)
         np.minimum.at(near, cell[smooth:], (rho * SIGMA_RANGE[0] / sigma.min(axis=1))[smooth:])
         np.maximum.at(far, cell, rho * SIGMA_RANGE[1] / sigma.max(axis=1))
-        near, far = near.reshape(nb, nb), far.reshape(nb, nb)
-        self.lo, self.hi = near.copy(), far.copy()
+        self.lo = self._widened(near.reshape(nb, nb), np.minimum)
+        self.hi = self._widened(far.reshape(nb, nb), np.maximum)
+
+    @staticmethod
+    def _widened(table, pick):
+        out = table.copy()
         for a in (-1, 0, 1):
             for b in (-1, 0, 1):
-                np.minimum(self.lo, np.roll(near, (a, b), (0, 1)), out=self.lo)
-                np.maximum(self.hi, np.roll(far, (a, b), (0, 1)), out=self.hi)
-        self.lo, self.hi = self.lo.ravel(), self.hi.ravel()
+                pick(out, np.roll(table, (a, b), (0, 1)), out=out)
+        return out.ravel()
 
     _bins = int(round(2 * math.pi / math.radians(3.0)))
 
@@ -1846,9 +1848,9 @@ def _leg_capsules(locoset):
 
 def prepare(locoset) -> None:
     """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
-    and arrival end tables, the short-range table, the step families, the limb capsules,
-    the arms' reach): a host calls this when it loads a library, so that the first plan of
-    a session costs what the later ones do."""
+    and arrival end tables, the short-range table, the step families and the transitions'
+    reach tables, the limb capsules, the arms' reach): a host calls this when it loads a
+    library, so that the first plan of a session costs what the later ones do."""
     for kind in ("departures", "arrivals"):
         if getattr(locoset, kind):          # a library without them fails in synthesize, not here
             _end_table(locoset, kind)
@@ -1857,6 +1859,11 @@ def prepare(locoset) -> None:
     for foot in (0, 1):
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
+    if all(any(p.lead_in == foot for p in locoset.steps) for foot in (0, 1)):
+        fams = {foot: _family(locoset, foot) for foot in (0, 1)}
+        for foot in (0, 1):
+            for m in range(1, REACH_MAX_STEPS + 1):
+                _reach(locoset, fams, foot, m)
     _repair_shares(locoset)             # and the limb capsules
     arms = arm_chains(locoset.skeleton)
     if arms:
@@ -2095,7 +2102,6 @@ class _PairMemo(dict):
     put off (its attempt None) until no other pair is good, and so is one whose arrival stands
     at the goal with a limb in an obstacle."""
     defer = False
-    bound = math.inf        # the least miss (m) of an attempt so far: a walk predicted to miss more waits
 
 
 def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried):
@@ -2121,9 +2127,7 @@ def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried)
     if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
         tried[key] = walk
         return None
-    attempt = walk.attempt(tried.bound if isinstance(tried, _PairMemo) else math.inf)
-    if attempt is None:
-        return None
+    attempt = walk.attempt()
     # (A walk that never planned its ending is the legacy stop's walk already.)
     if not _attempt_good(attempt) and _stop_may_help(attempt) and walk.began is not None:
         walked = _walk_to_arrival(locoset, curve, walk.route, dep, s_dep, arr, mean_step, clearance, need,
@@ -2178,6 +2182,7 @@ class _Ending:
         self.steps = steps
         self.best = None
         self._best_handed, self._best_landed = None, False     # the best's handing-over, its solve good
+        self._landed = set()        # handing-overs with a solve within TRANSITION_GOOD
         self._fams = {f: _family(locoset, f) for f in (0, 1)}
         # Options (predicted miss, handed, count, start pose, foot, arc length on the path,
         # distance left).
@@ -2200,14 +2205,9 @@ class _Ending:
         return any(o[0] <= REACH_DEFER for o in self._pending) or \
             (self.best is not None and _attempt_good(self.best))
 
-    def attempt(self, bound=math.inf):
-        """The best attempt, solving the options still pending until one is good; an option
-        predicted to miss by more than ``REACH_BOUND`` beyond ``bound`` (m, a miss found
-        already) or than the best attempt's is not solved (the table errs low).  None when
-        no option is solved."""
+    def attempt(self):
+        """The best attempt, solving the options still pending until one is good."""
         while self._pending:
-            if self._pending[0][0] > REACH_BOUND + min(bound, self.best[6] if self.best else math.inf):
-                break
             if self.best is not None and _attempt_good(self.best):
                 # A good attempt whose solve missed ``TRANSITION_GOOD`` tries the other count
                 # of its handing-over, when the table predicts it to land.
@@ -2215,6 +2215,8 @@ class _Ending:
                 if self._best_landed or predicted > REACH_SLACK or handed != self._best_handed:
                     break
             _, handed, m, pose, foot, s_walked, left = self._pending.pop(0)
+            if handed in self._landed:
+                continue        # a solve of this handing-over landed: its other count is not tried
             kept = self.steps[:len(self.steps) - handed]
             last = kept[-1] if kept else self.prev
             fams = {f: self._fams[f] for f in (foot, 1 - foot)}
@@ -2222,6 +2224,8 @@ class _Ending:
                                       left, self.clearance, self.need, self.corridor, s_walked, self.route, last)
             trans, end = _placed_transition(fams, pose, found)
             attempt = self._scored(kept, trans, end)
+            if _transition_good(found):
+                self._landed.add(handed)
             if self.best is None or attempt[0] < self.best[0]:
                 self.best, self._best_handed, self._best_landed = attempt, handed, _transition_good(found)
         return self.best
@@ -2309,15 +2313,11 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
             best = attempt
         if _attempt_good(best) or (beaten is not None and beaten(best)):
             return best
-    # No pair was good: the pairs put off (no transition predicted to end their walk), in order;
-    # only transitions predicted to miss little more than the best attempt's are solved.
+    # No pair was good: the pairs put off (no transition predicted to end their walk), in order.
     tried.defer = False
     for pair in walked:
         if isinstance(tried.get(_pair_key(pair)), _Ending):
-            tried.bound = best[6] if best is not None else math.inf
             attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
-            if attempt is None:
-                continue
             if best is None or attempt[0] < best[0]:
                 best = attempt
             if _attempt_good(best) or (beaten is not None and beaten(best)):

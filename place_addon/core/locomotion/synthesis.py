@@ -47,7 +47,10 @@ Stages, each written below as one function:
    step middles are kept clear and inside the corridor by one-sided
    residuals in the same solve.  The step count covers the rest of the route
    at near full strides; when no count lands, the last one or two walk steps
-   are handed to the transition (``HANDED_STEPS``).
+   are handed to the transition (``HANDED_STEPS``).  Reach tables, sampled
+   once per library (:class:`_ReachTable`), predict without solving which of
+   these can land: those are solved first, and a departure/arrival pair whose
+   walk no transition is predicted to end waits until the other pairs are walked.
 5. **Assembly** — pieces are joined at touchdowns (the next piece's root on
    the previous one's; the pose difference decays over ``JOIN_BLEND_S``, the
    root's floor velocity is blended over ``JOIN_SPEED_S`` either side so the
@@ -1037,7 +1040,8 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     follows into the entry) nearest to full length, or the next nearest
     (:func:`_transition_counts`); the count the reach table predicts to land
     nearer (:func:`_predicted_miss`) is solved first, and the other when the
-    first misses by more than ``TRANSITION_GOOD``.  Returns the placed steps and the pose they reach.
+    first misses by more than ``TRANSITION_GOOD``.  Returns the placed steps and
+    the pose they reach.
     """
     fams = {f: _family(locoset, f) for f in (foot, 1 - foot)}
     left, counts = _transition_counts(fams, start_pose, foot, entry_pose, entry_foot, mean_step, route)
@@ -2120,8 +2124,7 @@ def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried)
     walk = tried.get(key)
     if walk is None:
         walk = _Ending(locoset, curve, _route(curve, dep, s_dep, arr, s_arr, locoset), dep, s_dep, arr,
-                       mean_step, clearance, need, corridor, arr.piece.lead_in, ending := {})
-        walk.began = ending["began"]
+                       mean_step, clearance, need, corridor, arr.piece.lead_in)
     # An arrival standing at the goal with a limb in an obstacle loses to any other.
     at_goal = float(_goal_pose_penalty([arr.piece], goal, clearance)[0]) if clearance is not None else 0.0
     if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
@@ -2165,8 +2168,8 @@ class _Ending:
     the last one or two walk steps handed to it (``HANDED_STEPS``: the other parity, a longer
     reach), each with the counts :func:`_transition_counts` gives.  Those the reach table
     predicts to land nearest (:func:`_predicted_miss`) are solved first (no steps handed over
-    first among those predicted to land), until the attempt is good (:func:`_attempt_good`); the attempt
-    that lands best is kept.  Steps are not handed over when the walk wandered before the
+    first among those predicted to land), until the attempt is good (:func:`_attempt_good`);
+    the attempt that lands best is kept.  Steps are not handed over when the walk wandered before the
     steps it could hand over (no ending saves it then)."""
 
     def __init__(self, locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
@@ -2177,6 +2180,7 @@ class _Ending:
                                                      resume)
         if ending is not None and entry_foot is not None:
             ending["began"] = began
+        self.began = began          # where the planned ending began (None: never, or no entry_foot)
         self.locoset, self.curve, self.route, self.prev, self.arr = locoset, curve, route, prev, arr
         self.clearance, self.need, self.corridor = clearance, need, corridor
         self.steps = steps

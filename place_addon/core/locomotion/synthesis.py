@@ -916,57 +916,23 @@ class _ReachTable:
     """Where a transition of ``m`` steps starting on a foot can put its last touchdown, without
     solving: for each bin of the touchdown's bearing seen from the start pose and of the
     heading change, the least and greatest distance from the start that sampled step
-    shapes reach (each step's turn, bend and stride scale within the solve's bounds, the
-    curvature changing by at most ``TURN_CHANGE`` from step to step).  A shape's strides
-    all scaled alike keep its bearing and heading change, so each sample stands for the
-    distances of every common scale its strides allow.  The bins are widened by one on
-    every side: the table errs towards calling a landing possible (the solve decides)."""
+    shapes reach (:func:`_reach_tables`).  The bins are widened by one on every side: the
+    table errs towards calling a landing possible (the solve decides).
 
-    def __init__(self, units, feet, rng):
-        m = len(feet)
-        n = _REACH_SAMPLES
-        # Each step's curvature a random walk within its foot's range; the step is one of the
-        # unit steps (turn × bend, unscaled) nearest that curvature, picked at random among
-        # the turn/bend splits near it (a turning blend bent back is a shape of its own).
-        lo = np.array([units[f][0][0] for f in feet])
-        hi = np.array([units[f][0][-1] for f in feet])
-        kappa = np.empty((n, m))
-        kappa[:, 0] = rng.uniform(lo[0], hi[0], n)
-        for j in range(1, m):
-            kappa[:, j] = kappa[:, j - 1] + rng.uniform(-TURN_CHANGE, TURN_CHANGE, n)
-        # Half the shapes bend smoothly (the curvature a quadratic along the steps, the
-        # strides all alike): those reach farthest for a bearing and heading change.
-        smooth = n // 2
-        ramp = np.arange(m) - 0.5 * (m - 1)
-        kappa[:smooth] = rng.uniform(lo.min(), hi.max(), (smooth, 1)) + \
-            rng.uniform(-TURN_CHANGE, TURN_CHANGE, (smooth, 1)) * ramp + \
-            rng.uniform(-0.5 * TURN_CHANGE, 0.5 * TURN_CHANGE, (smooth, 1)) * (ramp ** 2 - np.mean(ramp ** 2)) + \
-            rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, (smooth, m))
-        kappa = np.clip(kappa, lo, hi)
-        x = np.empty((n, m))
-        y = np.empty((n, m))
-        h = np.empty((n, m))
-        for j, f in enumerate(feet):
-            k_sorted, ux, uy, uh = units[f]
-            pick = np.searchsorted(k_sorted, kappa[:, j] + rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, n))
-            pick = np.minimum(pick, len(k_sorted) - 1)
-            x[:, j], y[:, j], h[:, j] = ux[pick], uy[pick], uh[pick]
-        sigma = rng.uniform(SIGMA_RANGE[0], SIGMA_RANGE[1], (n, m))
-        sigma[:smooth] = 1.0
-        heading = np.cumsum(h, axis=1)
-        before = np.concatenate([np.zeros((n, 1)), heading[:, :-1]], axis=1)
-        z = np.sum(np.exp(1j * before) * (x + 1j * y) * sigma, axis=1)
-        rho = np.abs(z)
-        cell = self._cells(np.angle(z), heading[:, -1])
+    ``bearing``, ``turn`` (n,): the sampled shapes' last touchdowns; ``near``, ``far`` (n,) the
+    least and greatest distance each reaches with its strides scaled alike (NaN: not a
+    bound for the near side)."""
+
+    def __init__(self, bearing, turn, near, far):
+        cell = self._cells(bearing, turn)
         nb = self._bins
-        near = np.full(nb * nb, np.inf)
-        far = np.full(nb * nb, -np.inf)
-        # (The smooth shapes shortened to the least stride come nearer than solves land: bends
-        # and curvature changes at their limits.  The near distance is the random walks'.)
-        np.minimum.at(near, cell[smooth:], (rho * SIGMA_RANGE[0] / sigma.min(axis=1))[smooth:])
-        np.maximum.at(far, cell, rho * SIGMA_RANGE[1] / sigma.max(axis=1))
-        self.lo = self._widened(near.reshape(nb, nb), np.minimum)
-        self.hi = self._widened(far.reshape(nb, nb), np.maximum)
+        lo = np.full(nb * nb, np.inf)
+        hi = np.full(nb * nb, -np.inf)
+        counted = ~np.isnan(near)
+        np.minimum.at(lo, cell[counted], near[counted])
+        np.maximum.at(hi, cell, far)
+        self.lo = self._widened(lo.reshape(nb, nb), np.minimum)
+        self.hi = self._widened(hi.reshape(nb, nb), np.maximum)
 
     @staticmethod
     def _widened(table, pick):
@@ -1004,13 +970,62 @@ def _reach(locoset, fams, foot, m) -> _ReachTable | None:
     if m > REACH_MAX_STEPS:
         return None
     cache = locoset.__dict__.setdefault("_reach_tables", {})
-    if (foot, m) not in cache:
-        if "units" not in cache:
-            cache["units"] = {f: _unit_steps(locoset, fams, f) for f in fams}
-        feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
-        # Seeded per table: the same library always predicts the same.
-        cache[foot, m] = _ReachTable(cache["units"], feet, np.random.default_rng(1000 * foot + m))
-    return cache[foot, m]
+    if foot not in cache:
+        units = {f: _unit_steps(locoset, fams, f) for f in fams}
+        # Seeded per foot: the same library always predicts the same.
+        cache[foot] = _reach_tables(units, foot, np.random.default_rng(1000 + foot))
+    return cache[foot][m - 1]
+
+
+def _reach_tables(units, foot, rng):
+    """The :class:`_ReachTable` of 1 … ``REACH_MAX_STEPS`` steps starting on ``foot``, from
+    ``_REACH_SAMPLES`` sampled shapes of that many steps (each table reads their first steps).
+
+    Each step's turn, bend and stride scale lie within the solve's bounds: its curvature
+    changes by at most ``TURN_CHANGE`` from step to step, and the step is one of the unit
+    steps (:func:`_unit_steps`) nearest that curvature, picked at random among the
+    turn/bend splits near it (a turning blend bent back is a shape of its own).  A shape's
+    strides all scaled alike keep its bearing and heading change, so each sample stands for
+    the distances of every common scale its strides allow."""
+    m, n = REACH_MAX_STEPS, _REACH_SAMPLES
+    feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
+    lo = np.array([units[f][0][0] for f in feet])
+    hi = np.array([units[f][0][-1] for f in feet])
+    # Half the shapes random walks of curvature, strides scaled one by one (those come
+    # nearest); half bending smoothly, the curvature a quadratic along the steps, the strides
+    # all alike (those reach farthest for a bearing and heading change).
+    kappa = np.empty((n, m))
+    kappa[:, 0] = rng.uniform(lo[0], hi[0], n)
+    for j in range(1, m):
+        kappa[:, j] = kappa[:, j - 1] + rng.uniform(-TURN_CHANGE, TURN_CHANGE, n)
+    smooth = n // 2
+    ramp = np.arange(m) - 0.5 * (m - 1)
+    kappa[:smooth] = rng.uniform(lo.min(), hi.max(), (smooth, 1)) + \
+        rng.uniform(-TURN_CHANGE, TURN_CHANGE, (smooth, 1)) * ramp + \
+        rng.uniform(-0.5 * TURN_CHANGE, 0.5 * TURN_CHANGE, (smooth, 1)) * (ramp ** 2 - np.mean(ramp ** 2)) + \
+        rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, (smooth, m))
+    kappa = np.clip(kappa, lo, hi)
+    x = np.empty((n, m))
+    y = np.empty((n, m))
+    h = np.empty((n, m))
+    for j, f in enumerate(feet):
+        k_sorted, ux, uy, uh = units[f]
+        pick = np.minimum(np.searchsorted(k_sorted, kappa[:, j] + rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, n)),
+                          len(k_sorted) - 1)
+        x[:, j], y[:, j], h[:, j] = ux[pick], uy[pick], uh[pick]
+    sigma = rng.uniform(SIGMA_RANGE[0], SIGMA_RANGE[1], (n, m))
+    sigma[:smooth] = 1.0
+    heading = np.cumsum(h, axis=1)
+    before = np.concatenate([np.zeros((n, 1)), heading[:, :-1]], axis=1)
+    z = np.cumsum(np.exp(1j * before) * (x + 1j * y) * sigma, axis=1)         # touchdowns
+    rho = np.abs(z)
+    near = rho * SIGMA_RANGE[0] / np.minimum.accumulate(sigma, axis=1)
+    # (The smooth shapes shortened to the least stride come nearer than solves land: bends
+    # and curvature changes at their limits.  The near distance is the random walks'.)
+    near[:smooth] = np.nan
+    far = rho * SIGMA_RANGE[1] / np.maximum.accumulate(sigma, axis=1)
+    bearing = np.angle(z)
+    return [_ReachTable(bearing[:, k], heading[:, k], near[:, k], far[:, k]) for k in range(m)]
 
 
 def _unit_steps(locoset, fams, foot):
@@ -1866,8 +1881,7 @@ def prepare(locoset) -> None:
     if all(any(p.lead_in == foot for p in locoset.steps) for foot in (0, 1)):
         fams = {foot: _family(locoset, foot) for foot in (0, 1)}
         for foot in (0, 1):
-            for m in range(1, REACH_MAX_STEPS + 1):
-                _reach(locoset, fams, foot, m)
+            _reach(locoset, fams, foot, 1)
     _repair_shares(locoset)             # and the limb capsules
     arms = arm_chains(locoset.skeleton)
     if arms:
@@ -2202,6 +2216,9 @@ class _Ending:
             options += [(_predicted_miss(locoset, fams, pose, foot, arr.start, m), handed, m, pose, foot,
                          s_walked, left) for m in counts]
         self._pending = sorted(options, key=lambda o: o[0])
+        # Whether some option is predicted to land: then those predicted to miss by more than
+        # REACH_DEFER are not solved.
+        self._feasible = self._pending[0][0] <= REACH_SLACK
 
     def may_land(self) -> bool:
         """Whether the reach table predicts some transition to end this walk within
@@ -2218,9 +2235,11 @@ class _Ending:
                 predicted, handed = self._pending[0][:2]
                 if self._best_landed or predicted > REACH_SLACK or handed != self._best_handed:
                     break
-            _, handed, m, pose, foot, s_walked, left = self._pending.pop(0)
+            predicted, handed, m, pose, foot, s_walked, left = self._pending.pop(0)
             if handed in self._landed:
                 continue        # a solve of this handing-over landed: its other count is not tried
+            if predicted > REACH_DEFER and self._feasible:
+                break           # those predicted to land were solved: the others are predicted to miss more
             kept = self.steps[:len(self.steps) - handed]
             last = kept[-1] if kept else self.prev
             fams = {f: self._fams[f] for f in (foot, 1 - foot)}

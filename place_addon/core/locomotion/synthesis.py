@@ -2183,7 +2183,9 @@ class _Ending:
     reach), each with the counts :func:`_transition_counts` gives.  Those the reach table
     predicts to land nearest (:func:`_predicted_miss`) are solved first (no steps handed over
     first among those predicted to land), until the attempt is good (:func:`_attempt_good`);
-    the attempt that lands best is kept.  Steps are not handed over when the walk wandered before the
+    the attempt that lands best is kept.  When some option is predicted to land, those
+    predicted to miss by more than ``REACH_DEFER`` are not solved (on the bench pairs that
+    left every plan's best solve as it was).  Steps are not handed over when the walk wandered before the
     steps it could hand over (no ending saves it then)."""
 
     def __init__(self, locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,

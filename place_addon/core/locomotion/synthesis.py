@@ -92,7 +92,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 from scipy.optimize import nnls
 
 from .. import metrics, quat
@@ -850,13 +849,16 @@ class _StepChain:
             return np.concatenate([values[by:], np.repeat(values[-1:], by, 0)])
         turns = np.concatenate([fams[f]._turns1 for f in order])
         self._turn0 = turns
-        self._span = np.maximum(ahead(turns, 1) - turns, 1e-9)
+        self._inv_span = 1.0 / np.maximum(ahead(turns, 1) - turns, 1e-9)
+        self._inv_dr = 1.0 / self.dr
         # Rows (step k, bend i) of x, y, turn and speed, and the bilinear corners (k, i),
-        # (k, i + 1), (k + 1, i), (k + 1, i + 1): the turn and speed are the same along a
-        # step's bends, so the bilinear blend of those columns is the blend over k alone.
+        # (k, i + 1), (k + 1, i), (k + 1, i + 1) as the blend's coefficients: the value at
+        # bend fraction f and blend weight w is A + f B + w C + f w D.  (The turn and speed
+        # are the same along a step's bends, so their blend is the blend over k alone.)
         table = np.concatenate([np.column_stack([fams[f]._xy, np.repeat(fams[f]._turns1, nb),
                                                  np.repeat(fams[f]._speeds1, nb)]) for f in order])
-        self._corners = tuple(ahead(table, by) for by in (0, 1, nb, nb + 1))
+        a, b, c, d = (ahead(table, by) for by in (0, 1, nb, nb + 1))
+        self._coefficients = np.stack([a, b - a, c - a, d - c - b + a])        # (4, rows, 4)
         self._first = np.array([first[f] for f in feet])
         # Per step, its foot's turns but the first and the last, padded with +inf: the count
         # below a turn is the step bracketing it (searchsorted less one, within 0 … P - 2).
@@ -866,23 +868,36 @@ class _StepChain:
             inner = fams[f].turns[1:-1]
             self._inner[j, :len(inner)] = inner
         lone = np.array([len(fams[f].pieces) == 1 for f in feet])
-        self._lone = lone if lone.any() else None
+        self._blends = (~lone).astype(float) if lone.any() else None    # 0 where a foot has one step
 
     def ends(self, turn, r, sigma):
         """``(x, y, heading, speed)`` of every blended step's end (arrays of the shape of ``turn``,
         (…, m)), its stride scaled by ``sigma``, bent by ``r``."""
+        end, _, _ = self.table(turn, r)
+        return end[..., 0] * sigma, end[..., 1] * sigma, end[..., 2] + r, end[..., 3] * sigma
+
+    def table(self, turn, r):
+        """The end-pose tables blended at every step's turn and read at its bend: unscaled
+        ``(x, y, turn, speed)`` (…, m, 4), and its derivatives by the turn and by the bend
+        (…, m, 4): piecewise linear in each, the slope of the piece the value is read on
+        (zero where the turn or the bend is held at the table's end)."""
         k = (turn[..., None] > self._inner).sum(-1) + self._first
-        alpha = np.minimum(np.maximum((turn - self._turn0.take(k)) / self._span.take(k), 0.0), 1.0)
-        if self._lone is not None:
-            alpha = np.where(self._lone, 0.0, alpha)
-        u = np.minimum(np.maximum((r - self.r0) / self.dr, 0.0), self._nb - 1.001)
+        inv_span = self._inv_span.take(k)
+        raw = (turn - self._turn0.take(k)) * inv_span
+        alpha = np.minimum(np.maximum(raw, 0.0), 1.0)
+        d_alpha = np.where(alpha == raw, inv_span, 0.0)
+        if self._blends is not None:
+            alpha, d_alpha = alpha * self._blends, d_alpha * self._blends
+        raw = (r - self.r0) * self._inv_dr
+        u = np.minimum(np.maximum(raw, 0.0), self._nb - 1.001)
         i = u.astype(int)
         f = (u - i)[..., None]
-        row = k * self._nb + i
-        a, b, c, d = (corner.take(row, 0) for corner in self._corners)
+        d_f = np.where(u == raw, self._inv_dr, 0.0)[..., None]
+        a, b, c, d = self._coefficients.take(k * self._nb + i, 1)
         w = alpha[..., None]
-        end = (1.0 - w) * (a + f * (b - a)) + w * (c + f * (d - c))
-        return end[..., 0] * sigma, end[..., 1] * sigma, end[..., 2] + r, end[..., 3] * sigma
+        along_turn = c + f * d
+        along_bend = b + w * d
+        return a + f * b + w * along_turn, along_turn * d_alpha[..., None], along_bend * d_f
 
 
 def _chain(locoset, fams, feet) -> _StepChain:
@@ -951,15 +966,56 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
 
 def _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left, clearance, need,
                       corridor, s_path, route, incoming):
-    """The transition's ``m`` steps by damped Gauss-Newton.  Residual rows: the last
-    touchdown's pose error (units 1 cm, 1°); stride scales near 1 and bends near 0; the
-    curvature (:class:`_StepFamily`) and speed changing little from step to step, from the
-    walk step ``incoming`` on (a departure gives its exit speed only), and a hinge
-    beyond ``TURN_CHANGE`` of curvature change; each touchdown keeping the root clear of
-    obstacles and, with ``corridor`` (planned path, clearance, need; ``s_path`` the start's
-    arc length on it), touchdowns and step middles inside the corridor.  Solved from every
-    first guess (:func:`_transition_guesses`) at once, the best kept.  Returns ``(cost, miss m, heading
-    miss rad, feet, params (m, 3): turn, stride scale, bend per step)``."""
+    """The transition's ``m`` steps by damped Gauss-Newton on :func:`_transition_problem`'s
+    residuals, solved from every first guess (:func:`_transition_guesses`) at once, the best
+    kept.  Returns ``(cost, miss m, heading miss rad, feet, params (m, 3): turn, stride scale,
+    bend per step)``."""
+    problem = _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left,
+                                  clearance, need, corridor, s_path, incoming)
+    yaw_off = locoset.gait_offsets()[0]
+    guesses = _transition_guesses(problem.chain, problem.feet, problem.straight, start_pose, entry_pose,
+                                  yaw_off[foot], yaw_off[entry_foot], left, route, problem.lo, problem.hi)
+    X, R = _damped_gauss_newton(problem.residuals, guesses, problem.lo, problem.hi)
+    k = int(np.argmin(np.einsum("kr,kr->k", R, R)))
+    x, r0 = X[k], R[k]
+    scale = _TRANSITION_SCALE
+    miss = math.hypot(r0[0] * scale[0], r0[1] * scale[1])
+    return float(r0 @ r0), miss, abs(float(r0[2] * scale[2])), list(problem.feet), x.reshape(m, 3)
+
+
+_TRANSITION_SCALE = (0.01, 0.01, math.radians(1.0))     # residual units of the landing: 1 cm, 1°
+_PROBE_STEP = 1e-6      # m: the one-sided rows' gradients by their probe points moved this far
+_STRIDE_SCALED = np.array([1.0, 1.0, 0.0, 1.0])     # a step's x, y, heading, speed: those the stride scales
+_HEADING_COLUMN = 1.0 - _STRIDE_SCALED
+
+
+@dataclass
+class _TransitionProblem:
+    feet: np.ndarray
+    straight: np.ndarray        # per step, its foot's straight turn (:class:`_StepFamily`)
+    lo: np.ndarray              # parameter bounds (3m,)
+    hi: np.ndarray
+    chain: _StepChain
+    residuals: object           # P (N, 3m) → residual rows (N, R) and their Jacobian (N, 3m, R)
+
+
+def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left, clearance, need,
+                        corridor, s_path, incoming) -> _TransitionProblem:
+    """The transition's ``m`` steps as least squares.  Residual rows: the last touchdown's
+    pose error (units 1 cm, 1°); stride scales near 1 and bends near 0; the curvature
+    (:class:`_StepFamily`) and speed changing little from step to step, from the walk step
+    ``incoming`` on (a departure gives its exit speed only), and a hinge beyond
+    ``TURN_CHANGE`` of curvature change; each touchdown keeping the root clear of obstacles
+    and, with ``corridor`` (planned path, clearance, need; ``s_path`` the start's arc length
+    on it), touchdowns and step middles inside the corridor.
+
+    The Jacobian is analytic: the touchdowns are a running sum of the steps' end vectors,
+    each rotated by the headings of the steps before it, so step i's parameters move
+    touchdown j ≥ i by its own end vector's derivative (rotated) plus its heading's turn of
+    the path from touchdown i to j; the step-to-step rows are linear in the steps' headings
+    and speeds.  The one-sided rows (clearance, corridor) each read one point (a touchdown
+    or a step middle): their gradients by that point are finite differences of the point
+    moved by ``_PROBE_STEP`` in x and y, evaluated in the same batch."""
     feet = np.array([foot if j % 2 == 0 else 1 - foot for j in range(m)])
     straight = np.array([fams[f].straight for f in feet])
     kappa_in, speed_in = None, None
@@ -971,7 +1027,7 @@ def _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m
             speed_in = incoming.piece.exit_speed
     lo = np.stack([[fams[f].turns[0], SIGMA_RANGE[0], -MAX_BEND] for f in feet]).ravel()
     hi = np.stack([[fams[f].turns[-1], SIGMA_RANGE[1], MAX_BEND] for f in feet]).ravel()
-    scale = np.array([0.01, 0.01, math.radians(1.0)])
+    scale = _TRANSITION_SCALE
     reach = (s_path - 0.2, s_path + left + 1.0)
     z0 = complex(start_pose[0], start_pose[1])
     # An end already too near an obstacle or beside the corridor (an entry placed off the
@@ -998,70 +1054,137 @@ def _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m
         + (2 * m if clearance is not None and corridor is not None else 0)
     cut = np.cumsum([3, m, m, d_kappa_cols, d_kappa_cols, d_speed_cols, m])
 
+    # The Jacobian's constant parts, laid out (step, parameter, row): the stride and bend
+    # rows' slopes, the step-to-step differences (step j's value enters change c with sign
+    # ±1), which steps move which touchdowns, and which point each one-sided row reads.
+    fixed = np.zeros((m, 3, 2 * m))                 # the stride and bend rows' slopes
+    fixed[np.arange(m), 1, np.arange(m)] = 0.3 / 0.1
+    fixed[np.arange(m), 2, m + np.arange(m)] = BEND_WEIGHT / math.radians(10.0)
+
+    def changes(cols):
+        D = np.zeros((m, cols))
+        first = cols - (m - 1)
+        D[np.arange(m - 1), first + np.arange(m - 1)] = -1.0
+        D[np.arange(1, m), first + np.arange(m - 1)] = 1.0
+        if first:
+            D[0, 0] = 1.0
+        return D[:, None, :]
+    kappa_changes, speed_changes = changes(d_kappa_cols), changes(d_speed_cols) * (0.3 / 0.08)
+    moves = np.arange(m)[:, None] <= np.arange(m)[None, :]                   # step i moves touchdown j ≥ i
+    turned = 1j * moves                     # its heading turns the path from touchdown i on
+    moves = moves[:, None, :].astype(float)
+    # Each one-sided row's point as a blend of the touchdowns (m, rows): the touchdowns'
+    # clearance rows, then (with a corridor) the touchdowns' and the step middles' corridor rows.
+    downs = np.eye(m)
+    middles = 0.5 * (downs + np.eye(m, k=1))
+    probe_weights = np.concatenate([downs, downs, middles], 1) if corridor is not None else downs
+    probe_weights = probe_weights[:, None, :] / _PROBE_STEP                  # (m, x and y, rows)
+    shifts = np.array([0.0, _PROBE_STEP, 1j * _PROBE_STEP])[:, None, None]
+    inv_scale = 1.0 / np.array(scale)
+
+    def one_sided(probes):
+        """The clearance and corridor rows (…, m or 3m) for touchdowns and step middles
+        ``probes`` (…, 2m) complex."""
+        if corridor is None:
+            downs = np.empty(probes.shape[:-1] + (m, 2))
+            downs[..., 0], downs[..., 1] = probes[..., :m].real, probes[..., :m].imag
+            # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
+            return np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005
+        # As above, and touchdowns and step middles inside the corridor
+        # (:func:`_corridor_excess`; its clearance and need are the solve's): the
+        # touchdowns' and the nearest path points' clearances in one lookup.
+        s_near, off = corridor[0].project_xy(probes.real, probes.imag, reach)
+        pts = np.empty(probes.shape[:-1] + (3 * m, 2))
+        pts[..., :m, 0], pts[..., :m, 1] = probes[..., :m].real, probes[..., :m].imag
+        pts[..., m:, 0], pts[..., m:, 1] = corridor[0].xy_at(s_near)
+        free = clearance(pts)
+        out = np.empty(probes.shape[:-1] + (3 * m,))
+        out[..., :m] = np.maximum(need - free[..., :m] - near_allowance, 0.0) / 0.005
+        beyond = np.maximum(off - np.maximum(free[..., m:] - need, 0.0), 0.0)
+        out[..., m:] = np.maximum(beyond - allowance, 0.0) / 0.005
+        return out
+
     def residuals(P):
-        """Residual rows (N, R) for parameter rows P (N, 3m): turn, stride scale, bend per step.
-        (Written into one array, numpy calls kept few: the batches are small and many.)"""
+        """Residual rows (N, R) and their Jacobian (N, 3m, R) for parameter rows P (N, 3m):
+        turn, stride scale, bend per step.  (Written into few arrays, numpy calls kept few:
+        the batches are small and many.)"""
         N = len(P)
         P = P.reshape(N, m, 3)
-        turn, sigma, bend = P[..., 0], P[..., 1], P[..., 2]
-        rx, ry, rh, speed = chain.ends(turn, bend, sigma)
+        sigma, bend = P[..., 1], P[..., 2]
+        end, by_turn, by_bend = chain.table(P[..., 0], bend)                 # (N, m, 4)
+        # Each step's (x, y, heading, speed) and their derivatives (N, m, 3, 4) by its turn,
+        # stride and bend; x, y and speed scale with the stride, the heading adds the bend.
+        scaling = sigma[..., None] * _STRIDE_SCALED + _HEADING_COLUMN
+        step = end * scaling
+        step[..., 2] += bend
+        d_step = np.empty((N, m, 3, 4))
+        d_step[..., 0, :] = by_turn * scaling
+        d_step[..., 1, :] = end * _STRIDE_SCALED
+        d_step[..., 2, :] = by_bend * scaling + _HEADING_COLUMN
+        rh = step[..., 2]
         heading = start_pose[2] + np.cumsum(rh, axis=1)                       # after each step
         before = np.empty((N, m))
         before[:, 0] = start_pose[2]
         before[:, 1:] = heading[:, :-1]
-        z = z0 + np.cumsum(np.exp(1j * before) * (rx + 1j * ry), axis=1)      # touchdowns
+        rot = np.exp(1j * before)
+        # (x, y) as one complex number: the rows' first two columns viewed as complex.
+        z = z0 + np.cumsum(rot * step.view(complex)[..., 0], axis=1)          # touchdowns
+        # d touchdown j / d parameter of step i (N, m, 3, m): zero for j < i.
+        d_head = d_step[..., 2]
+        dz = (rot[..., None] * d_step.view(complex)[..., 0])[..., None] * moves \
+            + d_head[..., None] * ((z[:, None, :] - z[:, :, None]) * turned)[:, :, None, :]
         kappa = rh - straight
         out = np.empty((N, width))
-        last = z[:, -1]
-        out[:, 0] = (last.real - entry_pose[0]) / scale[0]
-        out[:, 1] = (last.imag - entry_pose[1]) / scale[1]
-        out[:, 2] = wrap(heading[:, -1] - entry_pose[2]) / scale[2]
+        J = np.empty((N, m, 3, width))
+        out[:, 0] = z[:, -1].real
+        out[:, 1] = z[:, -1].imag
+        out[:, 2] = heading[:, -1]
+        out[:, :3] -= entry_pose
+        out[:, 2] = wrap(out[:, 2])
+        out[:, :3] *= inv_scale
+        J[..., 0] = dz[..., -1].real * inv_scale[0]
+        J[..., 1] = dz[..., -1].imag * inv_scale[1]
+        J[..., 2] = d_head * inv_scale[2]
         out[:, cut[0]:cut[1]] = 0.3 * (sigma - 1.0) / 0.1
-        out[:, cut[1]:cut[2]] = BEND_WEIGHT * bend / math.radians(10.0)
+        out[:, cut[1]:cut[2]] = bend * (BEND_WEIGHT / math.radians(10.0))
+        J[..., cut[0]:cut[2]] = fixed
         d_kappa = out[:, cut[2]:cut[3]]
         if kappa_in is not None:
             d_kappa[:, 0] = kappa[:, 0] - kappa_in
         np.subtract(kappa[:, 1:], kappa[:, :-1], out=d_kappa[:, d_kappa_cols - (m - 1):])
-        out[:, cut[3]:cut[4]] = np.maximum(np.abs(d_kappa) - TURN_CHANGE, 0.0) / math.radians(1.0)
-        d_kappa[:] = 0.5 * d_kappa / math.radians(10.0)
+        excess = np.abs(d_kappa) - TURN_CHANGE
+        out[:, cut[3]:cut[4]] = np.maximum(excess, 0.0) * (1.0 / math.radians(1.0))
+        hinge = np.where(excess > 0.0, np.sign(d_kappa) * (1.0 / math.radians(1.0)), 0.0)
+        d_kappa *= 0.5 / math.radians(10.0)
+        J_kappa = d_head[..., None] * kappa_changes                          # (N, m, 3, cols)
+        J[..., cut[2]:cut[3]] = J_kappa * (0.5 / math.radians(10.0))
+        np.multiply(J_kappa, hinge[:, None, None, :], out=J[..., cut[3]:cut[4]])
         d_speed = out[:, cut[4]:cut[5]]
+        speed = step[..., 3]
         if speed_in is not None:
             d_speed[:, 0] = speed[:, 0] - speed_in
         np.subtract(speed[:, 1:], speed[:, :-1], out=d_speed[:, d_speed_cols - (m - 1):])
-        d_speed[:] = 0.3 * d_speed / 0.08
-        if clearance is not None and corridor is None:
-            downs = np.empty((N, m, 2))                                         # (N, m, 2)
-            downs[..., 0], downs[..., 1] = z.real, z.imag
-            # Each touchdown keeps the root clear of obstacles (one-sided: zero when clear).
-            out[:, cut[5]:] = np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005
-        elif clearance is not None:
-            # As above, and touchdowns and step middles inside the corridor
-            # (:func:`_corridor_excess`; its clearance and need are the solve's): the
-            # touchdowns' and the nearest path points' clearances in one lookup.
+        d_speed *= 0.3 / 0.08
+        np.multiply(d_step[..., 3, None], speed_changes, out=J[..., cut[4]:cut[5]])
+        if clearance is not None:
+            # The one-sided rows at the probes and at the probes moved in x and in y, at once;
+            # a step middle moves by half its two touchdowns (the start's is fixed).
             probes = np.empty((N, 2 * m), complex)                            # touchdowns, middles
             probes[:, :m] = z
             probes[:, m] = z0
             probes[:, m + 1:] = z[:, :-1]
             probes[:, m:] += z
             probes[:, m:] *= 0.5
-            s_near, off = corridor[0].project_xy(probes.real, probes.imag, reach)
-            pts = np.empty((N, 3 * m, 2))
-            pts[:, :m, 0], pts[:, :m, 1] = z.real, z.imag
-            pts[:, m:, 0], pts[:, m:, 1] = corridor[0].xy_at(s_near)
-            free = clearance(pts)
-            out[:, cut[5]:cut[6]] = np.maximum(need - free[:, :m] - near_allowance, 0.0) / 0.005
-            beyond = np.maximum(off - np.maximum(free[:, m:] - need, 0.0), 0.0)
-            out[:, cut[6]:] = np.maximum(beyond - allowance, 0.0) / 0.005
-        return out
+            rows = one_sided(probes + shifts)
+            out[:, cut[5]:] = rows[0]
+            # Row r's slope by parameter p: Σ_j (∂x_j/∂p · ∂r/∂x + ∂y_j/∂p · ∂r/∂y) · weight(j, r),
+            # as one product of the touchdowns' derivatives (x, y interleaved) and the rows'
+            # gradients spread over the touchdowns (N, 2m, rows).
+            spread = ((rows[1:] - rows[0]).transpose(1, 0, 2)[:, None] * probe_weights).reshape(N, 2 * m, -1)
+            J[..., cut[5]:] = (dz.view(float).reshape(N, 3 * m, 2 * m) @ spread).reshape(N, m, 3, -1)
+        return out, J.reshape(N, 3 * m, width)
 
-    yaw_off = locoset.gait_offsets()[0]
-    guesses = _transition_guesses(chain, feet, straight, start_pose, entry_pose,
-                                  yaw_off[foot], yaw_off[entry_foot], left, route, lo, hi)
-    X, R = _damped_gauss_newton(residuals, guesses, lo, hi)
-    k = int(np.argmin(np.einsum("kr,kr->k", R, R)))
-    x, r0 = X[k], R[k]
-    miss = math.hypot(r0[0] * scale[0], r0[1] * scale[1])
-    return float(r0 @ r0), miss, abs(float(r0[2] * scale[2])), list(feet), x.reshape(m, 3)
+    return _TransitionProblem(feet, straight, lo, hi, chain, residuals)
 
 
 def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start, yaw_entry, left,
@@ -1102,78 +1225,80 @@ def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start
     return np.stack([turn, sigma, bend], -1).reshape(len(dirs), -1)
 
 
+_DAMPING_LEVELS = (0.3, 1.0, 3.0, 10.0, 100.0, 1000.0)   # dampings tried at once, times a start's
+
+
 def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
     """Least squares by damped Gauss-Newton (Levenberg-Marquardt) within the box lo…hi, from
     every start row of ``X`` (K, n) at once (one batch of residual rows per iteration).
 
-    The Jacobian is by finite differences, evaluated with each candidate in the same
-    batch.  Parameters that the descent direction holds against a bound are left out of
-    the step (a projected full step would keep trying to leave the box and stall).
+    ``residuals`` maps parameter rows (N, n) to residual rows (N, R) and their Jacobian
+    (N, n, R).  Every iteration tries each start's step at all of ``_DAMPING_LEVELS`` times
+    its damping in the same batch and keeps the best (the batches are small, so a wider
+    one costs little more, where a rejected step would cost an iteration).  Parameters
+    that the descent direction holds against a bound are left out of the step (a projected
+    full step would keep trying to leave the box and stall).  A start is done when its
+    step gains under 1 % of its cost, or under 0.03 (residual units are 1 cm and 1°: a
+    near-zero cost creeping by more than 1 % moves the steps by under 2 mm; the blended
+    steps are piecewise linear in the turn, so the solve creeps at kinks), or when the
+    linear model predicts under half that gain for every damping (the step is not tried).
     Returns the solutions (K, n) and their residual rows (K, R)."""
     X = np.array(X, dtype=float)
     K, n = X.shape
-    base = 1e-5
-    eye = np.eye(n)
-
-    def at(P):
-        eps = np.where(P + base > hi, -base, base)
-        rows = np.concatenate([P[:, None], P[:, None] + eps[:, :, None] * eye], 1)   # (k, n+1, n)
-        R = residuals(rows.reshape(-1, n)).reshape(len(P), n + 1, -1)
-        return R[:, 0], (R[:, 1:] - R[:, :1]) / eps[:, :, None]                  # (k, R), (k, n, R)
-
-    r, Jt = at(X)
-    cost = np.einsum("kr,kr->k", r, r)
-    lam = np.full(K, 1e-2)
-    live = np.ones(K, bool)
+    levels = np.array(_DAMPING_LEVELS)
+    L = len(levels)
+    r, Jt = residuals(X)
+    cost = np.einsum("kr,kr->k", r, r).tolist()
+    lam = [1e-2] * K
+    live = list(range(K))
     at_lo, at_hi = lo + 1e-9, hi - 1e-9
     for _ in range(iterations):
-        idx = np.flatnonzero(live)
-        if not len(idx):
-            break
-        x, J, r_idx = (X, Jt, r) if len(idx) == K else (X[idx], Jt[idx], r[idx])
-        g = np.einsum("knr,kr->kn", J, r_idx)
+        k = len(live)
+        x, J, r_live = (X, Jt, r) if k == K else (X[live], Jt[live], r[live])
+        g = (J @ r_live[:, :, None])[..., 0]
         held = ((x <= at_lo) & (g > 0.0)) | ((x >= at_hi) & (g < 0.0))
         A = J @ J.transpose(0, 2, 1)
-        M = A + (lam[idx, None] * (A.diagonal(axis1=1, axis2=2) + 1e-9))[:, :, None] * eye
-        if held.any():
-            # A held parameter's row and column become the identity's, its right side 0: no step.
-            M = np.where(held[:, :, None] | held[:, None, :], eye, M)
-            step = _spd_solve(M, np.where(held, 0.0, -g))
-        else:
-            step = _spd_solve(M, -g)
-        cand = np.minimum(np.maximum(x + step, lo), hi)
-        r_new, J_new = at(cand)
-        c_new = np.einsum("kr,kr->k", r_new, r_new)
-        better = c_new < cost[idx]
-        acc, rej = idx[better], idx[~better]
-        # The blended steps are piecewise linear in the turn, so the solve creeps at kinks:
-        # a start is done when a step gains under 1 %, or under 0.03 (residual units are 1 cm
-        # and 1°: a near-zero cost creeping by more than 1 % moves the steps by under 2 mm).
-        if len(acc):
-            c_acc, c_won = cost[acc], c_new[better]
-            small = c_acc - c_won < np.maximum(1e-2 * c_acc, 0.03)
-            X[acc], r[acc], Jt[acc], cost[acc] = cand[better], r_new[better], J_new[better], c_won
-            lam[acc] *= 0.3
-            live[acc[small]] = False
-        if len(rej):
-            lam[rej] *= 10.0
-            live[rej[lam[rej] > 1e6]] = False
+        # (A + λ D) step = −g for every damping λ at once, D = diag(A): with A's symmetric
+        # eigendecomposition scaled by D, S = D^-½ A D^-½ = Q Λ Qᵀ, step = −D^-½ Q (Qᵀ D^-½ g) / (Λ + λ).
+        # A held parameter's row and column are left out (zero), its right side 0: no step.
+        inv = np.where(held, 0.0, 1.0 / np.sqrt(A.diagonal(axis1=1, axis2=2) + 1e-9))
+        w, Q = np.linalg.eigh(A * inv[:, :, None] * inv[:, None, :])
+        damping = np.array([lam[i] for i in live])[:, None] * levels                  # (k, L)
+        y = ((inv * g)[:, None] @ Q) / (w[:, None, :] + damping[:, :, None] + 1e-12)   # (k, L, n)
+        cand = np.minimum(np.maximum(x[:, None] - (y @ Q.transpose(0, 2, 1)) * inv[:, None, :], lo), hi)
+        d = cand - x[:, None]
+        gain = -((d @ A + 2.0 * g[:, None]) * d).sum(-1)                 # the linear model's
+        hopeful = (gain.max(1) >= 0.5 * np.maximum(1e-2 * np.array([cost[i] for i in live]), 0.03)).tolist()
+        if not all(hopeful):
+            live = [i for i, h in zip(live, hopeful) if h]
+            if not live:
+                break
+            cand, damping = cand[hopeful], damping[hopeful]
+            k = len(live)
+        cand = cand.reshape(k * L, n)
+        r_new, J_new = residuals(cand)
+        c_new = np.einsum("kr,kr->k", r_new, r_new).reshape(k, L).tolist()
+        damping = damping.tolist()
+        done = set()
+        for a, i in enumerate(live):
+            row = c_new[a]
+            best = min(range(L), key=row.__getitem__)
+            if row[best] < cost[i]:
+                if cost[i] - row[best] < max(1e-2 * cost[i], 0.03):
+                    done.add(i)
+                won = a * L + best
+                X[i], r[i], Jt[i], cost[i] = cand[won], r_new[won], J_new[won], row[best]
+                lam[i] = damping[a][best] * 0.3
+            else:
+                lam[i] = damping[a][-1] * 10.0
+                if lam[i] > 1e6:
+                    done.add(i)
         # Starts far behind the best are not worth their iterations.
-        live &= cost <= 4.0 * cost.min() + 100.0
+        worst = 4.0 * min(cost) + 100.0
+        live = [i for i in live if i not in done and cost[i] <= worst]
+        if not live:
+            break
     return X, r
-
-
-def _spd_solve(M, b):
-    """Solutions of ``M x = b`` for a stack of small symmetric positive definite systems
-    (K, n, n), (K, n): LAPACK's Cholesky solve per system.  (``np.linalg.solve`` wakes the
-    BLAS threads for every call, a millisecond of CPU for a 12 × 12 system on a loaded
-    machine; a batched Cholesky with numpy substitutions costs 2n small calls: ~0.3 ms.)"""
-    x = np.empty_like(b)
-    for k in range(len(b)):
-        _, x[k], info = dposv(M[k], b[k])
-        if info:
-            raise np.linalg.LinAlgError(f"transition step system is not positive definite (info {info})")
-    return x
 
 
 # -- 4. short range -------------------------------------------------------------

@@ -87,6 +87,7 @@ without a category fails when the :class:`~.pieces.LocomotionSet` is built.
 
 from __future__ import annotations
 
+import cmath
 import functools
 import math
 from dataclasses import dataclass, field
@@ -867,6 +868,10 @@ class _StepChain:
         for j, f in enumerate(feet):
             inner = fams[f].turns[1:-1]
             self._inner[j, :len(inner)] = inner
+        self.straight = np.array([fams[f].straight for f in feet])
+        # The parameter bounds (3m,): turn, stride scale, bend per step.
+        self.lo = np.array([[fams[f].turns[0], SIGMA_RANGE[0], -MAX_BEND] for f in feet]).ravel()
+        self.hi = np.array([[fams[f].turns[-1], SIGMA_RANGE[1], MAX_BEND] for f in feet]).ravel()
         lone = np.array([len(fams[f].pieces) == 1 for f in feet])
         self._blends = (~lone).astype(float) if lone.any() else None    # 0 where a foot has one step
 
@@ -984,19 +989,66 @@ def _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m
 
 
 _TRANSITION_SCALE = (0.01, 0.01, math.radians(1.0))     # residual units of the landing: 1 cm, 1°
+_TRANSITION_INV_SCALE = 1.0 / np.array(_TRANSITION_SCALE)
 _PROBE_STEP = 1e-6      # m: the one-sided rows' gradients by their probe points moved this far
+_PROBE_SHIFTS = np.array([0.0, _PROBE_STEP, 1j * _PROBE_STEP])[:, None, None]
 _STRIDE_SCALED = np.array([1.0, 1.0, 0.0, 1.0])     # a step's x, y, heading, speed: those the stride scales
 _HEADING_COLUMN = 1.0 - _STRIDE_SCALED
 
 
 @dataclass
 class _TransitionProblem:
-    feet: np.ndarray
+    feet: tuple
     straight: np.ndarray        # per step, its foot's straight turn (:class:`_StepFamily`)
     lo: np.ndarray              # parameter bounds (3m,)
     hi: np.ndarray
     chain: _StepChain
     residuals: object           # P (N, 3m) → residual rows (N, R) and their Jacobian (N, 3m, R)
+
+
+@functools.lru_cache(maxsize=None)
+def _transition_layout(m, kappa_in, speed_in, clearance, corridor):
+    """What :func:`_transition_problem`'s rows and Jacobian share for ``m`` steps and the terms
+    present (an incoming curvature and speed, obstacle rows, corridor rows)."""
+    d_kappa_cols = m - 1 + kappa_in
+    d_speed_cols = m - 1 + speed_in
+    # Residual columns: pose error (3), stride scales, bends, curvature change and its hinge,
+    # speed change, then the obstacle rows (touchdowns) and the corridor rows (touchdowns and
+    # step middles).
+    width = 3 + 2 * m + 2 * d_kappa_cols + d_speed_cols + (m if clearance else 0) \
+        + (2 * m if clearance and corridor else 0)
+    cut = tuple(int(c) for c in np.cumsum([3, m, m, d_kappa_cols, d_kappa_cols, d_speed_cols, m]))
+    # The Jacobian's constant parts, laid out (step, parameter, row): the stride and bend
+    # rows' slopes, the step-to-step differences (step j's value enters change c with sign
+    # ±1), which steps move which touchdowns, and which point each one-sided row reads.
+    fixed = np.zeros((m, 3, 2 * m))
+    fixed[np.arange(m), 1, np.arange(m)] = 0.3 / 0.1
+    fixed[np.arange(m), 2, m + np.arange(m)] = BEND_WEIGHT / math.radians(10.0)
+
+    def changes(cols):
+        D = np.zeros((m, cols))
+        first = cols - (m - 1)
+        D[np.arange(m - 1), first + np.arange(m - 1)] = -1.0
+        D[np.arange(1, m), first + np.arange(m - 1)] = 1.0
+        if first:
+            D[0, 0] = 1.0
+        return D[:, None, :]
+    moves = np.arange(m)[:, None] <= np.arange(m)[None, :]                   # step i moves touchdown j ≥ i
+    turned = 1j * moves                     # its heading turns the path from touchdown i on
+    # Each one-sided row's point as a blend of the touchdowns (m, rows): the touchdowns'
+    # clearance rows, then (with a corridor) the touchdowns' and the step middles' corridor rows.
+    downs = np.eye(m)
+    middles = 0.5 * (downs + np.eye(m, k=1))
+    probe_weights = np.concatenate([downs, downs, middles], 1) if corridor else downs
+    # How much of an end's excess a point within a step of it is allowed: (start's, entry's)
+    # weights for the touchdowns and for touchdowns then step middles (in steps from the start).
+    at = np.arange(1, m + 1, dtype=float)
+
+    def fade(at):
+        return np.stack([np.clip(1.0 - at, 0.0, 1.0), np.clip(1.0 - (m - at), 0.0, 1.0)])
+    return (width, cut, fixed, changes(d_kappa_cols), changes(d_speed_cols) * (0.3 / 0.08),
+            moves[:, None, :].astype(float), turned, probe_weights[:, None, :] / _PROBE_STEP,
+            fade(at), fade(np.concatenate([at, at - 0.5])))
 
 
 def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left, clearance, need,
@@ -1016,8 +1068,9 @@ def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot,
     and speeds.  The one-sided rows (clearance, corridor) each read one point (a touchdown
     or a step middle): their gradients by that point are finite differences of the point
     moved by ``_PROBE_STEP`` in x and y, evaluated in the same batch."""
-    feet = np.array([foot if j % 2 == 0 else 1 - foot for j in range(m)])
-    straight = np.array([fams[f].straight for f in feet])
+    feet = tuple(foot if j % 2 == 0 else 1 - foot for j in range(m))
+    chain = _chain(locoset, fams, feet)
+    straight = chain.straight
     kappa_in, speed_in = None, None
     if incoming is not None:
         if incoming.kind in ("walk", "transition"):
@@ -1025,62 +1078,25 @@ def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot,
             kappa_in = float(incoming.piece.end_pose(incoming.r)[2]) - fams[incoming.piece.lead_in].straight
         else:
             speed_in = incoming.piece.exit_speed
-    lo = np.stack([[fams[f].turns[0], SIGMA_RANGE[0], -MAX_BEND] for f in feet]).ravel()
-    hi = np.stack([[fams[f].turns[-1], SIGMA_RANGE[1], MAX_BEND] for f in feet]).ravel()
+    lo, hi = chain.lo, chain.hi
     scale = _TRANSITION_SCALE
     reach = (s_path - 0.2, s_path + left + 1.0)
     z0 = complex(start_pose[0], start_pose[1])
+    layout = _transition_layout(m, kappa_in is not None, speed_in is not None, clearance is not None,
+                                corridor is not None)
+    width, cut, fixed, kappa_changes, speed_changes, moves, turned, probe_weights = layout[:8]
+    d_kappa_cols, d_speed_cols = kappa_changes.shape[-1], speed_changes.shape[-1]
     # An end already too near an obstacle or beside the corridor (an entry placed off the
     # path) lets the points within a step of it as near or as far out, fading over the step.
-    at = np.arange(1, m + 1, dtype=float)                   # touchdowns, in steps from the start
     ends_xy = np.array([start_pose[:2], entry_pose[:2]])
-
-    def fade(excess, at):
-        return np.maximum(excess[0] * np.clip(1.0 - at, 0.0, 1.0), excess[1] * np.clip(1.0 - (m - at), 0.0, 1.0))
-
+    fade_downs, fade_probes = layout[8:]
     if clearance is not None:
-        near_allowance = fade(np.maximum(need - clearance(ends_xy), 0.0), at)
+        near = np.maximum(need - clearance(ends_xy), 0.0)
+        near_allowance = np.maximum(near[0] * fade_downs[0], near[1] * fade_downs[1])
     if corridor is not None:
         ends, _ = _corridor_excess(corridor, ends_xy, *reach)
-        allowance = fade(ends, np.concatenate([at, at - 0.5]))      # touchdowns, then step middles
-
-    chain = _chain(locoset, fams, feet)
-    d_kappa_cols = m - 1 + (kappa_in is not None)
-    d_speed_cols = m - 1 + (speed_in is not None)
-    # Residual columns: pose error (3), stride scales, bends, curvature change and its hinge,
-    # speed change, then the obstacle rows (touchdowns) and the corridor rows (touchdowns and
-    # step middles).
-    width = 3 + 2 * m + 2 * d_kappa_cols + d_speed_cols + (m if clearance is not None else 0) \
-        + (2 * m if clearance is not None and corridor is not None else 0)
-    cut = np.cumsum([3, m, m, d_kappa_cols, d_kappa_cols, d_speed_cols, m])
-
-    # The Jacobian's constant parts, laid out (step, parameter, row): the stride and bend
-    # rows' slopes, the step-to-step differences (step j's value enters change c with sign
-    # ±1), which steps move which touchdowns, and which point each one-sided row reads.
-    fixed = np.zeros((m, 3, 2 * m))                 # the stride and bend rows' slopes
-    fixed[np.arange(m), 1, np.arange(m)] = 0.3 / 0.1
-    fixed[np.arange(m), 2, m + np.arange(m)] = BEND_WEIGHT / math.radians(10.0)
-
-    def changes(cols):
-        D = np.zeros((m, cols))
-        first = cols - (m - 1)
-        D[np.arange(m - 1), first + np.arange(m - 1)] = -1.0
-        D[np.arange(1, m), first + np.arange(m - 1)] = 1.0
-        if first:
-            D[0, 0] = 1.0
-        return D[:, None, :]
-    kappa_changes, speed_changes = changes(d_kappa_cols), changes(d_speed_cols) * (0.3 / 0.08)
-    moves = np.arange(m)[:, None] <= np.arange(m)[None, :]                   # step i moves touchdown j ≥ i
-    turned = 1j * moves                     # its heading turns the path from touchdown i on
-    moves = moves[:, None, :].astype(float)
-    # Each one-sided row's point as a blend of the touchdowns (m, rows): the touchdowns'
-    # clearance rows, then (with a corridor) the touchdowns' and the step middles' corridor rows.
-    downs = np.eye(m)
-    middles = 0.5 * (downs + np.eye(m, k=1))
-    probe_weights = np.concatenate([downs, downs, middles], 1) if corridor is not None else downs
-    probe_weights = probe_weights[:, None, :] / _PROBE_STEP                  # (m, x and y, rows)
-    shifts = np.array([0.0, _PROBE_STEP, 1j * _PROBE_STEP])[:, None, None]
-    inv_scale = 1.0 / np.array(scale)
+        allowance = np.maximum(ends[0] * fade_probes[0], ends[1] * fade_probes[1])   # touchdowns, middles
+    shifts, inv_scale = _PROBE_SHIFTS, _TRANSITION_INV_SCALE
 
     def one_sided(probes):
         """The clearance and corridor rows (…, m or 3m) for touchdowns and step middles
@@ -1187,6 +1203,21 @@ def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot,
     return _TransitionProblem(feet, straight, lo, hi, chain, residuals)
 
 
+@functools.lru_cache(maxsize=None)
+def _hermite_basis(m):
+    """The cubic Hermite basis (8m + 1, 4) for start, start tangent, end, end tangent at 8
+    samples per step."""
+    w = np.linspace(0.0, 1.0, 8 * m + 1)[:, None]
+    return np.hstack([2 * w ** 3 - 3 * w ** 2 + 1, w ** 3 - 2 * w ** 2 + w, -2 * w ** 3 + 3 * w ** 2, w ** 3 - w ** 2])
+
+
+@functools.lru_cache(maxsize=None)
+def _hermite_slopes(m):
+    """The basis' derivatives (m, 4) at the end of every step."""
+    s = np.arange(1, m + 1)[:, None] / m
+    return np.hstack([6 * s ** 2 - 6 * s, 3 * s ** 2 - 4 * s + 1, 6 * s - 6 * s ** 2, 3 * s ** 2 - 2 * s])
+
+
 def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start, yaw_entry, left,
                         route, lo, hi):
     """First guesses (K, 3m) for the transition's parameters: the walking direction's change
@@ -1201,18 +1232,16 @@ def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start
         s0 = float(route.project(np.array(start_pose[:2]))[0])
         tangent = route.tangent_at(s0 + u[:-1] * (route.length - s0))
         dirs.append((np.concatenate([tangent, [d1]]), left / m))
-    # Hermite cubic from the start to the entry, tangents along the two walking directions.
-    p0, p1 = np.array(start_pose[:2]), np.array(entry_pose[:2])
-    gap = float(np.linalg.norm(p1 - p0))
-    t0, t1 = gap * np.array([math.cos(d0), math.sin(d0)]), gap * np.array([math.cos(d1), math.sin(d1)])
-    w = np.linspace(0.0, 1.0, 8 * m + 1)[:, None]
-    curve = ((2 * w ** 3 - 3 * w ** 2 + 1) * p0 + (w ** 3 - 2 * w ** 2 + w) * t0
-             + (-2 * w ** 3 + 3 * w ** 2) * p1 + (w ** 3 - w ** 2) * t1)
-    vel = (6 * w ** 2 - 6 * w) * p0 + (3 * w ** 2 - 4 * w + 1) * t0 + (6 * w - 6 * w ** 2) * p1 \
-        + (3 * w ** 2 - 2 * w) * t1
-    cubic_dirs = np.arctan2(vel[8 * np.arange(1, m + 1), 1], vel[8 * np.arange(1, m + 1), 0])
+    # Hermite cubic from the start to the entry, tangents along the two walking directions
+    # (points as complex numbers), sampled 8 times per step.
+    p0, p1 = complex(*start_pose[:2]), complex(*entry_pose[:2])
+    gap = abs(p1 - p0)
+    t0, t1 = gap * cmath.exp(1j * d0), gap * cmath.exp(1j * d1)
+    ends = np.array([p0, t0, p1, t1])
+    curve, vel = _hermite_basis(m) @ ends, _hermite_slopes(m) @ ends
+    cubic_dirs = np.angle(vel)
     cubic_dirs[-1] = d1
-    dirs.append((cubic_dirs, float(np.sum(np.linalg.norm(np.diff(curve, axis=0), axis=1))) / m))
+    dirs.append((cubic_dirs, float(np.abs(np.diff(curve)).sum()) / m))
     dirs.append((d0 + u * float(wrap(d1 - d0)), gap / m))
     heading = np.array([d for d, _ in dirs])                               # (D, m)
     chord = np.array([c for _, c in dirs])[:, None]
@@ -1220,7 +1249,7 @@ def _transition_guesses(chain, feet, straight, start_pose, entry_pose, yaw_start
     turn = np.clip(straight + kappa, lo[0::3], hi[0::3])
     bend = np.clip(kappa - (turn - straight), -MAX_BEND, MAX_BEND)
     x, y, _, _ = chain.ends(turn, bend, 1.0)
-    length = np.reshape([math.hypot(a, b) for a, b in zip(x.ravel().tolist(), y.ravel().tolist())], x.shape)
+    length = np.hypot(x, y)
     sigma = np.clip(chord / np.maximum(length, 1e-6), SIGMA_RANGE[0], SIGMA_RANGE[1])
     return np.stack([turn, sigma, bend], -1).reshape(len(dirs), -1)
 

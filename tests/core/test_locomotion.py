@@ -480,6 +480,49 @@ def test_transition_step_model_matches_the_placed_steps(locoset):
         assert math.hypot(ex - x[0, j], ey - y[0, j]) <= 1e-3 and abs(eh - h[0, j]) <= math.radians(0.01)
 
 
+@pytest.mark.parametrize("with_corridor, incoming_kind", [(True, "walk"), (True, None), (False, "departure")])
+def test_transition_jacobian_matches_finite_differences(locoset, with_corridor, incoming_kind):
+    # The transition's Gauss-Newton solve uses an analytic Jacobian (the touchdowns' running
+    # sum differentiated in closed form; the obstacle and corridor rows by their points moved
+    # in x and y).  Through a narrow passage, where the obstacle and corridor rows are active,
+    # it matches central finite differences of the residuals (step 1e-7 in every parameter)
+    # within 1e-3 plus 1e-3 of the slope, at random parameters away from the box's edges;
+    # piecewise-linear kinks inside a difference's span are the only misses allowed (under
+    # 0.5 % of the entries).
+    from place_addon.core.locomotion import synthesis as S
+    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
+    need = humanoid.body_radius(locoset.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=need)
+    path = straighten_narrow_passages(grid, plan_path(grid, (2.0, 1.0), (4.5, 4.6)))
+    curve, field = PathCurve(path.points), GridClearance(grid)
+    yaw, _ = locoset.gait_offsets()
+    fams = {f: S._family(locoset, f) for f in (0, 1)}
+    s0, s1 = 4.7, 6.9                                           # through the gap (s ≈ 5.7)
+    (x0, y0), (x1, y1) = curve.point_at(s0), curve.point_at(s1)
+    d0, d1 = curve.tangent_at(s0), curve.tangent_at(s1)
+    start, entry = (x0, y0, d0 + yaw[0]), (x1, y1, d1 + yaw[1])
+    incoming = None
+    if incoming_kind == "walk":
+        incoming = S._Placed(fams[1].pieces[2], (0.0, 0.0, 0.0), 0.05, sigma=0.95, kind="walk")
+    elif incoming_kind == "departure":
+        incoming = S._Placed(locoset.departures[0], (0.0, 0.0, 0.0), kind="departure")
+    m = 3
+    problem = S._transition_problem(locoset, fams, start, 0, entry, 1, m, s1 - s0, field, need,
+                                    (curve, field, need) if with_corridor else None, s0, incoming)
+    rng = np.random.default_rng(5)
+    span = problem.hi - problem.lo
+    P = problem.lo + span * rng.uniform(0.05, 0.95, (16, 3 * m))
+    R, J = problem.residuals(P)
+    one_sided = R[:, -(3 * m if with_corridor else m):]
+    assert np.count_nonzero(one_sided) > 0.1 * one_sided.size, np.count_nonzero(one_sided)   # the case
+    h = 1e-7
+    fd = np.stack([(problem.residuals(P + h * e)[0] - problem.residuals(P - h * e)[0]) / (2 * h)
+                   for e in np.eye(3 * m)], 1)
+    assert J.shape == fd.shape
+    miss = np.abs(J - fd) > 1e-3 + 1e-3 * np.abs(fd)
+    assert miss.mean() < 0.005, np.argwhere(miss)[:5]
+
+
 def test_legacy_stop_resumed_where_the_planned_ending_began_is_the_walk_from_scratch(locoset):
     # A pair walked again with the legacy stop continues from the state where the walk with
     # the planned ending began planning it (the steps before are the same): exactly the walk

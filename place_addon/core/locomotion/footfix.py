@@ -14,6 +14,12 @@ as the columns of ``contacts`` (T, F).  ``anchors`` (optional) is the world
 FK ``(positions, rotations)`` of another version of the same motion whose
 planted feet are to be kept (the importer loops a cycle, then puts its feet
 back where they were); by default the clip's own.
+
+``replant_feet(clip, legs, contacts, changed)`` is ``plant_feet`` for a clip that
+was planted and then changed only on the frames of the ``changed`` mask (T,): the
+span from the first to the last changed frame, widened by the blend ramp and to
+whole contact runs, is planted again and the other frames are kept (planting an
+already planted stretch leaves it as it is, to the IK's rounding).
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from ..clip import Clip
 from ..ik import solve_chains_fk
 from ..kinematics import depth_groups, fk_levels_componentwise
 
-__all__ = ["plant_feet", "contact_targets"]
+__all__ = ["plant_feet", "replant_feet", "contact_targets"]
 
 
 def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarray, fps: float,
@@ -102,4 +108,26 @@ def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anc
     end_rot = quat.slerp(rot[:, ankles], foot_rot, weights)
     rots = solve_chains_fk(clip.skeleton, clip.rotations, pos, rot, legs, targets, weights=weights,
                            end_rotations=end_rot)
+    return clip.replace(rotations=rots)
+
+
+def replant_feet(clip: Clip, legs, contacts: np.ndarray, changed: np.ndarray, blend_s: float = 0.1) -> Clip:
+    contacts = np.asarray(contacts, bool)
+    if contacts.shape != (clip.n_frames, len(legs)):
+        raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
+    at = np.flatnonzero(changed)
+    if not len(at):
+        return clip
+    ramp = max(1, int(round(blend_s * clip.fps)))
+    lo, hi = max(0, int(at[0]) - ramp), min(clip.n_frames, int(at[-1]) + 1 + ramp)
+    # A run cut by the span would be anchored at another middle frame: take it whole.
+    for f in range(len(legs)):
+        for a, b in contact_runs(contacts[:, f]):
+            if a < hi and b > lo:
+                lo, hi = min(lo, a), max(hi, b)
+    if hi - lo == clip.n_frames:
+        return plant_feet(clip, legs, contacts, blend_s)
+    part = plant_feet(clip[lo:hi], legs, contacts[lo:hi], blend_s)
+    rots = clip.rotations.copy()
+    rots[lo:hi] = part.rotations
     return clip.replace(rotations=rots)

@@ -98,9 +98,10 @@ from scipy.optimize import nnls
 from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
+from ..kinematics import fk_joints
 from .armswing import arm_chains, arm_reach, tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
-from .footfix import plant_feet
+from .footfix import plant_feet, replant_feet
 from .path import PathCurve
 from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
 
@@ -125,7 +126,7 @@ CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
 CORRIDOR_INSET = 0.01           # m: a pushed root lands this far inside the corridor
-_SLACK_BAND = 0.25              # m: limb slack re-read in a repair round below this (> CORRIDOR_PUSH)
+_REACH_MARGIN = 0.05            # m added to the limbs' reach in the library (planting, tucks)
 REPAIR_ROUNDS = 5               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 TRANSITION_STEPS = 3            # most transition steps the walk's ending plans for
@@ -1711,6 +1712,7 @@ def prepare(locoset) -> None:
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
     _repair_shares(locoset)             # and the limb capsules
+    _limb_reach(locoset)
     arms = arm_chains(locoset.skeleton)
     if arms:
         arm_reach(locoset, arms)
@@ -1728,6 +1730,23 @@ def _repair_shares(locoset):
                              corridor_share, 0.0)
         cache["repair"] = (np.tile(rad + CAPSULE_SLACK, 3), corridor_share, leg_share)
     return cache["repair"]
+
+
+def _limb_reach(locoset) -> float:
+    """How far (m, on the floor) any limb capsule end gets from the root in the library's
+    pieces (every frame), plus ``_REACH_MARGIN``: blends, bends, foot planting and arm tucks
+    of these poses reach no farther, so a frame whose root clearance beyond this is more
+    than a limb's need has no limb :func:`_repair` must read; built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "reach" not in cache:
+        par, chi, _ = _limb_capsule_samples(locoset)
+        ends = np.unique(np.concatenate([par, chi]))
+        clips = [p.clip for p in locoset._pieces()]
+        root = np.concatenate([c.root_translation for c in clips])
+        pos, _ = fk_joints(locoset.skeleton, root, np.concatenate([c.rotations for c in clips]), ends)
+        cache["reach"] = float(np.max(np.linalg.norm(pos[:, ends, :2] - root[:, None, :2], axis=-1))) \
+            + _REACH_MARGIN
+    return cache["reach"]
 
 
 def _dilate(push, half):
@@ -1782,13 +1801,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     window = _end_fade(T, clip.fps)
     sigma = max(1.0, smooth_s * clip.fps)
     walk_idx = np.flatnonzero(walking) if corridor is not None and walking is not None else np.zeros(0, int)
-    pos, _ = clip.fk()
-    ends = pos[:, :, :2]
-    # C order (concatenate keeps its inputs' frame-minor layout), for the flat view below.
-    heads, tails = ends[:, par], ends[:, chi]
-    pts = np.ascontiguousarray(np.concatenate([clip.root_translation[:, None, :2], heads, tails,
-                                               0.5 * (heads + tails)], 1))
-    root = clip.root_translation.copy()
+    root0 = clip.root_translation
+    root = root0.copy()
+    # The sampled points (T, K, 2): the root now, the limbs (capsule heads, tails, middles)
+    # once a frame's slack is first read (forward kinematics of only those frames).
+    pts = np.zeros((T, len(need), 2))
+    pts[:, 0] = root0[:, :2]
+    have_limbs = np.zeros(T, bool)
+    limb_joints = np.unique(np.concatenate([par, chi]))
     held = window < 0.5
     moved = False
     rows = np.arange(T)
@@ -1796,16 +1816,38 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     obstacle_weight = 1.1 * window[:, None]
     # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
     flat_pts, need_flat = pts.reshape(-1, 2), np.tile(need, T)
-    # Slack is re-read only where it may matter: clearance is 1-Lipschitz, so a point whose
-    # frame moved by d since it was read has at least its old slack minus d, and points with
-    # more than _SLACK_BAND (beyond any one round's push) can neither be a frame's deepest
-    # shortfall nor limit the corridor push; their bound stands in for the value.
-    slack = np.full(pts.shape[:2], -np.inf)                                               # (T, K)
+    # Slack holds a lower bound of every point's clearance beyond its need, read exactly only
+    # where a bound could decide something: clearance is 1-Lipschitz, so a point whose frame
+    # moved by d since it was read keeps at least its old slack minus d, and a point whose
+    # bound is not negative can be no frame's shortfall, nor limit a corridor push shorter
+    # than its room.  A limb's first bound is its root's clearance less the limbs' reach and
+    # a grid cell (the interpolation): frames away from obstacles get no forward kinematics.
+    root_slack = clearance(root0[:, :2]) - need_root
+    slack = np.empty(pts.shape[:2])                                                       # (T, K)
+    slack[:, 0] = root_slack
+    slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
+                    - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
     flat_slack = slack.reshape(-1)
+    K = slack.shape[1]
+
+    def read(entries):
+        """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first."""
+        first = np.zeros(T, bool)
+        first[entries // K] = True
+        first &= ~have_limbs
+        if first.any():
+            at = np.flatnonzero(first)
+            pos, _ = fk_joints(clip.skeleton, root0[at], clip.rotations[at], limb_joints)
+            heads, tails = pos[:, par, :2], pos[:, chi, :2]
+            # The body moves rigidly with its root: add the pushes so far.
+            pts[at, 1:] = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1) \
+                + (root[at, None, :2] - root0[at, None, :2])
+            have_limbs[at] = True
+        flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
+
     last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
-        stale = np.flatnonzero(flat_slack < _SLACK_BAND)
-        flat_slack[stale] = clearance(flat_pts[stale]) - need_flat[stale]
+        read(np.flatnonzero(flat_slack < 0.0))
         toward_path = np.zeros((T, 2))
         excess = 0.0
         if len(walk_idx):
@@ -1855,9 +1897,11 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             # a push onto frames whose limbs have no room for it.
             spread = gaussian_filter1d(_dilate(toward_path, half), sigma, axis=0,
                                        mode="nearest") * window[:, None]
-            room = np.maximum(slack + corridor_share[None], 0.0)
             # A point loses at most the push's length: only points with less room limit it.
-            tight = room < np.linalg.norm(spread, axis=1)[:, None]
+            length = np.linalg.norm(spread, axis=1)[:, None]
+            read(np.flatnonzero(slack + corridor_share[None] < length))
+            room = np.maximum(slack + corridor_share[None], 0.0)
+            tight = room < length
             fi, ki = np.nonzero(tight)
             closing = -np.einsum("nc,nc->n", clearance.gradient(pts[fi, ki]), spread[fi])
             share = np.ones(T)
@@ -1901,7 +1945,10 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         # Hands swinging towards an obstacle are tucked in after a push, so the next round
         # need not push the body out of the corridor for them (before the first push they
         # are left to it: its push can be what keeps the legs clear).
-        clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance, CAPSULE_SLACK)
+        # The push moves the root on some frames only: their contact runs are planted again.
+        moved = np.any(pushed.root_translation != clip.root_translation, axis=1)
+        clip = tuck_arms(replant_feet(pushed, locoset.legs, contacts, moved), locoset, clearance,
+                         CAPSULE_SLACK)
         tucked = True
     # A clip the loop tucked is not tucked again: the repair after that tuck found it clear.
     # A second tuck would bend the arms further on frames still under TUCK_ROOM (the wrist

@@ -99,7 +99,7 @@ from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..kinematics import fk_joints
-from .armswing import arm_chains, arm_reach, tuck_arms
+from .armswing import arm_chains, arm_reach, tuck_arms, with_swing
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
 from .footfix import plant_feet, replant_feet
 from .path import PathCurve
@@ -1935,25 +1935,29 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         for kind, _, a, b in segments:
             if kind in ("walk", "transition"):
                 walking[a:b + 1] = True
+    # Arms are tucked from their swing (``swing``) every time, so a tuck after a push does not
+    # bend them further than one tuck would.  On a walk the hands swinging towards an
+    # obstacle are tucked in before the body is pushed: otherwise the push made for them
+    # fights the corridor's pull until the repair stalls, and a second repair has to follow
+    # the tuck.  Without a corridor they are left to the first push (it can be what keeps
+    # the legs clear), and tucked after it.
+    swing = clip
+    tucked = corridor is not None
+    if tucked:
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
-    tucked = False
     for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
             break
-        # Hands swinging towards an obstacle are tucked in after a push, so the next round
-        # need not push the body out of the corridor for them (before the first push they
-        # are left to it: its push can be what keeps the legs clear).
         # The push moves the root on some frames only: their contact runs are planted again.
         moved = np.any(pushed.root_translation != clip.root_translation, axis=1)
-        clip = tuck_arms(replant_feet(pushed, locoset.legs, contacts, moved), locoset, clearance,
-                         CAPSULE_SLACK)
+        clip = tuck_arms(with_swing(replant_feet(pushed, locoset.legs, contacts, moved), swing),
+                         locoset, clearance, CAPSULE_SLACK)
         tucked = True
-    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear.
-    # A second tuck would bend the arms further on frames still under TUCK_ROOM (the wrist
-    # up to 7 cm in the table_objects sample scene) without raising their least room, and
-    # would cost a quarter of this function on short stepping moves.
+    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
+    # (and a tuck costs a quarter of this function on short stepping moves).
     if not tucked:
         clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     xy, heading = clip.floor_trajectory()

@@ -1935,27 +1935,32 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         for kind, _, a, b in segments:
             if kind in ("walk", "transition"):
                 walking[a:b + 1] = True
-    # Arms are tucked from their swing (``swing``) every time, so a tuck after a push does not
-    # bend them further than one tuck would.  On a walk the hands swinging towards an
-    # obstacle are tucked in before the body is pushed: otherwise the push made for them
-    # fights the corridor's pull until the repair stalls, and a second repair has to follow
-    # the tuck.  Without a corridor they are left to the first push (it can be what keeps
-    # the legs clear), and tucked after it.
+    # On a walk the hands swinging towards an obstacle are tucked in before the body is
+    # pushed: otherwise the push made for them fights the corridor's pull until the repair
+    # stalls, and a second repair has to follow the tuck.  That tuck stands after the first
+    # push (a push only gives room where it is needed; the repair after it checks the arms
+    # too) and is redone, from the swing, only if that repair still pushes.  Without a
+    # corridor the arms are left to the first push (it can be what keeps the legs clear),
+    # and tucked after it.  Every tuck starts from the swing, so arms are never bent further
+    # than one tuck would.
     swing = clip
     tucked = corridor is not None
     if tucked:
         clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
+    pushes = 0
     for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking)
         if pushed is clip:
             break
         # The push moves the root on some frames only: their contact runs are planted again.
         moved = np.any(pushed.root_translation != clip.root_translation, axis=1)
-        clip = tuck_arms(with_swing(replant_feet(pushed, locoset.legs, contacts, moved), swing),
-                         locoset, clearance, CAPSULE_SLACK)
-        tucked = True
+        clip = replant_feet(pushed, locoset.legs, contacts, moved)
+        pushes += 1
+        if pushes > 1 or not tucked:
+            clip = tuck_arms(with_swing(clip, swing), locoset, clearance, CAPSULE_SLACK)
+            tucked = True
     # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
     # (and a tuck costs a quarter of this function on short stepping moves).
     if not tucked:

@@ -17,7 +17,7 @@ from place_addon.core import humanoid, metrics
 from place_addon.core.analysis import foot_contacts, foot_skate
 from place_addon.core.library import LibraryError, MotionLibrary, load_library
 from place_addon.core.locomotion.deform import DeformationError, MAX_BEND, deform
-from place_addon.core.locomotion.footfix import plant_feet
+from place_addon.core.locomotion.footfix import plant_feet, replant_feet
 from place_addon.core.locomotion.path import GridClearance, PathCurve
 from place_addon.core.locomotion.pieces import LocomotionSet, leg_chains
 from place_addon.core.locomotion.quality import measure
@@ -83,6 +83,34 @@ def test_leg_ik_restores_contacts_after_deformation(library):
     after = skate_cm(fixed)
     assert before.max() > 1.0                      # deformation slides the planted feet...
     assert np.median(after) <= 0.5 and after.max() <= 1.0   # ...and the IK plants them again
+
+
+def test_replanting_after_a_local_push_plants_only_the_runs_it_moved(locoset):
+    # A planted 7 m walk whose root is then pushed sideways on a stretch of frames (a
+    # smooth 6 cm bump, as the clearance repair makes).  Planting again only the contact
+    # runs the push reaches (and their ramps) solves those frames as planting the whole
+    # clip does (the same rotations to 1e-9), keeps the other frames (to 1e-12: the clip
+    # renormalises its quaternions) and leaves every contact's skate as planting the
+    # whole clip leaves it (to 1e-6 cm).  Planting the whole clip again would also move
+    # the swing ramps beside the other contacts: a second blend is not a no-op there.
+    res = synthesize(locoset, np.array([[0.0, 0.0], [7.0, 0.0]]), (0.0, 0.0, 0.0), (7.0, 0.0, 0.0))
+    planted, contacts = res.clip, res.contacts
+    T = planted.n_frames
+    bump = np.zeros(T)
+    a, b = T // 3, T // 3 + 20
+    bump[a:b] = 0.06 * np.sin(np.linspace(0.0, math.pi, b - a))
+    root = planted.root_translation.copy()
+    root[:, 1] += bump
+    pushed = planted.replace(root_translation=root)
+    moved = bump != 0.0
+    assert skate_cm(pushed).max() > 2.0                        # the push slides a planted foot
+    again = replant_feet(pushed, locoset.legs, contacts, moved)
+    whole = plant_feet(pushed, locoset.legs, contacts)
+    kept = np.abs(again.rotations - pushed.rotations).max(axis=(1, 2)) <= 1e-12
+    assert kept.sum() > T // 2 and not kept[moved].all()
+    assert_allclose(again.rotations[~kept], whole.rotations[~kept], atol=1e-9)
+    assert_allclose(skate_cm(again), skate_cm(whole), atol=1e-6)
+    assert replant_feet(pushed, locoset.legs, contacts, np.zeros(T, bool)) is pushed
 
 
 def test_straight_walk_arrives_exactly(locoset):
@@ -378,6 +406,28 @@ def cmu_locoset(cmu_dir):
     lib = import_bvh_folder(cmu_dir).library
     roles = find_roles(lib.skeleton)
     return LocomotionSet.from_library(lib, leg_chains(lib.skeleton, (roles.left_ankle, roles.right_ankle)))
+
+
+@pytest.mark.parametrize("which", ["builtin", "cmu"])
+def test_no_limb_of_a_repaired_walk_reaches_farther_from_its_root_than_the_limbs_reach(which, request):
+    # The clearance repair reads no limb of a frame whose root clearance, less the limbs'
+    # reach in the library (plus a margin), leaves every limb its need: that holds only if
+    # blending, bending, planting, pushing and tucking never carry a limb capsule end
+    # farther from the root (on the floor) than that reach.  Checked on every frame of a
+    # walk through the 0.6 m gap (tucked and pushed) with the built-in and a CMU library.
+    from place_addon.core.locomotion import synthesis
+    locoset = request.getfixturevalue("locoset" if which == "builtin" else "cmu_locoset")
+    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
+    radius = humanoid.body_radius(locoset.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=radius)
+    start, goal = (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)
+    path = straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2]))
+    res = synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
+    par, chi, _ = synthesis._limb_capsule_samples(locoset)
+    pos, _ = res.clip.fk()
+    ends = np.concatenate([par, chi])
+    farthest = np.linalg.norm(pos[:, ends, :2] - res.clip.root_translation[:, None, :2], axis=-1).max()
+    assert farthest <= synthesis._limb_reach(locoset), (farthest, synthesis._limb_reach(locoset))
 
 
 def test_library_imported_from_real_capture_reaches_the_goal(cmu_locoset):

@@ -17,9 +17,10 @@ back where they were); by default the clip's own.
 
 ``replant_feet(clip, legs, contacts, changed)`` is ``plant_feet`` for a clip that
 was planted and then changed only on the frames of the ``changed`` mask (T,): the
-span from the first to the last changed frame, widened by the blend ramp and to
-whole contact runs, is planted again and the other frames are kept (planting an
-already planted stretch leaves it as it is, to the IK's rounding).
+span from the first to the last changed frame, widened to the whole contact runs it
+reaches and their ramps, is solved as ``plant_feet`` solves it (the same targets and
+anchors) and the other frames are kept.  Planting them again would not leave them as
+they are: a second blend moves a swing ramp beside a contact again.
 """
 
 from __future__ import annotations
@@ -93,6 +94,12 @@ def _chains_fk(skel, root_translation, rotations, ends):
 
 
 def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anchors=None) -> Clip:
+    return _plant(clip, legs, contacts, blend_s, anchors, slice(None))
+
+
+def _plant(clip, legs, contacts, blend_s, anchors, solved_frames):
+    """:func:`plant_feet` with the legs' IK solved on ``solved_frames`` (a slice) only, the
+    other frames kept; targets and anchors are those of the whole clip."""
     contacts = np.asarray(contacts, bool)
     if contacts.shape != (clip.n_frames, len(legs)):
         raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
@@ -103,11 +110,16 @@ def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anc
     solved = [contact_targets(pos[:, a], rot[:, a], contacts[:, f], clip.fps, blend_s,
                               None if anchors is None else (anchors[0][:, a], anchors[1][:, a]))
               for f, a in enumerate(ankles)]
-    targets, foot_rot, weights = (np.stack(v, 1) for v in zip(*solved))
+    targets, foot_rot, weights = (np.stack(v, 1)[solved_frames] for v in zip(*solved))
+    pos, rot = pos[solved_frames], rot[solved_frames]
     # Foot orientation blends with the same weights as the position.
     end_rot = quat.slerp(rot[:, ankles], foot_rot, weights)
-    rots = solve_chains_fk(clip.skeleton, clip.rotations, pos, rot, legs, targets, weights=weights,
-                           end_rotations=end_rot)
+    part = solve_chains_fk(clip.skeleton, clip.rotations[solved_frames], pos, rot, legs, targets,
+                           weights=weights, end_rotations=end_rot)
+    if part.shape[0] == clip.n_frames:
+        return clip.replace(rotations=part)
+    rots = clip.rotations.copy()
+    rots[solved_frames] = part
     return clip.replace(rotations=rots)
 
 
@@ -119,15 +131,11 @@ def replant_feet(clip: Clip, legs, contacts: np.ndarray, changed: np.ndarray, bl
     if not len(at):
         return clip
     ramp = max(1, int(round(blend_s * clip.fps)))
-    lo, hi = max(0, int(at[0]) - ramp), min(clip.n_frames, int(at[-1]) + 1 + ramp)
-    # A run cut by the span would be anchored at another middle frame: take it whole.
+    first, last = max(0, int(at[0]) - ramp), min(clip.n_frames, int(at[-1]) + 1 + ramp)
+    # A changed run has a new anchor: all of it is solved again, and its ramps.
+    lo, hi = first, last
     for f in range(len(legs)):
         for a, b in contact_runs(contacts[:, f]):
-            if a < hi and b > lo:
-                lo, hi = min(lo, a), max(hi, b)
-    if hi - lo == clip.n_frames:
-        return plant_feet(clip, legs, contacts, blend_s)
-    part = plant_feet(clip[lo:hi], legs, contacts[lo:hi], blend_s)
-    rots = clip.rotations.copy()
-    rots[lo:hi] = part.rotations
-    return clip.replace(rotations=rots)
+            if a < last and b > first:
+                lo, hi = min(lo, a - ramp), max(hi, b + ramp)
+    return _plant(clip, legs, contacts, blend_s, None, slice(max(0, lo), min(clip.n_frames, hi)))

@@ -57,7 +57,9 @@ Stages, each written below as one function:
    where the root or a limb capsule comes closer to an obstacle than allowed
    or a walk/transition frame's root lies outside the corridor (pushed toward
    the path, but never so far that a limb loses its clearance: obstacles win
-   over the corridor), and the feet are planted again.
+   over the corridor), and the feet are planted again where the push moved the
+   body.  Arms swinging towards an obstacle are tucked in (:mod:`.armswing`):
+   on a walk before the first push, otherwise after it.
 
 The corridor is the planner's: the path was verified with clearance, so a
 root within ``clearance(q) − body_radius`` of the nearest path point ``q``

@@ -1916,10 +1916,13 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             share = gaussian_filter1d(minimum_filter1d(share, 2 * reach + 1, mode="nearest"), sigma,
                                       mode="nearest")
             smoothed = smoothed + spread * share[:, None]
-        # The body moves rigidly with its root: shift the sampled points instead of new FK.
-        root[:, :2] += smoothed
-        pts += smoothed[:, None]
-        slack -= np.linalg.norm(smoothed, axis=1)[:, None]
+        # The body moves rigidly with its root: shift the sampled points instead of new FK
+        # (of the frames the push reaches: the Gaussian's tails end exactly at zero).
+        shifted = np.flatnonzero(smoothed.any(axis=1))
+        step = smoothed[shifted]
+        root[shifted, :2] += step
+        pts[shifted] += step[:, None]
+        slack[shifted] -= np.sqrt(step[:, 0] * step[:, 0] + step[:, 1] * step[:, 1])[:, None]
         moved = True
     return clip.replace(root_translation=root) if moved else clip
 

@@ -118,9 +118,10 @@ def _plant(clip, legs, contacts, blend_s, anchors, solved_frames):
                            weights=weights, end_rotations=end_rot)
     if part.shape[0] == clip.n_frames:
         return clip.replace(rotations=part)
+    # The other frames are the clip's, already normalised.
     rots = clip.rotations.copy()
-    rots[solved_frames] = part
-    return clip.replace(rotations=rots)
+    rots[solved_frames] = quat.normalize(part)
+    return Clip.trusted(clip.skeleton, clip.fps, clip.root_translation, rots)
 
 
 def replant_feet(clip: Clip, legs, contacts: np.ndarray, changed: np.ndarray, blend_s: float = 0.1) -> Clip:

@@ -1924,7 +1924,8 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         pts[shifted] += step[:, None]
         slack[shifted] -= np.sqrt(step[:, 0] * step[:, 0] + step[:, 1] * step[:, 1])[:, None]
         moved = True
-    return clip.replace(root_translation=root) if moved else clip
+    # Only the root moved: the rotations are the clip's, already normalised.
+    return Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
 
 
 def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, need=0.0,

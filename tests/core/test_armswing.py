@@ -149,27 +149,3 @@ def test_arms_of_a_real_capture_are_found_and_tucked_beside_a_wall(cmu_dir):
     np.testing.assert_allclose(tucked.rotations[:, arms[1].shoulder], res.clip.rotations[:, arms[1].shoulder],
                                atol=1e-12)
 
-
-def test_tucking_again_from_the_swing_after_a_push_bends_no_further_than_one_tuck(locoset, monkeypatch):
-    # The sample scene's 0.6 m gap: after the body is pushed 3 cm sideways, the arms tucked
-    # again from their swing are those one tuck of the pushed swing gives (identical
-    # arrays), while tucking the tucked arms again would bend them further.
-    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
-    res, _, field = _walk(locoset, scene, GAP_START, GAP_GOAL, tuck=False, monkeypatch=monkeypatch)
-    swing = res.clip
-    tucked = armswing.tuck_arms(swing, locoset, field, SLACK)
-    assert tucked is not swing
-
-    def pushed(clip):
-        root = clip.root_translation.copy()
-        root[:, 0] += 0.03
-        return clip.replace(root_translation=root)
-    again = armswing.tuck_arms(armswing.with_swing(pushed(tucked), swing), locoset, field, SLACK)
-    once = armswing.tuck_arms(pushed(swing), locoset, field, SLACK)
-    np.testing.assert_array_equal(again.rotations, once.rotations)
-    twice = armswing.tuck_arms(pushed(tucked), locoset, field, SLACK)
-    arms = armswing.arm_chains(swing.skeleton)
-    bend = [float(quat.angle(swing.rotations[:, arm.elbow], c.rotations[:, arm.elbow]).max())
-            for c in (once, twice) for arm in arms]
-    assert max(bend[len(arms):]) > max(bend[:len(arms)]) + math.radians(1.0), bend
-    assert armswing.with_swing(swing, swing) is swing

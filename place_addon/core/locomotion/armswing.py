@@ -33,10 +33,11 @@ People tuck their arms in such places instead.  Per arm and frame:
 4. **Blend** — the shoulder and elbow rotations are slerped from the input towards the
    tucked pose by the weight.
 
-Synthesis calls it before its clearance repair and again after each push of it, from the
-untucked swing (:func:`with_swing`).  Arms are found by :func:`~place_addon.core.importer.find_roles` (wrists and shoulders,
-by names or topology), so the built-in skeleton and imported captures (CMU) both
-work; a skeleton without recognisable arms is returned unchanged.
+Synthesis calls it on a walk before its clearance repair and again after each further
+push of it (elsewhere after each push).  Arms are found by
+:func:`~place_addon.core.importer.find_roles` (wrists and shoulders, by names or
+topology), so the built-in skeleton and imported captures (CMU) both work; a skeleton
+without recognisable arms is returned unchanged.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ from ..importer import find_roles
 from ..kinematics import fk_levels_componentwise
 from ..skeleton import UP
 
-__all__ = ["tuck_arms", "with_swing", "arm_chains", "arm_reach", "TUCK_ROOM", "TUCK_EASE_S"]
+__all__ = ["tuck_arms", "arm_chains", "arm_reach", "TUCK_ROOM", "TUCK_EASE_S"]
 
 TUCK_ROOM = 0.08         # m: an arm with less room than this beyond its slack is tucked in
 TUCK_EASE_S = 0.5        # s over which a tuck eases in and out (5 % to 95 %: about 0.4 s)
@@ -274,19 +275,6 @@ def _blend(rotations, tucked, w, arm):
     """The arm's shoulder and elbow local rotations (two (T, 4)) slerped from ``rotations``
     (T, J, 4) towards ``tucked`` (two (T, 4)) by ``w``."""
     return tuple(quat.slerp(rotations[:, j], to, w) for j, to in zip((arm.shoulder, arm.elbow), tucked))
-
-
-def with_swing(clip, swing):
-    """``clip`` with the shoulder and elbow rotations of ``swing``, the same motion before an
-    earlier tuck (its root and legs may differ since): what a tuck after the body moved
-    starts from, so that tucking again does not bend an arm further than one tuck of its
-    swing would.  ``clip`` itself when its arms are the swing's."""
-    joints = [j for arm in arm_chains(clip.skeleton) for j in (arm.shoulder, arm.elbow)]
-    if not joints or np.array_equal(swing.rotations[:, joints], clip.rotations[:, joints]):
-        return clip
-    rots = clip.rotations.copy()
-    rots[:, joints] = swing.rotations[:, joints]
-    return clip.replace(rotations=rots)
 
 
 def tuck_arms(clip, locoset, clearance, slack: float):

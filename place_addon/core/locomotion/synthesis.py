@@ -101,7 +101,7 @@ from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..kinematics import fk_joints
-from .armswing import arm_chains, arm_reach, tuck_arms, with_swing
+from .armswing import arm_chains, arm_reach, tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
 from .footfix import plant_feet, replant_feet
 from .path import PathCurve
@@ -1773,7 +1773,7 @@ def _end_fade(n_frames: int, fps: float, fade_s: float = 0.5) -> np.ndarray:
 
 
 def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, walking=None,
-            rounds: int = 8, smooth_s: float = 0.2, stall_m: float = 0.002) -> Clip:
+            rounds: int = 8, smooth_s: float = 0.2, stall_m: float = 0.002, memo=None) -> Clip:
     """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
     obstacle than allowed, or a walking frame's root has left the planner's corridor;
     returns ``clip`` itself when nothing does.
@@ -1794,6 +1794,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     obstacle shortfall by ``stall_m``: the pull and the push then trade a limb's last few
     millimetres back and forth (or a body too wide for a gap between both hands), and only
     the caller's foot planting and arm tuck between calls give either of them room again.
+    ``memo`` (a dict the caller keeps between calls on versions of one motion) carries the
+    sampled points and slack of the clip returned last: frames the caller has not changed
+    since are neither sampled nor read again.
     """
     from scipy.ndimage import gaussian_filter1d, minimum_filter1d
     par, chi, _ = _limb_capsule_samples(locoset)
@@ -1831,6 +1834,15 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                     - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
     flat_slack = slack.reshape(-1)
     K = slack.shape[1]
+    last = memo.get("clip") if memo is not None else None
+    if last is not None and last.n_frames == T:
+        same = np.flatnonzero(np.all(last.root_translation == root0, axis=1)
+                              & np.all(last.rotations == clip.rotations, axis=(1, 2)))
+        # Where the frame is as it was returned, its points are too, and its slack is at
+        # least what was known then (both are lower bounds: the larger one is kept).
+        have_limbs[same] = memo["have_limbs"][same]
+        pts[same] = memo["pts"][same]
+        slack[same] = np.maximum(slack[same], memo["slack"][same])
 
     def read(entries):
         """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first."""
@@ -1925,7 +1937,47 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         slack[shifted] -= np.sqrt(step[:, 0] * step[:, 0] + step[:, 1] * step[:, 1])[:, None]
         moved = True
     # Only the root moved: the rotations are the clip's, already normalised.
-    return Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
+    out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
+    if memo is not None:
+        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs)
+    return out
+
+
+def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, contacts, tuck_first):
+    """The planted ``clip`` repaired (:func:`_repair`), its feet planted again after every
+    push and its arms tucked (:func:`~.armswing.tuck_arms`); and whether a last repair
+    found nothing to push within ``2 * REPAIR_ROUNDS`` calls.
+
+    With ``tuck_first`` the hands swinging towards an obstacle are tucked in before the
+    body is pushed (on a walk the push made for them fights the corridor's pull until the
+    repair stalls, and a second repair has to follow the tuck); that tuck stands after the
+    first push (a push only gives room where it is needed, and the repair after it checks
+    the arms too) and is tucked further only if that repair still pushes.  Otherwise the
+    arms are left to the first push and tucked after every push (each tuck bends a tight
+    arm further: in a hard corner that room is what lets the repair settle)."""
+    tucked = tuck_first
+    if tucked:
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+    # Planting moves the legs: check again after it, and plant again after a push.  A repair
+    # that stalls returns early, so more calls are allowed than it needs when it converges.
+    pushes, memo, settled = 0, {}, False
+    for _ in range(2 * REPAIR_ROUNDS):
+        pushed = _repair(clip, locoset, clearance, need, corridor, walking, memo=memo)
+        if pushed is clip:
+            settled = True
+            break
+        # The push moves the root on some frames only: their contact runs are planted again.
+        moved = np.any(pushed.root_translation != clip.root_translation, axis=1)
+        clip = replant_feet(pushed, locoset.legs, contacts, moved)
+        pushes += 1
+        if pushes > 1 or not tucked:
+            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+            tucked = True
+    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
+    # (and a tuck costs a quarter of this function on short stepping moves).
+    if not tucked:
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+    return clip, settled
 
 
 def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, need=0.0,
@@ -1941,36 +1993,16 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         for kind, _, a, b in segments:
             if kind in ("walk", "transition"):
                 walking[a:b + 1] = True
-    # On a walk the hands swinging towards an obstacle are tucked in before the body is
-    # pushed: otherwise the push made for them fights the corridor's pull until the repair
-    # stalls, and a second repair has to follow the tuck.  That tuck stands after the first
-    # push (a push only gives room where it is needed; the repair after it checks the arms
-    # too) and is redone, from the swing, only if that repair still pushes.  Without a
-    # corridor the arms are left to the first push (it can be what keeps the legs clear),
-    # and tucked after it.  Every tuck starts from the swing, so arms are never bent further
-    # than one tuck would.
-    swing = clip
-    tucked = corridor is not None
-    if tucked:
-        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
-    # Planting moves the legs: check again after it, and plant again after a push.  A repair
-    # that stalls returns early, so more calls are allowed than it needs when it converges.
-    pushes = 0
-    for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
-        pushed = _repair(clip, locoset, clearance, need, corridor, walking)
-        if pushed is clip:
-            break
-        # The push moves the root on some frames only: their contact runs are planted again.
-        moved = np.any(pushed.root_translation != clip.root_translation, axis=1)
-        clip = replant_feet(pushed, locoset.legs, contacts, moved)
-        pushes += 1
-        if pushes > 1 or not tucked:
-            clip = tuck_arms(with_swing(clip, swing), locoset, clearance, CAPSULE_SLACK)
-            tucked = True
-    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
-    # (and a tuck costs a quarter of this function on short stepping moves).
-    if not tucked:
-        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+    if clearance is not None:
+        # On a walk the arms are tucked first (see _clear_of_obstacles); where the repair
+        # then cannot settle, the push made for a swinging hand may be what keeps the legs
+        # clear in a gap: the walk is repaired again from its planted version, arms last.
+        cleared, settled = _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking,
+                                               contacts, tuck_first=corridor is not None)
+        if not settled and corridor is not None:
+            cleared, _ = _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking,
+                                             contacts, tuck_first=False)
+        clip = cleared
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
     dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0

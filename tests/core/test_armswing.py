@@ -148,4 +148,3 @@ def test_arms_of_a_real_capture_are_found_and_tucked_beside_a_wall(cmu_dir):
     assert left_room[1].min() >= left_room[0].min() + 0.01, (left_room[0].min(), left_room[1].min())
     np.testing.assert_allclose(tucked.rotations[:, arms[1].shoulder], res.clip.rotations[:, arms[1].shoulder],
                                atol=1e-12)
-

@@ -33,11 +33,11 @@ People tuck their arms in such places instead.  Per arm and frame:
 4. **Blend** — the shoulder and elbow rotations are slerped from the input towards the
    tucked pose by the weight.
 
-Synthesis calls it after each push of its clearance repair and once at the end (not
-before the first push: that push, made for a swinging hand, can be what keeps the legs
-clear in a gap).  Arms are found by :func:`~place_addon.core.importer.find_roles` (wrists and shoulders,
-by names or topology), so the built-in skeleton and imported captures (CMU) both
-work; a skeleton without recognisable arms is returned unchanged.
+Synthesis calls it on a walk before its clearance repair and again after each further
+push of it (elsewhere after each push).  Arms are found by
+:func:`~place_addon.core.importer.find_roles` (wrists and shoulders, by names or
+topology), so the built-in skeleton and imported captures (CMU) both work; a skeleton
+without recognisable arms is returned unchanged.
 """
 
 from __future__ import annotations

@@ -14,6 +14,13 @@ as the columns of ``contacts`` (T, F).  ``anchors`` (optional) is the world
 FK ``(positions, rotations)`` of another version of the same motion whose
 planted feet are to be kept (the importer loops a cycle, then puts its feet
 back where they were); by default the clip's own.
+
+``replant_feet(clip, legs, contacts, changed)`` is ``plant_feet`` for a clip that
+was planted and then changed only on the frames of the ``changed`` mask (T,): the
+span from the first to the last changed frame, widened to the whole contact runs it
+reaches and their ramps, is solved as ``plant_feet`` solves it (the same targets and
+anchors) and the other frames are kept.  Planting them again would not leave them as
+they are: a second blend moves a swing ramp beside a contact again.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ from ..clip import Clip
 from ..ik import solve_chains_fk
 from ..kinematics import depth_groups, fk_levels_componentwise
 
-__all__ = ["plant_feet", "contact_targets"]
+__all__ = ["plant_feet", "replant_feet", "contact_targets"]
 
 
 def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarray, fps: float,
@@ -87,6 +94,12 @@ def _chains_fk(skel, root_translation, rotations, ends):
 
 
 def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anchors=None) -> Clip:
+    return _plant(clip, legs, contacts, blend_s, anchors, slice(None))
+
+
+def _plant(clip, legs, contacts, blend_s, anchors, solved_frames):
+    """:func:`plant_feet` with the legs' IK solved on ``solved_frames`` (a slice) only, the
+    other frames kept; targets and anchors are those of the whole clip."""
     contacts = np.asarray(contacts, bool)
     if contacts.shape != (clip.n_frames, len(legs)):
         raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
@@ -97,9 +110,33 @@ def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anc
     solved = [contact_targets(pos[:, a], rot[:, a], contacts[:, f], clip.fps, blend_s,
                               None if anchors is None else (anchors[0][:, a], anchors[1][:, a]))
               for f, a in enumerate(ankles)]
-    targets, foot_rot, weights = (np.stack(v, 1) for v in zip(*solved))
+    targets, foot_rot, weights = (np.stack(v, 1)[solved_frames] for v in zip(*solved))
+    pos, rot = pos[solved_frames], rot[solved_frames]
     # Foot orientation blends with the same weights as the position.
     end_rot = quat.slerp(rot[:, ankles], foot_rot, weights)
-    rots = solve_chains_fk(clip.skeleton, clip.rotations, pos, rot, legs, targets, weights=weights,
-                           end_rotations=end_rot)
-    return clip.replace(rotations=rots)
+    part = solve_chains_fk(clip.skeleton, clip.rotations[solved_frames], pos, rot, legs, targets,
+                           weights=weights, end_rotations=end_rot)
+    if part.shape[0] == clip.n_frames:
+        return clip.replace(rotations=part)
+    # The other frames are the clip's, already normalised.
+    rots = clip.rotations.copy()
+    rots[solved_frames] = quat.normalize(part)
+    return Clip.trusted(clip.skeleton, clip.fps, clip.root_translation, rots)
+
+
+def replant_feet(clip: Clip, legs, contacts: np.ndarray, changed: np.ndarray, blend_s: float = 0.1) -> Clip:
+    contacts = np.asarray(contacts, bool)
+    if contacts.shape != (clip.n_frames, len(legs)):
+        raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
+    at = np.flatnonzero(changed)
+    if not len(at):
+        return clip
+    ramp = max(1, int(round(blend_s * clip.fps)))
+    first, last = max(0, int(at[0]) - ramp), min(clip.n_frames, int(at[-1]) + 1 + ramp)
+    # A changed run has a new anchor: all of it is solved again, and its ramps.
+    lo, hi = first, last
+    for f in range(len(legs)):
+        for a, b in contact_runs(contacts[:, f]):
+            if a < last and b > first:
+                lo, hi = min(lo, a - ramp), max(hi, b + ramp)
+    return _plant(clip, legs, contacts, blend_s, None, slice(max(0, lo), min(clip.n_frames, hi)))

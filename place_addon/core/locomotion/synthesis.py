@@ -60,7 +60,9 @@ Stages, each written below as one function:
    where the root or a limb capsule comes closer to an obstacle than allowed
    or a walk/transition frame's root lies outside the corridor (pushed toward
    the path, but never so far that a limb loses its clearance: obstacles win
-   over the corridor), and the feet are planted again.
+   over the corridor), and the feet are planted again where the push moved the
+   body.  Arms swinging towards an obstacle are tucked in (:mod:`.armswing`):
+   on a walk before the first push, otherwise after it.
 
 The corridor is the planner's: the path was verified with clearance, so a
 root within ``clearance(q) − body_radius`` of the nearest path point ``q``
@@ -101,9 +103,10 @@ from scipy.optimize import nnls
 from .. import metrics, quat
 from ..analysis import contact_runs
 from ..clip import Clip
+from ..kinematics import fk_joints
 from .armswing import arm_chains, arm_reach, tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
-from .footfix import plant_feet
+from .footfix import plant_feet, replant_feet
 from .path import PathCurve
 from .pieces import BEND_TABLE, LocomotionSet, Piece, canonical, pose_compose, wrap
 
@@ -128,7 +131,7 @@ CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
 CORRIDOR_INSET = 0.01           # m: a pushed root lands this far inside the corridor
-_SLACK_BAND = 0.25              # m: limb slack re-read in a repair round below this (> CORRIDOR_PUSH)
+_REACH_MARGIN = 0.05            # m added to the limbs' reach in the library (planting, tucks)
 REPAIR_ROUNDS = 5               # final clearance repair / foot planting rounds
 BODY_POINT_CLEARANCE = 0.08     # hands, elbows, knees and feet keep this from obstacles (m)
 TRANSITION_STEPS = 3            # most transition steps the walk's ending plans for
@@ -2037,6 +2040,7 @@ def prepare(locoset) -> None:
         for foot in (0, 1):
             _reach(locoset, fams, foot, 1)
     _repair_shares(locoset)             # and the limb capsules
+    _limb_reach(locoset)
     arms = arm_chains(locoset.skeleton)
     if arms:
         arm_reach(locoset, arms)
@@ -2054,6 +2058,23 @@ def _repair_shares(locoset):
                              corridor_share, 0.0)
         cache["repair"] = (np.tile(rad + CAPSULE_SLACK, 3), corridor_share, leg_share)
     return cache["repair"]
+
+
+def _limb_reach(locoset) -> float:
+    """How far (m, on the floor) any limb capsule end gets from the root in the library's
+    pieces (every frame), plus ``_REACH_MARGIN``: blends, bends, foot planting and arm tucks
+    of these poses reach no farther, so a frame whose root clearance beyond this is more
+    than a limb's need has no limb :func:`_repair` must read; built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "reach" not in cache:
+        par, chi, _ = _limb_capsule_samples(locoset)
+        ends = np.unique(np.concatenate([par, chi]))
+        clips = [p.clip for p in locoset._pieces()]
+        root = np.concatenate([c.root_translation for c in clips])
+        pos, _ = fk_joints(locoset.skeleton, root, np.concatenate([c.rotations for c in clips]), ends)
+        cache["reach"] = float(np.max(np.linalg.norm(pos[:, ends, :2] - root[:, None, :2], axis=-1))) \
+            + _REACH_MARGIN
+    return cache["reach"]
 
 
 def _dilate(push, half):
@@ -2078,7 +2099,7 @@ def _end_fade(n_frames: int, fps: float, fade_s: float = 0.5) -> np.ndarray:
 
 
 def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, walking=None,
-            rounds: int = 8, smooth_s: float = 0.2, stall_m: float = 0.002) -> Clip:
+            rounds: int = 8, smooth_s: float = 0.2, stall_m: float = 0.002, memo=None) -> Clip:
     """Push the body sideways, smoothly, where the root or a swinging limb comes closer to an
     obstacle than allowed, or a walking frame's root has left the planner's corridor;
     returns ``clip`` itself when nothing does.
@@ -2099,6 +2120,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     obstacle shortfall by ``stall_m``: the pull and the push then trade a limb's last few
     millimetres back and forth (or a body too wide for a gap between both hands), and only
     the caller's foot planting and arm tuck between calls give either of them room again.
+    ``memo`` (a dict the caller keeps between calls on versions of one motion) carries the
+    sampled points and slack of the clip returned last: frames the caller has not changed
+    since are neither sampled nor read again.
     """
     from scipy.ndimage import gaussian_filter1d, minimum_filter1d
     par, chi, _ = _limb_capsule_samples(locoset)
@@ -2108,13 +2132,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     window = _end_fade(T, clip.fps)
     sigma = max(1.0, smooth_s * clip.fps)
     walk_idx = np.flatnonzero(walking) if corridor is not None and walking is not None else np.zeros(0, int)
-    pos, _ = clip.fk()
-    ends = pos[:, :, :2]
-    # C order (concatenate keeps its inputs' frame-minor layout), for the flat view below.
-    heads, tails = ends[:, par], ends[:, chi]
-    pts = np.ascontiguousarray(np.concatenate([clip.root_translation[:, None, :2], heads, tails,
-                                               0.5 * (heads + tails)], 1))
-    root = clip.root_translation.copy()
+    root0 = clip.root_translation
+    root = root0.copy()
+    # The sampled points (T, K, 2): the root now, the limbs (capsule heads, tails, middles)
+    # once a frame's slack is first read (forward kinematics of only those frames).
+    pts = np.zeros((T, len(need), 2))
+    pts[:, 0] = root0[:, :2]
+    have_limbs = np.zeros(T, bool)
+    limb_joints = np.unique(np.concatenate([par, chi]))
     held = window < 0.5
     moved = False
     rows = np.arange(T)
@@ -2122,16 +2147,47 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     obstacle_weight = 1.1 * window[:, None]
     # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
     flat_pts, need_flat = pts.reshape(-1, 2), np.tile(need, T)
-    # Slack is re-read only where it may matter: clearance is 1-Lipschitz, so a point whose
-    # frame moved by d since it was read has at least its old slack minus d, and points with
-    # more than _SLACK_BAND (beyond any one round's push) can neither be a frame's deepest
-    # shortfall nor limit the corridor push; their bound stands in for the value.
-    slack = np.full(pts.shape[:2], -np.inf)                                               # (T, K)
+    # Slack holds a lower bound of every point's clearance beyond its need, read exactly only
+    # where a bound could decide something: clearance is 1-Lipschitz, so a point whose frame
+    # moved by d since it was read keeps at least its old slack minus d, and a point whose
+    # bound is not negative can be no frame's shortfall, nor limit a corridor push shorter
+    # than its room.  A limb's first bound is its root's clearance less the limbs' reach and
+    # a grid cell (the interpolation): frames away from obstacles get no forward kinematics.
+    root_slack = clearance(root0[:, :2]) - need_root
+    slack = np.empty(pts.shape[:2])                                                       # (T, K)
+    slack[:, 0] = root_slack
+    slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
+                    - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
     flat_slack = slack.reshape(-1)
+    K = slack.shape[1]
+    last = memo.get("clip") if memo is not None else None
+    if last is not None and last.n_frames == T:
+        same = np.flatnonzero(np.all(last.root_translation == root0, axis=1)
+                              & np.all(last.rotations == clip.rotations, axis=(1, 2)))
+        # Where the frame is as it was returned, its points are too, and its slack is at
+        # least what was known then (both are lower bounds: the larger one is kept).
+        have_limbs[same] = memo["have_limbs"][same]
+        pts[same] = memo["pts"][same]
+        slack[same] = np.maximum(slack[same], memo["slack"][same])
+
+    def read(entries):
+        """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first."""
+        first = np.zeros(T, bool)
+        first[entries // K] = True
+        first &= ~have_limbs
+        if first.any():
+            at = np.flatnonzero(first)
+            pos, _ = fk_joints(clip.skeleton, root0[at], clip.rotations[at], limb_joints)
+            heads, tails = pos[:, par, :2], pos[:, chi, :2]
+            # The body moves rigidly with its root: add the pushes so far.
+            pts[at, 1:] = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1) \
+                + (root[at, None, :2] - root0[at, None, :2])
+            have_limbs[at] = True
+        flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
+
     last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
-        stale = np.flatnonzero(flat_slack < _SLACK_BAND)
-        flat_slack[stale] = clearance(flat_pts[stale]) - need_flat[stale]
+        read(np.flatnonzero(flat_slack < 0.0))
         toward_path = np.zeros((T, 2))
         excess = 0.0
         if len(walk_idx):
@@ -2181,9 +2237,11 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             # a push onto frames whose limbs have no room for it.
             spread = gaussian_filter1d(_dilate(toward_path, half), sigma, axis=0,
                                        mode="nearest") * window[:, None]
-            room = np.maximum(slack + corridor_share[None], 0.0)
             # A point loses at most the push's length: only points with less room limit it.
-            tight = room < np.linalg.norm(spread, axis=1)[:, None]
+            length = np.linalg.norm(spread, axis=1)[:, None]
+            read(np.flatnonzero(slack + corridor_share[None] < length))
+            room = np.maximum(slack + corridor_share[None], 0.0)
+            tight = room < length
             fi, ki = np.nonzero(tight)
             closing = -np.einsum("nc,nc->n", clearance.gradient(pts[fi, ki]), spread[fi])
             share = np.ones(T)
@@ -2196,12 +2254,56 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             share = gaussian_filter1d(minimum_filter1d(share, 2 * reach + 1, mode="nearest"), sigma,
                                       mode="nearest")
             smoothed = smoothed + spread * share[:, None]
-        # The body moves rigidly with its root: shift the sampled points instead of new FK.
-        root[:, :2] += smoothed
-        pts += smoothed[:, None]
-        slack -= np.linalg.norm(smoothed, axis=1)[:, None]
+        # The body moves rigidly with its root: shift the sampled points instead of new FK
+        # (of the frames the push reaches: the Gaussian's tails end exactly at zero).
+        shifted = np.flatnonzero(smoothed.any(axis=1))
+        step = smoothed[shifted]
+        root[shifted, :2] += step
+        pts[shifted] += step[:, None]
+        slack[shifted] -= np.sqrt(step[:, 0] * step[:, 0] + step[:, 1] * step[:, 1])[:, None]
         moved = True
-    return clip.replace(root_translation=root) if moved else clip
+    # Only the root moved: the rotations are the clip's, already normalised.
+    out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
+    if memo is not None:
+        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs)
+    return out
+
+
+def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, contacts, tuck_first):
+    """The planted ``clip`` repaired (:func:`_repair`), its feet planted again after every
+    push and its arms tucked (:func:`~.armswing.tuck_arms`); and whether a last repair
+    found nothing to push within ``2 * REPAIR_ROUNDS`` calls.
+
+    With ``tuck_first`` the hands swinging towards an obstacle are tucked in before the
+    body is pushed (on a walk the push made for them fights the corridor's pull until the
+    repair stalls, and a second repair has to follow the tuck); that tuck stands after the
+    first push (a push only gives room where it is needed, and the repair after it checks
+    the arms too) and is tucked further only if that repair still pushes.  Otherwise the
+    arms are left to the first push and tucked after every push (each tuck bends a tight
+    arm further: in a hard corner that room is what lets the repair settle)."""
+    tucked = tuck_first
+    if tucked:
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+    # Planting moves the legs: check again after it, and plant again after a push.  A repair
+    # that stalls returns early, so more calls are allowed than it needs when it converges.
+    pushes, memo, settled = 0, {}, False
+    for _ in range(2 * REPAIR_ROUNDS):
+        pushed = _repair(clip, locoset, clearance, need, corridor, walking, memo=memo)
+        if pushed is clip:
+            settled = True
+            break
+        # The push moves the root on some frames only: their contact runs are planted again.
+        moved = np.any(pushed.root_translation != clip.root_translation, axis=1)
+        clip = replant_feet(pushed, locoset.legs, contacts, moved)
+        pushes += 1
+        if pushes > 1 or not tucked:
+            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+            tucked = True
+    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
+    # (and a tuck costs a quarter of this function on short stepping moves).
+    if not tucked:
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+    return clip, settled
 
 
 def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, need=0.0,
@@ -2217,24 +2319,16 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         for kind, _, a, b in segments:
             if kind in ("walk", "transition"):
                 walking[a:b + 1] = True
-    # Planting moves the legs: check again after it, and plant again after a push.  A repair
-    # that stalls returns early, so more calls are allowed than it needs when it converges.
-    tucked = False
-    for _ in range(2 * REPAIR_ROUNDS if clearance is not None else 0):
-        pushed = _repair(clip, locoset, clearance, need, corridor, walking)
-        if pushed is clip:
-            break
-        # Hands swinging towards an obstacle are tucked in after a push, so the next round
-        # need not push the body out of the corridor for them (before the first push they
-        # are left to it: its push can be what keeps the legs clear).
-        clip = tuck_arms(plant_feet(pushed, locoset.legs, contacts), locoset, clearance, CAPSULE_SLACK)
-        tucked = True
-    # A clip the loop tucked is not tucked again: the repair after that tuck found it clear.
-    # A second tuck would bend the arms further on frames still under TUCK_ROOM (the wrist
-    # up to 7 cm in the table_objects sample scene) without raising their least room, and
-    # would cost a quarter of this function on short stepping moves.
-    if not tucked:
-        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+    if clearance is not None:
+        # On a walk the arms are tucked first (see _clear_of_obstacles); where the repair
+        # then cannot settle, the push made for a swinging hand may be what keeps the legs
+        # clear in a gap: the walk is repaired again from its planted version, arms last.
+        cleared, settled = _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking,
+                                               contacts, tuck_first=corridor is not None)
+        if not settled and corridor is not None:
+            cleared, _ = _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking,
+                                             contacts, tuck_first=False)
+        clip = cleared
     xy, heading = clip.floor_trajectory()
     reached = (float(xy[-1, 0]), float(xy[-1, 1]), float(heading[-1]))
     dev = float(np.max(curve.project(xy)[1])) if curve is not None else 0.0

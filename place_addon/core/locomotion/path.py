@@ -40,6 +40,7 @@ class PathCurve:
         self._at_table = np.stack([self.s[:-1], self._seg_len, self._ax, self._sx, self._ay, self._sy])
         self._inner = self.s[1:-1].copy()
         self._s_list = self.s.tolist()
+        self._aim = None                      # aim_frames' table, built on first use
 
     def __setstate__(self, state):
         # Unpickled (a bench's recorded calls): rebuilt from the points, so a curve pickled
@@ -59,6 +60,32 @@ class PathCurve:
     def point_at(self, s):
         x, y = self.xy_at(s)
         return np.stack([x, y], -1)
+
+    def aim_frames(self, s):
+        """The path point at arc lengths ``s`` (in 0 … length) and the chord that
+        :meth:`tangent_at` takes the heading of, in one lookup: ``(qx, qy, vx, vy)``, the
+        point and ``point_at(s + smoothing) - point_at(s - smoothing)`` (both clamped to
+        the path), arrays of the shape of ``s``.
+
+        Both are piecewise linear in ``s`` (the chord changes slope where either of its ends
+        crosses a corner), so one table of their values and slopes between all those
+        breakpoints gives them exactly, with one search instead of :meth:`xy_at`'s three."""
+        if self._aim is None:
+            w, length = self.smoothing, self.length
+            b = np.unique(np.clip(np.concatenate([self.s, self.s - w, self.s + w]), 0.0, length))
+            qx, qy = self.xy_at(b)
+            ax, ay = self.xy_at(b - w)
+            bx, by = self.xy_at(b + w)
+            values = np.stack([qx, qy, bx - ax, by - ay])
+            slopes = np.diff(values, axis=1) / np.diff(b)
+            rows = np.empty((9, len(b) - 1))
+            rows[0], rows[1::2], rows[2::2] = b[:-1], values[:, :-1], slopes
+            self._aim = (b[1:-1].copy(), rows)
+        inner, rows = self._aim
+        s = np.asarray(s, dtype=float)
+        b0, qx, dqx, qy, dqy, vx, dvx, vy, dvy = rows.take(inner.searchsorted(s, side="right"), axis=1)
+        d = s - b0
+        return qx + d * dqx, qy + d * dqy, vx + d * dvx, vy + d * dvy
 
     def tangent_at(self, s):
         """Heading (rad) of the path direction averaged over ±``smoothing`` metres."""
@@ -90,6 +117,14 @@ class PathCurve:
 
     def project_xy(self, x, y, window=None):
         """:meth:`project` of points given as coordinate arrays ``x``, ``y`` (same shape)."""
+        return self._nearest(x, y, window, False)
+
+    def nearest_xy(self, x, y, window=None):
+        """:meth:`project_xy` and the closest path points themselves: ``(s, distance, qx, qy)``
+        (the points are ``xy_at(s)``, found without looking them up again)."""
+        return self._nearest(x, y, window, True)
+
+    def _nearest(self, x, y, window, points):
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
         lo, hi = self.segments_in(window)
         if hi - lo == 1:
@@ -98,7 +133,8 @@ class PathCurve:
             rx, ry = x - self._ax[lo], y - self._ay[lo]
             t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo], 0.0), 1.0)
             dx, dy = rx - t * sx, ry - t * sy
-            return self.s[lo] + t * self._seg_len[lo], np.sqrt(dx * dx + dy * dy)
+            s, dist = self.s[lo] + t * self._seg_len[lo], np.sqrt(dx * dx + dy * dy)
+            return (s, dist, x - dx, y - dy) if points else (s, dist)
         # Component arithmetic on (segments, N) arrays: this runs thousands of times per path,
         # and the few segments as rows keep every operation (the argmin too) a long run.
         shape = x.shape
@@ -113,15 +149,24 @@ class PathCurve:
         if hi - lo > _FEW_SEGMENTS:
             k = np.argmin(d2, axis=0)
             cols = np.arange(len(k))
-            return s[k, cols].reshape(shape), np.sqrt(d2[k, cols]).reshape(shape)
-        # A walker's window spans a few segments: the nearest by running comparison (the first
-        # of equals, as argmin), cheaper than argmin along the short axis and two gathers.
-        near, best = d2[0], s[0]
-        for j in range(1, hi - lo):
-            closer = d2[j] < near
-            best = np.where(closer, s[j], best)
-            near = np.minimum(near, d2[j])
-        return best.reshape(shape), np.sqrt(near).reshape(shape)
+            near, best = d2[k, cols], s[k, cols]
+            if points:
+                bx, by = dx[k, cols], dy[k, cols]
+        else:
+            # A walker's window spans a few segments: the nearest by running comparison (the
+            # first of equals, as argmin), cheaper than argmin along the short axis and gathers.
+            near, best = d2[0], s[0]
+            bx, by = dx[0], dy[0]
+            for j in range(1, hi - lo):
+                closer = d2[j] < near
+                best = np.where(closer, s[j], best)
+                if points:
+                    bx, by = np.where(closer, dx[j], bx), np.where(closer, dy[j], by)
+                near = np.minimum(near, d2[j])
+        if not points:
+            return best.reshape(shape), np.sqrt(near).reshape(shape)
+        return (best.reshape(shape), np.sqrt(near).reshape(shape),
+                x - bx.reshape(shape), y - by.reshape(shape))
 
     def signed_offset(self, points):
         """Distance to the path, positive on its left."""
@@ -170,9 +215,13 @@ class GridClearance:
         """Flat index of each point's cell corner, its fractions, whether it lies outside,
         and its grid coordinates."""
         pts = np.asarray(points, dtype=float)
+        return self._cells_xy(pts[..., 0], pts[..., 1])
+
+    def _cells_xy(self, x, y):
+        """:meth:`_cells` of points given as coordinate arrays."""
         inv = 1.0 / self.cell
-        px = (pts[..., 0] - self.origin[0]) * inv
-        py = (pts[..., 1] - self.origin[1]) * inv
+        px = (x - self.origin[0]) * inv
+        py = (y - self.origin[1]) * inv
         ny, nx = self.field.shape
         x = np.minimum(np.maximum(px, 0.0), nx - 1.001)
         y = np.minimum(np.maximum(py, 0.0), ny - 1.001)
@@ -184,7 +233,12 @@ class GridClearance:
         return iy * nx + ix, x - ix, y - iy, outside, px, py
 
     def __call__(self, points) -> np.ndarray:
-        idx, fx, fy, outside, _, _ = self._cells(points)
+        pts = np.asarray(points, dtype=float)
+        return self.at_xy(pts[..., 0], pts[..., 1])
+
+    def at_xy(self, x, y) -> np.ndarray:
+        """The field at points given as coordinate arrays ``x``, ``y`` (same shape)."""
+        idx, fx, fy, outside, _, _ = self._cells_xy(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
         f, nx = self._flat, self.field.shape[1]
         v00 = f.take(idx)
         top = v00 + fx * (f.take(idx + 1) - v00)

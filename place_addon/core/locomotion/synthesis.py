@@ -329,19 +329,26 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, sha
 
 # -- 2. walk steps --------------------------------------------------------------
 def _aim_error(curve, s, x, y, lateral):
-    """Distance from (x, y) to the path point at ``s`` shifted sideways by the gait's sway,
-    and the path's smoothed tangent there (:meth:`PathCurve.tangent_at`, in the same call)."""
-    s = np.asarray(s, dtype=float)
-    w = curve.smoothing
-    at = np.empty((3,) + s.shape)                                              # s, s - w, s + w
-    at[0] = s
-    np.subtract(s, w, out=at[1])
-    np.add(s, w, out=at[2])
-    (qx, ax, bx), (qy, ay, by) = curve.xy_at(at)                               # clamped to the path
-    t = np.arctan2(by - ay, bx - ax)
-    qx = qx - np.sin(t) * lateral
-    qy = qy + np.cos(t) * lateral
-    return np.hypot(x - qx, y - qy), t
+    """Distance from (x, y) to the path point at ``s`` (arc lengths on the path, as its
+    projections give them) shifted sideways by the gait's sway, and the path's smoothed
+    tangent there (:meth:`PathCurve.tangent_at`, in the same lookup)."""
+    dx, dy, t = _aim_offsets(curve, s, x, y, lateral)
+    return np.hypot(dx, dy), t
+
+
+def _aim_offsets(curve, s, x, y, lateral):
+    """:func:`_aim_error` as the offsets ``(dx, dy)`` of (x, y) from the aimed point (a
+    search needs only their squared length) and the tangent."""
+    qx, qy, vx, vy = curve.aim_frames(s)
+    t = np.arctan2(vy, vx)
+    return x - (qx - np.sin(t) * lateral), y - (qy + np.cos(t) * lateral), t
+
+
+def _field_at(field, x, y):
+    """A clearance field read at points given as coordinate arrays (one lookup without
+    stacking them when the field takes coordinates, as :class:`~.path.GridClearance` does)."""
+    at_xy = getattr(field, "at_xy", None)
+    return at_xy(x, y) if at_xy is not None else field(np.stack([x, y], -1))
 
 
 def _corridor_excess(corridor, points, s_lo, s_hi):
@@ -349,14 +356,19 @@ def _corridor_excess(corridor, points, s_lo, s_hi):
     from the path minus the free margin at the nearest path point (clearance minus the
     root's required clearance), the path searched between arc lengths ``s_lo``…``s_hi``."""
     path, clearance, need = corridor
-    s, off = path.project(points, (s_lo, s_hi))
-    return _beyond_margin(off, clearance(path.point_at(s)), need), s
+    pts = np.asarray(points, dtype=float)
+    s, off, qx, qy = path.nearest_xy(pts[..., 0], pts[..., 1], (s_lo, s_hi))
+    return _beyond_margin(off, _field_at(clearance, qx, qy), need), s
 
 
 def _beyond_margin(off, c, need):
     """How far a distance ``off`` from the path exceeds the free margin there (0 within it):
     ``c`` the clearance at the nearest path point, less the root's required ``need``."""
     return np.maximum(off - np.maximum(c - need, 0.0), 0.0)
+
+
+_AIM_UNIT = 1.0 / 0.03 ** 2                     # cost of a touchdown 3 cm from its aim, squared
+_YAW_UNIT = 1.0 / math.radians(4.0) ** 2        # cost of a heading 4° off the path's, squared
 
 
 def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty,
@@ -372,113 +384,92 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     lengths along ``curve``.
 
     With ``exact_best`` n, only each walker's n cheapest candidates are needed, and the
-    others are left at infinity: the columns of one stride are scored together, in order
-    of their least ``penalty`` and speed cost (a bound from below: the other terms are never
-    negative), until the n cheapest are provably among those scored; the obstacle and
-    corridor terms (the costly part) are added to the candidates cheapest without them,
-    enough of them that the n cheapest are provably among them."""
+    others are left at infinity: the obstacle and corridor terms (the costly part) are added
+    to the candidates cheapest without them, enough of them that the n cheapest are provably
+    among them (:func:`_add_terms`)."""
     yaw_off, lat_off = locoset.gait_offsets()
-    pieces, tx, ty, th, step_speed = _follow_table(locoset, foot)
+    pieces, ends, th, step_speed = _follow_table(locoset, foot)
     if not pieces:
         return pieces, None, None, None
     px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
-    c, sn = np.cos(ph), np.sin(ph)
-    x, y, h = px + c * tx - sn * ty, py + sn * tx + c * ty, ph + th             # (B, P, C)
-    window = _search_window(s_cur)
+    start = px + 1j * py
+    z = start + np.exp(1j * ph) * ends                                         # (B, P, C)
+    x, y, h = z.real, z.imag, ph + th
     s_cur = np.asarray(s_cur, dtype=float)
     f_out = 1 - foot
+    s_e, _ = curve.project_xy(x, y, _search_window(s_cur))
+    dx, dy, tangent = _aim_offsets(curve, s_e, x, y, lat_off[f_out])
+    err = wrap(h - yaw_off[f_out] - tangent)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
     speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
-    cost = np.full(x.shape, np.inf)
-    s_e = np.full(x.shape, np.nan)
-    B, n_all = x.shape[0], x.shape[1] * x.shape[2]
-    need_n = n_all if exact_best is None else min(exact_best, n_all)
-    width = tx.shape[1] // len(WALK_STRIDES)
-    lower = (penalty + speed_cost).reshape(B, len(pieces), len(WALK_STRIDES), width)
-    # Each stride's least cost without the scored terms, per walker (the bound that lets
-    # a stride wait), then the strides cheapest first.
-    group_low = lower.min(axis=(1, 3))                                          # (B, strides)
-    groups = [slice(k * width, (k + 1) * width) for k in np.argsort(group_low.min(axis=0), kind="stable")]
-    if shape_cost is not None or exact_best is None:
-        # Every stride is scored anyway (the ending's shape cost lifts the first stride's
-        # costs above the other's bound on nearly every step): all in one pass.
-        groups = [slice(None)]
-    rows = np.arange(B)[:, None]
-    terms = np.full((B, n_all), np.nan)           # obstacle and corridor cost, once scored
+    cost = (dx * dx + dy * dy) * _AIM_UNIT + err * err * _YAW_UNIT + (penalty + speed_cost)
+    if shape_cost is not None:
+        cost = cost + shape_cost(s_e)
+    cost = np.where(s_e > s_cur.reshape(-1, 1, 1) + min_progress, cost, np.inf)
     if clearance is not None:
-        fx_all, fy_all = x.reshape(B, -1), y.reshape(B, -1)
-        px_flat, py_flat = px.ravel(), py.ravel()
-        if corridor is not None:
-            path_window = _search_window(s_path)
-
-        def _add_terms(terms, flat, b, k):
-            """Score the terms of candidates ``k`` of walkers ``b`` not scored yet (those
-            out at infinity, not advancing or in a stride not scored yet, wait)."""
-            new = np.isnan(terms[b, k]) & np.isfinite(flat[b, k])
-            b, k = b[new], k[new]
-            if not len(b):
-                return
-            ends = np.empty((len(b), 2, 2))                                      # (M, 2, 2)
-            fx, fy = fx_all[b, k], fy_all[b, k]
-            ends[:, 0, 0], ends[:, 0, 1] = 0.5 * (fx + px_flat[b]), 0.5 * (fy + py_flat[b])
-            ends[:, 1, 0], ends[:, 1, 1] = fx, fy
-            if corridor is None:
-                terms[b, k] = _clearance_penalty(clearance, ends, need)
-                return
-            # Their corridor excess (:func:`_corridor_excess`), the field read at the step's
-            # points and at their nearest path points in one lookup.
-            path, field, margin_need = corridor
-            s, off = path.project(ends, path_window)
-            pts = np.empty((len(b), 4, 2))
-            pts[:, :2], (pts[:, 2:, 0], pts[:, 2:, 1]) = ends, path.xy_at(s)
-            c = clearance(pts) if field is clearance else \
-                np.concatenate([clearance(ends), field(pts[:, 2:])], -1)
-            beyond = _beyond_margin(off, c[:, 2:], margin_need)
-            terms[b, k] = _shortfall_cost(c[:, :2], need) + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
-    for g, cols in enumerate(groups):
-        xs, ys = x[..., cols], y[..., cols]
-        se, _ = curve.project_xy(xs, ys, window)
-        dist, tangent = _aim_error(curve, se, xs, ys, lat_off[f_out])
-        err = wrap(h[..., cols] - yaw_off[f_out] - tangent)
-        part = ((dist / 0.03) ** 2 + (err / math.radians(4.0)) ** 2 + penalty[cols]
-                + speed_cost[..., cols])
-        if shape_cost is not None:
-            part = part + shape_cost(se)
-        cost[..., cols] = np.where(se > s_cur[:, None, None] + min_progress, part, np.inf)
-        s_e[..., cols] = se
-        last = g == len(groups) - 1
-        # The least cost each walker's columns not scored yet could have.
-        rest = None if last else group_low[:, [cols.start // width for cols in groups[g + 1:]]].min(axis=1)
-        flat = cost.reshape(B, -1)
-        if clearance is None:
-            if last or (exact_best is not None and
-                        np.all(np.partition(flat, need_n - 1, axis=1)[:, need_n - 1] < rest)):
-                break
-            continue
-        # The obstacle and corridor terms, cheapest candidates (without them) first, in
-        # growing batches until each walker's n-th best full cost is no more than the
-        # cheapest cost without the terms among the candidates left out.
-        order = np.argsort(flat, axis=1)
-        size = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
-        done = 0
-        while True:
-            chunk = order[:, done:done + size]
-            _add_terms(terms, flat, np.repeat(np.arange(B), chunk.shape[1]), chunk.ravel())
-            done += chunk.shape[1]
-            scored = order[:, :done]
-            base = flat[rows, scored]
-            full = base + np.where(np.isfinite(base), terms[rows, scored], 0.0)
-            nth = np.partition(full, need_n - 1, axis=1)[:, need_n - 1]
-            if done >= n_all or np.all(nth <= flat[rows[:, 0], order[:, done]]):
-                break
-            size *= 2
-        # ... and less than any column not scored yet could cost.
-        if last or np.all(nth < rest):
-            cost = np.full(flat.shape, np.inf)
-            cost[rows, scored] = full
-            cost = cost.reshape(x.shape)
-            break
+        cost = _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best)
     return pieces, cost, (x, y, h), s_e
+
+
+def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
+    """:func:`_step_costs`' costs (B, P, C) of the steps from ``start`` (B, 1, 1) to the
+    touchdowns ``z`` (complex, as the costs), with the obstacle and corridor terms added:
+    to every finite candidate, or with ``exact_best`` n to the cheapest without them first,
+    in growing batches, until each walker's n-th best full cost is no more than the cheapest
+    cost without the terms left out (those stay at infinity: the terms are never negative)."""
+    B = cost.shape[0]
+    flat, zf, start = cost.reshape(B, -1), z.reshape(B, -1), start.reshape(B, 1)
+    path_window = None if corridor is None else _search_window(s_path)
+    if exact_best is None:
+        out = flat.copy()
+        b, k = np.nonzero(np.isfinite(flat))
+        out[b, k] += _step_terms(zf[b, k], start[b, 0], clearance, need, corridor, path_window)
+        return out.reshape(cost.shape)
+    n_all = flat.shape[1]
+    need_n = min(exact_best, n_all)
+    order = np.argsort(flat, axis=1)
+    rows = np.arange(B)[:, None]
+    size = min(n_all, max(8 * exact_best, 48))
+    done, parts = 0, []
+    while True:
+        chunk = order[:, done:done + size]
+        base = flat[rows, chunk]
+        ok = np.isfinite(base)
+        part = base.copy()
+        part[ok] += _step_terms(zf[rows, chunk][ok], np.broadcast_to(start, chunk.shape)[ok],
+                                clearance, need, corridor, path_window)
+        parts.append(part)
+        done += chunk.shape[1]
+        full = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        nth = np.partition(full, need_n - 1, axis=1)[:, need_n - 1]
+        if done >= n_all or np.all(nth <= flat[rows[:, 0], order[:, done]]):
+            break
+        size *= 2
+    out = np.full(flat.shape, np.inf)
+    out[rows, order[:, :done]] = full
+    return out.reshape(cost.shape)
+
+
+def _step_terms(touchdown, start, clearance, need, corridor, path_window):
+    """The obstacle and corridor cost of steps from ``start`` to ``touchdown`` (complex, (M,)):
+    the root's shortfall of ``need`` at the step's middle and touchdown and, with ``corridor``,
+    their corridor excess (:func:`_corridor_excess`, the path searched over ``path_window``),
+    the field read at the step's points and at their nearest path points in one lookup."""
+    ends = np.empty((len(touchdown), 2), dtype=complex)
+    ends[:, 0] = 0.5 * (touchdown + start)
+    ends[:, 1] = touchdown
+    ex, ey = ends.real, ends.imag
+    if corridor is None:
+        return _shortfall_cost(_field_at(clearance, ex, ey), need)
+    path, field, margin_need = corridor
+    _, off, qx, qy = path.nearest_xy(ex, ey, path_window)
+    if field is clearance:
+        c = _field_at(clearance, np.concatenate([ex, qx], -1), np.concatenate([ey, qy], -1))
+        c_ends, c_path = c[:, :2], c[:, 2:]
+    else:
+        c_ends, c_path = _field_at(clearance, ex, ey), _field_at(field, qx, qy)
+    beyond = _beyond_margin(off, c_path, margin_need)
+    return _shortfall_cost(c_ends, need) + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
 
 
 def _search_window(s):
@@ -491,7 +482,8 @@ def _follow_table(locoset, foot):
     """The walk steps starting on ``foot`` and their end poses as ``_step_costs`` searches
     them: columns are every stride of ``WALK_STRIDES`` × every ``_FOLLOW_STRIDE``-th bend
     of ``BEND_TABLE`` (stride-major), the end positions already scaled by the stride;
-    ``(pieces, x, y, heading, mean speed)``, arrays (P, C).  Derived once per set, in memory."""
+    ``(pieces, end position (complex), heading, mean speed)``, arrays (P, C).  Derived once
+    per set, in memory."""
     cache = locoset.__dict__.setdefault("_follow_tables", {})
     if foot not in cache:
         pieces, tx, ty, th = locoset.steps_for(foot)
@@ -499,7 +491,7 @@ def _follow_table(locoset, foot):
         scale = np.repeat(WALK_STRIDES, len(BEND_TABLE[cols]))[None]
         tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
         speed = np.array([p.mean_speed for p in pieces]).reshape(-1, 1) * scale
-        cache[foot] = (pieces, scale * tx, scale * ty, th, speed)
+        cache[foot] = (pieces, scale * tx + 1j * (scale * ty), th, speed)
     return cache[foot]
 
 

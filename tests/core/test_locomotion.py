@@ -267,6 +267,71 @@ def test_walk_steps_skip_the_limb_screening_only_where_no_limb_can_reach_an_obst
     assert not S._limbs_clear(locoset, 0, (lo[0] + 0.1, lo[1] + 0.1, 0.0), field)    # at a wall
 
 
+def test_path_lookups_agree_with_their_definitions():
+    # The walk's search reads the path through shortcuts: aim_frames (point and smoothing
+    # chord from one table), nearest_xy (the projection with its closest points) and
+    # farthest_in_box (a bound of the projection distance over a box).  They must agree with
+    # xy_at / tangent_at / project_xy to rounding (1e-12 m), and the bound must hold.
+    rng = np.random.default_rng(11)
+    for trial in range(150):
+        pts = np.cumsum(rng.uniform(-1.0, 1.0, (int(rng.integers(2, 10)), 2)) * rng.uniform(0.05, 2.0), axis=0)
+        curve = PathCurve(pts, smoothing=float(rng.choice([0.1, 0.35, 1.0])))
+        s = np.concatenate([rng.uniform(0.0, curve.length, 300), curve.s,
+                            np.clip(curve.s + curve.smoothing, 0.0, curve.length)])
+        qx, qy, vx, vy = curve.aim_frames(s)
+        chord = curve.point_at(s + curve.smoothing) - curve.point_at(s - curve.smoothing)
+        assert_allclose(np.stack([qx, qy], -1), curve.point_at(s), atol=1e-12)
+        assert_allclose(np.stack([vx, vy], -1), chord, atol=1e-12)
+        window = None if trial % 3 == 0 else tuple(np.sort(rng.uniform(-0.5, curve.length + 0.5, 2)))
+        p = rng.uniform(pts.min(0) - 1.0, pts.max(0) + 1.0, (9, 11, 2))
+        s_p, d_p = curve.project_xy(p[..., 0], p[..., 1], window)
+        s_n, d_n, nx, ny = curve.nearest_xy(p[..., 0], p[..., 1], window)
+        assert np.array_equal(s_n, s_p) and np.array_equal(d_n, d_p)
+        assert_allclose(np.stack([nx, ny], -1), curve.point_at(s_p), atol=1e-12)
+        lo, hi = np.sort(rng.uniform(pts.min(0) - 1.0, pts.max(0) + 1.0, (2, 2)), axis=0)
+        inside = rng.uniform(lo, hi, (200, 2))
+        bound = curve.farthest_in_box(lo[0], lo[1], hi[0], hi[1], window)
+        assert curve.project(inside, window)[1].max() <= bound + 1e-12
+
+
+def test_open_floor_steps_skip_the_terms_only_where_they_are_zero(locoset):
+    # A walk step's search skips the clearance and corridor terms of its cheapest candidates
+    # when _terms_vanish proves them 0: wherever it says so, the terms computed in full must
+    # be 0 for every candidate step (all pieces, bends and strides) from the poses tested.
+    from place_addon.core.locomotion import synthesis as S
+    from place_addon.core.scene_builders import random_room_scene
+    scene = scene_from_dict(random_room_scene(seed=4, n_obstacles=10))
+    grid = nav_grid_for_scene(scene, body_radius=0.28)
+    field = GridClearance(grid)
+    lo, hi = (np.asarray(v, dtype=float) for v in scene.bounds_xy())
+    rng = np.random.default_rng(3)
+    vanished = kept = 0
+    for _ in range(300):
+        a, b = rng.uniform(lo + 0.3, hi - 0.3, (2, 2))
+        if np.linalg.norm(b - a) < 1.0 or not grid.points_clear(np.array([a, b])).all():
+            continue
+        path = plan_path(grid, a, b)
+        if not path.ok:
+            continue
+        curve = PathCurve(path.points)
+        corridor = (curve, field, 0.28)
+        s0 = float(rng.uniform(0.0, max(curve.length - 1.0, 0.0)))
+        x0, y0 = curve.point_at(s0) + rng.normal(0.0, 0.05, 2)
+        heading = float(curve.tangent_at(s0)) + rng.normal(0.0, 0.2)
+        foot = int(rng.integers(2))
+        pieces, ends, _, _ = S._follow_table(locoset, foot)
+        start = np.array([complex(x0, y0)])
+        touchdowns = start[0] + np.exp(1j * heading) * ends.ravel()
+        window = S._search_window([s0])
+        if not S._terms_vanish(touchdowns, start, field, 0.28, corridor, window):
+            kept += 1
+            continue
+        vanished += 1
+        terms, _ = S._step_terms(touchdowns, np.full(len(touchdowns), start[0]), field, 0.28, corridor, window)
+        assert np.all(terms == 0.0)
+    assert vanished > 10 and kept > 20            # open floor and tight spots both occur
+
+
 def test_short_path_around_an_obstacle_is_walked_not_stepped_through(locoset):
     # Start and goal 1.3 m apart with a pillar between them: the planned path goes round it
     # (under the short-range length), and stepping straight to the goal would cross it.

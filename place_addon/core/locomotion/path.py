@@ -168,6 +168,26 @@ class PathCurve:
         return (best.reshape(shape), np.sqrt(near).reshape(shape),
                 x - bx.reshape(shape), y - by.reshape(shape))
 
+    def farthest_in_box(self, x_lo, y_lo, x_hi, y_hi, window=None) -> float:
+        """An upper bound of :meth:`project`'s distance (with ``window``) over the box
+        ``[x_lo, x_hi] × [y_lo, y_hi]``: the least, over the searched segments, of the farthest
+        box corner's distance to the segment (a point's distance to a segment is convex, so
+        over a box it is largest at a corner, and the path's is the least over segments)."""
+        lo, hi = self.segments_in(window)
+        least = math.inf
+        # A handful of segments and four corners: plain arithmetic beats array calls.
+        for ax, ay, sx, sy, inv in zip(self._ax[lo:hi].tolist(), self._ay[lo:hi].tolist(),
+                                       self._sx[lo:hi].tolist(), self._sy[lo:hi].tolist(),
+                                       self._inv_len2[lo:hi].tolist()):
+            farthest = 0.0
+            for cx, cy in ((x_lo, y_lo), (x_hi, y_lo), (x_lo, y_hi), (x_hi, y_hi)):
+                rx, ry = cx - ax, cy - ay
+                t = min(max((rx * sx + ry * sy) * inv, 0.0), 1.0)
+                dx, dy = rx - t * sx, ry - t * sy
+                farthest = max(farthest, dx * dx + dy * dy)
+            least = min(least, farthest)
+        return math.sqrt(least)
+
     def signed_offset(self, points):
         """Distance to the path, positive on its left."""
         s, dist = self.project(points)
@@ -208,7 +228,20 @@ class GridClearance:
             extra = distance_transform_edt(beyond, sampling=self.cell) - self.cell
             c = np.where(beyond, max(grid_cap, known) + np.maximum(extra, 0.0), c)
         self.field = np.where(np.isfinite(c), np.minimum(c, cap), cap)
+        self._derive()
+
+    def __setstate__(self, state):
+        # Unpickled (a bench's recorded calls): the lookup tables rebuilt from the field, so
+        # a field pickled by another version of this class loads too.
+        self.origin, self.cell, self.field = state["origin"], state["cell"], state["field"]
+        self._derive()
+
+    def _derive(self):
         self._flat = self.field.ravel()
+        # Each cell corner's four bilinear corners (rows: it, the next in x, in y, in both),
+        # gathered in one take (every corner index _cells gives has all four).
+        f, nx = self._flat, self.field.shape[1]
+        self._corners = np.stack([f[:-nx - 1], f[1:-nx], f[nx:-1], f[nx + 1:]])
         self._diff = None
 
     def _cells(self, points):
@@ -239,11 +272,9 @@ class GridClearance:
     def at_xy(self, x, y) -> np.ndarray:
         """The field at points given as coordinate arrays ``x``, ``y`` (same shape)."""
         idx, fx, fy, outside, _, _ = self._cells_xy(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        f, nx = self._flat, self.field.shape[1]
-        v00 = f.take(idx)
-        top = v00 + fx * (f.take(idx + 1) - v00)
-        v10 = f.take(idx + nx)
-        bottom = v10 + fx * (f.take(idx + (nx + 1)) - v10)
+        v00, v01, v10, v11 = self._corners.take(idx, axis=1)
+        top = v00 + fx * (v01 - v00)
+        bottom = v10 + fx * (v11 - v10)
         out = top + fy * (bottom - top)
         if out.ndim == 0:
             return np.where(outside, 0.0, out)

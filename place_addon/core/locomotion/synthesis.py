@@ -340,8 +340,10 @@ def _aim_offsets(curve, s, x, y, lateral):
     """:func:`_aim_error` as the offsets ``(dx, dy)`` of (x, y) from the aimed point (a
     search needs only their squared length) and the tangent."""
     qx, qy, vx, vy = curve.aim_frames(s)
-    t = np.arctan2(vy, vx)
-    return x - (qx - np.sin(t) * lateral), y - (qy + np.cos(t) * lateral), t
+    # The sideways shift along the chord's unit normal (its length is never 0 on a path of
+    # distinct points; a floor keeps a degenerate one from dividing by it).
+    side = lateral / np.sqrt(np.maximum(vx * vx + vy * vy, 1e-300))
+    return x - (qx - vy * side), y - (qy + vx * side), np.arctan2(vy, vx)
 
 
 def _field_at(field, x, y):
@@ -380,8 +382,9 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
     walkers' arc lengths on the planned path).  Steps must advance ``min_progress`` along
     the route; ``shape_cost`` (optional) maps the touchdowns' arc lengths to a cost added.
-    Returns the pieces, the cost (B, P, G), the touchdown poses and their arc
-    lengths along ``curve``.
+    Returns the pieces, the cost (B, P, G), the touchdown poses, their arc lengths along
+    ``curve`` and, with a clearance field and ``corridor``, along the planned path (the
+    walkers' :func:`_path_s`; NaN for touchdowns whose terms were not scored, None without).
 
     With ``exact_best`` n, only each walker's n cheapest candidates are needed, and the
     others are left at infinity: the obstacle and corridor terms (the costly part) are added
@@ -390,7 +393,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     yaw_off, lat_off = locoset.gait_offsets()
     pieces, ends, th, step_speed = _follow_table(locoset, foot)
     if not pieces:
-        return pieces, None, None, None
+        return pieces, None, None, None, None
     px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
     start = px + 1j * py
     z = start + np.exp(1j * ph) * ends                                         # (B, P, C)
@@ -399,16 +402,18 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     f_out = 1 - foot
     s_e, _ = curve.project_xy(x, y, _search_window(s_cur))
     dx, dy, tangent = _aim_offsets(curve, s_e, x, y, lat_off[f_out])
-    err = wrap(h - yaw_off[f_out] - tangent)
+    err = h - yaw_off[f_out] - tangent
+    err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))                   # wrapped (it is squared)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
     speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
     cost = (dx * dx + dy * dy) * _AIM_UNIT + err * err * _YAW_UNIT + (penalty + speed_cost)
     if shape_cost is not None:
         cost = cost + shape_cost(s_e)
     cost = np.where(s_e > s_cur.reshape(-1, 1, 1) + min_progress, cost, np.inf)
+    s_corridor = None
     if clearance is not None:
-        cost = _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best)
-    return pieces, cost, (x, y, h), s_e
+        cost, s_corridor = _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best)
+    return pieces, cost, (x, y, h), s_e, s_corridor
 
 
 def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
@@ -416,60 +421,114 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
     touchdowns ``z`` (complex, as the costs), with the obstacle and corridor terms added:
     to every finite candidate, or with ``exact_best`` n to the cheapest without them first,
     in growing batches, until each walker's n-th best full cost is no more than the cheapest
-    cost without the terms left out (those stay at infinity: the terms are never negative)."""
+    cost without the terms left out (those stay at infinity: the terms are never negative).
+    Returns the costs and the touchdowns' arc lengths on the planned path (NaN where not
+    scored; None without ``corridor`` or where no term needed scoring)."""
     B = cost.shape[0]
-    flat, zf, start = cost.reshape(B, -1), z.reshape(B, -1), start.reshape(B, 1)
+    flat, zf, start = cost.reshape(B, -1), z.reshape(B, -1), start.reshape(B)
     path_window = None if corridor is None else _search_window(s_path)
-    if exact_best is None:
-        out = flat.copy()
-        b, k = np.nonzero(np.isfinite(flat))
-        out[b, k] += _step_terms(zf[b, k], start[b, 0], clearance, need, corridor, path_window)
-        return out.reshape(cost.shape)
     n_all = flat.shape[1]
+    size = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
+    if size < n_all:
+        # The cheapest of each walker first: one batch nearly always proves the n best.
+        bound = np.partition(flat, size, axis=1)[:, size:size + 1]        # (B, 1)
+        first = flat < bound
+        if _terms_vanish(zf[first], start, clearance, need, corridor, path_window):
+            # On open floor their terms are 0: they are the n best as they are.
+            return np.where(first, flat, np.inf).reshape(cost.shape), None
+    s_corridor = None if corridor is None else np.full(flat.shape, np.nan)
+    full = np.full(flat.shape, np.inf)
+
+    def score(todo):
+        """Score the candidates where ``todo`` (B, n_all) is set: their full costs."""
+        b, k = np.nonzero(todo)
+        terms, s_td = _step_terms(zf[b, k], start[b], clearance, need, corridor, path_window)
+        full[b, k] = flat[b, k] + terms
+        if s_corridor is not None:
+            s_corridor[b, k] = s_td
+
+    def result():
+        return full.reshape(cost.shape), None if s_corridor is None else s_corridor.reshape(cost.shape)
+
+    if size == n_all:
+        score(np.isfinite(flat))
+        return result()
     need_n = min(exact_best, n_all)
+
+    def proven(low):
+        """Whether each walker's n-th best scored cost is at most ``low`` (B, 1), the least
+        cost without the terms of the candidates not scored."""
+        return np.all(np.partition(full, need_n - 1, axis=1)[:, need_n - 1:need_n] <= low)
+
+    score(first & np.isfinite(flat))
+    if proven(bound):
+        return result()
+    # Growing batches in order of the cost without the terms (the scored keep theirs).
     order = np.argsort(flat, axis=1)
     rows = np.arange(B)[:, None]
-    size = min(n_all, max(8 * exact_best, 48))
-    done, parts = 0, []
+    done = 0
     while True:
-        chunk = order[:, done:done + size]
-        base = flat[rows, chunk]
-        ok = np.isfinite(base)
-        part = base.copy()
-        part[ok] += _step_terms(zf[rows, chunk][ok], np.broadcast_to(start, chunk.shape)[ok],
-                                clearance, need, corridor, path_window)
-        parts.append(part)
-        done += chunk.shape[1]
-        full = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-        nth = np.partition(full, need_n - 1, axis=1)[:, need_n - 1]
-        if done >= n_all or np.all(nth <= flat[rows[:, 0], order[:, done]]):
-            break
         size *= 2
-    out = np.full(flat.shape, np.inf)
-    out[rows, order[:, :done]] = full
-    return out.reshape(cost.shape)
+        chunk = order[:, done:done + size]
+        todo = np.zeros(flat.shape, dtype=bool)
+        todo[rows, chunk] = True
+        score(todo & np.isinf(full) & np.isfinite(flat))
+        done += chunk.shape[1]
+        if done >= n_all or proven(flat[rows, order[:, done:done + 1]]):
+            return result()
+
+
+def _terms_vanish(touchdowns, starts, clearance, need, corridor, path_window) -> bool:
+    """Whether :func:`_step_terms` is provably 0 for the steps from ``starts`` to
+    ``touchdowns`` (complex arrays): the field's lower bound over the box around them and their
+    middles keeps ``need``, and no point of the box lies farther from the planned path than
+    its free margin (the field's lower bound around the box, as far out as their nearest path
+    points can lie, less the corridor's need).  False for fields without ``lowest_in``."""
+    lowest_in = getattr(clearance, "lowest_in", None)
+    if lowest_in is None or not len(touchdowns):
+        return False
+    # The box of the touchdowns and the starts holds the middles too; a millimetre of margin
+    # for the rounding of the bilinear blend.
+    xy = touchdowns.view(float).reshape(-1, 2)                                # (re, im) pairs
+    (lo_x, lo_y), (hi_x, hi_y) = xy.min(axis=0).tolist(), xy.max(axis=0).tolist()
+    for p in starts.tolist():
+        lo_x, lo_y, hi_x, hi_y = min(lo_x, p.real), min(lo_y, p.imag), max(hi_x, p.real), max(hi_y, p.imag)
+    lo_x, lo_y, hi_x, hi_y = lo_x - 1e-3, lo_y - 1e-3, hi_x + 1e-3, hi_y + 1e-3
+    if lowest_in(lo_x, lo_y, hi_x, hi_y) < need + 1e-9:
+        return False
+    if corridor is None:
+        return True
+    path, field, margin_need = corridor
+    field_lowest = getattr(field, "lowest_in", None)
+    if field_lowest is None:
+        return False
+    far = path.farthest_in_box(lo_x, lo_y, hi_x, hi_y, path_window)
+    return far <= field_lowest(lo_x - far, lo_y - far, hi_x + far, hi_y + far) - margin_need - 1e-9
 
 
 def _step_terms(touchdown, start, clearance, need, corridor, path_window):
     """The obstacle and corridor cost of steps from ``start`` to ``touchdown`` (complex, (M,)):
     the root's shortfall of ``need`` at the step's middle and touchdown and, with ``corridor``,
     their corridor excess (:func:`_corridor_excess`, the path searched over ``path_window``),
-    the field read at the step's points and at their nearest path points in one lookup."""
+    the field read at the step's points and at their nearest path points in one lookup; and
+    the touchdowns' arc lengths on the planned path (None without ``corridor``)."""
     ends = np.empty((len(touchdown), 2), dtype=complex)
     ends[:, 0] = 0.5 * (touchdown + start)
     ends[:, 1] = touchdown
     ex, ey = ends.real, ends.imag
     if corridor is None:
-        return _shortfall_cost(_field_at(clearance, ex, ey), need)
+        return _shortfall_cost(_field_at(clearance, ex, ey), need), None
     path, field, margin_need = corridor
-    _, off, qx, qy = path.nearest_xy(ex, ey, path_window)
+    s, off, qx, qy = path.nearest_xy(ex, ey, path_window)
     if field is clearance:
         c = _field_at(clearance, np.concatenate([ex, qx], -1), np.concatenate([ey, qy], -1))
         c_ends, c_path = c[:, :2], c[:, 2:]
     else:
         c_ends, c_path = _field_at(clearance, ex, ey), _field_at(field, qx, qy)
-    beyond = _beyond_margin(off, c_path, margin_need)
-    return _shortfall_cost(c_ends, need) + np.sum((beyond / CORRIDOR_SCALE) ** 2, axis=-1)
+    beyond = _beyond_margin(off, c_path, margin_need) * (1.0 / CORRIDOR_SCALE)
+    # _shortfall_cost of the two points, and the corridor cost of both, column by column.
+    short = np.maximum(need - np.minimum(c_ends[:, 0], c_ends[:, 1]), 0.0) * (1e3 / 0.02)
+    return short + (beyond[:, 0] * beyond[:, 0] + beyond[:, 1] * beyond[:, 1]), s[:, 1]
 
 
 def _search_window(s):
@@ -529,15 +588,28 @@ def _limbs_clear(locoset, foot, pose, clearance) -> bool:
     ``BODY_POINT_CLEARANCE`` (so the limb screening's shortfalls are all 0): the field's
     lower bound over the world box around the steps' canonical box (``clearance.lowest_in``;
     False for a field without one)."""
+    return _limbs_clear_each(locoset, foot, [pose], clearance)[0]
+
+
+def _limbs_clear_each(locoset, foot, poses, clearance) -> list:
+    """:func:`_limbs_clear` of each of ``poses``: all True from one lookup when the field's
+    bound over the union of their boxes clears (near each other, as a walk's candidates are)."""
     lowest_in = getattr(clearance, "lowest_in", None)
     if lowest_in is None:
-        return False
+        return [False] * len(poses)
     x0, y0, x1, y1 = _follow_limbs(locoset, foot)[3]
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    xs = [pose[0] + c * x - s * y for x in (x0, x1) for y in (y0, y1)]
-    ys = [pose[1] + s * x + c * y for x in (x0, x1) for y in (y0, y1)]
-    # A millimetre of margin for the box's rotation's rounding and the bilinear blend's.
-    return lowest_in(min(xs) - 1e-3, min(ys) - 1e-3, max(xs) + 1e-3, max(ys) + 1e-3) >= BODY_POINT_CLEARANCE + 1e-9
+    boxes = []
+    for pose in poses:
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        xs = [pose[0] + c * x - s * y for x in (x0, x1) for y in (y0, y1)]
+        ys = [pose[1] + s * x + c * y for x in (x0, x1) for y in (y0, y1)]
+        # A millimetre of margin for the box's rotation's rounding and the bilinear blend's.
+        boxes.append((min(xs) - 1e-3, min(ys) - 1e-3, max(xs) + 1e-3, max(ys) + 1e-3))
+    need = BODY_POINT_CLEARANCE + 1e-9
+    if len(boxes) > 1 and lowest_in(*(min(b[k] for b in boxes) for k in (0, 1)),
+                                    *(max(b[k] for b in boxes) for k in (2, 3))) >= need:
+        return [True] * len(poses)
+    return [lowest_in(*box) >= need for box in boxes]
 
 
 def _stop_cost(r, even):
@@ -621,8 +693,10 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     ending_began = None
     # This step's search, made by the last step's lookahead: _step_costs' results for the
     # chosen walker, whether every candidate was scored (then the ending's cost may be added)
-    # and how many best candidates it proves.
+    # and how many best candidates it proves; and whether the limbs of every step from the
+    # chosen touchdown clear (the lookahead tests it; None: not known).
     carried = None
+    limbs_known = None
     for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS
@@ -637,32 +711,35 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 break
         # Near obstacles more candidates are screened for their swinging limbs; where no limb
         # can come near one, every limb's shortfall is 0 and the best LOOKAHEAD stay the best.
-        limbs_clear = clearance is not None and _limbs_clear(locoset, foot, pose, clearance)
+        limbs_clear = clearance is not None and (
+            limbs_known if limbs_known is not None else _limbs_clear(locoset, foot, pose, clearance))
+        limbs_known = None
         screened = LOOKAHEAD if clearance is None or limbs_clear else 2 * LOOKAHEAD
         # Over the last steps, prefer the strides after which the walk can end well.
         ending_cost = None if not ending else (lambda s_e, even=foot != entry_foot: ENDING_WEIGHT *
                                               _ending_cost((s_stop - s_e) / mean_step, even, 1))
-        if carried is not None and carried[5] >= screened and (ending_cost is None or carried[4]):
-            pieces, cost, (x, y, h), s_e, _, _ = carried
+        if carried is not None and carried[2] >= screened and (ending_cost is None or carried[1]):
+            pieces, cost, (x, y, h), s_e, s_corr = carried[0]
             if ending_cost is not None:
                 # Every candidate scored (no clearance field): the ending's cost on top is
                 # the search the ending makes (steps not advancing stay at infinity).
                 cost = cost + ending_cost(s_e)
         else:
-            pieces, cost, (x, y, h), s_e = _step_costs(locoset, curve, ([pose[0]], [pose[1]], [pose[2]]),
-                                                       foot, [speed], [s_cur], clearance, need, penalty,
-                                                       corridor, [s_path], exact_best=screened,
-                                                       shape_cost=ending_cost)
+            pieces, cost, (x, y, h), s_e, s_corr = _step_costs(
+                locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance, need,
+                penalty, corridor, [s_path], exact_best=screened, shape_cost=ending_cost)
         carried = None
         if cost is None:
             break
         if not np.isfinite(cost).any():
             # Facing away from the path (a library whose departures barely turn): a step that
             # turns towards it without advancing yet.
-            pieces, cost, (x, y, h), s_e = _step_costs(
+            pieces, cost, (x, y, h), s_e, s_corr = _step_costs(
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance,
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
+        # The touchdowns' arc lengths on the planned path, where the search scored them.
+        s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
         top = [divmod(int(f), cost.shape[1]) for f in np.argsort(cost, axis=None)[:screened]]
         top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
         if not top:
@@ -674,7 +751,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             ti, tj = np.array(top).T
             z = (root[ti, tj] * np.exp(1j * pose[2]) + complex(pose[0], pose[1]))[..., None] + \
                 offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
-            short = np.maximum(BODY_POINT_CLEARANCE - clearance(_as_xy(z)), 0.0)
+            short = np.maximum(BODY_POINT_CLEARANCE - _field_at(clearance, z.real, z.imag), 0.0)
             total = total + 1e3 * np.max(short, axis=(1, 2)) / 0.02
             keep = np.argsort(total)[:LOOKAHEAD]
             top, total = [top[k] for k in keep], total[keep]
@@ -687,7 +764,9 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         if ahead:
             sel = [top[k] for k in ahead]
             nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
-            s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
+            s_nxt = np.array([s_corr[i, j] for i, j in sel])
+            if np.isnan(s_nxt).any():
+                s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
             s_from = [s_e[i, j] for i, j in sel]
             # Without a clearance field, when the next step may plan the walk's ending (the
             # test below), every candidate is scored, so its search can take the ending's cost.
@@ -695,27 +774,35 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 min(s_stop - s for s in s_from) < ENDING_STEPS * mean_step
             # As many as the next step screens (the test it makes, from the touchdowns).
             foot_nxt = pieces[sel[0][0]].lead_out
-            proven = LOOKAHEAD if clearance is None or all(
-                _limbs_clear(locoset, foot_nxt, (x[i, j], y[i, j], h[i, j]), clearance) for i, j in sel) \
-                else 2 * LOOKAHEAD
+            clear_nxt = [False] * len(sel) if clearance is None else \
+                _limbs_clear_each(locoset, foot_nxt, [(x[i, j], y[i, j], h[i, j]) for i, j in sel], clearance)
+            proven = LOOKAHEAD if clearance is None or all(clear_nxt) else 2 * LOOKAHEAD
             onward = _step_costs(locoset, curve, nxt, foot_nxt,
                                  [pieces[i].mean_speed * strides[j] for i, j in sel], s_from, clearance,
                                  need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
                 total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
-        if onward is not None and onward[1] is not None and (i, j) in sel:
+        # The touchdown's arc length on the planned path, as the search found it or as the
+        # lookahead searched it (the same stretch of path), else searched now.
+        s_path_next = float(s_corr[i, j]) if np.isfinite(s_corr[i, j]) else None
+        if onward is not None and (i, j) in sel:
             k = sel.index((i, j))
+            s_path_next = float(s_nxt[k])
+        if onward is not None and onward[1] is not None and (i, j) in sel:
+            limbs_known = clear_nxt[k] if clearance is not None else None
             if curve.segments_in(_search_window(s_from)) == curve.segments_in(_search_window(s_from[k:k + 1])) \
                     and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
                          corridor[0].segments_in(_search_window(s_nxt[k:k + 1]))):
-                carried = (onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
-                           onward[3][k:k + 1], complete, proven)
+                carried = ((onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
+                            onward[3][k:k + 1], None if onward[4] is None else onward[4][k:k + 1]),
+                           complete, proven)
         step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()
         s_cur = float(s_e[i, j])
-        s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
+        s_path = s_path_next if s_path_next is not None else \
+            float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
     return steps, pose, foot, s_path, ending_began

@@ -783,13 +783,8 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             if onward[1] is not None:
                 total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
         i, j = top[int(np.argmin(total))]
-        # The touchdown's arc length on the planned path, as the search found it or as the
-        # lookahead searched it (the same stretch of path), else searched now.
-        s_path_next = float(s_corr[i, j]) if np.isfinite(s_corr[i, j]) else None
-        if onward is not None and (i, j) in sel:
-            k = sel.index((i, j))
-            s_path_next = float(s_nxt[k])
         if onward is not None and onward[1] is not None and (i, j) in sel:
+            k = sel.index((i, j))
             limbs_known = clear_nxt[k] if clearance is not None else None
             if curve.segments_in(_search_window(s_from)) == curve.segments_in(_search_window(s_from[k:k + 1])) \
                     and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
@@ -801,8 +796,10 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         steps.append(step)
         pose = step.end()
         s_cur = float(s_e[i, j])
-        s_path = s_path_next if s_path_next is not None else \
-            float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
+        # From the placed step's own end (not the search's touchdown, which differs in the
+        # last bits by the pose it was searched from): a walk resumed where the planned ending
+        # began ends exactly where the walk from the departure does.
+        s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
     return steps, pose, foot, s_path, ending_began

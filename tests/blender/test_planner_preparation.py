@@ -14,6 +14,7 @@ def test_loading_the_library_builds_the_walk_tables_once(living_room):
     tables = planner.locoset.__dict__.get("_end_tables", {})
     assert set(tables) == {"departures", "arrivals"}
     assert set(planner.locoset.__dict__.get("_families", {})) == {0, 1}
+    assert set(planner.locoset.__dict__.get("_follow_limbs", {})) == {0, 1}     # the step search's
     first = planning.plan_and_bake(bpy.context).demonstration.clip
     # Built once: preparing again keeps the same tables, and the plan does not change.
     kept = dict(tables)

@@ -2100,8 +2100,8 @@ def _leg_capsules(locoset):
 
 def prepare(locoset) -> None:
     """Build now what the first :func:`synthesize` on ``locoset`` builds lazily (the departure
-    and arrival end tables, the short-range table, the step families and the transitions'
-    reach tables, the limb capsules, the arms' reach): a host calls this when it loads a
+    and arrival end tables, the short-range table, the step families, the step search's tables
+    and limb points, the transitions' reach tables, the limb capsules, the arms' reach): a host calls this when it loads a
     library, so that the first plan of a session costs what the later ones do."""
     for kind in ("departures", "arrivals"):
         if getattr(locoset, kind):          # a library without them fails in synthesize, not here
@@ -2111,6 +2111,7 @@ def prepare(locoset) -> None:
     for foot in (0, 1):
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
+            _follow_limbs(locoset, foot)        # and the step search's table
     if all(any(p.lead_in == foot for p in locoset.steps) for foot in (0, 1)):
         fams = {foot: _family(locoset, foot) for foot in (0, 1)}
         for foot in (0, 1):

@@ -63,10 +63,10 @@ def record_stage_calls():
     calls = {}
     solve, synthesize = BlendedAction.solve, BlendedAction.synthesize
 
-    def rec_solve(self, stance, target_xyz, hand=None, floor_z=0.0):
+    def rec_solve(self, stance, target_xyz, hand=None, floor_z=0.0, **kwargs):
         calls[current].append(["solve", *map(float, stance.position), float(stance.heading),
                                list(map(float, target_xyz)), float(floor_z)])
-        return solve(self, stance, target_xyz, hand, floor_z)
+        return solve(self, stance, target_xyz, hand, floor_z, **kwargs)
 
     def rec_synthesize(self, stance, target_xyz, scene=None, *args, **kwargs):
         calls[current].append(["synthesize", *map(float, stance.position), float(stance.heading),

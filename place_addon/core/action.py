@@ -172,6 +172,12 @@ class ActionSettings:
     screen_stroke_clearance: float = 0.01  # m: the approximate stroke pose nearer the scene than this is rejected
 
 
+#: Body-frame targets this close (m, per coordinate) are one inverse-blending problem: the
+#: weights solved for one serve the other (their answers differ by rounding, far below the
+#: optimiser's tolerance).
+_SAME_TARGET_M = 1e-9
+
+
 # -- arm geometry ---------------------------------------------------------------------
 # Capsules as (from, to, radius) over the arm points (ActionCluster.arm_index); the
 # potential's sample points as (point index a, point index b, fraction, radius).
@@ -612,6 +618,7 @@ class BlendSolution:
     covered: bool              # a-priori coverage of the target (ActionCluster.covers)
     coverage_note: str         # why not covered ("" when covered)
     nfev: int                  # model evaluations of the optimiser
+    target_b: np.ndarray | None = None  # the body-frame target solved for (cluster frame)
 
 
 @dataclass(frozen=True)
@@ -1329,14 +1336,19 @@ class BlendedAction:
         dist = float(np.linalg.norm(tip - target_b))
         return err, dist
 
-    def solve(self, stance, target_xyz, hand: str = None, floor_z: float = 0.0) -> BlendSolution:
-        """Inverse blending at the stroke only (no scene): the weights and the residual."""
+    def solve(self, stance, target_xyz, hand: str = None, floor_z: float = 0.0, align=None) -> BlendSolution:
+        """Inverse blending at the stroke only (no scene): the weights and the residual.
+
+        ``align``: as for :meth:`synthesize`, each hand is solved at the stance it gives.
+        The solution, passed to :meth:`synthesize` as ``near``, then is that synthesis's own
+        when the two stances agree (a walk that arrives where it was planned to)."""
         xy, yaw, fz = self._frame(stance, floor_z)
         target_b = self._to_body(target_xyz, xy, yaw, fz)
         hands = [hand] if hand is not None else self._hand_order(target_b)
         best = None
         for h in hands:
-            sol = self._solve_body(self.clusters[h], target_b)
+            cl = self.clusters[h]
+            sol = self._solve_body(cl, self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align)[3])
             if sol.within_tolerance:
                 return sol
             best = sol if best is None or sol.residual < best.residual else best
@@ -1377,11 +1389,12 @@ class BlendedAction:
             best = (w, err if self.mode == "point" else dist, err, dist)
         w, res, err, dist = best
         covered, note = cl.covers(target_b, self.mode)
-        return BlendSolution(cl.hand, w, err, dist, res, bool(res <= tol), covered, note, total)
+        return BlendSolution(cl.hand, w, err, dist, res, bool(res <= tol), covered, note, total,
+                             np.array(target_b, float))
 
     # -- synthesis -----------------------------------------------------------------------
     def synthesize(self, stance, target_xyz, scene=None, avoid: bool = True, checkpoint=None,
-                   align=None) -> ActionResult:
+                   align=None, near: BlendSolution | None = None) -> ActionResult:
         """Inverse blending plus (with a scene and ``avoid``) collision avoidance; see the module.
 
         Hands (``hand="auto"``): the one on the target's side first.  When its motion comes
@@ -1395,6 +1408,12 @@ class BlendedAction:
         alignment onto the walk's end then leaves the stroke where it was solved, for
         whichever hand is used).
 
+        ``near``: a :meth:`solve` of this target (with the same ``align``) from a stance that
+        may be this one: for its hand, when the body-frame target it solved for is this
+        synthesis's to ``_SAME_TARGET_M``, its weights are used instead of solving again
+        (the pipeline checks a placement with :meth:`solve` before walking there, and the
+        walk arrives where it was planned to).
+
         ``checkpoint("action")``, when given, is called before each hand and each frame the
         avoidance adjusts: a caller cancels the synthesis by raising from it."""
         fz = float(scene.floor_z) if scene is not None else 0.0
@@ -1406,7 +1425,8 @@ class BlendedAction:
         for h in self._hand_order(target_b):
             if checkpoint is not None:
                 checkpoint("action")
-            t = self._try_hand(self.clusters[h], target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint)
+            t = self._try_hand(self.clusters[h], target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint,
+                               near if near is not None and near.hand == h else None)
             needs_avoidance = avoid and not t.clear and t.sol.within_tolerance
             r = None if needs_avoidance else self._result(t, t.avoider.run(False) if t.avoider else None)
             if r is not None and r.feasible:
@@ -1424,14 +1444,25 @@ class BlendedAction:
         # None feasible: the one that came closest (tolerance first, then clearance).
         return min(results, key=lambda r: (not r.within_tolerance, -min(r.min_clearance, 0.0), r.residual))
 
-    def _try_hand(self, cl, target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint):
-        """One hand's stroke solution (at the aligned stance) and its un-avoided motion measured."""
-        if align is not None:
-            # The stance depends on the weights only through the root's drift over the
-            # alignment window: the initial guess predicts it within 0.1 mm.
-            xy, yaw, fz = self._frame(tuple(align(cl, self._guess_weights(cl, target_b))), fz)
-            target_b = self._to_body(target_xyz, xy, yaw, fz)
-        sol = self._solve_body(cl, target_b)
+    def _aligned(self, cl, target_xyz, target_b, xy, yaw, fz, align):
+        """``(xy, yaw, floor z, body-frame target)`` of the stance ``align`` gives for hand ``cl``
+        (the stance itself without ``align``)."""
+        if align is None:
+            return xy, yaw, fz, target_b
+        # The stance depends on the weights only through the root's drift over the
+        # alignment window: the initial guess predicts it within 0.1 mm.
+        xy, yaw, fz = self._frame(tuple(align(cl, self._guess_weights(cl, target_b))), fz)
+        return xy, yaw, fz, self._to_body(target_xyz, xy, yaw, fz)
+
+    def _try_hand(self, cl, target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint, near=None):
+        """One hand's stroke solution (at the aligned stance) and its un-avoided motion measured;
+        ``near``: this hand's :meth:`solve` from a stance that may be the same (``synthesize``)."""
+        xy, yaw, fz, target_b = self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align)
+        if near is not None and near.target_b is not None and \
+                float(np.max(np.abs(near.target_b - target_b))) <= _SAME_TARGET_M:
+            sol = near              # the same problem up to rounding: the same answer
+        else:
+            sol = self._solve_body(cl, target_b)
         W = np.tile(sol.weights, (cl.n_frames, 1))
         stats = dict(adjusted=0, checks=0, queries=0)
         avoider = None

@@ -626,7 +626,10 @@ class Planner:
             c = pr.candidates[rank]
             cp("action")
             t0 = time.perf_counter()
-            sol = action.solve(c.stance, tpos, floor_z=scene.floor_z)
+            # Solved where the action will be synthesised when the walk arrives as planned
+            # (the synthesis below then reuses this solution).
+            sol = action.solve(c.stance, tpos, floor_z=scene.floor_z, align=lambda cl, w: action_stance(
+                (c.position[0], c.position[1], c.heading), cl, w, opt.coordination.transition_s))
             add("action", t0)
             limit = action.settings.max_stroke_error_deg if action.mode == "point" else \
                 1.5 * action.settings.touch_tolerance
@@ -679,7 +682,8 @@ class Planner:
             window = min(opt.coordination.transition_s, loco.clip.duration)
             gx, gy, gh = loco.goal_reached
             ar = action.synthesize(Stance(np.array([gx, gy]), gh), tpos, geo_scene, checkpoint=cp,
-                                   align=lambda cl, w: action_stance(loco.goal_reached, cl, w, window))
+                                   align=lambda cl, w: action_stance(loco.goal_reached, cl, w, window),
+                                   near=sol)
             add("action", t0)
             if not ar.feasible:
                 attempts.append(Attempt(rank, "action", False, ar.reason))

@@ -400,6 +400,40 @@ def test_align_moves_each_hand_to_its_own_stance(pointing):
     assert r.residual_deg <= 0.05 and direct.residual_deg <= 0.05
 
 
+def test_synthesis_reuses_a_solve_of_the_same_aligned_stance(pointing):
+    """``solve(..., align=f)`` solves each hand where ``synthesize`` with the same ``f`` will;
+    handed to ``synthesize`` as ``near`` from that stance, its weights are the synthesis's
+    (no optimiser run: the result equals a synthesis solving afresh to 1e-9).  From another
+    stance (a walk that did not arrive as planned) the synthesis solves again and is on
+    target there, not at the stance ``near`` was solved for."""
+    stance = Stance(np.array([1.0, 2.0]), 0.4)
+    target = _target_around(stance, 1.4, 1.1, -30.0)
+
+    def align(cl, w):
+        return stance.position[0] + 0.004, stance.position[1] - 0.003, stance.heading + 0.002
+
+    sol = pointing.solve(stance, target, align=align)
+    fresh = pointing.synthesize(stance, target, align=align)
+    runs = []
+    solve_body = pointing._solve_body
+    pointing._solve_body = lambda *a, **k: runs.append(1) or solve_body(*a, **k)
+    try:
+        reused = pointing.synthesize(stance, target, align=align, near=sol)
+        assert runs == []
+        moved = Stance(np.array([1.03, 2.0]), 0.4)
+        elsewhere = pointing.synthesize(moved, target, near=sol)
+        assert runs == [1]
+    finally:
+        del pointing._solve_body
+    assert reused.hand == fresh.hand == sol.hand
+    assert_allclose(reused.weights, fresh.weights, atol=1e-9)
+    assert_allclose(reused.clip.rotations, fresh.clip.rotations, atol=1e-9)
+    assert reused.residual_deg == pytest.approx(fresh.residual_deg, abs=1e-7)
+    direct = pointing.synthesize(moved, target)
+    assert_allclose(elsewhere.weights, direct.weights, atol=1e-12)
+    assert elsewhere.residual_deg <= 0.1
+
+
 def _table_top_scene():
     """A 4 cm table top at 1.05 m whose near edge is 0.2 m in front of a body at the origin
     facing −Y, on its right: the right arm rises through it."""

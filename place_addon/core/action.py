@@ -516,6 +516,11 @@ class ActionCluster:
             q = (W @ self.chain_rotations[:, frames[0]].reshape(len(self.names), -1)).reshape(
                 len(W), -1, 4)
             root = W @ self.root[:, frames[0]]
+        elif not (W - W[0]).any():
+            # One weight row for every frame (a motion avoidance has not changed): one matmul.
+            K = len(self.names)
+            q = (W[0] @ self.chain_rotations[:, frames].reshape(K, -1)).reshape(len(W), -1, 4)
+            root = (W[0] @ self.root[:, frames].reshape(K, -1)).reshape(len(W), 3)
         else:
             q = np.einsum("nk,kncd->ncd", W, self.chain_rotations[:, frames])
             root = np.einsum("nk,knd->nd", W, self.root[:, frames])
@@ -1495,7 +1500,10 @@ class BlendedAction:
                 unit = "°" if self.mode == "point" else " m"
                 reason = f"avoidance left the stroke {res:.3g}{unit} off target (limit {limit:.3g}{unit})"
         hold = np.arange(cl.stroke_frame, cl.stroke_end_frame + 1)
-        Ph = cl.arm_points(W[hold], hold)
+        if not stats["adjusted"] and t.avoider is not None and t.avoider.arms0 is not None:
+            Ph = t.avoider.arms0[hold]       # the motion as measured for its clearance
+        else:
+            Ph = cl.arm_points(W[hold], hold)
         hold_err = float(np.max(pointing_error_deg(Ph[:, 2], Ph[:, 4], target_b)))
         clip = cl.blend(W).transformed(t.yaw, t.xy)
         if t.fz:
@@ -1564,12 +1572,18 @@ class _Avoider:
         self.deformed = 0.0                            # largest fingertip displacement so far
         self.failure = ""
         self._clear0 = self._capsules0 = None          # the un-avoided motion's exact clearance
+        self.arms0 = None                              # and its arm points (T, 5, 3), body frame
         self.target_w = self.world(target_b)
         if self.touch:
             # Around the stroke the finger is meant to touch: its capsule and the spheres
             # near the target are left out there.
-            tip = cl.arm_points(self.W, self.frames)[:, 4]
-            self.skip_finger = np.linalg.norm(tip - target_b, axis=-1) < self.st.touch_ignore
+            self.arms0 = cl.arm_points(self.W, self.frames)
+            self.skip_finger = np.linalg.norm(self.arms0[:, 4] - target_b, axis=-1) < self.st.touch_ignore
+
+    def _prepare_search(self):
+        """What only the avoidance search uses (most motions are clear as they are)."""
+        st, cl, W, target_b = self.st, self.cl, self.W, self.target_b
+        action = self.a
         pa = np.array([p[0] for p in _POTENTIAL_POINTS])
         pb = np.array([p[1] for p in _POTENTIAL_POINTS])
         self._pa, self._pb = pa, pb
@@ -1581,25 +1595,26 @@ class _Avoider:
         near = [int(k) for k in np.argsort(action._example_errors(cl, target_b))]
         used = [int(k) for k in np.flatnonzero(np.abs(W[cl.stroke_frame]) > 1e-6)]
         self.avoid_active = np.array((used + [k for k in near if k not in used])[
-            :max(len(used), self.st.n_avoid)])
-        H = max(1, int(round(self.st.smooth_window_s * cl.fps)))
+            :max(len(used), st.n_avoid)])
+        H = max(1, int(round(st.smooth_window_s * cl.fps)))
         self.H = H
         self.kernel = 0.5 * (1.0 + np.cos(np.pi * np.arange(-H + 1, H) / H))   # Hann, k(0) = 1
         # 0 over the stroke hold, rising to 1 over hold_ramp_s on either side (half Hann).
         t = np.arange(cl.n_frames)
         gap = np.maximum(cl.stroke_frame - t, t - cl.stroke_end_frame).clip(min=0)
-        ramp = max(1.0, self.st.hold_ramp_s * cl.fps)
+        ramp = max(1.0, st.hold_ramp_s * cl.fps)
         self.hold_mask = 0.5 * (1.0 - np.cos(np.pi * np.clip(gap / ramp, 0.0, 1.0)))
 
     def world(self, P):
         return P @ self.R.T + self.offset
 
     # -- measurements ----------------------------------------------------------------------
-    def exact(self, Wrows, fr, per_capsule=False):
+    def exact(self, Wrows, fr, per_capsule=False, arms=None):
         """Exact clearance per pose (``per_capsule``: (4, F) per capsule): the arm capsules
-        against the scene's triangles (one query)."""
+        against the scene's triangles (one query).  ``arms``: the poses' body-frame arm
+        points when the caller has them."""
         fr = np.asarray(fr)
-        P = self.world(self.cl.arm_points(Wrows, fr))
+        P = self.world(self.cl.arm_points(Wrows, fr) if arms is None else arms)
         F = len(fr)
         self.stats["queries"] += 1
         self.stats["checks"] += F
@@ -1610,7 +1625,9 @@ class _Avoider:
     def clear0(self):
         """Exact clearance (F,) of the un-avoided motion, measured once."""
         if self._clear0 is None:
-            self._capsules0 = self.exact(self.W, self.frames, per_capsule=True)
+            if self.arms0 is None:
+                self.arms0 = self.cl.arm_points(self.W, self.frames)
+            self._capsules0 = self.exact(self.W, self.frames, per_capsule=True, arms=self.arms0)
             self._clear0 = self._capsules0.min(axis=0)
         return self._clear0
 
@@ -1846,6 +1863,7 @@ class _Avoider:
                                  f"the {cl.hand} arm comes within {before * 100:.1f} cm of the scene "
                                  f"(avoidance off)")
         through = self.passes_through()
+        self._prepare_search()
         if through is not None:
             # Blending space bends the arm around obstacles near it; a limb that goes through
             # one is not carried back out within the deformation bound (measured: 81 of 84
@@ -1856,7 +1874,7 @@ class _Avoider:
                                  f"{self.object_near(f)!r} at frame {f} (avoidance bends the arm "
                                  f"around obstacles, not out of them)")
         # Visit frames at a resolution of fingertip travel along the un-avoided motion.
-        tips0 = cl.arm_points(W0, frames)[:, 4]
+        tips0 = self.arms0[:, 4]
         travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips0, axis=0), axis=-1))])
         order, last = [], -np.inf
         for t in range(cl.n_frames):

@@ -261,12 +261,21 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
     A_rots = A_native.rotations[head]
     loco_world = fk(skel, L.root_translation, L.rotations)
     pos_a, _ = fk_joints(skel, A_native.root_translation[head], A_rots, [hand_idx])
-    v_l = _swing_velocity(loco_world[0], L.rotations[:, 0], hand_idx, skel.forward, fps)
     v_a = _swing_velocity(pos_a, A_rots[:, 0], hand_idx, skel.forward, fps)[:n_a]
     feet = (loco_world[0][e, ankles], loco_world[1][e, ankles])   # ankle positions and rotations to hold
     s_a_runs = _swing_runs(v_a, opt.swing_speed)
     S_a = s_a_runs[0][0] if s_a_runs else 0
-    runs_l = [r for r in _swing_runs(v_l, opt.swing_speed) if r[2] >= a and r[1] <= e]
+    # S_l matters only when the action's arm swings.  Whether a locomotion swing run reaches
+    # into the window depends on the velocity there alone (arm_swing's central difference and
+    # 0.1 s average see a few frames around: 0.5 s before the window is plenty); only then are
+    # the whole locomotion's runs needed (the repairs look back at earlier ones).
+    v_l, runs_l = None, []
+    if S_a != 0:
+        lo = max(0, a - int(round(0.5 * fps)))
+        near = _swing_velocity(loco_world[0][lo:], L.rotations[lo:, 0], hand_idx, skel.forward, fps)
+        if np.any(np.abs(near[a - lo:]) >= opt.swing_speed):
+            v_l = _swing_velocity(loco_world[0], L.rotations[:, 0], hand_idx, skel.forward, fps)
+            runs_l = [r for r in _swing_runs(v_l, opt.swing_speed) if r[2] >= a and r[1] <= e]
     S_l = runs_l[-1][0] if runs_l else 0
 
     def build(skip_frames, loco_time_map):

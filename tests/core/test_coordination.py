@@ -122,6 +122,26 @@ def test_contradirectional_swing_is_repaired_with_the_more_consistent_fix(lib, a
         assert co.skip_s > 0 and co.stroke == pytest.approx(co.action_start + ar.stroke_time - co.skip_s)
 
 
+@pytest.mark.parametrize("frames", [40, 55, 66, 74, 82, 95])
+def test_locomotion_swing_sign_is_that_of_the_whole_walk(lib, act, frames):
+    # S_l is the sign of the walk's last swing run reaching into the transition window,
+    # measured here on the whole walk's hand velocity (coordinate looks at the window only
+    # unless a run reaches into it).  The cuts of departure_000 stop in either swing
+    # direction and between swings.
+    clip = lib.get("departure_000").clip[:frames]
+    v = _v_at_end(lib, "departure_000", frames)
+    e = clip.n_frames - 1
+    a = int(math.ceil((e / clip.fps - min(TRANSITION_S, e / clip.fps)) * clip.fps - 1e-9))
+    moving = np.flatnonzero(np.abs(v[a:]) >= 0.1)        # ARM_SWING_SPEED, as CoordinationOptions
+    # the last frame of the window at swing speed lies in the last run that reaches into it
+    expected = int(np.sign(v[a + moving[-1]])) if moving.size else 0
+    loco = _walk(lib, "departure_000", frames)
+    ar, _ = _action_at_end(act, loco)
+    co = coordinate(loco, ar, LEGS)
+    assert co.swing.action_sign == 1
+    assert co.swing.locomotion_sign == expected
+
+
 def test_codirectional_swing_blends_directly(lib, act):
     v = _v_at_end(lib, "departure_000", 82)
     assert v[-1] > 0.3

@@ -544,11 +544,20 @@ class ActionCluster:
     def blend(self, W) -> Clip:
         """The blended motion ``A(W)`` in the body frame; ``W`` is (K,) or per frame (T, K)."""
         W = np.asarray(W, float)
-        if W.ndim == 1:
-            W = np.broadcast_to(W, (self.n_frames, W.size))
-        q = np.einsum("tk,ktjd->tjd", W, self.rotations)
-        root = np.einsum("tk,ktd->td", W, self.root) / W.sum(axis=1, keepdims=True)
-        return Clip(self.skeleton, self.fps, root, quat.make_continuous(quat.normalize(q)))
+        T, K = self.n_frames, len(self.names)
+        if W.ndim == 1 or not (W - W[0]).any():
+            # One weight row for every frame: one matmul.
+            w = W if W.ndim == 1 else W[0]
+            q = (w @ self.rotations.reshape(K, -1)).reshape(self.rotations.shape[1:])
+            root = (w @ self.root.reshape(K, -1)).reshape(T, 3) / w.sum()
+        else:
+            q = np.einsum("tk,ktjd->tjd", W, self.rotations)
+            root = np.einsum("tk,ktd->td", W, self.root) / W.sum(axis=1, keepdims=True)
+        # Normalised and continuous here: a Clip's own check would normalise again.
+        q = quat.make_continuous(quat.normalize(q))
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(root))):
+            raise ActionError("blend weights give a non-finite motion")
+        return Clip.trusted(self.skeleton, self.fps, root, q)
 
 
 def _mirror_library_clip(c):
@@ -1505,9 +1514,7 @@ class BlendedAction:
         else:
             Ph = cl.arm_points(W[hold], hold)
         hold_err = float(np.max(pointing_error_deg(Ph[:, 2], Ph[:, 4], target_b)))
-        clip = cl.blend(W).transformed(t.yaw, t.xy)
-        if t.fz:
-            clip = clip.replace(root_translation=clip.root_translation + np.array([0.0, 0.0, t.fz]))
+        clip = _placed(cl.blend(W), t.yaw, t.xy, t.fz)
         dom = int(np.argmax(sol.weights))
         meta = {k: v for k, v in cl.metas[dom].items() if "swing" in k}
         meta["dominant_example"] = cl.names[dom]
@@ -1521,6 +1528,18 @@ class BlendedAction:
             adjusted_frames=stats["adjusted"], mesh_checks=stats["checks"],
             mesh_queries=stats["queries"], feasible=not reason, reason=reason,
             upper_body=cl.upper_body.copy(), meta=meta)
+
+
+def _placed(clip, yaw, xy, fz):
+    """``clip.transformed(yaw, xy)`` raised by ``fz``, for a clip already normalised (as
+    ``ActionCluster.blend`` gives it): the root's rotation is the only one that changes."""
+    q = quat.from_yaw(yaw)
+    root = quat.rotate(q, clip.root_translation)
+    root[:, :2] += np.asarray(xy, dtype=float)
+    root[:, 2] += fz
+    rots = clip.rotations.copy()
+    rots[:, 0] = quat.normalize(quat.mul(q, rots[:, 0]))
+    return Clip.trusted(clip.skeleton, clip.fps, root, rots)
 
 
 @dataclass

@@ -115,7 +115,7 @@ from scipy.special import expit
 
 from . import quat
 from .clip import Clip
-from .geometry import closest_point_on_triangle, segment_triangle_distance, segment_triangle_intersect
+from .geometry import _rows, closest_point_on_triangle, segment_triangle_distance, segment_triangle_intersect
 from .humanoid import ROLES
 from .placement import ActionScreen, Feasibility, Stance
 
@@ -183,6 +183,7 @@ _SAME_TARGET_M = 1e-9
 # potential's sample points as (point index a, point index b, fraction, radius).
 _CAPSULES = ((0, 1, 0.05), (1, 2, 0.045), (2, 3, 0.035), (3, 4, 0.012))
 _CAPSULE_NAMES = ("upper arm", "forearm", "hand", "index finger")
+_RADII = np.array([r for _, _, r in _CAPSULES])
 _POTENTIAL_POINTS = ((0, 1, 0.5, 0.05), (1, 2, 0.0, 0.045), (1, 2, 0.5, 0.045), (2, 3, 0.0, 0.04),
                      (2, 3, 0.6, 0.035), (3, 4, 0.5, 0.015), (3, 4, 1.0, 0.012))
 
@@ -889,6 +890,20 @@ def _triangle_arrays(scene):
     return cache["action_triangles"]
 
 
+def _triangle_boxes(scene):
+    """``_triangle_arrays`` with the boxes axis-major ((3, T) each), for ``_grouped_queries`` (cached)."""
+    cache = scene.geometry_cache
+    if "action_triangle_boxes" not in cache:
+        t, tlo, thi = _triangle_arrays(scene)
+        normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        length = np.linalg.norm(normal, axis=1)
+        # degenerate triangles get no plane (0 distance to it: never ruled out by it)
+        normal = np.where(length[:, None] > 1e-12, normal / np.maximum(length, 1e-300)[:, None], 0.0)
+        planes = np.c_[normal, -np.einsum("ij,ij->i", normal, t[:, 0])].T.copy()
+        cache["action_triangle_boxes"] = (t, np.ascontiguousarray(tlo.T), np.ascontiguousarray(thi.T), planes)
+    return cache["action_triangle_boxes"]
+
+
 def _segments_distance_small(p0, p1, cap, tris):
     """Exact segment → scene distance, inf beyond ``cap`` (per segment).
 
@@ -915,32 +930,97 @@ def _segments_distance_small(p0, p1, cap, tris):
     return out
 
 
-def _segments_cross(p0, p1, m, tris):
-    """Whether each segment passes through the scene (meets a triangle), for segments in
-    consecutive groups of ``m`` that lie near one another (a few poses of one arm).
+def _expand(start, group, tri):
+    """The (segment, triangle) pairs of (group, triangle) pairs: every segment of each group,
+    segments ``start[g]:start[g + 1]`` belonging to group g."""
+    count = start[group + 1] - start[group]
+    total = int(count.sum())
+    first = np.cumsum(count) - count
+    seg = np.repeat(start[group] - first, count) + np.arange(total)
+    return seg, np.repeat(tri, count)
 
-    The boxes are tested group → triangle first, then segment → triangle within the pairs
-    left: most groups meet a few triangles, so the segment pairs stay few.  ``tris``:
-    ``_triangle_arrays``.  (For the arms of a whole placement search this is several times
-    cheaper than the scene BVH's walk.)"""
-    n = len(p0)
-    t, tlo, thi = tris
-    pad = -n % m                     # the last group filled up with copies of the last segment
-    p0, p1 = np.concatenate([p0, p0[-1:].repeat(pad, 0)]), np.concatenate([p1, p1[-1:].repeat(pad, 0)])
-    slo, shi = np.minimum(p0, p1), np.maximum(p0, p1)
-    G = len(p0) // m
-    glo, ghi = slo.reshape(G, m, 3).min(axis=1), shi.reshape(G, m, 3).max(axis=1)
-    near = np.flatnonzero(np.all((tlo <= ghi.max(axis=0)) & (thi >= glo.min(axis=0)), axis=1))
-    gi, ti = np.nonzero(np.all((tlo[near][None] <= ghi[:, None]) & (thi[near][None] >= glo[:, None]), axis=2))
-    ti = near[ti]
-    si = (gi[:, None] * m + np.arange(m)).ravel()
-    ti = np.repeat(ti, m)
-    keep = np.all((tlo[ti] <= shi[si]) & (thi[ti] >= slo[si]), axis=1)
-    si, ti = si[keep], ti[keep]
-    hit, _ = segment_triangle_intersect(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
-    out = np.zeros(len(p0), bool)
-    out[si[hit]] = True
-    return out[:n]
+
+def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
+    """The screen's two scene queries at once, for segments in groups that lie near one
+    another (one stance's arm): per distance segment ``d0[i] → d1[i]`` its exact distance to
+    the scene, inf beyond ``cap[i]``; per crossing segment whether it meets a triangle, the
+    crossing segments in bundles ``x0[b, j] → x1[b, j]`` (B, m, 3) (one pose's capsules).
+    Group g holds the distance segments ``d_start[g]:d_start[g + 1]``, within the box
+    (``d_box[0][g]``, ``d_box[1][g]``) grown by their caps, and the crossing bundles
+    ``x_start[g]:x_start[g + 1]``, within the box of ``x_box``.
+
+    The group boxes are tested against the triangles' boxes first (a few stances meet a few
+    triangles), then each segment's (bundle's) box within the pairs left, and the exact
+    kernels run only on the pairs whose boxes still meet and, for distances, that do not lie
+    beyond the cap on one side of the triangle's plane: the pairs left out are farther than
+    the cap (or cannot cross), so the answers are those of every pair.  ``tris``:
+    ``_triangle_boxes``.  Crossings come back flat (B · m,).
+    """
+    t, tlo, thi, planes = tris
+
+    def near(box):
+        lo, hi = box
+        return np.nonzero((tlo[0] <= hi[:, 0, None]) & (thi[0] >= lo[:, 0, None]) & (tlo[1] <= hi[:, 1, None])
+                          & (thi[1] >= lo[:, 1, None]) & (tlo[2] <= hi[:, 2, None]) & (thi[2] >= lo[:, 2, None]))
+
+    dist = np.full(len(d0), np.inf)
+    cross = np.zeros(x0.shape[0] * x0.shape[1], bool)
+    gi, ti = near(d_box) if len(d0) else ((), ())
+    if len(gi):
+        si, tj = _expand(d_start, gi, ti)
+        pad = cap[:, None]
+        keep = _boxes_meet((np.minimum(d0, d1) - pad).T, (np.maximum(d0, d1) + pad).T, si, tlo, thi, tj)
+        si, tj = si[keep], tj[keep]
+        # A segment with both ends on one side of a triangle's plane, farther than the cap,
+        # is farther than the cap from the triangle (the margin covers the exact kernel's rounding).
+        side0, side1 = _plane_sides(planes, tj, d0.T, si), _plane_sides(planes, tj, d1.T, si)
+        reach = np.take(cap, si) + 1e-9
+        keep = ~(((side0 >= reach) & (side1 >= reach)) | ((side0 <= -reach) & (side1 <= -reach)))
+        si, tj = si[keep], tj[keep]
+        if si.size:
+            dd = segment_triangle_distance(_rows(d0, si), _rows(d1, si), *(_rows(t[:, v], tj) for v in range(3)))
+            np.minimum.at(dist, si, dd)
+            dist[dist > cap] = np.inf
+    gi, ti = near(x_box) if len(x0) else ((), ())
+    if len(gi):
+        # a pose's capsules (its bundle's box) first, then each capsule
+        B, m = x0.shape[:2]
+        x0, x1 = x0.reshape(-1, 3), x1.reshape(-1, 3)
+        xlo, xhi = np.minimum(x0, x1).T, np.maximum(x0, x1).T       # (3, B·m), bundle-major
+        blo, bhi = xlo.reshape(3, B, m)[..., 0].copy(), xhi.reshape(3, B, m)[..., 0].copy()
+        for j in range(1, m):
+            np.minimum(blo, xlo.reshape(3, B, m)[..., j], out=blo)
+            np.maximum(bhi, xhi.reshape(3, B, m)[..., j], out=bhi)
+        bi, tj = _expand(x_start, gi, ti)
+        keep = _boxes_meet(blo, bhi, bi, tlo, thi, tj)
+        bi, tj = bi[keep], tj[keep]
+        si, tj = (bi[:, None] * m + np.arange(m)).ravel(), np.repeat(tj, m)
+        keep = _boxes_meet(xlo, xhi, si, tlo, thi, tj)
+        si, tj = si[keep], tj[keep]
+        if si.size:
+            hit, _ = segment_triangle_intersect(_rows(x0, si), _rows(x1, si), *(_rows(t[:, v], tj) for v in range(3)))
+            cross[si[hit]] = True
+    return dist, cross
+
+
+def _plane_sides(planes, tj, points, si):
+    """Signed distance of points ``si`` (of axis-major ``points`` (3, n)) to the planes of
+    triangles ``tj`` (``planes``: (4, T) unit normal and offset)."""
+    out = np.take(planes[3], tj)
+    for k in range(3):
+        out += np.take(planes[k], tj) * np.take(points[k], si)
+    return out
+
+
+def _boxes_meet(alo, ahi, ai, blo, bhi, bj):
+    """Whether box ``ai`` of (``alo``, ``ahi``) meets box ``bj`` of (``blo``, ``bhi``), per
+    pair; boxes axis-major ((3, n) arrays)."""
+    ok = np.take(alo[0], ai) <= np.take(bhi[0], bj)
+    for k in range(3):
+        if k:
+            ok &= np.take(alo[k], ai) <= np.take(bhi[k], bj)
+        ok &= np.take(ahi[k], ai) >= np.take(blo[k], bj)
+    return ok
 
 
 def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:
@@ -1030,6 +1110,18 @@ class BlendedAction:
         order = [first] + [h for h in _HANDS if h != first]
         return [h for h in order if h in self.clusters]
 
+    def _hand_turns(self, tb):
+        """:meth:`_hand_order` for many body-frame targets (k, 3): per rank (first hand,
+        second), ``{hand: (k,) bool}`` the stances whose hand at that rank it is."""
+        right_first = tb[:, 0] <= 0.0
+        turns = []
+        for mine, probe in ((right_first, -1.0), (~right_first, 1.0)):
+            for rank, h in enumerate(self._hand_order(np.array([probe, 0.0, 0.0]))):
+                if rank == len(turns):
+                    turns.append({})
+                turns[rank][h] = turns[rank].get(h, np.zeros(len(tb), bool)) | mine
+        return turns
+
     # -- placement API -----------------------------------------------------------------
     def preferred_distance(self, target_xyz) -> float:
         """d_pref (m): the floor distance to stand from the target (see the class doc)."""
@@ -1103,77 +1195,75 @@ class BlendedAction:
         c, s = np.cos(yaw), np.sin(yaw)
         d = np.asarray(target_xyz, float)[None, :3] - np.c_[xy, np.full(k, fz)]
         tb = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
-        orders = [self._hand_order(t) for t in tb]
-        hands = [h for h in self.clusters if any(h in o for o in orders)]
+        turns = self._hand_turns(tb)
+        hands = [h for h in self.clusters if any(h in t and t[h].any() for t in turns)]
         reach = {h: self._screen_reach(self.clusters[h], tb) for h in hands}
         why = {h: reach[h][1] for h in hands}
         hit = {h: np.zeros(k, bool) for h in hands}
         tris = _scene_triangles(scene) if scene is not None else None
         if tris is not None:
-            # Per round, one exact distance query and one crossing query for the arms of the
+            # Per round, one grouped query (exact distances and crossings) for the arms of the
             # (hand, stance) pairs still in reach, for each stance's first hand, then its
             # second where the first failed.
+            boxes = _triangle_boxes(scene)
             settled = np.zeros(k, bool)                  # a hand earlier in the order passed
-            for rank in range(max(len(o) for o in orders)):
+            for turn in turns:
                 segs, owners = [], []
-                for h in hands:
-                    turn = np.array([len(o) > rank and o[rank] == h for o in orders])
-                    live = np.flatnonzero(reach[h][0] & turn & ~settled)
+                for h in turn:
+                    live = np.flatnonzero(reach[h][0] & turn[h] & ~settled)
                     if live.size:
                         segs.append(self._screen_segments(self.clusters[h], reach[h][2][live], reach[h][3][live],
                                                           xy[live], c[live], s[live], fz))
                         owners.append((h, live))
                 if not segs:
                     continue
-                dd = _segments_distance_small(np.concatenate([g[0] for g in segs]),
-                                              np.concatenate([g[1] for g in segs]),
-                                              np.concatenate([g[2] for g in segs]), tris)
-                cross = _segments_cross(np.concatenate([g[4] for g in segs]).reshape(-1, 3),
-                                        np.concatenate([g[5] for g in segs]).reshape(-1, 3), 12,
-                                        _triangle_arrays(scene))
+                dd, cross = self._screen_queries(segs, tris, boxes)
                 at = atg = 0
                 for (h, live), g in zip(owners, segs):
                     n = live.size
-                    part = dd[at:at + len(g[0])]
-                    at += len(g[0])
-                    rest_clear = (part[:4 * n] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
-                    axis = part[4 * n:5 * n]
-                    stroke_clear = (part[5 * n:] - g[3]).reshape(len(_CAPSULES), n)
+                    part = dd[at:at + g[0].size // 3].reshape(n, -1)     # (stance, segment)
+                    at += g[0].size // 3
+                    rest_clear = (part[:, :4] - _RADII).min(axis=1)
+                    axis = part[:, 4]
                     # Touching: the finger is meant to reach the surface at the stroke.
-                    stroke_clear = stroke_clear[:-1 if self.mode == "touch" else None].min(axis=0)
-                    through = cross[atg:atg + g[4].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
-                    through_any = through.reshape(n, -1).any(axis=1)
-                    atg += g[4].size // 3
-                    for j, i in enumerate(live):
-                        if rest_clear[j] < st.clearance_goal:
+                    stroke_clear = (part[:, 5:] - _RADII)[:, :-1 if self.mode == "touch" else None].min(axis=1)
+                    through = cross[atg:atg + g[3].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
+                    atg += g[3].size // 3
+                    rest_bad = rest_clear < st.clearance_goal
+                    axis_bad = ~rest_bad & (axis < st.screen_arm_axis)
+                    stroke_bad = ~rest_bad & ~axis_bad & (stroke_clear < st.screen_stroke_clearance)
+                    through_bad = ~rest_bad & ~axis_bad & ~stroke_bad & through.reshape(n, -1).any(axis=1)
+                    bad = rest_bad | axis_bad | stroke_bad | through_bad
+                    settled[live[~bad]] = True
+                    hit[h][live[bad]] = True
+                    for j in np.flatnonzero(bad):
+                        i = live[j]
+                        if rest_bad[j]:
                             why[h][i] = (f"arm rest pose too close to the scene: the {h} arm starts "
                                          f"{max(rest_clear[j], -0.05) * 100:.1f} cm from it (< "
                                          f"{st.clearance_goal * 100:.1f} cm; every example starts there)")
-                        elif axis[j] < st.screen_arm_axis:
+                        elif axis_bad[j]:
                             why[h][i] = (f"pointing arm passes through the scene: the straight {h} arm "
                                          f"towards the target comes {axis[j] * 100:.1f} cm from a surface")
-                        elif stroke_clear[j] < st.screen_stroke_clearance:
+                        elif stroke_bad[j]:
                             why[h][i] = (f"stroke pose too close to the scene: the {h} arm points from "
                                          f"{max(stroke_clear[j], -0.05) * 100:.1f} cm of it (the stroke is "
                                          f"held on target, avoidance cannot move it away)")
-                        elif through_any[j]:
+                        else:
                             pose, cap = (int(v[0]) for v in np.nonzero(through[j]))
                             why[h][i] = (f"gesture passes through the scene: the {h} {_CAPSULE_NAMES[cap]} "
                                          f"goes through it at frame {self._gesture_arms(self.clusters[h])[1][pose]} "
                                          f"(avoidance bends the arm around obstacles, not out of them)")
-                        else:
-                            settled[i] = True
-                            continue
-                        hit[h][i] = True
         ok = np.zeros(k, bool)
+        for turn in turns:
+            for h, mine in turn.items():
+                ok |= mine & reach[h][0] & ~hit[h]
         collides = np.zeros(k, bool)
         reasons = [""] * k
-        for i, order in enumerate(orders):
-            if any(reach[h][0][i] and not hit[h][i] for h in order):
-                ok[i] = True
-            else:
-                collides[i] = bool(hit[order[0]][i])
-                reasons[i] = why[order[0]][i]
+        for h, first in turns[0].items():       # a stance failing says why its first hand failed
+            for i in np.flatnonzero(first & ~ok):
+                collides[i] = hit[h][i]
+                reasons[i] = why[h][i]
         return ActionScreen(ok, collides, tuple(reasons))
 
     def _screen_reach(self, cl, tb):
@@ -1204,11 +1294,10 @@ class BlendedAction:
         return reach & ~bad, why, dist, u
 
     def _screen_segments(self, cl, dist, u, xy, c, s, fz):
-        """World segments for ``screen``: the rest-pose arm capsules (capsule-major), the
-        straight stroke arm's axis per stance and the capsules of the approximate stroke pose
-        (capsule-major), their distance caps and the capsule radii; then the upper arm,
-        forearm and hand of the approximate gesture every ``screen_gesture_stride`` frames
-        as segment ends (n, poses · 3, 3) for the crossing query."""
+        """World segments for ``screen``, per stance (n, ·, 3): the rest-pose arm capsules,
+        the straight stroke arm's axis and the capsules of the approximate stroke pose, with
+        their distance caps (n, 9); then the upper arm, forearm and hand of the approximate
+        gesture every ``screen_gesture_stride`` frames (pose-major) for the crossing query."""
         st = self.settings
         n = len(dist)
         cc, ss = c[:, None], s[:, None]
@@ -1217,19 +1306,49 @@ class BlendedAction:
             return np.stack([cc * P[..., 0] - ss * P[..., 1] + xy[:, 0, None],
                              ss * P[..., 0] + cc * P[..., 1] + xy[:, 1, None], P[..., 2] + fz], axis=-1)
 
-        p0, p1, radii = _capsule_segments(world(np.broadcast_to(self._rest_arm(cl), (n, 5, 3))))
         length = np.full(n, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
-        arm = world(np.stack([np.broadcast_to(cl.shoulder, (n, 3)), cl.shoulder + u * length[:, None]], axis=1))
         # The gesture as the examples' arm points blended linearly with weights that
         # interpolate their stroke directions: near the inverse blending's motion, without it.
         poses, _, at_stroke = self._gesture_arms(cl)
         K, F = poses.shape[:2]
-        G = world((self._screen_weights(cl, u) @ poses.reshape(K, -1)).reshape(n, -1, 3)).reshape(n, F, 5, 3)
-        q0, q1, _ = _capsule_segments(G[:, at_stroke])
-        caps = np.r_[radii + st.clearance_goal, np.full(n, st.screen_arm_axis), radii + st.clearance_goal]
-        g0 = G[:, :, [a for a, _, _ in _CAPSULES[:3]]].reshape(n, -1, 3)
-        g1 = G[:, :, [b for _, b, _ in _CAPSULES[:3]]].reshape(n, -1, 3)
-        return np.r_[p0, arm[:, 0], q0], np.r_[p1, arm[:, 1], q1], caps, radii, g0, g1
+        body = np.concatenate([np.broadcast_to(self._rest_arm(cl), (n, 5, 3)),
+                               np.broadcast_to(cl.shoulder, (n, 1, 3)), (cl.shoulder + u * length[:, None])[:, None],
+                               (self._screen_weights(cl, u) @ poses.reshape(K, -1)).reshape(n, -1, 3)], axis=1)
+        W = world(body)                                  # rest arm (5), stroke axis (2), gesture (F·5)
+        G = W[:, 7:].reshape(n, F, 5, 3)
+        ends = np.array([a for a, _, _ in _CAPSULES]), np.array([b for _, b, _ in _CAPSULES])
+        stroke = G[:, at_stroke]
+        d0 = np.concatenate([W[:, ends[0]], W[:, 5:6], stroke[:, ends[0]]], axis=1)
+        d1 = np.concatenate([W[:, ends[1]], W[:, 6:7], stroke[:, ends[1]]], axis=1)
+        caps = np.r_[_RADII + st.clearance_goal, st.screen_arm_axis, _RADII + st.clearance_goal]
+        g0 = G[:, :, ends[0][:3]].reshape(n, -1, 3)
+        g1 = G[:, :, ends[1][:3]].reshape(n, -1, 3)
+        return d0, d1, np.broadcast_to(caps, (n, len(caps))), g0, g1
+
+    @staticmethod
+    def _screen_queries(segs, tris, boxes):
+        """Distances (inf beyond the caps) and crossings of ``_screen_segments``' answers
+        ``segs``, flattened in their order: one grouped query, a group per stance."""
+        d0 = np.concatenate([g[0] for g in segs])        # (G, 9, 3)
+        d1 = np.concatenate([g[1] for g in segs])
+        cap = np.concatenate([g[2] for g in segs])        # (G, 9)
+        x0 = [g[3] for g in segs]
+        x1 = [g[4] for g in segs]
+        pad = cap[..., None]
+        d_box = (np.minimum(d0, d1) - pad).min(axis=1), (np.maximum(d0, d1) + pad).max(axis=1)
+        x_box = (np.concatenate([np.minimum(a, b).min(axis=1) for a, b in zip(x0, x1)]),
+                 np.concatenate([np.maximum(a, b).max(axis=1) for a, b in zip(x0, x1)]))
+        n_groups, per = cap.shape
+        d_start = np.arange(n_groups + 1) * per
+        # crossing segments as bundles of one pose's three capsules
+        x_start = np.r_[0, np.cumsum(np.concatenate([np.full(len(a), a.shape[1] // 3) for a in x0]))]
+        d0, d1, cap = d0.reshape(-1, 3), d1.reshape(-1, 3), cap.reshape(-1)
+        x0 = np.concatenate([a.reshape(-1, 3, 3) for a in x0])
+        x1 = np.concatenate([a.reshape(-1, 3, 3) for a in x1])
+        if not isinstance(tris, tuple):                  # a large scene: distances by its BVH
+            dist = tris.segments_distance(d0, d1, cap)
+            return dist, _grouped_queries(d_box, d0[:0], d1[:0], cap[:0], d_start, x_box, x0, x1, x_start, boxes)[1]
+        return _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, boxes)
 
     def _gesture_arms(self, cl):
         """Body-frame arm points (K, poses, 5, 3) of every example at the frames the screen

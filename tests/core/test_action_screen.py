@@ -14,8 +14,7 @@ import pytest
 
 from place_addon.core import scene_builders as sb
 from place_addon.core import geometry
-from place_addon.core.action import (BlendedAction, _scene_triangles, _segments_cross, _segments_distance_small,
-                                     _triangle_arrays)
+from place_addon.core.action import BlendedAction, _grouped_queries, _scene_triangles, _segments_distance_small, _triangle_boxes
 from place_addon.core.builtin_library import load_builtin_library
 from place_addon.core.placement import Feasibility, Stance, find_placements
 from place_addon.core.scene import load_scene, scene_from_dict
@@ -99,21 +98,39 @@ def test_screen_distances_are_the_exact_mesh_distances():
     assert np.allclose(got[fin], want[fin], atol=1e-12)
 
 
-def test_screen_crossing_query_is_the_brute_force_one():
-    """The grouped box filter of the gesture's crossing query finds exactly the segments that
-    meet a triangle of the scene (brute force over every pair), for groups of arm-like
-    segments (a random walk) and a last group not full."""
+def _arm_like_groups(scene, seed, groups, poses):
+    """Random walks near the target: per group ``poses`` bundles of 3 consecutive segments."""
+    rng = np.random.default_rng(seed)
+    starts = scene.target.position + rng.uniform(-1.2, 1.2, (groups, 3)) * [1.0, 1.0, 0.6]
+    walk = starts[:, None] + np.cumsum(rng.normal(scale=0.12, size=(groups, 3 * poses + 1, 3)), axis=1)
+    return walk[:, :-1].reshape(-1, 3, 3), walk[:, 1:].reshape(-1, 3, 3)
+
+
+def test_screen_grouped_query_is_the_brute_force_one():
+    """The screen's grouped query (group boxes, then segment and bundle boxes, then a plane
+    test) finds exactly the segments that meet a triangle of the scene (brute force over every
+    pair), and gives the scene BVH's exact distances within the caps (inf beyond), for groups
+    of arm-like segments (random walks near the target) of different sizes."""
     scene = load_scene(os.path.join(SAMPLES, "living_room.json"))
-    rng = np.random.default_rng(4)
-    tgt = scene.target.position
-    starts = tgt + rng.uniform(-1.2, 1.2, (41, 3)) * [1.0, 1.0, 0.6]
-    walk = starts[:, None] + np.cumsum(rng.normal(scale=0.12, size=(41, 12, 3)), axis=1)
-    p0, p1 = walk[:, :-1].reshape(-1, 3)[:-5], walk[:, 1:].reshape(-1, 3)[:-5]
-    got = _segments_cross(p0, p1, 12, _triangle_arrays(scene))
+    x0, x1 = _arm_like_groups(scene, 4, 41, 4)                       # 41 groups of 4 bundles
+    x_start = np.r_[0, np.cumsum(np.r_[np.full(40, 4), 4])]
+    d0, d1 = x0.reshape(-1, 3)[:-3], x1.reshape(-1, 3)[:-3]           # 41 groups, the last of 9
+    d_start = np.r_[np.arange(41) * 12, len(d0)]
+    cap = np.random.default_rng(5).uniform(0.01, 0.3, len(d0))
+    owner = np.repeat(np.arange(41), np.diff(d_start))
+    lo, hi = np.minimum(d0, d1) - cap[:, None], np.maximum(d0, d1) + cap[:, None]
+    d_box = (np.array([lo[owner == g].min(axis=0) for g in range(41)]),
+             np.array([hi[owner == g].max(axis=0) for g in range(41)]))
+    x_box = (np.minimum(x0, x1).reshape(41, -1, 3).min(axis=1), np.maximum(x0, x1).reshape(41, -1, 3).max(axis=1))
+    dist, cross = _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, _triangle_boxes(scene))
     t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
+    p0, p1 = x0.reshape(-1, 3), x1.reshape(-1, 3)
     want, _ = geometry.segment_triangle_intersect(p0[:, None], p1[:, None], t[None, :, 0], t[None, :, 1],
                                                   t[None, :, 2])
-    assert 10 <= got.sum() < len(got) and np.array_equal(got, want.any(axis=1))
+    assert 10 <= cross.sum() < len(cross) and np.array_equal(cross, want.any(axis=1))
+    want = scene.all_bvh[0].segments_distance(d0, d1, cap)
+    assert np.isfinite(dist).sum() > 50 and np.array_equal(np.isfinite(dist), np.isfinite(want))
+    assert np.allclose(dist[np.isfinite(want)], want[np.isfinite(want)], atol=1e-12)
 
 
 class _ScreenedPointing:

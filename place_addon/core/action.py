@@ -882,11 +882,17 @@ def _scene_triangles(scene):
 
 
 def _triangle_arrays(scene):
-    """Every object's triangles (T, 3, 3) with their boxes, for any size of scene (cached)."""
+    """Every object's triangles (T, 3, 3) with their boxes and planes (4, T) (unit normal and
+    offset; zero for degenerate triangles), for any size of scene (cached)."""
     cache = scene.geometry_cache
     if "action_triangles" not in cache:
         t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
-        cache["action_triangles"] = (t, t.min(axis=1), t.max(axis=1))
+        normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        length = np.linalg.norm(normal, axis=1)
+        # degenerate triangles get no plane (0 distance to it: never ruled out by it)
+        normal = np.where(length[:, None] > 1e-12, normal / np.maximum(length, 1e-300)[:, None], 0.0)
+        planes = np.c_[normal, -np.einsum("ij,ij->i", normal, t[:, 0])].T.copy()
+        cache["action_triangles"] = (t, t.min(axis=1), t.max(axis=1), planes)
     return cache["action_triangles"]
 
 
@@ -894,12 +900,7 @@ def _triangle_boxes(scene):
     """``_triangle_arrays`` with the boxes axis-major ((3, T) each), for ``_grouped_queries`` (cached)."""
     cache = scene.geometry_cache
     if "action_triangle_boxes" not in cache:
-        t, tlo, thi = _triangle_arrays(scene)
-        normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-        length = np.linalg.norm(normal, axis=1)
-        # degenerate triangles get no plane (0 distance to it: never ruled out by it)
-        normal = np.where(length[:, None] > 1e-12, normal / np.maximum(length, 1e-300)[:, None], 0.0)
-        planes = np.c_[normal, -np.einsum("ij,ij->i", normal, t[:, 0])].T.copy()
+        t, tlo, thi, planes = _triangle_arrays(scene)
         cache["action_triangle_boxes"] = (t, np.ascontiguousarray(tlo.T), np.ascontiguousarray(thi.T), planes)
     return cache["action_triangle_boxes"]
 
@@ -909,19 +910,21 @@ def _segments_distance_small(p0, p1, cap, tris):
 
     For the few hundred triangles of a room a box test over all (segment, triangle)
     pairs is cheaper than a tree walk; exact distances only for pairs whose boxes
-    come within ``cap``.  ``tris`` is ``_scene_triangles``'s answer.
+    come within ``cap`` and that do not lie beyond it on one side of the triangle's plane.
+    ``tris`` is ``_scene_triangles``'s answer.
     """
     if not isinstance(tris, tuple):
         return tris.segments_distance(p0, p1, cap)
-    t, tlo, thi = tris
+    t, tlo, thi, planes = tris
     slo = np.minimum(p0, p1) - cap[:, None]
     shi = np.maximum(p0, p1) + cap[:, None]
     inside = np.flatnonzero(np.all((tlo <= shi.max(axis=0)) & (thi >= slo.min(axis=0)), axis=1))
-    t, tlo, thi = t[inside], tlo[inside], thi[inside]
+    tlo, thi = tlo[inside], thi[inside]
     near = ((tlo[None, :, 0] <= shi[:, None, 0]) & (thi[None, :, 0] >= slo[:, None, 0])
             & (tlo[None, :, 1] <= shi[:, None, 1]) & (thi[None, :, 1] >= slo[:, None, 1])
             & (tlo[None, :, 2] <= shi[:, None, 2]) & (thi[None, :, 2] >= slo[:, None, 2]))
     si, ti = np.nonzero(near)
+    si, ti = _off_plane(planes, inside[ti], p0, p1, si, cap)
     out = np.full(len(p0), np.inf)
     if si.size:
         dd = segment_triangle_distance(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
@@ -971,12 +974,7 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
         pad = cap[:, None]
         keep = _boxes_meet((np.minimum(d0, d1) - pad).T, (np.maximum(d0, d1) + pad).T, si, tlo, thi, tj)
         si, tj = si[keep], tj[keep]
-        # A segment with both ends on one side of a triangle's plane, farther than the cap,
-        # is farther than the cap from the triangle (the margin covers the exact kernel's rounding).
-        side0, side1 = _plane_sides(planes, tj, d0.T, si), _plane_sides(planes, tj, d1.T, si)
-        reach = np.take(cap, si) + 1e-9
-        keep = ~(((side0 >= reach) & (side1 >= reach)) | ((side0 <= -reach) & (side1 <= -reach)))
-        si, tj = si[keep], tj[keep]
+        si, tj = _off_plane(planes, tj, d0, d1, si, cap)
         if si.size:
             dd = segment_triangle_distance(_rows(d0, si), _rows(d1, si), *(_rows(t[:, v], tj) for v in range(3)))
             np.minimum.at(dist, si, dd)
@@ -1001,6 +999,17 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
             hit, _ = segment_triangle_intersect(_rows(x0, si), _rows(x1, si), *(_rows(t[:, v], tj) for v in range(3)))
             cross[si[hit]] = True
     return dist, cross
+
+
+def _off_plane(planes, tj, p0, p1, si, cap):
+    """The pairs (segment ``si``, triangle ``tj``) left when those whose segment has both ends
+    on one side of the triangle's plane, farther than the segment's cap, are taken out: such
+    a segment is farther than the cap from the triangle (the margin covers the exact
+    kernel's rounding).  ``planes``: ``_triangle_arrays``'."""
+    side0, side1 = _plane_sides(planes, tj, p0.T, si), _plane_sides(planes, tj, p1.T, si)
+    reach = np.take(cap, si) + 1e-9
+    keep = ~(((side0 >= reach) & (side1 >= reach)) | ((side0 <= -reach) & (side1 <= -reach)))
+    return si[keep], tj[keep]
 
 
 def _plane_sides(planes, tj, points, si):

@@ -17,6 +17,11 @@
    ``--repeats`` times in a fresh process; CPU median per scene (``time.process_time``),
    with the synthesis's adjustments and mesh checks.  ``--baseline DIR``: the same calls
    replayed on another checkout too, alternating ``--rounds`` times, and the ratio new / old.
+5. The placement's action screen (``BlendedAction.screen``) on every sample scene: the calls
+   one warm ``plan()`` makes (every candidate stance, then the perturbations of colliding
+   ones), replayed the same way; CPU median per scene and, with ``--baseline``, whether both
+   trees give the same verdicts (accepted, colliding, reasons) on every stance.
+   ``--screen-only`` runs only this.
 
 Wall-clock medians (``time.perf_counter``) on this machine in this run for 1–3, CPU time
 for 4; the load average is printed because the machine may be shared.
@@ -155,17 +160,108 @@ def stage_replay(trees, repeats, rounds):
         print(f"{name:16s}{len(calls[name]):7d}" + "".join(f"{med[k]:9.1f}" for k in labels) + ratio + "   " + synth)
 
 
+def record_screen_calls():
+    """``{scene: [[positions, headings, target], ...]}``: the ``screen`` calls of one warm ``plan()``."""
+    from place_addon.core import pipeline
+    from place_addon.core.scene import load_scene
+    calls = {}
+    screen = BlendedAction.screen
+
+    def rec_screen(self, positions, headings, target_xyz, scene=None):
+        calls[current].append([np.asarray(positions, float).tolist(), np.asarray(headings, float).tolist(),
+                               list(map(float, target_xyz))])
+        return screen(self, positions, headings, target_xyz, scene)
+
+    for name in SAMPLES:
+        path = os.path.join(ROOT, "sample_scenes", f"{name}.json")
+        sc = load_scene(path)
+        with open(path, encoding="utf-8") as fh:
+            task = pipeline.task_from_dict(json.load(fh), sc)
+        pipeline.plan(sc, task)
+        current = name
+        calls[name] = []
+        BlendedAction.screen = rec_screen
+        try:
+            pipeline.plan(sc, task)
+        finally:
+            BlendedAction.screen = screen
+    return calls
+
+
+_SCREEN_REPLAY = """
+import json, os, statistics, sys, time
+import numpy as np
+root, calls_file, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
+sys.path.insert(0, root)
+from place_addon.core.action import BlendedAction
+from place_addon.core.builtin_library import load_builtin_library
+from place_addon.core.scene import load_scene
+act = BlendedAction.from_library(load_builtin_library())
+calls = json.load(open(calls_file))
+out = {}
+for name, cs in calls.items():
+    sc = load_scene(os.path.join(root, "sample_scenes", name + ".json"))
+    args = [(np.array(p), np.array(h), np.array(t), sc) for p, h, t in cs]
+    verdicts = [[r.ok.tolist(), r.collides.tolist(), list(r.reason)] for r in (act.screen(*a) for a in args)]
+    times = []
+    for _ in range(repeats):
+        t = time.process_time()
+        for a in args:
+            act.screen(*a)
+        times.append((time.process_time() - t) * 1e3)
+    out[name] = {"ms": statistics.median(times), "verdicts": verdicts}
+print(json.dumps(out))
+"""
+
+
+def screen_replay(trees, repeats, rounds):
+    calls = record_screen_calls()
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as fh:
+        json.dump(calls, fh)
+    got = {label: [] for label in trees}
+    loads = []
+    try:
+        for _ in range(rounds):
+            for label, root in trees.items():
+                loads.append(os.getloadavg()[0])
+                p = subprocess.run([sys.executable, "-c", _SCREEN_REPLAY, root, fh.name, str(repeats)], cwd=root,
+                                   capture_output=True, text=True, env={**os.environ, "PYTHONPATH": root})
+                if p.returncode:
+                    raise SystemExit(f"{label} ({root}): {p.stderr.strip().splitlines()[-1]}")
+                got[label].append(json.loads(p.stdout))
+    finally:
+        os.unlink(fh.name)
+    print(f"== the placement's action screen, replayed: CPU ms per warm plan (median of {rounds} rounds x "
+          f"{repeats}); load average during the runs {min(loads):.1f}..{max(loads):.1f}")
+    labels = list(trees)
+    print(f"{'scene':16s}{'stances':>14s}" + "".join(f"{k:>9s}" for k in labels)
+          + ("     new/old   same verdicts" if len(labels) == 2 else ""))
+    for name in SAMPLES:
+        med = {k: statistics.median(r[name]["ms"] for r in got[k]) for k in labels}
+        extra = ""
+        if len(labels) == 2:
+            same = got["new"][0][name]["verdicts"] == got["old"][0][name]["verdicts"]
+            extra = f"{med['new'] / med['old']:12.2f}   {'yes' if same else 'NO'}"
+        sizes = "+".join(str(len(c[0])) for c in calls[name])
+        print(f"{name:16s}{sizes:>14s}" + "".join(f"{med[k]:9.2f}" for k in labels) + extra)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--baseline", help="another checkout: replay the pipeline's action calls on it too (4)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating replay rounds with --baseline")
     ap.add_argument("--stage-only", action="store_true", help="only the action stage replay (4)")
+    ap.add_argument("--screen-only", action="store_true", help="only the placement screen replay (5)")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     trees = {"old": os.path.abspath(args.baseline), "new": ROOT} if args.baseline else {"new": ROOT}
+    rounds = args.rounds if args.baseline else 1
     if args.stage_only:
-        stage_replay(trees, min(args.repeats, 10), args.rounds if args.baseline else 1)
+        stage_replay(trees, min(args.repeats, 10), rounds)
+        return
+    if args.screen_only:
+        screen_replay(trees, args.repeats, rounds)
         return
 
     t = time.perf_counter()
@@ -230,8 +326,9 @@ def main():
     ms_far = median_ms(lambda: right.feasible(st20, tg20, far_scene), args.repeats)
     print(f"feasibility query with the lamp out of the way: median {ms_far:.1f} ms")
 
-    # 4. the pipeline's action stage on the sample scenes
-    stage_replay(trees, min(args.repeats, 10), args.rounds if args.baseline else 1)
+    # 4. the pipeline's action stage on the sample scenes; 5. the placement's screen
+    stage_replay(trees, min(args.repeats, 10), rounds)
+    screen_replay(trees, args.repeats, rounds)
 
 
 if __name__ == "__main__":

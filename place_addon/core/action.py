@@ -115,7 +115,7 @@ from scipy.special import expit
 
 from . import quat
 from .clip import Clip
-from .geometry import closest_point_on_triangle, segment_triangle_distance, segment_triangle_intersect
+from .geometry import _rows, closest_point_on_triangle, segment_triangle_distance, segment_triangle_intersect
 from .humanoid import ROLES
 from .placement import ActionScreen, Feasibility, Stance
 
@@ -172,11 +172,18 @@ class ActionSettings:
     screen_stroke_clearance: float = 0.01  # m: the approximate stroke pose nearer the scene than this is rejected
 
 
+#: Body-frame targets this close (m, per coordinate) are one inverse-blending problem: the
+#: weights solved for one serve the other (their answers differ by rounding, far below the
+#: optimiser's tolerance).
+_SAME_TARGET_M = 1e-9
+
+
 # -- arm geometry ---------------------------------------------------------------------
 # Capsules as (from, to, radius) over the arm points (ActionCluster.arm_index); the
 # potential's sample points as (point index a, point index b, fraction, radius).
 _CAPSULES = ((0, 1, 0.05), (1, 2, 0.045), (2, 3, 0.035), (3, 4, 0.012))
 _CAPSULE_NAMES = ("upper arm", "forearm", "hand", "index finger")
+_RADII = np.array([r for _, _, r in _CAPSULES])
 _POTENTIAL_POINTS = ((0, 1, 0.5, 0.05), (1, 2, 0.0, 0.045), (1, 2, 0.5, 0.045), (2, 3, 0.0, 0.04),
                      (2, 3, 0.6, 0.035), (3, 4, 0.5, 0.015), (3, 4, 1.0, 0.012))
 
@@ -510,6 +517,11 @@ class ActionCluster:
             q = (W @ self.chain_rotations[:, frames[0]].reshape(len(self.names), -1)).reshape(
                 len(W), -1, 4)
             root = W @ self.root[:, frames[0]]
+        elif not (W - W[0]).any():
+            # One weight row for every frame (a motion avoidance has not changed): one matmul.
+            K = len(self.names)
+            q = (W[0] @ self.chain_rotations[:, frames].reshape(K, -1)).reshape(len(W), -1, 4)
+            root = (W[0] @ self.root[:, frames].reshape(K, -1)).reshape(len(W), 3)
         else:
             q = np.einsum("nk,kncd->ncd", W, self.chain_rotations[:, frames])
             root = np.einsum("nk,knd->nd", W, self.root[:, frames])
@@ -533,11 +545,20 @@ class ActionCluster:
     def blend(self, W) -> Clip:
         """The blended motion ``A(W)`` in the body frame; ``W`` is (K,) or per frame (T, K)."""
         W = np.asarray(W, float)
-        if W.ndim == 1:
-            W = np.broadcast_to(W, (self.n_frames, W.size))
-        q = np.einsum("tk,ktjd->tjd", W, self.rotations)
-        root = np.einsum("tk,ktd->td", W, self.root) / W.sum(axis=1, keepdims=True)
-        return Clip(self.skeleton, self.fps, root, quat.make_continuous(quat.normalize(q)))
+        T, K = self.n_frames, len(self.names)
+        if W.ndim == 1 or not (W - W[0]).any():
+            # One weight row for every frame: one matmul.
+            w = W if W.ndim == 1 else W[0]
+            q = (w @ self.rotations.reshape(K, -1)).reshape(self.rotations.shape[1:])
+            root = (w @ self.root.reshape(K, -1)).reshape(T, 3) / w.sum()
+        else:
+            q = np.einsum("tk,ktjd->tjd", W, self.rotations)
+            root = np.einsum("tk,ktd->td", W, self.root) / W.sum(axis=1, keepdims=True)
+        # Normalised and continuous here: a Clip's own check would normalise again.
+        q = quat.make_continuous(quat.normalize(q))
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(root))):
+            raise ActionError("blend weights give a non-finite motion")
+        return Clip.trusted(self.skeleton, self.fps, root, q)
 
 
 def _mirror_library_clip(c):
@@ -612,6 +633,7 @@ class BlendSolution:
     covered: bool              # a-priori coverage of the target (ActionCluster.covers)
     coverage_note: str         # why not covered ("" when covered)
     nfev: int                  # model evaluations of the optimiser
+    target_b: np.ndarray | None = None  # the body-frame target solved for (cluster frame)
 
 
 @dataclass(frozen=True)
@@ -860,12 +882,27 @@ def _scene_triangles(scene):
 
 
 def _triangle_arrays(scene):
-    """Every object's triangles (T, 3, 3) with their boxes, for any size of scene (cached)."""
+    """Every object's triangles (T, 3, 3) with their boxes and planes (4, T) (unit normal and
+    offset; zero for degenerate triangles), for any size of scene (cached)."""
     cache = scene.geometry_cache
     if "action_triangles" not in cache:
         t = np.concatenate([o.vertices[o.triangles] for o in scene.objects])
-        cache["action_triangles"] = (t, t.min(axis=1), t.max(axis=1))
+        normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        length = np.linalg.norm(normal, axis=1)
+        # degenerate triangles get no plane (0 distance to it: never ruled out by it)
+        normal = np.where(length[:, None] > 1e-12, normal / np.maximum(length, 1e-300)[:, None], 0.0)
+        planes = np.c_[normal, -np.einsum("ij,ij->i", normal, t[:, 0])].T.copy()
+        cache["action_triangles"] = (t, t.min(axis=1), t.max(axis=1), planes)
     return cache["action_triangles"]
+
+
+def _triangle_boxes(scene):
+    """``_triangle_arrays`` with the boxes axis-major ((3, T) each), for ``_grouped_queries`` (cached)."""
+    cache = scene.geometry_cache
+    if "action_triangle_boxes" not in cache:
+        t, tlo, thi, planes = _triangle_arrays(scene)
+        cache["action_triangle_boxes"] = (t, np.ascontiguousarray(tlo.T), np.ascontiguousarray(thi.T), planes)
+    return cache["action_triangle_boxes"]
 
 
 def _segments_distance_small(p0, p1, cap, tris):
@@ -873,19 +910,21 @@ def _segments_distance_small(p0, p1, cap, tris):
 
     For the few hundred triangles of a room a box test over all (segment, triangle)
     pairs is cheaper than a tree walk; exact distances only for pairs whose boxes
-    come within ``cap``.  ``tris`` is ``_scene_triangles``'s answer.
+    come within ``cap`` and that do not lie beyond it on one side of the triangle's plane.
+    ``tris`` is ``_scene_triangles``'s answer.
     """
     if not isinstance(tris, tuple):
         return tris.segments_distance(p0, p1, cap)
-    t, tlo, thi = tris
+    t, tlo, thi, planes = tris
     slo = np.minimum(p0, p1) - cap[:, None]
     shi = np.maximum(p0, p1) + cap[:, None]
     inside = np.flatnonzero(np.all((tlo <= shi.max(axis=0)) & (thi >= slo.min(axis=0)), axis=1))
-    t, tlo, thi = t[inside], tlo[inside], thi[inside]
+    tlo, thi = tlo[inside], thi[inside]
     near = ((tlo[None, :, 0] <= shi[:, None, 0]) & (thi[None, :, 0] >= slo[:, None, 0])
             & (tlo[None, :, 1] <= shi[:, None, 1]) & (thi[None, :, 1] >= slo[:, None, 1])
             & (tlo[None, :, 2] <= shi[:, None, 2]) & (thi[None, :, 2] >= slo[:, None, 2]))
     si, ti = np.nonzero(near)
+    si, ti = _off_plane(planes, inside[ti], p0, p1, si, cap)
     out = np.full(len(p0), np.inf)
     if si.size:
         dd = segment_triangle_distance(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
@@ -894,32 +933,103 @@ def _segments_distance_small(p0, p1, cap, tris):
     return out
 
 
-def _segments_cross(p0, p1, m, tris):
-    """Whether each segment passes through the scene (meets a triangle), for segments in
-    consecutive groups of ``m`` that lie near one another (a few poses of one arm).
+def _expand(start, group, tri):
+    """The (segment, triangle) pairs of (group, triangle) pairs: every segment of each group,
+    segments ``start[g]:start[g + 1]`` belonging to group g."""
+    count = start[group + 1] - start[group]
+    total = int(count.sum())
+    first = np.cumsum(count) - count
+    seg = np.repeat(start[group] - first, count) + np.arange(total)
+    return seg, np.repeat(tri, count)
 
-    The boxes are tested group → triangle first, then segment → triangle within the pairs
-    left: most groups meet a few triangles, so the segment pairs stay few.  ``tris``:
-    ``_triangle_arrays``.  (For the arms of a whole placement search this is several times
-    cheaper than the scene BVH's walk.)"""
-    n = len(p0)
-    t, tlo, thi = tris
-    pad = -n % m                     # the last group filled up with copies of the last segment
-    p0, p1 = np.concatenate([p0, p0[-1:].repeat(pad, 0)]), np.concatenate([p1, p1[-1:].repeat(pad, 0)])
-    slo, shi = np.minimum(p0, p1), np.maximum(p0, p1)
-    G = len(p0) // m
-    glo, ghi = slo.reshape(G, m, 3).min(axis=1), shi.reshape(G, m, 3).max(axis=1)
-    near = np.flatnonzero(np.all((tlo <= ghi.max(axis=0)) & (thi >= glo.min(axis=0)), axis=1))
-    gi, ti = np.nonzero(np.all((tlo[near][None] <= ghi[:, None]) & (thi[near][None] >= glo[:, None]), axis=2))
-    ti = near[ti]
-    si = (gi[:, None] * m + np.arange(m)).ravel()
-    ti = np.repeat(ti, m)
-    keep = np.all((tlo[ti] <= shi[si]) & (thi[ti] >= slo[si]), axis=1)
-    si, ti = si[keep], ti[keep]
-    hit, _ = segment_triangle_intersect(p0[si], p1[si], t[ti, 0], t[ti, 1], t[ti, 2])
-    out = np.zeros(len(p0), bool)
-    out[si[hit]] = True
-    return out[:n]
+
+def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
+    """The screen's two scene queries at once, for segments in groups that lie near one
+    another (one stance's arm): per distance segment ``d0[i] → d1[i]`` its exact distance to
+    the scene, inf beyond ``cap[i]``; per crossing segment whether it meets a triangle, the
+    crossing segments in bundles ``x0[b, j] → x1[b, j]`` (B, m, 3) (one pose's capsules).
+    Group g holds the distance segments ``d_start[g]:d_start[g + 1]``, within the box
+    (``d_box[0][g]``, ``d_box[1][g]``) grown by their caps, and the crossing bundles
+    ``x_start[g]:x_start[g + 1]``, within the box of ``x_box``.
+
+    The group boxes are tested against the triangles' boxes first (a few stances meet a few
+    triangles), then each segment's (bundle's) box within the pairs left, and the exact
+    kernels run only on the pairs whose boxes still meet and, for distances, that do not lie
+    beyond the cap on one side of the triangle's plane: the pairs left out are farther than
+    the cap (or cannot cross), so the answers are those of every pair.  ``tris``:
+    ``_triangle_boxes``.  Crossings come back flat (B · m,).
+    """
+    t, tlo, thi, planes = tris
+
+    def near(box):
+        lo, hi = box
+        return np.nonzero((tlo[0] <= hi[:, 0, None]) & (thi[0] >= lo[:, 0, None]) & (tlo[1] <= hi[:, 1, None])
+                          & (thi[1] >= lo[:, 1, None]) & (tlo[2] <= hi[:, 2, None]) & (thi[2] >= lo[:, 2, None]))
+
+    dist = np.full(len(d0), np.inf)
+    cross = np.zeros(x0.shape[0] * x0.shape[1], bool)
+    gi, ti = near(d_box) if len(d0) else ((), ())
+    if len(gi):
+        si, tj = _expand(d_start, gi, ti)
+        pad = cap[:, None]
+        keep = _boxes_meet((np.minimum(d0, d1) - pad).T, (np.maximum(d0, d1) + pad).T, si, tlo, thi, tj)
+        si, tj = si[keep], tj[keep]
+        si, tj = _off_plane(planes, tj, d0, d1, si, cap)
+        if si.size:
+            dd = segment_triangle_distance(_rows(d0, si), _rows(d1, si), *(_rows(t[:, v], tj) for v in range(3)))
+            np.minimum.at(dist, si, dd)
+            dist[dist > cap] = np.inf
+    gi, ti = near(x_box) if len(x0) else ((), ())
+    if len(gi):
+        # a pose's capsules (its bundle's box) first, then each capsule
+        B, m = x0.shape[:2]
+        x0, x1 = x0.reshape(-1, 3), x1.reshape(-1, 3)
+        xlo, xhi = np.minimum(x0, x1).T, np.maximum(x0, x1).T       # (3, B·m), bundle-major
+        blo, bhi = xlo.reshape(3, B, m)[..., 0].copy(), xhi.reshape(3, B, m)[..., 0].copy()
+        for j in range(1, m):
+            np.minimum(blo, xlo.reshape(3, B, m)[..., j], out=blo)
+            np.maximum(bhi, xhi.reshape(3, B, m)[..., j], out=bhi)
+        bi, tj = _expand(x_start, gi, ti)
+        keep = _boxes_meet(blo, bhi, bi, tlo, thi, tj)
+        bi, tj = bi[keep], tj[keep]
+        si, tj = (bi[:, None] * m + np.arange(m)).ravel(), np.repeat(tj, m)
+        keep = _boxes_meet(xlo, xhi, si, tlo, thi, tj)
+        si, tj = si[keep], tj[keep]
+        if si.size:
+            hit, _ = segment_triangle_intersect(_rows(x0, si), _rows(x1, si), *(_rows(t[:, v], tj) for v in range(3)))
+            cross[si[hit]] = True
+    return dist, cross
+
+
+def _off_plane(planes, tj, p0, p1, si, cap):
+    """The pairs (segment ``si``, triangle ``tj``) left when those whose segment has both ends
+    on one side of the triangle's plane, farther than the segment's cap, are taken out: such
+    a segment is farther than the cap from the triangle (the margin covers the exact
+    kernel's rounding).  ``planes``: ``_triangle_arrays``'."""
+    side0, side1 = _plane_sides(planes, tj, p0.T, si), _plane_sides(planes, tj, p1.T, si)
+    reach = np.take(cap, si) + 1e-9
+    keep = ~(((side0 >= reach) & (side1 >= reach)) | ((side0 <= -reach) & (side1 <= -reach)))
+    return si[keep], tj[keep]
+
+
+def _plane_sides(planes, tj, points, si):
+    """Signed distance of points ``si`` (of axis-major ``points`` (3, n)) to the planes of
+    triangles ``tj`` (``planes``: (4, T) unit normal and offset)."""
+    out = np.take(planes[3], tj)
+    for k in range(3):
+        out += np.take(planes[k], tj) * np.take(points[k], si)
+    return out
+
+
+def _boxes_meet(alo, ahi, ai, blo, bhi, bj):
+    """Whether box ``ai`` of (``alo``, ``ahi``) meets box ``bj`` of (``blo``, ``bhi``), per
+    pair; boxes axis-major ((3, n) arrays)."""
+    ok = np.take(alo[0], ai) <= np.take(bhi[0], bj)
+    for k in range(3):
+        if k:
+            ok &= np.take(alo[k], ai) <= np.take(bhi[k], bj)
+        ok &= np.take(ahi[k], ai) >= np.take(blo[k], bj)
+    return ok
 
 
 def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:
@@ -1009,6 +1119,18 @@ class BlendedAction:
         order = [first] + [h for h in _HANDS if h != first]
         return [h for h in order if h in self.clusters]
 
+    def _hand_turns(self, tb):
+        """:meth:`_hand_order` for many body-frame targets (k, 3): per rank (first hand,
+        second), ``{hand: (k,) bool}`` the stances whose hand at that rank it is."""
+        right_first = tb[:, 0] <= 0.0
+        turns = []
+        for mine, probe in ((right_first, -1.0), (~right_first, 1.0)):
+            for rank, h in enumerate(self._hand_order(np.array([probe, 0.0, 0.0]))):
+                if rank == len(turns):
+                    turns.append({})
+                turns[rank][h] = turns[rank].get(h, np.zeros(len(tb), bool)) | mine
+        return turns
+
     # -- placement API -----------------------------------------------------------------
     def preferred_distance(self, target_xyz) -> float:
         """d_pref (m): the floor distance to stand from the target (see the class doc)."""
@@ -1082,77 +1204,75 @@ class BlendedAction:
         c, s = np.cos(yaw), np.sin(yaw)
         d = np.asarray(target_xyz, float)[None, :3] - np.c_[xy, np.full(k, fz)]
         tb = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
-        orders = [self._hand_order(t) for t in tb]
-        hands = [h for h in self.clusters if any(h in o for o in orders)]
+        turns = self._hand_turns(tb)
+        hands = [h for h in self.clusters if any(h in t and t[h].any() for t in turns)]
         reach = {h: self._screen_reach(self.clusters[h], tb) for h in hands}
         why = {h: reach[h][1] for h in hands}
         hit = {h: np.zeros(k, bool) for h in hands}
         tris = _scene_triangles(scene) if scene is not None else None
         if tris is not None:
-            # Per round, one exact distance query and one crossing query for the arms of the
+            # Per round, one grouped query (exact distances and crossings) for the arms of the
             # (hand, stance) pairs still in reach, for each stance's first hand, then its
             # second where the first failed.
+            boxes = _triangle_boxes(scene)
             settled = np.zeros(k, bool)                  # a hand earlier in the order passed
-            for rank in range(max(len(o) for o in orders)):
+            for turn in turns:
                 segs, owners = [], []
-                for h in hands:
-                    turn = np.array([len(o) > rank and o[rank] == h for o in orders])
-                    live = np.flatnonzero(reach[h][0] & turn & ~settled)
+                for h in turn:
+                    live = np.flatnonzero(reach[h][0] & turn[h] & ~settled)
                     if live.size:
                         segs.append(self._screen_segments(self.clusters[h], reach[h][2][live], reach[h][3][live],
                                                           xy[live], c[live], s[live], fz))
                         owners.append((h, live))
                 if not segs:
                     continue
-                dd = _segments_distance_small(np.concatenate([g[0] for g in segs]),
-                                              np.concatenate([g[1] for g in segs]),
-                                              np.concatenate([g[2] for g in segs]), tris)
-                cross = _segments_cross(np.concatenate([g[4] for g in segs]).reshape(-1, 3),
-                                        np.concatenate([g[5] for g in segs]).reshape(-1, 3), 12,
-                                        _triangle_arrays(scene))
+                dd, cross = self._screen_queries(segs, tris, boxes)
                 at = atg = 0
                 for (h, live), g in zip(owners, segs):
                     n = live.size
-                    part = dd[at:at + len(g[0])]
-                    at += len(g[0])
-                    rest_clear = (part[:4 * n] - g[3]).reshape(len(_CAPSULES), n).min(axis=0)
-                    axis = part[4 * n:5 * n]
-                    stroke_clear = (part[5 * n:] - g[3]).reshape(len(_CAPSULES), n)
+                    part = dd[at:at + g[0].size // 3].reshape(n, -1)     # (stance, segment)
+                    at += g[0].size // 3
+                    rest_clear = (part[:, :4] - _RADII).min(axis=1)
+                    axis = part[:, 4]
                     # Touching: the finger is meant to reach the surface at the stroke.
-                    stroke_clear = stroke_clear[:-1 if self.mode == "touch" else None].min(axis=0)
-                    through = cross[atg:atg + g[4].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
-                    through_any = through.reshape(n, -1).any(axis=1)
-                    atg += g[4].size // 3
-                    for j, i in enumerate(live):
-                        if rest_clear[j] < st.clearance_goal:
+                    stroke_clear = (part[:, 5:] - _RADII)[:, :-1 if self.mode == "touch" else None].min(axis=1)
+                    through = cross[atg:atg + g[3].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
+                    atg += g[3].size // 3
+                    rest_bad = rest_clear < st.clearance_goal
+                    axis_bad = ~rest_bad & (axis < st.screen_arm_axis)
+                    stroke_bad = ~rest_bad & ~axis_bad & (stroke_clear < st.screen_stroke_clearance)
+                    through_bad = ~rest_bad & ~axis_bad & ~stroke_bad & through.reshape(n, -1).any(axis=1)
+                    bad = rest_bad | axis_bad | stroke_bad | through_bad
+                    settled[live[~bad]] = True
+                    hit[h][live[bad]] = True
+                    for j in np.flatnonzero(bad):
+                        i = live[j]
+                        if rest_bad[j]:
                             why[h][i] = (f"arm rest pose too close to the scene: the {h} arm starts "
                                          f"{max(rest_clear[j], -0.05) * 100:.1f} cm from it (< "
                                          f"{st.clearance_goal * 100:.1f} cm; every example starts there)")
-                        elif axis[j] < st.screen_arm_axis:
+                        elif axis_bad[j]:
                             why[h][i] = (f"pointing arm passes through the scene: the straight {h} arm "
                                          f"towards the target comes {axis[j] * 100:.1f} cm from a surface")
-                        elif stroke_clear[j] < st.screen_stroke_clearance:
+                        elif stroke_bad[j]:
                             why[h][i] = (f"stroke pose too close to the scene: the {h} arm points from "
                                          f"{max(stroke_clear[j], -0.05) * 100:.1f} cm of it (the stroke is "
                                          f"held on target, avoidance cannot move it away)")
-                        elif through_any[j]:
+                        else:
                             pose, cap = (int(v[0]) for v in np.nonzero(through[j]))
                             why[h][i] = (f"gesture passes through the scene: the {h} {_CAPSULE_NAMES[cap]} "
                                          f"goes through it at frame {self._gesture_arms(self.clusters[h])[1][pose]} "
                                          f"(avoidance bends the arm around obstacles, not out of them)")
-                        else:
-                            settled[i] = True
-                            continue
-                        hit[h][i] = True
         ok = np.zeros(k, bool)
+        for turn in turns:
+            for h, mine in turn.items():
+                ok |= mine & reach[h][0] & ~hit[h]
         collides = np.zeros(k, bool)
         reasons = [""] * k
-        for i, order in enumerate(orders):
-            if any(reach[h][0][i] and not hit[h][i] for h in order):
-                ok[i] = True
-            else:
-                collides[i] = bool(hit[order[0]][i])
-                reasons[i] = why[order[0]][i]
+        for h, first in turns[0].items():       # a stance failing says why its first hand failed
+            for i in np.flatnonzero(first & ~ok):
+                collides[i] = hit[h][i]
+                reasons[i] = why[h][i]
         return ActionScreen(ok, collides, tuple(reasons))
 
     def _screen_reach(self, cl, tb):
@@ -1183,11 +1303,10 @@ class BlendedAction:
         return reach & ~bad, why, dist, u
 
     def _screen_segments(self, cl, dist, u, xy, c, s, fz):
-        """World segments for ``screen``: the rest-pose arm capsules (capsule-major), the
-        straight stroke arm's axis per stance and the capsules of the approximate stroke pose
-        (capsule-major), their distance caps and the capsule radii; then the upper arm,
-        forearm and hand of the approximate gesture every ``screen_gesture_stride`` frames
-        as segment ends (n, poses · 3, 3) for the crossing query."""
+        """World segments for ``screen``, per stance (n, ·, 3): the rest-pose arm capsules,
+        the straight stroke arm's axis and the capsules of the approximate stroke pose, with
+        their distance caps (n, 9); then the upper arm, forearm and hand of the approximate
+        gesture every ``screen_gesture_stride`` frames (pose-major) for the crossing query."""
         st = self.settings
         n = len(dist)
         cc, ss = c[:, None], s[:, None]
@@ -1196,19 +1315,49 @@ class BlendedAction:
             return np.stack([cc * P[..., 0] - ss * P[..., 1] + xy[:, 0, None],
                              ss * P[..., 0] + cc * P[..., 1] + xy[:, 1, None], P[..., 2] + fz], axis=-1)
 
-        p0, p1, radii = _capsule_segments(world(np.broadcast_to(self._rest_arm(cl), (n, 5, 3))))
         length = np.full(n, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
-        arm = world(np.stack([np.broadcast_to(cl.shoulder, (n, 3)), cl.shoulder + u * length[:, None]], axis=1))
         # The gesture as the examples' arm points blended linearly with weights that
         # interpolate their stroke directions: near the inverse blending's motion, without it.
         poses, _, at_stroke = self._gesture_arms(cl)
         K, F = poses.shape[:2]
-        G = world((self._screen_weights(cl, u) @ poses.reshape(K, -1)).reshape(n, -1, 3)).reshape(n, F, 5, 3)
-        q0, q1, _ = _capsule_segments(G[:, at_stroke])
-        caps = np.r_[radii + st.clearance_goal, np.full(n, st.screen_arm_axis), radii + st.clearance_goal]
-        g0 = G[:, :, [a for a, _, _ in _CAPSULES[:3]]].reshape(n, -1, 3)
-        g1 = G[:, :, [b for _, b, _ in _CAPSULES[:3]]].reshape(n, -1, 3)
-        return np.r_[p0, arm[:, 0], q0], np.r_[p1, arm[:, 1], q1], caps, radii, g0, g1
+        body = np.concatenate([np.broadcast_to(self._rest_arm(cl), (n, 5, 3)),
+                               np.broadcast_to(cl.shoulder, (n, 1, 3)), (cl.shoulder + u * length[:, None])[:, None],
+                               (self._screen_weights(cl, u) @ poses.reshape(K, -1)).reshape(n, -1, 3)], axis=1)
+        W = world(body)                                  # rest arm (5), stroke axis (2), gesture (F·5)
+        G = W[:, 7:].reshape(n, F, 5, 3)
+        ends = np.array([a for a, _, _ in _CAPSULES]), np.array([b for _, b, _ in _CAPSULES])
+        stroke = G[:, at_stroke]
+        d0 = np.concatenate([W[:, ends[0]], W[:, 5:6], stroke[:, ends[0]]], axis=1)
+        d1 = np.concatenate([W[:, ends[1]], W[:, 6:7], stroke[:, ends[1]]], axis=1)
+        caps = np.r_[_RADII + st.clearance_goal, st.screen_arm_axis, _RADII + st.clearance_goal]
+        g0 = G[:, :, ends[0][:3]].reshape(n, -1, 3)
+        g1 = G[:, :, ends[1][:3]].reshape(n, -1, 3)
+        return d0, d1, np.broadcast_to(caps, (n, len(caps))), g0, g1
+
+    @staticmethod
+    def _screen_queries(segs, tris, boxes):
+        """Distances (inf beyond the caps) and crossings of ``_screen_segments``' answers
+        ``segs``, flattened in their order: one grouped query, a group per stance."""
+        d0 = np.concatenate([g[0] for g in segs])        # (G, 9, 3)
+        d1 = np.concatenate([g[1] for g in segs])
+        cap = np.concatenate([g[2] for g in segs])        # (G, 9)
+        x0 = [g[3] for g in segs]
+        x1 = [g[4] for g in segs]
+        pad = cap[..., None]
+        d_box = (np.minimum(d0, d1) - pad).min(axis=1), (np.maximum(d0, d1) + pad).max(axis=1)
+        x_box = (np.concatenate([np.minimum(a, b).min(axis=1) for a, b in zip(x0, x1)]),
+                 np.concatenate([np.maximum(a, b).max(axis=1) for a, b in zip(x0, x1)]))
+        n_groups, per = cap.shape
+        d_start = np.arange(n_groups + 1) * per
+        # crossing segments as bundles of one pose's three capsules
+        x_start = np.r_[0, np.cumsum(np.concatenate([np.full(len(a), a.shape[1] // 3) for a in x0]))]
+        d0, d1, cap = d0.reshape(-1, 3), d1.reshape(-1, 3), cap.reshape(-1)
+        x0 = np.concatenate([a.reshape(-1, 3, 3) for a in x0])
+        x1 = np.concatenate([a.reshape(-1, 3, 3) for a in x1])
+        if not isinstance(tris, tuple):                  # a large scene: distances by its BVH
+            dist = tris.segments_distance(d0, d1, cap)
+            return dist, _grouped_queries(d_box, d0[:0], d1[:0], cap[:0], d_start, x_box, x0, x1, x_start, boxes)[1]
+        return _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, boxes)
 
     def _gesture_arms(self, cl):
         """Body-frame arm points (K, poses, 5, 3) of every example at the frames the screen
@@ -1329,14 +1478,19 @@ class BlendedAction:
         dist = float(np.linalg.norm(tip - target_b))
         return err, dist
 
-    def solve(self, stance, target_xyz, hand: str = None, floor_z: float = 0.0) -> BlendSolution:
-        """Inverse blending at the stroke only (no scene): the weights and the residual."""
+    def solve(self, stance, target_xyz, hand: str = None, floor_z: float = 0.0, align=None) -> BlendSolution:
+        """Inverse blending at the stroke only (no scene): the weights and the residual.
+
+        ``align``: as for :meth:`synthesize`, each hand is solved at the stance it gives.
+        The solution, passed to :meth:`synthesize` as ``near``, then is that synthesis's own
+        when the two stances agree (a walk that arrives where it was planned to)."""
         xy, yaw, fz = self._frame(stance, floor_z)
         target_b = self._to_body(target_xyz, xy, yaw, fz)
         hands = [hand] if hand is not None else self._hand_order(target_b)
         best = None
         for h in hands:
-            sol = self._solve_body(self.clusters[h], target_b)
+            cl = self.clusters[h]
+            sol = self._solve_body(cl, self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align)[3])
             if sol.within_tolerance:
                 return sol
             best = sol if best is None or sol.residual < best.residual else best
@@ -1377,11 +1531,12 @@ class BlendedAction:
             best = (w, err if self.mode == "point" else dist, err, dist)
         w, res, err, dist = best
         covered, note = cl.covers(target_b, self.mode)
-        return BlendSolution(cl.hand, w, err, dist, res, bool(res <= tol), covered, note, total)
+        return BlendSolution(cl.hand, w, err, dist, res, bool(res <= tol), covered, note, total,
+                             np.array(target_b, float))
 
     # -- synthesis -----------------------------------------------------------------------
     def synthesize(self, stance, target_xyz, scene=None, avoid: bool = True, checkpoint=None,
-                   align=None) -> ActionResult:
+                   align=None, near: BlendSolution | None = None) -> ActionResult:
         """Inverse blending plus (with a scene and ``avoid``) collision avoidance; see the module.
 
         Hands (``hand="auto"``): the one on the target's side first.  When its motion comes
@@ -1395,6 +1550,12 @@ class BlendedAction:
         alignment onto the walk's end then leaves the stroke where it was solved, for
         whichever hand is used).
 
+        ``near``: a :meth:`solve` of this target (with the same ``align``) from a stance that
+        may be this one: for its hand, when the body-frame target it solved for is this
+        synthesis's to ``_SAME_TARGET_M``, its weights are used instead of solving again
+        (the pipeline checks a placement with :meth:`solve` before walking there, and the
+        walk arrives where it was planned to).
+
         ``checkpoint("action")``, when given, is called before each hand and each frame the
         avoidance adjusts: a caller cancels the synthesis by raising from it."""
         fz = float(scene.floor_z) if scene is not None else 0.0
@@ -1406,7 +1567,8 @@ class BlendedAction:
         for h in self._hand_order(target_b):
             if checkpoint is not None:
                 checkpoint("action")
-            t = self._try_hand(self.clusters[h], target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint)
+            t = self._try_hand(self.clusters[h], target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint,
+                               near if near is not None and near.hand == h else None)
             needs_avoidance = avoid and not t.clear and t.sol.within_tolerance
             r = None if needs_avoidance else self._result(t, t.avoider.run(False) if t.avoider else None)
             if r is not None and r.feasible:
@@ -1424,14 +1586,25 @@ class BlendedAction:
         # None feasible: the one that came closest (tolerance first, then clearance).
         return min(results, key=lambda r: (not r.within_tolerance, -min(r.min_clearance, 0.0), r.residual))
 
-    def _try_hand(self, cl, target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint):
-        """One hand's stroke solution (at the aligned stance) and its un-avoided motion measured."""
-        if align is not None:
-            # The stance depends on the weights only through the root's drift over the
-            # alignment window: the initial guess predicts it within 0.1 mm.
-            xy, yaw, fz = self._frame(tuple(align(cl, self._guess_weights(cl, target_b))), fz)
-            target_b = self._to_body(target_xyz, xy, yaw, fz)
-        sol = self._solve_body(cl, target_b)
+    def _aligned(self, cl, target_xyz, target_b, xy, yaw, fz, align):
+        """``(xy, yaw, floor z, body-frame target)`` of the stance ``align`` gives for hand ``cl``
+        (the stance itself without ``align``)."""
+        if align is None:
+            return xy, yaw, fz, target_b
+        # The stance depends on the weights only through the root's drift over the
+        # alignment window: the initial guess predicts it within 0.1 mm.
+        xy, yaw, fz = self._frame(tuple(align(cl, self._guess_weights(cl, target_b))), fz)
+        return xy, yaw, fz, self._to_body(target_xyz, xy, yaw, fz)
+
+    def _try_hand(self, cl, target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint, near=None):
+        """One hand's stroke solution (at the aligned stance) and its un-avoided motion measured;
+        ``near``: this hand's :meth:`solve` from a stance that may be the same (``synthesize``)."""
+        xy, yaw, fz, target_b = self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align)
+        if near is not None and near.target_b is not None and \
+                float(np.max(np.abs(near.target_b - target_b))) <= _SAME_TARGET_M:
+            sol = near              # the same problem up to rounding: the same answer
+        else:
+            sol = self._solve_body(cl, target_b)
         W = np.tile(sol.weights, (cl.n_frames, 1))
         stats = dict(adjusted=0, checks=0, queries=0)
         avoider = None
@@ -1464,11 +1637,12 @@ class BlendedAction:
                 unit = "°" if self.mode == "point" else " m"
                 reason = f"avoidance left the stroke {res:.3g}{unit} off target (limit {limit:.3g}{unit})"
         hold = np.arange(cl.stroke_frame, cl.stroke_end_frame + 1)
-        Ph = cl.arm_points(W[hold], hold)
+        if not stats["adjusted"] and t.avoider is not None and t.avoider.arms0 is not None:
+            Ph = t.avoider.arms0[hold]       # the motion as measured for its clearance
+        else:
+            Ph = cl.arm_points(W[hold], hold)
         hold_err = float(np.max(pointing_error_deg(Ph[:, 2], Ph[:, 4], target_b)))
-        clip = cl.blend(W).transformed(t.yaw, t.xy)
-        if t.fz:
-            clip = clip.replace(root_translation=clip.root_translation + np.array([0.0, 0.0, t.fz]))
+        clip = _placed(cl.blend(W), t.yaw, t.xy, t.fz)
         dom = int(np.argmax(sol.weights))
         meta = {k: v for k, v in cl.metas[dom].items() if "swing" in k}
         meta["dominant_example"] = cl.names[dom]
@@ -1482,6 +1656,18 @@ class BlendedAction:
             adjusted_frames=stats["adjusted"], mesh_checks=stats["checks"],
             mesh_queries=stats["queries"], feasible=not reason, reason=reason,
             upper_body=cl.upper_body.copy(), meta=meta)
+
+
+def _placed(clip, yaw, xy, fz):
+    """``clip.transformed(yaw, xy)`` raised by ``fz``, for a clip already normalised (as
+    ``ActionCluster.blend`` gives it): the root's rotation is the only one that changes."""
+    q = quat.from_yaw(yaw)
+    root = quat.rotate(q, clip.root_translation)
+    root[:, :2] += np.asarray(xy, dtype=float)
+    root[:, 2] += fz
+    rots = clip.rotations.copy()
+    rots[:, 0] = quat.normalize(quat.mul(q, rots[:, 0]))
+    return Clip.trusted(clip.skeleton, clip.fps, root, rots)
 
 
 @dataclass
@@ -1533,12 +1719,18 @@ class _Avoider:
         self.deformed = 0.0                            # largest fingertip displacement so far
         self.failure = ""
         self._clear0 = self._capsules0 = None          # the un-avoided motion's exact clearance
+        self.arms0 = None                              # and its arm points (T, 5, 3), body frame
         self.target_w = self.world(target_b)
         if self.touch:
             # Around the stroke the finger is meant to touch: its capsule and the spheres
             # near the target are left out there.
-            tip = cl.arm_points(self.W, self.frames)[:, 4]
-            self.skip_finger = np.linalg.norm(tip - target_b, axis=-1) < self.st.touch_ignore
+            self.arms0 = cl.arm_points(self.W, self.frames)
+            self.skip_finger = np.linalg.norm(self.arms0[:, 4] - target_b, axis=-1) < self.st.touch_ignore
+
+    def _prepare_search(self):
+        """What only the avoidance search uses (most motions are clear as they are)."""
+        st, cl, W, target_b = self.st, self.cl, self.W, self.target_b
+        action = self.a
         pa = np.array([p[0] for p in _POTENTIAL_POINTS])
         pb = np.array([p[1] for p in _POTENTIAL_POINTS])
         self._pa, self._pb = pa, pb
@@ -1550,25 +1742,26 @@ class _Avoider:
         near = [int(k) for k in np.argsort(action._example_errors(cl, target_b))]
         used = [int(k) for k in np.flatnonzero(np.abs(W[cl.stroke_frame]) > 1e-6)]
         self.avoid_active = np.array((used + [k for k in near if k not in used])[
-            :max(len(used), self.st.n_avoid)])
-        H = max(1, int(round(self.st.smooth_window_s * cl.fps)))
+            :max(len(used), st.n_avoid)])
+        H = max(1, int(round(st.smooth_window_s * cl.fps)))
         self.H = H
         self.kernel = 0.5 * (1.0 + np.cos(np.pi * np.arange(-H + 1, H) / H))   # Hann, k(0) = 1
         # 0 over the stroke hold, rising to 1 over hold_ramp_s on either side (half Hann).
         t = np.arange(cl.n_frames)
         gap = np.maximum(cl.stroke_frame - t, t - cl.stroke_end_frame).clip(min=0)
-        ramp = max(1.0, self.st.hold_ramp_s * cl.fps)
+        ramp = max(1.0, st.hold_ramp_s * cl.fps)
         self.hold_mask = 0.5 * (1.0 - np.cos(np.pi * np.clip(gap / ramp, 0.0, 1.0)))
 
     def world(self, P):
         return P @ self.R.T + self.offset
 
     # -- measurements ----------------------------------------------------------------------
-    def exact(self, Wrows, fr, per_capsule=False):
+    def exact(self, Wrows, fr, per_capsule=False, arms=None):
         """Exact clearance per pose (``per_capsule``: (4, F) per capsule): the arm capsules
-        against the scene's triangles (one query)."""
+        against the scene's triangles (one query).  ``arms``: the poses' body-frame arm
+        points when the caller has them."""
         fr = np.asarray(fr)
-        P = self.world(self.cl.arm_points(Wrows, fr))
+        P = self.world(self.cl.arm_points(Wrows, fr) if arms is None else arms)
         F = len(fr)
         self.stats["queries"] += 1
         self.stats["checks"] += F
@@ -1579,7 +1772,9 @@ class _Avoider:
     def clear0(self):
         """Exact clearance (F,) of the un-avoided motion, measured once."""
         if self._clear0 is None:
-            self._capsules0 = self.exact(self.W, self.frames, per_capsule=True)
+            if self.arms0 is None:
+                self.arms0 = self.cl.arm_points(self.W, self.frames)
+            self._capsules0 = self.exact(self.W, self.frames, per_capsule=True, arms=self.arms0)
             self._clear0 = self._capsules0.min(axis=0)
         return self._clear0
 
@@ -1815,6 +2010,7 @@ class _Avoider:
                                  f"the {cl.hand} arm comes within {before * 100:.1f} cm of the scene "
                                  f"(avoidance off)")
         through = self.passes_through()
+        self._prepare_search()
         if through is not None:
             # Blending space bends the arm around obstacles near it; a limb that goes through
             # one is not carried back out within the deformation bound (measured: 81 of 84
@@ -1825,7 +2021,7 @@ class _Avoider:
                                  f"{self.object_near(f)!r} at frame {f} (avoidance bends the arm "
                                  f"around obstacles, not out of them)")
         # Visit frames at a resolution of fingertip travel along the un-avoided motion.
-        tips0 = cl.arm_points(W0, frames)[:, 4]
+        tips0 = self.arms0[:, 4]
         travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips0, axis=0), axis=-1))])
         order, last = [], -np.inf
         for t in range(cl.n_frames):

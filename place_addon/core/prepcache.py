@@ -146,11 +146,13 @@ KEEP_PER_KIND = 8   # files kept per kind: a few libraries and code versions, no
 
 def _prune(folder: str, kind: str, keep: int) -> None:
     """Drop all but the ``keep`` most recently used files of ``kind`` (old code versions'
-    keys, scenes not planned for a while)."""
-    files = [os.path.join(folder, f) for f in os.listdir(folder)
-             if f.startswith(f"{kind}-") and f.endswith(_SUFFIX)]
+    keys, scenes not planned for a while), and the kind's files in the earlier ``.npz``
+    format, which nothing reads any more."""
+    names = [f for f in os.listdir(folder) if f.startswith(f"{kind}-")]
+    files = [os.path.join(folder, f) for f in names if f.endswith(_SUFFIX)]
     files.sort(key=lambda f: os.path.getmtime(f), reverse=True)
-    for f in files[keep:]:
+    stale = [os.path.join(folder, f) for f in names if f.endswith(".npz")]
+    for f in files[keep:] + stale:
         try:
             os.unlink(f)
         except OSError:

@@ -150,6 +150,14 @@ def test_arrays_of_objects_are_not_saved(cache):
     assert not cache.exists() or not list(cache.iterdir())
 
 
+def test_saving_removes_the_kinds_files_in_the_old_npz_format(cache):
+    cache.mkdir()
+    np.savez(cache / "thing-old.npz", x=np.zeros(1))
+    np.savez(cache / "other-old.npz", x=np.zeros(1))
+    prepcache.save("thing", "new", {"x": np.zeros(1)})
+    assert {p.name for p in cache.iterdir()} == {"thing-new.arrays", "other-old.npz"}
+
+
 def test_reading_a_file_keeps_it_when_newer_ones_are_written(cache):
     for i in range(prepcache.KEEP_PER_KIND):
         prepcache.save("thing", f"k{i}", {"x": np.full(1, i)})

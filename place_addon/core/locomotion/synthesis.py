@@ -740,34 +740,36 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
         s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
-        top = [divmod(int(f), cost.shape[1]) for f in np.argsort(cost, axis=None)[:screened]]
-        top = [(i, j) for i, j in top if np.isfinite(cost[i, j])]
-        if not top:
+        # The best candidates as (piece, column) index arrays (infinite costs sort last).
+        best = np.argsort(cost, axis=None)[:screened]
+        ti, tj = np.divmod(best[np.isfinite(cost.reshape(-1)[best])], cost.shape[1])
+        if not len(ti):
             break
-        total = np.array([cost[i, j] for i, j in top])
+        total = cost[ti, tj]
         if clearance is not None and not limbs_clear:
             # Every candidate's limb points against obstacles in one lookup.
             root, head, offsets, _ = _follow_limbs(locoset, foot)
-            ti, tj = np.array(top).T
             z = (root[ti, tj] * np.exp(1j * pose[2]) + complex(pose[0], pose[1]))[..., None] + \
                 offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
             short = np.maximum(BODY_POINT_CLEARANCE - _field_at(clearance, z.real, z.imag), 0.0)
             total = total + 1e3 * np.max(short, axis=(1, 2)) / 0.02
             keep = np.argsort(total)[:LOOKAHEAD]
-            top, total = [top[k] for k in keep], total[keep]
+            ti, tj, total = ti[keep], tj[keep], total[keep]
+        top = list(zip(ti.tolist(), tj.tolist()))
         # The best step that could follow each candidate, all candidates in one batch.  Each
         # candidate's row is the search its own next step would make (as many best candidates
         # proven, from its touchdown as the table places it), so the chosen one's is kept for
         # the next step when the batch searched the same stretch of path it would alone.
-        ahead = [k for k, (i, j) in enumerate(top) if s_stop - s_e[i, j] >= 2.2 * mean_step]
+        ahead = np.flatnonzero(s_stop - s_e[ti, tj] >= 2.2 * mean_step)
         onward = None
-        if ahead:
-            sel = [top[k] for k in ahead]
-            nxt = tuple(np.array([a[i, j] for i, j in sel]) for a in (x, y, h))
-            s_nxt = np.array([s_corr[i, j] for i, j in sel])
+        if len(ahead):
+            si, sj = ti[ahead], tj[ahead]
+            sel = list(zip(si.tolist(), sj.tolist()))
+            nxt = (x[si, sj], y[si, sj], h[si, sj])
+            s_nxt = s_corr[si, sj]
             if np.isnan(s_nxt).any():
                 s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
-            s_from = [s_e[i, j] for i, j in sel]
+            s_from = s_e[si, sj].tolist()
             # Without a clearance field, when the next step may plan the walk's ending (the
             # test below), every candidate is scored, so its search can take the ending's cost.
             complete = clearance is None and entry_foot is not None and \
@@ -775,10 +777,11 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             # As many as the next step screens (the test it makes, from the touchdowns).
             foot_nxt = pieces[sel[0][0]].lead_out
             clear_nxt = [False] * len(sel) if clearance is None else \
-                _limbs_clear_each(locoset, foot_nxt, [(x[i, j], y[i, j], h[i, j]) for i, j in sel], clearance)
+                _limbs_clear_each(locoset, foot_nxt, list(zip(*(a.tolist() for a in nxt))), clearance)
             proven = LOOKAHEAD if clearance is None or all(clear_nxt) else 2 * LOOKAHEAD
-            onward = _step_costs(locoset, curve, nxt, foot_nxt,
-                                 [pieces[i].mean_speed * strides[j] for i, j in sel], s_from, clearance,
+            # The candidates' speeds: the table's, their pieces' mean speeds times their strides.
+            speeds_nxt = _follow_table(locoset, foot)[3][si, sj]
+            onward = _step_costs(locoset, curve, nxt, foot_nxt, speeds_nxt, s_from, clearance,
                                  need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
                 total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)

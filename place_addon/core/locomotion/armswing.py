@@ -49,6 +49,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from .. import metrics, quat
+from ..clip import Clip
 from ..importer import find_roles
 from ..kinematics import fk_levels_componentwise
 from ..skeleton import UP
@@ -341,4 +342,5 @@ def tuck_arms(clip, locoset, clearance, slack: float):
             w = w * (1.0 - _ease(worse, clip.fps))
             blended[m] = _blend(local, tucked[n], w[support], arm)
         rots[support, arm.shoulder], rots[support, arm.elbow] = blended[m]
-    return clip.replace(rotations=rots)
+    # Only shoulders and elbows changed, to slerps (normalised): the rest is the clip's.
+    return Clip.trusted(skel, clip.fps, clip.root_translation, rots)

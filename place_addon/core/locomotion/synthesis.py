@@ -1859,6 +1859,13 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             have_limbs[at] = True
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
 
+    if len(walk_idx):
+        # Each walking root's excess and nearest path point, found again only for the
+        # frames a round's push moves (a point's projection depends on that point alone).
+        path = corridor[0]
+        walk_slot = np.full(T, -1)
+        walk_slot[walk_idx] = np.arange(len(walk_idx))
+        beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
     last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
         read(np.flatnonzero(flat_slack < 0.0))
@@ -1866,8 +1873,6 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         excess = 0.0
         if len(walk_idx):
             walker = root[walk_idx, :2]
-            path = corridor[0]
-            beyond, s = _corridor_excess(corridor, walker, 0.0, path.length)
             out = np.flatnonzero(beyond > 2e-3)
             excess = float(beyond.max())
             if len(out):
@@ -1936,6 +1941,11 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         pts[shifted] += step[:, None]
         slack[shifted] -= np.sqrt(step[:, 0] * step[:, 0] + step[:, 1] * step[:, 1])[:, None]
         moved = True
+        if len(walk_idx):
+            again = walk_slot[shifted]
+            again = again[again >= 0]
+            beyond[again], s[again] = _corridor_excess(corridor, root[walk_idx[again], :2], 0.0,
+                                                       path.length)
     # Only the root moved: the rotations are the clip's, already normalised.
     out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
     if memo is not None:

@@ -314,7 +314,11 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     rows = [k for k in range(len(arms)) if tight[k].any()]
     tight_arms = [arms[k] for k in rows]
     tucked = _tucked_rotations(skel, P, Q, tight_arms, heading)
-    tucked_room = _arm_rooms(skel, P, Q, R, tight_arms, clearance, slack, tucked)
+    # The tucked pose's room is what a tight frame gains by it: read on those frames only.
+    judged = tight[rows][:, support].any(axis=0)
+    tucked_room = np.full((len(rows), len(support)), np.inf)
+    tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], R[..., judged], tight_arms,
+                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])
     fade = _end_fade(T, clip.fps)
     weights = {}
     for n, k in enumerate(rows):

@@ -49,6 +49,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from .. import metrics, quat
+from ..clip import Clip
 from ..importer import find_roles
 from ..kinematics import fk_levels_componentwise
 from ..skeleton import UP
@@ -313,7 +314,11 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     rows = [k for k in range(len(arms)) if tight[k].any()]
     tight_arms = [arms[k] for k in rows]
     tucked = _tucked_rotations(skel, P, Q, tight_arms, heading)
-    tucked_room = _arm_rooms(skel, P, Q, R, tight_arms, clearance, slack, tucked)
+    # The tucked pose's room is what a tight frame gains by it: read on those frames only.
+    judged = tight[rows][:, support].any(axis=0)
+    tucked_room = np.full((len(rows), len(support)), np.inf)
+    tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], R[..., judged], tight_arms,
+                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])
     fade = _end_fade(T, clip.fps)
     weights = {}
     for n, k in enumerate(rows):
@@ -341,4 +346,5 @@ def tuck_arms(clip, locoset, clearance, slack: float):
             w = w * (1.0 - _ease(worse, clip.fps))
             blended[m] = _blend(local, tucked[n], w[support], arm)
         rots[support, arm.shoulder], rots[support, arm.elbow] = blended[m]
-    return clip.replace(rotations=rots)
+    # Only shoulders and elbows changed, to slerps (normalised): the rest is the clip's.
+    return Clip.trusted(skel, clip.fps, clip.root_translation, rots)

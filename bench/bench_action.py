@@ -130,8 +130,9 @@ print(json.dumps(out))
 """
 
 
-def stage_replay(trees, repeats, rounds):
-    calls = record_stage_calls()
+def _replayed(script, calls, trees, repeats, rounds):
+    """``script`` run on the recorded ``calls`` in a fresh process per tree, the trees taking
+    turns ``rounds`` times: every run's output per tree label, and the load before each run."""
     with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as fh:
         json.dump(calls, fh)
     got = {label: [] for label in trees}
@@ -140,13 +141,19 @@ def stage_replay(trees, repeats, rounds):
         for _ in range(rounds):
             for label, root in trees.items():
                 loads.append(os.getloadavg()[0])
-                p = subprocess.run([sys.executable, "-c", _REPLAY, root, fh.name, str(repeats)], cwd=root,
+                p = subprocess.run([sys.executable, "-c", script, root, fh.name, str(repeats)], cwd=root,
                                    capture_output=True, text=True, env={**os.environ, "PYTHONPATH": root})
                 if p.returncode:
                     raise SystemExit(f"{label} ({root}): {p.stderr.strip().splitlines()[-1]}")
                 got[label].append(json.loads(p.stdout))
     finally:
         os.unlink(fh.name)
+    return got, loads
+
+
+def stage_replay(trees, repeats, rounds):
+    calls = record_stage_calls()
+    got, loads = _replayed(_REPLAY, calls, trees, repeats, rounds)
     print(f"== the pipeline's action stage, replayed: CPU ms per warm plan (median of {rounds} rounds x "
           f"{repeats}); load average during the runs {min(loads):.1f}..{max(loads):.1f}")
     labels = list(trees)
@@ -216,21 +223,7 @@ print(json.dumps(out))
 
 def screen_replay(trees, repeats, rounds):
     calls = record_screen_calls()
-    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as fh:
-        json.dump(calls, fh)
-    got = {label: [] for label in trees}
-    loads = []
-    try:
-        for _ in range(rounds):
-            for label, root in trees.items():
-                loads.append(os.getloadavg()[0])
-                p = subprocess.run([sys.executable, "-c", _SCREEN_REPLAY, root, fh.name, str(repeats)], cwd=root,
-                                   capture_output=True, text=True, env={**os.environ, "PYTHONPATH": root})
-                if p.returncode:
-                    raise SystemExit(f"{label} ({root}): {p.stderr.strip().splitlines()[-1]}")
-                got[label].append(json.loads(p.stdout))
-    finally:
-        os.unlink(fh.name)
+    got, loads = _replayed(_SCREEN_REPLAY, calls, trees, repeats, rounds)
     print(f"== the placement's action screen, replayed: CPU ms per warm plan (median of {rounds} rounds x "
           f"{repeats}); load average during the runs {min(loads):.1f}..{max(loads):.1f}")
     labels = list(trees)

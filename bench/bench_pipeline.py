@@ -317,6 +317,11 @@ def compare(baseline, rounds, repeats):
                      "total": "total of plan() CPU", "wall_total": "total of plan() wall"}.get(k, k)
             a, b = o.get(k, 0.0), w.get(k, 0.0)
             print(f"{label:26s}{a:9.1f}{b:9.1f}{(b / a if a > 0.05 else float('nan')):9.2f}")
+        for label, m in (("old", o), ("new", w)):
+            # The planner is single-threaded: CPU well above wall means a library's thread pool
+            # (OpenBLAS woken by a large matmul or LAPACK call) spins beside it.
+            if m.get("total", 0.0) > 1.25 * m.get("wall_total", float("inf")):
+                print(f"   {label}: CPU {m['total'] / m['wall_total']:.2f}x wall: threads spin beside the planner")
 
 
 def main():

@@ -518,10 +518,10 @@ class ActionCluster:
                 len(W), -1, 4)
             root = W @ self.root[:, frames[0]]
         elif not (W - W[0]).any():
-            # One weight row for every frame (a motion avoidance has not changed): one matmul.
-            K = len(self.names)
-            q = (W[0] @ self.chain_rotations[:, frames].reshape(K, -1)).reshape(len(W), -1, 4)
-            root = (W[0] @ self.root[:, frames].reshape(K, -1)).reshape(len(W), 3)
+            # One weight row for every frame (a motion avoidance has not changed): one weighted
+            # sum (einsum, not a matmul: see blend).
+            q = np.einsum("k,kncd->ncd", W[0], self.chain_rotations[:, frames])
+            root = np.einsum("k,knd->nd", W[0], self.root[:, frames])
         else:
             q = np.einsum("nk,kncd->ncd", W, self.chain_rotations[:, frames])
             root = np.einsum("nk,knd->nd", W, self.root[:, frames])
@@ -545,12 +545,13 @@ class ActionCluster:
     def blend(self, W) -> Clip:
         """The blended motion ``A(W)`` in the body frame; ``W`` is (K,) or per frame (T, K)."""
         W = np.asarray(W, float)
-        T, K = self.n_frames, len(self.names)
         if W.ndim == 1 or not (W - W[0]).any():
-            # One weight row for every frame: one matmul.
+            # One weight row for every frame: one weighted sum.  (einsum, not a matmul: a
+            # matmul this large wakes OpenBLAS's threads, whose spinning doubled the whole
+            # plan's CPU time on two cores.)
             w = W if W.ndim == 1 else W[0]
-            q = (w @ self.rotations.reshape(K, -1)).reshape(self.rotations.shape[1:])
-            root = (w @ self.root.reshape(K, -1)).reshape(T, 3) / w.sum()
+            q = np.einsum("k,ktjd->tjd", w, self.rotations)
+            root = np.einsum("k,ktd->td", w, self.root) / w.sum()
         else:
             q = np.einsum("tk,ktjd->tjd", W, self.rotations)
             root = np.einsum("tk,ktd->td", W, self.root) / W.sum(axis=1, keepdims=True)

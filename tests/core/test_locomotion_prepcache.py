@@ -202,3 +202,38 @@ def test_an_unwritable_cache_still_prepares(builtin, tmp_path, monkeypatch):
     monkeypatch.setenv("PLACE_CACHE_DIR", str(blocker / "sub"))
     got = LocomotionSet.from_library(builtin, BUILTIN_LEGS)
     assert_identical(_built(builtin, BUILTIN_LEGS, monkeypatch), got, INDEPENDENT_BUILD_ATOL)
+
+
+
+def test_the_walks_derived_tables_come_from_the_cache_as_built_and_a_wrong_file_is_rebuilt(
+        builtin, cache, monkeypatch):
+    # The transitions' reach tables and the limbs' reach are derived from the set alone; a
+    # one-shot plan reads them from the cache instead of ~160 ms of building.
+    from place_addon.core.locomotion import synthesis as syn
+
+    def derived():
+        ls = LocomotionSet.from_library(builtin, BUILTIN_LEGS)
+        assert ls.prepared_key() is not None
+        fams = {f: syn._family(ls, f) for f in (0, 1)}
+        tables = [syn._reach(ls, fams, f, m) for f in (0, 1) for m in range(1, syn.REACH_MAX_STEPS + 1)]
+        return tables, syn._limb_reach(ls)
+
+    built, reach = derived()
+    files = sorted(p.name for p in cache.iterdir() if p.name.startswith("walk-tables-"))
+    assert len(files) == 3                                  # both feet's reach tables, the limbs' reach
+    calls = []
+    real = syn._reach_tables
+    monkeypatch.setattr(syn, "_reach_tables", lambda *a: calls.append(a) or real(*a))
+    cached, reach_cached = derived()
+    assert not calls and reach_cached == reach             # read, not built
+    for a, b in zip(built, cached):
+        np.testing.assert_array_equal(a.lo, b.lo)
+        np.testing.assert_array_equal(a.hi, b.hi)
+    # A file holding other arrays (another layout) is a miss: built again, the same tables.
+    for name in files:
+        prepcache.save("walk-tables", name[len("walk-tables-"):-len(".arrays")], {"x": np.zeros(3)})
+    again, reach_again = derived()
+    assert len(calls) == 2 and reach_again == reach
+    for a, b in zip(built, again):
+        np.testing.assert_array_equal(a.lo, b.lo)
+        np.testing.assert_array_equal(a.hi, b.hi)

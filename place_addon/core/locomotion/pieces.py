@@ -395,14 +395,22 @@ class LocomotionSet:
         legs = tuple(tuple(l) for l in legs)
         key = _prepared_key(library.skeleton, entries, legs)
         cached = prepcache.load(_CACHE_KIND, key)
+        built = None
         if cached is not None:
             try:
-                return cls._from_arrays(cached, library.skeleton, entries, legs, fps)
+                built = cls._from_arrays(cached, library.skeleton, entries, legs, fps)
             except (KeyError, IndexError, ValueError, TypeError):
                 pass                     # a file of another layout or a damaged one: build instead
-        built, sources = cls._build(library.skeleton, entries, legs, fps)
-        prepcache.save(_CACHE_KIND, key, built._to_arrays(sources))
+        if built is None:
+            built, sources = cls._build(library.skeleton, entries, legs, fps)
+            prepcache.save(_CACHE_KIND, key, built._to_arrays(sources))
+        built.__dict__["_prepared_key"] = key
         return built
+
+    def prepared_key(self) -> str | None:
+        """The content key :meth:`from_library` read or prepared this set under (None for a
+        set made otherwise): what synthesis derives from the set alone is cached under it."""
+        return self.__dict__.get("_prepared_key")
 
     @classmethod
     def _build(cls, skeleton, entries, legs, fps):

@@ -95,12 +95,13 @@ from __future__ import annotations
 import cmath
 import functools
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import nnls
 
-from .. import metrics, quat
+from .. import kinematics, metrics, prepcache, quat
 from ..analysis import contact_runs
 from ..clip import Clip
 from ..kinematics import fk_joints
@@ -1025,16 +1026,19 @@ class _ReachTable:
     least and greatest distance each reaches with its strides scaled alike (NaN: not a
     bound for the near side)."""
 
-    def __init__(self, bearing, turn, near, far):
-        cell = self._cells(bearing, turn)
-        nb = self._bins
+    def __init__(self, lo, hi):
+        self.lo, self.hi = lo, hi           # (bins², ) least and greatest distance per bin
+
+    @classmethod
+    def sampled(cls, bearing, turn, near, far) -> "_ReachTable":
+        cell = cls._cells(bearing, turn)
+        nb = cls._bins
         lo = np.full(nb * nb, np.inf)
         hi = np.full(nb * nb, -np.inf)
         counted = ~np.isnan(near)
         np.minimum.at(lo, cell[counted], near[counted])
         np.maximum.at(hi, cell, far)
-        self.lo = self._widened(lo.reshape(nb, nb), np.minimum)
-        self.hi = self._widened(hi.reshape(nb, nb), np.maximum)
+        return cls(cls._widened(lo.reshape(nb, nb), np.minimum), cls._widened(hi.reshape(nb, nb), np.maximum))
 
     @staticmethod
     def _widened(table, pick):
@@ -1073,10 +1077,36 @@ def _reach(locoset, fams, foot, m) -> _ReachTable | None:
         return None
     cache = locoset.__dict__.setdefault("_reach_tables", {})
     if foot not in cache:
-        units = {f: _unit_steps(locoset, fams, f) for f in fams}
-        # Seeded per foot: the same library always predicts the same.
-        cache[foot] = _reach_tables(units, foot, np.random.default_rng(1000 + foot))
+        def build():
+            units = {f: _unit_steps(locoset, fams, f) for f in fams}
+            # Seeded per foot: the same library always predicts the same.
+            tables = _reach_tables(units, foot, np.random.default_rng(1000 + foot))
+            return {"lo": np.stack([t.lo for t in tables]), "hi": np.stack([t.hi for t in tables])}
+        bins = (REACH_MAX_STEPS, _ReachTable._bins ** 2)
+        got = _derived_arrays(locoset, f"reach-{foot}", build, {"lo": bins, "hi": bins})
+        cache[foot] = [_ReachTable(lo, hi) for lo, hi in zip(got["lo"], got["hi"])]
     return cache[foot][m - 1]
+
+
+@functools.lru_cache(maxsize=None)
+def _derived_source() -> str:
+    return prepcache.source_digest(sys.modules[__name__], metrics, kinematics)
+
+
+def _derived_arrays(locoset, name, build, shapes) -> dict:
+    """``build()``'s arrays (a dict of the given ``shapes``), read from the disk cache
+    (``prepcache``, kind ``walk-tables``) when a set of the same library and this code derived
+    them before: the reach tables and the limbs' reach cost ~50 and ~110 ms to build, which a
+    one-shot plan would pay every time.  A set not made by ``LocomotionSet.from_library``
+    builds them; a file of other arrays or shapes is a miss."""
+    base = locoset.prepared_key()
+    key = None if base is None else prepcache.digest(base, name, _derived_source())
+    got = prepcache.load("walk-tables", key) if key is not None else None
+    if got is None or {k: v.shape for k, v in got.items()} != shapes:
+        got = build()
+        if key is not None:
+            prepcache.save("walk-tables", key, got, keep=12)     # three entries per library
+    return got
 
 
 def _reach_tables(units, foot, rng):
@@ -1127,7 +1157,7 @@ def _reach_tables(units, foot, rng):
     near[:smooth] = np.nan
     far = rho * SIGMA_RANGE[1] / np.maximum.accumulate(sigma, axis=1)
     bearing = np.angle(z)
-    return [_ReachTable(bearing[:, k], heading[:, k], near[:, k], far[:, k]) for k in range(m)]
+    return [_ReachTable.sampled(bearing[:, k], heading[:, k], near[:, k], far[:, k]) for k in range(m)]
 
 
 def _unit_steps(locoset, fams, foot):
@@ -2147,12 +2177,14 @@ def _limb_reach(locoset) -> float:
     than a limb's need has no limb :func:`_repair` must read; built once."""
     cache = locoset.__dict__.setdefault("_limb_capsules", {})
     if "reach" not in cache:
-        par, chi, _ = _limb_capsule_samples(locoset)
-        ends = np.unique(np.concatenate([par, chi]))
-        clips = [p.clip for p in locoset._pieces()]
-        root = np.concatenate([c.root_translation for c in clips])
-        pos, _ = fk_joints(locoset.skeleton, root, np.concatenate([c.rotations for c in clips]), ends)
-        cache["reach"] = float(np.max(np.linalg.norm(pos[:, ends, :2] - root[:, None, :2], axis=-1))) \
+        def build():
+            par, chi, _ = _limb_capsule_samples(locoset)
+            ends = np.unique(np.concatenate([par, chi]))
+            clips = [p.clip for p in locoset._pieces()]
+            root = np.concatenate([c.root_translation for c in clips])
+            pos, _ = fk_joints(locoset.skeleton, root, np.concatenate([c.rotations for c in clips]), ends)
+            return {"reach": np.max(np.linalg.norm(pos[:, ends, :2] - root[:, None, :2], axis=-1))}
+        cache["reach"] = float(_derived_arrays(locoset, "limb-reach", build, {"reach": ()})["reach"]) \
             + _REACH_MARGIN
     return cache["reach"]
 

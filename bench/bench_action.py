@@ -94,8 +94,8 @@ def record_stage_calls():
     return calls
 
 
-# One process on one tree: the recorded calls replayed (once cold, then ``repeats`` times).
-_REPLAY = """
+# The replays' common start: the tree, the recorded calls, the action model and, per scene, its model.
+_REPLAY_HEAD = """
 import json, os, statistics, sys, time
 import numpy as np
 root, calls_file, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
@@ -109,6 +109,10 @@ calls = json.load(open(calls_file))
 out = {}
 for name, cs in calls.items():
     sc = load_scene(os.path.join(root, "sample_scenes", name + ".json"))
+"""
+
+# One process on one tree: the recorded calls replayed (once cold, then ``repeats`` times).
+_REPLAY = _REPLAY_HEAD + """
     def run():
         info = []
         for c in cs:
@@ -195,19 +199,7 @@ def record_screen_calls():
     return calls
 
 
-_SCREEN_REPLAY = """
-import json, os, statistics, sys, time
-import numpy as np
-root, calls_file, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
-sys.path.insert(0, root)
-from place_addon.core.action import BlendedAction
-from place_addon.core.builtin_library import load_builtin_library
-from place_addon.core.scene import load_scene
-act = BlendedAction.from_library(load_builtin_library())
-calls = json.load(open(calls_file))
-out = {}
-for name, cs in calls.items():
-    sc = load_scene(os.path.join(root, "sample_scenes", name + ".json"))
+_SCREEN_REPLAY = _REPLAY_HEAD + """
     args = [(np.array(p), np.array(h), np.array(t), sc) for p, h, t in cs]
     verdicts = [[r.ok.tolist(), r.collides.tolist(), list(r.reason)] for r in (act.screen(*a) for a in args)]
     times = []

@@ -31,7 +31,7 @@ Contract
   leaves the file as it was.  :class:`JobRunner` drives a job from a timer: the
   stages that touch ``bpy`` in the caller's thread, the others (library loading,
   scene model, planning) in a worker thread, so the interface stays live.  Those
-  stages run on one BLAS thread (:mod:`.blas_threads`): the planner's matrices are
+  stages run on one BLAS thread (:mod:`..core.blas_threads`): the planner's matrices are
   tiny and a second OpenBLAS thread only burned CPU.
 * :func:`clear(context)` — removes the preview, the planned tracks and actions and
   the gaze empties on the scene's objects, and the recorded markers; nothing else.
@@ -72,7 +72,7 @@ from ..core.placement import PlacementError, PlacementOptions, PlacementWeights,
 from ..core.scene import SceneError, scene_from_dict
 from .armature import create_armature
 from .bake import BAKED_PROPERTY, bake_clip, bake_locations, check_rig
-from .blas_threads import single_blas_thread
+from ..core.blas_threads import single_blas_thread
 from .grid_cache import GRIDS, remember_geometry
 from .scene_reader import PREVIEW_PROPERTY, SceneReadError, demonstrator_pose, read_scene
 

@@ -90,6 +90,7 @@ import numpy as np
 from . import humanoid, metrics as M, quat
 from .action import BlendedAction, clusters_from_library
 from .analysis import foot_contacts
+from .blas_threads import single_blas_thread
 from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, observer_order, plan_gaze
@@ -411,12 +412,13 @@ class Planner:
         Once per planner: hosts call it before every job."""
         if "locomotion_tables" in self.prepare_ms:
             return
-        t = time.perf_counter()
-        prepare_locomotion(self.locoset)
-        self.prepare_ms["locomotion_tables"] = (time.perf_counter() - t) * 1e3
-        for category in ("action:point", "action:touch"):
-            if self.library.category(category):
-                self._action_clusters(category)
+        with single_blas_thread():
+            t = time.perf_counter()
+            prepare_locomotion(self.locoset)
+            self.prepare_ms["locomotion_tables"] = (time.perf_counter() - t) * 1e3
+            for category in ("action:point", "action:touch"):
+                if self.library.category(category):
+                    self._action_clusters(category)
 
     def _action_clusters(self, category):
         """The library's clusters of ``category``, aligned once and shared by the action
@@ -474,7 +476,14 @@ class Planner:
         """Plan a demonstration (see the module contract).  ``checkpoint(stage)`` is called
         before every stage of every candidate (and inside the action's avoidance loop) with
         the stage's name; it cancels the plan by raising (:class:`PlanCancelled`), which
-        ``plan`` lets through without returning anything."""
+        ``plan`` lets through without returning anything.
+
+        Plans on one BLAS thread (:mod:`.blas_threads`): the planner's matrices are tiny, and
+        a woken OpenBLAS pool spinning beside it doubled a plan's CPU time on two cores."""
+        with single_blas_thread():
+            return self._plan(scene, task, options, checkpoint)
+
+    def _plan(self, scene, task, options, checkpoint):
         opt = options if options is not None else PipelineOptions()
         cp = checkpoint if checkpoint is not None else _no_checkpoint
         timings: dict = {}

@@ -3,15 +3,17 @@
 The OpenBLAS that numpy (and scipy) ship starts a worker thread per core.  For the
 planner's small products a second thread only adds hand-over and spinning: it burned
 20–90 ms of CPU per Plan and Bake on top of the ~250 ms the planning thread itself
-used, and on a busy machine the caller waits for a worker that is not scheduled
-(``bench/bench_blender.py --blas`` compares both).  ``single_blas_thread()`` sets
+used, and a large product woken by accident doubled a whole plan's CPU time on two
+cores (``bench/bench_blender.py --blas`` compares both).  ``single_blas_thread()`` sets
 every OpenBLAS already loaded into the process to one thread for the ``with`` block
-and puts the previous counts back afterwards; Blender's own numpy users outside the
-block keep their threads.  A library without the OpenBLAS thread functions (MKL,
-Accelerate) is left alone.
+and puts the previous counts back afterwards; the caller's own numpy work outside the
+block keeps its threads.  ``Planner.plan`` and ``Planner.prepare`` run inside it, so
+every host (Blender, the ``plan`` command, a script) plans on one thread.  A library
+without the OpenBLAS thread functions (MKL, Accelerate) is left alone.
 
-The setting is per library, not per thread: while a job plans in its worker thread,
-a script's numpy product in Blender's main thread also runs on one BLAS thread.
+The setting is per library, not per thread: while a job plans in a worker thread, a
+numpy product in another thread of the process also runs on one BLAS thread.
+Standard library only (ctypes): core code, no Blender.
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
 """CPU time of the locomotion's transition alone (inverse blending onto the arrival, issue 6).
 
-The transition (``synthesis._transition``) is called with the same arguments in every tree
-that is compared: a capture run records every call the synthesis makes on the sample scenes'
-plans and on seeded locomotion pairs (``bench_locomotion``'s rooms), and replays run those
-calls alone, timed, in this tree or in another checkout:
+The transition's solve (``synthesis._solve_transition``, one call per step count the walk's
+ending tries) is called with the same arguments in every tree that is compared: a capture
+run records every call the synthesis makes on the sample scenes' plans and on seeded
+locomotion pairs (``bench_locomotion``'s rooms), and replays run those calls alone, timed,
+in this tree or in another checkout:
 
     python bench/bench_transition.py --capture /tmp/calls.pkl [--pairs 40]
     python bench/bench_transition.py --replay /tmp/calls.pkl [--rounds 5]
@@ -12,7 +13,7 @@ calls alone, timed, in this tree or in another checkout:
 ``--baseline`` captures in DIR (so both trees replay the baseline's calls), then replays in
 fresh processes alternating between DIR and this tree ``--processes`` times; it prints the
 median CPU time (``time.process_time``) per call set, the ratio new / old, and whether the
-transitions' results (every placed step's piece, start pose, bend and stride) are
+solves' results (cost, landing miss, feet and every step's turn, stride and bend) are
 bit-identical, with the landing misses of both when they are not.
 """
 
@@ -38,7 +39,8 @@ def _locoset():
 
 
 def capture(out, n_pairs):
-    """Record every ``_transition`` call (the locomotion set left out: replays take their own)."""
+    """Record every ``_solve_transition`` call (the locomotion set and its step families left
+    out: replays take their own, so each tree solves with its own tables)."""
     import json
     import numpy as np
     from place_addon.core import humanoid
@@ -52,12 +54,12 @@ def capture(out, n_pairs):
 
     locoset = _locoset()
     calls = []
-    real = synthesis._transition
+    real = synthesis._solve_transition
 
-    def recording(ls, *args, **kwargs):
-        calls.append((label, args, kwargs))
-        return real(ls, *args, **kwargs)
-    synthesis._transition = recording
+    def recording(ls, fams, *args, **kwargs):
+        calls.append((label, sorted(fams), args, kwargs))
+        return real(ls, fams, *args, **kwargs)
+    synthesis._solve_transition = recording
     try:
         for name in ("living_room", "table_objects", "arm_obstacle", "narrow_passage", "short_range"):
             label = name
@@ -77,10 +79,10 @@ def capture(out, n_pairs):
             for start, goal, p in bl.sample_pairs(scene, grid, rng, per_room):
                 synthesis.synthesize(locoset, p.points, start, goal, clearance, radius + bl.TRACKING_MARGIN)
     finally:
-        synthesis._transition = real
+        synthesis._solve_transition = real
     with open(out, "wb") as fh:
         pickle.dump(calls, fh)
-    print(f"captured {len(calls)} transition calls")
+    print(f"captured {len(calls)} transition solves")
 
 
 def replay(path, rounds):
@@ -88,30 +90,29 @@ def replay(path, rounds):
     calls), per label, the results' digest and each call's landing miss."""
     import json
     from place_addon.core.locomotion import synthesis
-    from place_addon.core.locomotion.pieces import wrap
     with open(path, "rb") as fh:
         calls = pickle.load(fh)
     locoset = _locoset()
-    for _, args, kwargs in calls:              # warm-up: the step families, numpy's caches
-        synthesis._transition(locoset, *args, **kwargs)
+    calls = [(label, {f: synthesis._family(locoset, f) for f in feet}, args, kwargs)
+             for label, feet, args, kwargs in calls]
+    for _, fams, args, kwargs in calls:        # warm-up: the chains' tables, numpy's caches
+        synthesis._solve_transition(locoset, fams, *args, **kwargs)
     totals, per_label = [], {}
     for _ in range(rounds):
         t_round = 0.0
-        for label, args, kwargs in calls:
+        for label, fams, args, kwargs in calls:
             t = time.process_time()
-            synthesis._transition(locoset, *args, **kwargs)
+            synthesis._solve_transition(locoset, fams, *args, **kwargs)
             dt = time.process_time() - t
             t_round += dt
             per_label[label] = per_label.get(label, 0.0) + dt / rounds
         totals.append(t_round)
     digest = hashlib.sha256()
     misses = []
-    for _, args, kwargs in calls:
-        placed, end = synthesis._transition(locoset, *args, **kwargs)
-        for st in placed:
-            digest.update(repr((st.piece.name, st.start, float(st.r), float(st.sigma))).encode())
-        entry = args[2]
-        misses.append((math.hypot(end[0] - entry[0], end[1] - entry[1]), abs(float(wrap(end[2] - entry[2])))))
+    for _, fams, args, kwargs in calls:
+        cost, miss, heading_miss, feet, params = synthesis._solve_transition(locoset, fams, *args, **kwargs)
+        digest.update(repr((cost, miss, heading_miss, feet, params.tolist())).encode())
+        misses.append((miss, heading_miss))
     print(json.dumps({"cpu_ms": [t * 1e3 for t in totals],
                       "per_label_ms": {k: v * 1e3 for k, v in per_label.items()},
                       "digest": digest.hexdigest(), "misses": misses, "calls": len(calls)}))
@@ -136,7 +137,7 @@ def compare(baseline, n_pairs, rounds, processes):
             runs[key].append(json.loads(_run(tree, "--replay", calls, "--rounds", str(rounds))))
     med = {k: statistics.median(t for r in v for t in r["cpu_ms"]) for k, v in runs.items()}
     n = runs["old"][0]["calls"]
-    print(f"{n} transition calls (sample scenes' plans and {n_pairs} seeded pairs), "
+    print(f"{n} transition solves (sample scenes' plans and {n_pairs} seeded pairs), "
           f"{processes} processes × {rounds} rounds each, CPU ms for all calls (median):")
     print(f"  baseline {med['old']:8.1f}   this tree {med['new']:8.1f}   ratio new/old {med['new'] / med['old']:.3f}")
     labels = runs["old"][0]["per_label_ms"]

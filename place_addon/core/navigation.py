@@ -21,12 +21,16 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     How the one-time build stays linear in the footprint (cost per triangle, then
     per cell): the outline is the pieces' edges minus those shared by two pieces on
     opposite sides (a closed mesh keeps little more than its silhouette); a coverage
-    raster lists the filled pieces meeting each cell (inside tests); the outline
-    edges are bucketed by cell and an exact Euclidean distance transform of the
-    buckets bounds every centre's distance, so each centre measures only the edges
-    in a thin ring of buckets (``_OutlineIndex``). ``NavGrid.closest`` answers exact
-    point queries from the same structures; the footprint BVH (``obstacles``) is
-    built only when a query leaves the grid or its reach.
+    raster lists the filled pieces meeting each cell (inside tests); every outline
+    edge measures the cell centres within the field's cap of it, which gives the
+    field and the band lists exactly. For later queries the outline edges are
+    bucketed by cell and an exact Euclidean distance transform of the buckets bounds
+    every point's distance, so a query measures only the edges in a thin ring of
+    buckets (``_OutlineIndex``). ``NavGrid.closest`` answers exact point queries from
+    the same structures; the footprint BVH (``obstacles``) is built only when a query
+    leaves the grid or its reach. All of that but the free cells, the band lists and
+    the graph is independent of the radius: grids of several radii over one footprint
+    (the pipeline's tracking margins) share it (``build_nav_grid``'s ``shared``).
 
 ``reach_from(grid, start_xy) -> ReachField`` (one query per start).
     One Dijkstra from the start over 2x2 blocks of free cells (a quarter of the
@@ -57,6 +61,7 @@ Points are floor (x, y) in metres, world frame.
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field as dc_field
 from functools import cached_property
 
@@ -770,56 +775,103 @@ def _cover(filled, lo, h, shape):
     return ptr, pieces, np.unique(inside)
 
 
-def _distance_field(pieces, n_filled, lo, shape, h, cap, body_radius, band):
-    """Exact distance from every cell centre to the footprint, inf beyond ``cap``, and
-    the structures that answer exact queries later.
+def _edge_cells(edges, lo, h, shape, cap):
+    """(flat cell, edge, distance) for every grid centre within ``cap`` of an outline edge,
+    each such pair once per piece of the edge whose box holds the centre.
+
+    An edge is cut into pieces of at most ``2 * cap`` for their boxes only (a long wall's
+    box would hold the room): the box of a piece grown by ``cap`` holds every centre
+    within ``cap`` of it, and the distance is measured to the whole edge, so it is the
+    edge's exact distance whichever piece found the centre."""
+    d = edges[:, 1] - edges[:, 0]
+    n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / (2.0 * cap)).astype(np.int64), 1)
+    owner, j = _expand(n)
+    a = edges[owner, 0] + d[owner] * (j / n[owner])[:, None]
+    b = edges[owner, 0] + d[owner] * ((j + 1) / n[owner])[:, None]
+    grow = cap * (1.0 + 1e-9) + 1e-12
+    ends = [np.ascontiguousarray(edges[:, i, k]) for i in (0, 1) for k in (0, 1)]
+    cells, which, dist = [], [], []
+    for box, flat, iy, ix in _cells_in_boxes(np.minimum(a, b) - grow, np.maximum(a, b) + grow, lo, h, shape):
+        e = owner[box]
+        ax, ay, bx, by = (c[e] for c in ends)
+        dd = _segment_distance_xy(lo[0] + ix * h, lo[1] + iy * h, ax, ay, bx, by)
+        near = np.nonzero(dd <= cap)[0]
+        cells.append(flat[near])
+        which.append(e[near])
+        dist.append(dd[near])
+    if not cells:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(cells), np.concatenate(which), np.concatenate(dist)
+
+
+class _Footprint:
+    """What a grid's build derives from the footprint and the rectangle alone, for every
+    body radius whose field cap is at most ``cap``: the pieces, the coverage raster, the
+    outline and its index, and the exact distance field up to ``cap`` with the (cell,
+    edge, distance) pairs it came from.  The pipeline's tracking margins build grids of
+    several radii over one footprint; each reads this instead of measuring again."""
+
+    def __init__(self, tris, lo, shape, h, cap):
+        ny, nx = shape
+        self.lo, self.shape, self.h, self.cap = lo, shape, h, cap
+        self.pieces, self.n_filled = _footprint_pieces(tris)
+        self.cover_ptr, self.cover_pieces, self.covered = _cover(self.pieces[:self.n_filled], lo, h, shape)
+        self.edges = _outline_edges(self.pieces, self.n_filled)
+        self.index = _OutlineIndex(self.edges, lo, shape, h, _index_reach(cap)) if len(self.edges) else None
+        self.field = np.full(ny * nx, np.inf)
+        if self.index is not None:
+            self.pair_cell, self.pair_edge, self.pair_dist = _edge_cells(self.edges, lo, h, shape, cap)
+            np.minimum.at(self.field, self.pair_cell, self.pair_dist)
+        self.field[self.covered] = 0.0
+
+    def serves(self, cap) -> bool:
+        """True when a grid with field cap ``cap`` reads exactly what its own build would."""
+        return cap <= self.cap and _index_reach(cap) == _index_reach(self.cap)
+
+
+def _index_reach(cap):
+    """How far the outline index answers: the field's cap, and at least a metre for queries."""
+    return max(cap, 1.0)
+
+
+def _distance_field(footprint, cap, body_radius, band):
+    """Exact distance from every cell centre to the footprint, inf beyond ``cap`` (<=
+    ``footprint.cap``), and as CSR over flat cells (ptr, edge indices) the edges within
+    ``body_radius + band`` of each band cell's centre (band cells: centre clearance in
+    [body_radius - band, body_radius + band); ``band`` is below ``cap - body_radius``).
 
     Centres inside a filled piece (among those the coverage raster lists for the cell)
     get 0; every other centre's distance is its distance to the outline
-    (``_outline_edges``), found among the edges ``_OutlineIndex`` lists in a thin ring
-    around it. Returns the field (ny, nx), the coverage CSR (ptr, pieces), the outline
-    edges (E, 2, 2), the index (None without outline), and as CSR over flat cells
-    (ptr, edge indices) the edges within ``body_radius + band`` of each band cell's
-    centre (band cells: centre clearance in [body_radius - band, body_radius + band)).
+    (``_outline_edges``): the least over the edges within the cap of it, which every edge
+    finds in the cells around it (``_edge_cells``: the cost is the outline's length times
+    the cap, not the grid's area).  A value between ``cap`` and the footprint's cap is
+    above ``body_radius + band``, so it never lists band edges.
     """
-    ny, nx = shape
-    flat = np.arange(ny * nx)
-    iy, ix = np.divmod(flat, nx)
-    centres = lo + np.stack([ix, iy], axis=1) * h
-    cover_ptr, cover_pieces, covered = _cover(pieces[:n_filled], lo, h, shape)
-    inside = np.zeros(ny * nx, dtype=bool)
-    inside[covered] = True
-    field = np.full(ny * nx, np.inf)
-    edges = _outline_edges(pieces, n_filled)
+    ny, nx = footprint.shape
+    field = footprint.field.copy()
+    field[field > cap] = np.inf
     band_ptr = np.zeros(ny * nx + 1, dtype=np.int64)
-    reach = body_radius + band
-    index = _OutlineIndex(edges, lo, shape, h, max(cap, reach, 1.0)) if len(edges) else None
     band_edges = np.zeros(0, np.int64)
-    if index is not None:
-        low = np.sqrt(index.dist2.reshape(-1)) * h - index.eps  # lower bound on the clearance
-        cells = flat[(~inside | (body_radius - band <= 0.0)) & (low <= cap)]
-        row, _, d = index.measure(centres[cells, 0], centres[cells, 1], index.nearest.reshape(-1)[cells])
-        upper = _row_min(row, d, len(cells))
-        # one ring pass: to the upper bound for the field, and out to `reach` for centres
-        # that may fall in the band, whose lists need every edge that close
-        maybe_band = (upper >= body_radius - band) & (low[cells] < reach)
-        within = np.minimum(upper, cap)
-        within[maybe_band] = np.maximum(within[maybe_band], reach)
-        row, edge, d = index.near_edges(cells, centres[cells], within)
-        field[cells] = _row_min(row, d, len(cells))
-        field[field > cap] = np.inf
-        field[inside] = 0.0
-        value = field[cells]
-        listed = ((value >= body_radius - band) & (value < reach))[row] & (d <= reach)
-        key = np.unique(cells[row[listed]] * len(edges) + edge[listed])
-        cell, band_edges = np.divmod(key, len(edges))
+    if footprint.index is not None:
+        reach = body_radius + band
+        cell, edge, d = footprint.pair_cell, footprint.pair_edge, footprint.pair_dist
+        value = footprint.field[cell]
+        listed = (value >= body_radius - band) & (value < reach) & (d <= reach)
+        n_edges = len(footprint.edges)
+        key = np.unique(cell[listed] * n_edges + edge[listed])
+        cell, band_edges = np.divmod(key, n_edges)
         np.cumsum(np.bincount(cell, minlength=ny * nx), out=band_ptr[1:])
-    field[inside] = 0.0
-    return field.reshape(shape), (cover_ptr, cover_pieces), edges, index, band_ptr, band_edges
+    return field.reshape(ny, nx), band_ptr, band_edges
 
 
-def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float = 0.05) -> NavGrid:
-    """Clearance grid over the rectangle [lo, hi] for footprint triangles (k, 3, 2)."""
+def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float = 0.05,
+                   shared: dict | None = None) -> NavGrid:
+    """Clearance grid over the rectangle [lo, hi] for footprint triangles (k, 3, 2).
+
+    ``shared``: a dict kept with the footprint (``nav_grid_for_scene``: the scene's
+    geometry cache) in which the radius-independent part of the build is kept and read
+    back by the next grid of the same footprint, rectangle and cell with no larger cap (a
+    smaller radius: the pipeline's next tracking margin).  The grid is the same either way."""
     if not body_radius > 0.0 or not cell > 0.0:
         raise ValueError("body_radius and cell must be positive")
     tris = np.asarray(obstacles_2d, dtype=np.float64).reshape(-1, 3, 2)
@@ -827,15 +879,25 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     hi = np.asarray(hi, dtype=np.float64)
     nx = max(int(np.ceil((hi[0] - lo[0]) / cell)) + 1, 1)
     ny = max(int(np.ceil((hi[1] - lo[1]) / cell)) + 1, 1)
-    pieces, n_filled = _footprint_pieces(tris)
     need = body_radius + cell**2 / (4.0 * body_radius)
     cap = need + 2.0 * cell
+    if shared is None:
+        fp = _Footprint(tris, lo, (ny, nx), cell, cap)
+    else:
+        key = hashlib.blake2b(b"".join(np.ascontiguousarray(a).tobytes() for a in (
+            tris, lo, np.array([nx, ny, cell]))), digest_size=16).digest()
+        fp = shared.get(key)
+        if fp is None or not fp.serves(cap):
+            fp = _Footprint(tris, lo, (ny, nx), cell, cap)
+            shared.clear()            # one rectangle at a time: the scene's current task
+            shared[key] = fp
+    pieces, n_filled = fp.pieces, fp.n_filled
+    cover_ptr, cover_pieces, edges, outline = fp.cover_ptr, fp.cover_pieces, fp.edges, fp.index
     # Segment checks measure exactly only in the band of cells whose centre clearance
     # is within `band` of the radius (NavGrid._pieces: a piece's farthest point is
     # at most half a cell diagonal plus a quarter cell from its cell centre); they
     # need the outline edges that close to the centre.
-    clearance, (cover_ptr, cover_pieces), edges, outline, band_ptr, band_edges = _distance_field(
-        pieces, n_filled, lo, (ny, nx), cell, cap, body_radius, _band(cell))
+    clearance, band_ptr, band_edges = _distance_field(fp, cap, body_radius, _band(cell))
     free = clearance >= need
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=int))
     node_of = np.full((ny, nx), -1, dtype=np.int64)
@@ -911,8 +973,9 @@ def nav_grid_for_scene(
 ) -> NavGrid:
     """NavGrid over the scene's floor bounding box grown by ``margin`` metres."""
     lo, hi = scene.bounds_xy()
+    shared = scene.geometry_cache.setdefault(("nav_footprint", float(step_height), float(height)), {})
     return build_nav_grid(
-        scene.walk_obstacles_2d(step_height, height), lo - margin, hi + margin, body_radius, cell
+        scene.walk_obstacles_2d(step_height, height), lo - margin, hi + margin, body_radius, cell, shared
     )
 
 

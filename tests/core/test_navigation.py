@@ -434,3 +434,39 @@ def test_band_lists_hold_every_outline_edge_within_reach(cluttered):
         d = _point_segment_distance_2d(np.broadcast_to(c, (len(e), 2)), e[:, 0], e[:, 1])
         listed = grid.band_edges[grid.band_ptr[f]:grid.band_ptr[f + 1]]
         assert set(listed.tolist()) == set(np.nonzero(d <= reach)[0].tolist())
+
+
+def _grid_fields_equal(a, b):
+    """Every field of two NavGrids holds the same values (the outline index attribute-wise)."""
+    import dataclasses
+
+    def same(x, y):
+        if isinstance(x, np.ndarray):
+            return x.shape == y.shape and np.array_equal(x, y)
+        if hasattr(x, "toarray"):
+            return x.shape == y.shape and (x != y).nnz == 0
+        if isinstance(x, list):
+            return len(x) == len(y) and all(same(u, v) for u, v in zip(x, y))
+        if hasattr(x, "__dict__"):
+            return vars(x).keys() == vars(y).keys() and all(same(vars(x)[k], vars(y)[k]) for k in vars(x))
+        return x == y
+
+    return [f.name for f in dataclasses.fields(a) if not same(getattr(a, f.name), getattr(b, f.name))]
+
+
+def test_grids_of_several_radii_sharing_one_footprint_equal_their_own_builds(cluttered):
+    """The pipeline's tracking margins build grids of decreasing radii over one footprint:
+    the ones that read the shared footprint part are field for field the grids a build of
+    their own gives; a larger radius (a larger cap) than the shared part serves builds anew."""
+    fp, _ = cluttered
+    shared = {}
+    for radius in (0.30, 0.29, 0.25, 0.31):
+        got = build_nav_grid(fp, [0.0, 0.0], [4.5, 3.5], body_radius=radius, cell=0.05, shared=shared)
+        want = build_nav_grid(fp, [0.0, 0.0], [4.5, 3.5], body_radius=radius, cell=0.05)
+        assert _grid_fields_equal(got, want) == [], radius
+        assert len(shared) == 1
+    (part,) = shared.values()
+    assert part.cap == pytest.approx(0.31 + 0.05**2 / (4 * 0.31) + 0.1)
+    # another rectangle over the same footprint is its own grid, not the shared one's
+    other = build_nav_grid(fp, [0.5, 0.0], [4.5, 3.5], body_radius=0.30, cell=0.05, shared=shared)
+    assert _grid_fields_equal(other, build_nav_grid(fp, [0.5, 0.0], [4.5, 3.5], body_radius=0.30)) == []

@@ -776,22 +776,38 @@ def _cover(filled, lo, h, shape):
 
 
 def _edge_cells(edges, lo, h, shape, cap):
-    """(flat cell, edge, distance) for every grid centre within ``cap`` of an outline edge,
-    each such pair once per piece of the edge whose box holds the centre.
+    """(flat cell, edge, distance) for every grid centre within ``cap`` of an outline edge
+    (a centre on the border of two of the edge's slabs may come twice).
 
-    An edge is cut into pieces of at most ``2 * cap`` for their boxes only (a long wall's
-    box would hold the room): the box of a piece grown by ``cap`` holds every centre
-    within ``cap`` of it, and the distance is measured to the whole edge, so it is the
-    edge's exact distance whichever piece found the centre."""
-    d = edges[:, 1] - edges[:, 0]
-    n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / (2.0 * cap)).astype(np.int64), 1)
-    owner, j = _expand(n)
-    a = edges[owner, 0] + d[owner] * (j / n[owner])[:, None]
-    b = edges[owner, 0] + d[owner] * ((j + 1) / n[owner])[:, None]
+    Each edge is measured against the centres of a few boxes: its span along its major
+    axis grown by ``cap`` at both ends, cut into slabs of at most ``cap``; across, a slab
+    holds the edge's line within ``cap / cos(angle to the major axis)`` (every point
+    within ``cap`` of the edge is that close to its line), so an axis-aligned wall
+    measures little more than the centres within ``cap`` of it."""
+    a, d = edges[:, 0], edges[:, 1] - edges[:, 0]
+    major = (np.abs(d[:, 1]) > np.abs(d[:, 0])).astype(np.int64)
+    rows = np.arange(len(edges))
+    du, dv = d[rows, major], d[rows, 1 - major]
+    au, av = a[rows, major], a[rows, 1 - major]
+    flat_edge = du == 0.0                       # a point: both components zero
+    slope = np.where(flat_edge, 0.0, dv / np.where(flat_edge, 1.0, du))
+    half = cap * np.sqrt(1.0 + slope * slope) * (1.0 + 1e-9) + 1e-12
     grow = cap * (1.0 + 1e-9) + 1e-12
+    u0, u1 = np.minimum(au, au + du) - grow, np.maximum(au, au + du) + grow
+    n = np.maximum(np.ceil((u1 - u0) / cap).astype(np.int64), 1)
+    owner, j = _expand(n)
+    width = (u1 - u0)[owner] / n[owner]
+    s0 = u0[owner] + j * width
+    s1 = np.where(j + 1 == n[owner], u1[owner], s0 + width)
+    v0 = av[owner] + (s0 - au[owner]) * slope[owner]
+    v1 = av[owner] + (s1 - au[owner]) * slope[owner]
+    vlo, vhi = np.minimum(v0, v1) - half[owner], np.maximum(v0, v1) + half[owner]
+    on_y = major[owner] == 1
+    bmin = np.stack([np.where(on_y, vlo, s0), np.where(on_y, s0, vlo)], axis=1)
+    bmax = np.stack([np.where(on_y, vhi, s1), np.where(on_y, s1, vhi)], axis=1)
     ends = [np.ascontiguousarray(edges[:, i, k]) for i in (0, 1) for k in (0, 1)]
     cells, which, dist = [], [], []
-    for box, flat, iy, ix in _cells_in_boxes(np.minimum(a, b) - grow, np.maximum(a, b) + grow, lo, h, shape):
+    for box, flat, iy, ix in _cells_in_boxes(bmin, bmax, lo, h, shape):
         e = owner[box]
         ax, ay, bx, by = (c[e] for c in ends)
         dd = _segment_distance_xy(lo[0] + ix * h, lo[1] + iy * h, ax, ay, bx, by)
@@ -903,38 +919,46 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     node_of = np.full((ny, nx), -1, dtype=np.int64)
     node_cells = np.argwhere(free)
     node_of[free] = np.arange(len(node_cells))
-    # 8-connected steps between free cells (each pair once)
+    # 8-connected steps between free cells (each pair once), by source node per direction
     rows, cols = [], []
     for dy, dx in _NEIGHBOURS:
-        y2 = node_cells[:, 0] + dy
-        x2 = node_cells[:, 1] + dx
-        ok = (y2 >= 0) & (y2 < ny) & (x2 >= 0) & (x2 < nx)
-        src = np.nonzero(ok)[0]
-        dst = node_of[y2[ok], x2[ok]]
-        good = dst >= 0
-        rows.append(src[good])
-        cols.append(dst[good])
-    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-    rows, cols = np.r_[rows, cols], np.r_[cols, rows]
+        x0, x1 = max(0, -dx), nx - max(0, dx)
+        src, dst = node_of[:ny - dy, x0:x1], node_of[dy:, x0 + dx:x1 + dx]
+        both = (src >= 0) & (dst >= 0)
+        rows.append(src[both])
+        cols.append(dst[both])
+    rows, cols = np.concatenate(rows + cols), np.concatenate(cols + rows)
     # 2x2 blocks for the distance field: all cells of a block are 8-adjacent, so
     # block connectivity equals cell connectivity, with a quarter of the nodes
     ncx = (nx + 1) // 2
     block = (node_cells[:, 0] // 2) * ncx + node_cells[:, 1] // 2
-    ublock, coarse_of_node = np.unique(block, return_inverse=True)
-    coarse_of_node = coarse_of_node.reshape(-1)
+    held = np.zeros(((ny + 1) // 2) * ncx, dtype=bool)
+    held[block] = True
+    ublock = np.nonzero(held)[0]
+    coarse_of_node = (np.cumsum(held) - 1)[block]
     nb = max(len(ublock), 1)
-    coarse_centers = lo + np.stack([(ublock % ncx) * 2 + 0.5, (ublock // ncx) * 2 + 0.5], axis=1) * cell
+    cx, cy = (ublock % ncx) * 2 + 0.5, (ublock // ncx) * 2 + 0.5
+    coarse_centers = lo + np.stack([cx, cy], axis=1) * cell
     cu, cv = coarse_of_node[rows], coarse_of_node[cols]
     diff = np.nonzero(cu != cv)[0]
-    # one fine step per adjacent block pair: paths are read back on the fine cells
-    pair, first = np.unique(cu[diff] * nb + cv[diff], return_index=True)
+    # one fine step per adjacent block pair, its first: paths are read back on the fine
+    # cells.  A block's neighbours are 8 slots ordered as their block indices are.
+    cu, cv = cu[diff], cv[diff]
+    fu, fv = ublock[cu], ublock[cv]
+    dby = fv // ncx - fu // ncx
+    slot = cu * 9 + (dby + 1) * 3 + (fv - fu - dby * ncx) + 1
+    first = np.full(nb * 9, len(diff), dtype=np.int64)
+    np.minimum.at(first, slot, np.arange(len(diff)))
+    first = first[first < len(diff)]
+    pair = cu[first] * nb + cv[first]
     pair_cells = np.stack([rows[diff[first]], cols[diff[first]]], axis=1)
-    cu, cv = pair // nb, pair % nb
-    cw = np.linalg.norm(coarse_centers[cu] - coarse_centers[cv], axis=1)
-    coarse_graph = csr_matrix((cw, (cu, cv)), shape=(len(ublock), len(ublock)))
+    cu, cv = cu[first], cv[first]
+    # lengths as norm() sums them (x*x + y*y), bit for bit
+    ex, ey = coarse_centers[cu, 0] - coarse_centers[cv, 0], coarse_centers[cu, 1] - coarse_centers[cv, 1]
+    coarse_graph = csr_matrix((np.sqrt(ex * ex + ey * ey), (cu, cv)), shape=(len(ublock), len(ublock)))
     node_xy = lo + node_cells[:, ::-1] * cell
-    coarse_offset = np.linalg.norm(node_xy - coarse_centers[coarse_of_node], axis=1)
+    ex, ey = node_xy[:, 0] - coarse_centers[coarse_of_node, 0], node_xy[:, 1] - coarse_centers[coarse_of_node, 1]
+    coarse_offset = np.sqrt(ex * ex + ey * ey)
     return NavGrid(
         origin=lo.copy(),
         cell=float(cell),

@@ -919,15 +919,6 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     node_of = np.full((ny, nx), -1, dtype=np.int64)
     node_cells = np.argwhere(free)
     node_of[free] = np.arange(len(node_cells))
-    # 8-connected steps between free cells (each pair once), by source node per direction
-    rows, cols = [], []
-    for dy, dx in _NEIGHBOURS:
-        x0, x1 = max(0, -dx), nx - max(0, dx)
-        src, dst = node_of[:ny - dy, x0:x1], node_of[dy:, x0 + dx:x1 + dx]
-        both = (src >= 0) & (dst >= 0)
-        rows.append(src[both])
-        cols.append(dst[both])
-    rows, cols = np.concatenate(rows + cols), np.concatenate(cols + rows)
     # 2x2 blocks for the distance field: all cells of a block are 8-adjacent, so
     # block connectivity equals cell connectivity, with a quarter of the nodes
     ncx = (nx + 1) // 2
@@ -939,20 +930,32 @@ def build_nav_grid(obstacles_2d, lo, hi, body_radius: float = 0.25, cell: float 
     nb = max(len(ublock), 1)
     cx, cy = (ublock % ncx) * 2 + 0.5, (ublock // ncx) * 2 + 0.5
     coarse_centers = lo + np.stack([cx, cy], axis=1) * cell
-    cu, cv = coarse_of_node[rows], coarse_of_node[cols]
-    diff = np.nonzero(cu != cv)[0]
-    # one fine step per adjacent block pair, its first: paths are read back on the fine
-    # cells.  A block's neighbours are 8 slots ordered as their block indices are.
-    cu, cv = cu[diff], cv[diff]
-    fu, fv = ublock[cu], ublock[cv]
-    dby = fv // ncx - fu // ncx
-    slot = cu * 9 + (dby + 1) * 3 + (fv - fu - dby * ncx) + 1
-    first = np.full(nb * 9, len(diff), dtype=np.int64)
-    np.minimum.at(first, slot, np.arange(len(diff)))
-    first = first[first < len(diff)]
-    pair = cu[first] * nb + cv[first]
-    pair_cells = np.stack([rows[diff[first]], cols[diff[first]]], axis=1)
+    coarse_cell = np.full((ny, nx), -1, dtype=np.int64)
+    coarse_cell[free] = coarse_of_node
+    # The 8-connected steps between free cells of two blocks, each undirected step once per
+    # direction by source node, then all reversed: (fine from, fine to, block from, block
+    # to, slot).  A block's 8 neighbours are slots ordered as their block indices are; the
+    # block step follows from the source cell's parity.
+    steps = []
+    iy, ix = np.arange(ny), np.arange(nx)
+    for dy, dx in _NEIGHBOURS:
+        x0, x1 = max(0, -dx), nx - max(0, dx)
+        src, dst = node_of[:ny - dy, x0:x1], node_of[dy:, x0 + dx:x1 + dx]
+        bu, bv = coarse_cell[:ny - dy, x0:x1], coarse_cell[dy:, x0 + dx:x1 + dx]
+        cross = (src >= 0) & (dst >= 0) & (bu != bv)
+        dby = (iy[:ny - dy] + dy) // 2 - iy[:ny - dy] // 2
+        dbx = (ix[x0:x1] + dx) // 2 - ix[x0:x1] // 2
+        code = np.broadcast_to((dby[:, None] + 1) * 3 + dbx[None, :] + 1, cross.shape)[cross]
+        steps.append((src[cross], dst[cross], bu[cross], bv[cross], code))
+    steps += [(v, u, cv, cu, 8 - code) for u, v, cu, cv, code in steps]
+    rows, cols, cu, cv, code = (np.concatenate(part) for part in zip(*steps))
+    # one fine step per adjacent block pair, its first: paths are read back on the fine cells
+    first = np.full(nb * 9, len(rows), dtype=np.int64)
+    np.minimum.at(first, cu * 9 + code, np.arange(len(rows)))
+    first = first[first < len(rows)]
     cu, cv = cu[first], cv[first]
+    pair = cu * nb + cv
+    pair_cells = np.stack([rows[first], cols[first]], axis=1)
     # lengths as norm() sums them (x*x + y*y), bit for bit
     ex, ey = coarse_centers[cu, 0] - coarse_centers[cv, 0], coarse_centers[cu, 1] - coarse_centers[cv, 1]
     coarse_graph = csr_matrix((np.sqrt(ex * ex + ey * ey), (cu, cv)), shape=(len(ublock), len(ublock)))

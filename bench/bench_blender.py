@@ -25,7 +25,11 @@
    ``.npz``, in the same run: the narrow passage's grid for the pipeline's first margin.
 5. ``--baseline DIR``: section 3 only, for DIR's ``place_addon`` and this tree's, in
    fresh processes (one per tree and scene, alternating ``--rounds`` times after an
-   unmeasured round that fills the disk caches), medians and the ratio new / old.
+   unmeasured round that fills the disk caches), medians and the ratio new / old;
+   then the navigation grids themselves: ``nav_grid_for_scene`` for the pipeline's
+   first two tracking margins in turn (the narrow passage needs both) on a new scene
+   model of every sample scene (an edited scene: nothing of it cached), CPU ms, one
+   process per tree alternating ``--rounds`` times.
 
 Medians over ``--repeats`` runs; targets from issue 8: read <= 20 ms, bake <= 100 ms,
 plan and bake <= 200 ms.  The machine is shared: CPU time (``time.process_time``) is
@@ -337,6 +341,53 @@ def bench_baseline(base, rounds, repeats, scenes):
               f"CPU {start['old']:.0f} -> {start['new']:.0f} ms")
 
 
+# One process: every sample scene's grids for the first two tracking margins, built on a new
+# model each time (nothing of the scene cached), CPU ms medians as JSON.
+_GRID_WORKER = """
+import json, os, statistics, sys, time
+root, samples, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
+sys.path.insert(0, root)
+from place_addon.core import pipeline
+from place_addon.core.navigation import nav_grid_for_scene
+from place_addon.core.scene import load_scene
+opt = pipeline.PipelineOptions()
+body = pipeline.planner_for(None).body_radius
+out = {}
+for name in sys.argv[4].split(","):
+    runs = []
+    for _ in range(repeats + 1):
+        sc = load_scene(os.path.join(samples, name + ".json"))
+        sc.walk_obstacles_2d()
+        ms = []
+        for margin in opt.nav_margins[:2]:
+            t = time.process_time()
+            nav_grid_for_scene(sc, body + margin, opt.nav_cell)
+            ms.append((time.process_time() - t) * 1e3)
+        runs.append(ms)
+    out[name] = [statistics.median(r[i] for r in runs[1:]) for i in (0, 1)]
+print(json.dumps(out))
+"""
+
+
+def bench_grid_build(base, rounds, repeats, scenes):
+    """Section 5's grid builds: CPU ms of both trees, alternating fresh processes."""
+    trees = (("old", os.path.abspath(base)), ("new", REPO))
+    results = {}
+    for r in range(rounds):
+        for label, tree in (trees if r % 2 else trees[::-1]):
+            out = subprocess.run([sys.executable, "-c", _GRID_WORKER, tree, SAMPLES, str(repeats), ",".join(scenes)],
+                                 capture_output=True, text=True)
+            if out.returncode != 0:
+                raise SystemExit(f"{label}: grid worker failed\n{out.stderr[-2000:]}")
+            results.setdefault(label, []).append(json.loads(out.stdout.splitlines()[-1]))
+    print(f"navigation grids of a new scene model, first and second tracking margin, CPU ms old -> new "
+          f"(medians of {rounds} processes x {repeats} builds; load {os.getloadavg()[0]:.2f}):")
+    for name in scenes:
+        old, new = ([statistics.median(x[name][i] for x in results[lb]) for i in (0, 1)] for lb in ("old", "new"))
+        print(f"  {name:15s} first {old[0]:5.1f} -> {new[0]:5.1f}  second {old[1]:5.1f} -> {new[1]:5.1f}  "
+              f"both {sum(old):5.1f} -> {sum(new):5.1f}  x{sum(new) / sum(old):.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
@@ -348,7 +399,8 @@ def main():
     if args.worker:
         return _worker(args)
     if args.baseline:
-        return bench_baseline(args.baseline, args.rounds, args.repeats, args.scenes.split(","))
+        bench_baseline(args.baseline, args.rounds, args.repeats, args.scenes.split(","))
+        return bench_grid_build(args.baseline, max(args.rounds, 2), max(args.repeats, 5), args.scenes.split(","))
     place_blender.register()
     try:
         print(f"bpy {bpy.app.version_string}, Python {sys.version.split()[0]}")

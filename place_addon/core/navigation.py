@@ -798,7 +798,7 @@ def _edge_cells(edges, lo, h, shape, cap):
     owner, j = _expand(n)
     width = (u1 - u0)[owner] / n[owner]
     s0 = u0[owner] + j * width
-    s1 = np.where(j + 1 == n[owner], u1[owner], s0 + width)
+    s1 = np.where(j + 1 == n[owner], u1[owner], u0[owner] + (j + 1) * width)  # the next one's s0: no gap
     v0 = av[owner] + (s0 - au[owner]) * slope[owner]
     v1 = av[owner] + (s1 - au[owner]) * slope[owner]
     vlo, vhi = np.minimum(v0, v1) - half[owner], np.maximum(v0, v1) + half[owner]

@@ -179,6 +179,11 @@ def segment_triangle_intersect(p0, p1, a, b, c):
     Segments parallel to the triangle's plane (including coplanar ones) and
     degenerate triangles never hit.
     """
+    if (isinstance(p0, np.ndarray) and p0.ndim == 2 and len(p0) <= _BATCHED_PAIRS
+            and all(isinstance(v, np.ndarray) and v.shape == p0.shape for v in (p1, a, b, c))):
+        # the batches of the scene tree and the action's screen: rows, in fewer numpy calls
+        a = a.T
+        return _segment_triangle_intersect_rows(p0.T, p1.T, a, b.T - a, c.T - a)
     d = p1 - p0
     e1 = b - a
     e2 = c - a
@@ -217,16 +222,97 @@ def segment_triangle_distance(p0, p1, a, b, c):
         return np.where(segment_triangle_intersect(p0, p1, a, b, c)[0], 0.0, d)
     if p0.ndim != 2:
         p0, p1, a, b, c = (np.reshape(v, (-1, 3)) for v in (p0, p1, a, b, c))
-    k = len(p0)
-    _, ends = closest_point_on_triangle(np.concatenate([p0, p1]), np.concatenate([a, a]),
-                                        np.concatenate([b, b]), np.concatenate([c, c]))
-    edges = segment_segment_distance(np.concatenate([p0, p0, p0]), np.concatenate([p1, p1, p1]),
-                                     np.concatenate([a, b, c]), np.concatenate([b, c, a]))
+    d = _segment_triangle_distance_rows(p0.T, p1.T, a.T, b.T, c.T)
+    return d if d.shape == shape else d.reshape(shape)
+
+
+# Component-major kernels for small batches: points as (3, n) rows, so a dot product is one
+# product and two row sums and a cross product four row gathers and three operations.  Each
+# value is computed with the same operations in the same order as the elementwise building
+# blocks above (the same bits), in about half the numpy calls.
+_NEXT, _PREV = [1, 2, 0], [2, 0, 1]
+
+
+def _rdot(u, v):
+    w = u * v
+    return (w[0] + w[1]) + w[2]
+
+
+def _rcross(u, v):
+    return u[_NEXT] * v[_PREV] - u[_PREV] * v[_NEXT]
+
+
+def _rclosest_on_segment_d2(p, a, ab, den, den_ok, den_safe):
+    """Squared distance from points ``p`` to segments ``a`` + t ``ab`` (``den`` = |ab|²)."""
+    t = np.clip(np.where(den_ok, _rdot(p - a, ab) / den_safe, 0.0), 0.0, 1.0)
+    q = p - (a + ab * t)
+    return _rdot(q, q)
+
+
+def _segment_triangle_distance_rows(p0, p1, a, b, c):
+    """:func:`segment_triangle_distance` of (3, k) rows: the least of both ends against the
+    filled triangle (``closest_point_on_triangle``), the segment against the three edges
+    (``segment_segment_distance``), 0 where it crosses (``segment_triangle_intersect``)."""
+    k = p0.shape[1]
+    # -- both ends against the triangle, stacked (3, 2k) --------------------------------
+    P = np.concatenate([p0, p1], axis=1)
+    A, B, C = (np.concatenate([v, v], axis=1) for v in (a, b, c))
+    ab, bc, ca = B - A, C - B, A - C
+    d2 = None
+    for u, uv in ((A, ab), (B, bc), (C, ca)):
+        den = _rdot(uv, uv)
+        ok = den > 0.0
+        e2 = _rclosest_on_segment_d2(P, u, uv, den, ok, np.where(ok, den, 1.0))
+        d2 = e2 if d2 is None else np.where(e2 < d2, e2, d2)
+    ac = C - A
+    n = _rcross(ab, ac)
+    nn = _rdot(n, n)
+    nondeg = nn > 1e-14 * (_rdot(ab, ab) * _rdot(ac, ac))
+    proj = P - n * (_rdot(P - A, n) / np.where(nondeg, nn, 1.0))
+    inside = (nondeg & (_rdot(_rcross(ab, proj - A), n) >= 0.0) & (_rdot(_rcross(bc, proj - B), n) >= 0.0)
+              & (_rdot(_rcross(ca, proj - C), n) >= 0.0))
+    off = P - proj
+    ends = np.sqrt(np.where(inside, _rdot(off, off), d2))
+    # -- the segment against the three edges, stacked (3, 3k) (Ericson 5.1.9) ------------
+    Q0 = np.concatenate([a, b, c], axis=1)
+    d2v = np.concatenate([b, c, a], axis=1) - Q0
+    S0 = np.concatenate([p0, p0, p0], axis=1)
+    d1v = np.concatenate([p1, p1, p1], axis=1) - S0
+    r = S0 - Q0
+    aa, ee, ff, cc, bb = _rdot(d1v, d1v), _rdot(d2v, d2v), _rdot(d2v, r), _rdot(d1v, r), _rdot(d1v, d2v)
+    a_ok, e_ok = aa > 1e-18, ee > 1e-18
+    a_s, e_s = np.where(a_ok, aa, 1.0), np.where(e_ok, ee, 1.0)
+    denom = aa * ee - bb * bb
+    par_ok = denom > 1e-12 * aa * ee
+    s = np.where(par_ok, np.clip((bb * ff - cc * ee) / np.where(par_ok, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (bb * s + ff) / e_s
+    s = np.where(t < 0.0, np.clip(-cc / a_s, 0.0, 1.0), np.where(t > 1.0, np.clip((bb - cc) / a_s, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-cc / a_s, 0.0, 1.0), s))
+    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(ff / e_s, 0.0, 1.0), t))
+    diff = (S0 + d1v * s) - (Q0 + d2v * t)
+    edges = np.sqrt(_rdot(diff, diff))
     d = np.minimum(np.minimum(ends[:k], ends[k:]),
                    np.minimum(np.minimum(edges[:k], edges[k:2 * k]), edges[2 * k:]))
-    hit, _ = segment_triangle_intersect(p0, p1, a, b, c)
-    d = np.where(hit, 0.0, d)
-    return d if d.shape == shape else d.reshape(shape)
+    hit, _ = _segment_triangle_intersect_rows(p0, p1, a, ab[:, :k], ac[:, :k])
+    return np.where(hit, 0.0, d)
+
+
+def _segment_triangle_intersect_rows(p0, p1, a, e1, e2):
+    """:func:`segment_triangle_intersect` of (3, k) rows, the triangles given by corner ``a``
+    and edges ``e1`` = b - a, ``e2`` = c - a."""
+    dv = p1 - p0
+    h = _rcross(dv, e2)
+    det = _rdot(e1, h)
+    ok = np.abs(det) > 1e-12 * (np.sqrt(_rdot(e1, e1)) * np.sqrt(_rdot(e2, e2)) * np.sqrt(_rdot(dv, dv)))
+    inv = 1.0 / np.where(ok, det, 1.0)
+    sv = p0 - a
+    u = _rdot(sv, h) * inv
+    q = _rcross(sv, e1)
+    v = _rdot(dv, q) * inv
+    t = _rdot(e2, q) * inv
+    hit = ok & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t >= 0.0) & (t <= 1.0)
+    return hit, np.where(hit, t, np.inf)
 
 
 def clip_to_slab_2d(tris: np.ndarray, zlo: float, zhi: float) -> np.ndarray:

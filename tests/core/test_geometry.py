@@ -294,3 +294,7 @@ def test_segment_triangle_distance_batched_is_its_definition():
     assert grid.shape == (30, 20) and np.array_equal(grid[7], segment_triangle_distance(
         np.broadcast_to(p0[7], (20, 3)), np.broadcast_to(p1[7], (20, 3)), a[:20], b[:20], c[:20]))
     assert segment_triangle_distance(p0[0], p1[0], a[0], b[0], c[0]).shape == ()
+    # The crossing test of flat (n, 3) batches (component rows) is its elementwise definition too.
+    rows = segment_triangle_intersect(p0, p1, a, b, c)
+    each = segment_triangle_intersect(*(v[:, None] for v in (p0, p1, a, b, c)))
+    assert rows[0].sum() >= 5 and np.array_equal(rows[0], each[0][:, 0]) and np.array_equal(rows[1], each[1][:, 0])

@@ -831,16 +831,29 @@ def _target_visibility(scene, opt, positions, observer_eyes, static):
     way: (m, candidates).
 
     ``static`` (m, n_rays) is the scene's share, the same bundle for every candidate;
-    only the body capsules differ per candidate.
+    only the body capsules differ per candidate.  Every ray of an observer's bundle lies
+    within ``target_radius`` of its eye → target line, and the body's capsules within
+    their widest radius of its vertical axis: a body whose axis stands farther than both
+    from that line's floor projection blocks none of its rays (a transmission of 1), so
+    only the bodies nearer are tested.
     """
     k = len(positions)
     eyes = np.asarray(observer_eyes, dtype=np.float64).reshape(-1, 3)
     m = len(eyes)
-    tgt = np.repeat(scene.target.position[None], m, axis=0)
+    target = scene.target.position
     n = max(int(opt.n_rays), 1)
-    occ = opt.body.occluders(np.tile(positions, (m, 1)), scene.floor_z)   # owner: observer-major pair
-    blocked = scene.visibility(
-        np.repeat(eyes, k, axis=0), np.repeat(tgt, k, axis=0), target_radius=opt.target_radius,
-        n_rays=n, occluders=occ, scene_rays=False, per_ray=True,
-    ).reshape(m, k, n)
+    ab = target[:2] - eyes[:, :2]                                         # (m, 2)
+    ap = positions[None, :, :] - eyes[:, None, :2]                        # (m, k, 2)
+    den = np.maximum(ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1], 1e-300)[:, None]
+    t = np.clip((ap[..., 0] * ab[:, None, 0] + ap[..., 1] * ab[:, None, 1]) / den, 0.0, 1.0)
+    gx, gy = ap[..., 0] - t * ab[:, None, 0], ap[..., 1] - t * ab[:, None, 1]
+    reach = max(opt.body.torso_radius, opt.body.head_radius) + opt.target_radius + 1e-6   # + rounding
+    oi, ci = np.nonzero(gx * gx + gy * gy <= reach * reach)
+    blocked = np.ones((m, k, n))
+    if oi.size:
+        occ = opt.body.occluders(positions[ci], scene.floor_z)               # owner: the pair
+        blocked[oi, ci] = scene.visibility(
+            eyes[oi], np.repeat(target[None], oi.size, axis=0), target_radius=opt.target_radius,
+            n_rays=n, occluders=occ, scene_rays=False, per_ray=True,
+        )
     return (blocked * static[:, None, :]).mean(axis=2)

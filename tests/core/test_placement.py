@@ -218,6 +218,38 @@ def test_body_in_the_sight_line_is_rejected_for_visibility():
     assert r.ok
 
 
+@pytest.mark.parametrize("torso_radius", [0.2, 0.7])
+def test_target_visibility_skips_only_bodies_that_block_no_ray(torso_radius):
+    """The bodies far from an observer's sight line are left out of the occluder test; the
+    visibility is, bit for bit, that of every body tested, for bodies across the line, at
+    the bound's distance from it on either side, and far away (two observers)."""
+    from place_addon.core.placement import BodyProxy, _target_visibility
+
+    data = sb.open_table_scene(observer_xy=(0.3, -2.6))
+    data["observer"]["eye"][2] = 1.15
+    scene = scene_from_dict(data)
+    opt = PlacementOptions(body=BodyProxy(torso_radius=torso_radius))
+    eyes = np.array([scene.observer.eye, [2.5, 1.0, 1.6]])
+    tgt = scene.target.position
+    reach = max(opt.body.torso_radius, opt.body.head_radius) + opt.target_radius
+    along = eyes[0, :2] + np.linspace(0.05, 0.95, 7)[:, None] * (tgt[:2] - eyes[0, :2])
+    u = (tgt[:2] - eyes[0, :2]) / np.linalg.norm(tgt[:2] - eyes[0, :2])
+    normal = np.array([-u[1], u[0]])
+    offsets = np.array([0.0, 0.5 * reach, reach - 1e-9, reach + 1e-3, -reach + 1e-9, 3.0])
+    positions = (along[:, None] + offsets[None, :, None] * normal).reshape(-1, 2)
+    positions = np.r_[positions, [[-3.0, 3.0], [tgt[0], tgt[1]]]]
+    static = np.random.default_rng(3).uniform(0.5, 1.0, (2, opt.n_rays))
+    k = len(positions)
+    occ = opt.body.occluders(np.tile(positions, (2, 1)), scene.floor_z)
+    every = scene.visibility(np.repeat(eyes, k, axis=0), np.repeat(tgt[None], 2 * k, axis=0),
+                             target_radius=opt.target_radius, n_rays=opt.n_rays, occluders=occ,
+                             scene_rays=False, per_ray=True).reshape(2, k, -1)
+    want = (every * static[:, None, :]).mean(axis=2)
+    got = _target_visibility(scene, opt, positions, eyes, static)
+    assert np.array_equal(got, want)
+    assert (want[0] < static[0].mean()).sum() >= 14          # bodies on the line do block
+
+
 def test_collision_triggers_local_perturbation():
     data = sb.open_table_scene(observer_xy=(2.0, 2.5))
     scene0, r0 = run(data)

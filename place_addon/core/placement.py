@@ -626,7 +626,8 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     if todo.size and tries:
         pm = _perturbed(frame, obs_xy, z[todo], d_pref, tries)
         ok = grid.points_clear(pm.position.reshape(-1, 2)).reshape(len(tries), todo.size)
-        for j in np.nonzero(ok.any(axis=0))[0]:
+        moved = np.nonzero(ok.any(axis=0))[0]
+        for j in moved:
             t = int(np.argmax(ok[:, j]))
             i = todo[j]
             z[i] = pm.z_heading[t, j]
@@ -634,7 +635,8 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
             pos[i] = pm.position[t, j]
             pert[i] = tries[t]
             clear[i] = True
-    m = apply_model(frame.origin, z, obs_xy, dist)
+        if moved.size:        # the model at the perturbed frame angles and distances
+            m = apply_model(frame.origin, z, obs_xy, dist)
     alive = np.flatnonzero(clear).tolist()
     for i in np.flatnonzero(~clear).tolist():
         rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "collision",
@@ -644,14 +646,16 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
     # the action's cheap batched screen, when it has one: every candidate, perturbing
     # those whose arm would hit the scene
     if getattr(action, "screen", None) is not None and alive:
-        alive = _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref, alive,
-                               rejected)
-        # the headings of the stances the screen perturbed (their model at the new frame angle)
-        m = apply_model(frame.origin, z, obs_xy, dist)
+        alive, moved = _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref,
+                                      alive, rejected)
+        if moved:
+            # the headings of the stances the screen perturbed (their model at the new frame angle)
+            m = apply_model(frame.origin, z, obs_xy, dist)
 
     # action feasibility (the action module's query), perturbing when the action collides
     feas = {}
     still = []
+    moved = False
     for i in alive:
         f = action.feasible(Stance(pos[i].copy(), float(m.heading[i])), target, scene)
         if not f.ok and f.collides:
@@ -668,6 +672,7 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
                     pos[i] = pm.position
                     pert[i] = (da, dd)
                     f = f2
+                    moved = True
                     break
         if f.ok:
             feas[i] = f
@@ -675,7 +680,8 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
         else:
             rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "action",
                                       f.reason or ("action collides" if f.collides else "action not feasible")))
-    m = apply_model(frame.origin, z, obs_xy, dist)
+    if moved:
+        m = apply_model(frame.origin, z, obs_xy, dist)
     lap("action")
     if not still:
         return
@@ -796,13 +802,14 @@ def _perturbed(frame, obs_xy, z, d_pref, tries) -> ModelPlacement:
 
 def _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, pert, m, d_pref, alive, rejected):
     """Apply ``action.screen`` to the ``alive`` candidates (arrays updated in place on a
-    successful perturbation); returns the candidates that pass."""
+    successful perturbation); returns the candidates that pass and whether any was perturbed."""
     target = scene.target.position
     idx = np.array(alive)
     scr = action.screen(pos[idx], m.heading[idx], target, scene)
     ok, reason = scr.ok.copy(), list(scr.reason)
     todo = np.nonzero(~ok & scr.collides)[0]
     tries = _perturbations(opt, d_pref)
+    moved = False
     if todo.size and tries:
         # every perturbation of every colliding candidate in one body check and one screen
         pm = _perturbed(frame, obs_xy, z[idx[todo]], d_pref, tries)
@@ -820,10 +827,11 @@ def _screen_action(action, scene, grid, opt, frame, obs_xy, rot, z, dist, pos, p
             pos[i] = pm.position[t, j]
             pert[i] = tries[t]
             ok[todo[j]] = True
+            moved = True
     for j, i in enumerate(idx):
         if not ok[j]:
             rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "action", reason[j]))
-    return [int(i) for i in idx[ok]]
+    return [int(i) for i in idx[ok]], moved
 
 
 def _target_visibility(scene, opt, positions, observer_eyes, static):

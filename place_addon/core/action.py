@@ -1016,21 +1016,15 @@ def _off_plane(planes, tj, p0, p1, si, cap):
 def _plane_sides(planes, tj, points, si):
     """Signed distance of points ``si`` (of axis-major ``points`` (3, n)) to the planes of
     triangles ``tj`` (``planes``: (4, T) unit normal and offset)."""
-    out = np.take(planes[3], tj)
-    for k in range(3):
-        out += np.take(planes[k], tj) * np.take(points[k], si)
-    return out
+    w = np.take(planes[:3], tj, axis=1) * np.take(points, si, axis=1)      # (3, pairs)
+    return ((np.take(planes[3], tj) + w[0]) + w[1]) + w[2]
 
 
 def _boxes_meet(alo, ahi, ai, blo, bhi, bj):
     """Whether box ``ai`` of (``alo``, ``ahi``) meets box ``bj`` of (``blo``, ``bhi``), per
-    pair; boxes axis-major ((3, n) arrays)."""
-    ok = np.take(alo[0], ai) <= np.take(bhi[0], bj)
-    for k in range(3):
-        if k:
-            ok &= np.take(alo[k], ai) <= np.take(bhi[k], bj)
-        ok &= np.take(ahi[k], ai) >= np.take(blo[k], bj)
-    return ok
+    pair; boxes axis-major ((3, n) arrays), the three axes gathered at once."""
+    return ((np.take(alo, ai, axis=1) <= np.take(bhi, bj, axis=1))
+            & (np.take(ahi, ai, axis=1) >= np.take(blo, bj, axis=1))).all(axis=0)
 
 
 def arm_clearance(points_world, bvh, cap: float = 0.25, skip_finger=None) -> np.ndarray:

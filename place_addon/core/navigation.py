@@ -393,8 +393,79 @@ class NavGrid:
         # pass measures the pieces left open. A segment is clear when all its pieces are.
         ok = ~self._sampled_blocked(p0, p1, 8.0 * self.cell)
         live = np.nonzero(ok)[0]
-        ok[live] = self._unsampled_segments_clear(p0[live], p1[live])
+        # a start the grid bounds put outside the footprint lets the outline decide exactly
+        outside = self._bounds(p0[live])[0] > 0.0
+        ok[live[outside]] = self._outside_segments_clear(p0[live[outside]], p1[live[outside]])
+        rest = live[~outside]
+        if rest.size:
+            ok[rest] = self._unsampled_segments_clear(p0[rest], p1[rest])
         return ok
+
+    @cached_property
+    def _edge_columns(self) -> tuple:
+        """The outline edges as columns (ax, ay, bx, by) and their boxes (xmin, ymin, xmax, ymax),
+        (E,) each: what the exact segment test reads for every query."""
+        e = self.edges.reshape(-1, 4)
+        ax, ay, bx, by = (np.ascontiguousarray(e[:, i]) for i in range(4))
+        return ax, ay, bx, by, np.minimum(ax, bx), np.minimum(ay, by), np.maximum(ax, bx), np.maximum(ay, by)
+
+    def _outside_segments_clear(self, p0, p1) -> np.ndarray:
+        """``segments_clear`` of segments whose start ``p0`` is known to lie outside the
+        footprint, exactly, against the outline edges whose boxes come within body_radius
+        of the segment's box.
+
+        A segment that stays body_radius from the outline does not touch it, so it lies
+        wholly outside the footprint (its start does) or wholly inside; outside the
+        footprint the outline distance is the footprint distance (``_outline_edges``)."""
+        k = len(p0)
+        if len(self.edges) == 0:
+            return np.ones(k, dtype=bool)
+        r = self.body_radius
+        ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
+        x0, y0, x1, y1 = p0[:, 0:1], p0[:, 1:2], p1[:, 0:1], p1[:, 1:2]
+        near = ((exl <= np.maximum(x0, x1) + r) & (exh >= np.minimum(x0, x1) - r)
+                & (eyl <= np.maximum(y0, y1) + r) & (eyh >= np.minimum(y0, y1) - r))
+        si, ei = np.nonzero(near)
+        if si.size == 0:
+            return np.ones(k, dtype=bool)
+        d = _segment_distance_pairs(p0[si, 0], p0[si, 1], p1[si, 0], p1[si, 1], ax[ei], ay[ei], bx[ei], by[ei])
+        ok = np.ones(k, dtype=bool)
+        ok[si[d < r * (1.0 - 1e-9)]] = False
+        return ok
+
+    def _clearance_within(self, points, lower, cap: float):
+        """``closest(points, cap)`` of floor points whose clearance is at least ``lower``.
+
+        Points with ``lower`` > 0 lie outside the footprint, where the outline distance is
+        the footprint distance: they are measured against the outline edges whose boxes
+        come within ``cap`` of them, without the outline index's ring walk (a few points
+        per edge box, so far cheaper per point). The others go to ``closest``."""
+        k = len(points)
+        dist = np.full(k, np.inf)
+        near = np.full((k, 2), np.nan)
+        out = np.flatnonzero(lower > 0.0)
+        rest = np.flatnonzero(~(lower > 0.0))
+        if rest.size:
+            dist[rest], near[rest] = self.closest(points[rest], cap)
+        if out.size == 0 or len(self.edges) == 0:
+            return dist, near
+        ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
+        px, py = points[out, 0], points[out, 1]
+        row, e = np.nonzero((exl <= px[:, None] + cap) & (exh >= px[:, None] - cap)
+                            & (eyl <= py[:, None] + cap) & (eyh >= py[:, None] - cap))
+        if row.size == 0:
+            return dist, near
+        d = _segment_distance_xy(px[row], py[row], ax[e], ay[e], bx[e], by[e])
+        order = np.lexsort((d, row))
+        first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
+        first = first[d[first] <= cap]
+        r, e = row[first], e[first]
+        dist[out[r]] = d[first]
+        ux, uy = bx[e] - ax[e], by[e] - ay[e]
+        den = ux * ux + uy * uy
+        t = np.clip(((px[r] - ax[e]) * ux + (py[r] - ay[e]) * uy) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
+        near[out[r]] = np.stack([ax[e] + t * ux, ay[e] + t * uy], axis=1)
+        return dist, near
 
     def _unsampled_segments_clear(self, p0, p1) -> np.ndarray:
         """``segments_clear`` after the sampled pass: pieces of 2 cells, then fine."""
@@ -549,6 +620,24 @@ def _segment_segment_distance_2d(a, b, c, d):
     ends = np.minimum(
         np.minimum(_point_segment_distance_2d(a, c, d), _point_segment_distance_2d(b, c, d)),
         np.minimum(_point_segment_distance_2d(c, a, b), _point_segment_distance_2d(d, a, b)),
+    )
+    return np.where(crossing, 0.0, ends)
+
+
+def _segment_distance_pairs(px, py, qx, qy, ax, ay, bx, by):
+    """Distance between floor segments p-q and a-b (0 where they cross), on coordinate
+    columns (elementwise): ``_segment_segment_distance_2d`` without the (k, 2) stacking."""
+    ux, uy, vx, vy = qx - px, qy - py, bx - ax, by - ay
+    # sides of a, b against p-q and of p, q against a-b
+    o1 = ux * (ay - py) - uy * (ax - px)
+    o2 = ux * (by - py) - uy * (bx - px)
+    o3 = vx * (py - ay) - vy * (px - ax)
+    o4 = vx * (qy - ay) - vy * (qx - ax)
+    # collinear pairs (all four zero) are left to the endpoint distances
+    crossing = (o1 * o2 <= 0) & (o3 * o4 <= 0) & ~((o1 == 0) & (o2 == 0) & (o3 == 0) & (o4 == 0))
+    ends = np.minimum(
+        np.minimum(_segment_distance_xy(px, py, ax, ay, bx, by), _segment_distance_xy(qx, qy, ax, ay, bx, by)),
+        np.minimum(_segment_distance_xy(ax, ay, px, py, qx, qy), _segment_distance_xy(bx, by, px, py, qx, qy)),
     )
     return np.where(crossing, 0.0, ends)
 
@@ -1074,7 +1163,8 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
         hi, size, reach = len(js), 1, a + 1
         while hi > 0:
             lo = max(hi - size, 0)
-            ok = grid._unsampled_segments_clear(np.repeat(pts[a][None], hi - lo, axis=0), pts[js[lo:hi]])
+            # every point lies outside the footprint: the start and goal are clear, the rest free centres
+            ok = grid._outside_segments_clear(np.repeat(pts[a][None], hi - lo, axis=0), pts[js[lo:hi]])
             if ok.any():
                 reach = int(js[lo + np.nonzero(ok)[0][-1]])
                 break
@@ -1162,12 +1252,29 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     # are measured (beyond the cap the clearance reads inf: whether it is below is exact).
     thr = grid.body_radius + narrow
     lb, ub = grid._bounds(xy)
+    look = np.flatnonzero(lb < thr)     # the samples the grid bounds do not prove wide
+    if look.size == 0:
+        return path
+    # Exact clearance (inf beyond thr) and nearest footprint point of those samples; the
+    # grid's cap lies below thr, so its bounds alone rarely decide.
+    dist, nearest = grid._clearance_within(xy[look], lb[look], thr)
     tight = ub < thr
-    unsure = np.flatnonzero(~tight & (lb < thr))
-    if unsure.size:
-        tight[unsure] = grid.point_clearance(xy[unsure], cap=thr) < thr
+    tight[look] |= dist < thr
     if not tight.any():
         return path
+    # Four probes half a cell around every tight sample (beyond the cap they read inf): the
+    # samples' own clearance less the probe offset bounds theirs from below.
+    h = 0.5 * grid.cell
+    at = np.flatnonzero(tight)
+    on = np.searchsorted(look, at)
+    probes = np.concatenate([xy[at] + [h, 0], xy[at] - [h, 0], xy[at] + [0, h], xy[at] - [0, h]])
+    c4 = grid._clearance_within(probes, np.tile(dist[on] - h, 4), grid.body_radius + 4 * narrow)[0].reshape(4, -1)
+    with np.errstate(invalid="ignore"):     # inf - inf where probes are beyond the cap
+        grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
+    grad_at = np.full(len(xy), np.inf)
+    grad_at[at] = np.where(np.isfinite(grad), grad, np.inf)
+    near_at = np.full((len(xy), 2), np.nan)
+    near_at[at] = nearest[on]
     # The narrowest sample of each tight stretch.
     out_pts = [pts[0]]
     last_s = 0.0
@@ -1187,31 +1294,33 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
             continue
         # The passage's middle is a saddle of the clearance field (obstacles on both sides,
         # gradient ~ 0), unlike the corners the any-angle path hugs on the way in and out.
-        cand = xy[k:j + 1]
-        h = 0.5 * grid.cell
-        probes = np.concatenate([cand + [h, 0], cand - [h, 0], cand + [0, h], cand - [0, h]])
-        c4 = grid.point_clearance(probes, cap=grid.body_radius + 4 * narrow).reshape(4, -1)
-        grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
-        m = k + int(np.argmin(np.where(np.isfinite(grad), grad, np.inf)))
+        m = k + int(np.argmin(grad_at[k:j + 1]))
         k = j + 1
         p = xy[m]
         # p is tight: its nearest footprint point lies within body_radius + narrow
-        near = grid.closest(p[None], cap=grid.body_radius + narrow)[1][0]
-        n = p - near
-        if np.linalg.norm(n) < 1e-6:
+        n = p - near_at[m]
+        if not np.linalg.norm(n) >= 1e-6:
             continue
         axis = np.array([-n[1], n[0]]) / np.linalg.norm(n)
         travel = xy[min(m + 1, len(xy) - 1)] - xy[max(m - 1, 0)]
         if np.dot(axis, travel) < 0:
             axis = -axis
-        for run in runs:
-            a, b = p - run * axis, p + run * axis
-            if (samples[m] - run <= last_s or grid.points_clear(np.array([a, b])).all()
-                    and grid.segments_clear(np.array([a, p]), np.array([p, b])).all()):
-                break
-        else:
+        # The longest run that stays clear, all runs checked at once; a run reaching back
+        # into the last crossing (and every run after it) needs no check: it is passed over.
+        stop = next((i for i, run in enumerate(runs) if samples[m] - run <= last_s), len(runs))
+        if stop == 0:
             continue
-        if samples[m] - run <= last_s or samples[m] + run >= s[-1]:
+        run_len = np.asarray(runs[:stop], dtype=np.float64)[:, None]
+        ends = np.concatenate([p - run_len * axis, p + run_len * axis])
+        # each segment from p to an end is tested from its end, which must be clear, so
+        # outside the footprint: the outline decides it
+        fits = grid.points_clear(ends) & grid._outside_segments_clear(ends, np.repeat(p[None], len(ends), axis=0))
+        fits = fits[:stop] & fits[stop:]
+        if not fits.any():
+            continue
+        run = runs[int(np.argmax(fits))]
+        a, b = p - run * axis, p + run * axis
+        if samples[m] + run >= s[-1]:
             continue
         reuse = not changed and field is not None and np.array_equal(field.start, pts[0])
         before = _replanned(grid, out_pts[-1], a, field if reuse else None)

@@ -433,8 +433,9 @@ class NavGrid:
         ok[si[d < r * (1.0 - 1e-9)]] = False
         return ok
 
-    def _clearance_within(self, points, lower, cap: float):
-        """``closest(points, cap)`` of floor points whose clearance is at least ``lower``.
+    def _clearance_within(self, points, lower, cap):
+        """``closest(points, cap)`` of floor points whose clearance is at least ``lower``
+        (``cap``: a number, or one per point).
 
         Points with ``lower`` > 0 lie outside the footprint, where the outline distance is
         the footprint distance: they are measured against the outline edges whose boxes
@@ -445,20 +446,23 @@ class NavGrid:
         near = np.full((k, 2), np.nan)
         out = np.flatnonzero(lower > 0.0)
         rest = np.flatnonzero(~(lower > 0.0))
-        if rest.size:
-            dist[rest], near[rest] = self.closest(points[rest], cap)
+        cap = np.broadcast_to(np.asarray(cap, dtype=np.float64), (k,))
+        if rest.size:       # rare: off the grid or near the footprint
+            dist[rest], near[rest] = self.closest(points[rest], float(cap[rest].max()))
+            beyond = rest[dist[rest] > cap[rest]]
+            dist[beyond], near[beyond] = np.inf, np.nan
         if out.size == 0 or len(self.edges) == 0:
             return dist, near
         ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
-        px, py = points[out, 0], points[out, 1]
-        row, e = np.nonzero((exl <= px[:, None] + cap) & (exh >= px[:, None] - cap)
-                            & (eyl <= py[:, None] + cap) & (eyh >= py[:, None] - cap))
+        px, py, c = points[out, 0:1], points[out, 1:2], cap[out, None]
+        row, e = np.nonzero((exl <= px + c) & (exh >= px - c) & (eyl <= py + c) & (eyh >= py - c))
         if row.size == 0:
             return dist, near
+        px, py = px[:, 0], py[:, 0]
         d = _segment_distance_xy(px[row], py[row], ax[e], ay[e], bx[e], by[e])
         order = np.lexsort((d, row))
         first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
-        first = first[d[first] <= cap]
+        first = first[d[first] <= cap[out[row[first]]]]
         r, e = row[first], e[first]
         dist[out[r]] = d[first]
         ux, uy = bx[e] - ax[e], by[e] - ay[e]
@@ -1268,7 +1272,10 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     at = np.flatnonzero(tight)
     on = np.searchsorted(look, at)
     probes = np.concatenate([xy[at] + [h, 0], xy[at] - [h, 0], xy[at] + [0, h], xy[at] - [0, h]])
-    c4 = grid._clearance_within(probes, np.tile(dist[on] - h, 4), grid.body_radius + 4 * narrow)[0].reshape(4, -1)
+    # (a probe is at most h farther from the footprint than its sample: no need to look
+    # farther for it)
+    c4 = grid._clearance_within(probes, np.tile(dist[on] - h, 4), np.tile(
+        np.minimum(dist[on] + h + 1e-9, grid.body_radius + 4 * narrow), 4))[0].reshape(4, -1)
     with np.errstate(invalid="ignore"):     # inf - inf where probes are beyond the cap
         grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
     grad_at = np.full(len(xy), np.inf)

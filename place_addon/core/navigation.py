@@ -80,6 +80,10 @@ __all__ = [
 ]
 
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))  # each undirected 8-neighbour step once
+# Square tiles listing the outline edges near them, for exact clearance of many points
+# (NavGrid._edge_tiles): the tile side, and how far from a tile its edges may lie.
+_TILE = 0.25
+_TILE_PAD = 0.5
 
 
 def _xyz(p):
@@ -433,14 +437,36 @@ class NavGrid:
         ok[si[d < r * (1.0 - 1e-9)]] = False
         return ok
 
+    @cached_property
+    def _edge_tiles(self) -> tuple:
+        """The outline edges listed per square tile of ``_TILE`` metres over the grid, each in
+        every tile its box comes within ``_TILE_PAD`` of: (corner, (tny, tnx), ptr, edge),
+        CSR over flat tiles. Every edge within ``_TILE_PAD`` of a point is listed in the
+        point's tile."""
+        ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
+        corner = self.origin - 0.5 * self.cell
+        tnx, tny = (int(np.ceil(n * self.cell / _TILE)) for n in self.shape[::-1])
+        x0 = np.maximum(np.floor((exl - _TILE_PAD - corner[0]) / _TILE), 0).astype(np.int64)
+        x1 = np.minimum(np.floor((exh + _TILE_PAD - corner[0]) / _TILE), tnx - 1).astype(np.int64)
+        y0 = np.maximum(np.floor((eyl - _TILE_PAD - corner[1]) / _TILE), 0).astype(np.int64)
+        y1 = np.minimum(np.floor((eyh + _TILE_PAD - corner[1]) / _TILE), tny - 1).astype(np.int64)
+        wx, wy = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
+        edge, j = _expand(wx * wy)
+        tile = (y0[edge] + j // wx[edge]) * tnx + x0[edge] + j % wx[edge]
+        order = np.argsort(tile, kind="stable")
+        ptr = np.zeros(tnx * tny + 1, dtype=np.int64)
+        np.cumsum(np.bincount(tile, minlength=tnx * tny), out=ptr[1:])
+        return corner, (tny, tnx), ptr, edge[order]
+
     def _clearance_within(self, points, lower, cap):
         """``closest(points, cap)`` of floor points whose clearance is at least ``lower``
         (``cap``: a number, or one per point).
 
         Points with ``lower`` > 0 lie outside the footprint, where the outline distance is
-        the footprint distance: they are measured against the outline edges whose boxes
-        come within ``cap`` of them, without the outline index's ring walk (a few points
-        per edge box, so far cheaper per point). The others go to ``closest``."""
+        the footprint distance: they are measured against the outline edges listed in their
+        tile (``_edge_tiles``; when cap <= ``_TILE_PAD``) or else whose boxes come within
+        cap of them, without the outline index's ring walk (far cheaper per point). The
+        others go to ``closest``."""
         k = len(points)
         dist = np.full(k, np.inf)
         near = np.full((k, 2), np.nan)
@@ -453,23 +479,43 @@ class NavGrid:
             dist[beyond], near[beyond] = np.inf, np.nan
         if out.size == 0 or len(self.edges) == 0:
             return dist, near
-        ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
-        px, py, c = points[out, 0:1], points[out, 1:2], cap[out, None]
-        row, e = np.nonzero((exl <= px + c) & (exh >= px - c) & (eyl <= py + c) & (eyh >= py - c))
-        if row.size == 0:
-            return dist, near
-        px, py = px[:, 0], py[:, 0]
-        d = _segment_distance_xy(px[row], py[row], ax[e], ay[e], bx[e], by[e])
-        order = np.lexsort((d, row))
-        first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
-        first = first[d[first] <= cap[out[row[first]]]]
-        r, e = row[first], e[first]
-        dist[out[r]] = d[first]
-        ux, uy = bx[e] - ax[e], by[e] - ay[e]
-        den = ux * ux + uy * uy
-        t = np.clip(((px[r] - ax[e]) * ux + (py[r] - ay[e]) * uy) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
-        near[out[r]] = np.stack([ax[e] + t * ux, ay[e] + t * uy], axis=1)
+        corner, (tny, tnx), ptr, tile_edge = self._edge_tiles
+        q = points[out]
+        tx, ty = (np.floor((q - corner) / _TILE).astype(np.int64)).T
+        tiled = (tx >= 0) & (tx < tnx) & (ty >= 0) & (ty < tny) & (cap[out] <= _TILE_PAD)
+        if tiled.any():
+            i = out[tiled]
+            t = ty[tiled] * tnx + tx[tiled]
+            row, j = _expand(ptr[t + 1] - ptr[t])
+            self._nearest_edges(points, cap, i, row, tile_edge[ptr[t][row] + j], dist, near)
+        if not tiled.all():
+            ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
+            i = out[~tiled]
+            px, py, c = points[i, 0:1], points[i, 1:2], cap[i, None]
+            row, e = np.nonzero((exl <= px + c) & (exh >= px - c) & (eyl <= py + c) & (eyh >= py - c))
+            self._nearest_edges(points, cap, i, row, e, dist, near)
         return dist, near
+
+    def _nearest_edges(self, points, cap, idx, row, e, dist, near):
+        """Write into ``dist`` and ``near`` the nearest of the outline edges ``e[m]`` to
+        ``points[idx[row[m]]]`` (rows ascending), where it lies within that point's cap."""
+        if row.size == 0:
+            return
+        ax, ay, bx, by = (c[e] for c in self._edge_columns[:4])
+        px, py = points[idx, 0][row], points[idx, 1][row]
+        ux, uy = bx - ax, by - ay
+        den = ux * ux + uy * uy
+        t = np.minimum(np.maximum(((px - ax) * ux + (py - ay) * uy) / np.where(den > 0.0, den, 1.0), 0.0), 1.0)
+        nx_, ny_ = ax + t * ux, ay + t * uy
+        d = np.sqrt((px - nx_) ** 2 + (py - ny_) ** 2)
+        starts = np.flatnonzero(np.r_[True, row[1:] != row[:-1]])
+        low = np.minimum.reduceat(d, starts)
+        at = np.flatnonzero(d == np.repeat(low, np.diff(np.r_[starts, row.size])))
+        first = at[np.r_[True, row[at][1:] != row[at][:-1]]]      # the first pair at its row's minimum
+        first = first[d[first] <= cap[idx[row[first]]]]
+        i = idx[row[first]]
+        dist[i] = d[first]
+        near[i, 0], near[i, 1] = nx_[first], ny_[first]
 
     def _unsampled_segments_clear(self, p0, p1) -> np.ndarray:
         """``segments_clear`` after the sampled pass: pieces of 2 cells, then fine."""

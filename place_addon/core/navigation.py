@@ -307,15 +307,20 @@ class NavGrid:
         """Segments with a point closer than body_radius to the footprint among points
         ``spacing`` apart along them, by the grid's upper bound alone (the cell centre's
         clearance plus the distance to it): True only where the segment is blocked."""
-        d = p1 - p0
-        n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / spacing).astype(np.int64), 1)
+        # in cell units from the grid's origin: a sample's cell is its rounded position
+        q0 = (p0 - self.origin) * (1.0 / self.cell)
+        d = (p1 - p0) * (1.0 / self.cell)
+        dx, dy = d[:, 0], d[:, 1]
+        n = np.maximum(np.ceil(np.sqrt(dx * dx + dy * dy) * (self.cell / spacing)).astype(np.int64), 1)
         seg, j = _expand(n)
-        mid = p0[seg] + d[seg] * ((j + 0.5) / n[seg])[:, None]
+        u = q0[seg] + d[seg] * ((j + 0.5) / n[seg])[:, None]
+        cells = np.floor(u + 0.5).astype(np.int64)
+        u -= cells
         ny, nx = self.shape
-        ix, iy = (np.floor((mid - self.origin) / self.cell + 0.5).astype(np.int64)).T
+        ix, iy = cells[:, 0], cells[:, 1]
         inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
-        off = np.hypot(mid[:, 0] - self.origin[0] - ix * self.cell, mid[:, 1] - self.origin[1] - iy * self.cell)
+        c = self.clearance.reshape(-1)[np.where(inside, iy * nx + ix, 0)]
+        off = np.sqrt((u * u).sum(axis=1)) * self.cell
         blocked = np.zeros(len(p0), dtype=bool)
         blocked[seg[inside & (c + off < self.body_radius)]] = True
         return blocked
@@ -432,9 +437,10 @@ class NavGrid:
         si, ei = np.nonzero(near)
         if si.size == 0:
             return np.ones(k, dtype=bool)
-        d = _segment_distance_pairs(p0[si, 0], p0[si, 1], p1[si, 0], p1[si, 1], ax[ei], ay[ei], bx[ei], by[ei])
+        hit = _segments_within(p0[si, 0], p0[si, 1], p1[si, 0], p1[si, 1], ax[ei], ay[ei], bx[ei], by[ei],
+                               r * (1.0 - 1e-9))
         ok = np.ones(k, dtype=bool)
-        ok[si[d < r * (1.0 - 1e-9)]] = False
+        ok[si[hit]] = False
         return ok
 
     @cached_property
@@ -674,9 +680,9 @@ def _segment_segment_distance_2d(a, b, c, d):
     return np.where(crossing, 0.0, ends)
 
 
-def _segment_distance_pairs(px, py, qx, qy, ax, ay, bx, by):
-    """Distance between floor segments p-q and a-b (0 where they cross), on coordinate
-    columns (elementwise): ``_segment_segment_distance_2d`` without the (k, 2) stacking."""
+def _segments_within(px, py, qx, qy, ax, ay, bx, by, r):
+    """True where floor segments p-q and a-b come closer than ``r`` (or cross), on
+    coordinate columns (elementwise)."""
     ux, uy, vx, vy = qx - px, qy - py, bx - ax, by - ay
     # sides of a, b against p-q and of p, q against a-b
     o1 = ux * (ay - py) - uy * (ax - px)
@@ -685,11 +691,16 @@ def _segment_distance_pairs(px, py, qx, qy, ax, ay, bx, by):
     o4 = vx * (qy - ay) - vy * (qx - ax)
     # collinear pairs (all four zero) are left to the endpoint distances
     crossing = (o1 * o2 <= 0) & (o3 * o4 <= 0) & ~((o1 == 0) & (o2 == 0) & (o3 == 0) & (o4 == 0))
-    ends = np.minimum(
-        np.minimum(_segment_distance_xy(px, py, ax, ay, bx, by), _segment_distance_xy(qx, qy, ax, ay, bx, by)),
-        np.minimum(_segment_distance_xy(ax, ay, px, py, qx, qy), _segment_distance_xy(bx, by, px, py, qx, qy)),
-    )
-    return np.where(crossing, 0.0, ends)
+    # the four end-to-segment distances at once: p and q to a-b, a and b to p-q
+    ex, ey = np.stack([px, qx, ax, bx]), np.stack([py, qy, ay, by])
+    sx, sy = np.stack([ax, ax, px, px]), np.stack([ay, ay, py, py])
+    dx, dy = np.stack([vx, vx, ux, ux]), np.stack([vy, vy, uy, uy])
+    wx, wy = ex - sx, ey - sy
+    den = dx * dx + dy * dy
+    t = np.minimum(np.maximum((wx * dx + wy * dy) / np.where(den > 0.0, den, 1.0), 0.0), 1.0)
+    wx -= t * dx
+    wy -= t * dy
+    return crossing | ((wx * wx + wy * wy).min(axis=0) < r * r)
 
 
 def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
@@ -1312,22 +1323,31 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     tight[look] |= dist < thr
     if not tight.any():
         return path
-    # Four probes half a cell around every tight sample (beyond the cap they read inf): the
-    # samples' own clearance less the probe offset bounds theirs from below.
-    h = 0.5 * grid.cell
-    at = np.flatnonzero(tight)
-    on = np.searchsorted(look, at)
-    probes = np.concatenate([xy[at] + [h, 0], xy[at] - [h, 0], xy[at] + [0, h], xy[at] - [0, h]])
-    # (a probe is at most h farther from the footprint than its sample: no need to look
-    # farther for it)
-    c4 = grid._clearance_within(probes, np.tile(dist[on] - h, 4), np.tile(
-        np.minimum(dist[on] + h + 1e-9, grid.body_radius + 4 * narrow), 4))[0].reshape(4, -1)
-    with np.errstate(invalid="ignore"):     # inf - inf where probes are beyond the cap
-        grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
+    # Four probes half a cell around every tight sample of a stretch the loop below may
+    # cross (beyond the cap they read inf): the samples' own clearance less the probe
+    # offset bounds theirs from below.
+    edge = np.diff(np.r_[0, tight.astype(np.int8), 0])
+    first, last = np.flatnonzero(edge > 0), np.flatnonzero(edge < 0) - 1
+    if runs:
+        # (as the loop's first test: last_s only grows from 0)
+        keep = (samples[last] - runs[0] > 0.0) & (samples[first] + min(runs) < s[-1])
+        at = np.concatenate([np.arange(a, b + 1) for a, b in zip(first[keep], last[keep])] or [np.zeros(0, np.int64)])
+    else:
+        at = np.zeros(0, np.int64)
     grad_at = np.full(len(xy), np.inf)
-    grad_at[at] = np.where(np.isfinite(grad), grad, np.inf)
     near_at = np.full((len(xy), 2), np.nan)
-    near_at[at] = nearest[on]
+    if at.size:
+        h = 0.5 * grid.cell
+        on = np.searchsorted(look, at)
+        probes = np.concatenate([xy[at] + [h, 0], xy[at] - [h, 0], xy[at] + [0, h], xy[at] - [0, h]])
+        # (a probe is at most h farther from the footprint than its sample: no need to look
+        # farther for it)
+        c4 = grid._clearance_within(probes, np.tile(dist[on] - h, 4), np.tile(
+            np.minimum(dist[on] + h + 1e-9, grid.body_radius + 4 * narrow), 4))[0].reshape(4, -1)
+        with np.errstate(invalid="ignore"):     # inf - inf where probes are beyond the cap
+            grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
+        grad_at[at] = np.where(np.isfinite(grad), grad, np.inf)
+        near_at[at] = nearest[on]
     # The narrowest sample of each tight stretch.
     out_pts = [pts[0]]
     last_s = 0.0

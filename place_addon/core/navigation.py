@@ -84,6 +84,9 @@ _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))  # each undirected 8-neighbour s
 # (NavGrid._edge_tiles): the tile side, and how far from a tile its edges may lie.
 _TILE = 0.25
 _TILE_PAD = 0.5
+# the four cell centres around a point, from the one below and left of it (NavGrid._bounds)
+_CORNER_X = np.array([[0, 1, 0, 1]])
+_CORNER_Y = np.array([[0, 0, 1, 1]])
 
 
 def _xyz(p):
@@ -237,10 +240,10 @@ class NavGrid:
         base = np.floor(rel).astype(np.int64)
         ny, nx = self.shape
         # the four surrounding centres of every point at once, as (k, 4) arrays
-        ix = base[:, :1] + np.array([[0, 1, 0, 1]])
-        iy = base[:, 1:] + np.array([[0, 0, 1, 1]])
+        ix = base[:, :1] + _CORNER_X
+        iy = base[:, 1:] + _CORNER_Y
         ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
+        c = self.clearance.reshape(-1)[np.where(ok, iy * nx + ix, 0)]
         off = np.hypot(rel[:, :1] - ix, rel[:, 1:] - iy) * self.cell
         lb = np.where(ok, np.minimum(c, self.clearance_cap) - off, -np.inf).max(axis=1)
         ub = np.where(ok, c + off, np.inf).min(axis=1)
@@ -692,15 +695,14 @@ def _segments_within(px, py, qx, qy, ax, ay, bx, by, r):
     # collinear pairs (all four zero) are left to the endpoint distances
     crossing = (o1 * o2 <= 0) & (o3 * o4 <= 0) & ~((o1 == 0) & (o2 == 0) & (o3 == 0) & (o4 == 0))
     # the four end-to-segment distances at once: p and q to a-b, a and b to p-q
-    ex, ey = np.stack([px, qx, ax, bx]), np.stack([py, qy, ay, by])
-    sx, sy = np.stack([ax, ax, px, px]), np.stack([ay, ay, py, py])
-    dx, dy = np.stack([vx, vx, ux, ux]), np.stack([vy, vy, uy, uy])
-    wx, wy = ex - sx, ey - sy
+    cat = np.concatenate
+    wx, wy = cat([px - ax, qx - ax, ax - px, bx - px]), cat([py - ay, qy - ay, ay - py, by - py])
+    dx, dy = cat([vx, vx, ux, ux]), cat([vy, vy, uy, uy])
     den = dx * dx + dy * dy
     t = np.minimum(np.maximum((wx * dx + wy * dy) / np.where(den > 0.0, den, 1.0), 0.0), 1.0)
     wx -= t * dx
     wy -= t * dy
-    return crossing | ((wx * wx + wy * wy).min(axis=0) < r * r)
+    return crossing | ((wx * wx + wy * wy).reshape(4, -1).min(axis=0) < r * r)
 
 
 def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):

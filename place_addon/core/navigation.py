@@ -58,7 +58,7 @@ Points are floor (x, y) in metres, world frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field as dc_field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from scipy import ndimage
@@ -1068,6 +1068,16 @@ def nav_grid_for_scene(
     )
 
 
+@lru_cache(maxsize=None)
+def _square_offsets(radius_cells: int) -> np.ndarray:
+    """(m, 2) int (dy, dx) of the cells within ``radius_cells`` along both axes, row-major."""
+    off = np.arange(-radius_cells, radius_cells + 1)
+    oy, ox = np.meshgrid(off, off, indexing="ij")
+    out = np.stack([oy.ravel(), ox.ravel()], axis=1)
+    out.flags.writeable = False
+    return out
+
+
 def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndarray | None, lower=None):
     """For each point, the best grid node within ``radius_cells`` joined by a clear segment.
 
@@ -1077,9 +1087,7 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     """
     k = len(points)
     base = grid.cell_of(points)
-    off = np.arange(-radius_cells, radius_cells + 1)
-    oy, ox = np.meshgrid(off, off, indexing="ij")
-    cells = base[:, None, :] + np.stack([oy.ravel(), ox.ravel()], axis=1)[None]  # (k, m, 2)
+    cells = base[:, None, :] + _square_offsets(radius_cells)[None]  # (k, m, 2)
     m = cells.shape[1]
     flat = cells.reshape(-1, 2)
     inside = grid.inside(flat)
@@ -1188,9 +1196,11 @@ class ReachField:
             return None, reach.reason[0]
         grid = self.grid
         goal_node = int(reach.node[0])
-        blocks = [int(grid.coarse_of_node[goal_node])]
-        while self.block_pred[blocks[-1]] >= 0:
-            blocks.append(int(self.block_pred[blocks[-1]]))
+        pred = self.block_pred
+        b = int(grid.coarse_of_node[goal_node])
+        blocks = [b]
+        while (b := pred.item(b)) >= 0:
+            blocks.append(b)
         blocks = np.array(blocks[::-1])
         # start cell, then per block step the fine step joining the two blocks, then
         # the goal cell: consecutive cells share a block or a step, so they are adjacent
@@ -1209,7 +1219,8 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     Shortcut targets are the grid path's turning points, every ``stride``-th point
     and the goal, tested from the current point farthest first, in batches that
     double in size, until one is clear; the next raw point is always a valid fallback
-    because adjacent free cell centres are joined by clear steps.
+    because adjacent free cell centres are joined by clear steps. The result is the
+    farthest clear target from each point, whatever prefilter removes blocked ones.
     """
     n = len(pts)
     if n <= 2:
@@ -1221,9 +1232,12 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     a = 0
     while a < n - 1:
         js = cand[cand > a]
-        # the sampled pass of segments_clear rejects most blocked shortcuts at once
-        js = js[~grid._sampled_blocked(np.repeat(pts[a][None], len(js), axis=0), pts[js], 8.0 * grid.cell)]
-        hi, size, reach = len(js), 1, a + 1
+        if js.size > 4:
+            # the sampled pass of segments_clear rejects most blocked shortcuts at once
+            js = js[~grid._sampled_blocked(np.repeat(pts[a][None], len(js), axis=0), pts[js], 8.0 * grid.cell)]
+        # a few are tested at once (one exact test costs about what one prefilter does)
+        hi, reach = len(js), a + 1
+        size = 1 if hi > 4 else hi
         while hi > 0:
             lo = max(hi - size, 0)
             # every point lies outside the footprint: the start and goal are clear, the rest free centres

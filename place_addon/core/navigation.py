@@ -385,24 +385,24 @@ class NavGrid:
     def segments_clear(self, p0, p1) -> np.ndarray:
         """True where the whole segment keeps at least ``body_radius`` clearance (exact).
 
-        The cell bounds of the segment's pieces decide most of it; pieces they leave
-        open lie in cells whose centre clearance is within 0.96 cell of the radius
-        (the band) and are measured exactly against the outline edges listed for
-        that cell. Outline distances are footprint distances for pieces outside the
-        footprint, and no piece in a band cell touches the footprint when
-        body_radius > 2 band (``_outline_decides``); otherwise, and for segments
-        leaving the grid, the footprint BVH measures.
+        Samples 8 cells apart reject most crossing segments by the grid's upper bounds.
+        A segment whose start the grid bounds put outside the footprint is then decided
+        by the outline edges near it (``_outside_segments_clear``). The others are cut
+        into pieces whose cell bounds decide most of them; pieces they leave open lie in
+        cells whose centre clearance is within 0.96 cell of the radius (the band) and
+        are measured exactly against the outline edges listed for that cell. Outline
+        distances are footprint distances for pieces outside the footprint, and no piece
+        in a band cell touches the footprint when body_radius > 2 band
+        (``_outline_decides``); otherwise, and for segments leaving the grid, the
+        footprint BVH measures.
         """
         p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
         p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
         k = len(p0)
         if k == 0:
             return np.zeros(0, dtype=bool)
-        r = self.body_radius
         # points 8 cells apart find most crossing segments by their upper bounds alone (a
-        # point near an obstacle); pieces of 2 cells find more and clear every piece
-        # farther from the footprint than the grid's cap by its lower bound; the fine
-        # pass measures the pieces left open. A segment is clear when all its pieces are.
+        # point near an obstacle)
         ok = ~self._sampled_blocked(p0, p1, 8.0 * self.cell)
         live = np.nonzero(ok)[0]
         # a start the grid bounds put outside the footprint lets the outline decide exactly
@@ -527,7 +527,10 @@ class NavGrid:
         near[i, 0], near[i, 1] = nx_[first], ny_[first]
 
     def _unsampled_segments_clear(self, p0, p1) -> np.ndarray:
-        """``segments_clear`` after the sampled pass: pieces of 2 cells, then fine."""
+        """``segments_clear`` after the sampled pass, for segments from anywhere: pieces of
+        2 cells find more crossings and clear every piece farther from the footprint than
+        the grid's cap by its lower bound; the fine pass measures the pieces left open. A
+        segment is clear when all its pieces are."""
         r = self.body_radius
         coarse = self._pieces(p0, p1, 2.0 * self.cell)
         seg = coarse["seg"]

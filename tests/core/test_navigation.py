@@ -434,3 +434,39 @@ def test_band_lists_hold_every_outline_edge_within_reach(cluttered):
         d = _point_segment_distance_2d(np.broadcast_to(c, (len(e), 2)), e[:, 0], e[:, 1])
         listed = grid.band_edges[grid.band_ptr[f]:grid.band_ptr[f + 1]]
         assert set(listed.tolist()) == set(np.nonzero(d <= reach)[0].tolist())
+
+
+def test_outline_measures_from_outside_the_footprint_are_exact_in_clutter(cluttered):
+    """The queries that measure against the outline edges alone (a point or segment start
+    known outside the footprint: the path stage's string pull and narrow-passage probes)
+    against brute force over all footprint triangles, near the radius and off the grid.
+    Tolerance: 1e-9 m on distances; segment ties within 1e-7 m of the radius are skipped."""
+    fp, grid = cluttered
+    t3 = np.concatenate([fp, np.zeros(fp.shape[:2] + (1,))], axis=2)
+    rng = np.random.default_rng(8)
+    band = np.argwhere(grid.free & (grid.clearance < R + 0.1))
+    p = np.concatenate([grid.centers(*band[rng.integers(0, len(band), 300)].T) + rng.normal(scale=0.03, size=(300, 2)),
+                        rng.uniform(-1.0, 5.5, (300, 2))])
+    z = np.zeros((len(p), 1))
+    _, dp = closest_point_on_triangle(np.c_[p, z][:, None], t3[None, :, 0], t3[None, :, 1], t3[None, :, 2])
+    ref = dp.min(axis=1)
+    lower = grid._bounds(p)[0]
+    assert (lower > 0).sum() > 300 and (lower <= 0).sum() > 20   # both routes taken
+    for cap in (R + 0.12, 0.5, 0.7):    # within the tiles' reach, and beyond it (boxes)
+        caps = np.full(len(p), cap)
+        caps[::3] = 0.5 * cap           # one cap per point
+        d, q = grid._clearance_within(p, lower, caps)
+        within = ref <= caps
+        assert 0.2 < within.mean() < 0.95
+        assert_allclose(d[within], ref[within], atol=1e-9)
+        assert np.all(np.isinf(d[~within]))
+        assert_allclose(np.linalg.norm(q[within] - p[within], axis=1), d[within], atol=1e-9)
+    # segments from clear starts, grazing the radius
+    start = p[:300][grid.points_clear(p[:300])]
+    end = start + rng.normal(scale=0.8, size=start.shape)
+    d = segment_triangle_distance(np.c_[start, z[:len(start)]][:, None], np.c_[end, z[:len(start)]][:, None],
+                                  t3[None, :, 0], t3[None, :, 1], t3[None, :, 2]).min(axis=1)
+    decided = np.abs(d - R) > 1e-7
+    assert 0.2 < (d >= R).mean() < 0.8
+    assert np.array_equal(grid._outside_segments_clear(start, end)[decided], (d >= R)[decided])
+    assert np.array_equal(grid.segments_clear(start, end)[decided], (d >= R)[decided])

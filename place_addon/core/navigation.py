@@ -84,6 +84,9 @@ _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))  # each undirected 8-neighbour s
 # (NavGrid._edge_tiles): the tile side, and how far from a tile its edges may lie.
 _TILE = 0.25
 _TILE_PAD = 0.5
+# Segment x outline edge box tests one exact segment test may make at most
+# (NavGrid._outside_segments_clear); beyond, the piece-based test runs instead.
+_OUTLINE_BOX_TESTS = 200_000
 # the four cell centres around a point, from the one below and left of it (NavGrid._bounds)
 _CORNER_X = np.array([[0, 1, 0, 1]])
 _CORNER_Y = np.array([[0, 0, 1, 1]])
@@ -432,6 +435,9 @@ class NavGrid:
         k = len(p0)
         if len(self.edges) == 0:
             return np.ones(k, dtype=bool)
+        if k * len(self.edges) > _OUTLINE_BOX_TESTS:
+            # a footprint of very many edges: the pieces' cell bounds and band lists scale better
+            return self._unsampled_segments_clear(p0, p1)
         r = self.body_radius
         ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
         x0, y0, x1, y1 = p0[:, 0:1], p0[:, 1:2], p1[:, 0:1], p1[:, 1:2]

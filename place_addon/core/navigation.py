@@ -1334,15 +1334,14 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     samples = np.arange(0.0, s[-1], 0.05)
     idx = np.clip(np.searchsorted(s, samples, side="right") - 1, 0, len(seg) - 1)
     xy = pts[idx] + ((samples - s[idx]) / np.maximum(lengths[idx], 1e-12))[:, None] * seg[idx]
-    # The grid's clearance bounds decide most samples (as in ``points_clear``); the others
-    # are measured (beyond the cap the clearance reads inf: whether it is below is exact).
+    # Samples whose grid lower bound reaches thr are wide; the others are measured: exact
+    # clearance (beyond the cap it reads inf: whether it is below is exact) and nearest
+    # footprint point. The grid's cap lies below thr, so its bounds alone rarely decide.
     thr = grid.body_radius + narrow
     lb, ub = grid._bounds(xy)
-    look = np.flatnonzero(lb < thr)     # the samples the grid bounds do not prove wide
+    look = np.flatnonzero(lb < thr)
     if look.size == 0:
         return path
-    # Exact clearance (inf beyond thr) and nearest footprint point of those samples; the
-    # grid's cap lies below thr, so its bounds alone rarely decide.
     dist, nearest = grid._clearance_within(xy[look], lb[look], thr)
     tight = ub < thr
     tight[look] |= dist < thr

@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field as dc_field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from scipy import ndimage
@@ -85,6 +85,16 @@ __all__ = [
 ]
 
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))  # each undirected 8-neighbour step once
+# Square tiles listing the outline edges near them, for exact clearance of many points
+# (NavGrid._edge_tiles): the tile side, and how far from a tile its edges may lie.
+_TILE = 0.25
+_TILE_PAD = 0.5
+# Segment x outline edge box tests one exact segment test may make at most
+# (NavGrid._outside_segments_clear); beyond, the piece-based test runs instead.
+_OUTLINE_BOX_TESTS = 200_000
+# the four cell centres around a point, from the one below and left of it (NavGrid._bounds)
+_CORNER_X = np.array([[0, 1, 0, 1]])
+_CORNER_Y = np.array([[0, 0, 1, 1]])
 
 
 def _xyz(p):
@@ -238,10 +248,10 @@ class NavGrid:
         base = np.floor(rel).astype(np.int64)
         ny, nx = self.shape
         # the four surrounding centres of every point at once, as (k, 4) arrays
-        ix = base[:, :1] + np.array([[0, 1, 0, 1]])
-        iy = base[:, 1:] + np.array([[0, 0, 1, 1]])
+        ix = base[:, :1] + _CORNER_X
+        iy = base[:, 1:] + _CORNER_Y
         ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
+        c = self.clearance.reshape(-1)[np.where(ok, iy * nx + ix, 0)]
         off = np.hypot(rel[:, :1] - ix, rel[:, 1:] - iy) * self.cell
         lb = np.where(ok, np.minimum(c, self.clearance_cap) - off, -np.inf).max(axis=1)
         ub = np.where(ok, c + off, np.inf).min(axis=1)
@@ -308,15 +318,20 @@ class NavGrid:
         """Segments with a point closer than body_radius to the footprint among points
         ``spacing`` apart along them, by the grid's upper bound alone (the cell centre's
         clearance plus the distance to it): True only where the segment is blocked."""
-        d = p1 - p0
-        n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / spacing).astype(np.int64), 1)
+        # in cell units from the grid's origin: a sample's cell is its rounded position
+        q0 = (p0 - self.origin) * (1.0 / self.cell)
+        d = (p1 - p0) * (1.0 / self.cell)
+        dx, dy = d[:, 0], d[:, 1]
+        n = np.maximum(np.ceil(np.sqrt(dx * dx + dy * dy) * (self.cell / spacing)).astype(np.int64), 1)
         seg, j = _expand(n)
-        mid = p0[seg] + d[seg] * ((j + 0.5) / n[seg])[:, None]
+        u = q0[seg] + d[seg] * ((j + 0.5) / n[seg])[:, None]
+        cells = np.floor(u + 0.5).astype(np.int64)
+        u -= cells
         ny, nx = self.shape
-        ix, iy = (np.floor((mid - self.origin) / self.cell + 0.5).astype(np.int64)).T
+        ix, iy = cells[:, 0], cells[:, 1]
         inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        c = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
-        off = np.hypot(mid[:, 0] - self.origin[0] - ix * self.cell, mid[:, 1] - self.origin[1] - iy * self.cell)
+        c = self.clearance.reshape(-1)[np.where(inside, iy * nx + ix, 0)]
+        off = np.sqrt((u * u).sum(axis=1)) * self.cell
         blocked = np.zeros(len(p0), dtype=bool)
         blocked[seg[inside & (c + off < self.body_radius)]] = True
         return blocked
@@ -378,31 +393,155 @@ class NavGrid:
     def segments_clear(self, p0, p1) -> np.ndarray:
         """True where the whole segment keeps at least ``body_radius`` clearance (exact).
 
-        The cell bounds of the segment's pieces decide most of it; pieces they leave
-        open lie in cells whose centre clearance is within 0.96 cell of the radius
-        (the band) and are measured exactly against the outline edges listed for
-        that cell. Outline distances are footprint distances for pieces outside the
-        footprint, and no piece in a band cell touches the footprint when
-        body_radius > 2 band (``_outline_decides``); otherwise, and for segments
-        leaving the grid, the footprint BVH measures.
+        Samples 8 cells apart reject most crossing segments by the grid's upper bounds.
+        A segment whose start the grid bounds put outside the footprint is then decided
+        by the outline edges near it (``_outside_segments_clear``). The others are cut
+        into pieces whose cell bounds decide most of them; pieces they leave open lie in
+        cells whose centre clearance is within 0.96 cell of the radius (the band) and
+        are measured exactly against the outline edges listed for that cell. Outline
+        distances are footprint distances for pieces outside the footprint, and no piece
+        in a band cell touches the footprint when body_radius > 2 band
+        (``_outline_decides``); otherwise, and for segments leaving the grid, the
+        footprint BVH measures.
         """
         p0 = np.atleast_2d(np.asarray(p0, dtype=np.float64))[:, :2]
         p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))[:, :2]
         k = len(p0)
         if k == 0:
             return np.zeros(0, dtype=bool)
-        r = self.body_radius
         # points 8 cells apart find most crossing segments by their upper bounds alone (a
-        # point near an obstacle); pieces of 2 cells find more and clear every piece
-        # farther from the footprint than the grid's cap by its lower bound; the fine
-        # pass measures the pieces left open. A segment is clear when all its pieces are.
+        # point near an obstacle)
         ok = ~self._sampled_blocked(p0, p1, 8.0 * self.cell)
         live = np.nonzero(ok)[0]
-        ok[live] = self._unsampled_segments_clear(p0[live], p1[live])
+        # a start the grid bounds put outside the footprint lets the outline decide exactly
+        outside = self._bounds(p0[live])[0] > 0.0
+        ok[live[outside]] = self._outside_segments_clear(p0[live[outside]], p1[live[outside]])
+        rest = live[~outside]
+        if rest.size:
+            ok[rest] = self._unsampled_segments_clear(p0[rest], p1[rest])
         return ok
 
+    @cached_property
+    def _edge_columns(self) -> tuple:
+        """The outline edges as columns (ax, ay, bx, by) and their boxes (xmin, ymin, xmax, ymax),
+        (E,) each: what the exact segment test reads for every query."""
+        e = self.edges.reshape(-1, 4)
+        ax, ay, bx, by = (np.ascontiguousarray(e[:, i]) for i in range(4))
+        return ax, ay, bx, by, np.minimum(ax, bx), np.minimum(ay, by), np.maximum(ax, bx), np.maximum(ay, by)
+
+    def _outside_segments_clear(self, p0, p1) -> np.ndarray:
+        """``segments_clear`` of segments whose start ``p0`` is known to lie outside the
+        footprint, exactly, against the outline edges whose boxes come within body_radius
+        of the segment's box.
+
+        A segment that stays body_radius from the outline does not touch it, so it lies
+        wholly outside the footprint (its start does) or wholly inside; outside the
+        footprint the outline distance is the footprint distance (``_outline_edges``)."""
+        k = len(p0)
+        if len(self.edges) == 0:
+            return np.ones(k, dtype=bool)
+        if k * len(self.edges) > _OUTLINE_BOX_TESTS:
+            # a footprint of very many edges: the pieces' cell bounds and band lists scale better
+            return self._unsampled_segments_clear(p0, p1)
+        r = self.body_radius
+        ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
+        x0, y0, x1, y1 = p0[:, 0:1], p0[:, 1:2], p1[:, 0:1], p1[:, 1:2]
+        near = ((exl <= np.maximum(x0, x1) + r) & (exh >= np.minimum(x0, x1) - r)
+                & (eyl <= np.maximum(y0, y1) + r) & (eyh >= np.minimum(y0, y1) - r))
+        si, ei = np.nonzero(near)
+        if si.size == 0:
+            return np.ones(k, dtype=bool)
+        hit = _segments_within(p0[si, 0], p0[si, 1], p1[si, 0], p1[si, 1], ax[ei], ay[ei], bx[ei], by[ei],
+                               r * (1.0 - 1e-9))
+        ok = np.ones(k, dtype=bool)
+        ok[si[hit]] = False
+        return ok
+
+    @cached_property
+    def _edge_tiles(self) -> tuple:
+        """The outline edges listed per square tile of ``_TILE`` metres over the grid, each in
+        every tile its box comes within ``_TILE_PAD`` of: (corner, (tny, tnx), ptr, edge),
+        CSR over flat tiles. Every edge within ``_TILE_PAD`` of a point is listed in the
+        point's tile."""
+        ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
+        corner = self.origin - 0.5 * self.cell
+        tnx, tny = (int(np.ceil(n * self.cell / _TILE)) for n in self.shape[::-1])
+        x0 = np.maximum(np.floor((exl - _TILE_PAD - corner[0]) / _TILE), 0).astype(np.int64)
+        x1 = np.minimum(np.floor((exh + _TILE_PAD - corner[0]) / _TILE), tnx - 1).astype(np.int64)
+        y0 = np.maximum(np.floor((eyl - _TILE_PAD - corner[1]) / _TILE), 0).astype(np.int64)
+        y1 = np.minimum(np.floor((eyh + _TILE_PAD - corner[1]) / _TILE), tny - 1).astype(np.int64)
+        wx, wy = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
+        edge, j = _expand(wx * wy)
+        tile = (y0[edge] + j // wx[edge]) * tnx + x0[edge] + j % wx[edge]
+        order = np.argsort(tile, kind="stable")
+        ptr = np.zeros(tnx * tny + 1, dtype=np.int64)
+        np.cumsum(np.bincount(tile, minlength=tnx * tny), out=ptr[1:])
+        return corner, (tny, tnx), ptr, edge[order]
+
+    def _clearance_within(self, points, lower, cap):
+        """``closest(points, cap)`` of floor points whose clearance is at least ``lower``
+        (``cap``: a number, or one per point).
+
+        Points with ``lower`` > 0 lie outside the footprint, where the outline distance is
+        the footprint distance: they are measured against the outline edges listed in their
+        tile (``_edge_tiles``; when cap <= ``_TILE_PAD``) or else whose boxes come within
+        cap of them, without the outline index's ring walk (far cheaper per point). The
+        others go to ``closest``."""
+        k = len(points)
+        dist = np.full(k, np.inf)
+        near = np.full((k, 2), np.nan)
+        out = np.flatnonzero(lower > 0.0)
+        rest = np.flatnonzero(~(lower > 0.0))
+        cap = np.broadcast_to(np.asarray(cap, dtype=np.float64), (k,))
+        if rest.size:       # rare: off the grid or near the footprint
+            dist[rest], near[rest] = self.closest(points[rest], float(cap[rest].max()))
+            beyond = rest[dist[rest] > cap[rest]]
+            dist[beyond], near[beyond] = np.inf, np.nan
+        if out.size == 0 or len(self.edges) == 0:
+            return dist, near
+        corner, (tny, tnx), ptr, tile_edge = self._edge_tiles
+        q = points[out]
+        tx, ty = (np.floor((q - corner) / _TILE).astype(np.int64)).T
+        tiled = (tx >= 0) & (tx < tnx) & (ty >= 0) & (ty < tny) & (cap[out] <= _TILE_PAD)
+        if tiled.any():
+            i = out[tiled]
+            t = ty[tiled] * tnx + tx[tiled]
+            row, j = _expand(ptr[t + 1] - ptr[t])
+            self._nearest_edges(points, cap, i, row, tile_edge[ptr[t][row] + j], dist, near)
+        if not tiled.all():
+            ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
+            i = out[~tiled]
+            px, py, c = points[i, 0:1], points[i, 1:2], cap[i, None]
+            row, e = np.nonzero((exl <= px + c) & (exh >= px - c) & (eyl <= py + c) & (eyh >= py - c))
+            self._nearest_edges(points, cap, i, row, e, dist, near)
+        return dist, near
+
+    def _nearest_edges(self, points, cap, idx, row, e, dist, near):
+        """Write into ``dist`` and ``near`` the nearest of the outline edges ``e[m]`` to
+        ``points[idx[row[m]]]`` (rows ascending), where it lies within that point's cap."""
+        if row.size == 0:
+            return
+        ax, ay, bx, by = (c[e] for c in self._edge_columns[:4])
+        px, py = points[idx, 0][row], points[idx, 1][row]
+        ux, uy = bx - ax, by - ay
+        den = ux * ux + uy * uy
+        t = np.minimum(np.maximum(((px - ax) * ux + (py - ay) * uy) / np.where(den > 0.0, den, 1.0), 0.0), 1.0)
+        nx_, ny_ = ax + t * ux, ay + t * uy
+        d = np.sqrt((px - nx_) ** 2 + (py - ny_) ** 2)
+        starts = np.flatnonzero(np.r_[True, row[1:] != row[:-1]])
+        low = np.minimum.reduceat(d, starts)
+        at = np.flatnonzero(d == np.repeat(low, np.diff(np.r_[starts, row.size])))
+        first = at[np.r_[True, row[at][1:] != row[at][:-1]]]      # the first pair at its row's minimum
+        first = first[d[first] <= cap[idx[row[first]]]]
+        i = idx[row[first]]
+        dist[i] = d[first]
+        near[i, 0], near[i, 1] = nx_[first], ny_[first]
+
     def _unsampled_segments_clear(self, p0, p1) -> np.ndarray:
-        """``segments_clear`` after the sampled pass: pieces of 2 cells, then fine."""
+        """``segments_clear`` after the sampled pass, for segments from anywhere: pieces of
+        2 cells find more crossings and clear every piece farther from the footprint than
+        the grid's cap by its lower bound; the fine pass measures the pieces left open. A
+        segment is clear when all its pieces are."""
         r = self.body_radius
         coarse = self._pieces(p0, p1, 2.0 * self.cell)
         seg = coarse["seg"]
@@ -556,6 +695,28 @@ def _segment_segment_distance_2d(a, b, c, d):
         np.minimum(_point_segment_distance_2d(c, a, b), _point_segment_distance_2d(d, a, b)),
     )
     return np.where(crossing, 0.0, ends)
+
+
+def _segments_within(px, py, qx, qy, ax, ay, bx, by, r):
+    """True where floor segments p-q and a-b come closer than ``r`` (or cross), on
+    coordinate columns (elementwise)."""
+    ux, uy, vx, vy = qx - px, qy - py, bx - ax, by - ay
+    # sides of a, b against p-q and of p, q against a-b
+    o1 = ux * (ay - py) - uy * (ax - px)
+    o2 = ux * (by - py) - uy * (bx - px)
+    o3 = vx * (py - ay) - vy * (px - ax)
+    o4 = vx * (qy - ay) - vy * (qx - ax)
+    # collinear pairs (all four zero) are left to the endpoint distances
+    crossing = (o1 * o2 <= 0) & (o3 * o4 <= 0) & ~((o1 == 0) & (o2 == 0) & (o3 == 0) & (o4 == 0))
+    # the four end-to-segment distances at once: p and q to a-b, a and b to p-q
+    cat = np.concatenate
+    wx, wy = cat([px - ax, qx - ax, ax - px, bx - px]), cat([py - ay, qy - ay, ay - py, by - py])
+    dx, dy = cat([vx, vx, ux, ux]), cat([vy, vy, uy, uy])
+    den = dx * dx + dy * dy
+    t = np.minimum(np.maximum((wx * dx + wy * dy) / np.where(den > 0.0, den, 1.0), 0.0), 1.0)
+    wx -= t * dx
+    wy -= t * dy
+    return crossing | ((wx * wx + wy * wy).reshape(4, -1).min(axis=0) < r * r)
 
 
 def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):
@@ -1006,6 +1167,16 @@ def nav_grid_for_scene(
     )
 
 
+@lru_cache(maxsize=None)
+def _square_offsets(radius_cells: int) -> np.ndarray:
+    """(m, 2) int (dy, dx) of the cells within ``radius_cells`` along both axes, row-major."""
+    off = np.arange(-radius_cells, radius_cells + 1)
+    oy, ox = np.meshgrid(off, off, indexing="ij")
+    out = np.stack([oy.ravel(), ox.ravel()], axis=1)
+    out.flags.writeable = False
+    return out
+
+
 def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndarray | None, lower=None):
     """For each point, the best grid node within ``radius_cells`` joined by a clear segment.
 
@@ -1015,9 +1186,7 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     """
     k = len(points)
     base = grid.cell_of(points)
-    off = np.arange(-radius_cells, radius_cells + 1)
-    oy, ox = np.meshgrid(off, off, indexing="ij")
-    cells = base[:, None, :] + np.stack([oy.ravel(), ox.ravel()], axis=1)[None]  # (k, m, 2)
+    cells = base[:, None, :] + _square_offsets(radius_cells)[None]  # (k, m, 2)
     m = cells.shape[1]
     flat = cells.reshape(-1, 2)
     inside = grid.inside(flat)
@@ -1126,9 +1295,11 @@ class ReachField:
             return None, reach.reason[0]
         grid = self.grid
         goal_node = int(reach.node[0])
-        blocks = [int(grid.coarse_of_node[goal_node])]
-        while self.block_pred[blocks[-1]] >= 0:
-            blocks.append(int(self.block_pred[blocks[-1]]))
+        pred = self.block_pred
+        b = int(grid.coarse_of_node[goal_node])
+        blocks = [b]
+        while (b := pred.item(b)) >= 0:
+            blocks.append(b)
         blocks = np.array(blocks[::-1])
         # start cell, then per block step the fine step joining the two blocks, then
         # the goal cell: consecutive cells share a block or a step, so they are adjacent
@@ -1147,7 +1318,8 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     Shortcut targets are the grid path's turning points, every ``stride``-th point
     and the goal, tested from the current point farthest first, in batches that
     double in size, until one is clear; the next raw point is always a valid fallback
-    because adjacent free cell centres are joined by clear steps.
+    because adjacent free cell centres are joined by clear steps. The result is the
+    farthest clear target from each point, whatever prefilter removes blocked ones.
     """
     n = len(pts)
     if n <= 2:
@@ -1159,12 +1331,16 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
     a = 0
     while a < n - 1:
         js = cand[cand > a]
-        # the sampled pass of segments_clear rejects most blocked shortcuts at once
-        js = js[~grid._sampled_blocked(np.repeat(pts[a][None], len(js), axis=0), pts[js], 8.0 * grid.cell)]
-        hi, size, reach = len(js), 1, a + 1
+        if js.size > 4:
+            # the sampled pass of segments_clear rejects most blocked shortcuts at once
+            js = js[~grid._sampled_blocked(np.repeat(pts[a][None], len(js), axis=0), pts[js], 8.0 * grid.cell)]
+        # a few are tested at once (one exact test costs about what one prefilter does)
+        hi, reach = len(js), a + 1
+        size = 1 if hi > 4 else hi
         while hi > 0:
             lo = max(hi - size, 0)
-            ok = grid._unsampled_segments_clear(np.repeat(pts[a][None], hi - lo, axis=0), pts[js[lo:hi]])
+            # every point lies outside the footprint: the start and goal are clear, the rest free centres
+            ok = grid._outside_segments_clear(np.repeat(pts[a][None], hi - lo, axis=0), pts[js[lo:hi]])
             if ok.any():
                 reach = int(js[lo + np.nonzero(ok)[0][-1]])
                 break
@@ -1248,16 +1424,44 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     samples = np.arange(0.0, s[-1], 0.05)
     idx = np.clip(np.searchsorted(s, samples, side="right") - 1, 0, len(seg) - 1)
     xy = pts[idx] + ((samples - s[idx]) / np.maximum(lengths[idx], 1e-12))[:, None] * seg[idx]
-    # The grid's clearance bounds decide most samples (as in ``points_clear``); the others
-    # are measured (beyond the cap the clearance reads inf: whether it is below is exact).
+    # Samples whose grid lower bound reaches thr are wide; the others are measured: exact
+    # clearance (beyond the cap it reads inf: whether it is below is exact) and nearest
+    # footprint point. The grid's cap lies below thr, so its bounds alone rarely decide.
     thr = grid.body_radius + narrow
     lb, ub = grid._bounds(xy)
+    look = np.flatnonzero(lb < thr)
+    if look.size == 0:
+        return path
+    dist, nearest = grid._clearance_within(xy[look], lb[look], thr)
     tight = ub < thr
-    unsure = np.flatnonzero(~tight & (lb < thr))
-    if unsure.size:
-        tight[unsure] = grid.point_clearance(xy[unsure], cap=thr) < thr
+    tight[look] |= dist < thr
     if not tight.any():
         return path
+    # Four probes half a cell around every tight sample of a stretch the loop below may
+    # cross (beyond the cap they read inf): the samples' own clearance less the probe
+    # offset bounds theirs from below.
+    edge = np.diff(np.r_[0, tight.astype(np.int8), 0])
+    first, last = np.flatnonzero(edge > 0), np.flatnonzero(edge < 0) - 1
+    if runs:
+        # (as the loop's first test: last_s only grows from 0)
+        keep = (samples[last] - runs[0] > 0.0) & (samples[first] + min(runs) < s[-1])
+        at = np.concatenate([np.arange(a, b + 1) for a, b in zip(first[keep], last[keep])] or [np.zeros(0, np.int64)])
+    else:
+        at = np.zeros(0, np.int64)
+    grad_at = np.full(len(xy), np.inf)
+    near_at = np.full((len(xy), 2), np.nan)
+    if at.size:
+        h = 0.5 * grid.cell
+        on = np.searchsorted(look, at)
+        probes = np.concatenate([xy[at] + [h, 0], xy[at] - [h, 0], xy[at] + [0, h], xy[at] - [0, h]])
+        # (a probe is at most h farther from the footprint than its sample: no need to look
+        # farther for it)
+        c4 = grid._clearance_within(probes, np.tile(dist[on] - h, 4), np.tile(
+            np.minimum(dist[on] + h + 1e-9, grid.body_radius + 4 * narrow), 4))[0].reshape(4, -1)
+        with np.errstate(invalid="ignore"):     # inf - inf where probes are beyond the cap
+            grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
+        grad_at[at] = np.where(np.isfinite(grad), grad, np.inf)
+        near_at[at] = nearest[on]
     # The narrowest sample of each tight stretch.
     out_pts = [pts[0]]
     last_s = 0.0
@@ -1277,31 +1481,33 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
             continue
         # The passage's middle is a saddle of the clearance field (obstacles on both sides,
         # gradient ~ 0), unlike the corners the any-angle path hugs on the way in and out.
-        cand = xy[k:j + 1]
-        h = 0.5 * grid.cell
-        probes = np.concatenate([cand + [h, 0], cand - [h, 0], cand + [0, h], cand - [0, h]])
-        c4 = grid.point_clearance(probes, cap=grid.body_radius + 4 * narrow).reshape(4, -1)
-        grad = np.hypot(c4[0] - c4[1], c4[2] - c4[3]) / (2 * h)
-        m = k + int(np.argmin(np.where(np.isfinite(grad), grad, np.inf)))
+        m = k + int(np.argmin(grad_at[k:j + 1]))
         k = j + 1
         p = xy[m]
         # p is tight: its nearest footprint point lies within body_radius + narrow
-        near = grid.closest(p[None], cap=grid.body_radius + narrow)[1][0]
-        n = p - near
-        if np.linalg.norm(n) < 1e-6:
+        n = p - near_at[m]
+        if not np.linalg.norm(n) >= 1e-6:
             continue
         axis = np.array([-n[1], n[0]]) / np.linalg.norm(n)
         travel = xy[min(m + 1, len(xy) - 1)] - xy[max(m - 1, 0)]
         if np.dot(axis, travel) < 0:
             axis = -axis
-        for run in runs:
-            a, b = p - run * axis, p + run * axis
-            if (samples[m] - run <= last_s or grid.points_clear(np.array([a, b])).all()
-                    and grid.segments_clear(np.array([a, p]), np.array([p, b])).all()):
-                break
-        else:
+        # The longest run that stays clear, all runs checked at once; a run reaching back
+        # into the last crossing (and every run after it) needs no check: it is passed over.
+        stop = next((i for i, run in enumerate(runs) if samples[m] - run <= last_s), len(runs))
+        if stop == 0:
             continue
-        if samples[m] - run <= last_s or samples[m] + run >= s[-1]:
+        run_len = np.asarray(runs[:stop], dtype=np.float64)[:, None]
+        ends = np.concatenate([p - run_len * axis, p + run_len * axis])
+        # each segment from p to an end is tested from its end, which must be clear, so
+        # outside the footprint: the outline decides it
+        fits = grid.points_clear(ends) & grid._outside_segments_clear(ends, np.repeat(p[None], len(ends), axis=0))
+        fits = fits[:stop] & fits[stop:]
+        if not fits.any():
+            continue
+        run = runs[int(np.argmax(fits))]
+        a, b = p - run * axis, p + run * axis
+        if samples[m] + run >= s[-1]:
             continue
         reuse = not changed and field is not None and np.array_equal(field.start, pts[0])
         before = _replanned(grid, out_pts[-1], a, field if reuse else None)

@@ -394,7 +394,8 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
     walkers' arc lengths on the planned path).  Steps must advance ``min_progress`` along
     the route; ``shape_cost`` (optional) maps the touchdowns' arc lengths to a cost added.
-    Returns the pieces, the cost (B, P, G), the touchdown poses, their arc lengths along
+    Returns the pieces (:func:`_follow_rows`' rows: one per set of root twins), the cost
+    (B, R, C), the touchdown poses, their arc lengths along
     ``curve`` and, with a clearance field and ``corridor``, along the planned path (the
     walkers' :func:`_path_s`; NaN for touchdowns whose terms were not scored, None without).
 
@@ -403,7 +404,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     to the candidates cheapest without them, enough of them that the n cheapest are provably
     among them (:func:`_add_terms`)."""
     yaw_off, lat_off = locoset.gait_offsets()
-    pieces, ends, th, step_speed = _follow_table(locoset, foot)
+    pieces, ends, th, step_speed, _ = _follow_rows(locoset, foot)
     if not pieces:
         return pieces, None, None, None, None
     px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
@@ -563,6 +564,35 @@ def _follow_table(locoset, foot):
         tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
         speed = np.array([p.mean_speed for p in pieces]).reshape(-1, 1) * scale
         cache[foot] = (pieces, scale * tx + 1j * (scale * ty), th, speed)
+    return cache[foot]
+
+
+_TWIN_TOLERANCE = 1e-9          # m, rad, m/s: walk steps whose search tables differ less are twins
+
+
+def _follow_rows(locoset, foot):
+    """:func:`_follow_table` with root twins merged: steps whose touchdowns, headings and speeds
+    agree in every column (a symmetric straight cycle and its mirror: the same root path, the
+    limbs mirrored) score alike, so the search scores one row for all of them.
+    ``(first piece of each row, end position, heading, mean speed, members)``, the arrays
+    (R, C) and ``members[r]`` the indices into ``_follow_table``'s pieces of row ``r``, in
+    their order.  Derived once per set, in memory."""
+    cache = locoset.__dict__.setdefault("_follow_rows", {})
+    if foot not in cache:
+        pieces, ends, th, speed = _follow_table(locoset, foot)
+        members = []
+        for i in range(len(pieces)):
+            for row in members:
+                k = row[0]
+                if max(np.abs(ends[i] - ends[k]).max(), np.abs(th[i] - th[k]).max(),
+                       np.abs(speed[i] - speed[k]).max()) < _TWIN_TOLERANCE:
+                    row.append(i)
+                    break
+            else:
+                members.append([i])
+        first = [row[0] for row in members]
+        cache[foot] = ([pieces[i] for i in first], ends[first], th[first], speed[first],
+                       [np.array(row) for row in members])
     return cache[foot]
 
 
@@ -750,14 +780,19 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance,
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
+        table_pieces, members = _follow_table(locoset, foot)[0], _follow_rows(locoset, foot)[4]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
         s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
-        # The best candidates as (piece, column) index arrays (infinite costs sort last).
+        # The best candidates as (row, column) index arrays (infinite costs sort last), each
+        # row's twins in their order after it: as many pieces as the search proved best.
         best = np.argsort(cost, axis=None)[:screened]
-        ti, tj = np.divmod(best[np.isfinite(cost.reshape(-1)[best])], cost.shape[1])
-        if not len(ti):
+        ri, tj = np.divmod(best[np.isfinite(cost.reshape(-1)[best])], cost.shape[1])
+        if not len(ri):
             break
-        total = cost[ti, tj]
+        counts = [len(members[r]) for r in ri.tolist()]
+        ti = np.concatenate([members[r] for r in ri.tolist()])[:screened]
+        ri, tj = np.repeat(ri, counts)[:screened], np.repeat(tj, counts)[:screened]
+        total = cost[ri, tj]
         if clearance is not None and not limbs_clear:
             # Every candidate's limb points against obstacles in one lookup.
             root, head, offsets, _ = _follow_limbs(locoset, foot)
@@ -765,18 +800,21 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
             short = np.maximum(BODY_POINT_CLEARANCE - _field_at(clearance, z.real, z.imag), 0.0)
             total = total + 1e3 * np.max(short, axis=(1, 2)) / 0.02
-            keep = np.argsort(total)[:LOOKAHEAD]
-            ti, tj, total = ti[keep], tj[keep], total[keep]
-        top = list(zip(ti.tolist(), tj.tolist()))
-        # The best step that could follow each candidate, all candidates in one batch.  Each
-        # candidate's row is the search its own next step would make (as many best candidates
-        # proven, from its touchdown as the table places it), so the chosen one's is kept for
-        # the next step when the batch searched the same stretch of path it would alone.
-        ahead = np.flatnonzero(s_stop - s_e[ti, tj] >= 2.2 * mean_step)
+            keep = np.argsort(total, kind="stable")[:LOOKAHEAD]
+        else:
+            keep = slice(LOOKAHEAD)
+        ti, ri, tj, total = ti[keep], ri[keep], tj[keep], total[keep]
+        # The best step that could follow each candidate, all candidates in one batch (twins,
+        # touching down alike, share one walker).  Each walker's row is the search its own
+        # next step would make (as many best candidates proven, from its touchdown as the
+        # table places it), so the chosen one's is kept for the next step when the batch
+        # searched the same stretch of path it would alone.
+        ahead = np.flatnonzero(s_stop - s_e[ri, tj] >= 2.2 * mean_step)
         onward = None
         if len(ahead):
-            si, sj = ti[ahead], tj[ahead]
-            sel = list(zip(si.tolist(), sj.tolist()))
+            walkers = list(dict.fromkeys(zip(ri[ahead].tolist(), tj[ahead].tolist())))
+            walker_of = [walkers.index(rc) for rc in zip(ri[ahead].tolist(), tj[ahead].tolist())]
+            si, sj = (np.array(a) for a in zip(*walkers))
             nxt = (x[si, sj], y[si, sj], h[si, sj])
             s_nxt = s_corr[si, sj]
             if np.isnan(s_nxt).any():
@@ -787,19 +825,20 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             complete = clearance is None and entry_foot is not None and \
                 min(s_stop - s for s in s_from) < ENDING_STEPS * mean_step
             # As many as the next step screens (the test it makes, from the touchdowns).
-            foot_nxt = pieces[sel[0][0]].lead_out
-            clear_nxt = [False] * len(sel) if clearance is None else \
+            foot_nxt = pieces[walkers[0][0]].lead_out
+            clear_nxt = [False] * len(walkers) if clearance is None else \
                 _limbs_clear_each(locoset, foot_nxt, list(zip(*(a.tolist() for a in nxt))), clearance)
             proven = LOOKAHEAD if clearance is None or all(clear_nxt) else 2 * LOOKAHEAD
             # The candidates' speeds: the table's, their pieces' mean speeds times their strides.
-            speeds_nxt = _follow_table(locoset, foot)[3][si, sj]
+            speeds_nxt = _follow_rows(locoset, foot)[3][si, sj]
             onward = _step_costs(locoset, curve, nxt, foot_nxt, speeds_nxt, s_from, clearance,
                                  need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
-                total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
-        i, j = top[int(np.argmin(total))]
-        if onward is not None and onward[1] is not None and (i, j) in sel:
-            k = sel.index((i, j))
+                total[ahead] += 0.7 * onward[1].reshape(len(walkers), -1).min(axis=1)[walker_of]
+        m = int(np.argmin(total))
+        i, r, j = int(ti[m]), int(ri[m]), int(tj[m])
+        if onward is not None and onward[1] is not None and (r, j) in walkers:
+            k = walkers.index((r, j))
             limbs_known = clear_nxt[k] if clearance is not None else None
             if curve.segments_in(_search_window(s_from)) == curve.segments_in(_search_window(s_from[k:k + 1])) \
                     and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
@@ -807,10 +846,10 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 carried = ((onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
                             onward[3][k:k + 1], None if onward[4] is None else onward[4][k:k + 1]),
                            complete, proven)
-        step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
+        step = _Placed(table_pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()
-        s_cur = float(s_e[i, j])
+        s_cur = float(s_e[r, j])
         # From the placed step's own end (not the search's touchdown, which differs in the
         # last bits by the pose it was searched from): a walk resumed where the planned ending
         # began ends exactly where the walk from the departure does.

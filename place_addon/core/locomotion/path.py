@@ -40,6 +40,9 @@ class PathCurve:
         self._at_table = np.stack([self.s[:-1], self._seg_len, self._ax, self._sx, self._ay, self._sy])
         self._inner = self.s[1:-1].copy()
         self._s_list = self.s.tolist()
+        # The segments as tuples of floats (start, direction, 1/length²) for plain-arithmetic
+        # bounds over a few of them (farthest_in_box, asked on every step of a walk).
+        self._seg_rows = list(zip(*(a.tolist() for a in (self._ax, self._ay, self._sx, self._sy, self._inv_len2))))
         self._aim = None                      # aim_frames' table, built on first use
 
     def __setstate__(self, state):
@@ -80,12 +83,22 @@ class PathCurve:
             slopes = np.diff(values, axis=1) / np.diff(b)
             rows = np.empty((9, len(b) - 1))
             rows[0], rows[1::2], rows[2::2] = b[:-1], values[:, :-1], slopes
-            self._aim = (b[1:-1].copy(), rows)
-        inner, rows = self._aim
+            self._aim = (b[1:-1].copy(), rows, rows[[0, 5, 6, 7, 8]].copy())
+        inner, rows, _ = self._aim
         s = np.asarray(s, dtype=float)
         b0, qx, dqx, qy, dqy, vx, dvx, vy, dvy = rows.take(inner.searchsorted(s, side="right"), axis=1)
         d = s - b0
         return qx + d * dqx, qy + d * dqy, vx + d * dvx, vy + d * dvy
+
+    def chords_at(self, s):
+        """:meth:`aim_frames`' chords ``(vx, vy)`` alone (its table's chord rows)."""
+        if self._aim is None:
+            self.aim_frames(0.0)
+        inner, _, rows = self._aim
+        s = np.asarray(s, dtype=float)
+        b0, vx, dvx, vy, dvy = rows.take(inner.searchsorted(s, side="right"), axis=1)
+        d = s - b0
+        return vx + d * dvx, vy + d * dvy
 
     def tangent_at(self, s):
         """Heading (rad) of the path direction averaged over ±``smoothing`` metres."""
@@ -124,7 +137,14 @@ class PathCurve:
         (the points are ``xy_at(s)``, found without looking them up again)."""
         return self._nearest(x, y, window, True)
 
+    def offsets_xy(self, x, y, window=None):
+        """:meth:`project_xy`'s arc lengths and the points' offsets from their closest path
+        points, ``(s, x - qx, y - qy)`` (a walker's search needs no distance)."""
+        return self._nearest(x, y, window, "offsets")
+
     def _nearest(self, x, y, window, points):
+        """``(s, distance)``, with ``points`` ``(s, distance, qx, qy)``, with ``points`` "offsets"
+        ``(s, x - qx, y - qy)``."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
         lo, hi = self.segments_in(window)
         if hi - lo == 1:
@@ -133,7 +153,10 @@ class PathCurve:
             rx, ry = x - self._ax[lo], y - self._ay[lo]
             t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo], 0.0), 1.0)
             dx, dy = rx - t * sx, ry - t * sy
-            s, dist = self.s[lo] + t * self._seg_len[lo], np.sqrt(dx * dx + dy * dy)
+            s = self.s[lo] + t * self._seg_len[lo]
+            if points == "offsets":
+                return s, dx, dy
+            dist = np.sqrt(dx * dx + dy * dy)
             return (s, dist, x - dx, y - dy) if points else (s, dist)
         # Component arithmetic on (segments, N) arrays: this runs thousands of times per path,
         # and the few segments as rows keep every operation (the argmin too) a long run.
@@ -165,6 +188,8 @@ class PathCurve:
                 near = np.minimum(near, d2[j])
         if not points:
             return best.reshape(shape), np.sqrt(near).reshape(shape)
+        if points == "offsets":
+            return best.reshape(shape), bx.reshape(shape), by.reshape(shape)
         return (best.reshape(shape), np.sqrt(near).reshape(shape),
                 x - bx.reshape(shape), y - by.reshape(shape))
 
@@ -176,9 +201,7 @@ class PathCurve:
         lo, hi = self.segments_in(window)
         least = math.inf
         # A handful of segments and four corners: plain arithmetic beats array calls.
-        for ax, ay, sx, sy, inv in zip(self._ax[lo:hi].tolist(), self._ay[lo:hi].tolist(),
-                                       self._sx[lo:hi].tolist(), self._sy[lo:hi].tolist(),
-                                       self._inv_len2[lo:hi].tolist()):
+        for ax, ay, sx, sy, inv in self._seg_rows[lo:hi]:
             farthest = 0.0
             for cx, cy in ((x_lo, y_lo), (x_hi, y_lo), (x_lo, y_hi), (x_hi, y_hi)):
                 rx, ry = cx - ax, cy - ay

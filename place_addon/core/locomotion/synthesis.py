@@ -413,9 +413,13 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     x, y, h = z.real, z.imag, ph + th
     s_cur = np.asarray(s_cur, dtype=float)
     f_out = 1 - foot
-    s_e, _ = curve.project_xy(x, y, _search_window(s_cur))
-    dx, dy, tangent = _aim_offsets(curve, s_e, x, y, lat_off[f_out])
-    err = h - yaw_off[f_out] - tangent
+    # _aim_offsets from the projection's own offsets (the aimed point is the closest path
+    # point shifted sideways along the smoothing chord's normal) and the chord alone.
+    s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur))
+    vx, vy = curve.chords_at(s_e)
+    side = lat_off[f_out] / np.sqrt(np.maximum(vx * vx + vy * vy, 1e-300))
+    dx, dy = ox + vy * side, oy - vx * side
+    err = h - yaw_off[f_out] - np.arctan2(vy, vx)
     err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))                   # wrapped (it is squared)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
     speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
@@ -660,8 +664,14 @@ def _stop_cost(r, even):
     (unit 0.1), large beyond ``SIGMA_RANGE``.  ``r`` a float or an array."""
     counts = range(2 if even else 1, TRANSITION_STEPS + 1, 2)
     if isinstance(r, float):
-        # One walker's distance to go (every step of the walk asks): plain arithmetic.
-        return min(_stop_cost_at(r, k, abs(r / k - 1.0)) for k in counts)
+        # One walker's distance to go (every step of the walk asks, many times over in
+        # _ending_cost): _stop_cost_at's arithmetic inline.
+        least = math.inf
+        for k in counts:
+            dev = abs(r / k - 1.0)
+            over = max(dev - (SIGMA_RANGE[1] - 1.0), 0.0)
+            least = min(least, (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(k - 2))
+        return least
     r = np.asarray(r, dtype=float)
     return functools.reduce(np.minimum, (_stop_cost_at(r, k, np.abs(r / k - 1.0)) for k in counts))
 
@@ -681,9 +691,12 @@ def _ending_cost(r, even, depth=2):
     now = _stop_cost(r, even)
     if depth == 0:
         return now
-    later = [_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES]
     if isinstance(now, float):
-        return min(now, min(later) + 0.1)
+        later = math.inf
+        for stride in WALK_STRIDES:
+            later = min(later, _ending_cost(r - stride, not even, depth - 1))
+        return min(now, later + 0.1)
+    later = [_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES]
     return np.minimum(now, functools.reduce(np.minimum, later) + 0.1)
 
 

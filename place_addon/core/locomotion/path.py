@@ -15,6 +15,7 @@ import numpy as np
 __all__ = ["PathCurve"]
 
 _FEW_SEGMENTS = 4       # project_xy compares up to this many segments one by one
+_FEW_POINTS = 4         # and projects up to this many points in plain arithmetic
 
 
 class PathCurve:
@@ -42,7 +43,8 @@ class PathCurve:
         self._s_list = self.s.tolist()
         # The segments as tuples of floats (start, direction, 1/length²) for plain-arithmetic
         # bounds over a few of them (farthest_in_box, asked on every step of a walk).
-        self._seg_rows = list(zip(*(a.tolist() for a in (self._ax, self._ay, self._sx, self._sy, self._inv_len2))))
+        self._seg_rows = list(zip(*(a.tolist() for a in (self._ax, self._ay, self._sx, self._sy, self._inv_len2,
+                                                        self.s[:-1], self._seg_len))))
         self._aim = None                      # aim_frames' table, built on first use
 
     def __setstate__(self, state):
@@ -147,6 +149,8 @@ class PathCurve:
         ``(s, x - qx, y - qy)``."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
         lo, hi = self.segments_in(window)
+        if x.size <= _FEW_POINTS:
+            return self._nearest_few(x, y, lo, hi, points)
         if hi - lo == 1:
             # One segment: no search over segments (most windows a step ahead of a walker).
             sx, sy = self._sx[lo], self._sy[lo]
@@ -193,6 +197,29 @@ class PathCurve:
         return (best.reshape(shape), np.sqrt(near).reshape(shape),
                 x - bx.reshape(shape), y - by.reshape(shape))
 
+    def _nearest_few(self, x, y, lo, hi, points):
+        """:meth:`_nearest` of a few points (a walker's own pose, asked every step) in plain
+        arithmetic over the segments ``lo … hi - 1``: the same operations in the same order
+        as the array code, so the same answers bit for bit, without its per-call cost."""
+        found = []
+        for px, py in zip(x.ravel().tolist(), y.ravel().tolist()):
+            near = None
+            for ax, ay, sx, sy, inv, s_a, length in self._seg_rows[lo:hi]:
+                rx, ry = px - ax, py - ay
+                t = min(max((rx * sx + ry * sy) * inv, 0.0), 1.0)
+                dx, dy = rx - t * sx, ry - t * sy
+                d2 = dx * dx + dy * dy
+                if near is None or d2 < near:               # the first of equals, as argmin
+                    near, best, bx, by = d2, s_a + t * length, dx, dy
+            found.append((best, math.sqrt(near), bx, by) if points != "offsets" else (best, bx, by))
+        shape = x.shape
+        cols = [np.array(c, dtype=float).reshape(shape) for c in zip(*found)] if found else \
+            [np.empty(shape) for _ in range(3 if points == "offsets" else 4)]
+        if points == "offsets":
+            return tuple(cols)
+        s, dist, bx, by = cols
+        return (s, dist, x - bx, y - by) if points else (s, dist)
+
     def farthest_in_box(self, x_lo, y_lo, x_hi, y_hi, window=None) -> float:
         """An upper bound of :meth:`project`'s distance (with ``window``) over the box
         ``[x_lo, x_hi] × [y_lo, y_hi]``: the least, over the searched segments, of the farthest
@@ -201,7 +228,7 @@ class PathCurve:
         lo, hi = self.segments_in(window)
         least = math.inf
         # A handful of segments and four corners: plain arithmetic beats array calls.
-        for ax, ay, sx, sy, inv in self._seg_rows[lo:hi]:
+        for ax, ay, sx, sy, inv, _, _ in self._seg_rows[lo:hi]:
             farthest = 0.0
             for cx, cy in ((x_lo, y_lo), (x_hi, y_lo), (x_lo, y_hi), (x_hi, y_hi)):
                 rx, ry = cx - ax, cy - ay

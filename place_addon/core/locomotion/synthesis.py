@@ -596,7 +596,7 @@ def _follow_rows(locoset, foot):
                 members.append([i])
         first = [row[0] for row in members]
         cache[foot] = ([pieces[i] for i in first], ends[first], th[first], speed[first],
-                       [np.array(row) for row in members])
+                       [tuple(row) for row in members])
     return cache[foot]
 
 
@@ -796,38 +796,39 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         table_pieces, members = _follow_table(locoset, foot)[0], _follow_rows(locoset, foot)[4]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
         s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
-        # The best candidates as (row, column) index arrays (infinite costs sort last), each
-        # row's twins in their order after it: as many pieces as the search proved best.
-        best = np.argsort(cost, axis=None)[:screened]
-        ri, tj = np.divmod(best[np.isfinite(cost.reshape(-1)[best])], cost.shape[1])
-        if not len(ri):
+        # The best candidates (infinite costs sort last) as (piece, row, column), each row's
+        # twins in their order after it: as many pieces as the search proved best, and their
+        # costs (a handful: plain lists).
+        order = np.argsort(cost, axis=None)[:screened]
+        n_cols = cost.shape[1]
+        found = [(k // n_cols, k % n_cols, c) for k, c in zip(order.tolist(), cost.reshape(-1)[order].tolist())
+                 if c < math.inf]
+        if not found:
             break
-        counts = [len(members[r]) for r in ri.tolist()]
-        ti = np.concatenate([members[r] for r in ri.tolist()])[:screened]
-        ri, tj = np.repeat(ri, counts)[:screened], np.repeat(tj, counts)[:screened]
-        total = cost[ri, tj]
+        cands = [(i, r, j, c) for r, j, c in found for i in members[r]][:screened]
+        total = [c[3] for c in cands]
         if clearance is not None and not limbs_clear:
             # Every candidate's limb points against obstacles in one lookup.
             root, head, offsets, _ = _follow_limbs(locoset, foot)
+            ti, tj = np.array([c[0] for c in cands]), np.array([c[2] for c in cands])
             z = (root[ti, tj] * np.exp(1j * pose[2]) + complex(pose[0], pose[1]))[..., None] + \
                 offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
             short = np.maximum(BODY_POINT_CLEARANCE - _field_at(clearance, z.real, z.imag), 0.0)
-            total = total + 1e3 * np.max(short, axis=(1, 2)) / 0.02
-            keep = np.argsort(total, kind="stable")[:LOOKAHEAD]
+            total = [t + limb for t, limb in zip(total, (1e3 * np.max(short, axis=(1, 2)) / 0.02).tolist())]
+            keep = sorted(range(len(cands)), key=total.__getitem__)[:LOOKAHEAD]
         else:
-            keep = slice(LOOKAHEAD)
-        ti, ri, tj, total = ti[keep], ri[keep], tj[keep], total[keep]
+            keep = range(min(LOOKAHEAD, len(cands)))
+        cands, total = [cands[k][:3] for k in keep], [total[k] for k in keep]
         # The best step that could follow each candidate, all candidates in one batch (twins,
         # touching down alike, share one walker).  Each walker's row is the search its own
         # next step would make (as many best candidates proven, from its touchdown as the
         # table places it), so the chosen one's is kept for the next step when the batch
         # searched the same stretch of path it would alone.
-        ahead = np.flatnonzero(s_stop - s_e[ri, tj] >= 2.2 * mean_step)
+        ahead = [n for n, (_, r, j) in enumerate(cands) if s_stop - float(s_e[r, j]) >= 2.2 * mean_step]
         onward = None
-        if len(ahead):
-            walkers = list(dict.fromkeys(zip(ri[ahead].tolist(), tj[ahead].tolist())))
-            walker_of = [walkers.index(rc) for rc in zip(ri[ahead].tolist(), tj[ahead].tolist())]
-            si, sj = (np.array(a) for a in zip(*walkers))
+        if ahead:
+            walkers = list(dict.fromkeys(cands[n][1:] for n in ahead))
+            si, sj = np.array([w[0] for w in walkers]), np.array([w[1] for w in walkers])
             nxt = (x[si, sj], y[si, sj], h[si, sj])
             s_nxt = s_corr[si, sj]
             if np.isnan(s_nxt).any():
@@ -847,9 +848,10 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             onward = _step_costs(locoset, curve, nxt, foot_nxt, speeds_nxt, s_from, clearance,
                                  need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
-                total[ahead] += 0.7 * onward[1].reshape(len(walkers), -1).min(axis=1)[walker_of]
-        m = int(np.argmin(total))
-        i, r, j = int(ti[m]), int(ri[m]), int(tj[m])
+                best_onward = (0.7 * onward[1].reshape(len(walkers), -1).min(axis=1)).tolist()
+                for n in ahead:
+                    total[n] += best_onward[walkers.index(cands[n][1:])]
+        i, r, j = cands[min(range(len(total)), key=total.__getitem__)]
         if onward is not None and onward[1] is not None and (r, j) in walkers:
             k = walkers.index((r, j))
             limbs_known = clear_nxt[k] if clearance is not None else None

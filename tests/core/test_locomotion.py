@@ -322,6 +322,55 @@ def test_path_lookups_agree_with_their_definitions():
         assert curve.project(inside, window)[1].max() <= bound + 1e-12
 
 
+def test_a_few_points_project_as_they_do_in_a_batch():
+    # A walker's own pose is projected alone (a few points, in plain arithmetic) while its
+    # candidates are projected in batches: a point must get the same answers, bit for bit,
+    # either way (a resumed walk must end where the walk it resumes does).
+    rng = np.random.default_rng(17)
+    for trial in range(200):
+        pts = np.cumsum(rng.uniform(-1.0, 1.0, (int(rng.integers(2, 10)), 2)) * rng.uniform(0.05, 2.0), axis=0)
+        curve = PathCurve(pts)
+        window = None if trial % 3 == 0 else tuple(np.sort(rng.uniform(-0.5, curve.length + 0.5, 2)))
+        p = rng.uniform(pts.min(0) - 1.0, pts.max(0) + 1.0, (40, 2))
+        batch_p, batch_n = curve.project_xy(p[:, 0], p[:, 1], window), curve.nearest_xy(p[:, 0], p[:, 1], window)
+        batch_o = curve.offsets_xy(p[:, 0], p[:, 1], window)
+        for k in range(0, 40, 3):
+            few = slice(k, k + 1 + k % 3)
+            for alone, batch in ((curve.project_xy(p[few, 0], p[few, 1], window), batch_p),
+                                 (curve.nearest_xy(p[few, 0], p[few, 1], window), batch_n),
+                                 (curve.offsets_xy(p[few, 0], p[few, 1], window), batch_o)):
+                for a, b in zip(alone, batch):
+                    assert np.array_equal(a, b[few])
+        s0, d0 = curve.project(p[0], window)                 # one point: 0-d answers
+        assert s0.shape == () and s0 == batch_p[0][0] and d0 == batch_p[1][0]
+    # The offsets are the points less their closest path points.
+    s, ox, oy = batch_o
+    assert_allclose(np.stack([ox, oy], -1), p - curve.point_at(s), atol=1e-12)
+
+
+def test_root_twins_share_one_search_row(locoset):
+    # The step search scores one row per set of walk steps whose touchdowns, headings and
+    # speeds agree in every column (a symmetric straight cycle and its mirror): every piece
+    # is in exactly one row, agrees with it to the twin tolerance, and the rows differ.
+    from place_addon.core.locomotion import synthesis as S
+    for foot in (0, 1):
+        pieces, ends, th, speed = S._follow_table(locoset, foot)
+        firsts, r_ends, r_th, r_speed, members = S._follow_rows(locoset, foot)
+        assert sorted(i for row in members for i in row) == list(range(len(pieces)))
+        for r, row in enumerate(members):
+            assert firsts[r] is pieces[row[0]]
+            for i in row:
+                assert np.abs(ends[i] - r_ends[r]).max() < S._TWIN_TOLERANCE
+                assert np.abs(th[i] - r_th[r]).max() < S._TWIN_TOLERANCE
+                assert np.abs(speed[i] - r_speed[r]).max() < S._TWIN_TOLERANCE
+        for a in range(len(members)):
+            for b in range(a + 1, len(members)):
+                assert max(np.abs(r_ends[a] - r_ends[b]).max(), np.abs(r_th[a] - r_th[b]).max()) >= S._TWIN_TOLERANCE
+        # The built-in library's straight cycles are symmetric: their mirrors are twins.
+        assert len(members) < len(pieces)
+        assert all(pieces[row[0]].meta["cycle_turn"] == 0 for row in members if len(row) > 1)
+
+
 def test_open_floor_steps_skip_the_terms_only_where_they_are_zero(locoset):
     # A walk step's search skips the clearance and corridor terms of its cheapest candidates
     # when _terms_vanish proves them 0: wherever it says so, the terms computed in full must

@@ -2199,6 +2199,7 @@ def prepare(locoset) -> None:
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
             _follow_limbs(locoset, foot)        # and the step search's table
+            _follow_rows(locoset, foot)         # and its rows of root twins
     if all(any(p.lead_in == foot for p in locoset.steps) for foot in (0, 1)):
         fams = {foot: _family(locoset, foot) for foot in (0, 1)}
         for foot in (0, 1):

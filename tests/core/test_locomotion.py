@@ -348,29 +348,6 @@ def test_a_few_points_project_as_they_do_in_a_batch():
     assert_allclose(np.stack([ox, oy], -1), p - curve.point_at(s), atol=1e-12)
 
 
-def test_root_twins_share_one_search_row(locoset):
-    # The step search scores one row per set of walk steps whose touchdowns, headings and
-    # speeds agree in every column (a symmetric straight cycle and its mirror): every piece
-    # is in exactly one row, agrees with it to the twin tolerance, and the rows differ.
-    from place_addon.core.locomotion import synthesis as S
-    for foot in (0, 1):
-        pieces, ends, th, speed = S._follow_table(locoset, foot)
-        firsts, r_ends, r_th, r_speed, members = S._follow_rows(locoset, foot)
-        assert sorted(i for row in members for i in row) == list(range(len(pieces)))
-        for r, row in enumerate(members):
-            assert firsts[r] is pieces[row[0]]
-            for i in row:
-                assert np.abs(ends[i] - r_ends[r]).max() < S._TWIN_TOLERANCE
-                assert np.abs(th[i] - r_th[r]).max() < S._TWIN_TOLERANCE
-                assert np.abs(speed[i] - r_speed[r]).max() < S._TWIN_TOLERANCE
-        for a in range(len(members)):
-            for b in range(a + 1, len(members)):
-                assert max(np.abs(r_ends[a] - r_ends[b]).max(), np.abs(r_th[a] - r_th[b]).max()) >= S._TWIN_TOLERANCE
-        # The built-in library's straight cycles are symmetric: their mirrors are twins.
-        assert len(members) < len(pieces)
-        assert all(pieces[row[0]].meta["cycle_turn"] == 0 for row in members if len(row) > 1)
-
-
 def test_open_floor_steps_skip_the_terms_only_where_they_are_zero(locoset):
     # A walk step's search skips the clearance and corridor terms of its cheapest candidates
     # when _terms_vanish proves them 0: wherever it says so, the terms computed in full must

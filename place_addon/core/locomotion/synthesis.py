@@ -394,8 +394,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
     walkers' arc lengths on the planned path).  Steps must advance ``min_progress`` along
     the route; ``shape_cost`` (optional) maps the touchdowns' arc lengths to a cost added.
-    Returns the pieces (:func:`_follow_rows`' rows: one per set of root twins), the cost
-    (B, R, C), the touchdown poses, their arc lengths along
+    Returns the pieces, the cost (B, P, G), the touchdown poses, their arc lengths along
     ``curve`` and, with a clearance field and ``corridor``, along the planned path (the
     walkers' :func:`_path_s`; NaN for touchdowns whose terms were not scored, None without).
 
@@ -404,7 +403,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     to the candidates cheapest without them, enough of them that the n cheapest are provably
     among them (:func:`_add_terms`)."""
     yaw_off, lat_off = locoset.gait_offsets()
-    pieces, ends, th, step_speed, _ = _follow_rows(locoset, foot)
+    pieces, ends, th, step_speed = _follow_table(locoset, foot)
     if not pieces:
         return pieces, None, None, None, None
     px, py, ph = (np.asarray(v, dtype=float).reshape(-1, 1, 1) for v in poses)
@@ -568,35 +567,6 @@ def _follow_table(locoset, foot):
         tx, ty, th = (np.tile(t[:, cols], len(WALK_STRIDES)) for t in (tx, ty, th))
         speed = np.array([p.mean_speed for p in pieces]).reshape(-1, 1) * scale
         cache[foot] = (pieces, scale * tx + 1j * (scale * ty), th, speed)
-    return cache[foot]
-
-
-_TWIN_TOLERANCE = 1e-9          # m, rad, m/s: walk steps whose search tables differ less are twins
-
-
-def _follow_rows(locoset, foot):
-    """:func:`_follow_table` with root twins merged: steps whose touchdowns, headings and speeds
-    agree in every column (a symmetric straight cycle and its mirror: the same root path, the
-    limbs mirrored) score alike, so the search scores one row for all of them.
-    ``(first piece of each row, end position, heading, mean speed, members)``, the arrays
-    (R, C) and ``members[r]`` the indices into ``_follow_table``'s pieces of row ``r``, in
-    their order.  Derived once per set, in memory."""
-    cache = locoset.__dict__.setdefault("_follow_rows", {})
-    if foot not in cache:
-        pieces, ends, th, speed = _follow_table(locoset, foot)
-        members = []
-        for i in range(len(pieces)):
-            for row in members:
-                k = row[0]
-                if max(np.abs(ends[i] - ends[k]).max(), np.abs(th[i] - th[k]).max(),
-                       np.abs(speed[i] - speed[k]).max()) < _TWIN_TOLERANCE:
-                    row.append(i)
-                    break
-            else:
-                members.append([i])
-        first = [row[0] for row in members]
-        cache[foot] = ([pieces[i] for i in first], ends[first], th[first], speed[first],
-                       [tuple(row) for row in members])
     return cache[foot]
 
 
@@ -793,41 +763,36 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance,
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
-        table_pieces, members = _follow_table(locoset, foot)[0], _follow_rows(locoset, foot)[4]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
         s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
-        # The best candidates (infinite costs sort last) as (piece, row, column), each row's
-        # twins in their order after it: as many pieces as the search proved best, and their
-        # costs (a handful: plain lists).
+        # The best candidates (infinite costs sort last) as (piece, column), and their costs
+        # (a handful: plain lists).
         order = np.argsort(cost, axis=None)[:screened]
         n_cols = cost.shape[1]
-        found = [(k // n_cols, k % n_cols, c) for k, c in zip(order.tolist(), cost.reshape(-1)[order].tolist())
-                 if c < math.inf]
-        if not found:
+        cands = [(k // n_cols, k % n_cols) for k in order.tolist()]
+        total = cost.reshape(-1)[order].tolist()
+        cands = [c for c, t in zip(cands, total) if t < math.inf]
+        total = total[:len(cands)]                      # (infinite costs sort last)
+        if not cands:
             break
-        cands = [(i, r, j, c) for r, j, c in found for i in members[r]][:screened]
-        total = [c[3] for c in cands]
         if clearance is not None and not limbs_clear:
             # Every candidate's limb points against obstacles in one lookup.
             root, head, offsets, _ = _follow_limbs(locoset, foot)
-            ti, tj = np.array([c[0] for c in cands]), np.array([c[2] for c in cands])
+            ti, tj = np.array([c[0] for c in cands]), np.array([c[1] for c in cands])
             z = (root[ti, tj] * np.exp(1j * pose[2]) + complex(pose[0], pose[1]))[..., None] + \
                 offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
             short = np.maximum(BODY_POINT_CLEARANCE - _field_at(clearance, z.real, z.imag), 0.0)
             total = [t + limb for t, limb in zip(total, (1e3 * np.max(short, axis=(1, 2)) / 0.02).tolist())]
             keep = sorted(range(len(cands)), key=total.__getitem__)[:LOOKAHEAD]
-        else:
-            keep = range(min(LOOKAHEAD, len(cands)))
-        cands, total = [cands[k][:3] for k in keep], [total[k] for k in keep]
-        # The best step that could follow each candidate, all candidates in one batch (twins,
-        # touching down alike, share one walker).  Each walker's row is the search its own
-        # next step would make (as many best candidates proven, from its touchdown as the
-        # table places it), so the chosen one's is kept for the next step when the batch
-        # searched the same stretch of path it would alone.
-        ahead = [n for n, (_, r, j) in enumerate(cands) if s_stop - float(s_e[r, j]) >= 2.2 * mean_step]
+            cands, total = [cands[k] for k in keep], [total[k] for k in keep]
+        # The best step that could follow each candidate, all candidates in one batch.  Each
+        # candidate's row is the search its own next step would make (as many best candidates
+        # proven, from its touchdown as the table places it), so the chosen one's is kept for
+        # the next step when the batch searched the same stretch of path it would alone.
+        ahead = [n for n, (i, j) in enumerate(cands) if s_stop - float(s_e[i, j]) >= 2.2 * mean_step]
         onward = None
         if ahead:
-            walkers = list(dict.fromkeys(cands[n][1:] for n in ahead))
+            walkers = [cands[n] for n in ahead]
             si, sj = np.array([w[0] for w in walkers]), np.array([w[1] for w in walkers])
             nxt = (x[si, sj], y[si, sj], h[si, sj])
             s_nxt = s_corr[si, sj]
@@ -844,16 +809,16 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 _limbs_clear_each(locoset, foot_nxt, list(zip(*(a.tolist() for a in nxt))), clearance)
             proven = LOOKAHEAD if clearance is None or all(clear_nxt) else 2 * LOOKAHEAD
             # The candidates' speeds: the table's, their pieces' mean speeds times their strides.
-            speeds_nxt = _follow_rows(locoset, foot)[3][si, sj]
+            speeds_nxt = _follow_table(locoset, foot)[3][si, sj]
             onward = _step_costs(locoset, curve, nxt, foot_nxt, speeds_nxt, s_from, clearance,
                                  need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
                 best_onward = (0.7 * onward[1].reshape(len(walkers), -1).min(axis=1)).tolist()
-                for n in ahead:
-                    total[n] += best_onward[walkers.index(cands[n][1:])]
-        i, r, j = cands[min(range(len(total)), key=total.__getitem__)]
-        if onward is not None and onward[1] is not None and (r, j) in walkers:
-            k = walkers.index((r, j))
+                for n, more in zip(ahead, best_onward):
+                    total[n] += more
+        i, j = cands[min(range(len(total)), key=total.__getitem__)]
+        if onward is not None and onward[1] is not None and (i, j) in walkers:
+            k = walkers.index((i, j))
             limbs_known = clear_nxt[k] if clearance is not None else None
             if curve.segments_in(_search_window(s_from)) == curve.segments_in(_search_window(s_from[k:k + 1])) \
                     and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==
@@ -861,10 +826,10 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 carried = ((onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
                             onward[3][k:k + 1], None if onward[4] is None else onward[4][k:k + 1]),
                            complete, proven)
-        step = _Placed(table_pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
+        step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
         steps.append(step)
         pose = step.end()
-        s_cur = float(s_e[r, j])
+        s_cur = float(s_e[i, j])
         # From the placed step's own end (not the search's touchdown, which differs in the
         # last bits by the pose it was searched from): a walk resumed where the planned ending
         # began ends exactly where the walk from the departure does.
@@ -2199,7 +2164,6 @@ def prepare(locoset) -> None:
         if any(p.lead_in == foot for p in locoset.steps):
             _family(locoset, foot)
             _follow_limbs(locoset, foot)        # and the step search's table
-            _follow_rows(locoset, foot)         # and its rows of root twins
     if all(any(p.lead_in == foot for p in locoset.steps) for foot in (0, 1)):
         fams = {foot: _family(locoset, foot) for foot in (0, 1)}
         for foot in (0, 1):

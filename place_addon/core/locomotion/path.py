@@ -41,8 +41,9 @@ class PathCurve:
         self._at_table = np.stack([self.s[:-1], self._seg_len, self._ax, self._sx, self._ay, self._sy])
         self._inner = self.s[1:-1].copy()
         self._s_list = self.s.tolist()
-        # The segments as tuples of floats (start, direction, 1/length²) for plain-arithmetic
-        # bounds over a few of them (farthest_in_box, asked on every step of a walk).
+        # The segments as tuples of floats (start, direction, 1/length², start's arc length,
+        # length) for plain arithmetic over a few of them (farthest_in_box, _nearest_few: asked
+        # on every step of a walk).
         self._seg_rows = list(zip(*(a.tolist() for a in (self._ax, self._ay, self._sx, self._sy, self._inv_len2,
                                                         self.s[:-1], self._seg_len))))
         self._aim = None                      # aim_frames' table, built on first use

@@ -15,6 +15,7 @@ import numpy as np
 __all__ = ["PathCurve"]
 
 _FEW_SEGMENTS = 4       # project_xy compares up to this many segments one by one
+_FEW_POINTS = 4         # and projects up to this many points in plain arithmetic
 
 
 class PathCurve:
@@ -40,6 +41,11 @@ class PathCurve:
         self._at_table = np.stack([self.s[:-1], self._seg_len, self._ax, self._sx, self._ay, self._sy])
         self._inner = self.s[1:-1].copy()
         self._s_list = self.s.tolist()
+        # The segments as tuples of floats (start, direction, 1/length², start's arc length,
+        # length) for plain arithmetic over a few of them (farthest_in_box, _nearest_few: asked
+        # on every step of a walk).
+        self._seg_rows = list(zip(*(a.tolist() for a in (self._ax, self._ay, self._sx, self._sy, self._inv_len2,
+                                                        self.s[:-1], self._seg_len))))
         self._aim = None                      # aim_frames' table, built on first use
 
     def __setstate__(self, state):
@@ -80,12 +86,22 @@ class PathCurve:
             slopes = np.diff(values, axis=1) / np.diff(b)
             rows = np.empty((9, len(b) - 1))
             rows[0], rows[1::2], rows[2::2] = b[:-1], values[:, :-1], slopes
-            self._aim = (b[1:-1].copy(), rows)
-        inner, rows = self._aim
+            self._aim = (b[1:-1].copy(), rows, rows[[0, 5, 6, 7, 8]].copy())
+        inner, rows, _ = self._aim
         s = np.asarray(s, dtype=float)
         b0, qx, dqx, qy, dqy, vx, dvx, vy, dvy = rows.take(inner.searchsorted(s, side="right"), axis=1)
         d = s - b0
         return qx + d * dqx, qy + d * dqy, vx + d * dvx, vy + d * dvy
+
+    def chords_at(self, s):
+        """:meth:`aim_frames`' chords ``(vx, vy)`` alone (its table's chord rows)."""
+        if self._aim is None:
+            self.aim_frames(0.0)
+        inner, _, rows = self._aim
+        s = np.asarray(s, dtype=float)
+        b0, vx, dvx, vy, dvy = rows.take(inner.searchsorted(s, side="right"), axis=1)
+        d = s - b0
+        return vx + d * dvx, vy + d * dvy
 
     def tangent_at(self, s):
         """Heading (rad) of the path direction averaged over ±``smoothing`` metres."""
@@ -124,16 +140,28 @@ class PathCurve:
         (the points are ``xy_at(s)``, found without looking them up again)."""
         return self._nearest(x, y, window, True)
 
+    def offsets_xy(self, x, y, window=None):
+        """:meth:`project_xy`'s arc lengths and the points' offsets from their closest path
+        points, ``(s, x - qx, y - qy)`` (a walker's search needs no distance)."""
+        return self._nearest(x, y, window, "offsets")
+
     def _nearest(self, x, y, window, points):
+        """``(s, distance)``, with ``points`` ``(s, distance, qx, qy)``, with ``points`` "offsets"
+        ``(s, x - qx, y - qy)``."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
         lo, hi = self.segments_in(window)
+        if x.size <= _FEW_POINTS:
+            return self._nearest_few(x, y, lo, hi, points)
         if hi - lo == 1:
             # One segment: no search over segments (most windows a step ahead of a walker).
             sx, sy = self._sx[lo], self._sy[lo]
             rx, ry = x - self._ax[lo], y - self._ay[lo]
             t = np.minimum(np.maximum((rx * sx + ry * sy) * self._inv_len2[lo], 0.0), 1.0)
             dx, dy = rx - t * sx, ry - t * sy
-            s, dist = self.s[lo] + t * self._seg_len[lo], np.sqrt(dx * dx + dy * dy)
+            s = self.s[lo] + t * self._seg_len[lo]
+            if points == "offsets":
+                return s, dx, dy
+            dist = np.sqrt(dx * dx + dy * dy)
             return (s, dist, x - dx, y - dy) if points else (s, dist)
         # Component arithmetic on (segments, N) arrays: this runs thousands of times per path,
         # and the few segments as rows keep every operation (the argmin too) a long run.
@@ -165,8 +193,33 @@ class PathCurve:
                 near = np.minimum(near, d2[j])
         if not points:
             return best.reshape(shape), np.sqrt(near).reshape(shape)
+        if points == "offsets":
+            return best.reshape(shape), bx.reshape(shape), by.reshape(shape)
         return (best.reshape(shape), np.sqrt(near).reshape(shape),
                 x - bx.reshape(shape), y - by.reshape(shape))
+
+    def _nearest_few(self, x, y, lo, hi, points):
+        """:meth:`_nearest` of a few points (a walker's own pose, asked every step) in plain
+        arithmetic over the segments ``lo … hi - 1``: the same operations in the same order
+        as the array code, so the same answers bit for bit, without its per-call cost."""
+        found = []
+        for px, py in zip(x.ravel().tolist(), y.ravel().tolist()):
+            near = None
+            for ax, ay, sx, sy, inv, s_a, length in self._seg_rows[lo:hi]:
+                rx, ry = px - ax, py - ay
+                t = min(max((rx * sx + ry * sy) * inv, 0.0), 1.0)
+                dx, dy = rx - t * sx, ry - t * sy
+                d2 = dx * dx + dy * dy
+                if near is None or d2 < near:               # the first of equals, as argmin
+                    near, best, bx, by = d2, s_a + t * length, dx, dy
+            found.append((best, math.sqrt(near), bx, by) if points != "offsets" else (best, bx, by))
+        shape = x.shape
+        cols = [np.array(c, dtype=float).reshape(shape) for c in zip(*found)] if found else \
+            [np.empty(shape) for _ in range(3 if points == "offsets" else 4)]
+        if points == "offsets":
+            return tuple(cols)
+        s, dist, bx, by = cols
+        return (s, dist, x - bx, y - by) if points else (s, dist)
 
     def farthest_in_box(self, x_lo, y_lo, x_hi, y_hi, window=None) -> float:
         """An upper bound of :meth:`project`'s distance (with ``window``) over the box
@@ -176,9 +229,7 @@ class PathCurve:
         lo, hi = self.segments_in(window)
         least = math.inf
         # A handful of segments and four corners: plain arithmetic beats array calls.
-        for ax, ay, sx, sy, inv in zip(self._ax[lo:hi].tolist(), self._ay[lo:hi].tolist(),
-                                       self._sx[lo:hi].tolist(), self._sy[lo:hi].tolist(),
-                                       self._inv_len2[lo:hi].tolist()):
+        for ax, ay, sx, sy, inv, _, _ in self._seg_rows[lo:hi]:
             farthest = 0.0
             for cx, cy in ((x_lo, y_lo), (x_hi, y_lo), (x_lo, y_hi), (x_hi, y_hi)):
                 rx, ry = cx - ax, cy - ay

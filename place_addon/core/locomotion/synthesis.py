@@ -412,9 +412,13 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     x, y, h = z.real, z.imag, ph + th
     s_cur = np.asarray(s_cur, dtype=float)
     f_out = 1 - foot
-    s_e, _ = curve.project_xy(x, y, _search_window(s_cur))
-    dx, dy, tangent = _aim_offsets(curve, s_e, x, y, lat_off[f_out])
-    err = h - yaw_off[f_out] - tangent
+    # _aim_offsets from the projection's own offsets (the aimed point is the closest path
+    # point shifted sideways along the smoothing chord's normal) and the chord alone.
+    s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur))
+    vx, vy = curve.chords_at(s_e)
+    side = lat_off[f_out] / np.sqrt(np.maximum(vx * vx + vy * vy, 1e-300))
+    dx, dy = ox + vy * side, oy - vx * side
+    err = h - yaw_off[f_out] - np.arctan2(vy, vx)
     err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))                   # wrapped (it is squared)
     # Keep the walking speed steady from step to step: speed jumps read as stumbles.
     speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
@@ -630,8 +634,14 @@ def _stop_cost(r, even):
     (unit 0.1), large beyond ``SIGMA_RANGE``.  ``r`` a float or an array."""
     counts = range(2 if even else 1, TRANSITION_STEPS + 1, 2)
     if isinstance(r, float):
-        # One walker's distance to go (every step of the walk asks): plain arithmetic.
-        return min(_stop_cost_at(r, k, abs(r / k - 1.0)) for k in counts)
+        # One walker's distance to go (every step of the walk asks, many times over in
+        # _ending_cost): _stop_cost_at's arithmetic inline.
+        least = math.inf
+        for k in counts:
+            dev = abs(r / k - 1.0)
+            over = max(dev - (SIGMA_RANGE[1] - 1.0), 0.0)
+            least = min(least, (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(k - 2))
+        return least
     r = np.asarray(r, dtype=float)
     return functools.reduce(np.minimum, (_stop_cost_at(r, k, np.abs(r / k - 1.0)) for k in counts))
 
@@ -651,9 +661,12 @@ def _ending_cost(r, even, depth=2):
     now = _stop_cost(r, even)
     if depth == 0:
         return now
-    later = [_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES]
     if isinstance(now, float):
-        return min(now, min(later) + 0.1)
+        later = math.inf
+        for stride in WALK_STRIDES:
+            later = min(later, _ending_cost(r - stride, not even, depth - 1))
+        return min(now, later + 0.1)
+    later = [_ending_cost(r - stride, not even, depth - 1) for stride in WALK_STRIDES]
     return np.minimum(now, functools.reduce(np.minimum, later) + 0.1)
 
 
@@ -752,31 +765,35 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
         s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
-        # The best candidates as (piece, column) index arrays (infinite costs sort last).
-        best = np.argsort(cost, axis=None)[:screened]
-        ti, tj = np.divmod(best[np.isfinite(cost.reshape(-1)[best])], cost.shape[1])
-        if not len(ti):
+        # The best candidates (infinite costs sort last) as (piece, column), and their costs
+        # (a handful: plain lists).
+        order = np.argsort(cost, axis=None)[:screened]
+        n_cols = cost.shape[1]
+        cands = [(k // n_cols, k % n_cols) for k in order.tolist()]
+        total = cost.reshape(-1)[order].tolist()
+        cands = [c for c, t in zip(cands, total) if t < math.inf]
+        total = total[:len(cands)]                      # (infinite costs sort last)
+        if not cands:
             break
-        total = cost[ti, tj]
         if clearance is not None and not limbs_clear:
             # Every candidate's limb points against obstacles in one lookup.
             root, head, offsets, _ = _follow_limbs(locoset, foot)
+            ti, tj = np.array([c[0] for c in cands]), np.array([c[1] for c in cands])
             z = (root[ti, tj] * np.exp(1j * pose[2]) + complex(pose[0], pose[1]))[..., None] + \
                 offsets[ti] * np.exp(1j * (head[ti, tj] + pose[2]))[..., None]      # (M, F, K)
             short = np.maximum(BODY_POINT_CLEARANCE - _field_at(clearance, z.real, z.imag), 0.0)
-            total = total + 1e3 * np.max(short, axis=(1, 2)) / 0.02
-            keep = np.argsort(total)[:LOOKAHEAD]
-            ti, tj, total = ti[keep], tj[keep], total[keep]
-        top = list(zip(ti.tolist(), tj.tolist()))
+            total = [t + limb for t, limb in zip(total, (1e3 * np.max(short, axis=(1, 2)) / 0.02).tolist())]
+            keep = sorted(range(len(cands)), key=total.__getitem__)[:LOOKAHEAD]
+            cands, total = [cands[k] for k in keep], [total[k] for k in keep]
         # The best step that could follow each candidate, all candidates in one batch.  Each
         # candidate's row is the search its own next step would make (as many best candidates
         # proven, from its touchdown as the table places it), so the chosen one's is kept for
         # the next step when the batch searched the same stretch of path it would alone.
-        ahead = np.flatnonzero(s_stop - s_e[ti, tj] >= 2.2 * mean_step)
+        ahead = [n for n, (i, j) in enumerate(cands) if s_stop - float(s_e[i, j]) >= 2.2 * mean_step]
         onward = None
-        if len(ahead):
-            si, sj = ti[ahead], tj[ahead]
-            sel = list(zip(si.tolist(), sj.tolist()))
+        if ahead:
+            walkers = [cands[n] for n in ahead]
+            si, sj = np.array([w[0] for w in walkers]), np.array([w[1] for w in walkers])
             nxt = (x[si, sj], y[si, sj], h[si, sj])
             s_nxt = s_corr[si, sj]
             if np.isnan(s_nxt).any():
@@ -787,8 +804,8 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             complete = clearance is None and entry_foot is not None and \
                 min(s_stop - s for s in s_from) < ENDING_STEPS * mean_step
             # As many as the next step screens (the test it makes, from the touchdowns).
-            foot_nxt = pieces[sel[0][0]].lead_out
-            clear_nxt = [False] * len(sel) if clearance is None else \
+            foot_nxt = pieces[walkers[0][0]].lead_out
+            clear_nxt = [False] * len(walkers) if clearance is None else \
                 _limbs_clear_each(locoset, foot_nxt, list(zip(*(a.tolist() for a in nxt))), clearance)
             proven = LOOKAHEAD if clearance is None or all(clear_nxt) else 2 * LOOKAHEAD
             # The candidates' speeds: the table's, their pieces' mean speeds times their strides.
@@ -796,10 +813,12 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             onward = _step_costs(locoset, curve, nxt, foot_nxt, speeds_nxt, s_from, clearance,
                                  need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
-                total[ahead] += 0.7 * onward[1].reshape(len(sel), -1).min(axis=1)
-        i, j = top[int(np.argmin(total))]
-        if onward is not None and onward[1] is not None and (i, j) in sel:
-            k = sel.index((i, j))
+                best_onward = (0.7 * onward[1].reshape(len(walkers), -1).min(axis=1)).tolist()
+                for n, more in zip(ahead, best_onward):
+                    total[n] += more
+        i, j = cands[min(range(len(total)), key=total.__getitem__)]
+        if onward is not None and onward[1] is not None and (i, j) in walkers:
+            k = walkers.index((i, j))
             limbs_known = clear_nxt[k] if clearance is not None else None
             if curve.segments_in(_search_window(s_from)) == curve.segments_in(_search_window(s_from[k:k + 1])) \
                     and (corridor is None or corridor[0].segments_in(_search_window(s_nxt)) ==

@@ -239,19 +239,6 @@ class PathCurve:
             least = min(least, farthest)
         return math.sqrt(least)
 
-    def signed_offset(self, points):
-        """Distance to the path, positive on its left."""
-        s, dist = self.project(points)
-        tangent = self.tangent_at(s)
-        q = self.point_at(s)
-        v = np.asarray(points, dtype=float)[..., :2] - q
-        side = np.sign(np.cos(tangent) * v[..., 1] - np.sin(tangent) * v[..., 0])
-        return side * dist
-
-    @staticmethod
-    def heading_error(a, b):
-        return (np.asarray(a) - np.asarray(b) + math.pi) % (2.0 * math.pi) - math.pi
-
 
 class GridClearance:
     """Distance to the nearest walking obstacle, bilinear in a navigation grid's clearance raster.

@@ -149,7 +149,6 @@ _REACH_SPLIT = math.radians(2.0)  # curvature spread of the unit steps a sampled
 REACH_SLACK = 0.03              # m: a step count the reach table misses by no more than this may land
 REACH_DEFER = 0.08              # m: a pair whose walk every transition is predicted to miss by more waits
 SR_BLEND_TURN = 100
-SR_ROUNDS = 3
 
 
 
@@ -1878,54 +1877,43 @@ class _Move:
 def _blends_tried(locoset, table, targets):
     """The blends that inverse blending tries for each of the end poses ``targets`` (x, y,
     heading relative to the start): for each step pattern, its four clips nearest the target
-    among those turning alike, blended by convex weights aimed at it; then up to
-    ``SR_ROUNDS - 1`` times again, aimed anew by the miss of the blend before (blending is not
-    linear in the end pose).  Each round blends every target's and pattern's clips at once.
-    Returns per target ``[(blend, steps, s_mid, turn)]`` for the blends of several clips,
-    pattern by pattern and round by round (``blend``: pieces and weights as
+    among those turning alike, blended by convex weights aimed at it, every target's and
+    pattern's blend at once.  (Aiming again by the blend's miss, as iterated inverse blending
+    does, gains nothing here: a blend's root end is linear in the weights but for its tilt's
+    small yaw, so a target the clips surround is met, and of 1500 random targets, two more
+    rounds changed no move's landing.)  Returns per target ``[(blend, steps, s_mid, turn)]``
+    for the blends of several clips, pattern by pattern (``blend``: pieces and weights as
     :func:`_blend_many` takes them; the rest its root as :func:`_stepping_fits` reads it); a
     blend of one clip is that clip, fitted alone already."""
     pieces, ends = locoset.short_range, table.ends
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
-    blending = []                   # [target, pattern, its nearest clips, weight system, aim]
+    several = []                    # (target, blend, the clips taking part)
     for t, target in enumerate(targets):
-        for g, members in enumerate(table.groups):
+        for members in table.groups:
             E = ends[members]
             d = np.linalg.norm((E - target) * metric, axis=1)
             # Blend only clips that turn alike: poses half a turn apart have no natural mean.
             close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-            if close.any():
-                near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-                # Convex weights: non-negative least squares with a heavy sum-to-one row.
-                A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
-                blending.append([t, g, near, A, target.copy()])
-    tried = []                      # (target, pattern, round, blend, steps, s_mid, turn)
-    for rnd in range(SR_ROUNDS):
-        going, several = [], []     # the patterns blended on; their blends of several clips
-        for state in blending:
-            t, _, near, A, aim = state
-            w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
+            if not close.any():
+                continue
+            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
+            # Convex weights: non-negative least squares with a heavy sum-to-one row.
+            A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
+            w, _ = nnls(A, np.concatenate([target * metric, [10.0]]))
             if w.sum() <= 1e-9:
                 continue
-            going.append(state)
             blend = ([pieces[k] for k in near], w / w.sum())
             taking_part = _blend_order(*blend)
-            if len(taking_part[0]) == 1:
-                state[4] = aim + (targets[t] - ends[near[int(np.argmax(w))]])
-            else:
-                several.append((state, blend, taking_part))
-        blending = going
-        if not several:
-            continue
+            if len(taking_part[0]) > 1:
+                several.append((t, blend, taking_part))
+    tried = [[] for _ in targets]
+    if several:
         steps, s_mid, turn = _blend_steps(locoset, [s[2] for s in several])
-        rest = steps.sum(axis=1)
-        for i, (state, blend, taking_part) in enumerate(several):
+        for i, (t, blend, taking_part) in enumerate(several):
             n = max(p.n_frames for p in taking_part[0]) - 1
-            tried.append((state[0], state[1], rnd, blend, steps[i, :n], s_mid[i, :n], turn[i]))
-            state[4] = state[4] + (targets[state[0]] - np.array([rest[i].real, rest[i].imag, turn[i]]))
-    tried.sort(key=lambda c: c[:3])
-    return [[c[3:] for c in tried if c[0] == t] for t in range(len(targets))]
+            tried[t].append((blend, steps[i, :n], s_mid[i, :n], turn[i]))
+    return tried
 
 
 def _short_range(locoset, start, goal, memo=None):

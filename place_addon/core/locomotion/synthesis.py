@@ -257,9 +257,73 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
     k = np.argmin(cost, axis=1)
     best = cost[rows, k]
     if clearance is not None:
-        best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
+        # The limbs' penalty of the pieces that may be among the ``top``: those within
+        # _BOUND_MARGIN of the top-th cheapest first, then any other no dearer than the
+        # top-th with its penalty (the penalty is never negative).
+        finite = np.isfinite(best)
+        ranked = np.sort(best[finite])
+        if len(ranked) > top:
+            with_limbs = np.full(best.shape, np.inf)     # inf: not costed (never among the top)
+
+            def add_limbs(picked):
+                with_limbs[picked] = best[picked] + _clearance_penalty(
+                    clearance, _as_xy(body_world(rows[picked], k[picked])), BODY_POINT_CLEARANCE)
+            add_limbs(finite & (best <= ranked[top - 1] + _BOUND_MARGIN))
+            kth = np.sort(with_limbs)[top - 1]
+            rest = finite & np.isinf(with_limbs) & (best <= kth * (1.0 + 1e-9) + 1e-9)
+            if rest.any():
+                add_limbs(rest)
+            best = with_limbs
+        else:
+            best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
     kept = sorted((i for i in range(len(rows)) if np.isfinite(best[i])), key=lambda i: float(best[i]))[:top]
     return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i])) for i in kept]
+
+
+def _cheapest_bends(lower, cost_of, ok):
+    """Costs (P, G) of each piece's bends that may be its cheapest, inf for the others and where
+    not ``ok``: ``lower`` (P, G) bounds every cost from below, and ``cost_of(mask)`` gives
+    the costs of the bends in ``mask`` (P, G).  The bends within ``_BOUND_MARGIN`` of their
+    piece's least bound are costed first, then any other whose bound is not above the
+    piece's least cost so far (seldom: on the sample scenes a few dozen bends of the 420 are
+    costed, in one pass; the path deviation and clearance of a bend's whole trajectory are
+    the ranking's expensive part, its end's aim is cheap)."""
+    lower = np.where(ok, lower, np.inf)
+    finite = np.isfinite(lower)
+    picked = finite & (lower <= np.min(lower, axis=1, keepdims=True) + _BOUND_MARGIN)
+    cost = np.full(lower.shape, np.inf)
+    if picked.any():
+        cost[picked] = cost_of(picked)
+    # (The slack keeps a bound that ties its cost within rounding: such a bend may be the cheapest.)
+    rest = ~picked & finite & (lower <= np.min(cost, axis=1, keepdims=True) * (1.0 + 1e-9) + 1e-9)
+    if rest.any():
+        cost[rest] = cost_of(rest)
+    return cost
+
+
+_BOUND_MARGIN = 1.0     # cost units (a path fit's: (15 cm)²): bends costed in the first pass
+
+
+class _EndFit:
+    """The fit to a path of every departure (or arrival) and bend that one ranking of a plan
+    computes and the other reuses (:func:`_departure_candidates`): the trajectories ``z``
+    (P, G, F) complex, the end's aim terms ``aim`` (P, G) and the trajectories' largest
+    distance from the path, found only for the bends that are asked (:meth:`fit`)."""
+
+    def __init__(self, curve, near, z, aim):
+        self.curve, self.near, self.z, self.aim = curve, near, z, aim
+        self.dev = np.full(aim.shape, np.nan)
+
+    def fit(self, mask):
+        """The fit (n,) of the bends in ``mask`` (P, G)."""
+        todo = mask & np.isnan(self.dev)
+        if todo.any():
+            zt = self.z[todo]
+            self.dev[todo] = np.max(self.curve.project_xy(zt.real, zt.imag, self.near)[1], axis=-1)
+        return self.aim[mask] + (self.dev[mask] / 0.15) ** 2 + _BEND_COST[np.nonzero(mask)[1]]
+
+
+_BEND_COST = 0.5 * (_BEND_GRID / MAX_BEND) ** 2
 
 
 def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, shared=None):
@@ -275,18 +339,27 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, 
         s_e, _ = curve.project_xy(x, y, near)
         dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
         err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
-        z = tab.traj * rot + origin                                             # (P, G, F)
-        dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
         # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
         # direction matters more than a few centimetres sideways.
-        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
-        fitted = (s_e, z, fit)
+        fit = _EndFit(curve, near, tab.traj * rot + origin, (dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2)
+        # A trajectory deviates from the path no less than at its last point.
+        last = fit.z[..., -1]
+        fitted = (s_e, fit, (curve.project_xy(last.real, last.imag, near)[1] / 0.15) ** 2)
         if shared is not None:
             shared["departures"] = fitted
-    s_e, z, fit = fitted
-    cost = fit if clearance is None else fit + _clearance_penalty(clearance, _as_xy(z), need)
-    found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
+    s_e, fit, last_dev = fitted
+    z = fit.z
+    lower = fit.aim + last_dev + _BEND_COST
+    if clearance is None:
+        cost_of = fit.fit
+    else:
+        lower = lower + _clearance_penalty(clearance, _as_xy(z[..., -1:]), need)
+
+        def cost_of(mask):
+            return fit.fit(mask) + _clearance_penalty(clearance, _as_xy(z[mask]), need)
+    ok = s_e < curve.length - 0.05
+    cost = _cheapest_bends(lower, cost_of, ok)
+    found = _best_per_piece(tab, cost, ok,
                             lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
                             lambda i, k: (tuple(start), float(_BEND_GRID[k])), top)
     return [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
@@ -315,22 +388,32 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, sha
         dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
         err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
         rot, origin = np.exp(1j * h0), x0 + 1j * y0
-        z = tab.traj * rot[..., None] + origin[..., None]                       # (P, G, F)
-        dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
-        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
-        fitted = (x0, y0, h0, s_a, off, rot, origin, z, fit)
+        fit = _EndFit(curve, near, tab.traj * rot[..., None] + origin[..., None],
+                      (dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2)
+        fitted = (x0, y0, h0, s_a, off, rot, origin, fit)
         if shared is not None:
             shared["arrivals"] = fitted
-    x0, y0, h0, s_a, off, rot, origin, z, fit = fitted
-    cost = fit if clearance is None else fit + _clearance_penalty(clearance, _as_xy(z), need)
-    if clearance is not None:
+    x0, y0, h0, s_a, off, rot, origin, fit = fitted
+    # A trajectory's first point is the entry: it deviates from the path, and comes near
+    # obstacles, no less than that.
+    lower = fit.aim + (off / 0.15) ** 2 + _BEND_COST
+    if clearance is None:
+        cost_of = fit.fit
+    else:
         # The walk and transition steps lead into the entry: it must lie in the corridor the
         # planner verified (no farther from the path than the path's free margin there).
         beyond = np.maximum(off - (clearance(curve.point_at(s_a)) - need), 0.0)
-        cost = cost + (beyond / CORRIDOR_SCALE) ** 2
-        cost = cost + _goal_pose_penalty(tab.pieces, goal, clearance)[:, None]
-    found = _best_per_piece(tab, cost, s_a > 0.05,
+        corridor = (beyond / CORRIDOR_SCALE) ** 2
+        at_goal = np.broadcast_to(_goal_pose_penalty(tab.pieces, goal, clearance)[:, None], lower.shape)
+        entry = np.stack([x0, y0], -1)[:, :, None]
+        lower = lower + _clearance_penalty(clearance, entry, need) + corridor + at_goal
+
+        def cost_of(mask):
+            pen = _clearance_penalty(clearance, _as_xy(fit.z[mask]), need)
+            return fit.fit(mask) + pen + corridor[mask] + at_goal[mask]
+    ok = s_a > 0.05
+    cost = _cheapest_bends(lower, cost_of, ok)
+    found = _best_per_piece(tab, cost, ok,
                             lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
                             clearance, "arrival",
                             lambda i, k: ((float(x0[i, k]), float(y0[i, k]), float(h0[i, k])),

@@ -1963,11 +1963,12 @@ def _blends_tried(locoset, table, targets):
     among those turning alike, blended by convex weights aimed at it, every target's and
     pattern's blend at once.  (Aiming again by the blend's miss, as iterated inverse blending
     does, gains nothing here: a blend's root end is linear in the weights but for its tilt's
-    small yaw, so a target the clips surround is met, and of 1500 random targets, two more
-    rounds changed no move's landing.)  Returns per target ``[(blend, steps, s_mid, turn)]``
-    for the blends of several clips, pattern by pattern (``blend``: pieces and weights as
-    :func:`_blend_many` takes them; the rest its root as :func:`_stepping_fits` reads it); a
-    blend of one clip is that clip, fitted alone already."""
+    small yaw, so a target the clips surround is met; on 1500 random targets two more rounds
+    changed no move's landing, and beyond rounding changed the move itself in 2, for one
+    landing as near.)  Returns per target ``[(blend, steps, s_mid, turn)]`` for the blends
+    of several clips, pattern by pattern (``blend``: pieces and weights as :func:`_blend_many`
+    takes them; the rest its root as :func:`_stepping_fits` reads it); a blend of one clip
+    is that clip, fitted alone already."""
     pieces, ends = locoset.short_range, table.ends
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])

@@ -148,6 +148,7 @@ _REACH_SAMPLES = 10000          # step shapes sampled per reach table
 _REACH_SPLIT = math.radians(2.0)  # curvature spread of the unit steps a sampled step picks from
 REACH_SLACK = 0.03              # m: a step count the reach table misses by no more than this may land
 REACH_DEFER = 0.08              # m: a pair whose walk every transition is predicted to miss by more waits
+REACH_TURN_SLACK = math.radians(6.0)  # first step's curvature change beyond TURN_CHANGE the reach table allows
 SR_BLEND_TURN = 100
 
 
@@ -1104,15 +1105,23 @@ class _ReachTable:
     shapes reach (:func:`_reach_tables`).  The bins are widened by one on every side: the
     table errs towards calling a landing possible (the solve decides).
 
+    The samples are kept too, sorted by bin, with their first step's curvature: after a walk
+    step the first transition step's curvature changes by at most ``TURN_CHANGE`` (the
+    solve's penalty; ``REACH_TURN_SLACK`` more is allowed), so only the samples whose first
+    step may follow it count (:meth:`miss` with ``first_kappa``).
+
     ``bearing``, ``turn`` (n,): the sampled shapes' last touchdowns; ``near``, ``far`` (n,) the
     least and greatest distance each reaches with its strides scaled alike (NaN: not a
-    bound for the near side)."""
+    bound for the near side); ``first`` (n,) their first step's curvature."""
 
-    def __init__(self, lo, hi):
+    def __init__(self, lo, hi, cells, first, near, far):
         self.lo, self.hi = lo, hi           # (bins², ) least and greatest distance per bin
+        # The samples sorted by bin (``cells``), and where each bin's begin (bins² + 1,).
+        self.cells, self.first, self.near, self.far = cells, first, near, far
+        self.begins = np.searchsorted(cells, np.arange(self._bins ** 2 + 1)).tolist()
 
     @classmethod
-    def sampled(cls, bearing, turn, near, far) -> "_ReachTable":
+    def sampled(cls, bearing, turn, near, far, first) -> "_ReachTable":
         cell = cls._cells(bearing, turn)
         nb = cls._bins
         lo = np.full(nb * nb, np.inf)
@@ -1120,7 +1129,10 @@ class _ReachTable:
         counted = ~np.isnan(near)
         np.minimum.at(lo, cell[counted], near[counted])
         np.maximum.at(hi, cell, far)
-        return cls(cls._widened(lo.reshape(nb, nb), np.minimum), cls._widened(hi.reshape(nb, nb), np.maximum))
+        order = np.argsort(cell, kind="stable")
+        # (Stored small: 16-bit bins, 32-bit floats; the solve decides, not the last digit.)
+        return cls(cls._widened(lo.reshape(nb, nb), np.minimum), cls._widened(hi.reshape(nb, nb), np.maximum),
+                   cell[order].astype(np.int16), *(v[order].astype(np.float32) for v in (first, near, far)))
 
     @staticmethod
     def _widened(table, pick):
@@ -1139,9 +1151,11 @@ class _ReachTable:
         j = np.floor((np.asarray(wrap(turn)) + math.pi) / width).astype(int) % cls._bins
         return i * cls._bins + j
 
-    def miss(self, start_pose, entry_pose) -> float:
+    def miss(self, start_pose, entry_pose, first_kappa=None) -> float:
         """How far (m) the entry lies beyond the distances the table reaches in its bin
-        (0 inside them, inf when no sampled shape comes near its bearing and heading)."""
+        (0 inside them, inf when no sampled shape comes near its bearing and heading);
+        ``first_kappa`` (optional): the curvature of the step before the transition's first,
+        which only the samples whose first step may follow count."""
         dx, dy = entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1]
         c, s = math.cos(start_pose[2]), math.sin(start_pose[2])
         x, y = c * dx + s * dy, -s * dx + c * dy
@@ -1149,8 +1163,33 @@ class _ReachTable:
         lo, hi = self.lo[cell], self.hi[cell]
         if lo > hi:
             return math.inf
+        if first_kappa is not None:
+            lo, hi = self._following(cell, first_kappa)
+            if lo > hi:
+                return math.inf
         rho = math.hypot(x, y)
         return max(lo - rho, rho - hi, 0.0)
+
+    def _following(self, cell, first_kappa):
+        """The least and greatest distance of the samples in ``cell`` and its neighbours (the
+        widened bin) whose first step's curvature lies within ``TURN_CHANGE`` plus
+        ``REACH_TURN_SLACK`` of ``first_kappa``."""
+        nb, begins = self._bins, self.begins
+        i, j = divmod(cell, nb)
+        spans = []
+        for a in (i - 1, i, i + 1):
+            row = (a % nb) * nb
+            if 0 < j < nb - 1:
+                spans.append((begins[row + j - 1], begins[row + j + 2]))      # three bins in a row
+            else:
+                spans += [(begins[row + b % nb], begins[row + b % nb + 1]) for b in (j - 1, j, j + 1)]
+        take = np.concatenate([np.arange(a, b) for a, b in spans])
+        if not len(take):
+            return math.inf, -math.inf
+        keep = take[np.abs(self.first[take] - first_kappa) <= TURN_CHANGE + REACH_TURN_SLACK]
+        near = self.near[keep]
+        near = near[~np.isnan(near)]
+        return (float(near.min()) if len(near) else math.inf), (float(self.far[keep].max()) if len(keep) else -math.inf)
 
 
 def _reach(locoset, fams, foot, m) -> _ReachTable | None:
@@ -1159,14 +1198,20 @@ def _reach(locoset, fams, foot, m) -> _ReachTable | None:
         return None
     cache = locoset.__dict__.setdefault("_reach_tables", {})
     if foot not in cache:
+        names = ("lo", "hi", "cells", "first", "near", "far")
+
         def build():
             units = {f: _unit_steps(locoset, fams, f) for f in fams}
             # Seeded per foot: the same library always predicts the same.
             tables = _reach_tables(units, foot, np.random.default_rng(1000 + foot))
-            return {"lo": np.stack([t.lo for t in tables]), "hi": np.stack([t.hi for t in tables])}
+            got = {k: np.stack([getattr(t, k) for t in tables]) for k in ("lo", "hi", "first", "near", "far")}
+            got["cells"] = np.stack([t.cells for t in tables])
+            return got
         bins = (REACH_MAX_STEPS, _ReachTable._bins ** 2)
-        got = _derived_arrays(locoset, f"reach-{foot}", build, {"lo": bins, "hi": bins})
-        cache[foot] = [_ReachTable(lo, hi) for lo, hi in zip(got["lo"], got["hi"])]
+        samples = (REACH_MAX_STEPS, _REACH_SAMPLES)
+        got = _derived_arrays(locoset, f"reach-{foot}", build, {k: bins if k in ("lo", "hi") else samples
+                                                                 for k in names})
+        cache[foot] = [_ReachTable(*(got[k][t] for k in names)) for t in range(REACH_MAX_STEPS)]
     return cache[foot][m - 1]
 
 
@@ -1227,6 +1272,8 @@ def _reach_tables(units, foot, rng):
         pick = np.minimum(np.searchsorted(k_sorted, kappa[:, j] + rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, n)),
                           len(k_sorted) - 1)
         x[:, j], y[:, j], h[:, j] = ux[pick], uy[pick], uh[pick]
+        if j == 0:
+            first = k_sorted[pick]          # the first step's curvature
     sigma = rng.uniform(SIGMA_RANGE[0], SIGMA_RANGE[1], (n, m))
     sigma[:smooth] = 1.0
     heading = np.cumsum(h, axis=1)
@@ -1239,7 +1286,7 @@ def _reach_tables(units, foot, rng):
     near[:smooth] = np.nan
     far = rho * SIGMA_RANGE[1] / np.maximum.accumulate(sigma, axis=1)
     bearing = np.angle(z)
-    return [_ReachTable.sampled(bearing[:, k], heading[:, k], near[:, k], far[:, k]) for k in range(m)]
+    return [_ReachTable.sampled(bearing[:, k], heading[:, k], near[:, k], far[:, k], first) for k in range(m)]
 
 
 def _unit_steps(locoset, fams, foot):
@@ -1274,7 +1321,7 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     """
     fams = {f: _family(locoset, f) for f in (foot, 1 - foot)}
     left, counts = _transition_counts(fams, start_pose, foot, entry_pose, entry_foot, mean_step, route)
-    counts.sort(key=lambda m: _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m))
+    counts.sort(key=lambda m: _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m, incoming))
     best = None
     for m in counts:
         found = _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left,
@@ -1304,12 +1351,24 @@ def _transition_counts(fams, start_pose, foot, entry_pose, entry_foot, mean_step
     return left, fits[:2]
 
 
-def _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m) -> float:
-    """How far (m) ``m`` steps from ``start_pose`` are predicted to miss ``entry_pose`` by the
-    reach table (:class:`_ReachTable`), no less than ``REACH_SLACK`` (nearer is as good as
-    landing: the table's error); ``REACH_SLACK`` for a count without a table."""
+def _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m, incoming=None) -> float:
+    """How far (m) ``m`` steps from ``start_pose`` after the placed step ``incoming`` (optional)
+    are predicted to miss ``entry_pose`` by the reach table (:class:`_ReachTable`), no less
+    than ``REACH_SLACK`` (nearer is as good as landing: the table's error); ``REACH_SLACK``
+    for a count without a table."""
     table = _reach(locoset, fams, foot, m)
-    return REACH_SLACK if table is None else max(table.miss(start_pose, entry_pose), REACH_SLACK)
+    if table is None:
+        return REACH_SLACK
+    return max(table.miss(start_pose, entry_pose, _incoming_curvature(fams, incoming)), REACH_SLACK)
+
+
+def _incoming_curvature(fams, incoming):
+    """The curvature (heading change less its foot's straight turn) of the placed step
+    ``incoming`` before a transition, which the transition's first step continues; None
+    when it is no walk or transition step (or None)."""
+    if incoming is None or incoming.kind not in ("walk", "transition"):
+        return None
+    return float(incoming.piece.end_pose(incoming.r)[2]) - fams[incoming.piece.lead_in].straight
 
 
 def _transition_good(found) -> bool:
@@ -1433,13 +1492,9 @@ def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot,
     feet = tuple(foot if j % 2 == 0 else 1 - foot for j in range(m))
     chain = _chain(locoset, fams, feet)
     straight = chain.straight
-    kappa_in, speed_in = None, None
+    kappa_in, speed_in = _incoming_curvature(fams, incoming), None
     if incoming is not None:
-        if incoming.kind in ("walk", "transition"):
-            speed_in = incoming.piece.mean_speed * incoming.sigma
-            kappa_in = float(incoming.piece.end_pose(incoming.r)[2]) - fams[incoming.piece.lead_in].straight
-        else:
-            speed_in = incoming.piece.exit_speed
+        speed_in = incoming.piece.mean_speed * incoming.sigma if kappa_in is not None else incoming.piece.exit_speed
     lo, hi = chain.lo, chain.hi
     scale = _TRANSITION_SCALE
     reach = (s_path - 0.2, s_path + left + 1.0)
@@ -2651,13 +2706,13 @@ class _Ending:
         options = []
         handed_most = min(len(steps), HANDED_STEPS) if _settled_wander(curve, steps) <= MAX_WANDER else 0
         for handed in range(handed_most + 1):
+            last = steps[len(steps) - handed - 1] if len(steps) > handed else prev
             if handed:
-                last = steps[len(steps) - handed - 1] if len(steps) > handed else prev
                 pose, foot = last.end(), last.piece.lead_out
                 s_walked = float(curve.project(np.array(pose[:2]), (s_walked - _STEP_REACH, s_walked))[0])
             fams = {f: self._fams[f] for f in (foot, 1 - foot)}
             left, counts = _transition_counts(fams, pose, foot, arr.start, arr.piece.lead_in, mean_step, route)
-            options += [(_predicted_miss(locoset, fams, pose, foot, arr.start, m), handed, m, pose, foot,
+            options += [(_predicted_miss(locoset, fams, pose, foot, arr.start, m, last), handed, m, pose, foot,
                          s_walked, left) for m in counts]
         self._pending = sorted(options, key=lambda o: o[0])
         # Whether some option is predicted to land: then those predicted to miss by more than

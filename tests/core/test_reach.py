@@ -62,6 +62,58 @@ def test_entries_that_steps_reach_are_predicted_to_land_and_entries_out_of_reach
     assert len(out_of_reach) >= 6 and np.mean(out_of_reach) >= 0.9, out_of_reach
 
 
+def _walk_step_ending_at(fams, foot, kappa, pose):
+    """A placed walk step of ``foot`` with curvature ``kappa`` (its turn, and a bend for the
+    rest) that ends at ``pose``."""
+    fam = fams[foot]
+    turn = float(np.clip(fam.straight + kappa, fam.turns[0], fam.turns[-1]))
+    bend = float(np.clip(kappa - (turn - fam.straight), -syn.MAX_BEND, syn.MAX_BEND))
+    x, y, heading = syn._Placed(fam.piece(turn), (0.0, 0.0, 0.0), bend, kind="walk").end()
+    rot = pose[2] - heading
+    c, s = math.cos(rot), math.sin(rot)
+    return syn._Placed(fam.piece(turn), (pose[0] - (c * x - s * y), pose[1] - (s * x + c * y), rot), bend,
+                       kind="walk")
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_after_a_walk_step_entries_only_a_sharp_change_of_curvature_reaches_are_predicted_to_miss(locoset, m):
+    # The transition's first step changes the curvature of the walk step before it by at
+    # most TURN_CHANGE (the solve's penalty).  Entries that m random steps reach are
+    # predicted to land after a walk step curving like their first step give or take
+    # 0.8 TURN_CHANGE (at least 90 %); after a step curving 2.5 TURN_CHANGE away (at the
+    # steps' limits) at least half are predicted to miss, and the solve after that step
+    # misses those by more than TRANSITION_GOOD (at least 90 % of them; it misses by
+    # 2.3-13 cm, the prediction without the walk step said they land).
+    rng = np.random.default_rng(11)
+    fams = {f: syn._family(locoset, f) for f in (0, 1)}
+    start = (1.0, 2.0, 0.4)
+    reached, predicted_miss, solve_missed = [], [], []
+    for k in range(24):
+        foot = k % 2
+        feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
+        kappa = np.cumsum(rng.uniform(-0.6, 0.6, m) * syn.TURN_CHANGE) + rng.uniform(-0.3, 0.3)
+        turn = np.clip([fams[f].straight + c for f, c in zip(feet, kappa)],
+                       [fams[f].turns[0] for f in feet], [fams[f].turns[-1] for f in feet])
+        bend = np.clip(kappa - (turn - [fams[f].straight for f in feet]), -syn.MAX_BEND, syn.MAX_BEND)
+        params = np.stack([turn, rng.uniform(0.85, 1.15, m), bend], -1)
+        entry = _ends(locoset, fams, foot, params, start)
+        first = float(turn[0] - fams[foot].straight + bend[0])
+        assert syn._predicted_miss(locoset, fams, start, foot, entry, m) <= syn.REACH_SLACK
+        sign = 1.0 if k % 3 else -1.0
+        near = _walk_step_ending_at(fams, 1 - foot, first + sign * 0.8 * syn.TURN_CHANGE, start)
+        reached.append(syn._predicted_miss(locoset, fams, start, foot, entry, m, near) <= syn.REACH_SLACK)
+        sharp = _walk_step_ending_at(fams, 1 - foot, first + sign * 2.5 * syn.TURN_CHANGE, start)
+        if syn._predicted_miss(locoset, fams, start, foot, entry, m, sharp) > syn.REACH_SLACK:
+            predicted_miss.append(k)
+            found = syn._solve_transition(locoset, fams, start, foot, entry, 1 - feet[-1], m,
+                                          math.hypot(entry[0] - start[0], entry[1] - start[1]),
+                                          None, 0.0, None, 0.0, None, sharp)
+            solve_missed.append(found[1] > syn.TRANSITION_GOOD[0])
+    assert np.mean(reached) >= 0.9, reached
+    assert len(predicted_miss) >= 12, predicted_miss
+    assert np.mean(solve_missed) >= 0.9, solve_missed
+
+
 def _solves_planning(name, monkeypatch):
     from place_addon.core import pipeline, scene as sc
     calls = []
@@ -81,9 +133,11 @@ def test_the_arm_obstacle_walk_waits_for_a_pair_some_transition_ends(monkeypatch
     # The arm obstacle's first departure/arrival pair leaves 1.75 m for an even number of
     # transition steps: 2 are too short, 4 too long, and all three of its transitions missed
     # by 12-20 cm.  The reach tables say so without solving: the next pair is walked first
-    # and lands; at most 2 transitions are solved (5 before), and the plan lands.
+    # and lands.  There 2 steps after the last walk step would have to change its curvature
+    # by more than TURN_CHANGE (that solve missed by 5.8 cm): 3 steps from a step back are
+    # solved first and only they (5 solves two sessions ago, 2 before), and the plan lands.
     calls, demo = _solves_planning("arm_obstacle", monkeypatch)
-    assert len(calls) <= 2, calls
+    assert calls == [3], calls
     assert not any("transition steps miss" in w for w in demo.warnings), demo.warnings
 
 

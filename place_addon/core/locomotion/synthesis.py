@@ -2704,6 +2704,7 @@ class _Ending:
         # Options (predicted miss, handed, count, start pose, foot, arc length on the path,
         # distance left).
         options = []
+        feasible = False
         handed_most = min(len(steps), HANDED_STEPS) if _settled_wander(curve, steps) <= MAX_WANDER else 0
         for handed in range(handed_most + 1):
             last = steps[len(steps) - handed - 1] if len(steps) > handed else prev
@@ -2714,10 +2715,14 @@ class _Ending:
             left, counts = _transition_counts(fams, pose, foot, arr.start, arr.piece.lead_in, mean_step, route)
             options += [(_predicted_miss(locoset, fams, pose, foot, arr.start, m, last), handed, m, pose, foot,
                          s_walked, left) for m in counts]
+            # Whether some option is predicted to land, the step before it aside: then those
+            # predicted to miss (after that step) by more than REACH_DEFER are not solved.
+            # (When none may land, all are: on a bench pair one of those took over every
+            # walk step with an S-curve where the next pair walks straight.)
+            feasible = feasible or any(_predicted_miss(locoset, fams, pose, foot, arr.start, m) <= REACH_SLACK
+                                       for m in counts)
         self._pending = sorted(options, key=lambda o: o[0])
-        # Whether some option is predicted to land: then those predicted to miss by more than
-        # REACH_DEFER are not solved.
-        self._feasible = self._pending[0][0] <= REACH_SLACK
+        self._feasible = feasible
 
     def may_land(self) -> bool:
         """Whether the reach table predicts some transition to end this walk within

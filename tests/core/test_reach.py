@@ -148,3 +148,29 @@ def test_the_narrow_passage_solves_the_transition_predicted_to_land_first(monkey
     calls, demo = _solves_planning("narrow_passage", monkeypatch)
     assert len(calls) == 1, calls
     assert not any("transition steps miss" in w for w in demo.warnings), demo.warnings
+
+
+def test_a_walk_whose_transitions_all_need_a_sharper_turn_than_its_last_step_allows_still_ends(
+        locoset, monkeypatch):
+    # Every option predicted to land only without the step before it (the walk's last step
+    # curving too differently) is an ending that must still give an attempt: the best
+    # predicted option is solved (a plan among bench_pipeline's 50 random rooms failed here).
+    from place_addon.core import humanoid
+    from place_addon.core.locomotion.path import GridClearance
+    from place_addon.core.navigation import nav_grid_for_scene, plan_path
+    from place_addon.core.scene import scene_from_dict
+    from place_addon.core.scene_builders import scene_dict, walls_objects
+    real = syn._predicted_miss
+
+    def after_the_step_out_of_reach(*args, **kwargs):
+        incoming = args[6] if len(args) > 6 else kwargs.get("incoming")
+        return math.inf if incoming is not None else real(*args[:6])
+    monkeypatch.setattr(syn, "_predicted_miss", after_the_step_out_of_reach)
+    scene = scene_from_dict(scene_dict(walls_objects((0.0, 0.0), (8.0, 8.0)), target=("t", (6.0, 6.0, 1.0)),
+                                       observer=("o", (1.0, 1.0, 1.6)), demonstrator=((2.0, 2.0), 0.0)))
+    radius = humanoid.body_radius(locoset.skeleton) + 0.03
+    grid = nav_grid_for_scene(scene, body_radius=radius)
+    start, goal = (2.0, 2.0, 0.0), (5.5, 3.0, 1.2)
+    path = plan_path(grid, np.array(start[:2]), np.array(goal[:2]))
+    res = syn.synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
+    assert res.mode == "regular" and res.arrival_error_m <= 0.02, (res.mode, res.arrival_error_m, res.warnings)

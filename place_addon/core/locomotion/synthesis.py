@@ -2680,9 +2680,11 @@ class _Ending:
     reach), each with the counts :func:`_transition_counts` gives.  Those the reach table
     predicts to land nearest (:func:`_predicted_miss`) are solved first (no steps handed over
     first among those predicted to land), until the attempt is good (:func:`_attempt_good`);
-    the attempt that lands best is kept.  When some option is predicted to land, those
-    predicted to miss by more than ``REACH_DEFER`` are not solved (on the bench pairs that
-    left every plan's best solve as it was).  Steps are not handed over when the walk wandered before the
+    the attempt that lands best is kept.  The predictions count the curvature of the step
+    before the transition (:meth:`_ReachTable.miss`).  When some option is predicted to land
+    (that step's curvature aside), those predicted to miss by more than ``REACH_DEFER`` are
+    not solved but the first (on the bench pairs that left every plan's best solve as it
+    was).  Steps are not handed over when the walk wandered before the
     steps it could hand over (no ending saves it then)."""
 
     def __init__(self, locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
@@ -2742,7 +2744,7 @@ class _Ending:
             predicted, handed, m, pose, foot, s_walked, left = self._pending.pop(0)
             if handed in self._landed:
                 continue        # a solve of this handing-over landed: its other count is not tried
-            if predicted > REACH_DEFER and self._feasible:
+            if predicted > REACH_DEFER and self._feasible and self.best is not None:
                 break           # those predicted to land were solved: the others are predicted to miss more
             kept = self.steps[:len(self.steps) - handed]
             last = kept[-1] if kept else self.prev

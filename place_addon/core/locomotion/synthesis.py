@@ -1118,7 +1118,7 @@ class _ReachTable:
         self.lo, self.hi = lo, hi           # (bins², ) least and greatest distance per bin
         # The samples sorted by bin (``cells``), and where each bin's begin (bins² + 1,).
         self.cells, self.first, self.near, self.far = cells, first, near, far
-        self.begins = np.searchsorted(cells, np.arange(self._bins ** 2 + 1)).tolist()
+        self.begins = np.concatenate([[0], np.cumsum(np.bincount(cells, minlength=self._bins ** 2))])
 
     @classmethod
     def sampled(cls, bearing, turn, near, far, first) -> "_ReachTable":
@@ -1174,16 +1174,20 @@ class _ReachTable:
         """The least and greatest distance of the samples in ``cell`` and its neighbours (the
         widened bin) whose first step's curvature lies within ``TURN_CHANGE`` plus
         ``REACH_TURN_SLACK`` of ``first_kappa``."""
-        nb, begins = self._bins, self.begins
+        nb = self._bins
         i, j = divmod(cell, nb)
-        spans = []
+        firsts, ends = [], []
         for a in (i - 1, i, i + 1):
             row = (a % nb) * nb
             if 0 < j < nb - 1:
-                spans.append((begins[row + j - 1], begins[row + j + 2]))      # three bins in a row
+                firsts.append(row + j - 1)          # three bins in a row
+                ends.append(row + j + 2)
             else:
-                spans += [(begins[row + b % nb], begins[row + b % nb + 1]) for b in (j - 1, j, j + 1)]
-        take = np.concatenate([np.arange(a, b) for a, b in spans])
+                firsts += [row + b % nb for b in (j - 1, j, j + 1)]
+                ends += [row + b % nb + 1 for b in (j - 1, j, j + 1)]
+        bounds = self.begins[firsts + ends].tolist()
+        k = len(firsts)
+        take = np.concatenate([np.arange(a, b) for a, b in zip(bounds[:k], bounds[k:])])
         if not len(take):
             return math.inf, -math.inf
         keep = take[np.abs(self.first[take] - first_kappa) <= TURN_CHANGE + REACH_TURN_SLACK]

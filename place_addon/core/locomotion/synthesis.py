@@ -148,7 +148,7 @@ _REACH_SAMPLES = 10000          # step shapes sampled per reach table
 _REACH_SPLIT = math.radians(2.0)  # curvature spread of the unit steps a sampled step picks from
 REACH_SLACK = 0.03              # m: a step count the reach table misses by no more than this may land
 REACH_DEFER = 0.08              # m: a pair whose walk every transition is predicted to miss by more waits
-REACH_TURN_SLACK = math.radians(6.0)  # first step's curvature change beyond TURN_CHANGE the reach table allows
+REACH_TURN_SLACK = math.radians(6.0)  # per step after the first: its curvature change beyond TURN_CHANGE the reach table allows
 SR_BLEND_TURN = 100
 
 
@@ -1107,8 +1107,9 @@ class _ReachTable:
 
     The samples are kept too, sorted by bin, with their first step's curvature: after a walk
     step the first transition step's curvature changes by at most ``TURN_CHANGE`` (the
-    solve's penalty; ``REACH_TURN_SLACK`` more is allowed), so only the samples whose first
-    step may follow it count (:meth:`miss` with ``first_kappa``).
+    solve's penalty; :func:`_predicted_miss` allows ``REACH_TURN_SLACK`` more per further
+    step), so only the samples whose first step may follow it count (:meth:`miss` with
+    ``first_kappa``).
 
     ``bearing``, ``turn`` (n,): the sampled shapes' last touchdowns; ``near``, ``far`` (n,) the
     least and greatest distance each reaches with its strides scaled alike (NaN: not a
@@ -1151,11 +1152,11 @@ class _ReachTable:
         j = np.floor((np.asarray(wrap(turn)) + math.pi) / width).astype(int) % cls._bins
         return i * cls._bins + j
 
-    def miss(self, start_pose, entry_pose, first_kappa=None) -> float:
+    def miss(self, start_pose, entry_pose, first_kappa=None, allowed=TURN_CHANGE) -> float:
         """How far (m) the entry lies beyond the distances the table reaches in its bin
         (0 inside them, inf when no sampled shape comes near its bearing and heading);
-        ``first_kappa`` (optional): the curvature of the step before the transition's first,
-        which only the samples whose first step may follow count."""
+        ``first_kappa`` (optional): the curvature of the step before the transition's first:
+        only the samples whose first step's curvature lies within ``allowed`` of it count."""
         dx, dy = entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1]
         c, s = math.cos(start_pose[2]), math.sin(start_pose[2])
         x, y = c * dx + s * dy, -s * dx + c * dy
@@ -1164,16 +1165,15 @@ class _ReachTable:
         if lo > hi:
             return math.inf
         if first_kappa is not None:
-            lo, hi = self._following(cell, first_kappa)
+            lo, hi = self._following(cell, first_kappa, allowed)
             if lo > hi:
                 return math.inf
         rho = math.hypot(x, y)
         return max(lo - rho, rho - hi, 0.0)
 
-    def _following(self, cell, first_kappa):
+    def _following(self, cell, first_kappa, allowed):
         """The least and greatest distance of the samples in ``cell`` and its neighbours (the
-        widened bin) whose first step's curvature lies within ``TURN_CHANGE`` plus
-        ``REACH_TURN_SLACK`` of ``first_kappa``."""
+        widened bin) whose first step's curvature lies within ``allowed`` of ``first_kappa``."""
         nb = self._bins
         i, j = divmod(cell, nb)
         firsts, ends = [], []
@@ -1190,7 +1190,7 @@ class _ReachTable:
         take = np.concatenate([np.arange(a, b) for a, b in zip(bounds[:k], bounds[k:])])
         if not len(take):
             return math.inf, -math.inf
-        keep = take[np.abs(self.first[take] - first_kappa) <= TURN_CHANGE + REACH_TURN_SLACK]
+        keep = take[np.abs(self.first[take] - first_kappa) <= allowed]
         near = self.near[keep]
         near = near[~np.isnan(near)]
         return (float(near.min()) if len(near) else math.inf), (float(self.far[keep].max()) if len(keep) else -math.inf)
@@ -1363,7 +1363,11 @@ def _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m, incoming=Non
     table = _reach(locoset, fams, foot, m)
     if table is None:
         return REACH_SLACK
-    return max(table.miss(start_pose, entry_pose, _incoming_curvature(fams, incoming)), REACH_SLACK)
+    # The transition's first step may change the curvature of the step before it by TURN_CHANGE,
+    # and by REACH_TURN_SLACK more per further step (the solve's limit is a penalty, and the
+    # further steps take over some of the first one's turn).
+    allowed = TURN_CHANGE + REACH_TURN_SLACK * (m - 1)
+    return max(table.miss(start_pose, entry_pose, _incoming_curvature(fams, incoming), allowed), REACH_SLACK)
 
 
 def _incoming_curvature(fams, incoming):

@@ -148,8 +148,8 @@ _REACH_SAMPLES = 10000          # step shapes sampled per reach table
 _REACH_SPLIT = math.radians(2.0)  # curvature spread of the unit steps a sampled step picks from
 REACH_SLACK = 0.03              # m: a step count the reach table misses by no more than this may land
 REACH_DEFER = 0.08              # m: a pair whose walk every transition is predicted to miss by more waits
+REACH_TURN_SLACK = math.radians(6.0)  # per step after the first: its curvature change beyond TURN_CHANGE the reach table allows
 SR_BLEND_TURN = 100
-SR_ROUNDS = 3
 
 
 
@@ -258,9 +258,73 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
     k = np.argmin(cost, axis=1)
     best = cost[rows, k]
     if clearance is not None:
-        best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
+        # The limbs' penalty of the pieces that may be among the ``top``: those within
+        # _BOUND_MARGIN of the top-th cheapest first, then any other no dearer than the
+        # top-th with its penalty (the penalty is never negative).
+        finite = np.isfinite(best)
+        ranked = np.sort(best[finite])
+        if len(ranked) > top:
+            with_limbs = np.full(best.shape, np.inf)     # inf: not costed (never among the top)
+
+            def add_limbs(picked):
+                with_limbs[picked] = best[picked] + _clearance_penalty(
+                    clearance, _as_xy(body_world(rows[picked], k[picked])), BODY_POINT_CLEARANCE)
+            add_limbs(finite & (best <= ranked[top - 1] + _BOUND_MARGIN))
+            kth = np.sort(with_limbs)[top - 1]
+            rest = finite & np.isinf(with_limbs) & (best <= kth * (1.0 + 1e-9) + 1e-9)
+            if rest.any():
+                add_limbs(rest)
+            best = with_limbs
+        else:
+            best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
     kept = sorted((i for i in range(len(rows)) if np.isfinite(best[i])), key=lambda i: float(best[i]))[:top]
     return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i])) for i in kept]
+
+
+def _cheapest_bends(lower, cost_of, ok):
+    """Costs (P, G) of each piece's bends that may be its cheapest, inf for the others and where
+    not ``ok``: ``lower`` (P, G) bounds every cost from below, and ``cost_of(mask)`` gives
+    the costs of the bends in ``mask`` (P, G).  The bends within ``_BOUND_MARGIN`` of their
+    piece's least bound are costed first, then any other whose bound is not above the
+    piece's least cost so far (seldom: on the sample scenes a few dozen bends of the 420 are
+    costed, in one pass; the path deviation and clearance of a bend's whole trajectory are
+    the ranking's expensive part, its end's aim is cheap)."""
+    lower = np.where(ok, lower, np.inf)
+    finite = np.isfinite(lower)
+    picked = finite & (lower <= np.min(lower, axis=1, keepdims=True) + _BOUND_MARGIN)
+    cost = np.full(lower.shape, np.inf)
+    if picked.any():
+        cost[picked] = cost_of(picked)
+    # (The slack keeps a bound that ties its cost within rounding: such a bend may be the cheapest.)
+    rest = ~picked & finite & (lower <= np.min(cost, axis=1, keepdims=True) * (1.0 + 1e-9) + 1e-9)
+    if rest.any():
+        cost[rest] = cost_of(rest)
+    return cost
+
+
+_BOUND_MARGIN = 1.0     # cost units (a path fit's: (15 cm)²): bends costed in the first pass
+
+
+class _EndFit:
+    """The fit to a path of every departure (or arrival) and bend that one ranking of a plan
+    computes and the other reuses (:func:`_departure_candidates`): the trajectories ``z``
+    (P, G, F) complex, the end's aim terms ``aim`` (P, G) and the trajectories' largest
+    distance from the path, found only for the bends that are asked (:meth:`fit`)."""
+
+    def __init__(self, curve, near, z, aim):
+        self.curve, self.near, self.z, self.aim = curve, near, z, aim
+        self.dev = np.full(aim.shape, np.nan)
+
+    def fit(self, mask):
+        """The fit (n,) of the bends in ``mask`` (P, G)."""
+        todo = mask & np.isnan(self.dev)
+        if todo.any():
+            zt = self.z[todo]
+            self.dev[todo] = np.max(self.curve.project_xy(zt.real, zt.imag, self.near)[1], axis=-1)
+        return self.aim[mask] + (self.dev[mask] / 0.15) ** 2 + _BEND_COST[np.nonzero(mask)[1]]
+
+
+_BEND_COST = 0.5 * (_BEND_GRID / MAX_BEND) ** 2
 
 
 def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, shared=None):
@@ -276,18 +340,27 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, 
         s_e, _ = curve.project_xy(x, y, near)
         dist, tangent = _aim_error(curve, s_e, x, y, lat_off[tab.lead_out][:, None])
         err = wrap(h - yaw_off[tab.lead_out][:, None] - tangent)
-        z = tab.traj * rot + origin                                             # (P, G, F)
-        dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
         # Sharp-turn steps put the exit beside the path; the walk steps take it back, so
         # direction matters more than a few centimetres sideways.
-        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
-        fitted = (s_e, z, fit)
+        fit = _EndFit(curve, near, tab.traj * rot + origin, (dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2)
+        # A trajectory deviates from the path no less than at its last point.
+        last = fit.z[..., -1]
+        fitted = (s_e, fit, (curve.project_xy(last.real, last.imag, near)[1] / 0.15) ** 2)
         if shared is not None:
             shared["departures"] = fitted
-    s_e, z, fit = fitted
-    cost = fit if clearance is None else fit + _clearance_penalty(clearance, _as_xy(z), need)
-    found = _best_per_piece(tab, cost, s_e < curve.length - 0.05,
+    s_e, fit, last_dev = fitted
+    z = fit.z
+    lower = fit.aim + last_dev + _BEND_COST
+    if clearance is None:
+        cost_of = fit.fit
+    else:
+        lower = lower + _clearance_penalty(clearance, _as_xy(z[..., -1:]), need)
+
+        def cost_of(mask):
+            return fit.fit(mask) + _clearance_penalty(clearance, _as_xy(z[mask]), need)
+    ok = s_e < curve.length - 0.05
+    cost = _cheapest_bends(lower, cost_of, ok)
+    found = _best_per_piece(tab, cost, ok,
                             lambda rows, k: tab.body[rows, k] * rot + origin, clearance, "departure",
                             lambda i, k: (tuple(start), float(_BEND_GRID[k])), top)
     return [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
@@ -316,22 +389,32 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, sha
         dist, tangent = _aim_error(curve, s_a, x0, y0, lat_off[tab.lead_in][:, None])
         err = wrap(h0 - yaw_off[tab.lead_in][:, None] - tangent)
         rot, origin = np.exp(1j * h0), x0 + 1j * y0
-        z = tab.traj * rot[..., None] + origin[..., None]                       # (P, G, F)
-        dev = np.max(curve.project_xy(z.real, z.imag, near)[1], axis=-1)
-        fit = ((dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2 + (dev / 0.15) ** 2
-               + 0.5 * (_BEND_GRID / MAX_BEND) ** 2)
-        fitted = (x0, y0, h0, s_a, off, rot, origin, z, fit)
+        fit = _EndFit(curve, near, tab.traj * rot[..., None] + origin[..., None],
+                      (dist / 0.15) ** 2 + (err / math.radians(8.0)) ** 2)
+        fitted = (x0, y0, h0, s_a, off, rot, origin, fit)
         if shared is not None:
             shared["arrivals"] = fitted
-    x0, y0, h0, s_a, off, rot, origin, z, fit = fitted
-    cost = fit if clearance is None else fit + _clearance_penalty(clearance, _as_xy(z), need)
-    if clearance is not None:
+    x0, y0, h0, s_a, off, rot, origin, fit = fitted
+    # A trajectory's first point is the entry: it deviates from the path, and comes near
+    # obstacles, no less than that.
+    lower = fit.aim + (off / 0.15) ** 2 + _BEND_COST
+    if clearance is None:
+        cost_of = fit.fit
+    else:
         # The walk and transition steps lead into the entry: it must lie in the corridor the
         # planner verified (no farther from the path than the path's free margin there).
         beyond = np.maximum(off - (clearance(curve.point_at(s_a)) - need), 0.0)
-        cost = cost + (beyond / CORRIDOR_SCALE) ** 2
-        cost = cost + _goal_pose_penalty(tab.pieces, goal, clearance)[:, None]
-    found = _best_per_piece(tab, cost, s_a > 0.05,
+        corridor = (beyond / CORRIDOR_SCALE) ** 2
+        at_goal = np.broadcast_to(_goal_pose_penalty(tab.pieces, goal, clearance)[:, None], lower.shape)
+        entry = np.stack([x0, y0], -1)[:, :, None]
+        lower = lower + _clearance_penalty(clearance, entry, need) + corridor + at_goal
+
+        def cost_of(mask):
+            pen = _clearance_penalty(clearance, _as_xy(fit.z[mask]), need)
+            return fit.fit(mask) + pen + corridor[mask] + at_goal[mask]
+    ok = s_a > 0.05
+    cost = _cheapest_bends(lower, cost_of, ok)
+    found = _best_per_piece(tab, cost, ok,
                             lambda rows, k: tab.body[rows, k] * rot[rows, k, None] + origin[rows, k, None],
                             clearance, "arrival",
                             lambda i, k: ((float(x0[i, k]), float(y0[i, k]), float(h0[i, k])),
@@ -1041,15 +1124,24 @@ class _ReachTable:
     shapes reach (:func:`_reach_tables`).  The bins are widened by one on every side: the
     table errs towards calling a landing possible (the solve decides).
 
+    The samples are kept too, sorted by bin, with their first step's curvature: after a walk
+    step the first transition step's curvature changes by at most ``TURN_CHANGE`` (the
+    solve's penalty; :func:`_predicted_miss` allows ``REACH_TURN_SLACK`` more per further
+    step), so only the samples whose first step may follow it count (:meth:`miss` with
+    ``first_kappa``).
+
     ``bearing``, ``turn`` (n,): the sampled shapes' last touchdowns; ``near``, ``far`` (n,) the
     least and greatest distance each reaches with its strides scaled alike (NaN: not a
-    bound for the near side)."""
+    bound for the near side); ``first`` (n,) their first step's curvature."""
 
-    def __init__(self, lo, hi):
+    def __init__(self, lo, hi, cells, first, near, far):
         self.lo, self.hi = lo, hi           # (bins², ) least and greatest distance per bin
+        # The samples sorted by bin (``cells``), and where each bin's begin (bins² + 1,).
+        self.cells, self.first, self.near, self.far = cells, first, near, far
+        self.begins = np.concatenate([[0], np.cumsum(np.bincount(cells, minlength=self._bins ** 2))])
 
     @classmethod
-    def sampled(cls, bearing, turn, near, far) -> "_ReachTable":
+    def sampled(cls, bearing, turn, near, far, first) -> "_ReachTable":
         cell = cls._cells(bearing, turn)
         nb = cls._bins
         lo = np.full(nb * nb, np.inf)
@@ -1057,7 +1149,10 @@ class _ReachTable:
         counted = ~np.isnan(near)
         np.minimum.at(lo, cell[counted], near[counted])
         np.maximum.at(hi, cell, far)
-        return cls(cls._widened(lo.reshape(nb, nb), np.minimum), cls._widened(hi.reshape(nb, nb), np.maximum))
+        order = np.argsort(cell, kind="stable")
+        # (Stored small: 16-bit bins, 32-bit floats; the solve decides, not the last digit.)
+        return cls(cls._widened(lo.reshape(nb, nb), np.minimum), cls._widened(hi.reshape(nb, nb), np.maximum),
+                   cell[order].astype(np.int16), *(v[order].astype(np.float32) for v in (first, near, far)))
 
     @staticmethod
     def _widened(table, pick):
@@ -1076,9 +1171,11 @@ class _ReachTable:
         j = np.floor((np.asarray(wrap(turn)) + math.pi) / width).astype(int) % cls._bins
         return i * cls._bins + j
 
-    def miss(self, start_pose, entry_pose) -> float:
+    def miss(self, start_pose, entry_pose, first_kappa=None, allowed=TURN_CHANGE) -> float:
         """How far (m) the entry lies beyond the distances the table reaches in its bin
-        (0 inside them, inf when no sampled shape comes near its bearing and heading)."""
+        (0 inside them, inf when no sampled shape comes near its bearing and heading);
+        ``first_kappa`` (optional): the curvature of the step before the transition's first:
+        only the samples whose first step's curvature lies within ``allowed`` of it count."""
         dx, dy = entry_pose[0] - start_pose[0], entry_pose[1] - start_pose[1]
         c, s = math.cos(start_pose[2]), math.sin(start_pose[2])
         x, y = c * dx + s * dy, -s * dx + c * dy
@@ -1086,8 +1183,36 @@ class _ReachTable:
         lo, hi = self.lo[cell], self.hi[cell]
         if lo > hi:
             return math.inf
+        if first_kappa is not None:
+            lo, hi = self._following(cell, first_kappa, allowed)
+            if lo > hi:
+                return math.inf
         rho = math.hypot(x, y)
         return max(lo - rho, rho - hi, 0.0)
+
+    def _following(self, cell, first_kappa, allowed):
+        """The least and greatest distance of the samples in ``cell`` and its neighbours (the
+        widened bin) whose first step's curvature lies within ``allowed`` of ``first_kappa``."""
+        nb = self._bins
+        i, j = divmod(cell, nb)
+        firsts, ends = [], []
+        for a in (i - 1, i, i + 1):
+            row = (a % nb) * nb
+            if 0 < j < nb - 1:
+                firsts.append(row + j - 1)          # three bins in a row
+                ends.append(row + j + 2)
+            else:
+                firsts += [row + b % nb for b in (j - 1, j, j + 1)]
+                ends += [row + b % nb + 1 for b in (j - 1, j, j + 1)]
+        bounds = self.begins[firsts + ends].tolist()
+        k = len(firsts)
+        take = np.concatenate([np.arange(a, b) for a, b in zip(bounds[:k], bounds[k:])])
+        if not len(take):
+            return math.inf, -math.inf
+        keep = take[np.abs(self.first[take] - first_kappa) <= allowed]
+        near = self.near[keep]
+        near = near[~np.isnan(near)]
+        return (float(near.min()) if len(near) else math.inf), (float(self.far[keep].max()) if len(keep) else -math.inf)
 
 
 def _reach(locoset, fams, foot, m) -> _ReachTable | None:
@@ -1096,14 +1221,20 @@ def _reach(locoset, fams, foot, m) -> _ReachTable | None:
         return None
     cache = locoset.__dict__.setdefault("_reach_tables", {})
     if foot not in cache:
+        names = ("lo", "hi", "cells", "first", "near", "far")
+
         def build():
             units = {f: _unit_steps(locoset, fams, f) for f in fams}
             # Seeded per foot: the same library always predicts the same.
             tables = _reach_tables(units, foot, np.random.default_rng(1000 + foot))
-            return {"lo": np.stack([t.lo for t in tables]), "hi": np.stack([t.hi for t in tables])}
+            got = {k: np.stack([getattr(t, k) for t in tables]) for k in ("lo", "hi", "first", "near", "far")}
+            got["cells"] = np.stack([t.cells for t in tables])
+            return got
         bins = (REACH_MAX_STEPS, _ReachTable._bins ** 2)
-        got = _derived_arrays(locoset, f"reach-{foot}", build, {"lo": bins, "hi": bins})
-        cache[foot] = [_ReachTable(lo, hi) for lo, hi in zip(got["lo"], got["hi"])]
+        samples = (REACH_MAX_STEPS, _REACH_SAMPLES)
+        got = _derived_arrays(locoset, f"reach-{foot}", build, {k: bins if k in ("lo", "hi") else samples
+                                                                 for k in names})
+        cache[foot] = [_ReachTable(*(got[k][t] for k in names)) for t in range(REACH_MAX_STEPS)]
     return cache[foot][m - 1]
 
 
@@ -1164,6 +1295,8 @@ def _reach_tables(units, foot, rng):
         pick = np.minimum(np.searchsorted(k_sorted, kappa[:, j] + rng.uniform(-_REACH_SPLIT, _REACH_SPLIT, n)),
                           len(k_sorted) - 1)
         x[:, j], y[:, j], h[:, j] = ux[pick], uy[pick], uh[pick]
+        if j == 0:
+            first = k_sorted[pick]          # the first step's curvature
     sigma = rng.uniform(SIGMA_RANGE[0], SIGMA_RANGE[1], (n, m))
     sigma[:smooth] = 1.0
     heading = np.cumsum(h, axis=1)
@@ -1176,7 +1309,7 @@ def _reach_tables(units, foot, rng):
     near[:smooth] = np.nan
     far = rho * SIGMA_RANGE[1] / np.maximum.accumulate(sigma, axis=1)
     bearing = np.angle(z)
-    return [_ReachTable.sampled(bearing[:, k], heading[:, k], near[:, k], far[:, k]) for k in range(m)]
+    return [_ReachTable.sampled(bearing[:, k], heading[:, k], near[:, k], far[:, k], first) for k in range(m)]
 
 
 def _unit_steps(locoset, fams, foot):
@@ -1211,7 +1344,7 @@ def _transition(locoset, start_pose, foot, entry_pose, entry_foot, mean_step, cl
     """
     fams = {f: _family(locoset, f) for f in (foot, 1 - foot)}
     left, counts = _transition_counts(fams, start_pose, foot, entry_pose, entry_foot, mean_step, route)
-    counts.sort(key=lambda m: _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m))
+    counts.sort(key=lambda m: _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m, incoming))
     best = None
     for m in counts:
         found = _solve_transition(locoset, fams, start_pose, foot, entry_pose, entry_foot, m, left,
@@ -1241,12 +1374,28 @@ def _transition_counts(fams, start_pose, foot, entry_pose, entry_foot, mean_step
     return left, fits[:2]
 
 
-def _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m) -> float:
-    """How far (m) ``m`` steps from ``start_pose`` are predicted to miss ``entry_pose`` by the
-    reach table (:class:`_ReachTable`), no less than ``REACH_SLACK`` (nearer is as good as
-    landing: the table's error); ``REACH_SLACK`` for a count without a table."""
+def _predicted_miss(locoset, fams, start_pose, foot, entry_pose, m, incoming=None) -> float:
+    """How far (m) ``m`` steps from ``start_pose`` after the placed step ``incoming`` (optional)
+    are predicted to miss ``entry_pose`` by the reach table (:class:`_ReachTable`), no less
+    than ``REACH_SLACK`` (nearer is as good as landing: the table's error); ``REACH_SLACK``
+    for a count without a table."""
     table = _reach(locoset, fams, foot, m)
-    return REACH_SLACK if table is None else max(table.miss(start_pose, entry_pose), REACH_SLACK)
+    if table is None:
+        return REACH_SLACK
+    # The transition's first step may change the curvature of the step before it by TURN_CHANGE,
+    # and by REACH_TURN_SLACK more per further step (the solve's limit is a penalty, and the
+    # further steps take over some of the first one's turn).
+    allowed = TURN_CHANGE + REACH_TURN_SLACK * (m - 1)
+    return max(table.miss(start_pose, entry_pose, _incoming_curvature(fams, incoming), allowed), REACH_SLACK)
+
+
+def _incoming_curvature(fams, incoming):
+    """The curvature (heading change less its foot's straight turn) of the placed step
+    ``incoming`` before a transition, which the transition's first step continues; None
+    when it is no walk or transition step (or None)."""
+    if incoming is None or incoming.kind not in ("walk", "transition"):
+        return None
+    return float(incoming.piece.end_pose(incoming.r)[2]) - fams[incoming.piece.lead_in].straight
 
 
 def _transition_good(found) -> bool:
@@ -1370,13 +1519,9 @@ def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot,
     feet = tuple(foot if j % 2 == 0 else 1 - foot for j in range(m))
     chain = _chain(locoset, fams, feet)
     straight = chain.straight
-    kappa_in, speed_in = None, None
+    kappa_in, speed_in = _incoming_curvature(fams, incoming), None
     if incoming is not None:
-        if incoming.kind in ("walk", "transition"):
-            speed_in = incoming.piece.mean_speed * incoming.sigma
-            kappa_in = float(incoming.piece.end_pose(incoming.r)[2]) - fams[incoming.piece.lead_in].straight
-        else:
-            speed_in = incoming.piece.exit_speed
+        speed_in = incoming.piece.mean_speed * incoming.sigma if kappa_in is not None else incoming.piece.exit_speed
     lo, hi = chain.lo, chain.hi
     scale = _TRANSITION_SCALE
     reach = (s_path - 0.2, s_path + left + 1.0)
@@ -1897,54 +2042,44 @@ class _Move:
 def _blends_tried(locoset, table, targets):
     """The blends that inverse blending tries for each of the end poses ``targets`` (x, y,
     heading relative to the start): for each step pattern, its four clips nearest the target
-    among those turning alike, blended by convex weights aimed at it; then up to
-    ``SR_ROUNDS - 1`` times again, aimed anew by the miss of the blend before (blending is not
-    linear in the end pose).  Each round blends every target's and pattern's clips at once.
-    Returns per target ``[(blend, steps, s_mid, turn)]`` for the blends of several clips,
-    pattern by pattern and round by round (``blend``: pieces and weights as
-    :func:`_blend_many` takes them; the rest its root as :func:`_stepping_fits` reads it); a
-    blend of one clip is that clip, fitted alone already."""
+    among those turning alike, blended by convex weights aimed at it, every target's and
+    pattern's blend at once.  (Aiming again by the blend's miss, as iterated inverse blending
+    does, gains nothing here: a blend's root end is linear in the weights but for its tilt's
+    small yaw, so a target the clips surround is met; on 1500 random targets two more rounds
+    changed no move's landing, and beyond rounding changed the move itself in 2, for one
+    landing as near.)  Returns per target ``[(blend, steps, s_mid, turn)]`` for the blends
+    of several clips, pattern by pattern (``blend``: pieces and weights as :func:`_blend_many`
+    takes them; the rest its root as :func:`_stepping_fits` reads it); a blend of one clip
+    is that clip, fitted alone already."""
     pieces, ends = locoset.short_range, table.ends
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
-    blending = []                   # [target, pattern, its nearest clips, weight system, aim]
+    several = []                    # (target, blend, the clips taking part)
     for t, target in enumerate(targets):
-        for g, members in enumerate(table.groups):
+        for members in table.groups:
             E = ends[members]
             d = np.linalg.norm((E - target) * metric, axis=1)
             # Blend only clips that turn alike: poses half a turn apart have no natural mean.
             close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-            if close.any():
-                near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-                # Convex weights: non-negative least squares with a heavy sum-to-one row.
-                A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
-                blending.append([t, g, near, A, target.copy()])
-    tried = []                      # (target, pattern, round, blend, steps, s_mid, turn)
-    for rnd in range(SR_ROUNDS):
-        going, several = [], []     # the patterns blended on; their blends of several clips
-        for state in blending:
-            t, _, near, A, aim = state
-            w, _ = nnls(A, np.concatenate([aim * metric, [10.0]]))
+            if not close.any():
+                continue
+            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
+            # Convex weights: non-negative least squares with a heavy sum-to-one row.
+            A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
+            w, _ = nnls(A, np.concatenate([target * metric, [10.0]]))
             if w.sum() <= 1e-9:
                 continue
-            going.append(state)
             blend = ([pieces[k] for k in near], w / w.sum())
             taking_part = _blend_order(*blend)
-            if len(taking_part[0]) == 1:
-                state[4] = aim + (targets[t] - ends[near[int(np.argmax(w))]])
-            else:
-                several.append((state, blend, taking_part))
-        blending = going
-        if not several:
-            continue
+            if len(taking_part[0]) > 1:
+                several.append((t, blend, taking_part))
+    tried = [[] for _ in targets]
+    if several:
         steps, s_mid, turn = _blend_steps(locoset, [s[2] for s in several])
-        rest = steps.sum(axis=1)
-        for i, (state, blend, taking_part) in enumerate(several):
+        for i, (t, blend, taking_part) in enumerate(several):
             n = max(p.n_frames for p in taking_part[0]) - 1
-            tried.append((state[0], state[1], rnd, blend, steps[i, :n], s_mid[i, :n], turn[i]))
-            state[4] = state[4] + (targets[state[0]] - np.array([rest[i].real, rest[i].imag, turn[i]]))
-    tried.sort(key=lambda c: c[:3])
-    return [[c[3:] for c in tried if c[0] == t] for t in range(len(targets))]
+            tried[t].append((blend, steps[i, :n], s_mid[i, :n], turn[i]))
+    return tried
 
 
 def _short_range(locoset, start, goal, memo=None):
@@ -2572,9 +2707,11 @@ class _Ending:
     reach), each with the counts :func:`_transition_counts` gives.  Those the reach table
     predicts to land nearest (:func:`_predicted_miss`) are solved first (no steps handed over
     first among those predicted to land), until the attempt is good (:func:`_attempt_good`);
-    the attempt that lands best is kept.  When some option is predicted to land, those
-    predicted to miss by more than ``REACH_DEFER`` are not solved (on the bench pairs that
-    left every plan's best solve as it was).  Steps are not handed over when the walk wandered before the
+    the attempt that lands best is kept.  The predictions count the curvature of the step
+    before the transition (:meth:`_ReachTable.miss`).  When some option is predicted to land
+    (that step's curvature aside), those predicted to miss by more than ``REACH_DEFER`` are
+    not solved but the first (on the bench pairs that left every plan's best solve as it
+    was).  Steps are not handed over when the walk wandered before the
     steps it could hand over (no ending saves it then)."""
 
     def __init__(self, locoset, curve, route, prev, s_prev, arr, mean_step, clearance, need, corridor,
@@ -2596,20 +2733,25 @@ class _Ending:
         # Options (predicted miss, handed, count, start pose, foot, arc length on the path,
         # distance left).
         options = []
+        feasible = False
         handed_most = min(len(steps), HANDED_STEPS) if _settled_wander(curve, steps) <= MAX_WANDER else 0
         for handed in range(handed_most + 1):
+            last = steps[len(steps) - handed - 1] if len(steps) > handed else prev
             if handed:
-                last = steps[len(steps) - handed - 1] if len(steps) > handed else prev
                 pose, foot = last.end(), last.piece.lead_out
                 s_walked = float(curve.project(np.array(pose[:2]), (s_walked - _STEP_REACH, s_walked))[0])
             fams = {f: self._fams[f] for f in (foot, 1 - foot)}
             left, counts = _transition_counts(fams, pose, foot, arr.start, arr.piece.lead_in, mean_step, route)
-            options += [(_predicted_miss(locoset, fams, pose, foot, arr.start, m), handed, m, pose, foot,
+            options += [(_predicted_miss(locoset, fams, pose, foot, arr.start, m, last), handed, m, pose, foot,
                          s_walked, left) for m in counts]
+            # Whether some option is predicted to land, the step before it aside: then those
+            # predicted to miss (after that step) by more than REACH_DEFER are not solved.
+            # (When none may land, all are: on a bench pair one of those took over every
+            # walk step with an S-curve where the next pair walks straight.)
+            feasible = feasible or any(_predicted_miss(locoset, fams, pose, foot, arr.start, m) <= REACH_SLACK
+                                       for m in counts)
         self._pending = sorted(options, key=lambda o: o[0])
-        # Whether some option is predicted to land: then those predicted to miss by more than
-        # REACH_DEFER are not solved.
-        self._feasible = self._pending[0][0] <= REACH_SLACK
+        self._feasible = feasible
 
     def may_land(self) -> bool:
         """Whether the reach table predicts some transition to end this walk within
@@ -2629,7 +2771,7 @@ class _Ending:
             predicted, handed, m, pose, foot, s_walked, left = self._pending.pop(0)
             if handed in self._landed:
                 continue        # a solve of this handing-over landed: its other count is not tried
-            if predicted > REACH_DEFER and self._feasible:
+            if predicted > REACH_DEFER and self._feasible and self.best is not None:
                 break           # those predicted to land were solved: the others are predicted to miss more
             kept = self.steps[:len(self.steps) - handed]
             last = kept[-1] if kept else self.prev

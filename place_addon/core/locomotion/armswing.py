@@ -290,23 +290,24 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     if not near.any():
         return clip
     # Every step below is per frame: forward kinematics and IK only where they can matter.
+    # A tight frame is near, and its eased weight reaches ``_ease_frames`` around it: one FK
+    # pass over the near frames and that reach serves the rooms and the tucked pose (FK is
+    # per frame, so the subset changes no number; one call costs about what two do).
+    ease = 2 * _ease_frames(clip.fps) + 1
+    reach = maximum_filter1d(near, ease)
+    fk_frames = np.flatnonzero(reach)
+    P_all, Q_all, _ = _arm_fk(skel, clip.root_translation[fk_frames], clip.rotations[fk_frames], arms)
+    slot = np.full(T, -1)
+    slot[fk_frames] = np.arange(len(fk_frames))
     frames = np.flatnonzero(near)
-    P_near, Q_near, _ = _arm_fk(skel, clip.root_translation[frames], clip.rotations[frames], arms)
     room = np.full((len(arms), T), np.inf)
-    room[:, frames] = _rooms(P_near, arms, clearance, slack)
+    room[:, frames] = _rooms(P_all[..., slot[frames]], arms, clearance, slack)
     tight = room < TUCK_ROOM
     if not tight.any():
         return clip
-    # The frames a tight frame's weight reaches once eased, where the tucked pose is solved;
-    # forward kinematics of those not near an obstacle is still to do.
-    support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), 2 * _ease_frames(clip.fps) + 1))
-    P, Q = np.zeros(P_near.shape[:2] + (T,)), np.zeros(Q_near.shape[:2] + (T,))
-    P[..., frames], Q[..., frames] = P_near, Q_near
-    rest = support[~near[support]]
-    if len(rest):
-        P[..., rest], Q[..., rest], _ = _arm_fk(skel, clip.root_translation[rest], clip.rotations[rest],
-                                                arms)
-    P, Q = P[..., support], Q[..., support]
+    # The frames a tight frame's weight reaches once eased, where the tucked pose is solved.
+    support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), ease))
+    P, Q = P_all[..., slot[support]], Q_all[..., slot[support]]
     local = clip.rotations[support]
     R = np.ascontiguousarray(local.transpose(2, 1, 0))
     heading = quat.yaw_of(local[:, 0], skel.forward)

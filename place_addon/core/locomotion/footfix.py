@@ -94,33 +94,37 @@ def _chains_fk(skel, root_translation, rotations, ends):
 
 
 def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anchors=None) -> Clip:
-    return _plant(clip, legs, contacts, blend_s, anchors, slice(None))
+    return _plant(clip, legs, contacts, blend_s, anchors, 0, clip.n_frames, 0, clip.n_frames)
 
 
-def _plant(clip, legs, contacts, blend_s, anchors, solved_frames):
-    """:func:`plant_feet` with the legs' IK solved on ``solved_frames`` (a slice) only, the
-    other frames kept; targets and anchors are those of the whole clip."""
+def _plant(clip, legs, contacts, blend_s, anchors, lo, hi, fk_lo, fk_hi):
+    """:func:`plant_feet` with the legs' IK solved on frames ``lo:hi`` only, the other frames
+    kept; the targets are read from forward kinematics of frames ``fk_lo:fk_hi``, which hold
+    ``lo:hi`` and every contact run within a ramp of them (a frame's target depends on those
+    runs alone: the same numbers as from the whole clip)."""
     contacts = np.asarray(contacts, bool)
     if contacts.shape != (clip.n_frames, len(legs)):
         raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
     ankles = [clip.skeleton.index(chain[2]) for chain in legs]
     # Legs are disjoint subtrees: one FK pass, of their chains only, serves them all, and
     # their IK is solved together.
-    pos, rot = _chains_fk(clip.skeleton, clip.root_translation, clip.rotations, ankles)
-    solved = [contact_targets(pos[:, a], rot[:, a], contacts[:, f], clip.fps, blend_s,
-                              None if anchors is None else (anchors[0][:, a], anchors[1][:, a]))
+    fk_frames = slice(fk_lo, fk_hi)
+    pos, rot = _chains_fk(clip.skeleton, clip.root_translation[fk_frames], clip.rotations[fk_frames], ankles)
+    solved = [contact_targets(pos[:, a], rot[:, a], contacts[fk_frames, f], clip.fps, blend_s,
+                              None if anchors is None else (anchors[0][fk_frames, a], anchors[1][fk_frames, a]))
               for f, a in enumerate(ankles)]
+    solved_frames = slice(lo - fk_lo, hi - fk_lo)
     targets, foot_rot, weights = (np.stack(v, 1)[solved_frames] for v in zip(*solved))
     pos, rot = pos[solved_frames], rot[solved_frames]
     # Foot orientation blends with the same weights as the position.
     end_rot = quat.slerp(rot[:, ankles], foot_rot, weights)
-    part = solve_chains_fk(clip.skeleton, clip.rotations[solved_frames], pos, rot, legs, targets,
+    part = solve_chains_fk(clip.skeleton, clip.rotations[lo:hi], pos, rot, legs, targets,
                            weights=weights, end_rotations=end_rot)
     if part.shape[0] == clip.n_frames:
         return clip.replace(rotations=part)
     # The other frames are the clip's, already normalised.
     rots = clip.rotations.copy()
-    rots[solved_frames] = quat.normalize(part)
+    rots[lo:hi] = quat.normalize(part)
     return Clip.trusted(clip.skeleton, clip.fps, clip.root_translation, rots)
 
 
@@ -134,9 +138,15 @@ def replant_feet(clip: Clip, legs, contacts: np.ndarray, changed: np.ndarray, bl
     ramp = max(1, int(round(blend_s * clip.fps)))
     first, last = max(0, int(at[0]) - ramp), min(clip.n_frames, int(at[-1]) + 1 + ramp)
     # A changed run has a new anchor: all of it is solved again, and its ramps.
+    runs = [run for f in range(len(legs)) for run in contact_runs(contacts[:, f])]
     lo, hi = first, last
-    for f in range(len(legs)):
-        for a, b in contact_runs(contacts[:, f]):
-            if a < last and b > first:
-                lo, hi = min(lo, a - ramp), max(hi, b + ramp)
-    return _plant(clip, legs, contacts, blend_s, None, slice(max(0, lo), min(clip.n_frames, hi)))
+    for a, b in runs:
+        if a < last and b > first:
+            lo, hi = min(lo, a - ramp), max(hi, b + ramp)
+    lo, hi = max(0, lo), min(clip.n_frames, hi)
+    # The solved frames' targets read the runs within a ramp of them (anchors, edges).
+    fk_lo, fk_hi = max(0, lo - ramp), min(clip.n_frames, hi + ramp)
+    for a, b in runs:
+        if a < hi + ramp and b > lo - ramp:
+            fk_lo, fk_hi = min(fk_lo, a), max(fk_hi, b)
+    return _plant(clip, legs, contacts, blend_s, None, lo, hi, fk_lo, fk_hi)

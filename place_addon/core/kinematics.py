@@ -198,35 +198,50 @@ def fk_levels_componentwise(skeleton, P: np.ndarray, Q: np.ndarray, R: np.ndarra
 
     Each level is, to the bit, ``Q[j] = quat.mul(Q[parent], R[j])`` and
     ``P[j] = P[parent] + quat.rotate(Q[parent], offset[j])`` (the same products summed in
-    the same order), so callers that did those per level get identical numbers with about a
-    third of the numpy calls: the cost of the short arrays planning uses is per call.
+    the same order), so callers that did those per level get identical numbers with far
+    fewer numpy calls: the cost of the short arrays planning uses is per call.  The
+    rotations go level by level; the offsets are rotated for all levels at once after them
+    (a joint's rotated offset needs only its parent's world rotation), so a level's
+    positions are one sum.  (Gathering every level's local rotations at once is slower from
+    a few hundred frames on: the gathered block outgrows the cache.)
     """
-    for js, par, perm, v, v1, v2 in _componentwise_plan(skeleton, levels):
-        A = Q[:, par]                                                # (4, n, T)
-        B = R[perm] * _MUL_SIGN                                      # (4, 4, n, T)
-        Q[:, js] = ((A[0] * B[:, 0] + A[1] * B[:, 1]) + A[2] * B[:, 2]) + A[3] * B[:, 3]
-        # quat.rotate: v + w t + u × t with t = 2 u × v, the cross products by component shifts.
-        w, u1, u2 = A[0], A[[2, 3, 1]], A[[3, 1, 2]]
-        t = 2.0 * (u1 * v2 - u2 * v1)
-        P[:, js] = P[:, par] + ((v + w * t) + (u1 * t[[2, 0, 1]] - u2 * t[[1, 2, 0]]))
+    plan = _componentwise_plan(skeleton, levels)
+    if plan is None:
+        return
+    joints, parents, spans, v, v1, v2 = plan
+    for lo, hi, gather in spans:
+        A = Q[:, parents[lo:hi]]                                     # (4, n, T)
+        B = R[gather] * _MUL_SIGN                                    # (4, 4, n, T)
+        Q[:, joints[lo:hi]] = ((A[0] * B[:, 0] + A[1] * B[:, 1]) + A[2] * B[:, 2]) + A[3] * B[:, 3]
+    # quat.rotate: v + w t + u × t with t = 2 u × v, the cross products by component shifts.
+    A = Q[:, parents]
+    w, u1, u2 = A[0], A[[2, 3, 1]], A[[3, 1, 2]]
+    t = 2.0 * (u1 * v2 - u2 * v1)
+    rotated = (v + w * t) + (u1 * t[[2, 0, 1]] - u2 * t[[1, 2, 0]])
+    for lo, hi, _ in spans:
+        P[:, joints[lo:hi]] = P[:, parents[lo:hi]] + rotated[:, lo:hi]
 
 
 def _componentwise_plan(skeleton, levels):
-    """Per level of :func:`fk_levels_componentwise`: the joints, their parents, the gather
-    index of ``R[perm]`` (the local rotations' components in quat.mul's order) and the
-    offsets (3, n, 1) with their two component shifts; cached on the skeleton."""
+    """For :func:`fk_levels_componentwise`: the levels' joints one after another, their
+    parents, per level its span in them and the gather index of ``R[gather]`` (its local
+    rotations' components in quat.mul's order), and the offsets (3, N, 1) with their two
+    component shifts; cached on the skeleton (None without joints)."""
     cache = skeleton.__dict__.setdefault("_componentwise_plans", {})
     key = tuple(tuple(int(j) for j in js) for js in levels)
-    plan = cache.get(key)
-    if plan is None:
-        plan = []
-        for js in key:
-            js = np.array(js, dtype=np.int64)
-            v = skeleton.offsets[js].T[:, :, None]
-            plan.append((js, skeleton.parents[js], (_MUL_PERM[:, :, None], js[None, None]), v,
-                         v[[1, 2, 0]], v[[2, 0, 1]]))
+    if key not in cache:
+        joints = np.array([j for js in key for j in js], dtype=np.int64)
+        plan = None
+        if len(joints):
+            spans, lo = [], 0
+            for js in key:
+                if js:
+                    spans.append((lo, lo + len(js), (_MUL_PERM[:, :, None], np.array(js, np.int64)[None, None])))
+                lo += len(js)
+            v = skeleton.offsets[joints].T[:, :, None]
+            plan = (joints, skeleton.parents[joints], spans, v, v[[1, 2, 0]], v[[2, 0, 1]])
         cache[key] = plan
-    return plan
+    return cache[key]
 
 
 def local_from_world(skeleton, world_rotations: np.ndarray) -> np.ndarray:

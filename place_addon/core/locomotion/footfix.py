@@ -47,45 +47,34 @@ def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarr
     supply the planted position and rotation instead of the inputs.
     """
     anchor_pos, anchor_rot = (positions, rotations) if anchors is None else anchors
-    mask = np.asarray(mask, bool)
     T = len(mask)
     targets = positions.copy()
     foot_rot = rotations.copy()
-    weights = np.zeros(T)
-    edges = np.flatnonzero(np.diff(np.concatenate([[False], mask, [False]])))
-    a, b = edges[0::2], edges[1::2]
-    if not len(a):
-        return targets, foot_rot, weights
-    mid = (a + b - 1) // 2
-    # Every run's frames take its mid-contact anchor: planted feet neither move nor rotate.
-    lengths = b - a
-    run_of = np.repeat(np.arange(len(a)), lengths)
-    in_run = np.arange(len(run_of)) - np.repeat(np.cumsum(lengths) - lengths - a, lengths)
-    targets[in_run] = anchor_pos[mid[run_of]]
-    foot_rot[in_run] = anchor_rot[mid[run_of]]
-    weights[mask] = 1.0
     ramp = max(1, int(round(blend_s * fps)))
-    fade = 1.0 - np.arange(1, ramp + 1) / (ramp + 1)
-    fade = fade * fade * (3.0 - 2.0 * fade)                                    # smoothstep
-    # Swing frames within a ramp of a run's edge, run by run, nearest first, the frame before
-    # a run before the one after it (R, ramp, 2): each takes the strongest fade, the first
-    # of equal ones, and carries that plant's correction, fading out (the swing keeps its
-    # rotation).
-    R = len(a)
-    edge = np.stack([np.broadcast_to(a[:, None], (R, ramp)), np.broadcast_to(b[:, None] - 1, (R, ramp))], -1)
-    frame = (edge + np.arange(1, ramp + 1)[None, :, None] * np.array([-1, 1])).reshape(-1)
-    edge = edge.reshape(-1)
-    plant = np.repeat(mid, 2 * ramp)
-    strength = np.broadcast_to(fade[None, :, None], (R, ramp, 2)).reshape(-1)
-    ok = (frame >= 0) & (frame < T)
-    ok[ok] = ~mask[frame[ok]]
-    order = np.flatnonzero(ok)
-    order = order[np.lexsort((order, -strength[order], frame[order]))]
-    pick = order[np.concatenate([[True], frame[order[1:]] != frame[order[:-1]]])] if len(order) else order
-    if len(pick):
-        at = frame[pick]
-        weights[at] = strength[pick]
-        targets[at] = positions[at] + (anchor_pos[plant[pick]] - positions[edge[pick]])
+    fades = []
+    for k in range(1, ramp + 1):
+        fade = 1.0 - k / (ramp + 1)
+        fades.append(fade * fade * (3.0 - 2.0 * fade))   # smoothstep
+    in_contact = np.asarray(mask, bool).tolist()
+    swing_weight = [0.0] * T
+    carried = {}                 # swing frame -> (edge frame, mid-contact frame) of its plant
+    for a, b in contact_runs(mask):
+        mid = (a + b - 1) // 2
+        targets[a:b] = anchor_pos[mid]
+        # Keep the foot's yaw and tilt of mid-contact: planted feet do not rotate.
+        foot_rot[a:b] = anchor_rot[mid]
+        for k, fade in enumerate(fades, 1):
+            for i, edge in ((a - k, a), (b - 1 + k, b - 1)):
+                if 0 <= i < T and not in_contact[i] and fade > swing_weight[i]:
+                    swing_weight[i] = fade
+                    carried[i] = (edge, mid)
+    weights = np.array(swing_weight)
+    weights[np.asarray(mask, bool)] = 1.0
+    if carried:
+        # Carry the plant's correction into the swing, fading out (the swing keeps its rotation).
+        frames = np.fromiter(carried, np.int64, len(carried))
+        edge, mid = np.array(list(carried.values())).T
+        targets[frames] = positions[frames] + (anchor_pos[mid] - positions[edge])
     return targets, foot_rot, weights
 
 

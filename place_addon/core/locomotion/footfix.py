@@ -94,16 +94,14 @@ def _chains_fk(skel, root_translation, rotations, ends):
 
 
 def plant_feet(clip: Clip, legs, contacts: np.ndarray, blend_s: float = 0.1, anchors=None) -> Clip:
-    return clip.replace(rotations=_planted(clip, legs, contacts, blend_s, anchors, 0, clip.n_frames,
-                                           0, clip.n_frames))
+    return _plant(clip, legs, contacts, blend_s, anchors, 0, clip.n_frames, 0, clip.n_frames)
 
 
-def _planted(clip, legs, contacts, blend_s, anchors, lo, hi, fk_lo, fk_hi):
-    """The rotations of frames ``lo:hi`` with the legs' IK of :func:`plant_feet` solved (only
-    the legs' joints change; not normalised); the targets are read from forward kinematics
-    of frames ``fk_lo:fk_hi``, which hold ``lo:hi`` and every contact run within a ramp of
-    them (a frame's target depends on those runs alone: the same numbers as from the whole
-    clip)."""
+def _plant(clip, legs, contacts, blend_s, anchors, lo, hi, fk_lo, fk_hi):
+    """:func:`plant_feet` with the legs' IK solved on frames ``lo:hi`` only, the other frames
+    kept; the targets are read from forward kinematics of frames ``fk_lo:fk_hi``, which hold
+    ``lo:hi`` and every contact run within a ramp of them (a frame's target depends on those
+    runs alone: the same numbers as from the whole clip)."""
     contacts = np.asarray(contacts, bool)
     if contacts.shape != (clip.n_frames, len(legs)):
         raise ValueError(f"contacts have shape {contacts.shape}, expected ({clip.n_frames}, {len(legs)})")
@@ -120,8 +118,14 @@ def _planted(clip, legs, contacts, blend_s, anchors, lo, hi, fk_lo, fk_hi):
     pos, rot = pos[solved_frames], rot[solved_frames]
     # Foot orientation blends with the same weights as the position.
     end_rot = quat.slerp(rot[:, ankles], foot_rot, weights)
-    return solve_chains_fk(clip.skeleton, clip.rotations[lo:hi], pos, rot, legs, targets,
+    part = solve_chains_fk(clip.skeleton, clip.rotations[lo:hi], pos, rot, legs, targets,
                            weights=weights, end_rotations=end_rot)
+    if part.shape[0] == clip.n_frames:
+        return clip.replace(rotations=part)
+    # The other frames are the clip's, already normalised.
+    rots = clip.rotations.copy()
+    rots[lo:hi] = quat.normalize(part)
+    return Clip.trusted(clip.skeleton, clip.fps, clip.root_translation, rots)
 
 
 def replant_feet(clip: Clip, legs, contacts: np.ndarray, changed: np.ndarray, blend_s: float = 0.1) -> Clip:
@@ -145,11 +149,4 @@ def replant_feet(clip: Clip, legs, contacts: np.ndarray, changed: np.ndarray, bl
     for a, b in runs:
         if a < hi + ramp and b > lo - ramp:
             fk_lo, fk_hi = min(fk_lo, a), max(fk_hi, b)
-    part = _planted(clip, legs, contacts, blend_s, None, lo, hi, fk_lo, fk_hi)
-    # The other frames and joints are the clip's, already normalised (normalising them again
-    # could change their last bits, and the clearance repair after a replant samples again
-    # only the body points hanging from joints that changed).
-    solved = [clip.skeleton.index(j) if isinstance(j, str) else int(j) for chain in legs for j in chain]
-    rots = clip.rotations.copy()
-    rots[lo:hi, solved] = quat.normalize(part[:, solved])
-    return Clip.trusted(clip.skeleton, clip.fps, clip.root_translation, rots)
+    return _plant(clip, legs, contacts, blend_s, None, lo, hi, fk_lo, fk_hi)

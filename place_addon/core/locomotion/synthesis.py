@@ -2156,24 +2156,6 @@ def prepare(locoset) -> None:
         arm_reach(locoset, arms)
 
 
-def _limb_entry_joints(locoset):
-    """(K, J) bool: per sampled point of :func:`_repair` (the root, then the capsules' heads,
-    tails and middles) the joints whose rotation moves it (its capsule ends' chains; the
-    root's row is the root joint only); built once."""
-    cache = locoset.__dict__.setdefault("_limb_capsules", {})
-    if "hangs" not in cache:
-        par, chi, _ = _limb_capsule_samples(locoset)
-        skel = locoset.skeleton
-        per_capsule = np.zeros((len(par), skel.n_joints), bool)
-        for c, ends in enumerate(zip(par, chi)):
-            for end in ends:
-                per_capsule[c, skel.chain(int(end))] = True
-        root_row = np.zeros((1, skel.n_joints), bool)
-        root_row[0, 0] = True
-        cache["hangs"] = np.concatenate([root_row, np.tile(per_capsule, (3, 1))])
-    return cache["hangs"]
-
-
 def _repair_shares(locoset):
     """Per sampled limb point of :func:`_repair` (capsule heads, tails, middles; the root is
     prepended): its need (radius plus ``CAPSULE_SLACK``), the share of slack the corridor
@@ -2290,37 +2272,15 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                     - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
     flat_slack = slack.reshape(-1)
     K = slack.shape[1]
-    # Frames whose limbs were sampled but whose ``stale`` entries (the capsules a joint the
-    # caller turned since hangs from, e.g. the legs after foot planting) are to be sampled
-    # again, by forward kinematics of ``stale_joints`` only.
-    partial = np.zeros(T, bool)
-    all_limbs = np.arange(1, K)
-    stale, stale_joints = all_limbs, limb_joints
     last = memo.get("clip") if memo is not None else None
     if last is not None and last.n_frames == T:
-        same_root = np.all(last.root_translation == root0, axis=1)
-        turned = np.any(last.rotations != clip.rotations, axis=2)                     # (T, J)
-        same = np.flatnonzero(same_root & ~turned.any(axis=1))
+        same = np.flatnonzero(np.all(last.root_translation == root0, axis=1)
+                              & np.all(last.rotations == clip.rotations, axis=(1, 2)))
         # Where the frame is as it was returned, its points are too, and its slack is at
         # least what was known then (both are lower bounds: the larger one is kept).
         have_limbs[same] = memo["have_limbs"][same]
         pts[same] = memo["pts"][same]
         slack[same] = np.maximum(slack[same], memo["slack"][same])
-        # Where only rotations changed, the entries hanging from none of the turned joints
-        # are as they were too.
-        kept = np.flatnonzero(same_root & turned.any(axis=1) & memo["have_limbs"])
-        if len(kept):
-            hangs = _limb_entry_joints(locoset)                                        # (K, J)
-            stale_entries = np.any(hangs[:, turned[kept].any(axis=0)], axis=1)
-            if not stale_entries[0]:
-                fresh = np.flatnonzero(~stale_entries)
-                pts[kept[:, None], fresh] = memo["pts"][kept[:, None], fresh]
-                slack[kept[:, None], fresh] = np.maximum(slack[kept[:, None], fresh],
-                                                         memo["slack"][kept[:, None], fresh])
-                stale = np.flatnonzero(stale_entries)
-                capsules = np.unique((stale - 1) % len(par))
-                stale_joints = np.unique(np.concatenate([par[capsules], chi[capsules]]))
-                partial[kept] = True
 
     def read(test):
         """Exact slack of the entries where ``test()`` (a (T, K) mask of the slack) holds.
@@ -2332,21 +2292,17 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         first = mask[:, 1:].any(axis=1) & ~have_limbs
         if first.any():
             at = np.flatnonzero(first)
-            for frames, cols, joints in ((at[~partial[at]], all_limbs, limb_joints),
-                                         (at[partial[at]], stale, stale_joints)):
-                if not len(frames):
-                    continue
-                pos, _ = fk_joints(clip.skeleton, root0[frames], clip.rotations[frames], joints)
-                heads, tails = pos[:, par, :2], pos[:, chi, :2]
-                # The body moves rigidly with its root: add the pushes so far.
-                limbs = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1)[:, cols - 1] \
-                    + (root[frames, None, :2] - root0[frames, None, :2])
-                pts[frames[:, None], cols] = limbs
-                off = limbs - pts[frames, None, 0]
-                proven = (slack[frames, None, 0] + need_root) - need[cols] \
-                    - math.sqrt(2.0) * np.sqrt(off[..., 0] * off[..., 0] + off[..., 1] * off[..., 1])
-                slack[frames[:, None], cols] = np.maximum(slack[frames[:, None], cols], proven)
+            pos, _ = fk_joints(clip.skeleton, root0[at], clip.rotations[at], limb_joints)
+            heads, tails = pos[:, par, :2], pos[:, chi, :2]
+            # The body moves rigidly with its root: add the pushes so far.
+            limbs = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1) \
+                + (root[at, None, :2] - root0[at, None, :2])
+            pts[at, 1:] = limbs
             have_limbs[at] = True
+            off = limbs - pts[at, :1]
+            proven = (slack[at, :1] + need_root) - limb_need \
+                - math.sqrt(2.0) * np.sqrt(off[..., 0] * off[..., 0] + off[..., 1] * off[..., 1])
+            slack[at, 1:] = np.maximum(slack[at, 1:], proven)
             mask = test()
         entries = np.flatnonzero(mask)
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]

@@ -2282,29 +2282,19 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         pts[same] = memo["pts"][same]
         slack[same] = np.maximum(slack[same], memo["slack"][same])
 
-    def read(test):
-        """Exact slack of the entries where ``test()`` (a (T, K) mask of the slack) holds.
-        Frames whose limbs are not sampled yet are sampled first, and their limb points'
-        bounds raised to what their root's clearance proves (the bilinear clearance changes
-        by at most √2 per metre: each axis's difference across a cell is at most a cell):
-        only points that still pass the test are read."""
-        mask = test()
-        first = mask[:, 1:].any(axis=1) & ~have_limbs
+    def read(entries):
+        """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first."""
+        first = np.zeros(T, bool)
+        first[entries // K] = True
+        first &= ~have_limbs
         if first.any():
             at = np.flatnonzero(first)
             pos, _ = fk_joints(clip.skeleton, root0[at], clip.rotations[at], limb_joints)
             heads, tails = pos[:, par, :2], pos[:, chi, :2]
             # The body moves rigidly with its root: add the pushes so far.
-            limbs = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1) \
+            pts[at, 1:] = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1) \
                 + (root[at, None, :2] - root0[at, None, :2])
-            pts[at, 1:] = limbs
             have_limbs[at] = True
-            off = limbs - pts[at, :1]
-            proven = (slack[at, :1] + need_root) - limb_need \
-                - math.sqrt(2.0) * np.sqrt(off[..., 0] * off[..., 0] + off[..., 1] * off[..., 1])
-            slack[at, 1:] = np.maximum(slack[at, 1:], proven)
-            mask = test()
-        entries = np.flatnonzero(mask)
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
 
     if len(walk_idx):
@@ -2316,7 +2306,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
     last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
-        read(lambda: slack < 0.0)
+        read(np.flatnonzero(flat_slack < 0.0))
         toward_path = np.zeros((T, 2))
         excess = 0.0
         if len(walk_idx):
@@ -2366,7 +2356,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
                                        mode="nearest") * window[:, None]
             # A point loses at most the push's length: only points with less room limit it.
             length = np.linalg.norm(spread, axis=1)[:, None]
-            read(lambda: slack + corridor_share[None] < length)
+            read(np.flatnonzero(slack + corridor_share[None] < length))
             room = np.maximum(slack + corridor_share[None], 0.0)
             tight = room < length
             fi, ki = np.nonzero(tight)

@@ -2202,6 +2202,27 @@ def _dilate(push, half):
     return push[pick]
 
 
+def _spread_push(push, half, sigma, weight, gain_cap=2.0):
+    """``push`` (T, 2), non-zero on some frames, spread to the frames around them
+    (:func:`_dilate`), smoothed (Gaussian ``sigma`` frames) and weighted by ``weight``
+    (T, 1); a push's own frame would get only part of it (about 0.7 of a lone frame's,
+    less where neighbours push other ways), so each pushing frame's push is first scaled
+    up by what the spreading took from it there (at most ``gain_cap`` times): one round
+    then moves the frames that asked by about what they asked, not by a share of it."""
+    from scipy.ndimage import gaussian_filter1d
+    asking = np.flatnonzero(push.any(axis=1))
+    spread = gaussian_filter1d(_dilate(push, half), sigma, axis=0, mode="nearest")
+    if len(asking) and gain_cap > 1.0:
+        want = push[asking]
+        wanted = np.einsum("nc,nc->n", want, want)
+        got = np.einsum("nc,nc->n", spread[asking], want)     # |asked| times the part moved
+        gain = np.where(got > 0.0, wanted / np.maximum(got, 1e-12), gain_cap)
+        push = push.copy()
+        push[asking] *= np.clip(gain, 1.0, gain_cap)[:, None]
+        spread = gaussian_filter1d(_dilate(push, half), sigma, axis=0, mode="nearest")
+    return spread * weight
+
+
 def _end_fade(n_frames: int, fps: float, fade_s: float = 0.5) -> np.ndarray:
     """Weights (T,) that are 0 at the first and last frames (the exact start and goal) and
     rise to 1 over ``fade_s`` by smoothstep, so a push fades in without a speed jump."""
@@ -2342,18 +2363,20 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # or their unmet push would be spread onto their neighbours round after round.
         per_frame[held] = 0.0
         toward_path[held] = 0.0
-        if not np.any(per_frame) and not np.any(toward_path):
+        # A push alone is scaled up for what spreading takes from it; where the obstacle and
+        # the corridor both push, they may push against each other: neither is (scaling
+        # both would only trade larger pushes back and forth).
+        pulled, pushing = bool(np.any(toward_path)), bool(np.any(per_frame))
+        if not pulled and not pushing:
             break
-        smoothed = gaussian_filter1d(_dilate(per_frame, half), sigma, axis=0,
-                                     mode="nearest") * obstacle_weight
-        if np.any(toward_path):
+        smoothed = _spread_push(per_frame, half, sigma, obstacle_weight, 1.0 if pulled else 2.0)
+        if pulled:
             # Never into an obstacle: the corridor push, as spread and smoothed, is shortened
             # on every frame so no body point loses more than its slack there (to first
             # order: a shift by p changes clearance by p·∇); a limb may spend half its grid
             # allowance for the corridor.  Checked after spreading, since spreading carries
             # a push onto frames whose limbs have no room for it.
-            spread = gaussian_filter1d(_dilate(toward_path, half), sigma, axis=0,
-                                       mode="nearest") * window[:, None]
+            spread = _spread_push(toward_path, half, sigma, window[:, None], 1.0 if pushing else 2.0)
             # A point loses at most the push's length: only points with less room limit it.
             length = np.linalg.norm(spread, axis=1)[:, None]
             read(np.flatnonzero(slack + corridor_share[None] < length))

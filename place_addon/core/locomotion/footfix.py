@@ -120,11 +120,13 @@ def _plant(clip, legs, contacts, blend_s, anchors, lo, hi, fk_lo, fk_hi):
     end_rot = quat.slerp(rot[:, ankles], foot_rot, weights)
     part = solve_chains_fk(clip.skeleton, clip.rotations[lo:hi], pos, rot, legs, targets,
                            weights=weights, end_rotations=end_rot)
+    # Only the legs' joints were solved: the other joints and frames are the clip's.
+    solved_joints = sorted({clip.skeleton.index(j) for chain in legs for j in chain})
+    part[:, solved_joints] = quat.normalize(part[:, solved_joints])
     if part.shape[0] == clip.n_frames:
-        return clip.replace(rotations=part)
-    # The other frames are the clip's, already normalised.
+        return Clip.trusted(clip.skeleton, clip.fps, clip.root_translation, part)
     rots = clip.rotations.copy()
-    rots[lo:hi] = quat.normalize(part)
+    rots[lo:hi] = part
     return Clip.trusted(clip.skeleton, clip.fps, clip.root_translation, rots)
 
 

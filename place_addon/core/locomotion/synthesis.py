@@ -2052,7 +2052,9 @@ def _join(placed_list, fps):
     _blend_heads(rots, heads)
     _smooth_joins(root, [seg[2] for seg in segments[1:]], [seg[3] - seg[2] + 1 for seg in segments],
                   fps)
-    clip = Clip.trusted(placed_list[0].piece.clip.skeleton, fps, root, quat.normalize(rots))
+    # Every rotation is a library pose's, or a product of unit quaternions and slerps (unit to
+    # rounding): not normalised again (the foot planting that follows normalises what it solves).
+    clip = Clip.trusted(placed_list[0].piece.clip.skeleton, fps, root, rots)
     return clip, contacts, segments
 
 

@@ -2204,19 +2204,16 @@ def _dilate(push, half):
     return push[pick]
 
 
-def _spread_push(push, half, sigma, weight, gain_cap=2.0, met_m=2e-3):
+def _spread_push(push, half, sigma, weight, gain_cap=2.0):
     """``push`` (T, 2), non-zero on some frames, spread to the frames around them
     (:func:`_dilate`), smoothed (Gaussian ``sigma`` frames) and weighted by ``weight``
     (T, 1); a push's own frame would get only part of it (about 0.7 of a lone frame's,
     less where neighbours push other ways), so each pushing frame's push is first scaled
     up by what the spreading took from it there (at most ``gain_cap`` times): one round
-    then moves the frames that asked by about what they asked, not by a share of it.
-    Returns the push and whether (so scaled and weighted) every frame asking got its own
-    but for at most ``met_m`` (along it)."""
+    then moves the frames that asked by about what they asked, not by a share of it."""
     from scipy.ndimage import gaussian_filter1d
     asking = np.flatnonzero(push.any(axis=1))
     spread = gaussian_filter1d(_dilate(push, half), sigma, axis=0, mode="nearest")
-    met = False
     if len(asking) and gain_cap > 1.0:
         want = push[asking]
         wanted = np.einsum("nc,nc->n", want, want)
@@ -2225,9 +2222,7 @@ def _spread_push(push, half, sigma, weight, gain_cap=2.0, met_m=2e-3):
         push = push.copy()
         push[asking] *= np.clip(gain, 1.0, gain_cap)[:, None]
         spread = gaussian_filter1d(_dilate(push, half), sigma, axis=0, mode="nearest")
-        got = np.einsum("nc,nc->n", spread[asking] * weight[asking], want)
-        met = bool(np.all(wanted - got <= met_m * np.sqrt(wanted)))
-    return spread * weight, met
+    return spread * weight
 
 
 def _end_fade(n_frames: int, fps: float, fade_s: float = 0.5) -> np.ndarray:
@@ -2259,9 +2254,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     Stops early once a round has shrunk neither the largest corridor excess nor the deepest
     obstacle shortfall by ``stall_m``: the pull and the push then trade a limb's last few
     millimetres back and forth (or a body too wide for a gap between both hands), and only
-    the caller's foot planting and arm tuck between calls give either of them room again;
-    and ends, without a checking round, after a push that to first order leaves nothing to
-    push (the caller's next call, after it plants the feet again, checks).
+    the caller's foot planting and arm tuck between calls give either of them room again.
     ``memo`` (a dict the caller keeps between calls on versions of one motion) carries the
     sampled points and slack of the clip returned last: frames the caller has not changed
     since are neither sampled nor read again.
@@ -2335,7 +2328,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         walk_slot[walk_idx] = np.arange(len(walk_idx))
         beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
     last_excess, last_shortfall = np.inf, np.inf
-    for rounds_done in range(1, rounds + 1):
+    for _ in range(rounds):
         read(np.flatnonzero(flat_slack < 0.0))
         toward_path = np.zeros((T, 2))
         excess = 0.0
@@ -2376,17 +2369,16 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # the corridor both push, they may push against each other: neither is (scaling
         # both would only trade larger pushes back and forth).
         pulled, pushing = bool(np.any(toward_path)), bool(np.any(per_frame))
-        pull_clear = False
         if not pulled and not pushing:
             break
-        smoothed, met = _spread_push(per_frame, half, sigma, obstacle_weight, 1.0 if pulled else 2.0)
+        smoothed = _spread_push(per_frame, half, sigma, obstacle_weight, 1.0 if pulled else 2.0)
         if pulled:
             # Never into an obstacle: the corridor push, as spread and smoothed, is shortened
             # on every frame so no body point loses more than its slack there (to first
             # order: a shift by p changes clearance by p·∇); a limb may spend half its grid
             # allowance for the corridor.  Checked after spreading, since spreading carries
             # a push onto frames whose limbs have no room for it.
-            spread, _ = _spread_push(toward_path, half, sigma, window[:, None], 1.0 if pushing else 2.0)
+            spread = _spread_push(toward_path, half, sigma, window[:, None], 1.0 if pushing else 2.0)
             # A point loses at most the push's length: only points with less room limit it.
             length = np.linalg.norm(spread, axis=1)[:, None]
             read(np.flatnonzero(slack + corridor_share[None] < length))
@@ -2404,13 +2396,6 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             share = gaussian_filter1d(minimum_filter1d(share, 2 * reach + 1, mode="nearest"), sigma,
                                       mode="nearest")
             smoothed = smoothed + spread * share[:, None]
-            if not pushing:
-                # What the pull leaves each body point (to first order where it was tight, at
-                # least its slack less the push's length elsewhere): nowhere short, the round
-                # after would find nothing to push.
-                left = slack - length * share[:, None]
-                left[fi, ki] = slack[fi, ki] - np.maximum(closing, 0.0) * share[fi]
-                pull_clear = left[~held].min(initial=0.0) >= -2e-3
         # The body moves rigidly with its root: shift the sampled points instead of new FK
         # (of the frames the push reaches: the Gaussian's tails end exactly at zero).
         shifted = np.flatnonzero(smoothed.any(axis=1))
@@ -2424,16 +2409,13 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             again = again[again >= 0]
             beyond[again], s[again] = _corridor_excess(corridor, root[walk_idx[again], :2], 0.0,
                                                        path.length)
-        # A correcting obstacle push alone (not a call's first: a first push's frames are
-        # often not the last to need one) that gave every frame what it asked, or a corridor
-        # pull alone that leaves every body point its slack, with the corridor kept now
-        # (exactly: its excess was found again): a checking round would read the body points
-        # again to find, to first order, nothing to push.  The caller plants the feet again
-        # after a push and repairs once more, which checks them (and pushes what this
-        # one's first order missed: 2 of 37 such calls on the locomotion bench's pairs).
-        if (met and rounds_done > 1 if pushing else pull_clear) \
-                and (not len(walk_idx) or beyond.max() <= 2e-3):
-            break
+        if not len(walk_idx) or beyond.max() <= 2e-3:
+            # The corridor is kept (its excess was found again): the round after would read
+            # the points whose bound is short and push nothing if none is.  Read those now
+            # and end so (the same clip, without that round's work on every point).
+            read(np.flatnonzero(((slack < -2e-3) & ~held[:, None]).reshape(-1)))
+            if slack[~held].min(initial=0.0) >= -2e-3:
+                break
     # Only the root moved: the rotations are the clip's, already normalised.
     out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
     if memo is not None:

@@ -2329,7 +2329,17 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
     last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
-        read(np.flatnonzero(flat_slack < 0.0))
+        short_bound = flat_slack < 0.0
+        if not len(walk_idx) or beyond.max() <= 2e-3:
+            # Nothing to pull into the corridor: this round pushes only if a point of a frame
+            # that can move is more than 2 mm short.  Read the points whose bound says they
+            # may be, and end here if none is (what the round would find, with less work).
+            checked = np.flatnonzero(((slack < -2e-3) & ~held[:, None]).reshape(-1))
+            read(checked)
+            if slack[~held].min(initial=0.0) >= -2e-3:
+                break
+            short_bound[checked] = False        # read now: exact already
+        read(np.flatnonzero(short_bound))
         toward_path = np.zeros((T, 2))
         excess = 0.0
         if len(walk_idx):
@@ -2409,13 +2419,6 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             again = again[again >= 0]
             beyond[again], s[again] = _corridor_excess(corridor, root[walk_idx[again], :2], 0.0,
                                                        path.length)
-        if not len(walk_idx) or beyond.max() <= 2e-3:
-            # The corridor is kept (its excess was found again): the round after would read
-            # the points whose bound is short and push nothing if none is.  Read those now
-            # and end so (the same clip, without that round's work on every point).
-            read(np.flatnonzero(((slack < -2e-3) & ~held[:, None]).reshape(-1)))
-            if slack[~held].min(initial=0.0) >= -2e-3:
-                break
     # Only the root moved: the rotations are the clip's, already normalised.
     out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
     if memo is not None:

@@ -2288,17 +2288,25 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # bound is not negative can be no frame's shortfall, nor limit a corridor push shorter
     # than its room.  A limb's first bound is its root's clearance less the limbs' reach and
     # a grid cell (the interpolation): frames away from obstacles get no forward kinematics.
-    root_slack = clearance(root0[:, :2]) - need_root
+    last = memo.get("clip") if memo is not None else None
+    if last is not None and last.n_frames != T:
+        last = None
+    # A root where the clip returned last had it (foot planting and arm tucks leave the root)
+    # keeps what was found for it then: its clearance (if it was not pushed before it got
+    # there) and its corridor excess.
+    same_root = np.all(last.root_translation == root0, axis=1) if last is not None else np.zeros(T, bool)
+    root_slack = memo["root_slack"].copy() if last is not None else np.full(T, np.nan)
+    root_slack[~same_root] = np.nan
+    unknown = np.isnan(root_slack)
+    root_slack[unknown] = clearance(root0[unknown, :2]) - need_root
     slack = np.empty(pts.shape[:2])                                                       # (T, K)
     slack[:, 0] = root_slack
     slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
                     - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
     flat_slack = slack.reshape(-1)
     K = slack.shape[1]
-    last = memo.get("clip") if memo is not None else None
-    if last is not None and last.n_frames == T:
-        same = np.flatnonzero(np.all(last.root_translation == root0, axis=1)
-                              & np.all(last.rotations == clip.rotations, axis=(1, 2)))
+    if last is not None:
+        same = np.flatnonzero(same_root & np.all(last.rotations == clip.rotations, axis=(1, 2)))
         # Where the frame is as it was returned, its points are too, and its slack is at
         # least what was known then (both are lower bounds: the larger one is kept).
         have_limbs[same] = memo["have_limbs"][same]
@@ -2326,7 +2334,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         path = corridor[0]
         walk_slot = np.full(T, -1)
         walk_slot[walk_idx] = np.arange(len(walk_idx))
-        beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
+        if last is not None and memo.get("corridor") is corridor \
+                and np.array_equal(memo["walk_idx"], walk_idx):
+            beyond, s = memo["beyond"].copy(), memo["s"].copy()
+            again = np.flatnonzero(~same_root[walk_idx])
+            beyond[again], s[again] = _corridor_excess(corridor, root[walk_idx[again], :2], 0.0,
+                                                       path.length)
+        else:
+            beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
     last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
         short_bound = flat_slack < 0.0
@@ -2409,6 +2424,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # The body moves rigidly with its root: shift the sampled points instead of new FK
         # (of the frames the push reaches: the Gaussian's tails end exactly at zero).
         shifted = np.flatnonzero(smoothed.any(axis=1))
+        root_slack[shifted] = np.nan            # (of the root before the push)
         step = smoothed[shifted]
         root[shifted, :2] += step
         pts[shifted] += step[:, None]
@@ -2422,7 +2438,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # Only the root moved: the rotations are the clip's, already normalised.
     out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
     if memo is not None:
-        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs)
+        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs, root_slack=root_slack)
+        if len(walk_idx):
+            memo.update(corridor=corridor, walk_idx=walk_idx, beyond=beyond, s=s)
     return out
 
 

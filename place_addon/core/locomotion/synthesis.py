@@ -2204,15 +2204,16 @@ def _dilate(push, half):
     return push[pick]
 
 
-def _spread_push(push, half, sigma, weight, gain_cap=2.0):
+def _spread_push(push, half, sigma, weight, gain_cap=2.0, scalable=None):
     """``push`` (T, 2), non-zero on some frames, spread to the frames around them
     (:func:`_dilate`), smoothed (Gaussian ``sigma`` frames) and weighted by ``weight``
     (T, 1); a push's own frame would get only part of it (about 0.7 of a lone frame's,
     less where neighbours push other ways), so each pushing frame's push is first scaled
-    up by what the spreading took from it there (at most ``gain_cap`` times): one round
-    then moves the frames that asked by about what they asked, not by a share of it."""
+    up by what the spreading took from it there (at most ``gain_cap`` times; only frames of
+    the ``scalable`` mask (T,), if given): one round then moves the frames that asked by
+    about what they asked, not by a share of it."""
     from scipy.ndimage import gaussian_filter1d
-    asking = np.flatnonzero(push.any(axis=1))
+    asking = np.flatnonzero(push.any(axis=1) if scalable is None else push.any(axis=1) & scalable)
     spread = gaussian_filter1d(_dilate(push, half), sigma, axis=0, mode="nearest")
     if len(asking) and gain_cap > 1.0:
         want = push[asking]
@@ -2328,6 +2329,8 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             have_limbs[at] = True
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
 
+    off_walk = np.ones(T, bool)
+    off_walk[walk_idx] = False
     if len(walk_idx):
         # Each walking root's excess and nearest path point, found again only for the
         # frames a round's push moves (a point's projection depends on that point alone).
@@ -2392,11 +2395,14 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         toward_path[held] = 0.0
         # A push alone is scaled up for what spreading takes from it; where the obstacle and
         # the corridor both push, they may push against each other: neither is (scaling
-        # both would only trade larger pushes back and forth).
+        # both would only trade larger pushes back and forth).  Nor is an obstacle push on
+        # a walking frame: scaled, it throws the root out of the corridor where a limb is
+        # pinched (the pull and the push then trade centimetres until the rounds run out).
         pulled, pushing = bool(np.any(toward_path)), bool(np.any(per_frame))
         if not pulled and not pushing:
             break
-        smoothed = _spread_push(per_frame, half, sigma, obstacle_weight, 1.0 if pulled else 2.0)
+        smoothed = _spread_push(per_frame, half, sigma, obstacle_weight, 1.0 if pulled else 2.0,
+                                off_walk)
         if pulled:
             # Never into an obstacle: the corridor push, as spread and smoothed, is shortened
             # on every frame so no body point loses more than its slack there (to first

@@ -2206,7 +2206,9 @@ def _join(placed_list, fps):
     _blend_heads(rots, heads)
     _smooth_joins(root, [seg[2] for seg in segments[1:]], [seg[3] - seg[2] + 1 for seg in segments],
                   fps)
-    clip = Clip.trusted(placed_list[0].piece.clip.skeleton, fps, root, quat.normalize(rots))
+    # Every rotation is a library pose's, or a product of unit quaternions and slerps (unit to
+    # rounding): not normalised again (the foot planting that follows normalises what it solves).
+    clip = Clip.trusted(placed_list[0].piece.clip.skeleton, fps, root, rots)
     return clip, contacts, segments
 
 
@@ -2356,6 +2358,28 @@ def _dilate(push, half):
     return push[pick]
 
 
+def _spread_push(push, half, sigma, weight, gain_cap=2.0, scalable=None):
+    """``push`` (T, 2), non-zero on some frames, spread to the frames around them
+    (:func:`_dilate`), smoothed (Gaussian ``sigma`` frames) and weighted by ``weight``
+    (T, 1); a push's own frame would get only part of it (about 0.7 of a lone frame's,
+    less where neighbours push other ways), so each pushing frame's push is first scaled
+    up by what the spreading took from it there (at most ``gain_cap`` times; only frames of
+    the ``scalable`` mask (T,), if given): one round then moves the frames that asked by
+    about what they asked, not by a share of it."""
+    from scipy.ndimage import gaussian_filter1d
+    asking = np.flatnonzero(push.any(axis=1) if scalable is None else push.any(axis=1) & scalable)
+    spread = gaussian_filter1d(_dilate(push, half), sigma, axis=0, mode="nearest")
+    if len(asking) and gain_cap > 1.0:
+        want = push[asking]
+        wanted = np.einsum("nc,nc->n", want, want)
+        got = np.einsum("nc,nc->n", spread[asking], want)     # |asked| times the part moved
+        gain = np.where(got > 0.0, wanted / np.maximum(got, 1e-12), gain_cap)
+        push = push.copy()
+        push[asking] *= np.clip(gain, 1.0, gain_cap)[:, None]
+        spread = gaussian_filter1d(_dilate(push, half), sigma, axis=0, mode="nearest")
+    return spread * weight
+
+
 def _end_fade(n_frames: int, fps: float, fade_s: float = 0.5) -> np.ndarray:
     """Weights (T,) that are 0 at the first and last frames (the exact start and goal) and
     rise to 1 over ``fade_s`` by smoothstep, so a push fades in without a speed jump."""
@@ -2419,17 +2443,25 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # bound is not negative can be no frame's shortfall, nor limit a corridor push shorter
     # than its room.  A limb's first bound is its root's clearance less the limbs' reach and
     # a grid cell (the interpolation): frames away from obstacles get no forward kinematics.
-    root_slack = clearance(root0[:, :2]) - need_root
+    last = memo.get("clip") if memo is not None else None
+    if last is not None and last.n_frames != T:
+        last = None
+    # A root where the clip returned last had it (foot planting and arm tucks leave the root)
+    # keeps what was found for it then: its clearance (if it was not pushed before it got
+    # there) and its corridor excess.
+    same_root = np.all(last.root_translation == root0, axis=1) if last is not None else np.zeros(T, bool)
+    root_slack = memo["root_slack"].copy() if last is not None else np.full(T, np.nan)
+    root_slack[~same_root] = np.nan
+    unknown = np.isnan(root_slack)
+    root_slack[unknown] = clearance(root0[unknown, :2]) - need_root
     slack = np.empty(pts.shape[:2])                                                       # (T, K)
     slack[:, 0] = root_slack
     slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
                     - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
     flat_slack = slack.reshape(-1)
     K = slack.shape[1]
-    last = memo.get("clip") if memo is not None else None
-    if last is not None and last.n_frames == T:
-        same = np.flatnonzero(np.all(last.root_translation == root0, axis=1)
-                              & np.all(last.rotations == clip.rotations, axis=(1, 2)))
+    if last is not None:
+        same = np.flatnonzero(same_root & np.all(last.rotations == clip.rotations, axis=(1, 2)))
         # Where the frame is as it was returned, its points are too, and its slack is at
         # least what was known then (both are lower bounds: the larger one is kept).
         have_limbs[same] = memo["have_limbs"][same]
@@ -2451,16 +2483,35 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
             have_limbs[at] = True
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
 
+    off_walk = np.ones(T, bool)
+    off_walk[walk_idx] = False
     if len(walk_idx):
         # Each walking root's excess and nearest path point, found again only for the
         # frames a round's push moves (a point's projection depends on that point alone).
         path = corridor[0]
         walk_slot = np.full(T, -1)
         walk_slot[walk_idx] = np.arange(len(walk_idx))
-        beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
+        if last is not None and memo.get("corridor") is corridor \
+                and np.array_equal(memo["walk_idx"], walk_idx):
+            beyond, s = memo["beyond"].copy(), memo["s"].copy()
+            again = np.flatnonzero(~same_root[walk_idx])
+            beyond[again], s[again] = _corridor_excess(corridor, root[walk_idx[again], :2], 0.0,
+                                                       path.length)
+        else:
+            beyond, s = _corridor_excess(corridor, root[walk_idx, :2], 0.0, path.length)
     last_excess, last_shortfall = np.inf, np.inf
     for _ in range(rounds):
-        read(np.flatnonzero(flat_slack < 0.0))
+        short_bound = flat_slack < 0.0
+        if not len(walk_idx) or beyond.max() <= 2e-3:
+            # Nothing to pull into the corridor: this round pushes only if a point of a frame
+            # that can move is more than 2 mm short.  Read the points whose bound says they
+            # may be, and end here if none is (what the round would find, with less work).
+            checked = np.flatnonzero(((slack < -2e-3) & ~held[:, None]).reshape(-1))
+            read(checked)
+            if slack[~held].min(initial=0.0) >= -2e-3:
+                break
+            short_bound[checked] = False        # read now: exact already
+        read(np.flatnonzero(short_bound))
         toward_path = np.zeros((T, 2))
         excess = 0.0
         if len(walk_idx):
@@ -2496,18 +2547,23 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # or their unmet push would be spread onto their neighbours round after round.
         per_frame[held] = 0.0
         toward_path[held] = 0.0
-        if not np.any(per_frame) and not np.any(toward_path):
+        # A push alone is scaled up for what spreading takes from it; where the obstacle and
+        # the corridor both push, they may push against each other: neither is (scaling
+        # both would only trade larger pushes back and forth).  Nor is an obstacle push on
+        # a walking frame: scaled, it throws the root out of the corridor where a limb is
+        # pinched (the pull and the push then trade centimetres until the rounds run out).
+        pulled, pushing = bool(np.any(toward_path)), bool(np.any(per_frame))
+        if not pulled and not pushing:
             break
-        smoothed = gaussian_filter1d(_dilate(per_frame, half), sigma, axis=0,
-                                     mode="nearest") * obstacle_weight
-        if np.any(toward_path):
+        smoothed = _spread_push(per_frame, half, sigma, obstacle_weight, 1.0 if pulled else 2.0,
+                                off_walk)
+        if pulled:
             # Never into an obstacle: the corridor push, as spread and smoothed, is shortened
             # on every frame so no body point loses more than its slack there (to first
             # order: a shift by p changes clearance by p·∇); a limb may spend half its grid
             # allowance for the corridor.  Checked after spreading, since spreading carries
             # a push onto frames whose limbs have no room for it.
-            spread = gaussian_filter1d(_dilate(toward_path, half), sigma, axis=0,
-                                       mode="nearest") * window[:, None]
+            spread = _spread_push(toward_path, half, sigma, window[:, None], 1.0 if pushing else 2.0)
             # A point loses at most the push's length: only points with less room limit it.
             length = np.linalg.norm(spread, axis=1)[:, None]
             read(np.flatnonzero(slack + corridor_share[None] < length))
@@ -2528,6 +2584,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # The body moves rigidly with its root: shift the sampled points instead of new FK
         # (of the frames the push reaches: the Gaussian's tails end exactly at zero).
         shifted = np.flatnonzero(smoothed.any(axis=1))
+        root_slack[shifted] = np.nan            # (of the root before the push)
         step = smoothed[shifted]
         root[shifted, :2] += step
         pts[shifted] += step[:, None]
@@ -2541,7 +2598,9 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # Only the root moved: the rotations are the clip's, already normalised.
     out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
     if memo is not None:
-        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs)
+        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs, root_slack=root_slack)
+        if len(walk_idx):
+            memo.update(corridor=corridor, walk_idx=walk_idx, beyond=beyond, s=s)
     return out
 
 

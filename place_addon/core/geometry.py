@@ -150,11 +150,14 @@ def segment_segment_distance(p0, p1, q0, q1):
     d1 = p1 - p0
     d2 = q1 - q0
     r = p0 - q0
-    a = _dot(d1, d1)
-    e = _dot(d2, d2)
-    f = _dot(d2, r)
-    c = _dot(d1, r)
-    b = _dot(d1, d2)
+    s, t = _closest_parameters(_dot(d1, d1), _dot(d2, d2), _dot(d2, r), _dot(d1, r), _dot(d1, d2))
+    diff = (p0 + d1 * s[..., None]) - (q0 + d2 * t[..., None])
+    return _norm(diff)
+
+
+def _closest_parameters(a, e, f, c, b):
+    """The parameters ``(s, t)`` in [0, 1] of the closest points of two segments from their
+    dot products (Ericson 5.1.9: a = d1·d1, e = d2·d2, f = d2·r, c = d1·r, b = d1·d2)."""
     eps = 1e-18
     a_ok = a > eps
     e_ok = e > eps
@@ -169,8 +172,7 @@ def segment_segment_distance(p0, p1, q0, q1):
     # degenerate segments collapse to points
     s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / a_s, 0.0, 1.0), s))
     t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / e_s, 0.0, 1.0), t))
-    diff = (p0 + d1 * s[..., None]) - (q0 + d2 * t[..., None])
-    return _norm(diff)
+    return s, t
 
 
 def segment_triangle_intersect(p0, p1, a, b, c):
@@ -184,19 +186,20 @@ def segment_triangle_intersect(p0, p1, a, b, c):
         # the batches of the scene tree and the action's screen: rows, in fewer numpy calls
         a = a.T
         return _segment_triangle_intersect_rows(p0.T, p1.T, a, b.T - a, c.T - a)
-    d = p1 - p0
-    e1 = b - a
-    e2 = c - a
-    h = _cross(d, e2)
-    det = _dot(e1, h)
-    scale = _norm(e1) * _norm(e2) * _norm(d)
-    ok = np.abs(det) > 1e-12 * scale
+    return _moller_trumbore(p1 - p0, b - a, c - a, p0 - a, _dot, _cross)
+
+
+def _moller_trumbore(d, e1, e2, s, dot, cross):
+    """(hit, t) of segments ``d`` from ``s`` (relative to the corner) against the triangles of
+    edges ``e1``, ``e2``, with ``dot``/``cross`` of the points' layout (elementwise or rows)."""
+    h = cross(d, e2)
+    det = dot(e1, h)
+    ok = np.abs(det) > 1e-12 * (np.sqrt(dot(e1, e1)) * np.sqrt(dot(e2, e2)) * np.sqrt(dot(d, d)))
     inv = 1.0 / np.where(ok, det, 1.0)
-    s = p0 - a
-    u = _dot(s, h) * inv
-    q = _cross(s, e1)
-    v = _dot(d, q) * inv
-    t = _dot(e2, q) * inv
+    u = dot(s, h) * inv
+    q = cross(s, e1)
+    v = dot(d, q) * inv
+    t = dot(e2, q) * inv
     hit = ok & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t >= 0.0) & (t <= 1.0)
     return hit, np.where(hit, t, np.inf)
 
@@ -279,17 +282,7 @@ def _segment_triangle_distance_rows(p0, p1, a, b, c):
     S0 = np.concatenate([p0, p0, p0], axis=1)
     d1v = np.concatenate([p1, p1, p1], axis=1) - S0
     r = S0 - Q0
-    aa, ee, ff, cc, bb = _rdot(d1v, d1v), _rdot(d2v, d2v), _rdot(d2v, r), _rdot(d1v, r), _rdot(d1v, d2v)
-    a_ok, e_ok = aa > 1e-18, ee > 1e-18
-    a_s, e_s = np.where(a_ok, aa, 1.0), np.where(e_ok, ee, 1.0)
-    denom = aa * ee - bb * bb
-    par_ok = denom > 1e-12 * aa * ee
-    s = np.where(par_ok, np.clip((bb * ff - cc * ee) / np.where(par_ok, denom, 1.0), 0.0, 1.0), 0.0)
-    t = (bb * s + ff) / e_s
-    s = np.where(t < 0.0, np.clip(-cc / a_s, 0.0, 1.0), np.where(t > 1.0, np.clip((bb - cc) / a_s, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-cc / a_s, 0.0, 1.0), s))
-    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(ff / e_s, 0.0, 1.0), t))
+    s, t = _closest_parameters(_rdot(d1v, d1v), _rdot(d2v, d2v), _rdot(d2v, r), _rdot(d1v, r), _rdot(d1v, d2v))
     diff = (S0 + d1v * s) - (Q0 + d2v * t)
     edges = np.sqrt(_rdot(diff, diff))
     d = np.minimum(np.minimum(ends[:k], ends[k:]),
@@ -301,18 +294,7 @@ def _segment_triangle_distance_rows(p0, p1, a, b, c):
 def _segment_triangle_intersect_rows(p0, p1, a, e1, e2):
     """:func:`segment_triangle_intersect` of (3, k) rows, the triangles given by corner ``a``
     and edges ``e1`` = b - a, ``e2`` = c - a."""
-    dv = p1 - p0
-    h = _rcross(dv, e2)
-    det = _rdot(e1, h)
-    ok = np.abs(det) > 1e-12 * (np.sqrt(_rdot(e1, e1)) * np.sqrt(_rdot(e2, e2)) * np.sqrt(_rdot(dv, dv)))
-    inv = 1.0 / np.where(ok, det, 1.0)
-    sv = p0 - a
-    u = _rdot(sv, h) * inv
-    q = _rcross(sv, e1)
-    v = _rdot(dv, q) * inv
-    t = _rdot(e2, q) * inv
-    hit = ok & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t >= 0.0) & (t <= 1.0)
-    return hit, np.where(hit, t, np.inf)
+    return _moller_trumbore(p1 - p0, e1, e2, p0 - a, _rdot, _rcross)
 
 
 def clip_to_slab_2d(tris: np.ndarray, zlo: float, zhi: float) -> np.ndarray:

@@ -30,6 +30,17 @@ def _ends(locoset, fams, foot, params, start):
     return end
 
 
+def _random_steps(rng, fams, foot, m):
+    """``m`` random steps from ``foot`` within the solve's bounds, curvature changing by at
+    most TURN_CHANGE from step to step: their feet, turns, bends and params (m, 3)."""
+    feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
+    kappa = np.cumsum(rng.uniform(-0.6, 0.6, m) * syn.TURN_CHANGE) + rng.uniform(-0.3, 0.3)
+    turn = np.clip([fams[f].straight + c for f, c in zip(feet, kappa)],
+                   [fams[f].turns[0] for f in feet], [fams[f].turns[-1] for f in feet])
+    bend = np.clip(kappa - (turn - [fams[f].straight for f in feet]), -syn.MAX_BEND, syn.MAX_BEND)
+    return feet, turn, bend, np.stack([turn, rng.uniform(0.85, 1.15, m), bend], -1)
+
+
 @pytest.mark.parametrize("m", [2, 3, 4])
 def test_entries_that_steps_reach_are_predicted_to_land_and_entries_out_of_reach_to_miss(locoset, m):
     # Entries placed where m random steps within the solve's bounds (curvature changing by at
@@ -43,12 +54,7 @@ def test_entries_that_steps_reach_are_predicted_to_land_and_entries_out_of_reach
     reached, out_of_reach = [], []
     for k in range(24):
         foot = k % 2
-        feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
-        kappa = np.cumsum(rng.uniform(-0.6, 0.6, m) * syn.TURN_CHANGE) + rng.uniform(-0.3, 0.3)
-        turn = np.clip([fams[f].straight + c for f, c in zip(feet, kappa)],
-                       [fams[f].turns[0] for f in feet], [fams[f].turns[-1] for f in feet])
-        bend = np.clip(kappa - (turn - [fams[f].straight for f in feet]), -syn.MAX_BEND, syn.MAX_BEND)
-        params = np.stack([turn, rng.uniform(0.85, 1.15, m), bend], -1)
+        feet, turn, bend, params = _random_steps(rng, fams, foot, m)
         entry = _ends(locoset, fams, foot, params, start)
         reached.append(syn._predicted_miss(locoset, fams, start, foot, entry, m) <= syn.REACH_SLACK)
         scale = 1.3 if k % 4 < 2 else 0.6
@@ -90,12 +96,7 @@ def test_after_a_walk_step_entries_only_a_sharp_change_of_curvature_reaches_are_
     reached, predicted_miss, solve_missed = [], [], []
     for k in range(24):
         foot = k % 2
-        feet = [foot if j % 2 == 0 else 1 - foot for j in range(m)]
-        kappa = np.cumsum(rng.uniform(-0.6, 0.6, m) * syn.TURN_CHANGE) + rng.uniform(-0.3, 0.3)
-        turn = np.clip([fams[f].straight + c for f, c in zip(feet, kappa)],
-                       [fams[f].turns[0] for f in feet], [fams[f].turns[-1] for f in feet])
-        bend = np.clip(kappa - (turn - [fams[f].straight for f in feet]), -syn.MAX_BEND, syn.MAX_BEND)
-        params = np.stack([turn, rng.uniform(0.85, 1.15, m), bend], -1)
+        feet, turn, bend, params = _random_steps(rng, fams, foot, m)
         entry = _ends(locoset, fams, foot, params, start)
         first = float(turn[0] - fams[foot].straight + bend[0])
         assert syn._predicted_miss(locoset, fams, start, foot, entry, m) <= syn.REACH_SLACK

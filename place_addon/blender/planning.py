@@ -66,13 +66,13 @@ import bpy
 import numpy as np
 
 from ..core import quat
+from ..core.blas_threads import single_blas_thread
 from ..core.library import LibraryError
 from ..core.pipeline import PlanCancelled  # the user cancelled the job; the file is unchanged
 from ..core.placement import PlacementError, PlacementOptions, PlacementWeights, find_placements
 from ..core.scene import SceneError, scene_from_dict
 from .armature import create_armature
 from .bake import BAKED_PROPERTY, bake_clip, bake_locations, check_rig
-from ..core.blas_threads import single_blas_thread
 from .grid_cache import GRIDS, remember_geometry
 from .scene_reader import PREVIEW_PROPERTY, SceneReadError, demonstrator_pose, read_scene
 

@@ -322,6 +322,18 @@ def test_path_lookups_agree_with_their_definitions():
         assert curve.project(inside, window)[1].max() <= bound + 1e-12
 
 
+def test_the_walks_ending_costs_one_walker_as_it_costs_many():
+    # _stop_cost and _ending_cost take one walker's distance to go as a float (plain
+    # arithmetic, every step asks) or many as an array: the same costs, on distances from
+    # none to well beyond the longest transition, for both parities (within 1e-15 relative:
+    # Python's float power and numpy's square may round a square apart by one unit).
+    from place_addon.core.locomotion import synthesis as S
+    r = np.concatenate([np.random.default_rng(5).uniform(0.0, S.TRANSITION_STEPS + 2.0, 400), [0.0, 1.0, 2.0]])
+    for even in (True, False):
+        for cost in (S._stop_cost, S._ending_cost):
+            assert_allclose([cost(float(v), even) for v in r], cost(r, even), rtol=1e-15, atol=0.0)
+
+
 def test_a_few_points_project_as_they_do_in_a_batch():
     # A walker's own pose is projected alone (a few points, in plain arithmetic) while its
     # candidates are projected in batches: a point must get the same answers, bit for bit,

@@ -714,11 +714,12 @@ def _limbs_clear_each(locoset, foot, poses, clearance) -> list:
 def _stop_cost(r, even):
     """Cost of handing ``r`` mean steps to the transition, whose step count must be even
     (``even``) or odd to land on the arrival's foot: its stride scale's distance from 1
-    (unit 0.1), large beyond ``SIGMA_RANGE``.  ``r`` a float or an array."""
+    (unit 0.1), large beyond ``SIGMA_RANGE``; two steps are best (more share one bend and
+    cut corners, one cannot shift sideways).  ``r`` a float or an array."""
     counts = range(2 if even else 1, TRANSITION_STEPS + 1, 2)
     if isinstance(r, float):
         # One walker's distance to go (every step of the walk asks, many times over in
-        # _ending_cost): _stop_cost_at's arithmetic inline.
+        # _ending_cost): the array branch's terms in plain arithmetic, twice as fast.
         least = math.inf
         for k in counts:
             dev = abs(r / k - 1.0)
@@ -726,15 +727,13 @@ def _stop_cost(r, even):
             least = min(least, (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(k - 2))
         return least
     r = np.asarray(r, dtype=float)
-    return functools.reduce(np.minimum, (_stop_cost_at(r, k, np.abs(r / k - 1.0)) for k in counts))
-
-
-def _stop_cost_at(r, count, dev):
-    """:func:`_stop_cost` of ``count`` transition steps, ``dev`` the stride scale's distance from 1."""
-    over = dev - (SIGMA_RANGE[1] - 1.0)
-    over = np.maximum(over, 0.0) if isinstance(over, np.ndarray) else max(over, 0.0)
-    # Two steps are best: more share one bend and cut corners, one cannot shift sideways.
-    return (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(count - 2)
+    least = None
+    for k in counts:
+        dev = np.abs(r / k - 1.0)
+        over = np.maximum(dev - (SIGMA_RANGE[1] - 1.0), 0.0)
+        cost = (dev / 0.1) ** 2 + (over / 0.02) ** 2 + 1.5 * abs(k - 2)
+        least = cost if least is None else np.minimum(least, cost)
+    return least
 
 
 def _ending_cost(r, even, depth=2):

@@ -683,23 +683,20 @@ def _point_segment_distance_2d(p, a, b):
 
 def _segment_segment_distance_2d(a, b, c, d):
     """Distance between floor segments a-b and c-d (0 where they cross)."""
-    def cross(o, p, q):
-        return (p - o)[:, 0] * (q - o)[:, 1] - (p - o)[:, 1] * (q - o)[:, 0]
-
-    o1, o2 = cross(a, b, c), cross(a, b, d)
-    o3, o4 = cross(c, d, a), cross(c, d, b)
-    # collinear pairs (all four zero) are left to the endpoint distances
-    crossing = (o1 * o2 <= 0) & (o3 * o4 <= 0) & ~((o1 == 0) & (o2 == 0) & (o3 == 0) & (o4 == 0))
-    ends = np.minimum(
-        np.minimum(_point_segment_distance_2d(a, c, d), _point_segment_distance_2d(b, c, d)),
-        np.minimum(_point_segment_distance_2d(c, a, b), _point_segment_distance_2d(d, a, b)),
-    )
-    return np.where(crossing, 0.0, ends)
+    crossing, d2 = _segment_pairs(a[:, 0], a[:, 1], b[:, 0], b[:, 1], c[:, 0], c[:, 1], d[:, 0], d[:, 1])
+    return np.where(crossing, 0.0, np.sqrt(d2))
 
 
 def _segments_within(px, py, qx, qy, ax, ay, bx, by, r):
     """True where floor segments p-q and a-b come closer than ``r`` (or cross), on
     coordinate columns (elementwise)."""
+    crossing, d2 = _segment_pairs(px, py, qx, qy, ax, ay, bx, by)
+    return crossing | (d2 < r * r)
+
+
+def _segment_pairs(px, py, qx, qy, ax, ay, bx, by):
+    """Whether floor segments p-q and a-b cross, and the squared distance of their closest
+    end-to-segment pair (their distance when they do not cross), on coordinate columns."""
     ux, uy, vx, vy = qx - px, qy - py, bx - ax, by - ay
     # sides of a, b against p-q and of p, q against a-b
     o1 = ux * (ay - py) - uy * (ax - px)
@@ -716,7 +713,7 @@ def _segments_within(px, py, qx, qy, ax, ay, bx, by, r):
     t = np.minimum(np.maximum((wx * dx + wy * dy) / np.where(den > 0.0, den, 1.0), 0.0), 1.0)
     wx -= t * dx
     wy -= t * dy
-    return crossing | ((wx * wx + wy * wy).reshape(4, -1).min(axis=0) < r * r)
+    return crossing, (wx * wx + wy * wy).reshape(4, -1).min(axis=0)
 
 
 def _cells_in_boxes(bmin, bmax, lo, h, shape, chunk_limit=2_000_000):

@@ -445,6 +445,7 @@ class ActionCluster:
         # Arm points on the chain: shoulder, elbow, wrist, knuckle (first joint past the wrist), tip.
         self.arm_index = np.array([w - 2, w - 1, w, w + 1, len(chain) - 1])
         self.offsets = skel.offsets[self.chain]
+        self._chain_offsets = self.offsets[1:, None, :, None]    # (C − 1, 1, 3, 1): matmul's columns
         self.chain_rotations = np.ascontiguousarray(self.rotations[:, :, self.chain])
         eye = np.eye(len(self.names))
         P = self.chain_positions(eye, np.full(len(eye), self.stroke_frame))
@@ -528,15 +529,16 @@ class ActionCluster:
         M = _quat_to_mat(q)                      # normalises: blending is q = Σ w q_k / |·|
         root /= W.sum(axis=1, keepdims=True)
         C = len(self.chain)
+        # World rotations down the chain (one product per link), then every link's offset
+        # rotated by its parent's in one call and the positions summed down the chain.
+        Rw = np.empty((C - 1, len(W), 3, 3))
+        Rw[0] = M[:, 0]
+        for c in range(1, C - 1):
+            np.matmul(Rw[c - 1], M[:, c], out=Rw[c])
         pos = np.empty((len(W), C, 3))
         pos[:, 0] = root
-        Rw = M[:, 0]
-        off = self.offsets
-        for c in range(1, C):
-            np.add(pos[:, c - 1], Rw @ off[c], out=pos[:, c])
-            if c < C - 1:
-                Rw = Rw @ M[:, c]
-        return pos
+        pos[:, 1:] = (Rw @ self._chain_offsets)[..., 0].transpose(1, 0, 2)
+        return np.cumsum(pos, axis=1, out=pos)
 
     def arm_points(self, W, frames) -> np.ndarray:
         """Shoulder, elbow, wrist, knuckle, tip ``(N, 5, 3)`` in the body frame."""

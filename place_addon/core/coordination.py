@@ -249,20 +249,24 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
     stroke_end_t_a = float(getattr(action, "stroke_end_frame", action.stroke_frame)) / A.fps
 
     # -- arm swing analysis (Fig. 15) ---------------------------------------------------
-    # The locomotion's whole-body FK: its arm swing, where the feet stop, and the result's FK
-    # up to the action's first frame (those frames are the locomotion's, see ``_finish``).
-    # The action's along the chain to the acting hand only: S_a reads its first ``n_a`` frames;
+    # FK along the chains to the acting hand and the ankles only: the whole body's is computed
+    # once, on the result (``_finish``).  The action's: S_a reads its first ``n_a`` frames;
     # the velocity there depends on positions a few frames on (a central difference, then
-    # arm_swing's 0.1 s moving average), so 0.5 s more are enough.
+    # arm_swing's 0.1 s moving average), so 0.5 s more are enough.  The locomotion's from
+    # 0.5 s before the window on: where the feet stop, and its arm swing in the window.
     A_native = A if abs(A.fps - fps) < 1e-9 else A.resample(fps)
     ankles = [skel.index(leg[2]) for leg in legs]
     n_a = max(1, int(round((window + 0.5) * fps)))
     head = slice(0, n_a + int(round(0.5 * fps)))
     A_rots = A_native.rotations[head]
-    loco_world = fk(skel, L.root_translation, L.rotations)
-    pos_a, _ = fk_joints(skel, A_native.root_translation[head], A_rots, [hand_idx])
+    lo = max(0, a - int(round(0.5 * fps)))
+    # Both clips' frames in one FK call (frames are independent; the call's cost is mostly fixed).
+    n_l = L.n_frames - lo
+    pos, rot = fk_joints(skel, np.concatenate([L.root_translation[lo:], A_native.root_translation[head]]),
+                         np.concatenate([L.rotations[lo:], A_rots]), ankles + [hand_idx])
+    loco_pos, pos_a = pos[:n_l], pos[n_l:]
     v_a = _swing_velocity(pos_a, A_rots[:, 0], hand_idx, skel.forward, fps)[:n_a]
-    feet = (loco_world[0][e, ankles], loco_world[1][e, ankles])   # ankle positions and rotations to hold
+    feet = (loco_pos[-1, ankles], rot[n_l - 1, ankles])   # ankle positions and rotations to hold
     s_a_runs = _swing_runs(v_a, opt.swing_speed)
     S_a = s_a_runs[0][0] if s_a_runs else 0
     # S_l matters only when the action's arm swings.  Whether a locomotion swing run reaches
@@ -271,10 +275,9 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
     # the whole locomotion's runs needed (the repairs look back at earlier ones).
     v_l, runs_l = None, []
     if S_a != 0:
-        lo = max(0, a - int(round(0.5 * fps)))
-        near = _swing_velocity(loco_world[0][lo:], L.rotations[lo:, 0], hand_idx, skel.forward, fps)
+        near = _swing_velocity(loco_pos, L.rotations[lo:, 0], hand_idx, skel.forward, fps)
         if np.any(np.abs(near[a - lo:]) >= opt.swing_speed):
-            v_l = _swing_velocity(loco_world[0], L.rotations[:, 0], hand_idx, skel.forward, fps)
+            v_l = _hand_velocity(skel, L.root_translation, L.rotations, hand_idx, fps)
             runs_l = [r for r in _swing_runs(v_l, opt.swing_speed) if r[2] >= a and r[1] <= e]
     S_l = runs_l[-1][0] if runs_l else 0
 
@@ -331,21 +334,15 @@ def coordinate(locomotion, action, legs, options: CoordinationOptions | None = N
                        stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik)
     swing = SwingAnalysis(action.hand, int(S_a), int(S_l), case, 0, -1, {})
     return _finish(build(skip, tmap), swing, action, fps, e, t_start, window, skip, adj_from,
-                   stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik, (a, loco_world))
+                   stroke_t_a, stroke_end_t_a, A, ankles, feet, opt.foot_ik)
 
 
 def _finish(built, swing, action, fps, e, t_start, window, skip, adj_from, stroke_t_a,
-            stroke_end_t_a, A, ankles, feet, foot_ik, loco_head=None):
-    """The :class:`Coordinated` of one ``_compose`` result.  ``loco_head``: ``(k, FK of the
-    locomotion)`` when the clip's frames before ``k`` are the locomotion's bit for bit (no arm
-    repair): only the frames from ``k`` on need their FK."""
+            stroke_end_t_a, A, ankles, feet, foot_ik):
+    """The :class:`Coordinated` of one ``_compose`` result, with its whole-body FK (one pass
+    over every frame: cheaper than the locomotion's and the rest's apart and joined)."""
     clip, weight, alignment = built
-    if loco_head is None or loco_head[0] <= 0:
-        world = fk(clip.skeleton, clip.root_translation, clip.rotations)
-    else:
-        k, (lp, lr) = loco_head
-        tail = fk(clip.skeleton, clip.root_translation[k:], clip.rotations[k:])
-        world = (np.concatenate([lp[:k], tail[0]]), np.concatenate([lr[:k], tail[1]]))
+    world = fk(clip.skeleton, clip.root_translation, clip.rotations)
     targets = feet[0].copy()
     ik_err = 0.0
     if foot_ik and clip.n_frames > e + 1:

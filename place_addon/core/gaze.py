@@ -282,11 +282,13 @@ def _floor_points(root_xy, yaw, times, rows, t_walk_end, floor_z, o):
 @lru_cache(maxsize=64)
 def _gaze_joints(parents: tuple, neck: int, head: int, eyes: tuple):
     """The joints the new neck, head and eye rotations move (skeleton structure only, so
-    cached): ``(changed, hanging, at_eye)`` — every joint whose local rotation may change
-    (the neck's subtree, the eyes and what hangs below them), the neck's subtree below the
-    head with the eyes but not what hangs below them, and the eyes with their subtrees; the
-    last two grouped by tree depth (each group's parents in an earlier group or among the
-    joints the caller has already posed)."""
+    cached): ``(changed, hanging, at_eye)`` — the joints whose local rotations are rewritten
+    (neck, head, eyes), then the FK still to redo once neck and head are posed, grouped by
+    tree depth (each group's parents in an earlier group or among the joints already posed)
+    as ``(positions' joints, their parents, rotations' joints, their parents)``: ``hanging``
+    before the eyes are aimed (the neck's subtree below the head up to the eyes: the eyes'
+    positions, not their rotations), ``at_eye`` after (the eyes' rotations, and what hangs
+    below them)."""
     par = np.array(parents)
     moved = np.zeros(len(par), bool)
     at_eye = np.zeros(len(par), bool)
@@ -303,18 +305,25 @@ def _gaze_joints(parents: tuple, neck: int, head: int, eyes: tuple):
     for j in range(1, len(par)):
         depth[j] = depth[par[j]] + 1
 
-    def by_depth(mask):
-        return tuple((g, par[g]) for g in (np.flatnonzero(mask & (depth == d))
-                                           for d in range(int(depth.max()) + 1)) if len(g))
-    return np.flatnonzero(moved | at_eye), by_depth(hanging), by_depth(at_eye)
+    def by_depth(positions, rotations):
+        out = []
+        for d in range(int(depth.max()) + 1):
+            p, r = np.flatnonzero(positions & (depth == d)), np.flatnonzero(rotations & (depth == d))
+            if len(p) or len(r):
+                out.append((p, par[p], r, par[r]))
+        return tuple(out)
+    return (np.array(sorted({neck, head, *eyes})), by_depth(hanging, hanging & ~is_eye),
+            by_depth(at_eye & ~is_eye, at_eye))
 
 
 def _fk_levels(skel, levels, pos, wrot, local):
-    """FK of the joints of ``levels`` (``_gaze_joints``: (joints, parents) per depth) from
-    their ``local`` rotations, written into ``pos`` (n, J, 3) and ``wrot`` (n, J, 4)."""
-    for group, par in levels:
-        pos[:, group] = pos[:, par] + quat.rotate(wrot[:, par], skel.offsets[group])
-        wrot[:, group] = quat.mul(wrot[:, par], local[:, group])
+    """FK of the joints of ``levels`` (``_gaze_joints``' groups) from their ``local``
+    rotations, written into ``pos`` (n, J, 3) and ``wrot`` (n, J, 4)."""
+    for group, par, rgroup, rpar in levels:
+        if len(group):
+            pos[:, group] = pos[:, par] + quat.rotate(wrot[:, par], skel.offsets[group])
+        if len(rgroup):
+            wrot[:, rgroup] = quat.mul(wrot[:, rpar], local[:, rgroup])
 
 
 def _sweep_point(origin, p0, p1, s):
@@ -474,8 +483,10 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
         f0 = quat.rotate(W_neutral, np.array(f_eye))
         want = _unit(eye_pt[:, None] - pos2[:, eyes])
         ang = np.arccos(np.clip(np.sum(f0 * want, -1), -1.0, 1.0))
-        k = np.where(ang > lim_e, lim_e / np.maximum(ang, 1e-12), 1.0)
-        Re = quat.slerp(quat.identity(ang.shape), quat.between(f0, want), k)
+        Re = quat.between(f0, want)
+        beyond = ang > lim_e
+        if beyond.any():           # only there is the turn cut short (slerp at 1 is the turn)
+            Re[beyond] = quat.slerp(quat.identity(int(beyond.sum())), Re[beyond], lim_e / ang[beyond])
         sub[:, eyes] = quat.mul(rest, quat.mul(quat.inv(W_neutral), quat.mul(Re, W_neutral)))
         eye_err = np.degrees(np.minimum(ang, lim_e)).max(axis=1)
         eyes_reach = np.all(ang <= lim_e, axis=1)

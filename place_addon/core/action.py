@@ -106,7 +106,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import nnls
@@ -637,6 +637,9 @@ class BlendSolution:
     coverage_note: str         # why not covered ("" when covered)
     nfev: int                  # model evaluations of the optimiser
     target_b: np.ndarray | None = None  # the body-frame target solved for (cluster frame)
+    # (body-frame target at the stance before ``align``, inverse blending's initial guess
+    # there): the guess that placed the aligned stance (None without ``align``)
+    guess: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -1487,7 +1490,8 @@ class BlendedAction:
         best = None
         for h in hands:
             cl = self.clusters[h]
-            sol = self._solve_body(cl, self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align)[3])
+            _, _, _, aligned_b, guess = self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align)
+            sol = replace(self._solve_body(cl, aligned_b), guess=guess)
             if sol.within_tolerance:
                 return sol
             best = sol if best is None or sol.residual < best.residual else best
@@ -1583,20 +1587,27 @@ class BlendedAction:
         # None feasible: the one that came closest (tolerance first, then clearance).
         return min(results, key=lambda r: (not r.within_tolerance, -min(r.min_clearance, 0.0), r.residual))
 
-    def _aligned(self, cl, target_xyz, target_b, xy, yaw, fz, align):
-        """``(xy, yaw, floor z, body-frame target)`` of the stance ``align`` gives for hand ``cl``
-        (the stance itself without ``align``)."""
+    def _aligned(self, cl, target_xyz, target_b, xy, yaw, fz, align, near=None):
+        """``(xy, yaw, floor z, body-frame target, (target_b, guess))`` of the stance ``align``
+        gives for hand ``cl`` (the stance itself and None without ``align``).  ``near``: a
+        solution of this hand whose ``guess`` is reused when it was made for ``target_b``."""
         if align is None:
-            return xy, yaw, fz, target_b
+            return xy, yaw, fz, target_b, None
         # The stance depends on the weights only through the root's drift over the
         # alignment window: the initial guess predicts it within 0.1 mm.
-        xy, yaw, fz = self._frame(tuple(align(cl, self._guess_weights(cl, target_b))), fz)
-        return xy, yaw, fz, self._to_body(target_xyz, xy, yaw, fz)
+        if near is not None and near.guess is not None and \
+                float(np.max(np.abs(near.guess[0] - target_b))) <= _SAME_TARGET_M:
+            w = near.guess[1]       # the same problem up to rounding: the same guess
+        else:
+            w = self._guess_weights(cl, target_b)
+        guess = (np.array(target_b, float), w)
+        xy, yaw, fz = self._frame(tuple(align(cl, w)), fz)
+        return xy, yaw, fz, self._to_body(target_xyz, xy, yaw, fz), guess
 
     def _try_hand(self, cl, target_xyz, target_b, xy, yaw, fz, align, obs, checkpoint, near=None):
         """One hand's stroke solution (at the aligned stance) and its un-avoided motion measured;
         ``near``: this hand's :meth:`solve` from a stance that may be the same (``synthesize``)."""
-        xy, yaw, fz, target_b = self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align)
+        xy, yaw, fz, target_b, _ = self._aligned(cl, target_xyz, target_b, xy, yaw, fz, align, near)
         if near is not None and near.target_b is not None and \
                 float(np.max(np.abs(near.target_b - target_b))) <= _SAME_TARGET_M:
             sol = near              # the same problem up to rounding: the same answer

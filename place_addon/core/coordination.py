@@ -166,21 +166,34 @@ def action_stance(goal, cluster, weights, window_s: float, skip_s: float = 0.0):
     """
     w = np.asarray(weights, float)
     w = w / w.sum()
-    u = float(np.clip(window_s + skip_s, 0.0, (cluster.n_frames - 1) / cluster.fps)) * cluster.fps
+    u = min(max(window_s + skip_s, 0.0), (cluster.n_frames - 1) / cluster.fps) * cluster.fps
     i0 = int(math.floor(u))
     i1 = min(i0 + 1, cluster.n_frames - 1)
     fr = u - i0
-    root = w @ ((1.0 - fr) * cluster.root[:, i0] + fr * cluster.root[:, i1])      # body frame
-    fwd = cluster.skeleton.forward
-    q0, qe = (quat.normalize(w @ cluster.rotations[:, i, 0]) for i in (0, int(round(u))))
-    h0, he = float(_heading_of(q0, fwd)), float(_heading_of(qe, fwd))
+    # Body frame; scalars as Python floats (a numpy call on a 4-vector costs more than the sum).
+    root = (w @ ((1.0 - fr) * cluster.root[:, i0] + fr * cluster.root[:, i1])).tolist()
+    fwd = tuple(float(c) for c in cluster.skeleton.forward)
+    h0, he = (_unit_heading((w @ cluster.rotations[:, i, 0]).tolist(), fwd) for i in (0, int(round(u))))
     drift_h = math.atan2(math.sin(he - h0), math.cos(he - h0))
     heading = float(goal[2]) - drift_h
     # Body frame → world: the stance's rotation maps the frame-0 heading h0 onto ``heading``.
-    start_xy = root[:2] - cluster.root[:, 0, :2].T @ w        # drift from the gesture's start
+    sx, sy = (cluster.root[:, 0, :2].T @ w).tolist()
+    start_x, start_y = root[0] - sx, root[1] - sy           # drift from the gesture's start
     c, s = math.cos(heading - h0), math.sin(heading - h0)
-    return (float(goal[0]) - (c * start_xy[0] - s * start_xy[1]),
-            float(goal[1]) - (s * start_xy[0] + c * start_xy[1]), heading)
+    return (float(goal[0]) - (c * start_x - s * start_y),
+            float(goal[1]) - (s * start_x + c * start_y), heading)
+
+
+def _unit_heading(q, forward):
+    """``_heading_of`` of one quaternion ``q`` (w, x, y, z floats) after normalising it
+    (``quat.normalize`` then ``quat.yaw_of``, the same arithmetic on floats)."""
+    n = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-12)
+    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    vx, vy, vz = forward
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return math.atan2(vy + w * ty + (z * tx - x * tz), vx + w * tx + (y * tz - z * ty))
 
 
 def _heading_of(q, forward):

@@ -479,15 +479,18 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
         # Neutral eye: its rest rotation under the (new) head; then the shortest turn onto
         # the gaze point, clamped at the anatomical limit.  Both eyes at once: (n, eyes, ·).
         rest = skel.rest_rotations[eyes]
+        # The turn is found in the neutral eye's own frame (the gaze direction taken into it):
+        # there it starts from the eye's forward axis, and the new local rotation is the rest
+        # rotation followed by it.
         W_neutral = quat.mul(wrot2[:, skel.parents[eyes]], rest)
-        f0 = quat.rotate(W_neutral, np.array(f_eye))
-        want = _unit(eye_pt[:, None] - pos2[:, eyes])
+        f0 = np.array(f_eye)
+        want = quat.rotate(quat.inv(W_neutral), _unit(eye_pt[:, None] - pos2[:, eyes]))
         ang = np.arccos(np.clip(np.sum(f0 * want, -1), -1.0, 1.0))
-        Re = quat.between(f0, want)
+        Re = quat.between(np.broadcast_to(f0, want.shape), want)
         beyond = ang > lim_e
         if beyond.any():           # only there is the turn cut short (slerp at 1 is the turn)
             Re[beyond] = quat.slerp(quat.identity(int(beyond.sum())), Re[beyond], lim_e / ang[beyond])
-        sub[:, eyes] = quat.mul(rest, quat.mul(quat.inv(W_neutral), quat.mul(Re, W_neutral)))
+        sub[:, eyes] = quat.mul(rest, Re)
         eye_err = np.degrees(np.minimum(ang, lim_e)).max(axis=1)
         eyes_reach = np.all(ang <= lim_e, axis=1)
     if frames is not None:

@@ -136,7 +136,8 @@ class Coordinated:
     foot_ik_error_m: float      # largest ankle distance from its target after the stop
     locomotion_end_frame: int
     world: tuple                # (positions (T, J, 3), rotations (T, J, 4)): FK of ``clip``,
-                                # computed once here and shared by gaze and metrics
+                                # computed once here and shared by gaze and metrics (None
+                                # in a pipeline Step: its gaze updated the arrays in place)
 
     @property
     def fps(self) -> float:

@@ -344,14 +344,17 @@ def _sweep_point(origin, p0, p1, s):
 def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dict, forward: dict,
                limit: HeadLimit | None = None, walk_end: float | None = None,
                floor_z: float = 0.0, time_offset: float = 0.0,
-               options: GazeOptions | None = None, frames=None, world=None) -> GazeResult:
+               options: GazeOptions | None = None, frames=None, world=None,
+               world_in_place: bool = False) -> GazeResult:
     """Animate neck, head and eyes of ``clip`` for ``plan`` (see the module contract).
 
     ``observer_eyes``: one eye point (3,) or one per observer (n, 3), indexed by the
     events' ``observer``.  ``time_offset``: the clip time of the plan's clock zero
     (sequences put several demonstrations on one clip).  ``frames``: optional slice of frames to rewrite
     (default all); other frames are returned unchanged.  ``world``: the FK of ``clip``
-    (positions, rotations) when the caller has it (``coordination.Coordinated.world``).
+    (positions, rotations) when the caller has it (``coordination.Coordinated.world``);
+    ``world_in_place``: the caller hands those arrays over, and (without ``frames``) they are
+    updated in place into the result's FK (``GazeResult.world``) instead of copied.
     """
     o = options if options is not None else GazeOptions()
     skel = clip.skeleton
@@ -466,7 +469,8 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
 
     # The new FK of these frames: neck and head as just aimed, then what hangs below them (the
     # eyes' positions; their rotations follow below).
-    pos2, wrot2 = pos.copy(), wrot.copy()
+    pos2, wrot2 = (pos, wrot) if world_in_place and world is not None and frames is None else \
+        (pos.copy(), wrot.copy())
     wrot2[:, neck], wrot2[:, head] = W_neck, W_head
     pos2[:, head] = pos[:, neck] + quat.rotate(W_neck, skel.offsets[head])
     _fk_levels(skel, hanging, pos2, wrot2, sub)

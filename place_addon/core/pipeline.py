@@ -724,6 +724,7 @@ class Planner:
             cp("gaze")
             t0 = time.perf_counter()
             gz, world, plan_g, head_rot, contacts = self._gaze(co, c, scene, tpos, k, opt)
+            co = replace(co, world=None)      # the gaze updated its arrays into ``world``
             add("gaze", t0)
             cp("metrics")
             t0 = time.perf_counter()
@@ -782,7 +783,7 @@ class Planner:
         plan_g = plan_gaze(tl, k, opt.gaze)
         res = apply_gaze(clip, plan_g, tpos, eyes, self.roles, self.forward,
                          HeadLimit(z_heading, math.radians(cand.phi_deg)), walk_end=co.locomotion_end,
-                         floor_z=scene.floor_z, options=opt.gaze, world=co.world)
+                         floor_z=scene.floor_z, options=opt.gaze, world=co.world, world_in_place=True)
         return res.clip, res.world, plan_g, head_rot, res.contacts
 
     def _leg_metrics(self, scene, clip, world, co, loco, ar, cand, tpos, plan_g, head_rot, opt, contacts=()):

@@ -105,8 +105,14 @@ def test_gaze_with_the_callers_fk_is_the_same_and_returns_the_new_clips_fk(stand
     own = apply_gaze(clip, plan, target, observers, humanoid.roles(), humanoid.role_forward_axes(), **kw)
     given = apply_gaze(clip, plan, target, observers, humanoid.roles(), humanoid.role_forward_axes(),
                        world=clip.fk(), **kw)
-    np.testing.assert_array_equal(own.clip.rotations, given.clip.rotations)
-    for res in (own, given):
+    # Handed over (the pipeline's way), the caller's arrays become the result's FK, uncopied.
+    handed = clip.fk()
+    in_place = apply_gaze(clip, plan, target, observers, humanoid.roles(), humanoid.role_forward_axes(),
+                          world=handed, world_in_place=True, **kw)
+    assert in_place.world[0] is handed[0] and in_place.world[1] is handed[1]
+    for res in (given, in_place):
+        np.testing.assert_array_equal(own.clip.rotations, res.clip.rotations)
+    for res in (own, given, in_place):
         pos, rot = res.clip.fk()
         np.testing.assert_allclose(res.world[0], pos, atol=1e-12)
         assert np.max(quat.angle(res.world[1], rot)) < 1e-6

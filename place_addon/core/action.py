@@ -1109,8 +1109,13 @@ class BlendedAction:
 
     @staticmethod
     def _to_body(p, xy, yaw, floor_z):
-        p = np.asarray(p, float) - np.array([xy[0], xy[1], floor_z])
-        return quat.rotate(quat.from_yaw(-yaw), p)
+        p = np.asarray(p, float)
+        if p.shape == (3,):
+            # One point (a target): plain floats, a numpy call on a 3-vector costs more.
+            x, y, z = float(p[0]) - float(xy[0]), float(p[1]) - float(xy[1]), float(p[2]) - floor_z
+            c, s = math.cos(yaw), math.sin(yaw)
+            return np.array([c * x + s * y, c * y - s * x, z])
+        return quat.rotate(quat.from_yaw(-yaw), p - np.array([xy[0], xy[1], floor_z]))
 
     def _hand_order(self, target_b):
         if self.hand != "auto":
@@ -1715,7 +1720,8 @@ class _Avoider:
         self.checkpoint = checkpoint
         self.W = W.copy()
         self.target_b = target_b
-        self.R = quat.to_matrix(quat.from_yaw(yaw))
+        c, s = math.cos(yaw), math.sin(yaw)
+        self.R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])     # the yaw's rotation
         self.offset = np.array([xy[0], xy[1], fz])
         self.touch = action.mode == "touch"
         self.frames = np.arange(cl.n_frames)

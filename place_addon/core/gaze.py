@@ -326,6 +326,15 @@ def _fk_levels(skel, levels, pos, wrot, local):
             wrot[:, rgroup] = quat.mul(wrot[:, rpar], local[:, rgroup])
 
 
+def _part_of_turn(q, t: float):
+    """``quat.slerp(identity, q, t)`` (the same arithmetic) for unit quaternions ``q`` (n, 4)
+    with w ≥ 0 (``quat.between``'s): no sign to settle, and the identity's terms are 1 and 0."""
+    wa, wb = quat._slerp_weights(np.abs(q[:, 0]), t)
+    out = q * wb[:, None]
+    out[:, 0] += wa
+    return quat.normalize(out)
+
+
 def _sweep_point(origin, p0, p1, s):
     """:func:`_sweep` for one point: where a shift that started at ``p0`` has got to."""
     d0, d1 = p0 - origin, p1 - origin
@@ -457,7 +466,7 @@ def apply_gaze(clip: Clip, plan: GazePlan, target_xyz, observer_eyes, roles: dic
     # Rotation from the current head direction onto the aim, shared by neck and head.
     cur = quat.rotate(wrot[:, head], f_head)
     R = quat.between(cur, aim)
-    Rn = quat.slerp(quat.identity(n), R, np.full(n, o.neck_share))
+    Rn = _part_of_turn(R, o.neck_share)
     W_neck = quat.mul(Rn, wrot[:, neck])
     W_head = quat.mul(R, wrot[:, head])
     rots = clip.rotations.copy()

@@ -414,17 +414,20 @@ def test_synthesis_reuses_a_solve_of_the_same_aligned_stance(pointing):
 
     sol = pointing.solve(stance, target, align=align)
     fresh = pointing.synthesize(stance, target, align=align)
-    runs = []
-    solve_body = pointing._solve_body
+    runs, guesses = [], []
+    solve_body, guess_weights = pointing._solve_body, pointing._guess_weights
     pointing._solve_body = lambda *a, **k: runs.append(1) or solve_body(*a, **k)
+    pointing._guess_weights = lambda *a, **k: guesses.append(1) or guess_weights(*a, **k)
     try:
         reused = pointing.synthesize(stance, target, align=align, near=sol)
-        assert runs == []
+        assert runs == [] and guesses == []        # solve's initial guess placed the stance too
         moved = Stance(np.array([1.03, 2.0]), 0.4)
         elsewhere = pointing.synthesize(moved, target, near=sol)
         assert runs == [1]
+        pointing.synthesize(moved, target, align=align, near=sol)
+        assert guesses == [1]                      # another body-frame target: guessed afresh
     finally:
-        del pointing._solve_body
+        del pointing._solve_body, pointing._guess_weights
     assert reused.hand == fresh.hand == sol.hand
     assert_allclose(reused.weights, fresh.weights, atol=1e-9)
     assert_allclose(reused.clip.rotations, fresh.clip.rotations, atol=1e-9)

@@ -93,6 +93,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from dataclasses import fields as dataclass_fields
 from dataclasses import field as dc_field
 from typing import Protocol, runtime_checkable
 
@@ -455,6 +456,25 @@ class PlacementResult:
         return self.candidates[0]
 
 
+def _frozen_maker(cls):
+    """``cls(*values)`` for a frozen dataclass without defaults or ``__post_init__``, the
+    instance's fields set in one dict update: the generated ``__init__`` calls
+    ``object.__setattr__`` once per field (~4 µs for a Candidate's 21, a third of the
+    search's packing), and the search builds one per valid orientation."""
+    names = tuple(f.name for f in dataclass_fields(cls))
+    new = object.__new__
+
+    def make(*values):
+        obj = new(cls)
+        obj.__dict__.update(zip(names, values, strict=True))
+        return obj
+    return make
+
+
+_new_candidate = _frozen_maker(Candidate)
+_new_observer_terms = _frozen_maker(ObserverTerms)
+
+
 # --------------------------------------------------------------------------- search
 
 
@@ -577,10 +597,19 @@ def may_reach_placements(scene: SceneModel, action: ActionModel, field: ReachFie
     if not (math.isfinite(d_pref) and d_pref > 0.0):
         return True
     grid = field.grid
+    pt = scene.target.position[:2]
+    # Quick yes (the usual answer, ~10x cheaper than the scan below): a reached node in the
+    # cell of a point at d_pref from p_t has its centre within sqrt(2)/2 cell of that distance.
+    n_ring = max(8, int(math.ceil(2.0 * math.pi * d_pref / grid.cell)))
+    ang = np.arange(n_ring) * (2.0 * math.pi / n_ring)
+    ring = grid.cell_of(np.stack([pt[0] + d_pref * np.cos(ang), pt[1] + d_pref * np.sin(ang)], axis=1))
+    ring = ring[grid.inside(ring)]
+    ring_nodes = grid.node_of[ring[:, 0], ring[:, 1]]
+    if np.isfinite(field.dist[ring_nodes[ring_nodes >= 0]]).any():
+        return True
     radii = np.array([d_pref] + [d_pref + dd for _, dd in _perturbations(opt, d_pref)])
     near = 4.0 * grid.cell
     # the nodes of the cells within the outer radius's square around p_t, those reached
-    pt = scene.target.position[:2]
     far = float(radii.max()) + near
     (y0, x0), (y1, x1) = np.clip(grid.cell_of(np.stack([pt - far, pt + far])), 0, np.array(grid.shape) - 1)
     nodes = grid.node_of[y0:y1 + 1, x0:x1 + 1].ravel()
@@ -760,31 +789,10 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
                                       f"the observer (minimum {opt.min_visibility:.0%})"))
             continue
         vo_j, vt_j, nk_j, al_j, ph_j = per_obs[j]
-        terms = tuple(ObserverTerms(name, s, vo_j[b], vt_j[b], nk_j[b], al_j[b], ph_j[b])
-                      for b, (name, s) in enumerate(names_share))
-        valid.append(Candidate(
-            rotation_deg=float(rot[i]),
-            alpha_deg=al,
-            beta_deg=be,
-            theta_deg=th,
-            phi_deg=ph,
-            position=pos[i].copy(),
-            heading=h,
-            distance=dist_j,
-            perturbation=pert[i],
-            visibility_observer=vo_min,
-            visibility_target=vt_min,
-            neck_deg=nk,
-            head_limit_heading=hl,
-            e_vis=ev,
-            e_neck=en,
-            e_action=ea,
-            path_length=pl,
-            cost=cst,
-            feasibility=feas[i],
-            comfort_cost=cf,
-            observers=terms,
-        ))
+        terms = tuple([_new_observer_terms(name, s, vo_j[b], vt_j[b], nk_j[b], al_j[b], ph_j[b])
+                       for b, (name, s) in enumerate(names_share)])
+        valid.append(_new_candidate(float(rot[i]), al, be, th, ph, pos[i].copy(), h, dist_j, pert[i], vo_min, vt_min,
+                                    nk, hl, ev, en, ea, pl, cst, feas[i], cf, terms))
     lap("ranking")
 
 

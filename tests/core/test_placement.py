@@ -426,3 +426,20 @@ def test_action_protocol_and_stance():
     s = Stance(np.array([1.0, 2.0]), 0.5)
     assert ReachLimited().feasible(s, np.array([1.5, 2.0, 0.8]), None).ok
     assert isinstance(PlacementFrame(np.zeros(2), 0.0, "start").rotated(90).z_heading, float)
+
+
+def test_search_builds_candidates_as_their_constructor_does():
+    """The search packs its results with a fast maker (one dict update, not one
+    ``object.__setattr__`` per field): the same fields and values as the dataclass
+    constructor, still frozen, and a wrong number of values is an error."""
+    import dataclasses
+
+    from place_addon.core import placement as pl
+
+    values = tuple(float(i) for i in range(len(dataclasses.fields(pl.Candidate))))
+    made, built = pl._new_candidate(*values), pl.Candidate(*values)
+    assert made.__dict__ == built.__dict__ and made == built and hash(made) == hash(built)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made.cost = 0.0
+    with pytest.raises(ValueError):
+        pl._new_observer_terms("viewer", 1.0)

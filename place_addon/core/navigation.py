@@ -772,16 +772,31 @@ class _OutlineIndex:
     sorted by length.
     """
 
+    #: The tables the queries read, built on the first query: a plan seldom asks (its exact
+    #: clearances come from the band lists and ``NavGrid._edge_tiles``), and they cost a few
+    #: ms per footprint, the first Plan's in Blender.
+    _TABLES = ("_ends", "bucket_edge", "ptr", "listed", "dist2", "nearest", "off_r2", "off_flat")
+
     def __init__(self, edges, lo, shape, h, reach):
         pad = int(np.ceil(reach / h)) + 2
-        self.edges, self.lo, self.h, self.pad = edges, lo, h, pad
-        self._ends = [np.ascontiguousarray(edges[:, i, j]) for i in (0, 1) for j in (0, 1)]
+        self.edges, self.lo, self.h, self.pad, self.shape = edges, lo, h, pad, tuple(shape)
         # farthest distance answered: a ring runs to it plus eps plus a point's offset
         # from its cell centre (under 2 cells), and the padding must hold the ring
         self.reach = (pad - 2) * h
-        ny, nx = shape
-        self.wide = nx + 2 * pad
+        self.wide = shape[1] + 2 * pad
         self.eps = h * (np.sqrt(0.5) + 0.125)
+
+    def __getattr__(self, name):
+        # only for attributes not set yet: the tables, before the first query
+        if name not in _OutlineIndex._TABLES:
+            raise AttributeError(name)
+        self._build()
+        return self.__dict__[name]
+
+    def _build(self):
+        edges, lo, h, pad = self.edges, self.lo, self.h, self.pad
+        ny, nx = self.shape
+        ends = [np.ascontiguousarray(edges[:, i, j]) for i in (0, 1) for j in (0, 1)]
         d = edges[:, 1] - edges[:, 0]
         n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / (0.25 * h)).astype(np.int64), 1)
         edge, j = _expand(n)
@@ -790,27 +805,28 @@ class _OutlineIndex:
         ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx + 2 * pad) & (ij[:, 1] >= 0) & (ij[:, 1] < ny + 2 * pad)
         # pieces beyond the padding are farther than the caller's cap from every grid cell
         key = np.unique((ij[ok, 1] * self.wide + ij[ok, 0]) * len(edges) + edge[ok])
-        bucket, self.bucket_edge = np.divmod(key, len(edges))
+        bucket, bucket_edge = np.divmod(key, len(edges))
         size = (ny + 2 * pad) * self.wide
-        self.ptr = np.zeros(size + 1, dtype=np.int64)
-        np.cumsum(np.bincount(bucket, minlength=size), out=self.ptr[1:])
-        self.listed = (self.ptr[1:] > self.ptr[:-1])
-        empty = ~self.listed.reshape(ny + 2 * pad, self.wide)
+        ptr = np.zeros(size + 1, dtype=np.int64)
+        np.cumsum(np.bincount(bucket, minlength=size), out=ptr[1:])
+        listed = (ptr[1:] > ptr[:-1])
+        empty = ~listed.reshape(ny + 2 * pad, self.wide)
         if empty.all():
-            self.dist2 = np.full((ny, nx), np.iinfo(np.int64).max // 4)
-            self.nearest = np.zeros((ny, nx), dtype=np.int64)
+            dist2 = np.full((ny, nx), np.iinfo(np.int64).max // 4)
+            nearest = np.zeros((ny, nx), dtype=np.int64)
         else:
             ty, tx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
             gy, gx = np.mgrid[pad:pad + ny, pad:pad + nx]
             ty, tx = ty[pad:pad + ny, pad:pad + nx], tx[pad:pad + ny, pad:pad + nx]
-            self.dist2 = (ty - gy) ** 2 + (tx - gx) ** 2  # squared, in cells: exact
-            self.nearest = ty * self.wide + tx
+            dist2 = (ty - gy) ** 2 + (tx - gx) ** 2  # squared, in cells: exact
+            nearest = ty * self.wide + tx
         r = pad
         oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
         r2 = (oy * oy + ox * ox).ravel()
         order = np.argsort(r2, kind="stable")
-        self.off_r2 = r2[order]
-        self.off_flat = (oy.ravel() * self.wide + ox.ravel())[order]
+        # set last, all at once (a query on another thread meanwhile builds its own copy)
+        self.__dict__.update(_ends=ends, bucket_edge=bucket_edge, ptr=ptr, listed=listed, dist2=dist2,
+                             nearest=nearest, off_r2=r2[order], off_flat=(oy.ravel() * self.wide + ox.ravel())[order])
 
     def measure(self, px, py, buckets):
         """Exact distances from points (px, py) to the edges listed in their cells

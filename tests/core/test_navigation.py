@@ -397,8 +397,12 @@ def test_clearance_field_and_point_queries_are_exact_in_clutter(cluttered):
     assert near.mean() > 0.3 and (want == 0).mean() > 0.05 and (~near).sum() > 50
     assert_allclose(got[near], want[near], atol=1e-9)
     assert np.all(np.isinf(got[~near]))
-    # the outline index stands in for the footprint for points outside it
+    # the outline index stands in for the footprint for points outside it; its tables are
+    # built on the first query that needs them (a build alone leaves them out)
     assert len(grid.edges) < 0.5 * 3 * grid.n_filled
+    # (the fixture's grid, built afresh: the queries below build the tables)
+    grid = build_nav_grid(fp, [0.0, 0.0], [4.5, 3.5], body_radius=R, cell=0.05)
+    assert "ptr" not in vars(grid.outline)
     rng = np.random.default_rng(5)
     # on the grid, next to footprint vertices, and off the grid (near and far)
     p = np.concatenate([rng.uniform(0, 3, (600, 2)), fp[rng.integers(0, len(fp), 200), 0]

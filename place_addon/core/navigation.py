@@ -1257,8 +1257,11 @@ class ReachField:
     dist: np.ndarray  # (N,) metres from the start (block-graph estimate), inf where unreachable
     block_pred: np.ndarray  # (Nc,) previous block on the shortest block path, < 0 at the start
 
-    def query(self, points) -> Reachability:
-        """Reachability and path length (grid-metric estimate) of every goal at once."""
+    def query(self, points, clear=None) -> Reachability:
+        """Reachability and path length (grid-metric estimate) of every goal at once.
+
+        ``clear``: ``grid.points_clear(points)`` when the caller has it (placement tests
+        every stance's body before it asks), else it is tested here."""
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
         k = len(pts)
         grid = self.grid
@@ -1266,7 +1269,7 @@ class ReachField:
             return Reachability(np.zeros(k, bool), np.full(k, np.inf), (self.reason,) * k, np.full(k, -1))
         reasons = [""] * k
         lb, ub = grid._bounds(pts)
-        clear = grid._points_clear_within(pts, lb, ub)
+        clear = grid._points_clear_within(pts, lb, ub) if clear is None else np.asarray(clear, dtype=bool)
         inside = grid.inside(grid.cell_of(pts))
         node, cost, had_free = _connect(grid, pts, 1, self.dist, lb)
         retry = np.nonzero(node < 0)[0]
@@ -1366,21 +1369,21 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
 def reach_from(grid: NavGrid, start) -> ReachField:
     """One Dijkstra from ``start``: the field answering all reachability queries."""
     s = np.asarray(start, dtype=np.float64).reshape(-1)[:2]
-    n = len(grid.node_cells)
-    empty = dict(start_node=-1, dist=np.full(n, np.inf), block_pred=np.full(len(grid.coarse_centers), -9999))
+
+    def failed(reason):
+        return ReachField(grid, s, False, reason, start_node=-1, dist=np.full(len(grid.node_cells), np.inf),
+                          block_pred=np.full(len(grid.coarse_centers), -9999))
+
     cells = grid.cell_of(s[None])
     if not grid.inside(cells)[0]:
-        return ReachField(grid, s, False, "start position is outside the navigation area", **empty)
-    if not grid.points_clear(s[None])[0]:
+        return failed("start position is outside the navigation area")
+    lb, ub = grid._bounds(s[None])
+    if not grid._points_clear_within(s[None], lb, ub)[0]:
         c = float(grid.point_clearance(s[None], grid.body_radius)[0])
-        return ReachField(
-            grid, s, False,
-            f"start position is in collision (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)",
-            **empty,
-        )
-    node, cost, _ = _connect(grid, s[None], 3, None)
+        return failed(f"start position is in collision (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)")
+    node, cost, _ = _connect(grid, s[None], 3, None, lb)
     if node[0] < 0:
-        return ReachField(grid, s, False, "start position has no free space with enough clearance around it", **empty)
+        return failed("start position has no free space with enough clearance around it")
     sn = int(node[0])
     cs = int(grid.coarse_of_node[sn])
     cdist, block_pred = dijkstra(grid.coarse_graph, directed=True, indices=cs, return_predecessors=True)

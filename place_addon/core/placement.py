@@ -716,7 +716,8 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
         return
 
     idx = np.array(still)
-    reach = field.query(pos[idx])
+    # every stance left passed the body test on ``grid`` where it stands (perturbed ones too)
+    reach = field.query(pos[idx], clear=np.ones(len(idx), dtype=bool) if field.grid is grid else None)
     for j in np.flatnonzero(~reach.reachable).tolist():
         i = idx[j]
         rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "unreachable", reach.reason[j]))

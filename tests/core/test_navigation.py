@@ -94,6 +94,10 @@ def test_one_field_answers_all_goals_consistently_with_single_paths(passage):
             assert p.min_clearance >= R - 1e-9
         else:
             assert p.reason == why
+    # the caller's own body test (placement's) stands in for the field's: the same answers
+    given = field.query(goals, clear=grid.points_clear(goals))
+    assert np.array_equal(given.reachable, reach.reachable) and np.array_equal(given.length, reach.length)
+    assert given.reason == reach.reason and np.array_equal(given.node, reach.node)
 
 
 def test_bad_start_and_goals_are_reported_not_raised(passage):

@@ -453,15 +453,22 @@ def _per_query(values, k) -> np.ndarray:
     return np.full(k, float(arr)) if arr.ndim == 0 else arr.reshape(k)
 
 
+def _cross_rows(a, b):
+    """``np.cross`` of (k, 3) rows, the same products and differences (the same bits)
+    without its axis bookkeeping, which costs more than the arithmetic at a few hundred rows."""
+    a0, a1, a2, b0, b1, b2 = a[:, 0], a[:, 1], a[:, 2], b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
 def _ray_bundle(eyes, targets, eye_radius, target_radius, n_rays):
     """Centre ray plus a ring of ``n_rays - 1`` per query; radii are (k,) arrays."""
     k = len(eyes)
     u = targets - eyes
     u = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
     helper = np.where(np.abs(u[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
-    e1 = np.cross(u, helper)
+    e1 = _cross_rows(u, helper)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(u, e1)
+    e2 = _cross_rows(u, e1)
     ang = 2.0 * np.pi * np.arange(n_rays - 1) / max(n_rays - 1, 1)
     ring = np.concatenate([np.zeros((1, 2)), np.stack([np.cos(ang), np.sin(ang)], axis=1)])  # (n, 2)
     off = ring[None, :, 0:1] * e1[:, None, :] + ring[None, :, 1:2] * e2[:, None, :]  # (k, n, 3)

@@ -244,3 +244,16 @@ def test_task_copies_share_the_geometry_caches():
     # a scene of other geometry has its own
     other = scene_from_dict(sb.open_table_scene(observer_xy=(2.0, 2.5)))
     assert other.geometry_cache is not scene.geometry_cache
+
+
+def test_ray_bundle_frames_are_numpys_cross_products():
+    """The bundle's ring axes come from a row-wise cross product: bit for bit
+    ``np.cross`` (signed zeros too), for lines of sight in every direction."""
+    from place_addon.core.scene import _cross_rows
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(400, 3)), rng.normal(size=(400, 3))
+    a[::9] = 0.0
+    b[::4, 2] = -0.0
+    b[1::5] = [0.0, 0.0, 1.0]          # the bundle's helper axes
+    assert np.array_equal(_cross_rows(a, b).view(np.int64), np.cross(a, b).view(np.int64))

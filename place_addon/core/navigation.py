@@ -1232,13 +1232,20 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     sure[idx] = np.maximum(lb_point - s, at_centre - length + s) >= grid.body_radius
     choice = np.full(k * m, np.inf)
     choice[idx] = cost[idx]
+    # a point whose lower bound is positive lies outside the footprint: the outline decides
+    # its segments exactly (``segments_clear`` would find that bound again)
+    outside = np.zeros(k * m, dtype=bool)
+    outside[idx] = lb_point > 0.0
     rows = np.arange(k)
     while True:
         pick = rows * m + np.argmin(choice.reshape(k, m), axis=1)   # the first on a tie
         check = pick[np.isfinite(choice[pick]) & ~sure[pick]]
         if check.size == 0:
             break
-        clear = grid.segments_clear(points[owner[check]], cen[check])
+        if outside[check].all():
+            clear = grid._outside_segments_clear(points[owner[check]], cen[check])
+        else:
+            clear = grid.segments_clear(points[owner[check]], cen[check])
         sure[check[clear]] = True
         choice[check[~clear]] = np.inf
     best_cost = choice[pick]

@@ -347,6 +347,9 @@ class RankingScreen:
     def screen(self, positions, headings, target_xyz, scene):
         return self.action.screen(positions, headings, target_xyz, scene)
 
+    #: nothing beyond the screen: placement asks ``feasible`` of no stance (its contract)
+    screen_only = True
+
     def feasible(self, stance, target_xyz, scene):
         return Feasibility(True)
 

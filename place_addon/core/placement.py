@@ -9,7 +9,10 @@ Inputs: a ``SceneModel`` with target, observer and demonstrator; an ``action``
 implementing ``ActionModel`` (the action module's ``preferred_distance`` and
 ``feasible``, and optionally the batched cheap ``screen(positions, headings,
 target, scene) -> ActionScreen``: when present it judges every candidate first,
-and ``feasible`` is asked only for those it passes); optionally a prebuilt
+and ``feasible`` is asked only for those it passes; an action with a true
+``screen_only`` attribute tests nothing beyond its screen: ``feasible`` is not asked,
+and every stance that passes is feasible with ``Feasibility(True)``: the pipeline's
+ranking, whose exact synthesis comes later); optionally a prebuilt
 ``navigation.NavGrid`` (one per scene and body radius) and ``ReachField`` (one per
 start), otherwise both are built here.
 
@@ -209,6 +212,9 @@ class ActionModel(Protocol):
 
     def feasible(self, stance: Stance, target_xyz: np.ndarray, scene: SceneModel) -> Feasibility:
         """Can the action address ``target_xyz`` from ``stance`` in ``scene``?"""
+
+
+_SCREENED = Feasibility(True)  # what a stance the screen passes gets from a ``screen_only`` action
 
 
 class PlacementError(ValueError):
@@ -682,10 +688,11 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
             m = apply_model(frame.origin, z, obs_xy, dist)
 
     # action feasibility (the action module's query), perturbing when the action collides
-    feas = {}
-    still = []
+    exact = not getattr(action, "screen_only", False)
+    feas = {} if exact else dict.fromkeys(alive, _SCREENED)
+    still = [] if exact else list(alive)
     moved = False
-    for i in alive:
+    for i in alive if exact else ():
         f = action.feasible(Stance(pos[i].copy(), float(m.heading[i])), target, scene)
         if not f.ok and f.collides:
             for da, dd in opt.perturbations:

@@ -307,6 +307,39 @@ def test_the_exact_action_check_sees_the_stance_the_screen_perturbed_to():
         assert asked and all(s.heading == c.heading for s in asked)
 
 
+class ScreenOnly(ScreenedAtOneAngle):
+    """The same screen and no test beyond it (``screen_only``, as the pipeline's ranking):
+    its ``feasible`` would reject everything, and must not be asked."""
+
+    screen_only = True
+
+    def feasible(self, stance, target_xyz, scene):
+        return Feasibility(False, 0.0, False, "asked")
+
+
+class ScreenThenYes(ScreenedAtOneAngle):
+    def feasible(self, stance, target_xyz, scene):
+        return Feasibility(True)
+
+
+def test_an_action_without_a_feasible_test_gets_the_stances_its_screen_passes():
+    """``screen_only``: the candidates of an action whose exact check accepts every stance
+    the screen passes, field for field, and their feasibility is ``Feasibility(True)``."""
+    scene = scene_from_dict(sb.open_table_scene(observer_xy=(2.0, 2.5)))
+    t = scene.target.position[:2]
+    probe = find_placements(scene, ReachLimited())
+    c0 = next(c for c in probe.candidates if c.rotation_deg == 0.0)
+    bearing = math.degrees(math.atan2(*(c0.position - t)[::-1])) + 2.0
+    only, yes = find_placements(scene, ScreenOnly(bearing, 40.0)), find_placements(scene, ScreenThenYes(bearing, 40.0))
+    assert 0 < len(only.candidates) < 72 and only.rejection_counts().get("action", 0) > 0
+    assert isinstance(ScreenOnly(bearing, 40.0), ActionModel)
+    key = lambda c: (c.rotation_deg, c.cost, tuple(c.position), c.heading, c.perturbation, c.feasibility)
+    assert [key(c) for c in only.candidates] == [key(c) for c in yes.candidates]
+    assert [(x.rotation_deg, x.reason, x.detail) for x in only.rejected] == \
+        [(x.rotation_deg, x.reason, x.detail) for x in yes.rejected]
+    assert all(c.feasibility == Feasibility(True) for c in only.candidates)
+
+
 def test_action_feasibility_rejections_carry_the_reason():
     _, r = run(sb.open_table_scene(observer_xy=(2.0, 2.5)), ReachLimited(cone_deg=25.0))
     act = [x for x in r.rejected if x.reason == "action"]

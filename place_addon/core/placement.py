@@ -463,16 +463,18 @@ class PlacementResult:
 
 
 def _frozen_maker(cls):
-    """``cls(*values)`` for a frozen dataclass without defaults or ``__post_init__``, the
+    """``cls(**fields)`` for a frozen dataclass without defaults or ``__post_init__``, the
     instance's fields set in one dict update: the generated ``__init__`` calls
     ``object.__setattr__`` once per field (~4 µs for a Candidate's 21, a third of the
     search's packing), and the search builds one per valid orientation."""
-    names = tuple(f.name for f in dataclass_fields(cls))
+    names = frozenset(f.name for f in dataclass_fields(cls))
     new = object.__new__
 
-    def make(*values):
+    def make(**values):
+        if values.keys() != names:
+            raise TypeError(f"{cls.__name__}: expected the fields {sorted(names)}, got {sorted(values)}")
         obj = new(cls)
-        obj.__dict__.update(zip(names, values, strict=True))
+        obj.__dict__.update(values)
         return obj
     return make
 
@@ -797,10 +799,33 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
                                       f"the observer (minimum {opt.min_visibility:.0%})"))
             continue
         vo_j, vt_j, nk_j, al_j, ph_j = per_obs[j]
-        terms = tuple([_new_observer_terms(name, s, vo_j[b], vt_j[b], nk_j[b], al_j[b], ph_j[b])
+        terms = tuple([_new_observer_terms(name=name, importance=s, visibility_observer=vo_j[b],
+                                           visibility_target=vt_j[b], neck_deg=nk_j[b], alpha_deg=al_j[b],
+                                           phi_deg=ph_j[b])
                        for b, (name, s) in enumerate(names_share)])
-        valid.append(_new_candidate(float(rot[i]), al, be, th, ph, pos[i].copy(), h, dist_j, pert[i], vo_min, vt_min,
-                                    nk, hl, ev, en, ea, pl, cst, feas[i], cf, terms))
+        valid.append(_new_candidate(
+            rotation_deg=float(rot[i]),
+            alpha_deg=al,
+            beta_deg=be,
+            theta_deg=th,
+            phi_deg=ph,
+            position=pos[i].copy(),
+            heading=h,
+            distance=dist_j,
+            perturbation=pert[i],
+            visibility_observer=vo_min,
+            visibility_target=vt_min,
+            neck_deg=nk,
+            head_limit_heading=hl,
+            e_vis=ev,
+            e_neck=en,
+            e_action=ea,
+            path_length=pl,
+            cost=cst,
+            feasibility=feas[i],
+            comfort_cost=cf,
+            observers=terms,
+        ))
     lap("ranking")
 
 

@@ -464,15 +464,19 @@ def test_action_protocol_and_stance():
 def test_search_builds_candidates_as_their_constructor_does():
     """The search packs its results with a fast maker (one dict update, not one
     ``object.__setattr__`` per field): the same fields and values as the dataclass
-    constructor, still frozen, and a wrong number of values is an error."""
+    constructor, still frozen, and a missing or unknown field is an error."""
     import dataclasses
 
     from place_addon.core import placement as pl
 
-    values = tuple(float(i) for i in range(len(dataclasses.fields(pl.Candidate))))
-    made, built = pl._new_candidate(*values), pl.Candidate(*values)
+    values = {f.name: float(i) for i, f in enumerate(dataclasses.fields(pl.Candidate))}
+    made, built = pl._new_candidate(**values), pl.Candidate(**values)
     assert made.__dict__ == built.__dict__ and made == built and hash(made) == hash(built)
     with pytest.raises(dataclasses.FrozenInstanceError):
         made.cost = 0.0
-    with pytest.raises(ValueError):
-        pl._new_observer_terms("viewer", 1.0)
+    with pytest.raises(TypeError, match="ObserverTerms: expected the fields"):
+        pl._new_observer_terms(name="viewer", importance=1.0)
+    misspelt = dict(values)
+    misspelt["costs"] = misspelt.pop("cost")
+    with pytest.raises(TypeError, match="Candidate: expected the fields"):
+        pl._new_candidate(**misspelt)

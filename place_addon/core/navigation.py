@@ -26,7 +26,7 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     field and the band lists exactly. For later queries the outline edges are
     bucketed by cell and an exact Euclidean distance transform of the buckets bounds
     every point's distance, so a query measures only the edges in a thin ring of
-    buckets (``_OutlineIndex``). ``NavGrid.closest`` answers exact point queries from
+    buckets (``_OutlineIndex``, built on the first query that needs it). ``NavGrid.closest`` answers exact point queries from
     the same structures; the footprint BVH (``obstacles``) is built only when a query
     leaves the grid or its reach. All of that but the free cells, the band lists and
     the graph is independent of the radius: grids of several radii over one footprint

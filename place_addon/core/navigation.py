@@ -92,6 +92,8 @@ _TILE_PAD = 0.5
 # Segment x outline edge box tests one exact segment test may make at most
 # (NavGrid._outside_segments_clear); beyond, the piece-based test runs instead.
 _OUTLINE_BOX_TESTS = 200_000
+# Segments up to which segments_clear tests starts outside the footprint exactly at once.
+_FEW_SEGMENTS = 4
 # the four cell centres around a point, from the one below and left of it (NavGrid._bounds)
 _CORNER_X = np.array([[0, 1, 0, 1]])
 _CORNER_Y = np.array([[0, 0, 1, 1]])
@@ -393,7 +395,9 @@ class NavGrid:
     def segments_clear(self, p0, p1) -> np.ndarray:
         """True where the whole segment keeps at least ``body_radius`` clearance (exact).
 
-        Samples 8 cells apart reject most crossing segments by the grid's upper bounds.
+        A few segments whose starts the grid bounds put outside the footprint go straight
+        to the outline (``_outside_segments_clear``). Otherwise samples 8 cells apart
+        reject most crossing segments by the grid's upper bounds.
         A segment whose start the grid bounds put outside the footprint is then decided
         by the outline edges near it (``_outside_segments_clear``). The others are cut
         into pieces whose cell bounds decide most of them; pieces they leave open lie in
@@ -409,6 +413,12 @@ class NavGrid:
         k = len(p0)
         if k == 0:
             return np.zeros(0, dtype=bool)
+        if k <= _FEW_SEGMENTS:
+            # a few segments from outside the footprint: the exact test costs what the
+            # prefilter below would
+            outside = self._bounds(p0)[0] > 0.0
+            if outside.all():
+                return self._outside_segments_clear(p0, p1)
         # points 8 cells apart find most crossing segments by their upper bounds alone (a
         # point near an obstacle)
         ok = ~self._sampled_blocked(p0, p1, 8.0 * self.cell)

@@ -259,6 +259,9 @@ def test_exact_checks_agree_with_brute_force_in_a_cluttered_room():
     want = d >= R
     assert 0.2 < want.mean() < 0.8  # both outcomes well represented
     assert np.array_equal(grid.segments_clear(p0, p1)[decided], want[decided])
+    # a few at a time (from clear starts the outline decides them without the prefilter)
+    few = np.concatenate([grid.segments_clear(p0[i:i + 3], p1[i:i + 3]) for i in range(0, 400, 3)])
+    assert np.array_equal(few[decided], want[decided])
     _, dp = closest_point_on_triangle(np.c_[p1, z][:, None], t3[None, :, 0], t3[None, :, 1], t3[None, :, 2])
     dp = dp.min(axis=1)
     near = np.abs(dp - R) > 1e-7

@@ -98,6 +98,7 @@ import time
 from dataclasses import dataclass, replace
 from dataclasses import fields as dataclass_fields
 from dataclasses import field as dc_field
+from functools import lru_cache
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -486,13 +487,16 @@ _new_observer_terms = _frozen_maker(ObserverTerms)
 # --------------------------------------------------------------------------- search
 
 
+@lru_cache(maxsize=8)
 def _rotation_order(step_deg: float) -> np.ndarray:
+    """The frame rotations in search order (read-only: one array per step, shared)."""
     n = int(round(360.0 / step_deg))
     k = np.arange(n)
     # 0, +s, -s, +2s, -2s, ... , 180
     offs = np.where(k % 2 == 1, (k + 1) // 2, -(k // 2)) * step_deg
     offs = _wrap_deg(offs)
     offs[np.isclose(offs, -180.0)] = 180.0
+    offs.flags.writeable = False
     return offs
 
 

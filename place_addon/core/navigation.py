@@ -26,7 +26,7 @@ scene and radius), or ``nav_grid_for_scene(scene, ...)``.
     field and the band lists exactly. For later queries the outline edges are
     bucketed by cell and an exact Euclidean distance transform of the buckets bounds
     every point's distance, so a query measures only the edges in a thin ring of
-    buckets (``_OutlineIndex``). ``NavGrid.closest`` answers exact point queries from
+    buckets (``_OutlineIndex``, built on the first query that needs it). ``NavGrid.closest`` answers exact point queries from
     the same structures; the footprint BVH (``obstacles``) is built only when a query
     leaves the grid or its reach. All of that but the free cells, the band lists and
     the graph is independent of the radius: grids of several radii over one footprint
@@ -92,6 +92,8 @@ _TILE_PAD = 0.5
 # Segment x outline edge box tests one exact segment test may make at most
 # (NavGrid._outside_segments_clear); beyond, the piece-based test runs instead.
 _OUTLINE_BOX_TESTS = 200_000
+# Segments up to which segments_clear tests starts outside the footprint exactly at once.
+_FEW_SEGMENTS = 4
 # the four cell centres around a point, from the one below and left of it (NavGrid._bounds)
 _CORNER_X = np.array([[0, 1, 0, 1]])
 _CORNER_Y = np.array([[0, 0, 1, 1]])
@@ -393,7 +395,9 @@ class NavGrid:
     def segments_clear(self, p0, p1) -> np.ndarray:
         """True where the whole segment keeps at least ``body_radius`` clearance (exact).
 
-        Samples 8 cells apart reject most crossing segments by the grid's upper bounds.
+        A few segments whose starts the grid bounds put outside the footprint go straight
+        to the outline (``_outside_segments_clear``). Otherwise samples 8 cells apart
+        reject most crossing segments by the grid's upper bounds.
         A segment whose start the grid bounds put outside the footprint is then decided
         by the outline edges near it (``_outside_segments_clear``). The others are cut
         into pieces whose cell bounds decide most of them; pieces they leave open lie in
@@ -409,6 +413,12 @@ class NavGrid:
         k = len(p0)
         if k == 0:
             return np.zeros(0, dtype=bool)
+        if k <= _FEW_SEGMENTS:
+            # a few segments from outside the footprint: the exact test costs what the
+            # prefilter below would
+            outside = self._bounds(p0)[0] > 0.0
+            if outside.all():
+                return self._outside_segments_clear(p0, p1)
         # points 8 cells apart find most crossing segments by their upper bounds alone (a
         # point near an obstacle)
         ok = ~self._sampled_blocked(p0, p1, 8.0 * self.cell)
@@ -772,16 +782,31 @@ class _OutlineIndex:
     sorted by length.
     """
 
+    #: The tables the queries read, built on the first query: a plan seldom asks (its exact
+    #: clearances come from the band lists and ``NavGrid._edge_tiles``), and they cost a few
+    #: ms per footprint, the first Plan's in Blender.
+    _TABLES = ("_ends", "bucket_edge", "ptr", "listed", "dist2", "nearest", "off_r2", "off_flat")
+
     def __init__(self, edges, lo, shape, h, reach):
         pad = int(np.ceil(reach / h)) + 2
-        self.edges, self.lo, self.h, self.pad = edges, lo, h, pad
-        self._ends = [np.ascontiguousarray(edges[:, i, j]) for i in (0, 1) for j in (0, 1)]
+        self.edges, self.lo, self.h, self.pad, self.shape = edges, lo, h, pad, tuple(shape)
         # farthest distance answered: a ring runs to it plus eps plus a point's offset
         # from its cell centre (under 2 cells), and the padding must hold the ring
         self.reach = (pad - 2) * h
-        ny, nx = shape
-        self.wide = nx + 2 * pad
+        self.wide = shape[1] + 2 * pad
         self.eps = h * (np.sqrt(0.5) + 0.125)
+
+    def __getattr__(self, name):
+        # only for attributes not set yet: the tables, before the first query
+        if name not in _OutlineIndex._TABLES:
+            raise AttributeError(name)
+        self._build()
+        return self.__dict__[name]
+
+    def _build(self):
+        edges, lo, h, pad = self.edges, self.lo, self.h, self.pad
+        ny, nx = self.shape
+        ends = [np.ascontiguousarray(edges[:, i, j]) for i in (0, 1) for j in (0, 1)]
         d = edges[:, 1] - edges[:, 0]
         n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / (0.25 * h)).astype(np.int64), 1)
         edge, j = _expand(n)
@@ -790,27 +815,28 @@ class _OutlineIndex:
         ok = (ij[:, 0] >= 0) & (ij[:, 0] < nx + 2 * pad) & (ij[:, 1] >= 0) & (ij[:, 1] < ny + 2 * pad)
         # pieces beyond the padding are farther than the caller's cap from every grid cell
         key = np.unique((ij[ok, 1] * self.wide + ij[ok, 0]) * len(edges) + edge[ok])
-        bucket, self.bucket_edge = np.divmod(key, len(edges))
+        bucket, bucket_edge = np.divmod(key, len(edges))
         size = (ny + 2 * pad) * self.wide
-        self.ptr = np.zeros(size + 1, dtype=np.int64)
-        np.cumsum(np.bincount(bucket, minlength=size), out=self.ptr[1:])
-        self.listed = (self.ptr[1:] > self.ptr[:-1])
-        empty = ~self.listed.reshape(ny + 2 * pad, self.wide)
+        ptr = np.zeros(size + 1, dtype=np.int64)
+        np.cumsum(np.bincount(bucket, minlength=size), out=ptr[1:])
+        listed = (ptr[1:] > ptr[:-1])
+        empty = ~listed.reshape(ny + 2 * pad, self.wide)
         if empty.all():
-            self.dist2 = np.full((ny, nx), np.iinfo(np.int64).max // 4)
-            self.nearest = np.zeros((ny, nx), dtype=np.int64)
+            dist2 = np.full((ny, nx), np.iinfo(np.int64).max // 4)
+            nearest = np.zeros((ny, nx), dtype=np.int64)
         else:
             ty, tx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
             gy, gx = np.mgrid[pad:pad + ny, pad:pad + nx]
             ty, tx = ty[pad:pad + ny, pad:pad + nx], tx[pad:pad + ny, pad:pad + nx]
-            self.dist2 = (ty - gy) ** 2 + (tx - gx) ** 2  # squared, in cells: exact
-            self.nearest = ty * self.wide + tx
+            dist2 = (ty - gy) ** 2 + (tx - gx) ** 2  # squared, in cells: exact
+            nearest = ty * self.wide + tx
         r = pad
         oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
         r2 = (oy * oy + ox * ox).ravel()
         order = np.argsort(r2, kind="stable")
-        self.off_r2 = r2[order]
-        self.off_flat = (oy.ravel() * self.wide + ox.ravel())[order]
+        # set last, all at once (a query on another thread meanwhile builds its own copy)
+        self.__dict__.update(_ends=ends, bucket_edge=bucket_edge, ptr=ptr, listed=listed, dist2=dist2,
+                             nearest=nearest, off_r2=r2[order], off_flat=(oy.ravel() * self.wide + ox.ravel())[order])
 
     def measure(self, px, py, buckets):
         """Exact distances from points (px, py) to the edges listed in their cells
@@ -1216,13 +1242,20 @@ def _connect(grid: NavGrid, points: np.ndarray, radius_cells: int, dist: np.ndar
     sure[idx] = np.maximum(lb_point - s, at_centre - length + s) >= grid.body_radius
     choice = np.full(k * m, np.inf)
     choice[idx] = cost[idx]
+    # a point whose lower bound is positive lies outside the footprint: the outline decides
+    # its segments exactly (``segments_clear`` would find that bound again)
+    outside = np.zeros(k * m, dtype=bool)
+    outside[idx] = lb_point > 0.0
     rows = np.arange(k)
     while True:
         pick = rows * m + np.argmin(choice.reshape(k, m), axis=1)   # the first on a tie
         check = pick[np.isfinite(choice[pick]) & ~sure[pick]]
         if check.size == 0:
             break
-        clear = grid.segments_clear(points[owner[check]], cen[check])
+        if outside[check].all():
+            clear = grid._outside_segments_clear(points[owner[check]], cen[check])
+        else:
+            clear = grid.segments_clear(points[owner[check]], cen[check])
         sure[check[clear]] = True
         choice[check[~clear]] = np.inf
     best_cost = choice[pick]
@@ -1241,8 +1274,11 @@ class ReachField:
     dist: np.ndarray  # (N,) metres from the start (block-graph estimate), inf where unreachable
     block_pred: np.ndarray  # (Nc,) previous block on the shortest block path, < 0 at the start
 
-    def query(self, points) -> Reachability:
-        """Reachability and path length (grid-metric estimate) of every goal at once."""
+    def query(self, points, clear=None) -> Reachability:
+        """Reachability and path length (grid-metric estimate) of every goal at once.
+
+        ``clear``: ``grid.points_clear(points)`` when the caller has it (placement tests
+        every stance's body before it asks), else it is tested here."""
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
         k = len(pts)
         grid = self.grid
@@ -1250,7 +1286,7 @@ class ReachField:
             return Reachability(np.zeros(k, bool), np.full(k, np.inf), (self.reason,) * k, np.full(k, -1))
         reasons = [""] * k
         lb, ub = grid._bounds(pts)
-        clear = grid._points_clear_within(pts, lb, ub)
+        clear = grid._points_clear_within(pts, lb, ub) if clear is None else np.asarray(clear, dtype=bool)
         inside = grid.inside(grid.cell_of(pts))
         node, cost, had_free = _connect(grid, pts, 1, self.dist, lb)
         retry = np.nonzero(node < 0)[0]
@@ -1350,21 +1386,21 @@ def _string_pull(grid: NavGrid, pts: np.ndarray, stride: int = 6) -> np.ndarray:
 def reach_from(grid: NavGrid, start) -> ReachField:
     """One Dijkstra from ``start``: the field answering all reachability queries."""
     s = np.asarray(start, dtype=np.float64).reshape(-1)[:2]
-    n = len(grid.node_cells)
-    empty = dict(start_node=-1, dist=np.full(n, np.inf), block_pred=np.full(len(grid.coarse_centers), -9999))
+
+    def failed(reason):
+        return ReachField(grid, s, False, reason, start_node=-1, dist=np.full(len(grid.node_cells), np.inf),
+                          block_pred=np.full(len(grid.coarse_centers), -9999))
+
     cells = grid.cell_of(s[None])
     if not grid.inside(cells)[0]:
-        return ReachField(grid, s, False, "start position is outside the navigation area", **empty)
-    if not grid.points_clear(s[None])[0]:
+        return failed("start position is outside the navigation area")
+    lb, ub = grid._bounds(s[None])
+    if not grid._points_clear_within(s[None], lb, ub)[0]:
         c = float(grid.point_clearance(s[None], grid.body_radius)[0])
-        return ReachField(
-            grid, s, False,
-            f"start position is in collision (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)",
-            **empty,
-        )
-    node, cost, _ = _connect(grid, s[None], 3, None)
+        return failed(f"start position is in collision (clearance {c:.2f} m < body radius {grid.body_radius:.2f} m)")
+    node, cost, _ = _connect(grid, s[None], 3, None, lb)
     if node[0] < 0:
-        return ReachField(grid, s, False, "start position has no free space with enough clearance around it", **empty)
+        return failed("start position has no free space with enough clearance around it")
     sn = int(node[0])
     cs = int(grid.coarse_of_node[sn])
     cdist, block_pred = dijkstra(grid.coarse_graph, directed=True, indices=cs, return_predecessors=True)

@@ -9,7 +9,10 @@ Inputs: a ``SceneModel`` with target, observer and demonstrator; an ``action``
 implementing ``ActionModel`` (the action module's ``preferred_distance`` and
 ``feasible``, and optionally the batched cheap ``screen(positions, headings,
 target, scene) -> ActionScreen``: when present it judges every candidate first,
-and ``feasible`` is asked only for those it passes); optionally a prebuilt
+and ``feasible`` is asked only for those it passes; an action with a true
+``screen_only`` attribute tests nothing beyond its screen: ``feasible`` is not asked,
+and every stance that passes is feasible with ``Feasibility(True)``: the pipeline's
+ranking, whose exact synthesis comes later); optionally a prebuilt
 ``navigation.NavGrid`` (one per scene and body radius) and ``ReachField`` (one per
 start), otherwise both are built here.
 
@@ -93,7 +96,9 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from dataclasses import fields as dataclass_fields
 from dataclasses import field as dc_field
+from functools import lru_cache
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -208,6 +213,9 @@ class ActionModel(Protocol):
 
     def feasible(self, stance: Stance, target_xyz: np.ndarray, scene: SceneModel) -> Feasibility:
         """Can the action address ``target_xyz`` from ``stance`` in ``scene``?"""
+
+
+_SCREENED = Feasibility(True)  # what a stance the screen passes gets from a ``screen_only`` action
 
 
 class PlacementError(ValueError):
@@ -455,16 +463,40 @@ class PlacementResult:
         return self.candidates[0]
 
 
+def _frozen_maker(cls):
+    """``cls(**fields)`` for a frozen dataclass without defaults or ``__post_init__``, the
+    instance's fields set in one dict update: the generated ``__init__`` calls
+    ``object.__setattr__`` once per field (~4 µs for a Candidate's 21, a third of the
+    search's packing), and the search builds one per valid orientation."""
+    names = frozenset(f.name for f in dataclass_fields(cls))
+    new = object.__new__
+
+    def make(**values):
+        if values.keys() != names:
+            raise TypeError(f"{cls.__name__}: expected the fields {sorted(names)}, got {sorted(values)}")
+        obj = new(cls)
+        obj.__dict__.update(values)
+        return obj
+    return make
+
+
+_new_candidate = _frozen_maker(Candidate)
+_new_observer_terms = _frozen_maker(ObserverTerms)
+
+
 # --------------------------------------------------------------------------- search
 
 
+@lru_cache(maxsize=8)
 def _rotation_order(step_deg: float) -> np.ndarray:
+    """The frame rotations in search order (read-only: one array per step, shared)."""
     n = int(round(360.0 / step_deg))
     k = np.arange(n)
     # 0, +s, -s, +2s, -2s, ... , 180
     offs = np.where(k % 2 == 1, (k + 1) // 2, -(k // 2)) * step_deg
     offs = _wrap_deg(offs)
     offs[np.isclose(offs, -180.0)] = 180.0
+    offs.flags.writeable = False
     return offs
 
 
@@ -577,10 +609,19 @@ def may_reach_placements(scene: SceneModel, action: ActionModel, field: ReachFie
     if not (math.isfinite(d_pref) and d_pref > 0.0):
         return True
     grid = field.grid
+    pt = scene.target.position[:2]
+    # Quick yes (the usual answer, ~10x cheaper than the scan below): a reached node in the
+    # cell of a point at d_pref from p_t has its centre within sqrt(2)/2 cell of that distance.
+    n_ring = max(8, int(math.ceil(2.0 * math.pi * d_pref / grid.cell)))
+    ang = np.arange(n_ring) * (2.0 * math.pi / n_ring)
+    ring = grid.cell_of(np.stack([pt[0] + d_pref * np.cos(ang), pt[1] + d_pref * np.sin(ang)], axis=1))
+    ring = ring[grid.inside(ring)]
+    ring_nodes = grid.node_of[ring[:, 0], ring[:, 1]]
+    if np.isfinite(field.dist[ring_nodes[ring_nodes >= 0]]).any():
+        return True
     radii = np.array([d_pref] + [d_pref + dd for _, dd in _perturbations(opt, d_pref)])
     near = 4.0 * grid.cell
     # the nodes of the cells within the outer radius's square around p_t, those reached
-    pt = scene.target.position[:2]
     far = float(radii.max()) + near
     (y0, x0), (y1, x1) = np.clip(grid.cell_of(np.stack([pt - far, pt + far])), 0, np.array(grid.shape) - 1)
     nodes = grid.node_of[y0:y1 + 1, x0:x1 + 1].ravel()
@@ -653,10 +694,11 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
             m = apply_model(frame.origin, z, obs_xy, dist)
 
     # action feasibility (the action module's query), perturbing when the action collides
-    feas = {}
-    still = []
+    exact = not getattr(action, "screen_only", False)
+    feas = {} if exact else dict.fromkeys(alive, _SCREENED)
+    still = [] if exact else list(alive)
     moved = False
-    for i in alive:
+    for i in alive if exact else ():
         f = action.feasible(Stance(pos[i].copy(), float(m.heading[i])), target, scene)
         if not f.ok and f.collides:
             for da, dd in opt.perturbations:
@@ -687,7 +729,8 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
         return
 
     idx = np.array(still)
-    reach = field.query(pos[idx])
+    # every stance left passed the body test on ``grid`` where it stands (perturbed ones too)
+    reach = field.query(pos[idx], clear=np.ones(len(idx), dtype=bool) if field.grid is grid else None)
     for j in np.flatnonzero(~reach.reachable).tolist():
         i = idx[j]
         rejected.append(Rejection(float(rot[i]), pos[i].copy(), float(m.heading[i]), "unreachable", reach.reason[j]))
@@ -760,9 +803,11 @@ def _evaluate(scene, action, grid, field, opt, frame, obs_xy, rot, d_pref, valid
                                       f"the observer (minimum {opt.min_visibility:.0%})"))
             continue
         vo_j, vt_j, nk_j, al_j, ph_j = per_obs[j]
-        terms = tuple(ObserverTerms(name, s, vo_j[b], vt_j[b], nk_j[b], al_j[b], ph_j[b])
-                      for b, (name, s) in enumerate(names_share))
-        valid.append(Candidate(
+        terms = tuple([_new_observer_terms(name=name, importance=s, visibility_observer=vo_j[b],
+                                           visibility_target=vt_j[b], neck_deg=nk_j[b], alpha_deg=al_j[b],
+                                           phi_deg=ph_j[b])
+                       for b, (name, s) in enumerate(names_share)])
+        valid.append(_new_candidate(
             rotation_deg=float(rot[i]),
             alpha_deg=al,
             beta_deg=be,

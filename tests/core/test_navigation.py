@@ -94,6 +94,10 @@ def test_one_field_answers_all_goals_consistently_with_single_paths(passage):
             assert p.min_clearance >= R - 1e-9
         else:
             assert p.reason == why
+    # the caller's own body test (placement's) stands in for the field's: the same answers
+    given = field.query(goals, clear=grid.points_clear(goals))
+    assert np.array_equal(given.reachable, reach.reachable) and np.array_equal(given.length, reach.length)
+    assert given.reason == reach.reason and np.array_equal(given.node, reach.node)
 
 
 def test_bad_start_and_goals_are_reported_not_raised(passage):
@@ -255,6 +259,9 @@ def test_exact_checks_agree_with_brute_force_in_a_cluttered_room():
     want = d >= R
     assert 0.2 < want.mean() < 0.8  # both outcomes well represented
     assert np.array_equal(grid.segments_clear(p0, p1)[decided], want[decided])
+    # a few at a time (from clear starts the outline decides them without the prefilter)
+    few = np.concatenate([grid.segments_clear(p0[i:i + 3], p1[i:i + 3]) for i in range(0, 400, 3)])
+    assert np.array_equal(few[decided], want[decided])
     _, dp = closest_point_on_triangle(np.c_[p1, z][:, None], t3[None, :, 0], t3[None, :, 1], t3[None, :, 2])
     dp = dp.min(axis=1)
     near = np.abs(dp - R) > 1e-7
@@ -397,8 +404,12 @@ def test_clearance_field_and_point_queries_are_exact_in_clutter(cluttered):
     assert near.mean() > 0.3 and (want == 0).mean() > 0.05 and (~near).sum() > 50
     assert_allclose(got[near], want[near], atol=1e-9)
     assert np.all(np.isinf(got[~near]))
-    # the outline index stands in for the footprint for points outside it
+    # the outline index stands in for the footprint for points outside it; its tables are
+    # built on the first query that needs them (a build alone leaves them out)
     assert len(grid.edges) < 0.5 * 3 * grid.n_filled
+    # (the fixture's grid, built afresh: the queries below build the tables)
+    grid = build_nav_grid(fp, [0.0, 0.0], [4.5, 3.5], body_radius=R, cell=0.05)
+    assert "ptr" not in vars(grid.outline)
     rng = np.random.default_rng(5)
     # on the grid, next to footprint vertices, and off the grid (near and far)
     p = np.concatenate([rng.uniform(0, 3, (600, 2)), fp[rng.integers(0, len(fp), 200), 0]

@@ -307,6 +307,39 @@ def test_the_exact_action_check_sees_the_stance_the_screen_perturbed_to():
         assert asked and all(s.heading == c.heading for s in asked)
 
 
+class ScreenOnly(ScreenedAtOneAngle):
+    """The same screen and no test beyond it (``screen_only``, as the pipeline's ranking):
+    its ``feasible`` would reject everything, and must not be asked."""
+
+    screen_only = True
+
+    def feasible(self, stance, target_xyz, scene):
+        return Feasibility(False, 0.0, False, "asked")
+
+
+class ScreenThenYes(ScreenedAtOneAngle):
+    def feasible(self, stance, target_xyz, scene):
+        return Feasibility(True)
+
+
+def test_an_action_without_a_feasible_test_gets_the_stances_its_screen_passes():
+    """``screen_only``: the candidates of an action whose exact check accepts every stance
+    the screen passes, field for field, and their feasibility is ``Feasibility(True)``."""
+    scene = scene_from_dict(sb.open_table_scene(observer_xy=(2.0, 2.5)))
+    t = scene.target.position[:2]
+    probe = find_placements(scene, ReachLimited())
+    c0 = next(c for c in probe.candidates if c.rotation_deg == 0.0)
+    bearing = math.degrees(math.atan2(*(c0.position - t)[::-1])) + 2.0
+    only, yes = find_placements(scene, ScreenOnly(bearing, 40.0)), find_placements(scene, ScreenThenYes(bearing, 40.0))
+    assert 0 < len(only.candidates) < 72 and only.rejection_counts().get("action", 0) > 0
+    assert isinstance(ScreenOnly(bearing, 40.0), ActionModel)
+    key = lambda c: (c.rotation_deg, c.cost, tuple(c.position), c.heading, c.perturbation, c.feasibility)
+    assert [key(c) for c in only.candidates] == [key(c) for c in yes.candidates]
+    assert [(x.rotation_deg, x.reason, x.detail) for x in only.rejected] == \
+        [(x.rotation_deg, x.reason, x.detail) for x in yes.rejected]
+    assert all(c.feasibility == Feasibility(True) for c in only.candidates)
+
+
 def test_action_feasibility_rejections_carry_the_reason():
     _, r = run(sb.open_table_scene(observer_xy=(2.0, 2.5)), ReachLimited(cone_deg=25.0))
     act = [x for x in r.rejected if x.reason == "action"]
@@ -426,3 +459,24 @@ def test_action_protocol_and_stance():
     s = Stance(np.array([1.0, 2.0]), 0.5)
     assert ReachLimited().feasible(s, np.array([1.5, 2.0, 0.8]), None).ok
     assert isinstance(PlacementFrame(np.zeros(2), 0.0, "start").rotated(90).z_heading, float)
+
+
+def test_search_builds_candidates_as_their_constructor_does():
+    """The search packs its results with a fast maker (one dict update, not one
+    ``object.__setattr__`` per field): the same fields and values as the dataclass
+    constructor, still frozen, and a missing or unknown field is an error."""
+    import dataclasses
+
+    from place_addon.core import placement as pl
+
+    values = {f.name: float(i) for i, f in enumerate(dataclasses.fields(pl.Candidate))}
+    made, built = pl._new_candidate(**values), pl.Candidate(**values)
+    assert made.__dict__ == built.__dict__ and made == built and hash(made) == hash(built)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made.cost = 0.0
+    with pytest.raises(TypeError, match="ObserverTerms: expected the fields"):
+        pl._new_observer_terms(name="viewer", importance=1.0)
+    misspelt = dict(values)
+    misspelt["costs"] = misspelt.pop("cost")
+    with pytest.raises(TypeError, match="Candidate: expected the fields"):
+        pl._new_candidate(**misspelt)

@@ -124,6 +124,7 @@ STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than 
 PAIR_GAP = 0.8                  # a departure/arrival pair needs more than this many mean steps of path between them
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
+_FIRST_BATCH = 4                # a walk step's first batch of terms scores this many times the best needed
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 WALK_STRIDES = (0.85, 1.0)      # stride scales of walk steps: shorter steps round tight corners
@@ -497,8 +498,17 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     f_out = 1 - foot
     # _aim_offsets from the projection's own offsets (the aimed point is the closest path
     # point shifted sideways along the smoothing chord's normal) and the chord alone.
-    s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur))
-    vx, vy = curve.chords_at(s_e)
+    s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur), _touchdown_box(locoset, foot, poses))
+    line = curve.chord_line(float(s_e.min()), float(s_e.max()))
+    if line is None:
+        vx, vy = curve.chords_at(s_e)
+    else:
+        # The touchdowns between two of the chord's breakpoints: its line, without a table
+        # lookup per touchdown (and a constant, floats, where the path runs straight).
+        b0, vx, dvx, vy, dvy = line
+        if dvx or dvy:
+            d = s_e - b0
+            vx, vy = vx + d * dvx, vy + d * dvy
     side = lat_off[f_out] / np.sqrt(np.maximum(vx * vx + vy * vy, 1e-300))
     dx, dy = ox + vy * side, oy - vx * side
     err = h - yaw_off[f_out] - np.arctan2(vy, vx)
@@ -519,7 +529,7 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
     """:func:`_step_costs`' costs (B, P, C) of the steps from ``start`` (B, 1, 1) to the
     touchdowns ``z`` (complex, as the costs), with the obstacle and corridor terms added:
     to every finite candidate, or with ``exact_best`` n to the cheapest without them first,
-    in growing batches, until each walker's n-th best full cost is no more than the cheapest
+    in growing batches per walker, until its n-th best full cost is no more than the cheapest
     cost without the terms left out (those stay at infinity: the terms are never negative).
     Returns the costs and the touchdowns' arc lengths on the planned path (NaN where not
     scored; None without ``corridor`` or where no term needed scoring)."""
@@ -527,9 +537,10 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
     flat, zf, start = cost.reshape(B, -1), z.reshape(B, -1), start.reshape(B)
     path_window = None if corridor is None else _search_window(s_path)
     n_all = flat.shape[1]
-    size = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
+    size = n_all if exact_best is None else min(n_all, max(_FIRST_BATCH * exact_best, 12))
     if size < n_all:
-        # The cheapest of each walker first: one batch nearly always proves the n best.
+        # The cheapest of each walker first: one batch nearly always proves the n best (their
+        # terms are mostly alike), and a small one keeps the box _terms_vanish bounds small.
         bound = np.partition(flat, size, axis=1)[:, size:size + 1]        # (B, 1)
         first = flat < bound
         if _terms_vanish(zf[first], start, clearance, need, corridor, path_window):
@@ -554,26 +565,30 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
         return result()
     need_n = min(exact_best, n_all)
 
-    def proven(low):
-        """Whether each walker's n-th best scored cost is at most ``low`` (B, 1), the least
-        cost without the terms of the candidates not scored."""
-        return np.all(np.partition(full, need_n - 1, axis=1)[:, need_n - 1:need_n] <= low)
+    def unproven(low):
+        """The walkers whose n-th best scored cost exceeds ``low`` (B, 1), the least cost
+        without the terms of their candidates not scored."""
+        return np.partition(full, need_n - 1, axis=1)[:, need_n - 1] > low[:, 0]
 
     score(first & np.isfinite(flat))
-    if proven(bound):
+    todo_rows = unproven(bound)
+    if not todo_rows.any():
         return result()
-    # Growing batches in order of the cost without the terms (the scored keep theirs).
+    # Growing batches, for the walkers not proven yet, in order of the cost without the
+    # terms (each batch all candidates up to its size not scored yet: ties at the first
+    # batch's bound included).
     order = np.argsort(flat, axis=1)
-    rows = np.arange(B)[:, None]
-    done = 0
+    rows = np.arange(B)
+    done = size
     while True:
-        size *= 2
-        chunk = order[:, done:done + size]
+        done = min(16 * done, n_all)
         todo = np.zeros(flat.shape, dtype=bool)
-        todo[rows, chunk] = True
+        todo[np.nonzero(todo_rows)[0][:, None], order[todo_rows, :done]] = True
         score(todo & np.isinf(full) & np.isfinite(flat))
-        done += chunk.shape[1]
-        if done >= n_all or proven(flat[rows, order[:, done:done + 1]]):
+        if done >= n_all:
+            return result()
+        todo_rows &= unproven(flat[rows, order[:, done]][:, None])
+        if not todo_rows.any():
             return result()
 
 
@@ -651,6 +666,26 @@ def _follow_table(locoset, foot):
         speed = np.array([p.mean_speed for p in pieces]).reshape(-1, 1) * scale
         cache[foot] = (pieces, scale * tx + 1j * (scale * ty), th, speed)
     return cache[foot]
+
+
+def _touchdown_box(locoset, foot, poses):
+    """A box ``(x_lo, y_lo, x_hi, y_hi)`` holding the touchdowns of every step of
+    :func:`_follow_table` from each of ``poses`` ``(x, y, heading)`` sequences: the table's
+    canonical box turned and moved to each pose (a micrometre added for rounding)."""
+    cache = locoset.__dict__.setdefault("_touchdown_boxes", {})
+    if foot not in cache:
+        ends = _follow_table(locoset, foot)[1]
+        cache[foot] = ((ends.real.min(), ends.real.max()), (ends.imag.min(), ends.imag.max()))
+    xs, ys = cache[foot]
+    x_lo = y_lo = math.inf
+    x_hi = y_hi = -math.inf
+    for px, py, ph in zip(*(np.asarray(v, dtype=float).ravel().tolist() for v in poses)):
+        c, s = math.cos(ph), math.sin(ph)
+        for ex in xs:
+            for ey in ys:
+                x, y = px + c * ex - s * ey, py + s * ex + c * ey
+                x_lo, x_hi, y_lo, y_hi = min(x_lo, x), max(x_hi, x), min(y_lo, y), max(y_hi, y)
+    return x_lo - 1e-6, y_lo - 1e-6, x_hi + 1e-6, y_hi + 1e-6
 
 
 def _follow_limbs(locoset, foot):
@@ -849,7 +884,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
         # The best candidates (infinite costs sort last) as (piece, column), and their costs
         # (a handful: plain lists).
-        order = np.argsort(cost, axis=None)[:screened]
+        order = np.argsort(cost, axis=None, kind="stable")[:screened]
         n_cols = cost.shape[1]
         cands = [(k // n_cols, k % n_cols) for k in order.tolist()]
         total = cost.reshape(-1)[order].tolist()

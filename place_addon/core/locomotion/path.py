@@ -16,7 +16,6 @@ __all__ = ["PathCurve"]
 
 _FEW_SEGMENTS = 4       # project_xy compares up to this many segments one by one
 _FEW_POINTS = 4         # and projects up to this many points in plain arithmetic
-_PRUNED_POINTS = 64     # from this many points, segments provably never the nearest are skipped
 
 
 class PathCurve:
@@ -156,23 +155,18 @@ class PathCurve:
         (the points are ``xy_at(s)``, found without looking them up again)."""
         return self._nearest(x, y, window, True)
 
-    def offsets_xy(self, x, y, window=None, box=None):
+    def offsets_xy(self, x, y, window=None):
         """:meth:`project_xy`'s arc lengths and the points' offsets from their closest path
-        points, ``(s, x - qx, y - qy)`` (a walker's search needs no distance); ``box``
-        (optional) ``(x_lo, y_lo, x_hi, y_hi)``, a box holding the points."""
-        return self._nearest(x, y, window, "offsets", box)
+        points, ``(s, x - qx, y - qy)`` (a walker's search needs no distance)."""
+        return self._nearest(x, y, window, "offsets")
 
-    def _nearest(self, x, y, window, points, box=None):
+    def _nearest(self, x, y, window, points):
         """``(s, distance)``, with ``points`` ``(s, distance, qx, qy)``, with ``points`` "offsets"
-        ``(s, x - qx, y - qy)``; ``box`` (optional) ``(x_lo, y_lo, x_hi, y_hi)`` holds the points."""
+        ``(s, x - qx, y - qy)``."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
         lo, hi = self.segments_in(window)
         if x.size <= _FEW_POINTS:
             return self._nearest_few(x, y, lo, hi, points)
-        if hi - lo > 1 and x.size >= _PRUNED_POINTS:
-            if box is None:
-                box = (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
-            lo, hi = self._segments_near(lo, hi, *box)
         if hi - lo == 1:
             # One segment: no search over segments (most windows a step ahead of a walker).
             sx, sy = self._sx[lo], self._sy[lo]
@@ -219,17 +213,6 @@ class PathCurve:
         return (best.reshape(shape), np.sqrt(near).reshape(shape),
                 x - bx.reshape(shape), y - by.reshape(shape))
 
-    def _segments_near(self, lo, hi, x_lo, y_lo, x_hi, y_hi):
-        """The segments ``lo … hi - 1`` narrowed to the run from the first to the last that may
-        be the nearest to a point of the box: a segment whose distance from the box exceeds
-        :meth:`farthest_in_box`'s bound (with a nanometre to spare for rounding) is farther
-        from every point of it than another segment, so it is never the nearest, not even
-        one of equals (a walker's touchdowns span a few decimetres of a window of metres)."""
-        rows = self._seg_rows[lo:hi]
-        farthest = 0.0 if x_lo > x_hi else self.farthest_in_box(x_lo, y_lo, x_hi, y_hi, None, rows) + 1e-9
-        near = [k for k, row in enumerate(rows) if _box_distance(row, x_lo, y_lo, x_hi, y_hi) <= farthest]
-        return lo + near[0], lo + near[-1] + 1
-
     def _nearest_few(self, x, y, lo, hi, points):
         """:meth:`_nearest` of a few points (a walker's own pose, asked every step) in plain
         arithmetic over the segments ``lo … hi - 1``: the same operations in the same order
@@ -253,18 +236,15 @@ class PathCurve:
         s, dist, bx, by = cols
         return (s, dist, x - bx, y - by) if points else (s, dist)
 
-    def farthest_in_box(self, x_lo, y_lo, x_hi, y_hi, window=None, rows=None) -> float:
+    def farthest_in_box(self, x_lo, y_lo, x_hi, y_hi, window=None) -> float:
         """An upper bound of :meth:`project`'s distance (with ``window``) over the box
         ``[x_lo, x_hi] × [y_lo, y_hi]``: the least, over the searched segments, of the farthest
         box corner's distance to the segment (a point's distance to a segment is convex, so
-        over a box it is largest at a corner, and the path's is the least over segments).
-        ``rows``: the segments' rows themselves instead of the window's."""
-        if rows is None:
-            lo, hi = self.segments_in(window)
-            rows = self._seg_rows[lo:hi]
+        over a box it is largest at a corner, and the path's is the least over segments)."""
+        lo, hi = self.segments_in(window)
         least = math.inf
         # A handful of segments and four corners: plain arithmetic beats array calls.
-        for ax, ay, sx, sy, inv, _, _ in rows:
+        for ax, ay, sx, sy, inv, _, _ in self._seg_rows[lo:hi]:
             farthest = 0.0
             for cx, cy in ((x_lo, y_lo), (x_hi, y_lo), (x_lo, y_hi), (x_hi, y_hi)):
                 rx, ry = cx - ax, cy - ay
@@ -273,34 +253,6 @@ class PathCurve:
                 farthest = max(farthest, dx * dx + dy * dy)
             least = min(least, farthest)
         return math.sqrt(least)
-
-
-def _box_distance(row, x_lo, y_lo, x_hi, y_hi) -> float:
-    """Distance between a segment (a row of :class:`PathCurve`'s ``_seg_rows``) and the box
-    ``[x_lo, x_hi] × [y_lo, y_hi]``: 0 where they meet, else the least distance from a
-    segment end to the box or from a box corner to the segment (two disjoint convex
-    polygons are nearest at a vertex of one of them)."""
-    ax, ay, sx, sy, inv, _, _ = row
-    # Whether the segment meets the box (Liang–Barsky: its parameters inside every slab).
-    t0, t1 = 0.0, 1.0
-    for p, q in ((-sx, ax - x_lo), (sx, x_hi - ax), (-sy, ay - y_lo), (sy, y_hi - ay)):
-        if p == 0.0:
-            if q < 0.0:
-                t0 = math.inf
-        elif p < 0.0:
-            t0 = max(t0, q / p)
-        else:
-            t1 = min(t1, q / p)
-    if t0 <= t1:
-        return 0.0
-    least = math.inf
-    for px, py in ((ax, ay), (ax + sx, ay + sy)):
-        least = min(least, math.hypot(max(x_lo - px, 0.0, px - x_hi), max(y_lo - py, 0.0, py - y_hi)))
-    for cx, cy in ((x_lo, y_lo), (x_hi, y_lo), (x_lo, y_hi), (x_hi, y_hi)):
-        rx, ry = cx - ax, cy - ay
-        t = min(max((rx * sx + ry * sy) * inv, 0.0), 1.0)
-        least = min(least, math.hypot(rx - t * sx, ry - t * sy))
-    return least
 
 
 class GridClearance:

@@ -498,7 +498,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     f_out = 1 - foot
     # _aim_offsets from the projection's own offsets (the aimed point is the closest path
     # point shifted sideways along the smoothing chord's normal) and the chord alone.
-    s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur), _touchdown_box(locoset, foot, poses))
+    s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur))
     line = curve.chord_line(float(s_e.min()), float(s_e.max()))
     if line is None:
         vx, vy = curve.chords_at(s_e)
@@ -666,26 +666,6 @@ def _follow_table(locoset, foot):
         speed = np.array([p.mean_speed for p in pieces]).reshape(-1, 1) * scale
         cache[foot] = (pieces, scale * tx + 1j * (scale * ty), th, speed)
     return cache[foot]
-
-
-def _touchdown_box(locoset, foot, poses):
-    """A box ``(x_lo, y_lo, x_hi, y_hi)`` holding the touchdowns of every step of
-    :func:`_follow_table` from each of ``poses`` ``(x, y, heading)`` sequences: the table's
-    canonical box turned and moved to each pose (a micrometre added for rounding)."""
-    cache = locoset.__dict__.setdefault("_touchdown_boxes", {})
-    if foot not in cache:
-        ends = _follow_table(locoset, foot)[1]
-        cache[foot] = ((ends.real.min(), ends.real.max()), (ends.imag.min(), ends.imag.max()))
-    xs, ys = cache[foot]
-    x_lo = y_lo = math.inf
-    x_hi = y_hi = -math.inf
-    for px, py, ph in zip(*(np.asarray(v, dtype=float).ravel().tolist() for v in poses)):
-        c, s = math.cos(ph), math.sin(ph)
-        for ex in xs:
-            for ey in ys:
-                x, y = px + c * ex - s * ey, py + s * ex + c * ey
-                x_lo, x_hi, y_lo, y_hi = min(x_lo, x), max(x_hi, x), min(y_lo, y), max(y_hi, y)
-    return x_lo - 1e-6, y_lo - 1e-6, x_hi + 1e-6, y_hi + 1e-6
 
 
 def _follow_limbs(locoset, foot):

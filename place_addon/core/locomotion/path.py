@@ -217,16 +217,10 @@ class PathCurve:
         """:meth:`_nearest` of a few points (a walker's own pose, asked every step) in plain
         arithmetic over the segments ``lo … hi - 1``: the same operations in the same order
         as the array code, so the same answers bit for bit, without its per-call cost."""
+        rows = self._seg_rows[lo:hi]
         found = []
         for px, py in zip(x.ravel().tolist(), y.ravel().tolist()):
-            near = None
-            for ax, ay, sx, sy, inv, s_a, length in self._seg_rows[lo:hi]:
-                rx, ry = px - ax, py - ay
-                t = min(max((rx * sx + ry * sy) * inv, 0.0), 1.0)
-                dx, dy = rx - t * sx, ry - t * sy
-                d2 = dx * dx + dy * dy
-                if near is None or d2 < near:               # the first of equals, as argmin
-                    near, best, bx, by = d2, s_a + t * length, dx, dy
+            near, best, bx, by = _nearest_on(rows, px, py)
             found.append((best, math.sqrt(near), bx, by) if points != "offsets" else (best, bx, by))
         shape = x.shape
         cols = [np.array(c, dtype=float).reshape(shape) for c in zip(*found)] if found else \
@@ -235,6 +229,12 @@ class PathCurve:
             return tuple(cols)
         s, dist, bx, by = cols
         return (s, dist, x - bx, y - by) if points else (s, dist)
+
+    def arc_length_at(self, x: float, y: float, window=None) -> float:
+        """:meth:`project`'s arc length of the one point ``(x, y)`` (floats), the same bit for
+        bit, as a float (a walker asks it for its own pose every step)."""
+        lo, hi = self.segments_in(window)
+        return _nearest_on(self._seg_rows[lo:hi], x, y)[1]
 
     def farthest_in_box(self, x_lo, y_lo, x_hi, y_hi, window=None) -> float:
         """An upper bound of :meth:`project`'s distance (with ``window``) over the box
@@ -253,6 +253,22 @@ class PathCurve:
                 farthest = max(farthest, dx * dx + dy * dy)
             least = min(least, farthest)
         return math.sqrt(least)
+
+
+def _nearest_on(rows, px, py):
+    """The nearest of the segments ``rows`` (rows of :class:`PathCurve`'s ``_seg_rows``) to
+    the point ``(px, py)``, in plain arithmetic: ``(squared distance, arc length, px - qx,
+    py - qy)`` of its closest point q, the first of equals as argmin takes it."""
+    near = None
+    for ax, ay, sx, sy, inv, s_a, length in rows:
+        rx, ry = px - ax, py - ay
+        t = (rx * sx + ry * sy) * inv
+        t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t            # clamped, as min(max(t, 0), 1)
+        dx, dy = rx - t * sx, ry - t * sy
+        d2 = dx * dx + dy * dy
+        if near is None or d2 < near:
+            near, best, bx, by = d2, s_a + t * length, dx, dy
+    return near, best, bx, by
 
 
 class GridClearance:

@@ -480,7 +480,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     the route; ``shape_cost`` (optional) maps the touchdowns' arc lengths to a cost added.
     Returns the pieces, the cost (B, P, G), the touchdown poses, their arc lengths along
     ``curve`` and, with a clearance field and ``corridor``, along the planned path (the
-    walkers' :func:`_path_s`; NaN for touchdowns whose terms were not scored, None without).
+    walkers' :func:`_path_s_at`; NaN for touchdowns whose terms were not scored, None without).
 
     With ``exact_best`` n, only each walker's n cheapest candidates are needed, and the
     others are left at infinity: the obstacle and corridor terms (the costly part) are added
@@ -803,7 +803,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     if resume is None:
         pose = placed.end()
         resume = _WalkState([], pose, foot, placed.piece.exit_speed,
-                            float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0]), s_path,
+                            curve.arc_length_at(pose[0], pose[1], (0.0, _STEP_REACH)), s_path,
                             int(curve.length / max(0.05, 0.5 * mean_step)) + 4)
     steps, pose, foot, speed = list(resume.steps), resume.pose, resume.foot, resume.speed
     s_cur, s_path = resume.s_cur, resume.s_path
@@ -861,7 +861,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
-        s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
+        s_corr = None if s_corr is None else s_corr[0]
         # The best candidates (infinite costs sort last) as (piece, column), and their costs
         # (a handful: plain lists).
         order = np.argsort(cost, axis=None, kind="stable")[:screened]
@@ -892,10 +892,10 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             walkers = [cands[n] for n in ahead]
             si, sj = np.array([w[0] for w in walkers]), np.array([w[1] for w in walkers])
             nxt = (x[si, sj], y[si, sj], h[si, sj])
-            s_nxt = s_corr[si, sj]
-            if np.isnan(s_nxt).any():
-                s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
             s_from = s_e[si, sj].tolist()
+            s_nxt = [math.nan] if s_corr is None else s_corr[si, sj].tolist()
+            if any(s != s for s in s_nxt):                                     # NaN: not scored
+                s_nxt = [_path_s_at(corridor, px, py, s_path) for px, py in zip(nxt[0].tolist(), nxt[1].tolist())]
             # Without a clearance field, when the next step may plan the walk's ending (the
             # test below), every candidate is scored, so its search can take the ending's cost.
             complete = clearance is None and entry_foot is not None and \
@@ -930,17 +930,17 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         # From the placed step's own end (not the search's touchdown, which differs in the
         # last bits by the pose it was searched from): a walk resumed where the planned ending
         # began ends exactly where the walk from the departure does.
-        s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
+        s_path = _path_s_at(corridor, pose[0], pose[1], s_path)
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
     return steps, pose, foot, s_path, ending_began
 
 
-def _path_s(corridor, points, s_from):
-    """Arc lengths on the planned path of points (N, 2) a step or so ahead of ``s_from``."""
+def _path_s_at(corridor, x, y, s_from) -> float:
+    """Arc length on the planned path of the point ``(x, y)`` a step or so ahead of ``s_from``."""
     if corridor is None:
-        return np.full(len(points), s_from)
-    return corridor[0].project(points, (s_from - 0.2, s_from + _STEP_REACH))[0]
+        return s_from
+    return corridor[0].arc_length_at(x, y, (s_from - 0.2, s_from + _STEP_REACH))
 
 
 def _route(curve, dep, s_dep, arr, s_arr, locoset):

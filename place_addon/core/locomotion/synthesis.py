@@ -155,6 +155,11 @@ SR_BLEND_TURN = 100
 
 
 _BEND_GRID = np.linspace(-MAX_BEND, MAX_BEND, 21)
+# The columns of a walk step's search (_follow_table): every _FOLLOW_STRIDE-th bend × every
+# stride, stride-major; and their cost: straight, full-length steps unless the path asks otherwise.
+_FOLLOW_GRID = np.tile(BEND_TABLE[::_FOLLOW_STRIDE], len(WALK_STRIDES))
+_FOLLOW_STRIDES = np.repeat(WALK_STRIDES, len(BEND_TABLE[::_FOLLOW_STRIDE]))
+_FOLLOW_PENALTY = 0.3 * (_FOLLOW_GRID / MAX_BEND) ** 2 + ((_FOLLOW_STRIDES - 1.0) / 0.05) ** 2
 
 
 class LocomotionError(ValueError):
@@ -469,11 +474,12 @@ _AIM_UNIT = 1.0 / 0.03 ** 2                     # cost of a touchdown 3 cm from 
 _YAW_UNIT = 1.0 / math.radians(4.0) ** 2        # cost of a heading 4° off the path's, squared
 
 
-def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty,
+def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need,
                 corridor=None, s_path=None, min_progress=0.02, exact_best=None, shape_cost=None):
     """Cost of every walk step (starting on ``foot``) × bend from each of the ``poses``
     ``(x, y, heading)`` arrays (B,): touchdown on the path plus the gait's sway, facing
     along it plus the gait's yaw, steady speed (``speeds`` (B,) the walker's current),
+    straight and full length unless the path asks otherwise (:data:`_FOLLOW_PENALTY`),
     clear of obstacles and, with ``corridor`` (planned path, clearance, need), the
     touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
     walkers' arc lengths on the planned path).  Steps must advance ``min_progress`` along
@@ -513,9 +519,7 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     dx, dy = ox + vy * side, oy - vx * side
     err = h - yaw_off[f_out] - np.arctan2(vy, vx)
     err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))                   # wrapped (it is squared)
-    # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-    speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
-    cost = (dx * dx + dy * dy) * _AIM_UNIT + err * err * _YAW_UNIT + (penalty + speed_cost)
+    cost = (dx * dx + dy * dy) * _AIM_UNIT + err * err * _YAW_UNIT + _steady_costs(locoset, foot, speeds)
     if shape_cost is not None:
         cost = cost + shape_cost(s_e)
     cost = np.where(s_e > s_cur.reshape(-1, 1, 1) + min_progress, cost, np.inf)
@@ -523,6 +527,24 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     if clearance is not None:
         cost, s_corridor = _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best)
     return pieces, cost, (x, y, h), s_e, s_corridor
+
+
+def _steady_costs(locoset, foot, speeds):
+    """:data:`_FOLLOW_PENALTY` plus the cost of each walk step's speed change from each
+    walker's ``speeds`` (B,) (speed jumps read as stumbles): (B, P, C).  A walk's speeds are
+    the step table's few (a piece's mean speed times a stride) and its departures' exit
+    speeds, so the rows are kept per set and speed (the same arithmetic, the same costs)."""
+    step_speed = _follow_table(locoset, foot)[3]
+    cache = locoset.__dict__.setdefault("_steady_costs", {})
+    rows = []
+    for v in np.asarray(speeds, dtype=float).ravel().tolist():
+        row = cache.get((foot, v))
+        if row is None:
+            if len(cache) > 512:                      # (not a walk's: many distinct speeds)
+                cache.clear()
+            row = cache[foot, v] = _FOLLOW_PENALTY + ((step_speed - v) / 0.08) ** 2
+        rows.append(row)
+    return rows[0][None] if len(rows) == 1 else np.stack(rows)
 
 
 def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
@@ -807,11 +829,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                             int(curve.length / max(0.05, 0.5 * mean_step)) + 4)
     steps, pose, foot, speed = list(resume.steps), resume.pose, resume.foot, resume.speed
     s_cur, s_path = resume.s_cur, resume.s_path
-    bends = BEND_TABLE[::_FOLLOW_STRIDE]
-    grid = np.tile(bends, len(WALK_STRIDES))                       # the columns of _step_costs
-    strides = np.repeat(WALK_STRIDES, len(bends))
-    # Straight, full-length steps unless the path asks otherwise.
-    penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
+    grid, strides = _FOLLOW_GRID.tolist(), _FOLLOW_STRIDES.tolist()     # the columns of _step_costs
     ending_began = None
     # This step's search, made by the last step's lookahead: _step_costs' results for the
     # chosen walker, whether every candidate was scored (then the ending's cost may be added)
@@ -849,7 +867,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         else:
             pieces, cost, (x, y, h), s_e, s_corr = _step_costs(
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance, need,
-                penalty, corridor, [s_path], exact_best=screened, shape_cost=ending_cost)
+                corridor, [s_path], exact_best=screened, shape_cost=ending_cost)
         carried = None
         if cost is None:
             break
@@ -858,7 +876,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             # turns towards it without advancing yet.
             pieces, cost, (x, y, h), s_e, s_corr = _step_costs(
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance,
-                need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
+                need, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
         s_corr = None if s_corr is None else s_corr[0]
@@ -908,7 +926,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             # The candidates' speeds: the table's, their pieces' mean speeds times their strides.
             speeds_nxt = _follow_table(locoset, foot)[3][si, sj]
             onward = _step_costs(locoset, curve, nxt, foot_nxt, speeds_nxt, s_from, clearance,
-                                 need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
+                                 need, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
                 best_onward = (0.7 * onward[1].reshape(len(walkers), -1).min(axis=1)).tolist()
                 for n, more in zip(ahead, best_onward):
@@ -923,7 +941,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 carried = ((onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
                             onward[3][k:k + 1], None if onward[4] is None else onward[4][k:k + 1]),
                            complete, proven)
-        step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
+        step = _Placed(pieces[i], pose, grid[j], sigma=strides[j], kind="walk")
         steps.append(step)
         pose = step.end()
         s_cur = float(s_e[i, j])

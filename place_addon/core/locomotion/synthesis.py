@@ -505,28 +505,44 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need,
     # _aim_offsets from the projection's own offsets (the aimed point is the closest path
     # point shifted sideways along the smoothing chord's normal) and the chord alone.
     s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur))
-    line = curve.chord_line(float(s_e.min()), float(s_e.max()))
+    s_lo = float(s_e.min())
+    line = curve.chord_line(s_lo, float(s_e.max()))
+    constant = line is not None and not (line[2] or line[4])
     if line is None:
         vx, vy = curve.chords_at(s_e)
     else:
         # The touchdowns between two of the chord's breakpoints: its line, without a table
         # lookup per touchdown (and a constant, floats, where the path runs straight).
         b0, vx, dvx, vy, dvy = line
-        if dvx or dvy:
+        if not constant:
             d = s_e - b0
             vx, vy = vx + d * dvx, vy + d * dvy
     side = lat_off[f_out] / np.sqrt(np.maximum(vx * vx + vy * vy, 1e-300))
     dx, dy = ox + vy * side, oy - vx * side
-    err = h - yaw_off[f_out] - np.arctan2(vy, vx)
-    err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))                   # wrapped (it is squared)
+    aim = np.arctan2(vy, vx)
+    err = h - yaw_off[f_out] - aim
+    if not constant or not _within_half_turns(locoset, foot, ph.ravel().tolist(), float(yaw_off[f_out] + aim)):
+        err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))               # wrapped (it is squared)
     cost = (dx * dx + dy * dy) * _AIM_UNIT + err * err * _YAW_UNIT + _steady_costs(locoset, foot, speeds)
     if shape_cost is not None:
         cost = cost + shape_cost(s_e)
-    cost = np.where(s_e > s_cur.reshape(-1, 1, 1) + min_progress, cost, np.inf)
+    if not s_lo > max(s_cur.tolist()) + min_progress:               # (else every step advances)
+        cost = np.where(s_e > s_cur.reshape(-1, 1, 1) + min_progress, cost, np.inf)
     s_corridor = None
     if clearance is not None:
         cost, s_corridor = _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best)
     return pieces, cost, (x, y, h), s_e, s_corridor
+
+
+def _within_half_turns(locoset, foot, headings, aim) -> bool:
+    """Whether every walk step of :func:`_follow_table` from walkers facing ``headings`` ends
+    facing less than 3 rad (under half a turn, with room for rounding) from the heading
+    ``aim``: then their heading errors need no wrapping (it would subtract 0)."""
+    cache = locoset.__dict__.setdefault("_follow_turns", {})
+    if foot not in cache:
+        th = _follow_table(locoset, foot)[2]
+        cache[foot] = (float(th.min()), float(th.max()))
+    return all(abs(h + turn - aim) < 3.0 for h in headings for turn in cache[foot])
 
 
 def _steady_costs(locoset, foot, speeds):

@@ -47,6 +47,7 @@ class PathCurve:
         self._seg_rows = list(zip(*(a.tolist() for a in (self._ax, self._ay, self._sx, self._sy, self._inv_len2,
                                                         self.s[:-1], self._seg_len))))
         self._aim = None                      # aim_frames' table, built on first use
+        self._chord_rows = None               # chord_line's, as floats
 
     def __setstate__(self, state):
         # Unpickled (a bench's recorded calls): rebuilt from the points, so a curve pickled
@@ -102,6 +103,20 @@ class PathCurve:
         b0, vx, dvx, vy, dvy = rows.take(inner.searchsorted(s, side="right"), axis=1)
         d = s - b0
         return vx + d * dvx, vy + d * dvy
+
+    def chord_line(self, s_lo, s_hi):
+        """:meth:`chords_at` over the arc lengths ``s_lo`` … ``s_hi`` as one line, when no
+        breakpoint of its table lies between them (a walk step's touchdowns span a few
+        decimetres of path): floats ``(b0, vx, dvx, vy, dvy)``, the chord at ``s`` being
+        ``(vx + (s - b0) * dvx, vy + (s - b0) * dvy)`` as chords_at computes it (both slopes 0
+        on a straight stretch); None when a breakpoint lies between."""
+        if self._aim is None:
+            self.aim_frames(0.0)
+        if self._chord_rows is None:
+            self._chord_rows = (self._aim[0].tolist(), self._aim[2].T.tolist())
+        inner, rows = self._chord_rows
+        k = bisect.bisect_right(inner, s_lo)
+        return rows[k] if k == bisect.bisect_right(inner, s_hi) else None
 
     def tangent_at(self, s):
         """Heading (rad) of the path direction averaged over ±``smoothing`` metres."""
@@ -202,16 +217,10 @@ class PathCurve:
         """:meth:`_nearest` of a few points (a walker's own pose, asked every step) in plain
         arithmetic over the segments ``lo … hi - 1``: the same operations in the same order
         as the array code, so the same answers bit for bit, without its per-call cost."""
+        rows = self._seg_rows[lo:hi]
         found = []
         for px, py in zip(x.ravel().tolist(), y.ravel().tolist()):
-            near = None
-            for ax, ay, sx, sy, inv, s_a, length in self._seg_rows[lo:hi]:
-                rx, ry = px - ax, py - ay
-                t = min(max((rx * sx + ry * sy) * inv, 0.0), 1.0)
-                dx, dy = rx - t * sx, ry - t * sy
-                d2 = dx * dx + dy * dy
-                if near is None or d2 < near:               # the first of equals, as argmin
-                    near, best, bx, by = d2, s_a + t * length, dx, dy
+            near, best, bx, by = _nearest_on(rows, px, py)
             found.append((best, math.sqrt(near), bx, by) if points != "offsets" else (best, bx, by))
         shape = x.shape
         cols = [np.array(c, dtype=float).reshape(shape) for c in zip(*found)] if found else \
@@ -220,6 +229,12 @@ class PathCurve:
             return tuple(cols)
         s, dist, bx, by = cols
         return (s, dist, x - bx, y - by) if points else (s, dist)
+
+    def arc_length_at(self, x: float, y: float, window=None) -> float:
+        """:meth:`project`'s arc length of the one point ``(x, y)`` (floats), the same bit for
+        bit, as a float (a walker asks it for its own pose every step)."""
+        lo, hi = self.segments_in(window)
+        return _nearest_on(self._seg_rows[lo:hi], x, y)[1]
 
     def farthest_in_box(self, x_lo, y_lo, x_hi, y_hi, window=None) -> float:
         """An upper bound of :meth:`project`'s distance (with ``window``) over the box
@@ -238,6 +253,22 @@ class PathCurve:
                 farthest = max(farthest, dx * dx + dy * dy)
             least = min(least, farthest)
         return math.sqrt(least)
+
+
+def _nearest_on(rows, px, py):
+    """The nearest of the segments ``rows`` (rows of :class:`PathCurve`'s ``_seg_rows``) to
+    the point ``(px, py)``, in plain arithmetic: ``(squared distance, arc length, px - qx,
+    py - qy)`` of its closest point q, the first of equals as argmin takes it."""
+    near = None
+    for ax, ay, sx, sy, inv, s_a, length in rows:
+        rx, ry = px - ax, py - ay
+        t = (rx * sx + ry * sy) * inv
+        t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t            # clamped, as min(max(t, 0), 1)
+        dx, dy = rx - t * sx, ry - t * sy
+        d2 = dx * dx + dy * dy
+        if near is None or d2 < near:
+            near, best, bx, by = d2, s_a + t * length, dx, dy
+    return near, best, bx, by
 
 
 class GridClearance:

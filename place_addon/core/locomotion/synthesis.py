@@ -124,6 +124,7 @@ STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than 
 PAIR_GAP = 0.8                  # a departure/arrival pair needs more than this many mean steps of path between them
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
+_FIRST_BATCH = 4                # a walk step's first batch of terms scores this many times the best needed
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 WALK_STRIDES = (0.85, 1.0)      # stride scales of walk steps: shorter steps round tight corners
@@ -154,6 +155,11 @@ SR_BLEND_TURN = 100
 
 
 _BEND_GRID = np.linspace(-MAX_BEND, MAX_BEND, 21)
+# The columns of a walk step's search (_follow_table): every _FOLLOW_STRIDE-th bend × every
+# stride, stride-major; and their cost: straight, full-length steps unless the path asks otherwise.
+_FOLLOW_GRID = np.tile(BEND_TABLE[::_FOLLOW_STRIDE], len(WALK_STRIDES))
+_FOLLOW_STRIDES = np.repeat(WALK_STRIDES, len(BEND_TABLE[::_FOLLOW_STRIDE]))
+_FOLLOW_PENALTY = 0.3 * (_FOLLOW_GRID / MAX_BEND) ** 2 + ((_FOLLOW_STRIDES - 1.0) / 0.05) ** 2
 
 
 class LocomotionError(ValueError):
@@ -468,18 +474,19 @@ _AIM_UNIT = 1.0 / 0.03 ** 2                     # cost of a touchdown 3 cm from 
 _YAW_UNIT = 1.0 / math.radians(4.0) ** 2        # cost of a heading 4° off the path's, squared
 
 
-def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, penalty,
+def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need,
                 corridor=None, s_path=None, min_progress=0.02, exact_best=None, shape_cost=None):
     """Cost of every walk step (starting on ``foot``) × bend from each of the ``poses``
     ``(x, y, heading)`` arrays (B,): touchdown on the path plus the gait's sway, facing
     along it plus the gait's yaw, steady speed (``speeds`` (B,) the walker's current),
+    straight and full length unless the path asks otherwise (:data:`_FOLLOW_PENALTY`),
     clear of obstacles and, with ``corridor`` (planned path, clearance, need), the
     touchdown and the step's middle inside the planner's corridor (``s_path`` (B,): the
     walkers' arc lengths on the planned path).  Steps must advance ``min_progress`` along
     the route; ``shape_cost`` (optional) maps the touchdowns' arc lengths to a cost added.
     Returns the pieces, the cost (B, P, G), the touchdown poses, their arc lengths along
     ``curve`` and, with a clearance field and ``corridor``, along the planned path (the
-    walkers' :func:`_path_s`; NaN for touchdowns whose terms were not scored, None without).
+    walkers' :func:`_path_s_at`; NaN for touchdowns whose terms were not scored, None without).
 
     With ``exact_best`` n, only each walker's n cheapest candidates are needed, and the
     others are left at infinity: the obstacle and corridor terms (the costly part) are added
@@ -498,28 +505,69 @@ def _step_costs(locoset, curve, poses, foot, speeds, s_cur, clearance, need, pen
     # _aim_offsets from the projection's own offsets (the aimed point is the closest path
     # point shifted sideways along the smoothing chord's normal) and the chord alone.
     s_e, ox, oy = curve.offsets_xy(x, y, _search_window(s_cur))
-    vx, vy = curve.chords_at(s_e)
+    s_lo = float(s_e.min())
+    line = curve.chord_line(s_lo, float(s_e.max()))
+    constant = line is not None and not (line[2] or line[4])
+    if line is None:
+        vx, vy = curve.chords_at(s_e)
+    else:
+        # The touchdowns between two of the chord's breakpoints: its line, without a table
+        # lookup per touchdown (and a constant, floats, where the path runs straight).
+        b0, vx, dvx, vy, dvy = line
+        if not constant:
+            d = s_e - b0
+            vx, vy = vx + d * dvx, vy + d * dvy
     side = lat_off[f_out] / np.sqrt(np.maximum(vx * vx + vy * vy, 1e-300))
     dx, dy = ox + vy * side, oy - vx * side
-    err = h - yaw_off[f_out] - np.arctan2(vy, vx)
-    err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))                   # wrapped (it is squared)
-    # Keep the walking speed steady from step to step: speed jumps read as stumbles.
-    speed_cost = ((step_speed - np.asarray(speeds, dtype=float).reshape(-1, 1, 1)) / 0.08) ** 2
-    cost = (dx * dx + dy * dy) * _AIM_UNIT + err * err * _YAW_UNIT + (penalty + speed_cost)
+    aim = np.arctan2(vy, vx)
+    err = h - yaw_off[f_out] - aim
+    if not constant or not _within_half_turns(locoset, foot, ph.ravel().tolist(), float(yaw_off[f_out] + aim)):
+        err -= (2.0 * math.pi) * np.rint(err * (0.5 / math.pi))               # wrapped (it is squared)
+    cost = (dx * dx + dy * dy) * _AIM_UNIT + err * err * _YAW_UNIT + _steady_costs(locoset, foot, speeds)
     if shape_cost is not None:
         cost = cost + shape_cost(s_e)
-    cost = np.where(s_e > s_cur.reshape(-1, 1, 1) + min_progress, cost, np.inf)
+    if not s_lo > max(s_cur.tolist()) + min_progress:               # (else every step advances)
+        cost = np.where(s_e > s_cur.reshape(-1, 1, 1) + min_progress, cost, np.inf)
     s_corridor = None
     if clearance is not None:
         cost, s_corridor = _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best)
     return pieces, cost, (x, y, h), s_e, s_corridor
 
 
+def _within_half_turns(locoset, foot, headings, aim) -> bool:
+    """Whether every walk step of :func:`_follow_table` from walkers facing ``headings`` ends
+    facing less than 3 rad (under half a turn, with room for rounding) from the heading
+    ``aim``: then their heading errors need no wrapping (it would subtract 0)."""
+    cache = locoset.__dict__.setdefault("_follow_turns", {})
+    if foot not in cache:
+        th = _follow_table(locoset, foot)[2]
+        cache[foot] = (float(th.min()), float(th.max()))
+    return all(abs(h + turn - aim) < 3.0 for h in headings for turn in cache[foot])
+
+
+def _steady_costs(locoset, foot, speeds):
+    """:data:`_FOLLOW_PENALTY` plus the cost of each walk step's speed change from each
+    walker's ``speeds`` (B,) (speed jumps read as stumbles): (B, P, C).  A walk's speeds are
+    the step table's few (a piece's mean speed times a stride) and its departures' exit
+    speeds, so the rows are kept per set and speed (the same arithmetic, the same costs)."""
+    step_speed = _follow_table(locoset, foot)[3]
+    cache = locoset.__dict__.setdefault("_steady_costs", {})
+    rows = []
+    for v in np.asarray(speeds, dtype=float).ravel().tolist():
+        row = cache.get((foot, v))
+        if row is None:
+            if len(cache) > 512:                      # (not a walk's: many distinct speeds)
+                cache.clear()
+            row = cache[foot, v] = _FOLLOW_PENALTY + ((step_speed - v) / 0.08) ** 2
+        rows.append(row)
+    return rows[0][None] if len(rows) == 1 else np.stack(rows)
+
+
 def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
     """:func:`_step_costs`' costs (B, P, C) of the steps from ``start`` (B, 1, 1) to the
     touchdowns ``z`` (complex, as the costs), with the obstacle and corridor terms added:
     to every finite candidate, or with ``exact_best`` n to the cheapest without them first,
-    in growing batches, until each walker's n-th best full cost is no more than the cheapest
+    in growing batches per walker, until its n-th best full cost is no more than the cheapest
     cost without the terms left out (those stay at infinity: the terms are never negative).
     Returns the costs and the touchdowns' arc lengths on the planned path (NaN where not
     scored; None without ``corridor`` or where no term needed scoring)."""
@@ -527,9 +575,10 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
     flat, zf, start = cost.reshape(B, -1), z.reshape(B, -1), start.reshape(B)
     path_window = None if corridor is None else _search_window(s_path)
     n_all = flat.shape[1]
-    size = n_all if exact_best is None else min(n_all, max(8 * exact_best, 48))
+    size = n_all if exact_best is None else min(n_all, max(_FIRST_BATCH * exact_best, 12))
     if size < n_all:
-        # The cheapest of each walker first: one batch nearly always proves the n best.
+        # The cheapest of each walker first: one batch nearly always proves the n best (their
+        # terms are mostly alike), and a small one keeps the box _terms_vanish bounds small.
         bound = np.partition(flat, size, axis=1)[:, size:size + 1]        # (B, 1)
         first = flat < bound
         if _terms_vanish(zf[first], start, clearance, need, corridor, path_window):
@@ -554,26 +603,30 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
         return result()
     need_n = min(exact_best, n_all)
 
-    def proven(low):
-        """Whether each walker's n-th best scored cost is at most ``low`` (B, 1), the least
-        cost without the terms of the candidates not scored."""
-        return np.all(np.partition(full, need_n - 1, axis=1)[:, need_n - 1:need_n] <= low)
+    def unproven(low):
+        """The walkers whose n-th best scored cost exceeds ``low`` (B, 1), the least cost
+        without the terms of their candidates not scored."""
+        return np.partition(full, need_n - 1, axis=1)[:, need_n - 1] > low[:, 0]
 
     score(first & np.isfinite(flat))
-    if proven(bound):
+    todo_rows = unproven(bound)
+    if not todo_rows.any():
         return result()
-    # Growing batches in order of the cost without the terms (the scored keep theirs).
+    # Growing batches, for the walkers not proven yet, in order of the cost without the
+    # terms (each batch all candidates up to its size not scored yet: ties at the first
+    # batch's bound included).
     order = np.argsort(flat, axis=1)
-    rows = np.arange(B)[:, None]
-    done = 0
+    rows = np.arange(B)
+    done = size
     while True:
-        size *= 2
-        chunk = order[:, done:done + size]
+        done = min(16 * done, n_all)
         todo = np.zeros(flat.shape, dtype=bool)
-        todo[rows, chunk] = True
+        todo[np.nonzero(todo_rows)[0][:, None], order[todo_rows, :done]] = True
         score(todo & np.isinf(full) & np.isfinite(flat))
-        done += chunk.shape[1]
-        if done >= n_all or proven(flat[rows, order[:, done:done + 1]]):
+        if done >= n_all:
+            return result()
+        todo_rows &= unproven(flat[rows, order[:, done]][:, None])
+        if not todo_rows.any():
             return result()
 
 
@@ -788,15 +841,11 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
     if resume is None:
         pose = placed.end()
         resume = _WalkState([], pose, foot, placed.piece.exit_speed,
-                            float(curve.project(np.array(pose[:2]), (0.0, _STEP_REACH))[0]), s_path,
+                            curve.arc_length_at(pose[0], pose[1], (0.0, _STEP_REACH)), s_path,
                             int(curve.length / max(0.05, 0.5 * mean_step)) + 4)
     steps, pose, foot, speed = list(resume.steps), resume.pose, resume.foot, resume.speed
     s_cur, s_path = resume.s_cur, resume.s_path
-    bends = BEND_TABLE[::_FOLLOW_STRIDE]
-    grid = np.tile(bends, len(WALK_STRIDES))                       # the columns of _step_costs
-    strides = np.repeat(WALK_STRIDES, len(bends))
-    # Straight, full-length steps unless the path asks otherwise.
-    penalty = 0.3 * (grid / MAX_BEND) ** 2 + ((strides - 1.0) / 0.05) ** 2
+    grid, strides = _FOLLOW_GRID.tolist(), _FOLLOW_STRIDES.tolist()     # the columns of _step_costs
     ending_began = None
     # This step's search, made by the last step's lookahead: _step_costs' results for the
     # chosen walker, whether every candidate was scored (then the ending's cost may be added)
@@ -834,7 +883,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
         else:
             pieces, cost, (x, y, h), s_e, s_corr = _step_costs(
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance, need,
-                penalty, corridor, [s_path], exact_best=screened, shape_cost=ending_cost)
+                corridor, [s_path], exact_best=screened, shape_cost=ending_cost)
         carried = None
         if cost is None:
             break
@@ -843,13 +892,13 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             # turns towards it without advancing yet.
             pieces, cost, (x, y, h), s_e, s_corr = _step_costs(
                 locoset, curve, ([pose[0]], [pose[1]], [pose[2]]), foot, [speed], [s_cur], clearance,
-                need, penalty, corridor, [s_path], min_progress=-0.5 * mean_step)
+                need, corridor, [s_path], min_progress=-0.5 * mean_step)
         cost, x, y, h, s_e = cost[0], x[0], y[0], h[0], s_e[0]
         # The touchdowns' arc lengths on the planned path, where the search scored them.
-        s_corr = np.full(cost.shape, np.nan) if s_corr is None else s_corr[0]
+        s_corr = None if s_corr is None else s_corr[0]
         # The best candidates (infinite costs sort last) as (piece, column), and their costs
         # (a handful: plain lists).
-        order = np.argsort(cost, axis=None)[:screened]
+        order = np.argsort(cost, axis=None, kind="stable")[:screened]
         n_cols = cost.shape[1]
         cands = [(k // n_cols, k % n_cols) for k in order.tolist()]
         total = cost.reshape(-1)[order].tolist()
@@ -877,10 +926,10 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             walkers = [cands[n] for n in ahead]
             si, sj = np.array([w[0] for w in walkers]), np.array([w[1] for w in walkers])
             nxt = (x[si, sj], y[si, sj], h[si, sj])
-            s_nxt = s_corr[si, sj]
-            if np.isnan(s_nxt).any():
-                s_nxt = _path_s(corridor, np.stack(nxt[:2], -1), s_path)
             s_from = s_e[si, sj].tolist()
+            s_nxt = [math.nan] if s_corr is None else s_corr[si, sj].tolist()
+            if any(s != s for s in s_nxt):                                     # NaN: not scored
+                s_nxt = [_path_s_at(corridor, px, py, s_path) for px, py in zip(nxt[0].tolist(), nxt[1].tolist())]
             # Without a clearance field, when the next step may plan the walk's ending (the
             # test below), every candidate is scored, so its search can take the ending's cost.
             complete = clearance is None and entry_foot is not None and \
@@ -893,7 +942,7 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
             # The candidates' speeds: the table's, their pieces' mean speeds times their strides.
             speeds_nxt = _follow_table(locoset, foot)[3][si, sj]
             onward = _step_costs(locoset, curve, nxt, foot_nxt, speeds_nxt, s_from, clearance,
-                                 need, penalty, corridor, s_nxt, exact_best=None if complete else proven)
+                                 need, corridor, s_nxt, exact_best=None if complete else proven)
             if onward[1] is not None:
                 best_onward = (0.7 * onward[1].reshape(len(walkers), -1).min(axis=1)).tolist()
                 for n, more in zip(ahead, best_onward):
@@ -908,24 +957,24 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                 carried = ((onward[0], onward[1][k:k + 1], tuple(a[k:k + 1] for a in onward[2]),
                             onward[3][k:k + 1], None if onward[4] is None else onward[4][k:k + 1]),
                            complete, proven)
-        step = _Placed(pieces[i], pose, float(grid[j]), sigma=float(strides[j]), kind="walk")
+        step = _Placed(pieces[i], pose, grid[j], sigma=strides[j], kind="walk")
         steps.append(step)
         pose = step.end()
         s_cur = float(s_e[i, j])
         # From the placed step's own end (not the search's touchdown, which differs in the
         # last bits by the pose it was searched from): a walk resumed where the planned ending
         # began ends exactly where the walk from the departure does.
-        s_path = float(_path_s(corridor, np.array([pose[:2]]), s_path)[0])
+        s_path = _path_s_at(corridor, pose[0], pose[1], s_path)
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
     return steps, pose, foot, s_path, ending_began
 
 
-def _path_s(corridor, points, s_from):
-    """Arc lengths on the planned path of points (N, 2) a step or so ahead of ``s_from``."""
+def _path_s_at(corridor, x, y, s_from) -> float:
+    """Arc length on the planned path of the point ``(x, y)`` a step or so ahead of ``s_from``."""
     if corridor is None:
-        return np.full(len(points), s_from)
-    return corridor[0].project(points, (s_from - 0.2, s_from + _STEP_REACH))[0]
+        return s_from
+    return corridor[0].arc_length_at(x, y, (s_from - 0.2, s_from + _STEP_REACH))
 
 
 def _route(curve, dep, s_dep, arr, s_arr, locoset):

@@ -1777,9 +1777,12 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
 def _blend_order(pieces, weights):
     """The pieces of a blend that take part (weight over 1e-4), dominant first, and their
     weights normalised to sum to one."""
-    weights = np.asarray(weights, dtype=float)
-    order = [i for i in np.argsort(weights)[::-1] if weights[i] > 1e-4]
-    return [pieces[i] for i in order], weights[order] / weights[order].sum()
+    # (Sorted as plain floats: a few weights, many blends; equal weights, which np.argsort
+    # may order either way, last first.)
+    weights = np.asarray(weights, dtype=float).tolist()
+    order = [i for i in sorted(range(len(weights)), key=weights.__getitem__)[::-1] if weights[i] > 1e-4]
+    kept = np.array([weights[i] for i in order])
+    return [pieces[i] for i in order], kept / kept.sum()
 
 
 def _blend_many(pieces, weights) -> Piece:
@@ -1988,6 +1991,8 @@ class _ShortRangeTable:
     moments: np.ndarray             # the steps' _step_moments
     ends: np.ndarray
     groups: list
+    members: np.ndarray             # (patterns, most clips in one) the groups' indices, padded
+    member_ok: np.ndarray           # (patterns, most clips in one) False where padded
 
 
 def _short_range_table(locoset) -> _ShortRangeTable:
@@ -2007,8 +2012,13 @@ def _short_range_table(locoset) -> _ShortRangeTable:
             groups.setdefault(_pattern(p), []).append(i)
         turn = np.array([p.end_point(0.0)[2] for p in pieces])
         ends = np.column_stack([steps.sum(axis=1).real, steps.sum(axis=1).imag, turn])
-        cache["v"] = _ShortRangeTable(steps, s_mid, turn, _step_moments(steps, s_mid), ends,
-                                      list(groups.values()))
+        groups = list(groups.values())
+        members = np.zeros((len(groups), max(map(len, groups))), int)
+        member_ok = np.zeros(members.shape, bool)
+        for g, group in enumerate(groups):
+            members[g, :len(group)], member_ok[g, :len(group)] = group, True
+        cache["v"] = _ShortRangeTable(steps, s_mid, turn, _step_moments(steps, s_mid), ends, groups,
+                                      members, member_ok)
     return cache["v"]
 
 
@@ -2053,25 +2063,31 @@ def _blends_tried(locoset, table, targets):
     pieces, ends = locoset.short_range, table.ends
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
+    targets = np.asarray(targets, dtype=float).reshape(-1, 3)
+    # Every target's distance to every pattern's clips (T, patterns, clips), at once.
+    E = ends[table.members]
+    d = np.linalg.norm((E - targets[:, None, None]) * metric, axis=-1)
+    # Blend only clips that turn alike: poses half a turn apart have no natural mean.
+    close = table.member_ok & (np.abs(E[..., 2] - targets[:, None, None, 2]) <= math.radians(SR_BLEND_TURN))
+    # The (up to) four nearest of each pattern, nearest first: the clips turning alike lead.
+    order = np.argsort(np.where(close, d, np.inf), axis=-1)[..., :4]
+    near = np.take_along_axis(np.broadcast_to(table.members, close.shape), order, -1)
+    counts = np.take_along_axis(close, order, -1).sum(-1)
+    # Convex weights: non-negative least squares with a heavy sum-to-one row (columns: the
+    # clips' ends, then 10).
+    A = np.full(near.shape[:2] + (4, near.shape[2]), 10.0)
+    A[..., :3, :] = (ends[near] * metric).transpose(0, 1, 3, 2)
+    b = np.concatenate([targets * metric, np.full((len(targets), 1), 10.0)], 1)
     several = []                    # (target, blend, the clips taking part)
-    for t, target in enumerate(targets):
-        for members in table.groups:
-            E = ends[members]
-            d = np.linalg.norm((E - target) * metric, axis=1)
-            # Blend only clips that turn alike: poses half a turn apart have no natural mean.
-            close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-            if not close.any():
-                continue
-            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-            # Convex weights: non-negative least squares with a heavy sum-to-one row.
-            A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
-            w, _ = nnls(A, np.concatenate([target * metric, [10.0]]))
-            if w.sum() <= 1e-9:
-                continue
-            blend = ([pieces[k] for k in near], w / w.sum())
-            taking_part = _blend_order(*blend)
-            if len(taking_part[0]) > 1:
-                several.append((t, blend, taking_part))
+    for t, g in zip(*(i.tolist() for i in np.nonzero(counts))):
+        c = int(counts[t, g])
+        w, _ = nnls(A[t, g, :, :c], b[t])
+        if w.sum() <= 1e-9:
+            continue
+        blend = ([pieces[k] for k in near[t, g, :c].tolist()], w / w.sum())
+        taking_part = _blend_order(*blend)
+        if len(taking_part[0]) > 1:
+            several.append((t, blend, taking_part))
     tried = [[] for _ in targets]
     if several:
         steps, s_mid, turn = _blend_steps(locoset, [s[2] for s in several])
@@ -2682,11 +2698,18 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
 def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, shared=None):
     """The ``MAX_ATTEMPTS`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
     with ``rank_clearance`` (or by their fit to the path alone when None); ``shared`` (a dict,
-    optional) keeps the candidates' fit to the path for the other ranking."""
-    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need, shared)
+    optional) keeps the candidates' fit to the path for the other ranking.
+
+    The arrivals are ranked first: an exit's arc length is never negative, so when no arrival
+    enters more than the pair gap along the path (a short path), no pair fits and the
+    departures are not ranked."""
+    gap = PAIR_GAP * mean_step
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need, shared)
+    if all(sa <= gap for _, _, sa in arrs):
+        return []
+    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need, shared)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
-                    if sa - sd > PAIR_GAP * mean_step), key=lambda t: t[0])
+                    if sa - sd > gap), key=lambda t: t[0])
     return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
 
 

@@ -171,14 +171,19 @@ class _Placed:
 
     def end(self, unscaled=None):
         """World root pose ``(x, y, heading)`` of the last frame (floats); ``unscaled``: the
-        piece's ``end_point(r)`` when the caller has it (stride 1)."""
+        piece's ``end_point(r)`` when the caller has it (stride 1).  Kept once found: a placed
+        piece is never changed, and a walk's ends are read again to score it."""
+        known = self.__dict__.get("_end")
+        if known is not None:
+            return known
         x, y, hd = self.piece.end_point(self.r, self.sigma) if unscaled is None else \
             (unscaled[0] * self.sigma, unscaled[1] * self.sigma, unscaled[2])
         h = self.r if self.h is None else self.h
         hd = hd - self.r + h
         bx, by, bh = (float(v) for v in self.start)
         c, s = math.cos(bh), math.sin(bh)
-        return bx + c * x - s * y, by + s * x + c * y, bh + hd
+        self.__dict__["_end"] = end = (bx + c * x - s * y, by + s * x + c * y, bh + hd)
+        return end
 
     def world_root(self):
         """World root translation (T, 3) and root rotation (T, 4); see :meth:`Piece.placed_root`."""
@@ -1551,11 +1556,12 @@ def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot,
             return np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005
         # As above, and touchdowns and step middles inside the corridor
         # (:func:`_corridor_excess`; its clearance and need are the solve's): the
-        # touchdowns' and the nearest path points' clearances in one lookup.
-        s_near, off = corridor[0].project_xy(probes.real, probes.imag, reach)
+        # touchdowns' and the nearest path points' clearances in one lookup (the points found
+        # by the projection itself).
+        _, off, near_x, near_y = corridor[0].nearest_xy(probes.real, probes.imag, reach)
         pts = np.empty(probes.shape[:-1] + (3 * m, 2))
         pts[..., :m, 0], pts[..., :m, 1] = probes[..., :m].real, probes[..., :m].imag
-        pts[..., m:, 0], pts[..., m:, 1] = corridor[0].xy_at(s_near)
+        pts[..., m:, 0], pts[..., m:, 1] = near_x, near_y
         free = clearance(pts)
         out = np.empty(probes.shape[:-1] + (3 * m,))
         out[..., :m] = np.maximum(need - free[..., :m] - near_allowance, 0.0) / 0.005
@@ -2917,7 +2923,8 @@ def _corridor_outside(corridor, placed) -> float:
     """How far (m) the root of the placed pieces leaves the corridor at most (0 inside)."""
     if corridor is None or not placed:
         return 0.0
-    xy = np.concatenate([pl.world_root()[0][::2, :2] for pl in placed])
+    # (The roots alone: placed_root_yaw gives the same translations without the rotations.)
+    xy = np.concatenate([pl.piece.placed_root_yaw(pl.start, pl.r, pl.h, pl.sigma)[0][::2, :2] for pl in placed])
     s = float(corridor[0].project(xy[0])[0])
     beyond, _ = _corridor_excess(corridor, xy, s - 0.5, s + 8.0)
     return float(beyond.max())

@@ -1881,8 +1881,9 @@ def blend_clips(clips, weights, n_frames: int, parts=None) -> Clip:
     ref = None
     for (cxy, ch, cz, q, _), w in zip(parts or [_blend_parts(c, n_frames) for c in clips], weights):
         if ref is None:
-            ref = q
-        q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
+            ref = q             # (the first aligns with itself)
+        else:
+            q = q * np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -1.0, 1.0)
         xy += w * cxy
         z += w * cz
         heading += w * (ch - ch[0])
@@ -1945,9 +1946,9 @@ def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
     steps), the progress at each step's middle ``s_mid`` (P, T) and the heading it turns
     ``turn`` (P,): the closed-form end poses of :class:`~.pieces.Piece`; ``moments``: the
     steps' :func:`_step_moments`, when kept (the ends after bending then cost a few terms a
-    clip).  Returns the bend, heading offset and stride, the distance (m) and heading error
-    (rad) of the deformed end from the goal, and that end's world pose x, y and heading:
-    (P,) each."""
+    clip, and ``steps`` and ``s_mid`` are not read: None will do).  Returns the bend, heading
+    offset and stride, the distance (m) and heading error (rad) of the deformed end from the
+    goal, and that end's world pose x, y and heading: (P,) each."""
 
     def bent_ends(r, rows):
         if moments is not None:
@@ -1960,7 +1961,7 @@ def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
     rel_h = wrap(gh - start[2])
     dist = np.sqrt(rel_x * rel_x + rel_y * rel_y)
-    rest = steps.sum(axis=1)                              # end positions undeformed
+    rest = steps.sum(axis=1) if moments is None else moments[:, 0]     # end positions undeformed
     bends = (np.abs(rest) > 0.05) & (dist > 0.02)
     r = np.where(bends, wrap(np.arctan2(rel_y, rel_x) - np.angle(rest)), 0.0)
     bent = np.where(bends, bent_ends(r, slice(None)), rest)
@@ -2138,8 +2139,8 @@ def _moves(locoset, start, goals):
     """The moves of :func:`_short_ranges` for ``goals``, none of them known yet."""
     table, pieces = _short_range_table(locoset), locoset.short_range
     P, G = len(pieces), len(goals)
-    fits = _stepping_fits(np.tile(table.steps, (G, 1)), np.tile(table.s_mid, (G, 1)), np.tile(table.turn, G),
-                          start, np.repeat(goals, P, axis=0), np.tile(table.moments, (G, 1)))
+    fits = _stepping_fits(None, None, np.tile(table.turn, G), start, np.repeat(goals, P, axis=0),
+                          np.tile(table.moments, (G, 1)))
     scores = (fits[3] / 0.02 + fits[4] / math.radians(3.0)).reshape(G, P)
     best = []                       # per goal: (score, fit as _stepping_fits returns it, root, clip or blend)
     for i, k in enumerate(np.argmin(scores, axis=1)):

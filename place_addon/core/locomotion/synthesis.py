@@ -236,6 +236,7 @@ class _EndTable:
             xy = p.body_points_world((0.0, 0.0, 0.0), _BEND_GRID)
             bodies.append(xy[..., 0] + 1j * xy[..., 1])
         self.body = self._stack(bodies)
+        self.final_offsets = np.array([p.body_offsets[-1] for p in self.pieces])     # limbs at the last frame
 
     @staticmethod
     def _stack(rows):
@@ -251,8 +252,14 @@ def _end_table(locoset, kind) -> _EndTable:
     return cache[kind]
 
 
-def _as_xy(z):
-    return np.stack([z.real, z.imag], -1)
+def _clearance_penalty_z(clearance, z, need):
+    """:func:`_clearance_penalty` of points given as complex numbers x + iy (…, n): a field
+    with ``at_xy`` (:class:`~.path.GridClearance`) reads their parts without a stacked copy."""
+    if clearance is None:
+        return 0.0
+    at_xy = getattr(clearance, "at_xy", None)
+    return _shortfall_cost(at_xy(z.real, z.imag) if at_xy is not None else
+                           clearance(np.stack([z.real, z.imag], -1)), need)
 
 
 def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
@@ -272,8 +279,8 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
             with_limbs = np.full(best.shape, np.inf)     # inf: not costed (never among the top)
 
             def add_limbs(picked):
-                with_limbs[picked] = best[picked] + _clearance_penalty(
-                    clearance, _as_xy(body_world(rows[picked], k[picked])), BODY_POINT_CLEARANCE)
+                with_limbs[picked] = best[picked] + _clearance_penalty_z(
+                    clearance, body_world(rows[picked], k[picked]), BODY_POINT_CLEARANCE)
             add_limbs(finite & (best <= ranked[top - 1] + _BOUND_MARGIN))
             kth = np.sort(with_limbs)[top - 1]
             rest = finite & np.isinf(with_limbs) & (best <= kth * (1.0 + 1e-9) + 1e-9)
@@ -281,7 +288,7 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
                 add_limbs(rest)
             best = with_limbs
         else:
-            best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
+            best = best + _clearance_penalty_z(clearance, body_world(rows, k), BODY_POINT_CLEARANCE)
     kept = sorted((i for i in range(len(rows)) if np.isfinite(best[i])), key=lambda i: float(best[i]))[:top]
     return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i])) for i in kept]
 
@@ -359,10 +366,10 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, 
     if clearance is None:
         cost_of = fit.fit
     else:
-        lower = lower + _clearance_penalty(clearance, _as_xy(z[..., -1:]), need)
+        lower = lower + _clearance_penalty_z(clearance, z[..., -1:], need)
 
         def cost_of(mask):
-            return fit.fit(mask) + _clearance_penalty(clearance, _as_xy(z[mask]), need)
+            return fit.fit(mask) + _clearance_penalty_z(clearance, z[mask], need)
     ok = s_e < curve.length - 0.05
     cost = _cheapest_bends(lower, cost_of, ok)
     found = _best_per_piece(tab, cost, ok,
@@ -371,11 +378,12 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, 
     return [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
 
 
-def _goal_pose_penalty(arrivals, goal, clearance):
-    """(P,) :func:`_clearance_penalty` of each arrival's last frame standing at ``goal``: the
-    goal pose, which no repair moves (an arm held out there stays in the obstacle)."""
-    at_goal = np.array([p.body_offsets[-1] for p in arrivals]) * np.exp(1j * goal[2]) + complex(*goal[:2])
-    return _clearance_penalty(clearance, _as_xy(at_goal), BODY_POINT_CLEARANCE)
+def _goal_pose_penalty(final_offsets, goal, clearance):
+    """(P,) :func:`_clearance_penalty` of arrivals' last frames standing at ``goal``, given their
+    limb points' ``final_offsets`` (P, K) (:class:`_EndTable`'s, or a piece's ``body_offsets[-1:]``):
+    the goal pose, which no repair moves (an arm held out there stays in the obstacle)."""
+    return _clearance_penalty_z(clearance, final_offsets * np.exp(1j * goal[2]) + complex(*goal[:2]),
+                                BODY_POINT_CLEARANCE)
 
 
 def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, shared=None):
@@ -410,12 +418,12 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, sha
         # planner verified (no farther from the path than the path's free margin there).
         beyond = np.maximum(off - (clearance(curve.point_at(s_a)) - need), 0.0)
         corridor = (beyond / CORRIDOR_SCALE) ** 2
-        at_goal = np.broadcast_to(_goal_pose_penalty(tab.pieces, goal, clearance)[:, None], lower.shape)
+        at_goal = np.broadcast_to(_goal_pose_penalty(tab.final_offsets, goal, clearance)[:, None], lower.shape)
         entry = np.stack([x0, y0], -1)[:, :, None]
         lower = lower + _clearance_penalty(clearance, entry, need) + corridor + at_goal
 
         def cost_of(mask):
-            pen = _clearance_penalty(clearance, _as_xy(fit.z[mask]), need)
+            pen = _clearance_penalty_z(clearance, fit.z[mask], need)
             return fit.fit(mask) + pen + corridor[mask] + at_goal[mask]
     ok = s_a > 0.05
     cost = _cheapest_bends(lower, cost_of, ok)
@@ -2752,7 +2760,7 @@ def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried)
         walk = _Ending(locoset, curve, _route(curve, dep, s_dep, arr, s_arr, locoset), dep, s_dep, arr,
                        mean_step, clearance, need, corridor, arr.piece.lead_in)
     # An arrival standing at the goal with a limb in an obstacle loses to any other.
-    at_goal = float(_goal_pose_penalty([arr.piece], goal, clearance)[0]) if clearance is not None else 0.0
+    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) if clearance is not None else 0.0
     if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
         tried[key] = walk
         return None

@@ -2760,7 +2760,8 @@ def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried)
         walk = _Ending(locoset, curve, _route(curve, dep, s_dep, arr, s_arr, locoset), dep, s_dep, arr,
                        mean_step, clearance, need, corridor, arr.piece.lead_in)
     # An arrival standing at the goal with a limb in an obstacle loses to any other.
-    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) if clearance is not None else 0.0
+    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) \
+        if clearance is not None else 0.0
     if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
         tried[key] = walk
         return None

@@ -1564,12 +1564,11 @@ def _transition_problem(locoset, fams, start_pose, foot, entry_pose, entry_foot,
             return np.maximum(need - clearance(downs) - near_allowance, 0.0) / 0.005
         # As above, and touchdowns and step middles inside the corridor
         # (:func:`_corridor_excess`; its clearance and need are the solve's): the
-        # touchdowns' and the nearest path points' clearances in one lookup (the points found
-        # by the projection itself).
-        _, off, near_x, near_y = corridor[0].nearest_xy(probes.real, probes.imag, reach)
+        # touchdowns' and the nearest path points' clearances in one lookup.
+        s_near, off = corridor[0].project_xy(probes.real, probes.imag, reach)
         pts = np.empty(probes.shape[:-1] + (3 * m, 2))
         pts[..., :m, 0], pts[..., :m, 1] = probes[..., :m].real, probes[..., :m].imag
-        pts[..., m:, 0], pts[..., m:, 1] = near_x, near_y
+        pts[..., m:, 0], pts[..., m:, 1] = corridor[0].xy_at(s_near)
         free = clearance(pts)
         out = np.empty(probes.shape[:-1] + (3 * m,))
         out[..., :m] = np.maximum(need - free[..., :m] - near_allowance, 0.0) / 0.005

@@ -177,14 +177,19 @@ class _Placed:
 
     def end(self, unscaled=None):
         """World root pose ``(x, y, heading)`` of the last frame (floats); ``unscaled``: the
-        piece's ``end_point(r)`` when the caller has it (stride 1)."""
+        piece's ``end_point(r)`` when the caller has it (stride 1).  Kept once found: a placed
+        piece is never changed, and a walk's ends are read again to score it."""
+        known = self.__dict__.get("_end")
+        if known is not None:
+            return known
         x, y, hd = self.piece.end_point(self.r, self.sigma) if unscaled is None else \
             (unscaled[0] * self.sigma, unscaled[1] * self.sigma, unscaled[2])
         h = self.r if self.h is None else self.h
         hd = hd - self.r + h
         bx, by, bh = (float(v) for v in self.start)
         c, s = math.cos(bh), math.sin(bh)
-        return bx + c * x - s * y, by + s * x + c * y, bh + hd
+        self.__dict__["_end"] = end = (bx + c * x - s * y, by + s * x + c * y, bh + hd)
+        return end
 
     def world_root(self):
         """World root translation (T, 3) and root rotation (T, 4); see :meth:`Piece.placed_root`."""
@@ -237,6 +242,7 @@ class _EndTable:
             xy = p.body_points_world((0.0, 0.0, 0.0), _BEND_GRID)
             bodies.append(xy[..., 0] + 1j * xy[..., 1])
         self.body = self._stack(bodies)
+        self.final_offsets = np.array([p.body_offsets[-1] for p in self.pieces])     # limbs at the last frame
 
     @staticmethod
     def _stack(rows):
@@ -252,8 +258,14 @@ def _end_table(locoset, kind) -> _EndTable:
     return cache[kind]
 
 
-def _as_xy(z):
-    return np.stack([z.real, z.imag], -1)
+def _clearance_penalty_z(clearance, z, need):
+    """:func:`_clearance_penalty` of points given as complex numbers x + iy (…, n): a field
+    with ``at_xy`` (:class:`~.path.GridClearance`) reads their parts without a stacked copy."""
+    if clearance is None:
+        return 0.0
+    at_xy = getattr(clearance, "at_xy", None)
+    return _shortfall_cost(at_xy(z.real, z.imag) if at_xy is not None else
+                           clearance(np.stack([z.real, z.imag], -1)), need)
 
 
 def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
@@ -273,8 +285,8 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
             with_limbs = np.full(best.shape, np.inf)     # inf: not costed (never among the top)
 
             def add_limbs(picked):
-                with_limbs[picked] = best[picked] + _clearance_penalty(
-                    clearance, _as_xy(body_world(rows[picked], k[picked])), BODY_POINT_CLEARANCE)
+                with_limbs[picked] = best[picked] + _clearance_penalty_z(
+                    clearance, body_world(rows[picked], k[picked]), BODY_POINT_CLEARANCE)
             add_limbs(finite & (best <= ranked[top - 1] + _BOUND_MARGIN))
             kth = np.sort(with_limbs)[top - 1]
             rest = finite & np.isinf(with_limbs) & (best <= kth * (1.0 + 1e-9) + 1e-9)
@@ -282,7 +294,7 @@ def _best_per_piece(tab, cost, ok, body_world, clearance, kind, place, top):
                 add_limbs(rest)
             best = with_limbs
         else:
-            best = best + _clearance_penalty(clearance, _as_xy(body_world(rows, k)), BODY_POINT_CLEARANCE)
+            best = best + _clearance_penalty_z(clearance, body_world(rows, k), BODY_POINT_CLEARANCE)
     kept = sorted((i for i in range(len(rows)) if np.isfinite(best[i])), key=lambda i: float(best[i]))[:top]
     return [(float(best[i]), _Placed(tab.pieces[i], *place(i, k[i]), kind=kind), i, int(k[i])) for i in kept]
 
@@ -360,10 +372,10 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, 
     if clearance is None:
         cost_of = fit.fit
     else:
-        lower = lower + _clearance_penalty(clearance, _as_xy(z[..., -1:]), need)
+        lower = lower + _clearance_penalty_z(clearance, z[..., -1:], need)
 
         def cost_of(mask):
-            return fit.fit(mask) + _clearance_penalty(clearance, _as_xy(z[mask]), need)
+            return fit.fit(mask) + _clearance_penalty_z(clearance, z[mask], need)
     ok = s_e < curve.length - 0.05
     cost = _cheapest_bends(lower, cost_of, ok)
     found = _best_per_piece(tab, cost, ok,
@@ -372,11 +384,12 @@ def _departure_candidates(locoset, curve, start, top, clearance=None, need=0.0, 
     return [(c, placed, float(s_e[i, k])) for c, placed, i, k in found]
 
 
-def _goal_pose_penalty(arrivals, goal, clearance):
-    """(P,) :func:`_clearance_penalty` of each arrival's last frame standing at ``goal``: the
-    goal pose, which no repair moves (an arm held out there stays in the obstacle)."""
-    at_goal = np.array([p.body_offsets[-1] for p in arrivals]) * np.exp(1j * goal[2]) + complex(*goal[:2])
-    return _clearance_penalty(clearance, _as_xy(at_goal), BODY_POINT_CLEARANCE)
+def _goal_pose_penalty(final_offsets, goal, clearance):
+    """(P,) :func:`_clearance_penalty` of arrivals' last frames standing at ``goal``, given their
+    limb points' ``final_offsets`` (P, K) (:class:`_EndTable`'s, or a piece's ``body_offsets[-1:]``):
+    the goal pose, which no repair moves (an arm held out there stays in the obstacle)."""
+    return _clearance_penalty_z(clearance, final_offsets * np.exp(1j * goal[2]) + complex(*goal[:2]),
+                                BODY_POINT_CLEARANCE)
 
 
 def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, shared=None):
@@ -411,12 +424,12 @@ def _arrival_candidates(locoset, curve, goal, top, clearance=None, need=0.0, sha
         # planner verified (no farther from the path than the path's free margin there).
         beyond = np.maximum(off - (clearance(curve.point_at(s_a)) - need), 0.0)
         corridor = (beyond / CORRIDOR_SCALE) ** 2
-        at_goal = np.broadcast_to(_goal_pose_penalty(tab.pieces, goal, clearance)[:, None], lower.shape)
+        at_goal = np.broadcast_to(_goal_pose_penalty(tab.final_offsets, goal, clearance)[:, None], lower.shape)
         entry = np.stack([x0, y0], -1)[:, :, None]
         lower = lower + _clearance_penalty(clearance, entry, need) + corridor + at_goal
 
         def cost_of(mask):
-            pen = _clearance_penalty(clearance, _as_xy(fit.z[mask]), need)
+            pen = _clearance_penalty_z(clearance, fit.z[mask], need)
             return fit.fit(mask) + pen + corridor[mask] + at_goal[mask]
     ok = s_a > 0.05
     cost = _cheapest_bends(lower, cost_of, ok)
@@ -1826,9 +1839,12 @@ def _damped_gauss_newton(residuals, X, lo, hi, iterations=20):
 def _blend_order(pieces, weights):
     """The pieces of a blend that take part (weight over 1e-4), dominant first, and their
     weights normalised to sum to one."""
-    weights = np.asarray(weights, dtype=float)
-    order = [i for i in np.argsort(weights)[::-1] if weights[i] > 1e-4]
-    return [pieces[i] for i in order], weights[order] / weights[order].sum()
+    # (Sorted as plain floats: a few weights, many blends; equal weights, which np.argsort
+    # may order either way, last first.)
+    weights = np.asarray(weights, dtype=float).tolist()
+    order = [i for i in sorted(range(len(weights)), key=weights.__getitem__)[::-1] if weights[i] > 1e-4]
+    kept = np.array([weights[i] for i in order])
+    return [pieces[i] for i in order], kept / kept.sum()
 
 
 def _blend_many(pieces, weights) -> Piece:
@@ -1921,8 +1937,9 @@ def blend_clips(clips, weights, n_frames: int, parts=None) -> Clip:
     ref = None
     for (cxy, ch, cz, q, _), w in zip(parts or [_blend_parts(c, n_frames) for c in clips], weights):
         if ref is None:
-            ref = q
-        q = np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -q, q)
+            ref = q             # (the first aligns with itself)
+        else:
+            q = q * np.where(np.sum(q * ref, -1, keepdims=True) < 0.0, -1.0, 1.0)
         xy += w * cxy
         z += w * cz
         heading += w * (ch - ch[0])
@@ -1985,9 +2002,9 @@ def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
     steps), the progress at each step's middle ``s_mid`` (P, T) and the heading it turns
     ``turn`` (P,): the closed-form end poses of :class:`~.pieces.Piece`; ``moments``: the
     steps' :func:`_step_moments`, when kept (the ends after bending then cost a few terms a
-    clip).  Returns the bend, heading offset and stride, the distance (m) and heading error
-    (rad) of the deformed end from the goal, and that end's world pose x, y and heading:
-    (P,) each."""
+    clip, and ``steps`` and ``s_mid`` are not read: None will do).  Returns the bend, heading
+    offset and stride, the distance (m) and heading error (rad) of the deformed end from the
+    goal, and that end's world pose x, y and heading: (P,) each."""
 
     def bent_ends(r, rows):
         if moments is not None:
@@ -2000,7 +2017,7 @@ def _stepping_fits(steps, s_mid, turn, start, goal, moments=None):
     rel_x, rel_y = c * dx - s * dy, s * dx + c * dy
     rel_h = wrap(gh - start[2])
     dist = np.sqrt(rel_x * rel_x + rel_y * rel_y)
-    rest = steps.sum(axis=1)                              # end positions undeformed
+    rest = steps.sum(axis=1) if moments is None else moments[:, 0]     # end positions undeformed
     bends = (np.abs(rest) > 0.05) & (dist > 0.02)
     r = np.where(bends, wrap(np.arctan2(rel_y, rel_x) - np.angle(rest)), 0.0)
     bent = np.where(bends, bent_ends(r, slice(None)), rest)
@@ -2037,6 +2054,8 @@ class _ShortRangeTable:
     moments: np.ndarray             # the steps' _step_moments
     ends: np.ndarray
     groups: list
+    members: np.ndarray             # (patterns, most clips in one) the groups' indices, padded
+    member_ok: np.ndarray           # (patterns, most clips in one) False where padded
 
 
 def _short_range_table(locoset) -> _ShortRangeTable:
@@ -2056,8 +2075,13 @@ def _short_range_table(locoset) -> _ShortRangeTable:
             groups.setdefault(_pattern(p), []).append(i)
         turn = np.array([p.end_point(0.0)[2] for p in pieces])
         ends = np.column_stack([steps.sum(axis=1).real, steps.sum(axis=1).imag, turn])
-        cache["v"] = _ShortRangeTable(steps, s_mid, turn, _step_moments(steps, s_mid), ends,
-                                      list(groups.values()))
+        groups = list(groups.values())
+        members = np.zeros((len(groups), max(map(len, groups))), int)
+        member_ok = np.zeros(members.shape, bool)
+        for g, group in enumerate(groups):
+            members[g, :len(group)], member_ok[g, :len(group)] = group, True
+        cache["v"] = _ShortRangeTable(steps, s_mid, turn, _step_moments(steps, s_mid), ends, groups,
+                                      members, member_ok)
     return cache["v"]
 
 
@@ -2102,25 +2126,31 @@ def _blends_tried(locoset, table, targets):
     pieces, ends = locoset.short_range, table.ends
     # A radian of turn weighs like half a metre of displacement.
     metric = np.array([1.0, 1.0, 0.5])
+    targets = np.asarray(targets, dtype=float).reshape(-1, 3)
+    # Every target's distance to every pattern's clips (T, patterns, clips), at once.
+    E = ends[table.members]
+    d = np.linalg.norm((E - targets[:, None, None]) * metric, axis=-1)
+    # Blend only clips that turn alike: poses half a turn apart have no natural mean.
+    close = table.member_ok & (np.abs(E[..., 2] - targets[:, None, None, 2]) <= math.radians(SR_BLEND_TURN))
+    # The (up to) four nearest of each pattern, nearest first: the clips turning alike lead.
+    order = np.argsort(np.where(close, d, np.inf), axis=-1)[..., :4]
+    near = np.take_along_axis(np.broadcast_to(table.members, close.shape), order, -1)
+    counts = np.take_along_axis(close, order, -1).sum(-1)
+    # Convex weights: non-negative least squares with a heavy sum-to-one row (columns: the
+    # clips' ends, then 10).
+    A = np.full(near.shape[:2] + (4, near.shape[2]), 10.0)
+    A[..., :3, :] = (ends[near] * metric).transpose(0, 1, 3, 2)
+    b = np.concatenate([targets * metric, np.full((len(targets), 1), 10.0)], 1)
     several = []                    # (target, blend, the clips taking part)
-    for t, target in enumerate(targets):
-        for members in table.groups:
-            E = ends[members]
-            d = np.linalg.norm((E - target) * metric, axis=1)
-            # Blend only clips that turn alike: poses half a turn apart have no natural mean.
-            close = np.abs(E[:, 2] - target[2]) <= math.radians(SR_BLEND_TURN)
-            if not close.any():
-                continue
-            near = [members[k] for k in np.argsort(np.where(close, d, np.inf))[:4] if close[k]]
-            # Convex weights: non-negative least squares with a heavy sum-to-one row.
-            A = np.vstack([(ends[near] * metric).T, 10.0 * np.ones(len(near))])
-            w, _ = nnls(A, np.concatenate([target * metric, [10.0]]))
-            if w.sum() <= 1e-9:
-                continue
-            blend = ([pieces[k] for k in near], w / w.sum())
-            taking_part = _blend_order(*blend)
-            if len(taking_part[0]) > 1:
-                several.append((t, blend, taking_part))
+    for t, g in zip(*(i.tolist() for i in np.nonzero(counts))):
+        c = int(counts[t, g])
+        w, _ = nnls(A[t, g, :, :c], b[t])
+        if w.sum() <= 1e-9:
+            continue
+        blend = ([pieces[k] for k in near[t, g, :c].tolist()], w / w.sum())
+        taking_part = _blend_order(*blend)
+        if len(taking_part[0]) > 1:
+            several.append((t, blend, taking_part))
     tried = [[] for _ in targets]
     if several:
         steps, s_mid, turn = _blend_steps(locoset, [s[2] for s in several])
@@ -2165,8 +2195,8 @@ def _moves(locoset, start, goals):
     """The moves of :func:`_short_ranges` for ``goals``, none of them known yet."""
     table, pieces = _short_range_table(locoset), locoset.short_range
     P, G = len(pieces), len(goals)
-    fits = _stepping_fits(np.tile(table.steps, (G, 1)), np.tile(table.s_mid, (G, 1)), np.tile(table.turn, G),
-                          start, np.repeat(goals, P, axis=0), np.tile(table.moments, (G, 1)))
+    fits = _stepping_fits(None, None, np.tile(table.turn, G), start, np.repeat(goals, P, axis=0),
+                          np.tile(table.moments, (G, 1)))
     scores = (fits[3] / 0.02 + fits[4] / math.radians(3.0)).reshape(G, P)
     best = []                       # per goal: (score, fit as _stepping_fits returns it, root, clip or blend)
     for i, k in enumerate(np.argmin(scores, axis=1)):
@@ -2731,11 +2761,18 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
 def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, shared=None):
     """The ``MAX_ATTEMPTS`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
     with ``rank_clearance`` (or by their fit to the path alone when None); ``shared`` (a dict,
-    optional) keeps the candidates' fit to the path for the other ranking."""
-    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need, shared)
+    optional) keeps the candidates' fit to the path for the other ranking.
+
+    The arrivals are ranked first: an exit's arc length is never negative, so when no arrival
+    enters more than the pair gap along the path (a short path), no pair fits and the
+    departures are not ranked."""
+    gap = PAIR_GAP * mean_step
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need, shared)
+    if all(sa <= gap for _, _, sa in arrs):
+        return []
+    deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need, shared)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
-                    if sa - sd > PAIR_GAP * mean_step), key=lambda t: t[0])
+                    if sa - sd > gap), key=lambda t: t[0])
     return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
 
 
@@ -2771,7 +2808,8 @@ def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried)
         walk = _Ending(locoset, curve, _route(curve, dep, s_dep, arr, s_arr, locoset), dep, s_dep, arr,
                        mean_step, clearance, need, corridor, arr.piece.lead_in)
     # An arrival standing at the goal with a limb in an obstacle loses to any other.
-    at_goal = float(_goal_pose_penalty([arr.piece], goal, clearance)[0]) if clearance is not None else 0.0
+    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) \
+        if clearance is not None else 0.0
     if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
         tried[key] = walk
         return None
@@ -2943,7 +2981,8 @@ def _corridor_outside(corridor, placed) -> float:
     """How far (m) the root of the placed pieces leaves the corridor at most (0 inside)."""
     if corridor is None or not placed:
         return 0.0
-    xy = np.concatenate([pl.world_root()[0][::2, :2] for pl in placed])
+    # (The roots alone: placed_root_yaw gives the same translations without the rotations.)
+    xy = np.concatenate([pl.piece.placed_root_yaw(pl.start, pl.r, pl.h, pl.sigma)[0][::2, :2] for pl in placed])
     s = float(corridor[0].project(xy[0])[0])
     beyond, _ = _corridor_excess(corridor, xy, s - 0.5, s + 8.0)
     return float(beyond.max())

@@ -12,6 +12,8 @@ positions ``(T,J,3)`` and world rotations ``(T,J,4)``:
 ``fk_joints(skeleton, root_translation, rotations, joints)`` is the same for the given
 joints and their ancestors only (other entries NaN): a hand or a head is a chain of
 about eight joints, far cheaper than the whole body when only it is needed.
+``fk_positions(skeleton, root_translation, rotations, joints)`` is only the world
+positions ``(T, len(joints), 3)`` of the given joints, in their order (the same numbers).
 
 The loop runs over tree depths (about ten), every step vectorised over frames and the
 joints of that depth.  numpy's per-call cost dominates at the clip lengths planning
@@ -30,7 +32,7 @@ import numpy as np
 
 from . import quat
 
-__all__ = ["fk", "fk_joints", "local_from_world", "depth_groups", "fk_levels_componentwise"]
+__all__ = ["fk", "fk_joints", "fk_positions", "local_from_world", "depth_groups", "fk_levels_componentwise"]
 
 
 @lru_cache(maxsize=64)
@@ -89,8 +91,9 @@ def _tree_plan(parents: tuple):
     return order, slot, par, tuple(levels)
 
 
-def _fk_tree(parents, offsets, root_translation, rotations):
-    """FK of a tree whose joint 0 is the root and whose parents come first."""
+def _fk_tree(parents, offsets, root_translation, rotations, with_rotations=True):
+    """FK of a tree whose joint 0 is the root and whose parents come first; without
+    ``with_rotations`` the world rotations returned are None (not laid out again)."""
     T = rotations.shape[0]
     if T >= _LARGE_T:
         return _fk_tree_soa(parents, offsets, root_translation, rotations)
@@ -115,7 +118,7 @@ def _fk_tree(parents, offsets, root_translation, rotations):
     for lo, hi, p, _ in levels:
         P[:, lo:hi] += P[:, p]
     return (np.ascontiguousarray(P[:, slot].transpose(2, 1, 0)),
-            np.ascontiguousarray(Q[:, slot].transpose(2, 1, 0)))
+            np.ascontiguousarray(Q[:, slot].transpose(2, 1, 0)) if with_rotations else None)
 
 
 def fk(skeleton, root_translation: np.ndarray, rotations: np.ndarray):
@@ -183,6 +186,16 @@ def fk_joints(skeleton, root_translation: np.ndarray, rotations: np.ndarray, joi
     rot = np.full((T, J, 4), np.nan)
     pos[:, idx], rot[:, idx] = P, Q
     return pos, rot
+
+
+def fk_positions(skeleton, root_translation: np.ndarray, rotations: np.ndarray, joints) -> np.ndarray:
+    """World positions (T, len(joints), 3) of ``joints`` (indices), in their order: the
+    positions :func:`fk_joints` gives them, without laying out the rest."""
+    joints = [int(j) for j in joints]
+    idx, sub_parents = _subtree(tuple(skeleton.parents.tolist()), tuple(joints))
+    P, _ = _fk_tree(sub_parents, skeleton.offsets[idx], np.asarray(root_translation, dtype=float),
+                    np.asarray(rotations, dtype=float)[:, idx], with_rotations=False)
+    return P[:, np.searchsorted(idx, joints)]
 
 
 # quat.mul's order of terms: component c of a * b is Σ_k SIGN[c, k] a_k b_PERM[c, k], summed in

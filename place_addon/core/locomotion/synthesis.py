@@ -104,7 +104,7 @@ from scipy.optimize import nnls
 from .. import kinematics, metrics, prepcache, quat
 from ..analysis import contact_runs
 from ..clip import Clip
-from ..kinematics import fk_joints
+from ..kinematics import fk_joints, fk_positions
 from .armswing import arm_chains, arm_reach, tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
 from .footfix import plant_feet, replant_feet
@@ -2305,23 +2305,60 @@ def prepare(locoset) -> None:
         for foot in (0, 1):
             _reach(locoset, fams, foot, 1)
     _repair_shares(locoset)             # and the limb capsules
+    _limb_groups(locoset)
     _limb_reach(locoset)
     arms = arm_chains(locoset.skeleton)
     if arms:
         arm_reach(locoset, arms)
 
 
+def _limb_groups(locoset):
+    """The limb capsules of :func:`_limb_capsule_samples` in groups that foot planting and arm
+    tucks change apart (the legs, then the rest: the arms), laid out as :func:`_repair`'s
+    sampled points are (the root first, then per group its capsules' heads, tails and
+    middles: a group's points are one run of columns), and (K,) the group of each point (the
+    root's -1).  Per group: its columns ``lo:hi``, its capsules, their end joints, (J,) which
+    joints' rotations move them (those ends and their ancestors) and whether it is the legs;
+    built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "groups" not in cache:
+        skel = locoset.skeleton
+        par, chi, _ = _limb_capsule_samples(locoset)
+        legs = _leg_capsules(locoset)
+        groups, group_of, lo = [], [-1], 1
+        for mask, are_legs in ((legs, True), (~legs, False)):
+            caps = np.flatnonzero(mask)
+            if len(caps):
+                ends = np.unique(np.concatenate([par[caps], chi[caps]]))
+                moves = np.zeros(skel.n_joints, bool)
+                moves[[j for e in ends.tolist() for j in skel.chain(e)]] = True
+                group_of += [len(groups)] * (3 * len(caps))
+                groups.append((lo, lo + 3 * len(caps), caps, ends, moves, are_legs))
+                lo += 3 * len(caps)
+        cache["groups"] = (tuple(groups), np.array(group_of))
+    return cache["groups"]
+
+
+def _group_points(pos, ends, caps, par, chi):
+    """A limb group's sampled points (n, 3 C, 2): its capsules' heads, tails and middles, from
+    the floor positions ``pos`` (n, len(ends), 2) of its capsules' end joints."""
+    heads = pos[:, np.searchsorted(ends, par[caps])]
+    tails = pos[:, np.searchsorted(ends, chi[caps])]
+    return np.concatenate([heads, tails, 0.5 * (heads + tails)], 1)
+
+
 def _repair_shares(locoset):
-    """Per sampled limb point of :func:`_repair` (capsule heads, tails, middles; the root is
-    prepended): its need (radius plus ``CAPSULE_SLACK``), the share of slack the corridor
+    """Per sampled limb point of :func:`_repair` (laid out by :func:`_limb_groups`; the root
+    is prepended): its need (radius plus ``CAPSULE_SLACK``), the share of slack the corridor
     pull may spend and, on legs only, that share again (root entries 0); built once."""
     cache = locoset.__dict__.setdefault("_limb_capsules", {})
     if "repair" not in cache:
         _, _, rad = _limb_capsule_samples(locoset)
-        corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
-        leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]),
-                             corridor_share, 0.0)
-        cache["repair"] = (np.tile(rad + CAPSULE_SLACK, 3), corridor_share, leg_share)
+        groups, _ = _limb_groups(locoset)
+        need = np.concatenate([np.tile(rad[caps] + CAPSULE_SLACK, 3) for _, _, caps, _, _, _ in groups])
+        corridor_share = np.concatenate([[0.0], np.full(len(need), 0.5 * CAPSULE_SLACK)])
+        on_legs = np.concatenate([[False]] + [np.full(hi - lo, legs) for lo, hi, _, _, _, legs in groups])
+        cache["repair"] = (need, corridor_share, np.where(on_legs, corridor_share, 0.0))
     return cache["repair"]
 
 
@@ -2427,15 +2464,13 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # once a frame's slack is first read (forward kinematics of only those frames).
     pts = np.zeros((T, len(need), 2))
     pts[:, 0] = root0[:, :2]
-    have_limbs = np.zeros(T, bool)
-    limb_joints = np.unique(np.concatenate([par, chi]))
+    groups, group_of = _limb_groups(locoset)
+    have = np.zeros((T, len(groups)), bool)         # which limb groups' points a frame has
     held = window < 0.5
     moved = False
     rows = np.arange(T)
     half = int(round(1.0 * sigma))
     obstacle_weight = 1.1 * window[:, None]
-    # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
-    flat_pts, need_flat = pts.reshape(-1, 2), np.tile(need, T)
     # Slack holds a lower bound of every point's clearance beyond its need, read exactly only
     # where a bound could decide something: clearance is 1-Lipschitz, so a point whose frame
     # moved by d since it was read keeps at least its old slack minus d, and a point whose
@@ -2457,29 +2492,46 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     slack[:, 0] = root_slack
     slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
                     - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
-    flat_slack = slack.reshape(-1)
     K = slack.shape[1]
     if last is not None:
-        same = np.flatnonzero(same_root & np.all(last.rotations == clip.rotations, axis=(1, 2)))
-        # Where the frame is as it was returned, its points are too, and its slack is at
-        # least what was known then (both are lower bounds: the larger one is kept).
-        have_limbs[same] = memo["have_limbs"][same]
-        pts[same] = memo["pts"][same]
-        slack[same] = np.maximum(slack[same], memo["slack"][same])
+        # Foot planting changes the legs only, an arm tuck the arms only: a limb group whose
+        # joints (and their ancestors) and root are as they were returned has its points as
+        # they were, and its slack is at least what was known then (both are lower bounds:
+        # the larger one is kept).
+        # (A joint's four rotation components compared at once: their four booleans as one word.)
+        changed = (last.rotations != clip.rotations).view(np.uint32)[..., 0] != 0        # (T, J)
+        same = np.zeros((T, len(groups) + 1), bool)             # the last column: the root's
+        for g, (_, _, _, _, moves, _) in enumerate(groups):
+            same[:, g] = same_root & ~np.any(changed[:, moves], axis=1)
+        have = np.where(same[:, :-1], memo["have"], False)
+        kept = same[:, group_of]                                                          # (T, K)
+        slack = np.where(kept, np.maximum(slack, memo["slack"]), slack)
+        # A point not kept is sampled again before it is read: the kept ones are copied with it.
+        pts = memo["pts"].copy()
+        pts[:, 0] = root0[:, :2]
+    # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
+    flat_pts, flat_slack, need_flat = pts.reshape(-1, 2), slack.reshape(-1), np.tile(need, T)
 
     def read(entries):
-        """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first."""
-        first = np.zeros(T, bool)
-        first[entries // K] = True
-        first &= ~have_limbs
-        if first.any():
-            at = np.flatnonzero(first)
-            pos, _ = fk_joints(clip.skeleton, root0[at], clip.rotations[at], limb_joints)
-            heads, tails = pos[:, par, :2], pos[:, chi, :2]
+        """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first
+        (forward kinematics of the frames that lack them, one call per set of groups lacked)."""
+        group = group_of[entries % K]
+        lacking = np.zeros((T, len(groups)), bool)
+        lacking[entries[group >= 0] // K, group[group >= 0]] = True
+        lacking &= ~have
+        sets = lacking @ (1 << np.arange(len(groups)))
+        for code in np.unique(sets[sets > 0]).tolist():
+            at = np.flatnonzero(sets == code)
+            which = [g for g in range(len(groups)) if code >> g & 1]
+            ends = np.unique(np.concatenate([groups[g][3] for g in which]))
+            pos = fk_positions(clip.skeleton, root0[at], clip.rotations[at], ends)[..., :2]
             # The body moves rigidly with its root: add the pushes so far.
-            pts[at, 1:] = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1) \
-                + (root[at, None, :2] - root0[at, None, :2])
-            have_limbs[at] = True
+            shift = root[at, None, :2] - root0[at, None, :2]
+            for g in which:
+                lo, hi, caps, group_ends, _, _ = groups[g]
+                pts[at, lo:hi] = _group_points(pos[:, np.searchsorted(ends, group_ends)], group_ends, caps,
+                                               par, chi) + shift
+                have[at, g] = True
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
 
     off_walk = np.ones(T, bool)
@@ -2597,7 +2649,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # Only the root moved: the rotations are the clip's, already normalised.
     out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
     if memo is not None:
-        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs, root_slack=root_slack)
+        memo.update(clip=out, pts=pts, slack=slack, have=have, root_slack=root_slack)
         if len(walk_idx):
             memo.update(corridor=corridor, walk_idx=walk_idx, beyond=beyond, s=s)
     return out
@@ -3156,4 +3208,6 @@ def _land_on_goal(clip: Clip, segments, goal) -> Clip:
     root[a:, 1] = pivot[1] + s * rel[:, 0] + c * rel[:, 1]
     root[a:, :2] += ramp[:, None] * (np.array(goal[:2]) - root[-1, :2])
     rots[a:, 0] = quat.mul(quat.from_yaw(yaw), rots[a:, 0])
-    return clip.replace(root_translation=root, rotations=rots)
+    # The root rotations are products of unit quaternions (unit to rounding, as _join's are),
+    # the other joints the clip's: not normalised again.
+    return Clip.trusted(clip.skeleton, clip.fps, root, rots)

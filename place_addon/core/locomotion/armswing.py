@@ -43,7 +43,6 @@ without recognisable arms is returned unchanged.
 from __future__ import annotations
 
 from functools import lru_cache
-from itertools import zip_longest
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
@@ -78,13 +77,15 @@ class ArmChain:
         self.upper = float(np.linalg.norm(rest[elbow] - rest[shoulder]))
         self.lower = float(np.linalg.norm(rest[wrist] - rest[elbow]))
         self.parents, self.children, self.radii = capsules
-        # The shoulder and the joints below it that lead to a capsule end, one array per
-        # depth: what forward kinematics recomputes when only this arm's rotations change.
+        # The joints below the shoulder that lead to a capsule end: those that turn rigidly
+        # with the upper arm (about the shoulder) and with the forearm (about the elbow: the
+        # elbow and the joints below it) when only the shoulder's and the elbow's local
+        # rotations change.
         below = sorted({j for c in self.children for j in skeleton.chain(int(c))
                         if shoulder in skeleton.chain(j)})
-        depth = {j: len(skeleton.chain(j)) for j in below}
-        self.levels = [np.array([j for j in below if depth[j] == d])
-                       for d in sorted(set(depth.values()))]
+        self.with_upper = np.array([j for j in below if j != shoulder and elbow not in skeleton.chain(j)],
+                                   np.int64)
+        self.with_forearm = np.array([j for j in below if elbow in skeleton.chain(j)], np.int64)
 
 
 def _elbow_of(skeleton, wrist, shoulder):
@@ -165,24 +166,58 @@ def _arm_fk(skel, root_translation, rotations, arms):
     return P, Q, R
 
 
-def _arm_rooms(skel, P, Q, R, arms, clearance, slack, turned):
+def _arm_rooms(skel, P, Q, arms, clearance, slack, turned):
     """The ``arms``' rooms (see :func:`_rooms`) with their shoulder and elbow local rotations
-    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` and local ``R`` of the same
-    frames: only the arms below the shoulders are recomputed, all together."""
-    R = R.copy()
+    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` of the same frames.  Only
+    those two rotations change, so the joints between the shoulder and the elbow turn
+    rigidly with the upper arm about the shoulder and the others below the shoulder with the
+    forearm about the elbow: two rotations per arm instead of forward kinematics of the arm
+    level by level (the same positions to rounding)."""
+    P = P.copy()
     for arm, (upper, lower) in zip(arms, turned):
-        R[:, arm.shoulder], R[:, arm.elbow] = upper.T, lower.T
-    P, Q = P.copy(), Q.copy()
-    fk_levels_componentwise(skel, P, Q, R, _arms_levels(tuple(arms)))
+        s, e = arm.shoulder, arm.elbow
+        # The upper arm's turn: the shoulder's new world rotation times its old one's inverse.
+        turn_upper = _qmul(_qmul(Q[:, skel.parents[s]], upper.T), _qconj(Q[:, s]))
+        S, E = P[:, s], P[:, e]
+        elbow_at = S + _qrotate(turn_upper, E - S)
+        turn_forearm = _qmul(_qmul(_qmul(turn_upper, Q[:, skel.parents[e]]), lower.T), _qconj(Q[:, e]))
+        if len(arm.with_upper):
+            P[:, arm.with_upper] = S[:, None] + _qrotate(turn_upper[:, None], P[:, arm.with_upper] - S[:, None])
+        P[:, arm.with_forearm] = elbow_at[:, None] + _qrotate(turn_forearm[:, None],
+                                                              P[:, arm.with_forearm] - E[:, None])
     return _rooms(P, arms, clearance, slack)
 
 
-@lru_cache(maxsize=64)
-def _arms_levels(arms):
-    """The ``arms``' joints below their shoulders, one array per depth (an arm's level i has
-    its parents in its level i - 1: the arms' levels go together)."""
-    return [np.concatenate(js) for js in zip_longest(*(arm.levels for arm in arms),
-                                                     fillvalue=np.zeros(0, np.int64))]
+# Quaternions and vectors component-major here: (4, …) and (3, …), the components first
+# (written into one array: np.stack costs more than the arithmetic at these sizes).
+def _qmul(a, b):
+    """Hamilton product ``a * b`` (:func:`quat.mul`'s terms)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[0] = aw * bw - ax * bx - ay * by - az * bz
+    out[1] = aw * bx + ax * bw + ay * bz - az * by
+    out[2] = aw * by - ax * bz + ay * bw + az * bx
+    out[3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def _qconj(q):
+    out = -q
+    out[0] = q[0]
+    return out
+
+
+def _qrotate(q, v):
+    """Vectors ``v`` rotated by unit quaternions ``q`` (:func:`quat.rotate`'s terms)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    out = np.empty((3,) + np.broadcast_shapes(q.shape[1:], v.shape[1:]))
+    out[0] = vx + w * tx + (y * tz - z * ty)
+    out[1] = vy + w * ty + (z * tx - x * tz)
+    out[2] = vz + w * tz + (x * ty - y * tx)
+    return out
 
 
 @lru_cache(maxsize=64)
@@ -309,7 +344,6 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), ease))
     P, Q = P_all[..., slot[support]], Q_all[..., slot[support]]
     local = clip.rotations[support]
-    R = np.ascontiguousarray(local.transpose(2, 1, 0))
     heading = quat.yaw_of(local[:, 0], skel.forward)
     # Every step below is done for the tight arms together.
     rows = [k for k in range(len(arms)) if tight[k].any()]
@@ -318,7 +352,7 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     # The tucked pose's room is what a tight frame gains by it: read on those frames only.
     judged = tight[rows][:, support].any(axis=0)
     tucked_room = np.full((len(rows), len(support)), np.inf)
-    tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], R[..., judged], tight_arms,
+    tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], tight_arms,
                                         clearance, slack, [(u[judged], l[judged]) for u, l in tucked])
     fade = _end_fade(T, clip.fps)
     weights = {}
@@ -334,7 +368,7 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         return clip
     moving = list(weights)
     blended = [_blend(local, tucked[n], weights[n][support], tight_arms[n]) for n in moving]
-    blended_room = _arm_rooms(skel, P, Q, R, [tight_arms[n] for n in moving], clearance, slack, blended)
+    blended_room = _arm_rooms(skel, P, Q, [tight_arms[n] for n in moving], clearance, slack, blended)
     rots = clip.rotations.copy()
     for m, n in enumerate(moving):
         arm, w, untucked = tight_arms[n], weights[n], room[rows[n]]

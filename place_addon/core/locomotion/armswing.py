@@ -147,17 +147,30 @@ def arm_reach(locoset, arms) -> float:
     return cache["v"]
 
 
+def _arm_fk_joints(skel, arms):
+    """The joints :func:`_arm_fk` computes (sorted): the root and those down to the arms'
+    capsule ends."""
+    return _arm_fk_plan(skel, arms)[1]
+
+
+def _arm_fk_plan(skel, arms):
+    """:func:`_arm_fk`'s joints below the root by depth (index arrays), and all its joints."""
+    plan = skel.__dict__.get("_arm_fk_plan")
+    if plan is None:
+        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
+        depth = {j: len(skel.chain(j)) for j in joints}
+        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
+        plan = (levels, np.array(joints, np.int64))
+        object.__setattr__(skel, "_arm_fk_plan", plan)
+    return plan
+
+
 # Forward kinematics here is component-major (kinematics.fk_levels_componentwise): world
 # positions P (3, J, T), world rotations Q (4, J, T) and local rotations R (4, J, T).
 def _arm_fk(skel, root_translation, rotations, arms):
     """World positions P (3, J, T) and rotations Q (4, J, T) of the joints from the root down
     to the arms' capsule ends (others zero), and the local ``rotations`` as R (4, J, T)."""
-    levels = skel.__dict__.get("_arm_fk_levels")
-    if levels is None:
-        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
-        depth = {j: len(skel.chain(j)) for j in joints}
-        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
-        object.__setattr__(skel, "_arm_fk_levels", levels)
+    levels = _arm_fk_plan(skel, arms)[0]
     T, J = rotations.shape[:2]
     R = np.ascontiguousarray(rotations.transpose(2, 1, 0))
     P, Q = np.zeros((3, J, T)), np.zeros((4, J, T))
@@ -168,8 +181,16 @@ def _arm_fk(skel, root_translation, rotations, arms):
 
 def _arm_rooms(skel, P, Q, arms, clearance, slack, turned):
     """The ``arms``' rooms (see :func:`_rooms`) with their shoulder and elbow local rotations
-    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` of the same frames.  Only
-    those two rotations change, so the joints between the shoulder and the elbow turn
+    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` of the same frames, and
+    the joints' positions so turned (:func:`_turned`)."""
+    P = _turned(skel, P, Q, arms, turned)
+    return _rooms(P, arms, clearance, slack), P
+
+
+def _turned(skel, P, Q, arms, turned):
+    """The joints' positions (3, J, T) of the FK ``P``/``Q`` with the ``arms``' shoulder and
+    elbow local rotations set to ``turned`` (per arm two (T, 4); other arms as in ``P``).
+    Only those two rotations change, so the joints between the shoulder and the elbow turn
     rigidly with the upper arm about the shoulder and the others below the shoulder with the
     forearm about the elbow: two rotations per arm instead of forward kinematics of the arm
     level by level (the same positions to rounding)."""
@@ -185,7 +206,7 @@ def _arm_rooms(skel, P, Q, arms, clearance, slack, turned):
             P[:, arm.with_upper] = S[:, None] + _qrotate(turn_upper[:, None], P[:, arm.with_upper] - S[:, None])
         P[:, arm.with_forearm] = elbow_at[:, None] + _qrotate(turn_forearm[:, None],
                                                               P[:, arm.with_forearm] - E[:, None])
-    return _rooms(P, arms, clearance, slack)
+    return P
 
 
 # Quaternions and vectors component-major here: (4, …) and (3, …), the components first
@@ -194,8 +215,9 @@ def _qmul(a, b):
     """Hamilton product ``a * b`` (:func:`quat.mul`'s terms)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[0] = aw * bw - ax * bx - ay * by - az * bz
+    w = aw * bw - ax * bx - ay * by - az * bz
+    out = np.empty((4,) + w.shape)
+    out[0] = w
     out[1] = aw * bx + ax * bw + ay * bz - az * by
     out[2] = aw * by - ax * bz + ay * bw + az * bx
     out[3] = aw * bz + ax * by - ay * bx + az * bw
@@ -213,8 +235,9 @@ def _qrotate(q, v):
     w, x, y, z = q
     vx, vy, vz = v
     tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
-    out = np.empty((3,) + np.broadcast_shapes(q.shape[1:], v.shape[1:]))
-    out[0] = vx + w * tx + (y * tz - z * ty)
+    x_out = vx + w * tx + (y * tz - z * ty)
+    out = np.empty((3,) + x_out.shape)
+    out[0] = x_out
     out[1] = vy + w * ty + (z * tx - x * tz)
     out[2] = vz + w * tz + (x * ty - y * tx)
     return out
@@ -313,15 +336,25 @@ def _blend(rotations, tucked, w, arm):
     return tuple(quat.slerp(rotations[:, j], to, w) for j, to in zip((arm.shoulder, arm.elbow), tucked))
 
 
-def tuck_arms(clip, locoset, clearance, slack: float):
-    """See the module contract; ``clip`` itself when no arm needs tucking."""
+def tuck_arms(clip, locoset, clearance, slack: float, found=None):
+    """See the module contract; ``clip`` itself when no arm needs tucking.
+
+    ``found`` (a dict, optional) is given what was computed of the clip returned, for a
+    clearance check after the tuck: ``clip`` (that clip), ``root_clearance`` (T,) and, on
+    the frames ``frames`` (F,), the floor positions ``xy`` (F, n, 2) of the joints
+    ``joints`` (n,: the root and those down to the arms' capsule ends)."""
+    if found is not None:
+        found.clear()
     skel = clip.skeleton
     arms = arm_chains(skel)
     if not arms or clip.n_frames < 3 or clearance is None:
         return clip
     T = clip.n_frames
     need = max(float(np.max(arm.radii)) for arm in arms) + slack
-    near = clearance(clip.root_translation[:, :2]) - arm_reach(locoset, arms) - need < TUCK_ROOM
+    root_clearance = clearance(clip.root_translation[:, :2])
+    near = root_clearance - arm_reach(locoset, arms) - need < TUCK_ROOM
+    if found is not None:
+        found.update(clip=clip, root_clearance=root_clearance)
     if not near.any():
         return clip
     # Every step below is per frame: forward kinematics and IK only where they can matter.
@@ -338,6 +371,9 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     room = np.full((len(arms), T), np.inf)
     room[:, frames] = _rooms(P_all[..., slot[frames]], arms, clearance, slack)
     tight = room < TUCK_ROOM
+    if found is not None:
+        joints = _arm_fk_joints(skel, arms)
+        found.update(frames=fk_frames, joints=joints, xy=P_all[:2, joints].transpose(2, 1, 0))
     if not tight.any():
         return clip
     # The frames a tight frame's weight reaches once eased, where the tucked pose is solved.
@@ -353,7 +389,7 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     judged = tight[rows][:, support].any(axis=0)
     tucked_room = np.full((len(rows), len(support)), np.inf)
     tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], tight_arms,
-                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])
+                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])[0]
     fade = _end_fade(T, clip.fps)
     weights = {}
     for n, k in enumerate(rows):
@@ -368,8 +404,10 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         return clip
     moving = list(weights)
     blended = [_blend(local, tucked[n], weights[n][support], tight_arms[n]) for n in moving]
-    blended_room = _arm_rooms(skel, P, Q, [tight_arms[n] for n in moving], clearance, slack, blended)
+    blended_room, blended_at = _arm_rooms(skel, P, Q, [tight_arms[n] for n in moving], clearance, slack,
+                                          blended)
     rots = clip.rotations.copy()
+    eased_out = []                              # the arms blended again (and how)
     for m, n in enumerate(moving):
         arm, w, untucked = tight_arms[n], weights[n], room[rows[n]]
         # Never towards an obstacle: where the blend would leave the arm tight and tighter
@@ -380,6 +418,18 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         if worse.any():
             w = w * (1.0 - _ease(worse, clip.fps))
             blended[m] = _blend(local, tucked[n], w[support], arm)
+            eased_out.append((arm, blended[m]))
         rots[support, arm.shoulder], rots[support, arm.elbow] = blended[m]
     # Only shoulders and elbows changed, to slerps (normalised): the rest is the clip's.
-    return Clip.trusted(skel, clip.fps, clip.root_translation, rots)
+    out = Clip.trusted(skel, clip.fps, clip.root_translation, rots)
+    if found is not None:
+        if eased_out:
+            # The arms blended again, turned from the untucked pose as blended now.
+            again = _turned(skel, P, Q, [arm for arm, _ in eased_out], [turned for _, turned in eased_out])
+            for arm, _ in eased_out:
+                below = np.concatenate([arm.with_upper, arm.with_forearm])
+                blended_at[:, below] = again[:, below]
+        joints = found["joints"]
+        found["xy"][slot[support]] = blended_at[:2, joints].transpose(2, 1, 0)
+        found["clip"] = out
+    return out

@@ -47,44 +47,33 @@ def contact_targets(positions: np.ndarray, rotations: np.ndarray, mask: np.ndarr
     supply the planted position and rotation instead of the inputs.
     """
     anchor_pos, anchor_rot = (positions, rotations) if anchors is None else anchors
-    mask = np.asarray(mask, bool)
     T = len(mask)
     targets = positions.copy()
     foot_rot = rotations.copy()
-    weights = mask.astype(float)
-    if not mask.any():
-        return targets, foot_rot, weights
     ramp = max(1, int(round(blend_s * fps)))
-    edges = np.flatnonzero(np.diff(np.concatenate([[False], mask, [False]])))
-    starts, stops = edges[0::2], edges[1::2]
-    mids = (starts + stops - 1) // 2
-    # Per frame the last run starting at or before it (-1: none) and the next one after that.
-    frame = np.arange(T)
-    before = np.searchsorted(starts, frame, side="right") - 1
-    # A run keeps its foot at the ankle's position and rotation (yaw and tilt) of mid-contact:
-    # planted feet do not rotate.
-    targets[mask] = anchor_pos[mids[before[mask]]]
-    foot_rot[mask] = anchor_rot[mids[before[mask]]]
-    # A swing frame within a ramp of a run's edge is pulled towards that run's plant, by the
-    # smoothstep of its distance from the nearest edge (the earlier run's on a tie).
-    swing = np.flatnonzero(~mask)
-    prev, after = before[swing], before[swing] + 1
-    has_prev, has_next = prev >= 0, after < len(starts)
-    prev_edge = stops[np.maximum(prev, 0)] - 1
-    next_edge = starts[np.minimum(after, len(starts) - 1)]
-    far = T + ramp + 1
-    from_prev = np.where(has_prev, swing - prev_edge, far)
-    from_next = np.where(has_next, next_edge - swing, far)
-    use_prev = from_prev <= from_next
-    k = np.where(use_prev, from_prev, from_next)
-    near = k <= ramp
-    if near.any():
-        frames, k, use_prev = swing[near], k[near], use_prev[near]
+    fades = []
+    for k in range(1, ramp + 1):
         fade = 1.0 - k / (ramp + 1)
-        weights[frames] = fade * fade * (3.0 - 2.0 * fade)
-        edge = np.where(use_prev, prev_edge[near], next_edge[near])
-        mid = mids[np.where(use_prev, prev[near], after[near])]
+        fades.append(fade * fade * (3.0 - 2.0 * fade))   # smoothstep
+    in_contact = np.asarray(mask, bool).tolist()
+    swing_weight = [0.0] * T
+    carried = {}                 # swing frame -> (edge frame, mid-contact frame) of its plant
+    for a, b in contact_runs(mask):
+        mid = (a + b - 1) // 2
+        targets[a:b] = anchor_pos[mid]
+        # Keep the foot's yaw and tilt of mid-contact: planted feet do not rotate.
+        foot_rot[a:b] = anchor_rot[mid]
+        for k, fade in enumerate(fades, 1):
+            for i, edge in ((a - k, a), (b - 1 + k, b - 1)):
+                if 0 <= i < T and not in_contact[i] and fade > swing_weight[i]:
+                    swing_weight[i] = fade
+                    carried[i] = (edge, mid)
+    weights = np.array(swing_weight)
+    weights[np.asarray(mask, bool)] = 1.0
+    if carried:
         # Carry the plant's correction into the swing, fading out (the swing keeps its rotation).
+        frames = np.fromiter(carried, np.int64, len(carried))
+        edge, mid = np.array(list(carried.values())).T
         targets[frames] = positions[frames] + (anchor_pos[mid] - positions[edge])
     return targets, foot_rot, weights
 

@@ -2339,12 +2339,24 @@ def _limb_groups(locoset):
     return cache["groups"]
 
 
-def _group_points(pos, ends, caps, par, chi):
+def _group_layout(locoset, which):
+    """For the :func:`_limb_groups` ``which`` (a tuple): their capsule end joints (sorted), and
+    per group where its capsules' heads and tails are among them; built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {}).setdefault("layouts", {})
+    if which not in cache:
+        par, chi, _ = _limb_capsule_samples(locoset)
+        groups, _ = _limb_groups(locoset)
+        ends = np.unique(np.concatenate([groups[g][3] for g in which]))
+        cache[which] = (ends, [(g, np.searchsorted(ends, par[groups[g][2]]), np.searchsorted(ends, chi[groups[g][2]]))
+                               for g in which])
+    return cache[which]
+
+
+def _group_points(pos, heads, tails):
     """A limb group's sampled points (n, 3 C, 2): its capsules' heads, tails and middles, from
-    the floor positions ``pos`` (n, len(ends), 2) of its capsules' end joints."""
-    heads = pos[:, np.searchsorted(ends, par[caps])]
-    tails = pos[:, np.searchsorted(ends, chi[caps])]
-    return np.concatenate([heads, tails, 0.5 * (heads + tails)], 1)
+    the floor positions ``pos`` (n, ·, 2) of joints, ``heads`` and ``tails`` (C,) indexing them."""
+    a, b = pos[:, heads], pos[:, tails]
+    return np.concatenate([a, b, 0.5 * (a + b)], 1)
 
 
 def _repair_shares(locoset):
@@ -2487,7 +2499,12 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     root_slack = memo["root_slack"].copy() if last is not None else np.full(T, np.nan)
     root_slack[~same_root] = np.nan
     unknown = np.isnan(root_slack)
-    root_slack[unknown] = clearance(root0[unknown, :2]) - need_root
+    # What an arm tuck just before found of this clip (see tuck_arms' ``found``).
+    tucked = memo.get("tucked") if memo is not None else None
+    if not tucked or tucked.get("clip") is not clip:
+        tucked = None
+    root_slack[unknown] = (tucked["root_clearance"][unknown] if tucked is not None
+                           else clearance(root0[unknown, :2])) - need_root
     slack = np.empty(pts.shape[:2])                                                       # (T, K)
     slack[:, 0] = root_slack
     slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
@@ -2509,28 +2526,33 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # A point not kept is sampled again before it is read: the kept ones are copied with it.
         pts = memo["pts"].copy()
         pts[:, 0] = root0[:, :2]
+    if tucked is not None and "frames" in tucked:
+        # The tuck's forward kinematics of the arms serves every group whose joints it holds.
+        at, joints = tucked["frames"], tucked["joints"]
+        for g, (lo, hi, caps, ends, _, _) in enumerate(groups):
+            slots = np.minimum(np.searchsorted(joints, ends), len(joints) - 1)
+            lacking = ~have[at, g]
+            if lacking.any() and np.array_equal(joints[slots], ends):
+                heads, tails = slots[np.searchsorted(ends, par[caps])], slots[np.searchsorted(ends, chi[caps])]
+                pts[at[lacking], lo:hi] = _group_points(tucked["xy"][lacking], heads, tails)
+                have[at[lacking], g] = True
     # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
     flat_pts, flat_slack, need_flat = pts.reshape(-1, 2), slack.reshape(-1), np.tile(need, T)
 
     def read(entries):
-        """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first
-        (forward kinematics of the frames that lack them, one call per set of groups lacked)."""
-        group = group_of[entries % K]
-        lacking = np.zeros((T, len(groups)), bool)
-        lacking[entries[group >= 0] // K, group[group >= 0]] = True
-        lacking &= ~have
-        sets = lacking @ (1 << np.arange(len(groups)))
-        for code in np.unique(sets[sets > 0]).tolist():
-            at = np.flatnonzero(sets == code)
-            which = [g for g in range(len(groups)) if code >> g & 1]
-            ends = np.unique(np.concatenate([groups[g][3] for g in which]))
+        """Exact slack of the flat ``entries``, the limb groups their frames lack sampled first
+        (one forward kinematics call, of the joints of the groups lacked)."""
+        first = np.zeros(T, bool)
+        first[entries // K] = True
+        lacking = first[:, None] & ~have                                               # (T, G)
+        at = np.flatnonzero(lacking.any(axis=1))
+        if len(at):
+            ends, layout = _group_layout(locoset, tuple(np.flatnonzero(lacking[at].any(axis=0)).tolist()))
             pos = fk_positions(clip.skeleton, root0[at], clip.rotations[at], ends)[..., :2]
             # The body moves rigidly with its root: add the pushes so far.
             shift = root[at, None, :2] - root0[at, None, :2]
-            for g in which:
-                lo, hi, caps, group_ends, _, _ = groups[g]
-                pts[at, lo:hi] = _group_points(pos[:, np.searchsorted(ends, group_ends)], group_ends, caps,
-                                               par, chi) + shift
+            for g, heads, tails in layout:
+                pts[at, groups[g][0]:groups[g][1]] = _group_points(pos, heads, tails) + shift
                 have[at, g] = True
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
 
@@ -2668,11 +2690,14 @@ def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, conta
     arms are left to the first push and tucked after every push (each tuck bends a tight
     arm further: in a hard corner that room is what lets the repair settle)."""
     tucked = tuck_first
+    # The repair's memo, and what each tuck found of the arms it returned (read by the repair
+    # that follows it).
+    memo = {"tucked": {}}
     if tucked:
-        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK, memo["tucked"])
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
-    pushes, memo, settled = 0, {}, False
+    pushes, settled = 0, False
     for _ in range(2 * REPAIR_ROUNDS):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking, memo=memo)
         if pushed is clip:
@@ -2683,7 +2708,7 @@ def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, conta
         clip = replant_feet(pushed, locoset.legs, contacts, moved)
         pushes += 1
         if pushes > 1 or not tucked:
-            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK, memo["tucked"])
             tucked = True
     # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
     # (and a tuck costs a quarter of this function on short stepping moves).

@@ -289,9 +289,9 @@ def tuck_cost(locoset, repeats=30):
         calls = []
         real = synthesis.tuck_arms
 
-        def counted(clip, ls, field, slack):
+        def counted(clip, ls, field, slack, found=None):
             t = time.process_time()
-            out = real(clip, ls, field, slack)
+            out = real(clip, ls, field, slack, found)
             calls.append((time.process_time() - t, out is not clip))
             return out
         synthesis.tuck_arms = counted

@@ -407,7 +407,7 @@ def tuck_arms(clip, locoset, clearance, slack: float, found=None):
     blended_room, blended_at = _arm_rooms(skel, P, Q, [tight_arms[n] for n in moving], clearance, slack,
                                           blended)
     rots = clip.rotations.copy()
-    eased_out = []                              # the arms blended again (and how)
+    eased_out = []                    # the arms blended again: where, and how
     for m, n in enumerate(moving):
         arm, w, untucked = tight_arms[n], weights[n], room[rows[n]]
         # Never towards an obstacle: where the blend would leave the arm tight and tighter
@@ -416,19 +416,21 @@ def tuck_arms(clip, locoset, clearance, slack: float, found=None):
         worse = np.zeros(T)
         worse[support] = (blended_room[m] < TUCK_ROOM) & (blended_room[m] < untucked[support] - 1e-3)
         if worse.any():
-            w = w * (1.0 - _ease(worse, clip.fps))
+            eased = w * (1.0 - _ease(worse, clip.fps))
+            again = np.flatnonzero(eased[support] != w[support])
+            w = eased
             blended[m] = _blend(local, tucked[n], w[support], arm)
-            eased_out.append((arm, blended[m]))
+            eased_out.append((arm, again, [turned[again] for turned in blended[m]]))
         rots[support, arm.shoulder], rots[support, arm.elbow] = blended[m]
     # Only shoulders and elbows changed, to slerps (normalised): the rest is the clip's.
     out = Clip.trusted(skel, clip.fps, clip.root_translation, rots)
     if found is not None:
-        if eased_out:
-            # The arms blended again, turned from the untucked pose as blended now.
-            again = _turned(skel, P, Q, [arm for arm, _ in eased_out], [turned for _, turned in eased_out])
-            for arm, _ in eased_out:
-                below = np.concatenate([arm.with_upper, arm.with_forearm])
-                blended_at[:, below] = again[:, below]
+        for arm, again, turned in eased_out:
+            # An arm blended again, on the frames its blend changed: turned from the untucked
+            # pose as blended now.
+            below = np.concatenate([arm.with_upper, arm.with_forearm])
+            blended_at[:, below[:, None], again] = _turned(skel, P[..., again], Q[..., again], [arm],
+                                                           [turned])[:, below]
         joints = found["joints"]
         found["xy"][slot[support]] = blended_at[:2, joints].transpose(2, 1, 0)
         found["clip"] = out

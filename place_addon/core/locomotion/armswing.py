@@ -43,7 +43,6 @@ without recognisable arms is returned unchanged.
 from __future__ import annotations
 
 from functools import lru_cache
-from itertools import zip_longest
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
@@ -78,13 +77,15 @@ class ArmChain:
         self.upper = float(np.linalg.norm(rest[elbow] - rest[shoulder]))
         self.lower = float(np.linalg.norm(rest[wrist] - rest[elbow]))
         self.parents, self.children, self.radii = capsules
-        # The shoulder and the joints below it that lead to a capsule end, one array per
-        # depth: what forward kinematics recomputes when only this arm's rotations change.
+        # The joints below the shoulder that lead to a capsule end: those that turn rigidly
+        # with the upper arm (about the shoulder) and with the forearm (about the elbow: the
+        # elbow and the joints below it) when only the shoulder's and the elbow's local
+        # rotations change.
         below = sorted({j for c in self.children for j in skeleton.chain(int(c))
                         if shoulder in skeleton.chain(j)})
-        depth = {j: len(skeleton.chain(j)) for j in below}
-        self.levels = [np.array([j for j in below if depth[j] == d])
-                       for d in sorted(set(depth.values()))]
+        self.with_upper = np.array([j for j in below if j != shoulder and elbow not in skeleton.chain(j)],
+                                   np.int64)
+        self.with_forearm = np.array([j for j in below if elbow in skeleton.chain(j)], np.int64)
 
 
 def _elbow_of(skeleton, wrist, shoulder):
@@ -146,17 +147,30 @@ def arm_reach(locoset, arms) -> float:
     return cache["v"]
 
 
+def _arm_fk_joints(skel, arms):
+    """The joints :func:`_arm_fk` computes (sorted): the root and those down to the arms'
+    capsule ends."""
+    return _arm_fk_plan(skel, arms)[1]
+
+
+def _arm_fk_plan(skel, arms):
+    """:func:`_arm_fk`'s joints below the root by depth (index arrays), and all its joints."""
+    plan = skel.__dict__.get("_arm_fk_plan")
+    if plan is None:
+        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
+        depth = {j: len(skel.chain(j)) for j in joints}
+        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
+        plan = (levels, np.array(joints, np.int64))
+        object.__setattr__(skel, "_arm_fk_plan", plan)
+    return plan
+
+
 # Forward kinematics here is component-major (kinematics.fk_levels_componentwise): world
 # positions P (3, J, T), world rotations Q (4, J, T) and local rotations R (4, J, T).
 def _arm_fk(skel, root_translation, rotations, arms):
     """World positions P (3, J, T) and rotations Q (4, J, T) of the joints from the root down
     to the arms' capsule ends (others zero), and the local ``rotations`` as R (4, J, T)."""
-    levels = skel.__dict__.get("_arm_fk_levels")
-    if levels is None:
-        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
-        depth = {j: len(skel.chain(j)) for j in joints}
-        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
-        object.__setattr__(skel, "_arm_fk_levels", levels)
+    levels = _arm_fk_plan(skel, arms)[0]
     T, J = rotations.shape[:2]
     R = np.ascontiguousarray(rotations.transpose(2, 1, 0))
     P, Q = np.zeros((3, J, T)), np.zeros((4, J, T))
@@ -165,24 +179,68 @@ def _arm_fk(skel, root_translation, rotations, arms):
     return P, Q, R
 
 
-def _arm_rooms(skel, P, Q, R, arms, clearance, slack, turned):
+def _arm_rooms(skel, P, Q, arms, clearance, slack, turned):
     """The ``arms``' rooms (see :func:`_rooms`) with their shoulder and elbow local rotations
-    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` and local ``R`` of the same
-    frames: only the arms below the shoulders are recomputed, all together."""
-    R = R.copy()
+    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` of the same frames, and
+    the joints' positions so turned (:func:`_turned`)."""
+    P = _turned(skel, P, Q, arms, turned)
+    return _rooms(P, arms, clearance, slack), P
+
+
+def _turned(skel, P, Q, arms, turned):
+    """The joints' positions (3, J, T) of the FK ``P``/``Q`` with the ``arms``' shoulder and
+    elbow local rotations set to ``turned`` (per arm two (T, 4); other arms as in ``P``).
+    Only those two rotations change, so the joints between the shoulder and the elbow turn
+    rigidly with the upper arm about the shoulder and the others below the shoulder with the
+    forearm about the elbow: two rotations per arm instead of forward kinematics of the arm
+    level by level (the same positions to rounding)."""
+    P = P.copy()
     for arm, (upper, lower) in zip(arms, turned):
-        R[:, arm.shoulder], R[:, arm.elbow] = upper.T, lower.T
-    P, Q = P.copy(), Q.copy()
-    fk_levels_componentwise(skel, P, Q, R, _arms_levels(tuple(arms)))
-    return _rooms(P, arms, clearance, slack)
+        s, e = arm.shoulder, arm.elbow
+        # The upper arm's turn: the shoulder's new world rotation times its old one's inverse.
+        turn_upper = _qmul(_qmul(Q[:, skel.parents[s]], upper.T), _qconj(Q[:, s]))
+        S, E = P[:, s], P[:, e]
+        elbow_at = S + _qrotate(turn_upper, E - S)
+        turn_forearm = _qmul(_qmul(_qmul(turn_upper, Q[:, skel.parents[e]]), lower.T), _qconj(Q[:, e]))
+        if len(arm.with_upper):
+            P[:, arm.with_upper] = S[:, None] + _qrotate(turn_upper[:, None], P[:, arm.with_upper] - S[:, None])
+        P[:, arm.with_forearm] = elbow_at[:, None] + _qrotate(turn_forearm[:, None],
+                                                              P[:, arm.with_forearm] - E[:, None])
+    return P
 
 
-@lru_cache(maxsize=64)
-def _arms_levels(arms):
-    """The ``arms``' joints below their shoulders, one array per depth (an arm's level i has
-    its parents in its level i - 1: the arms' levels go together)."""
-    return [np.concatenate(js) for js in zip_longest(*(arm.levels for arm in arms),
-                                                     fillvalue=np.zeros(0, np.int64))]
+# Quaternions and vectors component-major here: (4, …) and (3, …), the components first
+# (written into one array: np.stack costs more than the arithmetic at these sizes).
+def _qmul(a, b):
+    """Hamilton product ``a * b`` (:func:`quat.mul`'s terms)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    w = aw * bw - ax * bx - ay * by - az * bz
+    out = np.empty((4,) + w.shape)
+    out[0] = w
+    out[1] = aw * bx + ax * bw + ay * bz - az * by
+    out[2] = aw * by - ax * bz + ay * bw + az * bx
+    out[3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def _qconj(q):
+    out = -q
+    out[0] = q[0]
+    return out
+
+
+def _qrotate(q, v):
+    """Vectors ``v`` rotated by unit quaternions ``q`` (:func:`quat.rotate`'s terms)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    x_out = vx + w * tx + (y * tz - z * ty)
+    out = np.empty((3,) + x_out.shape)
+    out[0] = x_out
+    out[1] = vy + w * ty + (z * tx - x * tz)
+    out[2] = vz + w * tz + (x * ty - y * tx)
+    return out
 
 
 @lru_cache(maxsize=64)
@@ -278,15 +336,25 @@ def _blend(rotations, tucked, w, arm):
     return tuple(quat.slerp(rotations[:, j], to, w) for j, to in zip((arm.shoulder, arm.elbow), tucked))
 
 
-def tuck_arms(clip, locoset, clearance, slack: float):
-    """See the module contract; ``clip`` itself when no arm needs tucking."""
+def tuck_arms(clip, locoset, clearance, slack: float, found=None):
+    """See the module contract; ``clip`` itself when no arm needs tucking.
+
+    ``found`` (a dict, optional) is given what was computed of the clip returned, for a
+    clearance check after the tuck: ``clip`` (that clip), ``root_clearance`` (T,) and, on
+    the frames ``frames`` (F,), the floor positions ``xy`` (F, n, 2) of the joints
+    ``joints`` (n,: the root and those down to the arms' capsule ends)."""
+    if found is not None:
+        found.clear()
     skel = clip.skeleton
     arms = arm_chains(skel)
     if not arms or clip.n_frames < 3 or clearance is None:
         return clip
     T = clip.n_frames
     need = max(float(np.max(arm.radii)) for arm in arms) + slack
-    near = clearance(clip.root_translation[:, :2]) - arm_reach(locoset, arms) - need < TUCK_ROOM
+    root_clearance = clearance(clip.root_translation[:, :2])
+    near = root_clearance - arm_reach(locoset, arms) - need < TUCK_ROOM
+    if found is not None:
+        found.update(clip=clip, root_clearance=root_clearance)
     if not near.any():
         return clip
     # Every step below is per frame: forward kinematics and IK only where they can matter.
@@ -303,13 +371,15 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     room = np.full((len(arms), T), np.inf)
     room[:, frames] = _rooms(P_all[..., slot[frames]], arms, clearance, slack)
     tight = room < TUCK_ROOM
+    if found is not None:
+        joints = _arm_fk_joints(skel, arms)
+        found.update(frames=fk_frames, joints=joints, xy=P_all[:2, joints].transpose(2, 1, 0))
     if not tight.any():
         return clip
     # The frames a tight frame's weight reaches once eased, where the tucked pose is solved.
     support = np.flatnonzero(maximum_filter1d(tight.any(axis=0), ease))
     P, Q = P_all[..., slot[support]], Q_all[..., slot[support]]
     local = clip.rotations[support]
-    R = np.ascontiguousarray(local.transpose(2, 1, 0))
     heading = quat.yaw_of(local[:, 0], skel.forward)
     # Every step below is done for the tight arms together.
     rows = [k for k in range(len(arms)) if tight[k].any()]
@@ -318,8 +388,8 @@ def tuck_arms(clip, locoset, clearance, slack: float):
     # The tucked pose's room is what a tight frame gains by it: read on those frames only.
     judged = tight[rows][:, support].any(axis=0)
     tucked_room = np.full((len(rows), len(support)), np.inf)
-    tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], R[..., judged], tight_arms,
-                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])
+    tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], tight_arms,
+                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])[0]
     fade = _end_fade(T, clip.fps)
     weights = {}
     for n, k in enumerate(rows):
@@ -334,8 +404,10 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         return clip
     moving = list(weights)
     blended = [_blend(local, tucked[n], weights[n][support], tight_arms[n]) for n in moving]
-    blended_room = _arm_rooms(skel, P, Q, R, [tight_arms[n] for n in moving], clearance, slack, blended)
+    blended_room, blended_at = _arm_rooms(skel, P, Q, [tight_arms[n] for n in moving], clearance, slack,
+                                          blended)
     rots = clip.rotations.copy()
+    eased_out = []                    # the arms blended again: where, and how
     for m, n in enumerate(moving):
         arm, w, untucked = tight_arms[n], weights[n], room[rows[n]]
         # Never towards an obstacle: where the blend would leave the arm tight and tighter
@@ -344,8 +416,22 @@ def tuck_arms(clip, locoset, clearance, slack: float):
         worse = np.zeros(T)
         worse[support] = (blended_room[m] < TUCK_ROOM) & (blended_room[m] < untucked[support] - 1e-3)
         if worse.any():
-            w = w * (1.0 - _ease(worse, clip.fps))
+            eased = w * (1.0 - _ease(worse, clip.fps))
+            again = np.flatnonzero(eased[support] != w[support])
+            w = eased
             blended[m] = _blend(local, tucked[n], w[support], arm)
+            eased_out.append((arm, again, [turned[again] for turned in blended[m]]))
         rots[support, arm.shoulder], rots[support, arm.elbow] = blended[m]
     # Only shoulders and elbows changed, to slerps (normalised): the rest is the clip's.
-    return Clip.trusted(skel, clip.fps, clip.root_translation, rots)
+    out = Clip.trusted(skel, clip.fps, clip.root_translation, rots)
+    if found is not None:
+        for arm, again, turned in eased_out:
+            # An arm blended again, on the frames its blend changed: turned from the untucked
+            # pose as blended now.
+            below = np.concatenate([arm.with_upper, arm.with_forearm])
+            blended_at[:, below[:, None], again] = _turned(skel, P[..., again], Q[..., again], [arm],
+                                                           [turned])[:, below]
+        joints = found["joints"]
+        found["xy"][slot[support]] = blended_at[:2, joints].transpose(2, 1, 0)
+        found["clip"] = out
+    return out

@@ -104,7 +104,7 @@ from scipy.optimize import nnls
 from .. import kinematics, metrics, prepcache, quat
 from ..analysis import contact_runs
 from ..clip import Clip
-from ..kinematics import fk_joints
+from ..kinematics import fk_joints, fk_positions
 from .armswing import arm_chains, arm_reach, tuck_arms
 from .deform import MAX_BEND, MAX_SLIP, MAX_TURN, progress
 from .footfix import plant_feet, replant_feet
@@ -2384,23 +2384,72 @@ def prepare(locoset) -> None:
         for foot in (0, 1):
             _reach(locoset, fams, foot, 1)
     _repair_shares(locoset)             # and the limb capsules
+    _limb_groups(locoset)
     _limb_reach(locoset)
     arms = arm_chains(locoset.skeleton)
     if arms:
         arm_reach(locoset, arms)
 
 
+def _limb_groups(locoset):
+    """The limb capsules of :func:`_limb_capsule_samples` in groups that foot planting and arm
+    tucks change apart (the legs, then the rest: the arms), laid out as :func:`_repair`'s
+    sampled points are (the root first, then per group its capsules' heads, tails and
+    middles: a group's points are one run of columns), and (K,) the group of each point (the
+    root's -1).  Per group: its columns ``lo:hi``, its capsules, their end joints, (J,) which
+    joints' rotations move them (those ends and their ancestors) and whether it is the legs;
+    built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {})
+    if "groups" not in cache:
+        skel = locoset.skeleton
+        par, chi, _ = _limb_capsule_samples(locoset)
+        legs = _leg_capsules(locoset)
+        groups, group_of, lo = [], [-1], 1
+        for mask, are_legs in ((legs, True), (~legs, False)):
+            caps = np.flatnonzero(mask)
+            if len(caps):
+                ends = np.unique(np.concatenate([par[caps], chi[caps]]))
+                moves = np.zeros(skel.n_joints, bool)
+                moves[[j for e in ends.tolist() for j in skel.chain(e)]] = True
+                group_of += [len(groups)] * (3 * len(caps))
+                groups.append((lo, lo + 3 * len(caps), caps, ends, moves, are_legs))
+                lo += 3 * len(caps)
+        cache["groups"] = (tuple(groups), np.array(group_of))
+    return cache["groups"]
+
+
+def _group_layout(locoset, which):
+    """For the :func:`_limb_groups` ``which`` (a tuple): their capsule end joints (sorted), and
+    per group where its capsules' heads and tails are among them; built once."""
+    cache = locoset.__dict__.setdefault("_limb_capsules", {}).setdefault("layouts", {})
+    if which not in cache:
+        par, chi, _ = _limb_capsule_samples(locoset)
+        groups, _ = _limb_groups(locoset)
+        ends = np.unique(np.concatenate([groups[g][3] for g in which]))
+        cache[which] = (ends, [(g, np.searchsorted(ends, par[groups[g][2]]),
+                                np.searchsorted(ends, chi[groups[g][2]])) for g in which])
+    return cache[which]
+
+
+def _group_points(pos, heads, tails):
+    """A limb group's sampled points (n, 3 C, 2): its capsules' heads, tails and middles, from
+    the floor positions ``pos`` (n, ·, 2) of joints, ``heads`` and ``tails`` (C,) indexing them."""
+    a, b = pos[:, heads], pos[:, tails]
+    return np.concatenate([a, b, 0.5 * (a + b)], 1)
+
+
 def _repair_shares(locoset):
-    """Per sampled limb point of :func:`_repair` (capsule heads, tails, middles; the root is
-    prepended): its need (radius plus ``CAPSULE_SLACK``), the share of slack the corridor
+    """Per sampled limb point of :func:`_repair` (laid out by :func:`_limb_groups`; the root
+    is prepended): its need (radius plus ``CAPSULE_SLACK``), the share of slack the corridor
     pull may spend and, on legs only, that share again (root entries 0); built once."""
     cache = locoset.__dict__.setdefault("_limb_capsules", {})
     if "repair" not in cache:
         _, _, rad = _limb_capsule_samples(locoset)
-        corridor_share = np.concatenate([[0.0], np.full(3 * len(rad), 0.5 * CAPSULE_SLACK)])
-        leg_share = np.where(np.concatenate([[False], np.tile(_leg_capsules(locoset), 3)]),
-                             corridor_share, 0.0)
-        cache["repair"] = (np.tile(rad + CAPSULE_SLACK, 3), corridor_share, leg_share)
+        groups, _ = _limb_groups(locoset)
+        need = np.concatenate([np.tile(rad[caps] + CAPSULE_SLACK, 3) for _, _, caps, _, _, _ in groups])
+        corridor_share = np.concatenate([[0.0], np.full(len(need), 0.5 * CAPSULE_SLACK)])
+        on_legs = np.concatenate([[False]] + [np.full(hi - lo, legs) for lo, hi, _, _, _, legs in groups])
+        cache["repair"] = (need, corridor_share, np.where(on_legs, corridor_share, 0.0))
     return cache["repair"]
 
 
@@ -2489,8 +2538,10 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     millimetres back and forth (or a body too wide for a gap between both hands), and only
     the caller's foot planting and arm tuck between calls give either of them room again.
     ``memo`` (a dict the caller keeps between calls on versions of one motion) carries the
-    sampled points and slack of the clip returned last: frames the caller has not changed
-    since are neither sampled nor read again.
+    sampled points and slack of the clip returned last: a frame's limb group (the legs, the
+    arms) the caller has not changed since is neither sampled nor read again.  Its entry
+    ``"after_tuck"``, when it holds what :func:`~.armswing.tuck_arms` found of ``clip``
+    (its ``found``), gives the roots' clearance and the arms' points of the frames it has.
     """
     from scipy.ndimage import gaussian_filter1d, minimum_filter1d
     par, chi, _ = _limb_capsule_samples(locoset)
@@ -2506,15 +2557,13 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # once a frame's slack is first read (forward kinematics of only those frames).
     pts = np.zeros((T, len(need), 2))
     pts[:, 0] = root0[:, :2]
-    have_limbs = np.zeros(T, bool)
-    limb_joints = np.unique(np.concatenate([par, chi]))
+    groups, group_of = _limb_groups(locoset)
+    have = np.zeros((T, len(groups)), bool)         # which limb groups' points a frame has
     held = window < 0.5
     moved = False
     rows = np.arange(T)
     half = int(round(1.0 * sigma))
     obstacle_weight = 1.1 * window[:, None]
-    # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
-    flat_pts, need_flat = pts.reshape(-1, 2), np.tile(need, T)
     # Slack holds a lower bound of every point's clearance beyond its need, read exactly only
     # where a bound could decide something: clearance is 1-Lipschitz, so a point whose frame
     # moved by d since it was read keeps at least its old slack minus d, and a point whose
@@ -2531,34 +2580,61 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     root_slack = memo["root_slack"].copy() if last is not None else np.full(T, np.nan)
     root_slack[~same_root] = np.nan
     unknown = np.isnan(root_slack)
-    root_slack[unknown] = clearance(root0[unknown, :2]) - need_root
+    # What an arm tuck just before found of this clip (see tuck_arms' ``found``).
+    after_tuck = memo.get("after_tuck") if memo is not None else None
+    if not after_tuck or after_tuck.get("clip") is not clip:
+        after_tuck = None
+    root_slack[unknown] = (after_tuck["root_clearance"][unknown] if after_tuck is not None
+                           else clearance(root0[unknown, :2])) - need_root
     slack = np.empty(pts.shape[:2])                                                       # (T, K)
     slack[:, 0] = root_slack
     slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
                     - getattr(clearance, "cell", 0.0))[:, None] - limb_need[None]
-    flat_slack = slack.reshape(-1)
     K = slack.shape[1]
     if last is not None:
-        same = np.flatnonzero(same_root & np.all(last.rotations == clip.rotations, axis=(1, 2)))
-        # Where the frame is as it was returned, its points are too, and its slack is at
-        # least what was known then (both are lower bounds: the larger one is kept).
-        have_limbs[same] = memo["have_limbs"][same]
-        pts[same] = memo["pts"][same]
-        slack[same] = np.maximum(slack[same], memo["slack"][same])
+        # Foot planting changes the legs only, an arm tuck the arms only: a limb group whose
+        # joints (and their ancestors) and root are as they were returned has its points as
+        # they were, and its slack is at least what was known then (both are lower bounds:
+        # the larger one is kept).
+        # (A joint's four rotation components compared at once: their four booleans as one word.)
+        changed = (last.rotations != clip.rotations).view(np.uint32)[..., 0] != 0        # (T, J)
+        same = np.zeros((T, len(groups) + 1), bool)             # the last column: the root's
+        for g, (_, _, _, _, moves, _) in enumerate(groups):
+            same[:, g] = same_root & ~np.any(changed[:, moves], axis=1)
+        have = np.where(same[:, :-1], memo["have"], False)
+        kept = same[:, group_of]                                                          # (T, K)
+        slack = np.where(kept, np.maximum(slack, memo["slack"]), slack)
+        # A point not kept is sampled again before it is read: the kept ones are copied with it.
+        pts = memo["pts"].copy()
+        pts[:, 0] = root0[:, :2]
+    if after_tuck is not None and "frames" in after_tuck:
+        # The tuck's forward kinematics of the arms serves every group whose joints it holds.
+        at, joints = after_tuck["frames"], after_tuck["joints"]
+        for g, (lo, hi, caps, ends, _, _) in enumerate(groups):
+            slots = np.minimum(np.searchsorted(joints, ends), len(joints) - 1)
+            lacking = ~have[at, g]
+            if lacking.any() and np.array_equal(joints[slots], ends):
+                heads, tails = slots[np.searchsorted(ends, par[caps])], slots[np.searchsorted(ends, chi[caps])]
+                pts[at[lacking], lo:hi] = _group_points(after_tuck["xy"][lacking], heads, tails)
+                have[at[lacking], g] = True
+    # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
+    flat_pts, flat_slack, need_flat = pts.reshape(-1, 2), slack.reshape(-1), np.tile(need, T)
 
     def read(entries):
-        """Exact slack of the flat ``entries``, the limbs of frames not yet sampled first."""
+        """Exact slack of the flat ``entries``, the limb groups their frames lack sampled first
+        (one forward kinematics call, of the joints of the groups lacked)."""
         first = np.zeros(T, bool)
         first[entries // K] = True
-        first &= ~have_limbs
-        if first.any():
-            at = np.flatnonzero(first)
-            pos, _ = fk_joints(clip.skeleton, root0[at], clip.rotations[at], limb_joints)
-            heads, tails = pos[:, par, :2], pos[:, chi, :2]
+        lacking = first[:, None] & ~have                                               # (T, G)
+        at = np.flatnonzero(lacking.any(axis=1))
+        if len(at):
+            ends, layout = _group_layout(locoset, tuple(np.flatnonzero(lacking[at].any(axis=0)).tolist()))
+            pos = fk_positions(clip.skeleton, root0[at], clip.rotations[at], ends)[..., :2]
             # The body moves rigidly with its root: add the pushes so far.
-            pts[at, 1:] = np.concatenate([heads, tails, 0.5 * (heads + tails)], 1) \
-                + (root[at, None, :2] - root0[at, None, :2])
-            have_limbs[at] = True
+            shift = root[at, None, :2] - root0[at, None, :2]
+            for g, heads, tails in layout:
+                pts[at, groups[g][0]:groups[g][1]] = _group_points(pos, heads, tails) + shift
+                have[at, g] = True
         flat_slack[entries] = clearance(flat_pts[entries]) - need_flat[entries]
 
     off_walk = np.ones(T, bool)
@@ -2676,7 +2752,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     # Only the root moved: the rotations are the clip's, already normalised.
     out = Clip.trusted(clip.skeleton, clip.fps, root, clip.rotations) if moved else clip
     if memo is not None:
-        memo.update(clip=out, pts=pts, slack=slack, have_limbs=have_limbs, root_slack=root_slack)
+        memo.update(clip=out, pts=pts, slack=slack, have=have, root_slack=root_slack)
         if len(walk_idx):
             memo.update(corridor=corridor, walk_idx=walk_idx, beyond=beyond, s=s)
     return out
@@ -2695,11 +2771,14 @@ def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, conta
     arms are left to the first push and tucked after every push (each tuck bends a tight
     arm further: in a hard corner that room is what lets the repair settle)."""
     tucked = tuck_first
+    # The repair's memo, and what each tuck found of the clip it returned (read by the repair
+    # that follows it).
+    memo = {"after_tuck": {}}
     if tucked:
-        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK, memo["after_tuck"])
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
-    pushes, memo, settled = 0, {}, False
+    pushes, settled = 0, False
     for _ in range(2 * REPAIR_ROUNDS):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking, memo=memo)
         if pushed is clip:
@@ -2710,7 +2789,7 @@ def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, conta
         clip = replant_feet(pushed, locoset.legs, contacts, moved)
         pushes += 1
         if pushes > 1 or not tucked:
-            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
+            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK, memo["after_tuck"])
             tucked = True
     # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
     # (and a tuck costs a quarter of this function on short stepping moves).
@@ -3244,4 +3323,6 @@ def _land_on_goal(clip: Clip, segments, goal) -> Clip:
     root[a:, 1] = pivot[1] + s * rel[:, 0] + c * rel[:, 1]
     root[a:, :2] += ramp[:, None] * (np.array(goal[:2]) - root[-1, :2])
     rots[a:, 0] = quat.mul(quat.from_yaw(yaw), rots[a:, 0])
-    return clip.replace(root_translation=root, rotations=rots)
+    # The root rotations are products of unit quaternions (unit to rounding, as _join's are),
+    # the other joints the clip's: not normalised again.
+    return Clip.trusted(clip.skeleton, clip.fps, root, rots)

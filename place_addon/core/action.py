@@ -1398,13 +1398,19 @@ class BlendedAction:
         inside = np.zeros(len(u), bool)
         if cache[cl.hand] is not None:
             simplices, origin, inv = cache[cl.hand]
-            b = np.einsum("sij,nsj->nsi", inv, p[:, None] - origin[None])    # (n, S, 2)
-            bary = np.concatenate([b, 1.0 - b.sum(axis=2, keepdims=True)], axis=2)
-            fits = np.all(bary >= -1e-9, axis=2)
+            # (n, S) barycentric coordinates, the 2×2 products written out (an einsum over
+            # these small axes costs ten times as much)
+            dx, dy = p[:, 0, None] - origin[:, 0], p[:, 1, None] - origin[:, 1]
+            b0 = inv[:, 0, 0] * dx + inv[:, 0, 1] * dy
+            b1 = inv[:, 1, 0] * dx + inv[:, 1, 1] * dy
+            b2 = 1.0 - (b0 + b1)
+            fits = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9)
             inside = fits.any(axis=1)
             rows = np.flatnonzero(inside)
-            first = np.argmax(fits[rows], axis=1)
-            W[rows[:, None], simplices[first]] = bary[rows, first]
+            if rows.size:
+                first = np.argmax(fits[rows], axis=1)
+                W[rows[:, None], simplices[first]] = np.stack(
+                    [b0[rows, first], b1[rows, first], b2[rows, first]], axis=1)
         out = np.flatnonzero(~inside)
         if out.size:
             W[out, np.argmin(np.linalg.norm(p[out, None] - cl.stroke_azel[None], axis=-1), axis=1)] = 1.0

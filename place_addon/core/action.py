@@ -1334,7 +1334,11 @@ class BlendedAction:
         stroke = G[:, at_stroke]
         d0 = np.concatenate([W[:, ends[0]], W[:, 5:6], stroke[:, ends[0]]], axis=1)
         d1 = np.concatenate([W[:, ends[1]], W[:, 6:7], stroke[:, ends[1]]], axis=1)
-        caps = np.r_[_RADII + st.clearance_goal, st.screen_arm_axis, _RADII + st.clearance_goal]
+        # The stroke pose is judged against the smaller of the two clearances: a capsule
+        # farther than that from the scene cannot decide nor word a rejection, so its
+        # distance need not be exact (fewer pairs reach the exact kernel).
+        stroke_cap = min(st.clearance_goal, st.screen_stroke_clearance)
+        caps = np.r_[_RADII + st.clearance_goal, st.screen_arm_axis, _RADII + stroke_cap]
         g0 = G[:, :, ends[0][:3]].reshape(n, -1, 3)
         g1 = G[:, :, ends[1][:3]].reshape(n, -1, 3)
         return d0, d1, np.broadcast_to(caps, (n, len(caps))), g0, g1

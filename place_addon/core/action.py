@@ -1334,7 +1334,11 @@ class BlendedAction:
         stroke = G[:, at_stroke]
         d0 = np.concatenate([W[:, ends[0]], W[:, 5:6], stroke[:, ends[0]]], axis=1)
         d1 = np.concatenate([W[:, ends[1]], W[:, 6:7], stroke[:, ends[1]]], axis=1)
-        caps = np.r_[_RADII + st.clearance_goal, st.screen_arm_axis, _RADII + st.clearance_goal]
+        # The stroke pose is judged against the smaller of the two clearances: a capsule
+        # farther than that from the scene cannot decide nor word a rejection, so its
+        # distance need not be exact (fewer pairs reach the exact kernel).
+        stroke_cap = min(st.clearance_goal, st.screen_stroke_clearance)
+        caps = np.r_[_RADII + st.clearance_goal, st.screen_arm_axis, _RADII + stroke_cap]
         g0 = G[:, :, ends[0][:3]].reshape(n, -1, 3)
         g1 = G[:, :, ends[1][:3]].reshape(n, -1, 3)
         return d0, d1, np.broadcast_to(caps, (n, len(caps))), g0, g1
@@ -1398,13 +1402,19 @@ class BlendedAction:
         inside = np.zeros(len(u), bool)
         if cache[cl.hand] is not None:
             simplices, origin, inv = cache[cl.hand]
-            b = np.einsum("sij,nsj->nsi", inv, p[:, None] - origin[None])    # (n, S, 2)
-            bary = np.concatenate([b, 1.0 - b.sum(axis=2, keepdims=True)], axis=2)
-            fits = np.all(bary >= -1e-9, axis=2)
+            # (n, S) barycentric coordinates, the 2×2 products written out (an einsum over
+            # these small axes costs ten times as much)
+            dx, dy = p[:, 0, None] - origin[:, 0], p[:, 1, None] - origin[:, 1]
+            b0 = inv[:, 0, 0] * dx + inv[:, 0, 1] * dy
+            b1 = inv[:, 1, 0] * dx + inv[:, 1, 1] * dy
+            b2 = 1.0 - (b0 + b1)
+            fits = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9)
             inside = fits.any(axis=1)
             rows = np.flatnonzero(inside)
-            first = np.argmax(fits[rows], axis=1)
-            W[rows[:, None], simplices[first]] = bary[rows, first]
+            if rows.size:
+                first = np.argmax(fits[rows], axis=1)
+                W[rows[:, None], simplices[first]] = np.stack(
+                    [b0[rows, first], b1[rows, first], b2[rows, first]], axis=1)
         out = np.flatnonzero(~inside)
         if out.size:
             W[out, np.argmin(np.linalg.norm(p[out, None] - cl.stroke_azel[None], axis=-1), axis=1)] = 1.0

@@ -360,44 +360,6 @@ def test_a_few_points_project_as_they_do_in_a_batch():
     assert_allclose(np.stack([ox, oy], -1), p - curve.point_at(s), atol=1e-12)
 
 
-def test_open_floor_steps_skip_the_terms_only_where_they_are_zero(locoset):
-    # A walk step's search skips the clearance and corridor terms of its cheapest candidates
-    # when _terms_vanish proves them 0: wherever it says so, the terms computed in full must
-    # be 0 for every candidate step (all pieces, bends and strides) from the poses tested.
-    from place_addon.core.locomotion import synthesis as S
-    from place_addon.core.scene_builders import random_room_scene
-    scene = scene_from_dict(random_room_scene(seed=4, n_obstacles=10))
-    grid = nav_grid_for_scene(scene, body_radius=0.28)
-    field = GridClearance(grid)
-    lo, hi = (np.asarray(v, dtype=float) for v in scene.bounds_xy())
-    rng = np.random.default_rng(3)
-    vanished = kept = 0
-    for _ in range(300):
-        a, b = rng.uniform(lo + 0.3, hi - 0.3, (2, 2))
-        if np.linalg.norm(b - a) < 1.0 or not grid.points_clear(np.array([a, b])).all():
-            continue
-        path = plan_path(grid, a, b)
-        if not path.ok:
-            continue
-        curve = PathCurve(path.points)
-        corridor = (curve, field, 0.28)
-        s0 = float(rng.uniform(0.0, max(curve.length - 1.0, 0.0)))
-        x0, y0 = curve.point_at(s0) + rng.normal(0.0, 0.05, 2)
-        heading = float(curve.tangent_at(s0)) + rng.normal(0.0, 0.2)
-        foot = int(rng.integers(2))
-        pieces, ends, _, _ = S._follow_table(locoset, foot)
-        start = np.array([complex(x0, y0)])
-        touchdowns = start[0] + np.exp(1j * heading) * ends.ravel()
-        window = S._search_window([s0])
-        if not S._terms_vanish(touchdowns, start, field, 0.28, corridor, window):
-            kept += 1
-            continue
-        vanished += 1
-        terms, _ = S._step_terms(touchdowns, np.full(len(touchdowns), start[0]), field, 0.28, corridor, window)
-        assert np.all(terms == 0.0)
-    assert vanished > 10 and kept > 20            # open floor and tight spots both occur
-
-
 def test_short_path_around_an_obstacle_is_walked_not_stepped_through(locoset):
     # Start and goal 1.3 m apart with a pillar between them: the planned path goes round it
     # (under the short-range length), and stepping straight to the goal would cross it.

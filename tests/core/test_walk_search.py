@@ -62,6 +62,47 @@ def test_one_point_arc_length_is_project():
             assert curve.arc_length_at(x, y, window) == curve.project(np.array([x, y]), window)[0]
 
 
+def _walkable_curves(room_seed, n_obstacles, rng, min_length, tries):
+    """The room's clearance field and, for up to ``tries`` random start/goal pairs at least
+    ``min_length`` apart with both ends clear, the planned path as a curve."""
+    scene = scene_from_dict(random_room_scene(seed=room_seed, n_obstacles=n_obstacles))
+    grid = nav_grid_for_scene(scene, body_radius=0.28)
+    field = GridClearance(grid)
+    lo, hi = (np.asarray(v, dtype=float) for v in scene.bounds_xy())
+    for _ in range(tries):
+        a, b = rng.uniform(lo + 0.3, hi - 0.3, (2, 2))
+        if np.linalg.norm(b - a) < min_length or not grid.points_clear(np.array([a, b])).all():
+            continue
+        path = plan_path(grid, a, b)
+        if path.ok:
+            yield field, PathCurve(path.points)
+
+
+def test_open_floor_steps_skip_the_terms_only_where_they_are_zero(locoset):
+    # A walk step's search skips the clearance and corridor terms of its cheapest candidates
+    # when _terms_vanish proves them 0: wherever it says so, the terms computed in full must
+    # be 0 for every candidate step (all pieces, bends and strides) from the poses tested.
+    rng = np.random.default_rng(3)
+    vanished = kept = 0
+    for field, curve in _walkable_curves(4, 10, rng, 1.0, 300):
+        corridor = (curve, field, 0.28)
+        s0 = float(rng.uniform(0.0, max(curve.length - 1.0, 0.0)))
+        x0, y0 = curve.point_at(s0) + rng.normal(0.0, 0.05, 2)
+        heading = float(curve.tangent_at(s0)) + rng.normal(0.0, 0.2)
+        foot = int(rng.integers(2))
+        _, ends, _, _ = S._follow_table(locoset, foot)
+        start = np.array([complex(x0, y0)])
+        touchdowns = start[0] + np.exp(1j * heading) * ends.ravel()
+        window = S._search_window([s0])
+        if not S._terms_vanish(touchdowns, start, field, 0.28, corridor, window):
+            kept += 1
+            continue
+        vanished += 1
+        terms, _ = S._step_terms(touchdowns, np.full(len(touchdowns), start[0]), field, 0.28, corridor, window)
+        assert np.all(terms == 0.0)
+    assert vanished > 10 and kept > 20            # open floor and tight spots both occur
+
+
 def test_step_search_finds_the_cheapest_steps_it_proves(locoset):
     # With exact_best n the search scores the obstacle and corridor terms of only some
     # candidates, per walker, in growing batches: each walker's n cheapest costs must be
@@ -69,20 +110,9 @@ def test_step_search_finds_the_cheapest_steps_it_proves(locoset):
     # unscored (at infinity) must cost at least that n-th in full.  Walkers near random paths
     # in a cluttered room, open floor and tight spots alike (on 3 walkers at a time, as the
     # walk's lookahead searches).
-    scene = scene_from_dict(random_room_scene(seed=8, n_obstacles=24))
-    grid = nav_grid_for_scene(scene, body_radius=0.28)
-    field = GridClearance(grid)
-    lo, hi = (np.asarray(v, dtype=float) for v in scene.bounds_xy())
     rng = np.random.default_rng(31)
     tested = partial = 0
-    for _ in range(200):
-        a, b = rng.uniform(lo + 0.3, hi - 0.3, (2, 2))
-        if np.linalg.norm(b - a) < 1.5 or not grid.points_clear(np.array([a, b])).all():
-            continue
-        path = plan_path(grid, a, b)
-        if not path.ok:
-            continue
-        curve = PathCurve(path.points)
+    for field, curve in _walkable_curves(8, 24, rng, 1.5, 200):
         s0 = rng.uniform(0.0, max(curve.length - 1.0, 0.0), 3)
         xy = curve.point_at(s0) + rng.normal(0.0, 0.05, (3, 2))
         poses = (xy[:, 0], xy[:, 1], curve.tangent_at(s0) + rng.normal(0.0, 0.2, 3))

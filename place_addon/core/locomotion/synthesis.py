@@ -2298,8 +2298,9 @@ def _blend_heads(rots, heads):
         return
     starts = np.array([a for a, _, _ in heads])
     offsets = quat.mul(rots[starts - 1], quat.inv(np.stack([first for _, first, _ in heads])))   # (H, J, 4)
-    frames = np.concatenate([a + np.arange(len(w)) for a, _, w in heads])
-    offsets = np.repeat(offsets, [len(w) for _, _, w in heads], axis=0)
+    sizes = np.array([len(w) for _, _, w in heads])
+    frames = np.repeat(starts, sizes) + (np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes))
+    offsets = np.repeat(offsets, sizes, axis=0)
     weights = np.concatenate([w for _, _, w in heads])
     J = rots.shape[1]
     rots[frames] = quat.mul(quat.slerp(quat.identity((len(frames), J)), offsets,
@@ -2327,9 +2328,11 @@ def _smooth_joins(root, joins, lengths, fps):
             spans.append((i0, i1))
     if not spans:
         return
-    frames = np.concatenate([np.arange(i0, i1 + 1) for i0, i1 in spans])
-    i0 = np.concatenate([np.full(i1 - i0 + 1, i0) for i0, i1 in spans])
-    i1 = np.concatenate([np.full(i1 - a + 1, i1) for a, i1 in spans])
+    # Every window's frames, and each frame's window ends, in one pass over all windows.
+    first, last = np.array(spans).T
+    sizes = last - first + 1
+    i0, i1 = np.repeat(first, sizes), np.repeat(last, sizes)
+    frames = i0 + (np.arange(len(i0)) - np.repeat(np.cumsum(sizes) - sizes, sizes))
     D = (i1 - i0)[:, None]
     t = (frames - i0)[:, None] / D
     h00, h10 = 2 * t ** 3 - 3 * t ** 2 + 1, t ** 3 - 2 * t ** 2 + t

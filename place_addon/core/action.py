@@ -184,6 +184,8 @@ _SAME_TARGET_M = 1e-9
 _CAPSULES = ((0, 1, 0.05), (1, 2, 0.045), (2, 3, 0.035), (3, 4, 0.012))
 _CAPSULE_NAMES = ("upper arm", "forearm", "hand", "index finger")
 _RADII = np.array([r for _, _, r in _CAPSULES])
+# Distance segments per stance in the screen: rest-pose capsules, stroke arm axis, stroke-pose capsules.
+_SCREEN_DISTANCES = 2 * len(_CAPSULES) + 1
 _POTENTIAL_POINTS = ((0, 1, 0.5, 0.05), (1, 2, 0.0, 0.045), (1, 2, 0.5, 0.045), (2, 3, 0.0, 0.04),
                      (2, 3, 0.6, 0.035), (3, 4, 0.5, 0.015), (3, 4, 1.0, 0.012))
 
@@ -1222,27 +1224,36 @@ class BlendedAction:
             boxes = _triangle_boxes(scene)
             settled = np.zeros(k, bool)                  # a hand earlier in the order passed
             for turn in turns:
-                segs, owners = [], []
+                # Both hands' arms in one set of segments where their gestures check the same
+                # poses (a mirrored library): one build per round rather than one per hand.
+                batches = {}                             # (poses, stroke index) -> [(hand, live)]
                 for h in turn:
                     live = np.flatnonzero(reach[h][0] & turn[h] & ~settled)
                     if live.size:
-                        segs.append(self._screen_segments(self.clusters[h], reach[h][2][live], reach[h][3][live],
-                                                          xy[live], c[live], s[live], fz))
-                        owners.append((h, live))
-                if not segs:
+                        poses, _, at_stroke = self._gesture_arms(self.clusters[h])
+                        batches.setdefault((poses.shape[1], at_stroke), []).append((h, live))
+                if not batches:
                     continue
+                segs, owners = [], []
+                for parts in batches.values():
+                    rows = np.concatenate([live for _, live in parts])
+                    segs.append(self._screen_segments(
+                        [(self.clusters[h], reach[h][2][live], reach[h][3][live], reach[h][4][live])
+                         for h, live in parts], xy[rows], c[rows], s[rows], fz))
+                    owners += parts
                 dd, cross = self._screen_queries(segs, tris, boxes)
                 at = atg = 0
-                for (h, live), g in zip(owners, segs):
+                for h, live in owners:
                     n = live.size
-                    part = dd[at:at + g[0].size // 3].reshape(n, -1)     # (stance, segment)
-                    at += g[0].size // 3
+                    part = dd[at:at + n * _SCREEN_DISTANCES].reshape(n, -1)     # (stance, segment)
+                    at += n * _SCREEN_DISTANCES
+                    n_poses = len(self._gesture_arms(self.clusters[h])[1])
                     rest_clear = (part[:, :4] - _RADII).min(axis=1)
                     axis = part[:, 4]
                     # Touching: the finger is meant to reach the surface at the stroke.
                     stroke_clear = (part[:, 5:] - _RADII)[:, :-1 if self.mode == "touch" else None].min(axis=1)
-                    through = cross[atg:atg + g[3].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
-                    atg += g[3].size // 3
+                    through = cross[atg:atg + n * n_poses * 3].reshape(n, n_poses, 3)  # (stance, pose, capsule)
+                    atg += n * n_poses * 3
                     rest_bad = rest_clear < st.clearance_goal
                     axis_bad = ~rest_bad & (axis < st.screen_arm_axis)
                     stroke_bad = ~rest_bad & ~axis_bad & (stroke_clear < st.screen_stroke_clearance)
@@ -1282,7 +1293,7 @@ class BlendedAction:
 
     def _screen_reach(self, cl, tb):
         """Reach part of ``screen`` for one hand: (passes, reason, distance from the
-        shoulder, unit direction) per body-frame target."""
+        shoulder, unit direction, its azimuth and elevation) per body-frame target."""
         st = self.settings
         k = len(tb)
         v = tb - cl.shoulder
@@ -1290,9 +1301,10 @@ class BlendedAction:
         u = v / np.maximum(dist, 1e-9)[:, None]
         why = [""] * k
         reach = np.ones(k, bool)
+        azel = _azel(u)
         if cl._hull is not None:
             eq = cl._hull.equations
-            outside = np.max(_azel(u) @ eq[:, :2].T + eq[:, 2], axis=1)
+            outside = np.max(azel @ eq[:, :2].T + eq[:, 2], axis=1)
             for i in np.flatnonzero(outside > st.screen_margin_deg):
                 why[i] = (f"target out of reach: its direction is {outside[i]:.0f}° outside the "
                           f"{cl.hand} hand's example strokes")
@@ -1305,29 +1317,38 @@ class BlendedAction:
         for i in np.flatnonzero(reach & bad):
             why[i] = (f"target out of reach: {dist[i]:.2f} m from the {cl.hand} shoulder "
                       f"(examples extend {lo:.2f}–{hi:.2f} m)")
-        return reach & ~bad, why, dist, u
+        return reach & ~bad, why, dist, u, azel
 
-    def _screen_segments(self, cl, dist, u, xy, c, s, fz):
+    def _screen_segments(self, parts, xy, c, s, fz):
         """World segments for ``screen``, per stance (n, ·, 3): the rest-pose arm capsules,
         the straight stroke arm's axis and the capsules of the approximate stroke pose, with
         their distance caps (n, 9); then the upper arm, forearm and hand of the approximate
-        gesture every ``screen_gesture_stride`` frames (pose-major) for the crossing query."""
+        gesture every ``screen_gesture_stride`` frames (pose-major) for the crossing query.
+
+        ``parts``: per hand ``(cluster, distance from its shoulder, unit direction, its
+        azimuth and elevation)`` of its stances, the hands' gestures checking the same poses;
+        ``xy``, ``c``, ``s`` (cos and sin of the body yaw) of the stances of every part in turn."""
         st = self.settings
-        n = len(dist)
+        n = len(xy)
         cc, ss = c[:, None], s[:, None]
 
         def world(P):  # body-frame points (n, m, 3) of each stance to world
             return np.stack([cc * P[..., 0] - ss * P[..., 1] + xy[:, 0, None],
                              ss * P[..., 0] + cc * P[..., 1] + xy[:, 1, None], P[..., 2] + fz], axis=-1)
 
-        length = np.full(n, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
-        # The gesture as the examples' arm points blended linearly with weights that
-        # interpolate their stroke directions: near the inverse blending's motion, without it.
-        poses, _, at_stroke = self._gesture_arms(cl)
-        K, F = poses.shape[:2]
-        body = np.concatenate([np.broadcast_to(self._rest_arm(cl), (n, 5, 3)),
-                               np.broadcast_to(cl.shoulder, (n, 1, 3)), (cl.shoulder + u * length[:, None])[:, None],
-                               (self._screen_weights(cl, u) @ poses.reshape(K, -1)).reshape(n, -1, 3)], axis=1)
+        bodies = []
+        for cl, dist, u, azel in parts:
+            m = len(dist)
+            length = np.full(m, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
+            # The gesture as the examples' arm points blended linearly with weights that
+            # interpolate their stroke directions: near the inverse blending's motion, without it.
+            poses, _, at_stroke = self._gesture_arms(cl)
+            K, F = poses.shape[:2]
+            bodies.append(np.concatenate([
+                np.broadcast_to(self._rest_arm(cl), (m, 5, 3)), np.broadcast_to(cl.shoulder, (m, 1, 3)),
+                (cl.shoulder + u * length[:, None])[:, None],
+                (self._screen_weights(cl, azel) @ poses.reshape(K, -1)).reshape(m, -1, 3)], axis=1))
+        body = bodies[0] if len(bodies) == 1 else np.concatenate(bodies)
         W = world(body)                                  # rest arm (5), stroke axis (2), gesture (F·5)
         G = W[:, 7:].reshape(n, F, 5, 3)
         ends = np.array([a for a, _, _ in _CAPSULES]), np.array([b for _, b, _ in _CAPSULES])
@@ -1382,9 +1403,9 @@ class BlendedAction:
             cache[cl.hand] = (P.reshape(K, len(fr), 5, 3), fr, int(np.searchsorted(fr, cl.stroke_frame)))
         return cache[cl.hand]
 
-    def _screen_weights(self, cl, u):
+    def _screen_weights(self, cl, p):
         """Convex weights (n, K) interpolating the examples' stroke directions at the body-frame
-        directions ``u`` (n, 3): barycentric in (azimuth, elevation) over the Delaunay
+        directions of azimuth and elevation ``p`` (n, 2) (``_azel``): barycentric in (azimuth, elevation) over the Delaunay
         triangulation of the examples' strokes; the nearest example outside it."""
         cache = self.__dict__.setdefault("_delaunay", {})
         if cl.hand not in cache:
@@ -1397,9 +1418,8 @@ class BlendedAction:
                     np.stack([corners[:, 0] - corners[:, 2], corners[:, 1] - corners[:, 2]], axis=2)))
             except (QhullError, ValueError, np.linalg.LinAlgError):   # too few examples, or in a line
                 cache[cl.hand] = None
-        p = _azel(u)
-        W = np.zeros((len(u), cl.n_examples))
-        inside = np.zeros(len(u), bool)
+        W = np.zeros((len(p), cl.n_examples))
+        inside = np.zeros(len(p), bool)
         if cache[cl.hand] is not None:
             simplices, origin, inv = cache[cl.hand]
             # (n, S) barycentric coordinates, the 2×2 products written out (an einsum over

@@ -967,6 +967,15 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
     the cap (or cannot cross), so the answers are those of every pair.  ``tris``:
     ``_triangle_boxes``.  Crossings come back flat (B · m,).
     """
+    return _grouped_exact(d0, d1, cap, x0.reshape(-1, 3), x1.reshape(-1, 3),
+                          _grouped_pairs(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris), tris)
+
+
+def _grouped_pairs(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
+    """The pairs ``_grouped_queries`` gives the exact kernels: (distance segment, triangle)
+    pairs whose boxes meet and that are not beyond the cap on one side of the plane, and
+    (crossing segment, triangle) pairs whose boxes meet, crossing segments numbered flat
+    (bundle · m + j); the same arguments."""
     t, tlo, thi, planes = tris
 
     def near(box):
@@ -974,20 +983,15 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
         return np.nonzero((tlo[0] <= hi[:, 0, None]) & (thi[0] >= lo[:, 0, None]) & (tlo[1] <= hi[:, 1, None])
                           & (thi[1] >= lo[:, 1, None]) & (tlo[2] <= hi[:, 2, None]) & (thi[2] >= lo[:, 2, None]))
 
-    dist = np.full(len(d0), np.inf)
-    cross = np.zeros(x0.shape[0] * x0.shape[1], bool)
-    gi, ti = near(d_box) if len(d0) else ((), ())
+    none = np.zeros(0, np.intp)
+    si = tj = xi = xj = none
+    gi, ti = near(d_box) if len(d0) else (none, none)
     if len(gi):
         si, tj = _expand(d_start, gi, ti)
         pad = cap[:, None]
         keep = _boxes_meet((np.minimum(d0, d1) - pad).T, (np.maximum(d0, d1) + pad).T, si, tlo, thi, tj)
-        si, tj = si[keep], tj[keep]
-        si, tj = _off_plane(planes, tj, d0, d1, si, cap)
-        if si.size:
-            dd = segment_triangle_distance(_rows(d0, si), _rows(d1, si), *(_rows(t[:, v], tj) for v in range(3)))
-            np.minimum.at(dist, si, dd)
-            dist[dist > cap] = np.inf
-    gi, ti = near(x_box) if len(x0) else ((), ())
+        si, tj = _off_plane(planes, tj[keep], d0, d1, si[keep], cap)
+    gi, ti = near(x_box) if len(x0) else (none, none)
     if len(gi):
         # a pose's capsules (its bundle's box) first, then each capsule
         B, m = x0.shape[:2]
@@ -997,15 +1001,29 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
         for j in range(1, m):
             np.minimum(blo, xlo.reshape(3, B, m)[..., j], out=blo)
             np.maximum(bhi, xhi.reshape(3, B, m)[..., j], out=bhi)
-        bi, tj = _expand(x_start, gi, ti)
-        keep = _boxes_meet(blo, bhi, bi, tlo, thi, tj)
-        bi, tj = bi[keep], tj[keep]
-        si, tj = (bi[:, None] * m + np.arange(m)).ravel(), np.repeat(tj, m)
-        keep = _boxes_meet(xlo, xhi, si, tlo, thi, tj)
-        si, tj = si[keep], tj[keep]
-        if si.size:
-            hit, _ = segment_triangle_intersect(_rows(x0, si), _rows(x1, si), *(_rows(t[:, v], tj) for v in range(3)))
-            cross[si[hit]] = True
+        bi, bj = _expand(x_start, gi, ti)
+        keep = _boxes_meet(blo, bhi, bi, tlo, thi, bj)
+        bi, bj = bi[keep], bj[keep]
+        xi, xj = (bi[:, None] * m + np.arange(m)).ravel(), np.repeat(bj, m)
+        keep = _boxes_meet(xlo, xhi, xi, tlo, thi, xj)
+        xi, xj = xi[keep], xj[keep]
+    return si, tj, xi, xj
+
+
+def _grouped_exact(d0, d1, cap, x0, x1, pairs, tris):
+    """``_grouped_queries``' answers from ``_grouped_pairs``' ``pairs``: exact distances
+    (inf beyond ``cap``) of segments ``d0 → d1`` (n, 3) and crossings of ``x0 → x1`` (flat)."""
+    t = tris[0]
+    si, tj, xi, xj = pairs
+    dist = np.full(len(d0), np.inf)
+    cross = np.zeros(len(x0), bool)
+    if si.size:
+        dd = segment_triangle_distance(_rows(d0, si), _rows(d1, si), *(_rows(t[:, v], tj) for v in range(3)))
+        np.minimum.at(dist, si, dd)
+        dist[dist > cap] = np.inf
+    if xi.size:
+        hit, _ = segment_triangle_intersect(_rows(x0, xi), _rows(x1, xi), *(_rows(t[:, v], xj) for v in range(3)))
+        cross[xi[hit]] = True
     return dist, cross
 
 
@@ -1220,30 +1238,33 @@ class BlendedAction:
         if tris is not None:
             # Per round, one grouped query (exact distances and crossings) for the arms of the
             # (hand, stance) pairs still in reach, for each stance's first hand, then its
-            # second where the first failed.
+            # second where the first failed.  A small scene's first round takes in the second
+            # hands of the stances whose first arm has pairs left for the exact kernels (the
+            # others pass for sure): the second round is then left with nothing to do.
             boxes = _triangle_boxes(scene)
+            small = isinstance(tris, tuple)
             settled = np.zeros(k, bool)                  # a hand earlier in the order passed
-            for turn in turns:
-                # Both hands' arms in one set of segments where their gestures check the same
-                # poses (a mirrored library): one build per round rather than one per hand.
-                batches = {}                             # (poses, stroke index) -> [(hand, live)]
-                for h in turn:
-                    live = np.flatnonzero(reach[h][0] & turn[h] & ~settled)
-                    if live.size:
-                        poses, _, at_stroke = self._gesture_arms(self.clusters[h])
-                        batches.setdefault((poses.shape[1], at_stroke), []).append((h, live))
-                if not batches:
+            done = {h: np.zeros(k, bool) for h in hands}  # (hand, stance) pairs already judged
+            for rank, turn in enumerate(turns):
+                segs, owners = self._screen_batch(
+                    {h: reach[h][0] & turn[h] & ~settled & ~done[h] for h in turn}, reach, xy, c, s, fz)
+                if not segs:
                     continue
-                segs, owners = [], []
-                for parts in batches.values():
-                    rows = np.concatenate([live for _, live in parts])
-                    segs.append(self._screen_segments(
-                        [(self.clusters[h], reach[h][2][live], reach[h][3][live], reach[h][4][live])
-                         for h, live in parts], xy[rows], c[rows], s[rows], fz))
-                    owners += parts
-                dd, cross = self._screen_queries(segs, tris, boxes)
+                flat = self._screen_flat(segs)
+                if small:
+                    pairs = _grouped_pairs(*flat, boxes)
+                    if rank + 1 < len(turns):
+                        flat, pairs, extra = self._screen_second_hands(
+                            flat, pairs, owners, turns[rank + 1], reach, xy, c, s, fz, boxes)
+                        owners += extra
+                    dd, cross = _grouped_exact(*flat[1:4], flat[6].reshape(-1, 3), flat[7].reshape(-1, 3), pairs, boxes)
+                else:                                    # a large scene: distances by its BVH
+                    d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start = flat
+                    dd = tris.segments_distance(d0, d1, cap)
+                    cross = _grouped_queries(d_box, d0[:0], d1[:0], cap[:0], d_start, x_box, x0, x1, x_start, boxes)[1]
                 at = atg = 0
                 for h, live in owners:
+                    done[h][live] = True
                     n = live.size
                     part = dd[at:at + n * _SCREEN_DISTANCES].reshape(n, -1)     # (stance, segment)
                     at += n * _SCREEN_DISTANCES
@@ -1364,10 +1385,53 @@ class BlendedAction:
         g1 = G[:, :, ends[1][:3]].reshape(n, -1, 3)
         return d0, d1, np.broadcast_to(caps, (n, len(caps))), g0, g1
 
+    def _screen_batch(self, todo, reach, xy, c, s, fz):
+        """``_screen_segments`` for the stances ``todo[hand]`` ((k,) bool) of each hand:
+        (segments, [(hand, stance indices)] in their order).  Both hands' arms go in one set of
+        segments where their gestures check the same poses (a mirrored library)."""
+        batches = {}                                     # (poses, stroke index) -> [(hand, live)]
+        for h, mask in todo.items():
+            live = np.flatnonzero(mask)
+            if live.size:
+                poses, _, at_stroke = self._gesture_arms(self.clusters[h])
+                batches.setdefault((poses.shape[1], at_stroke), []).append((h, live))
+        segs, owners = [], []
+        for parts in batches.values():
+            rows = np.concatenate([live for _, live in parts])
+            segs.append(self._screen_segments(
+                [(self.clusters[h], reach[h][2][live], reach[h][3][live], reach[h][4][live])
+                 for h, live in parts], xy[rows], c[rows], s[rows], fz))
+            owners += parts
+        return segs, owners
+
+    def _screen_second_hands(self, flat, pairs, owners, next_turn, reach, xy, c, s, fz, boxes):
+        """The next round's hands of the stances a round (``flat``, ``pairs``, ``owners``) may
+        reject, joined to it: a stance whose arm has no pair left for the exact kernels keeps
+        every clearance and crosses nothing, so it passes and needs no other hand.  Returns the
+        joined (flat, pairs) and the owners added."""
+        si, tj, xi, xj = pairs
+        if not (si.size or xi.size):
+            return flat, pairs, []
+        stances = np.concatenate([live for _, live in owners])          # per group
+        at_risk = np.zeros(len(xy), bool)
+        at_risk[stances[si // _SCREEN_DISTANCES]] = True
+        at_risk[stances[np.searchsorted(flat[8], xi // flat[6].shape[1], side="right") - 1]] = True
+        segs, extra = self._screen_batch({h: reach[h][0] & next_turn[h] & at_risk for h in next_turn},
+                                         reach, xy, c, s, fz)
+        if not segs:
+            return flat, pairs, []
+        more = self._screen_flat(segs)
+        si2, tj2, xi2, xj2 = _grouped_pairs(*more, boxes)
+        n_d, n_x = len(flat[1]), flat[6].shape[0] * flat[6].shape[1]
+        joined = (None, *(np.concatenate([a, b]) for a, b in zip(flat[1:4], more[1:4])), None, None,
+                  np.concatenate([flat[6], more[6]]), np.concatenate([flat[7], more[7]]), None)
+        return joined, (np.concatenate([si, si2 + n_d]), np.concatenate([tj, tj2]),
+                        np.concatenate([xi, xi2 + n_x]), np.concatenate([xj, xj2])), extra
+
     @staticmethod
-    def _screen_queries(segs, tris, boxes):
-        """Distances (inf beyond the caps) and crossings of ``_screen_segments``' answers
-        ``segs``, flattened in their order: one grouped query, a group per stance."""
+    def _screen_flat(segs):
+        """``_screen_segments``' answers ``segs`` flattened in their order, a group per stance,
+        as ``_grouped_queries`` takes them: (d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start)."""
         d0 = np.concatenate([g[0] for g in segs])        # (G, 9, 3)
         d1 = np.concatenate([g[1] for g in segs])
         cap = np.concatenate([g[2] for g in segs])        # (G, 9)
@@ -1381,13 +1445,9 @@ class BlendedAction:
         d_start = np.arange(n_groups + 1) * per
         # crossing segments as bundles of one pose's three capsules
         x_start = np.r_[0, np.cumsum(np.concatenate([np.full(len(a), a.shape[1] // 3) for a in x0]))]
-        d0, d1, cap = d0.reshape(-1, 3), d1.reshape(-1, 3), cap.reshape(-1)
         x0 = np.concatenate([a.reshape(-1, 3, 3) for a in x0])
         x1 = np.concatenate([a.reshape(-1, 3, 3) for a in x1])
-        if not isinstance(tris, tuple):                  # a large scene: distances by its BVH
-            dist = tris.segments_distance(d0, d1, cap)
-            return dist, _grouped_queries(d_box, d0[:0], d1[:0], cap[:0], d_start, x_box, x0, x1, x_start, boxes)[1]
-        return _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, boxes)
+        return d_box, d0.reshape(-1, 3), d1.reshape(-1, 3), cap.reshape(-1), d_start, x_box, x0, x1, x_start
 
     def _gesture_arms(self, cl):
         """Body-frame arm points (K, poses, 5, 3) of every example at the frames the screen

@@ -14,7 +14,7 @@ import pytest
 
 from place_addon.core import scene_builders as sb
 from place_addon.core import geometry
-from place_addon.core.action import BlendedAction, _grouped_queries, _scene_triangles, _segments_distance_small, _triangle_boxes
+from place_addon.core.action import _BODY_HEADING, BlendedAction, _grouped_queries, _scene_triangles, _segments_distance_small, _triangle_boxes
 from place_addon.core.builtin_library import load_builtin_library
 from place_addon.core.placement import Feasibility, Stance, find_placements
 from place_addon.core.scene import load_scene, scene_from_dict
@@ -198,3 +198,33 @@ def test_touching_the_screen_leaves_the_finger_on_the_surface():
     assert scr.ok[0], scr.reason[0]
     full = touch.feasible(stance, target, scene)
     assert not full.ok and "coverage" in full.reason and "cannot avoid" not in full.reason
+
+
+def test_screen_with_both_hands_is_each_hand_screened_alone(pointing):
+    """The "auto" screen judges each stance's second hand in the first hand's round where the
+    first hand may collide (its arm has pairs left for the exact kernels): its answers must
+    be those of screening each hand alone, combined in the hands' order (a stance passes when
+    either hand does; a failing one reports its first hand's collision and reason).  Arm
+    obstacle, stances all around the target: both hands take turns first, and the first hand
+    is rejected by collisions where the other one passes (measured: 30 first-hand collisions,
+    25 of them passed by the other hand, 5 stances failing)."""
+    scene = load_scene(os.path.join(SAMPLES, "arm_obstacle.json"))
+    tgt = scene.target.position
+    rng = np.random.default_rng(5)
+    n = 120
+    d = rng.uniform(0.6, 1.3, n)
+    ang = rng.uniform(-np.pi, np.pi, n)
+    pos = tgt[:2] + d[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+    head = ang + math.pi + rng.uniform(-1.2, 1.2, n)
+    both = pointing.screen(pos, head, tgt, scene)
+    alone = {h: BlendedAction(pointing.clusters, hand=h).screen(pos, head, tgt, scene) for h in ("right", "left")}
+    # the auto order: the hand on the target's side first (body frame +X is the left side)
+    first = np.array([pointing._hand_order(pointing._to_body(tgt, pos[i], head[i] - _BODY_HEADING, scene.floor_z))[0]
+                      for i in range(n)])
+    assert {"right", "left"} <= set(first)
+    np.testing.assert_array_equal(both.ok, alone["right"].ok | alone["left"].ok)
+    for i in range(n):
+        if not both.ok[i]:
+            assert (both.collides[i], both.reason[i]) == (alone[first[i]].collides[i], alone[first[i]].reason[i])
+    rescued = np.array([not alone[f].ok[i] and alone[f].collides[i] and both.ok[i] for i, f in enumerate(first)])
+    assert rescued.sum() >= 10 and (~both.ok).sum() >= 1

@@ -941,6 +941,15 @@ def _segments_distance_small(p0, p1, cap, tris):
     return out
 
 
+def _group_boxes(p0, p1, pad=0.0):
+    """Per group the box (lo, hi) ((G, 3) each) of segments ``p0[g, i] → p1[g, i]`` (G, n, 3)
+    grown by ``pad``.  Reduced over a contiguous last axis: numpy reduces a middle axis with
+    three elements inside it about four times slower."""
+    lo = np.ascontiguousarray((np.minimum(p0, p1) - pad).transpose(0, 2, 1)).min(axis=2)
+    hi = np.ascontiguousarray((np.maximum(p0, p1) + pad).transpose(0, 2, 1)).max(axis=2)
+    return lo, hi
+
+
 def _expand(start, group, tri):
     """The (segment, triangle) pairs of (group, triangle) pairs: every segment of each group,
     segments ``start[g]:start[g + 1]`` belonging to group g."""
@@ -1437,10 +1446,9 @@ class BlendedAction:
         cap = np.concatenate([g[2] for g in segs])        # (G, 9)
         x0 = [g[3] for g in segs]
         x1 = [g[4] for g in segs]
-        pad = cap[..., None]
-        d_box = (np.minimum(d0, d1) - pad).min(axis=1), (np.maximum(d0, d1) + pad).max(axis=1)
-        x_box = (np.concatenate([np.minimum(a, b).min(axis=1) for a, b in zip(x0, x1)]),
-                 np.concatenate([np.maximum(a, b).max(axis=1) for a, b in zip(x0, x1)]))
+        d_box = _group_boxes(d0, d1, cap[..., None])
+        x_box = [_group_boxes(a, b) for a, b in zip(x0, x1)]
+        x_box = tuple(np.concatenate([box[i] for box in x_box]) for i in (0, 1))
         n_groups, per = cap.shape
         d_start = np.arange(n_groups + 1) * per
         # crossing segments as bundles of one pose's three capsules

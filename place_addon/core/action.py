@@ -1432,6 +1432,7 @@ class BlendedAction:
         more = self._screen_flat(segs)
         si2, tj2, xi2, xj2 = _grouped_pairs(*more, boxes)
         n_d, n_x = len(flat[1]), flat[6].shape[0] * flat[6].shape[1]
+        # only the segments (d0, d1, cap, x0, x1) are joined: the boxes and starts have served
         joined = (None, *(np.concatenate([a, b]) for a, b in zip(flat[1:4], more[1:4])), None, None,
                   np.concatenate([flat[6], more[6]]), np.concatenate([flat[7], more[7]]), None)
         return joined, (np.concatenate([si, si2 + n_d]), np.concatenate([tj, tj2]),
@@ -1473,8 +1474,9 @@ class BlendedAction:
 
     def _screen_weights(self, cl, p):
         """Convex weights (n, K) interpolating the examples' stroke directions at the body-frame
-        directions of azimuth and elevation ``p`` (n, 2) (``_azel``): barycentric in (azimuth, elevation) over the Delaunay
-        triangulation of the examples' strokes; the nearest example outside it."""
+        directions of azimuth and elevation ``p`` (n, 2) (``_azel``): barycentric in (azimuth,
+        elevation) over the Delaunay triangulation of the examples' strokes; the nearest
+        example outside it."""
         cache = self.__dict__.setdefault("_delaunay", {})
         if cl.hand not in cache:
             try:

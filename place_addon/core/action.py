@@ -184,6 +184,8 @@ _SAME_TARGET_M = 1e-9
 _CAPSULES = ((0, 1, 0.05), (1, 2, 0.045), (2, 3, 0.035), (3, 4, 0.012))
 _CAPSULE_NAMES = ("upper arm", "forearm", "hand", "index finger")
 _RADII = np.array([r for _, _, r in _CAPSULES])
+# Distance segments per stance in the screen: rest-pose capsules, stroke arm axis, stroke-pose capsules.
+_SCREEN_DISTANCES = 2 * len(_CAPSULES) + 1
 _POTENTIAL_POINTS = ((0, 1, 0.5, 0.05), (1, 2, 0.0, 0.045), (1, 2, 0.5, 0.045), (2, 3, 0.0, 0.04),
                      (2, 3, 0.6, 0.035), (3, 4, 0.5, 0.015), (3, 4, 1.0, 0.012))
 
@@ -939,6 +941,15 @@ def _segments_distance_small(p0, p1, cap, tris):
     return out
 
 
+def _group_boxes(p0, p1, pad=0.0):
+    """Per group the box (lo, hi) ((G, 3) each) of segments ``p0[g, i] → p1[g, i]`` (G, n, 3)
+    grown by ``pad``.  Reduced over a contiguous last axis: numpy reduces a middle axis with
+    three elements inside it about four times slower."""
+    lo = np.ascontiguousarray((np.minimum(p0, p1) - pad).transpose(0, 2, 1)).min(axis=2)
+    hi = np.ascontiguousarray((np.maximum(p0, p1) + pad).transpose(0, 2, 1)).max(axis=2)
+    return lo, hi
+
+
 def _expand(start, group, tri):
     """The (segment, triangle) pairs of (group, triangle) pairs: every segment of each group,
     segments ``start[g]:start[g + 1]`` belonging to group g."""
@@ -965,6 +976,15 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
     the cap (or cannot cross), so the answers are those of every pair.  ``tris``:
     ``_triangle_boxes``.  Crossings come back flat (B · m,).
     """
+    return _grouped_exact(d0, d1, cap, x0.reshape(-1, 3), x1.reshape(-1, 3),
+                          _grouped_pairs(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris), tris)
+
+
+def _grouped_pairs(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
+    """The pairs ``_grouped_queries`` gives the exact kernels: (distance segment, triangle)
+    pairs whose boxes meet and that are not beyond the cap on one side of the plane, and
+    (crossing segment, triangle) pairs whose boxes meet, crossing segments numbered flat
+    (bundle · m + j); the same arguments."""
     t, tlo, thi, planes = tris
 
     def near(box):
@@ -972,20 +992,15 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
         return np.nonzero((tlo[0] <= hi[:, 0, None]) & (thi[0] >= lo[:, 0, None]) & (tlo[1] <= hi[:, 1, None])
                           & (thi[1] >= lo[:, 1, None]) & (tlo[2] <= hi[:, 2, None]) & (thi[2] >= lo[:, 2, None]))
 
-    dist = np.full(len(d0), np.inf)
-    cross = np.zeros(x0.shape[0] * x0.shape[1], bool)
-    gi, ti = near(d_box) if len(d0) else ((), ())
+    none = np.zeros(0, np.intp)
+    si = tj = xi = xj = none
+    gi, ti = near(d_box) if len(d0) else (none, none)
     if len(gi):
         si, tj = _expand(d_start, gi, ti)
         pad = cap[:, None]
         keep = _boxes_meet((np.minimum(d0, d1) - pad).T, (np.maximum(d0, d1) + pad).T, si, tlo, thi, tj)
-        si, tj = si[keep], tj[keep]
-        si, tj = _off_plane(planes, tj, d0, d1, si, cap)
-        if si.size:
-            dd = segment_triangle_distance(_rows(d0, si), _rows(d1, si), *(_rows(t[:, v], tj) for v in range(3)))
-            np.minimum.at(dist, si, dd)
-            dist[dist > cap] = np.inf
-    gi, ti = near(x_box) if len(x0) else ((), ())
+        si, tj = _off_plane(planes, tj[keep], d0, d1, si[keep], cap)
+    gi, ti = near(x_box) if len(x0) else (none, none)
     if len(gi):
         # a pose's capsules (its bundle's box) first, then each capsule
         B, m = x0.shape[:2]
@@ -995,15 +1010,29 @@ def _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, tris):
         for j in range(1, m):
             np.minimum(blo, xlo.reshape(3, B, m)[..., j], out=blo)
             np.maximum(bhi, xhi.reshape(3, B, m)[..., j], out=bhi)
-        bi, tj = _expand(x_start, gi, ti)
-        keep = _boxes_meet(blo, bhi, bi, tlo, thi, tj)
-        bi, tj = bi[keep], tj[keep]
-        si, tj = (bi[:, None] * m + np.arange(m)).ravel(), np.repeat(tj, m)
-        keep = _boxes_meet(xlo, xhi, si, tlo, thi, tj)
-        si, tj = si[keep], tj[keep]
-        if si.size:
-            hit, _ = segment_triangle_intersect(_rows(x0, si), _rows(x1, si), *(_rows(t[:, v], tj) for v in range(3)))
-            cross[si[hit]] = True
+        bi, bj = _expand(x_start, gi, ti)
+        keep = _boxes_meet(blo, bhi, bi, tlo, thi, bj)
+        bi, bj = bi[keep], bj[keep]
+        xi, xj = (bi[:, None] * m + np.arange(m)).ravel(), np.repeat(bj, m)
+        keep = _boxes_meet(xlo, xhi, xi, tlo, thi, xj)
+        xi, xj = xi[keep], xj[keep]
+    return si, tj, xi, xj
+
+
+def _grouped_exact(d0, d1, cap, x0, x1, pairs, tris):
+    """``_grouped_queries``' answers from ``_grouped_pairs``' ``pairs``: exact distances
+    (inf beyond ``cap``) of segments ``d0 → d1`` (n, 3) and crossings of ``x0 → x1`` (flat)."""
+    t = tris[0]
+    si, tj, xi, xj = pairs
+    dist = np.full(len(d0), np.inf)
+    cross = np.zeros(len(x0), bool)
+    if si.size:
+        dd = segment_triangle_distance(_rows(d0, si), _rows(d1, si), *(_rows(t[:, v], tj) for v in range(3)))
+        np.minimum.at(dist, si, dd)
+        dist[dist > cap] = np.inf
+    if xi.size:
+        hit, _ = segment_triangle_intersect(_rows(x0, xi), _rows(x1, xi), *(_rows(t[:, v], xj) for v in range(3)))
+        cross[xi[hit]] = True
     return dist, cross
 
 
@@ -1218,31 +1247,43 @@ class BlendedAction:
         if tris is not None:
             # Per round, one grouped query (exact distances and crossings) for the arms of the
             # (hand, stance) pairs still in reach, for each stance's first hand, then its
-            # second where the first failed.
+            # second where the first failed.  A small scene's first round takes in the second
+            # hands of the stances whose first arm has pairs left for the exact kernels (the
+            # others pass for sure): the second round is then left with nothing to do.
             boxes = _triangle_boxes(scene)
+            small = isinstance(tris, tuple)
             settled = np.zeros(k, bool)                  # a hand earlier in the order passed
-            for turn in turns:
-                segs, owners = [], []
-                for h in turn:
-                    live = np.flatnonzero(reach[h][0] & turn[h] & ~settled)
-                    if live.size:
-                        segs.append(self._screen_segments(self.clusters[h], reach[h][2][live], reach[h][3][live],
-                                                          xy[live], c[live], s[live], fz))
-                        owners.append((h, live))
+            done = {h: np.zeros(k, bool) for h in hands}  # (hand, stance) pairs already judged
+            for rank, turn in enumerate(turns):
+                segs, owners = self._screen_batch(
+                    {h: reach[h][0] & turn[h] & ~settled & ~done[h] for h in turn}, reach, xy, c, s, fz)
                 if not segs:
                     continue
-                dd, cross = self._screen_queries(segs, tris, boxes)
+                flat = self._screen_flat(segs)
+                if small:
+                    pairs = _grouped_pairs(*flat, boxes)
+                    if rank + 1 < len(turns):
+                        flat, pairs, extra = self._screen_second_hands(
+                            flat, pairs, owners, turns[rank + 1], reach, xy, c, s, fz, boxes)
+                        owners += extra
+                    dd, cross = _grouped_exact(*flat[1:4], flat[6].reshape(-1, 3), flat[7].reshape(-1, 3), pairs, boxes)
+                else:                                    # a large scene: distances by its BVH
+                    d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start = flat
+                    dd = tris.segments_distance(d0, d1, cap)
+                    cross = _grouped_queries(d_box, d0[:0], d1[:0], cap[:0], d_start, x_box, x0, x1, x_start, boxes)[1]
                 at = atg = 0
-                for (h, live), g in zip(owners, segs):
+                for h, live in owners:
+                    done[h][live] = True
                     n = live.size
-                    part = dd[at:at + g[0].size // 3].reshape(n, -1)     # (stance, segment)
-                    at += g[0].size // 3
+                    part = dd[at:at + n * _SCREEN_DISTANCES].reshape(n, -1)     # (stance, segment)
+                    at += n * _SCREEN_DISTANCES
+                    n_poses = len(self._gesture_arms(self.clusters[h])[1])
                     rest_clear = (part[:, :4] - _RADII).min(axis=1)
                     axis = part[:, 4]
                     # Touching: the finger is meant to reach the surface at the stroke.
                     stroke_clear = (part[:, 5:] - _RADII)[:, :-1 if self.mode == "touch" else None].min(axis=1)
-                    through = cross[atg:atg + g[3].size // 3].reshape(n, -1, 3)  # (stance, pose, capsule)
-                    atg += g[3].size // 3
+                    through = cross[atg:atg + n * n_poses * 3].reshape(n, n_poses, 3)  # (stance, pose, capsule)
+                    atg += n * n_poses * 3
                     rest_bad = rest_clear < st.clearance_goal
                     axis_bad = ~rest_bad & (axis < st.screen_arm_axis)
                     stroke_bad = ~rest_bad & ~axis_bad & (stroke_clear < st.screen_stroke_clearance)
@@ -1282,7 +1323,7 @@ class BlendedAction:
 
     def _screen_reach(self, cl, tb):
         """Reach part of ``screen`` for one hand: (passes, reason, distance from the
-        shoulder, unit direction) per body-frame target."""
+        shoulder, unit direction, its azimuth and elevation) per body-frame target."""
         st = self.settings
         k = len(tb)
         v = tb - cl.shoulder
@@ -1290,9 +1331,10 @@ class BlendedAction:
         u = v / np.maximum(dist, 1e-9)[:, None]
         why = [""] * k
         reach = np.ones(k, bool)
+        azel = _azel(u)
         if cl._hull is not None:
             eq = cl._hull.equations
-            outside = np.max(_azel(u) @ eq[:, :2].T + eq[:, 2], axis=1)
+            outside = np.max(azel @ eq[:, :2].T + eq[:, 2], axis=1)
             for i in np.flatnonzero(outside > st.screen_margin_deg):
                 why[i] = (f"target out of reach: its direction is {outside[i]:.0f}° outside the "
                           f"{cl.hand} hand's example strokes")
@@ -1305,29 +1347,38 @@ class BlendedAction:
         for i in np.flatnonzero(reach & bad):
             why[i] = (f"target out of reach: {dist[i]:.2f} m from the {cl.hand} shoulder "
                       f"(examples extend {lo:.2f}–{hi:.2f} m)")
-        return reach & ~bad, why, dist, u
+        return reach & ~bad, why, dist, u, azel
 
-    def _screen_segments(self, cl, dist, u, xy, c, s, fz):
+    def _screen_segments(self, parts, xy, c, s, fz):
         """World segments for ``screen``, per stance (n, ·, 3): the rest-pose arm capsules,
         the straight stroke arm's axis and the capsules of the approximate stroke pose, with
         their distance caps (n, 9); then the upper arm, forearm and hand of the approximate
-        gesture every ``screen_gesture_stride`` frames (pose-major) for the crossing query."""
+        gesture every ``screen_gesture_stride`` frames (pose-major) for the crossing query.
+
+        ``parts``: per hand ``(cluster, distance from its shoulder, unit direction, its
+        azimuth and elevation)`` of its stances, the hands' gestures checking the same poses;
+        ``xy``, ``c``, ``s`` (cos and sin of the body yaw) of the stances of every part in turn."""
         st = self.settings
-        n = len(dist)
+        n = len(xy)
         cc, ss = c[:, None], s[:, None]
 
         def world(P):  # body-frame points (n, m, 3) of each stance to world
             return np.stack([cc * P[..., 0] - ss * P[..., 1] + xy[:, 0, None],
                              ss * P[..., 0] + cc * P[..., 1] + xy[:, 1, None], P[..., 2] + fz], axis=-1)
 
-        length = np.full(n, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
-        # The gesture as the examples' arm points blended linearly with weights that
-        # interpolate their stroke directions: near the inverse blending's motion, without it.
-        poses, _, at_stroke = self._gesture_arms(cl)
-        K, F = poses.shape[:2]
-        body = np.concatenate([np.broadcast_to(self._rest_arm(cl), (n, 5, 3)),
-                               np.broadcast_to(cl.shoulder, (n, 1, 3)), (cl.shoulder + u * length[:, None])[:, None],
-                               (self._screen_weights(cl, u) @ poses.reshape(K, -1)).reshape(n, -1, 3)], axis=1)
+        bodies = []
+        for cl, dist, u, azel in parts:
+            m = len(dist)
+            length = np.full(m, cl.reach) if self.mode == "point" else np.maximum(dist - st.touch_ignore, 0.0)
+            # The gesture as the examples' arm points blended linearly with weights that
+            # interpolate their stroke directions: near the inverse blending's motion, without it.
+            poses, _, at_stroke = self._gesture_arms(cl)
+            K, F = poses.shape[:2]
+            bodies.append(np.concatenate([
+                np.broadcast_to(self._rest_arm(cl), (m, 5, 3)), np.broadcast_to(cl.shoulder, (m, 1, 3)),
+                (cl.shoulder + u * length[:, None])[:, None],
+                (self._screen_weights(cl, azel) @ poses.reshape(K, -1)).reshape(m, -1, 3)], axis=1))
+        body = bodies[0] if len(bodies) == 1 else np.concatenate(bodies)
         W = world(body)                                  # rest arm (5), stroke axis (2), gesture (F·5)
         G = W[:, 7:].reshape(n, F, 5, 3)
         ends = np.array([a for a, _, _ in _CAPSULES]), np.array([b for _, b, _ in _CAPSULES])
@@ -1343,30 +1394,69 @@ class BlendedAction:
         g1 = G[:, :, ends[1][:3]].reshape(n, -1, 3)
         return d0, d1, np.broadcast_to(caps, (n, len(caps))), g0, g1
 
+    def _screen_batch(self, todo, reach, xy, c, s, fz):
+        """``_screen_segments`` for the stances ``todo[hand]`` ((k,) bool) of each hand:
+        (segments, [(hand, stance indices)] in their order).  Both hands' arms go in one set of
+        segments where their gestures check the same poses (a mirrored library)."""
+        batches = {}                                     # (poses, stroke index) -> [(hand, live)]
+        for h, mask in todo.items():
+            live = np.flatnonzero(mask)
+            if live.size:
+                poses, _, at_stroke = self._gesture_arms(self.clusters[h])
+                batches.setdefault((poses.shape[1], at_stroke), []).append((h, live))
+        segs, owners = [], []
+        for parts in batches.values():
+            rows = np.concatenate([live for _, live in parts])
+            segs.append(self._screen_segments(
+                [(self.clusters[h], reach[h][2][live], reach[h][3][live], reach[h][4][live])
+                 for h, live in parts], xy[rows], c[rows], s[rows], fz))
+            owners += parts
+        return segs, owners
+
+    def _screen_second_hands(self, flat, pairs, owners, next_turn, reach, xy, c, s, fz, boxes):
+        """The next round's hands of the stances a round (``flat``, ``pairs``, ``owners``) may
+        reject, joined to it: a stance whose arm has no pair left for the exact kernels keeps
+        every clearance and crosses nothing, so it passes and needs no other hand.  Returns the
+        joined (flat, pairs) and the owners added."""
+        si, tj, xi, xj = pairs
+        if not (si.size or xi.size):
+            return flat, pairs, []
+        stances = np.concatenate([live for _, live in owners])          # per group
+        at_risk = np.zeros(len(xy), bool)
+        at_risk[stances[si // _SCREEN_DISTANCES]] = True
+        at_risk[stances[np.searchsorted(flat[8], xi // flat[6].shape[1], side="right") - 1]] = True
+        segs, extra = self._screen_batch({h: reach[h][0] & next_turn[h] & at_risk for h in next_turn},
+                                         reach, xy, c, s, fz)
+        if not segs:
+            return flat, pairs, []
+        more = self._screen_flat(segs)
+        si2, tj2, xi2, xj2 = _grouped_pairs(*more, boxes)
+        n_d, n_x = len(flat[1]), flat[6].shape[0] * flat[6].shape[1]
+        # only the segments (d0, d1, cap, x0, x1) are joined: the boxes and starts have served
+        joined = (None, *(np.concatenate([a, b]) for a, b in zip(flat[1:4], more[1:4])), None, None,
+                  np.concatenate([flat[6], more[6]]), np.concatenate([flat[7], more[7]]), None)
+        return joined, (np.concatenate([si, si2 + n_d]), np.concatenate([tj, tj2]),
+                        np.concatenate([xi, xi2 + n_x]), np.concatenate([xj, xj2])), extra
+
     @staticmethod
-    def _screen_queries(segs, tris, boxes):
-        """Distances (inf beyond the caps) and crossings of ``_screen_segments``' answers
-        ``segs``, flattened in their order: one grouped query, a group per stance."""
+    def _screen_flat(segs):
+        """``_screen_segments``' answers ``segs`` flattened in their order, a group per stance,
+        as ``_grouped_queries`` takes them: (d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start)."""
         d0 = np.concatenate([g[0] for g in segs])        # (G, 9, 3)
         d1 = np.concatenate([g[1] for g in segs])
         cap = np.concatenate([g[2] for g in segs])        # (G, 9)
         x0 = [g[3] for g in segs]
         x1 = [g[4] for g in segs]
-        pad = cap[..., None]
-        d_box = (np.minimum(d0, d1) - pad).min(axis=1), (np.maximum(d0, d1) + pad).max(axis=1)
-        x_box = (np.concatenate([np.minimum(a, b).min(axis=1) for a, b in zip(x0, x1)]),
-                 np.concatenate([np.maximum(a, b).max(axis=1) for a, b in zip(x0, x1)]))
+        d_box = _group_boxes(d0, d1, cap[..., None])
+        x_box = [_group_boxes(a, b) for a, b in zip(x0, x1)]
+        x_box = tuple(np.concatenate([box[i] for box in x_box]) for i in (0, 1))
         n_groups, per = cap.shape
         d_start = np.arange(n_groups + 1) * per
         # crossing segments as bundles of one pose's three capsules
         x_start = np.r_[0, np.cumsum(np.concatenate([np.full(len(a), a.shape[1] // 3) for a in x0]))]
-        d0, d1, cap = d0.reshape(-1, 3), d1.reshape(-1, 3), cap.reshape(-1)
         x0 = np.concatenate([a.reshape(-1, 3, 3) for a in x0])
         x1 = np.concatenate([a.reshape(-1, 3, 3) for a in x1])
-        if not isinstance(tris, tuple):                  # a large scene: distances by its BVH
-            dist = tris.segments_distance(d0, d1, cap)
-            return dist, _grouped_queries(d_box, d0[:0], d1[:0], cap[:0], d_start, x_box, x0, x1, x_start, boxes)[1]
-        return _grouped_queries(d_box, d0, d1, cap, d_start, x_box, x0, x1, x_start, boxes)
+        return d_box, d0.reshape(-1, 3), d1.reshape(-1, 3), cap.reshape(-1), d_start, x_box, x0, x1, x_start
 
     def _gesture_arms(self, cl):
         """Body-frame arm points (K, poses, 5, 3) of every example at the frames the screen
@@ -1382,10 +1472,11 @@ class BlendedAction:
             cache[cl.hand] = (P.reshape(K, len(fr), 5, 3), fr, int(np.searchsorted(fr, cl.stroke_frame)))
         return cache[cl.hand]
 
-    def _screen_weights(self, cl, u):
+    def _screen_weights(self, cl, p):
         """Convex weights (n, K) interpolating the examples' stroke directions at the body-frame
-        directions ``u`` (n, 3): barycentric in (azimuth, elevation) over the Delaunay
-        triangulation of the examples' strokes; the nearest example outside it."""
+        directions of azimuth and elevation ``p`` (n, 2) (``_azel``): barycentric in (azimuth,
+        elevation) over the Delaunay triangulation of the examples' strokes; the nearest
+        example outside it."""
         cache = self.__dict__.setdefault("_delaunay", {})
         if cl.hand not in cache:
             try:
@@ -1397,9 +1488,8 @@ class BlendedAction:
                     np.stack([corners[:, 0] - corners[:, 2], corners[:, 1] - corners[:, 2]], axis=2)))
             except (QhullError, ValueError, np.linalg.LinAlgError):   # too few examples, or in a line
                 cache[cl.hand] = None
-        p = _azel(u)
-        W = np.zeros((len(u), cl.n_examples))
-        inside = np.zeros(len(u), bool)
+        W = np.zeros((len(p), cl.n_examples))
+        inside = np.zeros(len(p), bool)
         if cache[cl.hand] is not None:
             simplices, origin, inv = cache[cl.hand]
             # (n, S) barycentric coordinates, the 2×2 products written out (an einsum over

@@ -131,3 +131,40 @@ def test_step_search_finds_the_cheapest_steps_it_proves(locoset):
         if tested >= 25:
             break
     assert tested >= 25 and partial > 10
+
+
+def test_walks_resumed_where_their_planned_ending_began_take_the_walk_from_the_departure(locoset):
+    # A pair walked again with the legacy stop resumes from where the walk planning its ending
+    # began (_WalkState): on many seeded walks through cluttered rooms it must take exactly
+    # the steps the legacy stop's walk from the departure takes (the lookahead's carried
+    # searches and a fresh search from the state must agree), bit for bit: the same pieces,
+    # start poses, bends and strides, and the same final pose, foot and planned-path arc length.
+    import math
+    rng = np.random.default_rng(11)
+    need = 0.28
+    checked = steps_after = 0
+    for room in (4, 7, 9):
+        for field, curve in _walkable_curves(room, 8, rng, 3.0, 40):
+            mean_step = float(np.median([p.length for p in locoset.steps]))
+            start = (*curve.point_at(0.0), float(curve.tangent_at(0.0)) + rng.normal(0.0, 0.3))
+            goal = (*curve.point_at(curve.length), float(rng.uniform(-math.pi, math.pi)))
+            pairs = S._ranked_pairs(locoset, curve, start, goal, mean_step, need, field)
+            if not pairs:
+                continue
+            dep, s_dep, arr, s_arr = pairs[0]
+            route = S._route(curve, dep, s_dep, arr, s_arr, locoset)
+            walk = (locoset, route, dep, dep.piece.lead_out, route.length, mean_step, field, need,
+                    (curve, field, need), s_dep)
+            began = S._follow(*walk, arr.piece.lead_in)[4]
+            if began is None:
+                continue
+            fresh = S._follow(*walk, None)
+            resumed = S._follow(*walk, None, began)
+
+            def placed(steps):
+                return [(st.piece.name, st.start, st.r, st.sigma) for st in steps]
+            assert placed(resumed[0]) == placed(fresh[0])
+            assert resumed[1:4] == fresh[1:4] and resumed[4] is None and fresh[4] is None
+            checked += 1
+            steps_after += len(fresh[0]) - len(began.steps)
+    assert checked >= 15 and steps_after >= 2 * checked     # many walks, resumed for steps

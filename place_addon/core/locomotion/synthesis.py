@@ -972,12 +972,15 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                            complete, proven)
         step = _Placed(pieces[i], pose, grid[j], sigma=strides[j], kind="walk")
         steps.append(step)
-        pose = step.end()
+        # The walk goes on from the search's touchdown (the placed step's own end differs in
+        # the last bits) and, when the lookahead searched it, its arc length there: the state
+        # the carried search was made from, so a walk resumed from it (where the planned
+        # ending began) searches exactly what the walk from the departure carried, and ends
+        # exactly where it does (mirrored twin steps tie to ~1e-16: last bits decide).
+        pose = (float(x[i, j]), float(y[i, j]), float(h[i, j]))
         s_cur = float(s_e[i, j])
-        # From the placed step's own end (not the search's touchdown, which differs in the
-        # last bits by the pose it was searched from): a walk resumed where the planned ending
-        # began ends exactly where the walk from the departure does.
-        s_path = _path_s_at(corridor, pose[0], pose[1], s_path)
+        s_path = s_nxt[walkers.index((i, j))] if onward is not None and (i, j) in walkers else \
+            _path_s_at(corridor, pose[0], pose[1], s_path)
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
     return steps, pose, foot, s_path, ending_began

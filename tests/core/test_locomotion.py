@@ -734,6 +734,36 @@ def test_pair_rankings_take_turns_and_the_first_good_attempt_is_taken(locoset, m
     assert len(walked) == 3
 
 
+def test_a_pair_standing_at_the_goal_in_an_obstacle_is_put_off_before_its_walk(locoset, monkeypatch):
+    # A pair whose arrival stands at the goal with a limb in an obstacle loses to any other:
+    # while pairs may be put off it is, without walking it (no _Ending is made), and walked
+    # when none was good, the attempt is the one walking it at once gives (the at-goal
+    # penalty added).  The goal check is made to find the first pair's arrival in an obstacle.
+    from place_addon.core.locomotion import synthesis as syn
+    curve, start, goal, mean_step, need, field = _narrow_pair_case(locoset)
+    pair = syn._ranked_pairs(locoset, curve, start, goal, mean_step, need, field)[0]
+    in_obstacle = pair[2].piece.body_offsets[-1:]
+    check = syn._goal_pose_penalty
+    monkeypatch.setattr(syn, "_goal_pose_penalty", lambda offsets, goal, clearance: check(offsets, goal, clearance)
+                        + (50.0 if np.array_equal(offsets, in_obstacle) else 0.0))
+    walks = []
+    ending = syn._Ending
+
+    class Counted(ending):
+        def __init__(self, *a, **k):
+            walks.append(a[3])
+            super().__init__(*a, **k)
+    monkeypatch.setattr(syn, "_Ending", Counted)
+    tried = syn._PairMemo()
+    tried.defer = True
+    assert syn._attempt_pair(locoset, curve, goal, pair, mean_step, field, need, tried) is None and walks == []
+    tried.defer = False
+    later = syn._attempt_pair(locoset, curve, goal, pair, mean_step, field, need, tried)
+    at_once = syn._attempt_pair(locoset, curve, goal, pair, mean_step, field, need, syn._PairMemo())
+    assert len(walks) == 2 and later[0] == at_once[0] and later[0] >= 50.0
+    assert [(st.piece.name, st.start) for st in later[2]] == [(st.piece.name, st.start) for st in at_once[2]]
+
+
 def test_both_pair_rankings_sharing_the_fit_to_the_path_rank_as_alone(locoset):
     # The fit ranking reuses the candidates' fit to the path that the clearance ranking
     # computed; both rank the same pairs, at the same costs, as when each is made alone.

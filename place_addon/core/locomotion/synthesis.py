@@ -2864,11 +2864,11 @@ def _pair_key(pair):
 
 
 class _PairMemo(dict):
-    """The pairs of one plan walked so far (see :func:`_attempt_pair`), by key: their attempt, or
-    the planned-ending walk (an :class:`_Ending`) of a pair put off.  With ``defer``, a pair
-    whose planned-ending walk no transition is predicted to end (:meth:`_Ending.may_land`) is
-    put off (its attempt None) until no other pair is good, and so is one whose arrival stands
-    at the goal with a limb in an obstacle."""
+    """The pairs of one plan tried so far (see :func:`_attempt_pair`), by key: their attempt, or
+    for a pair put off its planned-ending walk (an :class:`_Ending`; None when not walked yet).
+    With ``defer``, a pair whose planned-ending walk no transition is predicted to end
+    (:meth:`_Ending.may_land`) is put off (its attempt None) until no other pair is good, and
+    so is one whose arrival stands at the goal with a limb in an obstacle (before its walk)."""
     defer = False
 
 
@@ -2882,17 +2882,22 @@ def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried)
     if isinstance(tried.get(key), tuple):
         return tried[key]
     corridor = (curve, clearance, need) if clearance is not None else None
+    # An arrival standing at the goal with a limb in an obstacle loses to any other: such a
+    # pair is put off before its walk (walked, if ever, when no other pair is good).
+    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) \
+        if clearance is not None else 0.0
+    walk = tried.get(key)
+    defer = getattr(tried, "defer", False)
+    if defer and at_goal > 0.0:
+        tried[key] = walk
+        return None
     # The walk's last steps are planned for the transition (:func:`_ending_cost`); when a
     # limb brushes an obstacle there (the walk may have stopped in a narrow gap), the pair
     # is walked again stopping about two steps before the entry, and the better kept.
-    walk = tried.get(key)
     if walk is None:
         walk = _Ending(locoset, curve, _route(curve, dep, s_dep, arr, s_arr, locoset), dep, s_dep, arr,
                        mean_step, clearance, need, corridor, arr.piece.lead_in)
-    # An arrival standing at the goal with a limb in an obstacle loses to any other.
-    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) \
-        if clearance is not None else 0.0
-    if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
+    if defer and not walk.may_land():
         tried[key] = walk
         return None
     attempt = walk.attempt()
@@ -3097,10 +3102,12 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
             best = attempt
         if _attempt_good(best) or (beaten is not None and beaten(best)):
             return best
-    # No pair was good: the pairs put off (no transition predicted to end their walk), in order.
+    # No pair was good: the pairs put off (no transition predicted to end their walk, or an
+    # arrival at the goal in an obstacle), in order.
     tried.defer = False
     for pair in walked:
-        if isinstance(tried.get(_pair_key(pair)), _Ending):
+        key = _pair_key(pair)
+        if key in tried and not isinstance(tried[key], tuple):         # put off
             attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
             if best is None or attempt[0] < best[0]:
                 best = attempt

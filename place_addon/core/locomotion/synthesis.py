@@ -821,8 +821,9 @@ def _ending_cost(r, even, depth=2):
 @dataclass
 class _WalkState:
     """A walk between two steps (:func:`_follow`): the steps so far, the pose, foot and speed
-    after them, their arc lengths on the route and on the planned path, and how many more
-    steps it may take."""
+    after them, their arc lengths on the route and on the planned path, how many more steps
+    it may take, and the next step's search the last one's lookahead made and what it knew
+    of the limbs there (``carried``, ``limbs_known``: None when none)."""
     steps: list
     pose: tuple
     foot: int
@@ -830,6 +831,8 @@ class _WalkState:
     s_cur: float
     s_path: float
     rounds: int
+    carried: tuple = None
+    limbs_known: bool = None
 
 
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
@@ -858,19 +861,21 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                             int(curve.length / max(0.05, 0.5 * mean_step)) + 4)
     steps, pose, foot, speed = list(resume.steps), resume.pose, resume.foot, resume.speed
     s_cur, s_path = resume.s_cur, resume.s_path
-    grid, strides = _FOLLOW_GRID.tolist(), _FOLLOW_STRIDES.tolist()     # the columns of _step_costs
-    ending_began = None
     # This step's search, made by the last step's lookahead: _step_costs' results for the
     # chosen walker, whether every candidate was scored (then the ending's cost may be added)
     # and how many best candidates it proves; and whether the limbs of every step from the
-    # chosen touchdown clear (the lookahead tests it; None: not known).
-    carried = None
-    limbs_known = None
+    # chosen touchdown clear (the lookahead tests it; None: not known).  A resumed walk goes
+    # on with the state's: a fresh search from the pose may differ in the last bits (the
+    # lookahead searched from the table's touchdown), and mirrored twin steps, which tie to
+    # ~1e-16, would then be chosen by those bits.
+    carried, limbs_known = resume.carried, resume.limbs_known
+    grid, strides = _FOLLOW_GRID.tolist(), _FOLLOW_STRIDES.tolist()     # the columns of _step_costs
+    ending_began = None
     for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS
         if ending and ending_began is None:
-            ending_began = _WalkState(list(steps), pose, foot, speed, s_cur, s_path, rounds)
+            ending_began = _WalkState(list(steps), pose, foot, speed, s_cur, s_path, rounds, carried, limbs_known)
         if left < (0.8 if ending else 2.2):
             break
         if ending:
@@ -972,15 +977,12 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                            complete, proven)
         step = _Placed(pieces[i], pose, grid[j], sigma=strides[j], kind="walk")
         steps.append(step)
-        # The walk goes on from the search's touchdown (the placed step's own end differs in
-        # the last bits) and, when the lookahead searched it, its arc length there: the state
-        # the carried search was made from, so a walk resumed from it (where the planned
-        # ending began) searches exactly what the walk from the departure carried, and ends
-        # exactly where it does (mirrored twin steps tie to ~1e-16: last bits decide).
-        pose = (float(x[i, j]), float(y[i, j]), float(h[i, j]))
+        pose = step.end()
         s_cur = float(s_e[i, j])
-        s_path = s_nxt[walkers.index((i, j))] if onward is not None and (i, j) in walkers else \
-            _path_s_at(corridor, pose[0], pose[1], s_path)
+        # From the placed step's own end (not the search's touchdown, which differs in the
+        # last bits by the pose it was searched from): a walk resumed where the planned ending
+        # began ends exactly where the walk from the departure does.
+        s_path = _path_s_at(corridor, pose[0], pose[1], s_path)
         foot = step.piece.lead_out
         speed = step.piece.mean_speed * step.sigma
     return steps, pose, foot, s_path, ending_began

@@ -821,8 +821,9 @@ def _ending_cost(r, even, depth=2):
 @dataclass
 class _WalkState:
     """A walk between two steps (:func:`_follow`): the steps so far, the pose, foot and speed
-    after them, their arc lengths on the route and on the planned path, and how many more
-    steps it may take."""
+    after them, their arc lengths on the route and on the planned path, how many more steps
+    it may take, and the next step's search the last one's lookahead made and what it knew
+    of the limbs there (``carried``, ``limbs_known``: None when none)."""
     steps: list
     pose: tuple
     foot: int
@@ -830,6 +831,8 @@ class _WalkState:
     s_cur: float
     s_path: float
     rounds: int
+    carried: tuple = None
+    limbs_known: bool = None
 
 
 def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, need=0.0,
@@ -858,19 +861,21 @@ def _follow(locoset, curve, placed, foot, s_stop, mean_step, clearance=None, nee
                             int(curve.length / max(0.05, 0.5 * mean_step)) + 4)
     steps, pose, foot, speed = list(resume.steps), resume.pose, resume.foot, resume.speed
     s_cur, s_path = resume.s_cur, resume.s_path
-    grid, strides = _FOLLOW_GRID.tolist(), _FOLLOW_STRIDES.tolist()     # the columns of _step_costs
-    ending_began = None
     # This step's search, made by the last step's lookahead: _step_costs' results for the
     # chosen walker, whether every candidate was scored (then the ending's cost may be added)
     # and how many best candidates it proves; and whether the limbs of every step from the
-    # chosen touchdown clear (the lookahead tests it; None: not known).
-    carried = None
-    limbs_known = None
+    # chosen touchdown clear (the lookahead tests it; None: not known).  A resumed walk goes
+    # on with the state's: a fresh search from the pose may differ in the last bits (the
+    # lookahead searched from the table's touchdown), and mirrored twin steps, which tie to
+    # ~1e-16, would then be chosen by those bits.
+    carried, limbs_known = resume.carried, resume.limbs_known
+    grid, strides = _FOLLOW_GRID.tolist(), _FOLLOW_STRIDES.tolist()     # the columns of _step_costs
+    ending_began = None
     for rounds in range(resume.rounds, 0, -1):
         left = (s_stop - s_cur) / mean_step
         ending = entry_foot is not None and left < ENDING_STEPS
         if ending and ending_began is None:
-            ending_began = _WalkState(list(steps), pose, foot, speed, s_cur, s_path, rounds)
+            ending_began = _WalkState(list(steps), pose, foot, speed, s_cur, s_path, rounds, carried, limbs_known)
         if left < (0.8 if ending else 2.2):
             break
         if ending:
@@ -2864,11 +2869,11 @@ def _pair_key(pair):
 
 
 class _PairMemo(dict):
-    """The pairs of one plan walked so far (see :func:`_attempt_pair`), by key: their attempt, or
-    the planned-ending walk (an :class:`_Ending`) of a pair put off.  With ``defer``, a pair
-    whose planned-ending walk no transition is predicted to end (:meth:`_Ending.may_land`) is
-    put off (its attempt None) until no other pair is good, and so is one whose arrival stands
-    at the goal with a limb in an obstacle."""
+    """The pairs of one plan tried so far (see :func:`_attempt_pair`), by key: their attempt, or
+    for a pair put off its planned-ending walk (an :class:`_Ending`; None when not walked yet).
+    With ``defer``, a pair whose planned-ending walk no transition is predicted to end
+    (:meth:`_Ending.may_land`) is put off (its attempt None) until no other pair is good, and
+    so is one whose arrival stands at the goal with a limb in an obstacle (before its walk)."""
     defer = False
 
 
@@ -2882,17 +2887,22 @@ def _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, need, tried)
     if isinstance(tried.get(key), tuple):
         return tried[key]
     corridor = (curve, clearance, need) if clearance is not None else None
+    # An arrival standing at the goal with a limb in an obstacle loses to any other: such a
+    # pair is put off before its walk (walked, if ever, when no other pair is good).
+    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) \
+        if clearance is not None else 0.0
+    walk = tried.get(key)
+    defer = getattr(tried, "defer", False)
+    if defer and at_goal > 0.0:
+        tried[key] = walk
+        return None
     # The walk's last steps are planned for the transition (:func:`_ending_cost`); when a
     # limb brushes an obstacle there (the walk may have stopped in a narrow gap), the pair
     # is walked again stopping about two steps before the entry, and the better kept.
-    walk = tried.get(key)
     if walk is None:
         walk = _Ending(locoset, curve, _route(curve, dep, s_dep, arr, s_arr, locoset), dep, s_dep, arr,
                        mean_step, clearance, need, corridor, arr.piece.lead_in)
-    # An arrival standing at the goal with a limb in an obstacle loses to any other.
-    at_goal = float(_goal_pose_penalty(arr.piece.body_offsets[-1:], goal, clearance)[0]) \
-        if clearance is not None else 0.0
-    if getattr(tried, "defer", False) and (at_goal > 0.0 or not walk.may_land()):
+    if defer and not walk.may_land():
         tried[key] = walk
         return None
     attempt = walk.attempt()
@@ -3097,10 +3107,12 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
             best = attempt
         if _attempt_good(best) or (beaten is not None and beaten(best)):
             return best
-    # No pair was good: the pairs put off (no transition predicted to end their walk), in order.
+    # No pair was good: the pairs put off (no transition predicted to end their walk, or an
+    # arrival at the goal in an obstacle), in order.
     tried.defer = False
     for pair in walked:
-        if isinstance(tried.get(_pair_key(pair)), _Ending):
+        key = _pair_key(pair)
+        if key in tried and not isinstance(tried[key], tuple):         # put off
             attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
             if best is None or attempt[0] < best[0]:
                 best = attempt

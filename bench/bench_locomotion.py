@@ -289,9 +289,9 @@ def tuck_cost(locoset, repeats=30):
         calls = []
         real = synthesis.tuck_arms
 
-        def counted(clip, ls, field, slack, found=None):
+        def counted(clip, ls, field, slack):
             t = time.process_time()
-            out = real(clip, ls, field, slack, found)
+            out = real(clip, ls, field, slack)
             calls.append((time.process_time() - t, out is not clip))
             return out
         synthesis.tuck_arms = counted

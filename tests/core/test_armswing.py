@@ -35,7 +35,7 @@ def locoset():
 SLACK = synthesis.CAPSULE_SLACK
 
 
-def _no_tuck(clip, locoset, clearance, slack, found=None):
+def _no_tuck(clip, locoset, clearance, slack):
     return clip
 
 
@@ -102,27 +102,6 @@ def test_tuck_moves_only_the_arms_and_eases_in_and_out(locoset, monkeypatch):
         w = quat.log(quat.mul(quat.inv(q[:-1]), q[1:])) * c.fps
         return float(np.linalg.norm(np.diff(w, axis=0), axis=-1).max())
     assert omega_jump(tucked) <= omega_jump(clip) + 1.5, (omega_jump(clip), omega_jump(tucked))
-
-
-def test_what_a_tuck_reports_is_the_clip_it_returns(locoset, monkeypatch):
-    # The clearance repair after a tuck takes the arms' joint positions and the roots'
-    # clearance the tuck reports instead of computing them again: on the sample scene's
-    # 0.6 m gap they are those of the clip returned (forward kinematics of it, to 1e-9 m;
-    # the root's clearance exactly), on every frame the tuck reports, which include every
-    # frame it tucked.
-    scene = scene_from_dict(narrow_passage_scene(gap=0.6))
-    res, _, field = _walk(locoset, scene, GAP_START, GAP_GOAL, tuck=False, monkeypatch=monkeypatch)
-    found = {}
-    tucked = armswing.tuck_arms(res.clip, locoset, field, SLACK, found)
-    assert tucked is not res.clip and found["clip"] is tucked
-    pos, _ = tucked.fk()
-    frames, joints = found["frames"], found["joints"]
-    assert len(frames) > 20 and set(int(j) for arm in armswing.arm_chains(tucked.skeleton)
-                                    for j in (arm.shoulder, arm.elbow, arm.wrist)) <= set(joints.tolist())
-    np.testing.assert_allclose(found["xy"], pos[frames][:, joints, :2], atol=1e-9)
-    np.testing.assert_array_equal(found["root_clearance"], field(tucked.root_translation[:, :2]))
-    moved = np.flatnonzero(np.any(tucked.rotations != res.clip.rotations, axis=(1, 2)))
-    assert len(moved) and np.isin(moved, frames).all()     # every tucked frame comes with its arms
 
 
 def test_open_walk_keeps_its_arm_swing(locoset, monkeypatch):

@@ -498,9 +498,8 @@ def test_no_limb_of_a_repaired_walk_reaches_farther_from_its_root_than_the_limbs
 def test_what_the_repair_keeps_between_calls_changes_no_motion(locoset, monkeypatch):
     # The clearance repair keeps, between its calls on versions of one walk, the limb
     # points it sampled (a limb group is sampled again only where foot planting or an arm
-    # tuck changed it) and takes the arms a tuck just computed: through the 0.6 m gap
-    # (pushed, planted again and tucked) the motion is the one found when every call
-    # samples afresh, to 1e-9 (the tuck's and the repair's forward kinematics round apart).
+    # tuck changed it): through the 0.6 m gap (pushed, planted again and tucked) the motion
+    # is the one found when every call samples afresh, to 1e-9.
     from place_addon.core.locomotion import synthesis
     scene = scene_from_dict(narrow_passage_scene(gap=0.6))
     radius = humanoid.body_radius(locoset.skeleton) + 0.03
@@ -508,7 +507,7 @@ def test_what_the_repair_keeps_between_calls_changes_no_motion(locoset, monkeypa
     start, goal = (2.0, 1.0, math.pi / 2), (4.5, 4.6, math.pi / 2)
     path = straighten_narrow_passages(grid, plan_path(grid, start[:2], goal[:2]))
     calls = []
-    repair, tuck = synthesis._repair, synthesis.tuck_arms
+    repair = synthesis._repair
 
     def counted(*args, **kwargs):
         calls.append(kwargs.get("memo"))
@@ -517,8 +516,6 @@ def test_what_the_repair_keeps_between_calls_changes_no_motion(locoset, monkeypa
     kept = synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
     assert len(calls) >= 2 and calls[-1].get("clip") is not None      # a memo was carried
     monkeypatch.setattr(synthesis, "_repair", lambda *a, **k: repair(*a, **{**k, "memo": None}))
-    monkeypatch.setattr(synthesis, "tuck_arms", lambda clip, locoset, clearance, slack, found=None:
-                        tuck(clip, locoset, clearance, slack))
     fresh = synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
     assert fresh.clip.n_frames == kept.clip.n_frames
     assert_allclose(kept.clip.root_translation, fresh.clip.root_translation, atol=1e-9)

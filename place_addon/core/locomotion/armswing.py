@@ -147,30 +147,17 @@ def arm_reach(locoset, arms) -> float:
     return cache["v"]
 
 
-def _arm_fk_joints(skel, arms):
-    """The joints :func:`_arm_fk` computes (sorted): the root and those down to the arms'
-    capsule ends."""
-    return _arm_fk_plan(skel, arms)[1]
-
-
-def _arm_fk_plan(skel, arms):
-    """:func:`_arm_fk`'s joints below the root by depth (index arrays), and all its joints."""
-    plan = skel.__dict__.get("_arm_fk_plan")
-    if plan is None:
-        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
-        depth = {j: len(skel.chain(j)) for j in joints}
-        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
-        plan = (levels, np.array(joints, np.int64))
-        object.__setattr__(skel, "_arm_fk_plan", plan)
-    return plan
-
-
 # Forward kinematics here is component-major (kinematics.fk_levels_componentwise): world
 # positions P (3, J, T), world rotations Q (4, J, T) and local rotations R (4, J, T).
 def _arm_fk(skel, root_translation, rotations, arms):
     """World positions P (3, J, T) and rotations Q (4, J, T) of the joints from the root down
     to the arms' capsule ends (others zero), and the local ``rotations`` as R (4, J, T)."""
-    levels = _arm_fk_plan(skel, arms)[0]
+    levels = skel.__dict__.get("_arm_fk_levels")
+    if levels is None:
+        joints = sorted({j for arm in arms for c in arm.children for j in skel.chain(int(c))})
+        depth = {j: len(skel.chain(j)) for j in joints}
+        levels = [np.array([j for j in joints if depth[j] == d]) for d in range(2, max(depth.values()) + 1)]
+        object.__setattr__(skel, "_arm_fk_levels", levels)
     T, J = rotations.shape[:2]
     R = np.ascontiguousarray(rotations.transpose(2, 1, 0))
     P, Q = np.zeros((3, J, T)), np.zeros((4, J, T))
@@ -181,10 +168,9 @@ def _arm_fk(skel, root_translation, rotations, arms):
 
 def _arm_rooms(skel, P, Q, arms, clearance, slack, turned):
     """The ``arms``' rooms (see :func:`_rooms`) with their shoulder and elbow local rotations
-    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` of the same frames, and
-    the joints' positions so turned (:func:`_turned`)."""
-    P = _turned(skel, P, Q, arms, turned)
-    return _rooms(P, arms, clearance, slack), P
+    set to ``turned`` (per arm two (T, 4)), from the FK ``P``/``Q`` of the same frames
+    (the arms turned by :func:`_turned`)."""
+    return _rooms(_turned(skel, P, Q, arms, turned), arms, clearance, slack)
 
 
 def _turned(skel, P, Q, arms, turned):
@@ -336,15 +322,8 @@ def _blend(rotations, tucked, w, arm):
     return tuple(quat.slerp(rotations[:, j], to, w) for j, to in zip((arm.shoulder, arm.elbow), tucked))
 
 
-def tuck_arms(clip, locoset, clearance, slack: float, found=None):
-    """See the module contract; ``clip`` itself when no arm needs tucking.
-
-    ``found`` (a dict, optional) is given what was computed of the clip returned, for a
-    clearance check after the tuck: ``clip`` (that clip), ``root_clearance`` (T,) and, on
-    the frames ``frames`` (F,), the floor positions ``xy`` (F, n, 2) of the joints
-    ``joints`` (n,: the root and those down to the arms' capsule ends)."""
-    if found is not None:
-        found.clear()
+def tuck_arms(clip, locoset, clearance, slack: float):
+    """See the module contract; ``clip`` itself when no arm needs tucking."""
     skel = clip.skeleton
     arms = arm_chains(skel)
     if not arms or clip.n_frames < 3 or clearance is None:
@@ -353,8 +332,6 @@ def tuck_arms(clip, locoset, clearance, slack: float, found=None):
     need = max(float(np.max(arm.radii)) for arm in arms) + slack
     root_clearance = clearance(clip.root_translation[:, :2])
     near = root_clearance - arm_reach(locoset, arms) - need < TUCK_ROOM
-    if found is not None:
-        found.update(clip=clip, root_clearance=root_clearance)
     if not near.any():
         return clip
     # Every step below is per frame: forward kinematics and IK only where they can matter.
@@ -371,9 +348,6 @@ def tuck_arms(clip, locoset, clearance, slack: float, found=None):
     room = np.full((len(arms), T), np.inf)
     room[:, frames] = _rooms(P_all[..., slot[frames]], arms, clearance, slack)
     tight = room < TUCK_ROOM
-    if found is not None:
-        joints = _arm_fk_joints(skel, arms)
-        found.update(frames=fk_frames, joints=joints, xy=P_all[:2, joints].transpose(2, 1, 0))
     if not tight.any():
         return clip
     # The frames a tight frame's weight reaches once eased, where the tucked pose is solved.
@@ -389,7 +363,7 @@ def tuck_arms(clip, locoset, clearance, slack: float, found=None):
     judged = tight[rows][:, support].any(axis=0)
     tucked_room = np.full((len(rows), len(support)), np.inf)
     tucked_room[:, judged] = _arm_rooms(skel, P[..., judged], Q[..., judged], tight_arms,
-                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])[0]
+                                        clearance, slack, [(u[judged], l[judged]) for u, l in tucked])
     fade = _end_fade(T, clip.fps)
     weights = {}
     for n, k in enumerate(rows):
@@ -404,10 +378,9 @@ def tuck_arms(clip, locoset, clearance, slack: float, found=None):
         return clip
     moving = list(weights)
     blended = [_blend(local, tucked[n], weights[n][support], tight_arms[n]) for n in moving]
-    blended_room, blended_at = _arm_rooms(skel, P, Q, [tight_arms[n] for n in moving], clearance, slack,
+    blended_room = _arm_rooms(skel, P, Q, [tight_arms[n] for n in moving], clearance, slack,
                                           blended)
     rots = clip.rotations.copy()
-    eased_out = []                    # the arms blended again: where, and how
     for m, n in enumerate(moving):
         arm, w, untucked = tight_arms[n], weights[n], room[rows[n]]
         # Never towards an obstacle: where the blend would leave the arm tight and tighter
@@ -417,21 +390,9 @@ def tuck_arms(clip, locoset, clearance, slack: float, found=None):
         worse[support] = (blended_room[m] < TUCK_ROOM) & (blended_room[m] < untucked[support] - 1e-3)
         if worse.any():
             eased = w * (1.0 - _ease(worse, clip.fps))
-            again = np.flatnonzero(eased[support] != w[support])
             w = eased
             blended[m] = _blend(local, tucked[n], w[support], arm)
-            eased_out.append((arm, again, [turned[again] for turned in blended[m]]))
         rots[support, arm.shoulder], rots[support, arm.elbow] = blended[m]
     # Only shoulders and elbows changed, to slerps (normalised): the rest is the clip's.
     out = Clip.trusted(skel, clip.fps, clip.root_translation, rots)
-    if found is not None:
-        for arm, again, turned in eased_out:
-            # An arm blended again, on the frames its blend changed: turned from the untucked
-            # pose as blended now.
-            below = np.concatenate([arm.with_upper, arm.with_forearm])
-            blended_at[:, below[:, None], again] = _turned(skel, P[..., again], Q[..., again], [arm],
-                                                           [turned])[:, below]
-        joints = found["joints"]
-        found["xy"][slot[support]] = blended_at[:2, joints].transpose(2, 1, 0)
-        found["clip"] = out
     return out

@@ -2547,9 +2547,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     the caller's foot planting and arm tuck between calls give either of them room again.
     ``memo`` (a dict the caller keeps between calls on versions of one motion) carries the
     sampled points and slack of the clip returned last: a frame's limb group (the legs, the
-    arms) the caller has not changed since is neither sampled nor read again.  Its entry
-    ``"after_tuck"``, when it holds what :func:`~.armswing.tuck_arms` found of ``clip``
-    (its ``found``), gives the roots' clearance and the arms' points of the frames it has.
+    arms) the caller has not changed since is neither sampled nor read again.
     """
     from scipy.ndimage import gaussian_filter1d, minimum_filter1d
     par, chi, _ = _limb_capsule_samples(locoset)
@@ -2588,12 +2586,7 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
     root_slack = memo["root_slack"].copy() if last is not None else np.full(T, np.nan)
     root_slack[~same_root] = np.nan
     unknown = np.isnan(root_slack)
-    # What an arm tuck just before found of this clip (see tuck_arms' ``found``).
-    after_tuck = memo.get("after_tuck") if memo is not None else None
-    if not after_tuck or after_tuck.get("clip") is not clip:
-        after_tuck = None
-    root_slack[unknown] = (after_tuck["root_clearance"][unknown] if after_tuck is not None
-                           else clearance(root0[unknown, :2])) - need_root
+    root_slack[unknown] = clearance(root0[unknown, :2]) - need_root
     slack = np.empty(pts.shape[:2])                                                       # (T, K)
     slack[:, 0] = root_slack
     slack[:, 1:] = (root_slack + need_root - _limb_reach(locoset)
@@ -2615,16 +2608,6 @@ def _repair(clip: Clip, locoset, clearance, need_root: float, corridor=None, wal
         # A point not kept is sampled again before it is read: the kept ones are copied with it.
         pts = memo["pts"].copy()
         pts[:, 0] = root0[:, :2]
-    if after_tuck is not None and "frames" in after_tuck:
-        # The tuck's forward kinematics of the arms serves every group whose joints it holds.
-        at, joints = after_tuck["frames"], after_tuck["joints"]
-        for g, (lo, hi, caps, ends, _, _) in enumerate(groups):
-            slots = np.minimum(np.searchsorted(joints, ends), len(joints) - 1)
-            lacking = ~have[at, g]
-            if lacking.any() and np.array_equal(joints[slots], ends):
-                heads, tails = slots[np.searchsorted(ends, par[caps])], slots[np.searchsorted(ends, chi[caps])]
-                pts[at[lacking], lo:hi] = _group_points(after_tuck["xy"][lacking], heads, tails)
-                have[at[lacking], g] = True
     # Flat views of the sampled points (T, K, 2) and their slack, and the need of every entry.
     flat_pts, flat_slack, need_flat = pts.reshape(-1, 2), slack.reshape(-1), np.tile(need, T)
 
@@ -2779,14 +2762,11 @@ def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, conta
     arms are left to the first push and tucked after every push (each tuck bends a tight
     arm further: in a hard corner that room is what lets the repair settle)."""
     tucked = tuck_first
-    # The repair's memo, and what each tuck found of the clip it returned (read by the repair
-    # that follows it).
-    memo = {"after_tuck": {}}
     if tucked:
-        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK, memo["after_tuck"])
+        clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
     # Planting moves the legs: check again after it, and plant again after a push.  A repair
     # that stalls returns early, so more calls are allowed than it needs when it converges.
-    pushes, settled = 0, False
+    pushes, memo, settled = 0, {}, False
     for _ in range(2 * REPAIR_ROUNDS):
         pushed = _repair(clip, locoset, clearance, need, corridor, walking, memo=memo)
         if pushed is clip:
@@ -2797,7 +2777,7 @@ def _clear_of_obstacles(clip, locoset, clearance, need, corridor, walking, conta
         clip = replant_feet(pushed, locoset.legs, contacts, moved)
         pushes += 1
         if pushes > 1 or not tucked:
-            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK, memo["after_tuck"])
+            clip = tuck_arms(clip, locoset, clearance, CAPSULE_SLACK)
             tucked = True
     # A clip the loop tucked is not tucked again: the repair after that tuck found it clear
     # (and a tuck costs a quarter of this function on short stepping moves).

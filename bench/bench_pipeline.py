@@ -51,8 +51,22 @@ from _alternate import alternate  # noqa: E402  (bench/, beside this script)
 
 STAGES = ("navigation_grid", "navigation_field", "placement", "path", "locomotion", "action",
           "coordination", "gaze", "join")
-SAMPLES = ("living_room.json", "table_objects.json", "arm_obstacle.json", "narrow_passage.json",
-           "short_range.json")
+# Every sample scene (a new one is timed without editing this list), the paper's five first.
+_PAPER = ("living_room.json", "table_objects.json", "arm_obstacle.json", "narrow_passage.json",
+          "short_range.json")
+SAMPLES = _PAPER + tuple(sorted(n for n in os.listdir(os.path.join(ROOT, "sample_scenes"))
+                                if n.endswith(".json") and n not in _PAPER))
+TARGET_MS = 60.0            # issue 7: the whole pipeline per demonstration
+
+
+def summary(per_demo, label):
+    """The per-demonstration pipeline time of every sample scene against the target: the
+    scenes above it, and the median and maximum over the scenes."""
+    above = [f"{n} {v:.1f}" for n, v in per_demo.items() if v > TARGET_MS]
+    values = list(per_demo.values())
+    print(f"  {label}: pipeline per demonstration over the {len(values)} sample scenes: median "
+          f"{statistics.median(values):.1f} ms, max {max(values):.1f} ms; above {TARGET_MS:.0f} ms: "
+          + (", ".join(above) if above else "none"))
 
 
 def timing(repeats):
@@ -86,11 +100,13 @@ def timing(repeats):
     print(f"{'demonstrations (targets)':24s}" + "".join(f"{c[5]:{w}d}" for c in cols))
     print(f"{'candidates tried':24s}" + "".join(f"{c[4]:{w}d}" for c in cols))
     print(f"{'ok':24s}" + "".join(f"{str(c[3].ok):>{w}s}" for c in cols))
+    per_demo = {}
     for name, med, _, d, _, n in cols:
-        synth = sum(med[k] for k in STAGES) / n
-        print(f"  {name}: pipeline {synth:.1f} ms per demonstration, {'within' if synth <= 60 else 'above'} "
-              f"the 60 ms target"
+        synth = per_demo[name] = sum(med[k] for k in STAGES) / n
+        print(f"  {name}: pipeline {synth:.1f} ms per demonstration, {'within' if synth <= TARGET_MS else 'above'} "
+              f"the {TARGET_MS:.0f} ms target"
               + ("" if d.ok else f"; not ok: {d.reason}"))
+    summary(per_demo, "wall")
 
 
 def tour():
@@ -305,10 +321,12 @@ def compare(baseline, rounds, repeats):
     print(f"== per-stage CPU ms (median of {rounds} rounds x {repeats} warm plans), old = {trees['old']}, "
           f"new = {trees['new']}; load average during the runs {min(loads):.1f}..{max(loads):.1f}")
     rows = STAGES + ("pipeline", "metrics", "total", "wall_total")
+    per_demo = {"old": {}, "new": {}}
     for n in SAMPLES:
         o, w = med["old"][n], med["new"][n]
-        for m in (o, w):
+        for label, m in (("old", o), ("new", w)):
             m["pipeline"] = sum(m.get(k, 0.0) for k in STAGES)
+            per_demo[label][n.replace(".json", "")] = m["pipeline"] / m["targets"]
         print(f"-- {n.replace('.json', '')}: {int(w['targets'])} target(s), candidates tried old "
               f"{o['tried']:.0f} / new {w['tried']:.0f}")
         print(f"{'stage':26s}{'old':>9s}{'new':>9s}{'new/old':>9s}")
@@ -322,6 +340,9 @@ def compare(baseline, rounds, repeats):
             # (OpenBLAS woken by a large matmul or LAPACK call) spins beside it.
             if m.get("total", 0.0) > 1.25 * m.get("wall_total", float("inf")):
                 print(f"   {label}: CPU {m['total'] / m['wall_total']:.2f}x wall: threads spin beside the planner")
+    print("== CPU ms per demonstration")
+    for label in ("old", "new"):
+        summary(per_demo[label], label)
 
 
 def main():

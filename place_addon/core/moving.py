@@ -145,13 +145,13 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
         return tgt, eye
 
     def leg(now, start, when, walker):
+        """A :class:`~.pipeline.PendingLeg` (planned up to its walk) and its scene."""
         tgt, eye = predicted(now, when)
         target = Target(target0.name, tgt)
         leg_scene = scene.with_task(target=target, observer=Observer(scene.observer.name, eye),
                                     demonstrator=Demonstrator(np.array(start[:2]), start[2]))
-        step, clip, why = planner._plan_leg(scene, leg_scene, action, target, start, 0, opt, timings, cp,
-                                            walk=walker)
-        return step, clip, why, leg_scene
+        return planner._walk_leg(scene, leg_scene, action, target, start, 0, opt, timings, cp,
+                                 walk=walker), leg_scene
 
     def seen_at(step, now, fps):
         """When the demonstration shows motion time ``now``: later once retimed to a stroke time."""
@@ -160,21 +160,26 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
         return solve_warp(step.timeline["action_start"], int(step.metrics["stroke_frame"]), fps,
                           task.stroke_time).at(now)
 
+    def as_planned(pending):
+        """The Step a plan is taken as: the solved one once finished (None: no demonstration),
+        else the pending leg with its expected timeline."""
+        return pending.finished[0] if pending.finished is not None else pending
+
     start0 = (float(scene.demonstrator.position[0]), float(scene.demonstrator.position[1]),
               float(scene.demonstrator.heading))
     when = task.stroke_time if task.stroke_time is not None else 0.0
-    step, clip, why, leg_scene = leg(0.0, start0, when, fresh)
-    if step is not None and task.stroke_time is None and max(
-            float(np.linalg.norm(p - q)) for p, q in zip(predicted(0.0, step.timeline["stroke"]),
+    first = leg(0.0, start0, when, fresh)
+    if first[0].walked is not None and task.stroke_time is None and max(
+            float(np.linalg.norm(p - q)) for p, q in zip(predicted(0.0, first[0].timeline["stroke"]),
                                                           predicted(0.0, 0.0))) > MOVE_TOL_M:
         # The first plan's own stroke time: plan again for where the target will be then.
-        again = leg(0.0, start0, step.timeline["stroke"], fresh)
-        if again[0] is not None and (again[0].ok or not step.ok):
-            step, clip, why, leg_scene = again
-    if step is None:
-        timings["total"] = (time.perf_counter() - t_all) * 1e3
-        return Demonstration(False, why, None, (), {}, timings, planner.roles, planner.forward,
-                             tuple(scene.warnings))
+        step = first[0].finish()[0]
+        if step is not None:
+            again = leg(0.0, start0, step.timeline["stroke"], fresh)
+            done = again[0].finish()[0]
+            if done is not None and (done.ok or not step.ok):
+                first = again
+
     def pose_of(step):
         return [float(step.placement.position[0]), float(step.placement.position[1]),
                 math.degrees(step.placement.heading)]
@@ -182,38 +187,69 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
     def path_of(step):
         return [[float(x), float(y)] for x, y in np.asarray(step.path.points)[:, :2]]
 
-    first_plan = {"placement": pose_of(step), "path": path_of(step), "predicted": step.target.position.tolist()}
-    checks = []
-    now = 0.0
+    replans = {}        # (walk, step cut at, predicted target, eye) -> (PendingLeg, scene) of that re-plan
+
+    def follow():
+        """The re-plan checks along the walk from the first plan: ``(plan, its pending leg and
+        scene, checks)``.  A plan not yet finished is taken as its walk arrived with the
+        expected timeline; a finished one as it was solved (dropped without a demonstration
+        within the bounds)."""
+        pending, leg_scene = first
+        step = as_planned(pending)
+        checks = []
+        now = 0.0
+        while True:
+            walk = walks.get(id(step.locomotion))
+            cut = replan.cut_after(walk, now + REPLAN_EVERY_S, MIN_REMAINING_M) if walk else None
+            if cut is None:
+                return step, (pending, leg_scene), checks
+            fps = walk.result.clip.fps
+            frame = walk.result.segments[cut][3]
+            now = frame / fps
+            when = task.stroke_time if task.stroke_time is not None else step.timeline["stroke"]
+            tgt, eye = predicted(seen_at(step, now, fps), when)
+            moved = max(float(np.linalg.norm(tgt - step.target.position)),
+                        float(np.linalg.norm(eye - leg_scene.observer.eye)))
+            check = {"time": now, "frame": int(frame), "predicted": tgt.tolist(), "moved_m": moved,
+                     "replanned": False}
+            checks.append(check)
+            if moved <= MOVE_TOL_M:
+                continue
+            key = (id(walk.result), cut, tgt.tobytes(), eye.tobytes())
+            if key not in replans:
+                here = walk.pieces[cut].end()
+
+                def resume(points, start, goal, clearance, need, walk=walk, cut=cut):
+                    return remember(replan.resume(planner.locoset, walk, cut, points, goal, clearance, need))
+
+                replans[key] = leg(seen_at(step, now, fps), here, when, resume)
+            new = replans[key]
+            planned = as_planned(new[0])
+            if planned is None or (planned is not new[0] and not planned.ok):
+                done = new[0].finished
+                check["reason"] = done[2] if planned is None else "; ".join(
+                    a.reason for a in planned.attempts if not a.ok)[:300]
+                continue
+            step, (pending, leg_scene) = planned, new
+            check.update(replanned=True, placement=pose_of(step), path=path_of(step))
+
+    # Only the plan the walk ends with is shown: its action, coordination and gaze are solved
+    # (a re-plan superseded at a later touchdown never needs them).  When solving them drops it
+    # (no demonstration within the bounds) or settles on another candidate's walk, or its
+    # timeline is not the one expected, the checks are followed again with what is now known.
     while True:
-        walk = walks.get(id(step.locomotion))
-        cut = replan.cut_after(walk, now + REPLAN_EVERY_S, MIN_REMAINING_M) if walk else None
-        if cut is None:
+        if as_planned(first[0]) is None:
+            timings["total"] = (time.perf_counter() - t_all) * 1e3
+            return Demonstration(False, first[0].finish()[2], None, (), {}, timings, planner.roles,
+                                 planner.forward, tuple(scene.warnings))
+        step, (pending, leg_scene), checks = follow()
+        if pending.finished is not None:
             break
-        fps = walk.result.clip.fps
-        frame = walk.result.segments[cut][3]
-        now = frame / fps
-        when = task.stroke_time if task.stroke_time is not None else step.timeline["stroke"]
-        tgt, eye = predicted(seen_at(step, now, fps), when)
-        moved = max(float(np.linalg.norm(tgt - step.target.position)),
-                    float(np.linalg.norm(eye - leg_scene.observer.eye)))
-        check = {"time": now, "frame": int(frame), "predicted": tgt.tolist(), "moved_m": moved,
-                 "replanned": False}
-        checks.append(check)
-        if moved <= MOVE_TOL_M:
-            continue
-        here = walk.pieces[cut].end()
-
-        def resume(points, start, goal, clearance, need, walk=walk, cut=cut):
-            return remember(replan.resume(planner.locoset, walk, cut, points, goal, clearance, need))
-
-        new = leg(seen_at(step, now, fps), here, when, resume)
-        if new[0] is None or not new[0].ok:
-            check["reason"] = new[2] if new[0] is None else "; ".join(
-                a.reason for a in new[0].attempts if not a.ok)[:300]
-            continue
-        step, clip, why, leg_scene = new
-        check.update(replanned=True, placement=pose_of(step), path=path_of(step))
+        pending.finish()
+    step, clip, _ = pending.finished
+    first_step = as_planned(first[0])
+    first_plan = {"placement": pose_of(first_step), "path": path_of(first_step),
+                  "predicted": first_step.target.position.tolist()}
     steps = (step,)
     overall = planner._overall_metrics(leg_scene, clip, steps, opt)
     overall["moving"] = _moving_metrics(planner, clip, step, walks.get(id(step.locomotion)), checks, t_track)

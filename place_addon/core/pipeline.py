@@ -605,7 +605,32 @@ class Planner:
         """One target from ``start``: candidates from ``first_rank`` on (``earlier``: the
         attempts of a previous plan of this target, kept in the record).  ``walk(path, start,
         goal, clearance, body_radius)`` synthesises the locomotion (default ``synthesize``;
-        moving targets continue a walk already under way)."""
+        moving targets continue a walk already under way).  ``(step, clip, why)``."""
+        search = self._leg_search(geo_scene, scene, action, target, start, k, opt, timings, cp,
+                                  first_rank, earlier, walk)
+        while True:
+            try:
+                next(search)
+            except StopIteration as done:
+                return done.value
+
+    def _walk_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp, walk=None):
+        """:meth:`_plan_leg` up to the first candidate whose walk arrives: a :class:`PendingLeg`
+        (its action, coordination and gaze not yet solved; ``finish()`` solves them and goes on
+        exactly as ``_plan_leg`` would), or ``(None, None, why)``'s ``why`` when no candidate
+        walks there (``PendingLeg.finished`` holds it)."""
+        search = self._leg_search(geo_scene, scene, action, target, start, k, opt, timings, cp, 0, (), walk)
+        try:
+            walked = next(search)
+        except StopIteration as done:
+            return PendingLeg(target, None, search, done.value)
+        return PendingLeg(target, walked, search, None)
+
+    def _leg_search(self, geo_scene, scene, action, target, start, k, opt, timings, cp, first_rank, earlier,
+                    walk):
+        """The body of :meth:`_plan_leg` as a generator: it yields a :class:`_Walked` each time a
+        candidate's walk arrives within the bounds (before its action is synthesised) and
+        returns ``(step, clip, why)``."""
         def add(name, t0):
             timings[name] = timings.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
@@ -707,6 +732,7 @@ class Planner:
                                         f"{loco.arrival_heading_error_deg:.1f}° off the placement "
                                         f"(bounds {b.arrival_m * 100:.0f} cm / {b.arrival_deg:.0f}°)"))
                 continue
+            yield _Walked(c, path, loco, action.clusters[sol.hand], opt.coordination.transition_s)
             cp("action")
             t0 = time.perf_counter()
             # The action addresses the target from where the character actually stands once
@@ -1011,6 +1037,51 @@ def _join_span(j: int, n_frames: int, fps: float, opt) -> tuple:
     fps_i = int(round(fps))
     n = max(1, int(round(opt.join_blend_s * fps)))
     return (j, min(n_frames, j + n + 1)), (max(0, j - 3 * fps_i), min(n_frames, j + 2 * fps_i))
+
+
+@dataclass(frozen=True)
+class _Walked:
+    """A candidate whose walk arrived, before its action: the timeline it is expected to
+    have (coordination's, with the stroke of the hand inverse blending solved at the
+    placement and no swing repair skip)."""
+
+    placement: object
+    path: object
+    locomotion: object
+    cluster: object
+    transition_s: float
+
+    def expected_timeline(self):
+        loco_end = (self.locomotion.clip.n_frames - 1) / self.locomotion.clip.fps
+        action_start = loco_end - min(self.transition_s, loco_end)
+        return {"locomotion_end": loco_end, "action_start": action_start,
+                "stroke": action_start + self.cluster.stroke_frame / self.cluster.fps}
+
+
+class PendingLeg:
+    """A leg planned up to its walk (:meth:`Planner._walk_leg`).  Reads like the
+    :class:`Step` it is expected to become (``target``, ``placement``, ``path``,
+    ``locomotion``, ``timeline`` with the expected ``action_start`` and ``stroke``,
+    ``metrics["stroke_frame"]``); ``finish()`` -> ``(step, clip, why)`` of
+    :meth:`Planner._plan_leg`, solved once (the same afterwards)."""
+
+    def __init__(self, target, walked, search, finished):
+        self.target = target
+        self.walked = walked
+        self._search = search
+        self.finished = finished
+        if walked is not None:
+            self.placement, self.path, self.locomotion = walked.placement, walked.path, walked.locomotion
+            self.timeline = walked.expected_timeline()
+            self.metrics = {"stroke_frame": int(round(self.timeline["stroke"] * walked.locomotion.clip.fps))}
+
+    def finish(self):
+        while self.finished is None:
+            try:
+                next(self._search)
+            except StopIteration as done:
+                self.finished = done.value
+        return self.finished
 
 
 class _WithHold:

@@ -82,6 +82,54 @@ def test_re_plans_continue_the_walk_without_pops(moving):
     assert mv["skate_cm"] <= 1.0 and mv["skate_max_cm"] <= 2.0
 
 
+def test_only_the_plan_the_walk_ends_with_has_its_action_solved(monkeypatch):
+    # A re-plan superseded at a later touchdown is never shown: its action, coordination
+    # and gaze are not synthesised (the sample re-plans three times; one action is solved).
+    from place_addon.core import action as A
+    synthesized = []
+    synthesize = A.BlendedAction.synthesize
+
+    def counted(self, *a, **k):
+        synthesized.append(1)
+        return synthesize(self, *a, **k)
+
+    monkeypatch.setattr(A.BlendedAction, "synthesize", counted)
+    sc, task = _load()
+    d = plan(sc, task)
+    assert d.ok, d.reason
+    assert sum(c["replanned"] for c in d.metrics["moving"]["replans"]) == 3
+    assert len(synthesized) == 1
+
+
+def test_a_last_re_plan_outside_the_bounds_is_dropped_and_the_walk_goes_on(moving, monkeypatch):
+    # The last re-plan's demonstration is made to miss its pointing bound: it is dropped (its
+    # reason recorded), the checks are followed again on the previous plan's walk, and the
+    # demonstration is that plan's, within every bound, for the target it predicted.
+    from place_addon.core import pipeline
+    _, _, d = moving
+    last = d.steps[0].target.position.copy()
+    leg_metrics = pipeline.Planner._leg_metrics
+
+    def off_at_last(self, scene, clip, world, co, loco, ar, cand, tpos, *a, **k):
+        mets, timeline = leg_metrics(self, scene, clip, world, co, loco, ar, cand, tpos, *a, **k)
+        if np.allclose(tpos, last, atol=1e-12):
+            mets = dict(mets, pointing_error_deg=45.0)
+        return mets, timeline
+
+    monkeypatch.setattr(pipeline.Planner, "_leg_metrics", off_at_last)
+    sc, task = _load()
+    d2 = plan(sc, task)
+    assert d2.ok, d2.reason
+    assert not np.allclose(d2.steps[0].target.position, last)
+    assert d2.steps[0].metrics["pointing_error_deg"] <= 2.0
+    checks = d2.metrics["moving"]["replans"]
+    dropped = [c for c in checks if "pointing error 45.00" in c.get("reason", "")]
+    assert len(dropped) >= 1 and not any(c["replanned"] for c in dropped)
+    kept = [c for c in checks if c["replanned"]]
+    assert np.allclose(kept[-1]["predicted"], d2.steps[0].target.position)
+    assert len(d2.metrics["moving"]["splices"]) == len(kept)
+
+
 def test_a_still_target_is_not_re_planned():
     def still(data):
         p = data["target"]["position"]

@@ -26,7 +26,14 @@ increasing finite times; errors name the sample.
    (``locomotion.replan.resume``: no new departure).  A re-plan that finds no demonstration
    within the bounds is dropped and the walk goes on to the previous placement.
 3. The action, gaze and metrics are those of the last plan (placement, pointing and eye
-   contact for the target and observer predicted at the stroke).
+   contact for the target and observer predicted at the stroke).  Only that plan's action,
+   coordination and gaze are solved: a plan is followed from the moment its walk arrives,
+   with the timeline it is expected to have (``pipeline.PendingLeg``; the stroke differs
+   from it only when coordination shortens an arm swing), and a re-plan superseded at a
+   later touchdown is never finished.  When finishing the last plan drops it, settles on
+   another candidate's walk or changes its stroke time, the checks are followed again with
+   that known (the plans already made are reused).  A superseded re-plan is therefore
+   taken on its walk alone: one whose action would have missed its bounds is not dropped.
 With a ``stroke_time`` the demonstration is retimed afterwards (``timing``); the
 re-plans then predict for the requested stroke time and see the target at the time the
 retimed demonstration shows each re-plan's touchdown.

@@ -29,7 +29,8 @@ increasing finite times; errors name the sample.
    contact for the target and observer predicted at the stroke).  Only that plan's action,
    coordination and gaze are solved: a plan is followed from the moment its walk arrives,
    with the timeline it is expected to have (``pipeline.PendingLeg``; the stroke differs
-   from it only when coordination shortens an arm swing), and a re-plan superseded at a
+   from it only when coordination shortens an arm swing, or when the other hand is
+   synthesised and its cluster has another stroke frame), and a re-plan superseded at a
    later touchdown is never finished.  When finishing the last plan drops it, settles on
    another candidate's walk or changes its stroke time, the checks are followed again with
    that known (the plans already made are reused).  A superseded re-plan is therefore

@@ -616,9 +616,9 @@ class Planner:
 
     def _walk_leg(self, geo_scene, scene, action, target, start, k, opt, timings, cp, walk=None):
         """:meth:`_plan_leg` up to the first candidate whose walk arrives: a :class:`PendingLeg`
-        (its action, coordination and gaze not yet solved; ``finish()`` solves them and goes on
-        exactly as ``_plan_leg`` would), or ``(None, None, why)``'s ``why`` when no candidate
-        walks there (``PendingLeg.finished`` holds it)."""
+        whose action, coordination and gaze are not solved yet (``finish()`` solves them and
+        goes on exactly as ``_plan_leg`` would).  When no candidate walks there its ``walked``
+        is None and ``finished`` holds ``_plan_leg``'s ``(None, None, why)``."""
         search = self._leg_search(geo_scene, scene, action, target, start, k, opt, timings, cp, 0, (), walk)
         try:
             walked = next(search)
@@ -1043,7 +1043,7 @@ def _join_span(j: int, n_frames: int, fps: float, opt) -> tuple:
 class _Walked:
     """A candidate whose walk arrived, before its action: the timeline it is expected to
     have (coordination's, with the stroke of the hand inverse blending solved at the
-    placement and no swing repair skip)."""
+    placement and no arm swing shortened)."""
 
     placement: object
     path: object

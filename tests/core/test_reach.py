@@ -175,3 +175,14 @@ def test_a_walk_whose_transitions_all_need_a_sharper_turn_than_its_last_step_all
     path = plan_path(grid, np.array(start[:2]), np.array(goal[:2]))
     res = syn.synthesize(locoset, path.points, start, goal, GridClearance(grid), radius)
     assert res.mode == "regular" and res.arrival_error_m <= 0.02, (res.mode, res.arrival_error_m, res.warnings)
+
+
+def test_the_observers_walk_takes_a_reserve_pair_a_transition_is_predicted_to_end(monkeypatch):
+    # The observers' three ranked pairs share an arrival whose entry lies 1.7-1.8 m from the
+    # exit after one walk step: too far for two steps, too near for three or four.  The reach
+    # tables predict every transition of those walks to miss, and their nine solves missed by
+    # 5-25 cm (a bent arrival and a warning).  The pairs ranked next are walked before those
+    # solves: the fourth departure's walk is predicted to land, its one solve lands.
+    calls, demo = _solves_planning("observers", monkeypatch)
+    assert calls == [3], calls
+    assert not any("transition steps miss" in w for w in demo.warnings), demo.warnings

@@ -123,6 +123,7 @@ CHAIN_SPLIT = 0.8               # m: a chain may also stop halfway along a path 
 STEPPING_SLACK = 0.06           # m a stepping clip's root may sway closer than need (the repair pushes it)
 PAIR_GAP = 0.8                  # a departure/arrival pair needs more than this many mean steps of path between them
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
+RESERVE_ATTEMPTS = 3            # pairs ranked after those, per ranking, walked when every pair was put off
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 _FIRST_BATCH = 4                # a walk step's first batch of terms scores this many times the best needed
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
@@ -2825,8 +2826,9 @@ def _result(locoset, placed_list, goal, mode, curve, warnings, clearance=None, n
         max_path_deviation_m=dev, goal_reached=reached, events=events, warnings=warnings)
 
 
-def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, shared=None):
-    """The ``MAX_ATTEMPTS`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
+def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, shared=None,
+                  count=MAX_ATTEMPTS):
+    """The ``count`` best departure/arrival pairs ``(dep, s_dep, arr, s_arr)``, ranked
     with ``rank_clearance`` (or by their fit to the path alone when None); ``shared`` (a dict,
     optional) keeps the candidates' fit to the path for the other ranking.
 
@@ -2840,7 +2842,7 @@ def _ranked_pairs(locoset, curve, start, goal, mean_step, need, rank_clearance, 
     deps = _departure_candidates(locoset, curve, start, 6, rank_clearance, need, shared)
     pairs = sorted(((cd + ca, d, sd, a, sa) for cd, d, sd in deps for ca, a, sa in arrs
                     if sa - sd > gap), key=lambda t: t[0])
-    return [pair[1:] for pair in pairs[:MAX_ATTEMPTS]]
+    return [pair[1:] for pair in pairs[:count]]
 
 
 def _pair_key(pair):
@@ -3071,14 +3073,19 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
     body is repaired afterwards).  The two rankings take turns, best first, so a pair that
     fits the path is walked before the clearance ranking's third choice.  A pair whose walk
     no transition is predicted to end (:class:`_PairMemo`) waits until the others are
-    walked."""
+    walked.  When every pair waits, the next ``RESERVE_ATTEMPTS`` of each ranking are walked
+    (in turn) and taken only when a transition is predicted to end their walk: the pairs
+    waiting were predicted to miss (the observers scene: its three pairs share an arrival
+    whose entry lies too far for two steps and too near for three or four, and their nine
+    solves missed by 5-25 cm; the fourth departure's first solve lands)."""
     tried = _PairMemo()     # a pair in both rankings is walked once
     # Pairs whose walk no transition is predicted to end wait for the others, but not on a
     # short path, where clear stepping beating a walk ends the search (:func:`synthesize`).
     tried.defer = beaten is None
     best = None
     walked = []
-    for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius):
+    shared = {}
+    for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius, shared):
         walked.append(pair)
         attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
         if attempt is None:
@@ -3087,6 +3094,17 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
             best = attempt
         if _attempt_good(best) or (beaten is not None and beaten(best)):
             return best
+    if best is None and walked:
+        # Every pair was put off: the reserve pairs that a transition is predicted to end
+        # (the others stay put off and are not walked again).
+        for pair in _reserve_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, shared):
+            attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
+            if attempt is None:
+                continue
+            if best is None or attempt[0] < best[0]:
+                best = attempt
+            if _attempt_good(best):
+                return best
     # No pair was good: the pairs put off (no transition predicted to end their walk, or an
     # arrival at the goal in an obstacle), in order.
     tried.defer = False
@@ -3101,11 +3119,12 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
     return best
 
 
-def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need):
+def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need, shared=None):
     """The clearance ranking's pairs and (with a clearance field) the fit ranking's, taking
     turns: clearance first, then fit first, clearance second, …; the fit ranking is made
-    only when the first pair is walked and not taken."""
-    shared = {}         # the candidates' fit to the path, the same in both rankings
+    only when the first pair is walked and not taken.  ``shared`` (a dict, optional) keeps
+    the candidates' fit to the path (see :func:`_ranked_pairs`)."""
+    shared = {} if shared is None else shared      # the same in both rankings
     by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance, shared)
     yield from by_clearance[:1]
     by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None, shared) \
@@ -3113,6 +3132,18 @@ def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need):
     for k in range(MAX_ATTEMPTS):
         yield from by_fit[k:k + 1]
         yield from by_clearance[k + 1:k + 2]
+
+
+def _reserve_pairs(locoset, curve, start, goal, mean_step, clearance, need, shared=None):
+    """The pairs ranked after :func:`_pairs_in_turn`'s, ``RESERVE_ATTEMPTS`` per ranking,
+    taking turns the same way (clearance first)."""
+    depth = MAX_ATTEMPTS + RESERVE_ATTEMPTS
+    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance, shared, depth)
+    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None, shared, depth) \
+        if clearance is not None else []
+    for k in range(MAX_ATTEMPTS, depth):
+        yield from by_clearance[k:k + 1]
+        yield from by_fit[k:k + 1]
 
 
 def _attempt_good(attempt) -> bool:

@@ -186,3 +186,13 @@ def test_the_observers_walk_takes_a_reserve_pair_a_transition_is_predicted_to_en
     calls, demo = _solves_planning("observers", monkeypatch)
     assert calls == [3], calls
     assert not any("transition steps miss" in w for w in demo.warnings), demo.warnings
+
+
+def test_a_replan_tries_first_the_arrivals_a_transition_is_predicted_to_end(monkeypatch):
+    # The moving target's walk is begun and re-planned three times.  At the last re-plan
+    # one walk step is left before the first arrival's entry, where every transition is
+    # predicted to miss: that arrival waits (its solve missed by 10 cm), the second lands.
+    # One solve per plan.
+    calls, demo = _solves_planning("moving_target", monkeypatch)
+    assert calls == [2, 3, 3, 2], calls
+    assert not any("miss" in w for w in demo.warnings), demo.warnings

@@ -47,7 +47,7 @@ from .. import quat
 from .path import PathCurve
 from .synthesis import (MAX_ATTEMPTS, MAX_WANDER, SHORT_PATH, LocomotionError,
                         LocomotionResult, _arrival_candidates, _attempt_good, _best_attempt,
-                        _Placed, _result, _route, _stop_may_help, _walk_to_arrival, synthesize)
+                        _Ending, _Placed, _result, _route, _stop_may_help, _walk_to_arrival, synthesize)
 
 __all__ = ["Walk", "begin", "cut_after", "resume", "CHANGED_DEG"]
 
@@ -104,24 +104,49 @@ def cut_after(walk: Walk, t: float, min_remaining_m: float):
 def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clearance):
     """Like synthesis' departure/arrival attempts with the walk step ``last`` in place of the
     departure: the best attempt ``(score, last, steps, trans, end, arr, miss, miss_h, wander,
-    limbs)`` or None."""
+    limbs)`` or None.  As there, an arrival whose walk no transition is predicted to end
+    (:meth:`~.synthesis._Ending.may_land`) waits until the others are tried (on the moving
+    target a re-plan's first arrival was solved, missed by 10 cm, and the second landed)."""
     arrs = _arrival_candidates(locoset, curve, goal, 6, rank_clearance, need)
     corridor = (curve, clearance, need) if clearance is not None else None
     best = None
+    waiting = []
     for _, arr, s_arr in [a for a in arrs if a[2] > 0.8 * mean_step][:MAX_ATTEMPTS]:
         route = _route(curve, last, 0.0, arr, s_arr, locoset)
-        # As synthesis does: the walk's ending planned for the transition's foot, then the
-        # legacy stop about two steps before the entry when that misses in a way it may fix.
-        for entry_foot in (arr.piece.lead_in, None):
-            attempt = _walk_to_arrival(locoset, curve, route, last, 0.0, arr, mean_step, clearance, need,
-                                      corridor, entry_foot)
-            if best is None or attempt[0] < best[0]:
-                best = attempt
-            if _attempt_good(attempt):
-                return best
-            if not _stop_may_help(attempt):
-                break
+        # As synthesis does: the walk's ending planned for the transition's foot.
+        walk = _Ending(locoset, curve, route, last, 0.0, arr, mean_step, clearance, need, corridor,
+                       arr.piece.lead_in)
+        if not walk.may_land():
+            waiting.append((route, arr, walk))
+            continue
+        best, good = _arrival_attempt(locoset, curve, route, last, arr, mean_step, clearance, need, corridor,
+                                      walk, best)
+        if good:
+            return best
+    for route, arr, walk in waiting:
+        best, good = _arrival_attempt(locoset, curve, route, last, arr, mean_step, clearance, need, corridor,
+                                      walk, best)
+        if good:
+            return best
     return best
+
+
+def _arrival_attempt(locoset, curve, route, last, arr, mean_step, clearance, need, corridor, walk, best):
+    """The better of ``best`` (or None) and the attempt of ``walk`` (an :class:`~.synthesis._Ending`
+    onto ``arr``), walked again with the legacy stop about two steps before the entry when
+    that misses in a way it may fix; and whether an attempt was good."""
+    attempt = walk.attempt()
+    for again in (False, True):
+        if again:
+            attempt = _walk_to_arrival(locoset, curve, route, last, 0.0, arr, mean_step, clearance, need,
+                                       corridor, None)
+        if best is None or attempt[0] < best[0]:
+            best = attempt
+        if _attempt_good(attempt):
+            return best, True
+        if not _stop_may_help(attempt):
+            break
+    return best, False
 
 
 def _walked_path(walk: Walk, cut_xy) -> np.ndarray:

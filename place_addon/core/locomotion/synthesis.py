@@ -3084,8 +3084,8 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
     tried.defer = beaten is None
     best = None
     walked = []
-    shared = {}
-    for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius, shared):
+    rankings = {}
+    for pair in _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, body_radius, rankings):
         walked.append(pair)
         attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
         if attempt is None:
@@ -3097,7 +3097,7 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
     if best is None and walked:
         # Every pair was put off: the reserve pairs that a transition is predicted to end
         # (the others stay put off and are not walked again).
-        for pair in _reserve_pairs(locoset, curve, start, goal, mean_step, clearance, body_radius, shared):
+        for pair in _reserve_pairs(rankings):
             attempt = _attempt_pair(locoset, curve, goal, pair, mean_step, clearance, body_radius, tried)
             if attempt is None:
                 continue
@@ -3119,29 +3119,30 @@ def _best_attempt(locoset, curve, start, goal, mean_step, clearance, body_radius
     return best
 
 
-def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need, shared=None):
+def _pairs_in_turn(locoset, curve, start, goal, mean_step, clearance, need, rankings=None):
     """The clearance ranking's pairs and (with a clearance field) the fit ranking's, taking
-    turns: clearance first, then fit first, clearance second, …; the fit ranking is made
-    only when the first pair is walked and not taken.  ``shared`` (a dict, optional) keeps
-    the candidates' fit to the path (see :func:`_ranked_pairs`)."""
-    shared = {} if shared is None else shared      # the same in both rankings
-    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance, shared)
+    turns: clearance first, then fit first, clearance second, …, ``MAX_ATTEMPTS`` of each;
+    the fit ranking is made only when the first pair is walked and not taken.
+    ``rankings`` (a dict, optional) keeps both rankings, ``RESERVE_ATTEMPTS`` deeper, for
+    :func:`_reserve_pairs`."""
+    depth = MAX_ATTEMPTS + RESERVE_ATTEMPTS
+    rankings = {} if rankings is None else rankings
+    shared = {}         # the candidates' fit to the path, the same in both rankings
+    by_clearance = rankings["clearance"] = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance,
+                                                         shared, depth)
     yield from by_clearance[:1]
-    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None, shared) \
+    by_fit = rankings["fit"] = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None, shared, depth) \
         if clearance is not None else []
     for k in range(MAX_ATTEMPTS):
         yield from by_fit[k:k + 1]
-        yield from by_clearance[k + 1:k + 2]
+        yield from by_clearance[k + 1:min(k + 2, MAX_ATTEMPTS)]
 
 
-def _reserve_pairs(locoset, curve, start, goal, mean_step, clearance, need, shared=None):
-    """The pairs ranked after :func:`_pairs_in_turn`'s, ``RESERVE_ATTEMPTS`` per ranking,
-    taking turns the same way (clearance first)."""
-    depth = MAX_ATTEMPTS + RESERVE_ATTEMPTS
-    by_clearance = _ranked_pairs(locoset, curve, start, goal, mean_step, need, clearance, shared, depth)
-    by_fit = _ranked_pairs(locoset, curve, start, goal, mean_step, need, None, shared, depth) \
-        if clearance is not None else []
-    for k in range(MAX_ATTEMPTS, depth):
+def _reserve_pairs(rankings):
+    """The pairs ranked after :func:`_pairs_in_turn`'s (kept in its ``rankings``), taking
+    turns the same way, clearance first."""
+    by_clearance, by_fit = rankings["clearance"], rankings.get("fit", [])
+    for k in range(MAX_ATTEMPTS, MAX_ATTEMPTS + RESERVE_ATTEMPTS):
         yield from by_clearance[k:k + 1]
         yield from by_fit[k:k + 1]
 

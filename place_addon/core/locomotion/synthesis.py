@@ -82,8 +82,11 @@ departures' and arrivals' clearance and by their fit to the path alone (near
 obstacles the clearance-ranked ones may face away from the path); the two
 rankings take turns, best first, up to ``MAX_ATTEMPTS`` pairs each, until an
 attempt is good (on a short path, or until clear stepping that lands beats the
-walks so far).  Each pair is walked once with the planned ending, and again
-with the plain one when that leaves a limb against an obstacle.
+walks so far).  A pair whose walk no transition is predicted to end waits until
+the others are walked; when every pair waits, the next ``RESERVE_ATTEMPTS`` of
+each ranking are walked and taken if a transition is predicted to end them,
+before the waiting pairs are solved.  Each pair is walked once with the planned
+ending, and again with the plain one when that leaves a limb against an obstacle.
 
 Errors: :class:`LocomotionError` with one message saying what is wrong
 (no path, a path not joining start and goal, non-finite poses); a library

@@ -129,6 +129,7 @@ MAX_WANDER = 0.6                # touchdowns farther than this from the path voi
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 WALK_STRIDES = (0.85, 1.0)      # stride scales of walk steps: shorter steps round tight corners
 _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
+_SEARCH_AHEAD = 1.2             # m of path ahead of the walkers searched for their touchdowns' nearest points
 CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
@@ -562,18 +563,18 @@ def _steady_costs(locoset, foot, speeds):
     """:data:`_FOLLOW_PENALTY` plus the cost of each walk step's speed change from each
     walker's ``speeds`` (B,) (speed jumps read as stumbles): (B, P, C).  A walk's speeds are
     the step table's few (a piece's mean speed times a stride) and its departures' exit
-    speeds, so the rows are kept per set and speed (the same arithmetic, the same costs)."""
-    step_speed = _follow_table(locoset, foot)[3]
-    cache = locoset.__dict__.setdefault("_steady_costs", {})
-    rows = []
-    for v in np.asarray(speeds, dtype=float).ravel().tolist():
-        row = cache.get((foot, v))
-        if row is None:
-            if len(cache) > 512:                      # (not a walk's: many distinct speeds)
-                cache.clear()
-            row = cache[foot, v] = _FOLLOW_PENALTY + ((step_speed - v) / 0.08) ** 2
-        rows.append(row)
-    return rows[0][None] if len(rows) == 1 else np.stack(rows)
+    speeds, so the costs are kept per set, foot and speeds (the same arithmetic, the same
+    costs; the arrays are shared: never written to)."""
+    vs = speeds.tolist() if isinstance(speeds, np.ndarray) else [float(v) for v in speeds]
+    cache = locoset.__dict__.setdefault("_steady_by_speeds", {})
+    key = (foot, *vs)
+    found = cache.get(key)
+    if found is None:
+        if len(cache) > 512:                          # (not a walk's: many distinct speeds)
+            cache.clear()
+        step_speed = _follow_table(locoset, foot)[3]
+        found = cache[key] = _FOLLOW_PENALTY + ((step_speed - np.array(vs).reshape(-1, 1, 1)) / 0.08) ** 2
+    return found
 
 
 def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
@@ -699,7 +700,7 @@ def _step_terms(touchdown, start, clearance, need, corridor, path_window):
 def _search_window(s):
     """The arc lengths searched for the touchdowns of walkers at arc lengths ``s`` (a sequence):
     a step travels less than a metre, so only the path just ahead of them."""
-    return min(s) - 0.2, max(s) + _STEP_REACH
+    return min(s) - 0.2, max(s) + _SEARCH_AHEAD
 
 
 def _follow_table(locoset, foot):

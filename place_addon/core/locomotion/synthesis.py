@@ -125,6 +125,7 @@ PAIR_GAP = 0.8                  # a departure/arrival pair needs more than this 
 MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking before settling for the best
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 _FIRST_BATCH = 4                # a walk step's first batch of terms scores this many times the best needed
+_BATCH_GROWTH = 8               # and each further batch this many times the candidates of the last
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 WALK_STRIDES = (0.85, 1.0)      # stride scales of walk steps: shorter steps round tight corners
@@ -581,8 +582,9 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
     """:func:`_step_costs`' costs (B, P, C) of the steps from ``start`` (B, 1, 1) to the
     touchdowns ``z`` (complex, as the costs), with the obstacle and corridor terms added:
     to every finite candidate, or with ``exact_best`` n to the cheapest without them first,
-    in growing batches per walker, until its n-th best full cost is no more than the cheapest
-    cost without the terms left out (those stay at infinity: the terms are never negative).
+    in growing batches per walker (of each only those cheaper without the terms than its n-th
+    best full cost so far), until its n-th best full cost is no more than the cheapest cost
+    without the terms left out (those stay at infinity: the terms are never negative).
     Returns the costs and the touchdowns' arc lengths on the planned path (NaN where not
     scored; None without ``corridor`` or where no term needed scoring)."""
     B = cost.shape[0]
@@ -617,29 +619,30 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
         return result()
     need_n = min(exact_best, n_all)
 
-    def unproven(low):
-        """The walkers whose n-th best scored cost exceeds ``low`` (B, 1), the least cost
-        without the terms of their candidates not scored."""
-        return np.partition(full, need_n - 1, axis=1)[:, need_n - 1] > low[:, 0]
+    def nth_best():
+        """Each walker's n-th best full cost so far (B, 1)."""
+        return np.partition(full, need_n - 1, axis=1)[:, need_n - 1:need_n]
 
     score(first & np.isfinite(flat))
-    todo_rows = unproven(bound)
+    nth = nth_best()
+    todo_rows = nth[:, 0] > bound[:, 0]
     if not todo_rows.any():
         return result()
     # Growing batches, for the walkers not proven yet, in order of the cost without the
-    # terms (each batch all candidates up to its size not scored yet: ties at the first
-    # batch's bound included).
+    # terms: of each batch only the candidates cheaper without them than the walker's n-th
+    # best full cost so far (no other can be among its n best).
     order = np.argsort(flat, axis=1)
     rows = np.arange(B)
     done = size
     while True:
-        done = min(16 * done, n_all)
+        done = min(_BATCH_GROWTH * done, n_all)
         todo = np.zeros(flat.shape, dtype=bool)
         todo[np.nonzero(todo_rows)[0][:, None], order[todo_rows, :done]] = True
-        score(todo & np.isinf(full) & np.isfinite(flat))
+        score(todo & (flat < nth) & np.isinf(full) & np.isfinite(flat))
         if done >= n_all:
             return result()
-        todo_rows &= unproven(flat[rows, order[:, done]][:, None])
+        nth = nth_best()
+        todo_rows &= nth[:, 0] > flat[rows, order[:, done]]
         if not todo_rows.any():
             return result()
 

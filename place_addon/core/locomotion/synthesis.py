@@ -130,7 +130,7 @@ MAX_WANDER = 0.6                # touchdowns farther than this from the path voi
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 WALK_STRIDES = (0.85, 1.0)      # stride scales of walk steps: shorter steps round tight corners
 _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
-_SEARCH_AHEAD = 1.2             # m of path ahead of the walkers searched for their touchdowns' nearest points
+_SEARCH_AHEAD = 1.2             # m of path ahead of the walkers searched for their touchdowns' nearest points (a step reaches 0.7 m)
 CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
@@ -702,7 +702,8 @@ def _step_terms(touchdown, start, clearance, need, corridor, path_window):
 
 def _search_window(s):
     """The arc lengths searched for the touchdowns of walkers at arc lengths ``s`` (a sequence):
-    a step travels less than a metre, so only the path just ahead of them."""
+    a step travels less than a metre, so only the path just ahead of them (each segment
+    reaching into the window is searched whole; fewer segments, fewer comparisons per point)."""
     return min(s) - 0.2, max(s) + _SEARCH_AHEAD
 
 

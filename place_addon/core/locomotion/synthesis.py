@@ -129,10 +129,12 @@ MAX_ATTEMPTS = 3                # departure/arrival pairs tried per ranking befo
 RESERVE_ATTEMPTS = 3            # pairs ranked after those, per ranking, walked when every pair was put off
 LOOKAHEAD = 3                   # best steps re-scored with the step that could follow them
 _FIRST_BATCH = 4                # a walk step's first batch of terms scores this many times the best needed
+_BATCH_GROWTH = 8               # and each further batch this many times the candidates of the last
 MAX_WANDER = 0.6                # touchdowns farther than this from the path void an attempt (m)
 _FOLLOW_STRIDE = 5              # walk steps are searched on every 5th bend of the table
 WALK_STRIDES = (0.85, 1.0)      # stride scales of walk steps: shorter steps round tight corners
 _STEP_REACH = 2.0               # m of path ahead searched for a step's touchdown
+_SEARCH_AHEAD = 1.2             # m of path ahead of the walkers searched for their touchdowns' nearest points (a step reaches 0.7 m)
 CORRIDOR_SCALE = 0.03          # m: cost unit of a touchdown or entry beyond the path's free margin
 CAPSULE_SLACK = 0.03            # m kept beyond a limb capsule's radius in the final repair (grid error)
 CORRIDOR_PUSH = 0.15            # m: largest push per repair round of a root outside the corridor
@@ -566,26 +568,27 @@ def _steady_costs(locoset, foot, speeds):
     """:data:`_FOLLOW_PENALTY` plus the cost of each walk step's speed change from each
     walker's ``speeds`` (B,) (speed jumps read as stumbles): (B, P, C).  A walk's speeds are
     the step table's few (a piece's mean speed times a stride) and its departures' exit
-    speeds, so the rows are kept per set and speed (the same arithmetic, the same costs)."""
-    step_speed = _follow_table(locoset, foot)[3]
-    cache = locoset.__dict__.setdefault("_steady_costs", {})
-    rows = []
-    for v in np.asarray(speeds, dtype=float).ravel().tolist():
-        row = cache.get((foot, v))
-        if row is None:
-            if len(cache) > 512:                      # (not a walk's: many distinct speeds)
-                cache.clear()
-            row = cache[foot, v] = _FOLLOW_PENALTY + ((step_speed - v) / 0.08) ** 2
-        rows.append(row)
-    return rows[0][None] if len(rows) == 1 else np.stack(rows)
+    speeds, so the costs are kept per set, foot and speeds (the same arithmetic, the same
+    costs; the arrays are shared: never written to)."""
+    vs = speeds.tolist() if isinstance(speeds, np.ndarray) else [float(v) for v in speeds]
+    cache = locoset.__dict__.setdefault("_steady_by_speeds", {})
+    key = (foot, *vs)
+    found = cache.get(key)
+    if found is None:
+        if len(cache) > 512:                          # (not a walk's: many distinct speeds)
+            cache.clear()
+        step_speed = _follow_table(locoset, foot)[3]
+        found = cache[key] = _FOLLOW_PENALTY + ((step_speed - np.array(vs).reshape(-1, 1, 1)) / 0.08) ** 2
+    return found
 
 
 def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
     """:func:`_step_costs`' costs (B, P, C) of the steps from ``start`` (B, 1, 1) to the
     touchdowns ``z`` (complex, as the costs), with the obstacle and corridor terms added:
     to every finite candidate, or with ``exact_best`` n to the cheapest without them first,
-    in growing batches per walker, until its n-th best full cost is no more than the cheapest
-    cost without the terms left out (those stay at infinity: the terms are never negative).
+    in growing batches per walker (of each only those cheaper without the terms than its n-th
+    best full cost so far), until its n-th best full cost is no more than the cheapest cost
+    without the terms left out (those stay at infinity: the terms are never negative).
     Returns the costs and the touchdowns' arc lengths on the planned path (NaN where not
     scored; None without ``corridor`` or where no term needed scoring)."""
     B = cost.shape[0]
@@ -620,29 +623,30 @@ def _add_terms(cost, z, start, clearance, need, corridor, s_path, exact_best):
         return result()
     need_n = min(exact_best, n_all)
 
-    def unproven(low):
-        """The walkers whose n-th best scored cost exceeds ``low`` (B, 1), the least cost
-        without the terms of their candidates not scored."""
-        return np.partition(full, need_n - 1, axis=1)[:, need_n - 1] > low[:, 0]
+    def nth_best():
+        """Each walker's n-th best full cost so far (B, 1)."""
+        return np.partition(full, need_n - 1, axis=1)[:, need_n - 1:need_n]
 
     score(first & np.isfinite(flat))
-    todo_rows = unproven(bound)
+    nth = nth_best()
+    todo_rows = nth[:, 0] > bound[:, 0]
     if not todo_rows.any():
         return result()
     # Growing batches, for the walkers not proven yet, in order of the cost without the
-    # terms (each batch all candidates up to its size not scored yet: ties at the first
-    # batch's bound included).
+    # terms: of each batch only the candidates cheaper without them than the walker's n-th
+    # best full cost so far (no other can be among its n best).
     order = np.argsort(flat, axis=1)
     rows = np.arange(B)
     done = size
     while True:
-        done = min(16 * done, n_all)
+        done = min(_BATCH_GROWTH * done, n_all)
         todo = np.zeros(flat.shape, dtype=bool)
         todo[np.nonzero(todo_rows)[0][:, None], order[todo_rows, :done]] = True
-        score(todo & np.isinf(full) & np.isfinite(flat))
+        score(todo & (flat < nth) & np.isinf(full) & np.isfinite(flat))
         if done >= n_all:
             return result()
-        todo_rows &= unproven(flat[rows, order[:, done]][:, None])
+        nth = nth_best()
+        todo_rows &= nth[:, 0] > flat[rows, order[:, done]]
         if not todo_rows.any():
             return result()
 
@@ -702,8 +706,9 @@ def _step_terms(touchdown, start, clearance, need, corridor, path_window):
 
 def _search_window(s):
     """The arc lengths searched for the touchdowns of walkers at arc lengths ``s`` (a sequence):
-    a step travels less than a metre, so only the path just ahead of them."""
-    return min(s) - 0.2, max(s) + _STEP_REACH
+    a step travels less than a metre, so only the path just ahead of them (each segment
+    reaching into the window is searched whole; fewer segments, fewer comparisons per point)."""
+    return min(s) - 0.2, max(s) + _SEARCH_AHEAD
 
 
 def _follow_table(locoset, foot):

@@ -1319,14 +1319,20 @@ class ReachField:
         length = float(np.linalg.norm(seg, axis=1).sum())
         return PathResult(True, "", smooth, length, self.grid)
 
-    def _polyline_to(self, goal):
+    def _polyline_to(self, goal, straight_known_blocked=False):
         """(points, "") of ``path_to``, without measuring its clearance; (None, reason)
-        when the goal is unreachable."""
+        when the goal is unreachable.  ``straight_known_blocked``: the caller has found the
+        straight segment from the start to the goal blocked."""
         g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
         reach = self.query(g[None])
         if not reach.reachable[0]:
             return None, reach.reason[0]
         grid = self.grid
+        # The string pull tests the goal from the start first, exactly so (the start and the
+        # goal lie outside the footprint): when that segment is clear it is the whole path,
+        # and the block path need not be read back.
+        if not straight_known_blocked and grid._outside_segments_clear(self.start[None], g[None])[0]:
+            return np.array([self.start, g]), ""
         goal_node = int(reach.node[0])
         pred = self.block_pred
         b = int(grid.coarse_of_node[goal_node])
@@ -1429,7 +1435,7 @@ def _replanned(grid: NavGrid, start, goal, field: ReachField | None = None):
     if grid.segments_clear(start[None], goal[None])[0]:
         return np.array([start, goal])
     field = reach_from(grid, start) if field is None else field
-    return field._polyline_to(goal)[0] if field.ok else None
+    return field._polyline_to(goal, straight_known_blocked=True)[0] if field.ok else None
 
 
 def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 0.12,

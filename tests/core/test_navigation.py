@@ -218,6 +218,31 @@ def test_a_replan_inside_a_path_is_the_plan_between_its_ends(passage):
     assert 0 < straight < len(pts) // 2             # both kinds occur
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_clear_straight_path_is_taken_without_reading_the_block_path(seed):
+    """``path_to`` returns the straight segment when it is clear without reading the block
+    path back: the string pull over that block path returns exactly the same (its first
+    shortcut is the goal); blocked goals get the string pull (tolerance: none)."""
+    data = sb.random_room_scene(seed)
+    grid = nav_grid_for_scene(scene_from_dict(data), 0.3)
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(grid.origin + 0.5, grid.origin + (np.array(grid.shape[::-1]) - 10) * grid.cell, (80, 2))
+    pts = pts[grid.points_clear(pts)]
+    kinds = {"straight": 0, "pulled": 0}
+    for start in pts[:4]:
+        field = reach_from(grid, start)
+        for goal in pts[4:]:
+            fast, why = field._polyline_to(goal)
+            full, why_full = field._polyline_to(goal, straight_known_blocked=True)
+            assert why == why_full
+            if full is None:
+                assert fast is None
+                continue
+            np.testing.assert_array_equal(fast, full)
+            kinds["straight" if len(full) == 2 else "pulled"] += 1
+    assert kinds["straight"] > 0 and kinds["pulled"] > 0          # both kinds occur
+
+
 def test_a_path_measures_its_clearance_when_read(passage):
     """``min_clearance`` is measured on first read (the planner never reads the raw path a
     straightening replaces): the exact polyline clearance, raw or straightened."""

@@ -439,21 +439,24 @@ class NavGrid:
         ax, ay, bx, by = (np.ascontiguousarray(e[:, i]) for i in range(4))
         return ax, ay, bx, by, np.minimum(ax, bx), np.minimum(ay, by), np.maximum(ax, bx), np.maximum(ay, by)
 
-    def _outside_segments_clear(self, p0, p1) -> np.ndarray:
+    def _outside_segments_clear(self, p0, p1, radius: float | None = None) -> np.ndarray:
         """``segments_clear`` of segments whose start ``p0`` is known to lie outside the
         footprint, exactly, against the outline edges whose boxes come within body_radius
         of the segment's box.
 
         A segment that stays body_radius from the outline does not touch it, so it lies
         wholly outside the footprint (its start does) or wholly inside; outside the
-        footprint the outline distance is the footprint distance (``_outline_edges``)."""
+        footprint the outline distance is the footprint distance (``_outline_edges``).
+        ``radius`` (at least body_radius) instead of body_radius: True where the segment
+        keeps that clearance; False also where a footprint of very many edges leaves it
+        untold."""
         k = len(p0)
         if len(self.edges) == 0:
             return np.ones(k, dtype=bool)
         if k * len(self.edges) > _OUTLINE_BOX_TESTS:
             # a footprint of very many edges: the pieces' cell bounds and band lists scale better
-            return self._unsampled_segments_clear(p0, p1)
-        r = self.body_radius
+            return self._unsampled_segments_clear(p0, p1) if radius is None else np.zeros(k, dtype=bool)
+        r = self.body_radius if radius is None else float(radius)
         ax, ay, bx, by, exl, eyl, exh, eyh = self._edge_columns
         x0, y0, x1, y1 = p0[:, 0:1], p0[:, 1:2], p1[:, 0:1], p1[:, 1:2]
         near = ((exl <= np.maximum(x0, x1) + r) & (exh >= np.minimum(x0, x1) - r)
@@ -1457,6 +1460,11 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     if not path.ok or len(path.points) < 2:
         return path
     pts = path.points
+    thr = grid.body_radius + narrow
+    # A path keeping more than thr from the footprint all along crosses no narrow passage:
+    # one exact test per segment says so (the samples below would each measure it).
+    if grid._outside_segments_clear(pts[:-1], pts[1:], radius=thr * (1.0 + 1e-6)).all():
+        return path
     seg = np.diff(pts, axis=0)
     lengths = np.linalg.norm(seg, axis=1)
     s = np.concatenate([[0.0], np.cumsum(lengths)])
@@ -1466,7 +1474,6 @@ def straighten_narrow_passages(grid: NavGrid, path: PathResult, narrow: float = 
     # Samples whose grid lower bound reaches thr are wide; the others are measured: exact
     # clearance (beyond the cap it reads inf: whether it is below is exact) and nearest
     # footprint point. The grid's cap lies below thr, so its bounds alone rarely decide.
-    thr = grid.body_radius + narrow
     lb, ub = grid._bounds(xy)
     look = np.flatnonzero(lb < thr)
     if look.size == 0:

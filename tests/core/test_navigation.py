@@ -243,6 +243,37 @@ def test_a_clear_straight_path_is_taken_without_reading_the_block_path(seed):
     assert kinds["straight"] > 0 and kinds["pulled"] > 0          # both kinds occur
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_paths_far_from_obstacles_skip_the_straightening_samples(seed):
+    """The straightening returns a path unchanged at once when one exact segment test finds
+    it more than body_radius + narrow from the footprint all along: then every sample the
+    straightening would measure (each 5 cm) is that far too, so it would find nothing
+    narrow either (tolerance: none; both kinds of path occur)."""
+    from place_addon.core.navigation import straighten_narrow_passages
+    data = sb.random_room_scene(seed)
+    grid = nav_grid_for_scene(scene_from_dict(data), 0.3)
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform(grid.origin + 0.5, grid.origin + (np.array(grid.shape[::-1]) - 10) * grid.cell, (60, 2))
+    goals = starts + rng.uniform(-1.5, 1.5, starts.shape)        # near ones too: open floor between
+    clear = grid.points_clear(starts) & grid.points_clear(goals)
+    thr = grid.body_radius + 0.12
+    kinds = {"wide": 0, "narrow": 0}
+    for a, b in zip(starts[clear], goals[clear]):
+        path = plan_path(grid, a, b)
+        if not path.ok:
+            continue
+        wide = grid._outside_segments_clear(path.points[:-1], path.points[1:], radius=thr * (1.0 + 1e-6)).all()
+        seg = np.diff(path.points, axis=0)
+        n = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / 0.01).astype(int), 1)
+        samples = np.concatenate([p + np.linspace(0.0, 1.0, k + 1)[:, None] * d for p, d, k in zip(path.points, seg, n)])
+        exact = grid.point_clearance(samples, thr + 0.01)
+        if wide:
+            assert exact.min() > thr
+            assert straighten_narrow_passages(grid, path) is path
+        kinds["wide" if exact.min() > thr else "narrow"] += 1
+    assert kinds["wide"] > 0 and kinds["narrow"] > 0
+
+
 def test_a_path_measures_its_clearance_when_read(passage):
     """``min_clearance`` is measured on first read (the planner never reads the raw path a
     straightening replaces): the exact polyline clearance, raw or straightened."""

@@ -94,7 +94,7 @@ from .blas_threads import single_blas_thread
 from .clip import Clip
 from .coordination import CoordinationOptions, action_stance, coordinate
 from .gaze import GazeOptions, GazeTimeline, HeadLimit, apply_gaze, observer_order, plan_gaze
-from .kinematics import fk_joints
+from .kinematics import fk, fk_joints, fk_positions
 from .locomotion.footfix import plant_feet
 from .locomotion.path import GridClearance
 from .locomotion.pieces import LocomotionSet, leg_chains
@@ -206,6 +206,9 @@ class Step:
     ok: bool
     first_frame: int
     last_frame: int
+    # World joint positions (n, J, 3) of the leg's own clip as planned (the gaze's FK of it,
+    # before joining and retiming): a tour's overall metrics reuse them.
+    positions: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -762,7 +765,7 @@ class Planner:
             add("metrics", t0)
             bad = _violations(mets, b)
             step = Step(target, c, rank, pr.candidates, pr.rejection_counts(), walk_margin, path, loco, ar,
-                        co, plan_g, timeline, mets, (), not bad, 0, gz.n_frames - 1)
+                        co, plan_g, timeline, mets, (), not bad, 0, gz.n_frames - 1, world[0])
             if bad:
                 attempts.append(Attempt(rank, "bounds", False, "; ".join(bad) + (
                     "" if walk_margin == margin else f" (walked with a {walk_margin * 100:.0f} cm margin)")))
@@ -907,7 +910,7 @@ class Planner:
             sk = np.array([m["foot_skate_cm_mean"] / 100.0])
             sk_max = m["foot_skate_cm_max"] / 100.0
         else:
-            pos, _ = clip.fk()
+            pos = self._tour_positions(clip, steps, opt)
             clr, f, j = self._tour_clearance(pos, scene, clip.fps, steps, opt)
             sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z)
             sk_max = float(np.max(sk)) if len(sk) else 0.0
@@ -932,6 +935,39 @@ class Planner:
             worst["junction_contacts"] = [n for _, n in junctions]
         return worst
 
+    def _below_hips(self):
+        """(J,) bool: the joints below the hips (the legs), which a join's re-planting moves."""
+        hips = {self.skeleton.index(leg[0]) for leg in self.legs}
+        below = np.zeros(self.skeleton.n_joints, bool)
+        for j in range(1, self.skeleton.n_joints):                 # parents come before children
+            p = int(self.skeleton.parents[j])
+            below[j] = p in hips or below[p]
+        return below
+
+    def _tour_positions(self, clip, steps, opt):
+        """World joint positions of a tour's joined ``clip`` from its legs' own FK
+        (``Step.positions``): frames no join changed are the legs' frames; FK is redone only
+        on the frames a join changed (every joint over its offset blend, the legs below the
+        hips where it re-planted the feet: ``_join_span``)."""
+        pos = np.concatenate([steps[0].positions] + [s.positions[1:] for s in steps[1:]])
+        T = clip.n_frames
+        everything, feet = np.zeros(T, bool), np.zeros(T, bool)
+        for s in steps[1:]:
+            (blo, bhi), (flo, fhi) = _join_span(s.first_frame, T, clip.fps, opt)
+            everything[blo:bhi] = True
+            feet[flo:fhi] = True
+        feet &= ~everything
+        for frames, joints in ((everything, None), (feet, np.flatnonzero(self._below_hips()))):
+            idx = np.flatnonzero(frames)
+            if not len(idx):
+                continue
+            if joints is None:
+                pos[idx] = fk(self.skeleton, clip.root_translation[idx], clip.rotations[idx])[0]
+            else:
+                pos[idx[:, None], joints] = fk_positions(self.skeleton, clip.root_translation[idx],
+                                                         clip.rotations[idx], joints)
+        return pos
+
     def _tour_clearance(self, pos, scene, fps, steps, opt):
         """``M.clearance`` of a tour's whole motion, from its legs' own measurements.
 
@@ -943,11 +979,7 @@ class Planner:
         measured again."""
         T = len(pos)
         par, chi, rad = self.capsules
-        hips = {self.skeleton.index(leg[0]) for leg in self.legs}
-        below_hips = np.zeros(self.skeleton.n_joints, bool)
-        for j in range(1, self.skeleton.n_joints):                 # parents come before children
-            p = int(self.skeleton.parents[j])
-            below_hips[j] = p in hips or below_hips[p]
+        below_hips = self._below_hips()
         leg_capsule = below_hips[chi]
         everything, feet = np.zeros(T, bool), np.zeros(T, bool)
         for s in steps[1:]:

@@ -199,8 +199,9 @@ def time_demonstration(planner, demo, stroke_time: float, floor_z: float = 0.0, 
         m = dict(s.metrics)
         m["stroke_frame"] = int(round(at(s.metrics["stroke_frame"] / fps) * fps))
         first_frame = 0 if s is first else int(round(at(s.first_frame / fps) * fps))
+        # (the leg's positions as planned no longer describe the retimed motion)
         steps.append(replace(s, timeline=tl, metrics=m, first_frame=first_frame,
-                             last_frame=int(round(at(s.last_frame / fps) * fps))))
+                             last_frame=int(round(at(s.last_frame / fps) * fps)), positions=None))
     pos, _ = moving.fk()
     sk = M.foot_skate(pos, fps, planner.foot_joints, planner.foot_offsets, floor_z)
     achieved = steps[0].metrics["stroke_frame"] / fps

@@ -403,3 +403,28 @@ def test_a_replan_from_the_same_start_reads_the_field_kept_for_it(living, monkey
     tour = planner.plan(sc, Task((sc.target, book)))
     assert len(tour.steps) == 2
     assert tuple(tour.steps[1].path.points[0]) in {b[:2] for b in built[n:]}
+
+
+@pytest.mark.parametrize("scene_name", ["living_room_tour", "table_objects"])
+def test_tour_positions_are_the_joined_motions_fk(scene_name):
+    # A tour's overall metrics read the joined motion's joint positions from its legs' own FK,
+    # redoing it only where a join changed frames: they must be the FK of the whole joined
+    # clip (every joint, every frame) up to rounding (1e-9 m).
+    import json
+
+    from place_addon.core.pipeline import planner_for, task_from_dict
+    if scene_name == "living_room_tour":
+        sc = scene_from_dict(scene_builders.living_room_scene())
+        task = Task((sc.target, Target("shelf_book", np.array([1.2, 5.5, 1.2]))))
+    else:
+        path = os.path.join(os.path.dirname(__file__), "..", "..", "sample_scenes", "table_objects.json")
+        sc = load_scene(path)
+        with open(path, encoding="utf-8") as fh:
+            task = task_from_dict(json.load(fh), sc)
+    d = plan(sc, task)
+    assert len(d.steps) == len(task.targets) >= 2, d.reason
+    P = planner_for(None)
+    got = P._tour_positions(d.clip, d.steps, PipelineOptions())
+    ref, _ = d.clip.fk()
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)

@@ -271,18 +271,20 @@ def plan_moving(planner, scene, task, action, opt, timings, cp):
 def _moving_metrics(planner, clip, step, walk, checks, t_track):
     out = {"replans": checks, "planned_target": step.target.position.tolist(),
            "splices": list(walk.splices) if walk else []}
-    return _measure(planner, clip, step, out, t_track)
+    # ``clip`` is the step's own (not joined, not retimed): its positions are the clip's FK.
+    return _measure(planner, clip, step, out, t_track, step.positions)
 
 
-def _measure(planner, clip, step, out, track):
+def _measure(planner, clip, step, out, track, positions=None):
     """The moving figures that read the motion: target at the stroke, pointing error
-    against it, join metrics at the re-plan cuts (the final motion, gaze and action in)."""
+    against it, join metrics at the re-plan cuts (the final motion, gaze and action in).
+    ``positions``: the FK of ``clip`` (world joint positions) when the caller has it."""
     fps = clip.fps
     fs = int(step.metrics["stroke_frame"])
     out = dict(out)
     if track is not None:
         actual = track.at(fs / fps)
-        pos, _ = clip[fs].fk()
+        pos = positions[fs:fs + 1] if positions is not None else clip[fs].fk()[0]
         hand = step.metrics["hand"]
         skel = planner.skeleton
         w = skel.index(planner.roles[f"{hand}_wrist"])
@@ -295,7 +297,7 @@ def _measure(planner, clip, step, out, track):
     segs = [("walk", "", a, b - 1) for a, b in zip(bounds[:-1], bounds[1:])]
     m = quality.measure(SimpleNamespace(clip=clip, segments=segs, mode="regular"), planner.locoset,
                         (0.0, 0.0, 0.0), foot_joints=[planner.skeleton.names[j] for j in planner.foot_joints],
-                        floor_offsets=planner.foot_offsets)
+                        floor_offsets=planner.foot_offsets, positions=positions)
     for key in ("root_speed_jump", "root_speed_jump_inside", "angular_velocity_jump",
                 "angular_velocity_jump_inside", "skate_cm", "skate_max_cm"):
         out[key] = m[key]

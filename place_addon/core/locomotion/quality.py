@@ -126,10 +126,12 @@ def _boundary_jumps(clip, boundaries):
 
 
 def measure(result, locoset, goal, scene=None, path=None, foot_joints=None,
-            floor_offsets=None, clearance=None, body_radius=None) -> dict:
+            floor_offsets=None, clearance=None, body_radius=None, positions=None) -> dict:
+    """``positions``: the world joint positions of ``result.clip`` (its FK) when the caller
+    has them already."""
     clip = result.clip
     skel = clip.skeleton
-    pos, _ = clip.fk()
+    pos = clip.fk()[0] if positions is None else positions
     out = {"frames": clip.n_frames, "duration_s": clip.duration, "mode": result.mode}
     xy, heading = clip.floor_trajectory()
     out["arrival_cm"] = 100.0 * math.hypot(xy[-1, 0] - goal[0], xy[-1, 1] - goal[1])

@@ -198,21 +198,26 @@ def clearance(positions, scene, capsules, cap: float = CLEARANCE_CAP, stride: in
     return float(d[k]), int(frames[f[k]]), int(chi[c[k]])
 
 
-def foot_skate(positions, fps, joint_idx, floor_offsets, floor_z: float = 0.0):
-    """Per-contact skate (m) of the given foot joints: see ``analysis.foot_skate``."""
+def foot_skate(positions, fps, joint_idx, floor_offsets, floor_z: float = 0.0, contacts=None):
+    """Per-contact skate (m) of the given foot joints: see ``analysis.foot_skate``.
+    ``contacts``: their contact mask (``foot_contacts``) when the caller has it."""
     p = positions[:, joint_idx]
-    contacts = foot_contacts(p, fps, floor_offsets, floor_z)
+    if contacts is None:
+        contacts = foot_contacts(p, fps, floor_offsets, floor_z)
     return _skate_runs(p, contacts)
 
 
 def junction_skates(positions, fps, joint_idx, floor_offsets, frames, window: int,
-                    floor_z: float = 0.0):
+                    floor_z: float = 0.0, contacts=None):
     """``[(largest skate m, contacts), ...]``, one per frame of ``frames``, over the foot
     contacts that overlap ``frame - window .. frame + window``: where two clips are joined
     the feet must stay planted.  ``contacts`` counts the runs measured (0: no foot on the
-    floor there).  The contacts are found once for all the frames."""
+    floor there).  The contacts are found once for all the frames (the argument
+    ``contacts``: the joints' contact mask, ``foot_contacts``, when the caller has it)."""
     p = positions[:, joint_idx]
-    runs = [(k, a, b) for k, a, b in zip(*column_runs(foot_contacts(p, fps, floor_offsets, floor_z)))]
+    if contacts is None:
+        contacts = foot_contacts(p, fps, floor_offsets, floor_z)
+    runs = [(k, a, b) for k, a, b in zip(*column_runs(contacts))]
     out = []
     for frame in frames:
         lo, hi = frame - window, frame + window + 1

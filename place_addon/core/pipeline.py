@@ -912,12 +912,14 @@ class Planner:
         else:
             pos = self._tour_positions(clip, steps, opt)
             clr, f, j = self._tour_clearance(pos, scene, clip.fps, steps, opt)
-            sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z)
+            # The feet's contacts, found once for the skates and the junctions' skates.
+            contacts = foot_contacts(pos[:, self.foot_joints], clip.fps, self.foot_offsets, scene.floor_z)
+            sk = M.foot_skate(pos, clip.fps, self.foot_joints, self.foot_offsets, scene.floor_z, contacts)
             sk_max = float(np.max(sk)) if len(sk) else 0.0
             # Where one leg's clip joins the next the feet must stay planted.
             w = max(1, int(round(opt.join_blend_s * clip.fps)))
             junctions = M.junction_skates(pos, clip.fps, self.foot_joints, self.foot_offsets,
-                                          [s.first_frame for s in steps[1:]], w, scene.floor_z)
+                                          [s.first_frame for s in steps[1:]], w, scene.floor_z, contacts)
         worst = {}
         for key in ("arrival_error_cm", "arrival_heading_error_deg", "pointing_error_deg", "gaze_error_deg"):
             worst[key] = max(s.metrics[key] for s in steps)

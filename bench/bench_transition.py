@@ -61,7 +61,8 @@ def capture(out, n_pairs):
         return real(ls, fams, *args, **kwargs)
     synthesis._solve_transition = recording
     try:
-        for name in ("living_room", "table_objects", "arm_obstacle", "narrow_passage", "short_range"):
+        for name in ("living_room", "table_objects", "arm_obstacle", "narrow_passage", "short_range",
+                     "observers", "moving_target", "urgency"):
             label = name
             path = os.path.join(ROOT, "sample_scenes", f"{name}.json")
             with open(path) as fh:

@@ -278,16 +278,11 @@ def test_seeded_random_room():
         assert d.metrics["clearance_m"] >= 0.0
 
 
-@pytest.mark.parametrize("scene_name", ["living_room_tour", "table_objects"])
-def test_tour_clearance_is_the_whole_motions(scene_name):
-    # A tour's clearance reuses its legs' measurements outside the junctions; it must be
-    # exactly the measurement of the whole joined motion (value, frame and joint), and the
-    # span every join may change must hold every frame that differs from the legs' own.
+def _planned_tour(scene_name):
+    """``(scene, task, demonstration)`` of a two-leg living-room tour or the table sample's."""
     import json
-    from dataclasses import replace
 
-    from place_addon.core import metrics as M
-    from place_addon.core.pipeline import _join_span, planner_for, task_from_dict
+    from place_addon.core.pipeline import task_from_dict
     if scene_name == "living_room_tour":
         sc = scene_from_dict(scene_builders.living_room_scene())
         task = Task((sc.target, Target("shelf_book", np.array([1.2, 5.5, 1.2]))))
@@ -298,6 +293,19 @@ def test_tour_clearance_is_the_whole_motions(scene_name):
             task = task_from_dict(json.load(fh), sc)
     d = plan(sc, task)
     assert len(d.steps) == len(task.targets) >= 2, d.reason
+    return sc, task, d
+
+
+@pytest.mark.parametrize("scene_name", ["living_room_tour", "table_objects"])
+def test_tour_clearance_is_the_whole_motions(scene_name):
+    # A tour's clearance reuses its legs' measurements outside the junctions; it must be
+    # exactly the measurement of the whole joined motion (value, frame and joint), and the
+    # span every join may change must hold every frame that differs from the legs' own.
+    from dataclasses import replace
+
+    from place_addon.core import metrics as M
+    from place_addon.core.pipeline import _join_span, planner_for
+    sc, task, d = _planned_tour(scene_name)
     P = planner_for(None)
     pos, _ = d.clip.fk()
     ref = M.clearance(pos, sc, P.capsules)
@@ -410,19 +418,8 @@ def test_tour_positions_are_the_joined_motions_fk(scene_name):
     # A tour's overall metrics read the joined motion's joint positions from its legs' own FK,
     # redoing it only where a join changed frames: they must be the FK of the whole joined
     # clip (every joint, every frame) up to rounding (1e-9 m).
-    import json
-
-    from place_addon.core.pipeline import planner_for, task_from_dict
-    if scene_name == "living_room_tour":
-        sc = scene_from_dict(scene_builders.living_room_scene())
-        task = Task((sc.target, Target("shelf_book", np.array([1.2, 5.5, 1.2]))))
-    else:
-        path = os.path.join(os.path.dirname(__file__), "..", "..", "sample_scenes", "table_objects.json")
-        sc = load_scene(path)
-        with open(path, encoding="utf-8") as fh:
-            task = task_from_dict(json.load(fh), sc)
-    d = plan(sc, task)
-    assert len(d.steps) == len(task.targets) >= 2, d.reason
+    from place_addon.core.pipeline import planner_for
+    _, _, d = _planned_tour(scene_name)
     P = planner_for(None)
     got = P._tour_positions(d.clip, d.steps, PipelineOptions())
     ref, _ = d.clip.fk()

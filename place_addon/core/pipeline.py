@@ -952,12 +952,7 @@ class Planner:
         on the frames a join changed (every joint over its offset blend, the legs below the
         hips where it re-planted the feet: ``_join_span``)."""
         pos = np.concatenate([steps[0].positions] + [s.positions[1:] for s in steps[1:]])
-        T = clip.n_frames
-        everything, feet = np.zeros(T, bool), np.zeros(T, bool)
-        for s in steps[1:]:
-            (blo, bhi), (flo, fhi) = _join_span(s.first_frame, T, clip.fps, opt)
-            everything[blo:bhi] = True
-            feet[flo:fhi] = True
+        everything, feet = _join_masks(steps, clip.n_frames, clip.fps, opt)
         feet &= ~everything
         for frames, joints in ((everything, None), (feet, np.flatnonzero(self._below_hips()))):
             idx = np.flatnonzero(frames)
@@ -983,11 +978,7 @@ class Planner:
         par, chi, rad = self.capsules
         below_hips = self._below_hips()
         leg_capsule = below_hips[chi]
-        everything, feet = np.zeros(T, bool), np.zeros(T, bool)
-        for s in steps[1:]:
-            (blo, bhi), (flo, fhi) = _join_span(s.first_frame, T, fps, opt)
-            everything[blo:bhi] = True
-            feet[flo:fhi] = True
+        everything, feet = _join_masks(steps, T, fps, opt)
         best = (M.CLEARANCE_CAP, -1, -1)
         for s in steps:
             f = s.metrics["clearance_frame"]
@@ -1061,6 +1052,18 @@ class Planner:
             return foot_contacts(feet, fps, self.foot_offsets[:2])
         return np.concatenate([foot_contacts(feet[:split], fps, self.foot_offsets[:2]),
                                foot_contacts(feet[split:], fps, self.foot_offsets[:2])])
+
+
+def _join_masks(steps, n_frames: int, fps: float, opt):
+    """(T,) bool masks of a tour's frames its joins change: every joint (the offset blends)
+    and the legs below the hips (where the feet are re-planted), ``_join_span`` of each leg
+    after the first."""
+    everything, feet = np.zeros(n_frames, bool), np.zeros(n_frames, bool)
+    for s in steps[1:]:
+        (blo, bhi), (flo, fhi) = _join_span(s.first_frame, n_frames, fps, opt)
+        everything[blo:bhi] = True
+        feet[flo:fhi] = True
+    return everything, feet
 
 
 def _join_span(j: int, n_frames: int, fps: float, opt) -> tuple:

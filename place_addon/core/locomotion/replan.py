@@ -134,19 +134,17 @@ def _continue(locoset, last, curve, goal, mean_step, clearance, need, rank_clear
 def _arrival_attempt(locoset, curve, route, last, arr, mean_step, clearance, need, corridor, walk, best):
     """The better of ``best`` (or None) and the attempt of ``walk`` (an :class:`~.synthesis._Ending`
     onto ``arr``), walked again with the legacy stop about two steps before the entry when
-    that misses in a way it may fix; and whether an attempt was good."""
-    attempt = walk.attempt()
-    for again in (False, True):
-        if again:
-            attempt = _walk_to_arrival(locoset, curve, route, last, 0.0, arr, mean_step, clearance, need,
-                                       corridor, None)
+    that misses in a way it may fix; and whether an attempt was good.  As in synthesis'
+    ``_attempt_pair``, the legacy walk continues from where the planned ending began, and is
+    not walked when it never began (the legacy walk would be the same)."""
+    tried = [walk.attempt()]
+    if not _attempt_good(tried[0]) and _stop_may_help(tried[0]) and walk.began is not None:
+        tried.append(_walk_to_arrival(locoset, curve, route, last, 0.0, arr, mean_step, clearance, need,
+                                      corridor, None, {"began": walk.began}))
+    for attempt in tried:
         if best is None or attempt[0] < best[0]:
             best = attempt
-        if _attempt_good(attempt):
-            return best, True
-        if not _stop_may_help(attempt):
-            break
-    return best, False
+    return best, any(_attempt_good(a) for a in tried)
 
 
 def _walked_path(walk: Walk, cut_xy) -> np.ndarray:
